@@ -1,0 +1,1 @@
+"""Slave firmware model and strain sources (sans-I/O; imports only protocol/)."""

@@ -1,0 +1,49 @@
+"""ADC model of a slave unit: gauge strain (microstrain) -> counts, latched at the sync (SPEC 7.1-7.2).
+
+Bridge + amplifier + ADC are lumped into one linear map: counts = offset + gain * strain / ue_per_count, plus Gaussian
+gauge/amplifier noise, then mid-tread quantisation to sample_bits and saturation at the rails. The register values
+(ADC_GAIN Q4.12, ADC_OFFSET Q8.8) are the slave's own (SPEC 6.7).
+"""
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+
+from protocol.frames import SampleStatus
+
+
+@dataclass(frozen=True)
+class AdcParams:
+    full_scale_ue: float = 1536.0  # strain across 2^bits counts at gain 1.0: 24 ue per count at 6 bits; walking peaks near 1000 ue (seed 2)
+    noise_ue_rms: float = 3.0  # gauge + amplifier noise, about 1/8 LSB at 6 bits
+    default_offset_counts: float = 4.0  # zero strain reads 4 counts, so swing-phase noise and small negative bending do not saturate
+
+    RANGES = {"full_scale_ue": (1.0, 1e6), "noise_ue_rms": (0.0, 1e5), "default_offset_counts": (-1e4, 1e4)}
+
+
+class AdcModel:
+    def __init__(self, params: AdcParams, sample_bits: int, rng: random.Random):
+        self.params = params
+        self.bits = sample_bits
+        self.max_count = (1 << sample_bits) - 1
+        self.counts_per_ue = (1 << sample_bits) / params.full_scale_ue
+        self.rng = rng
+        self.fault = False  # a broken gauge or ADC: every conversion reports ADC_FAULT
+
+    def convert(self, strain_ue: float, gain_q12: int, offset_q8: int) -> tuple[SampleStatus, int | None]:
+        if self.fault:
+            return SampleStatus.ADC_FAULT, None
+        noisy = strain_ue + (self.rng.gauss(0.0, self.params.noise_ue_rms) if self.params.noise_ue_rms else 0.0)
+        signed_offset = offset_q8 - 0x10000 if offset_q8 & 0x8000 else offset_q8
+        counts = math.floor(signed_offset / 256.0 + (gain_q12 / 4096.0) * noisy * self.counts_per_ue + 0.5)
+        if counts < 0:
+            return SampleStatus.SAT_LOW, None
+        if counts > self.max_count:
+            return SampleStatus.SAT_HIGH, None
+        return SampleStatus.OK, counts
+
+    def counts_to_ue(self, counts: float, gain_q12: int = 4096, offset_q8: int | None = None) -> float:
+        """Inverse of the noiseless map (for tests and for a host that knows the registers)."""
+        off = self.params.default_offset_counts * 256 if offset_q8 is None else offset_q8
+        return (counts - off / 256.0) / ((gain_q12 / 4096.0) * self.counts_per_ue)

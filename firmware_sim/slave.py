@@ -1,0 +1,287 @@
+"""Sans-I/O model of a LegNet slave unit's firmware (SPEC.md sections 5-7).
+
+The model is given the characters it received with their arrival times and answers with the transmissions it wants to
+make and when. It owns no clock and does no I/O, so the same object runs under the virtual radio, on a pty, over TCP or
+over CAN. Its own oscillator may run fast or slow (``clock_ppm``): every interval it measures is scaled by it.
+"""
+from __future__ import annotations
+
+import random
+from collections import deque
+from dataclasses import dataclass
+from enum import Enum
+
+from protocol.coding import Control, lookup_symbol
+from protocol.frames import SEQ_MODULUS, SampleStatus, encode_mgmt_reply, encode_sample, test_pattern_value
+from protocol.mgmt import (
+    BROADCAST,
+    N_CAL_REGISTERS,
+    PROTOCOL_VERSION,
+    READ_ONLY,
+    VALID_REGISTERS,
+    Mode,
+    Op,
+    Reg,
+    Request,
+    RequestAssembler,
+    Response,
+    Status,
+)
+from protocol.params import ProtocolParams
+from protocol.schedule import CycleSchedule
+
+from .adc import AdcModel
+
+DEFAULT_FIRMWARE_ID = 0x4C01  # 'L', model version 1
+
+
+@dataclass(frozen=True)
+class Transmission:
+    t_start_ns: int  # first bit on air, in the caller's time base
+    data: bytes
+    kind: str  # "sample" or "mgmt"
+
+
+@dataclass
+class SlaveFaults:
+    """Deliberate misbehaviour, to test the testers (issue 5). All off by default."""
+
+    late_reply_ns: int = 0  # every sample reply this much late
+    drop_p: float = 0.0  # probability a sample reply is not sent
+    corrupt_p: float = 0.0  # probability a sample reply has one bit flipped
+    ignore_commands: bool = False  # management requests are never acted on or answered
+    stuck_sample: bool = False  # the ADC value stops updating after the first latch
+
+
+class _Rx(Enum):
+    HUNT = 0  # waiting for SYNC
+    SEQ = 1  # SYNC seen, expecting SEQ
+    MGMT = 2  # SEQ seen, expecting MGMT
+
+
+class SlaveFirmware:
+    def __init__(
+        self,
+        address: int,
+        params: ProtocolParams,
+        strain,
+        adc: AdcModel,
+        *,
+        clock_ppm: float = 0.0,
+        calibrated: bool = True,
+        firmware_id: int = DEFAULT_FIRMWARE_ID,
+        faults: SlaveFaults | None = None,
+        rng: random.Random | None = None,
+    ):
+        if not 0 <= address < BROADCAST:
+            raise ValueError(f"slave address {address} outside 0..14")
+        self.address = address
+        self.params = params
+        self.schedule = CycleSchedule(params)
+        self.strain = strain  # StrainSource: strain_ue(t_ns)
+        self.adc = adc
+        self.clock_ppm = clock_ppm
+        self.faults = faults or SlaveFaults()
+        self.rng = rng or random.Random(address)
+        self.registers: dict[int, int] = {int(r): 0 for r in VALID_REGISTERS}
+        self.registers.update(
+            {
+                Reg.PROTOCOL_VERSION: PROTOCOL_VERSION[0] << 8 | PROTOCOL_VERSION[1],
+                Reg.FIRMWARE_ID: firmware_id,
+                Reg.MODE: Mode.RUN,  # power-up mode (SPEC 6.8)
+                Reg.SLOT: address,
+                Reg.ADC_GAIN: 4096,
+                Reg.ADC_OFFSET: round(adc.params.default_offset_counts * 256) & 0xFFFF,
+                Reg.CALIBRATED: int(calibrated),
+            }
+        )
+        self.assembler = RequestAssembler()
+        self._rx = _Rx.HUNT
+        self._last_char_t: int | None = None
+        self._latch_t = 0
+        self._seq: int | None = None
+        self._last_sync_t: int | None = None
+        self._last_seq: int | None = None
+        self._response: list[int] = []
+        self._response_t = 0  # latch time of the cycle that completed the request
+        self._stuck: tuple | None = None
+        self.deaf_until_ns = 0  # receiver off from a complete sync frame to the end of the reply window (SPEC 5.6)
+        self.latch_log: deque = deque(maxlen=4)  # (latch time, status, value): ground truth for undetected-error counts
+        self.counters = {"syncs": 0, "syncs_missed": 0, "rx_errors": 0, "replies": 0, "mgmt_requests": 0}
+        char = self.schedule.char_ns
+        scale = 1.0 / (1.0 + clock_ppm * 1e-6)  # our timer runs (1+ppm) fast: a local interval D takes D/(1+ppm)
+        self._slot_delay = [round((w.start_ns - self.schedule.latch_offset_ns) * scale) for w in self.schedule.slots]
+        self._deaf_delay = round((self.schedule.collect_ns - self.schedule.latch_offset_ns) * scale)
+        self._period = self.schedule.period_ns
+        self._gap_ns = char + char // 2  # a silence longer than 1.5 characters ends a frame
+
+    # --- registers ---
+    @property
+    def mode(self) -> Mode:
+        return Mode(self.registers[Reg.MODE])
+
+    def _status_word(self) -> int:
+        return self.registers[Reg.CALIBRATED] | (int(self.adc.fault) << 1) | (self.registers[Reg.STATUS] & 4)
+
+    def read_register(self, reg: int) -> tuple[Status, int]:
+        if reg not in self.registers:
+            return Status.BAD_REGISTER, 0
+        if reg == Reg.STATUS:
+            return Status.OK, self._status_word()
+        if reg == Reg.SYNCS_MISSED:
+            return Status.OK, self.counters["syncs_missed"] & 0xFFFF
+        if reg == Reg.RX_ERRORS:
+            return Status.OK, self.counters["rx_errors"] & 0xFFFF
+        if reg == Reg.MGMT_ERRORS:
+            return Status.OK, self.assembler.errors & 0xFFFF
+        return Status.OK, self.registers[reg]
+
+    def write_register(self, reg: int, value: int) -> tuple[Status, int]:
+        """Apply a write; the result is what a READ returns afterwards (SPEC 6.7)."""
+        if reg not in self.registers:
+            return Status.BAD_REGISTER, 0
+        if reg in READ_ONLY:
+            return Status.READ_ONLY, self.read_register(reg)[1]
+        allowed = {
+            Reg.MODE: value in tuple(Mode),
+            Reg.SLOT: 0 <= value < BROADCAST,
+            Reg.ADC_GAIN: value >= 1,
+            Reg.CALIBRATED: value in (0, 1),
+        }.get(reg, True)
+        if not allowed:
+            return Status.BAD_COMMAND, self.registers[reg]
+        self.registers[reg] = value
+        return Status.OK, value
+
+    def _execute(self, req: Request) -> Response | None:
+        self.counters["mgmt_requests"] += 1
+        if self.faults.ignore_commands:
+            return None
+        if req.address == BROADCAST:
+            if req.op == Op.WRITE:
+                self.write_register(req.register, req.value)
+            return None  # never answered: six answers would collide (SPEC 6.2)
+        if req.address != self.address:
+            return None
+        if req.op == Op.READ:
+            status, value = self.read_register(req.register)
+        elif req.op == Op.WRITE:
+            status, value = self.write_register(req.register, req.value)
+        else:
+            status, value = Status.BAD_COMMAND, 0
+        return Response(self.address, status, req.register, value)
+
+    # --- receiving ---
+    def receive(self, data: bytes, t_end_ns: int) -> list[Transmission]:
+        """Characters received back to back, the last one ending at t_end_ns (a UART burst). Returns what to send."""
+        out: list[Transmission] = []
+        char = self.schedule.char_ns
+        n = len(data)
+        for i, byte in enumerate(data):
+            tx = self._on_char(byte, t_end_ns - (n - 1 - i) * char)
+            if tx:
+                out.extend(tx)
+        return out
+
+    def _on_char(self, byte: int, t: int):
+        if self._rx is not _Rx.HUNT and self._last_char_t is not None and t - self._last_char_t > self._gap_ns:
+            self._rx = _Rx.HUNT  # truncated sync frame: no reply this cycle (SPEC 5.7)
+            self.assembler.feed(RequestAssembler.LOST)
+        self._last_char_t = t
+        sym = lookup_symbol(byte)
+        if sym is None:
+            self.counters["rx_errors"] += 1
+        state = self._rx
+        if state is _Rx.HUNT:
+            if sym is Control.SYNC:
+                self._on_sync(t)
+            return None
+        if state is _Rx.SEQ:
+            self._seq = sym if (sym is not None and not isinstance(sym, Control)) else None
+            self._rx = _Rx.MGMT
+            return None
+        # state MGMT: the sync frame is complete
+        self._rx = _Rx.HUNT
+        if sym is Control.IDLE:
+            mgmt = None
+        elif sym is None or isinstance(sym, Control):
+            mgmt = RequestAssembler.LOST
+        else:
+            mgmt = sym
+        return self._on_cycle(mgmt, t)
+
+    def _on_sync(self, t: int) -> None:
+        self.counters["syncs"] += 1
+        if self._last_sync_t is not None:
+            cycles = round((t - self._last_sync_t) / self._period)
+            if cycles > 1:
+                self.counters["syncs_missed"] += cycles - 1
+                self.assembler.feed(RequestAssembler.LOST)  # a management symbol may have been lost with the sync
+        else:
+            cycles = 1
+        self._cycles_since_last = cycles
+        self._last_sync_t = t
+        self._latch_t = t
+        self._rx = _Rx.SEQ
+
+    def _on_cycle(self, mgmt, t_end: int) -> list[Transmission]:
+        t_latch = self._latch_t
+        seq = self._seq
+        if seq is None and self._last_seq is not None:
+            seq = (self._last_seq + self._cycles_since_last) % SEQ_MODULUS  # flywheel over a corrupted SEQ (SPEC 4.3)
+        self._last_seq = seq
+        out: list[Transmission] = []
+        # management first: a request completed now is answered from the next cycle (SPEC 6.4)
+        if self._response:
+            j = round((t_latch - self._response_t) / self._period) - 1
+            if 0 <= j < len(self._response):
+                out.append(Transmission(t_latch + self._slot_delay[-1], encode_mgmt_reply(self._response[j]), "mgmt"))
+            if j >= len(self._response) - 1:
+                self._response = []
+        request = self.assembler.feed(mgmt)
+        if request is not None:
+            response = self._execute(request)
+            if response is not None:
+                self._response, self._response_t = response.symbols(), t_latch
+        # the sample (SPEC 7)
+        mode = self.registers[Reg.MODE]
+        sample = None
+        if mode == Mode.RUN:
+            if self.faults.stuck_sample and self._stuck is not None:
+                status, value = self._stuck
+            elif not self.registers[Reg.CALIBRATED]:
+                status, value = SampleStatus.NOT_CALIBRATED, None
+            else:
+                gain, offset = self.registers[Reg.ADC_GAIN], self.registers[Reg.ADC_OFFSET]
+                status, value = self.adc.convert(self.strain.strain_ue(t_latch), gain, offset)
+                self._stuck = (status, value)
+            self.registers[Reg.STATUS] = 4 if status in (SampleStatus.SAT_LOW, SampleStatus.SAT_HIGH) else 0
+            sample = encode_sample(value, status, self.params.sample_bits)
+        elif mode == Mode.TEST_PATTERN and seq is not None:
+            status, value = SampleStatus.OK, test_pattern_value(seq, self.address, self.params.sample_bits)
+            sample = encode_sample(value, status, self.params.sample_bits)
+        if sample is not None:
+            self.latch_log.append((t_latch, status, value))
+            slot = self.registers[Reg.SLOT]
+            if slot < len(self._slot_delay) - 1:
+                sample = self._apply_faults(sample)
+                if sample is not None:
+                    self.counters["replies"] += 1
+                    out.append(Transmission(t_latch + self._slot_delay[slot] + self.faults.late_reply_ns, sample, "sample"))
+        self.deaf_until_ns = t_latch + self._deaf_delay
+        if len(out) > 1:
+            out.sort(key=lambda tx: tx.t_start_ns)
+        return out
+
+    def _apply_faults(self, frame: bytes) -> bytes | None:
+        f = self.faults
+        if f.drop_p and self.rng.random() < f.drop_p:
+            return None
+        if f.corrupt_p and self.rng.random() < f.corrupt_p:
+            b = bytearray(frame)
+            b[0] ^= 1 << self.rng.randrange(8)
+            return bytes(b)
+        return frame
+
+
+__all__ = ["SlaveFirmware", "SlaveFaults", "Transmission", "N_CAL_REGISTERS"]

@@ -1,0 +1,1 @@
+"""Host-side estimators (numpy/scipy; no asyncio, no transports)."""

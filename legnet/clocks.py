@@ -1,0 +1,269 @@
+"""Clocks: link time in integer nanoseconds, and the event loops that wait on it.
+
+``VirtualClock``: deterministic; time moves only when every task is waiting, straight to the next deadline; nothing reads
+the wall clock, so the same seed gives the same stream at any speed (realtime.md: the lock-step test).
+
+``RealtimeClock``: CLOCK_MONOTONIC in integer ns. Plain asyncio timers wake 0-1 ms late because the selector gets its
+timeout in whole milliseconds (realtime.md); this clock arms an absolute ``timerfd`` (ns resolution) a little early and,
+for the wake-ups that matter, spins the last stretch: measured there at p99 20 us and 8 % CPU at 300 Hz.
+"""
+from __future__ import annotations
+
+import asyncio
+import ctypes
+import heapq
+import math
+import os
+import selectors
+import sys
+import time
+from typing import Awaitable, Callable, TypeVar
+
+T = TypeVar("T")
+
+
+class Clock:
+    virtual: bool
+
+    def now_ns(self) -> int:
+        raise NotImplementedError
+
+    async def sleep_until(self, t_ns: int, precise: bool = False) -> int:
+        """Wait until link time t_ns; returns the time of waking (never earlier than t_ns)."""
+        raise NotImplementedError
+
+    def run(self, main: Callable[[], Awaitable[T]]) -> T:
+        """Run the coroutine function ``main`` to completion on an event loop suited to this clock."""
+        raise NotImplementedError
+
+
+# ---------------------------------------------------------------- virtual time
+
+
+class _VirtualSelector(selectors.BaseSelector):
+    """Wraps the loop's real selector: real fds (the signal wake-up pipe) are polled without blocking, and where the
+    loop would block, virtual time jumps to the next deadline instead."""
+
+    def __init__(self, real: selectors.BaseSelector, clock: "VirtualClock"):
+        self._real = real
+        self._clock = clock
+
+    def register(self, fileobj, events, data=None):
+        return self._real.register(fileobj, events, data)
+
+    def unregister(self, fileobj):
+        return self._real.unregister(fileobj)
+
+    def modify(self, fileobj, events, data=None):
+        return self._real.modify(fileobj, events, data)
+
+    def get_map(self):
+        return self._real.get_map()
+
+    def close(self):
+        self._real.close()
+
+    def select(self, timeout=None):
+        events = self._real.select(0)
+        if events or timeout == 0:
+            return events
+        if not self._clock._advance(timeout):
+            return self._real.select(timeout)  # nothing virtual to wait for: block on real I/O (a signal, say)
+        return []
+
+
+class _VirtualEventLoop(asyncio.SelectorEventLoop):
+    def __init__(self, clock: "VirtualClock"):
+        super().__init__(_VirtualSelector(selectors.DefaultSelector(), clock))
+        self._virtual_clock = clock
+
+    def time(self) -> float:
+        return self._virtual_clock._now / 1e9
+
+
+class VirtualClock(Clock):
+    virtual = True
+
+    def __init__(self, start_ns: int = 0):
+        self._now = start_ns
+        self._waiters: list[tuple[int, int, asyncio.Future]] = []
+        self._order = 0
+
+    def now_ns(self) -> int:
+        return self._now
+
+    async def sleep_until(self, t_ns: int, precise: bool = False) -> int:
+        if t_ns <= self._now:
+            await asyncio.sleep(0)
+            return self._now
+        fut = asyncio.get_running_loop().create_future()
+        self._order += 1
+        heapq.heappush(self._waiters, (t_ns, self._order, fut))
+        await fut
+        return self._now
+
+    def _advance(self, loop_timeout: float | None) -> bool:
+        """Jump to the earliest of our next waiter and the loop's own next timer; wake the waiters due. False if there
+        is nothing to jump to."""
+        target = math.inf
+        if self._waiters:
+            target = self._waiters[0][0]
+        if loop_timeout is not None:
+            target = min(target, self._now + math.ceil(loop_timeout * 1e9))
+        if target == math.inf:
+            return False
+        self._now = max(self._now, int(target))
+        waiters = self._waiters
+        while waiters and waiters[0][0] <= self._now:
+            _, _, fut = heapq.heappop(waiters)
+            if not fut.done():
+                fut.set_result(None)
+        return True
+
+    def run(self, main):
+        loop = _VirtualEventLoop(self)
+        try:
+            return loop.run_until_complete(main())
+        finally:
+            loop.run_until_complete(loop.shutdown_asyncgens())
+            loop.close()
+
+
+# ---------------------------------------------------------------- real time
+
+_CLOCK_MONOTONIC = 1
+_TFD_NONBLOCK = os.O_NONBLOCK
+_TFD_CLOEXEC = os.O_CLOEXEC
+_TFD_TIMER_ABSTIME = 1
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = [("it_interval", _Timespec), ("it_value", _Timespec)]
+
+
+class _TimerFd:
+    """An absolute one-shot CLOCK_MONOTONIC timerfd (os.timerfd_* on 3.13+, ctypes on 3.11-3.12)."""
+
+    def __init__(self):
+        if hasattr(os, "timerfd_create"):
+            self.fd = os.timerfd_create(time.CLOCK_MONOTONIC, flags=os.TFD_NONBLOCK | os.TFD_CLOEXEC)
+            self._arm = lambda t_ns: os.timerfd_settime_ns(self.fd, flags=os.TFD_TIMER_ABSTIME, initial=t_ns)
+            return
+        self._libc = ctypes.CDLL(None, use_errno=True)
+        fd = self._libc.timerfd_create(_CLOCK_MONOTONIC, _TFD_NONBLOCK | _TFD_CLOEXEC)
+        if fd < 0:
+            raise OSError(ctypes.get_errno(), "timerfd_create failed")
+        self.fd = fd
+        self._spec = _Itimerspec()
+        self._arm = self._arm_ctypes
+
+    def _arm_ctypes(self, t_ns: int) -> None:
+        sec, nsec = divmod(max(t_ns, 1), 1_000_000_000)
+        self._spec.it_value.tv_sec, self._spec.it_value.tv_nsec = sec, nsec
+        if self._libc.timerfd_settime(self.fd, _TFD_TIMER_ABSTIME, ctypes.byref(self._spec), None) != 0:
+            raise OSError(ctypes.get_errno(), "timerfd_settime failed")
+
+    def arm(self, t_ns: int) -> None:
+        self._arm(max(t_ns, 1))
+
+    def drain(self) -> None:
+        try:
+            os.read(self.fd, 8)
+        except BlockingIOError:
+            pass
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
+class RealtimeClock(Clock):
+    """Link time = CLOCK_MONOTONIC. ``spin_us``: how early the timer is armed for a precise wake, then spun."""
+
+    virtual = False
+
+    def __init__(self, spin_us: float = 300.0):
+        self.spin_ns = int(spin_us * 1000)
+        self._timer: _TimerFd | None = None
+        self._waiters: list[tuple[int, int, asyncio.Future]] = []
+        self._armed_for: int | None = None
+        self._order = 0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.wakeups = 0
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns()
+
+    def _ensure_timer(self) -> None:
+        loop = asyncio.get_running_loop()
+        if self._loop is loop:
+            return
+        if not sys.platform.startswith("linux"):
+            self._timer = None
+        else:
+            self._timer = _TimerFd()
+            loop.add_reader(self._timer.fd, self._on_timer)
+        self._loop = loop
+
+    def _on_timer(self) -> None:
+        self._timer.drain()
+        self._armed_for = None
+        now = time.monotonic_ns()
+        while self._waiters and self._waiters[0][0] <= now:
+            _, _, fut = heapq.heappop(self._waiters)
+            if not fut.done():
+                fut.set_result(None)
+        self._rearm()
+
+    def _rearm(self) -> None:
+        if self._waiters and self._armed_for != self._waiters[0][0]:
+            self._armed_for = self._waiters[0][0]
+            self._timer.arm(self._armed_for)
+
+    async def sleep_until(self, t_ns: int, precise: bool = False) -> int:
+        self._ensure_timer()
+        wake_at = t_ns - self.spin_ns if precise else t_ns
+        if wake_at > time.monotonic_ns():
+            fut = self._loop.create_future()
+            if self._timer is None:  # no timerfd: a plain loop timer, armed 2 ms early (realtime.md)
+                self._loop.call_at((wake_at - 2_000_000) / 1e9 if precise else wake_at / 1e9, lambda: fut.done() or fut.set_result(None))
+            else:
+                self._order += 1
+                heapq.heappush(self._waiters, (wake_at, self._order, fut))
+                self._rearm()
+            await fut
+            self.wakeups += 1
+        else:
+            await asyncio.sleep(0)
+        now = time.monotonic_ns()
+        if precise:
+            while now < t_ns:  # the last stretch: a timer cannot hit a deadline to the microsecond, a spin can
+                now = time.monotonic_ns()
+        return now
+
+    def close(self) -> None:
+        if self._timer is not None:
+            if self._loop is not None and not self._loop.is_closed():
+                self._loop.remove_reader(self._timer.fd)
+            self._timer.close()
+            self._timer = None
+            self._loop = None
+
+    def run(self, main):
+        try:
+            return asyncio.run(main())
+        finally:
+            self.close()
+
+
+def make_clock(kind: str) -> Clock:
+    if kind == "virtual":
+        return VirtualClock()
+    if kind == "realtime":
+        return RealtimeClock()
+    raise ValueError(f"clock {kind!r}: must be 'realtime' or 'virtual'")
+
+

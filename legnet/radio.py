@@ -1,0 +1,214 @@
+"""The virtual radio: a half-duplex shared medium modelled frame by frame (SPEC.md section 10 states the model).
+
+A frame's airtime follows from the baud rate and its characters (10 bits each, 8N1); it is delivered whole at its end to
+every node that was listening. Two transmissions that overlap corrupt each other's overlapping characters at every
+receiver, and a node that transmits while a frame is on air does not hear it. Bit errors come from a Gilbert-Elliott
+channel per receiver (a good and a bad state with their own bit error rates, exponential sojourn times), every random
+decision from a generator seeded by the run's seed. Events are frames, not bits: a frame costs O(1 + errors).
+"""
+from __future__ import annotations
+
+import heapq
+import math
+import random
+from dataclasses import dataclass
+
+from protocol.coding import CHAR_BITS
+from protocol.params import ProtocolParams
+
+FRAMING_ERROR_BYTE = 0x00  # a UART reports a character whose start or stop bit was hit as a framing error; 0x00 is no codeword
+COLLISION_BYTE = 0xFF  # OOK carriers add: overlapped characters read as marks; 0xFF is no codeword
+
+
+@dataclass(frozen=True)
+class ChannelParams:
+    ber: float = 0.0  # bit error rate in the good state (link-budget.md: model 1e-5..1e-3)
+    burst_ber: float = 0.1  # bit error rate in the bad state (motor PWM bursts)
+    mean_good_ms: float = 0.0  # mean time between bursts; 0 disables bursts
+    mean_bad_ms: float = 0.5  # mean burst length
+
+    RANGES = {"ber": (0.0, 0.5), "burst_ber": (0.0, 0.5), "mean_good_ms": (0.0, 1e7), "mean_bad_ms": (0.001, 1e6)}
+
+
+def _geometric(rng: random.Random, p: float) -> int:
+    """Number of good bits before the next error, for bit error rate p."""
+    if p <= 0.0:
+        return 1 << 62
+    if p >= 1.0:
+        return 0
+    return int(math.log(1.0 - rng.random()) / math.log1p(-p))
+
+
+class GilbertElliottChannel:
+    """Bit errors seen by one receiver. State changes are in time; errors are counted in bits received."""
+
+    def __init__(self, params: ChannelParams, bit_ns: float, rng: random.Random):
+        self.p = params
+        self.bit_ns = bit_ns
+        self.rng = rng
+        self.bursty = params.mean_good_ms > 0 and params.burst_ber > 0
+        self.bad = False
+        self.state_until = self._sojourn(0) if self.bursty else math.inf
+        self.to_next_error = _geometric(rng, params.ber)
+
+    def _sojourn(self, t: float) -> float:
+        mean_ms = self.p.mean_bad_ms if self.bad else self.p.mean_good_ms
+        return t + self.rng.expovariate(1.0 / (mean_ms * 1e6))
+
+    def error_positions(self, t_start: int, n_bits: int) -> list[int]:
+        if not self.bursty:
+            if self.p.ber == 0.0:
+                return []
+            return self._errors_in(0, n_bits, self.p.ber)
+        out: list[int] = []
+        while self.state_until <= t_start:
+            self._toggle(self.state_until)
+        bit = 0
+        while bit < n_bits:
+            seg_end_bit = n_bits if self.state_until == math.inf else min(n_bits, max(bit + 1, math.ceil((self.state_until - t_start) / self.bit_ns)))
+            out += self._errors_in(bit, seg_end_bit, self.p.burst_ber if self.bad else self.p.ber)
+            bit = seg_end_bit
+            if bit < n_bits:
+                self._toggle(self.state_until)
+        return out
+
+    def _toggle(self, t: float) -> None:
+        self.bad = not self.bad
+        self.state_until = self._sojourn(t)
+        self.to_next_error = _geometric(self.rng, self.p.burst_ber if self.bad else self.p.ber)  # memoryless: redraw
+
+    def _errors_in(self, first: int, end: int, p: float) -> list[int]:
+        out = []
+        n = end - first
+        while self.to_next_error < n:
+            out.append(first + self.to_next_error)
+            n -= self.to_next_error + 1
+            first += self.to_next_error + 1
+            self.to_next_error = _geometric(self.rng, p)
+        self.to_next_error -= n
+        return out
+
+
+def apply_bit_errors(data: bytes, positions: list[int]) -> bytes:
+    """Flip the given on-air bit positions (10 per character: start, d0..d7, stop). A hit start or stop bit is a
+    framing error: the character is delivered as FRAMING_ERROR_BYTE."""
+    if not positions:
+        return data
+    out = bytearray(data)
+    framing = set()
+    for pos in positions:
+        ci, bi = divmod(pos, CHAR_BITS)
+        if bi == 0 or bi == CHAR_BITS - 1:
+            framing.add(ci)
+        else:
+            out[ci] ^= 1 << (bi - 1)
+    for ci in framing:
+        out[ci] = FRAMING_ERROR_BYTE
+    return bytes(out)
+
+
+class AirFrame:
+    __slots__ = ("sender", "data", "t_start", "t_end", "order", "overlaps", "deaf")
+
+    def __init__(self, sender: int, data: bytes, t_start: int, t_end: int, order: int):
+        self.sender, self.data, self.t_start, self.t_end, self.order = sender, data, t_start, t_end, order
+        self.overlaps: list[tuple[int, int]] | None = None  # intervals during which another transmitter was on
+        self.deaf: set[int] | None = None  # nodes that were transmitting during this frame
+
+    def __lt__(self, other: "AirFrame") -> bool:
+        return (self.t_end, self.order) < (other.t_end, other.order)
+
+
+@dataclass(frozen=True)
+class Delivery:
+    """One frame as one receiver got it (the recording's frame channel; issue 3)."""
+
+    sender: int
+    receiver: int
+    t_start_ns: int
+    t_end_ns: int
+    sent: bytes
+    received: bytes
+    fault: str  # "", "bit_errors", "collision", "collision+bit_errors"
+
+
+class VirtualRadio:
+    """Nodes attach with a ``deliver(data, t_start, t_end, fault)`` method returning transmissions (or None), and an
+    optional ``deaf_until_ns`` attribute (a receiver switched off). Call ``advance(t)`` to run the medium up to t."""
+
+    def __init__(self, params: ProtocolParams, channel: ChannelParams = ChannelParams(), seed: int = 0):
+        self.params = params
+        self.channel_params = channel
+        self.char_ns = params.airtime_ns(1)
+        self.bit_ns = float(params.bit_ns)
+        self._seed = seed
+        self.nodes: dict[int, object] = {}
+        self.channels: dict[int, GilbertElliottChannel] = {}
+        self._pending: list[AirFrame] = []
+        self._order = 0
+        self.now_ns = 0
+        self.frames_sent = 0
+        self.collisions = 0
+        self.bit_errors = 0
+        self.on_delivery = None  # optional callback(Delivery), for recording
+
+    def attach(self, node_id: int, node) -> None:
+        if node_id in self.nodes:
+            raise ValueError(f"node {node_id} already attached")
+        self.nodes[node_id] = node
+        # one independent, reproducible error stream per receiver, derived from the run seed and the node id
+        self.channels[node_id] = GilbertElliottChannel(self.channel_params, self.bit_ns, random.Random(f"{self._seed}/rx{node_id}"))
+
+    def transmit(self, sender: int, data: bytes, t_start: int) -> AirFrame:
+        if t_start < self.now_ns:
+            raise ValueError(f"node {sender} transmits at {t_start} ns, before the medium's time {self.now_ns} ns")
+        frame = AirFrame(sender, data, t_start, t_start + len(data) * self.char_ns, self._order)
+        self._order += 1
+        for other in self._pending:
+            if other.t_start < frame.t_end and frame.t_start < other.t_end:
+                lo, hi = max(other.t_start, frame.t_start), min(other.t_end, frame.t_end)
+                for f, g in ((frame, other), (other, frame)):
+                    f.overlaps = (f.overlaps or []) + [(lo, hi)]
+                    f.deaf = (f.deaf or set()) | {g.sender}
+                self.collisions += 1
+        heapq.heappush(self._pending, frame)
+        self.frames_sent += 1
+        return frame
+
+    def advance(self, until_ns: int) -> None:
+        pending = self._pending
+        while pending and pending[0].t_end <= until_ns:
+            frame = heapq.heappop(pending)
+            self.now_ns = frame.t_end
+            self._deliver(frame)
+        if until_ns > self.now_ns:
+            self.now_ns = until_ns
+
+    def _deliver(self, frame: AirFrame) -> None:
+        data = frame.data
+        if frame.overlaps:
+            hit = bytearray(data)
+            for lo, hi in frame.overlaps:
+                first = (lo - frame.t_start) // self.char_ns
+                last = -(-(hi - frame.t_start) // self.char_ns)
+                for ci in range(first, min(last, len(hit))):
+                    hit[ci] = COLLISION_BYTE
+            data = bytes(hit)
+        n_bits = len(data) * CHAR_BITS
+        record = self.on_delivery
+        for node_id, node in self.nodes.items():
+            if node_id == frame.sender or (frame.deaf and node_id in frame.deaf):
+                continue
+            if frame.t_start < getattr(node, "deaf_until_ns", 0):
+                continue
+            errors = self.channels[node_id].error_positions(frame.t_start, n_bits)
+            received = apply_bit_errors(data, errors) if errors else data
+            if errors:
+                self.bit_errors += len(errors)
+            fault = ("collision" if frame.overlaps else "") + ("+bit_errors" if frame.overlaps and errors else "bit_errors" if errors else "")
+            if record is not None:
+                record(Delivery(frame.sender, node_id, frame.t_start, frame.t_end, frame.data, received, fault))
+            replies = node.deliver(received, frame.t_start, frame.t_end, fault)
+            if replies:
+                for tx in replies:
+                    self.transmit(node_id, tx.data, tx.t_start_ns)

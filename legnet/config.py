@@ -1,0 +1,181 @@
+"""One TOML file for protocol, link, slaves, robot and run parameters (docs/config.md lists every key).
+
+Everything is validated before anything starts: an unknown key, a wrong type or a value outside its range is a
+ConfigError naming the key (``section.key``) and what is allowed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from firmware_sim.adc import AdcParams
+from firmware_sim.robot import RobotParams
+from protocol.params import ProtocolParams
+
+from .radio import ChannelParams
+
+SOURCE_KINDS = ("robot", "constant", "sine", "csv")
+
+
+class ConfigError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class SlaveParams:
+    clock_ppm: float = 0.0  # oscillator error; SPEC 5.5 gives the tolerated range for the default schedule
+    calibrated: bool = True
+    source: dict = field(default_factory=lambda: {"kind": "robot"})  # strain source, see docs/config.md
+
+    RANGES = {"clock_ppm": (-50_000.0, 50_000.0)}
+
+
+@dataclass(frozen=True)
+class RunParams:
+    seed: int = 0
+    clock: str = "realtime"
+    duration_s: float = 0.0  # link seconds; 0 = until Ctrl-C
+    queue_length: int = 1024  # per-subscriber record queue
+    status_interval_s: float = 1.0  # link seconds between status lines
+    spin_us: float = 300.0  # real-time clock: timer armed this early, then spin (realtime.md)
+
+    RANGES = {
+        "seed": (0, 2**63 - 1),
+        "duration_s": (0.0, 1e7),
+        "queue_length": (1, 10_000_000),
+        "status_interval_s": (0.01, 3600.0),
+        "spin_us": (0.0, 5000.0),
+    }
+    CHOICES = {"clock": ("realtime", "virtual")}
+
+
+@dataclass(frozen=True)
+class Config:
+    protocol: ProtocolParams = ProtocolParams()
+    link: ChannelParams = ChannelParams()
+    adc: AdcParams = AdcParams()
+    slaves: tuple[SlaveParams, ...] = tuple(SlaveParams() for _ in range(6))
+    robot: RobotParams = RobotParams()
+    run: RunParams = RunParams()
+
+    def to_dict(self) -> dict:
+        """The full configuration as plain data (for JSON summaries and recording headers)."""
+        return {
+            "protocol": dataclasses.asdict(self.protocol),
+            "link": dataclasses.asdict(self.link),
+            "adc": dataclasses.asdict(self.adc),
+            "slaves": [dataclasses.asdict(s) for s in self.slaves],
+            "robot": dataclasses.asdict(self.robot),
+            "run": dataclasses.asdict(self.run),
+        }
+
+
+def _check_value(cls, name: str, key: str, value, default):
+    """Type- and range-check one value against the dataclass field's default type and the class RANGES/CHOICES."""
+    ranges = getattr(cls, "RANGES", {})
+    choices = getattr(cls, "CHOICES", {})
+    if name in choices:
+        if value not in choices[name]:
+            raise ConfigError(f"{key} = {value!r}: must be one of {', '.join(map(repr, choices[name]))}")
+        return value
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r}: must be true or false")
+        return value
+    if isinstance(default, int) or (name in ranges and isinstance(ranges[name][0], int) and not isinstance(ranges[name][0], bool)):
+        if isinstance(value, bool) or not isinstance(value, int):
+            if not (isinstance(value, float) and value.is_integer()):
+                lo, hi = ranges.get(name, ("", ""))
+                raise ConfigError(f"{key} = {value!r}: must be an integer" + (f" in {lo}..{hi}" if name in ranges else ""))
+            value = int(value)
+    elif isinstance(default, float) or default is None:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if default is None and value is None:
+                return value
+            raise ConfigError(f"{key} = {value!r}: must be a number" + (f" in {ranges[name][0]}..{ranges[name][1]}" if name in ranges else ""))
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{key} = {value!r}: must be finite")
+    if name in ranges and not isinstance(value, (dict, list, tuple, str)):
+        lo, hi = ranges[name]
+        if not lo <= value <= hi:
+            raise ConfigError(f"{key} = {value!r}: allowed range is {lo}..{hi}")
+    return value
+
+
+def _build(cls, table: dict, section: str, base=None):
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{section}] must be a table")
+    base = base if base is not None else cls()
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    values = {}
+    for key, value in table.items():
+        if key not in known:
+            raise ConfigError(f"unknown key {section}.{key}; known keys: {', '.join(sorted(known))}")
+        default = getattr(base, key)
+        if isinstance(default, dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{section}.{key} must be a table")
+            values[key] = value
+        elif isinstance(default, tuple):
+            values[key] = value
+        else:
+            values[key] = _check_value(cls, key, f"{section}.{key}", value, default)
+    try:
+        return dataclasses.replace(base, **values)
+    except (ValueError, TypeError) as exc:
+        msg = str(exc)
+        raise ConfigError(msg if section in msg else f"[{section}] {msg}") from None
+
+
+def _check_source(spec: dict, key: str) -> dict:
+    kind = spec.get("kind")
+    if kind not in SOURCE_KINDS:
+        raise ConfigError(f"{key}.kind = {kind!r}: must be one of {', '.join(map(repr, SOURCE_KINDS))}")
+    return spec
+
+
+def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
+    cfg = base or Config()
+    sections = {"protocol", "link", "adc", "slaves", "robot", "run"}
+    for name in data:
+        if name not in sections:
+            raise ConfigError(f"unknown section [{name}]; known sections: {', '.join(sorted(sections))}")
+    protocol = _build(ProtocolParams, data.get("protocol", {}), "protocol", cfg.protocol)
+    link = _build(ChannelParams, data.get("link", {}), "link", cfg.link)
+    adc = _build(AdcParams, data.get("adc", {}), "adc", cfg.adc)
+    robot = _build(RobotParams, data.get("robot", {}), "robot", cfg.robot)
+    run = _build(RunParams, data.get("run", {}), "run", cfg.run)
+    slaves_table = dict(data.get("slaves", {}))
+    units = slaves_table.pop("unit", {})
+    common = _build(SlaveParams, slaves_table, "slaves", cfg.slaves[0] if cfg.slaves else SlaveParams())
+    _check_source(common.source, "slaves.source")
+    slaves = [common] * protocol.n_slaves
+    if not isinstance(units, dict):
+        raise ConfigError("[slaves.unit] must be a table of per-slave tables: [slaves.unit.2]")
+    for idx, table in units.items():
+        if not str(idx).isdigit() or not 0 <= int(idx) < protocol.n_slaves:
+            raise ConfigError(f"slaves.unit.{idx}: slave index must be 0..{protocol.n_slaves - 1}")
+        slaves[int(idx)] = _build(SlaveParams, table, f"slaves.unit.{idx}", common)
+        _check_source(slaves[int(idx)].source, f"slaves.unit.{idx}.source")
+    return Config(protocol, link, adc, tuple(slaves), robot, run)
+
+
+def load(path: str | Path | None, overrides: dict | None = None) -> Config:
+    """Read a TOML file (or defaults when path is None), then apply CLI overrides ({"section": {"key": value}})."""
+    data: dict = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {p} not found") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {p}: {exc}") from None
+    for section, table in (overrides or {}).items():
+        data.setdefault(section, {}).update(table)
+    return from_dict(data)

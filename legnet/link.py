@@ -1,0 +1,70 @@
+"""The Link abstraction: what the master and the slaves need from a transport, and its virtual-radio implementation.
+
+A link carries whole frames with link-time stamps. ``send(data, t_start_ns)`` puts a frame on the medium at t_start;
+``receive(until_ns)`` returns the frames that ended by then. Transports for serial, sockets and CAN implement the same
+two calls (issue 5).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .radio import VirtualRadio
+
+MASTER_NODE = 100  # node id of the master on the virtual radio; slaves are 0..14
+
+
+@dataclass(frozen=True, slots=True)
+class RxFrame:
+    t_start_ns: int  # first bit, link time
+    t_end_ns: int  # last bit
+    data: bytes
+    fault: str = ""  # what the emulated link did to it, if known ("" on real links)
+
+
+class Link:
+    def send(self, data: bytes, t_start_ns: int) -> None:
+        raise NotImplementedError
+
+    def receive(self, until_ns: int) -> list[RxFrame]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class VirtualRadioPort(Link):
+    """The master's attachment to a VirtualRadio."""
+
+    def __init__(self, radio: VirtualRadio, node_id: int = MASTER_NODE):
+        self.radio = radio
+        self.node_id = node_id
+        self._rx: list[RxFrame] = []
+        radio.attach(node_id, self)
+
+    def deliver(self, data: bytes, t_start: int, t_end: int, fault: str):
+        self._rx.append(RxFrame(t_start, t_end, data, fault))
+        return None
+
+    def send(self, data: bytes, t_start_ns: int) -> None:
+        self.radio.transmit(self.node_id, data, t_start_ns)
+
+    def receive(self, until_ns: int) -> list[RxFrame]:
+        self.radio.advance(until_ns)
+        out, self._rx = self._rx, []
+        return out
+
+
+class SlaveRadioNode:
+    """A slave firmware model attached to the virtual radio."""
+
+    __slots__ = ("firmware",)
+
+    def __init__(self, firmware):
+        self.firmware = firmware
+
+    @property
+    def deaf_until_ns(self) -> int:
+        return self.firmware.deaf_until_ns
+
+    def deliver(self, data: bytes, t_start: int, t_end: int, fault: str):
+        return self.firmware.receive(data, t_end)

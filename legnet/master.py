@@ -1,0 +1,303 @@
+"""The asyncio master: absolute-deadline 300 Hz cycles, one sync per cycle, time-slotted replies (SPEC.md section 8).
+
+Each cycle: wait (precisely) for the cycle's deadline, send the sync frame, wait until the cycle's last window has closed,
+classify what arrived by its first bit against the schedule's windows, and publish one CycleRecord. Subscribers read
+records through bounded queues; a slow subscriber loses its oldest records, counted, and never holds up a cycle.
+"""
+from __future__ import annotations
+
+import asyncio
+from array import array
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable
+
+from protocol.errors import ProtocolError
+from protocol.frames import SEQ_MODULUS, SampleStatus, decode_mgmt_reply, decode_sample, encode_sync
+from protocol.mgmt import BROADCAST, RESPONSE_LENGTH, Op, Request, Response, parse_response
+from protocol.params import ProtocolParams
+from protocol.records import CycleRecord
+from protocol.schedule import CycleSchedule
+
+from .clocks import Clock
+from .link import Link, RxFrame
+
+STATUS_KEYS = tuple(s.name.lower() for s in SampleStatus)
+START_LEAD_NS = 1_000_000  # the first cycle starts 1 ms after run() is called
+
+
+class ManagementError(RuntimeError):
+    """A management transaction that failed after its retries (no answer, or a corrupted answer every time)."""
+
+
+class RecordSubscription:
+    """An async iterator of CycleRecords over a bounded queue. When full, the oldest record is dropped and counted."""
+
+    def __init__(self, maxlen: int):
+        if maxlen < 1:
+            raise ValueError(f"subscriber queue length {maxlen}: must be at least 1")
+        self.maxlen = maxlen
+        self._queue: deque[CycleRecord] = deque()
+        self._waiter: asyncio.Future | None = None
+        self._closed = False
+        self.dropped = 0
+        self.delivered = 0
+
+    def _put(self, record: CycleRecord) -> None:
+        if len(self._queue) >= self.maxlen:
+            self._queue.popleft()
+            self.dropped += 1
+        self._queue.append(record)
+        w = self._waiter
+        if w is not None and not w.done():
+            w.set_result(None)
+
+    def _close(self) -> None:
+        self._closed = True
+        w = self._waiter
+        if w is not None and not w.done():
+            w.set_result(None)
+
+    def __aiter__(self):
+        return self
+
+    async def __anext__(self) -> CycleRecord:
+        while not self._queue:
+            if self._closed:
+                raise StopAsyncIteration
+            self._waiter = asyncio.get_running_loop().create_future()
+            await self._waiter
+            self._waiter = None
+        self.delivered += 1
+        return self._queue.popleft()
+
+
+@dataclass
+class _Transaction:
+    request: Request
+    future: asyncio.Future
+    attempts_left: int
+    symbols: list[int] = field(default_factory=list)
+    sent: int = 0
+    last_cycle: int = -1  # cycle that carried the last request symbol
+    reply: list[int] = field(default_factory=list)
+
+
+class Master:
+    def __init__(
+        self,
+        params: ProtocolParams,
+        link: Link,
+        clock: Clock,
+        *,
+        hip_angles: Callable[[int], tuple[float, ...]] | None = None,
+        mgmt_retries: int = 2,
+    ):
+        self.params = params
+        self.schedule = sch = CycleSchedule(params)
+        self.link = link
+        self.clock = clock
+        self.hip_angles = hip_angles or (lambda t_ns: (float("nan"),) * 6)
+        self.mgmt_retries = mgmt_retries
+        n = params.n_slaves
+        self.counters = [dict.fromkeys(STATUS_KEYS, 0) for _ in range(n)]
+        self.lateness_ns = array("q")
+        self.overruns = 0
+        self.cycles = 0
+        self.stray_frames = 0  # frames outside every window of their cycle
+        self.epoch_ns: int | None = None  # link time of cycle 0's deadline
+        self.on_record: list[Callable[[CycleRecord], None]] = []  # synchronous hooks (checks, recording), run first
+        self._subscribers: list[RecordSubscription] = []
+        self._stop = False
+        self._mgmt: deque[_Transaction] = deque()
+        self._mgmt_current: _Transaction | None = None
+        self._idle_before_next = True
+        # precomputed classification tables (the per-cycle hot path)
+        self._slot0 = sch.slots[0].start_ns
+        self._slot_step = sch.slots[1].start_ns - sch.slots[0].start_ns if n >= 1 else 1
+        self._windows = [(w.accept_from_ns, w.accept_until_ns, w.start_ns) for w in sch.slots]
+        self._latch = sch.latch_offset_ns
+        self._collect = sch.collect_ns
+        self._slack = sch.slack_ns
+        self._bits = params.sample_bits
+        self._single = params.reply_symbols == 1
+        self._decode_1 = {}  # one-character reply byte -> (status, value) or None for corrupt
+        for b in range(256):
+            try:
+                self._decode_1[bytes([b])] = decode_sample(bytes([b]), params.sample_bits) if self._single else None
+            except ProtocolError:
+                self._decode_1[bytes([b])] = None
+
+    # ------------------------------------------------------------------ subscribers
+    def subscribe(self, maxlen: int = 1024) -> RecordSubscription:
+        sub = RecordSubscription(maxlen)
+        self._subscribers.append(sub)
+        return sub
+
+    def stop(self) -> None:
+        """End the run after the current cycle (Ctrl-C)."""
+        self._stop = True
+
+    # ------------------------------------------------------------------ management (SPEC 6)
+    async def read_register(self, address: int, register: int) -> Response:
+        return await self._transact(Request(address, Op.READ, register))
+
+    async def write_register(self, address: int, register: int, value: int) -> Response | None:
+        return await self._transact(Request(address, Op.WRITE, register, value))
+
+    async def _transact(self, request: Request):
+        request.symbols()  # validate now, in the caller
+        fut = asyncio.get_running_loop().create_future()
+        self._mgmt.append(_Transaction(request, fut, self.mgmt_retries + 1))
+        return await fut
+
+    def _next_mgmt_symbol(self, k: int) -> int | None:
+        tr = self._mgmt_current
+        if tr is None:
+            if not self._mgmt or not self._idle_before_next:
+                self._idle_before_next = True
+                return None
+            tr = self._mgmt_current = self._mgmt.popleft()
+            tr.symbols = tr.request.symbols()
+            tr.sent = 0
+        if tr.sent < len(tr.symbols):
+            sym = tr.symbols[tr.sent]
+            tr.sent += 1
+            if tr.sent == len(tr.symbols):
+                tr.last_cycle = k
+                tr.reply = []
+            self._idle_before_next = False
+            return sym
+        self._idle_before_next = True
+        return None  # IDLE while the response comes in
+
+    def _on_mgmt_reply(self, k: int, frame: RxFrame | None) -> None:
+        tr = self._mgmt_current
+        if tr is None or tr.sent < len(tr.symbols) or k <= tr.last_cycle:
+            return
+        if tr.request.address == BROADCAST:
+            self._finish(tr, None, None)
+            return
+        symbol = None
+        if frame is not None:
+            try:
+                symbol = decode_mgmt_reply(frame.data)
+            except ProtocolError:
+                symbol = None
+        if symbol is None:
+            self._retry(tr, "no or corrupted answer in the management slot")
+            return
+        tr.reply.append(symbol)
+        if len(tr.reply) == RESPONSE_LENGTH:
+            try:
+                response = parse_response(tr.reply)
+            except ProtocolError as exc:
+                self._retry(tr, str(exc))
+                return
+            if response.address != tr.request.address or response.register != tr.request.register:
+                self._retry(tr, "answer for another address or register")
+                return
+            self._finish(tr, response, None)
+
+    def _retry(self, tr: _Transaction, why: str) -> None:
+        tr.attempts_left -= 1
+        self._mgmt_current = None
+        if tr.attempts_left <= 0:
+            self._finish(tr, None, ManagementError(f"{tr.request}: {why}"))
+        else:
+            self._mgmt.appendleft(tr)
+
+    def _finish(self, tr: _Transaction, result, error) -> None:
+        self._mgmt_current = None
+        if not tr.future.done():
+            if error is not None:
+                tr.future.set_exception(error)
+            else:
+                tr.future.set_result(result)
+
+    # ------------------------------------------------------------------ the cycle (SPEC 8)
+    async def run(self, n_cycles: int | None = None, start_ns: int | None = None) -> None:
+        """Run cycles until n_cycles, stop(), or cancellation. Cycle k's deadline is start_ns + k * period."""
+        clock, link, params = self.clock, self.link, self.params
+        t0 = clock.now_ns() + START_LEAD_NS if start_ns is None else start_ns
+        self.epoch_ns = t0
+        k = 0
+        try:
+            while not self._stop and (n_cycles is None or k < n_cycles):
+                deadline = t0 + params.cycle_start_ns(k)
+                now = await clock.sleep_until(deadline, precise=True)
+                lateness = now - deadline
+                if lateness > self._slack:
+                    # too late for this cycle's replies to end before the next sync: skip it, counted (SPEC 8.1)
+                    self.overruns += 1
+                    self.lateness_ns.append(lateness)
+                    self._publish_overrun(k, deadline, lateness)
+                    k += 1
+                    continue
+                self.lateness_ns.append(lateness)
+                link.send(encode_sync(k % SEQ_MODULUS, self._next_mgmt_symbol(k), params.preamble_chars), now)
+                await clock.sleep_until(now + self._collect)
+                frames = link.receive(clock.now_ns())
+                self._publish(self._assemble(k, now, lateness, frames))
+                k += 1
+        finally:
+            for tr in [self._mgmt_current, *self._mgmt]:
+                if tr is not None and not tr.future.done():
+                    tr.future.set_exception(ManagementError("master stopped"))
+            for sub in self._subscribers:
+                sub._close()
+
+    def _assemble(self, k: int, t_sync: int, lateness: int, frames: list[RxFrame]) -> CycleRecord:
+        n = self.params.n_slaves
+        status = [SampleStatus.MISSING] * n
+        value: list[int | None] = [None] * n
+        mgmt_frame = None
+        windows = self._windows
+        for f in frames:
+            off = f.t_start_ns - t_sync
+            slot = (off - self._slot0 + self._slot_step // 2) // self._slot_step
+            if slot < 0 or slot > n:
+                self.stray_frames += 1
+                continue
+            lo, hi, _ = windows[slot]
+            on_time = lo <= off <= hi
+            if slot == n:
+                if on_time:
+                    mgmt_frame = f
+                continue
+            if status[slot] is not SampleStatus.MISSING:
+                status[slot], value[slot] = SampleStatus.CORRUPT, None  # two replies in one slot: a babbler
+                continue
+            if self._single:
+                decoded = self._decode_1.get(f.data)
+            else:
+                try:
+                    decoded = decode_sample(f.data, self._bits)
+                except ProtocolError:
+                    decoded = None
+            if decoded is None:
+                status[slot] = SampleStatus.CORRUPT
+            elif not on_time:
+                status[slot] = SampleStatus.LATE
+            else:
+                status[slot], value[slot] = decoded
+        self._on_mgmt_reply(k, mgmt_frame)
+        t_sample = t_sync + self._latch
+        return CycleRecord(k, t_sample, tuple(status), tuple(value), tuple(self.hip_angles(t_sample)), lateness)
+
+    def _publish_overrun(self, k: int, deadline: int, lateness: int) -> None:
+        n = self.params.n_slaves
+        t_sample = deadline + self._latch
+        self._publish(
+            CycleRecord(k, t_sample, (SampleStatus.OVERRUN,) * n, (None,) * n, tuple(self.hip_angles(t_sample)), lateness)
+        )
+
+    def _publish(self, record: CycleRecord) -> None:
+        self.cycles += 1
+        counters = self.counters
+        for i, s in enumerate(record.status):
+            counters[i][STATUS_KEYS[s]] += 1
+        for hook in self.on_record:
+            hook(record)
+        for sub in self._subscribers:
+            sub._put(record)

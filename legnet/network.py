@@ -1,0 +1,151 @@
+"""The whole virtual network: strain sources -> six slave firmware models -> virtual radio -> master -> CycleRecords.
+
+``VirtualNetwork`` wires the data path from a Config and runs it on a clock; ``run_summary`` is what ``legnet run``
+prints. Because the emulator holds both ends, it counts ``undetected_errors``: samples the master delivered as valid whose
+value differs from what the slave latched.
+"""
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import random
+import time
+
+import numpy as np
+
+from firmware_sim.adc import AdcModel
+from firmware_sim.robot import VirtualRobot
+from firmware_sim.slave import SlaveFirmware
+from firmware_sim.sources import strain_source_from_spec
+from protocol.coding import undetected_symbol_error_probability
+from protocol.frames import SampleStatus
+from protocol.schedule import CycleSchedule
+
+from .clocks import Clock
+from .config import Config
+from .link import SlaveRadioNode, VirtualRadioPort
+from .master import START_LEAD_NS, Master
+from .radio import VirtualRadio
+
+
+class _Shifted:
+    """A strain source in run time (ns since cycle 0's deadline) seen from link time."""
+
+    __slots__ = ("source", "epoch_ns")
+
+    def __init__(self, source, epoch_ns: int):
+        self.source, self.epoch_ns = source, epoch_ns
+
+    def strain_ue(self, t_ns: int) -> float:
+        return self.source.strain_ue(t_ns - self.epoch_ns)
+
+
+class VirtualNetwork:
+    def __init__(self, config: Config, clock: Clock):
+        self.config = config
+        self.clock = clock
+        params = config.protocol
+        seed = config.run.seed
+        self.schedule = CycleSchedule(params)
+        self.epoch_ns = clock.now_ns() + START_LEAD_NS
+        self.robot = VirtualRobot(config.robot)
+        self.sampler = self.robot.sampler()
+        self.radio = VirtualRadio(params, config.link, seed)
+        self.port = VirtualRadioPort(self.radio)
+        self.slaves: list[SlaveFirmware] = []
+        for address, sp in enumerate(config.slaves):
+            source = strain_source_from_spec({"leg": address, **sp.source} if sp.source.get("kind") == "robot" else sp.source, self.sampler)
+            adc = AdcModel(config.adc, params.sample_bits, random.Random(f"{seed}/adc{address}"))
+            fw = SlaveFirmware(
+                address, params, _Shifted(source, self.epoch_ns), adc,
+                clock_ppm=sp.clock_ppm, calibrated=sp.calibrated, rng=random.Random(f"{seed}/fault{address}"),
+            )
+            self.slaves.append(fw)
+            self.radio.attach(address, SlaveRadioNode(fw))
+        epoch, hips = self.epoch_ns, self.sampler.hip_angles_rad
+        self.master = Master(params, self.port, clock, hip_angles=lambda t: hips(t - epoch))
+        self.digest = hashlib.sha256()
+        self.undetected_errors = 0
+        self.master.on_record.append(self._check_record)
+
+    def _check_record(self, record) -> None:
+        self.digest.update(record.canonical_bytes())
+        t = record.sample_time_ns
+        for slot, status in enumerate(record.status):
+            if status is not SampleStatus.OK:
+                continue
+            fw = self.slaves[slot] if slot < len(self.slaves) and self.slaves[slot].registers[3] == slot else self._slave_in_slot(slot)
+            truth = fw.latch_log[-1] if fw is not None and fw.latch_log else None
+            if truth is None or truth[0] != t or truth[2] != record.value[slot]:
+                self.undetected_errors += 1
+
+    def _slave_in_slot(self, slot: int):
+        for fw in self.slaves:
+            if fw.registers[3] == slot:
+                return fw
+        return None
+
+    async def run(self, n_cycles: int | None = None, *, status=None) -> None:
+        """Run the master (and a status reporter, if given: an async callable taking the network) in one TaskGroup."""
+        async with asyncio.TaskGroup() as tg:
+            master_task = tg.create_task(self.master.run(n_cycles, start_ns=self.epoch_ns))
+            status_task = tg.create_task(status(self)) if status is not None else None
+            await master_task
+            if status_task is not None:
+                status_task.cancel()
+
+    def summary(self, wall_seconds: float) -> dict:
+        m = self.master
+        lat = np.frombuffer(m.lateness_ns, dtype=np.int64) if len(m.lateness_ns) else np.zeros(1, dtype=np.int64)
+        p50, p99 = np.percentile(lat, [50, 99])
+        # replies that reached the master's decoder in their slot (lost syncs and missing replies excluded)
+        received = sum(c["ok"] + c["corrupt"] + c["late"] + c["sat_low"] + c["sat_high"] + c["adc_fault"] + c["not_calibrated"] for c in m.counters)
+        p_wrong = undetected_symbol_error_probability(self.config.link.ber)["to_data"] if self.config.protocol.reply_symbols == 1 else None
+        return {
+            "cycles": m.cycles,
+            "link_seconds": m.cycles / self.config.protocol.cycle_hz,
+            "wall_seconds": round(wall_seconds, 4),
+            "clock": "virtual" if self.clock.virtual else "realtime",
+            "seed": self.config.run.seed,
+            "ber": self.config.link.ber,
+            "slaves": {str(i): dict(c) for i, c in enumerate(m.counters)},
+            "lateness_us": {"p50": float(p50) / 1e3, "p99": float(p99) / 1e3, "max": float(lat.max()) / 1e3},
+            "overruns": m.overruns,
+            "undetected_errors": self.undetected_errors,
+            # SPEC 3.6: expected wrong-but-valid samples = replies received x P(a data symbol turns into another data symbol)
+            "undetected_expected": None if p_wrong is None else received * p_wrong,
+            "stray_frames": m.stray_frames,
+            "radio": {"frames": self.radio.frames_sent, "collisions": self.radio.collisions, "bit_errors": self.radio.bit_errors},
+            "slack_fraction": round(self.schedule.slack_ns / self.schedule.period_ns, 4),
+            "stream_digest": self.digest.hexdigest(),
+        }
+
+
+def run_virtual_network(config: Config, clock: Clock, n_cycles: int | None, status=None) -> tuple["VirtualNetwork", dict]:
+    """Build and run a network on its clock; returns the network and its summary."""
+    holder = {}
+
+    async def main():
+        net = VirtualNetwork(config, clock)
+        holder["net"] = net
+        wall = time.perf_counter()
+        loop = asyncio.get_running_loop()
+        import signal
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                loop.add_signal_handler(sig, net.master.stop)
+            except (NotImplementedError, RuntimeError):
+                pass
+        try:
+            await net.run(n_cycles, status=status)
+        finally:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    loop.remove_signal_handler(sig)
+                except (NotImplementedError, RuntimeError):
+                    pass
+        return net.summary(time.perf_counter() - wall)
+
+    summary = clock.run(main)
+    return holder["net"], summary

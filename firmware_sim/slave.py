@@ -10,8 +10,10 @@ import random
 from collections import deque
 from dataclasses import dataclass
 from enum import Enum
+from functools import lru_cache
+from typing import NamedTuple
 
-from protocol.coding import Control, lookup_symbol
+from protocol.coding import PREAMBLE_BYTE, Control, lookup_symbol
 from protocol.frames import SEQ_MODULUS, SampleStatus, encode_mgmt_reply, encode_sample, test_pattern_value
 from protocol.mgmt import (
     BROADCAST,
@@ -33,10 +35,13 @@ from protocol.schedule import CycleSchedule
 from .adc import AdcModel
 
 DEFAULT_FIRMWARE_ID = 0x4C01  # 'L', model version 1
+_SYNC_BYTE = int(Control.SYNC)
+# plain ints for the per-cycle path (IntEnum members hash and compare more slowly)
+_MODE, _SLOT, _GAIN, _OFFSET, _STATUS, _CALIBRATED = (int(r) for r in (Reg.MODE, Reg.SLOT, Reg.ADC_GAIN, Reg.ADC_OFFSET, Reg.STATUS, Reg.CALIBRATED))
+_RUN, _TEST_PATTERN = int(Mode.RUN), int(Mode.TEST_PATTERN)
 
 
-@dataclass(frozen=True)
-class Transmission:
+class Transmission(NamedTuple):
     t_start_ns: int  # first bit on air, in the caller's time base
     data: bytes
     kind: str  # "sample" or "mgmt"
@@ -51,6 +56,9 @@ class SlaveFaults:
     corrupt_p: float = 0.0  # probability a sample reply has one bit flipped
     ignore_commands: bool = False  # management requests are never acted on or answered
     stuck_sample: bool = False  # the ADC value stops updating after the first latch
+
+
+_encode_sample_cached = lru_cache(maxsize=8192)(encode_sample)
 
 
 class _Rx(Enum):
@@ -82,13 +90,14 @@ class SlaveFirmware:
         self.adc = adc
         self.clock_ppm = clock_ppm
         self.faults = faults or SlaveFaults()
+        self._faulty = bool(self.faults.drop_p or self.faults.corrupt_p)
         self.rng = rng or random.Random(address)
         self.registers: dict[int, int] = {int(r): 0 for r in VALID_REGISTERS}
         self.registers.update(
             {
                 Reg.PROTOCOL_VERSION: PROTOCOL_VERSION[0] << 8 | PROTOCOL_VERSION[1],
                 Reg.FIRMWARE_ID: firmware_id,
-                Reg.MODE: Mode.RUN,  # power-up mode (SPEC 6.8)
+                Reg.MODE: int(Mode.RUN),  # power-up mode (SPEC 6.8)
                 Reg.SLOT: address,
                 Reg.ADC_GAIN: 4096,
                 Reg.ADC_OFFSET: round(adc.params.default_offset_counts * 256) & 0xFFFF,
@@ -114,6 +123,8 @@ class SlaveFirmware:
         self._deaf_delay = round((self.schedule.collect_ns - self.schedule.latch_offset_ns) * scale)
         self._period = self.schedule.period_ns
         self._gap_ns = char + char // 2  # a silence longer than 1.5 characters ends a frame
+        self._pre_len = params.preamble_chars
+        self._pre_bytes = bytes([PREAMBLE_BYTE] * params.preamble_chars)
 
     # --- registers ---
     @property
@@ -174,9 +185,18 @@ class SlaveFirmware:
     # --- receiving ---
     def receive(self, data: bytes, t_end_ns: int) -> list[Transmission]:
         """Characters received back to back, the last one ending at t_end_ns (a UART burst). Returns what to send."""
+        n = len(data)
+        pre = self._pre_len
+        if n == pre + 3 and self._rx is _Rx.HUNT and data[pre] == _SYNC_BYTE and data[:pre] == self._pre_bytes:
+            # a whole sync frame in one burst (the common case): the same steps as _on_char, without the per-character loop
+            char = self.schedule.char_ns
+            self._on_sync(t_end_ns - 2 * char)
+            self._take_seq(lookup_symbol(data[pre + 1]))
+            self._last_char_t = t_end_ns
+            self._rx = _Rx.HUNT
+            return self._end_of_sync_frame(lookup_symbol(data[pre + 2]), t_end_ns) or []
         out: list[Transmission] = []
         char = self.schedule.char_ns
-        n = len(data)
         for i, byte in enumerate(data):
             tx = self._on_char(byte, t_end_ns - (n - 1 - i) * char)
             if tx:
@@ -189,22 +209,31 @@ class SlaveFirmware:
             self.assembler.feed(RequestAssembler.LOST)
         self._last_char_t = t
         sym = lookup_symbol(byte)
-        if sym is None:
-            self.counters["rx_errors"] += 1
         state = self._rx
         if state is _Rx.HUNT:
-            if sym is Control.SYNC:
+            if sym is None:
+                self.counters["rx_errors"] += 1
+            elif sym is Control.SYNC:
                 self._on_sync(t)
             return None
         if state is _Rx.SEQ:
-            self._seq = sym if (sym is not None and not isinstance(sym, Control)) else None
+            self._take_seq(sym)
             self._rx = _Rx.MGMT
             return None
-        # state MGMT: the sync frame is complete
-        self._rx = _Rx.HUNT
+        self._rx = _Rx.HUNT  # state MGMT: the sync frame is complete
+        return self._end_of_sync_frame(sym, t)
+
+    def _take_seq(self, sym) -> None:
+        if sym is None:
+            self.counters["rx_errors"] += 1
+        self._seq = sym if (sym is not None and not isinstance(sym, Control)) else None
+
+    def _end_of_sync_frame(self, sym, t: int):
         if sym is Control.IDLE:
             mgmt = None
         elif sym is None or isinstance(sym, Control):
+            if sym is None:
+                self.counters["rx_errors"] += 1
             mgmt = RequestAssembler.LOST
         else:
             mgmt = sym
@@ -244,27 +273,28 @@ class SlaveFirmware:
             if response is not None:
                 self._response, self._response_t = response.symbols(), t_latch
         # the sample (SPEC 7)
-        mode = self.registers[Reg.MODE]
+        regs = self.registers
+        mode = regs[_MODE]
         sample = None
-        if mode == Mode.RUN:
+        if mode == _RUN:
             if self.faults.stuck_sample and self._stuck is not None:
                 status, value = self._stuck
-            elif not self.registers[Reg.CALIBRATED]:
+            elif not regs[_CALIBRATED]:
                 status, value = SampleStatus.NOT_CALIBRATED, None
             else:
-                gain, offset = self.registers[Reg.ADC_GAIN], self.registers[Reg.ADC_OFFSET]
-                status, value = self.adc.convert(self.strain.strain_ue(t_latch), gain, offset)
+                status, value = self.adc.convert(self.strain.strain_ue(t_latch), regs[_GAIN], regs[_OFFSET])
                 self._stuck = (status, value)
-            self.registers[Reg.STATUS] = 4 if status in (SampleStatus.SAT_LOW, SampleStatus.SAT_HIGH) else 0
-            sample = encode_sample(value, status, self.params.sample_bits)
-        elif mode == Mode.TEST_PATTERN and seq is not None:
+            regs[_STATUS] = 4 if status is SampleStatus.SAT_LOW or status is SampleStatus.SAT_HIGH else 0
+            sample = _encode_sample_cached(value, status, self.params.sample_bits)
+        elif mode == _TEST_PATTERN and seq is not None:
             status, value = SampleStatus.OK, test_pattern_value(seq, self.address, self.params.sample_bits)
-            sample = encode_sample(value, status, self.params.sample_bits)
+            sample = _encode_sample_cached(value, status, self.params.sample_bits)
         if sample is not None:
             self.latch_log.append((t_latch, status, value))
-            slot = self.registers[Reg.SLOT]
+            slot = regs[_SLOT]
             if slot < len(self._slot_delay) - 1:
-                sample = self._apply_faults(sample)
+                if self._faulty:
+                    sample = self._apply_faults(sample)
                 if sample is not None:
                     self.counters["replies"] += 1
                     out.append(Transmission(t_latch + self._slot_delay[slot] + self.faults.late_reply_ns, sample, "sample"))

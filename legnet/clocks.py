@@ -88,15 +88,33 @@ class VirtualClock(Clock):
         self._now = start_ns
         self._waiters: list[tuple[int, int, asyncio.Future]] = []
         self._order = 0
+        self._fast_forwards = 0
 
     def now_ns(self) -> int:
         return self._now
+
+    def _nothing_else_before(self, loop, t_ns: int) -> bool:
+        if not isinstance(loop, _VirtualEventLoop) or loop._ready:
+            return False
+        if self._waiters and self._waiters[0][0] <= t_ns:
+            return False
+        scheduled = loop._scheduled
+        return not scheduled or scheduled[0].when() * 1e9 > t_ns
 
     async def sleep_until(self, t_ns: int, precise: bool = False) -> int:
         if t_ns <= self._now:
             await asyncio.sleep(0)
             return self._now
-        fut = asyncio.get_running_loop().create_future()
+        loop = asyncio.get_running_loop()
+        if self._fast_forwards and self._nothing_else_before(loop, t_ns):
+            # Nothing else could run before t_ns, so suspending would only make the loop jump straight back here:
+            # jump now. The stream is the same; the loop pass is saved. Every 64th wait still goes through the loop,
+            # so signals (Ctrl-C) are seen.
+            self._fast_forwards -= 1
+            self._now = t_ns
+            return t_ns
+        self._fast_forwards = 64
+        fut = loop.create_future()
         self._order += 1
         heapq.heappush(self._waiters, (t_ns, self._order, fut))
         await fut

@@ -39,6 +39,7 @@ class VirtualRadioPort(Link):
         self.radio = radio
         self.node_id = node_id
         self._rx: list[RxFrame] = []
+        self.deaf_until_ns = 0  # the master always listens
         radio.attach(node_id, self)
 
     def deliver(self, data: bytes, t_start: int, t_end: int, fault: str):
@@ -57,14 +58,13 @@ class VirtualRadioPort(Link):
 class SlaveRadioNode:
     """A slave firmware model attached to the virtual radio."""
 
-    __slots__ = ("firmware",)
+    __slots__ = ("firmware", "deaf_until_ns")
 
     def __init__(self, firmware):
         self.firmware = firmware
-
-    @property
-    def deaf_until_ns(self) -> int:
-        return self.firmware.deaf_until_ns
+        self.deaf_until_ns = 0
 
     def deliver(self, data: bytes, t_start: int, t_end: int, fault: str):
-        return self.firmware.receive(data, t_end)
+        replies = self.firmware.receive(data, t_end)
+        self.deaf_until_ns = self.firmware.deaf_until_ns
+        return replies

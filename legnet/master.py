@@ -220,6 +220,7 @@ class Master:
         """Run cycles until n_cycles, stop(), or cancellation. Cycle k's deadline is start_ns + k * period."""
         clock, link, params = self.clock, self.link, self.params
         t0 = clock.now_ns() + START_LEAD_NS if start_ns is None else start_ns
+        idle_syncs = [encode_sync(seq, None, params.preamble_chars) for seq in range(SEQ_MODULUS)]
         self.epoch_ns = t0
         k = 0
         try:
@@ -235,7 +236,9 @@ class Master:
                     k += 1
                     continue
                 self.lateness_ns.append(lateness)
-                link.send(encode_sync(k % SEQ_MODULUS, self._next_mgmt_symbol(k), params.preamble_chars), now)
+                mgmt = self._next_mgmt_symbol(k)
+                seq = k % SEQ_MODULUS
+                link.send(idle_syncs[seq] if mgmt is None else encode_sync(seq, mgmt, params.preamble_chars), now)
                 await clock.sleep_until(now + self._collect)
                 frames = link.receive(clock.now_ns())
                 self._publish(self._assemble(k, now, lateness, frames))

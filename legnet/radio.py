@@ -115,9 +115,6 @@ class AirFrame:
         self.overlaps: list[tuple[int, int]] | None = None  # intervals during which another transmitter was on
         self.deaf: set[int] | None = None  # nodes that were transmitting during this frame
 
-    def __lt__(self, other: "AirFrame") -> bool:
-        return (self.t_end, self.order) < (other.t_end, other.order)
-
 
 @dataclass(frozen=True)
 class Delivery:
@@ -133,8 +130,9 @@ class Delivery:
 
 
 class VirtualRadio:
-    """Nodes attach with a ``deliver(data, t_start, t_end, fault)`` method returning transmissions (or None), and an
-    optional ``deaf_until_ns`` attribute (a receiver switched off). Call ``advance(t)`` to run the medium up to t."""
+    """Nodes attach with a ``deliver(data, t_start, t_end, fault)`` method returning transmissions (or None), and a
+    ``deaf_until_ns`` attribute: frames starting before it are not heard (a receiver switched off, SPEC 5.6; 0 for
+    always listening). Call ``advance(t)`` to run the medium up to t."""
 
     def __init__(self, params: ProtocolParams, channel: ChannelParams = ChannelParams(), seed: int = 0):
         self.params = params
@@ -144,7 +142,9 @@ class VirtualRadio:
         self._seed = seed
         self.nodes: dict[int, object] = {}
         self.channels: dict[int, GilbertElliottChannel] = {}
-        self._pending: list[AirFrame] = []
+        self._receivers: list[tuple[int, object, GilbertElliottChannel]] = []
+        self._error_free = channel.ber == 0.0 and not (channel.mean_good_ms > 0 and channel.burst_ber > 0)
+        self._pending: list[tuple[int, int, AirFrame]] = []  # heap by (end, order): delivery order
         self._order = 0
         self.now_ns = 0
         self.frames_sent = 0
@@ -158,27 +158,28 @@ class VirtualRadio:
         self.nodes[node_id] = node
         # one independent, reproducible error stream per receiver, derived from the run seed and the node id
         self.channels[node_id] = GilbertElliottChannel(self.channel_params, self.bit_ns, random.Random(f"{self._seed}/rx{node_id}"))
+        self._receivers.append((node_id, node, self.channels[node_id]))
 
     def transmit(self, sender: int, data: bytes, t_start: int) -> AirFrame:
         if t_start < self.now_ns:
             raise ValueError(f"node {sender} transmits at {t_start} ns, before the medium's time {self.now_ns} ns")
         frame = AirFrame(sender, data, t_start, t_start + len(data) * self.char_ns, self._order)
         self._order += 1
-        for other in self._pending:
+        for _, _, other in self._pending:
             if other.t_start < frame.t_end and frame.t_start < other.t_end:
                 lo, hi = max(other.t_start, frame.t_start), min(other.t_end, frame.t_end)
                 for f, g in ((frame, other), (other, frame)):
                     f.overlaps = (f.overlaps or []) + [(lo, hi)]
                     f.deaf = (f.deaf or set()) | {g.sender}
                 self.collisions += 1
-        heapq.heappush(self._pending, frame)
+        heapq.heappush(self._pending, (frame.t_end, frame.order, frame))
         self.frames_sent += 1
         return frame
 
     def advance(self, until_ns: int) -> None:
         pending = self._pending
-        while pending and pending[0].t_end <= until_ns:
-            frame = heapq.heappop(pending)
+        while pending and pending[0][0] <= until_ns:
+            frame = heapq.heappop(pending)[2]
             self.now_ns = frame.t_end
             self._deliver(frame)
         if until_ns > self.now_ns:
@@ -196,19 +197,22 @@ class VirtualRadio:
             data = bytes(hit)
         n_bits = len(data) * CHAR_BITS
         record = self.on_delivery
-        for node_id, node in self.nodes.items():
-            if node_id == frame.sender or (frame.deaf and node_id in frame.deaf):
+        error_free = self._error_free
+        t_start, sender, deaf = frame.t_start, frame.sender, frame.deaf
+        for node_id, node, channel in self._receivers:
+            if node_id == sender or t_start < node.deaf_until_ns or (deaf and node_id in deaf):
                 continue
-            if frame.t_start < getattr(node, "deaf_until_ns", 0):
-                continue
-            errors = self.channels[node_id].error_positions(frame.t_start, n_bits)
-            received = apply_bit_errors(data, errors) if errors else data
+            errors = None if error_free else channel.error_positions(t_start, n_bits)
             if errors:
+                received = apply_bit_errors(data, errors)
                 self.bit_errors += len(errors)
-            fault = ("collision" if frame.overlaps else "") + ("+bit_errors" if frame.overlaps and errors else "bit_errors" if errors else "")
+                fault = "collision+bit_errors" if frame.overlaps else "bit_errors"
+            else:
+                received = data
+                fault = "collision" if frame.overlaps else ""
             if record is not None:
-                record(Delivery(frame.sender, node_id, frame.t_start, frame.t_end, frame.data, received, fault))
-            replies = node.deliver(received, frame.t_start, frame.t_end, fault)
+                record(Delivery(sender, node_id, t_start, frame.t_end, frame.data, received, fault))
+            replies = node.deliver(received, t_start, frame.t_end, fault)
             if replies:
                 for tx in replies:
                     self.transmit(node_id, tx.data, tx.t_start_ns)

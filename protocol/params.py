@@ -78,5 +78,14 @@ class ProtocolParams:
 
     def cycle_start_ns(self, k: int) -> int:
         """Start of cycle k relative to cycle 0, on an absolute grid: no accumulated rounding (SPEC 5.1)."""
-        p = self.period
-        return (k * p.numerator) // p.denominator
+        num, den = self._period_ratio
+        return (k * num) // den
+
+    @property
+    def _period_ratio(self) -> tuple[int, int]:
+        try:
+            return self.__dict__["_ratio"]
+        except KeyError:
+            p = self.period
+            object.__setattr__(self, "_ratio", (p.numerator, p.denominator))
+            return self.__dict__["_ratio"]

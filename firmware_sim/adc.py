@@ -10,6 +10,8 @@ import math
 import random
 from dataclasses import dataclass
 
+import numpy as np
+
 from protocol.frames import SampleStatus
 
 
@@ -28,13 +30,18 @@ class AdcModel:
         self.bits = sample_bits
         self.max_count = (1 << sample_bits) - 1
         self.counts_per_ue = (1 << sample_bits) / params.full_scale_ue
-        self.rng = rng
+        # noise drawn 4096 at a time from a generator seeded by rng: deterministic, and ~20x cheaper per sample than gauss()
+        self._noise_gen = np.random.default_rng(rng.getrandbits(64))
+        self._noise: list[float] = []
         self.fault = False  # a broken gauge or ADC: every conversion reports ADC_FAULT
 
     def convert(self, strain_ue: float, gain_q12: int, offset_q8: int) -> tuple[SampleStatus, int | None]:
         if self.fault:
             return SampleStatus.ADC_FAULT, None
-        noisy = strain_ue + (self.rng.gauss(0.0, self.params.noise_ue_rms) if self.params.noise_ue_rms else 0.0)
+        noise = self._noise
+        if not noise:
+            noise.extend(self._noise_gen.normal(0.0, self.params.noise_ue_rms, 4096).tolist())
+        noisy = strain_ue + noise.pop()
         signed_offset = offset_q8 - 0x10000 if offset_q8 & 0x8000 else offset_q8
         counts = math.floor(signed_offset / 256.0 + (gain_q12 / 4096.0) * noisy * self.counts_per_ue + 0.5)
         if counts < 0:

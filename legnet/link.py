@@ -6,15 +6,14 @@ two calls (issue 5).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from .radio import VirtualRadio
 
 MASTER_NODE = 100  # node id of the master on the virtual radio; slaves are 0..14
 
 
-@dataclass(frozen=True, slots=True)
-class RxFrame:
+class RxFrame(NamedTuple):
     t_start_ns: int  # first bit, link time
     t_end_ns: int  # last bit
     data: bytes

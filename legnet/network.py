@@ -40,6 +40,18 @@ class _Shifted:
         return self.source.strain_ue(t_ns - self.epoch_ns)
 
 
+class _ShiftedRobotLeg:
+    """One leg of the robot sampler seen from link time (the per-sample path: one call, not three)."""
+
+    __slots__ = ("sampler_strain", "leg", "epoch_ns")
+
+    def __init__(self, sampler, leg: int, epoch_ns: int):
+        self.sampler_strain, self.leg, self.epoch_ns = sampler.strain_ue, leg, epoch_ns
+
+    def strain_ue(self, t_ns: int) -> float:
+        return self.sampler_strain(self.leg, t_ns - self.epoch_ns)
+
+
 class VirtualNetwork:
     def __init__(self, config: Config, clock: Clock):
         self.config = config
@@ -54,10 +66,13 @@ class VirtualNetwork:
         self.port = VirtualRadioPort(self.radio)
         self.slaves: list[SlaveFirmware] = []
         for address, sp in enumerate(config.slaves):
-            source = strain_source_from_spec({"leg": address, **sp.source} if sp.source.get("kind") == "robot" else sp.source, self.sampler)
+            if sp.source.get("kind") == "robot":
+                strain = _ShiftedRobotLeg(self.sampler, sp.source.get("leg", address), self.epoch_ns)
+            else:
+                strain = _Shifted(strain_source_from_spec(sp.source, self.sampler), self.epoch_ns)
             adc = AdcModel(config.adc, params.sample_bits, random.Random(f"{seed}/adc{address}"))
             fw = SlaveFirmware(
-                address, params, _Shifted(source, self.epoch_ns), adc,
+                address, params, strain, adc,
                 clock_ppm=sp.clock_ppm, calibrated=sp.calibrated, rng=random.Random(f"{seed}/fault{address}"),
             )
             self.slaves.append(fw)

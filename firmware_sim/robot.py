@@ -38,18 +38,23 @@ Body motion and compression: a kinematic model, not dynamics
 ------------------------------------------------------------
 The body pose is prescribed: speed v along the heading, yaw = yaw_0 + yaw_rate t, height
 h(t) = h_0 + A_h cos(4 pi s / t_c), roll = A_r sin(2 pi s / t_c + phase_r), pitch = A_p sin(4 pi s / t_c +
-phase_p), with s = t - duty t_c / 2 the time since tripod A's mid-stance: the body is highest and level at
-every mid-stance, rolls once per cycle (A stands on two left legs, B on two right legs) and pitches and bobs
-once per tripod step. A leg is in contact when its rest-length toe u(theta) would be below the ground; its
-compression is then the unique x > 0 that puts the toe exactly on z = 0 (Newton on a monotone 1-D
-equation), otherwise x = 0. Consequences a user must know:
-- No forces are computed. h_0 defaults to the height at which a mid-stance leg carries m g / 3 on its radial
-  spring; in double support both tripods are still compressed by geometry, not by load sharing.
-- Contact begins and ends where the geometry says, which is where the clock says only approximately
-  (exactly when the default bob is used and roll = pitch = 0).
-- Toes may slide: a constant forward speed cannot keep every stance toe fixed while l and delta change. The
-  world toe positions are returned so the slip can be measured; with ``RobotParams.for_speed`` the net slip
-  over a stance is near zero and the slip within a stance is a few millimetres (mostly from delta).
+phase_p), with s = t - duty t_c / 2 the time since tripod A's mid-stance: the body is highest at every
+mid-stance, rolls once per cycle (A stands on two left legs, B on two right legs) and pitches and bobs once
+per tripod step. With the default phases the pitch is zero at mid-stance and the roll leans towards the
+stance tripod's lone middle leg. A leg is in contact when its rest-length toe u(theta) would be below the
+ground; its compression is then the unique x > 0 that puts the toe exactly on z = 0 (Newton on a monotone
+1-D equation), otherwise x = 0. Consequences a user must know:
+- No forces are computed. h_0 defaults to the height at which a leg at the hip-plane origin would carry
+  m g / 3 on its radial spring at mid-stance; the real legs differ by the roll (corners less, middle more),
+  and in double support both tripods are compressed by geometry, not by load sharing.
+- Contact begins and ends where the geometry says, which is where the clock says only approximately. With
+  roll = pitch = 0 and the default bob, each leg is down for its clock stance minus well under a millisecond
+  at each end. The default roll and pitch move each leg's edges by a few milliseconds, and a leg can still
+  touch the ground for up to ~2 ms after its fast swing has begun (compression up to ~5 mm there).
+- Toes slide: a constant forward speed cannot keep every stance toe fixed while l and delta change. The
+  world toe positions are returned so the slip can be measured. With ``RobotParams.for_speed`` and a level
+  body, the net slip over a stance is under 0.1 mm and the toe wanders 8 mm fore-aft within it (mostly
+  from delta); the default roll and pitch add up to ~5 mm of net slip and ~2 mm sideways.
 - Speed and gait: a rigid leg of length l0 touching down and lifting off at the clock's stance limits carries
   the hip forward by the stride 2 l0 sin(phi_s / 2) cos(phi_0) over the stance time duty t_c, so the no-slip
   speed is v = stride / (duty t_c). ``for_speed`` keeps duty, sweep and offset and sets t_c from v (the real
@@ -87,12 +92,13 @@ DEFAULT_HIP_POSITIONS_M = (
 
 STANDARD_GRAVITY_MPS2 = 9.80665
 
-# Sampler table step: the strain has a slope kink at touchdown/liftoff (about 1.3e4 microstrain/s at the
-# default walk), so linear interpolation at 50 us is off by at most ~0.2 microstrain there.
+# Sampler table step: the tabulated function is smooth between nodes (see RobotSampler), so linear
+# interpolation at 50 us is off by well under 0.1 microstrain; 0.53 s -> 10600 entries a leg.
 DEFAULT_TABLE_STEP_S = 50e-6
 
 _NEWTON_TOL_M = 1e-13
 _NEWTON_MAX_ITER = 30
+_EXTENSION_SOLVE_M = 0.02
 _TWO_PI = 2.0 * math.pi
 
 
@@ -136,8 +142,8 @@ class RobotParams:
     deflection_quadratic_rad_per_m2: float = 50.0
     # sigma = k_sigma x (1 + a_nl x): ~1000 microstrain at the largest compression of the default walk
     # (seed section 2: "maximum strain measured during tripod walking gait is approximately 1000").
-    strain_per_compression_ue_per_m: float = 1.27e5
-    strain_nonlinearity_per_m: float = -5.0  # -4 % at 8 mm: a mildly saturating gauge
+    strain_per_compression_ue_per_m: float = 9.5e4
+    strain_nonlinearity_per_m: float = -5.0  # -5 % at 10 mm: a mildly saturating gauge
     # --- load (rhex.md) ---
     body_mass_kg: float = 7.0  # SimSect default
     # Radial stiffness of one leg: the seed's 4-bar composite legs, about 3100 N/m (rhex.md); gives
@@ -147,20 +153,26 @@ class RobotParams:
     cycle_time_s: float = 0.53
     duty_factor: float = 0.6226
     sweep_rad: float = 0.698
-    # RHexLib's walk uses -0.15 rad. With a prescribed level body on flat ground, contact is centred on the
-    # vertical, so an offset makes geometric touchdown come late and liftoff spill into the swing; 0 (the
-    # SLIP seed's fast setting) keeps contact on the clock's stance. Set -0.15 to reproduce RHexLib.
+    # RHexLib's walk uses -0.15 rad. With a prescribed body height on flat ground, contact is centred on the
+    # vertical, so an offset makes geometric touchdown come late and liftoff spill into the swing (at -0.15
+    # each leg is down for only 0.4-0.55 of the cycle, at times only one or two legs in all). 0, the SLIP
+    # seed's fast setting, keeps contact on the clock's stance. Set -0.15 to reproduce RHexLib's clock.
     leg_offset_rad: float = 0.0
     # --- prescribed body motion ---
     forward_speed_mps: float | None = None  # None: the gait's no-slip speed (see gait_speed_mps)
     yaw_rate_rad_per_s: float = 0.0
     initial_yaw_rad: float = 0.0
     body_height_m: float | None = None  # None: mid-stance legs carry m g / 3 (see stand_height_m)
-    # 1.5 mm of bob makes compression ~0 at the clock's touchdown and liftoff with the default gait.
+    # 1.5 mm of bob makes compression ~0 at the clock's touchdown and liftoff with the default gait and a
+    # level body (touchdown height h_0 + A_h cos(2 pi duty) = l0 cos(phi_s / 2) to 0.2 mm).
     bob_amplitude_m: float = 0.0015
-    roll_amplitude_rad: float = 0.0175  # 1 deg; estimation.md's MuJoCo walk stayed under 0.03 rad
+    # Roll: statics of a tripod on the default hips puts 0.4 m g on the lone middle leg and 0.3 m g on each
+    # corner leg, 2.2 mm more compression on the lone-leg side at 3100 N/m, i.e. about 0.5 deg of roll towards
+    # it at mid-stance (phase pi/2: roll = +A_r at A's mid-stance, left side up, -A_r at B's).
+    roll_amplitude_rad: float = 0.009
+    roll_phase_rad: float = math.pi / 2
+    # Pitch: 1 deg, zero at mid-stance; estimation.md's MuJoCo walk kept roll and pitch under 0.03 rad.
     pitch_amplitude_rad: float = 0.0175
-    roll_phase_rad: float = 0.0
     pitch_phase_rad: float = 0.0
 
     def __post_init__(self) -> None:
@@ -179,7 +191,8 @@ class RobotParams:
             raise ValueError("RobotParams.hip_positions_m must be 6 finite (x, y, z) triples in metres")
         _check("rest_length_m", self.rest_length_m, 0.05, 0.5)
         l0 = self.rest_length_m
-        # |k| l0 <= 1 keeps the contact equation monotone in x for leg angles up to 45 deg from vertical.
+        # |k| l0 <= 1 keeps the contact equation monotone in x for leg angles up to about 45 deg from vertical
+        # (monotone while l d(delta)/dx tan(alpha) < 1; stance is bounded to 40 deg below).
         _check("deflection_per_compression_rad_per_m", self.deflection_per_compression_rad_per_m, -1.0 / l0, 1.0 / l0)
         _check("deflection_quadratic_rad_per_m2", self.deflection_quadratic_rad_per_m2, -5.0 / l0**2, 5.0 / l0**2)
         _check("strain_per_compression_ue_per_m", self.strain_per_compression_ue_per_m, 0.0, 1e7, lo_open=True)
@@ -250,8 +263,9 @@ class RobotParams:
 
     @property
     def stand_height_m(self) -> float:
-        """Mean hip-plane height h_0. Default: at mid-stance (theta = phi_0, body level, highest point of the
-        bob) each stance leg is compressed by ``load_compression_m``."""
+        """Mean hip-plane height h_0. Default: at mid-stance (theta = phi_0, highest point of the bob) a leg
+        at the hip-plane origin of a body with zero roll and pitch is compressed by ``load_compression_m``
+        (so with zero roll amplitude every stance leg is)."""
         if self.body_height_m is not None:
             return self.body_height_m
         x = self.load_compression_m
@@ -261,7 +275,8 @@ class RobotParams:
     @classmethod
     def for_speed(cls, speed_mps: float, **fields) -> RobotParams:
         """Parameters (``fields`` override the defaults) with the cycle time that walks at ``speed_mps``
-        without net toe slip: t_c = stride / (duty v). Duty, sweep and offset are kept."""
+        without net toe slip: t_c = stride / (duty v). Duty, sweep and offset are kept; the body speed is
+        the gait's own (``forward_speed_mps`` = None)."""
         if not (math.isfinite(speed_mps) and speed_mps > 0.0):
             raise ValueError(f"speed_mps = {speed_mps!r} must be a positive finite speed")
         base = cls(**fields)
@@ -320,12 +335,12 @@ class VirtualRobot:
         roll = p.roll_amplitude_rad * np.sin(w * s + p.roll_phase_rad)
         pitch = p.pitch_amplitude_rad * np.sin(2.0 * w * s + p.pitch_phase_rad)
         yaw = p.initial_yaw_rad + p.yaw_rate_rad_per_s * t
-        v, yaw0, r = p.speed_mps, p.initial_yaw_rad, p.yaw_rate_rad_per_s
-        if abs(r) * max(float(np.max(np.abs(t), initial=0.0)), 1.0) < 1e-9:
-            x, y = v * t * math.cos(yaw0), v * t * math.sin(yaw0)
-        else:  # integral of v (cos yaw, sin yaw) dt with yaw linear in t
-            x = v / r * (np.sin(yaw) - math.sin(yaw0))
-            y = -v / r * (np.cos(yaw) - math.cos(yaw0))
+        # Integral of v (cos yaw, sin yaw) dt with yaw linear in t, in the form that stays exact as the yaw
+        # rate goes to 0: v t (cos, sin)(yaw_0 + rate t / 2) sin(rate t / 2) / (rate t / 2).
+        half = 0.5 * p.yaw_rate_rad_per_s * t
+        chord = p.speed_mps * t * np.sinc(half / math.pi)
+        mid_yaw = p.initial_yaw_rad + half
+        x, y = chord * np.cos(mid_yaw), chord * np.sin(mid_yaw)
         return np.stack([x, y, z], axis=-1), np.stack([roll, pitch, yaw], axis=-1)
 
     @staticmethod
@@ -340,22 +355,29 @@ class VirtualRobot:
             np.stack([-sp, cp * sr, cp * cr], axis=-1),
         ], axis=-2)
 
-    def _compression_m(self, theta: np.ndarray, hip_z: np.ndarray, r20: np.ndarray, r22: np.ndarray) -> np.ndarray:
-        """Compression (N, 6) that puts each toe on z = 0, or 0 for legs whose rest-length toe is above it.
+    def _signed_compression_m(self, theta: np.ndarray, hip_z: np.ndarray, r20: np.ndarray,
+                              r22: np.ndarray) -> np.ndarray:
+        """Compression (N, 6) that puts each toe on z = 0; negative where the toe is off the ground.
 
         With alpha = theta + delta(x), the toe height is hip_z - l(x) c(alpha), c(alpha) = R20 sin alpha +
         R22 cos alpha (the downward world component of u). g(x) = l c - hip_z is strictly decreasing on the
-        locus (see the validate() bound on k_delta), so Newton from the rigid-leg guess converges."""
+        locus (see the validate() bound on k_delta), so Newton from the rigid-leg guess converges. Contact
+        is x > 0. The negative values (a virtual extension) only serve to make the function smooth through
+        touchdown and liftoff, for the sampler's table: Newton continues them for toes within
+        ``_EXTENSION_SOLVE_M`` of the ground, farther ones get the rigid-leg guess, any negative number
+        would do there."""
         p = self.params
         l0, k1, k2 = p.rest_length_m, p.deflection_per_compression_rad_per_m, p.deflection_quadratic_rad_per_m2
         r20, r22 = np.broadcast_to(r20, theta.shape), np.broadcast_to(r22, theta.shape)
         c_rest = r20 * np.sin(theta) + r22 * np.cos(theta)
-        down = hip_z < l0 * c_rest  # rest-length toe strictly below the ground
-        x_out = np.zeros_like(theta)
-        if not down.any():
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_rigid = np.where(c_rest > 0.1, l0 - hip_z / c_rest, -1.0)  # leg within 84 deg of straight down
+        x_out = np.maximum(x_rigid, -1.0)
+        near = x_rigid > -_EXTENSION_SOLVE_M
+        if not near.any():
             return x_out
-        th, h, a20, a22 = theta[down], hip_z[down], r20[down], r22[down]
-        x = np.maximum(l0 - h / c_rest[down], 0.0)
+        th, h, a20, a22 = theta[near], hip_z[near], r20[near], r22[near]
+        x = x_rigid[near]
         for _ in range(_NEWTON_MAX_ITER):
             length = l0 - x
             alpha = th + k1 * x + k2 * x * x
@@ -368,18 +390,24 @@ class VirtualRobot:
                 break
         else:
             raise RuntimeError("leg compression did not converge; check body height and leg parameters")
-        x_out[down] = np.maximum(x, 0.0)
+        x_out[near] = x
         return x_out
+
+    def _legs_at(self, t: np.ndarray):
+        """Hip angles, pose, rotations and signed compressions at the instants t (s, shape (N,))."""
+        theta = self.hip_angles_rad(t)
+        position, rpy = self.pose(t)
+        rot = self.rotation_matrices(rpy)
+        hip_z = position[:, 2:3] + rot[:, 2, :] @ self._hips.T  # (N, 6) world height of each hip
+        x = self._signed_compression_m(theta, hip_z, rot[:, 2:3, 0], rot[:, 2:3, 2])
+        return theta, position, rpy, rot, x
 
     def truth(self, t_s: np.ndarray) -> RobotTruth:
         """Exact ground truth at the instants ``t_s`` (seconds, shape (N,))."""
         p = self.params
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        theta = self.hip_angles_rad(t)
-        position, rpy = self.pose(t)
-        rot = self.rotation_matrices(rpy)
-        hip_world = position[:, None, :] + np.einsum("nij,kj->nki", rot, self._hips)  # (N, 6, 3)
-        x = self._compression_m(theta, hip_world[..., 2], rot[:, 2:3, 0], rot[:, 2:3, 2])
+        theta, position, rpy, rot, x = self._legs_at(t)
+        x = np.maximum(x, 0.0)
         length = p.rest_length_m - x
         delta = p.deflection_rad(x)
         alpha = theta + delta
@@ -398,42 +426,68 @@ class VirtualRobot:
 class RobotSampler:
     """Scalar, pure-Python access to the robot for the slave models (called ~1800 times a second).
 
-    Strain comes from one tabulated cycle (the body-frame quantities are t_c-periodic, module docstring)
+    Strain comes from one tabulated cycle (the body-frame quantities are t_c-periodic, module docstring),
     linearly interpolated with ``math`` only; hip angles are the Buehler clock evaluated exactly. The last
-    ``t_ns`` is cached, so the six legs sampled at one instant share one index computation."""
+    ``t_ns`` is cached, so the six legs sampled at one instant share one index computation.
 
-    __slots__ = ("_tables", "_n", "_cycles_per_ns", "_t_ns", "_i", "_f",
-                 "_hip_t_ns", "_hips", "_start", "_sweep", "_duty", "_swing_rate", "period_s")
+    The strain has slope kinks where the clock switches between its slow and fast phases and where a toe
+    touches or leaves the ground (up to ~4e5 microstrain/s when a loaded leg enters the fast swing); linear
+    interpolation across them at 50 us would be off by microstrains. So each tripod's table is indexed by
+    that tripod's clock phase with a node exactly at each clock switch, and it holds a function smooth
+    through contact changes, clipped at zero after interpolating: off the ground the table holds k_sigma x
+    for the negative virtual extension x, which continues sigma(x) with a matching slope.
+    """
+
+    __slots__ = ("_tables", "_cycles_per_ns", "_duty", "_n_stance", "_n_total", "_stance_scale", "_swing_scale",
+                 "_t_ns", "_where", "_hip_t_ns", "_hips", "_start", "_sweep", "_swing_rate", "period_s")
 
     def __init__(self, robot: VirtualRobot, table_step_s: float = DEFAULT_TABLE_STEP_S) -> None:
         p = robot.params
         if not (table_step_s > 0.0):
             raise ValueError(f"table_step_s = {table_step_s!r} must be positive")
-        n = max(16, math.ceil(p.cycle_time_s / table_step_s))
-        grid = np.arange(n + 1) * (p.cycle_time_s / n)  # closed: the entry at t_c equals the one at 0
-        strain = robot.truth(grid).strain_ue
-        self._tables = tuple(strain[:, leg].tolist() for leg in range(NUM_LEGS))
-        self._n = n
+        d = p.duty_factor
+        n_stance = max(8, math.ceil(p.stance_time_s / table_step_s))
+        n_swing = max(8, math.ceil(p.flight_time_s / table_step_s))
+        # Tripod phase grid, closed at both ends, with the stance/swing switch on a node.
+        u = np.r_[np.arange(n_stance) * (d / n_stance), d + np.arange(n_swing + 1) * ((1.0 - d) / n_swing)]
+        tables: list = [None] * NUM_LEGS
+        for tripod, legs in ((0, TRIPOD_A), (1, TRIPOD_B)):
+            x = robot._legs_at((u + 0.5 * tripod) * p.cycle_time_s)[-1]
+            table = np.where(x > 0.0, p.strain_ue(np.maximum(x, 0.0)), p.strain_per_compression_ue_per_m * x)
+            for leg in legs:
+                tables[leg] = table[:, leg].tolist()
+        self._tables = tuple(tables)
         self._cycles_per_ns = 1e-9 / p.cycle_time_s
+        self._duty, self._n_stance, self._n_total = d, n_stance, n_stance + n_swing
+        self._stance_scale, self._swing_scale = n_stance / d, n_swing / (1.0 - d)
         self.period_s = p.cycle_time_s
         self._t_ns = self._hip_t_ns = None
-        self._i, self._f, self._hips = 0, 0.0, ()
+        self._where: tuple = ()
+        self._hips: tuple = ()
         self._start = p.leg_offset_rad - 0.5 * p.sweep_rad
-        self._sweep, self._duty = p.sweep_rad, p.duty_factor
-        self._swing_rate = (_TWO_PI - p.sweep_rad) / (1.0 - p.duty_factor)
+        self._sweep = p.sweep_rad
+        self._swing_rate = (_TWO_PI - p.sweep_rad) / (1.0 - d)
+
+    def _locate(self, u: float) -> tuple[int, float]:
+        """Table interval and fraction for tripod phase u in [0, 1)."""
+        x = u * self._stance_scale if u < self._duty else self._n_stance + (u - self._duty) * self._swing_scale
+        i = int(x)
+        if i >= self._n_total:  # u within rounding of a whole cycle
+            i = self._n_total - 1
+        return i, x - i
 
     def strain_ue(self, leg: int, t_ns: int) -> float:
         """Noise-free strain (microstrain) of ``leg`` at link time ``t_ns``."""
         if t_ns != self._t_ns:
             u = t_ns * self._cycles_per_ns
-            u = (u - math.floor(u)) * self._n
-            i = int(u)
-            if i >= self._n:  # u rounded up to a whole cycle
-                i, u = 0, 0.0
-            self._i, self._f, self._t_ns = i, u - i, t_ns
+            u -= math.floor(u)
+            self._where = (self._locate(u), self._locate(u - 0.5 if u >= 0.5 else u + 0.5))
+            self._t_ns = t_ns
+        i, f = self._where[TRIPOD_OF_LEG[leg]]
         table = self._tables[leg]
-        a = table[self._i]
-        return a + (table[self._i + 1] - a) * self._f
+        a = table[i]
+        a += (table[i + 1] - a) * f
+        return a if a > 0.0 else 0.0
 
     def strain_all_ue(self, t_ns: int) -> tuple[float, ...]:
         """Strain of all six legs at ``t_ns``."""
@@ -452,6 +506,6 @@ class RobotSampler:
             u = t_ns * self._cycles_per_ns
             u -= math.floor(u)
             a = self._clock(u)
-            b = self._clock(u + 0.5 if u < 0.5 else u - 0.5)
+            b = self._clock(u - 0.5 if u >= 0.5 else u + 0.5)
             self._hips, self._hip_t_ns = (a, b, a, b, a, b), t_ns
         return self._hips

@@ -14,7 +14,7 @@ from functools import lru_cache
 from typing import NamedTuple
 
 from protocol.coding import PREAMBLE_BYTE, Control, lookup_symbol
-from protocol.frames import SEQ_MODULUS, SampleStatus, encode_mgmt_reply, encode_sample, test_pattern_value
+from protocol.frames import SEQ_MODULUS, SampleStatus, encode_mgmt_reply, encode_sample, pattern_mode_value
 from protocol.mgmt import (
     BROADCAST,
     N_CAL_REGISTERS,
@@ -287,7 +287,7 @@ class SlaveFirmware:
             regs[_STATUS] = 4 if status is SampleStatus.SAT_LOW or status is SampleStatus.SAT_HIGH else 0
             sample = _encode_sample_cached(value, status, self.params.sample_bits)
         elif mode == _TEST_PATTERN and seq is not None:
-            status, value = SampleStatus.OK, test_pattern_value(seq, self.address, self.params.sample_bits)
+            status, value = SampleStatus.OK, pattern_mode_value(seq, self.address, self.params.sample_bits)
             sample = _encode_sample_cached(value, status, self.params.sample_bits)
         if sample is not None:
             self.latch_log.append((t_latch, status, value))

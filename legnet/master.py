@@ -111,7 +111,7 @@ class Master:
         self._stop = False
         self._mgmt: deque[_Transaction] = deque()
         self._mgmt_current: _Transaction | None = None
-        self._idle_before_next = True
+        self._idle_before_next = False  # SPEC 6.3: an IDLE precedes the first request too
         # precomputed classification tables (the per-cycle hot path)
         self._slot0 = sch.slots[0].start_ns
         self._slot_step = sch.slots[1].start_ns - sch.slots[0].start_ns if n >= 1 else 1

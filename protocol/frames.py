@@ -121,7 +121,7 @@ def decode_mgmt_reply(data: bytes) -> int | None:
     return sym
 
 
-def test_pattern_value(seq: int, address: int, sample_bits: int = 6) -> int:
+def pattern_mode_value(seq: int, address: int, sample_bits: int = 6) -> int:
     """The value a slave in TEST_PATTERN mode latches at the sync with this SEQ (SPEC 7.5).
 
     5 is odd, so successive cycles visit all 64 values; 13 * address separates the slaves, so six slaves that latched

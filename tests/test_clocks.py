@@ -1,0 +1,85 @@
+"""Clocks: virtual time is deterministic and exact; real time never wakes early (generous bounds: loaded CI machines)."""
+import asyncio
+import time
+
+from legnet.clocks import RealtimeClock, VirtualClock, make_clock
+
+import pytest
+
+
+def test_virtual_clock_jumps_exactly_and_orders_waiters():
+    clock = VirtualClock()
+    order = []
+
+    async def sleeper(name, t):
+        woke = await clock.sleep_until(t)
+        order.append((name, woke))
+
+    async def main():
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(sleeper("b", 2_000_000_001))
+            tg.create_task(sleeper("a", 1_000_000_000))
+            tg.create_task(sleeper("c", 2_000_000_001))
+            await asyncio.sleep(0.25)  # asyncio's own timers follow virtual time too
+            order.append(("sleep", clock.now_ns()))
+
+    t0 = time.perf_counter()
+    clock.run(main)
+    assert time.perf_counter() - t0 < 5  # three virtual seconds took (far) less than real time
+    assert order == [("sleep", 250_000_000), ("a", 1_000_000_000), ("b", 2_000_000_001), ("c", 2_000_000_001)]
+
+
+def test_virtual_clock_never_goes_backwards_and_past_deadlines_return_now():
+    clock = VirtualClock(start_ns=5)
+
+    async def main():
+        a = await clock.sleep_until(100)
+        b = await clock.sleep_until(50)
+        return a, b
+
+    assert clock.run(main) == (100, 100)
+
+
+def test_virtual_clock_same_program_same_trace():
+    def trace():
+        clock = VirtualClock()
+        out = []
+
+        async def ticker(period, n, name):
+            t = 0
+            for _ in range(n):
+                t += period
+                await clock.sleep_until(t)
+                out.append((clock.now_ns(), name))
+
+        async def main():
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(ticker(3_333_333, 50, "m"))
+                tg.create_task(ticker(1_000_000, 100, "s"))
+
+        clock.run(main)
+        return out
+
+    assert trace() == trace()
+
+
+def test_realtime_clock_wakes_at_or_after_the_deadline():
+    clock = RealtimeClock(spin_us=300)
+
+    async def main():
+        lateness = []
+        t0 = clock.now_ns() + 2_000_000
+        for k in range(30):
+            deadline = t0 + k * 3_333_333
+            woke = await clock.sleep_until(deadline, precise=k % 2 == 0)
+            lateness.append(woke - deadline)
+        return lateness
+
+    lateness = clock.run(main)
+    assert min(lateness) >= 0  # never early
+    assert sorted(lateness)[15] < 50_000_000  # generous: a loaded 2-core machine still wakes within 50 ms
+
+
+def test_make_clock_rejects_unknown_kind():
+    with pytest.raises(ValueError, match="realtime"):
+        make_clock("fast")

@@ -67,6 +67,13 @@ class _Rx(Enum):
     MGMT = 2  # SEQ seen, expecting MGMT
 
 
+# enum members as module constants: attribute access on an Enum class is slow on the per-cycle path
+_HUNT, _SEQ, _MGMTPOS = _Rx.HUNT, _Rx.SEQ, _Rx.MGMT
+_C_SYNC, _C_IDLE = Control.SYNC, Control.IDLE
+_OK, _SAT_LOW, _SAT_HIGH, _NOT_CAL = SampleStatus.OK, SampleStatus.SAT_LOW, SampleStatus.SAT_HIGH, SampleStatus.NOT_CALIBRATED
+_LOST = RequestAssembler.LOST
+
+
 class SlaveFirmware:
     def __init__(
         self,
@@ -105,7 +112,7 @@ class SlaveFirmware:
             }
         )
         self.assembler = RequestAssembler()
-        self._rx = _Rx.HUNT
+        self._rx = _HUNT
         self._last_char_t: int | None = None
         self._latch_t = 0
         self._seq: int | None = None
@@ -124,6 +131,8 @@ class SlaveFirmware:
         self._period = self.schedule.period_ns
         self._gap_ns = char + char // 2  # a silence longer than 1.5 characters ends a frame
         self._pre_len = params.preamble_chars
+        self._bits = params.sample_bits
+        self._char_ns = char
         self._pre_bytes = bytes([PREAMBLE_BYTE] * params.preamble_chars)
 
     # --- registers ---
@@ -187,13 +196,12 @@ class SlaveFirmware:
         """Characters received back to back, the last one ending at t_end_ns (a UART burst). Returns what to send."""
         n = len(data)
         pre = self._pre_len
-        if n == pre + 3 and self._rx is _Rx.HUNT and data[pre] == _SYNC_BYTE and data[:pre] == self._pre_bytes:
+        if n == pre + 3 and self._rx is _HUNT and data[pre] == _SYNC_BYTE and data[:pre] == self._pre_bytes:
             # a whole sync frame in one burst (the common case): the same steps as _on_char, without the per-character loop
-            char = self.schedule.char_ns
-            self._on_sync(t_end_ns - 2 * char)
+            self._on_sync(t_end_ns - 2 * self._char_ns)
             self._take_seq(lookup_symbol(data[pre + 1]))
             self._last_char_t = t_end_ns
-            self._rx = _Rx.HUNT
+            self._rx = _HUNT
             return self._end_of_sync_frame(lookup_symbol(data[pre + 2]), t_end_ns) or []
         out: list[Transmission] = []
         char = self.schedule.char_ns
@@ -204,23 +212,23 @@ class SlaveFirmware:
         return out
 
     def _on_char(self, byte: int, t: int):
-        if self._rx is not _Rx.HUNT and self._last_char_t is not None and t - self._last_char_t > self._gap_ns:
-            self._rx = _Rx.HUNT  # truncated sync frame: no reply this cycle (SPEC 5.7)
-            self.assembler.feed(RequestAssembler.LOST)
+        if self._rx is not _HUNT and self._last_char_t is not None and t - self._last_char_t > self._gap_ns:
+            self._rx = _HUNT  # truncated sync frame: no reply this cycle (SPEC 5.7)
+            self.assembler.feed(_LOST)
         self._last_char_t = t
         sym = lookup_symbol(byte)
         state = self._rx
-        if state is _Rx.HUNT:
+        if state is _HUNT:
             if sym is None:
                 self.counters["rx_errors"] += 1
-            elif sym is Control.SYNC:
+            elif sym is _C_SYNC:
                 self._on_sync(t)
             return None
-        if state is _Rx.SEQ:
+        if state is _SEQ:
             self._take_seq(sym)
-            self._rx = _Rx.MGMT
+            self._rx = _MGMTPOS
             return None
-        self._rx = _Rx.HUNT  # state MGMT: the sync frame is complete
+        self._rx = _HUNT  # state MGMT: the sync frame is complete
         return self._end_of_sync_frame(sym, t)
 
     def _take_seq(self, sym) -> None:
@@ -229,12 +237,12 @@ class SlaveFirmware:
         self._seq = sym if (sym is not None and not isinstance(sym, Control)) else None
 
     def _end_of_sync_frame(self, sym, t: int):
-        if sym is Control.IDLE:
+        if sym is _C_IDLE:
             mgmt = None
         elif sym is None or isinstance(sym, Control):
             if sym is None:
                 self.counters["rx_errors"] += 1
-            mgmt = RequestAssembler.LOST
+            mgmt = _LOST
         else:
             mgmt = sym
         return self._on_cycle(mgmt, t)
@@ -245,13 +253,13 @@ class SlaveFirmware:
             cycles = round((t - self._last_sync_t) / self._period)
             if cycles > 1:
                 self.counters["syncs_missed"] += cycles - 1
-                self.assembler.feed(RequestAssembler.LOST)  # a management symbol may have been lost with the sync
+                self.assembler.feed(_LOST)  # a management symbol may have been lost with the sync
         else:
             cycles = 1
         self._cycles_since_last = cycles
         self._last_sync_t = t
         self._latch_t = t
-        self._rx = _Rx.SEQ
+        self._rx = _SEQ
 
     def _on_cycle(self, mgmt, t_end: int) -> list[Transmission]:
         t_latch = self._latch_t
@@ -280,15 +288,15 @@ class SlaveFirmware:
             if self.faults.stuck_sample and self._stuck is not None:
                 status, value = self._stuck
             elif not regs[_CALIBRATED]:
-                status, value = SampleStatus.NOT_CALIBRATED, None
+                status, value = _NOT_CAL, None
             else:
                 status, value = self.adc.convert(self.strain.strain_ue(t_latch), regs[_GAIN], regs[_OFFSET])
                 self._stuck = (status, value)
-            regs[_STATUS] = 4 if status is SampleStatus.SAT_LOW or status is SampleStatus.SAT_HIGH else 0
-            sample = _encode_sample_cached(value, status, self.params.sample_bits)
+            regs[_STATUS] = 4 if status is _SAT_LOW or status is _SAT_HIGH else 0
+            sample = _encode_sample_cached(value, status, self._bits)
         elif mode == _TEST_PATTERN and seq is not None:
-            status, value = SampleStatus.OK, pattern_mode_value(seq, self.address, self.params.sample_bits)
-            sample = _encode_sample_cached(value, status, self.params.sample_bits)
+            status, value = _OK, pattern_mode_value(seq, self.address, self._bits)
+            sample = _encode_sample_cached(value, status, self._bits)
         if sample is not None:
             self.latch_log.append((t_latch, status, value))
             slot = regs[_SLOT]

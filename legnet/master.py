@@ -23,6 +23,7 @@ from .clocks import Clock
 from .link import Link, RxFrame
 
 STATUS_KEYS = tuple(s.name.lower() for s in SampleStatus)
+_MISSING, _CORRUPT, _LATE = SampleStatus.MISSING, SampleStatus.CORRUPT, SampleStatus.LATE  # hot path: no Enum lookups
 START_LEAD_NS = 1_000_000  # the first cycle starts 1 ms after run() is called
 
 
@@ -252,7 +253,7 @@ class Master:
 
     def _assemble(self, k: int, t_sync: int, lateness: int, frames: list[RxFrame]) -> CycleRecord:
         n = self.params.n_slaves
-        status = [SampleStatus.MISSING] * n
+        status = [_MISSING] * n
         value: list[int | None] = [None] * n
         mgmt_frame = None
         windows = self._windows
@@ -268,8 +269,8 @@ class Master:
                 if on_time:
                     mgmt_frame = f
                 continue
-            if status[slot] is not SampleStatus.MISSING:
-                status[slot], value[slot] = SampleStatus.CORRUPT, None  # two replies in one slot: a babbler
+            if status[slot] is not _MISSING:
+                status[slot], value[slot] = _CORRUPT, None  # two replies in one slot: a babbler
                 continue
             if self._single:
                 decoded = self._decode_1.get(f.data)
@@ -279,9 +280,9 @@ class Master:
                 except ProtocolError:
                     decoded = None
             if decoded is None:
-                status[slot] = SampleStatus.CORRUPT
+                status[slot] = _CORRUPT
             elif not on_time:
-                status[slot] = SampleStatus.LATE
+                status[slot] = _LATE
             else:
                 status[slot], value[slot] = decoded
         self._on_mgmt_reply(k, mgmt_frame)

@@ -129,7 +129,8 @@ class SlaveFirmware:
         self._slot_delay = [round((w.start_ns - self.schedule.latch_offset_ns) * scale) for w in self.schedule.slots]
         self._deaf_delay = round((self.schedule.collect_ns - self.schedule.latch_offset_ns) * scale)
         self._period = self.schedule.period_ns
-        self._gap_ns = char + char // 2  # a silence longer than 1.5 characters ends a frame
+        # SPEC 5.7: each character must end within 1.5 character times of the previous one (over half a character of silence ends a frame)
+        self._gap_ns = char + char // 2
         self._pre_len = params.preamble_chars
         self._bits = params.sample_bits
         self._char_ns = char
@@ -164,7 +165,7 @@ class SlaveFirmware:
             return Status.READ_ONLY, self.read_register(reg)[1]
         allowed = {
             Reg.MODE: value in tuple(Mode),
-            Reg.SLOT: 0 <= value < BROADCAST,
+            Reg.SLOT: 0 <= value < self.params.n_slaves,
             Reg.ADC_GAIN: value >= 1,
             Reg.CALIBRATED: value in (0, 1),
         }.get(reg, True)
@@ -268,18 +269,13 @@ class SlaveFirmware:
             seq = (self._last_seq + self._cycles_since_last) % SEQ_MODULUS  # flywheel over a corrupted SEQ (SPEC 4.3)
         self._last_seq = seq
         out: list[Transmission] = []
-        # management first: a request completed now is answered from the next cycle (SPEC 6.4)
+        # the response symbol due in this cycle, for a request completed in an earlier one (SPEC 6.4)
         if self._response:
             j = round((t_latch - self._response_t) / self._period) - 1
             if 0 <= j < len(self._response):
                 out.append(Transmission(t_latch + self._slot_delay[-1], encode_mgmt_reply(self._response[j]), "mgmt"))
             if j >= len(self._response) - 1:
                 self._response = []
-        request = self.assembler.feed(mgmt)
-        if request is not None:
-            response = self._execute(request)
-            if response is not None:
-                self._response, self._response_t = response.symbols(), t_latch
         # the sample (SPEC 7)
         regs = self.registers
         mode = regs[_MODE]
@@ -306,6 +302,12 @@ class SlaveFirmware:
                 if sample is not None:
                     self.counters["replies"] += 1
                     out.append(Transmission(t_latch + self._slot_delay[slot] + self.faults.late_reply_ns, sample, "sample"))
+        # a request completed in this cycle acts after this cycle's sample: writes take effect from the next cycle (SPEC 6.7)
+        request = self.assembler.feed(mgmt)
+        if request is not None:
+            response = self._execute(request)
+            if response is not None:
+                self._response, self._response_t = response.symbols(), t_latch
         self.deaf_until_ns = t_latch + self._deaf_delay
         if len(out) > 1:
             out.sort(key=lambda tx: tx.t_start_ns)

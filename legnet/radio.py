@@ -146,6 +146,7 @@ class VirtualRadio:
         self._error_free = channel.ber == 0.0 and not (channel.mean_good_ms > 0 and channel.burst_ber > 0)
         self._pending: list[tuple[int, int, AirFrame]] = []  # heap by (end, order): delivery order
         self._order = 0
+        self._airtime: dict[int, int] = {}
         self.now_ns = 0
         self.frames_sent = 0
         self.collisions = 0
@@ -163,7 +164,11 @@ class VirtualRadio:
     def transmit(self, sender: int, data: bytes, t_start: int) -> AirFrame:
         if t_start < self.now_ns:
             raise ValueError(f"node {sender} transmits at {t_start} ns, before the medium's time {self.now_ns} ns")
-        frame = AirFrame(sender, data, t_start, t_start + len(data) * self.char_ns, self._order)
+        n = len(data)
+        airtime = self._airtime.get(n)
+        if airtime is None:
+            airtime = self._airtime[n] = self.params.airtime_ns(n)  # rounded once per frame, not per character
+        frame = AirFrame(sender, data, t_start, t_start + airtime, self._order)
         self._order += 1
         for _, _, other in self._pending:
             if other.t_start < frame.t_end and frame.t_start < other.t_end:

@@ -2,7 +2,7 @@
 
 Bridge + amplifier + ADC are lumped into one linear map: counts = offset + gain * strain / ue_per_count, plus Gaussian
 gauge/amplifier noise, then mid-tread quantisation to sample_bits and saturation at the rails. The register values
-(ADC_GAIN Q4.12, ADC_OFFSET Q8.8) are the slave's own (SPEC 6.7).
+(ADC_GAIN Q4.12, ADC_OFFSET signed Q12.4 counts) are the slave's own (SPEC 6.7).
 """
 from __future__ import annotations
 
@@ -19,9 +19,10 @@ from protocol.frames import SampleStatus
 class AdcParams:
     full_scale_ue: float = 1536.0  # strain across 2^bits counts at gain 1.0: 24 ue per count at 6 bits; walking peaks near 1000 ue (seed 2)
     noise_ue_rms: float = 3.0  # gauge + amplifier noise, about 1/8 LSB at 6 bits
-    default_offset_counts: float = 4.0  # zero strain reads 4 counts, so swing-phase noise and small negative bending do not saturate
+    # zero strain reads 1/16 of full scale (4 counts at 6 bits), so swing-phase noise and small negative bending do not saturate
+    zero_offset_fraction: float = 0.0625
 
-    RANGES = {"full_scale_ue": (1.0, 1e6), "noise_ue_rms": (0.0, 1e5), "default_offset_counts": (-1e4, 1e4)}
+    RANGES = {"full_scale_ue": (1.0, 1e6), "noise_ue_rms": (0.0, 1e5), "zero_offset_fraction": (-0.5, 0.5)}
 
 
 class AdcModel:
@@ -35,22 +36,27 @@ class AdcModel:
         self._noise: list[float] = []
         self.fault = False  # a broken gauge or ADC: every conversion reports ADC_FAULT
 
-    def convert(self, strain_ue: float, gain_q12: int, offset_q8: int) -> tuple[SampleStatus, int | None]:
+    def factory_offset_register(self) -> int:
+        """The power-up ADC_OFFSET register value: signed Q12.4 counts."""
+        return round(self.params.zero_offset_fraction * (1 << self.bits) * 16) & 0xFFFF
+
+    def convert(self, strain_ue: float, gain_q12: int, offset_q4: int) -> tuple[SampleStatus, int | None]:
         if self.fault:
             return SampleStatus.ADC_FAULT, None
         noise = self._noise
         if not noise:
             noise.extend(self._noise_gen.normal(0.0, self.params.noise_ue_rms, 4096).tolist())
         noisy = strain_ue + noise.pop()
-        signed_offset = offset_q8 - 0x10000 if offset_q8 & 0x8000 else offset_q8
-        counts = math.floor(signed_offset / 256.0 + (gain_q12 / 4096.0) * noisy * self.counts_per_ue + 0.5)
+        signed_offset = offset_q4 - 0x10000 if offset_q4 & 0x8000 else offset_q4
+        counts = math.floor(signed_offset / 16.0 + (gain_q12 / 4096.0) * noisy * self.counts_per_ue + 0.5)
         if counts < 0:
             return SampleStatus.SAT_LOW, None
         if counts > self.max_count:
             return SampleStatus.SAT_HIGH, None
         return SampleStatus.OK, counts
 
-    def counts_to_ue(self, counts: float, gain_q12: int = 4096, offset_q8: int | None = None) -> float:
+    def counts_to_ue(self, counts: float, gain_q12: int = 4096, offset_q4: int | None = None) -> float:
         """Inverse of the noiseless map (for tests and for a host that knows the registers)."""
-        off = self.params.default_offset_counts * 256 if offset_q8 is None else offset_q8
+        reg = self.factory_offset_register() if offset_q4 is None else offset_q4
+        off = (reg - 0x10000 if reg & 0x8000 else reg) * 16
         return (counts - off / 256.0) / ((gain_q12 / 4096.0) * self.counts_per_ue)

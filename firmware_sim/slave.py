@@ -107,7 +107,7 @@ class SlaveFirmware:
                 Reg.MODE: int(Mode.RUN),  # power-up mode (SPEC 6.8)
                 Reg.SLOT: address,
                 Reg.ADC_GAIN: 4096,
-                Reg.ADC_OFFSET: round(adc.params.default_offset_counts * 256) & 0xFFFF,
+                Reg.ADC_OFFSET: adc.factory_offset_register(),
                 Reg.CALIBRATED: int(calibrated),
             }
         )

@@ -96,7 +96,18 @@ def cmd_run(args) -> int:
     clock = VirtualClock() if cfg.run.clock == "virtual" else RealtimeClock(cfg.run.spin_us)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
     status = None if args.quiet else _status_reporter(sys.stderr, sys.stderr.isatty())
-    _, summary = run_virtual_network(cfg, clock, n_cycles, status=status)
+    recorder = None
+    if args.record:
+        from .recording import Recorder
+
+        recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
+    try:
+        _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder)
+    finally:
+        if recorder is not None:
+            recorder.close()
+    if recorder is not None:
+        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles}
     if status is not None and sys.stderr.isatty():
         sys.stderr.write("\n")
     if args.json:
@@ -105,6 +116,121 @@ def cmd_run(args) -> int:
     else:
         _print_summary(summary, sys.stdout)
     return 0
+
+
+def _protocol_overrides(args) -> dict:
+    table = {}
+    for flag, key in (("rate", "cycle_hz"), ("slaves", "n_slaves"), ("baud", "baud"), ("bits", "sample_bits")):
+        if getattr(args, flag, None) is not None:
+            table[key] = getattr(args, flag)
+    return {"protocol": table} if table else {}
+
+
+def _add_protocol_flags(p) -> None:
+    p.add_argument("--rate", type=float, metavar="HZ", help="cycle rate (protocol.cycle_hz)")
+    p.add_argument("--slaves", type=int, metavar="N", help="number of slaves (protocol.n_slaves)")
+    p.add_argument("--baud", type=int, help="channel bit rate (protocol.baud)")
+    p.add_argument("--bits", type=int, help="sample resolution (protocol.sample_bits)")
+
+
+def cmd_budget(args) -> int:
+    from protocol.budget import analyse, render
+
+    cfg = _config_from_args(args, _protocol_overrides(args))
+    budget = analyse(
+        cfg.protocol, ber=cfg.link.ber if args.ber is None else args.ber, drift_ppm=args.drift_ppm,
+        timer_jitter_us=args.jitter_us, usb_latency_us=args.usb_latency_us, required_margin=args.margin,
+    )
+    if args.plot:
+        from .plots import budget_plot
+
+        budget_plot(budget, args.plot)
+    if args.json:
+        json.dump(budget, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(render(budget))
+    return 0 if budget["verdict"] == "pass" else 1
+
+
+def _read(path):
+    from .recording import read_recording
+
+    try:
+        return read_recording(path)
+    except FileNotFoundError:
+        raise ConfigError(f"recording {path} not found") from None
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def cmd_inspect(args) -> int:
+    from collections import Counter
+
+    rec = _read(args.file)
+    statuses = [Counter() for _ in range(len(rec.cycles[0]["status"]))] if rec.cycles else []
+    for c in rec.cycles:
+        for i, st in enumerate(c["status"]):
+            statuses[i][st] += 1
+    faults = Counter(f["fault"] for fr in rec.frames for f in fr.get("faults", []))
+    cfg = rec.config
+    t0 = rec.cycles[0]["sample_time_ns"] if rec.cycles else 0
+    t1 = rec.cycles[-1]["sample_time_ns"] if rec.cycles else 0
+    rate = cfg.get("protocol", {}).get("cycle_hz", 0)
+    info = {
+        "file": str(rec.path),
+        "size_bytes": rec.size,
+        "integrity": "complete" if rec.complete else "truncated",
+        "error": rec.error,
+        "recovered_bytes": rec.bytes_read,
+        "tool_version": rec.metadata.get("tool_version"),
+        "protocol_version": rec.metadata.get("protocol_version"),
+        "seed": rec.seed,
+        "duration_s": (t1 - t0) / 1e9 + (1 / rate if rate and rec.cycles else 0),
+        "channels": {"/legnet/frames": len(rec.frames), "/legnet/cycles": len(rec.cycles)},
+        "config": {k: cfg.get(k) for k in ("protocol", "link", "run")},
+        "per_slave": {str(i): dict(c) for i, c in enumerate(statuses)},
+        "link_faults": dict(faults),
+    }
+    if args.json:
+        json.dump(info, sys.stdout)
+        sys.stdout.write("\n")
+        return 0 if rec.complete else 3
+    p = cfg.get("protocol", {})
+    print(f"{info['file']}: {info['size_bytes']} bytes, {info['integrity']}"
+          + ("" if rec.complete else f" (read stopped at byte {rec.bytes_read}: {rec.error}; what is listed was recovered)"))
+    print(f"legnet {info['tool_version']}, protocol {info['protocol_version']}, seed {info['seed']}")
+    print(f"config: {p.get('n_slaves')} slaves, {p.get('cycle_hz')} Hz, {p.get('baud')} baud, {p.get('sample_bits')}-bit; "
+          f"clock {cfg.get('run', {}).get('clock')}, ber {cfg.get('link', {}).get('ber')}")
+    print(f"duration {info['duration_s']:.3f} s; /legnet/frames {len(rec.frames)} messages, /legnet/cycles {len(rec.cycles)} messages")
+    for i, c in info["per_slave"].items():
+        print(f"  slave {i}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())))
+    if faults:
+        print("link faults: " + ", ".join(f"{k} {v}" for k, v in sorted(faults.items())))
+    return 0 if rec.complete else 3
+
+
+def cmd_timing(args) -> int:
+    from protocol.budget import analyse
+
+    from .timing import analyse_timing, protocol_params, render_timing
+
+    rec = _read(args.file)
+    starts: dict = {}
+    t = analyse_timing(rec.config, rec.frames, rec.cycles, starts)
+    t["integrity"] = "complete" if rec.complete else "truncated"
+    if args.plot:
+        from .plots import timing_plot
+
+        timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles], args.plot)
+    if args.json:
+        json.dump(t, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        if not rec.complete:
+            print(f"recording truncated ({rec.error}); analysing what was recovered")
+        print(render_timing(t))
+    return 0 if t["verdict"] == "pass" else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -121,7 +247,33 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print one JSON summary object at the end")
     run.add_argument("--quiet", action="store_true", help="no live status lines")
     run.add_argument("--status-interval", type=float, metavar="SECONDS", help="link seconds between status lines")
+    run.add_argument("--record", metavar="FILE.mcap", help="record every frame and cycle record to an MCAP file")
     run.set_defaults(func=cmd_run)
+
+    from protocol.budget import DEFAULT_REQUIRED_MARGIN, DEFAULT_TIMER_JITTER_US, DEFAULT_USB_LATENCY_US
+
+    budget = sub.add_parser("budget", help="timing budget of a protocol configuration: airtime, slack, margins, limits")
+    budget.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    _add_protocol_flags(budget)
+    budget.add_argument("--ber", type=float, help="bit error rate for the undetected-error figures (default: link.ber)")
+    budget.add_argument("--drift-ppm", type=float, default=0.0, help="slave clock error to check against the tolerance")
+    budget.add_argument("--jitter-us", type=float, default=DEFAULT_TIMER_JITTER_US, help="host timer jitter (realtime.md: 20)")
+    budget.add_argument("--usb-latency-us", type=float, default=DEFAULT_USB_LATENCY_US, help="USB-serial latency of a HIL link")
+    budget.add_argument("--margin", type=float, default=DEFAULT_REQUIRED_MARGIN, help="required free fraction of the cycle")
+    budget.add_argument("--json", action="store_true")
+    budget.add_argument("--plot", metavar="FILE.png", help="timeline of one cycle")
+    budget.set_defaults(func=cmd_budget, seed=None, clock=None, duration=None, status_interval=None)
+
+    inspect = sub.add_parser("inspect", help="what a recording holds: duration, channels, config, integrity")
+    inspect.add_argument("file", metavar="FILE.mcap")
+    inspect.add_argument("--json", action="store_true")
+    inspect.set_defaults(func=cmd_inspect)
+
+    timing = sub.add_parser("timing", help="measured link timing of a recording against its budget")
+    timing.add_argument("file", metavar="FILE.mcap")
+    timing.add_argument("--json", action="store_true")
+    timing.add_argument("--plot", metavar="FILE.png", help="measured timeline over the budgeted one, and histograms")
+    timing.set_defaults(func=cmd_timing)
     return parser
 
 

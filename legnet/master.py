@@ -119,7 +119,7 @@ class Master:
         self._windows = [(w.accept_from_ns, w.accept_until_ns, w.start_ns) for w in sch.slots]
         self._latch = sch.latch_offset_ns
         self._collect = sch.collect_ns
-        self._slack = sch.slack_ns
+        self._slack = max(sch.slack_ns, 0)  # a schedule that does not close still runs, to show what breaks
         self._bits = params.sample_bits
         self._single = params.reply_symbols == 1
         self._decode_1 = {}  # one-character reply byte -> (status, value) or None for corrupt

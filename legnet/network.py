@@ -23,7 +23,7 @@ from protocol.schedule import CycleSchedule
 
 from .clocks import Clock
 from .config import Config
-from .link import SlaveRadioNode, VirtualRadioPort
+from .link import MASTER_NODE, SlaveRadioNode, VirtualRadioPort
 from .master import START_LEAD_NS, Master
 from .radio import VirtualRadio
 
@@ -53,7 +53,7 @@ class _ShiftedRobotLeg:
 
 
 class VirtualNetwork:
-    def __init__(self, config: Config, clock: Clock):
+    def __init__(self, config: Config, clock: Clock, recorder=None):
         self.config = config
         self.clock = clock
         params = config.protocol
@@ -67,7 +67,8 @@ class VirtualNetwork:
         self.slaves: list[SlaveFirmware] = []
         for address, sp in enumerate(config.slaves):
             if sp.source.get("kind") == "robot":
-                strain = _ShiftedRobotLeg(self.sampler, sp.source.get("leg", address), self.epoch_ns)
+                # the robot has six legs; slaves beyond six (budget what-ifs) reuse them in turn
+                strain = _ShiftedRobotLeg(self.sampler, sp.source.get("leg", address % 6), self.epoch_ns)
             else:
                 strain = _Shifted(strain_source_from_spec(sp.source, self.sampler), self.epoch_ns)
             adc = AdcModel(config.adc, params.sample_bits, random.Random(f"{seed}/adc{address}"))
@@ -82,6 +83,16 @@ class VirtualNetwork:
         self.digest = hashlib.sha256()
         self.undetected_errors = 0
         self.master.on_record.append(self._check_record)
+        self.recorder = recorder
+        if recorder is not None:
+            names = {MASTER_NODE: "master"}
+
+            def on_frame(sender, t_start, t_end, data, heard, faults):
+                recorder.frame(names.get(sender, sender), t_start, t_end, data, [names.get(n, n) for n in heard],
+                               [(names.get(n, n), f, r) for n, f, r in faults])
+
+            self.radio.on_frame = on_frame
+            self.master.on_record.append(recorder.cycle)
 
     def _check_record(self, record) -> None:
         self.digest.update(record.canonical_bytes())
@@ -136,12 +147,12 @@ class VirtualNetwork:
         }
 
 
-def run_virtual_network(config: Config, clock: Clock, n_cycles: int | None, status=None) -> tuple["VirtualNetwork", dict]:
+def run_virtual_network(config: Config, clock: Clock, n_cycles: int | None, status=None, recorder=None) -> tuple["VirtualNetwork", dict]:
     """Build and run a network on its clock; returns the network and its summary."""
     holder = {}
 
     async def main():
-        net = VirtualNetwork(config, clock)
+        net = VirtualNetwork(config, clock, recorder)
         holder["net"] = net
         wall = time.perf_counter()
         loop = asyncio.get_running_loop()

@@ -151,7 +151,8 @@ class VirtualRadio:
         self.frames_sent = 0
         self.collisions = 0
         self.bit_errors = 0
-        self.on_delivery = None  # optional callback(Delivery), for recording
+        self.on_delivery = None  # optional callback(Delivery), one per receiver
+        self.on_frame = None  # optional callback(sender, t_start, t_end, sent, receivers, faults), one per frame (recording)
 
     def attach(self, node_id: int, node) -> None:
         if node_id in self.nodes:
@@ -202,6 +203,9 @@ class VirtualRadio:
             data = bytes(hit)
         n_bits = len(data) * CHAR_BITS
         record = self.on_delivery
+        on_frame = self.on_frame
+        heard: list[int] = []
+        faults: list[tuple[int, str, bytes]] = []
         error_free = self._error_free
         t_start, sender, deaf = frame.t_start, frame.sender, frame.deaf
         for node_id, node, channel in self._receivers:
@@ -217,7 +221,13 @@ class VirtualRadio:
                 fault = "collision" if frame.overlaps else ""
             if record is not None:
                 record(Delivery(sender, node_id, t_start, frame.t_end, frame.data, received, fault))
+            if on_frame is not None:
+                heard.append(node_id)
+                if fault:
+                    faults.append((node_id, fault, received))
             replies = node.deliver(received, t_start, frame.t_end, fault)
             if replies:
                 for tx in replies:
                     self.transmit(node_id, tx.data, tx.t_start_ns)
+        if on_frame is not None:
+            on_frame(sender, t_start, frame.t_end, frame.data, heard, faults)

@@ -43,7 +43,7 @@ class Reg(IntEnum):
     MODE = 0x02  # RW, Mode
     SLOT = 0x03  # RW, 0..14
     ADC_GAIN = 0x04  # RW, unsigned Q4.12, 1..65535 (4096 = 1.0)
-    ADC_OFFSET = 0x05  # RW, signed Q8.8 counts, two's complement
+    ADC_OFFSET = 0x05  # RW, signed Q12.4 counts, two's complement
     STATUS = 0x06  # RO, bit0 calibrated, bit1 ADC fault, bit2 last sample saturated
     CALIBRATED = 0x07  # RW, 0 or 1
     SYNCS_MISSED = 0x08  # RO, counter mod 2^16

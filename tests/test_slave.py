@@ -70,10 +70,10 @@ def make_slave(address=0, strain=STRAIN_UE, params=DEFAULT, *, clock_ppm=0.0, ca
     return SlaveFirmware(address, params, source, adc, clock_ppm=clock_ppm, calibrated=calibrated, faults=faults)
 
 
-def adc_value(strain_ue, params=DEFAULT, gain=4096, offset_q8=None):
+def adc_value(strain_ue, params=DEFAULT, gain=4096, offset_q4=None):
     """What the noiseless ADC model gives for this strain (a separate AdcModel instance)."""
     adc = AdcModel(AdcParams(noise_ue_rms=0), params.sample_bits, random.Random(1))
-    off = round(AdcParams().default_offset_counts * 256) if offset_q8 is None else offset_q8
+    off = round(AdcParams().zero_offset_fraction * (1 << params.sample_bits) * 16) if offset_q4 is None else offset_q4
     return adc.convert(strain_ue, gain, off)
 
 
@@ -615,23 +615,23 @@ def test_write_slot_takes_effect_from_the_next_cycle():
 
 
 def test_write_adc_gain_and_offset_change_the_value():
-    """SPEC 6.7: ADC_GAIN (Q4.12) and ADC_OFFSET (signed Q8.8) writes read back and change the converted value."""
+    """SPEC 6.7: ADC_GAIN (Q4.12) and ADC_OFFSET (signed Q12.4) writes read back and change the converted value."""
     b = Bench(make_slave(0))
     assert b.response(Request(0, Op.READ, Reg.ADC_GAIN)).value == 4096
-    assert b.response(Request(0, Op.READ, Reg.ADC_OFFSET)).value == 4 * 256  # factory offset (SPEC 6.8)
+    assert b.response(Request(0, Op.READ, Reg.ADC_OFFSET)).value == 4 * 16  # factory offset (SPEC 6.8)
     r = b.response(Request(0, Op.WRITE, Reg.ADC_GAIN, 8192))  # gain 2.0
     assert (r.status, r.value) == (Status.OK, 8192)
     _, decoded = sample_of(b.cycle())
     assert decoded == (SampleStatus.OK, 4 + 20) == adc_value(STRAIN_UE, gain=8192)
     assert b.response(Request(0, Op.READ, Reg.ADC_GAIN)).value == 8192
-    r = b.response(Request(0, Op.WRITE, Reg.ADC_OFFSET, 0xFF00))  # -1.0 counts
-    assert (r.status, r.value) == (Status.OK, 0xFF00)
+    r = b.response(Request(0, Op.WRITE, Reg.ADC_OFFSET, 0xFFF0))  # -1.0 counts
+    assert (r.status, r.value) == (Status.OK, 0xFFF0)
     _, decoded = sample_of(b.cycle())
     assert decoded == (SampleStatus.OK, -1 + 20)
-    r = b.response(Request(0, Op.WRITE, Reg.ADC_OFFSET, 0x0280))  # +2.5 counts: 2.5 + 20 + 0.5 rounds to 23
+    r = b.response(Request(0, Op.WRITE, Reg.ADC_OFFSET, 0x0028))  # +2.5 counts: 2.5 + 20 + 0.5 rounds to 23
     _, decoded = sample_of(b.cycle())
     assert decoded == (SampleStatus.OK, 23)
-    assert b.response(Request(0, Op.READ, Reg.ADC_OFFSET)).value == 0x0280
+    assert b.response(Request(0, Op.READ, Reg.ADC_OFFSET)).value == 0x0028
 
 
 @settings(max_examples=25, deadline=None)

@@ -1,0 +1,72 @@
+"""Plots for `legnet budget --plot` and `legnet timing --plot` (matplotlib, no display needed)."""
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+_COLOURS = {"sync": "#4c72b0", "slot": "#55a868", "mgmt": "#c44e52"}
+
+
+def _timeline(ax, budget: dict, y: float = 0.0, height: float = 0.6) -> None:
+    period_us = budget["period_ns"] / 1e3
+    for f in budget["frames"]:
+        kind = "slot" if f["name"].startswith("slot") else f["name"]
+        start, end = f["start_ns"] / 1e3, f["end_ns"] / 1e3
+        ax.broken_barh([(start, end - start)], (y, height), color=_COLOURS[kind], edgecolor="black", linewidth=0.5)
+        ax.text((start + end) / 2, y + height / 2, f["name"].replace("slot ", "S"), ha="center", va="center", fontsize=7, color="white")
+        g = f["guard_after_ns"] / 1e3
+        ax.broken_barh([(end, g)], (y, height), color="#dddddd", edgecolor="none")
+    used = budget["used_ns"] / 1e3
+    ax.broken_barh([(used, period_us - used)], (y, height), color="#fff3b0", edgecolor="#c9a400", hatch="//")
+    ax.text((used + period_us) / 2, y + height / 2, f"slack {100 * budget['slack_fraction']:.1f} %", ha="center", va="center", fontsize=8)
+    ax.axvline(budget["latch_offset_ns"] / 1e3, color="black", linestyle=":", linewidth=1)
+
+
+def budget_plot(budget: dict, path: str) -> None:
+    p = budget["params"]
+    fig, ax = plt.subplots(figsize=(11, 2.6))
+    _timeline(ax, budget)
+    for s in budget["per_slave"]:
+        lo, hi = (x / 1e3 for x in s["window_ns"])
+        ax.plot([lo, hi], [-0.15, -0.15], color="black", linewidth=2)
+    ax.set_xlim(0, budget["period_ns"] / 1e3)
+    ax.set_ylim(-0.4, 0.9)
+    ax.set_yticks([])
+    ax.set_xlabel("time from cycle start T_k (us)   (dotted: sampling instant; black bars: reply acceptance windows; grey: guards)")
+    ax.set_title(f"LegNet cycle: {p['n_slaves']} slaves at {p['cycle_hz']:g} Hz, {p['baud']} baud, {p['sample_bits']}-bit "
+                 f"- {budget['verdict'].upper()}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def timing_plot(timing: dict, budget: dict, measured: dict[str, list[int]], lateness_ns: list[int], path: str) -> None:
+    """Top: the budgeted timeline with every measured frame start over it; bottom: histograms."""
+    fig = plt.figure(figsize=(11, 7))
+    ax = fig.add_subplot(2, 1, 1)
+    _timeline(ax, budget, y=0.0)
+    rows = sorted(measured)
+    for i, key in enumerate(rows):
+        xs = [x / 1e3 for x in measured[key]]
+        ax.scatter(xs, [1.0 + 0.12 * i] * len(xs), s=4, alpha=0.3, label=key)
+    ax.set_xlim(0, budget["period_ns"] / 1e3)
+    ax.set_yticks([])
+    ax.set_xlabel("time from the cycle's sync start (us): budget (bars) and measured frame starts (dots)")
+    ax.set_title(f"measured against budget: {timing['violation_count']} violations - {timing['verdict'].upper()}", fontsize=10)
+    ax2 = fig.add_subplot(2, 2, 3)
+    lat_us = [x / 1e3 for x in lateness_ns] or [0.0]
+    ax2.hist(lat_us, bins=60, log=True, color="#4c72b0")
+    ax2.set_xlabel("cycle-start lateness (us)")
+    ax2.set_ylabel("cycles")
+    ax3 = fig.add_subplot(2, 2, 4)
+    for key in rows:
+        w = [m for m in measured[key]]
+        if w:
+            ax3.hist([(x - min(w)) / 1e3 for x in w], bins=40, histtype="step", label=key)
+    ax3.set_xlabel("reply start spread within its slot (us)")
+    ax3.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

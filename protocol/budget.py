@@ -213,6 +213,12 @@ def analyse(
         "ber": ber,
         "p_undetected_per_sample": p_sample,
         "undetected_per_hour": p_sample * samples_per_s * 3600,
+        # link-budget.md: model BER as a parameter between 1e-5 and 1e-3; the figures over that range
+        "undetected_by_ber": [
+            {"ber": x, "per_sample": (q := 1.0 - (1.0 - undetected_symbol_error_probability(x)["to_data"]) ** params.reply_symbols),
+             "per_hour": q * samples_per_s * 3600}
+            for x in (1e-5, 1e-4, 1e-3)
+        ],
         "checks": [{"check": c[0], "ok": c[1], "detail": c[2]} for c in checks],
         "verdict": "pass" if not failed else "fail",
         "bottleneck": bottleneck,
@@ -268,7 +274,8 @@ def render(b: dict) -> str:
         + ("PC-side slot timing possible" if m["pc_side_slot_timing_possible"] else "slot timing must live in the bench board"),
         f"retries: samples none; management {m['mgmt_retries']} (a read takes {m['mgmt_read_ms']:.1f} ms, at worst {m['mgmt_read_worst_ms']:.1f} ms)",
         f"BER {b['ber']:g}: P(corrupted sample accepted) {b['p_undetected_per_sample']:.3g} per sample, "
-        f"{b['undetected_per_hour']:.3g} per hour",
+        f"{b['undetected_per_hour']:.3g} per hour; at "
+        + ", ".join(f"{u['ber']:g}: {u['per_sample']:.3g} ({u['per_hour']:.3g}/h)" for u in b["undetected_by_ber"]),
         "",
     ]
     for c in b["checks"]:

@@ -233,6 +233,85 @@ def cmd_timing(args) -> int:
     return 0 if t["verdict"] == "pass" else 1
 
 
+def _log(msg: str) -> None:
+    sys.stderr.write(f"legnet: {msg}\n")
+    sys.stderr.flush()
+
+
+def cmd_master(args) -> int:
+    from .roles import MasterRun
+    from .transports import LinkError, parse_link_url
+
+    try:
+        spec = parse_link_url(args.link)
+    except LinkError as exc:
+        raise ConfigError(str(exc)) from None
+    if spec.scheme == "virtual":  # the emulated radio with virtual slaves: the same as `legnet run`
+        return cmd_run(args)
+    cfg = _config_from_args(args)
+    n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
+    recorder = None
+    if args.record:
+        from .recording import Recorder
+
+        recorder = Recorder(args.record, config={**cfg.to_dict(), "link": {"url": args.link}}, seed=cfg.run.seed)
+    run = MasterRun(cfg, args.link, recorder)
+    status = None if args.quiet else _status_reporter(sys.stderr, sys.stderr.isatty())
+    try:
+        summary = run.run(n_cycles, status=status, log=_log)
+    except LinkError as exc:
+        raise ConfigError(str(exc)) from None
+    finally:
+        if recorder is not None:
+            recorder.close()
+    if args.json:
+        json.dump(summary, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(json.dumps(summary, indent=1))
+    return 0
+
+
+def cmd_slaves(args) -> int:
+    from .roles import parse_faults, parse_ids, run_slaves
+    from .transports import LinkError
+
+    cfg = _config_from_args(args)
+    try:
+        ids = parse_ids(args.ids, cfg.protocol.n_slaves)
+        faults = parse_faults(args.fault)
+        summary = run_slaves(cfg, args.link, ids, faults, args.duration, log=_log)
+    except LinkError as exc:
+        raise ConfigError(str(exc)) from None
+    if args.json:
+        json.dump(summary, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(json.dumps(summary, indent=1))
+    return 0
+
+
+def cmd_bridge(args) -> int:
+    from .roles import run_bridge
+    from .transports import LinkError
+
+    cfg = _config_from_args(args)
+    recorder = None
+    if args.record:
+        from .recording import Recorder
+
+        recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
+    try:
+        summary = run_bridge(cfg, args.link_a, args.link_b, args.duration, recorder, log=_log)
+    except LinkError as exc:
+        raise ConfigError(str(exc)) from None
+    finally:
+        if recorder is not None:
+            recorder.close()
+    print(json.dumps(summary))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="legnet", description="LegNet emulator and firmware tooling")
     parser.add_argument("--version", action="version", version=f"legnet {__version__}")
@@ -274,6 +353,36 @@ def build_parser() -> argparse.ArgumentParser:
     timing.add_argument("--json", action="store_true")
     timing.add_argument("--plot", metavar="FILE.png", help="measured timeline over the budgeted one, and histograms")
     timing.set_defaults(func=cmd_timing)
+
+    master = sub.add_parser("master", help="the emulated master on a link, against real or emulated slaves")
+    master.add_argument("--link", required=True, metavar="URL", help="serial://, pty://, tcp://, tcp-listen://, udp://, can://, virtual://")
+    master.add_argument("--duration", type=float, metavar="SECONDS")
+    master.add_argument("--seed", type=int)
+    master.add_argument("--config", metavar="FILE")
+    master.add_argument("--json", action="store_true")
+    master.add_argument("--quiet", action="store_true")
+    master.add_argument("--status-interval", type=float, metavar="SECONDS")
+    master.add_argument("--record", metavar="FILE.mcap")
+    master.set_defaults(func=cmd_master, clock=None, ber=None)
+
+    slaves = sub.add_parser("slaves", help="a virtual bench board: emulated slaves behind one link")
+    slaves.add_argument("--link", required=True, metavar="URL")
+    slaves.add_argument("--ids", default="0-5", help="slave ids, e.g. 0-5 or 1,3 (default 0-5)")
+    slaves.add_argument("--fault", action="append", metavar="FAULT",
+                        help="late-reply-us=N, drop=P, corrupt=P, ignore-commands, stuck-sample (repeatable)")
+    slaves.add_argument("--duration", type=float, metavar="SECONDS")
+    slaves.add_argument("--seed", type=int)
+    slaves.add_argument("--config", metavar="FILE")
+    slaves.add_argument("--json", action="store_true")
+    slaves.set_defaults(func=cmd_slaves, clock=None, ber=None, status_interval=None)
+
+    bridge = sub.add_parser("bridge", help="join two links, forwarding frames with their timing")
+    bridge.add_argument("link_a", metavar="URL")
+    bridge.add_argument("link_b", metavar="URL")
+    bridge.add_argument("--duration", type=float, metavar="SECONDS")
+    bridge.add_argument("--config", metavar="FILE")
+    bridge.add_argument("--record", metavar="FILE.mcap")
+    bridge.set_defaults(func=cmd_bridge, clock=None, ber=None, seed=None, status_interval=None)
     return parser
 
 

@@ -116,9 +116,16 @@ class Master:
         # precomputed classification tables (the per-cycle hot path)
         self._slot0 = sch.slots[0].start_ns
         self._slot_step = sch.slots[1].start_ns - sch.slots[0].start_ns if n >= 1 else 1
-        self._windows = [(w.accept_from_ns, w.accept_until_ns, w.start_ns) for w in sch.slots]
+        # a transport link that cannot keep the radio's timing widens the windows (legnet/transports.py)
+        allowance = getattr(link, "allowance_ns", 0)
+        self._windows = [(w.accept_from_ns - allowance, w.accept_until_ns + allowance, w.start_ns) for w in sch.slots]
         self._latch = sch.latch_offset_ns
-        self._collect = sch.collect_ns
+        self._collect = sch.collect_ns + allowance + getattr(link, "latency_ns", 0)
+        # over a transport (a pty, a socket, USB serial) replies come back late by the link's round trip; the master
+        # tracks it from the on-time replies (an exponential average) and classifies against the shifted windows
+        self._track_latency = allowance > 0
+        self._allowance = float(allowance)
+        self.link_latency_ns = 0.0
         self._slack = max(sch.slack_ns, 0)  # a schedule that does not close still runs, to show what breaks
         self._bits = params.sample_bits
         self._single = params.reply_symbols == 1
@@ -257,8 +264,10 @@ class Master:
         value: list[int | None] = [None] * n
         mgmt_frame = None
         windows = self._windows
+        track = self._track_latency
+        shift = int(self.link_latency_ns)
         for f in frames:
-            off = f.t_start_ns - t_sync
+            off = f.t_start_ns - t_sync - shift
             slot = (off - self._slot0 + self._slot_step // 2) // self._slot_step
             if slot < 0 or slot > n:
                 self.stray_frames += 1
@@ -285,6 +294,11 @@ class Master:
                 status[slot] = _LATE
             else:
                 status[slot], value[slot] = decoded
+                if track:
+                    # a round trip is never negative and, beyond the configured latency, never more than the
+                    # allowance: clamping keeps the estimate from locking one slot off (replies carry no sender)
+                    est = self.link_latency_ns + 0.1 * (off - windows[slot][2])
+                    self.link_latency_ns = min(max(est, 0.0), self._allowance)
         self._on_mgmt_reply(k, mgmt_frame)
         t_sample = t_sync + self._latch
         return CycleRecord(k, t_sample, tuple(status), tuple(value), tuple(self.hip_angles(t_sample)), lateness)

@@ -1,0 +1,98 @@
+"""Timed link frames: LegNet frames carried over a byte stream between two legnet processes (SPEC 11.2).
+
+A pty or a socket loses both the frame boundaries and the timing of the radio. Between emulators on one host (which share
+CLOCK_MONOTONIC) each LegNet frame is therefore wrapped with its first bit's link time and a CRC:
+
+    0xA5 0x5A | LEN (1..32) | SENDER (0xff master, else slave node) | T_START (8 bytes, little-endian ns) | DATA | CRC16
+
+CRC16 is CRC-16/CCITT-FALSE (poly 0x1021, init 0xffff) over LEN..DATA. The decoder is sans-I/O: feed it bytes, it returns
+complete frames, resynchronises on the magic after garbage, and counts what it dropped. Random bytes on the stream are
+never a frame unless they carry the magic, a length, and a matching CRC (probability about 2^-32 per attempt).
+"""
+from __future__ import annotations
+
+import struct
+from typing import NamedTuple
+
+MAGIC = b"\xa5\x5a"
+MAX_DATA = 32
+HEADER = struct.Struct("<BBq")  # LEN, SENDER, T_START
+SENDER_MASTER = 0xFF
+
+
+def crc16_ccitt(data: bytes, crc: int = 0xFFFF) -> int:
+    for b in data:
+        crc ^= b << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+class TimedFrame(NamedTuple):
+    sender: int  # SENDER_MASTER or a slave node
+    t_start_ns: int
+    data: bytes
+
+
+def encode(frame: TimedFrame) -> bytes:
+    if not 1 <= len(frame.data) <= MAX_DATA:
+        raise ValueError(f"link frame of {len(frame.data)} bytes: must be 1..{MAX_DATA}")
+    body = HEADER.pack(len(frame.data), frame.sender, frame.t_start_ns) + frame.data
+    return MAGIC + body + struct.pack("<H", crc16_ccitt(body))
+
+
+class Decoder:
+    """Feed bytes; get TimedFrames. ``garbage`` counts bytes skipped, ``bad_crc`` frames rejected."""
+
+    def __init__(self):
+        self._buf = bytearray()
+        self.garbage = 0
+        self.bad_crc = 0
+        self.frames = 0
+
+    @property
+    def pending(self) -> int:
+        """Bytes of an unfinished frame (a half-written frame if the peer went away)."""
+        return len(self._buf)
+
+    def reset(self) -> int:
+        """Drop an unfinished frame (on reconnect); returns how many bytes were dropped (counted as garbage)."""
+        n = len(self._buf)
+        self.garbage += n
+        self._buf.clear()
+        return n
+
+    def feed(self, data: bytes) -> list[TimedFrame]:
+        buf = self._buf
+        buf += data
+        out = []
+        while True:
+            start = buf.find(MAGIC)
+            if start < 0:
+                keep = 1 if buf[-1:] == MAGIC[:1] else 0  # the first magic byte may be the last one received
+                self.garbage += len(buf) - keep
+                del buf[: len(buf) - keep]
+                return out
+            if start:
+                self.garbage += start
+                del buf[:start]
+            if len(buf) < 2 + HEADER.size:
+                return out
+            n, sender, t_start = HEADER.unpack_from(buf, 2)
+            if not 1 <= n <= MAX_DATA:
+                self.garbage += 1
+                del buf[:1]  # not a frame: look for the next magic
+                continue
+            total = 2 + HEADER.size + n + 2
+            if len(buf) < total:
+                return out
+            body = bytes(buf[2 : total - 2])
+            (crc,) = struct.unpack_from("<H", buf, total - 2)
+            if crc != crc16_ccitt(body):
+                self.bad_crc += 1
+                self.garbage += 1
+                del buf[:1]
+                continue
+            out.append(TimedFrame(sender, t_start, body[HEADER.size :]))
+            self.frames += 1
+            del buf[:total]

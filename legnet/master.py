@@ -120,7 +120,9 @@ class Master:
         allowance = getattr(link, "allowance_ns", 0)
         self._windows = [(w.accept_from_ns - allowance, w.accept_until_ns + allowance, w.start_ns) for w in sch.slots]
         self._latch = sch.latch_offset_ns
-        self._collect = sch.collect_ns + allowance + getattr(link, "latency_ns", 0)
+        # timed link frames carry their own time: the master may wait into the slack for them (absorbs host hiccups)
+        settle = int(0.6 * max(sch.slack_ns, 0)) if getattr(link, "timed", False) else 0
+        self._collect = sch.collect_ns + allowance + getattr(link, "latency_ns", 0) + settle
         # over a transport (a pty, a socket, USB serial) replies come back late by the link's round trip; the master
         # tracks it from the on-time replies (an exponential average) and classifies against the shifted windows
         self._track_latency = allowance > 0

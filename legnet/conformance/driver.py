@@ -1,0 +1,216 @@
+"""The conformance suite's side of the link: a test master that sends chosen sync frames on the cycle grid and reports
+every reply with its offset from its slot's nominal start (SPEC 5).
+
+Targets:
+- ``virtual://`` (``?ids=0-5``): slave firmware models in this process, on a virtual timeline: exact times;
+- any transport URL (``serial://``, ``pty://``, ``tcp://``, ``tcp-listen://``, ``udp://``, ``can://``): the real-time clock.
+"""
+from __future__ import annotations
+
+import asyncio
+import random
+from dataclasses import dataclass, field
+
+from firmware_sim.adc import AdcModel, AdcParams
+from firmware_sim.slave import SlaveFirmware
+from firmware_sim.sources import ConstantStrain
+from protocol.errors import ProtocolError
+from protocol.frames import SEQ_MODULUS, SampleStatus, decode_mgmt_reply, decode_sample, encode_sync
+from protocol.mgmt import RESPONSE_LENGTH, Request, Response, parse_response
+from protocol.params import ProtocolParams
+from protocol.schedule import CycleSchedule
+
+from ..clocks import RealtimeClock
+from ..link import RxFrame
+from ..transports import open_link, parse_link_url
+
+
+@dataclass
+class Reply:
+    slot: int  # n_slaves = the management slot
+    offset_ns: int  # first bit against the slot's nominal start
+    data: bytes
+    in_window: bool  # inside the strict +-guard/2 window (SPEC 5.4)
+
+
+@dataclass
+class CycleResult:
+    k: int
+    seq: int
+    t_sync_ns: int
+    replies: dict[int, list[Reply]] = field(default_factory=dict)
+    stray: list[RxFrame] = field(default_factory=list)
+
+    def sample(self, slot: int, bits: int = 6):
+        """(status, value) of the slot's single reply; MISSING if none, CORRUPT if several or undecodable."""
+        rs = self.replies.get(slot, [])
+        if not rs:
+            return SampleStatus.MISSING, None
+        if len(rs) > 1:
+            return SampleStatus.CORRUPT, None
+        try:
+            return decode_sample(rs[0].data, bits)
+        except ProtocolError:
+            return SampleStatus.CORRUPT, None
+
+
+class TargetDriver:
+    def __init__(self, url: str, params: ProtocolParams | None = None, ids: list[int] | None = None):
+        self.url = url
+        self.params = params or ProtocolParams()
+        self.schedule = CycleSchedule(self.params)
+        self.ids = ids if ids is not None else list(range(self.params.n_slaves))
+        self.spec = parse_link_url(url)
+        self.virtual = self.spec.scheme == "virtual"
+        self.k = 0
+        self.history: list[CycleResult] = []
+        self.late_deliveries = 0  # replies this host received after their cycle closed (timed links file them anyway)
+        if self.virtual:
+            self._now = 0
+            self.slaves = [
+                SlaveFirmware(a, self.params, ConstantStrain(300.0 + 50 * a),
+                              AdcModel(AdcParams(), self.params.sample_bits, random.Random(a)))
+                for a in self.ids
+            ]
+            self.allowance_ns = 0
+        else:
+            self.clock = RealtimeClock()
+            self.loop = asyncio.new_event_loop()
+            self.link = open_link(url, self.params, self.clock)
+            self.loop.run_until_complete(self._start())
+            self.allowance_ns = self.link.allowance_ns
+            self.warm_up()
+
+    async def _start(self):
+        await self.link.start()
+        if not await self.link.wait_up(10.0):
+            raise ConnectionError(f"target {self.url}: link did not come up ({self.link.last_error})")
+        self.t0 = self.clock.now_ns() + 5_000_000
+
+    def warm_up(self, max_cycles: int = 600) -> None:
+        """Cycles until every slave answers (a freshly connected target may need a moment to notice its peer)."""
+        for _ in range(max_cycles):
+            r = self.cycle()
+            if all(r.replies.get(a) for a in self.ids):
+                return
+
+    def close(self) -> None:
+        if not self.virtual:
+            self.loop.run_until_complete(self.link.aclose())
+            self.clock.close()
+            self.loop.close()
+
+    # ---------------------------------------------------------------- one exchange
+    def _exchange_virtual(self, frame: bytes | None, raw: list[bytes]) -> tuple[int, list[RxFrame]]:
+        t = self._now
+        char = self.schedule.char_ns
+        out: list[RxFrame] = []
+        for junk in raw:  # garbage ahead of the cycle, ending well before the sync (a silent gap between)
+            for fw in self.slaves:
+                fw.receive(junk, t - 3 * char)
+        if frame is not None:
+            t_end = t + self.params.airtime_ns(len(frame))
+            for fw in self.slaves:
+                for tx in fw.receive(frame, t_end):
+                    out.append(RxFrame(tx.t_start_ns, tx.t_start_ns + self.params.airtime_ns(len(tx.data)), tx.data))
+        self._now += round(self.schedule.period_ns)
+        return t, out
+
+    async def _exchange_link(self, frame: bytes | None, raw: list[bytes]) -> tuple[int, list[RxFrame]]:
+        clock, link = self.clock, self.link
+        deadline = self.t0 + self.params.cycle_start_ns(self.k)
+        now = clock.now_ns()
+        if deadline < now:  # the suite paused between tests: restart the grid
+            self.t0 = now + 5_000_000 - self.params.cycle_start_ns(self.k)
+            deadline = self.t0 + self.params.cycle_start_ns(self.k)
+        if raw:  # garbage half a cycle before the sync: it ends (7 characters, 1.4 ms) before the sync starts
+            t_junk = await clock.sleep_until(deadline - int(self.schedule.period_ns // 2))
+            for junk in raw:
+                link.send(junk, t_junk)
+        now = await clock.sleep_until(deadline, precise=True)
+        if frame is not None:
+            link.send(frame, now)
+        # timed frames carry their own time, so waiting into the slack for them costs nothing and absorbs a host hiccup
+        settle = int(0.6 * self.schedule.slack_ns) if link.timed else 0
+        end = now + self.schedule.collect_ns + self.allowance_ns + link.latency_ns + settle
+        await clock.sleep_until(end)
+        return now, link.receive(clock.now_ns())
+
+    def cycle(self, mgmt: int | None = None, *, frame: bytes | None | str = "sync", raw: list[bytes] = ()) -> CycleResult:
+        """One cycle: a sync frame (or ``frame`` bytes instead, or None for a missed sync) with ``mgmt`` in MGMT;
+        ``raw`` byte strings are put on the link before it."""
+        seq = self.k % SEQ_MODULUS
+        data = encode_sync(seq, mgmt, self.params.preamble_chars) if frame == "sync" else frame
+        if self.virtual:
+            t_sync, frames = self._exchange_virtual(data, list(raw))
+        else:
+            t_sync, frames = self.loop.run_until_complete(self._exchange_link(data, list(raw)))
+        result = CycleResult(self.k, seq, t_sync)
+        self.history.append(result)
+        del self.history[:-64]
+        step = self.schedule.slots[1].start_ns - self.schedule.slots[0].start_ns if self.params.n_slaves else 1
+        first = self.schedule.slots[0].start_ns
+        half = self.schedule.guard_ns // 2
+        for f in frames:
+            owner = result
+            if f.t_start_ns < t_sync:  # a reply of an earlier cycle that this host received late: file it there
+                owner = next((h for h in reversed(self.history[:-1]) if h.t_sync_ns <= f.t_start_ns), None)
+                if owner is None:
+                    result.stray.append(f)
+                    continue
+                self.late_deliveries += 1
+            off = f.t_start_ns - owner.t_sync_ns
+            slot = (off - first + step // 2) // step
+            if not 0 <= slot <= self.params.n_slaves:
+                owner.stray.append(f)
+                continue
+            nominal = self.schedule.slots[slot].start_ns
+            d = off - nominal
+            if abs(d) > half + self.allowance_ns:
+                owner.stray.append(f)
+                continue
+            owner.replies.setdefault(slot, []).append(Reply(slot, d, f.data, abs(d) <= half))
+        self.k += 1
+        return result
+
+    def cycles(self, n: int, **kw) -> list[CycleResult]:
+        out = [self.cycle(**kw) for _ in range(n)]
+        self.cycle()  # one more cycle collects replies the host received late (its own are discarded)
+        return out
+
+    # ---------------------------------------------------------------- management
+    def request(self, req: Request, *, idle_before: int = 1, retries: int = 2) -> tuple[Response | None, list[CycleResult]]:
+        """A management transaction with the master's retries (SPEC 6.9): (response or None, every cycle it took)."""
+        results: list[CycleResult] = []
+        for _ in range(retries + 1):
+            resp, rs = self._request_once(req, idle_before)
+            results += rs
+            if resp is not None:
+                return resp, results
+        return None, results
+
+    def _request_once(self, req: Request, idle_before: int) -> tuple[Response | None, list[CycleResult]]:
+        """Send a request one symbol per cycle after ``idle_before`` IDLE cycles, then collect the 7-symbol response
+        from the management slot (SPEC 6.3-6.5)."""
+        results = [self.cycle(None) for _ in range(idle_before)]
+        for sym in req.symbols():
+            results.append(self.cycle(sym))
+        answer = [self.cycle(None) for _ in range(RESPONSE_LENGTH)]
+        self.cycle(None)  # one more: late deliveries of the last symbols are filed under their own cycles
+        results += answer
+        symbols = []
+        for r in answer:
+            rs = r.replies.get(self.params.n_slaves, [])
+            if len(rs) != 1:
+                symbols.append(None)
+                continue
+            try:
+                symbols.append(decode_mgmt_reply(rs[0].data))
+            except ProtocolError:
+                symbols.append(None)
+        if None in symbols:
+            return None, results
+        try:
+            return parse_response(symbols), results
+        except ProtocolError:
+            return None, results

@@ -1,0 +1,81 @@
+"""pytest plugin: ``pytest --legnet-target URL`` runs the conformance tests against the slave implementation at URL.
+
+Registered through the ``pytest11`` entry point ``legnet``. Fixtures: ``legnet_target`` (a TargetDriver, one per test
+session), ``clause`` (record the clause a test checks and its measured margin). Results per clause go to the terminal
+summary and, with ``--legnet-results FILE``, to a JSON file that ``legnet conformance`` turns into its table.
+"""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+_RESULTS: list[dict] = []
+
+
+def pytest_addoption(parser):
+    group = parser.getgroup("legnet")
+    group.addoption("--legnet-target", metavar="URL", default=None,
+                    help="slave implementation to test: virtual://, serial://PATH, tcp://HOST:PORT, can://virtual/bench, ...")
+    group.addoption("--legnet-results", metavar="FILE", default=None, help="write per-clause results as JSON")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "legnet_clause(clause): the SPEC.md clause a conformance test checks")
+
+
+@pytest.fixture(scope="session")
+def legnet_target(request):
+    url = request.config.getoption("--legnet-target")
+    if url is None:
+        pytest.skip("no --legnet-target given")
+    from .driver import TargetDriver
+
+    driver = TargetDriver(url)
+    yield driver
+    driver.close()
+
+
+class ClauseRecorder:
+    def __init__(self, node):
+        self.node = node
+        self.entries: list[dict] = []
+
+    def __call__(self, clause: str, *, margin_us: float | None = None, marginal: bool = False, detail: str = ""):
+        self.entries.append({"clause": clause, "margin_us": margin_us, "marginal": marginal, "detail": detail})
+
+
+@pytest.fixture
+def clause(request):
+    rec = ClauseRecorder(request.node)
+    request.node._legnet_clause = rec
+    return rec
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    rec = getattr(item, "_legnet_clause", None)
+    if rec is None or report.when != "call" and not (report.when == "setup" and report.failed):
+        return
+    marker = item.get_closest_marker("legnet_clause")
+    entries = rec.entries or [{"clause": marker.args[0] if marker else item.name, "margin_us": None, "marginal": False, "detail": ""}]
+    for e in entries:
+        verdict = "fail" if report.failed else ("marginal" if e["marginal"] else ("pass" if report.passed else "skip"))
+        _RESULTS.append({"test": item.name, "clause": e["clause"], "verdict": verdict, "margin_us": e["margin_us"],
+                         "detail": e["detail"] or (str(report.longrepr).splitlines()[-1] if report.failed else "")})
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    if not _RESULTS:
+        return
+    tr = terminalreporter
+    tr.section("legnet conformance")
+    for r in _RESULTS:
+        m = "" if r["margin_us"] is None else f"  margin {r['margin_us']:.1f} us"
+        tr.write_line(f"SPEC {r['clause']:<6} {r['verdict']:<8} {r['test']}{m}  {r['detail'][:100]}")
+    path = config.getoption("--legnet-results")
+    if path:
+        with open(path, "w") as f:
+            json.dump(_RESULTS, f, indent=1)

@@ -55,7 +55,7 @@ class SlaveFaults:
     drop_p: float = 0.0  # probability a sample reply is not sent
     corrupt_p: float = 0.0  # probability a sample reply has one bit flipped
     ignore_commands: bool = False  # management requests are never acted on or answered
-    stuck_sample: bool = False  # the ADC value stops updating after the first latch
+    stuck_sample: bool = False  # the reply value stops updating after the first latch (in RUN and TEST_PATTERN)
 
 
 _encode_sample_cached = lru_cache(maxsize=8192)(encode_sample)
@@ -291,7 +291,11 @@ class SlaveFirmware:
             regs[_STATUS] = 4 if status is _SAT_LOW or status is _SAT_HIGH else 0
             sample = _encode_sample_cached(value, status, self._bits)
         elif mode == _TEST_PATTERN and seq is not None:
-            status, value = _OK, pattern_mode_value(seq, self.address, self._bits)
+            if self.faults.stuck_sample and self._stuck is not None:
+                status, value = self._stuck  # a stuck output register: the test pattern shows it (SPEC 7.5)
+            else:
+                status, value = _OK, pattern_mode_value(seq, self.address, self._bits)
+                self._stuck = (status, value)
             sample = _encode_sample_cached(value, status, self._bits)
         if sample is not None:
             self.latch_log.append((t_latch, status, value))

@@ -312,6 +312,51 @@ def cmd_bridge(args) -> int:
     return 0
 
 
+def cmd_conformance(args) -> int:
+    import os
+    import subprocess
+    import tempfile
+
+    from .transports import LinkError, parse_link_url
+
+    try:
+        parse_link_url(args.target)
+    except LinkError as exc:
+        raise ConfigError(str(exc)) from None
+    fd, results_path = tempfile.mkstemp(suffix=".json")
+    os.close(fd)
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "legnet.conformance",
+           "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic"]
+    if args.junit:
+        cmd += ["--junitxml", args.junit]
+    if args.k:
+        cmd += ["-k", args.k]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    try:
+        with open(results_path) as f:
+            results = json.load(f)
+    except (OSError, ValueError):
+        results = []
+    finally:
+        os.unlink(results_path)
+    if not results:
+        sys.stderr.write(proc.stdout[-3000:] + proc.stderr[-3000:])
+        raise ConfigError(f"conformance suite did not run against {args.target}")
+    if args.json:
+        json.dump({"target": args.target, "results": results, "exit_status": proc.returncode}, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(f"conformance of {args.target}")
+        print(f"{'clause':<8} {'verdict':<9} {'margin us':>9}  test / detail")
+        for r in results:
+            m = "" if r["margin_us"] is None else f"{r['margin_us']:.1f}"
+            print(f"SPEC {r['clause']:<3} {r['verdict']:<9} {m:>9}  {r['test']}" + (f": {r['detail'][:110]}" if r["detail"] else ""))
+        counts = {v: sum(r["verdict"] == v for r in results) for v in ("pass", "marginal", "fail")}
+        print(f"{counts['pass']} pass, {counts['marginal']} marginal, {counts['fail']} fail"
+              + (f"; JUnit XML in {args.junit}" if args.junit else ""))
+    return proc.returncode
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="legnet", description="LegNet emulator and firmware tooling")
     parser.add_argument("--version", action="version", version=f"legnet {__version__}")
@@ -383,6 +428,13 @@ def build_parser() -> argparse.ArgumentParser:
     bridge.add_argument("--config", metavar="FILE")
     bridge.add_argument("--record", metavar="FILE.mcap")
     bridge.set_defaults(func=cmd_bridge, clock=None, ber=None, seed=None, status_interval=None)
+
+    conf = sub.add_parser("conformance", help="run the protocol conformance suite against the slaves at a link URL")
+    conf.add_argument("target", metavar="URL", help="virtual://, serial://PATH, tcp://HOST:PORT, can://virtual/bench, ...")
+    conf.add_argument("--junit", metavar="FILE.xml", help="JUnit XML report")
+    conf.add_argument("--json", action="store_true")
+    conf.add_argument("-k", metavar="EXPR", help="only tests matching the pytest expression")
+    conf.set_defaults(func=cmd_conformance)
     return parser
 
 

@@ -139,7 +139,12 @@ def _install_stop(stop: asyncio.Event, on_stop=None) -> None:
             pass
 
 
-async def _sleep_or_stop(stop: asyncio.Event, seconds: float | None) -> None:
+async def _sleep_or_stop(stop: asyncio.Event, seconds: float | None, stop_flag=None) -> None:
+    if stop_flag is not None:  # an outside stop (another thread): poll it
+        deadline = None if seconds is None else time.monotonic() + seconds
+        while not stop.is_set() and not stop_flag() and (deadline is None or time.monotonic() < deadline):
+            await asyncio.sleep(0.05)
+        return
     if seconds is None:
         await stop.wait()
         return
@@ -150,7 +155,7 @@ async def _sleep_or_stop(stop: asyncio.Event, seconds: float | None) -> None:
 
 
 def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, duration_s: float | None,
-               log=None) -> dict:
+               log=None, stop_flag=None) -> dict:
     """`legnet slaves`: returns a summary (frames received, replies sent, link counters)."""
     clock = RealtimeClock(config.run.spin_us)
 
@@ -166,7 +171,7 @@ def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, du
                 task = tg.create_task(board.run(stop))
                 if log is not None:
                     tg.create_task(_link_watch(link, stop, log))
-                await _sleep_or_stop(stop, duration_s)
+                await _sleep_or_stop(stop, duration_s, stop_flag)
                 stop.set()
                 await task
         finally:

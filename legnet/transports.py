@@ -21,6 +21,7 @@ import asyncio
 import heapq
 import os
 import socket
+import struct
 import time
 from dataclasses import dataclass, field
 from urllib.parse import parse_qs, urlsplit
@@ -128,8 +129,7 @@ class TransportLink(Link):
             return
         if self.timed:  # the frame carries its time: write it now
             try:
-                self._write(linkframe.encode(linkframe.TimedFrame(linkframe.SENDER_MASTER if sender is None else sender,
-                                                                  t_start_ns, data)), sender)
+                self._write_timed(data, t_start_ns, sender)
                 self.counters["frames_out"] += 1
             except OSError as exc:
                 self._connection_lost(f"write failed: {exc}")
@@ -148,6 +148,10 @@ class TransportLink(Link):
         else:
             self._rx = [f for f in self._rx if f.t_end_ns > until_ns]
         return out
+
+    def _write_timed(self, data: bytes, t_start_ns: int, sender: int | None) -> None:
+        self._write(linkframe.encode(linkframe.TimedFrame(linkframe.SENDER_MASTER if sender is None else sender,
+                                                          t_start_ns, data)), sender)
 
     def _on_bytes(self, data: bytes, t_arrival_ns: int) -> None:
         self.counters["bytes_in"] += len(data)
@@ -365,15 +369,18 @@ class _SocketProtocol(asyncio.Protocol):
         self.link = link
 
     def connection_made(self, transport):
+        self.transport = transport
         sock = transport.get_extra_info("socket")
         if sock is not None:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # one frame, one segment, now
 
     def data_received(self, data: bytes) -> None:
-        self.link._on_bytes(data, time.monotonic_ns())
+        if self.link._transport is self.transport:
+            self.link._on_bytes(data, time.monotonic_ns())
 
     def connection_lost(self, exc) -> None:
-        self.link._connection_lost(f"connection lost: {exc or 'peer closed'}")
+        if self.link._transport is self.transport:  # not a peer the link already replaced
+            self.link._connection_lost(f"connection lost: {exc or 'peer closed'}")
 
 
 class TcpLink(TransportLink):
@@ -391,9 +398,14 @@ class TcpLink(TransportLink):
         loop = asyncio.get_running_loop()
         self._lost = asyncio.Event()
         if not self.listen:
-            self._transport, _ = await loop.create_connection(lambda: _SocketProtocol(self), self.host, self.port)
+            proto = _SocketProtocol(self)
+            self._transport = None
+            transport, _ = await loop.create_connection(lambda: proto, self.host, self.port)
+            self._transport = transport
             return
-        accepted = asyncio.Event()
+        self._accepted = asyncio.Event()
+        if self._transport is not None and not self._transport.is_closing():
+            return  # a peer connected while the previous one was being torn down
 
         def factory():
             proto = _SocketProtocol(self)
@@ -404,14 +416,15 @@ class TcpLink(TransportLink):
                 if self._transport is not None:
                     self._transport.close()  # the newest peer wins
                 self._transport = transport
-                accepted.set()
+                self._lost = asyncio.Event()  # this peer's loss, not the previous one's
+                self._accepted.set()
 
             proto.connection_made = made
             return proto
 
         if self._server is None:
             self._server = await loop.create_server(factory, self.host, self.port, reuse_address=True)
-        await accepted.wait()
+        await self._accepted.wait()
 
     def _write(self, data: bytes, sender: int | None) -> None:
         if self._transport is None or self._transport.is_closing():
@@ -468,7 +481,9 @@ class CanLink(TransportLink):
     id 0x100, slave node n with 0x110 + n; the data field is the LegNet characters (at most 8)."""
 
     def __init__(self, spec, params, clock, node: int | None = None):
-        super().__init__(spec, params, clock, default_framing="raw")  # a CAN frame is its own boundary
+        # a CAN frame is its own boundary: raw characters in a classic frame by default (a real CAN bench board);
+        # framing=timed sends CAN FD frames carrying the first bit's link time too (emulators on one host)
+        super().__init__(spec, params, clock, default_framing="timed" if spec.target.startswith("virtual/") else "raw")
         self.interface, _, self.channel = spec.target.partition("/")
         self.send_id = CAN_ID_MASTER if node is None else CAN_ID_SLAVE_BASE + node
         self._bus = None
@@ -479,7 +494,8 @@ class CanLink(TransportLink):
 
         self._lost = asyncio.Event()
         try:
-            self._bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False)
+            self._bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False,
+                                fd=self.timed)
         except (can.CanError, ImportError, ValueError) as exc:
             raise OSError(str(exc)) from None
         loop = asyncio.get_running_loop()
@@ -488,18 +504,39 @@ class CanLink(TransportLink):
     def _on_message(self, msg) -> None:
         if msg.is_error_frame or (self.send_id == CAN_ID_MASTER) == (msg.arbitration_id == CAN_ID_MASTER):
             return  # the master hears slaves, the slaves hear the master
-        self._on_bytes(bytes(msg.data), time.monotonic_ns())
+        t = time.monotonic_ns()
+        if not self.timed:
+            self._on_bytes(bytes(msg.data), t)
+            return
+        data = bytes(msg.data)
+        n = data[0] if data else 0
+        if len(data) < 9 + n or not 1 <= n <= 8:
+            self.counters["garbage_bytes"] += len(data)
+            return
+        (t_start,) = struct.unpack_from("<q", data, 1)
+        self.counters["bytes_in"] += n
+        self.counters["frames_in"] += 1
+        self._rx.append(RxFrame(t_start, t_start + self.params.airtime_ns(n), data[9 : 9 + n]))
+        self.rx_event.set()
 
     def _write(self, data: bytes, sender: int | None) -> None:
         import can
 
-        if len(data) > 8:
-            raise OSError(f"LegNet frame of {len(data)} characters does not fit a CAN frame")
+        if len(data) > (64 if self.timed else 8):
+            raise OSError(f"{len(data)} bytes do not fit a CAN frame")
         can_id = self.send_id if sender is None else CAN_ID_SLAVE_BASE + sender
         try:
-            self._bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            self._bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False, is_fd=self.timed))
         except can.CanError as exc:
             raise OSError(str(exc)) from None
+
+    def _write_timed(self, data: bytes, t_start_ns: int, sender: int | None) -> None:
+        if len(data) > 8:
+            raise OSError(f"LegNet frame of {len(data)} characters does not fit the CAN mapping")
+        # CAN FD payload: LEN, T_START (8 bytes little-endian), the characters, padded to an FD length (SPEC 11.3)
+        payload = bytes([len(data)]) + struct.pack("<q", t_start_ns) + data
+        payload += bytes(_fd_length(len(payload)) - len(payload))
+        self._write(payload, sender)
 
     def _teardown(self) -> None:
         if self._notifier is not None:
@@ -567,6 +604,13 @@ class PtyLink(TransportLink):
                     os.unlink(self.symlink)
                 except OSError:
                     pass
+
+
+def _fd_length(n: int) -> int:
+    for size in (8, 12, 16, 20, 24, 32, 48, 64):
+        if n <= size:
+            return size
+    raise OSError(f"{n} bytes do not fit a CAN FD frame")
 
 
 def open_link(url: str, params: ProtocolParams, clock, *, node: int | None = None) -> TransportLink:

@@ -18,6 +18,10 @@ def pytest_addoption(parser):
     group.addoption("--legnet-target", metavar="URL", default=None,
                     help="slave implementation to test: virtual://, serial://PATH, tcp://HOST:PORT, can://virtual/bench, ...")
     group.addoption("--legnet-results", metavar="FILE", default=None, help="write per-clause results as JSON")
+    group.addoption("--legnet-board", metavar="URL", default=None,
+                    help="also run an emulated slave board on URL in this process (in-process buses: can://virtual/...)")
+    group.addoption("--legnet-board-fault", metavar="FAULT", action="append", default=[],
+                    help="a --fault for that board (late-reply-us=N, drop=P, corrupt=P, ignore-commands, stuck-sample)")
 
 
 def pytest_configure(config):
@@ -31,9 +35,42 @@ def legnet_target(request):
         pytest.skip("no --legnet-target given")
     from .driver import TargetDriver
 
-    driver = TargetDriver(url)
-    yield driver
-    driver.close()
+    board = None
+    board_url = request.config.getoption("--legnet-board")
+    if board_url:
+        board = _BoardThread(board_url, request.config.getoption("--legnet-board-fault"))
+        board.start()
+    try:
+        driver = TargetDriver(url)
+        yield driver
+        driver.close()
+    finally:
+        if board is not None:
+            board.stop()
+
+
+class _BoardThread:
+    """`legnet slaves` in a thread of this process (python-can's virtual bus only reaches within one process)."""
+
+    def __init__(self, url: str, faults: list[str]):
+        import threading
+
+        self.url, self.faults = url, faults
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="legnet-board", daemon=True)
+
+    def _run(self):
+        from ..config import Config
+        from ..roles import parse_faults, run_slaves
+
+        run_slaves(Config(), self.url, list(range(6)), parse_faults(self.faults), None, stop_flag=self._stop.is_set)
+
+    def start(self):
+        self._thread.start()
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join(timeout=10)
 
 
 class ClauseRecorder:
@@ -64,7 +101,13 @@ def pytest_runtest_makereport(item, call):
     for e in entries:
         verdict = "fail" if report.failed else ("marginal" if e["marginal"] else ("pass" if report.passed else "skip"))
         _RESULTS.append({"test": item.name, "clause": e["clause"], "verdict": verdict, "margin_us": e["margin_us"],
-                         "detail": e["detail"] or (str(report.longrepr).splitlines()[-1] if report.failed else "")})
+                         "detail": " | ".join(x for x in ((_failure_message(report) if report.failed else ""), e["detail"]) if x)})
+
+
+def _failure_message(report) -> str:
+    crash = getattr(report.longrepr, "reprcrash", None)
+    text = crash.message if crash is not None else str(report.longrepr)
+    return text.splitlines()[0]
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config):

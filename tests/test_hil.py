@@ -1,0 +1,191 @@
+"""Hardware in the loop over real transports, with `legnet slaves` / `legnet master` as separate processes (issue 5).
+
+Real-time tests: behaviour is checked on link time stamps; wall-clock bounds are generous."""
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+LEGNET = [sys.executable, "-m", "legnet"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_slaves(link, *extra, duration=60):
+    return subprocess.Popen(LEGNET + ["slaves", "--link", link, "--duration", str(duration), "--json", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for(pred, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def stop(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            return proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.communicate()
+
+
+def conformance(target, *extra, timeout=180):
+    out = subprocess.run(LEGNET + ["conformance", target, "--json", *extra], capture_output=True, text=True, timeout=timeout)
+    assert out.stdout, out.stderr
+    return out.returncode, json.loads(out.stdout)
+
+
+def failed_clauses(results):
+    return {r["clause"] for r in results["results"] if r["verdict"] == "fail"}
+
+
+def test_conformance_in_process():
+    rc, res = conformance("virtual://")
+    assert rc == 0 and not failed_clauses(res), res
+    assert {r["clause"] for r in res["results"]} >= {"5.4", "5.7", "6.2", "6.3", "6.6", "6.7", "7.1", "7.5", "7.6", "9.2", "9.3"}
+
+
+def test_conformance_over_a_pty(tmp_path):
+    link = tmp_path / "slaves-pty"
+    board = start_slaves(f"pty://?link={link}")
+    try:
+        assert wait_for(link.exists), "legnet slaves made no pty"
+        rc, res = conformance(f"serial://{link}")
+        assert rc == 0, [r for r in res["results"] if r["verdict"] == "fail"]
+        margin = next(r["margin_us"] for r in res["results"] if r["clause"] == "5.4")
+        assert margin == pytest.approx(15.0)  # timed frames: the emulated slaves' own timing, exactly
+    finally:
+        stop(board)
+
+
+def test_conformance_over_tcp_and_every_fault_is_caught_by_its_clause():
+    """Done-when: green over TCP; with each --fault the suite fails, naming the clause that caught it."""
+    expected = {
+        None: set(),
+        "late-reply-us=40": {"5.4"},
+        "drop=0.2": {"7.1"},
+        "corrupt=0.2": {"7.1"},
+        "ignore-commands": {"6.7"},
+        "stuck-sample": {"7.5"},
+    }
+    for fault, clauses in expected.items():
+        port = free_port()
+        board = start_slaves(f"tcp-listen://127.0.0.1:{port}", *(["--fault", fault] if fault else []))
+        try:
+            time.sleep(0.5)
+            rc, res = conformance(f"tcp://127.0.0.1:{port}")
+        finally:
+            stop(board)
+        failed = failed_clauses(res)
+        if fault is None:
+            assert rc == 0 and not failed, res
+        else:
+            assert rc != 0 and clauses <= failed, (fault, failed)
+            detail = " ".join(r["detail"] for r in res["results"] if r["verdict"] == "fail")
+            assert any(f"SPEC {c}" in detail for c in clauses), detail
+
+
+def test_conformance_over_a_python_can_virtual_bus():
+    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "legnet.conformance",
+                          "--legnet-target", "can://virtual/bench", "--legnet-board", "can://virtual/bench"],
+                         capture_output=True, text=True, timeout=180)
+    assert out.returncode == 0, out.stdout[-3000:]
+    assert "12 passed" in out.stdout
+
+
+def _run_master(link, duration):
+    return subprocess.Popen(LEGNET + ["master", "--link", link, "--duration", str(duration), "--json", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize("transport", ["pty", "tcp"])
+def test_master_against_slaves_process_survives_a_restart(tmp_path, transport):
+    """Done-when (shortened for CI; the 60 s run is in the issue note): two processes, no missing samples while both
+    run; killing and restarting the slaves mid-run is survived, with the gap reported."""
+    if transport == "pty":
+        path = tmp_path / "master-pty"
+        master = _run_master(f"pty://?link={path}", 12)
+        assert wait_for(path.exists)
+        slave_link = f"serial://{path}"
+    else:
+        port = free_port()
+        master = _run_master(f"tcp://127.0.0.1:{port}", 12)
+        slave_link = f"tcp-listen://127.0.0.1:{port}"
+    board = start_slaves(slave_link)
+    time.sleep(4.0)
+    board.kill()  # SIGKILL: no goodbye
+    board.wait()
+    time.sleep(1.5)
+    board2 = start_slaves(slave_link)
+    try:
+        out, err = master.communicate(timeout=60)
+    finally:
+        stop(board2)
+    assert master.returncode == 0, err
+    s = json.loads(out)
+    assert s["cycles"] == 3600
+    gaps = s["gaps"]
+    kill_gap = max((g for g in gaps if g["from_cycle"] > 600), key=lambda g: g.get("seconds") or 0)
+    assert 0.5 < kill_gap["seconds"] < 6.0  # the kill (1.5 s of no board, then its start), reported
+    missing_total = sum(c["missing"] for c in s["slaves"].values())
+    gap_cycles = sum(((g.get("to_cycle", s["cycles"] - 1)) - g["from_cycle"] + 1) for g in gaps) * 6
+    # outside the reported gaps (and the odd host hiccup) nothing is missing
+    assert missing_total - gap_cycles <= 0.01 * 6 * s["cycles"]
+    assert sum(c["corrupt"] for c in s["slaves"].values()) == 0
+    assert s["link"]["connects"] >= 2 or transport == "pty"
+
+
+def test_bad_input_on_a_link_is_counted_and_never_a_valid_sample():
+    """Random bytes, a peer that connects and closes, a half-written frame: counted, no crash, nothing valid."""
+    port = free_port()
+    master = subprocess.Popen(LEGNET + ["master", "--link", f"tcp-listen://127.0.0.1:{port}", "--duration", "4",
+                                        "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(1.0)
+    rng = __import__("random").Random(5)
+    for i in range(12):
+        with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+            if i % 3 == 0:
+                pass  # connect and close
+            elif i % 3 == 1:
+                s.sendall(bytes(rng.randrange(256) for _ in range(3000)))
+            else:
+                s.sendall(b"\xa5\x5a\x01\xff" + bytes(5))  # a half-written timed frame
+            time.sleep(0.1)
+    out, err = master.communicate(timeout=60)
+    assert master.returncode == 0, err
+    s = json.loads(out)
+    assert all(c["ok"] == 0 for c in s["slaves"].values())
+    assert s["link"]["garbage_bytes"] > 1000 and s["link"]["half_frames"] >= 1
+    assert s["link"]["connects"] >= 5
+
+
+def test_slaves_survive_garbage_and_a_vanishing_master():
+    port = free_port()
+    board = start_slaves(f"tcp-listen://127.0.0.1:{port}", duration=6)
+    time.sleep(1.0)
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+        s.sendall(os.urandom(5000))
+    master = _run_master(f"tcp://127.0.0.1:{port}", 2)
+    out, _ = master.communicate(timeout=60)
+    s = json.loads(out)
+    ok = sum(c["ok"] for c in s["slaves"].values())
+    assert ok > 0.8 * 6 * s["cycles"]  # after the garbage the board still answers
+    out, err = board.communicate(timeout=60)
+    assert board.returncode == 0, err
+    b = json.loads(out)
+    assert b["link"]["garbage_bytes"] >= 4000 and b["link"]["connects"] >= 2

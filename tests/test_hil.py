@@ -189,3 +189,22 @@ def test_slaves_survive_garbage_and_a_vanishing_master():
     assert board.returncode == 0, err
     b = json.loads(out)
     assert b["link"]["garbage_bytes"] >= 4000 and b["link"]["connects"] >= 2
+
+
+def test_master_conformance_against_a_master_process():
+    """The mirror image: emulated slaves (one dead, one babbling) check a `legnet master` process's syncs."""
+    port = free_port()
+    master = _run_master(f"tcp://127.0.0.1:{port}", 10)
+    try:
+        out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs",
+                              "legnet.conformance", "--legnet-master", f"tcp-listen://127.0.0.1:{port}",
+                              "--legnet-master-seconds", "4", "-k", "master"], capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stdout[-3000:]
+        assert "4 passed" in out.stdout and "SPEC 5.1" in out.stdout
+        m_out, _ = master.communicate(timeout=60)
+    finally:
+        master.kill()
+    s = json.loads(m_out)
+    # the master isolated the faulty slaves: the dead one is missing, the babbler's neighbour corrupt, the rest fine
+    assert s["slaves"]["1"]["ok"] == 0 and s["slaves"]["4"]["corrupt"] > 0
+    assert s["slaves"]["0"]["ok"] > 600 and s["slaves"]["5"]["ok"] > 600

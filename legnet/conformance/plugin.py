@@ -18,6 +18,9 @@ def pytest_addoption(parser):
     group.addoption("--legnet-target", metavar="URL", default=None,
                     help="slave implementation to test: virtual://, serial://PATH, tcp://HOST:PORT, can://virtual/bench, ...")
     group.addoption("--legnet-results", metavar="FILE", default=None, help="write per-clause results as JSON")
+    group.addoption("--legnet-master", metavar="URL", default=None,
+                    help="master implementation to test: the suite serves emulated (partly faulty) slaves on URL")
+    group.addoption("--legnet-master-seconds", type=float, default=5.0, help="how long to observe the master")
     group.addoption("--legnet-board", metavar="URL", default=None,
                     help="also run an emulated slave board on URL in this process (in-process buses: can://virtual/...)")
     group.addoption("--legnet-board-fault", metavar="FAULT", action="append", default=[],
@@ -47,6 +50,16 @@ def legnet_target(request):
     finally:
         if board is not None:
             board.stop()
+
+
+@pytest.fixture(scope="session")
+def legnet_master_capture(request):
+    url = request.config.getoption("--legnet-master")
+    if url is None:
+        pytest.skip("no --legnet-master given")
+    from .master_capture import capture_master
+
+    return capture_master(url, request.config.getoption("--legnet-master-seconds"))
 
 
 class _BoardThread:

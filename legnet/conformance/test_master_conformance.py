@@ -1,0 +1,72 @@
+"""Master conformance (the mirror image): emulated slaves, one of them dead and one babbling late into its neighbour's
+slot, face a master at ``--legnet-master URL`` and check its sync frames. Run while the master under test runs, e.g.
+``legnet master --link tcp://127.0.0.1:5760`` and ``pytest --pyargs legnet.conformance --legnet-master
+tcp-listen://127.0.0.1:5760``."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from protocol.errors import ProtocolError
+from protocol.frames import SEQ_MODULUS, decode_sync
+from protocol.mgmt import RequestAssembler
+
+
+@pytest.mark.legnet_clause("4.1")
+def test_every_master_frame_is_a_well_formed_sync(legnet_master_capture, clause):
+    """SPEC 4.1, 4.3: everything the master sends is a sync frame with a data SEQ and a data or IDLE MGMT."""
+    cap = legnet_master_capture
+    assert len(cap.syncs) > 100, f"SPEC 4.1: only {len(cap.syncs)} sync frames in {cap.seconds} s"
+    bad = 0
+    for _, data in cap.syncs:
+        try:
+            decode_sync(data, cap.params.preamble_chars)
+        except ProtocolError:
+            bad += 1
+    clause("4.1", detail=f"{len(cap.syncs)} syncs, {bad} malformed")
+    assert bad == 0, f"SPEC 4.1: {bad} malformed sync frames"
+
+
+@pytest.mark.legnet_clause("4.3")
+def test_seq_counts_cycles(legnet_master_capture, clause):
+    """SPEC 4.3: SEQ is the cycle index mod 64: consecutive syncs differ by the number of periods between them."""
+    cap = legnet_master_capture
+    period = cap.period_ns
+    wrong = 0
+    for (t0, d0), (t1, d1) in zip(cap.syncs, cap.syncs[1:]):
+        s0, s1 = decode_sync(d0, cap.params.preamble_chars).seq, decode_sync(d1, cap.params.preamble_chars).seq
+        if (s1 - s0) % SEQ_MODULUS != round((t1 - t0) / period) % SEQ_MODULUS:
+            wrong += 1
+    clause("4.3", detail=f"{wrong} SEQ steps disagree with the time between syncs")
+    assert wrong == 0, f"SPEC 4.3: {wrong} SEQ steps disagree with the cycle count"
+
+
+@pytest.mark.legnet_clause("5.1")
+def test_syncs_keep_the_absolute_cycle_grid_despite_faulty_slaves(legnet_master_capture, clause):
+    """SPEC 5.1, 8.1: sync starts stay on an absolute grid of 1/cycle_hz (rate within 200 ppm; jitter within the
+    slack), while one slave is dead and another babbles into its neighbour's slot."""
+    cap = legnet_master_capture
+    t = np.array([ts for ts, _ in cap.syncs], dtype=np.float64)
+    k = np.round((t - t[0]) / cap.period_ns)
+    slope, intercept = np.polyfit(k, t, 1)
+    resid = t - (slope * k + intercept)
+    rate_ppm = (slope / cap.period_ns - 1) * 1e6
+    p99 = float(np.percentile(np.abs(resid), 99))
+    slack = cap.schedule.slack_ns
+    clause("5.1", margin_us=(slack - p99) / 1e3, marginal=p99 > 0.2 * slack,
+           detail=f"rate {rate_ppm:+.1f} ppm, jitter p99 {p99 / 1e3:.1f} us, max {np.abs(resid).max() / 1e3:.1f} us")
+    assert abs(rate_ppm) < 200, f"SPEC 5.1: sync rate off by {rate_ppm:.0f} ppm"
+    assert p99 < slack, f"SPEC 8.1: sync jitter p99 {p99 / 1e3:.0f} us exceeds the cycle's slack"
+
+
+@pytest.mark.legnet_clause("6.3")
+def test_management_symbols_are_framed(legnet_master_capture, clause):
+    """SPEC 6.3: the MGMT stream is IDLE, or requests separated by IDLE that pass their CRC."""
+    cap = legnet_master_capture
+    asm = RequestAssembler()
+    requests = 0
+    for _, data in cap.syncs:
+        r = asm.feed(decode_sync(data, cap.params.preamble_chars).mgmt)
+        requests += r is not None
+    clause("6.3", detail=f"{requests} requests, {asm.errors} framing or CRC errors")
+    assert asm.errors == 0, f"SPEC 6.3: {asm.errors} malformed management requests"

@@ -1,0 +1,314 @@
+"""The calibration file: what the estimators need to turn a slave's ADC counts into a leg configuration.
+
+Per leg it holds the leg model of seed eq. 1 (the order, the coefficients for l and delta, the strain scaling) with
+the system-identification figures it came from (seed Table 1), and the ADC conversion counts -> microstrain of the
+leg's slave unit; optionally, the co-planarity thresholds of the stance detector (``host.stance``).
+
+File format (JSON, UTF-8), version 1
+------------------------------------
+::
+
+    {
+      "format": "legnet-calibration",
+      "version": 1,
+      "source": "free text: where the numbers came from",            (optional)
+      "legs": [                                                       (exactly six, legs 0..5 in any order)
+        {
+          "leg": 0,
+          "model": {
+            "order": 2,                        polynomial order N of seed eq. 1, 0..8
+            "strain_scale_ue": 1219.6,         s > 0: the polynomial's variable is z = strain_ue / s
+            "length_coef": [c0, c1, c2],       N + 1 numbers: l (m) = sum_j c_j z^j
+            "deflection_coef": [d0, d1, d2]    N + 1 numbers: delta (rad) = sum_j d_j z^j
+          },
+          "adc": {                             the slave's conversion, as firmware_sim/adc.py and SPEC 6.7:
+            "bits": 6,                           counts = offset_q4 / 16 + (gain_q12 / 4096) * strain_ue * 2^bits /
+            "full_scale_ue": 1536.0,                      full_scale_ue   (then rounded, saturating at 0 and 2^bits - 1)
+            "gain_q12": 4096,                    ADC_GAIN register, unsigned Q4.12, 1..65535 (4096 = 1.0)
+            "offset_q4": 64                      ADC_OFFSET register as a signed integer, Q12.4 counts, -32768..32767
+          },
+          "fit": {...} or null                 (optional) the sysid report: see ``fit_report_from_sysid``
+        },
+        ...
+      ],
+      "stance": {"rho_low_m": 0.0005, "rho_high_m": 0.002, "min_toes": 4, "method": "..."} or null   (optional)
+    }
+
+The seed's per-microstrain coefficients are n_j = c_j / s^j (``LegModel.per_ue_coefficients``). The ADC defaults
+are firmware_sim/adc.py's (full scale 1536 ue over 2^6 counts at gain 1.0, i.e. 24 ue a count; zero strain at 1/16
+of full scale, offset 64 = 4 counts) and SPEC 6.8's power-up ADC_GAIN = 4096.
+
+``load_calibration`` raises ``CalibrationError`` (a ValueError) naming the file and the offending key for a file that
+is not JSON (including a truncated one), has the wrong format name or version, or a missing, mistyped or out-of-range
+field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, NamedTuple, Sequence
+
+import numpy as np
+
+from .legmodel import MAX_ORDER, LegModel
+from .stance import StanceParams
+
+FORMAT_NAME = "legnet-calibration"
+FORMAT_VERSION = 1
+NUM_LEGS = 6
+Q12_ONE = 4096  # ADC_GAIN 1.0 (SPEC 6.7: unsigned Q4.12)
+Q4_ONE = 16  # one count in ADC_OFFSET (SPEC 6.7: signed Q12.4)
+
+
+class CalibrationError(ValueError):
+    """A calibration file that cannot be used; the message names the file and the key."""
+
+
+class AdcConversion(NamedTuple):
+    """One slave's counts <-> microstrain map (firmware_sim/adc.py, SPEC 6.7). Defaults: the power-up state."""
+
+    bits: int = 6
+    full_scale_ue: float = 1536.0
+    gain_q12: int = 4096
+    offset_q4: int = 64  # signed; 0.0625 * 2^6 * 16
+
+    @property
+    def counts_per_ue(self) -> float:
+        return (self.gain_q12 / Q12_ONE) * (1 << self.bits) / self.full_scale_ue
+
+    @property
+    def offset_counts(self) -> float:
+        return self.offset_q4 / Q4_ONE
+
+    @property
+    def max_count(self) -> int:
+        return (1 << self.bits) - 1
+
+    def counts_to_strain_ue(self, counts: np.ndarray) -> np.ndarray:
+        """Inverse of the noiseless map: (counts - offset_q4 / 16) / ((gain_q12 / 4096) 2^bits / full_scale_ue)."""
+        return (np.asarray(counts, dtype=float) - self.offset_counts) * (1.0 / self.counts_per_ue)
+
+    def strain_ue_to_counts(self, strain_ue: np.ndarray) -> np.ndarray:
+        """The slave's conversion without noise: rounded half up, saturating at the rails (for tests and tools)."""
+        c = np.floor(self.offset_counts + self.counts_per_ue * np.asarray(strain_ue, dtype=float) + 0.5)
+        return np.clip(c, 0, self.max_count).astype(np.int64)
+
+
+class LegCalibration(NamedTuple):
+    leg: int
+    model: LegModel
+    adc: AdcConversion
+    fit: dict | None = None  # the sysid report (JSON-able), for the record; not used by the estimators
+
+
+class Calibration(NamedTuple):
+    legs: tuple[LegCalibration, ...]  # six, index = leg
+    stance: StanceParams | None = None
+    source: str = ""
+
+    @classmethod
+    def from_models(cls, models: Sequence[LegModel], adc: AdcConversion | Sequence[AdcConversion] = AdcConversion(),
+                    fits: Sequence[dict | None] | None = None, stance: StanceParams | None = None,
+                    source: str = "") -> Calibration:
+        """Six legs from six models (index = leg) and one ADC conversion for all or one per leg."""
+        if len(models) != NUM_LEGS:
+            raise ValueError(f"a calibration needs {NUM_LEGS} leg models, got {len(models)}")
+        adcs = [adc] * NUM_LEGS if isinstance(adc, AdcConversion) else list(adc)
+        fits = [None] * NUM_LEGS if fits is None else list(fits)
+        if len(adcs) != NUM_LEGS or len(fits) != NUM_LEGS:
+            raise ValueError(f"a calibration needs {NUM_LEGS} ADC conversions and fit reports")
+        return cls(tuple(LegCalibration(i, _checked_model(models[i]), adcs[i], fits[i]) for i in range(NUM_LEGS)),
+                   stance, source)
+
+    def with_stance(self, stance: StanceParams | None) -> Calibration:
+        return self._replace(stance=stance)
+
+    def counts_to_strain_ue(self, counts: np.ndarray, leg: int | None = None) -> np.ndarray:
+        """Microstrain from ADC counts. ``leg`` None: ``counts`` (..., 6), one column per leg; else any shape, one
+        leg's conversion. Vectorised; counts outside 0..2^bits-1 are converted all the same (validity is the
+        caller's: a sample whose status is not OK has no counts)."""
+        c = np.asarray(counts, dtype=float)
+        if leg is not None:
+            return self.legs[leg].adc.counts_to_strain_ue(c)
+        if c.shape[-1:] != (NUM_LEGS,):
+            raise ValueError(f"counts must have a last axis of {NUM_LEGS} legs, got shape {c.shape}")
+        off = np.array([lc.adc.offset_counts for lc in self.legs])
+        inv = np.array([1.0 / lc.adc.counts_per_ue for lc in self.legs])
+        return (c - off) * inv
+
+    def leg_configuration(self, strain_ue: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(l (m), delta (rad)), each (..., 6), from strain (..., 6) by each leg's model (seed eq. 1)."""
+        s = np.asarray(strain_ue, dtype=float)
+        if s.shape[-1:] != (NUM_LEGS,):
+            raise ValueError(f"strain must have a last axis of {NUM_LEGS} legs, got shape {s.shape}")
+        l, d = np.empty_like(s), np.empty_like(s)
+        for i, lc in enumerate(self.legs):
+            l[..., i], d[..., i] = lc.model.predict(s[..., i])  # seed eq. 1
+        return l, d
+
+
+def _checked_model(m: LegModel) -> LegModel:
+    lc = np.asarray(m.length_coef, dtype=float)
+    dc = np.asarray(m.deflection_coef, dtype=float)
+    if lc.shape != (m.order + 1,) or dc.shape != (m.order + 1,):
+        raise ValueError(f"an order-{m.order} model needs {m.order + 1} coefficients for l and for delta")
+    return LegModel(int(m.order), float(m.strain_scale_ue), lc, dc)
+
+
+def fit_report_from_sysid(result: Any) -> dict:
+    """A JSON-able record of a ``host.sysid.LegSysId`` (its Table 1 and the settings behind it)."""
+    return {
+        "chosen_order": int(result.chosen_order),
+        "order_rule": f"lowest order with CV NRMSE of l and delta within {result.rel_tol:g} (relative) of the best",
+        "nrmse_normalisation": "seed 4.1: sqrt(sum (d - d_hat)^2 / (M d_max^2)) * 100, d_max = max |d|",
+        "friction_coefficient": float(result.friction_coefficient),
+        "cell_m": float(result.cell_m),
+        "folds": int(result.folds),
+        "n_raw": int(result.n_raw),
+        "n_physical": int(result.n_physical),
+        "n_resampled": int(result.n_resampled),
+        "table": [r._asdict() for r in result.table],
+    }
+
+
+def calibration_from_sysid(results: dict[int, Any], adc: AdcConversion | Sequence[AdcConversion] = AdcConversion(),
+                           stance: StanceParams | None = None, source: str = "",
+                           missing_legs_from: int | None = None) -> Calibration:
+    """A calibration from ``host.sysid.identify`` results (leg -> LegSysId). Every leg must have been on the bench
+    unless ``missing_legs_from`` names the leg whose model the others take (legs of one build are alike)."""
+    models, fits = [], []
+    for leg in range(NUM_LEGS):
+        r = results.get(leg)
+        if r is None:
+            if missing_legs_from is None:
+                raise ValueError(f"no benchtop result for leg {leg} (pass missing_legs_from to copy one leg's model)")
+            r = results[missing_legs_from]
+        models.append(r.model)
+        fits.append({**fit_report_from_sysid(r), "bench_leg": int(r.leg)})
+    return Calibration.from_models(models, adc, fits, stance, source)
+
+
+# --- JSON ---
+
+def calibration_to_dict(cal: Calibration) -> dict:
+    legs = []
+    for lc in cal.legs:
+        m = lc.model
+        legs.append({
+            "leg": lc.leg,
+            "model": {"order": m.order, "strain_scale_ue": m.strain_scale_ue,
+                      "length_coef": [float(c) for c in m.length_coef],
+                      "deflection_coef": [float(c) for c in m.deflection_coef]},
+            "adc": {"bits": lc.adc.bits, "full_scale_ue": lc.adc.full_scale_ue, "gain_q12": lc.adc.gain_q12,
+                    "offset_q4": lc.adc.offset_q4},
+            "fit": lc.fit,
+        })
+    stance = None if cal.stance is None else cal.stance._asdict()
+    return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "source": cal.source, "legs": legs, "stance": stance}
+
+
+def save_calibration(path: str | Path, cal: Calibration) -> None:
+    """Write ``cal`` as JSON (module docstring). Floats are written with repr precision, so a load returns them
+    exactly."""
+    text = json.dumps(calibration_to_dict(cal), indent=2, allow_nan=False)
+    Path(path).write_text(text + "\n", encoding="utf-8")
+
+
+def _get(obj: Any, key: str, where: str, kind, name: str):
+    if not isinstance(obj, dict):
+        raise CalibrationError(f"{name}: {where} is not a JSON object")
+    if key not in obj:
+        raise CalibrationError(f"{name}: {where}.{key} is missing")
+    v = obj[key]
+    if kind is float:
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    elif kind is int:
+        ok = isinstance(v, int) and not isinstance(v, bool)
+    else:
+        ok = isinstance(v, kind)
+    if not ok:
+        raise CalibrationError(f"{name}: {where}.{key} = {v!r} is not a{'n' if kind is int else ''} "
+                               f"{'number' if kind is float else kind.__name__}")
+    return float(v) if kind is float else v
+
+
+def _range(v, lo, hi, where: str, name: str):
+    if not lo <= v <= hi:
+        raise CalibrationError(f"{name}: {where} = {v!r} is outside {lo}..{hi}")
+    return v
+
+
+def calibration_from_dict(doc: Any, name: str = "calibration") -> Calibration:
+    """Validate and convert a parsed calibration document (see the module docstring); ``name`` prefixes errors."""
+    if not isinstance(doc, dict):
+        raise CalibrationError(f"{name}: the top level is not a JSON object")
+    if doc.get("format") != FORMAT_NAME:
+        raise CalibrationError(f"{name}: format is {doc.get('format')!r}, expected {FORMAT_NAME!r}")
+    version = _get(doc, "version", "top level", int, name)
+    if version != FORMAT_VERSION:
+        raise CalibrationError(f"{name}: version {version} is not supported (this reader knows version "
+                               f"{FORMAT_VERSION})")
+    legs_doc = _get(doc, "legs", "top level", list, name)
+    if len(legs_doc) != NUM_LEGS:
+        raise CalibrationError(f"{name}: legs has {len(legs_doc)} entries, expected {NUM_LEGS}")
+    by_leg: dict[int, LegCalibration] = {}
+    for i, entry in enumerate(legs_doc):
+        w = f"legs[{i}]"
+        leg = _range(_get(entry, "leg", w, int, name), 0, NUM_LEGS - 1, f"{w}.leg", name)
+        if leg in by_leg:
+            raise CalibrationError(f"{name}: {w}.leg = {leg} appears twice")
+        md = _get(entry, "model", w, dict, name)
+        order = _range(_get(md, "order", f"{w}.model", int, name), 0, MAX_ORDER, f"{w}.model.order", name)
+        scale = _get(md, "strain_scale_ue", f"{w}.model", float, name)
+        if not scale > 0.0:
+            raise CalibrationError(f"{name}: {w}.model.strain_scale_ue = {scale!r} must be positive")
+        coefs = []
+        for key in ("length_coef", "deflection_coef"):
+            c = _get(md, key, f"{w}.model", list, name)
+            if len(c) != order + 1:
+                raise CalibrationError(f"{name}: {w}.model.{key} has {len(c)} numbers, order {order} needs "
+                                       f"{order + 1}")
+            for j, v in enumerate(c):
+                if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
+                    raise CalibrationError(f"{name}: {w}.model.{key}[{j}] = {v!r} is not a finite number")
+            coefs.append(np.asarray(c, dtype=float))
+        ad = _get(entry, "adc", w, dict, name)
+        bits = _range(_get(ad, "bits", f"{w}.adc", int, name), 1, 16, f"{w}.adc.bits", name)
+        full = _get(ad, "full_scale_ue", f"{w}.adc", float, name)
+        if not full > 0.0:
+            raise CalibrationError(f"{name}: {w}.adc.full_scale_ue = {full!r} must be positive")
+        gain = _range(_get(ad, "gain_q12", f"{w}.adc", int, name), 1, 0xFFFF, f"{w}.adc.gain_q12", name)
+        offset = _range(_get(ad, "offset_q4", f"{w}.adc", int, name), -0x8000, 0x7FFF, f"{w}.adc.offset_q4", name)
+        fit = entry.get("fit")
+        if fit is not None and not isinstance(fit, dict):
+            raise CalibrationError(f"{name}: {w}.fit is neither an object nor null")
+        by_leg[leg] = LegCalibration(leg, LegModel(order, scale, coefs[0], coefs[1]),
+                                     AdcConversion(bits, full, gain, offset), fit)
+    stance = None
+    sd = doc.get("stance")
+    if sd is not None:
+        low = _get(sd, "rho_low_m", "stance", float, name)
+        high = _get(sd, "rho_high_m", "stance", float, name)
+        min_toes = _range(_get(sd, "min_toes", "stance", int, name), 4, NUM_LEGS, "stance.min_toes", name)
+        if not 0.0 < low <= high:
+            raise CalibrationError(f"{name}: stance needs 0 < rho_low_m <= rho_high_m, got {low!r}, {high!r}")
+        stance = StanceParams(low, high, min_toes, str(sd.get("method", "")))
+    source = doc.get("source", "")
+    return Calibration(tuple(by_leg[i] for i in range(NUM_LEGS)), stance, source if isinstance(source, str) else "")
+
+
+def load_calibration(path: str | Path) -> Calibration:
+    """Read and validate a calibration file; ``CalibrationError`` for bad content, ``OSError`` if unreadable."""
+    name = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise CalibrationError(f"{name}: not UTF-8 text (byte {e.start})") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as e:
+        hint = " (the file looks truncated)" if e.pos >= len(text.rstrip()) else ""
+        raise CalibrationError(f"{name}: not valid JSON at line {e.lineno}, column {e.colno}: {e.msg}{hint}") from None
+    return calibration_from_dict(doc, name)

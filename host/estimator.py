@@ -1,0 +1,477 @@
+"""The streaming pose estimator: CycleRecords in, one PoseEstimate per cycle out (LegNet seed sections 3-5).
+
+Per cycle: ADC counts -> microstrain (``host.calibration``) -> (l, delta) by each leg's model (seed eq. 1) -> toe
+positions in the body frame (seed 5.1, ``host.kinematics``) -> co-planarity and support state (seed 5.2,
+``host.stance``) -> in tripod support, the body pose from the three stance toes (seed eqs. 2-5, ``host.pose``),
+tied to the world through support frames chained stride to stride.
+
+Honesty about bad data
+----------------------
+- A leg's sample is used only if its status is OK, its value is an integer in 0..2^bits-1 and its hip angle is
+  finite. Otherwise the leg is invalid for that cycle: its l, delta and toe are NaN. Nothing is carried over from an
+  earlier cycle: there are no stale values, only fresh ones or NaN.
+- A record whose cycle number is not above every cycle seen before (a duplicate or out-of-order record) is stale:
+  all its legs are invalid and it changes no state.
+- The co-planarity measure uses the valid toes and needs ``stance_params.min_toes`` of them; without it the support
+  state is NONE for that cycle (the detector's memory is kept).
+- The pose is ``valid`` only in tripod support with all three stance legs valid; otherwise roll, pitch, yaw, height
+  and position are NaN.
+
+World pose: strides and links (``host.pose`` docstring)
+-------------------------------------------------------
+A stride is a run of cycles labelled with one tripod (NONE and DOUBLE cycles in between do not end it; the next
+stride begins at the first cycle labelled with the other tripod). Its support frame Q is tied to the world by
+(psi_Q, p_Q). In double support after a stride, every cycle with all six legs valid measures where the next
+tripod's Q lies in the current one (``support_frame_link``); the measurements are averaged (unit vectors for the
+angle) and the next stride's tie is chained from the current one. The first stride, and a stride with no such
+measurement (double support missed, the previous stride never tied), is tied at its first valid cycle so that the
+body continues from the last valid estimate (or from ``initial_pose`` for the first): the pose is held across the
+gap, and ``unlinked_strides`` counts these. Yaw is unwrapped against the previous valid estimate, starting from
+``initial_pose.yaw_rad``.
+
+Batch path
+----------
+``PoseEstimator.estimate_batch`` runs the same algorithm on whole arrays (one Python iteration per stride for the
+chain, everything else vectorised) and gives the streaming path's numbers (equal flags and states; floats equal to
+rounding, since numpy's and libm's sin/cos/atan2 may differ in the last bit). It does not touch the streaming state.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, NamedTuple, Sequence
+
+import numpy as np
+
+from protocol.frames import SampleStatus
+from protocol.records import CycleRecord
+
+from .calibration import Calibration
+from .kinematics import NUM_LEGS, RHEX_HIP_POSITIONS_M, check_hip_positions, toe_positions_body
+from .pose import (body_world_pose, support_frame_link, support_frame_link_scalar, tripod_pose, tripod_pose_scalar,
+                   wrap_angle_scalar, TripodPose)
+from .stance import (TRIPOD_LEGS, StanceParams, Support, hysteresis_state, plane_fit_rms_m, plane_fit_rms_scalar,
+                     rho_seed_m2, support_from_state, tripod_down)
+
+_OK = int(SampleStatus.OK)
+_NAN = float("nan")
+_NAN3 = (_NAN, _NAN, _NAN)
+_TWO_PI = 2.0 * math.pi
+_SUPPORT = tuple(Support)
+
+
+class InitialPose(NamedTuple):
+    """World yaw (rad) and horizontal position (m) of the body at the first valid cycle of the first stride."""
+
+    yaw_rad: float = 0.0
+    x_m: float = 0.0
+    y_m: float = 0.0
+
+
+class PoseEstimate(NamedTuple):
+    """One cycle's estimate. NaN marks what this cycle's data cannot support."""
+
+    cycle: int
+    sample_time_ns: int
+    leg_valid: tuple[bool, ...]  # (6,)
+    length_m: tuple[float, ...]  # (6,) l, seed eq. 1; NaN where invalid
+    deflection_rad: tuple[float, ...]  # (6,) delta
+    toe_body_m: tuple[tuple[float, float, float], ...]  # (6, 3) body frame, seed 5.1
+    rho_rms_m: float  # plane-fit RMS of the valid toes (host.stance); NaN with fewer than min_toes
+    rho_seed_m2: float  # the seed's rho as printed, all six toes; NaN unless all six are valid
+    support: Support
+    stride: int  # index of the current stride (tripod-support interval), -1 before the first
+    valid: bool  # tripod support and its three legs valid
+    roll_rad: float  # relative to the ground plane, R = Rz(yaw) Ry(pitch) Rx(roll)
+    pitch_rad: float
+    yaw_rad: float  # world, unwrapped
+    height_m: float  # hip-plane origin above the ground plane
+    position_m: tuple[float, float, float]  # world; z = height
+
+
+class PoseBatch(NamedTuple):
+    """``estimate_batch``'s result: the fields of PoseEstimate as arrays over N cycles."""
+
+    cycle: np.ndarray  # (N,) int64
+    sample_time_ns: np.ndarray  # (N,) int64
+    leg_valid: np.ndarray  # (N, 6) bool
+    length_m: np.ndarray  # (N, 6)
+    deflection_rad: np.ndarray  # (N, 6)
+    toe_body_m: np.ndarray  # (N, 6, 3)
+    rho_rms_m: np.ndarray  # (N,)
+    rho_seed_m2: np.ndarray  # (N,)
+    support: np.ndarray  # (N,) int8, Support values
+    stride: np.ndarray  # (N,) int64
+    valid: np.ndarray  # (N,) bool
+    roll_rad: np.ndarray
+    pitch_rad: np.ndarray
+    yaw_rad: np.ndarray
+    height_m: np.ndarray
+    position_m: np.ndarray  # (N, 3)
+    unlinked_strides: int
+
+
+def records_to_arrays(records: Iterable[CycleRecord]):
+    """(cycles (N,), sample_time_ns (N,), status (N, 6), value (N, 6) with -1 where None, hip_angle_rad (N, 6))."""
+    recs = list(records)
+    n = len(recs)
+    cycles = np.fromiter((r.cycle for r in recs), dtype=np.int64, count=n)
+    times = np.fromiter((r.sample_time_ns for r in recs), dtype=np.int64, count=n)
+    status = np.array([r.status for r in recs], dtype=np.int64).reshape(n, -1)
+    value = np.array([[-1 if v is None else v for v in r.value] for r in recs], dtype=np.int64).reshape(n, -1)
+    hips = np.array([r.hip_angle_rad for r in recs], dtype=float).reshape(n, -1)
+    return cycles, times, status, value, hips
+
+
+class PoseEstimator:
+    """Streaming consumer of CycleRecords (module docstring). ``update`` is the per-cycle path (plain floats);
+    ``estimate_batch`` the vectorised one."""
+
+    def __init__(self, calibration: Calibration, hip_positions=RHEX_HIP_POSITIONS_M,
+                 stance_params: StanceParams | None = None, initial_pose: InitialPose = InitialPose()) -> None:
+        self.calibration = calibration
+        self.hips = check_hip_positions(hip_positions)
+        if stance_params is None:
+            stance_params = calibration.stance
+        if stance_params is None:
+            raise ValueError("no stance thresholds: pass stance_params or use a calibration with a 'stance' section")
+        if not 0.0 < stance_params.rho_low_m <= stance_params.rho_high_m:
+            raise ValueError(f"stance thresholds need 0 < low <= high, got {stance_params}")
+        self.stance = stance_params
+        self.initial_pose = InitialPose(*(float(v) for v in initial_pose))
+        legs = calibration.legs
+        # per-leg constants for the scalar path
+        self._off = tuple(lc.adc.offset_counts for lc in legs)
+        self._inv = tuple(1.0 / lc.adc.counts_per_ue for lc in legs)
+        self._maxc = tuple(lc.adc.max_count for lc in legs)
+        self._scale = tuple(lc.model.strain_scale_ue for lc in legs)
+        self._lc = tuple(tuple(float(c) for c in lc.model.length_coef[::-1]) for lc in legs)  # highest power first
+        self._dc = tuple(tuple(float(c) for c in lc.model.deflection_coef[::-1]) for lc in legs)
+        self._hip = tuple(tuple(float(c) for c in h) for h in self.hips)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything streamed so far."""
+        self._last_cycle: int | None = None
+        self._memory = 0  # hysteresis: +1 high, -1 low, 0 undecided
+        self._active = -1  # tripod of the current stride, -1 none
+        self._stride = -1
+        self._anchored = False
+        self._psi = 0.0
+        self._px = self._py = 0.0
+        self._link = [0.0, 0.0, 0.0, 0.0, 0]  # sum cos, sum sin, sum dx, sum dy, count
+        self._ref = (self.initial_pose.yaw_rad, self.initial_pose.x_m, self.initial_pose.y_m)  # raw yaw, x, y
+        self._prev_yaw = self.initial_pose.yaw_rad
+        self.unlinked_strides = 0
+
+    # --- streaming ---
+
+    def update(self, record: CycleRecord) -> PoseEstimate:
+        """Consume one cycle; return its estimate (module docstring)."""
+        cycle = record.cycle
+        status, values, hip_angles = record.status, record.value, record.hip_angle_rad
+        if len(status) != NUM_LEGS or len(values) != NUM_LEGS or len(hip_angles) != NUM_LEGS:
+            raise ValueError(f"cycle {cycle}: a record needs {NUM_LEGS} slots, got {len(status)} statuses, "
+                             f"{len(values)} values and {len(hip_angles)} hip angles")
+        stale = self._last_cycle is not None and cycle <= self._last_cycle
+        valid_legs = [False] * NUM_LEGS
+        lengths = [_NAN] * NUM_LEGS
+        deflections = [_NAN] * NUM_LEGS
+        toes = [_NAN3] * NUM_LEGS
+        good = []
+        if not stale:
+            self._last_cycle = cycle
+            sin, cos = math.sin, math.cos
+            for i in range(NUM_LEGS):
+                v = values[i]
+                th = hip_angles[i]
+                if status[i] != _OK or v is None or not 0 <= v <= self._maxc[i] or not -1e9 < th < 1e9:
+                    continue
+                z = (v - self._off[i]) * self._inv[i] / self._scale[i]  # counts -> ue (adc.py) -> scaled strain
+                lc = self._lc[i]
+                l = lc[0]
+                for c in lc[1:]:
+                    l = l * z + c  # seed eq. 1, Horner
+                dc = self._dc[i]
+                d = dc[0]
+                for c in dc[1:]:
+                    d = d * z + c
+                a = th + d
+                hx, hy, hz = self._hip[i]
+                toe = (hx - l * sin(a), hy, hz - l * cos(a))  # seed 5.1: s_i = hip_i + l u(theta + delta)
+                valid_legs[i] = True
+                lengths[i], deflections[i], toes[i] = l, d, toe
+                good.append(toe)
+
+        n_good = len(good)
+        rho = plane_fit_rms_scalar(good) if n_good >= self.stance.min_toes else _NAN
+        if n_good == NUM_LEGS:
+            sx = sum(t[0] for t in toes) / NUM_LEGS
+            sy = sum(t[1] for t in toes) / NUM_LEGS
+            sz = sum(t[2] for t in toes) / NUM_LEGS
+            rho_seed = sum(t[0] * t[0] + t[1] * t[1] + t[2] * t[2] for t in toes) - (sx * sx + sy * sy + sz * sz)
+        else:
+            rho_seed = _NAN
+
+        support = Support.NONE
+        if rho == rho:  # not NaN
+            if rho > self.stance.rho_high_m:
+                self._memory = 1
+            elif rho < self.stance.rho_low_m:
+                self._memory = -1
+            if self._memory < 0:
+                support = Support.DOUBLE
+            elif self._memory > 0:
+                za = [toes[i][2] for i in TRIPOD_LEGS[0] if valid_legs[i]]
+                zb = [toes[i][2] for i in TRIPOD_LEGS[1] if valid_legs[i]]
+                if za and zb:
+                    support = Support.TRIPOD_A if sum(za) / len(za) < sum(zb) / len(zb) else Support.TRIPOD_B
+
+        ok = False
+        roll = pitch = yaw = height = _NAN
+        position = _NAN3
+        if support >= Support.TRIPOD_A:
+            tri = support - Support.TRIPOD_A
+            if tri != self._active:
+                self._start_stride(tri)
+            self._link = [0.0, 0.0, 0.0, 0.0, 0]
+            legs = TRIPOD_LEGS[tri]
+            if valid_legs[legs[0]] and valid_legs[legs[1]] and valid_legs[legs[2]]:
+                pose = tripod_pose_scalar(toes[legs[0]], toes[legs[1]], toes[legs[2]])
+                if pose is not None:
+                    _, _, u, roll, pitch, yaw_q, height = pose
+                    if not self._anchored:
+                        ref_yaw, ref_x, ref_y = self._ref
+                        self._psi = ref_yaw - yaw_q
+                        c, s = math.cos(self._psi), math.sin(self._psi)
+                        self._px = ref_x - (c * u[0] - s * u[1])
+                        self._py = ref_y - (s * u[0] + c * u[1])
+                        self._anchored = True
+                    c, s = math.cos(self._psi), math.sin(self._psi)
+                    x = self._px + c * u[0] - s * u[1]
+                    y = self._py + s * u[0] + c * u[1]
+                    raw = self._psi + yaw_q
+                    self._ref = (raw, x, y)
+                    yaw = self._prev_yaw + wrap_angle_scalar(raw - self._prev_yaw)
+                    self._prev_yaw = yaw
+                    position = (x, y, height)
+                    ok = True
+                else:
+                    roll = pitch = _NAN
+        elif support == Support.DOUBLE and self._active >= 0 and self._anchored and n_good == NUM_LEGS:
+            old = TRIPOD_LEGS[self._active]
+            new = TRIPOD_LEGS[1 - self._active]
+            po = tripod_pose_scalar(toes[old[0]], toes[old[1]], toes[old[2]])
+            pn = tripod_pose_scalar(toes[new[0]], toes[new[1]], toes[new[2]])
+            if po is not None and pn is not None:
+                dpsi, dx, dy = support_frame_link_scalar(po[0], po[1], pn[0], pn[1])
+                acc = self._link
+                acc[0] += math.cos(dpsi)
+                acc[1] += math.sin(dpsi)
+                acc[2] += dx
+                acc[3] += dy
+                acc[4] += 1
+
+        return PoseEstimate(cycle, record.sample_time_ns, tuple(valid_legs), tuple(lengths), tuple(deflections),
+                            tuple(toes), rho, rho_seed, support, self._stride, ok, roll, pitch, yaw, height, position)
+
+    def _start_stride(self, tri: int) -> None:
+        acc = self._link
+        if self._active >= 0 and self._anchored and acc[4] > 0:
+            dpsi = math.atan2(acc[1], acc[0])
+            dx, dy = acc[2] / acc[4], acc[3] / acc[4]
+            c, s = math.cos(self._psi), math.sin(self._psi)
+            self._px, self._py = self._px + c * dx - s * dy, self._py + s * dx + c * dy
+            self._psi = self._psi + dpsi
+            self._anchored = True
+        else:
+            if self._stride >= 0:
+                self.unlinked_strides += 1
+            self._anchored = False
+        self._active = tri
+        self._stride += 1
+
+    def estimate_records(self, records: Iterable[CycleRecord]) -> PoseBatch:
+        """``estimate_batch`` over a sequence of records (e.g. a recording)."""
+        return self.estimate_batch(*records_to_arrays(records))
+
+    # --- batch ---
+
+    def estimate_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,
+                       hip_angle_rad: np.ndarray) -> PoseBatch:
+        """The streaming algorithm over a whole recording, from a fresh state. ``cycles``, ``sample_time_ns`` (N,)
+        int; ``status`` (N, 6) SampleStatus values; ``value`` (N, 6) ADC counts (ignored where status is not OK, any
+        integer there, e.g. -1); ``hip_angle_rad`` (N, 6)."""
+        cycles = np.asarray(cycles, dtype=np.int64)
+        n = cycles.shape[0]
+        status = np.asarray(status).reshape(n, NUM_LEGS)
+        value = np.asarray(value).reshape(n, NUM_LEGS)
+        theta = np.asarray(hip_angle_rad, dtype=float).reshape(n, NUM_LEGS)
+        cal = self.calibration
+
+        prev_max = np.maximum.accumulate(cycles)
+        stale = np.zeros(n, dtype=bool)
+        stale[1:] = cycles[1:] <= prev_max[:-1]
+        maxc = np.array(self._maxc)
+        valid = (status == _OK) & (value >= 0) & (value <= maxc) & (np.abs(theta) < 1e9) & ~stale[:, None]
+
+        counts = np.where(valid, value, 0).astype(float)
+        strain = cal.counts_to_strain_ue(counts)
+        z = strain / np.array(self._scale)
+        length = np.empty_like(z)
+        defl = np.empty_like(z)
+        for i in range(NUM_LEGS):  # seed eq. 1, Horner, per leg (six iterations, each over all cycles)
+            lc, dc = self._lc[i], self._dc[i]
+            l = np.full(n, lc[0])
+            for c in lc[1:]:
+                l = l * z[:, i] + c
+            d = np.full(n, dc[0])
+            for c in dc[1:]:
+                d = d * z[:, i] + c
+            length[:, i], defl[:, i] = l, d
+        length[~valid] = np.nan
+        defl[~valid] = np.nan
+        toes = toe_positions_body(theta, length, defl, self.hips)  # seed 5.1; NaN where invalid
+
+        rho = plane_fit_rms_m(toes, valid, self.stance.min_toes)
+        all_valid = valid.all(axis=1)
+        rho_seed = np.where(all_valid, rho_seed_m2(np.where(all_valid[:, None, None], toes, 0.0)), np.nan)
+        memory = hysteresis_state(rho, self.stance.rho_low_m, self.stance.rho_high_m)
+        support = support_from_state(memory, rho, tripod_down(toes, valid))
+
+        # strides: runs of cycles labelled with one tripod (module docstring)
+        is_tri = support >= Support.TRIPOD_A
+        row_tri = np.where(is_tri, support - Support.TRIPOD_A, 0).astype(np.int64)
+        tri_rows = np.flatnonzero(is_tri)
+        tri_of_row = row_tri[tri_rows]
+        change = np.ones(tri_rows.size, dtype=bool)
+        change[1:] = tri_of_row[1:] != tri_of_row[:-1]
+        stride_of_tri_row = np.cumsum(change) - 1
+        stride_tri = tri_of_row[change]  # tripod of each stride
+        n_strides = stride_tri.size
+        stride = np.full(n, -1, dtype=np.int64)
+        last_row_of_stride = np.zeros(n_strides, dtype=np.int64)
+        if n_strides:
+            # every row belongs to the stride of the last tripod row at or before it
+            last_tri = np.where(is_tri, np.arange(n), -1)
+            np.maximum.accumulate(last_tri, out=last_tri)
+            pos_in_tri = np.searchsorted(tri_rows, np.maximum(last_tri, 0))
+            stride = np.where(last_tri >= 0, stride_of_tri_row[np.minimum(pos_in_tri, tri_rows.size - 1)], -1)
+            last_row_of_stride = tri_rows[np.r_[np.flatnonzero(change)[1:], tri_rows.size] - 1]
+
+        # the stance tripod's pose where its three legs are valid (seed eqs. 2-5)
+        legs_of = np.array(TRIPOD_LEGS)  # (2, 3)
+        rows_legs = legs_of[tri_of_row]  # (T, 3)
+        stance_valid = valid[tri_rows[:, None], rows_legs].all(axis=1)
+        rows = tri_rows[stance_valid]
+        rl = rows_legs[stance_valid]
+        pose = tripod_pose(toes[rows, rl[:, 0]], toes[rows, rl[:, 1]], toes[rows, rl[:, 2]])
+        fine = np.isfinite(pose.height_m)
+        ok_rows = rows[fine]
+        pose = TripodPose(*(f[fine] for f in pose))
+        pose_ok = np.zeros(n, dtype=bool)
+        pose_ok[ok_rows] = True
+
+        # link candidates: DOUBLE rows with all six legs valid after a stride (old = that stride's tripod)
+        cand_rows = np.flatnonzero((support == Support.DOUBLE) & all_valid & (stride >= 0))
+        act = stride_tri[stride[cand_rows]] if n_strides else np.zeros(0, dtype=np.int64)
+        ol, nl = legs_of[act], legs_of[1 - act]
+        old = tripod_pose(toes[cand_rows, ol[:, 0]], toes[cand_rows, ol[:, 1]], toes[cand_rows, ol[:, 2]])
+        new = tripod_pose(toes[cand_rows, nl[:, 0]], toes[cand_rows, nl[:, 1]], toes[cand_rows, nl[:, 2]])
+        dpsi, dxy = support_frame_link(old, new)
+        cand_stride = stride[cand_rows]
+        # the link into stride k + 1 averages the candidates after stride k's last tripod row
+        use = np.isfinite(old.height_m) & np.isfinite(new.height_m)
+        if n_strides:
+            use &= cand_rows > last_row_of_stride[cand_stride]
+        link_to = cand_stride[use] + 1
+        bins = n_strides + 1
+        link_n = np.bincount(link_to, minlength=bins)
+        link_c = np.bincount(link_to, weights=np.cos(dpsi[use]), minlength=bins)
+        link_s = np.bincount(link_to, weights=np.sin(dpsi[use]), minlength=bins)
+        link_x = np.bincount(link_to, weights=dxy[use, 0], minlength=bins)
+        link_y = np.bincount(link_to, weights=dxy[use, 1], minlength=bins)
+
+        # first and last valid pose (index into ``pose``) of each stride
+        ok_stride = stride[ok_rows]
+        first_ok = np.full(n_strides, -1, dtype=np.int64)
+        last_ok = np.full(n_strides, -1, dtype=np.int64)
+        idx = np.arange(ok_rows.size)
+        first_ok[ok_stride[::-1]] = idx[::-1]
+        last_ok[ok_stride] = idx
+
+        # the chain: one iteration per stride (scalar math, as in the streaming path)
+        psi = np.zeros(n_strides)
+        px = np.zeros(n_strides)
+        py = np.zeros(n_strides)
+        anchored = np.zeros(n_strides, dtype=bool)
+        ref = (self.initial_pose.yaw_rad, self.initial_pose.x_m, self.initial_pose.y_m)
+        unlinked = 0
+        # only the first and last valid pose of each stride enter the chain
+        ends = np.r_[first_ok, last_ok]
+        ends_ok = ends >= 0
+        sel = np.where(ends_ok, ends, 0)
+        yq = np.where(ends_ok, pose.yaw_in_support_rad[sel] if ok_rows.size else 0.0, np.nan).tolist()
+        ux = np.where(ends_ok, pose.com_m[sel, 0] if ok_rows.size else 0.0, np.nan).tolist()
+        uy = np.where(ends_ok, pose.com_m[sel, 1] if ok_rows.size else 0.0, np.nan).tolist()
+        first_l = [k if f >= 0 else -1 for k, f in enumerate(first_ok.tolist())]
+        last_l = [n_strides + k if f >= 0 else -1 for k, f in enumerate(last_ok.tolist())]
+        n_l = link_n.tolist()
+        lc_, ls_, lx_, ly_ = link_c.tolist(), link_s.tolist(), link_x.tolist(), link_y.tolist()
+        p_, x_, y_ = 0.0, 0.0, 0.0
+        prev_anchored = False
+        for k in range(n_strides):
+            if k > 0 and prev_anchored and n_l[k] > 0:
+                cnt = n_l[k]
+                dp = math.atan2(ls_[k], lc_[k])
+                dx, dy = lx_[k] / cnt, ly_[k] / cnt
+                c, s = math.cos(p_), math.sin(p_)
+                x_, y_ = x_ + c * dx - s * dy, y_ + s * dx + c * dy
+                p_ = p_ + dp
+                prev_anchored = True
+            else:
+                if k > 0:
+                    unlinked += 1
+                r = first_l[k]
+                prev_anchored = r >= 0
+                if prev_anchored:
+                    p_ = ref[0] - yq[r]
+                    c, s = math.cos(p_), math.sin(p_)
+                    x_ = ref[1] - (c * ux[r] - s * uy[r])
+                    y_ = ref[2] - (s * ux[r] + c * uy[r])
+            psi[k], px[k], py[k], anchored[k] = p_, x_, y_, prev_anchored
+            r = last_l[k]
+            if r >= 0:  # the last valid estimate so far: the reference for a later unlinked stride
+                c, s = math.cos(p_), math.sin(p_)
+                ref = (p_ + yq[r], x_ + c * ux[r] - s * uy[r], y_ + s * ux[r] + c * uy[r])
+
+        out_roll = np.full(n, np.nan)
+        out_pitch = np.full(n, np.nan)
+        out_yaw = np.full(n, np.nan)
+        out_height = np.full(n, np.nan)
+        out_pos = np.full((n, 3), np.nan)
+        if ok_rows.size:
+            k_rows = stride[ok_rows]
+            raw, pos = body_world_pose(pose, psi[k_rows], np.stack([px[k_rows], py[k_rows]], axis=-1))
+            out_roll[ok_rows], out_pitch[ok_rows], out_height[ok_rows] = pose.roll_rad, pose.pitch_rad, pose.height_m
+            out_yaw[ok_rows] = np.unwrap(np.r_[self.initial_pose.yaw_rad, raw])[1:]
+            out_pos[ok_rows] = pos
+        return PoseBatch(cycles, np.asarray(sample_time_ns, dtype=np.int64), valid, length, defl, toes, rho, rho_seed,
+                         support, stride, pose_ok, out_roll, out_pitch, out_yaw, out_height, out_pos, unlinked)
+
+
+def stack_estimates(estimates: Sequence[PoseEstimate]) -> dict[str, np.ndarray]:
+    """Streamed estimates as arrays named like PoseBatch's fields (for comparisons and plots)."""
+    fields = PoseEstimate._fields
+    cols = list(zip(*estimates))
+    out = {}
+    for name, col in zip(fields, cols):
+        if name == "support":
+            out[name] = np.array([int(s) for s in col], dtype=np.int8)
+        elif name in ("leg_valid", "valid"):
+            out[name] = np.array(col, dtype=bool)
+        elif name in ("cycle", "sample_time_ns", "stride"):
+            out[name] = np.array(col, dtype=np.int64)
+        else:
+            out[name] = np.array(col, dtype=float)
+    return out

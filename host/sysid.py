@@ -1,0 +1,232 @@
+"""System identification of the leg model from benchtop data (LegNet seed section 4.1, Table 1).
+
+Pipeline, per leg (``identify_leg``):
+
+1. **Physically relevant points** (seed 4.1): keep samples with ground contact and no slip, F_n > 0 and
+   |F_s| < mu F_n (Coulomb friction F_c = mu F_n, mu = 0.5 measured by the seed for 4-bar legs on cardboard). The
+   seed states the shear condition as F_s < F_c; shear of either sign slips, so we compare its magnitude.
+2. **Average and evenly resample** over the configuration space: the toe positions (-l sin delta, -l cos delta) in
+   the leg plane are binned on a square grid of ``cell_m`` (default 0.25 mm) and every occupied cell becomes one
+   point, the mean of its samples' strain, l and delta. An operator's dwell (many samples in one place) then counts
+   once, like a sparsely visited place: the data are evenly spread over the configuration space, and the band's
+   thickness (the spread across the locus) is kept, which 1-D bins of strain would average away.
+   Order: the seed averages, resamples and then filters; we filter each raw sample first, because the mean of a
+   pulled and a pushed sample in one cell is neither, and a filter on the raw samples removes exactly the
+   non-physical ones. With cells this small the two orders differ only in cells on the friction boundary.
+3. **Fit** seed eq. 1 for orders 1..4 by OLS (``host.legmodel``) and **cross-validate** (k = 10 folds, seeded).
+4. **Table 1**: fit and cross-validation NRMSE of l and delta per order, all by the seed's p(d, d_hat), i.e.
+   normalised by d_max = max |d| of the resampled data (not the range).
+5. **Order rule** (``choose_order``): the seed chose the linear model "since the improvement in model performance is
+   insignificant for quadratic and higher order polynomials". Stated as a rule: the lowest order whose
+   cross-validation NRMSE of l and of delta are both within ``rel_tol`` (default 10 %) of the best order's
+   (relative, per column). On the seed's own Table 1 this picks order 1 (l: 1.20 vs 1.11 * 1.1 = 1.22; delta: 5.44
+   vs 5.19 * 1.1 = 5.71).
+
+CSV input (``read_benchtop_csv``): a header line naming at least the columns ``leg, strain_ue, length_m,
+deflection_rad, force_normal_n, force_shear_n`` (any order; others such as ``time_s`` are ignored), then one row per
+sample. Lines starting with ``#`` and blank lines are skipped. Malformed input raises ``BenchtopFormatError``
+naming the file, line and column.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from .legmodel import LegModel, cross_validate, fit_leg_model, nrmse_percent
+
+NUM_LEGS = 6
+REQUIRED_COLUMNS = ("leg", "strain_ue", "length_m", "deflection_rad", "force_normal_n", "force_shear_n")
+DEFAULT_FRICTION_COEFFICIENT = 0.5  # seed 4.1: measured for the 4-bar legs over cardboard
+DEFAULT_CELL_M = 0.00025  # 0.25 mm grid: ~5 cells across the thickest part of the virtual leg's physical band
+DEFAULT_ORDERS = (1, 2, 3, 4)  # seed Table 1
+DEFAULT_FOLDS = 10
+DEFAULT_ORDER_REL_TOL = 0.10
+
+
+class BenchtopFormatError(ValueError):
+    """A benchtop CSV that cannot be read; the message names the file, the line and the column."""
+
+
+class BenchData(NamedTuple):
+    """Benchtop samples, arrays (M,)."""
+
+    leg: np.ndarray  # int 0..5
+    strain_ue: np.ndarray  # microstrain
+    length_m: np.ndarray  # effective leg length l
+    deflection_rad: np.ndarray  # delta
+    force_normal_n: np.ndarray  # F_n, positive pushing the toe towards the hip
+    force_shear_n: np.ndarray  # F_s
+
+    def for_leg(self, leg: int) -> BenchData:
+        m = self.leg == leg
+        return BenchData(*(c[m] for c in self))
+
+
+def read_benchtop_csv(path: str | Path) -> BenchData:
+    """Read a benchtop CSV (module docstring). Raises ``BenchtopFormatError`` (a ValueError) naming line and column
+    for a missing header or column, a short or long row, a non-number, a non-finite value or a leg outside 0..5;
+    ``OSError`` if the file cannot be opened."""
+    name = str(path)
+    with open(path, newline="") as f:
+        rows = [(i + 1, r) for i, r in enumerate(csv.reader(f))]
+    body = [(n, r) for n, r in rows if r and not r[0].lstrip().startswith("#") and any(c.strip() for c in r)]
+    if not body:
+        raise BenchtopFormatError(f"{name}: no header line (expected columns {', '.join(REQUIRED_COLUMNS)})")
+    header_line, header = body[0]
+    header = [h.strip() for h in header]
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise BenchtopFormatError(f"{name} line {header_line}: header lacks column(s) {', '.join(missing)} "
+                                  f"(found {', '.join(header)})")
+    index = {c: header.index(c) for c in REQUIRED_COLUMNS}
+    width = len(header)
+    cols: dict[str, list[float]] = {c: [] for c in REQUIRED_COLUMNS}
+    for line, row in body[1:]:
+        if len(row) != width:
+            raise BenchtopFormatError(f"{name} line {line}: {len(row)} fields, the header has {width}")
+        for c in REQUIRED_COLUMNS:
+            text = row[index[c]].strip()
+            try:
+                v = float(text)
+            except ValueError:
+                raise BenchtopFormatError(f"{name} line {line}, column {c!r}: {text!r} is not a number") from None
+            if not math.isfinite(v):
+                raise BenchtopFormatError(f"{name} line {line}, column {c!r}: {text!r} is not finite")
+            if c == "leg" and (v != int(v) or not 0 <= v < NUM_LEGS):
+                raise BenchtopFormatError(f"{name} line {line}, column 'leg': {text!r} is not a leg 0..{NUM_LEGS - 1}")
+            cols[c].append(v)
+    if not cols["leg"]:
+        raise BenchtopFormatError(f"{name}: header on line {header_line} but no data rows")
+    return BenchData(np.asarray(cols["leg"], dtype=int), *(np.asarray(cols[c]) for c in REQUIRED_COLUMNS[1:]))
+
+
+def physically_relevant(force_normal_n: np.ndarray, force_shear_n: np.ndarray,
+                        friction_coefficient: float = DEFAULT_FRICTION_COEFFICIENT) -> np.ndarray:
+    """Seed 4.1 filter, bool (M,): F_n > 0 and |F_s| < mu F_n (ground contact, no Coulomb slip)."""
+    f_n = np.asarray(force_normal_n, dtype=float)
+    return (f_n > 0.0) & (np.abs(np.asarray(force_shear_n, dtype=float)) < friction_coefficient * f_n)
+
+
+class Resampled(NamedTuple):
+    strain_ue: np.ndarray  # (K,) cell means
+    length_m: np.ndarray
+    deflection_rad: np.ndarray
+    count: np.ndarray  # (K,) raw samples in the cell
+
+
+def resample_configuration_space(strain_ue: np.ndarray, length_m: np.ndarray, deflection_rad: np.ndarray,
+                                 cell_m: float = DEFAULT_CELL_M) -> Resampled:
+    """Average within the occupied cells of a ``cell_m`` square grid over the toe position in the leg plane
+    (-l sin delta, -l cos delta); one point per cell (module docstring, step 2). Cells in lexicographic order."""
+    if not (cell_m > 0.0 and math.isfinite(cell_m)):
+        raise ValueError(f"cell_m = {cell_m!r} must be positive")
+    sigma = np.asarray(strain_ue, dtype=float)
+    l = np.asarray(length_m, dtype=float)
+    d = np.asarray(deflection_rad, dtype=float)
+    if sigma.size == 0:
+        raise ValueError("no samples to resample")
+    cells = np.stack([np.floor(-l * np.sin(d) / cell_m), np.floor(-l * np.cos(d) / cell_m)], axis=1).astype(np.int64)
+    _, inverse, count = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    mean = [np.bincount(inverse, weights=v) / count for v in (sigma, l, d)]
+    return Resampled(mean[0], mean[1], mean[2], count)
+
+
+class OrderFit(NamedTuple):
+    """One row of the seed's Table 1. All four figures are the seed's NRMSE in %, normalised by d_max = max |d|."""
+
+    order: int
+    fit_length_pct: float
+    fit_deflection_pct: float
+    cv_length_pct: float
+    cv_deflection_pct: float
+
+
+def choose_order(table: Sequence[OrderFit], rel_tol: float = DEFAULT_ORDER_REL_TOL) -> int:
+    """Lowest order whose cross-validation NRMSE of l and of delta are both within ``rel_tol`` (relative) of the
+    lowest in their column (module docstring, step 5)."""
+    if not table:
+        raise ValueError("choose_order needs at least one order")
+    best_l = min(r.cv_length_pct for r in table)
+    best_d = min(r.cv_deflection_pct for r in table)
+    for r in sorted(table, key=lambda r: r.order):
+        if r.cv_length_pct <= best_l * (1.0 + rel_tol) and r.cv_deflection_pct <= best_d * (1.0 + rel_tol):
+            return r.order
+    raise AssertionError("unreachable: the best order always qualifies")
+
+
+class LegSysId(NamedTuple):
+    leg: int
+    n_raw: int  # benchtop samples of this leg
+    n_physical: int  # after the F_n / friction filter
+    n_resampled: int  # occupied cells = points fitted
+    friction_coefficient: float
+    cell_m: float
+    folds: int
+    table: tuple[OrderFit, ...]  # seed Table 1, one row per order
+    chosen_order: int
+    model: LegModel  # the chosen order's model, fitted on all resampled points
+    models: dict[int, LegModel]  # every order's model
+    resampled: Resampled  # the fitted points (for plots: seed Fig. 4)
+    rel_tol: float
+
+
+def identify_leg(strain_ue: np.ndarray, length_m: np.ndarray, deflection_rad: np.ndarray,
+                 force_normal_n: np.ndarray, force_shear_n: np.ndarray, leg: int = 0,
+                 friction_coefficient: float = DEFAULT_FRICTION_COEFFICIENT, cell_m: float = DEFAULT_CELL_M,
+                 orders: Sequence[int] = DEFAULT_ORDERS, folds: int = DEFAULT_FOLDS, seed: int = 0,
+                 rel_tol: float = DEFAULT_ORDER_REL_TOL, strain_scale_ue: float | None = None) -> LegSysId:
+    """Steps 1-5 of the module docstring for one leg's samples (arrays (M,))."""
+    keep = physically_relevant(force_normal_n, force_shear_n, friction_coefficient)
+    n_phys = int(keep.sum())
+    if n_phys == 0:
+        raise ValueError(f"leg {leg}: no physically relevant benchtop samples (F_n > 0 and |F_s| < "
+                         f"{friction_coefficient} F_n)")
+    res = resample_configuration_space(np.asarray(strain_ue)[keep], np.asarray(length_m)[keep],
+                                       np.asarray(deflection_rad)[keep], cell_m)
+    if res.strain_ue.size < max(folds, max(orders) + 2):
+        raise ValueError(f"leg {leg}: only {res.strain_ue.size} resampled points, too few for order "
+                         f"{max(orders)} and {folds}-fold cross-validation")
+    scale = float(np.max(np.abs(res.strain_ue))) if strain_scale_ue is None else float(strain_scale_ue)
+    rows, models = [], {}
+    for order in orders:
+        m = fit_leg_model(res.strain_ue, res.length_m, res.deflection_rad, order, scale)
+        l_hat, d_hat = m.predict(res.strain_ue)
+        cv = cross_validate(res.strain_ue, res.length_m, res.deflection_rad, order, folds, seed, scale)
+        rows.append(OrderFit(int(order), nrmse_percent(res.length_m, l_hat), nrmse_percent(res.deflection_rad, d_hat),
+                             cv.length_nrmse_pct, cv.deflection_nrmse_pct))
+        models[int(order)] = m
+    chosen = choose_order(rows, rel_tol)
+    return LegSysId(int(leg), int(np.size(strain_ue)), n_phys, int(res.strain_ue.size), float(friction_coefficient),
+                    float(cell_m), int(folds), tuple(rows), chosen, models[chosen], models, res, float(rel_tol))
+
+
+def identify(data: BenchData, **options) -> dict[int, LegSysId]:
+    """``identify_leg`` for every leg present in ``data`` (``options`` are its keyword arguments)."""
+    return {int(leg): identify_leg(*data.for_leg(int(leg))[1:], leg=int(leg), **options)
+            for leg in np.unique(data.leg)}
+
+
+def format_table1(result: LegSysId) -> str:
+    """The seed's Table 1 for one leg, as text."""
+    lines = [
+        f"Leg {result.leg}: {result.n_raw} samples, {result.n_physical} physically relevant (F_n > 0, |F_s| < "
+        f"{result.friction_coefficient:g} F_n), {result.n_resampled} points after averaging on a "
+        f"{result.cell_m * 1e3:g} mm grid",
+        "NRMSE p(d, d_hat) in %, normalised by d_max = max |d| (seed 4.1); cross validation: "
+        f"{result.folds}-fold",
+        "        Model fit          Cross validation",
+        "Order   p(l)     p(delta)  p(l)     p(delta)",
+    ]
+    for r in result.table:
+        mark = "  <- chosen" if r.order == result.chosen_order else ""
+        lines.append(f"{r.order:<7d} {r.fit_length_pct:5.2f}%   {r.fit_deflection_pct:5.2f}%    "
+                     f"{r.cv_length_pct:5.2f}%   {r.cv_deflection_pct:5.2f}%{mark}")
+    lines.append(f"Chosen order {result.chosen_order}: the lowest whose CV NRMSE of l and delta are within "
+                 f"{result.rel_tol * 100:g} % of the best order's.")
+    return "\n".join(lines)

@@ -27,8 +27,9 @@ def _config_from_args(args, extra: dict | None = None):
     return load(args.config, overrides)
 
 
-def _status_reporter(stream, tty: bool):
-    """A status task: every status_interval_s of link time, one line (rewritten in place on a terminal)."""
+def _status_reporter(stream, tty: bool, extra=None):
+    """A status task: every status_interval_s of link time, one line (rewritten in place on a terminal); ``extra``
+    is a callable giving more text for the line (the live pose)."""
 
     async def status(net):
         from .master import STATUS_KEYS  # noqa: F401  (documented order of the counters)
@@ -60,6 +61,7 @@ def _status_reporter(stream, tty: bool):
                 + " ".join(f"{o:5.1f}" for o in oks)
                 + f"  lateness p99 {p99:7.1f} us max {max(lat, default=0) / 1e3:7.1f} us  overruns {master.overruns}"
                 + f"  x{speed:.1f} real time"
+                + (f"  {extra()}" if extra is not None else "")
             )
             if tty:
                 stream.write("\r" + line)
@@ -80,6 +82,12 @@ def _print_summary(summary: dict, out) -> None:
     for sid, c in summary["slaves"].items():
         out.write(f"{sid:>5} " + " ".join(f"{c[k]:>14}" for k in keys) + "\n")
     lat = summary["lateness_us"]
+    if summary.get("pose"):
+        p = summary["pose"]
+        last = p["last_valid"]
+        out.write(f"pose estimates {p['estimates']} ({p['valid']} valid in tripod support), update p99 {p['update_us']['p99']:.1f} us"
+                  + (f"; last: roll {last['roll_deg']:+.2f} pitch {last['pitch_deg']:+.2f} deg, height {last['height_mm']:.1f} mm,"
+                     f" yaw {last['yaw_deg']:+.1f} deg, x {last['position_m'][0]:.3f} m" if last else "") + "\n")
     out.write(
         f"lateness p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us  overruns {summary['overruns']}\n"
         f"undetected errors {summary['undetected_errors']} (spec predicts {summary['undetected_expected']})  "
@@ -95,19 +103,32 @@ def cmd_run(args) -> int:
     cfg = _config_from_args(args)
     clock = VirtualClock() if cfg.run.clock == "virtual" else RealtimeClock(cfg.run.spin_us)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
-    status = None if args.quiet else _status_reporter(sys.stderr, sys.stderr.isatty())
+    live = None
+    consumers = []
+    if not getattr(args, "no_pose", False):
+        from .estimation import LivePose, virtual_calibration
+
+        if getattr(args, "calibration", None):
+            cal = _load_calibration(args.calibration)
+        else:
+            cal = virtual_calibration(cfg, seed=cfg.run.seed)[0]  # the virtual benchtop, as `legnet sysid` would
+        live = LivePose(cal, cfg.robot.hip_positions_m)
+        consumers.append(lambda net: live.attach(net, cfg.run.queue_length))
+    status = None if args.quiet else _status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
     recorder = None
     if args.record:
         from .recording import Recorder
 
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
-        _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder)
+        _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder, consumers=consumers)
     finally:
         if recorder is not None:
             recorder.close()
     if recorder is not None:
         summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles}
+    if live is not None:
+        summary["pose"] = live.summary()
     if status is not None and sys.stderr.isatty():
         sys.stderr.write("\n")
     if args.json:
@@ -357,6 +378,97 @@ def cmd_conformance(args) -> int:
     return proc.returncode
 
 
+def cmd_bench(args) -> int:
+    from firmware_sim.benchtop import BenchtopParams, run_benchtop_legs, write_csv
+
+    from .roles import parse_ids
+    from .transports import LinkError
+
+    cfg = _config_from_args(args)
+    try:
+        legs = parse_ids(args.legs, 6)
+    except LinkError as exc:
+        raise ConfigError(str(exc).replace("--ids", "--legs")) from None
+    data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
+    write_csv(args.out, data)
+    print(f"{args.out}: {len(data.leg)} benchtop samples of legs {legs} (virtual rig, seed {cfg.run.seed})")
+    return 0
+
+
+def cmd_sysid(args) -> int:
+    from host.calibration import calibration_from_sysid, fit_report_from_sysid, save_calibration
+    from host.sysid import BenchtopFormatError, format_table1, identify, read_benchtop_csv
+
+    from .estimation import adc_conversion, calibrate_stance
+
+    cfg = _config_from_args(args)
+    try:
+        data = read_benchtop_csv(args.bench)
+    except FileNotFoundError:
+        raise ConfigError(f"benchtop file {args.bench} not found") from None
+    except BenchtopFormatError as exc:
+        raise ConfigError(str(exc)) from None
+    results = identify(data, friction_coefficient=args.mu)
+    missing = [leg for leg in range(6) if leg not in results]
+    cal = calibration_from_sysid(results, adc_conversion(cfg), source=f"legnet sysid {args.bench}",
+                                 missing_legs_from=min(results) if missing else None)
+    if not args.no_stance:
+        cal = cal.with_stance(calibrate_stance(cfg, cal))
+    save_calibration(args.out, cal)
+    if args.plot:
+        from .plots import sysid_plot
+
+        sysid_plot(data, results, args.plot, args.mu)
+    if args.json:
+        json.dump({"calibration": str(args.out), "legs": {str(k): fit_report_from_sysid(v) for k, v in results.items()},
+                   "copied_legs": missing, "stance": cal.stance._asdict() if cal.stance else None}, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        for leg in sorted(results):
+            print(format_table1(results[leg]))
+            print()
+        if missing:
+            print(f"legs {missing} were not on the bench: they take leg {min(results)}'s model")
+        if cal.stance is not None:
+            print(f"stance thresholds (calibrated on a labelled virtual walk): {cal.stance}")
+        print(f"calibration written to {args.out}")
+    return 0
+
+
+def _load_calibration(path):
+    from host.calibration import CalibrationError, load_calibration
+
+    try:
+        return load_calibration(path)
+    except FileNotFoundError:
+        raise ConfigError(f"calibration file {path} not found") from None
+    except CalibrationError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def cmd_evaluate(args) -> int:
+    from .estimation import evaluate, evaluation_plot, render_evaluation
+
+    cfg = _config_from_args(args)
+    try:
+        speeds = tuple(float(x) for x in args.speeds.split(","))
+    except ValueError:
+        raise ConfigError(f"--speeds {args.speeds!r}: expected numbers like 0.2,0.45") from None
+    if not all(0 < v <= 1.5 for v in speeds):
+        raise ConfigError("--speeds: each speed must be in (0, 1.5] m/s")
+    cal = _load_calibration(args.calibration) if args.calibration else None
+    report, traces = evaluate(cfg, speeds, args.runs, args.duration, args.ber if args.ber is not None else 1e-4, cal,
+                              cfg.run.seed)
+    if args.plot:
+        evaluation_plot(traces, args.plot)
+    if args.json:
+        json.dump(report, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(render_evaluation(report))
+    return 0 if all(report["met"].values()) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="legnet", description="LegNet emulator and firmware tooling")
     parser.add_argument("--version", action="version", version=f"legnet {__version__}")
@@ -372,6 +484,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no live status lines")
     run.add_argument("--status-interval", type=float, metavar="SECONDS", help="link seconds between status lines")
     run.add_argument("--record", metavar="FILE.mcap", help="record every frame and cycle record to an MCAP file")
+    run.add_argument("--calibration", metavar="FILE", help="estimator calibration (default: the virtual benchtop's)")
+    run.add_argument("--no-pose", action="store_true", help="do not run the pose estimator on the stream")
     run.set_defaults(func=cmd_run)
 
     from protocol.budget import DEFAULT_REQUIRED_MARGIN, DEFAULT_TIMER_JITTER_US, DEFAULT_USB_LATENCY_US
@@ -435,6 +549,35 @@ def build_parser() -> argparse.ArgumentParser:
     conf.add_argument("--json", action="store_true")
     conf.add_argument("-k", metavar="EXPR", help="only tests matching the pytest expression")
     conf.set_defaults(func=cmd_conformance)
+
+    bench = sub.add_parser("bench", help="write a virtual benchtop session (seed 4.1) as CSV, for legnet sysid")
+    bench.add_argument("--out", required=True, metavar="BENCH.csv")
+    bench.add_argument("--legs", default="0-5", help="legs on the bench, e.g. 0-5 or 0,3")
+    bench.add_argument("--seed", type=int)
+    bench.add_argument("--config", metavar="FILE")
+    bench.set_defaults(func=cmd_bench, clock=None, ber=None, duration=None, status_interval=None)
+
+    sysid = sub.add_parser("sysid", help="system identification from benchtop data: Table 1, calibration file, Fig. 4 plot")
+    sysid.add_argument("bench", metavar="BENCH.csv")
+    sysid.add_argument("--out", default="calibration.json", metavar="FILE", help="calibration file (default calibration.json)")
+    sysid.add_argument("--plot", metavar="FILE.png", help="seed Figure 4: toe locus, l and delta against strain with the fits")
+    sysid.add_argument("--mu", type=float, default=0.5, help="friction coefficient of the no-slip filter (seed: 0.5)")
+    sysid.add_argument("--no-stance", action="store_true", help="do not calibrate the stance thresholds on a virtual walk")
+    sysid.add_argument("--config", metavar="FILE")
+    sysid.add_argument("--json", action="store_true")
+    sysid.set_defaults(func=cmd_sysid, clock=None, ber=None, duration=None, status_interval=None, seed=None)
+
+    ev = sub.add_parser("evaluate", help="estimators against the virtual robot's truth: Table 2, pose errors, stance")
+    ev.add_argument("--speeds", default="0.2,0.45", help="walking speeds in m/s (seed: 0.2 and 0.45)")
+    ev.add_argument("--runs", type=int, default=3, help="runs per speed (different seeds)")
+    ev.add_argument("--duration", type=float, default=20.0, metavar="SECONDS", help="link seconds per run")
+    ev.add_argument("--ber", type=float, help="bit error rate (default 1e-4)")
+    ev.add_argument("--calibration", metavar="FILE", help="calibration file (default: from the virtual benchtop)")
+    ev.add_argument("--seed", type=int)
+    ev.add_argument("--config", metavar="FILE")
+    ev.add_argument("--json", action="store_true")
+    ev.add_argument("--plot", metavar="FILE.png", help="seed Figs. 5 and 7: estimated over true traces")
+    ev.set_defaults(func=cmd_evaluate, clock=None, status_interval=None)
     return parser
 
 

@@ -111,9 +111,12 @@ class VirtualNetwork:
                 return fw
         return None
 
-    async def run(self, n_cycles: int | None = None, *, status=None) -> None:
-        """Run the master (and a status reporter, if given: an async callable taking the network) in one TaskGroup."""
+    async def run(self, n_cycles: int | None = None, *, status=None, consumers=()) -> None:
+        """Run the master, a status reporter (an async callable taking the network) and record consumers (callables
+        taking the network and returning a coroutine; they subscribe before the first cycle) in one TaskGroup."""
         async with asyncio.TaskGroup() as tg:
+            for make in consumers:
+                tg.create_task(make(self))
             master_task = tg.create_task(self.master.run(n_cycles, start_ns=self.epoch_ns))
             status_task = tg.create_task(status(self)) if status is not None else None
             await master_task
@@ -147,7 +150,8 @@ class VirtualNetwork:
         }
 
 
-def run_virtual_network(config: Config, clock: Clock, n_cycles: int | None, status=None, recorder=None) -> tuple["VirtualNetwork", dict]:
+def run_virtual_network(config: Config, clock: Clock, n_cycles: int | None, status=None, recorder=None,
+                        consumers=()) -> tuple["VirtualNetwork", dict]:
     """Build and run a network on its clock; returns the network and its summary."""
     holder = {}
 
@@ -164,7 +168,7 @@ def run_virtual_network(config: Config, clock: Clock, n_cycles: int | None, stat
             except (NotImplementedError, RuntimeError):
                 pass
         try:
-            await net.run(n_cycles, status=status)
+            await net.run(n_cycles, status=status, consumers=consumers)
         finally:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 try:

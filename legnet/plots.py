@@ -70,3 +70,38 @@ def timing_plot(timing: dict, budget: dict, measured: dict[str, list[int]], late
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def sysid_plot(data, results: dict, path: str, mu: float = 0.5) -> None:
+    """Seed Figure 4 for each leg on the bench: the toe positions (all samples, and the physically relevant ones), l and
+    delta against strain with the chosen fit."""
+    import numpy as np
+
+    from host.sysid import physically_relevant
+
+    legs = sorted(results)
+    fig, axes = plt.subplots(len(legs), 3, figsize=(13, 3.2 * len(legs)), squeeze=False)
+    for row, leg in enumerate(legs):
+        d = data.for_leg(leg)
+        keep = physically_relevant(d.force_normal_n, d.force_shear_n, mu)
+        x, z = -d.length_m * np.sin(d.deflection_rad), -d.length_m * np.cos(d.deflection_rad)
+        ax = axes[row][0]
+        ax.scatter(1e3 * x[~keep], 1e3 * z[~keep], s=1, color="#cccccc", label="removed")
+        ax.scatter(1e3 * x[keep], 1e3 * z[keep], s=1, color="#4c72b0", label="physically relevant")
+        ax.set_xlabel("toe x in clamp frame (mm)")
+        ax.set_ylabel("toe z (mm)")
+        ax.set_title(f"leg {leg}: toe locus")
+        ax.legend(fontsize=7, markerscale=5)
+        r = results[leg]
+        s = np.linspace(r.resampled.strain_ue.min(), r.resampled.strain_ue.max(), 200)
+        l_fit, d_fit = r.model.predict(s)
+        for ax, y, fit, label, scale in ((axes[row][1], r.resampled.length_m, l_fit, "l (mm)", 1e3),
+                                         (axes[row][2], r.resampled.deflection_rad, d_fit, "delta (deg)", 180 / np.pi)):
+            ax.scatter(r.resampled.strain_ue, y * scale, s=3, color="#4c72b0")
+            ax.plot(s, fit * scale, color="#c44e52", label=f"order {r.chosen_order} fit")
+            ax.set_xlabel("strain (microstrain)")
+            ax.set_ylabel(label)
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -46,3 +46,13 @@ def test_layers():
     assert not _imports("protocol") & (ours | io)
     assert not _imports("firmware_sim") & ((ours - {"protocol", "firmware_sim"}) | io)
     assert not _imports("host") & ({"legnet", "firmware_sim"} | io)
+
+
+def test_every_cli_verb_is_documented():
+    from legnet.cli import build_parser
+
+    parser = build_parser()
+    verbs = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction").choices
+    docs = (ROOT / "docs" / "cli.md").read_text() + (ROOT / "docs" / "hil.md").read_text()
+    for verb in verbs:
+        assert f"legnet {verb}" in docs, verb

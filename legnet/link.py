@@ -18,6 +18,7 @@ class RxFrame(NamedTuple):
     t_end_ns: int  # last bit
     data: bytes
     fault: str = ""  # what the emulated link did to it, if known ("" on real links)
+    sender: int | None = None  # the sending node, where the link says (timed link frames, CAN ids); None if unknown
 
 
 class Link:

@@ -242,9 +242,16 @@ class MasterRun:
                 def recording_rx(data, t_arrival):
                     link_on_bytes(data, t_arrival)
                     f = link._rx[-1]
-                    self.recorder.frame("link", f.t_start_ns, f.t_end_ns, f.data, ["master"], [])
+                    self.recorder.frame("slave" if f.sender is None else f.sender, f.t_start_ns, f.t_end_ns, f.data, ["master"], [])
 
                 link._on_bytes = recording_rx
+                link_send = link.send
+
+                def recording_tx(data, t_start, sender=None):
+                    link_send(data, t_start, sender)
+                    self.recorder.frame("master", t_start, t_start + config.protocol.airtime_ns(len(data)), data, [], [])
+
+                link.send = recording_tx
             stop = asyncio.Event()
             _install_stop(stop, master.stop)
             await link.start()
@@ -308,7 +315,8 @@ def run_bridge(config: Config, url_a: str, url_b: str, duration_s: float | None,
                     counts[key] += 1
                     if recorder is not None:
                         recorder.frame(name, f.t_start_ns, f.t_end_ns, f.data, [], [])
-                    dst.send(f.data, max(f.t_start_ns, clock.now_ns()))
+                    # keep the frame's own first-bit time: a timed link carries it on, a raw link writes it at once
+                    dst.send(f.data, f.t_start_ns)
 
         await a.start()
         await b.start()

@@ -45,6 +45,8 @@ def analyse_timing(config: dict, frames: list[dict], cycles: list[dict], starts:
             continue
         off = f["t_start_ns"] - syncs[i]
         slot = slot_of.get(f["sender"])
+        if slot is None and f["sender"] == "slave":  # a link that does not name the sender: the nearest slot
+            slot = min(range(params.n_slaves), key=lambda i: abs(off - windows[i].start_ns))
         own = windows.get(slot) if slot is not None and slot < params.n_slaves else None
         # a slave uses its own slot and the management slot: take the nearer of the two
         use_mgmt = own is None or abs(off - mgmt.start_ns) < abs(off - own.start_ns)

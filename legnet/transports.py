@@ -159,7 +159,8 @@ class TransportLink(Link):
             dec = self._decoder
             for f in dec.feed(data):
                 self.counters["frames_in"] += 1
-                self._rx.append(RxFrame(f.t_start_ns, f.t_start_ns + self.params.airtime_ns(len(f.data)), f.data))
+                sender = None if f.sender == linkframe.SENDER_MASTER else f.sender
+                self._rx.append(RxFrame(f.t_start_ns, f.t_start_ns + self.params.airtime_ns(len(f.data)), f.data, "", sender))
             self.counters["garbage_bytes"], self.counters["bad_crc"] = dec.garbage, dec.bad_crc
         else:
             t_end = t_arrival_ns - self.latency_ns

@@ -208,3 +208,30 @@ def test_master_conformance_against_a_master_process():
     # the master isolated the faulty slaves: the dead one is missing, the babbler's neighbour corrupt, the rest fine
     assert s["slaves"]["1"]["ok"] == 0 and s["slaves"]["4"]["corrupt"] > 0
     assert s["slaves"]["0"]["ok"] > 600 and s["slaves"]["5"]["ok"] > 600
+
+
+def test_udp_link_and_a_bridge_between_two_links(tmp_path):
+    """UDP datagrams carry timed frames; `legnet bridge` joins a master's link to a board's, keeping frame times."""
+    p_master, p_board = free_port(), free_port()
+    board = start_slaves(f"udp://127.0.0.1:{p_master}?listen={p_board}", duration=8)
+    master = _run_master(f"udp://127.0.0.1:{p_board}?listen={p_master}", 3)
+    out, err = master.communicate(timeout=60)
+    stop(board)
+    s = json.loads(out)
+    assert sum(c["ok"] for c in s["slaves"].values()) > 0.9 * 6 * s["cycles"], s["slaves"]
+    p_a, p_b = free_port(), free_port()
+    board = start_slaves(f"tcp-listen://127.0.0.1:{p_a}", duration=12)
+    time.sleep(0.5)
+    bridge = subprocess.Popen(LEGNET + ["bridge", f"tcp://127.0.0.1:{p_a}", f"tcp-listen://127.0.0.1:{p_b}",
+                                        "--duration", "8", "--record", str(tmp_path / "bridge.mcap")],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.5)
+    master = _run_master(f"tcp://127.0.0.1:{p_b}", 3)
+    out, err = master.communicate(timeout=60)
+    b_out, _ = bridge.communicate(timeout=60)
+    stop(board)
+    s = json.loads(out)
+    assert sum(c["ok"] for c in s["slaves"].values()) > 0.9 * 6 * s["cycles"], s["slaves"]
+    assert sum(c["late"] for c in s["slaves"].values()) < 0.02 * 6 * s["cycles"]  # the bridge kept the timing
+    counts = json.loads(b_out.splitlines()[-1])["frames"]
+    assert counts["a_to_b"] > 5 * counts["b_to_a"] > 0

@@ -235,3 +235,18 @@ def test_udp_link_and_a_bridge_between_two_links(tmp_path):
     assert sum(c["late"] for c in s["slaves"].values()) < 0.02 * 6 * s["cycles"]  # the bridge kept the timing
     counts = json.loads(b_out.splitlines()[-1])["frames"]
     assert counts["a_to_b"] > 5 * counts["b_to_a"] > 0
+
+
+def test_raw_characters_over_tcp_work_with_pc_side_timing():
+    """framing=raw (what a real board speaks): PC-timed on both ends through TCP, replies still land in their slots
+    most of the time thanks to the allowance and the tracked round trip (SPEC 11.1); nothing crashes."""
+    port = free_port()
+    board = start_slaves(f"tcp-listen://127.0.0.1:{port}?framing=raw", duration=8)
+    time.sleep(0.5)
+    master = _run_master(f"tcp://127.0.0.1:{port}?framing=raw", 3)
+    out, err = master.communicate(timeout=60)
+    stop(board)
+    assert master.returncode == 0, err
+    s = json.loads(out)
+    assert s["link"]["allowance_us"] > 50
+    assert sum(c["ok"] for c in s["slaves"].values()) > 0.3 * 6 * s["cycles"]

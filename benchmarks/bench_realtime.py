@@ -17,11 +17,17 @@ from legnet.config import from_dict
 from legnet.network import run_virtual_network
 
 
-def one_run(duration: float, spin_us: float) -> dict:
+def one_run(duration: float, spin_us: float, pose: bool = False) -> dict:
     cfg = from_dict({"run": {"clock": "realtime", "spin_us": spin_us}})
     n = round(duration * cfg.protocol.cycle_hz)
+    consumers = []
+    if pose:  # the live pose estimator on the stream, as `legnet run` has it by default
+        from legnet.estimation import LivePose, virtual_calibration
+
+        live = LivePose(virtual_calibration(cfg)[0], cfg.robot.hip_positions_m)
+        consumers.append(lambda net: live.attach(net))
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    _, s = run_virtual_network(cfg, RealtimeClock(spin_us), n)
+    _, s = run_virtual_network(cfg, RealtimeClock(spin_us), n, consumers=consumers)
     cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
     missing = sum(c["missing"] + c["corrupt"] + c["late"] for c in s["slaves"].values())
     return {**s["lateness_us"], "overruns": s["overruns"], "cpu_pct": 100 * cpu / wall, "cycles": s["cycles"], "bad_samples": missing}
@@ -32,12 +38,13 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--spin-us", type=float, default=300.0)
+    ap.add_argument("--pose", action="store_true", help="also run the live pose estimator on the stream")
     args = ap.parse_args()
-    print(f"real-time clock, full network, {args.duration:g} s x {args.runs} runs, spin {args.spin_us:g} us, "
+    print(f"real-time clock, full network{' + live pose' if args.pose else ''}, {args.duration:g} s x {args.runs} runs, spin {args.spin_us:g} us, "
           f"load average {os.getloadavg()[0]:.2f}")
     runs = []
     for i in range(args.runs):
-        r = one_run(args.duration, args.spin_us)
+        r = one_run(args.duration, args.spin_us, args.pose)
         runs.append(r)
         print(f"  run {i}: lateness p50 {r['p50']:.1f} us  p99 {r['p99']:.1f} us  max {r['max']:.1f} us  "
               f"overruns {r['overruns']}/{r['cycles']}  cpu {r['cpu_pct']:.1f} %  bad samples {r['bad_samples']}")

@@ -313,6 +313,9 @@ class SlaveFirmware:
             if response is not None:
                 self._response, self._response_t = response.symbols(), t_latch
         self.deaf_until_ns = t_latch + self._deaf_delay
+        for i, tx in enumerate(out):
+            if tx.t_start_ns < t_end:  # slot time already past (tiny turnaround, fast clock): the firmware sends now
+                out[i] = tx._replace(t_start_ns=t_end)
         if len(out) > 1:
             out.sort(key=lambda tx: tx.t_start_ns)
         return out

@@ -275,11 +275,11 @@ def cmd_master(args) -> int:
     if args.record:
         from .recording import Recorder
 
-        recorder = Recorder(args.record, config={**cfg.to_dict(), "link": {"url": args.link}}, seed=cfg.run.seed)
+        recorder = Recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
     run = MasterRun(cfg, args.link, recorder)
     status = None if args.quiet else _status_reporter(sys.stderr, sys.stderr.isatty())
     try:
-        summary = run.run(n_cycles, status=status, log=_log)
+        summary = run.run(n_cycles, status=status, log=_log, health_interval_s=args.health_interval)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
     finally:
@@ -301,7 +301,7 @@ def cmd_slaves(args) -> int:
     try:
         ids = parse_ids(args.ids, cfg.protocol.n_slaves)
         faults = parse_faults(args.fault)
-        summary = run_slaves(cfg, args.link, ids, faults, args.duration, log=_log)
+        summary = run_slaves(cfg, args.link, ids, faults, args.duration or cfg.run.duration_s or None, log=_log)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
     if args.json:
@@ -323,7 +323,7 @@ def cmd_bridge(args) -> int:
 
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
-        summary = run_bridge(cfg, args.link_a, args.link_b, args.duration, recorder, log=_log)
+        summary = run_bridge(cfg, args.link_a, args.link_b, args.duration or cfg.run.duration_s or None, recorder, log=_log)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
     finally:
@@ -522,6 +522,8 @@ def build_parser() -> argparse.ArgumentParser:
     master.add_argument("--quiet", action="store_true")
     master.add_argument("--status-interval", type=float, metavar="SECONDS")
     master.add_argument("--record", metavar="FILE.mcap")
+    master.add_argument("--health-interval", type=float, default=0.0, metavar="SECONDS",
+                        help="read every slave's SYNCS_MISSED and RX_ERRORS this often (management path; 0 = never)")
     master.set_defaults(func=cmd_master, clock=None, ber=None)
 
     slaves = sub.add_parser("slaves", help="a virtual bench board: emulated slaves behind one link")

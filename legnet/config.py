@@ -132,10 +132,24 @@ def _build(cls, table: dict, section: str, base=None):
         raise ConfigError(msg if section in msg else f"[{section}] {msg}") from None
 
 
+class _NoRobot:
+    """Stands in for the robot's sampler while a source spec is checked."""
+
+    def strain_ue(self, leg, t_ns):
+        return 0.0
+
+
 def _check_source(spec: dict, key: str) -> dict:
+    """Build the source once, so a bad key, a missing CSV file or a malformed one is an error now, not mid-run."""
+    from firmware_sim.sources import strain_source_from_spec
+
     kind = spec.get("kind")
     if kind not in SOURCE_KINDS:
         raise ConfigError(f"{key}.kind = {kind!r}: must be one of {', '.join(map(repr, SOURCE_KINDS))}")
+    try:
+        strain_source_from_spec(spec, _NoRobot(), leg=0)
+    except (ValueError, OSError) as exc:
+        raise ConfigError(f"{key}: {exc}") from None
     return spec
 
 

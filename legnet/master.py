@@ -113,6 +113,8 @@ class Master:
         self._mgmt: deque[_Transaction] = deque()
         self._mgmt_current: _Transaction | None = None
         self._idle_before_next = False  # SPEC 6.3: an IDLE precedes the first request too
+        self._mgmt_hold_until = -1
+        self._running = True
         # precomputed classification tables (the per-cycle hot path)
         self._slot0 = sch.slots[0].start_ns
         self._slot_step = sch.slots[1].start_ns - sch.slots[0].start_ns if n >= 1 else 1
@@ -157,6 +159,8 @@ class Master:
 
     async def _transact(self, request: Request):
         request.symbols()  # validate now, in the caller
+        if not self._running:
+            raise ManagementError(f"{request}: the master has stopped")
         fut = asyncio.get_running_loop().create_future()
         self._mgmt.append(_Transaction(request, fut, self.mgmt_retries + 1))
         return await fut
@@ -164,6 +168,9 @@ class Master:
     def _next_mgmt_symbol(self, k: int) -> int | None:
         tr = self._mgmt_current
         if tr is None:
+            if k <= self._mgmt_hold_until:  # a failed transaction's response window is still open (SPEC 6.4)
+                self._idle_before_next = True
+                return None
             if not self._mgmt or not self._idle_before_next:
                 self._idle_before_next = True
                 return None
@@ -212,6 +219,8 @@ class Master:
     def _retry(self, tr: _Transaction, why: str) -> None:
         tr.attempts_left -= 1
         self._mgmt_current = None
+        # the slave may still be sending the old response: IDLE until its window has passed (SPEC 6.4)
+        self._mgmt_hold_until = tr.last_cycle + RESPONSE_LENGTH
         if tr.attempts_left <= 0:
             self._finish(tr, None, ManagementError(f"{tr.request}: {why}"))
         else:
@@ -254,6 +263,7 @@ class Master:
                 self._publish(self._assemble(k, now, lateness, frames))
                 k += 1
         finally:
+            self._running = False
             for tr in [self._mgmt_current, *self._mgmt]:
                 if tr is not None and not tr.future.done():
                     tr.future.set_exception(ManagementError("master stopped"))

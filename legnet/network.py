@@ -78,8 +78,9 @@ class VirtualNetwork:
             )
             self.slaves.append(fw)
             self.radio.attach(address, SlaveRadioNode(fw))
-        epoch, hips = self.epoch_ns, self.sampler.hip_angles_rad
-        self.master = Master(params, self.port, clock, hip_angles=lambda t: hips(t - epoch))
+        hips = self.sampler.hip_angles_rad
+        self._shifted = [fw.strain for fw in self.slaves]
+        self.master = Master(params, self.port, clock, hip_angles=lambda t: hips(t - self.epoch_ns))
         self.digest = hashlib.sha256()
         self.undetected_errors = 0
         self.master.on_record.append(self._check_record)
@@ -114,6 +115,10 @@ class VirtualNetwork:
     async def run(self, n_cycles: int | None = None, *, status=None, consumers=()) -> None:
         """Run the master, a status reporter (an async callable taking the network) and record consumers (callables
         taking the network and returning a coroutine; they subscribe before the first cycle) in one TaskGroup."""
+        # cycle 0 starts a lead after *now*: building the network took time on a real clock (never earlier than planned)
+        self.epoch_ns = max(self.epoch_ns, self.clock.now_ns() + START_LEAD_NS)
+        for s in self._shifted:
+            s.epoch_ns = self.epoch_ns
         async with asyncio.TaskGroup() as tg:
             for make in consumers:
                 tg.create_task(make(self))

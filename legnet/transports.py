@@ -101,6 +101,7 @@ class TransportLink(Link):
             raise LinkError(f"{spec.url}: framing={self.framing!r}: must be raw or timed")
         self.timed = self.framing == "timed"
         self._decoder = linkframe.Decoder() if self.timed else None
+        self._garbage_seen = 0
         self.latency_ns = int(spec.opt("latency_us", 0.0) * 1000)
         slot_spacing = params.airtime_ns(params.reply_symbols) + round(params.slot_guard_us * 1000)
         # timed frames carry their own link time: the radio's windows hold exactly; raw bytes need an allowance
@@ -157,11 +158,17 @@ class TransportLink(Link):
         self.counters["bytes_in"] += len(data)
         if self.timed:
             dec = self._decoder
+            horizon = t_arrival_ns + 1_000_000_000  # a frame more than a second ahead is not a frame of this link
             for f in dec.feed(data):
+                if not t_arrival_ns - 60_000_000_000 < f.t_start_ns < horizon:
+                    self.counters["garbage_bytes"] += len(f.data)
+                    continue
                 self.counters["frames_in"] += 1
                 sender = None if f.sender == linkframe.SENDER_MASTER else f.sender
                 self._rx.append(RxFrame(f.t_start_ns, f.t_start_ns + self.params.airtime_ns(len(f.data)), f.data, "", sender))
-            self.counters["garbage_bytes"], self.counters["bad_crc"] = dec.garbage, dec.bad_crc
+            self.counters["bad_crc"] = dec.bad_crc
+            self.counters["garbage_bytes"] += dec.garbage - self._garbage_seen
+            self._garbage_seen = dec.garbage
         else:
             t_end = t_arrival_ns - self.latency_ns
             self.counters["frames_in"] += 1
@@ -238,8 +245,8 @@ class TransportLink(Link):
         self.counters["errors"] += 1
         if self._decoder is not None and self._decoder.pending:
             self.counters["half_frames"] += 1  # a frame the peer did not finish writing
-            self._decoder.reset()
-            self.counters["garbage_bytes"] = self._decoder.garbage
+            self.counters["garbage_bytes"] += self._decoder.reset()
+            self._garbage_seen = self._decoder.garbage
         self._down(why)
         self._lost.set()
 
@@ -416,8 +423,7 @@ class TcpLink(TransportLink):
                 original(transport)
                 if self._transport is not None:
                     self._transport.close()  # the newest peer wins
-                self._transport = transport
-                self._lost = asyncio.Event()  # this peer's loss, not the previous one's
+                self._transport = transport  # the replaced peer's loss is ignored (_SocketProtocol.connection_lost)
                 self._accepted.set()
 
             proto.connection_made = made
@@ -465,8 +471,10 @@ class UdpLink(TransportLink):
     async def _open(self) -> None:
         loop = asyncio.get_running_loop()
         self._lost = asyncio.Event()
+        # listen on loopback for a loopback peer, on every interface otherwise (``bind=ADDR`` to choose)
+        bind = self.spec.options.get("bind", "127.0.0.1" if self.remote[0] in ("127.0.0.1", "localhost", "::1") else "0.0.0.0")
         self._transport, _ = await loop.create_datagram_endpoint(
-            lambda: _DatagramProtocol(self), local_addr=(self.remote[0], self.local_port))
+            lambda: _DatagramProtocol(self), local_addr=(bind, self.local_port))
 
     def _write(self, data: bytes, sender: int | None) -> None:
         self._transport.sendto(data, self.remote)
@@ -503,8 +511,12 @@ class CanLink(TransportLink):
         self._notifier = can.Notifier(self._bus, [self._on_message], loop=loop)
 
     def _on_message(self, msg) -> None:
-        if msg.is_error_frame or (self.send_id == CAN_ID_MASTER) == (msg.arbitration_id == CAN_ID_MASTER):
-            return  # the master hears slaves, the slaves hear the master
+        is_master = self.send_id == CAN_ID_MASTER
+        cid = msg.arbitration_id
+        if msg.is_error_frame or msg.is_extended_id or (
+            not CAN_ID_SLAVE_BASE <= cid < CAN_ID_SLAVE_BASE + 15 if is_master else cid != CAN_ID_MASTER
+        ):
+            return  # SPEC 11.3: the master hears 0x110..0x11e, the slaves hear 0x100; other traffic on the bus is not ours
         t = time.monotonic_ns()
         if not self.timed:
             self._on_bytes(bytes(msg.data), t)
@@ -573,9 +585,15 @@ class PtyLink(TransportLink):
         self._reading = False
 
     async def _open(self) -> None:
-        self._lost = asyncio.Event()
-        asyncio.get_running_loop().add_reader(self._fd, self._readable)
-        self._reading = True
+        self._lost = asyncio.Event()  # never set: the pty outlives its peers
+        self.peer = False
+        self._peer_delay = BACKOFF_FIRST_S
+        self._add_reader()
+
+    def _add_reader(self) -> None:
+        if not self._closing and not self._reading:
+            asyncio.get_running_loop().add_reader(self._fd, self._readable)
+            self._reading = True
 
     def _readable(self) -> None:
         t = time.monotonic_ns()
@@ -583,9 +601,20 @@ class PtyLink(TransportLink):
             data = os.read(self._fd, MAX_CHUNK)
         except BlockingIOError:
             return
-        except OSError as exc:  # EIO: no process has the peer side open (yet, or any more)
-            self._connection_lost(f"peer not connected ({exc.strerror})")
+        except OSError:  # EIO: no process has the peer side open (yet, or any more): look again later, backing off
+            if self.peer:
+                self.counters["disconnects"] += 1
+                self.last_error = "peer closed the pty"
+            self.peer = False
+            asyncio.get_running_loop().remove_reader(self._fd)
+            self._reading = False
+            asyncio.get_running_loop().call_later(self._peer_delay, self._add_reader)
+            self._peer_delay = min(self._peer_delay * 2, 0.5)  # a returning peer is found within half a second
             return
+        if not self.peer:
+            self.peer = True
+            self.counters["connects"] += 1
+            self._peer_delay = BACKOFF_FIRST_S
         self._on_bytes(data, t)
 
     def _write(self, data: bytes, sender: int | None) -> None:

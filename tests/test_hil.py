@@ -140,10 +140,10 @@ def test_master_against_slaves_process_survives_a_restart(tmp_path, transport):
     s = json.loads(out)
     assert s["cycles"] == 3600
     gaps = s["gaps"]
-    kill_gap = max((g for g in gaps if g["from_cycle"] > 600), key=lambda g: g.get("seconds") or 0)
+    kill_gap = max((g for g in gaps if g["from_cycle"] > 600), key=lambda g: g["seconds"])
     assert 0.5 < kill_gap["seconds"] < 6.0  # the kill (1.5 s of no board, then its start), reported
     missing_total = sum(c["missing"] for c in s["slaves"].values())
-    gap_cycles = sum(((g.get("to_cycle", s["cycles"] - 1)) - g["from_cycle"] + 1) for g in gaps) * 6
+    gap_cycles = sum((g["to_cycle"] - g["from_cycle"] + 1) for g in gaps) * 6
     # outside the reported gaps (and the odd host hiccup) nothing is missing
     assert missing_total - gap_cycles <= 0.01 * 6 * s["cycles"]
     assert sum(c["corrupt"] for c in s["slaves"].values()) == 0
@@ -194,13 +194,15 @@ def test_slaves_survive_garbage_and_a_vanishing_master():
 def test_master_conformance_against_a_master_process():
     """The mirror image: emulated slaves (one dead, one babbling) check a `legnet master` process's syncs."""
     port = free_port()
-    master = _run_master(f"tcp://127.0.0.1:{port}", 10)
+    master = subprocess.Popen(LEGNET + ["master", "--link", f"tcp://127.0.0.1:{port}", "--duration", "10", "--json",
+                                        "--quiet", "--health-interval", "0.3"], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
     try:
-        out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs",
+        out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs", "--pyargs",
                               "legnet.conformance", "--legnet-master", f"tcp-listen://127.0.0.1:{port}",
                               "--legnet-master-seconds", "4", "-k", "master"], capture_output=True, text=True, timeout=120)
         assert out.returncode == 0, out.stdout[-3000:]
-        assert "4 passed" in out.stdout and "SPEC 5.1" in out.stdout
+        assert "4 passed" in out.stdout and "SPEC 5.1" in out.stdout and "SPEC 6.3" in out.stdout
         m_out, _ = master.communicate(timeout=60)
     finally:
         master.kill()

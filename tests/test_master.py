@@ -245,10 +245,19 @@ def test_not_calibrated_and_idle_mode_statuses():
 
 
 def test_same_seed_same_stream_any_speed():
-    """The lock-step test: the stream does not depend on how fast the host runs (no wall clock anywhere)."""
+    """The lock-step test: the stream does not depend on how fast the host runs (no wall clock anywhere): a run
+    slowed down by a subscriber that blocks the host gives the same digest as a free-running one."""
+    import time
+
     digests = []
-    for seed in (1, 1, 2):
+    for seed, slow in ((1, False), (1, True), (2, False)):
         net, clock = _net({"link": {"ber": 1e-3}, "run": {"seed": seed}})
-        _run(net, clock, n_cycles=300)
+
+        async def body(net, slow=slow):
+            if slow:
+                async for _ in net.master.subscribe(maxlen=4):
+                    time.sleep(0.0005)  # a host busy elsewhere: wall time passes, link time does not
+
+        _run(net, clock, body, n_cycles=300)
         digests.append(net.digest.hexdigest())
     assert digests[0] == digests[1] != digests[2]

@@ -59,8 +59,12 @@ class TargetDriver:
         self.url = url
         self.params = params or ProtocolParams()
         self.schedule = CycleSchedule(self.params)
-        self.ids = ids if ids is not None else list(range(self.params.n_slaves))
         self.spec = parse_link_url(url)
+        if ids is None and "ids" in self.spec.options:
+            from ..roles import parse_ids
+
+            ids = parse_ids(self.spec.options["ids"], self.params.n_slaves)
+        self.ids = ids if ids is not None else list(range(self.params.n_slaves))
         self.virtual = self.spec.scheme == "virtual"
         self.k = 0
         self.history: list[CycleResult] = []

@@ -9,7 +9,7 @@ import pytest
 
 from protocol.errors import ProtocolError
 from protocol.frames import SEQ_MODULUS, decode_sync
-from protocol.mgmt import RequestAssembler
+from protocol.mgmt import BROADCAST, RESPONSE_LENGTH, RequestAssembler
 
 
 @pytest.mark.legnet_clause("4.1")
@@ -60,13 +60,21 @@ def test_syncs_keep_the_absolute_cycle_grid_despite_faulty_slaves(legnet_master_
 
 
 @pytest.mark.legnet_clause("6.3")
-def test_management_symbols_are_framed(legnet_master_capture, clause):
-    """SPEC 6.3: the MGMT stream is IDLE, or requests separated by IDLE that pass their CRC."""
+def test_management_requests_are_framed_and_wait_for_their_response(legnet_master_capture, clause):
+    """SPEC 6.3, 6.4: requests are separated by IDLE and pass their CRC; after a request the master sends IDLE for
+    the whole response window (a retry must not overlap the slave's answer)."""
     cap = legnet_master_capture
     asm = RequestAssembler()
-    requests = 0
-    for _, data in cap.syncs:
-        r = asm.feed(decode_sync(data, cap.params.preamble_chars).mgmt)
-        requests += r is not None
-    clause("6.3", detail=f"{requests} requests, {asm.errors} framing or CRC errors")
+    mgmt = [decode_sync(data, cap.params.preamble_chars).mgmt for _, data in cap.syncs]
+    requests, overlaps = 0, 0
+    for i, sym in enumerate(mgmt):
+        r = asm.feed(sym)
+        if r is not None:
+            requests += 1
+            if r.address != BROADCAST and any(s is not None for s in mgmt[i + 1 : i + 1 + RESPONSE_LENGTH]):
+                overlaps += 1
+    if requests == 0:
+        pytest.skip("the master sent no management requests: nothing to check (run it with --health-interval)")
+    clause("6.3", detail=f"{requests} requests, {asm.errors} framing or CRC errors, {overlaps} sent into a response")
     assert asm.errors == 0, f"SPEC 6.3: {asm.errors} malformed management requests"
+    assert overlaps == 0, f"SPEC 6.4: {overlaps} requests followed by MGMT symbols inside their response window"

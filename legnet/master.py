@@ -128,6 +128,8 @@ class Master:
         # over a transport (a pty, a socket, USB serial) replies come back late by the link's round trip; the master
         # tracks it from the on-time replies (an exponential average) and classifies against the shifted windows
         self._track_latency = allowance > 0
+        self._defer = bool(getattr(link, "timed", False))  # publish a cycle's record one cycle late (timed links)
+        self._held = None
         self._allowance = float(allowance)
         self.link_latency_ns = 0.0
         self._slack = max(sch.slack_ns, 0)  # a schedule that does not close still runs, to show what breaks
@@ -251,6 +253,7 @@ class Master:
                     # too late for this cycle's replies to end before the next sync: skip it, counted (SPEC 8.1)
                     self.overruns += 1
                     self.lateness_ns.append(lateness)
+                    self._flush_held(now)
                     self._publish_overrun(k, deadline, lateness)
                     k += 1
                     continue
@@ -260,8 +263,17 @@ class Master:
                 link.send(idle_syncs[seq] if mgmt is None else encode_sync(seq, mgmt, params.preamble_chars), now)
                 await clock.sleep_until(now + self._collect)
                 frames = link.receive(clock.now_ns())
-                self._publish(self._assemble(k, now, lateness, frames))
+                if self._defer:
+                    # timed link frames carry their own time: replies the host received after the cycle closed are
+                    # filed under their own cycle, published one cycle later (a host stall of up to a cycle costs nothing)
+                    late = [f for f in frames if f.t_start_ns < now]
+                    if late or self._held is not None:
+                        self._flush_held(now, late)
+                    self._held = (k, now, lateness, [f for f in frames if f.t_start_ns >= now])
+                else:
+                    self._publish(self._assemble(k, now, lateness, frames))
                 k += 1
+            self._flush_held(None)
         finally:
             self._running = False
             for tr in [self._mgmt_current, *self._mgmt]:
@@ -314,6 +326,16 @@ class Master:
         self._on_mgmt_reply(k, mgmt_frame)
         t_sample = t_sync + self._latch
         return CycleRecord(k, t_sample, tuple(status), tuple(value), tuple(self.hip_angles(t_sample)), lateness)
+
+    def _flush_held(self, now, late=()) -> None:
+        """Publish the held cycle (deferred mode) with the replies that came in late for it."""
+        held, self._held = self._held, None
+        if held is None:
+            return
+        k, t_sync, lateness, frames = held
+        if now is None:  # end of the run: whatever is still on its way
+            late = [f for f in self.link.receive(1 << 62) if f.t_start_ns >= t_sync]
+        self._publish(self._assemble(k, t_sync, lateness, frames + list(late)))
 
     def _publish_overrun(self, k: int, deadline: int, lateness: int) -> None:
         n = self.params.n_slaves

@@ -100,6 +100,19 @@ def make_slaves(config: Config, ids: list[int], faults: SlaveFaults, epoch_ns: i
     return out
 
 
+async def arrivals(link: TransportLink, stop: asyncio.Event):
+    """Batches of frames as they arrive on ``link``, until ``stop`` is set."""
+    while not stop.is_set():
+        waiter = asyncio.ensure_future(link.rx_event.wait())
+        stopper = asyncio.ensure_future(stop.wait())
+        await asyncio.wait({waiter, stopper}, return_when=asyncio.FIRST_COMPLETED)
+        waiter.cancel()
+        stopper.cancel()
+        frames = link.take_all()
+        if frames:
+            yield frames
+
+
 class SlaveBoard:
     """Emulated slaves behind one link, as a radio module's UART presents them: every received chunk goes to every
     slave model with its arrival time; what they answer is written at its slot time (paced by the link)."""
@@ -111,13 +124,8 @@ class SlaveBoard:
 
     async def run(self, stop: asyncio.Event) -> None:
         link = self.link
-        while not stop.is_set():
-            waiter = asyncio.ensure_future(link.rx_event.wait())
-            stopper = asyncio.ensure_future(stop.wait())
-            await asyncio.wait({waiter, stopper}, return_when=asyncio.FIRST_COMPLETED)
-            waiter.cancel()
-            stopper.cancel()
-            for frame in link.take_all():
+        async for frames in arrivals(link, stop):
+            for frame in frames:
                 self.frames_in += 1
                 for fw in self.slaves:
                     for tx in fw.receive(frame.data, frame.t_end_ns):
@@ -340,13 +348,8 @@ def run_bridge(config: Config, url_a: str, url_b: str, duration_s: float | None,
         counts = {"a_to_b": 0, "b_to_a": 0}
 
         async def pump(src: TransportLink, dst: TransportLink, key: str, name: str):
-            while not stop.is_set():
-                waiter = asyncio.ensure_future(src.rx_event.wait())
-                stopper = asyncio.ensure_future(stop.wait())
-                await asyncio.wait({waiter, stopper}, return_when=asyncio.FIRST_COMPLETED)
-                waiter.cancel()
-                stopper.cancel()
-                for f in src.take_all():
+            async for frames in arrivals(src, stop):
+                for f in frames:
                     counts[key] += 1
                     if recorder is not None:
                         recorder.frame(name, f.t_start_ns, f.t_end_ns, f.data, [], [])

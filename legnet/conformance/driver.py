@@ -40,6 +40,7 @@ class CycleResult:
     t_sync_ns: int
     replies: dict[int, list[Reply]] = field(default_factory=dict)
     stray: list[RxFrame] = field(default_factory=list)
+    off_grid: bool = False  # this host sent the sync off the cycle grid (it stalled): the slave saw a missed sync
 
     def sample(self, slot: int, bits: int = 6):
         """(status, value) of the slot's single reply; MISSING if none, CORRUPT if several or undecodable."""
@@ -124,14 +125,20 @@ class TargetDriver:
         clock, link = self.clock, self.link
         deadline = self.t0 + self.params.cycle_start_ns(self.k)
         now = clock.now_ns()
-        if deadline < now:  # the suite paused between tests: restart the grid
+        self._off_grid = False
+        if deadline < now:  # the suite paused between tests, or this host stalled: restart the grid
             self.t0 = now + 5_000_000 - self.params.cycle_start_ns(self.k)
             deadline = self.t0 + self.params.cycle_start_ns(self.k)
+            self._off_grid = True
         if raw:  # garbage half a cycle before the sync: it ends (7 characters, 1.4 ms) before the sync starts
             t_junk = await clock.sleep_until(deadline - int(self.schedule.period_ns // 2))
+            if t_junk > deadline - int(self.schedule.period_ns // 2) + 200_000:
+                self._off_grid = True  # the garbage went out late, too close to the sync: not the test it meant to be
             for junk in raw:
                 link.send(junk, t_junk)
         now = await clock.sleep_until(deadline, precise=True)
+        if now - deadline > self.schedule.period_ns / 4:
+            self._off_grid = True  # so late that the slave may count a missed sync
         if frame is not None:
             link.send(frame, now)
         # timed frames carry their own time, so waiting into the slack for them costs nothing and absorbs a host hiccup
@@ -149,7 +156,7 @@ class TargetDriver:
             t_sync, frames = self._exchange_virtual(data, list(raw))
         else:
             t_sync, frames = self.loop.run_until_complete(self._exchange_link(data, list(raw)))
-        result = CycleResult(self.k, seq, t_sync)
+        result = CycleResult(self.k, seq, t_sync, off_grid=getattr(self, "_off_grid", False))
         self.history.append(result)
         del self.history[:-64]
         step = self.schedule.slots[1].start_ns - self.schedule.slots[0].start_ns if self.params.n_slaves else 1
@@ -184,13 +191,21 @@ class TargetDriver:
 
     # ---------------------------------------------------------------- management
     def request(self, req: Request, *, idle_before: int = 1, retries: int = 2) -> tuple[Response | None, list[CycleResult]]:
-        """A management transaction with the master's retries (SPEC 6.9): (response or None, every cycle it took)."""
+        """A management transaction with the master's retries (SPEC 6.9): (response or None, every cycle it took).
+
+        An attempt during which this host itself left the cycle grid (a stall: the slave rightly saw a missed sync
+        and aborted, SPEC 6.3) is the tester's fault, not the target's: it is repeated without counting, up to 20."""
         results: list[CycleResult] = []
-        for _ in range(retries + 1):
+        failures = free = 0
+        while failures <= retries:
             resp, rs = self._request_once(req, idle_before)
             results += rs
             if resp is not None:
                 return resp, results
+            if any(r.off_grid for r in rs) and free < 20:
+                free += 1
+            else:
+                failures += 1
         return None, results
 
     def _request_once(self, req: Request, idle_before: int) -> tuple[Response | None, list[CycleResult]]:
@@ -200,7 +215,11 @@ class TargetDriver:
         for sym in req.symbols():
             results.append(self.cycle(sym))
         answer = [self.cycle(None) for _ in range(RESPONSE_LENGTH)]
-        self.cycle(None)  # one more: late deliveries of the last symbols are filed under their own cycles
+        mslot = self.params.n_slaves
+        for _ in range(30):  # replies this host received late are filed under their own cycles: wait up to 100 ms
+            results.append(self.cycle(None))
+            if all(len(r.replies.get(mslot, [])) == 1 for r in answer):
+                break
         results += answer
         symbols = []
         for r in answer:

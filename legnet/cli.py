@@ -32,8 +32,6 @@ def _status_reporter(stream, tty: bool, extra=None):
     is a callable giving more text for the line (the live pose)."""
 
     async def status(net):
-        from .master import STATUS_KEYS  # noqa: F401  (documented order of the counters)
-
         master, clock = net.master, net.clock
         interval_ns = int(net.config.run.status_interval_s * 1e9)
         last_cycles = 0

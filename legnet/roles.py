@@ -298,7 +298,7 @@ class MasterRun:
             try:
                 async with asyncio.TaskGroup() as tg:
                     if log is not None:
-                        watch = tg.create_task(_link_watch(link, stop, log))
+                        tg.create_task(_link_watch(link, stop, log))
                     st = tg.create_task(status(self)) if status is not None else None
                     hl = tg.create_task(self._health(master, health_interval_s, stop, log)) if health_interval_s > 0 else None
                     self.epoch_ns = max(epoch, clock.now_ns() + START_LEAD_NS)

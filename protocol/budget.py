@@ -3,7 +3,6 @@ numbers typed in twice. `legnet budget` prints it; SPEC.md section 5.8 quotes it
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 from .coding import CHAR_BITS, DATA_BITS_PER_SYMBOL, undetected_symbol_error_probability

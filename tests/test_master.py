@@ -1,6 +1,5 @@
 """The master over the virtual radio, on the virtual clock (SPEC section 8)."""
 import asyncio
-import dataclasses
 
 import pytest
 

@@ -101,6 +101,20 @@ def cmd_run(args) -> int:
     cfg = _config_from_args(args)
     clock = VirtualClock() if cfg.run.clock == "virtual" else RealtimeClock(cfg.run.spin_us)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
+    remote = {}
+    for item in getattr(args, "remote_slave", None) or []:
+        from .transports import LinkError, parse_link_url
+
+        addr, _, url = item.partition("=")
+        if not addr.isdigit() or not 0 <= int(addr) < cfg.protocol.n_slaves or not url:
+            raise ConfigError(f"--remote-slave {item!r}: expected ID=URL with ID 0..{cfg.protocol.n_slaves - 1}")
+        try:
+            parse_link_url(url)
+        except LinkError as exc:
+            raise ConfigError(str(exc)) from None
+        remote[int(addr)] = url
+    if remote and cfg.run.clock == "virtual":
+        raise ConfigError("--remote-slave needs the real-time clock: a real peer does not run on virtual time")
     live = None
     consumers = []
     if not getattr(args, "no_pose", False):
@@ -119,7 +133,8 @@ def cmd_run(args) -> int:
 
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
-        _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder, consumers=consumers)
+        _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder, consumers=consumers,
+                                         remote_slaves=remote)
     finally:
         if recorder is not None:
             recorder.close()
@@ -484,6 +499,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--record", metavar="FILE.mcap", help="record every frame and cycle record to an MCAP file")
     run.add_argument("--calibration", metavar="FILE", help="estimator calibration (default: the virtual benchtop's)")
     run.add_argument("--no-pose", action="store_true", help="do not run the pose estimator on the stream")
+    run.add_argument("--remote-slave", action="append", metavar="ID=URL",
+                     help="slave ID is a real unit (or a `legnet slaves` process) on URL, inside the virtual network")
     run.set_defaults(func=cmd_run)
 
     from protocol.budget import DEFAULT_REQUIRED_MARGIN, DEFAULT_TIMER_JITTER_US, DEFAULT_USB_LATENCY_US

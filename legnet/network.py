@@ -52,8 +52,37 @@ class _ShiftedRobotLeg:
         return self.sampler_strain(self.leg, t_ns - self.epoch_ns)
 
 
+class RemoteSlaveNode:
+    """A slave that is not emulated: a real unit (or another process) on a transport link, joined to the virtual radio
+    (issue 5: a real slave on serial inside a virtual network of emulated ones). Sync frames the radio delivers to it
+    go out on the link; what comes back is put on the radio as this node's transmission, at its own first-bit time."""
+
+    def __init__(self, node_id: int, link, radio: VirtualRadio, sync_chars: int):
+        self.node_id, self.link, self.radio, self.sync_chars = node_id, link, radio, sync_chars
+        self.deaf_until_ns = 0
+        self.forwarded = 0
+        self.injected = 0
+        self.too_late = 0
+
+    def deliver(self, data: bytes, t_start: int, t_end: int, fault: str):
+        if len(data) == self.sync_chars:  # the master's frames; other slaves' replies stay on the radio
+            self.link.send(data, t_start)
+            self.forwarded += 1
+        return None
+
+    async def pump(self, stop) -> None:
+        from .roles import arrivals
+
+        async for frames in arrivals(self.link, stop):
+            for f in frames:
+                if f.t_end_ns < self.radio.now_ns:  # already past its end on the medium: delivered at the next advance
+                    self.too_late += 1
+                self.radio.transmit(self.node_id, f.data, f.t_start_ns, late=True)
+                self.injected += 1
+
+
 class VirtualNetwork:
-    def __init__(self, config: Config, clock: Clock, recorder=None):
+    def __init__(self, config: Config, clock: Clock, recorder=None, remote_slaves: dict | None = None):
         self.config = config
         self.clock = clock
         params = config.protocol
@@ -77,11 +106,19 @@ class VirtualNetwork:
                 clock_ppm=sp.clock_ppm, calibrated=sp.calibrated, rng=random.Random(f"{seed}/fault{address}"),
             )
             self.slaves.append(fw)
+            if address in (remote_slaves or {}):
+                continue  # a real slave takes this address (attached below); the model stays for the slot map only
             self.radio.attach(address, SlaveRadioNode(fw))
+        self.remotes = []
+        for address, link in (remote_slaves or {}).items():
+            node = RemoteSlaveNode(address, link, self.radio, params.sync_chars)
+            self.radio.attach(address, node)
+            self.remotes.append(node)
         hips = self.sampler.hip_angles_rad
         self._shifted = [fw.strain for fw in self.slaves]
         self.master = Master(params, self.port, clock, hip_angles=lambda t: hips(t - self.epoch_ns))
         self.digest = hashlib.sha256()
+        self._remote_slots = set(remote_slaves or ())
         self.undetected_errors = 0
         self.master.on_record.append(self._check_record)
         self.recorder = recorder
@@ -98,13 +135,24 @@ class VirtualNetwork:
     def _check_record(self, record) -> None:
         self.digest.update(record.canonical_bytes())
         t = record.sample_time_ns
+        remote = self._remote_slots
         for slot, status in enumerate(record.status):
-            if status is not SampleStatus.OK:
+            if status is not SampleStatus.OK or slot in remote:  # a real slave's latched value is not known here
                 continue
             fw = self.slaves[slot] if slot < len(self.slaves) and self.slaves[slot].registers[3] == slot else self._slave_in_slot(slot)
             truth = fw.latch_log[-1] if fw is not None and fw.latch_log else None
             if truth is None or truth[0] != t or truth[2] != record.value[slot]:
                 self.undetected_errors += 1
+
+    async def _medium_in_real_time(self, stop) -> None:
+        """With a real slave attached, the medium cannot wait for the master's collect to deliver the sync: advance
+        it once the sync frame has ended, every cycle, so the real slave hears it in time to answer in its slot."""
+        p, k = self.config.protocol, 0
+        while not stop.is_set():
+            t = self.epoch_ns + p.cycle_start_ns(k) + self.schedule.sync_end_ns
+            await self.clock.sleep_until(t)
+            self.radio.advance(self.clock.now_ns())
+            k += 1
 
     def _slave_in_slot(self, slot: int):
         for fw in self.slaves:
@@ -119,14 +167,30 @@ class VirtualNetwork:
         self.epoch_ns = max(self.epoch_ns, self.clock.now_ns() + START_LEAD_NS)
         for s in self._shifted:
             s.epoch_ns = self.epoch_ns
-        async with asyncio.TaskGroup() as tg:
-            for make in consumers:
-                tg.create_task(make(self))
-            master_task = tg.create_task(self.master.run(n_cycles, start_ns=self.epoch_ns))
-            status_task = tg.create_task(status(self)) if status is not None else None
-            await master_task
-            if status_task is not None:
-                status_task.cancel()
+        stop = asyncio.Event()
+        for node in self.remotes:
+            await node.link.start()
+            await node.link.wait_up(5.0)
+        self.epoch_ns = max(self.epoch_ns, self.clock.now_ns() + START_LEAD_NS)
+        for sh in self._shifted:
+            sh.epoch_ns = self.epoch_ns
+        try:
+            async with asyncio.TaskGroup() as tg:
+                for make in consumers:
+                    tg.create_task(make(self))
+                for node in self.remotes:
+                    tg.create_task(node.pump(stop))
+                if self.remotes:
+                    tg.create_task(self._medium_in_real_time(stop))
+                master_task = tg.create_task(self.master.run(n_cycles, start_ns=self.epoch_ns))
+                status_task = tg.create_task(status(self)) if status is not None else None
+                await master_task
+                stop.set()
+                if status_task is not None:
+                    status_task.cancel()
+        finally:
+            for node in self.remotes:
+                await node.link.aclose()
 
     def summary(self, wall_seconds: float) -> dict:
         m = self.master
@@ -151,17 +215,24 @@ class VirtualNetwork:
             "stray_frames": m.stray_frames,
             "radio": {"frames": self.radio.frames_sent, "collisions": self.radio.collisions, "bit_errors": self.radio.bit_errors},
             "slack_fraction": round(self.schedule.slack_ns / self.schedule.period_ns, 4),
+            "remote_slaves": {str(n.node_id): {"url": n.link.spec.url, "forwarded": n.forwarded, "injected": n.injected,
+                                               "too_late": n.too_late, **n.link.counters} for n in self.remotes},
             "stream_digest": self.digest.hexdigest(),
         }
 
 
 def run_virtual_network(config: Config, clock: Clock, n_cycles: int | None, status=None, recorder=None,
-                        consumers=()) -> tuple["VirtualNetwork", dict]:
+                        consumers=(), remote_slaves: dict[int, str] | None = None) -> tuple["VirtualNetwork", dict]:
     """Build and run a network on its clock; returns the network and its summary."""
     holder = {}
 
     async def main():
-        net = VirtualNetwork(config, clock, recorder)
+        links = {}
+        if remote_slaves:
+            from .transports import open_link
+
+            links = {a: open_link(url, config.protocol, clock) for a, url in remote_slaves.items()}  # we are its master
+        net = VirtualNetwork(config, clock, recorder, links)
         holder["net"] = net
         wall = time.perf_counter()
         loop = asyncio.get_running_loop()

@@ -162,8 +162,10 @@ class VirtualRadio:
         self.channels[node_id] = GilbertElliottChannel(self.channel_params, self.bit_ns, random.Random(f"{self._seed}/rx{node_id}"))
         self._receivers.append((node_id, node, self.channels[node_id]))
 
-    def transmit(self, sender: int, data: bytes, t_start: int) -> AirFrame:
-        if t_start < self.now_ns:
+    def transmit(self, sender: int, data: bytes, t_start: int, late: bool = False) -> AirFrame:
+        """Put a frame on the medium. ``late``: a frame from a real peer that reached us after its first bit
+        (RemoteSlaveNode); it keeps its true times and is checked for collisions against frames still on air only."""
+        if t_start < self.now_ns and not late:
             raise ValueError(f"node {sender} transmits at {t_start} ns, before the medium's time {self.now_ns} ns")
         n = len(data)
         airtime = self._airtime.get(n)

@@ -252,3 +252,23 @@ def test_raw_characters_over_tcp_work_with_pc_side_timing():
     s = json.loads(out)
     assert s["link"]["allowance_us"] > 50
     assert sum(c["ok"] for c in s["slaves"].values()) > 0.3 * 6 * s["cycles"]
+
+
+def test_a_real_slave_inside_the_virtual_network():
+    """Issue 5's example: one slave on a link (here a `legnet slaves --ids 5` process) among five emulated ones."""
+    port = free_port()
+    board = start_slaves(f"tcp-listen://127.0.0.1:{port}", "--ids", "5", duration=15)
+    time.sleep(0.5)
+    out = subprocess.run(LEGNET + ["run", "--remote-slave", f"5=tcp://127.0.0.1:{port}", "--duration", "3", "--json",
+                                   "--quiet", "--no-pose"], capture_output=True, text=True, timeout=60)
+    stop(board)
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    remote = s["remote_slaves"]["5"]
+    assert remote["forwarded"] > 800 and remote["injected"] > 800
+    assert s["slaves"]["5"]["ok"] > 0.95 * s["cycles"]  # the real slave's samples arrive in its slot
+    assert all(s["slaves"][str(i)]["ok"] > 0.95 * s["cycles"] for i in range(5))
+    assert s["undetected_errors"] == 0
+    bad = subprocess.run(LEGNET + ["run", "--clock", "virtual", "--remote-slave", "5=tcp://127.0.0.1:1"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "real-time clock" in bad.stderr

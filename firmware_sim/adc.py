@@ -25,6 +25,11 @@ class AdcParams:
     RANGES = {"full_scale_ue": (1.0, 1e6), "noise_ue_rms": (0.0, 1e5), "zero_offset_fraction": (-0.5, 0.5)}
 
 
+def factory_offset_q4(params: AdcParams, sample_bits: int) -> int:
+    """The factory ADC offset as a signed Q12.4 count: zero strain reads zero_offset_fraction of full scale."""
+    return round(params.zero_offset_fraction * (1 << sample_bits) * 16)
+
+
 class AdcModel:
     def __init__(self, params: AdcParams, sample_bits: int, rng: random.Random):
         self.params = params
@@ -38,7 +43,7 @@ class AdcModel:
 
     def factory_offset_register(self) -> int:
         """The power-up ADC_OFFSET register value: signed Q12.4 counts."""
-        return round(self.params.zero_offset_fraction * (1 << self.bits) * 16) & 0xFFFF
+        return factory_offset_q4(self.params, self.bits) & 0xFFFF
 
     def convert(self, strain_ue: float, gain_q12: int, offset_q4: int) -> tuple[SampleStatus, int | None]:
         if self.fault:

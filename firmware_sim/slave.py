@@ -97,7 +97,6 @@ class SlaveFirmware:
         self.adc = adc
         self.clock_ppm = clock_ppm
         self.faults = faults or SlaveFaults()
-        self._faulty = bool(self.faults.drop_p or self.faults.corrupt_p)
         self.rng = rng or random.Random(address)
         self.registers: dict[int, int] = {int(r): 0 for r in VALID_REGISTERS}
         self.registers.update(
@@ -135,6 +134,15 @@ class SlaveFirmware:
         self._bits = params.sample_bits
         self._char_ns = char
         self._pre_bytes = bytes([PREAMBLE_BYTE] * params.preamble_chars)
+
+    @property
+    def faults(self) -> SlaveFaults:
+        return self._faults
+
+    @faults.setter
+    def faults(self, faults: SlaveFaults) -> None:
+        self._faults = faults
+        self._faulty = bool(faults.drop_p or faults.corrupt_p)  # the per-cycle path checks one flag
 
     # --- registers ---
     @property

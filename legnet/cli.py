@@ -272,6 +272,11 @@ def _log(msg: str) -> None:
     sys.stderr.flush()
 
 
+def _emit(summary: dict, as_json: bool) -> None:
+    """A bench role's summary: one JSON line, or indented JSON for reading."""
+    print(json.dumps(summary) if as_json else json.dumps(summary, indent=1))
+
+
 def cmd_master(args) -> int:
     from .roles import MasterRun
     from .transports import LinkError, parse_link_url
@@ -298,11 +303,7 @@ def cmd_master(args) -> int:
     finally:
         if recorder is not None:
             recorder.close()
-    if args.json:
-        json.dump(summary, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print(json.dumps(summary, indent=1))
+    _emit(summary, args.json)
     return 0
 
 
@@ -317,11 +318,7 @@ def cmd_slaves(args) -> int:
         summary = run_slaves(cfg, args.link, ids, faults, args.duration or cfg.run.duration_s or None, log=_log)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
-    if args.json:
-        json.dump(summary, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print(json.dumps(summary, indent=1))
+    _emit(summary, args.json)
     return 0
 
 

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from firmware_sim.adc import factory_offset_q4
 from firmware_sim.benchtop import BenchtopParams, run_benchtop_legs
 from firmware_sim.robot import RobotParams
 from host.calibration import AdcConversion, Calibration, calibration_from_sysid
@@ -30,7 +31,7 @@ def adc_conversion(config: Config) -> AdcConversion:
     """The host's view of every slave's ADC at power-up (SPEC 6.8 registers, firmware_sim/adc.py)."""
     bits = config.protocol.sample_bits
     return AdcConversion(bits=bits, full_scale_ue=config.adc.full_scale_ue, gain_q12=4096,
-                         offset_q4=round(config.adc.zero_offset_fraction * (1 << bits) * 16))
+                         offset_q4=factory_offset_q4(config.adc, bits))
 
 
 def bench_data(config: Config, seed: int = 0) -> BenchData:

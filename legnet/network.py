@@ -15,7 +15,7 @@ import numpy as np
 
 from firmware_sim.adc import AdcModel
 from firmware_sim.robot import VirtualRobot
-from firmware_sim.slave import SlaveFirmware
+from firmware_sim.slave import SlaveFaults, SlaveFirmware
 from firmware_sim.sources import strain_source_from_spec
 from protocol.coding import undetected_symbol_error_probability
 from protocol.frames import SampleStatus
@@ -50,6 +50,26 @@ class _ShiftedRobotLeg:
 
     def strain_ue(self, t_ns: int) -> float:
         return self.sampler_strain(self.leg, t_ns - self.epoch_ns)
+
+
+def build_slaves(config: Config, ids, epoch_ns: int, sampler, faults: SlaveFaults | None = None) -> list[SlaveFirmware]:
+    """Slave firmware models for these addresses, with the configured strain sources seen from link time (epoch_ns is
+    cycle 0's deadline; VirtualNetwork.run moves it if the start is later). Every random stream is seeded from the
+    run's seed and the address."""
+    params, seed = config.protocol, config.run.seed
+    out = []
+    for address in ids:
+        sp = config.slaves[address] if address < len(config.slaves) else config.slaves[-1]
+        if sp.source.get("kind") == "robot":
+            # the robot has six legs; slaves beyond six (budget what-ifs) reuse them in turn
+            strain = _ShiftedRobotLeg(sampler, sp.source.get("leg", address % 6), epoch_ns)
+        else:
+            strain = _Shifted(strain_source_from_spec(sp.source, sampler), epoch_ns)
+        adc = AdcModel(config.adc, params.sample_bits, random.Random(f"{seed}/adc{address}"))
+        out.append(SlaveFirmware(address, params, strain, adc, clock_ppm=sp.clock_ppm, calibrated=sp.calibrated,
+                                 faults=SlaveFaults(**vars(faults)) if faults else None,
+                                 rng=random.Random(f"{seed}/fault{address}")))
+    return out
 
 
 class RemoteSlaveNode:
@@ -93,19 +113,8 @@ class VirtualNetwork:
         self.sampler = self.robot.sampler()
         self.radio = VirtualRadio(params, config.link, seed)
         self.port = VirtualRadioPort(self.radio)
-        self.slaves: list[SlaveFirmware] = []
-        for address, sp in enumerate(config.slaves):
-            if sp.source.get("kind") == "robot":
-                # the robot has six legs; slaves beyond six (budget what-ifs) reuse them in turn
-                strain = _ShiftedRobotLeg(self.sampler, sp.source.get("leg", address % 6), self.epoch_ns)
-            else:
-                strain = _Shifted(strain_source_from_spec(sp.source, self.sampler), self.epoch_ns)
-            adc = AdcModel(config.adc, params.sample_bits, random.Random(f"{seed}/adc{address}"))
-            fw = SlaveFirmware(
-                address, params, strain, adc,
-                clock_ppm=sp.clock_ppm, calibrated=sp.calibrated, rng=random.Random(f"{seed}/fault{address}"),
-            )
-            self.slaves.append(fw)
+        self.slaves = build_slaves(config, range(len(config.slaves)), self.epoch_ns, self.sampler)
+        for address, fw in enumerate(self.slaves):
             if address in (remote_slaves or {}):
                 continue  # a real slave takes this address (attached below); the model stays for the slot map only
             self.radio.attach(address, SlaveRadioNode(fw))
@@ -163,14 +172,12 @@ class VirtualNetwork:
     async def run(self, n_cycles: int | None = None, *, status=None, consumers=()) -> None:
         """Run the master, a status reporter (an async callable taking the network) and record consumers (callables
         taking the network and returning a coroutine; they subscribe before the first cycle) in one TaskGroup."""
-        # cycle 0 starts a lead after *now*: building the network took time on a real clock (never earlier than planned)
-        self.epoch_ns = max(self.epoch_ns, self.clock.now_ns() + START_LEAD_NS)
-        for s in self._shifted:
-            s.epoch_ns = self.epoch_ns
         stop = asyncio.Event()
         for node in self.remotes:
             await node.link.start()
             await node.link.wait_up(5.0)
+        # cycle 0 starts a lead after *now*: building the network (and connecting real slaves) took time on a real
+        # clock; never earlier than planned
         self.epoch_ns = max(self.epoch_ns, self.clock.now_ns() + START_LEAD_NS)
         for sh in self._shifted:
             sh.epoch_ns = self.epoch_ns

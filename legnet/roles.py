@@ -6,16 +6,13 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
-import random
 import signal
 import time
 
 import numpy as np
 
-from firmware_sim.adc import AdcModel
 from firmware_sim.robot import VirtualRobot
 from firmware_sim.slave import SlaveFaults, SlaveFirmware
-from firmware_sim.sources import strain_source_from_spec
 from protocol.frames import SampleStatus
 
 from .clocks import RealtimeClock
@@ -71,33 +68,11 @@ def parse_faults(items: list[str]) -> SlaveFaults:
     return f
 
 
-class _Shift:
-    __slots__ = ("source", "epoch")
-
-    def __init__(self, source, epoch):
-        self.source, self.epoch = source, epoch
-
-    def strain_ue(self, t_ns):
-        return self.source.strain_ue(t_ns - self.epoch)
-
-
 def make_slaves(config: Config, ids: list[int], faults: SlaveFaults, epoch_ns: int) -> list[SlaveFirmware]:
-    """Slave firmware models with the same strain sources as `legnet run`."""
-    params = config.protocol
-    sampler = VirtualRobot(config.robot).sampler()
-    seed = config.run.seed
-    out = []
-    for address in ids:
-        sp = config.slaves[address] if address < len(config.slaves) else config.slaves[-1]
-        spec = dict(sp.source)
-        leg = spec.pop("leg", address % 6) if spec.get("kind") == "robot" else None
-        source = strain_source_from_spec(spec, sampler, leg=leg) if leg is not None else strain_source_from_spec(spec, sampler)
-        adc = AdcModel(config.adc, params.sample_bits, random.Random(f"{seed}/adc{address}"))
-        out.append(SlaveFirmware(address, params, _Shift(source, epoch_ns), adc, clock_ppm=sp.clock_ppm,
-                                 calibrated=sp.calibrated, faults=SlaveFaults(**vars(faults)),
-                                 rng=random.Random(f"{seed}/fault{address}")))
-        out[-1]._faulty = bool(faults.drop_p or faults.corrupt_p)
-    return out
+    """Slave firmware models with the same strain sources as `legnet run` (network.build_slaves)."""
+    from .network import build_slaves
+
+    return build_slaves(config, ids, epoch_ns, VirtualRobot(config.robot).sampler(), faults)
 
 
 async def arrivals(link: TransportLink, stop: asyncio.Event):

@@ -53,7 +53,6 @@ def test_dead_slave_is_missing_and_never_stalls_the_others():
     """A slave that stops answering costs only its own slot (SPEC 8.3 MISSING)."""
     net, clock = _net()
     net.slaves[2].faults = SlaveFaults(drop_p=1.0)
-    net.slaves[2]._faulty = True
     _run(net, clock)
     c = net.master.counters
     assert c[2]["missing"] == 300 and c[2]["ok"] == 0

@@ -39,7 +39,6 @@ def capture_master(url: str, seconds: float, config: Config | None = None) -> Ma
         link = open_link(url, config.protocol, clock, node=0)
         slaves = make_slaves(config, list(range(config.protocol.n_slaves)), SlaveFaults(), clock.now_ns())
         slaves[1].faults = SlaveFaults(drop_p=1.0)
-        slaves[1]._faulty = True
         slaves[3].faults = SlaveFaults(late_reply_ns=120_000)
         board = SlaveBoard(link, slaves)
         original = link.take_all

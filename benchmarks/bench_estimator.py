@@ -13,7 +13,7 @@ import numpy as np
 
 from host.estimator import PoseEstimator, records_to_arrays
 from legnet.config import from_dict
-from legnet.estimation import record_walk, virtual_calibration
+from legnet.analysis.estimation import record_walk, virtual_calibration
 
 
 def main() -> None:

@@ -22,7 +22,7 @@ def one_run(duration: float, spin_us: float, pose: bool = False) -> dict:
     n = round(duration * cfg.protocol.cycle_hz)
     consumers = []
     if pose:  # the live pose estimator on the stream, as `legnet run` has it by default
-        from legnet.estimation import LivePose, virtual_calibration
+        from legnet.analysis.estimation import LivePose, virtual_calibration
 
         live = LivePose(virtual_calibration(cfg)[0], cfg.robot.hip_positions_m)
         consumers.append(lambda net: live.attach(net))

@@ -15,7 +15,7 @@ import time
 from legnet.clocks import RealtimeClock
 from legnet.config import from_dict
 from legnet.network import run_virtual_network
-from legnet.recording import Recorder
+from legnet.records.recording import Recorder
 
 
 def one(duration: float, record: bool) -> dict:

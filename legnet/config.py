@@ -16,7 +16,7 @@ from firmware_sim.adc import AdcParams
 from firmware_sim.robot import RobotParams
 from protocol.params import ProtocolParams
 
-from .radio import ChannelParams
+from legnet.links.radio import ChannelParams
 
 SOURCE_KINDS = ("robot", "constant", "sine", "csv")
 

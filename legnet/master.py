@@ -19,8 +19,8 @@ from protocol.params import ProtocolParams
 from protocol.records import CycleRecord
 from protocol.schedule import CycleSchedule
 
-from .clocks import Clock
-from .link import Link, RxFrame
+from legnet.clocks import Clock
+from legnet.links.base import Link, RxFrame
 
 STATUS_KEYS = tuple(s.name.lower() for s in SampleStatus)
 _MISSING, _CORRUPT, _LATE = SampleStatus.MISSING, SampleStatus.CORRUPT, SampleStatus.LATE  # hot path: no Enum lookups

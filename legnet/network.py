@@ -21,11 +21,11 @@ from protocol.coding import undetected_symbol_error_probability
 from protocol.frames import SampleStatus
 from protocol.schedule import CycleSchedule
 
-from .clocks import Clock
-from .config import Config
-from .link import MASTER_NODE, SlaveRadioNode, VirtualRadioPort
-from .master import START_LEAD_NS, Master
-from .radio import VirtualRadio
+from legnet.clocks import Clock
+from legnet.config import Config
+from legnet.links.base import MASTER_NODE, SlaveRadioNode, VirtualRadioPort
+from legnet.master import START_LEAD_NS, Master
+from legnet.links.radio import VirtualRadio
 
 
 class _Shifted:
@@ -91,7 +91,7 @@ class RemoteSlaveNode:
         return None
 
     async def pump(self, stop) -> None:
-        from .roles import arrivals
+        from legnet.roles.bench import arrivals
 
         async for frames in arrivals(self.link, stop):
             for f in frames:
@@ -236,7 +236,7 @@ def run_virtual_network(config: Config, clock: Clock, n_cycles: int | None, stat
     async def main():
         links = {}
         if remote_slaves:
-            from .transports import open_link
+            from legnet.links.transports import open_link
 
             links = {a: open_link(url, config.protocol, clock) for a, url in remote_slaves.items()}  # we are its master
         net = VirtualNetwork(config, clock, recorder, links)

@@ -1,4 +1,4 @@
-"""The virtual radio (legnet.radio) against SPEC section 10 and the coding clauses it exercises (SPEC 3.1, 3.4, 3.6).
+"""The virtual radio (legnet.links.radio) against SPEC section 10 and the coding clauses it exercises (SPEC 3.1, 3.4, 3.6).
 
 Everything is sans-I/O: frames are put on the medium at integer-ns times chosen here and ``advance(t)`` runs it.
 """
@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 
 from firmware_sim.adc import AdcModel, AdcParams
 from firmware_sim.slave import SlaveFirmware
-from legnet.link import SlaveRadioNode, VirtualRadioPort
-from legnet.radio import (
+from legnet.links.base import SlaveRadioNode, VirtualRadioPort
+from legnet.links.radio import (
     COLLISION_BYTE,
     FRAMING_ERROR_BYTE,
     ChannelParams,

@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from legnet.clocks import VirtualClock
 from legnet.config import from_dict
 from legnet.network import VirtualNetwork
-from legnet.recording import MemoryRecorder, read_recording
-from legnet.timing import analyse_timing
+from legnet.records.recording import MemoryRecorder, read_recording
+from legnet.analysis.timing import analyse_timing
 from protocol.budget import analyse
 from protocol.params import ProtocolParams
 from protocol.schedule import CycleSchedule

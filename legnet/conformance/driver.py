@@ -20,9 +20,9 @@ from protocol.mgmt import RESPONSE_LENGTH, Request, Response, parse_response
 from protocol.params import ProtocolParams
 from protocol.schedule import CycleSchedule
 
-from ..clocks import RealtimeClock
-from ..link import RxFrame
-from ..transports import open_link, parse_link_url
+from legnet.clocks import RealtimeClock
+from legnet.links.base import RxFrame
+from legnet.links.transports import open_link, parse_link_url
 
 
 @dataclass
@@ -62,7 +62,7 @@ class TargetDriver:
         self.schedule = CycleSchedule(self.params)
         self.spec = parse_link_url(url)
         if ids is None and "ids" in self.spec.options:
-            from ..roles import parse_ids
+            from legnet.roles.bench import parse_ids
 
             ids = parse_ids(self.spec.options["ids"], self.params.n_slaves)
         self.ids = ids if ids is not None else list(range(self.params.n_slaves))

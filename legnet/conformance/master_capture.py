@@ -8,10 +8,10 @@ from firmware_sim.slave import SlaveFaults
 from protocol.params import ProtocolParams
 from protocol.schedule import CycleSchedule
 
-from ..clocks import RealtimeClock
-from ..config import Config
-from ..roles import SlaveBoard, make_slaves
-from ..transports import open_link
+from legnet.clocks import RealtimeClock
+from legnet.config import Config
+from legnet.roles.bench import SlaveBoard, make_slaves
+from legnet.links.transports import open_link
 
 
 @dataclass

@@ -73,8 +73,8 @@ class _BoardThread:
         self._thread = threading.Thread(target=self._run, name="legnet-board", daemon=True)
 
     def _run(self):
-        from ..config import Config
-        from ..roles import parse_faults, run_slaves
+        from legnet.config import Config
+        from legnet.roles.bench import parse_faults, run_slaves
 
         run_slaves(Config(), self.url, list(range(6)), parse_faults(self.faults), None, stop_flag=self._stop.is_set)
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from .radio import VirtualRadio
+from legnet.links.radio import VirtualRadio
 
 MASTER_NODE = 100  # node id of the master on the virtual radio; slaves are 0..14
 

@@ -29,7 +29,7 @@ from urllib.parse import parse_qs, urlsplit
 from protocol import linkframe
 from protocol.params import ProtocolParams
 
-from .link import Link, RxFrame
+from legnet.links.base import Link, RxFrame
 
 BACKOFF_FIRST_S = 0.05
 BACKOFF_MAX_S = 2.0

@@ -15,10 +15,10 @@ from firmware_sim.robot import VirtualRobot
 from firmware_sim.slave import SlaveFaults, SlaveFirmware
 from protocol.frames import SampleStatus
 
-from .clocks import RealtimeClock
-from .config import Config
-from .master import START_LEAD_NS, Master
-from .transports import LinkError, TransportLink, open_link
+from legnet.clocks import RealtimeClock
+from legnet.config import Config
+from legnet.master import START_LEAD_NS, Master
+from legnet.links.transports import LinkError, TransportLink, open_link
 
 
 def parse_ids(text: str, n_max: int = 15) -> list[int]:
@@ -70,7 +70,7 @@ def parse_faults(items: list[str]) -> SlaveFaults:
 
 def make_slaves(config: Config, ids: list[int], faults: SlaveFaults, epoch_ns: int) -> list[SlaveFirmware]:
     """Slave firmware models with the same strain sources as `legnet run` (network.build_slaves)."""
-    from .network import build_slaves
+    from legnet.network import build_slaves
 
     return build_slaves(config, ids, epoch_ns, VirtualRobot(config.robot).sampler(), faults)
 
@@ -197,7 +197,7 @@ class MasterRun:
         """Read every slave's SYNCS_MISSED and RX_ERRORS now and then over the management path (SPEC 6.7)."""
         from protocol.mgmt import Reg
 
-        from .master import ManagementError
+        from legnet.master import ManagementError
 
         while not stop.is_set():
             await asyncio.sleep(interval_s)

@@ -25,7 +25,7 @@ from protocol.frames import SampleStatus
 from protocol.mgmt import PROTOCOL_VERSION
 from protocol.records import CycleRecord
 
-from . import __version__
+from legnet import __version__
 
 FRAMES_TOPIC = "/legnet/frames"
 CYCLES_TOPIC = "/legnet/cycles"

@@ -6,8 +6,8 @@ import json
 import sys
 import time
 
-from . import __version__
-from .config import ConfigError, load
+from legnet import __version__
+from legnet.config import ConfigError, load
 
 
 def _config_from_args(args, extra: dict | None = None):
@@ -95,15 +95,15 @@ def _print_summary(summary: dict, out) -> None:
 
 
 def cmd_run(args) -> int:
-    from .clocks import RealtimeClock, VirtualClock
-    from .network import run_virtual_network
+    from legnet.clocks import RealtimeClock, VirtualClock
+    from legnet.network import run_virtual_network
 
     cfg = _config_from_args(args)
     clock = VirtualClock() if cfg.run.clock == "virtual" else RealtimeClock(cfg.run.spin_us)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
     remote = {}
     for item in getattr(args, "remote_slave", None) or []:
-        from .transports import LinkError, parse_link_url
+        from legnet.links.transports import LinkError, parse_link_url
 
         addr, _, url = item.partition("=")
         if not addr.isdigit() or not 0 <= int(addr) < cfg.protocol.n_slaves or not url:
@@ -118,7 +118,7 @@ def cmd_run(args) -> int:
     live = None
     consumers = []
     if not getattr(args, "no_pose", False):
-        from .estimation import LivePose, virtual_calibration
+        from legnet.analysis.estimation import LivePose, virtual_calibration
 
         if getattr(args, "calibration", None):
             cal = _load_calibration(args.calibration)
@@ -129,7 +129,7 @@ def cmd_run(args) -> int:
     status = None if args.quiet else _status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
     recorder = None
     if args.record:
-        from .recording import Recorder
+        from legnet.records.recording import Recorder
 
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
@@ -176,7 +176,7 @@ def cmd_budget(args) -> int:
         timer_jitter_us=args.jitter_us, usb_latency_us=args.usb_latency_us, required_margin=args.margin,
     )
     if args.plot:
-        from .plots import budget_plot
+        from legnet.analysis.plots import budget_plot
 
         budget_plot(budget, args.plot)
     if args.json:
@@ -188,7 +188,7 @@ def cmd_budget(args) -> int:
 
 
 def _read(path):
-    from .recording import read_recording
+    from legnet.records.recording import read_recording
 
     try:
         return read_recording(path)
@@ -247,14 +247,14 @@ def cmd_inspect(args) -> int:
 def cmd_timing(args) -> int:
     from protocol.budget import analyse
 
-    from .timing import analyse_timing, protocol_params, render_timing
+    from legnet.analysis.timing import analyse_timing, protocol_params, render_timing
 
     rec = _read(args.file)
     starts: dict = {}
     t = analyse_timing(rec.config, rec.frames, rec.cycles, starts)
     t["integrity"] = "complete" if rec.complete else "truncated"
     if args.plot:
-        from .plots import timing_plot
+        from legnet.analysis.plots import timing_plot
 
         timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles], args.plot)
     if args.json:
@@ -278,8 +278,8 @@ def _emit(summary: dict, as_json: bool) -> None:
 
 
 def cmd_master(args) -> int:
-    from .roles import MasterRun
-    from .transports import LinkError, parse_link_url
+    from legnet.roles.bench import MasterRun
+    from legnet.links.transports import LinkError, parse_link_url
 
     try:
         spec = parse_link_url(args.link)
@@ -291,7 +291,7 @@ def cmd_master(args) -> int:
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
     recorder = None
     if args.record:
-        from .recording import Recorder
+        from legnet.records.recording import Recorder
 
         recorder = Recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
     run = MasterRun(cfg, args.link, recorder)
@@ -308,8 +308,8 @@ def cmd_master(args) -> int:
 
 
 def cmd_slaves(args) -> int:
-    from .roles import parse_faults, parse_ids, run_slaves
-    from .transports import LinkError
+    from legnet.roles.bench import parse_faults, parse_ids, run_slaves
+    from legnet.links.transports import LinkError
 
     cfg = _config_from_args(args)
     try:
@@ -323,13 +323,13 @@ def cmd_slaves(args) -> int:
 
 
 def cmd_bridge(args) -> int:
-    from .roles import run_bridge
-    from .transports import LinkError
+    from legnet.roles.bench import run_bridge
+    from legnet.links.transports import LinkError
 
     cfg = _config_from_args(args)
     recorder = None
     if args.record:
-        from .recording import Recorder
+        from legnet.records.recording import Recorder
 
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
@@ -348,7 +348,7 @@ def cmd_conformance(args) -> int:
     import subprocess
     import tempfile
 
-    from .transports import LinkError, parse_link_url
+    from legnet.links.transports import LinkError, parse_link_url
 
     try:
         parse_link_url(args.target)
@@ -391,8 +391,8 @@ def cmd_conformance(args) -> int:
 def cmd_bench(args) -> int:
     from firmware_sim.benchtop import BenchtopParams, run_benchtop_legs, write_csv
 
-    from .roles import parse_ids
-    from .transports import LinkError
+    from legnet.roles.bench import parse_ids
+    from legnet.links.transports import LinkError
 
     cfg = _config_from_args(args)
     try:
@@ -409,7 +409,7 @@ def cmd_sysid(args) -> int:
     from host.calibration import calibration_from_sysid, fit_report_from_sysid, save_calibration
     from host.sysid import BenchtopFormatError, format_table1, identify, read_benchtop_csv
 
-    from .estimation import adc_conversion, calibrate_stance
+    from legnet.analysis.estimation import adc_conversion, calibrate_stance
 
     cfg = _config_from_args(args)
     try:
@@ -426,7 +426,7 @@ def cmd_sysid(args) -> int:
         cal = cal.with_stance(calibrate_stance(cfg, cal))
     save_calibration(args.out, cal)
     if args.plot:
-        from .plots import sysid_plot
+        from legnet.analysis.plots import sysid_plot
 
         sysid_plot(data, results, args.plot, args.mu)
     if args.json:
@@ -457,7 +457,7 @@ def _load_calibration(path):
 
 
 def cmd_evaluate(args) -> int:
-    from .estimation import evaluate, evaluation_plot, render_evaluation
+    from legnet.analysis.estimation import evaluate, evaluation_plot, render_evaluation
 
     cfg = _config_from_args(args)
     try:

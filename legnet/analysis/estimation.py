@@ -20,9 +20,9 @@ from host.legmodel import nrmse_percent
 from host.stance import Support, StanceParams, calibrate_thresholds, detection_accuracy, support_labels_from_contact
 from host.sysid import BenchData, identify
 
-from .clocks import VirtualClock
-from .config import Config, from_dict
-from .network import VirtualNetwork
+from legnet.clocks import VirtualClock
+from legnet.config import Config, from_dict
+from legnet.network import VirtualNetwork
 
 _PLACEHOLDER_STANCE = StanceParams(0.5e-3, 2e-3)
 

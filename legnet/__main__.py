@@ -1,3 +1,5 @@
-from legnet.cli import main
 import sys
+
+from legnet.cli import main
+
 sys.exit(main())

@@ -14,9 +14,8 @@ from typing import Any
 
 from firmware_sim.adc import AdcParams
 from firmware_sim.robot import RobotParams
-from protocol.params import ProtocolParams
-
 from legnet.links.radio import ChannelParams
+from protocol.params import ProtocolParams
 
 SOURCE_KINDS = ("robot", "constant", "sine", "csv")
 

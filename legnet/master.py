@@ -12,15 +12,27 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
+from legnet.clocks import Clock
+from legnet.links.base import Link, RxFrame
 from protocol.errors import ProtocolError
-from protocol.frames import SEQ_MODULUS, SampleStatus, decode_mgmt_reply, decode_sample, encode_sync
-from protocol.mgmt import BROADCAST, RESPONSE_LENGTH, Op, Request, Response, parse_response
+from protocol.frames import (
+    SEQ_MODULUS,
+    SampleStatus,
+    decode_mgmt_reply,
+    decode_sample,
+    encode_sync,
+)
+from protocol.mgmt import (
+    BROADCAST,
+    RESPONSE_LENGTH,
+    Op,
+    Request,
+    Response,
+    parse_response,
+)
 from protocol.params import ProtocolParams
 from protocol.records import CycleRecord
 from protocol.schedule import CycleSchedule
-
-from legnet.clocks import Clock
-from legnet.links.base import Link, RxFrame
 
 STATUS_KEYS = tuple(s.name.lower() for s in SampleStatus)
 _MISSING, _CORRUPT, _LATE = SampleStatus.MISSING, SampleStatus.CORRUPT, SampleStatus.LATE  # hot path: no Enum lookups

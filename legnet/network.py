@@ -8,68 +8,21 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
-import random
 import time
 
 import numpy as np
 
-from firmware_sim.adc import AdcModel
 from firmware_sim.robot import VirtualRobot
-from firmware_sim.slave import SlaveFaults, SlaveFirmware
-from firmware_sim.sources import strain_source_from_spec
-from protocol.coding import undetected_symbol_error_probability
-from protocol.frames import SampleStatus
-from protocol.schedule import CycleSchedule
-
 from legnet.clocks import Clock
 from legnet.config import Config
 from legnet.links.base import MASTER_NODE, SlaveRadioNode, VirtualRadioPort
-from legnet.master import START_LEAD_NS, Master
 from legnet.links.radio import VirtualRadio
-
-
-class _Shifted:
-    """A strain source in run time (ns since cycle 0's deadline) seen from link time."""
-
-    __slots__ = ("source", "epoch_ns")
-
-    def __init__(self, source, epoch_ns: int):
-        self.source, self.epoch_ns = source, epoch_ns
-
-    def strain_ue(self, t_ns: int) -> float:
-        return self.source.strain_ue(t_ns - self.epoch_ns)
-
-
-class _ShiftedRobotLeg:
-    """One leg of the robot sampler seen from link time (the per-sample path: one call, not three)."""
-
-    __slots__ = ("sampler_strain", "leg", "epoch_ns")
-
-    def __init__(self, sampler, leg: int, epoch_ns: int):
-        self.sampler_strain, self.leg, self.epoch_ns = sampler.strain_ue, leg, epoch_ns
-
-    def strain_ue(self, t_ns: int) -> float:
-        return self.sampler_strain(self.leg, t_ns - self.epoch_ns)
-
-
-def build_slaves(config: Config, ids, epoch_ns: int, sampler, faults: SlaveFaults | None = None) -> list[SlaveFirmware]:
-    """Slave firmware models for these addresses, with the configured strain sources seen from link time (epoch_ns is
-    cycle 0's deadline; VirtualNetwork.run moves it if the start is later). Every random stream is seeded from the
-    run's seed and the address."""
-    params, seed = config.protocol, config.run.seed
-    out = []
-    for address in ids:
-        sp = config.slaves[address] if address < len(config.slaves) else config.slaves[-1]
-        if sp.source.get("kind") == "robot":
-            # the robot has six legs; slaves beyond six (budget what-ifs) reuse them in turn
-            strain = _ShiftedRobotLeg(sampler, sp.source.get("leg", address % 6), epoch_ns)
-        else:
-            strain = _Shifted(strain_source_from_spec(sp.source, sampler), epoch_ns)
-        adc = AdcModel(config.adc, params.sample_bits, random.Random(f"{seed}/adc{address}"))
-        out.append(SlaveFirmware(address, params, strain, adc, clock_ppm=sp.clock_ppm, calibrated=sp.calibrated,
-                                 faults=SlaveFaults(**vars(faults)) if faults else None,
-                                 rng=random.Random(f"{seed}/fault{address}")))
-    return out
+from legnet.links.transport import arrivals
+from legnet.master import START_LEAD_NS, Master
+from legnet.slaves import build_slaves
+from protocol.coding import undetected_symbol_error_probability
+from protocol.frames import SampleStatus
+from protocol.schedule import CycleSchedule
 
 
 class RemoteSlaveNode:
@@ -91,8 +44,6 @@ class RemoteSlaveNode:
         return None
 
     async def pump(self, stop) -> None:
-        from legnet.roles.bench import arrivals
-
         async for frames in arrivals(self.link, stop):
             for f in frames:
                 if f.t_end_ns < self.radio.now_ns:  # already past its end on the medium: delivered at the next advance
@@ -236,7 +187,7 @@ def run_virtual_network(config: Config, clock: Clock, n_cycles: int | None, stat
     async def main():
         links = {}
         if remote_slaves:
-            from legnet.links.transports import open_link
+            from legnet.links import open_link
 
             links = {a: open_link(url, config.protocol, clock) for a, url in remote_slaves.items()}  # we are its master
         net = VirtualNetwork(config, clock, recorder, links)

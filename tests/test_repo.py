@@ -56,3 +56,73 @@ def test_every_cli_verb_is_documented():
     docs = (ROOT / "docs" / "cli.md").read_text() + (ROOT / "docs" / "hil.md").read_text()
     for verb in verbs:
         assert f"legnet {verb}" in docs, verb
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """Every module of ours and the modules of ours it imports (top level or inside functions)."""
+    graph: dict[str, set[str]] = {}
+    packages = ("legnet", "firmware_sim", "host", "protocol")
+    for package in packages:
+        for path in (ROOT / package).rglob("*.py"):
+            rel = path.relative_to(ROOT).with_suffix("")
+            name = ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
+            deps = set()
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ImportFrom):
+                    if node.level:
+                        base = name.split(".")[: len(name.split(".")) - node.level + (rel.name == "__init__")]
+                        mod = ".".join(base + ([node.module] if node.module else []))
+                    else:
+                        mod = node.module or ""
+                    candidates = [mod] + [f"{mod}.{a.name}" for a in node.names]
+                elif isinstance(node, ast.Import):
+                    candidates = [a.name for a in node.names]
+                else:
+                    continue
+                deps |= {c for c in candidates if c.split(".")[0] in packages}
+            graph[name] = deps
+    # resolve names to modules that exist (``from legnet.cli import run`` names the module legnet.cli.run)
+    known = set(graph)
+    return {m: {d for d in deps if d in known and d != m} for m, deps in graph.items()}
+
+
+def test_no_import_circles():
+    """Two modules that import each other are one idea split badly (STYLE.md): no cycle in the module graph, counting
+    imports inside functions, except a package's ``__init__`` re-exporting its own submodules."""
+    graph = _module_graph()
+    graph = {m: {d for d in deps if not (m.startswith(d + ".") and graph.get(d) is not None)} for m, deps in graph.items()}
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str):
+        state[m] = 1
+        stack.append(m)
+        for d in sorted(graph[m]):
+            if state.get(d) == 1:
+                raise AssertionError("import circle: " + " -> ".join(stack[stack.index(d):] + [d]))
+            if d not in state:
+                visit(d)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)
+
+
+def test_legnet_layers_follow_the_data_path():
+    """links/ sits below the master and the roles; records/ and analysis/ never reach into the roles or the CLI; only
+    cli/ imports cli/."""
+    graph = _module_graph()
+    below = {"legnet.links": {"legnet.master", "legnet.network", "legnet.roles", "legnet.cli", "legnet.analysis",
+                              "legnet.records", "legnet.conformance"},
+             "legnet.records": {"legnet.roles", "legnet.cli", "legnet.network"},
+             "legnet.master": {"legnet.network", "legnet.roles", "legnet.cli"},
+             "legnet.slaves": {"legnet.network", "legnet.roles", "legnet.cli"}}
+    for m, deps in graph.items():
+        for layer, forbidden in below.items():
+            if m == layer or m.startswith(layer + "."):
+                bad = {d for d in deps if any(d == f or d.startswith(f + ".") for f in forbidden)}
+                assert not bad, f"{m} imports {sorted(bad)} from above it"
+        if not m.startswith("legnet.cli") and m != "legnet.__main__":
+            assert not {d for d in deps if d.startswith("legnet.cli")}, f"{m} imports the CLI"

@@ -17,9 +17,14 @@ from firmware_sim.robot import RobotParams
 from host.calibration import AdcConversion, Calibration, calibration_from_sysid
 from host.estimator import PoseEstimator, records_to_arrays
 from host.legmodel import nrmse_percent
-from host.stance import Support, StanceParams, calibrate_thresholds, detection_accuracy, support_labels_from_contact
+from host.stance import (
+    StanceParams,
+    Support,
+    calibrate_thresholds,
+    detection_accuracy,
+    support_labels_from_contact,
+)
 from host.sysid import BenchData, identify
-
 from legnet.clocks import VirtualClock
 from legnet.config import Config, from_dict
 from legnet.network import VirtualNetwork

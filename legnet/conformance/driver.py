@@ -14,15 +14,20 @@ from dataclasses import dataclass, field
 from firmware_sim.adc import AdcModel, AdcParams
 from firmware_sim.slave import SlaveFirmware
 from firmware_sim.sources import ConstantStrain
+from legnet.clocks import RealtimeClock
+from legnet.links import open_link, parse_link_url
+from legnet.links.base import RxFrame
 from protocol.errors import ProtocolError
-from protocol.frames import SEQ_MODULUS, SampleStatus, decode_mgmt_reply, decode_sample, encode_sync
+from protocol.frames import (
+    SEQ_MODULUS,
+    SampleStatus,
+    decode_mgmt_reply,
+    decode_sample,
+    encode_sync,
+)
 from protocol.mgmt import RESPONSE_LENGTH, Request, Response, parse_response
 from protocol.params import ProtocolParams
 from protocol.schedule import CycleSchedule
-
-from legnet.clocks import RealtimeClock
-from legnet.links.base import RxFrame
-from legnet.links.transports import open_link, parse_link_url
 
 
 @dataclass
@@ -62,7 +67,7 @@ class TargetDriver:
         self.schedule = CycleSchedule(self.params)
         self.spec = parse_link_url(url)
         if ids is None and "ids" in self.spec.options:
-            from legnet.roles.bench import parse_ids
+            from legnet.roles.common import parse_ids
 
             ids = parse_ids(self.spec.options["ids"], self.params.n_slaves)
         self.ids = ids if ids is not None else list(range(self.params.n_slaves))

@@ -5,13 +5,13 @@ import asyncio
 from dataclasses import dataclass, field
 
 from firmware_sim.slave import SlaveFaults
-from protocol.params import ProtocolParams
-from protocol.schedule import CycleSchedule
-
 from legnet.clocks import RealtimeClock
 from legnet.config import Config
-from legnet.roles.bench import SlaveBoard, make_slaves
-from legnet.links.transports import open_link
+from legnet.links import open_link
+from legnet.roles.slave_board import SlaveBoard
+from legnet.slaves import make_slaves
+from protocol.params import ProtocolParams
+from protocol.schedule import CycleSchedule
 
 
 @dataclass

@@ -74,7 +74,8 @@ class _BoardThread:
 
     def _run(self):
         from legnet.config import Config
-        from legnet.roles.bench import parse_faults, run_slaves
+        from legnet.roles.common import parse_faults
+        from legnet.roles.slave_board import run_slaves
 
         run_slaves(Config(), self.url, list(range(6)), parse_faults(self.faults), None, stop_flag=self._stop.is_set)
 

@@ -17,15 +17,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.exceptions import McapError
-from mcap.stream_reader import StreamReader
 from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from legnet import __version__
 from protocol.frames import SampleStatus
 from protocol.mgmt import PROTOCOL_VERSION
 from protocol.records import CycleRecord
-
-from legnet import __version__
 
 FRAMES_TOPIC = "/legnet/frames"
 CYCLES_TOPIC = "/legnet/cycles"

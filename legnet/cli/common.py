@@ -1,0 +1,139 @@
+"""What the verbs share: configuration from options, the status line, summaries, one JSON object or a table."""
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+from legnet.config import ConfigError, load
+
+
+def config_from_args(args, extra: dict | None = None):
+    overrides: dict = {"run": {}, "link": {}}
+    if getattr(args, "seed", None) is not None:
+        overrides["run"]["seed"] = args.seed
+    if getattr(args, "clock", None) is not None:
+        overrides["run"]["clock"] = args.clock
+    if getattr(args, "duration", None) is not None:
+        overrides["run"]["duration_s"] = args.duration
+    if getattr(args, "status_interval", None) is not None:
+        overrides["run"]["status_interval_s"] = args.status_interval
+    if getattr(args, "ber", None) is not None:
+        overrides["link"]["ber"] = args.ber
+    for section, table in (extra or {}).items():
+        overrides.setdefault(section, {}).update(table)
+    return load(args.config, overrides)
+
+
+def status_reporter(stream, tty: bool, extra=None):
+    """A status task: every status_interval_s of link time, one line (rewritten in place on a terminal); ``extra``
+    is a callable giving more text for the line (the live pose)."""
+
+    async def status(net):
+        master, clock = net.master, net.clock
+        interval_ns = int(net.config.run.status_interval_s * 1e9)
+        last_cycles = 0
+        last_ok = [0] * len(master.counters)
+        last_lat = 0
+        wall0 = time.perf_counter()
+        t_next = net.epoch_ns + interval_ns
+        while True:
+            await clock.sleep_until(t_next)
+            t_next += interval_ns
+            cycles = master.cycles - last_cycles
+            last_cycles = master.cycles
+            oks = []
+            for i, c in enumerate(master.counters):
+                oks.append(100.0 * (c["ok"] - last_ok[i]) / cycles if cycles else 0.0)
+                last_ok[i] = c["ok"]
+            lat = master.lateness_ns[last_lat:]
+            last_lat = len(master.lateness_ns)
+            lat_sorted = sorted(lat)
+            p99 = lat_sorted[min(len(lat_sorted) - 1, int(0.99 * len(lat_sorted)))] / 1e3 if lat_sorted else 0.0
+            link_s = master.cycles / net.config.protocol.cycle_hz
+            speed = link_s / max(time.perf_counter() - wall0, 1e-9)
+            line = (
+                f"t={link_s:8.1f}s  {cycles / net.config.run.status_interval_s:6.1f} Hz  ok% "
+                + " ".join(f"{o:5.1f}" for o in oks)
+                + f"  lateness p99 {p99:7.1f} us max {max(lat, default=0) / 1e3:7.1f} us  overruns {master.overruns}"
+                + f"  x{speed:.1f} real time"
+                + (f"  {extra()}" if extra is not None else "")
+            )
+            if tty:
+                stream.write("\r" + line)
+            else:
+                stream.write(line + "\n")
+            stream.flush()
+
+    return status
+
+
+def print_summary(summary: dict, out) -> None:
+    out.write(
+        f"cycles {summary['cycles']}  link {summary['link_seconds']:.2f} s  wall {summary['wall_seconds']:.2f} s  "
+        f"clock {summary['clock']}  seed {summary['seed']}  ber {summary['ber']}\n"
+    )
+    keys = [k for k in next(iter(summary["slaves"].values()))]
+    out.write("slave " + " ".join(f"{k:>14}" for k in keys) + "\n")
+    for sid, c in summary["slaves"].items():
+        out.write(f"{sid:>5} " + " ".join(f"{c[k]:>14}" for k in keys) + "\n")
+    lat = summary["lateness_us"]
+    if summary.get("pose"):
+        p = summary["pose"]
+        last = p["last_valid"]
+        out.write(f"pose estimates {p['estimates']} ({p['valid']} valid in tripod support), update p99 {p['update_us']['p99']:.1f} us"
+                  + (f"; last: roll {last['roll_deg']:+.2f} pitch {last['pitch_deg']:+.2f} deg, height {last['height_mm']:.1f} mm,"
+                     f" yaw {last['yaw_deg']:+.1f} deg, x {last['position_m'][0]:.3f} m" if last else "") + "\n")
+    out.write(
+        f"lateness p50 {lat['p50']:.1f} us  p99 {lat['p99']:.1f} us  max {lat['max']:.1f} us  overruns {summary['overruns']}\n"
+        f"undetected errors {summary['undetected_errors']} (spec predicts {summary['undetected_expected']})  "
+        f"slack {100 * summary['slack_fraction']:.1f} %\n"
+        f"stream digest {summary['stream_digest']}\n"
+    )
+
+
+def protocol_overrides(args) -> dict:
+    table = {}
+    for flag, key in (("rate", "cycle_hz"), ("slaves", "n_slaves"), ("baud", "baud"), ("bits", "sample_bits")):
+        if getattr(args, flag, None) is not None:
+            table[key] = getattr(args, flag)
+    return {"protocol": table} if table else {}
+
+
+def add_protocol_flags(p) -> None:
+    p.add_argument("--rate", type=float, metavar="HZ", help="cycle rate (protocol.cycle_hz)")
+    p.add_argument("--slaves", type=int, metavar="N", help="number of slaves (protocol.n_slaves)")
+    p.add_argument("--baud", type=int, help="channel bit rate (protocol.baud)")
+    p.add_argument("--bits", type=int, help="sample resolution (protocol.sample_bits)")
+
+
+def read_recording_or_exit(path):
+    from legnet.records.recording import read_recording
+
+    try:
+        return read_recording(path)
+    except FileNotFoundError:
+        raise ConfigError(f"recording {path} not found") from None
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def log(msg: str) -> None:
+    sys.stderr.write(f"legnet: {msg}\n")
+    sys.stderr.flush()
+
+
+def emit(summary: dict, as_json: bool) -> None:
+    """A bench role's summary: one JSON line, or indented JSON for reading."""
+    print(json.dumps(summary) if as_json else json.dumps(summary, indent=1))
+
+
+def load_calibration_file(path):
+    from host.calibration import CalibrationError, load_calibration
+
+    try:
+        return load_calibration(path)
+    except FileNotFoundError:
+        raise ConfigError(f"calibration file {path} not found") from None
+    except CalibrationError as exc:
+        raise ConfigError(str(exc)) from None

@@ -1,0 +1,129 @@
+"""The estimators: `legnet bench`, `legnet sysid`, `legnet evaluate`."""
+from __future__ import annotations
+
+import json
+import sys
+
+from legnet.cli.common import (
+    config_from_args,
+    load_calibration_file,
+)
+from legnet.config import ConfigError
+
+
+def cmd_bench(args) -> int:
+    from firmware_sim.benchtop import BenchtopParams, run_benchtop_legs, write_csv
+    from legnet.links.url import LinkError
+    from legnet.roles.common import parse_ids
+
+    cfg = config_from_args(args)
+    try:
+        legs = parse_ids(args.legs, 6)
+    except LinkError as exc:
+        raise ConfigError(str(exc).replace("--ids", "--legs")) from None
+    data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
+    write_csv(args.out, data)
+    print(f"{args.out}: {len(data.leg)} benchtop samples of legs {legs} (virtual rig, seed {cfg.run.seed})")
+    return 0
+
+
+def cmd_sysid(args) -> int:
+    from host.calibration import (
+        calibration_from_sysid,
+        fit_report_from_sysid,
+        save_calibration,
+    )
+    from host.sysid import (
+        BenchtopFormatError,
+        format_table1,
+        identify,
+        read_benchtop_csv,
+    )
+    from legnet.analysis.estimation import adc_conversion, calibrate_stance
+
+    cfg = config_from_args(args)
+    try:
+        data = read_benchtop_csv(args.bench)
+    except FileNotFoundError:
+        raise ConfigError(f"benchtop file {args.bench} not found") from None
+    except BenchtopFormatError as exc:
+        raise ConfigError(str(exc)) from None
+    results = identify(data, friction_coefficient=args.mu)
+    missing = [leg for leg in range(6) if leg not in results]
+    cal = calibration_from_sysid(results, adc_conversion(cfg), source=f"legnet sysid {args.bench}",
+                                 missing_legs_from=min(results) if missing else None)
+    if not args.no_stance:
+        cal = cal.with_stance(calibrate_stance(cfg, cal))
+    save_calibration(args.out, cal)
+    if args.plot:
+        from legnet.analysis.plots import sysid_plot
+
+        sysid_plot(data, results, args.plot, args.mu)
+    if args.json:
+        json.dump({"calibration": str(args.out), "legs": {str(k): fit_report_from_sysid(v) for k, v in results.items()},
+                   "copied_legs": missing, "stance": cal.stance._asdict() if cal.stance else None}, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        for leg in sorted(results):
+            print(format_table1(results[leg]))
+            print()
+        if missing:
+            print(f"legs {missing} were not on the bench: they take leg {min(results)}'s model")
+        if cal.stance is not None:
+            print(f"stance thresholds (calibrated on a labelled virtual walk): {cal.stance}")
+        print(f"calibration written to {args.out}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from legnet.analysis.estimation import evaluate, evaluation_plot, render_evaluation
+
+    cfg = config_from_args(args)
+    try:
+        speeds = tuple(float(x) for x in args.speeds.split(","))
+    except ValueError:
+        raise ConfigError(f"--speeds {args.speeds!r}: expected numbers like 0.2,0.45") from None
+    if not all(0 < v <= 1.5 for v in speeds):
+        raise ConfigError("--speeds: each speed must be in (0, 1.5] m/s")
+    cal = load_calibration_file(args.calibration) if args.calibration else None
+    report, traces = evaluate(cfg, speeds, args.runs, args.duration, args.ber if args.ber is not None else 1e-4, cal,
+                              cfg.run.seed)
+    if args.plot:
+        evaluation_plot(traces, args.plot)
+    if args.json:
+        json.dump(report, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(render_evaluation(report))
+    return 0 if all(report["met"].values()) else 1
+
+
+def register(sub) -> None:
+    bench = sub.add_parser("bench", help="write a virtual benchtop session (seed 4.1) as CSV, for legnet sysid")
+    bench.add_argument("--out", required=True, metavar="BENCH.csv")
+    bench.add_argument("--legs", default="0-5", help="legs on the bench, e.g. 0-5 or 0,3")
+    bench.add_argument("--seed", type=int)
+    bench.add_argument("--config", metavar="FILE")
+    bench.set_defaults(func=cmd_bench, clock=None, ber=None, duration=None, status_interval=None)
+
+    sysid = sub.add_parser("sysid", help="system identification from benchtop data: Table 1, calibration file, Fig. 4 plot")
+    sysid.add_argument("bench", metavar="BENCH.csv")
+    sysid.add_argument("--out", default="calibration.json", metavar="FILE", help="calibration file (default calibration.json)")
+    sysid.add_argument("--plot", metavar="FILE.png", help="seed Figure 4: toe locus, l and delta against strain with the fits")
+    sysid.add_argument("--mu", type=float, default=0.5, help="friction coefficient of the no-slip filter (seed: 0.5)")
+    sysid.add_argument("--no-stance", action="store_true", help="do not calibrate the stance thresholds on a virtual walk")
+    sysid.add_argument("--config", metavar="FILE")
+    sysid.add_argument("--json", action="store_true")
+    sysid.set_defaults(func=cmd_sysid, clock=None, ber=None, duration=None, status_interval=None, seed=None)
+
+    ev = sub.add_parser("evaluate", help="estimators against the virtual robot's truth: Table 2, pose errors, stance")
+    ev.add_argument("--speeds", default="0.2,0.45", help="walking speeds in m/s (seed: 0.2 and 0.45)")
+    ev.add_argument("--runs", type=int, default=3, help="runs per speed (different seeds)")
+    ev.add_argument("--duration", type=float, default=20.0, metavar="SECONDS", help="link seconds per run")
+    ev.add_argument("--ber", type=float, help="bit error rate (default 1e-4)")
+    ev.add_argument("--calibration", metavar="FILE", help="calibration file (default: from the virtual benchtop)")
+    ev.add_argument("--seed", type=int)
+    ev.add_argument("--config", metavar="FILE")
+    ev.add_argument("--json", action="store_true")
+    ev.add_argument("--plot", metavar="FILE.png", help="seed Figs. 5 and 7: estimated over true traces")
+    ev.set_defaults(func=cmd_evaluate, clock=None, status_interval=None)

@@ -1,0 +1,168 @@
+"""Hardware in the loop: `legnet master`, `legnet slaves`, `legnet bridge`, `legnet conformance`."""
+from __future__ import annotations
+
+import json
+import sys
+
+from legnet.cli.common import (
+    config_from_args,
+    emit,
+    log,
+    status_reporter,
+)
+from legnet.config import ConfigError
+
+
+def cmd_master(args) -> int:
+    from legnet.links.url import LinkError, parse_link_url
+    from legnet.roles.master_run import MasterRun
+
+    try:
+        spec = parse_link_url(args.link)
+    except LinkError as exc:
+        raise ConfigError(str(exc)) from None
+    if spec.scheme == "virtual":  # the emulated radio with virtual slaves: the same as `legnet run`
+        from legnet.cli.run import cmd_run
+
+        return cmd_run(args)
+    cfg = config_from_args(args)
+    n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
+    recorder = None
+    if args.record:
+        from legnet.records.recording import Recorder
+
+        recorder = Recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
+    run = MasterRun(cfg, args.link, recorder)
+    status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty())
+    try:
+        summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval)
+    except LinkError as exc:
+        raise ConfigError(str(exc)) from None
+    finally:
+        if recorder is not None:
+            recorder.close()
+    emit(summary, args.json)
+    return 0
+
+
+def cmd_slaves(args) -> int:
+    from legnet.links.url import LinkError
+    from legnet.roles.common import parse_faults, parse_ids
+    from legnet.roles.slave_board import run_slaves
+
+    cfg = config_from_args(args)
+    try:
+        ids = parse_ids(args.ids, cfg.protocol.n_slaves)
+        faults = parse_faults(args.fault)
+        summary = run_slaves(cfg, args.link, ids, faults, args.duration or cfg.run.duration_s or None, log=log)
+    except LinkError as exc:
+        raise ConfigError(str(exc)) from None
+    emit(summary, args.json)
+    return 0
+
+
+def cmd_bridge(args) -> int:
+    from legnet.links.url import LinkError
+    from legnet.roles.bridge import run_bridge
+
+    cfg = config_from_args(args)
+    recorder = None
+    if args.record:
+        from legnet.records.recording import Recorder
+
+        recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
+    try:
+        summary = run_bridge(cfg, args.link_a, args.link_b, args.duration or cfg.run.duration_s or None, recorder, log=log)
+    except LinkError as exc:
+        raise ConfigError(str(exc)) from None
+    finally:
+        if recorder is not None:
+            recorder.close()
+    print(json.dumps(summary))
+    return 0
+
+
+def cmd_conformance(args) -> int:
+    import os
+    import subprocess
+    import tempfile
+
+    from legnet.links.url import LinkError, parse_link_url
+
+    try:
+        parse_link_url(args.target)
+    except LinkError as exc:
+        raise ConfigError(str(exc)) from None
+    fd, results_path = tempfile.mkstemp(suffix=".json")
+    os.close(fd)
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "legnet.conformance",
+           "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic"]
+    if args.junit:
+        cmd += ["--junitxml", args.junit]
+    if args.k:
+        cmd += ["-k", args.k]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    try:
+        with open(results_path) as f:
+            results = json.load(f)
+    except (OSError, ValueError):
+        results = []
+    finally:
+        os.unlink(results_path)
+    if not results:
+        sys.stderr.write(proc.stdout[-3000:] + proc.stderr[-3000:])
+        raise ConfigError(f"conformance suite did not run against {args.target}")
+    if args.json:
+        json.dump({"target": args.target, "results": results, "exit_status": proc.returncode}, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(f"conformance of {args.target}")
+        print(f"{'clause':<8} {'verdict':<9} {'margin us':>9}  test / detail")
+        for r in results:
+            m = "" if r["margin_us"] is None else f"{r['margin_us']:.1f}"
+            print(f"SPEC {r['clause']:<3} {r['verdict']:<9} {m:>9}  {r['test']}" + (f": {r['detail'][:110]}" if r["detail"] else ""))
+        counts = {v: sum(r["verdict"] == v for r in results) for v in ("pass", "marginal", "fail")}
+        print(f"{counts['pass']} pass, {counts['marginal']} marginal, {counts['fail']} fail"
+              + (f"; JUnit XML in {args.junit}" if args.junit else ""))
+    return proc.returncode
+
+
+def register(sub) -> None:
+    master = sub.add_parser("master", help="the emulated master on a link, against real or emulated slaves")
+    master.add_argument("--link", required=True, metavar="URL", help="serial://, pty://, tcp://, tcp-listen://, udp://, can://, virtual://")
+    master.add_argument("--duration", type=float, metavar="SECONDS")
+    master.add_argument("--seed", type=int)
+    master.add_argument("--config", metavar="FILE")
+    master.add_argument("--json", action="store_true")
+    master.add_argument("--quiet", action="store_true")
+    master.add_argument("--status-interval", type=float, metavar="SECONDS")
+    master.add_argument("--record", metavar="FILE.mcap")
+    master.add_argument("--health-interval", type=float, default=0.0, metavar="SECONDS",
+                        help="read every slave's SYNCS_MISSED and RX_ERRORS this often (management path; 0 = never)")
+    master.set_defaults(func=cmd_master, clock=None, ber=None)
+
+    slaves = sub.add_parser("slaves", help="a virtual bench board: emulated slaves behind one link")
+    slaves.add_argument("--link", required=True, metavar="URL")
+    slaves.add_argument("--ids", default="0-5", help="slave ids, e.g. 0-5 or 1,3 (default 0-5)")
+    slaves.add_argument("--fault", action="append", metavar="FAULT",
+                        help="late-reply-us=N, drop=P, corrupt=P, ignore-commands, stuck-sample (repeatable)")
+    slaves.add_argument("--duration", type=float, metavar="SECONDS")
+    slaves.add_argument("--seed", type=int)
+    slaves.add_argument("--config", metavar="FILE")
+    slaves.add_argument("--json", action="store_true")
+    slaves.set_defaults(func=cmd_slaves, clock=None, ber=None, status_interval=None)
+
+    bridge = sub.add_parser("bridge", help="join two links, forwarding frames with their timing")
+    bridge.add_argument("link_a", metavar="URL")
+    bridge.add_argument("link_b", metavar="URL")
+    bridge.add_argument("--duration", type=float, metavar="SECONDS")
+    bridge.add_argument("--config", metavar="FILE")
+    bridge.add_argument("--record", metavar="FILE.mcap")
+    bridge.set_defaults(func=cmd_bridge, clock=None, ber=None, seed=None, status_interval=None)
+
+    conf = sub.add_parser("conformance", help="run the protocol conformance suite against the slaves at a link URL")
+    conf.add_argument("target", metavar="URL", help="virtual://, serial://PATH, tcp://HOST:PORT, can://virtual/bench, ...")
+    conf.add_argument("--junit", metavar="FILE.xml", help="JUnit XML report")
+    conf.add_argument("--json", action="store_true")
+    conf.add_argument("-k", metavar="EXPR", help="only tests matching the pytest expression")
+    conf.set_defaults(func=cmd_conformance)

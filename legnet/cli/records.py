@@ -1,0 +1,131 @@
+"""Recordings and the budget: `legnet budget`, `legnet inspect`, `legnet timing`."""
+from __future__ import annotations
+
+import json
+import sys
+
+from legnet.cli.common import (
+    add_protocol_flags,
+    config_from_args,
+    protocol_overrides,
+    read_recording_or_exit,
+)
+
+
+def cmd_budget(args) -> int:
+    from protocol.budget import analyse, render
+
+    cfg = config_from_args(args, protocol_overrides(args))
+    budget = analyse(
+        cfg.protocol, ber=cfg.link.ber if args.ber is None else args.ber, drift_ppm=args.drift_ppm,
+        timer_jitter_us=args.jitter_us, usb_latency_us=args.usb_latency_us, required_margin=args.margin,
+    )
+    if args.plot:
+        from legnet.analysis.plots import budget_plot
+
+        budget_plot(budget, args.plot)
+    if args.json:
+        json.dump(budget, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(render(budget))
+    return 0 if budget["verdict"] == "pass" else 1
+
+
+def cmd_inspect(args) -> int:
+    from collections import Counter
+
+    rec = read_recording_or_exit(args.file)
+    statuses = [Counter() for _ in range(len(rec.cycles[0]["status"]))] if rec.cycles else []
+    for c in rec.cycles:
+        for i, st in enumerate(c["status"]):
+            statuses[i][st] += 1
+    faults = Counter(f["fault"] for fr in rec.frames for f in fr.get("faults", []))
+    cfg = rec.config
+    t0 = rec.cycles[0]["sample_time_ns"] if rec.cycles else 0
+    t1 = rec.cycles[-1]["sample_time_ns"] if rec.cycles else 0
+    rate = cfg.get("protocol", {}).get("cycle_hz", 0)
+    info = {
+        "file": str(rec.path),
+        "size_bytes": rec.size,
+        "integrity": "complete" if rec.complete else "truncated",
+        "error": rec.error,
+        "recovered_bytes": rec.bytes_read,
+        "tool_version": rec.metadata.get("tool_version"),
+        "protocol_version": rec.metadata.get("protocol_version"),
+        "seed": rec.seed,
+        "duration_s": (t1 - t0) / 1e9 + (1 / rate if rate and rec.cycles else 0),
+        "channels": {"/legnet/frames": len(rec.frames), "/legnet/cycles": len(rec.cycles)},
+        "config": {k: cfg.get(k) for k in ("protocol", "link", "run")},
+        "per_slave": {str(i): dict(c) for i, c in enumerate(statuses)},
+        "link_faults": dict(faults),
+    }
+    if args.json:
+        json.dump(info, sys.stdout)
+        sys.stdout.write("\n")
+        return 0 if rec.complete else 3
+    p = cfg.get("protocol", {})
+    print(f"{info['file']}: {info['size_bytes']} bytes, {info['integrity']}"
+          + ("" if rec.complete else f" (read stopped at byte {rec.bytes_read}: {rec.error}; what is listed was recovered)"))
+    print(f"legnet {info['tool_version']}, protocol {info['protocol_version']}, seed {info['seed']}")
+    print(f"config: {p.get('n_slaves')} slaves, {p.get('cycle_hz')} Hz, {p.get('baud')} baud, {p.get('sample_bits')}-bit; "
+          f"clock {cfg.get('run', {}).get('clock')}, ber {cfg.get('link', {}).get('ber')}")
+    print(f"duration {info['duration_s']:.3f} s; /legnet/frames {len(rec.frames)} messages, /legnet/cycles {len(rec.cycles)} messages")
+    for i, c in info["per_slave"].items():
+        print(f"  slave {i}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())))
+    if faults:
+        print("link faults: " + ", ".join(f"{k} {v}" for k, v in sorted(faults.items())))
+    return 0 if rec.complete else 3
+
+
+def cmd_timing(args) -> int:
+    from legnet.analysis.timing import analyse_timing, protocol_params, render_timing
+    from protocol.budget import analyse
+
+    rec = read_recording_or_exit(args.file)
+    starts: dict = {}
+    t = analyse_timing(rec.config, rec.frames, rec.cycles, starts)
+    t["integrity"] = "complete" if rec.complete else "truncated"
+    if args.plot:
+        from legnet.analysis.plots import timing_plot
+
+        timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles], args.plot)
+    if args.json:
+        json.dump(t, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        if not rec.complete:
+            print(f"recording truncated ({rec.error}); analysing what was recovered")
+        print(render_timing(t))
+    return 0 if t["verdict"] == "pass" else 1
+
+
+def register(sub) -> None:
+    from protocol.budget import (
+        DEFAULT_REQUIRED_MARGIN,
+        DEFAULT_TIMER_JITTER_US,
+        DEFAULT_USB_LATENCY_US,
+    )
+
+    budget = sub.add_parser("budget", help="timing budget of a protocol configuration: airtime, slack, margins, limits")
+    budget.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    add_protocol_flags(budget)
+    budget.add_argument("--ber", type=float, help="bit error rate for the undetected-error figures (default: link.ber)")
+    budget.add_argument("--drift-ppm", type=float, default=0.0, help="slave clock error to check against the tolerance")
+    budget.add_argument("--jitter-us", type=float, default=DEFAULT_TIMER_JITTER_US, help="host timer jitter (realtime.md: 20)")
+    budget.add_argument("--usb-latency-us", type=float, default=DEFAULT_USB_LATENCY_US, help="USB-serial latency of a HIL link")
+    budget.add_argument("--margin", type=float, default=DEFAULT_REQUIRED_MARGIN, help="required free fraction of the cycle")
+    budget.add_argument("--json", action="store_true")
+    budget.add_argument("--plot", metavar="FILE.png", help="timeline of one cycle")
+    budget.set_defaults(func=cmd_budget, seed=None, clock=None, duration=None, status_interval=None)
+
+    inspect = sub.add_parser("inspect", help="what a recording holds: duration, channels, config, integrity")
+    inspect.add_argument("file", metavar="FILE.mcap")
+    inspect.add_argument("--json", action="store_true")
+    inspect.set_defaults(func=cmd_inspect)
+
+    timing = sub.add_parser("timing", help="measured link timing of a recording against its budget")
+    timing.add_argument("file", metavar="FILE.mcap")
+    timing.add_argument("--json", action="store_true")
+    timing.add_argument("--plot", metavar="FILE.png", help="measured timeline over the budgeted one, and histograms")
+    timing.set_defaults(func=cmd_timing)

@@ -1,0 +1,85 @@
+"""TCP links: a client (tcp://) or a listener that re-accepts peers (tcp-listen://)."""
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+
+from legnet.links.transport import TransportLink
+
+
+class _SocketProtocol(asyncio.Protocol):
+    def __init__(self, link: "TcpLink"):
+        self.link = link
+
+    def connection_made(self, transport):
+        self.transport = transport
+        sock = transport.get_extra_info("socket")
+        if sock is not None:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # one frame, one segment, now
+
+    def data_received(self, data: bytes) -> None:
+        if self.link._transport is self.transport:
+            self.link._on_bytes(data, time.monotonic_ns())
+
+    def connection_lost(self, exc) -> None:
+        if self.link._transport is self.transport:  # not a peer the link already replaced
+            self.link._connection_lost(f"connection lost: {exc or 'peer closed'}")
+
+
+class TcpLink(TransportLink):
+    """``tcp://HOST:PORT`` connects; ``tcp-listen://HOST:PORT`` accepts one peer at a time (a new one replaces it)."""
+
+    def __init__(self, spec, params, clock):
+        super().__init__(spec, params, clock)
+        host, _, port = spec.target.rpartition(":")
+        self.host, self.port = host.strip("[]"), int(port)
+        self.listen = spec.scheme == "tcp-listen"
+        self._transport = None
+        self._server = None
+
+    async def _open(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._lost = asyncio.Event()
+        if not self.listen:
+            proto = _SocketProtocol(self)
+            self._transport = None
+            transport, _ = await loop.create_connection(lambda: proto, self.host, self.port)
+            self._transport = transport
+            return
+        self._accepted = asyncio.Event()
+        if self._transport is not None and not self._transport.is_closing():
+            return  # a peer connected while the previous one was being torn down
+
+        def factory():
+            proto = _SocketProtocol(self)
+            original = proto.connection_made
+
+            def made(transport):
+                original(transport)
+                if self._transport is not None:
+                    self._transport.close()  # the newest peer wins
+                self._transport = transport  # the replaced peer's loss is ignored (_SocketProtocol.connection_lost)
+                self._accepted.set()
+
+            proto.connection_made = made
+            return proto
+
+        if self._server is None:
+            self._server = await loop.create_server(factory, self.host, self.port, reuse_address=True)
+        await self._accepted.wait()
+
+    def _write(self, data: bytes, sender: int | None) -> None:
+        if self._transport is None or self._transport.is_closing():
+            raise OSError("not connected")
+        self._transport.write(data)
+
+    def _teardown(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+        if self._closing and self._server is not None:
+            self._server.close()
+            self._server = None
+
+

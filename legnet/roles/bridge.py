@@ -1,0 +1,50 @@
+"""`legnet bridge A B`: two links joined, every frame carried with its timing."""
+from __future__ import annotations
+
+import asyncio
+
+from legnet.clocks import RealtimeClock
+from legnet.config import Config
+from legnet.links import open_link
+from legnet.links.transport import TransportLink, arrivals
+from legnet.roles.common import install_stop, link_watch, sleep_or_stop
+
+
+def run_bridge(config: Config, url_a: str, url_b: str, duration_s: float | None, recorder=None, log=None) -> dict:
+    """`legnet bridge A B`: every frame received on one link is sent on the other with its timing (its first bit's
+    time is kept; the link paces it)."""
+    clock = RealtimeClock(config.run.spin_us)
+
+    async def main():
+        a = open_link(url_a, config.protocol, clock)
+        b = open_link(url_b, config.protocol, clock, node=0)
+        stop = asyncio.Event()
+        install_stop(stop)
+        counts = {"a_to_b": 0, "b_to_a": 0}
+
+        async def pump(src: TransportLink, dst: TransportLink, key: str, name: str):
+            async for frames in arrivals(src, stop):
+                for f in frames:
+                    counts[key] += 1
+                    if recorder is not None:
+                        recorder.frame(name, f.t_start_ns, f.t_end_ns, f.data, [], [])
+                    # keep the frame's own first-bit time: a timed link carries it on, a raw link writes it at once
+                    dst.send(f.data, f.t_start_ns)
+
+        await a.start()
+        await b.start()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(pump(a, b, "a_to_b", url_a))
+                tg.create_task(pump(b, a, "b_to_a", url_b))
+                if log is not None:
+                    tg.create_task(link_watch(a, stop, log))
+                    tg.create_task(link_watch(b, stop, log))
+                await sleep_or_stop(stop, duration_s)
+                stop.set()
+        finally:
+            await a.aclose()
+            await b.aclose()
+        return {"frames": counts, "a": dict(a.counters), "b": dict(b.counters)}
+
+    return clock.run(main)

@@ -1,0 +1,97 @@
+"""What every bench role shares: the id and fault options, stopping on a signal or a deadline, link-state logging."""
+from __future__ import annotations
+
+import asyncio
+import signal
+import time
+
+from firmware_sim.slave import SlaveFaults
+from legnet.links.transport import TransportLink
+from legnet.links.url import LinkError
+
+
+def parse_ids(text: str, n_max: int = 15) -> list[int]:
+    """``0-5``, ``1,3,5``, ``0-2,4``."""
+    ids: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        lo, _, hi = part.partition("-")
+        try:
+            a, b = int(lo), int(hi or lo)
+        except ValueError:
+            raise LinkError(f"--ids {text!r}: expected numbers like 0-5 or 1,3,5") from None
+        if not 0 <= a <= b < n_max:
+            raise LinkError(f"--ids {text!r}: slave ids must be 0..{n_max - 1}")
+        ids.extend(range(a, b + 1))
+    if not ids:
+        raise LinkError(f"--ids {text!r}: no slave ids")
+    return sorted(set(ids))
+
+
+def parse_faults(items: list[str]) -> SlaveFaults:
+    """``late-reply-us=N``, ``drop=P``, ``corrupt=P``, ``ignore-commands``, ``stuck-sample``."""
+    f = SlaveFaults()
+    for item in items or []:
+        name, _, value = item.partition("=")
+        try:
+            if name == "late-reply-us":
+                f.late_reply_ns = int(float(value) * 1000)
+            elif name == "drop":
+                f.drop_p = float(value)
+            elif name == "corrupt":
+                f.corrupt_p = float(value)
+            elif name == "ignore-commands" and not value:
+                f.ignore_commands = True
+            elif name == "stuck-sample" and not value:
+                f.stuck_sample = True
+            else:
+                raise ValueError
+        except ValueError:
+            raise LinkError(
+                f"--fault {item!r}: expected late-reply-us=N, drop=P, corrupt=P, ignore-commands or stuck-sample"
+            ) from None
+        if not (0.0 <= f.drop_p <= 1.0 and 0.0 <= f.corrupt_p <= 1.0 and f.late_reply_ns >= 0):
+            raise LinkError(f"--fault {item!r}: probabilities must be 0..1 and delays positive")
+    return f
+
+
+def install_stop(stop: asyncio.Event, on_stop=None) -> None:
+    loop = asyncio.get_running_loop()
+
+    def fire():
+        stop.set()
+        if on_stop is not None:
+            on_stop()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, fire)
+        except (NotImplementedError, RuntimeError):
+            pass
+
+
+async def sleep_or_stop(stop: asyncio.Event, seconds: float | None, stop_flag=None) -> None:
+    if stop_flag is not None:  # an outside stop (another thread): poll it
+        deadline = None if seconds is None else time.monotonic() + seconds
+        while not stop.is_set() and not stop_flag() and (deadline is None or time.monotonic() < deadline):
+            await asyncio.sleep(0.05)
+        return
+    if seconds is None:
+        await stop.wait()
+        return
+    try:
+        await asyncio.wait_for(stop.wait(), seconds)
+    except asyncio.TimeoutError:
+        pass
+
+
+async def link_watch(link: TransportLink, stop: asyncio.Event, log) -> None:
+    """Report link state changes (connecting, up, down) as they happen."""
+    last = None
+    while not stop.is_set():
+        if link.state != last:
+            last = link.state
+            log(f"link {link.spec.url}: {link.state}" + (f" ({link.last_error})" if link.state == "down" and link.last_error else ""))
+        await asyncio.sleep(0.05)

@@ -1,0 +1,142 @@
+"""`legnet master`: the emulated master on a transport link, with gap accounting for link outages."""
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import time
+
+import numpy as np
+
+from firmware_sim.robot import VirtualRobot
+from legnet.clocks import RealtimeClock
+from legnet.config import Config
+from legnet.links import open_link
+from legnet.master import START_LEAD_NS, Master
+from legnet.roles.common import install_stop, link_watch
+from protocol.frames import SampleStatus
+
+
+class MasterRun:
+    """`legnet master`: the emulated master on a transport link, with gap accounting for link outages."""
+
+    def __init__(self, config: Config, url: str, recorder=None):
+        self.config = config
+        self.clock = RealtimeClock(config.run.spin_us)
+        self.url = url
+        self.recorder = recorder
+        self.gaps: list[dict] = []  # link outages: start and end cycle
+
+    async def _health(self, master, interval_s: float, stop: asyncio.Event, log) -> None:
+        """Read every slave's SYNCS_MISSED and RX_ERRORS now and then over the management path (SPEC 6.7)."""
+        from legnet.master import ManagementError
+        from protocol.mgmt import Reg
+
+        while not stop.is_set():
+            await asyncio.sleep(interval_s)
+            for address in range(self.config.protocol.n_slaves):
+                if stop.is_set():
+                    return
+                entry = self.health.setdefault(str(address), {"reads": 0, "failed": 0})
+                for reg, name in ((Reg.SYNCS_MISSED, "syncs_missed"), (Reg.RX_ERRORS, "rx_errors")):
+                    try:
+                        r = await master.read_register(address, reg)
+                    except ManagementError:
+                        entry["failed"] += 1
+                        continue
+                    entry["reads"] += 1
+                    if log is not None and entry.get(name) not in (None, r.value):
+                        log(f"slave {address}: {name} {entry[name]} -> {r.value}")
+                    entry[name] = r.value
+
+    def run(self, n_cycles: int | None, status=None, log=None, health_interval_s: float = 0.0) -> dict:
+        config, clock = self.config, self.clock
+        self.health: dict = {}
+
+        async def main():
+            link = open_link(self.url, config.protocol, clock)
+            epoch = clock.now_ns() + START_LEAD_NS
+            self.epoch_ns = epoch
+            hips = VirtualRobot(config.robot).sampler().hip_angles_rad
+            master = Master(config.protocol, link, clock, hip_angles=lambda t: hips(t - self.epoch_ns))
+            self.master, self.link = master, link
+            digest = hashlib.sha256()
+            gap = {"open": None}
+
+            def on_record(rec):
+                digest.update(rec.canonical_bytes())
+                if link.state != "up" or all(s is SampleStatus.MISSING for s in rec.status):
+                    if gap["open"] is None:
+                        gap["open"] = {"from_cycle": rec.cycle, "link_state": link.state}
+                elif gap["open"] is not None:
+                    gap["open"]["to_cycle"] = rec.cycle - 1
+                    gap["open"]["seconds"] = (rec.cycle - gap["open"]["from_cycle"]) / config.protocol.cycle_hz
+                    self.gaps.append(gap["open"])
+                    if log is not None:
+                        log(f"samples resumed at cycle {rec.cycle} after a gap of {gap['open']['seconds']:.3f} s")
+                    gap["open"] = None
+
+            master.on_record.append(on_record)
+            if self.recorder is not None:
+                master.on_record.append(self.recorder.cycle)
+                link_receive = link.receive
+
+                def recording_rx(until_ns):
+                    frames = link_receive(until_ns)
+                    for f in frames:
+                        self.recorder.frame("slave" if f.sender is None else f.sender, f.t_start_ns, f.t_end_ns, f.data,
+                                            ["master"], [])
+                    return frames
+
+                link.receive = recording_rx
+                link_send = link.send
+
+                def recording_tx(data, t_start, sender=None):
+                    link_send(data, t_start, sender)
+                    self.recorder.frame("master", t_start, t_start + config.protocol.airtime_ns(len(data)), data, [], [])
+
+                link.send = recording_tx
+            stop = asyncio.Event()
+            install_stop(stop, master.stop)
+            await link.start()
+            if log is not None and getattr(link, "path", None) and link.spec.scheme == "pty":
+                log(f"pty at {link.path}" + (f" (symlink {link.symlink})" if link.symlink else ""))
+            await link.wait_up(2.0)
+            wall = time.perf_counter()
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    if log is not None:
+                        tg.create_task(link_watch(link, stop, log))
+                    st = tg.create_task(status(self)) if status is not None else None
+                    hl = tg.create_task(self._health(master, health_interval_s, stop, log)) if health_interval_s > 0 else None
+                    self.epoch_ns = max(epoch, clock.now_ns() + START_LEAD_NS)
+                    await master.run(n_cycles, start_ns=self.epoch_ns)
+                    stop.set()
+                    if hl is not None:
+                        hl.cancel()
+                    if st is not None:
+                        st.cancel()
+            finally:
+                await link.aclose()
+            if gap["open"] is not None:
+                gap["open"]["to_cycle"] = master.cycles - 1
+                gap["open"]["seconds"] = (master.cycles - gap["open"]["from_cycle"]) / config.protocol.cycle_hz
+                self.gaps.append(gap["open"])
+            lat = np.frombuffer(master.lateness_ns, dtype=np.int64) if len(master.lateness_ns) else np.zeros(1, np.int64)
+            p50, p99 = np.percentile(lat, [50, 99])
+            return {
+                "cycles": master.cycles,
+                "link_seconds": master.cycles / config.protocol.cycle_hz,
+                "wall_seconds": round(time.perf_counter() - wall, 4),
+                "clock": "realtime",
+                "link": {"url": self.url, **link.counters, "allowance_us": link.allowance_ns / 1e3,
+                         "latency_us": link.latency_ns / 1e3, "measured_round_trip_us": master.link_latency_ns / 1e3},
+                "slaves": {str(i): dict(c) for i, c in enumerate(master.counters)},
+                "lateness_us": {"p50": float(p50) / 1e3, "p99": float(p99) / 1e3, "max": float(lat.max()) / 1e3},
+                "overruns": master.overruns,
+                "gaps": self.gaps,
+                "health": self.health,
+                "stray_frames": master.stray_frames,
+                "stream_digest": digest.hexdigest(),
+            }
+
+        return clock.run(main)

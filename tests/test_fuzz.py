@@ -1,0 +1,57 @@
+"""Fuzz targets under hypothesis (CI), and the regression corpus of inputs that once crashed them (issue 9).
+
+The targets are in tests/fuzz_targets.py; tools/fuzz.py runs the same ones under atheris for millions of inputs
+(docs/testing.md). Here each gets a few hundred inputs, so all of them together stay within a few seconds.
+"""
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fuzz_targets import TARGETS
+
+CORPUS = Path(__file__).parent / "corpus"
+# examples per target: the cheap decoders get more, the config loader (a file per input) fewer
+EXAMPLES = {"config": 150, "config_bytes": 50, "slave_receiver": 200, "transport_reader": 200, "can_reader": 200}
+KNOWN_OPEN = {
+    # SPEC 11.2 / issue 9: the timed link-frame decoder holds back (or loses) an intact frame after a half-written one;
+    # the hardening engineer's fix (resynchronise on every candidate magic) makes this pass (notes/mutfuzz-findings.md)
+    "linkframe_resync": "linkframe resynchronisation, issue 9 (branch harden)",
+    # issue 9: a non-UTF-8 TOML raises UnicodeDecodeError (errors a user meets, branch harden)
+    "config_bytes": "non-UTF-8 config file, issue 9 (branch harden)",
+}
+
+
+def _fuzz_test(name):
+    target = TARGETS[name]
+
+    @settings(max_examples=EXAMPLES.get(name, 400), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(st.binary(max_size=512))
+    def test(data):
+        target(data)
+
+    test.__name__ = f"test_fuzz_{name}"
+    test.__doc__ = target.__doc__
+    if name in KNOWN_OPEN:
+        test = pytest.mark.xfail(reason=KNOWN_OPEN[name], strict=False)(test)
+    return test
+
+
+for _name in TARGETS:
+    globals()[f"test_fuzz_{_name}"] = _fuzz_test(_name)
+
+
+def _corpus():
+    return sorted(p for p in CORPUS.glob("*/*") if p.is_file() and p.parent.name in TARGETS)
+
+
+@pytest.mark.parametrize("path", _corpus(), ids=lambda p: f"{p.parent.name}/{p.name[:12]}")
+def test_corpus_input_no_longer_crashes(path):
+    """Every input that once crashed a target (kept by tools/fuzz.py) passes it now."""
+    TARGETS[path.parent.name](path.read_bytes())
+
+
+def test_corpus_folders_name_targets():
+    """A corpus folder that names no target would be skipped silently."""
+    assert {p.name for p in CORPUS.iterdir() if p.is_dir()} <= set(TARGETS)

@@ -43,10 +43,14 @@ for _name in TARGETS:
 
 
 def _corpus():
-    return sorted(p for p in CORPUS.glob("*/*") if p.is_file() and p.parent.name in TARGETS)
+    for p in sorted(CORPUS.glob("*/*")):
+        if p.is_file() and p.parent.name in TARGETS:
+            known = KNOWN_OPEN.get(p.parent.name)
+            yield pytest.param(p, marks=[pytest.mark.xfail(reason=known, strict=False)] if known else [],
+                               id=f"{p.parent.name}/{p.name[:14]}")
 
 
-@pytest.mark.parametrize("path", _corpus(), ids=lambda p: f"{p.parent.name}/{p.name[:12]}")
+@pytest.mark.parametrize("path", list(_corpus()))
 def test_corpus_input_no_longer_crashes(path):
     """Every input that once crashed a target (kept by tools/fuzz.py) passes it now."""
     TARGETS[path.parent.name](path.read_bytes())

@@ -7,6 +7,9 @@ the robot's host would, and, for evaluation only, lines their output up with the
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import math
+import struct
 import time
 
 import numpy as np
@@ -79,31 +82,54 @@ def virtual_calibration(config: Config, seed: int = 0, with_stance: bool = True)
     return cal, results
 
 
+_NAN_BITS = struct.pack("<d", float("nan"))
+_EST_HEAD = struct.Struct("<qqbq?")
+
+
+def estimate_bytes(e) -> bytes:
+    """A PoseEstimate's canonical bytes for ``estimate_digest``: little-endian cycle, sampling instant, support,
+    stride, valid, the six leg flags, then every float as ``<d`` (one fixed NaN pattern, whatever produced it):
+    l, delta, toes, rho, pose."""
+    floats = [*e.length_m, *e.deflection_rad, *(c for toe in e.toe_body_m for c in toe), e.rho_rms_m, e.rho_seed_m2,
+              e.roll_rad, e.pitch_rad, e.yaw_rad, e.height_m, *e.position_m]
+    return (_EST_HEAD.pack(e.cycle, e.sample_time_ns, int(e.support), int(e.stride), bool(e.valid))
+            + bytes(bool(v) for v in e.leg_valid)
+            + b"".join(_NAN_BITS if math.isnan(x) else struct.pack("<d", x) for x in floats))
+
+
 class LivePose:
-    """The live consumer of `legnet run`: reads the master's record stream and keeps the latest estimate."""
+    """The live consumer of `legnet run` (and of `legnet replay`): reads a record stream and keeps the latest
+    estimate. ``on_estimate`` hooks get (record, estimate) for every cycle (the Foxglove view, the monitor)."""
 
     def __init__(self, calibration: Calibration, hip_positions_m):
+        self.calibration = calibration
         self.estimator = PoseEstimator(calibration, hip_positions_m)
         self.latest = None
         self.latest_valid = None
         self.estimates = 0
         self.valid = 0
-        self.latency_ns: list[int] = []
+        self.latency_ns = np.zeros(4096, dtype=np.int64)  # a ring of the last updates' latencies: bounded
+        self.digest = hashlib.sha256()
+        self.on_estimate: list = []
 
     def attach(self, net, queue_length: int = 1024):
-        """Subscribe to the network's master now (before its first cycle) and return the consuming coroutine."""
-        return self.consume(net.master.subscribe(queue_length))
+        """Subscribe to the network's master (or any record source with ``subscribe``: a replay) now, before its first
+        cycle, and return the consuming coroutine."""
+        return self.consume(getattr(net, "master", net).subscribe(queue_length))
 
     async def consume(self, subscription) -> None:
         async for record in subscription:
             t0 = time.perf_counter_ns()
             est = self.estimator.update(record)
-            self.latency_ns.append(time.perf_counter_ns() - t0)
+            self.latency_ns[self.estimates % len(self.latency_ns)] = time.perf_counter_ns() - t0
             self.estimates += 1
             self.latest = est
+            self.digest.update(estimate_bytes(est))
             if est.valid:
                 self.valid += 1
                 self.latest_valid = est
+            for hook in self.on_estimate:
+                hook(record, est)
 
     def status(self) -> str:
         e = self.latest_valid
@@ -114,11 +140,12 @@ class LivePose:
                 f"h {1e3 * e.height_m:5.1f} mm yaw {np.degrees(e.yaw_rad):+6.1f} deg [{sup}]")
 
     def summary(self) -> dict:
-        lat = np.array(self.latency_ns or [0])
+        lat = self.latency_ns[:min(self.estimates, len(self.latency_ns))] if self.estimates else np.zeros(1)
         e = self.latest_valid
         return {
             "estimates": self.estimates,
             "valid": self.valid,
+            "estimate_digest": self.digest.hexdigest(),
             "update_us": {"p50": float(np.percentile(lat, 50)) / 1e3, "p99": float(np.percentile(lat, 99)) / 1e3},
             "last_valid": None if e is None else {
                 "cycle": e.cycle, "roll_deg": float(np.degrees(e.roll_rad)), "pitch_deg": float(np.degrees(e.pitch_rad)),

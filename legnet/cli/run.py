@@ -13,6 +13,29 @@ from legnet.cli.common import (
 from legnet.config import ConfigError
 
 
+def view_consumer(cfg, recorder, live):
+    """The Foxglove channels of a recording (legnet/records/foxglove.py): fed by the live pose's estimates, or by the
+    records alone (link quality) without it. Returns a consumer: it hooks in before the first cycle."""
+    from protocol.schedule import CycleSchedule
+    from legnet.records.foxglove import FoxgloveView, RecorderSink
+
+    view = FoxgloveView(cfg.protocol.n_slaves, CycleSchedule(cfg.protocol).slack_ns,
+                        calibration=live.calibration if live is not None else None,
+                        hip_positions_m=cfg.robot.hip_positions_m, wall_offset_ns=recorder.wall_offset_ns)
+    view.sinks.append(RecorderSink(recorder))
+    if live is not None:
+        from host.calibration import calibration_to_dict
+
+        recorder.add_metadata("legnet.calibration", {"calibration": json.dumps(calibration_to_dict(live.calibration))})
+        live.on_estimate.append(view.publish)
+
+    async def hook(net):
+        if live is None:
+            net.master.on_record.append(view.publish)
+
+    return hook
+
+
 def cmd_run(args) -> int:
     from legnet.clocks import RealtimeClock, VirtualClock
     from legnet.network import run_virtual_network
@@ -48,9 +71,10 @@ def cmd_run(args) -> int:
     status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
     recorder = None
     if args.record:
-        from legnet.records.recording import Recorder
+        from legnet.records.recording import Recorder, wall_offset_ns
 
-        recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
+        recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed, wall_offset=wall_offset_ns(clock))
+        consumers.append(view_consumer(cfg, recorder, live))
     try:
         _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder, consumers=consumers,
                                          remote_slaves=remote)

@@ -6,11 +6,21 @@ Channels, JSON messages with JSON-schema schemas:
 - ``/legnet/cycles``: every CycleRecord.
 A metadata record ``legnet`` holds the tool version, the full configuration, the protocol version and the seed.
 
+Further channels (the estimates, the Foxglove views, the physics world's truth) are added with ``json_channel`` /
+``protobuf_channel`` and written with ``log``; ``read_recording`` keeps every JSON channel's messages by topic.
+
+Time: every message's ``log_time`` is on the host's wall clock (``wall_offset_ns`` + link time, the offset taken once at
+the start and stored in the metadata), so viewers show the real date; the link times stay in the messages' fields.
+Within each channel ``log_time`` never decreases: frames are put in order in a small reorder buffer (a master on a timed
+link publishes a cycle late and records late replies after the next sync went out), and a straggler that arrives after
+its place was written is logged at the last written time (counted in ``frames_reordered_late``).
+
 Crash safety: chunks are small (``chunk_size``) and the file is flushed every cycle, so a killed process loses at most the
 chunk still in memory; ``read_recording`` reads what a truncated file holds and says it was truncated.
 """
 from __future__ import annotations
 
+import heapq
 import json
 import time
 from dataclasses import dataclass, field
@@ -29,6 +39,16 @@ from protocol.records import CycleRecord
 FRAMES_TOPIC = "/legnet/frames"
 CYCLES_TOPIC = "/legnet/cycles"
 MASTER = "master"
+# frames are held at most this long (link time behind the newest frame) or this many, waiting for a late one to sort in
+REORDER_WINDOW_NS = 100_000_000
+REORDER_MAX_FRAMES = 1024
+
+
+def wall_offset_ns(clock=None) -> int:
+    """Wall clock minus link time, now: link time + this = CLOCK_REALTIME. Without a clock, the real-time master's
+    link time (CLOCK_MONOTONIC)."""
+    link_now = time.monotonic_ns() if clock is None else clock.now_ns()
+    return time.time_ns() - link_now
 
 FRAME_SCHEMA = {
     "title": "legnet.Frame",
@@ -114,8 +134,10 @@ class MemoryRecorder:
 class Recorder:
     """Writes one MCAP file. Not thread-safe; call from the event loop."""
 
-    def __init__(self, path: str | Path, *, config: dict, seed: int, chunk_size: int = 32 * 1024):
+    def __init__(self, path: str | Path, *, config: dict, seed: int, chunk_size: int = 32 * 1024,
+                 wall_offset: int | None = None):
         self.path = Path(path)
+        self.wall_offset_ns = wall_offset_ns() if wall_offset is None else int(wall_offset)
         # a buffered file, flushed after every cycle: a finished chunk is in the OS within one cycle (a raw file would
         # be wrapped in a BufferedWriter by mcap that nobody flushes)
         self._file = open(self.path, "wb")
@@ -128,34 +150,84 @@ class Recorder:
                 "protocol_version": f"{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}",
                 "seed": str(seed),
                 "config": json.dumps(config),
+                "wall_offset_ns": str(self.wall_offset_ns),
             },
         )
-        fs = self._writer.register_schema("legnet.Frame", "jsonschema", json.dumps(FRAME_SCHEMA).encode())
-        cs = self._writer.register_schema("legnet.CycleRecord", "jsonschema", json.dumps(CYCLE_SCHEMA).encode())
-        self._frames = self._writer.register_channel(FRAMES_TOPIC, "json", fs)
-        self._cycles = self._writer.register_channel(CYCLES_TOPIC, "json", cs)
+        self._schemas: dict[tuple[str, str], int] = {}
+        self._frames = self.json_channel(FRAMES_TOPIC, FRAME_SCHEMA)
+        self._cycles = self.json_channel(CYCLES_TOPIC, CYCLE_SCHEMA)
+        self._last_log: dict[int, int] = {}
+        self._pending: list[tuple[int, int, int, bytes]] = []  # (t_end, seq, t_start, json): the reorder buffer
+        self._newest_frame_ns = -(1 << 62)
         self._seq = 0
         self.frames = 0
         self.cycles = 0
+        self.frames_reordered_late = 0
         self.closed = False
 
+    # ------------------------------------------------------------------ channels
+    def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
+
+    def json_channel(self, topic: str, schema: dict) -> int:
+        """A channel of JSON messages with a JSON schema (its ``title`` is the schema name)."""
+        key = (schema["title"], "jsonschema")
+        if key not in self._schemas:
+            self._schemas[key] = self._writer.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
+        return self._writer.register_channel(topic, "json", self._schemas[key])
+
+    def protobuf_channel(self, topic: str, name: str, descriptor_set: bytes) -> int:
+        """A channel of protobuf messages (Foxglove's well-known schemas: ``name`` and its FileDescriptorSet)."""
+        key = (name, "protobuf")
+        if key not in self._schemas:
+            self._schemas[key] = self._writer.register_schema(name, "protobuf", descriptor_set)
+        return self._writer.register_channel(topic, "protobuf", self._schemas[key])
+
+    def log(self, channel_id: int, link_time_ns: int, data: bytes | dict, publish_link_ns: int | None = None) -> None:
+        """One message at a link time; ``log_time`` is its wall-clock time, never below the channel's last one."""
+        if isinstance(data, dict):
+            data = json.dumps(data, separators=(",", ":")).encode()
+        t = link_time_ns + self.wall_offset_ns
+        last = self._last_log.get(channel_id)
+        if last is not None and t < last:
+            t = last
+        self._last_log[channel_id] = t
+        pub = t if publish_link_ns is None else publish_link_ns + self.wall_offset_ns
+        self._seq += 1
+        self._writer.add_message(channel_id, t, data, pub, self._seq)
+
+    # ------------------------------------------------------------------ the link
     def frame(self, sender, t_start_ns: int, t_end_ns: int, data: bytes, receivers=(), faults=()) -> None:
         """One frame on the link. ``faults``: (node, fault, received bytes) for each receiver that did not get ``data``."""
         msg = frame_message(sender, t_start_ns, t_end_ns, data, receivers, faults)
-        self._seq += 1
         self.frames += 1
-        self._writer.add_message(self._frames, t_end_ns, json.dumps(msg, separators=(",", ":")).encode(), t_start_ns, self._seq)
+        self._seq += 1
+        if t_end_ns < self._last_log.get(self._frames, -(1 << 62)) - self.wall_offset_ns:
+            self.frames_reordered_late += 1  # its place in the file is already written: logged at the last time
+        heapq.heappush(self._pending, (t_end_ns, self._seq, t_start_ns, json.dumps(msg, separators=(",", ":")).encode()))
+        self._newest_frame_ns = max(self._newest_frame_ns, t_end_ns)
+        self._flush_frames(self._newest_frame_ns - REORDER_WINDOW_NS)
+
+    def _flush_frames(self, until_ns: int | None) -> None:
+        """Write held frames, in link-time order, that end at or before ``until_ns`` (all with None), and the oldest
+        while more than REORDER_MAX_FRAMES are held."""
+        pending = self._pending
+        while pending and (until_ns is None or pending[0][0] <= until_ns or len(pending) > REORDER_MAX_FRAMES):
+            t_end, _, t_start, body = heapq.heappop(pending)
+            self.log(self._frames, t_end, body, t_start)
 
     def cycle(self, record: CycleRecord) -> None:
-        self._seq += 1
         self.cycles += 1
         t = record.sample_time_ns
-        self._writer.add_message(self._cycles, t, json.dumps(cycle_message(record), separators=(",", ":")).encode(), t, self._seq)
+        # a published cycle's frames have all arrived: everything up to its sampling instant can be written
+        self._flush_frames(t)
+        self.log(self._cycles, t, cycle_message(record))
         self._file.flush()
 
     def close(self) -> None:
         if not self.closed:
             self.closed = True
+            self._flush_frames(None)
             self._writer.finish()
             self._file.close()
 
@@ -175,6 +247,10 @@ class Recording:
     metadata: dict = field(default_factory=dict)
     frames: list[dict] = field(default_factory=list)
     cycles: list[dict] = field(default_factory=list)
+    channels: dict[str, list[dict]] = field(default_factory=dict)  # every other JSON channel, by topic
+    counts: dict[str, int] = field(default_factory=dict)  # messages per topic (every channel, protobuf ones too)
+    other_metadata: dict[str, dict] = field(default_factory=dict)  # metadata records other than ``legnet``
+    log_times: dict[str, list[int]] = field(default_factory=dict)  # per topic, when ``keep_log_times``
     complete: bool = False  # the footer was reached
     error: str | None = None  # why reading stopped early, if it did
     bytes_read: int = 0
@@ -185,6 +261,12 @@ class Recording:
         return json.loads(self.metadata.get("config", "{}"))
 
     @property
+    def wall_offset_ns(self) -> int | None:
+        """Wall clock minus link time (None in recordings made before it was stored)."""
+        v = self.metadata.get("wall_offset_ns")
+        return None if v is None else int(v)
+
+    @property
     def seed(self) -> int | None:
         return int(self.metadata["seed"]) if "seed" in self.metadata else None
 
@@ -192,26 +274,40 @@ class Recording:
         return [record_from_json(m) for m in self.cycles]
 
 
-def read_recording(path: str | Path) -> Recording:
+def read_recording(path: str | Path, keep_log_times: bool = False) -> Recording:
     """Read every message of a recording, in file order. A truncated or damaged file yields what was recovered,
     with ``complete`` False and ``error`` saying where reading stopped; a file that is not MCAP at all raises ValueError."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a directory, not an MCAP file")
     rec = Recording(path, size=path.stat().st_size)
     channels: dict[int, str] = {}
+    encodings: dict[int, str] = {}
     with open(path, "rb") as f:
         reader = StreamReader(f, validate_crcs=True)
         try:
             for r in reader.records:
                 if isinstance(r, Channel):
                     channels[r.id] = r.topic
+                    encodings[r.id] = r.message_encoding
+                    rec.counts.setdefault(r.topic, 0)
                 elif isinstance(r, Message):
                     topic = channels.get(r.channel_id)
+                    if topic is None:
+                        continue
+                    rec.counts[topic] += 1
+                    if keep_log_times:
+                        rec.log_times.setdefault(topic, []).append(r.log_time)
                     if topic == FRAMES_TOPIC:
                         rec.frames.append(json.loads(r.data))
                     elif topic == CYCLES_TOPIC:
                         rec.cycles.append(json.loads(r.data))
+                    elif encodings[r.channel_id] == "json":
+                        rec.channels.setdefault(topic, []).append(json.loads(r.data))
                 elif isinstance(r, Metadata) and r.name == "legnet":
                     rec.metadata = dict(r.metadata)
+                elif isinstance(r, Metadata):
+                    rec.other_metadata[r.name] = dict(r.metadata)
                 elif isinstance(r, Footer):
                     rec.complete = True
                 elif isinstance(r, Schema):

@@ -1,0 +1,126 @@
+"""`legnet replay`: a recording drives the estimators (and the Foxglove server) exactly as the live run did."""
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+from legnet.cli.common import load_calibration_file, read_recording_or_exit
+from legnet.cli.progress import interactive, progress, table
+from legnet.config import ConfigError
+
+EXAMPLES = """examples:
+  legnet replay run.mcap --fast --json        # every record as fast as possible; the estimate digest of the live run
+  legnet replay run.mcap --speed 2            # twice the recorded pace, on the real-time clock
+  legnet replay bench.mcap --foxglove         # serve the replay to Foxglove on ws://127.0.0.1:8765
+  legnet replay bridge.mcap --fast            # a bridge recording: cycles rebuilt from its frames
+"""
+
+
+def calibration_for(rec, cfg, path=None):
+    """The calibration the live run used (stored in the recording), else --calibration, else the virtual benchtop's
+    for the recorded configuration (what `legnet run` uses when given none)."""
+    from host.calibration import CalibrationError, calibration_from_dict
+
+    if path:
+        return load_calibration_file(path), str(path)
+    stored = rec.other_metadata.get("legnet.calibration", {}).get("calibration")
+    if stored:
+        try:
+            return calibration_from_dict(json.loads(stored), f"{rec.path} (stored calibration)"), "recording"
+        except (CalibrationError, ValueError) as exc:
+            raise ConfigError(str(exc)) from None
+    from legnet.analysis.estimation import virtual_calibration
+
+    return virtual_calibration(cfg, seed=cfg.run.seed)[0], "virtual benchtop"
+
+
+def cmd_replay(args) -> int:
+    from legnet.clocks import RealtimeClock, VirtualClock
+    from legnet.records.replay import recorded_records, recording_config, replay
+
+    if args.speed is not None and not args.speed > 0:
+        raise ConfigError(f"--speed {args.speed}: must be above 0")
+    rec = read_recording_or_exit(args.file)
+    cfg = recording_config(rec)
+    records, source = recorded_records(rec, cfg)
+    if not records:
+        raise ConfigError(f"{args.file}: no cycle records and no frames to rebuild them from")
+    clock = VirtualClock() if args.fast else RealtimeClock(cfg.run.spin_us)
+    speed = None if args.fast else (args.speed or 1.0)
+    consumers = []
+    live = None
+    cal_source = None
+    if not args.no_pose:
+        from legnet.analysis.estimation import LivePose
+
+        cal, cal_source = calibration_for(rec, cfg, args.calibration)
+        live = LivePose(cal, cfg.robot.hip_positions_m)
+        consumers.append(lambda player: live.attach(player, cfg.run.queue_length))
+    server = None
+    if args.foxglove is not None:
+        from legnet.records.live import start_live_view
+
+        server = start_live_view(cfg, args.foxglove, live, rec.wall_offset_ns or 0, log=lambda m: print(f"legnet: {m}", file=sys.stderr))
+        consumers.append(server.consumer)
+    show = interactive(args.json, args.quiet)
+    wall = time.perf_counter()
+    try:
+        with progress(len(records), f"replay {args.file}", show) as advance:
+            async def ticker(player):
+                done = 0
+                while True:
+                    await player.clock.sleep_until(player.clock.now_ns() + 100_000_000)
+                    advance(player.cycles - done)
+                    done = player.cycles
+
+            player = replay(records, clock, speed, consumers, status=ticker if show else None,
+                            n_slots=cfg.protocol.n_slaves)
+    finally:
+        if server is not None:
+            server.stop()
+    summary = {
+        "file": str(args.file),
+        "integrity": "complete" if rec.complete else "truncated",
+        "source": source,
+        "mode": "fast" if args.fast else f"x{speed:g}",
+        "cycles": player.cycles,
+        "link_seconds": player.cycles / cfg.protocol.cycle_hz,
+        "wall_seconds": round(time.perf_counter() - wall, 4),
+        "slaves": {str(i): dict(c) for i, c in enumerate(player.counters)},
+        "stream_digest": player.digest.hexdigest(),
+    }
+    if live is not None:
+        summary["pose"] = {**live.summary(), "calibration": cal_source}
+    if args.json:
+        json.dump(summary, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    print(f"replayed {summary['file']} ({summary['integrity']}, records from {source}): {summary['cycles']} cycles, "
+          f"{summary['link_seconds']:.2f} link s in {summary['wall_seconds']:.2f} s ({summary['mode']})")
+    keys = [k for k in next(iter(summary["slaves"].values()))]
+    table(None, ["slave", *keys], [[sid, *(c[k] for k in keys)] for sid, c in summary["slaves"].items()])
+    if live is not None:
+        p = summary["pose"]
+        print(f"pose estimates {p['estimates']} ({p['valid']} valid), calibration from {cal_source}")
+        print(f"estimate digest {p['estimate_digest']}")
+    print(f"stream digest {summary['stream_digest']}")
+    return 0
+
+
+def register(sub) -> None:
+    import argparse
+
+    p = sub.add_parser("replay", help="drive the estimators (and Foxglove) from a recording, as live",
+                       epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("file", metavar="FILE.mcap")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, metavar="X", help="X times the recorded pace, real-time clock (default 1)")
+    pace.add_argument("--fast", action="store_true", help="as fast as possible, on the virtual clock")
+    p.add_argument("--calibration", metavar="FILE", help="estimator calibration (default: the one stored in the recording)")
+    p.add_argument("--no-pose", action="store_true", help="do not run the pose estimator")
+    p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                   help="serve the replay over Foxglove's WebSocket protocol (default 127.0.0.1:8765)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_replay)

@@ -1,0 +1,174 @@
+"""Export a recording's channels as tables: CSV (the standard library's writer) or Parquet (pyarrow).
+
+One table per channel; columns are flat and carry their unit in the name (docs/recording.md lists them):
+
+- ``cycles`` (``/legnet/cycles``): cycle, sample_time_ns, wall_time_ns, lateness_us, then per slot ``status_slotI``,
+  ``counts_slotI`` (empty where not ok) and per leg ``hip_angle_rad_legI``.
+- ``frames`` (``/legnet/frames``): t_start_ns, t_end_ns, wall_ns, sender, direction, data_hex, n_bytes, receivers
+  (space-separated), faults (``node:fault`` space-separated).
+- ``pose`` (``/legnet/estimate/pose``): cycle, sample_time_ns, valid, support, stride, roll_deg, pitch_deg, yaw_deg,
+  height_mm, x_m, y_m, rho_rms_mm.
+- ``legs`` (``/legnet/estimate/legs``): cycle, sample_time_ns, then per leg ``valid_legI``, ``strain_ue_legI``,
+  ``length_mm_legI``, ``deflection_deg_legI``, ``state_legI``, ``toe_x_m_legI``/``toe_y_m_legI``/``toe_z_m_legI``.
+- ``link`` (``/legnet/link``): cycle, sample_time_ns, lateness_us, slack_us, lateness_pct_of_slack, overruns,
+  window_cycles, per slot ``ok_pct_slotI``.
+
+Any other JSON channel (the physics world's truth, for one) is flattened the same way: scalars as they are, arrays
+as ``NAME_I`` (nested ones ``NAME_I_J``). Files are written atomically (a temporary file beside the target, renamed).
+"""
+from __future__ import annotations
+
+import csv
+import os
+import tempfile
+from pathlib import Path
+
+from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, Recording
+
+SHORT_NAMES = {"cycles": CYCLES_TOPIC, "frames": FRAMES_TOPIC, "pose": "/legnet/estimate/pose",
+               "legs": "/legnet/estimate/legs", "link": "/legnet/link"}
+FORMATS = ("csv", "parquet")
+
+
+class ExportError(ValueError):
+    """An export that cannot be made: unknown channel, empty channel, missing pyarrow."""
+
+
+def _cycles_rows(rec: Recording):
+    off = rec.wall_offset_ns
+    for m in rec.cycles:
+        row = {"cycle": m["cycle"], "sample_time_ns": m["sample_time_ns"],
+               "wall_time_ns": None if off is None else m["sample_time_ns"] + off,
+               "lateness_us": m.get("lateness_ns", 0) / 1e3}
+        for i, st in enumerate(m["status"]):
+            row[f"status_slot{i}"] = st
+        for i, v in enumerate(m["value"]):
+            row[f"counts_slot{i}"] = v
+        for i, a in enumerate(m["hip_angle_rad"]):
+            row[f"hip_angle_rad_leg{i}"] = a
+        yield row
+
+
+def _frames_rows(rec: Recording):
+    for m in rec.frames:
+        yield {"t_start_ns": m["t_start_ns"], "t_end_ns": m["t_end_ns"], "wall_ns": m.get("wall_ns"),
+               "sender": m["sender"], "direction": m["direction"], "data_hex": m["data"], "n_bytes": len(m["data"]) // 2,
+               "receivers": " ".join(m.get("receivers") or []),
+               "faults": " ".join(f"{f['node']}:{f['fault']}" for f in m.get("faults") or [])}
+
+
+_PER_LEG = {"/legnet/estimate/legs": "leg", "/legnet/link": "slot"}
+
+
+def _flatten(msg: dict, index_word: str = "") -> dict:
+    row = {}
+    for k, v in msg.items():
+        if isinstance(v, list):
+            for i, x in enumerate(v):
+                if isinstance(x, list):
+                    if k == "toe_body_m":
+                        for axis, c in zip("xyz", x):
+                            row[f"toe_{axis}_m_{index_word}{i}"] = c
+                    else:
+                        for j, c in enumerate(x):
+                            row[f"{k}_{i}_{j}"] = c
+                else:
+                    row[f"{k}_{index_word}{i}" if index_word else f"{k}_{i}"] = x
+        elif isinstance(v, dict):
+            for kk, c in v.items():
+                row[f"{k}_{kk}"] = c
+        else:
+            row[k] = v
+    return row
+
+
+def channel_rows(rec: Recording, topic: str) -> list[dict]:
+    if topic == CYCLES_TOPIC:
+        return list(_cycles_rows(rec))
+    if topic == FRAMES_TOPIC:
+        return list(_frames_rows(rec))
+    word = _PER_LEG.get(topic, "")
+    return [_flatten(m, word) for m in rec.channels.get(topic, [])]
+
+
+def resolve_channels(rec: Recording, names: list[str] | None) -> list[str]:
+    """Topics for ``--channels`` names (short names or topics); default: ``cycles``."""
+    topics = []
+    for name in names or ["cycles"]:
+        topic = SHORT_NAMES.get(name, name)
+        if rec.counts.get(topic, 0) == 0 and not (topic == CYCLES_TOPIC and rec.cycles) and not (
+                topic == FRAMES_TOPIC and rec.frames):
+            have = sorted(t for t, n in rec.counts.items() if n)
+            raise ExportError(f"channel {name!r} is not in {rec.path} (it has: {', '.join(have) or 'nothing'})")
+        if topic not in (CYCLES_TOPIC, FRAMES_TOPIC) and topic not in rec.channels:
+            raise ExportError(f"channel {name!r} is not JSON: only JSON channels export as tables")
+        topics.append(topic)
+    return topics
+
+
+def _columns(rows: list[dict]) -> list[str]:
+    cols: dict[str, None] = {}
+    for r in rows:
+        for k in r:
+            cols.setdefault(k, None)
+    return list(cols)
+
+
+def _atomic(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def write_table(rows: list[dict], path: Path, fmt: str) -> int:
+    cols = _columns(rows)
+    if fmt == "csv":
+        def write(tmp):
+            with open(tmp, "w", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=cols, restval="")
+                w.writeheader()
+                for r in rows:
+                    w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+    else:
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise ExportError("Parquet needs pyarrow: pip install 'legnet[parquet]'") from None
+        table = pa.table({c: [r.get(c) for r in rows] for c in cols})
+
+        def write(tmp):
+            pq.write_table(table, tmp)
+    _atomic(path, write)
+    return len(rows)
+
+
+def export(rec: Recording, fmt: str, out: str | Path, names: list[str] | None = None) -> dict:
+    """Write the chosen channels; one channel: ``out`` is the file; several: ``out`` is a folder with one file per
+    channel, named by its short name (``cycles.csv``) or its topic with ``/`` as ``_``."""
+    if fmt not in FORMATS:
+        raise ExportError(f"--to {fmt!r}: expected csv or parquet")
+    topics = resolve_channels(rec, names)
+    out = Path(out)
+    if len(topics) > 1 and out.exists() and not out.is_dir():
+        raise ExportError(f"--out {out}: several channels need a folder, and this is a file")
+    if len(topics) == 1 and out.is_dir():
+        raise ExportError(f"--out {out} is a folder: give a file name for one channel")
+    if not out.parent.exists():
+        raise ExportError(f"--out {out}: folder {out.parent} does not exist")
+    short = {t: s for s, t in SHORT_NAMES.items()}
+    written = {}
+    for topic in topics:
+        rows = channel_rows(rec, topic)
+        if len(topics) == 1:
+            path = out
+        else:
+            out.mkdir(exist_ok=True)
+            path = out / f"{short.get(topic, topic.strip('/').replace('/', '_'))}.{fmt}"
+        written[topic] = {"path": str(path), "rows": write_table(rows, path, fmt), "columns": len(_columns(rows))}
+    return written

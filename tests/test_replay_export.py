@@ -1,0 +1,164 @@
+"""Replay through the estimators, export to CSV/Parquet, Foxglove channels and wall-clock, ordered log times (issue 13)."""
+import csv
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+from legnet.records.recording import Recorder, read_recording
+from protocol.frames import SampleStatus
+from protocol.records import CycleRecord
+
+LEGNET = [sys.executable, "-m", "legnet"]
+
+
+def legnet(*args, timeout=120):
+    return subprocess.run(LEGNET + list(args), capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A 2 s virtual run with bit errors, recorded, and its JSON summary."""
+    f = tmp_path_factory.mktemp("rec") / "run.mcap"
+    out = legnet("run", "--clock", "virtual", "--duration", "2", "--ber", "1e-3", "--json", "--quiet", "--record", str(f))
+    assert out.returncode == 0, out.stderr
+    return f, json.loads(out.stdout)
+
+
+def test_replay_gives_the_live_runs_estimates(recorded):
+    f, live = recorded
+    out = legnet("replay", str(f), "--fast", "--json")
+    assert out.returncode == 0, out.stderr
+    rep = json.loads(out.stdout)
+    assert rep["source"] == "cycles" and rep["cycles"] == live["cycles"] == 600
+    assert rep["stream_digest"] == live["stream_digest"]
+    assert rep["pose"]["estimate_digest"] == live["pose"]["estimate_digest"]
+    assert rep["pose"]["valid"] == live["pose"]["valid"] > 0 and rep["pose"]["calibration"] == "recording"
+    assert rep["slaves"] == live["slaves"]
+
+
+def test_replay_rebuilds_cycles_from_frames_as_a_bridge_records_them(recorded, tmp_path):
+    """A bridge recording has frames only: the master's classifier rebuilds the same statuses and values."""
+    from legnet.records.replay import recorded_records, recording_config
+
+    f, live = recorded
+    rec = read_recording(f)
+    bridge = tmp_path / "bridge.mcap"
+    w = Recorder(bridge, config=rec.config, seed=0)
+    for fr in rec.frames:  # as `legnet bridge` records: the sender is the link URL; it knows no receivers
+        data = bytes.fromhex(fr["data"])
+        heard = [x for x in fr["faults"] if x["node"] == "master"]
+        if fr["sender"] != "master" and "master" not in fr["receivers"]:
+            continue  # the master never heard it: a bridge at the master's side would not have either
+        if heard:
+            data = bytes.fromhex(heard[0]["received"])
+        w.frame("tcp://a" if fr["sender"] == "master" else "tcp://b", fr["t_start_ns"], fr["t_end_ns"], data, [], [])
+    w.close()
+    brec = read_recording(bridge)
+    assert not brec.cycles
+    rebuilt, source = recorded_records(brec, recording_config(brec))
+    assert source == "frames" and len(rebuilt) == len(rec.cycles)
+    original = rec.records()
+    assert [r.status for r in rebuilt] == [r.status for r in original]
+    assert [r.value for r in rebuilt] == [r.value for r in original]
+    assert any(s is not SampleStatus.OK for r in original for s in r.status)  # the faults were there to rebuild
+    out = legnet("replay", str(bridge), "--fast", "--json", "--no-pose")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["source"] == "frames"
+
+
+def test_log_times_are_wall_clock_and_monotonic_per_channel(recorded):
+    f, _ = recorded
+    rec = read_recording(f, keep_log_times=True)
+    now = time.time_ns()
+    for topic, times in rec.log_times.items():
+        assert all(a <= b for a, b in zip(times, times[1:])), topic
+        assert abs(times[0] - now) < 3600 * 10**9, topic  # today, not "1970 + uptime"
+    first = rec.cycles[0]
+    assert rec.log_times["/legnet/cycles"][0] == first["sample_time_ns"] + rec.wall_offset_ns
+
+
+def test_late_frames_are_put_in_order():
+    """A master on a timed link records the next sync before the late replies of the cycle it is about to publish
+    (the 159-of-8501 frames out of order of a TCP master recording): the file holds them in link-time order."""
+    import tempfile
+    from pathlib import Path
+
+    path = Path(tempfile.mkdtemp()) / "late.mcap"
+    w = Recorder(path, config={}, seed=0, wall_offset=10**18)
+    period = 3_333_333
+    for k in range(50):
+        t = k * period
+        w.frame("master", t + period, t + period + 800_000, b"\x55\xd8\x00\x00")  # sync k+1 goes out first ...
+        w.frame("slave", t + 1_000_000, t + 1_200_000, b"\x11")  # ... then cycle k's late reply arrives
+        w.cycle(CycleRecord(k, t + 800_000, (SampleStatus.OK,), (1,), (0.0,) * 6))
+    w.frame("slave", 0, 1, b"\x22")  # a straggler far behind what was written
+    w.close()
+    rec = read_recording(path, keep_log_times=True)
+    times = rec.log_times["/legnet/frames"]
+    assert len(times) == 101 and all(a <= b for a, b in zip(times, times[1:]))
+    ends = [fr["t_end_ns"] for fr in rec.frames if fr["data"] != "22"]
+    assert ends == sorted(ends)
+    straggler = [i for i, fr in enumerate(rec.frames) if fr["data"] == "22"]
+    assert len(straggler) == 1 and straggler[0] > 0  # kept, at the last time written before it
+    assert times[straggler[0]] == times[straggler[0] - 1]
+
+
+def test_foxglove_channels_in_a_recording(recorded):
+    f, live = recorded
+    rec = read_recording(f)
+    assert rec.counts["/legnet/estimate/pose"] == rec.counts["/legnet/estimate/legs"] == rec.counts["/legnet/link"] == 600
+    assert rec.counts["/legnet/scene"] == 60  # every 10th cycle
+    valid_scene_cycles = sum(1 for m in rec.channels["/legnet/estimate/pose"] if m["valid"] and m["cycle"] % 10 == 0)
+    assert rec.counts["/tf"] == rec.counts["/legnet/pose"] == valid_scene_cycles > 0
+    from mcap.reader import make_reader
+
+    with open(f, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    by_topic = {c.topic: (summary.schemas[c.schema_id].name, summary.schemas[c.schema_id].encoding, c.message_encoding)
+                for c in summary.channels.values()}
+    assert by_topic["/tf"] == ("foxglove.FrameTransforms", "protobuf", "protobuf")
+    assert by_topic["/legnet/pose"] == ("foxglove.PoseInFrame", "protobuf", "protobuf")
+    assert by_topic["/legnet/scene"] == ("foxglove.SceneUpdate", "protobuf", "protobuf")
+    assert by_topic["/legnet/link"] == ("legnet.LinkQuality", "jsonschema", "json")
+    legs = rec.channels["/legnet/estimate/legs"]
+    pose = rec.channels["/legnet/estimate/pose"]
+    for m, p in zip(legs, pose):
+        if p["support"] == "tripod_a":
+            assert m["state"] == ["stance", "swing"] * 3
+    link = rec.channels["/legnet/link"]
+    bad = [i for i, c in enumerate(rec.cycles) if c["status"][0] != "ok"]
+    assert bad and link[-1]["ok_pct"][0] < 100.0 or not bad
+
+
+def test_export_csv_and_parquet(recorded, tmp_path):
+    f, _ = recorded
+    rec = read_recording(f)
+    out = legnet("export", str(f), "--to", "csv", "--out", str(tmp_path / "cycles.csv"), "--json")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["written"]["/legnet/cycles"]["rows"] == 600
+    with open(tmp_path / "cycles.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 600
+    for row, c in zip(rows, rec.cycles):
+        assert int(row["cycle"]) == c["cycle"] and int(row["sample_time_ns"]) == c["sample_time_ns"]
+        assert [row[f"status_slot{i}"] for i in range(6)] == c["status"]
+        assert [None if row[f"counts_slot{i}"] == "" else int(row[f"counts_slot{i}"]) for i in range(6)] == c["value"]
+        assert int(row["wall_time_ns"]) == c["sample_time_ns"] + rec.wall_offset_ns
+    pq = pytest.importorskip("pyarrow.parquet")
+    out = legnet("export", str(f), "--to", "parquet", "--out", str(tmp_path / "all"), "--channels", "cycles", "pose",
+                 "legs", "link", "frames")
+    assert out.returncode == 0, out.stderr
+    legs = pq.read_table(tmp_path / "all" / "legs.parquet").to_pydict()
+    assert legs["length_mm_leg2"] == [m["length_mm"][2] for m in rec.channels["/legnet/estimate/legs"]]
+    assert legs["toe_z_m_leg5"][0] == rec.channels["/legnet/estimate/legs"][0]["toe_body_m"][5][2]
+    frames = pq.read_table(tmp_path / "all" / "frames.parquet")
+    assert frames.num_rows == len(rec.frames)
+    # bad requests: one line, exit 2, nothing written
+    for bad in (["--channels", "nosuch"], ["--out", str(tmp_path / "missing" / "x.csv")]):
+        args = ["export", str(f), "--to", "csv", "--out", str(tmp_path / "x.csv"), *bad]
+        r = legnet(*args)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    assert not (tmp_path / "x.csv").exists()

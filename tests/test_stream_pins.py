@@ -1,0 +1,123 @@
+"""Pinned stream digests of seeded virtual runs (issue 12): an optimisation must never change the stream.
+
+The digest of a seeded `--clock virtual` run changes only when the protocol itself changes (COMMON.md). These pins were
+taken before the performance work started; when the protocol changes, re-pin in the same merge with a commit message
+saying which protocol change moved them: `python tests/test_stream_pins.py` prints the current values in the PINS layout.
+Each scenario exercises another path of the data path: the clean link, bit errors in Gilbert-Elliott bursts (radio error
+streams, corrupt replies, lost syncs, the SEQ flywheel), management transactions (reads, writes, a broadcast, a mode
+change, a bad register, a slot moved onto another's: collisions), and faulty slaves (drops, corruption, late replies, a stuck sample, an uncalibrated unit, a
+drifting oscillator).
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+
+import pytest
+
+from firmware_sim.slave import SlaveFaults
+from legnet.clocks import VirtualClock
+from legnet.config import from_dict
+from legnet.master import ManagementError
+from legnet.network import VirtualNetwork
+from protocol.mgmt import BROADCAST, Mode, Reg
+
+N_CYCLES = 900  # 3 s of link time each
+
+SCENARIOS = {
+    "ber0": {"run": {"seed": 0}},
+    "ber1e-3_bursts": {"run": {"seed": 7}, "link": {"ber": 1e-3, "burst_ber": 0.05, "mean_good_ms": 40.0, "mean_bad_ms": 0.8}},
+    "mgmt": {"run": {"seed": 3}, "link": {"ber": 2e-4}},
+    "faults": {"run": {"seed": 5}, "link": {"ber": 1e-4},
+               "slaves": {"unit": {"0": {"calibrated": False}, "1": {"clock_ppm": 3000.0}, "4": {"clock_ppm": -2500.0}}}},
+}
+
+
+async def _management(net) -> list:
+    """A fixed script of transactions, one after the other as a host would issue them; what each returned."""
+    m, out = net.master, []
+    steps = [
+        ("read", 1, Reg.PROTOCOL_VERSION, None), ("write", 2, Reg.ADC_GAIN, 5000), ("read", 2, Reg.ADC_GAIN, None),
+        ("write", 4, Reg.MODE, int(Mode.TEST_PATTERN)), ("read", 3, 0x0F, None), ("write", 0, Reg.FIRMWARE_ID, 1),
+        ("write", BROADCAST, Reg.CAL_0 + 2, 0x1234), ("read", 5, Reg.CAL_0 + 2, None), ("read", 0, Reg.RX_ERRORS, None),
+        ("write", 4, Reg.MODE, int(Mode.RUN)), ("read", 4, Reg.STATUS, None),
+        ("write", 1, Reg.SLOT, 2), ("read", 2, Reg.MGMT_ERRORS, None), ("write", 1, Reg.SLOT, 1),  # a collision in slot 2
+    ]
+    for op, address, register, value in steps:
+        try:
+            r = await (m.read_register(address, register) if op == "read" else m.write_register(address, register, value))
+            out.append(None if r is None else [int(r.status), int(r.value)])
+        except ManagementError:
+            out.append("failed")
+    return out
+
+
+def run_scenario(name: str) -> dict:
+    cfg = from_dict({**SCENARIOS[name], "run": {"clock": "virtual", **SCENARIOS[name]["run"]}})
+    clock = VirtualClock()
+    net = VirtualNetwork(cfg, clock)
+    if name == "faults":
+        net.slaves[2].faults = SlaveFaults(drop_p=0.1)
+        net.slaves[3].faults = SlaveFaults(corrupt_p=0.1)
+        net.slaves[4].faults = SlaveFaults(stuck_sample=True)
+        net.slaves[5].faults = SlaveFaults(late_reply_ns=60_000)
+    result = {}
+
+    async def body(net):
+        if name == "mgmt":
+            result["mgmt"] = await _management(net)
+
+    async def main():
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(body(net))
+            await net.run(N_CYCLES)
+
+    clock.run(main)
+    s = net.summary(0.0)
+    result.update(digest=s["stream_digest"], radio=s["radio"], undetected=s["undetected_errors"],
+                  counters={k: [c[k] for c in net.master.counters] for k in ("ok", "missing", "corrupt", "late")})
+    return result
+
+
+PINS = {
+    'ber0': {"digest": "cf4412fba6901579c051aff558dd4a2b4c85b8802897b3badf4b11688fe76c97", "radio": {"frames": 6300, "collisions": 0, "bit_errors": 0}, "undetected": 0, "counters": {"ok": [900, 900, 900, 900, 900, 900], "missing": [0, 0, 0, 0, 0, 0], "corrupt": [0, 0, 0, 0, 0, 0], "late": [0, 0, 0, 0, 0, 0]}},
+    'ber1e-3_bursts': {"digest": "35ef744102cf2838902d85e203470bd5ee097a543392e1cd2039b636b274163f", "radio": {"frames": 6205, "collisions": 0, "bit_errors": 560}, "undetected": 2, "counters": {"ok": [871, 875, 862, 868, 858, 873], "missing": [13, 12, 22, 14, 21, 13], "corrupt": [16, 13, 16, 18, 21, 14], "late": [0, 0, 0, 0, 0, 0]}},
+    'mgmt': {"mgmt": [[0, 256], [0, 5000], [0, 5000], [0, 2], [1, 0], [2, 19457], None, [0, 4660], [0, 0], [0, 1], [0, 1], [0, 2], [0, 0], [0, 1]], "digest": "d59126632250e1ef34bba18ca9269cc429ee5786e1439da596b964471b1dd764", "radio": {"frames": 6379, "collisions": 39, "bit_errors": 56}, "undetected": 1, "counters": {"ok": [895, 857, 857, 895, 897, 896], "missing": [4, 42, 1, 3, 0, 1], "corrupt": [1, 1, 42, 2, 3, 3], "late": [0, 0, 0, 0, 0, 0]}},
+    'faults': {"digest": "9580f98ea34ddc14ed7213adaca6b60adfeb3dc89f49518d838eb9453f931104", "radio": {"frames": 6199, "collisions": 0, "bit_errors": 29}, "undetected": 0, "counters": {"ok": [0, 900, 804, 800, 898, 0], "missing": [1, 0, 95, 2, 1, 2], "corrupt": [0, 0, 1, 98, 1, 1], "late": [0, 0, 0, 0, 0, 897]}},
+}
+
+# `legnet run --clock virtual --duration 2 --json --quiet` (the default run: live pose on the virtual calibration)
+CLI_PIN = {"digest": "a4583739bac02cb147220413a3f265dd95d8f6bb6bde7836d8f1987fcb3e1e4d", "estimates": 600, "valid": 450, "last_valid": {"cycle": 599, "roll_deg": -0.504419817, "pitch_deg": -0.527257959, "yaw_deg": -0.370491586, "height_mm": 162.182993373, "position_m": [0.660738309, 0.002833108, 0.162182993]}}
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+def test_seeded_stream_is_pinned(name):
+    got = run_scenario(name)
+    assert got == PINS[name], f"stream of scenario {name} changed: {json.dumps(got)}"
+
+
+def cli_default_run() -> dict:
+    out = subprocess.run([sys.executable, "-m", "legnet", "run", "--clock", "virtual", "--duration", "2", "--json", "--quiet"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    last = s["pose"]["last_valid"]
+    # pose figures rounded to 1e-9: the batch and streaming estimator paths agree to ~1e-14, not to the last bit
+    return {"digest": s["stream_digest"], "estimates": s["pose"]["estimates"], "valid": s["pose"]["valid"],
+            "last_valid": {k: (round(v, 9) if isinstance(v, float) else [round(x, 9) for x in v] if isinstance(v, list) else v)
+                           for k, v in last.items()}}
+
+
+def test_default_cli_run_is_pinned():
+    got = cli_default_run()
+    assert got == CLI_PIN, f"default run changed: {json.dumps(got)}"
+
+
+if __name__ == "__main__":  # print the current values, to re-pin after a protocol change
+    print("PINS = {")
+    for n in SCENARIOS:
+        print(f"    {n!r}: {json.dumps(run_scenario(n))},")
+    print("}")
+    print(f"CLI_PIN = {json.dumps(cli_default_run())}")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import subprocess
 import sys
 
@@ -98,9 +99,9 @@ def test_seeded_stream_is_pinned(name):
     assert got == PINS[name], f"stream of scenario {name} changed: {json.dumps(got)}"
 
 
-def cli_default_run() -> dict:
+def cli_default_run(env: dict | None = None) -> dict:
     out = subprocess.run([sys.executable, "-m", "legnet", "run", "--clock", "virtual", "--duration", "2", "--json", "--quiet"],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, env=env)
     assert out.returncode == 0, out.stderr
     s = json.loads(out.stdout)
     last = s["pose"]["last_valid"]
@@ -110,9 +111,13 @@ def cli_default_run() -> dict:
                            for k, v in last.items()}}
 
 
-def test_default_cli_run_is_pinned():
-    got = cli_default_run()
-    assert got == CLI_PIN, f"default run changed: {json.dumps(got)}"
+def test_default_cli_run_is_pinned(tmp_path):
+    """The same output whether the default calibration is built (a cold cache) or read back (a warm one)."""
+    env = {**os.environ, "LEGNET_CACHE_DIR": str(tmp_path)}
+    for state in ("cold", "warm"):
+        got = cli_default_run(env)
+        assert got == CLI_PIN, f"default run ({state} calibration cache) changed: {json.dumps(got)}"
+        assert len(list(tmp_path.glob("calibration-*.json"))) == 1
 
 
 if __name__ == "__main__":  # print the current values, to re-pin after a protocol change

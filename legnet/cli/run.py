@@ -37,12 +37,13 @@ def cmd_run(args) -> int:
     live = None
     consumers = []
     if not getattr(args, "no_pose", False):
-        from legnet.analysis.estimation import LivePose, virtual_calibration
+        from legnet.analysis.calibration_cache import cached_virtual_calibration
+        from legnet.analysis.estimation import LivePose
 
         if getattr(args, "calibration", None):
             cal = load_calibration_file(args.calibration)
-        else:
-            cal = virtual_calibration(cfg, seed=cfg.run.seed)[0]  # the virtual benchtop, as `legnet sysid` would
+        else:  # the virtual benchtop's, as `legnet sysid` would make it; built once per configuration and code
+            cal = cached_virtual_calibration(cfg, seed=cfg.run.seed)
         live = LivePose(cal, cfg.robot.hip_positions_m)
         consumers.append(lambda net: live.attach(net, cfg.run.queue_length))
     status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)

@@ -120,6 +120,9 @@ class Master:
         self.stray_frames = 0  # frames outside every window of their cycle
         self.epoch_ns: int | None = None  # link time of cycle 0's deadline
         self.on_record: list[Callable[[CycleRecord], None]] = []  # synchronous hooks (checks, recording), run first
+        # every finished management transaction: (request, response or None, error or None); the monitor and the
+        # recordings' /legnet/mgmt channel
+        self.on_mgmt: list[Callable[[Request, Response | None, Exception | None], None]] = []
         self._subscribers: list[RecordSubscription] = []
         self._stop = False
         self._mgmt: deque[_Transaction] = deque()
@@ -242,6 +245,8 @@ class Master:
 
     def _finish(self, tr: _Transaction, result, error) -> None:
         self._mgmt_current = None
+        for hook in self.on_mgmt:
+            hook(tr.request, result, error)
         if not tr.future.done():
             if error is not None:
                 tr.future.set_exception(error)

@@ -7,9 +7,11 @@ import sys
 from legnet.cli.common import (
     config_from_args,
     emit,
+    load_calibration_file,
     log,
     status_reporter,
 )
+from legnet.cli.run import add_foxglove_flag
 from legnet.config import ConfigError
 
 
@@ -27,20 +29,41 @@ def cmd_master(args) -> int:
         return cmd_run(args)
     cfg = config_from_args(args)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
+    consumers, live, server = [], None, None
+    if args.record or args.foxglove is not None:
+        # the pose estimator on the stream, for the recording's estimate channels and the live view (the hip angles
+        # are the virtual robot's, as the records carry them)
+        from legnet.analysis.estimation import LivePose, virtual_calibration
+
+        cal = load_calibration_file(args.calibration) if args.calibration else virtual_calibration(cfg, seed=cfg.run.seed)[0]
+        live = LivePose(cal, cfg.robot.hip_positions_m)
+        consumers.append(lambda run: live.attach(run, cfg.run.queue_length))
     recorder = None
     if args.record:
+        from legnet.cli.run import view_consumer
         from legnet.records.recording import Recorder
 
         recorder = Recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
+        consumers.append(view_consumer(cfg, recorder, live))
+    if args.foxglove is not None:
+        from legnet.records.live import start_live_view
+        from legnet.records.recording import wall_offset_ns
+
+        server = start_live_view(cfg, args.foxglove, live, wall_offset_ns(), log=log)
+        consumers.append(server.consumer)
     run = MasterRun(cfg, args.link, recorder)
     status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty())
     try:
-        summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval)
+        summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval, consumers=consumers)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
     finally:
         if recorder is not None:
             recorder.close()
+        if server is not None:
+            server.stop()
+    if live is not None:
+        summary["pose"] = live.summary()
     emit(summary, args.json)
     return 0
 
@@ -139,6 +162,8 @@ def register(sub) -> None:
     master.add_argument("--record", metavar="FILE.mcap")
     master.add_argument("--health-interval", type=float, default=0.0, metavar="SECONDS",
                         help="read every slave's SYNCS_MISSED and RX_ERRORS this often (management path; 0 = never)")
+    master.add_argument("--calibration", metavar="FILE", help="estimator calibration (default: the virtual benchtop's)")
+    add_foxglove_flag(master)
     master.set_defaults(func=cmd_master, clock=None, ber=None)
 
     slaves = sub.add_parser("slaves", help="a virtual bench board: emulated slaves behind one link")

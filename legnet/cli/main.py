@@ -6,10 +6,10 @@ import argparse
 import sys
 
 from legnet import __version__
-from legnet.cli import estimation, export, hil, records, replay, run
+from legnet.cli import estimation, export, hil, monitor, records, replay, run
 from legnet.config import ConfigError
 
-VERB_GROUPS = (run, records, hil, estimation, replay, export)
+VERB_GROUPS = (run, records, hil, estimation, replay, export, monitor)
 
 
 def build_parser() -> argparse.ArgumentParser:

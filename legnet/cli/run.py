@@ -13,6 +13,11 @@ from legnet.cli.common import (
 from legnet.config import ConfigError
 
 
+def add_foxglove_flag(p) -> None:
+    p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                   help="serve the live stream over Foxglove's WebSocket protocol (default 127.0.0.1:8765, loopback)")
+
+
 def view_consumer(cfg, recorder, live):
     """The Foxglove channels of a recording (legnet/records/foxglove.py): fed by the live pose's estimates, or by the
     records alone (link quality) without it. Returns a consumer: it hooks in before the first cycle."""
@@ -32,6 +37,7 @@ def view_consumer(cfg, recorder, live):
     async def hook(net):
         if live is None:
             net.master.on_record.append(view.publish)
+        view.hook_master(net.master)
 
     return hook
 
@@ -69,6 +75,14 @@ def cmd_run(args) -> int:
             cal = cached_virtual_calibration(cfg, seed=cfg.run.seed)
         live = LivePose(cal, cfg.robot.hip_positions_m)
         consumers.append(lambda net: live.attach(net, cfg.run.queue_length))
+    server = None
+    if getattr(args, "foxglove", None) is not None:
+        from legnet.records.live import start_live_view
+        from legnet.records.recording import wall_offset_ns
+
+        server = start_live_view(cfg, args.foxglove, live, wall_offset_ns(clock),
+                                 log=lambda m: print(f"legnet: {m}", file=sys.stderr, flush=True))
+        consumers.append(server.consumer)
     status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
     recorder = None
     if args.record:
@@ -82,6 +96,8 @@ def cmd_run(args) -> int:
     finally:
         if recorder is not None:
             recorder.close()
+        if server is not None:
+            server.stop()
     if recorder is not None:
         summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles}
     if live is not None:
@@ -111,5 +127,6 @@ def register(sub) -> None:
     run.add_argument("--no-pose", action="store_true", help="do not run the pose estimator on the stream")
     run.add_argument("--remote-slave", action="append", metavar="ID=URL",
                      help="slave ID is a real unit (or a `legnet slaves` process) on URL, inside the virtual network")
+    add_foxglove_flag(run)
     run.set_defaults(func=cmd_run)
 

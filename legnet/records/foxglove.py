@@ -43,6 +43,7 @@ SCENE_TOPIC = "/legnet/scene"  # foxglove.SceneUpdate
 ESTIMATE_POSE_TOPIC = "/legnet/estimate/pose"  # legnet.PoseEstimate (plottable; every cycle)
 ESTIMATE_LEGS_TOPIC = "/legnet/estimate/legs"  # legnet.LegEstimates (plottable; every cycle)
 LINK_TOPIC = "/legnet/link"  # legnet.LinkQuality (plottable; every cycle)
+MGMT_TOPIC = "/legnet/mgmt"  # legnet.Management (one per finished management transaction)
 WORLD_FRAME, BODY_FRAME = "world", "body"
 
 _OK = SampleStatus.OK
@@ -80,7 +81,30 @@ LINK_SCHEMA = _schema("legnet.LinkQuality", "Per slot the share of valid samples
                           "ok_pct": _NUMS, "window_cycles": {"type": "integer"},
                           "lateness_us": {"type": "number"}, "slack_us": {"type": "number"},
                           "lateness_pct_of_slack": {"type": "number"}, "overruns": {"type": "integer"}})
-JSON_SCHEMAS = {ESTIMATE_POSE_TOPIC: POSE_SCHEMA, ESTIMATE_LEGS_TOPIC: LEGS_SCHEMA, LINK_TOPIC: LINK_SCHEMA}
+MGMT_SCHEMA = _schema("legnet.Management", "One finished management transaction (SPEC 6): the request and its answer", {
+    "t_ns": {"type": "integer", "description": "link time the transaction finished"},
+    "address": {"type": "integer"}, "op": {"type": "string"}, "register": {"type": "integer"},
+    "value": {"type": "integer", "description": "written value (WRITE)"},
+    "result": {"type": "string", "enum": ["ok", "failed", "broadcast"]},
+    "status": {"type": ["string", "null"], "description": "the slave's status code"},
+    "response_value": {"type": ["integer", "null"]}, "error": {"type": ["string", "null"]}})
+JSON_SCHEMAS = {ESTIMATE_POSE_TOPIC: POSE_SCHEMA, ESTIMATE_LEGS_TOPIC: LEGS_SCHEMA, LINK_TOPIC: LINK_SCHEMA,
+                MGMT_TOPIC: MGMT_SCHEMA}
+
+
+def mgmt_message(request, response=None, error=None) -> dict:
+    """The /legnet/mgmt message of one finished transaction (legnet.master.Master.on_mgmt)."""
+    from protocol.mgmt import Op
+
+    try:
+        op = Op(request.op).name.lower()
+    except ValueError:
+        op = f"op{request.op}"
+    result = "failed" if error is not None else ("broadcast" if response is None else "ok")
+    return {"address": int(request.address), "op": op, "register": int(request.register), "value": int(request.value),
+            "result": result, "status": None if response is None else getattr(response.status, "name", str(response.status)).lower(),
+            "response_value": None if response is None else int(response.value),
+            "error": None if error is None else str(error)}
 
 
 def _f(x: float, scale: float = 1.0):
@@ -176,6 +200,15 @@ class FoxgloveView:
         for sink in self.sinks:
             for topic, payload in msgs:
                 sink.log(topic, record.sample_time_ns, payload)
+
+    def publish_mgmt(self, link_time_ns: int, request, response=None, error=None) -> None:
+        msg = {"t_ns": link_time_ns, **mgmt_message(request, response, error)}
+        for sink in self.sinks:
+            sink.log(MGMT_TOPIC, link_time_ns, msg)
+
+    def hook_master(self, master) -> None:
+        """Management transactions of ``master`` go to the sinks as they finish."""
+        master.on_mgmt.append(lambda rq, rs, er: self.publish_mgmt(master.clock.now_ns(), rq, rs, er))
 
     def messages(self, record, estimate=None) -> list[tuple[str, object]]:
         out: list[tuple[str, object]] = [(LINK_TOPIC, self.link_message(record))]

@@ -109,6 +109,8 @@ class LiveView:
         (its ``master``), a MasterRun, or a replay player."""
         src = getattr(source, "master", source)
         src.on_record.append(self._on_record)
+        if hasattr(src, "on_mgmt"):
+            self.view.hook_master(src)
         if self.live is not None:
             self.live.on_estimate.append(self.view.publish)
 

@@ -48,7 +48,9 @@ class MasterRun:
                         log(f"slave {address}: {name} {entry[name]} -> {r.value}")
                     entry[name] = r.value
 
-    def run(self, n_cycles: int | None, status=None, log=None, health_interval_s: float = 0.0) -> dict:
+    def run(self, n_cycles: int | None, status=None, log=None, health_interval_s: float = 0.0, consumers=()) -> dict:
+        """``consumers``: callables taking this MasterRun (``.master`` is set) and returning a coroutine, started before
+        the first cycle (the live pose, the Foxglove server, the recording's views)."""
         config, clock = self.config, self.clock
         self.health: dict = {}
 
@@ -104,6 +106,8 @@ class MasterRun:
             wall = time.perf_counter()
             try:
                 async with asyncio.TaskGroup() as tg:
+                    for make in consumers:
+                        tg.create_task(make(self))
                     if log is not None:
                         tg.create_task(link_watch(link, stop, log))
                     st = tg.create_task(status(self)) if status is not None else None

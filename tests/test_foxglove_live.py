@@ -1,0 +1,94 @@
+"""`legnet run --foxglove`: the live stream over Foxglove's WebSocket protocol, read by a plain WebSocket client (and by
+the monitor's client) in the test (issue 13)."""
+import asyncio
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+
+import pytest
+
+websockets = pytest.importorskip("websockets")
+
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]  # the SDK's server refuses the old one alone
+
+
+def _start_run(*extra):
+    proc = subprocess.Popen([sys.executable, "-m", "legnet", "run", "--quiet", "--json", "--duration", "60",
+                             "--foxglove", "127.0.0.1:0", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 90
+    url = None
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        if "Foxglove live stream at " in line:
+            url = line.split("Foxglove live stream at ")[1].split()[0]
+            break
+    if url is None:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"no server address printed: {err[-2000:]}")
+    return proc, url
+
+
+async def _receive(url, topics, n_each):
+    """Subscribe to ``topics``; return {topic: [(log_time_ns, payload bytes)]} once each has ``n_each`` messages."""
+    got = {t: [] for t in topics}
+    async with websockets.connect(url, subprotocols=SUBPROTOCOLS, max_size=None) as ws:
+        channels = {}
+        while not all(t in channels for t in topics):
+            msg = json.loads(await asyncio.wait_for(ws.recv(), 30))
+            if msg.get("op") == "advertise":
+                for ch in msg["channels"]:
+                    channels[ch["topic"]] = ch
+        subs = {i + 1: t for i, t in enumerate(topics)}
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()]}))
+        while any(len(v) < n_each for v in got.values()):
+            frame = await asyncio.wait_for(ws.recv(), 30)
+            if isinstance(frame, bytes) and frame[0] == 0x01:  # MessageData: opcode, u32 subscription, u64 log time
+                sub_id, log_time = struct.unpack_from("<IQ", frame, 1)
+                got[subs[sub_id]].append((log_time, frame[13:]))
+    return got, channels
+
+
+def test_a_websocket_client_subscribes_and_receives_poses():
+    proc, url = _start_run()
+    try:
+        assert url.startswith("ws://127.0.0.1:")  # loopback unless told otherwise
+        got, channels = asyncio.run(_receive(url, ["/legnet/pose", "/legnet/estimate/pose", "/legnet/link"], 5))
+        assert channels["/legnet/pose"]["schemaName"] == "foxglove.PoseInFrame"
+        assert channels["/legnet/pose"]["encoding"] == "protobuf"
+        now = time.time_ns()
+        for log_time, payload in got["/legnet/pose"]:
+            assert abs(log_time - now) < 600 * 10**9 and payload  # wall clock
+        poses = [json.loads(p) for _, p in got["/legnet/estimate/pose"]]
+        cycles = [p["cycle"] for p in poses]
+        assert cycles == sorted(cycles) and len(set(cycles)) == len(cycles)
+        assert any(p["valid"] and 100 < p["height_mm"] < 250 for p in poses) or all(not p["valid"] for p in poses)
+        link = [json.loads(p) for _, p in got["/legnet/link"]]
+        assert all(len(m["ok_pct"]) == 6 and m["slack_us"] > 0 for m in link)
+
+        # the monitor's client reads the same server
+        from legnet.records.monitor import foxglove_messages
+
+        async def first_cycles():
+            out = []
+            async for topic, msg in foxglove_messages(url):
+                if topic == "/legnet/cycles":
+                    out.append(msg)
+                if len(out) >= 3:
+                    return out
+
+        recs = asyncio.run(asyncio.wait_for(first_cycles(), 30))
+        assert [r["cycle"] for r in recs] == sorted(r["cycle"] for r in recs) and len(recs[0]["status"]) == 6
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err[-2000:]
+    summary = json.loads(out)
+    assert summary["pose"]["estimates"] > 0

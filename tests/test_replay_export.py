@@ -162,3 +162,19 @@ def test_export_csv_and_parquet(recorded, tmp_path):
         r = legnet(*args)
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_the_foxglove_layout_names_only_channels_a_recording_has(recorded, tmp_path):
+    import re
+
+    f, _ = recorded
+    rec = read_recording(f)
+    out = legnet("export", str(f), "--layout", str(tmp_path / "layout.json"))
+    assert out.returncode == 0, out.stderr
+    layout = json.loads((tmp_path / "layout.json").read_text())
+    text = json.dumps(layout["configById"])
+    topics = set(re.findall(r'"(/[a-z_/]+)[.\[]', text)) | set(layout["configById"]["3D!legnet"]["topics"])
+    assert {"/legnet/scene", "/legnet/estimate/pose", "/legnet/link", "/legnet/estimate/legs"} <= topics
+    assert all(rec.counts.get(t, 0) > 0 for t in topics), topics - {t for t, n in rec.counts.items() if n}
+    fields = set(re.findall(r'"/legnet/estimate/pose\.([a-z_]+)"', text))
+    assert fields and fields <= set(rec.channels["/legnet/estimate/pose"][0])

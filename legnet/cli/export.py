@@ -13,6 +13,7 @@ EXPORT_EXAMPLES = """examples:
   legnet export run.mcap --to csv --out cycles.csv                    # the cycle records, one row a cycle
   legnet export run.mcap --to parquet --out run/ --channels cycles pose legs link
   legnet export run.mcap --to csv --out frames.csv --channels frames  # every frame on the link
+  legnet export run.mcap --layout legnet-layout.json                  # the Foxglove layout, to import in Foxglove
 channels: cycles, frames, pose, legs, link, or any JSON topic of the recording (docs/recording.md lists the columns)
 """
 
@@ -20,7 +21,28 @@ channels: cycles, frames, pose, legs, link, or any JSON topic of the recording (
 def cmd_export(args) -> int:
     from legnet.records.export import ExportError, export
 
+    if (args.to is None) != (args.out is None) or (args.to is None and not args.layout):
+        raise ConfigError("legnet export needs --to and --out (or --layout OUT.json alone)")
     rec = read_recording_or_exit(args.file)
+    layout = None
+    if args.layout:
+        from importlib.resources import files
+
+        from legnet.records.export import write_bytes_atomic
+
+        try:
+            write_bytes_atomic(args.layout, files("legnet.records").joinpath("foxglove_layout.json").read_bytes())
+        except ExportError as exc:
+            raise ConfigError(f"--layout {exc}") from None
+        except OSError as exc:
+            raise ConfigError(f"--layout {args.layout}: {exc.strerror or exc}") from None
+        layout = str(args.layout)
+    if args.to is None:
+        if args.json:
+            print(json.dumps({"file": str(args.file), "layout": layout}))
+        else:
+            print(f"Foxglove layout written to {layout} (Foxglove: Layouts, Import from file)")
+        return 0
     try:
         written = export(rec, args.to, args.out, args.channels)
     except ExportError as exc:
@@ -28,7 +50,7 @@ def cmd_export(args) -> int:
     except OSError as exc:
         raise ConfigError(f"--out {args.out}: {exc.strerror or exc}") from None
     result = {"file": str(args.file), "integrity": "complete" if rec.complete else "truncated", "format": args.to,
-              "written": written}
+              "written": written, "layout": layout}
     if args.json:
         json.dump(result, sys.stdout)
         sys.stdout.write("\n")
@@ -37,6 +59,8 @@ def cmd_export(args) -> int:
             print(f"recording truncated ({rec.error}); exported what was recovered")
         table(None, ["channel", "file", "rows", "columns"],
               [[t, w["path"], w["rows"], w["columns"]] for t, w in written.items()])
+        if layout:
+            print(f"Foxglove layout written to {layout}")
     return 0
 
 
@@ -44,8 +68,9 @@ def register(sub) -> None:
     ex = sub.add_parser("export", help="a recording's channels as CSV or Parquet tables",
                         epilog=EXPORT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     ex.add_argument("file", metavar="FILE.mcap")
-    ex.add_argument("--to", required=True, choices=("csv", "parquet"))
-    ex.add_argument("--out", required=True, metavar="PATH", help="the file (one channel) or a folder (several)")
+    ex.add_argument("--to", choices=("csv", "parquet"))
+    ex.add_argument("--out", metavar="PATH", help="the file (one channel) or a folder (several)")
+    ex.add_argument("--layout", metavar="OUT.json", help="also write the Foxglove layout for legnet recordings")
     ex.add_argument("--channels", nargs="+", metavar="NAME", help="cycles (default), frames, pose, legs, link or a topic")
     ex.add_argument("--json", action="store_true", help="print one JSON object")
     ex.set_defaults(func=cmd_export)

@@ -126,6 +126,18 @@ def _atomic(path: Path, write) -> None:
         raise
 
 
+def write_bytes_atomic(path, data: bytes) -> None:
+    path = Path(path)
+    if not path.parent.exists():
+        raise ExportError(f"{path}: folder {path.parent} does not exist")
+
+    def write(tmp):
+        with open(tmp, "wb") as f:
+            f.write(data)
+
+    _atomic(path, write)
+
+
 def write_table(rows: list[dict], path: Path, fmt: str) -> int:
     cols = _columns(rows)
     if fmt == "csv":

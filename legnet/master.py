@@ -7,13 +7,13 @@ records through bounded queues; a slow subscriber loses its oldest records, coun
 from __future__ import annotations
 
 import asyncio
-from array import array
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
 from legnet.clocks import Clock
 from legnet.links.base import Link, RxFrame
+from legnet.stats import LatencyHistogram
 from protocol.errors import ProtocolError
 from protocol.frames import (
     SEQ_MODULUS,
@@ -114,7 +114,7 @@ class Master:
         self.mgmt_retries = mgmt_retries
         n = params.n_slaves
         self.counters = [dict.fromkeys(STATUS_KEYS, 0) for _ in range(n)]
-        self.lateness_ns = array("q")
+        self.lateness = LatencyHistogram()  # cycle-start lateness (ns), bounded however long the run
         self.overruns = 0
         self.cycles = 0
         self.stray_frames = 0  # frames outside every window of their cycle
@@ -264,12 +264,12 @@ class Master:
                 if lateness > self._slack:
                     # too late for this cycle's replies to end before the next sync: skip it, counted (SPEC 8.1)
                     self.overruns += 1
-                    self.lateness_ns.append(lateness)
+                    self.lateness.add(lateness)
                     self._flush_held(now)
                     self._publish_overrun(k, deadline, lateness)
                     k += 1
                     continue
-                self.lateness_ns.append(lateness)
+                self.lateness.add(lateness)
                 mgmt = self._next_mgmt_symbol(k)
                 seq = k % SEQ_MODULUS
                 link.send(idle_syncs[seq] if mgmt is None else encode_sync(seq, mgmt, params.preamble_chars), now)

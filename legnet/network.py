@@ -10,8 +10,6 @@ import asyncio
 import hashlib
 import time
 
-import numpy as np
-
 from firmware_sim.robot import VirtualRobot
 from legnet.clocks import Clock
 from legnet.config import Config
@@ -152,8 +150,6 @@ class VirtualNetwork:
 
     def summary(self, wall_seconds: float) -> dict:
         m = self.master
-        lat = np.frombuffer(m.lateness_ns, dtype=np.int64) if len(m.lateness_ns) else np.zeros(1, dtype=np.int64)
-        p50, p99 = np.percentile(lat, [50, 99])
         # replies that reached the master's decoder in their slot (lost syncs and missing replies excluded)
         received = sum(c["ok"] + c["corrupt"] + c["late"] + c["sat_low"] + c["sat_high"] + c["adc_fault"] + c["not_calibrated"] for c in m.counters)
         p_wrong = undetected_symbol_error_probability(self.config.link.ber)["to_data"] if self.config.protocol.reply_symbols == 1 else None
@@ -165,7 +161,7 @@ class VirtualNetwork:
             "seed": self.config.run.seed,
             "ber": self.config.link.ber,
             "slaves": {str(i): dict(c) for i, c in enumerate(m.counters)},
-            "lateness_us": {"p50": float(p50) / 1e3, "p99": float(p99) / 1e3, "max": float(lat.max()) / 1e3},
+            "lateness_us": m.lateness.summary_us(),
             "overruns": m.overruns,
             "undetected_errors": self.undetected_errors,
             # SPEC 3.6: expected wrong-but-valid samples = replies received x P(a data symbol turns into another data symbol)

@@ -67,7 +67,8 @@ USED_CODEWORDS: tuple[int, ...] = DATA_CODEWORDS + tuple(int(c) for c in Control
 
 _DECODE: dict[int, int | Control] = {w: v for v, w in enumerate(DATA_CODEWORDS)}
 _DECODE.update({int(c): c for c in Control})
-_DECODE_TABLE: tuple = tuple(_DECODE.get(b) for b in range(256))  # None: not a codeword
+# keyed by byte value 0..255 only (None: not a codeword): an int outside a byte is a KeyError, never a negative index
+_DECODE_TABLE: dict = {b: _DECODE.get(b) for b in range(256)}
 
 
 def encode_data(value: int) -> int:
@@ -78,16 +79,21 @@ def encode_data(value: int) -> int:
 
 
 def decode_symbol(byte: int) -> int | Control:
-    """Data value (int 0..63) or Control member for a received byte; ProtocolError for a non-codeword (SPEC 3.4)."""
-    sym = _DECODE_TABLE[byte]
+    """Data value (int 0..63) or Control member for a received byte; ProtocolError for a non-codeword (SPEC 3.4) or
+    a value that is not a byte."""
+    sym = lookup_symbol(byte)
     if sym is None:
         raise ProtocolError(f"byte 0x{byte:02x} is not a 4-of-8 codeword", "3.4")
     return sym
 
 
 def lookup_symbol(byte: int):
-    """Like decode_symbol but returns None for a non-codeword (the hot path avoids exceptions)."""
-    return _DECODE_TABLE[byte]
+    """Like decode_symbol but returns None for a non-codeword (the hot path avoids exceptions); a value outside
+    0..255 is not a received byte: ProtocolError."""
+    try:
+        return _DECODE_TABLE[byte]
+    except (KeyError, TypeError):
+        raise ProtocolError(f"{byte!r} is not a byte value 0..255", "3.4") from None
 
 
 @lru_cache(maxsize=1)

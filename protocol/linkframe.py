@@ -62,7 +62,31 @@ class Decoder:
         self._buf.clear()
         return n
 
+    def _complete_frame_at(self, buf: bytearray, pos: int) -> int:
+        """Length of a complete, CRC-valid frame starting at ``pos``; 0 if there is none (yet)."""
+        if len(buf) < pos + 2 + HEADER.size:
+            return 0
+        n = buf[pos + 2]
+        total = 2 + HEADER.size + n + 2
+        if not 1 <= n <= MAX_DATA or len(buf) < pos + total:
+            return 0
+        (crc,) = struct.unpack_from("<H", buf, pos + total - 2)
+        return total if crc == crc16_ccitt(bytes(buf[pos + 2 : pos + total - 2])) else 0
+
+    def _valid_frame_inside(self, buf: bytearray, end: int) -> int:
+        """The first magic after position 0 and before ``end`` that starts a complete valid frame, or -1. Such a frame
+        means the one at 0 was truncated (its writer stopped mid-frame): a complete frame validates by chance with
+        probability 2^-32 (magic and CRC), a truncated one swallowing the next with 2^-16 (its CRC alone)."""
+        pos = buf.find(MAGIC, 1, end)
+        while pos >= 0:
+            if self._complete_frame_at(buf, pos):
+                return pos
+            pos = buf.find(MAGIC, pos + 1, end)
+        return -1
+
     def feed(self, data: bytes) -> list[TimedFrame]:
+        """Resynchronises on every candidate magic: a frame cut short by its writer never holds back, swallows or
+        corrupts the valid frame after it (issue 9)."""
         buf = self._buf
         buf += data
         out = []
@@ -84,6 +108,11 @@ class Decoder:
                 del buf[:1]  # not a frame: look for the next magic
                 continue
             total = 2 + HEADER.size + n + 2
+            inner = self._valid_frame_inside(buf, min(total, len(buf)))
+            if inner > 0:  # a truncated frame, followed by a whole one: drop the stub, deliver the frame now
+                self.garbage += inner
+                del buf[:inner]
+                continue
             if len(buf) < total:
                 return out
             body = bytes(buf[2 : total - 2])

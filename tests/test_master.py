@@ -214,7 +214,7 @@ def test_overrun_is_counted_reported_and_the_cycle_skipped():
     assert 4 in overrun_cycles and 8 not in overrun_cycles
     assert net.master.overruns == len(overrun_cycles) >= 3
     assert statuses.count(SampleStatus.OK) == 40 - len(overrun_cycles)
-    assert max(net.master.lateness_ns) >= 7_000_000
+    assert net.master.lateness.max >= 7_000_000
 
 
 def test_stop_ends_cleanly_and_closes_subscriptions():

@@ -281,3 +281,13 @@ def test_cycle_grid_is_absolute():
     assert p.cycle_start_ns(3) == 10_000_000
     assert p.cycle_start_ns(300 * 3600) == 3600 * 10**9
     assert p.cycle_start_ns(1) == 3_333_333
+
+
+@pytest.mark.parametrize("value", [-1, -128, -256, 256, 1000, 1 << 40])
+def test_symbol_decoders_reject_ints_that_are_not_bytes(value):
+    """Issue 9: -256..-1 used to decode by negative indexing and > 255 raised IndexError."""
+    from protocol.coding import decode_symbol, lookup_symbol
+
+    for decoder in (decode_symbol, lookup_symbol):
+        with pytest.raises(ProtocolError):
+            decoder(value)

@@ -28,6 +28,7 @@ from host.sysid import BenchData, identify
 from legnet.clocks import VirtualClock
 from legnet.config import Config, from_dict
 from legnet.network import VirtualNetwork
+from legnet.stats import LatencyHistogram
 
 _PLACEHOLDER_STANCE = StanceParams(0.5e-3, 2e-3)
 
@@ -88,7 +89,7 @@ class LivePose:
         self.latest_valid = None
         self.estimates = 0
         self.valid = 0
-        self.latency_ns: list[int] = []
+        self.latency_ns = LatencyHistogram()  # update time per record, bounded however long the run
 
     def attach(self, net, queue_length: int = 1024):
         """Subscribe to the network's master now (before its first cycle) and return the consuming coroutine."""
@@ -98,7 +99,7 @@ class LivePose:
         async for record in subscription:
             t0 = time.perf_counter_ns()
             est = self.estimator.update(record)
-            self.latency_ns.append(time.perf_counter_ns() - t0)
+            self.latency_ns.add(time.perf_counter_ns() - t0)
             self.estimates += 1
             self.latest = est
             if est.valid:
@@ -114,12 +115,11 @@ class LivePose:
                 f"h {1e3 * e.height_m:5.1f} mm yaw {np.degrees(e.yaw_rad):+6.1f} deg [{sup}]")
 
     def summary(self) -> dict:
-        lat = np.array(self.latency_ns or [0])
         e = self.latest_valid
         return {
             "estimates": self.estimates,
             "valid": self.valid,
-            "update_us": {"p50": float(np.percentile(lat, 50)) / 1e3, "p99": float(np.percentile(lat, 99)) / 1e3},
+            "update_us": {k: v for k, v in self.latency_ns.summary_us().items() if k != "max"},
             "last_valid": None if e is None else {
                 "cycle": e.cycle, "roll_deg": float(np.degrees(e.roll_rad)), "pitch_deg": float(np.degrees(e.pitch_rad)),
                 "yaw_deg": float(np.degrees(e.yaw_rad)), "height_mm": 1e3 * e.height_m,

@@ -34,7 +34,7 @@ def status_reporter(stream, tty: bool, extra=None):
         interval_ns = int(net.config.run.status_interval_s * 1e9)
         last_cycles = 0
         last_ok = [0] * len(master.counters)
-        last_lat = 0
+        last_lat = master.lateness.copy()
         wall0 = time.perf_counter()
         t_next = net.epoch_ns + interval_ns
         while True:
@@ -46,16 +46,16 @@ def status_reporter(stream, tty: bool, extra=None):
             for i, c in enumerate(master.counters):
                 oks.append(100.0 * (c["ok"] - last_ok[i]) / cycles if cycles else 0.0)
                 last_ok[i] = c["ok"]
-            lat = master.lateness_ns[last_lat:]
-            last_lat = len(master.lateness_ns)
-            lat_sorted = sorted(lat)
-            p99 = lat_sorted[min(len(lat_sorted) - 1, int(0.99 * len(lat_sorted)))] / 1e3 if lat_sorted else 0.0
+            now_lat = master.lateness.copy()
+            lat = now_lat.since(last_lat)  # this interval's cycles only
+            last_lat = now_lat
+            p99 = lat.percentile(99) / 1e3
             link_s = master.cycles / net.config.protocol.cycle_hz
             speed = link_s / max(time.perf_counter() - wall0, 1e-9)
             line = (
                 f"t={link_s:8.1f}s  {cycles / net.config.run.status_interval_s:6.1f} Hz  ok% "
                 + " ".join(f"{o:5.1f}" for o in oks)
-                + f"  lateness p99 {p99:7.1f} us max {max(lat, default=0) / 1e3:7.1f} us  overruns {master.overruns}"
+                + f"  lateness p99 {p99:7.1f} us max {(lat.max or 0) / 1e3:7.1f} us  overruns {master.overruns}"
                 + f"  x{speed:.1f} real time"
                 + (f"  {extra()}" if extra is not None else "")
             )

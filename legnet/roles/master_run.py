@@ -5,8 +5,6 @@ import asyncio
 import hashlib
 import time
 
-import numpy as np
-
 from firmware_sim.robot import VirtualRobot
 from legnet.clocks import RealtimeClock
 from legnet.config import Config
@@ -121,8 +119,6 @@ class MasterRun:
                 gap["open"]["to_cycle"] = master.cycles - 1
                 gap["open"]["seconds"] = (master.cycles - gap["open"]["from_cycle"]) / config.protocol.cycle_hz
                 self.gaps.append(gap["open"])
-            lat = np.frombuffer(master.lateness_ns, dtype=np.int64) if len(master.lateness_ns) else np.zeros(1, np.int64)
-            p50, p99 = np.percentile(lat, [50, 99])
             return {
                 "cycles": master.cycles,
                 "link_seconds": master.cycles / config.protocol.cycle_hz,
@@ -131,7 +127,7 @@ class MasterRun:
                 "link": {"url": self.url, **link.counters, "allowance_us": link.allowance_ns / 1e3,
                          "latency_us": link.latency_ns / 1e3, "measured_round_trip_us": master.link_latency_ns / 1e3},
                 "slaves": {str(i): dict(c) for i, c in enumerate(master.counters)},
-                "lateness_us": {"p50": float(p50) / 1e3, "p99": float(p99) / 1e3, "max": float(lat.max()) / 1e3},
+                "lateness_us": master.lateness.summary_us(),
                 "overruns": master.overruns,
                 "gaps": self.gaps,
                 "health": self.health,

@@ -1,0 +1,44 @@
+"""The timed link-frame decoder (protocol/linkframe.py) resynchronises on every candidate magic (issue 9)."""
+import random
+
+from protocol import linkframe
+from protocol.linkframe import Decoder, TimedFrame, encode
+
+
+def _frame(rng: random.Random) -> TimedFrame:
+    return TimedFrame(rng.choice([linkframe.SENDER_MASTER, *range(6)]), rng.randrange(1 << 62),
+                      bytes(rng.randrange(256) for _ in range(rng.randint(1, 8))))
+
+
+def test_a_truncated_frame_never_holds_back_or_swallows_the_next():
+    """A writer that stops mid-frame, then a whole frame: the whole one comes out of the same feed, intact, every time
+    (before: held back in ~10 % of cases until more bytes came, sometimes lost or replaced by a wrong frame)."""
+    rng = random.Random(9)
+    for _ in range(3000):
+        stub = encode(_frame(rng))
+        stub = stub[: rng.randint(1, len(stub) - 1)]
+        good = _frame(rng)
+        dec = Decoder()
+        assert dec.feed(stub + encode(good)) == [good]
+        assert dec.pending == 0  # nothing of the good frame is left waiting
+        assert dec.garbage == len(stub)
+
+
+def test_frames_split_across_feeds_still_decode():
+    rng = random.Random(1)
+    frames = [_frame(rng) for _ in range(200)]
+    stream = b"".join(encode(f) for f in frames)
+    dec, out, i = Decoder(), [], 0
+    while i < len(stream):
+        n = rng.randint(1, 7)
+        out += dec.feed(stream[i : i + n])
+        i += n
+    assert out == frames and dec.garbage == 0 and dec.bad_crc == 0
+
+
+def test_garbage_between_frames_is_counted_and_skipped():
+    rng = random.Random(2)
+    a, b = _frame(rng), _frame(rng)
+    dec = Decoder()
+    assert dec.feed(b"\x00\xa5\x01" + encode(a) + b"\xa5\x5a\xff" + encode(b)) == [a, b]
+    assert dec.garbage == 6

@@ -72,8 +72,13 @@ def read_benchtop_csv(path: str | Path) -> BenchData:
     for a missing header or column, a short or long row, a non-number, a non-finite value or a leg outside 0..5;
     ``OSError`` if the file cannot be opened."""
     name = str(path)
-    with open(path, newline="") as f:
-        rows = [(i + 1, r) for i, r in enumerate(csv.reader(f))]
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = [(i + 1, r) for i, r in enumerate(csv.reader(f))]
+    except UnicodeDecodeError as exc:
+        raise BenchtopFormatError(f"{name}: not a CSV text file (byte {exc.start} is not UTF-8)") from None
+    except csv.Error as exc:  # a NUL byte: a binary file (an MCAP recording, say)
+        raise BenchtopFormatError(f"{name}: not a CSV text file ({exc})") from None
     body = [(n, r) for n, r in rows if r and not r[0].lstrip().startswith("#") and any(c.strip() for c in r)]
     if not body:
         raise BenchtopFormatError(f"{name}: no header line (expected columns {', '.join(REQUIRED_COLUMNS)})")

@@ -178,17 +178,40 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     return Config(protocol, link, adc, tuple(slaves), robot, run)
 
 
+def _resolve_source_paths(data: dict, folder: Path) -> None:
+    """A CSV strain source's relative path is relative to the config file that names it, not to the working
+    directory (so a config and its data travel together)."""
+    slaves = data.get("slaves")
+    if not isinstance(slaves, dict):
+        return
+    units = slaves.get("unit")
+    specs = [slaves.get("source")]
+    if isinstance(units, dict):
+        specs += [unit.get("source") for unit in units.values() if isinstance(unit, dict)]
+    for spec in specs:
+        if isinstance(spec, dict) and spec.get("kind") == "csv" and isinstance(spec.get("path"), str):
+            if not Path(spec["path"]).is_absolute():
+                spec["path"] = str(folder / spec["path"])
+
+
 def load(path: str | Path | None, overrides: dict | None = None) -> Config:
     """Read a TOML file (or defaults when path is None), then apply CLI overrides ({"section": {"key": value}})."""
     data: dict = {}
     if path is not None:
         p = Path(path)
         try:
-            data = tomllib.loads(p.read_text())
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"config file {p} not found") from None
+        except IsADirectoryError:
+            raise ConfigError(f"config file {p} is a directory, not a file") from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"config file {p}: not UTF-8 text (byte {exc.start}); TOML is UTF-8") from None
+        except OSError as exc:
+            raise ConfigError(f"config file {p}: {exc.strerror or exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"config file {p}: {exc}") from None
+        _resolve_source_paths(data, p.parent)
     for section, table in (overrides or {}).items():
         data.setdefault(section, {}).update(table)
     return from_dict(data)

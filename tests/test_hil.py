@@ -11,6 +11,9 @@ import time
 
 import pytest
 
+from legnet.analysis.timing import analyse_timing
+from legnet.records.recording import read_recording
+
 LEGNET = [sys.executable, "-m", "legnet"]
 
 
@@ -237,6 +240,15 @@ def test_udp_link_and_a_bridge_between_two_links(tmp_path):
     assert sum(c["late"] for c in s["slaves"].values()) < 0.02 * 6 * s["cycles"]  # the bridge kept the timing
     counts = json.loads(b_out.splitlines()[-1])["frames"]
     assert counts["a_to_b"] > 5 * counts["b_to_a"] > 0
+    # the bridge's recording names senders as recordings do: `timing` finds its syncs, `inspect` its duration (issue 9)
+    rec = read_recording(tmp_path / "bridge.mcap")
+    senders = {f["sender"] for f in rec.frames}
+    assert "master" in senders and senders - {"master"} <= {str(i) for i in range(6)}
+    t = analyse_timing(rec.config, rec.frames, rec.cycles)
+    assert t["sync_frames"] > 500 and not [v for v in t["violations"] if v["why"] == "before the first sync"]
+    info = json.loads(subprocess.run(LEGNET + ["inspect", str(tmp_path / "bridge.mcap"), "--json"], capture_output=True,
+                                     text=True, timeout=60).stdout)
+    assert info["duration_s"] > 2
 
 
 def test_raw_characters_over_tcp_work_with_pc_side_timing():

@@ -110,12 +110,15 @@ def add_protocol_flags(p) -> None:
 def read_recording_or_exit(path):
     from legnet.records.recording import read_recording
 
+    from legnet.files import FileArgumentError, check_input_file
+
+    check_input_file(path, "recording")
     try:
         return read_recording(path)
-    except FileNotFoundError:
-        raise ConfigError(f"recording {path} not found") from None
+    except OSError as exc:
+        raise FileArgumentError(f"recording {path}: {exc.strerror or exc}") from None
     except ValueError as exc:
-        raise ConfigError(str(exc)) from None
+        raise FileArgumentError(str(exc)) from None
 
 
 def log(msg: str) -> None:
@@ -130,10 +133,12 @@ def emit(summary: dict, as_json: bool) -> None:
 
 def load_calibration_file(path):
     from host.calibration import CalibrationError, load_calibration
+    from legnet.files import FileArgumentError, check_input_file
 
+    check_input_file(path, "calibration file")
     try:
         return load_calibration(path)
-    except FileNotFoundError:
-        raise ConfigError(f"calibration file {path} not found") from None
+    except OSError as exc:
+        raise FileArgumentError(f"calibration file {path}: {exc.strerror or exc}") from None
     except CalibrationError as exc:
-        raise ConfigError(str(exc)) from None
+        raise FileArgumentError(str(exc)) from None

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 
 from legnet.cli.common import (
@@ -9,6 +10,7 @@ from legnet.cli.common import (
     load_calibration_file,
 )
 from legnet.config import ConfigError
+from legnet.files import AtomicOutputs, FileArgumentError, check_input_file
 
 
 def cmd_bench(args) -> int:
@@ -21,8 +23,10 @@ def cmd_bench(args) -> int:
         legs = parse_ids(args.legs, 6)
     except LinkError as exc:
         raise ConfigError(str(exc).replace("--ids", "--legs")) from None
-    data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
-    write_csv(args.out, data)
+    with AtomicOutputs() as out:
+        csv_path = out.path(args.out, "--out")
+        data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
+        write_csv(csv_path, data)
     print(f"{args.out}: {len(data.leg)} benchtop samples of legs {legs} (virtual rig, seed {cfg.run.seed})")
     return 0
 
@@ -42,23 +46,33 @@ def cmd_sysid(args) -> int:
     from legnet.analysis.estimation import adc_conversion, calibrate_stance
 
     cfg = config_from_args(args)
+    if not (math.isfinite(args.mu) and args.mu > 0):
+        raise ConfigError(f"--mu {args.mu}: a friction coefficient must be a positive number (seed: 0.5)")
+    out = AtomicOutputs()  # the calibration and the plot: both or neither (a failed plot keeps the old calibration)
+    cal_path = out.path(args.out, "--out")
+    plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
+    check_input_file(args.bench, "benchtop file")
     try:
         data = read_benchtop_csv(args.bench)
-    except FileNotFoundError:
-        raise ConfigError(f"benchtop file {args.bench} not found") from None
+    except OSError as exc:
+        raise FileArgumentError(f"benchtop file {args.bench}: {exc.strerror or exc}") from None
     except BenchtopFormatError as exc:
-        raise ConfigError(str(exc)) from None
-    results = identify(data, friction_coefficient=args.mu)
+        raise FileArgumentError(str(exc)) from None
+    try:
+        results = identify(data, friction_coefficient=args.mu)
+    except ValueError as exc:  # e.g. no physically relevant sample for a leg
+        raise FileArgumentError(f"benchtop file {args.bench}: {exc}") from None
     missing = [leg for leg in range(6) if leg not in results]
     cal = calibration_from_sysid(results, adc_conversion(cfg), source=f"legnet sysid {args.bench}",
                                  missing_legs_from=min(results) if missing else None)
     if not args.no_stance:
         cal = cal.with_stance(calibrate_stance(cfg, cal))
-    save_calibration(args.out, cal)
-    if args.plot:
-        from legnet.analysis.plots import sysid_plot
+    with out:
+        save_calibration(cal_path, cal)
+        if plot_path:
+            from legnet.analysis.plots import sysid_plot
 
-        sysid_plot(data, results, args.plot, args.mu)
+            sysid_plot(data, results, plot_path, args.mu)
     if args.json:
         json.dump({"calibration": str(args.out), "legs": {str(k): fit_report_from_sysid(v) for k, v in results.items()},
                    "copied_legs": missing, "stance": cal.stance._asdict() if cal.stance else None}, sys.stdout)
@@ -86,10 +100,13 @@ def cmd_evaluate(args) -> int:
     if not all(0 < v <= 1.5 for v in speeds):
         raise ConfigError("--speeds: each speed must be in (0, 1.5] m/s")
     cal = load_calibration_file(args.calibration) if args.calibration else None
+    out = AtomicOutputs()
+    plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
     report, traces = evaluate(cfg, speeds, args.runs, args.duration, args.ber if args.ber is not None else 1e-4, cal,
                               cfg.run.seed)
-    if args.plot:
-        evaluation_plot(traces, args.plot)
+    with out:
+        if plot_path:
+            evaluation_plot(traces, plot_path)
     if args.json:
         json.dump(report, sys.stdout)
         sys.stdout.write("\n")

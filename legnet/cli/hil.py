@@ -29,7 +29,10 @@ def cmd_master(args) -> int:
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
     recorder = None
     if args.record:
+        from legnet.files import check_output_path
         from legnet.records.recording import Recorder
+
+        check_output_path(args.record, "--record")
 
         recorder = Recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
     run = MasterRun(cfg, args.link, recorder)
@@ -68,7 +71,10 @@ def cmd_bridge(args) -> int:
     cfg = config_from_args(args)
     recorder = None
     if args.record:
+        from legnet.files import check_output_path
         from legnet.records.recording import Recorder
+
+        check_output_path(args.record, "--record")
 
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:

@@ -22,19 +22,45 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def user_error_message(exc: BaseException) -> str | None:
+    """One line for the errors a user can meet (bad configuration, a link that cannot be used, a path that cannot be
+    read or written, a file that is not what it should be); None for anything else. Exit status 2 for all of them."""
+    from legnet.files import FileArgumentError
+    from legnet.links.url import LinkError
+
+    if isinstance(exc, BaseExceptionGroup):  # raised inside a TaskGroup: the first of its errors, if it is a user's
+        messages = [user_error_message(e) for e in exc.exceptions]
+        return messages[0] if all(messages) else None
+    if isinstance(exc, FileArgumentError):
+        return str(exc)
+    if isinstance(exc, ConfigError):
+        return f"configuration error: {exc}"
+    if isinstance(exc, LinkError):
+        return f"link error: {exc}"
+    if isinstance(exc, UnicodeDecodeError):
+        return f"not UTF-8 text (byte {exc.start}): {exc.reason}"
+    if isinstance(exc, OSError) and not isinstance(exc, (BrokenPipeError, ConnectionError)):
+        where = f"{exc.filename}: " if exc.filename else ""
+        return f"{where}{exc.strerror or exc}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except ConfigError as exc:
-        print(f"legnet: configuration error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:  # `legnet ... | head`: the reader went away; not an error of ours
         sys.stderr.close()
         return 0
+    except Exception as exc:
+        message = user_error_message(exc)
+        if message is None:
+            raise  # a defect of ours: the traceback is what a bug report needs
+        print(f"legnet: {message}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

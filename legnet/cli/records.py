@@ -10,6 +10,8 @@ from legnet.cli.common import (
     protocol_overrides,
     read_recording_or_exit,
 )
+from legnet.config import ConfigError
+from legnet.files import AtomicOutputs
 
 
 def cmd_budget(args) -> int:
@@ -23,7 +25,8 @@ def cmd_budget(args) -> int:
     if args.plot:
         from legnet.analysis.plots import budget_plot
 
-        budget_plot(budget, args.plot)
+        with AtomicOutputs() as out:
+            budget_plot(budget, out.path(args.plot, "--plot", plot=True))
     if args.json:
         json.dump(budget, sys.stdout)
         sys.stdout.write("\n")
@@ -45,6 +48,9 @@ def cmd_inspect(args) -> int:
     t0 = rec.cycles[0]["sample_time_ns"] if rec.cycles else 0
     t1 = rec.cycles[-1]["sample_time_ns"] if rec.cycles else 0
     rate = cfg.get("protocol", {}).get("cycle_hz", 0)
+    if not rec.cycles and rec.frames:  # a bridge records frames only: their span is the duration
+        t0 = min(f["t_start_ns"] for f in rec.frames)
+        t1 = max(f["t_end_ns"] for f in rec.frames)
     info = {
         "file": str(rec.path),
         "size_bytes": rec.size,
@@ -82,14 +88,21 @@ def cmd_timing(args) -> int:
     from legnet.analysis.timing import analyse_timing, protocol_params, render_timing
     from protocol.budget import analyse
 
+    out = AtomicOutputs()
+    plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
     rec = read_recording_or_exit(args.file)
+    if not any(f.get("sender") == "master" for f in rec.frames):
+        raise ConfigError(f"recording {args.file} holds no sync frame ({len(rec.frames)} frames, {len(rec.cycles)} cycles):"
+                          " nothing to check against the budget")
     starts: dict = {}
     t = analyse_timing(rec.config, rec.frames, rec.cycles, starts)
     t["integrity"] = "complete" if rec.complete else "truncated"
-    if args.plot:
-        from legnet.analysis.plots import timing_plot
+    with out:
+        if plot_path:
+            from legnet.analysis.plots import timing_plot
 
-        timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles], args.plot)
+            timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles],
+                        plot_path)
     if args.json:
         json.dump(t, sys.stdout)
         sys.stdout.write("\n")

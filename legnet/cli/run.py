@@ -48,7 +48,10 @@ def cmd_run(args) -> int:
     status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
     recorder = None
     if args.record:
+        from legnet.files import check_output_path
         from legnet.records.recording import Recorder
+
+        check_output_path(args.record, "--record")
 
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:

@@ -28,6 +28,7 @@ from protocol.records import CycleRecord
 
 FRAMES_TOPIC = "/legnet/frames"
 CYCLES_TOPIC = "/legnet/cycles"
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the MCAP specification's leading magic
 MASTER = "master"
 
 FRAME_SCHEMA = {
@@ -199,6 +200,11 @@ def read_recording(path: str | Path) -> Recording:
     rec = Recording(path, size=path.stat().st_size)
     channels: dict[int, str] = {}
     with open(path, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC:  # empty, text, or another format: not a recording at all (not a truncated one)
+            what = "is empty" if not head else "does not start with the MCAP magic"
+            raise ValueError(f"{path} is not an MCAP file: it {what}")
+        f.seek(0)
         reader = StreamReader(f, validate_crcs=True)
         try:
             for r in reader.records:

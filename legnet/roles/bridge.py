@@ -10,6 +10,15 @@ from legnet.links.transport import TransportLink, arrivals
 from legnet.roles.common import install_stop, link_watch, sleep_or_stop
 
 
+def recorded_sender(frame, sync_chars: int) -> str:
+    """Who sent a bridged frame, as recordings name senders (docs/recording.md): ``master`` for a sync, the slave's
+    node id where the link says it (timed frames), else ``slave``. Naming the link URL instead made `legnet timing`
+    find no sync at all."""
+    if frame.sender is not None:
+        return str(frame.sender)
+    return "master" if len(frame.data) == sync_chars else "slave"
+
+
 def run_bridge(config: Config, url_a: str, url_b: str, duration_s: float | None, recorder=None, log=None) -> dict:
     """`legnet bridge A B`: every frame received on one link is sent on the other with its timing (its first bit's
     time is kept; the link paces it)."""
@@ -22,12 +31,13 @@ def run_bridge(config: Config, url_a: str, url_b: str, duration_s: float | None,
         install_stop(stop)
         counts = {"a_to_b": 0, "b_to_a": 0}
 
-        async def pump(src: TransportLink, dst: TransportLink, key: str, name: str):
+        async def pump(src: TransportLink, dst: TransportLink, key: str):
             async for frames in arrivals(src, stop):
                 for f in frames:
                     counts[key] += 1
                     if recorder is not None:
-                        recorder.frame(name, f.t_start_ns, f.t_end_ns, f.data, [], [])
+                        sender = recorded_sender(f, config.protocol.sync_chars)
+                        recorder.frame(sender, f.t_start_ns, f.t_end_ns, f.data, ["slaves" if sender == "master" else "master"], [])
                     # keep the frame's own first-bit time: a timed link carries it on, a raw link writes it at once
                     dst.send(f.data, f.t_start_ns)
 
@@ -35,8 +45,8 @@ def run_bridge(config: Config, url_a: str, url_b: str, duration_s: float | None,
         await b.start()
         try:
             async with asyncio.TaskGroup() as tg:
-                tg.create_task(pump(a, b, "a_to_b", url_a))
-                tg.create_task(pump(b, a, "b_to_a", url_b))
+                tg.create_task(pump(a, b, "a_to_b"))
+                tg.create_task(pump(b, a, "b_to_a"))
                 if log is not None:
                     tg.create_task(link_watch(a, stop, log))
                     tg.create_task(link_watch(b, stop, log))

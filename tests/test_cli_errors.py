@@ -1,0 +1,122 @@
+"""Errors a user meets (issue 9): each is one line on stderr naming the problem, exit status 2, never a traceback, and
+nothing already good is lost (outputs are written all or none). In-process through ``legnet.cli.main``."""
+import json
+
+import pytest
+
+from legnet.cli import main
+
+CSV_HEADER = "leg,strain_ue,length_m,deflection_rad,force_normal_n,force_shear_n\n"
+
+
+def fails_cleanly(capsys, *argv, expect: str) -> str:
+    """Run the CLI; it must exit 2 with one legnet: line on stderr that contains ``expect``."""
+    rc = main(list(argv))
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2, err
+    assert len(lines) == 1 and lines[0].startswith("legnet: ") and "Traceback" not in err, err
+    assert expect in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.fixture
+def files(tmp_path):
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    (tmp_path / "text.mcap").write_text("hello\n")
+    (tmp_path / "latin1.toml").write_bytes("[run]\nseed = 1 # caf\xe9\n".encode("latin-1"))
+    (tmp_path / "folder").mkdir()
+    return tmp_path
+
+
+@pytest.mark.parametrize("verb", ["inspect", "timing"])
+@pytest.mark.parametrize("name, why", [("empty.mcap", "is empty"), ("text.mcap", "MCAP magic")])
+def test_empty_or_text_files_are_not_recordings(capsys, files, verb, name, why):
+    """Before: timing said PASS with exit 0, inspect said 'truncated' with exit 3."""
+    fails_cleanly(capsys, verb, str(files / name), expect=why)
+
+
+def test_a_recording_without_syncs_has_no_timing_to_check(capsys, files):
+    from legnet.records.recording import Recorder
+
+    rec = Recorder(files / "nothing.mcap", config={}, seed=0)
+    rec.close()
+    fails_cleanly(capsys, "timing", str(files / "nothing.mcap"), expect="no sync frame")
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["inspect", "{d}"], "is a directory"),
+    (["run", "--config", "{d}", "--duration", "1"], "is a directory"),
+    (["run", "--clock", "virtual", "--duration", "0.1", "--calibration", "{d}"], "is a directory"),
+    (["bench", "--out", "{d}"], "is a directory"),
+    (["sysid", "{d}"], "is a directory"),
+])
+def test_a_directory_where_a_file_belongs(capsys, files, argv, expect):
+    fails_cleanly(capsys, *[a.format(d=files / "folder") for a in argv], expect=expect)
+
+
+def test_a_config_that_is_not_utf8(capsys, files):
+    fails_cleanly(capsys, "budget", "--config", str(files / "latin1.toml"), expect="not UTF-8")
+
+
+@pytest.mark.parametrize("content", [b"\x89MCAP0\r\n\x00\x01\x02binary", b"\xff\xfe\x00leg,strain"])
+def test_sysid_on_a_binary_file(capsys, files, content):
+    (files / "bench.mcap").write_bytes(content)
+    fails_cleanly(capsys, "sysid", str(files / "bench.mcap"), "--no-stance", expect="not a CSV text file")
+
+
+@pytest.mark.parametrize("mu", ["-1", "0", "nan", "inf"])
+def test_sysid_rejects_a_friction_coefficient_that_is_not_positive(capsys, files, mu):
+    (files / "bench.csv").write_text(CSV_HEADER + "0,1,0.17,0,1,0\n")
+    fails_cleanly(capsys, "sysid", str(files / "bench.csv"), f"--mu={mu}", expect="--mu")
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--clock", "virtual", "--duration", "0.1", "--no-pose", "--record", "{m}/run.mcap"],
+    ["bench", "--out", "{m}/bench.csv"],
+    ["budget", "--plot", "{m}/cycle.png"],
+    ["evaluate", "--plot", "{m}/fig.png"],
+    ["master", "--link", "tcp://127.0.0.1:9", "--record", "{m}/m.mcap"],
+])
+def test_outputs_into_a_missing_folder_fail_before_any_work(capsys, files, argv):
+    line = fails_cleanly(capsys, *[a.format(m=files / "missing") for a in argv], expect="does not exist")
+    assert str(files / "missing") in line
+    assert not (files / "missing").exists()
+
+
+def test_a_plot_format_matplotlib_cannot_write(capsys, files):
+    fails_cleanly(capsys, "budget", "--plot", str(files / "cycle.xyz"), expect="cannot draw a .xyz")
+
+
+def test_sysid_writes_calibration_and_plot_all_or_none(capsys, files, monkeypatch):
+    """Before: the calibration file was written, then the plot failed. Now a failed plot keeps the old calibration."""
+    assert main(["bench", "--out", str(files / "bench.csv"), "--legs", "0"]) == 0
+    cal = files / "calibration.json"
+    cal.write_text('{"the": "previous calibration"}')
+    import legnet.analysis.plots as plots
+
+    def broken_plot(*args):
+        raise OSError(28, "No space left on device", args[2])
+
+    monkeypatch.setattr(plots, "sysid_plot", broken_plot)
+    fails_cleanly(capsys, "sysid", str(files / "bench.csv"), "--no-stance", "--out", str(cal), "--plot",
+                  str(files / "fig4.png"), expect="No space left on device")
+    assert json.loads(cal.read_text()) == {"the": "previous calibration"}
+    assert sorted(p.name for p in files.iterdir() if p.name.startswith(".")) == []  # no temporary file left behind
+    monkeypatch.undo()
+    assert main(["sysid", str(files / "bench.csv"), "--no-stance", "--out", str(cal), "--plot", str(files / "fig4.png")]) == 0
+    assert "legs" in json.loads(cal.read_text()) and (files / "fig4.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_csv_strain_paths_resolve_against_the_config_files_folder(files, tmp_path, monkeypatch):
+    from legnet.config import load
+
+    conf = files / "conf"
+    conf.mkdir()
+    (conf / "walk.csv").write_text("t,leg0\n0,100\n1,200\n")
+    (conf / "bench.toml").write_text('[slaves.source]\nkind = "csv"\npath = "walk.csv"\ncolumn = "leg0"\ntime_column = "t"\n'
+                                     '[slaves.unit.2.source]\nkind = "csv"\npath = "walk.csv"\ncolumn = "leg0"\n'
+                                     'rate_hz = 300.0\n')
+    monkeypatch.chdir(files / "folder")  # somewhere else: the CSV is not here
+    cfg = load(conf / "bench.toml")
+    assert cfg.slaves[0].source["path"] == str(conf / "walk.csv") == cfg.slaves[2].source["path"]

@@ -13,6 +13,29 @@ from legnet.cli.common import (
 from legnet.config import ConfigError
 
 
+def view_consumer(cfg, recorder, live):
+    """The Foxglove channels of a recording (legnet/records/foxglove.py): fed by the live pose's estimates, or by the
+    records alone (link quality) without it. Returns a consumer: it hooks in before the first cycle."""
+    from protocol.schedule import CycleSchedule
+    from legnet.records.foxglove import FoxgloveView, RecorderSink
+
+    view = FoxgloveView(cfg.protocol.n_slaves, CycleSchedule(cfg.protocol).slack_ns,
+                        calibration=live.calibration if live is not None else None,
+                        hip_positions_m=cfg.robot.hip_positions_m, wall_offset_ns=recorder.wall_offset_ns)
+    view.sinks.append(RecorderSink(recorder))
+    if live is not None:
+        from host.calibration import calibration_to_dict
+
+        recorder.add_metadata("legnet.calibration", {"calibration": json.dumps(calibration_to_dict(live.calibration))})
+        live.on_estimate.append(view.publish)
+
+    async def hook(net):
+        if live is None:
+            net.master.on_record.append(view.publish)
+
+    return hook
+
+
 def cmd_run(args) -> int:
     from legnet.clocks import RealtimeClock, VirtualClock
     from legnet.network import run_virtual_network
@@ -37,23 +60,24 @@ def cmd_run(args) -> int:
     live = None
     consumers = []
     if not getattr(args, "no_pose", False):
-        from legnet.analysis.estimation import LivePose, virtual_calibration
+        from legnet.analysis.calibration_cache import cached_virtual_calibration
+        from legnet.analysis.estimation import LivePose
 
         if getattr(args, "calibration", None):
             cal = load_calibration_file(args.calibration)
-        else:
-            cal = virtual_calibration(cfg, seed=cfg.run.seed)[0]  # the virtual benchtop, as `legnet sysid` would
+        else:  # the virtual benchtop's, as `legnet sysid` would make it; built once per configuration and code
+            cal = cached_virtual_calibration(cfg, seed=cfg.run.seed)
         live = LivePose(cal, cfg.robot.hip_positions_m)
         consumers.append(lambda net: live.attach(net, cfg.run.queue_length))
     status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
     recorder = None
     if args.record:
         from legnet.files import check_output_path
-        from legnet.records.recording import Recorder
+        from legnet.records.recording import Recorder, wall_offset_ns
 
         check_output_path(args.record, "--record")
-
-        recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
+        recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed, wall_offset=wall_offset_ns(clock))
+        consumers.append(view_consumer(cfg, recorder, live))
     try:
         _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder, consumers=consumers,
                                          remote_slaves=remote)

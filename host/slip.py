@@ -1,0 +1,631 @@
+"""Is it a spring-loaded inverted pendulum? The SLIP analysis of running (SLIP seed, Altendorfer et al., sections
+3.3-3.4, Table 1, Figs. 3-4), each stage its own function of arrays.
+
+Conventions (the seed's, section 3.4.1 footnote 4): sagittal plane, ``y`` fore/aft (positive forward), ``z``
+vertical (positive up); gravity g = (0, -g). Forces are the summed ground reaction forces on the robot (N), ``f_z``
+vertical, ``f_y`` fore/aft. Times in seconds, positions in metres, stiffness in N/m. Arrays are 1-D of one length N
+(samples of a uniformly sampled record, rate ``fs_hz``) unless a docstring says otherwise.
+
+The pipeline (``analyze_running`` runs it all):
+
+1. ``lowpass_forces``: 2nd-order Butterworth at 50 Hz (seed 3.3), zero phase. ``filtfilt`` runs the filter twice,
+   which squares the magnitude (4th-order roll-off, -6 dB at the design cutoff; estimation.md): the design cutoff is
+   raised by Winter's two-pass correction so the combined response is -3 dB at 50 Hz, as a 50 Hz filter should be.
+2. ``force_minima``: the minima of the vertical force isolate strides; a stride (two steps, one per tripod) runs from
+   one minimum to the second next (seed 3.3, footnote 2).
+3. ``spectrum_criterion``: running only if the power spectrum of the vertical force peaks at twice the cycle
+   frequency and the power within +-epsilon of that peak is more than 0.8 of the total (seed 3.3, after [16]).
+4. ``integrate_stride``: velocities and positions by integrating (F - m g) / m over each stride with the seed's
+   integration constants (3.3): initial vertical speed from periodicity (back to the initial height after one
+   stride), initial forward speed so the stride's mean forward speed equals the measured average speed, initial
+   height the neutral height 0.164 m, initial fore/aft position irrelevant (0).
+5. ``fitting_populations``: per step, from the vertical minimum of the COM (mid-stance; the pivot, i.e. the centre
+   of pressure, is assumed below it, footnote 4) to the next zero crossing of the vertical COM force F_z - m g
+   (seed 3.4.1).
+6. ``fit_hooke``: b/|b| (kappa_1 - kappa_2 |b|) = m (b'' - g), linear least squares in (kappa_1, kappa_2);
+   kappa = kappa_2, q_r0 = kappa_1 / kappa_2 (seed 3.4.1, the displayed equation).
+7. ``simulate_slip``: the SLIP stance (then ballistic flight if the leg reaches its rest length) with scipy's
+   ``solve_ivp`` and events, over the same time as the data, from the data's state at the minimum (seed 3.4.1).
+8. ``percent_errors``: Delta X_L1 = 100 ||X - X_SLIP||_1 / Range(X), Delta X_L2 = 100 ||X - X_SLIP||_2 / ||X||_2 for
+   X in {z, y, z', y'} and their average Delta_Lp (seed 3.4.1). The seed's ||.||_1 is an integral over time, which
+   leaves Delta_L1 in seconds; we use the time average (1/T) integral |.| dt so that it is a percentage of the range.
+   Norms are sums over the samples times the sample spacing.
+9. ``cross_validate``: r = floor(N / 20) interleaved, evenly spaced fitting populations of length floor(N / r), each
+   fitted alone and scored on itself and on its complement (seed 3.4.1).
+10. ``noise_floor``: delta X / Range(X) from a 1 % force error (delta F = 0.01 F, seed 3.4.1) and the uncertainty of
+    the forward-speed integration constant, propagated through the same integration and averaged over the stride.
+    Position offsets (initial height and fore/aft position) are left out "because it is an offset" (seed 3.4.1).
+
+``analyze_kinematics`` is the same fit from positions alone (no force plate): accelerations by differentiating, for
+LegNet's own estimate of the body's path.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Sequence
+
+import numpy as np
+from scipy import integrate, signal
+
+STANDARD_GRAVITY_MPS2 = 9.80665
+NEUTRAL_HEIGHT_M = 0.164  # seed 3.3: RHex's height with all legs vertical, the initial height of every stride
+BUTTERWORTH_ORDER = 2  # seed 3.3
+BUTTERWORTH_CUTOFF_HZ = 50.0  # seed 3.3
+SPECTRUM_RATIO_MIN = 0.8  # seed 3.3: integrated power around the maximum / total > 0.8
+CROSS_VALIDATION_SAMPLES = 20  # seed 3.4.1: r = floor(N / 20) fitting populations
+FORCE_RELATIVE_ERROR = 0.01  # seed 3.4.1: delta F_ground ~ 0.01 F_ground
+# Forward-speed integration constant: the seed matched the stride's mean speed to the average over both plates; its
+# uncertainty is not given. 1 % of the speed, the same relative size as the force error, unless the caller knows better.
+FORWARD_SPEED_RELATIVE_ERROR = 0.01
+X_NAMES = ("y", "z", "vy", "vz")  # Table 1's order: y, z, y', z'
+
+
+class SlipError(ValueError):
+    """The data cannot be analysed as asked (too short, no strides, no population); the message says why."""
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 1. filter
+
+
+def two_pass_cutoff_hz(cutoff_hz: float, fs_hz: float, order: int = BUTTERWORTH_ORDER) -> float:
+    """Design cutoff (Hz) of a Butterworth low-pass that, run forward and backward (``sosfiltfilt``), is -3 dB at
+    ``cutoff_hz``. Two passes square |H|: |H(f)|^2 = 1/2 needs (f/f_d)^(2n) = sqrt(2) - 1 in the analogue prototype
+    (Winter, Biomechanics and Motor Control of Human Movement, 2009, sec. 3.4.4.3, correction factor
+    C = (2^(1/2) - 1)^(1/(2n)), 0.802 for n = 2), then pre-warped for the bilinear transform."""
+    correction = (math.sqrt(2.0) - 1.0) ** (1.0 / (2 * order))
+    warped = math.tan(math.pi * cutoff_hz / fs_hz) / correction
+    design = fs_hz / math.pi * math.atan(warped)
+    if not 0 < design < fs_hz / 2:
+        raise SlipError(f"cutoff {cutoff_hz} Hz is not below the Nyquist frequency of {fs_hz} Hz")
+    return design
+
+
+def lowpass_forces(force: np.ndarray, fs_hz: float, cutoff_hz: float = BUTTERWORTH_CUTOFF_HZ,
+                   order: int = BUTTERWORTH_ORDER) -> np.ndarray:
+    """Zero-phase Butterworth low-pass of ``force`` (N,), seed 3.3: order 2, -3 dB at 50 Hz after both passes
+    (``two_pass_cutoff_hz``). Second-order sections; the ends are padded by odd reflection over three time
+    constants of the cutoff (``sosfiltfilt``'s default padding is a few samples only, estimation.md)."""
+    force = np.asarray(force, dtype=float)
+    sos = signal.butter(order, two_pass_cutoff_hz(cutoff_hz, fs_hz, order), btype="low", fs=fs_hz, output="sos")
+    padlen = min(force.size - 1, int(math.ceil(3.0 * fs_hz / cutoff_hz)))
+    return signal.sosfiltfilt(sos, force, padtype="odd", padlen=padlen)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 2. strides
+
+
+def force_minima(f_z: np.ndarray, fs_hz: float, cycle_time_s: float) -> np.ndarray:
+    """Indices of the minima of the vertical force, one per step (two per stride, seed 3.3 and footnote 2). Minima
+    closer than 0.6 of a step (half a cycle) are one minimum; a flat minimum (flight, zero force) gives its middle."""
+    f_z = np.asarray(f_z, dtype=float)
+    step = 0.5 * cycle_time_s * fs_hz
+    span = float(np.ptp(f_z)) if f_z.size else 0.0
+    idx, _ = signal.find_peaks(-f_z, distance=max(1, int(0.6 * step)), prominence=0.1 * span if span > 0 else None)
+    return idx
+
+
+def strides_from_minima(minima: np.ndarray) -> list[tuple[int, int, int]]:
+    """Strides as (start, middle, end) indices of consecutive vertical-force minima: a stride holds two steps,
+    start..middle and middle..end (seed 3.3). Strides follow each other without overlap."""
+    minima = np.asarray(minima)
+    return [(int(minima[i]), int(minima[i + 1]), int(minima[i + 2])) for i in range(0, minima.size - 2, 2)]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 3. power-spectrum criterion
+
+
+class SpectrumCheck(NamedTuple):
+    peak_hz: float  # frequency of the global maximum of P(f) (the mean removed)
+    expected_hz: float  # 2 f_c = 2 / T_c
+    epsilon_hz: float
+    ratio: float  # integral of P over 2 f_c +- epsilon / integral over all f
+    running: bool
+    reason: str  # empty when running
+
+
+def spectrum_criterion(f_z: np.ndarray, fs_hz: float, cycle_time_s: float, ratio_min: float = SPECTRUM_RATIO_MIN,
+                       epsilon_hz: float | None = None) -> SpectrumCheck:
+    """Seed 3.3: running only if the maximum of the power spectrum P(f) of the vertical force is at twice the cycle
+    frequency f_c = 1/T_c (two steps a cycle) and the integrated P(f) over [2 f_c - eps, 2 f_c + eps] over the total
+    exceeds 0.8. The mean (the robot's weight) is removed first: at f = 0 it would dominate any total. eps defaults
+    to f_c / 2, half way to the neighbouring harmonics f_c and 3 f_c, which "includes the global maximum alone". The
+    peak is at 2 f_c if it is within one frequency bin or 5 % of it, whichever is wider."""
+    f_z = np.asarray(f_z, dtype=float)
+    fc = 1.0 / cycle_time_s
+    expected = 2.0 * fc
+    eps = 0.5 * fc if epsilon_hz is None else epsilon_hz
+    freqs, power = signal.periodogram(f_z - f_z.mean(), fs=fs_hz, window="hann", detrend=False)
+    total = integrate.trapezoid(power, freqs)
+    if f_z.size < 2 or not total > 0:
+        return SpectrumCheck(float("nan"), expected, eps, 0.0, False, "the vertical force is constant")
+    peak = float(freqs[int(np.argmax(power))])
+    band = (freqs >= expected - eps) & (freqs <= expected + eps)
+    ratio = float(integrate.trapezoid(power[band], freqs[band]) / total) if band.sum() > 1 else 0.0
+    tolerance = max(freqs[1] - freqs[0], 0.05 * expected)
+    if abs(peak - expected) > tolerance:
+        reason = f"power spectrum peaks at {peak:.2f} Hz, not at 2 f_c = {expected:.2f} Hz (seed 3.3: not running)"
+    elif ratio <= ratio_min:
+        reason = f"power within {eps:.2f} Hz of 2 f_c is {ratio:.2f} of the total, not above {ratio_min} (seed 3.3)"
+    else:
+        reason = ""
+    return SpectrumCheck(peak, expected, eps, ratio, not reason, reason)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 4. integration
+
+
+class StrideKinematics(NamedTuple):
+    """COM trajectory over one stride (arrays (M,)), from the forces by integration (seed 3.3)."""
+
+    t_s: np.ndarray  # time since the stride's first sample
+    y_m: np.ndarray
+    z_m: np.ndarray
+    vy_mps: np.ndarray
+    vz_mps: np.ndarray
+    f_y_n: np.ndarray  # the ground reaction force the trajectory came from
+    f_z_n: np.ndarray
+
+
+def integrate_stride(f_y: np.ndarray, f_z: np.ndarray, fs_hz: float, mass_kg: float, forward_speed_mps: float,
+                     neutral_height_m: float = NEUTRAL_HEIGHT_M) -> StrideKinematics:
+    """Integrate one stride's forces (M,) (or stacks of strides (..., M)) to velocities and positions with the seed's integration constants (3.3):
+    m y'' = F_y, m z'' = F_z - m g (trapezoidal rule); z(0) = neutral height; z'(0) from periodicity, z(T) = z(0);
+    y'(0) so that the stride's mean y' is ``forward_speed_mps``; y(0) = 0 (irrelevant)."""
+    f_y = np.asarray(f_y, dtype=float)
+    f_z = np.asarray(f_z, dtype=float)
+    if f_z.shape[-1] < 3:
+        raise SlipError("a stride needs at least 3 samples")
+    t = np.arange(f_z.shape[-1]) / fs_hz
+    duration = t[-1]
+    a_y = f_y / mass_kg
+    a_z = f_z / mass_kg - STANDARD_GRAVITY_MPS2
+    dv_y = integrate.cumulative_trapezoid(a_y, t, initial=0.0, axis=-1)
+    dv_z = integrate.cumulative_trapezoid(a_z, t, initial=0.0, axis=-1)
+    dz = integrate.cumulative_trapezoid(dv_z, t, initial=0.0, axis=-1)
+    vz0 = -dz[..., -1:] / duration  # periodicity: z(T) = z0 + vz0 T + dz(T) = z0
+    vy0 = forward_speed_mps - integrate.trapezoid(dv_y, t, axis=-1)[..., None] / duration  # mean speed matched
+    v_y = vy0 + dv_y
+    v_z = vz0 + dv_z
+    y = integrate.cumulative_trapezoid(v_y, t, initial=0.0, axis=-1)
+    z = neutral_height_m + vz0 * t + dz
+    return StrideKinematics(t, y, z, v_y, v_z, f_y, f_z)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 5. fitting populations
+
+
+def fitting_population(z: np.ndarray, f_z: np.ndarray, mass_kg: float, step_start: int, step_end: int
+                       ) -> tuple[int, int] | None:
+    """The population of one step (seed 3.4.1): from the COM's vertical minimum within [step_start, step_end) to the
+    next zero crossing of the vertical COM force F_z - m g (inclusive, the first sample at or below zero). None if
+    the force does not cross zero before the step's end."""
+    z = np.asarray(z)
+    net = np.asarray(f_z) - mass_kg * STANDARD_GRAVITY_MPS2
+    i0 = step_start + int(np.argmin(z[step_start:step_end]))
+    after = np.flatnonzero(net[i0 + 1:step_end + 1] <= 0.0)
+    if net[i0] <= 0.0 or after.size == 0:
+        return None
+    return i0, i0 + 1 + int(after[0])
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 6. Hooke-law fit
+
+
+class HookeFit(NamedTuple):
+    kappa_n_per_m: float  # kappa = kappa_2
+    q_r0_m: float  # q_r0 = kappa_1 / kappa_2
+    kappa1_n: float
+    residual_rms_n: float
+
+
+def fit_hooke(b_y: np.ndarray, b_z: np.ndarray, f_y: np.ndarray, f_z: np.ndarray) -> HookeFit:
+    """Seed 3.4.1: b/|b| (kappa_1 - kappa_2 |b|) = m (b'' - g) = F (the ground reaction force), with b = (y, z) the
+    COM relative to the pivot. Two linear equations per sample in (kappa_1, kappa_2), solved by least squares."""
+    b_y, b_z, f_y, f_z = (np.asarray(a, dtype=float) for a in (b_y, b_z, f_y, f_z))
+    norm = np.hypot(b_y, b_z)
+    u_y, u_z = b_y / norm, b_z / norm
+    design = np.concatenate([np.column_stack([u_y, -u_y * norm]), np.column_stack([u_z, -u_z * norm])])
+    rhs = np.concatenate([f_y, f_z])
+    (k1, k2), *_ = np.linalg.lstsq(design, rhs, rcond=None)
+    resid = rhs - design @ np.array([k1, k2])
+    q_r0 = k1 / k2 if k2 != 0 else float("nan")
+    return HookeFit(float(k2), float(q_r0), float(k1), float(np.sqrt(np.mean(resid**2))))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 7. SLIP simulation
+
+
+class SlipTrajectory(NamedTuple):
+    t_s: np.ndarray  # the requested times
+    y_m: np.ndarray  # relative to the pivot
+    z_m: np.ndarray
+    vy_mps: np.ndarray
+    vz_mps: np.ndarray
+    liftoff_s: float  # when the leg reached q_r0 (then ballistic flight); NaN if it stayed in stance
+    fell: bool  # the COM reached the ground: the values after it are NaN
+
+
+def slip_acceleration(b_y, b_z, kappa_n_per_m: float, q_r0_m: float, mass_kg: float):
+    """SLIP stance dynamics with the pivot at the origin: m b'' = kappa (q_r0 - |b|) b/|b| + m g (seed 3.4.1)."""
+    q = np.hypot(b_y, b_z)
+    s = kappa_n_per_m * (q_r0_m - q) / (mass_kg * q)
+    return s * b_y, s * b_z - STANDARD_GRAVITY_MPS2
+
+
+def simulate_slip(t_s: np.ndarray, state0: Sequence[float], kappa_n_per_m: float, q_r0_m: float, mass_kg: float,
+                  rtol: float = 1e-10, atol: float = 1e-12) -> SlipTrajectory:
+    """The SLIP from ``state0`` = (y, z, y', z') at ``t_s[0]`` (pivot at y = 0, z = 0) evaluated at ``t_s`` (M,)
+    increasing. Stance until the leg reaches its rest length q_r0 (event, terminal), then ballistic flight to the
+    end; a fall (z = 0, event) ends the trajectory, NaN after it."""
+    t_s = np.asarray(t_s, dtype=float)
+    out = np.full((4, t_s.size), np.nan)
+
+    def rhs(_t, s):
+        ay, az = slip_acceleration(s[0], s[1], kappa_n_per_m, q_r0_m, mass_kg)
+        return (s[2], s[3], ay, az)
+
+    def liftoff(_t, s):
+        return math.hypot(s[0], s[1]) - q_r0_m
+
+    liftoff.terminal, liftoff.direction = True, 1.0
+
+    def fall(_t, s):
+        return s[1]
+
+    fall.terminal, fall.direction = True, -1.0
+
+    events = [fall]
+    if math.hypot(state0[0], state0[1]) < q_r0_m:  # the leg is compressed: it can lift off
+        events.append(liftoff)
+    else:  # a leg at or beyond rest length with a positive kappa pulls: no liftoff event from the start
+        pass
+    sol = integrate.solve_ivp(rhs, (t_s[0], t_s[-1]), np.asarray(state0, dtype=float), method="DOP853",
+                              dense_output=True, events=events, rtol=rtol, atol=atol)
+    t_end = sol.t[-1]
+    inside = t_s <= t_end
+    out[:, inside] = sol.sol(t_s[inside])
+    liftoff_s, fell = float("nan"), False
+    if sol.status == 1:
+        if sol.t_events[0].size:
+            fell = True
+        elif len(events) > 1 and sol.t_events[1].size:
+            liftoff_s = float(sol.t_events[1][0])
+            y0, z0, vy0, vz0 = sol.y_events[1][0]
+            dt = t_s[~inside] - liftoff_s
+            z = z0 + vz0 * dt - 0.5 * STANDARD_GRAVITY_MPS2 * dt**2
+            flight = np.vstack([y0 + vy0 * dt, z, np.full_like(dt, vy0), vz0 - STANDARD_GRAVITY_MPS2 * dt])
+            flight[:, z < 0] = np.nan  # the ground ends the flight: a fall
+            fell = bool((z < 0).any())
+            out[:, ~inside] = flight
+    return SlipTrajectory(t_s, out[0], out[1], out[2], out[3], liftoff_s, fell)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 8. errors
+
+
+class PercentErrors(NamedTuple):
+    """Percentages per X in X_NAMES and their average Delta_Lp (seed 3.4.1)."""
+
+    l1: dict
+    l2: dict
+    l1_avg: float
+    l2_avg: float
+
+
+def percent_errors(data: dict, slip: dict, dt_s: float, mask: np.ndarray | None = None,
+                   range_of: dict | None = None) -> PercentErrors:
+    """Delta X_L1 = 100 mean|X - X_SLIP| / Range(X) and Delta X_L2 = 100 ||X - X_SLIP||_2 / ||X||_2 for X in
+    ``X_NAMES`` (``data`` and ``slip`` map names to arrays (M,)); ``mask`` selects the samples scored (a
+    cross-validation population); ``range_of`` gives Range(X) if not of the scored samples. NaN in the SLIP (a fall)
+    makes the error NaN."""
+    l1, l2 = {}, {}
+    for name in X_NAMES:
+        x = np.asarray(data[name], dtype=float)
+        s = np.asarray(slip[name], dtype=float)
+        if mask is not None:
+            x, s = x[mask], s[mask]
+        e = x - s
+        rng = range_of[name] if range_of is not None else float(np.ptp(x))
+        norm_x = math.sqrt(np.sum(x * x) * dt_s)
+        l1[name] = 100.0 * float(np.mean(np.abs(e))) / rng if rng > 0 else float("nan")
+        l2[name] = 100.0 * math.sqrt(np.sum(e * e) * dt_s) / norm_x if norm_x > 0 else float("nan")
+    return PercentErrors(l1, l2, float(np.mean(list(l1.values()))), float(np.mean(list(l2.values()))))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 9. cross-validation
+
+
+class CrossValidation(NamedTuple):
+    r: int  # number of fitting populations, floor(N / 20)
+    l1_fit: float  # means over the r populations (percent)
+    l1_cross: float
+    l1_cross_std: float
+    l2_fit: float
+    l2_cross: float
+    l2_cross_std: float
+
+
+def cross_validation_populations(n: int, samples: int = CROSS_VALIDATION_SAMPLES) -> list[np.ndarray]:
+    """Seed 3.4.1: r = floor(N / 20) evenly spaced fitting populations of length floor(N / r): population i takes
+    samples i, i + r, i + 2 r, ... (index arrays). Fewer than 2 populations (N < 40) leave no complement."""
+    r = n // samples
+    if r < 2:
+        return []
+    n_fit = n // r
+    return [np.arange(i, n, r)[:n_fit] for i in range(r)]
+
+
+def cross_validate(population: dict, pivot_y_m: float, mass_kg: float, dt_s: float) -> CrossValidation:
+    """Fit each cross-validation population alone (``fit_hooke``), simulate the SLIP from the data's state at the
+    minimum, and score it on that population and on its complement (seed 3.4.1). ``population`` maps y, z, vy, vz,
+    f_y, f_z, t to arrays (N,); y is absolute, ``pivot_y_m`` the pivot. NaN everywhere if N < 40."""
+    n = len(population["t"])
+    pops = cross_validation_populations(n)
+    nan = float("nan")
+    if not pops:
+        return CrossValidation(0, nan, nan, nan, nan, nan, nan)
+    rel = dict(population, y=population["y"] - pivot_y_m)
+    state0 = (rel["y"][0], rel["z"][0], rel["vy"][0], rel["vz"][0])
+    ranges = {k: float(np.ptp(rel[k])) for k in X_NAMES}
+    l1f, l1c, l2f, l2c = [], [], [], []
+    r = len(pops)
+    for idx in pops:
+        fit = fit_hooke(rel["y"][idx], rel["z"][idx], rel["f_y"][idx], rel["f_z"][idx])
+        sim = simulate_slip(rel["t"], state0, fit.kappa_n_per_m, fit.q_r0_m, mass_kg)
+        slip = {"y": sim.y_m, "z": sim.z_m, "vy": sim.vy_mps, "vz": sim.vz_mps}
+        mask = np.zeros(n, dtype=bool)
+        mask[idx] = True
+        ef = percent_errors(rel, slip, dt_s * r, mask, ranges)
+        ec = percent_errors(rel, slip, dt_s * r / (r - 1), ~mask, ranges)
+        l1f.append(ef.l1_avg), l1c.append(ec.l1_avg), l2f.append(ef.l2_avg), l2c.append(ec.l2_avg)
+    return CrossValidation(r, float(np.mean(l1f)), float(np.mean(l1c)), float(np.std(l1c)),
+                           float(np.mean(l2f)), float(np.mean(l2c)), float(np.std(l2c)))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 10. noise floor
+
+
+NOISE_FLOOR_DRAWS = 32  # Monte Carlo draws of the force error; seeded, so the floor is the same on every run
+
+
+def noise_floor(f_y: np.ndarray, f_z: np.ndarray, fs_hz: float, mass_kg: float, forward_speed_mps: float,
+                neutral_height_m: float, ranges: dict, force_error: float = FORCE_RELATIVE_ERROR,
+                speed_error_mps: float | None = None, draws: int = NOISE_FLOOR_DRAWS) -> dict:
+    """Seed 3.4.1: the noise floor delta X / Range(X) per X in X_NAMES (percent) over one stride's forces (M,).
+    Two sources, each propagated through ``integrate_stride`` (so the periodicity and mean-speed constants are
+    re-solved, as they would be from the erroneous data): a measurement error delta F = 0.01 F per sample (white,
+    then low-passed like the data; the RMS deviation over ``draws`` seeded draws) and the forward-speed constant's
+    uncertainty (default 1 % of the speed). Added in quadrature, averaged over the stride and divided by
+    ``ranges`` (Range(X) of the step's population). The initial height and fore/aft position are offsets and are
+    left out (seed: "because it is an offset")."""
+    f_y = np.asarray(f_y, dtype=float)
+    f_z = np.asarray(f_z, dtype=float)
+    fields = ("y_m", "z_m", "vy_mps", "vz_mps")
+    base = integrate_stride(f_y, f_z, fs_hz, mass_kg, forward_speed_mps, neutral_height_m)
+    rng = np.random.default_rng(0)
+    noise = [force_error * np.abs(f) * rng.standard_normal((draws, f.size)) for f in (f_y, f_z)]
+    if f_z.size > 12:  # lowpass_forces pads; a stub of a stride is left unfiltered
+        sos = signal.butter(BUTTERWORTH_ORDER, two_pass_cutoff_hz(BUTTERWORTH_CUTOFF_HZ, fs_hz), fs=fs_hz,
+                            output="sos")
+        pad = min(f_z.size - 1, int(math.ceil(3.0 * fs_hz / BUTTERWORTH_CUTOFF_HZ)))
+        noise = [signal.sosfiltfilt(sos, n, axis=-1, padtype="odd", padlen=pad) for n in noise]
+    k = integrate_stride(f_y + noise[0], f_z + noise[1], fs_hz, mass_kg, forward_speed_mps, neutral_height_m)
+    sq = {f: np.mean((getattr(k, f) - getattr(base, f)) ** 2, axis=0) for f in fields}
+    dv = FORWARD_SPEED_RELATIVE_ERROR * abs(forward_speed_mps) if speed_error_mps is None else speed_error_mps
+    sped = integrate_stride(f_y, f_z, fs_hz, mass_kg, forward_speed_mps + dv, neutral_height_m)
+    floor = {}
+    for name, f in zip(X_NAMES, fields):
+        d = np.sqrt(sq[f] + (getattr(sped, f) - getattr(base, f)) ** 2)
+        floor[name] = 100.0 * float(np.mean(d)) / ranges[name] if ranges[name] > 0 else float("nan")
+    return floor
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# a step, a run
+
+
+class StepFit(NamedTuple):
+    """One step's SLIP fit (seed 3.4.1, Figs. 3-4). ``data`` and ``slip`` map t, y, z, vy, vz (and for data also
+    ay, az, f_y, f_z) to the population's arrays (N,); y relative to the pivot."""
+
+    stride: int
+    minimum: int  # 1 or 2: which minimum of the stride (seed Fig. 3 caption)
+    start_index: int  # population in the whole record (samples)
+    end_index: int
+    kappa_n_per_m: float
+    q_r0_m: float
+    q_rl_m: float  # leg length at the zero crossing of the vertical force (seed Fig. 3, footnote 5)
+    errors: PercentErrors
+    cross: CrossValidation
+    noise_floor: dict  # percent per X
+    liftoff_s: float
+    fell: bool
+    data: dict
+    slip: dict
+
+    def summary(self) -> dict:
+        """Plain data for JSON."""
+        return {"stride": self.stride, "minimum": self.minimum, "start_index": self.start_index,
+                "end_index": self.end_index, "kappa_N_per_m": self.kappa_n_per_m, "q_r0_m": self.q_r0_m,
+                "q_rl_m": self.q_rl_m, "q_rl_over_q_r0": self.q_rl_m / self.q_r0_m,
+                "L1_percent": dict(self.errors.l1, avg=self.errors.l1_avg),
+                "L2_percent": dict(self.errors.l2, avg=self.errors.l2_avg),
+                "cross_validation": self.cross._asdict(), "noise_floor_percent": self.noise_floor,
+                "fell": self.fell}
+
+
+def fit_population(t_s: np.ndarray, y: np.ndarray, z: np.ndarray, vy: np.ndarray, vz: np.ndarray, f_y: np.ndarray,
+                   f_z: np.ndarray, mass_kg: float, dt_s: float):
+    """Fit and score one population (arrays (N,), y absolute; the pivot is y[0], under the vertical minimum):
+    Hooke fit, SLIP simulation from the state at the minimum, L1/L2 errors, cross-validation. Returns
+    (HookeFit, SlipTrajectory, PercentErrors, CrossValidation, data dict, slip dict)."""
+    pivot = float(y[0])
+    data = {"t": np.asarray(t_s) - t_s[0], "y": np.asarray(y) - pivot, "z": np.asarray(z), "vy": np.asarray(vy),
+            "vz": np.asarray(vz), "f_y": np.asarray(f_y), "f_z": np.asarray(f_z)}
+    fit = fit_hooke(data["y"], data["z"], data["f_y"], data["f_z"])
+    sim = simulate_slip(data["t"], (data["y"][0], data["z"][0], data["vy"][0], data["vz"][0]), fit.kappa_n_per_m,
+                        fit.q_r0_m, mass_kg)
+    slip = {"t": data["t"], "y": sim.y_m, "z": sim.z_m, "vy": sim.vy_mps, "vz": sim.vz_mps}
+    errors = percent_errors(data, slip, dt_s)
+    cross = cross_validate(dict(data, y=data["y"] + pivot), pivot, mass_kg, dt_s)
+    return fit, sim, errors, cross, data, slip
+
+
+class RunningAnalysis(NamedTuple):
+    spectrum: SpectrumCheck
+    strides: list  # (start, middle, end) sample indices
+    steps: list  # StepFit
+    skipped: list  # (stride, minimum, reason) for steps without a population or whose fit failed
+    fs_hz: float
+    mass_kg: float
+
+
+def analyze_running(f_z: np.ndarray, f_y: np.ndarray, fs_hz: float, mass_kg: float, cycle_time_s: float,
+                    forward_speed_mps: float, neutral_height_m: float = NEUTRAL_HEIGHT_M, filter_forces: bool = True,
+                    require_running: bool = True) -> RunningAnalysis:
+    """The whole pipeline over a force record (N,) (module docstring). With ``require_running`` a record failing the
+    spectrum criterion yields no steps (the seed drops such trials); the check is still reported."""
+    f_z = np.asarray(f_z, dtype=float)
+    f_y = np.asarray(f_y, dtype=float)
+    if f_z.size != f_y.size:
+        raise SlipError("f_z and f_y differ in length")
+    if f_z.size < 2 * cycle_time_s * fs_hz:
+        raise SlipError(f"{f_z.size / fs_hz:.3f} s of data is less than two cycles of {cycle_time_s} s")
+    if filter_forces:
+        f_z = lowpass_forces(f_z, fs_hz)
+        f_y = lowpass_forces(f_y, fs_hz)
+    spectrum = spectrum_criterion(f_z, fs_hz, cycle_time_s)
+    strides = strides_from_minima(force_minima(f_z, fs_hz, cycle_time_s))
+    steps, skipped = [], []
+    if require_running and not spectrum.running:
+        return RunningAnalysis(spectrum, strides, steps, skipped, fs_hz, mass_kg)
+    dt = 1.0 / fs_hz
+    for k, (a, m, b) in enumerate(strides):
+        sl = slice(a, b + 1)
+        kin = integrate_stride(f_y[sl], f_z[sl], fs_hz, mass_kg, forward_speed_mps, neutral_height_m)
+        for which, (s0, s1) in enumerate(((0, m - a), (m - a, b - a)), start=1):
+            pop = fitting_population(kin.z_m, kin.f_z_n, mass_kg, s0, s1)
+            if pop is None:
+                skipped.append((k, which, "the vertical COM force does not cross zero after the minimum"))
+                continue
+            i0, i1 = pop
+            if i1 - i0 < 3:
+                skipped.append((k, which, f"population of {i1 - i0 + 1} samples is too short to fit"))
+                continue
+            p = slice(i0, i1 + 1)
+            fit, sim, errors, cross, data, slip = fit_population(
+                kin.t_s[p], kin.y_m[p], kin.z_m[p], kin.vy_mps[p], kin.vz_mps[p], kin.f_y_n[p], kin.f_z_n[p],
+                mass_kg, dt)
+            if not (fit.kappa_n_per_m > 0 and fit.q_r0_m > 0):
+                skipped.append((k, which, f"fit gives kappa {fit.kappa_n_per_m:.4g} N/m, q_r0 {fit.q_r0_m:.4g} m"))
+                continue
+            data["ay"] = data["f_y"] / mass_kg
+            data["az"] = data["f_z"] / mass_kg - STANDARD_GRAVITY_MPS2
+            ranges = {x: float(np.ptp(data[x])) for x in X_NAMES}
+            floor = noise_floor(kin.f_y_n, kin.f_z_n, fs_hz, mass_kg, forward_speed_mps, neutral_height_m, ranges)
+            q_rl = float(math.hypot(data["y"][-1], data["z"][-1]))
+            steps.append(StepFit(k, which, a + i0, a + i1, fit.kappa_n_per_m, fit.q_r0_m, q_rl, errors, cross, floor,
+                                 sim.liftoff_s, sim.fell, data, slip))
+    return RunningAnalysis(spectrum, strides, steps, skipped, fs_hz, mass_kg)
+
+
+def analyze_kinematics(t_s: np.ndarray, y_m: np.ndarray, z_m: np.ndarray, mass_kg: float, cycle_time_s: float,
+                       window_s: float = 0.05) -> RunningAnalysis:
+    """The SLIP fit from a measured COM path alone (no force plate): y (fore/aft) and z (height above the ground)
+    sampled uniformly at times ``t_s`` (N,), e.g. LegNet's tripod pose. Velocities and accelerations by a
+    Savitzky-Golay filter (cubic, ``window_s`` long), the "force" F = m (b'' - g), then steps between the minima of
+    that force and the seed's populations, fit and errors as for force-plate data. The spectrum check is made on
+    that force. No noise floor (NaN): it is defined for force-plate errors."""
+    t_s = np.asarray(t_s, dtype=float)
+    dt = float(np.median(np.diff(t_s)))
+    fs = 1.0 / dt
+    win = max(5, int(round(window_s * fs)) | 1)
+    if t_s.size < max(win, 2 * cycle_time_s * fs):
+        raise SlipError("the path is shorter than two cycles")
+    y, vy, ay = (signal.savgol_filter(np.asarray(y_m, float), win, 3, deriv=d, delta=dt) for d in (0, 1, 2))
+    z, vz, az = (signal.savgol_filter(np.asarray(z_m, float), win, 3, deriv=d, delta=dt) for d in (0, 1, 2))
+    f_y = mass_kg * ay
+    f_z = mass_kg * (az + STANDARD_GRAVITY_MPS2)
+    spectrum = spectrum_criterion(f_z, fs, cycle_time_s)
+    strides = strides_from_minima(force_minima(f_z, fs, cycle_time_s))
+    steps, skipped = [], []
+    nan_floor = {x: float("nan") for x in X_NAMES}
+    for k, (a, m, b) in enumerate(strides):
+        for which, (s0, s1) in enumerate(((a, m), (m, b)), start=1):
+            pop = fitting_population(z, f_z, mass_kg, s0, s1)
+            if pop is None or pop[1] - pop[0] < 3:
+                skipped.append((k, which, "no population (the vertical COM force does not cross zero)"))
+                continue
+            p = slice(pop[0], pop[1] + 1)
+            fit, sim, errors, cross, data, slip = fit_population(t_s[p], y[p], z[p], vy[p], vz[p], f_y[p], f_z[p],
+                                                                 mass_kg, dt)
+            if not (fit.kappa_n_per_m > 0 and fit.q_r0_m > 0):
+                skipped.append((k, which, f"fit gives kappa {fit.kappa_n_per_m:.4g} N/m, q_r0 {fit.q_r0_m:.4g} m"))
+                continue
+            data["ay"], data["az"] = ay[p], az[p]
+            steps.append(StepFit(k, which, pop[0], pop[1], fit.kappa_n_per_m, fit.q_r0_m,
+                                 float(math.hypot(data["y"][-1], data["z"][-1])), errors, cross, nan_floor,
+                                 sim.liftoff_s, sim.fell, data, slip))
+    return RunningAnalysis(spectrum, strides, steps, skipped, fs, mass_kg)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Table 1
+
+
+def _mean_std(values) -> list[float]:
+    v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return [float("nan"), float("nan")]
+    return [float(v.mean()), float(v.std())]
+
+
+def table1(steps: Sequence[StepFit]) -> dict:
+    """The seed's Table 1: mean and standard deviation over the steps of Delta_Lp, Delta_Lp,fit / Delta_Lp,cross,
+    Delta_Lp,cross, std(Delta_Lp,cross) and the per-X errors, for p = 1, 2, with the mean noise floor; and the mean
+    and std of kappa and q_r0 (seed 3.4.2). Percentages ([mean, std] pairs)."""
+    out: dict = {"steps": len(steps), "kappa_N_per_m": _mean_std(s.kappa_n_per_m for s in steps),
+                 "q_r0_m": _mean_std(s.q_r0_m for s in steps)}
+    for p in ("L2", "L1"):
+        e = [getattr(s.errors, f"l{p[1]}_avg") for s in steps]
+        fit = [getattr(s.cross, f"l{p[1]}_fit") for s in steps]
+        cross = [getattr(s.cross, f"l{p[1]}_cross") for s in steps]
+        cstd = [getattr(s.cross, f"l{p[1]}_cross_std") for s in steps]
+        out[p] = {"avg": _mean_std(e), "fit_over_cross": _mean_std(f / c for f, c in zip(fit, cross)),
+                  "cross": _mean_std(cross), "cross_std": _mean_std(cstd)}
+        for x in X_NAMES:
+            out[p][x] = _mean_std(getattr(s.errors, f"l{p[1]}")[x] for s in steps)
+    out["noise_floor"] = {x: float(np.nanmean([s.noise_floor[x] for s in steps])) if steps else float("nan")
+                          for x in X_NAMES}
+    return out
+
+
+def format_table1(table: dict) -> str:
+    """Table 1 as text, the seed's layout (percent; the seed's table prints fractions under a "(%)" header)."""
+    def pm(v):
+        return f"{v[0]:8.3f} ± {v[1]:<7.3f}"
+
+    lines = [f"SLIP fits to {table['steps']} steps: kappa = {table['kappa_N_per_m'][0]:.0f} ± "
+             f"{table['kappa_N_per_m'][1]:.0f} N/m, q_r0 = {table['q_r0_m'][0]:.4f} ± {table['q_r0_m'][1]:.4f} m", "",
+             f"{'(%)':<12}{'ΔLp':>18}{'ΔLp,fit/ΔLp,cross':>20}{'ΔLp,cross':>20}{'std(ΔLp,cross)':>20}"]
+    for p in ("L2", "L1"):
+        t = table[p]
+        lines.append(f"{p:<12}{pm(t['avg']):>18}{pm(t['fit_over_cross']):>20}{pm(t['cross']):>20}"
+                     f"{pm(t['cross_std']):>20}")
+    lines += ["", f"{'(%)':<12}{'ΔyLp':>18}{'ΔzLp':>20}{'ΔẏLp':>20}{'ΔżLp':>20}"]
+    for p in ("L2", "L1"):
+        lines.append(f"{p:<12}" + "".join(f"{pm(table[p][x]):>{18 if i == 0 else 20}}" for i, x in enumerate(X_NAMES)))
+    nf = table["noise_floor"]
+    lines.append(f"{'noise floor':<12}" + "".join(f"{nf[x]:>{18 if i == 0 else 20}.3f}" for i, x in enumerate(X_NAMES)))
+    return "\n".join(lines)

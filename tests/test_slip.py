@@ -1,0 +1,334 @@
+"""host.slip (SLIP seed 3.3-3.4): every stage alone, the whole pipeline on an exact SLIP runner, the CSV format, the
+virtual force plate and `legnet slip`."""
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from firmware_sim.forceplate import ForcePlateParams, sample_plate
+from firmware_sim.slipworld import slip_running_gait
+from host import slip
+from host.forceplate import ForcePlateFormatError, read_forceplate_csv, write_forceplate_csv
+from legnet.cli.main import main
+
+G = slip.STANDARD_GRAVITY_MPS2
+
+
+@pytest.fixture(scope="module")
+def gait():
+    return slip_running_gait()  # kappa 6100 N/m, q_r0 0.171 m, 11.94 kg (the seed's mean fit), 6 cycles at 1 kHz
+
+
+def _walk_forces(fs=1000.0, cycle=1.2, duty=0.8, asymmetry=0.2, mass=7.5, seconds=12.0):
+    """A slow tripod walk: each tripod's vertical force double-humped (an inverted-pendulum vault) and on the ground
+    0.8 of the cycle; tripod A (two legs on one side) carries more than B. Mean force = body weight."""
+    t = np.arange(0, seconds, 1 / fs)
+
+    def tripod(t0):
+        u = np.mod(t - t0, cycle) / (duty * cycle)
+        return np.where(u < 1, np.sin(np.pi * u) - 0.2 * np.sin(3 * np.pi * u), 0.0)
+
+    f = (1 + asymmetry) * tripod(0.0) + (1 - asymmetry) * tripod(cycle / 2)
+    return t, f * mass * G / f.mean()
+
+
+# --- 1. filter -----------------------------------------------------------------------------------------------------
+
+def _gain(fn, f_hz, fs=1000.0):
+    t = np.arange(0, 4, 1 / fs)
+    out = fn(np.sin(2 * np.pi * f_hz * t))
+    mid = slice(len(t) // 4, 3 * len(t) // 4)
+    return np.sqrt(2) * np.std(out[mid])
+
+
+def test_butterworth_is_minus_3_db_at_50_hz_after_both_passes():
+    g50 = _gain(lambda x: slip.lowpass_forces(x, 1000.0), 50.0)
+    assert abs(g50 - 1 / math.sqrt(2)) < 0.01
+    assert _gain(lambda x: slip.lowpass_forces(x, 1000.0), 5.0) > 0.999
+    assert _gain(lambda x: slip.lowpass_forces(x, 1000.0), 200.0) < 0.01  # 4th-order roll-off
+    # the naive design (cutoff 50 Hz, filtfilt) is -6 dB there: the correction is what makes the difference
+    sos = signal.butter(2, 50.0, fs=1000.0, output="sos")
+    assert abs(_gain(lambda x: signal.sosfiltfilt(sos, x), 50.0) - 0.5) < 0.01
+    assert 60.0 < slip.two_pass_cutoff_hz(50.0, 1000.0) < 65.0
+
+
+def test_filter_has_no_phase_lag_and_keeps_the_ends():
+    t = np.arange(0, 1, 1e-3)
+    x = 100 + 20 * np.sin(2 * np.pi * 3 * t)
+    y = slip.lowpass_forces(x, 1000.0)
+    assert np.max(np.abs(y - x)) < 0.05  # 3 Hz passes untouched, also at the first and last samples
+
+
+# --- 2. strides ----------------------------------------------------------------------------------------------------
+
+def test_force_minima_one_per_step_and_strides_of_two_steps():
+    fs, cycle = 1000.0, 0.5
+    t = np.arange(0, 3, 1 / fs)
+    fz = 100 + 50 * np.cos(2 * np.pi * 2 / cycle * t) + 3 * np.sin(2 * np.pi * 40 * t)  # ripple must not split minima
+    minima = slip.force_minima(fz, fs, cycle)
+    expected = (np.arange(12) + 0.5) * cycle / 2
+    assert len(minima) == 12
+    assert np.max(np.abs(t[minima] - expected)) < 0.01
+    strides = slip.strides_from_minima(minima)
+    assert strides == [(minima[i], minima[i + 1], minima[i + 2]) for i in (0, 2, 4, 6, 8)]
+
+
+# --- 3. spectrum ---------------------------------------------------------------------------------------------------
+
+def test_running_passes_the_spectrum_criterion(gait):
+    c = slip.spectrum_criterion(gait.f_z_n, gait.rate_hz, gait.cycle_time_s)
+    assert c.running and c.ratio > 0.9
+    assert abs(c.peak_hz - 2 / gait.cycle_time_s) < 0.1
+
+
+def test_a_walking_gait_is_rejected_by_the_spectrum_criterion():
+    t, fz = _walk_forces()
+    c = slip.spectrum_criterion(fz, 1000.0, 1.2)
+    assert not c.running
+    assert abs(c.peak_hz - 1 / 1.2) < 0.05  # the tripods' unequal shares, once a cycle, dominate
+    assert "not at 2 f_c" in c.reason
+    # the same walk with equal tripods peaks at 2 f_c but spreads its power: the ratio test decides
+    t, fz = _walk_forces(asymmetry=0.1)
+    c = slip.spectrum_criterion(fz, 1000.0, 1.2)
+    assert abs(c.peak_hz - 2 / 1.2) < 0.05 and c.ratio < 0.8 and not c.running
+
+
+def test_analyze_running_drops_a_walking_trial_unless_asked():
+    t, fz = _walk_forces()
+    a = slip.analyze_running(fz, np.zeros_like(fz), 1000.0, 7.5, 1.2, 0.2)
+    assert not a.spectrum.running and a.steps == []
+
+
+# --- 4. integration ------------------------------------------------------------------------------------------------
+
+def test_integration_uses_the_seed_constants():
+    fs, T, m = 1000.0, 0.5, 10.0
+    t = np.arange(0, T + 0.5 / fs, 1 / fs)
+    w = 2 * np.pi / T
+    z_true = 0.164 + 0.01 * np.sin(w * t)  # periodic, starts at the neutral height
+    y_true = 0.8 * t + 0.005 * np.sin(w * t)
+    fz = m * (G - 0.01 * w * w * np.sin(w * t))
+    fy = m * (-0.005 * w * w * np.sin(w * t))
+    k = slip.integrate_stride(fy, fz, fs, m, forward_speed_mps=0.8, neutral_height_m=0.164)
+    assert np.max(np.abs(k.z_m - z_true)) < 1e-5
+    assert np.max(np.abs(k.vz_mps - 0.01 * w * np.cos(w * t))) < 1e-3
+    assert np.max(np.abs(k.vy_mps - (0.8 + 0.005 * w * np.cos(w * t)))) < 1e-3
+    assert np.max(np.abs(k.y_m - y_true)) < 1e-5
+    assert k.z_m[0] == 0.164 and k.y_m[0] == 0.0
+    # a different measured speed shifts the forward speed by exactly the difference
+    k2 = slip.integrate_stride(fy, fz, fs, m, forward_speed_mps=1.0, neutral_height_m=0.2)
+    assert np.allclose(k2.vy_mps - k.vy_mps, 0.2) and np.allclose(k2.z_m - k.z_m, 0.036)
+
+
+# --- 5. populations ------------------------------------------------------------------------------------------------
+
+def test_population_runs_from_the_vertical_minimum_to_the_zero_crossing_of_the_net_force():
+    m = 1.0
+    z = np.array([0.20, 0.18, 0.17, 0.16, 0.17, 0.18, 0.19, 0.20])
+    fz = m * G + np.array([-1, 2, 3, 4, 3, 1, -0.5, -1.0])
+    assert slip.fitting_population(z, fz, m, 0, 8) == (3, 6)
+    fz_no_cross = m * G + np.array([-1, 2, 3, 4, 3, 1, 0.5, 0.2])
+    assert slip.fitting_population(z, fz_no_cross, m, 0, 7) is None
+
+
+# --- 6.-8. fit, simulation, errors ---------------------------------------------------------------------------------
+
+def _truth_population(g):
+    """The exact gait's first population from the true data (no integration); a sample is at mid-stance."""
+    end = int(np.argmax(g.f_z_n <= 0))
+    i0, i1 = slip.fitting_population(g.z_m, g.f_z_n, g.mass_kg, 0, end)
+    assert i0 == 0
+    p = slice(i0, i1 + 1)
+    return p, (g.t_s[p], g.y_m[p], g.z_m[p], g.vy_mps[p], g.vz_mps[p], g.f_y_n[p], g.f_z_n[p])
+
+
+def test_exact_slip_data_are_fitted_with_near_zero_error_and_recover_kappa_and_q_r0():
+    gait = slip_running_gait(start_at_midstance=True, cycles=1)
+    p, arrays = _truth_population(gait)
+    fit, sim, errors, cross, data, slip_traj = slip.fit_population(*arrays, gait.mass_kg, 1 / gait.rate_hz)
+    assert fit.kappa_n_per_m == pytest.approx(6100.0, rel=1e-6)
+    assert fit.q_r0_m == pytest.approx(0.171, rel=1e-8)
+    assert fit.residual_rms_n < 1e-6
+    assert errors.l2_avg < 1e-4 and errors.l1_avg < 1e-3
+    assert cross.r >= 2 and cross.l2_cross < 1e-4
+    assert abs(data["y"][0]) == 0.0  # the pivot is under the minimum
+
+
+def test_hooke_fit_is_linear_least_squares():
+    rng = np.random.default_rng(1)
+    th = np.linspace(0, 0.4, 50)
+    q = np.linspace(0.15, 0.17, 50)
+    by, bz = q * np.sin(th), q * np.cos(th)
+    f = 5000.0 * (0.18 - q)
+    fit = slip.fit_hooke(by, bz, f * np.sin(th), f * np.cos(th))
+    assert fit.kappa_n_per_m == pytest.approx(5000.0) and fit.q_r0_m == pytest.approx(0.18)
+    noisy = slip.fit_hooke(by, bz, f * np.sin(th) + rng.normal(0, 1, 50), f * np.cos(th) + rng.normal(0, 1, 50))
+    assert noisy.kappa_n_per_m == pytest.approx(5000.0, rel=0.05) and 0.3 < noisy.residual_rms_n < 2.0
+
+
+def test_vertical_slip_matches_the_harmonic_oscillator_and_lifts_off_at_rest_length():
+    m, k, q0, z0 = 10.0, 4000.0, 0.2, 0.15
+    w = math.sqrt(k / m)
+    t = np.linspace(0, 0.3, 301)
+    sim = slip.simulate_slip(t, (0.0, z0, 0.0, 0.0), k, q0, m)
+    z_eq = q0 - m * G / k  # z(t) = z_eq + (z0 - z_eq) cos(w t) while in stance
+    stance = t < sim.liftoff_s
+    assert np.allclose(sim.z_m[stance], z_eq + (z0 - z_eq) * np.cos(w * t[stance]), atol=1e-9)
+    t_lo = math.acos((q0 - z_eq) / (z0 - z_eq)) / w
+    assert sim.liftoff_s == pytest.approx(t_lo, rel=1e-8)
+    flight = ~stance
+    assert flight.any() and np.allclose(np.diff(sim.vz_mps[flight]), -G * (t[1] - t[0]))  # ballistic
+    assert not sim.fell
+    # without enough energy the mass falls: NaN after the fall
+    drop = slip.simulate_slip(t, (0.0, 0.15, 0.0, -3.0), 100.0, q0, m)
+    assert drop.fell and np.isnan(drop.z_m[-1])
+
+
+def test_percent_errors_follow_the_seed_definitions():
+    x = {"y": np.linspace(0, 1, 11), "z": np.full(11, 2.0), "vy": np.linspace(-1, 1, 11), "vz": np.ones(11)}
+    s = {k: v.copy() for k, v in x.items()}
+    s["y"] = s["y"] + 0.1
+    s["z"] = s["z"] * 0.9
+    e = slip.percent_errors(x, s, 0.01)
+    assert e.l1["y"] == pytest.approx(10.0)  # mean |0.1| over a range of 1
+    assert e.l2["z"] == pytest.approx(10.0)  # ||0.2|| / ||2||
+    assert math.isnan(e.l1["z"])  # a constant has no range
+    assert e.l2["vy"] == 0.0 and e.l2_avg == pytest.approx((e.l2["y"] + 10.0) / 4)
+
+
+# --- 9. cross-validation -------------------------------------------------------------------------------------------
+
+def test_cross_validation_populations_are_r_evenly_spaced_interleaved_sets():
+    pops = slip.cross_validation_populations(107)
+    assert len(pops) == 5 and all(len(p) == 21 for p in pops)
+    assert pops[2][:3].tolist() == [2, 7, 12]
+    assert len(set(np.concatenate(pops).tolist())) == 105
+    assert slip.cross_validation_populations(39) == []
+
+
+# --- 10. noise floor -----------------------------------------------------------------------------------------------
+
+def test_noise_floor_scales_with_its_sources(gait):
+    n = int(gait.cycle_time_s * gait.rate_hz)
+    fy, fz = gait.f_y_n[:n], gait.f_z_n[:n]
+    ranges = {"y": 0.05, "z": 0.01, "vy": 0.1, "vz": 0.3}
+    zero = slip.noise_floor(fy, fz, 1000.0, gait.mass_kg, 0.7, 0.16, ranges, force_error=0.0, speed_error_mps=0.0)
+    assert all(v == 0.0 for v in zero.values())
+    one = slip.noise_floor(fy, fz, 1000.0, gait.mass_kg, 0.7, 0.16, ranges, speed_error_mps=0.0)
+    two = slip.noise_floor(fy, fz, 1000.0, gait.mass_kg, 0.7, 0.16, ranges, force_error=0.02, speed_error_mps=0.0)
+    assert all(two[x] == pytest.approx(2 * one[x]) for x in slip.X_NAMES) and one["vz"] > 0
+    speed = slip.noise_floor(fy, fz, 1000.0, gait.mass_kg, 0.7, 0.16, ranges, force_error=0.0, speed_error_mps=0.01)
+    assert speed["vy"] == pytest.approx(10.0) and speed["z"] == 0.0  # 0.01 m/s over a 0.1 m/s range
+
+
+# --- the whole pipeline --------------------------------------------------------------------------------------------
+
+def test_pipeline_on_an_exact_slip_runner_recovers_kappa_and_q_r0(gait):
+    a = slip.analyze_running(gait.f_z_n, gait.f_y_n, gait.rate_hz, gait.mass_kg, gait.cycle_time_s,
+                             gait.mean_speed_mps, neutral_height_m=float(gait.z_m[0]))
+    assert a.spectrum.running and len(a.strides) == 5 and len(a.steps) == 10 and not a.skipped
+    kappa = np.array([s.kappa_n_per_m for s in a.steps])
+    q_r0 = np.array([s.q_r0_m for s in a.steps])
+    assert np.all(np.abs(kappa / 6100 - 1) < 0.01) and np.all(np.abs(q_r0 / 0.171 - 1) < 0.002)
+    t = slip.table1(a.steps)
+    assert t["L2"]["avg"][0] < 0.2 and t["L1"]["avg"][0] < 0.5
+    assert abs(t["L2"]["fit_over_cross"][0] - 1) < 0.05
+    assert "kappa = 6" in slip.format_table1(t)
+
+
+def test_pipeline_with_a_wrong_mass_fits_worse(gait):
+    """The errors measure something: the same forces read with 10 % too little mass no longer look like a SLIP."""
+    args = (gait.f_z_n, gait.f_y_n, gait.rate_hz)
+    good = slip.analyze_running(*args, gait.mass_kg, gait.cycle_time_s, gait.mean_speed_mps, float(gait.z_m[0]))
+    bad = slip.analyze_running(*args, 0.9 * gait.mass_kg, gait.cycle_time_s, gait.mean_speed_mps, float(gait.z_m[0]),
+                               require_running=False)
+    assert slip.table1(bad.steps)["L2"]["avg"][0] > 5 * slip.table1(good.steps)["L2"]["avg"][0]
+
+
+def test_kinematic_path_alone_gives_the_same_slip(gait):
+    a = slip.analyze_kinematics(gait.t_s, gait.y_m, gait.z_m, gait.mass_kg, gait.cycle_time_s, window_s=0.011)
+    kappa = np.median([s.kappa_n_per_m for s in a.steps])
+    assert len(a.steps) >= 8 and abs(kappa / 6100 - 1) < 0.05
+    assert abs(np.median([s.q_r0_m for s in a.steps]) / 0.171 - 1) < 0.01
+
+
+# --- CSV, virtual plate, CLI ---------------------------------------------------------------------------------------
+
+def test_csv_round_trip_and_bad_files(tmp_path, gait):
+    p = tmp_path / "f.csv"
+    write_forceplate_csv(p, gait.t_s, gait.f_z_n, gait.f_y_n, comment="exact SLIP")
+    r = read_forceplate_csv(p)
+    assert r.rate_hz == pytest.approx(1000.0) and np.allclose(r.fz_n, gait.f_z_n, atol=1e-4)
+    cases = {"t,fz,fy\n0,1,2\n": "header", "t_s,fz_N,fy_N\n0,1,2\n0.001,x,2\n0.002,1,2\n": "line 3",
+             "t_s,fz_N,fy_N\n0,1,2\n0.001,1,2\n0.003,1,2\n0.004,1,2\n": "not uniform",
+             "t_s,fz_N,fy_N\n0,1,2\n0.001,1\n": "expected 3", "": "empty",
+             "t_s,fz_N,fy_N\n0,1,2\n0.001,nan,2\n0.002,1,2\n": "finite"}
+    for text, words in cases.items():
+        p.write_text(text)
+        with pytest.raises(ForcePlateFormatError, match=words):
+            read_forceplate_csv(p)
+    p.write_bytes(b"\x89PNG\0\0\0")
+    with pytest.raises(ForcePlateFormatError, match="binary"):
+        read_forceplate_csv(p)
+    with pytest.raises(ForcePlateFormatError, match="directory"):
+        read_forceplate_csv(tmp_path)
+
+
+def test_virtual_plate_noise_bandwidth_and_gain():
+    fs = 2000.0
+    t = np.arange(0, 2, 1 / fs)
+    fz = np.full(t.size, 100.0)
+    rec = sample_plate(t, fz, np.zeros_like(fz), ForcePlateParams(gain_error_std=0.0), seed=3)
+    assert rec.rate_hz == 1000.0 and rec.t_s.size == 2000
+    assert abs(np.mean(rec.fz_n) - 100.0) < 0.2
+    assert np.std(rec.fz_n) == pytest.approx(math.hypot(1.0, 0.2), rel=0.1)  # 1 % of 100 N and the 0.2 N floor
+    assert np.std(rec.fy_n) == pytest.approx(0.2, rel=0.1)
+    quiet = ForcePlateParams(noise_relative=0.0, noise_floor_n=0.0, gain_error_std=0.0)
+    sine = sample_plate(t, np.sin(2 * np.pi * 300 * t), np.zeros_like(t), quiet)
+    assert np.sqrt(2) * np.std(sine.fz_n[500:]) == pytest.approx(1 / math.sqrt(2), rel=0.05)  # -3 dB at 300 Hz
+    again = sample_plate(t, fz, np.zeros_like(fz), seed=3)
+    assert np.array_equal(again.fz_n, sample_plate(t, fz, np.zeros_like(fz), seed=3).fz_n)
+    assert not np.array_equal(again.fz_n, sample_plate(t, fz, np.zeros_like(fz), seed=4).fz_n)
+
+
+def test_legnet_slip_on_a_plate_record(tmp_path, gait, capsys):
+    rec = sample_plate(gait.t_s, gait.f_z_n, gait.f_y_n, seed=1)
+    p = tmp_path / "plate.csv"
+    write_forceplate_csv(p, rec.t_s, rec.fz_n, rec.fy_n)
+    png = tmp_path / "fig34.png"
+    args = [str(p), "--mass", str(gait.mass_kg), "--cycle-time", str(gait.cycle_time_s), "--speed",
+            str(gait.mean_speed_mps), "--neutral-height", str(gait.z_m[0])]
+    assert main(["slip", *args, "--json", "--plot", str(png)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["steps"]) >= 8
+    assert all(abs(s["kappa_N_per_m"] / 6100 - 1) < 0.05 and abs(s["q_r0_m"] / 0.171 - 1) < 0.01 for s in out["steps"])
+    assert out["table1"]["L2"]["avg"][0] < 2.0 and out["spectrum"]["running"]
+    assert png.stat().st_size > 10_000
+    assert main(["slip", *args]) == 0
+    text = capsys.readouterr().out
+    assert "ΔLp,fit/ΔLp,cross" in text and "noise floor" in text
+
+
+def test_legnet_slip_bad_input_is_one_line_and_non_zero(tmp_path, capsys):
+    p = tmp_path / "bad.csv"
+    p.write_text("time,force\n1,2\n")
+    assert main(["slip", str(p), "--mass", "10", "--cycle-time", "0.5", "--speed", "0.5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "header" in err[0]
+    assert main(["slip", str(tmp_path / "none.csv"), "--mass", "10", "--cycle-time", "0.5", "--speed", "1"]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert main(["slip", str(p), "--mass", "-1", "--cycle-time", "0.5", "--speed", "1"]) == 2
+    assert "--mass" in capsys.readouterr().err
+    assert main(["slip", str(p), "--mass", "10", "--cycle-time", "0.5"]) == 2
+    assert "--speed" in capsys.readouterr().err
+
+
+def test_legnet_slip_says_a_walk_is_not_running(tmp_path, capsys):
+    t, fz = _walk_forces()
+    p = tmp_path / "walk.csv"
+    write_forceplate_csv(p, t, fz, np.zeros_like(fz))
+    assert main(["slip", str(p), "--mass", "7.5", "--cycle-time", "1.2", "--speed", "0.2"]) == 1
+    captured = capsys.readouterr()
+    assert "not running" in captured.out and "not at 2 f_c" in captured.err

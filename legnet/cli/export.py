@@ -28,12 +28,12 @@ def cmd_export(args) -> int:
     if args.layout:
         from importlib.resources import files
 
-        from legnet.records.export import write_bytes_atomic
+        from legnet.files import AtomicOutputs
 
         try:
-            write_bytes_atomic(args.layout, files("legnet.records").joinpath("foxglove_layout.json").read_bytes())
-        except ExportError as exc:
-            raise ConfigError(f"--layout {exc}") from None
+            with AtomicOutputs() as outputs:
+                with open(outputs.path(args.layout, "--layout"), "wb") as fh:
+                    fh.write(files("legnet.records").joinpath("foxglove_layout.json").read_bytes())
         except OSError as exc:
             raise ConfigError(f"--layout {args.layout}: {exc.strerror or exc}") from None
         layout = str(args.layout)

@@ -41,7 +41,10 @@ def cmd_master(args) -> int:
     recorder = None
     if args.record:
         from legnet.cli.run import view_consumer
+        from legnet.files import check_output_path
         from legnet.records.recording import Recorder
+
+        check_output_path(args.record, "--record")
 
         recorder = Recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
         consumers.append(view_consumer(cfg, recorder, live))
@@ -91,7 +94,10 @@ def cmd_bridge(args) -> int:
     cfg = config_from_args(args)
     recorder = None
     if args.record:
+        from legnet.files import check_output_path
         from legnet.records.recording import Recorder
+
+        check_output_path(args.record, "--record")
 
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:

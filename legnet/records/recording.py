@@ -38,6 +38,7 @@ from protocol.records import CycleRecord
 
 FRAMES_TOPIC = "/legnet/frames"
 CYCLES_TOPIC = "/legnet/cycles"
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the MCAP specification's leading magic
 MASTER = "master"
 # frames are held at most this long (link time behind the newest frame) or this many, waiting for a late one to sort in
 REORDER_WINDOW_NS = 100_000_000
@@ -284,6 +285,11 @@ def read_recording(path: str | Path, keep_log_times: bool = False) -> Recording:
     channels: dict[int, str] = {}
     encodings: dict[int, str] = {}
     with open(path, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC:  # empty, text, or another format: not a recording at all (not a truncated one)
+            what = "is empty" if not head else "does not start with the MCAP magic"
+            raise ValueError(f"{path} is not an MCAP file: it {what}")
+        f.seek(0)
         reader = StreamReader(f, validate_crcs=True)
         try:
             for r in reader.records:

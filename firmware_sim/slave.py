@@ -72,6 +72,9 @@ _HUNT, _SEQ, _MGMTPOS = _Rx.HUNT, _Rx.SEQ, _Rx.MGMT
 _C_SYNC, _C_IDLE = Control.SYNC, Control.IDLE
 _OK, _SAT_LOW, _SAT_HIGH, _NOT_CAL = SampleStatus.OK, SampleStatus.SAT_LOW, SampleStatus.SAT_HIGH, SampleStatus.NOT_CALIBRATED
 _LOST = RequestAssembler.LOST
+_IDLE_BYTE = int(Control.IDLE)
+# received byte -> its data symbol, None for anything else (controls, non-codewords): the fast path's one lookup
+_DATA_OF_BYTE = tuple(None if (sym := lookup_symbol(b)) is None or isinstance(sym, Control) else sym for b in range(256))
 
 
 class SlaveFirmware:
@@ -134,6 +137,7 @@ class SlaveFirmware:
         self._bits = params.sample_bits
         self._char_ns = char
         self._pre_bytes = bytes([PREAMBLE_BYTE] * params.preamble_chars)
+        self._n_sample_slots = len(self._slot_delay) - 1
 
     @property
     def faults(self) -> SlaveFaults:
@@ -143,6 +147,7 @@ class SlaveFirmware:
     def faults(self, faults: SlaveFaults) -> None:
         self._faults = faults
         self._faulty = bool(faults.drop_p or faults.corrupt_p)  # the per-cycle path checks one flag
+        self._plain = not (self._faulty or faults.stuck_sample)  # no fault that changes a RUN cycle's sample
 
     # --- registers ---
     @property
@@ -201,11 +206,23 @@ class SlaveFirmware:
         return Response(self.address, status, req.register, value)
 
     # --- receiving ---
+    def deliver(self, data: bytes, t_start_ns: int, t_end_ns: int, fault: str) -> list[Transmission]:
+        """The virtual radio's node interface (legnet/links/radio.py): a frame heard whole, ending at t_end_ns."""
+        return self.receive(data, t_end_ns)
+
     def receive(self, data: bytes, t_end_ns: int) -> list[Transmission]:
         """Characters received back to back, the last one ending at t_end_ns (a UART burst). Returns what to send."""
         n = len(data)
         pre = self._pre_len
         if n == pre + 3 and self._rx is _HUNT and data[pre] == _SYNC_BYTE and data[:pre] == self._pre_bytes:
+            regs = self.registers
+            if (data[pre + 2] == _IDLE_BYTE and regs[_MODE] == _RUN and regs[_CALIBRATED] and self._plain
+                    and not self._response and not self.assembler.buffer):
+                seq = _DATA_OF_BYTE[data[pre + 1]]
+                t = t_end_ns - 2 * self._char_ns
+                last = self._last_sync_t
+                if seq is not None and last is not None and round((t - last) / self._period) == 1:
+                    return self._ordinary_cycle(seq, t, t_end_ns)
             # a whole sync frame in one burst (the common case): the same steps as _on_char, without the per-character loop
             self._on_sync(t_end_ns - 2 * self._char_ns)
             self._take_seq(lookup_symbol(data[pre + 1]))
@@ -219,6 +236,31 @@ class SlaveFirmware:
             if tx:
                 out.extend(tx)
         return out
+
+    def _ordinary_cycle(self, seq: int, t: int, t_end: int) -> list[Transmission]:
+        """The steps of _on_sync, _take_seq, _end_of_sync_frame and _on_cycle for an ordinary cycle, fused (issue 12):
+        a whole sync frame one period after the last, a data SEQ, IDLE in MGMT, nothing to answer or assemble, mode
+        RUN, calibrated, no fault but a fixed reply delay. Same state and the same reply as that path
+        (tests/test_fast_paths.py runs both on the same input)."""
+        counters = self.counters
+        counters["syncs"] += 1
+        self._cycles_since_last = 1
+        self._last_sync_t = self._latch_t = t
+        self._seq = self._last_seq = seq
+        self._last_char_t = t_end
+        regs = self.registers
+        status, value = self.adc.convert(self.strain.strain_ue(t), regs[_GAIN], regs[_OFFSET])
+        self._stuck = (status, value)
+        regs[_STATUS] = 4 if status is _SAT_LOW or status is _SAT_HIGH else 0
+        self.latch_log.append((t, status, value))
+        self.assembler.need_idle = False  # RequestAssembler.feed(None) with an empty buffer
+        self.deaf_until_ns = t + self._deaf_delay
+        slot = regs[_SLOT]
+        if slot >= self._n_sample_slots:
+            return []
+        counters["replies"] += 1
+        t_tx = t + self._slot_delay[slot] + self._faults.late_reply_ns
+        return [Transmission(t_tx if t_tx >= t_end else t_end, _encode_sample_cached(value, status, self._bits), "sample")]
 
     def _on_char(self, byte: int, t: int):
         if self._rx is not _HUNT and self._last_char_t is not None and t - self._last_char_t > self._gap_ns:

@@ -297,26 +297,24 @@ class PoseEstimator:
 
     # --- batch ---
 
-    def estimate_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,
-                       hip_angle_rad: np.ndarray) -> PoseBatch:
-        """The streaming algorithm over a whole recording, from a fresh state. ``cycles``, ``sample_time_ns`` (N,)
-        int; ``status`` (N, 6) SampleStatus values; ``value`` (N, 6) ADC counts (ignored where status is not OK, any
-        integer there, e.g. -1); ``hip_angle_rad`` (N, 6)."""
-        cycles = np.asarray(cycles, dtype=np.int64)
+    def _legs_and_toes(self, cycles: np.ndarray, status, value, hip_angle_rad, last_cycle: int | None = None):
+        """The stateless per-cycle part, vectorised: (valid (N, 6), l, delta, toes (N, 6, 3), rho, rho_seed, all six
+        valid (N,)). ``last_cycle``: the cycle seen before these (stale records are invalid)."""
         n = cycles.shape[0]
         status = np.asarray(status).reshape(n, NUM_LEGS)
         value = np.asarray(value).reshape(n, NUM_LEGS)
         theta = np.asarray(hip_angle_rad, dtype=float).reshape(n, NUM_LEGS)
-        cal = self.calibration
-
-        prev_max = np.maximum.accumulate(cycles)
+        prev_max = np.maximum.accumulate(cycles if last_cycle is None else np.r_[np.int64(last_cycle), cycles])
         stale = np.zeros(n, dtype=bool)
-        stale[1:] = cycles[1:] <= prev_max[:-1]
+        if last_cycle is None:
+            stale[1:] = cycles[1:] <= prev_max[:-1]
+        else:
+            stale[:] = cycles <= prev_max[:-1]
         maxc = np.array(self._maxc)
         valid = (status == _OK) & (value >= 0) & (value <= maxc) & (np.abs(theta) < 1e9) & ~stale[:, None]
 
         counts = np.where(valid, value, 0).astype(float)
-        strain = cal.counts_to_strain_ue(counts)
+        strain = self.calibration.counts_to_strain_ue(counts)
         z = strain / np.array(self._scale)
         length = np.empty_like(z)
         defl = np.empty_like(z)
@@ -336,6 +334,102 @@ class PoseEstimator:
         rho = plane_fit_rms_m(toes, valid, self.stance.min_toes)
         all_valid = valid.all(axis=1)
         rho_seed = np.where(all_valid, rho_seed_m2(np.where(all_valid[:, None, None], toes, 0.0)), np.nan)
+        return valid, length, defl, toes, rho, rho_seed, all_valid
+
+    def update_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,
+                     hip_angle_rad: np.ndarray) -> PoseBatch:
+        """``update`` over N records at once, carrying the streaming state in and out: the same estimates as N calls
+        of ``update`` (equal flags, states and strides; floats equal to rounding, as ``estimate_batch``), so a live
+        consumer may feed records in chunks of any size (issue 12: the live pose on the virtual clock). The geometry
+        is vectorised; the detector's memory, the strides and the chain run as one scalar pass over the rows, the
+        steps of ``update``. Arguments as ``estimate_batch``."""
+        cycles = np.asarray(cycles, dtype=np.int64)
+        n = cycles.shape[0]
+        valid, length, defl, toes, rho, rho_seed, all_valid = self._legs_and_toes(cycles, status, value, hip_angle_rad,
+                                                                                  self._last_cycle)
+        with np.errstate(invalid="ignore", divide="ignore"):  # NaN toes and degenerate tripods give NaN poses
+            poses = [tripod_pose(toes[:, legs[0]], toes[:, legs[1]], toes[:, legs[2]]) for legs in TRIPOD_LEGS]
+            links = [support_frame_link(poses[0], poses[1]), support_frame_link(poses[1], poses[0])]
+        down = tripod_down(toes, valid).tolist()
+        fine = [np.isfinite(p.height_m).tolist() for p in poses]
+        pose_lists = [(p.roll_rad.tolist(), p.pitch_rad.tolist(), p.yaw_in_support_rad.tolist(), p.height_m.tolist(),
+                       p.com_m[:, 0].tolist(), p.com_m[:, 1].tolist()) for p in poses]
+        link_lists = [(dpsi.tolist(), dxy[:, 0].tolist(), dxy[:, 1].tolist()) for dpsi, dxy in links]
+        rho_l, all_valid_l, valid_l = rho.tolist(), all_valid.tolist(), valid.tolist()
+        low, high = self.stance.rho_low_m, self.stance.rho_high_m
+        support_out = np.zeros(n, dtype=np.int8)
+        stride_out = np.zeros(n, dtype=np.int64)
+        ok_out = np.zeros(n, dtype=bool)
+        roll_out, pitch_out, yaw_out, height_out = (np.full(n, np.nan) for _ in range(4))
+        pos_out = np.full((n, 3), np.nan)
+        cos, sin = math.cos, math.sin
+        tri_a, double = int(Support.TRIPOD_A), int(Support.DOUBLE)
+        memory = self._memory
+        for i in range(n):
+            r = rho_l[i]
+            support = 0  # Support.NONE
+            if r == r:
+                if r > high:
+                    memory = 1
+                elif r < low:
+                    memory = -1
+                if memory < 0:
+                    support = double
+                elif memory > 0 and down[i] >= 0:
+                    support = tri_a + down[i]
+            if support >= tri_a:
+                tri = support - tri_a
+                if tri != self._active:
+                    self._start_stride(tri)
+                self._link = [0.0, 0.0, 0.0, 0.0, 0]
+                legs = TRIPOD_LEGS[tri]
+                row = valid_l[i]
+                if row[legs[0]] and row[legs[1]] and row[legs[2]] and fine[tri][i]:
+                    roll_l, pitch_l, yq_l, h_l, ux_l, uy_l = pose_lists[tri]
+                    yaw_q, ux, uy = yq_l[i], ux_l[i], uy_l[i]
+                    if not self._anchored:
+                        ref_yaw, ref_x, ref_y = self._ref
+                        self._psi = ref_yaw - yaw_q
+                        c, s = cos(self._psi), sin(self._psi)
+                        self._px = ref_x - (c * ux - s * uy)
+                        self._py = ref_y - (s * ux + c * uy)
+                        self._anchored = True
+                    c, s = cos(self._psi), sin(self._psi)
+                    x = self._px + c * ux - s * uy
+                    y = self._py + s * ux + c * uy
+                    raw = self._psi + yaw_q
+                    self._ref = (raw, x, y)
+                    yaw = self._prev_yaw + wrap_angle_scalar(raw - self._prev_yaw)
+                    self._prev_yaw = yaw
+                    ok_out[i] = True
+                    roll_out[i], pitch_out[i], yaw_out[i], height_out[i] = roll_l[i], pitch_l[i], yaw, h_l[i]
+                    pos_out[i] = (x, y, h_l[i])
+            elif support == double and self._active >= 0 and self._anchored and all_valid_l[i]:
+                if fine[0][i] and fine[1][i]:
+                    dpsi_l, dx_l, dy_l = link_lists[self._active]
+                    acc = self._link
+                    acc[0] += cos(dpsi_l[i])
+                    acc[1] += sin(dpsi_l[i])
+                    acc[2] += dx_l[i]
+                    acc[3] += dy_l[i]
+                    acc[4] += 1
+            support_out[i] = support
+            stride_out[i] = self._stride
+        self._memory = memory
+        if n:
+            self._last_cycle = max(int(cycles.max()), self._last_cycle if self._last_cycle is not None else -1)
+        return PoseBatch(cycles, np.asarray(sample_time_ns, dtype=np.int64), valid, length, defl, toes, rho, rho_seed,
+                         support_out, stride_out, ok_out, roll_out, pitch_out, yaw_out, height_out, pos_out,
+                         self.unlinked_strides)
+
+    def estimate_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,
+                       hip_angle_rad: np.ndarray) -> PoseBatch:
+        """The streaming algorithm over a whole recording, from a fresh state. ``cycles``, ``sample_time_ns`` (N,)
+        int; ``status`` (N, 6) SampleStatus values; ``value`` (N, 6) ADC counts (ignored where status is not OK, any
+        integer there, e.g. -1); ``hip_angle_rad`` (N, 6)."""
+        cycles = np.asarray(cycles, dtype=np.int64)
+        n = cycles.shape[0]
+        valid, length, defl, toes, rho, rho_seed, all_valid = self._legs_and_toes(cycles, status, value, hip_angle_rad)
         memory = hysteresis_state(rho, self.stance.rho_low_m, self.stance.rho_high_m)
         support = support_from_state(memory, rho, tripod_down(toes, valid))
 

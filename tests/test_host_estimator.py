@@ -182,6 +182,33 @@ def test_streaming_equals_batch_on_a_corrupted_stream(bench):
     assert np.array_equal(b2.valid, b.valid) and np.allclose(b2.yaw_rad[b.valid], b.yaw_rad[b.valid])
 
 
+def test_update_batch_in_chunks_equals_update_record_by_record(bench):
+    """update_batch carries the streaming state: chunks of any size (1 record, across a stride, across the unlinked
+    stretch, across the duplicate) give update's estimates, and leave the estimator where update leaves it."""
+    cal, sp = bench
+    tr, cycles, status, counts, hips = _corrupted_stream(cal)
+    t_ns = (np.arange(cycles.size) * 3333333).astype(np.int64)
+    records = _records(status, counts, hips, cycles, t_ns)
+    one = PoseEstimator(cal, P.hip_positions_m, sp, initial_pose=InitialPose(0.5, 1.0, -2.0))
+    s = stack_estimates([one.update(r) for r in records])
+    chunked = PoseEstimator(cal, P.hip_positions_m, sp, initial_pose=InitialPose(0.5, 1.0, -2.0))
+    bounds = [0, 1, 2, 37, 199, 201, 999, 1000, 1001, 1024, 1700, 2048, 2990, 3000]
+    parts = [chunked.update_batch(*records_to_arrays(records[a:b])) for a, b in zip(bounds, bounds[1:])]
+    for name in ("cycle", "sample_time_ns", "leg_valid", "support", "stride", "valid"):
+        assert np.array_equal(s[name], np.concatenate([getattr(b, name) for b in parts])), name
+    for name in ("length_m", "deflection_rad", "toe_body_m", "rho_rms_m", "rho_seed_m2", "roll_rad", "pitch_rad",
+                 "yaw_rad", "height_m", "position_m"):
+        a, c = s[name], np.concatenate([getattr(b, name) for b in parts])
+        assert np.array_equal(np.isnan(a), np.isnan(c)), name
+        assert np.allclose(a[~np.isnan(a)], c[~np.isnan(c)], rtol=0.0, atol=1e-9), name
+    assert s["valid"].sum() > 1000 and len(set(s["stride"].tolist())) > 10
+    for attr in ("_last_cycle", "_memory", "_active", "_stride", "_anchored", "unlinked_strides"):
+        assert getattr(chunked, attr) == getattr(one, attr), attr
+    assert chunked.unlinked_strides == 1
+    assert np.allclose([chunked._psi, chunked._px, chunked._py, chunked._prev_yaw, *chunked._link[:4]],
+                       [one._psi, one._px, one._py, one._prev_yaw, *one._link[:4]], rtol=0.0, atol=1e-9)
+
+
 def test_bad_samples_never_give_a_valid_or_stale_estimate(bench):
     cal, sp = bench
     tr, cycles, status, counts, hips = _corrupted_stream(cal, seed=12)

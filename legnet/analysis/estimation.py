@@ -15,7 +15,7 @@ from firmware_sim.adc import factory_offset_q4
 from firmware_sim.benchtop import BenchtopParams, run_benchtop_legs
 from firmware_sim.robot import RobotParams
 from host.calibration import AdcConversion, Calibration, calibration_from_sysid
-from host.estimator import PoseEstimator, records_to_arrays
+from host.estimator import PoseBatch, PoseEstimate, PoseEstimator, records_to_arrays
 from host.legmodel import nrmse_percent
 from host.stance import (
     StanceParams,
@@ -80,7 +80,15 @@ def virtual_calibration(config: Config, seed: int = 0, with_stance: bool = True)
 
 
 class LivePose:
-    """The live consumer of `legnet run`: reads the master's record stream and keeps the latest estimate."""
+    """The live consumer of `legnet run`: reads the master's record stream and keeps the latest estimate.
+
+    On the real-time clock it subscribes to the master (a bounded queue: a slow estimator loses records, counted, and
+    never holds up a cycle) and updates record by record. On the virtual clock there is no lag to absorb: it takes
+    every record through a synchronous hook and estimates them in batches of ``BATCH`` with ``update_batch``, which
+    carries the streaming state (the same estimates as record by record; issue 12); ``status`` and ``summary``
+    first estimate what is pending."""
+
+    BATCH = 1024
 
     def __init__(self, calibration: Calibration, hip_positions_m):
         self.estimator = PoseEstimator(calibration, hip_positions_m)
@@ -89,10 +97,39 @@ class LivePose:
         self.estimates = 0
         self.valid = 0
         self.latency_ns: list[int] = []
+        self._pending: list = []
 
     def attach(self, net, queue_length: int = 1024):
         """Subscribe to the network's master now (before its first cycle) and return the consuming coroutine."""
+        if getattr(net.clock, "virtual", False):
+            net.master.on_record.append(self._take)
+            return self._flush_at_end()
         return self.consume(net.master.subscribe(queue_length))
+
+    def _take(self, record) -> None:
+        pending = self._pending
+        pending.append(record)
+        if len(pending) >= self.BATCH:
+            self.flush()
+
+    async def _flush_at_end(self) -> None:
+        return None  # the records come through _take; status() and summary() flush
+
+    def flush(self) -> None:
+        """Estimate the records taken and not yet estimated (virtual clock)."""
+        records, self._pending = self._pending, []
+        if not records:
+            return
+        t0 = time.perf_counter_ns()
+        batch = self.estimator.update_batch(*records_to_arrays(records))
+        n = len(records)
+        self.latency_ns.append((time.perf_counter_ns() - t0) // n)  # one figure per batch: its cost per record
+        self.estimates += n
+        ok = np.flatnonzero(batch.valid)
+        self.valid += int(ok.size)
+        self.latest = _estimate_at(batch, n - 1)
+        if ok.size:
+            self.latest_valid = _estimate_at(batch, int(ok[-1]))
 
     async def consume(self, subscription) -> None:
         async for record in subscription:
@@ -106,6 +143,7 @@ class LivePose:
                 self.latest_valid = est
 
     def status(self) -> str:
+        self.flush()
         e = self.latest_valid
         if e is None:
             return "pose: -"
@@ -114,6 +152,7 @@ class LivePose:
                 f"h {1e3 * e.height_m:5.1f} mm yaw {np.degrees(e.yaw_rad):+6.1f} deg [{sup}]")
 
     def summary(self) -> dict:
+        self.flush()
         lat = np.array(self.latency_ns or [0])
         e = self.latest_valid
         return {
@@ -125,6 +164,16 @@ class LivePose:
                 "yaw_deg": float(np.degrees(e.yaw_rad)), "height_mm": 1e3 * e.height_m,
                 "position_m": [float(x) for x in e.position_m]},
         }
+
+
+def _estimate_at(batch: PoseBatch, i: int) -> PoseEstimate:
+    """Row i of a PoseBatch as the PoseEstimate ``update`` gives."""
+    return PoseEstimate(int(batch.cycle[i]), int(batch.sample_time_ns[i]), tuple(batch.leg_valid[i].tolist()),
+                        tuple(batch.length_m[i].tolist()), tuple(batch.deflection_rad[i].tolist()),
+                        tuple(map(tuple, batch.toe_body_m[i].tolist())), float(batch.rho_rms_m[i]),
+                        float(batch.rho_seed_m2[i]), Support(int(batch.support[i])), int(batch.stride[i]),
+                        bool(batch.valid[i]), float(batch.roll_rad[i]), float(batch.pitch_rad[i]), float(batch.yaw_rad[i]),
+                        float(batch.height_m[i]), tuple(batch.position_m[i].tolist()))
 
 
 def _rms(x: np.ndarray) -> float:

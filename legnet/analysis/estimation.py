@@ -7,6 +7,9 @@ the robot's host would, and, for evaluation only, lines their output up with the
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import math
+import struct
 import time
 
 import numpy as np
@@ -15,7 +18,7 @@ from firmware_sim.adc import factory_offset_q4
 from firmware_sim.benchtop import BenchtopParams, run_benchtop_legs
 from firmware_sim.robot import RobotParams
 from host.calibration import AdcConversion, Calibration, calibration_from_sysid
-from host.estimator import PoseBatch, PoseEstimate, PoseEstimator, records_to_arrays
+from host.estimator import PoseEstimator, records_to_arrays
 from host.legmodel import nrmse_percent
 from host.stance import (
     StanceParams,
@@ -79,71 +82,73 @@ def virtual_calibration(config: Config, seed: int = 0, with_stance: bool = True)
     return cal, results
 
 
+_NAN_BITS = struct.pack("<d", float("nan"))
+_EST_HEAD = struct.Struct("<qqbq?")
+
+
+def estimate_bytes(e) -> bytes:
+    """A PoseEstimate's canonical bytes for ``estimate_digest``: little-endian cycle, sampling instant, support,
+    stride, valid, the six leg flags, then every float as ``<d`` (one fixed NaN pattern, whatever produced it):
+    l, delta, toes, rho, pose."""
+    floats = [*e.length_m, *e.deflection_rad, *(c for toe in e.toe_body_m for c in toe), e.rho_rms_m, e.rho_seed_m2,
+              e.roll_rad, e.pitch_rad, e.yaw_rad, e.height_m, *e.position_m]
+    return (_EST_HEAD.pack(e.cycle, e.sample_time_ns, int(e.support), int(e.stride), bool(e.valid))
+            + bytes(bool(v) for v in e.leg_valid)
+            + b"".join(_NAN_BITS if math.isnan(x) else struct.pack("<d", x) for x in floats))
+
+
+async def _nothing() -> None:
+    return None
+
+
 class LivePose:
-    """The live consumer of `legnet run`: reads the master's record stream and keeps the latest estimate.
-
-    On the real-time clock it subscribes to the master (a bounded queue: a slow estimator loses records, counted, and
-    never holds up a cycle) and updates record by record. On the virtual clock there is no lag to absorb: it takes
-    every record through a synchronous hook and estimates them in batches of ``BATCH`` with ``update_batch``, which
-    carries the streaming state (the same estimates as record by record; issue 12); ``status`` and ``summary``
-    first estimate what is pending."""
-
-    BATCH = 1024
+    """The live consumer of `legnet run` (and of `legnet replay`): reads a record stream and keeps the latest
+    estimate. ``on_estimate`` hooks get (record, estimate) for every cycle (the Foxglove view, the monitor)."""
 
     def __init__(self, calibration: Calibration, hip_positions_m):
+        self.calibration = calibration
         self.estimator = PoseEstimator(calibration, hip_positions_m)
         self.latest = None
         self.latest_valid = None
         self.estimates = 0
         self.valid = 0
-        self.latency_ns: list[int] = []
-        self._pending: list = []
+        self.latency_ns = np.zeros(4096, dtype=np.int64)  # a ring of the last updates' latencies: bounded
+        self.digest = hashlib.sha256()
+        self.on_estimate: list = []
 
     def attach(self, net, queue_length: int = 1024):
-        """Subscribe to the network's master now (before its first cycle) and return the consuming coroutine."""
-        if getattr(net.clock, "virtual", False):
-            net.master.on_record.append(self._take)
-            return self._flush_at_end()
-        return self.consume(net.master.subscribe(queue_length))
+        """Subscribe to the network's master (or any record source with ``subscribe``: a replay) now, before its first
+        cycle, and return the consuming coroutine.
 
-    def _take(self, record) -> None:
-        pending = self._pending
-        pending.append(record)
-        if len(pending) >= self.BATCH:
-            self.flush()
-
-    async def _flush_at_end(self) -> None:
-        return None  # the records come through _take; status() and summary() flush
-
-    def flush(self) -> None:
-        """Estimate the records taken and not yet estimated (virtual clock)."""
-        records, self._pending = self._pending, []
-        if not records:
-            return
-        t0 = time.perf_counter_ns()
-        batch = self.estimator.update_batch(*records_to_arrays(records))
-        n = len(records)
-        self.latency_ns.append((time.perf_counter_ns() - t0) // n)  # one figure per batch: its cost per record
-        self.estimates += n
-        ok = np.flatnonzero(batch.valid)
-        self.valid += int(ok.size)
-        self.latest = _estimate_at(batch, n - 1)
-        if ok.size:
-            self.latest_valid = _estimate_at(batch, int(ok[-1]))
+        On a virtual clock the records come through a synchronous ``on_record`` hook instead (issue 12): virtual time
+        has no lag for a queue to absorb, and the asyncio hand-off per record cost as much as the estimate. The
+        estimates are the same, record by record (a bounded queue there could only lose records that the virtual
+        clock's fast-forward had not yet let the consumer take)."""
+        source = getattr(net, "master", net)
+        if getattr(getattr(net, "clock", None), "virtual", False) and hasattr(source, "on_record"):
+            source.on_record.append(self.take)
+            return _nothing()
+        return self.consume(source.subscribe(queue_length))
 
     async def consume(self, subscription) -> None:
         async for record in subscription:
-            t0 = time.perf_counter_ns()
-            est = self.estimator.update(record)
-            self.latency_ns.append(time.perf_counter_ns() - t0)
-            self.estimates += 1
-            self.latest = est
-            if est.valid:
-                self.valid += 1
-                self.latest_valid = est
+            self.take(record)
+
+    def take(self, record) -> None:
+        """Estimate one record."""
+        t0 = time.perf_counter_ns()
+        est = self.estimator.update(record)
+        self.latency_ns[self.estimates % len(self.latency_ns)] = time.perf_counter_ns() - t0
+        self.estimates += 1
+        self.latest = est
+        self.digest.update(estimate_bytes(est))
+        if est.valid:
+            self.valid += 1
+            self.latest_valid = est
+        for hook in self.on_estimate:
+            hook(record, est)
 
     def status(self) -> str:
-        self.flush()
         e = self.latest_valid
         if e is None:
             return "pose: -"
@@ -152,28 +157,18 @@ class LivePose:
                 f"h {1e3 * e.height_m:5.1f} mm yaw {np.degrees(e.yaw_rad):+6.1f} deg [{sup}]")
 
     def summary(self) -> dict:
-        self.flush()
-        lat = np.array(self.latency_ns or [0])
+        lat = self.latency_ns[:min(self.estimates, len(self.latency_ns))] if self.estimates else np.zeros(1)
         e = self.latest_valid
         return {
             "estimates": self.estimates,
             "valid": self.valid,
+            "estimate_digest": self.digest.hexdigest(),
             "update_us": {"p50": float(np.percentile(lat, 50)) / 1e3, "p99": float(np.percentile(lat, 99)) / 1e3},
             "last_valid": None if e is None else {
                 "cycle": e.cycle, "roll_deg": float(np.degrees(e.roll_rad)), "pitch_deg": float(np.degrees(e.pitch_rad)),
                 "yaw_deg": float(np.degrees(e.yaw_rad)), "height_mm": 1e3 * e.height_m,
                 "position_m": [float(x) for x in e.position_m]},
         }
-
-
-def _estimate_at(batch: PoseBatch, i: int) -> PoseEstimate:
-    """Row i of a PoseBatch as the PoseEstimate ``update`` gives."""
-    return PoseEstimate(int(batch.cycle[i]), int(batch.sample_time_ns[i]), tuple(batch.leg_valid[i].tolist()),
-                        tuple(batch.length_m[i].tolist()), tuple(batch.deflection_rad[i].tolist()),
-                        tuple(map(tuple, batch.toe_body_m[i].tolist())), float(batch.rho_rms_m[i]),
-                        float(batch.rho_seed_m2[i]), Support(int(batch.support[i])), int(batch.stride[i]),
-                        bool(batch.valid[i]), float(batch.roll_rad[i]), float(batch.pitch_rad[i]), float(batch.yaw_rad[i]),
-                        float(batch.height_m[i]), tuple(batch.position_m[i].tolist()))
 
 
 def _rms(x: np.ndarray) -> float:

@@ -174,6 +174,11 @@ class RobotParams:
     # Pitch: 1 deg, zero at mid-stance; estimation.md's MuJoCo walk kept roll and pitch under 0.03 rad.
     pitch_amplitude_rad: float = 0.0175
     pitch_phase_rad: float = 0.0
+    # --- which robot makes the truth: this kinematic one, or the MuJoCo world (firmware_sim/physics/, which takes
+    # the gait, hips, body mass and rest length from these parameters and its physics from [physics]) ---
+    model: str = "kinematic"
+
+    CHOICES = {"model": ("kinematic", "mujoco")}
 
     def __post_init__(self) -> None:
         # Normalise the hips to a tuple of float triples so the frozen dataclass stays hashable.
@@ -219,6 +224,8 @@ class RobotParams:
         _check("pitch_amplitude_rad", self.pitch_amplitude_rad, 0.0, 0.2)
         _check("roll_phase_rad", self.roll_phase_rad, -_TWO_PI, _TWO_PI)
         _check("pitch_phase_rad", self.pitch_phase_rad, -_TWO_PI, _TWO_PI)
+        if self.model not in self.CHOICES["model"]:
+            raise ValueError(f"RobotParams.model = {self.model!r}: must be one of {self.CHOICES['model']}")
 
     # --- derived gait quantities ---
     @property

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_sim.adc import AdcParams
+from firmware_sim.physics.params import PhysicsParams
 from firmware_sim.robot import RobotParams
 from legnet.links.radio import ChannelParams
 from protocol.params import ProtocolParams
@@ -60,6 +61,7 @@ class Config:
     slaves: tuple[SlaveParams, ...] = tuple(SlaveParams() for _ in range(6))
     robot: RobotParams = RobotParams()
     run: RunParams = RunParams()
+    physics: PhysicsParams = PhysicsParams()  # the MuJoCo robot's physics ([robot] model = "mujoco")
 
     def to_dict(self) -> dict:
         """The full configuration as plain data (for JSON summaries and recording headers)."""
@@ -70,6 +72,7 @@ class Config:
             "slaves": [dataclasses.asdict(s) for s in self.slaves],
             "robot": dataclasses.asdict(self.robot),
             "run": dataclasses.asdict(self.run),
+            "physics": dataclasses.asdict(self.physics),
         }
 
 
@@ -154,7 +157,7 @@ def _check_source(spec: dict, key: str) -> dict:
 
 def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     cfg = base or Config()
-    sections = {"protocol", "link", "adc", "slaves", "robot", "run"}
+    sections = {"protocol", "link", "adc", "slaves", "robot", "run", "physics"}
     for name in data:
         if name not in sections:
             raise ConfigError(f"unknown section [{name}]; known sections: {', '.join(sorted(sections))}")
@@ -163,7 +166,12 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     adc = _build(AdcParams, data.get("adc", {}), "adc", cfg.adc)
     robot = _build(RobotParams, data.get("robot", {}), "robot", cfg.robot)
     run = _build(RunParams, data.get("run", {}), "run", cfg.run)
-    slaves_table = dict(data.get("slaves", {}))
+    physics = _build(PhysicsParams, data.get("physics", {}), "physics", cfg.physics)
+    slaves_data = data.get("slaves", {})
+    if isinstance(slaves_data, (list, tuple)):
+        # Config.to_dict (a recording's config) stores the slaves as a list, one table per slave
+        slaves_data = {"unit": {str(i): table for i, table in enumerate(slaves_data)}}
+    slaves_table = dict(slaves_data)
     units = slaves_table.pop("unit", {})
     common = _build(SlaveParams, slaves_table, "slaves", cfg.slaves[0] if cfg.slaves else SlaveParams())
     _check_source(common.source, "slaves.source")
@@ -175,7 +183,7 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
             raise ConfigError(f"slaves.unit.{idx}: slave index must be 0..{protocol.n_slaves - 1}")
         slaves[int(idx)] = _build(SlaveParams, table, f"slaves.unit.{idx}", common)
         _check_source(slaves[int(idx)].source, f"slaves.unit.{idx}.source")
-    return Config(protocol, link, adc, tuple(slaves), robot, run)
+    return Config(protocol, link, adc, tuple(slaves), robot, run, physics)
 
 
 def load(path: str | Path | None, overrides: dict | None = None) -> Config:

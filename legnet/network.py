@@ -52,6 +52,19 @@ class RemoteSlaveNode:
                 self.injected += 1
 
 
+def build_robot(config: Config):
+    """The robot that makes the strain and the truth, and its per-sample view (``strain_ue(leg, t_ns)``,
+    ``hip_angles_rad(t_ns)`` in run nanoseconds): the kinematic robot (firmware_sim/robot.py) or, with [robot] model
+    = "mujoco", the MuJoCo world (firmware_sim/physics/), its gauge noise seeded by the run seed."""
+    if config.robot.model == "mujoco":
+        from firmware_sim.physics import MujocoRobot, MujocoSampler
+
+        world = MujocoRobot(config.robot, config.physics, config.run.seed)
+        return world, MujocoSampler(world)
+    robot = VirtualRobot(config.robot)
+    return robot, robot.sampler()
+
+
 class VirtualNetwork:
     def __init__(self, config: Config, clock: Clock, recorder=None, remote_slaves: dict | None = None):
         self.config = config
@@ -60,8 +73,7 @@ class VirtualNetwork:
         seed = config.run.seed
         self.schedule = CycleSchedule(params)
         self.epoch_ns = clock.now_ns() + START_LEAD_NS
-        self.robot = VirtualRobot(config.robot)
-        self.sampler = self.robot.sampler()
+        self.robot, self.sampler = build_robot(config)
         self.radio = VirtualRadio(params, config.link, seed)
         self.port = VirtualRadioPort(self.radio)
         self.slaves = build_slaves(config, range(len(config.slaves)), self.epoch_ns, self.sampler)

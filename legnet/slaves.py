@@ -57,4 +57,10 @@ def build_slaves(config: Config, ids, epoch_ns: int, sampler, faults: SlaveFault
 
 def make_slaves(config: Config, ids: list[int], faults: SlaveFaults, epoch_ns: int) -> list[SlaveFirmware]:
     """Slave firmware models with the same strain sources as `legnet run` (build_slaves)."""
-    return build_slaves(config, ids, epoch_ns, VirtualRobot(config.robot).sampler(), faults)
+    if config.robot.model == "mujoco":
+        from firmware_sim.physics import MujocoRobot, MujocoSampler
+
+        sampler = MujocoSampler(MujocoRobot(config.robot, config.physics, config.run.seed))
+    else:
+        sampler = VirtualRobot(config.robot).sampler()
+    return build_slaves(config, ids, epoch_ns, sampler, faults)

@@ -20,7 +20,7 @@ def test_ci_runs_the_readme_test_command():
 def test_every_config_key_is_documented():
     doc = (ROOT / "docs" / "config.md").read_text()
     cfg = Config()
-    for section in ("protocol", "link", "adc", "robot", "run"):
+    for section in ("protocol", "link", "adc", "robot", "run", "physics"):
         assert f"[{section}]" in doc
         for f in dataclasses.fields(getattr(cfg, section)):
             assert re.search(rf"^{f.name} =", doc, re.M), f"{section}.{f.name} not in docs/config.md"

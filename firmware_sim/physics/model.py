@@ -1,0 +1,159 @@
+"""The MJCF of the MuJoCo RHex, built from ``RobotParams`` (body mass, hips, rest leg length) and ``PhysicsParams``.
+
+Frames and names (used by ``world.py``)
+---------------------------------------
+- World: z up; the ground passes through the origin (flat: z = 0; tilted: pitched by ``slope_rad`` about y; bumps: a
+  height field whose base is z = 0 with smooth bumps up to ``bump_height_m``).
+- Body ``torso`` (free joint): REP-103, x forward, y left, z up, origin at the hip plane (as firmware_sim/robot.py), a
+  box collider of ``body_size_m`` centred there; mass ``RobotParams.body_mass_kg`` with ``body_inertia_kg_m2``.
+- Leg i (0 LF, 1 LM, 2 LR, 3 RF, 4 RM, 5 RR): body ``hip{i}`` at the hip position with hinge ``hip{i}`` about +y
+  (theta = 0 leg straight down, increasing as the legs recirculate forward: robot.py's convention); site ``hip{i}`` on
+  its axis. Body ``shin{i}`` hangs from the knee, ``knee_back_m`` behind and ``knee_down_m`` below the hip, on hinge
+  ``knee{i}`` (about +y, a spring with ``knee_stiffness_nm_per_rad`` and damping, rest 0); it carries the toe sphere
+  (geom ``toe{i}``, site ``toe{i}`` at its centre) at the rest length straight below the hip. Under load the knee angle
+  goes negative and the toe moves up and forward on a circle about the knee (mujoco-rhex.md "C-leg").
+- Actuators ``hip{i}``: torque motors (gear 1); the motor model in world.py sets their torque.
+- Sensors ``toe{i}``: MuJoCo contact sensors, the net force between toe i and whatever it touches, in the world frame
+  (computed inside mj_step for the step's start state; checked against ``mj_contactForce`` in the tests).
+Only the toes, the torso box and the ground collide (contype/conaffinity); the leg links are massive but not colliders.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from firmware_sim.robot import NUM_LEGS, RobotParams
+
+from .params import PhysicsParams
+
+# height field of the "bumps" terrain: 2 cm grid over x in [-2, 38] m, y in [-1, 1] m
+_HFIELD_HALF_X_M = 20.0
+_HFIELD_CENTRE_X_M = 18.0
+_HFIELD_HALF_Y_M = 1.0
+_HFIELD_CELL_M = 0.02
+_BUMP_RADIUS_M = 0.04
+# The leg cannot extend past its rest shape by more than this knee angle (a stop, as the preloaded 4-bar leg's
+# linkage): without it the fast swing (28-33 rad/s, mujoco-rhex.md) flings the toe out and the gauge reads -150 ue,
+# below the ADC's zero-strain headroom (adc.py: zero strain at 1/16 of full scale).
+KNEE_EXTENSION_STOP_RAD = 0.003  # Gaussian bumps of this width (sigma): gentle enough for a 1 cm toe
+
+
+def bump_heights(physics: PhysicsParams) -> np.ndarray:
+    """(nrow, ncol) terrain heights (m) of the "bumps" terrain: Gaussian bumps at random places (terrain_seed)."""
+    nrow = int(round(2 * _HFIELD_HALF_Y_M / _HFIELD_CELL_M)) + 1
+    ncol = int(round(2 * _HFIELD_HALF_X_M / _HFIELD_CELL_M)) + 1
+    rng = np.random.default_rng(physics.terrain_seed)
+    area = 4.0 * _HFIELD_HALF_X_M * _HFIELD_HALF_Y_M
+    n = rng.poisson(physics.bump_density_per_m2 * area)
+    xs = _HFIELD_CENTRE_X_M + rng.uniform(-_HFIELD_HALF_X_M, _HFIELD_HALF_X_M, n)
+    ys = rng.uniform(-_HFIELD_HALF_Y_M, _HFIELD_HALF_Y_M, n)
+    hs = rng.uniform(0.3, 1.0, n) * physics.bump_height_m
+    gx = _HFIELD_CENTRE_X_M + np.linspace(-_HFIELD_HALF_X_M, _HFIELD_HALF_X_M, ncol)
+    gy = np.linspace(-_HFIELD_HALF_Y_M, _HFIELD_HALF_Y_M, nrow)
+    z = np.zeros((nrow, ncol))
+    reach = int(math.ceil(4 * _BUMP_RADIUS_M / _HFIELD_CELL_M))
+    for x, y, h in zip(xs, ys, hs):  # each bump touches only its neighbourhood
+        c = int(round((x - gx[0]) / _HFIELD_CELL_M))
+        r = int(round((y - gy[0]) / _HFIELD_CELL_M))
+        c0, c1 = max(0, c - reach), min(ncol, c + reach + 1)
+        r0, r1 = max(0, r - reach), min(nrow, r + reach + 1)
+        dx = gx[None, c0:c1] - x
+        dy = gy[r0:r1, None] - y
+        z[r0:r1, c0:c1] = np.maximum(z[r0:r1, c0:c1], h * np.exp(-(dx * dx + dy * dy) / (2 * _BUMP_RADIUS_M ** 2)))
+    return z
+
+
+def _f(*values: float) -> str:
+    return " ".join(f"{v:.9g}" for v in values)
+
+
+def build_mjcf(robot: RobotParams, physics: PhysicsParams) -> str:
+    """The model as an MJCF string (module docstring)."""
+    p = physics
+    l0 = robot.rest_length_m
+    kb, kd = p.knee_back_m, p.knee_down_m
+    toe_from_knee = (kb, 0.0, -(l0 - kd))
+    upper_mass, lower_mass, toe_mass = 0.6 * p.leg_mass_kg, 0.3 * p.leg_mass_kg, 0.1 * p.leg_mass_kg
+    half = [0.5 * s for s in p.body_size_m]
+    solref = _f(p.contact_timeconst_s, 1.0)
+    if p.terrain == "flat":
+        ground = f'<geom name="ground" type="plane" size="0 0 1" friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>'
+        assets = ""
+    elif p.terrain == "tilted":
+        ground = (f'<geom name="ground" type="plane" size="0 0 1" euler="0 {_f(-p.slope_rad)} 0" '
+                  f'friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>')
+        assets = ""
+    else:
+        heights = bump_heights(p)
+        nrow, ncol = heights.shape
+        top = max(float(heights.max()), 1e-6)
+        assets = (f'<asset><hfield name="terrain" nrow="{nrow}" ncol="{ncol}" '
+                  f'size="{_f(_HFIELD_HALF_X_M, _HFIELD_HALF_Y_M, top, 0.05)}"/></asset>')
+        ground = (f'<geom name="ground" type="hfield" hfield="terrain" pos="{_f(_HFIELD_CENTRE_X_M, 0, 0)}" '
+                  f'friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>'
+                  f'<geom name="ground_beyond" type="plane" size="0 0 1" pos="0 0 -0.0005" '
+                  f'friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>')
+    legs = []
+    for i, hip in enumerate(robot.hip_positions_m):
+        legs.append(f"""
+      <body name="hip{i}" pos="{_f(*hip)}">
+        <joint name="hip{i}" type="hinge" axis="0 1 0" armature="{_f(p.hip_armature_kg_m2)}"/>
+        <site name="hip{i}" pos="0 0 0" size="0.005"/>
+        <geom name="upper{i}" type="capsule" fromto="0 0 0 {_f(-kb, 0, -kd)}" size="0.006" mass="{_f(upper_mass)}"
+              contype="0" conaffinity="0"/>
+        <body name="shin{i}" pos="{_f(-kb, 0, -kd)}">
+          <joint name="knee{i}" type="hinge" axis="0 1 0" stiffness="{_f(p.knee_stiffness_nm_per_rad)}"
+                 damping="{_f(p.knee_damping_nms_per_rad)}" springref="0" limited="true" range="-0.7 {_f(KNEE_EXTENSION_STOP_RAD)}"/>
+          <geom name="lower{i}" type="capsule" fromto="0 0 0 {_f(*toe_from_knee)}" size="0.006"
+                mass="{_f(lower_mass)}" contype="0" conaffinity="0"/>
+          <geom name="toe{i}" type="sphere" pos="{_f(*toe_from_knee)}" size="{_f(p.toe_radius_m)}" mass="{_f(toe_mass)}"
+                contype="1" conaffinity="0" condim="3" friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>
+          <site name="toe{i}" pos="{_f(*toe_from_knee)}" size="0.004"/>
+        </body>
+      </body>""")
+    actuators = "\n".join(f'    <motor name="hip{i}" joint="hip{i}" gear="1"/>' for i in range(NUM_LEGS))
+    # net contact force on each toe from everything it touches, world frame (the sensor reports the toe's force on
+    # the other side: world.py flips the sign)
+    sensors = "\n".join(f'    <contact name="toe{i}" geom1="toe{i}" data="force" reduce="netforce" num="1"/>'
+                         for i in range(NUM_LEGS))
+    ix, iy, iz = p.body_inertia_kg_m2
+    return f"""<mujoco model="rhex">
+  <compiler angle="radian"/>
+  <option timestep="{_f(p.timestep_s)}" integrator="{p.integrator}" gravity="0 0 -9.80665" cone="pyramidal"/>
+  {assets}
+  <worldbody>
+    {ground}
+    <body name="torso" pos="0 0 0.2">
+      <freejoint name="torso"/>
+      <inertial pos="0 0 0" mass="{_f(robot.body_mass_kg)}" diaginertia="{_f(ix, iy, iz)}"/>
+      <geom name="box" type="box" size="{_f(*half)}" contype="1" conaffinity="0" mass="0"
+            friction="{_f(p.friction, 0.005, 0.0001)}"/>
+      {''.join(legs)}
+    </body>
+  </worldbody>
+  <actuator>
+{actuators}
+  </actuator>
+  <sensor>
+{sensors}
+  </sensor>
+</mujoco>
+"""
+
+
+def ground_height_m(physics: PhysicsParams, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+    """Ground height (m) under world (x, y): flat 0, tilted x tan(slope), bumps the height field (bilinear)."""
+    x = np.asarray(x_m, dtype=float)
+    y = np.asarray(y_m, dtype=float)
+    if physics.terrain == "flat":
+        return np.zeros(np.broadcast(x, y).shape)
+    if physics.terrain == "tilted":
+        return x * math.tan(physics.slope_rad) + 0.0 * y
+    z = bump_heights(physics)
+    nrow, ncol = z.shape
+    u = np.clip((x - (_HFIELD_CENTRE_X_M - _HFIELD_HALF_X_M)) / _HFIELD_CELL_M, 0, ncol - 1.000001)
+    v = np.clip((y + _HFIELD_HALF_Y_M) / _HFIELD_CELL_M, 0, nrow - 1.000001)
+    c, r = np.floor(u).astype(int), np.floor(v).astype(int)
+    fu, fv = u - c, v - r
+    return ((1 - fv) * ((1 - fu) * z[r, c] + fu * z[r, c + 1]) + fv * ((1 - fu) * z[r + 1, c] + fu * z[r + 1, c + 1]))

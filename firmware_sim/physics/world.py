@@ -1,0 +1,362 @@
+"""The MuJoCo RHex: a dynamic ground truth and strain source beside the kinematic robot (firmware_sim/robot.py).
+
+Nobody on the estimator side wrote this: the body, the legs and the contacts are MuJoCo's, and every truth quantity is
+read from MuJoCo's own kinematics in the world frame (site positions, body orientation, contact forces). It shares no
+code with host/ (STYLE.md).
+
+Time and stepping (sans-I/O)
+----------------------------
+The world is stepped by the times it is given: ``advance_to(t_s)`` steps (``PhysicsParams.timestep_s``, 1 ms by
+default) until it has a step at or after ``t_s``. ``t_s`` is run time, seconds since link time 0 (tripod A's clock
+touchdown, as robot.py); before it the gait ran ``warmup_s`` (whole cycles) from a standing start. Queries at a past
+instant are answered from a bounded ring of the last ``RING_STEPS`` steps (linear interpolation between the two steps
+around it); nothing grows with the length of a run.
+
+Truth is logged before ``mj_step`` (estimation.md's pitfall): at each step the joint state at t is copied before the
+step and the positions, orientations and contact forces that ``mj_step`` computes for t are copied after it, all
+filed under t. After ``mj_step`` qpos is already at t + h while site_xpos and contacts are still at t.
+
+What each step records (``PhysicsTruth`` fields at query time):
+- body pose (hip-plane origin, rpy with R = Rz(yaw) Ry(pitch) Rx(roll) as robot.py) and velocity, COM of the whole
+  robot (``subtree_com``) and its velocity;
+- per leg: the true hip angle, the leg configuration (l, delta) of the toe sphere centre in the hip clamp frame, the
+  toe's world position, the summed world force of the ground on that toe (``mj_contactForce`` rotated to the world),
+  contact = normal force > 0;
+- the gauge (``gauge.py``): microstrain from the knee's elastic moment, with hysteresis, nonlinearity, noise and the
+  per-leg spread of the leg's sensor chain;
+- the hip encoders (``gauge.HipEncoders``): quantised motor counts with the configured latency.
+
+Motor model (rhex.md, mujoco-rhex.md)
+-------------------------------------
+Each hip follows the Buehler clock (robot.py's parameters, unwrapped so the legs recirculate) through a PD loop at the
+hip, tau = kp (theta* - theta) + kd (omega* - omega), limited by the DC motor behind the gear (torque available at hip
+speed omega: G Kt (+-V - Kt G omega) / R) and by the torque limit. The torque is set once per step.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from firmware_sim.robot import NUM_LEGS, TRIPOD_OF_LEG, RobotParams
+
+from .gauge import GaugeChain, HipEncoders, LegSpread
+from .model import build_mjcf, bump_heights
+from .params import PhysicsParams
+
+RING_STEPS = 1024  # steps kept for queries in the past: 1.024 s at 1 ms (records come one cycle late, 3.3 ms)
+_TWO_PI = 2.0 * math.pi
+
+
+class PhysicsTruth(NamedTuple):
+    """Ground truth at N instants from the MuJoCo world. Shapes in brackets; units in the names."""
+
+    t_s: np.ndarray  # (N,)
+    hip_angle_rad: np.ndarray  # (N, 6) true hip angles, wrapped to (-pi, pi]
+    leg_length_m: np.ndarray  # (N, 6) l of the toe sphere centre
+    deflection_rad: np.ndarray  # (N, 6) delta, same sense as theta
+    contact: np.ndarray  # (N, 6) bool: the ground pushes on the toe (normal force > 0)
+    toe_force_n: np.ndarray  # (N, 6, 3) world force of the ground on each toe
+    strain_ue: np.ndarray  # (N, 6) the gauge chain's output (what the slave's ADC converts), nominal microstrain
+    toe_world_m: np.ndarray  # (N, 6, 3) toe sphere centres, world
+    body_position_m: np.ndarray  # (N, 3) hip-plane origin, world
+    rpy_rad: np.ndarray  # (N, 3) roll, pitch, yaw (yaw wrapped; unwrap a whole record)
+    body_velocity_mps: np.ndarray  # (N, 3) world linear velocity of the hip-plane origin
+    com_m: np.ndarray  # (N, 3) centre of mass of the whole robot, world
+    com_velocity_mps: np.ndarray  # (N, 3)
+
+
+def rpy_from_matrices(rot: np.ndarray) -> np.ndarray:
+    """(N, 3) roll, pitch, yaw of rotation matrices (N, 3, 3), R = Rz(yaw) Ry(pitch) Rx(roll) (robot.py)."""
+    roll = np.arctan2(rot[:, 2, 1], rot[:, 2, 2])
+    pitch = -np.arcsin(np.clip(rot[:, 2, 0], -1.0, 1.0))
+    yaw = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def quat_to_matrices(quat_wxyz: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) from MuJoCo's scalar-first unit quaternions (N, 4)."""
+    w, x, y, z = (quat_wxyz[:, k] for k in range(4))
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
+    ], axis=-2)
+
+
+class BuehlerClock:
+    """The unwrapped Buehler clock of robot.py's parameters: target hip angle and rate per leg at run time t."""
+
+    def __init__(self, robot: RobotParams) -> None:
+        self.tc, self.duty = robot.cycle_time_s, robot.duty_factor
+        self.sweep, self.offset = robot.sweep_rad, robot.leg_offset_rad
+        self.stance_rate = self.sweep / (self.duty * self.tc)
+        self.swing_rate = (_TWO_PI - self.sweep) / ((1.0 - self.duty) * self.tc)
+        self._start = self.offset - 0.5 * self.sweep
+        assert TRIPOD_OF_LEG == (0, 1, 0, 1, 0, 1)
+
+    def targets(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(angles (6,) rad, rates (6,) rad/s) at run time t_s."""
+        a, b, ra, rb = self.tripod_targets(t_s)
+        return np.array((a, b, a, b, a, b)), np.array((ra, rb, ra, rb, ra, rb))
+
+    def tripod_targets(self, t_s: float) -> tuple[float, float, float, float]:
+        """(angle A, angle B, rate A, rate B) at run time t_s: the legs of a tripod share a clock."""
+        out = []
+        for lag in (0.0, 0.5):
+            phase = t_s / self.tc - lag
+            n = math.floor(phase)
+            u = phase - n
+            if u < self.duty:
+                out.append((self._start + self.sweep * u / self.duty + _TWO_PI * n, self.stance_rate))
+            else:
+                out.append((self._start + self.sweep + (_TWO_PI - self.sweep) * (u - self.duty) / (1.0 - self.duty)
+                            + _TWO_PI * n, self.swing_rate))
+        (a, ra), (b, rb) = out
+        return a, b, ra, rb
+
+
+class MujocoRobot:
+    """The world of the module docstring. ``robot`` gives the gait and geometry, ``physics`` everything else; ``seed``
+    is the run's (gauge noise); the per-leg spread comes from ``physics.build_seed``."""
+
+    def __init__(self, robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams(), seed: int = 0):
+        robot.validate()
+        physics.validate()
+        self.robot, self.physics = robot, physics
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(robot, physics))
+        if physics.terrain == "bumps":
+            z = bump_heights(physics)
+            self.model.hfield_data[:] = (z / max(float(z.max()), 1e-6)).ravel()
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        name = mujoco.mj_name2id
+        joint = mujoco.mjtObj.mjOBJ_JOINT
+        self._hip_q = np.array([m.jnt_qposadr[name(m, joint, f"hip{i}")] for i in range(NUM_LEGS)])
+        self._hip_v = np.array([m.jnt_dofadr[name(m, joint, f"hip{i}")] for i in range(NUM_LEGS)])
+        self._knee_q = np.array([m.jnt_qposadr[name(m, joint, f"knee{i}")] for i in range(NUM_LEGS)])
+        self._hip_site = np.array([name(m, mujoco.mjtObj.mjOBJ_SITE, f"hip{i}") for i in range(NUM_LEGS)])
+        self._toe_site = np.array([name(m, mujoco.mjtObj.mjOBJ_SITE, f"toe{i}") for i in range(NUM_LEGS)])
+        self._torso = name(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
+        self._leg_of_geom = {name(m, mujoco.mjtObj.mjOBJ_GEOM, f"toe{i}"): i for i in range(NUM_LEGS)}
+        self.clock = BuehlerClock(robot)
+        self.spread = LegSpread.draw(physics)
+        self.gauge = GaugeChain(physics, self.spread, seed)
+        self.encoders = HipEncoders(physics, self.spread)
+        p = physics
+        self._kp, self._kd = p.hip_kp_nm_per_rad, p.hip_kd_nms_per_rad
+        self._motor_k = p.gear_ratio * p.motor_kt_nm_per_a / p.motor_resistance_ohm  # hip torque per volt
+        self._emf = p.motor_kt_nm_per_a * p.gear_ratio  # motor volts per hip rad/s
+        self._v = p.supply_v
+        self._tau_max = p.hip_torque_limit_nm
+        self._latency = p.encoder_latency_s
+        self.h = p.timestep_s
+        # --- rings (module docstring) ---
+        r = RING_STEPS
+        self._n = 0  # steps recorded
+        self._last_t = -math.inf  # run time of the newest recorded step
+        self._ctrl = [0.0] * NUM_LEGS
+        self._hip_ql, self._hip_vl, self._knee_ql = self._hip_q.tolist(), self._hip_v.tolist(), self._knee_q.tolist()
+        self._t = np.zeros(r)
+        self._qpos = np.zeros((r, m.nq))
+        self._vel = np.zeros((r, 3))
+        self._hip_enc = np.zeros((r, NUM_LEGS))
+        self._strain = np.zeros((r, NUM_LEGS))
+        self._sites = np.zeros((r, 2 * NUM_LEGS, 3))
+        self._quat = np.zeros((r, 4))
+        self._pos = np.zeros((r, 3))
+        self._com = np.zeros((r, 3))
+        self._force = np.zeros((r, NUM_LEGS, 3))
+        self._sites_idx = np.r_[self._hip_site, self._toe_site]
+        self._start()
+
+    # --- start: stand, then walk warmup_s of whole cycles before run time 0 ---
+    def _start(self) -> None:
+        m, d = self.model, self.data
+        cycles = math.ceil(self.physics.warmup_s / self.robot.cycle_time_s - 1e-9)
+        self.t0_s = -cycles * self.robot.cycle_time_s  # run time of data.time = 0
+        target, _ = self.clock.targets(self.t0_s)
+        d.qpos[self._hip_q] = target
+        d.qpos[0:3] = (0.0, 0.0, 0.0)
+        d.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
+        mujoco.mj_kinematics(m, d)
+        lowest = float(d.site_xpos[self._toe_site, 2].min())
+        d.qpos[2] = -lowest + self.physics.toe_radius_m + 0.002
+        mujoco.mj_forward(m, d)
+        while self.time_s < -0.5 * self.h:
+            self.step()
+
+    @property
+    def time_s(self) -> float:
+        """Run time (s) of the world's current state (the next step starts here)."""
+        return self.t0_s + self.data.time
+
+    @property
+    def last_step_s(self) -> float:
+        """Run time of the newest recorded step."""
+        return self._last_t
+
+    def step(self) -> None:
+        """One ``mj_step`` with the motor model, its truth recorded under the step's start time. Scalar Python on
+        six legs: at 1 kHz, numpy's per-call cost on 6-element arrays would be most of the step."""
+        m, d = self.model, self.data
+        t = self.t0_s + d.time
+        q, v = d.qpos.tolist(), d.qvel.tolist()
+        a, b, ra, rb = self.clock.tripod_targets(t)
+        kp, kd, mk, emf_k, vs, tmax = self._kp, self._kd, self._motor_k, self._emf, self._v, self._tau_max
+        ctrl = self._ctrl
+        hips = [q[j] for j in self._hip_ql]
+        for leg in range(NUM_LEGS):
+            om = v[self._hip_vl[leg]]
+            if leg & 1:  # TRIPOD_OF_LEG: odd legs are tripod B
+                tau = kp * (b - hips[leg]) + kd * (rb - om)
+            else:
+                tau = kp * (a - hips[leg]) + kd * (ra - om)
+            # the DC motor behind the gear: what the supply can drive at this speed, and the current limit
+            emf = emf_k * om
+            hi = mk * (vs - emf)
+            lo = mk * (-vs - emf)
+            hi = hi if hi < tmax else tmax
+            lo = lo if lo > -tmax else -tmax
+            ctrl[leg] = hi if tau > hi else (lo if tau < lo else tau)
+        d.ctrl[:] = ctrl
+        i = self._n % RING_STEPS
+        self._t[i] = t
+        self._qpos[i] = d.qpos
+        self._vel[i] = d.qvel[0:3]
+        self._strain[i] = self.gauge.step([q[j] for j in self._knee_ql])
+        self._hip_enc[i] = self.encoders.read_list(hips)
+        mujoco.mj_step(m, d)
+        # what mj_step computed for t (its forward pass at the pre-step state)
+        self._sites[i] = d.site_xpos[self._sites_idx]
+        self._quat[i] = d.xquat[self._torso]
+        self._pos[i] = d.xpos[self._torso]
+        self._com[i] = d.subtree_com[self._torso]
+        self._force[i] = d.sensordata.reshape(NUM_LEGS, 3)
+        self._force[i] *= -1.0  # the sensor reports the toe's force on the ground
+        self._n += 1
+        self._last_t = t
+
+    def advance_to(self, t_s: float) -> None:
+        """Step until a recorded step lies at or after ``t_s`` (run seconds)."""
+        while self._last_t < t_s:
+            self.step()
+
+    def _step_at(self, t_s: float) -> int:
+        """Number (since the start) of the recorded step at or before ``t_s``; the world advances past t if needed."""
+        if self._last_t < t_s:
+            self.advance_to(t_s)
+        k = self._n - 1 - math.ceil((self._last_t - t_s) / self.h - 1e-9)
+        if k < max(0, self._n - RING_STEPS):
+            raise ValueError(f"MujocoRobot: t = {t_s!r} s is older than the ring of {RING_STEPS} steps")
+        return k
+
+    # --- queries on the ring ---
+    def strain_ue(self, leg: int, t_s: float) -> float:
+        """The gauge chain's output of ``leg`` at run time ``t_s`` (the slave's strain source), interpolated."""
+        k = self._step_at(t_s)
+        if k + 1 >= self._n:
+            self.step()
+        i, j = k % RING_STEPS, (k + 1) % RING_STEPS
+        a = self._strain[i, leg]
+        return float(a + (self._strain[j, leg] - a) * ((t_s - self._t[i]) / self.h))
+
+    def hip_angles_rad(self, t_s: float) -> tuple[float, ...]:
+        """The hip encoder stream joined at run time ``t_s``: the newest reading taken at or before t - latency,
+        quantised, wrapped to (-pi, pi] (gauge.HipEncoders)."""
+        k = self._step_at(t_s - self._latency)
+        self.advance_to(t_s)
+        return tuple(math.pi - ((math.pi - a) % _TWO_PI) for a in self._hip_enc[k % RING_STEPS].tolist())
+
+    def truth_at(self, t_s) -> PhysicsTruth:
+        """Ground truth at the run times ``t_s`` (s, shape (N,)), interpolated between the steps around each."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        self.advance_to(float(t.max()) + self.h)
+        n = self._n
+        oldest = max(0, n - RING_STEPS)
+        k = np.floor((t - self._t[oldest % RING_STEPS]) / self.h + 1e-9).astype(np.int64) + oldest
+        if (k < oldest).any():
+            raise ValueError(f"MujocoRobot: t = {float(t.min())!r} s is older than the ring of {RING_STEPS} steps")
+        k = np.minimum(k, n - 2)
+        i, j = k % RING_STEPS, (k + 1) % RING_STEPS
+        f = np.clip((t - self._t[i]) / self.h, 0.0, 1.0)
+
+        def lerp(ring):
+            a, b = ring[i], ring[j]
+            w = f.reshape((-1,) + (1,) * (a.ndim - 1))
+            return a + (b - a) * w
+
+        sites = lerp(self._sites)
+        quat = lerp(self._quat)
+        quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+        rot = quat_to_matrices(quat)
+        hips_w, toes_w = sites[:, :NUM_LEGS], sites[:, NUM_LEGS:]
+        v_body = np.einsum("nji,nkj->nki", rot, toes_w - hips_w)  # R^T (toe - hip), per leg
+        theta = lerp(self._qpos[:, self._hip_q])
+        alpha = np.arctan2(-v_body[..., 0], -v_body[..., 2])  # toe direction u(alpha) = (-sin, 0, -cos)
+        delta = np.mod(alpha - theta + math.pi, _TWO_PI) - math.pi
+        force = self._force[i]  # the contact force of the step at or before t
+        return PhysicsTruth(
+            t_s=t, hip_angle_rad=np.mod(theta + math.pi, _TWO_PI) - math.pi,
+            leg_length_m=np.hypot(v_body[..., 0], v_body[..., 2]), deflection_rad=delta,
+            contact=force[..., 2] > 0.0, toe_force_n=force, strain_ue=lerp(self._strain), toe_world_m=toes_w,
+            body_position_m=lerp(self._pos), rpy_rad=rpy_from_matrices(rot), body_velocity_mps=lerp(self._vel),
+            com_m=lerp(self._com), com_velocity_mps=(self._com[j] - self._com[i]) / self.h)
+
+    # --- the current state, for stepping users (sweeps, SLIP fits) ---
+    def state(self) -> PhysicsTruth:
+        """The truth (one row) at the newest step that can be reported (the one before the newest recorded)."""
+        return self.truth_at(self.last_step_s - self.h)
+
+    def toe_forces_n(self) -> np.ndarray:
+        """(6, 3) world ground force on each toe at the newest recorded step."""
+        return self._force[(self._n - 1) % RING_STEPS].copy()
+
+
+class MujocoSampler:
+    """The world seen by the slaves and the master, in integer run nanoseconds (robot.py's ``RobotSampler``
+    interface): ``strain_ue(leg, t_ns)`` and ``hip_angles_rad(t_ns)``."""
+
+    __slots__ = ("world",)
+
+    def __init__(self, world: MujocoRobot) -> None:
+        self.world = world
+
+    def strain_ue(self, leg: int, t_ns: int) -> float:
+        return self.world.strain_ue(leg, t_ns * 1e-9)
+
+    def strain_all_ue(self, t_ns: int) -> tuple[float, ...]:
+        return tuple(self.world.strain_ue(leg, t_ns * 1e-9) for leg in range(NUM_LEGS))
+
+    def hip_angles_rad(self, t_ns: int) -> tuple[float, ...]:
+        return self.world.hip_angles_rad(t_ns * 1e-9)
+
+
+class Trajectory(NamedTuple):
+    """``simulate``'s result: truth every ``every`` steps. Shapes as PhysicsTruth's, plus:"""
+
+    truth: PhysicsTruth
+    ground_force_n: np.ndarray  # (N, 3) summed world force of the ground on all toes (the force plate's reading)
+    speed_mps: float  # mean forward speed of the COM over the run (x displacement / time)
+    aerial_fraction: float  # share of samples with no toe in contact
+
+
+def simulate(robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams(), duration_s: float = 10.0,
+             sample_hz: float = 1000.0, seed: int = 0) -> Trajectory:
+    """Run the world for ``duration_s`` run seconds from a steady gait and return its truth at ``sample_hz``."""
+    if not (duration_s > 0.0 and math.isfinite(duration_s)):
+        raise ValueError(f"duration_s = {duration_s!r} must be positive")
+    world = MujocoRobot(robot, physics, seed)
+    n = max(2, int(duration_s * sample_hz))
+    chunks = []
+    t = np.arange(n) / sample_hz
+    step = max(1, int(0.25 * RING_STEPS * physics.timestep_s * sample_hz))  # a quarter ring of samples at a time
+    for s in range(0, n, step):
+        chunks.append(world.truth_at(t[s:s + step]))
+    truth = PhysicsTruth(*(np.concatenate(cols) for cols in zip(*chunks)))
+    grf = truth.toe_force_n.sum(axis=1)
+    span = float(t[-1] - t[0])
+    speed = float((truth.com_m[-1, 0] - truth.com_m[0, 0]) / span) if span > 0 else float("nan")
+    return Trajectory(truth, grf, speed, float(np.mean(~truth.contact.any(axis=1))))

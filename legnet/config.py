@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_sim.adc import AdcParams
+from firmware_sim.physics.params import PhysicsParams
 from firmware_sim.robot import RobotParams
 from legnet.links.radio import ChannelParams
 from protocol.params import ProtocolParams
@@ -60,6 +61,7 @@ class Config:
     slaves: tuple[SlaveParams, ...] = tuple(SlaveParams() for _ in range(6))
     robot: RobotParams = RobotParams()
     run: RunParams = RunParams()
+    physics: PhysicsParams = PhysicsParams()  # the MuJoCo robot's physics ([robot] model = "mujoco")
 
     def to_dict(self) -> dict:
         """The full configuration as plain data (for JSON summaries and recording headers)."""
@@ -70,6 +72,7 @@ class Config:
             "slaves": [dataclasses.asdict(s) for s in self.slaves],
             "robot": dataclasses.asdict(self.robot),
             "run": dataclasses.asdict(self.run),
+            "physics": dataclasses.asdict(self.physics),
         }
 
 
@@ -154,7 +157,7 @@ def _check_source(spec: dict, key: str) -> dict:
 
 def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     cfg = base or Config()
-    sections = {"protocol", "link", "adc", "slaves", "robot", "run"}
+    sections = {"protocol", "link", "adc", "slaves", "robot", "run", "physics"}
     for name in data:
         if name not in sections:
             raise ConfigError(f"unknown section [{name}]; known sections: {', '.join(sorted(sections))}")
@@ -163,7 +166,12 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     adc = _build(AdcParams, data.get("adc", {}), "adc", cfg.adc)
     robot = _build(RobotParams, data.get("robot", {}), "robot", cfg.robot)
     run = _build(RunParams, data.get("run", {}), "run", cfg.run)
-    slaves_table = dict(data.get("slaves", {}))
+    physics = _build(PhysicsParams, data.get("physics", {}), "physics", cfg.physics)
+    slaves_data = data.get("slaves", {})
+    if isinstance(slaves_data, (list, tuple)):
+        # Config.to_dict (a recording's config) stores the slaves as a list, one table per slave
+        slaves_data = {"unit": {str(i): table for i, table in enumerate(slaves_data)}}
+    slaves_table = dict(slaves_data)
     units = slaves_table.pop("unit", {})
     common = _build(SlaveParams, slaves_table, "slaves", cfg.slaves[0] if cfg.slaves else SlaveParams())
     _check_source(common.source, "slaves.source")
@@ -175,7 +183,23 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
             raise ConfigError(f"slaves.unit.{idx}: slave index must be 0..{protocol.n_slaves - 1}")
         slaves[int(idx)] = _build(SlaveParams, table, f"slaves.unit.{idx}", common)
         _check_source(slaves[int(idx)].source, f"slaves.unit.{idx}.source")
-    return Config(protocol, link, adc, tuple(slaves), robot, run)
+    return Config(protocol, link, adc, tuple(slaves), robot, run, physics)
+
+
+def _resolve_source_paths(data: dict, folder: Path) -> None:
+    """A CSV strain source's relative path is relative to the config file that names it, not to the working
+    directory (so a config and its data travel together)."""
+    slaves = data.get("slaves")
+    if not isinstance(slaves, dict):
+        return
+    units = slaves.get("unit")
+    specs = [slaves.get("source")]
+    if isinstance(units, dict):
+        specs += [unit.get("source") for unit in units.values() if isinstance(unit, dict)]
+    for spec in specs:
+        if isinstance(spec, dict) and spec.get("kind") == "csv" and isinstance(spec.get("path"), str):
+            if not Path(spec["path"]).is_absolute():
+                spec["path"] = str(folder / spec["path"])
 
 
 def load(path: str | Path | None, overrides: dict | None = None) -> Config:
@@ -184,11 +208,18 @@ def load(path: str | Path | None, overrides: dict | None = None) -> Config:
     if path is not None:
         p = Path(path)
         try:
-            data = tomllib.loads(p.read_text())
+            data = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"config file {p} not found") from None
+        except IsADirectoryError:
+            raise ConfigError(f"config file {p} is a directory, not a file") from None
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"config file {p}: not UTF-8 text (byte {exc.start}); TOML is UTF-8") from None
+        except OSError as exc:
+            raise ConfigError(f"config file {p}: {exc.strerror or exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"config file {p}: {exc}") from None
+        _resolve_source_paths(data, p.parent)
     for section, table in (overrides or {}).items():
         data.setdefault(section, {}).update(table)
     return from_dict(data)

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 import struct
 import time
+from itertools import chain
 
 import numpy as np
 
@@ -83,7 +83,8 @@ def virtual_calibration(config: Config, seed: int = 0, with_stance: bool = True)
     return cal, results
 
 
-_NAN_BITS = struct.pack("<d", float("nan"))
+_NAN = float("nan")
+_FLOAT_PACKS: dict = {}
 _EST_HEAD = struct.Struct("<qqbq?")
 
 
@@ -91,11 +92,14 @@ def estimate_bytes(e) -> bytes:
     """A PoseEstimate's canonical bytes for ``estimate_digest``: little-endian cycle, sampling instant, support,
     stride, valid, the six leg flags, then every float as ``<d`` (one fixed NaN pattern, whatever produced it):
     l, delta, toes, rho, pose."""
-    floats = [*e.length_m, *e.deflection_rad, *(c for toe in e.toe_body_m for c in toe), e.rho_rms_m, e.rho_seed_m2,
+    floats = [*e.length_m, *e.deflection_rad, *chain.from_iterable(e.toe_body_m), e.rho_rms_m, e.rho_seed_m2,
               e.roll_rad, e.pitch_rad, e.yaw_rad, e.height_m, *e.position_m]
+    pack = _FLOAT_PACKS.get(len(floats))
+    if pack is None:
+        pack = _FLOAT_PACKS[len(floats)] = struct.Struct(f"<{len(floats)}d").pack
+    # one pack call for all floats (issue 12: this ran once per float per cycle); x != x is NaN, packed as float("nan")
     return (_EST_HEAD.pack(e.cycle, e.sample_time_ns, int(e.support), int(e.stride), bool(e.valid))
-            + bytes(bool(v) for v in e.leg_valid)
-            + b"".join(_NAN_BITS if math.isnan(x) else struct.pack("<d", x) for x in floats))
+            + bytes(map(bool, e.leg_valid)) + pack(*[_NAN if x != x else x for x in floats]))
 
 
 async def _nothing() -> None:

@@ -178,3 +178,37 @@ def test_the_foxglove_layout_names_only_channels_a_recording_has(recorded, tmp_p
     assert all(rec.counts.get(t, 0) > 0 for t in topics), topics - {t for t, n in rec.counts.items() if n}
     fields = set(re.findall(r'"/legnet/estimate/pose\.([a-z_]+)"', text))
     assert fields and fields <= set(rec.channels["/legnet/estimate/pose"][0])
+
+
+def test_plot_figures_from_a_recording(recorded, tmp_path, capsys):
+    import numpy as np
+
+    from legnet.analysis import figures
+    from legnet.cli.main import main
+    from legnet.records.replay import recording_config
+
+    f, _ = recorded
+    for fig in ("leg-states", "pose", "timing", "link"):
+        out = tmp_path / f"{fig}.png"
+        assert main(["plot", str(f), "--figure", fig, "--out", str(out), "--json"]) == 0
+        info = json.loads(capsys.readouterr().out)
+        assert info["figure"] == fig and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
+        if fig in ("leg-states", "pose"):
+            assert info["estimates"] == "recorded estimates" and info["truth"] == "virtual robot"
+    # the truth drawn under the estimate is the robot's at the same instants: a sampling-instant error of one latch
+    # offset (1.4 ms) doubles the leg-length residual
+    rec = read_recording(f)
+    cfg = recording_config(rec)
+    est = figures.estimates(rec, cfg, None)
+    tru = figures.truth(rec, cfg, est["sample_time_ns"])
+    err = est["length_mm"] - tru["length_mm"]
+    assert np.sqrt(np.nanmean(err * err)) < 0.13
+    assert main(["plot", str(f), "--figure", "pose", "--out", str(tmp_path / "no" / "x.png")]) == 2
+
+
+def test_the_parser_imports_no_heavy_library():
+    """Every verb pays for what the parser imports: matplotlib, textual, pyarrow and foxglove load only when used."""
+    code = ("import sys; from legnet.cli.main import build_parser; build_parser(); "
+            "print(sorted(m for m in ('matplotlib', 'textual', 'pyarrow', 'foxglove', 'websockets') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -64,6 +64,62 @@ def cmd_export(args) -> int:
     return 0
 
 
+FIGURES = ("leg-states", "pose", "timing", "link")
+PLOT_EXAMPLES = """examples:
+  legnet plot run.mcap --figure leg-states --out fig5.png   # seed Fig. 5: l and delta of each leg, estimate over truth
+  legnet plot run.mcap --figure pose --out fig7.png         # seed Fig. 7: roll, pitch, yaw, height, x, y
+  legnet plot master.mcap --figure link --out link.png      # valid samples per second per slot, lateness vs slack
+  legnet plot run.mcap --figure timing --out timing.png     # measured frame timing over the budget
+"""
+
+
+def cmd_plot(args) -> int:
+    from legnet.analysis import figures
+    from legnet.files import AtomicOutputs
+    from legnet.records.replay import recording_config
+
+    out = args.out or f"{args.figure}.png"
+    rec = read_recording_or_exit(args.file)
+    cfg = recording_config(rec)
+    title = f"{args.file}" + ("" if rec.complete else " (truncated)")
+    info = {"file": str(args.file), "figure": args.figure, "out": str(out)}
+    with AtomicOutputs() as outputs:
+        tmp = outputs.path(out, "--out", plot=True)
+        if args.figure in ("leg-states", "pose"):
+            from legnet.cli.replay import calibration_for
+
+            if not rec.cycles and not rec.channels.get("/legnet/estimate/pose") and not rec.frames:
+                raise ConfigError(f"{args.file}: no records to plot")
+            cal = None
+            if not rec.channels.get("/legnet/estimate/pose"):
+                cal = calibration_for(rec, cfg, args.calibration)[0]
+            est = figures.estimates(rec, cfg, cal)
+            if len(est["sample_time_ns"]) == 0:
+                raise ConfigError(f"{args.file}: no records to plot")
+            tru = figures.truth(rec, cfg, est["sample_time_ns"])
+            (figures.leg_states_figure if args.figure == "leg-states" else figures.pose_figure)(est, tru, tmp, title)
+            info.update(estimates=est["source"], truth=None if tru is None else tru["source"])
+        elif args.figure == "link":
+            if not rec.cycles and not rec.frames:
+                raise ConfigError(f"{args.file}: no records to plot")
+            figures.link_figure(rec, cfg, tmp, title)
+        else:
+            from legnet.analysis.plots import timing_plot
+            from legnet.analysis.timing import analyse_timing, protocol_params
+            from protocol.budget import analyse
+
+            starts: dict = {}
+            t = analyse_timing(rec.config, rec.frames, rec.cycles, starts)
+            timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles], tmp)
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(f"{args.figure} figure of {args.file} written to {out}"
+              + (f" (estimates: {info['estimates']}; truth: {info['truth'] or 'none in this recording'})"
+                 if "estimates" in info else ""))
+    return 0
+
+
 def register(sub) -> None:
     ex = sub.add_parser("export", help="a recording's channels as CSV or Parquet tables",
                         epilog=EXPORT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -74,3 +130,12 @@ def register(sub) -> None:
     ex.add_argument("--channels", nargs="+", metavar="NAME", help="cycles (default), frames, pose, legs, link or a topic")
     ex.add_argument("--json", action="store_true", help="print one JSON object")
     ex.set_defaults(func=cmd_export)
+
+    pl = sub.add_parser("plot", help="the seed's figures from a recording: leg states (Fig. 5), pose (Fig. 7), timing, link",
+                        epilog=PLOT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    pl.add_argument("file", metavar="FILE.mcap")
+    pl.add_argument("--figure", required=True, choices=FIGURES)  # legnet/analysis/figures.py FIGURES (not imported: matplotlib)
+    pl.add_argument("--out", metavar="FILE.png", help="the image (default FIGURE.png); the extension picks the format")
+    pl.add_argument("--calibration", metavar="FILE", help="for recordings without estimates (default: the stored one)")
+    pl.add_argument("--json", action="store_true", help="print one JSON object")
+    pl.set_defaults(func=cmd_plot)

@@ -60,6 +60,18 @@ def _stance_half(mass_kg: float, kappa: float, q_r0: float, q_mid: float, speed_
     return sol, float(sol.t_events[0][0])
 
 
+def slip_cycle_time_s(mass_kg: float, kappa_n_per_m: float, q_r0_m: float, q_mid_m: float,
+                      speed_mid_mps: float) -> float:
+    """The cycle (two steps: stance and flight each) of the gait ``slip_running_gait`` would make, without sampling
+    it. Raises ValueError as it does."""
+    sol, t_half = _stance_half(mass_kg, kappa_n_per_m, q_r0_m, q_mid_m, speed_mid_mps)
+    q, th, dq, dth = sol.y[:, -1]
+    vz_lo = dq * math.cos(th) - q * dth * math.sin(th)
+    if vz_lo <= 0:
+        raise ValueError("the SLIP leaves the ground moving down: not a running gait")
+    return 2.0 * (2.0 * t_half + 2.0 * vz_lo / GRAVITY_MPS2)
+
+
 def slip_running_gait(mass_kg: float = 11.94, kappa_n_per_m: float = 6100.0, q_r0_m: float = 0.171,
                       q_mid_m: float = 0.135, speed_mid_mps: float = 0.6, cycles: int = 6,
                       rate_hz: float = 1000.0, start_at_midstance: bool = False) -> SlipGait:

@@ -2,4 +2,5 @@ import sys
 
 from legnet.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # Dask's worker processes are spawned and import this module again: run only once
+    sys.exit(main())

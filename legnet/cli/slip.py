@@ -113,3 +113,170 @@ def register(sub) -> None:
     s.add_argument("--plot", metavar="FILE.png", help="seed Figs. 3-4: the worst and the best step against the SLIP")
     s.add_argument("--json", action="store_true", help="one JSON object: table1, steps (kappa_N_per_m, q_r0_m, ...)")
     s.set_defaults(func=cmd_slip)
+    register_sweep(sub)
+
+
+def _world_default() -> str:
+    import importlib.util
+
+    return "mujoco" if importlib.util.find_spec("firmware_sim.physics") and importlib.util.find_spec("mujoco") \
+        else "slip"
+
+
+def _sweep_sections() -> dict:
+    from firmware_sim.robot import RobotParams
+
+    sections = {"robot": RobotParams}
+    try:
+        from firmware_sim.physics.params import PhysicsParams
+
+        sections["physics"] = PhysicsParams
+    except ImportError:  # the MuJoCo world is not installed
+        pass
+    return sections
+
+
+def _parse_set(text: str) -> tuple[str, object]:
+    from legnet.analysis.sweep import SweepError
+
+    if "=" not in text:
+        raise SweepError(f"--set {text!r}: expected SECTION.KEY=VALUE")
+    key, value = (s.strip() for s in text.split("=", 1))
+    key = key if "." in key else f"robot.{key}"
+    try:
+        parsed = json.loads(value)
+    except json.JSONDecodeError:
+        parsed = value
+    return key, parsed
+
+
+def cmd_sweep(args) -> int:
+    from legnet.analysis import sweep as sw
+
+    try:
+        return _sweep(args, sw)
+    except sw.SweepError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _sweep(args, sw) -> int:
+    import dataclasses
+    import tomllib
+    from pathlib import Path
+
+    world = args.world or _world_default()
+    if world == "mujoco" and _world_default() != "mujoco":
+        raise sw.SweepError("--world mujoco: the MuJoCo world (firmware_sim/physics, the mujoco package) is not "
+                            "installed here; use --world slip")
+    if args.workers < 1:
+        raise sw.SweepError("--workers must be at least 1")
+    _positive("--duration", args.duration)
+    sections = _sweep_sections()
+    fixed = dict(sw.SWEEP_BASE)
+    if args.config:
+        try:
+            data = tomllib.loads(Path(args.config).read_text())
+        except FileNotFoundError:
+            raise sw.SweepError(f"config file {args.config} not found") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, IsADirectoryError) as exc:
+            raise sw.SweepError(f"config file {args.config}: {exc}") from None
+        for section in sections:
+            for k, v in data.get(section, {}).items():
+                fixed[f"{section}.{k}"] = v
+    for text in args.set or []:
+        k, v = _parse_set(text)
+        fixed[k] = v
+    axes = {}
+    for flag, key in (("sweep_angle", "robot.sweep_rad"), ("cycle_time", "robot.cycle_time_s"),
+                      ("leg_offset", "robot.leg_offset_rad")):
+        spec = getattr(args, flag)
+        if spec is not None:
+            axes[key] = sw.parse_axis(f"{key}={spec}")[1]
+    for text in args.axis or []:
+        k, values = sw.parse_axis(text)
+        axes[k] = values
+    if not (args.sweep_angle or args.cycle_time or args.leg_offset or args.axis):
+        axes = {k: tuple(float(v) for v in __import__("numpy").linspace(*spec)) for k, spec in sw.DEFAULT_AXES.items()}
+    for k in axes:
+        fixed.pop(k, None)
+    sw.check_keys({**fixed, **axes}, sections)
+    for section, cls in sections.items():  # a wrong type or range in the fixed part is an error before anything runs
+        table = sw.split_overrides(fixed).get(section, {})
+        try:
+            dataclasses.replace(cls(), **table)
+        except (ValueError, TypeError) as exc:
+            if not any(k in axes for k in (f"{section}.{n}" for n in table)):
+                raise sw.SweepError(f"[{section}] {exc}") from None
+    points = sw.grid(axes, args.seed, fixed)
+    options = {"duration_s": args.duration}
+    header = {"format": sw.RESULTS_FORMAT, "world": world, "axes": {k: list(v) for k, v in axes.items()},
+              "fixed": fixed, "options": options, "seed": args.seed}
+    results = sw.ResultsFile(args.results, header)
+    already = sum(p.key in results.rows for p in points)
+    show = sys.stderr.isatty() and not args.json and not args.quiet
+    if already and show:
+        print(f"legnet: resuming {args.results}: {already} of {len(points)} points already there", file=sys.stderr)
+    if already < len(points):
+        client, cluster = sw.connect(args.scheduler, args.workers)
+        try:
+            if show and cluster is not None:
+                print(f"legnet: Dask local cluster of {args.workers} processes, dashboard {cluster.dashboard_link}",
+                      file=sys.stderr)
+            rows = sw.run_sweep(points, world, options, results, client, sw.Progress(len(points), already, show))
+        except KeyboardInterrupt:
+            done = sum(p.key in results.rows for p in points)
+            print(f"legnet: interrupted: {done} of {len(points)} points are in {args.results}; the same command "
+                  f"resumes", file=sys.stderr)
+            return 130
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    else:
+        order = {p.key: p.index for p in points}
+        rows = sorted((r for r in results.rows.values() if r["key"] in order), key=lambda r: order[r["key"]])
+    summary = sw.summarize(rows)
+    summary["world"], summary["results"] = world, str(args.results)
+    if args.summary:
+        try:
+            sw.write_json_atomic(args.summary, summary)
+        except OSError as exc:
+            raise sw.SweepError(f"--summary {args.summary}: {exc.strerror or exc}") from None
+    if args.plot:
+        try:
+            sw.sweep_plot(summary, args.plot, title=f"legnet sweep ({world} world): {len(points)} points")
+        except OSError as exc:
+            raise sw.SweepError(f"--plot {args.plot}: {exc.strerror or exc}") from None
+    if args.json:
+        json.dump(summary, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(sw.render_table(summary, list(axes)))
+    return 0
+
+
+def register_sweep(sub) -> None:
+    s = sub.add_parser("sweep", help="SimSect-style sweep (SLIP seed 3.5) on Dask: Fig. 5 histogram and surface")
+    s.add_argument("--world", choices=("mujoco", "slip"), help="mujoco (the MuJoCo RHex, default when installed) "
+                                                               "or slip (the exact SLIP runner)")
+    s.add_argument("--sweep-angle", metavar="LO:HI:N", help="robot.sweep_rad values (or V1,V2,...)")
+    s.add_argument("--cycle-time", metavar="LO:HI:N", help="robot.cycle_time_s values (flight time stays "
+                                                           "(1 - duty) t_c, proportional)")
+    s.add_argument("--leg-offset", metavar="LO:HI:N", help="robot.leg_offset_rad values")
+    s.add_argument("--axis", action="append", metavar="KEY=SPEC", help="any [robot] or [physics] key, e.g. "
+                                                                        "robot.leg_stiffness_n_per_m=2000:3000:3")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="fix a [robot] or [physics] key for every "
+                                                                       "point")
+    s.add_argument("--config", metavar="FILE", help="TOML whose [robot] and [physics] tables fix every point's base")
+    s.add_argument("--duration", type=float, default=3.0, metavar="S", help="simulated seconds per point (default 3)")
+    s.add_argument("--seed", type=int, default=0, help="the sweep's seed; each point's seed derives from it and the "
+                                                       "point's parameters")
+    s.add_argument("--workers", type=int, default=2, help="local cluster processes (default 2)")
+    s.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    s.add_argument("--results", default="sweep.jsonl", metavar="FILE.jsonl",
+                   help="results file, appended as points finish; an existing one is resumed (default sweep.jsonl)")
+    s.add_argument("--summary", metavar="FILE.json", help="write the Fig. 5 summary and the table of points as JSON")
+    s.add_argument("--plot", metavar="FILE.png", help="seed Fig. 5: histogram with exponential fit, quadratic surface")
+    s.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress)")
+    s.add_argument("--quiet", action="store_true", help="no progress line")
+    s.set_defaults(func=cmd_sweep)

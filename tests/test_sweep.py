@@ -13,7 +13,7 @@ pytest.importorskip("distributed")
 FIXED = {"robot.body_mass_kg": 11.9, "robot.duty_factor": 0.6, "robot.sweep_rad": 0.44}
 # 0.42 s has no running exact SLIP at this speed (unstable); offset -0.5 with this sweep breaks RobotParams (failed)
 AXES = {"robot.cycle_time_s": (0.42, 0.48), "robot.leg_offset_rad": (0.0, -0.5)}
-OPTIONS = {"duration_s": 3.0}
+OPTIONS = {"duration_s": 3.0, "spectrum_check": False}
 
 
 @pytest.fixture(scope="module")
@@ -49,16 +49,23 @@ def test_small_sweep_records_every_point_with_its_status(client, tmp_path):
 
 
 def test_the_same_point_gives_the_same_result_on_any_worker(client):
-    point = sw.grid({"robot.cycle_time_s": (0.5,)}, 7, FIXED)[0]
+    """A MuJoCo point (a jog of the heavy robot, where its steps look like a SLIP) run on each worker: identical rows
+    but for the worker; another sweep seed changes the plate noise and so the result."""
+    pytest.importorskip("mujoco")
+    fixed = {"robot.body_mass_kg": 11.9, "robot.duty_factor": 0.45, "robot.sweep_rad": 0.8, "physics.warmup_s": 0.7}
+    point = sw.grid({"robot.cycle_time_s": (0.32,)}, 7, fixed)[0]
     workers = sorted(client.scheduler_info()["workers"])
     assert len(workers) == 2
-    rows = [client.submit(sw.evaluate_point, "slip", point, OPTIONS, workers=[w], pure=False).result()
-            for w in workers]
+    options = {"duration_s": 1.3, "spectrum_check": False}
+    rows = client.gather([client.submit(sw.evaluate_point, "mujoco", point, options, workers=[w], pure=False)
+                          for w in workers])
     assert rows[0]["worker"] != rows[1]["worker"]
-    assert rows[0]["status"] == "ok" and rows[0]["metrics"] == rows[1]["metrics"]
-    other_seed = sw.grid({"robot.cycle_time_s": (0.5,)}, 8, FIXED)[0]
-    assert other_seed.seed != point.seed
-    assert sw.evaluate_point("slip", other_seed, OPTIONS)["metrics"] != rows[0]["metrics"]  # the plate noise is seeded
+    assert rows[0]["status"] == "ok", rows[0]["reason"]
+    assert rows[0]["metrics"] == rows[1]["metrics"] and 2.0 < rows[0]["metrics"]["L2_avg"] < 20.0
+    other = sw.grid({"robot.cycle_time_s": (0.32,)}, 8, fixed)[0]
+    assert other.seed != point.seed
+    again = client.submit(sw.evaluate_point, "mujoco", other, options, workers=[workers[0]], pure=False).result()
+    assert again["metrics"]["L2_avg"] != rows[0]["metrics"]["L2_avg"]  # the plate noise is seeded per point
 
 
 class _InterruptAfterFirst(sw.Progress):

@@ -114,8 +114,15 @@ def check_keys(overrides: dict, sections: dict) -> None:
 # point functions: (overrides, seed, options) -> row fields. Module-level so Dask ships them by reference.
 
 
-def _metrics_from_plate(t_s, fz, fy, mass_kg, cycle_time_s, speed_mps, neutral_height_m, seed, keep_step=None):
-    """The virtual force plate (seeded) and the SLIP analysis; (status, reason, metrics)."""
+PERIODIC_TOLERANCE = 0.05  # twice the step periods within 5 % of their mean and of the clock's cycle (seed 3.5.1)
+
+
+def _metrics_from_plate(t_s, fz, fy, mass_kg, cycle_time_s, speed_mps, neutral_height_m, seed, keep_step=None,
+                        spectrum_check=False):
+    """The virtual force plate (seeded) and the SLIP analysis; (status, reason, metrics). As in the seed's SimSect
+    study (3.5.1) a run is kept if it is periodic (twice the time between consecutive mid-stances within 5 % of its
+    mean and of the clock's cycle) and its steps only where ``keep_step`` says so (one tripod down at the minimum); the
+    power-spectrum criterion of the force-plate trials (3.3) is reported and applied only with ``spectrum_check``."""
     from firmware_sim.forceplate import sample_plate
     from host import slip as slipfit
 
@@ -123,16 +130,33 @@ def _metrics_from_plate(t_s, fz, fy, mass_kg, cycle_time_s, speed_mps, neutral_h
     a = slipfit.analyze_running(plate.fz_n, plate.fy_n, plate.rate_hz, mass_kg, cycle_time_s, speed_mps,
                                 neutral_height_m, require_running=False)
     steps = [s for s in a.steps if keep_step is None or keep_step(s)]
-    metrics = {"spectrum_ratio": a.spectrum.ratio, "spectrum_peak_hz": a.spectrum.peak_hz, "strides": len(a.strides),
-               "steps": len(steps), "steps_found": len(a.steps), "speed_mps": speed_mps}
+    # periodicity from the mid-stances (the populations' starts) of consecutive steps: robust where the force minima
+    # are a flat flight phase; two steps make a stride
+    order = sorted(a.steps, key=lambda s: s.start_index)
+    durations = 2.0 * np.array([(q.start_index - p.start_index) / plate.rate_hz for p, q in zip(order, order[1:])
+                                if (2 * q.stride + q.minimum) - (2 * p.stride + p.minimum) == 1])
+    metrics = {"spectrum_ratio": a.spectrum.ratio, "spectrum_peak_hz": a.spectrum.peak_hz, "spectrum_running":
+               a.spectrum.running, "strides": len(a.strides), "steps": len(steps), "steps_found": len(a.steps),
+               "speed_mps": speed_mps,
+               "stride_time_s": float(durations.mean()) if durations.size else None}
     if steps:
         t = slipfit.table1(steps)
         metrics.update({"L2_avg": t["L2"]["avg"][0], "L1_avg": t["L1"]["avg"][0], "L2_cross": t["L2"]["cross"][0],
                         "L2_fit_over_cross": t["L2"]["fit_over_cross"][0], "kappa_N_per_m": t["kappa_N_per_m"][0],
                         "q_r0_m": t["q_r0_m"][0], "fell_steps": sum(s.fell for s in steps)})
-    if not a.spectrum.running:
+    if durations.size < 2:
+        return "rejected", f"{len(a.steps)} steps found: too few to call the run periodic", metrics
+    spread = float(np.max(np.abs(durations - durations.mean())) / durations.mean())
+    off_clock = abs(durations.mean() - cycle_time_s) / cycle_time_s
+    if spread > PERIODIC_TOLERANCE or off_clock > PERIODIC_TOLERANCE:
+        return "rejected", (f"not periodic: 2 x step periods {durations.min():.3f}-{durations.max():.3f} s for a "
+                            f"{cycle_time_s} s clock (seed 3.5.1)"), metrics
+    if spectrum_check and not a.spectrum.running:
         return "rejected", a.spectrum.reason, metrics
     if not steps:
+        if a.steps:
+            return "rejected", (f"no step has exactly one tripod on the ground at the vertical minimum "
+                                f"({len(a.steps)} fitted; seed 3.5.1)"), metrics
         why = "; ".join(sorted({r for *_, r in a.skipped})) or "no step with a fitting population"
         return "failed", f"no step could be fitted ({why})", metrics
     if not all(np.isfinite(metrics[k]) for k in ("L2_avg", "kappa_N_per_m", "q_r0_m")):
@@ -170,7 +194,8 @@ def slip_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, dic
     i = sign_change[0]
     q_mid = brentq(cycle_error, qs[i], qs[i + 1], xtol=1e-7)
     g = slip_running_gait(m, kappa, q0, q_mid, speed, cycles=cycles)
-    return _metrics_from_plate(g.t_s, g.f_z_n, g.f_y_n, m, g.cycle_time_s, g.mean_speed_mps, float(g.z_m[0]), seed)
+    return _metrics_from_plate(g.t_s, g.f_z_n, g.f_y_n, m, g.cycle_time_s, g.mean_speed_mps, float(g.z_m[0]), seed,
+                               spectrum_check=options.get("spectrum_check", False))
 
 
 def mujoco_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, dict]:
@@ -178,8 +203,7 @@ def mujoco_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, d
     analysis. Unstable if it flips; steps are kept only where exactly one tripod is down at the vertical minimum
     (seed 3.5.1). The forward-speed constant is the run's mean COM speed (the seed timed the robot over the plates),
     the neutral height the run's mean COM height (the seed's 0.164 m is the real RHex's)."""
-    from firmware_sim.physics.params import PhysicsParams
-    from firmware_sim.physics.world import simulate
+    from firmware_sim.physics import PhysicsParams, simulate
     from firmware_sim.robot import TRIPOD_OF_LEG, RobotParams
 
     sections = split_overrides(overrides)
@@ -190,6 +214,9 @@ def mujoco_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, d
     tilt = np.max(np.abs(truth.rpy_rad[:, :2])) if truth.rpy_rad.size else 0.0
     if not np.isfinite(tilt) or tilt > FLIP_LIMIT_RAD:
         return "unstable", f"the robot flipped (|roll| or |pitch| reached {tilt:.2f} rad)", {"speed_mps": traj.speed_mps}
+    low = float(np.min(truth.com_m[:, 2]))
+    if low < 0.5 * robot.rest_length_m:
+        return "unstable", f"the body came down to {low:.3f} m (COM height)", {"speed_mps": traj.speed_mps}
     mass = robot.body_mass_kg + 6 * physics.leg_mass_kg
     contact = np.asarray(truth.contact)
     tripod = np.asarray(TRIPOD_OF_LEG)
@@ -200,7 +227,7 @@ def mujoco_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, d
 
     return _metrics_from_plate(truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], mass,
                                robot.cycle_time_s, traj.speed_mps, float(np.mean(truth.com_m[:, 2])), seed,
-                               keep_step=one_tripod_down)
+                               keep_step=one_tripod_down, spectrum_check=options.get("spectrum_check", False))
 
 
 POINT_FUNCTIONS: dict[str, Callable] = {"slip": slip_point, "mujoco": mujoco_point}

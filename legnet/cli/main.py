@@ -6,10 +6,10 @@ import argparse
 import sys
 
 from legnet import __version__
-from legnet.cli import estimation, export, hil, records, replay, run, slip
+from legnet.cli import estimation, export, hil, monitor, records, replay, run, slip
 from legnet.config import ConfigError
 
-VERB_GROUPS = (run, records, hil, estimation, replay, export, slip)
+VERB_GROUPS = (run, records, hil, estimation, replay, export, slip, monitor)
 
 
 def build_parser() -> argparse.ArgumentParser:

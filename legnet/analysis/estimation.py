@@ -7,7 +7,10 @@ the robot's host would, and, for evaluation only, lines their output up with the
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import struct
 import time
+from itertools import chain
 
 import numpy as np
 
@@ -28,6 +31,7 @@ from host.sysid import BenchData, identify
 from legnet.clocks import VirtualClock
 from legnet.config import Config, from_dict
 from legnet.network import VirtualNetwork
+from legnet.stats import LatencyHistogram
 
 _PLACEHOLDER_STANCE = StanceParams(0.5e-3, 2e-3)
 
@@ -79,31 +83,75 @@ def virtual_calibration(config: Config, seed: int = 0, with_stance: bool = True)
     return cal, results
 
 
+_NAN = float("nan")
+_FLOAT_PACKS: dict = {}
+_EST_HEAD = struct.Struct("<qqbq?")
+
+
+def estimate_bytes(e) -> bytes:
+    """A PoseEstimate's canonical bytes for ``estimate_digest``: little-endian cycle, sampling instant, support,
+    stride, valid, the six leg flags, then every float as ``<d`` (one fixed NaN pattern, whatever produced it):
+    l, delta, toes, rho, pose."""
+    floats = [*e.length_m, *e.deflection_rad, *chain.from_iterable(e.toe_body_m), e.rho_rms_m, e.rho_seed_m2,
+              e.roll_rad, e.pitch_rad, e.yaw_rad, e.height_m, *e.position_m]
+    pack = _FLOAT_PACKS.get(len(floats))
+    if pack is None:
+        pack = _FLOAT_PACKS[len(floats)] = struct.Struct(f"<{len(floats)}d").pack
+    # one pack call for all floats (issue 12: this ran once per float per cycle); x != x is NaN, packed as float("nan")
+    return (_EST_HEAD.pack(e.cycle, e.sample_time_ns, int(e.support), int(e.stride), bool(e.valid))
+            + bytes(map(bool, e.leg_valid)) + pack(*[_NAN if x != x else x for x in floats]))
+
+
+async def _nothing() -> None:
+    return None
+
+
 class LivePose:
-    """The live consumer of `legnet run`: reads the master's record stream and keeps the latest estimate."""
+    """The live consumer of `legnet run` (and of `legnet replay`): reads a record stream and keeps the latest
+    estimate. ``on_estimate`` hooks get (record, estimate) for every cycle (the Foxglove view, the monitor)."""
 
     def __init__(self, calibration: Calibration, hip_positions_m):
+        self.calibration = calibration
         self.estimator = PoseEstimator(calibration, hip_positions_m)
         self.latest = None
         self.latest_valid = None
         self.estimates = 0
         self.valid = 0
-        self.latency_ns: list[int] = []
+        self.latency_ns = LatencyHistogram()  # update time per record, bounded however long the run
+        self.digest = hashlib.sha256()
+        self.on_estimate: list = []
 
     def attach(self, net, queue_length: int = 1024):
-        """Subscribe to the network's master now (before its first cycle) and return the consuming coroutine."""
-        return self.consume(net.master.subscribe(queue_length))
+        """Subscribe to the network's master (or any record source with ``subscribe``: a replay) now, before its first
+        cycle, and return the consuming coroutine.
+
+        On a virtual clock the records come through a synchronous ``on_record`` hook instead (issue 12): virtual time
+        has no lag for a queue to absorb, and the asyncio hand-off per record cost as much as the estimate. The
+        estimates are the same, record by record (a bounded queue there could only lose records that the virtual
+        clock's fast-forward had not yet let the consumer take)."""
+        source = getattr(net, "master", net)
+        if getattr(getattr(net, "clock", None), "virtual", False) and hasattr(source, "on_record"):
+            source.on_record.append(self.take)
+            return _nothing()
+        return self.consume(source.subscribe(queue_length))
 
     async def consume(self, subscription) -> None:
         async for record in subscription:
-            t0 = time.perf_counter_ns()
-            est = self.estimator.update(record)
-            self.latency_ns.append(time.perf_counter_ns() - t0)
-            self.estimates += 1
-            self.latest = est
-            if est.valid:
-                self.valid += 1
-                self.latest_valid = est
+            self.take(record)
+
+    def take(self, record) -> None:
+        """Estimate one record."""
+        t0 = time.perf_counter_ns()
+        est = self.estimator.update(record)
+        self.latency_ns.add(time.perf_counter_ns() - t0)
+        self.estimates += 1
+        self.latest = est
+        self.digest.update(estimate_bytes(est))
+        if est.valid:
+            self.valid += 1
+            self.latest_valid = est
+        for hook in self.on_estimate:
+            hook(record, est)
 
     def status(self) -> str:
         e = self.latest_valid
@@ -114,12 +162,12 @@ class LivePose:
                 f"h {1e3 * e.height_m:5.1f} mm yaw {np.degrees(e.yaw_rad):+6.1f} deg [{sup}]")
 
     def summary(self) -> dict:
-        lat = np.array(self.latency_ns or [0])
         e = self.latest_valid
         return {
             "estimates": self.estimates,
             "valid": self.valid,
-            "update_us": {"p50": float(np.percentile(lat, 50)) / 1e3, "p99": float(np.percentile(lat, 99)) / 1e3},
+            "estimate_digest": self.digest.hexdigest(),
+            "update_us": {k: v for k, v in self.latency_ns.summary_us().items() if k != "max"},
             "last_valid": None if e is None else {
                 "cycle": e.cycle, "roll_deg": float(np.degrees(e.roll_rad)), "pitch_deg": float(np.degrees(e.pitch_rad)),
                 "yaw_deg": float(np.degrees(e.yaw_rad)), "height_mm": 1e3 * e.height_m,

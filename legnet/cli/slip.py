@@ -1,0 +1,284 @@
+"""The SLIP seed's verbs: `legnet slip` (force-plate or LegNet SLIP analysis) and `legnet sweep` (SimSect-style
+parameter sweeps on Dask). docs/slip.md is the reference."""
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+from legnet.config import ConfigError
+
+
+def _positive(name: str, value, required: bool = True):
+    if value is None:
+        if required:
+            raise ConfigError(f"{name} is required")
+        return None
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{name} = {value!r}: must be a positive number")
+    return value
+
+
+def _emit(rep: dict, as_json: bool, render) -> None:
+    from legnet.analysis.slip import finite_or_none
+
+    if as_json:
+        json.dump(finite_or_none(rep), sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(render(rep))
+
+
+def cmd_slip(args) -> int:
+    from host.slip import SlipError
+
+    if (args.file is None) == (args.from_legnet is None):
+        raise ConfigError("give a force-plate CSV or --from-legnet RUN.mcap (one of them)")
+    try:
+        if args.from_legnet is not None:
+            return _slip_from_legnet(args)
+        return _slip_csv(args)
+    except SlipError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _slip_csv(args) -> int:
+    from host.forceplate import ForcePlateFormatError, read_forceplate_csv
+    from legnet.analysis.slip import analyze_forceplate, render, steps_plot
+
+    mass = _positive("--mass", args.mass)
+    cycle = _positive("--cycle-time", args.cycle_time)
+    speed = args.speed
+    if speed is None or not math.isfinite(speed):
+        raise ConfigError("--speed is required: the seed matches each stride's mean forward speed to the measured "
+                          "average speed (section 3.3)")
+    _positive("--neutral-height", args.neutral_height)
+    try:
+        rec = read_forceplate_csv(args.file)
+    except FileNotFoundError:
+        raise ConfigError(f"force-plate file {args.file} not found") from None
+    except ForcePlateFormatError as exc:
+        raise ConfigError(str(exc)) from None
+    analysis, rep = analyze_forceplate(rec.t_s, rec.fz_n, rec.fy_n, rec.rate_hz, mass, cycle, speed,
+                                       args.neutral_height, require_running=not args.no_spectrum_check)
+    rep["inputs"]["file"] = str(args.file)
+    _emit(rep, args.json, render)
+    if args.plot and analysis.steps:
+        try:
+            steps_plot(analysis, args.plot, title=f"{args.file}: m = {mass} kg, t_c = {cycle} s")
+        except OSError as exc:
+            raise ConfigError(f"--plot {args.plot}: {exc.strerror or exc}") from None
+    if not analysis.spectrum.running and not args.no_spectrum_check:
+        print(f"legnet: {args.file}: {analysis.spectrum.reason}", file=sys.stderr)
+        return 1
+    if not analysis.steps:
+        print(f"legnet: {args.file}: no step could be fitted", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _slip_from_legnet(args) -> int:
+    from legnet.analysis.slip_legnet import compare_from_recording, render_comparison
+    from legnet.cli.common import load_calibration_file, read_recording_or_exit
+
+    rec = read_recording_or_exit(args.from_legnet)
+    cal = load_calibration_file(args.calibration) if args.calibration else None
+    rep, analysis = compare_from_recording(rec, cal, mass_kg=args.mass, cycle_time_s=args.cycle_time)
+    rep["inputs"]["recording"] = str(args.from_legnet)
+    _emit(rep, args.json, render_comparison)
+    if args.plot and analysis is not None and analysis.steps:
+        from legnet.analysis.slip import steps_plot
+
+        steps_plot(analysis, args.plot, title=f"{args.from_legnet}: SLIP from LegNet's estimates")
+    return 0 if rep["legnet"]["steps"] else 1
+
+
+def register(sub) -> None:
+    s = sub.add_parser("slip", help="SLIP analysis of running (SLIP seed 3.3-3.4): Table 1, kappa and q_r0 per step, "
+                                    "Figs. 3-4")
+    s.add_argument("file", nargs="?", metavar="FORCES.csv", help="force-plate CSV: t_s,fz_N,fy_N (docs/slip.md)")
+    s.add_argument("--mass", type=float, metavar="KG", help="robot mass (required for a CSV)")
+    s.add_argument("--cycle-time", type=float, metavar="S", help="stride period t_c (required for a CSV)")
+    s.add_argument("--speed", type=float, metavar="M/S", help="average forward speed over the plate (integration "
+                                                              "constant, seed 3.3; required for a CSV)")
+    s.add_argument("--neutral-height", type=float, default=0.164, metavar="M",
+                   help="COM height at each stride's start (seed: 0.164 m)")
+    s.add_argument("--no-spectrum-check", action="store_true",
+                   help="fit even if the power-spectrum criterion says the trial is not running")
+    s.add_argument("--from-legnet", metavar="RUN.mcap",
+                   help="fit the SLIP from LegNet's estimated leg lengths and tripod pose in a recording, and compare "
+                        "with the force-plate fit of the same run when the recording has the world's contact forces")
+    s.add_argument("--calibration", metavar="FILE", help="with --from-legnet: calibration file (default: the "
+                                                         "virtual benchtop of the recording's configuration)")
+    s.add_argument("--plot", metavar="FILE.png", help="seed Figs. 3-4: the worst and the best step against the SLIP")
+    s.add_argument("--json", action="store_true", help="one JSON object: table1, steps (kappa_N_per_m, q_r0_m, ...)")
+    s.set_defaults(func=cmd_slip)
+    register_sweep(sub)
+
+
+def _world_default() -> str:
+    import importlib.util
+
+    return "mujoco" if importlib.util.find_spec("firmware_sim.physics") and importlib.util.find_spec("mujoco") \
+        else "slip"
+
+
+def _sweep_sections() -> dict:
+    from firmware_sim.robot import RobotParams
+
+    sections = {"robot": RobotParams}
+    try:
+        from firmware_sim.physics.params import PhysicsParams
+
+        sections["physics"] = PhysicsParams
+    except ImportError:  # the MuJoCo world is not installed
+        pass
+    return sections
+
+
+def _parse_set(text: str) -> tuple[str, object]:
+    from legnet.analysis.sweep import SweepError
+
+    if "=" not in text:
+        raise SweepError(f"--set {text!r}: expected SECTION.KEY=VALUE")
+    key, value = (s.strip() for s in text.split("=", 1))
+    key = key if "." in key else f"robot.{key}"
+    try:
+        parsed = json.loads(value)
+    except json.JSONDecodeError:
+        parsed = value
+    return key, parsed
+
+
+def cmd_sweep(args) -> int:
+    from legnet.analysis import sweep as sw
+
+    try:
+        return _sweep(args, sw)
+    except sw.SweepError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _sweep(args, sw) -> int:
+    import dataclasses
+    import tomllib
+    from pathlib import Path
+
+    world = args.world or _world_default()
+    if world == "mujoco" and _world_default() != "mujoco":
+        raise sw.SweepError("--world mujoco: the MuJoCo world (firmware_sim/physics, the mujoco package) is not "
+                            "installed here; use --world slip")
+    if args.workers < 1:
+        raise sw.SweepError("--workers must be at least 1")
+    _positive("--duration", args.duration)
+    sections = _sweep_sections()
+    fixed = dict(sw.SWEEP_BASE)
+    if args.config:
+        try:
+            data = tomllib.loads(Path(args.config).read_text())
+        except FileNotFoundError:
+            raise sw.SweepError(f"config file {args.config} not found") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, IsADirectoryError) as exc:
+            raise sw.SweepError(f"config file {args.config}: {exc}") from None
+        for section in sections:
+            for k, v in data.get(section, {}).items():
+                fixed[f"{section}.{k}"] = v
+    for text in args.set or []:
+        k, v = _parse_set(text)
+        fixed[k] = v
+    axes = {}
+    for flag, key in (("sweep_angle", "robot.sweep_rad"), ("cycle_time", "robot.cycle_time_s"),
+                      ("leg_offset", "robot.leg_offset_rad")):
+        spec = getattr(args, flag)
+        if spec is not None:
+            axes[key] = sw.parse_axis(f"{key}={spec}")[1]
+    for text in args.axis or []:
+        k, values = sw.parse_axis(text)
+        axes[k] = values
+    if not (args.sweep_angle or args.cycle_time or args.leg_offset or args.axis):
+        axes = {k: tuple(float(v) for v in __import__("numpy").linspace(*spec)) for k, spec in sw.DEFAULT_AXES.items()}
+    for k in axes:
+        fixed.pop(k, None)
+    sw.check_keys({**fixed, **axes}, sections)
+    for section, cls in sections.items():  # a wrong type or range in the fixed part is an error before anything runs
+        table = sw.split_overrides(fixed).get(section, {})
+        try:
+            dataclasses.replace(cls(), **table)
+        except (ValueError, TypeError) as exc:
+            if not any(k in axes for k in (f"{section}.{n}" for n in table)):
+                raise sw.SweepError(f"[{section}] {exc}") from None
+    points = sw.grid(axes, args.seed, fixed)
+    options = {"duration_s": args.duration, "spectrum_check": args.spectrum_check}
+    header = {"format": sw.RESULTS_FORMAT, "world": world, "axes": {k: list(v) for k, v in axes.items()},
+              "fixed": fixed, "options": options, "seed": args.seed}
+    results = sw.ResultsFile(args.results, header)
+    already = sum(p.key in results.rows for p in points)
+    show = sys.stderr.isatty() and not args.json and not args.quiet
+    if already and show:
+        print(f"legnet: resuming {args.results}: {already} of {len(points)} points already there", file=sys.stderr)
+    if already < len(points):
+        client, cluster = sw.connect(args.scheduler, args.workers)
+        try:
+            if show and cluster is not None:
+                print(f"legnet: Dask local cluster of {args.workers} processes, dashboard {cluster.dashboard_link}",
+                      file=sys.stderr)
+            rows = sw.run_sweep(points, world, options, results, client, sw.Progress(len(points), already, show))
+        except KeyboardInterrupt:
+            done = sum(p.key in results.rows for p in points)
+            print(f"legnet: interrupted: {done} of {len(points)} points are in {args.results}; the same command "
+                  f"resumes", file=sys.stderr)
+            return 130
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    else:
+        order = {p.key: p.index for p in points}
+        rows = sorted((r for r in results.rows.values() if r["key"] in order), key=lambda r: order[r["key"]])
+    summary = sw.summarize(rows)
+    summary["world"], summary["results"] = world, str(args.results)
+    if args.summary:
+        try:
+            sw.write_json_atomic(args.summary, summary)
+        except OSError as exc:
+            raise sw.SweepError(f"--summary {args.summary}: {exc.strerror or exc}") from None
+    if args.plot:
+        try:
+            sw.sweep_plot(summary, args.plot, title=f"legnet sweep ({world} world): {len(points)} points")
+        except OSError as exc:
+            raise sw.SweepError(f"--plot {args.plot}: {exc.strerror or exc}") from None
+    if args.json:
+        json.dump(summary, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(sw.render_table(summary, list(axes)))
+    return 0
+
+
+def register_sweep(sub) -> None:
+    s = sub.add_parser("sweep", help="SimSect-style sweep (SLIP seed 3.5) on Dask: Fig. 5 histogram and surface")
+    s.add_argument("--world", choices=("mujoco", "slip"), help="mujoco (the MuJoCo RHex, default when installed) "
+                                                               "or slip (the exact SLIP runner)")
+    s.add_argument("--sweep-angle", metavar="LO:HI:N", help="robot.sweep_rad values (or V1,V2,...)")
+    s.add_argument("--cycle-time", metavar="LO:HI:N", help="robot.cycle_time_s values (flight time stays "
+                                                           "(1 - duty) t_c, proportional)")
+    s.add_argument("--leg-offset", metavar="LO:HI:N", help="robot.leg_offset_rad values")
+    s.add_argument("--axis", action="append", metavar="KEY=SPEC", help="any [robot] or [physics] key, e.g. "
+                                                                        "robot.leg_stiffness_n_per_m=2000:3000:3")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="fix a [robot] or [physics] key for every "
+                                                                       "point")
+    s.add_argument("--config", metavar="FILE", help="TOML whose [robot] and [physics] tables fix every point's base")
+    s.add_argument("--duration", type=float, default=3.0, metavar="S", help="simulated seconds per point (default 3)")
+    s.add_argument("--spectrum-check", action="store_true", help="also reject runs failing the power-spectrum "
+                                                                 "criterion (seed 3.3; the seed's SimSect study did not)")
+    s.add_argument("--seed", type=int, default=0, help="the sweep's seed; each point's seed derives from it and the "
+                                                       "point's parameters")
+    s.add_argument("--workers", type=int, default=2, help="local cluster processes (default 2)")
+    s.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    s.add_argument("--results", default="sweep.jsonl", metavar="FILE.jsonl",
+                   help="results file, appended as points finish; an existing one is resumed (default sweep.jsonl)")
+    s.add_argument("--summary", metavar="FILE.json", help="write the Fig. 5 summary and the table of points as JSON")
+    s.add_argument("--plot", metavar="FILE.png", help="seed Fig. 5: histogram with exponential fit, quadratic surface")
+    s.add_argument("--json", action="store_true", help="print the summary as one JSON object (no progress)")
+    s.add_argument("--quiet", action="store_true", help="no progress line")
+    s.set_defaults(func=cmd_sweep)

@@ -221,7 +221,9 @@ def target_linkframe(data: bytes) -> None:
     whole, dec_whole = _decode_all([stream])
     chunked, dec = _decode_all(_chunks(inp, stream))
     assert chunked == whole, "the frames must not depend on how the bytes were cut"
-    assert (dec.garbage, dec.bad_crc, dec.frames) == (dec_whole.garbage, dec_whole.bad_crc, dec_whole.frames)
+    # (bad_crc may differ: a half-written frame whose successor is not complete yet fails its CRC when cut early, and is
+    # skipped as garbage when the successor is already in; either way its bytes count as garbage)
+    assert (dec.garbage, dec.frames) == (dec_whole.garbage, dec_whole.frames)
     assert dec.frames == len(chunked)
     pos = 0
     for f in chunked:
@@ -370,9 +372,12 @@ def _config_text(inp: Input) -> bytes:
     import dataclasses
 
     cfg = Config()
-    sections = {name: [f.name for f in dataclasses.fields(getattr(cfg, name))] for name in ("protocol", "link", "adc", "robot", "run")}
+    sections = {f.name: [g.name for g in dataclasses.fields(getattr(cfg, f.name))]
+                for f in dataclasses.fields(cfg) if f.name != "slaves"}
     sections["slaves"] = [f.name for f in dataclasses.fields(SlaveParams)]
     lines = []
+    if inp.int(0, 7) == 0:  # the slaves as a list of tables (the form Config.to_dict writes)
+        lines.append(f"slaves = [{', '.join(inp.choice(('{}', '{clock_ppm = 1}', '{calibrated = 3}', '5', '[]')) for _ in range(inp.int(0, 7)))}]".encode())
     for _ in range(inp.int(0, 6)):
         kind = inp.int(0, 9)
         if kind == 9:

@@ -14,13 +14,8 @@ from fuzz_targets import TARGETS
 CORPUS = Path(__file__).parent / "corpus"
 # examples per target: the cheap decoders get more, the config loader (a file per input) fewer
 EXAMPLES = {"config": 150, "config_bytes": 50, "slave_receiver": 200, "transport_reader": 200, "can_reader": 200}
-KNOWN_OPEN = {
-    # SPEC 11.2 / issue 9: the timed link-frame decoder holds back (or loses) an intact frame after a half-written one;
-    # the hardening engineer's fix (resynchronise on every candidate magic) makes this pass (notes/mutfuzz-findings.md)
-    "linkframe_resync": "linkframe resynchronisation, issue 9 (branch harden)",
-    # issue 9: a non-UTF-8 TOML raises UnicodeDecodeError (errors a user meets, branch harden)
-    "config_bytes": "non-UTF-8 config file, issue 9 (branch harden)",
-}
+# findings whose fix belongs to another change: target -> reason (an xfail until the fix lands; notes/mutfuzz-findings.md)
+KNOWN_OPEN: dict[str, str] = {}
 
 
 def _fuzz_test(name):

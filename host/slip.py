@@ -31,7 +31,7 @@ The pipeline (``analyze_running`` runs it all):
    leaves Delta_L1 in seconds; we use the time average (1/T) integral |.| dt so that it is a percentage of the range.
    Norms are sums over the samples times the sample spacing.
 9. ``cross_validate``: r = floor(N / 20) interleaved, evenly spaced fitting populations of length floor(N / r), each
-   fitted alone and scored on itself and on its complement (seed 3.4.1).
+   fitted alone and scored on itself and on its complement (seed 3.4.1); r = 2 for populations of 10-39 samples.
 10. ``noise_floor``: delta X / Range(X) from a 1 % force error (delta F = 0.01 F, seed 3.4.1) and the uncertainty of
     the forward-speed integration constant, propagated through the same integration and averaged over the stride.
     Position offsets (initial height and fore/aft position) are left out "because it is an offset" (seed 3.4.1).
@@ -357,8 +357,12 @@ class CrossValidation(NamedTuple):
 
 def cross_validation_populations(n: int, samples: int = CROSS_VALIDATION_SAMPLES) -> list[np.ndarray]:
     """Seed 3.4.1: r = floor(N / 20) evenly spaced fitting populations of length floor(N / r): population i takes
-    samples i, i + r, i + 2 r, ... (index arrays). Fewer than 2 populations (N < 40) leave no complement."""
+    samples i, i + r, i + 2 r, ... (index arrays). Short populations (a fast gait, a 300 Hz stream: N < 40, where the
+    seed's rule gives r = 1 and no complement) get r = 2 while each half keeps at least 5 samples (N >= 10), our
+    extension; below that there is no cross-validation ([])."""
     r = n // samples
+    if r < 2:
+        r = 2 if n >= 10 else 0
     if r < 2:
         return []
     n_fit = n // r
@@ -368,7 +372,7 @@ def cross_validation_populations(n: int, samples: int = CROSS_VALIDATION_SAMPLES
 def cross_validate(population: dict, pivot_y_m: float, mass_kg: float, dt_s: float) -> CrossValidation:
     """Fit each cross-validation population alone (``fit_hooke``), simulate the SLIP from the data's state at the
     minimum, and score it on that population and on its complement (seed 3.4.1). ``population`` maps y, z, vy, vz,
-    f_y, f_z, t to arrays (N,); y is absolute, ``pivot_y_m`` the pivot. NaN everywhere if N < 40."""
+    f_y, f_z, t to arrays (N,); y is absolute, ``pivot_y_m`` the pivot. NaN everywhere if N < 10."""
     n = len(population["t"])
     pops = cross_validation_populations(n)
     nan = float("nan")
@@ -606,8 +610,9 @@ def table1(steps: Sequence[StepFit]) -> dict:
                   "cross": _mean_std(cross), "cross_std": _mean_std(cstd)}
         for x in X_NAMES:
             out[p][x] = _mean_std(getattr(s.errors, f"l{p[1]}")[x] for s in steps)
-    out["noise_floor"] = {x: float(np.nanmean([s.noise_floor[x] for s in steps])) if steps else float("nan")
-                          for x in X_NAMES}
+    floors = {x: np.array([s.noise_floor[x] for s in steps], dtype=float) for x in X_NAMES}
+    out["noise_floor"] = {x: float(np.mean(f[np.isfinite(f)])) if np.isfinite(f).any() else float("nan")
+                          for x, f in floors.items()}
     return out
 
 

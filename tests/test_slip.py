@@ -205,7 +205,8 @@ def test_cross_validation_populations_are_r_evenly_spaced_interleaved_sets():
     assert len(pops) == 5 and all(len(p) == 21 for p in pops)
     assert pops[2][:3].tolist() == [2, 7, 12]
     assert len(set(np.concatenate(pops).tolist())) == 105
-    assert slip.cross_validation_populations(39) == []
+    assert [p.tolist() for p in slip.cross_validation_populations(11)] == [[0, 2, 4, 6, 8], [1, 3, 5, 7, 9]]
+    assert slip.cross_validation_populations(9) == []  # too few for two halves of two unknowns
 
 
 # --- 10. noise floor -----------------------------------------------------------------------------------------------
@@ -332,3 +333,18 @@ def test_legnet_slip_says_a_walk_is_not_running(tmp_path, capsys):
     assert main(["slip", str(p), "--mass", "7.5", "--cycle-time", "1.2", "--speed", "0.2"]) == 1
     captured = capsys.readouterr()
     assert "not running" in captured.out and "not at 2 f_c" in captured.err
+
+
+def test_legnet_slip_from_a_kinematic_recording_says_there_is_no_force_plate(tmp_path, capsys):
+    """The LegNet path end to end on a recording of the kinematic robot: a SLIP fit from the estimated pose, and no
+    force-plate comparison because that robot computes no forces."""
+    rec = tmp_path / "walk.mcap"
+    assert main(["run", "--clock", "virtual", "--duration", "3", "--record", str(rec), "--quiet", "--no-pose",
+                 "--json"]) == 0
+    capsys.readouterr()
+    code = main(["slip", "--from-legnet", str(rec), "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == (0 if out["legnet"]["steps"] else 1)
+    assert out["forceplate"] is None and "kinematic robot" in out["forceplate_reason"]
+    assert out["inputs"]["robot"] == "kinematic" and out["inputs"]["valid_pose_fraction"] > 0.3
+    assert main(["slip", "--from-legnet", str(tmp_path / "none.mcap")]) == 2

@@ -7,10 +7,11 @@ body's path (forward position along the run's heading, height above the ground) 
 tripod pose (double support, a missing leg) are bridged by linear interpolation; the fit's populations lie in tripod
 stance (mid-stance to the zero crossing of the vertical force), where the pose is valid.
 
-The comparison: when the recording also holds the world's contact forces (a MuJoCo run, `[robot] kind = "mujoco"`,
-its truth channels), the same run's force-plate fit is made from them through the virtual force plate, and the
-report gives both and their differences in kappa, q_r0 and Delta_L2. A recording of the kinematic robot has no
-forces (it computes none): the report says so and gives the LegNet fit alone.
+The comparison: for a recording of the MuJoCo robot (`[robot] model = "mujoco"`) the same run's ground force is made
+again by re-running the deterministic world from the recorded configuration and seed (``world_forces``), it goes
+through the virtual force plate and the force-plate fit, and the report gives both fits and their differences in
+kappa, q_r0 and Delta_L2. A recording of the kinematic robot has no forces (it computes none): the report says so and
+gives the LegNet fit alone.
 """
 from __future__ import annotations
 
@@ -34,14 +35,32 @@ def recording_config(rec):
 
 
 def legnet_path(rec, calibration=None):
-    """(t_s, forward_m, height_m, cfg) from the recording's cycles through the pose estimator."""
+    """(t_s, forward_m, height_m, cfg, valid fraction, calibration source) from the recording's cycles through the
+    pose estimator."""
     from legnet.analysis.estimation import virtual_calibration
 
     cfg = recording_config(rec)
     records = rec.records()
     if len(records) < 10:
         raise ConfigError(f"{rec.path}: {len(records)} cycle records, too few for a SLIP fit")
-    cal = calibration if calibration is not None else virtual_calibration(cfg, seed=0)[0]
+    cal_source = "given"
+    if calibration is None:
+        try:
+            calibration, cal_source = virtual_calibration(cfg, seed=0)[0], "virtual benchtop of the recorded config"
+        except AttributeError:
+            # the stance-threshold walk labels contact from the kinematic robot's truth, which the MuJoCo world does
+            # not offer (issue 8): calibrate as for the kinematic robot with the same legs on its default walk
+            import dataclasses
+
+            from firmware_sim.robot import RobotParams
+
+            walk = {f: getattr(RobotParams(), f) for f in ("cycle_time_s", "duty_factor", "sweep_rad", "leg_offset_rad",
+                                                           "body_mass_kg", "forward_speed_mps", "body_height_m")}
+            kin = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, model="kinematic", **walk))
+            calibration = virtual_calibration(kin, seed=0)[0]
+            cal_source = ("virtual benchtop and stance walk of the kinematic robot's default walk (the MuJoCo world "
+                          "has no stance-calibration walk yet)")
+    cal = calibration
     batch = PoseEstimator(cal, cfg.robot.hip_positions_m).estimate_records(records)
     t = (batch.sample_time_ns - batch.sample_time_ns[0]) / 1e9
     ok = batch.valid & np.isfinite(batch.height_m)
@@ -53,37 +72,50 @@ def legnet_path(rec, calibration=None):
     heading = heading / norm if norm > 0 else np.array([1.0, 0.0])
     forward = np.interp(t, t[ok], pos[:, :2] @ heading)
     height = np.interp(t, t[ok], batch.height_m[ok])
-    return t, forward, height, cfg, float(ok.mean())
+    return t, forward, height, cfg, float(ok.mean()), cal_source
+
+
+def world_forces(rec, cfg, duration_s: float):
+    """((t_s, f_z, f_y, mean speed), source) of the run's summed ground force on the robot, or (None, None).
+    Recordings do not carry the world's contact forces (yet); the MuJoCo world is deterministic (the same config and
+    seed give a bitwise identical run, mujoco-rhex.md "Determinism"), so the run is re-simulated from the recording's
+    configuration and seed, from link time 0 over the recording's length."""
+    if getattr(cfg.robot, "model", "kinematic") != "mujoco":
+        return None, None
+    from firmware_sim.physics import simulate
+
+    traj = simulate(cfg.robot, cfg.physics, duration_s=max(duration_s, 1.0), sample_hz=1000.0, seed=cfg.run.seed)
+    return ((traj.truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], traj.speed_mps),
+            "the MuJoCo world re-run from the recording's configuration and seed (deterministic)")
 
 
 def compare_from_recording(rec, calibration=None, mass_kg=None, cycle_time_s=None):
     """The LegNet SLIP fit of a recording and, when the recording has contact forces, the force-plate fit of the
     same run. Returns (report dict, the LegNet RunningAnalysis)."""
-    t, forward, height, cfg, valid_fraction = legnet_path(rec, calibration)
-    mass = mass_kg or cfg.robot.body_mass_kg
+    t, forward, height, cfg, valid_fraction, cal_source = legnet_path(rec, calibration)
+    mass = mass_kg or (cfg.robot.body_mass_kg + (6 * cfg.physics.leg_mass_kg
+                                                 if getattr(cfg.robot, "model", "") == "mujoco" else 0.0))
     cycle = cycle_time_s or cfg.robot.cycle_time_s
     inputs = {"mass_kg": mass, "cycle_time_s": cycle, "cycles": int(t.size), "valid_pose_fraction": valid_fraction,
-              "robot": getattr(cfg.robot, "kind", "kinematic")}
+              "robot": getattr(cfg.robot, "model", "kinematic"), "calibration": cal_source}
     try:
         analysis = slipfit.analyze_kinematics(t, forward, height, mass, cycle)
     except slipfit.SlipError as exc:
         raise ConfigError(f"{rec.path}: {exc}") from None
     legnet_rep = report(analysis, inputs)
-    forces = getattr(rec, "contact_forces", None)
-    out = {"inputs": inputs, "legnet": legnet_rep, "forceplate": None, "difference": None,
-           "forceplate_reason": "the recording holds no contact forces (the kinematic robot computes none): "
-                                "no force-plate fit to compare with"}
-    if callable(forces):
-        forces = forces()
+    forces, source = world_forces(rec, cfg, t[-1])
+    out = {"inputs": inputs, "legnet": legnet_rep, "forceplate": None, "difference": None, "forceplate_source": source,
+           "forceplate_reason": None if forces is not None else
+           "the recording is of the kinematic robot, which computes no forces: no force-plate fit to compare with"}
     if forces is not None:
         from firmware_sim.forceplate import sample_plate
 
         t_w, fz, fy, speed = forces
         plate = sample_plate(t_w, fz, fy, seed=cfg.run.seed)
         fp_analysis = slipfit.analyze_running(plate.fz_n, plate.fy_n, plate.rate_hz, mass, cycle, speed,
-                                              require_running=False)
+                                              float(np.mean(height)), require_running=False)
         fp_rep = report(fp_analysis, {"rate_hz": plate.rate_hz, "forward_speed_mps": speed})
-        out["forceplate"], out["forceplate_reason"] = fp_rep, None
+        out["forceplate"] = fp_rep
         a, b = legnet_rep["table1"], fp_rep["table1"]
         out["difference"] = {"kappa_N_per_m": a["kappa_N_per_m"][0] - b["kappa_N_per_m"][0],
                              "q_r0_m": a["q_r0_m"][0] - b["q_r0_m"][0],
@@ -98,7 +130,8 @@ def render_comparison(rep: dict) -> str:
     if rep["forceplate"] is None:
         lines.append(f"force plate: {rep['forceplate_reason']}")
     else:
-        lines += ["SLIP from the virtual force plate of the same run:", render(rep["forceplate"]), ""]
+        lines += [f"SLIP from the virtual force plate of the same run ({rep['forceplate_source']}):",
+                  render(rep["forceplate"]), ""]
         d = rep["difference"]
         lines.append(f"LegNet - force plate: kappa {d['kappa_N_per_m']:+.0f} N/m, q_r0 {d['q_r0_m']:+.4f} m, "
                      f"ΔL2 {d['L2_avg_percent']:+.2f} %")

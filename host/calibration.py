@@ -28,6 +28,8 @@ File format (JSON, UTF-8), version 1
             "offset_q4": 64                      ADC_OFFSET register as a signed integer, Q12.4 counts, -32768..32767
           },
           "fit": {...} or null                 (optional) the sysid report: see ``fit_report_from_sysid``
+          "strain_range_ue": [lo, hi] or null  (optional) the strain span the model was fitted over; the estimator
+                                               flags samples outside it, with a margin, as out of range
         },
         ...
       ],
@@ -101,6 +103,9 @@ class LegCalibration(NamedTuple):
     model: LegModel
     adc: AdcConversion
     fit: dict | None = None  # the sysid report (JSON-able), for the record; not used by the estimators
+    # the strain (ue) span the model was fitted over (the bench's physically relevant points); the estimator flags
+    # samples outside it (with a margin) as out of the calibrated range. None: no check.
+    strain_range_ue: tuple[float, float] | None = None
 
 
 class Calibration(NamedTuple):
@@ -178,7 +183,7 @@ def calibration_from_sysid(results: dict[int, Any], adc: AdcConversion | Sequenc
                            missing_legs_from: int | None = None) -> Calibration:
     """A calibration from ``host.sysid.identify`` results (leg -> LegSysId). Every leg must have been on the bench
     unless ``missing_legs_from`` names the leg whose model the others take (legs of one build are alike)."""
-    models, fits = [], []
+    models, fits, ranges = [], [], []
     for leg in range(NUM_LEGS):
         r = results.get(leg)
         if r is None:
@@ -187,7 +192,10 @@ def calibration_from_sysid(results: dict[int, Any], adc: AdcConversion | Sequenc
             r = results[missing_legs_from]
         models.append(r.model)
         fits.append({**fit_report_from_sysid(r), "bench_leg": int(r.leg)})
-    return Calibration.from_models(models, adc, fits, stance, source)
+        strain = np.asarray(r.resampled.strain_ue, dtype=float)
+        ranges.append((float(strain.min()), float(strain.max())) if strain.size else None)
+    cal = Calibration.from_models(models, adc, fits, stance, source)
+    return cal._replace(legs=tuple(lc._replace(strain_range_ue=rg) for lc, rg in zip(cal.legs, ranges)))
 
 
 # --- JSON ---
@@ -204,6 +212,7 @@ def calibration_to_dict(cal: Calibration) -> dict:
             "adc": {"bits": lc.adc.bits, "full_scale_ue": lc.adc.full_scale_ue, "gain_q12": lc.adc.gain_q12,
                     "offset_q4": lc.adc.offset_q4},
             "fit": lc.fit,
+            "strain_range_ue": None if lc.strain_range_ue is None else [float(v) for v in lc.strain_range_ue],
         })
     stance = None if cal.stance is None else cal.stance._asdict()
     return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "source": cal.source, "legs": legs, "stance": stance}
@@ -284,8 +293,15 @@ def calibration_from_dict(doc: Any, name: str = "calibration") -> Calibration:
         fit = entry.get("fit")
         if fit is not None and not isinstance(fit, dict):
             raise CalibrationError(f"{name}: {w}.fit is neither an object nor null")
+        rg = entry.get("strain_range_ue")
+        if rg is not None:
+            if not (isinstance(rg, list) and len(rg) == 2 and all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in rg)
+                    and rg[0] <= rg[1]):
+                raise CalibrationError(f"{name}: {w}.strain_range_ue = {rg!r} is not [lo, hi] with lo <= hi")
+            rg = (float(rg[0]), float(rg[1]))
         by_leg[leg] = LegCalibration(leg, LegModel(order, scale, coefs[0], coefs[1]),
-                                     AdcConversion(bits, full, gain, offset), fit)
+                                     AdcConversion(bits, full, gain, offset), fit, rg)
     stance = None
     sd = doc.get("stance")
     if sd is not None:

@@ -10,6 +10,14 @@ Honesty about bad data
 - A leg's sample is used only if its status is OK, its value is an integer in 0..2^bits-1 and its hip angle is
   finite. Otherwise the leg is invalid for that cycle: its l, delta and toe are NaN. Nothing is carried over from an
   earlier cycle: there are no stale values, only fresh ones or NaN.
+- A gauge the host cannot trust is flagged (``PoseEstimate.leg_fault``, ``LegFault``) and its leg is invalid:
+  OUT_OF_RANGE when the strain lies outside the span the leg's model was calibrated over
+  (``LegCalibration.strain_range_ue``) by more than ``RANGE_MARGIN_LSB`` ADC steps below or that plus
+  ``RANGE_MARGIN_FRACTION`` of the span above (a gauge stuck at a rail, a broken bridge, a load the bench never
+  applied); STUCK when its counts have not changed while its hip turned more than ``STUCK_HIP_TRAVEL_RAD`` (a full
+  recirculation loads and unloads every working gauge; a standing robot is never called stuck). The leg is valid
+  again from the first sample that passes both checks.
+- A record with fewer than six slots (a network of fewer slaves) has its missing legs invalid (NO_SAMPLE).
 - A record whose cycle number is not above every cycle seen before (a duplicate or out-of-order record) is stale:
   all its legs are invalid and it changes no state.
 - The co-planarity measure uses the valid toes and needs ``stance_params.min_toes`` of them; without it the support
@@ -39,6 +47,7 @@ rounding, since numpy's and libm's sin/cos/atan2 may differ in the last bit). It
 from __future__ import annotations
 
 import math
+from enum import IntEnum
 from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
@@ -54,6 +63,19 @@ from .stance import (TRIPOD_LEGS, StanceParams, Support, hysteresis_state, plane
                      rho_seed_m2, support_from_state, tripod_down)
 
 _OK = int(SampleStatus.OK)
+# Out of range: this many ADC steps of slack below the calibrated span (swing-phase dynamics bend a leg slightly
+# backwards; a gauge stuck at count 0 reads 4 steps below zero strain by default, adc.py), and as many plus this
+# fraction of the span above it.
+RANGE_MARGIN_LSB = 3.0
+RANGE_MARGIN_FRACTION = 0.10
+STUCK_HIP_TRAVEL_RAD = 2.0 * math.pi  # one full recirculation of the leg without a change of count
+
+
+class LegFault(IntEnum):
+    NONE = 0
+    NO_SAMPLE = 1  # status not OK, no value, a value off the ADC's codes, no hip angle, or a stale record
+    OUT_OF_RANGE = 2
+    STUCK = 3
 _NAN = float("nan")
 _NAN3 = (_NAN, _NAN, _NAN)
 _TWO_PI = 2.0 * math.pi
@@ -87,6 +109,7 @@ class PoseEstimate(NamedTuple):
     yaw_rad: float  # world, unwrapped
     height_m: float  # hip-plane origin above the ground plane
     position_m: tuple[float, float, float]  # world; z = height
+    leg_fault: tuple[int, ...] = (0,) * 6  # (6,) LegFault per leg
 
 
 class PoseBatch(NamedTuple):
@@ -109,6 +132,7 @@ class PoseBatch(NamedTuple):
     height_m: np.ndarray
     position_m: np.ndarray  # (N, 3)
     unlinked_strides: int
+    leg_fault: np.ndarray | None = None  # (N, 6) int8 LegFault
 
 
 def records_to_arrays(records: Iterable[CycleRecord]):
@@ -117,8 +141,11 @@ def records_to_arrays(records: Iterable[CycleRecord]):
     n = len(recs)
     cycles = np.fromiter((r.cycle for r in recs), dtype=np.int64, count=n)
     times = np.fromiter((r.sample_time_ns for r in recs), dtype=np.int64, count=n)
-    status = np.array([r.status for r in recs], dtype=np.int64).reshape(n, -1)
-    value = np.array([[-1 if v is None else v for v in r.value] for r in recs], dtype=np.int64).reshape(n, -1)
+    missing = int(SampleStatus.MISSING)
+    status = np.array([tuple(r.status) + (missing,) * (NUM_LEGS - len(r.status)) for r in recs],
+                      dtype=np.int64).reshape(n, -1)
+    value = np.array([[-1 if v is None else v for v in r.value] + [-1] * (NUM_LEGS - len(r.value)) for r in recs],
+                     dtype=np.int64).reshape(n, -1)
     hips = np.array([r.hip_angle_rad for r in recs], dtype=float).reshape(n, -1)
     return cycles, times, status, value, hips
 
@@ -148,6 +175,17 @@ class PoseEstimator:
         self._lc = tuple(tuple(float(c) for c in lc.model.length_coef[::-1]) for lc in legs)  # highest power first
         self._dc = tuple(tuple(float(c) for c in lc.model.deflection_coef[::-1]) for lc in legs)
         self._hip = tuple(tuple(float(c) for c in h) for h in self.hips)
+        lo, hi = [], []
+        for lc in legs:
+            if lc.strain_range_ue is None:
+                lo.append(-math.inf)
+                hi.append(math.inf)
+            else:
+                a, b = lc.strain_range_ue
+                lsb = 1.0 / lc.adc.counts_per_ue
+                lo.append(a - RANGE_MARGIN_LSB * lsb)
+                hi.append(b + RANGE_MARGIN_LSB * lsb + RANGE_MARGIN_FRACTION * (b - a))
+        self._strain_lo, self._strain_hi = tuple(lo), tuple(hi)
         self.reset()
 
     def reset(self) -> None:
@@ -163,6 +201,9 @@ class PoseEstimator:
         self._ref = (self.initial_pose.yaw_rad, self.initial_pose.x_m, self.initial_pose.y_m)  # raw yaw, x, y
         self._prev_yaw = self.initial_pose.yaw_rad
         self.unlinked_strides = 0
+        self._last_count: list[int | None] = [None] * NUM_LEGS  # stuck detector: last count, hip travel since
+        self._hip_prev: list[float | None] = [None] * NUM_LEGS
+        self._travel = [0.0] * NUM_LEGS
 
     # --- streaming ---
 
@@ -170,24 +211,45 @@ class PoseEstimator:
         """Consume one cycle; return its estimate (module docstring)."""
         cycle = record.cycle
         status, values, hip_angles = record.status, record.value, record.hip_angle_rad
-        if len(status) != NUM_LEGS or len(values) != NUM_LEGS or len(hip_angles) != NUM_LEGS:
-            raise ValueError(f"cycle {cycle}: a record needs {NUM_LEGS} slots, got {len(status)} statuses, "
-                             f"{len(values)} values and {len(hip_angles)} hip angles")
+        if not (len(status) == len(values) <= NUM_LEGS) or len(hip_angles) != NUM_LEGS:
+            raise ValueError(f"cycle {cycle}: a record needs up to {NUM_LEGS} slots and {NUM_LEGS} hip angles, got "
+                             f"{len(status)} statuses, {len(values)} values and {len(hip_angles)} hip angles")
+        n_slots = len(status)
         stale = self._last_cycle is not None and cycle <= self._last_cycle
         valid_legs = [False] * NUM_LEGS
         lengths = [_NAN] * NUM_LEGS
         deflections = [_NAN] * NUM_LEGS
         toes = [_NAN3] * NUM_LEGS
         good = []
+        faults = [LegFault.NO_SAMPLE] * NUM_LEGS
         if not stale:
             self._last_cycle = cycle
             sin, cos = math.sin, math.cos
             for i in range(NUM_LEGS):
-                v = values[i]
                 th = hip_angles[i]
-                if status[i] != _OK or v is None or not 0 <= v <= self._maxc[i] or not -1e9 < th < 1e9:
+                finite_hip = -1e9 < th < 1e9
+                if finite_hip:
+                    prev = self._hip_prev[i]
+                    if prev is not None:
+                        self._travel[i] += abs(wrap_angle_scalar(th - prev))
+                    self._hip_prev[i] = th
+                if i >= n_slots:
                     continue
-                z = (v - self._off[i]) * self._inv[i] / self._scale[i]  # counts -> ue (adc.py) -> scaled strain
+                v = values[i]
+                if status[i] != _OK or v is None or not 0 <= v <= self._maxc[i] or not finite_hip:
+                    continue
+                strain = (v - self._off[i]) * self._inv[i]  # counts -> ue (adc.py)
+                if not self._strain_lo[i] <= strain <= self._strain_hi[i]:
+                    faults[i] = LegFault.OUT_OF_RANGE
+                    continue
+                if v != self._last_count[i]:
+                    self._last_count[i] = v
+                    self._travel[i] = 0.0
+                elif self._travel[i] >= STUCK_HIP_TRAVEL_RAD:
+                    faults[i] = LegFault.STUCK
+                    continue
+                faults[i] = LegFault.NONE
+                z = strain / self._scale[i]  # scaled strain
                 lc = self._lc[i]
                 l = lc[0]
                 for c in lc[1:]:
@@ -273,7 +335,8 @@ class PoseEstimator:
                 acc[4] += 1
 
         return PoseEstimate(cycle, record.sample_time_ns, tuple(valid_legs), tuple(lengths), tuple(deflections),
-                            tuple(toes), rho, rho_seed, support, self._stride, ok, roll, pitch, yaw, height, position)
+                            tuple(toes), rho, rho_seed, support, self._stride, ok, roll, pitch, yaw, height, position,
+                            tuple(int(f) for f in faults))
 
     def _start_stride(self, tri: int) -> None:
         acc = self._link
@@ -313,10 +376,35 @@ class PoseEstimator:
         stale = np.zeros(n, dtype=bool)
         stale[1:] = cycles[1:] <= prev_max[:-1]
         maxc = np.array(self._maxc)
-        valid = (status == _OK) & (value >= 0) & (value <= maxc) & (np.abs(theta) < 1e9) & ~stale[:, None]
-
-        counts = np.where(valid, value, 0).astype(float)
+        finite_hip = np.abs(theta) < 1e9
+        sample = (status == _OK) & (value >= 0) & (value <= maxc) & finite_hip & ~stale[:, None]
+        counts = np.where(sample, value, 0).astype(float)
         strain = cal.counts_to_strain_ue(counts)
+        in_range = (strain >= np.array(self._strain_lo)) & (strain <= np.array(self._strain_hi))
+        checked = sample & in_range
+        # stuck detector (see update): hip travel over the non-stale rows, each leg's angle held over NaN gaps
+        rows = np.arange(n)
+        use_hip = finite_hip & ~stale[:, None]
+        last_hip = np.maximum.accumulate(np.where(use_hip, rows[:, None], -1), axis=0)
+        held = np.where(last_hip >= 0, theta[np.maximum(last_hip, 0), np.arange(NUM_LEGS)], np.nan)
+        step = np.zeros_like(held)
+        if n > 1:
+            d = held[1:] - held[:-1]
+            step[1:] = np.where(use_hip[1:] & np.isfinite(d), np.abs(np.mod(d + math.pi, _TWO_PI) - math.pi), 0.0)
+        travel = np.cumsum(step, axis=0)
+        last_row = np.maximum.accumulate(np.where(checked, rows[:, None], -1), axis=0)
+        prev_checked = np.full((n, NUM_LEGS), -1, dtype=np.int64)
+        prev_checked[1:] = last_row[:-1]
+        prev_count = np.where(prev_checked >= 0, value[np.maximum(prev_checked, 0), np.arange(NUM_LEGS)], -1)
+        changed = checked & ((prev_checked < 0) | (value != prev_count))
+        last_change = np.maximum.accumulate(np.where(changed, rows[:, None], -1), axis=0)
+        since = travel - travel[np.maximum(last_change, 0), np.arange(NUM_LEGS)]
+        stuck = checked & ~changed & (last_change >= 0) & (since >= STUCK_HIP_TRAVEL_RAD)
+        valid = checked & ~stuck
+        leg_fault = np.full((n, NUM_LEGS), LegFault.NO_SAMPLE, dtype=np.int8)
+        leg_fault[sample & ~in_range] = LegFault.OUT_OF_RANGE
+        leg_fault[stuck] = LegFault.STUCK
+        leg_fault[valid] = LegFault.NONE
         z = strain / np.array(self._scale)
         length = np.empty_like(z)
         defl = np.empty_like(z)
@@ -457,7 +545,8 @@ class PoseEstimator:
             out_yaw[ok_rows] = np.unwrap(np.r_[self.initial_pose.yaw_rad, raw])[1:]
             out_pos[ok_rows] = pos
         return PoseBatch(cycles, np.asarray(sample_time_ns, dtype=np.int64), valid, length, defl, toes, rho, rho_seed,
-                         support, stride, pose_ok, out_roll, out_pitch, out_yaw, out_height, out_pos, unlinked)
+                         support, stride, pose_ok, out_roll, out_pitch, out_yaw, out_height, out_pos, unlinked,
+                         leg_fault)
 
 
 def stack_estimates(estimates: Sequence[PoseEstimate]) -> dict[str, np.ndarray]:
@@ -470,6 +559,8 @@ def stack_estimates(estimates: Sequence[PoseEstimate]) -> dict[str, np.ndarray]:
             out[name] = np.array([int(s) for s in col], dtype=np.int8)
         elif name in ("leg_valid", "valid"):
             out[name] = np.array(col, dtype=bool)
+        elif name == "leg_fault":
+            out[name] = np.array(col, dtype=np.int8)
         elif name in ("cycle", "sample_time_ns", "stride"):
             out[name] = np.array(col, dtype=np.int64)
         else:

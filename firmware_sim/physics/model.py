@@ -68,8 +68,9 @@ def _f(*values: float) -> str:
     return " ".join(f"{v:.9g}" for v in values)
 
 
-def build_mjcf(robot: RobotParams, physics: PhysicsParams) -> str:
-    """The model as an MJCF string (module docstring)."""
+def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) -> str:
+    """The model as an MJCF string (module docstring). ``bench``: the benchtop's variant (benchtop.py): the body is
+    clamped in the air (no free joint, no ground) and the hips are fixed at theta = 0; the legs are the same."""
     p = physics
     l0 = robot.rest_length_m
     kb, kd = p.knee_back_m, p.knee_down_m
@@ -94,11 +95,13 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams) -> str:
                   f'friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>'
                   f'<geom name="ground_beyond" type="plane" size="0 0 1" pos="0 0 -0.0005" '
                   f'friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>')
+    if bench:
+        ground, assets = "", ""
     legs = []
     for i, hip in enumerate(robot.hip_positions_m):
         legs.append(f"""
       <body name="hip{i}" pos="{_f(*hip)}">
-        <joint name="hip{i}" type="hinge" axis="0 1 0" armature="{_f(p.hip_armature_kg_m2)}"/>
+        {"" if bench else f'<joint name="hip{i}" type="hinge" axis="0 1 0" armature="{_f(p.hip_armature_kg_m2)}"/>'}
         <site name="hip{i}" pos="0 0 0" size="0.005"/>
         <geom name="upper{i}" type="capsule" fromto="0 0 0 {_f(-kb, 0, -kd)}" size="0.006" mass="{_f(upper_mass)}"
               contype="0" conaffinity="0"/>
@@ -112,11 +115,11 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams) -> str:
           <site name="toe{i}" pos="{_f(*toe_from_knee)}" size="0.004"/>
         </body>
       </body>""")
-    actuators = "\n".join(f'    <motor name="hip{i}" joint="hip{i}" gear="1"/>' for i in range(NUM_LEGS))
+    actuators = "" if bench else "\n".join(f'    <motor name="hip{i}" joint="hip{i}" gear="1"/>' for i in range(NUM_LEGS))
     # net contact force on each toe from everything it touches, world frame (the sensor reports the toe's force on
     # the other side: world.py flips the sign)
-    sensors = "\n".join(f'    <contact name="toe{i}" geom1="toe{i}" data="force" reduce="netforce" num="1"/>'
-                         for i in range(NUM_LEGS))
+    sensors = "" if bench else "\n".join(
+        f'    <contact name="toe{i}" geom1="toe{i}" data="force" reduce="netforce" num="1"/>' for i in range(NUM_LEGS))
     ix, iy, iz = p.body_inertia_kg_m2
     return f"""<mujoco model="rhex">
   <compiler angle="radian"/>
@@ -124,8 +127,8 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams) -> str:
   {assets}
   <worldbody>
     {ground}
-    <body name="torso" pos="0 0 0.2">
-      <freejoint name="torso"/>
+    <body name="torso" pos="0 0 {"1" if bench else "0.2"}">
+      {"" if bench else '<freejoint name="torso"/>'}
       <inertial pos="0 0 0" mass="{_f(robot.body_mass_kg)}" diaginertia="{_f(ix, iy, iz)}"/>
       <geom name="box" type="box" size="{_f(*half)}" contype="1" conaffinity="0" mass="0"
             friction="{_f(p.friction, 0.005, 0.0001)}"/>

@@ -1,8 +1,11 @@
-"""The estimators on the network: calibration from the virtual benchtop, the live pose consumer of `legnet run`, and
-`legnet evaluate` (the seed's Table 2 and pose errors against the virtual robot's ground truth).
+"""The estimators on the network: calibration from the virtual benchtop and the live pose consumer of `legnet run`;
+the truth of a run at its sampling instants (``TruthLog``). `legnet evaluate` is in evaluation.py.
 
 The estimators themselves live in host/ and know nothing of the runtime; this module feeds them CycleRecords exactly as
-the robot's host would, and, for evaluation only, lines their output up with the robot's truth at the sampling instants.
+the robot's host would. What the host is given is only what it could measure: the benchtop's recordings of each leg
+(the kinematic robot's rig, firmware_sim/benchtop.py, or the MuJoCo leg's, firmware_sim/physics/benchtop.py), the
+slaves' documented power-up ADC registers (SPEC 6.8; the MuJoCo world's per-leg analogue spread is not in them) and
+stance thresholds from a labelled walk on another gait and seed than any evaluation run.
 """
 from __future__ import annotations
 
@@ -16,20 +19,12 @@ import numpy as np
 
 from firmware_sim.adc import factory_offset_q4
 from firmware_sim.benchtop import BenchtopParams, run_benchtop_legs
-from firmware_sim.robot import RobotParams
 from host.calibration import AdcConversion, Calibration, calibration_from_sysid
 from host.estimator import PoseEstimator, records_to_arrays
-from host.legmodel import nrmse_percent
-from host.stance import (
-    StanceParams,
-    Support,
-    calibrate_thresholds,
-    detection_accuracy,
-    support_labels_from_contact,
-)
+from host.stance import StanceParams, Support, calibrate_thresholds, support_labels_from_contact
 from host.sysid import BenchData, identify
 from legnet.clocks import VirtualClock
-from legnet.config import Config, from_dict
+from legnet.config import Config
 from legnet.network import VirtualNetwork
 from legnet.stats import LatencyHistogram
 
@@ -44,42 +39,117 @@ def adc_conversion(config: Config) -> AdcConversion:
 
 
 def bench_data(config: Config, seed: int = 0) -> BenchData:
-    """The virtual benchtop session of all six legs, as host/sysid reads it from a CSV."""
-    d = run_benchtop_legs(config.robot, params=BenchtopParams(), seed=seed)
+    """The virtual benchtop session of all six legs of the configured robot, as host/sysid reads it from a CSV."""
+    if config.robot.model == "mujoco":
+        from firmware_sim.physics.benchtop import run_mujoco_benchtop
+
+        d = run_mujoco_benchtop(config.robot, config.physics, seed=seed)
+    else:
+        d = run_benchtop_legs(config.robot, params=BenchtopParams(), seed=seed)
     return BenchData(d.leg, d.strain_ue, d.length_m, d.deflection_rad, d.force_normal_n, d.force_shear_n)
 
 
-def record_walk(config: Config, n_cycles: int):
-    """Run the virtual network and keep every record; returns (network, records)."""
+TRUTH_BATCH = 64  # records per truth query: well inside the MuJoCo world's ring of ~1 s
+
+
+class TruthLog:
+    """The robot's ground truth at every record's sampling instant, filled while the network runs (the MuJoCo world
+    keeps only its last second; the kinematic robot could answer later, but is asked the same way). ``arrays()``
+    gives plain arrays: t_s (N,), leg_length_m, deflection_rad, hip_angle_rad, contact (N, 6), body_position_m,
+    rpy_rad (N, 3; yaw unwrapped), and, from the MuJoCo world, toe_force_n (N, 6, 3)."""
+
+    FIELDS = ("t_s", "leg_length_m", "deflection_rad", "hip_angle_rad", "contact", "body_position_m", "rpy_rad")
+
+    def __init__(self, net: VirtualNetwork) -> None:
+        self.net = net
+        self._pending: list[int] = []
+        self._parts: list[dict] = []
+        self.physics = hasattr(net.robot, "truth_at")
+        net.master.on_record.append(self._on_record)
+
+    def _on_record(self, record) -> None:
+        self._pending.append(record.sample_time_ns)
+        if len(self._pending) >= TRUTH_BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        t = (np.asarray(self._pending, dtype=np.int64) - self.net.epoch_ns) / 1e9
+        self._pending = []
+        tr = self.net.robot.truth_at(t) if self.physics else self.net.robot.truth(t)
+        part = {k: getattr(tr, k) for k in self.FIELDS}
+        if self.physics:
+            part["toe_force_n"] = tr.toe_force_n
+        self._parts.append(part)
+
+    def arrays(self) -> dict:
+        self._flush()
+        if not self._parts:
+            return {k: np.zeros((0,)) for k in self.FIELDS}
+        out = {k: np.concatenate([p[k] for p in self._parts]) for k in self._parts[0]}
+        out["rpy_rad"][:, 2] = np.unwrap(out["rpy_rad"][:, 2])
+        return out
+
+
+def record_walk(config: Config, n_cycles: int, on_network=None):
+    """Run the virtual network and keep every record; returns (network, records). ``on_network(net)`` is called
+    before the first cycle (to attach a truth log or inject faults)."""
     clock = VirtualClock()
     net = VirtualNetwork(config, clock)
     records = []
     net.master.on_record.append(records.append)
+    if on_network is not None:
+        on_network(net)
     clock.run(lambda: net.master.run(n_cycles, start_ns=net.epoch_ns))
     return net, records
 
 
-def truth_at(net: VirtualNetwork, sample_time_ns: np.ndarray):
-    return net.robot.truth((np.asarray(sample_time_ns, dtype=np.int64) - net.epoch_ns) / 1e9)
+def record_walk_with_truth(config: Config, n_cycles: int, on_network=None):
+    """``record_walk`` with the truth at every record: (network, records, truth arrays of ``TruthLog``)."""
+    logs = []
+
+    def attach(net):
+        logs.append(TruthLog(net))
+        if on_network is not None:
+            on_network(net)
+
+    net, records = record_walk(config, n_cycles, attach)
+    return net, records, logs[0].arrays()
+
+
+def stance_calibration_config(config: Config, seed: int) -> Config:
+    """The labelled walk the stance thresholds come from: run seed ``seed + 1000`` (no evaluation uses it) and, on the
+    MuJoCo robot, the gait ``calibration_walk`` (firmware_sim/physics/gaits.py: 0.7 s cycle, 0.29 m/s), which no
+    evaluation walks; the kinematic robot's evaluation walks re-time the clock for 0.2 and 0.45 m/s, while this walk
+    keeps the configured clock (0.53 s, 0.35 m/s by default)."""
+    robot = config.robot
+    if robot.model == "mujoco":
+        from firmware_sim.physics import gait
+
+        robot = gait("calibration_walk", robot)
+    return dataclasses.replace(config, robot=robot, run=dataclasses.replace(config.run, seed=seed + 1000))
 
 
 def calibrate_stance(config: Config, calibration: Calibration, seconds: float = 10.0) -> StanceParams:
     """The co-planarity thresholds, calibrated on a labelled walk (seed 5.2: 'we empirically pick a threshold'; here
-    the pick is the accuracy-maximising hysteresis pair against the virtual robot's contact truth)."""
-    net, records = record_walk(config, round(seconds * config.protocol.cycle_hz))
+    the pick is the accuracy-maximising hysteresis pair against the robot's contact truth: geometric contact on the
+    kinematic robot, the ground's contact force on the MuJoCo one). ``config`` is the walk (stance_calibration_config)."""
+    net, records, truth = record_walk_with_truth(config, round(seconds * config.protocol.cycle_hz))
     est = PoseEstimator(calibration, config.robot.hip_positions_m, _PLACEHOLDER_STANCE)
     batch = est.estimate_batch(*records_to_arrays(records))
-    labels = support_labels_from_contact(truth_at(net, batch.sample_time_ns).contact)
+    labels = support_labels_from_contact(truth["contact"])
     return calibrate_thresholds(batch.rho_rms_m, labels)
 
 
 def virtual_calibration(config: Config, seed: int = 0, with_stance: bool = True) -> tuple[Calibration, dict]:
-    """Calibration from the virtual benchtop (seed 4.1), plus stance thresholds from a labelled calibration walk."""
+    """Calibration from the virtual benchtop (seed 4.1), plus stance thresholds from a labelled calibration walk on
+    another gait and seed (``stance_calibration_config``)."""
     results = identify(bench_data(config, seed))
-    cal = calibration_from_sysid(results, adc_conversion(config), source=f"legnet virtual benchtop, seed {seed}")
+    cal = calibration_from_sysid(results, adc_conversion(config),
+                                 source=f"legnet virtual benchtop ({config.robot.model} robot), seed {seed}")
     if with_stance:
-        walk = dataclasses.replace(config, run=dataclasses.replace(config.run, seed=seed + 1000))
-        cal = cal.with_stance(calibrate_stance(walk, cal))
+        cal = cal.with_stance(calibrate_stance(stance_calibration_config(config, seed), cal))
     return cal, results
 
 
@@ -152,142 +222,3 @@ class LivePose:
                 "yaw_deg": float(np.degrees(e.yaw_rad)), "height_mm": 1e3 * e.height_m,
                 "position_m": [float(x) for x in e.position_m]},
         }
-
-
-def _rms(x: np.ndarray) -> float:
-    x = x[np.isfinite(x)]
-    return float(np.sqrt(np.mean(x * x))) if x.size else float("nan")
-
-
-def evaluate_run(config: Config, calibration: Calibration, seconds: float) -> tuple[dict, dict]:
-    """One walk: the estimator fed live record by record, scored against truth. Returns (figures, traces)."""
-    net, records = record_walk(config, round(seconds * config.protocol.cycle_hz))
-    est = PoseEstimator(calibration, config.robot.hip_positions_m)
-    estimates = [est.update(r) for r in records]  # the streaming path, as on the robot
-    t_ns = np.array([e.sample_time_ns for e in estimates])
-    truth = truth_at(net, t_ns)
-    leg_valid = np.array([e.leg_valid for e in estimates])
-    l_hat = np.array([e.length_m for e in estimates])
-    d_hat = np.array([e.deflection_rad for e in estimates])
-    # seed Table 2: NRMSE over the legs' valid samples, normalised by d_max of the true data (seed 4.1)
-    per_leg_l = [nrmse_percent(truth.leg_length_m[leg_valid[:, i], i], l_hat[leg_valid[:, i], i]) for i in range(6)]
-    per_leg_d = [nrmse_percent(truth.deflection_rad[leg_valid[:, i], i], d_hat[leg_valid[:, i], i]) for i in range(6)]
-    labels = support_labels_from_contact(truth.contact)
-    support = np.array([e.support for e in estimates])
-    valid = np.array([e.valid for e in estimates])
-    tripod_true = (labels == Support.TRIPOD_A) | (labels == Support.TRIPOD_B)
-    scored = valid & tripod_true
-    roll = np.array([e.roll_rad for e in estimates])
-    pitch = np.array([e.pitch_rad for e in estimates])
-    yaw = np.array([e.yaw_rad for e in estimates])
-    height = np.array([e.height_m for e in estimates])
-    pos = np.array([e.position_m for e in estimates])
-    strides = np.array([e.stride for e in estimates])
-    yaw_err = yaw - truth.rpy_rad[:, 2]
-    yaw_err -= yaw_err[np.nonzero(valid)[0][0]] if valid.any() else 0.0
-    n_strides = max(1, int(strides.max()) + 1)
-    walked = float(np.linalg.norm(truth.body_position_m[-1, :2] - truth.body_position_m[0, :2]))
-    pos_err = np.linalg.norm((pos[:, :2] - pos[valid][0, :2]) - (truth.body_position_m[:, :2] - truth.body_position_m[valid][0, :2]), axis=1) if valid.any() else np.array([np.nan])
-    last_valid = np.nonzero(valid)[0][-1] if valid.any() else 0
-    figures = {
-        "speed_mps": config.robot.speed_mps,
-        "seed": config.run.seed,
-        "ber": config.link.ber,
-        "cycles": len(records),
-        "l_nrmse_pct": float(np.mean(per_leg_l)),
-        "delta_nrmse_pct": float(np.mean(per_leg_d)),
-        "l_nrmse_pct_per_leg": per_leg_l,
-        "delta_nrmse_pct_per_leg": per_leg_d,
-        "roll_rms_deg": float(np.degrees(_rms(roll[scored] - truth.rpy_rad[scored, 0]))),
-        "pitch_rms_deg": float(np.degrees(_rms(pitch[scored] - truth.rpy_rad[scored, 1]))),
-        "height_rms_mm": 1e3 * _rms(height[scored] - truth.body_position_m[scored, 2]),
-        "yaw_drift_deg_per_stride": float(np.degrees(abs(yaw_err[last_valid]))) / n_strides,
-        "position_drift_pct_of_distance": float(100 * pos_err[last_valid] / walked) if walked > 0 else float("nan"),
-        "stance_accuracy_pct": 100 * detection_accuracy(support, labels),
-        "valid_pose_pct": float(100 * valid.mean()),
-        "strides": n_strides,
-        "samples_lost_pct": float(100 * (1 - leg_valid.mean())),
-    }
-    traces = {"t_s": (t_ns - net.epoch_ns) / 1e9, "l": l_hat, "l_true": truth.leg_length_m, "d": d_hat,
-              "d_true": truth.deflection_rad, "roll": roll, "roll_true": truth.rpy_rad[:, 0], "pitch": pitch,
-              "pitch_true": truth.rpy_rad[:, 1], "height": height, "height_true": truth.body_position_m[:, 2],
-              "valid": valid}
-    return figures, traces
-
-
-TARGETS = {"l_nrmse_pct": 1.1, "delta_nrmse_pct": 5.0, "roll_rms_deg": 0.5, "pitch_rms_deg": 0.5, "height_rms_mm": 2.0}
-
-
-def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float = 20.0, ber: float = 1e-4,
-             calibration: Calibration | None = None, seed: int = 0) -> tuple[dict, dict]:
-    """The seed's two walking speeds, several runs each, through the whole chain."""
-    results = []
-    traces = {}
-    for v in speeds:
-        robot = RobotParams.for_speed(v, **{f.name: getattr(config.robot, f.name) for f in dataclasses.fields(RobotParams)
-                                            if f.name not in ("cycle_time_s", "forward_speed_mps")})
-        for i in range(runs):
-            run_seed = seed + 100 * i + round(1000 * v)
-            cfg = from_dict({"link": {"ber": ber}, "run": {"seed": run_seed, "clock": "virtual"}},
-                            dataclasses.replace(config, robot=robot))
-            cal = calibration or virtual_calibration(cfg, seed=seed)[0]
-            figures, tr = evaluate_run(cfg, cal, seconds)
-            figures["run"] = i
-            results.append(figures)
-            traces.setdefault(v, tr)
-    worst = {k: max(r[k] for r in results) for k in TARGETS}
-    stance_min = min(r["stance_accuracy_pct"] for r in results)
-    verdicts = {k: worst[k] <= t for k, t in TARGETS.items()}
-    verdicts["stance_accuracy_pct"] = stance_min >= 98.0
-    return {"runs": results, "worst": {**worst, "stance_accuracy_pct": stance_min}, "targets": {**TARGETS, "stance_accuracy_pct": 98.0},
-            "met": verdicts, "seconds_per_run": seconds, "ber": ber}, traces
-
-
-def render_evaluation(report: dict) -> str:
-    lines = ["Table 2 (seed): leg configuration NRMSE per run, % of d_max; pose errors during tripod support",
-             "speed m/s  run   l %    delta %   roll deg  pitch deg  height mm  yaw deg/stride  pos drift %  stance %  valid %"]
-    for r in report["runs"]:
-        lines.append(f"{r['speed_mps']:8.3f}  {r['run']:>3}  {r['l_nrmse_pct']:5.2f}  {r['delta_nrmse_pct']:7.2f}   "
-                     f"{r['roll_rms_deg']:8.3f}  {r['pitch_rms_deg']:9.3f}  {r['height_rms_mm']:9.3f}  "
-                     f"{r['yaw_drift_deg_per_stride']:14.4f}  {r['position_drift_pct_of_distance']:11.2f}  "
-                     f"{r['stance_accuracy_pct']:8.2f}  {r['valid_pose_pct']:7.1f}")
-    lines.append("")
-    for k, target in report["targets"].items():
-        w = report["worst"][k]
-        cmp = ">=" if k == "stance_accuracy_pct" else "<="
-        lines.append(f"  [{'met' if report['met'][k] else 'NOT MET'}] {k}: worst {w:.3f} (target {cmp} {target})")
-    return "\n".join(lines)
-
-
-def evaluation_plot(traces: dict, path: str) -> None:
-    """Seed Figs. 5 and 7: estimated over true traces (one leg's l and delta; roll, pitch, height)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    speeds = sorted(traces)
-    fig, axes = plt.subplots(5, len(speeds), figsize=(6 * len(speeds), 11), squeeze=False, sharex="col")
-    for c, v in enumerate(speeds):
-        tr = traces[v]
-        t = tr["t_s"]
-        m = t < t[0] + 3.0
-        for r, (key, scale, unit) in enumerate((("l", 1e3, "l leg 0 (mm)"), ("d", 180 / np.pi, "delta leg 0 (deg)"),
-                                                ("roll", 180 / np.pi, "roll (deg)"), ("pitch", 180 / np.pi, "pitch (deg)"),
-                                                ("height", 1e3, "height (mm)"))):
-            ax = axes[r][c]
-            est, true = tr[key], tr[key + "_true"]
-            if est.ndim == 2:
-                est, true = est[:, 0], true[:, 0]
-            else:
-                est = np.where(tr["valid"], est, np.nan)
-            ax.plot(t[m], true[m] * scale, color="black", linewidth=1, label="true")
-            ax.plot(t[m], est[m] * scale, ".", markersize=2, color="#c44e52", label="estimated")
-            ax.set_ylabel(unit)
-            if r == 0:
-                ax.set_title(f"{v} m/s")
-                ax.legend(fontsize=7)
-        axes[-1][c].set_xlabel("time (s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)

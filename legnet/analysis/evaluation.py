@@ -1,0 +1,337 @@
+"""`legnet evaluate`: the estimators scored against a robot's ground truth, in a way that cannot flatter them.
+
+Runs (``evaluate``)
+-------------------
+Scenarios: the seed's Table 2 walks at 0.2 and 0.45 m/s (``--speeds``), and on the MuJoCo robot a jog with an aerial
+phase (firmware_sim/physics/gaits.py). Each scenario runs ``runs`` times with different seeds through the whole chain
+(world -> slaves -> radio with bit errors -> master -> the streaming estimator, record by record as on the robot). The
+calibration is the one a user would have: from the virtual benchtop of the configured robot and stance thresholds from
+a labelled walk on another gait and seed (estimation.stance_calibration_config), or a calibration file.
+
+What is scored (``score``: plain arrays in, so a recording is re-scored without rerunning)
+-----------------------------------------------------------------------------------------
+- Leg configuration (seed Table 2): NRMSE of l and delta per leg, normalised by d_max = max |d| of the true data
+  (seed 4.1), over every cycle whose leg estimate is valid (``l_nrmse_pct``), and over the stance cycles only
+  (contact from the truth, ``l_nrmse_stance_pct``). A leg with no valid cycle (a dead slave) is NaN; the means are
+  over the legs that have one.
+- Pose: roll, pitch and height RMS over EVERY cycle the estimator flags valid (``roll_rms_deg`` ...), and separately
+  over the valid cycles the truth labels as single-tripod support (``..._tripod``); the share of valid poses whose
+  claimed tripod really had its three toes down (``valid_pose_on_true_tripod_pct``). Height: the estimator measures the
+  hip plane over the plane of the toe points it models; on the MuJoCo robot those are the toe spheres' centres, so the
+  host adds the toe radius (a drawing dimension of the leg, like the hip positions) before comparing with the world
+  height over the ground. Yaw drift per metre walked and position drift, from the first valid cycle to the last.
+- Stance detection over ALL cycles, touchdown, lift-off and flight included: a confusion matrix of the truth's contact
+  state (the world's contact forces; kinematic robot: geometric contact) against the detector's output. Truth classes:
+  double (six toes down), tripod_a, tripod_b (exactly that tripod), transition (any other set of toes with some down),
+  aerial (none down). A cycle is correct when the detector says DOUBLE in double, the right tripod in tripod_x, and in
+  transition either no tripod (NONE/DOUBLE) or a tripod whose three toes are all down; in aerial only NONE is correct.
+  ``stance_accuracy_pct`` is the share of all cycles that are correct; ``stance_accuracy_labelled_pct`` the old
+  measure over the double/tripod cycles only.
+- Host flags: cycles per leg flagged out of range or stuck (host/estimator.py ``LegFault``).
+
+Targets (the issue's, for the 0.2 m/s walk only; the other scenarios are reported with their figures): l <= 1.1 %,
+delta <= 5 %, roll and pitch RMS <= 0.5 deg and height RMS <= 3 mm over every valid cycle, stance >= 97 % over all cycles.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from host.calibration import Calibration
+from host.estimator import LegFault, PoseEstimator, stack_estimates
+from host.legmodel import nrmse_percent
+from host.stance import TRIPOD_A_LEGS, TRIPOD_B_LEGS, Support
+from legnet.analysis.estimation import record_walk_with_truth, virtual_calibration
+from legnet.config import Config, from_dict
+
+TARGETS = {"l_nrmse_pct": 1.1, "delta_nrmse_pct": 5.0, "roll_rms_deg": 0.5, "pitch_rms_deg": 0.5, "height_rms_mm": 3.0}
+STANCE_TARGET_PCT = 97.0
+TARGET_SCENARIO = "walk 0.2 m/s"
+TRUTH_CLASSES = ("double", "tripod_a", "tripod_b", "transition", "aerial")
+DETECTED = ("none", "double", "tripod_a", "tripod_b")
+
+
+def _rms(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else float("nan")
+
+
+def _nrmse(d: np.ndarray, d_hat: np.ndarray) -> float:
+    ok = np.isfinite(d) & np.isfinite(d_hat)
+    if not ok.any() or not np.any(d[ok] != 0.0):
+        return float("nan")
+    return nrmse_percent(d[ok], d_hat[ok])
+
+
+def _nanmean(values) -> float:
+    a = np.asarray(values, dtype=float)
+    return float(np.mean(a[np.isfinite(a)])) if np.isfinite(a).any() else float("nan")
+
+
+def truth_classes(contact: np.ndarray) -> np.ndarray:
+    """(N,) index into TRUTH_CLASSES from contact flags (N, 6)."""
+    c = np.asarray(contact, dtype=bool)
+    a, b = c[:, TRIPOD_A_LEGS], c[:, TRIPOD_B_LEGS]
+    out = np.full(c.shape[0], 3, dtype=np.int8)  # transition
+    out[a.all(1) & ~b.any(1)] = 1
+    out[b.all(1) & ~a.any(1)] = 2
+    out[c.all(1)] = 0
+    out[~c.any(1)] = 4
+    return out
+
+
+def stance_scores(support: np.ndarray, contact: np.ndarray) -> dict:
+    """Confusion matrix (truth class x detected state) and the all-cycle accuracy of the module docstring."""
+    sup = np.asarray(support, dtype=np.int64)
+    c = np.asarray(contact, dtype=bool)
+    cls = truth_classes(c)
+    matrix = np.zeros((len(TRUTH_CLASSES), len(DETECTED)), dtype=np.int64)
+    np.add.at(matrix, (cls, sup), 1)
+    a_down, b_down = c[:, TRIPOD_A_LEGS].all(1), c[:, TRIPOD_B_LEGS].all(1)
+    claim_a, claim_b = sup == Support.TRIPOD_A, sup == Support.TRIPOD_B
+    no_claim = (sup == Support.NONE) | (sup == Support.DOUBLE)
+    correct = np.select(
+        [cls == 0, cls == 1, cls == 2, cls == 3, cls == 4],
+        [sup == Support.DOUBLE, claim_a, claim_b, no_claim | (claim_a & a_down) | (claim_b & b_down),
+         sup == Support.NONE])
+    labelled = cls <= 2
+    label_of = np.array([Support.DOUBLE, Support.TRIPOD_A, Support.TRIPOD_B])
+    return {
+        "stance_accuracy_pct": float(100 * correct.mean()) if correct.size else float("nan"),
+        "stance_accuracy_labelled_pct": float(100 * np.mean(sup[labelled] == label_of[cls[labelled]]))
+        if labelled.any() else float("nan"),
+        "stance_confusion": {TRUTH_CLASSES[i]: {DETECTED[j]: int(matrix[i, j]) for j in range(len(DETECTED))}
+                             for i in range(len(TRUTH_CLASSES))},
+        "truth_class_pct": {TRUTH_CLASSES[i]: float(100 * np.mean(cls == i)) for i in range(len(TRUTH_CLASSES))},
+    }
+
+
+def estimate_arrays(estimates) -> dict:
+    """The streamed estimates (PoseEstimate list) as arrays (host.estimator.stack_estimates)."""
+    return stack_estimates(estimates)
+
+
+def score(est: dict, truth: dict, toe_radius_m: float = 0.0) -> dict:
+    """Figures of one run from estimate arrays (stack_estimates' names) and truth arrays (TruthLog's names), both in
+    cycle order, one row per record (module docstring)."""
+    n = len(est["cycle"])
+    if n == 0:
+        raise ValueError("no cycles to score")
+    leg_valid = est["leg_valid"].astype(bool)
+    l_hat, d_hat = est["length_m"], est["deflection_rad"]
+    l_true, d_true = truth["leg_length_m"], truth["deflection_rad"]
+    contact = truth["contact"].astype(bool)
+    per_l = [_nrmse(l_true[leg_valid[:, i], i], l_hat[leg_valid[:, i], i]) for i in range(6)]
+    per_d = [_nrmse(d_true[leg_valid[:, i], i], d_hat[leg_valid[:, i], i]) for i in range(6)]
+    st = leg_valid & contact
+    per_l_st = [_nrmse(l_true[st[:, i], i], l_hat[st[:, i], i]) for i in range(6)]
+    per_d_st = [_nrmse(d_true[st[:, i], i], d_hat[st[:, i], i]) for i in range(6)]
+
+    valid = est["valid"].astype(bool)
+    sup = est["support"].astype(np.int64)
+    cls = truth_classes(contact)
+    on_tripod = valid & (((sup == Support.TRIPOD_A) & contact[:, TRIPOD_A_LEGS].all(1))
+                         | ((sup == Support.TRIPOD_B) & contact[:, TRIPOD_B_LEGS].all(1)))
+    tripod_true = valid & ((cls == 1) | (cls == 2))
+    rpy, pos = truth["rpy_rad"], truth["body_position_m"]
+    height_true = pos[:, 2] - truth.get("ground_height_m", np.zeros(n))
+    roll_err = est["roll_rad"] - rpy[:, 0]
+    pitch_err = est["pitch_rad"] - rpy[:, 1]
+    height_err = est["height_m"] + toe_radius_m - height_true
+
+    first = int(np.flatnonzero(valid)[0]) if valid.any() else None
+    last = int(np.flatnonzero(valid)[-1]) if valid.any() else None
+    walked = float(np.linalg.norm(pos[-1, :2] - pos[0, :2]))
+    if first is not None and last > first:
+        yaw_err = (est["yaw_rad"][last] - est["yaw_rad"][first]) - (rpy[last, 2] - rpy[first, 2])
+        moved = float(np.linalg.norm(pos[last, :2] - pos[first, :2]))
+        p_est = est["position_m"][last, :2] - est["position_m"][first, :2]
+        p_true = pos[last, :2] - pos[first, :2]
+        yaw_per_m = float(np.degrees(abs(yaw_err)) / moved) if moved > 0 else float("nan")
+        pos_drift = float(100 * np.linalg.norm(p_est - p_true) / moved) if moved > 0 else float("nan")
+    else:
+        yaw_per_m = pos_drift = float("nan")
+    faults = est.get("leg_fault")
+    flags = {}
+    if faults is not None:
+        for name, code in (("out_of_range", LegFault.OUT_OF_RANGE), ("stuck", LegFault.STUCK)):
+            flags[name] = [int(np.sum(faults[:, i] == code)) for i in range(6)]
+    t = truth["t_s"]
+    span = float(t[-1] - t[0]) if n > 1 else 0.0
+    figures = {
+        "cycles": n,
+        "walked_speed_mps": walked / span if span > 0 else float("nan"),
+        "l_nrmse_pct": _nanmean(per_l), "delta_nrmse_pct": _nanmean(per_d),
+        "l_nrmse_pct_per_leg": per_l, "delta_nrmse_pct_per_leg": per_d,
+        "l_nrmse_stance_pct": _nanmean(per_l_st), "delta_nrmse_stance_pct": _nanmean(per_d_st),
+        "roll_rms_deg": float(np.degrees(_rms(roll_err[valid]))),
+        "pitch_rms_deg": float(np.degrees(_rms(pitch_err[valid]))),
+        "height_rms_mm": 1e3 * _rms(height_err[valid]),
+        "roll_rms_deg_tripod": float(np.degrees(_rms(roll_err[tripod_true]))),
+        "pitch_rms_deg_tripod": float(np.degrees(_rms(pitch_err[tripod_true]))),
+        "height_rms_mm_tripod": 1e3 * _rms(height_err[tripod_true]),
+        "valid_pose_pct": float(100 * valid.mean()),
+        "valid_cycles": int(valid.sum()),
+        "valid_pose_on_true_tripod_pct": float(100 * on_tripod.sum() / valid.sum()) if valid.any() else float("nan"),
+        "yaw_drift_deg_per_m": yaw_per_m,
+        "position_drift_pct_of_distance": pos_drift,
+        "samples_lost_pct": float(100 * (1 - leg_valid.mean())),
+        "host_flags_cycles_per_leg": flags,
+        **stance_scores(sup, contact),
+    }
+    return figures
+
+
+def traces_of(est: dict, truth: dict, toe_radius_m: float = 0.0) -> dict:
+    """What the figures plot (seed Figs. 5 and 7)."""
+    return {"t_s": truth["t_s"], "l": est["length_m"], "l_true": truth["leg_length_m"], "d": est["deflection_rad"],
+            "d_true": truth["deflection_rad"], "roll": est["roll_rad"], "roll_true": truth["rpy_rad"][:, 0],
+            "pitch": est["pitch_rad"], "pitch_true": truth["rpy_rad"][:, 1], "height": est["height_m"] + toe_radius_m,
+            "height_true": truth["body_position_m"][:, 2], "valid": est["valid"].astype(bool)}
+
+
+def toe_radius_of(config: Config) -> float:
+    """The toe radius the host adds to its height (module docstring); the kinematic robot's toes are points."""
+    return config.physics.toe_radius_m if config.robot.model == "mujoco" else 0.0
+
+
+def evaluate_run(config: Config, calibration: Calibration, seconds: float, on_network=None):
+    """One run: the estimator fed live record by record, scored against truth. Returns (figures, traces, est, truth)."""
+    _, records, truth = record_walk_with_truth(config, round(seconds * config.protocol.cycle_hz), on_network)
+    estimator = PoseEstimator(calibration, config.robot.hip_positions_m)
+    est = stack_estimates([estimator.update(r) for r in records])  # the streaming path, as on the robot
+    r = toe_radius_of(config)
+    return score(est, truth, r), traces_of(est, truth, r), est, truth
+
+
+def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None) -> list[tuple[str, Config]]:
+    """(name, config) per scenario: the walks at ``speeds`` and, on the MuJoCo robot (or with ``jog``), the jog."""
+    out = []
+    mujoco = config.robot.model == "mujoco"
+    for v in speeds:
+        if mujoco:
+            from firmware_sim.physics import for_speed
+
+            robot = for_speed(v, config.robot)
+        else:
+            from firmware_sim.robot import RobotParams
+
+            fields = {f.name: getattr(config.robot, f.name) for f in dataclasses.fields(RobotParams)
+                      if f.name not in ("cycle_time_s", "forward_speed_mps")}
+            robot = RobotParams.for_speed(v, **fields)
+        out.append((f"walk {v:g} m/s", dataclasses.replace(config, robot=robot)))
+    if jog if jog is not None else mujoco:
+        if not mujoco:
+            raise ValueError("the jog needs the MuJoCo robot (--robot mujoco): the kinematic robot has no aerial phase")
+        from firmware_sim.physics import gait
+
+        out.append(("jog", dataclasses.replace(config, robot=gait("jog", config.robot))))
+    return out
+
+
+def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float = 20.0, ber: float = 1e-4,
+             calibration: Calibration | None = None, seed: int = 0, jog: bool | None = None,
+             on_network=None) -> tuple[dict, dict]:
+    """Every scenario, ``runs`` seeds each, through the whole chain (module docstring). Returns (report, traces)."""
+    if runs < 1:
+        raise ValueError(f"runs = {runs!r}: need at least one run per scenario")
+    if not (seconds > 0 and math.isfinite(seconds)):
+        raise ValueError(f"duration {seconds!r} s: need a positive number of seconds per run")
+    cal_source = "calibration file"
+    if calibration is None:
+        calibration = virtual_calibration(config, seed=seed)[0]
+        cal_source = calibration.source + "; stance: " + (calibration.stance.method if calibration.stance else "-")
+    results, traces = [], {}
+    for k, (name, cfg0) in enumerate(scenarios(config, speeds, jog)):
+        for i in range(runs):
+            run_seed = seed + 100 * i + 10 * k + 1  # never the calibration walk's seed + 1000
+            cfg = from_dict({"link": {"ber": ber}, "run": {"seed": run_seed, "clock": "virtual"}}, cfg0)
+            figures, tr, _, _ = evaluate_run(cfg, calibration, seconds, on_network)
+            figures.update(scenario=name, run=i, seed=run_seed, cycle_time_s=cfg.robot.cycle_time_s,
+                           ber=ber)
+            results.append(figures)
+            traces.setdefault(name, tr)
+    target_runs = [r for r in results if r["scenario"] == TARGET_SCENARIO]
+    worst, met = {}, {}
+    if target_runs:
+        for k, t in TARGETS.items():
+            vals = [r[k] for r in target_runs]
+            worst[k] = max(vals) if all(math.isfinite(v) for v in vals) else float("nan")
+            met[k] = bool(worst[k] <= t)
+        worst["stance_accuracy_pct"] = min(r["stance_accuracy_pct"] for r in target_runs)
+        met["stance_accuracy_pct"] = bool(worst["stance_accuracy_pct"] >= STANCE_TARGET_PCT)
+    by_scenario = {}
+    for name in dict.fromkeys(r["scenario"] for r in results):
+        rs = [r for r in results if r["scenario"] == name]
+        by_scenario[name] = {k: float(np.median([r[k] for r in rs])) for k in (
+            "walked_speed_mps", "l_nrmse_pct", "delta_nrmse_pct", "roll_rms_deg", "pitch_rms_deg", "height_rms_mm",
+            "stance_accuracy_pct", "valid_pose_pct", "yaw_drift_deg_per_m")}
+    report = {"robot": config.robot.model, "runs": results, "median_by_scenario": by_scenario,
+              "target_scenario": TARGET_SCENARIO, "worst": worst,
+              "targets": {**TARGETS, "stance_accuracy_pct": STANCE_TARGET_PCT}, "met": met,
+              "seconds_per_run": seconds, "ber": ber, "calibration": cal_source}
+    return report, traces
+
+
+def render_evaluation(report: dict) -> str:
+    lines = [f"Robot: {report['robot']}; calibration: {report['calibration']}",
+             "Table 2 (seed): leg NRMSE % of d_max over valid leg samples; pose RMS over every valid cycle",
+             "scenario         run  speed   l %   delta %  roll deg pitch deg height mm  yaw deg/m  stance %  valid %"]
+    for r in report["runs"]:
+        lines.append(f"{r['scenario']:<15} {r['run']:>4}  {r['walked_speed_mps']:5.3f}  {r['l_nrmse_pct']:5.2f}  "
+                     f"{r['delta_nrmse_pct']:7.2f}  {r['roll_rms_deg']:8.3f} {r['pitch_rms_deg']:9.3f} "
+                     f"{r['height_rms_mm']:9.3f}  {r['yaw_drift_deg_per_m']:9.3f}  {r['stance_accuracy_pct']:8.2f}  "
+                     f"{r['valid_pose_pct']:7.1f}")
+    lines.append("")
+    if report["runs"]:
+        conf = report["runs"][0]["stance_confusion"]
+        lines.append(f"stance confusion, run 0 of {report['runs'][0]['scenario']} (truth rows from contact forces; "
+                     "detected columns)")
+        lines.append("            " + " ".join(f"{d:>9}" for d in DETECTED))
+        for c in TRUTH_CLASSES:
+            lines.append(f"{c:<11} " + " ".join(f"{conf[c][d]:>9}" for d in DETECTED))
+        lines.append("")
+    for k, target in report["targets"].items():
+        if k not in report["worst"]:
+            continue
+        w = report["worst"][k]
+        cmp = ">=" if k == "stance_accuracy_pct" else "<="
+        lines.append(f"  [{'met' if report['met'][k] else 'NOT MET'}] {k} at {report['target_scenario']}: worst "
+                     f"{w:.3f} (target {cmp} {target})")
+    return "\n".join(lines)
+
+
+def evaluation_plot(traces: dict, path: str) -> None:
+    """Seed Figs. 5 and 7: estimated over true traces (one leg's l and delta; roll, pitch, height), per scenario."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(traces)
+    fig, axes = plt.subplots(5, len(names), figsize=(6 * len(names), 11), squeeze=False, sharex="col")
+    for c, name in enumerate(names):
+        tr = traces[name]
+        t = tr["t_s"]
+        m = t < t[0] + 3.0
+        for r, (key, scale, unit) in enumerate((("l", 1e3, "l leg 0 (mm)"), ("d", 180 / np.pi, "delta leg 0 (deg)"),
+                                                ("roll", 180 / np.pi, "roll (deg)"), ("pitch", 180 / np.pi, "pitch (deg)"),
+                                                ("height", 1e3, "height (mm)"))):
+            ax = axes[r][c]
+            est, true = tr[key], tr[key + "_true"]
+            if est.ndim == 2:
+                est, true = est[:, 0], true[:, 0]
+            else:
+                est = np.where(tr["valid"], est, np.nan)
+            ax.plot(t[m], true[m] * scale, color="black", linewidth=1, label="true")
+            ax.plot(t[m], est[m] * scale, ".", markersize=2, color="#c44e52", label="estimated")
+            ax.set_ylabel(unit)
+            if r == 0:
+                ax.set_title(name)
+                ax.legend(fontsize=7)
+        axes[-1][c].set_xlabel("time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 import struct
 import time
+from itertools import chain
 
 import numpy as np
 
@@ -153,7 +153,8 @@ def virtual_calibration(config: Config, seed: int = 0, with_stance: bool = True)
     return cal, results
 
 
-_NAN_BITS = struct.pack("<d", float("nan"))
+_NAN = float("nan")
+_FLOAT_PACKS: dict = {}
 _EST_HEAD = struct.Struct("<qqbq?")
 
 
@@ -161,11 +162,18 @@ def estimate_bytes(e) -> bytes:
     """A PoseEstimate's canonical bytes for ``estimate_digest``: little-endian cycle, sampling instant, support,
     stride, valid, the six leg flags, then every float as ``<d`` (one fixed NaN pattern, whatever produced it):
     l, delta, toes, rho, pose."""
-    floats = [*e.length_m, *e.deflection_rad, *(c for toe in e.toe_body_m for c in toe), e.rho_rms_m, e.rho_seed_m2,
+    floats = [*e.length_m, *e.deflection_rad, *chain.from_iterable(e.toe_body_m), e.rho_rms_m, e.rho_seed_m2,
               e.roll_rad, e.pitch_rad, e.yaw_rad, e.height_m, *e.position_m]
+    pack = _FLOAT_PACKS.get(len(floats))
+    if pack is None:
+        pack = _FLOAT_PACKS[len(floats)] = struct.Struct(f"<{len(floats)}d").pack
+    # one pack call for all floats (issue 12: this ran once per float per cycle); x != x is NaN, packed as float("nan")
     return (_EST_HEAD.pack(e.cycle, e.sample_time_ns, int(e.support), int(e.stride), bool(e.valid))
-            + bytes(bool(v) for v in e.leg_valid)
-            + b"".join(_NAN_BITS if math.isnan(x) else struct.pack("<d", x) for x in floats))
+            + bytes(map(bool, e.leg_valid)) + pack(*[_NAN if x != x else x for x in floats]))
+
+
+async def _nothing() -> None:
+    return None
 
 
 class LivePose:
@@ -185,22 +193,35 @@ class LivePose:
 
     def attach(self, net, queue_length: int = 1024):
         """Subscribe to the network's master (or any record source with ``subscribe``: a replay) now, before its first
-        cycle, and return the consuming coroutine."""
-        return self.consume(getattr(net, "master", net).subscribe(queue_length))
+        cycle, and return the consuming coroutine.
+
+        On a virtual clock the records come through a synchronous ``on_record`` hook instead (issue 12): virtual time
+        has no lag for a queue to absorb, and the asyncio hand-off per record cost as much as the estimate. The
+        estimates are the same, record by record (a bounded queue there could only lose records that the virtual
+        clock's fast-forward had not yet let the consumer take)."""
+        source = getattr(net, "master", net)
+        if getattr(getattr(net, "clock", None), "virtual", False) and hasattr(source, "on_record"):
+            source.on_record.append(self.take)
+            return _nothing()
+        return self.consume(source.subscribe(queue_length))
 
     async def consume(self, subscription) -> None:
         async for record in subscription:
-            t0 = time.perf_counter_ns()
-            est = self.estimator.update(record)
-            self.latency_ns.add(time.perf_counter_ns() - t0)
-            self.estimates += 1
-            self.latest = est
-            self.digest.update(estimate_bytes(est))
-            if est.valid:
-                self.valid += 1
-                self.latest_valid = est
-            for hook in self.on_estimate:
-                hook(record, est)
+            self.take(record)
+
+    def take(self, record) -> None:
+        """Estimate one record."""
+        t0 = time.perf_counter_ns()
+        est = self.estimator.update(record)
+        self.latency_ns.add(time.perf_counter_ns() - t0)
+        self.estimates += 1
+        self.latest = est
+        self.digest.update(estimate_bytes(est))
+        if est.valid:
+            self.valid += 1
+            self.latest_valid = est
+        for hook in self.on_estimate:
+            hook(record, est)
 
     def status(self) -> str:
         e = self.latest_valid

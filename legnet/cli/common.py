@@ -20,6 +20,8 @@ def config_from_args(args, extra: dict | None = None):
         overrides["run"]["status_interval_s"] = args.status_interval
     if getattr(args, "ber", None) is not None:
         overrides["link"]["ber"] = args.ber
+    if getattr(args, "robot", None) is not None:
+        overrides["robot"] = {"model": args.robot}
     for section, table in (extra or {}).items():
         overrides.setdefault(section, {}).update(table)
     return load(args.config, overrides)

@@ -25,9 +25,15 @@ def cmd_bench(args) -> int:
         raise ConfigError(str(exc).replace("--ids", "--legs")) from None
     with AtomicOutputs() as out:
         csv_path = out.path(args.out, "--out")
-        data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
+        if cfg.robot.model == "mujoco":
+            from firmware_sim.physics.benchtop import run_mujoco_benchtop
+
+            data = run_mujoco_benchtop(cfg.robot, cfg.physics, legs=legs, seed=cfg.run.seed)
+        else:
+            data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
         write_csv(csv_path, data)
-    print(f"{args.out}: {len(data.leg)} benchtop samples of legs {legs} (virtual rig, seed {cfg.run.seed})")
+    print(f"{args.out}: {len(data.leg)} benchtop samples of legs {legs} (virtual rig on the {cfg.robot.model} robot, "
+          f"seed {cfg.run.seed})")
     return 0
 
 
@@ -43,7 +49,7 @@ def cmd_sysid(args) -> int:
         identify,
         read_benchtop_csv,
     )
-    from legnet.analysis.estimation import adc_conversion, calibrate_stance
+    from legnet.analysis.estimation import adc_conversion, calibrate_stance, stance_calibration_config
 
     cfg = config_from_args(args)
     if not (math.isfinite(args.mu) and args.mu > 0):
@@ -66,7 +72,7 @@ def cmd_sysid(args) -> int:
     cal = calibration_from_sysid(results, adc_conversion(cfg), source=f"legnet sysid {args.bench}",
                                  missing_legs_from=min(results) if missing else None)
     if not args.no_stance:
-        cal = cal.with_stance(calibrate_stance(cfg, cal))
+        cal = cal.with_stance(calibrate_stance(stance_calibration_config(cfg, cfg.run.seed), cal))
     with out:
         save_calibration(cal_path, cal)
         if plot_path:
@@ -90,8 +96,14 @@ def cmd_sysid(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from legnet.analysis.estimation import evaluate, evaluation_plot, render_evaluation
+    from legnet.analysis.evaluation import evaluate, evaluation_plot, render_evaluation
 
+    if args.runs is not None and args.runs < 1:
+        raise ConfigError(f"--runs {args.runs}: need at least one run per speed")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise ConfigError(f"--duration {args.duration:g}: need a positive number of link seconds per run")
+    if args.recording:
+        return _evaluate_recording(args)
     cfg = config_from_args(args)
     try:
         speeds = tuple(float(x) for x in args.speeds.split(","))
@@ -103,7 +115,7 @@ def cmd_evaluate(args) -> int:
     out = AtomicOutputs()
     plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
     report, traces = evaluate(cfg, speeds, args.runs, args.duration, args.ber if args.ber is not None else 1e-4, cal,
-                              cfg.run.seed)
+                              cfg.run.seed, jog=None if cfg.robot.model == "mujoco" else False)
     with out:
         if plot_path:
             evaluation_plot(traces, plot_path)
@@ -115,12 +127,37 @@ def cmd_evaluate(args) -> int:
     return 0 if all(report["met"].values()) else 1
 
 
+def _evaluate_recording(args) -> int:
+    """Re-score a recording's own estimate and truth channels (written by `legnet run --record`), no rerun."""
+    from legnet.analysis.evaluation import score
+    from legnet.analysis.recorded import RecordingFormatError, recorded_estimates_and_truth
+    from legnet.cli.common import read_recording_or_exit
+
+    rec = read_recording_or_exit(args.recording)
+    try:
+        est, truth, toe_radius = recorded_estimates_and_truth(rec)
+    except RecordingFormatError as exc:
+        raise ConfigError(str(exc)) from None
+    figures = score(est, truth, toe_radius)
+    figures["recording"] = str(args.recording)
+    if args.json:
+        json.dump(figures, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        for k, v in figures.items():
+            if not isinstance(v, (dict, list)):
+                print(f"{k}: {v}")
+        print("stance confusion (truth rows, detected columns):", json.dumps(figures["stance_confusion"]))
+    return 0
+
+
 def register(sub) -> None:
     bench = sub.add_parser("bench", help="write a virtual benchtop session (seed 4.1) as CSV, for legnet sysid")
     bench.add_argument("--out", required=True, metavar="BENCH.csv")
     bench.add_argument("--legs", default="0-5", help="legs on the bench, e.g. 0-5 or 0,3")
     bench.add_argument("--seed", type=int)
     bench.add_argument("--config", metavar="FILE")
+    bench.add_argument("--robot", choices=("kinematic", "mujoco"), help="which robot's leg is on the bench ([robot] model)")
     bench.set_defaults(func=cmd_bench, clock=None, ber=None, duration=None, status_interval=None)
 
     sysid = sub.add_parser("sysid", help="system identification from benchtop data: Table 1, calibration file, Fig. 4 plot")
@@ -143,4 +180,8 @@ def register(sub) -> None:
     ev.add_argument("--config", metavar="FILE")
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--plot", metavar="FILE.png", help="seed Figs. 5 and 7: estimated over true traces")
+    ev.add_argument("--robot", choices=("kinematic", "mujoco"),
+                    help="the truth: the kinematic robot (default) or the MuJoCo world, which adds a jog ([robot] model)")
+    ev.add_argument("--recording", metavar="FILE.mcap",
+                    help="score a recording's estimate and truth channels instead of running (legnet run --record)")
     ev.set_defaults(func=cmd_evaluate, clock=None, status_interval=None)

@@ -92,6 +92,9 @@ def cmd_run(args) -> int:
         check_output_path(args.record, "--record")
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed, wall_offset=wall_offset_ns(clock))
         consumers.append(view_consumer(cfg, recorder, live))
+        from legnet.analysis.recorded import truth_recorder
+
+        consumers.append(truth_recorder(recorder, cfg.run.queue_length))
     try:
         _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder, consumers=consumers,
                                          remote_slaves=remote)
@@ -127,6 +130,8 @@ def register(sub) -> None:
     run.add_argument("--record", metavar="FILE.mcap", help="record every frame and cycle record to an MCAP file")
     run.add_argument("--calibration", metavar="FILE", help="estimator calibration (default: the virtual benchtop's)")
     run.add_argument("--no-pose", action="store_true", help="do not run the pose estimator on the stream")
+    run.add_argument("--robot", choices=("kinematic", "mujoco"),
+                     help="which robot makes strain and truth: kinematic (default) or the MuJoCo world ([robot] model)")
     run.add_argument("--remote-slave", action="append", metavar="ID=URL",
                      help="slave ID is a real unit (or a `legnet slaves` process) on URL, inside the virtual network")
     add_foxglove_flag(run)

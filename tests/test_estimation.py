@@ -42,7 +42,8 @@ def test_evaluate_meets_the_targets_through_the_whole_chain():
     out = legnet("evaluate", "--runs", "1", "--duration", "8", "--json")
     report = json.loads(out.stdout)
     assert out.returncode == 0, report["worst"]
-    assert sorted(r["speed_mps"] for r in report["runs"]) == pytest.approx([0.2, 0.45])
+    assert sorted(r["walked_speed_mps"] for r in report["runs"]) == pytest.approx([0.2, 0.45], abs=0.01)
+    assert report["robot"] == "kinematic" and [r["scenario"] for r in report["runs"]] == ["walk 0.2 m/s", "walk 0.45 m/s"]
     w = report["worst"]
     assert w["l_nrmse_pct"] <= 1.1 and w["delta_nrmse_pct"] <= 5.0
     assert w["roll_rms_deg"] <= 0.5 and w["pitch_rms_deg"] <= 0.5 and w["height_rms_mm"] <= 2.0

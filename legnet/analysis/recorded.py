@@ -3,7 +3,7 @@
 ``legnet run --record`` writes, besides the frames and cycles (docs/recording.md):
 - the estimates, on the Foxglove view's JSON channels ``/legnet/estimate/pose`` and ``/legnet/estimate/legs`` (one
   message per cycle, legnet/records/foxglove.py), when the live pose runs;
-- the robot's ground truth at every cycle's sampling instant on ``/legnet/truth`` (``TRUTH_SCHEMA``): leg
+- the robot's ground truth at every cycle's sampling instant on ``/legnet/truth/state`` (``TRUTH_SCHEMA``): leg
   configuration, hip angles, contact and (MuJoCo world) the ground's force on each toe, body position and attitude.
 ``legnet evaluate --recording FILE`` joins the three by cycle and scores them (evaluation.score) without rerunning.
 The truth channel is for evaluation only: nothing on the host side reads it.
@@ -16,7 +16,7 @@ import numpy as np
 
 from legnet.analysis.estimation import TRUTH_BATCH
 
-TRUTH_TOPIC = "/legnet/truth"
+TRUTH_TOPIC = "/legnet/truth/state"
 _NUM = {"type": ["number", "null"]}
 _NUMS = {"type": "array", "items": _NUM}
 TRUTH_SCHEMA = {

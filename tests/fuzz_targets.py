@@ -98,6 +98,16 @@ def target_coding(data: bytes) -> None:
         else:
             assert 0 <= decoded < 64 and encode_data(decoded) == b
         assert bin(b).count("1") == 4  # SPEC 3.2: every codeword has weight 4
+    for i in range(0, len(data) - 1, 2):  # ints that are not bytes (issue 9: no negative indexing, no IndexError)
+        value = int.from_bytes(data[i : i + 2], "little", signed=True)
+        if not 0 <= value <= 255:
+            for decode in (decode_symbol, lookup_symbol):
+                try:
+                    decode(value)
+                except ProtocolError as exc:
+                    _clause(exc)
+                else:
+                    raise AssertionError(f"{decode.__name__}({value}) did not raise")
 
 
 # ---------------------------------------------------------------- protocol/frames.py (SPEC 4, 6.4, 7)

@@ -309,3 +309,187 @@ def test_max_slaves_reaches_the_address_space():
         ProtocolParams(n_slaves=16)
     with pytest.raises(ValueError):
         ProtocolParams(n_slaves=0)
+
+
+# ---------------------------------------------------------------- SPEC 9.1: every decoder error names its clause
+
+
+def _crc(body):
+    from protocol.mgmt import crc12
+
+    c = crc12(body)
+    return body + [c >> 6, c & 63]
+
+
+def _bad_inputs():
+    """(call, clause the SPEC says it violates) for each way a frame or message can be malformed."""
+    from protocol.coding import decode_symbol, lookup_symbol
+    from protocol.frames import decode_mgmt_reply
+
+    sync = encode_sync(5, None)
+    yield lambda: decode_symbol(0x00), "3.4"
+    yield lambda: encode_data(64), "3.2"
+    yield lambda: encode_data(-1), "3.2"
+    yield lambda: decode_sync(sync[:-1]), "4.1"
+    yield lambda: decode_sync(bytes([PREAMBLE_BYTE, IDLE]) + sync[2:]), "4.1"
+    yield lambda: decode_sync(sync[:2] + bytes([IDLE]) + sync[3:]), "4.3"
+    yield lambda: decode_sync(sync[:3] + bytes([SYNC])), "6.1"
+    yield lambda: decode_sample(b""), "7.1"
+    yield lambda: decode_sample(bytes([0x00])), "3.4"
+    yield lambda: decode_sample(bytes([IDLE])), "7.2"
+    yield lambda: decode_sample(bytes([int(Control.SAT_LOW), encode_data(1)]), 12), "7.3"
+    yield lambda: decode_sample(bytes([encode_data(1), IDLE]), 12), "7.1"
+    yield lambda: decode_sample(bytes([encode_data(63), encode_data(63)]), 8), "7.1"
+    yield lambda: encode_sample(64, SampleStatus.OK), "7.1"
+    yield lambda: encode_sample(None, SampleStatus.LATE), "7.2"
+    yield lambda: decode_mgmt_reply(b""), "6.4"
+    yield lambda: decode_mgmt_reply(bytes([SYNC])), "6.4"
+    yield lambda: parse_request([1, 2, 3]), "6.5"
+    yield lambda: parse_request(Request(1, Op.READ, 2).symbols()[:-1] + [0]), "6.5"
+    yield lambda: parse_request(_crc([1 << 2 | 1, 2, 16, 0, 0])), "6.5"
+    yield lambda: parse_response([1, 2, 3]), "6.4"
+    yield lambda: parse_response(Response(1, Status.OK, 2, 3).symbols()[:-1] + [0]), "6.5"
+    yield lambda: parse_response(_crc([1 << 2, 2, 16, 0, 0])), "6.5"
+    yield lambda: Request(16, Op.READ, 1).symbols(), "6.2"
+    yield lambda: Request(1, 4, 1).symbols(), "6.5"
+    yield lambda: Request(1, Op.READ, 64).symbols(), "6.5"
+    yield lambda: Request(1, Op.WRITE, 1, 0x10000).symbols(), "6.5"
+    yield lambda: lookup_symbol(256), "3.4"
+    yield lambda: lookup_symbol(-1), "3.4"
+
+
+@pytest.mark.parametrize("call,clause", list(_bad_inputs()))
+def test_each_error_names_its_clause_and_the_problem(call, clause):
+    """SPEC 9.1: decoders raise ProtocolError and nothing else; the error names the clause it violates, and its
+    message says what was wrong (one clear line)."""
+    with pytest.raises(ProtocolError) as exc:
+        call()
+    assert exc.value.clause == clause
+    message = str(exc.value)
+    assert message.endswith(f" (SPEC {clause})")
+    text = message[: -len(f" (SPEC {clause})")]
+    assert len(text) > 8 and text != "None" and "\n" not in text
+
+
+def test_protocol_error_format():
+    """SPEC 9.1: the clause is carried both as an attribute and in the message."""
+    assert str(ProtocolError("bad thing", "4.1")) == "bad thing (SPEC 4.1)"
+    assert str(ProtocolError("bad thing")) == "bad thing"
+    assert ProtocolError("bad thing").clause == ""
+    assert isinstance(ProtocolError("x", "1.1"), ValueError)
+
+
+# ---------------------------------------------------------------- SPEC 3.5, 3.6: run length, disparity, error figures
+
+
+def test_run_length_and_disparity_definitions():
+    """SPEC 3.5: the longest run of equal bits and the running disparity (+1 per one, -1 per zero) over bits on air,
+    computed afresh (code_properties is cached)."""
+    from protocol.coding import _disparity_extremes, _max_run, air_bits, code_properties
+
+    assert _max_run([1]) == 1
+    assert _max_run([0, 0, 1, 1, 1, 0]) == 3
+    assert _max_run([1, 0, 1, 0]) == 1
+    assert _max_run([0, 1, 1, 0, 0, 0, 0, 1]) == 4
+    assert _disparity_extremes([1, 1, 0, 0, 0, 0]) == (-2, 2)
+    assert _disparity_extremes([0, 0, 0]) == (-3, 0)
+    assert _disparity_extremes([1]) == (0, 1)
+    assert _max_run(air_bits(int(Control.NOT_CALIBRATED))) == 5  # 0 0000 1111 1: the one word with a run of 5
+    assert code_properties.__wrapped__() == {"max_run_data_bits": 4, "max_disparity_data": 4, "max_run_all_bits": 5,
+                                             "max_disparity_all": 5}
+
+
+def test_undetected_error_figures_edges():
+    """SPEC 3.6: 1.125 of the 16 one-for-one swaps of a data word land on a control symbol; p = 0 gives no errors;
+    the formula is defined for bit error rates 0..0.5."""
+    from protocol.coding import undetected_symbol_error_probability as p_wrong
+
+    assert p_wrong(0.0) == {"to_data": 0.0, "to_control": 0.0}
+    p = 1e-6
+    assert p_wrong(p)["to_control"] == pytest.approx(1.125 * p**2, rel=1e-3)
+    assert p_wrong(0.5)["to_data"] > 0
+    for bad in (-1e-9, 0.5000001, 1.0):
+        with pytest.raises(ValueError):
+            p_wrong(bad)
+
+
+def test_default_sample_width_is_six_bits():
+    """SPEC 2: sample_bits defaults to 6: one character per reply, values 0..63."""
+    assert len(encode_sample(63, SampleStatus.OK)) == 1
+    with pytest.raises(ProtocolError):
+        encode_sample(64, SampleStatus.OK)
+    assert decode_sample(encode_sample(63, SampleStatus.OK)) == (SampleStatus.OK, 63)
+
+
+def test_request_length_must_match_its_op():
+    """SPEC 6.5: a READ is exactly 4 symbols; 5 symbols with a CRC that checks over 3 are not a READ."""
+    with pytest.raises(ProtocolError):
+        parse_request(_crc([1 << 2, 2, 3]))
+    with pytest.raises(ProtocolError):
+        parse_request(_crc([1 << 2 | 1, 2, 3, 4]))  # a WRITE of 6 symbols
+
+
+def test_assembler_counts_every_abort():
+    """SPEC 6.3/6.7: each aborted or failed request adds one to MGMT_ERRORS (not just the first)."""
+    from protocol.mgmt import RequestAssembler
+
+    req = Request(2, Op.READ, 1).symbols()
+    a = RequestAssembler()
+    for n in range(1, 4):
+        a.feed(None)
+        a.feed(req[0])
+        a.feed(None)  # IDLE inside the request
+        assert a.errors == 2 * n - 1
+        a.feed(req[0])
+        a.feed(RequestAssembler.LOST)  # a corrupted symbol inside it
+        assert a.errors == 2 * n
+    a.feed(None)
+    assert [a.feed(s) for s in req[:-1] + [req[-1] ^ 1]] == [None] * 4  # bad CRC: failed, counted
+    assert a.errors == 7
+
+
+# ---------------------------------------------------------------- SPEC 2: parameter validation
+
+
+def test_parameters_of_the_wrong_type_are_refused_naming_the_field():
+    """SPEC 2/2.1: every parameter has a type and a range; a string where a number belongs is an error naming it."""
+    with pytest.raises(ValueError, match=r"protocol\.baud.*an integer"):
+        ProtocolParams(baud="50000")
+    with pytest.raises(ValueError, match=r"protocol\.cycle_hz.*a number"):
+        ProtocolParams(cycle_hz="300")
+    with pytest.raises(ValueError, match=r"protocol\.n_slaves.*an integer"):
+        ProtocolParams(n_slaves=2.5)
+    with pytest.raises(ValueError, match=r"protocol\.cycle_hz"):
+        ProtocolParams(cycle_hz=float("nan"))
+
+
+def test_reply_jitter_may_be_half_the_guard():
+    """SPEC 2: reply_jitter_us is 0 .. slot_guard/2, inclusive."""
+    assert ProtocolParams(slot_guard_us=30, reply_jitter_us=15).reply_jitter_us == 15
+    with pytest.raises(ValueError, match="reply_jitter_us"):
+        ProtocolParams(slot_guard_us=30, reply_jitter_us=15.001)
+
+
+# ---------------------------------------------------------------- SPEC 5.4, 8.3: windows and records
+
+
+def test_window_edges_are_inside():
+    """SPEC 5.4: a reply whose first bit is within S_i +- guard/2 is in slot i, both edges included."""
+    for w in SCH.slots:
+        assert SCH.slot_for_start(w.accept_from_ns) == w.index
+        assert SCH.slot_for_start(w.accept_until_ns) == w.index
+        assert SCH.slot_for_start(w.start_ns) == w.index
+        assert SCH.slot_for_start(w.accept_from_ns - 1) is None
+        assert SCH.slot_for_start(w.accept_until_ns + 1) is None
+
+
+def test_record_canonical_bytes_carry_the_values():
+    """SPEC 8.3: a value is present only for OK; the digest's bytes carry it (and a marker for none)."""
+    import struct
+
+    from protocol.records import CycleRecord
+
+    rec = CycleRecord(7, 123, (SampleStatus.OK, SampleStatus.MISSING), (14, None), (0.5,) * 6, 9)
+    raw = rec.canonical_bytes()
+    assert struct.unpack_from("<qqq2B2H", raw) == (7, 123, 9, 0, 5, 14, 0xFFFF)
+    assert rec.valid(0) and not rec.valid(1)

@@ -493,3 +493,215 @@ def test_record_canonical_bytes_carry_the_values():
     raw = rec.canonical_bytes()
     assert struct.unpack_from("<qqq2B2H", raw) == (7, 123, 9, 0, 5, 14, 0xFFFF)
     assert rec.valid(0) and not rec.valid(1)
+
+
+# ---------------------------------------------------------------- the slave firmware model (SPEC 4-7, 9)
+
+
+class _Cycles:
+    """Sync frames on the absolute grid (SPEC 5.1) into one slave; ``skip`` leaves a cycle without a sync."""
+
+    def __init__(self, slave, params=DEFAULT):
+        self.s, self.p, self.sch, self.k = slave, params, CycleSchedule(params), 0
+
+    def T(self, k):
+        return T0 + self.p.cycle_start_ns(k)
+
+    def cycle(self, mgmt=None, *, skip=False, frame=None):
+        k, self.k = self.k, self.k + 1
+        if skip:
+            return []
+        data = frame if frame is not None else encode_sync(k % 64, mgmt, self.p.preamble_chars)
+        return self.s.receive(data, self.T(k) + self.sch.sync_end_ns)
+
+
+def _fw(address=0, params=DEFAULT, strain=240.0, **kw):
+    adc = AdcModel(AdcParams(noise_ue_rms=0), params.sample_bits, random.Random(0))
+
+    class Const:
+        def strain_ue(self, t_ns):
+            return strain
+
+    return SlaveFirmware(address, params, Const(), adc, **kw)
+
+
+def test_slave_addresses_are_0_to_14():
+    """SPEC 6.2: unit addresses are 0-14; 15 is broadcast and no slave has it."""
+    _fw(14)
+    for bad in (15, -1):
+        with pytest.raises(ValueError):
+            _fw(bad)
+
+
+def test_slot_beyond_the_sample_slots_sends_no_sample():
+    """SPEC 6.8/5.3: SLOT = address at power-up; a unit whose slot is not one of the n_slaves sample slots (6 is the
+    management slot with six slaves) sends no sample reply, and still answers management."""
+    for address in (6, 7, 14):
+        s = _fw(address)
+        c = _Cycles(s)
+        for _ in range(3):
+            assert [tx for tx in c.cycle() if tx.kind == "sample"] == []
+        for sym in Request(address, Op.READ, 0x01).symbols():
+            c.cycle(sym)
+        replies = [tx for _ in range(8) for tx in c.cycle() if tx.kind == "mgmt"]
+        assert len(replies) == 7
+
+
+def test_slot_0_and_gain_1_are_allowed_writes():
+    """SPEC 6.7: SLOT 0..n_slaves-1 and ADC_GAIN 1-65535 are accepted; SLOT n_slaves and gain 0 are BAD_COMMAND."""
+    from protocol.mgmt import Reg
+
+    s = _fw(3)
+    assert s.write_register(Reg.SLOT, 0) == (Status.OK, 0)
+    assert s.write_register(Reg.SLOT, 5) == (Status.OK, 5)
+    assert s.write_register(Reg.SLOT, 6)[0] is Status.BAD_COMMAND
+    assert s.write_register(Reg.ADC_GAIN, 1) == (Status.OK, 1)
+    assert s.write_register(Reg.ADC_GAIN, 0)[0] is Status.BAD_COMMAND
+    assert s.read_register(Reg.ADC_GAIN) == (Status.OK, 1)
+
+
+def test_counters_count_from_zero():
+    """SPEC 6.7 (the model's counters behind SYNCS_MISSED and friends): syncs, replies and requests from 0, one each."""
+    s = _fw(1)
+    c = _Cycles(s)
+    c.cycle(None)
+    for sym in Request(1, Op.READ, 0x02).symbols():
+        c.cycle(sym)
+    for _ in range(9):
+        c.cycle()
+    assert s.counters["syncs"] == 14 and s.counters["replies"] == 14
+    assert s.counters["mgmt_requests"] == 1 and s.counters["syncs_missed"] == 0
+    assert s.latch_log.maxlen is not None and len(s.latch_log) <= s.latch_log.maxlen  # bounded (long runs)
+
+
+def test_missed_last_response_symbol_is_skipped_without_harm():
+    """SPEC 6.4: a response symbol is tied to its cycle; missing the sync of the last one skips it, nothing is sent
+    late, and samples go on."""
+    s = _fw(2)
+    c = _Cycles(s)
+    c.cycle(None)
+    for sym in Request(2, Op.READ, 0x01).symbols():
+        c.cycle(sym)
+    mgmt = []
+    for j in range(10):
+        out = c.cycle(skip=(j == 6))
+        mgmt += [j for tx in out if tx.kind == "mgmt"]
+        assert j == 6 or len([tx for tx in out if tx.kind == "sample"]) == 1
+    assert mgmt == [0, 1, 2, 3, 4, 5]
+
+
+def test_truncated_frame_aborts_a_request_until_the_next_idle():
+    """SPEC 6.3/5.7: a truncated sync frame inside a request aborts it (MGMT_ERRORS), and the slave then waits for an
+    IDLE before it takes a new header: a request that follows at once is ignored, one after an IDLE is answered."""
+    s = _fw(0)
+    c = _Cycles(s)
+    char = SCH.char_ns
+    req = Request(0, Op.READ, 0x01).symbols()
+    c.cycle(None)
+    c.cycle(req[0])
+    k, c.k = c.k, c.k + 1  # PRE SYNC SEQ, then silence: truncated
+    assert s.receive(encode_sync(k % 64, req[1])[:3], c.T(k) + 3 * char) == []
+    for sym in req:  # no IDLE before it
+        c.cycle(sym)
+    assert s.assembler.errors == 1
+    assert all(tx.kind == "sample" for _ in range(9) for tx in c.cycle())  # the second request was not taken
+    for sym in req:  # after those IDLEs: answered
+        c.cycle(sym)
+    assert len([tx for _ in range(8) for tx in c.cycle() if tx.kind == "mgmt"]) == 7
+
+
+def test_a_reply_never_starts_before_the_sync_frame_has_ended():
+    """SPEC 1.4/5.3 (half duplex): with no turnaround and a fast clock the slot time falls inside the sync frame's last
+    character; the firmware sends when the frame has ended, not earlier."""
+    p = ProtocolParams(turnaround_us=0, slot_guard_us=30)
+    s = _fw(0, p, clock_ppm=2000)
+    c = _Cycles(s, p)
+    for _ in range(3):
+        k = c.k
+        out = c.cycle()
+        end = c.T(k) + c.sch.sync_end_ns
+        assert len(out) == 1 and out[0].t_start_ns == end
+
+
+def test_transmissions_come_in_time_order():
+    """The sans-I/O contract (firmware_sim/slave.py): what to send, in the order it goes on air; while a response is
+    due a cycle has a sample (early) and a management symbol (late)."""
+    s = _fw(1)
+    c = _Cycles(s)
+    c.cycle(None)
+    for sym in Request(1, Op.READ, 0x01).symbols():
+        c.cycle(sym)
+    out = c.cycle()
+    assert [tx.kind for tx in out] == ["sample", "mgmt"]
+    assert out[0].t_start_ns < out[1].t_start_ns
+
+
+def test_control_word_as_seq_is_flywheeled_in_test_pattern():
+    """SPEC 4.3/5.7: SYNC followed by any two characters is a sync frame; a control word in the SEQ position is not a
+    SEQ, and the reference firmware infers it from the last one (the test pattern shows which SEQ it used, 7.5)."""
+    from protocol.mgmt import Mode, Reg
+
+    for control in Control:
+        s = _fw(4)
+        s.write_register(Reg.MODE, int(Mode.TEST_PATTERN))
+        c = _Cycles(s)
+        c.cycle()
+        c.cycle()
+        k = c.k
+        (tx,) = c.cycle(frame=bytes([PREAMBLE_BYTE, SYNC, int(control), IDLE]))
+        assert decode_sample(tx.data) == (SampleStatus.OK, (5 * k + 13 * 4 + 7) % 64), control.name
+
+
+def test_test_pattern_uses_the_sample_width_and_sticks_from_power_up():
+    """SPEC 7.5: value = (5 SEQ + 13 address + 7) mod 2^sample_bits, in replies of the sample width; a stuck output
+    register (fault) freezes it even when the slave never ran in RUN mode."""
+    from firmware_sim.slave import SlaveFaults
+    from protocol.mgmt import Mode, Reg
+
+    for bits in (8, 12):
+        p = ProtocolParams(sample_bits=bits)
+        s = _fw(5, p)
+        s.write_register(Reg.MODE, int(Mode.TEST_PATTERN))
+        c = _Cycles(s, p)
+        for k in range(70):
+            (tx,) = c.cycle()
+            assert decode_sample(tx.data, bits) == (SampleStatus.OK, (5 * (k % 64) + 13 * 5 + 7) % (1 << bits))
+    s = _fw(2, faults=SlaveFaults(stuck_sample=True))
+    s.write_register(Reg.MODE, int(Mode.TEST_PATTERN))
+    c = _Cycles(s)
+    values = {decode_sample(c.cycle()[0].data) for _ in range(10)}
+    assert values == {(SampleStatus.OK, (13 * 2 + 7) % 64)}
+
+
+def test_faulty_slaves_are_deterministic_and_corrupt_one_bit():
+    """issue 5 fault injection: a slave's faults draw from a generator seeded by its address (same address, same
+    faults: seeded runs repeat), and corrupt_p flips exactly one bit of the reply."""
+    from firmware_sim.slave import SlaveFaults
+
+    runs = []
+    for _ in range(2):
+        s = _fw(4, faults=SlaveFaults(drop_p=0.3, corrupt_p=0.3))
+        c = _Cycles(s)
+        runs.append([tuple(tx.data for tx in c.cycle()) for _ in range(60)])
+    assert runs[0] == runs[1]
+    (clean,) = [tx.data for tx in _Cycles(_fw(4)).cycle()]  # the same slave without faults
+    sent = [r[0] for r in runs[0] if r]
+    assert 0 < len(sent) < 60
+    flipped = [d for d in sent if d != clean]
+    assert flipped and all(bin(d[0] ^ clean[0]).count("1") == 1 for d in flipped)
+
+
+def test_whole_frame_burst_reads_mgmt_at_any_preamble_length():
+    """SPEC 4.1-4.2: PRE * preamble_chars, SYNC, SEQ, MGMT: a request carried in whole-frame bursts is read from the
+    MGMT position whatever the preamble length (0, 1, 2)."""
+    for pre in (0, 1, 2):
+        p = ProtocolParams(preamble_chars=pre)
+        s = _fw(3, p)
+        c = _Cycles(s, p)
+        c.cycle(None)
+        for sym in Request(3, Op.READ, 0x01).symbols():
+            c.cycle(sym)
+        syms = [tx.data for _ in range(8) for tx in c.cycle() if tx.kind == "mgmt"]
+        from protocol.frames import decode_mgmt_reply
+
+        assert parse_response([decode_mgmt_reply(d) for d in syms]).value == 0x4C01, pre

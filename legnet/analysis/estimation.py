@@ -240,8 +240,9 @@ TARGETS = {"l_nrmse_pct": 1.1, "delta_nrmse_pct": 5.0, "roll_rms_deg": 0.5, "pit
 
 
 def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float = 20.0, ber: float = 1e-4,
-             calibration: Calibration | None = None, seed: int = 0) -> tuple[dict, dict]:
-    """The seed's two walking speeds, several runs each, through the whole chain."""
+             calibration: Calibration | None = None, seed: int = 0, on_run=None) -> tuple[dict, dict]:
+    """The seed's two walking speeds, several runs each, through the whole chain. ``on_run(figures)`` is called
+    after each run (progress)."""
     results = []
     traces = {}
     for v in speeds:
@@ -256,6 +257,8 @@ def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float =
             figures["run"] = i
             results.append(figures)
             traces.setdefault(v, tr)
+            if on_run is not None:
+                on_run(figures)
     worst = {k: max(r[k] for r in results) for k in TARGETS}
     stance_min = min(r["stance_accuracy_pct"] for r in results)
     verdicts = {k: worst[k] <= t for k, t in TARGETS.items()}

@@ -127,8 +127,10 @@ def log(msg: str) -> None:
 
 
 def emit(summary: dict, as_json: bool) -> None:
-    """A bench role's summary: one JSON line, or indented JSON for reading."""
-    print(json.dumps(summary) if as_json else json.dumps(summary, indent=1))
+    """A bench role's summary: one JSON line with --json, else a human table (legnet/cli/output.py)."""
+    from legnet.cli.output import emit as emit_summary
+
+    emit_summary(summary, as_json)
 
 
 def load_calibration_file(path):

@@ -25,9 +25,15 @@ def cmd_bench(args) -> int:
         raise ConfigError(str(exc).replace("--ids", "--legs")) from None
     with AtomicOutputs() as out:
         csv_path = out.path(args.out, "--out")
-        data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
+        from legnet.cli.progress import interactive, progress
+
+        with progress(None, f"bench: virtual rig, legs {legs}", interactive(getattr(args, "json", False))):
+            data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
         write_csv(csv_path, data)
-    print(f"{args.out}: {len(data.leg)} benchtop samples of legs {legs} (virtual rig, seed {cfg.run.seed})")
+    if getattr(args, "json", False):
+        print(json.dumps({"out": str(args.out), "samples": len(data.leg), "legs": legs, "seed": cfg.run.seed}))
+    else:
+        print(f"{args.out}: {len(data.leg)} benchtop samples of legs {legs} (virtual rig, seed {cfg.run.seed})")
     return 0
 
 
@@ -58,15 +64,20 @@ def cmd_sysid(args) -> int:
         raise FileArgumentError(f"benchtop file {args.bench}: {exc.strerror or exc}") from None
     except BenchtopFormatError as exc:
         raise FileArgumentError(str(exc)) from None
-    try:
-        results = identify(data, friction_coefficient=args.mu)
-    except ValueError as exc:  # e.g. no physically relevant sample for a leg
-        raise FileArgumentError(f"benchtop file {args.bench}: {exc}") from None
-    missing = [leg for leg in range(6) if leg not in results]
-    cal = calibration_from_sysid(results, adc_conversion(cfg), source=f"legnet sysid {args.bench}",
-                                 missing_legs_from=min(results) if missing else None)
-    if not args.no_stance:
-        cal = cal.with_stance(calibrate_stance(cfg, cal))
+    from legnet.cli.progress import interactive, progress
+
+    with progress(2, "sysid: identify the leg models", interactive(args.json)) as advance:
+        try:
+            results = identify(data, friction_coefficient=args.mu)
+        except ValueError as exc:  # e.g. no physically relevant sample for a leg
+            raise FileArgumentError(f"benchtop file {args.bench}: {exc}") from None
+        missing = [leg for leg in range(6) if leg not in results]
+        cal = calibration_from_sysid(results, adc_conversion(cfg), source=f"legnet sysid {args.bench}",
+                                     missing_legs_from=min(results) if missing else None)
+        advance(1, "sysid: stance thresholds on a labelled virtual walk")
+        if not args.no_stance:
+            cal = cal.with_stance(calibrate_stance(cfg, cal))
+        advance(1)
     with out:
         save_calibration(cal_path, cal)
         if plot_path:
@@ -84,7 +95,9 @@ def cmd_sysid(args) -> int:
         if missing:
             print(f"legs {missing} were not on the bench: they take leg {min(results)}'s model")
         if cal.stance is not None:
-            print(f"stance thresholds (calibrated on a labelled virtual walk): {cal.stance}")
+            st = cal.stance
+            print(f"stance thresholds (calibrated on a labelled virtual walk): rho low {1e3 * st.rho_low_m:.3f} mm, "
+                  f"high {1e3 * st.rho_high_m:.3f} mm, at least {st.min_toes} toes" + (f" ({st.method})" if st.method else ""))
         print(f"calibration written to {args.out}")
     return 0
 
@@ -102,8 +115,11 @@ def cmd_evaluate(args) -> int:
     cal = load_calibration_file(args.calibration) if args.calibration else None
     out = AtomicOutputs()
     plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
-    report, traces = evaluate(cfg, speeds, args.runs, args.duration, args.ber if args.ber is not None else 1e-4, cal,
-                              cfg.run.seed)
+    from legnet.cli.progress import interactive, progress
+
+    with progress(len(speeds) * args.runs, "evaluate", interactive(args.json)) as advance:
+        report, traces = evaluate(cfg, speeds, args.runs, args.duration, args.ber if args.ber is not None else 1e-4, cal,
+                                  cfg.run.seed, on_run=lambda f: advance(1, f"evaluate: {f['speed_mps']} m/s run {f['run']} done"))
     with out:
         if plot_path:
             evaluation_plot(traces, plot_path)
@@ -121,6 +137,7 @@ def register(sub) -> None:
     bench.add_argument("--legs", default="0-5", help="legs on the bench, e.g. 0-5 or 0,3")
     bench.add_argument("--seed", type=int)
     bench.add_argument("--config", metavar="FILE")
+    bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=cmd_bench, clock=None, ber=None, duration=None, status_interval=None)
 
     sysid = sub.add_parser("sysid", help="system identification from benchtop data: Table 1, calibration file, Fig. 4 plot")

@@ -11,7 +11,7 @@ from legnet.cli.common import (
     log,
     status_reporter,
 )
-from legnet.cli.run import add_foxglove_flag
+from legnet.cli.run import add_foxglove_flag, show_status
 from legnet.config import ConfigError
 
 
@@ -55,7 +55,7 @@ def cmd_master(args) -> int:
         server = start_live_view(cfg, args.foxglove, live, wall_offset_ns(), log=log)
         consumers.append(server.consumer)
     run = MasterRun(cfg, args.link, recorder)
-    status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty())
+    status = status_reporter(sys.stderr, sys.stderr.isatty()) if show_status(args) else None
     try:
         summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval, consumers=consumers)
     except LinkError as exc:
@@ -107,7 +107,7 @@ def cmd_bridge(args) -> int:
     finally:
         if recorder is not None:
             recorder.close()
-    print(json.dumps(summary))
+    emit(summary, args.json)
     return 0
 
 
@@ -115,6 +115,7 @@ def cmd_conformance(args) -> int:
     import os
     import subprocess
     import tempfile
+    import time
 
     from legnet.links.url import LinkError, parse_link_url
 
@@ -130,7 +131,46 @@ def cmd_conformance(args) -> int:
         cmd += ["--junitxml", args.junit]
     if args.k:
         cmd += ["-k", args.k]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    fd, progress_path = tempfile.mkstemp(suffix=".jsonl")
+    os.close(fd)
+    cmd += ["--legnet-progress", progress_path]
+
+    def row(r) -> str:
+        m = "" if r["margin_us"] is None else f"{r['margin_us']:.1f}"
+        return f"SPEC {r['clause']:<3} {r['verdict']:<9} {m:>9}  {r['test']}" + (f": {r['detail'][:110]}" if r["detail"] else "")
+
+    if not args.json:
+        print(f"conformance of {args.target}")
+        print(f"{'clause':<8} {'verdict':<9} {'margin us':>9}  test / detail", flush=True)
+    # each clause is printed the moment its test finishes (the plugin appends it to the progress file)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    import threading
+
+    captured: list[str] = []
+    reader = threading.Thread(target=lambda: captured.extend(proc.stdout), daemon=True)
+    reader.start()
+    shown = 0
+    try:
+        while True:
+            done = proc.poll() is not None
+            with open(progress_path) as f:
+                lines = f.read().splitlines()
+            for line in lines[shown:]:
+                try:
+                    r = json.loads(line)
+                except ValueError:
+                    break  # a line still being written: next round
+                shown += 1
+                if not args.json:
+                    print(row(r), flush=True)
+            if done:
+                break
+            time.sleep(0.1)
+        reader.join(5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        os.unlink(progress_path)
     try:
         with open(results_path) as f:
             results = json.load(f)
@@ -139,17 +179,14 @@ def cmd_conformance(args) -> int:
     finally:
         os.unlink(results_path)
     if not results:
-        sys.stderr.write(proc.stdout[-3000:] + proc.stderr[-3000:])
+        sys.stderr.write("".join(captured)[-3000:])
         raise ConfigError(f"conformance suite did not run against {args.target}")
     if args.json:
         json.dump({"target": args.target, "results": results, "exit_status": proc.returncode}, sys.stdout)
         sys.stdout.write("\n")
     else:
-        print(f"conformance of {args.target}")
-        print(f"{'clause':<8} {'verdict':<9} {'margin us':>9}  test / detail")
-        for r in results:
-            m = "" if r["margin_us"] is None else f"{r['margin_us']:.1f}"
-            print(f"SPEC {r['clause']:<3} {r['verdict']:<9} {m:>9}  {r['test']}" + (f": {r['detail'][:110]}" if r["detail"] else ""))
+        for r in results[shown:]:  # any the progress file missed
+            print(row(r))
         counts = {v: sum(r["verdict"] == v for r in results) for v in ("pass", "marginal", "fail")}
         print(f"{counts['pass']} pass, {counts['marginal']} marginal, {counts['fail']} fail"
               + (f"; JUnit XML in {args.junit}" if args.junit else ""))
@@ -189,6 +226,7 @@ def register(sub) -> None:
     bridge.add_argument("--duration", type=float, metavar="SECONDS")
     bridge.add_argument("--config", metavar="FILE")
     bridge.add_argument("--record", metavar="FILE.mcap")
+    bridge.add_argument("--json", action="store_true", help="print one JSON object at the end")
     bridge.set_defaults(func=cmd_bridge, clock=None, ber=None, seed=None, status_interval=None)
 
     conf = sub.add_parser("conformance", help="run the protocol conformance suite against the slaves at a link URL")

@@ -19,6 +19,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     for group in VERB_GROUPS:
         group.register(sub)
+    from legnet.cli.examples import add_examples
+
+    add_examples(sub)
     return parser
 
 

@@ -13,6 +13,13 @@ from legnet.cli.common import (
 from legnet.config import ConfigError
 
 
+def show_status(args) -> bool:
+    """The live status line: on a terminal unless --json or --quiet; when piped only if --status-interval asks."""
+    if args.quiet:
+        return False
+    return (sys.stderr.isatty() and not args.json) or getattr(args, "status_interval", None) is not None
+
+
 def add_foxglove_flag(p) -> None:
     p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
                    help="serve the live stream over Foxglove's WebSocket protocol (default 127.0.0.1:8765, loopback)")
@@ -83,7 +90,7 @@ def cmd_run(args) -> int:
         server = start_live_view(cfg, args.foxglove, live, wall_offset_ns(clock),
                                  log=lambda m: print(f"legnet: {m}", file=sys.stderr, flush=True))
         consumers.append(server.consumer)
-    status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
+    status = status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None) if show_status(args) else None
     recorder = None
     if args.record:
         from legnet.files import check_output_path

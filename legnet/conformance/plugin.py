@@ -18,6 +18,8 @@ def pytest_addoption(parser):
     group.addoption("--legnet-target", metavar="URL", default=None,
                     help="slave implementation to test: virtual://, serial://PATH, tcp://HOST:PORT, can://virtual/bench, ...")
     group.addoption("--legnet-results", metavar="FILE", default=None, help="write per-clause results as JSON")
+    group.addoption("--legnet-progress", metavar="FILE", default=None,
+                    help="append each clause's result to FILE as one JSON line the moment its test finishes")
     group.addoption("--legnet-master", metavar="URL", default=None,
                     help="master implementation to test: the suite serves emulated (partly faulty) slaves on URL")
     group.addoption("--legnet-master-seconds", type=float, default=5.0, help="how long to observe the master")
@@ -116,6 +118,10 @@ def pytest_runtest_makereport(item, call):
         verdict = "fail" if report.failed else ("marginal" if e["marginal"] else ("pass" if report.passed else "skip"))
         _RESULTS.append({"test": item.name, "clause": e["clause"], "verdict": verdict, "margin_us": e["margin_us"],
                          "detail": " | ".join(x for x in ((_failure_message(report) if report.failed else ""), e["detail"]) if x)})
+        progress = item.config.getoption("--legnet-progress")
+        if progress:  # `legnet conformance` prints each clause as it finishes
+            with open(progress, "a") as f:
+                f.write(json.dumps(_RESULTS[-1]) + "\n")
 
 
 def _failure_message(report) -> str:

@@ -1,6 +1,6 @@
 """A plain, non-editable install from a built wheel works, and `legnet run` runs from it (issue 13).
 
-Builds the wheel (pip wheel, no build isolation: the setuptools already installed), lists what it holds, makes a fresh
+Builds the wheel (pip wheel, in its own build environment as any installer does), lists what it holds, makes a fresh
 virtual environment in a temporary folder, installs the wheel there (its runtime dependencies from the package index,
 or pip's cache), and runs `legnet run --clock virtual --duration 1 --json` and `legnet --version` from that environment,
 in a folder away from the source tree. Prints each step with its time; exit status 0 when all passed. Slow (minutes:
@@ -36,7 +36,7 @@ def step(name, cmd, cwd=None, timeout=1800):
 def main() -> int:
     keep = "--keep" in sys.argv
     tmp = Path(tempfile.mkdtemp(prefix="legnet-wheel-"))
-    step("build wheel", [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
+    step("build wheel", [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
                          str(tmp / "dist"), str(ROOT)])
     wheel = next((tmp / "dist").glob("legnet-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()

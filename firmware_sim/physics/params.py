@@ -59,9 +59,9 @@ class PhysicsParams:
     strain_creep_time_s: float = 0.05
     gauge_noise_ue_rms: float = 2.0  # gauge + bridge noise before the slave's ADC (which adds its own)
     # per-leg manufacturing spread (relative rms, drawn once per build): gauge gain, amplifier/ADC gain, offset
-    gauge_gain_spread: float = 0.03
+    gauge_gain_spread: float = 0.05
     adc_gain_spread: float = 0.02
-    adc_offset_spread_ue: float = 10.0
+    adc_offset_spread_ue: float = 25.0
     build_seed: int = 1  # the robot's build (spread draw); independent of the run seed
     # --- terrain ---
     terrain: str = "flat"

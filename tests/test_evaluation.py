@@ -1,0 +1,160 @@
+"""`legnet evaluate` against the MuJoCo world: scored honestly, able to fail, robust to dead and lying gauges, and
+re-scorable from a recording. Short runs (4 s of link time) on a 1 s warm-up."""
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from firmware_sim.physics.benchtop import MujocoBenchParams, run_mujoco_benchtop
+from firmware_sim.slave import SlaveFaults
+from firmware_sim.sources import ConstantStrain
+from host.calibration import calibration_from_sysid
+from host.estimator import LegFault, PoseEstimator, records_to_arrays
+from host.sysid import BenchData, identify
+from legnet.analysis.estimation import (adc_conversion, calibrate_stance, record_walk_with_truth,
+                                        stance_calibration_config)
+from legnet.analysis.evaluation import TARGETS, evaluate_run, scenarios, stance_scores, truth_classes
+from legnet.clocks import VirtualClock
+from legnet.config import from_dict
+from legnet.network import run_virtual_network
+
+LEGNET = [sys.executable, "-m", "legnet"]
+BASE = {"robot": {"model": "mujoco"}, "run": {"clock": "virtual", "seed": 3}, "link": {"ber": 1e-4},
+        "physics": {"warmup_s": 1.0}}
+SECONDS = 4.0
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return scenarios(from_dict(BASE))[0][1]  # the 0.2 m/s walk
+
+
+@pytest.fixture(scope="module")
+def calibration(cfg):
+    """What `legnet sysid` would make of a (short) MuJoCo bench session, stance from the calibration walk."""
+    d = run_mujoco_benchtop(cfg.robot, cfg.physics, params=MujocoBenchParams(strokes=16), seed=0)
+    results = identify(BenchData(d.leg, d.strain_ue, d.length_m, d.deflection_rad, d.force_normal_n, d.force_shear_n))
+    cal = calibration_from_sysid(results, adc_conversion(cfg))
+    return cal.with_stance(calibrate_stance(stance_calibration_config(cfg, 0), cal, seconds=4.0))
+
+
+@pytest.fixture(scope="module")
+def right(cfg, calibration):
+    return evaluate_run(cfg, calibration, SECONDS)[0]
+
+
+def _numeric_targets_met(figures) -> dict:
+    return {k: figures[k] <= t for k, t in TARGETS.items()}
+
+
+def test_the_right_calibration_meets_the_numeric_targets_and_a_wrong_one_misses(cfg, calibration, right):
+    assert all(_numeric_targets_met(right).values()), right
+    gain = calibration._replace(legs=tuple(lc._replace(adc=lc.adc._replace(gain_q12=round(lc.adc.gain_q12 * 1.1)))
+                                           for lc in calibration.legs))
+    legs = calibration.legs
+    other = calibration._replace(legs=tuple(lc._replace(model=legs[(i + 1) % 6].model,
+                                                        strain_range_ue=legs[(i + 1) % 6].strain_range_ue)
+                                            for i, lc in enumerate(legs)))
+    for wrong in (gain, other):
+        figures = evaluate_run(cfg, wrong, SECONDS)[0]
+        assert not all(_numeric_targets_met(figures).values()), figures
+        assert figures["delta_nrmse_pct"] > 2 * right["delta_nrmse_pct"]
+
+
+def test_poses_are_scored_over_every_valid_cycle_and_stance_over_every_cycle(right):
+    assert right["cycles"] == round(SECONDS * 300)
+    conf = right["stance_confusion"]
+    assert sum(sum(row.values()) for row in conf.values()) == right["cycles"]  # all cycles, transitions included
+    assert conf["transition"]["none"] + conf["transition"]["double"] + conf["transition"]["tripod_a"] \
+        + conf["transition"]["tripod_b"] > 0.05 * right["cycles"]
+    assert right["valid_cycles"] > right["cycles"] // 2
+    # some valid poses came from a tripod with a toe off the ground: they are scored too (not only truth tripods)
+    assert 50 < right["valid_pose_on_true_tripod_pct"] < 100
+
+
+def test_stance_scoring_rules():
+    c = np.array([[1] * 6, [1, 0, 1, 0, 1, 0], [1, 1, 1, 0, 1, 0], [0, 0, 1, 0, 1, 0], [0] * 6], dtype=bool)
+    assert truth_classes(c).tolist() == [0, 1, 3, 3, 4]
+    s = stance_scores(np.array([1, 2, 2, 2, 1]), c)  # double, A, A with A down, A without LF, double in flight
+    assert s["stance_accuracy_pct"] == pytest.approx(60.0)
+    assert s["stance_confusion"]["transition"]["tripod_a"] == 2 and s["stance_confusion"]["aerial"]["double"] == 1
+
+
+def test_a_dead_slave_and_a_missing_slave_leave_their_leg_nan_and_poses_from_the_other_tripod(cfg, calibration):
+    def kill_slave_3(net):
+        net.slaves[3].faults = SlaveFaults(drop_p=1.0)
+
+    figures, _, est, _ = evaluate_run(cfg, calibration, SECONDS, kill_slave_3)
+    assert math.isnan(figures["l_nrmse_pct_per_leg"][3]) and math.isnan(figures["delta_nrmse_pct_per_leg"][3])
+    assert all(math.isfinite(figures["l_nrmse_pct_per_leg"][i]) for i in (0, 1, 2, 4, 5))
+    assert figures["valid_cycles"] > 200 and math.isfinite(figures["roll_rms_deg"])
+    assert set(est["support"][est["valid"]].tolist()) == {2}  # only tripod A (legs 0, 2, 4) can give a pose
+    five = from_dict({"protocol": {"n_slaves": 5}}, cfg)
+    figures, _, est, _ = evaluate_run(five, calibration, SECONDS)
+    assert math.isnan(figures["l_nrmse_pct_per_leg"][5]) and figures["valid_cycles"] > 200
+
+
+def test_stuck_and_out_of_range_gauges_are_flagged_by_the_host_and_never_valid(cfg, calibration):
+    def break_gauges(net):
+        net.slaves[2].faults = SlaveFaults(stuck_sample=True)  # the reply value stops updating
+        net.slaves[4].strain = ConstantStrain(-100.0)  # reads count 0 with status OK: below the calibrated span
+
+    figures, _, est, truth = evaluate_run(cfg, calibration, SECONDS, break_gauges)
+    fault = est["leg_fault"]
+    assert np.isin(fault[:, 4], (LegFault.OUT_OF_RANGE, LegFault.NO_SAMPLE)).all()  # NO_SAMPLE: a bit error
+    assert np.mean(fault[:, 4] == LegFault.OUT_OF_RANGE) > 0.98
+    stuck = np.flatnonzero(fault[:, 2] == LegFault.STUCK)
+    hip_turn_cycles = round(cfg.robot.cycle_time_s * 300)  # one recirculation of the leg
+    assert stuck.size and stuck[0] <= hip_turn_cycles + 3 and (fault[stuck[0]:, 2] == LegFault.STUCK).all()
+    assert not est["leg_valid"][:, 4].any() and not est["leg_valid"][stuck, 2].any()
+    assert figures["host_flags_cycles_per_leg"]["stuck"][2] == stuck.size
+    # the batch paths flag the same cycles as the stream
+    _, records, _ = record_walk_with_truth(cfg, round(SECONDS * 300), break_gauges)
+    stream = PoseEstimator(calibration, cfg.robot.hip_positions_m)
+    streamed = np.array([stream.update(r).leg_fault for r in records])
+    arrays = records_to_arrays(records)
+    batch = PoseEstimator(calibration, cfg.robot.hip_positions_m).estimate_batch(*arrays)
+    chunked = PoseEstimator(calibration, cfg.robot.hip_positions_m)
+    parts = [chunked.update_batch(*(a[k:k + 97] for a in arrays)).leg_fault for k in range(0, len(records), 97)]
+    np.testing.assert_array_equal(batch.leg_fault, streamed)
+    np.testing.assert_array_equal(np.concatenate(parts), streamed)
+
+
+def test_same_seed_same_stream_with_the_world_on():
+    cfg = from_dict(BASE)
+    digests = [run_virtual_network(from_dict({"run": {"seed": s}}, cfg), VirtualClock(), 300)[1]["stream_digest"]
+               for s in (3, 3, 4)]
+    assert digests[0] == digests[1] != digests[2]
+
+
+def test_a_recording_carries_truth_and_estimates_and_is_rescored_without_rerunning(tmp_path, calibration):
+    from host.calibration import save_calibration
+
+    path, cal = tmp_path / "walk.mcap", tmp_path / "cal.json"
+    save_calibration(cal, calibration)
+    run = subprocess.run(LEGNET + ["run", "--robot", "mujoco", "--clock", "virtual", "--duration", "3", "--quiet",
+                                   "--json", "--record", str(path), "--calibration", str(cal)],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    from legnet.records.recording import read_recording
+
+    rec = read_recording(path)
+    assert len(rec.channels["/legnet/truth/state"]) == 900 == len(rec.cycles)
+    loaded = from_dict(rec.config)  # the stored configuration loads back
+    assert loaded.robot.model == "mujoco" and json.loads(json.dumps(loaded.to_dict())) == rec.config
+    out = subprocess.run(LEGNET + ["evaluate", "--recording", str(path), "--json"], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    figures = json.loads(out.stdout)
+    assert figures["cycles"] == 900 and 0 < figures["l_nrmse_pct"] < 2 and figures["valid_cycles"] > 0
+
+
+@pytest.mark.parametrize("args, words", [(["--runs", "0"], "--runs 0"), (["--duration", "0"], "--duration 0"),
+                                         (["--recording", "/nonexistent.mcap"], "not found")])
+def test_evaluate_bad_arguments_are_one_line_errors(args, words):
+    out = subprocess.run(LEGNET + ["evaluate", "--robot", "mujoco"] + args, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and words in out.stderr
+    assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1

@@ -46,7 +46,7 @@ def test_replay_rebuilds_cycles_from_frames_as_a_bridge_records_them(recorded, t
     f, live = recorded
     rec = read_recording(f)
     bridge = tmp_path / "bridge.mcap"
-    w = Recorder(bridge, config=rec.config, seed=0)
+    w = Recorder(bridge, config={**rec.config, "link_url": "tcp://a"}, seed=0)  # `legnet master` adds link_url
     for fr in rec.frames:  # as `legnet bridge` records: the sender is the link URL; it knows no receivers
         data = bytes.fromhex(fr["data"])
         heard = [x for x in fr["faults"] if x["node"] == "master"]

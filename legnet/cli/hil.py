@@ -67,6 +67,9 @@ def cmd_master(args) -> int:
             server.stop()
     if live is not None:
         summary["pose"] = live.summary()
+    if recorder is not None:
+        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles,
+                                "frames_reordered_late": recorder.frames_reordered_late}
     emit(summary, args.json)
     return 0
 

@@ -111,7 +111,8 @@ def cmd_run(args) -> int:
         if server is not None:
             server.stop()
     if recorder is not None:
-        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles}
+        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles,
+                                "frames_reordered_late": recorder.frames_reordered_late}
     if live is not None:
         summary["pose"] = live.summary()
     if status is not None and sys.stderr.isatty():

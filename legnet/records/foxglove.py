@@ -107,9 +107,10 @@ def mgmt_message(request, response=None, error=None) -> dict:
             "error": None if error is None else str(error)}
 
 
-def _f(x: float, scale: float = 1.0):
-    """A JSON number, or null for NaN (JSON has no NaN)."""
-    return None if x != x else x * scale
+def _f(x: float, scale: float = 1.0, digits: int = 4):
+    """A JSON number rounded to ``digits`` decimals (0.1 um in mm, 1e-4 deg: far below what 6-bit samples resolve,
+    and short numbers are quicker to write), or null for NaN (JSON has no NaN)."""
+    return None if x != x else round(x * scale, digits)
 
 
 def quaternion_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -159,7 +160,7 @@ class LinkWindow:
             for i, v in enumerate(self._hist.popleft()):
                 self._ok[i] -= v
         n = len(self._hist)
-        return [100.0 * c / n for c in self._ok]
+        return [round(100.0 * c / n, 3) for c in self._ok]
 
 
 class FoxgloveView:
@@ -191,7 +192,7 @@ class FoxgloveView:
     def strain_ue(self, record) -> list:
         if self.calibration is None:
             return [None] * len(record.value)
-        return [None if (v is None or s is not _OK or i >= 6) else (v - self._strain[i][0]) * self._strain[i][1]
+        return [None if (v is None or s is not _OK or i >= 6) else round((v - self._strain[i][0]) * self._strain[i][1], 3)
                 for i, (v, s) in enumerate(zip(record.value, record.status))]
 
     def publish(self, record, estimate=None) -> None:
@@ -221,13 +222,14 @@ class FoxgloveView:
             "support": _SUPPORT_NAMES[support], "stride": int(e.stride),
             "roll_deg": _f(math.degrees(e.roll_rad)), "pitch_deg": _f(math.degrees(e.pitch_rad)),
             "yaw_deg": _f(math.degrees(e.yaw_rad)), "height_mm": _f(e.height_m, 1e3),
-            "x_m": _f(e.position_m[0]), "y_m": _f(e.position_m[1]), "rho_rms_mm": _f(e.rho_rms_m, 1e3)}))
+            "x_m": _f(e.position_m[0], digits=6), "y_m": _f(e.position_m[1], digits=6),
+            "rho_rms_mm": _f(e.rho_rms_m, 1e3)}))
         states = leg_states(support)
         out.append((ESTIMATE_LEGS_TOPIC, {
             "cycle": e.cycle, "sample_time_ns": e.sample_time_ns, "valid": [bool(v) for v in e.leg_valid],
             "strain_ue": self.strain_ue(record)[:6], "length_mm": [_f(x, 1e3) for x in e.length_m],
             "deflection_deg": [_f(math.degrees(x)) for x in e.deflection_rad], "state": states,
-            "toe_body_m": [[_f(c) for c in toe] for toe in e.toe_body_m]}))
+            "toe_body_m": [[_f(c, digits=6) for c in toe] for toe in e.toe_body_m]}))
         if record.cycle % self.scene_every == 0:
             out.extend(self._scene(e, states))
         return out

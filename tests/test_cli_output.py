@@ -56,11 +56,11 @@ def test_run_with_json_is_one_object_and_quiet_when_piped():
 
 
 def test_conformance_reports_each_clause_as_it_finishes():
-    out = subprocess.run(LEGNET + ["conformance", "virtual://", "-k", "every_sync or slot_window"], capture_output=True,
-                         text=True, timeout=180)
+    out = subprocess.run(LEGNET + ["conformance", "virtual://", "-k", "every_sync or truncated_and_corrupted"],
+                         capture_output=True, text=True, timeout=180)
     assert out.returncode == 0, out.stdout + out.stderr
     lines = out.stdout.splitlines()
     rows = [ln for ln in lines if ln.startswith("SPEC ")]
-    assert len(rows) == 2 and {r.split()[1] for r in rows} == {"7.1", "5.4"}
+    assert len(rows) == 2 and {r.split()[1] for r in rows} == {"7.1", "5.7"}
     assert lines[-1].startswith("2 pass, 0 marginal, 0 fail")
     assert len(set(rows)) == len(rows)  # each clause once, not again at the end

@@ -1,6 +1,4 @@
 """`legnet monitor`: the textual UI tested headless with its pilot, on a recording (issue 13)."""
-import subprocess
-import sys
 from collections import Counter
 
 import pytest
@@ -13,12 +11,8 @@ from legnet.records.recording import read_recording  # noqa: E402
 
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory):
-    f = tmp_path_factory.mktemp("mon") / "run.mcap"
-    out = subprocess.run([sys.executable, "-m", "legnet", "run", "--clock", "virtual", "--duration", "1.5", "--ber", "3e-3",
-                          "--quiet", "--record", str(f)], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    return read_recording(f)
+def recording(recorded_run):
+    return read_recording(recorded_run[0])
 
 
 async def test_monitor_shows_link_quality_timing_pose_and_management(recording):

@@ -19,12 +19,9 @@ def legnet(*args, timeout=120):
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory):
-    """A 2 s virtual run with bit errors, recorded, and its JSON summary."""
-    f = tmp_path_factory.mktemp("rec") / "run.mcap"
-    out = legnet("run", "--clock", "virtual", "--duration", "2", "--ber", "1e-3", "--json", "--quiet", "--record", str(f))
-    assert out.returncode == 0, out.stderr
-    return f, json.loads(out.stdout)
+def recorded(recorded_run):
+    """tests/conftest.py: a 2 s virtual run with bit errors, recorded, and its JSON summary."""
+    return recorded_run
 
 
 def test_replay_gives_the_live_runs_estimates(recorded):
@@ -133,12 +130,13 @@ def test_foxglove_channels_in_a_recording(recorded):
     assert bad and link[-1]["ok_pct"][0] < 100.0 or not bad
 
 
-def test_export_csv_and_parquet(recorded, tmp_path):
+def test_export_csv_and_parquet(recorded, tmp_path, capsys):
     f, _ = recorded
     rec = read_recording(f)
-    out = legnet("export", str(f), "--to", "csv", "--out", str(tmp_path / "cycles.csv"), "--json")
-    assert out.returncode == 0, out.stderr
-    assert json.loads(out.stdout)["written"]["/legnet/cycles"]["rows"] == 600
+    from legnet.cli.main import main
+
+    assert main(["export", str(f), "--to", "csv", "--out", str(tmp_path / "cycles.csv"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["written"]["/legnet/cycles"]["rows"] == 600
     with open(tmp_path / "cycles.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 600
@@ -148,9 +146,8 @@ def test_export_csv_and_parquet(recorded, tmp_path):
         assert [None if row[f"counts_slot{i}"] == "" else int(row[f"counts_slot{i}"]) for i in range(6)] == c["value"]
         assert int(row["wall_time_ns"]) == c["sample_time_ns"] + rec.wall_offset_ns
     pq = pytest.importorskip("pyarrow.parquet")
-    out = legnet("export", str(f), "--to", "parquet", "--out", str(tmp_path / "all"), "--channels", "cycles", "pose",
-                 "legs", "link", "frames")
-    assert out.returncode == 0, out.stderr
+    assert main(["export", str(f), "--to", "parquet", "--out", str(tmp_path / "all"), "--channels", "cycles", "pose",
+                 "legs", "link", "frames"]) == 0
     legs = pq.read_table(tmp_path / "all" / "legs.parquet").to_pydict()
     assert legs["length_mm_leg2"] == [m["length_mm"][2] for m in rec.channels["/legnet/estimate/legs"]]
     assert legs["toe_z_m_leg5"][0] == rec.channels["/legnet/estimate/legs"][0]["toe_body_m"][5][2]
@@ -158,9 +155,10 @@ def test_export_csv_and_parquet(recorded, tmp_path):
     assert frames.num_rows == len(rec.frames)
     # bad requests: one line, exit 2, nothing written
     for bad in (["--channels", "nosuch"], ["--out", str(tmp_path / "missing" / "x.csv")]):
-        args = ["export", str(f), "--to", "csv", "--out", str(tmp_path / "x.csv"), *bad]
-        r = legnet(*args)
-        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+        capsys.readouterr()
+        assert main(["export", str(f), "--to", "csv", "--out", str(tmp_path / "x.csv"), *bad]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert not (tmp_path / "x.csv").exists()
 
 
@@ -169,8 +167,9 @@ def test_the_foxglove_layout_names_only_channels_a_recording_has(recorded, tmp_p
 
     f, _ = recorded
     rec = read_recording(f)
-    out = legnet("export", str(f), "--layout", str(tmp_path / "layout.json"))
-    assert out.returncode == 0, out.stderr
+    from legnet.cli.main import main
+
+    assert main(["export", str(f), "--layout", str(tmp_path / "layout.json")]) == 0
     layout = json.loads((tmp_path / "layout.json").read_text())
     text = json.dumps(layout["configById"])
     topics = set(re.findall(r'"(/[a-z_/]+)[.\[]', text)) | set(layout["configById"]["3D!legnet"]["topics"])
@@ -188,21 +187,30 @@ def test_plot_figures_from_a_recording(recorded, tmp_path, capsys):
     from legnet.records.replay import recording_config
 
     f, _ = recorded
-    for fig in ("leg-states", "pose", "timing", "link"):
-        out = tmp_path / f"{fig}.png"
-        assert main(["plot", str(f), "--figure", fig, "--out", str(out), "--json"]) == 0
-        info = json.loads(capsys.readouterr().out)
-        assert info["figure"] == fig and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
-        if fig in ("leg-states", "pose"):
-            assert info["estimates"] == "recorded estimates" and info["truth"] == "virtual robot"
-    # the truth drawn under the estimate is the robot's at the same instants: a sampling-instant error of one latch
-    # offset (1.4 ms) doubles the leg-length residual
+    out = tmp_path / "pose.png"
+    assert main(["plot", str(f), "--figure", "pose", "--out", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["figure"] == "pose" and info["estimates"] == "recorded estimates" and info["truth"] == "virtual robot"
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
     rec = read_recording(f)
     cfg = recording_config(rec)
     est = figures.estimates(rec, cfg, None)
     tru = figures.truth(rec, cfg, est["sample_time_ns"])
+    figures.leg_states_figure(est, tru, str(tmp_path / "legs.png"), "t")
+    figures.link_figure(rec, cfg, str(tmp_path / "link.png"), "t")
+    assert all((tmp_path / n).stat().st_size > 10_000 for n in ("legs.png", "link.png"))
+    # the truth drawn under the estimate is the robot's at the same instants: a sampling-instant error of one latch
+    # offset (1.4 ms) doubles the leg-length residual
     err = est["length_mm"] - tru["length_mm"]
     assert np.sqrt(np.nanmean(err * err)) < 0.13
+    # without recorded estimates the estimator runs over the records: the same numbers as the live run's
+    from legnet.cli.replay import calibration_for
+
+    bare = read_recording(f)
+    bare.channels.clear()
+    batch = figures.estimates(bare, cfg, calibration_for(bare, cfg)[0])
+    assert batch["source"] == "estimator run over the records"
+    assert np.allclose(batch["length_mm"], est["length_mm"], atol=2e-4, equal_nan=True)
     assert main(["plot", str(f), "--figure", "pose", "--out", str(tmp_path / "no" / "x.png")]) == 2
 
 

@@ -6,7 +6,18 @@ speed, ``benchtop`` the virtual rig on the same MuJoCo leg. API notes: /work/not
 """
 from .params import TERRAINS, PhysicsParams
 from .gaits import GAITS, for_speed, gait
-from .world import MujocoRobot, MujocoSampler, PhysicsTruth, Trajectory, simulate
+
+_WORLD = ("MujocoRobot", "MujocoSampler", "PhysicsTruth", "Trajectory", "simulate")
+
+
+def __getattr__(name):
+    """The world's names load mujoco on first use: reading the configuration (``.params``) must not import it, it
+    costs every `legnet` start 0.2-0.4 s (issue 12)."""
+    if name in _WORLD:
+        from . import world
+
+        return getattr(world, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["GAITS", "TERRAINS", "MujocoRobot", "MujocoSampler", "PhysicsParams", "PhysicsTruth", "Trajectory",
            "for_speed", "gait", "simulate"]

@@ -113,7 +113,7 @@ class Master:
         self.hip_angles = hip_angles or (lambda t_ns: (float("nan"),) * 6)
         self.mgmt_retries = mgmt_retries
         n = params.n_slaves
-        self.counters = [dict.fromkeys(STATUS_KEYS, 0) for _ in range(n)]
+        self._counts = [[0] * len(STATUS_KEYS) for _ in range(n)]  # per slot, indexed by SampleStatus value
         self.lateness = LatencyHistogram()  # cycle-start lateness (ns), bounded however long the run
         self.overruns = 0
         self.cycles = 0
@@ -153,6 +153,11 @@ class Master:
                 self._decode_1[bytes([b])] = decode_sample(bytes([b]), params.sample_bits) if self._single else None
             except ProtocolError:
                 self._decode_1[bytes([b])] = None
+
+    @property
+    def counters(self) -> list[dict[str, int]]:
+        """Per slot, how many records carried each status (a snapshot: {status name: count})."""
+        return [dict(zip(STATUS_KEYS, c)) for c in self._counts]
 
     # ------------------------------------------------------------------ subscribers
     def subscribe(self, maxlen: int = 1024) -> RecordSubscription:
@@ -358,9 +363,8 @@ class Master:
 
     def _publish(self, record: CycleRecord) -> None:
         self.cycles += 1
-        counters = self.counters
-        for i, s in enumerate(record.status):
-            counters[i][STATUS_KEYS[s]] += 1
+        for c, s in zip(self._counts, record.status):  # int lists, not dicts: the per-cycle path (issue 12)
+            c[s] += 1
         for hook in self.on_record:
             hook(record)
         for sub in self._subscribers:

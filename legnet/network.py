@@ -13,7 +13,7 @@ import time
 from firmware_sim.robot import VirtualRobot
 from legnet.clocks import Clock
 from legnet.config import Config
-from legnet.links.base import MASTER_NODE, SlaveRadioNode, VirtualRadioPort
+from legnet.links.base import MASTER_NODE, VirtualRadioPort
 from legnet.links.radio import VirtualRadio
 from legnet.links.transport import arrivals
 from legnet.master import START_LEAD_NS, Master
@@ -78,7 +78,7 @@ class VirtualNetwork:
         for address, fw in enumerate(self.slaves):
             if address in (remote_slaves or {}):
                 continue  # a real slave takes this address (attached below); the model stays for the slot map only
-            self.radio.attach(address, SlaveRadioNode(fw))
+            self.radio.attach(address, fw)  # the firmware is its own radio node (deliver, deaf_until_ns)
         self.remotes = []
         for address, link in (remote_slaves or {}).items():
             node = RemoteSlaveNode(address, link, self.radio, params.sync_chars)

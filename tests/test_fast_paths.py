@@ -82,3 +82,35 @@ def test_slave_ordinary_cycle_fast_path_equals_the_general_path():
             assert _state(fast) == _state(slow), (address, k)
         assert taken > 300, taken  # the fast path carried a good share of the cycles
 
+
+
+def _net_digest(general_radio: bool, collide: bool = False, n_cycles: int = 600) -> tuple:
+    import asyncio
+
+    from legnet.clocks import VirtualClock
+    from legnet.config import from_dict
+    from legnet.network import VirtualNetwork
+
+    clock = VirtualClock()
+    net = VirtualNetwork(from_dict({"run": {"clock": "virtual"}}), clock)
+    if collide:
+        net.slaves[1].registers[int(Reg.SLOT)] = 2  # slave 1 answers in slave 2's slot: a collision every cycle
+    deliveries = []
+    if general_radio:
+        net.radio.on_delivery = deliveries.append  # a delivery hook: the radio takes its general path for every frame
+
+    async def main():
+        await net.run(n_cycles)
+
+    clock.run(main)
+    s = net.summary(0.0)
+    return s["stream_digest"], s["radio"], s["undetected_errors"], len(deliveries)
+
+
+def test_radio_common_case_path_delivers_what_the_general_path_does():
+    """The radio's shortcut for an error-free frame without collision or hooks, and its skip of the overlap scan for
+    a frame that starts after every pending one: the same stream as the general path (which a delivery hook forces)."""
+    fast, general = _net_digest(False), _net_digest(True)
+    assert fast[:3] == general[:3] and general[3] > 600 * 6
+    fast, general = _net_digest(False, collide=True), _net_digest(True, collide=True)
+    assert fast[:3] == general[:3] and fast[1]["collisions"] == 600  # the overlap scan still finds every one

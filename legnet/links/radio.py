@@ -145,6 +145,7 @@ class VirtualRadio:
         self._receivers: list[tuple[int, object, GilbertElliottChannel]] = []
         self._error_free = channel.ber == 0.0 and not (channel.mean_good_ms > 0 and channel.burst_ber > 0)
         self._pending: list[tuple[int, int, AirFrame]] = []  # heap by (end, order): delivery order
+        self._pending_end = 0  # no pending frame ends after this (an upper bound: it only falls when none is pending)
         self._order = 0
         self._airtime: dict[int, int] = {}
         self.now_ns = 0
@@ -171,16 +172,20 @@ class VirtualRadio:
         airtime = self._airtime.get(n)
         if airtime is None:
             airtime = self._airtime[n] = self.params.airtime_ns(n)  # rounded once per frame, not per character
-        frame = AirFrame(sender, data, t_start, t_start + airtime, self._order)
+        t_end = t_start + airtime
+        frame = AirFrame(sender, data, t_start, t_end, self._order)
         self._order += 1
-        for _, _, other in self._pending:
-            if other.t_start < frame.t_end and frame.t_start < other.t_end:
-                lo, hi = max(other.t_start, frame.t_start), min(other.t_end, frame.t_end)
-                for f, g in ((frame, other), (other, frame)):
-                    f.overlaps = (f.overlaps or []) + [(lo, hi)]
-                    f.deaf = (f.deaf or set()) | {g.sender}
-                self.collisions += 1
-        heapq.heappush(self._pending, (frame.t_end, frame.order, frame))
+        if t_start < self._pending_end:  # else it starts after every pending frame has ended: nothing to overlap
+            for _, _, other in self._pending:
+                if other.t_start < frame.t_end and frame.t_start < other.t_end:
+                    lo, hi = max(other.t_start, frame.t_start), min(other.t_end, frame.t_end)
+                    for f, g in ((frame, other), (other, frame)):
+                        f.overlaps = (f.overlaps or []) + [(lo, hi)]
+                        f.deaf = (f.deaf or set()) | {g.sender}
+                    self.collisions += 1
+        if t_end > self._pending_end:
+            self._pending_end = t_end
+        heapq.heappush(self._pending, (t_end, frame.order, frame))
         self.frames_sent += 1
         return frame
 
@@ -190,6 +195,8 @@ class VirtualRadio:
             frame = heapq.heappop(pending)[2]
             self.now_ns = frame.t_end
             self._deliver(frame)
+        if not pending:
+            self._pending_end = 0
         if until_ns > self.now_ns:
             self.now_ns = until_ns
 
@@ -210,6 +217,17 @@ class VirtualRadio:
         faults: list[tuple[int, str, bytes]] = []
         error_free = self._error_free
         t_start, sender, deaf = frame.t_start, frame.sender, frame.deaf
+        if error_free and record is None and on_frame is None and not frame.overlaps and not deaf:
+            # the common case (issue 12): every listener gets the frame as sent; same order, same replies
+            fault = ""
+            for node_id, node, channel in self._receivers:
+                if node_id == sender or t_start < node.deaf_until_ns:
+                    continue
+                replies = node.deliver(data, t_start, frame.t_end, fault)
+                if replies:
+                    for tx in replies:
+                        self.transmit(node_id, tx.data, tx.t_start_ns)
+            return
         for node_id, node, channel in self._receivers:
             if node_id == sender or t_start < node.deaf_until_ns or (deaf and node_id in deaf):
                 continue

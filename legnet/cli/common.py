@@ -27,9 +27,11 @@ def config_from_args(args, extra: dict | None = None):
     return load(args.config, overrides)
 
 
-def status_reporter(stream, tty: bool, extra=None):
+def status_reporter(stream, tty: bool, extra=None, wall_interval_s: float = 0.0):
     """A status task: every status_interval_s of link time, one line (rewritten in place on a terminal); ``extra``
-    is a callable giving more text for the line (the live pose)."""
+    is a callable giving more text for the line (the live pose). ``wall_interval_s`` > 0: at most one line per that
+    many wall seconds, its figures over the link time since the previous line (a virtual run at 100x prints one line a
+    second, not a hundred)."""
 
     async def status(net):
         master, clock = net.master, net.clock
@@ -38,10 +40,19 @@ def status_reporter(stream, tty: bool, extra=None):
         last_ok = [0] * len(master.counters)
         last_lat = master.lateness.copy()
         wall0 = time.perf_counter()
+        wall_last = wall0
         t_next = net.epoch_ns + interval_ns
+        t_line = net.epoch_ns
         while True:
             await clock.sleep_until(t_next)
-            t_next += interval_ns
+            tick, t_next = t_next, t_next + interval_ns
+            if wall_interval_s > 0.0:
+                now_wall = time.perf_counter()
+                if now_wall - wall_last < wall_interval_s:
+                    continue
+                wall_last = now_wall
+            span_s = (tick - t_line) / 1e9 if wall_interval_s > 0.0 else net.config.run.status_interval_s
+            t_line = tick
             cycles = master.cycles - last_cycles
             last_cycles = master.cycles
             oks = []
@@ -55,7 +66,7 @@ def status_reporter(stream, tty: bool, extra=None):
             link_s = master.cycles / net.config.protocol.cycle_hz
             speed = link_s / max(time.perf_counter() - wall0, 1e-9)
             line = (
-                f"t={link_s:8.1f}s  {cycles / net.config.run.status_interval_s:6.1f} Hz  ok% "
+                f"t={link_s:8.1f}s  {cycles / span_s:6.1f} Hz  ok% "
                 + " ".join(f"{o:5.1f}" for o in oks)
                 + f"  lateness p99 {p99:7.1f} us max {(lat.max or 0) / 1e3:7.1f} us  overruns {master.overruns}"
                 + f"  x{speed:.1f} real time"

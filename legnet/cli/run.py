@@ -90,7 +90,12 @@ def cmd_run(args) -> int:
         server = start_live_view(cfg, args.foxglove, live, wall_offset_ns(clock),
                                  log=lambda m: print(f"legnet: {m}", file=sys.stderr, flush=True))
         consumers.append(server.consumer)
-    status = status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None) if show_status(args) else None
+    status = None
+    if show_status(args):
+        status = status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
+    elif not args.quiet:
+        # piped or --json (stdout stays one object): one plain status line on stderr per wall second (issue 12)
+        status = status_reporter(sys.stderr, False, live.status if live else None, wall_interval_s=1.0)
     recorder = None
     if args.record:
         from legnet.files import check_output_path

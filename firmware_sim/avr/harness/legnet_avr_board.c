@@ -1,0 +1,517 @@
+/* legnet_avr_board: an emulated LegNet bench board on libsimavr (issue 10; docs/hil.md "Emulated AVR boards").
+ *
+ * Loads the slave firmware ELF into N emulated ATmega328Ps (16 MHz) and steps them in lock-step on one emulated time
+ * line, mapped onto CLOCK_MONOTONIC: emulated cycle c is monotonic time t0 + c / F_CPU. The emulation runs `lag`
+ * behind the wall clock, so a master frame that arrives here up to `lag` after its first bit is still put on every
+ * board's UART at exactly its own time. Each board's UART output is stamped with the emulated time of its first bit,
+ * so what leaves this process carries the firmware's slot timing, not the host's scheduling (SPEC 11.2).
+ *
+ * Corrections of simavr 1.6 made here (../../shared/reference/avr.md): simavr raises receive-complete one 11-bit
+ * "byte time" after a character is injected, so a character whose first bit is at T is injected at
+ * T + 9.5 bits - cycles_per_byte, which raises RXC when a real USART samples the stop bit; output bytes are handed over
+ * at the UDR0 write, so the harness serialises them itself (a byte starts when the line is free); the sleep callback
+ * never usleeps (the harness paces the emulation); the UART's poll-sleep and stdio flags are cleared; AVcc is 5 V.
+ *
+ * Its peer (legnet/boards/avr.py) speaks little-endian binary records on stdin / stdout:
+ *   in   'F' t_start:i64 len:u8 data      a master frame for every board, first bit at t_start (ns, CLOCK_MONOTONIC)
+ *        'S' board:u8 t:i64 uv:i32        the voltage on a board's ADC0 from time t on (linearly interpolated)
+ *        'Q'                              stop
+ *   out  'R' n:u8 t0:i64                  ready: every board loaded and running
+ *        'F' board:u8 t_start:i64 len:u8 data   a frame a board sent
+ *        'T' len:u16 json                 statistics, once, at the end
+ * With --selftest it runs one board as fast as it can until the firmware stops (sleep with interrupts off) and copies
+ * its UART output to stdout: the firmware's unit tests run on the emulator this way.
+ */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <fcntl.h>
+#include <inttypes.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <simavr/avr_adc.h>
+#include <simavr/avr_eeprom.h>
+#include <simavr/avr_uart.h>
+#include <simavr/sim_avr.h>
+#include <simavr/sim_elf.h>
+#include <simavr/sim_irq.h>
+
+#define MAX_BOARDS 15
+#define RXQ 512
+#define STRAIN_POINTS 256
+#define MAX_FRAME 32
+#define F_CPU_HZ 16000000ULL
+#define BAUD 50000ULL
+#define CYCLES_PER_BIT (F_CPU_HZ / BAUD)
+#define CYCLES_PER_CHAR (10 * CYCLES_PER_BIT)
+#define RXC_AFTER_START ((19 * CYCLES_PER_BIT) / 2) /* the stop bit is sampled 9.5 bits after the start edge */
+
+struct rx_char { uint64_t at; uint8_t byte; };
+struct strain_point { int64_t t_ns; int32_t uv; };
+
+struct board {
+    int index;
+    avr_t *avr;
+    avr_uart_t *uart;
+    avr_irq_t *uart_in, *adc_in;
+    struct rx_char rxq[RXQ];
+    unsigned rx_head, rx_tail;
+    /* the frame being sent: bytes back to back on the line */
+    uint8_t tx[MAX_FRAME];
+    int tx_len;
+    uint64_t tx_start, line_free; /* cycles: first bit of the frame; when the line is free again */
+    struct strain_point strain[STRAIN_POINTS];
+    unsigned n_strain;
+    /* interrupt timing: entry cycle per nesting level, worst duration per vector */
+    uint8_t isr_vec[16];
+    uint64_t isr_entry[16];
+    unsigned isr_depth;
+    uint64_t isr_max[32];
+    uint64_t isr_count[32];
+    uint64_t frames_out, adc_conversions;
+};
+
+static struct board boards[MAX_BOARDS];
+static int n_boards = 6;
+static int64_t t0_ns;
+static uint64_t late_inputs, frames_in, bad_input;
+static volatile sig_atomic_t stopping;
+static int raw_output; /* --selftest: UART bytes as they are, not records */
+
+static int64_t mono_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+static int64_t cycles_to_ns(uint64_t c) { return t0_ns + (int64_t)(c * 1000ULL / (F_CPU_HZ / 1000000ULL)); }
+static uint64_t ns_to_cycles(int64_t t)
+{
+    int64_t d = t - t0_ns;
+    return d <= 0 ? 0 : (uint64_t)d * (F_CPU_HZ / 1000000ULL) / 1000ULL;
+}
+
+static void write_all(const void *buf, size_t n)
+{
+    const uint8_t *p = buf;
+    while (n) {
+        ssize_t k = write(1, p, n);
+        if (k < 0) {
+            if (errno == EINTR)
+                continue;
+            exit(0); /* our peer went away */
+        }
+        p += k;
+        n -= (size_t)k;
+    }
+}
+
+static void no_sleep(avr_t *avr, avr_cycle_count_t how_long) { (void)avr; (void)how_long; }
+
+/* ---- UART in: characters put on the line at their own times ---- */
+static avr_cycle_count_t inject(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    struct board *b = param;
+    (void)avr;
+    while (b->rx_tail != b->rx_head && b->rxq[b->rx_tail % RXQ].at <= when) {
+        avr_raise_irq(b->uart_in, b->rxq[b->rx_tail % RXQ].byte);
+        b->rx_tail++;
+    }
+    return b->rx_tail != b->rx_head ? b->rxq[b->rx_tail % RXQ].at : 0;
+}
+
+static void board_receive(struct board *b, int64_t t_start, const uint8_t *data, int len)
+{
+    uint64_t first = ns_to_cycles(t_start);
+    uint64_t now = b->avr->cycle;
+    uint64_t per_byte = b->uart->cycles_per_byte ? b->uart->cycles_per_byte : 11 * CYCLES_PER_BIT;
+    uint64_t inject0 = first + RXC_AFTER_START > per_byte ? first + RXC_AFTER_START - per_byte : 0;
+    if (inject0 <= now) { /* arrived too late for its own time: the frame keeps its shape, shifted */
+        if (b->index == 0)
+            late_inputs++;
+        inject0 = now + 1;
+    }
+    for (int i = 0; i < len; i++) {
+        if (b->rx_head - b->rx_tail >= RXQ)
+            break;
+        b->rxq[b->rx_head % RXQ] = (struct rx_char){inject0 + (uint64_t)i * CYCLES_PER_CHAR, data[i]};
+        b->rx_head++;
+    }
+    uint64_t next = b->rxq[b->rx_tail % RXQ].at;
+    avr_cycle_timer_register(b->avr, next > now ? next - now : 1, inject, b);
+}
+
+/* ---- UART out ---- */
+static void flush_tx(struct board *b)
+{
+    if (!b->tx_len)
+        return;
+    if (raw_output) {
+        write_all(b->tx, (size_t)b->tx_len);
+        b->tx_len = 0;
+        return;
+    }
+    uint8_t rec[1 + 1 + 8 + 1 + MAX_FRAME];
+    int64_t t = cycles_to_ns(b->tx_start);
+    rec[0] = 'F';
+    rec[1] = (uint8_t)b->index;
+    memcpy(rec + 2, &t, 8);
+    rec[10] = (uint8_t)b->tx_len;
+    memcpy(rec + 11, b->tx, (size_t)b->tx_len);
+    write_all(rec, 11 + (size_t)b->tx_len);
+    b->frames_out++;
+    b->tx_len = 0;
+}
+
+static void uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    struct board *b = param;
+    (void)irq;
+    uint64_t now = b->avr->cycle;
+    uint64_t start = now > b->line_free ? now : b->line_free; /* the shift register sends one character at a time */
+    if (b->tx_len && (start != b->line_free || b->tx_len == MAX_FRAME))
+        flush_tx(b);
+    if (!b->tx_len)
+        b->tx_start = start;
+    b->tx[b->tx_len++] = (uint8_t)value;
+    b->line_free = start + CYCLES_PER_CHAR;
+}
+
+/* ---- ADC0: sample and hold at the conversion's start ---- */
+static int32_t strain_uv_at(struct board *b, int64_t t)
+{
+    if (!b->n_strain)
+        return 0;
+    unsigned n = b->n_strain;
+    struct strain_point *s = b->strain;
+    if (t <= s[0].t_ns)
+        return s[0].uv;
+    for (unsigned i = 1; i < n; i++) {
+        if (t <= s[i].t_ns) {
+            int64_t dt = s[i].t_ns - s[i - 1].t_ns;
+            if (dt <= 0)
+                return s[i].uv;
+            return (int32_t)(s[i - 1].uv + (int64_t)(s[i].uv - s[i - 1].uv) * (t - s[i - 1].t_ns) / dt);
+        }
+    }
+    return s[n - 1].uv;
+}
+
+static void adc_trigger(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    struct board *b = param;
+    (void)irq;
+    (void)value;
+    int32_t uv = strain_uv_at(b, cycles_to_ns(b->avr->cycle));
+    if (uv < 0)
+        uv = 0;
+    avr_raise_irq(b->adc_in, (uint32_t)((uv + 500) / 1000)); /* simavr takes millivolts */
+    b->adc_conversions++;
+}
+
+static void add_strain(struct board *b, int64_t t, int32_t uv)
+{
+    /* keep points in time order; drop the oldest when full, and everything older than the one before the present */
+    if (b->n_strain && t <= b->strain[b->n_strain - 1].t_ns)
+        b->n_strain = 0; /* a new series (the source restarted) */
+    if (b->n_strain == STRAIN_POINTS) {
+        memmove(b->strain, b->strain + STRAIN_POINTS / 2, sizeof b->strain[0] * (STRAIN_POINTS / 2));
+        b->n_strain = STRAIN_POINTS / 2;
+    }
+    b->strain[b->n_strain++] = (struct strain_point){t, uv};
+}
+
+/* ---- stepping ---- */
+static void track_isr(struct board *b)
+{
+    avr_int_table_t *it = &b->avr->interrupts;
+    unsigned depth = it->running_ptr;
+    while (depth > b->isr_depth && b->isr_depth < 16) { /* entered */
+        b->isr_vec[b->isr_depth] = it->running[b->isr_depth]->vector;
+        b->isr_entry[b->isr_depth] = b->avr->cycle;
+        b->isr_depth++;
+    }
+    while (depth < b->isr_depth) { /* returned */
+        b->isr_depth--;
+        uint8_t v = b->isr_vec[b->isr_depth] & 31;
+        uint64_t d = b->avr->cycle - b->isr_entry[b->isr_depth];
+        if (d > b->isr_max[v])
+            b->isr_max[v] = d;
+        b->isr_count[v]++;
+    }
+}
+
+static avr_cycle_count_t stop_here(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    (void)avr; (void)when; (void)param;
+    return 0;
+}
+
+static int run_until(struct board *b, uint64_t target)
+{
+    avr_t *avr = b->avr;
+    if (avr->cycle < target)
+        avr_cycle_timer_register(avr, target - avr->cycle, stop_here, b); /* a sleeping core wakes here, not later */
+    while (avr->cycle < target) {
+        int state = avr_run(avr);
+        track_isr(b);
+        if (state == cpu_Done || state == cpu_Crashed)
+            return state;
+        if (b->tx_len && avr->cycle >= b->line_free)
+            flush_tx(b); /* the frame's last stop bit has gone out */
+    }
+    if (b->tx_len && avr->cycle >= b->line_free)
+        flush_tx(b);
+    return avr->state;
+}
+
+/* ---- input records ---- */
+static uint8_t inbuf[65536];
+static size_t inlen;
+
+static int handle_input(void)
+{
+    ssize_t k = read(0, inbuf + inlen, sizeof inbuf - inlen);
+    if (k == 0)
+        return -1; /* peer closed */
+    if (k < 0)
+        return errno == EAGAIN || errno == EINTR ? 0 : -1;
+    inlen += (size_t)k;
+    size_t p = 0;
+    for (;;) {
+        size_t left = inlen - p;
+        if (!left)
+            break;
+        uint8_t type = inbuf[p];
+        if (type == 'Q')
+            return -1;
+        if (type == 'F') {
+            if (left < 10)
+                break;
+            uint8_t len = inbuf[p + 9];
+            if (left < 10u + len)
+                break;
+            int64_t t;
+            memcpy(&t, inbuf + p + 1, 8);
+            if (len >= 1 && len <= MAX_FRAME) {
+                frames_in++;
+                for (int i = 0; i < n_boards; i++)
+                    board_receive(&boards[i], t, inbuf + p + 10, len);
+            } else
+                bad_input++;
+            p += 10u + len;
+        } else if (type == 'S') {
+            if (left < 14)
+                break;
+            uint8_t bi = inbuf[p + 1];
+            int64_t t;
+            int32_t uv;
+            memcpy(&t, inbuf + p + 2, 8);
+            memcpy(&uv, inbuf + p + 10, 4);
+            if (bi < n_boards)
+                add_strain(&boards[bi], t, uv);
+            else
+                bad_input++;
+            p += 14;
+        } else {
+            bad_input++; /* not a record: skip a byte */
+            p++;
+        }
+    }
+    memmove(inbuf, inbuf + p, inlen - p);
+    inlen -= p;
+    return 0;
+}
+
+/* ---- setup ---- */
+static int parse_hex(const char *s, uint8_t *out, int max)
+{
+    int n = 0;
+    while (s[0] && s[1] && n < max) {
+        unsigned v;
+        if (sscanf(s, "%2x", &v) != 1)
+            return -1;
+        out[n++] = (uint8_t)v;
+        s += 2;
+    }
+    return s[0] ? -1 : n;
+}
+
+static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uint8_t *ee, int ee_len)
+{
+    b->index = index;
+    b->avr = avr_make_mcu_by_name("atmega328p");
+    if (!b->avr)
+        return -1;
+    avr_init(b->avr);
+    b->avr->log = 0;
+    b->avr->frequency = (uint32_t)F_CPU_HZ;
+    avr_load_firmware(b->avr, fw);
+    b->avr->frequency = (uint32_t)F_CPU_HZ;
+    b->avr->avcc = b->avr->aref = b->avr->vcc = 5000; /* the board's 5 V supply; simavr assumes 3.3 V otherwise */
+    b->avr->sleep = no_sleep;
+    b->avr->log = 0;
+    uint32_t flags = 0;
+    avr_ioctl(b->avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags); /* no poll usleep, no stdio echo */
+    for (avr_io_t *io = b->avr->io_port; io; io = io->next)
+        if (io->kind && !strcmp(io->kind, "uart") && io->irq_ioctl_get == AVR_IOCTL_UART_GETIRQ('0'))
+            b->uart = (avr_uart_t *)io;
+    if (!b->uart)
+        return -1;
+    b->uart_in = avr_io_getirq(b->avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
+    avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), uart_out, b);
+    b->adc_in = avr_io_getirq(b->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0);
+    avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_OUT_TRIGGER), adc_trigger, b);
+    if (ee_len > 0) {
+        avr_eeprom_desc_t d = {.ee = (uint8_t *)ee, .offset = 0, .size = (uint32_t)ee_len};
+        if (avr_ioctl(b->avr, AVR_IOCTL_EEPROM_SET, &d) != 0)
+            return -1;
+    }
+    return 0;
+}
+
+static void print_stats(void)
+{
+    char js[4096];
+    int n = snprintf(js, sizeof js, "{\"frames_in\":%" PRIu64 ",\"late_inputs\":%" PRIu64 ",\"bad_input\":%" PRIu64 ",\"boards\":[",
+                     frames_in, late_inputs, bad_input);
+    for (int i = 0; i < n_boards && n < (int)sizeof js - 300; i++) {
+        struct board *b = &boards[i];
+        n += snprintf(js + n, sizeof js - (size_t)n,
+                      "%s{\"frames_out\":%" PRIu64 ",\"adc_conversions\":%" PRIu64 ",\"cycles\":%" PRIu64
+                      ",\"rx_isr_max_cycles\":%" PRIu64 ",\"timer_isr_max_cycles\":%" PRIu64 ",\"adc_isr_max_cycles\":%" PRIu64
+                      ",\"rx_isr_count\":%" PRIu64 ",\"timer_isr_count\":%" PRIu64 "}",
+                      i ? "," : "", b->frames_out, b->adc_conversions, (uint64_t)b->avr->cycle, b->isr_max[18],
+                      b->isr_max[11], b->isr_max[21], b->isr_count[18], b->isr_count[11]);
+    }
+    n += snprintf(js + n, sizeof js - (size_t)n, "]}");
+    uint8_t hdr[3] = {'T', (uint8_t)(n & 0xff), (uint8_t)(n >> 8)};
+    write_all(hdr, 3);
+    write_all(js, (size_t)n);
+}
+
+static void quiet_logger(avr_t *avr, const int level, const char *format, va_list ap)
+{
+    (void)avr;
+    if (level <= LOG_ERROR) { /* simavr's own errors (a bad ELF, a crashed core) still reach stderr */
+        fputs("legnet-avr-board: simavr: ", stderr);
+        vfprintf(stderr, format, ap);
+    }
+}
+
+static void on_signal(int sig) { (void)sig; stopping = 1; }
+
+static int selftest(elf_firmware_t *fw, uint64_t max_cycles)
+{
+    struct board *b = &boards[0];
+    if (setup_board(b, 0, fw, NULL, 0) != 0)
+        return 2;
+    raw_output = 1; /* UART output straight to stdout */
+    for (;;) {
+        int state = run_until(b, b->avr->cycle + 100000);
+        if (state == cpu_Done || state == cpu_Crashed)
+            flush_tx(b);
+        if (state == cpu_Done)
+            return 0;
+        if (state == cpu_Crashed || b->avr->cycle > max_cycles)
+            return 1;
+    }
+}
+
+static void usage(void)
+{
+    fprintf(stderr, "usage: legnet-avr-board [--boards N] [--lag-us US] [--eeprom HEX]... [--selftest] FIRMWARE.elf\n");
+}
+
+int main(int argc, char **argv)
+{
+    const char *elf = NULL;
+    int64_t lag_ns = 2000000;
+    int tick_us = 200;
+    int self = 0;
+    static uint8_t ee[MAX_BOARDS][1024];
+    int ee_len[MAX_BOARDS] = {0};
+    int n_ee = 0;
+    for (int i = 1; i < argc; i++) {
+        if (!strcmp(argv[i], "--boards") && i + 1 < argc)
+            n_boards = atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--lag-us") && i + 1 < argc)
+            lag_ns = (int64_t)atol(argv[++i]) * 1000;
+        else if (!strcmp(argv[i], "--tick-us") && i + 1 < argc)
+            tick_us = atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--eeprom") && i + 1 < argc) {
+            if (n_ee >= MAX_BOARDS || (ee_len[n_ee] = parse_hex(argv[++i], ee[n_ee], 1024)) < 0) {
+                fprintf(stderr, "legnet-avr-board: --eeprom: expected hex bytes\n");
+                return 2;
+            }
+            n_ee++;
+        } else if (!strcmp(argv[i], "--selftest"))
+            self = 1;
+        else if (argv[i][0] == '-') {
+            usage();
+            return 2;
+        } else
+            elf = argv[i];
+    }
+    if (!elf || n_boards < 1 || n_boards > MAX_BOARDS || tick_us < 10 || lag_ns < 0) {
+        usage();
+        return 2;
+    }
+    if (access(elf, R_OK) != 0) {
+        fprintf(stderr, "legnet-avr-board: %s: %s\n", elf, strerror(errno));
+        return 2;
+    }
+    avr_global_logger_set(quiet_logger);
+    static elf_firmware_t fw;
+    if (elf_read_firmware(elf, &fw) != 0) {
+        fprintf(stderr, "legnet-avr-board: %s: not an AVR ELF\n", elf);
+        return 2;
+    }
+    if (self)
+        return selftest(&fw, 16000000ULL * 60);
+
+    signal(SIGINT, on_signal);
+    signal(SIGTERM, on_signal);
+    signal(SIGPIPE, SIG_IGN);
+    t0_ns = mono_ns();
+    for (int i = 0; i < n_boards; i++) {
+        if (setup_board(&boards[i], i, &fw, i < n_ee ? ee[i] : NULL, i < n_ee ? ee_len[i] : 0) != 0) {
+            fprintf(stderr, "legnet-avr-board: could not set up board %d\n", i);
+            return 2;
+        }
+    }
+    fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
+    uint8_t ready[10] = {'R', (uint8_t)n_boards};
+    memcpy(ready + 2, &t0_ns, 8);
+    write_all(ready, sizeof ready);
+
+    int rc = 0;
+    struct pollfd pfd = {.fd = 0, .events = POLLIN};
+    while (!stopping) {
+        int64_t target_ns = mono_ns() - lag_ns;
+        uint64_t target = ns_to_cycles(target_ns);
+        for (int i = 0; i < n_boards; i++) {
+            int state = run_until(&boards[i], target);
+            if (state == cpu_Done || state == cpu_Crashed) {
+                fprintf(stderr, "legnet-avr-board: board %d firmware stopped (%s) at cycle %" PRIu64 "\n", i,
+                        state == cpu_Done ? "sleep with interrupts off" : "crashed", (uint64_t)boards[i].avr->cycle);
+                rc = 3;
+                stopping = 1;
+            }
+        }
+        struct timespec tick = {0, (long)tick_us * 1000L};
+        if (ppoll(&pfd, 1, &tick, NULL) > 0) {
+            if (handle_input() < 0)
+                break;
+        }
+    }
+    print_stats();
+    return rc;
+}

@@ -1,0 +1,224 @@
+/* main_avr.c: the ATmega328P hardware layer of the reference slave firmware (16 MHz).
+ *
+ * USART0 at 50 kbaud (UBRR0 = 19, U2X0 = 0: exact), receive interrupt per character; Timer1 free-running at F_CPU
+ * (62.5 ns ticks, extended to 32 bits by its overflow interrupt) times everything; the ADC converts ADC0, started in
+ * the receive interrupt of the SYNC character (the sampling instant, SPEC 5.2); one Timer1 compare channel sends the
+ * cycle's replies in their slots and switches the receiver back on (SPEC 5.3-5.6); calibration is kept in EEPROM,
+ * written by an interrupt-driven queue so a register write never blocks a cycle. All protocol logic is in
+ * slave_core.c. The CPU sleeps (idle mode) between interrupts and never disables interrupts around sleep (simavr 1.6
+ * stops a core that sleeps with interrupts off).
+ */
+#include <avr/eeprom.h>
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/sleep.h>
+
+#include "slave_core.h"
+
+#if LG_BAUD_ACTUAL != LEGNET_BAUD
+#error "UBRR does not give the protocol's baud rate exactly at this F_CPU"
+#endif
+
+static struct lg_slave slave;
+static volatile uint16_t timer_high; /* Timer1 overflows: bits 16..31 of the tick count */
+
+/* ---- time ---- */
+static inline lg_ticks_t now_ticks(void) /* interrupts disabled */
+{
+    uint16_t lo = TCNT1;
+    uint16_t hi = timer_high;
+    if ((TIFR1 & _BV(TOV1)) && lo < 0x8000)
+        hi++; /* overflowed after the ISR last ran */
+    return ((lg_ticks_t)hi << 16) | lo;
+}
+
+ISR(TIMER1_OVF_vect) { timer_high++; }
+
+/* ---- the cycle's events on Timer1 compare A ---- */
+enum { EV_TX = 0, EV_RX_ON = 1 };
+struct event {
+    uint16_t at; /* TCNT1 value */
+    uint8_t kind, len;
+    uint8_t data[LEGNET_REPLY_SYMBOLS > 1 ? LEGNET_REPLY_SYMBOLS : 1];
+};
+static struct event events[3];
+static volatile uint8_t n_events, next_event;
+
+static void arm_next(void);
+
+static inline void fire(const struct event *e)
+{
+    if (e->kind == EV_TX) {
+        UBRR0L = (uint8_t)LG_UBRR; /* restarts the baud prescaler so the start bit follows at once (datasheet 20.3.1) */
+        for (uint8_t i = 0; i < e->len; i++)
+            UDR0 = e->data[i]; /* the second character waits in UDR0's buffer: back to back (SPEC 3.1) */
+    } else {
+        UCSR0B |= _BV(RXEN0) | _BV(RXCIE0); /* the cycle's replies are over: listen again (SPEC 5.6) */
+    }
+}
+
+ISR(TIMER1_COMPA_vect)
+{
+    fire(&events[next_event]);
+    next_event++;
+    arm_next();
+}
+
+static void arm_next(void)
+{
+    while (next_event < n_events) {
+        uint16_t at = events[next_event].at;
+        int16_t ahead = (int16_t)(at - TCNT1);
+        if (ahead > 8) {
+            OCR1A = at;
+            TIFR1 = _BV(OCF1A);
+            TIMSK1 |= _BV(OCIE1A);
+            return;
+        }
+        fire(&events[next_event]); /* due already (a tiny turnaround): now (SPEC 5.3, as the model does) */
+        next_event++;
+    }
+    TIMSK1 &= ~_BV(OCIE1A);
+}
+
+static void arm_plan(const struct lg_plan *p)
+{
+    uint16_t latch = (uint16_t)p->latch;
+    uint8_t n = 0;
+    for (uint8_t i = 0; i < p->n_tx; i++) {
+        struct event *e = &events[n++];
+        e->kind = EV_TX;
+        e->at = (uint16_t)(latch + p->tx[i].delay - LG_TX_ENTRY_CYCLES);
+        e->len = p->tx[i].len;
+        for (uint8_t k = 0; k < p->tx[i].len; k++)
+            e->data[k] = p->tx[i].data[k];
+    }
+    events[n].kind = EV_RX_ON;
+    events[n].at = (uint16_t)(latch + p->rx_on_delay);
+    events[n].len = 0;
+    n_events = (uint8_t)(n + 1);
+    next_event = 0;
+    arm_next();
+}
+
+/* ---- receiving ---- */
+ISR(USART_RX_vect)
+{
+    lg_ticks_t t = now_ticks();
+    uint8_t st = UCSR0A;
+    uint8_t byte = UDR0;
+    if (byte == LEGNET_SYNC && !(st & _BV(FE0)))
+        ADCSRA |= _BV(ADSC); /* latch the gauge now: the SYNC's stop bit (SPEC 5.2); the core decides if it counts */
+    t = t - LG_RX_ENTRY_CYCLES + LG_RXC_BEFORE_STOP_END_CYCLES; /* the stop bit's end */
+    uint8_t ev = lg_on_char(&slave, byte, (st & (_BV(FE0) | _BV(DOR0))) != 0, t);
+    if (ev == LG_RX_FRAME) {
+        UCSR0B &= ~(_BV(RXEN0) | _BV(RXCIE0)); /* receiver off until the cycle's replies are over (SPEC 5.6) */
+        arm_plan(&slave.plan);
+        sei(); /* the management path runs preemptible: the slot timer must not wait for it */
+        lg_mgmt(&slave);
+    }
+}
+
+ISR(ADC_vect) { lg_on_adc(&slave, ADC); }
+
+/* ---- EEPROM: writes queued, one byte per EE_READY interrupt (3.4 ms each) ---- */
+#define EE_QUEUE 16
+static volatile uint8_t ee_addr_q[EE_QUEUE], ee_data_q[EE_QUEUE];
+static volatile uint8_t ee_head, ee_tail, ee_busy;
+
+static void ee_start(uint8_t addr, uint8_t data) /* interrupts disabled */
+{
+    EEAR = addr;
+    EEDR = data;
+    EECR = _BV(EEMPE);
+    EECR |= _BV(EEPE);
+    EECR |= _BV(EERIE);
+    ee_busy = 1;
+}
+
+ISR(EE_READY_vect)
+{
+    if (ee_head != ee_tail) {
+        uint8_t i = ee_tail;
+        ee_tail = (uint8_t)((i + 1) % EE_QUEUE);
+        ee_start(ee_addr_q[i], ee_data_q[i]);
+    } else {
+        EECR &= ~_BV(EERIE);
+        ee_busy = 0;
+    }
+}
+
+static void ee_queue(uint8_t addr, uint8_t data)
+{
+    uint8_t sreg = SREG;
+    cli();
+    if (!ee_busy && !(EECR & _BV(EEPE))) {
+        ee_start(addr, data);
+    } else {
+        uint8_t next = (uint8_t)((ee_head + 1) % EE_QUEUE);
+        if (next != ee_tail) { /* a full queue drops the write: the register still holds it until power-down */
+            ee_addr_q[ee_head] = addr;
+            ee_data_q[ee_head] = data;
+            ee_head = next;
+        }
+    }
+    SREG = sreg;
+}
+
+void lg_hal_persist(uint8_t offset, uint16_t value)
+{
+    ee_queue(offset, (uint8_t)value);
+    ee_queue((uint8_t)(offset + 1), (uint8_t)(value >> 8));
+}
+
+static void load_persist(struct lg_persist *p)
+{
+    uint8_t ok = eeprom_read_byte((const uint8_t *)LG_EE_MAGIC0) == 'L' && eeprom_read_byte((const uint8_t *)LG_EE_MAGIC1) == 'N';
+    if (!ok) { /* a blank unit: address 0, not calibrated, no offset */
+        p->address = 0;
+        p->calibrated = 0;
+        p->factory_offset = 0;
+        for (uint8_t i = 0; i < LEGNET_N_CAL_REGISTERS; i++)
+            p->cal[i] = 0;
+        return;
+    }
+    p->address = eeprom_read_byte((const uint8_t *)LG_EE_ADDRESS);
+    if (p->address >= LEGNET_BROADCAST)
+        p->address = 0;
+    p->calibrated = eeprom_read_byte((const uint8_t *)LG_EE_CALIBRATED) == 1;
+    p->factory_offset = eeprom_read_word((const uint16_t *)LG_EE_FACTORY_OFFSET);
+    for (uint8_t i = 0; i < LEGNET_N_CAL_REGISTERS; i++)
+        p->cal[i] = eeprom_read_word((const uint16_t *)(LG_EE_CAL + 2 * i));
+}
+
+int main(void)
+{
+    struct lg_persist p;
+    load_persist(&p);
+    lg_init(&slave, &p);
+
+    /* USART0: 8N1 at LEGNET_BAUD; U2X0 before UBRR0L (simavr fixes the byte timing when UBRR0L is written) */
+    UCSR0A = 0;
+    UBRR0H = (uint8_t)(LG_UBRR >> 8);
+    UBRR0L = (uint8_t)LG_UBRR;
+    UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);
+    UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
+
+    /* ADC0 against AVcc, 125 kHz ADC clock (F_CPU / 128): 104 us per conversion, done long before the sync frame ends */
+    ADMUX = _BV(REFS0);
+    ADCSRA = _BV(ADEN) | _BV(ADIE) | _BV(ADPS2) | _BV(ADPS1) | _BV(ADPS0);
+    DIDR0 = _BV(ADC0D);
+
+    /* Timer1: normal mode, no prescaler */
+    TCCR1A = 0;
+    TCCR1B = _BV(CS10);
+    TIMSK1 = _BV(TOIE1);
+
+    set_sleep_mode(SLEEP_MODE_IDLE);
+    sei();
+    for (;;) {
+        sleep_enable();
+        sleep_cpu();
+        sleep_disable();
+    }
+}

@@ -1,0 +1,398 @@
+/* slave_core.c: the LegNet slave's protocol logic (see slave_core.h). Mirrors firmware_sim/slave.py clause by clause. */
+#include "slave_core.h"
+
+enum { RX_HUNT = 0, RX_SEQ = 1, RX_MGMT = 2 };
+
+#define GAP_TICKS LG_TICKS(LEGNET_SYNC_GAP_NS) /* SPEC 5.7 */
+#define DRIFT_CLAMP_Q16 655                    /* correct at most 1 % of oscillator error (SPEC 5.5 tolerates 0.54 %) */
+
+static const uint32_t slot_delay_ns[LEGNET_N_REPLY_SLOTS] = LEGNET_SLOT_DELAY_NS;
+
+uint8_t lg_decode(uint8_t byte) { return LEGNET_READ_BYTE(&LEGNET_DECODE[byte]); }
+
+uint8_t lg_encode(uint8_t value) { return LEGNET_READ_BYTE(&LEGNET_DATA_CODEWORDS[value & 63]); }
+
+uint16_t lg_crc12(const uint8_t *symbols, uint8_t n)
+{
+    uint16_t crc = LEGNET_CRC12_INIT;
+    for (uint8_t i = 0; i < n; i++)
+        crc = ((crc << 6) & 0xfff) ^ LEGNET_READ_WORD(&LEGNET_CRC12_TABLE[((crc >> 6) ^ symbols[i]) & 63]);
+    return crc;
+}
+
+uint8_t lg_convert(uint16_t raw, uint16_t gain_q12, uint16_t offset_q4, uint8_t *value)
+{
+    /* the converter itself clipped: the input is outside its range whatever the registers say (SPEC 7.2) */
+    if (raw == 0)
+        return LEGNET_SAMPLE_SAT_LOW;
+    if (raw >= LG_ADC_MAX_CODE)
+        return LEGNET_SAMPLE_SAT_HIGH;
+    /* x: the reading in 1/16 counts at gain 1.0 (board.h: 8 codes per count) */
+    int32_t x_q4 = ((int32_t)raw - LG_BOARD_ADC_ZERO_CODE) * (16 / LG_BOARD_ADC_CODES_PER_COUNT);
+    int32_t offset = (int16_t)offset_q4;
+    /* counts = floor(gain/4096 * x/16 + offset/16 + 1/2), exact in integers (firmware_sim/adc.py's map) */
+    int32_t counts = ((int32_t)gain_q12 * x_q4 + (offset + 8) * 4096L) >> 16;
+    if (counts < 0)
+        return LEGNET_SAMPLE_SAT_LOW;
+    if (counts > (int32_t)LEGNET_SAMPLE_MAX)
+        return LEGNET_SAMPLE_SAT_HIGH;
+    *value = (uint8_t)counts;
+    return LEGNET_SAMPLE_OK;
+}
+
+void lg_init(struct lg_slave *s, const struct lg_persist *p)
+{
+    uint8_t *raw = (uint8_t *)s;
+    for (uint16_t i = 0; i < sizeof *s; i++)
+        raw[i] = 0;
+    s->address = p->address;
+    s->mode = LEGNET_MODE_RUN; /* power-up state (SPEC 6.8) */
+    s->slot = p->address;
+    s->gain = 4096;
+    s->offset = p->factory_offset;
+    s->calibrated = p->calibrated ? 1 : 0;
+    for (uint8_t i = 0; i < LEGNET_N_CAL_REGISTERS; i++)
+        s->cal[i] = p->cal[i];
+    s->need_idle = 1; /* the assembler waits for an IDLE (SPEC 6.3, 6.8) */
+    s->rx_state = RX_HUNT;
+    s->period_q4 = LG_PERIOD_TICKS * 16UL;
+    for (uint8_t i = 0; i < LEGNET_N_REPLY_SLOTS; i++)
+        s->slot_ticks[i] = LG_TICKS32(slot_delay_ns[i]);
+}
+
+/* ---- management (SPEC 6) ---- */
+
+uint8_t lg_read_register(struct lg_slave *s, uint8_t reg, uint16_t *value)
+{
+    if (reg >= 32 || !((LEGNET_REG_VALID_MASK >> reg) & 1)) {
+        *value = 0;
+        return LEGNET_STATUS_BAD_REGISTER;
+    }
+    uint16_t v;
+    switch (reg) {
+    case LEGNET_REG_PROTOCOL_VERSION: v = LEGNET_PROTOCOL_VERSION; break;
+    case LEGNET_REG_FIRMWARE_ID: v = LG_FIRMWARE_ID; break;
+    case LEGNET_REG_MODE: v = s->mode; break;
+    case LEGNET_REG_SLOT: v = s->slot; break;
+    case LEGNET_REG_ADC_GAIN: v = s->gain; break;
+    case LEGNET_REG_ADC_OFFSET: v = s->offset; break;
+    case LEGNET_REG_STATUS: v = (uint16_t)(s->calibrated | (s->adc_fault << 1) | (s->saturated << 2)); break;
+    case LEGNET_REG_CALIBRATED: v = s->calibrated; break;
+    case LEGNET_REG_SYNCS_MISSED: v = s->syncs_missed; break;
+    case LEGNET_REG_RX_ERRORS: v = s->rx_errors; break;
+    case LEGNET_REG_MGMT_ERRORS: v = s->mgmt_errors; break;
+    default: v = s->cal[reg - LEGNET_REG_CAL_0]; break;
+    }
+    *value = v;
+    return LEGNET_STATUS_OK;
+}
+
+uint8_t lg_write_register(struct lg_slave *s, uint8_t reg, uint16_t value, uint16_t *after)
+{
+    uint8_t st = lg_read_register(s, reg, after);
+    if (st != LEGNET_STATUS_OK)
+        return st;
+    if ((LEGNET_REG_READ_ONLY_MASK >> reg) & 1)
+        return LEGNET_STATUS_READ_ONLY; /* the unchanged value (SPEC 6.5) */
+    switch (reg) {
+    case LEGNET_REG_MODE:
+        if (value > LEGNET_MODE_TEST_PATTERN)
+            return LEGNET_STATUS_BAD_COMMAND;
+        s->mode = (uint8_t)value;
+        break;
+    case LEGNET_REG_SLOT:
+        if (value >= LEGNET_N_SLAVES)
+            return LEGNET_STATUS_BAD_COMMAND;
+        s->slot = (uint8_t)value;
+        break;
+    case LEGNET_REG_ADC_GAIN:
+        if (value == 0)
+            return LEGNET_STATUS_BAD_COMMAND;
+        s->gain = value;
+        break;
+    case LEGNET_REG_ADC_OFFSET: s->offset = value; break;
+    case LEGNET_REG_CALIBRATED:
+        if (value > 1)
+            return LEGNET_STATUS_BAD_COMMAND;
+        if (s->calibrated != value)
+            lg_hal_persist(LG_EE_CALIBRATED, value);
+        s->calibrated = (uint8_t)value;
+        break;
+    default: /* CAL_n: the host's calibration, kept in EEPROM */
+        if (s->cal[reg - LEGNET_REG_CAL_0] != value)
+            lg_hal_persist((uint8_t)(LG_EE_CAL + 2 * (reg - LEGNET_REG_CAL_0)), value);
+        s->cal[reg - LEGNET_REG_CAL_0] = value;
+        break;
+    }
+    *after = value;
+    return LEGNET_STATUS_OK;
+}
+
+static void respond(struct lg_slave *s, uint8_t status, uint8_t reg, uint16_t value)
+{
+    uint8_t *r = s->resp;
+    r[0] = (uint8_t)((s->address << 2) | status);
+    r[1] = reg;
+    r[2] = (uint8_t)((value >> 12) & 63);
+    r[3] = (uint8_t)((value >> 6) & 63);
+    r[4] = (uint8_t)(value & 63);
+    uint16_t crc = lg_crc12(r, 5);
+    r[5] = (uint8_t)(crc >> 6);
+    r[6] = (uint8_t)(crc & 63);
+    s->resp_active = 1;
+    s->resp_cycle = s->cycle_no; /* answered from the next cycle on, one symbol per cycle (SPEC 6.4) */
+}
+
+static void execute(struct lg_slave *s, const uint8_t *m)
+{
+    s->mgmt_requests++;
+#ifdef LG_FAULT_IGNORE_COMMANDS
+    return;
+#endif
+    uint8_t address = m[0] >> 2, op = m[0] & 3, reg = m[1];
+    uint16_t value = 0, after = 0;
+    if (op == LEGNET_OP_WRITE)
+        value = (uint16_t)((uint16_t)m[2] << 12 | (uint16_t)m[3] << 6 | m[4]);
+    if (address == LEGNET_BROADCAST) {
+        if (op == LEGNET_OP_WRITE)
+            lg_write_register(s, reg, value, &after);
+        return; /* never answered: six answers would collide (SPEC 6.2) */
+    }
+    if (address != s->address)
+        return;
+    uint8_t st;
+    if (op == LEGNET_OP_READ)
+        st = lg_read_register(s, reg, &after);
+    else if (op == LEGNET_OP_WRITE)
+        st = lg_write_register(s, reg, value, &after);
+    else {
+        st = LEGNET_STATUS_BAD_COMMAND; /* reserved op (SPEC 6.6) */
+        after = 0;
+    }
+    respond(s, st, reg, after);
+}
+
+/* one MGMT position: a data symbol, LG_MGMT_IDLE or LG_MGMT_LOST (SPEC 6.3) */
+static void assemble(struct lg_slave *s, uint8_t sym)
+{
+    if (sym == LG_MGMT_IDLE) {
+        if (s->mgmt_len)
+            s->mgmt_errors++; /* truncated message */
+        s->mgmt_len = 0;
+        s->need_idle = 0;
+        return;
+    }
+    if (sym == LG_MGMT_LOST) {
+        if (s->mgmt_len)
+            s->mgmt_errors++;
+        s->mgmt_len = 0;
+        s->need_idle = 1;
+        return;
+    }
+    if (s->need_idle)
+        return;
+    s->mgmt_buf[s->mgmt_len++] = sym;
+    uint8_t op = s->mgmt_buf[0] & 3;
+    uint8_t need = op == LEGNET_OP_WRITE ? LEGNET_WRITE_LENGTH : (op == LEGNET_OP_READ ? LEGNET_READ_LENGTH : LEGNET_RESERVED_OP_LENGTH);
+    if (s->mgmt_len < need)
+        return;
+    s->mgmt_len = 0;
+    s->need_idle = 1; /* the master sends IDLE between messages */
+    const uint8_t *m = s->mgmt_buf;
+    if (lg_crc12(m, (uint8_t)(need - 2)) != (uint16_t)((uint16_t)m[need - 2] << 6 | m[need - 1])) {
+        s->mgmt_errors++; /* SPEC 6.5: discarded and counted */
+        return;
+    }
+    if (op == LEGNET_OP_WRITE && m[2] > 15) {
+        s->mgmt_errors++; /* a value wider than 16 bits fails the message (SPEC 6.5) */
+        return;
+    }
+    execute(s, m);
+}
+
+void lg_mgmt(struct lg_slave *s)
+{
+    uint8_t sym = s->mgmt_symbol;
+    s->mgmt_symbol = LG_MGMT_IDLE;
+    assemble(s, sym);
+}
+
+/* ---- receiving (SPEC 4, 5) ---- */
+
+static void on_sync(struct lg_slave *s, lg_ticks_t t)
+{
+    s->syncs++;
+    uint16_t cycles = 1;
+    if (s->have_last_latch) {
+        uint32_t elapsed = t - s->last_latch;
+        uint32_t period = s->period_q4 >> 4;
+        if (elapsed >= period / 2 && elapsed < period + period / 2) {
+            cycles = 1;
+            /* the master's period in our ticks: our oscillator's error against the master's (SPEC 5.5) */
+            int32_t dev = (int32_t)(elapsed * 16UL) - (int32_t)(LG_PERIOD_TICKS * 16UL);
+            if (dev < (int32_t)(LG_PERIOD_TICKS / 4) && dev > -(int32_t)(LG_PERIOD_TICKS / 4)) {
+                s->period_q4 = (uint32_t)((int32_t)s->period_q4 + ((int32_t)(elapsed * 16UL) - (int32_t)s->period_q4) / 8);
+                int32_t d = (int32_t)s->period_q4 - (int32_t)(LG_PERIOD_TICKS * 16UL);
+                int32_t q16 = (d * 4096L) / (int32_t)LG_PERIOD_TICKS; /* (d/16) * 65536 / P */
+                if (q16 > DRIFT_CLAMP_Q16)
+                    q16 = DRIFT_CLAMP_Q16;
+                if (q16 < -DRIFT_CLAMP_Q16)
+                    q16 = -DRIFT_CLAMP_Q16;
+                s->rate_ppm_q = (int16_t)q16;
+            }
+        } else {
+            uint32_t n = (elapsed + period / 2) / period;
+            cycles = n > 0xffffUL ? 0xffff : (uint16_t)n;
+            if (cycles > 1) {
+                s->syncs_missed = (uint16_t)(s->syncs_missed + cycles - 1); /* SPEC 9.3 */
+                assemble(s, LG_MGMT_LOST); /* a management symbol may have gone with the sync (SPEC 6.3) */
+            }
+        }
+    }
+    s->cycles_since_last = cycles;
+    s->cycle_no = (uint16_t)(s->cycle_no + cycles);
+    s->have_last_latch = 1;
+    s->last_latch = t;
+    s->latch = t;
+    s->rx_state = RX_SEQ;
+    s->adc_pending = 1;
+    s->adc_done = 0;
+}
+
+void lg_on_adc(struct lg_slave *s, uint16_t raw)
+{
+    if (!s->adc_pending)
+        return;
+    s->adc_pending = 0;
+    s->adc_done = 1;
+    s->adc_raw = raw;
+}
+
+/* a delay from the sampling instant, in our ticks, corrected for the measured oscillator error (SPEC 5.5) */
+static uint32_t scaled(uint32_t nominal_ticks, int16_t rate_q16)
+{
+    int32_t corr = ((int32_t)nominal_ticks * rate_q16) >> 16;
+    return (uint32_t)((int32_t)nominal_ticks + corr);
+}
+
+static uint8_t status_symbol(uint8_t status)
+{
+    switch (status) {
+    case LEGNET_SAMPLE_SAT_LOW: return LEGNET_SAT_LOW;
+    case LEGNET_SAMPLE_SAT_HIGH: return LEGNET_SAT_HIGH;
+    case LEGNET_SAMPLE_ADC_FAULT: return LEGNET_ADC_FAULT;
+    default: return LEGNET_NOT_CALIBRATED;
+    }
+}
+
+static void end_of_frame(struct lg_slave *s, uint8_t sym)
+{
+    uint8_t mgmt;
+    if (sym == LEGNET_SYM_IDLE)
+        mgmt = LG_MGMT_IDLE;
+    else if (sym >= 64) {
+        if (sym == LEGNET_DECODE_INVALID)
+            s->rx_errors++;
+        mgmt = LG_MGMT_LOST;
+    } else
+        mgmt = sym;
+    s->mgmt_symbol = mgmt;
+
+    /* SEQ: a corrupted one is inferred from the last and the cycles since (the flywheel of SPEC 4.3) */
+    uint8_t seq = s->seq, seq_ok = s->seq_valid;
+    if (!seq_ok && s->last_seq_valid) {
+        seq = (uint8_t)((s->last_seq + s->cycles_since_last) % LEGNET_SEQ_MODULUS);
+        seq_ok = 1;
+    }
+    s->last_seq = seq;
+    s->last_seq_valid = seq_ok;
+
+    struct lg_plan *p = &s->plan;
+    p->latch = s->latch;
+    p->n_tx = 0;
+    int16_t rate = s->rate_ppm_q;
+
+    /* the sample (SPEC 7) */
+    uint8_t have = 0, status = LEGNET_SAMPLE_OK, value = 0;
+    if (s->mode == LEGNET_MODE_RUN) {
+        have = 1;
+        if (!s->calibrated)
+            status = LEGNET_SAMPLE_NOT_CALIBRATED;
+        else if (!s->adc_done) {
+            status = LEGNET_SAMPLE_ADC_FAULT; /* the conversion started at SYNC never finished */
+            s->adc_fault = 1;
+        } else {
+            s->adc_fault = 0;
+            status = lg_convert(s->adc_raw, s->gain, s->offset, &value);
+        }
+        s->saturated = status == LEGNET_SAMPLE_SAT_LOW || status == LEGNET_SAMPLE_SAT_HIGH;
+    } else if (s->mode == LEGNET_MODE_TEST_PATTERN && seq_ok) {
+        have = 1;
+        value = (uint8_t)((LEGNET_PATTERN_SEQ_FACTOR * seq + LEGNET_PATTERN_ADDRESS_FACTOR * s->address
+                           + LEGNET_PATTERN_CONSTANT) & LEGNET_SAMPLE_MAX);
+    }
+    if (have && s->slot < LEGNET_N_SLAVES) {
+        uint8_t slot = s->slot;
+#ifdef LG_FAULT_WRONG_SLOT
+        slot = (uint8_t)((slot + 1) % LEGNET_N_SLAVES);
+#endif
+        struct lg_tx *tx = &p->tx[p->n_tx++];
+        tx->kind = LG_TX_SAMPLE;
+        tx->len = LEGNET_REPLY_SYMBOLS;
+        tx->delay = scaled(s->slot_ticks[slot] + LG_TICKS(LG_FAULT_LATE_US * 1000UL), rate);
+        if (status == LEGNET_SAMPLE_OK) {
+            for (uint8_t i = 0; i < LEGNET_REPLY_SYMBOLS; i++) /* most significant symbol first (SPEC 7.1) */
+                tx->data[i] = lg_encode((uint8_t)(value >> (6 * (LEGNET_REPLY_SYMBOLS - 1 - i))));
+        } else {
+            tx->data[0] = status_symbol(status); /* a status, padded with IDLE (SPEC 7.3) */
+            for (uint8_t i = 1; i < LEGNET_REPLY_SYMBOLS; i++)
+                tx->data[i] = LEGNET_IDLE;
+        }
+        s->replies++;
+    }
+    /* the response symbol due in this cycle, for a request completed in an earlier one (SPEC 6.4) */
+    if (s->resp_active) {
+        uint16_t j = (uint16_t)(s->cycle_no - s->resp_cycle - 1);
+        if (j < LEGNET_RESPONSE_LENGTH) {
+            struct lg_tx *tx = &p->tx[p->n_tx++];
+            tx->kind = LG_TX_MGMT;
+            tx->len = 1;
+            tx->delay = scaled(s->slot_ticks[LEGNET_N_SLAVES], rate);
+            tx->data[0] = lg_encode(s->resp[j]);
+        }
+        if (j >= LEGNET_RESPONSE_LENGTH - 1)
+            s->resp_active = 0; /* done, or the symbols' cycles have passed (missed syncs skip them) */
+    }
+    p->rx_on_delay = scaled(LG_TICKS(LEGNET_COLLECT_DELAY_NS), rate);
+}
+
+uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_ticks_t t_end)
+{
+    if (s->rx_state != RX_HUNT && (uint32_t)(t_end - s->last_char_end) > GAP_TICKS) {
+        s->rx_state = RX_HUNT; /* a truncated sync frame: no reply this cycle (SPEC 5.7) */
+        assemble(s, LG_MGMT_LOST);
+    }
+    s->last_char_end = t_end;
+    uint8_t sym = framing_error ? LEGNET_DECODE_INVALID : lg_decode(byte);
+    switch (s->rx_state) {
+    case RX_HUNT:
+        if (sym == LEGNET_DECODE_INVALID)
+            s->rx_errors++; /* counted, otherwise ignored (SPEC 9.2) */
+        else if (sym == LEGNET_SYM_SYNC) {
+            on_sync(s, t_end);
+            return LG_RX_SYNC;
+        }
+        return LG_RX_NOTHING;
+    case RX_SEQ:
+        if (sym == LEGNET_DECODE_INVALID)
+            s->rx_errors++;
+        s->seq = sym;
+        s->seq_valid = sym < 64;
+        s->rx_state = RX_MGMT;
+        return LG_RX_NOTHING;
+    default:
+        s->rx_state = RX_HUNT; /* the sync frame is complete */
+        end_of_frame(s, sym);
+        return LG_RX_FRAME;
+    }
+}

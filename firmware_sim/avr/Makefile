@@ -16,10 +16,11 @@ HOST_CFLAGS = -DF_CPU=$(F_CPU) -O1 -g -std=gnu11 $(WARN)
 HARNESS_CFLAGS = -O2 -std=gnu11 -Wall -Wextra -Wno-unused-parameter $(shell pkg-config --cflags simavr 2>/dev/null)
 HARNESS_LIBS = $(shell pkg-config --libs simavr 2>/dev/null || echo -lsimavr) -lelf -lm
 
-FAULT_late = -DLG_FAULT_LATE_US=40
+LATE_US ?= 40
+FAULT_late = -DLG_FAULT_LATE_US=$(LATE_US)
 FAULT_wrong-slot = -DLG_FAULT_WRONG_SLOT
 FAULT_ignore-commands = -DLG_FAULT_IGNORE_COMMANDS
-FIRMWARE = $(BUILD)/legnet-slave$(if $(FAULT),-$(FAULT)).elf
+FIRMWARE ?= $(BUILD)/legnet-slave$(if $(FAULT),-$(FAULT)).elf
 CORE = slave_core.c slave_core.h board.h legnet_protocol.h
 
 all: firmware host-tests avr-tests harness

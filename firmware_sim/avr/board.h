@@ -32,10 +32,12 @@
 #define LG_EE_CAL 0x10            /* CAL_0..CAL_15, 16-bit LE each */
 #define LG_EE_SIZE 0x30
 
-/* Timing of this firmware's interrupt paths, in CPU cycles, measured in the emulator (docs/avr.md): from the USART's
- * receive-complete flag to the timer read in USART_RX_vect, and from a Timer1 compare match to the UDR0 write. */
-#define LG_RX_ENTRY_CYCLES 24
-#define LG_TX_ENTRY_CYCLES 29
+/* Timing of this firmware's interrupt paths, in CPU cycles: from the USART's receive-complete flag to the TCNT1 read
+ * in USART_RX_vect (interrupt response and jump 7, register saves 38, the read 1: avr-objdump of the build), and from
+ * a Timer1 compare match to the UDR0 write (65: measured in the emulator as the mean reply offset with 0 here, less
+ * the receive side). Re-measure both after changing the interrupt handlers (docs/hil.md). */
+#define LG_RX_ENTRY_CYCLES 46
+#define LG_TX_ENTRY_CYCLES 65
 /* The receive-complete flag rises when the stop bit is sampled, half a bit before the stop bit ends (SPEC 5.2). */
 #define LG_RXC_BEFORE_STOP_END_CYCLES (F_CPU / LEGNET_BAUD / 2)
 

@@ -49,7 +49,6 @@ static void arm_next(void);
 static inline void fire(const struct event *e)
 {
     if (e->kind == EV_TX) {
-        UBRR0L = (uint8_t)LG_UBRR; /* restarts the baud prescaler so the start bit follows at once (datasheet 20.3.1) */
         for (uint8_t i = 0; i < e->len; i++)
             UDR0 = e->data[i]; /* the second character waits in UDR0's buffer: back to back (SPEC 3.1) */
     } else {

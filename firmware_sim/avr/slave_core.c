@@ -228,10 +228,11 @@ static void on_sync(struct lg_slave *s, lg_ticks_t t)
         uint32_t period = s->period_q4 >> 4;
         if (elapsed >= period / 2 && elapsed < period + period / 2) {
             cycles = 1;
-            /* the master's period in our ticks: our oscillator's error against the master's (SPEC 5.5) */
+            /* the master's period in our ticks: our oscillator's error against the master's (SPEC 5.5), averaged over
+             * about 32 cycles so that the master's own jitter barely moves it */
             int32_t dev = (int32_t)(elapsed * 16UL) - (int32_t)(LG_PERIOD_TICKS * 16UL);
             if (dev < (int32_t)(LG_PERIOD_TICKS / 4) && dev > -(int32_t)(LG_PERIOD_TICKS / 4)) {
-                s->period_q4 = (uint32_t)((int32_t)s->period_q4 + ((int32_t)(elapsed * 16UL) - (int32_t)s->period_q4) / 8);
+                s->period_q4 = (uint32_t)((int32_t)s->period_q4 + ((int32_t)(elapsed * 16UL) - (int32_t)s->period_q4) / 32);
                 int32_t d = (int32_t)s->period_q4 - (int32_t)(LG_PERIOD_TICKS * 16UL);
                 int32_t q16 = (d * 4096L) / (int32_t)LG_PERIOD_TICKS; /* (d/16) * 65536 / P */
                 if (q16 > DRIFT_CLAMP_Q16)

@@ -51,6 +51,17 @@ def cmd_slaves(args) -> int:
     from legnet.roles.slave_board import run_slaves
 
     cfg = config_from_args(args)
+    if args.avr:  # emulated ATmega328Ps running the C reference firmware (issue 10)
+        from legnet.boards.avr import run_avr_slaves
+
+        try:
+            ids = parse_ids(args.ids, cfg.protocol.n_slaves)
+            summary = run_avr_slaves(cfg, args.link, ids, args.fault, args.duration or cfg.run.duration_s or None,
+                                     log=log, lag_us=args.lag_us)
+        except (LinkError, RuntimeError) as exc:
+            raise ConfigError(str(exc)) from None
+        emit(summary, args.json)
+        return 0
     try:
         ids = parse_ids(args.ids, cfg.protocol.n_slaves)
         faults = parse_faults(args.fault)
@@ -146,6 +157,10 @@ def register(sub) -> None:
     slaves.add_argument("--ids", default="0-5", help="slave ids, e.g. 0-5 or 1,3 (default 0-5)")
     slaves.add_argument("--fault", action="append", metavar="FAULT",
                         help="late-reply-us=N, drop=P, corrupt=P, ignore-commands, stuck-sample (repeatable)")
+    slaves.add_argument("--avr", action="store_true",
+                        help="emulated ATmega328P boards running the C reference firmware (simavr; docs/hil.md)")
+    slaves.add_argument("--lag-us", type=int, default=2000, metavar="US",
+                        help="--avr: how far the emulation runs behind the wall clock (default 2000)")
     slaves.add_argument("--duration", type=float, metavar="SECONDS")
     slaves.add_argument("--seed", type=int)
     slaves.add_argument("--config", metavar="FILE")

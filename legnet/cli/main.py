@@ -6,10 +6,10 @@ import argparse
 import sys
 
 from legnet import __version__
-from legnet.cli import estimation, hil, records, run
+from legnet.cli import estimation, firmware, hil, records, run
 from legnet.config import ConfigError
 
-VERB_GROUPS = (run, records, hil, estimation)
+VERB_GROUPS = (run, records, hil, estimation, firmware)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -75,6 +75,7 @@ class TargetDriver:
         self.k = 0
         self.history: list[CycleResult] = []
         self.late_deliveries = 0  # replies this host received after their cycle closed (timed links file them anyway)
+        self.max_late_cycles = 0  # how many cycles after its own the latest of them arrived
         if self.virtual:
             self._now = 0
             self.slaves = [
@@ -175,6 +176,7 @@ class TargetDriver:
                     result.stray.append(f)
                     continue
                 self.late_deliveries += 1
+                self.max_late_cycles = min(30, max(self.max_late_cycles, self.k - owner.k))
             off = f.t_start_ns - owner.t_sync_ns
             slot = (off - first + step // 2) // step
             if not 0 <= slot <= self.params.n_slaves:
@@ -191,8 +193,14 @@ class TargetDriver:
 
     def cycles(self, n: int, **kw) -> list[CycleResult]:
         out = [self.cycle(**kw) for _ in range(n)]
-        self.cycle()  # one more cycle collects replies the host received late (its own are discarded)
+        self.collect_late()
         return out
+
+    def collect_late(self) -> None:
+        """More cycles collect replies this host receives late (their own replies are discarded): one, or as many as
+        the latest reply so far came late (an emulated board runs behind the wall clock), at most 30."""
+        for _ in range(1 + self.max_late_cycles):
+            self.cycle()
 
     # ---------------------------------------------------------------- management
     def request(self, req: Request, *, idle_before: int = 1, retries: int = 2) -> tuple[Response | None, list[CycleResult]]:
@@ -206,12 +214,14 @@ class TargetDriver:
             resp, rs = self._request_once(req, idle_before)
             results += rs
             if resp is not None:
-                return resp, results
+                break
             if any(r.off_grid for r in rs) and free < 20:
                 free += 1
             else:
                 failures += 1
-        return None, results
+        for _ in range(self.max_late_cycles):  # the last cycles' sample replies are still on their way
+            self.cycle(None)
+        return resp, results
 
     def _request_once(self, req: Request, idle_before: int) -> tuple[Response | None, list[CycleResult]]:
         """Send a request one symbol per cycle after ``idle_before`` IDLE cycles, then collect the 7-symbol response

@@ -7,9 +7,12 @@
  * so what leaves this process carries the firmware's slot timing, not the host's scheduling (SPEC 11.2).
  *
  * Corrections of simavr 1.6 made here (../../shared/reference/avr.md): simavr raises receive-complete one 11-bit
- * "byte time" after a character is injected, so a character whose first bit is at T is injected at
- * T + 9.5 bits - cycles_per_byte, which raises RXC when a real USART samples the stop bit; output bytes are handed over
- * at the UDR0 write, so the harness serialises them itself (a byte starts when the line is free); the sleep callback
+ * "byte time" after a character is injected and queues a character behind an unread one, so the harness forces that
+ * pump period to 1 us and injects a character whose first bit is at T at T + 9.5 bits - 1 us: RXC rises when a real
+ * USART samples the stop bit, whatever came before; output bytes are handed over
+ * at the UDR0 write, so the harness serialises them itself (a byte starts when the line is free; characters written
+ * within a bit time of each other form one frame, so a frame leaves as soon as it is known, not when its last stop
+ * bit has been emulated: firmware fills UDR0's buffer at once, as this firmware does); the sleep callback
  * never usleeps (the harness paces the emulation); the UART's poll-sleep and stdio flags are cleared; AVcc is 5 V.
  *
  * Its peer (legnet/boards/avr.py) speaks little-endian binary records on stdin / stdout:
@@ -51,6 +54,7 @@
 #define CYCLES_PER_BIT (F_CPU_HZ / BAUD)
 #define CYCLES_PER_CHAR (10 * CYCLES_PER_BIT)
 #define RXC_AFTER_START ((19 * CYCLES_PER_BIT) / 2) /* the stop bit is sampled 9.5 bits after the start edge */
+#define UART_PUMP_CYCLES 16 /* simavr's receive pump period, forced: RXC rises 1 us after a character is injected */
 
 struct rx_char { uint64_t at; uint8_t byte; };
 struct strain_point { int64_t t_ns; int32_t uv; };
@@ -66,6 +70,7 @@ struct board {
     uint8_t tx[MAX_FRAME];
     int tx_len;
     uint64_t tx_start, line_free; /* cycles: first bit of the frame; when the line is free again */
+    uint64_t tx_written;          /* cycle of the last UDR0 write */
     struct strain_point strain[STRAIN_POINTS];
     unsigned n_strain;
     /* interrupt timing: entry cycle per nesting level, worst duration per vector */
@@ -81,6 +86,11 @@ static struct board boards[MAX_BOARDS];
 static int n_boards = 6;
 static int64_t t0_ns;
 static uint64_t late_inputs, frames_in, bad_input;
+/* how long after its first bit a master frame reached the harness: counts per bucket (upper bounds in us) */
+static const int64_t delay_bucket_us[] = {250, 500, 1000, 2000, 3000, 5000, 10000, 20000, INT64_MAX};
+#define N_DELAY_BUCKETS (sizeof delay_bucket_us / sizeof delay_bucket_us[0])
+static uint64_t delay_hist[N_DELAY_BUCKETS];
+static int64_t delay_max_ns;
 static volatile sig_atomic_t stopping;
 static int raw_output; /* --selftest: UART bytes as they are, not records */
 
@@ -131,8 +141,7 @@ static void board_receive(struct board *b, int64_t t_start, const uint8_t *data,
 {
     uint64_t first = ns_to_cycles(t_start);
     uint64_t now = b->avr->cycle;
-    uint64_t per_byte = b->uart->cycles_per_byte ? b->uart->cycles_per_byte : 11 * CYCLES_PER_BIT;
-    uint64_t inject0 = first + RXC_AFTER_START > per_byte ? first + RXC_AFTER_START - per_byte : 0;
+    uint64_t inject0 = first + RXC_AFTER_START - UART_PUMP_CYCLES;
     if (inject0 <= now) { /* arrived too late for its own time: the frame keeps its shape, shifted */
         if (b->index == 0)
             late_inputs++;
@@ -182,6 +191,7 @@ static void uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
         b->tx_start = start;
     b->tx[b->tx_len++] = (uint8_t)value;
     b->line_free = start + CYCLES_PER_CHAR;
+    b->tx_written = now;
 }
 
 /* ---- ADC0: sample and hold at the conversion's start ---- */
@@ -262,12 +272,16 @@ static int run_until(struct board *b, uint64_t target)
     while (avr->cycle < target) {
         int state = avr_run(avr);
         track_isr(b);
+        /* simavr paces RXC by its own (11-bit) byte time and restarts that on every UBRR write: the harness times
+         * the characters itself, so the pump only hands each one over (1 us after it is injected) */
+        if (b->uart->cycles_per_byte != UART_PUMP_CYCLES)
+            b->uart->cycles_per_byte = UART_PUMP_CYCLES;
         if (state == cpu_Done || state == cpu_Crashed)
             return state;
-        if (b->tx_len && avr->cycle >= b->line_free)
-            flush_tx(b); /* the frame's last stop bit has gone out */
+        if (b->tx_len && avr->cycle >= b->tx_written + CYCLES_PER_BIT)
+            flush_tx(b); /* no further character within a bit time: the frame is complete (see FRAME_GAP) */
     }
-    if (b->tx_len && avr->cycle >= b->line_free)
+    if (b->tx_len && avr->cycle >= b->tx_written + CYCLES_PER_BIT)
         flush_tx(b);
     return avr->state;
 }
@@ -302,6 +316,13 @@ static int handle_input(void)
             memcpy(&t, inbuf + p + 1, 8);
             if (len >= 1 && len <= MAX_FRAME) {
                 frames_in++;
+                int64_t delay = mono_ns() - t;
+                if (delay > delay_max_ns)
+                    delay_max_ns = delay;
+                unsigned k = 0;
+                while (delay > delay_bucket_us[k] * 1000 && k + 1 < N_DELAY_BUCKETS)
+                    k++;
+                delay_hist[k]++;
                 for (int i = 0; i < n_boards; i++)
                     board_receive(&boards[i], t, inbuf + p + 10, len);
             } else
@@ -371,7 +392,11 @@ static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uin
     avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_OUT_TRIGGER), adc_trigger, b);
     if (ee_len > 0) {
         avr_eeprom_desc_t d = {.ee = (uint8_t *)ee, .offset = 0, .size = (uint32_t)ee_len};
-        if (avr_ioctl(b->avr, AVR_IOCTL_EEPROM_SET, &d) != 0)
+        avr_ioctl(b->avr, AVR_IOCTL_EEPROM_SET, &d); /* simavr 1.6 returns -1 even when it worked */
+        uint8_t check[1024];
+        avr_eeprom_desc_t g = {.ee = check, .offset = 0, .size = (uint32_t)ee_len};
+        avr_ioctl(b->avr, AVR_IOCTL_EEPROM_GET, &g);
+        if (memcmp(check, ee, (size_t)ee_len) != 0)
             return -1;
     }
     return 0;
@@ -380,8 +405,14 @@ static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uin
 static void print_stats(void)
 {
     char js[4096];
-    int n = snprintf(js, sizeof js, "{\"frames_in\":%" PRIu64 ",\"late_inputs\":%" PRIu64 ",\"bad_input\":%" PRIu64 ",\"boards\":[",
-                     frames_in, late_inputs, bad_input);
+    int n = snprintf(js, sizeof js, "{\"frames_in\":%" PRIu64 ",\"late_inputs\":%" PRIu64 ",\"bad_input\":%" PRIu64
+                     ",\"input_delay_max_us\":%" PRId64 ",\"input_delay_us_histogram\":{",
+                     frames_in, late_inputs, bad_input, delay_max_ns / 1000);
+    for (unsigned k = 0; k < N_DELAY_BUCKETS; k++)
+        n += snprintf(js + n, sizeof js - (size_t)n, "%s\"%s%" PRId64 "\":%" PRIu64, k ? "," : "",
+                      k + 1 < N_DELAY_BUCKETS ? "<=" : ">", k + 1 < N_DELAY_BUCKETS ? delay_bucket_us[k] : delay_bucket_us[k - 1],
+                      delay_hist[k]);
+    n += snprintf(js + n, sizeof js - (size_t)n, "},\"boards\":[");
     for (int i = 0; i < n_boards && n < (int)sizeof js - 300; i++) {
         struct board *b = &boards[i];
         n += snprintf(js + n, sizeof js - (size_t)n,
@@ -433,7 +464,7 @@ static void usage(void)
 int main(int argc, char **argv)
 {
     const char *elf = NULL;
-    int64_t lag_ns = 2000000;
+    int64_t lag_ns = 2000000; /* legnet/boards/avr.py passes its own */
     int tick_us = 200;
     int self = 0;
     static uint8_t ee[MAX_BOARDS][1024];

@@ -230,7 +230,7 @@ static void test_drift(void)
     setup(5);
     lg_ticks_t t = 0;
     uint32_t period = PERIOD_T + PERIOD_T * 3 / 1000;
-    for (uint8_t i = 0; i < 80; i++) {
+    for (uint16_t i = 0; i < 300; i++) {
         t += period;
         sync_frame(t, i & 63, LEGNET_IDLE, 512);
     }

@@ -1,0 +1,1 @@
+"""Emulated bench boards that run real firmware (the AVR reference slave on simavr)."""

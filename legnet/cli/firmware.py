@@ -1,0 +1,39 @@
+"""Firmware tooling: `legnet codegen c --out DIR` (the protocol as a C header for slave firmware)."""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+from legnet.config import ConfigError
+
+
+def cmd_codegen(args) -> int:
+    from protocol.c_header import HEADER_NAME, render_c_header
+
+    from legnet.cli.common import config_from_args
+
+    cfg = config_from_args(args)
+    out = Path(args.out)
+    if not out.is_dir():
+        raise ConfigError(f"--out {args.out}: not a directory")
+    text = render_c_header(cfg.protocol)
+    target = out / HEADER_NAME
+    fd, tmp = tempfile.mkstemp(dir=out, prefix=".legnet_protocol.", suffix=".h")  # atomic: never a half-written header
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, target)
+    except OSError as exc:
+        os.unlink(tmp)
+        raise ConfigError(f"--out {args.out}: {exc.strerror}") from None
+    print(target)
+    return 0
+
+
+def register(sub) -> None:
+    codegen = sub.add_parser("codegen", help="generate code from the protocol definition")
+    codegen.add_argument("language", choices=["c"], help="c: legnet_protocol.h for slave firmware")
+    codegen.add_argument("--out", required=True, metavar="DIR", help="folder to write legnet_protocol.h into")
+    codegen.add_argument("--config", metavar="FILE", help="protocol parameters from this TOML file (default: SPEC defaults)")
+    codegen.set_defaults(func=cmd_codegen, clock=None, ber=None, seed=None, duration=None, status_interval=None)

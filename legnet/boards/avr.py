@@ -258,6 +258,69 @@ class AvrHarness:
                 return
 
 
+class LockstepHarness:
+    """legnet-avr-board --lockstep, driven synchronously: time is the caller's (ns from 0), the boards advance only when
+    told, so a run is deterministic and as fast as the host allows (the conformance suite's ``avr://`` target)."""
+
+    def __init__(self, build_: Build, eeproms: list[bytes]):
+        args = [str(build_.harness), "--lockstep", "--boards", str(len(eeproms))]
+        for ee in eeproms:
+            args += ["--eeprom", ee.hex()]
+        self.proc = subprocess.Popen(args + [str(build_.firmware)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE)
+        self.stats: dict | None = None
+        head = self.proc.stdout.read(10)
+        if len(head) != 10 or head[:1] != b"R":
+            err = self.proc.stderr.read().decode(errors="replace").strip()
+            self.close()
+            raise RuntimeError(f"legnet-avr-board did not start: {err or 'no READY'}")
+
+    def frame(self, t_start_ns: int, data: bytes) -> None:
+        self.proc.stdin.write(b"F" + struct.pack("<qB", t_start_ns, len(data)) + data)
+
+    def strain(self, board: int, t_ns: int, uv: int) -> None:
+        self.proc.stdin.write(b"S" + struct.pack("<Bqi", board, t_ns, uv))
+
+    def advance(self, t_ns: int) -> list[tuple[int, int, bytes]]:
+        """Run every board up to t_ns; the frames they sent meanwhile, as (board index, first-bit ns, data)."""
+        self.proc.stdin.write(b"A" + struct.pack("<q", t_ns))
+        self.proc.stdin.flush()
+        out = []
+        rd = self.proc.stdout
+        while True:
+            kind = rd.read(1)
+            if kind == b"F":
+                board, t, n = struct.unpack("<BqB", rd.read(10))
+                out.append((board, t, rd.read(n)))
+            elif kind == b"D":
+                rd.read(8)
+                return out
+            else:
+                err = self.proc.stderr.read().decode(errors="replace").strip() if kind == b"" else ""
+                raise RuntimeError(f"legnet-avr-board stopped: {err or kind!r}")
+
+    def close(self) -> dict | None:
+        proc = self.proc
+        if proc.poll() is None:
+            try:
+                proc.stdin.write(b"Q")
+                proc.stdin.close()
+                rest = proc.stdout.read()
+                if rest[:1] == b"T":
+                    (n,) = struct.unpack_from("<H", rest, 1)
+                    self.stats = json.loads(rest[3 : 3 + n])
+            except (BrokenPipeError, ValueError):
+                pass
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        for f in (proc.stdout, proc.stderr):
+            f.close()
+        return self.stats
+
+
 # ---------------------------------------------------------------------------------------------- the board on a link
 class AvrBoard:
     """Emulated AVR slave units behind one link: what the link brings goes to every board's UART, what the boards send

@@ -101,7 +101,13 @@ def cmd_conformance(args) -> int:
     from legnet.links.url import LinkError, parse_link_url
 
     try:
-        parse_link_url(args.target)
+        spec = parse_link_url(args.target)
+        if spec.scheme == "avr":  # the firmware defect is a build of its own: refuse a wrong one before the suite runs
+            from legnet.boards.avr import INSTALL_HINT, missing_tools, parse_avr_faults
+
+            parse_avr_faults([spec.options["fault"]] if spec.options.get("fault") else [])
+            if missing_tools():
+                raise ConfigError(f"avr:// needs {', '.join(missing_tools())}: {INSTALL_HINT}")
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
     fd, results_path = tempfile.mkstemp(suffix=".json")

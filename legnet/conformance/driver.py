@@ -3,6 +3,8 @@ every reply with its offset from its slot's nominal start (SPEC 5).
 
 Targets:
 - ``virtual://`` (``?ids=0-5``): slave firmware models in this process, on a virtual timeline: exact times;
+- ``avr://`` (``?ids=0-5&fault=F``): the C reference firmware on emulated ATmega328Ps (legnet/boards/avr.py), stepped
+  in lock-step with this driver's virtual timeline: exact, deterministic, the firmware's own timing;
 - any transport URL (``serial://``, ``pty://``, ``tcp://``, ``tcp-listen://``, ``udp://``, ``can://``): the real-time clock.
 """
 from __future__ import annotations
@@ -72,6 +74,7 @@ class TargetDriver:
             ids = parse_ids(self.spec.options["ids"], self.params.n_slaves)
         self.ids = ids if ids is not None else list(range(self.params.n_slaves))
         self.virtual = self.spec.scheme == "virtual"
+        self.avr = self.spec.scheme == "avr"
         self.k = 0
         self.history: list[CycleResult] = []
         self.late_deliveries = 0  # replies this host received after their cycle closed (timed links file them anyway)
@@ -84,6 +87,11 @@ class TargetDriver:
                 for a in self.ids
             ]
             self.allowance_ns = 0
+        elif self.avr:
+            self._now = 10_000_000  # the firmware has booted by then
+            self.harness = _avr_harness(self.spec.options, self.ids, self.params)
+            self.allowance_ns = 0
+            self.warm_up()
         else:
             self.clock = RealtimeClock()
             self.loop = asyncio.new_event_loop()
@@ -99,14 +107,17 @@ class TargetDriver:
         self.t0 = self.clock.now_ns() + 5_000_000
 
     def warm_up(self, max_cycles: int = 600) -> None:
-        """Cycles until every slave answers (a freshly connected target may need a moment to notice its peer)."""
+        """Cycles until every slave answers (a freshly connected target may need a moment to notice its peer); the
+        cycle before the last counts too, as its late replies have come in by now."""
         for _ in range(max_cycles):
-            r = self.cycle()
-            if all(r.replies.get(a) for a in self.ids):
+            self.cycle()
+            if any(all(r.replies.get(a) for a in self.ids) for r in self.history[-2:]):
                 return
 
     def close(self) -> None:
-        if not self.virtual:
+        if self.avr:
+            self.harness.close()
+        elif not self.virtual:
             self.loop.run_until_complete(self.link.aclose())
             self.clock.close()
             self.loop.close()
@@ -124,6 +135,23 @@ class TargetDriver:
             for fw in self.slaves:
                 for tx in fw.receive(frame, t_end):
                     out.append(RxFrame(tx.t_start_ns, tx.t_start_ns + self.params.airtime_ns(len(tx.data)), tx.data))
+        self._now += round(self.schedule.period_ns)
+        return t, out
+
+    def _exchange_avr(self, frame: bytes | None, raw: list[bytes]) -> tuple[int, list[RxFrame]]:
+        """The emulated boards, as the link path sees them: garbage half a cycle before the sync, the sync at t; the
+        boards run up to half a cycle after it (the next cycle's garbage may start there), so the cycle's last replies
+        come with the next exchange and are filed under their own cycle, as late replies on a link are."""
+        t = self._now
+        half = int(self.schedule.period_ns // 2)
+        t_junk = t - half
+        for junk in raw:
+            self.harness.frame(t_junk, junk)
+            t_junk += self.params.airtime_ns(len(junk))
+        if frame is not None:
+            self.harness.frame(t, frame)
+        out = [RxFrame(ts, ts + self.params.airtime_ns(len(data)), data, "", self.ids[board])
+               for board, ts, data in self.harness.advance(t + half - 1)]
         self._now += round(self.schedule.period_ns)
         return t, out
 
@@ -160,6 +188,8 @@ class TargetDriver:
         data = encode_sync(seq, mgmt, self.params.preamble_chars) if frame == "sync" else frame
         if self.virtual:
             t_sync, frames = self._exchange_virtual(data, list(raw))
+        elif self.avr:
+            t_sync, frames = self._exchange_avr(data, list(raw))
         else:
             t_sync, frames = self.loop.run_until_complete(self._exchange_link(data, list(raw)))
         result = CycleResult(self.k, seq, t_sync, off_grid=getattr(self, "_off_grid", False))
@@ -252,3 +282,17 @@ class TargetDriver:
             return parse_response(symbols), results
         except ProtocolError:
             return None, results
+
+
+def _avr_harness(options: dict, ids: list[int], params: ProtocolParams):
+    """Emulated AVR boards for ``avr://``: the firmware (``fault=late-reply-us=N|wrong-slot|ignore-commands``: a
+    defect compiled in), one board per id with its EEPROM, ADC0 at a constant strain per board."""
+    from firmware_sim.adc import factory_offset_q4
+    from legnet.boards.avr import LockstepHarness, build, eeprom_image, front_end_uv, parse_avr_faults
+
+    fault, late_us = parse_avr_faults([options["fault"]] if options.get("fault") else [])
+    harness = LockstepHarness(build(fault, late_us),
+                              [eeprom_image(a, True, factory_offset_q4(AdcParams(), params.sample_bits)) for a in ids])
+    for i, a in enumerate(ids):
+        harness.strain(i, 0, front_end_uv(300.0 + 50 * a))  # as virtual:// (ConstantStrain(300 + 50 a))
+    return harness

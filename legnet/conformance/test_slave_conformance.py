@@ -174,6 +174,7 @@ def test_garbage_bytes_do_not_stop_the_slaves(legnet_target, clause):
     t = legnet_target
     junk = [bytes([0x00, 0xFF, 0x13, int(Control.IDLE), encode_data(5), 0x81, PREAMBLE_BYTE])]
     results = [t.cycle(None, raw=junk) for _ in range(30)]
+    t.collect_late()  # replies a target delivers late are filed under their own cycles
     answered = _answered(t, results)
     clause("9.2", detail=f"answered {answered} of 30 with garbage before every sync")
     assert all(n == 30 for n in answered.values()), f"SPEC 9.2: garbage stopped replies: {answered}"
@@ -220,6 +221,7 @@ def test_a_corrupted_request_is_dropped_and_the_next_works(legnet_target, clause
     for s in symbols:
         t.cycle(s)
     answers = [t.cycle(None) for _ in range(7)]
+    t.collect_late()
     assert not any(r.replies.get(t.params.n_slaves) for r in answers), "SPEC 6.5: a request with a bad CRC was answered"
     r, _ = t.request(Request(a, Op.READ, Reg.CAL_0 + 7))
     assert r is not None, "SPEC 6.4: no answer to a well-framed READ after a request with a bad CRC"

@@ -25,7 +25,7 @@ class LinkSpec:
             raise LinkError(f"{self.url}: option {name}={self.options[name]!r} is not a valid {cast.__name__}") from None
 
 
-SCHEMES = ("serial", "loop", "pty", "tcp", "tcp-listen", "udp", "can", "virtual")
+SCHEMES = ("serial", "loop", "pty", "tcp", "tcp-listen", "udp", "can", "virtual", "avr")
 
 
 def parse_link_url(url: str) -> LinkSpec:

@@ -18,10 +18,14 @@
  * Its peer (legnet/boards/avr.py) speaks little-endian binary records on stdin / stdout:
  *   in   'F' t_start:i64 len:u8 data      a master frame for every board, first bit at t_start (ns, CLOCK_MONOTONIC)
  *        'S' board:u8 t:i64 uv:i32        the voltage on a board's ADC0 from time t on (linearly interpolated)
+ *        'A' t:i64                        --lockstep only: run every board up to time t, then answer 'D'
  *        'Q'                              stop
  *   out  'R' n:u8 t0:i64                  ready: every board loaded and running
  *        'F' board:u8 t_start:i64 len:u8 data   a frame a board sent
+ *        'D' t:i64                        --lockstep: every board has run up to t (its frames came before)
  *        'T' len:u16 json                 statistics, once, at the end
+ * With --lockstep the wall clock plays no part: time is what the peer says (t0 = 0), the emulation advances only on
+ * 'A', so a run is deterministic and as fast as the host allows (the conformance suite's avr:// target).
  * With --selftest it runs one board as fast as it can until the firmware stops (sleep with interrupts off) and copies
  * its UART output to stdout: the firmware's unit tests run on the emulator this way.
  */
@@ -80,12 +84,17 @@ struct board {
     uint64_t isr_max[32];
     uint64_t isr_count[32];
     uint64_t frames_out, adc_conversions;
+    /* the receiver's last off interval [deaf_start, deaf_end) in cycles (deaf_end = UINT64_MAX while still off) */
+    int rx_on;
+    uint64_t deaf_start, deaf_end;
+    uint64_t deaf_drops, ran_ahead_cycles;
 };
 
 static struct board boards[MAX_BOARDS];
 static int n_boards = 6;
 static int64_t t0_ns;
 static uint64_t late_inputs, frames_in, bad_input;
+#define RUN_AHEAD_NS 10000000LL /* a deaf board runs at most this far ahead of the wall clock */
 /* how long after its first bit a master frame reached the harness: counts per bucket (upper bounds in us) */
 static const int64_t delay_bucket_us[] = {250, 500, 1000, 2000, 3000, 5000, 10000, 20000, INT64_MAX};
 #define N_DELAY_BUCKETS (sizeof delay_bucket_us / sizeof delay_bucket_us[0])
@@ -93,6 +102,7 @@ static uint64_t delay_hist[N_DELAY_BUCKETS];
 static int64_t delay_max_ns;
 static volatile sig_atomic_t stopping;
 static int raw_output; /* --selftest: UART bytes as they are, not records */
+static int lockstep;   /* --lockstep: time is the peer's */
 
 static int64_t mono_ns(void)
 {
@@ -137,22 +147,33 @@ static avr_cycle_count_t inject(avr_t *avr, avr_cycle_count_t when, void *param)
     return b->rx_tail != b->rx_head ? b->rxq[b->rx_tail % RXQ].at : 0;
 }
 
+static int deaf_at(const struct board *b, uint64_t at) { return at >= b->deaf_start && at < b->deaf_end; }
+
 static void board_receive(struct board *b, int64_t t_start, const uint8_t *data, int len)
 {
     uint64_t first = ns_to_cycles(t_start);
     uint64_t now = b->avr->cycle;
-    uint64_t inject0 = first + RXC_AFTER_START - UART_PUMP_CYCLES;
-    if (inject0 <= now) { /* arrived too late for its own time: the frame keeps its shape, shifted */
-        if (b->index == 0)
-            late_inputs++;
-        inject0 = now + 1;
-    }
+    uint64_t shift = 0;
     for (int i = 0; i < len; i++) {
+        uint64_t at = first + RXC_AFTER_START - UART_PUMP_CYCLES + (uint64_t)i * CYCLES_PER_CHAR + shift;
+        if (at <= now) {
+            if (deaf_at(b, at)) { /* this board ran ahead with its receiver off: it would not have heard it */
+                b->deaf_drops++;
+                continue;
+            }
+            /* arrived too late for its own time: the rest of the frame keeps its shape, shifted */
+            if (!shift && b->index == 0)
+                late_inputs++;
+            shift += now + 1 - at;
+            at = now + 1;
+        }
         if (b->rx_head - b->rx_tail >= RXQ)
             break;
-        b->rxq[b->rx_head % RXQ] = (struct rx_char){inject0 + (uint64_t)i * CYCLES_PER_CHAR, data[i]};
+        b->rxq[b->rx_head % RXQ] = (struct rx_char){at, data[i]};
         b->rx_head++;
     }
+    if (b->rx_tail == b->rx_head)
+        return;
     uint64_t next = b->rxq[b->rx_tail % RXQ].at;
     avr_cycle_timer_register(b->avr, next > now ? next - now : 1, inject, b);
 }
@@ -264,6 +285,19 @@ static avr_cycle_count_t stop_here(avr_t *avr, avr_cycle_count_t when, void *par
     return 0;
 }
 
+static void track_receiver(struct board *b)
+{
+    int on = avr_regbit_get(b->avr, b->uart->rxen) != 0;
+    if (on == b->rx_on)
+        return;
+    if (!on) {
+        b->deaf_start = b->avr->cycle;
+        b->deaf_end = UINT64_MAX;
+    } else
+        b->deaf_end = b->avr->cycle;
+    b->rx_on = on;
+}
+
 static int run_until(struct board *b, uint64_t target)
 {
     avr_t *avr = b->avr;
@@ -272,6 +306,7 @@ static int run_until(struct board *b, uint64_t target)
     while (avr->cycle < target) {
         int state = avr_run(avr);
         track_isr(b);
+        track_receiver(b);
         /* simavr paces RXC by its own (11-bit) byte time and restarts that on every UBRR write: the harness times
          * the characters itself, so the pump only hands each one over (1 us after it is injected) */
         if (b->uart->cycles_per_byte != UART_PUMP_CYCLES)
@@ -290,6 +325,38 @@ static int run_until(struct board *b, uint64_t target)
 static uint8_t inbuf[65536];
 static size_t inlen;
 
+static int lockstep;
+
+/* Run every board up to target. In real time a board whose receiver is off runs on, up to RUN_AHEAD_NS ahead of
+ * the wall clock, until it is listening again: nothing that arrives meanwhile could reach it (SPEC 5.6: this firmware
+ * is deaf from the end of a sync frame to the end of the cycle's replies), so its replies leave as soon as its sync
+ * frame has been emulated, not `lag` after their own times. A frame that arrives for a time the board spent deaf is
+ * dropped, as its receiver would have dropped it. */
+static int run_board(struct board *b, uint64_t target, uint64_t ahead_limit)
+{
+    int state = run_until(b, target);
+    while (!lockstep && state != cpu_Done && state != cpu_Crashed && !b->rx_on && b->avr->cycle < ahead_limit) {
+        uint64_t from = b->avr->cycle;
+        state = run_until(b, from + 16 * CYCLES_PER_BIT < ahead_limit ? from + 16 * CYCLES_PER_BIT : ahead_limit);
+        b->ran_ahead_cycles += b->avr->cycle - from;
+    }
+    return state;
+}
+
+static int run_all(uint64_t target)
+{
+    uint64_t ahead_limit = lockstep ? target : ns_to_cycles(mono_ns() + RUN_AHEAD_NS);
+    for (int i = 0; i < n_boards; i++) {
+        int state = run_board(&boards[i], target, ahead_limit);
+        if (state == cpu_Done || state == cpu_Crashed) {
+            fprintf(stderr, "legnet-avr-board: board %d firmware stopped (%s) at cycle %" PRIu64 "\n", i,
+                    state == cpu_Done ? "sleep with interrupts off" : "crashed", (uint64_t)boards[i].avr->cycle);
+            return -1;
+        }
+    }
+    return 0;
+}
+
 static int handle_input(void)
 {
     ssize_t k = read(0, inbuf + inlen, sizeof inbuf - inlen);
@@ -306,6 +373,23 @@ static int handle_input(void)
         uint8_t type = inbuf[p];
         if (type == 'Q')
             return -1;
+        if (type == 'A') {
+            if (left < 9)
+                break;
+            int64_t t;
+            memcpy(&t, inbuf + p + 1, 8);
+            p += 9;
+            if (!lockstep) {
+                bad_input++;
+                continue;
+            }
+            if (run_all(ns_to_cycles(t)) < 0)
+                return -2;
+            uint8_t done[9] = {'D'};
+            memcpy(done + 1, &t, 8);
+            write_all(done, sizeof done);
+            continue;
+        }
         if (type == 'F') {
             if (left < 10)
                 break;
@@ -316,7 +400,7 @@ static int handle_input(void)
             memcpy(&t, inbuf + p + 1, 8);
             if (len >= 1 && len <= MAX_FRAME) {
                 frames_in++;
-                int64_t delay = mono_ns() - t;
+                int64_t delay = lockstep ? 0 : mono_ns() - t; /* lock-step: time is the peer's */
                 if (delay > delay_max_ns)
                     delay_max_ns = delay;
                 unsigned k = 0;
@@ -368,6 +452,8 @@ static int parse_hex(const char *s, uint8_t *out, int max)
 static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uint8_t *ee, int ee_len)
 {
     b->index = index;
+    b->rx_on = 0;
+    b->deaf_start = b->deaf_end = 0; /* no deaf interval yet: the receiver is off until the firmware enables it */
     b->avr = avr_make_mcu_by_name("atmega328p");
     if (!b->avr)
         return -1;
@@ -418,9 +504,11 @@ static void print_stats(void)
         n += snprintf(js + n, sizeof js - (size_t)n,
                       "%s{\"frames_out\":%" PRIu64 ",\"adc_conversions\":%" PRIu64 ",\"cycles\":%" PRIu64
                       ",\"rx_isr_max_cycles\":%" PRIu64 ",\"timer_isr_max_cycles\":%" PRIu64 ",\"adc_isr_max_cycles\":%" PRIu64
-                      ",\"rx_isr_count\":%" PRIu64 ",\"timer_isr_count\":%" PRIu64 "}",
+                      ",\"rx_isr_count\":%" PRIu64 ",\"timer_isr_count\":%" PRIu64 ",\"deaf_drops\":%" PRIu64
+                      ",\"ran_ahead_ms\":%" PRIu64 "}",
                       i ? "," : "", b->frames_out, b->adc_conversions, (uint64_t)b->avr->cycle, b->isr_max[18],
-                      b->isr_max[11], b->isr_max[21], b->isr_count[18], b->isr_count[11]);
+                      b->isr_max[11], b->isr_max[21], b->isr_count[18], b->isr_count[11], b->deaf_drops,
+                      (uint64_t)(b->ran_ahead_cycles / (F_CPU_HZ / 1000)));
     }
     n += snprintf(js + n, sizeof js - (size_t)n, "]}");
     uint8_t hdr[3] = {'T', (uint8_t)(n & 0xff), (uint8_t)(n >> 8)};
@@ -458,7 +546,7 @@ static int selftest(elf_firmware_t *fw, uint64_t max_cycles)
 
 static void usage(void)
 {
-    fprintf(stderr, "usage: legnet-avr-board [--boards N] [--lag-us US] [--eeprom HEX]... [--selftest] FIRMWARE.elf\n");
+    fprintf(stderr, "usage: legnet-avr-board [--boards N] [--lag-us US] [--tick-us US] [--eeprom HEX]... [--lockstep | --selftest] FIRMWARE.elf\n");
 }
 
 int main(int argc, char **argv)
@@ -485,6 +573,8 @@ int main(int argc, char **argv)
             n_ee++;
         } else if (!strcmp(argv[i], "--selftest"))
             self = 1;
+        else if (!strcmp(argv[i], "--lockstep"))
+            lockstep = 1;
         else if (argv[i][0] == '-') {
             usage();
             return 2;
@@ -511,14 +601,15 @@ int main(int argc, char **argv)
     signal(SIGINT, on_signal);
     signal(SIGTERM, on_signal);
     signal(SIGPIPE, SIG_IGN);
-    t0_ns = mono_ns();
+    t0_ns = lockstep ? 0 : mono_ns();
     for (int i = 0; i < n_boards; i++) {
         if (setup_board(&boards[i], i, &fw, i < n_ee ? ee[i] : NULL, i < n_ee ? ee_len[i] : 0) != 0) {
             fprintf(stderr, "legnet-avr-board: could not set up board %d\n", i);
             return 2;
         }
     }
-    fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
+    if (!lockstep)
+        fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
     uint8_t ready[10] = {'R', (uint8_t)n_boards};
     memcpy(ready + 2, &t0_ns, 8);
     write_all(ready, sizeof ready);
@@ -526,16 +617,17 @@ int main(int argc, char **argv)
     int rc = 0;
     struct pollfd pfd = {.fd = 0, .events = POLLIN};
     while (!stopping) {
-        int64_t target_ns = mono_ns() - lag_ns;
-        uint64_t target = ns_to_cycles(target_ns);
-        for (int i = 0; i < n_boards; i++) {
-            int state = run_until(&boards[i], target);
-            if (state == cpu_Done || state == cpu_Crashed) {
-                fprintf(stderr, "legnet-avr-board: board %d firmware stopped (%s) at cycle %" PRIu64 "\n", i,
-                        state == cpu_Done ? "sleep with interrupts off" : "crashed", (uint64_t)boards[i].avr->cycle);
+        if (lockstep) {
+            int r = handle_input(); /* blocking: time moves only when the peer says so */
+            if (r == -2)
                 rc = 3;
-                stopping = 1;
-            }
+            if (r < 0)
+                break;
+            continue;
+        }
+        if (run_all(ns_to_cycles(mono_ns() - lag_ns)) < 0) {
+            rc = 3;
+            break;
         }
         struct timespec tick = {0, (long)tick_us * 1000L};
         if (ppoll(&pfd, 1, &tick, NULL) > 0) {

@@ -1,0 +1,234 @@
+"""The C reference slave firmware (firmware_sim/avr/) and the emulated AVR bench board (issue 10).
+
+Needs the AVR toolchain and simavr (README); without them these tests skip with one line saying what to install, and
+under CI (CI=true) they fail instead. The conformance runs use the lock-step target avr:// (deterministic, the
+firmware's own timing); one real-time test runs `legnet slaves --avr` behind a TCP link inside `legnet run`."""
+import json
+import os
+import random
+import re
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from firmware_sim.adc import AdcModel, AdcParams
+from firmware_sim.slave import SlaveFirmware
+from legnet.boards import avr
+from protocol.c_header import HEADER_NAME, render_c_header
+from protocol.coding import PREAMBLE_BYTE, Control, encode_data
+from protocol.mgmt import BROADCAST, Mode, Op, Reg, Request
+from protocol.params import ProtocolParams
+
+ROOT = Path(__file__).parent.parent
+LEGNET = [sys.executable, "-m", "legnet"]
+
+
+@pytest.fixture(scope="module")
+def products():
+    missing = avr.missing_tools()
+    if missing:
+        message = f"AVR toolchain missing ({', '.join(missing)}): {avr.INSTALL_HINT}"
+        if os.environ.get("CI") == "true":
+            pytest.fail(message)  # CI installs them (.ci/run): a missing tool there is a failure, never a skip
+        pytest.skip(message)
+    return avr.build()
+
+
+# ------------------------------------------------------------------------------------------------ the header
+def test_committed_header_is_what_the_protocol_generates():
+    """C and Python never drift: legnet_protocol.h is regenerated from protocol/ and must equal the committed copy."""
+    committed = (ROOT / "firmware_sim" / "avr" / HEADER_NAME).read_text()
+    assert committed == render_c_header(), "firmware_sim/avr/legnet_protocol.h is stale: run legnet codegen c --out firmware_sim/avr"
+
+
+def test_codegen_cli_writes_the_header_and_refuses_a_missing_folder(tmp_path):
+    out = subprocess.run(LEGNET + ["codegen", "c", "--out", str(tmp_path)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert (tmp_path / HEADER_NAME).read_text() == render_c_header()
+    cfg = tmp_path / "fast.toml"
+    cfg.write_text("[protocol]\ncycle_hz = 400\n")
+    out = subprocess.run(LEGNET + ["codegen", "c", "--out", str(tmp_path), "--config", str(cfg)], capture_output=True, text=True)
+    assert out.returncode == 0 and "cycle 400 Hz" in (tmp_path / HEADER_NAME).read_text()
+    bad = subprocess.run(LEGNET + ["codegen", "c", "--out", str(tmp_path / "nope")], capture_output=True, text=True)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "not a directory" in bad.stderr
+
+
+def test_header_tables_match_the_python_codec():
+    text = render_c_header()
+    cw = re.search(r"LEGNET_DATA_CODEWORDS\[64\] LEGNET_PROGMEM = \{(.+?)\};", text, re.S).group(1)
+    assert [int(x, 16) for x in re.findall(r"0x[0-9a-f]+", cw)] == [encode_data(v) for v in range(64)]
+    assert f"#define LEGNET_SYNC 0x{int(Control.SYNC):02x}u" in text
+    assert "#define LEGNET_SLOT_DELAY_NS {460000UL, 690000UL, 920000UL, 1150000UL, 1380000UL, 1610000UL, 1840000UL}" in text
+
+
+# ------------------------------------------------------------------------------------------------ unit tests
+def test_firmware_unit_tests_pass_on_the_host_and_on_the_emulator(products):
+    host = subprocess.run([str(products.test_core_host)], capture_output=True, text=True, timeout=30)
+    assert host.returncode == 0, host.stdout
+    emulated = subprocess.run([str(products.harness), "--selftest", str(products.test_core_avr)], capture_output=True,
+                              text=True, timeout=60)
+    assert emulated.returncode == 0, emulated.stdout + emulated.stderr
+    done_host = re.search(r"DONE (\d+) (\d+)", host.stdout).groups()
+    done_avr = re.search(r"DONE (\d+) (\d+)", emulated.stdout).groups()
+    assert done_host == done_avr and done_avr[1] == "0" and int(done_avr[0]) > 150
+
+
+class _Table:
+    """A strain source that reads a given value at each sampling instant."""
+
+    def __init__(self):
+        self.at: dict[int, float] = {}
+
+    def strain_ue(self, t_ns: int) -> float:
+        return self.at[t_ns]
+
+
+def _scenario(seed: int, n_cycles: int = 400):
+    """Random cycles (good syncs, truncated and corrupted ones, missed syncs, garbage, corrupted SEQ and MGMT) with
+    management requests of every kind riding on them; each event is (byte, stop-bit end ns), or ("adc", ue)."""
+    rng = random.Random(seed)
+    period = 3_333_375  # a whole number of 125 ns (two ticks at 16 MHz), so C and Python see the same instants
+    char = 200_000
+    t = 20_000_000
+    mgmt: list = []
+    events = []
+    for k in range(n_cycles):
+        if not mgmt and rng.random() < 0.3:
+            reg = rng.choice([Reg.MODE, Reg.SLOT, Reg.ADC_GAIN, Reg.ADC_OFFSET, Reg.CALIBRATED, Reg.CAL_0 + 3,
+                              Reg.STATUS, Reg.SYNCS_MISSED, Reg.RX_ERRORS, Reg.MGMT_ERRORS, Reg.FIRMWARE_ID, 0x0B, 0x3F])
+            address = rng.choice([2, 2, 2, 4, BROADCAST])
+            op = rng.choice([Op.READ, Op.WRITE, Op.WRITE, 2])
+            value = rng.choice([0, 1, 2, 3, 5, 4096, 8000, 0xBEEF, 0x8000])
+            if reg == Reg.MODE and rng.random() < 0.7:
+                value = rng.choice([Mode.RUN, Mode.TEST_PATTERN, Mode.IDLE])
+            symbols = Request(address, op, reg, value if op == Op.WRITE else 0).symbols()
+            if rng.random() < 0.1:
+                symbols[-1] ^= 1  # a bad CRC
+            mgmt = [None] + symbols
+        sym = mgmt.pop(0) if mgmt else None
+        mgmt_byte = int(Control.IDLE) if sym is None else encode_data(sym)
+        latch = t + char
+        kind = rng.random()
+        if kind < 0.04:  # garbage well before the sync
+            for i, b in enumerate([0x00, 0xFF, encode_data(5), int(Control.IDLE), 0x81]):
+                events.append((b, t - 1_600_000 + i * char))
+        if kind < 0.08 and kind >= 0.04:
+            pass  # a missed sync: nothing at all this cycle
+        else:
+            seq_byte = encode_data(k % 64) if not 0.08 <= kind < 0.11 else 0x00
+            sync_byte = int(Control.SYNC) if not 0.11 <= kind < 0.13 else int(Control.SYNC) ^ 1
+            if 0.13 <= kind < 0.15:
+                mgmt_byte = 0x00  # a corrupted MGMT character
+            events.append((PREAMBLE_BYTE, t))
+            events.append((sync_byte, latch))
+            events.append(("adc", rng.randrange(-150, 500) * 3))  # steps of one ADC code (3 ue), inside its range
+            if not 0.15 <= kind < 0.18:  # else truncated after SYNC
+                events.append((seq_byte, latch + char))
+                events.append((mgmt_byte, latch + 2 * char))
+        t += period
+    return events
+
+
+def test_c_core_agrees_with_the_python_slave_model_on_random_cycles(products):
+    """Differential: the firmware's core (compiled for the host) and firmware_sim/slave.py, fed the same characters
+    and conversions, send the same bytes at the same nanosecond and end with the same registers."""
+    params = ProtocolParams()
+    for seed in range(3):
+        table = _Table()
+        model = SlaveFirmware(2, params, table, AdcModel(AdcParams(noise_ue_rms=0.0), 6, random.Random(0)),
+                              firmware_id=0x4C41)
+        lines = [f"init 2 1 {model.registers[Reg.ADC_OFFSET]}"]
+        expected = []
+        latch = None
+        for ev, value in ((e[0], e[1]) for e in _scenario(seed)):
+            if ev == "adc":
+                lines.append(f"adc {avr.ADC_ZERO_CODE + value // 3}")
+                table.at[latch] = float(value)
+                continue
+            if ev == int(Control.SYNC):
+                latch = value
+            lines.append(f"rx {ev} {value} 0")
+            expected += [f"tx {tx.kind} {tx.t_start_ns} {tx.data.hex()}" for tx in model.receive(bytes([ev]), value)]
+        regs = [r for r in range(0x20)]
+        lines += [f"reg {r}" for r in regs]
+        out = subprocess.run([str(products.core_sim)], input="\n".join(lines) + "\n", capture_output=True, text=True,
+                             timeout=30).stdout.splitlines()
+        got = [line for line in out if line.startswith("tx ")]
+        assert got == expected, f"seed {seed}: first difference at {next(i for i, (a, b) in enumerate(zip(got, expected)) if a != b) if got[:len(expected)] != expected[:len(got)] else min(len(got), len(expected))}"
+        assert len(expected) > 300 and any(" mgmt " in e for e in expected)
+        c_regs = {int(m.group(1)): (int(m.group(2)), int(m.group(3))) for m in (re.match(r"reg (\d+) (\d+) (\d+)", x) for x in out) if m}
+        for r in regs:
+            status, value = model.read_register(r)
+            assert c_regs[r] == (int(status), value), f"seed {seed}: register 0x{r:02x}: C {c_regs[r]}, model {(int(status), value)}"
+
+
+# ------------------------------------------------------------------------------------------------ conformance
+def _conformance(target, *extra):
+    out = subprocess.run(LEGNET + ["conformance", target, "--json", *extra], capture_output=True, text=True, timeout=180)
+    assert out.stdout, out.stderr
+    return out.returncode, json.loads(out.stdout)
+
+
+def test_the_whole_conformance_suite_is_green_against_emulated_avr_boards(products):
+    rc, res = _conformance("avr://")
+    failed = [r for r in res["results"] if r["verdict"] != "pass"]
+    assert rc == 0 and not failed, failed
+    assert {r["clause"] for r in res["results"]} >= {"5.4", "5.7", "6.2", "6.3", "6.6", "6.7", "7.1", "7.5", "7.6", "9.2", "9.3"}
+    margin = next(r["margin_us"] for r in res["results"] if r["clause"] == "5.4")
+    assert margin > 14.0  # the firmware's replies start within 1 us of their slots, in emulated time
+
+
+@pytest.mark.parametrize("fault, tests, clause", [
+    ("late-reply-us=40", "slot_window", "5.4"),
+    ("wrong-slot", "test_pattern", "7.5"),
+    ("ignore-commands", "read_back", "6.7"),
+])
+def test_every_planted_firmware_defect_fails_on_its_clause(products, fault, tests, clause):
+    """The defects compiled into the firmware (board.h) are caught by the clause that names them. Each runs only the
+    tests of that clause (-k), which the defect-free firmware passes in the test above: the budget of issue 10."""
+    rc, res = _conformance(f"avr://?fault={fault}", "-k", tests)
+    failed = {r["clause"] for r in res["results"] if r["verdict"] == "fail"}
+    assert rc != 0 and clause in failed, (fault, res["results"])
+    assert any(f"SPEC {clause}" in r["detail"] for r in res["results"] if r["verdict"] == "fail")
+
+
+def test_avr_targets_refuse_an_unknown_defect(products):
+    out = subprocess.run(LEGNET + ["conformance", "avr://?fault=drop=0.5"], capture_output=True, text=True, timeout=60)
+    assert out.returncode != 0
+
+
+# ------------------------------------------------------------------------------------------------ real time
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_an_emulated_avr_board_inside_the_virtual_network(products):
+    """`legnet slaves --avr --ids 5` behind TCP, as slave 5 of `legnet run --remote-slave`: its replies land in its
+    slot, stamped with the emulated MCU's time. The radio hands the sync over at its end and the master closes the
+    cycle at 2.455 ms, so the emulation may run only about 1.1 ms behind the wall clock (docs/hil.md). Real time on a
+    shared host: the bound is generous (a loaded 2-core host overruns cycles and stalls the hops)."""
+    port = _free_port()
+    board = subprocess.Popen(LEGNET + ["slaves", "--avr", "--lag-us", "1100", "--ids", "5", "--link",
+                                       f"tcp-listen://127.0.0.1:{port}", "--duration", "20", "--json"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(1.0)
+        run = subprocess.run(LEGNET + ["run", "--remote-slave", f"5=tcp://127.0.0.1:{port}", "--duration", "3", "--json",
+                                       "--quiet", "--no-pose"], capture_output=True, text=True, timeout=90)
+    finally:
+        board.send_signal(2)
+        out, err = board.communicate(timeout=30)
+    assert run.returncode == 0, run.stderr
+    s = json.loads(run.stdout)
+    slave5 = s["slaves"]["5"]
+    ran = s["cycles"] - slave5["overrun"]
+    assert slave5["ok"] > 0.25 * ran, slave5
+    assert slave5["corrupt"] == 0 and s["undetected_errors"] == 0
+    summary = json.loads(out)
+    assert summary["harness"]["frames_in"] > 0.5 * ran and summary["replies"]["5"] > 0.5 * ran, summary

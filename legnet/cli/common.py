@@ -20,6 +20,8 @@ def config_from_args(args, extra: dict | None = None):
         overrides["run"]["status_interval_s"] = args.status_interval
     if getattr(args, "ber", None) is not None:
         overrides["link"]["ber"] = args.ber
+    if getattr(args, "robot", None) is not None:
+        overrides["robot"] = {"model": args.robot}
     for section, table in (extra or {}).items():
         overrides.setdefault(section, {}).update(table)
     return load(args.config, overrides)
@@ -34,7 +36,7 @@ def status_reporter(stream, tty: bool, extra=None):
         interval_ns = int(net.config.run.status_interval_s * 1e9)
         last_cycles = 0
         last_ok = [0] * len(master.counters)
-        last_lat = 0
+        last_lat = master.lateness.copy()
         wall0 = time.perf_counter()
         t_next = net.epoch_ns + interval_ns
         while True:
@@ -46,16 +48,16 @@ def status_reporter(stream, tty: bool, extra=None):
             for i, c in enumerate(master.counters):
                 oks.append(100.0 * (c["ok"] - last_ok[i]) / cycles if cycles else 0.0)
                 last_ok[i] = c["ok"]
-            lat = master.lateness_ns[last_lat:]
-            last_lat = len(master.lateness_ns)
-            lat_sorted = sorted(lat)
-            p99 = lat_sorted[min(len(lat_sorted) - 1, int(0.99 * len(lat_sorted)))] / 1e3 if lat_sorted else 0.0
+            now_lat = master.lateness.copy()
+            lat = now_lat.since(last_lat)  # this interval's cycles only
+            last_lat = now_lat
+            p99 = lat.percentile(99) / 1e3
             link_s = master.cycles / net.config.protocol.cycle_hz
             speed = link_s / max(time.perf_counter() - wall0, 1e-9)
             line = (
                 f"t={link_s:8.1f}s  {cycles / net.config.run.status_interval_s:6.1f} Hz  ok% "
                 + " ".join(f"{o:5.1f}" for o in oks)
-                + f"  lateness p99 {p99:7.1f} us max {max(lat, default=0) / 1e3:7.1f} us  overruns {master.overruns}"
+                + f"  lateness p99 {p99:7.1f} us max {(lat.max or 0) / 1e3:7.1f} us  overruns {master.overruns}"
                 + f"  x{speed:.1f} real time"
                 + (f"  {extra()}" if extra is not None else "")
             )
@@ -110,12 +112,15 @@ def add_protocol_flags(p) -> None:
 def read_recording_or_exit(path):
     from legnet.records.recording import read_recording
 
+    from legnet.files import FileArgumentError, check_input_file
+
+    check_input_file(path, "recording")
     try:
         return read_recording(path)
-    except FileNotFoundError:
-        raise ConfigError(f"recording {path} not found") from None
+    except OSError as exc:
+        raise FileArgumentError(f"recording {path}: {exc.strerror or exc}") from None
     except ValueError as exc:
-        raise ConfigError(str(exc)) from None
+        raise FileArgumentError(str(exc)) from None
 
 
 def log(msg: str) -> None:
@@ -124,16 +129,20 @@ def log(msg: str) -> None:
 
 
 def emit(summary: dict, as_json: bool) -> None:
-    """A bench role's summary: one JSON line, or indented JSON for reading."""
-    print(json.dumps(summary) if as_json else json.dumps(summary, indent=1))
+    """A bench role's summary: one JSON line with --json, else a human table (legnet/cli/output.py)."""
+    from legnet.cli.output import emit as emit_summary
+
+    emit_summary(summary, as_json)
 
 
 def load_calibration_file(path):
     from host.calibration import CalibrationError, load_calibration
+    from legnet.files import FileArgumentError, check_input_file
 
+    check_input_file(path, "calibration file")
     try:
         return load_calibration(path)
-    except FileNotFoundError:
-        raise ConfigError(f"calibration file {path} not found") from None
+    except OSError as exc:
+        raise FileArgumentError(f"calibration file {path}: {exc.strerror or exc}") from None
     except CalibrationError as exc:
-        raise ConfigError(str(exc)) from None
+        raise FileArgumentError(str(exc)) from None

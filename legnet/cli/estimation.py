@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 
 from legnet.cli.common import (
@@ -9,6 +10,7 @@ from legnet.cli.common import (
     load_calibration_file,
 )
 from legnet.config import ConfigError
+from legnet.files import AtomicOutputs, FileArgumentError, check_input_file
 
 
 def cmd_bench(args) -> int:
@@ -21,9 +23,24 @@ def cmd_bench(args) -> int:
         legs = parse_ids(args.legs, 6)
     except LinkError as exc:
         raise ConfigError(str(exc).replace("--ids", "--legs")) from None
-    data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
-    write_csv(args.out, data)
-    print(f"{args.out}: {len(data.leg)} benchtop samples of legs {legs} (virtual rig, seed {cfg.run.seed})")
+    with AtomicOutputs() as out:
+        csv_path = out.path(args.out, "--out")
+        from legnet.cli.progress import interactive, progress
+
+        with progress(None, f"bench: virtual rig, legs {legs}", interactive(getattr(args, "json", False))):
+            if cfg.robot.model == "mujoco":
+                from firmware_sim.physics.benchtop import run_mujoco_benchtop
+
+                data = run_mujoco_benchtop(cfg.robot, cfg.physics, legs=legs, seed=cfg.run.seed)
+            else:
+                data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
+        write_csv(csv_path, data)
+    if getattr(args, "json", False):
+        print(json.dumps({"out": str(args.out), "samples": len(data.leg), "legs": legs, "robot": cfg.robot.model,
+                          "seed": cfg.run.seed}))
+    else:
+        print(f"{args.out}: {len(data.leg)} benchtop samples of legs {legs} (virtual rig on the {cfg.robot.model} robot, "
+              f"seed {cfg.run.seed})")
     return 0
 
 
@@ -39,26 +56,41 @@ def cmd_sysid(args) -> int:
         identify,
         read_benchtop_csv,
     )
-    from legnet.analysis.estimation import adc_conversion, calibrate_stance
+    from legnet.analysis.estimation import adc_conversion, calibrate_stance, stance_calibration_config
 
     cfg = config_from_args(args)
+    if not (math.isfinite(args.mu) and args.mu > 0):
+        raise ConfigError(f"--mu {args.mu}: a friction coefficient must be a positive number (seed: 0.5)")
+    out = AtomicOutputs()  # the calibration and the plot: both or neither (a failed plot keeps the old calibration)
+    cal_path = out.path(args.out, "--out")
+    plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
+    check_input_file(args.bench, "benchtop file")
     try:
         data = read_benchtop_csv(args.bench)
-    except FileNotFoundError:
-        raise ConfigError(f"benchtop file {args.bench} not found") from None
+    except OSError as exc:
+        raise FileArgumentError(f"benchtop file {args.bench}: {exc.strerror or exc}") from None
     except BenchtopFormatError as exc:
-        raise ConfigError(str(exc)) from None
-    results = identify(data, friction_coefficient=args.mu)
-    missing = [leg for leg in range(6) if leg not in results]
-    cal = calibration_from_sysid(results, adc_conversion(cfg), source=f"legnet sysid {args.bench}",
-                                 missing_legs_from=min(results) if missing else None)
-    if not args.no_stance:
-        cal = cal.with_stance(calibrate_stance(cfg, cal))
-    save_calibration(args.out, cal)
-    if args.plot:
-        from legnet.analysis.plots import sysid_plot
+        raise FileArgumentError(str(exc)) from None
+    from legnet.cli.progress import interactive, progress
 
-        sysid_plot(data, results, args.plot, args.mu)
+    with progress(2, "sysid: identify the leg models", interactive(args.json)) as advance:
+        try:
+            results = identify(data, friction_coefficient=args.mu)
+        except ValueError as exc:  # e.g. no physically relevant sample for a leg
+            raise FileArgumentError(f"benchtop file {args.bench}: {exc}") from None
+        missing = [leg for leg in range(6) if leg not in results]
+        cal = calibration_from_sysid(results, adc_conversion(cfg), source=f"legnet sysid {args.bench}",
+                                     missing_legs_from=min(results) if missing else None)
+        advance(1, "sysid: stance thresholds on a labelled virtual walk")
+        if not args.no_stance:
+            cal = cal.with_stance(calibrate_stance(stance_calibration_config(cfg, cfg.run.seed), cal))
+        advance(1)
+    with out:
+        save_calibration(cal_path, cal)
+        if plot_path:
+            from legnet.analysis.plots import sysid_plot
+
+            sysid_plot(data, results, plot_path, args.mu)
     if args.json:
         json.dump({"calibration": str(args.out), "legs": {str(k): fit_report_from_sysid(v) for k, v in results.items()},
                    "copied_legs": missing, "stance": cal.stance._asdict() if cal.stance else None}, sys.stdout)
@@ -70,14 +102,22 @@ def cmd_sysid(args) -> int:
         if missing:
             print(f"legs {missing} were not on the bench: they take leg {min(results)}'s model")
         if cal.stance is not None:
-            print(f"stance thresholds (calibrated on a labelled virtual walk): {cal.stance}")
+            st = cal.stance
+            print(f"stance thresholds (calibrated on a labelled virtual walk): rho low {1e3 * st.rho_low_m:.3f} mm, "
+                  f"high {1e3 * st.rho_high_m:.3f} mm, at least {st.min_toes} toes" + (f" ({st.method})" if st.method else ""))
         print(f"calibration written to {args.out}")
     return 0
 
 
 def cmd_evaluate(args) -> int:
-    from legnet.analysis.estimation import evaluate, evaluation_plot, render_evaluation
+    from legnet.analysis.evaluation import evaluate, evaluation_plot, render_evaluation
 
+    if args.runs is not None and args.runs < 1:
+        raise ConfigError(f"--runs {args.runs}: need at least one run per speed")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise ConfigError(f"--duration {args.duration:g}: need a positive number of link seconds per run")
+    if args.recording:
+        return _evaluate_recording(args)
     cfg = config_from_args(args)
     try:
         speeds = tuple(float(x) for x in args.speeds.split(","))
@@ -86,10 +126,23 @@ def cmd_evaluate(args) -> int:
     if not all(0 < v <= 1.5 for v in speeds):
         raise ConfigError("--speeds: each speed must be in (0, 1.5] m/s")
     cal = load_calibration_file(args.calibration) if args.calibration else None
-    report, traces = evaluate(cfg, speeds, args.runs, args.duration, args.ber if args.ber is not None else 1e-4, cal,
-                              cfg.run.seed)
-    if args.plot:
-        evaluation_plot(traces, args.plot)
+    out = AtomicOutputs()
+    plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
+    from legnet.cli.progress import interactive, progress
+
+    jog = None if cfg.robot.model == "mujoco" else False
+    try:
+        from legnet.analysis.evaluation import scenarios
+
+        total = len(scenarios(cfg, speeds, jog)) * args.runs
+    except ValueError:
+        total = None
+    with progress(total, "evaluate", interactive(args.json)) as advance:
+        report, traces = evaluate(cfg, speeds, args.runs, args.duration, args.ber if args.ber is not None else 1e-4, cal,
+                                  cfg.run.seed, jog=jog, on_run=lambda f: advance(1, f"evaluate: {f['scenario']} run {f['run']} done"))
+    with out:
+        if plot_path:
+            evaluation_plot(traces, plot_path)
     if args.json:
         json.dump(report, sys.stdout)
         sys.stdout.write("\n")
@@ -98,12 +151,38 @@ def cmd_evaluate(args) -> int:
     return 0 if all(report["met"].values()) else 1
 
 
+def _evaluate_recording(args) -> int:
+    """Re-score a recording's own estimate and truth channels (written by `legnet run --record`), no rerun."""
+    from legnet.analysis.evaluation import score
+    from legnet.analysis.recorded import RecordingFormatError, recorded_estimates_and_truth
+    from legnet.cli.common import read_recording_or_exit
+
+    rec = read_recording_or_exit(args.recording)
+    try:
+        est, truth, toe_radius = recorded_estimates_and_truth(rec)
+    except RecordingFormatError as exc:
+        raise ConfigError(str(exc)) from None
+    figures = score(est, truth, toe_radius)
+    figures["recording"] = str(args.recording)
+    if args.json:
+        json.dump(figures, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        for k, v in figures.items():
+            if not isinstance(v, (dict, list)):
+                print(f"{k}: {v}")
+        print("stance confusion (truth rows, detected columns):", json.dumps(figures["stance_confusion"]))
+    return 0
+
+
 def register(sub) -> None:
     bench = sub.add_parser("bench", help="write a virtual benchtop session (seed 4.1) as CSV, for legnet sysid")
     bench.add_argument("--out", required=True, metavar="BENCH.csv")
     bench.add_argument("--legs", default="0-5", help="legs on the bench, e.g. 0-5 or 0,3")
     bench.add_argument("--seed", type=int)
     bench.add_argument("--config", metavar="FILE")
+    bench.add_argument("--robot", choices=("kinematic", "mujoco"), help="which robot's leg is on the bench ([robot] model)")
+    bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=cmd_bench, clock=None, ber=None, duration=None, status_interval=None)
 
     sysid = sub.add_parser("sysid", help="system identification from benchtop data: Table 1, calibration file, Fig. 4 plot")
@@ -126,4 +205,8 @@ def register(sub) -> None:
     ev.add_argument("--config", metavar="FILE")
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--plot", metavar="FILE.png", help="seed Figs. 5 and 7: estimated over true traces")
+    ev.add_argument("--robot", choices=("kinematic", "mujoco"),
+                    help="the truth: the kinematic robot (default) or the MuJoCo world, which adds a jog ([robot] model)")
+    ev.add_argument("--recording", metavar="FILE.mcap",
+                    help="score a recording's estimate and truth channels instead of running (legnet run --record)")
     ev.set_defaults(func=cmd_evaluate, clock=None, status_interval=None)

@@ -7,9 +7,11 @@ import sys
 from legnet.cli.common import (
     config_from_args,
     emit,
+    load_calibration_file,
     log,
     status_reporter,
 )
+from legnet.cli.run import add_foxglove_flag, show_status
 from legnet.config import ConfigError
 
 
@@ -27,20 +29,44 @@ def cmd_master(args) -> int:
         return cmd_run(args)
     cfg = config_from_args(args)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
+    consumers, live, server = [], None, None
+    if args.record or args.foxglove is not None:
+        # the pose estimator on the stream, for the recording's estimate channels and the live view (the hip angles
+        # are the virtual robot's, as the records carry them)
+        from legnet.analysis.estimation import LivePose, virtual_calibration
+
+        cal = load_calibration_file(args.calibration) if args.calibration else virtual_calibration(cfg, seed=cfg.run.seed)[0]
+        live = LivePose(cal, cfg.robot.hip_positions_m)
+        consumers.append(lambda run: live.attach(run, cfg.run.queue_length))
     recorder = None
     if args.record:
+        from legnet.cli.run import view_consumer
+        from legnet.files import check_output_path
         from legnet.records.recording import Recorder
 
+        check_output_path(args.record, "--record")
+
         recorder = Recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
+        consumers.append(view_consumer(cfg, recorder, live))
+    if args.foxglove is not None:
+        from legnet.records.live import start_live_view
+        from legnet.records.recording import wall_offset_ns
+
+        server = start_live_view(cfg, args.foxglove, live, wall_offset_ns(), log=log)
+        consumers.append(server.consumer)
     run = MasterRun(cfg, args.link, recorder)
-    status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty())
+    status = status_reporter(sys.stderr, sys.stderr.isatty()) if show_status(args) else None
     try:
-        summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval)
+        summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval, consumers=consumers)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
     finally:
         if recorder is not None:
             recorder.close()
+        if server is not None:
+            server.stop()
+    if live is not None:
+        summary["pose"] = live.summary()
     emit(summary, args.json)
     return 0
 
@@ -79,7 +105,10 @@ def cmd_bridge(args) -> int:
     cfg = config_from_args(args)
     recorder = None
     if args.record:
+        from legnet.files import check_output_path
         from legnet.records.recording import Recorder
+
+        check_output_path(args.record, "--record")
 
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
@@ -89,7 +118,7 @@ def cmd_bridge(args) -> int:
     finally:
         if recorder is not None:
             recorder.close()
-    print(json.dumps(summary))
+    emit(summary, args.json)
     return 0
 
 
@@ -97,6 +126,7 @@ def cmd_conformance(args) -> int:
     import os
     import subprocess
     import tempfile
+    import time
 
     from legnet.links.url import LinkError, parse_link_url
 
@@ -118,7 +148,46 @@ def cmd_conformance(args) -> int:
         cmd += ["--junitxml", args.junit]
     if args.k:
         cmd += ["-k", args.k]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    fd, progress_path = tempfile.mkstemp(suffix=".jsonl")
+    os.close(fd)
+    cmd += ["--legnet-progress", progress_path]
+
+    def row(r) -> str:
+        m = "" if r["margin_us"] is None else f"{r['margin_us']:.1f}"
+        return f"SPEC {r['clause']:<3} {r['verdict']:<9} {m:>9}  {r['test']}" + (f": {r['detail'][:110]}" if r["detail"] else "")
+
+    if not args.json:
+        print(f"conformance of {args.target}")
+        print(f"{'clause':<8} {'verdict':<9} {'margin us':>9}  test / detail", flush=True)
+    # each clause is printed the moment its test finishes (the plugin appends it to the progress file)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    import threading
+
+    captured: list[str] = []
+    reader = threading.Thread(target=lambda: captured.extend(proc.stdout), daemon=True)
+    reader.start()
+    shown = 0
+    try:
+        while True:
+            done = proc.poll() is not None
+            with open(progress_path) as f:
+                lines = f.read().splitlines()
+            for line in lines[shown:]:
+                try:
+                    r = json.loads(line)
+                except ValueError:
+                    break  # a line still being written: next round
+                shown += 1
+                if not args.json:
+                    print(row(r), flush=True)
+            if done:
+                break
+            time.sleep(0.1)
+        reader.join(5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        os.unlink(progress_path)
     try:
         with open(results_path) as f:
             results = json.load(f)
@@ -127,17 +196,14 @@ def cmd_conformance(args) -> int:
     finally:
         os.unlink(results_path)
     if not results:
-        sys.stderr.write(proc.stdout[-3000:] + proc.stderr[-3000:])
+        sys.stderr.write("".join(captured)[-3000:])
         raise ConfigError(f"conformance suite did not run against {args.target}")
     if args.json:
         json.dump({"target": args.target, "results": results, "exit_status": proc.returncode}, sys.stdout)
         sys.stdout.write("\n")
     else:
-        print(f"conformance of {args.target}")
-        print(f"{'clause':<8} {'verdict':<9} {'margin us':>9}  test / detail")
-        for r in results:
-            m = "" if r["margin_us"] is None else f"{r['margin_us']:.1f}"
-            print(f"SPEC {r['clause']:<3} {r['verdict']:<9} {m:>9}  {r['test']}" + (f": {r['detail'][:110]}" if r["detail"] else ""))
+        for r in results[shown:]:  # any the progress file missed
+            print(row(r))
         counts = {v: sum(r["verdict"] == v for r in results) for v in ("pass", "marginal", "fail")}
         print(f"{counts['pass']} pass, {counts['marginal']} marginal, {counts['fail']} fail"
               + (f"; JUnit XML in {args.junit}" if args.junit else ""))
@@ -156,6 +222,8 @@ def register(sub) -> None:
     master.add_argument("--record", metavar="FILE.mcap")
     master.add_argument("--health-interval", type=float, default=0.0, metavar="SECONDS",
                         help="read every slave's SYNCS_MISSED and RX_ERRORS this often (management path; 0 = never)")
+    master.add_argument("--calibration", metavar="FILE", help="estimator calibration (default: the virtual benchtop's)")
+    add_foxglove_flag(master)
     master.set_defaults(func=cmd_master, clock=None, ber=None)
 
     slaves = sub.add_parser("slaves", help="a virtual bench board: emulated slaves behind one link")
@@ -179,6 +247,7 @@ def register(sub) -> None:
     bridge.add_argument("--duration", type=float, metavar="SECONDS")
     bridge.add_argument("--config", metavar="FILE")
     bridge.add_argument("--record", metavar="FILE.mcap")
+    bridge.add_argument("--json", action="store_true", help="print one JSON object at the end")
     bridge.set_defaults(func=cmd_bridge, clock=None, ber=None, seed=None, status_interval=None)
 
     conf = sub.add_parser("conformance", help="run the protocol conformance suite against the slaves at a link URL")

@@ -1,0 +1,640 @@
+/* legnet_avr_board: an emulated LegNet bench board on libsimavr (issue 10; docs/hil.md "Emulated AVR boards").
+ *
+ * Loads the slave firmware ELF into N emulated ATmega328Ps (16 MHz) and steps them in lock-step on one emulated time
+ * line, mapped onto CLOCK_MONOTONIC: emulated cycle c is monotonic time t0 + c / F_CPU. The emulation runs `lag`
+ * behind the wall clock, so a master frame that arrives here up to `lag` after its first bit is still put on every
+ * board's UART at exactly its own time. Each board's UART output is stamped with the emulated time of its first bit,
+ * so what leaves this process carries the firmware's slot timing, not the host's scheduling (SPEC 11.2).
+ *
+ * Corrections of simavr 1.6 made here (../../shared/reference/avr.md): simavr raises receive-complete one 11-bit
+ * "byte time" after a character is injected and queues a character behind an unread one, so the harness forces that
+ * pump period to 1 us and injects a character whose first bit is at T at T + 9.5 bits - 1 us: RXC rises when a real
+ * USART samples the stop bit, whatever came before; output bytes are handed over
+ * at the UDR0 write, so the harness serialises them itself (a byte starts when the line is free; characters written
+ * within a bit time of each other form one frame, so a frame leaves as soon as it is known, not when its last stop
+ * bit has been emulated: firmware fills UDR0's buffer at once, as this firmware does); the sleep callback
+ * never usleeps (the harness paces the emulation); the UART's poll-sleep and stdio flags are cleared; AVcc is 5 V.
+ *
+ * Its peer (legnet/boards/avr.py) speaks little-endian binary records on stdin / stdout:
+ *   in   'F' t_start:i64 len:u8 data      a master frame for every board, first bit at t_start (ns, CLOCK_MONOTONIC)
+ *        'S' board:u8 t:i64 uv:i32        the voltage on a board's ADC0 from time t on (linearly interpolated)
+ *        'A' t:i64                        --lockstep only: run every board up to time t, then answer 'D'
+ *        'Q'                              stop
+ *   out  'R' n:u8 t0:i64                  ready: every board loaded and running
+ *        'F' board:u8 t_start:i64 len:u8 data   a frame a board sent
+ *        'D' t:i64                        --lockstep: every board has run up to t (its frames came before)
+ *        'T' len:u16 json                 statistics, once, at the end
+ * With --lockstep the wall clock plays no part: time is what the peer says (t0 = 0), the emulation advances only on
+ * 'A', so a run is deterministic and as fast as the host allows (the conformance suite's avr:// target).
+ * With --selftest it runs one board as fast as it can until the firmware stops (sleep with interrupts off) and copies
+ * its UART output to stdout: the firmware's unit tests run on the emulator this way.
+ */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <fcntl.h>
+#include <inttypes.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <simavr/avr_adc.h>
+#include <simavr/avr_eeprom.h>
+#include <simavr/avr_uart.h>
+#include <simavr/sim_avr.h>
+#include <simavr/sim_elf.h>
+#include <simavr/sim_irq.h>
+
+#define MAX_BOARDS 15
+#define RXQ 512
+#define STRAIN_POINTS 256
+#define MAX_FRAME 32
+#define F_CPU_HZ 16000000ULL
+#define BAUD 50000ULL
+#define CYCLES_PER_BIT (F_CPU_HZ / BAUD)
+#define CYCLES_PER_CHAR (10 * CYCLES_PER_BIT)
+#define RXC_AFTER_START ((19 * CYCLES_PER_BIT) / 2) /* the stop bit is sampled 9.5 bits after the start edge */
+#define UART_PUMP_CYCLES 16 /* simavr's receive pump period, forced: RXC rises 1 us after a character is injected */
+
+struct rx_char { uint64_t at; uint8_t byte; };
+struct strain_point { int64_t t_ns; int32_t uv; };
+
+struct board {
+    int index;
+    avr_t *avr;
+    avr_uart_t *uart;
+    avr_irq_t *uart_in, *adc_in;
+    struct rx_char rxq[RXQ];
+    unsigned rx_head, rx_tail;
+    /* the frame being sent: bytes back to back on the line */
+    uint8_t tx[MAX_FRAME];
+    int tx_len;
+    uint64_t tx_start, line_free; /* cycles: first bit of the frame; when the line is free again */
+    uint64_t tx_written;          /* cycle of the last UDR0 write */
+    struct strain_point strain[STRAIN_POINTS];
+    unsigned n_strain;
+    /* interrupt timing: entry cycle per nesting level, worst duration per vector */
+    uint8_t isr_vec[16];
+    uint64_t isr_entry[16];
+    unsigned isr_depth;
+    uint64_t isr_max[32];
+    uint64_t isr_count[32];
+    uint64_t frames_out, adc_conversions;
+    /* the receiver's last off interval [deaf_start, deaf_end) in cycles (deaf_end = UINT64_MAX while still off) */
+    int rx_on;
+    uint64_t deaf_start, deaf_end;
+    uint64_t deaf_drops, ran_ahead_cycles;
+};
+
+static struct board boards[MAX_BOARDS];
+static int n_boards = 6;
+static int64_t t0_ns;
+static uint64_t late_inputs, frames_in, bad_input;
+#define RUN_AHEAD_NS 10000000LL /* a deaf board runs at most this far ahead of the wall clock */
+/* how long after its first bit a master frame reached the harness: counts per bucket (upper bounds in us) */
+static const int64_t delay_bucket_us[] = {250, 500, 1000, 2000, 3000, 5000, 10000, 20000, INT64_MAX};
+#define N_DELAY_BUCKETS (sizeof delay_bucket_us / sizeof delay_bucket_us[0])
+static uint64_t delay_hist[N_DELAY_BUCKETS];
+static int64_t delay_max_ns;
+static volatile sig_atomic_t stopping;
+static int raw_output; /* --selftest: UART bytes as they are, not records */
+static int lockstep;   /* --lockstep: time is the peer's */
+
+static int64_t mono_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+static int64_t cycles_to_ns(uint64_t c) { return t0_ns + (int64_t)(c * 1000ULL / (F_CPU_HZ / 1000000ULL)); }
+static uint64_t ns_to_cycles(int64_t t)
+{
+    int64_t d = t - t0_ns;
+    return d <= 0 ? 0 : (uint64_t)d * (F_CPU_HZ / 1000000ULL) / 1000ULL;
+}
+
+static void write_all(const void *buf, size_t n)
+{
+    const uint8_t *p = buf;
+    while (n) {
+        ssize_t k = write(1, p, n);
+        if (k < 0) {
+            if (errno == EINTR)
+                continue;
+            exit(0); /* our peer went away */
+        }
+        p += k;
+        n -= (size_t)k;
+    }
+}
+
+static void no_sleep(avr_t *avr, avr_cycle_count_t how_long) { (void)avr; (void)how_long; }
+
+/* ---- UART in: characters put on the line at their own times ---- */
+static avr_cycle_count_t inject(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    struct board *b = param;
+    (void)avr;
+    while (b->rx_tail != b->rx_head && b->rxq[b->rx_tail % RXQ].at <= when) {
+        avr_raise_irq(b->uart_in, b->rxq[b->rx_tail % RXQ].byte);
+        b->rx_tail++;
+    }
+    return b->rx_tail != b->rx_head ? b->rxq[b->rx_tail % RXQ].at : 0;
+}
+
+static int deaf_at(const struct board *b, uint64_t at) { return at >= b->deaf_start && at < b->deaf_end; }
+
+static void board_receive(struct board *b, int64_t t_start, const uint8_t *data, int len)
+{
+    uint64_t first = ns_to_cycles(t_start);
+    uint64_t now = b->avr->cycle;
+    uint64_t shift = 0;
+    for (int i = 0; i < len; i++) {
+        uint64_t at = first + RXC_AFTER_START - UART_PUMP_CYCLES + (uint64_t)i * CYCLES_PER_CHAR + shift;
+        if (at <= now) {
+            if (deaf_at(b, at)) { /* this board ran ahead with its receiver off: it would not have heard it */
+                b->deaf_drops++;
+                continue;
+            }
+            /* arrived too late for its own time: the rest of the frame keeps its shape, shifted */
+            if (!shift && b->index == 0)
+                late_inputs++;
+            shift += now + 1 - at;
+            at = now + 1;
+        }
+        if (b->rx_head - b->rx_tail >= RXQ)
+            break;
+        b->rxq[b->rx_head % RXQ] = (struct rx_char){at, data[i]};
+        b->rx_head++;
+    }
+    if (b->rx_tail == b->rx_head)
+        return;
+    uint64_t next = b->rxq[b->rx_tail % RXQ].at;
+    avr_cycle_timer_register(b->avr, next > now ? next - now : 1, inject, b);
+}
+
+/* ---- UART out ---- */
+static void flush_tx(struct board *b)
+{
+    if (!b->tx_len)
+        return;
+    if (raw_output) {
+        write_all(b->tx, (size_t)b->tx_len);
+        b->tx_len = 0;
+        return;
+    }
+    uint8_t rec[1 + 1 + 8 + 1 + MAX_FRAME];
+    int64_t t = cycles_to_ns(b->tx_start);
+    rec[0] = 'F';
+    rec[1] = (uint8_t)b->index;
+    memcpy(rec + 2, &t, 8);
+    rec[10] = (uint8_t)b->tx_len;
+    memcpy(rec + 11, b->tx, (size_t)b->tx_len);
+    write_all(rec, 11 + (size_t)b->tx_len);
+    b->frames_out++;
+    b->tx_len = 0;
+}
+
+static void uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    struct board *b = param;
+    (void)irq;
+    uint64_t now = b->avr->cycle;
+    uint64_t start = now > b->line_free ? now : b->line_free; /* the shift register sends one character at a time */
+    if (b->tx_len && (start != b->line_free || b->tx_len == MAX_FRAME))
+        flush_tx(b);
+    if (!b->tx_len)
+        b->tx_start = start;
+    b->tx[b->tx_len++] = (uint8_t)value;
+    b->line_free = start + CYCLES_PER_CHAR;
+    b->tx_written = now;
+}
+
+/* ---- ADC0: sample and hold at the conversion's start ---- */
+static int32_t strain_uv_at(struct board *b, int64_t t)
+{
+    if (!b->n_strain)
+        return 0;
+    unsigned n = b->n_strain;
+    struct strain_point *s = b->strain;
+    if (t <= s[0].t_ns)
+        return s[0].uv;
+    for (unsigned i = 1; i < n; i++) {
+        if (t <= s[i].t_ns) {
+            int64_t dt = s[i].t_ns - s[i - 1].t_ns;
+            if (dt <= 0)
+                return s[i].uv;
+            return (int32_t)(s[i - 1].uv + (int64_t)(s[i].uv - s[i - 1].uv) * (t - s[i - 1].t_ns) / dt);
+        }
+    }
+    return s[n - 1].uv;
+}
+
+static void adc_trigger(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    struct board *b = param;
+    (void)irq;
+    (void)value;
+    int32_t uv = strain_uv_at(b, cycles_to_ns(b->avr->cycle));
+    if (uv < 0)
+        uv = 0;
+    avr_raise_irq(b->adc_in, (uint32_t)((uv + 500) / 1000)); /* simavr takes millivolts */
+    b->adc_conversions++;
+}
+
+static void add_strain(struct board *b, int64_t t, int32_t uv)
+{
+    /* keep points in time order; drop the oldest when full, and everything older than the one before the present */
+    if (b->n_strain && t <= b->strain[b->n_strain - 1].t_ns)
+        b->n_strain = 0; /* a new series (the source restarted) */
+    if (b->n_strain == STRAIN_POINTS) {
+        memmove(b->strain, b->strain + STRAIN_POINTS / 2, sizeof b->strain[0] * (STRAIN_POINTS / 2));
+        b->n_strain = STRAIN_POINTS / 2;
+    }
+    b->strain[b->n_strain++] = (struct strain_point){t, uv};
+}
+
+/* ---- stepping ---- */
+static void track_isr(struct board *b)
+{
+    avr_int_table_t *it = &b->avr->interrupts;
+    unsigned depth = it->running_ptr;
+    while (depth > b->isr_depth && b->isr_depth < 16) { /* entered */
+        b->isr_vec[b->isr_depth] = it->running[b->isr_depth]->vector;
+        b->isr_entry[b->isr_depth] = b->avr->cycle;
+        b->isr_depth++;
+    }
+    while (depth < b->isr_depth) { /* returned */
+        b->isr_depth--;
+        uint8_t v = b->isr_vec[b->isr_depth] & 31;
+        uint64_t d = b->avr->cycle - b->isr_entry[b->isr_depth];
+        if (d > b->isr_max[v])
+            b->isr_max[v] = d;
+        b->isr_count[v]++;
+    }
+}
+
+static avr_cycle_count_t stop_here(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    (void)avr; (void)when; (void)param;
+    return 0;
+}
+
+static void track_receiver(struct board *b)
+{
+    int on = avr_regbit_get(b->avr, b->uart->rxen) != 0;
+    if (on == b->rx_on)
+        return;
+    if (!on) {
+        b->deaf_start = b->avr->cycle;
+        b->deaf_end = UINT64_MAX;
+    } else
+        b->deaf_end = b->avr->cycle;
+    b->rx_on = on;
+}
+
+static int run_until(struct board *b, uint64_t target)
+{
+    avr_t *avr = b->avr;
+    if (avr->cycle < target)
+        avr_cycle_timer_register(avr, target - avr->cycle, stop_here, b); /* a sleeping core wakes here, not later */
+    while (avr->cycle < target) {
+        int state = avr_run(avr);
+        track_isr(b);
+        track_receiver(b);
+        /* simavr paces RXC by its own (11-bit) byte time and restarts that on every UBRR write: the harness times
+         * the characters itself, so the pump only hands each one over (1 us after it is injected) */
+        if (b->uart->cycles_per_byte != UART_PUMP_CYCLES)
+            b->uart->cycles_per_byte = UART_PUMP_CYCLES;
+        if (state == cpu_Done || state == cpu_Crashed)
+            return state;
+        if (b->tx_len && avr->cycle >= b->tx_written + CYCLES_PER_BIT)
+            flush_tx(b); /* no further character within a bit time: the frame is complete (see FRAME_GAP) */
+    }
+    if (b->tx_len && avr->cycle >= b->tx_written + CYCLES_PER_BIT)
+        flush_tx(b);
+    return avr->state;
+}
+
+/* ---- input records ---- */
+static uint8_t inbuf[65536];
+static size_t inlen;
+
+static int lockstep;
+
+/* Run every board up to target. In real time a board whose receiver is off runs on, up to RUN_AHEAD_NS ahead of
+ * the wall clock, until it is listening again: nothing that arrives meanwhile could reach it (SPEC 5.6: this firmware
+ * is deaf from the end of a sync frame to the end of the cycle's replies), so its replies leave as soon as its sync
+ * frame has been emulated, not `lag` after their own times. A frame that arrives for a time the board spent deaf is
+ * dropped, as its receiver would have dropped it. */
+static int run_board(struct board *b, uint64_t target, uint64_t ahead_limit)
+{
+    int state = run_until(b, target);
+    while (!lockstep && state != cpu_Done && state != cpu_Crashed && !b->rx_on && b->avr->cycle < ahead_limit) {
+        uint64_t from = b->avr->cycle;
+        state = run_until(b, from + 16 * CYCLES_PER_BIT < ahead_limit ? from + 16 * CYCLES_PER_BIT : ahead_limit);
+        b->ran_ahead_cycles += b->avr->cycle - from;
+    }
+    return state;
+}
+
+static int run_all(uint64_t target)
+{
+    uint64_t ahead_limit = lockstep ? target : ns_to_cycles(mono_ns() + RUN_AHEAD_NS);
+    for (int i = 0; i < n_boards; i++) {
+        int state = run_board(&boards[i], target, ahead_limit);
+        if (state == cpu_Done || state == cpu_Crashed) {
+            fprintf(stderr, "legnet-avr-board: board %d firmware stopped (%s) at cycle %" PRIu64 "\n", i,
+                    state == cpu_Done ? "sleep with interrupts off" : "crashed", (uint64_t)boards[i].avr->cycle);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+static int handle_input(void)
+{
+    ssize_t k = read(0, inbuf + inlen, sizeof inbuf - inlen);
+    if (k == 0)
+        return -1; /* peer closed */
+    if (k < 0)
+        return errno == EAGAIN || errno == EINTR ? 0 : -1;
+    inlen += (size_t)k;
+    size_t p = 0;
+    for (;;) {
+        size_t left = inlen - p;
+        if (!left)
+            break;
+        uint8_t type = inbuf[p];
+        if (type == 'Q')
+            return -1;
+        if (type == 'A') {
+            if (left < 9)
+                break;
+            int64_t t;
+            memcpy(&t, inbuf + p + 1, 8);
+            p += 9;
+            if (!lockstep) {
+                bad_input++;
+                continue;
+            }
+            if (run_all(ns_to_cycles(t)) < 0)
+                return -2;
+            uint8_t done[9] = {'D'};
+            memcpy(done + 1, &t, 8);
+            write_all(done, sizeof done);
+            continue;
+        }
+        if (type == 'F') {
+            if (left < 10)
+                break;
+            uint8_t len = inbuf[p + 9];
+            if (left < 10u + len)
+                break;
+            int64_t t;
+            memcpy(&t, inbuf + p + 1, 8);
+            if (len >= 1 && len <= MAX_FRAME) {
+                frames_in++;
+                int64_t delay = lockstep ? 0 : mono_ns() - t; /* lock-step: time is the peer's */
+                if (delay > delay_max_ns)
+                    delay_max_ns = delay;
+                unsigned k = 0;
+                while (delay > delay_bucket_us[k] * 1000 && k + 1 < N_DELAY_BUCKETS)
+                    k++;
+                delay_hist[k]++;
+                for (int i = 0; i < n_boards; i++)
+                    board_receive(&boards[i], t, inbuf + p + 10, len);
+            } else
+                bad_input++;
+            p += 10u + len;
+        } else if (type == 'S') {
+            if (left < 14)
+                break;
+            uint8_t bi = inbuf[p + 1];
+            int64_t t;
+            int32_t uv;
+            memcpy(&t, inbuf + p + 2, 8);
+            memcpy(&uv, inbuf + p + 10, 4);
+            if (bi < n_boards)
+                add_strain(&boards[bi], t, uv);
+            else
+                bad_input++;
+            p += 14;
+        } else {
+            bad_input++; /* not a record: skip a byte */
+            p++;
+        }
+    }
+    memmove(inbuf, inbuf + p, inlen - p);
+    inlen -= p;
+    return 0;
+}
+
+/* ---- setup ---- */
+static int parse_hex(const char *s, uint8_t *out, int max)
+{
+    int n = 0;
+    while (s[0] && s[1] && n < max) {
+        unsigned v;
+        if (sscanf(s, "%2x", &v) != 1)
+            return -1;
+        out[n++] = (uint8_t)v;
+        s += 2;
+    }
+    return s[0] ? -1 : n;
+}
+
+static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uint8_t *ee, int ee_len)
+{
+    b->index = index;
+    b->rx_on = 0;
+    b->deaf_start = b->deaf_end = 0; /* no deaf interval yet: the receiver is off until the firmware enables it */
+    b->avr = avr_make_mcu_by_name("atmega328p");
+    if (!b->avr)
+        return -1;
+    avr_init(b->avr);
+    b->avr->log = 0;
+    b->avr->frequency = (uint32_t)F_CPU_HZ;
+    avr_load_firmware(b->avr, fw);
+    b->avr->frequency = (uint32_t)F_CPU_HZ;
+    b->avr->avcc = b->avr->aref = b->avr->vcc = 5000; /* the board's 5 V supply; simavr assumes 3.3 V otherwise */
+    b->avr->sleep = no_sleep;
+    b->avr->log = 0;
+    uint32_t flags = 0;
+    avr_ioctl(b->avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags); /* no poll usleep, no stdio echo */
+    for (avr_io_t *io = b->avr->io_port; io; io = io->next)
+        if (io->kind && !strcmp(io->kind, "uart") && io->irq_ioctl_get == AVR_IOCTL_UART_GETIRQ('0'))
+            b->uart = (avr_uart_t *)io;
+    if (!b->uart)
+        return -1;
+    b->uart_in = avr_io_getirq(b->avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
+    avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), uart_out, b);
+    b->adc_in = avr_io_getirq(b->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0);
+    avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_OUT_TRIGGER), adc_trigger, b);
+    if (ee_len > 0) {
+        avr_eeprom_desc_t d = {.ee = (uint8_t *)ee, .offset = 0, .size = (uint32_t)ee_len};
+        avr_ioctl(b->avr, AVR_IOCTL_EEPROM_SET, &d); /* simavr 1.6 returns -1 even when it worked */
+        uint8_t check[1024];
+        avr_eeprom_desc_t g = {.ee = check, .offset = 0, .size = (uint32_t)ee_len};
+        avr_ioctl(b->avr, AVR_IOCTL_EEPROM_GET, &g);
+        if (memcmp(check, ee, (size_t)ee_len) != 0)
+            return -1;
+    }
+    return 0;
+}
+
+static void print_stats(void)
+{
+    char js[4096];
+    int n = snprintf(js, sizeof js, "{\"frames_in\":%" PRIu64 ",\"late_inputs\":%" PRIu64 ",\"bad_input\":%" PRIu64
+                     ",\"input_delay_max_us\":%" PRId64 ",\"input_delay_us_histogram\":{",
+                     frames_in, late_inputs, bad_input, delay_max_ns / 1000);
+    for (unsigned k = 0; k < N_DELAY_BUCKETS; k++)
+        n += snprintf(js + n, sizeof js - (size_t)n, "%s\"%s%" PRId64 "\":%" PRIu64, k ? "," : "",
+                      k + 1 < N_DELAY_BUCKETS ? "<=" : ">", k + 1 < N_DELAY_BUCKETS ? delay_bucket_us[k] : delay_bucket_us[k - 1],
+                      delay_hist[k]);
+    n += snprintf(js + n, sizeof js - (size_t)n, "},\"boards\":[");
+    for (int i = 0; i < n_boards && n < (int)sizeof js - 300; i++) {
+        struct board *b = &boards[i];
+        n += snprintf(js + n, sizeof js - (size_t)n,
+                      "%s{\"frames_out\":%" PRIu64 ",\"adc_conversions\":%" PRIu64 ",\"cycles\":%" PRIu64
+                      ",\"rx_isr_max_cycles\":%" PRIu64 ",\"timer_isr_max_cycles\":%" PRIu64 ",\"adc_isr_max_cycles\":%" PRIu64
+                      ",\"rx_isr_count\":%" PRIu64 ",\"timer_isr_count\":%" PRIu64 ",\"deaf_drops\":%" PRIu64
+                      ",\"ran_ahead_ms\":%" PRIu64 "}",
+                      i ? "," : "", b->frames_out, b->adc_conversions, (uint64_t)b->avr->cycle, b->isr_max[18],
+                      b->isr_max[11], b->isr_max[21], b->isr_count[18], b->isr_count[11], b->deaf_drops,
+                      (uint64_t)(b->ran_ahead_cycles / (F_CPU_HZ / 1000)));
+    }
+    n += snprintf(js + n, sizeof js - (size_t)n, "]}");
+    uint8_t hdr[3] = {'T', (uint8_t)(n & 0xff), (uint8_t)(n >> 8)};
+    write_all(hdr, 3);
+    write_all(js, (size_t)n);
+}
+
+static void quiet_logger(avr_t *avr, const int level, const char *format, va_list ap)
+{
+    (void)avr;
+    if (level <= LOG_ERROR) { /* simavr's own errors (a bad ELF, a crashed core) still reach stderr */
+        fputs("legnet-avr-board: simavr: ", stderr);
+        vfprintf(stderr, format, ap);
+    }
+}
+
+static void on_signal(int sig) { (void)sig; stopping = 1; }
+
+static int selftest(elf_firmware_t *fw, uint64_t max_cycles)
+{
+    struct board *b = &boards[0];
+    if (setup_board(b, 0, fw, NULL, 0) != 0)
+        return 2;
+    raw_output = 1; /* UART output straight to stdout */
+    for (;;) {
+        int state = run_until(b, b->avr->cycle + 100000);
+        if (state == cpu_Done || state == cpu_Crashed)
+            flush_tx(b);
+        if (state == cpu_Done)
+            return 0;
+        if (state == cpu_Crashed || b->avr->cycle > max_cycles)
+            return 1;
+    }
+}
+
+static void usage(void)
+{
+    fprintf(stderr, "usage: legnet-avr-board [--boards N] [--lag-us US] [--tick-us US] [--eeprom HEX]... [--lockstep | --selftest] FIRMWARE.elf\n");
+}
+
+int main(int argc, char **argv)
+{
+    const char *elf = NULL;
+    int64_t lag_ns = 2000000; /* legnet/boards/avr.py passes its own */
+    int tick_us = 200;
+    int self = 0;
+    static uint8_t ee[MAX_BOARDS][1024];
+    int ee_len[MAX_BOARDS] = {0};
+    int n_ee = 0;
+    for (int i = 1; i < argc; i++) {
+        if (!strcmp(argv[i], "--boards") && i + 1 < argc)
+            n_boards = atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--lag-us") && i + 1 < argc)
+            lag_ns = (int64_t)atol(argv[++i]) * 1000;
+        else if (!strcmp(argv[i], "--tick-us") && i + 1 < argc)
+            tick_us = atoi(argv[++i]);
+        else if (!strcmp(argv[i], "--eeprom") && i + 1 < argc) {
+            if (n_ee >= MAX_BOARDS || (ee_len[n_ee] = parse_hex(argv[++i], ee[n_ee], 1024)) < 0) {
+                fprintf(stderr, "legnet-avr-board: --eeprom: expected hex bytes\n");
+                return 2;
+            }
+            n_ee++;
+        } else if (!strcmp(argv[i], "--selftest"))
+            self = 1;
+        else if (!strcmp(argv[i], "--lockstep"))
+            lockstep = 1;
+        else if (argv[i][0] == '-') {
+            usage();
+            return 2;
+        } else
+            elf = argv[i];
+    }
+    if (!elf || n_boards < 1 || n_boards > MAX_BOARDS || tick_us < 10 || lag_ns < 0) {
+        usage();
+        return 2;
+    }
+    if (access(elf, R_OK) != 0) {
+        fprintf(stderr, "legnet-avr-board: %s: %s\n", elf, strerror(errno));
+        return 2;
+    }
+    avr_global_logger_set(quiet_logger);
+    static elf_firmware_t fw;
+    if (elf_read_firmware(elf, &fw) != 0) {
+        fprintf(stderr, "legnet-avr-board: %s: not an AVR ELF\n", elf);
+        return 2;
+    }
+    if (self)
+        return selftest(&fw, 16000000ULL * 60);
+
+    signal(SIGINT, on_signal);
+    signal(SIGTERM, on_signal);
+    signal(SIGPIPE, SIG_IGN);
+    t0_ns = lockstep ? 0 : mono_ns();
+    for (int i = 0; i < n_boards; i++) {
+        if (setup_board(&boards[i], i, &fw, i < n_ee ? ee[i] : NULL, i < n_ee ? ee_len[i] : 0) != 0) {
+            fprintf(stderr, "legnet-avr-board: could not set up board %d\n", i);
+            return 2;
+        }
+    }
+    if (!lockstep)
+        fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
+    uint8_t ready[10] = {'R', (uint8_t)n_boards};
+    memcpy(ready + 2, &t0_ns, 8);
+    write_all(ready, sizeof ready);
+
+    int rc = 0;
+    struct pollfd pfd = {.fd = 0, .events = POLLIN};
+    while (!stopping) {
+        if (lockstep) {
+            int r = handle_input(); /* blocking: time moves only when the peer says so */
+            if (r == -2)
+                rc = 3;
+            if (r < 0)
+                break;
+            continue;
+        }
+        if (run_all(ns_to_cycles(mono_ns() - lag_ns)) < 0) {
+            rc = 3;
+            break;
+        }
+        struct timespec tick = {0, (long)tick_us * 1000L};
+        if (ppoll(&pfd, 1, &tick, NULL) > 0) {
+            if (handle_input() < 0)
+                break;
+        }
+    }
+    print_stats();
+    return rc;
+}

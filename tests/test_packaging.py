@@ -1,5 +1,6 @@
 """Packaging (issue 13): what a built wheel holds follows from pyproject.toml; check that configuration here, in
 milliseconds. benchmarks/check_wheel.py builds the wheel, installs it into a fresh venv and runs `legnet run` from it."""
+import fnmatch
 import re
 import tomllib
 from pathlib import Path
@@ -14,11 +15,12 @@ def test_every_package_and_runtime_data_file_goes_into_the_wheel():
              for p in (ROOT / top).rglob("__init__.py")}
     assert found == listed, f"packages missing from pyproject: {found - listed}; listed but gone: {listed - found}"
     data = PYPROJECT["tool"]["setuptools"]["package-data"]
-    shipped = {f"{pkg.replace('.', '/')}/{name}" for pkg, names in data.items() for name in names}
+    patterns = [f"{pkg.replace('.', '/')}/{name}" for pkg, names in data.items() for name in names]
     needed = {str(p.relative_to(ROOT)) for top in ("legnet", "firmware_sim", "host", "protocol")
               for p in (ROOT / top).rglob("*") if p.is_file() and p.suffix not in (".py", ".pyc")
               and "__pycache__" not in p.parts}
-    assert needed <= shipped, f"data files a module reads but the wheel would not hold: {needed - shipped}"
+    missing = {f for f in needed if not any(fnmatch.fnmatch(f, pat) for pat in patterns)}
+    assert not missing, f"data files a module reads but the wheel would not hold: {missing}"
 
 
 def test_test_only_packages_are_not_runtime_dependencies():

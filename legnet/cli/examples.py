@@ -33,6 +33,8 @@ EXAMPLES = {
   legnet evaluate --speeds 0.2 --runs 1 --duration 10 --plot fig5-7.png --json""",
     "slip": """  legnet slip forces.csv --mass 7.5 --cycle-time 0.5 --speed 0.6   # the SLIP fit of a force-plate trial
   legnet slip --from-legnet run.mcap --json""",
+    "codegen": """  legnet codegen c --out firmware_sim/avr              # legnet_protocol.h for the C slave firmware
+  legnet codegen c --out build/ --config bench.toml""",
     "sweep": """  legnet sweep --sweep-angle 0.6:1.2:4 --cycle-time 0.4:0.6:3 --workers 2 --results sweep.jsonl
   legnet sweep --world slip --summary sweep.json --plot sweep.png""",
 }

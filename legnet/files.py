@@ -74,19 +74,25 @@ class AtomicOutputs:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        pending, self._pending = self._pending, []
         if exc_type is None:
-            missing = [str(final) for tmp, final in pending if not tmp.exists()]
-            if missing:
-                self._discard(pending)
-                raise FileArgumentError(f"output {', '.join(missing)} was not written")
-            for tmp, final in pending:
-                os.replace(tmp, final)
+            self.commit()
         else:
-            self._discard(pending)
+            self.discard()
 
-    @staticmethod
-    def _discard(pending) -> None:
+    def commit(self) -> None:
+        """Rename every temporary file into place (FileArgumentError, and nothing renamed, if one was not written)."""
+        pending, self._pending = self._pending, []
+        missing = [str(final) for tmp, final in pending if not tmp.exists()]
+        if missing:
+            self._pending = pending
+            self.discard()
+            raise FileArgumentError(f"output {', '.join(missing)} was not written")
+        for tmp, final in pending:
+            os.replace(tmp, final)
+
+    def discard(self) -> None:
+        """Remove the temporary files; the final paths keep what they held."""
+        pending, self._pending = self._pending, []
         for tmp, _ in pending:
             try:
                 tmp.unlink()

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
 
 from legnet.cli.common import (
@@ -37,10 +38,8 @@ def cmd_master(args) -> int:
         recorder = Recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
     run = MasterRun(cfg, args.link, recorder)
     status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty())
-    try:
+    try:  # a link that cannot be used or never came up: LinkError, one line from the CLI's main
         summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval)
-    except LinkError as exc:
-        raise ConfigError(str(exc)) from None
     finally:
         if recorder is not None:
             recorder.close()
@@ -57,15 +56,14 @@ def cmd_slaves(args) -> int:
     try:
         ids = parse_ids(args.ids, cfg.protocol.n_slaves)
         faults = parse_faults(args.fault)
-        summary = run_slaves(cfg, args.link, ids, faults, args.duration or cfg.run.duration_s or None, log=log)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
+    summary = run_slaves(cfg, args.link, ids, faults, args.duration or cfg.run.duration_s or None, log=log)
     emit(summary, args.json)
     return 0
 
 
 def cmd_bridge(args) -> int:
-    from legnet.links.url import LinkError
     from legnet.roles.bridge import run_bridge
 
     cfg = config_from_args(args)
@@ -79,8 +77,6 @@ def cmd_bridge(args) -> int:
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
         summary = run_bridge(cfg, args.link_a, args.link_b, args.duration or cfg.run.duration_s or None, recorder, log=log)
-    except LinkError as exc:
-        raise ConfigError(str(exc)) from None
     finally:
         if recorder is not None:
             recorder.close()
@@ -99,15 +95,34 @@ def cmd_conformance(args) -> int:
         parse_link_url(args.target)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
+    if not args.timeout > 0:
+        raise ConfigError(f"--timeout {args.timeout}: must be above 0 seconds")
+    from legnet.files import AtomicOutputs
+
+    outputs = AtomicOutputs()
+    junit = outputs.path(args.junit, "--junit") if args.junit else None
     fd, results_path = tempfile.mkstemp(suffix=".json")
     os.close(fd)
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "legnet.conformance",
-           "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic"]
-    if args.junit:
-        cmd += ["--junitxml", args.junit]
+           "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic",
+           "--legnet-target-timeout", str(args.timeout)]
+    if junit:
+        cmd += ["--junitxml", junit]
     if args.k:
         cmd += ["-k", args.k]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        stdout, stderr = proc.communicate()
+    except KeyboardInterrupt:  # Ctrl-C: stop the suite too, and promptly
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        os.unlink(results_path)
+        outputs.discard()
+        raise
     try:
         with open(results_path) as f:
             results = json.load(f)
@@ -115,9 +130,14 @@ def cmd_conformance(args) -> int:
         results = []
     finally:
         os.unlink(results_path)
+    if isinstance(results, dict) and "target_error" in results:
+        outputs.discard()
+        raise LinkError(results["target_error"])
     if not results:
-        sys.stderr.write(proc.stdout[-3000:] + proc.stderr[-3000:])
-        raise ConfigError(f"conformance suite did not run against {args.target}")
+        outputs.discard()
+        last = next((ln for ln in reversed((stdout + stderr).splitlines()) if ln.strip()), "no output")
+        raise ConfigError(f"conformance suite did not run against {args.target}: {last.strip()[:200]}")
+    outputs.commit()
     if args.json:
         json.dump({"target": args.target, "results": results, "exit_status": proc.returncode}, sys.stdout)
         sys.stdout.write("\n")
@@ -171,4 +191,6 @@ def register(sub) -> None:
     conf.add_argument("--junit", metavar="FILE.xml", help="JUnit XML report")
     conf.add_argument("--json", action="store_true")
     conf.add_argument("-k", metavar="EXPR", help="only tests matching the pytest expression")
+    conf.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
+                      help="target timeout: how long the link may take to come up and a slave to answer (default 10)")
     conf.set_defaults(func=cmd_conformance)

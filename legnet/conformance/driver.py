@@ -60,8 +60,16 @@ class CycleResult:
             return SampleStatus.CORRUPT, None
 
 
+class TargetError(ConnectionError):
+    """The target's link did not come up, or nothing answered on it within the target timeout."""
+
+
+DEFAULT_TARGET_TIMEOUT_S = 10.0
+
+
 class TargetDriver:
-    def __init__(self, url: str, params: ProtocolParams | None = None, ids: list[int] | None = None):
+    def __init__(self, url: str, params: ProtocolParams | None = None, ids: list[int] | None = None,
+                 timeout_s: float = DEFAULT_TARGET_TIMEOUT_S):
         self.url = url
         self.params = params or ProtocolParams()
         self.schedule = CycleSchedule(self.params)
@@ -87,22 +95,34 @@ class TargetDriver:
             self.clock = RealtimeClock()
             self.loop = asyncio.new_event_loop()
             self.link = open_link(url, self.params, self.clock)
-            self.loop.run_until_complete(self._start())
-            self.allowance_ns = self.link.allowance_ns
-            self.warm_up()
+            try:
+                self.loop.run_until_complete(self._start(timeout_s))
+                self.allowance_ns = self.link.allowance_ns
+                if not self.warm_up(max_silent_cycles=max(1, round(timeout_s * self.params.cycle_hz))):
+                    raise TargetError(f"no target answered at {url} within {timeout_s:g} s (syncs sent, no reply)")
+            except BaseException:
+                self.close()
+                raise
 
-    async def _start(self):
+    async def _start(self, timeout_s: float):
         await self.link.start()
-        if not await self.link.wait_up(10.0):
-            raise ConnectionError(f"target {self.url}: link did not come up ({self.link.last_error})")
+        if not await self.link.wait_up(timeout_s):
+            raise TargetError(f"no target answered at {self.url}: the link did not come up within {timeout_s:g} s"
+                              f" ({self.link.last_error or self.link.state})")
         self.t0 = self.clock.now_ns() + 5_000_000
 
-    def warm_up(self, max_cycles: int = 600) -> None:
-        """Cycles until every slave answers (a freshly connected target may need a moment to notice its peer)."""
-        for _ in range(max_cycles):
+    def warm_up(self, max_cycles: int = 600, max_silent_cycles: int = 3000) -> bool:
+        """Cycles until every slave answers (a freshly connected target may need a moment to notice its peer), at most
+        ``max_cycles`` once something answers; False if nothing answered in ``max_silent_cycles`` (a target timeout)."""
+        answered = 0
+        for n in range(max(max_cycles, max_silent_cycles)):
             r = self.cycle()
+            answered += bool(r.replies)
             if all(r.replies.get(a) for a in self.ids):
-                return
+                return True
+            if (answered and n + 1 >= max_cycles) or (not answered and n + 1 >= max_silent_cycles):
+                break
+        return answered > 0
 
     def close(self) -> None:
         if not self.virtual:

@@ -18,6 +18,8 @@ def pytest_addoption(parser):
     group.addoption("--legnet-target", metavar="URL", default=None,
                     help="slave implementation to test: virtual://, serial://PATH, tcp://HOST:PORT, can://virtual/bench, ...")
     group.addoption("--legnet-results", metavar="FILE", default=None, help="write per-clause results as JSON")
+    group.addoption("--legnet-target-timeout", type=float, default=10.0, metavar="SECONDS",
+                    help="how long the target may take to come up and answer a sync before the run stops")
     group.addoption("--legnet-master", metavar="URL", default=None,
                     help="master implementation to test: the suite serves emulated (partly faulty) slaves on URL")
     group.addoption("--legnet-master-seconds", type=float, default=5.0, help="how long to observe the master")
@@ -36,7 +38,7 @@ def legnet_target(request):
     url = request.config.getoption("--legnet-target")
     if url is None:
         pytest.skip("no --legnet-target given")
-    from .driver import TargetDriver
+    from .driver import TargetDriver, TargetError
 
     board = None
     board_url = request.config.getoption("--legnet-board")
@@ -44,7 +46,14 @@ def legnet_target(request):
         board = _BoardThread(board_url, request.config.getoption("--legnet-board-fault"))
         board.start()
     try:
-        driver = TargetDriver(url)
+        try:
+            driver = TargetDriver(url, timeout_s=request.config.getoption("--legnet-target-timeout"))
+        except TargetError as exc:  # nothing to test: one line, not one traceback per test
+            path = request.config.getoption("--legnet-results")
+            if path:
+                with open(path, "w") as f:
+                    json.dump({"target_error": str(exc)}, f)
+            pytest.exit(str(exc), returncode=3)
         yield driver
         driver.close()
     finally:

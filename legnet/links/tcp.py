@@ -7,6 +7,10 @@ import time
 
 from legnet.links.transport import TransportLink
 
+# what may wait in the kernel's and asyncio's send buffers for a peer that does not read: about 1.8 s of a board's
+# replies (1800 timed frames a second of 20 bytes); beyond it frames are dropped and counted (``dropped_unread``)
+MAX_UNSENT_BYTES = 64 * 1024
+
 
 class _SocketProtocol(asyncio.Protocol):
     def __init__(self, link: "TcpLink"):
@@ -35,6 +39,7 @@ class TcpLink(TransportLink):
         host, _, port = spec.target.rpartition(":")
         self.host, self.port = host.strip("[]"), int(port)
         self.listen = spec.scheme == "tcp-listen"
+        self.counts_own_connects = self.listen  # every accepted peer, not every pass of the connect loop
         self._transport = None
         self._server = None
 
@@ -57,8 +62,11 @@ class TcpLink(TransportLink):
 
             def made(transport):
                 original(transport)
+                self.counters["connects"] += 1
                 if self._transport is not None:
                     self._transport.close()  # the newest peer wins
+                    self.counters["displaced"] += 1
+                self._drop_half_frame()  # the previous peer's unfinished frame is not the start of this one's
                 self._transport = transport  # the replaced peer's loss is ignored (_SocketProtocol.connection_lost)
                 self._accepted.set()
 
@@ -68,6 +76,23 @@ class TcpLink(TransportLink):
         if self._server is None:
             self._server = await loop.create_server(factory, self.host, self.port, reuse_address=True)
         await self._accepted.wait()
+
+    def _drop_half_frame(self) -> None:
+        if self._decoder is not None and self._decoder.pending:
+            self.counters["half_frames"] += 1
+            self.counters["garbage_bytes"] += self._decoder.reset()
+            self._garbage_seen = self._decoder.garbage
+
+    def _connection_lost(self, why: str) -> None:
+        # the lost peer's transport goes now: the connect loop's teardown must not close a peer accepted meanwhile
+        lost, self._transport = self._transport, None
+        if lost is not None:
+            lost.close()
+        super()._connection_lost(why)
+
+    def _peer_reading(self) -> bool:
+        t = self._transport
+        return t is None or t.get_write_buffer_size() <= MAX_UNSENT_BYTES
 
     def _write(self, data: bytes, sender: int | None) -> None:
         if self._transport is None or self._transport.is_closing():

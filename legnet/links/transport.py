@@ -54,7 +54,8 @@ class TransportLink(Link):
         self.pace = bool(spec.opt("pace", 1.0 if default_pace else 0.0)) and not self.timed
         self.state = "connecting"
         self.counters = {"frames_in": 0, "bytes_in": 0, "frames_out": 0, "dropped_out": 0, "connects": 0, "disconnects": 0,
-                         "errors": 0, "garbage_bytes": 0, "bad_crc": 0, "half_frames": 0}
+                         "errors": 0, "garbage_bytes": 0, "bad_crc": 0, "half_frames": 0, "dropped_unread": 0,
+                         "displaced": 0}
         self.last_error: str | None = None
         self._rx: list[RxFrame] = []
         self.rx_event = asyncio.Event()  # set when a frame arrives (the slaves' board waits on it)
@@ -65,12 +66,16 @@ class TransportLink(Link):
         self._up = asyncio.Event()
         self._closing = False
         self.send_while_down = False  # a pty with no peer yet still takes writes (PtyLink)
+        self.counts_own_connects = False  # a listener counts each accepted peer itself (TcpLink)
 
     # ---- the Link interface (called from the event loop) ----
     def send(self, data: bytes, t_start_ns: int, sender: int | None = None) -> None:
         """Queue a frame whose first bit is at t_start_ns; ``sender`` is the slave node it comes from (CAN ids)."""
         if self.state != "up" and not self.send_while_down:
             self.counters["dropped_out"] += 1
+            return
+        if not self._peer_reading():
+            self.counters["dropped_unread"] += 1  # the peer does not read: bounded memory, not an ever-growing buffer
             return
         if self.timed:  # the frame carries its time: write it now
             try:
@@ -119,6 +124,14 @@ class TransportLink(Link):
             self._rx.append(RxFrame(t_end - self.params.airtime_ns(len(data)), t_end, bytes(data)))
         if self._rx:
             self.rx_event.set()
+
+    @property
+    def came_up(self) -> bool:
+        """Whether the link was ever up (connected, opened, a peer accepted) in its life."""
+        return self.counters["connects"] > 0
+
+    def never_up_reason(self) -> str:
+        return self.last_error or "no peer connected"
 
     def take_all(self) -> list[RxFrame]:
         """Every frame received so far (the slaves' board reacts to frames as they come)."""
@@ -171,7 +184,8 @@ class TransportLink(Link):
                 continue
             delay = BACKOFF_FIRST_S
             self.state = "up"
-            self.counters["connects"] += 1
+            if not self.counts_own_connects:
+                self.counters["connects"] += 1
             self._up.set()
             await self._lost.wait()
             self._teardown()
@@ -210,6 +224,9 @@ class TransportLink(Link):
             if self.state != "up" and not self.send_while_down:
                 self.counters["dropped_out"] += 1
                 continue
+            if not self._peer_reading():
+                self.counters["dropped_unread"] += 1
+                continue
             try:
                 self._write(data, sender)
                 self.counters["frames_out"] += 1
@@ -217,6 +234,10 @@ class TransportLink(Link):
                 self._connection_lost(f"write failed: {exc}")
 
     # ---- per transport ----
+    def _peer_reading(self) -> bool:
+        """False while the peer is not taking what was written (its buffer beyond a bound): frames are dropped."""
+        return True
+
     async def _open(self) -> None:
         raise NotImplementedError
 

@@ -36,6 +36,14 @@ class UdpLink(TransportLink):
         self._transport, _ = await loop.create_datagram_endpoint(
             lambda: _DatagramProtocol(self), local_addr=(bind, self.local_port))
 
+    @property
+    def came_up(self) -> bool:
+        """Connectionless: the socket is bound at once; the link is up once the peer has been heard."""
+        return self.counters["frames_in"] > 0
+
+    def never_up_reason(self) -> str:
+        return self.last_error or f"listening on port {self.local_port}, nothing was received from its peer"
+
     def _write(self, data: bytes, sender: int | None) -> None:
         self._transport.sendto(data, self.remote)
 

@@ -27,6 +27,19 @@ class LinkSpec:
 
 SCHEMES = ("serial", "loop", "pty", "tcp", "tcp-listen", "udp", "can", "virtual")
 
+# the options each scheme reads (docs/hil.md); anything else is a typo the user must hear about, not silently ignored
+TRANSPORT_OPTIONS = {"latency_us", "allowance_us", "pace", "framing"}  # legnet/links/transport.py, every transport
+OPTIONS = {
+    "serial": TRANSPORT_OPTIONS | {"baud"},
+    "loop": TRANSPORT_OPTIONS | {"baud"},
+    "pty": TRANSPORT_OPTIONS | {"link"},
+    "tcp": TRANSPORT_OPTIONS,
+    "tcp-listen": TRANSPORT_OPTIONS,
+    "udp": TRANSPORT_OPTIONS | {"listen", "bind"},
+    "can": TRANSPORT_OPTIONS,
+    "virtual": {"ids"},  # the conformance suite's in-process slaves
+}
+
 
 def parse_link_url(url: str) -> LinkSpec:
     """``serial:///dev/ttyUSB0?baud=50000``, ``serial:///dev/pts/3``, ``loop://``, ``tcp://127.0.0.1:5760``,
@@ -36,18 +49,28 @@ def parse_link_url(url: str) -> LinkSpec:
     scheme = parts.scheme
     if scheme not in SCHEMES:
         raise LinkError(f"link {url!r}: scheme must be one of {', '.join(s + '://' for s in SCHEMES)}")
-    options = {k: v[-1] for k, v in parse_qs(parts.query).items()}
+    options = {k: v[-1] for k, v in parse_qs(parts.query, keep_blank_values=True).items()}
+    unknown = sorted(set(options) - OPTIONS[scheme])
+    if unknown:
+        raise LinkError(f"link {url!r}: unknown option{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; "
+                        f"{scheme}:// takes {', '.join(sorted(OPTIONS[scheme]))}")
     if scheme in ("serial",):
         target = parts.netloc + parts.path
+        if not target:
+            raise LinkError(f"link {url!r}: expected serial:///dev/PATH")
     elif scheme in ("tcp", "tcp-listen", "udp"):
         target = parts.netloc
         host, _, port = target.rpartition(":")
         if not host or not port.isdigit():
             raise LinkError(f"link {url!r}: expected {scheme}://HOST:PORT")
+        if not 1 <= int(port) <= 65535:
+            raise LinkError(f"link {url!r}: port {int(port)} is outside 1..65535")
     elif scheme == "can":
         target = (parts.netloc + parts.path).strip("/")
         if "/" not in target:
             raise LinkError(f"link {url!r}: expected can://INTERFACE/CHANNEL, e.g. can://virtual/bench or can://socketcan/can0")
     else:
         target = parts.netloc + parts.path
+    if scheme == "udp" and "listen" in options and not (options["listen"].isdigit() and int(options["listen"]) <= 65535):
+        raise LinkError(f"link {url!r}: listen={options['listen']!r} must be a local port 0..65535")
     return LinkSpec(url, scheme, target, options)

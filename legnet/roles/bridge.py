@@ -7,7 +7,7 @@ from legnet.clocks import RealtimeClock
 from legnet.config import Config
 from legnet.links import open_link
 from legnet.links.transport import TransportLink, arrivals
-from legnet.roles.common import install_stop, link_watch, sleep_or_stop
+from legnet.roles.common import install_stop, link_watch, require_came_up, sleep_or_stop
 
 
 def recorded_sender(frame, sync_chars: int) -> str:
@@ -55,6 +55,7 @@ def run_bridge(config: Config, url_a: str, url_b: str, duration_s: float | None,
         finally:
             await a.aclose()
             await b.aclose()
+        require_came_up(a, b)
         return {"frames": counts, "a": dict(a.counters), "b": dict(b.counters)}
 
     return clock.run(main)

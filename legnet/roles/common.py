@@ -87,6 +87,13 @@ async def sleep_or_stop(stop: asyncio.Event, seconds: float | None, stop_flag=No
         pass
 
 
+def require_came_up(*links: TransportLink) -> None:
+    """A link that never came up during a run is an error (LinkError), not a run of 100 % missing samples."""
+    for link in links:
+        if not link.came_up:
+            raise LinkError(f"{link.spec.url} never came up during the run ({link.never_up_reason()})")
+
+
 async def link_watch(link: TransportLink, stop: asyncio.Event, log) -> None:
     """Report link state changes (connecting, up, down) as they happen."""
     last = None

@@ -10,8 +10,47 @@ from legnet.clocks import RealtimeClock
 from legnet.config import Config
 from legnet.links import open_link
 from legnet.master import START_LEAD_NS, Master
-from legnet.roles.common import install_stop, link_watch
+from legnet.links.url import LinkError
+from legnet.roles.common import install_stop, link_watch, require_came_up
+
+# a link this side opens (not one that waits for a peer): if it is not up by then, the run would be all missing samples
+CONNECTING_SCHEMES = ("tcp", "serial", "loop", "can")
+LINK_UP_TIMEOUT_S = 3.0
 from protocol.frames import SampleStatus
+
+
+class GapTracker:
+    """Link outages: runs of cycles in which the link was down or every sample missing. An overrun cycle (the host
+    skipped it, counted in ``overruns``) neither opens a gap nor ends one: before, an outage with overruns in it was
+    reported as several gaps, each 'resumed' at an overrun."""
+
+    def __init__(self, cycle_hz: float, log=None):
+        self.cycle_hz = cycle_hz
+        self.log = log
+        self.gaps: list[dict] = []  # one per outage (not per cycle)
+        self._open: dict | None = None
+
+    def on_record(self, rec, link_state: str) -> None:
+        if all(s is SampleStatus.OVERRUN for s in rec.status):
+            return
+        if link_state != "up" or all(s is SampleStatus.MISSING for s in rec.status):
+            if self._open is None:
+                self._open = {"from_cycle": rec.cycle, "link_state": link_state}
+        elif self._open is not None:
+            self._end(rec.cycle)
+            if self.log is not None:
+                self.log(f"samples resumed at cycle {rec.cycle} after a gap of {self.gaps[-1]['seconds']:.3f} s")
+
+    def close(self, cycles: int) -> None:
+        """The end of the run: a gap still open ends with it."""
+        if self._open is not None:
+            self._end(cycles)
+
+    def _end(self, next_cycle: int) -> None:
+        gap, self._open = self._open, None
+        gap["to_cycle"] = next_cycle - 1
+        gap["seconds"] = (next_cycle - gap["from_cycle"]) / self.cycle_hz
+        self.gaps.append(gap)
 
 
 class MasterRun:
@@ -58,20 +97,12 @@ class MasterRun:
             master = Master(config.protocol, link, clock, hip_angles=lambda t: hips(t - self.epoch_ns))
             self.master, self.link = master, link
             digest = hashlib.sha256()
-            gap = {"open": None}
+            gaps = GapTracker(config.protocol.cycle_hz, log)
+            self.gaps = gaps.gaps
 
             def on_record(rec):
                 digest.update(rec.canonical_bytes())
-                if link.state != "up" or all(s is SampleStatus.MISSING for s in rec.status):
-                    if gap["open"] is None:
-                        gap["open"] = {"from_cycle": rec.cycle, "link_state": link.state}
-                elif gap["open"] is not None:
-                    gap["open"]["to_cycle"] = rec.cycle - 1
-                    gap["open"]["seconds"] = (rec.cycle - gap["open"]["from_cycle"]) / config.protocol.cycle_hz
-                    self.gaps.append(gap["open"])
-                    if log is not None:
-                        log(f"samples resumed at cycle {rec.cycle} after a gap of {gap['open']['seconds']:.3f} s")
-                    gap["open"] = None
+                gaps.on_record(rec, link.state)
 
             master.on_record.append(on_record)
             if self.recorder is not None:
@@ -98,7 +129,10 @@ class MasterRun:
             await link.start()
             if log is not None and getattr(link, "path", None) and link.spec.scheme == "pty":
                 log(f"pty at {link.path}" + (f" (symlink {link.symlink})" if link.symlink else ""))
-            await link.wait_up(2.0)
+            if not await link.wait_up(LINK_UP_TIMEOUT_S) and link.spec.scheme in CONNECTING_SCHEMES:
+                await link.aclose()
+                raise LinkError(f"{self.url} did not come up within {LINK_UP_TIMEOUT_S:g} s"
+                                f" ({link.last_error or link.state})")
             wall = time.perf_counter()
             try:
                 async with asyncio.TaskGroup() as tg:
@@ -115,10 +149,8 @@ class MasterRun:
                         st.cancel()
             finally:
                 await link.aclose()
-            if gap["open"] is not None:
-                gap["open"]["to_cycle"] = master.cycles - 1
-                gap["open"]["seconds"] = (master.cycles - gap["open"]["from_cycle"]) / config.protocol.cycle_hz
-                self.gaps.append(gap["open"])
+            require_came_up(link)
+            gaps.close(master.cycles)
             return {
                 "cycles": master.cycles,
                 "link_seconds": master.cycles / config.protocol.cycle_hz,

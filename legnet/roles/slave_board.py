@@ -8,7 +8,7 @@ from legnet.clocks import RealtimeClock
 from legnet.config import Config
 from legnet.links import open_link
 from legnet.links.transport import TransportLink, arrivals
-from legnet.roles.common import install_stop, link_watch, sleep_or_stop
+from legnet.roles.common import install_stop, link_watch, require_came_up, sleep_or_stop
 from legnet.slaves import make_slaves
 
 
@@ -55,6 +55,7 @@ def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, du
                 await task
         finally:
             await link.aclose()
+        require_came_up(link)
         return {
             "ids": ids,
             "frames_in": board.frames_in,

@@ -113,13 +113,16 @@ class Master:
         self.hip_angles = hip_angles or (lambda t_ns: (float("nan"),) * 6)
         self.mgmt_retries = mgmt_retries
         n = params.n_slaves
-        self.counters = [dict.fromkeys(STATUS_KEYS, 0) for _ in range(n)]
+        self._counts = [[0] * len(STATUS_KEYS) for _ in range(n)]  # per slot, indexed by SampleStatus value
         self.lateness = LatencyHistogram()  # cycle-start lateness (ns), bounded however long the run
         self.overruns = 0
         self.cycles = 0
         self.stray_frames = 0  # frames outside every window of their cycle
         self.epoch_ns: int | None = None  # link time of cycle 0's deadline
         self.on_record: list[Callable[[CycleRecord], None]] = []  # synchronous hooks (checks, recording), run first
+        # every finished management transaction: (request, response or None, error or None); the monitor and the
+        # recordings' /legnet/mgmt channel
+        self.on_mgmt: list[Callable[[Request, Response | None, Exception | None], None]] = []
         self._subscribers: list[RecordSubscription] = []
         self._stop = False
         self._mgmt: deque[_Transaction] = deque()
@@ -153,6 +156,11 @@ class Master:
                 self._decode_1[bytes([b])] = decode_sample(bytes([b]), params.sample_bits) if self._single else None
             except ProtocolError:
                 self._decode_1[bytes([b])] = None
+
+    @property
+    def counters(self) -> list[dict[str, int]]:
+        """Per slot, how many records carried each status (a snapshot: {status name: count})."""
+        return [dict(zip(STATUS_KEYS, c)) for c in self._counts]
 
     # ------------------------------------------------------------------ subscribers
     def subscribe(self, maxlen: int = 1024) -> RecordSubscription:
@@ -242,6 +250,8 @@ class Master:
 
     def _finish(self, tr: _Transaction, result, error) -> None:
         self._mgmt_current = None
+        for hook in self.on_mgmt:
+            hook(tr.request, result, error)
         if not tr.future.done():
             if error is not None:
                 tr.future.set_exception(error)
@@ -358,9 +368,8 @@ class Master:
 
     def _publish(self, record: CycleRecord) -> None:
         self.cycles += 1
-        counters = self.counters
-        for i, s in enumerate(record.status):
-            counters[i][STATUS_KEYS[s]] += 1
+        for c, s in zip(self._counts, record.status):  # int lists, not dicts: the per-cycle path (issue 12)
+            c[s] += 1
         for hook in self.on_record:
             hook(record)
         for sub in self._subscribers:

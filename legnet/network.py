@@ -13,7 +13,7 @@ import time
 from firmware_sim.robot import VirtualRobot
 from legnet.clocks import Clock
 from legnet.config import Config
-from legnet.links.base import MASTER_NODE, SlaveRadioNode, VirtualRadioPort
+from legnet.links.base import MASTER_NODE, VirtualRadioPort
 from legnet.links.radio import VirtualRadio
 from legnet.links.transport import arrivals
 from legnet.master import START_LEAD_NS, Master
@@ -50,6 +50,19 @@ class RemoteSlaveNode:
                 self.injected += 1
 
 
+def build_robot(config: Config):
+    """The robot that makes the strain and the truth, and its per-sample view (``strain_ue(leg, t_ns)``,
+    ``hip_angles_rad(t_ns)`` in run nanoseconds): the kinematic robot (firmware_sim/robot.py) or, with [robot] model
+    = "mujoco", the MuJoCo world (firmware_sim/physics/), its gauge noise seeded by the run seed."""
+    if config.robot.model == "mujoco":
+        from firmware_sim.physics import MujocoRobot, MujocoSampler
+
+        world = MujocoRobot(config.robot, config.physics, config.run.seed)
+        return world, MujocoSampler(world)
+    robot = VirtualRobot(config.robot)
+    return robot, robot.sampler()
+
+
 class VirtualNetwork:
     def __init__(self, config: Config, clock: Clock, recorder=None, remote_slaves: dict | None = None):
         self.config = config
@@ -58,15 +71,14 @@ class VirtualNetwork:
         seed = config.run.seed
         self.schedule = CycleSchedule(params)
         self.epoch_ns = clock.now_ns() + START_LEAD_NS
-        self.robot = VirtualRobot(config.robot)
-        self.sampler = self.robot.sampler()
+        self.robot, self.sampler = build_robot(config)
         self.radio = VirtualRadio(params, config.link, seed)
         self.port = VirtualRadioPort(self.radio)
         self.slaves = build_slaves(config, range(len(config.slaves)), self.epoch_ns, self.sampler)
         for address, fw in enumerate(self.slaves):
             if address in (remote_slaves or {}):
                 continue  # a real slave takes this address (attached below); the model stays for the slot map only
-            self.radio.attach(address, SlaveRadioNode(fw))
+            self.radio.attach(address, fw)  # the firmware is its own radio node (deliver, deaf_until_ns)
         self.remotes = []
         for address, link in (remote_slaves or {}).items():
             node = RemoteSlaveNode(address, link, self.radio, params.sync_chars)

@@ -20,6 +20,8 @@ def config_from_args(args, extra: dict | None = None):
         overrides["run"]["status_interval_s"] = args.status_interval
     if getattr(args, "ber", None) is not None:
         overrides["link"]["ber"] = args.ber
+    if getattr(args, "robot", None) is not None:
+        overrides["robot"] = {"model": args.robot}
     for section, table in (extra or {}).items():
         overrides.setdefault(section, {}).update(table)
     return load(args.config, overrides)
@@ -127,8 +129,10 @@ def log(msg: str) -> None:
 
 
 def emit(summary: dict, as_json: bool) -> None:
-    """A bench role's summary: one JSON line, or indented JSON for reading."""
-    print(json.dumps(summary) if as_json else json.dumps(summary, indent=1))
+    """A bench role's summary: one JSON line with --json, else a human table (legnet/cli/output.py)."""
+    from legnet.cli.output import emit as emit_summary
+
+    emit_summary(summary, as_json)
 
 
 def load_calibration_file(path):

@@ -10,23 +10,23 @@ One table per channel; columns are flat and carry their unit in the name (docs/r
   height_mm, x_m, y_m, rho_rms_mm.
 - ``legs`` (``/legnet/estimate/legs``): cycle, sample_time_ns, then per leg ``valid_legI``, ``strain_ue_legI``,
   ``length_mm_legI``, ``deflection_deg_legI``, ``state_legI``, ``toe_x_m_legI``/``toe_y_m_legI``/``toe_z_m_legI``.
+- ``mgmt`` (``/legnet/mgmt``): address, op, register, value, result, status, response_value, error.
 - ``link`` (``/legnet/link``): cycle, sample_time_ns, lateness_us, slack_us, lateness_pct_of_slack, overruns,
   window_cycles, per slot ``ok_pct_slotI``.
 
 Any other JSON channel (the physics world's truth, for one) is flattened the same way: scalars as they are, arrays
-as ``NAME_I`` (nested ones ``NAME_I_J``). Files are written atomically (a temporary file beside the target, renamed).
+as ``NAME_I`` (nested ones ``NAME_I_J``). All files or none are written (legnet.files.AtomicOutputs).
 """
 from __future__ import annotations
 
 import csv
-import os
-import tempfile
 from pathlib import Path
 
+from legnet.files import AtomicOutputs
 from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, Recording
 
 SHORT_NAMES = {"cycles": CYCLES_TOPIC, "frames": FRAMES_TOPIC, "pose": "/legnet/estimate/pose",
-               "legs": "/legnet/estimate/legs", "link": "/legnet/link"}
+               "legs": "/legnet/estimate/legs", "link": "/legnet/link", "mgmt": "/legnet/mgmt"}
 FORMATS = ("csv", "parquet")
 
 
@@ -114,37 +114,22 @@ def _columns(rows: list[dict]) -> list[str]:
     return list(cols)
 
 
-def _atomic(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
-def write_table(rows: list[dict], path: Path, fmt: str) -> int:
+def write_table(rows: list[dict], path: str | Path, fmt: str) -> int:
+    """One table to ``path`` (the caller makes it atomic: legnet.files.AtomicOutputs)."""
     cols = _columns(rows)
     if fmt == "csv":
-        def write(tmp):
-            with open(tmp, "w", newline="") as f:
-                w = csv.DictWriter(f, fieldnames=cols, restval="")
-                w.writeheader()
-                for r in rows:
-                    w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+        with open(path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols, restval="")
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: ("" if v is None else v) for k, v in r.items()})
     else:
         try:
             import pyarrow as pa
             import pyarrow.parquet as pq
         except ImportError:
             raise ExportError("Parquet needs pyarrow: pip install 'legnet[parquet]'") from None
-        table = pa.table({c: [r.get(c) for r in rows] for c in cols})
-
-        def write(tmp):
-            pq.write_table(table, tmp)
-    _atomic(path, write)
+        pq.write_table(pa.table({c: [r.get(c) for r in rows] for c in cols}), path)
     return len(rows)
 
 
@@ -163,12 +148,12 @@ def export(rec: Recording, fmt: str, out: str | Path, names: list[str] | None = 
         raise ExportError(f"--out {out}: folder {out.parent} does not exist")
     short = {t: s for s, t in SHORT_NAMES.items()}
     written = {}
-    for topic in topics:
-        rows = channel_rows(rec, topic)
-        if len(topics) == 1:
-            path = out
-        else:
-            out.mkdir(exist_ok=True)
-            path = out / f"{short.get(topic, topic.strip('/').replace('/', '_'))}.{fmt}"
-        written[topic] = {"path": str(path), "rows": write_table(rows, path, fmt), "columns": len(_columns(rows))}
+    if len(topics) > 1:
+        out.mkdir(exist_ok=True)
+    with AtomicOutputs() as outputs:  # every table or none
+        for topic in topics:
+            rows = channel_rows(rec, topic)
+            path = out if len(topics) == 1 else out / f"{short.get(topic, topic.strip('/').replace('/', '_'))}.{fmt}"
+            n = write_table(rows, outputs.path(path, "--out"), fmt)
+            written[topic] = {"path": str(path), "rows": n, "columns": len(_columns(rows))}
     return written

@@ -6,10 +6,10 @@ import argparse
 import sys
 
 from legnet import __version__
-from legnet.cli import estimation, export, hil, monitor, records, replay, run, slip
+from legnet.cli import estimation, export, firmware, hil, monitor, records, replay, run, slip
 from legnet.config import ConfigError
 
-VERB_GROUPS = (run, records, hil, estimation, replay, export, slip, monitor)
+VERB_GROUPS = (run, records, hil, estimation, replay, export, slip, monitor, firmware)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -25,7 +25,7 @@ class LinkSpec:
             raise LinkError(f"{self.url}: option {name}={self.options[name]!r} is not a valid {cast.__name__}") from None
 
 
-SCHEMES = ("serial", "loop", "pty", "tcp", "tcp-listen", "udp", "can", "virtual")
+SCHEMES = ("serial", "loop", "pty", "tcp", "tcp-listen", "udp", "can", "virtual", "avr")
 
 # the options each scheme reads (docs/hil.md); anything else is a typo the user must hear about, not silently ignored
 TRANSPORT_OPTIONS = {"latency_us", "allowance_us", "pace", "framing"}  # legnet/links/transport.py, every transport
@@ -38,6 +38,7 @@ OPTIONS = {
     "udp": TRANSPORT_OPTIONS | {"listen", "bind"},
     "can": TRANSPORT_OPTIONS,
     "virtual": {"ids"},  # the conformance suite's in-process slaves
+    "avr": {"ids", "fault"},  # emulated AVR boards in lock-step (legnet/conformance/driver.py)
 }
 
 

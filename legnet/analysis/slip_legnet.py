@@ -34,12 +34,44 @@ def recording_config(rec):
         raise ConfigError(f"{rec.path}: its configuration does not load: {exc}") from None
 
 
+ESTIMATE_POSE_TOPIC = "/legnet/estimate/pose"  # legnet/records/foxglove.py: the live pose of `legnet run --record`
+TRUTH_TOPIC = "/legnet/truth/state"  # legnet/analysis/recorded.py
+
+
+def _along_heading(t, ok, xy, height):
+    heading = xy[ok][-1] - xy[ok][0]
+    norm = float(np.hypot(*heading))
+    heading = heading / norm if norm > 0 else np.array([1.0, 0.0])
+    return np.interp(t, t[ok], xy[ok] @ heading), np.interp(t, t[ok], height[ok])
+
+
+def recorded_path(rec):
+    """(t_s, forward_m, height_m, valid fraction) from the live estimates a recording holds, or None."""
+    msgs = rec.channels.get(ESTIMATE_POSE_TOPIC) if hasattr(rec, "channels") else None
+    if not msgs or len(msgs) < 10:
+        return None
+    t_ns = np.array([m["sample_time_ns"] for m in msgs], dtype=np.int64)
+    t = (t_ns - t_ns[0]) / 1e9
+    num = lambda v: float("nan") if v is None else float(v)  # noqa: E731 (null in JSON is NaN)
+    xy = np.array([[num(m["x_m"]), num(m["y_m"])] for m in msgs])
+    height = np.array([num(m["height_mm"]) / 1e3 for m in msgs])
+    ok = np.array([bool(m["valid"]) for m in msgs]) & np.isfinite(height) & np.isfinite(xy).all(axis=1)
+    if ok.sum() < 10:
+        return None
+    forward, h = _along_heading(t, ok, xy, height)
+    return t, forward, h, float(ok.mean())
+
+
 def legnet_path(rec, calibration=None):
-    """(t_s, forward_m, height_m, cfg, valid fraction, calibration source) from the recording's cycles through the
-    pose estimator."""
+    """(t_s, forward_m, height_m, cfg, valid fraction, source) of LegNet's pose: the live estimates recorded on
+    /legnet/estimate/pose when the recording has them (and no --calibration asks for another), else the recording's
+    cycles through the pose estimator."""
     from legnet.analysis.estimation import virtual_calibration
 
     cfg = recording_config(rec)
+    recorded = recorded_path(rec) if calibration is None else None
+    if recorded is not None:
+        return (*recorded[:3], cfg, recorded[3], f"the live estimates recorded on {ESTIMATE_POSE_TOPIC}")
     records = rec.records()
     if len(records) < 10:
         raise ConfigError(f"{rec.path}: {len(records)} cycle records, too few for a SLIP fit")
@@ -66,38 +98,48 @@ def legnet_path(rec, calibration=None):
     ok = batch.valid & np.isfinite(batch.height_m)
     if ok.sum() < 10:
         raise ConfigError(f"{rec.path}: only {int(ok.sum())} cycles have a valid tripod pose")
-    pos = batch.position_m[ok]
-    heading = pos[-1, :2] - pos[0, :2]
-    norm = float(np.hypot(*heading))
-    heading = heading / norm if norm > 0 else np.array([1.0, 0.0])
-    forward = np.interp(t, t[ok], pos[:, :2] @ heading)
-    height = np.interp(t, t[ok], batch.height_m[ok])
-    return t, forward, height, cfg, float(ok.mean()), cal_source
+    forward, height = _along_heading(t, ok, batch.position_m[:, :2], batch.height_m)
+    return t, forward, height, cfg, float(ok.mean()), f"the pose estimator on the recorded cycles ({cal_source})"
 
 
 def world_forces(rec, cfg, duration_s: float):
-    """((t_s, f_z, f_y, mean speed), source) of the run's summed ground force on the robot, or (None, None).
-    Recordings do not carry the world's contact forces (yet); the MuJoCo world is deterministic (the same config and
-    seed give a bitwise identical run, mujoco-rhex.md "Determinism"), so the run is re-simulated from the recording's
-    configuration and seed, from link time 0 over the recording's length."""
+    """((t_s, f_z, f_y, mean speed, plate params, neutral height = the true mean body height), source) of the run's summed ground force on the robot, or
+    (None, None) for the kinematic robot (it computes no forces). From the recording's truth channel (the ground's
+    force on each toe at every cycle's sampling instant, 300 Hz) when it has forces; else, for a MuJoCo recording, by
+    re-running the world from the recorded configuration and seed (deterministic: the same config and seed give a
+    bitwise identical run, mujoco-rhex.md "Determinism"), at 1 kHz from link time 0 over the recording's length."""
+    from firmware_sim.forceplate import ForcePlateParams
+
+    truth = rec.channels.get(TRUTH_TOPIC) if hasattr(rec, "channels") else None
+    if truth and all(m.get("toe_force_n") is not None for m in truth):
+        t = np.array([m["t_s"] for m in truth], dtype=float)
+        force = np.array([np.sum(np.asarray(m["toe_force_n"], dtype=float), axis=0) for m in truth])
+        pos = np.array([m["body_position_m"] for m in truth], dtype=float)
+        span = float(t[-1] - t[0])
+        speed = float(np.hypot(*(pos[-1, :2] - pos[0, :2])) / span) if span > 0 else float("nan")
+        rate = 1.0 / float(np.median(np.diff(t)))
+        # a plate sampled with the cycles: its anti-alias filter a third of the rate (100 Hz at 300 Hz)
+        plate = ForcePlateParams(rate_hz=rate, bandwidth_hz=rate / 3)
+        return (t, force[:, 2], force[:, 0], speed, plate, float(np.mean(pos[:, 2]))), f"the recording's truth channel {TRUTH_TOPIC} ({rate:.0f} Hz)"
     if getattr(cfg.robot, "model", "kinematic") != "mujoco":
         return None, None
     from firmware_sim.physics import simulate
 
     traj = simulate(cfg.robot, cfg.physics, duration_s=max(duration_s, 1.0), sample_hz=1000.0, seed=cfg.run.seed)
-    return ((traj.truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], traj.speed_mps),
-            "the MuJoCo world re-run from the recording's configuration and seed (deterministic)")
+    return ((traj.truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], traj.speed_mps, ForcePlateParams(),
+             float(np.mean(traj.truth.com_m[:, 2]))),
+            "the MuJoCo world re-run from the recording's configuration and seed (deterministic), 1 kHz")
 
 
 def compare_from_recording(rec, calibration=None, mass_kg=None, cycle_time_s=None):
     """The LegNet SLIP fit of a recording and, when the recording has contact forces, the force-plate fit of the
     same run. Returns (report dict, the LegNet RunningAnalysis)."""
-    t, forward, height, cfg, valid_fraction, cal_source = legnet_path(rec, calibration)
+    t, forward, height, cfg, valid_fraction, path_source = legnet_path(rec, calibration)
     mass = mass_kg or (cfg.robot.body_mass_kg + (6 * cfg.physics.leg_mass_kg
                                                  if getattr(cfg.robot, "model", "") == "mujoco" else 0.0))
     cycle = cycle_time_s or cfg.robot.cycle_time_s
     inputs = {"mass_kg": mass, "cycle_time_s": cycle, "cycles": int(t.size), "valid_pose_fraction": valid_fraction,
-              "robot": getattr(cfg.robot, "model", "kinematic"), "calibration": cal_source}
+              "robot": getattr(cfg.robot, "model", "kinematic"), "pose_source": path_source}
     try:
         analysis = slipfit.analyze_kinematics(t, forward, height, mass, cycle)
     except slipfit.SlipError as exc:
@@ -110,11 +152,12 @@ def compare_from_recording(rec, calibration=None, mass_kg=None, cycle_time_s=Non
     if forces is not None:
         from firmware_sim.forceplate import sample_plate
 
-        t_w, fz, fy, speed = forces
-        plate = sample_plate(t_w, fz, fy, seed=cfg.run.seed)
-        fp_analysis = slipfit.analyze_running(plate.fz_n, plate.fy_n, plate.rate_hz, mass, cycle, speed,
-                                              float(np.mean(height)), require_running=False)
-        fp_rep = report(fp_analysis, {"rate_hz": plate.rate_hz, "forward_speed_mps": speed})
+        t_w, fz, fy, speed, plate_params, neutral = forces
+        plate = sample_plate(t_w, fz, fy, plate_params, seed=cfg.run.seed)
+        fp_analysis = slipfit.analyze_running(plate.fz_n, plate.fy_n, plate.rate_hz, mass, cycle, speed, neutral,
+                                              require_running=False)
+        fp_rep = report(fp_analysis, {"rate_hz": plate.rate_hz, "forward_speed_mps": speed,
+                                      "neutral_height_m": neutral})
         out["forceplate"] = fp_rep
         a, b = legnet_rep["table1"], fp_rep["table1"]
         out["difference"] = {"kappa_N_per_m": a["kappa_N_per_m"][0] - b["kappa_N_per_m"][0],

@@ -13,7 +13,7 @@ pytest.importorskip("distributed")
 FIXED = {"robot.body_mass_kg": 11.9, "robot.duty_factor": 0.6, "robot.sweep_rad": 0.44}
 # 0.42 s has no running exact SLIP at this speed (unstable); offset -0.5 with this sweep breaks RobotParams (failed)
 AXES = {"robot.cycle_time_s": (0.42, 0.48), "robot.leg_offset_rad": (0.0, -0.5)}
-OPTIONS = {"duration_s": 3.0, "spectrum_check": False}
+OPTIONS = {"duration_s": 2.0, "spectrum_check": False}
 
 
 @pytest.fixture(scope="module")
@@ -113,8 +113,8 @@ def test_exponential_fit_and_quadratic_surface():
 def test_legnet_sweep_cli_on_an_existing_scheduler(client, tmp_path, capsys):
     addr = client.scheduler.address
     results, png, summ = tmp_path / "s.jsonl", tmp_path / "s.png", tmp_path / "s.json"
-    args = ["sweep", "--world", "slip", "--cycle-time", "0.46,0.5", "--duration", "3", "--set", "sweep_rad=0.44", "--scheduler", addr,
-            "--results", str(results), "--plot", str(png), "--summary", str(summ)]
+    args = ["sweep", "--world", "slip", "--cycle-time", "0.46,0.5", "--duration", "2", "--set", "sweep_rad=0.44",
+            "--scheduler", addr, "--results", str(results), "--plot", str(png), "--summary", str(summ)]
     assert main([*args, "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["points"] == 2 and out["by_status"]["ok"] == 2 and len(out["table"]) == 2

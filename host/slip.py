@@ -173,7 +173,8 @@ class StrideKinematics(NamedTuple):
 
 def integrate_stride(f_y: np.ndarray, f_z: np.ndarray, fs_hz: float, mass_kg: float, forward_speed_mps: float,
                      neutral_height_m: float = NEUTRAL_HEIGHT_M) -> StrideKinematics:
-    """Integrate one stride's forces (M,) (or stacks of strides (..., M)) to velocities and positions with the seed's integration constants (3.3):
+    """Integrate one stride's forces (M,) (or stacks of strides (..., M)) to velocities and positions with the
+    seed's integration constants (3.3):
     m y'' = F_y, m z'' = F_z - m g (trapezoidal rule); z(0) = neutral height; z'(0) from periodicity, z(T) = z(0);
     y'(0) so that the stride's mean y' is ``forward_speed_mps``; y(0) = 0 (irrelevant)."""
     f_y = np.asarray(f_y, dtype=float)

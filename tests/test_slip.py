@@ -348,3 +348,16 @@ def test_legnet_slip_from_a_kinematic_recording_says_there_is_no_force_plate(tmp
     assert out["forceplate"] is None and "kinematic robot" in out["forceplate_reason"]
     assert out["inputs"]["robot"] == "kinematic" and out["inputs"]["valid_pose_fraction"] > 0.3
     assert main(["slip", "--from-legnet", str(tmp_path / "none.mcap")]) == 2
+
+
+def test_the_mujoco_robot_walking_is_rejected_by_the_spectrum_criterion():
+    """The seed's criterion on a world no one here wrote: the MuJoCo RHex's slow walk (LegNet seed's 0.2 m/s) through
+    the virtual force plate is not running."""
+    pytest.importorskip("mujoco")
+    from firmware_sim.physics import PhysicsParams, gait, simulate
+
+    robot = gait("walk_0.2")
+    traj = simulate(robot, PhysicsParams(warmup_s=1.0), duration_s=2.0 * robot.cycle_time_s + 0.2, seed=0)
+    plate = sample_plate(traj.truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], seed=0)
+    c = slip.spectrum_criterion(slip.lowpass_forces(plate.fz_n, plate.rate_hz), plate.rate_hz, robot.cycle_time_s)
+    assert not c.running and c.ratio < 0.5

@@ -98,7 +98,8 @@ def test_exponential_fit_and_quadratic_surface():
     rng = np.random.default_rng(0)
     x = 2.0 + rng.exponential(3.0, 4000)
     counts, edges, fit = sw.exponential_fit(x, bins=40)
-    assert counts.sum() == 4000 and fit.location == pytest.approx(2.0, abs=0.15) and fit.scale == pytest.approx(3, rel=0.1)
+    assert counts.sum() == 4000
+    assert fit.location == pytest.approx(2.0, abs=0.15) and fit.scale == pytest.approx(3, rel=0.1)
     t, s = (a.ravel() for a in np.meshgrid(np.linspace(0.42, 0.54, 4), np.linspace(0.44, 0.76, 4)))
     e = 5 + 10 * (t - 0.48) ** 2 * 100 - 3 * s + 2 * s * s
     surf = sw.quadratic_surface(t, s, e + np.where(t > 0.5, 0.1, -0.1) * np.where(s > 0.6, 1, 0))

@@ -48,7 +48,8 @@ def render(rep: dict) -> str:
     lines = [head, f"{rep['strides']} strides, {len(rep['steps'])} steps fitted, {len(rep['skipped'])} skipped"]
     if rep["steps"]:
         lines += ["", slipfit.format_table1(rep["table1"]), "",
-                  f"{'stride':>6} {'min':>3} {'kappa N/m':>10} {'q_r0 m':>8} {'q_rl/q_r0':>9} {'ΔL2 %':>8} {'ΔL1 %':>8}"]
+                  f"{'stride':>6} {'min':>3} {'kappa N/m':>10} {'q_r0 m':>8} {'q_rl/q_r0':>9} {'ΔL2 %':>8} "
+                  f"{'ΔL1 %':>8}"]
         for s in rep["steps"]:
             lines.append(f"{s['stride']:>6} {s['minimum']:>3} {s['kappa_N_per_m']:>10.0f} {s['q_r0_m']:>8.4f} "
                          f"{s['q_rl_over_q_r0']:>9.3f} {s['L2_percent']['avg']:>8.3f} {s['L1_percent']['avg']:>8.3f}")
@@ -111,7 +112,8 @@ def steps_plot(analysis: slipfit.RunningAnalysis, path, title: str = "") -> None
         axes[2 * block, 0].text(0.0, 1.25, f"{label}: stride {step.stride}, minimum {step.minimum}   kappa = "
                                 f"{step.kappa_n_per_m:.0f} N/m, q_r0 = {step.q_r0_m:.4f} m, q_rl/q_r0 = "
                                 f"{step.q_rl_m / step.q_r0_m:.3f}   ΔL2 = {step.errors.l2_avg:.2f} % (max "
-                                f"{max(e.values()):.2f} % in {max(e, key=e.get)})", transform=axes[2 * block, 0].transAxes,
+                                f"{max(e.values()):.2f} % in {max(e, key=e.get)})",
+                                transform=axes[2 * block, 0].transAxes,
                                 fontsize=10, fontweight="bold")
     axes[0, 0].legend(fontsize=7)
     if title:

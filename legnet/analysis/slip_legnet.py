@@ -103,7 +103,8 @@ def legnet_path(rec, calibration=None):
 
 
 def world_forces(rec, cfg, duration_s: float):
-    """((t_s, f_z, f_y, mean speed, plate params, neutral height = the true mean body height), source) of the run's summed ground force on the robot, or
+    """((t_s, f_z, f_y, mean speed, plate params, neutral height = the true mean body height), source) of the run's
+    summed ground force on the robot, or
     (None, None) for the kinematic robot (it computes no forces). From the recording's truth channel (the ground's
     force on each toe at every cycle's sampling instant, 300 Hz) when it has forces; else, for a MuJoCo recording, by
     re-running the world from the recorded configuration and seed (deterministic: the same config and seed give a
@@ -120,7 +121,8 @@ def world_forces(rec, cfg, duration_s: float):
         rate = 1.0 / float(np.median(np.diff(t)))
         # a plate sampled with the cycles: its anti-alias filter a third of the rate (100 Hz at 300 Hz)
         plate = ForcePlateParams(rate_hz=rate, bandwidth_hz=rate / 3)
-        return (t, force[:, 2], force[:, 0], speed, plate, float(np.mean(pos[:, 2]))), f"the recording's truth channel {TRUTH_TOPIC} ({rate:.0f} Hz)"
+        return ((t, force[:, 2], force[:, 0], speed, plate, float(np.mean(pos[:, 2]))),
+                f"the recording's truth channel {TRUTH_TOPIC} ({rate:.0f} Hz)")
     if getattr(cfg.robot, "model", "kinematic") != "mujoco":
         return None, None
     from firmware_sim.physics import simulate

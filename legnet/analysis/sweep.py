@@ -187,7 +187,8 @@ def slip_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, dic
 
     qs = np.linspace(0.6 * q0, 0.995 * q0, 12)
     errs = np.array([cycle_error(q) for q in qs])
-    sign_change = np.flatnonzero(np.isfinite(errs[:-1]) & np.isfinite(errs[1:]) & (np.sign(errs[:-1]) != np.sign(errs[1:])))
+    finite = np.isfinite(errs[:-1]) & np.isfinite(errs[1:])
+    sign_change = np.flatnonzero(finite & (np.sign(errs[:-1]) != np.sign(errs[1:])))
     if not sign_change.size:
         return "unstable", (f"no running SLIP (kappa {kappa:.0f} N/m, q_r0 {q0} m, {m} kg, {speed:.2f} m/s) has a "
                             f"cycle of {robot.cycle_time_s} s"), {"speed_mps": speed}
@@ -213,7 +214,8 @@ def mujoco_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, d
     truth = traj.truth
     tilt = np.max(np.abs(truth.rpy_rad[:, :2])) if truth.rpy_rad.size else 0.0
     if not np.isfinite(tilt) or tilt > FLIP_LIMIT_RAD:
-        return "unstable", f"the robot flipped (|roll| or |pitch| reached {tilt:.2f} rad)", {"speed_mps": traj.speed_mps}
+        return ("unstable", f"the robot flipped (|roll| or |pitch| reached {tilt:.2f} rad)",
+                {"speed_mps": traj.speed_mps})
     low = float(np.min(truth.com_m[:, 2]))
     if low < 0.5 * robot.rest_length_m:
         return "unstable", f"the body came down to {low:.3f} m (COM height)", {"speed_mps": traj.speed_mps}
@@ -447,8 +449,8 @@ def exponential_fit(values: np.ndarray, bins: int | None = None):
         return np.where(x >= mu, n * width / beta * np.exp(-(x - mu) / beta), 0.0)
 
     try:
-        (mu, beta), _ = curve_fit(model, centres, counts, p0=(values.min() - width / 2, max(values.mean() - values.min(), width)),
-                                  bounds=([-np.inf, 1e-12], [values.min(), np.inf]))
+        p0 = (values.min() - width / 2, max(values.mean() - values.min(), width))
+        (mu, beta), _ = curve_fit(model, centres, counts, p0=p0, bounds=([-np.inf, 1e-12], [values.min(), np.inf]))
     except (RuntimeError, ValueError):
         return counts, edges, None
     return counts, edges, ExponentialFit(float(mu), float(beta))

@@ -269,8 +269,8 @@ def register_sweep(sub) -> None:
                                                                        "point")
     s.add_argument("--config", metavar="FILE", help="TOML whose [robot] and [physics] tables fix every point's base")
     s.add_argument("--duration", type=float, default=3.0, metavar="S", help="simulated seconds per point (default 3)")
-    s.add_argument("--spectrum-check", action="store_true", help="also reject runs failing the power-spectrum "
-                                                                 "criterion (seed 3.3; the seed's SimSect study did not)")
+    s.add_argument("--spectrum-check", action="store_true",
+                   help="also reject runs failing the power-spectrum criterion (seed 3.3; the seed's SimSect study did not)")
     s.add_argument("--seed", type=int, default=0, help="the sweep's seed; each point's seed derives from it and the "
                                                        "point's parameters")
     s.add_argument("--workers", type=int, default=2, help="local cluster processes (default 2)")

@@ -2,7 +2,6 @@
 the monitor's client) in the test (issue 13)."""
 import asyncio
 import json
-import os
 import signal
 import struct
 import subprocess

@@ -190,12 +190,18 @@ def test_plot_figures_from_a_recording(recorded, tmp_path, capsys):
     out = tmp_path / "pose.png"
     assert main(["plot", str(f), "--figure", "pose", "--out", str(out), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info["figure"] == "pose" and info["estimates"] == "recorded estimates" and info["truth"] == "virtual robot"
+    assert info["figure"] == "pose" and info["estimates"] == "recorded estimates" and info["truth"] == "recorded truth"
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
     rec = read_recording(f)
     cfg = recording_config(rec)
     est = figures.estimates(rec, cfg, None)
     tru = figures.truth(rec, cfg, est["sample_time_ns"])
+    assert tru["source"] == "recorded truth"
+    # a recording without its truth channel: the kinematic robot's truth at the reconstructed instants, the same
+    rec.channels.pop("/legnet/truth/state")
+    own = figures.truth(rec, cfg, est["sample_time_ns"])
+    assert own["source"] == "virtual robot"
+    assert np.allclose(own["length_mm"], tru["length_mm"], atol=1e-6) and np.allclose(own["pitch_deg"], tru["pitch_deg"], atol=1e-6)
     figures.leg_states_figure(est, tru, str(tmp_path / "legs.png"), "t")
     figures.link_figure(rec, cfg, str(tmp_path / "link.png"), "t")
     assert all((tmp_path / n).stat().st_size > 10_000 for n in ("legs.png", "link.png"))

@@ -8,10 +8,10 @@
 - ``link``: per slot the share of valid samples per second, and each cycle's lateness against the schedule's slack.
 
 Estimates: the recording's own (``/legnet/estimate/*``, what the live run computed), else the pose estimator run over
-its records with the stored calibration (or the virtual benchtop's). Truth: ``/legnet/truth/pose`` and
-``/legnet/truth/legs`` when the recording has them (fields named as in the estimate channels), else, for a recording of
-`legnet run` on the virtual robot, the virtual robot's own truth at the sampling instants (its own kinematics, not the
-estimators'); a recording of real slaves has no truth and shows the estimate alone.
+its records with the stored calibration (or the virtual benchtop's). Truth: ``/legnet/truth/state`` when the recording
+has it (`legnet run --record` writes it, legnet/analysis/recorded.py), else, for a recording of `legnet run` on the
+kinematic robot, that robot's own truth at the sampling instants (its own kinematics, not the estimators'); a recording
+of real slaves has no truth and shows the estimate alone.
 """
 from __future__ import annotations
 
@@ -55,18 +55,26 @@ def estimates(rec, cfg, calibration):
 
 def truth(rec, cfg, sample_time_ns: np.ndarray):
     """Truth arrays at the sampling instants, or None (module docstring)."""
-    tp, tl = rec.channels.get("/legnet/truth/pose"), rec.channels.get("/legnet/truth/legs")
-    if tp and tl and len(tp) == len(sample_time_ns) == len(tl):
-        out = {k: np.array([_nan(m.get(k)) for m in tp], dtype=float) for k in
-               ("roll_deg", "pitch_deg", "yaw_deg", "height_mm", "x_m", "y_m")}
-        out["length_mm"] = np.array([[_nan(x) for x in m["length_mm"]] for m in tl], dtype=float)
-        out["deflection_deg"] = np.array([[_nan(x) for x in m["deflection_deg"]] for m in tl], dtype=float)
-        out["source"] = "recorded truth"
-        return out
+    from legnet.analysis.recorded import TRUTH_TOPIC
+
+    recorded = rec.channels.get(TRUTH_TOPIC)
+    if recorded:
+        by_time = {m["sample_time_ns"]: m for m in recorded}
+        rows = [by_time.get(int(t)) for t in sample_time_ns]
+        if all(r is not None for r in rows):
+            pos = np.array([r["body_position_m"] for r in rows], dtype=float)
+            rpy = np.array([r["rpy_rad"] for r in rows], dtype=float)
+            rpy[:, 2] = np.unwrap(rpy[:, 2])
+            return {"roll_deg": np.degrees(rpy[:, 0]), "pitch_deg": np.degrees(rpy[:, 1]), "yaw_deg": np.degrees(rpy[:, 2]),
+                    "height_mm": 1e3 * pos[:, 2], "x_m": pos[:, 0], "y_m": pos[:, 1],
+                    "length_mm": 1e3 * np.array([r["leg_length_m"] for r in rows], dtype=float),
+                    "deflection_deg": np.degrees(np.array([r["deflection_rad"] for r in rows], dtype=float)),
+                    "source": "recorded truth"}
     raw = rec.config
     sources = [s.get("source", {}).get("kind") for s in raw.get("slaves", [])] if isinstance(raw.get("slaves"), list) else []
-    if "link_url" in raw or not rec.cycles or (sources and any(k != "robot" for k in sources)):
-        return None  # real slaves, a bridge, or strain that does not come from the virtual robot: no truth known
+    if ("link_url" in raw or not rec.cycles or (sources and any(k != "robot" for k in sources))
+            or raw.get("robot", {}).get("model", "kinematic") != "kinematic"):
+        return None  # real slaves, a bridge, strain not from the kinematic robot, or the MuJoCo world without its truth
     from firmware_sim.robot import VirtualRobot
     from protocol.schedule import CycleSchedule
 
@@ -75,7 +83,7 @@ def truth(rec, cfg, sample_time_ns: np.ndarray):
     epoch = first["sample_time_ns"] - first.get("lateness_ns", 0) - CycleSchedule(cfg.protocol).latch_offset_ns
     tr = VirtualRobot(cfg.robot).truth((np.asarray(sample_time_ns, dtype=np.int64) - epoch) / 1e9)
     return {"roll_deg": np.degrees(tr.rpy_rad[:, 0]), "pitch_deg": np.degrees(tr.rpy_rad[:, 1]),
-            "yaw_deg": np.degrees(tr.rpy_rad[:, 2]), "height_mm": 1e3 * tr.body_position_m[:, 2],
+            "yaw_deg": np.degrees(np.unwrap(tr.rpy_rad[:, 2])), "height_mm": 1e3 * tr.body_position_m[:, 2],
             "x_m": tr.body_position_m[:, 0], "y_m": tr.body_position_m[:, 1], "length_mm": 1e3 * tr.leg_length_m,
             "deflection_deg": np.degrees(tr.deflection_rad), "source": "virtual robot"}
 

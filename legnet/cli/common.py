@@ -1,7 +1,6 @@
 """What the verbs share: configuration from options, the status line, summaries, one JSON object or a table."""
 from __future__ import annotations
 
-import json
 import sys
 import time
 
@@ -120,13 +119,27 @@ def add_protocol_flags(p) -> None:
     p.add_argument("--bits", type=int, help="sample resolution (protocol.sample_bits)")
 
 
-def read_recording_or_exit(path):
+def read_recording_or_exit(path, progress: bool = False):
+    """The recording, or one clear error; ``progress``: a progress bar by bytes on a terminal (legnet/cli/progress.py)."""
     from legnet.records.recording import read_recording
 
     from legnet.files import FileArgumentError, check_input_file
 
     check_input_file(path, "recording")
     try:
+        if progress:
+            import os
+
+            from legnet.cli.progress import progress as bar
+
+            with bar(os.path.getsize(path), f"reading {path}", True) as advance:
+                done = [0]
+
+                def moved(pos):
+                    advance(pos - done[0])
+                    done[0] = pos
+
+                return read_recording(path, on_progress=moved)
         return read_recording(path)
     except OSError as exc:
         raise FileArgumentError(f"recording {path}: {exc.strerror or exc}") from None

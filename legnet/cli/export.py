@@ -6,7 +6,7 @@ import json
 import sys
 
 from legnet.cli.common import read_recording_or_exit
-from legnet.cli.progress import table
+from legnet.cli.progress import interactive, table
 from legnet.config import ConfigError
 
 EXPORT_EXAMPLES = """examples:
@@ -23,7 +23,7 @@ def cmd_export(args) -> int:
 
     if (args.to is None) != (args.out is None) or (args.to is None and not args.layout):
         raise ConfigError("legnet export needs --to and --out (or --layout OUT.json alone)")
-    rec = read_recording_or_exit(args.file)
+    rec = read_recording_or_exit(args.file, interactive(args.json))
     layout = None
     if args.layout:
         from importlib.resources import files
@@ -79,7 +79,7 @@ def cmd_plot(args) -> int:
     from legnet.records.replay import recording_config
 
     out = args.out or f"{args.figure}.png"
-    rec = read_recording_or_exit(args.file)
+    rec = read_recording_or_exit(args.file, interactive(args.json))
     cfg = recording_config(rec)
     title = f"{args.file}" + ("" if rec.complete else " (truncated)")
     info = {"file": str(args.file), "figure": args.figure, "out": str(out)}

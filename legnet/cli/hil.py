@@ -142,6 +142,11 @@ def cmd_conformance(args) -> int:
         raise ConfigError(str(exc)) from None
     if not args.timeout > 0:
         raise ConfigError(f"--timeout {args.timeout}: must be above 0 seconds")
+    import importlib.util
+
+    if importlib.util.find_spec("pytest") is None or importlib.util.find_spec("pytest_asyncio") is None:
+        raise ConfigError("legnet conformance runs the suite with pytest and pytest-asyncio: "
+                          "pip install 'legnet[conformance]'")
     outputs = AtomicOutputs()
     junit = outputs.path(args.junit, "--junit") if args.junit else None
     fd, results_path = tempfile.mkstemp(suffix=".json")

@@ -38,13 +38,13 @@ def progress(total: float | None, what: str, enabled: bool):
 
 
 def table(title: str | None, columns: list[str], rows: list[list], out=None) -> None:
-    """A human table on stdout (rich; no colour codes when stdout is not a terminal)."""
+    """A human table on stdout (rich: plain text without colour codes when stdout is not a terminal)."""
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=title, title_justify="left", box=None if not (out or sys.stdout).isatty() else None, pad_edge=False)
+    t = Table(title=title, title_justify="left", box=None, pad_edge=False)
     for i, c in enumerate(columns):
         t.add_column(c, justify="left" if i == 0 else "right")
     for r in rows:
         t.add_row(*("" if v is None else str(v) for v in r))
-    Console(file=out or sys.stdout, width=max(120, 0), soft_wrap=False).print(t)
+    Console(file=out or sys.stdout, width=160, soft_wrap=False).print(t)

@@ -10,6 +10,7 @@ from legnet.cli.common import (
     protocol_overrides,
     read_recording_or_exit,
 )
+from legnet.cli.progress import interactive
 from legnet.config import ConfigError
 from legnet.files import AtomicOutputs
 
@@ -38,7 +39,7 @@ def cmd_budget(args) -> int:
 def cmd_inspect(args) -> int:
     from collections import Counter
 
-    rec = read_recording_or_exit(args.file)
+    rec = read_recording_or_exit(args.file, interactive(args.json))
     statuses = [Counter() for _ in range(len(rec.cycles[0]["status"]))] if rec.cycles else []
     for c in rec.cycles:
         for i, st in enumerate(c["status"]):
@@ -90,7 +91,7 @@ def cmd_timing(args) -> int:
 
     out = AtomicOutputs()
     plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
-    rec = read_recording_or_exit(args.file)
+    rec = read_recording_or_exit(args.file, interactive(args.json))
     if not any(f.get("sender") == "master" for f in rec.frames):
         raise ConfigError(f"recording {args.file} holds no sync frame ({len(rec.frames)} frames, {len(rec.cycles)} cycles):"
                           " nothing to check against the budget")

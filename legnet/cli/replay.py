@@ -41,7 +41,7 @@ def cmd_replay(args) -> int:
 
     if args.speed is not None and not args.speed > 0:
         raise ConfigError(f"--speed {args.speed}: must be above 0")
-    rec = read_recording_or_exit(args.file)
+    rec = read_recording_or_exit(args.file, interactive(args.json))
     cfg = recording_config(rec)
     records, source = recorded_records(rec, cfg)
     if not records:

@@ -275,9 +275,10 @@ class Recording:
         return [record_from_json(m) for m in self.cycles]
 
 
-def read_recording(path: str | Path, keep_log_times: bool = False) -> Recording:
+def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=None) -> Recording:
     """Read every message of a recording, in file order. A truncated or damaged file yields what was recovered,
-    with ``complete`` False and ``error`` saying where reading stopped; a file that is not MCAP at all raises ValueError."""
+    with ``complete`` False and ``error`` saying where reading stopped; a file that is not MCAP at all raises ValueError.
+    ``on_progress(bytes_read)`` is called now and then (a progress bar)."""
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"{path} is a directory, not an MCAP file")
@@ -302,6 +303,8 @@ def read_recording(path: str | Path, keep_log_times: bool = False) -> Recording:
                     if topic is None:
                         continue
                     rec.counts[topic] += 1
+                    if on_progress is not None and rec.counts[topic] % 4096 == 0:
+                        on_progress(f.tell())
                     if keep_log_times:
                         rec.log_times.setdefault(topic, []).append(r.log_time)
                     if topic == FRAMES_TOPIC:

@@ -165,8 +165,6 @@ class MujocoRobot:
         self._hip_enc = np.zeros((r, NUM_LEGS))
         self._strain = np.zeros((r, NUM_LEGS))
         self._sites = np.zeros((r, 2 * NUM_LEGS, 3))
-        self._quat = np.zeros((r, 4))
-        self._pos = np.zeros((r, 3))
         self._com = np.zeros((r, 3))
         self._force = np.zeros((r, NUM_LEGS, 3))
         self._sites_idx = np.r_[self._hip_site, self._toe_site]
@@ -230,12 +228,10 @@ class MujocoRobot:
         self._hip_enc[i] = self.encoders.read_list(hips)
         mujoco.mj_step(m, d)
         # what mj_step computed for t (its forward pass at the pre-step state)
+        # (the torso's pose at t is the free joint's pre-step qpos: x = qpos[0:3], quaternion = qpos[3:7])
         self._sites[i] = d.site_xpos[self._sites_idx]
-        self._quat[i] = d.xquat[self._torso]
-        self._pos[i] = d.xpos[self._torso]
         self._com[i] = d.subtree_com[self._torso]
-        self._force[i] = d.sensordata.reshape(NUM_LEGS, 3)
-        self._force[i] *= -1.0  # the sensor reports the toe's force on the ground
+        self._force[i] = d.sensordata.reshape(NUM_LEGS, 3)  # the toe's force on the ground: negated when read
         self._n += 1
         self._last_t = t
 
@@ -289,7 +285,7 @@ class MujocoRobot:
             return a + (b - a) * w
 
         sites = lerp(self._sites)
-        quat = lerp(self._quat)
+        quat = lerp(self._qpos[:, 3:7])
         quat /= np.linalg.norm(quat, axis=1, keepdims=True)
         rot = quat_to_matrices(quat)
         hips_w, toes_w = sites[:, :NUM_LEGS], sites[:, NUM_LEGS:]
@@ -297,12 +293,12 @@ class MujocoRobot:
         theta = lerp(self._qpos[:, self._hip_q])
         alpha = np.arctan2(-v_body[..., 0], -v_body[..., 2])  # toe direction u(alpha) = (-sin, 0, -cos)
         delta = np.mod(alpha - theta + math.pi, _TWO_PI) - math.pi
-        force = self._force[i]  # the contact force of the step at or before t
+        force = -self._force[i]  # the contact force of the step at or before t (the sensor's sign flipped)
         return PhysicsTruth(
             t_s=t, hip_angle_rad=np.mod(theta + math.pi, _TWO_PI) - math.pi,
             leg_length_m=np.hypot(v_body[..., 0], v_body[..., 2]), deflection_rad=delta,
             contact=force[..., 2] > 0.0, toe_force_n=force, strain_ue=lerp(self._strain), toe_world_m=toes_w,
-            body_position_m=lerp(self._pos), rpy_rad=rpy_from_matrices(rot), body_velocity_mps=lerp(self._vel),
+            body_position_m=lerp(self._qpos[:, 0:3]), rpy_rad=rpy_from_matrices(rot), body_velocity_mps=lerp(self._vel),
             com_m=lerp(self._com), com_velocity_mps=(self._com[j] - self._com[i]) / self.h)
 
     # --- the current state, for stepping users (sweeps, SLIP fits) ---
@@ -312,7 +308,7 @@ class MujocoRobot:
 
     def toe_forces_n(self) -> np.ndarray:
         """(6, 3) world ground force on each toe at the newest recorded step."""
-        return self._force[(self._n - 1) % RING_STEPS].copy()
+        return -self._force[(self._n - 1) % RING_STEPS]
 
 
 class MujocoSampler:

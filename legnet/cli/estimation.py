@@ -166,6 +166,8 @@ def register(sub) -> None:
     sysid.add_argument("--plot", metavar="FILE.png", help="seed Figure 4: toe locus, l and delta against strain with the fits")
     sysid.add_argument("--mu", type=float, default=0.5, help="friction coefficient of the no-slip filter (seed: 0.5)")
     sysid.add_argument("--no-stance", action="store_true", help="do not calibrate the stance thresholds on a virtual walk")
+    sysid.add_argument("--robot", choices=("kinematic", "mujoco"),
+                       help="the robot whose labelled walk calibrates the stance thresholds ([robot] model)")
     sysid.add_argument("--config", metavar="FILE")
     sysid.add_argument("--json", action="store_true")
     sysid.set_defaults(func=cmd_sysid, clock=None, ber=None, duration=None, status_interval=None, seed=None)

@@ -36,7 +36,9 @@ class PhysicsParams:
     toe_radius_m: float = 0.01  # a rolling toe: the contact point rolls over the sphere (mujoco-rhex.md r = 0.01)
     # --- contacts ---
     friction: float = 0.5  # rhex.md / seed 4.1: mu = 0.5 for 4-bar legs on card board
-    contact_timeconst_s: float = 0.005  # solref[0]; mujoco-rhex.md: 0.07 mm mean stance penetration at 0.005
+    # solref[0], MuJoCo's default. Stiffer contacts chatter at 1 ms: with 0.005 s a toe lost and regained contact
+    # 14-32 times per gait cycle (single-step dropouts at touchdown), with 0.02 s 4-9 times; penetration 0.3 mm here
+    contact_timeconst_s: float = 0.02
     # --- hip motors (rhex.md: RHexLib hardware; mujoco-rhex.md: kp/kd as hip-level gains) ---
     hip_kp_nm_per_rad: float = 24.0
     hip_kd_nms_per_rad: float = 0.67

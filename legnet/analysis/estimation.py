@@ -120,7 +120,7 @@ def record_walk_with_truth(config: Config, n_cycles: int, on_network=None):
 
 def stance_calibration_config(config: Config, seed: int) -> Config:
     """The labelled walk the stance thresholds come from: run seed ``seed + 1000`` (no evaluation uses it) and, on the
-    MuJoCo robot, the gait ``calibration_walk`` (firmware_sim/physics/gaits.py: 0.7 s cycle, 0.29 m/s), which no
+    MuJoCo robot, the gait ``calibration_walk`` (firmware_sim/physics/gaits.py: 0.7 s cycle, 0.27 m/s), which no
     evaluation walks; the kinematic robot's evaluation walks re-time the clock for 0.2 and 0.45 m/s, while this walk
     keeps the configured clock (0.53 s, 0.35 m/s by default)."""
     robot = config.robot

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
 
 from legnet.cli.common import (
@@ -11,7 +12,7 @@ from legnet.cli.common import (
     log,
     status_reporter,
 )
-from legnet.cli.run import add_foxglove_flag
+from legnet.cli.run import add_foxglove_flag, show_status
 from legnet.config import ConfigError
 
 
@@ -55,11 +56,9 @@ def cmd_master(args) -> int:
         server = start_live_view(cfg, args.foxglove, live, wall_offset_ns(), log=log)
         consumers.append(server.consumer)
     run = MasterRun(cfg, args.link, recorder)
-    status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty())
-    try:
+    status = status_reporter(sys.stderr, sys.stderr.isatty()) if show_status(args) else None
+    try:  # a link that cannot be used or never came up: LinkError, one line from the CLI's main
         summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval, consumers=consumers)
-    except LinkError as exc:
-        raise ConfigError(str(exc)) from None
     finally:
         if recorder is not None:
             recorder.close()
@@ -67,6 +66,9 @@ def cmd_master(args) -> int:
             server.stop()
     if live is not None:
         summary["pose"] = live.summary()
+    if recorder is not None:
+        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles,
+                                "frames_reordered_late": recorder.frames_reordered_late}
     emit(summary, args.json)
     return 0
 
@@ -77,18 +79,28 @@ def cmd_slaves(args) -> int:
     from legnet.roles.slave_board import run_slaves
 
     cfg = config_from_args(args)
+    if args.avr:  # emulated ATmega328Ps running the C reference firmware (issue 10)
+        from legnet.boards.avr import run_avr_slaves
+
+        try:
+            ids = parse_ids(args.ids, cfg.protocol.n_slaves)
+            summary = run_avr_slaves(cfg, args.link, ids, args.fault, args.duration or cfg.run.duration_s or None,
+                                     log=log, lag_us=args.lag_us)
+        except (LinkError, RuntimeError) as exc:
+            raise ConfigError(str(exc)) from None
+        emit(summary, args.json)
+        return 0
     try:
         ids = parse_ids(args.ids, cfg.protocol.n_slaves)
         faults = parse_faults(args.fault)
-        summary = run_slaves(cfg, args.link, ids, faults, args.duration or cfg.run.duration_s or None, log=log)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
+    summary = run_slaves(cfg, args.link, ids, faults, args.duration or cfg.run.duration_s or None, log=log)
     emit(summary, args.json)
     return 0
 
 
 def cmd_bridge(args) -> int:
-    from legnet.links.url import LinkError
     from legnet.roles.bridge import run_bridge
 
     cfg = config_from_args(args)
@@ -102,12 +114,10 @@ def cmd_bridge(args) -> int:
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
         summary = run_bridge(cfg, args.link_a, args.link_b, args.duration or cfg.run.duration_s or None, recorder, log=log)
-    except LinkError as exc:
-        raise ConfigError(str(exc)) from None
     finally:
         if recorder is not None:
             recorder.close()
-    print(json.dumps(summary))
+    emit(summary, args.json)
     return 0
 
 
@@ -115,22 +125,82 @@ def cmd_conformance(args) -> int:
     import os
     import subprocess
     import tempfile
+    import time
 
+    from legnet.files import AtomicOutputs
     from legnet.links.url import LinkError, parse_link_url
 
     try:
-        parse_link_url(args.target)
+        spec = parse_link_url(args.target)
+        if spec.scheme == "avr":  # the firmware defect is a build of its own: refuse a wrong one before the suite runs
+            from legnet.boards.avr import INSTALL_HINT, missing_tools, parse_avr_faults
+
+            parse_avr_faults([spec.options["fault"]] if spec.options.get("fault") else [])
+            if missing_tools():
+                raise ConfigError(f"avr:// needs {', '.join(missing_tools())}: {INSTALL_HINT}")
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
+    if not args.timeout > 0:
+        raise ConfigError(f"--timeout {args.timeout}: must be above 0 seconds")
+    outputs = AtomicOutputs()
+    junit = outputs.path(args.junit, "--junit") if args.junit else None
     fd, results_path = tempfile.mkstemp(suffix=".json")
     os.close(fd)
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "legnet.conformance",
-           "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic"]
-    if args.junit:
-        cmd += ["--junitxml", args.junit]
+           "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic",
+           "--legnet-target-timeout", str(args.timeout)]
+    if junit:
+        cmd += ["--junitxml", junit]
     if args.k:
         cmd += ["-k", args.k]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    fd, progress_path = tempfile.mkstemp(suffix=".jsonl")
+    os.close(fd)
+    cmd += ["--legnet-progress", progress_path]
+
+    def row(r) -> str:
+        m = "" if r["margin_us"] is None else f"{r['margin_us']:.1f}"
+        return f"SPEC {r['clause']:<3} {r['verdict']:<9} {m:>9}  {r['test']}" + (f": {r['detail'][:110]}" if r["detail"] else "")
+
+    if not args.json:
+        print(f"conformance of {args.target}")
+        print(f"{'clause':<8} {'verdict':<9} {'margin us':>9}  test / detail", flush=True)
+    # each clause is printed the moment its test finishes (the plugin appends it to the progress file)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    import threading
+
+    captured: list[str] = []
+    reader = threading.Thread(target=lambda: captured.extend(proc.stdout), daemon=True)
+    reader.start()
+    shown = 0
+    try:
+        while True:
+            done = proc.poll() is not None
+            with open(progress_path) as f:
+                lines = f.read().splitlines()
+            for line in lines[shown:]:
+                try:
+                    r = json.loads(line)
+                except ValueError:
+                    break  # a line still being written: next round
+                shown += 1
+                if not args.json:
+                    print(row(r), flush=True)
+            if done:
+                break
+            time.sleep(0.1)
+        reader.join(5)
+    except BaseException:  # Ctrl-C: stop the suite too, promptly (SIGINT, then SIGKILL if it does not end)
+        outputs.discard()
+        raise
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        os.unlink(progress_path)
     try:
         with open(results_path) as f:
             results = json.load(f)
@@ -138,18 +208,20 @@ def cmd_conformance(args) -> int:
         results = []
     finally:
         os.unlink(results_path)
+    if isinstance(results, dict) and "target_error" in results:
+        outputs.discard()
+        raise LinkError(results["target_error"])
     if not results:
-        sys.stderr.write(proc.stdout[-3000:] + proc.stderr[-3000:])
-        raise ConfigError(f"conformance suite did not run against {args.target}")
+        outputs.discard()
+        last = next((ln for ln in reversed("".join(captured).splitlines()) if ln.strip()), "no output")
+        raise ConfigError(f"conformance suite did not run against {args.target}: {last.strip()[:200]}")
+    outputs.commit()
     if args.json:
         json.dump({"target": args.target, "results": results, "exit_status": proc.returncode}, sys.stdout)
         sys.stdout.write("\n")
     else:
-        print(f"conformance of {args.target}")
-        print(f"{'clause':<8} {'verdict':<9} {'margin us':>9}  test / detail")
-        for r in results:
-            m = "" if r["margin_us"] is None else f"{r['margin_us']:.1f}"
-            print(f"SPEC {r['clause']:<3} {r['verdict']:<9} {m:>9}  {r['test']}" + (f": {r['detail'][:110]}" if r["detail"] else ""))
+        for r in results[shown:]:  # any the progress file missed
+            print(row(r))
         counts = {v: sum(r["verdict"] == v for r in results) for v in ("pass", "marginal", "fail")}
         print(f"{counts['pass']} pass, {counts['marginal']} marginal, {counts['fail']} fail"
               + (f"; JUnit XML in {args.junit}" if args.junit else ""))
@@ -177,6 +249,10 @@ def register(sub) -> None:
     slaves.add_argument("--ids", default="0-5", help="slave ids, e.g. 0-5 or 1,3 (default 0-5)")
     slaves.add_argument("--fault", action="append", metavar="FAULT",
                         help="late-reply-us=N, drop=P, corrupt=P, ignore-commands, stuck-sample (repeatable)")
+    slaves.add_argument("--avr", action="store_true",
+                        help="emulated ATmega328P boards running the C reference firmware (simavr; docs/hil.md)")
+    slaves.add_argument("--lag-us", type=int, default=2000, metavar="US",
+                        help="--avr: how far the emulation runs behind the wall clock (default 2000)")
     slaves.add_argument("--duration", type=float, metavar="SECONDS")
     slaves.add_argument("--seed", type=int)
     slaves.add_argument("--config", metavar="FILE")
@@ -189,6 +265,7 @@ def register(sub) -> None:
     bridge.add_argument("--duration", type=float, metavar="SECONDS")
     bridge.add_argument("--config", metavar="FILE")
     bridge.add_argument("--record", metavar="FILE.mcap")
+    bridge.add_argument("--json", action="store_true", help="print one JSON object at the end")
     bridge.set_defaults(func=cmd_bridge, clock=None, ber=None, seed=None, status_interval=None)
 
     conf = sub.add_parser("conformance", help="run the protocol conformance suite against the slaves at a link URL")
@@ -196,4 +273,6 @@ def register(sub) -> None:
     conf.add_argument("--junit", metavar="FILE.xml", help="JUnit XML report")
     conf.add_argument("--json", action="store_true")
     conf.add_argument("-k", metavar="EXPR", help="only tests matching the pytest expression")
+    conf.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
+                      help="target timeout: how long the link may take to come up and a slave to answer (default 10)")
     conf.set_defaults(func=cmd_conformance)

@@ -13,6 +13,13 @@ from legnet.cli.common import (
 from legnet.config import ConfigError
 
 
+def show_status(args) -> bool:
+    """The live status line: on a terminal unless --json or --quiet; when piped only if --status-interval asks."""
+    if args.quiet:
+        return False
+    return (sys.stderr.isatty() and not args.json) or getattr(args, "status_interval", None) is not None
+
+
 def add_foxglove_flag(p) -> None:
     p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
                    help="serve the live stream over Foxglove's WebSocket protocol (default 127.0.0.1:8765, loopback)")
@@ -83,7 +90,12 @@ def cmd_run(args) -> int:
         server = start_live_view(cfg, args.foxglove, live, wall_offset_ns(clock),
                                  log=lambda m: print(f"legnet: {m}", file=sys.stderr, flush=True))
         consumers.append(server.consumer)
-    status = None if args.quiet else status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
+    status = None
+    if show_status(args):
+        status = status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
+    elif not args.quiet:
+        # piped or --json (stdout stays one object): one plain status line on stderr per wall second (issue 12)
+        status = status_reporter(sys.stderr, False, live.status if live else None, wall_interval_s=1.0)
     recorder = None
     if args.record:
         from legnet.files import check_output_path
@@ -104,7 +116,8 @@ def cmd_run(args) -> int:
         if server is not None:
             server.stop()
     if recorder is not None:
-        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles}
+        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles,
+                                "frames_reordered_late": recorder.frames_reordered_late}
     if live is not None:
         summary["pose"] = live.summary()
     if status is not None and sys.stderr.isatty():

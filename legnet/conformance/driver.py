@@ -3,6 +3,8 @@ every reply with its offset from its slot's nominal start (SPEC 5).
 
 Targets:
 - ``virtual://`` (``?ids=0-5``): slave firmware models in this process, on a virtual timeline: exact times;
+- ``avr://`` (``?ids=0-5&fault=F``): the C reference firmware on emulated ATmega328Ps (legnet/boards/avr.py), stepped
+  in lock-step with this driver's virtual timeline: exact, deterministic, the firmware's own timing;
 - any transport URL (``serial://``, ``pty://``, ``tcp://``, ``tcp-listen://``, ``udp://``, ``can://``): the real-time clock.
 """
 from __future__ import annotations
@@ -60,8 +62,16 @@ class CycleResult:
             return SampleStatus.CORRUPT, None
 
 
+class TargetError(ConnectionError):
+    """The target's link did not come up, or nothing answered on it within the target timeout."""
+
+
+DEFAULT_TARGET_TIMEOUT_S = 10.0
+
+
 class TargetDriver:
-    def __init__(self, url: str, params: ProtocolParams | None = None, ids: list[int] | None = None):
+    def __init__(self, url: str, params: ProtocolParams | None = None, ids: list[int] | None = None,
+                 timeout_s: float = DEFAULT_TARGET_TIMEOUT_S):
         self.url = url
         self.params = params or ProtocolParams()
         self.schedule = CycleSchedule(self.params)
@@ -72,9 +82,11 @@ class TargetDriver:
             ids = parse_ids(self.spec.options["ids"], self.params.n_slaves)
         self.ids = ids if ids is not None else list(range(self.params.n_slaves))
         self.virtual = self.spec.scheme == "virtual"
+        self.avr = self.spec.scheme == "avr"
         self.k = 0
         self.history: list[CycleResult] = []
         self.late_deliveries = 0  # replies this host received after their cycle closed (timed links file them anyway)
+        self.max_late_cycles = 0  # how many cycles after its own the latest of them arrived
         if self.virtual:
             self._now = 0
             self.slaves = [
@@ -83,29 +95,49 @@ class TargetDriver:
                 for a in self.ids
             ]
             self.allowance_ns = 0
+        elif self.avr:
+            self._now = 10_000_000  # the firmware has booted by then
+            self.harness = _avr_harness(self.spec.options, self.ids, self.params)
+            self.allowance_ns = 0
+            self.warm_up()
         else:
             self.clock = RealtimeClock()
             self.loop = asyncio.new_event_loop()
             self.link = open_link(url, self.params, self.clock)
-            self.loop.run_until_complete(self._start())
-            self.allowance_ns = self.link.allowance_ns
-            self.warm_up()
+            try:
+                self.loop.run_until_complete(self._start(timeout_s))
+                self.allowance_ns = self.link.allowance_ns
+                if not self.warm_up(max_silent_cycles=max(1, round(timeout_s * self.params.cycle_hz))):
+                    raise TargetError(f"no target answered at {url} within {timeout_s:g} s (syncs sent, no reply)")
+            except BaseException:
+                self.close()
+                raise
 
-    async def _start(self):
+    async def _start(self, timeout_s: float):
         await self.link.start()
-        if not await self.link.wait_up(10.0):
-            raise ConnectionError(f"target {self.url}: link did not come up ({self.link.last_error})")
+        if not await self.link.wait_up(timeout_s):
+            raise TargetError(f"no target answered at {self.url}: the link did not come up within {timeout_s:g} s"
+                              f" ({self.link.last_error or self.link.state})")
         self.t0 = self.clock.now_ns() + 5_000_000
 
-    def warm_up(self, max_cycles: int = 600) -> None:
-        """Cycles until every slave answers (a freshly connected target may need a moment to notice its peer)."""
-        for _ in range(max_cycles):
-            r = self.cycle()
-            if all(r.replies.get(a) for a in self.ids):
-                return
+    def warm_up(self, max_cycles: int = 600, max_silent_cycles: int = 3000) -> bool:
+        """Cycles until every slave answers (a freshly connected target may need a moment to notice its peer; the
+        cycle before the last counts too, as its late replies have come in by now), at most ``max_cycles`` once
+        something answers; False if nothing answered in ``max_silent_cycles`` (a target timeout)."""
+        answered = 0
+        for n in range(max(max_cycles, max_silent_cycles)):
+            self.cycle()
+            answered += any(bool(r.replies) for r in self.history[-2:])
+            if any(all(r.replies.get(a) for a in self.ids) for r in self.history[-2:]):
+                return True
+            if (answered and n + 1 >= max_cycles) or (not answered and n + 1 >= max_silent_cycles):
+                break
+        return answered > 0
 
     def close(self) -> None:
-        if not self.virtual:
+        if self.avr:
+            self.harness.close()
+        elif not self.virtual:
             self.loop.run_until_complete(self.link.aclose())
             self.clock.close()
             self.loop.close()
@@ -123,6 +155,23 @@ class TargetDriver:
             for fw in self.slaves:
                 for tx in fw.receive(frame, t_end):
                     out.append(RxFrame(tx.t_start_ns, tx.t_start_ns + self.params.airtime_ns(len(tx.data)), tx.data))
+        self._now += round(self.schedule.period_ns)
+        return t, out
+
+    def _exchange_avr(self, frame: bytes | None, raw: list[bytes]) -> tuple[int, list[RxFrame]]:
+        """The emulated boards, as the link path sees them: garbage half a cycle before the sync, the sync at t; the
+        boards run up to half a cycle after it (the next cycle's garbage may start there), so the cycle's last replies
+        come with the next exchange and are filed under their own cycle, as late replies on a link are."""
+        t = self._now
+        half = int(self.schedule.period_ns // 2)
+        t_junk = t - half
+        for junk in raw:
+            self.harness.frame(t_junk, junk)
+            t_junk += self.params.airtime_ns(len(junk))
+        if frame is not None:
+            self.harness.frame(t, frame)
+        out = [RxFrame(ts, ts + self.params.airtime_ns(len(data)), data, "", self.ids[board])
+               for board, ts, data in self.harness.advance(t + half - 1)]
         self._now += round(self.schedule.period_ns)
         return t, out
 
@@ -159,6 +208,8 @@ class TargetDriver:
         data = encode_sync(seq, mgmt, self.params.preamble_chars) if frame == "sync" else frame
         if self.virtual:
             t_sync, frames = self._exchange_virtual(data, list(raw))
+        elif self.avr:
+            t_sync, frames = self._exchange_avr(data, list(raw))
         else:
             t_sync, frames = self.loop.run_until_complete(self._exchange_link(data, list(raw)))
         result = CycleResult(self.k, seq, t_sync, off_grid=getattr(self, "_off_grid", False))
@@ -175,6 +226,7 @@ class TargetDriver:
                     result.stray.append(f)
                     continue
                 self.late_deliveries += 1
+                self.max_late_cycles = min(30, max(self.max_late_cycles, self.k - owner.k))
             off = f.t_start_ns - owner.t_sync_ns
             slot = (off - first + step // 2) // step
             if not 0 <= slot <= self.params.n_slaves:
@@ -191,8 +243,14 @@ class TargetDriver:
 
     def cycles(self, n: int, **kw) -> list[CycleResult]:
         out = [self.cycle(**kw) for _ in range(n)]
-        self.cycle()  # one more cycle collects replies the host received late (its own are discarded)
+        self.collect_late()
         return out
+
+    def collect_late(self) -> None:
+        """More cycles collect replies this host receives late (their own replies are discarded): one, or as many as
+        the latest reply so far came late (an emulated board runs behind the wall clock), at most 30."""
+        for _ in range(1 + self.max_late_cycles):
+            self.cycle()
 
     # ---------------------------------------------------------------- management
     def request(self, req: Request, *, idle_before: int = 1, retries: int = 2) -> tuple[Response | None, list[CycleResult]]:
@@ -206,12 +264,14 @@ class TargetDriver:
             resp, rs = self._request_once(req, idle_before)
             results += rs
             if resp is not None:
-                return resp, results
+                break
             if any(r.off_grid for r in rs) and free < 20:
                 free += 1
             else:
                 failures += 1
-        return None, results
+        for _ in range(self.max_late_cycles):  # the last cycles' sample replies are still on their way
+            self.cycle(None)
+        return resp, results
 
     def _request_once(self, req: Request, idle_before: int) -> tuple[Response | None, list[CycleResult]]:
         """Send a request one symbol per cycle after ``idle_before`` IDLE cycles, then collect the 7-symbol response
@@ -242,3 +302,17 @@ class TargetDriver:
             return parse_response(symbols), results
         except ProtocolError:
             return None, results
+
+
+def _avr_harness(options: dict, ids: list[int], params: ProtocolParams):
+    """Emulated AVR boards for ``avr://``: the firmware (``fault=late-reply-us=N|wrong-slot|ignore-commands``: a
+    defect compiled in), one board per id with its EEPROM, ADC0 at a constant strain per board."""
+    from firmware_sim.adc import factory_offset_q4
+    from legnet.boards.avr import LockstepHarness, build, eeprom_image, front_end_uv, parse_avr_faults
+
+    fault, late_us = parse_avr_faults([options["fault"]] if options.get("fault") else [])
+    harness = LockstepHarness(build(fault, late_us),
+                              [eeprom_image(a, True, factory_offset_q4(AdcParams(), params.sample_bits)) for a in ids])
+    for i, a in enumerate(ids):
+        harness.strain(i, 0, front_end_uv(300.0 + 50 * a))  # as virtual:// (ConstantStrain(300 + 50 a))
+    return harness

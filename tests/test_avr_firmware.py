@@ -232,3 +232,25 @@ def test_an_emulated_avr_board_inside_the_virtual_network(products):
     assert slave5["corrupt"] == 0 and s["undetected_errors"] == 0
     summary = json.loads(out)
     assert summary["harness"]["frames_in"] > 0.5 * ran and summary["replies"]["5"] > 0.5 * ran, summary
+
+
+def test_the_transmitter_keys_up_before_every_reply_and_the_core_sleeps(products):
+    """SPEC 5.3 / 1.4: the firmware raises its transmitter key (PD4) at least 12 us before each frame's first start bit,
+    never sends unkeyed, and sleeps between interrupts (a busy core costs the emulator every cycle)."""
+    from protocol.frames import encode_sync
+
+    h = avr.LockstepHarness(products, [avr.eeprom_image(a, True, 64) for a in range(6)])
+    try:
+        for i in range(6):
+            h.strain(i, 0, avr.front_end_uv(300.0))
+        t, frames = 10_000_000, 0
+        for k in range(60):
+            h.frame(t, encode_sync(k % 64, None))
+            frames += len(h.advance(t + 3_333_333))
+            t += 3_333_333
+    finally:
+        stats = h.close()
+    assert frames == 6 * 60
+    for b in stats["boards"]:
+        assert b["unkeyed_frames"] == 0 and 12.0 <= b["key_lead_us_min"] <= b["key_lead_us_max"] < 20.0, b
+        assert b["steps"] < 0.1 * b["cycles"], b  # asleep most of the time

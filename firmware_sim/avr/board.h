@@ -33,11 +33,23 @@
 #define LG_EE_SIZE 0x30
 
 /* Timing of this firmware's interrupt paths, in CPU cycles: from the USART's receive-complete flag to the TCNT1 read
- * in USART_RX_vect (interrupt response and jump 7, register saves 38, the read 1: avr-objdump of the build), and from
- * a Timer1 compare match to the UDR0 write (65: measured in the emulator as the mean reply offset with 0 here, less
- * the receive side). Re-measure both after changing the interrupt handlers (docs/hil.md). */
+ * in USART_RX_vect (interrupt response and jump 7, register saves 38, the read 1: avr-objdump of the build); from a
+ * Timer1 compare match to the key-up in TIMER1_COMPA_vect (at most; the interrupt then spins to the start bit); from
+ * the spin loop seeing the start time to the UDR0 write (measured in the emulator: the mean reply offset with 0
+ * here). Re-measure after changing the interrupt handlers (docs/hil.md). */
 #define LG_RX_ENTRY_CYCLES 46
-#define LG_TX_ENTRY_CYCLES 65
+#define LG_TX_ENTRY_CYCLES 64
+#define LG_TX_WRITE_CYCLES 19
+
+/* The transmitter key: PD4 drives the radio's TX enable (high = carrier on). Not PD2/PD3: those are INT0/INT1, and
+ * simavr polls a low-level external interrupt pin every cycle, which would keep the emulated core from sleeping. */
+#define LG_KEY_PORT PORTD
+#define LG_KEY_DDR DDRD
+#define LG_KEY_BIT PD4
+#ifndef LEGNET_TX_KEYUP_NS
+#define LEGNET_TX_KEYUP_NS 12000UL /* SPEC 1.4: a transmitter keys up within 12 us (protocol 1.1 puts it in the header) */
+#endif
+
 /* The receive-complete flag rises when the stop bit is sampled, half a bit before the stop bit ends (SPEC 5.2). */
 #define LG_RXC_BEFORE_STOP_END_CYCLES (F_CPU / LEGNET_BAUD / 2)
 

@@ -34,14 +34,18 @@ static inline lg_ticks_t now_ticks(void) /* interrupts disabled */
 
 ISR(TIMER1_OVF_vect) { timer_high++; }
 
-/* ---- the cycle's events on Timer1 compare A ---- */
-enum { EV_TX = 0, EV_RX_ON = 1 };
+/* ---- the cycle's events on Timer1 compare A ----
+ * A transmission is keyed up LEGNET_TX_KEYUP_NS before its first start bit (SPEC 5.3: the transmitter settles with
+ * the line at mark, SPEC 1.5), and its interrupt spins on TCNT1 to the start bit itself, so the first bit goes out at
+ * its slot time whatever the interrupt's entry latency was; the key drops when the last stop bit has gone. */
+enum { EV_TX = 0, EV_KEY_DOWN = 1, EV_RX_ON = 2 };
 struct event {
-    uint16_t at; /* TCNT1 value */
+    uint16_t at;    /* TCNT1 value the compare fires at */
+    uint16_t start; /* EV_TX: TCNT1 value of the first start bit */
     uint8_t kind, len;
     uint8_t data[LEGNET_REPLY_SYMBOLS > 1 ? LEGNET_REPLY_SYMBOLS : 1];
 };
-static struct event events[3];
+static struct event events[5];
 static volatile uint8_t n_events, next_event;
 
 static void arm_next(void);
@@ -49,8 +53,14 @@ static void arm_next(void);
 static inline void fire(const struct event *e)
 {
     if (e->kind == EV_TX) {
+        LG_KEY_PORT |= _BV(LG_KEY_BIT); /* key up: carrier on, line at mark */
+        uint16_t start = e->start;
+        while ((int16_t)(TCNT1 - start) < 0)
+            ; /* the start bit begins with the UDR0 write (the USART's own clock adds up to a bit on silicon) */
         for (uint8_t i = 0; i < e->len; i++)
             UDR0 = e->data[i]; /* the second character waits in UDR0's buffer: back to back (SPEC 3.1) */
+    } else if (e->kind == EV_KEY_DOWN) {
+        LG_KEY_PORT &= ~_BV(LG_KEY_BIT);
     } else {
         UCSR0B |= _BV(RXEN0) | _BV(RXCIE0); /* the cycle's replies are over: listen again (SPEC 5.6) */
     }
@@ -85,12 +95,18 @@ static void arm_plan(const struct lg_plan *p)
     uint16_t latch = (uint16_t)p->latch;
     uint8_t n = 0;
     for (uint8_t i = 0; i < p->n_tx; i++) {
+        uint16_t start = (uint16_t)(latch + p->tx[i].delay - LG_TX_WRITE_CYCLES);
         struct event *e = &events[n++];
         e->kind = EV_TX;
-        e->at = (uint16_t)(latch + p->tx[i].delay - LG_TX_ENTRY_CYCLES);
+        e->start = start;
+        e->at = (uint16_t)(start - LG_TICKS(LEGNET_TX_KEYUP_NS) - LG_TX_ENTRY_CYCLES);
         e->len = p->tx[i].len;
         for (uint8_t k = 0; k < p->tx[i].len; k++)
             e->data[k] = p->tx[i].data[k];
+        e = &events[n++];
+        e->kind = EV_KEY_DOWN;
+        e->at = (uint16_t)(start + p->tx[i].len * LG_TICKS(LEGNET_CHAR_NS));
+        e->len = 0;
     }
     events[n].kind = EV_RX_ON;
     events[n].at = (uint16_t)(latch + p->rx_on_delay);
@@ -207,6 +223,10 @@ int main(void)
     ADMUX = _BV(REFS0);
     ADCSRA = _BV(ADEN) | _BV(ADIE) | _BV(ADPS2) | _BV(ADPS1) | _BV(ADPS0);
     DIDR0 = _BV(ADC0D);
+
+    /* the transmitter's key (the radio's TX enable), down */
+    LG_KEY_PORT &= ~_BV(LG_KEY_BIT);
+    LG_KEY_DDR |= _BV(LG_KEY_BIT);
 
     /* Timer1: normal mode, no prescaler */
     TCCR1A = 0;

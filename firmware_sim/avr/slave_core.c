@@ -286,27 +286,21 @@ static uint8_t status_symbol(uint8_t status)
     }
 }
 
-static void end_of_frame(struct lg_slave *s, uint8_t sym)
+/* At the SEQ character: everything the cycle's replies need is known (the conversion started at SYNC finished 100 us
+ * ago; registers change only in lg_mgmt, after the plan), so the plan is made here, 200 us before the sync frame
+ * ends, and the end of the frame only commits it: slot 0 starts 70 us after the MGMT character's receive interrupt,
+ * and the transmitter keys up 12 us before that (SPEC 5.3). Nothing here has a side effect: a frame cut after SEQ
+ * leaves no trace but the counted abort (SPEC 5.7). */
+static void prepare(struct lg_slave *s)
 {
-    uint8_t mgmt;
-    if (sym == LEGNET_SYM_IDLE)
-        mgmt = LG_MGMT_IDLE;
-    else if (sym >= 64) {
-        if (sym == LEGNET_DECODE_INVALID)
-            s->rx_errors++;
-        mgmt = LG_MGMT_LOST;
-    } else
-        mgmt = sym;
-    s->mgmt_symbol = mgmt;
-
     /* SEQ: a corrupted one is inferred from the last and the cycles since (the flywheel of SPEC 4.3) */
     uint8_t seq = s->seq, seq_ok = s->seq_valid;
     if (!seq_ok && s->last_seq_valid) {
         seq = (uint8_t)((s->last_seq + s->cycles_since_last) % LEGNET_SEQ_MODULUS);
         seq_ok = 1;
     }
-    s->last_seq = seq;
-    s->last_seq_valid = seq_ok;
+    s->next_seq = seq;
+    s->next_seq_ok = seq_ok;
 
     struct lg_plan *p = &s->plan;
     p->latch = s->latch;
@@ -315,18 +309,20 @@ static void end_of_frame(struct lg_slave *s, uint8_t sym)
 
     /* the sample (SPEC 7) */
     uint8_t have = 0, status = LEGNET_SAMPLE_OK, value = 0;
+    s->next_adc_fault = s->adc_fault;
+    s->next_saturated = s->saturated;
     if (s->mode == LEGNET_MODE_RUN) {
         have = 1;
         if (!s->calibrated)
             status = LEGNET_SAMPLE_NOT_CALIBRATED;
         else if (!s->adc_done) {
             status = LEGNET_SAMPLE_ADC_FAULT; /* the conversion started at SYNC never finished */
-            s->adc_fault = 1;
+            s->next_adc_fault = 1;
         } else {
-            s->adc_fault = 0;
+            s->next_adc_fault = 0;
             status = lg_convert(s->adc_raw, s->gain, s->offset, &value);
         }
-        s->saturated = status == LEGNET_SAMPLE_SAT_LOW || status == LEGNET_SAMPLE_SAT_HIGH;
+        s->next_saturated = status == LEGNET_SAMPLE_SAT_LOW || status == LEGNET_SAMPLE_SAT_HIGH;
     } else if (s->mode == LEGNET_MODE_TEST_PATTERN && seq_ok) {
         have = 1;
         value = (uint8_t)((LEGNET_PATTERN_SEQ_FACTOR * seq + LEGNET_PATTERN_ADDRESS_FACTOR * s->address
@@ -349,7 +345,6 @@ static void end_of_frame(struct lg_slave *s, uint8_t sym)
             for (uint8_t i = 1; i < LEGNET_REPLY_SYMBOLS; i++)
                 tx->data[i] = LEGNET_IDLE;
         }
-        s->replies++;
     }
     /* the response symbol due in this cycle, for a request completed in an earlier one (SPEC 6.4) */
     if (s->resp_active) {
@@ -361,10 +356,32 @@ static void end_of_frame(struct lg_slave *s, uint8_t sym)
             tx->delay = scaled(s->slot_ticks[LEGNET_N_SLAVES], rate);
             tx->data[0] = lg_encode(s->resp[j]);
         }
-        if (j >= LEGNET_RESPONSE_LENGTH - 1)
-            s->resp_active = 0; /* done, or the symbols' cycles have passed (missed syncs skip them) */
     }
     p->rx_on_delay = scaled(LG_TICKS(LEGNET_COLLECT_DELAY_NS), rate);
+}
+
+/* the MGMT character ended the sync frame: commit the prepared cycle */
+static void end_of_frame(struct lg_slave *s, uint8_t sym)
+{
+    uint8_t mgmt;
+    if (sym == LEGNET_SYM_IDLE)
+        mgmt = LG_MGMT_IDLE;
+    else if (sym >= 64) {
+        if (sym == LEGNET_DECODE_INVALID)
+            s->rx_errors++;
+        mgmt = LG_MGMT_LOST;
+    } else
+        mgmt = sym;
+    s->mgmt_symbol = mgmt;
+    s->last_seq = s->next_seq;
+    s->last_seq_valid = s->next_seq_ok;
+    s->adc_fault = s->next_adc_fault;
+    s->saturated = s->next_saturated;
+    for (uint8_t i = 0; i < s->plan.n_tx; i++)
+        if (s->plan.tx[i].kind == LG_TX_SAMPLE)
+            s->replies++;
+    if (s->resp_active && (uint16_t)(s->cycle_no - s->resp_cycle - 1) >= LEGNET_RESPONSE_LENGTH - 1)
+        s->resp_active = 0; /* done, or the symbols' cycles have passed (missed syncs skip them) */
 }
 
 uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_ticks_t t_end)
@@ -390,6 +407,7 @@ uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_t
         s->seq = sym;
         s->seq_valid = sym < 64;
         s->rx_state = RX_MGMT;
+        prepare(s);
         return LG_RX_NOTHING;
     default:
         s->rx_state = RX_HUNT; /* the sync frame is complete */

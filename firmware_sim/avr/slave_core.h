@@ -86,7 +86,8 @@ struct lg_slave {
     uint8_t resp[LEGNET_RESPONSE_LENGTH];
     uint8_t resp_active;
     uint16_t resp_cycle; /* cycle_no of the cycle that completed the request */
-    struct lg_plan plan;
+    struct lg_plan plan; /* made at the SEQ character, committed at MGMT */
+    uint8_t next_seq, next_seq_ok, next_adc_fault, next_saturated;
     uint32_t slot_ticks[LEGNET_N_REPLY_SLOTS]; /* LEGNET_SLOT_DELAY_NS in ticks */
 };
 

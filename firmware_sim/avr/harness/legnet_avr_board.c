@@ -44,12 +44,14 @@
 
 #include <simavr/avr_adc.h>
 #include <simavr/avr_eeprom.h>
+#include <simavr/avr_ioport.h>
 #include <simavr/avr_uart.h>
 #include <simavr/sim_avr.h>
 #include <simavr/sim_elf.h>
 #include <simavr/sim_irq.h>
 
 #define MAX_BOARDS 15
+#define KEY_PIN 4 /* PD4: the transmitter key (board.h LG_KEY_BIT) */
 #define RXQ 512
 #define STRAIN_POINTS 256
 #define MAX_FRAME 32
@@ -88,6 +90,11 @@ struct board {
     int rx_on;
     uint64_t deaf_start, deaf_end;
     uint64_t deaf_drops, ran_ahead_cycles;
+    uint64_t steps; /* avr_run calls: instructions, and sleeps cut short */
+    /* the transmitter key (PD4, board.h): when it last rose, and the lead of every frame's first bit over it */
+    uint64_t key_rise;
+    int key_up;
+    uint64_t key_lead_min, key_lead_max, unkeyed_frames;
 };
 
 static struct board boards[MAX_BOARDS];
@@ -208,11 +215,30 @@ static void uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
     uint64_t start = now > b->line_free ? now : b->line_free; /* the shift register sends one character at a time */
     if (b->tx_len && (start != b->line_free || b->tx_len == MAX_FRAME))
         flush_tx(b);
-    if (!b->tx_len)
+    if (!b->tx_len) {
         b->tx_start = start;
+        if (!b->key_up)
+            b->unkeyed_frames++; /* sent with the transmitter off: nobody would hear it */
+        else {
+            uint64_t lead = start - b->key_rise;
+            if (lead < b->key_lead_min)
+                b->key_lead_min = lead;
+            if (lead > b->key_lead_max)
+                b->key_lead_max = lead;
+        }
+    }
     b->tx[b->tx_len++] = (uint8_t)value;
     b->line_free = start + CYCLES_PER_CHAR;
     b->tx_written = now;
+}
+
+static void key_pin(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    struct board *b = param;
+    (void)irq;
+    if (value && !b->key_up)
+        b->key_rise = b->avr->cycle;
+    b->key_up = value != 0;
 }
 
 /* ---- ADC0: sample and hold at the conversion's start ---- */
@@ -305,6 +331,7 @@ static int run_until(struct board *b, uint64_t target)
         avr_cycle_timer_register(avr, target - avr->cycle, stop_here, b); /* a sleeping core wakes here, not later */
     while (avr->cycle < target) {
         int state = avr_run(avr);
+        b->steps++;
         track_isr(b);
         track_receiver(b);
         /* simavr paces RXC by its own (11-bit) byte time and restarts that on every UBRR write: the harness times
@@ -475,6 +502,8 @@ static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uin
     b->uart_in = avr_io_getirq(b->avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
     avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), uart_out, b);
     b->adc_in = avr_io_getirq(b->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0);
+    b->key_lead_min = UINT64_MAX;
+    avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_IOPORT_GETIRQ('D'), KEY_PIN), key_pin, b);
     avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_OUT_TRIGGER), adc_trigger, b);
     if (ee_len > 0) {
         avr_eeprom_desc_t d = {.ee = (uint8_t *)ee, .offset = 0, .size = (uint32_t)ee_len};
@@ -505,10 +534,13 @@ static void print_stats(void)
                       "%s{\"frames_out\":%" PRIu64 ",\"adc_conversions\":%" PRIu64 ",\"cycles\":%" PRIu64
                       ",\"rx_isr_max_cycles\":%" PRIu64 ",\"timer_isr_max_cycles\":%" PRIu64 ",\"adc_isr_max_cycles\":%" PRIu64
                       ",\"rx_isr_count\":%" PRIu64 ",\"timer_isr_count\":%" PRIu64 ",\"deaf_drops\":%" PRIu64
-                      ",\"ran_ahead_ms\":%" PRIu64 "}",
+                      ",\"ran_ahead_ms\":%" PRIu64 ",\"steps\":%" PRIu64 ",\"key_lead_us_min\":%.2f"
+                      ",\"key_lead_us_max\":%.2f,\"unkeyed_frames\":%" PRIu64 "}",
                       i ? "," : "", b->frames_out, b->adc_conversions, (uint64_t)b->avr->cycle, b->isr_max[18],
                       b->isr_max[11], b->isr_max[21], b->isr_count[18], b->isr_count[11], b->deaf_drops,
-                      (uint64_t)(b->ran_ahead_cycles / (F_CPU_HZ / 1000)));
+                      (uint64_t)(b->ran_ahead_cycles / (F_CPU_HZ / 1000)), b->steps,
+                      b->key_lead_min == UINT64_MAX ? 0.0 : b->key_lead_min * 1e6 / F_CPU_HZ, b->key_lead_max * 1e6 / F_CPU_HZ,
+                      b->unkeyed_frames);
     }
     n += snprintf(js + n, sizeof js - (size_t)n, "]}");
     uint8_t hdr[3] = {'T', (uint8_t)(n & 0xff), (uint8_t)(n >> 8)};

@@ -14,6 +14,7 @@ from functools import lru_cache
 from typing import NamedTuple
 
 from protocol.coding import PREAMBLE_BYTE, Control, lookup_symbol
+from protocol.identity import LOCK_HOLD_CYCLES, LOCK_SYNCS, seq_dewhitening
 from protocol.frames import SEQ_MODULUS, SampleStatus, encode_mgmt_reply, encode_sample, pattern_mode_value
 from protocol.mgmt import (
     BROADCAST,
@@ -73,6 +74,8 @@ _C_SYNC, _C_IDLE = Control.SYNC, Control.IDLE
 _OK, _SAT_LOW, _SAT_HIGH, _NOT_CAL = SampleStatus.OK, SampleStatus.SAT_LOW, SampleStatus.SAT_HIGH, SampleStatus.NOT_CALIBRATED
 _LOST = RequestAssembler.LOST
 
+LOCK_CANDIDATES = 4  # sync streams tracked while acquiring the network lock: own and foreign syncs may interleave (SPEC 5.9)
+
 
 class SlaveFirmware:
     def __init__(
@@ -108,9 +111,13 @@ class SlaveFirmware:
                 Reg.ADC_GAIN: 4096,
                 Reg.ADC_OFFSET: adc.factory_offset_register(),
                 Reg.CALIBRATED: int(calibrated),
+                Reg.NETWORK_ID: params.network_id,
             }
         )
-        self.assembler = RequestAssembler()
+        self.assembler = RequestAssembler(params.network_id)
+        self._dewhiten = seq_dewhitening(params.network_id)
+        self._locked = False
+        self._candidates: list[list[int]] = []  # [t_latch, seq, streak] of sync streams while acquiring the lock
         self._rx = _HUNT
         self._last_char_t: int | None = None
         self._latch_t = 0
@@ -122,7 +129,7 @@ class SlaveFirmware:
         self._stuck: tuple | None = None
         self.deaf_until_ns = 0  # receiver off from a complete sync frame to the end of the reply window (SPEC 5.6)
         self.latch_log: deque = deque(maxlen=4)  # (latch time, status, value): ground truth for undetected-error counts
-        self.counters = {"syncs": 0, "syncs_missed": 0, "rx_errors": 0, "replies": 0, "mgmt_requests": 0}
+        self.counters = {"syncs": 0, "syncs_missed": 0, "rx_errors": 0, "replies": 0, "mgmt_requests": 0, "foreign_syncs": 0}
         char = self.schedule.char_ns
         scale = 1.0 / (1.0 + clock_ppm * 1e-6)  # our timer runs (1+ppm) fast: a local interval D takes D/(1+ppm)
         self._slot_delay = [round((w.start_ns - self.schedule.latch_offset_ns) * scale) for w in self.schedule.slots]
@@ -163,6 +170,8 @@ class SlaveFirmware:
             return Status.OK, self.counters["rx_errors"] & 0xFFFF
         if reg == Reg.MGMT_ERRORS:
             return Status.OK, self.assembler.errors & 0xFFFF
+        if reg == Reg.FOREIGN_SYNCS:
+            return Status.OK, self.counters["foreign_syncs"] & 0xFFFF
         return Status.OK, self.registers[reg]
 
     def write_register(self, reg: int, value: int) -> tuple[Status, int]:
@@ -258,24 +267,52 @@ class SlaveFirmware:
 
     def _on_sync(self, t: int) -> None:
         self.counters["syncs"] += 1
-        if self._last_sync_t is not None:
-            cycles = round((t - self._last_sync_t) / self._period)
-            if cycles > 1:
-                self.counters["syncs_missed"] += cycles - 1
-                self.assembler.feed(_LOST)  # a management symbol may have been lost with the sync
-        else:
-            cycles = 1
-        self._cycles_since_last = cycles
-        self._last_sync_t = t
         self._latch_t = t
         self._rx = _SEQ
 
+    def _network_check(self, seq: int | None, t_latch: int) -> int | None:
+        """The SEQ of this cycle if the sync is our network's and we are locked on it, else None (SPEC 5.9)."""
+        last_t = self._last_sync_t
+        if self._locked:
+            cycles = round((t_latch - last_t) / self._period)
+            if cycles <= LOCK_HOLD_CYCLES:
+                if cycles == 0 or (seq is not None and seq != (self._last_seq + cycles) % SEQ_MODULUS):
+                    self.counters["foreign_syncs"] += 1
+                    return None
+                if cycles > 1:
+                    self.counters["syncs_missed"] += cycles - 1
+                    self.assembler.feed(_LOST)  # a management symbol may have been lost with the sync
+                if seq is None:
+                    seq = (self._last_seq + cycles) % SEQ_MODULUS  # flywheel over a corrupted SEQ (SPEC 4.3)
+                self._last_sync_t, self._last_seq = t_latch, seq
+                return seq
+            self._locked = False  # too long without a sync to count cycles exactly: acquire again
+            self.counters["syncs_missed"] += cycles - 1
+            self.assembler.feed(_LOST)
+        if seq is None:
+            return None  # a corrupted SEQ cannot be checked while acquiring
+        live = [c for c in self._candidates if 0 < round((t_latch - c[0]) / self._period) <= LOCK_HOLD_CYCLES]
+        for c in live:
+            cycles = round((t_latch - c[0]) / self._period)
+            if seq == (c[1] + cycles) % SEQ_MODULUS:
+                c[0], c[1], c[2] = t_latch, seq, c[2] + 1
+                break
+        else:
+            c = [t_latch, seq, 1]
+            live.append(c)
+        self._candidates = live[-LOCK_CANDIDATES:]
+        if c[2] < LOCK_SYNCS:
+            return None
+        self._locked, self._candidates = True, []
+        self._last_sync_t, self._last_seq = t_latch, seq
+        return seq
+
     def _on_cycle(self, mgmt, t_end: int) -> list[Transmission]:
         t_latch = self._latch_t
-        seq = self._seq
-        if seq is None and self._last_seq is not None:
-            seq = (self._last_seq + self._cycles_since_last) % SEQ_MODULUS  # flywheel over a corrupted SEQ (SPEC 4.3)
-        self._last_seq = seq
+        raw = self._seq
+        seq = self._network_check(None if raw is None else self._dewhiten[raw], t_latch)
+        if seq is None:
+            return []  # not (yet) our network's sync: no reply, and its MGMT symbol is not ours (SPEC 5.9)
         out: list[Transmission] = []
         # the response symbol due in this cycle, for a request completed in an earlier one (SPEC 6.4)
         if self._response:

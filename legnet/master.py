@@ -30,13 +30,19 @@ from protocol.mgmt import (
     Response,
     parse_response,
 )
+from protocol.identity import LOCK_SYNCS
 from protocol.params import ProtocolParams
 from protocol.records import CycleRecord
 from protocol.schedule import CycleSchedule
 
 STATUS_KEYS = tuple(s.name.lower() for s in SampleStatus)
 _MISSING, _CORRUPT, _LATE = SampleStatus.MISSING, SampleStatus.CORRUPT, SampleStatus.LATE  # hot path: no Enum lookups
-START_LEAD_NS = 1_000_000  # the first cycle starts 1 ms after run() is called
+START_LEAD_NS = 1_000_000  # the first cycle starts 1 ms after run() is called (after the lead-in syncs, SPEC 8.1)
+
+
+def lead_in_ns(params: ProtocolParams) -> int:
+    """Time the master's lead-in syncs take before cycle 0: LOCK_SYNCS - 1 cycles (SPEC 5.9, 8.1)."""
+    return params.cycle_start_ns(LOCK_SYNCS - 1)
 
 
 class ManagementError(RuntimeError):
@@ -172,7 +178,7 @@ class Master:
         return await self._transact(Request(address, Op.WRITE, register, value))
 
     async def _transact(self, request: Request):
-        request.symbols()  # validate now, in the caller
+        request.symbols(self.params.network_id)  # validate now, in the caller
         if not self._running:
             raise ManagementError(f"{request}: the master has stopped")
         fut = asyncio.get_running_loop().create_future()
@@ -189,7 +195,7 @@ class Master:
                 self._idle_before_next = True
                 return None
             tr = self._mgmt_current = self._mgmt.popleft()
-            tr.symbols = tr.request.symbols()
+            tr.symbols = tr.request.symbols(self.params.network_id)  # CRC from the network id (SPEC 6.5)
             tr.sent = 0
         if tr.sent < len(tr.symbols):
             sym = tr.symbols[tr.sent]
@@ -221,7 +227,7 @@ class Master:
         tr.reply.append(symbol)
         if len(tr.reply) == RESPONSE_LENGTH:
             try:
-                response = parse_response(tr.reply)
+                response = parse_response(tr.reply, self.params.network_id)  # a foreign slave's fails here
             except ProtocolError as exc:
                 self._retry(tr, str(exc))
                 return
@@ -252,9 +258,16 @@ class Master:
     async def run(self, n_cycles: int | None = None, start_ns: int | None = None) -> None:
         """Run cycles until n_cycles, stop(), or cancellation. Cycle k's deadline is start_ns + k * period."""
         clock, link, params = self.clock, self.link, self.params
-        t0 = clock.now_ns() + START_LEAD_NS if start_ns is None else start_ns
-        idle_syncs = [encode_sync(seq, None, params.preamble_chars) for seq in range(SEQ_MODULUS)]
+        t0 = clock.now_ns() + START_LEAD_NS + lead_in_ns(params) if start_ns is None else start_ns
+        net = params.network_id
+        idle_syncs = [encode_sync(seq, None, params.preamble_chars, net) for seq in range(SEQ_MODULUS)]
         self.epoch_ns = t0
+        # lead-in (SPEC 8.1): syncs on the grid before cycle 0, so the slaves have locked on this network (SPEC 5.9) and
+        # answer from cycle 0; no records. Those already past when run() is called are skipped.
+        for k in range(1 - LOCK_SYNCS, 0):
+            deadline = t0 + params.cycle_start_ns(k)
+            if deadline >= clock.now_ns():
+                link.send(idle_syncs[k % SEQ_MODULUS], await clock.sleep_until(deadline, precise=True))
         k = 0
         try:
             while not self._stop and (n_cycles is None or k < n_cycles):
@@ -272,7 +285,7 @@ class Master:
                 self.lateness_ns.append(lateness)
                 mgmt = self._next_mgmt_symbol(k)
                 seq = k % SEQ_MODULUS
-                link.send(idle_syncs[seq] if mgmt is None else encode_sync(seq, mgmt, params.preamble_chars), now)
+                link.send(idle_syncs[seq] if mgmt is None else encode_sync(seq, mgmt, params.preamble_chars, net), now)
                 await clock.sleep_until(now + self._collect)
                 frames = link.receive(clock.now_ns())
                 if self._defer:

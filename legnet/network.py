@@ -18,7 +18,7 @@ from legnet.config import Config
 from legnet.links.base import MASTER_NODE, SlaveRadioNode, VirtualRadioPort
 from legnet.links.radio import VirtualRadio
 from legnet.links.transport import arrivals
-from legnet.master import START_LEAD_NS, Master
+from legnet.master import START_LEAD_NS, Master, lead_in_ns
 from legnet.slaves import build_slaves
 from protocol.coding import undetected_symbol_error_probability
 from protocol.frames import SampleStatus
@@ -59,7 +59,7 @@ class VirtualNetwork:
         params = config.protocol
         seed = config.run.seed
         self.schedule = CycleSchedule(params)
-        self.epoch_ns = clock.now_ns() + START_LEAD_NS
+        self.epoch_ns = clock.now_ns() + START_LEAD_NS + lead_in_ns(params)  # lead-in syncs before cycle 0 (SPEC 8.1)
         self.robot = VirtualRobot(config.robot)
         self.sampler = self.robot.sampler()
         self.radio = VirtualRadio(params, config.link, seed)
@@ -129,7 +129,7 @@ class VirtualNetwork:
             await node.link.wait_up(5.0)
         # cycle 0 starts a lead after *now*: building the network (and connecting real slaves) took time on a real
         # clock; never earlier than planned
-        self.epoch_ns = max(self.epoch_ns, self.clock.now_ns() + START_LEAD_NS)
+        self.epoch_ns = max(self.epoch_ns, self.clock.now_ns() + START_LEAD_NS + lead_in_ns(self.config.protocol))
         for sh in self._shifted:
             sh.epoch_ns = self.epoch_ns
         try:

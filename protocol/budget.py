@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from .coding import CHAR_BITS, DATA_BITS_PER_SYMBOL, undetected_symbol_error_probability
-from .params import ProtocolParams
+from .params import TX_KEYUP_US, ProtocolParams
 from .schedule import CycleSchedule
 
 # Host timer jitter default: realtime.md, "timerfd set 300 us early, then spin": p99 20 us on these machines.
@@ -152,6 +152,12 @@ def analyse(
         ("slave drift within tolerance", abs(drift_ppm) <= tol_ppm, f"{drift_ppm:g} ppm of +-{tol_ppm:.0f} ppm"),
         ("host timer jitter within slack", timer_jitter_us * 1000 <= s.slack_ns,
          f"jitter {timer_jitter_us:g} us, slack {s.slack_ns / 1e3:.1f} us"),
+        # SPEC 5.3: a slave keys up t_keyup before its slot, inside the guard after the previous reply (jittered both ways)
+        # and, for slot 0, inside the turnaround
+        ("slave key-up fits the guard", TX_KEYUP_US + 2 * params.reply_jitter_us <= params.slot_guard_us
+         and TX_KEYUP_US <= params.turnaround_us,
+         f"key-up {TX_KEYUP_US:g} us + 2 x jitter {params.reply_jitter_us:g} us in a {params.slot_guard_us:g} us guard, "
+         f"turnaround {params.turnaround_us:g} us"),
     ]
     failed = [c for c in checks if not c[1]]
     shares = {"sync frame": fr[0].end_ns - fr[0].start_ns, "turnaround": s.turnaround_ns,
@@ -165,6 +171,8 @@ def analyse(
             bottleneck = f"{biggest} ({100 * shares[biggest] / period:.1f} % of the cycle)"
         elif name == "slave drift within tolerance":
             bottleneck = f"slot guard: {s.guard_ns / 1e3:g} us tolerates +-{tol_ppm:.0f} ppm"
+        elif name == "slave key-up fits the guard":
+            bottleneck = f"slot guard {s.guard_ns / 1e3:g} us / turnaround {s.turnaround_ns / 1e3:g} us against the {TX_KEYUP_US:g} us key-up"
         else:
             bottleneck = "cycle slack against host timer jitter"
     alternatives = []
@@ -206,7 +214,9 @@ def analyse(
             "sync_lateness_tolerated_us": s.slack_ns / 1e3,
             "sample_retries": 0,
             "mgmt_retries": mgmt_retries,
-            "mgmt_read_ms": (4 + 7 + 1) * period / 1e6,
+            "tx_keyup_us": TX_KEYUP_US,
+            # SPEC 1.3: the leading IDLE, 4 request symbols, 7 response symbols: 12 cycles
+            "mgmt_read_ms": (1 + 4 + 7) * period / 1e6,
             "mgmt_read_worst_ms": (mgmt_retries + 1) * (4 + 7 + 1) * period / 1e6,
         },
         "ber": ber,

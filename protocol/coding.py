@@ -14,7 +14,12 @@ from .errors import ProtocolError
 
 CHAR_BITS = 10  # UART 8N1 on air: start bit, 8 data bits, stop bit (SPEC 3.1)
 DATA_BITS_PER_SYMBOL = 6  # 64 data symbols (SPEC 3.2)
-PREAMBLE_BYTE = 0x55  # 0 1010 1010 1 on air: a perfect 1010 training pattern for the slicer (SPEC 4.1); also a data symbol
+# 0 0000 1111 1 on air (SPEC 4.1, protocol 1.1): DC-balanced like every codeword, and its only falling edge is its own
+# start bit, so a UART receiver that wakes at any bit phase on either idle polarity is framed by SYNC's start edge at the
+# latest (0x55 of protocol 1.0 framed SYNC from 3 of 11 phases: its inner edges misframe and never realign; bitphy tests).
+# The byte is also the NOT_CALIBRATED status symbol; a slave ignores every character outside a sync frame (SPEC 9.2).
+PREAMBLE_BYTE = 0xF0
+PREAMBLE_BYTE_V1_0 = 0x55  # protocol 1.0's preamble, kept to show what it did wrong (tests, bit-level PHY)
 
 
 def air_bits(byte: int) -> list[int]:

@@ -9,6 +9,7 @@ from enum import IntEnum
 
 from .coding import DATA_BITS_PER_SYMBOL, PREAMBLE_BYTE, Control, encode_data, lookup_symbol
 from .errors import ProtocolError
+from .identity import seq_dewhitening, seq_whitening
 
 SEQ_MODULUS = 64  # SEQ is one data symbol (SPEC 4.3)
 
@@ -42,16 +43,18 @@ class SyncFrame:
     mgmt: int | None  # one management symbol 0..63, or None for IDLE (SPEC 6.1)
 
 
-def encode_sync(seq: int, mgmt: int | None, preamble_chars: int = 1) -> bytes:
-    """PRE* SYNC SEQ MGMT (SPEC 4.1)."""
+def encode_sync(seq: int, mgmt: int | None, preamble_chars: int = 1, network_id: int = 0) -> bytes:
+    """PRE* SYNC SEQ MGMT (SPEC 4.1), SEQ whitened with the network's permutation (SPEC 4.5)."""
     return bytes(
         [PREAMBLE_BYTE] * preamble_chars
-        + [int(Control.SYNC), encode_data(seq % SEQ_MODULUS), int(Control.IDLE) if mgmt is None else encode_data(mgmt)]
+        + [int(Control.SYNC), encode_data(seq_whitening(network_id)[seq % SEQ_MODULUS]),
+           int(Control.IDLE) if mgmt is None else encode_data(mgmt)]
     )
 
 
-def decode_sync(data: bytes, preamble_chars: int = 1) -> SyncFrame:
-    """Whole-frame decoder for a sync frame. Preamble characters are for the slicer and are not checked (SPEC 4.2)."""
+def decode_sync(data: bytes, preamble_chars: int = 1, network_id: int = 0) -> SyncFrame:
+    """Whole-frame decoder for a sync frame. Preamble characters are for the slicer and are not checked (SPEC 4.2).
+    SEQ is de-whitened with ``network_id``'s permutation (SPEC 4.5): a foreign sync decodes, to a SEQ out of step."""
     expected = preamble_chars + 3
     if len(data) != expected:
         raise ProtocolError(f"sync frame has {len(data)} characters, expected {expected}", "4.1")
@@ -60,6 +63,7 @@ def decode_sync(data: bytes, preamble_chars: int = 1) -> SyncFrame:
         raise ProtocolError(f"sync frame character {preamble_chars} is 0x{data[preamble_chars]:02x}, not SYNC", "4.1")
     if not isinstance(seq, int) or isinstance(seq, Control):
         raise ProtocolError("SEQ is not a data symbol", "4.3")
+    seq = seq_dewhitening(network_id)[seq]
     if mgmt is Control.IDLE:
         return SyncFrame(seq, None)
     if mgmt is None or isinstance(mgmt, Control):

@@ -10,10 +10,11 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 from .errors import ProtocolError
+from .identity import crc_init
 
-PROTOCOL_VERSION = (1, 0)  # SPEC.md version 1.0
+PROTOCOL_VERSION = (1, 1)  # SPEC.md version 1.1
 BROADCAST = 15  # address of every slave; only WRITE may be broadcast (SPEC 6.2)
-CRC12_POLY = 0x80F  # CRC-12 x^12+x^11+x^3+x^2+x+1 (the telecom CRC-12); init 0, no reflection (SPEC 6.5)
+CRC12_POLY = 0x80F  # CRC-12 x^12+x^11+x^3+x^2+x+1 (the telecom CRC-12); init = network_id, no reflection (SPEC 6.5)
 
 
 class Op(IntEnum):
@@ -48,12 +49,15 @@ class Reg(IntEnum):
     CALIBRATED = 0x07  # RW, 0 or 1
     SYNCS_MISSED = 0x08  # RO, counter mod 2^16
     RX_ERRORS = 0x09  # RO, non-codewords and framing errors seen, mod 2^16
-    MGMT_ERRORS = 0x0A  # RO, aborted or bad-CRC management messages, mod 2^16
+    MGMT_ERRORS = 0x0A  # RO, aborted or bad-CRC management messages, mod 2^16 (a foreign master's requests count here)
+    FOREIGN_SYNCS = 0x0B  # RO, syncs rejected as not of this network (SPEC 5.9), mod 2^16; protocol 1.1
+    NETWORK_ID = 0x0C  # RO, the network this slave belongs to (SPEC 4.5); protocol 1.1
     CAL_0 = 0x10  # RW, CAL_0..CAL_15: calibration coefficients, meaning defined by the host
 
 
 N_CAL_REGISTERS = 16
-READ_ONLY = frozenset({Reg.PROTOCOL_VERSION, Reg.FIRMWARE_ID, Reg.STATUS, Reg.SYNCS_MISSED, Reg.RX_ERRORS, Reg.MGMT_ERRORS})
+READ_ONLY = frozenset({Reg.PROTOCOL_VERSION, Reg.FIRMWARE_ID, Reg.STATUS, Reg.SYNCS_MISSED, Reg.RX_ERRORS, Reg.MGMT_ERRORS,
+                       Reg.FOREIGN_SYNCS, Reg.NETWORK_ID})
 VALID_REGISTERS = frozenset(int(r) for r in Reg if r is not Reg.CAL_0) | frozenset(range(0x10, 0x10 + N_CAL_REGISTERS))
 
 REQUEST_LENGTH = {Op.READ: 4, Op.WRITE: 7}  # symbols including the CRC (SPEC 6.5)
@@ -61,9 +65,9 @@ RESERVED_OP_LENGTH = 4
 RESPONSE_LENGTH = 7
 
 
-def crc12(symbols) -> int:
-    """CRC-12 over a sequence of 6-bit symbols, most significant bit first."""
-    crc = 0
+def crc12(symbols, init: int = 0) -> int:
+    """CRC-12 over a sequence of 6-bit symbols, most significant bit first, from ``init`` (the network id, SPEC 6.5)."""
+    crc = init & 0xFFF
     for s in symbols:
         for bit in range(5, -1, -1):
             fb = ((crc >> 11) & 1) ^ ((s >> bit) & 1)
@@ -79,8 +83,8 @@ def _value_symbols(value: int) -> list[int]:
     return [(value >> 12) & 63, (value >> 6) & 63, value & 63]
 
 
-def _with_crc(body: list[int]) -> list[int]:
-    c = crc12(body)
+def _with_crc(body: list[int], network_id: int) -> list[int]:
+    c = crc12(body, crc_init(network_id))
     return body + [c >> 6, c & 63]
 
 
@@ -91,7 +95,7 @@ class Request:
     register: int
     value: int = 0  # WRITE only
 
-    def symbols(self) -> list[int]:
+    def symbols(self, network_id: int = 0) -> list[int]:
         if not 0 <= self.address <= BROADCAST:
             raise ProtocolError(f"address {self.address} outside 0..15", "6.2")
         if not 0 <= self.op <= 3 or not 0 <= self.register <= 63:
@@ -99,7 +103,7 @@ class Request:
         body = [(self.address << 2) | self.op, self.register]
         if self.op == Op.WRITE:
             body += _value_symbols(self.value)
-        return _with_crc(body)
+        return _with_crc(body, network_id)
 
 
 @dataclass(frozen=True)
@@ -109,8 +113,8 @@ class Response:
     register: int
     value: int
 
-    def symbols(self) -> list[int]:
-        return _with_crc([(self.address << 2) | int(self.status), self.register] + _value_symbols(self.value))
+    def symbols(self, network_id: int = 0) -> list[int]:
+        return _with_crc([(self.address << 2) | int(self.status), self.register] + _value_symbols(self.value), network_id)
 
 
 def request_length(header: int) -> int:
@@ -118,11 +122,11 @@ def request_length(header: int) -> int:
     return REQUEST_LENGTH.get(op, RESERVED_OP_LENGTH)
 
 
-def parse_request(symbols: list[int]) -> Request:
+def parse_request(symbols: list[int], network_id: int = 0) -> Request:
     if len(symbols) < 4 or len(symbols) != request_length(symbols[0]):
         raise ProtocolError(f"request of {len(symbols)} symbols", "6.5")
-    if crc12(symbols[:-2]) != (symbols[-2] << 6 | symbols[-1]):
-        raise ProtocolError("request CRC mismatch", "6.5")
+    if crc12(symbols[:-2], crc_init(network_id)) != (symbols[-2] << 6 | symbols[-1]):
+        raise ProtocolError("request CRC mismatch (or a foreign network's request)", "6.5")
     header = symbols[0]
     value = 0
     if header & 3 == Op.WRITE:
@@ -133,11 +137,11 @@ def parse_request(symbols: list[int]) -> Request:
     return Request(address=header >> 2, op=header & 3, register=symbols[1], value=value)
 
 
-def parse_response(symbols: list[int]) -> Response:
+def parse_response(symbols: list[int], network_id: int = 0) -> Response:
     if len(symbols) != RESPONSE_LENGTH:
         raise ProtocolError(f"response of {len(symbols)} symbols, expected {RESPONSE_LENGTH}", "6.4")
-    if crc12(symbols[:-2]) != (symbols[-2] << 6 | symbols[-1]):
-        raise ProtocolError("response CRC mismatch", "6.5")
+    if crc12(symbols[:-2], crc_init(network_id)) != (symbols[-2] << 6 | symbols[-1]):
+        raise ProtocolError("response CRC mismatch (or a foreign network's response)", "6.5")
     v0, v1, v2 = symbols[2:5]
     if v0 > 15:
         raise ProtocolError("register value wider than 16 bits", "6.5")
@@ -153,7 +157,8 @@ class RequestAssembler:
 
     LOST = -1
 
-    def __init__(self):
+    def __init__(self, network_id: int = 0):
+        self.network_id = network_id  # requests are checked with this network's CRC (SPEC 6.5)
         self.buffer: list[int] = []
         self.need_idle = True  # power-up: frame only after an IDLE
         self.errors = 0
@@ -179,7 +184,7 @@ class RequestAssembler:
         symbols, self.buffer = self.buffer, []
         self.need_idle = True  # the master sends IDLE between messages (SPEC 6.3)
         try:
-            return parse_request(symbols)
+            return parse_request(symbols, self.network_id)
         except ProtocolError:
             self.errors += 1
             return None

@@ -9,6 +9,7 @@ from legnet.config import from_dict
 from legnet.master import ManagementError
 from legnet.network import VirtualNetwork
 from protocol.frames import SampleStatus, pattern_mode_value
+from protocol.identity import LOCK_SYNCS
 from protocol.mgmt import BROADCAST, Mode, Reg, Status
 
 
@@ -129,7 +130,7 @@ def test_management_read_write_through_the_master():
         return version, fw, w, back, ro, bad
 
     version, fw, w, back, ro, bad = _run(net, clock, body, n_cycles=600)
-    assert version.value == 0x0100 and version.status is Status.OK
+    assert version.value == 0x0101 and version.status is Status.OK
     assert fw.value == 0x4C01 and fw.address == 5
     assert w.value == 0xBEEF and back.value == 0xBEEF
     assert ro.status is Status.READ_ONLY
@@ -163,7 +164,7 @@ def test_management_to_a_dead_slave_fails_after_retries_and_costs_no_samples():
         return await net.master.read_register(0, Reg.PROTOCOL_VERSION)
 
     ok = _run(net, clock, body, n_cycles=200)
-    assert ok.value == 0x0100
+    assert ok.value == 0x0101
     assert all(c["ok"] == 200 for c in net.master.counters)
 
 
@@ -180,7 +181,7 @@ def test_management_survives_bit_errors_by_retrying():
         return results
 
     results = _run(net, clock, body, n_cycles=400)
-    assert results[0] in (0x0100, None) and results[1] in (2, None) and results[2] in (4096, None)
+    assert results[0] in (0x0101, None) and results[1] in (2, None) and results[2] in (4096, None)
     assert results.count(None) <= 1
 
 
@@ -202,7 +203,9 @@ class _LateClock(VirtualClock):
 def test_overrun_is_counted_reported_and_the_cycle_skipped():
     """SPEC 8.1: a sync later than the slack would push replies into the next cycle: skip it, count it, record it."""
     net, _ = _net()
-    clock = _LateClock({5: 900_000, 9: 100_000, 20: 7_000_000})  # 0.9 ms > slack 0.86 ms; 0.1 ms fine; 7 ms: two cycles lost
+    # calls 1-2 are the lead-in syncs (SPEC 8.1); call 3 + k is cycle k's sync
+    lead = LOCK_SYNCS - 1
+    clock = _LateClock({lead + 5: 900_000, lead + 9: 100_000, lead + 20: 7_000_000})  # 0.9 ms > slack 0.86 ms; 0.1 ms fine; 7 ms: two cycles lost
     net.clock = clock
     net.master.clock = clock
     records = []

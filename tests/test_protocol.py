@@ -40,12 +40,13 @@ SPEC = (Path(__file__).parent.parent / "protocol" / "SPEC.md").read_text()
 
 
 def test_code_is_the_70_weight4_words_split_64_plus_6():
-    """SPEC 3.2-3.3: 64 data + 6 control symbols, all weight 4, all distinct; PRE is a data word."""
+    """SPEC 3.2-3.3: 64 data + 6 control symbols, all weight 4, all distinct; PRE (1.1) is the codeword 0xf0."""
     assert len(set(USED_CODEWORDS)) == 70
     assert all(bin(w).count("1") == 4 for w in USED_CODEWORDS)
     assert len(DATA_CODEWORDS) == 64 and list(DATA_CODEWORDS) == sorted(DATA_CODEWORDS)
-    assert PREAMBLE_BYTE in DATA_CODEWORDS
-    assert air_bits(PREAMBLE_BYTE) == [0, 1] * 5  # SPEC 4.1: a 1010 training pattern on air
+    assert PREAMBLE_BYTE in USED_CODEWORDS
+    # SPEC 4.1: 0 0000 1111 1 on air, its only falling edge its own start bit
+    assert air_bits(PREAMBLE_BYTE) == [0] * 5 + [1] * 5
 
 
 def test_spec_lists_the_codewords_the_code_uses():

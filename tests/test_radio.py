@@ -566,11 +566,14 @@ def test_slaves_on_radio_answer_in_slots_and_never_hear_each_other():
         spy = SpyFirmware(fw)
         spies.append(spy)
         r.attach(a, SlaveRadioNode(spy))
-    T0 = 5_000_000
-    for k in range(20):
+    T0 = 10_000_000
+    for k in range(-2, 20):  # cycles -2 and -1: the lead-in the slaves lock on, unanswered (SPEC 5.9, 8.1)
         T = T0 + P.cycle_start_ns(k)
         master.send(encode_sync(k, None), T)
         frames = master.receive(T + sch.collect_ns)
+        if k < 0:
+            assert frames == []
+            continue
         assert len(frames) == P.n_slaves
         for a, f in enumerate(sorted(frames, key=lambda f: f.t_start_ns)):
             assert f.fault == ""
@@ -578,4 +581,4 @@ def test_slaves_on_radio_answer_in_slots_and_never_hear_each_other():
             assert decode_sample(f.data) == (SampleStatus.OK, 4 + a)
     assert r.collisions == 0
     for spy in spies:
-        assert len(spy.heard) == 20 and all(len(d) == P.sync_chars and d[1] == int(Control.SYNC) for d, _ in spy.heard)
+        assert len(spy.heard) == 22 and all(len(d) == P.sync_chars and d[1] == int(Control.SYNC) for d, _ in spy.heard)

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from firmware_sim.adc import AdcModel, AdcParams
-from firmware_sim.slave import SlaveFaults, SlaveFirmware, Transmission
+from firmware_sim.slave import LOCK_SYNCS, SlaveFaults, SlaveFirmware, Transmission
 from protocol.coding import DATA_CODEWORDS, PREAMBLE_BYTE, USED_CODEWORDS, Control, encode_data, lookup_symbol
 from protocol.frames import SampleStatus, decode_mgmt_reply, decode_sample, encode_sync
 from protocol.mgmt import (
@@ -80,12 +80,16 @@ def adc_value(strain_ue, params=DEFAULT, gain=4096, offset_q4=None):
 class Bench:
     """Feeds one slave (or several, in lock step) with the sync frames of consecutive cycles."""
 
-    def __init__(self, *slaves, params=DEFAULT):
+    def __init__(self, *slaves, params=DEFAULT, lock=True):
         self.slaves = slaves
         self.params = params
         self.sch = CycleSchedule(params)
         self.k = 0
         self.log: dict[int, list[list[Transmission]]] = {}  # cycle -> per slave tx list
+        if lock:  # SPEC 5.9: the slaves lock on the network in the cycles before cycle 0, unanswered
+            for k in range(1 - LOCK_SYNCS, 0):
+                frame = encode_sync(k, None, params.preamble_chars, params.network_id)
+                assert all(s.receive(frame, self.T(k) + self.sch.sync_end_ns) == [] for s in slaves)
 
     @property
     def slave(self):
@@ -101,7 +105,8 @@ class Bench:
         if skip:
             out = [[] for _ in self.slaves]
         else:
-            frame = raw if raw is not None else encode_sync(k if seq is None else seq, mgmt, self.params.preamble_chars)
+            frame = raw if raw is not None else encode_sync(k if seq is None else seq, mgmt, self.params.preamble_chars,
+                                                            self.params.network_id)
             out = [s.receive(frame, self.T(k) + self.sch.sync_end_ns) for s in self.slaves]
         self.log[k] = out
         return out[0]
@@ -338,11 +343,12 @@ def test_truncated_sync_followed_closely_by_a_new_frame(gap_chars):
     """SPEC 5.7: SYNC SEQ, silence > 1.5 characters, then a full frame: only the full frame is answered, on its own
     timing (not the truncated one's)."""
     s = make_slave(0)
+    Bench(s)  # locked on cycles -2, -1 (SPEC 5.9); cycle 0 is the one below
     c = SCH.char_ns
     t = T0
-    assert s.receive(bytes([SYNC, encode_data(1)]), t + 2 * c) == []
+    assert s.receive(bytes([SYNC, encode_data(0)]), t + 2 * c) == []
     start = t + 2 * c + gap_chars * c
-    frame = encode_sync(2, None)
+    frame = encode_sync(0, None)
     out = s.receive(frame, start + SCH.sync_end_ns)
     tx, decoded = sample_of(out)
     assert tx.t_start_ns == start + SCH.slots[0].start_ns
@@ -355,29 +361,32 @@ def test_sync_frame_characters_must_follow_within_1_5_chars():
     pre_sync = bytes([PREAMBLE_BYTE, SYNC])
     # 0.4 character of silence between characters: still one frame (each within 1.5 characters of the previous)
     s = make_slave(1)
+    Bench(s)  # locked (SPEC 5.9): the frames below are cycle 0's, SEQ 0
     t = T0
     assert s.receive(pre_sync, t + 2 * c) == []
-    assert s.receive(bytes([encode_data(5)]), t + 3 * c + 2 * c // 5) == []
+    assert s.receive(bytes([encode_data(0)]), t + 3 * c + 2 * c // 5) == []
     out = s.receive(bytes([IDLE]), t + 4 * c + 4 * c // 5)
     assert len(out) == 1 and out[0].t_start_ns == t + SCH.slots[1].start_ns
     # three characters of silence before MGMT: truncated
     s = make_slave(1)
+    Bench(s)
     assert s.receive(pre_sync, t + 2 * c) == []
-    assert s.receive(bytes([encode_data(5)]), t + 3 * c) == []
+    assert s.receive(bytes([encode_data(0)]), t + 3 * c) == []
     assert s.receive(bytes([IDLE]), t + 7 * c) == []
 
 
 def test_preamble_not_required():
     """SPEC 4.2: a missing or corrupted preamble does not prevent the sync; timing is from SYNC."""
-    for raw in (
-        bytes([SYNC, encode_data(3), IDLE]),  # no preamble
-        bytes([0x00, SYNC, encode_data(3), IDLE]),  # framing error on PRE
-        bytes([0xFF, SYNC, encode_data(3), IDLE]),  # collision on PRE
-        bytes([encode_data(9), SYNC, encode_data(3), IDLE]),  # PRE hit into another data symbol
+    for pre in (
+        b"",  # no preamble
+        b"\x00",  # framing error on PRE
+        b"\xff",  # collision on PRE
+        bytes([encode_data(9)]),  # PRE hit into another data symbol
     ):
         b = Bench(make_slave(2))
         b.idle()
         k = b.k
+        raw = pre + bytes([SYNC, encode_data(k), IDLE])
         tx, decoded = sample_of(b.cycle(raw=raw))
         assert tx.t_start_ns == b.T(k) + SCH.slots[2].start_ns, raw.hex()
         assert decoded == (SampleStatus.OK, 14)
@@ -553,7 +562,7 @@ def test_read_protocol_version_and_firmware_id_timing():
     last, syms = b.transact(Request(3, Op.READ, Reg.PROTOCOL_VERSION), tail=12)
     assert [k for k, _ in syms] == list(range(last + 1, last + 1 + RESPONSE_LENGTH))
     r = parse_response([s for _, s in syms])
-    assert (r.address, r.status, r.register, r.value) == (3, Status.OK, Reg.PROTOCOL_VERSION, 0x0100)
+    assert (r.address, r.status, r.register, r.value) == (3, Status.OK, Reg.PROTOCOL_VERSION, 0x0101)
     r = b.response(Request(3, Op.READ, Reg.FIRMWARE_ID))
     assert (r.address, r.status, r.register, r.value) == (3, Status.OK, Reg.FIRMWARE_ID, 0x4C01)
 
@@ -652,7 +661,7 @@ def test_write_read_only_registers():
     b.idle()
     b.cycle(skip=True)  # SYNCS_MISSED = 1 so the counter is not trivially 0
     expect = {
-        Reg.PROTOCOL_VERSION: 0x0100,
+        Reg.PROTOCOL_VERSION: 0x0101,
         Reg.FIRMWARE_ID: 0x4C01,
         Reg.STATUS: 1,
         Reg.SYNCS_MISSED: 1,
@@ -666,7 +675,7 @@ def test_write_read_only_registers():
 
 
 @pytest.mark.parametrize("op", [Op.READ, Op.WRITE])
-@pytest.mark.parametrize("reg", [0x0B, 0x0F, 0x20, 0x3F])
+@pytest.mark.parametrize("reg", [0x0D, 0x0F, 0x20, 0x3F])
 def test_bad_register(op, reg):
     """SPEC 6.7: any other register number is BAD_REGISTER (read or write); nothing changes."""
     s = make_slave(1)
@@ -929,15 +938,14 @@ def test_mode_test_pattern_values():
         s = make_slave(address)
         b = Bench(s)
         b.response(Request(address, Op.WRITE, Reg.MODE, int(Mode.TEST_PATTERN)))
-        b.k = 60  # SEQ = k mod 64; jump ahead on the grid to cross the wrap (a missed-sync gap, harmless)
+        b.idle(60 - b.k)  # SEQ = k mod 64: on to the wrap
         for _ in range(10):
             k = b.k
             tx, decoded = sample_of(b.cycle())
             assert tx.t_start_ns == b.T(k) + SCH.slots[address].start_ns
             assert decoded == (SampleStatus.OK, pattern(k % 64, address))
-        # the SEQ in the frame, not the slave's own count, drives it
-        tx, decoded = sample_of(b.cycle(seq=17))
-        assert decoded == (SampleStatus.OK, pattern(17, address))
+        # a SEQ out of step is a foreign network's sync (SPEC 5.9): not answered, counted
+        assert b.cycle(seq=17) == [] and s.read_register(Reg.FOREIGN_SYNCS) == (Status.OK, 1)
 
 
 def test_not_calibrated_status():
@@ -1133,6 +1141,6 @@ def test_counters_wrap_mod_2_16():
     b = Bench(s)
     b.idle()
     b.k += 65_537  # 65537 cycles without a sync
-    b.idle()
+    b.idle(LOCK_SYNCS)  # the lock is lost over so long a gap and taken again (SPEC 5.9)
     assert s.read_register(Reg.SYNCS_MISSED) == (Status.OK, 1)
     assert b.response(Request(0, Op.READ, Reg.SYNCS_MISSED)).value == 1

@@ -25,8 +25,9 @@ from protocol.frames import (
     decode_sample,
     encode_sync,
 )
-from protocol.mgmt import RESPONSE_LENGTH, Request, Response, parse_response
+from protocol.mgmt import BROADCAST, RESPONSE_LENGTH, Request, Response, parse_response
 from protocol.params import ProtocolParams
+from protocol.identity import LOCK_HOLD_CYCLES, LOCK_SYNCS
 from protocol.schedule import CycleSchedule
 
 
@@ -83,6 +84,9 @@ class TargetDriver:
                 for a in self.ids
             ]
             self.allowance_ns = 0
+            for _ in range(LOCK_SYNCS - 1):  # lead-in: the slaves lock on (SPEC 5.9, 8.1)
+                self.cycle()
+            self.history.clear()
         else:
             self.clock = RealtimeClock()
             self.loop = asyncio.new_event_loop()
@@ -131,10 +135,6 @@ class TargetDriver:
         deadline = self.t0 + self.params.cycle_start_ns(self.k)
         now = clock.now_ns()
         self._off_grid = False
-        if deadline < now:  # the suite paused between tests, or this host stalled: restart the grid
-            self.t0 = now + 5_000_000 - self.params.cycle_start_ns(self.k)
-            deadline = self.t0 + self.params.cycle_start_ns(self.k)
-            self._off_grid = True
         if raw:  # garbage half a cycle before the sync: it ends (7 characters, 1.4 ms) before the sync starts
             t_junk = await clock.sleep_until(deadline - int(self.schedule.period_ns // 2))
             if t_junk > deadline - int(self.schedule.period_ns // 2) + 200_000:
@@ -149,19 +149,38 @@ class TargetDriver:
         # timed frames carry their own time, so waiting into the slack for them costs nothing and absorbs a host hiccup
         settle = int(0.6 * self.schedule.slack_ns) if link.timed else 0
         end = now + self.schedule.collect_ns + self.allowance_ns + link.latency_ns + settle
-        await clock.sleep_until(end)
+        await clock.sleep_until(end, precise=True)  # stay on the grid: the next sync is due 0.36 ms later
         return now, link.receive(clock.now_ns())
+
+    def _skip_to_grid(self) -> int:
+        """If this host fell behind the cycle grid (the suite paused between tests, or the host stalled), skip the
+        cycles that are past, as a master skips overruns (SPEC 8.1): the slaves' lock counts cycles by time (SPEC 5.9),
+        so SEQ must stay in step with the grid. Returns how many cycles were skipped."""
+        late = self.clock.now_ns() - (self.t0 + self.params.cycle_start_ns(self.k))
+        if late <= self.schedule.period_ns / 4:  # a little late: send at once; the slave rounds the cycle count
+            return 0
+        n = int(-(-late // self.schedule.period_ns))
+        self.k += n
+        return n
 
     def cycle(self, mgmt: int | None = None, *, frame: bytes | None | str = "sync", raw: list[bytes] = ()) -> CycleResult:
         """One cycle: a sync frame (or ``frame`` bytes instead, or None for a missed sync) with ``mgmt`` in MGMT;
         ``raw`` byte strings are put on the link before it."""
+        stalled = False
+        if not self.virtual and (skipped := self._skip_to_grid()):
+            stalled = True
+            if skipped > LOCK_HOLD_CYCLES:  # the slaves have dropped their lock: lead-in again (SPEC 8.1)
+                for _ in range(LOCK_SYNCS - 1):
+                    data = encode_sync(self.k % SEQ_MODULUS, None, self.params.preamble_chars, self.params.network_id)
+                    self.loop.run_until_complete(self._exchange_link(data, []))
+                    self.k += 1
         seq = self.k % SEQ_MODULUS
-        data = encode_sync(seq, mgmt, self.params.preamble_chars) if frame == "sync" else frame
+        data = encode_sync(seq, mgmt, self.params.preamble_chars, self.params.network_id) if frame == "sync" else frame
         if self.virtual:
             t_sync, frames = self._exchange_virtual(data, list(raw))
         else:
             t_sync, frames = self.loop.run_until_complete(self._exchange_link(data, list(raw)))
-        result = CycleResult(self.k, seq, t_sync, off_grid=getattr(self, "_off_grid", False))
+        result = CycleResult(self.k, seq, t_sync, off_grid=stalled or getattr(self, "_off_grid", False))
         self.history.append(result)
         del self.history[:-64]
         step = self.schedule.slots[1].start_ns - self.schedule.slots[0].start_ns if self.params.n_slaves else 1
@@ -201,6 +220,9 @@ class TargetDriver:
         An attempt during which this host itself left the cycle grid (a stall: the slave rightly saw a missed sync
         and aborted, SPEC 6.3) is the tester's fault, not the target's: it is repeated without counting, up to 20."""
         results: list[CycleResult] = []
+        if req.address == BROADCAST:  # never answered (SPEC 6.2): send it once, and let it take effect
+            results = [self.cycle(None) for _ in range(idle_before)] + [self.cycle(s) for s in req.symbols(self.params.network_id)]
+            return None, results + [self.cycle(None) for _ in range(2)]
         failures = free = 0
         while failures <= retries:
             resp, rs = self._request_once(req, idle_before)
@@ -217,7 +239,7 @@ class TargetDriver:
         """Send a request one symbol per cycle after ``idle_before`` IDLE cycles, then collect the 7-symbol response
         from the management slot (SPEC 6.3-6.5)."""
         results = [self.cycle(None) for _ in range(idle_before)]
-        for sym in req.symbols():
+        for sym in req.symbols(self.params.network_id):
             results.append(self.cycle(sym))
         answer = [self.cycle(None) for _ in range(RESPONSE_LENGTH)]
         mslot = self.params.n_slaves
@@ -239,6 +261,6 @@ class TargetDriver:
         if None in symbols:
             return None, results
         try:
-            return parse_response(symbols), results
+            return parse_response(symbols, self.params.network_id), results
         except ProtocolError:
             return None, results

@@ -20,7 +20,7 @@ def test_every_master_frame_is_a_well_formed_sync(legnet_master_capture, clause)
     bad = 0
     for _, data in cap.syncs:
         try:
-            decode_sync(data, cap.params.preamble_chars)
+            decode_sync(data, cap.params.preamble_chars, cap.params.network_id)
         except ProtocolError:
             bad += 1
     clause("4.1", detail=f"{len(cap.syncs)} syncs, {bad} malformed")
@@ -34,7 +34,7 @@ def test_seq_counts_cycles(legnet_master_capture, clause):
     period = cap.period_ns
     wrong = 0
     for (t0, d0), (t1, d1) in zip(cap.syncs, cap.syncs[1:]):
-        s0, s1 = decode_sync(d0, cap.params.preamble_chars).seq, decode_sync(d1, cap.params.preamble_chars).seq
+        s0, s1 = decode_sync(d0, cap.params.preamble_chars, cap.params.network_id).seq, decode_sync(d1, cap.params.preamble_chars, cap.params.network_id).seq
         if (s1 - s0) % SEQ_MODULUS != round((t1 - t0) / period) % SEQ_MODULUS:
             wrong += 1
     clause("4.3", detail=f"{wrong} SEQ steps disagree with the time between syncs")
@@ -64,8 +64,8 @@ def test_management_requests_are_framed_and_wait_for_their_response(legnet_maste
     """SPEC 6.3, 6.4: requests are separated by IDLE and pass their CRC; after a request the master sends IDLE for
     the whole response window (a retry must not overlap the slave's answer)."""
     cap = legnet_master_capture
-    asm = RequestAssembler()
-    mgmt = [decode_sync(data, cap.params.preamble_chars).mgmt for _, data in cap.syncs]
+    asm = RequestAssembler(cap.params.network_id)
+    mgmt = [decode_sync(data, cap.params.preamble_chars, cap.params.network_id).mgmt for _, data in cap.syncs]
     requests, overlaps = 0, 0
     for i, sym in enumerate(mgmt):
         r = asm.feed(sym)

@@ -90,7 +90,7 @@ def test_simultaneous_latching_via_test_pattern(legnet_target, clause):
 
 @pytest.mark.legnet_clause("6.7")
 def test_identity_registers(legnet_target, clause):
-    """SPEC 6.7: PROTOCOL_VERSION reads 0x0100 and FIRMWARE_ID reads, from every slave; both are read-only."""
+    """SPEC 6.7: PROTOCOL_VERSION reads 0x0101 (protocol 1.1) and FIRMWARE_ID reads, from every slave; both are read-only."""
     t = legnet_target
     for a in t.ids:
         resp, _ = t.request(Request(a, Op.READ, Reg.PROTOCOL_VERSION))
@@ -214,7 +214,7 @@ def test_a_corrupted_request_is_dropped_and_the_next_works(legnet_target, clause
     """SPEC 6.3, 6.5: a request with a bad CRC is not acted on or answered; a well-framed one after it is."""
     t = legnet_target
     a = t.ids[0]
-    symbols = Request(a, Op.WRITE, Reg.CAL_0 + 7, 0x0F0F).symbols()
+    symbols = Request(a, Op.WRITE, Reg.CAL_0 + 7, 0x0F0F).symbols(t.params.network_id)
     symbols[-1] ^= 1
     t.cycle(None)
     for s in symbols:

@@ -1,0 +1,116 @@
+"""Network identity (protocol 1.1, SPEC 4.5, 5.9, 6.5): SEQ whitening, the CRC's initial value, the slave's lock."""
+import random
+
+import pytest
+
+from firmware_sim.adc import AdcModel, AdcParams
+from firmware_sim.slave import SlaveFirmware
+from protocol.frames import decode_sync, encode_sync
+from protocol.errors import ProtocolError
+from protocol.identity import LOCK_SYNCS, foreign_continuations, seq_dewhitening, seq_whitening
+from protocol.mgmt import BROADCAST, Mode, Op, Reg, Request, Response, Status, parse_request, parse_response
+from protocol.params import ProtocolParams
+from protocol.schedule import CycleSchedule
+
+
+class _Const:
+    def strain_ue(self, t_ns):
+        return 300.0
+
+
+def _slave(network_id, address=0):
+    p = ProtocolParams(network_id=network_id)
+    return SlaveFirmware(address, p, _Const(), AdcModel(AdcParams(noise_ue_rms=0), 6, random.Random(0)))
+
+
+def test_whitening_is_a_permutation_network_0_is_the_identity_and_the_spec_vector_holds():
+    """SPEC 4.5: W is a permutation of 0..63; network 0 sends SEQ as is; the algorithm's output for network 1."""
+    assert seq_whitening(0) == tuple(range(64))
+    for n in (1, 2, 77, 4095):
+        w = seq_whitening(n)
+        assert sorted(w) == list(range(64)) and w != tuple(range(64))
+        assert all(seq_dewhitening(n)[w[s]] == s for s in range(64))
+    assert seq_whitening(1)[:10] == (26, 49, 34, 0, 20, 29, 59, 15, 33, 37)  # the vector in proto11-wire.md
+    assert len({seq_whitening(n) for n in range(1, 200)}) == 199  # no two networks share a whitening
+    with pytest.raises(ValueError):
+        seq_whitening(4096)
+
+
+def test_sync_round_trip_with_its_own_network_and_out_of_step_with_another():
+    for seq in range(64):
+        assert decode_sync(encode_sync(seq, 5, 1, 300), 1, 300).seq == seq
+    foreign = [decode_sync(encode_sync(seq, None, 1, 300), 1, 301).seq for seq in range(64)]
+    steps = sum((b - a) % 64 == 1 for a, b in zip(foreign, foreign[1:]))
+    assert steps <= 4  # a foreign stream read with our whitening hardly ever counts up by one
+    pairs = [foreign_continuations(a, b) for a in range(0, 4096, 131) for b in range(1, 4096, 257) if a != b]
+    assert sum(pairs) / len(pairs) == pytest.approx(1.0, abs=0.35)  # about 1 in 64 per pair, as SPEC 5.9 says
+
+
+def test_management_crc_starts_from_the_network_id():
+    """SPEC 6.5: any message of another network fails the CRC; network 0 is protocol 1.0's CRC."""
+    rng = random.Random(1)
+    for _ in range(300):
+        a, b = rng.randrange(4096), rng.randrange(4096)
+        if a == b:
+            continue
+        req = Request(rng.randrange(16), Op.WRITE, rng.randrange(64), rng.randrange(65536))
+        assert parse_request(req.symbols(a), a) == req
+        with pytest.raises(ProtocolError):
+            parse_request(req.symbols(a), b)
+        resp = Response(3, Status.OK, Reg.MODE, 1)
+        with pytest.raises(ProtocolError):
+            parse_response(resp.symbols(a), b)
+
+
+def _drive(slave, frames_by_cycle, period_ns, t0=10_000_000):
+    """Feed (cycle index -> sync frame bytes) at the cycle grid; returns {cycle: transmissions}."""
+    sch = CycleSchedule(slave.params)
+    out = {}
+    for k, frame in frames_by_cycle:
+        out[k] = slave.receive(frame, t0 + round(k * period_ns) + sch.sync_end_ns)
+    return out
+
+
+@pytest.mark.parametrize("offset", [0.3, 0.7])
+def test_slave_locks_on_its_network_and_ignores_a_foreign_master_and_its_broadcast(offset):
+    """SPEC 5.9, 6.5, 9.4: three in-step syncs lock; a foreign master's syncs are not answered, counted; its broadcast
+    MODE=IDLE (well-framed, with its own CRC) changes nothing. Less than half a cycle after ours a foreign sync is
+    always rejected; later in the cycle it passes the SEQ check with chance ~1/64 and then costs our next sync."""
+    own, foreign = 17, 18
+    s = _slave(own)
+    p = s.params
+    period = CycleSchedule(p).period_ns
+    # acquiring: the first two syncs are not answered, the third is
+    got = _drive(s, [(k, encode_sync(k, None, 1, own)) for k in range(3)], period)
+    assert [bool(got[k]) for k in range(3)] == [False] * (LOCK_SYNCS - 1) + [True]
+    # a foreign master off our grid, broadcasting MODE=IDLE, interleaved with our master's syncs
+    req = Request(BROADCAST, Op.WRITE, Reg.MODE, int(Mode.IDLE)).symbols(foreign)
+    mgmt = [None] + req + [None] * 5
+    feed = []
+    for i, m in enumerate(mgmt * 8):
+        k = 3 + i
+        feed.append((k, encode_sync(k, None, 1, own)))
+        feed.append((k + offset, encode_sync(i, m, 1, foreign)))
+    got = _drive(s, feed, period)
+    own_answers = [bool(got[k]) for k, _ in feed if float(k).is_integer()]
+    foreign_answers = [bool(got[k]) for k, _ in feed if not float(k).is_integer()]
+    if offset < 0.5:
+        assert all(own_answers) and not any(foreign_answers)
+    else:
+        assert sum(foreign_answers) <= 5 and sum(own_answers) >= len(own_answers) - 5
+    assert s.registers[Reg.MODE] == Mode.RUN
+    assert s.read_register(Reg.FOREIGN_SYNCS) == (Status.OK, len(feed) - sum(own_answers) - sum(foreign_answers))
+    assert s.read_register(Reg.NETWORK_ID) == (Status.OK, own)
+
+
+def test_foreign_master_alone_is_not_locked_on_and_its_writes_fail_the_crc():
+    """A foreign master as the only one on the medium: the slave (acquiring all along) answers almost none of its
+    syncs, and a unicast write it sends with its CRC is never executed."""
+    s = _slave(5, address=2)
+    period = CycleSchedule(s.params).period_ns
+    req = Request(2, Op.WRITE, Reg.CAL_0, 1234).symbols(6)
+    mgmt = ([None] + req) * 60
+    got = _drive(s, [(k, encode_sync(k, m, 1, 6)) for k, m in enumerate(mgmt)], period)
+    answered = sum(bool(v) for v in got.values())
+    assert answered <= len(mgmt) // 100  # ~1/4096 per triple; a handful at most
+    assert s.registers[Reg.CAL_0] == 0

@@ -10,6 +10,14 @@ Honesty about bad data
 - A leg's sample is used only if its status is OK, its value is an integer in 0..2^bits-1 and its hip angle is
   finite. Otherwise the leg is invalid for that cycle: its l, delta and toe are NaN. Nothing is carried over from an
   earlier cycle: there are no stale values, only fresh ones or NaN.
+- A gauge the host cannot trust is flagged (``PoseEstimate.leg_fault``, ``LegFault``) and its leg is invalid:
+  OUT_OF_RANGE when the strain lies outside the span the leg's model was calibrated over
+  (``LegCalibration.strain_range_ue``) by more than ``RANGE_MARGIN_LSB`` ADC steps below or that plus
+  ``RANGE_MARGIN_FRACTION`` of the span above (a gauge stuck at a rail, a broken bridge, a load the bench never
+  applied); STUCK when its counts have not changed while its hip turned more than ``STUCK_HIP_TRAVEL_RAD`` (a full
+  recirculation loads and unloads every working gauge; a standing robot is never called stuck). The leg is valid
+  again from the first sample that passes both checks.
+- A record with fewer than six slots (a network of fewer slaves) has its missing legs invalid (NO_SAMPLE).
 - A record whose cycle number is not above every cycle seen before (a duplicate or out-of-order record) is stale:
   all its legs are invalid and it changes no state.
 - The co-planarity measure uses the valid toes and needs ``stance_params.min_toes`` of them; without it the support
@@ -39,6 +47,7 @@ rounding, since numpy's and libm's sin/cos/atan2 may differ in the last bit). It
 from __future__ import annotations
 
 import math
+from enum import IntEnum
 from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
@@ -54,6 +63,19 @@ from .stance import (TRIPOD_LEGS, StanceParams, Support, hysteresis_state, plane
                      rho_seed_m2, support_from_state, tripod_down)
 
 _OK = int(SampleStatus.OK)
+# Out of range: this many ADC steps of slack below the calibrated span (swing-phase dynamics bend a leg slightly
+# backwards; a gauge stuck at count 0 reads 4 steps below zero strain by default, adc.py), and as many plus this
+# fraction of the span above it.
+RANGE_MARGIN_LSB = 3.0
+RANGE_MARGIN_FRACTION = 0.10
+STUCK_HIP_TRAVEL_RAD = 2.0 * math.pi  # one full recirculation of the leg without a change of count
+
+
+class LegFault(IntEnum):
+    NONE = 0
+    NO_SAMPLE = 1  # status not OK, no value, a value off the ADC's codes, no hip angle, or a stale record
+    OUT_OF_RANGE = 2
+    STUCK = 3
 _NAN = float("nan")
 _NAN3 = (_NAN, _NAN, _NAN)
 _TWO_PI = 2.0 * math.pi
@@ -87,6 +109,7 @@ class PoseEstimate(NamedTuple):
     yaw_rad: float  # world, unwrapped
     height_m: float  # hip-plane origin above the ground plane
     position_m: tuple[float, float, float]  # world; z = height
+    leg_fault: tuple[int, ...] = (0,) * 6  # (6,) LegFault per leg
 
 
 class PoseBatch(NamedTuple):
@@ -109,6 +132,7 @@ class PoseBatch(NamedTuple):
     height_m: np.ndarray
     position_m: np.ndarray  # (N, 3)
     unlinked_strides: int
+    leg_fault: np.ndarray | None = None  # (N, 6) int8 LegFault
 
 
 def records_to_arrays(records: Iterable[CycleRecord]):
@@ -117,8 +141,11 @@ def records_to_arrays(records: Iterable[CycleRecord]):
     n = len(recs)
     cycles = np.fromiter((r.cycle for r in recs), dtype=np.int64, count=n)
     times = np.fromiter((r.sample_time_ns for r in recs), dtype=np.int64, count=n)
-    status = np.array([r.status for r in recs], dtype=np.int64).reshape(n, -1)
-    value = np.array([[-1 if v is None else v for v in r.value] for r in recs], dtype=np.int64).reshape(n, -1)
+    missing = int(SampleStatus.MISSING)
+    status = np.array([tuple(r.status) + (missing,) * (NUM_LEGS - len(r.status)) for r in recs],
+                      dtype=np.int64).reshape(n, -1)
+    value = np.array([[-1 if v is None else v for v in r.value] + [-1] * (NUM_LEGS - len(r.value)) for r in recs],
+                     dtype=np.int64).reshape(n, -1)
     hips = np.array([r.hip_angle_rad for r in recs], dtype=float).reshape(n, -1)
     return cycles, times, status, value, hips
 
@@ -148,6 +175,17 @@ class PoseEstimator:
         self._lc = tuple(tuple(float(c) for c in lc.model.length_coef[::-1]) for lc in legs)  # highest power first
         self._dc = tuple(tuple(float(c) for c in lc.model.deflection_coef[::-1]) for lc in legs)
         self._hip = tuple(tuple(float(c) for c in h) for h in self.hips)
+        lo, hi = [], []
+        for lc in legs:
+            if lc.strain_range_ue is None:
+                lo.append(-math.inf)
+                hi.append(math.inf)
+            else:
+                a, b = lc.strain_range_ue
+                lsb = 1.0 / lc.adc.counts_per_ue
+                lo.append(a - RANGE_MARGIN_LSB * lsb)
+                hi.append(b + RANGE_MARGIN_LSB * lsb + RANGE_MARGIN_FRACTION * (b - a))
+        self._strain_lo, self._strain_hi = tuple(lo), tuple(hi)
         self.reset()
 
     def reset(self) -> None:
@@ -163,6 +201,9 @@ class PoseEstimator:
         self._ref = (self.initial_pose.yaw_rad, self.initial_pose.x_m, self.initial_pose.y_m)  # raw yaw, x, y
         self._prev_yaw = self.initial_pose.yaw_rad
         self.unlinked_strides = 0
+        self._last_count: list[int | None] = [None] * NUM_LEGS  # stuck detector: last count, hip travel since
+        self._hip_prev: list[float | None] = [None] * NUM_LEGS
+        self._travel = [0.0] * NUM_LEGS
 
     # --- streaming ---
 
@@ -170,24 +211,45 @@ class PoseEstimator:
         """Consume one cycle; return its estimate (module docstring)."""
         cycle = record.cycle
         status, values, hip_angles = record.status, record.value, record.hip_angle_rad
-        if len(status) != NUM_LEGS or len(values) != NUM_LEGS or len(hip_angles) != NUM_LEGS:
-            raise ValueError(f"cycle {cycle}: a record needs {NUM_LEGS} slots, got {len(status)} statuses, "
-                             f"{len(values)} values and {len(hip_angles)} hip angles")
+        if not (len(status) == len(values) <= NUM_LEGS) or len(hip_angles) != NUM_LEGS:
+            raise ValueError(f"cycle {cycle}: a record needs up to {NUM_LEGS} slots and {NUM_LEGS} hip angles, got "
+                             f"{len(status)} statuses, {len(values)} values and {len(hip_angles)} hip angles")
+        n_slots = len(status)
         stale = self._last_cycle is not None and cycle <= self._last_cycle
         valid_legs = [False] * NUM_LEGS
         lengths = [_NAN] * NUM_LEGS
         deflections = [_NAN] * NUM_LEGS
         toes = [_NAN3] * NUM_LEGS
         good = []
+        faults = [1] * NUM_LEGS  # LegFault.NO_SAMPLE
         if not stale:
             self._last_cycle = cycle
             sin, cos = math.sin, math.cos
             for i in range(NUM_LEGS):
-                v = values[i]
                 th = hip_angles[i]
-                if status[i] != _OK or v is None or not 0 <= v <= self._maxc[i] or not -1e9 < th < 1e9:
+                finite_hip = -1e9 < th < 1e9
+                if finite_hip:
+                    prev = self._hip_prev[i]
+                    if prev is not None:
+                        self._travel[i] += abs(wrap_angle_scalar(th - prev))
+                    self._hip_prev[i] = th
+                if i >= n_slots:
                     continue
-                z = (v - self._off[i]) * self._inv[i] / self._scale[i]  # counts -> ue (adc.py) -> scaled strain
+                v = values[i]
+                if status[i] != _OK or v is None or not 0 <= v <= self._maxc[i] or not finite_hip:
+                    continue
+                strain = (v - self._off[i]) * self._inv[i]  # counts -> ue (adc.py)
+                if not self._strain_lo[i] <= strain <= self._strain_hi[i]:
+                    faults[i] = 2  # LegFault.OUT_OF_RANGE
+                    continue
+                if v != self._last_count[i]:
+                    self._last_count[i] = v
+                    self._travel[i] = 0.0
+                elif self._travel[i] >= STUCK_HIP_TRAVEL_RAD:
+                    faults[i] = 3  # LegFault.STUCK
+                    continue
+                faults[i] = 0
+                z = strain / self._scale[i]  # scaled strain
                 lc = self._lc[i]
                 l = lc[0]
                 for c in lc[1:]:
@@ -273,7 +335,8 @@ class PoseEstimator:
                 acc[4] += 1
 
         return PoseEstimate(cycle, record.sample_time_ns, tuple(valid_legs), tuple(lengths), tuple(deflections),
-                            tuple(toes), rho, rho_seed, support, self._stride, ok, roll, pitch, yaw, height, position)
+                            tuple(toes), rho, rho_seed, support, self._stride, ok, roll, pitch, yaw, height, position,
+                            tuple(faults))
 
     def _start_stride(self, tri: int) -> None:
         acc = self._link
@@ -297,26 +360,73 @@ class PoseEstimator:
 
     # --- batch ---
 
-    def estimate_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,
-                       hip_angle_rad: np.ndarray) -> PoseBatch:
-        """The streaming algorithm over a whole recording, from a fresh state. ``cycles``, ``sample_time_ns`` (N,)
-        int; ``status`` (N, 6) SampleStatus values; ``value`` (N, 6) ADC counts (ignored where status is not OK, any
-        integer there, e.g. -1); ``hip_angle_rad`` (N, 6)."""
-        cycles = np.asarray(cycles, dtype=np.int64)
-        n = cycles.shape[0]
-        status = np.asarray(status).reshape(n, NUM_LEGS)
-        value = np.asarray(value).reshape(n, NUM_LEGS)
-        theta = np.asarray(hip_angle_rad, dtype=float).reshape(n, NUM_LEGS)
-        cal = self.calibration
-
-        prev_max = np.maximum.accumulate(cycles)
-        stale = np.zeros(n, dtype=bool)
-        stale[1:] = cycles[1:] <= prev_max[:-1]
+    def _health(self, status, value, theta, stale, carry: bool):
+        """Which samples the legs may use, vectorised (``update``'s checks): (valid (N, 6), strain (N, 6) ue, leg_fault
+        (N, 6) int8). The stuck detector's state (last count, last hip angle, hip travel since the count changed)
+        starts from the streaming state when ``carry`` (and is left there for the next call), else from nothing."""
+        n = status.shape[0]
         maxc = np.array(self._maxc)
-        valid = (status == _OK) & (value >= 0) & (value <= maxc) & (np.abs(theta) < 1e9) & ~stale[:, None]
+        finite_hip = np.abs(theta) < 1e9
+        sample = (status == _OK) & (value >= 0) & (value <= maxc) & finite_hip & ~stale[:, None]
+        counts = np.where(sample, value, 0).astype(float)
+        strain = self.calibration.counts_to_strain_ue(counts)
+        in_range = (strain >= np.array(self._strain_lo)) & (strain <= np.array(self._strain_hi))
+        checked = sample & in_range
+        legs = np.arange(NUM_LEGS)
+        # row 0 stands for the state before these rows
+        last_count = self._last_count if carry else [None] * NUM_LEGS
+        hip_prev = self._hip_prev if carry else [None] * NUM_LEGS
+        travel0 = np.array(self._travel if carry else [0.0] * NUM_LEGS)
+        th = np.vstack([[np.nan if h is None else h for h in hip_prev], theta])
+        use_hip = np.vstack([[h is not None for h in hip_prev], finite_hip & ~stale[:, None]])
+        val = np.vstack([[-1 if c is None else c for c in last_count], value])
+        chk = np.vstack([[c is not None for c in last_count], checked])
+        rows = np.arange(n + 1)[:, None]
+        last_hip = np.maximum.accumulate(np.where(use_hip, rows, -1), axis=0)
+        held = np.where(last_hip >= 0, th[np.maximum(last_hip, 0), legs], np.nan)
+        step = np.zeros_like(held)
+        d = held[1:] - held[:-1]
+        step[1:] = np.where(use_hip[1:] & np.isfinite(d), np.abs(np.mod(d + math.pi, _TWO_PI) - math.pi), 0.0)
+        travel = np.cumsum(step, axis=0)
+        last_chk = np.maximum.accumulate(np.where(chk, rows, -1), axis=0)
+        prev_chk = np.vstack([np.full(NUM_LEGS, -1), last_chk[:-1]])
+        prev_val = np.where(prev_chk >= 0, val[np.maximum(prev_chk, 0), legs], -1)
+        changed = chk & ((prev_chk < 0) | (val != prev_val))
+        changed[0] = True  # the state row: travel counts from travel0 there
+        last_change = np.maximum.accumulate(np.where(changed, rows, -1), axis=0)
+        since = travel - travel[last_change, legs] + np.where(last_change == 0, travel0, 0.0)
+        stuck = (chk & ~changed & (since >= STUCK_HIP_TRAVEL_RAD))[1:]
+        valid = checked & ~stuck
+        if carry and n:
+            self._last_count = [None if last_chk[-1, i] < 0 else int(val[last_chk[-1, i], i]) for i in range(NUM_LEGS)]
+            self._hip_prev = [None if last_hip[-1, i] < 0 else float(held[-1, i]) for i in range(NUM_LEGS)]
+            self._travel = since[-1].tolist()
+        leg_fault = np.full((n, NUM_LEGS), LegFault.NO_SAMPLE, dtype=np.int8)
+        leg_fault[sample & ~in_range] = LegFault.OUT_OF_RANGE
+        leg_fault[stuck] = LegFault.STUCK
+        leg_fault[valid] = LegFault.NONE
+        return valid, strain, leg_fault
 
-        counts = np.where(valid, value, 0).astype(float)
-        strain = cal.counts_to_strain_ue(counts)
+    def _legs_and_toes(self, cycles: np.ndarray, status, value, hip_angle_rad, last_cycle: int | None = None,
+                       carry: bool = False):
+        """The per-cycle part, vectorised: (valid (N, 6), l, delta, toes (N, 6, 3), rho, rho_seed, all six valid (N,),
+        leg_fault (N, 6)). ``last_cycle``: the cycle seen before these (stale records are invalid); ``carry``: the
+        gauge checks continue the streaming state (``_health``)."""
+        n = cycles.shape[0]
+        status = np.asarray(status).reshape(n, -1)
+        value = np.asarray(value).reshape(n, -1)
+        if status.shape[1] < NUM_LEGS:  # fewer slaves: their legs have no sample
+            pad = NUM_LEGS - status.shape[1]
+            status = np.hstack([status, np.full((n, pad), int(SampleStatus.MISSING))])
+            value = np.hstack([value, np.full((n, pad), -1)])
+        theta = np.asarray(hip_angle_rad, dtype=float).reshape(n, NUM_LEGS)
+        prev_max = np.maximum.accumulate(cycles if last_cycle is None else np.r_[np.int64(last_cycle), cycles])
+        stale = np.zeros(n, dtype=bool)
+        if last_cycle is None:
+            stale[1:] = cycles[1:] <= prev_max[:-1]
+        else:
+            stale[:] = cycles <= prev_max[:-1]
+        valid, strain, leg_fault = self._health(status, value, theta, stale, carry)
         z = strain / np.array(self._scale)
         length = np.empty_like(z)
         defl = np.empty_like(z)
@@ -336,6 +446,103 @@ class PoseEstimator:
         rho = plane_fit_rms_m(toes, valid, self.stance.min_toes)
         all_valid = valid.all(axis=1)
         rho_seed = np.where(all_valid, rho_seed_m2(np.where(all_valid[:, None, None], toes, 0.0)), np.nan)
+        return valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault
+
+    def update_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,
+                     hip_angle_rad: np.ndarray) -> PoseBatch:
+        """``update`` over N records at once, carrying the streaming state in and out: the same estimates as N calls
+        of ``update`` (equal flags, states and strides; floats equal to rounding, as ``estimate_batch``), so a live
+        consumer may feed records in chunks of any size (issue 12: the live pose on the virtual clock). The geometry
+        is vectorised; the detector's memory, the strides and the chain run as one scalar pass over the rows, the
+        steps of ``update``. Arguments as ``estimate_batch``."""
+        cycles = np.asarray(cycles, dtype=np.int64)
+        n = cycles.shape[0]
+        valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault = self._legs_and_toes(
+            cycles, status, value, hip_angle_rad, self._last_cycle, carry=True)
+        with np.errstate(invalid="ignore", divide="ignore"):  # NaN toes and degenerate tripods give NaN poses
+            poses = [tripod_pose(toes[:, legs[0]], toes[:, legs[1]], toes[:, legs[2]]) for legs in TRIPOD_LEGS]
+            links = [support_frame_link(poses[0], poses[1]), support_frame_link(poses[1], poses[0])]
+        down = tripod_down(toes, valid).tolist()
+        fine = [np.isfinite(p.height_m).tolist() for p in poses]
+        pose_lists = [(p.roll_rad.tolist(), p.pitch_rad.tolist(), p.yaw_in_support_rad.tolist(), p.height_m.tolist(),
+                       p.com_m[:, 0].tolist(), p.com_m[:, 1].tolist()) for p in poses]
+        link_lists = [(dpsi.tolist(), dxy[:, 0].tolist(), dxy[:, 1].tolist()) for dpsi, dxy in links]
+        rho_l, all_valid_l, valid_l = rho.tolist(), all_valid.tolist(), valid.tolist()
+        low, high = self.stance.rho_low_m, self.stance.rho_high_m
+        support_out = np.zeros(n, dtype=np.int8)
+        stride_out = np.zeros(n, dtype=np.int64)
+        ok_out = np.zeros(n, dtype=bool)
+        roll_out, pitch_out, yaw_out, height_out = (np.full(n, np.nan) for _ in range(4))
+        pos_out = np.full((n, 3), np.nan)
+        cos, sin = math.cos, math.sin
+        tri_a, double = int(Support.TRIPOD_A), int(Support.DOUBLE)
+        memory = self._memory
+        for i in range(n):
+            r = rho_l[i]
+            support = 0  # Support.NONE
+            if r == r:
+                if r > high:
+                    memory = 1
+                elif r < low:
+                    memory = -1
+                if memory < 0:
+                    support = double
+                elif memory > 0 and down[i] >= 0:
+                    support = tri_a + down[i]
+            if support >= tri_a:
+                tri = support - tri_a
+                if tri != self._active:
+                    self._start_stride(tri)
+                self._link = [0.0, 0.0, 0.0, 0.0, 0]
+                legs = TRIPOD_LEGS[tri]
+                row = valid_l[i]
+                if row[legs[0]] and row[legs[1]] and row[legs[2]] and fine[tri][i]:
+                    roll_l, pitch_l, yq_l, h_l, ux_l, uy_l = pose_lists[tri]
+                    yaw_q, ux, uy = yq_l[i], ux_l[i], uy_l[i]
+                    if not self._anchored:
+                        ref_yaw, ref_x, ref_y = self._ref
+                        self._psi = ref_yaw - yaw_q
+                        c, s = cos(self._psi), sin(self._psi)
+                        self._px = ref_x - (c * ux - s * uy)
+                        self._py = ref_y - (s * ux + c * uy)
+                        self._anchored = True
+                    c, s = cos(self._psi), sin(self._psi)
+                    x = self._px + c * ux - s * uy
+                    y = self._py + s * ux + c * uy
+                    raw = self._psi + yaw_q
+                    self._ref = (raw, x, y)
+                    yaw = self._prev_yaw + wrap_angle_scalar(raw - self._prev_yaw)
+                    self._prev_yaw = yaw
+                    ok_out[i] = True
+                    roll_out[i], pitch_out[i], yaw_out[i], height_out[i] = roll_l[i], pitch_l[i], yaw, h_l[i]
+                    pos_out[i] = (x, y, h_l[i])
+            elif support == double and self._active >= 0 and self._anchored and all_valid_l[i]:
+                if fine[0][i] and fine[1][i]:
+                    dpsi_l, dx_l, dy_l = link_lists[self._active]
+                    acc = self._link
+                    acc[0] += cos(dpsi_l[i])
+                    acc[1] += sin(dpsi_l[i])
+                    acc[2] += dx_l[i]
+                    acc[3] += dy_l[i]
+                    acc[4] += 1
+            support_out[i] = support
+            stride_out[i] = self._stride
+        self._memory = memory
+        if n:
+            self._last_cycle = max(int(cycles.max()), self._last_cycle if self._last_cycle is not None else -1)
+        return PoseBatch(cycles, np.asarray(sample_time_ns, dtype=np.int64), valid, length, defl, toes, rho, rho_seed,
+                         support_out, stride_out, ok_out, roll_out, pitch_out, yaw_out, height_out, pos_out,
+                         self.unlinked_strides, leg_fault)
+
+    def estimate_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,
+                       hip_angle_rad: np.ndarray) -> PoseBatch:
+        """The streaming algorithm over a whole recording, from a fresh state. ``cycles``, ``sample_time_ns`` (N,)
+        int; ``status`` (N, 6) SampleStatus values; ``value`` (N, 6) ADC counts (ignored where status is not OK, any
+        integer there, e.g. -1); ``hip_angle_rad`` (N, 6)."""
+        cycles = np.asarray(cycles, dtype=np.int64)
+        n = cycles.shape[0]
+        valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault = self._legs_and_toes(cycles, status, value,
+                                                                                             hip_angle_rad)
         memory = hysteresis_state(rho, self.stance.rho_low_m, self.stance.rho_high_m)
         support = support_from_state(memory, rho, tripod_down(toes, valid))
 
@@ -457,7 +664,8 @@ class PoseEstimator:
             out_yaw[ok_rows] = np.unwrap(np.r_[self.initial_pose.yaw_rad, raw])[1:]
             out_pos[ok_rows] = pos
         return PoseBatch(cycles, np.asarray(sample_time_ns, dtype=np.int64), valid, length, defl, toes, rho, rho_seed,
-                         support, stride, pose_ok, out_roll, out_pitch, out_yaw, out_height, out_pos, unlinked)
+                         support, stride, pose_ok, out_roll, out_pitch, out_yaw, out_height, out_pos, unlinked,
+                         leg_fault)
 
 
 def stack_estimates(estimates: Sequence[PoseEstimate]) -> dict[str, np.ndarray]:
@@ -470,6 +678,8 @@ def stack_estimates(estimates: Sequence[PoseEstimate]) -> dict[str, np.ndarray]:
             out[name] = np.array([int(s) for s in col], dtype=np.int8)
         elif name in ("leg_valid", "valid"):
             out[name] = np.array(col, dtype=bool)
+        elif name == "leg_fault":
+            out[name] = np.array(col, dtype=np.int8)
         elif name in ("cycle", "sample_time_ns", "stride"):
             out[name] = np.array(col, dtype=np.int64)
         else:

@@ -10,12 +10,10 @@ import asyncio
 import hashlib
 import time
 
-import numpy as np
-
 from firmware_sim.robot import VirtualRobot
 from legnet.clocks import Clock
 from legnet.config import Config
-from legnet.links.base import MASTER_NODE, SlaveRadioNode, VirtualRadioPort
+from legnet.links.base import MASTER_NODE, VirtualRadioPort
 from legnet.links.radio import VirtualRadio
 from legnet.links.transport import arrivals
 from legnet.master import START_LEAD_NS, Master, lead_in_ns
@@ -52,6 +50,19 @@ class RemoteSlaveNode:
                 self.injected += 1
 
 
+def build_robot(config: Config):
+    """The robot that makes the strain and the truth, and its per-sample view (``strain_ue(leg, t_ns)``,
+    ``hip_angles_rad(t_ns)`` in run nanoseconds): the kinematic robot (firmware_sim/robot.py) or, with [robot] model
+    = "mujoco", the MuJoCo world (firmware_sim/physics/), its gauge noise seeded by the run seed."""
+    if config.robot.model == "mujoco":
+        from firmware_sim.physics import MujocoRobot, MujocoSampler
+
+        world = MujocoRobot(config.robot, config.physics, config.run.seed)
+        return world, MujocoSampler(world)
+    robot = VirtualRobot(config.robot)
+    return robot, robot.sampler()
+
+
 class VirtualNetwork:
     def __init__(self, config: Config, clock: Clock, recorder=None, remote_slaves: dict | None = None):
         self.config = config
@@ -60,15 +71,14 @@ class VirtualNetwork:
         seed = config.run.seed
         self.schedule = CycleSchedule(params)
         self.epoch_ns = clock.now_ns() + START_LEAD_NS + lead_in_ns(params)  # lead-in syncs before cycle 0 (SPEC 8.1)
-        self.robot = VirtualRobot(config.robot)
-        self.sampler = self.robot.sampler()
+        self.robot, self.sampler = build_robot(config)
         self.radio = VirtualRadio(params, config.link, seed)
         self.port = VirtualRadioPort(self.radio)
         self.slaves = build_slaves(config, range(len(config.slaves)), self.epoch_ns, self.sampler)
         for address, fw in enumerate(self.slaves):
             if address in (remote_slaves or {}):
                 continue  # a real slave takes this address (attached below); the model stays for the slot map only
-            self.radio.attach(address, SlaveRadioNode(fw))
+            self.radio.attach(address, fw)  # the firmware is its own radio node (deliver, deaf_until_ns)
         self.remotes = []
         for address, link in (remote_slaves or {}).items():
             node = RemoteSlaveNode(address, link, self.radio, params.sync_chars)
@@ -152,8 +162,6 @@ class VirtualNetwork:
 
     def summary(self, wall_seconds: float) -> dict:
         m = self.master
-        lat = np.frombuffer(m.lateness_ns, dtype=np.int64) if len(m.lateness_ns) else np.zeros(1, dtype=np.int64)
-        p50, p99 = np.percentile(lat, [50, 99])
         # replies that reached the master's decoder in their slot (lost syncs and missing replies excluded)
         received = sum(c["ok"] + c["corrupt"] + c["late"] + c["sat_low"] + c["sat_high"] + c["adc_fault"] + c["not_calibrated"] for c in m.counters)
         p_wrong = undetected_symbol_error_probability(self.config.link.ber)["to_data"] if self.config.protocol.reply_symbols == 1 else None
@@ -165,7 +173,7 @@ class VirtualNetwork:
             "seed": self.config.run.seed,
             "ber": self.config.link.ber,
             "slaves": {str(i): dict(c) for i, c in enumerate(m.counters)},
-            "lateness_us": {"p50": float(p50) / 1e3, "p99": float(p99) / 1e3, "max": float(lat.max()) / 1e3},
+            "lateness_us": m.lateness.summary_us(),
             "overruns": m.overruns,
             "undetected_errors": self.undetected_errors,
             # SPEC 3.6: expected wrong-but-valid samples = replies received x P(a data symbol turns into another data symbol)

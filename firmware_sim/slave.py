@@ -223,15 +223,18 @@ class SlaveFirmware:
         """Characters received back to back, the last one ending at t_end_ns (a UART burst). Returns what to send."""
         n = len(data)
         pre = self._pre_len
-        if n == pre + 3 and self._rx is _HUNT and data[pre] == _SYNC_BYTE and data[:pre] == self._pre_bytes:
+        if (n == pre + 3 and self._rx is _HUNT and data[pre] == _SYNC_BYTE and data[:pre] == self._pre_bytes
+                and data[pre + 1] != _SYNC_BYTE):
             regs = self.registers
             if (data[pre + 2] == _IDLE_BYTE and regs[_MODE] == _RUN and regs[_CALIBRATED] and self._plain
                     and not self._response and not self.assembler.buffer):
                 seq = _DATA_OF_BYTE[data[pre + 1]]
                 t = t_end_ns - 2 * self._char_ns
                 last = self._last_sync_t
-                if seq is not None and last is not None and round((t - last) / self._period) == 1:
-                    return self._ordinary_cycle(seq, t, t_end_ns)
+                if seq is not None and self._locked and round((t - last) / self._period) == 1:
+                    seq = self._dewhiten[seq]
+                    if seq == (self._last_seq + 1) % SEQ_MODULUS:  # our network's next sync (SPEC 5.9)
+                        return self._ordinary_cycle(seq, t, t_end_ns)
             # a whole sync frame in one burst (the common case): the same steps as _on_char, without the per-character loop
             self._on_sync(t_end_ns - 2 * self._char_ns)
             self._take_seq(lookup_symbol(data[pre + 1]))
@@ -244,7 +247,8 @@ class SlaveFirmware:
             tx = self._on_char(byte, t_end_ns - (n - 1 - i) * char)
             if tx:
                 out.extend(tx)
-        return out
+        # a sync frame completed inside the burst (characters followed it): nothing can be sent before the burst's end
+        return [tx if tx.t_start_ns >= t_end_ns else tx._replace(t_start_ns=t_end_ns) for tx in out]
 
     def _ordinary_cycle(self, seq: int, t: int, t_end: int) -> list[Transmission]:
         """The steps of _on_sync, _take_seq, _end_of_sync_frame and _on_cycle for an ordinary cycle, fused (issue 12):
@@ -285,6 +289,11 @@ class SlaveFirmware:
                 self._on_sync(t)
             return None
         if state is _SEQ:
+            if sym is _C_SYNC:
+                # SEQ is never SYNC: this is the real SYNC after a preamble hit into SYNC (0xf0 and 0xd8 are two bits
+                # apart): restart the frame here, latching at this SYNC (SPEC 4.2)
+                self._on_sync(t)
+                return None
             self._take_seq(sym)
             self._rx = _MGMTPOS
             return None

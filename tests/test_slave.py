@@ -1144,3 +1144,14 @@ def test_counters_wrap_mod_2_16():
     b.idle(LOCK_SYNCS)  # the lock is lost over so long a gap and taken again (SPEC 5.9)
     assert s.read_register(Reg.SYNCS_MISSED) == (Status.OK, 1)
     assert b.response(Request(0, Op.READ, Reg.SYNCS_MISSED)).value == 1
+
+
+def test_preamble_hit_into_sync_restarts_the_frame_at_the_real_sync():
+    """SPEC 4.2 (1.1): PRE 0xf0 is two bit errors from SYNC 0xd8; SYNC where SEQ is due restarts the frame there, so the
+    sampling instant and every reply are timed from the real SYNC, not one character early."""
+    assert bin(PREAMBLE_BYTE ^ SYNC).count("1") == 2
+    b = Bench(make_slave(3))
+    b.idle()
+    k = b.k
+    tx, decoded = sample_of(b.cycle(raw=bytes([SYNC, SYNC, encode_data(k), IDLE])))
+    assert tx.t_start_ns == b.T(k) + SCH.slots[3].start_ns and decoded == (SampleStatus.OK, 14)

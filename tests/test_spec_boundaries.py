@@ -38,6 +38,16 @@ def _slave(address=0, params=DEFAULT):
     return SlaveFirmware(address, params, Zero(), adc)
 
 
+def _locked(slave, next_seq=3, t0=T0):
+    """Lock the slave on its network (SPEC 5.9) with the syncs of the two cycles before t0, so that a sync at t0 with
+    SEQ next_seq is its network's next one."""
+    p, sch = slave.params, CycleSchedule(slave.params)
+    for back in (2, 1):
+        frame = encode_sync(next_seq - back, None, p.preamble_chars, p.network_id)
+        assert slave.receive(frame, t0 - p.cycle_start_ns(back) + sch.sync_end_ns) == []
+    return slave
+
+
 # ---------------------------------------------------------------- SPEC 4.1, 4.3, 6.1: the sync frame's positions
 
 
@@ -243,10 +253,10 @@ def test_gap_limit_is_one_and_a_half_characters():
     (here 0.75 characters of silence: 1.75 character times end to end) truncates the frame: no reply. Exactly 1.5 is
     still within."""
     c = SCH.char_ns
-    out = _frame_in_parts(_slave(1), c // 2)  # exactly 1.5 character times end to end
+    out = _frame_in_parts(_locked(_slave(1)), c // 2)  # exactly 1.5 character times end to end
     assert len(out) == 1 and out[0].t_start_ns == T0 + SCH.slots[1].start_ns
-    assert _frame_in_parts(_slave(1), c // 2 + 1) == []
-    assert _frame_in_parts(_slave(1), 3 * c // 4) == []
+    assert _frame_in_parts(_locked(_slave(1)), c // 2 + 1) == []
+    assert _frame_in_parts(_locked(_slave(1)), 3 * c // 4) == []
 
 
 def test_gap_limit_scales_with_the_character_time():
@@ -255,7 +265,7 @@ def test_gap_limit_scales_with_the_character_time():
     sch = CycleSchedule(params)
     c = sch.char_ns
     for gap, answered in ((c // 2, True), (c // 2 + 1, False)):
-        s = _slave(0, params)
+        s = _locked(_slave(0, params))
         assert s.receive(bytes([PREAMBLE_BYTE, SYNC]), T0 + 2 * c) == []
         assert s.receive(bytes([encode_data(3)]), T0 + 3 * c + gap) == []
         assert bool(s.receive(bytes([IDLE]), T0 + 4 * c + 2 * gap)) is answered, gap

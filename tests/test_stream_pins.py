@@ -83,14 +83,14 @@ def run_scenario(name: str) -> dict:
 
 
 PINS = {
-    'ber0': {"digest": "cf4412fba6901579c051aff558dd4a2b4c85b8802897b3badf4b11688fe76c97", "radio": {"frames": 6300, "collisions": 0, "bit_errors": 0}, "undetected": 0, "counters": {"ok": [900, 900, 900, 900, 900, 900], "missing": [0, 0, 0, 0, 0, 0], "corrupt": [0, 0, 0, 0, 0, 0], "late": [0, 0, 0, 0, 0, 0]}},
-    'ber1e-3_bursts': {"digest": "35ef744102cf2838902d85e203470bd5ee097a543392e1cd2039b636b274163f", "radio": {"frames": 6205, "collisions": 0, "bit_errors": 560}, "undetected": 2, "counters": {"ok": [871, 875, 862, 868, 858, 873], "missing": [13, 12, 22, 14, 21, 13], "corrupt": [16, 13, 16, 18, 21, 14], "late": [0, 0, 0, 0, 0, 0]}},
-    'mgmt': {"mgmt": [[0, 256], [0, 5000], [0, 5000], [0, 2], [1, 0], [2, 19457], None, [0, 4660], [0, 0], [0, 1], [0, 1], [0, 2], [0, 0], [0, 1]], "digest": "d59126632250e1ef34bba18ca9269cc429ee5786e1439da596b964471b1dd764", "radio": {"frames": 6379, "collisions": 39, "bit_errors": 56}, "undetected": 1, "counters": {"ok": [895, 857, 857, 895, 897, 896], "missing": [4, 42, 1, 3, 0, 1], "corrupt": [1, 1, 42, 2, 3, 3], "late": [0, 0, 0, 0, 0, 0]}},
-    'faults': {"digest": "9580f98ea34ddc14ed7213adaca6b60adfeb3dc89f49518d838eb9453f931104", "radio": {"frames": 6199, "collisions": 0, "bit_errors": 29}, "undetected": 0, "counters": {"ok": [0, 900, 804, 800, 898, 0], "missing": [1, 0, 95, 2, 1, 2], "corrupt": [0, 0, 1, 98, 1, 1], "late": [0, 0, 0, 0, 0, 897]}},
+    'ber0': {"digest": "41319b84132621b9a8a4584af0a29d4380029da5a89f37aab695ee8346f2eae6", "radio": {"frames": 6302, "collisions": 0, "bit_errors": 0}, "undetected": 0, "counters": {"ok": [900, 900, 900, 900, 900, 900], "missing": [0, 0, 0, 0, 0, 0], "corrupt": [0, 0, 0, 0, 0, 0], "late": [0, 0, 0, 0, 0, 0]}},
+    'ber1e-3_bursts': {"digest": "08b25a0243b28d3d5657feb3188d59c657f2caa0b0272d706f62f05079b606d3", "radio": {"frames": 6198, "collisions": 0, "bit_errors": 564}, "undetected": 2, "counters": {"ok": [870, 869, 861, 863, 858, 874], "missing": [14, 12, 25, 19, 21, 13], "corrupt": [16, 19, 14, 18, 21, 13], "late": [0, 0, 0, 0, 0, 0]}},
+    'mgmt': {"mgmt": [[0, 257], [0, 5000], [0, 5000], [0, 2], [1, 0], [2, 19457], None, [0, 4660], [0, 0], [0, 1], [0, 1], [0, 2], [0, 0], [0, 1]], "digest": "02e6f55c406591be4effda532670110200550e60444423e49e019e94d2b650ed", "radio": {"frames": 6380, "collisions": 39, "bit_errors": 57}, "undetected": 1, "counters": {"ok": [895, 857, 857, 895, 896, 896], "missing": [4, 42, 1, 3, 1, 1], "corrupt": [1, 1, 42, 2, 3, 3], "late": [0, 0, 0, 0, 0, 0]}},
+    'faults': {"digest": "f5ec9816a9ba5a70e7813a20eabad605c0bcd183874bb335ddf1142a213e587e", "radio": {"frames": 6202, "collisions": 0, "bit_errors": 29}, "undetected": 0, "counters": {"ok": [0, 900, 804, 801, 898, 0], "missing": [1, 0, 95, 1, 1, 2], "corrupt": [0, 0, 1, 98, 1, 1], "late": [0, 0, 0, 0, 0, 897]}},
 }
 
 # `legnet run --clock virtual --duration 2 --json --quiet` (the default run: live pose on the virtual calibration)
-CLI_PIN = {"digest": "a4583739bac02cb147220413a3f265dd95d8f6bb6bde7836d8f1987fcb3e1e4d", "estimates": 600, "valid": 450, "last_valid": {"cycle": 599, "roll_deg": -0.504419817, "pitch_deg": -0.527257959, "yaw_deg": -0.370491586, "height_mm": 162.182993373, "position_m": [0.660738309, 0.002833108, 0.162182993]}}
+CLI_PIN = {"digest": "5909973201e93ba9acc986dbf0c4026a1b6eb7dd6bfccb0a5a898a6e5fcbdfcc", "estimates": 600, "valid": 450, "last_valid": {"cycle": 599, "roll_deg": -0.504419817, "pitch_deg": -0.527257959, "yaw_deg": -0.370491586, "height_mm": 162.182993373, "position_m": [0.660738309, 0.002833108, 0.162182993]}}
 
 
 @pytest.mark.parametrize("name", list(SCENARIOS))

@@ -33,11 +33,11 @@ def test_record_inspect_and_read_back(tmp_path):
     assert s["stream_digest"] == plain["stream_digest"]  # recording does not change the run
     rec = read_recording(f)
     assert rec.complete and rec.error is None
-    assert len(rec.cycles) == 900 and rec.seed == 0 and rec.metadata["protocol_version"] == "1.0"
+    assert len(rec.cycles) == 900 and rec.seed == 0 and rec.metadata["protocol_version"] == "1.1"
     assert rec.config["protocol"]["cycle_hz"] == 300.0 and rec.config["link"]["ber"] == 1e-3
     assert len(rec.frames) == s["radio"]["frames"]
     sync = rec.frames[0]
-    assert sync["sender"] == "master" and sync["direction"] == "master->slaves" and sync["data"].startswith("55d8")
+    assert sync["sender"] == "master" and sync["direction"] == "master->slaves" and sync["data"].startswith("f0d8")
     assert sync["t_end_ns"] - sync["t_start_ns"] == 800_000 and sync["receivers"] == ["0", "1", "2", "3", "4", "5"]
     faulty = [fr for fr in rec.frames if fr["faults"]]
     assert faulty and all(x["fault"] in ("bit_errors", "collision", "collision+bit_errors") for fr in faulty for x in fr["faults"])

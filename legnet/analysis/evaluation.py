@@ -233,8 +233,9 @@ def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None) -> li
 
 def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float = 20.0, ber: float = 1e-4,
              calibration: Calibration | None = None, seed: int = 0, jog: bool | None = None,
-             on_network=None) -> tuple[dict, dict]:
-    """Every scenario, ``runs`` seeds each, through the whole chain (module docstring). Returns (report, traces)."""
+             on_network=None, on_run=None) -> tuple[dict, dict]:
+    """Every scenario, ``runs`` seeds each, through the whole chain (module docstring). Returns (report, traces).
+    ``on_run(figures)`` is called after each run (the CLI's progress)."""
     if runs < 1:
         raise ValueError(f"runs = {runs!r}: need at least one run per scenario")
     if not (seconds > 0 and math.isfinite(seconds)):
@@ -253,6 +254,8 @@ def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float =
                            ber=ber)
             results.append(figures)
             traces.setdefault(name, tr)
+            if on_run is not None:
+                on_run(figures)
     target_runs = [r for r in results if r["scenario"] == TARGET_SCENARIO]
     worst, met = {}, {}
     if target_runs:

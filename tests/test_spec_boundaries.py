@@ -509,10 +509,14 @@ def test_record_canonical_bytes_carry_the_values():
 
 
 class _Cycles:
-    """Sync frames on the absolute grid (SPEC 5.1) into one slave; ``skip`` leaves a cycle without a sync."""
+    """Sync frames on the absolute grid (SPEC 5.1) into one slave, after the master's two lead-in syncs that lock it
+    (SPEC 8.1, 5.9); ``skip`` leaves a cycle without a sync."""
 
     def __init__(self, slave, params=DEFAULT):
         self.s, self.p, self.sch, self.k = slave, params, CycleSchedule(params), 0
+        for k in (-2, -1):
+            assert slave.receive(encode_sync(k % 64, None, params.preamble_chars, params.network_id),
+                                 self.T(k) + self.sch.sync_end_ns) == []
 
     def T(self, k):
         return T0 + self.p.cycle_start_ns(k)
@@ -521,7 +525,7 @@ class _Cycles:
         k, self.k = self.k, self.k + 1
         if skip:
             return []
-        data = frame if frame is not None else encode_sync(k % 64, mgmt, self.p.preamble_chars)
+        data = frame if frame is not None else encode_sync(k % 64, mgmt, self.p.preamble_chars, self.p.network_id)
         return self.s.receive(data, self.T(k) + self.sch.sync_end_ns)
 
 
@@ -579,7 +583,7 @@ def test_counters_count_from_zero():
         c.cycle(sym)
     for _ in range(9):
         c.cycle()
-    assert s.counters["syncs"] == 14 and s.counters["replies"] == 14
+    assert s.counters["syncs"] == 16 and s.counters["replies"] == 14  # the two lead-in syncs lock, unanswered (5.9)
     assert s.counters["mgmt_requests"] == 1 and s.counters["syncs_missed"] == 0
     assert s.latch_log.maxlen is not None and len(s.latch_log) <= s.latch_log.maxlen  # bounded (long runs)
 
@@ -648,10 +652,11 @@ def test_transmissions_come_in_time_order():
 
 def test_control_word_as_seq_is_flywheeled_in_test_pattern():
     """SPEC 4.3/5.7: SYNC followed by any two characters is a sync frame; a control word in the SEQ position is not a
-    SEQ, and the reference firmware infers it from the last one (the test pattern shows which SEQ it used, 7.5)."""
+    SEQ, and the reference firmware infers it from the last one (the test pattern shows which SEQ it used, 7.5). SYNC
+    itself there restarts the frame (4.2), so it is left out."""
     from protocol.mgmt import Mode, Reg
 
-    for control in Control:
+    for control in NOT_SYNC_CONTROLS:
         s = _fw(4)
         s.write_register(Reg.MODE, int(Mode.TEST_PATTERN))
         c = _Cycles(s)

@@ -119,14 +119,15 @@ def target_frames(data: bytes) -> None:
     inp = Input(data)
     pre = inp.int(0, 8)
     bits = inp.int(1, 12)
+    network = inp.choice((0, 1, 4095, inp.int(0, 4095)))  # SPEC 4.5: SEQ whitening per network
     frame = inp.rest()
     try:
-        sync = decode_sync(frame, pre)
+        sync = decode_sync(frame, pre, network)
     except ProtocolError as exc:
         _clause(exc)
     else:
         assert 0 <= sync.seq < 64 and (sync.mgmt is None or 0 <= sync.mgmt < 64)
-        assert encode_sync(sync.seq, sync.mgmt, pre)[pre:] == frame[pre:]
+        assert encode_sync(sync.seq, sync.mgmt, pre, network)[pre:] == frame[pre:]
     try:
         status, value = decode_sample(frame, bits)
     except ProtocolError as exc:
@@ -150,16 +151,25 @@ def target_mgmt(data: bytes) -> None:
     """Requests and responses parse only if they re-encode to the same symbols (CRC and all, SPEC 6.5); the request
     assembler never raises and only ever returns what a well-formed run of symbols after an IDLE carried (SPEC 6.3)."""
     inp = Input(data)
+    network = inp.choice((0, 1, 4095, inp.int(0, 4095)))  # SPEC 6.5: the CRC starts from network_id
     n = inp.int(0, 10)
     symbols = [b & 63 for b in inp.bytes(n)]
     for parse in (parse_request, parse_response):
         try:
-            msg = parse(symbols)
+            msg = parse(symbols, network)
         except ProtocolError as exc:
             _clause(exc)
         else:
-            assert msg.symbols() == symbols
-    assembler = RequestAssembler()
+            assert msg.symbols(network) == symbols
+            if network:  # SPEC 6.5: a message of one network always fails another's CRC
+                other = network ^ (1 << inp.int(0, 11))
+                try:
+                    parse(symbols, other)
+                except ProtocolError:
+                    pass
+                else:
+                    raise AssertionError(f"a message of network {network} parsed for network {other}")
+    assembler = RequestAssembler(network)
     fed: list[int | None] = []
     errors = 0
     while inp.left:
@@ -170,8 +180,8 @@ def target_mgmt(data: bytes) -> None:
         assert assembler.errors >= errors  # a counter, never decremented
         errors = assembler.errors
         if request is not None:
-            length = request_length(request.symbols()[0])
-            assert fed[-length:] == request.symbols()
+            length = request_length(request.symbols(network)[0])
+            assert fed[-length:] == request.symbols(network)
             assert len(fed) == length or fed[-length - 1] is None  # SPEC 6.3: started at the first symbol after IDLE
 
 
@@ -341,7 +351,8 @@ def target_slave_receiver(data: bytes) -> None:
     from firmware_sim.slave import SlaveFirmware
 
     inp = Input(data)
-    params = ProtocolParams(preamble_chars=inp.int(0, 2), sample_bits=inp.choice((6, 8, 12)))
+    params = ProtocolParams(preamble_chars=inp.int(0, 2), sample_bits=inp.choice((6, 8, 12)),
+                            network_id=inp.choice((0, 7)))
     adc = AdcModel(AdcParams(), params.sample_bits, random.Random(0))
     strain = types.SimpleNamespace(strain_ue=lambda t_ns: 300.0)
     slave = SlaveFirmware(inp.int(0, 5), params, strain, adc, rng=random.Random(1))
@@ -349,8 +360,9 @@ def target_slave_receiver(data: bytes) -> None:
     char = params.airtime_ns(1)
     while inp.left:
         kind = inp.int(0, 3)
-        if kind == 0:
-            burst = encode_sync(inp.int(0, 63), inp.choice((None, inp.int(0, 63))), params.preamble_chars)
+        if kind == 0:  # a sync frame of this network or of another one (SPEC 5.9)
+            burst = encode_sync(inp.int(0, 63), inp.choice((None, inp.int(0, 63))), params.preamble_chars,
+                                inp.choice((params.network_id, 0, 7)))
         else:
             burst = inp.bytes(inp.int(1, 8))
         t += len(burst) * char + inp.choice((0, 1, char // 2, char, params.airtime_ns(20), int(PARAMS.period)))

@@ -179,7 +179,9 @@ class TargetDriver:
         self._now += round(self.schedule.period_ns)
         return t, out
 
-    async def _exchange_link(self, frame: bytes | None, raw: list[bytes]) -> tuple[int, list[RxFrame]]:
+    async def _exchange_link(self, frame: bytes | None, raw: list[bytes], build=None) -> tuple[int, list[RxFrame]]:
+        """One cycle on a real link. ``build(k)`` makes the sync frame of cycle k: it is made when the sync goes out,
+        so that its SEQ is the one the slaves' lock expects at that moment (SPEC 5.9, see _seq_in_step)."""
         clock, link = self.clock, self.link
         deadline = self.t0 + self.params.cycle_start_ns(self.k)
         now = clock.now_ns()
@@ -193,6 +195,8 @@ class TargetDriver:
         now = await clock.sleep_until(deadline, precise=True)
         if now - deadline > self.schedule.period_ns / 4:
             self._off_grid = True  # so late that the slave may count a missed sync
+        if build is not None:
+            frame = build(self._seq_in_step(now))
         if frame is not None:
             link.send(frame, now)
         # timed frames carry their own time, so waiting into the slack for them costs nothing and absorbs a host hiccup
@@ -200,6 +204,27 @@ class TargetDriver:
         end = now + self.schedule.collect_ns + self.allowance_ns + link.latency_ns + settle
         await clock.sleep_until(end, precise=True)  # stay on the grid: the next sync is due 0.36 ms later
         return now, link.receive(clock.now_ns())
+
+    def _seq_in_step(self, t_send: int) -> int:
+        """The cycle index whose SEQ a sync sent at t_send must carry for the slaves to accept it (SPEC 5.9): the last
+        sync they accepted plus the cycles elapsed since it, rounded, as their lock counts. On the grid that is self.k.
+        When this host stalls while sending, a sync goes out late; the slaves take its time as their reference, so the
+        grid is re-anchored on it (else the next sync, on the old grid, may round to one cycle less than its SEQ says
+        and be rightly ignored as foreign: the tester's stall would count against the target). A sync whose SEQ had to
+        move is off the grid."""
+        ref = getattr(self, "_accepted", None)
+        if ref is not None:
+            n = round((t_send - ref[0]) / self.schedule.period_ns)
+            if n < 1:  # within half a period of the last accepted sync: the slaves ignore it whatever its SEQ
+                self._off_grid = True
+                return self.k
+            if ref[1] + n != self.k:
+                self.k = ref[1] + n
+                self._off_grid = True
+        if t_send - (self.t0 + self.params.cycle_start_ns(self.k)) > self.schedule.period_ns / 4:
+            self.t0 = t_send - self.params.cycle_start_ns(self.k)  # the slaves now count from this sync
+        self._accepted = (t_send, self.k)
+        return self.k
 
     def _skip_to_grid(self) -> int:
         """If this host fell behind the cycle grid (the suite paused between tests, or the host stalled), skip the
@@ -220,8 +245,7 @@ class TargetDriver:
             stalled = True
             if skipped > LOCK_HOLD_CYCLES:  # the slaves have dropped their lock: lead-in again (SPEC 8.1)
                 for _ in range(LOCK_SYNCS - 1):
-                    data = encode_sync(self.k % SEQ_MODULUS, None, self.params.preamble_chars, self.params.network_id)
-                    self.loop.run_until_complete(self._exchange_link(data, []))
+                    self.loop.run_until_complete(self._exchange_link(None, [], build=self._sync_builder(None)))
                     self.k += 1
         seq = self.k % SEQ_MODULUS
         data = encode_sync(seq, mgmt, self.params.preamble_chars, self.params.network_id) if frame == "sync" else frame
@@ -230,7 +254,9 @@ class TargetDriver:
         elif self.avr:
             t_sync, frames = self._exchange_avr(data, list(raw))
         else:
-            t_sync, frames = self.loop.run_until_complete(self._exchange_link(data, list(raw)))
+            build = self._sync_builder(mgmt) if frame == "sync" else None
+            t_sync, frames = self.loop.run_until_complete(self._exchange_link(data, list(raw), build))
+            seq = self.k % SEQ_MODULUS  # the SEQ the sync went out with (_seq_in_step may have moved k)
         result = CycleResult(self.k, seq, t_sync, off_grid=stalled or getattr(self, "_off_grid", False))
         self.history.append(result)
         del self.history[:-64]
@@ -259,6 +285,10 @@ class TargetDriver:
             owner.replies.setdefault(slot, []).append(Reply(slot, d, f.data, abs(d) <= half))
         self.k += 1
         return result
+
+    def _sync_builder(self, mgmt: int | None):
+        p = self.params
+        return lambda k: encode_sync(k % SEQ_MODULUS, mgmt, p.preamble_chars, p.network_id)
 
     def cycles(self, n: int, **kw) -> list[CycleResult]:
         out = [self.cycle(**kw) for _ in range(n)]

@@ -14,7 +14,7 @@ EXPORT_EXAMPLES = """examples:
   legnet export run.mcap --to parquet --out run/ --channels cycles pose legs link
   legnet export run.mcap --to csv --out frames.csv --channels frames  # every frame on the link
   legnet export run.mcap --layout legnet-layout.json                  # the Foxglove layout, to import in Foxglove
-channels: cycles, frames, pose, legs, link, or any JSON topic of the recording (docs/recording.md lists the columns)
+channels: cycles, frames, pose, legs, link, mgmt, truth, or any JSON topic of the recording (docs/recording.md lists the columns)
 """
 
 
@@ -127,7 +127,7 @@ def register(sub) -> None:
     ex.add_argument("--to", choices=("csv", "parquet"))
     ex.add_argument("--out", metavar="PATH", help="the file (one channel) or a folder (several)")
     ex.add_argument("--layout", metavar="OUT.json", help="also write the Foxglove layout for legnet recordings")
-    ex.add_argument("--channels", nargs="+", metavar="NAME", help="cycles (default), frames, pose, legs, link or a topic")
+    ex.add_argument("--channels", nargs="+", metavar="NAME", help="cycles (default), frames, pose, legs, link, mgmt, truth or a topic")
     ex.add_argument("--json", action="store_true", help="print one JSON object")
     ex.set_defaults(func=cmd_export)
 

@@ -10,6 +10,8 @@ One table per channel; columns are flat and carry their unit in the name (docs/r
   height_mm, x_m, y_m, rho_rms_mm.
 - ``legs`` (``/legnet/estimate/legs``): cycle, sample_time_ns, then per leg ``valid_legI``, ``strain_ue_legI``,
   ``length_mm_legI``, ``deflection_deg_legI``, ``state_legI``, ``toe_x_m_legI``/``toe_y_m_legI``/``toe_z_m_legI``.
+- ``truth`` (``/legnet/truth/state``, legnet/analysis/recorded.py): flattened as any other channel
+  (``leg_length_m_0``, ``rpy_rad_2``, ``toe_force_n_3_2`` ...).
 - ``mgmt`` (``/legnet/mgmt``): address, op, register, value, result, status, response_value, error.
 - ``link`` (``/legnet/link``): cycle, sample_time_ns, lateness_us, slack_us, lateness_pct_of_slack, overruns,
   window_cycles, per slot ``ok_pct_slotI``.
@@ -26,7 +28,8 @@ from legnet.files import AtomicOutputs
 from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, Recording
 
 SHORT_NAMES = {"cycles": CYCLES_TOPIC, "frames": FRAMES_TOPIC, "pose": "/legnet/estimate/pose",
-               "legs": "/legnet/estimate/legs", "link": "/legnet/link", "mgmt": "/legnet/mgmt"}
+               "legs": "/legnet/estimate/legs", "link": "/legnet/link", "mgmt": "/legnet/mgmt",
+               "truth": "/legnet/truth/state"}
 FORMATS = ("csv", "parquet")
 
 

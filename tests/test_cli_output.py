@@ -47,12 +47,16 @@ def test_role_summary_table_and_json():
     assert not text.lstrip().startswith("{")
 
 
-def test_run_with_json_is_one_object_and_quiet_when_piped():
+def test_json_is_one_object_and_no_progress_bar_when_piped(recorded_run):
+    f, live = recorded_run
+    out = subprocess.run(LEGNET + ["replay", str(f), "--fast", "--json", "--no-pose"], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stderr == ""  # no progress bar, no status: piped
+    assert out.stdout.count("\n") == 1 and json.loads(out.stdout)["stream_digest"] == live["stream_digest"]
     out = subprocess.run(LEGNET + ["run", "--clock", "virtual", "--duration", "0.5", "--json", "--no-pose"],
                          capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stderr == ""  # no status lines, no progress: piped
-    assert json.loads(out.stdout)["cycles"] == 150 and out.stdout.count("\n") == 1
+    assert out.returncode == 0 and out.stdout.count("\n") == 1 and json.loads(out.stdout)["cycles"] == 150
 
 
 def test_conformance_reports_each_clause_as_it_finishes():

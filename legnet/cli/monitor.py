@@ -142,6 +142,8 @@ def cmd_monitor(args) -> int:
         import textual  # noqa: F401
     except ImportError:
         raise ConfigError("the monitor needs textual: pip install 'legnet[monitor]'") from None
+    if not sys.stdout.isatty():
+        raise ConfigError("legnet monitor is a terminal UI: run it on a terminal (for a summary use legnet inspect)")
     target = args.target
     if args.speed is not None and not args.speed > 0:
         raise ConfigError(f"--speed {args.speed}: must be above 0")
@@ -159,14 +161,12 @@ def cmd_monitor(args) -> int:
         from legnet.records.replay import recording_config
         from protocol.schedule import CycleSchedule
 
-        rec = read_recording_or_exit(target)
+        rec = read_recording_or_exit(target, progress=True)
         cfg = recording_config(rec)
         timeline = recording_timeline(rec)
         speed = None if args.fast else (args.speed or 1.0)
         app = build_app(lambda: recording_messages(timeline, speed), target, cfg.protocol.n_slaves,
                         CycleSchedule(cfg.protocol).slack_ns / 1e3)
-    if not sys.stdout.isatty():
-        raise ConfigError("legnet monitor is a terminal UI: run it on a terminal (for a summary use legnet inspect)")
     app.run()
     return 0
 

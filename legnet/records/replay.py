@@ -3,7 +3,8 @@
 ``recorded_records`` gives the CycleRecords of a recording: those of its ``/legnet/cycles`` channel (recordings of
 ``legnet run`` and ``legnet master``), or, for a recording that holds only frames (``legnet bridge``), the records the
 master would have assembled from them: each sync frame opens a cycle and the other frames up to the next sync are
-classified by the master's own code (``Master._assemble``: the same windows, decoder and latency tracking). Such a
+classified by the master's own code (``Master._assemble``: the same windows, decoder and latency tracking); the
+lead-in syncs before cycle 0 (SPEC 8.1) open none. Such a
 rebuilt record carries lateness 0 (a bridge does not know the master's deadlines) and the virtual robot's hip angles
 taken from the first sync, as `legnet master` takes them from its first cycle.
 
@@ -22,7 +23,8 @@ from legnet.config import Config, ConfigError, from_dict
 from legnet.master import STATUS_KEYS, Master, RecordSubscription
 from legnet.records.recording import MASTER, Recording
 from protocol.errors import ProtocolError
-from protocol.frames import decode_sync
+from protocol.frames import SEQ_MODULUS, decode_sync
+from protocol.identity import LOCK_SYNCS
 from protocol.records import CycleRecord
 
 _CONFIG_SECTIONS = ("protocol", "link", "adc", "slaves", "robot", "run")
@@ -71,11 +73,11 @@ def records_from_frames(frames: list[dict], config: Config) -> list[CycleRecord]
 
     params = config.protocol
     master = Master(params, _NoLink(), VirtualClock())
-    syncs, others = [], []
+    syncs, seqs, others = [], [], []
     for fr in sorted(frames, key=lambda f: (f["t_start_ns"], f["t_end_ns"])):
         data = bytes.fromhex(fr["data"])
         try:
-            decode_sync(data, params.preamble_chars)
+            seqs.append(decode_sync(data, params.preamble_chars, params.network_id).seq)
             syncs.append(fr)
             continue
         except ProtocolError:
@@ -83,6 +85,12 @@ def records_from_frames(frames: list[dict], config: Config) -> list[CycleRecord]
         seen = _master_view(fr)
         if seen is not None:
             others.append(RxFrame(fr["t_start_ns"], fr["t_end_ns"], seen))
+    # the master's lead-in syncs (SPEC 8.1: SEQ 62 and 63 before cycle 0) open no cycle: a recording from the start
+    # begins with them, one that starts later with some cycle
+    lead = next((i for i, q in enumerate(seqs[:LOCK_SYNCS]) if q == 0), 0)
+    if any(q != SEQ_MODULUS - lead + i for i, q in enumerate(seqs[:lead])):
+        lead = 0
+    syncs = syncs[lead:]
     if not syncs:
         return []
     epoch = syncs[0]["t_start_ns"]

@@ -26,8 +26,16 @@ class ChannelParams:
     burst_ber: float = 0.1  # bit error rate in the bad state (motor PWM bursts)
     mean_good_ms: float = 0.0  # mean time between bursts; 0 disables bursts
     mean_bad_ms: float = 0.5  # mean burst length
+    # the physical layer (SPEC 10): whole frames (fast, the default) or bit-level waveforms and UARTs (legnet/links/bitphy.py);
+    # the keys below it are the bit-level model's only
+    phy: str = "frames"
+    idle: str = "mark"  # the medium between transmissions: SPEC 1.5 requires mark
+    keyup_lead_us: float = 12.0  # a transmitter starts keying up this long before its first bit (SPEC 5.3: TX_KEYUP_US)
+    rx_settle_us: float = 30.0  # a receiver is blind this long after its own transmission (SPEC 1.4: within turnaround)
 
-    RANGES = {"ber": (0.0, 0.5), "burst_ber": (0.0, 0.5), "mean_good_ms": (0.0, 1e7), "mean_bad_ms": (0.001, 1e6)}
+    RANGES = {"ber": (0.0, 0.5), "burst_ber": (0.0, 0.5), "mean_good_ms": (0.0, 1e7), "mean_bad_ms": (0.001, 1e6),
+              "keyup_lead_us": (0.0, 1000.0), "rx_settle_us": (0.0, 10_000.0)}
+    CHOICES = {"phy": ("frames", "bits"), "idle": ("mark", "space", "noise")}
 
 
 def _geometric(rng: random.Random, p: float) -> int:

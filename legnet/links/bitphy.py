@@ -1,0 +1,226 @@
+"""The bit-level physical layer of the virtual radio (`[link] phy = "bits"`; SPEC.md sections 1.5, 4.1, 5.3 and 10).
+
+The frame-level radio (radio.py) assumes that every receiver frames every character it hears. This one checks it: each
+transmission becomes a line waveform (the transmitter keys up ``keyup_lead_us`` before its first start bit and needs
+TX_KEYUP_US, SPEC 1.4, before its carrier is there; then mark until the start bit, the ten bits of every character, and
+key-down after the last stop bit); between transmissions the medium is mark, space or noise (``idle``); overlapping
+carriers combine with space dominant (an OOK carrier on for space, SPEC 1.5); bit errors flip the bits a receiver sees,
+from the same Gilbert-Elliott channel per receiver as the frame model; and every node's receiver is an edge-triggered 8N1
+UART sampling mid-bit (protocol/uart.py) that hunts continuously whenever it listens: not while its node transmits, not
+for ``rx_settle_us`` after that (SPEC 1.4), and not while its node has switched it off (``deaf_until_ns``, SPEC 5.6).
+
+What a receiver decodes is handed to its node grouped by the transmission that was on air at each character's start
+edge (noise characters in silence come one by one), with the first bit where the receiver saw it. On a clean channel with
+the SPEC's mark idle and key-up this is exactly what the frame model delivers, so the two give the same stream digest
+(tests/test_bitphy.py); with protocol 1.0's preamble, space idle, noise or a late key-up, framing faults appear by
+themselves. Cost: a few times the frame model's per cycle; the frame model stays the default.
+"""
+from __future__ import annotations
+
+import random
+
+from legnet.links.radio import FRAMING_ERROR_BYTE, ChannelParams, Delivery, VirtualRadio
+from protocol.coding import CHAR_BITS
+from protocol.params import TX_KEYUP_US, ProtocolParams
+from protocol.uart import MARK, SPACE, Line, char_levels, line_from_levels, receive
+
+_IDLE_LEVEL = {"mark": MARK, "space": SPACE}
+KEEP_AIR_NS = 10_000_000  # transmissions kept for line evaluation: three cycles, more than a receiver lags the medium
+
+
+class _Receiver:
+    __slots__ = ("node_id", "node", "channel", "hunt_from", "noise_rng", "noise_t", "noise_level", "noise_changes",
+                 "noise_initial")
+
+    def __init__(self, node_id, node, channel, seed):
+        self.node_id, self.node, self.channel = node_id, node, channel
+        self.hunt_from = 0
+        self.noise_rng = random.Random(f"{seed}/noise{node_id}")
+        self.noise_t = 0.0  # noise changes generated up to here
+        self.noise_level = MARK
+        self.noise_changes: list[tuple[int, int]] = []
+        self.noise_initial = MARK  # the noise level before noise_changes[0]
+
+
+class BitLevelRadio(VirtualRadio):
+    """VirtualRadio with transmissions as waveforms and every receiver an 8N1 UART. Same node interface."""
+
+    def __init__(self, params: ProtocolParams, channel: ChannelParams = ChannelParams(), seed: int = 0):
+        super().__init__(params, channel, seed)
+        self._bit = float(params.bit_ns)
+        self._keyup_ns = round(TX_KEYUP_US * 1000)
+        self._lead_ns = round(channel.keyup_lead_us * 1000)
+        self._settle_ns = round(channel.rx_settle_us * 1000)
+        self._idle = channel.idle
+        self._air: list = []  # recent AirFrames, in transmit order
+        self._rx: dict[int, _Receiver] = {}
+        self._errors: dict[tuple[int, int], frozenset[int]] = {}  # (frame order, receiver) -> flipped bit positions
+        self._tx_until: dict[int, int] = {}  # node -> end of its latest transmission
+        self._heard: dict[int, tuple[list, list]] | None = None  # frame order -> (receivers, faults), for on_frame
+        self.framing_errors = 0
+        self.misframed = 0  # deliveries whose characters differ from what was sent (count, start or content)
+
+    def attach(self, node_id: int, node) -> None:
+        super().attach(node_id, node)
+        self._rx[node_id] = _Receiver(node_id, node, self.channels[node_id], self._seed)
+
+    def transmit(self, sender: int, data: bytes, t_start: int, late: bool = False):
+        frame = super().transmit(sender, data, t_start, late)
+        self._air.append(frame)
+        self._tx_until[sender] = max(self._tx_until.get(sender, 0), frame.t_end)
+        return frame
+
+    # ------------------------------------------------------------------ the line a receiver sees
+    def _carrier_from(self, frame) -> int:
+        """When the frame's carrier is up: keying starts keyup_lead before the first bit and takes TX_KEYUP_US."""
+        return frame.t_start - self._lead_ns + self._keyup_ns
+
+    def _noise(self, r: _Receiver, until: float) -> None:
+        """Extend the receiver's silence noise (level changes about once a bit time, exponential) up to ``until``."""
+        rng, bit = r.noise_rng, self._bit
+        while r.noise_t < until:
+            r.noise_t += rng.expovariate(1.0 / bit)
+            r.noise_level ^= 1
+            r.noise_changes.append((round(r.noise_t), r.noise_level))
+
+    def _line(self, r: _Receiver, t_from: int, t_until: int) -> Line:
+        """The level at r's UART input over [t_from, t_until]."""
+        frames = [f for f in self._air if f.t_end > t_from and self._carrier_from(f) < t_until and f.sender != r.node_id]
+        # every instant where some component may change, then the combined level just after it
+        points = {t_from}
+        for f in frames:
+            c = self._carrier_from(f)
+            points.add(max(c, t_from))
+            points.update(round(f.t_start + i * self._bit) for i in range(len(f.data) * CHAR_BITS))
+            points.add(f.t_end)
+        idle = _IDLE_LEVEL.get(self._idle)
+        noise_at = None
+        if idle is None:  # noise
+            self._noise(r, t_until)
+            old = 0
+            while old < len(r.noise_changes) and r.noise_changes[old][0] < t_from - 1_000_000:
+                old += 1
+            if old:  # forget noise more than 1 ms behind the receiver
+                r.noise_initial = r.noise_changes[old - 1][1]
+                del r.noise_changes[:old]
+            noise = Line(r.noise_initial, r.noise_changes)
+            noise_at = noise.level
+            points.update(t for t, _ in r.noise_changes if t_from <= t <= t_until)
+        levels = {f.order: self._frame_levels(f, r) for f in frames}
+        segments = []
+        for t in sorted(p for p in points if t_from <= p <= t_until):
+            on = [f for f in frames if self._carrier_from(f) <= t < f.t_end]
+            if on:
+                level = MARK
+                for f in on:
+                    if t >= f.t_start:
+                        i = min(int((t - f.t_start) // self._bit), len(levels[f.order]) - 1)
+                        while i + 1 < len(levels[f.order]) and round(f.t_start + (i + 1) * self._bit) <= t:
+                            i += 1  # rounding of bit edges to whole ns
+                        level &= levels[f.order][i]
+            else:
+                level = idle if noise_at is None else noise_at(t)
+            segments.append((t, level))
+        first = segments[0][1] if segments else MARK
+        return line_from_levels(first, segments)
+
+    def _frame_levels(self, frame, r: _Receiver) -> list[int]:
+        """The frame's bits as receiver r gets them: its bit errors flipped (drawn once per frame and receiver)."""
+        key = (frame.order, r.node_id)
+        errors = self._errors.get(key)
+        if errors is None:
+            n_bits = len(frame.data) * CHAR_BITS
+            errors = frozenset() if self._error_free else frozenset(r.channel.error_positions(frame.t_start, n_bits))
+            self._errors[key] = errors
+            self.bit_errors += len(errors)
+        bits = []
+        for byte in frame.data:
+            bits += [lv for _, lv in char_levels(byte, 0, 1.0)]
+        for pos in errors:
+            bits[pos] ^= 1
+        return bits
+
+    # ------------------------------------------------------------------ decoding and delivery
+    def advance(self, until_ns: int) -> None:
+        super().advance(until_ns)  # delivers at every frame end (_deliver below)
+        self._decode_all(until_ns)  # and whatever the receivers have framed since (noise in silence)
+        horizon = until_ns - KEEP_AIR_NS
+        if self._air and self._air[0].t_end < horizon:
+            self._air = [f for f in self._air if f.t_end >= horizon]
+            self._errors = {k: v for k, v in self._errors.items() if k[0] >= self._air[0].order} if self._air else {}
+
+    def _deliver(self, frame) -> None:
+        self._heard = {} if self.on_frame is not None else None
+        self._decode_all(frame.t_end + round(self._bit / 2))
+        if self._heard is not None:  # the recording's frame channel: one entry per frame, with who framed it how
+            heard, faults = self._heard.get(frame.order, ([], []))
+            self.on_frame(frame.sender, frame.t_start, frame.t_end, frame.data, heard, faults)
+            self._heard = None
+
+    def _decode_all(self, t_until: int) -> None:
+        for r in list(self._rx.values()):
+            self._decode(r, t_until)
+
+    def _decode(self, r: _Receiver, t_until: int) -> None:
+        t_from = max(r.hunt_from, r.node.deaf_until_ns)
+        own = self._tx_until.get(r.node_id)
+        if own is not None and own + self._settle_ns > t_from:
+            # blind while transmitting and settling; a transmission of ours still ahead blinds us from its key-up
+            mine = [f for f in self._air if f.sender == r.node_id and f.t_end + self._settle_ns > t_from]
+            for f in mine:
+                if f.t_start - self._lead_ns <= t_from:
+                    t_from = max(t_from, f.t_end + self._settle_ns)
+            ahead = [f.t_start - self._lead_ns for f in mine if f.t_start - self._lead_ns > t_from]
+            if ahead:
+                t_until = min(t_until, min(ahead))
+        if t_until <= t_from:
+            return
+        line = self._line(r, t_from, t_until)
+        chars, resume = receive(line, t_from, t_until, self._bit)
+        r.hunt_from = max(r.hunt_from, round(resume))
+        if chars:
+            self._hand_over(r, chars)
+
+    def _hand_over(self, r: _Receiver, chars) -> None:
+        """Group the characters by the transmission on air at their start edge and give them to the node."""
+        groups: list[tuple[object, list]] = []
+        for c in chars:
+            owner = next((f for f in self._air if f.sender != r.node_id and f.t_start - self._bit <= c.t_edge_ns < f.t_end), None)
+            if groups and owner is not None and groups[-1][0] is owner:
+                groups[-1][1].append(c)
+            else:
+                groups.append((owner, [c]))
+        for owner, cs in groups:
+            if r.node.deaf_until_ns > cs[0].t_edge_ns:
+                continue  # switched off meanwhile (SPEC 5.6): a reply to an earlier group turned it off
+            data = bytes(c.byte if c.framing_ok else FRAMING_ERROR_BYTE for c in cs)
+            self.framing_errors += sum(not c.framing_ok for c in cs)
+            t_start = cs[0].t_edge_ns
+            t_end = round(cs[-1].t_edge_ns + CHAR_BITS * self._bit)
+            if owner is not None and t_start == owner.t_start and len(data) == len(owner.data):
+                t_end = owner.t_end  # framed as sent: the frame model's (once-rounded) end
+            sent = owner.data if owner is not None else b""
+            fault = ""
+            if owner is None or data != sent or t_start != owner.t_start:
+                fault = "framing" if owner is None or len(data) != len(sent) or t_start != owner.t_start else "bit_errors"
+                self.misframed += owner is not None and fault == "framing"
+            if owner is not None and owner.overlaps:
+                fault = "collision" + ("+" + fault if fault else "")
+            if self.on_delivery is not None:
+                self.on_delivery(Delivery(owner.sender if owner else -1, r.node_id, t_start, t_end, sent, data, fault))
+            if self._heard is not None and owner is not None:
+                heard, faults = self._heard.setdefault(owner.order, ([], []))
+                heard.append(r.node_id)
+                if fault:
+                    faults.append((r.node_id, fault, data))
+            replies = r.node.deliver(data, t_start, t_end, fault)
+            if replies:
+                for tx in replies:
+                    # characters framed in silence are handed over at the next frame's end or advance(): a reply to
+                    # them cannot go out before the medium's time
+                    self.transmit(r.node_id, tx.data, max(tx.t_start_ns, self.now_ns))
+
+
+def make_radio(params: ProtocolParams, channel: ChannelParams, seed: int) -> VirtualRadio:
+    """The virtual radio the configuration asks for: frame-level (default) or bit-level (`[link] phy`)."""
+    return (BitLevelRadio if channel.phy == "bits" else VirtualRadio)(params, channel, seed)

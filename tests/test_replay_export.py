@@ -226,3 +226,49 @@ def test_the_parser_imports_no_heavy_library():
             "print(sorted(m for m in ('matplotlib', 'textual', 'pyarrow', 'foxglove', 'websockets') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+def test_management_transactions_are_recorded_as_they_finish(tmp_path):
+    """Master.on_mgmt -> /legnet/mgmt: a read of slave 2's SLOT register answers 2; a read of an absent address fails."""
+    import asyncio
+
+    from legnet.clocks import VirtualClock
+    from legnet.config import from_dict
+    from legnet.master import ManagementError
+    from legnet.network import VirtualNetwork
+    from legnet.records.foxglove import FoxgloveView, RecorderSink
+    from protocol.mgmt import Reg
+
+    cfg = from_dict({"run": {"clock": "virtual"}})
+    clock = VirtualClock()
+    path = tmp_path / "mgmt.mcap"
+    rec = Recorder(path, config=cfg.to_dict(), seed=0, wall_offset=0)
+    net = VirtualNetwork(cfg, clock, rec)
+    view = FoxgloveView(6, 800_000.0)
+    view.sinks.append(RecorderSink(rec))
+    view.hook_master(net.master)
+    answers = {}
+
+    async def main():
+        async def ask():
+            answers["slot"] = (await net.master.read_register(2, Reg.SLOT)).value
+            try:
+                await net.master.read_register(9, Reg.SLOT)
+            except ManagementError:
+                answers["absent"] = "failed"
+            net.master.stop()
+
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(net.master.run(600, start_ns=net.epoch_ns))
+            tg.create_task(ask())
+
+    clock.run(main)
+    rec.close()
+    msgs = read_recording(path).channels["/legnet/mgmt"]
+    assert answers == {"slot": 2, "absent": "failed"}
+    ok = [m for m in msgs if m["result"] == "ok"]
+    failed = [m for m in msgs if m["result"] == "failed"]
+    assert len(ok) == 1 and ok[0]["address"] == 2 and ok[0]["register"] == int(Reg.SLOT) and ok[0]["response_value"] == 2
+    assert ok[0]["op"] == "read" and ok[0]["status"] == "ok"
+    assert len(failed) == 1 and failed[0]["address"] == 9 and failed[0]["error"]
+    assert ok[0]["t_ns"] < failed[0]["t_ns"]

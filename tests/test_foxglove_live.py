@@ -91,3 +91,20 @@ def test_a_websocket_client_subscribes_and_receives_poses():
     assert proc.returncode == 0, err[-2000:]
     summary = json.loads(out)
     assert summary["pose"]["estimates"] > 0
+
+
+def test_the_server_binds_loopback_unless_told_otherwise():
+    from legnet.cli.main import build_parser
+    from legnet.config import ConfigError
+    from legnet.records.live import is_loopback, parse_host_port
+
+    for verb in (["run"], ["master", "--link", "tcp://127.0.0.1:1"], ["replay", "x.mcap"]):
+        assert build_parser().parse_args([*verb, "--foxglove"]).foxglove == "127.0.0.1:8765"
+        assert build_parser().parse_args(verb).foxglove is None  # no server unless asked
+    assert parse_host_port("") == ("127.0.0.1", 8765) and parse_host_port(":0") == ("127.0.0.1", 0)
+    assert parse_host_port("9000") == ("127.0.0.1", 9000) and parse_host_port("0.0.0.0:9001") == ("0.0.0.0", 9001)
+    assert parse_host_port("[::1]:7") == ("::1", 7)
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and not is_loopback("0.0.0.0")
+    for bad in ("host:port", "127.0.0.1:70000"):
+        with pytest.raises(ConfigError):
+            parse_host_port(bad)

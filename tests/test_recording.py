@@ -49,7 +49,8 @@ def test_record_inspect_and_read_back(tmp_path):
         h.update(r.canonical_bytes())
     assert h.hexdigest() == s["stream_digest"]
     info = json.loads(legnet("inspect", str(f), "--json").stdout)
-    assert info["integrity"] == "complete" and info["channels"] == {"/legnet/frames": len(rec.frames), "/legnet/cycles": 900}
+    assert info["integrity"] == "complete" and info["channels"]["/legnet/frames"] == len(rec.frames)
+    assert info["channels"]["/legnet/cycles"] == 900 and info["channels"]["/legnet/estimate/pose"] == 900
     assert abs(info["duration_s"] - 3.0) < 1e-6
     assert sum(info["per_slave"]["0"].values()) == 900
 

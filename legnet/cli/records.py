@@ -62,7 +62,7 @@ def cmd_inspect(args) -> int:
         "protocol_version": rec.metadata.get("protocol_version"),
         "seed": rec.seed,
         "duration_s": (t1 - t0) / 1e9 + (1 / rate if rate and rec.cycles else 0),
-        "channels": {"/legnet/frames": len(rec.frames), "/legnet/cycles": len(rec.cycles)},
+        "channels": {"/legnet/frames": len(rec.frames), "/legnet/cycles": len(rec.cycles), **dict(rec.counts)},
         "config": {k: cfg.get(k) for k in ("protocol", "link", "run")},
         "per_slave": {str(i): dict(c) for i, c in enumerate(statuses)},
         "link_faults": dict(faults),
@@ -77,7 +77,8 @@ def cmd_inspect(args) -> int:
     print(f"legnet {info['tool_version']}, protocol {info['protocol_version']}, seed {info['seed']}")
     print(f"config: {p.get('n_slaves')} slaves, {p.get('cycle_hz')} Hz, {p.get('baud')} baud, {p.get('sample_bits')}-bit; "
           f"clock {cfg.get('run', {}).get('clock')}, ber {cfg.get('link', {}).get('ber')}")
-    print(f"duration {info['duration_s']:.3f} s; /legnet/frames {len(rec.frames)} messages, /legnet/cycles {len(rec.cycles)} messages")
+    print(f"duration {info['duration_s']:.3f} s; " + ", ".join(f"{t} {n}" for t, n in info["channels"].items())
+          + " messages")
     for i, c in info["per_slave"].items():
         print(f"  slave {i}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())))
     if faults:

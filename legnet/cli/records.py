@@ -54,8 +54,9 @@ def cmd_inspect(args) -> int:
     info = {
         "file": str(rec.path),
         "size_bytes": rec.size,
-        "integrity": "complete" if rec.complete else "truncated",
+        "integrity": "complete" if rec.complete else ("damaged" if rec.damaged_chunks else "truncated"),
         "error": rec.error,
+        "damaged_chunks": rec.damaged_chunks,
         "recovered_bytes": rec.bytes_read,
         "tool_version": rec.metadata.get("tool_version"),
         "protocol_version": rec.metadata.get("protocol_version"),
@@ -72,7 +73,8 @@ def cmd_inspect(args) -> int:
         return 0 if rec.complete else 3
     p = cfg.get("protocol", {})
     print(f"{info['file']}: {info['size_bytes']} bytes, {info['integrity']}"
-          + ("" if rec.complete else f" (read stopped at byte {rec.bytes_read}: {rec.error}; what is listed was recovered)"))
+          + ("" if rec.complete else f" ({rec.error}; what is listed was recovered)" if rec.damaged_chunks else
+             f" (read stopped at byte {rec.bytes_read}: {rec.error}; what is listed was recovered)"))
     print(f"legnet {info['tool_version']}, protocol {info['protocol_version']}, seed {info['seed']}")
     print(f"config: {p.get('n_slaves')} slaves, {p.get('cycle_hz')} Hz, {p.get('baud')} baud, {p.get('sample_bits')}-bit; "
           f"clock {cfg.get('run', {}).get('clock')}, ber {cfg.get('link', {}).get('ber')}")

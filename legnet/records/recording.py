@@ -21,14 +21,17 @@ chunk still in memory; ``read_recording`` reads what a truncated file holds and 
 from __future__ import annotations
 
 import heapq
+import io
 import json
+import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from legnet import __version__
@@ -256,6 +259,8 @@ class Recording:
     error: str | None = None  # why reading stopped early, if it did
     bytes_read: int = 0
     size: int = 0
+    damaged_chunks: list[dict] = field(default_factory=list)  # skipped: byte range and why (the rest was recovered)
+    lost_messages: int = 0  # messages of a channel whose every channel record was damaged
 
     @property
     def config(self) -> dict:
@@ -275,58 +280,134 @@ class Recording:
         return [record_from_json(m) for m in self.cycles]
 
 
+# the top-level records of an MCAP file (MCAP specification: opcode byte, uint64 length, body) that legnet reads
+_RECORD_TYPES = {Opcode.HEADER: Header, Opcode.FOOTER: Footer, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
+                 Opcode.MESSAGE: Message, Opcode.CHUNK: Chunk, Opcode.METADATA: Metadata, Opcode.DATA_END: DataEnd}
+_RECORD_HEAD = 9  # opcode + length
+
+
+def _record_at(data: bytes, pos: int):
+    """(record or None for a type legnet skips, end offset) of the record at ``pos``; ValueError if it is not one."""
+    if pos + _RECORD_HEAD > len(data):
+        raise EOFError(f"file ends inside a record header at byte {pos}")
+    opcode = data[pos]
+    (length,) = struct.unpack_from("<Q", data, pos + 1)
+    end = pos + _RECORD_HEAD + length
+    if opcode not in _VALID_OPCODES:
+        raise ValueError(f"byte {pos}: 0x{opcode:02x} is not an MCAP record opcode")
+    if end > len(data):
+        raise EOFError(f"file ends inside a record at byte {pos} ({length} bytes announced, {len(data) - pos} left)")
+    kind = _RECORD_TYPES.get(opcode)
+    if kind is None:
+        return None, end
+    body = ReadDataStream(io.BytesIO(data[pos + _RECORD_HEAD : end]))
+    record = kind.read(body, length) if kind is Message else kind.read(body)
+    return record, end
+
+
+_VALID_OPCODES = {int(o) for o in Opcode}
+
+
+def _chunk_records(chunk: Chunk) -> list:
+    """The records inside a chunk, CRC-checked (a flipped byte anywhere in it is caught by zstd or the CRC)."""
+    return breakup_chunk(chunk, validate_crc=True)
+
+
+def _next_chunk(data: bytes, pos: int) -> int:
+    """The offset of the next intact chunk at or after ``pos`` (resynchronisation after damage), or -1."""
+    chunk_op = bytes([Opcode.CHUNK])
+    while True:
+        pos = data.find(chunk_op, pos)
+        if pos < 0:
+            return -1
+        try:
+            record, _ = _record_at(data, pos)
+            if isinstance(record, Chunk):
+                _chunk_records(record)
+                return pos
+        except Exception:  # not a chunk here (any parse or decompression error): look further
+            pass
+        pos += 1
+
+
 def read_recording(path: str | Path, keep_log_times: bool = False) -> Recording:
-    """Read every message of a recording, in file order. A truncated or damaged file yields what was recovered,
-    with ``complete`` False and ``error`` saying where reading stopped; a file that is not MCAP at all raises ValueError."""
+    """Read every message of a recording, in file order. A truncated file yields what was recovered, with ``complete``
+    False and ``error`` saying where reading stopped. A damaged chunk (flipped bytes: its CRC or its compression fails)
+    is skipped and listed in ``damaged_chunks``, and reading resumes at the next intact chunk, so one bad chunk costs
+    its own messages only. A file that is not MCAP at all raises ValueError."""
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"{path} is a directory, not an MCAP file")
     rec = Recording(path, size=path.stat().st_size)
     channels: dict[int, str] = {}
     encodings: dict[int, str] = {}
+    orphans: dict[int, list] = {}  # messages whose channel record was in a damaged chunk: resolved by the summary's copy
     with open(path, "rb") as f:
-        head = f.read(len(MCAP_MAGIC))
-        if head != MCAP_MAGIC:  # empty, text, or another format: not a recording at all (not a truncated one)
-            what = "is empty" if not head else "does not start with the MCAP magic"
-            raise ValueError(f"{path} is not an MCAP file: it {what}")
-        f.seek(0)
-        reader = StreamReader(f, validate_crcs=True)
+        data = f.read()
+    if data[: len(MCAP_MAGIC)] != MCAP_MAGIC:  # empty, text, or another format: not a recording (not a truncated one)
+        what = "is empty" if not data else "does not start with the MCAP magic"
+        raise ValueError(f"{path} is not an MCAP file: it {what}")
+
+    def message(r) -> None:
+        topic = channels.get(r.channel_id)
+        if topic is None:
+            orphans.setdefault(r.channel_id, []).append(r)
+            return
+        rec.counts[topic] += 1
+        if keep_log_times:
+            rec.log_times.setdefault(topic, []).append(r.log_time)
+        if topic == FRAMES_TOPIC:
+            rec.frames.append(json.loads(r.data))
+        elif topic == CYCLES_TOPIC:
+            rec.cycles.append(json.loads(r.data))
+        elif encodings[r.channel_id] == "json":
+            rec.channels.setdefault(topic, []).append(json.loads(r.data))
+
+    def channel(r) -> None:
+        if r.id not in channels:
+            channels[r.id] = r.topic
+            encodings[r.id] = r.message_encoding
+            rec.counts.setdefault(r.topic, 0)
+
+    pos = len(MCAP_MAGIC)
+    while pos < len(data) and not rec.complete:
         try:
-            for r in reader.records:
+            record, end = _record_at(data, pos)
+            inner = _chunk_records(record) if isinstance(record, Chunk) else [record]
+            for r in inner:
                 if isinstance(r, Channel):
-                    channels[r.id] = r.topic
-                    encodings[r.id] = r.message_encoding
-                    rec.counts.setdefault(r.topic, 0)
+                    channel(r)
                 elif isinstance(r, Message):
-                    topic = channels.get(r.channel_id)
-                    if topic is None:
-                        continue
-                    rec.counts[topic] += 1
-                    if keep_log_times:
-                        rec.log_times.setdefault(topic, []).append(r.log_time)
-                    if topic == FRAMES_TOPIC:
-                        rec.frames.append(json.loads(r.data))
-                    elif topic == CYCLES_TOPIC:
-                        rec.cycles.append(json.loads(r.data))
-                    elif encodings[r.channel_id] == "json":
-                        rec.channels.setdefault(topic, []).append(json.loads(r.data))
+                    message(r)
                 elif isinstance(r, Metadata) and r.name == "legnet":
                     rec.metadata = dict(r.metadata)
                 elif isinstance(r, Metadata):
                     rec.other_metadata[r.name] = dict(r.metadata)
                 elif isinstance(r, Footer):
                     rec.complete = True
-                elif isinstance(r, Schema):
-                    pass
-        except McapError as exc:
-            if not rec.metadata and not rec.frames and not rec.cycles and "magic" in str(exc).lower():
-                raise ValueError(f"{path} is not an MCAP file ({exc})") from None
-            rec.error = f"{type(exc).__name__}: {exc}"
-        except (EOFError, ValueError, KeyError, json.JSONDecodeError, OSError) as exc:  # torn record, bad JSON
-            rec.error = f"{type(exc).__name__}: {exc}"
-        except Exception as exc:  # the decompressor's own errors on a torn chunk
-            rec.error = f"{type(exc).__name__}: {exc}"
-        rec.bytes_read = f.tell()
+            pos = end
+        except EOFError as exc:  # the file ends inside a record: a process killed mid-write
+            rec.error = f"truncated: {exc}"
+            break
+        except Exception as exc:  # flipped bytes: a record that does not parse, a chunk whose CRC or zstd fails
+            resume = _next_chunk(data, pos + 1)
+            if resume < 0:
+                rec.error = f"{type(exc).__name__} at byte {pos}: {exc}; no intact chunk after it"
+                break
+            rec.damaged_chunks.append({"from_byte": pos, "to_byte": resume, "why": f"{type(exc).__name__}: {exc}"[:200]})
+            pos = resume
+    for cid, messages in orphans.items():  # the summary section repeats every channel record
+        if cid in channels:
+            for r in messages:
+                message(r)
+        else:
+            rec.lost_messages += len(messages)
+    rec.bytes_read = min(pos, len(data))
+    if rec.damaged_chunks:
+        skipped = ", ".join(f"{d['from_byte']}-{d['to_byte']}" for d in rec.damaged_chunks)
+        rec.error = (f"skipped {len(rec.damaged_chunks)} damaged chunk(s) at bytes {skipped}"
+                     + (f"; {rec.error}" if rec.error else ""))
+        rec.complete = False
     if not rec.complete and rec.error is None:
         rec.error = "file ends before the footer"
     return rec

@@ -1,0 +1,57 @@
+"""A recording with a damaged chunk: the chunk is skipped and reported, everything after it recovered (issue 9)."""
+import json
+import subprocess
+import sys
+
+from legnet.clocks import VirtualClock
+from legnet.config import from_dict
+from legnet.network import VirtualNetwork
+from legnet.records.recording import CYCLES_TOPIC, Recorder, _chunk_records, _record_at, read_recording
+from mcap.records import Chunk, Message
+
+
+def _record_run(path, seconds=5):
+    cfg = from_dict({"run": {"clock": "virtual"}})
+    rec = Recorder(path, config=cfg.to_dict(), seed=0)
+    clock = VirtualClock()
+    net = VirtualNetwork(cfg, clock, rec)
+    clock.run(lambda: net.master.run(round(seconds * cfg.protocol.cycle_hz), start_ns=net.epoch_ns))
+    rec.close()
+
+
+def _chunks_with_cycles(data: bytes):
+    """(offset, end, cycle messages) of every chunk, walking the file's top-level records."""
+    pos, out, cycles_channel = 8, [], None
+    while pos < len(data):
+        record, end = _record_at(data, pos)
+        if isinstance(record, Chunk):
+            inner = _chunk_records(record)
+            cycles_channel = next((r.id for r in inner if getattr(r, "topic", None) == CYCLES_TOPIC), cycles_channel)
+            out.append((pos, end, sum(isinstance(r, Message) and r.channel_id == cycles_channel for r in inner)))
+        if record is not None and type(record).__name__ == "Footer":
+            break
+        pos = end
+    return out
+
+
+def test_one_damaged_chunk_costs_its_own_messages_only(tmp_path):
+    """Before: reading stopped at the damaged chunk (594 of 18,000 cycles recovered after 20 flipped bytes)."""
+    f = tmp_path / "run.mcap"
+    _record_run(f)
+    data = bytearray(f.read_bytes())
+    chunks = [c for c in _chunks_with_cycles(bytes(data)) if c[2]]
+    start, end, lost = chunks[len(chunks) // 3]
+    for i in range(20):  # 20 flipped bytes inside one chunk's compressed data
+        data[start + 60 + (i * 37) % (end - start - 80)] ^= 0x5A
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    rec = read_recording(bad)
+    assert len(rec.damaged_chunks) == 1 and rec.damaged_chunks[0]["from_byte"] == start
+    assert len(rec.cycles) == 1500 - lost  # every cycle outside the damaged chunk
+    cycles = [c["cycle"] for c in rec.cycles]
+    assert cycles == sorted(cycles) and cycles[-1] == 1499
+    assert not rec.complete and "damaged chunk" in rec.error
+    out = subprocess.run([sys.executable, "-m", "legnet", "inspect", str(bad), "--json"], capture_output=True, text=True,
+                         timeout=60)
+    info = json.loads(out.stdout)
+    assert out.returncode == 3 and info["integrity"] == "damaged" and info["channels"]["/legnet/cycles"] == 1500 - lost

@@ -120,3 +120,14 @@ def test_csv_strain_paths_resolve_against_the_config_files_folder(files, tmp_pat
     monkeypatch.chdir(files / "folder")  # somewhere else: the CSV is not here
     cfg = load(conf / "bench.toml")
     assert cfg.slaves[0].source["path"] == str(conf / "walk.csv") == cfg.slaves[2].source["path"]
+
+
+@pytest.mark.parametrize("n_slaves", [4, 8])
+def test_a_network_of_other_than_six_slaves_runs_and_says_why_the_pose_is_off(capsys, tmp_path, n_slaves):
+    """Before: the default `legnet run` (with the live pose) crashed for any n_slaves but 6, though 1..15 are allowed."""
+    (tmp_path / "n.toml").write_text(f"[protocol]\nn_slaves = {n_slaves}\n")
+    rc = main(["run", "--clock", "virtual", "--duration", "0.5", "--quiet", "--json", "--config", str(tmp_path / "n.toml")])
+    out = capsys.readouterr()
+    s = json.loads(out.out)
+    assert rc == 0 and len(s["slaves"]) == n_slaves and all(c["ok"] == 150 for c in s["slaves"].values())
+    assert "n_slaves is " + str(n_slaves) in s["pose"]["off"] and "pose estimator off" in out.err

@@ -81,6 +81,16 @@ def status_reporter(stream, tty: bool, extra=None, wall_interval_s: float = 0.0)
     return status
 
 
+def pose_off_reason(cfg) -> str | None:
+    """Why the live pose estimator cannot run on this configuration, or None. The tripod pose (seed 3-5) reads one
+    slave per leg of the hexapod: another number of slaves is a network the estimator has no model for."""
+    legs = len(cfg.robot.hip_positions_m)
+    if cfg.protocol.n_slaves != legs:
+        return (f"pose estimator off: it reads one slave per leg of the {legs}-legged robot, and protocol.n_slaves is "
+                f"{cfg.protocol.n_slaves} (--no-pose silences this note)")
+    return None
+
+
 def print_summary(summary: dict, out) -> None:
     out.write(
         f"cycles {summary['cycles']}  link {summary['link_seconds']:.2f} s  wall {summary['wall_seconds']:.2f} s  "
@@ -91,7 +101,9 @@ def print_summary(summary: dict, out) -> None:
     for sid, c in summary["slaves"].items():
         out.write(f"{sid:>5} " + " ".join(f"{c[k]:>14}" for k in keys) + "\n")
     lat = summary["lateness_us"]
-    if summary.get("pose"):
+    if summary.get("pose") and "off" in summary["pose"]:
+        out.write(summary["pose"]["off"] + "\n")
+    elif summary.get("pose"):
         p = summary["pose"]
         last = p["last_valid"]
         out.write(f"pose estimates {p['estimates']} ({p['valid']} valid in tripod support), update p99 {p['update_us']['p99']:.1f} us"

@@ -10,6 +10,7 @@ from legnet.cli.common import (
     emit,
     load_calibration_file,
     log,
+    pose_off_reason,
     status_reporter,
 )
 from legnet.cli.run import add_foxglove_flag, show_status
@@ -31,7 +32,7 @@ def cmd_master(args) -> int:
     cfg = config_from_args(args)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
     consumers, live, server = [], None, None
-    if args.record or args.foxglove is not None:
+    if (args.record or args.foxglove is not None) and pose_off_reason(cfg) is None:
         # the pose estimator on the stream, for the recording's estimate channels and the live view (the hip angles
         # are the virtual robot's, as the records carry them)
         from legnet.analysis.estimation import LivePose, virtual_calibration

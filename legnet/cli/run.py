@@ -7,6 +7,7 @@ import sys
 from legnet.cli.common import (
     config_from_args,
     load_calibration_file,
+    pose_off_reason,
     print_summary,
     status_reporter,
 )
@@ -72,7 +73,10 @@ def cmd_run(args) -> int:
         raise ConfigError("--remote-slave needs the real-time clock: a real peer does not run on virtual time")
     live = None
     consumers = []
-    if not getattr(args, "no_pose", False):
+    pose_off = None if getattr(args, "no_pose", False) else pose_off_reason(cfg)
+    if pose_off:
+        print(f"legnet: {pose_off}", file=sys.stderr, flush=True)
+    elif not getattr(args, "no_pose", False):
         from legnet.analysis.calibration_cache import cached_virtual_calibration
         from legnet.analysis.estimation import LivePose
 
@@ -119,6 +123,8 @@ def cmd_run(args) -> int:
         summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles}
     if live is not None:
         summary["pose"] = live.summary()
+    elif pose_off:
+        summary["pose"] = {"off": pose_off}
     if status is not None and sys.stderr.isatty():
         sys.stderr.write("\n")
     if args.json:

@@ -55,3 +55,25 @@ def test_one_damaged_chunk_costs_its_own_messages_only(tmp_path):
                          timeout=60)
     info = json.loads(out.stdout)
     assert out.returncode == 3 and info["integrity"] == "damaged" and info["channels"]["/legnet/cycles"] == 1500 - lost
+
+
+def test_bridge_recordings_name_master_and_slaves_and_have_a_duration(tmp_path):
+    """Before: a bridge recorded its link URLs as senders, so `timing` put every frame before the first sync, and
+    `inspect` (which took the duration from cycle records, which a bridge has none of) said 0 s."""
+    from legnet.links.base import RxFrame
+    from legnet.roles.bridge import recorded_sender
+
+    sync_chars = 4
+    assert recorded_sender(RxFrame(0, 1, b"\x55\xd8\x01\x02", sender=None), sync_chars) == "master"  # timed: master
+    assert recorded_sender(RxFrame(0, 1, b"\x1e", sender=3), sync_chars) == "3"  # timed: the slave's node id
+    assert recorded_sender(RxFrame(0, 1, b"\x1e"), sync_chars) == "slave"  # raw: a reply, sender unknown
+    f = tmp_path / "bridge.mcap"
+    rec = Recorder(f, config=from_dict({}).to_dict(), seed=0)
+    for k in range(300):  # one second of syncs and one reply each, as a bridge records them
+        t = k * 3_333_333
+        rec.frame("master", t, t + 800_000, b"\x55\xd8\x01\x02", ["slaves"], [])
+        rec.frame("0", t + 1_000_000, t + 1_200_000, b"\x1e", ["master"], [])
+    rec.close()
+    out = subprocess.run([sys.executable, "-m", "legnet", "inspect", str(f), "--json"], capture_output=True, text=True,
+                         timeout=60)
+    assert abs(json.loads(out.stdout)["duration_s"] - (299 * 3_333_333 + 1_200_000) / 1e9) < 1e-6

@@ -14,6 +14,7 @@ from functools import lru_cache
 from typing import NamedTuple
 
 from protocol.coding import PREAMBLE_BYTE, Control, lookup_symbol
+from protocol.identity import LOCK_HOLD_CYCLES, LOCK_SYNCS, seq_dewhitening
 from protocol.frames import SEQ_MODULUS, SampleStatus, encode_mgmt_reply, encode_sample, pattern_mode_value
 from protocol.mgmt import (
     BROADCAST,
@@ -76,6 +77,8 @@ _IDLE_BYTE = int(Control.IDLE)
 # received byte -> its data symbol, None for anything else (controls, non-codewords): the fast path's one lookup
 _DATA_OF_BYTE = tuple(None if (sym := lookup_symbol(b)) is None or isinstance(sym, Control) else sym for b in range(256))
 
+LOCK_CANDIDATES = 4  # sync streams tracked while acquiring the network lock: own and foreign syncs may interleave (SPEC 5.9)
+
 
 class SlaveFirmware:
     def __init__(
@@ -111,9 +114,13 @@ class SlaveFirmware:
                 Reg.ADC_GAIN: 4096,
                 Reg.ADC_OFFSET: adc.factory_offset_register(),
                 Reg.CALIBRATED: int(calibrated),
+                Reg.NETWORK_ID: params.network_id,
             }
         )
-        self.assembler = RequestAssembler()
+        self.assembler = RequestAssembler(params.network_id)
+        self._dewhiten = seq_dewhitening(params.network_id)
+        self._locked = False
+        self._candidates: list[list[int]] = []  # [t_latch, seq, streak] of sync streams while acquiring the lock
         self._rx = _HUNT
         self._last_char_t: int | None = None
         self._latch_t = 0
@@ -125,7 +132,7 @@ class SlaveFirmware:
         self._stuck: tuple | None = None
         self.deaf_until_ns = 0  # receiver off from a complete sync frame to the end of the reply window (SPEC 5.6)
         self.latch_log: deque = deque(maxlen=4)  # (latch time, status, value): ground truth for undetected-error counts
-        self.counters = {"syncs": 0, "syncs_missed": 0, "rx_errors": 0, "replies": 0, "mgmt_requests": 0}
+        self.counters = {"syncs": 0, "syncs_missed": 0, "rx_errors": 0, "replies": 0, "mgmt_requests": 0, "foreign_syncs": 0}
         char = self.schedule.char_ns
         scale = 1.0 / (1.0 + clock_ppm * 1e-6)  # our timer runs (1+ppm) fast: a local interval D takes D/(1+ppm)
         self._slot_delay = [round((w.start_ns - self.schedule.latch_offset_ns) * scale) for w in self.schedule.slots]
@@ -168,6 +175,8 @@ class SlaveFirmware:
             return Status.OK, self.counters["rx_errors"] & 0xFFFF
         if reg == Reg.MGMT_ERRORS:
             return Status.OK, self.assembler.errors & 0xFFFF
+        if reg == Reg.FOREIGN_SYNCS:
+            return Status.OK, self.counters["foreign_syncs"] & 0xFFFF
         return Status.OK, self.registers[reg]
 
     def write_register(self, reg: int, value: int) -> tuple[Status, int]:
@@ -214,15 +223,18 @@ class SlaveFirmware:
         """Characters received back to back, the last one ending at t_end_ns (a UART burst). Returns what to send."""
         n = len(data)
         pre = self._pre_len
-        if n == pre + 3 and self._rx is _HUNT and data[pre] == _SYNC_BYTE and data[:pre] == self._pre_bytes:
+        if (n == pre + 3 and self._rx is _HUNT and data[pre] == _SYNC_BYTE and data[:pre] == self._pre_bytes
+                and data[pre + 1] != _SYNC_BYTE):
             regs = self.registers
             if (data[pre + 2] == _IDLE_BYTE and regs[_MODE] == _RUN and regs[_CALIBRATED] and self._plain
                     and not self._response and not self.assembler.buffer):
                 seq = _DATA_OF_BYTE[data[pre + 1]]
                 t = t_end_ns - 2 * self._char_ns
                 last = self._last_sync_t
-                if seq is not None and last is not None and round((t - last) / self._period) == 1:
-                    return self._ordinary_cycle(seq, t, t_end_ns)
+                if seq is not None and self._locked and round((t - last) / self._period) == 1:
+                    seq = self._dewhiten[seq]
+                    if seq == (self._last_seq + 1) % SEQ_MODULUS:  # our network's next sync (SPEC 5.9)
+                        return self._ordinary_cycle(seq, t, t_end_ns)
             # a whole sync frame in one burst (the common case): the same steps as _on_char, without the per-character loop
             self._on_sync(t_end_ns - 2 * self._char_ns)
             self._take_seq(lookup_symbol(data[pre + 1]))
@@ -235,7 +247,8 @@ class SlaveFirmware:
             tx = self._on_char(byte, t_end_ns - (n - 1 - i) * char)
             if tx:
                 out.extend(tx)
-        return out
+        # a sync frame completed inside the burst (characters followed it): nothing can be sent before the burst's end
+        return [tx if tx.t_start_ns >= t_end_ns else tx._replace(t_start_ns=t_end_ns) for tx in out]
 
     def _ordinary_cycle(self, seq: int, t: int, t_end: int) -> list[Transmission]:
         """The steps of _on_sync, _take_seq, _end_of_sync_frame and _on_cycle for an ordinary cycle, fused (issue 12):
@@ -276,6 +289,11 @@ class SlaveFirmware:
                 self._on_sync(t)
             return None
         if state is _SEQ:
+            if sym is _C_SYNC:
+                # SEQ is never SYNC: this is the real SYNC after a preamble hit into SYNC (0xf0 and 0xd8 are two bits
+                # apart): restart the frame here, latching at this SYNC (SPEC 4.2)
+                self._on_sync(t)
+                return None
             self._take_seq(sym)
             self._rx = _MGMTPOS
             return None
@@ -300,24 +318,52 @@ class SlaveFirmware:
 
     def _on_sync(self, t: int) -> None:
         self.counters["syncs"] += 1
-        if self._last_sync_t is not None:
-            cycles = round((t - self._last_sync_t) / self._period)
-            if cycles > 1:
-                self.counters["syncs_missed"] += cycles - 1
-                self.assembler.feed(_LOST)  # a management symbol may have been lost with the sync
-        else:
-            cycles = 1
-        self._cycles_since_last = cycles
-        self._last_sync_t = t
         self._latch_t = t
         self._rx = _SEQ
 
+    def _network_check(self, seq: int | None, t_latch: int) -> int | None:
+        """The SEQ of this cycle if the sync is our network's and we are locked on it, else None (SPEC 5.9)."""
+        last_t = self._last_sync_t
+        if self._locked:
+            cycles = round((t_latch - last_t) / self._period)
+            if cycles <= LOCK_HOLD_CYCLES:
+                if cycles == 0 or (seq is not None and seq != (self._last_seq + cycles) % SEQ_MODULUS):
+                    self.counters["foreign_syncs"] += 1
+                    return None
+                if cycles > 1:
+                    self.counters["syncs_missed"] += cycles - 1
+                    self.assembler.feed(_LOST)  # a management symbol may have been lost with the sync
+                if seq is None:
+                    seq = (self._last_seq + cycles) % SEQ_MODULUS  # flywheel over a corrupted SEQ (SPEC 4.3)
+                self._last_sync_t, self._last_seq = t_latch, seq
+                return seq
+            self._locked = False  # too long without a sync to count cycles exactly: acquire again
+            self.counters["syncs_missed"] += cycles - 1
+            self.assembler.feed(_LOST)
+        if seq is None:
+            return None  # a corrupted SEQ cannot be checked while acquiring
+        live = [c for c in self._candidates if 0 < round((t_latch - c[0]) / self._period) <= LOCK_HOLD_CYCLES]
+        for c in live:
+            cycles = round((t_latch - c[0]) / self._period)
+            if seq == (c[1] + cycles) % SEQ_MODULUS:
+                c[0], c[1], c[2] = t_latch, seq, c[2] + 1
+                break
+        else:
+            c = [t_latch, seq, 1]
+            live.append(c)
+        self._candidates = live[-LOCK_CANDIDATES:]
+        if c[2] < LOCK_SYNCS:
+            return None
+        self._locked, self._candidates = True, []
+        self._last_sync_t, self._last_seq = t_latch, seq
+        return seq
+
     def _on_cycle(self, mgmt, t_end: int) -> list[Transmission]:
         t_latch = self._latch_t
-        seq = self._seq
-        if seq is None and self._last_seq is not None:
-            seq = (self._last_seq + self._cycles_since_last) % SEQ_MODULUS  # flywheel over a corrupted SEQ (SPEC 4.3)
-        self._last_seq = seq
+        raw = self._seq
+        seq = self._network_check(None if raw is None else self._dewhiten[raw], t_latch)
+        if seq is None:
+            return []  # not (yet) our network's sync: no reply, and its MGMT symbol is not ours (SPEC 5.9)
         out: list[Transmission] = []
         # the response symbol due in this cycle, for a request completed in an earlier one (SPEC 6.4)
         if self._response:

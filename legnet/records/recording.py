@@ -330,11 +330,12 @@ def _next_chunk(data: bytes, pos: int) -> int:
         pos += 1
 
 
-def read_recording(path: str | Path, keep_log_times: bool = False) -> Recording:
+def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=None) -> Recording:
     """Read every message of a recording, in file order. A truncated file yields what was recovered, with ``complete``
     False and ``error`` saying where reading stopped. A damaged chunk (flipped bytes: its CRC or its compression fails)
     is skipped and listed in ``damaged_chunks``, and reading resumes at the next intact chunk, so one bad chunk costs
-    its own messages only. A file that is not MCAP at all raises ValueError."""
+    its own messages only. A file that is not MCAP at all raises ValueError. ``on_progress(bytes_read)`` is called
+    after every chunk (a progress bar)."""
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"{path} is a directory, not an MCAP file")
@@ -386,6 +387,8 @@ def read_recording(path: str | Path, keep_log_times: bool = False) -> Recording:
                 elif isinstance(r, Footer):
                     rec.complete = True
             pos = end
+            if on_progress is not None and isinstance(record, Chunk):
+                on_progress(pos)
         except EOFError as exc:  # the file ends inside a record: a process killed mid-write
             rec.error = f"truncated: {exc}"
             break

@@ -1,24 +1,74 @@
-"""Virtual-clock speed of the full network (master, six slaves, virtual radio, virtual robot).
+"""Virtual-clock speed of `legnet run`, whole process including start-up, next to an older revision in the same run.
 
-Target (issue 2): at least 100x real time, i.e. `legnet run --clock virtual --duration 60` in under 0.6 s of wall time.
-Prints the median over --runs runs and the ratio, then where the time goes per cycle.
+Targets (issue 12), each the median of --runs whole-process runs (`time legnet run ...`), old and new interleaved so
+both see the same machine load:
+  - `legnet run --clock virtual --duration 60 --json --quiet` (the default, live pose on): >= 100x real time;
+  - the same with --no-pose: >= 200x;
+  - start-up of the default run (3 cycles): <= 0.3 s;
+  - one hour of link time (1.08 M cycles, --no-pose) in <= 30 s with flat memory (--hour: peak RSS against a 60 s run).
+The older revision (--baseline, default the commit before the performance work) is unpacked with `git archive` into a
+temporary folder and run with this checkout's interpreter from there (`python -m legnet`, so its own code is imported).
+Both run with a bytecode cache (PYTHONPYCACHEPREFIX in the temporary folder), as an installed package would; the
+environment this project's sessions run in sets PYTHONDONTWRITEBYTECODE, which adds 50-100 ms of compiling to every
+start: --no-bytecode-cache measures that case. Then, for this checkout, where the time goes per cycle (in process).
 
-    .venv/bin/python benchmarks/bench_virtual.py [--duration 60] [--runs 5]
+    .venv/bin/python benchmarks/bench_virtual.py [--runs 5] [--baseline REV] [--hour] [--no-bytecode-cache]
 """
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
-from legnet.clocks import VirtualClock
-from legnet.config import from_dict
-from legnet.network import VirtualNetwork, run_virtual_network
-from protocol.frames import encode_sync
+ROOT = Path(__file__).resolve().parent.parent
+BASELINE = "9894d2a"  # main with the stream pins only, before any optimisation of issue 12
+
+CASES = {
+    "default 60 s (pose)": (["--duration", "60"], 60.0, "speed >= 100x"),
+    "--no-pose 60 s": (["--duration", "60", "--no-pose"], 60.0, "speed >= 200x"),
+    "start-up (3 cycles, pose)": (["--duration", "0.01"], None, "wall <= 0.3 s"),
+    "start-up (3 cycles, --no-pose)": (["--duration", "0.01", "--no-pose"], None, ""),
+}
+
+
+def run_rusage(tree: Path, args: list[str], env: dict) -> tuple[float, float, int, dict]:
+    """(wall s, cpu s, peak RSS KiB, JSON summary) of one `python -m legnet run --clock virtual --json --quiet ...`,
+    the child's CPU time and peak RSS from wait4."""
+    cmd = [sys.executable, "-m", "legnet", "run", "--clock", "virtual", "--json", "--quiet", *args]
+    with tempfile.TemporaryFile() as out:
+        t = time.perf_counter()
+        p = subprocess.Popen(cmd, cwd=tree, env=env, stdout=out, stderr=subprocess.DEVNULL)
+        _, status, ru = os.wait4(p.pid, 0)
+        wall = time.perf_counter() - t
+        p.returncode = os.waitstatus_to_exitcode(status)
+        if p.returncode != 0:
+            raise SystemExit(f"{tree}: {' '.join(args)} failed with {p.returncode}")
+        out.seek(0)
+        return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss, json.loads(out.read())
+
+
+def unpack(rev: str, into: Path) -> Path:
+    tree = into / f"legnet-{rev}"
+    tree.mkdir()
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+    return tree
 
 
 def breakdown(cycles: int = 6000) -> dict[str, float]:
-    """Per-cycle cost of each stage, measured by driving the stages directly (no event loop)."""
+    """Per-cycle cost of each stage of this checkout, measured by driving the stages directly (no event loop)."""
+    sys.path.insert(0, str(ROOT))
+    from legnet.clocks import VirtualClock
+    from legnet.config import from_dict
+    from legnet.network import VirtualNetwork
+    from protocol.frames import encode_sync
+
     cfg = from_dict({"run": {"clock": "virtual"}})
     net = VirtualNetwork(cfg, VirtualClock())
     p, m = cfg.protocol, net.master
@@ -46,27 +96,51 @@ def breakdown(cycles: int = 6000) -> dict[str, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--baseline", default=BASELINE, help=f"older revision to compare with (default {BASELINE})")
+    ap.add_argument("--hour", action="store_true", help="also one hour of link time, --no-pose, once each")
+    ap.add_argument("--no-bytecode-cache", action="store_true", help="compile every module at every start")
     args = ap.parse_args()
-    cfg = from_dict({"run": {"clock": "virtual"}})
-    n = round(args.duration * cfg.protocol.cycle_hz)
-    walls = []
-    for _ in range(args.runs):
-        t = time.perf_counter()
-        _, summary = run_virtual_network(cfg, VirtualClock(), n)
-        walls.append(time.perf_counter() - t)
-        assert summary["cycles"] == n
-    med = statistics.median(walls)
-    print(f"virtual clock, full network, {args.duration:g} link seconds ({n} cycles), {args.runs} runs")
-    print(f"  wall seconds: median {med:.3f}  (min {min(walls):.3f}, max {max(walls):.3f})")
-    print(f"  speed: {args.duration / med:.1f}x real time  (target 100x)   per cycle: {med / n * 1e6:.1f} us")
+    with tempfile.TemporaryDirectory(prefix="legnet-bench-") as tmp:
+        tmp = Path(tmp)
+        trees = {"old": unpack(args.baseline, tmp), "new": ROOT}
+        env = dict(os.environ)
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        if args.no_bytecode_cache:
+            env["PYTHONDONTWRITEBYTECODE"] = "1"
+        else:
+            env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
+        env["LEGNET_CACHE_DIR"] = str(tmp / "cache")  # a warm calibration cache, made by the warm-up runs below
+        for tree in trees.values():
+            run_rusage(tree, ["--duration", "0.01"], env)  # warm: bytecode, calibration cache, page cache
+        load = os.getloadavg()
+        print(f"whole process, `python -m legnet run --clock virtual --json --quiet ...`, median of {args.runs}, "
+              f"old = {args.baseline}, new = this checkout; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
+              f"{'; no bytecode cache' if args.no_bytecode_cache else ''}")
+        digests = {}
+        for name, (extra, link_s, target) in CASES.items():
+            walls = {"old": [], "new": []}
+            for _ in range(args.runs):
+                for which, tree in trees.items():
+                    wall, _, _, s = run_rusage(tree, extra, env)
+                    walls[which].append(wall)
+                    digests.setdefault((name, which), s["stream_digest"])
+            med = {k: statistics.median(v) for k, v in walls.items()}
+            fig = {k: (f"{link_s / v:6.1f}x" if link_s else f"{v:6.3f} s") for k, v in med.items()}
+            print(f"  {name:32s} old {med['old']:6.3f} s ({fig['old'].strip()})   new {med['new']:6.3f} s "
+                  f"({fig['new'].strip()})   new/old wall {med['new'] / med['old']:.2f}   target {target}")
+        same = all(digests[(n, "old")] == digests[(n, "new")] for n in CASES)
+        print(f"  stream digests old == new in every case: {same}")
+        if args.hour:
+            for which, tree in trees.items():
+                w60, _, rss60, _ = run_rusage(tree, ["--duration", "60", "--no-pose"], env)
+                wall, cpu, rss, s = run_rusage(tree, ["--duration", "3600", "--no-pose"], env)
+                print(f"  one hour --no-pose, {which}: {wall:.1f} s wall ({3600 / wall:.1f}x), cpu {cpu:.1f} s, "
+                      f"peak RSS {rss / 1024:.1f} MiB (60 s run: {rss60 / 1024:.1f} MiB), cycles {s['cycles']}; target <= 30 s")
     parts = breakdown()
-    total = med / n * 1e6
-    print("  where the time goes, per cycle:")
+    print("  this checkout, per cycle, stages driven directly (no event loop):")
     for name, us in parts.items():
         print(f"    {us:6.1f} us  {name}")
-    print(f"    {total - sum(parts.values()):6.1f} us  the rest: asyncio loop, master cycle loop, clock")
 
 
 if __name__ == "__main__":

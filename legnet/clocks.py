@@ -17,6 +17,7 @@ import os
 import selectors
 import sys
 import time
+from array import array
 from typing import Awaitable, Callable, TypeVar
 
 T = TypeVar("T")
@@ -198,13 +199,50 @@ class _TimerFd:
         os.close(self.fd)
 
 
+class SpinBudget:
+    """How early to arm the timer before a precise deadline, sized from the timer's own measured lateness (issue 12).
+
+    Armed ``spin`` early, a timer that wakes L late leaves spin - L to spin (CPU) if L < spin, and makes the deadline
+    L - spin late otherwise. So the spin follows a high quantile of L: every ``EVERY`` precise waits it becomes the
+    ``QUANTILE`` of the last ``WINDOW`` wake-up latenesses plus ``MARGIN_NS``, never more than ``ceiling_ns`` (the
+    configured spin_us) and never less than the margin; until the first measurements it is the ceiling. realtime.md:
+    a timerfd wakes 84 us late at p50 and 233 us at p99 on an idle VM, so a fixed 300 us spins ~216 us a cycle (6.5 % of
+    a core at 300 Hz) for a tail the quantile covers with less; when the machine is loaded and L grows past the ceiling,
+    cycles start late, and the master counts and reports them (overruns beyond the slack)."""
+
+    WINDOW = 512
+    EVERY = 64
+    QUANTILE = 0.995
+    MARGIN_NS = 20_000
+
+    def __init__(self, ceiling_ns: int, adaptive: bool = True):
+        self.ceiling_ns = max(int(ceiling_ns), 0)
+        self.adaptive = adaptive
+        self.spin_ns = self.ceiling_ns
+        self._ring = array("q", bytes(8 * self.WINDOW))
+        self._n = 0
+
+    def add(self, wake_lateness_ns: int) -> None:
+        """One precise wait's timer lateness: when it woke, minus when the timer was armed for."""
+        self._ring[self._n % self.WINDOW] = wake_lateness_ns
+        self._n += 1
+        if self.adaptive and self._n % self.EVERY == 0:
+            window = sorted(self._ring[:min(self._n, self.WINDOW)])
+            q = window[min(len(window) - 1, int(self.QUANTILE * len(window)))]
+            self.spin_ns = min(self.ceiling_ns, max(self.MARGIN_NS, q + self.MARGIN_NS))
+
+
 class RealtimeClock(Clock):
-    """Link time = CLOCK_MONOTONIC. ``spin_us``: how early the timer is armed for a precise wake, then spun."""
+    """Link time = CLOCK_MONOTONIC. ``spin_us``: at most this early the timer is armed for a precise wake, the rest
+    spun; how early exactly follows the timer's measured lateness (``SpinBudget``; ``adaptive=False``: always
+    ``spin_us``)."""
 
     virtual = False
 
-    def __init__(self, spin_us: float = 300.0):
-        self.spin_ns = int(spin_us * 1000)
+    def __init__(self, spin_us: float = 300.0, adaptive: bool = True):
+        self.spin = SpinBudget(int(spin_us * 1000), adaptive)
+        self.spun_ns = 0  # time spent spinning before precise deadlines (CPU the spin costs)
+        self.precise_waits = 0
         self._timer: _TimerFd | None = None
         self._waiters: list[tuple[int, int, asyncio.Future]] = []
         self._armed_for: int | None = None
@@ -241,10 +279,15 @@ class RealtimeClock(Clock):
             self._armed_for = self._waiters[0][0]
             self._timer.arm(self._armed_for)
 
+    @property
+    def spin_ns(self) -> int:
+        return self.spin.spin_ns
+
     async def sleep_until(self, t_ns: int, precise: bool = False) -> int:
         self._ensure_timer()
-        wake_at = t_ns - self.spin_ns if precise else t_ns
-        if wake_at > time.monotonic_ns():
+        wake_at = t_ns - self.spin.spin_ns if precise else t_ns
+        slept = wake_at > time.monotonic_ns()
+        if slept:
             fut = self._loop.create_future()
             if self._timer is None:  # no timerfd: a plain loop timer, armed 2 ms early (realtime.md)
                 self._loop.call_at((wake_at - 2_000_000) / 1e9 if precise else wake_at / 1e9, lambda: fut.done() or fut.set_result(None))
@@ -258,8 +301,13 @@ class RealtimeClock(Clock):
             await asyncio.sleep(0)
         now = time.monotonic_ns()
         if precise:
+            if slept and self._timer is not None:
+                self.spin.add(now - wake_at)
+            self.precise_waits += 1
+            start = now
             while now < t_ns:  # the last stretch: a timer cannot hit a deadline to the microsecond, a spin can
                 now = time.monotonic_ns()
+            self.spun_ns += now - start
         return now
 
     def close(self) -> None:

@@ -83,3 +83,51 @@ def test_realtime_clock_wakes_at_or_after_the_deadline():
 def test_make_clock_rejects_unknown_kind():
     with pytest.raises(ValueError, match="realtime"):
         make_clock("fast")
+
+
+def test_spin_budget_follows_the_timers_lateness_quantile_within_its_bounds():
+    """The adaptive spin (issue 12): the 99.5th percentile of the last 512 wake-up latenesses + 20 us, re-sized every
+    64 precise waits, never above the configured spin nor below the margin; fixed when not adaptive."""
+    from legnet.clocks import SpinBudget
+
+    b = SpinBudget(300_000)
+    for i in range(63):
+        b.add(80_000)
+    assert b.spin_ns == 300_000  # not yet measured: the ceiling
+    b.add(80_000)
+    assert b.spin_ns == 100_000  # 80 us late every time: 80 + 20
+    for i in range(512):
+        b.add(50_000 + (150_000 if i % 100 == 0 else 0))  # a 1 % tail at 200 us
+    assert b.spin_ns == 220_000  # the tail is inside the 99.5th percentile
+    for i in range(512):
+        b.add(1_000_000)  # a loaded machine: the timer is 1 ms late
+    assert b.spin_ns == 300_000  # capped at the configured spin
+    for i in range(512):
+        b.add(0)
+    assert b.spin_ns == SpinBudget.MARGIN_NS
+    fixed = SpinBudget(300_000, adaptive=False)
+    for i in range(1024):
+        fixed.add(10_000)
+    assert fixed.spin_ns == 300_000
+
+
+def test_realtime_clock_measures_its_timer_and_spins_to_the_deadline():
+    """Behaviour only (no timing figure is asserted): precise waits are never early, are measured, and spinning is
+    accounted."""
+    import time as _time
+
+    from legnet.clocks import RealtimeClock, SpinBudget
+
+    clock = RealtimeClock(300.0)
+
+    async def main():
+        out = []
+        for _ in range(70):
+            t = _time.monotonic_ns() + 2_000_000
+            out.append((t, await clock.sleep_until(t, precise=True)))
+        return out
+
+    woke = clock.run(main)
+    assert all(w >= t for t, w in woke)
+    assert clock.precise_waits == 70 and clock.spun_ns > 0
+    assert SpinBudget.MARGIN_NS <= clock.spin_ns <= 300_000

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
 
 from legnet.cli.common import (
@@ -56,10 +57,8 @@ def cmd_master(args) -> int:
         consumers.append(server.consumer)
     run = MasterRun(cfg, args.link, recorder)
     status = status_reporter(sys.stderr, sys.stderr.isatty()) if show_status(args) else None
-    try:
+    try:  # a link that cannot be used or never came up: LinkError, one line from the CLI's main
         summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval, consumers=consumers)
-    except LinkError as exc:
-        raise ConfigError(str(exc)) from None
     finally:
         if recorder is not None:
             recorder.close()
@@ -67,6 +66,9 @@ def cmd_master(args) -> int:
             server.stop()
     if live is not None:
         summary["pose"] = live.summary()
+    if recorder is not None:
+        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles,
+                                "frames_reordered_late": recorder.frames_reordered_late}
     emit(summary, args.json)
     return 0
 
@@ -91,15 +93,14 @@ def cmd_slaves(args) -> int:
     try:
         ids = parse_ids(args.ids, cfg.protocol.n_slaves)
         faults = parse_faults(args.fault)
-        summary = run_slaves(cfg, args.link, ids, faults, args.duration or cfg.run.duration_s or None, log=log)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
+    summary = run_slaves(cfg, args.link, ids, faults, args.duration or cfg.run.duration_s or None, log=log)
     emit(summary, args.json)
     return 0
 
 
 def cmd_bridge(args) -> int:
-    from legnet.links.url import LinkError
     from legnet.roles.bridge import run_bridge
 
     cfg = config_from_args(args)
@@ -113,8 +114,6 @@ def cmd_bridge(args) -> int:
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
         summary = run_bridge(cfg, args.link_a, args.link_b, args.duration or cfg.run.duration_s or None, recorder, log=log)
-    except LinkError as exc:
-        raise ConfigError(str(exc)) from None
     finally:
         if recorder is not None:
             recorder.close()
@@ -128,6 +127,7 @@ def cmd_conformance(args) -> int:
     import tempfile
     import time
 
+    from legnet.files import AtomicOutputs
     from legnet.links.url import LinkError, parse_link_url
 
     try:
@@ -140,12 +140,17 @@ def cmd_conformance(args) -> int:
                 raise ConfigError(f"avr:// needs {', '.join(missing_tools())}: {INSTALL_HINT}")
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
+    if not args.timeout > 0:
+        raise ConfigError(f"--timeout {args.timeout}: must be above 0 seconds")
+    outputs = AtomicOutputs()
+    junit = outputs.path(args.junit, "--junit") if args.junit else None
     fd, results_path = tempfile.mkstemp(suffix=".json")
     os.close(fd)
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "legnet.conformance",
-           "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic"]
-    if args.junit:
-        cmd += ["--junitxml", args.junit]
+           "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic",
+           "--legnet-target-timeout", str(args.timeout)]
+    if junit:
+        cmd += ["--junitxml", junit]
     if args.k:
         cmd += ["-k", args.k]
     fd, progress_path = tempfile.mkstemp(suffix=".jsonl")
@@ -184,9 +189,17 @@ def cmd_conformance(args) -> int:
                 break
             time.sleep(0.1)
         reader.join(5)
+    except BaseException:  # Ctrl-C: stop the suite too, promptly (SIGINT, then SIGKILL if it does not end)
+        outputs.discard()
+        raise
     finally:
         if proc.poll() is None:
-            proc.kill()
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
         os.unlink(progress_path)
     try:
         with open(results_path) as f:
@@ -195,9 +208,14 @@ def cmd_conformance(args) -> int:
         results = []
     finally:
         os.unlink(results_path)
+    if isinstance(results, dict) and "target_error" in results:
+        outputs.discard()
+        raise LinkError(results["target_error"])
     if not results:
-        sys.stderr.write("".join(captured)[-3000:])
-        raise ConfigError(f"conformance suite did not run against {args.target}")
+        outputs.discard()
+        last = next((ln for ln in reversed("".join(captured).splitlines()) if ln.strip()), "no output")
+        raise ConfigError(f"conformance suite did not run against {args.target}: {last.strip()[:200]}")
+    outputs.commit()
     if args.json:
         json.dump({"target": args.target, "results": results, "exit_status": proc.returncode}, sys.stdout)
         sys.stdout.write("\n")
@@ -255,4 +273,6 @@ def register(sub) -> None:
     conf.add_argument("--junit", metavar="FILE.xml", help="JUnit XML report")
     conf.add_argument("--json", action="store_true")
     conf.add_argument("-k", metavar="EXPR", help="only tests matching the pytest expression")
+    conf.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
+                      help="target timeout: how long the link may take to come up and a slave to answer (default 10)")
     conf.set_defaults(func=cmd_conformance)

@@ -1,56 +1,117 @@
-"""Real-time clock: cycle-start lateness and CPU of the full network on the real-time clock.
+"""Real-time clock: CPU and cycle-start lateness of `legnet run` at 300 Hz, whole process, next to an older revision.
 
-Targets (issue 2), 60 s on an idle machine: cycle-start lateness p99 at most 100 us; master process CPU at most 20 % of one
-core. Prints each run and the medians over --runs runs.
+Targets (issue 12), on an idle machine: the whole process (`legnet run --duration 40 --json --quiet`, live pose on)
+at most 10 % of one core over 40 s, with cycle-start lateness p99 at most 50 us. Each figure is the median of --runs
+runs; old (--baseline, default the commit before the performance work, unpacked with `git archive`) and new (this
+checkout) are interleaved so both see the same load. CPU is the child's user + system time (wait4) over its wall time,
+start-up included. ``--curve`` then runs this checkout with fixed spins and with the adaptive one: the trade-off of
+spin budget against lateness p99 and CPU. Prints the load average: figures on a loaded machine are what they are
+(under load the timer wakes late; the master counts the cycles it had to skip as overruns and never mislabels a sample).
 
-    .venv/bin/python benchmarks/bench_realtime.py [--duration 60] [--runs 3] [--spin-us 300]
+    .venv/bin/python benchmarks/bench_realtime.py [--duration 40] [--runs 5] [--curve] [--curve-only] [--no-pose]
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
-from legnet.clocks import RealtimeClock
-from legnet.config import from_dict
-from legnet.network import run_virtual_network
+ROOT = Path(__file__).resolve().parent.parent
+BASELINE = "9894d2a"
 
 
-def one_run(duration: float, spin_us: float, pose: bool = False) -> dict:
-    cfg = from_dict({"run": {"clock": "realtime", "spin_us": spin_us}})
-    n = round(duration * cfg.protocol.cycle_hz)
-    consumers = []
-    if pose:  # the live pose estimator on the stream, as `legnet run` has it by default
-        from legnet.analysis.estimation import LivePose, virtual_calibration
+def one_run(tree: Path, duration: float, env: dict, pose: bool = True, extra_config: str | None = None) -> dict:
+    cmd = [sys.executable, "-m", "legnet", "run", "--duration", str(duration), "--json", "--quiet"]
+    if not pose:
+        cmd.append("--no-pose")
+    with tempfile.TemporaryDirectory() as tmp:
+        if extra_config:
+            cfg = Path(tmp) / "run.toml"
+            cfg.write_text(extra_config)
+            cmd += ["--config", str(cfg)]
+        with tempfile.TemporaryFile() as out:
+            t = time.perf_counter()
+            p = subprocess.Popen(cmd, cwd=tree, env=env, stdout=out, stderr=subprocess.DEVNULL)
+            _, status, ru = os.wait4(p.pid, 0)
+            wall = time.perf_counter() - t
+            if os.waitstatus_to_exitcode(status) != 0:
+                raise SystemExit(f"{tree}: {' '.join(cmd)} failed")
+            out.seek(0)
+            s = json.loads(out.read())
+    bad = sum(c["missing"] + c["corrupt"] + c["late"] for c in s["slaves"].values())
+    spin = s.get("spin", {})
+    return {**s["lateness_us"], "overruns": s["overruns"], "cycles": s["cycles"], "bad_samples": bad,
+            "cpu_pct": 100 * (ru.ru_utime + ru.ru_stime) / wall, "spin_us": spin.get("us"), "spin_cpu_pct": spin.get("cpu_pct")}
 
-        live = LivePose(virtual_calibration(cfg)[0], cfg.robot.hip_positions_m)
-        consumers.append(lambda net: live.attach(net))
-    cpu0, wall0 = time.process_time(), time.perf_counter()
-    _, s = run_virtual_network(cfg, RealtimeClock(spin_us), n, consumers=consumers)
-    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-    missing = sum(c["missing"] + c["corrupt"] + c["late"] for c in s["slaves"].values())
-    return {**s["lateness_us"], "overruns": s["overruns"], "cpu_pct": 100 * cpu / wall, "cycles": s["cycles"], "bad_samples": missing}
+
+def unpack(rev: str, into: Path) -> Path:
+    tree = into / f"legnet-{rev}"
+    tree.mkdir()
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+    return tree
+
+
+def line(r: dict) -> str:
+    spin = f"  spin {r['spin_us']:.0f} us ({r['spin_cpu_pct']:.1f} % cpu)" if r.get("spin_us") is not None else ""
+    return (f"lateness p50 {r['p50']:.1f} us  p99 {r['p99']:.1f} us  max {r['max']:.1f} us  overruns "
+            f"{r['overruns']}/{r['cycles']}  bad samples {r['bad_samples']}  cpu {r['cpu_pct']:.1f} %{spin}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--spin-us", type=float, default=300.0)
-    ap.add_argument("--pose", action="store_true", help="also run the live pose estimator on the stream")
+    ap.add_argument("--duration", type=float, default=40.0)
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--baseline", default=BASELINE)
+    ap.add_argument("--no-pose", action="store_true", help="without the live pose estimator")
+    ap.add_argument("--curve", action="store_true", help="also the spin trade-off curve of this checkout")
+    ap.add_argument("--curve-only", action="store_true", help="only the curve")
+    ap.add_argument("--spins", default="0,50,100,150,200,300", help="fixed spins (us) for the curve")
     args = ap.parse_args()
-    print(f"real-time clock, full network{' + live pose' if args.pose else ''}, {args.duration:g} s x {args.runs} runs, spin {args.spin_us:g} us, "
-          f"load average {os.getloadavg()[0]:.2f}")
-    runs = []
-    for i in range(args.runs):
-        r = one_run(args.duration, args.spin_us, args.pose)
-        runs.append(r)
-        print(f"  run {i}: lateness p50 {r['p50']:.1f} us  p99 {r['p99']:.1f} us  max {r['max']:.1f} us  "
-              f"overruns {r['overruns']}/{r['cycles']}  cpu {r['cpu_pct']:.1f} %  bad samples {r['bad_samples']}")
-    med = {k: statistics.median(r[k] for r in runs) for k in ("p50", "p99", "max", "cpu_pct", "overruns")}
-    print(f"  median: lateness p50 {med['p50']:.1f} us  p99 {med['p99']:.1f} us (target <= 100)  max {med['max']:.1f} us  "
-          f"overruns {med['overruns']:.0f}  cpu {med['cpu_pct']:.1f} % of one core (target <= 20)")
+    pose = not args.no_pose
+    env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    with tempfile.TemporaryDirectory(prefix="legnet-bench-") as tmp:
+        tmp = Path(tmp)
+        env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
+        env["LEGNET_CACHE_DIR"] = str(tmp / "cache")
+        if not args.curve_only:
+            trees = {"old": unpack(args.baseline, tmp), "new": ROOT}
+            for tree in trees.values():
+                one_run(tree, 0.05, env, pose)  # warm-up: bytecode, calibration cache
+            load = os.getloadavg()
+            print(f"real-time clock, `legnet run --duration {args.duration:g} --json --quiet{'' if pose else ' --no-pose'}`, "
+                  f"whole process, median of {args.runs}, old = {args.baseline}; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+            runs = {"old": [], "new": []}
+            for i in range(args.runs):
+                for which, tree in trees.items():
+                    r = one_run(tree, args.duration, env, pose)
+                    runs[which].append(r)
+                    print(f"  run {i} {which}: {line(r)}", flush=True)
+            for which, rs in runs.items():
+                med = {k: statistics.median(r[k] for r in rs) for k in ("p50", "p99", "max", "cpu_pct", "overruns", "bad_samples", "cycles")}
+                sp = [r["spin_us"] for r in rs if r["spin_us"] is not None]
+                med["spin_us"] = statistics.median(sp) if sp else None
+                med["spin_cpu_pct"] = statistics.median(r["spin_cpu_pct"] for r in rs) if sp else None
+                print(f"  median {which}: {line(med)}")
+            print("  targets: cpu <= 10 % of one core, lateness p99 <= 50 us (idle machine)")
+        if args.curve or args.curve_only:
+            one_run(ROOT, 0.05, env, pose)
+            load = os.getloadavg()
+            print(f"spin trade-off, this checkout, {args.duration:g} s each; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+            from legnet.clocks import SpinBudget  # noqa: E402  (this checkout's)
+
+            for spin in [float(x) for x in args.spins.split(",")]:
+                r = one_run(ROOT, args.duration, env, pose, f"[run]\nspin_us = {spin}\nspin_adaptive = false\n")
+                print(f"  fixed {spin:5.0f} us: {line(r)}", flush=True)
+            r = one_run(ROOT, args.duration, env, pose)
+            print(f"  adaptive (q{SpinBudget.QUANTILE} + {SpinBudget.MARGIN_NS // 1000} us, at most 300 us): {line(r)}")
 
 
 if __name__ == "__main__":

@@ -41,7 +41,8 @@ class RunParams:
     duration_s: float = 0.0  # link seconds; 0 = until Ctrl-C
     queue_length: int = 1024  # per-subscriber record queue
     status_interval_s: float = 1.0  # link seconds between status lines
-    spin_us: float = 300.0  # real-time clock: timer armed this early, then spin (realtime.md)
+    spin_us: float = 300.0  # real-time clock: timer armed at most this early, then spin (realtime.md)
+    spin_adaptive: bool = True  # size the spin from the timer's measured lateness (clocks.SpinBudget); false: always spin_us
 
     RANGES = {
         "seed": (0, 2**63 - 1),

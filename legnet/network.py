@@ -14,9 +14,10 @@ from firmware_sim.robot import VirtualRobot
 from legnet.clocks import Clock
 from legnet.config import Config
 from legnet.links.base import MASTER_NODE, VirtualRadioPort
+from legnet.links.bitphy import make_radio
 from legnet.links.radio import VirtualRadio
 from legnet.links.transport import arrivals
-from legnet.master import START_LEAD_NS, Master
+from legnet.master import START_LEAD_NS, Master, lead_in_ns
 from legnet.slaves import build_slaves
 from protocol.coding import undetected_symbol_error_probability
 from protocol.frames import SampleStatus
@@ -70,9 +71,9 @@ class VirtualNetwork:
         params = config.protocol
         seed = config.run.seed
         self.schedule = CycleSchedule(params)
-        self.epoch_ns = clock.now_ns() + START_LEAD_NS
+        self.epoch_ns = clock.now_ns() + START_LEAD_NS + lead_in_ns(params)  # lead-in syncs before cycle 0 (SPEC 8.1)
         self.robot, self.sampler = build_robot(config)
-        self.radio = VirtualRadio(params, config.link, seed)
+        self.radio = make_radio(params, config.link, seed)  # frame- or bit-level ([link] phy, SPEC 10)
         self.port = VirtualRadioPort(self.radio)
         self.slaves = build_slaves(config, range(len(config.slaves)), self.epoch_ns, self.sampler)
         for address, fw in enumerate(self.slaves):
@@ -139,7 +140,7 @@ class VirtualNetwork:
             await node.link.wait_up(5.0)
         # cycle 0 starts a lead after *now*: building the network (and connecting real slaves) took time on a real
         # clock; never earlier than planned
-        self.epoch_ns = max(self.epoch_ns, self.clock.now_ns() + START_LEAD_NS)
+        self.epoch_ns = max(self.epoch_ns, self.clock.now_ns() + START_LEAD_NS + lead_in_ns(self.config.protocol))
         for sh in self._shifted:
             sh.epoch_ns = self.epoch_ns
         try:

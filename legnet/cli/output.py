@@ -43,6 +43,8 @@ def render_summary(summary: dict) -> str:
         elif isinstance(v, dict):
             if v:
                 lines.append(f"{key}: " + ", ".join(f"{k} {_scalar(x)}" for k, x in _flat(v)))
+        elif isinstance(v, list) and all(not isinstance(x, (dict, list)) for x in v):
+            lines.append(f"{key}: " + (" ".join(_scalar(x) for x in v) if v else "(none)"))
         elif isinstance(v, list):
             lines.append(f"{key}: {len(v)}" + ("" if v else " (none)"))
             for item in v[:20]:

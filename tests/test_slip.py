@@ -324,6 +324,9 @@ def test_legnet_slip_bad_input_is_one_line_and_non_zero(tmp_path, capsys):
     assert "--mass" in capsys.readouterr().err
     assert main(["slip", str(p), "--mass", "10", "--cycle-time", "0.5"]) == 2
     assert "--speed" in capsys.readouterr().err
+    assert main(["slip", str(p), "--mass", "10", "--cycle-time", "0.5", "--speed", "1", "--plot",
+                 str(tmp_path / "no" / "f.png")]) == 2
+    assert "does not exist" in capsys.readouterr().err
 
 
 def test_legnet_slip_says_a_walk_is_not_running(tmp_path, capsys):

@@ -30,11 +30,18 @@ def finite_or_none(obj):
     return obj
 
 
+def best_and_worst(errors) -> tuple[int | None, int | None]:
+    """Indices of the smallest and largest finite error (None, None when there is none)."""
+    e = np.asarray(errors, dtype=float)
+    if not np.isfinite(e).any():
+        return None, None
+    return int(np.nanargmin(np.where(np.isfinite(e), e, np.nan))), int(np.nanargmax(np.where(np.isfinite(e), e, np.nan)))
+
+
 def report(analysis: slipfit.RunningAnalysis, inputs: dict) -> dict:
     """The result of one analysis as plain data (JSON-ready apart from NaN, see ``finite_or_none``)."""
     steps = analysis.steps
-    best = int(np.nanargmin([s.errors.l2_avg for s in steps])) if steps else None
-    worst = int(np.nanargmax([s.errors.l2_avg for s in steps])) if steps else None
+    best, worst = best_and_worst([s.errors.l2_avg for s in steps])
     return {"inputs": inputs, "spectrum": analysis.spectrum._asdict(), "strides": len(analysis.strides),
             "table1": slipfit.table1(steps), "steps": [s.summary() for s in steps],
             "skipped": [{"stride": k, "minimum": m, "reason": r} for k, m, r in analysis.skipped],
@@ -93,8 +100,10 @@ def steps_plot(analysis: slipfit.RunningAnalysis, path, title: str = "") -> None
     import matplotlib.pyplot as plt
 
     steps = analysis.steps
-    errs = [s.errors.l2_avg for s in steps]
-    chosen = [("worst", steps[int(np.nanargmax(errs))]), ("best", steps[int(np.nanargmin(errs))])]
+    best, worst = best_and_worst([s.errors.l2_avg for s in steps])
+    if best is None:  # no finite error (every SLIP fell): show the first step
+        best = worst = 0
+    chosen = [("worst", steps[worst]), ("best", steps[best])]
     fig, axes = plt.subplots(4, 4, figsize=(15, 11))
     fig.subplots_adjust(hspace=0.6)
     units = ("m", "m/s", "m/s²", "z m", "m", "m/s", "m/s²", "m")

@@ -354,7 +354,7 @@ def connect(scheduler: str | None, workers: int):
     if scheduler:
         try:
             return Client(scheduler, timeout=10), None
-        except (OSError, TimeoutError) as exc:
+        except (OSError, TimeoutError, ValueError) as exc:  # ValueError: not an address (no port, unknown protocol)
             raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
     cluster = local_cluster(workers)
     return Client(cluster), cluster

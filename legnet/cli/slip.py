@@ -19,6 +19,19 @@ def _positive(name: str, value, required: bool = True):
     return value
 
 
+def _check_output(flag: str, path) -> None:
+    """An output's folder must exist before any work is done (outputs are written atomically at the end)."""
+    from pathlib import Path
+
+    if path is None:
+        return
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{flag} {path} is a directory")
+    if not (p.parent if str(p.parent) else Path(".")).is_dir():
+        raise ConfigError(f"{flag} {path}: folder {p.parent} does not exist")
+
+
 def _emit(rep: dict, as_json: bool, render) -> None:
     from legnet.analysis.slip import finite_or_none
 
@@ -34,6 +47,7 @@ def cmd_slip(args) -> int:
 
     if (args.file is None) == (args.from_legnet is None):
         raise ConfigError("give a force-plate CSV or --from-legnet RUN.mcap (one of them)")
+    _check_output("--plot", args.plot)
     try:
         if args.from_legnet is not None:
             return _slip_from_legnet(args)
@@ -170,6 +184,8 @@ def _sweep(args, sw) -> int:
                             "installed here; use --world slip")
     if args.workers < 1:
         raise sw.SweepError("--workers must be at least 1")
+    _check_output("--plot", args.plot)
+    _check_output("--summary", args.summary)
     _positive("--duration", args.duration)
     sections = _sweep_sections()
     fixed = dict(sw.SWEEP_BASE)

@@ -2,7 +2,8 @@
 worker processes, and the scaling from 1 to 2. Each point is a MuJoCo run (the heavy robot jogging, where its steps
 look like a SLIP) through the virtual force plate and the SLIP analysis, as `legnet sweep --world mujoco` runs them.
 Cluster start-up and shutdown are timed apart from the points. The grid is the same for every run; each run writes a
-fresh results file.
+fresh results file. Each run also prints the mean wall time of one point inside its worker: when it grows with the
+number of workers, the workers are competing for cores (other processes on the machine), not waiting on Dask.
 
     .venv/bin/python benchmarks/bench_sweep.py [--points 12] [--duration 3] [--runs 3] [--world mujoco|slip]
 """
@@ -37,6 +38,7 @@ def one_run(workers: int, points, world: str, options: dict, header: dict) -> tu
     cluster.close()
     t3 = time.perf_counter()
     counts = {k: sum(r["status"] == k for r in rows) for k in sw.STATUSES}
+    counts["mean_point_wall_s"] = round(float(np.mean([r["wall_s"] for r in rows])), 3)  # inside the worker
     return t1 - t0, t2 - t1, t3 - t2, counts
 
 

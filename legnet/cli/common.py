@@ -1,7 +1,6 @@
 """What the verbs share: configuration from options, the status line, summaries, one JSON object or a table."""
 from __future__ import annotations
 
-import json
 import sys
 import time
 
@@ -81,6 +80,16 @@ def status_reporter(stream, tty: bool, extra=None, wall_interval_s: float = 0.0)
     return status
 
 
+def pose_off_reason(cfg) -> str | None:
+    """Why the live pose estimator cannot run on this configuration, or None. The tripod pose (seed 3-5) reads one
+    slave per leg of the hexapod: another number of slaves is a network the estimator has no model for."""
+    legs = len(cfg.robot.hip_positions_m)
+    if cfg.protocol.n_slaves != legs:
+        return (f"pose estimator off: it reads one slave per leg of the {legs}-legged robot, and protocol.n_slaves is "
+                f"{cfg.protocol.n_slaves} (--no-pose silences this note)")
+    return None
+
+
 def print_summary(summary: dict, out) -> None:
     out.write(
         f"cycles {summary['cycles']}  link {summary['link_seconds']:.2f} s  wall {summary['wall_seconds']:.2f} s  "
@@ -91,7 +100,9 @@ def print_summary(summary: dict, out) -> None:
     for sid, c in summary["slaves"].items():
         out.write(f"{sid:>5} " + " ".join(f"{c[k]:>14}" for k in keys) + "\n")
     lat = summary["lateness_us"]
-    if summary.get("pose"):
+    if summary.get("pose") and "off" in summary["pose"]:
+        out.write(summary["pose"]["off"] + "\n")
+    elif summary.get("pose"):
         p = summary["pose"]
         last = p["last_valid"]
         out.write(f"pose estimates {p['estimates']} ({p['valid']} valid in tripod support), update p99 {p['update_us']['p99']:.1f} us"
@@ -120,13 +131,27 @@ def add_protocol_flags(p) -> None:
     p.add_argument("--bits", type=int, help="sample resolution (protocol.sample_bits)")
 
 
-def read_recording_or_exit(path):
+def read_recording_or_exit(path, progress: bool = False):
+    """The recording, or one clear error; ``progress``: a progress bar by bytes on a terminal (legnet/cli/progress.py)."""
     from legnet.records.recording import read_recording
 
     from legnet.files import FileArgumentError, check_input_file
 
     check_input_file(path, "recording")
     try:
+        if progress:
+            import os
+
+            from legnet.cli.progress import progress as bar
+
+            with bar(os.path.getsize(path), f"reading {path}", True) as advance:
+                done = [0]
+
+                def moved(pos):
+                    advance(pos - done[0])
+                    done[0] = pos
+
+                return read_recording(path, on_progress=moved)
         return read_recording(path)
     except OSError as exc:
         raise FileArgumentError(f"recording {path}: {exc.strerror or exc}") from None

@@ -6,7 +6,7 @@ import json
 import sys
 
 from legnet.cli.common import read_recording_or_exit
-from legnet.cli.progress import table
+from legnet.cli.progress import interactive, table
 from legnet.config import ConfigError
 
 EXPORT_EXAMPLES = """examples:
@@ -14,7 +14,7 @@ EXPORT_EXAMPLES = """examples:
   legnet export run.mcap --to parquet --out run/ --channels cycles pose legs link
   legnet export run.mcap --to csv --out frames.csv --channels frames  # every frame on the link
   legnet export run.mcap --layout legnet-layout.json                  # the Foxglove layout, to import in Foxglove
-channels: cycles, frames, pose, legs, link, or any JSON topic of the recording (docs/recording.md lists the columns)
+channels: cycles, frames, pose, legs, link, mgmt, truth, or any JSON topic of the recording (docs/recording.md lists the columns)
 """
 
 
@@ -23,7 +23,7 @@ def cmd_export(args) -> int:
 
     if (args.to is None) != (args.out is None) or (args.to is None and not args.layout):
         raise ConfigError("legnet export needs --to and --out (or --layout OUT.json alone)")
-    rec = read_recording_or_exit(args.file)
+    rec = read_recording_or_exit(args.file, interactive(args.json))
     layout = None
     if args.layout:
         from importlib.resources import files
@@ -79,7 +79,7 @@ def cmd_plot(args) -> int:
     from legnet.records.replay import recording_config
 
     out = args.out or f"{args.figure}.png"
-    rec = read_recording_or_exit(args.file)
+    rec = read_recording_or_exit(args.file, interactive(args.json))
     cfg = recording_config(rec)
     title = f"{args.file}" + ("" if rec.complete else " (truncated)")
     info = {"file": str(args.file), "figure": args.figure, "out": str(out)}
@@ -127,7 +127,7 @@ def register(sub) -> None:
     ex.add_argument("--to", choices=("csv", "parquet"))
     ex.add_argument("--out", metavar="PATH", help="the file (one channel) or a folder (several)")
     ex.add_argument("--layout", metavar="OUT.json", help="also write the Foxglove layout for legnet recordings")
-    ex.add_argument("--channels", nargs="+", metavar="NAME", help="cycles (default), frames, pose, legs, link or a topic")
+    ex.add_argument("--channels", nargs="+", metavar="NAME", help="cycles (default), frames, pose, legs, link, mgmt, truth or a topic")
     ex.add_argument("--json", action="store_true", help="print one JSON object")
     ex.set_defaults(func=cmd_export)
 

@@ -10,6 +10,7 @@ from legnet.cli.common import (
     emit,
     load_calibration_file,
     log,
+    pose_off_reason,
     status_reporter,
 )
 from legnet.cli.run import add_foxglove_flag, show_status
@@ -31,7 +32,7 @@ def cmd_master(args) -> int:
     cfg = config_from_args(args)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
     consumers, live, server = [], None, None
-    if args.record or args.foxglove is not None:
+    if (args.record or args.foxglove is not None) and pose_off_reason(cfg) is None:
         # the pose estimator on the stream, for the recording's estimate channels and the live view (the hip angles
         # are the virtual robot's, as the records carry them)
         from legnet.analysis.estimation import LivePose, virtual_calibration
@@ -142,6 +143,11 @@ def cmd_conformance(args) -> int:
         raise ConfigError(str(exc)) from None
     if not args.timeout > 0:
         raise ConfigError(f"--timeout {args.timeout}: must be above 0 seconds")
+    import importlib.util
+
+    if importlib.util.find_spec("pytest") is None or importlib.util.find_spec("pytest_asyncio") is None:
+        raise ConfigError("legnet conformance runs the suite with pytest and pytest-asyncio: "
+                          "pip install 'legnet[conformance]'")
     outputs = AtomicOutputs()
     junit = outputs.path(args.junit, "--junit") if args.junit else None
     fd, results_path = tempfile.mkstemp(suffix=".json")

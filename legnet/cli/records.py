@@ -10,6 +10,7 @@ from legnet.cli.common import (
     protocol_overrides,
     read_recording_or_exit,
 )
+from legnet.cli.progress import interactive
 from legnet.config import ConfigError
 from legnet.files import AtomicOutputs
 
@@ -38,7 +39,7 @@ def cmd_budget(args) -> int:
 def cmd_inspect(args) -> int:
     from collections import Counter
 
-    rec = read_recording_or_exit(args.file)
+    rec = read_recording_or_exit(args.file, interactive(args.json))
     statuses = [Counter() for _ in range(len(rec.cycles[0]["status"]))] if rec.cycles else []
     for c in rec.cycles:
         for i, st in enumerate(c["status"]):
@@ -54,8 +55,9 @@ def cmd_inspect(args) -> int:
     info = {
         "file": str(rec.path),
         "size_bytes": rec.size,
-        "integrity": "complete" if rec.complete else "truncated",
+        "integrity": "complete" if rec.complete else ("damaged" if rec.damaged_chunks else "truncated"),
         "error": rec.error,
+        "damaged_chunks": rec.damaged_chunks,
         "recovered_bytes": rec.bytes_read,
         "tool_version": rec.metadata.get("tool_version"),
         "protocol_version": rec.metadata.get("protocol_version"),
@@ -72,7 +74,8 @@ def cmd_inspect(args) -> int:
         return 0 if rec.complete else 3
     p = cfg.get("protocol", {})
     print(f"{info['file']}: {info['size_bytes']} bytes, {info['integrity']}"
-          + ("" if rec.complete else f" (read stopped at byte {rec.bytes_read}: {rec.error}; what is listed was recovered)"))
+          + ("" if rec.complete else f" ({rec.error}; what is listed was recovered)" if rec.damaged_chunks else
+             f" (read stopped at byte {rec.bytes_read}: {rec.error}; what is listed was recovered)"))
     print(f"legnet {info['tool_version']}, protocol {info['protocol_version']}, seed {info['seed']}")
     print(f"config: {p.get('n_slaves')} slaves, {p.get('cycle_hz')} Hz, {p.get('baud')} baud, {p.get('sample_bits')}-bit; "
           f"clock {cfg.get('run', {}).get('clock')}, ber {cfg.get('link', {}).get('ber')}")
@@ -90,7 +93,7 @@ def cmd_timing(args) -> int:
 
     out = AtomicOutputs()
     plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
-    rec = read_recording_or_exit(args.file)
+    rec = read_recording_or_exit(args.file, interactive(args.json))
     if not any(f.get("sender") == "master" for f in rec.frames):
         raise ConfigError(f"recording {args.file} holds no sync frame ({len(rec.frames)} frames, {len(rec.cycles)} cycles):"
                           " nothing to check against the budget")

@@ -8,9 +8,19 @@ CLOCK_MONOTONIC) each LegNet frame is therefore wrapped with its first bit's lin
 CRC16 is CRC-16/CCITT-FALSE (poly 0x1021, init 0xffff) over LEN..DATA. The decoder is sans-I/O: feed it bytes, it returns
 complete frames, resynchronises on the magic after garbage, and counts what it dropped. Random bytes on the stream are
 never a frame unless they carry the magic, a length, and a matching CRC (probability about 2^-32 per attempt).
+
+Authenticated frames (SPEC 11.2, protocol 1.1): with a shared key, every frame carries a 16-byte tag after its CRC,
+
+    TAG = HMAC-SHA256(key, 0xA5 0x5A | LEN | SENDER | T_START | DATA | CRC16), first 16 bytes
+
+and a keyed decoder delivers only frames whose tag verifies (``bad_tag`` counts the rest). The tag covers T_START, so a
+receiver that also refuses a sender's frame not later than that sender's last one rejects replays (legnet/links/
+transport.py does, with a freshness window). A keyed and an unkeyed side do not understand each other, by design.
 """
 from __future__ import annotations
 
+import hashlib
+import hmac
 import struct
 from typing import NamedTuple
 
@@ -18,6 +28,8 @@ MAGIC = b"\xa5\x5a"
 MAX_DATA = 32
 HEADER = struct.Struct("<BBq")  # LEN, SENDER, T_START
 SENDER_MASTER = 0xFF
+TAG_BYTES = 16  # HMAC-SHA256 truncated to 128 bits (RFC 2104 section 5: truncation to at least half the output is fine)
+MIN_KEY_BYTES = 16
 
 
 def crc16_ccitt(data: bytes, crc: int = 0xFFFF) -> int:
@@ -34,21 +46,30 @@ class TimedFrame(NamedTuple):
     data: bytes
 
 
-def encode(frame: TimedFrame) -> bytes:
+def tag(key: bytes, frame_bytes: bytes) -> bytes:
+    """The authentication tag of one encoded frame (magic to CRC)."""
+    return hmac.new(key, frame_bytes, hashlib.sha256).digest()[:TAG_BYTES]
+
+
+def encode(frame: TimedFrame, key: bytes | None = None) -> bytes:
     if not 1 <= len(frame.data) <= MAX_DATA:
         raise ValueError(f"link frame of {len(frame.data)} bytes: must be 1..{MAX_DATA}")
     body = HEADER.pack(len(frame.data), frame.sender, frame.t_start_ns) + frame.data
-    return MAGIC + body + struct.pack("<H", crc16_ccitt(body))
+    out = MAGIC + body + struct.pack("<H", crc16_ccitt(body))
+    return out if key is None else out + tag(key, out)
 
 
 class Decoder:
     """Feed bytes; get TimedFrames. ``garbage`` counts bytes skipped, ``bad_crc`` frames rejected."""
 
-    def __init__(self):
+    def __init__(self, key: bytes | None = None):
         self._buf = bytearray()
         self.garbage = 0
         self.bad_crc = 0
+        self.bad_tag = 0  # CRC-valid frames whose authentication tag did not verify (keyed decoder only)
         self.frames = 0
+        self._key = key
+        self._tag = 0 if key is None else TAG_BYTES
 
     @property
     def pending(self) -> int:
@@ -67,11 +88,16 @@ class Decoder:
         if len(buf) < pos + 2 + HEADER.size:
             return 0
         n = buf[pos + 2]
-        total = 2 + HEADER.size + n + 2
+        total = 2 + HEADER.size + n + 2 + self._tag
         if not 1 <= n <= MAX_DATA or len(buf) < pos + total:
             return 0
-        (crc,) = struct.unpack_from("<H", buf, pos + total - 2)
-        return total if crc == crc16_ccitt(bytes(buf[pos + 2 : pos + total - 2])) else 0
+        end = pos + total - self._tag  # the CRC's end
+        (crc,) = struct.unpack_from("<H", buf, end - 2)
+        if crc != crc16_ccitt(bytes(buf[pos + 2 : end - 2])):
+            return 0
+        if self._key is not None and not hmac.compare_digest(tag(self._key, bytes(buf[pos:end])), bytes(buf[end:pos + total])):
+            return 0
+        return total
 
     def _valid_frame_inside(self, buf: bytearray, end: int) -> int:
         """The first magic after position 0 and before ``end`` that starts a complete valid frame, or -1. Such a frame
@@ -107,7 +133,7 @@ class Decoder:
                 self.garbage += 1
                 del buf[:1]  # not a frame: look for the next magic
                 continue
-            total = 2 + HEADER.size + n + 2
+            total = 2 + HEADER.size + n + 2 + self._tag
             inner = self._valid_frame_inside(buf, min(total, len(buf)))
             if inner > 0:  # a truncated frame, followed by a whole one: drop the stub, deliver the frame now
                 self.garbage += inner
@@ -115,12 +141,18 @@ class Decoder:
                 continue
             if len(buf) < total:
                 return out
-            body = bytes(buf[2 : total - 2])
-            (crc,) = struct.unpack_from("<H", buf, total - 2)
+            end = total - self._tag
+            body = bytes(buf[2 : end - 2])
+            (crc,) = struct.unpack_from("<H", buf, end - 2)
             if crc != crc16_ccitt(body):
                 self.bad_crc += 1
                 self.garbage += 1
                 del buf[:1]
+                continue
+            if self._key is not None and not hmac.compare_digest(tag(self._key, bytes(buf[:end])), bytes(buf[end:total])):
+                self.bad_tag += 1  # well-formed, not from a holder of the key: dropped whole
+                self.garbage += total
+                del buf[:total]
                 continue
             out.append(TimedFrame(sender, t_start, body[HEADER.size :]))
             self.frames += 1

@@ -114,3 +114,54 @@ def test_foreign_master_alone_is_not_locked_on_and_its_writes_fail_the_crc():
     answered = sum(bool(v) for v in got.values())
     assert answered <= len(mgmt) // 100  # ~1/4096 per triple; a handful at most
     assert s.registers[Reg.CAL_0] == 0
+
+
+def _two_masters(foreign_id: int, n_cycles: int = 150):
+    """Network A (network_id 1: master and six slaves) and a second master B with ``foreign_id`` and no slaves on one
+    virtual medium; B's cycle grid 2.5 ms after A's (its syncs fall where A's slaves listen, clear of A's frames), B
+    broadcasting MODE=IDLE and reading A's unit 2. Returns A's network and B's master."""
+    import asyncio
+
+    from legnet.clocks import VirtualClock
+    from legnet.config import from_dict
+    from legnet.links.base import VirtualRadioPort
+    from legnet.master import ManagementError, Master
+    from legnet.network import VirtualNetwork
+
+    cfg = from_dict({"run": {"clock": "virtual"}, "protocol": {"network_id": 1}})
+    clock = VirtualClock()
+    net = VirtualNetwork(cfg, clock)
+    b_params = ProtocolParams(network_id=foreign_id)
+    rogue = Master(b_params, VirtualRadioPort(net.radio, node_id=101), clock)
+    result = {}
+
+    async def rogue_script():
+        await rogue.write_register(BROADCAST, Reg.MODE, int(Mode.IDLE))
+        try:
+            result["read"] = (await rogue.read_register(2, Reg.CAL_0)).value
+        except ManagementError:
+            result["read"] = None
+
+    async def main():
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(rogue.run(n_cycles, start_ns=net.epoch_ns + 2_500_000))
+            tg.create_task(rogue_script())
+            await net.run(n_cycles)
+
+    clock.run(main)
+    return net, rogue, result
+
+
+def test_two_networks_on_one_medium_a_foreign_master_drives_nothing():
+    """Issue 9: before, a second master on the slaves' medium got valid samples and one broadcast MODE=IDLE silenced
+    every slave for good. With another network_id its syncs are ignored and counted (so its write is never taken; an
+    acquiring slave would fail it on the CRC, test above), it gets no valid sample and no answer, and network A keeps
+    every sample."""
+    net, rogue, result = _two_masters(foreign_id=2)
+    assert sum(c["ok"] for c in rogue.counters) == 0 and result["read"] is None
+    assert all(c["ok"] == 150 for c in net.master.counters)
+    for fw in net.slaves:
+        assert fw.registers[Reg.MODE] == Mode.RUN
+        assert fw.counters["foreign_syncs"] >= 140  # B's syncs (a few fall before A's slaves lock)
+        assert fw.assembler.errors == 0  # B's request symbols came in syncs already refused: never even assembled
+

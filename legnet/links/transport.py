@@ -12,6 +12,11 @@ board speaks nothing else). What a byte stream loses is timing, so the link keep
 - the master widens its acceptance windows by the link's ``allowance_us`` (a PC on the far side of a pty or a USB cable
   cannot hit the radio's +-15 us; SPEC 5.4), never beyond half the slot spacing.
 
+With ``key=PATH`` (timed framing only) every frame is authenticated with a shared key read from that file (HMAC-SHA256,
+protocol/linkframe.py, SPEC 11.2): frames without a valid tag are dropped and counted (``bad_tag``), and so is a frame whose
+time is not later than its sender's last one or outside the freshness window (``replayed``): a recorded frame played back
+is refused. docs/security.md says what this protects and what not.
+
 A transport that goes down is reopened with bounded exponential back-off (never a busy loop); while it is down, sends are
 dropped and counted and nothing is received: the master keeps its cycle and marks samples missing.
 """
@@ -28,6 +33,23 @@ from protocol.params import ProtocolParams
 BACKOFF_FIRST_S = 0.05
 BACKOFF_MAX_S = 2.0
 MAX_CHUNK = 4096  # one read; LegNet frames are a few characters
+FRESH_PAST_NS = 2_000_000_000  # with a key: a frame whose first bit is over 2 s in the past is stale (replay window)
+FRESH_FUTURE_NS = 1_000_000_000  # any frame more than 1 s ahead is not a frame of this link
+
+
+def read_key(url: str, path: str) -> bytes:
+    """The shared link key: the bytes of a file (surrounding whitespace stripped), at least MIN_KEY_BYTES of them."""
+    try:
+        with open(path, "rb") as fh:
+            key = fh.read(4096).strip()
+    except IsADirectoryError:
+        raise LinkError(f"{url}: key={path} is a directory, not a key file") from None
+    except OSError as exc:
+        raise LinkError(f"{url}: key file {path}: {exc.strerror or exc}") from None
+    if len(key) < linkframe.MIN_KEY_BYTES:
+        raise LinkError(f"{url}: key file {path} holds {len(key)} bytes; a key needs at least {linkframe.MIN_KEY_BYTES}"
+                        " (e.g. head -c 32 /dev/urandom | base64 > FILE)")
+    return key
 
 
 class TransportLink(Link):
@@ -44,7 +66,13 @@ class TransportLink(Link):
         if self.framing not in ("raw", "timed"):
             raise LinkError(f"{spec.url}: framing={self.framing!r}: must be raw or timed")
         self.timed = self.framing == "timed"
-        self._decoder = linkframe.Decoder() if self.timed else None
+        self.key: bytes | None = None
+        if "key" in spec.options:
+            if not self.timed:
+                raise LinkError(f"{spec.url}: key= authenticates timed link frames; framing=raw carries bare characters")
+            self.key = read_key(spec.url, spec.options["key"])
+        self._decoder = linkframe.Decoder(self.key) if self.timed else None
+        self._last_t: dict[int, int] = {}  # sender -> latest first-bit time accepted (replay protection, with a key)
         self._garbage_seen = 0
         self.latency_ns = int(spec.opt("latency_us", 0.0) * 1000)
         slot_spacing = params.airtime_ns(params.reply_symbols) + round(params.slot_guard_us * 1000)
@@ -55,7 +83,7 @@ class TransportLink(Link):
         self.state = "connecting"
         self.counters = {"frames_in": 0, "bytes_in": 0, "frames_out": 0, "dropped_out": 0, "connects": 0, "disconnects": 0,
                          "errors": 0, "garbage_bytes": 0, "bad_crc": 0, "half_frames": 0, "dropped_unread": 0,
-                         "displaced": 0}
+                         "displaced": 0, "bad_tag": 0, "replayed": 0}
         self.last_error: str | None = None
         self._rx: list[RxFrame] = []
         self.rx_event = asyncio.Event()  # set when a frame arrives (the slaves' board waits on it)
@@ -101,21 +129,28 @@ class TransportLink(Link):
 
     def _write_timed(self, data: bytes, t_start_ns: int, sender: int | None) -> None:
         self._write(linkframe.encode(linkframe.TimedFrame(linkframe.SENDER_MASTER if sender is None else sender,
-                                                          t_start_ns, data)), sender)
+                                                          t_start_ns, data), self.key), sender)
 
     def _on_bytes(self, data: bytes, t_arrival_ns: int) -> None:
         self.counters["bytes_in"] += len(data)
         if self.timed:
             dec = self._decoder
-            horizon = t_arrival_ns + 1_000_000_000  # a frame more than a second ahead is not a frame of this link
+            horizon = t_arrival_ns + FRESH_FUTURE_NS  # a frame more than a second ahead is not a frame of this link
+            oldest = t_arrival_ns - (FRESH_PAST_NS if self.key is not None else 60_000_000_000)
             for f in dec.feed(data):
-                if not t_arrival_ns - 60_000_000_000 < f.t_start_ns < horizon:
+                if self.key is not None and not (oldest < f.t_start_ns < horizon and f.t_start_ns > self._last_t.get(f.sender, oldest)):
+                    self.counters["replayed"] += 1  # authentic but stale or not newer than its sender's last: a replay
+                    continue
+                if not oldest < f.t_start_ns < horizon:
                     self.counters["garbage_bytes"] += len(f.data)
                     continue
+                if self.key is not None:
+                    self._last_t[f.sender] = f.t_start_ns
                 self.counters["frames_in"] += 1
                 sender = None if f.sender == linkframe.SENDER_MASTER else f.sender
                 self._rx.append(RxFrame(f.t_start_ns, f.t_start_ns + self.params.airtime_ns(len(f.data)), f.data, "", sender))
             self.counters["bad_crc"] = dec.bad_crc
+            self.counters["bad_tag"] = dec.bad_tag
             self.counters["garbage_bytes"] += dec.garbage - self._garbage_seen
             self._garbage_seen = dec.garbage
         else:

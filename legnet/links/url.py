@@ -29,13 +29,14 @@ SCHEMES = ("serial", "loop", "pty", "tcp", "tcp-listen", "udp", "can", "virtual"
 
 # the options each scheme reads (docs/hil.md); anything else is a typo the user must hear about, not silently ignored
 TRANSPORT_OPTIONS = {"latency_us", "allowance_us", "pace", "framing"}  # legnet/links/transport.py, every transport
+STREAM_OPTIONS = TRANSPORT_OPTIONS | {"key"}  # key=PATH: authenticated timed frames (transport.py); not on CAN's own framing
 OPTIONS = {
-    "serial": TRANSPORT_OPTIONS | {"baud"},
-    "loop": TRANSPORT_OPTIONS | {"baud"},
-    "pty": TRANSPORT_OPTIONS | {"link"},
-    "tcp": TRANSPORT_OPTIONS,
-    "tcp-listen": TRANSPORT_OPTIONS,
-    "udp": TRANSPORT_OPTIONS | {"listen", "bind"},
+    "serial": STREAM_OPTIONS | {"baud"},
+    "loop": STREAM_OPTIONS | {"baud"},
+    "pty": STREAM_OPTIONS | {"link"},
+    "tcp": STREAM_OPTIONS,
+    "tcp-listen": STREAM_OPTIONS,
+    "udp": STREAM_OPTIONS | {"listen", "bind"},
     "can": TRANSPORT_OPTIONS,
     "virtual": {"ids"},  # the conformance suite's in-process slaves
     "avr": {"ids", "fault"},  # emulated AVR boards in lock-step (legnet/conformance/driver.py)

@@ -33,6 +33,12 @@ def test_every_verbs_help_has_examples_that_use_its_own_options():
                     assert w.split("=")[0] in options, f"legnet {verb} --help: example uses unknown {w}"
 
 
+def test_every_verb_but_the_terminal_ui_has_json():
+    for verb, p in _verbs().items():
+        if verb != "monitor":
+            assert "--json" in {s for a in p._actions for s in a.option_strings}, verb
+
+
 def test_role_summary_table_and_json():
     s = {"cycles": 600, "clock": "realtime", "link": {"url": "tcp://127.0.0.1:1", "frames_in": 10},
          "slaves": {"0": {"ok": 590, "missing": 10}, "1": {"ok": 600, "missing": 0}},

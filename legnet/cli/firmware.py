@@ -27,7 +27,12 @@ def cmd_codegen(args) -> int:
     except OSError as exc:
         os.unlink(tmp)
         raise ConfigError(f"--out {args.out}: {exc.strerror}") from None
-    print(target)
+    if getattr(args, "json", False):
+        import json
+
+        print(json.dumps({"language": args.language, "header": str(target), "bytes": len(text.encode())}))
+    else:
+        print(target)
     return 0
 
 
@@ -36,4 +41,5 @@ def register(sub) -> None:
     codegen.add_argument("language", choices=["c"], help="c: legnet_protocol.h for slave firmware")
     codegen.add_argument("--out", required=True, metavar="DIR", help="folder to write legnet_protocol.h into")
     codegen.add_argument("--config", metavar="FILE", help="protocol parameters from this TOML file (default: SPEC defaults)")
+    codegen.add_argument("--json", action="store_true", help="print one JSON object")
     codegen.set_defaults(func=cmd_codegen, clock=None, ber=None, seed=None, duration=None, status_interval=None)

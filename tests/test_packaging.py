@@ -9,6 +9,18 @@ ROOT = Path(__file__).resolve().parent.parent
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 
 
+def _tracked_files() -> list[str]:
+    """The repository's files (build outputs the tests leave in the tree, e.g. firmware_sim/avr/build/, are not)."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, timeout=30, check=True)
+        return out.stdout.splitlines()
+    except (OSError, subprocess.SubprocessError):  # not a git checkout: every file outside build folders
+        return [str(p.relative_to(ROOT)) for p in ROOT.rglob("*") if p.is_file()
+                and not {"build", "__pycache__", ".venv", ".git"} & set(p.parts)]
+
+
 def test_every_package_and_runtime_data_file_goes_into_the_wheel():
     listed = set(PYPROJECT["tool"]["setuptools"]["packages"])
     found = {str(p.parent.relative_to(ROOT)).replace("/", ".") for top in ("legnet", "firmware_sim", "host", "protocol")
@@ -16,9 +28,8 @@ def test_every_package_and_runtime_data_file_goes_into_the_wheel():
     assert found == listed, f"packages missing from pyproject: {found - listed}; listed but gone: {listed - found}"
     data = PYPROJECT["tool"]["setuptools"]["package-data"]
     patterns = [f"{pkg.replace('.', '/')}/{name}" for pkg, names in data.items() for name in names]
-    needed = {str(p.relative_to(ROOT)) for top in ("legnet", "firmware_sim", "host", "protocol")
-              for p in (ROOT / top).rglob("*") if p.is_file() and p.suffix not in (".py", ".pyc")
-              and "__pycache__" not in p.parts}
+    needed = {f for f in _tracked_files() if f.split("/")[0] in ("legnet", "firmware_sim", "host", "protocol")
+              and not f.endswith(".py")}
     missing = {f for f in needed if not any(fnmatch.fnmatch(f, pat) for pat in patterns)}
     assert not missing, f"data files a module reads but the wheel would not hold: {missing}"
 

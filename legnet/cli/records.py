@@ -55,14 +55,15 @@ def cmd_inspect(args) -> int:
     info = {
         "file": str(rec.path),
         "size_bytes": rec.size,
-        "integrity": "complete" if rec.complete else "truncated",
+        "integrity": "complete" if rec.complete else ("damaged" if rec.damaged_chunks else "truncated"),
         "error": rec.error,
+        "damaged_chunks": rec.damaged_chunks,
         "recovered_bytes": rec.bytes_read,
         "tool_version": rec.metadata.get("tool_version"),
         "protocol_version": rec.metadata.get("protocol_version"),
         "seed": rec.seed,
         "duration_s": (t1 - t0) / 1e9 + (1 / rate if rate and rec.cycles else 0),
-        "channels": {"/legnet/frames": len(rec.frames), "/legnet/cycles": len(rec.cycles)},
+        "channels": {"/legnet/frames": len(rec.frames), "/legnet/cycles": len(rec.cycles), **dict(rec.counts)},
         "config": {k: cfg.get(k) for k in ("protocol", "link", "run")},
         "per_slave": {str(i): dict(c) for i, c in enumerate(statuses)},
         "link_faults": dict(faults),
@@ -73,11 +74,13 @@ def cmd_inspect(args) -> int:
         return 0 if rec.complete else 3
     p = cfg.get("protocol", {})
     print(f"{info['file']}: {info['size_bytes']} bytes, {info['integrity']}"
-          + ("" if rec.complete else f" (read stopped at byte {rec.bytes_read}: {rec.error}; what is listed was recovered)"))
+          + ("" if rec.complete else f" ({rec.error}; what is listed was recovered)" if rec.damaged_chunks else
+             f" (read stopped at byte {rec.bytes_read}: {rec.error}; what is listed was recovered)"))
     print(f"legnet {info['tool_version']}, protocol {info['protocol_version']}, seed {info['seed']}")
     print(f"config: {p.get('n_slaves')} slaves, {p.get('cycle_hz')} Hz, {p.get('baud')} baud, {p.get('sample_bits')}-bit; "
           f"clock {cfg.get('run', {}).get('clock')}, ber {cfg.get('link', {}).get('ber')}")
-    print(f"duration {info['duration_s']:.3f} s; /legnet/frames {len(rec.frames)} messages, /legnet/cycles {len(rec.cycles)} messages")
+    print(f"duration {info['duration_s']:.3f} s; " + ", ".join(f"{t} {n}" for t, n in info["channels"].items())
+          + " messages")
     for i, c in info["per_slave"].items():
         print(f"  slave {i}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())))
     if faults:

@@ -74,7 +74,7 @@ class Decoder:
         return total if crc == crc16_ccitt(bytes(buf[pos + 2 : pos + total - 2])) else 0
 
     def _valid_frame_inside(self, buf: bytearray, end: int) -> int:
-        """The first magic after position 0 and before ``end`` that starts a complete valid frame, or -1. Such a frame
+        """The first magic after position 0 and ending before ``end`` that starts a complete valid frame, or -1. Such a frame
         means the one at 0 was truncated (its writer stopped mid-frame): a complete frame validates by chance with
         probability 2^-32 (magic and CRC), a truncated one swallowing the next with 2^-16 (its CRC alone)."""
         pos = buf.find(MAGIC, 1, end)
@@ -108,7 +108,7 @@ class Decoder:
                 del buf[:1]  # not a frame: look for the next magic
                 continue
             total = 2 + HEADER.size + n + 2
-            inner = self._valid_frame_inside(buf, min(total, len(buf)))
+            inner = self._valid_frame_inside(buf, total + len(MAGIC) - 1)  # a magic that starts inside this frame
             if inner > 0:  # a truncated frame, followed by a whole one: drop the stub, deliver the frame now
                 self.garbage += inner
                 del buf[:inner]

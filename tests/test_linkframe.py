@@ -42,3 +42,13 @@ def test_garbage_between_frames_is_counted_and_skipped():
     dec = Decoder()
     assert dec.feed(b"\x00\xa5\x01" + encode(a) + b"\xa5\x5a\xff" + encode(b)) == [a, b]
     assert dec.garbage == 6
+
+
+def test_a_stub_whose_missing_crc_byte_is_the_next_magic_does_not_swallow_the_next_frame():
+    """The stub lacks only its last CRC byte, and that byte happens to be 0xA5, the next frame's first: the stub then
+    looks complete and valid. The whole frame starting inside it wins (2^-16 by chance against 2^-8 for the stub)."""
+    rng = random.Random(5)
+    a = next(f for f in iter(lambda: _frame(rng), None) if encode(f)[-1] == linkframe.MAGIC[0])
+    good = _frame(rng)
+    dec = Decoder()
+    assert dec.feed(encode(a)[:-1] + encode(good)) == [good]

@@ -407,7 +407,7 @@ class SlaveFirmware:
         if request is not None:
             response = self._execute(request)
             if response is not None:
-                self._response, self._response_t = response.symbols(), t_latch
+                self._response, self._response_t = response.symbols(self.params.network_id), t_latch  # CRC from the network id (SPEC 6.5)
         self.deaf_until_ns = t_latch + self._deaf_delay
         for i, tx in enumerate(out):
             if tx.t_start_ns < t_end:  # slot time already past (tiny turnaround, fast clock): the firmware sends now

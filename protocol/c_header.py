@@ -9,8 +9,9 @@ from __future__ import annotations
 
 from fractions import Fraction
 
-from . import linkframe, mgmt
+from . import linkframe
 from .coding import DATA_CODEWORDS, PREAMBLE_BYTE, Control, lookup_symbol
+from .identity import LOCK_HOLD_CYCLES, LOCK_SYNCS, XORSHIFT_SEED, crc_init, seq_whitening
 from .frames import SEQ_MODULUS, SampleStatus
 from .mgmt import (
     BROADCAST,
@@ -28,15 +29,13 @@ from .mgmt import (
     Status,
     crc12,
 )
-from .params import ProtocolParams
+from .params import TX_KEYUP_US, ProtocolParams
 from .schedule import CycleSchedule
 
 HEADER_NAME = "legnet_protocol.h"
 DECODE_INVALID = 0xFF  # decode table entry of a byte that is no codeword (SPEC 3.4)
 DECODE_CONTROL = 0x40  # decode table entries 0x40 + k: control symbol k in Control's order (SPEC 3.3)
 
-# the CRC-12 initial value: SPEC 6.5 (1.0) says 0
-CRC12_INIT = getattr(mgmt, "CRC12_INIT", 0)
 
 
 def _crc12_symbol_table() -> list[int]:
@@ -61,7 +60,7 @@ def _check_crc12_table(table: list[int]) -> None:
                 raise AssertionError(f"CRC-12 table wrong at state {start:#x} symbol {s}")
 
 
-def _crc12_from(state: int, symbols: list[int]) -> int:
+def _crc12_from(state: int, symbols) -> int:
     crc = state
     for s in symbols:
         for bit in range(5, -1, -1):
@@ -111,7 +110,8 @@ def render_c_header(params: ProtocolParams | None = None) -> str:
             valid_lo |= 1 << r
     # a known answer the firmware's unit tests check their CRC-12 against (SPEC 6.5)
     kat_symbols = [0x05, 0x10, 0x0B, 0x2E, 0x2F]
-    kat = crc12(kat_symbols)
+    crc_initial = crc_init(p.network_id)
+    kat = crc12(kat_symbols, crc_initial)
     sync_gap_ns = s.char_ns + s.char_ns // 2
 
     L: list[str] = []
@@ -144,6 +144,16 @@ def render_c_header(params: ProtocolParams | None = None) -> str:
     a(f"#define LEGNET_PROTOCOL_MINOR {PROTOCOL_VERSION[1]}")
     a(f"#define LEGNET_PROTOCOL_VERSION 0x{PROTOCOL_VERSION[0] << 8 | PROTOCOL_VERSION[1]:04x}u")
     a("")
+    a("/* SPEC 4.5, 5.9, 6.5: network identity (protocol/identity.py). A slave keeps its network_id (EEPROM), never sends")
+    a(" * it: SEQ goes on air whitened by the network's permutation, and the management CRC-12 starts from the id. The")
+    a(" * permutation: W[i] = i; x = SEED ^ id; for i = 63..1: x ^= x << 7; x ^= x >> 9; x ^= x << 8 (16 bit);")
+    a(" * j = x % (i + 1); swap W[i], W[j]. Network 0 is the identity (protocol 1.0's SEQ). */")
+    a(f"#define LEGNET_NETWORK_ID {p.network_id} /* the network this header was generated for ([protocol] network_id) */")
+    a(f"#define LEGNET_NETWORK_ID_MAX 4095")
+    a(f"#define LEGNET_XORSHIFT_SEED 0x{XORSHIFT_SEED:04x}u")
+    a(f"#define LEGNET_LOCK_SYNCS {LOCK_SYNCS} /* syncs counting up in step before a slave answers */")
+    a(f"#define LEGNET_LOCK_HOLD_CYCLES {LOCK_HOLD_CYCLES} /* a lock survives this many cycles without a sync */")
+    a("")
     a("/* SPEC 2: parameters */")
     a(f"#define LEGNET_BAUD {p.baud}UL")
     a(f"#define LEGNET_N_SLAVES {p.n_slaves}")
@@ -165,6 +175,7 @@ def render_c_header(params: ProtocolParams | None = None) -> str:
     a(f"#define LEGNET_GUARD_NS {s.guard_ns}UL")
     a(f"#define LEGNET_HALF_WINDOW_NS {s.guard_ns // 2}UL /* SPEC 5.4: accepted within +-guard/2 */")
     a(f"#define LEGNET_REPLY_JITTER_NS {_ns(p.reply_jitter_us * 1000)}UL")
+    a(f"#define LEGNET_TX_KEYUP_NS {_ns(TX_KEYUP_US * 1000)}UL /* SPEC 5.3: key the transmitter this long before S_i, line at mark */")
     a(f"#define LEGNET_TOLERATED_DRIFT_PPM {int(s.tolerated_drift_ppm)} /* SPEC 5.5 */")
     a("/* first bit of slot i from the sampling instant (SPEC 5.3); index N_SLAVES is the management slot (SPEC 6.4) */")
     a(f"#define LEGNET_N_REPLY_SLOTS {len(s.slots)}")
@@ -214,8 +225,13 @@ def render_c_header(params: ProtocolParams | None = None) -> str:
     a("/* SPEC 6.5: CRC-12 x^12+x^11+x^3+x^2+x+1 over 6-bit symbols, MSB first; one symbol per table step:")
     a(" *   crc = ((crc << 6) & 0xfff) ^ LEGNET_CRC12_TABLE[((crc >> 6) ^ symbol) & 63] */")
     a(f"#define LEGNET_CRC12_POLY 0x{CRC12_POLY:03x}u")
-    a(f"#define LEGNET_CRC12_INIT 0x{CRC12_INIT:03x}u")
+    a(f"#define LEGNET_CRC12_INIT 0x{crc_initial:03x}u /* = LEGNET_NETWORK_ID (SPEC 6.5) */")
     L.extend(_array("uint16_t", "LEGNET_CRC12_TABLE", crc_table, per_line=8, fmt="0x{:03x}"))
+    a("/* SEQ s of network LEGNET_NETWORK_ID goes on air as data symbol LEGNET_SEQ_WHITENING[s] (SPEC 4.5) */")
+    L.extend(_array("uint8_t", "LEGNET_SEQ_WHITENING", list(seq_whitening(p.network_id)), per_line=16, fmt="{:d}"))
+    a("/* known answer for firmware that computes the permutation itself: network 1's first ten entries */")
+    a(f"#define LEGNET_SEQ_WHITENING_KAT_NETWORK 1")
+    a(f"#define LEGNET_SEQ_WHITENING_KAT {{{', '.join(str(v) for v in seq_whitening(1)[:10])}}}")
     a("/* known answer: CRC-12 of these symbols from LEGNET_CRC12_INIT (protocol.mgmt.crc12) */")
     a(f"#define LEGNET_CRC12_KAT_SYMBOLS {{{', '.join(f'0x{x:02x}' for x in kat_symbols)}}}")
     a(f"#define LEGNET_CRC12_KAT 0x{kat:03x}u")

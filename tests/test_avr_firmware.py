@@ -20,6 +20,7 @@ from firmware_sim.slave import SlaveFirmware
 from legnet.boards import avr
 from protocol.c_header import HEADER_NAME, render_c_header
 from protocol.coding import PREAMBLE_BYTE, Control, encode_data
+from protocol.identity import seq_whitening
 from protocol.mgmt import BROADCAST, Mode, Op, Reg, Request
 from protocol.params import ProtocolParams
 
@@ -87,10 +88,12 @@ class _Table:
         return self.at[t_ns]
 
 
-def _scenario(seed: int, n_cycles: int = 400):
-    """Random cycles (good syncs, truncated and corrupted ones, missed syncs, garbage, corrupted SEQ and MGMT) with
-    management requests of every kind riding on them; each event is (byte, stop-bit end ns), or ("adc", ue)."""
+def _scenario(seed: int, network_id: int = 0, n_cycles: int = 400):
+    """Random cycles (good syncs, truncated and corrupted ones, missed syncs, garbage, corrupted SEQ and MGMT, a
+    foreign network's syncs) with management requests of every kind riding on them; each event is (byte, stop-bit end
+    ns), or ("adc", ue)."""
     rng = random.Random(seed)
+    whiten, foreign = seq_whitening(network_id), seq_whitening(network_id ^ 0x155)
     period = 3_333_375  # a whole number of 125 ns (two ticks at 16 MHz), so C and Python see the same instants
     char = 200_000
     t = 20_000_000
@@ -105,7 +108,7 @@ def _scenario(seed: int, n_cycles: int = 400):
             value = rng.choice([0, 1, 2, 3, 5, 4096, 8000, 0xBEEF, 0x8000])
             if reg == Reg.MODE and rng.random() < 0.7:
                 value = rng.choice([Mode.RUN, Mode.TEST_PATTERN, Mode.IDLE])
-            symbols = Request(address, op, reg, value if op == Op.WRITE else 0).symbols()
+            symbols = Request(address, op, reg, value if op == Op.WRITE else 0).symbols(network_id)
             if rng.random() < 0.1:
                 symbols[-1] ^= 1  # a bad CRC
             mgmt = [None] + symbols
@@ -119,7 +122,7 @@ def _scenario(seed: int, n_cycles: int = 400):
         if kind < 0.08 and kind >= 0.04:
             pass  # a missed sync: nothing at all this cycle
         else:
-            seq_byte = encode_data(k % 64) if not 0.08 <= kind < 0.11 else 0x00
+            seq_byte = encode_data(whiten[k % 64]) if not 0.08 <= kind < 0.11 else 0x00
             sync_byte = int(Control.SYNC) if not 0.11 <= kind < 0.13 else int(Control.SYNC) ^ 1
             if 0.13 <= kind < 0.15:
                 mgmt_byte = 0x00  # a corrupted MGMT character
@@ -129,6 +132,12 @@ def _scenario(seed: int, n_cycles: int = 400):
             if not 0.15 <= kind < 0.18:  # else truncated after SYNC
                 events.append((seq_byte, latch + char))
                 events.append((mgmt_byte, latch + 2 * char))
+        if 0.18 <= kind < 0.22:  # a foreign network's sync, 0.3 cycle after ours (SPEC 5.9)
+            t_f = t + 1_000_000
+            for i, b in enumerate([PREAMBLE_BYTE, int(Control.SYNC), encode_data(foreign[rng.randrange(64)]), int(Control.IDLE)]):
+                events.append((b, t_f + i * char))
+                if i == 1:
+                    events.append(("adc", 0))
         t += period
     return events
 
@@ -136,15 +145,15 @@ def _scenario(seed: int, n_cycles: int = 400):
 def test_c_core_agrees_with_the_python_slave_model_on_random_cycles(products):
     """Differential: the firmware's core (compiled for the host) and firmware_sim/slave.py, fed the same characters
     and conversions, send the same bytes at the same nanosecond and end with the same registers."""
-    params = ProtocolParams()
-    for seed in range(3):
+    for seed, network_id in ((0, 0), (1, 0), (2, 9)):
+        params = ProtocolParams(network_id=network_id)
         table = _Table()
         model = SlaveFirmware(2, params, table, AdcModel(AdcParams(noise_ue_rms=0.0), 6, random.Random(0)),
                               firmware_id=0x4C41)
-        lines = [f"init 2 1 {model.registers[Reg.ADC_OFFSET]}"]
+        lines = [f"init 2 1 {model.registers[Reg.ADC_OFFSET]} {network_id}"]
         expected = []
         latch = None
-        for ev, value in ((e[0], e[1]) for e in _scenario(seed)):
+        for ev, value in ((e[0], e[1]) for e in _scenario(seed, network_id)):
             if ev == "adc":
                 lines.append(f"adc {avr.ADC_ZERO_CODE + value // 3}")
                 table.at[latch] = float(value)
@@ -250,7 +259,7 @@ def test_the_transmitter_keys_up_before_every_reply_and_the_core_sleeps(products
             t += 3_333_333
     finally:
         stats = h.close()
-    assert frames == 6 * 60
+    assert frames == 6 * (60 - 2)  # the first two syncs lock the boards on (SPEC 5.9)
     for b in stats["boards"]:
         assert b["unkeyed_frames"] == 0 and 12.0 <= b["key_lead_us_min"] <= b["key_lead_us_max"] < 20.0, b
         assert b["steps"] < 0.1 * b["cycles"], b  # asleep most of the time

@@ -29,6 +29,7 @@
 #define LG_EE_ADDRESS 0x02
 #define LG_EE_CALIBRATED 0x03
 #define LG_EE_FACTORY_OFFSET 0x04 /* 16-bit LE, signed Q12.4 counts */
+#define LG_EE_NETWORK_ID 0x06     /* 16-bit LE, 0..4095 (SPEC 4.5); never sent */
 #define LG_EE_CAL 0x10            /* CAL_0..CAL_15, 16-bit LE each */
 #define LG_EE_SIZE 0x30
 
@@ -46,9 +47,6 @@
 #define LG_KEY_PORT PORTD
 #define LG_KEY_DDR DDRD
 #define LG_KEY_BIT PD4
-#ifndef LEGNET_TX_KEYUP_NS
-#define LEGNET_TX_KEYUP_NS 12000UL /* SPEC 1.4: a transmitter keys up within 12 us (protocol 1.1 puts it in the header) */
-#endif
 
 /* The receive-complete flag rises when the stop bit is sampled, half a bit before the stop bit ends (SPEC 5.2). */
 #define LG_RXC_BEFORE_STOP_END_CYCLES (F_CPU / LEGNET_BAUD / 2)

@@ -68,6 +68,8 @@ static inline void fire(const struct event *e)
 
 ISR(TIMER1_COMPA_vect)
 {
+    if ((int16_t)(TCNT1 - events[next_event].at) < -8)
+        return; /* a match from before this event was armed (OCF1A is never cleared by hand, see arm_next) */
     fire(&events[next_event]);
     next_event++;
     arm_next();
@@ -79,8 +81,9 @@ static void arm_next(void)
         uint16_t at = events[next_event].at;
         int16_t ahead = (int16_t)(at - TCNT1);
         if (ahead > 8) {
+            /* no TIFR1 write to drop a stale OCF1A: simavr 1.6 clears every Timer1 flag on any TIFR1 write, TOV1
+             * too, and the lost overflow would set the clock back 4 ms; the handler skips a stale match instead */
             OCR1A = at;
-            TIFR1 = _BV(OCF1A);
             TIMSK1 |= _BV(OCIE1A);
             return;
         }
@@ -131,6 +134,8 @@ ISR(USART_RX_vect)
         arm_plan(&slave.plan);
         sei(); /* the management path runs preemptible: the slot timer must not wait for it */
         lg_mgmt(&slave);
+    } else if (ev == LG_RX_IGNORED) {
+        lg_mgmt(&slave); /* counts it; the receiver stays on (a foreign sync, or the lock not yet acquired) */
     }
 }
 
@@ -191,6 +196,7 @@ static void load_persist(struct lg_persist *p)
     uint8_t ok = eeprom_read_byte((const uint8_t *)LG_EE_MAGIC0) == 'L' && eeprom_read_byte((const uint8_t *)LG_EE_MAGIC1) == 'N';
     if (!ok) { /* a blank unit: address 0, not calibrated, no offset */
         p->address = 0;
+        p->network_id = 0;
         p->calibrated = 0;
         p->factory_offset = 0;
         for (uint8_t i = 0; i < LEGNET_N_CAL_REGISTERS; i++)
@@ -200,6 +206,9 @@ static void load_persist(struct lg_persist *p)
     p->address = eeprom_read_byte((const uint8_t *)LG_EE_ADDRESS);
     if (p->address >= LEGNET_BROADCAST)
         p->address = 0;
+    p->network_id = eeprom_read_word((const uint16_t *)LG_EE_NETWORK_ID);
+    if (p->network_id > LEGNET_NETWORK_ID_MAX)
+        p->network_id = 0; /* a blank word: network 0 */
     p->calibrated = eeprom_read_byte((const uint8_t *)LG_EE_CALIBRATED) == 1;
     p->factory_offset = eeprom_read_word((const uint16_t *)LG_EE_FACTORY_OFFSET);
     for (uint8_t i = 0; i < LEGNET_N_CAL_REGISTERS; i++)

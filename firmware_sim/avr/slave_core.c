@@ -12,9 +12,27 @@ uint8_t lg_decode(uint8_t byte) { return LEGNET_READ_BYTE(&LEGNET_DECODE[byte]);
 
 uint8_t lg_encode(uint8_t value) { return LEGNET_READ_BYTE(&LEGNET_DATA_CODEWORDS[value & 63]); }
 
-uint16_t lg_crc12(const uint8_t *symbols, uint8_t n)
+void lg_seq_whitening(uint16_t network_id, uint8_t table[LEGNET_SEQ_MODULUS])
 {
-    uint16_t crc = LEGNET_CRC12_INIT;
+    for (uint8_t i = 0; i < LEGNET_SEQ_MODULUS; i++)
+        table[i] = i;
+    if (network_id == 0)
+        return; /* network 0: protocol 1.0's SEQ */
+    uint16_t x = LEGNET_XORSHIFT_SEED ^ network_id;
+    for (uint8_t i = LEGNET_SEQ_MODULUS - 1; i >= 1; i--) { /* Fisher-Yates driven by xorshift16 (7, 9, 8) */
+        x ^= (uint16_t)(x << 7);
+        x ^= x >> 9;
+        x ^= (uint16_t)(x << 8);
+        uint8_t j = (uint8_t)(x % (uint16_t)(i + 1));
+        uint8_t tmp = table[i];
+        table[i] = table[j];
+        table[j] = tmp;
+    }
+}
+
+uint16_t lg_crc12(const uint8_t *symbols, uint8_t n, uint16_t init)
+{
+    uint16_t crc = init & 0xfff; /* the network id (SPEC 6.5) */
     for (uint8_t i = 0; i < n; i++)
         crc = ((crc << 6) & 0xfff) ^ LEGNET_READ_WORD(&LEGNET_CRC12_TABLE[((crc >> 6) ^ symbols[i]) & 63]);
     return crc;
@@ -46,6 +64,11 @@ void lg_init(struct lg_slave *s, const struct lg_persist *p)
     for (uint16_t i = 0; i < sizeof *s; i++)
         raw[i] = 0;
     s->address = p->address;
+    s->network_id = p->network_id & 0xfff;
+    uint8_t w[LEGNET_SEQ_MODULUS];
+    lg_seq_whitening(s->network_id, w);
+    for (uint8_t i = 0; i < LEGNET_SEQ_MODULUS; i++)
+        s->dewhiten[w[i]] = i;
     s->mode = LEGNET_MODE_RUN; /* power-up state (SPEC 6.8) */
     s->slot = p->address;
     s->gain = 4096;
@@ -81,6 +104,8 @@ uint8_t lg_read_register(struct lg_slave *s, uint8_t reg, uint16_t *value)
     case LEGNET_REG_SYNCS_MISSED: v = s->syncs_missed; break;
     case LEGNET_REG_RX_ERRORS: v = s->rx_errors; break;
     case LEGNET_REG_MGMT_ERRORS: v = s->mgmt_errors; break;
+    case LEGNET_REG_FOREIGN_SYNCS: v = s->foreign_syncs; break;
+    case LEGNET_REG_NETWORK_ID: v = s->network_id; break;
     default: v = s->cal[reg - LEGNET_REG_CAL_0]; break;
     }
     *value = v;
@@ -136,7 +161,7 @@ static void respond(struct lg_slave *s, uint8_t status, uint8_t reg, uint16_t va
     r[2] = (uint8_t)((value >> 12) & 63);
     r[3] = (uint8_t)((value >> 6) & 63);
     r[4] = (uint8_t)(value & 63);
-    uint16_t crc = lg_crc12(r, 5);
+    uint16_t crc = lg_crc12(r, 5, s->network_id);
     r[5] = (uint8_t)(crc >> 6);
     r[6] = (uint8_t)(crc & 63);
     s->resp_active = 1;
@@ -199,7 +224,7 @@ static void assemble(struct lg_slave *s, uint8_t sym)
     s->mgmt_len = 0;
     s->need_idle = 1; /* the master sends IDLE between messages */
     const uint8_t *m = s->mgmt_buf;
-    if (lg_crc12(m, (uint8_t)(need - 2)) != (uint16_t)((uint16_t)m[need - 2] << 6 | m[need - 1])) {
+    if (lg_crc12(m, (uint8_t)(need - 2), s->network_id) != (uint16_t)((uint16_t)m[need - 2] << 6 | m[need - 1])) {
         s->mgmt_errors++; /* SPEC 6.5: discarded and counted */
         return;
     }
@@ -210,54 +235,111 @@ static void assemble(struct lg_slave *s, uint8_t sym)
     execute(s, m);
 }
 
-void lg_mgmt(struct lg_slave *s)
-{
-    uint8_t sym = s->mgmt_symbol;
-    s->mgmt_symbol = LG_MGMT_IDLE;
-    assemble(s, sym);
-}
 
 /* ---- receiving (SPEC 4, 5) ---- */
 
 static void on_sync(struct lg_slave *s, lg_ticks_t t)
 {
     s->syncs++;
-    uint16_t cycles = 1;
-    if (s->have_last_latch) {
-        uint32_t elapsed = t - s->last_latch;
-        uint32_t period = s->period_q4 >> 4;
-        if (elapsed >= period / 2 && elapsed < period + period / 2) {
-            cycles = 1;
-            /* the master's period in our ticks: our oscillator's error against the master's (SPEC 5.5), averaged over
-             * about 32 cycles so that the master's own jitter barely moves it */
-            int32_t dev = (int32_t)(elapsed * 16UL) - (int32_t)(LG_PERIOD_TICKS * 16UL);
-            if (dev < (int32_t)(LG_PERIOD_TICKS / 4) && dev > -(int32_t)(LG_PERIOD_TICKS / 4)) {
-                s->period_q4 = (uint32_t)((int32_t)s->period_q4 + ((int32_t)(elapsed * 16UL) - (int32_t)s->period_q4) / 32);
-                int32_t d = (int32_t)s->period_q4 - (int32_t)(LG_PERIOD_TICKS * 16UL);
-                int32_t q16 = (d * 4096L) / (int32_t)LG_PERIOD_TICKS; /* (d/16) * 65536 / P */
-                if (q16 > DRIFT_CLAMP_Q16)
-                    q16 = DRIFT_CLAMP_Q16;
-                if (q16 < -DRIFT_CLAMP_Q16)
-                    q16 = -DRIFT_CLAMP_Q16;
-                s->rate_ppm_q = (int16_t)q16;
-            }
-        } else {
-            uint32_t n = (elapsed + period / 2) / period;
-            cycles = n > 0xffffUL ? 0xffff : (uint16_t)n;
-            if (cycles > 1) {
-                s->syncs_missed = (uint16_t)(s->syncs_missed + cycles - 1); /* SPEC 9.3 */
-                assemble(s, LG_MGMT_LOST); /* a management symbol may have gone with the sync (SPEC 6.3) */
-            }
-        }
-    }
-    s->cycles_since_last = cycles;
-    s->cycle_no = (uint16_t)(s->cycle_no + cycles);
-    s->have_last_latch = 1;
-    s->last_latch = t;
     s->latch = t;
     s->rx_state = RX_SEQ;
     s->adc_pending = 1;
     s->adc_done = 0;
+}
+
+/* whole cycles between two sampling instants, by the master's period as we measure it (SPEC 5.5) */
+static uint16_t cycles_between(const struct lg_slave *s, lg_ticks_t from, lg_ticks_t to)
+{
+    uint32_t elapsed = to - from;
+    uint32_t period = s->period_q4 >> 4;
+    if (elapsed >= period / 2 && elapsed < period + period / 2)
+        return 1; /* the usual case, without a division */
+    uint32_t n = (elapsed + period / 2) / period;
+    return n > 0xffffUL ? 0xffff : (uint16_t)n;
+}
+
+/* SPEC 5.9, as firmware_sim/slave.py's _network_check: locked, a sync continues the count (SEQ = last + cycles) or is
+ * foreign; acquiring, LEGNET_LOCK_SYNCS syncs whose SEQs count up in step lock on. */
+static struct lg_lock_effects network_check(const struct lg_slave *s, struct lg_lock *L, uint8_t seq, uint8_t seq_ok,
+                                         lg_ticks_t t)
+{
+    struct lg_lock_effects e = {-1, 0, 0, 0, 0, 0};
+    if (L->locked) {
+        uint16_t cycles = cycles_between(s, L->last_t, t);
+        if (cycles <= LEGNET_LOCK_HOLD_CYCLES) {
+            if (cycles == 0 || (seq_ok && seq != (uint8_t)((L->last_seq + cycles) % LEGNET_SEQ_MODULUS))) {
+                e.foreign = 1; /* not our master's count: ignored and counted */
+                return e;
+            }
+            if (cycles > 1) {
+                e.missed = (uint16_t)(cycles - 1);
+                e.lost = 1; /* a management symbol may have gone with the missed sync (SPEC 6.3) */
+            }
+            if (!seq_ok)
+                seq = (uint8_t)((L->last_seq + cycles) % LEGNET_SEQ_MODULUS); /* the flywheel (SPEC 4.3) */
+            L->last_t = t;
+            L->last_seq = seq;
+            e.cycles = cycles;
+            e.answer = (int8_t)seq;
+            return e;
+        }
+        L->locked = 0; /* too long without a sync to count cycles exactly: acquire again */
+        e.missed = (uint16_t)(cycles - 1);
+        e.lost = 1;
+    }
+    if (!seq_ok)
+        return e; /* a corrupted SEQ cannot be checked while acquiring */
+    uint8_t n = 0, hit = 0xff;
+    for (uint8_t i = 0; i < L->n_cand; i++) { /* keep the streams still within reach, in order */
+        uint16_t c = cycles_between(s, L->cand[i].t, t);
+        if (c > 0 && c <= LEGNET_LOCK_HOLD_CYCLES) {
+            L->cand[n] = L->cand[i];
+            if (hit == 0xff && seq == (uint8_t)((L->cand[n].seq + c) % LEGNET_SEQ_MODULUS))
+                hit = n;
+            n++;
+        }
+    }
+    if (hit == 0xff) { /* a new stream; the oldest goes when all are taken */
+        if (n == LG_LOCK_CANDIDATES) {
+            for (uint8_t i = 1; i < n; i++)
+                L->cand[i - 1] = L->cand[i];
+            n--;
+        }
+        hit = n++;
+        L->cand[hit].streak = 0;
+    }
+    L->n_cand = n;
+    L->cand[hit].t = t;
+    L->cand[hit].seq = seq;
+    L->cand[hit].streak++;
+    if (L->cand[hit].streak < LEGNET_LOCK_SYNCS)
+        return e;
+    L->locked = 1;
+    L->n_cand = 0;
+    L->last_t = t;
+    L->last_seq = seq;
+    e.acquired = 1;
+    e.cycles = 1;
+    e.answer = (int8_t)seq;
+    return e;
+}
+
+/* the drift estimate from an accepted sync one cycle after the last (SPEC 5.5) */
+static void track_period(struct lg_slave *s, uint32_t elapsed)
+{
+    /* the master's period in our ticks: our oscillator's error against the master's, averaged over about 32 cycles
+     * so that the master's own jitter barely moves it */
+    int32_t dev = (int32_t)(elapsed * 16UL) - (int32_t)(LG_PERIOD_TICKS * 16UL);
+    if (dev >= (int32_t)(LG_PERIOD_TICKS / 4) || dev <= -(int32_t)(LG_PERIOD_TICKS / 4))
+        return; /* more than 1.6 % off: a stall of the master, not our oscillator */
+    s->period_q4 = (uint32_t)((int32_t)s->period_q4 + ((int32_t)(elapsed * 16UL) - (int32_t)s->period_q4) / 32);
+    int32_t d = (int32_t)s->period_q4 - (int32_t)(LG_PERIOD_TICKS * 16UL);
+    int32_t q16 = (d * 4096L) / (int32_t)LG_PERIOD_TICKS; /* (d/16) * 65536 / P */
+    if (q16 > DRIFT_CLAMP_Q16)
+        q16 = DRIFT_CLAMP_Q16;
+    if (q16 < -DRIFT_CLAMP_Q16)
+        q16 = -DRIFT_CLAMP_Q16;
+    s->rate_q16 = (int16_t)q16;
 }
 
 void lg_on_adc(struct lg_slave *s, uint16_t raw)
@@ -293,19 +375,16 @@ static uint8_t status_symbol(uint8_t status)
  * leaves no trace but the counted abort (SPEC 5.7). */
 static void prepare(struct lg_slave *s)
 {
-    /* SEQ: a corrupted one is inferred from the last and the cycles since (the flywheel of SPEC 4.3) */
-    uint8_t seq = s->seq, seq_ok = s->seq_valid;
-    if (!seq_ok && s->last_seq_valid) {
-        seq = (uint8_t)((s->last_seq + s->cycles_since_last) % LEGNET_SEQ_MODULUS);
-        seq_ok = 1;
-    }
-    s->next_seq = seq;
-    s->next_seq_ok = seq_ok;
-
     struct lg_plan *p = &s->plan;
-    p->latch = s->latch;
     p->n_tx = 0;
-    int16_t rate = s->rate_ppm_q;
+    s->next_lock = s->lock;
+    s->pending = network_check(s, &s->next_lock, s->seq, s->seq_valid, s->latch);
+    if (s->pending.answer < 0)
+        return; /* not (yet) our network's sync: no reply, and its MGMT symbol is not ours (SPEC 5.9) */
+    uint8_t seq = (uint8_t)s->pending.answer, seq_ok = 1;
+    uint16_t cycle_no = (uint16_t)(s->cycle_no + s->pending.cycles);
+    p->latch = s->latch;
+    int16_t rate = s->rate_q16;
 
     /* the sample (SPEC 7) */
     uint8_t have = 0, status = LEGNET_SAMPLE_OK, value = 0;
@@ -347,8 +426,8 @@ static void prepare(struct lg_slave *s)
         }
     }
     /* the response symbol due in this cycle, for a request completed in an earlier one (SPEC 6.4) */
-    if (s->resp_active) {
-        uint16_t j = (uint16_t)(s->cycle_no - s->resp_cycle - 1);
+    if (s->resp_active && !s->pending.acquired) {
+        uint16_t j = (uint16_t)(cycle_no - s->resp_cycle - 1);
         if (j < LEGNET_RESPONSE_LENGTH) {
             struct lg_tx *tx = &p->tx[p->n_tx++];
             tx->kind = LG_TX_MGMT;
@@ -360,8 +439,9 @@ static void prepare(struct lg_slave *s)
     p->rx_on_delay = scaled(LG_TICKS(LEGNET_COLLECT_DELAY_NS), rate);
 }
 
-/* the MGMT character ended the sync frame: commit the prepared cycle */
-static void end_of_frame(struct lg_slave *s, uint8_t sym)
+/* the MGMT character ended the sync frame: commit the prepared cycle (quickly: slot 0 keys up 58 us after this
+ * interrupt); LG_RX_FRAME if it is answered. The rest waits for lg_mgmt, which runs preemptible. */
+static uint8_t end_of_frame(struct lg_slave *s, uint8_t sym)
 {
     uint8_t mgmt;
     if (sym == LEGNET_SYM_IDLE)
@@ -372,16 +452,16 @@ static void end_of_frame(struct lg_slave *s, uint8_t sym)
         mgmt = LG_MGMT_LOST;
     } else
         mgmt = sym;
-    s->mgmt_symbol = mgmt;
-    s->last_seq = s->next_seq;
-    s->last_seq_valid = s->next_seq_ok;
+    s->elapsed = s->latch - s->lock.last_t;
+    s->was_locked = s->lock.locked;
+    s->lock = s->next_lock;
+    s->mgmt_symbol = s->pending.answer < 0 ? LG_MGMT_NONE : mgmt;
+    if (s->pending.answer < 0)
+        return LG_RX_IGNORED;
+    s->cycle_no = (uint16_t)(s->cycle_no + s->pending.cycles);
     s->adc_fault = s->next_adc_fault;
     s->saturated = s->next_saturated;
-    for (uint8_t i = 0; i < s->plan.n_tx; i++)
-        if (s->plan.tx[i].kind == LG_TX_SAMPLE)
-            s->replies++;
-    if (s->resp_active && (uint16_t)(s->cycle_no - s->resp_cycle - 1) >= LEGNET_RESPONSE_LENGTH - 1)
-        s->resp_active = 0; /* done, or the symbols' cycles have passed (missed syncs skip them) */
+    return LG_RX_FRAME;
 }
 
 uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_ticks_t t_end)
@@ -404,14 +484,38 @@ uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_t
     case RX_SEQ:
         if (sym == LEGNET_DECODE_INVALID)
             s->rx_errors++;
-        s->seq = sym;
         s->seq_valid = sym < 64;
+        s->seq = s->seq_valid ? s->dewhiten[sym] : 0; /* SPEC 4.5 */
         s->rx_state = RX_MGMT;
         prepare(s);
         return LG_RX_NOTHING;
     default:
         s->rx_state = RX_HUNT; /* the sync frame is complete */
-        end_of_frame(s, sym);
-        return LG_RX_FRAME;
+        return end_of_frame(s, sym);
     }
+}
+
+void lg_mgmt(struct lg_slave *s)
+{
+    struct lg_lock_effects *e = &s->pending;
+    s->foreign_syncs = (uint16_t)(s->foreign_syncs + e->foreign);
+    s->syncs_missed = (uint16_t)(s->syncs_missed + e->missed); /* SPEC 9.3 */
+    if (e->lost)
+        assemble(s, LG_MGMT_LOST);
+    if (e->answer >= 0) {
+        if (e->acquired)
+            s->resp_active = 0; /* a response from before the lock was lost has no cycles left */
+        else if (s->was_locked && e->cycles == 1)
+            track_period(s, s->elapsed);
+        for (uint8_t i = 0; i < s->plan.n_tx; i++)
+            if (s->plan.tx[i].kind == LG_TX_SAMPLE)
+                s->replies++;
+        if (s->resp_active && (uint16_t)(s->cycle_no - s->resp_cycle - 1) >= LEGNET_RESPONSE_LENGTH - 1)
+            s->resp_active = 0; /* done, or the symbols' cycles have passed (missed syncs skip them) */
+    }
+    *e = (struct lg_lock_effects){-1, 0, 0, 0, 0, 0};
+    uint8_t sym = s->mgmt_symbol;
+    s->mgmt_symbol = LG_MGMT_NONE;
+    if (sym != LG_MGMT_NONE)
+        assemble(s, sym); /* a request completed here acts after this cycle's sample (SPEC 6.7) */
 }

@@ -28,7 +28,8 @@ typedef uint32_t lg_ticks_t; /* free-running timer ticks (F_CPU), wrapping; only
 enum lg_rx_event {
     LG_RX_NOTHING = 0,
     LG_RX_SYNC = 1,  /* a SYNC: the sampling instant is its stop bit's end; the HAL starts the ADC now (SPEC 5.2) */
-    LG_RX_FRAME = 2, /* a complete sync frame: lg_plan holds the cycle's transmissions (SPEC 5.7) */
+    LG_RX_FRAME = 2, /* a complete sync frame of our network, locked: lg_plan holds the cycle's transmissions (SPEC 5.7) */
+    LG_RX_IGNORED = 3, /* a complete sync frame that is not answered: foreign, or the lock not yet acquired (SPEC 5.9) */
 };
 
 enum lg_tx_kind { LG_TX_SAMPLE = 1, LG_TX_MGMT = 2 };
@@ -51,9 +52,31 @@ struct lg_plan {
 /* what the firmware keeps in EEPROM (board.h has the layout) */
 struct lg_persist {
     uint8_t address;        /* unit address 0..14 (SPEC 6.2) */
+    uint16_t network_id;    /* 0..4095 (SPEC 4.5) */
     uint8_t calibrated;     /* CALIBRATED (SPEC 6.7) */
     uint16_t factory_offset; /* ADC_OFFSET at power-up, signed Q12.4 counts (SPEC 6.8) */
     uint16_t cal[LEGNET_N_CAL_REGISTERS];
+};
+
+/* the network lock (SPEC 5.9): the last accepted sync, or while acquiring, the sync streams that might be ours */
+#define LG_LOCK_CANDIDATES 4 /* as firmware_sim/slave.py: own and foreign syncs may interleave */
+struct lg_lock {
+    uint8_t locked;
+    uint8_t last_seq;
+    lg_ticks_t last_t;
+    uint8_t n_cand;
+    struct {
+        lg_ticks_t t;
+        uint8_t seq, streak;
+    } cand[LG_LOCK_CANDIDATES];
+};
+
+/* what a sync does to the lock: worked out on a copy at the SEQ character, applied when the frame completes */
+struct lg_lock_effects {
+    int8_t answer;   /* this cycle's SEQ if the sync is ours and we are locked on it, else -1 */
+    uint16_t cycles; /* since the last accepted sync, when accepted */
+    uint16_t missed; /* cycles without a sync, for SYNCS_MISSED */
+    uint8_t foreign, lost, acquired;
 };
 
 struct lg_slave {
@@ -62,20 +85,20 @@ struct lg_slave {
     uint8_t mode, slot, calibrated, saturated, adc_fault;
     uint16_t gain, offset;
     uint16_t cal[LEGNET_N_CAL_REGISTERS];
-    uint16_t syncs_missed, rx_errors, mgmt_errors;
+    uint16_t syncs_missed, rx_errors, mgmt_errors, foreign_syncs;
+    uint16_t network_id;
+    uint8_t dewhiten[LEGNET_SEQ_MODULUS]; /* data symbol -> SEQ: the inverse of the network's permutation (SPEC 4.5) */
     uint16_t syncs, replies, mgmt_requests; /* diagnostics, not registers */
     /* receiver (SPEC 4, 5.7) */
     uint8_t rx_state;
     lg_ticks_t last_char_end;
     lg_ticks_t latch;
-    lg_ticks_t last_latch;
-    uint8_t have_last_latch;
-    uint8_t seq, seq_valid, last_seq, last_seq_valid;
-    uint16_t cycles_since_last;
-    uint16_t cycle_no; /* cycles since power-up, counted from sync to sync (missed ones included) */
+    struct lg_lock lock;
+    uint8_t seq, seq_valid; /* this frame's SEQ character (de-whitened) */
+    uint16_t cycle_no;      /* cycles counted from accepted sync to accepted sync (missed ones included) */
     /* oscillator drift: the master's cycle period measured in our ticks, Q4 (SPEC 5.5) */
     uint32_t period_q4;
-    int16_t rate_ppm_q; /* (measured / nominal - 1) in 2^-20 units: slot delays are scaled by it */
+    int16_t rate_q16; /* measured / nominal - 1, Q16: slot delays are scaled by it */
     /* ADC: the conversion started at this cycle's SYNC */
     uint8_t adc_pending, adc_done;
     uint16_t adc_raw;
@@ -87,12 +110,17 @@ struct lg_slave {
     uint8_t resp_active;
     uint16_t resp_cycle; /* cycle_no of the cycle that completed the request */
     struct lg_plan plan; /* made at the SEQ character, committed at MGMT */
-    uint8_t next_seq, next_seq_ok, next_adc_fault, next_saturated;
+    struct lg_lock next_lock; /* the lock as it will be if the frame completes */
+    struct lg_lock_effects pending;
+    uint32_t elapsed;         /* ticks since the last accepted sync, for the drift estimate */
+    uint8_t was_locked;
+    uint8_t next_adc_fault, next_saturated;
     uint32_t slot_ticks[LEGNET_N_REPLY_SLOTS]; /* LEGNET_SLOT_DELAY_NS in ticks */
 };
 
 #define LG_MGMT_IDLE 0x80u
 #define LG_MGMT_LOST 0x81u
+#define LG_MGMT_NONE 0x82u /* nothing to feed: the sync was not answered */
 
 /* the hardware layer persists a register: offset into the EEPROM layout (board.h), one little-endian 16-bit value */
 void lg_hal_persist(uint8_t offset, uint16_t value);
@@ -102,11 +130,14 @@ void lg_init(struct lg_slave *s, const struct lg_persist *p);
 uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_ticks_t t_end);
 /* the ADC conversion started at LG_RX_SYNC has finished (10-bit raw code) */
 void lg_on_adc(struct lg_slave *s, uint16_t raw);
-/* after LG_RX_FRAME and the plan is armed: the management path (may run with interrupts enabled) */
+/* after LG_RX_FRAME (once the plan is armed) or LG_RX_IGNORED: counters, the drift estimate and the management path
+ * (may run with interrupts enabled) */
 void lg_mgmt(struct lg_slave *s);
 
 /* pure helpers, exposed for the unit tests */
-uint16_t lg_crc12(const uint8_t *symbols, uint8_t n);
+uint16_t lg_crc12(const uint8_t *symbols, uint8_t n, uint16_t init);
+/* the network's SEQ permutation (SPEC 4.5): table[s] is the data symbol SEQ s goes on air as */
+void lg_seq_whitening(uint16_t network_id, uint8_t table[LEGNET_SEQ_MODULUS]);
 uint8_t lg_decode(uint8_t byte);
 uint8_t lg_encode(uint8_t value);
 /* raw 10-bit ADC code -> sample status and 6-bit value with the ADC_GAIN / ADC_OFFSET registers (board.h) */

@@ -146,13 +146,15 @@ def firmware_size(elf: Path) -> dict[str, int]:
 EE_SIZE = _board_define("LG_EE_SIZE")
 
 
-def eeprom_image(address: int, calibrated: bool, factory_offset_q4: int, cal: list[int] | None = None) -> bytes:
+def eeprom_image(address: int, calibrated: bool, factory_offset_q4: int, network_id: int = 0,
+                 cal: list[int] | None = None) -> bytes:
     """What the factory writes into a unit's EEPROM (board.h's layout)."""
     img = bytearray(b"\xff" * EE_SIZE)
     img[0:2] = b"LN"
     img[2] = address
     img[3] = int(calibrated)
     img[4:6] = struct.pack("<H", factory_offset_q4 & 0xFFFF)
+    img[6:8] = struct.pack("<H", network_id)
     for i, v in enumerate(cal or [0] * 16):
         img[0x10 + 2 * i : 0x12 + 2 * i] = struct.pack("<H", v & 0xFFFF)
     return bytes(img)
@@ -408,7 +410,8 @@ def run_avr_slaves(config: Config, url: str, ids: list[int], faults: list[str], 
         eeproms = []
         for a in ids:
             sp = config.slaves[a] if a < len(config.slaves) else config.slaves[-1]
-            eeproms.append(eeprom_image(a, sp.calibrated, factory_offset_q4(adc, config.protocol.sample_bits)))
+            eeproms.append(eeprom_image(a, sp.calibrated, factory_offset_q4(adc, config.protocol.sample_bits),
+                                        config.protocol.network_id))
         harness = AvrHarness(products, eeproms, lag_us)
         await harness.start()
         board = AvrBoard(link, harness, ids, [m.strain for m in models], adc.noise_ue_rms,

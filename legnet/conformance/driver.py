@@ -334,7 +334,8 @@ def _avr_harness(options: dict, ids: list[int], params: ProtocolParams):
 
     fault, late_us = parse_avr_faults([options["fault"]] if options.get("fault") else [])
     harness = LockstepHarness(build(fault, late_us),
-                              [eeprom_image(a, True, factory_offset_q4(AdcParams(), params.sample_bits)) for a in ids])
+                              [eeprom_image(a, True, factory_offset_q4(AdcParams(), params.sample_bits), params.network_id)
+                               for a in ids])
     for i, a in enumerate(ids):
         harness.strain(i, 0, front_end_uv(300.0 + 50 * a))  # as virtual:// (ConstantStrain(300 + 50 a))
     return harness

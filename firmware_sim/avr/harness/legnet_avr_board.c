@@ -400,6 +400,19 @@ static int handle_input(void)
         uint8_t type = inbuf[p];
         if (type == 'Q')
             return -1;
+        if (type == 'P') { /* peek: board:u8 addr:u16 len:u8 -> 'p' len:u8 bytes (RAM, for tests) */
+            if (left < 5)
+                break;
+            uint8_t bi = inbuf[p + 1], n = inbuf[p + 4];
+            uint16_t addr;
+            memcpy(&addr, inbuf + p + 2, 2);
+            p += 5;
+            uint8_t out[2 + 255] = {'p', n};
+            for (int i = 0; i < n; i++)
+                out[2 + i] = bi < n_boards && addr + i < 0x900 ? boards[bi].avr->data[addr + i] : 0;
+            write_all(out, 2u + n);
+            continue;
+        }
         if (type == 'A') {
             if (left < 9)
                 break;

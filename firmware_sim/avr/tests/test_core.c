@@ -58,6 +58,15 @@ static void setup(uint8_t address)
     lg_init(&s, &p);
 }
 
+static uint8_t sync_frame(lg_ticks_t latch, uint8_t seq, uint8_t mgmt_byte, uint16_t adc);
+
+/* the master's lead-in (SPEC 8.1): two syncs before the one at `latch` with SEQ `seq`, so that one is answered */
+static void lead_in(lg_ticks_t latch, uint8_t seq)
+{
+    for (uint8_t i = LEGNET_LOCK_SYNCS - 1; i >= 1; i--)
+        sync_frame(latch - i * LG_PERIOD_TICKS, (uint8_t)((seq + 64 - i) % 64), LEGNET_IDLE, 512);
+}
+
 /* a sync frame whose SYNC stop bit ends at `latch`; returns the result of its last character */
 static uint8_t sync_frame(lg_ticks_t latch, uint8_t seq, uint8_t mgmt_byte, uint16_t adc)
 {
@@ -70,7 +79,7 @@ static uint8_t sync_frame(lg_ticks_t latch, uint8_t seq, uint8_t mgmt_byte, uint
     lg_on_adc(&s, adc);
     lg_on_char(&s, lg_encode(seq), 0, latch + CHAR_T);
     r = lg_on_char(&s, mgmt_byte, 0, latch + 2 * CHAR_T);
-    if (r == LG_RX_FRAME)
+    if (r == LG_RX_FRAME || r == LG_RX_IGNORED)
         lg_mgmt(&s);
     return r;
 }
@@ -95,14 +104,14 @@ static void test_code_tables(void)
 static void test_crc12(void)
 {
     static const uint8_t kat[] = LEGNET_CRC12_KAT_SYMBOLS;
-    CHECK(lg_crc12(kat, sizeof kat) == LEGNET_CRC12_KAT);
+    CHECK(lg_crc12(kat, sizeof kat, LEGNET_CRC12_INIT) == LEGNET_CRC12_KAT);
     uint8_t flipped[sizeof kat];
     for (uint8_t i = 0; i < sizeof kat; i++) { /* every single-bit error is caught (SPEC 6.5) */
         for (uint8_t bit = 0; bit < 6; bit++) {
             for (uint8_t k = 0; k < sizeof kat; k++)
                 flipped[k] = kat[k];
             flipped[i] ^= (uint8_t)(1 << bit);
-            CHECK(lg_crc12(flipped, sizeof kat) != LEGNET_CRC12_KAT);
+            CHECK(lg_crc12(flipped, sizeof kat, LEGNET_CRC12_INIT) != LEGNET_CRC12_KAT);
         }
     }
 }
@@ -125,6 +134,7 @@ static void test_cycle_and_slots(void)
 {
     setup(3);
     lg_ticks_t t = 1000000;
+    lead_in(t, 9);
     CHECK(sync_frame(t, 9, LEGNET_IDLE, LG_BOARD_ADC_ZERO_CODE) == LG_RX_FRAME);
     CHECK(s.plan.n_tx == 1 && s.plan.tx[0].kind == LG_TX_SAMPLE);
     CHECK(s.plan.tx[0].delay == LG_TICKS(1150000UL)); /* slot 3 (SPEC 5.3) */
@@ -138,6 +148,7 @@ static void test_cycle_and_slots(void)
     lg_on_char(&s, LEGNET_SYNC, 0, t + 2 * PERIOD_T);
     lg_on_char(&s, 0x00, 0, t + 2 * PERIOD_T + CHAR_T); /* SEQ is no codeword */
     CHECK(lg_on_char(&s, LEGNET_IDLE, 0, t + 2 * PERIOD_T + 2 * CHAR_T) == LG_RX_FRAME);
+    lg_mgmt(&s);
     CHECK(s.plan.n_tx == 1 && s.plan.tx[0].data[0] == lg_encode((5 * 11 + 13 * 3 + 7) & 63));
     /* IDLE: no sample (SPEC 7.6) */
     s.mode = LEGNET_MODE_IDLE;
@@ -152,6 +163,7 @@ static void test_truncated_and_missed(void)
 {
     setup(0);
     lg_ticks_t t = 5000000;
+    lead_in(t, 1);
     CHECK(sync_frame(t, 1, LEGNET_IDLE, 512) == LG_RX_FRAME);
     /* SYNC, then SEQ too late (over 1.5 characters after SYNC): no frame (SPEC 5.7) */
     t += PERIOD_T;
@@ -163,7 +175,7 @@ static void test_truncated_and_missed(void)
     CHECK(lg_on_char(&s, LEGNET_SYNC, 1, t + 3 * PERIOD_T / 2) == LG_RX_NOTHING && s.rx_errors == errors + 1);
     /* five cycles without sync: counted at the next one (SPEC 9.3) */
     uint16_t missed = s.syncs_missed;
-    CHECK(sync_frame(t + 6 * PERIOD_T, 8, LEGNET_IDLE, 512) == LG_RX_FRAME);
+    CHECK(sync_frame(t + 5 * PERIOD_T, 7, LEGNET_IDLE, 512) == LG_RX_FRAME); /* counted from the last accepted */
     CHECK(s.syncs_missed == missed + 5 && s.plan.n_tx == 1);
 }
 
@@ -172,12 +184,13 @@ static uint8_t request_byte(const uint8_t *sym, uint8_t i) { return lg_encode(sy
 static void test_management(void)
 {
     setup(2);
-    lg_ticks_t t = 100000;
+    lg_ticks_t t = 1000000;
     uint8_t seq = 0;
+    lead_in(t, 0);
     CHECK(sync_frame(t, seq++, LEGNET_IDLE, 512) == LG_RX_FRAME);
     /* WRITE CAL_3 = 0xbeef, one symbol per cycle (SPEC 6.3, 6.5) */
     uint8_t req[7] = {(2 << 2) | LEGNET_OP_WRITE, LEGNET_REG_CAL_0 + 3, 0xb, (0xbeef >> 6) & 63, 0xbeef & 63, 0, 0};
-    uint16_t crc = lg_crc12(req, 5);
+    uint16_t crc = lg_crc12(req, 5, 0);
     req[5] = (uint8_t)(crc >> 6);
     req[6] = crc & 63;
     for (uint8_t i = 0; i < 7; i++) {
@@ -196,7 +209,7 @@ static void test_management(void)
     }
     CHECK(resp[0] == ((2 << 2) | LEGNET_STATUS_OK) && resp[1] == LEGNET_REG_CAL_0 + 3);
     CHECK(((uint16_t)resp[2] << 12 | (uint16_t)resp[3] << 6 | resp[4]) == 0xbeef);
-    CHECK(lg_crc12(resp, 5) == ((uint16_t)resp[5] << 6 | resp[6]));
+    CHECK(lg_crc12(resp, 5, 0) == ((uint16_t)resp[5] << 6 | resp[6]));
     t += PERIOD_T;
     CHECK(sync_frame(t, seq++, LEGNET_IDLE, 512) == LG_RX_FRAME && s.plan.n_tx == 1); /* and then nothing */
     /* a bad CRC: discarded and counted (SPEC 6.5) */
@@ -218,9 +231,52 @@ static void test_management(void)
     CHECK(lg_write_register(&s, LEGNET_REG_FIRMWARE_ID, 1, &v) == LEGNET_STATUS_READ_ONLY && v == LG_FIRMWARE_ID);
     CHECK(lg_write_register(&s, LEGNET_REG_ADC_GAIN, 0, &v) == LEGNET_STATUS_BAD_COMMAND && v == 4096);
     CHECK(lg_write_register(&s, LEGNET_REG_SLOT, LEGNET_N_SLAVES, &v) == LEGNET_STATUS_BAD_COMMAND);
-    CHECK(lg_read_register(&s, 0x0b, &v) == LEGNET_STATUS_BAD_REGISTER);
+    CHECK(lg_read_register(&s, 0x0d, &v) == LEGNET_STATUS_BAD_REGISTER);
     CHECK(lg_read_register(&s, 0x3f, &v) == LEGNET_STATUS_BAD_REGISTER);
     CHECK(lg_read_register(&s, LEGNET_REG_PROTOCOL_VERSION, &v) == LEGNET_STATUS_OK && v == LEGNET_PROTOCOL_VERSION);
+}
+
+static void test_network_identity(void)
+{
+    /* the SEQ permutation (SPEC 4.5): protocol/identity.py's test vector */
+    static const uint8_t kat[] = LEGNET_SEQ_WHITENING_KAT;
+    uint8_t w[64];
+    lg_seq_whitening(LEGNET_SEQ_WHITENING_KAT_NETWORK, w);
+    uint8_t same = 1;
+    for (uint8_t i = 0; i < sizeof kat; i++)
+        same &= w[i] == kat[i];
+    CHECK(same);
+    lg_seq_whitening(LEGNET_NETWORK_ID, w);
+    same = 1;
+    for (uint8_t i = 0; i < 64; i++)
+        same &= w[i] == LEGNET_READ_BYTE(&LEGNET_SEQ_WHITENING[i]);
+    CHECK(same);
+    /* the CRC's initial value is the network (SPEC 6.5): another network's message never checks */
+    static const uint8_t msg[] = LEGNET_CRC12_KAT_SYMBOLS;
+    CHECK(lg_crc12(msg, sizeof msg, 5) != lg_crc12(msg, sizeof msg, 0));
+
+    /* the lock (SPEC 5.9): three syncs in step before the first reply; then one out of step is foreign */
+    struct lg_persist p = {.address = 1, .calibrated = 1, .factory_offset = 64, .network_id = 7};
+    lg_init(&s, &p);
+    uint16_t v;
+    CHECK(lg_read_register(&s, LEGNET_REG_NETWORK_ID, &v) == LEGNET_STATUS_OK && v == 7);
+    lg_seq_whitening(7, w);
+    lg_ticks_t t = 2000000;
+    uint8_t got[5];
+    for (uint8_t k = 0; k < 5; k++) {
+        /* sync_frame sends its seq argument as the data symbol: the whitened SEQ, as network 7's master sends it */
+        got[k] = sync_frame(t + k * PERIOD_T, w[(20 + k) % 64], LEGNET_IDLE, 512) == LG_RX_FRAME;
+    }
+    CHECK(got[0] == 0 && got[1] == 0 && got[2] == 1 && got[3] == 1 && got[4] == 1);
+    CHECK(sync_frame(t + 5 * PERIOD_T, w[40], LEGNET_IDLE, 512) == LG_RX_IGNORED && s.foreign_syncs == 1);
+    CHECK(sync_frame(t + 6 * PERIOD_T, w[26], LEGNET_IDLE, 512) == LG_RX_FRAME); /* ours again, in step */
+    CHECK(s.syncs_missed == 1); /* our own master's sync of t + 5P never came: the foreign one does not stand in */
+    /* network 0's SEQs, read with network 7's permutation, do not count up: never locked */
+    lg_init(&s, &p);
+    uint8_t replies = 0;
+    for (uint8_t k = 0; k < 12; k++)
+        replies += sync_frame(t + k * PERIOD_T, k, LEGNET_IDLE, 512) == LG_RX_FRAME;
+    CHECK(replies == 0);
 }
 
 static void test_drift(void)
@@ -228,7 +284,7 @@ static void test_drift(void)
     /* a slave whose oscillator runs 0.3 % fast sees the master's period 0.3 % long in its ticks: it stretches its
      * slot delays to match (SPEC 5.5) */
     setup(5);
-    lg_ticks_t t = 0;
+    lg_ticks_t t = 1000000;
     uint32_t period = PERIOD_T + PERIOD_T * 3 / 1000;
     for (uint16_t i = 0; i < 300; i++) {
         t += period;
@@ -253,6 +309,7 @@ int main(void)
     test_cycle_and_slots();
     test_truncated_and_missed();
     test_management();
+    test_network_identity();
     test_drift();
 #if defined(__AVR__)
     printf_P(PSTR("DONE %u %u\n"), passed, failed);

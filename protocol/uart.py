@@ -87,7 +87,7 @@ def receive(line: Line, t_from_ns: float, t_until_ns: float, bit_ns: float) -> t
                 break
             i += 1
         else:
-            return out, max(t, t_until_ns)
+            return out, max(t, t_until_ns - 1)  # an edge exactly at t_until_ns is the next window's
         if te + STOP_SAMPLE * bit_ns > t_until_ns:
             return out, te - 1  # not finished in this window
         if level(te + START_SAMPLE * bit_ns) != SPACE:  # a glitch, not a start bit

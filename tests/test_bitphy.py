@@ -115,7 +115,8 @@ def test_noise_in_silence_the_new_preamble_still_frames_every_sync():
     without a preamble, are what noise breaks, hence the squelch 1.5 requires."""
     net, _ = _run({"phy": "bits", "idle": "noise"}, 60)
     assert sum(fw.counters["replies"] for fw in net.slaves) == 6 * 60
-    assert sum(c["ok"] for c in net.master.counters) < 6 * 60 // 4
+    ok = sum(c["ok"] for c in net.master.counters)
+    assert ok < 6 * 60 * 3 // 4 and net.radio.misframed > 6 * 60 // 4  # a reply the master's UART meets mid-noise is lost
 
 
 def test_phy_and_idle_are_checked_config_keys():

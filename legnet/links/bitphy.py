@@ -25,6 +25,7 @@ from protocol.params import TX_KEYUP_US, ProtocolParams
 from protocol.uart import MARK, SPACE, Line, char_levels, line_from_levels, receive
 
 _IDLE_LEVEL = {"mark": MARK, "space": SPACE}
+_CHAR_BITS = tuple([lv for _, lv in char_levels(b, 0, 1.0)] for b in range(256))  # the ten bits of each byte on air
 KEEP_AIR_NS = 10_000_000  # transmissions kept for line evaluation: three cycles, more than a receiver lags the medium
 
 
@@ -54,7 +55,7 @@ class BitLevelRadio(VirtualRadio):
         self._idle = channel.idle
         self._air: list = []  # recent AirFrames, in transmit order
         self._rx: dict[int, _Receiver] = {}
-        self._errors: dict[tuple[int, int], frozenset[int]] = {}  # (frame order, receiver) -> flipped bit positions
+        self._errors: dict[tuple[int, int], list[int]] = {}  # (frame order, receiver) -> its bits as that receiver got them
         self._tx_until: dict[int, int] = {}  # node -> end of its latest transmission
         self._heard: dict[int, tuple[list, list]] | None = None  # frame order -> (receivers, faults), for on_frame
         self.framing_errors = 0
@@ -83,9 +84,23 @@ class BitLevelRadio(VirtualRadio):
             r.noise_level ^= 1
             r.noise_changes.append((round(r.noise_t), r.noise_level))
 
-    def _line(self, r: _Receiver, t_from: int, t_until: int) -> Line:
-        """The level at r's UART input over [t_from, t_until]."""
-        frames = [f for f in self._air if f.t_end > t_from and self._carrier_from(f) < t_until and f.sender != r.node_id]
+    def _frames_on(self, r: _Receiver, t_from: int, t_until: int) -> list:
+        return [f for f in self._air if f.t_end > t_from and self._carrier_from(f) < t_until and f.sender != r.node_id]
+
+    def _line(self, r: _Receiver, t_from: int, t_until: int, frames: list) -> Line:
+        """The level at r's UART input over [t_from, t_until], from the frames on air then."""
+        idle = _IDLE_LEVEL.get(self._idle)
+        if idle is not None and len(frames) == 1:  # one transmitter and a quiet medium: the common case, built directly
+            f = frames[0]
+            c = self._carrier_from(f)
+            bits = self._frame_levels(f, r)
+            segments = [(t_from, idle)]
+            if c < f.t_start:
+                segments.append((c, MARK))  # keyed up early: mark until the start bit (SPEC 5.3)
+            bit = self._bit
+            segments += [(round(f.t_start + i * bit), lv) for i, lv in enumerate(bits) if f.t_start + i * bit >= c]
+            segments.append((f.t_end, idle))
+            return line_from_levels(idle, [(max(t, t_from), lv) for t, lv in segments])
         # every instant where some component may change, then the combined level just after it
         points = {t_from}
         for f in frames:
@@ -93,7 +108,6 @@ class BitLevelRadio(VirtualRadio):
             points.add(max(c, t_from))
             points.update(round(f.t_start + i * self._bit) for i in range(len(f.data) * CHAR_BITS))
             points.add(f.t_end)
-        idle = _IDLE_LEVEL.get(self._idle)
         noise_at = None
         if idle is None:  # noise
             self._noise(r, t_until)
@@ -127,17 +141,17 @@ class BitLevelRadio(VirtualRadio):
     def _frame_levels(self, frame, r: _Receiver) -> list[int]:
         """The frame's bits as receiver r gets them: its bit errors flipped (drawn once per frame and receiver)."""
         key = (frame.order, r.node_id)
-        errors = self._errors.get(key)
-        if errors is None:
+        bits = self._errors.get(key)
+        if bits is None:
             n_bits = len(frame.data) * CHAR_BITS
-            errors = frozenset() if self._error_free else frozenset(r.channel.error_positions(frame.t_start, n_bits))
-            self._errors[key] = errors
+            errors = () if self._error_free else r.channel.error_positions(frame.t_start, n_bits)
             self.bit_errors += len(errors)
-        bits = []
-        for byte in frame.data:
-            bits += [lv for _, lv in char_levels(byte, 0, 1.0)]
-        for pos in errors:
-            bits[pos] ^= 1
+            bits = []
+            for byte in frame.data:
+                bits += _CHAR_BITS[byte]
+            for pos in errors:
+                bits[pos] ^= 1
+            self._errors[key] = bits
         return bits
 
     # ------------------------------------------------------------------ decoding and delivery
@@ -151,7 +165,7 @@ class BitLevelRadio(VirtualRadio):
 
     def _deliver(self, frame) -> None:
         self._heard = {} if self.on_frame is not None else None
-        self._decode_all(frame.t_end + round(self._bit / 2))
+        self._decode_all(frame.t_end)  # its last stop bit was sampled half a bit before its end
         if self._heard is not None:  # the recording's frame channel: one entry per frame, with who framed it how
             heard, faults = self._heard.get(frame.order, ([], []))
             self.on_frame(frame.sender, frame.t_start, frame.t_end, frame.data, heard, faults)
@@ -162,30 +176,40 @@ class BitLevelRadio(VirtualRadio):
             self._decode(r, t_until)
 
     def _decode(self, r: _Receiver, t_until: int) -> None:
-        t_from = max(r.hunt_from, r.node.deaf_until_ns)
-        own = self._tx_until.get(r.node_id)
-        if own is not None and own + self._settle_ns > t_from:
-            # blind while transmitting and settling; a transmission of ours still ahead blinds us from its key-up
-            mine = [f for f in self._air if f.sender == r.node_id and f.t_end + self._settle_ns > t_from]
-            for f in mine:
-                if f.t_start - self._lead_ns <= t_from:
-                    t_from = max(t_from, f.t_end + self._settle_ns)
-            ahead = [f.t_start - self._lead_ns for f in mine if f.t_start - self._lead_ns > t_from]
-            if ahead:
-                t_until = min(t_until, min(ahead))
-        if t_until <= t_from:
+        """Run r's UART up to t_until, blind from each of its own transmissions' key-up to its end plus the settling."""
+        t = max(r.hunt_from, r.node.deaf_until_ns)
+        node = r.node_id
+        if self._tx_until.get(node, -1) + self._settle_ns > t:
+            blind = sorted((f.t_start - self._lead_ns, f.t_end + self._settle_ns) for f in self._air
+                           if f.sender == node and f.t_end + self._settle_ns > t)
+        else:
+            blind = []
+        for key_up, seeing_again in blind:
+            if key_up >= t_until:
+                break
+            if t < key_up:
+                self._decode_span(r, t, key_up)  # a character cut by our own key-up is lost
+            t = max(t, seeing_again)
+            r.hunt_from = max(r.hunt_from, t)
+        if t < t_until:
+            self._decode_span(r, t, t_until)
+
+    def _decode_span(self, r: _Receiver, t_from: int, t_until: int) -> None:
+        frames = self._frames_on(r, t_from, t_until)
+        if not frames and self._idle == "mark":
+            r.hunt_from = max(r.hunt_from, t_until - 1)  # a quiet line: nothing to frame (an edge at t_until is next)
             return
-        line = self._line(r, t_from, t_until)
+        line = self._line(r, t_from, t_until, frames)
         chars, resume = receive(line, t_from, t_until, self._bit)
         r.hunt_from = max(r.hunt_from, round(resume))
         if chars:
-            self._hand_over(r, chars)
+            self._hand_over(r, chars, frames)
 
-    def _hand_over(self, r: _Receiver, chars) -> None:
+    def _hand_over(self, r: _Receiver, chars, frames) -> None:
         """Group the characters by the transmission on air at their start edge and give them to the node."""
         groups: list[tuple[object, list]] = []
         for c in chars:
-            owner = next((f for f in self._air if f.sender != r.node_id and f.t_start - self._bit <= c.t_edge_ns < f.t_end), None)
+            owner = next((f for f in frames if f.t_start - self._bit <= c.t_edge_ns < f.t_end), None)
             if groups and owner is not None and groups[-1][0] is owner:
                 groups[-1][1].append(c)
             else:

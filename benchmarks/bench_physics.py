@@ -47,6 +47,7 @@ def section_targets(runs: int, seconds: float) -> None:
         r = next(r for r in report["runs"] if r["scenario"] == name)
         print(f"   {name} run 0 stance confusion (truth: detected counts): {json.dumps(r['stance_confusion'])}")
         print(f"   {name} run 0 truth classes %: { {k: round(v, 1) for k, v in r['truth_class_pct'].items()} }")
+        print(f"   {name} run 0 host flags (cycles per leg): {r['host_flags_cycles_per_leg']}")
     for k, target in report["targets"].items():
         if k in report["worst"]:
             cmp = ">=" if k == "stance_accuracy_pct" else "<="

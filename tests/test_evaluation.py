@@ -52,6 +52,7 @@ def _numeric_targets_met(figures) -> dict:
 
 def test_the_right_calibration_meets_the_numeric_targets_and_a_wrong_one_misses(cfg, calibration, right):
     assert all(_numeric_targets_met(right).values()), right
+    assert right["host_flags_cycles_per_leg"] == {"out_of_range": [0] * 6, "stuck": [0] * 6}  # good gauges pass
     gain = calibration._replace(legs=tuple(lc._replace(adc=lc.adc._replace(gain_q12=round(lc.adc.gain_q12 * 1.1)))
                                            for lc in calibration.legs))
     legs = calibration.legs

@@ -164,6 +164,8 @@ class MujocoRobot:
         self._vel = np.zeros((r, 3))
         self._hip_enc = np.zeros((r, NUM_LEGS))
         self._strain = np.zeros((r, NUM_LEGS))
+        self._strain_rows: list = [None] * r  # the same rows as plain lists, for the per-sample path
+        self._t_list = [0.0] * r
         self._sites = np.zeros((r, 2 * NUM_LEGS, 3))
         self._com = np.zeros((r, 3))
         self._force = np.zeros((r, NUM_LEGS, 3))
@@ -224,7 +226,10 @@ class MujocoRobot:
         self._t[i] = t
         self._qpos[i] = d.qpos
         self._vel[i] = d.qvel[0:3]
-        self._strain[i] = self.gauge.step([q[j] for j in self._knee_ql])
+        strain = self.gauge.step([q[j] for j in self._knee_ql])
+        self._strain[i] = strain
+        self._strain_rows[i] = strain
+        self._t_list[i] = t
         self._hip_enc[i] = self.encoders.read_list(hips)
         mujoco.mj_step(m, d)
         # what mj_step computed for t (its forward pass at the pre-step state)
@@ -255,9 +260,10 @@ class MujocoRobot:
         k = self._step_at(t_s)
         if k + 1 >= self._n:
             self.step()
-        i, j = k % RING_STEPS, (k + 1) % RING_STEPS
-        a = self._strain[i, leg]
-        return float(a + (self._strain[j, leg] - a) * ((t_s - self._t[i]) / self.h))
+        rows, times = self._strain_rows, self._t_list  # plain lists: this runs six times a cycle
+        i = k % RING_STEPS
+        a = rows[i][leg]
+        return a + (rows[(k + 1) % RING_STEPS][leg] - a) * ((t_s - times[i]) / self.h)
 
     def hip_angles_rad(self, t_s: float) -> tuple[float, ...]:
         """The hip encoder stream joined at run time ``t_s``: the newest reading taken at or before t - latency,

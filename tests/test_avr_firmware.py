@@ -284,3 +284,26 @@ def test_the_transmitter_keys_up_before_every_reply_and_the_core_sleeps(products
     for b in stats["boards"]:
         assert b["unkeyed_frames"] == 0 and 12.0 <= b["key_lead_us_min"] <= b["key_lead_us_max"] < 20.0, b
         assert b["steps"] < 0.1 * b["cycles"], b  # asleep most of the time
+
+
+def test_calibration_written_over_management_lands_in_eeprom(products):
+    """SPEC 6.7 + board.h: CAL_n and CALIBRATED written by the host persist in the unit's EEPROM (interrupt-driven,
+    3.4 ms a byte, never blocking a cycle); other registers do not."""
+    from legnet.conformance.driver import TargetDriver
+
+    t = TargetDriver("avr://?ids=0-1")
+    try:
+        before = t.harness.eeprom(1, 0, avr.EE_SIZE)
+        for req in (Request(1, Op.WRITE, Reg.CAL_0 + 3, 0xBEEF), Request(1, Op.WRITE, Reg.CALIBRATED, 0),
+                    Request(1, Op.WRITE, Reg.ADC_GAIN, 5000)):
+            resp, _ = t.request(req)
+            assert resp is not None and resp.value == req.value, resp
+        t.cycles(5)  # the last bytes' writes finish
+        after = t.harness.eeprom(1, 0, avr.EE_SIZE)
+        other = t.harness.eeprom(0, 0, avr.EE_SIZE)
+    finally:
+        t.close()
+    assert after[0x16:0x18] == b"\xef\xbe" and after[3] == 0  # CAL_3 (LE) and CALIBRATED
+    changed = {i for i in range(avr.EE_SIZE) if after[i] != before[i]}
+    assert changed == {0x16, 0x17, 3}, changed  # ADC_GAIN is not kept (SPEC 6.8: 4096 at power-up)
+    assert other[0x16:0x18] != b"\xef\xbe"

@@ -34,12 +34,14 @@
 #define LG_EE_SIZE 0x30
 
 /* Timing of this firmware's interrupt paths, in CPU cycles: from the USART's receive-complete flag to the TCNT1 read
- * in USART_RX_vect (interrupt response and jump 7, register saves 38, the read 1: avr-objdump of the build); from a
- * Timer1 compare match to the key-up in TIMER1_COMPA_vect (at most; the interrupt then spins to the start bit); from
- * the spin loop seeing the start time to the UDR0 write (measured in the emulator: the mean reply offset with 0
- * here). Re-measure after changing the interrupt handlers (docs/hil.md). */
+ * in USART_RX_vect (interrupt response and jump 7, register saves 38, the read 1: avr-objdump of the build); how
+ * early the slot timer's interrupt is asked for, before the key-up time (its entry takes about 30; another interrupt
+ * it may have to wait for, EE_READY_vect writing the next EEPROM byte or TIMER1_OVF_vect, about 60 more: the key
+ * then still rises at least 12 us before the start bit, measured in the emulator: 13.5 us worst, 16.9 us usually);
+ * from the spin loop seeing the start time to the UDR0 write (19: measured in the emulator as the mean reply offset
+ * with 0 here). Re-measure after changing the interrupt handlers (benchmarks/bench_avr.py). */
 #define LG_RX_ENTRY_CYCLES 46
-#define LG_TX_ENTRY_CYCLES 64
+#define LG_TX_ENTRY_CYCLES 128
 #define LG_TX_WRITE_CYCLES 19
 
 /* The transmitter key: PD4 drives the radio's TX enable (high = carrier on). Not PD2/PD3: those are INT0/INT1, and

@@ -146,26 +146,32 @@ ISR(ADC_vect) { lg_on_adc(&slave, ADC); }
 static volatile uint8_t ee_addr_q[EE_QUEUE], ee_data_q[EE_QUEUE];
 static volatile uint8_t ee_head, ee_tail, ee_busy;
 
-static void ee_start(uint8_t addr, uint8_t data) /* interrupts disabled */
+static void ee_start(uint8_t addr, uint8_t data) /* the caller holds the queue (interrupts off or EERIE masked) */
 {
     EEAR = addr;
     EEDR = data;
+    uint8_t sreg = SREG;
+    cli(); /* EEPE must follow EEMPE within four cycles */
     EECR = _BV(EEMPE);
     EECR |= _BV(EEPE);
+    SREG = sreg;
     EECR |= _BV(EERIE);
     ee_busy = 1;
 }
 
+/* preemptible once it has masked its own (level-triggered) source, so the slot timer never waits for it (a byte's
+ * write falls anywhere in a cycle, 3.4 ms after the previous one) */
 ISR(EE_READY_vect)
 {
-    if (ee_head != ee_tail) {
-        uint8_t i = ee_tail;
-        ee_tail = (uint8_t)((i + 1) % EE_QUEUE);
-        ee_start(ee_addr_q[i], ee_data_q[i]);
-    } else {
-        EECR &= ~_BV(EERIE);
+    EECR &= ~_BV(EERIE);
+    if (ee_head == ee_tail) { /* still with interrupts off: checked and marked idle at once for ee_queue */
         ee_busy = 0;
+        return;
     }
+    sei();
+    uint8_t i = ee_tail;
+    ee_tail = (uint8_t)((i + 1) % EE_QUEUE); /* only this handler moves the tail, only ee_queue the head */
+    ee_start(ee_addr_q[i], ee_data_q[i]);
 }
 
 static void ee_queue(uint8_t addr, uint8_t data)
@@ -185,10 +191,11 @@ static void ee_queue(uint8_t addr, uint8_t data)
     SREG = sreg;
 }
 
-void lg_hal_persist(uint8_t offset, uint16_t value)
+void lg_hal_persist(uint8_t offset, uint16_t value, uint8_t size)
 {
     ee_queue(offset, (uint8_t)value);
-    ee_queue((uint8_t)(offset + 1), (uint8_t)(value >> 8));
+    if (size > 1)
+        ee_queue((uint8_t)(offset + 1), (uint8_t)(value >> 8));
 }
 
 static void load_persist(struct lg_persist *p)

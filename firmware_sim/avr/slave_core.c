@@ -140,12 +140,12 @@ uint8_t lg_write_register(struct lg_slave *s, uint8_t reg, uint16_t value, uint1
         if (value > 1)
             return LEGNET_STATUS_BAD_COMMAND;
         if (s->calibrated != value)
-            lg_hal_persist(LG_EE_CALIBRATED, value);
+            lg_hal_persist(LG_EE_CALIBRATED, value, 1);
         s->calibrated = (uint8_t)value;
         break;
     default: /* CAL_n: the host's calibration, kept in EEPROM */
         if (s->cal[reg - LEGNET_REG_CAL_0] != value)
-            lg_hal_persist((uint8_t)(LG_EE_CAL + 2 * (reg - LEGNET_REG_CAL_0)), value);
+            lg_hal_persist((uint8_t)(LG_EE_CAL + 2 * (reg - LEGNET_REG_CAL_0)), value, 2);
         s->cal[reg - LEGNET_REG_CAL_0] = value;
         break;
     }

@@ -122,8 +122,9 @@ struct lg_slave {
 #define LG_MGMT_LOST 0x81u
 #define LG_MGMT_NONE 0x82u /* nothing to feed: the sync was not answered */
 
-/* the hardware layer persists a register: offset into the EEPROM layout (board.h), one little-endian 16-bit value */
-void lg_hal_persist(uint8_t offset, uint16_t value);
+/* the hardware layer persists a register: offset into the EEPROM layout (board.h), `size` bytes (1 or 2) of value,
+ * little-endian */
+void lg_hal_persist(uint8_t offset, uint16_t value, uint8_t size);
 
 void lg_init(struct lg_slave *s, const struct lg_persist *p);
 /* a received character; t_end: its stop bit's end; framing_error: the UART saw a bad stop bit (SPEC 3.4) */

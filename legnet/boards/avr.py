@@ -301,6 +301,21 @@ class LockstepHarness:
                 err = self.proc.stderr.read().decode(errors="replace").strip() if kind == b"" else ""
                 raise RuntimeError(f"legnet-avr-board stopped: {err or kind!r}")
 
+    def eeprom(self, board: int, address: int, n: int) -> bytes:
+        """What a board's EEPROM holds now (the calibration it keeps over a power cycle)."""
+        return self._read_memory(b"E", board, address, n)
+
+    def ram(self, board: int, address: int, n: int) -> bytes:
+        return self._read_memory(b"P", board, address, n)
+
+    def _read_memory(self, kind: bytes, board: int, address: int, n: int) -> bytes:
+        self.proc.stdin.write(kind + struct.pack("<BHB", board, address, n))
+        self.proc.stdin.flush()
+        head = self.proc.stdout.read(2)
+        if len(head) != 2 or head[:1] != kind.lower():
+            raise RuntimeError("legnet-avr-board: no answer to a memory read")
+        return self.proc.stdout.read(head[1])
+
     def close(self) -> dict | None:
         proc = self.proc
         if proc.poll() is None:

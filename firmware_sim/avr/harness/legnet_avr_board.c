@@ -19,6 +19,7 @@
  *   in   'F' t_start:i64 len:u8 data      a master frame for every board, first bit at t_start (ns, CLOCK_MONOTONIC)
  *        'S' board:u8 t:i64 uv:i32        the voltage on a board's ADC0 from time t on (linearly interpolated)
  *        'A' t:i64                        --lockstep only: run every board up to time t, then answer 'D'
+ *        'P' / 'E' board:u8 addr:u16 len:u8   read a board's RAM / EEPROM: answered 'p' / 'e' len:u8 bytes
  *        'Q'                              stop
  *   out  'R' n:u8 t0:i64                  ready: every board loaded and running
  *        'F' board:u8 t_start:i64 len:u8 data   a frame a board sent
@@ -94,7 +95,7 @@ struct board {
     /* the transmitter key (PD4, board.h): when it last rose, and the lead of every frame's first bit over it */
     uint64_t key_rise;
     int key_up;
-    uint64_t key_lead_min, key_lead_max, unkeyed_frames;
+    uint64_t key_lead_min, key_lead_max, unkeyed_frames, key_lead_min_at;
 };
 
 static struct board boards[MAX_BOARDS];
@@ -221,8 +222,10 @@ static void uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
             b->unkeyed_frames++; /* sent with the transmitter off: nobody would hear it */
         else {
             uint64_t lead = start - b->key_rise;
-            if (lead < b->key_lead_min)
+            if (lead < b->key_lead_min) {
                 b->key_lead_min = lead;
+                b->key_lead_min_at = start;
+            }
             if (lead > b->key_lead_max)
                 b->key_lead_max = lead;
         }
@@ -413,6 +416,21 @@ static int handle_input(void)
             write_all(out, 2u + n);
             continue;
         }
+        if (type == 'E') { /* EEPROM: board:u8 addr:u16 len:u8 -> 'e' len:u8 bytes (for tests: what persists) */
+            if (left < 5)
+                break;
+            uint8_t bi = inbuf[p + 1], n = inbuf[p + 4];
+            uint16_t addr;
+            memcpy(&addr, inbuf + p + 2, 2);
+            p += 5;
+            uint8_t out[2 + 255] = {'e', n};
+            if (bi < n_boards) {
+                avr_eeprom_desc_t d = {.ee = out + 2, .offset = addr, .size = n};
+                avr_ioctl(boards[bi].avr, AVR_IOCTL_EEPROM_GET, &d);
+            }
+            write_all(out, 2u + n);
+            continue;
+        }
         if (type == 'A') {
             if (left < 9)
                 break;
@@ -548,12 +566,12 @@ static void print_stats(void)
                       ",\"rx_isr_max_cycles\":%" PRIu64 ",\"timer_isr_max_cycles\":%" PRIu64 ",\"adc_isr_max_cycles\":%" PRIu64
                       ",\"rx_isr_count\":%" PRIu64 ",\"timer_isr_count\":%" PRIu64 ",\"deaf_drops\":%" PRIu64
                       ",\"ran_ahead_ms\":%" PRIu64 ",\"steps\":%" PRIu64 ",\"key_lead_us_min\":%.2f"
-                      ",\"key_lead_us_max\":%.2f,\"unkeyed_frames\":%" PRIu64 "}",
+                      ",\"key_lead_us_max\":%.2f,\"unkeyed_frames\":%" PRIu64 ",\"key_lead_min_at_ns\":%" PRId64 "}",
                       i ? "," : "", b->frames_out, b->adc_conversions, (uint64_t)b->avr->cycle, b->isr_max[18],
                       b->isr_max[11], b->isr_max[21], b->isr_count[18], b->isr_count[11], b->deaf_drops,
                       (uint64_t)(b->ran_ahead_cycles / (F_CPU_HZ / 1000)), b->steps,
                       b->key_lead_min == UINT64_MAX ? 0.0 : b->key_lead_min * 1e6 / F_CPU_HZ, b->key_lead_max * 1e6 / F_CPU_HZ,
-                      b->unkeyed_frames);
+                      b->unkeyed_frames, cycles_to_ns(b->key_lead_min_at));
     }
     n += snprintf(js + n, sizeof js - (size_t)n, "]}");
     uint8_t hdr[3] = {'T', (uint8_t)(n & 0xff), (uint8_t)(n >> 8)};

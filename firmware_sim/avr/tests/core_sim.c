@@ -10,7 +10,7 @@
 
 #include "slave_core.h"
 
-void lg_hal_persist(uint8_t offset, uint16_t value) { printf("persist %u %u\n", offset, value); }
+void lg_hal_persist(uint8_t offset, uint16_t value, uint8_t size) { printf("persist %u %u %u\n", offset, value, size); }
 
 static long long ticks_to_ns(unsigned long long t) { return (long long)(t * 1000000000ULL / F_CPU); }
 

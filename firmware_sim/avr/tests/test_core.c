@@ -39,11 +39,13 @@ static unsigned passed, failed;
 /* what the core asked to persist */
 static uint8_t persisted_offset;
 static uint16_t persisted_value;
+static uint8_t persisted_size;
 static unsigned persist_calls;
-void lg_hal_persist(uint8_t offset, uint16_t value)
+void lg_hal_persist(uint8_t offset, uint16_t value, uint8_t size)
 {
     persisted_offset = offset;
     persisted_value = value;
+    persisted_size = size;
     persist_calls++;
 }
 
@@ -198,7 +200,12 @@ static void test_management(void)
         CHECK(sync_frame(t, seq++, request_byte(req, i), 512) == LG_RX_FRAME);
         CHECK(s.plan.n_tx == 1); /* samples go on meanwhile (SPEC 9.2) */
     }
-    CHECK(s.cal[3] == 0xbeef && persist_calls == 1 && persisted_offset == LG_EE_CAL + 6 && persisted_value == 0xbeef);
+    CHECK(s.cal[3] == 0xbeef && persist_calls == 1 && persisted_offset == LG_EE_CAL + 6 && persisted_value == 0xbeef
+          && persisted_size == 2);
+    uint16_t after;
+    CHECK(lg_write_register(&s, LEGNET_REG_CALIBRATED, 0, &after) == LEGNET_STATUS_OK && persisted_offset == LG_EE_CALIBRATED
+          && persisted_size == 1); /* one byte: the factory offset follows it */
+    lg_write_register(&s, LEGNET_REG_CALIBRATED, 1, &after);
     /* the response: 7 symbols in the management slot of the next 7 cycles (SPEC 6.4) */
     uint8_t resp[7];
     for (uint8_t i = 0; i < 7; i++) {

@@ -272,3 +272,18 @@ def test_management_transactions_are_recorded_as_they_finish(tmp_path):
     assert ok[0]["op"] == "read" and ok[0]["status"] == "ok"
     assert len(failed) == 1 and failed[0]["address"] == 9 and failed[0]["error"]
     assert ok[0]["t_ns"] < failed[0]["t_ns"]
+
+
+def test_link_quality_is_over_the_last_window_only():
+    from legnet.records.foxglove import FoxgloveView
+
+    ok, missing = SampleStatus.OK, SampleStatus.MISSING
+    view = FoxgloveView(2, 800_000.0, link_window=100)
+    msgs = []
+    for k in range(250):
+        st = (ok, ok if k < 150 else missing)
+        msgs.append(view.link_message(CycleRecord(k, k, st, (1, 1 if k < 150 else None), (0.0,) * 6, 400_000 if k == 7 else 0)))
+    assert msgs[99]["ok_pct"] == [100.0, 100.0] and msgs[99]["window_cycles"] == 100
+    assert msgs[199]["ok_pct"] == [100.0, 50.0]  # cycles 100..199: 50 of them before the slot went silent
+    assert msgs[249]["ok_pct"] == [100.0, 0.0] and msgs[249]["window_cycles"] == 100
+    assert msgs[7]["lateness_us"] == 400.0 and msgs[7]["lateness_pct_of_slack"] == 50.0 and msgs[8]["lateness_us"] == 0

@@ -17,24 +17,19 @@ def cache(tmp_path, monkeypatch):
 
 def test_read_back_equals_the_built_calibration_and_skips_the_build(cache, monkeypatch):
     cfg = from_dict({"run": {"clock": "virtual", "seed": 3}})
-    built = estimation.virtual_calibration(cfg, seed=3)[0]
-    cold = cached_virtual_calibration(cfg, seed=3)
-    assert calibration_to_dict(cold) == calibration_to_dict(built)
+    built = calibration_to_dict(cached_virtual_calibration(cfg, seed=3))  # a cold cache: virtual_calibration's own
     [stored] = cache.glob("calibration-*.json")
 
     def no_build(*a, **k):
         raise AssertionError("rebuilt although cached")
 
-    monkeypatch.setattr(estimation, "virtual_calibration", no_build)
-    warm = cached_virtual_calibration(cfg, seed=3)
-    assert calibration_to_dict(warm) == calibration_to_dict(built)
+    with monkeypatch.context() as m:
+        m.setattr(estimation, "virtual_calibration", no_build)
+        assert calibration_to_dict(cached_virtual_calibration(cfg, seed=3)) == built  # read back, exactly
     # a damaged file is rebuilt and replaced, not trusted
     stored.write_text('{"format": "legnet-calibration", "version": 1, "legs": [')
-    monkeypatch.undo()
-    monkeypatch.setenv("LEGNET_CACHE_DIR", str(cache))
-    again = cached_virtual_calibration(cfg, seed=3)
-    assert calibration_to_dict(again) == calibration_to_dict(built)
-    assert calibration_to_dict(load_calibration(stored)) == calibration_to_dict(built)
+    assert calibration_to_dict(cached_virtual_calibration(cfg, seed=3)) == built
+    assert calibration_to_dict(load_calibration(stored)) == built
 
 
 def test_key_follows_what_the_calibration_depends_on():
@@ -50,6 +45,10 @@ def test_key_follows_what_the_calibration_depends_on():
 
 def test_disabled_cache_writes_nothing(tmp_path, monkeypatch):
     monkeypatch.setenv("LEGNET_CACHE_DIR", "off")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     monkeypatch.chdir(tmp_path)
-    cached_virtual_calibration(from_dict({"run": {"clock": "virtual"}}), seed=0)
-    assert list(tmp_path.iterdir()) == []
+    builds = []
+    monkeypatch.setattr(estimation, "virtual_calibration", lambda cfg, seed: builds.append(seed) or ("cal", {}))
+    assert cached_virtual_calibration(from_dict({"run": {"clock": "virtual"}}), seed=0) == "cal"
+    assert cached_virtual_calibration(from_dict({"run": {"clock": "virtual"}}), seed=0) == "cal"
+    assert builds == [0, 0] and list(tmp_path.iterdir()) == []  # built every time, stored nowhere

@@ -36,12 +36,12 @@ def _poisson_upper(mean, z=4.0):
 
 def test_bit_errors_are_counted_and_undetected_errors_match_the_spec_formula():
     """Done-when: at BER 1e-3 corrupt frames are counted and undetected errors are within the SPEC 3.6 prediction."""
-    s = run_json("--duration", "60", "--ber", "1e-3")
+    s = run_json("--duration", "20", "--ber", "1e-3", "--no-pose")  # 20 s give ~340 corrupt replies: plenty for > 100
     corrupt = sum(c["corrupt"] for c in s["slaves"].values())
     assert corrupt > 100
     assert s["undetected_errors"] <= _poisson_upper(s["undetected_expected"])
     # at BER 1e-2 the count is large enough to test the formula from both sides
-    s = run_json("--duration", "30", "--ber", "1e-2", "--seed", "4")
+    s = run_json("--duration", "30", "--ber", "1e-2", "--seed", "4", "--no-pose")  # the pose is not what this checks
     mean = s["undetected_expected"]
     assert mean > 50
     assert abs(s["undetected_errors"] - mean) <= 4.5 * math.sqrt(mean)

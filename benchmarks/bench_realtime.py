@@ -47,6 +47,7 @@ def one_run(tree: Path, duration: float, env: dict, pose: bool = True, extra_con
     bad = sum(c["missing"] + c["corrupt"] + c["late"] for c in s["slaves"].values())
     spin = s.get("spin", {})
     return {**s["lateness_us"], "overruns": s["overruns"], "cycles": s["cycles"], "bad_samples": bad,
+            "undetected": s["undetected_errors"],
             "cpu_pct": 100 * (ru.ru_utime + ru.ru_stime) / wall, "spin_us": spin.get("us"), "spin_cpu_pct": spin.get("cpu_pct")}
 
 
@@ -61,7 +62,7 @@ def unpack(rev: str, into: Path) -> Path:
 def line(r: dict) -> str:
     spin = f"  spin {r['spin_us']:.0f} us ({r['spin_cpu_pct']:.1f} % cpu)" if r.get("spin_us") is not None else ""
     return (f"lateness p50 {r['p50']:.1f} us  p99 {r['p99']:.1f} us  max {r['max']:.1f} us  overruns "
-            f"{r['overruns']}/{r['cycles']}  bad samples {r['bad_samples']}  cpu {r['cpu_pct']:.1f} %{spin}")
+            f"{r['overruns']}/{r['cycles']}  bad samples {r['bad_samples']}  mislabelled {r['undetected']}  cpu {r['cpu_pct']:.1f} %{spin}")
 
 
 def main() -> None:
@@ -95,7 +96,7 @@ def main() -> None:
                     runs[which].append(r)
                     print(f"  run {i} {which}: {line(r)}", flush=True)
             for which, rs in runs.items():
-                med = {k: statistics.median(r[k] for r in rs) for k in ("p50", "p99", "max", "cpu_pct", "overruns", "bad_samples", "cycles")}
+                med = {k: statistics.median(r[k] for r in rs) for k in ("p50", "p99", "max", "cpu_pct", "overruns", "bad_samples", "undetected", "cycles")}
                 sp = [r["spin_us"] for r in rs if r["spin_us"] is not None]
                 med["spin_us"] = statistics.median(sp) if sp else None
                 med["spin_cpu_pct"] = statistics.median(r["spin_cpu_pct"] for r in rs) if sp else None

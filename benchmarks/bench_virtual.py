@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -51,6 +52,11 @@ def run_rusage(tree: Path, args: list[str], env: dict) -> tuple[float, float, in
             raise SystemExit(f"{tree}: {' '.join(args)} failed with {p.returncode}")
         out.seek(0)
         return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss, json.loads(out.read())
+
+
+def _protocol_version(tree: Path) -> str:
+    m = re.search(r"^PROTOCOL_VERSION = \((\d+), (\d+)\)", (tree / "protocol" / "mgmt.py").read_text(), re.M)
+    return f"{m.group(1)}.{m.group(2)}" if m else "?"
 
 
 def unpack(rev: str, into: Path) -> Path:
@@ -130,7 +136,11 @@ def main() -> None:
             print(f"  {name:32s} old {med['old']:6.3f} s ({fig['old'].strip()})   new {med['new']:6.3f} s "
                   f"({fig['new'].strip()})   new/old wall {med['new'] / med['old']:.2f}   target {target}")
         same = all(digests[(n, "old")] == digests[(n, "new")] for n in CASES)
-        print(f"  stream digests old == new in every case: {same}")
+        versions = {k: _protocol_version(t) for k, t in trees.items()}
+        why = "" if same or versions["old"] == versions["new"] else (
+            f" (expected: the protocol changed in between, {versions['old']} -> {versions['new']};"
+            " tests/test_stream_pins.py pins each version's stream)")
+        print(f"  stream digests old == new in every case: {same}{why}")
         if args.hour:
             for which, tree in trees.items():
                 w60, _, rss60, _ = run_rusage(tree, ["--duration", "60", "--no-pose"], env)

@@ -364,3 +364,25 @@ def test_the_mujoco_robot_walking_is_rejected_by_the_spectrum_criterion():
     plate = sample_plate(traj.truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], seed=0)
     c = slip.spectrum_criterion(slip.lowpass_forces(plate.fz_n, plate.rate_hz), plate.rate_hz, robot.cycle_time_s)
     assert not c.running and c.ratio < 0.5
+
+
+def test_legnet_slip_on_the_virtual_plate_under_the_mujoco_robot(tmp_path, capsys):
+    """`legnet slip --virtual-plate`: the heavy robot jogging, its summed contact forces through the plate; the plate
+    record written as CSV reads back and gives the same fit through `legnet slip FILE`."""
+    pytest.importorskip("mujoco")
+    cfg = tmp_path / "jog.toml"
+    cfg.write_text("[robot]\ncycle_time_s = 0.32\nduty_factor = 0.45\nsweep_rad = 0.8\nbody_mass_kg = 11.9\n"
+                   "[physics]\nwarmup_s = 0.7\n")
+    csv_path = tmp_path / "plate.csv"
+    assert main(["slip", "--virtual-plate", "--config", str(cfg), "--duration", "1.6", "--no-spectrum-check",
+                 "--plate-csv", str(csv_path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    steps = out["steps"]
+    assert len(steps) >= 6 and 2.0 < out["table1"]["L2"]["avg"][0] < 20.0
+    assert all(10_000 < s["kappa_N_per_m"] < 60_000 and 0.14 < s["q_r0_m"] < 0.19 for s in steps)
+    inp = out["inputs"]
+    assert main(["slip", str(csv_path), "--mass", str(inp["mass_kg"]), "--cycle-time", "0.32", "--speed",
+                 repr(inp["forward_speed_mps"]), "--neutral-height", repr(inp["neutral_height_m"]),
+                 "--no-spectrum-check", "--json"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["table1"]["kappa_N_per_m"][0] == pytest.approx(out["table1"]["kappa_N_per_m"][0], rel=1e-3)

@@ -140,3 +140,17 @@ def analyze_forceplate(t_s, fz_n, fy_n, rate_hz: float, mass_kg: float, cycle_ti
     inputs = {"samples": int(len(fz_n)), "rate_hz": rate_hz, "mass_kg": mass_kg, "cycle_time_s": cycle_time_s,
               "forward_speed_mps": speed_mps, "neutral_height_m": neutral_height_m}
     return analysis, report(analysis, inputs)
+
+
+def virtual_plate_run(robot, physics, duration_s: float, seed: int):
+    """A MuJoCo run (firmware_sim/physics) on the virtual force plate (firmware_sim/forceplate.py, seeded): the plate
+    record and the integration constants the seed took from elsewhere: the mass (body and six legs), the mean forward
+    speed of the COM over the run (the seed timed the robot over the plates) and the mean COM height as the neutral
+    height (the seed's 0.164 m is the real RHex's). Returns (plate record, mass kg, speed m/s, neutral height m)."""
+    from firmware_sim.forceplate import sample_plate
+    from firmware_sim.physics import simulate
+
+    traj = simulate(robot, physics, duration_s=duration_s, sample_hz=1000.0, seed=seed)
+    plate = sample_plate(traj.truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], seed=seed)
+    mass = robot.body_mass_kg + 6 * physics.leg_mass_kg
+    return plate, mass, traj.speed_mps, float(np.mean(traj.truth.com_m[:, 2]))

@@ -45,12 +45,15 @@ def _emit(rep: dict, as_json: bool, render) -> None:
 def cmd_slip(args) -> int:
     from host.slip import SlipError
 
-    if (args.file is None) == (args.from_legnet is None):
-        raise ConfigError("give a force-plate CSV or --from-legnet RUN.mcap (one of them)")
+    if sum(x is not None and x is not False for x in (args.file, args.from_legnet, args.virtual_plate or None)) != 1:
+        raise ConfigError("give one of: a force-plate CSV, --virtual-plate, --from-legnet RUN.mcap")
     _check_output("--plot", args.plot)
+    _check_output("--plate-csv", args.plate_csv)
     try:
         if args.from_legnet is not None:
             return _slip_from_legnet(args)
+        if args.virtual_plate:
+            return _slip_virtual_plate(args)
         return _slip_csv(args)
     except SlipError as exc:
         raise ConfigError(str(exc)) from None
@@ -91,6 +94,34 @@ def _slip_csv(args) -> int:
     return 0
 
 
+def _slip_virtual_plate(args) -> int:
+    from host.forceplate import write_forceplate_csv
+    from legnet.analysis.slip import analyze_forceplate, render, steps_plot, virtual_plate_run
+    from legnet.cli.common import config_from_args
+
+    cfg = config_from_args(args)
+    duration = _positive("--duration", args.duration)
+    plate, mass, speed, neutral = virtual_plate_run(cfg.robot, cfg.physics, duration, cfg.run.seed)
+    if args.plate_csv:
+        write_forceplate_csv(args.plate_csv, plate.t_s, plate.fz_n, plate.fy_n,
+                             comment=f"legnet slip --virtual-plate: MuJoCo RHex, seed {cfg.run.seed}, mass {mass:.3f} kg, "
+                                     f"cycle {cfg.robot.cycle_time_s} s, speed {speed:.4f} m/s, neutral height "
+                                     f"{neutral:.4f} m")
+    mass = args.mass or mass
+    cycle = args.cycle_time or cfg.robot.cycle_time_s
+    analysis, rep = analyze_forceplate(plate.t_s, plate.fz_n, plate.fy_n, plate.rate_hz, mass, cycle,
+                                       args.speed if args.speed is not None else speed, neutral,
+                                       require_running=not args.no_spectrum_check)
+    rep["inputs"].update(source="virtual force plate under the MuJoCo RHex", seed=cfg.run.seed, duration_s=duration)
+    _emit(rep, args.json, render)
+    if args.plot and analysis.steps:
+        steps_plot(analysis, args.plot, title=f"virtual force plate, MuJoCo RHex: m = {mass:.2f} kg, t_c = {cycle} s")
+    if not analysis.spectrum.running and not args.no_spectrum_check:
+        print(f"legnet: virtual plate: {analysis.spectrum.reason}", file=sys.stderr)
+        return 1
+    return 0 if analysis.steps else 1
+
+
 def _slip_from_legnet(args) -> int:
     from legnet.analysis.slip_legnet import compare_from_recording, render_comparison
     from legnet.cli.common import load_calibration_file, read_recording_or_exit
@@ -124,9 +155,15 @@ def register(sub) -> None:
                         "with the force-plate fit of the same run when the recording has the world's contact forces")
     s.add_argument("--calibration", metavar="FILE", help="with --from-legnet: calibration file (default: the "
                                                          "virtual benchtop of the recording's configuration)")
+    s.add_argument("--virtual-plate", action="store_true",
+                   help="run the MuJoCo RHex ([robot] and [physics] of --config) on the virtual force plate and analyse that")
+    s.add_argument("--config", metavar="FILE", help="with --virtual-plate: the robot, gait and physics")
+    s.add_argument("--duration", type=float, default=5.0, metavar="S", help="with --virtual-plate: simulated seconds")
+    s.add_argument("--seed", type=int, help="with --virtual-plate: the plate noise's and the world's seed")
+    s.add_argument("--plate-csv", metavar="FILE.csv", help="with --virtual-plate: also write the plate record as CSV")
     s.add_argument("--plot", metavar="FILE.png", help="seed Figs. 3-4: the worst and the best step against the SLIP")
     s.add_argument("--json", action="store_true", help="one JSON object: table1, steps (kappa_N_per_m, q_r0_m, ...)")
-    s.set_defaults(func=cmd_slip)
+    s.set_defaults(func=cmd_slip, clock=None, ber=None, status_interval=None)
     register_sweep(sub)
 
 

@@ -24,6 +24,16 @@
 #define LEGNET_PROTOCOL_MINOR 1
 #define LEGNET_PROTOCOL_VERSION 0x0101u
 
+/* SPEC 4.5, 5.9, 6.5: network identity (protocol/identity.py). A slave keeps its network_id (EEPROM), never sends
+ * it: SEQ goes on air whitened by the network's permutation, and the management CRC-12 starts from the id. The
+ * permutation: W[i] = i; x = SEED ^ id; for i = 63..1: x ^= x << 7; x ^= x >> 9; x ^= x << 8 (16 bit);
+ * j = x % (i + 1); swap W[i], W[j]. Network 0 is the identity (protocol 1.0's SEQ). */
+#define LEGNET_NETWORK_ID 0 /* the network this header was generated for ([protocol] network_id) */
+#define LEGNET_NETWORK_ID_MAX 4095
+#define LEGNET_XORSHIFT_SEED 0xace1u
+#define LEGNET_LOCK_SYNCS 3 /* syncs counting up in step before a slave answers */
+#define LEGNET_LOCK_HOLD_CYCLES 32 /* a lock survives this many cycles without a sync */
+
 /* SPEC 2: parameters */
 #define LEGNET_BAUD 50000UL
 #define LEGNET_N_SLAVES 6
@@ -45,6 +55,7 @@
 #define LEGNET_GUARD_NS 30000UL
 #define LEGNET_HALF_WINDOW_NS 15000UL /* SPEC 5.4: accepted within +-guard/2 */
 #define LEGNET_REPLY_JITTER_NS 5000UL
+#define LEGNET_TX_KEYUP_NS 12000UL /* SPEC 5.3: key the transmitter this long before S_i, line at mark */
 #define LEGNET_TOLERATED_DRIFT_PPM 5434 /* SPEC 5.5 */
 /* first bit of slot i from the sampling instant (SPEC 5.3); index N_SLAVES is the management slot (SPEC 6.4) */
 #define LEGNET_N_REPLY_SLOTS 7
@@ -146,7 +157,7 @@ static const uint8_t LEGNET_DECODE[256] LEGNET_PROGMEM = {
 /* SPEC 6.5: CRC-12 x^12+x^11+x^3+x^2+x+1 over 6-bit symbols, MSB first; one symbol per table step:
  *   crc = ((crc << 6) & 0xfff) ^ LEGNET_CRC12_TABLE[((crc >> 6) ^ symbol) & 63] */
 #define LEGNET_CRC12_POLY 0x80fu
-#define LEGNET_CRC12_INIT 0x000u
+#define LEGNET_CRC12_INIT 0x000u /* = LEGNET_NETWORK_ID (SPEC 6.5) */
 static const uint16_t LEGNET_CRC12_TABLE[64] LEGNET_PROGMEM = {
     0x000, 0x80f, 0x811, 0x01e, 0x82d, 0x022, 0x03c, 0x833,
     0x855, 0x05a, 0x044, 0x84b, 0x078, 0x877, 0x869, 0x066,
@@ -157,6 +168,16 @@ static const uint16_t LEGNET_CRC12_TABLE[64] LEGNET_PROGMEM = {
     0x1e0, 0x9ef, 0x9f1, 0x1fe, 0x9cd, 0x1c2, 0x1dc, 0x9d3,
     0x9b5, 0x1ba, 0x1a4, 0x9ab, 0x198, 0x997, 0x989, 0x186,
 };
+/* SEQ s of network LEGNET_NETWORK_ID goes on air as data symbol LEGNET_SEQ_WHITENING[s] (SPEC 4.5) */
+static const uint8_t LEGNET_SEQ_WHITENING[64] LEGNET_PROGMEM = {
+    0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15,
+    16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29, 30, 31,
+    32, 33, 34, 35, 36, 37, 38, 39, 40, 41, 42, 43, 44, 45, 46, 47,
+    48, 49, 50, 51, 52, 53, 54, 55, 56, 57, 58, 59, 60, 61, 62, 63,
+};
+/* known answer for firmware that computes the permutation itself: network 1's first ten entries */
+#define LEGNET_SEQ_WHITENING_KAT_NETWORK 1
+#define LEGNET_SEQ_WHITENING_KAT {26, 49, 34, 0, 20, 29, 59, 15, 33, 37}
 /* known answer: CRC-12 of these symbols from LEGNET_CRC12_INIT (protocol.mgmt.crc12) */
 #define LEGNET_CRC12_KAT_SYMBOLS {0x05, 0x10, 0x0b, 0x2e, 0x2f}
 #define LEGNET_CRC12_KAT 0x040u

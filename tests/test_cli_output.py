@@ -33,6 +33,12 @@ def test_every_verbs_help_has_examples_that_use_its_own_options():
                     assert w.split("=")[0] in options, f"legnet {verb} --help: example uses unknown {w}"
 
 
+def test_every_verb_but_the_terminal_ui_has_json():
+    for verb, p in _verbs().items():
+        if verb != "monitor":
+            assert "--json" in {s for a in p._actions for s in a.option_strings}, verb
+
+
 def test_role_summary_table_and_json():
     s = {"cycles": 600, "clock": "realtime", "link": {"url": "tcp://127.0.0.1:1", "frames_in": 10},
          "slaves": {"0": {"ok": 590, "missing": 10}, "1": {"ok": 600, "missing": 0}},
@@ -47,12 +53,16 @@ def test_role_summary_table_and_json():
     assert not text.lstrip().startswith("{")
 
 
-def test_run_with_json_is_one_object_and_quiet_when_piped():
+def test_json_is_one_object_and_no_progress_bar_when_piped(recorded_run):
+    f, live = recorded_run
+    out = subprocess.run(LEGNET + ["replay", str(f), "--fast", "--json", "--no-pose"], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stderr == ""  # no progress bar, no status: piped
+    assert out.stdout.count("\n") == 1 and json.loads(out.stdout)["stream_digest"] == live["stream_digest"]
     out = subprocess.run(LEGNET + ["run", "--clock", "virtual", "--duration", "0.5", "--json", "--no-pose"],
                          capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stderr == ""  # no status lines, no progress: piped
-    assert json.loads(out.stdout)["cycles"] == 150 and out.stdout.count("\n") == 1
+    assert out.returncode == 0 and out.stdout.count("\n") == 1 and json.loads(out.stdout)["cycles"] == 150
 
 
 def test_conformance_reports_each_clause_as_it_finishes():

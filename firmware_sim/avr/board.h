@@ -29,16 +29,19 @@
 #define LG_EE_ADDRESS 0x02
 #define LG_EE_CALIBRATED 0x03
 #define LG_EE_FACTORY_OFFSET 0x04 /* 16-bit LE, signed Q12.4 counts */
+#define LG_EE_NETWORK_ID 0x06     /* 16-bit LE, 0..4095 (SPEC 4.5); never sent */
 #define LG_EE_CAL 0x10            /* CAL_0..CAL_15, 16-bit LE each */
 #define LG_EE_SIZE 0x30
 
 /* Timing of this firmware's interrupt paths, in CPU cycles: from the USART's receive-complete flag to the TCNT1 read
- * in USART_RX_vect (interrupt response and jump 7, register saves 38, the read 1: avr-objdump of the build); from a
- * Timer1 compare match to the key-up in TIMER1_COMPA_vect (at most; the interrupt then spins to the start bit); from
- * the spin loop seeing the start time to the UDR0 write (measured in the emulator: the mean reply offset with 0
- * here). Re-measure after changing the interrupt handlers (docs/hil.md). */
+ * in USART_RX_vect (interrupt response and jump 7, register saves 38, the read 1: avr-objdump of the build); how
+ * early the slot timer's interrupt is asked for, before the key-up time (its entry takes about 30; another interrupt
+ * it may have to wait for, EE_READY_vect writing the next EEPROM byte or TIMER1_OVF_vect, about 60 more: the key
+ * then still rises at least 12 us before the start bit, measured in the emulator: 13.5 us worst, 16.9 us usually);
+ * from the spin loop seeing the start time to the UDR0 write (19: measured in the emulator as the mean reply offset
+ * with 0 here). Re-measure after changing the interrupt handlers (benchmarks/bench_avr.py). */
 #define LG_RX_ENTRY_CYCLES 46
-#define LG_TX_ENTRY_CYCLES 64
+#define LG_TX_ENTRY_CYCLES 128
 #define LG_TX_WRITE_CYCLES 19
 
 /* The transmitter key: PD4 drives the radio's TX enable (high = carrier on). Not PD2/PD3: those are INT0/INT1, and
@@ -46,9 +49,6 @@
 #define LG_KEY_PORT PORTD
 #define LG_KEY_DDR DDRD
 #define LG_KEY_BIT PD4
-#ifndef LEGNET_TX_KEYUP_NS
-#define LEGNET_TX_KEYUP_NS 12000UL /* SPEC 1.4: a transmitter keys up within 12 us (protocol 1.1 puts it in the header) */
-#endif
 
 /* The receive-complete flag rises when the stop bit is sampled, half a bit before the stop bit ends (SPEC 5.2). */
 #define LG_RXC_BEFORE_STOP_END_CYCLES (F_CPU / LEGNET_BAUD / 2)

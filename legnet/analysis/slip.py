@@ -30,11 +30,18 @@ def finite_or_none(obj):
     return obj
 
 
+def best_and_worst(errors) -> tuple[int | None, int | None]:
+    """Indices of the smallest and largest finite error (None, None when there is none)."""
+    e = np.asarray(errors, dtype=float)
+    if not np.isfinite(e).any():
+        return None, None
+    return int(np.nanargmin(np.where(np.isfinite(e), e, np.nan))), int(np.nanargmax(np.where(np.isfinite(e), e, np.nan)))
+
+
 def report(analysis: slipfit.RunningAnalysis, inputs: dict) -> dict:
     """The result of one analysis as plain data (JSON-ready apart from NaN, see ``finite_or_none``)."""
     steps = analysis.steps
-    best = int(np.nanargmin([s.errors.l2_avg for s in steps])) if steps else None
-    worst = int(np.nanargmax([s.errors.l2_avg for s in steps])) if steps else None
+    best, worst = best_and_worst([s.errors.l2_avg for s in steps])
     return {"inputs": inputs, "spectrum": analysis.spectrum._asdict(), "strides": len(analysis.strides),
             "table1": slipfit.table1(steps), "steps": [s.summary() for s in steps],
             "skipped": [{"stride": k, "minimum": m, "reason": r} for k, m, r in analysis.skipped],
@@ -93,8 +100,10 @@ def steps_plot(analysis: slipfit.RunningAnalysis, path, title: str = "") -> None
     import matplotlib.pyplot as plt
 
     steps = analysis.steps
-    errs = [s.errors.l2_avg for s in steps]
-    chosen = [("worst", steps[int(np.nanargmax(errs))]), ("best", steps[int(np.nanargmin(errs))])]
+    best, worst = best_and_worst([s.errors.l2_avg for s in steps])
+    if best is None:  # no finite error (every SLIP fell): show the first step
+        best = worst = 0
+    chosen = [("worst", steps[worst]), ("best", steps[best])]
     fig, axes = plt.subplots(4, 4, figsize=(15, 11))
     fig.subplots_adjust(hspace=0.6)
     units = ("m", "m/s", "m/s²", "z m", "m", "m/s", "m/s²", "m")
@@ -131,3 +140,17 @@ def analyze_forceplate(t_s, fz_n, fy_n, rate_hz: float, mass_kg: float, cycle_ti
     inputs = {"samples": int(len(fz_n)), "rate_hz": rate_hz, "mass_kg": mass_kg, "cycle_time_s": cycle_time_s,
               "forward_speed_mps": speed_mps, "neutral_height_m": neutral_height_m}
     return analysis, report(analysis, inputs)
+
+
+def virtual_plate_run(robot, physics, duration_s: float, seed: int):
+    """A MuJoCo run (firmware_sim/physics) on the virtual force plate (firmware_sim/forceplate.py, seeded): the plate
+    record and the integration constants the seed took from elsewhere: the mass (body and six legs), the mean forward
+    speed of the COM over the run (the seed timed the robot over the plates) and the mean COM height as the neutral
+    height (the seed's 0.164 m is the real RHex's). Returns (plate record, mass kg, speed m/s, neutral height m)."""
+    from firmware_sim.forceplate import sample_plate
+    from firmware_sim.physics import simulate
+
+    traj = simulate(robot, physics, duration_s=duration_s, sample_hz=1000.0, seed=seed)
+    plate = sample_plate(traj.truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], seed=seed)
+    mass = robot.body_mass_kg + 6 * physics.leg_mass_kg
+    return plate, mass, traj.speed_mps, float(np.mean(traj.truth.com_m[:, 2]))

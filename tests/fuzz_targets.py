@@ -275,6 +275,58 @@ def target_linkframe_resync(data: bytes) -> None:
         assert (start, end, frame) in emitted, f"intact frame at {start}..{end} not delivered"
 
 
+def target_linkframe_keyed(data: bytes) -> None:
+    """Authenticated timed link frames (SPEC 11.2, the shared key): a keyed decoder emits only frames whose tag its key
+    made, whatever else (frames without a tag, with another key's tag, garbage) is on the stream, and never raises."""
+    inp = Input(data)
+    key, other = b"k" * 16, b"o" * 16
+    stream, sent = bytearray(), []
+    for _ in range(inp.int(0, 8)):
+        n = inp.int(1, linkframe.MAX_DATA)
+        frame = linkframe.TimedFrame(inp.byte(), inp.int(0, 2**40), inp.bytes(n).ljust(n, b"\0"))
+        which = inp.int(0, 3)
+        stream += linkframe.encode(frame, (key, other, None, key)[which]) if which < 3 else inp.bytes(inp.int(0, 30))
+        if which == 0:
+            sent.append(frame)
+    dec = linkframe.Decoder(key)
+    out = []
+    for chunk in _chunks(inp, bytes(stream)):
+        out += dec.feed(chunk)
+        assert dec.pending < MAX_LINK_FRAME + linkframe.TAG_BYTES
+    assert all(f in sent for f in out), "a frame without this key's tag was delivered"
+
+
+# ---------------------------------------------------------------- protocol/uart.py: the bit-level 8N1 receiver
+
+
+def target_uart(data: bytes) -> None:
+    """The 8N1 receiver of the bit-level PHY (protocol/uart.py, SPEC 1.5, 10): on any line (characters at any bit time,
+    glitches, either idle level) it never raises, returns characters in time order inside its window, decodes a clean
+    mark-idle waveform exactly, and decodes the same characters whether the line is read in one window or two."""
+    from protocol import uart
+
+    inp = Input(data)
+    bit_ns = inp.choice((20_000.0, 20_000.5, 8_680.5))
+    payload = inp.bytes(inp.int(0, 6))
+    t0 = 1_000_000
+    clean = uart.waveform(payload, t0, bit_ns)
+    end = t0 + (len(payload) + 1) * 10 * bit_ns
+    chars, _ = uart.receive(clean, 0, end, bit_ns)
+    assert [c.byte for c in chars] == list(payload) and all(c.framing_ok for c in chars)
+    segments = [(t, lv) for t, lv in clean.changes]
+    for _ in range(inp.int(0, 6)):  # glitches: a level for a while, anywhere
+        t = t0 + inp.int(-20_000, int(end - t0))
+        segments += [(t, inp.int(0, 1)), (t + inp.int(1, 30_000), inp.int(0, 1))]
+    line = uart.line_from_levels(inp.int(0, 1), sorted(segments))
+    whole, _ = uart.receive(line, 0, end + 20 * bit_ns, bit_ns)
+    assert [c.t_edge_ns for c in whole] == sorted(c.t_edge_ns for c in whole)
+    assert all(0 <= c.t_edge_ns <= end + 20 * bit_ns and 0 <= c.byte <= 255 for c in whole)
+    cut = inp.int(0, int(end))
+    first, resume = uart.receive(line, 0, cut, bit_ns)
+    rest, _ = uart.receive(line, resume, end + 20 * bit_ns, bit_ns)
+    assert first + rest == whole, "reading in two windows must decode what one window does"
+
+
 # ---------------------------------------------------------------- legnet/links/: the transports' byte handling
 
 
@@ -445,6 +497,8 @@ TARGETS = {
     "mgmt": target_mgmt,
     "linkframe": target_linkframe,
     "linkframe_resync": target_linkframe_resync,
+    "linkframe_keyed": target_linkframe_keyed,
+    "uart": target_uart,
     "transport_reader": target_transport_reader,
     "can_reader": target_can_reader,
     "slave_receiver": target_slave_receiver,

@@ -1,7 +1,7 @@
 """Coverage-guided fuzzing of the decoders, link readers and config loader with atheris (issue 9; docs/testing.md).
 
     .venv/bin/pip install -e '.[fuzz]'
-    .venv/bin/python tools/fuzz.py                     # every target, 150 000 inputs each (1.65 M in all)
+    .venv/bin/python tools/fuzz.py                     # every target, 150 000 inputs each (1.95 M in all)
     .venv/bin/python tools/fuzz.py frames mgmt --runs 1000000
     .venv/bin/python tools/fuzz.py --list
 

@@ -101,3 +101,17 @@ def test_budget_cli_json_and_flags(tmp_path):
     assert out.returncode == 1 and "FAIL" in out.stdout
     out = subprocess.run([sys.executable, "-m", "legnet", "budget", "--slaves", "40"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "protocol.n_slaves" in out.stderr
+
+
+def test_the_key_up_must_fit_the_guard_and_the_turnaround():
+    """SPEC 5.3 (1.1): a slave keys up 12 us before its slot, inside the guard after the previous reply (both jittered)
+    and, for slot 0, inside the turnaround."""
+    def check(**kw):
+        b = analyse(ProtocolParams(**kw))
+        return next(c["ok"] for c in b["checks"] if c["check"] == "slave key-up fits the guard"), b
+
+    assert check()[0]
+    assert check(slot_guard_us=22.0)[0]  # 12 + 2 x 5 = 22: just fits
+    ok, b = check(slot_guard_us=21.0, reply_jitter_us=5.0)
+    assert not ok and b["verdict"] == "fail" and "key-up" in b["bottleneck"]
+    assert not check(turnaround_us=11.0)[0]

@@ -95,9 +95,11 @@ class BitLevelRadio(VirtualRadio):
             c = self._carrier_from(f)
             bits = self._frame_levels(f, r)
             segments = [(t_from, idle)]
+            bit = self._bit
             if c < f.t_start:
                 segments.append((c, MARK))  # keyed up early: mark until the start bit (SPEC 5.3)
-            bit = self._bit
+            elif c > f.t_start:  # keyed up late: the carrier comes up inside a bit, which shows from then on
+                segments.append((c, bits[min(int((c - f.t_start) // bit), len(bits) - 1)]))
             segments += [(round(f.t_start + i * bit), lv) for i, lv in enumerate(bits) if f.t_start + i * bit >= c]
             segments.append((f.t_end, idle))
             return line_from_levels(idle, [(max(t, t_from), lv) for t, lv in segments])

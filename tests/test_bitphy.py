@@ -3,6 +3,7 @@
 import asyncio
 
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from legnet.clocks import VirtualClock
 from legnet.config import ConfigError, from_dict
@@ -124,3 +125,15 @@ def test_phy_and_idle_are_checked_config_keys():
         from_dict({"link": {"phy": "waves"}})
     with pytest.raises(ConfigError, match="link.idle"):
         from_dict({"link": {"idle": "hum"}})
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.binary(min_size=1, max_size=8), bit_ns=st.floats(1_000.0, 833_334.0),
+       t0=st.integers(0, 10**12), lead=st.floats(0.5, 30.0))
+def test_uart_frames_any_characters_sent_back_to_back_after_mark(data, bit_ns, t0, lead):
+    """SPEC 3.1: whatever the bytes and the baud, a receiver hunting on a mark line before the first start bit frames
+    exactly the characters sent, each at its own start edge (to the ns rounding of the bit edges)."""
+    line = waveform(data, t0, bit_ns)
+    chars, _ = receive(line, t0 - lead * bit_ns, t0 + (len(data) * 10 + 1) * bit_ns, bit_ns)
+    assert [c.byte for c in chars] == list(data) and all(c.framing_ok for c in chars)
+    assert all(abs(c.t_edge_ns - (t0 + i * 10 * bit_ns)) <= 1 for i, c in enumerate(chars))

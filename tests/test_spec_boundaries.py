@@ -720,3 +720,49 @@ def test_whole_frame_burst_reads_mgmt_at_any_preamble_length():
         from protocol.frames import decode_mgmt_reply
 
         assert parse_response([decode_mgmt_reply(d) for d in syms]).value == 0x4C01, pre
+
+
+# ---------------------------------------------------------------- SPEC 4.5, 6.5: network identity
+
+
+def _spec_whitening(network_id):
+    """SPEC 4.5's pseudo-code, typed in from the clause."""
+    w = list(range(64))
+    if network_id == 0:
+        return w
+    x = 0xACE1 ^ network_id
+    for i in range(63, 0, -1):
+        x ^= (x << 7) & 0xFFFF
+        x ^= x >> 9
+        x ^= (x << 8) & 0xFFFF
+        j = x % (i + 1)
+        w[i], w[j] = w[j], w[i]
+    return w
+
+
+@pytest.mark.parametrize("network_id", [0, 1, 2, 7, 0x5A5, 4095])
+def test_seq_whitening_is_the_spec_shuffle(network_id):
+    """SPEC 4.5: W is the identity for network 0, else the Fisher-Yates shuffle driven by xorshift16 from
+    0xACE1 ^ network_id; the slave reads W^-1; the CRC starts from network_id (6.5); ids outside 0-4095 are refused."""
+    from protocol.identity import crc_init, seq_dewhitening, seq_whitening
+
+    w = _spec_whitening(network_id)
+    assert list(seq_whitening.__wrapped__(network_id)) == w
+    assert sorted(w) == list(range(64))
+    back = seq_dewhitening.__wrapped__(network_id)
+    assert all(back[w[s]] == s for s in range(64))
+    assert crc_init(network_id) == network_id
+    frame = encode_sync(5, None, 1, network_id)
+    assert frame[2] == encode_data(w[5])
+    assert decode_sync(frame, 1, network_id).seq == 5
+
+
+def test_network_ids_outside_12_bits_are_refused():
+    """SPEC 2/4.5: network_id is 0-4095."""
+    from protocol.identity import crc_init, seq_whitening
+
+    for bad in (-1, 4096, True, 1.0):
+        with pytest.raises(ValueError):
+            seq_whitening.__wrapped__(bad)
+        with pytest.raises(ValueError):
+            crc_init(bad)

@@ -131,8 +131,10 @@ def build(fault: str | None = None, late_us: int = 40) -> Build:
 
 def _make(args: list[str]) -> None:
     proc = subprocess.run(args, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(args)} failed:\n{proc.stdout[-2000:]}{proc.stderr[-2000:]}")
+    if proc.returncode != 0:  # one line: the first error the compiler or make reported
+        lines = (proc.stderr + proc.stdout).splitlines()
+        first = next((x for x in lines if "error" in x.lower()), lines[-1] if lines else "no output")
+        raise RuntimeError(f"building the AVR firmware failed ({' '.join(args[:4])} ...): {first.strip()}")
 
 
 def firmware_size(elf: Path) -> dict[str, int]:

@@ -37,9 +37,10 @@ INSTALL_HINT = ("install the AVR toolchain and simavr: apt-get install gcc-avr a
                 "libelf-dev make gcc")
 # how far the emulation runs behind the wall clock: a master frame that reaches the harness later than this after its
 # first bit loses its timing (counted: late_inputs). A master publishes a cycle one cycle late over timed links
-# (SPEC 8.2), so the last reply (2.24 ms into the cycle) must be back within 3.3 + 2.4 - 2.24 ms: 2 ms leaves 1.4 ms
-# for the hops; the conformance driver waits as long as it takes, so its tests use more.
-DEFAULT_LAG_US = 2000
+# (SPEC 8.2), and a board's replies leave once its sync frame has been emulated (0.8 ms into the cycle), so they must be
+# back within 3.3 + 2.4 - 0.8 ms: 3 ms leaves about 2 ms for the hops. Measured behind `legnet master` on a loaded
+# 2-core host (benchmarks/bench_avr.py --realtime): 1.2 ms 85 %, 2 ms 75 %, 3.5 ms 95 % of samples in their slots.
+DEFAULT_LAG_US = 3000
 STRAIN_STEP_NS = 1_000_000  # strain points every 1 ms, linearly interpolated by the harness
 STRAIN_AHEAD_NS = 40_000_000  # points are sent this far ahead of the present
 # the compile-time defects the firmware can carry (board.h), by their --fault names

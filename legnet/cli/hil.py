@@ -257,8 +257,8 @@ def register(sub) -> None:
                         help="late-reply-us=N, drop=P, corrupt=P, ignore-commands, stuck-sample (repeatable)")
     slaves.add_argument("--avr", action="store_true",
                         help="emulated ATmega328P boards running the C reference firmware (simavr; docs/hil.md)")
-    slaves.add_argument("--lag-us", type=int, default=2000, metavar="US",
-                        help="--avr: how far the emulation runs behind the wall clock (default 2000)")
+    slaves.add_argument("--lag-us", type=int, default=3000, metavar="US",
+                        help="--avr: how far the emulation runs behind the wall clock (default 3000; 1100 for run --remote-slave)")
     slaves.add_argument("--duration", type=float, metavar="SECONDS")
     slaves.add_argument("--seed", type=int)
     slaves.add_argument("--config", metavar="FILE")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import fcntl
+import hashlib
 import json
 import os
 import random
@@ -86,13 +87,14 @@ def _pkg_config(name: str) -> bool:
 
 
 def build_dir() -> Path:
-    """Where builds go: $LEGNET_AVR_BUILD, else firmware_sim/avr/build if writable, else ~/.cache/legnet/avr."""
+    """Where builds go: $LEGNET_AVR_BUILD, else a cache folder per source folder (~/.cache/legnet/avr-<hash>, or under
+    $XDG_CACHE_HOME): never inside the package, and two checkouts never share (make goes by timestamps)."""
     env = os.environ.get("LEGNET_AVR_BUILD")
     if env:
         return Path(env)
-    if os.access(SOURCE_DIR, os.W_OK):
-        return SOURCE_DIR / "build"
-    return Path.home() / ".cache" / "legnet" / "avr"
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    key = hashlib.sha1(str(SOURCE_DIR.resolve()).encode()).hexdigest()[:12]
+    return cache / "legnet" / f"avr-{key}"
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,7 @@ def one_error_line(capsys, argv, expect):
 
 def test_a_master_whose_link_never_comes_up_is_an_error(capsys):
     """Before: exit 0 and 100 % missing samples."""
-    one_error_line(capsys, ["master", "--link", "tcp://127.0.0.1:1", "--duration", "1", "--quiet"], "did not come up")
+    one_error_line(capsys, ["master", "--link", "tcp://127.0.0.1:1", "--duration", "1", "--quiet"], "never came up")
 
 
 @pytest.mark.parametrize("verb, url", [("slaves", "tcp://127.0.0.1:1"), ("slaves", "serial:///dev/nonexistent-legnet"),

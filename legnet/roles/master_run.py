@@ -10,12 +10,9 @@ from legnet.clocks import RealtimeClock
 from legnet.config import Config
 from legnet.links import open_link
 from legnet.master import START_LEAD_NS, Master
-from legnet.links.url import LinkError
 from legnet.roles.common import install_stop, link_watch, require_came_up
 
-# a link this side opens (not one that waits for a peer): if it is not up by then, the run would be all missing samples
-CONNECTING_SCHEMES = ("tcp", "serial", "loop", "can")
-LINK_UP_TIMEOUT_S = 3.0
+LINK_UP_WAIT_S = 2.0  # before the first cycle, for a link to come up (the run starts anyway)
 from protocol.frames import SampleStatus
 
 
@@ -131,10 +128,9 @@ class MasterRun:
             await link.start()
             if log is not None and getattr(link, "path", None) and link.spec.scheme == "pty":
                 log(f"pty at {link.path}" + (f" (symlink {link.symlink})" if link.symlink else ""))
-            if not await link.wait_up(LINK_UP_TIMEOUT_S) and link.spec.scheme in CONNECTING_SCHEMES:
-                await link.aclose()
-                raise LinkError(f"{self.url} did not come up within {LINK_UP_TIMEOUT_S:g} s"
-                                f" ({link.last_error or link.state})")
+            # the link may come up later (a peer started after this master, as the master conformance suite does):
+            # the run goes on, and a link that never came up during it is an error at its end (require_came_up)
+            await link.wait_up(LINK_UP_WAIT_S)
             wall = time.perf_counter()
             try:
                 async with asyncio.TaskGroup() as tg:

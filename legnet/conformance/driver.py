@@ -245,7 +245,7 @@ class TargetDriver:
                     result.stray.append(f)
                     continue
                 self.late_deliveries += 1
-                self.max_late_cycles = min(30, max(self.max_late_cycles, self.k - owner.k))
+                self.max_late_cycles = min(10, max(self.max_late_cycles, self.k - owner.k))  # a stall is not a lag
             off = f.t_start_ns - owner.t_sync_ns
             slot = (off - first + step // 2) // step
             if not 0 <= slot <= self.params.n_slaves:
@@ -267,7 +267,7 @@ class TargetDriver:
 
     def collect_late(self) -> None:
         """More cycles collect replies this host receives late (their own replies are discarded): one, or as many as
-        the latest reply so far came late (an emulated board runs behind the wall clock), at most 30."""
+        the latest reply so far came late (an emulated board runs behind the wall clock), at most 10."""
         for _ in range(1 + self.max_late_cycles):
             self.cycle()
 

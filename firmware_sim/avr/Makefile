@@ -1,9 +1,10 @@
 # The AVR reference slave firmware, its unit tests (host gcc and the emulator) and the emulated bench board.
-#   make                      firmware ELF, host tests, AVR tests, bench harness (in $(BUILD))
+#   make                      firmware ELF, host tests, AVR tests, bench harness (in $(BUILD), default build/avr at the top)
 #   make FAULT=late           a firmware with a planted defect: late, wrong-slot, ignore-commands (board.h)
 #   make size                 flash and RAM use (avr-size)
 # Needs gcc-avr avr-libc binutils-avr (the firmware) and gcc libsimavr-dev libelf-dev (the harness); README.md.
-BUILD ?= build
+# outside the package (the wheel takes what is in it); legnet passes its own BUILD
+BUILD ?= ../../build/avr
 MCU = atmega328p
 F_CPU = 16000000UL
 AVR_CC ?= avr-gcc

@@ -207,7 +207,7 @@ def test_every_planted_firmware_defect_fails_on_its_clause(products, fault, test
 
 def test_avr_targets_refuse_an_unknown_defect(products):
     out = subprocess.run(LEGNET + ["conformance", "avr://?fault=drop=0.5"], capture_output=True, text=True, timeout=60)
-    assert out.returncode != 0
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1 and "wrong-slot" in out.stderr, out.stderr
 
 
 # ------------------------------------------------------------------------------------------------ real time

@@ -131,7 +131,7 @@ class TargetDriver:
         answered = 0
         for n in range(max(max_cycles, max_silent_cycles)):
             self.cycle()
-            answered += any(bool(r.replies) for r in self.history[-2:])
+            answered += any(bool(r.replies or r.stray) for r in self.history[-2:])  # a late reply is an answer too
             if any(all(r.replies.get(a) for a in self.ids) for r in self.history[-2:]):
                 return True
             if (answered and n + 1 >= max_cycles) or (not answered and n + 1 >= max_silent_cycles):

@@ -131,7 +131,8 @@ class TargetDriver:
         answered = 0
         for n in range(max(max_cycles, max_silent_cycles)):
             self.cycle()
-            answered += any(bool(r.replies) for r in self.history[-2:])
+            # anything that came back counts as an answer, in its window or not (a loaded host files replies as stray)
+            answered += any(bool(r.replies or r.stray) for r in self.history[-2:]) or self.late_deliveries > 0
             if any(all(r.replies.get(a) for a in self.ids) for r in self.history[-2:]):
                 return True
             if (answered and n + 1 >= max_cycles) or (not answered and n + 1 >= max_silent_cycles):

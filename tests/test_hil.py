@@ -246,7 +246,7 @@ def test_udp_link_and_a_bridge_between_two_links(tmp_path):
     board = start_slaves(f"tcp-listen://127.0.0.1:{p_a}", duration=12)
     time.sleep(0.5)
     bridge = subprocess.Popen(LEGNET + ["bridge", f"tcp://127.0.0.1:{p_a}", f"tcp-listen://127.0.0.1:{p_b}",
-                                        "--duration", "8", "--record", str(tmp_path / "bridge.mcap")],
+                                        "--duration", "8", "--json", "--record", str(tmp_path / "bridge.mcap")],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(0.5)
     master = _run_master(f"tcp://127.0.0.1:{p_b}", 3)

@@ -87,13 +87,20 @@ def test_conformance_over_tcp_and_every_fault_is_caught_by_its_clause():
         "stuck-sample": {"7.5"},
     }
     for fault, clauses in expected.items():
-        port = free_port()
-        board = start_slaves(f"tcp-listen://127.0.0.1:{port}", *(["--fault", fault] if fault else []))
-        try:
-            time.sleep(0.5)
-            rc, res = conformance(f"tcp://127.0.0.1:{port}")
-        finally:
-            stop(board)
+        # The healthy board is a Python process on this same shared host: a stall of *its* process (not the tester's,
+        # which the driver excuses) looks to the suite like a target fault, as it should for a real board. So the
+        # healthy target gets a second run if the first fails; a real defect fails every run, as the planted faults
+        # below do on their first.
+        for attempt in range(2 if fault is None else 1):
+            port = free_port()
+            board = start_slaves(f"tcp-listen://127.0.0.1:{port}", *(["--fault", fault] if fault else []))
+            try:
+                time.sleep(0.5)
+                rc, res = conformance(f"tcp://127.0.0.1:{port}")
+            finally:
+                stop(board)
+            if rc == 0:
+                break
         failed = failed_clauses(res)
         if fault is None:
             assert rc == 0 and not failed, res

@@ -55,20 +55,9 @@ def _check_crc12_table(table: list[int]) -> None:
         for s in range(64):
             crc = start
             got = ((crc << 6) & 0xFFF) ^ table[((crc >> 6) ^ s) & 63]
-            ref = _crc12_from(start, [s])
+            ref = crc12([s], init=start)
             if got != ref:
                 raise AssertionError(f"CRC-12 table wrong at state {start:#x} symbol {s}")
-
-
-def _crc12_from(state: int, symbols) -> int:
-    crc = state
-    for s in symbols:
-        for bit in range(5, -1, -1):
-            fb = ((crc >> 11) & 1) ^ ((s >> bit) & 1)
-            crc = (crc << 1) & 0xFFF
-            if fb:
-                crc ^= CRC12_POLY & 0xFFF
-    return crc
 
 
 def _array(ctype: str, name: str, values: list[int], per_line: int = 16, fmt: str = "0x{:02x}") -> list[str]:

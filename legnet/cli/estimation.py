@@ -9,6 +9,7 @@ from legnet.cli.common import (
     config_from_args,
     load_calibration_file,
 )
+from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 from legnet.files import AtomicOutputs, FileArgumentError, check_input_file
 
@@ -176,7 +177,7 @@ def _evaluate_recording(args) -> int:
 
 
 def register(sub) -> None:
-    bench = sub.add_parser("bench", help="write a virtual benchtop session (seed 4.1) as CSV, for legnet sysid")
+    bench = sub.add_parser("bench", help=verb_help("bench"))
     bench.add_argument("--out", required=True, metavar="BENCH.csv")
     bench.add_argument("--legs", default="0-5", help="legs on the bench, e.g. 0-5 or 0,3")
     bench.add_argument("--seed", type=int)
@@ -185,7 +186,7 @@ def register(sub) -> None:
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=cmd_bench, clock=None, ber=None, duration=None, status_interval=None)
 
-    sysid = sub.add_parser("sysid", help="system identification from benchtop data: Table 1, calibration file, Fig. 4 plot")
+    sysid = sub.add_parser("sysid", help=verb_help("sysid"))
     sysid.add_argument("bench", metavar="BENCH.csv")
     sysid.add_argument("--out", default="calibration.json", metavar="FILE", help="calibration file (default calibration.json)")
     sysid.add_argument("--plot", metavar="FILE.png", help="seed Figure 4: toe locus, l and delta against strain with the fits")
@@ -197,7 +198,7 @@ def register(sub) -> None:
     sysid.add_argument("--json", action="store_true")
     sysid.set_defaults(func=cmd_sysid, clock=None, ber=None, duration=None, status_interval=None, seed=None)
 
-    ev = sub.add_parser("evaluate", help="estimators against the virtual robot's truth: Table 2, pose errors, stance")
+    ev = sub.add_parser("evaluate", help=verb_help("evaluate"))
     ev.add_argument("--speeds", default="0.2,0.45", help="walking speeds in m/s (seed: 0.2 and 0.45)")
     ev.add_argument("--runs", type=int, default=3, help="runs per speed (different seeds)")
     ev.add_argument("--duration", type=float, default=20.0, metavar="SECONDS", help="link seconds per run")

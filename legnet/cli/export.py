@@ -7,6 +7,7 @@ import sys
 
 from legnet.cli.common import read_recording_or_exit
 from legnet.cli.progress import interactive, table
+from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
 EXPORT_EXAMPLES = """examples:
@@ -121,7 +122,7 @@ def cmd_plot(args) -> int:
 
 
 def register(sub) -> None:
-    ex = sub.add_parser("export", help="a recording's channels as CSV or Parquet tables",
+    ex = sub.add_parser("export", help=verb_help("export"),
                         epilog=EXPORT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     ex.add_argument("file", metavar="FILE.mcap")
     ex.add_argument("--to", choices=("csv", "parquet"))
@@ -131,7 +132,7 @@ def register(sub) -> None:
     ex.add_argument("--json", action="store_true", help="print one JSON object")
     ex.set_defaults(func=cmd_export)
 
-    pl = sub.add_parser("plot", help="the seed's figures from a recording: leg states (Fig. 5), pose (Fig. 7), timing, link",
+    pl = sub.add_parser("plot", help=verb_help("plot"),
                         epilog=PLOT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     pl.add_argument("file", metavar="FILE.mcap")
     pl.add_argument("--figure", required=True, choices=FIGURES)  # legnet/analysis/figures.py FIGURES (not imported: matplotlib)

@@ -5,6 +5,7 @@ import os
 import tempfile
 from pathlib import Path
 
+from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
 
@@ -37,7 +38,7 @@ def cmd_codegen(args) -> int:
 
 
 def register(sub) -> None:
-    codegen = sub.add_parser("codegen", help="generate code from the protocol definition")
+    codegen = sub.add_parser("codegen", help=verb_help("codegen"))
     codegen.add_argument("language", choices=["c"], help="c: legnet_protocol.h for slave firmware")
     codegen.add_argument("--out", required=True, metavar="DIR", help="folder to write legnet_protocol.h into")
     codegen.add_argument("--config", metavar="FILE", help="protocol parameters from this TOML file (default: SPEC defaults)")

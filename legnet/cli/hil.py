@@ -14,6 +14,7 @@ from legnet.cli.common import (
     status_reporter,
 )
 from legnet.cli.run import add_foxglove_flag, show_status
+from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
 
@@ -235,7 +236,7 @@ def cmd_conformance(args) -> int:
 
 
 def register(sub) -> None:
-    master = sub.add_parser("master", help="the emulated master on a link, against real or emulated slaves")
+    master = sub.add_parser("master", help=verb_help("master"))
     master.add_argument("--link", required=True, metavar="URL", help="serial://, pty://, tcp://, tcp-listen://, udp://, can://, virtual://")
     master.add_argument("--duration", type=float, metavar="SECONDS")
     master.add_argument("--seed", type=int)
@@ -250,7 +251,7 @@ def register(sub) -> None:
     add_foxglove_flag(master)
     master.set_defaults(func=cmd_master, clock=None, ber=None)
 
-    slaves = sub.add_parser("slaves", help="a virtual bench board: emulated slaves behind one link")
+    slaves = sub.add_parser("slaves", help=verb_help("slaves"))
     slaves.add_argument("--link", required=True, metavar="URL")
     slaves.add_argument("--ids", default="0-5", help="slave ids, e.g. 0-5 or 1,3 (default 0-5)")
     slaves.add_argument("--fault", action="append", metavar="FAULT",
@@ -265,7 +266,7 @@ def register(sub) -> None:
     slaves.add_argument("--json", action="store_true")
     slaves.set_defaults(func=cmd_slaves, clock=None, ber=None, status_interval=None)
 
-    bridge = sub.add_parser("bridge", help="join two links, forwarding frames with their timing")
+    bridge = sub.add_parser("bridge", help=verb_help("bridge"))
     bridge.add_argument("link_a", metavar="URL")
     bridge.add_argument("link_b", metavar="URL")
     bridge.add_argument("--duration", type=float, metavar="SECONDS")
@@ -274,7 +275,7 @@ def register(sub) -> None:
     bridge.add_argument("--json", action="store_true", help="print one JSON object at the end")
     bridge.set_defaults(func=cmd_bridge, clock=None, ber=None, seed=None, status_interval=None)
 
-    conf = sub.add_parser("conformance", help="run the protocol conformance suite against the slaves at a link URL")
+    conf = sub.add_parser("conformance", help=verb_help("conformance"))
     conf.add_argument("target", metavar="URL", help="virtual://, serial://PATH, tcp://HOST:PORT, can://virtual/bench, ...")
     conf.add_argument("--junit", metavar="FILE.xml", help="JUnit XML report")
     conf.add_argument("--json", action="store_true")

@@ -1,33 +1,59 @@
 """The legnet command line: a thin layer over the library (docs/cli.md documents every verb and option). Each verb
-group is a module with its commands and a ``register(sub)`` that adds their options."""
+group is a module with its commands and a ``register(sub)`` that adds their options; legnet/cli/verbs.py lists them.
+
+`legnet VERB ...` imports and builds only VERB's module and lists the other verbs by their line alone (issue 12:
+start-up): `legnet --help` imports no verb module, and no verb pays for the others' imports and options."""
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
 from legnet import __version__
-from legnet.cli import estimation, export, firmware, hil, monitor, records, replay, run, slip
-from legnet.config import ConfigError
+from legnet.cli.verbs import VERB_GROUPS, VERBS
 
-VERB_GROUPS = (run, records, hil, estimation, replay, export, slip, monitor, firmware)
+__all__ = ["VERB_GROUPS", "build_parser", "main", "user_error_message"]
+
+_ALL = object()
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(verb: str | None | object = _ALL) -> argparse.ArgumentParser:
+    """The parser of every verb; with ``verb``, only that verb's module is imported and registered (with the other
+    verbs of the same module) and every other verb is a bare entry with its help line: it lists, and parses ``verb``'s
+    arguments, exactly as the full parser (tests/test_cli_startup.py). ``verb=None``: no module at all (`--help`,
+    `--version`, a missing or unknown verb)."""
     parser = argparse.ArgumentParser(prog="legnet", description="LegNet emulator and firmware tooling")
     parser.add_argument("--version", action="version", version=f"legnet {__version__}")
     sub = parser.add_subparsers(dest="verb", required=True)
 
-    for group in VERB_GROUPS:
-        group.register(sub)
+    wanted = set(VERB_GROUPS) if verb is _ALL else {VERBS[verb][0]} if verb in VERBS else set()
+    for name, (module, help_line) in VERBS.items():
+        if name in sub.choices:
+            continue  # added by its module's register with an earlier verb
+        if module in wanted:
+            importlib.import_module(f"legnet.cli.{module}").register(sub)
+        else:
+            sub.add_parser(name, help=help_line)
     from legnet.cli.examples import add_examples
 
     add_examples(sub)
     return parser
 
 
+def _verb_of(argv: list[str]) -> str | None:
+    """The verb of a command line: its first word that is not an option (legnet's own options take no value)."""
+    for arg in argv:
+        if arg == "--":
+            return None
+        if not arg.startswith("-"):
+            return arg
+    return None
+
+
 def user_error_message(exc: BaseException) -> str | None:
     """One line for the errors a user can meet (bad configuration, a link that cannot be used, a path that cannot be
     read or written, a file that is not what it should be); None for anything else. Exit status 2 for all of them."""
+    from legnet.config import ConfigError
     from legnet.files import FileArgumentError
     from legnet.links.url import LinkError
 
@@ -49,7 +75,7 @@ def user_error_message(exc: BaseException) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(_verb_of(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     try:
         return args.func(args)

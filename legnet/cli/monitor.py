@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
 EXAMPLES = """examples:
@@ -172,7 +173,7 @@ def cmd_monitor(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("monitor", help="terminal UI on a running master (its Foxglove server) or a recording",
+    p = sub.add_parser("monitor", help=verb_help("monitor"),
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("target", nargs="?", default="ws://127.0.0.1:8765", metavar="URL | FILE.mcap",
                    help="ws://HOST:PORT of a `--foxglove` server (default ws://127.0.0.1:8765) or a recording")

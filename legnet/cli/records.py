@@ -11,6 +11,7 @@ from legnet.cli.common import (
     read_recording_or_exit,
 )
 from legnet.cli.progress import interactive
+from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 from legnet.files import AtomicOutputs
 
@@ -124,7 +125,7 @@ def register(sub) -> None:
         DEFAULT_USB_LATENCY_US,
     )
 
-    budget = sub.add_parser("budget", help="timing budget of a protocol configuration: airtime, slack, margins, limits")
+    budget = sub.add_parser("budget", help=verb_help("budget"))
     budget.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
     add_protocol_flags(budget)
     budget.add_argument("--ber", type=float, help="bit error rate for the undetected-error figures (default: link.ber)")
@@ -136,12 +137,12 @@ def register(sub) -> None:
     budget.add_argument("--plot", metavar="FILE.png", help="timeline of one cycle")
     budget.set_defaults(func=cmd_budget, seed=None, clock=None, duration=None, status_interval=None)
 
-    inspect = sub.add_parser("inspect", help="what a recording holds: duration, channels, config, integrity")
+    inspect = sub.add_parser("inspect", help=verb_help("inspect"))
     inspect.add_argument("file", metavar="FILE.mcap")
     inspect.add_argument("--json", action="store_true")
     inspect.set_defaults(func=cmd_inspect)
 
-    timing = sub.add_parser("timing", help="measured link timing of a recording against its budget")
+    timing = sub.add_parser("timing", help=verb_help("timing"))
     timing.add_argument("file", metavar="FILE.mcap")
     timing.add_argument("--json", action="store_true")
     timing.add_argument("--plot", metavar="FILE.png", help="measured timeline over the budgeted one, and histograms")

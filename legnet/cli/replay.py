@@ -7,6 +7,7 @@ import time
 
 from legnet.cli.common import load_calibration_file, read_recording_or_exit
 from legnet.cli.progress import interactive, progress, table
+from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
 EXAMPLES = """examples:
@@ -111,7 +112,7 @@ def cmd_replay(args) -> int:
 def register(sub) -> None:
     import argparse
 
-    p = sub.add_parser("replay", help="drive the estimators (and Foxglove) from a recording, as live",
+    p = sub.add_parser("replay", help=verb_help("replay"),
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", metavar="FILE.mcap")
     pace = p.add_mutually_exclusive_group()

@@ -11,6 +11,7 @@ from legnet.cli.common import (
     print_summary,
     status_reporter,
 )
+from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
 
@@ -137,7 +138,7 @@ def cmd_run(args) -> int:
 
 
 def register(sub) -> None:
-    run = sub.add_parser("run", help="the whole network: master, six virtual slaves on the virtual robot, virtual radio")
+    run = sub.add_parser("run", help=verb_help("run"))
     run.add_argument("--duration", type=float, metavar="SECONDS", help="link seconds to run (default: until Ctrl-C)")
     run.add_argument("--clock", choices=("realtime", "virtual"), help="default realtime")
     run.add_argument("--seed", type=int, help="seed of every random decision (default 0)")

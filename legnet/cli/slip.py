@@ -6,6 +6,7 @@ import json
 import math
 import sys
 
+from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
 
@@ -139,8 +140,7 @@ def _slip_from_legnet(args) -> int:
 
 
 def register(sub) -> None:
-    s = sub.add_parser("slip", help="SLIP analysis of running (SLIP seed 3.3-3.4): Table 1, kappa and q_r0 per step, "
-                                    "Figs. 3-4")
+    s = sub.add_parser("slip", help=verb_help("slip"))
     s.add_argument("file", nargs="?", metavar="FORCES.csv", help="force-plate CSV: t_s,fz_N,fy_N (docs/slip.md)")
     s.add_argument("--mass", type=float, metavar="KG", help="robot mass (required for a CSV)")
     s.add_argument("--cycle-time", type=float, metavar="S", help="stride period t_c (required for a CSV)")
@@ -309,7 +309,7 @@ def _sweep(args, sw) -> int:
 
 
 def register_sweep(sub) -> None:
-    s = sub.add_parser("sweep", help="SimSect-style sweep (SLIP seed 3.5) on Dask: Fig. 5 histogram and surface")
+    s = sub.add_parser("sweep", help=verb_help("sweep"))
     s.add_argument("--world", choices=("mujoco", "slip"), help="mujoco (the MuJoCo RHex, default when installed) "
                                                                "or slip (the exact SLIP runner)")
     s.add_argument("--sweep-angle", metavar="LO:HI:N", help="robot.sweep_rad values (or V1,V2,...)")

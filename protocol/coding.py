@@ -122,29 +122,36 @@ def code_properties() -> dict[str, int]:
     }
 
 
+@lru_cache(maxsize=1)
+def _codeword_error_patterns() -> tuple[tuple[tuple[int, bool], ...], ...]:
+    """Per data codeword, in DATA_CODEWORDS' order: every error pattern on its data bits that makes another codeword of
+    it, in increasing pattern order, as (bits flipped, whether the result is a data codeword). Any other pattern makes
+    a word that is no codeword (detected): the other 69 weight-4 words are exactly the undetected results."""
+    data = set(DATA_CODEWORDS)
+    return tuple(
+        tuple(((w ^ r).bit_count(), r in data) for r in sorted(USED_CODEWORDS, key=w.__xor__) if r != w)  # e = w ^ r
+        for w in DATA_CODEWORDS
+    )
+
+
 def undetected_symbol_error_probability(ber: float) -> dict[str, float]:
     """Probability that one transmitted data symbol is received as a *different* codeword (SPEC 3.6).
 
     Exact, by enumeration of all 2^8 error patterns on the data bits of every data codeword, with independent bit errors
     at ``ber``; any error on the start or stop bit is a framing error and always detected. Returns the probability of
     a wrong data value (``to_data``) and of a data symbol turning into a control symbol (``to_control``), averaged over
-    the 64 data values (uniform).
+    the 64 data values (uniform). Only the patterns that give another codeword add to the sums (the others add
+    nothing), in the same order as the full enumeration: the same floats, bit for bit (tests/test_protocol.py).
     """
     if not 0.0 <= ber <= 0.5:
         raise ValueError(f"ber {ber} outside 0..0.5")
     q = 1.0 - ber
+    p_flipped = [ber**k * q ** (CHAR_BITS - k) for k in range(9)]  # k data bits flipped, start and stop bits intact
     to_data = to_control = 0.0
-    controls = {int(c) for c in Control}
-    data = set(DATA_CODEWORDS)
-    for w in DATA_CODEWORDS:
-        for e in range(1, 256):
-            k = bin(e).count("1")
-            if k % 2:
-                continue
-            r = w ^ e
-            p = ber**k * q ** (CHAR_BITS - k)  # start and stop bits both intact
-            if r in data:
-                to_data += p
-            elif r in controls:
-                to_control += p
+    for patterns in _codeword_error_patterns():
+        for k, is_data in patterns:
+            if is_data:
+                to_data += p_flipped[k]
+            else:
+                to_control += p_flipped[k]
     return {"to_data": to_data / 64, "to_control": to_control / 64}

@@ -107,6 +107,27 @@ def test_undetected_probability_formula():
         assert float(row) == pytest.approx(undetected_symbol_error_probability(float(ber))["to_data"], rel=1e-3)
 
 
+
+def test_undetected_probability_is_the_full_enumeration_bit_for_bit():
+    """The sums add only the error patterns that give another codeword, in the order of the full enumeration of all 2^8
+    patterns per data codeword: the same floats exactly (the run summary's expected figure keeps its digits)."""
+    controls = {int(c) for c in Control}
+    data = set(DATA_CODEWORDS)
+    for ber in (0.0, 1e-9, 1e-6, 1e-4, 1e-3, 0.037, 0.25, 0.5):
+        q = 1.0 - ber
+        to_data = to_control = 0.0
+        for w in DATA_CODEWORDS:
+            for e in range(1, 256):
+                k = bin(e).count("1")
+                if k % 2:
+                    continue
+                p = ber**k * q ** (CHAR_BITS - k)
+                if (w ^ e) in data:
+                    to_data += p
+                elif (w ^ e) in controls:
+                    to_control += p
+        assert undetected_symbol_error_probability(ber) == {"to_data": to_data / 64, "to_control": to_control / 64}
+
 # ---------------------------------------------------------------- SPEC 4, 7: frames
 
 

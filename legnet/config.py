@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -207,6 +206,8 @@ def load(path: str | Path | None, overrides: dict | None = None) -> Config:
     """Read a TOML file (or defaults when path is None), then apply CLI overrides ({"section": {"key": value}})."""
     data: dict = {}
     if path is not None:
+        import tomllib  # only a configuration file needs it (issue 12: start-up of the default run)
+
         p = Path(path)
         try:
             data = tomllib.loads(p.read_text(encoding="utf-8"))

@@ -4,15 +4,16 @@ Targets (issue 12), each the median of --runs whole-process runs (`time legnet r
 both see the same machine load:
   - `legnet run --clock virtual --duration 60 --json --quiet` (the default, live pose on): >= 100x real time;
   - the same with --no-pose: >= 200x;
-  - start-up of the default run (3 cycles): <= 0.3 s;
+  - start-up of the default run (3 cycles): <= 0.3 s; also printed: the same --no-pose, and `legnet --help`;
   - one hour of link time (1.08 M cycles, --no-pose) in <= 30 s with flat memory (--hour: peak RSS against a 60 s run).
 The older revision (--baseline, default the commit before the performance work) is unpacked with `git archive` into a
 temporary folder and run with this checkout's interpreter from there (`python -m legnet`, so its own code is imported).
 Both run with a bytecode cache (PYTHONPYCACHEPREFIX in the temporary folder), as an installed package would; the
 environment this project's sessions run in sets PYTHONDONTWRITEBYTECODE, which adds 50-100 ms of compiling to every
 start: --no-bytecode-cache measures that case. Then, for this checkout, where the time goes per cycle (in process).
+--startup: only the three start-up cases (a minute, not ten), with their CPU time.
 
-    .venv/bin/python benchmarks/bench_virtual.py [--runs 5] [--baseline REV] [--hour] [--no-bytecode-cache]
+    .venv/bin/python benchmarks/bench_virtual.py [--runs 5] [--baseline REV] [--hour] [--no-bytecode-cache] [--startup]
 """
 from __future__ import annotations
 
@@ -35,13 +36,18 @@ CASES = {
     "--no-pose 60 s": (["--duration", "60", "--no-pose"], 60.0, "speed >= 200x"),
     "start-up (3 cycles, pose)": (["--duration", "0.01"], None, "wall <= 0.3 s"),
     "start-up (3 cycles, --no-pose)": (["--duration", "0.01", "--no-pose"], None, ""),
+    "start-up `legnet --help`": (None, None, "(issue 12 quotes 0.13 s)"),
 }
+STARTUP = [name for name in CASES if name.startswith("start-up")]
 
 
-def run_rusage(tree: Path, args: list[str], env: dict) -> tuple[float, float, int, dict]:
+def run_rusage(tree: Path, args: list[str] | None, env: dict) -> tuple[float, float, int, dict]:
     """(wall s, cpu s, peak RSS KiB, JSON summary) of one `python -m legnet run --clock virtual --json --quiet ...`,
-    the child's CPU time and peak RSS from wait4."""
-    cmd = [sys.executable, "-m", "legnet", "run", "--clock", "virtual", "--json", "--quiet", *args]
+    the child's CPU time and peak RSS from wait4; ``args`` None: `python -m legnet --help` (summary {})."""
+    if args is None:
+        cmd = [sys.executable, "-m", "legnet", "--help"]
+    else:
+        cmd = [sys.executable, "-m", "legnet", "run", "--clock", "virtual", "--json", "--quiet", *args]
     with tempfile.TemporaryFile() as out:
         t = time.perf_counter()
         p = subprocess.Popen(cmd, cwd=tree, env=env, stdout=out, stderr=subprocess.DEVNULL)
@@ -51,7 +57,7 @@ def run_rusage(tree: Path, args: list[str], env: dict) -> tuple[float, float, in
         if p.returncode != 0:
             raise SystemExit(f"{tree}: {' '.join(args)} failed with {p.returncode}")
         out.seek(0)
-        return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss, json.loads(out.read())
+        return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss, json.loads(out.read()) if args is not None else {}
 
 
 def _protocol_version(tree: Path) -> str:
@@ -106,7 +112,9 @@ def main() -> None:
     ap.add_argument("--baseline", default=BASELINE, help=f"older revision to compare with (default {BASELINE})")
     ap.add_argument("--hour", action="store_true", help="also one hour of link time, --no-pose, once each")
     ap.add_argument("--no-bytecode-cache", action="store_true", help="compile every module at every start")
+    ap.add_argument("--startup", action="store_true", help="only the start-up cases (and their CPU time)")
     args = ap.parse_args()
+    cases = {name: CASES[name] for name in STARTUP} if args.startup else CASES
     with tempfile.TemporaryDirectory(prefix="legnet-bench-") as tmp:
         tmp = Path(tmp)
         trees = {"old": unpack(args.baseline, tmp), "new": ROOT}
@@ -124,29 +132,39 @@ def main() -> None:
               f"old = {args.baseline}, new = this checkout; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
               f"{'; no bytecode cache' if args.no_bytecode_cache else ''}")
         digests = {}
-        for name, (extra, link_s, target) in CASES.items():
+        for name, (extra, link_s, target) in cases.items():
             walls = {"old": [], "new": []}
+            cpus = {"old": [], "new": []}
             for _ in range(args.runs):
                 for which, tree in trees.items():
-                    wall, _, _, s = run_rusage(tree, extra, env)
+                    wall, cpu, _, s = run_rusage(tree, extra, env)
                     walls[which].append(wall)
-                    digests.setdefault((name, which), s["stream_digest"])
+                    cpus[which].append(cpu)
+                    if extra is not None:
+                        digests.setdefault((name, which), s["stream_digest"])
             med = {k: statistics.median(v) for k, v in walls.items()}
-            fig = {k: (f"{link_s / v:6.1f}x" if link_s else f"{v:6.3f} s") for k, v in med.items()}
-            print(f"  {name:32s} old {med['old']:6.3f} s ({fig['old'].strip()})   new {med['new']:6.3f} s "
-                  f"({fig['new'].strip()})   new/old wall {med['new'] / med['old']:.2f}   target {target}")
-        same = all(digests[(n, "old")] == digests[(n, "new")] for n in CASES)
+            if link_s:
+                fig = {k: f"{link_s / v:.1f}x" for k, v in med.items()}
+            else:  # start-up: the wall time is the figure; the CPU time (both cores may work) beside it
+                fig = {k: f"cpu {statistics.median(cpus[k]):.3f} s" for k in med}
+            print(f"  {name:32s} old {med['old']:6.3f} s ({fig['old']})   new {med['new']:6.3f} s "
+                  f"({fig['new']})   new/old wall {med['new'] / med['old']:.2f}   target {target}")
+        load = os.getloadavg()
+        print(f"  load average at the end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+        same = all(digests[(n, "old")] == digests[(n, "new")] for n in cases if cases[n][0] is not None)
         versions = {k: _protocol_version(t) for k, t in trees.items()}
         why = "" if same or versions["old"] == versions["new"] else (
             f" (expected: the protocol changed in between, {versions['old']} -> {versions['new']};"
             " tests/test_stream_pins.py pins each version's stream)")
         print(f"  stream digests old == new in every case: {same}{why}")
-        if args.hour:
+        if args.hour and not args.startup:
             for which, tree in trees.items():
                 w60, _, rss60, _ = run_rusage(tree, ["--duration", "60", "--no-pose"], env)
                 wall, cpu, rss, s = run_rusage(tree, ["--duration", "3600", "--no-pose"], env)
                 print(f"  one hour --no-pose, {which}: {wall:.1f} s wall ({3600 / wall:.1f}x), cpu {cpu:.1f} s, "
                       f"peak RSS {rss / 1024:.1f} MiB (60 s run: {rss60 / 1024:.1f} MiB), cycles {s['cycles']}; target <= 30 s")
+    if args.startup:
+        return
     parts = breakdown()
     print("  this checkout, per cycle, stages driven directly (no event loop):")
     for name, us in parts.items():

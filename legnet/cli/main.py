@@ -6,6 +6,7 @@ start-up): `legnet --help` imports no verb module, and no verb pays for the othe
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import sys
 
@@ -75,8 +76,17 @@ def user_error_message(exc: BaseException) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    own_process = argv is None  # the `legnet` command itself (not a caller's main([...])): the heap is all ours
+    if own_process:
+        gc.disable()
     parser = build_parser(_verb_of(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
+    if own_process:
+        # issue 12, start-up: loading the verb's modules (numpy among them) made ~100k objects that live as long as
+        # the process, and no garbage. Collecting them as they came cost ~20 ms; frozen, no collection of the run's
+        # own objects walks them again.
+        gc.freeze()
+        gc.enable()
     try:
         return args.func(args)
     except KeyboardInterrupt:

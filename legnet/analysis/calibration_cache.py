@@ -19,7 +19,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 
 from host.calibration import Calibration, CalibrationError, calibration_to_dict, load_calibration
@@ -37,12 +36,26 @@ def cache_dir() -> Path | None:
     return Path(base) / "legnet"
 
 
+def _python_files(folder: str, rel: tuple[str, ...], out: list) -> None:
+    """Every .py file under ``folder`` as (its path's parts below the root, its path): os.scandir, not Path.rglob (a
+    third of the key's cost at every start, issue 12)."""
+    with os.scandir(folder) as entries:
+        for entry in entries:
+            if entry.is_dir(follow_symlinks=False):  # as rglob: a linked folder is not walked
+                _python_files(entry.path, (*rel, entry.name), out)
+            elif entry.name.endswith(".py") and entry.is_file():
+                out.append(((*rel, entry.name), entry.path))
+
+
 def _sources_digest() -> str:
     h = hashlib.sha256()
     for pkg in _PACKAGES:
-        for path in sorted((_ROOT / pkg).rglob("*.py")):
-            h.update(str(path.relative_to(_ROOT)).encode())
-            h.update(path.read_bytes())
+        files: list = []
+        _python_files(str(_ROOT / pkg), (pkg,), files)
+        for parts, path in sorted(files):  # the order of sorted Paths: part by part
+            h.update("/".join(parts).encode())
+            with open(path, "rb") as f:
+                h.update(f.read())
     return h.hexdigest()
 
 
@@ -70,6 +83,8 @@ def cached_virtual_calibration(config: Config, seed: int = 0) -> Calibration:
 
     cal = virtual_calibration(config, seed=seed)[0]
     if path is not None:
+        import tempfile  # only to write a new file
+
         tmp = None
         try:
             folder.mkdir(parents=True, exist_ok=True)

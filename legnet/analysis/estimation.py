@@ -14,19 +14,21 @@ import hashlib
 import struct
 import time
 from itertools import chain
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from firmware_sim.adc import factory_offset_q4
-from firmware_sim.benchtop import BenchtopParams, run_benchtop_legs
 from host.calibration import AdcConversion, Calibration, calibration_from_sysid
 from host.estimator import PoseEstimator, records_to_arrays
 from host.stance import StanceParams, Support, calibrate_thresholds, support_labels_from_contact
-from host.sysid import BenchData, identify
 from legnet.clocks import VirtualClock
 from legnet.config import Config
 from legnet.network import VirtualNetwork
 from legnet.stats import LatencyHistogram
+
+if TYPE_CHECKING:
+    from host.sysid import BenchData
 
 _PLACEHOLDER_STANCE = StanceParams(0.5e-3, 2e-3)
 
@@ -40,6 +42,10 @@ def adc_conversion(config: Config) -> AdcConversion:
 
 def bench_data(config: Config, seed: int = 0) -> BenchData:
     """The virtual benchtop session of all six legs of the configured robot, as host/sysid reads it from a CSV."""
+    # the benchtop and the sysid only build a calibration: `legnet run` with a cached one needs neither (issue 12)
+    from firmware_sim.benchtop import BenchtopParams, run_benchtop_legs
+    from host.sysid import BenchData
+
     if config.robot.model == "mujoco":
         from firmware_sim.physics.benchtop import run_mujoco_benchtop
 
@@ -145,6 +151,8 @@ def calibrate_stance(config: Config, calibration: Calibration, seconds: float = 
 def virtual_calibration(config: Config, seed: int = 0, with_stance: bool = True) -> tuple[Calibration, dict]:
     """Calibration from the virtual benchtop (seed 4.1), plus stance thresholds from a labelled calibration walk on
     another gait and seed (``stance_calibration_config``)."""
+    from host.sysid import identify
+
     results = identify(bench_data(config, seed))
     cal = calibration_from_sysid(results, adc_conversion(config),
                                  source=f"legnet virtual benchtop ({config.robot.model} robot), seed {seed}")

@@ -25,7 +25,9 @@ from protocol.params import TX_KEYUP_US, ProtocolParams
 from protocol.uart import MARK, SPACE, Line, char_levels, line_from_levels, receive
 
 _IDLE_LEVEL = {"mark": MARK, "space": SPACE}
-_CHAR_BITS = tuple([lv for _, lv in char_levels(b, 0, 1.0)] for b in range(256))  # the ten bits of each byte on air
+# the ten bits of each byte on air: made by the first bit-level radio, not at import (every run imports this module
+# for make_radio; the default frame-level radio never needs it: issue 12, start-up)
+_CHAR_BITS: tuple[list[int], ...] = ()
 KEEP_AIR_NS = 10_000_000  # transmissions kept for line evaluation: three cycles, more than a receiver lags the medium
 
 
@@ -47,6 +49,9 @@ class BitLevelRadio(VirtualRadio):
     """VirtualRadio with transmissions as waveforms and every receiver an 8N1 UART. Same node interface."""
 
     def __init__(self, params: ProtocolParams, channel: ChannelParams = ChannelParams(), seed: int = 0):
+        global _CHAR_BITS
+        if not _CHAR_BITS:
+            _CHAR_BITS = tuple([lv for _, lv in char_levels(b, 0, 1.0)] for b in range(256))
         super().__init__(params, channel, seed)
         self._bit = float(params.bit_ns)
         self._keyup_ns = round(TX_KEYUP_US * 1000)

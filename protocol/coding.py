@@ -145,6 +145,8 @@ def undetected_symbol_error_probability(ber: float) -> dict[str, float]:
     """
     if not 0.0 <= ber <= 0.5:
         raise ValueError(f"ber {ber} outside 0..0.5")
+    if ber == 0.0:  # every pattern flips at least two bits: each term is 0.0 (the default run's channel)
+        return {"to_data": 0.0, "to_control": 0.0}
     q = 1.0 - ber
     p_flipped = [ber**k * q ** (CHAR_BITS - k) for k in range(9)]  # k data bits flipped, start and stop bits intact
     to_data = to_control = 0.0

@@ -113,7 +113,7 @@ def test_undetected_probability_is_the_full_enumeration_bit_for_bit():
     patterns per data codeword: the same floats exactly (the run summary's expected figure keeps its digits)."""
     controls = {int(c) for c in Control}
     data = set(DATA_CODEWORDS)
-    for ber in (0.0, 1e-9, 1e-6, 1e-4, 1e-3, 0.037, 0.25, 0.5):
+    for ber in (0.0, -0.0, 0, 5e-324, 1e-9, 1e-6, 1e-4, 1e-3, 0.037, 0.25, 0.5):
         q = 1.0 - ber
         to_data = to_control = 0.0
         for w in DATA_CODEWORDS:

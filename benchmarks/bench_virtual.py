@@ -73,6 +73,66 @@ def unpack(rev: str, into: Path) -> Path:
     return tree
 
 
+# One default run (`legnet run --clock virtual --duration 0.01 --json --quiet`) in a fresh interpreter, split where the
+# start-up goes: the libraries first (each import then finds what it shares with the next already loaded), then
+# legnet's own modules, then the CLI's own path with its steps timed by wrapping the functions it calls.
+_PARTS_CHILD = r"""
+import json, sys, time
+t = [time.perf_counter()]
+parts = {}
+def lap(name):
+    now = time.perf_counter(); parts[name] = parts.get(name, 0.0) + now - t[0]; t[0] = now
+import numpy; lap("import numpy")
+import asyncio; lap("import asyncio (with ssl, socket, logging, concurrent.futures)")
+import dataclasses, argparse, json as _, hashlib, tomllib; lap("import other stdlib (dataclasses, argparse, ...)")
+import legnet.cli.run, legnet.network, legnet.clocks, legnet.analysis.calibration_cache, legnet.analysis.estimation
+lap("import legnet's modules (class bodies: dataclasses, enums, tables)")
+from legnet.analysis import calibration_cache as cc
+import legnet.network as nw
+main_mod = sys.modules["legnet.cli.main"]
+stack = ["(rest of the CLI path)"]
+def timed(owner, name, label):
+    f = getattr(owner, name)
+    def wrapper(*a, **k):
+        lap(stack[-1])
+        stack.append(label)
+        try:
+            return f(*a, **k)
+        finally:
+            lap(stack.pop())
+    setattr(owner, name, wrapper)
+timed(main_mod, "build_parser", "argparse: the run verb's parser")
+timed(cc, "calibration_key", "calibration cache key (sources digest)")
+timed(cc, "load_calibration", "calibration cache read")
+timed(nw, "build_robot", "robot and its sampler tables (firmware_sim/robot.py)")
+timed(nw.VirtualNetwork, "__init__", "rest of the network build (radio, six slaves, master)")
+timed(nw.VirtualNetwork, "summary", "run summary")
+timed(nw, "run_virtual_network", "the run (3 cycles) and its event loop")
+import io, contextlib
+sys.argv = ["legnet", "run", "--clock", "virtual", "--duration", "0.01", "--json", "--quiet"]
+with contextlib.redirect_stdout(io.StringIO()):
+    main_mod.main()
+lap(stack[-1])
+print(json.dumps(parts), file=sys.stderr)
+"""
+
+
+def startup_parts(env: dict, runs: int) -> tuple[dict[str, float], float]:
+    """Median seconds of each start-up part of this checkout's default run (``_PARTS_CHILD``), and the median wall
+    time of a bare interpreter start (`python -c pass`: site, the editable install's finder)."""
+    samples: dict[str, list[float]] = {}
+    bare = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "pass"], env=env, check=True)
+        bare.append(time.perf_counter() - t)
+        done = subprocess.run([sys.executable, "-c", _PARTS_CHILD], cwd=ROOT, env=env, capture_output=True, text=True,
+                              check=True)
+        for name, sec in json.loads(done.stderr.strip().splitlines()[-1]).items():
+            samples.setdefault(name, []).append(sec)
+    return {name: statistics.median(v) for name, v in samples.items()}, statistics.median(bare)
+
+
 def breakdown(cycles: int = 6000) -> dict[str, float]:
     """Per-cycle cost of each stage of this checkout, measured by driving the stages directly (no event loop)."""
     sys.path.insert(0, str(ROOT))
@@ -163,6 +223,13 @@ def main() -> None:
                 wall, cpu, rss, s = run_rusage(tree, ["--duration", "3600", "--no-pose"], env)
                 print(f"  one hour --no-pose, {which}: {wall:.1f} s wall ({3600 / wall:.1f}x), cpu {cpu:.1f} s, "
                       f"peak RSS {rss / 1024:.1f} MiB (60 s run: {rss60 / 1024:.1f} MiB), cycles {s['cycles']}; target <= 30 s")
+        if args.startup:
+            parts, bare = startup_parts(env, args.runs)
+            print(f"  this checkout, where the default run's start-up goes (fresh interpreter, median of {args.runs}):")
+            print(f"    {bare * 1e3:6.1f} ms  interpreter start (`python -c pass`: site, the editable install's finder)")
+            for name, sec in parts.items():
+                print(f"    {sec * 1e3:6.1f} ms  {name}")
+            print(f"    {sum(parts.values()) * 1e3:6.1f} ms  after the interpreter start, in all")
     if args.startup:
         return
     parts = breakdown()

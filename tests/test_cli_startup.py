@@ -55,6 +55,22 @@ def test_one_verbs_parser_parses_as_the_full_one(argv):
     assert vars(build_parser(argv[0]).parse_args(argv)) == vars(build_parser().parse_args(argv))
 
 
+@pytest.mark.parametrize("argv", [[], ["bogus"], ["--", "run"], ["-", "run"], ["-x", "run"], ["run", "--bogus"],
+                                  ["run", "--duration"], ["--version"], ["--help"], ["run", "--help"], ["-h", "sweep"],
+                                  ["sweep", "--help"]])
+def test_a_command_line_that_stops_in_the_parser_prints_as_with_the_full_one(argv, capsys, monkeypatch):
+    """Help, version and usage errors: the same text and exit status from main()'s parser as from the full one."""
+    from legnet.cli.main import _verb_of
+
+    monkeypatch.setenv("COLUMNS", "100")
+    seen = []
+    for parser in (build_parser(), build_parser(_verb_of(argv))):
+        with pytest.raises(SystemExit) as stop:
+            parser.parse_args(argv)
+        seen.append((stop.value.code, capsys.readouterr()))
+    assert seen[0] == seen[1]
+
+
 def _modules_after(argv: list[str], env: dict) -> dict:
     """Run `legnet ARGV` as the `legnet` script does (main() on sys.argv) in a fresh interpreter; what it printed and
     which modules were loaded by its end."""

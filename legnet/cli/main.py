@@ -33,8 +33,8 @@ def build_parser(verb: str | None | object = _ALL) -> argparse.ArgumentParser:
             continue  # added by its module's register with an earlier verb
         if module in wanted:
             importlib.import_module(f"legnet.cli.{module}").register(sub)
-        else:
-            sub.add_parser(name, help=help_line)
+        else:  # listed only: never parsed, as its verb is not on the command line (no -h of its own either)
+            sub.add_parser(name, help=help_line, add_help=False)
     from legnet.cli.examples import add_examples
 
     add_examples(sub)

@@ -223,15 +223,28 @@ def cmd_conformance(args) -> int:
         last = next((ln for ln in reversed("".join(captured).splitlines()) if ln.strip()), "no output")
         raise ConfigError(f"conformance suite did not run against {args.target}: {last.strip()[:200]}")
     outputs.commit()
+    # the target went away mid-run (plugin verdict "error"): what ran before is kept, above; the run is a link error
+    errors = [r for r in results if r["verdict"] == "error"]
+    gone = None
+    if errors:
+        ran = sum(r["verdict"] != "error" for r in results)
+        gone = (f"{errors[0]['detail']} (during {errors[0]['test']}; {ran} results before it kept,"
+                f" {len(errors) - 1} tests not run)")
     if args.json:
-        json.dump({"target": args.target, "results": results, "exit_status": proc.returncode}, sys.stdout)
+        doc = {"target": args.target, "results": results, "exit_status": proc.returncode}
+        if gone is not None:
+            doc["target_error"] = gone
+        json.dump(doc, sys.stdout)
         sys.stdout.write("\n")
     else:
         for r in results[shown:]:  # any the progress file missed
             print(row(r))
-        counts = {v: sum(r["verdict"] == v for r in results) for v in ("pass", "marginal", "fail")}
+        counts = {v: sum(r["verdict"] == v for r in results) for v in ("pass", "marginal", "fail", "error")}
         print(f"{counts['pass']} pass, {counts['marginal']} marginal, {counts['fail']} fail"
-              + (f"; JUnit XML in {args.junit}" if args.junit else ""))
+              + (f", {counts['error']} error (target gone)" if counts["error"] else "")
+              + (f"; JUnit XML in {args.junit}" if args.junit else ""), flush=True)
+    if gone is not None:
+        raise LinkError(gone)  # one line on stderr, exit status 2, as for a target that never answered
     return proc.returncode
 
 

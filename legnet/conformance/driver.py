@@ -67,7 +67,15 @@ class TargetError(ConnectionError):
     """The target's link did not come up, or nothing answered on it within the target timeout."""
 
 
+class TargetGone(TargetError):
+    """The target went away during the run: its link went down (the peer closed, a read or write failed), or nothing
+    came back from it for the target timeout. Every cycle after it raises the same error at once."""
+
+
 DEFAULT_TARGET_TIMEOUT_S = 10.0
+# a target is silent when nothing came back over the target timeout *and* over this many syncs sent: one host stall of
+# the tester (the suite paused, the machine loaded) is not the target's silence; twice the slaves' lock hold (SPEC 5.9)
+SILENT_MIN_EXCHANGES = 2 * LOCK_HOLD_CYCLES
 
 
 class TargetDriver:
@@ -88,6 +96,9 @@ class TargetDriver:
         self.history: list[CycleResult] = []
         self.late_deliveries = 0  # replies this host received after their cycle closed (timed links file them anyway)
         self.max_late_cycles = 0  # how many cycles after its own the latest of them arrived
+        self.timeout_s = timeout_s
+        self.gone: str | None = None  # why the target went away mid-run (TargetGone), once it has
+        self._watching = False  # real links, once warmed up: a link down or a silent target ends the run
         if self.virtual:
             self._now = 0
             self.slaves = [
@@ -113,6 +124,7 @@ class TargetDriver:
                 self.allowance_ns = self.link.allowance_ns
                 if not self.warm_up(max_silent_cycles=max(1, round(timeout_s * self.params.cycle_hz))):
                     raise TargetError(f"no target answered at {url} within {timeout_s:g} s (syncs sent, no reply)")
+                self._watch()
             except BaseException:
                 self.close()
                 raise
@@ -138,6 +150,36 @@ class TargetDriver:
             if (answered and n + 1 >= max_cycles) or (not answered and n + 1 >= max_silent_cycles):
                 break
         return answered > 0
+
+    def _watch(self) -> None:
+        """From here on the target must stay: a disconnect, or silence over the target timeout, is TargetGone."""
+        self._watching = True
+        self._disconnects0 = self.link.counters["disconnects"]
+        self._bytes_seen = self.link.counters["bytes_in"]
+        self._heard_ns = self.clock.now_ns()
+        self._silent_exchanges = 0
+
+    def _check_target(self) -> None:
+        """After each exchange on a real link: raise TargetGone if the link went down or the target fell silent. The
+        transports reconnect by themselves, but results across a reconnection test nothing (the slaves lost their
+        lock, the test's cycles went nowhere), so the run ends instead of retrying into a link that may never return."""
+        link = self.link
+        now = self.clock.now_ns()
+        if link.counters["bytes_in"] != self._bytes_seen:
+            self._bytes_seen = link.counters["bytes_in"]
+            self._heard_ns = now
+            self._silent_exchanges = 0
+        else:
+            self._silent_exchanges += 1
+        why = None
+        if link.state != "up" or link.counters["disconnects"] > self._disconnects0:
+            why = f"link down ({link.last_error or link.state})"
+        elif now - self._heard_ns > self.timeout_s * 1e9 and self._silent_exchanges >= SILENT_MIN_EXCHANGES:
+            why = (f"silent: nothing received for {(now - self._heard_ns) / 1e9:.1f} s (target timeout"
+                   f" {self.timeout_s:g} s), link still up")
+        if why is not None:
+            self.gone = f"target went away at {self.url}: {why}"
+            raise TargetGone(self.gone)
 
     def close(self) -> None:
         if self.avr:
@@ -240,7 +282,9 @@ class TargetDriver:
 
     def cycle(self, mgmt: int | None = None, *, frame: bytes | None | str = "sync", raw: list[bytes] = ()) -> CycleResult:
         """One cycle: a sync frame (or ``frame`` bytes instead, or None for a missed sync) with ``mgmt`` in MGMT;
-        ``raw`` byte strings are put on the link before it."""
+        ``raw`` byte strings are put on the link before it. Raises TargetGone once the target went away."""
+        if self.gone is not None:
+            raise TargetGone(self.gone)
         stalled = False
         if not self.virtual and not self.avr and (skipped := self._skip_to_grid()):
             stalled = True
@@ -248,6 +292,8 @@ class TargetDriver:
                 for _ in range(LOCK_SYNCS - 1):
                     self.loop.run_until_complete(self._exchange_link(None, [], build=self._sync_builder(None)))
                     self.k += 1
+                    if self._watching:
+                        self._check_target()
         seq = self.k % SEQ_MODULUS
         data = encode_sync(seq, mgmt, self.params.preamble_chars, self.params.network_id) if frame == "sync" else frame
         if self.virtual:
@@ -258,6 +304,8 @@ class TargetDriver:
             build = self._sync_builder(mgmt) if frame == "sync" else None
             t_sync, frames = self.loop.run_until_complete(self._exchange_link(data, list(raw), build))
             seq = self.k % SEQ_MODULUS  # the SEQ the sync went out with (_seq_in_step may have moved k)
+            if self._watching:
+                self._check_target()
         result = CycleResult(self.k, seq, t_sync, off_grid=stalled or getattr(self, "_off_grid", False))
         self.history.append(result)
         del self.history[:-64]

@@ -3,6 +3,10 @@
 Registered through the ``pytest11`` entry point ``legnet``. Fixtures: ``legnet_target`` (a TargetDriver, one per test
 session), ``clause`` (record the clause a test checks and its measured margin). Results per clause go to the terminal
 summary and, with ``--legnet-results FILE``, to a JSON file that ``legnet conformance`` turns into its table.
+
+Verdicts: pass, marginal, fail (the target broke the clause), skip, and error: the target went away (its link went down,
+or it fell silent for the target timeout) during that test, or before it, so the test could not run. The results of the
+tests that ran before are kept as they were.
 """
 from __future__ import annotations
 
@@ -11,6 +15,7 @@ import json
 import pytest
 
 _RESULTS: list[dict] = []
+_GONE_DURING: list[str] = []  # the test during which the target went away (at most one: every cycle after it fails)
 
 
 def pytest_addoption(parser):
@@ -61,6 +66,19 @@ def legnet_target(request):
     finally:
         if board is not None:
             board.stop()
+
+
+@pytest.fixture(autouse=True)
+def _legnet_target_still_there(request):
+    """A test after the target went away is not run: it errors at once with why (never waits on a dead link)."""
+    if "legnet_target" not in request.fixturenames:
+        return
+    driver = request.getfixturevalue("legnet_target")
+    if driver.gone is not None:
+        from .driver import TargetGone
+
+        during = f" during {_GONE_DURING[0]}" if _GONE_DURING else ""
+        raise TargetGone(f"not run: target gone{during} ({driver.gone})")
 
 
 @pytest.fixture(scope="session")
@@ -119,18 +137,38 @@ def pytest_runtest_makereport(item, call):
     outcome = yield
     report = outcome.get_result()
     rec = getattr(item, "_legnet_clause", None)
-    if rec is None or report.when != "call" and not (report.when == "setup" and report.failed):
-        return
     marker = item.get_closest_marker("legnet_clause")
-    entries = rec.entries or [{"clause": marker.args[0] if marker else item.name, "margin_us": None, "marginal": False, "detail": ""}]
+    if report.when != "call" and not (report.when == "setup" and report.failed):
+        return
+    if rec is None and marker is None:
+        return
+    gone = _target_gone(item, call)
+    entries = (rec.entries if rec is not None else []) or [
+        {"clause": marker.args[0] if marker else item.name, "margin_us": None, "marginal": False, "detail": ""}]
     for e in entries:
         verdict = "fail" if report.failed else ("marginal" if e["marginal"] else ("pass" if report.passed else "skip"))
+        message = _failure_message(report) if report.failed else ""
+        if gone is not None:  # not the clause's verdict: the target was not there to be tested
+            verdict, message = "error", gone
         _RESULTS.append({"test": item.name, "clause": e["clause"], "verdict": verdict, "margin_us": e["margin_us"],
-                         "detail": " | ".join(x for x in ((_failure_message(report) if report.failed else ""), e["detail"]) if x)})
+                         "detail": " | ".join(x for x in (message, e["detail"]) if x)})
         progress = item.config.getoption("--legnet-progress")
         if progress:  # `legnet conformance` prints each clause as it finishes
             with open(progress, "a") as f:
                 f.write(json.dumps(_RESULTS[-1]) + "\n")
+
+
+def _target_gone(item, call) -> str | None:
+    """Why the test could not run, if the target went away during or before it (TargetGone); None otherwise."""
+    if call.excinfo is None:
+        return None
+    from .driver import TargetGone
+
+    if not call.excinfo.errisinstance(TargetGone):
+        return None
+    if not _GONE_DURING:
+        _GONE_DURING.append(item.name)  # the first test it hit: the later ones say "not run: ... during it"
+    return str(call.excinfo.value)
 
 
 def _failure_message(report) -> str:

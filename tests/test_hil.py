@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -23,7 +24,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_slaves(link, *extra, duration=60):
+def start_slaves(link, *extra, duration=0):
+    """A `legnet slaves` board; ``duration=0`` runs it until stop() (SIGINT): a conformance run on a loaded host can take
+    longer than any fixed duration, and a board that ends on its own mid-run is a target going away."""
     return subprocess.Popen(LEGNET + ["slaves", "--link", link, "--duration", str(duration), "--json", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -108,6 +111,120 @@ def test_conformance_over_tcp_and_every_fault_is_caught_by_its_clause():
             assert rc != 0 and clauses <= failed, (fault, failed)
             detail = " ".join(r["detail"] for r in res["results"] if r["verdict"] == "fail")
             assert any(f"SPEC {c}" in detail for c in clauses), detail
+
+
+class _CuttingProxy(threading.Thread):
+    """TCP between the suite (it connects to ``port``) and a board listening on ``board_port``: forwards both ways and,
+    after ``after`` timed frames from the board, makes the target go away: ``close`` closes the suite's connection (a
+    peer that closes), ``silent`` keeps it open and forwards nothing more (a target that stops answering)."""
+
+    def __init__(self, board_port: int, after: int, how: str):
+        super().__init__(daemon=True)
+        self.board_port, self.after, self.how = board_port, after, how
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = self.server.getsockname()[1]
+        self.frames = 0
+        self.cut = threading.Event()
+        self.done = threading.Event()
+
+    def run(self):
+        import selectors
+
+        from protocol import linkframe
+
+        self.server.settimeout(120)
+        suite, _ = self.server.accept()
+        board = socket.create_connection(("127.0.0.1", self.board_port), timeout=10)
+        decoder = linkframe.Decoder()
+        sel = selectors.DefaultSelector()
+        sel.register(suite, selectors.EVENT_READ, board)
+        sel.register(board, selectors.EVENT_READ, suite)
+        try:
+            while not self.done.is_set():
+                for key, _ in sel.select(0.2):
+                    data = key.fileobj.recv(65536)
+                    if not data:
+                        return
+                    if self.cut.is_set():
+                        continue  # silent: the suite's syncs go nowhere, the board's replies too
+                    if key.fileobj is board:
+                        self.frames += len(decoder.feed(data))
+                    key.data.sendall(data)
+                    if self.frames >= self.after:
+                        self.cut.set()
+                        if self.how == "close":
+                            return
+        finally:
+            for s in (suite, board, self.server):
+                s.close()
+
+
+@pytest.mark.parametrize("how", ["close", "silent"])
+def test_a_target_that_goes_away_mid_run_ends_the_run_keeping_what_ran(how):
+    """Before: a board that exited (or stalled) mid-run hung `legnet conformance` with no output. Now: exit status 2,
+    one line on stderr, and the --json results of the tests that ran before it kept, every later test an error that
+    says why. The target goes away in the third test (7.5): the warm-up, 7.1 and 5.4 take ~1940 frames from the board
+    (measured: 40 + ~950 each), 7.5 ~2250 more."""
+    board_port = free_port()
+    board = start_slaves(f"tcp-listen://127.0.0.1:{board_port}")
+    proxy = _CuttingProxy(board_port, after=3000, how=how)
+    try:
+        time.sleep(0.5)
+        proxy.start()
+        out = subprocess.run(LEGNET + ["conformance", f"tcp://127.0.0.1:{proxy.port}", "--json", "--timeout", "3"],
+                             capture_output=True, text=True, timeout=300)  # bounded; before the fix: forever
+    finally:
+        proxy.done.set()
+        stop(board)
+    assert proxy.cut.is_set(), "the target never went away: the suite ended before the cut"
+    assert out.returncode == 2, (out.returncode, out.stderr[-2000:])
+    why = "link down" if how == "close" else "silent: nothing received"
+    assert out.stderr.count("\n") == 1 and out.stderr.startswith("legnet: link error: target went away"), out.stderr
+    assert why in out.stderr, out.stderr
+    res = json.loads(out.stdout)
+    verdicts = [r["verdict"] for r in res["results"]]
+    first_error = verdicts.index("error")
+    assert first_error >= 2 and set(verdicts[first_error:]) == {"error"}, verdicts
+    # what ran before is kept as it was (a loaded host may make a healthy board miss a reply: not asserted here)
+    assert [r["clause"] for r in res["results"][:2]] == ["7.1", "5.4"]
+    assert all(r["verdict"] in ("pass", "marginal", "fail") for r in res["results"][:first_error])
+    gone = res["results"][first_error]
+    assert gone["detail"].startswith("target went away at tcp://") and why in gone["detail"], gone
+    assert all(r["detail"].startswith(f"not run: target gone during {gone['test']}") for r in res["results"][first_error + 1:])
+    assert {r["clause"] for r in res["results"]} >= {"5.4", "5.7", "6.2", "6.3", "6.6", "6.7", "7.1", "7.5", "7.6", "9.2", "9.3"}
+    assert res["target_error"] in out.stderr
+
+
+@pytest.mark.parametrize("side", ["board serves the pty", "suite serves the pty"])
+def test_conformance_driver_over_a_pty_whose_peer_closes_raises_target_gone(tmp_path, side):
+    """A pty whose other side closes (the board process killed): the driver raises TargetGone within a bounded number
+    of cycles, and every cycle after it raises the same at once."""
+    from legnet.conformance.driver import TargetDriver, TargetGone
+
+    link = tmp_path / "pty"
+    if side == "board serves the pty":
+        board = start_slaves(f"pty://?link={link}")
+        assert wait_for(link.exists), "legnet slaves made no pty"
+        url = f"serial://{link}"
+    else:
+        board = start_slaves(f"serial://{link}")  # retries (backing off) until the suite's pty exists
+        url = f"pty://?link={link}"
+    driver = None
+    try:
+        driver = TargetDriver(url, timeout_s=20)
+        driver.cycles(20)
+        board.kill()  # no goodbye
+        board.wait()
+        with pytest.raises(TargetGone, match="link down") as gone:
+            for _ in range(3000):  # 10 s of cycles: bounded whatever happens
+                driver.cycle()
+        with pytest.raises(TargetGone) as again:
+            driver.cycle()
+        assert str(again.value) == str(gone.value) == driver.gone
+    finally:
+        if driver is not None:
+            driver.close()
+        stop(board)
 
 
 def test_conformance_over_a_python_can_virtual_bus():

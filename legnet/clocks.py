@@ -14,6 +14,7 @@ import ctypes
 import heapq
 import math
 import os
+import select
 import selectors
 import sys
 import time
@@ -239,8 +240,11 @@ class RealtimeClock(Clock):
 
     virtual = False
 
-    def __init__(self, spin_us: float = 300.0, adaptive: bool = True):
+    def __init__(self, spin_us: float = 300.0, adaptive: bool = True, direct: bool = True):
         self.spin = SpinBudget(int(spin_us * 1000), adaptive)
+        self.direct = direct  # block in epoll ourselves when nothing else could run first (see _sleep_direct)
+        self._direct: tuple[_TimerFd, "select.epoll"] | None = None
+        self.direct_waits = 0  # waits that took the direct path (no loop pass)
         self.spun_ns = 0  # time spent spinning before precise deadlines (CPU the spin costs)
         self.precise_waits = 0
         self._timer: _TimerFd | None = None
@@ -262,7 +266,48 @@ class RealtimeClock(Clock):
         else:
             self._timer = _TimerFd()
             loop.add_reader(self._timer.fd, self._on_timer)
+            self._direct = self._make_direct(loop)
         self._loop = loop
+
+    def _make_direct(self, loop):
+        """A second timerfd and a private epoll on it and on the loop's own epoll fd (readable when anything the loop
+        waits for is ready: I/O, a signal, a thread's call_soon_threadsafe, this clock's other waiters)."""
+        selector = getattr(loop, "_selector", None)
+        if (not self.direct or not isinstance(loop, asyncio.BaseEventLoop) or not hasattr(loop, "_ready")
+                or not hasattr(loop, "_scheduled") or not isinstance(selector, getattr(selectors, "EpollSelector", ()))):
+            return None
+        timer = _TimerFd()
+        ep = select.epoll()
+        ep.register(timer.fd, select.EPOLLIN)
+        ep.register(selector.fileno(), select.EPOLLIN)
+        return timer, ep
+
+    async def _sleep_direct(self, wake_at: int) -> bool:
+        """Wait until wake_at without a loop pass, if nothing else could run before it; False: the loop must wait.
+
+        A loop pass per wake-up (the timer's reader callback, the future, the task step, a second select) costs more
+        CPU than the wake-up itself (issue 12). When no callback is ready, no loop timer and no other waiter of this
+        clock is due before wake_at, the loop would only block in epoll until our timer fires: block there ourselves,
+        on our own timerfd and on the loop's epoll fd, and go back to the loop the moment that fd is readable. Ready
+        callbacks (a subscriber woken by the record just published) get one loop pass first."""
+        loop = self._loop
+        if loop._ready:
+            await asyncio.sleep(0)
+            if loop._ready:
+                return False
+        if wake_at <= time.monotonic_ns():
+            return True
+        scheduled = loop._scheduled
+        if (scheduled and scheduled[0].when() * 1e9 < wake_at) or (self._waiters and self._waiters[0][0] < wake_at):
+            return False
+        timer, ep = self._direct
+        timer.arm(wake_at)
+        for fd, _ in ep.poll():
+            if fd == timer.fd:
+                timer.drain()
+                self.direct_waits += 1
+                return True
+        return False
 
     def _on_timer(self) -> None:
         self._timer.drain()
@@ -287,7 +332,9 @@ class RealtimeClock(Clock):
         self._ensure_timer()
         wake_at = t_ns - self.spin.spin_ns if precise else t_ns
         slept = wake_at > time.monotonic_ns()
-        if slept:
+        if slept and self._direct is not None and await self._sleep_direct(wake_at):
+            self.wakeups += 1
+        elif slept:
             fut = self._loop.create_future()
             if self._timer is None:  # no timerfd: a plain loop timer, armed 2 ms early (realtime.md)
                 self._loop.call_at((wake_at - 2_000_000) / 1e9 if precise else wake_at / 1e9, lambda: fut.done() or fut.set_result(None))
@@ -316,6 +363,10 @@ class RealtimeClock(Clock):
                 self._loop.remove_reader(self._timer.fd)
             self._timer.close()
             self._timer = None
+        if self._direct is not None:
+            self._direct[1].close()
+            self._direct[0].close()
+            self._direct = None
             self._loop = None
 
     def run(self, main):

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from legnet.clocks import Clock
-from legnet.links.base import Link, RxFrame
+from legnet.links.base import Link, RxFrame, VirtualRadioPort
 from legnet.stats import LatencyHistogram
 from protocol.errors import ProtocolError
 from protocol.frames import (
@@ -151,6 +151,12 @@ class Master:
         self._track_latency = allowance > 0
         self._defer = bool(getattr(link, "timed", False))  # publish a cycle's record one cycle late (timed links)
         self._held = None
+        # real time on the virtual radio: one timer wake-up per cycle, not two (issue 12). The medium is computed from
+        # the frames' link times, whenever it is asked, so the collect wait only spent a wake-up: the cycle's replies
+        # are taken at the next cycle's wake, right after its sync is out (the same frames, classified the same; the
+        # record reaches subscribers one cycle later). tests/test_master.py runs both ways on the virtual clock.
+        self.one_wake = not clock.virtual and isinstance(link, VirtualRadioPort) and not self._defer
+        self._pending: tuple[int, int, int] | None = None  # (cycle, sync time, lateness) whose replies are not taken yet
         self._allowance = float(allowance)
         self.link_latency_ns = 0.0
         self._slack = max(sch.slack_ns, 0)  # a schedule that does not close still runs, to show what breaks
@@ -282,20 +288,37 @@ class Master:
         try:
             while not self._stop and (n_cycles is None or k < n_cycles):
                 deadline = t0 + params.cycle_start_ns(k)
+                if self._pending is not None and (self._mgmt_current is not None or self._mgmt):
+                    # one wake-up per cycle, but a transaction in flight: its next symbol depends on the last cycle's
+                    # reply (SPEC 6.3-6.4), so that reply is taken at its collect time, as with two wake-ups
+                    await clock.sleep_until(self._pending[1] + self._collect)
+                    self._take_pending()
                 now = await clock.sleep_until(deadline, precise=True)
                 lateness = now - deadline
                 if lateness > self._slack:
                     # too late for this cycle's replies to end before the next sync: skip it, counted (SPEC 8.1)
                     self.overruns += 1
                     self.lateness.add(lateness)
+                    self._take_pending()
                     self._flush_held(now)
                     self._publish_overrun(k, deadline, lateness)
                     k += 1
                     continue
                 self.lateness.add(lateness)
-                mgmt = self._next_mgmt_symbol(k)
-                seq = k % SEQ_MODULUS
-                link.send(idle_syncs[seq] if mgmt is None else encode_sync(seq, mgmt, params.preamble_chars, net), now)
+                if self._pending is not None:
+                    # no transaction was in flight: an IDLE sync at once (what _next_mgmt_symbol gives then; a request
+                    # queued during the wait starts next cycle), then the last cycle's replies, all ended by now
+                    self._idle_before_next = True
+                    link.send(idle_syncs[k % SEQ_MODULUS], now)
+                    self._take_pending()
+                else:
+                    mgmt = self._next_mgmt_symbol(k)
+                    seq = k % SEQ_MODULUS
+                    link.send(idle_syncs[seq] if mgmt is None else encode_sync(seq, mgmt, params.preamble_chars, net), now)
+                if self.one_wake:
+                    self._pending = (k, now, lateness)
+                    k += 1
+                    continue
                 await clock.sleep_until(now + self._collect)
                 frames = link.receive(clock.now_ns())
                 if self._defer:
@@ -308,6 +331,9 @@ class Master:
                 else:
                     self._publish(self._assemble(k, now, lateness, frames))
                 k += 1
+            if self._pending is not None:
+                await clock.sleep_until(self._pending[1] + self._collect)
+                self._take_pending()
             self._flush_held(None)
         finally:
             self._running = False
@@ -361,6 +387,13 @@ class Master:
         self._on_mgmt_reply(k, mgmt_frame)
         t_sample = t_sync + self._latch
         return CycleRecord(k, t_sample, tuple(status), tuple(value), tuple(self.hip_angles(t_sample)), lateness)
+
+    def _take_pending(self) -> None:
+        """One wake-up per cycle: take and publish the previous cycle, whose replies all ended at its collect time."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            k, t_sync, lateness = pending
+            self._publish(self._assemble(k, t_sync, lateness, self.link.receive(t_sync + self._collect)))
 
     def _flush_held(self, now, late=()) -> None:
         """Publish the held cycle (deferred mode) with the replies that came in late for it."""

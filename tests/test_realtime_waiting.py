@@ -1,0 +1,193 @@
+"""The real-time master's waiting (issue 12): one timer wake-up per cycle on the virtual radio, and the clock's direct
+wait. Behaviour only: the one-wake cycle is run on the virtual clock against the two-wake one (same stream, same
+records), and the direct wait is checked for what it must never do (wake early, starve the loop, miss a signal, I/O or
+an earlier timer). No timing figure is asserted: those come from benchmarks/bench_realtime.py."""
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+
+import pytest
+
+from legnet.clocks import RealtimeClock, VirtualClock
+from legnet.config import from_dict
+from legnet.master import Master
+from legnet.network import VirtualNetwork
+from protocol.frames import SampleStatus
+from protocol.identity import LOCK_SYNCS
+
+sys.path.insert(0, os.path.dirname(__file__))
+import test_stream_pins as pins  # noqa: E402
+
+linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="timerfd and epoll are Linux's")
+
+
+@pytest.fixture
+def one_wake(monkeypatch):
+    """Every VirtualNetwork's master runs the one-wake cycle, here on the virtual clock."""
+    init = VirtualNetwork.__init__
+
+    def patched(self, *a, **kw):
+        init(self, *a, **kw)
+        self.master.one_wake = True
+
+    monkeypatch.setattr(VirtualNetwork, "__init__", patched)
+
+
+@pytest.mark.parametrize("name", list(pins.SCENARIOS))
+def test_one_wake_cycle_gives_the_pinned_stream(one_wake, name):
+    """Taking a cycle's replies at the next cycle's wake (right after its sync, or at collect time while a management
+    transaction is in flight) gives the stream of the two-wake cycle: the pinned digests, counters, management results
+    (reads, writes, broadcast, retries, a collision), bit errors and faulty slaves."""
+    assert pins.run_scenario(name) == pins.PINS[name]
+
+
+class _LateClock(VirtualClock):
+    """Precise wake-ups late by a scripted amount (a loaded host), as in test_master."""
+
+    def __init__(self, late_ns_by_call):
+        super().__init__()
+        self.late, self.calls = late_ns_by_call, 0
+
+    async def sleep_until(self, t_ns, precise=False):
+        if precise:
+            self.calls += 1
+            t_ns += self.late.get(self.calls, 0)
+        return await super().sleep_until(t_ns, precise)
+
+
+def _records(one: bool, late: dict, n_cycles: int = 40, stop_at: int | None = None):
+    cfg = from_dict({"run": {"clock": "virtual"}, "link": {"ber": 1e-3}})
+    clock = _LateClock(late)
+    net = VirtualNetwork(cfg, clock)
+    net.master.one_wake = one
+    records = []
+    net.master.on_record.append(records.append)
+    if stop_at is not None:
+        net.master.on_record.append(lambda r: r.cycle == stop_at and net.master.stop())
+
+    async def main():
+        await net.master.run(n_cycles, start_ns=net.epoch_ns)
+
+    clock.run(main)
+    return records, net
+
+
+def test_one_wake_overruns_are_counted_and_every_cycle_is_published_in_order():
+    """A late wake-up beyond the slack skips its cycle (SPEC 8.1) with the previous cycle still published first; the
+    records are the two-wake cycle's, in cycle order, every cycle accounted for, and the last cycle is not lost."""
+    lead = LOCK_SYNCS - 1
+    late = {lead + 5: 900_000, lead + 9: 100_000, lead + 20: 7_000_000, lead + 40: 2_000_000}
+    two, net2 = _records(False, late)
+    one, net1 = _records(True, late)
+    assert [r.cycle for r in one] == list(range(40))
+    assert one == two
+    assert net1.master.overruns == net2.master.overruns >= 4
+    assert one[-1].status[0] is SampleStatus.OVERRUN  # the last cycle's wake-up was the late one
+    assert sum(r.status[0] is SampleStatus.OVERRUN for r in one) == net1.master.overruns
+    assert net1.digest.hexdigest() == net2.digest.hexdigest() and net1.undetected_errors == 0
+
+
+def test_one_wake_stop_publishes_the_cycle_in_flight():
+    one, net = _records(True, {}, n_cycles=None, stop_at=20)
+    assert [r.cycle for r in one] == list(range(22))  # stop() at cycle 20's record (taken at cycle 21's wake)
+    assert net.master.cycles == 22
+
+
+def test_one_wake_is_the_real_time_default_on_the_virtual_radio_only():
+    cfg = from_dict({})
+    virtual = VirtualNetwork(cfg, VirtualClock())
+    assert not virtual.master.one_wake  # virtual time: the two-wake cycle (its own fast paths)
+    clock = RealtimeClock()
+    real = VirtualNetwork(cfg, clock)
+    assert real.master.one_wake
+
+    class TimedLink:  # a transport whose frames carry their own time: deferred publishing, two wake-ups
+        timed = True
+
+        def send(self, data, t):
+            pass
+
+        def receive(self, t):
+            return []
+
+    assert not Master(cfg.protocol, TimedLink(), clock).one_wake
+
+
+# ---------------------------------------------------------------- the direct wait
+
+
+def _run_real(main, **kw):
+    clock = RealtimeClock(**kw)
+    return clock, clock.run(lambda: main(clock))
+
+
+@linux_only
+def test_direct_wait_is_taken_when_nothing_else_is_due_and_is_never_early():
+    async def main(clock):
+        woke = []
+        for _ in range(20):
+            t = time.monotonic_ns() + 1_000_000
+            woke.append((t, await clock.sleep_until(t)))
+        return woke
+
+    clock, woke = _run_real(main)
+    assert all(w >= t for t, w in woke)
+    assert clock.direct_waits > 0
+    clock, woke = _run_real(main, direct=False)
+    assert all(w >= t for t, w in woke) and clock.direct_waits == 0
+
+
+@linux_only
+def test_direct_wait_lets_ready_tasks_and_earlier_loop_timers_run_first():
+    """A task woken just before the wait runs before the sleeper resumes; a loop timer due before the wake fires
+    before it (the loop keeps its order: the direct wait only stands in for the loop's own blocking)."""
+    events = []
+
+    async def main(clock):
+        go = asyncio.get_running_loop().create_future()
+
+        async def other():
+            await go
+            events.append("ready task")
+
+        task = asyncio.create_task(other())
+        await asyncio.sleep(0)
+        asyncio.get_running_loop().call_later(0.02, events.append, "loop timer")
+        go.set_result(None)
+        await clock.sleep_until(time.monotonic_ns() + 200_000_000, precise=True)
+        events.append("woke")
+        await task
+
+    _run_real(main)
+    assert events == ["ready task", "loop timer", "woke"]
+
+
+@linux_only
+def test_direct_wait_serves_io_threads_and_signals_during_the_wait():
+    """What becomes ready during a direct wait (a socket, a thread's call_soon_threadsafe, a signal handler) is
+    served before the wait ends: the wait hands over to the loop the moment the loop's epoll fd is readable."""
+    events = []
+
+    async def main(clock):
+        loop = asyncio.get_running_loop()
+        a, b = socket.socketpair()
+        loop.add_reader(a.fileno(), lambda: events.append(("socket", a.recv(16))))
+        loop.add_signal_handler(signal.SIGUSR1, events.append, "signal")
+        threading.Timer(0.02, b.send, (b"x",)).start()
+        threading.Timer(0.04, loop.call_soon_threadsafe, (events.append, "thread")).start()
+        threading.Timer(0.06, os.kill, (os.getpid(), signal.SIGUSR1)).start()
+        await clock.sleep_until(time.monotonic_ns() + 2_000_000_000)
+        events.append("woke")
+        loop.remove_reader(a.fileno())
+        loop.remove_signal_handler(signal.SIGUSR1)
+        a.close(), b.close()
+
+    _run_real(main)
+    assert events[-1] == "woke"
+    assert sorted(map(str, events[:-1])) == sorted(map(str, [("socket", b"x"), "thread", "signal"]))

@@ -1,14 +1,23 @@
-"""Real-time clock: CPU and cycle-start lateness of `legnet run` at 300 Hz, whole process, next to an older revision.
+"""Real-time clock: CPU and cycle-start lateness of `legnet run` at 300 Hz, whole process, next to older revisions.
 
 Targets (issue 12), on an idle machine: the whole process (`legnet run --duration 40 --json --quiet`, live pose on)
 at most 10 % of one core over 40 s, with cycle-start lateness p99 at most 50 us. Each figure is the median of --runs
-runs; old (--baseline, default the commit before the performance work, unpacked with `git archive`) and new (this
-checkout) are interleaved so both see the same load. CPU is the child's user + system time (wait4) over its wall time,
-start-up included. ``--curve`` then runs this checkout with fixed spins and with the adaptive one: the trade-off of
-spin budget against lateness p99 and CPU. Prints the load average: figures on a loaded machine are what they are
-(under load the timer wakes late; the master counts the cycles it had to skip as overruns and never mislabels a sample).
+runs; the old revisions (--baseline, repeatable; default the revision before the performance work and the one before
+the real-time waiting work, each unpacked with `git archive`) and new (this checkout) are interleaved run by run so all
+see the same load. CPU is the child's user + system time (wait4) over its wall time, start-up included. Per run:
+lateness p50/p99/max, overruns (cycles skipped because their sync would have started later than the slack, SPEC 8.1),
+bad samples (missing, corrupt or late: after an overrun the slaves re-lock, SPEC 5.9), mislabelled samples (valid
+samples whose value is not what the slave latched: must be 0), the spin budget and its CPU, the timer's own wake-up
+lateness that sized the budget, wake-ups per cycle.
 
-    .venv/bin/python benchmarks/bench_realtime.py [--duration 40] [--runs 5] [--curve] [--curve-only] [--no-pose]
+``--curve`` then runs this checkout with fixed spin budgets and with the adaptive one: the trade-off of spin budget
+against lateness p99 and CPU. ``--load N`` runs everything with N busy processes beside it (`python -c 'while 1:
+pass'`, started and ended here): on a 2-core machine ``--load 2`` keeps both cores busy. Prints the load average:
+figures on a loaded machine are what they are (the timer wakes late; the master counts the cycles it had to skip as
+overruns and never mislabels a sample).
+
+    .venv/bin/python benchmarks/bench_realtime.py [--duration 40] [--runs 5] [--baseline REV ...] [--curve]
+        [--curve-only] [--spins 0,50,100,150,200,300] [--load N] [--no-pose]
 """
 from __future__ import annotations
 
@@ -20,10 +29,13 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-BASELINE = "9894d2a"
+BASELINES = ("9894d2a", "6aede50")  # before issue 12's performance work; before its real-time waiting work
+FIELDS = ("p50", "p99", "max", "cpu_pct", "overruns", "bad_samples", "undetected", "cycles", "spin_us", "spin_cpu_pct",
+          "timer_p50", "timer_p99", "wakeups_per_cycle")
 
 
 def one_run(tree: Path, duration: float, env: dict, pose: bool = True, extra_config: str | None = None) -> dict:
@@ -46,9 +58,12 @@ def one_run(tree: Path, duration: float, env: dict, pose: bool = True, extra_con
             s = json.loads(out.read())
     bad = sum(c["missing"] + c["corrupt"] + c["late"] for c in s["slaves"].values())
     spin = s.get("spin", {})
+    timer = spin.get("timer_late_us") or {}
     return {**s["lateness_us"], "overruns": s["overruns"], "cycles": s["cycles"], "bad_samples": bad,
-            "undetected": s["undetected_errors"],
-            "cpu_pct": 100 * (ru.ru_utime + ru.ru_stime) / wall, "spin_us": spin.get("us"), "spin_cpu_pct": spin.get("cpu_pct")}
+            "undetected": s["undetected_errors"], "cpu_pct": 100 * (ru.ru_utime + ru.ru_stime) / wall,
+            "spin_us": spin.get("us"), "spin_cpu_pct": spin.get("cpu_pct"), "timer_p50": timer.get("p50"),
+            "timer_p99": timer.get("p99"),
+            "wakeups_per_cycle": spin["wakeups"] / max(s["cycles"], 1) if "wakeups" in spin else None}
 
 
 def unpack(rev: str, into: Path) -> Path:
@@ -60,52 +75,82 @@ def unpack(rev: str, into: Path) -> Path:
 
 
 def line(r: dict) -> str:
-    spin = f"  spin {r['spin_us']:.0f} us ({r['spin_cpu_pct']:.1f} % cpu)" if r.get("spin_us") is not None else ""
-    return (f"lateness p50 {r['p50']:.1f} us  p99 {r['p99']:.1f} us  max {r['max']:.1f} us  overruns "
-            f"{r['overruns']}/{r['cycles']}  bad samples {r['bad_samples']}  mislabelled {r['undetected']}  cpu {r['cpu_pct']:.1f} %{spin}")
+    out = (f"cpu {r['cpu_pct']:5.1f} %  lateness p50 {r['p50']:7.1f} us  p99 {r['p99']:7.1f} us  max {r['max']:8.1f} us  "
+           f"overruns {r['overruns']:g}/{r['cycles']:g}  bad samples {r['bad_samples']:g}  mislabelled {r['undetected']:g}")
+    if r.get("spin_us") is not None:
+        out += f"  spin {r['spin_us']:.0f} us ({r['spin_cpu_pct']:.1f} % cpu)"
+    if r.get("timer_p50") is not None:
+        out += f"  timer late p50 {r['timer_p50']:.0f} p99 {r['timer_p99']:.0f} us"
+    if r.get("wakeups_per_cycle") is not None:
+        out += f"  {r['wakeups_per_cycle']:.2f} wake-ups/cycle"
+    return out
+
+
+def median(rs: list[dict]) -> dict:
+    med = {}
+    for k in FIELDS:
+        xs = [r[k] for r in rs if r.get(k) is not None]
+        med[k] = statistics.median(xs) if xs else None
+    return med
+
+
+@contextmanager
+def busy(n: int):
+    """n processes that keep a core each busy, ended (by pid) when the block ends."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(n)]
+    try:
+        yield
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def load_text() -> str:
+    a, b, c = os.getloadavg()
+    return f"load average {a:.2f} {b:.2f} {c:.2f}"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=40.0)
     ap.add_argument("--runs", type=int, default=5)
-    ap.add_argument("--baseline", default=BASELINE)
+    ap.add_argument("--baseline", action="append", help=f"older revision to compare (repeatable; default {' '.join(BASELINES)})")
     ap.add_argument("--no-pose", action="store_true", help="without the live pose estimator")
     ap.add_argument("--curve", action="store_true", help="also the spin trade-off curve of this checkout")
     ap.add_argument("--curve-only", action="store_true", help="only the curve")
     ap.add_argument("--spins", default="0,50,100,150,200,300", help="fixed spins (us) for the curve")
+    ap.add_argument("--load", type=int, default=0, help="busy processes beside the runs (2: both cores of this machine)")
     args = ap.parse_args()
     pose = not args.no_pose
     env = dict(os.environ)
     env.pop("PYTHONDONTWRITEBYTECODE", None)
-    with tempfile.TemporaryDirectory(prefix="legnet-bench-") as tmp:
+    cmd = f"`legnet run --duration {args.duration:g} --json --quiet{'' if pose else ' --no-pose'}`"
+    with tempfile.TemporaryDirectory(prefix="legnet-bench-") as tmp, busy(args.load):
         tmp = Path(tmp)
         env["PYTHONPYCACHEPREFIX"] = str(tmp / "pycache")
         env["LEGNET_CACHE_DIR"] = str(tmp / "cache")
+        loaded = f", with {args.load} busy processes beside it" if args.load else ""
         if not args.curve_only:
-            trees = {"old": unpack(args.baseline, tmp), "new": ROOT}
+            trees = {rev: unpack(rev, tmp) for rev in (args.baseline or BASELINES)}
+            trees["new"] = ROOT
             for tree in trees.values():
                 one_run(tree, 0.05, env, pose)  # warm-up: bytecode, calibration cache
-            load = os.getloadavg()
-            print(f"real-time clock, `legnet run --duration {args.duration:g} --json --quiet{'' if pose else ' --no-pose'}`, "
-                  f"whole process, median of {args.runs}, old = {args.baseline}; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
-            runs = {"old": [], "new": []}
+            print(f"real-time clock, {cmd}, whole process, median of {args.runs}{loaded}, old vs new interleaved; "
+                  f"{load_text()}", flush=True)
+            runs = {which: [] for which in trees}
             for i in range(args.runs):
                 for which, tree in trees.items():
                     r = one_run(tree, args.duration, env, pose)
                     runs[which].append(r)
-                    print(f"  run {i} {which}: {line(r)}", flush=True)
+                    print(f"  run {i} {which:>8}: {line(r)}", flush=True)
             for which, rs in runs.items():
-                med = {k: statistics.median(r[k] for r in rs) for k in ("p50", "p99", "max", "cpu_pct", "overruns", "bad_samples", "undetected", "cycles")}
-                sp = [r["spin_us"] for r in rs if r["spin_us"] is not None]
-                med["spin_us"] = statistics.median(sp) if sp else None
-                med["spin_cpu_pct"] = statistics.median(r["spin_cpu_pct"] for r in rs) if sp else None
-                print(f"  median {which}: {line(med)}")
-            print("  targets: cpu <= 10 % of one core, lateness p99 <= 50 us (idle machine)")
+                print(f"  median {which:>8}: {line(median(rs))}")
+            print(f"  {load_text()}; targets (idle machine): cpu <= 10 % of one core, lateness p99 <= 50 us; "
+                  "mislabelled must be 0 under any load")
         if args.curve or args.curve_only:
             one_run(ROOT, 0.05, env, pose)
-            load = os.getloadavg()
-            print(f"spin trade-off, this checkout, {args.duration:g} s each; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+            print(f"spin trade-off, this checkout, {cmd} once per budget{loaded}; {load_text()}", flush=True)
             from legnet.clocks import SpinBudget  # noqa: E402  (this checkout's)
 
             for spin in [float(x) for x in args.spins.split(",")]:
@@ -113,6 +158,7 @@ def main() -> None:
                 print(f"  fixed {spin:5.0f} us: {line(r)}", flush=True)
             r = one_run(ROOT, args.duration, env, pose)
             print(f"  adaptive (q{SpinBudget.QUANTILE} + {SpinBudget.MARGIN_NS // 1000} us, at most 300 us): {line(r)}")
+            print(f"  {load_text()}")
 
 
 if __name__ == "__main__":

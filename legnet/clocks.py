@@ -232,6 +232,13 @@ class SpinBudget:
             q = window[min(len(window) - 1, int(self.QUANTILE * len(window)))]
             self.spin_ns = min(self.ceiling_ns, max(self.MARGIN_NS, q + self.MARGIN_NS))
 
+    def lateness_quantiles_ns(self, qs=(0.5, 0.99, QUANTILE)) -> list[int] | None:
+        """The measured wake-up lateness of the last WINDOW waits at the quantiles qs (None before any wait)."""
+        if not self._n:
+            return None
+        window = sorted(self._ring[:min(self._n, self.WINDOW)])
+        return [window[min(len(window) - 1, int(q * len(window)))] for q in qs]
+
 
 class RealtimeClock(Clock):
     """Link time = CLOCK_MONOTONIC. ``spin_us``: at most this early the timer is armed for a precise wake, the rest
@@ -327,6 +334,14 @@ class RealtimeClock(Clock):
     @property
     def spin_ns(self) -> int:
         return self.spin.spin_ns
+
+    def spin_summary(self, wall_seconds: float) -> dict:
+        """For the run summary: the spin budget now and the CPU spinning took, the timer's own wake-up lateness that
+        sized it (last SpinBudget.WINDOW precise waits), and how many wake-ups took the direct wait."""
+        late = self.spin.lateness_quantiles_ns()
+        return {"us": self.spin_ns / 1e3, "cpu_pct": round(100 * self.spun_ns / 1e9 / max(wall_seconds, 1e-9), 2),
+                "timer_late_us": None if late is None else dict(zip(("p50", "p99", "p99.5"), (round(x / 1e3, 1) for x in late))),
+                "wakeups": self.wakeups, "direct_waits": self.direct_waits}
 
     async def sleep_until(self, t_ns: int, precise: bool = False) -> int:
         self._ensure_timer()

@@ -176,8 +176,7 @@ class VirtualNetwork:
             "slaves": {str(i): dict(c) for i, c in enumerate(m.counters)},
             "lateness_us": m.lateness.summary_us(),
             "overruns": m.overruns,
-            **({} if self.clock.virtual or not hasattr(self.clock, "spin") else {"spin": {
-                "us": self.clock.spin_ns / 1e3, "cpu_pct": round(100 * self.clock.spun_ns / 1e9 / max(wall_seconds, 1e-9), 2)}}),
+            **({} if self.clock.virtual or not hasattr(self.clock, "spin_summary") else {"spin": self.clock.spin_summary(wall_seconds)}),
             "undetected_errors": self.undetected_errors,
             # SPEC 3.6: expected wrong-but-valid samples = replies received x P(a data symbol turns into another data symbol)
             "undetected_expected": None if p_wrong is None else received * p_wrong,

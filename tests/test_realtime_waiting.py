@@ -191,3 +191,32 @@ def test_direct_wait_serves_io_threads_and_signals_during_the_wait():
     _run_real(main)
     assert events[-1] == "woke"
     assert sorted(map(str, events[:-1])) == sorted(map(str, [("socket", b"x"), "thread", "signal"]))
+
+
+def test_spin_budget_reports_the_lateness_it_was_sized_from():
+    from legnet.clocks import SpinBudget
+
+    b = SpinBudget(300_000)
+    assert b.lateness_quantiles_ns() is None
+    for i in range(1000):
+        b.add(1_000 * (i % 100))  # 0..99 us, evenly; only the last WINDOW count
+    window = sorted(1_000 * (i % 100) for i in range(1000 - b.WINDOW, 1000))
+    p50, p99, p995 = b.lateness_quantiles_ns()
+    assert (p50, p99, p995) == (window[256], window[506], window[509])
+    assert 49_000 <= p50 <= 51_000 and p995 == 99_000
+    assert b.spin_ns == p995 + b.MARGIN_NS  # the budget follows what it reports
+
+
+@linux_only
+def test_run_summary_says_how_the_real_time_clock_waited():
+    """`legnet run` on the real-time clock reports the spin, the timer lateness that sized it and its wake-ups: one per
+    cycle on the virtual radio (plus the lead-in), however late each was."""
+    from legnet.network import run_virtual_network
+
+    cfg = from_dict({"run": {"clock": "realtime"}})
+    _, s = run_virtual_network(cfg, RealtimeClock(), 60)
+    spin = s["spin"]
+    assert set(spin) >= {"us", "cpu_pct", "timer_late_us", "wakeups", "direct_waits"}
+    assert s["cycles"] == 60 and s["undetected_errors"] == 0
+    assert spin["wakeups"] <= 60 + LOCK_SYNCS  # one per cycle (the last cycle's collect) and the lead-in syncs
+    assert 0 <= spin["direct_waits"] <= spin["wakeups"]

@@ -203,22 +203,26 @@ class _TimerFd:
 class SpinBudget:
     """How early to arm the timer before a precise deadline, sized from the timer's own measured lateness (issue 12).
 
-    Armed ``spin`` early, a timer that wakes L late leaves spin - L to spin (CPU) if L < spin, and makes the deadline
-    L - spin late otherwise. So the spin follows a high quantile of L: every ``EVERY`` precise waits it becomes the
-    ``QUANTILE`` of the last ``WINDOW`` wake-up latenesses plus ``MARGIN_NS``, never more than ``ceiling_ns`` (the
-    configured spin_us) and never less than the margin; until the first measurements it is the ceiling. realtime.md:
-    a timerfd wakes 84 us late at p50 and 233 us at p99 on an idle VM, so a fixed 300 us spins ~216 us a cycle (6.5 % of
-    a core at 300 Hz) for a tail the quantile covers with less; when the machine is loaded and L grows past the ceiling,
-    cycles start late, and the master counts and reports them (overruns beyond the slack)."""
+    Armed ``spin`` early, a timer that wakes L late leaves spin - L to spin (CPU) if L < spin, and makes the cycle start
+    L - spin late otherwise. So the spin follows a high quantile of L, less the lateness the cycle start may have there:
+    every ``EVERY`` precise waits it becomes the ``QUANTILE`` of the last ``WINDOW`` wake-up latenesses, plus
+    ``MARGIN_NS`` (the quantile of 512 is an estimate), minus ``allowed_late_ns`` (issue 12's target: cycle-start
+    lateness p99 <= 50 us; 0 covers the measured tail), never more than ``ceiling_ns`` (the configured spin_us) and
+    never less than 0; until the first measurements it is the ceiling. realtime.md: a timerfd wakes 84 us late at p50
+    and 233 us at p99 on an idle VM, so a fixed 300 us spins ~216 us a cycle (6.5 % of a core at 300 Hz) where
+    233 + 20 - 50 = 203 us leaves ~120 us to spin. When the machine is loaded and L grows past the ceiling, cycles
+    start late, and the master counts and reports them (overruns beyond the slack)."""
 
     WINDOW = 512
     EVERY = 64
-    QUANTILE = 0.995
+    QUANTILE = 0.99
     MARGIN_NS = 20_000
+    ALLOWED_LATE_NS = 50_000  # issue 12: cycle-start lateness p99 <= 50 us
 
-    def __init__(self, ceiling_ns: int, adaptive: bool = True):
+    def __init__(self, ceiling_ns: int, adaptive: bool = True, allowed_late_ns: int = ALLOWED_LATE_NS):
         self.ceiling_ns = max(int(ceiling_ns), 0)
         self.adaptive = adaptive
+        self.allowed_late_ns = max(int(allowed_late_ns), 0)
         self.spin_ns = self.ceiling_ns
         self._ring = array("q", bytes(8 * self.WINDOW))
         self._n = 0
@@ -230,9 +234,9 @@ class SpinBudget:
         if self.adaptive and self._n % self.EVERY == 0:
             window = sorted(self._ring[:min(self._n, self.WINDOW)])
             q = window[min(len(window) - 1, int(self.QUANTILE * len(window)))]
-            self.spin_ns = min(self.ceiling_ns, max(self.MARGIN_NS, q + self.MARGIN_NS))
+            self.spin_ns = min(self.ceiling_ns, max(0, q + self.MARGIN_NS - self.allowed_late_ns))
 
-    def lateness_quantiles_ns(self, qs=(0.5, 0.99, QUANTILE)) -> list[int] | None:
+    def lateness_quantiles_ns(self, qs=(0.5, 0.99, 0.995)) -> list[int] | None:
         """The measured wake-up lateness of the last WINDOW waits at the quantiles qs (None before any wait)."""
         if not self._n:
             return None
@@ -242,13 +246,15 @@ class SpinBudget:
 
 class RealtimeClock(Clock):
     """Link time = CLOCK_MONOTONIC. ``spin_us``: at most this early the timer is armed for a precise wake, the rest
-    spun; how early exactly follows the timer's measured lateness (``SpinBudget``; ``adaptive=False``: always
-    ``spin_us``)."""
+    spun; how early exactly follows the timer's measured lateness (``SpinBudget``, aiming at precise wakes at most
+    ``late_us`` late at its quantile; ``adaptive=False``: always ``spin_us``). ``direct``: wait in epoll without a loop
+    pass when nothing else could run first (``_sleep_direct``)."""
 
     virtual = False
 
-    def __init__(self, spin_us: float = 300.0, adaptive: bool = True, direct: bool = True):
-        self.spin = SpinBudget(int(spin_us * 1000), adaptive)
+    def __init__(self, spin_us: float = 300.0, adaptive: bool = True, direct: bool = True,
+                 late_us: float = SpinBudget.ALLOWED_LATE_NS / 1e3):
+        self.spin = SpinBudget(int(spin_us * 1000), adaptive, int(late_us * 1000))
         self.direct = direct  # block in epoll ourselves when nothing else could run first (see _sleep_direct)
         self._direct: tuple[_TimerFd, "select.epoll"] | None = None
         self.direct_waits = 0  # waits that took the direct path (no loop pass)

@@ -42,6 +42,7 @@ class RunParams:
     status_interval_s: float = 1.0  # link seconds between status lines
     spin_us: float = 300.0  # real-time clock: timer armed at most this early, then spin (realtime.md)
     spin_adaptive: bool = True  # size the spin from the timer's measured lateness (clocks.SpinBudget); false: always spin_us
+    spin_late_us: float = 50.0  # the adaptive spin aims at cycle starts at most this late at p99 (issue 12); 0: cover the tail
 
     RANGES = {
         "seed": (0, 2**63 - 1),
@@ -49,6 +50,7 @@ class RunParams:
         "queue_length": (1, 10_000_000),
         "status_interval_s": (0.01, 3600.0),
         "spin_us": (0.0, 5000.0),
+        "spin_late_us": (0.0, 5000.0),
     }
     CHOICES = {"clock": ("realtime", "virtual")}
 

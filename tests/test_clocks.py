@@ -86,11 +86,12 @@ def test_make_clock_rejects_unknown_kind():
 
 
 def test_spin_budget_follows_the_timers_lateness_quantile_within_its_bounds():
-    """The adaptive spin (issue 12): the 99.5th percentile of the last 512 wake-up latenesses + 20 us, re-sized every
-    64 precise waits, never above the configured spin nor below the margin; fixed when not adaptive."""
+    """The adaptive spin (issue 12): the 99th percentile of the last 512 wake-up latenesses + 20 us, less the lateness
+    a cycle start may have there (50 us by default; 0 covers the tail), re-sized every 64 precise waits, never above
+    the configured spin nor below 0; fixed when not adaptive."""
     from legnet.clocks import SpinBudget
 
-    b = SpinBudget(300_000)
+    b = SpinBudget(300_000, allowed_late_ns=0)
     for i in range(63):
         b.add(80_000)
     assert b.spin_ns == 300_000  # not yet measured: the ceiling
@@ -98,13 +99,20 @@ def test_spin_budget_follows_the_timers_lateness_quantile_within_its_bounds():
     assert b.spin_ns == 100_000  # 80 us late every time: 80 + 20
     for i in range(512):
         b.add(50_000 + (150_000 if i % 100 == 0 else 0))  # a 1 % tail at 200 us
-    assert b.spin_ns == 220_000  # the tail is inside the 99.5th percentile
+    assert b.spin_ns == 220_000  # the tail is inside the 99th percentile
     for i in range(512):
         b.add(1_000_000)  # a loaded machine: the timer is 1 ms late
     assert b.spin_ns == 300_000  # capped at the configured spin
     for i in range(512):
         b.add(0)
     assert b.spin_ns == SpinBudget.MARGIN_NS
+    target = SpinBudget(300_000)  # the default: cycle starts at most 50 us late at p99
+    for i in range(512):
+        target.add(50_000 + (150_000 if i % 100 == 0 else 0))
+    assert target.spin_ns == 200_000 + SpinBudget.MARGIN_NS - 50_000
+    for i in range(512):
+        target.add(10_000)
+    assert target.spin_ns == 0  # a timer better than the target: no spin at all
     fixed = SpinBudget(300_000, adaptive=False)
     for i in range(1024):
         fixed.add(10_000)
@@ -130,4 +138,4 @@ def test_realtime_clock_measures_its_timer_and_spins_to_the_deadline():
     woke = clock.run(main)
     assert all(w >= t for t, w in woke)
     assert clock.precise_waits == 70 and clock.spun_ns > 0
-    assert SpinBudget.MARGIN_NS <= clock.spin_ns <= 300_000
+    assert 0 <= clock.spin_ns <= 300_000

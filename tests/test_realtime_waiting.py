@@ -196,15 +196,15 @@ def test_direct_wait_serves_io_threads_and_signals_during_the_wait():
 def test_spin_budget_reports_the_lateness_it_was_sized_from():
     from legnet.clocks import SpinBudget
 
-    b = SpinBudget(300_000)
+    b = SpinBudget(300_000, allowed_late_ns=0)
     assert b.lateness_quantiles_ns() is None
-    for i in range(1000):
+    for i in range(1024):
         b.add(1_000 * (i % 100))  # 0..99 us, evenly; only the last WINDOW count
-    window = sorted(1_000 * (i % 100) for i in range(1000 - b.WINDOW, 1000))
+    window = sorted(1_000 * (i % 100) for i in range(1024 - b.WINDOW, 1024))
     p50, p99, p995 = b.lateness_quantiles_ns()
     assert (p50, p99, p995) == (window[256], window[506], window[509])
-    assert 49_000 <= p50 <= 51_000 and p995 == 99_000
-    assert b.spin_ns == p995 + b.MARGIN_NS  # the budget follows what it reports
+    assert 45_000 <= p50 <= 55_000 and p995 == 99_000
+    assert b.spin_ns == p99 + b.MARGIN_NS  # the budget follows what it reports
 
 
 @linux_only

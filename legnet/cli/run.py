@@ -56,7 +56,8 @@ def cmd_run(args) -> int:
     from legnet.network import run_virtual_network
 
     cfg = config_from_args(args)
-    clock = VirtualClock() if cfg.run.clock == "virtual" else RealtimeClock(cfg.run.spin_us, cfg.run.spin_adaptive)
+    clock = VirtualClock() if cfg.run.clock == "virtual" else RealtimeClock(cfg.run.spin_us, cfg.run.spin_adaptive,
+                                                                                 late_us=cfg.run.spin_late_us)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
     remote = {}
     for item in getattr(args, "remote_slave", None) or []:

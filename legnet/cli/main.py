@@ -82,9 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser(_verb_of(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if own_process:
-        # issue 12, start-up: loading the verb's modules (numpy among them) made ~100k objects that live as long as
-        # the process, and no garbage. Collecting them as they came cost ~20 ms; frozen, no collection of the run's
-        # own objects walks them again.
+        # issue 12, start-up: loading the verb's modules (numpy among them) made ~23k tracked objects that live as
+        # long as the process, and no garbage; frozen, no later collection walks them again (the default run's
+        # collections: 22 -> 13 ms)
         gc.freeze()
         gc.enable()
     try:

@@ -14,6 +14,7 @@ import ctypes
 import heapq
 import math
 import os
+import select
 import selectors
 import sys
 import time
@@ -202,22 +203,26 @@ class _TimerFd:
 class SpinBudget:
     """How early to arm the timer before a precise deadline, sized from the timer's own measured lateness (issue 12).
 
-    Armed ``spin`` early, a timer that wakes L late leaves spin - L to spin (CPU) if L < spin, and makes the deadline
-    L - spin late otherwise. So the spin follows a high quantile of L: every ``EVERY`` precise waits it becomes the
-    ``QUANTILE`` of the last ``WINDOW`` wake-up latenesses plus ``MARGIN_NS``, never more than ``ceiling_ns`` (the
-    configured spin_us) and never less than the margin; until the first measurements it is the ceiling. realtime.md:
-    a timerfd wakes 84 us late at p50 and 233 us at p99 on an idle VM, so a fixed 300 us spins ~216 us a cycle (6.5 % of
-    a core at 300 Hz) for a tail the quantile covers with less; when the machine is loaded and L grows past the ceiling,
-    cycles start late, and the master counts and reports them (overruns beyond the slack)."""
+    Armed ``spin`` early, a timer that wakes L late leaves spin - L to spin (CPU) if L < spin, and makes the cycle start
+    L - spin late otherwise. So the spin follows a high quantile of L, less the lateness the cycle start may have there:
+    every ``EVERY`` precise waits it becomes the ``QUANTILE`` of the last ``WINDOW`` wake-up latenesses, plus
+    ``MARGIN_NS`` (the quantile of 512 is an estimate), minus ``allowed_late_ns`` (issue 12's target: cycle-start
+    lateness p99 <= 50 us; 0 covers the measured tail), never more than ``ceiling_ns`` (the configured spin_us) and
+    never less than 0; until the first measurements it is the ceiling. realtime.md: a timerfd wakes 84 us late at p50
+    and 233 us at p99 on an idle VM, so a fixed 300 us spins ~216 us a cycle (6.5 % of a core at 300 Hz) where
+    233 + 20 - 50 = 203 us leaves ~120 us to spin. When the machine is loaded and L grows past the ceiling, cycles
+    start late, and the master counts and reports them (overruns beyond the slack)."""
 
     WINDOW = 512
     EVERY = 64
-    QUANTILE = 0.995
+    QUANTILE = 0.99
     MARGIN_NS = 20_000
+    ALLOWED_LATE_NS = 50_000  # issue 12: cycle-start lateness p99 <= 50 us
 
-    def __init__(self, ceiling_ns: int, adaptive: bool = True):
+    def __init__(self, ceiling_ns: int, adaptive: bool = True, allowed_late_ns: int = ALLOWED_LATE_NS):
         self.ceiling_ns = max(int(ceiling_ns), 0)
         self.adaptive = adaptive
+        self.allowed_late_ns = max(int(allowed_late_ns), 0)
         self.spin_ns = self.ceiling_ns
         self._ring = array("q", bytes(8 * self.WINDOW))
         self._n = 0
@@ -229,18 +234,30 @@ class SpinBudget:
         if self.adaptive and self._n % self.EVERY == 0:
             window = sorted(self._ring[:min(self._n, self.WINDOW)])
             q = window[min(len(window) - 1, int(self.QUANTILE * len(window)))]
-            self.spin_ns = min(self.ceiling_ns, max(self.MARGIN_NS, q + self.MARGIN_NS))
+            self.spin_ns = min(self.ceiling_ns, max(0, q + self.MARGIN_NS - self.allowed_late_ns))
+
+    def lateness_quantiles_ns(self, qs=(0.5, 0.99, 0.995)) -> list[int] | None:
+        """The measured wake-up lateness of the last WINDOW waits at the quantiles qs (None before any wait)."""
+        if not self._n:
+            return None
+        window = sorted(self._ring[:min(self._n, self.WINDOW)])
+        return [window[min(len(window) - 1, int(q * len(window)))] for q in qs]
 
 
 class RealtimeClock(Clock):
     """Link time = CLOCK_MONOTONIC. ``spin_us``: at most this early the timer is armed for a precise wake, the rest
-    spun; how early exactly follows the timer's measured lateness (``SpinBudget``; ``adaptive=False``: always
-    ``spin_us``)."""
+    spun; how early exactly follows the timer's measured lateness (``SpinBudget``, aiming at precise wakes at most
+    ``late_us`` late at its quantile; ``adaptive=False``: always ``spin_us``). ``direct``: wait in epoll without a loop
+    pass when nothing else could run first (``_sleep_direct``)."""
 
     virtual = False
 
-    def __init__(self, spin_us: float = 300.0, adaptive: bool = True):
-        self.spin = SpinBudget(int(spin_us * 1000), adaptive)
+    def __init__(self, spin_us: float = 300.0, adaptive: bool = True, direct: bool = True,
+                 late_us: float = SpinBudget.ALLOWED_LATE_NS / 1e3):
+        self.spin = SpinBudget(int(spin_us * 1000), adaptive, int(late_us * 1000))
+        self.direct = direct  # block in epoll ourselves when nothing else could run first (see _sleep_direct)
+        self._direct: tuple[_TimerFd, "select.epoll"] | None = None
+        self.direct_waits = 0  # waits that took the direct path (no loop pass)
         self.spun_ns = 0  # time spent spinning before precise deadlines (CPU the spin costs)
         self.precise_waits = 0
         self._timer: _TimerFd | None = None
@@ -262,7 +279,48 @@ class RealtimeClock(Clock):
         else:
             self._timer = _TimerFd()
             loop.add_reader(self._timer.fd, self._on_timer)
+            self._direct = self._make_direct(loop)
         self._loop = loop
+
+    def _make_direct(self, loop):
+        """A second timerfd and a private epoll on it and on the loop's own epoll fd (readable when anything the loop
+        waits for is ready: I/O, a signal, a thread's call_soon_threadsafe, this clock's other waiters)."""
+        selector = getattr(loop, "_selector", None)
+        if (not self.direct or not isinstance(loop, asyncio.BaseEventLoop) or not hasattr(loop, "_ready")
+                or not hasattr(loop, "_scheduled") or not isinstance(selector, getattr(selectors, "EpollSelector", ()))):
+            return None
+        timer = _TimerFd()
+        ep = select.epoll()
+        ep.register(timer.fd, select.EPOLLIN)
+        ep.register(selector.fileno(), select.EPOLLIN)
+        return timer, ep
+
+    async def _sleep_direct(self, wake_at: int) -> bool:
+        """Wait until wake_at without a loop pass, if nothing else could run before it; False: the loop must wait.
+
+        A loop pass per wake-up (the timer's reader callback, the future, the task step, a second select) costs more
+        CPU than the wake-up itself (issue 12). When no callback is ready, no loop timer and no other waiter of this
+        clock is due before wake_at, the loop would only block in epoll until our timer fires: block there ourselves,
+        on our own timerfd and on the loop's epoll fd, and go back to the loop the moment that fd is readable. Ready
+        callbacks (a subscriber woken by the record just published) get one loop pass first."""
+        loop = self._loop
+        if loop._ready:
+            await asyncio.sleep(0)
+            if loop._ready:
+                return False
+        if wake_at <= time.monotonic_ns():
+            return True
+        scheduled = loop._scheduled
+        if (scheduled and scheduled[0].when() * 1e9 < wake_at) or (self._waiters and self._waiters[0][0] < wake_at):
+            return False
+        timer, ep = self._direct
+        timer.arm(wake_at)
+        for fd, _ in ep.poll():
+            if fd == timer.fd:
+                timer.drain()
+                self.direct_waits += 1
+                return True
+        return False
 
     def _on_timer(self) -> None:
         self._timer.drain()
@@ -283,11 +341,21 @@ class RealtimeClock(Clock):
     def spin_ns(self) -> int:
         return self.spin.spin_ns
 
+    def spin_summary(self, wall_seconds: float) -> dict:
+        """For the run summary: the spin budget now and the CPU spinning took, the timer's own wake-up lateness that
+        sized it (last SpinBudget.WINDOW precise waits), and how many wake-ups took the direct wait."""
+        late = self.spin.lateness_quantiles_ns()
+        return {"us": self.spin_ns / 1e3, "cpu_pct": round(100 * self.spun_ns / 1e9 / max(wall_seconds, 1e-9), 2),
+                "timer_late_us": None if late is None else dict(zip(("p50", "p99", "p99.5"), (round(x / 1e3, 1) for x in late))),
+                "wakeups": self.wakeups, "direct_waits": self.direct_waits}
+
     async def sleep_until(self, t_ns: int, precise: bool = False) -> int:
         self._ensure_timer()
         wake_at = t_ns - self.spin.spin_ns if precise else t_ns
         slept = wake_at > time.monotonic_ns()
-        if slept:
+        if slept and self._direct is not None and await self._sleep_direct(wake_at):
+            self.wakeups += 1
+        elif slept:
             fut = self._loop.create_future()
             if self._timer is None:  # no timerfd: a plain loop timer, armed 2 ms early (realtime.md)
                 self._loop.call_at((wake_at - 2_000_000) / 1e9 if precise else wake_at / 1e9, lambda: fut.done() or fut.set_result(None))
@@ -316,6 +384,10 @@ class RealtimeClock(Clock):
                 self._loop.remove_reader(self._timer.fd)
             self._timer.close()
             self._timer = None
+        if self._direct is not None:
+            self._direct[1].close()
+            self._direct[0].close()
+            self._direct = None
             self._loop = None
 
     def run(self, main):

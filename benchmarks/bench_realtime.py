@@ -156,8 +156,10 @@ def main() -> None:
             for spin in [float(x) for x in args.spins.split(",")]:
                 r = one_run(ROOT, args.duration, env, pose, f"[run]\nspin_us = {spin}\nspin_adaptive = false\n")
                 print(f"  fixed {spin:5.0f} us: {line(r)}", flush=True)
-            r = one_run(ROOT, args.duration, env, pose)
-            print(f"  adaptive (q{SpinBudget.QUANTILE} + {SpinBudget.MARGIN_NS // 1000} us, at most 300 us): {line(r)}")
+            for late in (SpinBudget.ALLOWED_LATE_NS // 1000, 0):  # the default, then covering the whole tail
+                r = one_run(ROOT, args.duration, env, pose, f"[run]\nspin_late_us = {late}\n")
+                print(f"  adaptive (q{SpinBudget.QUANTILE} + {SpinBudget.MARGIN_NS // 1000} us - {late} us, at most 300 us): "
+                      f"{line(r)}", flush=True)
             print(f"  {load_text()}")
 
 

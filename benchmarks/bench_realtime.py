@@ -4,7 +4,8 @@ Targets (issue 12), on an idle machine: the whole process (`legnet run --duratio
 at most 10 % of one core over 40 s, with cycle-start lateness p99 at most 50 us. Each figure is the median of --runs
 runs; the old revisions (--baseline, repeatable; default the revision before the performance work and the one before
 the real-time waiting work, each unpacked with `git archive`) and new (this checkout) are interleaved run by run so all
-see the same load. CPU is the child's user + system time (wait4) over its wall time, start-up included. Per run:
+see the same load. CPU is the child's user + system time (wait4) over its wall time, start-up included, and that
+time per cycle that ran (an overrun skips its cycle's work, so a loaded run's CPU % flatters it). Per run:
 lateness p50/p99/max, overruns (cycles skipped because their sync would have started later than the slack, SPEC 8.1),
 bad samples (missing, corrupt or late: after an overrun the slaves re-lock, SPEC 5.9), mislabelled samples (valid
 samples whose value is not what the slave latched: must be 0), the spin budget and its CPU, the timer's own wake-up
@@ -34,8 +35,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 BASELINES = ("9894d2a", "6aede50")  # before issue 12's performance work; before its real-time waiting work
-FIELDS = ("p50", "p99", "max", "cpu_pct", "overruns", "bad_samples", "undetected", "cycles", "spin_us", "spin_cpu_pct",
-          "timer_p50", "timer_p99", "wakeups_per_cycle")
+FIELDS = ("p50", "p99", "max", "cpu_pct", "cpu_us_per_cycle", "overruns", "bad_samples", "undetected", "cycles", "spin_us",
+          "spin_cpu_pct", "timer_p50", "timer_p99", "wakeups_per_cycle")
 
 
 def one_run(tree: Path, duration: float, env: dict, pose: bool = True, extra_config: str | None = None) -> dict:
@@ -61,6 +62,8 @@ def one_run(tree: Path, duration: float, env: dict, pose: bool = True, extra_con
     timer = spin.get("timer_late_us") or {}
     return {**s["lateness_us"], "overruns": s["overruns"], "cycles": s["cycles"], "bad_samples": bad,
             "undetected": s["undetected_errors"], "cpu_pct": 100 * (ru.ru_utime + ru.ru_stime) / wall,
+            # per cycle that ran (an overrun skips its cycle's work: on a loaded machine CPU % alone flatters)
+            "cpu_us_per_cycle": 1e6 * (ru.ru_utime + ru.ru_stime) / max(s["cycles"] - s["overruns"], 1),
             "spin_us": spin.get("us"), "spin_cpu_pct": spin.get("cpu_pct"), "timer_p50": timer.get("p50"),
             "timer_p99": timer.get("p99"),
             "wakeups_per_cycle": spin["wakeups"] / max(s["cycles"], 1) if "wakeups" in spin else None}
@@ -75,7 +78,8 @@ def unpack(rev: str, into: Path) -> Path:
 
 
 def line(r: dict) -> str:
-    out = (f"cpu {r['cpu_pct']:5.1f} %  lateness p50 {r['p50']:7.1f} us  p99 {r['p99']:7.1f} us  max {r['max']:8.1f} us  "
+    out = (f"cpu {r['cpu_pct']:5.1f} % ({r['cpu_us_per_cycle']:4.0f} us per cycle run)  lateness p50 {r['p50']:7.1f} us  "
+           f"p99 {r['p99']:7.1f} us  max {r['max']:8.1f} us  "
            f"overruns {r['overruns']:g}/{r['cycles']:g}  bad samples {r['bad_samples']:g}  mislabelled {r['undetected']:g}")
     if r.get("spin_us") is not None:
         out += f"  spin {r['spin_us']:.0f} us ({r['spin_cpu_pct']:.1f} % cpu)"

@@ -60,6 +60,36 @@ class AdcModel:
             return SampleStatus.SAT_HIGH, None
         return SampleStatus.OK, counts
 
+    def _noise_ahead(self, n: int) -> list[float]:
+        """Make at least n draws available without consuming any: later blocks go in front, since draws are popped
+        from the end (``convert``'s order)."""
+        noise = self._noise
+        while len(noise) < n:
+            noise[:0] = self._noise_gen.normal(0.0, self.params.noise_ue_rms, 4096).tolist()
+        return noise
+
+    def convert_many(self, strain_ue: np.ndarray, gain_q12: int, offset_q4: int) -> tuple[np.ndarray, np.ndarray]:
+        """``convert`` over N strains in a row, bit for bit, without consuming the noise (``consume(n)`` does, once
+        the N conversions are kept): (status (N,) uint8, counts (N,) int64, meaningful where status is OK).
+        The batch of ordinary cycles (issue 12)."""
+        n = len(strain_ue)
+        if self.fault:
+            return np.full(n, int(SampleStatus.ADC_FAULT), dtype=np.uint8), np.zeros(n, dtype=np.int64)
+        noise = self._noise_ahead(n)
+        drawn = np.array(noise[len(noise) - n:][::-1]) if n else np.zeros(0)
+        noisy = np.asarray(strain_ue, dtype=float) + drawn
+        signed_offset = offset_q4 - 0x10000 if offset_q4 & 0x8000 else offset_q4
+        # the same expression as convert: (a + (g * noisy) * c) + 0.5, left to right
+        counts = np.floor(signed_offset / 16.0 + (gain_q12 / 4096.0) * noisy * self.counts_per_ue + 0.5).astype(np.int64)
+        status = np.where(counts < 0, int(SampleStatus.SAT_LOW),
+                          np.where(counts > self.max_count, int(SampleStatus.SAT_HIGH), int(SampleStatus.OK))).astype(np.uint8)
+        return status, counts
+
+    def consume(self, n: int) -> None:
+        """Drop the next n noise draws: the conversions ``convert_many`` computed were kept."""
+        if n > 0 and not self.fault:
+            del self._noise_ahead(n)[-n:]
+
     def counts_to_ue(self, counts: float, gain_q12: int = 4096, offset_q4: int | None = None) -> float:
         """Inverse of the noiseless map (for tests and for a host that knows the registers)."""
         reg = self.factory_offset_register() if offset_q4 is None else offset_q4

@@ -445,7 +445,7 @@ class RobotSampler:
     for the negative virtual extension x, which continues sigma(x) with a matching slope.
     """
 
-    __slots__ = ("_tables", "_cycles_per_ns", "_duty", "_n_stance", "_n_total", "_stance_scale", "_swing_scale",
+    __slots__ = ("_tables", "_tables_np", "_cycles_per_ns", "_duty", "_n_stance", "_n_total", "_stance_scale", "_swing_scale",
                  "_t_ns", "_where", "_hip_t_ns", "_hips", "_start", "_sweep", "_swing_rate", "period_s")
 
     def __init__(self, robot: VirtualRobot, table_step_s: float = DEFAULT_TABLE_STEP_S) -> None:
@@ -464,6 +464,7 @@ class RobotSampler:
             for leg in legs:
                 tables[leg] = table[:, leg].tolist()
         self._tables = tuple(tables)
+        self._tables_np = tuple(np.asarray(t) for t in tables)  # the same nodes, for strain_many
         self._cycles_per_ns = 1e-9 / p.cycle_time_s
         self._duty, self._n_stance, self._n_total = d, n_stance, n_stance + n_swing
         self._stance_scale, self._swing_scale = n_stance / d, n_swing / (1.0 - d)
@@ -495,6 +496,39 @@ class RobotSampler:
         a = table[i]
         a += (table[i + 1] - a) * f
         return a if a > 0.0 else 0.0
+
+    def _locate_many(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``_locate`` over an array of phases, the same float operations in the same order (bit-exact)."""
+        stance = u < self._duty
+        x = np.where(stance, u * self._stance_scale, self._n_stance + (u - self._duty) * self._swing_scale)
+        i = np.minimum(x.astype(np.int64), self._n_total - 1)  # x >= 0: truncation is int()
+        return i, x - i
+
+    def _phases_many(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        u = np.asarray(t_ns, dtype=np.int64) * self._cycles_per_ns  # int -> float, then the product: as int * float
+        u = u - np.floor(u)
+        return u, np.where(u >= 0.5, u - 0.5, u + 0.5)
+
+    def strain_many(self, leg: int, t_ns: np.ndarray) -> np.ndarray:
+        """``strain_ue(leg, t)`` at every instant of ``t_ns`` (int ns), bit for bit: the batch of ordinary cycles
+        (issue 12) must give the scalar path's samples."""
+        u = self._phases_many(t_ns)[TRIPOD_OF_LEG[leg]]
+        i, f = self._locate_many(u)
+        table = self._tables_np[leg]
+        a = table[i]
+        a = a + (table[i + 1] - a) * f
+        return np.where(a > 0.0, a, 0.0)
+
+    def _clock_many(self, u: np.ndarray) -> np.ndarray:
+        theta = np.where(u < self._duty, self._start + self._sweep * (u / self._duty),
+                         (self._start + self._sweep) + self._swing_rate * (u - self._duty))
+        return np.where(theta > math.pi, theta - _TWO_PI, theta)
+
+    def hip_angles_many(self, t_ns: np.ndarray) -> np.ndarray:
+        """(N, 6) ``hip_angles_rad`` at every instant of ``t_ns``, bit for bit."""
+        ua, ub = self._phases_many(t_ns)
+        a, b = self._clock_many(ua), self._clock_many(ub)
+        return np.stack([a, b, a, b, a, b], axis=1)
 
     def strain_all_ue(self, t_ns: int) -> tuple[float, ...]:
         """Strain of all six legs at ``t_ns``."""

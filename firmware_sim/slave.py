@@ -13,6 +13,8 @@ from enum import Enum
 from functools import lru_cache
 from typing import NamedTuple
 
+import numpy as np
+
 from protocol.coding import PREAMBLE_BYTE, Control, lookup_symbol
 from protocol.identity import LOCK_HOLD_CYCLES, LOCK_SYNCS, seq_dewhitening
 from protocol.frames import SEQ_MODULUS, SampleStatus, encode_mgmt_reply, encode_sample, pattern_mode_value
@@ -145,6 +147,7 @@ class SlaveFirmware:
         self._char_ns = char
         self._pre_bytes = bytes([PREAMBLE_BYTE] * params.preamble_chars)
         self._n_sample_slots = len(self._slot_delay) - 1
+        self._sync_seq: dict[bytes, int | None] = {}  # plan_ordinary_cycles: sync frame -> its SEQ, None if not ordinary
 
     @property
     def faults(self) -> SlaveFaults:
@@ -274,6 +277,77 @@ class SlaveFirmware:
         counters["replies"] += 1
         t_tx = t + self._slot_delay[slot] + self._faults.late_reply_ns
         return [Transmission(t_tx if t_tx >= t_end else t_end, _encode_sample_cached(value, status, self._bits), "sample")]
+
+    def plan_ordinary_cycles(self, frames: list[bytes], t_start: np.ndarray, t_end: np.ndarray) -> "OrdinaryCycles | None":
+        """K sync frames heard whole, one per cycle, computed at once (issue 12: the virtual network's batch of ordinary
+        cycles): each must be what ``_ordinary_cycle`` takes (the conditions of ``receive``'s fast path, checked here
+        for every frame), and the strain source must sample many instants (``strain_many``). Returns the K replies and
+        what the firmware latched, without changing any state: ``commit()`` applies the K cycles, the same state as K
+        calls of ``receive``. None if any cycle is not ordinary (the caller runs them one by one)."""
+        k = len(frames)
+        regs = self.registers
+        many = getattr(self.strain, "strain_many", None)
+        if (k == 0 or many is None or self._rx is not _HUNT or not self._locked or self._bits > 6 or not self._plain
+                or regs[_MODE] != _RUN or not regs[_CALIBRATED] or self._response or self.assembler.buffer):
+            return None
+        seq_of = self._sync_seq
+        seqs = [seq_of.get(data, -1) for data in frames]
+        if -1 in seqs:  # unseen frames: decide each once (they come from the master's table of 64 syncs)
+            seqs = [self._ordinary_sync_seq(data) for data in frames]
+            if None in seqs:
+                return None
+        # our network's next syncs, one after the other (SPEC 5.9)
+        if seqs[0] != (self._last_seq + 1) % SEQ_MODULUS or (k > 1 and np.any(np.diff(seqs) % SEQ_MODULUS != 1)):
+            return None
+        t_end = np.asarray(t_end, dtype=np.int64)
+        t = t_end - 2 * self._char_ns
+        since = np.diff(t, prepend=self._last_sync_t)
+        # round(since / period) == 1 in receive(); a margin keeps this check conservative (a decline is always safe)
+        if not (np.all(2 * since > self._period + 4) and np.all(2 * since < 3 * self._period - 4)):
+            return None
+        status, counts = self.adc.convert_many(many(t), regs[_GAIN], regs[_OFFSET])
+        slot = regs[_SLOT]
+        replying = slot < self._n_sample_slots
+        tx = None
+        if replying:
+            tx = t + (self._slot_delay[slot] + self._faults.late_reply_ns)
+            tx = np.maximum(tx, t_end)
+        return OrdinaryCycles(self, t, t_end, seqs, status, counts, tx,
+                              _REPLY_BYTES[self._bits][status, np.clip(counts, 0, 63)] if replying else None)
+
+    def _ordinary_sync_seq(self, data: bytes) -> int | None:
+        """The de-whitened SEQ of a sync frame ``_ordinary_cycle`` takes (receive()'s fast-path test of the frame), or
+        None; remembered per frame."""
+        pre = self._pre_len
+        seq = None
+        if (len(data) == pre + 3 and data[pre] == _SYNC_BYTE and data[pre + 2] == _IDLE_BYTE and data[pre + 1] != _SYNC_BYTE
+                and data[:pre] == self._pre_bytes and _DATA_OF_BYTE[data[pre + 1]] is not None):
+            seq = self._dewhiten[_DATA_OF_BYTE[data[pre + 1]]]
+        if len(self._sync_seq) < 1024:
+            self._sync_seq[data] = seq
+        return seq
+
+    def _commit_ordinary(self, plan: "OrdinaryCycles") -> None:
+        k = len(plan.t_latch)
+        counters = self.counters
+        counters["syncs"] += k
+        self._cycles_since_last = 1
+        t_last = int(plan.t_latch[-1])
+        self._last_sync_t = self._latch_t = t_last
+        self._seq = self._last_seq = plan.seqs[-1]
+        self._last_char_t = int(plan.t_end[-1])
+        kept = []
+        for j in range(max(0, k - self.latch_log.maxlen), k):
+            st = _STATUS_OF[plan.status[j]]
+            kept.append((int(plan.t_latch[j]), st, int(plan.counts[j]) if st is _OK else None))
+        self.latch_log.extend(kept)
+        self._stuck = kept[-1][1:]
+        self.registers[_STATUS] = 4 if kept[-1][1] is _SAT_LOW or kept[-1][1] is _SAT_HIGH else 0
+        self.adc.consume(k)
+        self.assembler.need_idle = False
+        self.deaf_until_ns = t_last + self._deaf_delay
+        if plan.tx_start is not None:
+            counters["replies"] += k
 
     def _on_char(self, byte: int, t: int):
         if self._rx is not _HUNT and self._last_char_t is not None and t - self._last_char_t > self._gap_ns:
@@ -425,6 +499,41 @@ class SlaveFirmware:
             b[0] ^= 1 << self.rng.randrange(8)
             return bytes(b)
         return frame
+
+
+_STATUS_OF = tuple(SampleStatus(i) for i in range(len(SampleStatus)))
+
+
+def _reply_table(bits: int) -> np.ndarray:
+    """reply byte by (slave status, counts): what ``encode_sample`` sends for a one-character reply."""
+    table = np.zeros((5, 64), dtype=np.uint8)
+    for st in (SampleStatus.SAT_LOW, SampleStatus.SAT_HIGH, SampleStatus.ADC_FAULT, SampleStatus.NOT_CALIBRATED):
+        table[int(st), :] = encode_sample(None, st, bits)[0]
+    for v in range(1 << bits):
+        table[int(SampleStatus.OK), v] = encode_sample(v, SampleStatus.OK, bits)[0]
+    return table
+
+
+_REPLY_BYTES = {bits: _reply_table(bits) for bits in range(1, 7)}
+
+
+class OrdinaryCycles:
+    """K ordinary cycles of one slave, planned by ``SlaveFirmware.plan_ordinary_cycles``: latch times, samples,
+    replies (first-bit times and one-character bytes; None if the slave's slot sends none), until ``commit()``."""
+
+    __slots__ = ("firmware", "t_latch", "t_end", "seqs", "status", "counts", "tx_start", "tx_byte")
+
+    def __init__(self, firmware, t_latch, t_end, seqs, status, counts, tx_start, tx_byte):
+        self.firmware, self.t_latch, self.t_end, self.seqs = firmware, t_latch, t_end, seqs
+        self.status, self.counts, self.tx_start, self.tx_byte = status, counts, tx_start, tx_byte
+
+    @property
+    def deaf_until(self) -> np.ndarray:
+        """The receiver's deaf_until_ns after each of the K cycles (SPEC 5.6)."""
+        return self.t_latch + self.firmware._deaf_delay
+
+    def commit(self) -> None:
+        self.firmware._commit_ordinary(self)
 
 
 __all__ = ["SlaveFirmware", "SlaveFaults", "Transmission", "N_CAL_REGISTERS"]

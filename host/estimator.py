@@ -135,6 +135,18 @@ class PoseBatch(NamedTuple):
     leg_fault: np.ndarray | None = None  # (N, 6) int8 LegFault
 
 
+def pose_estimate_at(batch: PoseBatch, i: int) -> PoseEstimate:
+    """Row i of a PoseBatch as the PoseEstimate ``update`` returns (plain Python numbers and tuples)."""
+    faults = batch.leg_fault
+    return PoseEstimate(
+        int(batch.cycle[i]), int(batch.sample_time_ns[i]), tuple(batch.leg_valid[i].tolist()),
+        tuple(batch.length_m[i].tolist()), tuple(batch.deflection_rad[i].tolist()),
+        tuple(map(tuple, batch.toe_body_m[i].tolist())), float(batch.rho_rms_m[i]), float(batch.rho_seed_m2[i]),
+        Support(int(batch.support[i])), int(batch.stride[i]), bool(batch.valid[i]), float(batch.roll_rad[i]),
+        float(batch.pitch_rad[i]), float(batch.yaw_rad[i]), float(batch.height_m[i]), tuple(batch.position_m[i].tolist()),
+        (0,) * NUM_LEGS if faults is None else tuple(faults[i].tolist()))
+
+
 def records_to_arrays(records: Iterable[CycleRecord]):
     """(cycles (N,), sample_time_ns (N,), status (N, 6), value (N, 6) with -1 where None, hip_angle_rad (N, 6))."""
     recs = list(records)

@@ -102,6 +102,20 @@ class VirtualClock(Clock):
         scheduled = loop._scheduled
         return not scheduled or scheduled[0].when() * 1e9 > t_ns
 
+    def quiet_until_ns(self) -> float:
+        """Link time before which nothing but the running task could run (no other ready callback, no waiter, no loop
+        timer): a task may do its own work up to then without waiting (the master's batch of cycles, issue 12)."""
+        loop = asyncio.get_running_loop()
+        if not isinstance(loop, _VirtualEventLoop) or loop._ready:
+            return self._now
+        t = self._waiters[0][0] if self._waiters else math.inf
+        scheduled = loop._scheduled
+        return min(t, scheduled[0].when() * 1e9) if scheduled else t
+
+    def jump_to(self, t_ns: int) -> None:
+        """Move link time forward to t_ns now (only below ``quiet_until_ns``: nobody misses a wake-up)."""
+        self._now = max(self._now, t_ns)
+
     async def sleep_until(self, t_ns: int, precise: bool = False) -> int:
         if t_ns <= self._now:
             await asyncio.sleep(0)

@@ -11,6 +11,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
+import numpy as np
+
 from legnet.clocks import Clock
 from legnet.links.base import Link, RxFrame
 from legnet.stats import LatencyHistogram
@@ -32,11 +34,12 @@ from protocol.mgmt import (
 )
 from protocol.identity import LOCK_SYNCS
 from protocol.params import ProtocolParams
-from protocol.records import CycleRecord
+from protocol.records import CycleRecord, RecordBatch
 from protocol.schedule import CycleSchedule
 
 STATUS_KEYS = tuple(s.name.lower() for s in SampleStatus)
 _MISSING, _CORRUPT, _LATE = SampleStatus.MISSING, SampleStatus.CORRUPT, SampleStatus.LATE  # hot path: no Enum lookups
+BATCH_CYCLES = 256  # ordinary cycles the master runs at once on a virtual clock (issue 12); 0 turns batches off
 START_LEAD_NS = 1_000_000  # the first cycle starts 1 ms after run() is called (after the lead-in syncs, SPEC 8.1)
 
 
@@ -110,6 +113,7 @@ class Master:
         clock: Clock,
         *,
         hip_angles: Callable[[int], tuple[float, ...]] | None = None,
+        hip_angles_many: Callable[[np.ndarray], np.ndarray] | None = None,
         mgmt_retries: int = 2,
     ):
         self.params = params
@@ -117,6 +121,9 @@ class Master:
         self.link = link
         self.clock = clock
         self.hip_angles = hip_angles or (lambda t_ns: (float("nan"),) * 6)
+        self.hip_angles_many = hip_angles_many  # the same, (K,) instants -> (K, 6), bit for bit (batches)
+        self.batch_cycles = BATCH_CYCLES
+        self.batched = 0  # cycles that ran in batches
         self.mgmt_retries = mgmt_retries
         n = params.n_slaves
         self._counts = [[0] * len(STATUS_KEYS) for _ in range(n)]  # per slot, indexed by SampleStatus value
@@ -125,6 +132,9 @@ class Master:
         self.cycles = 0
         self.stray_frames = 0  # frames outside every window of their cycle
         self.epoch_ns: int | None = None  # link time of cycle 0's deadline
+        # consumers that take records one by one (``record(r)``) and, on a virtual clock, a batch of ordinary cycles at
+        # once (``batch(b)``, a RecordBatch): run first, in order, before the hooks
+        self.record_sinks: list = []
         self.on_record: list[Callable[[CycleRecord], None]] = []  # synchronous hooks (checks, recording), run first
         # every finished management transaction: (request, response or None, error or None); the monitor and the
         # recordings' /legnet/mgmt channel
@@ -162,6 +172,12 @@ class Master:
                 self._decode_1[bytes([b])] = decode_sample(bytes([b]), params.sample_bits) if self._single else None
             except ProtocolError:
                 self._decode_1[bytes([b])] = None
+        # the same tables as arrays, for batches: status (CORRUPT where no reply) and value (0xFFFF where None)
+        self._dec_status = np.array([_CORRUPT if d is None else d[0] for d in self._decode_1.values()], dtype=np.uint8)
+        self._dec_value = np.array([0xFFFF if d is None or d[1] is None else d[1] for d in self._decode_1.values()],
+                                   dtype=np.int64)
+        self._win_lo = np.array([w[0] for w in self._windows], dtype=np.int64)
+        self._win_hi = np.array([w[1] for w in self._windows], dtype=np.int64)
 
     @property
     def counters(self) -> list[dict[str, int]]:
@@ -279,8 +295,16 @@ class Master:
             if deadline >= clock.now_ns():
                 link.send(idle_syncs[k % SEQ_MODULUS], await clock.sleep_until(deadline, precise=True))
         k = 0
+        plan = (getattr(link, "plan_cycles", None) if clock.virtual and hasattr(clock, "quiet_until_ns") and self._single
+                and not self._defer else None)
         try:
             while not self._stop and (n_cycles is None or k < n_cycles):
+                if plan is not None and self.batch_cycles > 1 and not self._mgmt and self._mgmt_current is None:
+                    done = self._run_batch(k, t0, n_cycles, idle_syncs, plan)
+                    if done:
+                        k += done
+                        await clock.sleep_until(clock.now_ns())  # the loop's turn (signals), as every 64th wait
+                        continue
                 deadline = t0 + params.cycle_start_ns(k)
                 now = await clock.sleep_until(deadline, precise=True)
                 lateness = now - deadline
@@ -316,6 +340,85 @@ class Master:
                     tr.future.set_exception(ManagementError("master stopped"))
             for sub in self._subscribers:
                 sub._close()
+
+    def _run_batch(self, k: int, t0: int, n_cycles: int | None, idle_syncs: list[bytes], plan) -> int:
+        """Up to batch_cycles ordinary cycles from cycle k in one step, on a virtual clock (issue 12): as many as end
+        before anything else could run (another task, a timer), each one whose link (the virtual radio and every
+        slave) plans it as ordinary: no management, nothing on air, no subscriber to hand records to. The same records
+        and state as cycle by cycle (tests/test_fast_paths.py, tests/test_stream_pins.py). Returns how many ran (0:
+        run cycle k the ordinary way)."""
+        clock, params = self.clock, self.params
+        if self._subscribers:
+            return 0
+        want = self.batch_cycles if n_cycles is None else min(self.batch_cycles, n_cycles - k)
+        if want < 2:
+            return 0
+        quiet = clock.quiet_until_ns()  # nothing else may run before this link time
+        deadlines = t0 + params.cycle_starts_ns(k, want)
+        until = deadlines + self._collect
+        if deadlines[0] < clock.now_ns():
+            return 0
+        want = int(np.searchsorted(until, quiet, side="left"))  # cycles whose collect comes before anything else
+        if want < 2:
+            return 0
+        deadlines, until = deadlines[:want], until[:want]
+        planned = plan([idle_syncs[j % SEQ_MODULUS] for j in range(k, k + want)], deadlines, until)
+        if planned is None:
+            return 0
+        batch = self._assemble_batch(k, deadlines, planned)
+        if batch is None:
+            return 0
+        planned.commit()
+        clock.jump_to(int(until[-1]))
+        self._idle_before_next = True  # _next_mgmt_symbol with nothing queued
+        self.lateness.add_repeated(0, want)  # a virtual clock is never late
+        self.batched += want
+        self._publish_batch(batch)
+        return want
+
+    def _assemble_batch(self, k: int, deadlines: np.ndarray, planned) -> RecordBatch | None:
+        """``_assemble`` over a batch of planned cycles: classify each reply by its first bit against the windows and
+        decode it, vectorised. None where a cycle needs the general path (a reply outside the sample slots, two in one
+        slot, a link latency to track)."""
+        n = self.params.n_slaves
+        start, byte = planned.reply_start, planned.reply_byte
+        kk, m = start.shape
+        status = np.full((kk, n), int(_MISSING), dtype=np.uint8)
+        value = np.full((kk, n), 0xFFFF, dtype=np.int64)
+        if m:
+            if self._track_latency or self.link_latency_ns:
+                return None
+            off = start - deadlines[:, None]
+            slot = (off - self._slot0 + self._slot_step // 2) // self._slot_step
+            if int(slot.min()) < 0 or int(slot.max()) >= n:
+                return None  # a stray or a management-slot frame: _assemble counts it
+            if m > 1 and np.any(np.diff(np.sort(slot, axis=1), axis=1) == 0):
+                return None  # two replies in one slot
+            on_time = (self._win_lo[slot] <= off) & (off <= self._win_hi[slot])
+            dec = self._dec_status[byte]
+            ok = on_time & (dec != int(_CORRUPT))
+            rows = np.arange(kk)[:, None]
+            status[rows, slot] = np.where(on_time | (dec == int(_CORRUPT)), dec, int(_LATE))
+            value[rows, slot] = np.where(ok, self._dec_value[byte], 0xFFFF)
+        t_sample = deadlines + self._latch
+        many = self.hip_angles_many
+        hips = (many(t_sample) if many is not None else
+                np.array([tuple(self.hip_angles(t)) for t in t_sample.tolist()], dtype=float).reshape(kk, -1))
+        return RecordBatch(k, t_sample, np.zeros(kk, dtype=np.int64), status, value, hips)
+
+    def _publish_batch(self, batch: RecordBatch) -> None:
+        self.cycles += len(batch)
+        n_status = len(STATUS_KEYS)
+        for c, column in zip(self._counts, batch.status.T):
+            for s, count in enumerate(np.bincount(column, minlength=n_status).tolist()):
+                c[s] += count
+        for sink in self.record_sinks:
+            sink.batch(batch)
+        hooks = self.on_record
+        if hooks:
+            for record in batch.records():
+                for hook in hooks:
+                    hook(record)
 
     def _assemble(self, k: int, t_sync: int, lateness: int, frames: list[RxFrame]) -> CycleRecord:
         n = self.params.n_slaves
@@ -383,6 +486,8 @@ class Master:
         self.cycles += 1
         for c, s in zip(self._counts, record.status):  # int lists, not dicts: the per-cycle path (issue 12)
             c[s] += 1
+        for sink in self.record_sinks:
+            sink.record(record)
         for hook in self.on_record:
             hook(record)
         for sub in self._subscribers:

@@ -10,6 +10,8 @@ import asyncio
 import hashlib
 import time
 
+import numpy as np
+
 from firmware_sim.robot import VirtualRobot
 from legnet.clocks import Clock
 from legnet.config import Config
@@ -87,11 +89,13 @@ class VirtualNetwork:
             self.remotes.append(node)
         hips = self.sampler.hip_angles_rad
         self._shifted = [fw.strain for fw in self.slaves]
-        self.master = Master(params, self.port, clock, hip_angles=lambda t: hips(t - self.epoch_ns))
+        many = getattr(self.sampler, "hip_angles_many", None)
+        self.master = Master(params, self.port, clock, hip_angles=lambda t: hips(t - self.epoch_ns),
+                             hip_angles_many=None if many is None else (lambda t: many(t - self.epoch_ns)))
         self.digest = hashlib.sha256()
         self._remote_slots = set(remote_slaves or ())
         self.undetected_errors = 0
-        self.master.on_record.append(self._check_record)
+        self.master.record_sinks.append(self)  # record() and batch(): the digest and the undetected-error check
         self.recorder = recorder
         if recorder is not None:
             names = {MASTER_NODE: "master"}
@@ -102,6 +106,29 @@ class VirtualNetwork:
 
             self.radio.on_frame = on_frame
             self.master.on_record.append(recorder.cycle)
+
+    def record(self, record) -> None:
+        self._check_record(record)
+
+    def batch(self, batch) -> None:
+        """A batch of ordinary cycles (Master._run_batch): the digest of its records, and the same check as
+        ``_check_record`` against what every slave latched in those cycles (the radio's last planned cycles)."""
+        self.digest.update(batch.canonical_bytes())
+        planned = self.radio.last_planned
+        n = batch.status.shape[1]
+        ok = batch.status == int(SampleStatus.OK)
+        checked = np.zeros(n, dtype=bool)
+        for plan in planned.plans:
+            slot = plan.firmware.registers[3]
+            if slot >= n or slot in self._remote_slots or checked[slot]:
+                continue
+            checked[slot] = True
+            right = ((plan.t_latch == batch.sample_time_ns) & (plan.status == int(SampleStatus.OK))
+                     & (plan.counts == batch.value[:, slot]))
+            self.undetected_errors += int(np.count_nonzero(ok[:, slot] & ~right))
+        for slot in range(n):  # an OK sample in a slot no slave of ours sends in: wrong by definition
+            if not checked[slot] and slot not in self._remote_slots:
+                self.undetected_errors += int(np.count_nonzero(ok[:, slot]))
 
     def _check_record(self, record) -> None:
         self.digest.update(record.canonical_bytes())

@@ -26,10 +26,14 @@ class _Shifted:
 class _ShiftedRobotLeg:
     """One leg of the robot sampler seen from link time (the per-sample path: one call, not three)."""
 
-    __slots__ = ("sampler_strain", "leg", "epoch_ns")
+    __slots__ = ("sampler_strain", "leg", "epoch_ns", "strain_many")
 
     def __init__(self, sampler, leg: int, epoch_ns: int):
         self.sampler_strain, self.leg, self.epoch_ns = sampler.strain_ue, leg, epoch_ns
+        # strain_ue at many instants (an int64 array), bit for bit, for the slaves' batch of ordinary cycles; the
+        # kinematic robot's sampler has it, the MuJoCo world (which steps as time goes) has not
+        many = getattr(sampler, "strain_many", None)
+        self.strain_many = None if many is None else (lambda t_ns: many(leg, t_ns - self.epoch_ns))
 
     def strain_ue(self, t_ns: int) -> float:
         return self.sampler_strain(self.leg, t_ns - self.epoch_ns)

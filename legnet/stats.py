@@ -65,6 +65,21 @@ class LatencyHistogram:
             e = v.bit_length() - SUB_BITS
             self.counts[_HALF * e + (v >> e)] += 1
 
+    def add_repeated(self, value: int, n: int) -> None:
+        """``add(value)`` n times, in one step (a batch of cycles with the same lateness)."""
+        if n <= 0:
+            return
+        v = int(value)
+        if self.count == 0:
+            self.min = self.max = v
+        elif v > self.max:
+            self.max = v
+        elif v < self.min:
+            self.min = v
+        self.count += n
+        self.total += v * n
+        self.counts[bucket_index(min(max(v, 0), MAX_VALUE))] += n
+
     def __len__(self) -> int:
         return self.count
 

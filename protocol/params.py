@@ -5,6 +5,8 @@ import math
 from dataclasses import dataclass, fields
 from fractions import Fraction
 
+import numpy as np
+
 from .coding import CHAR_BITS, DATA_BITS_PER_SYMBOL
 from .identity import NETWORK_ID_MAX
 
@@ -86,6 +88,13 @@ class ProtocolParams:
         """Start of cycle k relative to cycle 0, on an absolute grid: no accumulated rounding (SPEC 5.1)."""
         num, den = self._period_ratio
         return (k * num) // den
+
+    def cycle_starts_ns(self, k0: int, n: int):
+        """``cycle_start_ns(k)`` for k = k0 .. k0 + n - 1, as an int64 array (the master's batches)."""
+        num, den = self._period_ratio
+        if (k0 + n) * num >= 1 << 62:  # beyond int64: exact Python ints
+            return np.array([(k * num) // den for k in range(k0, k0 + n)], dtype=np.int64)
+        return (np.arange(k0, k0 + n, dtype=np.int64) * num) // den
 
     @property
     def _period_ratio(self) -> tuple[int, int]:

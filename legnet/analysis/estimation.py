@@ -20,13 +20,14 @@ import numpy as np
 from firmware_sim.adc import factory_offset_q4
 from firmware_sim.benchtop import BenchtopParams, run_benchtop_legs
 from host.calibration import AdcConversion, Calibration, calibration_from_sysid
-from host.estimator import PoseEstimator, records_to_arrays
+from host.estimator import PoseEstimator, pose_estimate_at, records_to_arrays
 from host.stance import StanceParams, Support, calibrate_thresholds, support_labels_from_contact
 from host.sysid import BenchData, identify
 from legnet.clocks import VirtualClock
 from legnet.config import Config
 from legnet.network import VirtualNetwork
 from legnet.stats import LatencyHistogram
+from protocol.records import CycleRecord
 
 _PLACEHOLDER_STANCE = StanceParams(0.5e-3, 2e-3)
 
@@ -172,8 +173,42 @@ def estimate_bytes(e) -> bytes:
             + bytes(map(bool, e.leg_valid)) + pack(*[_NAN if x != x else x for x in floats]))
 
 
+_FLOAT_COLUMNS = 6 + 6 + 18 + 2 + 4 + 3  # l, delta, toes, rho rms and seed, roll pitch yaw height, position
+
+
+def estimate_rows_bytes(pb) -> bytes:
+    """``estimate_bytes`` of every row of a PoseBatch, joined: the same bytes, from the arrays at once."""
+    n = len(pb.cycle)
+    rows = np.empty(n, dtype=np.dtype([("cycle", "<i8"), ("t", "<i8"), ("support", "i1"), ("stride", "<i8"),
+                                       ("valid", "?"), ("legs", "?", (6,)), ("floats", "<f8", (_FLOAT_COLUMNS,))]))
+    rows["cycle"], rows["t"], rows["support"], rows["stride"] = pb.cycle, pb.sample_time_ns, pb.support, pb.stride
+    rows["valid"], rows["legs"] = pb.valid, pb.leg_valid
+    floats = np.concatenate([pb.length_m, pb.deflection_rad, pb.toe_body_m.reshape(n, 18), pb.rho_rms_m[:, None],
+                             pb.rho_seed_m2[:, None], pb.roll_rad[:, None], pb.pitch_rad[:, None], pb.yaw_rad[:, None],
+                             pb.height_m[:, None], pb.position_m], axis=1)
+    rows["floats"] = np.where(np.isnan(floats), np.nan, floats)  # one NaN pattern, as estimate_bytes
+    return rows.tobytes()
+
+
+POSE_CHUNK = 1024  # records per update_batch call of the live pose on a virtual clock (a fixed grid: same chunks always)
+
+
 async def _nothing() -> None:
     return None
+
+
+class _Rows:
+    """Records left over from a chunk, as the arrays update_batch takes (and their CycleRecords for the hooks)."""
+
+    def __init__(self, cycles, sample_time_ns, status, value, hip_angle_rad, records):
+        self.cycles, self.sample_time_ns, self.status, self.value = cycles, sample_time_ns, status, value
+        self.hip_angle_rad, self._records = hip_angle_rad, records
+
+    def __len__(self) -> int:
+        return len(self.cycles)
+
+    def records(self) -> list:
+        return self._records
 
 
 class LivePose:
@@ -190,20 +225,92 @@ class LivePose:
         self.latency_ns = LatencyHistogram()  # update time per record, bounded however long the run
         self.digest = hashlib.sha256()
         self.on_estimate: list = []
+        self._parts: list = []  # records waiting for the next chunk (virtual clock): arrays, or CycleRecords
+        self._waiting = 0
 
     def attach(self, net, queue_length: int = 1024):
         """Subscribe to the network's master (or any record source with ``subscribe``: a replay) now, before its first
         cycle, and return the consuming coroutine.
 
-        On a virtual clock the records come through a synchronous ``on_record`` hook instead (issue 12): virtual time
-        has no lag for a queue to absorb, and the asyncio hand-off per record cost as much as the estimate. The
-        estimates are the same, record by record (a bounded queue there could only lose records that the virtual
-        clock's fast-forward had not yet let the consumer take)."""
+        On a virtual clock the records come synchronously instead (issue 12), as a record sink of the master (one by
+        one, or a batch of ordinary cycles at once) or an ``on_record`` hook, and are estimated POSE_CHUNK at a time by
+        the batch estimator (``update_batch``: the same estimates as ``update`` to rounding): virtual time has no lag
+        for a queue to absorb, and a bounded queue there could only lose records. The chunks are a fixed grid of the
+        record count, so the same run (or its replay) always gives the same estimates, bit for bit. ``latest`` is
+        then up to a chunk behind while the run goes on; ``summary()`` estimates the rest."""
         source = getattr(net, "master", net)
         if getattr(getattr(net, "clock", None), "virtual", False) and hasattr(source, "on_record"):
-            source.on_record.append(self.take)
+            if hasattr(source, "record_sinks"):
+                source.record_sinks.append(self)
+            else:
+                source.on_record.append(self.record)
             return _nothing()
         return self.consume(source.subscribe(queue_length))
+
+    # --- the virtual clock's chunks ---
+    def record(self, record) -> None:
+        self._parts.append(record)
+        self._waiting += 1
+        if self._waiting >= POSE_CHUNK:
+            self._estimate_chunks(POSE_CHUNK)
+
+    def batch(self, batch) -> None:
+        self._parts.append(batch)
+        self._waiting += len(batch)
+        if self._waiting >= POSE_CHUNK:
+            self._estimate_chunks(POSE_CHUNK)
+
+    def flush(self) -> None:
+        """Estimate every record still waiting (the end of the run)."""
+        if self._waiting:
+            self._estimate_chunks(1)
+
+    def _estimate_chunks(self, minimum: int) -> None:
+        columns, records, singles = [], [], []
+        hooks = self.on_estimate
+
+        def close_singles():
+            if singles:
+                columns.append(records_to_arrays(singles))
+                if hooks:
+                    records.extend(singles)
+                singles.clear()
+
+        for part in self._parts:
+            if isinstance(part, CycleRecord):
+                singles.append(part)
+            else:  # a RecordBatch, or the rows left from the last chunk
+                close_singles()
+                columns.append((part.cycles, part.sample_time_ns, part.status, part.value, part.hip_angle_rad))
+                if hooks:
+                    records.extend(part.records())
+        close_singles()
+        cols = [np.concatenate([c[i] for c in columns]) for i in range(5)] if len(columns) > 1 else list(columns[0])
+        n = len(cols[0])
+        done = 0
+        while n - done >= minimum and n > done:
+            m = min(POSE_CHUNK, n - done)
+            self._estimate_rows([c[done:done + m] for c in cols], records[done:done + m])
+            done += m
+        self._parts = [] if done == n else [_Rows(*(c[done:] for c in cols), records[done:])]
+        self._waiting = n - done
+
+    def _estimate_rows(self, cols, records) -> None:
+        t0 = time.perf_counter_ns()
+        pb = self.estimator.update_batch(*cols)
+        n = len(pb.cycle)
+        self.latency_ns.add_repeated((time.perf_counter_ns() - t0) // n, n)  # per record: the chunk's mean
+        self.estimates += n
+        self.digest.update(estimate_rows_bytes(pb))
+        valid = np.flatnonzero(pb.valid)
+        self.valid += len(valid)
+        self.latest = pose_estimate_at(pb, n - 1)
+        if len(valid):
+            self.latest_valid = self.latest if valid[-1] == n - 1 else pose_estimate_at(pb, int(valid[-1]))
+        for i, record in enumerate(records if self.on_estimate else ()):
+            est = pose_estimate_at(pb, i)
+            for hook in self.on_estimate:
+                hook(record, est)
 
     async def consume(self, subscription) -> None:
         async for record in subscription:
@@ -232,6 +339,7 @@ class LivePose:
                 f"h {1e3 * e.height_m:5.1f} mm yaw {np.degrees(e.yaw_rad):+6.1f} deg [{sup}]")
 
     def summary(self) -> dict:
+        self.flush()
         e = self.latest_valid
         return {
             "estimates": self.estimates,

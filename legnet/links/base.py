@@ -49,6 +49,11 @@ class VirtualRadioPort(Link):
     def send(self, data: bytes, t_start_ns: int) -> None:
         self.radio.transmit(self.node_id, data, t_start_ns)
 
+    def plan_cycles(self, frames, t_start, until):
+        """K cycles of the medium at once, or None (VirtualRadio.plan_cycles): the master's batch on a virtual clock."""
+        plan = getattr(self.radio, "plan_cycles", None)  # the bit-level medium has none
+        return None if plan is None or self._rx else plan(self.node_id, frames, t_start, until)
+
     def receive(self, until_ns: int) -> list[RxFrame]:
         self.radio.advance(until_ns)
         out, self._rx = self._rx, []

@@ -46,6 +46,8 @@ class _Receiver:
 class BitLevelRadio(VirtualRadio):
     """VirtualRadio with transmissions as waveforms and every receiver an 8N1 UART. Same node interface."""
 
+    plan_cycles = None  # every bit goes through the UARTs: no batch of ordinary cycles (VirtualRadio.plan_cycles)
+
     def __init__(self, params: ProtocolParams, channel: ChannelParams = ChannelParams(), seed: int = 0):
         super().__init__(params, channel, seed)
         self._bit = float(params.bit_ns)

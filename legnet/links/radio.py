@@ -13,6 +13,8 @@ import math
 import random
 from dataclasses import dataclass
 
+import numpy as np
+
 from protocol.coding import CHAR_BITS
 from protocol.params import ProtocolParams
 
@@ -162,6 +164,7 @@ class VirtualRadio:
         self.bit_errors = 0
         self.on_delivery = None  # optional callback(Delivery), one per receiver
         self.on_frame = None  # optional callback(sender, t_start, t_end, sent, receivers, faults), one per frame (recording)
+        self.last_planned = None  # the last PlannedCycles committed (plan_cycles)
 
     def attach(self, node_id: int, node) -> None:
         if node_id in self.nodes:
@@ -207,6 +210,62 @@ class VirtualRadio:
             self._pending_end = 0
         if until_ns > self.now_ns:
             self.now_ns = until_ns
+
+    def plan_cycles(self, sender: int, frames: list[bytes], t_start: np.ndarray, until: np.ndarray):
+        """K cycles at once (issue 12: the virtual network's batch of ordinary cycles): ``sender`` (the master's port)
+        sends ``frames[j]`` at ``t_start[j]`` and collects at ``until[j]``; every other node answers each with at most
+        one reply, planned by its ``plan_ordinary_cycles``. Only on a clean medium (no bit errors, no hooks, nothing on
+        air) and only if every node plans every cycle and nothing collides or is heard out of turn; else None and
+        nothing has changed (the caller runs the cycles one by one). The same frames as K cycles of ``transmit`` and
+        ``advance`` (tests/test_fast_paths.py)."""
+        if (not self._error_free or self.on_delivery is not None or self.on_frame is not None or self._pending
+                or not frames or int(t_start[0]) < self.now_ns):
+            return None
+        lengths = set(map(len, frames))
+        if len(lengths) != 1:
+            return None
+        n = lengths.pop()
+        t_end = t_start + self.params.airtime_ns(n)
+        reply_air = self.params.airtime_ns(1)
+        plans, starts, bytes_, deaf = [], [], [], []
+        me = None
+        for node_id, node, _ in self._receivers:
+            if node_id == sender:
+                me = node
+                continue
+            plan_of = getattr(node, "plan_ordinary_cycles", None)
+            if plan_of is None or int(t_start[0]) < node.deaf_until_ns:
+                return None
+            plan = plan_of(frames, t_start, t_end)
+            if plan is None:
+                return None
+            d = plan.deaf_until
+            if len(t_start) > 1 and np.any(t_start[1:] < d[:-1]):  # would miss the next sync: not ordinary
+                return None
+            plans.append(plan)
+            deaf.append(d)
+            if plan.tx_start is not None:
+                starts.append(plan.tx_start)
+                bytes_.append(plan.tx_byte)
+        if me is None or not plans:
+            return None
+        k = len(frames)
+        if starts:
+            start = np.stack(starts, axis=1)
+            ordered = np.sort(start, axis=1)
+            ends = ordered[:, -1] + reply_air
+            # no two replies overlap (transmit()'s test is strict: touching frames do not collide), all start after the
+            # sync has ended and end before the port collects, and before the next sync; no other slave hears one
+            # (each is deaf until its reply window closes, SPEC 5.6), and the port does
+            if (np.any(ordered[:, 1:] < ordered[:, :-1] + reply_air) or np.any(ordered[:, 0] < t_end) or np.any(ends > until)
+                    or (k > 1 and np.any(ends[:-1] > t_start[1:])) or np.any(ordered[:, -1] >= np.min(np.stack(deaf, axis=1), axis=1))
+                    or int(ordered[:, 0].min()) < me.deaf_until_ns):
+                return None
+            reply_byte = np.stack(bytes_, axis=1)
+        else:
+            start = np.zeros((k, 0), dtype=np.int64)
+            reply_byte = np.zeros((k, 0), dtype=np.uint8)
+        return PlannedCycles(self, plans, start, reply_byte, until, k * (1 + start.shape[1]))
 
     def _deliver(self, frame: AirFrame) -> None:
         data = frame.data
@@ -259,3 +318,24 @@ class VirtualRadio:
                     self.transmit(node_id, tx.data, tx.t_start_ns)
         if on_frame is not None:
             on_frame(sender, t_start, frame.t_end, frame.data, heard, faults)
+
+
+class PlannedCycles:
+    """K cycles of the medium computed at once (``VirtualRadio.plan_cycles``): what the sender's port receives in each
+    (``reply_start`` (K, m) first-bit times and ``reply_byte`` (K, m) one-character frames, m replying nodes, in no
+    particular order within a cycle), and ``commit()``, which applies them to the medium and every node."""
+
+    __slots__ = ("radio", "plans", "reply_start", "reply_byte", "until", "n_frames")
+
+    def __init__(self, radio, plans, reply_start, reply_byte, until, n_frames):
+        self.radio, self.plans, self.reply_start, self.reply_byte = radio, plans, reply_start, reply_byte
+        self.until, self.n_frames = until, n_frames
+
+    def commit(self) -> None:
+        radio = self.radio
+        radio.frames_sent += self.n_frames
+        radio._order += self.n_frames
+        radio.now_ns = max(radio.now_ns, int(self.until[-1]))
+        for plan in self.plans:
+            plan.commit()
+        radio.last_planned = self  # what the nodes latched in these cycles (the network's undetected-error check)

@@ -294,8 +294,8 @@ class SlaveFirmware:
         seqs = [seq_of.get(data, -1) for data in frames]
         if -1 in seqs:  # unseen frames: decide each once (they come from the master's table of 64 syncs)
             seqs = [self._ordinary_sync_seq(data) for data in frames]
-            if None in seqs:
-                return None
+        if None in seqs:
+            return None
         # our network's next syncs, one after the other (SPEC 5.9)
         if seqs[0] != (self._last_seq + 1) % SEQ_MODULUS or (k > 1 and np.any(np.diff(seqs) % SEQ_MODULUS != 1)):
             return None

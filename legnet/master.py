@@ -133,7 +133,8 @@ class Master:
         self.stray_frames = 0  # frames outside every window of their cycle
         self.epoch_ns: int | None = None  # link time of cycle 0's deadline
         # consumers that take records one by one (``record(r)``) and, on a virtual clock, a batch of ordinary cycles at
-        # once (``batch(b)``, a RecordBatch): run first, in order, before the hooks
+        # once (``batch(b)``, a RecordBatch): run first, in order, before the hooks; ``end()``, if they have it, when
+        # the run ends (docs/performance.md)
         self.record_sinks: list = []
         self.on_record: list[Callable[[CycleRecord], None]] = []  # synchronous hooks (checks, recording), run first
         # every finished management transaction: (request, response or None, error or None); the monitor and the
@@ -335,6 +336,10 @@ class Master:
             self._flush_held(None)
         finally:
             self._running = False
+            for sink in self.record_sinks:  # the end of the stream: a sink that holds records back hands them on
+                end = getattr(sink, "end", None)
+                if end is not None:
+                    end()
             for tr in [self._mgmt_current, *self._mgmt]:
                 if tr is not None and not tr.future.done():
                     tr.future.set_exception(ManagementError("master stopped"))

@@ -241,9 +241,9 @@ class LivePose:
         source = getattr(net, "master", net)
         if getattr(getattr(net, "clock", None), "virtual", False) and hasattr(source, "on_record"):
             if hasattr(source, "record_sinks"):
-                source.record_sinks.append(self)
+                source.record_sinks.append(self)  # end() estimates the last chunk when the stream ends
             else:
-                source.on_record.append(self.record)
+                source.on_record.append(self.record)  # summary() estimates the last chunk
             return _nothing()
         return self.consume(source.subscribe(queue_length))
 
@@ -264,6 +264,8 @@ class LivePose:
         """Estimate every record still waiting (the end of the run)."""
         if self._waiting:
             self._estimate_chunks(1)
+
+    end = flush  # the record source's end of stream
 
     def _estimate_chunks(self, minimum: int) -> None:
         columns, records, singles = [], [], []

@@ -129,6 +129,7 @@ class RecordPlayer:
         self.records = records
         self.clock = clock
         self.speed = speed
+        self.record_sinks: list = []  # as Master.record_sinks: record(r), and end() when the stream ends
         self.on_record: list = []
         self._subscribers: list[RecordSubscription] = []
         self._stop = False
@@ -151,6 +152,8 @@ class RecordPlayer:
         self.digest.update(record.canonical_bytes())
         for i, s in enumerate(record.status[:len(self.counters)]):
             self.counters[i][STATUS_KEYS[s]] += 1
+        for sink in self.record_sinks:
+            sink.record(record)
         for hook in self.on_record:
             hook(record)
         for sub in self._subscribers:
@@ -172,6 +175,10 @@ class RecordPlayer:
                 self._publish(r)
                 await asyncio.sleep(0)  # let subscribers run between records, as they do between live cycles
         finally:
+            for sink in self.record_sinks:
+                end = getattr(sink, "end", None)
+                if end is not None:
+                    end()
             for sub in self._subscribers:
                 sub._close()
 

@@ -5,8 +5,10 @@ both see the same machine load:
   - `legnet run --clock virtual --duration 60 --json --quiet` (the default, live pose on): >= 100x real time;
   - the same with --no-pose: >= 200x;
   - start-up of the default run (3 cycles): <= 0.3 s;
-  - one hour of link time (1.08 M cycles, --no-pose) in <= 30 s with flat memory (--hour: peak RSS against a 60 s run).
-The older revision (--baseline, default the commit before the performance work) is unpacked with `git archive` into a
+  - one hour of link time (1.08 M cycles) in <= 30 s with flat memory (--hour: this checkout, with the pose and
+    --no-pose, peak RSS against a 60 s run; --hour-old runs the older revision's too, which takes minutes).
+The older revision (--baseline, default the main of 2026-12-22 before the batches of ordinary cycles; 9894d2a is the
+commit before any performance work of issue 12) is unpacked with `git archive` into a
 temporary folder and run with this checkout's interpreter from there (`python -m legnet`, so its own code is imported).
 Both run with a bytecode cache (PYTHONPYCACHEPREFIX in the temporary folder), as an installed package would; the
 environment this project's sessions run in sets PYTHONDONTWRITEBYTECODE, which adds 50-100 ms of compiling to every
@@ -28,7 +30,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-BASELINE = "9894d2a"  # main with the stream pins only, before any optimisation of issue 12
+BASELINE = "6aede50"  # main before the batches of ordinary cycles (9894d2a: before any optimisation of issue 12)
 
 CASES = {
     "default 60 s (pose)": (["--duration", "60"], 60.0, "speed >= 100x"),
@@ -100,11 +102,43 @@ def breakdown(cycles: int = 6000) -> dict[str, float]:
     }
 
 
+def in_process(cycles: int = 18000, runs: int = 3) -> dict[str, float]:
+    """Per-cycle wall time of whole virtual runs in this process, start-up excluded: batches of ordinary cycles on
+    and off (Master.batch_cycles), with and without the live pose."""
+    sys.path.insert(0, str(ROOT))
+    from legnet.analysis.estimation import LivePose, virtual_calibration
+    from legnet.clocks import VirtualClock
+    from legnet.config import from_dict
+    from legnet.network import VirtualNetwork
+
+    cfg = from_dict({"run": {"clock": "virtual"}})
+    cal, _ = virtual_calibration(cfg)
+    out = {}
+    for pose in (False, True):
+        for batch in (True, False):
+            walls = []
+            for _ in range(runs):
+                clock = VirtualClock()
+                net = VirtualNetwork(cfg, clock)
+                if not batch:
+                    net.master.batch_cycles = 0
+                live = LivePose(cal, cfg.robot.hip_positions_m) if pose else None
+                t = time.perf_counter()
+                consumers = (live.attach,) if pose else ()
+                clock.run(lambda: net.run(cycles, consumers=consumers))
+                if live is not None:
+                    live.summary()
+                walls.append(time.perf_counter() - t)
+            out[f"{'live pose' if pose else 'no pose'}, batches {'on' if batch else 'off'}"] = statistics.median(walls) / cycles * 1e6
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--baseline", default=BASELINE, help=f"older revision to compare with (default {BASELINE})")
-    ap.add_argument("--hour", action="store_true", help="also one hour of link time, --no-pose, once each")
+    ap.add_argument("--hour", action="store_true", help="also one hour of link time, with and without the pose, once each")
+    ap.add_argument("--hour-old", action="store_true", help="with --hour: the older revision's hour too (minutes)")
     ap.add_argument("--no-bytecode-cache", action="store_true", help="compile every module at every start")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="legnet-bench-") as tmp:
@@ -143,13 +177,20 @@ def main() -> None:
         print(f"  stream digests old == new in every case: {same}{why}")
         if args.hour:
             for which, tree in trees.items():
-                w60, _, rss60, _ = run_rusage(tree, ["--duration", "60", "--no-pose"], env)
-                wall, cpu, rss, s = run_rusage(tree, ["--duration", "3600", "--no-pose"], env)
-                print(f"  one hour --no-pose, {which}: {wall:.1f} s wall ({3600 / wall:.1f}x), cpu {cpu:.1f} s, "
-                      f"peak RSS {rss / 1024:.1f} MiB (60 s run: {rss60 / 1024:.1f} MiB), cycles {s['cycles']}; target <= 30 s")
+                if which == "old" and not args.hour_old:
+                    continue
+                for extra in (["--no-pose"], []):
+                    w60, _, rss60, _ = run_rusage(tree, ["--duration", "60", *extra], env)
+                    wall, cpu, rss, s = run_rusage(tree, ["--duration", "3600", *extra], env)
+                    print(f"  one hour {' '.join(extra) or '(pose)':9s} {which}: {wall:.1f} s wall ({3600 / wall:.1f}x), "
+                          f"cpu {cpu:.1f} s, peak RSS {rss / 1024:.1f} MiB (60 s run: {rss60 / 1024:.1f} MiB), "
+                          f"cycles {s['cycles']}; target <= 30 s")
     parts = breakdown()
     print("  this checkout, per cycle, stages driven directly (no event loop):")
     for name, us in parts.items():
+        print(f"    {us:6.1f} us  {name}")
+    print("  this checkout, per cycle in process (network built, then 60 s of link time; median of 3):")
+    for name, us in in_process().items():
         print(f"    {us:6.1f} us  {name}")
 
 

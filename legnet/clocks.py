@@ -104,7 +104,8 @@ class VirtualClock(Clock):
 
     def quiet_until_ns(self) -> float:
         """Link time before which nothing but the running task could run (no other ready callback, no waiter, no loop
-        timer): a task may do its own work up to then without waiting (the master's batch of cycles, issue 12)."""
+        timer): a task may do its own work up to then without waiting (the master's batch of cycles, issue 12). It
+        also promises that waits before then wake exactly on time: a clock whose waits can be late returns now."""
         loop = asyncio.get_running_loop()
         if not isinstance(loop, _VirtualEventLoop) or loop._ready:
             return self._now

@@ -193,6 +193,9 @@ class _LateClock(VirtualClock):
         self.late = late_ns_by_call
         self.calls = 0
 
+    def quiet_until_ns(self):
+        return self.now_ns()  # its waits may be late: no promise that cycles run on time, so no batches (clocks.py)
+
     async def sleep_until(self, t_ns, precise=False):
         if precise:
             self.calls += 1

@@ -191,6 +191,7 @@ def estimate_rows_bytes(pb) -> bytes:
 
 
 POSE_CHUNK = 1024  # records per update_batch call of the live pose on a virtual clock (a fixed grid: same chunks always)
+FIRST_POSE_CHUNK = 64  # the grid starts small and doubles up to POSE_CHUNK: the first estimates come early
 
 
 async def _nothing() -> None:
@@ -227,6 +228,7 @@ class LivePose:
         self.on_estimate: list = []
         self._parts: list = []  # records waiting for the next chunk (virtual clock): arrays, or CycleRecords
         self._waiting = 0
+        self._chunk = FIRST_POSE_CHUNK  # the next chunk's size
 
     def attach(self, net, queue_length: int = 1024):
         """Subscribe to the network's master (or any record source with ``subscribe``: a replay) now, before its first
@@ -251,23 +253,24 @@ class LivePose:
     def record(self, record) -> None:
         self._parts.append(record)
         self._waiting += 1
-        if self._waiting >= POSE_CHUNK:
-            self._estimate_chunks(POSE_CHUNK)
+        if self._waiting >= self._chunk:
+            self._estimate_chunks()
 
     def batch(self, batch) -> None:
         self._parts.append(batch)
         self._waiting += len(batch)
-        if self._waiting >= POSE_CHUNK:
-            self._estimate_chunks(POSE_CHUNK)
+        if self._waiting >= self._chunk:
+            self._estimate_chunks()
 
     def flush(self) -> None:
         """Estimate every record still waiting (the end of the run)."""
         if self._waiting:
-            self._estimate_chunks(1)
+            self._estimate_chunks(last=True)
 
     end = flush  # the record source's end of stream
 
-    def _estimate_chunks(self, minimum: int) -> None:
+    def _estimate_chunks(self, last: bool = False) -> None:
+        """Every whole chunk of the grid that is waiting, and with ``last`` the rest too."""
         columns, records, singles = [], [], []
         hooks = self.on_estimate
 
@@ -290,10 +293,11 @@ class LivePose:
         cols = [np.concatenate([c[i] for c in columns]) for i in range(5)] if len(columns) > 1 else list(columns[0])
         n = len(cols[0])
         done = 0
-        while n - done >= minimum and n > done:
-            m = min(POSE_CHUNK, n - done)
+        while n - done >= self._chunk or (last and n > done):
+            m = min(self._chunk, n - done)
             self._estimate_rows([c[done:done + m] for c in cols], records[done:done + m])
             done += m
+            self._chunk = min(2 * self._chunk, POSE_CHUNK)
         self._parts = [] if done == n else [_Rows(*(c[done:] for c in cols), records[done:])]
         self._waiting = n - done
 

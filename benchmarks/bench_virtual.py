@@ -4,7 +4,7 @@ Targets (issue 12), each the median of --runs whole-process runs (`time legnet r
 both see the same machine load:
   - `legnet run --clock virtual --duration 60 --json --quiet` (the default, live pose on): >= 100x real time;
   - the same with --no-pose: >= 200x;
-  - start-up of the default run (3 cycles): <= 0.3 s;
+  - start-up of the default run (3 cycles): <= 0.3 s; also printed: the same --no-pose, and `legnet --help`;
   - one hour of link time (1.08 M cycles) in <= 30 s with flat memory (--hour: this checkout, with the pose and
     --no-pose, peak RSS against a 60 s run; --hour-old runs the older revision's too, which takes minutes).
 The older revision (--baseline, default the main of 2026-12-22 before the batches of ordinary cycles; 9894d2a is the
@@ -13,8 +13,9 @@ temporary folder and run with this checkout's interpreter from there (`python -m
 Both run with a bytecode cache (PYTHONPYCACHEPREFIX in the temporary folder), as an installed package would; the
 environment this project's sessions run in sets PYTHONDONTWRITEBYTECODE, which adds 50-100 ms of compiling to every
 start: --no-bytecode-cache measures that case. Then, for this checkout, where the time goes per cycle (in process).
+--startup: only the three start-up cases (a minute, not ten), with their CPU time.
 
-    .venv/bin/python benchmarks/bench_virtual.py [--runs 5] [--baseline REV] [--hour] [--no-bytecode-cache]
+    .venv/bin/python benchmarks/bench_virtual.py [--runs 5] [--baseline REV] [--hour] [--no-bytecode-cache] [--startup]
 """
 from __future__ import annotations
 
@@ -37,13 +38,18 @@ CASES = {
     "--no-pose 60 s": (["--duration", "60", "--no-pose"], 60.0, "speed >= 200x"),
     "start-up (3 cycles, pose)": (["--duration", "0.01"], None, "wall <= 0.3 s"),
     "start-up (3 cycles, --no-pose)": (["--duration", "0.01", "--no-pose"], None, ""),
+    "start-up `legnet --help`": (None, None, "(issue 12 quotes 0.13 s)"),
 }
+STARTUP = [name for name in CASES if name.startswith("start-up")]
 
 
-def run_rusage(tree: Path, args: list[str], env: dict) -> tuple[float, float, int, dict]:
+def run_rusage(tree: Path, args: list[str] | None, env: dict) -> tuple[float, float, int, dict]:
     """(wall s, cpu s, peak RSS KiB, JSON summary) of one `python -m legnet run --clock virtual --json --quiet ...`,
-    the child's CPU time and peak RSS from wait4."""
-    cmd = [sys.executable, "-m", "legnet", "run", "--clock", "virtual", "--json", "--quiet", *args]
+    the child's CPU time and peak RSS from wait4; ``args`` None: `python -m legnet --help` (summary {})."""
+    if args is None:
+        cmd = [sys.executable, "-m", "legnet", "--help"]
+    else:
+        cmd = [sys.executable, "-m", "legnet", "run", "--clock", "virtual", "--json", "--quiet", *args]
     with tempfile.TemporaryFile() as out:
         t = time.perf_counter()
         p = subprocess.Popen(cmd, cwd=tree, env=env, stdout=out, stderr=subprocess.DEVNULL)
@@ -53,7 +59,7 @@ def run_rusage(tree: Path, args: list[str], env: dict) -> tuple[float, float, in
         if p.returncode != 0:
             raise SystemExit(f"{tree}: {' '.join(args)} failed with {p.returncode}")
         out.seek(0)
-        return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss, json.loads(out.read())
+        return wall, ru.ru_utime + ru.ru_stime, ru.ru_maxrss, json.loads(out.read()) if args is not None else {}
 
 
 def _protocol_version(tree: Path) -> str:
@@ -67,6 +73,66 @@ def unpack(rev: str, into: Path) -> Path:
     archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True).stdout
     subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
     return tree
+
+
+# One default run (`legnet run --clock virtual --duration 0.01 --json --quiet`) in a fresh interpreter, split where the
+# start-up goes: the libraries first (each import then finds what it shares with the next already loaded), then
+# legnet's own modules, then the CLI's own path with its steps timed by wrapping the functions it calls.
+_PARTS_CHILD = r"""
+import json, sys, time
+t = [time.perf_counter()]
+parts = {}
+def lap(name):
+    now = time.perf_counter(); parts[name] = parts.get(name, 0.0) + now - t[0]; t[0] = now
+import numpy; lap("import numpy")
+import asyncio; lap("import asyncio (with ssl, socket, logging, concurrent.futures)")
+import dataclasses, argparse, json as _, hashlib, tomllib; lap("import other stdlib (dataclasses, argparse, ...)")
+import legnet.cli.run, legnet.network, legnet.clocks, legnet.analysis.calibration_cache, legnet.analysis.estimation
+lap("import legnet's modules (class bodies: dataclasses, enums, tables)")
+from legnet.analysis import calibration_cache as cc
+import legnet.network as nw
+main_mod = sys.modules["legnet.cli.main"]
+stack = ["(rest of the CLI path)"]
+def timed(owner, name, label):
+    f = getattr(owner, name)
+    def wrapper(*a, **k):
+        lap(stack[-1])
+        stack.append(label)
+        try:
+            return f(*a, **k)
+        finally:
+            lap(stack.pop())
+    setattr(owner, name, wrapper)
+timed(main_mod, "build_parser", "argparse: the run verb's parser")
+timed(cc, "calibration_key", "calibration cache key (sources digest)")
+timed(cc, "load_calibration", "calibration cache read")
+timed(nw, "build_robot", "robot and its sampler tables (firmware_sim/robot.py)")
+timed(nw.VirtualNetwork, "__init__", "rest of the network build (radio, six slaves, master)")
+timed(nw.VirtualNetwork, "summary", "run summary")
+timed(nw, "run_virtual_network", "the run (3 cycles) and its event loop")
+import io, contextlib
+sys.argv = ["legnet", "run", "--clock", "virtual", "--duration", "0.01", "--json", "--quiet"]
+with contextlib.redirect_stdout(io.StringIO()):
+    main_mod.main()
+lap(stack[-1])
+print(json.dumps(parts), file=sys.stderr)
+"""
+
+
+def startup_parts(env: dict, runs: int) -> tuple[dict[str, float], float]:
+    """Median seconds of each start-up part of this checkout's default run (``_PARTS_CHILD``), and the median wall
+    time of a bare interpreter start (`python -c pass`: site, the editable install's finder)."""
+    samples: dict[str, list[float]] = {}
+    bare = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "pass"], env=env, check=True)
+        bare.append(time.perf_counter() - t)
+        done = subprocess.run([sys.executable, "-c", _PARTS_CHILD], cwd=ROOT, env=env, capture_output=True, text=True,
+                              check=True)
+        for name, sec in json.loads(done.stderr.strip().splitlines()[-1]).items():
+            samples.setdefault(name, []).append(sec)
+    return {name: statistics.median(v) for name, v in samples.items()}, statistics.median(bare)
 
 
 def breakdown(cycles: int = 6000) -> dict[str, float]:
@@ -140,7 +206,9 @@ def main() -> None:
     ap.add_argument("--hour", action="store_true", help="also one hour of link time, with and without the pose, once each")
     ap.add_argument("--hour-old", action="store_true", help="with --hour: the older revision's hour too (minutes)")
     ap.add_argument("--no-bytecode-cache", action="store_true", help="compile every module at every start")
+    ap.add_argument("--startup", action="store_true", help="only the start-up cases (and their CPU time)")
     args = ap.parse_args()
+    cases = {name: CASES[name] for name in STARTUP} if args.startup else CASES
     with tempfile.TemporaryDirectory(prefix="legnet-bench-") as tmp:
         tmp = Path(tmp)
         trees = {"old": unpack(args.baseline, tmp), "new": ROOT}
@@ -158,24 +226,32 @@ def main() -> None:
               f"old = {args.baseline}, new = this checkout; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
               f"{'; no bytecode cache' if args.no_bytecode_cache else ''}")
         digests = {}
-        for name, (extra, link_s, target) in CASES.items():
+        for name, (extra, link_s, target) in cases.items():
             walls = {"old": [], "new": []}
+            cpus = {"old": [], "new": []}
             for _ in range(args.runs):
                 for which, tree in trees.items():
-                    wall, _, _, s = run_rusage(tree, extra, env)
+                    wall, cpu, _, s = run_rusage(tree, extra, env)
                     walls[which].append(wall)
-                    digests.setdefault((name, which), s["stream_digest"])
+                    cpus[which].append(cpu)
+                    if extra is not None:
+                        digests.setdefault((name, which), s["stream_digest"])
             med = {k: statistics.median(v) for k, v in walls.items()}
-            fig = {k: (f"{link_s / v:6.1f}x" if link_s else f"{v:6.3f} s") for k, v in med.items()}
-            print(f"  {name:32s} old {med['old']:6.3f} s ({fig['old'].strip()})   new {med['new']:6.3f} s "
-                  f"({fig['new'].strip()})   new/old wall {med['new'] / med['old']:.2f}   target {target}")
-        same = all(digests[(n, "old")] == digests[(n, "new")] for n in CASES)
+            if link_s:
+                fig = {k: f"{link_s / v:.1f}x" for k, v in med.items()}
+            else:  # start-up: the wall time is the figure; the CPU time (both cores may work) beside it
+                fig = {k: f"cpu {statistics.median(cpus[k]):.3f} s" for k in med}
+            print(f"  {name:32s} old {med['old']:6.3f} s ({fig['old']})   new {med['new']:6.3f} s "
+                  f"({fig['new']})   new/old wall {med['new'] / med['old']:.2f}   target {target}")
+        load = os.getloadavg()
+        print(f"  load average at the end {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+        same = all(digests[(n, "old")] == digests[(n, "new")] for n in cases if cases[n][0] is not None)
         versions = {k: _protocol_version(t) for k, t in trees.items()}
         why = "" if same or versions["old"] == versions["new"] else (
             f" (expected: the protocol changed in between, {versions['old']} -> {versions['new']};"
             " tests/test_stream_pins.py pins each version's stream)")
         print(f"  stream digests old == new in every case: {same}{why}")
-        if args.hour:
+        if args.hour and not args.startup:
             for which, tree in trees.items():
                 if which == "old" and not args.hour_old:
                     continue
@@ -185,6 +261,15 @@ def main() -> None:
                     print(f"  one hour {' '.join(extra) or '(pose)':9s} {which}: {wall:.1f} s wall ({3600 / wall:.1f}x), "
                           f"cpu {cpu:.1f} s, peak RSS {rss / 1024:.1f} MiB (60 s run: {rss60 / 1024:.1f} MiB), "
                           f"cycles {s['cycles']}; target <= 30 s")
+        if args.startup:
+            parts, bare = startup_parts(env, args.runs)
+            print(f"  this checkout, where the default run's start-up goes (fresh interpreter, median of {args.runs}):")
+            print(f"    {bare * 1e3:6.1f} ms  interpreter start (`python -c pass`: site, the editable install's finder)")
+            for name, sec in parts.items():
+                print(f"    {sec * 1e3:6.1f} ms  {name}")
+            print(f"    {sum(parts.values()) * 1e3:6.1f} ms  after the interpreter start, in all")
+    if args.startup:
+        return
     parts = breakdown()
     print("  this checkout, per cycle, stages driven directly (no event loop):")
     for name, us in parts.items():

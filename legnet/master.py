@@ -306,7 +306,8 @@ class Master:
                 and not self._defer else None)
         try:
             while not self._stop and (n_cycles is None or k < n_cycles):
-                if plan is not None and self.batch_cycles > 1 and not self._mgmt and self._mgmt_current is None:
+                if (plan is not None and self.batch_cycles > 1 and not self._mgmt and self._mgmt_current is None
+                        and self._pending is None):
                     done = self._run_batch(k, t0, n_cycles, idle_syncs, plan)
                     if done:
                         k += done

@@ -426,8 +426,10 @@ class VirtualRobot:
             contact=x > 0.0, strain_ue=p.strain_ue(x), toe_body_m=toe_body, toe_world_m=toe_world,
             body_position_m=position, rpy_rad=rpy)
 
-    def sampler(self, table_step_s: float = DEFAULT_TABLE_STEP_S) -> RobotSampler:
-        return RobotSampler(self, table_step_s)
+    def sampler(self, table_step_s: float = DEFAULT_TABLE_STEP_S, tables=None) -> RobotSampler:
+        """The scalar sampler; ``tables``: its strain tables as an earlier sampler's ``tables`` gave them (a cache's
+        copy, legnet/analysis/calibration_cache.py), instead of solving them again."""
+        return RobotSampler(self, table_step_s, tables)
 
 
 class RobotSampler:
@@ -448,7 +450,7 @@ class RobotSampler:
     __slots__ = ("_tables", "_tables_np", "_cycles_per_ns", "_duty", "_n_stance", "_n_total", "_stance_scale", "_swing_scale",
                  "_t_ns", "_where", "_hip_t_ns", "_hips", "_start", "_sweep", "_swing_rate", "period_s")
 
-    def __init__(self, robot: VirtualRobot, table_step_s: float = DEFAULT_TABLE_STEP_S) -> None:
+    def __init__(self, robot: VirtualRobot, table_step_s: float = DEFAULT_TABLE_STEP_S, tables=None) -> None:
         p = robot.params
         if not (table_step_s > 0.0):
             raise ValueError(f"table_step_s = {table_step_s!r} must be positive")
@@ -457,12 +459,18 @@ class RobotSampler:
         n_swing = max(8, math.ceil(p.flight_time_s / table_step_s))
         # Tripod phase grid, closed at both ends, with the stance/swing switch on a node.
         u = np.r_[np.arange(n_stance) * (d / n_stance), d + np.arange(n_swing + 1) * ((1.0 - d) / n_swing)]
-        tables: list = [None] * NUM_LEGS
-        for tripod, legs in ((0, TRIPOD_A), (1, TRIPOD_B)):
-            x = robot._legs_at((u + 0.5 * tripod) * p.cycle_time_s)[-1]
-            table = np.where(x > 0.0, p.strain_ue(np.maximum(x, 0.0)), p.strain_per_compression_ue_per_m * x)
-            for leg in legs:
-                tables[leg] = table[:, leg].tolist()
+        if tables is not None:
+            tables = np.asarray(tables, dtype=float)
+            if tables.shape != (NUM_LEGS, u.size) or not np.all(np.isfinite(tables)):
+                raise ValueError(f"sampler tables of shape {tables.shape}: expected ({NUM_LEGS}, {u.size}), finite")
+            tables = [t.tolist() for t in tables]
+        else:
+            tables = [None] * NUM_LEGS
+            for tripod, legs in ((0, TRIPOD_A), (1, TRIPOD_B)):
+                x = robot._legs_at((u + 0.5 * tripod) * p.cycle_time_s)[-1]  # the Newton solve: ~0.1 s at every start
+                table = np.where(x > 0.0, p.strain_ue(np.maximum(x, 0.0)), p.strain_per_compression_ue_per_m * x)
+                for leg in legs:
+                    tables[leg] = table[:, leg].tolist()
         self._tables = tuple(tables)
         self._tables_np = tuple(np.asarray(t) for t in tables)  # the same nodes, for strain_many
         self._cycles_per_ns = 1e-9 / p.cycle_time_s
@@ -496,6 +504,11 @@ class RobotSampler:
         a = table[i]
         a += (table[i + 1] - a) * f
         return a if a > 0.0 else 0.0
+
+    @property
+    def tables(self) -> np.ndarray:
+        """The strain tables (6, nodes): what ``VirtualRobot.sampler(tables=...)`` takes back."""
+        return np.array(self._tables_np)
 
     def _locate_many(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``_locate`` over an array of phases, the same float operations in the same order (bit-exact)."""

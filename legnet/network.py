@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from firmware_sim.robot import VirtualRobot
+from legnet.cache import cached_robot_sampler
 from legnet.clocks import Clock
 from legnet.config import Config
 from legnet.links.base import MASTER_NODE, VirtualRadioPort
@@ -63,7 +64,7 @@ def build_robot(config: Config):
         world = MujocoRobot(config.robot, config.physics, config.run.seed)
         return world, MujocoSampler(world)
     robot = VirtualRobot(config.robot)
-    return robot, robot.sampler()
+    return robot, cached_robot_sampler(robot)  # its tables solved once, then read back (legnet/cache.py)
 
 
 class VirtualNetwork:

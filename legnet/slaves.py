@@ -8,6 +8,7 @@ from firmware_sim.adc import AdcModel
 from firmware_sim.robot import VirtualRobot
 from firmware_sim.slave import SlaveFaults, SlaveFirmware
 from firmware_sim.sources import strain_source_from_spec
+from legnet.cache import cached_robot_sampler
 from legnet.config import Config
 
 
@@ -66,5 +67,5 @@ def make_slaves(config: Config, ids: list[int], faults: SlaveFaults, epoch_ns: i
 
         sampler = MujocoSampler(MujocoRobot(config.robot, config.physics, config.run.seed))
     else:
-        sampler = VirtualRobot(config.robot).sampler()
+        sampler = cached_robot_sampler(VirtualRobot(config.robot))
     return build_slaves(config, ids, epoch_ns, sampler, faults)

@@ -52,3 +52,58 @@ def test_disabled_cache_writes_nothing(tmp_path, monkeypatch):
     assert cached_virtual_calibration(from_dict({"run": {"clock": "virtual"}}), seed=0) == "cal"
     assert cached_virtual_calibration(from_dict({"run": {"clock": "virtual"}}), seed=0) == "cal"
     assert builds == [0, 0] and list(tmp_path.iterdir()) == []  # built every time, stored nowhere
+
+
+def test_robot_sampler_tables_are_solved_once_then_read_back_exactly(cache, monkeypatch):
+    """legnet/cache.py: the sampler's strain tables (~0.1 s of Newton solves at every start) come back bit for bit; a
+    damaged, foreign or misshapen file is solved again and replaced, never trusted; no cache, no file."""
+    import numpy as np
+
+    from firmware_sim.robot import VirtualRobot
+    from legnet.cache import cached_robot_sampler
+
+    robot = VirtualRobot(from_dict({}).robot)
+    solved = robot.sampler()
+    first = cached_robot_sampler(robot)
+    [stored] = cache.glob("sampler-*.npy")
+    assert np.array_equal(first.tables, solved.tables)
+
+    def no_solve(*a, **k):
+        raise AssertionError("solved again although cached")
+
+    with monkeypatch.context() as m:
+        m.setattr(VirtualRobot, "_signed_compression_m", no_solve)
+        again = cached_robot_sampler(robot)
+    t = np.arange(0, 2 * 10**9, 777_777, dtype=np.int64)
+    for leg in range(6):
+        assert again.strain_many(leg, t).tolist() == solved.strain_many(leg, t).tolist()
+    assert again.tables.tobytes() == solved.tables.tobytes()
+    for damage in (b"\x93NUMPY garbage", None, np.zeros((6, 5))):
+        if damage is None:
+            stored.write_bytes(stored.read_bytes()[:200])  # truncated
+        elif isinstance(damage, bytes):
+            stored.write_bytes(damage)
+        else:
+            np.save(stored, damage)  # a valid .npy of the wrong shape
+        assert cached_robot_sampler(robot).tables.tobytes() == solved.tables.tobytes()
+        assert np.load(stored).tobytes() == solved.tables.tobytes()  # replaced by the good tables
+    other = VirtualRobot(from_dict({"robot": {"bob_amplitude_m": 0.002}}).robot)
+    cached_robot_sampler(other)
+    assert len(list(cache.glob("sampler-*.npy"))) == 2  # another robot, another key
+    monkeypatch.setenv("LEGNET_CACHE_DIR", "off")
+    cached_robot_sampler(robot)
+    assert len(list(cache.glob("sampler-*.npy"))) == 2
+
+
+def test_the_cache_keeps_only_the_newest_files_of_each_kind(cache):
+    import os
+
+    from legnet.cache import KEEP_FILES, write_atomically
+
+    for i in range(KEEP_FILES + 5):
+        write_atomically(cache, cache / f"sampler-{i:03d}.npy", ".npy", lambda f: f.write(b"x"))
+        os.utime(cache / f"sampler-{i:03d}.npy", (1e9 + i, 1e9 + i))
+    (cache / "calibration-keep.json").write_text("{}")
+    kept = sorted(p.name for p in cache.glob("sampler-*.npy"))
+    assert len(kept) == KEEP_FILES and kept[-1] == f"sampler-{KEEP_FILES + 4:03d}.npy" and "sampler-000.npy" not in kept
+    assert (cache / "calibration-keep.json").exists()

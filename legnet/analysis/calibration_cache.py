@@ -22,42 +22,10 @@ import os
 from pathlib import Path
 
 from host.calibration import Calibration, CalibrationError, calibration_to_dict, load_calibration
+from legnet.cache import cache_dir, sources_digest, write_atomically
 from legnet.config import Config
 
-_ROOT = Path(__file__).resolve().parent.parent.parent
-_PACKAGES = ("protocol", "firmware_sim", "host", "legnet")
-
-
-def cache_dir() -> Path | None:
-    env = os.environ.get("LEGNET_CACHE_DIR")
-    if env is not None:
-        return None if env.strip().lower() in ("", "off", "0", "no") else Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "legnet"
-
-
-def _python_files(folder: str, rel: tuple[str, ...], out: list) -> None:
-    """Every .py file under ``folder`` as (its path's parts below the root, its path): os.scandir, not Path.rglob (a
-    third of the key's cost at every start, issue 12)."""
-    with os.scandir(folder) as entries:
-        for entry in entries:
-            if entry.is_dir(follow_symlinks=False):  # as rglob: a linked folder is not walked
-                _python_files(entry.path, (*rel, entry.name), out)
-            elif entry.name.endswith(".py") and entry.is_file():
-                out.append(((*rel, entry.name), entry.path))
-
-
-def _sources_digest() -> str:
-    h = hashlib.sha256()
-    for pkg in _PACKAGES:
-        files: list = []
-        _python_files(str(_ROOT / pkg), (pkg,), files)
-        for parts, path in sorted(files):  # the order of sorted Paths: part by part
-            h.update("/".join(parts).encode())
-            with open(path, "rb") as f:
-                h.update(f.read())
-    return h.hexdigest()
-
+__all__ = ["cache_dir", "calibration_key", "cached_virtual_calibration"]
 
 def calibration_key(config: Config, seed: int) -> str | None:
     """The cache key of ``virtual_calibration(config, seed)``; None where it cannot be cached (a CSV source)."""
@@ -65,7 +33,7 @@ def calibration_key(config: Config, seed: int) -> str | None:
         return None
     doc = config.to_dict()
     doc["run"] = {"seed": seed}  # the walk runs on its own seed (seed + 1000) and clock; nothing else of [run] enters
-    text = json.dumps({"config": doc, "seed": seed, "sources": _sources_digest()}, sort_keys=True, default=repr)
+    text = json.dumps({"config": doc, "seed": seed, "sources": sources_digest()}, sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -83,16 +51,6 @@ def cached_virtual_calibration(config: Config, seed: int = 0) -> Calibration:
 
     cal = virtual_calibration(config, seed=seed)[0]
     if path is not None:
-        import tempfile  # only to write a new file
-
-        tmp = None
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=folder, prefix=".calibration-", suffix=".tmp")
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(calibration_to_dict(cal), f, indent=1, allow_nan=False)
-            os.replace(tmp, path)
-        except (OSError, ValueError):  # a read-only or full cache: this run rebuilt it, the next one will too
-            if tmp is not None and os.path.exists(tmp):
-                os.unlink(tmp)
+        write_atomically(folder, path, ".tmp", lambda f: f.write(
+            json.dumps(calibration_to_dict(cal), indent=1, allow_nan=False).encode("utf-8")))
     return cal

@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import hashlib
 
+from legnet.cache import cached_robot_sampler
 from legnet.config import Config, ConfigError, from_dict
 from legnet.master import STATUS_KEYS, Master, RecordSubscription
 from legnet.records.recording import MASTER, Recording
@@ -94,7 +95,7 @@ def records_from_frames(frames: list[dict], config: Config) -> list[CycleRecord]
     if not syncs:
         return []
     epoch = syncs[0]["t_start_ns"]
-    hips = VirtualRobot(config.robot).sampler().hip_angles_rad
+    hips = cached_robot_sampler(VirtualRobot(config.robot)).hip_angles_rad
     master.hip_angles = lambda t: hips(t - epoch)
     out: list[CycleRecord] = []
     j = 0

@@ -6,6 +6,7 @@ import hashlib
 import time
 
 from firmware_sim.robot import VirtualRobot
+from legnet.cache import cached_robot_sampler
 from legnet.clocks import RealtimeClock
 from legnet.config import Config
 from legnet.links import open_link
@@ -92,7 +93,7 @@ class MasterRun:
             link = open_link(self.url, config.protocol, clock)
             epoch = clock.now_ns() + START_LEAD_NS
             self.epoch_ns = epoch
-            hips = VirtualRobot(config.robot).sampler().hip_angles_rad
+            hips = cached_robot_sampler(VirtualRobot(config.robot)).hip_angles_rad
             master = Master(config.protocol, link, clock, hip_angles=lambda t: hips(t - self.epoch_ns))
             self.master, self.link = master, link
             digest = hashlib.sha256()

@@ -39,7 +39,7 @@ from protocol.schedule import CycleSchedule
 
 STATUS_KEYS = tuple(s.name.lower() for s in SampleStatus)
 _MISSING, _CORRUPT, _LATE = SampleStatus.MISSING, SampleStatus.CORRUPT, SampleStatus.LATE  # hot path: no Enum lookups
-BATCH_CYCLES = 256  # ordinary cycles the master runs at once on a virtual clock (issue 12); 0 turns batches off
+BATCH_CYCLES = 4096  # ordinary cycles the master runs at once on a virtual clock (issue 12); 0 turns batches off
 START_LEAD_NS = 1_000_000  # the first cycle starts 1 ms after run() is called (after the lead-in syncs, SPEC 8.1)
 
 

@@ -147,7 +147,7 @@ class SlaveFirmware:
         self._char_ns = char
         self._pre_bytes = bytes([PREAMBLE_BYTE] * params.preamble_chars)
         self._n_sample_slots = len(self._slot_delay) - 1
-        self._sync_seq: dict[bytes, int | None] = {}  # plan_ordinary_cycles: sync frame -> its SEQ, None if not ordinary
+        self._sync_seq: dict[bytes, int] = {}  # plan_ordinary_cycles: sync frame -> its SEQ, -1 if not ordinary
 
     @property
     def faults(self) -> SlaveFaults:
@@ -290,11 +290,10 @@ class SlaveFirmware:
         if (k == 0 or many is None or self._rx is not _HUNT or not self._locked or self._bits > 6 or not self._plain
                 or regs[_MODE] != _RUN or not regs[_CALIBRATED] or self._response or self.assembler.buffer):
             return None
-        seq_of = self._sync_seq
-        seqs = [seq_of.get(data, -1) for data in frames]
-        if -1 in seqs:  # unseen frames: decide each once (they come from the master's table of 64 syncs)
-            seqs = [self._ordinary_sync_seq(data) for data in frames]
+        seqs = list(map(self._sync_seq.get, frames))  # None: not seen yet (they come from the master's 64 syncs)
         if None in seqs:
+            seqs = [self._ordinary_sync_seq(data) if seq is None else seq for seq, data in zip(seqs, frames)]
+        if -1 in seqs:
             return None
         # our network's next syncs, one after the other (SPEC 5.9)
         if seqs[0] != (self._last_seq + 1) % SEQ_MODULUS or (k > 1 and np.any(np.diff(seqs) % SEQ_MODULUS != 1)):
@@ -315,11 +314,14 @@ class SlaveFirmware:
         return OrdinaryCycles(self, t, t_end, seqs, status, counts, tx,
                               _REPLY_BYTES[self._bits][status, np.clip(counts, 0, 63)] if replying else None)
 
-    def _ordinary_sync_seq(self, data: bytes) -> int | None:
+    def _ordinary_sync_seq(self, data: bytes) -> int:
         """The de-whitened SEQ of a sync frame ``_ordinary_cycle`` takes (receive()'s fast-path test of the frame), or
-        None; remembered per frame."""
+        -1; remembered per frame (up to 1024 of them)."""
+        seq = self._sync_seq.get(data)
+        if seq is not None:
+            return seq
         pre = self._pre_len
-        seq = None
+        seq = -1
         if (len(data) == pre + 3 and data[pre] == _SYNC_BYTE and data[pre + 2] == _IDLE_BYTE and data[pre + 1] != _SYNC_BYTE
                 and data[:pre] == self._pre_bytes and _DATA_OF_BYTE[data[pre + 1]] is not None):
             seq = self._dewhiten[_DATA_OF_BYTE[data[pre + 1]]]

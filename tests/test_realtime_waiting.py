@@ -35,6 +35,7 @@ def one_wake(monkeypatch):
     def patched(self, *a, **kw):
         init(self, *a, **kw)
         self.master.one_wake = True
+        self.master.batch_cycles = 0  # the virtual clock's batches off: this tests the one-wake cycle itself
 
     monkeypatch.setattr(VirtualNetwork, "__init__", patched)
 
@@ -66,6 +67,7 @@ def _records(one: bool, late: dict, n_cycles: int = 40, stop_at: int | None = No
     clock = _LateClock(late)
     net = VirtualNetwork(cfg, clock)
     net.master.one_wake = one
+    net.master.batch_cycles = 0  # both ways cycle by cycle (batches are tested in test_batch_cycles)
     records = []
     net.master.on_record.append(records.append)
     if stop_at is not None:

@@ -48,6 +48,8 @@ class _Receiver:
 class BitLevelRadio(VirtualRadio):
     """VirtualRadio with transmissions as waveforms and every receiver an 8N1 UART. Same node interface."""
 
+    plan_cycles = None  # every bit goes through the UARTs: no batch of ordinary cycles (VirtualRadio.plan_cycles)
+
     def __init__(self, params: ProtocolParams, channel: ChannelParams = ChannelParams(), seed: int = 0):
         global _CHAR_BITS
         if not _CHAR_BITS:

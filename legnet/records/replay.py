@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import hashlib
 
+from legnet.cache import cached_robot_sampler
 from legnet.config import Config, ConfigError, from_dict
 from legnet.master import STATUS_KEYS, Master, RecordSubscription
 from legnet.records.recording import MASTER, Recording
@@ -94,7 +95,7 @@ def records_from_frames(frames: list[dict], config: Config) -> list[CycleRecord]
     if not syncs:
         return []
     epoch = syncs[0]["t_start_ns"]
-    hips = VirtualRobot(config.robot).sampler().hip_angles_rad
+    hips = cached_robot_sampler(VirtualRobot(config.robot)).hip_angles_rad
     master.hip_angles = lambda t: hips(t - epoch)
     out: list[CycleRecord] = []
     j = 0
@@ -129,6 +130,7 @@ class RecordPlayer:
         self.records = records
         self.clock = clock
         self.speed = speed
+        self.record_sinks: list = []  # as Master.record_sinks: record(r), and end() when the stream ends
         self.on_record: list = []
         self._subscribers: list[RecordSubscription] = []
         self._stop = False
@@ -151,6 +153,8 @@ class RecordPlayer:
         self.digest.update(record.canonical_bytes())
         for i, s in enumerate(record.status[:len(self.counters)]):
             self.counters[i][STATUS_KEYS[s]] += 1
+        for sink in self.record_sinks:
+            sink.record(record)
         for hook in self.on_record:
             hook(record)
         for sub in self._subscribers:
@@ -172,6 +176,10 @@ class RecordPlayer:
                 self._publish(r)
                 await asyncio.sleep(0)  # let subscribers run between records, as they do between live cycles
         finally:
+            for sink in self.record_sinks:
+                end = getattr(sink, "end", None)
+                if end is not None:
+                    end()
             for sub in self._subscribers:
                 sub._close()
 

@@ -66,15 +66,26 @@ def test_management_requests_are_framed_and_wait_for_their_response(legnet_maste
     cap = legnet_master_capture
     asm = RequestAssembler(cap.params.network_id)
     mgmt = [decode_sync(data, cap.params.preamble_chars, cap.params.network_id).mgmt for _, data in cap.syncs]
-    requests, overlaps = 0, 0
+    # windows are cycles, not syncs: a cycle the master skipped (an overrun, SPEC 8.1) sends no sync, and the slave
+    # counts its response by time (SPEC 6.4); so each sync is placed on the cycle grid by its first bit
+    period = float(cap.params.period)
+    t0 = cap.syncs[0][0] if cap.syncs else 0
+    cycle = [round((t - t0) / period) for t, _ in cap.syncs]
+    sym_at = dict(zip(cycle, mgmt))
+    requests, overlaps, cut = 0, 0, 0
     for i, sym in enumerate(mgmt):
+        if i and cycle[i] - cycle[i - 1] > 1:  # skipped cycles: a slave loses the symbol there, as on a lost sync
+            before = asm.errors
+            asm.feed(RequestAssembler.LOST)
+            cut += asm.errors - before  # a request cut by the master's own overrun: retried, not malformed
         r = asm.feed(sym)
         if r is not None:
             requests += 1
-            if r.address != BROADCAST and any(s is not None for s in mgmt[i + 1 : i + 1 + RESPONSE_LENGTH]):
+            if r.address != BROADCAST and any(sym_at.get(cycle[i] + j) is not None for j in range(1, RESPONSE_LENGTH + 1)):
                 overlaps += 1
     if requests == 0:
         pytest.skip("the master sent no management requests: nothing to check (run it with --health-interval)")
-    clause("6.3", detail=f"{requests} requests, {asm.errors} framing or CRC errors, {overlaps} sent into a response")
-    assert asm.errors == 0, f"SPEC 6.3: {asm.errors} malformed management requests"
+    clause("6.3", detail=f"{requests} requests, {asm.errors - cut} framing or CRC errors, {cut} cut by skipped cycles, "
+                         f"{overlaps} sent into a response")
+    assert asm.errors - cut == 0, f"SPEC 6.3: {asm.errors - cut} malformed management requests"
     assert overlaps == 0, f"SPEC 6.4: {overlaps} requests followed by MGMT symbols inside their response window"

@@ -195,6 +195,40 @@ def test_a_target_that_goes_away_mid_run_ends_the_run_keeping_what_ran(how):
     assert res["target_error"] in out.stderr
 
 
+def _children(pid: int) -> list[int]:
+    with open(f"/proc/{pid}/task/{pid}/children") as f:
+        return [int(c) for c in f.read().split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.exists(f"/proc/{os.getpid()}/task/{os.getpid()}/children"), reason="needs Linux /proc")
+def test_sigterm_to_legnet_conformance_stops_its_suite_too():
+    """Before: SIGTERM (a supervisor, `timeout`) ended `legnet conformance` at once and left its pytest child running
+    against the target, orphaned. Now the suite is stopped as on Ctrl-C, and the exit status says SIGTERM (128 + 15)."""
+    proc = subprocess.Popen(LEGNET + ["conformance", "virtual://", "--json"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(lambda: proc.poll() is not None or _children(proc.pid), timeout=60), "no suite started"
+        assert proc.poll() is None, proc.communicate()
+        suite = _children(proc.pid)
+        time.sleep(1.0)  # the suite is under way (imports, first test)
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=60)
+        assert proc.returncode == 128 + signal.SIGTERM, proc.returncode
+        assert wait_for(lambda: not any(_alive(c) for c in suite), timeout=30), f"suite {suite} left running"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
 @pytest.mark.parametrize("side", ["board serves the pty", "suite serves the pty"])
 def test_conformance_driver_over_a_pty_whose_peer_closes_raises_target_gone(tmp_path, side):
     """A pty whose other side closes (the board process killed): the driver raises TargetGone within a bounded number

@@ -171,15 +171,19 @@ def cmd_conformance(args) -> int:
     if not args.json:
         print(f"conformance of {args.target}")
         print(f"{'clause':<8} {'verdict':<9} {'margin us':>9}  test / detail", flush=True)
+    def terminated(signum, frame):  # SIGTERM (a supervisor, `timeout`): stop the suite below, as Ctrl-C does
+        raise SystemExit(128 + signum)  # Python's default ends at once, leaving the pytest child running (orphaned)
+
     # each clause is printed the moment its test finishes (the plugin appends it to the progress file)
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     import threading
 
     captured: list[str] = []
-    reader = threading.Thread(target=lambda: captured.extend(proc.stdout), daemon=True)
-    reader.start()
     shown = 0
+    previous_term = signal.signal(signal.SIGTERM, terminated)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
+        reader = threading.Thread(target=lambda: captured.extend(proc.stdout), daemon=True)
+        reader.start()
         while True:
             done = proc.poll() is not None
             with open(progress_path) as f:
@@ -207,6 +211,7 @@ def cmd_conformance(args) -> int:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+        signal.signal(signal.SIGTERM, previous_term)
         os.unlink(progress_path)
     try:
         with open(results_path) as f:

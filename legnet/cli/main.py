@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import gc
 import importlib
+import os
 import sys
 
 from legnet import __version__
@@ -79,6 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     own_process = argv is None  # the `legnet` command itself (not a caller's main([...])): the heap is all ours
     if own_process:
         gc.disable()
+        # issue 12: numpy's OpenBLAS starts a thread per core at import (~50 ms of CPU here) and its threads spin after
+        # each call; legnet's matrices are 3x3 to a few thousand rows, and sweeps run one process per core. One thread
+        # unless the user asked for more; set before anything imports numpy (nothing has: the verb's modules load below)
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = build_parser(_verb_of(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if own_process:

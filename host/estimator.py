@@ -464,87 +464,138 @@ class PoseEstimator:
                      hip_angle_rad: np.ndarray) -> PoseBatch:
         """``update`` over N records at once, carrying the streaming state in and out: the same estimates as N calls
         of ``update`` (equal flags, states and strides; floats equal to rounding, as ``estimate_batch``), so a live
-        consumer may feed records in chunks of any size (issue 12: the live pose on the virtual clock). The geometry
-        is vectorised; the detector's memory, the strides and the chain run as one scalar pass over the rows, the
-        steps of ``update``. Arguments as ``estimate_batch``."""
+        consumer may feed records in chunks of any size (issue 12: the live pose on the virtual clock). Vectorised
+        like ``estimate_batch``, with the stride in progress, the detector's memory, the link sums and the chain's
+        reference carried in as local stride 0; only the chain runs as a loop, one step per stride. Arguments as
+        ``estimate_batch``."""
         cycles = np.asarray(cycles, dtype=np.int64)
         n = cycles.shape[0]
         valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault = self._legs_and_toes(
             cycles, status, value, hip_angle_rad, self._last_cycle, carry=True)
-        with np.errstate(invalid="ignore", divide="ignore"):  # NaN toes and degenerate tripods give NaN poses
-            poses = [tripod_pose(toes[:, legs[0]], toes[:, legs[1]], toes[:, legs[2]]) for legs in TRIPOD_LEGS]
-            links = [support_frame_link(poses[0], poses[1]), support_frame_link(poses[1], poses[0])]
-        down = tripod_down(toes, valid).tolist()
-        fine = [np.isfinite(p.height_m).tolist() for p in poses]
-        pose_lists = [(p.roll_rad.tolist(), p.pitch_rad.tolist(), p.yaw_in_support_rad.tolist(), p.height_m.tolist(),
-                       p.com_m[:, 0].tolist(), p.com_m[:, 1].tolist()) for p in poses]
-        link_lists = [(dpsi.tolist(), dxy[:, 0].tolist(), dxy[:, 1].tolist()) for dpsi, dxy in links]
-        rho_l, all_valid_l, valid_l = rho.tolist(), all_valid.tolist(), valid.tolist()
-        low, high = self.stance.rho_low_m, self.stance.rho_high_m
-        support_out = np.zeros(n, dtype=np.int8)
-        stride_out = np.zeros(n, dtype=np.int64)
-        ok_out = np.zeros(n, dtype=bool)
+        rows = np.arange(n)
+        # the detector's memory: the last crossing at or before each row, the carried memory before the first
+        event = np.where(rho > self.stance.rho_high_m, 1, np.where(rho < self.stance.rho_low_m, -1, 0))
+        last_event = np.maximum.accumulate(np.where(event != 0, rows, -1)) if n else rows
+        memory = np.where(last_event >= 0, event[np.maximum(last_event, 0)], self._memory)
+        support = support_from_state(memory, rho, tripod_down(toes, valid))
+
+        # strides: local stride 0 is the one in progress (none if self._active < 0); a tripod row of the other
+        # tripod starts the next (``_start_stride``)
+        tri_rows = np.flatnonzero(support >= Support.TRIPOD_A)
+        tri_of_row = support[tri_rows].astype(np.int64) - int(Support.TRIPOD_A)
+        change = tri_of_row != np.r_[self._active, tri_of_row[:-1]]
+        local_of_tri = np.cumsum(change)
+        m = int(local_of_tri[-1]) if tri_rows.size else 0  # strides started in this chunk
+        stride_tri = np.r_[self._active, tri_of_row[change]]  # (m + 1,) tripod of each local stride
+        local_at = np.zeros(n, dtype=np.int64)
+        local_at[tri_rows] = local_of_tri
+        last_tri = np.where(support >= Support.TRIPOD_A, rows, -1)
+        if n:
+            np.maximum.accumulate(last_tri, out=last_tri)
+        row_local = np.where(last_tri >= 0, local_at[np.maximum(last_tri, 0)], 0)
+        # the last tripod row of each local stride (-1: stride 0 had none here, its link sums carry on from before)
+        last_row = np.r_[tri_rows, -1][np.r_[np.flatnonzero(change), tri_rows.size] - 1]  # index -1: the -1 appended
+
+        # the stance tripod's pose where its three legs are valid (seed eqs. 2-5), and the link candidates' poses of
+        # both tripods: only the rows that use them
+        legs_of = np.array(TRIPOD_LEGS)
+        rl = legs_of[tri_of_row]
+        stance = tri_rows[valid[tri_rows[:, None], rl].all(axis=1)]
+        srl = legs_of[support[stance].astype(np.int64) - int(Support.TRIPOD_A)]
+        active = stride_tri[row_local]
+        cand = np.flatnonzero((support == Support.DOUBLE) & all_valid & (active >= 0) & (rows > last_row[row_local]))
+        ol, nl = legs_of[active[cand]], legs_of[1 - active[cand]]
+        with np.errstate(invalid="ignore", divide="ignore"):  # degenerate tripods give NaN poses
+            pose = tripod_pose(toes[stance, srl[:, 0]], toes[stance, srl[:, 1]], toes[stance, srl[:, 2]])
+            old = tripod_pose(toes[cand, ol[:, 0]], toes[cand, ol[:, 1]], toes[cand, ol[:, 2]])
+            new = tripod_pose(toes[cand, nl[:, 0]], toes[cand, nl[:, 1]], toes[cand, nl[:, 2]])
+            dpsi, dxy = support_frame_link(old, new)
+        fine = np.isfinite(pose.height_m)
+        ok_rows = stance[fine]
+        pose = TripodPose(*(f[fine] for f in pose))
+        ok_local = row_local[ok_rows]
+        yq, ux, uy = pose.yaw_in_support_rad, pose.com_m[:, 0], pose.com_m[:, 1]
+        use = np.isfinite(old.height_m) & np.isfinite(new.height_m)
+        cand_local, dpsi, dxy = row_local[cand[use]], dpsi[use], dxy[use]
+
+        # link sums (cos, sin, dx, dy, count) into the next stride: DOUBLE rows with all six legs valid after their
+        # stride's last tripod row; stride 0's start from the carried sums unless it had a tripod row here
+        carried = self._link if last_row[0] < 0 else [0.0, 0.0, 0.0, 0.0, 0]
+        bins = np.r_[0, cand_local]
+        sums = [np.bincount(bins, weights=np.r_[carried[j], w], minlength=m + 1).tolist()
+                for j, w in enumerate((np.cos(dpsi), np.sin(dpsi), dxy[:, 0], dxy[:, 1]))]
+        counts = (np.bincount(cand_local, minlength=m + 1) + np.r_[carried[4], np.zeros(m, dtype=np.int64)]).tolist()
+
+        # the chain (``_start_stride`` and the anchoring of ``update``): one step per stride, plain floats
+        strides = np.arange(m + 1)
+        lo, hi = np.searchsorted(ok_local, strides, "left"), np.searchsorted(ok_local, strides, "right")
+        first_l = np.where(hi > lo, lo, -1).tolist()  # first and last valid pose (index into ok_rows) of each stride
+        last_l = np.where(hi > lo, hi - 1, -1).tolist()
+        yq_l, ux_l, uy_l = yq.tolist(), ux.tolist(), uy.tolist()
+        psi = [0.0] * (m + 1)
+        px = [0.0] * (m + 1)
+        py = [0.0] * (m + 1)
+        cos, sin = math.cos, math.sin
+        p_, x_, y_, anch = self._psi, self._px, self._py, self._anchored
+        ref = self._ref
+        unlinked = self.unlinked_strides
+        for k in range(m + 1):
+            if k > 0:  # _start_stride
+                if (k > 1 or self._active >= 0) and anch and counts[k - 1] > 0:
+                    cnt = counts[k - 1]
+                    dp = math.atan2(sums[1][k - 1], sums[0][k - 1])
+                    dx, dy = sums[2][k - 1] / cnt, sums[3][k - 1] / cnt
+                    c, s = cos(p_), sin(p_)
+                    x_, y_ = x_ + c * dx - s * dy, y_ + s * dx + c * dy
+                    p_ = p_ + dp
+                    anch = True
+                else:
+                    if k > 1 or self._stride >= 0:
+                        unlinked += 1
+                    anch = False
+            r = first_l[k]
+            if not anch and r >= 0:  # the stride's first valid pose ties it to the last valid estimate
+                p_ = ref[0] - yq_l[r]
+                c, s = cos(p_), sin(p_)
+                x_ = ref[1] - (c * ux_l[r] - s * uy_l[r])
+                y_ = ref[2] - (s * ux_l[r] + c * uy_l[r])
+                anch = True
+            psi[k], px[k], py[k] = p_, x_, y_
+            r = last_l[k]
+            if r >= 0:
+                c, s = cos(p_), sin(p_)
+                ref = (p_ + yq_l[r], x_ + c * ux_l[r] - s * uy_l[r], y_ + s * ux_l[r] + c * uy_l[r])
+
         roll_out, pitch_out, yaw_out, height_out = (np.full(n, np.nan) for _ in range(4))
         pos_out = np.full((n, 3), np.nan)
-        cos, sin = math.cos, math.sin
-        tri_a, double = int(Support.TRIPOD_A), int(Support.DOUBLE)
-        memory = self._memory
-        for i in range(n):
-            r = rho_l[i]
-            support = 0  # Support.NONE
-            if r == r:
-                if r > high:
-                    memory = 1
-                elif r < low:
-                    memory = -1
-                if memory < 0:
-                    support = double
-                elif memory > 0 and down[i] >= 0:
-                    support = tri_a + down[i]
-            if support >= tri_a:
-                tri = support - tri_a
-                if tri != self._active:
-                    self._start_stride(tri)
-                self._link = [0.0, 0.0, 0.0, 0.0, 0]
-                legs = TRIPOD_LEGS[tri]
-                row = valid_l[i]
-                if row[legs[0]] and row[legs[1]] and row[legs[2]] and fine[tri][i]:
-                    roll_l, pitch_l, yq_l, h_l, ux_l, uy_l = pose_lists[tri]
-                    yaw_q, ux, uy = yq_l[i], ux_l[i], uy_l[i]
-                    if not self._anchored:
-                        ref_yaw, ref_x, ref_y = self._ref
-                        self._psi = ref_yaw - yaw_q
-                        c, s = cos(self._psi), sin(self._psi)
-                        self._px = ref_x - (c * ux - s * uy)
-                        self._py = ref_y - (s * ux + c * uy)
-                        self._anchored = True
-                    c, s = cos(self._psi), sin(self._psi)
-                    x = self._px + c * ux - s * uy
-                    y = self._py + s * ux + c * uy
-                    raw = self._psi + yaw_q
-                    self._ref = (raw, x, y)
-                    yaw = self._prev_yaw + wrap_angle_scalar(raw - self._prev_yaw)
-                    self._prev_yaw = yaw
-                    ok_out[i] = True
-                    roll_out[i], pitch_out[i], yaw_out[i], height_out[i] = roll_l[i], pitch_l[i], yaw, h_l[i]
-                    pos_out[i] = (x, y, h_l[i])
-            elif support == double and self._active >= 0 and self._anchored and all_valid_l[i]:
-                if fine[0][i] and fine[1][i]:
-                    dpsi_l, dx_l, dy_l = link_lists[self._active]
-                    acc = self._link
-                    acc[0] += cos(dpsi_l[i])
-                    acc[1] += sin(dpsi_l[i])
-                    acc[2] += dx_l[i]
-                    acc[3] += dy_l[i]
-                    acc[4] += 1
-            support_out[i] = support
-            stride_out[i] = self._stride
-        self._memory = memory
+        ok_out = np.zeros(n, dtype=bool)
+        if ok_rows.size:
+            ok_out[ok_rows] = True
+            k_rows = ok_local
+            raw, pos = body_world_pose(pose, np.array(psi)[k_rows],
+                                       np.stack([np.array(px)[k_rows], np.array(py)[k_rows]], axis=-1))
+            roll_out[ok_rows], pitch_out[ok_rows], height_out[ok_rows] = pose.roll_rad, pose.pitch_rad, pose.height_m
+            yaw_out[ok_rows] = np.unwrap(np.r_[self._prev_yaw, raw])[1:]
+            pos_out[ok_rows] = pos
+            self._prev_yaw = float(yaw_out[ok_rows[-1]])
+
+        # the streaming state after the last row
+        self._memory = int(memory[-1]) if n else self._memory
+        if m:
+            self._active = int(stride_tri[-1])
+            self._stride += m
+        self._psi, self._px, self._py, self._anchored = p_, x_, y_, anch
+        self._ref = ref
+        self.unlinked_strides = unlinked
+        if tri_rows.size:  # a tripod row resets the sums; a stride not anchored never adds to them
+            self._link = [sums[0][m], sums[1][m], sums[2][m], sums[3][m], counts[m]] if anch else [0.0, 0.0, 0.0, 0.0, 0]
+        elif anch:
+            self._link = [sums[0][0], sums[1][0], sums[2][0], sums[3][0], counts[0]]
         if n:
             self._last_cycle = max(int(cycles.max()), self._last_cycle if self._last_cycle is not None else -1)
         return PoseBatch(cycles, np.asarray(sample_time_ns, dtype=np.int64), valid, length, defl, toes, rho, rho_seed,
-                         support_out, stride_out, ok_out, roll_out, pitch_out, yaw_out, height_out, pos_out,
-                         self.unlinked_strides, leg_fault)
+                         support, self._stride - m + row_local, ok_out, roll_out, pitch_out, yaw_out, height_out,
+                         pos_out, self.unlinked_strides, leg_fault)
 
     def estimate_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,
                        hip_angle_rad: np.ndarray) -> PoseBatch:

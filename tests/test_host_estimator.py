@@ -137,9 +137,10 @@ def test_whole_chain_with_6_bit_strain_meets_the_targets(bench):
     assert detection_accuracy(b.support, support_labels_from_contact(tr.contact)) >= 0.98
 
 
-def _corrupted_stream(cal, n=3000, seed=11):
+def _corrupted_stream(cal, n=3000, seed=11, lost_after=1500):
     """6-bit counts with every kind of bad sample, a whole-cycle overrun, a duplicate record and a stretch of lost
-    double support (so one stride cannot be linked)."""
+    double support (so one stride cannot be linked): the first after cycle ``lost_after``, or with
+    ``lost_after=None`` the first after the first tripod stance (stride 0 -> 1 unlinked)."""
     rng = np.random.default_rng(seed)
     tr = ROBOT.truth(_times(n))
     status, counts = _counts(cal.legs[0].adc, tr.strain_ue, rng, 3.0)
@@ -148,8 +149,10 @@ def _corrupted_stream(cal, n=3000, seed=11):
                               SampleStatus.ADC_FAULT, SampleStatus.NOT_CALIBRATED], bad.sum())
     status[200] = SampleStatus.OVERRUN
     labels = support_labels_from_contact(tr.contact)
-    double = np.flatnonzero((labels == Support.DOUBLE) & (np.arange(n) > 1500))
-    first = double[: np.flatnonzero(np.diff(double) > 1)[0] + 1]  # the first double support after cycle 1500
+    if lost_after is None:
+        lost_after = int(np.flatnonzero(labels >= Support.TRIPOD_A)[0])
+    double = np.flatnonzero((labels == Support.DOUBLE) & (np.arange(n) > lost_after))
+    first = double[: np.flatnonzero(np.diff(double) > 1)[0] + 1]  # the first double support after lost_after
     status[first[0] - 6:first[-1] + 6, [0, 1, 2]] = SampleStatus.MISSING  # ... and a few cycles either side
     hips = tr.hip_angle_rad.copy()
     hips[300, 4] = np.nan  # no encoder reading
@@ -207,6 +210,52 @@ def test_update_batch_in_chunks_equals_update_record_by_record(bench):
     assert chunked.unlinked_strides == 1
     assert np.allclose([chunked._psi, chunked._px, chunked._py, chunked._prev_yaw, *chunked._link[:4]],
                        [one._psi, one._px, one._py, one._prev_yaw, *one._link[:4]], rtol=0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("lost_after", [1500, None], ids=["a later stride unlinked", "stride 0 to 1 unlinked"])
+def test_update_batch_in_chunks_of_one_to_seven_equals_update(bench, lost_after):
+    """Chunks of 1 to 7 records, so chunk edges fall everywhere: on a stride's last tripod row, inside a double
+    support that links two strides, inside the detector's band (memory carried), on the unlinked transition; the
+    same estimates and end state as update."""
+    cal, sp = bench
+    tr, cycles, status, counts, hips = _corrupted_stream(cal, lost_after=lost_after)
+    # a flicker: one double-support sample inside a tripod stance, so the detector says DOUBLE for a cycle and the
+    # tripod again after it (same stride); its bogus link sums must be dropped at the next tripod row, a chunk's first
+    labels = support_labels_from_contact(tr.contact)
+    stance = np.flatnonzero((labels >= Support.TRIPOD_A) & (np.arange(cycles.size) > 2200))
+    flicker = int(stance[np.flatnonzero(np.diff(stance) > 1)[0] + 1] + 20)  # 20 cycles into a stance after 2200
+    double = int(np.flatnonzero((labels == Support.DOUBLE) & (np.arange(cycles.size) > 2200))[3])
+    status[flicker], counts[flicker], hips[flicker] = SampleStatus.OK, counts[double], hips[double]
+    records = _records(status, counts, hips, cycles, (np.arange(cycles.size) * 3333333).astype(np.int64))
+    one = PoseEstimator(cal, P.hip_positions_m, sp, initial_pose=InitialPose(0.5, 1.0, -2.0))
+    streamed, unlinked_at = [], []
+    for r in records:
+        streamed.append(one.update(r))
+        unlinked_at.append(one.unlinked_strides)
+    s = stack_estimates(streamed)
+    assert s["support"][flicker] == Support.DOUBLE and s["support"][flicker + 1] >= Support.TRIPOD_A
+    assert s["stride"][flicker - 1] == s["stride"][flicker + 1]
+    first_unlinked_stride = int(s["stride"][unlinked_at.index(1)])
+    assert one.unlinked_strides == 1
+    assert first_unlinked_stride == 1 if lost_after is None else first_unlinked_stride > 5, first_unlinked_stride
+    whole = PoseEstimator(cal, P.hip_positions_m, sp, initial_pose=InitialPose(0.5, 1.0, -2.0))
+    chunked = PoseEstimator(cal, P.hip_positions_m, sp, initial_pose=InitialPose(0.5, 1.0, -2.0))
+    bounds = np.cumsum([0] + [1 + k % 7 for k in range(len(records))])
+    bounds = sorted(set(bounds[bounds < len(records)].tolist()) | {flicker + 1}) + [len(records)]
+    for parts in ([whole.update_batch(*records_to_arrays(records))],
+                  [chunked.update_batch(*records_to_arrays(records[a:b])) for a, b in zip(bounds, bounds[1:])]):
+        for name in ("cycle", "leg_valid", "support", "stride", "valid"):
+            assert np.array_equal(s[name], np.concatenate([getattr(b, name) for b in parts])), name
+        for name in ("rho_rms_m", "roll_rad", "yaw_rad", "height_m", "position_m"):
+            a, c = s[name], np.concatenate([getattr(b, name) for b in parts])
+            assert np.array_equal(np.isnan(a), np.isnan(c)), name
+            assert np.allclose(a[~np.isnan(a)], c[~np.isnan(c)], rtol=0.0, atol=1e-9), name
+    assert [b.unlinked_strides for b in parts][-1] == chunked.unlinked_strides == 1
+    for attr in ("_last_cycle", "_memory", "_active", "_stride", "_anchored"):
+        assert getattr(chunked, attr) == getattr(one, attr), attr
+    assert np.allclose([chunked._psi, chunked._px, chunked._py, chunked._prev_yaw, *chunked._link[:4]],
+                       [one._psi, one._px, one._py, one._prev_yaw, *one._link[:4]], rtol=0.0, atol=1e-9)
+    assert chunked._link[4] == one._link[4]
 
 
 def test_bad_samples_never_give_a_valid_or_stale_estimate(bench):

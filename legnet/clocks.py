@@ -194,12 +194,18 @@ class _TimerFd:
             raise OSError(ctypes.get_errno(), "timerfd_create failed")
         self.fd = fd
         self._spec = _Itimerspec()
+        self._value = self._spec.it_value
+        # one wake-up per cycle arms it: the foreign function, its argument types and the pointer set up once
+        self._settime = self._libc.timerfd_settime
+        self._settime.argtypes = (ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Itimerspec), ctypes.c_void_p)
+        self._settime.restype = ctypes.c_int
+        self._spec_ptr = ctypes.pointer(self._spec)
         self._arm = self._arm_ctypes
 
     def _arm_ctypes(self, t_ns: int) -> None:
-        sec, nsec = divmod(max(t_ns, 1), 1_000_000_000)
-        self._spec.it_value.tv_sec, self._spec.it_value.tv_nsec = sec, nsec
-        if self._libc.timerfd_settime(self.fd, _TFD_TIMER_ABSTIME, ctypes.byref(self._spec), None) != 0:
+        value = self._value
+        value.tv_sec, value.tv_nsec = divmod(t_ns, 1_000_000_000)
+        if self._settime(self.fd, _TFD_TIMER_ABSTIME, self._spec_ptr, None) != 0:
             raise OSError(ctypes.get_errno(), "timerfd_settime failed")
 
     def arm(self, t_ns: int) -> None:

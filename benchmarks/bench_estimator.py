@@ -1,5 +1,7 @@
 """Estimator speed (issue 4): the batch path over one hour of cycles (1.08 million) on one core, and the live consumer's
-per-cycle latency. Targets: batch at most 10 s; live p99 at most 200 us.
+per-cycle latency. Targets: batch at most 10 s; live p99 at most 200 us. Also (issue 12) ``update_batch`` with the
+estimate digest, per record, at the chunk sizes the live pose could use on a virtual clock (legnet/analysis/estimation.py
+POSE_CHUNK), next to ``update`` record by record.
 
     .venv/bin/python benchmarks/bench_estimator.py [--runs 3]
 """
@@ -47,6 +49,24 @@ def main() -> None:
     lat = np.array(lat) / 1e3
     print(f"live consumer: {len(lat)} updates: p50 {np.percentile(lat, 50):.1f} us, p99 {np.percentile(lat, 99):.1f} us, "
           f"max {lat.max():.1f} us; target p99 <= 200 us")
+    from legnet.analysis.estimation import estimate_bytes, estimate_rows_bytes
+
+    cols = records_to_arrays(records)
+    line = []
+    for chunk in (1, 64, 256, 1024, 2048, 4096):
+        per = []
+        for _ in range(args.runs):
+            est = PoseEstimator(cal, cfg.robot.hip_positions_m)
+            t = time.perf_counter()
+            if chunk == 1:
+                for r in records:
+                    estimate_bytes(est.update(r))
+            else:
+                for i in range(0, len(records), chunk):
+                    estimate_rows_bytes(est.update_batch(*(c[i:i + chunk] for c in cols)))
+            per.append((time.perf_counter() - t) / len(records) * 1e6)
+        line.append(f"{'update' if chunk == 1 else chunk} {statistics.median(per):.1f}")
+    print(f"live pose per record with its digest, us (median of {args.runs}): " + ", ".join(line))
 
 
 if __name__ == "__main__":

@@ -291,8 +291,9 @@ class SlaveFirmware:
                 or regs[_MODE] != _RUN or not regs[_CALIBRATED] or self._response or self.assembler.buffer):
             return None
         seqs = list(map(self._sync_seq.get, frames))  # None: not seen yet (they come from the master's 64 syncs)
-        if None in seqs:
-            seqs = [self._ordinary_sync_seq(data) if seq is None else seq for seq, data in zip(seqs, frames)]
+        if None in seqs:  # each distinct frame once (a batch is thousands of frames, of the master's 64 syncs)
+            known = {data: self._ordinary_sync_seq(data) for data in set(frames)}
+            seqs = list(map(known.__getitem__, frames))
         if -1 in seqs:
             return None
         # our network's next syncs, one after the other (SPEC 5.9)

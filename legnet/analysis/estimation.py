@@ -198,7 +198,8 @@ def estimate_rows_bytes(pb) -> bytes:
     return rows.tobytes()
 
 
-POSE_CHUNK = 1024  # records per update_batch call of the live pose on a virtual clock (a fixed grid: same chunks always)
+POSE_CHUNK = 2048  # records per update_batch call of the live pose on a virtual clock (a fixed grid: same chunks always;
+# 2048: 4.7 us a record against 6.3 at 1024 and 4.6 at 4096 here, benchmarks/bench_estimator.py)
 FIRST_POSE_CHUNK = 64  # the grid starts small and doubles up to POSE_CHUNK: the first estimates come early
 
 

@@ -493,6 +493,7 @@ class PoseEstimator:
         if n:
             np.maximum.accumulate(last_tri, out=last_tri)
         row_local = np.where(last_tri >= 0, local_at[np.maximum(last_tri, 0)], 0)
+        stride_out = self._stride + row_local  # update's stride number after each row
         # the last tripod row of each local stride (-1: stride 0 had none here, its link sums carry on from before)
         last_row = np.r_[tri_rows, -1][np.r_[np.flatnonzero(change), tri_rows.size] - 1]  # index -1: the -1 appended
 
@@ -594,7 +595,7 @@ class PoseEstimator:
         if n:
             self._last_cycle = max(int(cycles.max()), self._last_cycle if self._last_cycle is not None else -1)
         return PoseBatch(cycles, np.asarray(sample_time_ns, dtype=np.int64), valid, length, defl, toes, rho, rho_seed,
-                         support, self._stride - m + row_local, ok_out, roll_out, pitch_out, yaw_out, height_out,
+                         support, stride_out, ok_out, roll_out, pitch_out, yaw_out, height_out,
                          pos_out, self.unlinked_strides, leg_fault)
 
     def estimate_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,

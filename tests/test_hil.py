@@ -264,7 +264,7 @@ def test_conformance_driver_over_a_pty_whose_peer_closes_raises_target_gone(tmp_
 def test_conformance_over_a_python_can_virtual_bus():
     out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "legnet.conformance",
                           "--legnet-target", "can://virtual/bench", "--legnet-board", "can://virtual/bench"],
-                         capture_output=True, text=True, timeout=180)
+                         capture_output=True, text=True, timeout=420)  # 10-30 s idle; minutes with both cores busy
     assert out.returncode == 0, out.stdout[-3000:]
     assert "12 passed" in out.stdout
 

@@ -136,7 +136,6 @@ class RecordPlayer:
         self._stop = False
         self.cycles = 0
         self.counters = [dict.fromkeys(STATUS_KEYS, 0) for _ in range(n_slots)]
-        self.lateness_ns: list[int] = []
         self.overruns = 0
         self.digest = hashlib.sha256()
 

@@ -155,10 +155,10 @@ def records_to_arrays(records: Iterable[CycleRecord]):
     times = np.fromiter((r.sample_time_ns for r in recs), dtype=np.int64, count=n)
     missing = int(SampleStatus.MISSING)
     status = np.array([tuple(r.status) + (missing,) * (NUM_LEGS - len(r.status)) for r in recs],
-                      dtype=np.int64).reshape(n, -1)
+                      dtype=np.int64).reshape(n, NUM_LEGS)
     value = np.array([[-1 if v is None else v for v in r.value] + [-1] * (NUM_LEGS - len(r.value)) for r in recs],
-                     dtype=np.int64).reshape(n, -1)
-    hips = np.array([r.hip_angle_rad for r in recs], dtype=float).reshape(n, -1)
+                     dtype=np.int64).reshape(n, NUM_LEGS)
+    hips = np.array([r.hip_angle_rad for r in recs], dtype=float).reshape(n, NUM_LEGS)
     return cycles, times, status, value, hips
 
 
@@ -425,8 +425,9 @@ class PoseEstimator:
         leg_fault (N, 6)). ``last_cycle``: the cycle seen before these (stale records are invalid); ``carry``: the
         gauge checks continue the streaming state (``_health``)."""
         n = cycles.shape[0]
-        status = np.asarray(status).reshape(n, -1)
-        value = np.asarray(value).reshape(n, -1)
+        slots = (-1,) if n else (np.shape(status)[-1] if np.ndim(status) == 2 else NUM_LEGS,)  # no rows: no -1
+        status = np.asarray(status).reshape(n, *slots)
+        value = np.asarray(value).reshape(n, *slots)
         if status.shape[1] < NUM_LEGS:  # fewer slaves: their legs have no sample
             pad = NUM_LEGS - status.shape[1]
             status = np.hstack([status, np.full((n, pad), int(SampleStatus.MISSING))])

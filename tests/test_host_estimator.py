@@ -243,7 +243,8 @@ def test_update_batch_in_chunks_of_one_to_seven_equals_update(bench, lost_after)
     bounds = np.cumsum([0] + [1 + k % 7 for k in range(len(records))])
     bounds = sorted(set(bounds[bounds < len(records)].tolist()) | {flicker + 1}) + [len(records)]
     for parts in ([whole.update_batch(*records_to_arrays(records))],
-                  [chunked.update_batch(*records_to_arrays(records[a:b])) for a, b in zip(bounds, bounds[1:])]):
+                  [chunked.update_batch(*records_to_arrays(records[a:b]))  # and an empty chunk at the start
+                   for a, b in [(0, 0)] + list(zip(bounds, bounds[1:]))]):
         for name in ("cycle", "leg_valid", "support", "stride", "valid"):
             assert np.array_equal(s[name], np.concatenate([getattr(b, name) for b in parts])), name
         for name in ("rho_rms_m", "roll_rad", "yaw_rad", "height_m", "position_m"):

@@ -428,7 +428,7 @@ class VirtualRobot:
 
     def sampler(self, table_step_s: float = DEFAULT_TABLE_STEP_S, tables=None) -> RobotSampler:
         """The scalar sampler; ``tables``: its strain tables as an earlier sampler's ``tables`` gave them (a cache's
-        copy, legnet/analysis/calibration_cache.py), instead of solving them again."""
+        copy, legnet/cache.py), instead of solving them again."""
         return RobotSampler(self, table_step_s, tables)
 
 

@@ -17,7 +17,8 @@ import numpy as np
 
 from protocol.coding import PREAMBLE_BYTE, Control, lookup_symbol
 from protocol.identity import LOCK_HOLD_CYCLES, LOCK_SYNCS, seq_dewhitening
-from protocol.frames import SEQ_MODULUS, SampleStatus, encode_mgmt_reply, encode_sample, pattern_mode_value
+from protocol.frames import (SEQ_MODULUS, STATUS_BY_VALUE, SampleStatus, encode_mgmt_reply, encode_sample,
+                             pattern_mode_value)
 from protocol.mgmt import (
     BROADCAST,
     N_CAL_REGISTERS,
@@ -41,6 +42,7 @@ DEFAULT_FIRMWARE_ID = 0x4C01  # 'L', model version 1
 _SYNC_BYTE = int(Control.SYNC)
 # plain ints for the per-cycle path (IntEnum members hash and compare more slowly)
 _MODE, _SLOT, _GAIN, _OFFSET, _STATUS, _CALIBRATED = (int(r) for r in (Reg.MODE, Reg.SLOT, Reg.ADC_GAIN, Reg.ADC_OFFSET, Reg.STATUS, Reg.CALIBRATED))
+_STATUS_SATURATED = 0x04  # STATUS bit 2: the last sample saturated (protocol/mgmt.py Reg.STATUS)
 _RUN, _TEST_PATTERN = int(Mode.RUN), int(Mode.TEST_PATTERN)
 
 
@@ -267,7 +269,7 @@ class SlaveFirmware:
         regs = self.registers
         status, value = self.adc.convert(self.strain.strain_ue(t), regs[_GAIN], regs[_OFFSET])
         self._stuck = (status, value)
-        regs[_STATUS] = 4 if status is _SAT_LOW or status is _SAT_HIGH else 0
+        regs[_STATUS] = _STATUS_SATURATED if status is _SAT_LOW or status is _SAT_HIGH else 0
         self.latch_log.append((t, status, value))
         self.assembler.need_idle = False  # RequestAssembler.feed(None) with an empty buffer
         self.deaf_until_ns = t + self._deaf_delay
@@ -341,11 +343,11 @@ class SlaveFirmware:
         self._last_char_t = int(plan.t_end[-1])
         kept = []
         for j in range(max(0, k - self.latch_log.maxlen), k):
-            st = _STATUS_OF[plan.status[j]]
+            st = STATUS_BY_VALUE[plan.status[j]]
             kept.append((int(plan.t_latch[j]), st, int(plan.counts[j]) if st is _OK else None))
         self.latch_log.extend(kept)
         self._stuck = kept[-1][1:]
-        self.registers[_STATUS] = 4 if kept[-1][1] is _SAT_LOW or kept[-1][1] is _SAT_HIGH else 0
+        self.registers[_STATUS] = _STATUS_SATURATED if kept[-1][1] is _SAT_LOW or kept[-1][1] is _SAT_HIGH else 0
         self.adc.consume(k)
         self.assembler.need_idle = False
         self.deaf_until_ns = t_last + self._deaf_delay
@@ -461,7 +463,7 @@ class SlaveFirmware:
             else:
                 status, value = self.adc.convert(self.strain.strain_ue(t_latch), regs[_GAIN], regs[_OFFSET])
                 self._stuck = (status, value)
-            regs[_STATUS] = 4 if status is _SAT_LOW or status is _SAT_HIGH else 0
+            regs[_STATUS] = _STATUS_SATURATED if status is _SAT_LOW or status is _SAT_HIGH else 0
             sample = _encode_sample_cached(value, status, self._bits)
         elif mode == _TEST_PATTERN and seq is not None:
             if self.faults.stuck_sample and self._stuck is not None:
@@ -504,12 +506,10 @@ class SlaveFirmware:
         return frame
 
 
-_STATUS_OF = tuple(SampleStatus(i) for i in range(len(SampleStatus)))
-
 
 def _reply_table(bits: int) -> np.ndarray:
     """reply byte by (slave status, counts): what ``encode_sample`` sends for a one-character reply."""
-    table = np.zeros((5, 64), dtype=np.uint8)
+    table = np.zeros((int(SampleStatus.NOT_CALIBRATED) + 1, 64), dtype=np.uint8)  # the slave's statuses 0-4 (SPEC 7.2)
     for st in (SampleStatus.SAT_LOW, SampleStatus.SAT_HIGH, SampleStatus.ADC_FAULT, SampleStatus.NOT_CALIBRATED):
         table[int(st), :] = encode_sample(None, st, bits)[0]
     for v in range(1 << bits):

@@ -409,7 +409,7 @@ class RealtimeClock(Clock):
             self._direct[1].close()
             self._direct[0].close()
             self._direct = None
-            self._loop = None
+        self._loop = None
 
     def run(self, main):
         try:

@@ -377,7 +377,7 @@ class Master:
         """Up to batch_cycles ordinary cycles from cycle k in one step, on a virtual clock (issue 12): as many as end
         before anything else could run (another task, a timer), each one whose link (the virtual radio and every
         slave) plans it as ordinary: no management, nothing on air, no subscriber to hand records to. The same records
-        and state as cycle by cycle (tests/test_fast_paths.py, tests/test_stream_pins.py). Returns how many ran (0:
+        and state as cycle by cycle (tests/test_batch_cycles.py, tests/test_stream_pins.py). Returns how many ran (0:
         run cycle k the ordinary way)."""
         clock, params = self.clock, self.params
         if self._subscribers:

@@ -24,7 +24,10 @@ from legnet.master import START_LEAD_NS, Master, lead_in_ns
 from legnet.slaves import build_slaves
 from protocol.coding import undetected_symbol_error_probability
 from protocol.frames import SampleStatus
+from protocol.mgmt import Reg
 from protocol.schedule import CycleSchedule
+
+_SLOT_REGISTER = int(Reg.SLOT)  # where a slave answers (SPEC 6.7): the truth check finds the slave of a slot by it
 
 
 class RemoteSlaveNode:
@@ -120,7 +123,7 @@ class VirtualNetwork:
         ok = batch.status == int(SampleStatus.OK)
         checked = np.zeros(n, dtype=bool)
         for plan in planned.plans:
-            slot = plan.firmware.registers[3]
+            slot = plan.firmware.registers[_SLOT_REGISTER]
             if slot >= n or slot in self._remote_slots or checked[slot]:
                 continue
             checked[slot] = True
@@ -138,7 +141,7 @@ class VirtualNetwork:
         for slot, status in enumerate(record.status):
             if status is not SampleStatus.OK or slot in remote:  # a real slave's latched value is not known here
                 continue
-            fw = self.slaves[slot] if slot < len(self.slaves) and self.slaves[slot].registers[3] == slot else self._slave_in_slot(slot)
+            fw = self.slaves[slot] if slot < len(self.slaves) and self.slaves[slot].registers[_SLOT_REGISTER] == slot else self._slave_in_slot(slot)
             truth = fw.latch_log[-1] if fw is not None and fw.latch_log else None
             if truth is None or truth[0] != t or truth[2] != record.value[slot]:
                 self.undetected_errors += 1
@@ -155,7 +158,7 @@ class VirtualNetwork:
 
     def _slave_in_slot(self, slot: int):
         for fw in self.slaves:
-            if fw.registers[3] == slot:
+            if fw.registers[_SLOT_REGISTER] == slot:
                 return fw
         return None
 

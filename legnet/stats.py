@@ -48,22 +48,7 @@ class LatencyHistogram:
         self.total = 0
 
     def add(self, value: int) -> None:
-        v = int(value)
-        if self.count == 0:
-            self.min = self.max = v
-        elif v > self.max:
-            self.max = v
-        elif v < self.min:
-            self.min = v
-        self.count += 1
-        self.total += v
-        if v < _EXACT:
-            self.counts[v if v > 0 else 0] += 1
-        else:
-            if v > MAX_VALUE:
-                v = MAX_VALUE
-            e = v.bit_length() - SUB_BITS
-            self.counts[_HALF * e + (v >> e)] += 1
+        self.add_repeated(value, 1)
 
     def add_repeated(self, value: int, n: int) -> None:
         """``add(value)`` n times, in one step (a batch of cycles with the same lateness)."""

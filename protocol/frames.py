@@ -28,6 +28,9 @@ class SampleStatus(IntEnum):
     OVERRUN = 8  # the master did not send this cycle's sync on time (cycle skipped)
 
 
+# SampleStatus by its value, as a tuple (the batch paths turn arrays of values back into members: no Enum lookup)
+STATUS_BY_VALUE: tuple[SampleStatus, ...] = tuple(SampleStatus(i) for i in range(len(SampleStatus)))
+
 _STATUS_SYMBOL = {
     SampleStatus.SAT_LOW: Control.SAT_LOW,
     SampleStatus.SAT_HIGH: Control.SAT_HIGH,

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .frames import SampleStatus
+from .frames import STATUS_BY_VALUE, SampleStatus
 
 _NO_VALUE = 0xFFFF
 
@@ -37,8 +37,6 @@ class CycleRecord:
         return self.status[slot] == SampleStatus.OK
 
 
-_STATUS_OF = tuple(SampleStatus(i) for i in range(len(SampleStatus)))
-
 
 class RecordBatch:
     """K consecutive CycleRecords as arrays (issue 12: the master's batch of ordinary cycles on a virtual clock):
@@ -63,7 +61,7 @@ class RecordBatch:
 
     def records(self) -> list[CycleRecord]:
         if self._records is None:
-            status_of = _STATUS_OF
+            status_of = STATUS_BY_VALUE
             k0 = self.first_cycle
             self._records = [
                 CycleRecord(k0 + j, t, tuple(status_of[s] for s in st), tuple(None if v == _NO_VALUE else v for v in val),

@@ -139,3 +139,17 @@ def test_realtime_clock_measures_its_timer_and_spins_to_the_deadline():
     assert all(w >= t for t, w in woke)
     assert clock.precise_waits == 70 and clock.spun_ns > 0
     assert 0 <= clock.spin_ns <= 300_000
+
+
+@pytest.mark.parametrize("direct", [True, False])
+def test_realtime_clock_lets_go_of_its_loop_when_a_run_ends_and_runs_again(direct):
+    """close() (the end of run()) drops the finished loop and the timers with either wait; a second run() works."""
+    clock = RealtimeClock(direct=direct)
+
+    async def wait():
+        return await clock.sleep_until(time.monotonic_ns() + 2_000_000, precise=True)
+
+    for _ in range(2):
+        t = clock.run(wait)
+        assert t >= 0
+        assert clock._loop is None and clock._timer is None and clock._direct is None

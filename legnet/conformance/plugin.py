@@ -11,6 +11,7 @@ tests that ran before are kept as they were.
 from __future__ import annotations
 
 import json
+import sys
 
 import pytest
 
@@ -109,8 +110,6 @@ class _BoardThread:
         run_slaves(Config(), self.url, list(range(6)), parse_faults(self.faults), None, stop_flag=self._stop.is_set)
 
     def start(self):
-        import sys
-
         # two real-time loops in one process (the suite's tester and this board) take turns at the GIL: a thread that
         # does not block keeps it for the switch interval (5 ms by default, more than a 3.3 ms cycle), so the other
         # misses its deadline whenever the host is busy; 0.5 ms bounds that wait
@@ -119,8 +118,6 @@ class _BoardThread:
         self._thread.start()
 
     def stop(self):
-        import sys
-
         self._stop.set()
         self._thread.join(timeout=10)
         sys.setswitchinterval(self._switch)

@@ -217,7 +217,7 @@ class VirtualRadio:
         one reply, planned by its ``plan_ordinary_cycles``. Only on a clean medium (no bit errors, no hooks, nothing on
         air) and only if every node plans every cycle and nothing collides or is heard out of turn; else None and
         nothing has changed (the caller runs the cycles one by one). The same frames as K cycles of ``transmit`` and
-        ``advance`` (tests/test_fast_paths.py)."""
+        ``advance`` (tests/test_batch_cycles.py)."""
         if (not self._error_free or self.on_delivery is not None or self.on_frame is not None or self._pending
                 or not frames or int(t_start[0]) < self.now_ns):
             return None
@@ -257,9 +257,12 @@ class VirtualRadio:
             # no two replies overlap (transmit()'s test is strict: touching frames do not collide), all start after the
             # sync has ended and end before the port collects, and before the next sync; no other slave hears one
             # (each is deaf until its reply window closes, SPEC 5.6), and the port does
-            if (np.any(ordered[:, 1:] < ordered[:, :-1] + reply_air) or np.any(ordered[:, 0] < t_end) or np.any(ends > until)
-                    or (k > 1 and np.any(ends[:-1] > t_start[1:])) or np.any(ordered[:, -1] >= np.min(np.stack(deaf, axis=1), axis=1))
-                    or int(ordered[:, 0].min()) < me.deaf_until_ns):
+            overlap = np.any(ordered[:, 1:] < ordered[:, :-1] + reply_air)
+            before_sync_end = np.any(ordered[:, 0] < t_end)
+            after_collect = np.any(ends > until) or (k > 1 and np.any(ends[:-1] > t_start[1:]))
+            heard_by_a_slave = np.any(ordered[:, -1] >= np.min(np.stack(deaf, axis=1), axis=1))
+            port_deaf = int(ordered[:, 0].min()) < me.deaf_until_ns
+            if overlap or before_sync_end or after_collect or heard_by_a_slave or port_deaf:
                 return None
             reply_byte = np.stack(bytes_, axis=1)
         else:

@@ -124,3 +124,20 @@ def test_help_lists_every_verb_and_loads_no_verb_module():
     assert _loaded(result["modules"], HEAVY + ("numpy", "asyncio", "firmware_sim", "host", "protocol")) == []
     assert [m for m in result["modules"] if m.startswith("legnet.")] == \
         ["legnet.cli", "legnet.cli.examples", "legnet.cli.main", "legnet.cli.verbs"]
+
+
+@pytest.mark.parametrize("preset", [None, "3"])
+def test_the_legnet_process_runs_one_blas_thread_unless_the_user_chose(preset):
+    """`legnet` sets OPENBLAS_NUM_THREADS=1 for its own process before numpy loads (numpy's import started a BLAS thread
+    per core); a value the user set is kept, and a caller's main([...]) leaves its environment alone."""
+    code = ("import os, sys\nfrom legnet.cli.main import main\nsys.argv = ['legnet', '--version']\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "own = os.environ.get('OPENBLAS_NUM_THREADS')\nos.environ.pop('OPENBLAS_NUM_THREADS', None)\n"
+            "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+            "print(own, os.environ.get('OPENBLAS_NUM_THREADS'))")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if preset is not None:
+        env["OPENBLAS_NUM_THREADS"] = preset
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT, env=env)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == [preset or "1", "None"], out.stdout

@@ -140,4 +140,4 @@ def test_the_legnet_process_runs_one_blas_thread_unless_the_user_chose(preset):
         env["OPENBLAS_NUM_THREADS"] = preset
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT, env=env)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == [preset or "1", "None"], out.stdout
+    assert out.stdout.splitlines()[-1].split() == [preset or "1", "None"], out.stdout  # after two version lines

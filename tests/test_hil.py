@@ -450,7 +450,9 @@ def test_a_real_slave_inside_the_virtual_network():
     assert real["ok"] > 0.5 * s["cycles"]
     assert real["corrupt"] == 0 and real["late"] == 0
     assert real["missing"] <= remote["too_late"] + s["overruns"] + 2  # + the two lead-in cycles before the link settles
-    assert all(s["slaves"][str(i)]["ok"] > 0.8 * s["cycles"] and s["slaves"][str(i)]["corrupt"] == 0 for i in range(5))
+    # the five emulated slaves answer in every cycle that ran (an overrun is the host's, counted, not theirs)
+    ran = s["cycles"] - s["overruns"]
+    assert all(s["slaves"][str(i)]["ok"] > 0.8 * ran and s["slaves"][str(i)]["corrupt"] == 0 for i in range(5)), s["slaves"]
     assert s["undetected_errors"] == 0
     bad = subprocess.run(LEGNET + ["run", "--clock", "virtual", "--remote-slave", "5=tcp://127.0.0.1:1"],
                          capture_output=True, text=True, timeout=60)

@@ -14,6 +14,7 @@ MAX_SLAVES = 15  # 4-bit management address, 15 is broadcast (SPEC 6.2)
 # Transmitter key-up (RX->TX) of the assumed radio: 12 us (SPEC 1.4; link-budget.md, TR1000). Larger than the 10 us a reply
 # may be off in its window (guard/2 - reply_jitter), so a slave starts keying up this long before its slot (SPEC 5.3).
 TX_KEYUP_US = 12.0
+_AIRTIME_CACHE = 256  # frame lengths remembered per ProtocolParams (frames are a few characters; bounded whatever comes)
 
 
 @dataclass(frozen=True)
@@ -77,7 +78,14 @@ class ProtocolParams:
 
     def airtime_ns(self, n_chars: int) -> int:
         """Time on air of n_chars 8N1 characters, integer ns (rounded once, at the frame edge)."""
-        return round(n_chars * CHAR_BITS * self.bit_ns)
+        try:
+            return self.__dict__["_airtime"][n_chars]
+        except KeyError:  # exact Fraction arithmetic, remembered: every frame on a real-time link asks (issue 12)
+            table = self.__dict__.setdefault("_airtime", {})
+            ns = round(n_chars * CHAR_BITS * self.bit_ns)
+            if len(table) < _AIRTIME_CACHE:
+                table[n_chars] = ns
+            return ns
 
     @property
     def period(self) -> Fraction:

@@ -269,6 +269,38 @@ def test_conformance_over_a_python_can_virtual_bus():
     assert "12 passed" in out.stdout
 
 
+@pytest.mark.parametrize("grid_lag_s", [0.05, 0.0])
+def test_a_tester_stall_beside_an_in_process_board_keeps_the_syncs_on_the_grid(grid_lag_s):
+    """The conformance tester and the emulated board share this process (python-can's virtual bus): a stall of the
+    host delays both. With a grid lag (what the plugin gives an in-process board) the tester catches up with syncs
+    stamped on their grid slots, so the board sees no missed sync and answers the cycle; without one (any other
+    target) the cycles the stall passed are skipped and the first one after it is off the grid, as before."""
+    from legnet.conformance.driver import TargetDriver
+    from legnet.conformance.plugin import _BoardThread
+
+    url = f"can://virtual/stall-{grid_lag_s}"
+    board = _BoardThread(url, [])
+    board.start()
+    try:
+        t = TargetDriver(url, timeout_s=20, grid_lag_s=grid_lag_s)
+        try:
+            t.cycles(3)
+            k_next = t.k
+            time.sleep(0.02)  # the host stalls for six cycles (a loaded machine may add more: bounded by the lag)
+            after = t.cycle()
+            t.collect_late()
+            if grid_lag_s:
+                assert after.k == k_next and not after.off_grid
+                assert after.t_sync_ns == t.t0 + t.params.cycle_start_ns(after.k)  # stamped on its slot of the grid
+                assert all(after.replies.get(a) for a in t.ids), after.replies  # the board answered it
+            else:
+                assert after.k > k_next and after.off_grid  # skipped to the grid, the stall counted
+        finally:
+            t.close()
+    finally:
+        board.stop()
+
+
 def _run_master(link, duration):
     return subprocess.Popen(LEGNET + ["master", "--link", link, "--duration", str(duration), "--json", "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

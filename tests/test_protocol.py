@@ -313,3 +313,17 @@ def test_symbol_decoders_reject_ints_that_are_not_bytes(value):
     for decoder in (decode_symbol, lookup_symbol):
         with pytest.raises(ProtocolError):
             decoder(value)
+
+
+@pytest.mark.parametrize("baud", [1200, 50_000, 115_200, 999_983])
+def test_airtime_is_the_exact_8n1_time_rounded_once_for_every_frame_length(baud):
+    """airtime_ns remembers what it computed (every real-time frame asks): each length, asked twice and beyond the
+    remembered ones, is still round(n * 10 bits * 1e9 / baud) exactly."""
+    from fractions import Fraction
+
+    p = ProtocolParams(baud=baud)
+    for _ in range(2):
+        for n in range(300):
+            assert p.airtime_ns(n) == round(Fraction(n * CHAR_BITS * 10**9, baud)), n
+    assert ProtocolParams(baud=baud) == p  # the remembered table is no field: equality and hashing are the fields'
+    assert hash(ProtocolParams(baud=baud)) == hash(p)

@@ -80,8 +80,15 @@ SILENT_MIN_EXCHANGES = 2 * LOCK_HOLD_CYCLES
 
 class TargetDriver:
     def __init__(self, url: str, params: ProtocolParams | None = None, ids: list[int] | None = None,
-                 timeout_s: float = DEFAULT_TARGET_TIMEOUT_S):
+                 timeout_s: float = DEFAULT_TARGET_TIMEOUT_S, grid_lag_s: float = 0.0):
+        """``grid_lag_s``: on a timed link, how far this host may run behind the wall clock and still send its syncs
+        stamped on the cycle grid (0: a sync carries the time it went out). Only for a target on this host's own time
+        line that takes a frame by its stamp however late it comes, as the emulated board in this process does
+        (plugin ``--legnet-board``): a stall of the tester then delays frames instead of moving the syncs off the grid,
+        which the target would rightly see as missed syncs (SPEC 5.9, 6.3). An AVR harness stops honouring stamps
+        beyond its lag (boards/avr.py), a real unit never sees them: leave it 0 there."""
         self.url = url
+        self.grid_lag_ns = max(0, int(grid_lag_s * 1e9))
         self.params = params or ProtocolParams()
         self.schedule = CycleSchedule(self.params)
         self.spec = parse_link_url(url)
@@ -227,15 +234,20 @@ class TargetDriver:
         so that its SEQ is the one the slaves' lock expects at that moment (SPEC 5.9, see _seq_in_step)."""
         clock, link = self.clock, self.link
         deadline = self.t0 + self.params.cycle_start_ns(self.k)
-        now = clock.now_ns()
+        lag = self.grid_lag_ns if link.timed else 0
         self._off_grid = False
         if raw:  # garbage half a cycle before the sync: it ends (7 characters, 1.4 ms) before the sync starts
-            t_junk = await clock.sleep_until(deadline - int(self.schedule.period_ns // 2))
-            if t_junk > deadline - int(self.schedule.period_ns // 2) + 200_000:
+            t_junk_due = deadline - int(self.schedule.period_ns // 2)
+            t_junk = await clock.sleep_until(t_junk_due)
+            if t_junk - t_junk_due <= lag:
+                t_junk = t_junk_due  # stamped on the grid (grid_lag_s)
+            if t_junk > t_junk_due + 200_000:
                 self._off_grid = True  # the garbage went out late, too close to the sync: not the test it meant to be
             for junk in raw:
                 link.send(junk, t_junk)
         now = await clock.sleep_until(deadline, precise=True)
+        if now - deadline <= lag:
+            now = deadline  # stamped on the grid: the target takes the sync by its stamp (grid_lag_s)
         if now - deadline > self.schedule.period_ns / 4:
             self._off_grid = True  # so late that the slave may count a missed sync
         if build is not None:
@@ -245,7 +257,9 @@ class TargetDriver:
         # timed frames carry their own time, so waiting into the slack for them costs nothing and absorbs a host hiccup
         settle = int(0.6 * self.schedule.slack_ns) if link.timed else 0
         end = now + self.schedule.collect_ns + self.allowance_ns + link.latency_ns + settle
-        await clock.sleep_until(end, precise=True)  # stay on the grid: the next sync is due 0.36 ms later
+        # no spin here: the next sync's own wait is the precise one, and a wake-up late by less than the 0.36 ms left
+        # to it changes nothing (a spin would hold the GIL from an emulated board in this process)
+        await clock.sleep_until(end)
         return now, link.receive(clock.now_ns())
 
     def _seq_in_step(self, t_send: int) -> int:
@@ -275,6 +289,8 @@ class TargetDriver:
         so SEQ must stay in step with the grid. Returns how many cycles were skipped."""
         late = self.clock.now_ns() - (self.t0 + self.params.cycle_start_ns(self.k))
         if late <= self.schedule.period_ns / 4:  # a little late: send at once; the slave rounds the cycle count
+            return 0
+        if self.link.timed and late <= self.grid_lag_ns:  # behind, within the lag: catch up with syncs on the grid
             return 0
         n = int(-(-late // self.schedule.period_ns))
         self.k += n
@@ -347,8 +363,17 @@ class TargetDriver:
     def collect_late(self) -> None:
         """More cycles collect replies this host receives late (their own replies are discarded): one, or as many as
         the latest reply so far came late (an emulated board runs behind the wall clock), at most 10."""
+        for _ in range(self._cycles_behind()):  # sent behind the wall clock, cycles take no time: catch up first,
+            self.cycle()  # so that the cycles below wait for the late replies in earnest
         for _ in range(1 + self.max_late_cycles):
             self.cycle()
+
+    def _cycles_behind(self) -> int:
+        """How many cycles this host is behind the wall clock, catching up with syncs on the grid (grid_lag_s)."""
+        if self.virtual or self.avr or not self.grid_lag_ns or not self.link.timed:
+            return 0
+        late = self.clock.now_ns() - (self.t0 + self.params.cycle_start_ns(self.k))
+        return max(0, min(int(late // self.schedule.period_ns), int(self.grid_lag_ns // self.schedule.period_ns) + 1))
 
     # ---------------------------------------------------------------- management
     def request(self, req: Request, *, idle_before: int = 1, retries: int = 2) -> tuple[Response | None, list[CycleResult]]:

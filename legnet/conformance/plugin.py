@@ -16,6 +16,9 @@ import sys
 import pytest
 
 _RESULTS: list[dict] = []
+# how far behind the wall clock the tester may fall with an in-process board and still stamp its syncs on the grid:
+# 15 cycles, well inside the 64 cycles the driver keeps to file late replies in (and the 30 a management answer waits)
+IN_PROCESS_BOARD_GRID_LAG_S = 0.05
 _GONE_DURING: list[str] = []  # the test during which the target went away (at most one: every cycle after it fails)
 
 
@@ -55,7 +58,10 @@ def legnet_target(request):
         board.start()
     try:
         try:
-            driver = TargetDriver(url, timeout_s=request.config.getoption("--legnet-target-timeout"))
+            # the board in this process shares the tester's time line and CPU: a stall of this host delays both, so
+            # the tester stamps its syncs on the grid while it catches up (driver.py, grid_lag_s)
+            lag = IN_PROCESS_BOARD_GRID_LAG_S if board is not None and board_url == url else 0.0
+            driver = TargetDriver(url, timeout_s=request.config.getoption("--legnet-target-timeout"), grid_lag_s=lag)
         except TargetError as exc:  # nothing to test: one line, not one traceback per test
             path = request.config.getoption("--legnet-results")
             if path:

@@ -167,7 +167,7 @@ class SlaveFirmware:
         return Mode(self.registers[Reg.MODE])
 
     def _status_word(self) -> int:
-        return self.registers[Reg.CALIBRATED] | (int(self.adc.fault) << 1) | (self.registers[Reg.STATUS] & 4)
+        return self.registers[Reg.CALIBRATED] | (int(self.adc.fault) << 1) | (self.registers[Reg.STATUS] & _STATUS_SATURATED)
 
     def read_register(self, reg: int) -> tuple[Status, int]:
         if reg not in self.registers:

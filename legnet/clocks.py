@@ -265,6 +265,56 @@ class SpinBudget:
         return [window[min(len(window) - 1, int(q * len(window)))] for q in qs]
 
 
+# SCHED_FIFO priority of a real-time loop where the OS permits it: above every normal process (a busy one then cannot
+# delay a cycle by its time slice), below the kernel's own real-time threads (50) and what cyclictest and ros2_control
+# default to (80, 50). 0: no request. Measured (2-core VM, `legnet run` 10 s, two busy processes beside it): lateness
+# p99 3.2 ms and 185 overruns normal, 87 us and 5 overruns at SCHED_FIFO 10 (docs/notes/issue-12-session3.md).
+DEFAULT_RT_PRIORITY = 10
+
+
+class RealtimePriority:
+    """SCHED_FIFO at ``priority`` for the calling thread while a real-time loop runs, where the OS permits it (root,
+    CAP_SYS_NICE or an RLIMIT_RTPRIO of at least ``priority``); the thread's own policy back on ``release``. With
+    SCHED_RESET_ON_FORK, so processes started from the loop (a suite's pytest, a board) run at normal priority unless
+    they ask themselves. Not permitted, or not Linux: the loop runs at normal priority and ``summary`` says why. A
+    SCHED_FIFO thread is stopped by nothing but its own waits; the kernel's real-time throttling (95 % of each second
+    by default) keeps a loop that cannot keep up from taking a core for good."""
+
+    def __init__(self, priority: int = DEFAULT_RT_PRIORITY):
+        self.priority = int(priority)
+        self._saved: tuple[int, int] | None = None
+        self.why_not: str | None = None if self.priority else "off ([run] rt_priority = 0)"
+
+    def acquire(self) -> None:
+        if not self.priority or self._saved is not None:
+            return
+        if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+            self.why_not = "not available on this OS"
+            return
+        saved = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0), os.sched_param(self.priority))
+        except OSError as exc:  # not permitted: run as a normal thread
+            self.why_not = f"not permitted ({exc.strerror or exc})"
+            return
+        self._saved, self.why_not = saved, None
+
+    def release(self) -> None:
+        if self._saved is None:
+            return
+        policy, prio = self._saved
+        self._saved = None
+        try:
+            os.sched_setscheduler(0, policy, os.sched_param(prio))
+        except OSError:
+            pass  # lowering a thread's own priority is always permitted; nothing to do if the OS says otherwise
+
+    def summary(self) -> dict:
+        if self.why_not is None:
+            return {"policy": "SCHED_FIFO", "priority": self.priority}
+        return {"policy": "normal", "why": self.why_not}
+
+
 class RealtimeClock(Clock):
     """Link time = CLOCK_MONOTONIC. ``spin_us``: at most this early the timer is armed for a precise wake, the rest
     spun; how early exactly follows the timer's measured lateness (``SpinBudget``, aiming at precise wakes at most
@@ -274,8 +324,9 @@ class RealtimeClock(Clock):
     virtual = False
 
     def __init__(self, spin_us: float = 300.0, adaptive: bool = True, direct: bool = True,
-                 late_us: float = SpinBudget.ALLOWED_LATE_NS / 1e3):
+                 late_us: float = SpinBudget.ALLOWED_LATE_NS / 1e3, rt_priority: int = DEFAULT_RT_PRIORITY):
         self.spin = SpinBudget(int(spin_us * 1000), adaptive, int(late_us * 1000))
+        self.priority = RealtimePriority(rt_priority)  # held by the thread that runs the loop (``run``, ``hold_priority``)
         self.direct = direct  # block in epoll ourselves when nothing else could run first (see _sleep_direct)
         self._direct: tuple[_TimerFd, "select.epoll"] | None = None
         self.direct_waits = 0  # waits that took the direct path (no loop pass)
@@ -368,7 +419,7 @@ class RealtimeClock(Clock):
         late = self.spin.lateness_quantiles_ns()
         return {"us": self.spin_ns / 1e3, "cpu_pct": round(100 * self.spun_ns / 1e9 / max(wall_seconds, 1e-9), 2),
                 "timer_late_us": None if late is None else dict(zip(("p50", "p99", "p99.5"), (round(x / 1e3, 1) for x in late))),
-                "wakeups": self.wakeups, "direct_waits": self.direct_waits}
+                "wakeups": self.wakeups, "direct_waits": self.direct_waits, "scheduling": self.priority.summary()}
 
     async def sleep_until(self, t_ns: int, precise: bool = False) -> int:
         self._ensure_timer()
@@ -400,6 +451,7 @@ class RealtimeClock(Clock):
         return now
 
     def close(self) -> None:
+        self.priority.release()
         if self._timer is not None:
             if self._loop is not None and not self._loop.is_closed():
                 self._loop.remove_reader(self._timer.fd)
@@ -411,7 +463,12 @@ class RealtimeClock(Clock):
             self._direct = None
         self._loop = None
 
+    def hold_priority(self) -> None:
+        """The calling thread runs at the real-time priority (``RealtimePriority``) until ``close``."""
+        self.priority.acquire()
+
     def run(self, main):
+        self.hold_priority()
         try:
             return asyncio.run(main())
         finally:

@@ -43,6 +43,7 @@ class RunParams:
     spin_us: float = 300.0  # real-time clock: timer armed at most this early, then spin (realtime.md)
     spin_adaptive: bool = True  # size the spin from the timer's measured lateness (clocks.SpinBudget); false: always spin_us
     spin_late_us: float = 50.0  # the adaptive spin aims at cycle starts at most this late at p99 (issue 12); 0: cover the tail
+    rt_priority: int = 10  # clocks.DEFAULT_RT_PRIORITY: SCHED_FIFO of a real-time loop's thread where permitted; 0: never
 
     RANGES = {
         "seed": (0, 2**63 - 1),
@@ -51,6 +52,7 @@ class RunParams:
         "status_interval_s": (0.01, 3600.0),
         "spin_us": (0.0, 5000.0),
         "spin_late_us": (0.0, 5000.0),
+        "rt_priority": (0, 99),
     }
     CHOICES = {"clock": ("realtime", "virtual")}
 

@@ -153,3 +153,76 @@ def test_realtime_clock_lets_go_of_its_loop_when_a_run_ends_and_runs_again(direc
         t = clock.run(wait)
         assert t >= 0
         assert clock._loop is None and clock._timer is None and clock._direct is None
+
+
+def _sched_fifo_permitted() -> bool:
+    from legnet.clocks import RealtimePriority
+
+    probe = RealtimePriority(1)
+    probe.acquire()
+    probe.release()
+    return probe.why_not is None
+
+
+def _policy() -> tuple[int, int]:
+    import os
+
+    return os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0), os.sched_getparam(0).sched_priority
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "sched_setscheduler"), reason="no sched_setscheduler on this OS")
+def test_a_realtime_loop_runs_at_sched_fifo_where_permitted_and_gives_it_back():
+    """SCHED_FIFO for the loop's thread while it runs (a busy normal process cannot delay a cycle by its time slice),
+    the thread's own policy after; a process started from the loop runs normally (SCHED_RESET_ON_FORK)."""
+    import os
+    import subprocess
+    import sys
+
+    if not _sched_fifo_permitted():
+        pytest.skip("this user may not use SCHED_FIFO (not root, no CAP_SYS_NICE or RLIMIT_RTPRIO)")
+    before = _policy()
+    clock = RealtimeClock(rt_priority=7)
+
+    async def main():
+        child = subprocess.run([sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
+                               capture_output=True, text=True, check=True).stdout.strip()
+        await clock.sleep_until(clock.now_ns() + 1_000_000, precise=True)
+        return _policy(), int(child)
+
+    inside, child = clock.run(main)
+    assert inside == (os.SCHED_FIFO, 7)
+    assert child == os.SCHED_OTHER
+    assert _policy() == before
+    assert clock.spin_summary(1.0)["scheduling"] == {"policy": "SCHED_FIFO", "priority": 7}
+
+
+def test_a_realtime_loop_stays_normal_when_off_or_not_permitted(monkeypatch):
+    import os
+
+    before = _policy() if hasattr(os, "sched_getscheduler") else None
+    off = RealtimeClock(rt_priority=0)
+
+    async def main():
+        return _policy() if before is not None else None
+
+    assert off.run(main) == before
+    assert off.spin_summary(1.0)["scheduling"] == {"policy": "normal", "why": "off ([run] rt_priority = 0)"}
+
+    def refuse(*_):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse, raising=False)
+    monkeypatch.setattr(os, "SCHED_FIFO", 1, raising=False)
+    monkeypatch.setattr(os, "sched_getscheduler", lambda _: 0, raising=False)
+    monkeypatch.setattr(os, "sched_getparam", lambda _: os.sched_param(0) if hasattr(os, "sched_param") else None,
+                        raising=False)
+    refused = RealtimeClock()
+    assert refused.run(main) == before
+    assert refused.spin_summary(1.0)["scheduling"] == {"policy": "normal", "why": "not permitted (Operation not permitted)"}
+
+
+def test_the_configured_default_priority_is_the_clocks():
+    from legnet.clocks import DEFAULT_RT_PRIORITY
+    from legnet.config import RunParams
+
+    assert RunParams().rt_priority == DEFAULT_RT_PRIORITY > 0

@@ -29,6 +29,10 @@ def test_defaults_are_the_papers():
         ({"slaves": {"unit": {"2": {"calibrated": "yes"}}}}, "slaves.unit.2.calibrated"),
         ({"slaves": {"source": {"kind": "magic"}}}, "slaves.source.kind"),
         ({"adc": {"noise_ue_rms": -1}}, "adc.noise_ue_rms"),
+        ({"run": {"rt_priority": 100}}, "run.rt_priority"),
+        ({"run": {"rt_priority": -1}}, "run.rt_priority"),
+        ({"run": {"rt_priority": 1.5}}, "run.rt_priority"),
+        ({"run": {"rt_priority": "high"}}, "run.rt_priority"),
     ],
 )
 def test_bad_values_name_the_key(data, key):

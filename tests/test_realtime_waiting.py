@@ -222,3 +222,6 @@ def test_run_summary_says_how_the_real_time_clock_waited():
     assert s["cycles"] == 60 and s["undetected_errors"] == 0
     assert spin["wakeups"] <= 60 + LOCK_SYNCS  # one per cycle (the last cycle's collect) and the lead-in syncs
     assert 0 <= spin["direct_waits"] <= spin["wakeups"]
+    # how the loop's thread was scheduled: SCHED_FIFO 10 where this user may (clocks.RealtimePriority), else why not
+    assert spin["scheduling"] == {"policy": "SCHED_FIFO", "priority": 10} or (
+        spin["scheduling"]["policy"] == "normal" and spin["scheduling"]["why"].startswith("not permitted"))

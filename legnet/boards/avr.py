@@ -419,7 +419,7 @@ def run_avr_slaves(config: Config, url: str, ids: list[int], faults: list[str], 
     """`legnet slaves --avr`: one emulated ATmega328P per id behind the link; returns a summary."""
     fault, late_us = parse_avr_faults(faults)
     products = build(fault, late_us)
-    clock = RealtimeClock(config.run.spin_us)
+    clock = RealtimeClock(config.run.spin_us, rt_priority=config.run.rt_priority)
     adc = config.adc
 
     async def main():

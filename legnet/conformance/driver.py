@@ -124,6 +124,7 @@ class TargetDriver:
             self.warm_up()
         else:
             self.clock = RealtimeClock()
+            self.clock.hold_priority()  # this thread runs the cycles: SCHED_FIFO where permitted (clocks.py), until close
             self.loop = asyncio.new_event_loop()
             self.link = open_link(url, self.params, self.clock)
             try:

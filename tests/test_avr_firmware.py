@@ -252,6 +252,9 @@ def test_emulated_avr_boards_behind_a_link_answer_a_master_and_the_virtual_netwo
         # not answer gives none
         assert c["ok"] > 0.05 * ran and c["corrupt"] <= 0.02 * ran, (slot, c)
     assert summary["harness"]["frames_in"] > 0.25 * s["cycles"] and summary["harness"]["late_inputs"] >= 0
+    # the emulation is the board's real-time work: SCHED_FIFO one below the loops' 10 where this user may (boards/avr.py)
+    assert summary["harness"]["scheduling"] == {"policy": "SCHED_FIFO", "priority": 9} or (
+        summary["harness"]["scheduling"]["policy"] == "normal" and os.geteuid() != 0)
 
     port = _free_port()
     board = _board("--lag-us", "1100", "--ids", "5", "--link", f"tcp-listen://127.0.0.1:{port}")

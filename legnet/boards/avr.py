@@ -175,10 +175,12 @@ def front_end_uv(strain_ue: float) -> int:
 class AvrHarness:
     """One legnet-avr-board process and its record stream (the harness's header comment documents the records)."""
 
-    def __init__(self, build_: Build, eeproms: list[bytes], lag_us: int = DEFAULT_LAG_US):
+    def __init__(self, build_: Build, eeproms: list[bytes], lag_us: int = DEFAULT_LAG_US, rt_priority: int = 0):
         self.build = build_
         self.eeproms = eeproms
         self.lag_us = lag_us
+        self.rt_priority = rt_priority
+        self.scheduling: dict = {"policy": "normal", "why": "off ([run] rt_priority = 0)"}
         self.proc: asyncio.subprocess.Process | None = None
         self.t0_ns = 0
         self.stats: dict | None = None
@@ -190,6 +192,7 @@ class AvrHarness:
             args += ["--eeprom", ee.hex()]
         self.proc = await asyncio.create_subprocess_exec(*args, str(self.build.firmware), stdin=asyncio.subprocess.PIPE,
                                                          stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        self._raise_priority()
         try:
             head = await asyncio.wait_for(self.proc.stdout.readexactly(10), timeout)
         except (asyncio.IncompleteReadError, asyncio.TimeoutError):
@@ -200,6 +203,22 @@ class AvrHarness:
             await self.aclose()
             raise RuntimeError("legnet-avr-board: unexpected first record")
         (self.t0_ns,) = struct.unpack_from("<q", head, 2)
+
+    def _raise_priority(self) -> None:
+        """The emulation is this board's real-time work: SCHED_FIFO one below the link side's loop where permitted,
+        else a master at SCHED_FIFO on this host takes the CPU it needs to keep up. Measured behind `legnet master`
+        (SCHED_FIFO 10) with two busy processes beside: replies in their slots 0-197 of 900 per slot with the harness
+        normal, 171-572 with it at SCHED_FIFO 9 (idle: 663-760). It paces itself on the wall clock (about half a
+        core for six boards here); a host too slow to keep up gives it up to the kernel's real-time throttling."""
+        if not self.rt_priority:
+            return
+        prio = max(1, self.rt_priority - 1)
+        try:
+            os.sched_setscheduler(self.proc.pid, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0), os.sched_param(prio))
+        except (AttributeError, OSError) as exc:  # not Linux, or not permitted: a normal process
+            self.scheduling = {"policy": "normal", "why": f"not permitted ({getattr(exc, 'strerror', None) or exc})"}
+            return
+        self.scheduling = {"policy": "SCHED_FIFO", "priority": prio}
 
     def send_frame(self, t_start_ns: int, data: bytes) -> None:
         self.proc.stdin.write(b"F" + struct.pack("<qB", t_start_ns, len(data)) + data)
@@ -432,7 +451,7 @@ def run_avr_slaves(config: Config, url: str, ids: list[int], faults: list[str], 
             sp = config.slaves[a] if a < len(config.slaves) else config.slaves[-1]
             eeproms.append(eeprom_image(a, sp.calibrated, factory_offset_q4(adc, config.protocol.sample_bits),
                                         config.protocol.network_id))
-        harness = AvrHarness(products, eeproms, lag_us)
+        harness = AvrHarness(products, eeproms, lag_us, config.run.rt_priority)
         await harness.start()
         board = AvrBoard(link, harness, ids, [m.strain for m in models], adc.noise_ue_rms,
                          random.Random(f"{config.run.seed}/avr-noise"))
@@ -459,7 +478,7 @@ def run_avr_slaves(config: Config, url: str, ids: list[int], faults: list[str], 
             "firmware": products.firmware.name,
             "frames_in": board.frames_in,
             "replies": {str(a): n for a, n in board.replies.items()},
-            "harness": stats,
+            "harness": {**(stats or {}), "scheduling": harness.scheduling},
             "link": dict(link.counters),
         }
 

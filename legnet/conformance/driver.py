@@ -364,9 +364,10 @@ class TargetDriver:
     def collect_late(self) -> None:
         """More cycles collect replies this host receives late (their own replies are discarded): one, or as many as
         the latest reply so far came late (an emulated board runs behind the wall clock), at most 10."""
-        for _ in range(self._cycles_behind()):  # sent behind the wall clock, cycles take no time: catch up first,
-            self.cycle()  # so that the cycles below wait for the late replies in earnest
-        for _ in range(1 + self.max_late_cycles):
+        behind = self._cycles_behind()
+        for _ in range(behind):  # sent behind the wall clock, cycles take no time: catch up first, then wait as many
+            self.cycle()  # cycles again in earnest (the board behind this host answers a burst of syncs late)
+        for _ in range(1 + self.max_late_cycles + behind):
             self.cycle()
 
     def _cycles_behind(self) -> int:

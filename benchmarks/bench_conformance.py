@@ -24,20 +24,13 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_realtime import busy, load_text  # noqa: E402
+from bench_realtime import busy, load_text, unpack  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 BASELINE = "ae7224f"  # main before the tester stamped its syncs on the grid for the in-process board
 SUITE = ["-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "legnet.conformance",
          "--legnet-target", "can://virtual/bench", "--legnet-board", "can://virtual/bench"]
 
-
-def unpack(rev: str, into: Path) -> Path:
-    tree = into / f"legnet-{rev}"
-    tree.mkdir()
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
-    return tree
 
 
 def run_suite(tree: Path) -> tuple[bool, int, float, float]:

@@ -70,10 +70,14 @@ def one_run(tree: Path, duration: float, env: dict, pose: bool = True, extra_con
 
 
 def unpack(rev: str, into: Path) -> Path:
+    """Revision ``rev`` of this repository as a tree under ``into`` (`git archive`); one line and exit if it is not one."""
     tree = into / f"legnet-{rev}"
     tree.mkdir()
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True)
+    if archive.returncode != 0:
+        why = (archive.stderr.decode(errors="replace").strip().splitlines() or ["git archive failed"])[-1]
+        raise SystemExit(f"{Path(sys.argv[0]).name}: --baseline {rev}: not a revision of this repository ({why})")
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive.stdout, check=True)
     return tree
 
 

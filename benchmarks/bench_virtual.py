@@ -30,6 +30,9 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_realtime import unpack  # noqa: E402  (an older revision, unpacked with `git archive`)
+
 ROOT = Path(__file__).resolve().parent.parent
 BASELINE = "6aede50"  # main before the batches of ordinary cycles (9894d2a: before any optimisation of issue 12)
 
@@ -66,13 +69,6 @@ def _protocol_version(tree: Path) -> str:
     m = re.search(r"^PROTOCOL_VERSION = \((\d+), (\d+)\)", (tree / "protocol" / "mgmt.py").read_text(), re.M)
     return f"{m.group(1)}.{m.group(2)}" if m else "?"
 
-
-def unpack(rev: str, into: Path) -> Path:
-    tree = into / f"legnet-{rev}"
-    tree.mkdir()
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
-    return tree
 
 
 # One default run (`legnet run --clock virtual --duration 0.01 --json --quiet`) in a fresh interpreter, split where the

@@ -280,8 +280,9 @@ class RealtimePriority:
     SCHED_FIFO thread is stopped by nothing but its own waits; the kernel's real-time throttling (95 % of each second
     by default) keeps a loop that cannot keep up from taking a core for good."""
 
-    def __init__(self, priority: int = DEFAULT_RT_PRIORITY):
+    def __init__(self, priority: int = DEFAULT_RT_PRIORITY, pid: int = 0):
         self.priority = int(priority)
+        self.pid = pid  # 0: the calling thread; else a process this one started (the AVR board's harness)
         self._saved: tuple[int, int] | None = None
         self.why_not: str | None = None if self.priority else "off ([run] rt_priority = 0)"
 
@@ -291,9 +292,10 @@ class RealtimePriority:
         if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
             self.why_not = "not available on this OS"
             return
-        saved = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        saved = (os.sched_getscheduler(self.pid), os.sched_getparam(self.pid).sched_priority)
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0), os.sched_param(self.priority))
+            os.sched_setscheduler(self.pid, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
+                                  os.sched_param(self.priority))
         except OSError as exc:  # not permitted: run as a normal thread
             self.why_not = f"not permitted ({exc.strerror or exc})"
             return
@@ -305,7 +307,7 @@ class RealtimePriority:
         policy, prio = self._saved
         self._saved = None
         try:
-            os.sched_setscheduler(0, policy, os.sched_param(prio))
+            os.sched_setscheduler(self.pid, policy, os.sched_param(prio))
         except OSError:
             pass  # lowering a thread's own priority is always permitted; nothing to do if the OS says otherwise
 
@@ -338,6 +340,12 @@ class RealtimeClock(Clock):
         self._order = 0
         self._loop: asyncio.AbstractEventLoop | None = None
         self.wakeups = 0
+
+    @classmethod
+    def for_run(cls, run) -> "RealtimeClock":
+        """The clock a ``[run]`` section (legnet.config.RunParams) configures: spin, adaptive spin, lateness aim and
+        real-time priority, the same for every role."""
+        return cls(run.spin_us, run.spin_adaptive, late_us=run.spin_late_us, rt_priority=run.rt_priority)
 
     def now_ns(self) -> int:
         return time.monotonic_ns()

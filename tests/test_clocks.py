@@ -226,3 +226,10 @@ def test_the_configured_default_priority_is_the_clocks():
     from legnet.config import RunParams
 
     assert RunParams().rt_priority == DEFAULT_RT_PRIORITY > 0
+
+
+def test_every_role_gets_the_clock_its_run_section_configures():
+    from legnet.config import RunParams
+
+    c = RealtimeClock.for_run(RunParams(spin_us=120.0, spin_adaptive=False, spin_late_us=7.0, rt_priority=3))
+    assert (c.spin.ceiling_ns, c.spin.adaptive, c.spin.allowed_late_ns, c.priority.priority) == (120_000, False, 7_000, 3)

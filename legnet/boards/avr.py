@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import firmware_sim
-from legnet.clocks import RealtimeClock
+from legnet.clocks import RealtimeClock, RealtimePriority
 from legnet.config import Config
 from legnet.links import open_link
 from legnet.links.transport import TransportLink, arrivals
@@ -180,7 +180,7 @@ class AvrHarness:
         self.eeproms = eeproms
         self.lag_us = lag_us
         self.rt_priority = rt_priority
-        self.scheduling: dict = {"policy": "normal", "why": "off ([run] rt_priority = 0)"}
+        self.scheduling: dict = RealtimePriority(0).summary()
         self.proc: asyncio.subprocess.Process | None = None
         self.t0_ns = 0
         self.stats: dict | None = None
@@ -210,15 +210,9 @@ class AvrHarness:
         (SCHED_FIFO 10) with two busy processes beside: replies in their slots 0-197 of 900 per slot with the harness
         normal, 171-572 with it at SCHED_FIFO 9 (idle: 663-760). It paces itself on the wall clock (about half a
         core for six boards here); a host too slow to keep up gives it up to the kernel's real-time throttling."""
-        if not self.rt_priority:
-            return
-        prio = max(1, self.rt_priority - 1)
-        try:
-            os.sched_setscheduler(self.proc.pid, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0), os.sched_param(prio))
-        except (AttributeError, OSError) as exc:  # not Linux, or not permitted: a normal process
-            self.scheduling = {"policy": "normal", "why": f"not permitted ({getattr(exc, 'strerror', None) or exc})"}
-            return
-        self.scheduling = {"policy": "SCHED_FIFO", "priority": prio}
+        priority = RealtimePriority(max(1, self.rt_priority - 1) if self.rt_priority else 0, pid=self.proc.pid)
+        priority.acquire()  # never released: the process ends with the board
+        self.scheduling = priority.summary()
 
     def send_frame(self, t_start_ns: int, data: bytes) -> None:
         self.proc.stdin.write(b"F" + struct.pack("<qB", t_start_ns, len(data)) + data)
@@ -438,7 +432,7 @@ def run_avr_slaves(config: Config, url: str, ids: list[int], faults: list[str], 
     """`legnet slaves --avr`: one emulated ATmega328P per id behind the link; returns a summary."""
     fault, late_us = parse_avr_faults(faults)
     products = build(fault, late_us)
-    clock = RealtimeClock(config.run.spin_us, rt_priority=config.run.rt_priority)
+    clock = RealtimeClock.for_run(config.run)
     adc = config.adc
 
     async def main():

@@ -47,7 +47,7 @@ def cmd_replay(args) -> int:
     records, source = recorded_records(rec, cfg)
     if not records:
         raise ConfigError(f"{args.file}: no cycle records and no frames to rebuild them from")
-    clock = VirtualClock() if args.fast else RealtimeClock(cfg.run.spin_us, rt_priority=cfg.run.rt_priority)
+    clock = VirtualClock() if args.fast else RealtimeClock.for_run(cfg.run)
     speed = None if args.fast else (args.speed or 1.0)
     consumers = []
     live = None

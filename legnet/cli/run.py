@@ -56,9 +56,7 @@ def cmd_run(args) -> int:
     from legnet.network import run_virtual_network
 
     cfg = config_from_args(args)
-    clock = VirtualClock() if cfg.run.clock == "virtual" else RealtimeClock(cfg.run.spin_us, cfg.run.spin_adaptive,
-                                                                                 late_us=cfg.run.spin_late_us,
-                                                                                 rt_priority=cfg.run.rt_priority)
+    clock = VirtualClock() if cfg.run.clock == "virtual" else RealtimeClock.for_run(cfg.run)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
     remote = {}
     for item in getattr(args, "remote_slave", None) or []:

@@ -127,6 +127,8 @@ class TargetDriver:
             self.clock.hold_priority()  # this thread runs the cycles: SCHED_FIFO where permitted (clocks.py), until close
             self.loop = asyncio.new_event_loop()
             self.link = open_link(url, self.params, self.clock)
+            if not self.link.timed:  # a raw link carries no time: a sync is always at the moment it goes out
+                self.grid_lag_ns = 0
             try:
                 self.loop.run_until_complete(self._start(timeout_s))
                 self.allowance_ns = self.link.allowance_ns
@@ -235,7 +237,7 @@ class TargetDriver:
         so that its SEQ is the one the slaves' lock expects at that moment (SPEC 5.9, see _seq_in_step)."""
         clock, link = self.clock, self.link
         deadline = self.t0 + self.params.cycle_start_ns(self.k)
-        lag = self.grid_lag_ns if link.timed else 0
+        lag = self.grid_lag_ns
         self._off_grid = False
         if raw:  # garbage half a cycle before the sync: it ends (7 characters, 1.4 ms) before the sync starts
             t_junk_due = deadline - int(self.schedule.period_ns // 2)
@@ -288,11 +290,9 @@ class TargetDriver:
         """If this host fell behind the cycle grid (the suite paused between tests, or the host stalled), skip the
         cycles that are past, as a master skips overruns (SPEC 8.1): the slaves' lock counts cycles by time (SPEC 5.9),
         so SEQ must stay in step with the grid. Returns how many cycles were skipped."""
-        late = self.clock.now_ns() - (self.t0 + self.params.cycle_start_ns(self.k))
-        if late <= self.schedule.period_ns / 4:  # a little late: send at once; the slave rounds the cycle count
-            return 0
-        if self.link.timed and late <= self.grid_lag_ns:  # behind, within the lag: catch up with syncs on the grid
-            return 0
+        late = self._behind_ns()
+        if late <= max(self.schedule.period_ns / 4, self.grid_lag_ns):
+            return 0  # a little late: send at once, the slave rounds the cycle count; within the lag: catch up on the grid
         n = int(-(-late // self.schedule.period_ns))
         self.k += n
         return n
@@ -363,19 +363,24 @@ class TargetDriver:
 
     def collect_late(self) -> None:
         """More cycles collect replies this host receives late (their own replies are discarded): one, or as many as
-        the latest reply so far came late (an emulated board runs behind the wall clock), at most 10."""
+        the latest reply so far came late (an emulated board runs behind the wall clock), at most 10; after catching
+        up on the grid (grid_lag_s), as many more as the cycles it was behind."""
         behind = self._cycles_behind()
         for _ in range(behind):  # sent behind the wall clock, cycles take no time: catch up first, then wait as many
             self.cycle()  # cycles again in earnest (the board behind this host answers a burst of syncs late)
         for _ in range(1 + self.max_late_cycles + behind):
             self.cycle()
 
+    def _behind_ns(self) -> int:
+        """How far the wall clock is past the next cycle's start (real links only)."""
+        return self.clock.now_ns() - (self.t0 + self.params.cycle_start_ns(self.k))
+
     def _cycles_behind(self) -> int:
         """How many cycles this host is behind the wall clock, catching up with syncs on the grid (grid_lag_s)."""
-        if self.virtual or self.avr or not self.grid_lag_ns or not self.link.timed:
+        if self.virtual or self.avr or not self.grid_lag_ns:
             return 0
-        late = self.clock.now_ns() - (self.t0 + self.params.cycle_start_ns(self.k))
-        return max(0, min(int(late // self.schedule.period_ns), int(self.grid_lag_ns // self.schedule.period_ns) + 1))
+        period = self.schedule.period_ns
+        return max(0, min(int(self._behind_ns() // period), int(self.grid_lag_ns // period) + 1))
 
     # ---------------------------------------------------------------- management
     def request(self, req: Request, *, idle_before: int = 1, retries: int = 2) -> tuple[Response | None, list[CycleResult]]:

@@ -32,7 +32,7 @@ class MasterCapture:
 def capture_master(url: str, seconds: float, config: Config | None = None) -> MasterCapture:
     """Six emulated slaves on ``url``: slave 1 dead (never answers), slave 3 babbling 120 us late, into slot 4."""
     config = config or Config()
-    clock = RealtimeClock(config.run.spin_us, rt_priority=config.run.rt_priority)
+    clock = RealtimeClock.for_run(config.run)
     cap = MasterCapture(config.protocol, seconds)
 
     async def main():

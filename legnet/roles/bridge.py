@@ -22,7 +22,7 @@ def recorded_sender(frame, sync_chars: int) -> str:
 def run_bridge(config: Config, url_a: str, url_b: str, duration_s: float | None, recorder=None, log=None) -> dict:
     """`legnet bridge A B`: every frame received on one link is sent on the other with its timing (its first bit's
     time is kept; the link paces it)."""
-    clock = RealtimeClock(config.run.spin_us, rt_priority=config.run.rt_priority)
+    clock = RealtimeClock.for_run(config.run)
 
     async def main():
         a = open_link(url_a, config.protocol, clock)

@@ -56,7 +56,7 @@ class MasterRun:
 
     def __init__(self, config: Config, url: str, recorder=None):
         self.config = config
-        self.clock = RealtimeClock(config.run.spin_us, rt_priority=config.run.rt_priority)
+        self.clock = RealtimeClock.for_run(config.run)
         self.url = url
         self.recorder = recorder
         self.gaps: list[dict] = []  # link outages: start and end cycle

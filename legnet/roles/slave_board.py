@@ -34,7 +34,7 @@ class SlaveBoard:
 def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, duration_s: float | None,
                log=None, stop_flag=None) -> dict:
     """`legnet slaves`: returns a summary (frames received, replies sent, link counters)."""
-    clock = RealtimeClock(config.run.spin_us, rt_priority=config.run.rt_priority)
+    clock = RealtimeClock.for_run(config.run)
 
     async def main():
         link = open_link(url, config.protocol, clock, node=ids[0])

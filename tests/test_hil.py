@@ -67,16 +67,22 @@ def test_conformance_in_process():
 
 
 def test_conformance_over_a_pty(tmp_path):
-    link = tmp_path / "slaves-pty"
-    board = start_slaves(f"pty://?link={link}")
-    try:
-        assert wait_for(link.exists), "legnet slaves made no pty"
-        rc, res = conformance(f"serial://{link}")
-        assert rc == 0, [r for r in res["results"] if r["verdict"] == "fail"]
-        margin = next(r["margin_us"] for r in res["results"] if r["clause"] == "5.4")
-        assert margin == pytest.approx(15.0)  # timed frames: the emulated slaves' own timing, exactly
-    finally:
-        stop(board)
+    # as over TCP below: the healthy board is a process on this shared host, and a stall of *its* process looks to the
+    # suite like a target fault (two fresh-clone runs on a VM running 2.5x slow throughout failed here, 2026-12-22),
+    # so it gets a second run with a fresh board if the first fails; a real defect fails both
+    for attempt in range(2):
+        link = tmp_path / f"slaves-pty-{attempt}"
+        board = start_slaves(f"pty://?link={link}")
+        try:
+            assert wait_for(link.exists), "legnet slaves made no pty"
+            rc, res = conformance(f"serial://{link}")
+        finally:
+            stop(board)
+        if rc == 0:
+            break
+    assert rc == 0, [r for r in res["results"] if r["verdict"] == "fail"]
+    margin = next(r["margin_us"] for r in res["results"] if r["clause"] == "5.4")
+    assert margin == pytest.approx(15.0)  # timed frames: the emulated slaves' own timing, exactly
 
 
 def test_conformance_over_tcp_and_every_fault_is_caught_by_its_clause():

@@ -217,22 +217,30 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(not os.path.exists(f"/proc/{os.getpid()}/task/{os.getpid()}/children"), reason="needs Linux /proc")
 def test_sigterm_to_legnet_conformance_stops_its_suite_too():
     """Before: SIGTERM (a supervisor, `timeout`) ended `legnet conformance` at once and left its pytest child running
-    against the target, orphaned. Now the suite is stopped as on Ctrl-C, and the exit status says SIGTERM (128 + 15)."""
-    proc = subprocess.Popen(LEGNET + ["conformance", "virtual://", "--json"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        assert wait_for(lambda: proc.poll() is not None or _children(proc.pid), timeout=60), "no suite started"
-        assert proc.poll() is None, proc.communicate()
-        suite = _children(proc.pid)
-        time.sleep(1.0)  # the suite is under way (imports, first test)
-        proc.send_signal(signal.SIGTERM)
-        proc.communicate(timeout=60)
-        assert proc.returncode == 128 + signal.SIGTERM, proc.returncode
-        assert wait_for(lambda: not any(_alive(c) for c in suite), timeout=30), f"suite {suite} left running"
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    against the target, orphaned. Now the suite is stopped as on Ctrl-C, and the exit status says SIGTERM (128 + 15).
+
+    The target is a TCP listener that accepts and never answers, with a target timeout far beyond the test: the suite
+    cannot finish on its own before the signal (against virtual:// it could, in about a second on an idle machine),
+    and the accepted connection shows that the suite is under way, with no sleep to guess it."""
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        server.settimeout(120)  # generous: the suite's imports on a loaded 2-core host
+        port = server.getsockname()[1]
+        proc = subprocess.Popen(LEGNET + ["conformance", f"tcp://127.0.0.1:{port}", "--timeout", "3600", "--json"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            conn, _ = server.accept()  # the suite's driver opened its link: the suite is running, and stays blocked
+            with conn:
+                assert proc.poll() is None, proc.communicate()
+                suite = _children(proc.pid)
+                assert suite, "no suite process under legnet conformance"
+                proc.send_signal(signal.SIGTERM)
+                proc.communicate(timeout=60)
+                assert proc.returncode == 128 + signal.SIGTERM, proc.returncode
+                assert wait_for(lambda: not any(_alive(c) for c in suite), timeout=30), f"suite {suite} left running"
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
 
 
 @pytest.mark.parametrize("side", ["board serves the pty", "suite serves the pty"])

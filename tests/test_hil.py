@@ -67,20 +67,17 @@ def test_conformance_in_process():
 
 
 def test_conformance_over_a_pty(tmp_path):
-    # as over TCP below: the healthy board is a process on this shared host, and a stall of *its* process looks to the
-    # suite like a target fault (two fresh-clone runs on a VM running 2.5x slow throughout failed here, 2026-12-22),
-    # so it gets a second run with a fresh board if the first fails; a real defect fails both
-    for attempt in range(2):
-        link = tmp_path / f"slaves-pty-{attempt}"
-        board = start_slaves(f"pty://?link={link}")
-        try:
-            assert wait_for(link.exists), "legnet slaves made no pty"
-            rc, res = conformance(f"serial://{link}")
-        finally:
-            stop(board)
-        if rc == 0:
-            break
-    assert rc == 0, [r for r in res["results"] if r["verdict"] == "fail"]
+    # one run, no second chance: a retry would hide an intermittent defect. A stall of the board's process of up to
+    # 10 cycles is tolerated by design (timed frames: a late reply is filed under its own cycle, driver.collect_late);
+    # a failure prints the board's own summary beside the failed clauses so it can be told from a target fault
+    link = tmp_path / "slaves-pty"
+    board = start_slaves(f"pty://?link={link}")
+    try:
+        assert wait_for(link.exists), "legnet slaves made no pty"
+        rc, res = conformance(f"serial://{link}")
+    finally:
+        board_out = stop(board)
+    assert rc == 0, ([r for r in res["results"] if r["verdict"] == "fail"], board_out)
     margin = next(r["margin_us"] for r in res["results"] if r["clause"] == "5.4")
     assert margin == pytest.approx(15.0)  # timed frames: the emulated slaves' own timing, exactly
 
@@ -96,23 +93,17 @@ def test_conformance_over_tcp_and_every_fault_is_caught_by_its_clause():
         "stuck-sample": {"7.5"},
     }
     for fault, clauses in expected.items():
-        # The healthy board is a Python process on this same shared host: a stall of *its* process (not the tester's,
-        # which the driver excuses) looks to the suite like a target fault, as it should for a real board. So the
-        # healthy target gets a second run if the first fails; a real defect fails every run, as the planted faults
-        # below do on their first.
-        for attempt in range(2 if fault is None else 1):
-            port = free_port()
-            board = start_slaves(f"tcp-listen://127.0.0.1:{port}", *(["--fault", fault] if fault else []))
-            try:
-                time.sleep(0.5)
-                rc, res = conformance(f"tcp://127.0.0.1:{port}")
-            finally:
-                stop(board)
-            if rc == 0:
-                break
+        # one run each, healthy board included: no retry (it would hide an intermittent defect); see the pty test
+        port = free_port()
+        board = start_slaves(f"tcp-listen://127.0.0.1:{port}", *(["--fault", fault] if fault else []))
+        try:
+            time.sleep(0.5)
+            rc, res = conformance(f"tcp://127.0.0.1:{port}")
+        finally:
+            board_out = stop(board)
         failed = failed_clauses(res)
         if fault is None:
-            assert rc == 0 and not failed, res
+            assert rc == 0 and not failed, (res, board_out)
         else:
             assert rc != 0 and clauses <= failed, (fault, failed)
             detail = " ".join(r["detail"] for r in res["results"] if r["verdict"] == "fail")

@@ -12,7 +12,8 @@ The pipeline (``analyze_running`` runs it all):
    which squares the magnitude (4th-order roll-off, -6 dB at the design cutoff; estimation.md): the design cutoff is
    raised by Winter's two-pass correction so the combined response is -3 dB at 50 Hz, as a 50 Hz filter should be.
 2. ``force_minima``: the minima of the vertical force isolate strides; a stride (two steps, one per tripod) runs from
-   one minimum to the second next (seed 3.3, footnote 2).
+   one minimum to the second next (seed 3.3, footnote 2). A flight's "minimum" is its middle (the apex), found from
+   the flanks of the stance peaks on either side, never a filter ripple next to touchdown or lift-off.
 3. ``spectrum_criterion``: running only if the power spectrum of the vertical force peaks at twice the cycle
    frequency and the power within +-epsilon of that peak is more than 0.8 of the total (seed 3.3, after [16]).
 4. ``integrate_stride``: velocities and positions by integrating (F - m g) / m over each stride with the seed's
@@ -97,14 +98,76 @@ def lowpass_forces(force: np.ndarray, fs_hz: float, cutoff_hz: float = BUTTERWOR
 # 2. strides
 
 
+VALLEY_LEVEL = 0.25  # a valley's edges: where the force is a quarter of the way from the valley's floor to its peak
+VALLEY_CUTOFF_HZ = 20.0  # zero-phase low-pass of the force whose crossings place the valleys' middles
+EDGE_PEAK_RATIO = 0.95  # a stance peak at the record's first or last sample counts if this close to the other side's
+
+
+def _crossing(f: np.ndarray, i: int, level: float) -> float:
+    """Where the straight line between samples i and i + 1 of ``f`` crosses ``level`` (fractional index)."""
+    d = f[i + 1] - f[i]
+    return i + ((level - f[i]) / d if d != 0 else 0.5)
+
+
 def force_minima(f_z: np.ndarray, fs_hz: float, cycle_time_s: float) -> np.ndarray:
-    """Indices of the minima of the vertical force, one per step (two per stride, seed 3.3 and footnote 2). Minima
-    closer than 0.6 of a step (half a cycle) are one minimum; a flat minimum (flight, zero force) gives its middle."""
+    """Indices of the vertical force's minima, one per step (two per stride, seed 3.3 and footnote 2): the middle of
+    each valley between two stance peaks. A flight's force is zero throughout (and a low-pass filter puts ripples
+    next to touchdown and lift-off): its "minimum" is the middle of the flight, which for a symmetric gait is the
+    apex, where the COM's height is stationary and the neutral height belongs; without a flight it is the force's
+    minimum.
+
+    Found in two passes. (1) The valleys: the minima of the force smoothed by a zero-phase low-pass at the step
+    frequency 2 / t_c (two steps a cycle), which leaves one smooth dip per step, with no flat part or filter ripple
+    to land on; at most one per 0.6 of a step. (2) Each valley's middle, on the force low-passed again at
+    ``VALLEY_CUTOFF_HZ`` (zero phase, so that mains hum at 50 or 60 Hz, which the seed's 50 Hz filter passes at
+    -3 to -5 dB, is gone; a symmetric filter keeps a symmetric valley's middle where it is): in the step around it,
+    the stance peak on
+    either side (the largest force of each half), the floor (the smallest force between them), and the two instants
+    the force crosses ``VALLEY_LEVEL`` of the way from the floor to each peak, falling after the left peak and rising
+    before the right one (linear interpolation); the valley's middle is half way between them, rounded to a sample.
+    The crossings lie on the flanks of the stance peaks, where the force is steep, so noise and mains hum well below
+    a quarter of the peak move them little, and by symmetry the middle is exact for a symmetric gait whatever the
+    filter. A valley whose step is cut by either end of the record is left out unless the record ends on a stance peak
+    (``EDGE_PEAK_RATIO``): a cut flank would move that side's crossing."""
     f_z = np.asarray(f_z, dtype=float)
-    step = 0.5 * cycle_time_s * fs_hz
-    span = float(np.ptp(f_z)) if f_z.size else 0.0
-    idx, _ = signal.find_peaks(-f_z, distance=max(1, int(0.6 * step)), prominence=0.1 * span if span > 0 else None)
-    return idx
+    n = f_z.size
+    step = 0.5 * cycle_time_s * fs_hz  # samples
+    if n < 3 or not np.ptp(f_z) > 0:
+        return np.zeros(0, dtype=int)
+    step_hz = 2.0 / cycle_time_s
+    if step_hz < 0.45 * fs_hz:
+        sos = signal.butter(BUTTERWORTH_ORDER, step_hz, btype="low", fs=fs_hz, output="sos")
+        smooth = signal.sosfiltfilt(sos, f_z, padtype="odd", padlen=min(n - 1, int(math.ceil(2 * step))))
+    else:
+        smooth = f_z
+    coarse, _ = signal.find_peaks(-smooth, distance=max(1, int(0.6 * step)))
+    if VALLEY_CUTOFF_HZ < 0.45 * fs_hz:  # the crossings on a copy without mains hum (50 or 60 Hz pass the 50 Hz filter)
+        sos = signal.butter(BUTTERWORTH_ORDER, VALLEY_CUTOFF_HZ, btype="low", fs=fs_hz, output="sos")
+        f_z = signal.sosfiltfilt(sos, f_z, padtype="odd", padlen=min(n - 1, int(math.ceil(3 * fs_hz / VALLEY_CUTOFF_HZ))))
+    half = int(round(0.5 * step))
+    out = []
+    for v in coarse:
+        lo, hi = max(0, v - half), min(n - 1, v + half)
+        pl = lo + int(np.argmax(f_z[lo:v + 1]))
+        pr = v + int(np.argmax(f_z[v:hi + 1]))
+        if pr - pl < 2:
+            continue
+        # a step cut by the record's end has its peak there only if the record ends on it: a peak at the edge lower
+        # than the other side's is a flank, which would move the crossing; such a valley is left out
+        if (pl == 0 and f_z[pl] < EDGE_PEAK_RATIO * f_z[pr]) or (pr == n - 1 and f_z[pr] < EDGE_PEAK_RATIO * f_z[pl]):
+            continue
+        floor = float(np.min(f_z[pl:pr + 1]))
+        level_l = floor + VALLEY_LEVEL * (f_z[pl] - floor)
+        level_r = floor + VALLEY_LEVEL * (f_z[pr] - floor)
+        below_l = np.flatnonzero(f_z[pl:pr + 1] < level_l)
+        below_r = np.flatnonzero(f_z[pl:pr + 1] < level_r)
+        if not below_l.size or not below_r.size:  # a plateau: no valley between these peaks
+            out.append(v)
+            continue
+        t_l = _crossing(f_z, pl + int(below_l[0]) - 1, level_l)
+        t_r = _crossing(f_z, pl + int(below_r[-1]), level_r)
+        out.append(int(round(0.5 * (t_l + t_r))))
+    return np.asarray(sorted(set(out)), dtype=int)
 
 
 def strides_from_minima(minima: np.ndarray) -> list[tuple[int, int, int]]:
@@ -470,12 +533,24 @@ class StepFit(NamedTuple):
                 "fell": self.fell}
 
 
+def minimum_pivot(y: np.ndarray, vz: np.ndarray, i0: int) -> float:
+    """The fore/aft position of the COM at its vertical minimum near sample ``i0`` (the sample of least height),
+    between samples: where z' crosses zero upwards in [i0 - 1, i0 + 1], y linearly interpolated there (y[i0] if it
+    does not). The pivot is below it (seed 3.4.1, footnote 4); taking the sample instead would put the pivot up to
+    half a sample's travel (0.5 mm at 1 m/s and 1 kHz) off, which biases kappa by up to 0.5 %."""
+    for j in (i0 - 1, i0):
+        if 0 <= j and j + 1 < len(vz) and vz[j] <= 0.0 < vz[j + 1]:
+            u = -vz[j] / (vz[j + 1] - vz[j])
+            return float(y[j] + u * (y[j + 1] - y[j]))
+    return float(y[i0])
+
+
 def fit_population(t_s: np.ndarray, y: np.ndarray, z: np.ndarray, vy: np.ndarray, vz: np.ndarray, f_y: np.ndarray,
-                   f_z: np.ndarray, mass_kg: float, dt_s: float):
-    """Fit and score one population (arrays (N,), y absolute; the pivot is y[0], under the vertical minimum):
-    Hooke fit, SLIP simulation from the state at the minimum, L1/L2 errors, cross-validation. Returns
-    (HookeFit, SlipTrajectory, PercentErrors, CrossValidation, data dict, slip dict)."""
-    pivot = float(y[0])
+                   f_z: np.ndarray, mass_kg: float, dt_s: float, pivot_y_m: float | None = None):
+    """Fit and score one population (arrays (N,), y absolute; the pivot at ``pivot_y_m``, default y[0], under the
+    vertical minimum): Hooke fit, SLIP simulation from the state at the minimum, L1/L2 errors, cross-validation.
+    Returns (HookeFit, SlipTrajectory, PercentErrors, CrossValidation, data dict, slip dict)."""
+    pivot = float(y[0]) if pivot_y_m is None else float(pivot_y_m)
     data = {"t": np.asarray(t_s) - t_s[0], "y": np.asarray(y) - pivot, "z": np.asarray(z), "vy": np.asarray(vy),
             "vz": np.asarray(vz), "f_y": np.asarray(f_y), "f_z": np.asarray(f_z)}
     fit = fit_hooke(data["y"], data["z"], data["f_y"], data["f_z"])
@@ -531,7 +606,7 @@ def analyze_running(f_z: np.ndarray, f_y: np.ndarray, fs_hz: float, mass_kg: flo
             p = slice(i0, i1 + 1)
             fit, sim, errors, cross, data, slip = fit_population(
                 kin.t_s[p], kin.y_m[p], kin.z_m[p], kin.vy_mps[p], kin.vz_mps[p], kin.f_y_n[p], kin.f_z_n[p],
-                mass_kg, dt)
+                mass_kg, dt, minimum_pivot(kin.y_m, kin.vz_mps, i0))
             if not (fit.kappa_n_per_m > 0 and fit.q_r0_m > 0):
                 skipped.append((k, which, f"fit gives kappa {fit.kappa_n_per_m:.4g} N/m, q_r0 {fit.q_r0_m:.4g} m"))
                 continue
@@ -574,7 +649,7 @@ def analyze_kinematics(t_s: np.ndarray, y_m: np.ndarray, z_m: np.ndarray, mass_k
                 continue
             p = slice(pop[0], pop[1] + 1)
             fit, sim, errors, cross, data, slip = fit_population(t_s[p], y[p], z[p], vy[p], vz[p], f_y[p], f_z[p],
-                                                                 mass_kg, dt)
+                                                                 mass_kg, dt, minimum_pivot(y, vz, pop[0]))
             if not (fit.kappa_n_per_m > 0 and fit.q_r0_m > 0):
                 skipped.append((k, which, f"fit gives kappa {fit.kappa_n_per_m:.4g} N/m, q_r0 {fit.q_r0_m:.4g} m"))
                 continue

@@ -52,6 +52,12 @@ def test_butterworth_is_minus_3_db_at_50_hz_after_both_passes():
     sos = signal.butter(2, 50.0, fs=1000.0, output="sos")
     assert abs(_gain(lambda x: signal.sosfiltfilt(sos, x), 50.0) - 0.5) < 0.01
     assert 60.0 < slip.two_pass_cutoff_hz(50.0, 1000.0) < 65.0
+    # the reference gives the design cutoff the filter has
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "slip.md").read_text()
+    assert f"raised to {slip.two_pass_cutoff_hz(50.0, 1000.0):.2f} Hz at 1 kHz" in doc
+    assert f"{slip.two_pass_cutoff_hz(50.0, 300.0):.2f} Hz at 300 Hz" in doc
 
 
 def test_filter_has_no_phase_lag_and_keeps_the_ends():
@@ -73,6 +79,136 @@ def test_force_minima_one_per_step_and_strides_of_two_steps():
     assert np.max(np.abs(t[minima] - expected)) < 0.01
     strides = slip.strides_from_minima(minima)
     assert strides == [(minima[i], minima[i + 1], minima[i + 2]) for i in (0, 2, 4, 6, 8)]
+
+
+# An exact SLIP of its own, independent of host/slip.py and firmware_sim/slipworld.py: a point mass on a massless
+# spring leg (Cartesian stance about the toe, from touchdown at a fixed leg angle to the return to rest length),
+# ballistic flights between, the touchdown horizontal speed solved so that liftoff mirrors touchdown (a periodic gait);
+# one step tiled over the record, the force sampled at 1 kHz from a time that is no apex.
+
+
+def _own_stance(m, k, q0, theta_td, vy, vz):
+    from scipy.integrate import solve_ivp
+
+    def rhs(_t, s):
+        q = math.hypot(s[0], s[1])
+        f = k * (q0 - q) / (m * q)
+        return s[2], s[3], f * s[0], f * s[1] - G
+
+    def lift(_t, s):
+        return math.hypot(s[0], s[1]) - q0
+
+    lift.terminal, lift.direction = True, 1.0
+    sol = solve_ivp(rhs, (0, 2.0), (-q0 * math.sin(theta_td), q0 * math.cos(theta_td), vy, vz), method="DOP853",
+                    rtol=1e-12, atol=1e-14, events=lift, dense_output=True)
+    t_lo = [t for t in sol.t_events[0] if t > 1e-6]
+    if not t_lo:
+        raise ValueError("no liftoff")
+    return sol, t_lo[0]
+
+
+def _own_exact_slip(m, k, q0, theta_td, flight_s, steps=14, fs=1000.0, phase_s=0.0123):
+    """(t, f_z, f_y, apex height, mean speed, cycle time, step time): apexes at t = j * step."""
+    from scipy.optimize import brentq
+
+    vz_td = -0.5 * G * flight_s
+
+    def asymmetry(vy):  # liftoff ahead of the toe by as much as touchdown was behind it: a symmetric stance
+        sol, t_lo = _own_stance(m, k, q0, theta_td, vy, vz_td)
+        return sol.sol(t_lo)[0] - q0 * math.sin(theta_td)
+
+    vys = np.linspace(0.1, 4.0, 79)
+    vals = []
+    for v in vys:
+        try:
+            vals.append(asymmetry(v))
+        except ValueError:
+            vals.append(np.nan)
+    vals = np.array(vals)
+    roots = np.flatnonzero(np.isfinite(vals[:-1]) & np.isfinite(vals[1:]) & (np.sign(vals[:-1]) != np.sign(vals[1:])))
+    vy = brentq(asymmetry, vys[roots[-1]], vys[roots[-1] + 1], xtol=1e-13)  # the fastest root: a bounce, not a vault
+    sol, t_stance = _own_stance(m, k, q0, theta_td, vy, vz_td)
+    step = t_stance + flight_s
+    t = phase_s + np.arange(int(steps * step * fs)) / fs
+    tau = np.mod(t, step) - 0.5 * flight_s  # time since touchdown; the apex is half a flight before it
+    f_z, f_y = np.zeros_like(t), np.zeros_like(t)
+    inside = (tau > 0) & (tau < t_stance)
+    y, z = sol.sol(tau[inside])[:2]
+    q = np.hypot(y, z)
+    f_y[inside], f_z[inside] = k * (q0 - q) * y / q, k * (q0 - q) * z / q
+    apex = q0 * math.cos(theta_td) + vz_td ** 2 / (2 * G)
+    return t, f_z, f_y, apex, (2 * q0 * math.sin(theta_td) + vy * flight_s) / step, 2 * step, step
+
+
+def _with_noise_and_hum(t, f, seed, hum_n):
+    """1 % white noise plus a 0.2 N floor (the seed's delta F ~ 0.01 F) and mains hum at 50 and 60 Hz."""
+    rng = np.random.default_rng(seed)
+    return (f + 0.01 * np.abs(f) * rng.standard_normal(t.size) + 0.2 * rng.standard_normal(t.size)
+            + hum_n * np.sin(2 * np.pi * 50 * t + 0.3) + hum_n * np.sin(2 * np.pi * 60 * t + 1.1))
+
+
+def _apex_offsets_ms(t, indices, step):
+    """Each index's time from the nearest apex (ms), and how many apexes lie inside the record."""
+    apexes = np.arange(0, int(t[-1] / step) + 2) * step
+    inside = apexes[(apexes > t[0]) & (apexes < t[-1])]
+    return np.array([1e3 * (t[i] - inside[np.argmin(np.abs(inside - t[i]))]) for i in indices]), inside.size
+
+
+# mass, stiffness, rest length, touchdown angle, flight: the seed's masses (7.83-11.94 kg) and stiffnesses around its
+# 6100 +- 940 N/m and beyond (3000-9000 N/m), flights 20-160 ms
+EXACT_CASES = [(11.9, 3000.0, 0.20, 0.35, 0.150), (11.94, 6100.0, 0.171, 0.30, 0.020),
+               (11.94, 6100.0, 0.171, 0.30, 0.097), (7.83, 9000.0, 0.17, 0.30, 0.060),
+               (9.47, 5000.0, 0.18, 0.35, 0.120), (11.12, 4000.0, 0.171, 0.30, 0.160),
+               (7.83, 4000.0, 0.171, 0.30, 0.100), (11.94, 9000.0, 0.171, 0.25, 0.040)]
+
+
+@pytest.mark.parametrize("m,k,q0,theta,flight", EXACT_CASES)
+def test_an_independent_exact_slip_with_flights_is_recovered(m, k, q0, theta, flight):
+    """Strides start at the apexes (the flights' middles), none dropped, and every step's fit is within 0.5 % of
+    kappa and 0.5 mm of q_r0 when the true neutral (apex) height is given."""
+    t, fz, fy, apex, speed, cycle, step = _own_exact_slip(m, k, q0, theta, flight)
+    a = slip.analyze_running(fz, fy, 1000.0, m, cycle, speed, apex, require_running=False)
+    starts = sorted({i for s in a.strides for i in (s[0], s[1], s[2])})
+    offsets, apexes = _apex_offsets_ms(t, starts, step)
+    assert np.all(np.abs(offsets) <= 1.0), offsets
+    assert len(a.strides) == (apexes - 1) // 2 and len(a.steps) == 2 * len(a.strides) and not a.skipped
+    kappa = np.array([s.kappa_n_per_m for s in a.steps])
+    q_r0 = np.array([s.q_r0_m for s in a.steps])
+    assert np.max(np.abs(kappa / k - 1)) <= 0.005, kappa
+    assert np.max(np.abs(q_r0 - q0)) <= 0.5e-3, q_r0
+
+
+@pytest.mark.parametrize("m,k,q0,theta,flight", [EXACT_CASES[0], EXACT_CASES[2], EXACT_CASES[3], EXACT_CASES[7]])
+def test_an_independent_exact_slip_through_noise_and_mains_hum(m, k, q0, theta, flight):
+    """The same with 1 % force noise and 5 N of hum at 50 and 60 Hz on both channels (the 50 Hz filter passes both):
+    no stride starts more than 3 ms from an apex, none is dropped, and the means over the steps are within 0.5 % and
+    0.5 mm (each step alone scatters by about 1 %, as 1 % noise makes it)."""
+    t, fz, fy, apex, speed, cycle, step = _own_exact_slip(m, k, q0, theta, flight, steps=24)
+    fz, fy = _with_noise_and_hum(t, fz, 1, 5.0), _with_noise_and_hum(t, fy, 2, 5.0)
+    a = slip.analyze_running(fz, fy, 1000.0, m, cycle, speed, apex, require_running=False)
+    offsets, apexes = _apex_offsets_ms(t, sorted({i for s in a.strides for i in s}), step)
+    assert np.all(np.abs(offsets) <= 3.0), offsets
+    assert len(a.strides) == (apexes - 1) // 2 and len(a.steps) == 2 * len(a.strides)
+    assert abs(np.mean([s.kappa_n_per_m for s in a.steps]) / k - 1) <= 0.005
+    assert abs(np.mean([s.q_r0_m for s in a.steps]) - q0) <= 0.5e-3
+
+
+@pytest.mark.parametrize("flight", [0.001, 0.005, 0.05, 0.2])
+@pytest.mark.parametrize("hum", [0.0, 10.0])
+def test_force_minima_are_the_flights_middles_never_a_filter_ripple(flight, hum):
+    """From almost no flight to 200 ms, after the 50 Hz filter (whose ripples next to touchdown and lift-off are
+    the force's smallest values in a long flight) and with up to 10 N of hum: one minimum per step, each within 3 ms
+    of the apex."""
+    t, fz, fy, apex, speed, cycle, step = _own_exact_slip(11.94, 6100.0, 0.171, 0.3, flight, steps=12)
+    f = slip.lowpass_forces(_with_noise_and_hum(t, fz, 3, hum), 1000.0)
+    minima = slip.force_minima(f, 1000.0, cycle)
+    offsets, apexes = _apex_offsets_ms(t, minima, step)
+    assert minima.size == apexes - 1 or minima.size == apexes  # the first apex lies 12 ms before the record starts
+    assert np.all(np.abs(offsets) <= 3.0), offsets
+    if flight >= 0.1:  # the filter's ripple is there, and it is not where the minimum is put
+        k = int(minima[3])
+        ripple = k - int(0.5 * step * 1000) + int(np.argmin(f[k - int(0.5 * step * 1000):k]))
+        assert abs(ripple - k) > 20
 
 
 # --- 3. spectrum ---------------------------------------------------------------------------------------------------

@@ -664,6 +664,13 @@ def analyze_kinematics(t_s: np.ndarray, y_m: np.ndarray, z_m: np.ndarray, mass_k
 # Table 1
 
 
+NOISE_FLOOR_RATIO_MAX = 0.5  # "well below": the seed's own Table 1 has noise floor / L1 error of 0.22-0.45 per X
+MIN_STEPS = 4  # fewer fitted steps than two strides make a mean and a standard deviation of little worth
+_CROSS_WHY = "no step's population has the 10 samples a cross-validation needs"
+_ERROR_WHY = "no step gave a finite error (every SLIP fell, or X has no range)"
+_FLOOR_WHY = "no step has a noise floor (it is defined for force-plate forces, not for a measured path)"
+
+
 def _mean_std(values) -> list[float]:
     v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
     if v.size == 0:
@@ -674,9 +681,11 @@ def _mean_std(values) -> list[float]:
 def table1(steps: Sequence[StepFit]) -> dict:
     """The seed's Table 1: mean and standard deviation over the steps of Delta_Lp, Delta_Lp,fit / Delta_Lp,cross,
     Delta_Lp,cross, std(Delta_Lp,cross) and the per-X errors, for p = 1, 2, with the mean noise floor; and the mean
-    and std of kappa and q_r0 (seed 3.4.2). Percentages ([mean, std] pairs)."""
+    and std of kappa and q_r0 (seed 3.4.2). Percentages ([mean, std] pairs). ``missing`` maps each cell without data
+    ("L2.cross", "noise_floor.vy", ...) to the reason."""
     out: dict = {"steps": len(steps), "kappa_N_per_m": _mean_std(s.kappa_n_per_m for s in steps),
                  "q_r0_m": _mean_std(s.q_r0_m for s in steps)}
+    missing = {}
     for p in ("L2", "L1"):
         e = [getattr(s.errors, f"l{p[1]}_avg") for s in steps]
         fit = [getattr(s.cross, f"l{p[1]}_fit") for s in steps]
@@ -686,27 +695,77 @@ def table1(steps: Sequence[StepFit]) -> dict:
                   "cross": _mean_std(cross), "cross_std": _mean_std(cstd)}
         for x in X_NAMES:
             out[p][x] = _mean_std(getattr(s.errors, f"l{p[1]}")[x] for s in steps)
+        for cell, v in out[p].items():
+            if not np.isfinite(v[0]):
+                missing[f"{p}.{cell}"] = _CROSS_WHY if cell in ("fit_over_cross", "cross", "cross_std") else _ERROR_WHY
     floors = {x: np.array([s.noise_floor[x] for s in steps], dtype=float) for x in X_NAMES}
     out["noise_floor"] = {x: float(np.mean(f[np.isfinite(f)])) if np.isfinite(f).any() else float("nan")
                           for x, f in floors.items()}
+    missing.update({f"noise_floor.{x}": _FLOOR_WHY for x, v in out["noise_floor"].items() if not np.isfinite(v)})
+    if not steps:
+        missing = {"all": "no step was fitted"}
+    out["missing"] = missing
+    return out
+
+
+def analysis_warnings(analysis: "RunningAnalysis", table: dict | None = None) -> list[str]:
+    """What makes a result weak, one sentence each: a trial that is not running (seed 3.3: such trials were dropped),
+    fewer than ``MIN_STEPS`` fitted steps, and a noise floor not well below the L1 errors (seed 3.4.1: "one would like
+    the noise floor to be well below the L1 fitting errors"; here: below ``NOISE_FLOOR_RATIO_MAX`` of the mean L1 error
+    of that X, the seed's own ratios being 0.22-0.45)."""
+    table = table1(analysis.steps) if table is None else table
+    out = []
+    sp = analysis.spectrum
+    if not sp.running:
+        out.append(f"the trial is not running ({sp.reason}): the seed fits running trials only")
+    n = len(analysis.steps)
+    if n < MIN_STEPS:
+        out.append(f"{n} step{'s' if n != 1 else ''} fitted, fewer than {MIN_STEPS} (two strides): the means and "
+                   f"standard deviations say little")
+    high = []
+    for x in X_NAMES:
+        floor, l1 = table["noise_floor"][x], table["L1"][x][0]
+        if np.isfinite(floor) and np.isfinite(l1) and floor >= NOISE_FLOOR_RATIO_MAX * l1:
+            high.append(f"{x} {floor:.3f} % vs {l1:.3f} %")
+    if high:
+        out.append(f"the noise floor is not well below the L1 errors (below {NOISE_FLOOR_RATIO_MAX} of them, seed 3.4.1): "
+                   + ", ".join(high) + "; the fit cannot tell these errors from the force plate's noise")
     return out
 
 
 def format_table1(table: dict) -> str:
-    """Table 1 as text, the seed's layout (percent; the seed's table prints fractions under a "(%)" header)."""
-    def pm(v):
-        return f"{v[0]:8.3f} ± {v[1]:<7.3f}"
+    """Table 1 as text, the seed's layout (percent; the seed's table prints fractions under a "(%)" header). A cell
+    without data reads "n/a [k]", note k below the table saying why."""
+    notes: list[str] = []
+    missing = table.get("missing", {})
 
-    lines = [f"SLIP fits to {table['steps']} steps: kappa = {table['kappa_N_per_m'][0]:.0f} ± "
-             f"{table['kappa_N_per_m'][1]:.0f} N/m, q_r0 = {table['q_r0_m'][0]:.4f} ± {table['q_r0_m'][1]:.4f} m", "",
+    def note(key):
+        why = missing.get(key) or missing.get("all", "no data")
+        if why not in notes:
+            notes.append(why)
+        return f"n/a [{notes.index(why) + 1}]"
+
+    def pm(v, key):
+        return f"{v[0]:8.3f} ± {v[1]:<7.3f}" if np.isfinite(v[0]) else f"{note(key):^18}"
+
+    def one(v, key):
+        return f"{v:.3f}" if np.isfinite(v) else note(key)
+
+    k, q = table["kappa_N_per_m"], table["q_r0_m"]
+    head = (f"kappa = {k[0]:.0f} ± {k[1]:.0f} N/m, q_r0 = {q[0]:.4f} ± {q[1]:.4f} m" if np.isfinite(k[0])
+            else f"kappa and q_r0: {note('all')}")
+    lines = [f"SLIP fits to {table['steps']} steps: {head}", "",
              f"{'(%)':<12}{'ΔLp':>18}{'ΔLp,fit/ΔLp,cross':>20}{'ΔLp,cross':>20}{'std(ΔLp,cross)':>20}"]
     for p in ("L2", "L1"):
         t = table[p]
-        lines.append(f"{p:<12}{pm(t['avg']):>18}{pm(t['fit_over_cross']):>20}{pm(t['cross']):>20}"
-                     f"{pm(t['cross_std']):>20}")
+        lines.append(f"{p:<12}{pm(t['avg'], p + '.avg'):>18}{pm(t['fit_over_cross'], p + '.fit_over_cross'):>20}"
+                     f"{pm(t['cross'], p + '.cross'):>20}{pm(t['cross_std'], p + '.cross_std'):>20}")
     lines += ["", f"{'(%)':<12}{'ΔyLp':>18}{'ΔzLp':>20}{'ΔẏLp':>20}{'ΔżLp':>20}"]
     for p in ("L2", "L1"):
-        lines.append(f"{p:<12}" + "".join(f"{pm(table[p][x]):>{18 if i == 0 else 20}}" for i, x in enumerate(X_NAMES)))
+        lines.append(f"{p:<12}" + "".join(f"{pm(table[p][x], f'{p}.{x}'):>{18 if i == 0 else 20}}"
+                                          for i, x in enumerate(X_NAMES)))
     nf = table["noise_floor"]
-    lines.append(f"{'noise floor':<12}" + "".join(f"{nf[x]:>{18 if i == 0 else 20}.3f}" for i, x in enumerate(X_NAMES)))
+    lines.append(f"{'noise floor':<12}" + "".join(f"{one(nf[x], f'noise_floor.{x}'):>{18 if i == 0 else 20}}"
+                                                  for i, x in enumerate(X_NAMES)))
+    lines += [f"[{i}] {why}" for i, why in enumerate(notes, start=1)]
     return "\n".join(lines)

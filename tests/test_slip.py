@@ -482,10 +482,17 @@ def test_legnet_slip_from_a_kinematic_recording_says_there_is_no_force_plate(tmp
                  "--json"]) == 0
     capsys.readouterr()
     code = main(["slip", "--from-legnet", str(rec), "--json"])
-    out = json.loads(capsys.readouterr().out)
-    assert code == (0 if out["legnet"]["steps"] else 1)
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
     assert out["forceplate"] is None and "kinematic robot" in out["forceplate_reason"]
     assert out["inputs"]["robot"] == "kinematic" and out["inputs"]["valid_pose_fraction"] > 0.3
+    # the default walk is no running: said on stderr and in the report, exit 1 unless --no-spectrum-check
+    assert not out["legnet"]["spectrum"]["running"] and code == 1
+    assert any("not running" in w for w in out["warnings"]) and "legnet: warning: LegNet fit: the trial is not " \
+        "running" in captured.err and "--no-spectrum-check" in captured.err.splitlines()[-1]
+    code = main(["slip", "--from-legnet", str(rec), "--json", "--no-spectrum-check"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == (0 if out["legnet"]["steps"] else 1) and any("not running" in w for w in out["warnings"])
     assert main(["slip", "--from-legnet", str(tmp_path / "none.mcap")]) == 2
 
 
@@ -522,3 +529,74 @@ def test_legnet_slip_on_the_virtual_plate_under_the_mujoco_robot(tmp_path, capsy
                  "--no-spectrum-check", "--json"]) == 0
     again = json.loads(capsys.readouterr().out)
     assert again["table1"]["kappa_N_per_m"][0] == pytest.approx(out["table1"]["kappa_N_per_m"][0], rel=1e-3)
+
+
+# --- warnings and cells without data -------------------------------------------------------------------------------
+
+def test_weak_results_are_warned_about(tmp_path, gait, capsys):
+    """Exact SLIP data fit so well that the plate's 1 % noise floor is above the L1 errors: warned (stderr and JSON);
+    a record of two strides: too few steps; a walk fitted with --no-spectrum-check: not running, exit 0."""
+    rec = sample_plate(gait.t_s, gait.f_z_n, gait.f_y_n, seed=1)
+    p = tmp_path / "plate.csv"
+    write_forceplate_csv(p, rec.t_s, rec.fz_n, rec.fy_n)
+    args = [str(p), "--mass", str(gait.mass_kg), "--cycle-time", str(gait.cycle_time_s), "--speed",
+            str(gait.mean_speed_mps), "--neutral-height", str(gait.z_m[0])]
+    assert main(["slip", *args, "--json"]) == 0
+    captured = capsys.readouterr()
+    warnings = json.loads(captured.out)["warnings"]
+    assert len(warnings) == 1 and "noise floor is not well below the L1 errors" in warnings[0]
+    assert captured.err == f"legnet: warning: {warnings[0]}\n"
+    # "well below" is below half the L1 error of each X (the seed's own Table 1: 0.22-0.45 of it)
+    a = slip.analyze_running(rec.fz_n, rec.fy_n, 1000.0, gait.mass_kg, gait.cycle_time_s, gait.mean_speed_mps,
+                             float(gait.z_m[0]))
+    table = slip.table1(a.steps)
+    table["noise_floor"] = {x: 0.45 * table["L1"][x][0] for x in slip.X_NAMES}
+    assert slip.analysis_warnings(a, table) == []
+    table["noise_floor"]["vz"] = 0.55 * table["L1"]["vz"][0]
+    (w,) = slip.analysis_warnings(a, table)
+    assert "vz" in w and "y " not in w
+    short = int(2.3 * gait.cycle_time_s * 1000)
+    write_forceplate_csv(p, rec.t_s[:short], rec.fz_n[:short], rec.fy_n[:short])
+    main(["slip", *args, "--json", "--no-spectrum-check"])
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["steps"]) < slip.MIN_STEPS and any("fewer than 4" in w for w in out["warnings"])
+    t, fz = _walk_forces()
+    write_forceplate_csv(p, t, fz, np.zeros_like(fz))
+    assert main(["slip", str(p), "--mass", "7.5", "--cycle-time", "1.2", "--speed", "0.2", "--no-spectrum-check",
+                 "--json"]) == 0
+    captured = capsys.readouterr()
+    assert any(w.startswith("the trial is not running") for w in json.loads(captured.out)["warnings"])
+    assert "legnet: warning: the trial is not running" in captured.err
+
+
+def test_a_table_cell_without_data_says_why(gait):
+    """No "nan ± nan": the kinematic path has no noise floor, short populations no cross-validation, no steps no
+    table; each such cell is "n/a [k]" with note k saying why, and JSON gets the reasons in table1.missing."""
+    a = slip.analyze_kinematics(gait.t_s, gait.y_m, gait.z_m, gait.mass_kg, gait.cycle_time_s, window_s=0.011)
+    table = slip.table1(a.steps)
+    text = slip.format_table1(table)
+    assert "nan" not in text.lower() and "n/a [1]" in text and "[1] no step has a noise floor" in text
+    assert set(table["missing"]) == {f"noise_floor.{x}" for x in slip.X_NAMES}
+    short = [s._replace(cross=slip.CrossValidation(0, *[float("nan")] * 6)) for s in a.steps]
+    text = slip.format_table1(slip.table1(short))
+    assert "nan" not in text.lower() and "10 samples a cross-validation needs" in text
+    empty = slip.format_table1(slip.table1([]))
+    assert "nan" not in empty.lower() and "no step was fitted" in empty
+
+
+def test_neutral_height_is_honoured_with_the_virtual_plate(monkeypatch, capsys):
+    """--virtual-plate takes the run's own neutral height unless --neutral-height is given (the world is stubbed
+    with the exact SLIP runner: what is tested is the option's path, not MuJoCo)."""
+    import legnet.analysis.slip as analysis
+
+    g = slip_running_gait(cycles=4)
+    rec = sample_plate(g.t_s, g.f_z_n, g.f_y_n, seed=2)
+    monkeypatch.setattr(analysis, "virtual_plate_run", lambda *a: (rec, g.mass_kg, g.mean_speed_mps, float(g.z_m[0])))
+    base = ["slip", "--virtual-plate", "--cycle-time", str(g.cycle_time_s), "--json"]
+    main(base)
+    run_own = json.loads(capsys.readouterr().out)
+    main([*base, "--neutral-height", "0.2"])
+    given = json.loads(capsys.readouterr().out)
+    assert run_own["inputs"]["neutral_height_m"] == pytest.approx(g.z_m[0]) and given["inputs"]["neutral_height_m"] == 0.2
+    assert abs(run_own["table1"]["q_r0_m"][0] - g.q_r0_m) < 1e-3 < abs(given["table1"]["q_r0_m"][0] - g.q_r0_m)
+    assert main([*base, "--neutral-height", "-1"]) == 2

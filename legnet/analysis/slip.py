@@ -42,10 +42,11 @@ def report(analysis: slipfit.RunningAnalysis, inputs: dict) -> dict:
     """The result of one analysis as plain data (JSON-ready apart from NaN, see ``finite_or_none``)."""
     steps = analysis.steps
     best, worst = best_and_worst([s.errors.l2_avg for s in steps])
+    table = slipfit.table1(steps)
     return {"inputs": inputs, "spectrum": analysis.spectrum._asdict(), "strides": len(analysis.strides),
-            "table1": slipfit.table1(steps), "steps": [s.summary() for s in steps],
+            "table1": table, "steps": [s.summary() for s in steps],
             "skipped": [{"stride": k, "minimum": m, "reason": r} for k, m, r in analysis.skipped],
-            "best_step": best, "worst_step": worst}
+            "best_step": best, "worst_step": worst, "warnings": slipfit.analysis_warnings(analysis, table)}
 
 
 def render(rep: dict) -> str:
@@ -58,8 +59,11 @@ def render(rep: dict) -> str:
                   f"{'stride':>6} {'min':>3} {'kappa N/m':>10} {'q_r0 m':>8} {'q_rl/q_r0':>9} {'ΔL2 %':>8} "
                   f"{'ΔL1 %':>8}"]
         for s in rep["steps"]:
+            err = [s[k]["avg"] for k in ("L2_percent", "L1_percent")]
+            err = [f"{e:>8.3f}" if e is not None and math.isfinite(e) else f"{'fell' if s['fell'] else 'n/a':>8}"
+                   for e in err]
             lines.append(f"{s['stride']:>6} {s['minimum']:>3} {s['kappa_N_per_m']:>10.0f} {s['q_r0_m']:>8.4f} "
-                         f"{s['q_rl_over_q_r0']:>9.3f} {s['L2_percent']['avg']:>8.3f} {s['L1_percent']['avg']:>8.3f}")
+                         f"{s['q_rl_over_q_r0']:>9.3f} {err[0]} {err[1]}")
     for s in rep["skipped"]:
         lines.append(f"skipped stride {s['stride']} minimum {s['minimum']}: {s['reason']}")
     return "\n".join(lines)
@@ -142,15 +146,28 @@ def analyze_forceplate(t_s, fz_n, fy_n, rate_hz: float, mass_kg: float, cycle_ti
     return analysis, report(analysis, inputs)
 
 
+def start_height(t_s, z_m, plate, cycle_time_s: float) -> float:
+    """The neutral height of a simulated run: the true COM height (``z_m`` at times ``t_s``) at the instants where
+    the analysis starts its steps (``host.slip.force_minima`` of the filtered plate force, the middles of the
+    flights or force valleys), averaged; the mean height when no step is found. The seed's integration constant is
+    the height at each stride's start (3.3); its 0.164 m is the real RHex's."""
+    f = slipfit.lowpass_forces(np.asarray(plate.fz_n, dtype=float), plate.rate_hz)
+    idx = slipfit.force_minima(f, plate.rate_hz, cycle_time_s)
+    z_m = np.asarray(z_m, dtype=float)
+    if not idx.size:
+        return float(np.mean(z_m))
+    return float(np.mean(np.interp(np.asarray(plate.t_s)[idx], np.asarray(t_s, dtype=float), z_m)))
+
+
 def virtual_plate_run(robot, physics, duration_s: float, seed: int):
     """A MuJoCo run (firmware_sim/physics) on the virtual force plate (firmware_sim/forceplate.py, seeded): the plate
     record and the integration constants the seed took from elsewhere: the mass (body and six legs), the mean forward
-    speed of the COM over the run (the seed timed the robot over the plates) and the mean COM height as the neutral
-    height (the seed's 0.164 m is the real RHex's). Returns (plate record, mass kg, speed m/s, neutral height m)."""
+    speed of the COM over the run (the seed timed the robot over the plates) and the neutral height, the true COM
+    height at the steps' starts (``start_height``). Returns (plate record, mass kg, speed m/s, neutral height m)."""
     from firmware_sim.forceplate import sample_plate
     from firmware_sim.physics import simulate
 
     traj = simulate(robot, physics, duration_s=duration_s, sample_hz=1000.0, seed=seed)
     plate = sample_plate(traj.truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], seed=seed)
     mass = robot.body_mass_kg + 6 * physics.leg_mass_kg
-    return plate, mass, traj.speed_mps, float(np.mean(traj.truth.com_m[:, 2]))
+    return plate, mass, traj.speed_mps, start_height(traj.truth.t_s, traj.truth.com_m[:, 2], plate, robot.cycle_time_s)

@@ -103,7 +103,7 @@ def legnet_path(rec, calibration=None):
 
 
 def world_forces(rec, cfg, duration_s: float):
-    """((t_s, f_z, f_y, mean speed, plate params, neutral height = the true mean body height), source) of the run's
+    """((t_s, f_z, f_y, mean speed, plate params, the true body height at t_s), source) of the run's
     summed ground force on the robot, or
     (None, None) for the kinematic robot (it computes no forces). From the recording's truth channel (the ground's
     force on each toe at every cycle's sampling instant, 300 Hz) when it has forces; else, for a MuJoCo recording, by
@@ -121,7 +121,7 @@ def world_forces(rec, cfg, duration_s: float):
         rate = 1.0 / float(np.median(np.diff(t)))
         # a plate sampled with the cycles: its anti-alias filter a third of the rate (100 Hz at 300 Hz)
         plate = ForcePlateParams(rate_hz=rate, bandwidth_hz=rate / 3)
-        return ((t, force[:, 2], force[:, 0], speed, plate, float(np.mean(pos[:, 2]))),
+        return ((t, force[:, 2], force[:, 0], speed, plate, pos[:, 2]),
                 f"the recording's truth channel {TRUTH_TOPIC} ({rate:.0f} Hz)")
     if getattr(cfg.robot, "model", "kinematic") != "mujoco":
         return None, None
@@ -129,13 +129,14 @@ def world_forces(rec, cfg, duration_s: float):
 
     traj = simulate(cfg.robot, cfg.physics, duration_s=max(duration_s, 1.0), sample_hz=1000.0, seed=cfg.run.seed)
     return ((traj.truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], traj.speed_mps, ForcePlateParams(),
-             float(np.mean(traj.truth.com_m[:, 2]))),
+             traj.truth.com_m[:, 2]),
             "the MuJoCo world re-run from the recording's configuration and seed (deterministic), 1 kHz")
 
 
-def compare_from_recording(rec, calibration=None, mass_kg=None, cycle_time_s=None):
+def compare_from_recording(rec, calibration=None, mass_kg=None, cycle_time_s=None, neutral_height_m=None):
     """The LegNet SLIP fit of a recording and, when the recording has contact forces, the force-plate fit of the
-    same run. Returns (report dict, the LegNet RunningAnalysis)."""
+    same run (its neutral height ``neutral_height_m``, else the true body height at its steps' starts). Returns
+    (report dict, the LegNet RunningAnalysis). The report's ``warnings`` are both fits', each saying which."""
     t, forward, height, cfg, valid_fraction, path_source = legnet_path(rec, calibration)
     mass = mass_kg or (cfg.robot.body_mass_kg + (6 * cfg.physics.leg_mass_kg
                                                  if getattr(cfg.robot, "model", "") == "mujoco" else 0.0))
@@ -154,8 +155,11 @@ def compare_from_recording(rec, calibration=None, mass_kg=None, cycle_time_s=Non
     if forces is not None:
         from firmware_sim.forceplate import sample_plate
 
-        t_w, fz, fy, speed, plate_params, neutral = forces
+        from legnet.analysis.slip import start_height
+
+        t_w, fz, fy, speed, plate_params, z_w = forces
         plate = sample_plate(t_w, fz, fy, plate_params, seed=cfg.run.seed)
+        neutral = start_height(t_w, z_w, plate, cycle) if neutral_height_m is None else neutral_height_m
         fp_analysis = slipfit.analyze_running(plate.fz_n, plate.fy_n, plate.rate_hz, mass, cycle, speed, neutral,
                                               require_running=False)
         fp_rep = report(fp_analysis, {"rate_hz": plate.rate_hz, "forward_speed_mps": speed,
@@ -165,6 +169,8 @@ def compare_from_recording(rec, calibration=None, mass_kg=None, cycle_time_s=Non
         out["difference"] = {"kappa_N_per_m": a["kappa_N_per_m"][0] - b["kappa_N_per_m"][0],
                              "q_r0_m": a["q_r0_m"][0] - b["q_r0_m"][0],
                              "L2_avg_percent": a["L2"]["avg"][0] - b["L2"]["avg"][0]}
+    out["warnings"] = [f"LegNet fit: {w}" for w in legnet_rep["warnings"]] + (
+        [f"force-plate fit: {w}" for w in out["forceplate"]["warnings"]] if out["forceplate"] else [])
     return out, analysis
 
 

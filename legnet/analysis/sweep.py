@@ -127,6 +127,10 @@ def _metrics_from_plate(t_s, fz, fy, mass_kg, cycle_time_s, speed_mps, neutral_h
     from host import slip as slipfit
 
     plate = sample_plate(t_s, fz, fy, seed=seed)
+    if isinstance(neutral_height_m, tuple):  # the true COM path (t, z): its height at the steps' starts
+        from legnet.analysis.slip import start_height
+
+        neutral_height_m = start_height(*neutral_height_m, plate, cycle_time_s)
     a = slipfit.analyze_running(plate.fz_n, plate.fy_n, plate.rate_hz, mass_kg, cycle_time_s, speed_mps,
                                 neutral_height_m, require_running=False)
     steps = [s for s in a.steps if keep_step is None or keep_step(s)]
@@ -203,7 +207,7 @@ def mujoco_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, d
     """One run of the MuJoCo RHex (firmware_sim/physics, issue 8) through the virtual force plate and the SLIP
     analysis. Unstable if it flips; steps are kept only where exactly one tripod is down at the vertical minimum
     (seed 3.5.1). The forward-speed constant is the run's mean COM speed (the seed timed the robot over the plates),
-    the neutral height the run's mean COM height (the seed's 0.164 m is the real RHex's)."""
+    the neutral height the run's true COM height at the steps' starts (the seed's 0.164 m is the real RHex's)."""
     from firmware_sim.physics import PhysicsParams, simulate
     from firmware_sim.robot import TRIPOD_OF_LEG, RobotParams
 
@@ -228,7 +232,7 @@ def mujoco_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, d
         return c.sum() == 3 and len(set(tripod[c])) == 1
 
     return _metrics_from_plate(truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], mass,
-                               robot.cycle_time_s, traj.speed_mps, float(np.mean(truth.com_m[:, 2])), seed,
+                               robot.cycle_time_s, traj.speed_mps, (truth.t_s, truth.com_m[:, 2]), seed,
                                keep_step=one_tripod_down, spectrum_check=options.get("spectrum_check", False))
 
 

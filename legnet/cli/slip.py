@@ -34,8 +34,11 @@ def _check_output(flag: str, path) -> None:
 
 
 def _emit(rep: dict, as_json: bool, render) -> None:
+    """The report on stdout (JSON or text), its warnings on stderr, one line each."""
     from legnet.analysis.slip import finite_or_none
 
+    for w in rep.get("warnings", []):
+        print(f"legnet: warning: {w}", file=sys.stderr)
     if as_json:
         json.dump(finite_or_none(rep), sys.stdout)
         sys.stdout.write("\n")
@@ -62,6 +65,7 @@ def cmd_slip(args) -> int:
 
 def _slip_csv(args) -> int:
     from host.forceplate import ForcePlateFormatError, read_forceplate_csv
+    from host.slip import NEUTRAL_HEIGHT_M
     from legnet.analysis.slip import analyze_forceplate, render, steps_plot
 
     mass = _positive("--mass", args.mass)
@@ -70,7 +74,7 @@ def _slip_csv(args) -> int:
     if speed is None or not math.isfinite(speed):
         raise ConfigError("--speed is required: the seed matches each stride's mean forward speed to the measured "
                           "average speed (section 3.3)")
-    _positive("--neutral-height", args.neutral_height)
+    neutral = _positive("--neutral-height", args.neutral_height, required=False)
     try:
         rec = read_forceplate_csv(args.file)
     except FileNotFoundError:
@@ -78,7 +82,8 @@ def _slip_csv(args) -> int:
     except ForcePlateFormatError as exc:
         raise ConfigError(str(exc)) from None
     analysis, rep = analyze_forceplate(rec.t_s, rec.fz_n, rec.fy_n, rec.rate_hz, mass, cycle, speed,
-                                       args.neutral_height, require_running=not args.no_spectrum_check)
+                                       NEUTRAL_HEIGHT_M if neutral is None else neutral,
+                                       require_running=not args.no_spectrum_check)
     rep["inputs"]["file"] = str(args.file)
     _emit(rep, args.json, render)
     if args.plot and analysis.steps:
@@ -102,7 +107,9 @@ def _slip_virtual_plate(args) -> int:
 
     cfg = config_from_args(args)
     duration = _positive("--duration", args.duration)
+    given = _positive("--neutral-height", args.neutral_height, required=False)
     plate, mass, speed, neutral = virtual_plate_run(cfg.robot, cfg.physics, duration, cfg.run.seed)
+    neutral = neutral if given is None else given
     if args.plate_csv:
         write_forceplate_csv(args.plate_csv, plate.t_s, plate.fz_n, plate.fy_n,
                              comment=f"legnet slip --virtual-plate: MuJoCo RHex, seed {cfg.run.seed}, mass {mass:.3f} kg, "
@@ -129,13 +136,19 @@ def _slip_from_legnet(args) -> int:
 
     rec = read_recording_or_exit(args.from_legnet)
     cal = load_calibration_file(args.calibration) if args.calibration else None
-    rep, analysis = compare_from_recording(rec, cal, mass_kg=args.mass, cycle_time_s=args.cycle_time)
+    neutral = _positive("--neutral-height", args.neutral_height, required=False)
+    rep, analysis = compare_from_recording(rec, cal, mass_kg=args.mass, cycle_time_s=args.cycle_time,
+                                           neutral_height_m=neutral)
     rep["inputs"]["recording"] = str(args.from_legnet)
     _emit(rep, args.json, render_comparison)
     if args.plot and analysis is not None and analysis.steps:
         from legnet.analysis.slip import steps_plot
 
         steps_plot(analysis, args.plot, title=f"{args.from_legnet}: SLIP from LegNet's estimates")
+    if not rep["legnet"]["spectrum"]["running"] and not args.no_spectrum_check:
+        print(f"legnet: {args.from_legnet}: LegNet's path is not running ({rep['legnet']['spectrum']['reason']}); "
+              f"--no-spectrum-check accepts its fit", file=sys.stderr)
+        return 1
     return 0 if rep["legnet"]["steps"] else 1
 
 
@@ -146,10 +159,12 @@ def register(sub) -> None:
     s.add_argument("--cycle-time", type=float, metavar="S", help="stride period t_c (required for a CSV)")
     s.add_argument("--speed", type=float, metavar="M/S", help="average forward speed over the plate (integration "
                                                               "constant, seed 3.3; required for a CSV)")
-    s.add_argument("--neutral-height", type=float, default=0.164, metavar="M",
-                   help="COM height at each stride's start (seed: 0.164 m)")
+    s.add_argument("--neutral-height", type=float, metavar="M",
+                   help="COM height at each stride's start, the middle of a flight (default: the seed's 0.164 m for a "
+                        "CSV; the run's own with --virtual-plate; with --from-legnet it sets the force-plate fit's)")
     s.add_argument("--no-spectrum-check", action="store_true",
-                   help="fit even if the power-spectrum criterion says the trial is not running")
+                   help="fit even if the power-spectrum criterion says the trial is not running (with --from-legnet: "
+                        "exit 0 all the same)")
     s.add_argument("--from-legnet", metavar="RUN.mcap",
                    help="fit the SLIP from LegNet's estimated leg lengths and tripod pose in a recording, and compare "
                         "with the force-plate fit of the same run when the recording has the world's contact forces")

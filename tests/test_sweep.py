@@ -139,3 +139,220 @@ def test_legnet_sweep_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     (tmp_path / "junk.jsonl").write_text("not a sweep\n")
     assert main(["sweep", "--world", "slip", "--results", str(tmp_path / "junk.jsonl")]) == 2
     assert "not a legnet.sweep/1 file" in capsys.readouterr().err
+
+
+# --- failures of the cluster, not of the points -------------------------------------------------------------------
+
+def test_a_points_own_failure_and_the_clusters_are_told_apart(client, tmp_path):
+    """A point that raises is failed with cause "point" and stays done; a row of a lost scheduler (as an older file
+    wrote it, without a cause) is "infra" and is run again on resume, its new row the one that counts."""
+    axes = {"robot.cycle_time_s": (0.46, 0.48), "robot.leg_offset_rad": (0.0, -0.5)}
+    points = sw.grid(axes, 0, FIXED)
+    path = tmp_path / "r.jsonl"
+    results = sw.ResultsFile(path, _header(axes))
+    lost = {"key": points[0].key, "index": 0, "params": points[0].overrides, "seed": points[0].seed,
+            "status": "failed", "reason": "FutureCancelledError: legnet-sweep-1 cancelled for reason: "
+            "scheduler-connection-lost.", "metrics": {}, "wall_s": None, "worker": None}
+    results.append(lost)
+    assert sw.row_cause(lost) == "infra" and not results.done(lost["key"])
+    rows = sw.run_sweep(points, "slip", OPTIONS, sw.ResultsFile(path, _header(axes)), client)
+    by = {r["index"]: r for r in rows}
+    assert by[0]["status"] == "ok" and by[0]["cause"] is None
+    assert by[1]["status"] == "failed" and by[1]["cause"] == "point" and "leg_offset_rad" in by[1]["reason"]
+    assert sw.summarize(rows)["failed_infra"] == 0
+    again = sw.ResultsFile(path, _header(axes))
+    assert all(again.done(p.key) for p in points)
+    progress = sw.Progress(4, 4, False)
+    sw.run_sweep(points, "slip", OPTIONS, again, client, progress)
+    assert progress.new == 0  # the point's own failure is not run again
+
+
+def test_negative_ranges_parse_without_equals(client, tmp_path, capsys):
+    """The seed's leg offsets are negative: `--leg-offset -0.15:0:2` is a range, not an option."""
+    args = ["sweep", "--world", "slip", "--leg-offset", "-0.15:0:2", "--cycle-time", "0.48", "--duration", "2",
+            "--set", "sweep_rad=0.44", "--scheduler", client.scheduler.address, "--results", str(tmp_path / "n.jsonl"),
+            "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert sorted(r["robot.leg_offset_rad"] for r in out["table"]) == [-0.15, 0.0]
+
+
+import os  # noqa: E402
+import signal  # noqa: E402
+import socket  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+LEGNET = [sys.executable, "-c", "import sys; from legnet.cli import main; sys.exit(main())"]  # the `legnet` command
+SWEEP_ARGS = ["--world", "slip", "--cycle-time", "0.44:0.54:8", "--duration", "3", "--set", "sweep_rad=0.5"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _Cluster:
+    """A real `dask scheduler` process and a `dask worker` process (one single-threaded worker), on loopback."""
+
+    def __init__(self, log_dir: Path):
+        self.port, self.log_dir, self.procs = _free_port(), log_dir, []
+        self.address = f"tcp://127.0.0.1:{self.port}"
+
+    def start_scheduler(self):
+        self.scheduler = self._spawn("distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port",
+                                     str(self.port), "--no-dashboard")
+
+    def start_worker(self):
+        self.worker = self._spawn("distributed.cli.dask_worker", self.address, "--nthreads", "1", "--nworkers", "1",
+                                  "--no-dashboard", "--host", "127.0.0.1", "--death-timeout", "60")
+
+    def _spawn(self, module, *args):
+        log = open(self.log_dir / f"{module.rsplit('.', 1)[1]}-{len(self.procs)}.log", "w")
+        p = subprocess.Popen([sys.executable, "-m", module, *args], stdout=log, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, start_new_session=True)
+        self.procs.append(p)
+        return p
+
+    def kill_scheduler(self):
+        self.scheduler.kill()
+        self.scheduler.wait(timeout=30)
+
+    def close(self):
+        for p in self.procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=30)
+
+
+def _rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    return [json.loads(x) for x in path.read_text().splitlines()[1:] if x.strip().endswith("}")]
+
+
+def _sweep(results: Path, address: str, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([*LEGNET, "sweep", *SWEEP_ARGS, "--scheduler", address,
+                             "--results", str(results), "--json", "--quiet", *extra], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
+
+
+def _wait_rows(path: Path, n: int, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while len(_rows(path)) < n:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, f"fewer than {n} rows after {timeout_s} s"
+        time.sleep(0.1)
+
+
+def test_a_sweep_whose_scheduler_is_killed_and_restarted_computes_every_point(tmp_path):
+    """A real scheduler process killed after two points and restarted (with a worker, as a cluster's service
+    manager would): the points it took with it are run again in the same run; every point ends ok, exit 0."""
+    cluster = _Cluster(tmp_path)
+    results = tmp_path / "r.jsonl"
+    try:
+        cluster.start_scheduler()
+        cluster.start_worker()
+        proc = _sweep(results, cluster.address)
+        _wait_rows(results, 2, proc)
+        cluster.kill_scheduler()
+        cluster.start_scheduler()
+        cluster.start_worker()
+        out, err = proc.communicate(timeout=240)
+    finally:
+        cluster.close()
+    assert proc.returncode == 0, err
+    summary = json.loads(out)
+    assert summary["points"] == 8 and summary["by_status"]["ok"] == 8 and summary["failed_infra"] == 0
+    assert "Traceback" not in err
+    rows = _rows(results)
+    assert len({r["key"] for r in rows}) == 8 == len(rows)
+    assert len({r["worker"] for r in rows}) == 2  # points computed before the kill and after it, by the new worker
+
+
+def test_points_left_failed_by_a_lost_scheduler_exit_non_zero_and_resume(tmp_path):
+    """The scheduler killed and not back within --reconnect-timeout: the points left are failed rows with cause
+    "infra" and the kind, the sweep exits 1 saying so; the same command against a cluster again runs those points
+    (and only those) and exits 0."""
+    cluster = _Cluster(tmp_path)
+    results = tmp_path / "r.jsonl"
+    try:
+        cluster.start_scheduler()
+        cluster.start_worker()
+        proc = _sweep(results, cluster.address, "--reconnect-timeout", "3")
+        _wait_rows(results, 2, proc)
+        cluster.kill_scheduler()
+        out, err = proc.communicate(timeout=240)
+        assert proc.returncode == 1, err
+        summary = json.loads(out)
+        failed = [r for r in _rows(results) if r["status"] == "failed"]
+        assert failed and summary["failed_infra"] == len(failed) == 8 - summary["by_status"]["ok"]
+        assert all(r["cause"] == "infra" and r["infra"] == "scheduler lost" for r in failed)
+        assert err.strip().splitlines()[-1].startswith(f"legnet: {len(failed)} of 8 points failed for infrastructure")
+        assert "Traceback" not in err
+        cluster.start_scheduler()
+        cluster.start_worker()
+        proc = _sweep(results, cluster.address)
+        out, err = proc.communicate(timeout=240)
+    finally:
+        cluster.close()
+    assert proc.returncode == 0, err
+    summary = json.loads(out)
+    assert summary["by_status"]["ok"] == 8 and summary["failed_infra"] == 0
+    rows = _rows(results)
+    assert len(rows) == 8 + len(failed)  # the ok rows were not run again
+
+
+def test_ctrl_c_in_a_terminal_is_one_line_and_no_worker_traceback(tmp_path):
+    """SIGINT to the whole foreground process group (what a terminal's Ctrl-C does, the local cluster's worker
+    processes included), on a pty: legnet's one line, exit 130, no KeyboardInterrupt traceback from any worker."""
+    import pty
+
+    results = tmp_path / "r.jsonl"
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([*LEGNET, "sweep", "--world", "slip", "--cycle-time",
+                             "0.44:0.54:12", "--sweep-angle", "0.44:0.76:4", "--workers", "2", "--results",
+                             str(results)], stdin=slave, stdout=slave, stderr=slave, start_new_session=True)
+    os.close(slave)
+    chunks = []
+
+    def read_available(until_s: float) -> None:
+        import select
+
+        deadline = time.monotonic() + until_s
+        while time.monotonic() < deadline:
+            ready, _, _ = select.select([master], [], [], 0.1)
+            if ready:
+                try:
+                    data = os.read(master, 65536)
+                except OSError:  # the pty closed: every process on it is gone
+                    return
+                if not data:
+                    return
+                chunks.append(data)
+            elif proc.poll() is not None and not ready:
+                return
+
+    try:
+        deadline = time.monotonic() + 120
+        while len(_rows(results)) < 2:
+            assert proc.poll() is None and time.monotonic() < deadline
+            read_available(0.2)
+        os.killpg(proc.pid, signal.SIGINT)
+        read_available(20.0)
+        proc.wait(timeout=60)
+        read_available(2.0)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=30)
+        os.close(master)
+    text = b"".join(chunks).decode(errors="replace")
+    lines = [x for x in text.replace("\r", "\n").splitlines() if x.strip() and not x.startswith("sweep ")]
+    assert proc.returncode == 130, text
+    assert "Traceback" not in text and "KeyboardInterrupt" not in text, text
+    assert [x for x in lines if x.startswith("legnet: interrupted")] == [lines[-1]], lines
+    assert all(x.startswith("legnet: ") for x in lines), lines

@@ -247,8 +247,44 @@ def evaluate_point(world: str, point: SweepPoint, options: dict) -> dict:
     except Exception as exc:  # the point failed; the sweep goes on and records why
         status, reason, metrics = "failed", f"{type(exc).__name__}: {exc}", {}
     return {"key": point.key, "index": point.index, "params": point.overrides, "seed": point.seed, "status": status,
-            "reason": reason, "metrics": _finite(metrics), "wall_s": round(time.perf_counter() - t0, 4),
-            "worker": f"{socket.gethostname()}:{os.getpid()}"}
+            "reason": reason, "cause": "point" if status == "failed" else None, "metrics": _finite(metrics),
+            "wall_s": round(time.perf_counter() - t0, 4), "worker": f"{socket.gethostname()}:{os.getpid()}"}
+
+
+# Exceptions a future's result raises when the cluster, not the point, failed: the scheduler lost (the client's futures
+# are cancelled, CommClosedError, OSError), the worker killed (KilledWorker: the point's worker died each time it was
+# tried), cancelled. By name, so that no distributed import is needed here and old results files (rows without
+# ``cause``) are read the same way.
+INFRA_EXCEPTIONS = ("FutureCancelledError", "CancelledError", "KilledWorker", "CommClosedError", "StreamClosedError",
+                    "TimeoutError", "OSError", "ConnectionError", "ConnectionRefusedError", "ConnectionResetError",
+                    "WorkerStartTimeoutError")
+INFRA_RETRIES = 3  # times a point failed for infrastructure reasons is submitted again within one run
+RECONNECT_TIMEOUT_S = 120.0  # after an infrastructure failure: how long to wait for a scheduler with a worker
+
+
+def infra_kind(exc: BaseException) -> str | None:
+    """"scheduler lost", "worker killed" or "cancelled" when ``exc`` (from a future's result) is the cluster's
+    failure, None when it is the point's own."""
+    names = {c.__name__ for c in type(exc).__mro__}
+    text = str(exc)
+    if "KilledWorker" in names:
+        return "worker killed"
+    if "scheduler-connection-lost" in text or names & {"CommClosedError", "StreamClosedError", "OSError"}:
+        return "scheduler lost"
+    if names & set(INFRA_EXCEPTIONS):
+        return "cancelled"
+    return None
+
+
+def row_cause(row: dict) -> str | None:
+    """A failed row's cause: "infra" (the cluster) or "point" (its own); None for other statuses. Rows written
+    before causes were recorded are judged by the exception named in their reason."""
+    if row.get("status") != "failed":
+        return None
+    if row.get("cause") in ("infra", "point"):
+        return row["cause"]
+    name = str(row.get("reason", "")).split(":", 1)[0].strip()
+    return "infra" if name in INFRA_EXCEPTIONS else "point"
 
 
 def _finite(obj):
@@ -327,6 +363,12 @@ class ResultsFile:
             Path(tmp).unlink(missing_ok=True)
             raise
 
+    def done(self, key: str) -> bool:
+        """The point has its row and needs no other: anything but a failure for infrastructure reasons (those are run
+        again on resume). A point with several rows (retried) counts by its last."""
+        row = self.rows.get(key)
+        return row is not None and row_cause(row) != "infra"
+
     def append(self, row: dict) -> None:
         data = (json.dumps(row) + "\n").encode()
         fd = os.open(self.path, os.O_WRONLY | os.O_APPEND)
@@ -352,16 +394,77 @@ def local_cluster(workers: int):
 
 
 def connect(scheduler: str | None, workers: int):
-    """(client, cluster or None): a client of the scheduler at ``scheduler``, else of a new local cluster."""
+    """(client, cluster or None): a client of the scheduler at ``scheduler``, else of a new local cluster whose
+    workers ignore SIGINT (``ignore_interrupt_plugin``: Ctrl-C is the client's to handle; a worker process of the terminal's
+    process group would otherwise print a KeyboardInterrupt traceback each)."""
     from distributed import Client
 
     if scheduler:
         try:
-            return Client(scheduler, timeout=10), None
+            return Client(scheduler, timeout=CLIENT_TIMEOUT_S), None
         except (OSError, TimeoutError, ValueError) as exc:  # ValueError: not an address (no port, unknown protocol)
             raise SweepError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
-    cluster = local_cluster(workers)
-    return Client(cluster), cluster
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # the worker processes start with SIGINT ignored
+    try:
+        cluster = local_cluster(workers)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    client = Client(cluster)
+    client.register_plugin(ignore_interrupt_plugin(), name="legnet-ignore-sigint")  # and so do workers the nanny restarts
+    return client, cluster
+
+
+def quiet_dask_logs() -> None:
+    """Dask logs a lost scheduler, each reconnection attempt and their cancellation at shutdown with tracebacks on
+    stderr; the sweep says what happened in its rows and in one line, so the CLI silences Dask's loggers (each
+    ``distributed.*`` logger has its own level from Dask's configuration, so all of them, and their handler)."""
+    import logging
+
+    import distributed  # noqa: F401 (its loggers and handler exist once it is imported)
+
+    off = logging.CRITICAL + 1
+    for name in list(logging.root.manager.loggerDict):
+        if name == "distributed" or name.startswith("distributed."):
+            logging.getLogger(name).setLevel(off)
+    for handler in logging.getLogger("distributed").handlers:
+        handler.setLevel(off)
+
+
+CLIENT_TIMEOUT_S = 10.0  # connecting to a scheduler, and the client's own reconnection after losing it
+
+
+def reconnector(scheduler: str | None):
+    """For ``run_sweep``'s ``reconnect``: a new client of ``scheduler`` (None for a local cluster, whose scheduler
+    lives in this process)."""
+    if not scheduler:
+        return None
+
+    def again():
+        from distributed import Client
+
+        return Client(scheduler, timeout=CLIENT_TIMEOUT_S)
+
+    return again
+
+
+def ignore_interrupt_plugin():
+    """A Dask worker plugin that ignores SIGINT in the worker's process (set from the worker's main thread, where
+    Python's signal handlers live). Made here so that importing this module needs no distributed."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class IgnoreInterrupt(WorkerPlugin):
+        idempotent = True
+
+        def setup(self, worker):
+            import signal
+            import threading
+
+            if threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    return IgnoreInterrupt()
 
 
 class Progress:
@@ -391,32 +494,102 @@ class Progress:
             self.stream.flush()
 
 
+def _infra_row(p: SweepPoint, kind: str, exc: BaseException, attempt: int) -> dict:
+    return {"key": p.key, "index": p.index, "params": p.overrides, "seed": p.seed, "status": "failed",
+            "reason": f"{type(exc).__name__}: {exc}".strip().rstrip(":") + f" ({kind}; tried {attempt} times)",
+            "cause": "infra", "infra": kind, "metrics": {}, "wall_s": None, "worker": None}
+
+
+def wait_for_cluster(client, reconnect: Callable | None, timeout_s: float):
+    """A client whose scheduler is back and has at least one worker, within ``timeout_s``: ``client`` itself once it
+    has reconnected (Dask's client retries for its own timeout), else a new one from ``reconnect()``; None if there
+    is none by then."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        left = deadline - time.monotonic()
+        if client is not None and client.status == "running":
+            try:
+                client.wait_for_workers(1, timeout=max(1.0, min(left, 10.0)))
+                return client
+            except Exception:  # noqa: BLE001 (no worker yet, or the connection went again)
+                pass
+        elif (client is None or client.status in ("closed", "closing", "failed")) and reconnect is not None:
+            try:
+                client = reconnect()
+            except Exception:  # noqa: BLE001 (the scheduler is not back yet)
+                client = None
+        time.sleep(0.2)
+    return None
+
+
 def run_sweep(points: list[SweepPoint], world: str, options: dict, results: ResultsFile, client,
-              progress: Progress | None = None) -> list[dict]:
-    """Evaluate every point not yet in ``results`` on the Dask ``client`` and append each row as it arrives. Returns
-    all rows of the sweep (old and new) in point order. A KeyboardInterrupt cancels what is left; the rows written
-    stay, and running the sweep again resumes."""
+              progress: Progress | None = None, retries: int = INFRA_RETRIES, reconnect: Callable | None = None,
+              reconnect_timeout_s: float = RECONNECT_TIMEOUT_S) -> list[dict]:
+    """Evaluate every point not yet done in ``results`` (``ResultsFile.done``) on the Dask ``client`` and append each
+    row as it arrives. Returns all rows of the sweep (old and new) in point order.
+
+    A point whose future fails for infrastructure reasons (``infra_kind``: the scheduler lost, the worker killed,
+    cancelled) is submitted again, up to ``retries`` times, once the cluster is usable again (``wait_for_cluster``:
+    the client reconnected, or a new one from ``reconnect()``, with a worker, within ``reconnect_timeout_s``);
+    after that, or when no cluster comes back, it gets a ``failed`` row with ``cause`` "infra", which a resume runs
+    again. A KeyboardInterrupt cancels what is left; the rows written stay, and running the sweep again resumes."""
     from distributed import as_completed
 
-    todo = [p for p in points if p.key not in results.rows]
-    futures = [client.submit(evaluate_point, world, p, options, key=f"legnet-sweep-{p.seed:x}-{p.index}", pure=False)
-               for p in todo]
-    by_future = dict(zip(futures, todo))
+    todo = [p for p in points if not results.done(p.key)]
+    attempts = dict.fromkeys((p.key for p in todo), 0)
+    current = client
+    futures: list = []
     try:
-        for fut in as_completed(futures):
-            try:
-                row = fut.result()
-            except Exception as exc:  # the worker died (e.g. KilledWorker): the point is failed, not dropped
+        while todo:
+            futures = [current.submit(evaluate_point, world, p, options, pure=False,
+                                      key=f"legnet-sweep-{p.seed:x}-{p.index}-{attempts[p.key]}") for p in todo]
+            by_future = dict(zip(futures, todo))
+            again, lost = [], None
+            for fut in as_completed(futures):
                 p = by_future[fut]
-                row = {"key": p.key, "index": p.index, "params": p.overrides, "seed": p.seed, "status": "failed",
-                       "reason": f"{type(exc).__name__}: {exc}", "metrics": {}, "wall_s": None, "worker": None}
-            results.append(row)
-            if progress:
-                progress.update(row)
+                try:
+                    row = fut.result()
+                except Exception as exc:  # the cluster failed (or the result did not come back): not the point
+                    kind = infra_kind(exc)
+                    attempts[p.key] += 1
+                    if kind is None:
+                        row = {"key": p.key, "index": p.index, "params": p.overrides, "seed": p.seed,
+                               "status": "failed", "reason": f"{type(exc).__name__}: {exc}", "cause": "point",
+                               "metrics": {}, "wall_s": None, "worker": None}
+                    elif attempts[p.key] <= retries:
+                        again.append(p)
+                        lost = (kind, exc)
+                        continue
+                    else:
+                        row = _infra_row(p, kind, exc, attempts[p.key])
+                results.append(row)
+                if progress:
+                    progress.update(row)
+            todo = again
+            if todo:
+                usable = wait_for_cluster(current, reconnect, reconnect_timeout_s)
+                if usable is None:
+                    kind, exc = lost
+                    for p in todo:
+                        row = _infra_row(p, kind, exc, attempts[p.key])
+                        row["reason"] += f"; no scheduler with a worker came back within {reconnect_timeout_s:.0f} s"
+                        results.append(row)
+                        if progress:
+                            progress.update(row)
+                    todo = []
+                else:
+                    if usable is not current and current is not client:
+                        current.close()
+                    current = usable
     except BaseException:
-        client.cancel(futures)
+        try:
+            current.cancel(futures)
+        except Exception:  # noqa: BLE001 (the scheduler may be gone too)
+            pass
         raise
     finally:
+        if current is not client:
+            current.close()
         if progress:
             progress.close()
     order = {p.key: p.index for p in points}
@@ -503,6 +676,7 @@ def summarize(rows: list[dict]) -> dict:
                        if r["metrics"].get("L2_fit_over_cross") is not None])
     return _finite({
         "points": len(rows), "by_status": {k: sum(r["status"] == k for r in rows) for k in STATUSES},
+        "failed_infra": sum(row_cause(r) == "infra" for r in rows),
         "L2_avg": {"mean": float(l2.mean()) if l2.size else None, "median": float(np.median(l2)) if l2.size else None},
         "histogram": {"counts": counts.tolist(), "edges": edges.tolist(),
                       "exponential_fit": fit._asdict() if fit else None},
@@ -510,6 +684,7 @@ def summarize(rows: list[dict]) -> dict:
         "fit_over_cross": {"mean": float(ratios.mean()) if ratios.size else None,
                            "within_10_percent": bool(np.all(np.abs(ratios - 1) <= 0.1)) if ratios.size else None},
         "table": [{"index": r["index"], **r["params"], "status": r["status"], "reason": r["reason"],
+                   "cause": row_cause(r),
                    **{k: r["metrics"].get(k) for k in ("L2_avg", "L1_avg", "kappa_N_per_m", "q_r0_m", "steps",
                                                        "speed_mps")}} for r in rows],
     })
@@ -528,7 +703,9 @@ def render_table(summary: dict, axes: list[str]) -> str:
                                f(r["L2_avg"], "14.3f"), f(r["kappa_N_per_m"], "14.0f"), f(r["q_r0_m"], "14.4f"),
                                f(r["steps"], "14d")]) + (f"  {r['reason']}" if r["reason"] else ""))
     st = summary["by_status"]
-    lines.append(f"{summary['points']} points: " + ", ".join(f"{v} {k}" for k, v in st.items()))
+    lines.append(f"{summary['points']} points: " + ", ".join(f"{v} {k}" for k, v in st.items())
+                 + (f" ({summary['failed_infra']} for infrastructure reasons: run the same command again)"
+                    if summary.get("failed_infra") else ""))
     h = summary["histogram"]["exponential_fit"]
     if summary["L2_avg"]["mean"] is not None:
         lines.append(f"average L2 error of the ok points: mean {summary['L2_avg']['mean']:.3f} %, median "

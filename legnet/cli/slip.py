@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 
 from legnet.cli.verbs import verb_help
@@ -239,6 +240,7 @@ def _sweep(args, sw) -> int:
     _check_output("--plot", args.plot)
     _check_output("--summary", args.summary)
     _positive("--duration", args.duration)
+    _positive("--reconnect-timeout", args.reconnect_timeout)
     sections = _sweep_sections()
     fixed = dict(sw.SWEEP_BASE)
     if args.config:
@@ -280,19 +282,22 @@ def _sweep(args, sw) -> int:
     header = {"format": sw.RESULTS_FORMAT, "world": world, "axes": {k: list(v) for k, v in axes.items()},
               "fixed": fixed, "options": options, "seed": args.seed}
     results = sw.ResultsFile(args.results, header)
-    already = sum(p.key in results.rows for p in points)
+    already = sum(results.done(p.key) for p in points)
     show = sys.stderr.isatty() and not args.json and not args.quiet
     if already and show:
         print(f"legnet: resuming {args.results}: {already} of {len(points)} points already there", file=sys.stderr)
     if already < len(points):
+        sw.quiet_dask_logs()
         client, cluster = sw.connect(args.scheduler, args.workers)
         try:
             if show and cluster is not None:
                 print(f"legnet: Dask local cluster of {args.workers} processes, dashboard {cluster.dashboard_link}",
                       file=sys.stderr)
-            rows = sw.run_sweep(points, world, options, results, client, sw.Progress(len(points), already, show))
+            rows = sw.run_sweep(points, world, options, results, client, sw.Progress(len(points), already, show),
+                                reconnect=sw.reconnector(args.scheduler),
+                                reconnect_timeout_s=args.reconnect_timeout)
         except KeyboardInterrupt:
-            done = sum(p.key in results.rows for p in points)
+            done = sum(results.done(p.key) for p in points)
             print(f"legnet: interrupted: {done} of {len(points)} points are in {args.results}; the same command "
                   f"resumes", file=sys.stderr)
             return 130
@@ -320,11 +325,22 @@ def _sweep(args, sw) -> int:
         sys.stdout.write("\n")
     else:
         print(sw.render_table(summary, list(axes)))
+    if summary["failed_infra"]:
+        kinds = sorted({r.get("infra") or "cluster" for r in rows if sw.row_cause(r) == "infra"})
+        print(f"legnet: {summary['failed_infra']} of {len(points)} points failed for infrastructure reasons "
+              f"({', '.join(kinds)}), not their own; the same command runs them again", file=sys.stderr)
+        return 1
     return 0
+
+
+# Axis values may start with a minus ("--leg-offset -0.15:0:2", the seed's own range): argparse takes an argument that
+# starts with "-" for an option unless it looks like a negative number, so ranges and lists of them must look like one.
+NEGATIVE_VALUE = re.compile(r"^-\d+$|^-\d*\.\d+$|^-\.?\d[\deE.+-]*[:,][-\deE.+:,]*$")
 
 
 def register_sweep(sub) -> None:
     s = sub.add_parser("sweep", help=verb_help("sweep"))
+    s._negative_number_matcher = NEGATIVE_VALUE  # argparse's own is the first two alternatives
     s.add_argument("--world", choices=("mujoco", "slip"), help="mujoco (the MuJoCo RHex, default when installed) "
                                                                "or slip (the exact SLIP runner)")
     s.add_argument("--sweep-angle", metavar="LO:HI:N", help="robot.sweep_rad values (or V1,V2,...)")
@@ -343,6 +359,9 @@ def register_sweep(sub) -> None:
                                                        "point's parameters")
     s.add_argument("--workers", type=int, default=2, help="local cluster processes (default 2)")
     s.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    s.add_argument("--reconnect-timeout", type=float, default=120.0, metavar="S",
+                   help="after the scheduler is lost or a worker killed: how long to wait for a scheduler with a "
+                        "worker before the points left are failed (infra) rows (default 120)")
     s.add_argument("--results", default="sweep.jsonl", metavar="FILE.jsonl",
                    help="results file, appended as points finish; an existing one is resumed (default sweep.jsonl)")
     s.add_argument("--summary", metavar="FILE.json", help="write the Fig. 5 summary and the table of points as JSON")

@@ -143,7 +143,8 @@ def force_minima(f_z: np.ndarray, fs_hz: float, cycle_time_s: float) -> np.ndarr
     coarse, _ = signal.find_peaks(-smooth, distance=max(1, int(0.6 * step)))
     if VALLEY_CUTOFF_HZ < 0.45 * fs_hz:  # the crossings on a copy without mains hum (50 or 60 Hz pass the 50 Hz filter)
         sos = signal.butter(BUTTERWORTH_ORDER, VALLEY_CUTOFF_HZ, btype="low", fs=fs_hz, output="sos")
-        f_z = signal.sosfiltfilt(sos, f_z, padtype="odd", padlen=min(n - 1, int(math.ceil(3 * fs_hz / VALLEY_CUTOFF_HZ))))
+        pad = min(n - 1, int(math.ceil(3 * fs_hz / VALLEY_CUTOFF_HZ)))
+        f_z = signal.sosfiltfilt(sos, f_z, padtype="odd", padlen=pad)
     half = int(round(0.5 * step))
     out = []
     for v in coarse:
@@ -728,7 +729,8 @@ def analysis_warnings(analysis: "RunningAnalysis", table: dict | None = None) ->
         if np.isfinite(floor) and np.isfinite(l1) and floor >= NOISE_FLOOR_RATIO_MAX * l1:
             high.append(f"{x} {floor:.3f} % vs {l1:.3f} %")
     if high:
-        out.append(f"the noise floor is not well below the L1 errors (below {NOISE_FLOOR_RATIO_MAX} of them, seed 3.4.1): "
+        out.append(f"the noise floor is not well below the L1 errors (below {NOISE_FLOOR_RATIO_MAX} of them, "
+                   f"seed 3.4.1): "
                    + ", ".join(high) + "; the fit cannot tell these errors from the force plate's noise")
     return out
 

@@ -597,6 +597,7 @@ def test_neutral_height_is_honoured_with_the_virtual_plate(monkeypatch, capsys):
     run_own = json.loads(capsys.readouterr().out)
     main([*base, "--neutral-height", "0.2"])
     given = json.loads(capsys.readouterr().out)
-    assert run_own["inputs"]["neutral_height_m"] == pytest.approx(g.z_m[0]) and given["inputs"]["neutral_height_m"] == 0.2
+    assert run_own["inputs"]["neutral_height_m"] == pytest.approx(g.z_m[0])
+    assert given["inputs"]["neutral_height_m"] == 0.2
     assert abs(run_own["table1"]["q_r0_m"][0] - g.q_r0_m) < 1e-3 < abs(given["table1"]["q_r0_m"][0] - g.q_r0_m)
     assert main([*base, "--neutral-height", "-1"]) == 2

@@ -356,3 +356,20 @@ def test_ctrl_c_in_a_terminal_is_one_line_and_no_worker_traceback(tmp_path):
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text
     assert [x for x in lines if x.startswith("legnet: interrupted")] == [lines[-1]], lines
     assert all(x.startswith("legnet: ") for x in lines), lines
+
+
+def test_the_clusters_exceptions_are_infra_and_the_points_are_not():
+    from distributed import KilledWorker
+    from distributed.client import FutureCancelledError
+    from distributed.comm.core import CommClosedError
+
+    from types import SimpleNamespace
+
+    assert sw.infra_kind(KilledWorker("k", SimpleNamespace(address="tcp://127.0.0.1:1"), 3)) == "worker killed"
+    assert sw.infra_kind(FutureCancelledError("k", reason="scheduler-connection-lost", msg="lost")) == "scheduler lost"
+    assert sw.infra_kind(CommClosedError("in <TCP>: Stream is closed")) == "scheduler lost"
+    assert sw.infra_kind(FutureCancelledError("k", reason="cancelled", msg="")) == "cancelled"
+    assert sw.infra_kind(ValueError("a point's own")) is None
+    assert sw.row_cause({"status": "failed", "reason": "KilledWorker: ('k', 'w')"}) == "infra"
+    assert sw.row_cause({"status": "failed", "reason": "ValueError: RobotParams.leg_offset_rad"}) == "point"
+    assert sw.row_cause({"status": "ok", "reason": ""}) is None

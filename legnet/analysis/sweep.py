@@ -266,7 +266,10 @@ def infra_kind(exc: BaseException) -> str | None:
     """"scheduler lost", "worker killed" or "cancelled" when ``exc`` (from a future's result) is the cluster's
     failure, None when it is the point's own."""
     names = {c.__name__ for c in type(exc).__mro__}
-    text = str(exc)
+    try:
+        text = str(exc)
+    except Exception:  # noqa: BLE001 (an exception whose message cannot be made)
+        text = ""
     if "KilledWorker" in names:
         return "worker killed"
     if "scheduler-connection-lost" in text or names & {"CommClosedError", "StreamClosedError", "OSError"}:
@@ -395,8 +398,8 @@ def local_cluster(workers: int):
 
 def connect(scheduler: str | None, workers: int):
     """(client, cluster or None): a client of the scheduler at ``scheduler``, else of a new local cluster whose
-    workers ignore SIGINT (``ignore_interrupt_plugin``: Ctrl-C is the client's to handle; a worker process of the terminal's
-    process group would otherwise print a KeyboardInterrupt traceback each)."""
+    workers ignore SIGINT (``ignore_interrupt_plugin``: Ctrl-C is the client's to handle; a worker process of the
+    terminal's process group would otherwise print a KeyboardInterrupt traceback each)."""
     from distributed import Client
 
     if scheduler:
@@ -412,7 +415,7 @@ def connect(scheduler: str | None, workers: int):
     finally:
         signal.signal(signal.SIGINT, previous)
     client = Client(cluster)
-    client.register_plugin(ignore_interrupt_plugin(), name="legnet-ignore-sigint")  # and so do workers the nanny restarts
+    client.register_plugin(ignore_interrupt_plugin(), name="legnet-ignore-sigint")  # and workers the nanny restarts
     return client, cluster
 
 
@@ -494,9 +497,18 @@ class Progress:
             self.stream.flush()
 
 
+def _describe(exc: BaseException) -> str:
+    """"Name: message" of an exception, the name alone if its message cannot be made."""
+    try:
+        text = str(exc)
+    except Exception:  # noqa: BLE001
+        text = ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def _infra_row(p: SweepPoint, kind: str, exc: BaseException, attempt: int) -> dict:
     return {"key": p.key, "index": p.index, "params": p.overrides, "seed": p.seed, "status": "failed",
-            "reason": f"{type(exc).__name__}: {exc}".strip().rstrip(":") + f" ({kind}; tried {attempt} times)",
+            "reason": f"{_describe(exc)} ({kind}; tried {attempt} times)",
             "cause": "infra", "infra": kind, "metrics": {}, "wall_s": None, "worker": None}
 
 
@@ -554,7 +566,7 @@ def run_sweep(points: list[SweepPoint], world: str, options: dict, results: Resu
                     attempts[p.key] += 1
                     if kind is None:
                         row = {"key": p.key, "index": p.index, "params": p.overrides, "seed": p.seed,
-                               "status": "failed", "reason": f"{type(exc).__name__}: {exc}", "cause": "point",
+                               "status": "failed", "reason": _describe(exc), "cause": "point",
                                "metrics": {}, "wall_s": None, "worker": None}
                     elif attempts[p.key] <= retries:
                         again.append(p)

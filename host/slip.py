@@ -121,10 +121,10 @@ def force_minima(f_z: np.ndarray, fs_hz: float, cycle_time_s: float) -> np.ndarr
     to land on; at most one per 0.6 of a step. (2) Each valley's middle, on the force low-passed again at
     ``VALLEY_CUTOFF_HZ`` (zero phase, so that mains hum at 50 or 60 Hz, which the seed's 50 Hz filter passes at
     -3 to -5 dB, is gone; a symmetric filter keeps a symmetric valley's middle where it is): in the step around it,
-    the stance peak on
-    either side (the largest force of each half), the floor (the smallest force between them), and the two instants
-    the force crosses ``VALLEY_LEVEL`` of the way from the floor to each peak, falling after the left peak and rising
-    before the right one (linear interpolation); the valley's middle is half way between them, rounded to a sample.
+    the stance peak on either side (the largest force of each half), the floor (the smallest force between them), and
+    the two instants the force crosses ``VALLEY_LEVEL`` of the way from the floor to each peak, falling after the left
+    peak and rising before the right one (linear interpolation); the valley's middle is half way between them,
+    rounded to a sample.
     The crossings lie on the flanks of the stance peaks, where the force is steep, so noise and mains hum well below
     a quarter of the peak move them little, and by symmetry the middle is exact for a symmetric gait whatever the
     filter. A valley whose step is cut by either end of the record is left out unless the record ends on a stance peak

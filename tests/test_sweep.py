@@ -373,3 +373,40 @@ def test_the_clusters_exceptions_are_infra_and_the_points_are_not():
     assert sw.row_cause({"status": "failed", "reason": "KilledWorker: ('k', 'w')"}) == "infra"
     assert sw.row_cause({"status": "failed", "reason": "ValueError: RobotParams.leg_offset_rad"}) == "point"
     assert sw.row_cause({"status": "ok", "reason": ""}) is None
+
+
+def test_a_worker_that_dies_mid_point_loses_nothing(client, tmp_path):
+    """A point whose worker process dies while running it (the first time each point runs) is run again on another
+    worker (the nanny restarts the dead one): every point ends ok, no failed row. The dying world is installed on
+    every worker, restarted ones included, by a worker plugin."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    marks = str(tmp_path)
+
+    def die_once(overrides, seed, options):
+        import os as _os
+        from pathlib import Path as _Path
+
+        from legnet.analysis import sweep as _sw
+
+        mark = _Path(marks) / f"{seed:x}"
+        if not mark.exists():
+            mark.write_text("died")
+            _os._exit(1)  # the worker process dies mid-point, no exception, no reply
+        return _sw.slip_point(overrides, seed, options)
+
+    class DyingWorld(WorkerPlugin):
+        idempotent = True
+
+        def setup(self, worker):
+            from legnet.analysis import sweep as _sw
+
+            _sw.POINT_FUNCTIONS["dies-once"] = die_once
+
+    client.register_plugin(DyingWorld(), name="legnet-test-dying-world")
+    axes = {"robot.cycle_time_s": (0.46, 0.5)}
+    points = sw.grid(axes, 0, FIXED)
+    rows = sw.run_sweep(points, "dies-once", OPTIONS, sw.ResultsFile(tmp_path / "r.jsonl", _header(axes)), client)
+    assert [r["status"] for r in rows] == ["ok", "ok"], [r["reason"] for r in rows]
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix != ".jsonl") == sorted(f"{p.seed:x}" for p in points)
+    client.wait_for_workers(2, timeout=60)  # the module's other tests get their two workers back

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 
 from legnet.cli.verbs import verb_help
@@ -34,8 +35,11 @@ def _check_output(flag: str, path) -> None:
 
 
 def _emit(rep: dict, as_json: bool, render) -> None:
+    """The report on stdout (JSON or text), its warnings on stderr, one line each."""
     from legnet.analysis.slip import finite_or_none
 
+    for w in rep.get("warnings", []):
+        print(f"legnet: warning: {w}", file=sys.stderr)
     if as_json:
         json.dump(finite_or_none(rep), sys.stdout)
         sys.stdout.write("\n")
@@ -62,6 +66,7 @@ def cmd_slip(args) -> int:
 
 def _slip_csv(args) -> int:
     from host.forceplate import ForcePlateFormatError, read_forceplate_csv
+    from host.slip import NEUTRAL_HEIGHT_M
     from legnet.analysis.slip import analyze_forceplate, render, steps_plot
 
     mass = _positive("--mass", args.mass)
@@ -70,7 +75,7 @@ def _slip_csv(args) -> int:
     if speed is None or not math.isfinite(speed):
         raise ConfigError("--speed is required: the seed matches each stride's mean forward speed to the measured "
                           "average speed (section 3.3)")
-    _positive("--neutral-height", args.neutral_height)
+    neutral = _positive("--neutral-height", args.neutral_height, required=False)
     try:
         rec = read_forceplate_csv(args.file)
     except FileNotFoundError:
@@ -78,7 +83,8 @@ def _slip_csv(args) -> int:
     except ForcePlateFormatError as exc:
         raise ConfigError(str(exc)) from None
     analysis, rep = analyze_forceplate(rec.t_s, rec.fz_n, rec.fy_n, rec.rate_hz, mass, cycle, speed,
-                                       args.neutral_height, require_running=not args.no_spectrum_check)
+                                       NEUTRAL_HEIGHT_M if neutral is None else neutral,
+                                       require_running=not args.no_spectrum_check)
     rep["inputs"]["file"] = str(args.file)
     _emit(rep, args.json, render)
     if args.plot and analysis.steps:
@@ -102,7 +108,9 @@ def _slip_virtual_plate(args) -> int:
 
     cfg = config_from_args(args)
     duration = _positive("--duration", args.duration)
+    given = _positive("--neutral-height", args.neutral_height, required=False)
     plate, mass, speed, neutral = virtual_plate_run(cfg.robot, cfg.physics, duration, cfg.run.seed)
+    neutral = neutral if given is None else given
     if args.plate_csv:
         write_forceplate_csv(args.plate_csv, plate.t_s, plate.fz_n, plate.fy_n,
                              comment=f"legnet slip --virtual-plate: MuJoCo RHex, seed {cfg.run.seed}, mass {mass:.3f} kg, "
@@ -129,13 +137,19 @@ def _slip_from_legnet(args) -> int:
 
     rec = read_recording_or_exit(args.from_legnet)
     cal = load_calibration_file(args.calibration) if args.calibration else None
-    rep, analysis = compare_from_recording(rec, cal, mass_kg=args.mass, cycle_time_s=args.cycle_time)
+    neutral = _positive("--neutral-height", args.neutral_height, required=False)
+    rep, analysis = compare_from_recording(rec, cal, mass_kg=args.mass, cycle_time_s=args.cycle_time,
+                                           neutral_height_m=neutral)
     rep["inputs"]["recording"] = str(args.from_legnet)
     _emit(rep, args.json, render_comparison)
     if args.plot and analysis is not None and analysis.steps:
         from legnet.analysis.slip import steps_plot
 
         steps_plot(analysis, args.plot, title=f"{args.from_legnet}: SLIP from LegNet's estimates")
+    if not rep["legnet"]["spectrum"]["running"] and not args.no_spectrum_check:
+        print(f"legnet: {args.from_legnet}: LegNet's path is not running ({rep['legnet']['spectrum']['reason']}); "
+              f"--no-spectrum-check accepts its fit", file=sys.stderr)
+        return 1
     return 0 if rep["legnet"]["steps"] else 1
 
 
@@ -146,10 +160,12 @@ def register(sub) -> None:
     s.add_argument("--cycle-time", type=float, metavar="S", help="stride period t_c (required for a CSV)")
     s.add_argument("--speed", type=float, metavar="M/S", help="average forward speed over the plate (integration "
                                                               "constant, seed 3.3; required for a CSV)")
-    s.add_argument("--neutral-height", type=float, default=0.164, metavar="M",
-                   help="COM height at each stride's start (seed: 0.164 m)")
+    s.add_argument("--neutral-height", type=float, metavar="M",
+                   help="COM height at each stride's start, the middle of a flight (default: the seed's 0.164 m for a "
+                        "CSV; the run's own with --virtual-plate; with --from-legnet it sets the force-plate fit's)")
     s.add_argument("--no-spectrum-check", action="store_true",
-                   help="fit even if the power-spectrum criterion says the trial is not running")
+                   help="fit even if the power-spectrum criterion says the trial is not running (with --from-legnet: "
+                        "exit 0 all the same)")
     s.add_argument("--from-legnet", metavar="RUN.mcap",
                    help="fit the SLIP from LegNet's estimated leg lengths and tripod pose in a recording, and compare "
                         "with the force-plate fit of the same run when the recording has the world's contact forces")
@@ -224,6 +240,7 @@ def _sweep(args, sw) -> int:
     _check_output("--plot", args.plot)
     _check_output("--summary", args.summary)
     _positive("--duration", args.duration)
+    _positive("--reconnect-timeout", args.reconnect_timeout)
     sections = _sweep_sections()
     fixed = dict(sw.SWEEP_BASE)
     if args.config:
@@ -265,19 +282,22 @@ def _sweep(args, sw) -> int:
     header = {"format": sw.RESULTS_FORMAT, "world": world, "axes": {k: list(v) for k, v in axes.items()},
               "fixed": fixed, "options": options, "seed": args.seed}
     results = sw.ResultsFile(args.results, header)
-    already = sum(p.key in results.rows for p in points)
+    already = sum(results.done(p.key) for p in points)
     show = sys.stderr.isatty() and not args.json and not args.quiet
     if already and show:
         print(f"legnet: resuming {args.results}: {already} of {len(points)} points already there", file=sys.stderr)
     if already < len(points):
+        sw.quiet_dask_logs()
         client, cluster = sw.connect(args.scheduler, args.workers)
         try:
             if show and cluster is not None:
                 print(f"legnet: Dask local cluster of {args.workers} processes, dashboard {cluster.dashboard_link}",
                       file=sys.stderr)
-            rows = sw.run_sweep(points, world, options, results, client, sw.Progress(len(points), already, show))
+            rows = sw.run_sweep(points, world, options, results, client, sw.Progress(len(points), already, show),
+                                reconnect=sw.reconnector(args.scheduler),
+                                reconnect_timeout_s=args.reconnect_timeout)
         except KeyboardInterrupt:
-            done = sum(p.key in results.rows for p in points)
+            done = sum(results.done(p.key) for p in points)
             print(f"legnet: interrupted: {done} of {len(points)} points are in {args.results}; the same command "
                   f"resumes", file=sys.stderr)
             return 130
@@ -305,11 +325,22 @@ def _sweep(args, sw) -> int:
         sys.stdout.write("\n")
     else:
         print(sw.render_table(summary, list(axes)))
+    if summary["failed_infra"]:
+        kinds = sorted({r.get("infra") or "cluster" for r in rows if sw.row_cause(r) == "infra"})
+        print(f"legnet: {summary['failed_infra']} of {len(points)} points failed for infrastructure reasons "
+              f"({', '.join(kinds)}), not their own; the same command runs them again", file=sys.stderr)
+        return 1
     return 0
+
+
+# Axis values may start with a minus ("--leg-offset -0.15:0:2", the seed's own range): argparse takes an argument that
+# starts with "-" for an option unless it looks like a negative number, so ranges and lists of them must look like one.
+NEGATIVE_VALUE = re.compile(r"^-\d+$|^-\d*\.\d+$|^-\.?\d[\deE.+-]*[:,][-\deE.+:,]*$")
 
 
 def register_sweep(sub) -> None:
     s = sub.add_parser("sweep", help=verb_help("sweep"))
+    s._negative_number_matcher = NEGATIVE_VALUE  # argparse's own is the first two alternatives
     s.add_argument("--world", choices=("mujoco", "slip"), help="mujoco (the MuJoCo RHex, default when installed) "
                                                                "or slip (the exact SLIP runner)")
     s.add_argument("--sweep-angle", metavar="LO:HI:N", help="robot.sweep_rad values (or V1,V2,...)")
@@ -328,6 +359,9 @@ def register_sweep(sub) -> None:
                                                        "point's parameters")
     s.add_argument("--workers", type=int, default=2, help="local cluster processes (default 2)")
     s.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    s.add_argument("--reconnect-timeout", type=float, default=120.0, metavar="S",
+                   help="after the scheduler is lost or a worker killed: how long to wait for a scheduler with a "
+                        "worker before the points left are failed (infra) rows (default 120)")
     s.add_argument("--results", default="sweep.jsonl", metavar="FILE.jsonl",
                    help="results file, appended as points finish; an existing one is resumed (default sweep.jsonl)")
     s.add_argument("--summary", metavar="FILE.json", help="write the Fig. 5 summary and the table of points as JSON")

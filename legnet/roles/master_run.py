@@ -10,7 +10,7 @@ from legnet.cache import cached_robot_sampler
 from legnet.clocks import RealtimeClock
 from legnet.config import Config
 from legnet.links import open_link
-from legnet.master import START_LEAD_NS, Master
+from legnet.master import START_LEAD_NS, Master, lead_in_ns
 from legnet.roles.common import install_stop, link_watch, require_came_up
 
 LINK_UP_WAIT_S = 2.0  # before the first cycle, for a link to come up (the run starts anyway)
@@ -91,7 +91,11 @@ class MasterRun:
 
         async def main():
             link = open_link(self.url, config.protocol, clock)
-            epoch = clock.now_ns() + START_LEAD_NS
+            # cycle 0 comes after the lead-in syncs (SPEC 8.1), which must still lie ahead when master.run() begins: a
+            # start only START_LEAD_NS ahead put both in the past, so the slaves locked at cycle 1 and cycles 0-1 were
+            # missing (a false gap on every transport link)
+            lead = START_LEAD_NS + lead_in_ns(config.protocol)
+            epoch = clock.now_ns() + lead
             self.epoch_ns = epoch
             hips = cached_robot_sampler(VirtualRobot(config.robot)).hip_angles_rad
             master = Master(config.protocol, link, clock, hip_angles=lambda t: hips(t - self.epoch_ns))
@@ -141,7 +145,7 @@ class MasterRun:
                         tg.create_task(link_watch(link, stop, log))
                     st = tg.create_task(status(self)) if status is not None else None
                     hl = tg.create_task(self._health(master, health_interval_s, stop, log)) if health_interval_s > 0 else None
-                    self.epoch_ns = max(epoch, clock.now_ns() + START_LEAD_NS)
+                    self.epoch_ns = max(epoch, clock.now_ns() + lead)
                     await master.run(n_cycles, start_ns=self.epoch_ns)
                     stop.set()
                     if hl is not None:

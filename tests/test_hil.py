@@ -366,7 +366,8 @@ def test_bad_input_on_a_link_is_counted_and_never_a_valid_sample():
                 s.sendall(b"\xa5\x5a\x01\xff" + bytes(5))  # a half-written timed frame
             time.sleep(0.1)
     out, err = master.communicate(timeout=60)
-    assert master.returncode == 0, err
+    # nothing valid came in: the run's verdict fails, one line, and the summary is still printed (exit status 1)
+    assert master.returncode == 1 and err.splitlines()[-1].startswith("legnet: master: no sample delivered"), err
     s = json.loads(out)
     assert all(c["ok"] == 0 for c in s["slaves"].values())
     assert s["link"]["garbage_bytes"] > 1000 and s["link"]["half_frames"] >= 1

@@ -88,3 +88,106 @@ def test_master_sends_its_lead_in_so_cycles_0_and_1_are_answered_and_no_gap_is_r
     for r in first[:2]:
         assert SampleStatus.MISSING not in r.status, (r.cycle, r.status)
     assert summary["gaps"] == [], summary["gaps"]
+
+
+def test_delivery_verdict_names_what_failed():
+    from legnet.roles.common import delivery_verdict
+
+    assert delivery_verdict("sample", 600, 1.0, 1.0, expected=1800)["ok"]
+    v = delivery_verdict("sample", 0, 20.0, None, expected=36000)
+    assert not v["ok"] and v["why"] == "no sample delivered in the whole run (20.00 s)"
+    v = delivery_verdict("sample", 900, 20.0, 20.0, expected=36000, min_share=0.5)
+    assert not v["ok"] and "2.5 % of 36000, below --min-share 0.5" in v["why"]
+    # a master silenced 14.35 s before its end (a forged broadcast) failed; 4 s of silence under the 5 s limit did not
+    v = delivery_verdict("sample", 1000, 20.0, 5.65, expected=36000)
+    assert not v["ok"] and v["why"].startswith("no sample delivered in the last 14.35 s") and v["silent_at_end_s"] == 14.35
+    assert delivery_verdict("sample", 1000, 20.0, 16.0, expected=36000)["ok"]
+    assert delivery_verdict("sample", 1000, 20.0, 5.0, expected=36000, silence_limit_s=0)["ok"]  # 0: off
+
+
+def _run_against_board(board_extra=(), on_cycle=None, **run_kw):
+    port = free_port()
+    proc = board(f"tcp-listen://127.0.0.1:{port}", *board_extra)
+    try:
+        time.sleep(1.0)
+
+        async def hook(run):
+            if on_cycle is not None:
+                run.master.on_record.append(lambda r: on_cycle(r, proc))
+
+        summary = MasterRun(load(None), f"tcp://127.0.0.1:{port}").run(3 * 300, consumers=[hook], **run_kw)
+    finally:
+        stop(proc)
+    return summary
+
+
+def test_a_master_whose_board_dies_mid_run_fails_its_verdict_on_the_silence_at_the_end():
+    """The board is killed at cycle 300 of 900 (link time, not wall time): 2 s of silence end the run, over a 1 s limit.
+    Before: exit status 0 however long the silence at the end."""
+    def kill_at_300(rec, proc):
+        if rec.cycle == 300:
+            proc.kill()
+
+    s = _run_against_board(on_cycle=kill_at_300, silence_limit_s=1.0)
+    v = s["verdict"]
+    assert not v["ok"] and v["why"].startswith("no sample delivered in the last ") and 1.5 < v["silent_at_end_s"] <= 2.0, v
+    assert v["delivered"] > 0
+
+
+def test_min_share_fails_a_run_under_it_and_passes_one_over_it():
+    """Three of six slaves on the board: half the samples at most."""
+    s = _run_against_board(("--ids", "0-2"), min_share=0.6)
+    v = s["verdict"]
+    assert not v["ok"] and "below --min-share 0.6" in v["why"] and v["share"] <= 0.5, v
+    assert s["slaves"]["0"]["ok"] > 0 and s["slaves"]["5"]["ok"] == 0
+
+
+def _silent_peer(port: int, seconds: float) -> None:
+    """Connect to a listening role and say nothing: the link is up, nothing is delivered."""
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            s = socket.create_connection(("127.0.0.1", port), timeout=1)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+    time.sleep(seconds)
+    s.close()
+
+
+@pytest.mark.parametrize("verb", ["master", "slaves"])
+def test_a_role_that_delivered_nothing_exits_1_with_one_line_and_says_why_in_its_summary(verb):
+    """A listening role whose peer connects and stays silent (link up, nothing delivered). Before: exit status 0."""
+    import threading
+
+    port = free_port()
+    proc = subprocess.Popen(LEGNET + [verb, "--link", f"tcp-listen://127.0.0.1:{port}", "--duration", "2", "--json"]
+                            + (["--quiet"] if verb == "master" else []),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    peer = threading.Thread(target=_silent_peer, args=(port, 4.0), daemon=True)
+    peer.start()
+    out, err = proc.communicate(timeout=60)
+    what = "sample" if verb == "master" else "reply"
+    lines = [ln for ln in err.splitlines() if not ln.startswith("legnet: link ")]
+    assert proc.returncode == 1, err
+    assert lines == [f"legnet: {verb}: no {what} delivered in the whole run (2.00 s)"] or (
+        verb == "slaves" and len(lines) == 1 and lines[0].startswith(f"legnet: slaves: no reply delivered in the whole run")), err
+    assert "Traceback" not in err
+    v = json.loads(out)["verdict"]
+    assert v["ok"] is False and v["delivered"] == 0 and v["why"] in lines[0]
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["master", "--link", "tcp://127.0.0.1:9", "--min-share", "1.5"], "--min-share 1.5: must be a share 0..1"),
+    (["master", "--link", "tcp://127.0.0.1:9", "--min-share", "nan"], "--min-share nan"),
+    (["slaves", "--link", "tcp://127.0.0.1:9", "--silence-limit", "-1"], "--silence-limit -1.0"),
+    (["slaves", "--link", "tcp://127.0.0.1:9", "--silence-limit", "inf"], "--silence-limit inf"),
+])
+def test_bad_delivery_options_are_one_line(capsys, argv, expect):
+    from legnet.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and expect in err and "Traceback" not in err, err

@@ -18,6 +18,24 @@ from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
 
+def check_delivery_args(args) -> None:
+    """--min-share and --silence-limit (the run's verdict, legnet/roles/common.py)."""
+    share = getattr(args, "min_share", 0.0)
+    if not 0.0 <= share <= 1.0:  # also refuses nan
+        raise ConfigError(f"--min-share {share}: must be a share 0..1")
+    if not 0.0 <= args.silence_limit < float("inf"):
+        raise ConfigError(f"--silence-limit {args.silence_limit}: must be 0 (off) or a finite number of seconds")
+
+
+def verdict_status(summary: dict, role: str) -> int:
+    """Exit status 1, with one line saying why, for a run that did not deliver (its summary is printed first)."""
+    verdict = summary.get("verdict")
+    if verdict is None or verdict["ok"]:
+        return 0
+    log(f"{role}: {verdict['why']}")
+    return 1
+
+
 def cmd_master(args) -> int:
     from legnet.links.url import LinkError, parse_link_url
     from legnet.roles.master_run import MasterRun
@@ -31,6 +49,7 @@ def cmd_master(args) -> int:
 
         return cmd_run(args)
     cfg = config_from_args(args)
+    check_delivery_args(args)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
     consumers, live, server = [], None, None
     if (args.record or args.foxglove is not None) and pose_off_reason(cfg) is None:
@@ -60,7 +79,8 @@ def cmd_master(args) -> int:
     run = MasterRun(cfg, args.link, recorder)
     status = status_reporter(sys.stderr, sys.stderr.isatty()) if show_status(args) else None
     try:  # a link that cannot be used or never came up: LinkError, one line from the CLI's main
-        summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval, consumers=consumers)
+        summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval, consumers=consumers,
+                          min_share=args.min_share, silence_limit_s=args.silence_limit)
     finally:
         if recorder is not None:
             recorder.close()
@@ -72,7 +92,7 @@ def cmd_master(args) -> int:
         summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles,
                                 "frames_reordered_late": recorder.frames_reordered_late}
     emit(summary, args.json)
-    return 0
+    return verdict_status(summary, "master")
 
 
 def cmd_slaves(args) -> int:
@@ -97,9 +117,11 @@ def cmd_slaves(args) -> int:
         faults = parse_faults(args.fault)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
-    summary = run_slaves(cfg, args.link, ids, faults, args.duration or cfg.run.duration_s or None, log=log)
+    check_delivery_args(args)
+    summary = run_slaves(cfg, args.link, ids, faults, args.duration or cfg.run.duration_s or None, log=log,
+                         silence_limit_s=args.silence_limit)
     emit(summary, args.json)
-    return 0
+    return verdict_status(summary, "slaves")
 
 
 def cmd_bridge(args) -> int:
@@ -253,6 +275,19 @@ def cmd_conformance(args) -> int:
     return proc.returncode
 
 
+def add_delivery_flags(parser, share: bool) -> None:
+    from legnet.roles.common import SILENCE_LIMIT_S
+
+    what = "valid sample" if share else "reply"
+    if share:
+        parser.add_argument("--min-share", type=float, default=0.0, metavar="SHARE",
+                            help="exit status 1 when under this share (0..1) of cycles x slaves were valid samples "
+                                 "(default 0: only when none was)")
+    parser.add_argument("--silence-limit", type=float, default=SILENCE_LIMIT_S, metavar="SECONDS",
+                        help=f"exit status 1 when no {what} came in the run's last SECONDS of link time "
+                             f"(default {SILENCE_LIMIT_S:g}; 0 = off)")
+
+
 def register(sub) -> None:
     master = sub.add_parser("master", help=verb_help("master"))
     master.add_argument("--link", required=True, metavar="URL", help="serial://, pty://, tcp://, tcp-listen://, udp://, can://, virtual://")
@@ -266,6 +301,7 @@ def register(sub) -> None:
     master.add_argument("--health-interval", type=float, default=0.0, metavar="SECONDS",
                         help="read every slave's SYNCS_MISSED and RX_ERRORS this often (management path; 0 = never)")
     master.add_argument("--calibration", metavar="FILE", help="estimator calibration (default: the virtual benchtop's)")
+    add_delivery_flags(master, share=True)
     add_foxglove_flag(master)
     master.set_defaults(func=cmd_master, clock=None, ber=None)
 
@@ -282,6 +318,7 @@ def register(sub) -> None:
     slaves.add_argument("--seed", type=int)
     slaves.add_argument("--config", metavar="FILE")
     slaves.add_argument("--json", action="store_true")
+    add_delivery_flags(slaves, share=False)
     slaves.set_defaults(func=cmd_slaves, clock=None, ber=None, status_interval=None)
 
     bridge = sub.add_parser("bridge", help=verb_help("bridge"))

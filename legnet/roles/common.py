@@ -102,3 +102,28 @@ async def link_watch(link: TransportLink, stop: asyncio.Event, log) -> None:
             last = link.state
             log(f"link {link.spec.url}: {link.state}" + (f" ({link.last_error})" if link.state == "down" and link.last_error else ""))
         await asyncio.sleep(0.05)
+
+
+SILENCE_LIMIT_S = 5.0  # default --silence-limit: a role that delivered nothing for its last 5 s of link time failed
+
+
+def delivery_verdict(what: str, delivered: int, run_s: float, last_s: float | None, *, expected: int | None = None,
+                     min_share: float = 0.0, silence_limit_s: float = SILENCE_LIMIT_S) -> dict:
+    """Whether a run delivered what a bench role exists for (a master: valid samples; a board: replies), for the
+    summary's ``verdict`` and the exit status: ``{"ok", "why", ...}``. It failed when it delivered nothing at all, less
+    than ``min_share`` of ``expected`` (a master: cycles x slaves), or nothing in its last ``silence_limit_s`` seconds
+    of link time (0 turns that off). ``last_s``: the link time, from the run's start, of the last delivery."""
+    silent = run_s - (last_s if last_s is not None else 0.0)
+    share = delivered / expected if expected else None
+    why = None
+    if delivered == 0:
+        why = f"no {what} delivered in the whole run ({run_s:.2f} s)"
+    elif share is not None and share < min_share:
+        why = f"{what} delivered: {100 * share:.1f} % of {expected}, below --min-share {min_share:g}"
+    elif silence_limit_s > 0 and silent >= silence_limit_s:
+        why = f"no {what} delivered in the last {silent:.2f} s of the run (--silence-limit {silence_limit_s:g} s)"
+    verdict = {"ok": why is None, "why": why, "delivered": delivered, "silent_at_end_s": round(silent, 3)}
+    if share is not None:
+        verdict["share"] = round(share, 6)
+    return verdict
+

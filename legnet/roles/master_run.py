@@ -11,7 +11,7 @@ from legnet.clocks import RealtimeClock
 from legnet.config import Config
 from legnet.links import open_link
 from legnet.master import START_LEAD_NS, Master, lead_in_ns
-from legnet.roles.common import install_stop, link_watch, require_came_up
+from legnet.roles.common import SILENCE_LIMIT_S, delivery_verdict, install_stop, link_watch, require_came_up
 
 LINK_UP_WAIT_S = 2.0  # before the first cycle, for a link to come up (the run starts anyway)
 from protocol.frames import SampleStatus
@@ -83,9 +83,12 @@ class MasterRun:
                         log(f"slave {address}: {name} {entry[name]} -> {r.value}")
                     entry[name] = r.value
 
-    def run(self, n_cycles: int | None, status=None, log=None, health_interval_s: float = 0.0, consumers=()) -> dict:
+    def run(self, n_cycles: int | None, status=None, log=None, health_interval_s: float = 0.0, consumers=(),
+            min_share: float = 0.0, silence_limit_s: float = SILENCE_LIMIT_S) -> dict:
         """``consumers``: callables taking this MasterRun (``.master`` is set) and returning a coroutine, started before
-        the first cycle (the live pose, the Foxglove server, the recording's views)."""
+        the first cycle (the live pose, the Foxglove server, the recording's views). The summary's ``verdict``
+        (roles/common.delivery_verdict) fails a run that delivered no valid sample, less than ``min_share`` of them, or
+        none in its last ``silence_limit_s`` seconds."""
         config, clock = self.config, self.clock
         self.health: dict = {}
 
@@ -104,9 +107,15 @@ class MasterRun:
             gaps = GapTracker(config.protocol.cycle_hz, log)
             self.gaps = gaps.gaps
 
+            delivered = [0, -1]  # valid samples (a slave's status 0-4, SPEC 7.2), the last cycle that had one
+
             def on_record(rec):
                 digest.update(rec.canonical_bytes())
                 gaps.on_record(rec, link.state)
+                n = sum(1 for s in rec.status if s < SampleStatus.MISSING)
+                if n:
+                    delivered[0] += n
+                    delivered[1] = rec.cycle
 
             master.on_record.append(on_record)
             if self.recorder is not None:
@@ -156,6 +165,11 @@ class MasterRun:
                 await link.aclose()
             require_came_up(link)
             gaps.close(master.cycles)
+            hz = config.protocol.cycle_hz
+            verdict = delivery_verdict("sample", delivered[0], master.cycles / hz,
+                                       None if delivered[1] < 0 else (delivered[1] + 1) / hz,
+                                       expected=master.cycles * config.protocol.n_slaves, min_share=min_share,
+                                       silence_limit_s=silence_limit_s)
             return {
                 "cycles": master.cycles,
                 "link_seconds": master.cycles / config.protocol.cycle_hz,
@@ -170,6 +184,7 @@ class MasterRun:
                 "health": self.health,
                 "stray_frames": master.stray_frames,
                 "stream_digest": digest.hexdigest(),
+                "verdict": verdict,
             }
 
         return clock.run(main)

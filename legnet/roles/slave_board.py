@@ -8,7 +8,14 @@ from legnet.clocks import RealtimeClock
 from legnet.config import Config
 from legnet.links import open_link
 from legnet.links.transport import TransportLink, arrivals
-from legnet.roles.common import install_stop, link_watch, require_came_up, sleep_or_stop
+from legnet.roles.common import (
+    SILENCE_LIMIT_S,
+    delivery_verdict,
+    install_stop,
+    link_watch,
+    require_came_up,
+    sleep_or_stop,
+)
 from legnet.slaves import make_slaves
 
 
@@ -20,6 +27,8 @@ class SlaveBoard:
         self.link = link
         self.slaves = slaves
         self.frames_in = 0
+        self.replies = 0
+        self.last_reply_ns: int | None = None  # link time of the last reply sent
 
     async def run(self, stop: asyncio.Event) -> None:
         link = self.link
@@ -29,11 +38,14 @@ class SlaveBoard:
                 for fw in self.slaves:
                     for tx in fw.receive(frame.data, frame.t_end_ns):
                         link.send(tx.data, tx.t_start_ns, sender=fw.address)
+                        self.replies += 1
+                        self.last_reply_ns = tx.t_start_ns
 
 
 def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, duration_s: float | None,
-               log=None, stop_flag=None) -> dict:
-    """`legnet slaves`: returns a summary (frames received, replies sent, link counters)."""
+               log=None, stop_flag=None, silence_limit_s: float = SILENCE_LIMIT_S) -> dict:
+    """`legnet slaves`: returns a summary (frames received, replies sent, link counters, and the ``verdict``: failed
+    when the board sent no reply in the whole run or in its last ``silence_limit_s`` seconds, roles/common.py)."""
     clock = RealtimeClock.for_run(config.run)
 
     async def main():
@@ -43,6 +55,7 @@ def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, du
         stop = asyncio.Event()
         install_stop(stop)
         await link.start()
+        t_start = clock.now_ns()
         if log is not None and link.spec.scheme == "pty":
             log(f"pty at {link.path}" + (f" (symlink {link.symlink})" if link.symlink else ""))
         try:
@@ -56,6 +69,10 @@ def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, du
         finally:
             await link.aclose()
         require_came_up(link)
+        t_end = clock.now_ns()
+        last = None if board.last_reply_ns is None else min(board.last_reply_ns, t_end) - t_start
+        verdict = delivery_verdict("reply", board.replies, (t_end - t_start) / 1e9, None if last is None else last / 1e9,
+                                   silence_limit_s=silence_limit_s)
         return {
             "ids": ids,
             "frames_in": board.frames_in,
@@ -63,6 +80,7 @@ def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, du
             "syncs": {str(fw.address): fw.counters["syncs"] for fw in slaves},
             "rx_errors": {str(fw.address): fw.counters["rx_errors"] for fw in slaves},
             "link": dict(link.counters),
+            "verdict": verdict,
         }
 
     return clock.run(main)

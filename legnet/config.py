@@ -103,7 +103,10 @@ def _check_value(cls, name: str, key: str, value, default):
             if default is None and value is None:
                 return value
             raise ConfigError(f"{key} = {value!r}: must be a number" + (f" in {ranges[name][0]}..{ranges[name][1]}" if name in ranges else ""))
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            raise ConfigError(f"{key}: an integer too large for a number") from None
         if not math.isfinite(value):
             raise ConfigError(f"{key} = {value!r}: must be finite")
     if name in ranges and not isinstance(value, (dict, list, tuple, str)):
@@ -133,7 +136,7 @@ def _build(cls, table: dict, section: str, base=None):
             values[key] = _check_value(cls, key, f"{section}.{key}", value, default)
     try:
         return dataclasses.replace(base, **values)
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError, ArithmeticError) as exc:  # a value a derived quantity overflows on, too
         msg = str(exc)
         raise ConfigError(msg if section in msg else f"[{section}] {msg}") from None
 
@@ -154,13 +157,38 @@ def _check_source(spec: dict, key: str) -> dict:
         raise ConfigError(f"{key}.kind = {kind!r}: must be one of {', '.join(map(repr, SOURCE_KINDS))}")
     try:
         strain_source_from_spec(spec, _NoRobot(), leg=0)
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, TypeError, ArithmeticError) as exc:
         raise ConfigError(f"{key}: {exc}") from None
     return spec
 
 
+INT_LIMIT = 2**63  # no key takes an integer of this size or more (run.seed, the largest, is at most 2**63 - 1)
+
+
+def _reject_unrepresentable(value, key: str) -> None:
+    """Numbers no key can use, anywhere in the tree (tables, arrays, source specs): an integer beyond 64 bits (a
+    400-digit one cannot even be made a float: OverflowError) and inf or nan (TOML has both; no key means either)."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _reject_unrepresentable(v, f"{key}.{k}" if key else str(k))
+    elif isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _reject_unrepresentable(v, f"{key}[{i}]")
+    elif isinstance(value, bool):
+        return
+    elif isinstance(value, int) and not -INT_LIMIT <= value < INT_LIMIT:
+        digits = len(str(abs(value)))
+        raise ConfigError(f"{key} = {'-' if value < 0 else ''}{str(abs(value))[:6]}... ({digits} digits): too large for "
+                          "any key (see docs/config.md for each key's range)")
+    elif isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{key} = {value!r}: must be finite")
+
+
 def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     cfg = base or Config()
+    if not isinstance(data, dict):
+        raise ConfigError("a configuration must be a table of sections")
+    _reject_unrepresentable(data, "")
     sections = {"protocol", "link", "adc", "slaves", "robot", "run", "physics"}
     for name in data:
         if name not in sections:

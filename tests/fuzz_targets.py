@@ -438,7 +438,8 @@ def target_slave_receiver(data: bytes) -> None:
 _VALUES = ("0", "1", "-1", "6", "15", "16", "300", "1e308", "-1e308", "inf", "-inf", "nan", "0.5", "2.5", "true", "false",
            '"x"', '"robot"', '"csv"', '"virtual"', '""', "[]", "[1, 2]", '["a"]', "{}", '{kind = "constant"}',
            '{kind = "csv"}', '{kind = "sine", amplitude_ue = "big"}', '{kind = "csv", path = "/nonexistent.csv"}',
-           '{kind = "csv", path = "/"}', "9223372036854775807", "-9223372036854775808", "1979-05-27", "12:00:00")
+           '{kind = "csv", path = "/"}', "9223372036854775807", "-9223372036854775808", "1979-05-27", "12:00:00",
+           "9" * 400, "-" + "9" * 400, "1e400", '{kind = "sine", amplitude_ue = ' + "9" * 400 + '}')
 
 
 def _config_text(inp: Input) -> bytes:

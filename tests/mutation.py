@@ -1,0 +1,124 @@
+"""Mutation fuzzers over whole files a user hands to legnet: a complete TOML configuration and a complete recording.
+
+Each starts from a valid file, applies a few random mutations (seeded: every run makes the same mutants) and feeds the
+mutant to the reader; the reader must either accept it or fail with its own one-line error. Any other exception is a
+traceback a user would see: the fuzzers return those (with the mutant) so a test can show the first one.
+tests/test_mutation_fuzz.py runs them within a fixed number of mutants (bounded time).
+"""
+from __future__ import annotations
+
+import math
+import random
+import re
+
+# hostile values for a TOML value position: huge integers (beyond a float, beyond 64 bits), non-finite and extreme floats,
+# every TOML type in the wrong place
+HOSTILE_VALUES = (
+    "9" * 400, "-" + "9" * 400, str(2**63), str(-(2**63) - 1), str(2**64), "1e400", "-1e400", "1e308", "-1e308", "5e-324",
+    "inf", "-inf", "+inf", "nan", "-nan", "0", "-0", "0.0", "-1", "1", "7", "65535", "4096", "1e20", "-1e20", "0x7fffffffffffffff",
+    "true", "false", '"x"', '""', '"nan"', "[]", "[1e400]", "[" + "9" * 400 + "]", "[nan, nan, nan]", "{}",
+    '{kind = "sine", amplitude_ue = ' + "9" * 400 + "}", '{kind = "sine", frequency_hz = nan}',
+    '{kind = "constant", value_ue = inf}', '{kind = "csv", path = "/"}', "1979-05-27", "12:00:00",
+)
+
+
+def toml_value(v) -> str:
+    """One value as TOML (the subset a Config dict holds)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items() if x is not None) + "}"
+    raise TypeError(f"no TOML for {v!r}")
+
+
+def full_config_toml() -> str:
+    """Every key of the default configuration, as a TOML file (the seed of the config mutants)."""
+    from legnet.config import Config
+
+    data = Config().to_dict()
+    lines = []
+    slaves = data.pop("slaves")
+    for section, table in data.items():
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {toml_value(v)}" for k, v in table.items() if v is not None]
+        lines.append("")
+    lines.append("[slaves]")
+    lines += [f"{k} = {toml_value(v)}" for k, v in slaves[0].items()]
+    for i, unit in enumerate(slaves[1:3], start=1):
+        lines.append(f"[slaves.unit.{i}]")
+        lines += [f"{k} = {toml_value(v)}" for k, v in unit.items()]
+    return "\n".join(lines) + "\n"
+
+
+_VALUE_RE = re.compile(rb"(?m)^([A-Za-z_][A-Za-z0-9_]*\s*=\s*)(.*)$")
+
+
+def mutate_toml(text: bytes, rng: random.Random) -> bytes:
+    """One to four mutations: a value replaced by a hostile one (most often), a byte flipped, a span deleted or
+    duplicated, random bytes inserted, two lines swapped, the file cut short."""
+    data = bytearray(text)
+    for _ in range(rng.randint(1, 4)):
+        op = rng.random()
+        if op < 0.55:
+            spans = [m for m in _VALUE_RE.finditer(bytes(data))]
+            if spans:
+                m = rng.choice(spans)
+                new = rng.choice(HOSTILE_VALUES)
+                if rng.random() < 0.2:  # an integer of any length
+                    new = str(rng.choice((-1, 1)) * rng.randrange(10 ** rng.randint(1, 500)))
+                data[m.start(2):m.end(2)] = new.encode()
+        elif op < 0.65 and data:
+            i = rng.randrange(len(data))
+            data[i] ^= 1 << rng.randrange(8)
+        elif op < 0.75 and data:
+            i = rng.randrange(len(data))
+            del data[i:i + rng.randint(1, 40)]
+        elif op < 0.82 and data:
+            i = rng.randrange(len(data))
+            data[i:i] = data[i:i + rng.randint(1, 80)]
+        elif op < 0.9:
+            i = rng.randrange(len(data) + 1)
+            data[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 8)))
+        elif op < 0.96:
+            lines = bytes(data).split(b"\n")
+            a, b = rng.randrange(len(lines)), rng.randrange(len(lines))
+            lines[a], lines[b] = lines[b], lines[a]
+            data = bytearray(b"\n".join(lines))
+        elif data:
+            del data[rng.randrange(len(data)):]
+    return bytes(data)
+
+
+def fuzz_config(path, n: int, seed: int = 0) -> tuple[int, list[tuple[bytes, BaseException]]]:
+    """n mutants of the full config, each written to ``path`` and loaded. Returns (how many loaded as a Config, the
+    mutants that raised anything but a one-line ConfigError)."""
+    from legnet.config import ConfigError, load
+
+    rng = random.Random(seed)
+    seed_text = full_config_toml().encode()
+    load_ok, crashes = 0, []
+    for _ in range(n):
+        mutant = mutate_toml(seed_text, rng)
+        with open(path, "wb") as f:
+            f.write(mutant)
+        try:
+            load(path)
+            load_ok += 1
+        except ConfigError as exc:
+            if not str(exc) or "\n" in str(exc).strip():
+                crashes.append((mutant, AssertionError(f"not one line: {exc!r}")))
+        except Exception as exc:  # noqa: BLE001 - the point: anything else is a traceback
+            crashes.append((mutant, exc))
+    return load_ok, crashes

@@ -122,3 +122,150 @@ def fuzz_config(path, n: int, seed: int = 0) -> tuple[int, list[tuple[bytes, Bas
         except Exception as exc:  # noqa: BLE001 - the point: anything else is a traceback
             crashes.append((mutant, exc))
     return load_ok, crashes
+
+
+# ---------------------------------------------------------------- whole recordings (docs/recording.md)
+
+RECORDING_VERBS = (
+    ("inspect", "--json"),
+    ("timing", "--json"),
+    ("replay", "--fast", "--json"),
+    ("export", "--to", "csv", "--channels", "cycles", "frames", "pose", "--out", "{out}", "--json"),
+    ("evaluate", "--recording"),
+)
+
+
+def mutate_bytes(data: bytes, rng: random.Random, hot: tuple[int, int] | None = None) -> bytes:
+    """One to four mutations of a binary file: a byte changed (often a digit to another digit, or inside ``hot``, the
+    metadata's span), a span cut or repeated, random bytes inserted, the file cut short."""
+    out = bytearray(data)
+    for _ in range(rng.randint(1, 4)):
+        op = rng.random()
+        if not out:
+            break
+        if op < 0.5:
+            lo, hi = hot if hot is not None and rng.random() < 0.6 else (0, len(out))
+            i = rng.randrange(lo, min(hi, len(out))) if lo < min(hi, len(out)) else rng.randrange(len(out))
+            if 0x30 <= out[i] <= 0x39 and rng.random() < 0.5:
+                out[i] = 0x30 + rng.randrange(10)  # 300 Hz read back as 900 Hz, unless something checks
+            else:
+                out[i] = rng.randrange(256)
+        elif op < 0.65:
+            i = rng.randrange(len(out))
+            del out[i:i + rng.randint(1, 64)]
+        elif op < 0.75:
+            i = rng.randrange(len(out))
+            out[i:i] = out[i:i + rng.randint(1, 64)]
+        elif op < 0.85:
+            i = rng.randrange(len(out) + 1)
+            out[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 16)))
+        elif op < 0.95:
+            i = rng.randrange(len(out))  # a length or an offset: one of the 8 bytes of a little-endian uint64
+            out[i] = 0xFF if rng.random() < 0.5 else 0
+        else:
+            del out[rng.randrange(len(out)):]
+    return bytes(out)
+
+
+def run_verb(argv: list[str]) -> tuple[int | None, str, BaseException | None]:
+    """``legnet ARGV`` in this process: (exit status, stderr, the exception that escaped main or None)."""
+    import contextlib
+    import io
+
+    from legnet.cli import main
+
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+            rc = main(argv)
+        return rc, err.getvalue(), None
+    except SystemExit as exc:  # argparse
+        return exc.code, err.getvalue(), None
+    except Exception as exc:  # noqa: BLE001 - a traceback
+        return None, err.getvalue(), exc
+
+
+def fuzz_recording(seed_path, work, n: int, seed: int = 0, verbs=RECORDING_VERBS) -> tuple[dict, list]:
+    """n mutants of the recording at ``seed_path``, each read by every verb in ``verbs`` (in this process). Returns
+    ({exit status: count}, [(mutant, verb, what went wrong)]): a traceback, more than one line on stderr for a failure,
+    or a verb that exits 0 reporting a configuration other than the recorded one."""
+    import json
+    from pathlib import Path
+
+    work = Path(work)
+    rng = random.Random(seed)
+    data = Path(seed_path).read_bytes()
+    meta_at = data.find(b"tool_version")
+    hot = (max(meta_at - 64, 0), meta_at + 3000) if meta_at >= 0 else None
+    true_hz = None
+    statuses: dict = {}
+    problems = []
+    path = work / "mutant.mcap"
+    for k in range(n):
+        mutant = mutate_bytes(data, rng, hot)
+        path.write_bytes(mutant)
+        for verb in verbs:
+            argv = [verb[0]] + ([str(path)] if verb[0] != "evaluate" else []) + [
+                a.replace("{out}", str(work / f"out{k}")) for a in verb[1:]] + ([str(path)] if verb[0] == "evaluate" else [])
+            rc, err, exc = run_verb(argv)
+            statuses[(verb[0], rc)] = statuses.get((verb[0], rc), 0) + 1
+            if exc is not None:
+                problems.append((mutant, verb[0], f"{type(exc).__name__}: {exc}"))
+            elif rc not in (0, None) and len([ln for ln in err.splitlines() if ln.strip()]) > 1 and rc == 2:
+                problems.append((mutant, verb[0], f"more than one line: {err[:300]}"))
+            elif verb[0] == "inspect" and rc == 0:
+                import contextlib
+                import io
+
+                from legnet.cli import main
+
+                buf = io.StringIO()
+                with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(io.StringIO()):
+                    main(["inspect", str(path), "--json"])
+                info = json.loads(buf.getvalue())
+                if true_hz is None:
+                    true_hz = _recorded_hz(seed_path)
+                if info["config"]["protocol"]["cycle_hz"] != true_hz:
+                    problems.append((mutant, "inspect", f"complete, but {info['config']['protocol']['cycle_hz']} Hz"))
+    return statuses, problems
+
+
+def _recorded_hz(path) -> float:
+    from legnet.records.recording import read_recording
+
+    return read_recording(path).config["protocol"]["cycle_hz"]
+
+
+def fuzz_read(seed_path, work, n: int, seed: int = 0) -> list:
+    """n mutants read by ``read_recording`` alone (cheap: many more mutants than fuzz_recording's verbs): it returns a
+    Recording or raises ValueError (not a recording), and the configuration is the recorded one or RecordingDamage."""
+    from pathlib import Path
+
+    from legnet.records.recording import RecordingDamage, read_recording
+
+    rng = random.Random(seed)
+    data = Path(seed_path).read_bytes()
+    true = read_recording(seed_path).config
+    meta_at = data.find(b"tool_version")
+    hot = (max(meta_at - 64, 0), meta_at + 3000) if meta_at >= 0 else None
+    path = Path(work) / "read-mutant.mcap"
+    problems = []
+    for _ in range(n):
+        mutant = mutate_bytes(data, rng, hot)
+        path.write_bytes(mutant)
+        try:
+            rec = read_recording(path)
+        except ValueError:
+            continue
+        except Exception as exc:  # noqa: BLE001
+            problems.append((mutant, "read_recording", f"{type(exc).__name__}: {exc}"))
+            continue
+        try:
+            if rec.config != true:
+                problems.append((mutant, "config", "a configuration other than the recorded one, unreported"))
+            rec.records()
+        except RecordingDamage:
+            pass
+        except Exception as exc:  # noqa: BLE001
+            problems.append((mutant, "config", f"{type(exc).__name__}: {exc}"))
+    return problems

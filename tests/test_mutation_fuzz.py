@@ -49,3 +49,78 @@ def test_a_number_no_key_can_use_is_one_line(tmp_path, line, expect):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and out.stderr.count("\n") == 1 and "Traceback" not in out.stderr, out.stderr
     assert out.stderr.startswith("legnet: configuration error: ") and expect in out.stderr, out.stderr
+
+
+@pytest.fixture(scope="module")
+def seed_recording(tmp_path_factory):
+    """Half a second of `legnet run --record` (every channel: frames, cycles, estimates, truth, views, calibration)."""
+    path = tmp_path_factory.mktemp("seed") / "seed.mcap"
+    out = subprocess.run(LEGNET + ["run", "--clock", "virtual", "--duration", "0.5", "--record", str(path), "--json"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return path
+
+
+def test_recording_mutants_read_back_as_recorded_or_report_damage(seed_recording, tmp_path):
+    """800 mutants through read_recording: a Recording or ValueError (not MCAP), and its configuration is the
+    recorded one or RecordingDamage, never another one in silence."""
+    problems = mutation.fuzz_read(seed_recording, tmp_path, 800, seed=3)
+    assert not problems, _first(problems)
+
+
+def test_recording_mutants_through_every_reading_verb_give_no_traceback(seed_recording, tmp_path):
+    """100 mutants through inspect, timing, replay, export and evaluate --recording (in this process). Before: 55
+    problems in 100 mutants (JSONDecodeError tracebacks from the metadata, 900 Hz reported for 300)."""
+    statuses, problems = mutation.fuzz_recording(seed_recording, tmp_path, 100, seed=2)
+    assert not problems, _first(problems)
+    assert statuses.get(("inspect", 3), 0) > 90  # the mutants are damaged, and inspect says so
+
+
+def test_a_changed_digit_in_the_metadata_is_reported_not_read(seed_recording, tmp_path):
+    """300 Hz changed to 900 Hz in the metadata record: inspect says damaged (status 3) and shows no configuration;
+    timing and replay stop with one line (status 2). Before: `complete`, 900 Hz."""
+    import json
+
+    data = bytearray(seed_recording.read_bytes())
+    at = data.find(b'"cycle_hz": 300')
+    assert at > 0
+    data[at + 12] = ord("9")
+    bad = tmp_path / "900.mcap"
+    bad.write_bytes(bytes(data))
+    rc, err, exc = mutation.run_verb(["inspect", str(bad)])
+    assert exc is None and rc == 3
+    out = subprocess.run(LEGNET + ["inspect", str(bad), "--json"], capture_output=True, text=True, timeout=60)
+    info = json.loads(out.stdout)
+    assert out.returncode == 3 and info["integrity"] == "damaged" and info["config"] is None
+    assert "sha256 does not match" in info["metadata_error"] and info["data_crc"] == "mismatch"
+    for verb in (["timing"], ["replay", "--fast"]):
+        out = subprocess.run(LEGNET + verb + [str(bad)], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
+        assert "metadata record 'legnet' is damaged: its sha256 does not match" in out.stderr
+
+
+def test_the_data_section_crc_is_written_and_the_mcap_library_checks_it(seed_recording, tmp_path):
+    """Before: DataEnd's data_section_crc was 0 ("not computed")."""
+    import zlib
+
+    from mcap.records import DataEnd
+    from mcap.stream_reader import CRCValidationError, StreamReader
+
+    from legnet.records.recording import read_recording
+
+    data = seed_recording.read_bytes()
+    ends = [r for r in StreamReader(__import__("io").BytesIO(data), validate_crcs=True).records if isinstance(r, DataEnd)]
+    assert len(ends) == 1 and ends[0].data_section_crc != 0
+    rec = read_recording(seed_recording)
+    assert rec.data_crc == "ok" and rec.complete and rec.sealed
+    assert ends[0].data_section_crc == zlib.crc32(data[:data.find(b"\x0f" + (4).to_bytes(8, "little") +
+                                                                  ends[0].data_section_crc.to_bytes(4, "little"))])
+    # a byte changed in the header's library string (no chunk holds it, no seal covers it): the data CRC catches it
+    damaged = bytearray(data)
+    at = damaged.find(b"metadata sha256")
+    damaged[at] ^= 0x20
+    with pytest.raises(CRCValidationError):
+        list(StreamReader(__import__("io").BytesIO(bytes(damaged)), validate_crcs=True).records)
+    (tmp_path / "h.mcap").write_bytes(bytes(damaged))
+    rec = read_recording(tmp_path / "h.mcap")
+    assert rec.data_crc == "mismatch" and rec.integrity == "damaged"

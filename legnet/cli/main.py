@@ -64,6 +64,10 @@ def user_error_message(exc: BaseException) -> str | None:
         return messages[0] if all(messages) else None
     if isinstance(exc, FileArgumentError):
         return str(exc)
+    from legnet.records.recording import RecordingDamage  # (the mcap reader loads with it: only once something failed)
+
+    if isinstance(exc, RecordingDamage):
+        return str(exc)
     if isinstance(exc, ConfigError):
         return f"configuration error: {exc}"
     if isinstance(exc, LinkError):

@@ -45,19 +45,22 @@ def cmd_inspect(args) -> int:
     for c in rec.cycles:
         for i, st in enumerate(c["status"]):
             statuses[i][st] += 1
-    faults = Counter(f["fault"] for fr in rec.frames for f in fr.get("faults", []))
-    cfg = rec.config
+    faults = Counter(f.get("fault") for fr in rec.frames for f in fr.get("faults", []) if isinstance(f, dict))
+    cfg = {} if rec.metadata_error else rec.config  # damaged metadata: reported, never read as another configuration
     t0 = rec.cycles[0]["sample_time_ns"] if rec.cycles else 0
     t1 = rec.cycles[-1]["sample_time_ns"] if rec.cycles else 0
-    rate = cfg.get("protocol", {}).get("cycle_hz", 0)
+    rate = cfg.get("protocol", {}).get("cycle_hz", 0) if isinstance(cfg.get("protocol"), dict) else 0
+    rate = rate if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0 else 0
     if not rec.cycles and rec.frames:  # a bridge records frames only: their span is the duration
         t0 = min(f["t_start_ns"] for f in rec.frames)
         t1 = max(f["t_end_ns"] for f in rec.frames)
     info = {
         "file": str(rec.path),
         "size_bytes": rec.size,
-        "integrity": "complete" if rec.complete else ("damaged" if rec.damaged_chunks else "truncated"),
+        "integrity": rec.integrity,
         "error": rec.error,
+        "metadata_error": rec.metadata_error,
+        "data_crc": rec.data_crc,
         "damaged_chunks": rec.damaged_chunks,
         "recovered_bytes": rec.bytes_read,
         "tool_version": rec.metadata.get("tool_version"),
@@ -65,7 +68,7 @@ def cmd_inspect(args) -> int:
         "seed": rec.seed,
         "duration_s": (t1 - t0) / 1e9 + (1 / rate if rate and rec.cycles else 0),
         "channels": {"/legnet/frames": len(rec.frames), "/legnet/cycles": len(rec.cycles), **dict(rec.counts)},
-        "config": {k: cfg.get(k) for k in ("protocol", "link", "run")},
+        "config": None if rec.metadata_error else {k: cfg.get(k) for k in ("protocol", "link", "run")},
         "per_slave": {str(i): dict(c) for i, c in enumerate(statuses)},
         "link_faults": dict(faults),
     }
@@ -73,13 +76,18 @@ def cmd_inspect(args) -> int:
         json.dump(info, sys.stdout)
         sys.stdout.write("\n")
         return 0 if rec.complete else 3
-    p = cfg.get("protocol", {})
+    p = cfg.get("protocol", {}) if isinstance(cfg.get("protocol"), dict) else {}
     print(f"{info['file']}: {info['size_bytes']} bytes, {info['integrity']}"
-          + ("" if rec.complete else f" ({rec.error}; what is listed was recovered)" if rec.damaged_chunks else
-             f" (read stopped at byte {rec.bytes_read}: {rec.error}; what is listed was recovered)"))
-    print(f"legnet {info['tool_version']}, protocol {info['protocol_version']}, seed {info['seed']}")
-    print(f"config: {p.get('n_slaves')} slaves, {p.get('cycle_hz')} Hz, {p.get('baud')} baud, {p.get('sample_bits')}-bit; "
-          f"clock {cfg.get('run', {}).get('clock')}, ber {cfg.get('link', {}).get('ber')}")
+          + ("" if rec.complete else f" ({rec.error}; what is listed was recovered)" if info["integrity"] == "damaged"
+             else f" (read stopped at byte {rec.bytes_read}: {rec.error}; what is listed was recovered)"))
+    if rec.metadata_error:
+        print(f"metadata: not shown, {rec.metadata_error}")
+    else:
+        run, link = (cfg.get(k) if isinstance(cfg.get(k), dict) else {} for k in ("run", "link"))
+        print(f"legnet {info['tool_version']}, protocol {info['protocol_version']}, seed {info['seed']}"
+              + ("" if rec.sealed else " (metadata unverified: recorded before metadata checksums)"))
+        print(f"config: {p.get('n_slaves')} slaves, {p.get('cycle_hz')} Hz, {p.get('baud')} baud, {p.get('sample_bits')}-bit; "
+              f"clock {run.get('clock')}, ber {link.get('ber')}")
     print(f"duration {info['duration_s']:.3f} s; " + ", ".join(f"{t} {n}" for t, n in info["channels"].items())
           + " messages")
     for i, c in info["per_slave"].items():
@@ -101,7 +109,7 @@ def cmd_timing(args) -> int:
                           " nothing to check against the budget")
     starts: dict = {}
     t = analyse_timing(rec.config, rec.frames, rec.cycles, starts)
-    t["integrity"] = "complete" if rec.complete else "truncated"
+    t["integrity"] = rec.integrity
     with out:
         if plot_path:
             from legnet.analysis.plots import timing_plot
@@ -113,7 +121,7 @@ def cmd_timing(args) -> int:
         sys.stdout.write("\n")
     else:
         if not rec.complete:
-            print(f"recording truncated ({rec.error}); analysing what was recovered")
+            print(f"recording {rec.integrity} ({rec.error}); analysing what was recovered")
         print(render_timing(t))
     return 0 if t["verdict"] == "pass" else 1
 

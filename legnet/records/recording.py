@@ -20,11 +20,13 @@ chunk still in memory; ``read_recording`` reads what a truncated file holds and 
 """
 from __future__ import annotations
 
+import hashlib
 import heapq
 import io
 import json
 import struct
 import time
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -91,6 +93,49 @@ CYCLE_SCHEMA = {
     "required": ["cycle", "sample_time_ns", "status", "value", "hip_angle_rad"],
 }
 
+# Metadata records are outside every chunk, so no chunk CRC covers them, and the data section CRC is only read once the
+# whole file is (a truncated recording has none): each of legnet's metadata records carries the sha256 of its other
+# values (METADATA_HASH_KEY, over seal_metadata's canonical JSON), checked on read. The header's library string says the
+# file's records are sealed, so a seal whose key was damaged is missed, not taken for an older recording.
+METADATA_HASH_KEY = "sha256"
+LIBRARY_SEALED = "; metadata sha256"
+
+
+def _metadata_digest(values: dict[str, str]) -> str:
+    body = {k: v for k, v in values.items() if k != METADATA_HASH_KEY}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def seal_metadata(values: dict[str, str]) -> dict[str, str]:
+    """The values with their sha256 added (METADATA_HASH_KEY)."""
+    return {**values, METADATA_HASH_KEY: _metadata_digest(values)}
+
+
+def metadata_damage(name: str, values: dict[str, str], sealed: bool) -> str | None:
+    """Why a metadata record read back cannot be trusted, or None. ``sealed``: the header says records carry a seal
+    (recordings made before seals are read as they are, unverified)."""
+    digest = values.get(METADATA_HASH_KEY)
+    if digest is None:
+        return f"metadata record {name!r} is damaged: its {METADATA_HASH_KEY} is missing" if sealed else None
+    if digest != _metadata_digest(values):
+        return f"metadata record {name!r} is damaged: its {METADATA_HASH_KEY} does not match its contents"
+    return None
+
+
+def _check_legnet_metadata(values: dict[str, str]) -> str | None:
+    """What the ``legnet`` record's values must be for its readers (an unsealed, older one is checked too)."""
+    try:
+        config = json.loads(values.get("config", "{}"))
+        if not isinstance(config, dict):
+            return "its config is not a JSON object"
+        for key in ("seed", "wall_offset_ns"):
+            if key in values:
+                int(values[key])
+    except (ValueError, RecursionError) as exc:
+        return f"{type(exc).__name__}: {exc}"[:160]
+    return None
+
+
 _STATUS_NAMES = tuple(s.name.lower() for s in SampleStatus)
 _STATUS_BY_NAME = {n: SampleStatus[n.upper()] for n in _STATUS_NAMES}
 
@@ -145,18 +190,16 @@ class Recorder:
         # a buffered file, flushed after every cycle: a finished chunk is in the OS within one cycle (a raw file would
         # be wrapped in a BufferedWriter by mcap that nobody flushes)
         self._file = open(self.path, "wb")
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="legnet", library=f"legnet {__version__}")
-        self._writer.add_metadata(
-            "legnet",
-            {
-                "tool_version": __version__,
-                "protocol_version": f"{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}",
-                "seed": str(seed),
-                "config": json.dumps(config),
-                "wall_offset_ns": str(self.wall_offset_ns),
-            },
-        )
+        # the data section CRC (MCAP DataEnd) is written: it covers what no chunk CRC does (header, metadata records)
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        self._writer.start(profile="legnet", library=f"legnet {__version__}{LIBRARY_SEALED}")
+        self._writer.add_metadata("legnet", seal_metadata({
+            "tool_version": __version__,
+            "protocol_version": f"{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}",
+            "seed": str(seed),
+            "config": json.dumps(config),
+            "wall_offset_ns": str(self.wall_offset_ns),
+        }))
         self._schemas: dict[tuple[str, str], int] = {}
         self._frames = self.json_channel(FRAMES_TOPIC, FRAME_SCHEMA)
         self._cycles = self.json_channel(CYCLES_TOPIC, CYCLE_SCHEMA)
@@ -171,7 +214,8 @@ class Recorder:
 
     # ------------------------------------------------------------------ channels
     def add_metadata(self, name: str, values: dict[str, str]) -> None:
-        self._writer.add_metadata(name, {k: str(v) for k, v in values.items()})
+        """A metadata record of its own, sealed with its sha256 as the ``legnet`` record is."""
+        self._writer.add_metadata(name, seal_metadata({k: str(v) for k, v in values.items()}))
 
     def json_channel(self, topic: str, schema: dict) -> int:
         """A channel of JSON messages with a JSON schema (its ``title`` is the schema name)."""
@@ -243,6 +287,10 @@ def record_from_json(msg: dict) -> CycleRecord:
     )
 
 
+class RecordingDamage(ValueError):
+    """A part of a recording its reader needs is damaged (one line: what and why)."""
+
+
 @dataclass
 class Recording:
     """What a recording holds, as read back (complete or not)."""
@@ -261,14 +309,38 @@ class Recording:
     size: int = 0
     damaged_chunks: list[dict] = field(default_factory=list)  # skipped: byte range and why (the rest was recovered)
     lost_messages: int = 0  # messages of a channel whose every channel record was damaged
+    damaged_metadata: dict[str, str] = field(default_factory=dict)  # metadata record name -> why it is not trusted
+    sealed: bool = False  # the header says metadata records carry their sha256 (recordings since they do)
+    data_crc: str = "absent"  # the data section CRC: "ok", "mismatch", or "absent" (not reached, or not written)
+
+    @property
+    def integrity(self) -> str:
+        """complete, damaged (a chunk, a metadata record or the data section CRC failed its check), truncated."""
+        if self.complete:
+            return "complete"
+        return "damaged" if self.damaged_chunks or self.damaged_metadata or self.data_crc == "mismatch" else "truncated"
+
+    @property
+    def metadata_error(self) -> str | None:
+        """Why the ``legnet`` metadata record (tool, configuration, seed) cannot be used, or None."""
+        if "legnet" in self.damaged_metadata:
+            return self.damaged_metadata["legnet"]
+        if not self.metadata:
+            return "it holds no 'legnet' metadata record (lost to damage, or not a legnet recording)"
+        return None
 
     @property
     def config(self) -> dict:
+        """The recorded configuration; RecordingDamage if its metadata record is damaged or missing (never another
+        configuration in its place)."""
+        why = self.metadata_error
+        if why is not None:
+            raise RecordingDamage(f"recording {self.path}: {why}")
         return json.loads(self.metadata.get("config", "{}"))
 
     @property
     def wall_offset_ns(self) -> int | None:
-        """Wall clock minus link time (None in recordings made before it was stored)."""
+        """Wall clock minus link time (None in recordings made before it was stored, or with damaged metadata)."""
         v = self.metadata.get("wall_offset_ns")
         return None if v is None else int(v)
 
@@ -284,6 +356,29 @@ class Recording:
 _RECORD_TYPES = {Opcode.HEADER: Header, Opcode.FOOTER: Footer, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel,
                  Opcode.MESSAGE: Message, Opcode.CHUNK: Chunk, Opcode.METADATA: Metadata, Opcode.DATA_END: DataEnd}
 _RECORD_HEAD = 9  # opcode + length
+
+
+_FRAME_FIELDS = {"sender": str, "t_start_ns": int, "t_end_ns": int, "data": str}
+_CYCLE_FIELDS = {"cycle": int, "sample_time_ns": int, "status": list, "value": list, "hip_angle_rad": list}
+
+
+def _checked(msg, fields: dict, topic: str):
+    """A message with the fields its readers use, of their types (a chunk CRC makes a mismatch unlikely, not
+    impossible: an MCAP chunk may carry CRC 0, 'not computed'); ValueError otherwise, as for a damaged chunk."""
+    if not isinstance(msg, dict):
+        raise ValueError(f"a {topic} message is not a JSON object")
+    for name, kind in fields.items():
+        v = msg.get(name)
+        if not isinstance(v, kind) or isinstance(v, bool):
+            raise ValueError(f"a {topic} message's {name} is not a {kind.__name__}")
+    return msg
+
+
+def _checked_cycle(msg):
+    _checked(msg, _CYCLE_FIELDS, CYCLES_TOPIC)
+    if not all(s in _STATUS_BY_NAME for s in msg["status"]) or len(msg["value"]) != len(msg["status"]):
+        raise ValueError(f"a {CYCLES_TOPIC} message's status is not one of {', '.join(_STATUS_NAMES)} per slot")
+    return msg
 
 
 def _record_at(data: bytes, pos: int):
@@ -358,11 +453,24 @@ def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=N
         if keep_log_times:
             rec.log_times.setdefault(topic, []).append(r.log_time)
         if topic == FRAMES_TOPIC:
-            rec.frames.append(json.loads(r.data))
+            rec.frames.append(_checked(json.loads(r.data), _FRAME_FIELDS, topic))
         elif topic == CYCLES_TOPIC:
-            rec.cycles.append(json.loads(r.data))
+            rec.cycles.append(_checked_cycle(json.loads(r.data)))
         elif encodings[r.channel_id] == "json":
             rec.channels.setdefault(topic, []).append(json.loads(r.data))
+
+    def metadata(r) -> None:
+        values = dict(r.metadata)
+        why = metadata_damage(r.name, values, rec.sealed)
+        if why is None and r.name == "legnet":
+            bad = _check_legnet_metadata(values)
+            why = None if bad is None else f"metadata record 'legnet' is damaged: {bad}"
+        if why is not None:
+            rec.damaged_metadata[r.name] = why
+        elif r.name == "legnet":
+            rec.metadata = values
+        else:
+            rec.other_metadata[r.name] = values
 
     def channel(r) -> None:
         if r.id not in channels:
@@ -380,10 +488,12 @@ def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=N
                     channel(r)
                 elif isinstance(r, Message):
                     message(r)
-                elif isinstance(r, Metadata) and r.name == "legnet":
-                    rec.metadata = dict(r.metadata)
                 elif isinstance(r, Metadata):
-                    rec.other_metadata[r.name] = dict(r.metadata)
+                    metadata(r)
+                elif isinstance(r, Header):
+                    rec.sealed = LIBRARY_SEALED in r.library
+                elif isinstance(r, DataEnd) and r.data_section_crc:
+                    rec.data_crc = "ok" if zlib.crc32(data[:pos]) == r.data_section_crc else "mismatch"
                 elif isinstance(r, Footer):
                     rec.complete = True
             pos = end
@@ -402,7 +512,10 @@ def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=N
     for cid, messages in orphans.items():  # the summary section repeats every channel record
         if cid in channels:
             for r in messages:
-                message(r)
+                try:
+                    message(r)
+                except (ValueError, RecursionError):  # (a chunk whose CRC was lost with its channel record)
+                    rec.lost_messages += 1
         else:
             rec.lost_messages += len(messages)
     rec.bytes_read = min(pos, len(data))
@@ -410,6 +523,16 @@ def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=N
         skipped = ", ".join(f"{d['from_byte']}-{d['to_byte']}" for d in rec.damaged_chunks)
         rec.error = (f"skipped {len(rec.damaged_chunks)} damaged chunk(s) at bytes {skipped}"
                      + (f"; {rec.error}" if rec.error else ""))
+        rec.complete = False
+    if rec.data_crc == "mismatch" and rec.metadata and METADATA_HASH_KEY not in rec.metadata:
+        # an unsealed record (older, or its seal and the header's word for it both damaged) in a file whose CRC failed
+        rec.damaged_metadata["legnet"] = "metadata record 'legnet' is unverified and the data section CRC does not match"
+        rec.metadata = {}
+    damage = list(rec.damaged_metadata.values())
+    if rec.data_crc == "mismatch":
+        damage.append("the data section CRC does not match (bytes outside the chunks were changed)")
+    if damage:
+        rec.error = "; ".join(damage + ([rec.error] if rec.error else []))
         rec.complete = False
     if not rec.complete and rec.error is None:
         rec.error = "file ends before the footer"

@@ -13,7 +13,8 @@ Authenticated frames (SPEC 11.2, protocol 1.1): with a shared key, every frame c
 
     TAG = HMAC-SHA256(key, 0xA5 0x5A | LEN | SENDER | T_START | DATA | CRC16), first 16 bytes
 
-and a keyed decoder delivers only frames whose tag verifies (``bad_tag`` counts the rest). The tag covers T_START, so a
+and a keyed decoder delivers only frames whose tag verifies (``bad_tag`` counts the rest; it resynchronises after one
+as after a bad CRC, so a tag cut short never swallows the next frame). The tag covers T_START, so a
 receiver that also refuses a sender's frame not later than that sender's last one rejects replays (legnet/links/
 transport.py does, with a freshness window). A keyed and an unkeyed side do not understand each other, by design.
 """
@@ -150,9 +151,12 @@ class Decoder:
                 del buf[:1]
                 continue
             if self._key is not None and not hmac.compare_digest(tag(self._key, bytes(buf[:end])), bytes(buf[end:total])):
-                self.bad_tag += 1  # well-formed, not from a holder of the key: dropped whole
-                self.garbage += total
-                del buf[:total]
+                # well-formed, but not from a holder of the key, or its tag was cut short and what follows it is the
+                # next frame's start: skip its first byte only and resynchronise, as after a bad CRC, so a cut tag never
+                # costs the next frame (dropping the whole span swallowed it in 77 % of trials)
+                self.bad_tag += 1
+                self.garbage += 1
+                del buf[:1]
                 continue
             out.append(TimedFrame(sender, t_start, body[HEADER.size :]))
             self.frames += 1

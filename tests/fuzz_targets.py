@@ -277,23 +277,44 @@ def target_linkframe_resync(data: bytes) -> None:
 
 def target_linkframe_keyed(data: bytes) -> None:
     """Authenticated timed link frames (SPEC 11.2, the shared key): a keyed decoder emits only frames whose tag its key
-    made, whatever else (frames without a tag, with another key's tag, garbage) is on the stream, and never raises."""
+    made, whatever else (frames without a tag, with another key's tag, cut short anywhere, the tag included, garbage) is
+    on the stream, and never raises; and, as the unkeyed decoder does, it delivers every intact keyed frame that no
+    emitted frame overlaps, whatever came before it (a cut tag never costs the next frame)."""
     inp = Input(data)
     key, other = b"k" * 16, b"o" * 16
-    stream, sent = bytearray(), []
+    stream, sent, intact = bytearray(), [], []
     for _ in range(inp.int(0, 8)):
         n = inp.int(1, linkframe.MAX_DATA)
         frame = linkframe.TimedFrame(inp.byte(), inp.int(0, 2**40), inp.bytes(n).ljust(n, b"\0"))
-        which = inp.int(0, 3)
-        stream += linkframe.encode(frame, (key, other, None, key)[which]) if which < 3 else inp.bytes(inp.int(0, 30))
-        if which == 0:
+        which = inp.int(0, 5)
+        if which == 4:  # a keyed frame its writer stopped writing, often inside its tag
+            raw = linkframe.encode(frame, key)
+            raw = raw[: inp.int(max(1, len(raw) - 2 * linkframe.TAG_BYTES), len(raw) - 1)]
+        elif which == 5:
+            raw = inp.bytes(inp.int(0, 30))
+        else:
+            raw = linkframe.encode(frame, (key, other, None, key)[which])
+        if which in (0, 3):
             sent.append(frame)
+            intact.append((len(stream), len(stream) + len(raw), frame))
+        stream += raw
     dec = linkframe.Decoder(key)
     out = []
     for chunk in _chunks(inp, bytes(stream)):
         out += dec.feed(chunk)
         assert dec.pending < MAX_LINK_FRAME + linkframe.TAG_BYTES
     assert all(f in sent for f in out), "a frame without this key's tag was delivered"
+    emitted, pos = [], 0
+    for f in out:
+        raw = linkframe.encode(f, key)
+        at = bytes(stream).find(raw, pos)
+        assert at >= 0
+        emitted.append((at, at + len(raw), f))
+        pos = at + len(raw)
+    for start, end, frame in intact:
+        if any(s < end and start < e for s, e, _ in emitted if (s, e) != (start, end)):
+            continue
+        assert (start, end, frame) in emitted, f"intact keyed frame at {start}..{end} not delivered"
 
 
 # ---------------------------------------------------------------- protocol/uart.py: the bit-level 8N1 receiver

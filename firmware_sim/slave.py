@@ -421,10 +421,12 @@ class SlaveFirmware:
             self.assembler.feed(_LOST)
         if seq is None:
             return None  # a corrupted SEQ cannot be checked while acquiring
-        live = [c for c in self._candidates if 0 < round((t_latch - c[0]) / self._period) <= LOCK_HOLD_CYCLES]
+        # acquiring takes LOCK_SYNCS syncs in consecutive cycles, each SEQ one above the last: a stream that misses a
+        # cycle starts over, so only a window of LOCK_SYNCS consecutive whitened SEQs can lock, and no network's table
+        # shares one with another's (SPEC 5.9; tests/test_identity.py checks every pair)
+        live = [c for c in self._candidates if round((t_latch - c[0]) / self._period) == 1]
         for c in live:
-            cycles = round((t_latch - c[0]) / self._period)
-            if seq == (c[1] + cycles) % SEQ_MODULUS:
+            if seq == (c[1] + 1) % SEQ_MODULUS:
                 c[0], c[1], c[2] = t_latch, seq, c[2] + 1
                 break
         else:

@@ -21,13 +21,16 @@ from functools import lru_cache
 NETWORK_ID_BITS = 12  # the CRC-12 register's width: every id is a distinct initial value (SPEC 6.5)
 NETWORK_ID_MAX = (1 << NETWORK_ID_BITS) - 1
 SEQ_VALUES = 64  # SEQ is one data symbol (SPEC 4.3)
-# Network lock (SPEC 5.9): a slave answers syncs only once it has seen LOCK_SYNCS of them whose de-whitened SEQs count up
-# with the cycles elapsed between them; a foreign master's SEQs do that for a pair with chance ~1/64
-# (foreign_continuations), for three syncs ~1/4096. While locked, a sync whose SEQ is out of step, or one that arrives less
-# than half a cycle after the last, is foreign: ignored and counted. The lock is kept over up to LOCK_HOLD_CYCLES cycles
-# without a sync: 32 cycles at the tolerated 5434 ppm drift are 0.17 cycle, so the cycle count between two syncs, rounded,
-# is still exact (SPEC 5.5). A master sends LOCK_SYNCS - 1 lead-in syncs before its cycle 0 (SPEC 8.1).
-LOCK_SYNCS = 3
+# Network lock (SPEC 5.9): a slave answers syncs only once it has seen LOCK_SYNCS of them in consecutive cycles whose
+# de-whitened SEQs count up by one. A foreign master alone on the medium could lock it only if LOCK_SYNCS consecutive
+# entries of its table (cyclically) equalled LOCK_SYNCS consecutive entries of the slave's: with 6, no two of the 4096
+# tables share such a window (lock_windows_shared counts them; 0 for every pair, tests/test_identity.py). With 3 (protocol
+# 1.1 as first written, and gaps between the syncs allowed) 1.7 % of pairs had one, and such a pair locked every 64 cycles.
+# While locked, a sync whose SEQ is out of step, or one that arrives less than half a cycle after the last, is foreign:
+# ignored and counted. The lock is kept over up to LOCK_HOLD_CYCLES cycles without a sync: 32 cycles at the tolerated
+# 5434 ppm drift are 0.17 cycle, so the cycle count between two syncs, rounded, is still exact (SPEC 5.5). A master sends
+# LOCK_SYNCS - 1 lead-in syncs before its cycle 0 (SPEC 8.1).
+LOCK_SYNCS = 6
 LOCK_HOLD_CYCLES = 32
 XORSHIFT_SEED = 0xACE1  # bit 15 set: seed ^ network_id is never 0 for a 12-bit id, so the xorshift never sticks
 
@@ -78,6 +81,23 @@ def crc_init(network_id: int) -> int:
     """Initial value of the management CRC-12 (SPEC 6.5): the network id itself."""
     _check(network_id)
     return network_id
+
+
+def lock_windows_shared(ids=None, length: int = LOCK_SYNCS) -> list[tuple[int, int]]:
+    """The pairs of network ids (among ``ids``, default all 4096) whose whitening tables share a cyclic window of
+    ``length`` consecutive entries: the pairs whose master, alone on the medium, could lock the other's slaves (SPEC
+    5.9). Every window is keyed by its symbols; a window two networks hold is a collision."""
+    ids = range(NETWORK_ID_MAX + 1) if ids is None else ids
+    owner: dict[tuple[int, ...], int] = {}
+    shared = set()
+    for n in ids:
+        t = seq_whitening.__wrapped__(n)  # (not through the cache: it holds 64 tables)
+        for s in range(SEQ_VALUES):
+            w = tuple(t[(s + j) % SEQ_VALUES] for j in range(length))
+            o = owner.setdefault(w, n)
+            if o != n:
+                shared.add((min(o, n), max(o, n)))
+    return sorted(shared)
 
 
 def foreign_continuations(own_id: int, foreign_id: int) -> int:

@@ -290,7 +290,9 @@ def test_the_transmitter_keys_up_before_every_reply_and_the_core_sleeps(products
             t += 3_333_333
     finally:
         stats = h.close()
-    assert frames == 6 * (60 - 2)  # the first two syncs lock the boards on (SPEC 5.9)
+    from protocol.identity import LOCK_SYNCS
+
+    assert frames == 6 * (60 - (LOCK_SYNCS - 1))  # the first LOCK_SYNCS - 1 syncs lock the boards on (SPEC 5.9)
     for b in stats["boards"]:
         assert b["unkeyed_frames"] == 0 and 12.0 <= b["key_lead_us_min"] <= b["key_lead_us_max"] < 20.0, b
         assert b["steps"] < 0.1 * b["cycles"], b  # asleep most of the time

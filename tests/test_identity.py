@@ -73,22 +73,22 @@ def _drive(slave, frames_by_cycle, period_ns, t0=10_000_000):
 
 @pytest.mark.parametrize("offset", [0.3, 0.7])
 def test_slave_locks_on_its_network_and_ignores_a_foreign_master_and_its_broadcast(offset):
-    """SPEC 5.9, 6.5, 9.4: three in-step syncs lock; a foreign master's syncs are not answered, counted; its broadcast
+    """SPEC 5.9, 6.5, 9.4: LOCK_SYNCS in-step syncs lock; a foreign master's syncs are not answered, counted; its broadcast
     MODE=IDLE (well-framed, with its own CRC) changes nothing. Less than half a cycle after ours a foreign sync is
     always rejected; later in the cycle it passes the SEQ check with chance ~1/64 and then costs our next sync."""
     own, foreign = 17, 18
     s = _slave(own)
     p = s.params
     period = CycleSchedule(p).period_ns
-    # acquiring: the first two syncs are not answered, the third is
-    got = _drive(s, [(k, encode_sync(k, None, 1, own)) for k in range(3)], period)
-    assert [bool(got[k]) for k in range(3)] == [False] * (LOCK_SYNCS - 1) + [True]
+    # acquiring: the first LOCK_SYNCS - 1 syncs are not answered, the next is
+    got = _drive(s, [(k, encode_sync(k, None, 1, own)) for k in range(LOCK_SYNCS)], period)
+    assert [bool(got[k]) for k in range(LOCK_SYNCS)] == [False] * (LOCK_SYNCS - 1) + [True]
     # a foreign master off our grid, broadcasting MODE=IDLE, interleaved with our master's syncs
     req = Request(BROADCAST, Op.WRITE, Reg.MODE, int(Mode.IDLE)).symbols(foreign)
     mgmt = [None] + req + [None] * 5
     feed = []
     for i, m in enumerate(mgmt * 8):
-        k = 3 + i
+        k = LOCK_SYNCS + i
         feed.append((k, encode_sync(k, None, 1, own)))
         feed.append((k + offset, encode_sync(i, m, 1, foreign)))
     got = _drive(s, feed, period)
@@ -112,8 +112,38 @@ def test_foreign_master_alone_is_not_locked_on_and_its_writes_fail_the_crc():
     mgmt = ([None] + req) * 60
     got = _drive(s, [(k, encode_sync(k, m, 1, 6)) for k, m in enumerate(mgmt)], period)
     answered = sum(bool(v) for v in got.values())
-    assert answered <= len(mgmt) // 100  # ~1/4096 per triple; a handful at most
-    assert s.registers[Reg.CAL_0] == 0
+    assert answered == 0  # no pair of network ids shares a lock window (below)
+    assert s.registers[Reg.CAL_0] == 0 and s.counters["syncs"] == len(mgmt)
+
+
+def test_no_pair_of_network_ids_lets_a_foreign_master_alone_lock_a_slave():
+    """SPEC 5.9: a master alone on the medium locks a slave only if LOCK_SYNCS consecutive entries of its whitening
+    (cyclically) are LOCK_SYNCS consecutive entries of the slave's; over all 4096 ids (every one of the 8,386,560
+    pairs) no two tables share such a window. Before (three syncs, gaps allowed) 1.7 % of random pairs had one, and
+    a pair that has one locks every 64 cycles."""
+    from protocol.identity import lock_windows_shared
+
+    assert lock_windows_shared() == []
+    assert len(lock_windows_shared(length=3)) > 90_000  # the old window: tens of thousands of pairs
+
+
+@pytest.mark.parametrize("own, foreign", [(2703, 2813), (5, 6), (0, 1), (4095, 0)])
+def test_a_foreign_master_alone_gets_no_answer_in_any_phase_of_its_count(own, foreign):
+    """Every starting SEQ of the foreign master, 64 x 64 cycles: not one answer (the issue's pair 2703/2813 had the
+    foreign master collect 278 of 3000 samples per slot)."""
+    s = _slave(own, address=1)
+    period = CycleSchedule(s.params).period_ns
+    got = _drive(s, [(k, encode_sync(k % 64, None, 1, foreign)) for k in range(64 * 64)], period)
+    assert sum(bool(v) for v in got.values()) == 0 and s.counters["syncs"] == 64 * 64
+
+
+def test_acquiring_a_stream_that_misses_a_cycle_starts_over():
+    """SPEC 5.9: the lock takes LOCK_SYNCS syncs in consecutive cycles; one missing restarts the count."""
+    s = _slave(9)
+    period = CycleSchedule(s.params).period_ns
+    ks = [k for k in range(2 * LOCK_SYNCS) if k != LOCK_SYNCS - 1]
+    got = _drive(s, [(k, encode_sync(k, None, 1, 9)) for k in ks], period)
+    assert [k for k in ks if got[k]] == [2 * LOCK_SYNCS - 1]
 
 
 def _two_masters(foreign_id: int, n_cycles: int = 150):

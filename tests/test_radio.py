@@ -566,8 +566,10 @@ def test_slaves_on_radio_answer_in_slots_and_never_hear_each_other():
         spy = SpyFirmware(fw)
         spies.append(spy)
         r.attach(a, SlaveRadioNode(spy))
-    T0 = 10_000_000
-    for k in range(-2, 20):  # cycles -2 and -1: the lead-in the slaves lock on, unanswered (SPEC 5.9, 8.1)
+    T0 = 30_000_000  # after the lead-in (the medium's time starts at 0)
+    from protocol.identity import LOCK_SYNCS
+
+    for k in range(1 - LOCK_SYNCS, 20):  # cycles before 0: the lead-in the slaves lock on, unanswered (SPEC 5.9, 8.1)
         T = T0 + P.cycle_start_ns(k)
         master.send(encode_sync(k, None), T)
         frames = master.receive(T + sch.collect_ns)
@@ -581,4 +583,4 @@ def test_slaves_on_radio_answer_in_slots_and_never_hear_each_other():
             assert decode_sample(f.data) == (SampleStatus.OK, 4 + a)
     assert r.collisions == 0
     for spy in spies:
-        assert len(spy.heard) == 22 and all(len(d) == P.sync_chars and d[1] == int(Control.SYNC) for d, _ in spy.heard)
+        assert len(spy.heard) == 20 + LOCK_SYNCS - 1 and all(len(d) == P.sync_chars and d[1] == int(Control.SYNC) for d, _ in spy.heard)

@@ -489,6 +489,7 @@ def test_random_garbage_between_syncs_one_reply_per_valid_sync(cycles, address):
     b = Bench(s)
     c = SCH.char_ns
     errors = 0
+    cycles = [(True, *cycles[0][1:])] + cycles[1:]  # cycle 0's sync completes the lock (LOCK_SYNCS in a row, SPEC 5.9)
     for present, before, after in cycles:
         k = b.k
         T = b.T(k)
@@ -532,6 +533,7 @@ def test_samples_unaffected_by_anything_on_the_management_path(stream):
     syncs) the slave answers every sync with its sample, on time; requests for other slaves change nothing."""
     s = make_slave(5)
     b = Bench(s)
+    sample_of(b.cycle())  # cycle 0's sync completes the lock (LOCK_SYNCS in consecutive cycles, SPEC 5.9)
     for kind, item in stream:
         if kind == "request":
             if item.address in (5, BROADCAST) and item.op == Op.WRITE:

@@ -17,6 +17,7 @@ from protocol.budget import analyse, max_rate_hz, max_slaves, min_baud
 from protocol.coding import DATA_CODEWORDS, PREAMBLE_BYTE, Control, encode_data
 from protocol.errors import ProtocolError
 from protocol.frames import SampleStatus, decode_sample, decode_sync, encode_sample, encode_sync
+from protocol.identity import LOCK_SYNCS
 from protocol.mgmt import Request, Response, Status, Op, parse_request, parse_response
 from protocol.params import MAX_SLAVES, ProtocolParams
 from protocol.schedule import CycleSchedule
@@ -39,10 +40,10 @@ def _slave(address=0, params=DEFAULT):
 
 
 def _locked(slave, next_seq=3, t0=T0):
-    """Lock the slave on its network (SPEC 5.9) with the syncs of the two cycles before t0, so that a sync at t0 with
-    SEQ next_seq is its network's next one."""
+    """Lock the slave on its network (SPEC 5.9) with the syncs of the LOCK_SYNCS - 1 cycles before t0, so that a
+    sync at t0 with SEQ next_seq is its network's next one."""
     p, sch = slave.params, CycleSchedule(slave.params)
-    for back in (2, 1):
+    for back in range(LOCK_SYNCS - 1, 0, -1):
         frame = encode_sync(next_seq - back, None, p.preamble_chars, p.network_id)
         assert slave.receive(frame, t0 - p.cycle_start_ns(back) + sch.sync_end_ns) == []
     return slave
@@ -509,12 +510,12 @@ def test_record_canonical_bytes_carry_the_values():
 
 
 class _Cycles:
-    """Sync frames on the absolute grid (SPEC 5.1) into one slave, after the master's two lead-in syncs that lock it
-    (SPEC 8.1, 5.9); ``skip`` leaves a cycle without a sync."""
+    """Sync frames on the absolute grid (SPEC 5.1) into one slave, after the master's LOCK_SYNCS - 1 lead-in syncs
+    that lock it (SPEC 8.1, 5.9); ``skip`` leaves a cycle without a sync."""
 
     def __init__(self, slave, params=DEFAULT):
         self.s, self.p, self.sch, self.k = slave, params, CycleSchedule(params), 0
-        for k in (-2, -1):
+        for k in range(1 - LOCK_SYNCS, 0):
             assert slave.receive(encode_sync(k % 64, None, params.preamble_chars, params.network_id),
                                  self.T(k) + self.sch.sync_end_ns) == []
 
@@ -583,7 +584,8 @@ def test_counters_count_from_zero():
         c.cycle(sym)
     for _ in range(9):
         c.cycle()
-    assert s.counters["syncs"] == 16 and s.counters["replies"] == 14  # the two lead-in syncs lock, unanswered (5.9)
+    # the LOCK_SYNCS - 1 lead-in syncs lock, unanswered (5.9)
+    assert s.counters["syncs"] == 14 + LOCK_SYNCS - 1 and s.counters["replies"] == 14
     assert s.counters["mgmt_requests"] == 1 and s.counters["syncs_missed"] == 0
     assert s.latch_log.maxlen is not None and len(s.latch_log) <= s.latch_log.maxlen  # bounded (long runs)
 

@@ -83,14 +83,14 @@ def run_scenario(name: str) -> dict:
 
 
 PINS = {
-    'ber0': {"digest": "41319b84132621b9a8a4584af0a29d4380029da5a89f37aab695ee8346f2eae6", "radio": {"frames": 6302, "collisions": 0, "bit_errors": 0}, "undetected": 0, "counters": {"ok": [900, 900, 900, 900, 900, 900], "missing": [0, 0, 0, 0, 0, 0], "corrupt": [0, 0, 0, 0, 0, 0], "late": [0, 0, 0, 0, 0, 0]}},
-    'ber1e-3_bursts': {"digest": "08b25a0243b28d3d5657feb3188d59c657f2caa0b0272d706f62f05079b606d3", "radio": {"frames": 6198, "collisions": 0, "bit_errors": 564}, "undetected": 2, "counters": {"ok": [870, 869, 861, 863, 858, 874], "missing": [14, 12, 25, 19, 21, 13], "corrupt": [16, 19, 14, 18, 21, 13], "late": [0, 0, 0, 0, 0, 0]}},
-    'mgmt': {"mgmt": [[0, 257], [0, 5000], [0, 5000], [0, 2], [1, 0], [2, 19457], None, [0, 4660], [0, 0], [0, 1], [0, 1], [0, 2], [0, 0], [0, 1]], "digest": "02e6f55c406591be4effda532670110200550e60444423e49e019e94d2b650ed", "radio": {"frames": 6380, "collisions": 39, "bit_errors": 57}, "undetected": 1, "counters": {"ok": [895, 857, 857, 895, 896, 896], "missing": [4, 42, 1, 3, 1, 1], "corrupt": [1, 1, 42, 2, 3, 3], "late": [0, 0, 0, 0, 0, 0]}},
-    'faults': {"digest": "f5ec9816a9ba5a70e7813a20eabad605c0bcd183874bb335ddf1142a213e587e", "radio": {"frames": 6202, "collisions": 0, "bit_errors": 29}, "undetected": 0, "counters": {"ok": [0, 900, 804, 801, 898, 0], "missing": [1, 0, 95, 1, 1, 2], "corrupt": [0, 0, 1, 98, 1, 1], "late": [0, 0, 0, 0, 0, 897]}},
+    'ber0': {"digest": "7f957789c4792733d57d38f63749e1f1200ea0445edcbaff0b1331dbc5df2bb5", "radio": {"frames": 6305, "collisions": 0, "bit_errors": 0}, "undetected": 0, "counters": {"ok": [900, 900, 900, 900, 900, 900], "missing": [0, 0, 0, 0, 0, 0], "corrupt": [0, 0, 0, 0, 0, 0], "late": [0, 0, 0, 0, 0, 0]}},
+    'ber1e-3_bursts': {"digest": "7d6725ea26a8e6f292c2da1ae39774cdcaede1c601a122b1d7a8b7aad331cb4c", "radio": {"frames": 6202, "collisions": 0, "bit_errors": 558}, "undetected": 4, "counters": {"ok": [873, 873, 857, 864, 863, 871], "missing": [14, 13, 25, 14, 24, 13], "corrupt": [13, 14, 18, 22, 13, 16], "late": [0, 0, 0, 0, 0, 0]}},
+    'mgmt': {"mgmt": [[0, 257], [0, 5000], [0, 5000], [0, 2], [1, 0], [2, 19457], None, [0, 0], [0, 0], [0, 1], [0, 1], [0, 2], [0, 0], [0, 1]], "digest": "1682d1b74c2f84d94317f4a5d57ed3b68f814fcf2c0a048f8801c3defc1c11f6", "radio": {"frames": 6382, "collisions": 25, "bit_errors": 58}, "undetected": 1, "counters": {"ok": [892, 870, 874, 893, 897, 897], "missing": [5, 28, 1, 3, 1, 1], "corrupt": [3, 2, 25, 4, 2, 2], "late": [0, 0, 0, 0, 0, 0]}},
+    'faults': {"digest": "c5d2ea5cd3f913ac04d3228b2fae8ad70441d6eeeec10f0c196b84a6d83df0bd", "radio": {"frames": 6205, "collisions": 0, "bit_errors": 29}, "undetected": 0, "counters": {"ok": [0, 900, 804, 801, 898, 0], "missing": [1, 0, 95, 1, 1, 2], "corrupt": [0, 0, 1, 98, 1, 1], "late": [0, 0, 0, 0, 0, 897]}},
 }
 
 # `legnet run --clock virtual --duration 2 --json --quiet` (the default run: live pose on the virtual calibration)
-CLI_PIN = {"digest": "5909973201e93ba9acc986dbf0c4026a1b6eb7dd6bfccb0a5a898a6e5fcbdfcc", "estimates": 600, "valid": 450, "last_valid": {"cycle": 599, "roll_deg": -0.504419817, "pitch_deg": -0.527257959, "yaw_deg": -0.370491586, "height_mm": 162.182993373, "position_m": [0.660738309, 0.002833108, 0.162182993]}}
+CLI_PIN = {"digest": "12a04b69f534db5ffe4a48ca339af1634026ed9edd29c6e0ec8d8d2e11542a0a", "estimates": 600, "valid": 450, "last_valid": {"cycle": 599, "roll_deg": -0.504419817, "pitch_deg": -0.527257959, "yaw_deg": -0.370491586, "height_mm": 162.182993373, "position_m": [0.660738309, 0.002833108, 0.162182993]}}
 
 
 @pytest.mark.parametrize("name", list(SCENARIOS))

@@ -31,7 +31,7 @@
 #define LEGNET_NETWORK_ID 0 /* the network this header was generated for ([protocol] network_id) */
 #define LEGNET_NETWORK_ID_MAX 4095
 #define LEGNET_XORSHIFT_SEED 0xace1u
-#define LEGNET_LOCK_SYNCS 3 /* syncs counting up in step before a slave answers */
+#define LEGNET_LOCK_SYNCS 6 /* syncs counting up in step before a slave answers */
 #define LEGNET_LOCK_HOLD_CYCLES 32 /* a lock survives this many cycles without a sync */
 
 /* SPEC 2: parameters */

@@ -259,7 +259,8 @@ static uint16_t cycles_between(const struct lg_slave *s, lg_ticks_t from, lg_tic
 }
 
 /* SPEC 5.9, as firmware_sim/slave.py's _network_check: locked, a sync continues the count (SEQ = last + cycles) or is
- * foreign; acquiring, LEGNET_LOCK_SYNCS syncs whose SEQs count up in step lock on. */
+ * foreign; acquiring, LEGNET_LOCK_SYNCS syncs in consecutive cycles whose SEQs count up by one lock on (a stream that
+ * misses a cycle starts over: no two networks' tables share a window of that many consecutive entries). */
 static struct lg_lock_effects network_check(const struct lg_slave *s, struct lg_lock *L, uint8_t seq, uint8_t seq_ok,
                                          lg_ticks_t t)
 {
@@ -290,11 +291,10 @@ static struct lg_lock_effects network_check(const struct lg_slave *s, struct lg_
     if (!seq_ok)
         return e; /* a corrupted SEQ cannot be checked while acquiring */
     uint8_t n = 0, hit = 0xff;
-    for (uint8_t i = 0; i < L->n_cand; i++) { /* keep the streams still within reach, in order */
-        uint16_t c = cycles_between(s, L->cand[i].t, t);
-        if (c > 0 && c <= LEGNET_LOCK_HOLD_CYCLES) {
+    for (uint8_t i = 0; i < L->n_cand; i++) { /* keep the streams whose last sync was the cycle before, in order */
+        if (cycles_between(s, L->cand[i].t, t) == 1) {
             L->cand[n] = L->cand[i];
-            if (hit == 0xff && seq == (uint8_t)((L->cand[n].seq + c) % LEGNET_SEQ_MODULUS))
+            if (hit == 0xff && seq == (uint8_t)((L->cand[n].seq + 1) % LEGNET_SEQ_MODULUS))
                 hit = n;
             n++;
         }

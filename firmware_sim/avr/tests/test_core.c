@@ -262,22 +262,34 @@ static void test_network_identity(void)
     static const uint8_t msg[] = LEGNET_CRC12_KAT_SYMBOLS;
     CHECK(lg_crc12(msg, sizeof msg, 5) != lg_crc12(msg, sizeof msg, 0));
 
-    /* the lock (SPEC 5.9): three syncs in step before the first reply; then one out of step is foreign */
+    /* the lock (SPEC 5.9): LEGNET_LOCK_SYNCS syncs in step before the first reply; then one out of step is foreign */
     struct lg_persist p = {.address = 1, .calibrated = 1, .factory_offset = 64, .network_id = 7};
     lg_init(&s, &p);
     uint16_t v;
     CHECK(lg_read_register(&s, LEGNET_REG_NETWORK_ID, &v) == LEGNET_STATUS_OK && v == 7);
     lg_seq_whitening(7, w);
     lg_ticks_t t = 2000000;
-    uint8_t got[5];
-    for (uint8_t k = 0; k < 5; k++) {
+    enum { L = LEGNET_LOCK_SYNCS, N = LEGNET_LOCK_SYNCS + 2 };
+    uint8_t got[N], ok = 1;
+    for (uint8_t k = 0; k < N; k++) {
         /* sync_frame sends its seq argument as the data symbol: the whitened SEQ, as network 7's master sends it */
         got[k] = sync_frame(t + k * PERIOD_T, w[(20 + k) % 64], LEGNET_IDLE, 512) == LG_RX_FRAME;
     }
-    CHECK(got[0] == 0 && got[1] == 0 && got[2] == 1 && got[3] == 1 && got[4] == 1);
-    CHECK(sync_frame(t + 5 * PERIOD_T, w[40], LEGNET_IDLE, 512) == LG_RX_IGNORED && s.foreign_syncs == 1);
-    CHECK(sync_frame(t + 6 * PERIOD_T, w[26], LEGNET_IDLE, 512) == LG_RX_FRAME); /* ours again, in step */
-    CHECK(s.syncs_missed == 1); /* our own master's sync of t + 5P never came: the foreign one does not stand in */
+    for (uint8_t k = 0; k < N; k++)
+        ok &= got[k] == (k >= L - 1);
+    CHECK(ok);
+    CHECK(sync_frame(t + N * PERIOD_T, w[40], LEGNET_IDLE, 512) == LG_RX_IGNORED && s.foreign_syncs == 1);
+    CHECK(sync_frame(t + (N + 1) * PERIOD_T, w[(20 + N + 1) % 64], LEGNET_IDLE, 512) == LG_RX_FRAME); /* ours, in step */
+    CHECK(s.syncs_missed == 1); /* our own master's sync of t + N P never came: the foreign one does not stand in */
+    /* acquiring, a stream that misses a cycle starts over: L - 1 in step, a gap, L - 1 in step again are not a lock */
+    lg_init(&s, &p);
+    uint8_t early = 0;
+    for (uint8_t k = 0; k < 2 * L; k++) {
+        if (k == L - 1)
+            continue; /* the missing cycle */
+        early += sync_frame(t + k * PERIOD_T, w[(20 + k) % 64], LEGNET_IDLE, 512) == LG_RX_FRAME;
+    }
+    CHECK(early == 1); /* only the sync at k = 2L - 1, the L-th in step after the gap */
     /* network 0's SEQs, read with network 7's permutation, do not count up: never locked */
     lg_init(&s, &p);
     uint8_t replies = 0;

@@ -88,13 +88,15 @@ class _Table:
         return self.at[t_ns]
 
 
-def _scenario(seed: int, network_id: int = 0, n_cycles: int = 400):
-    """Random cycles (good syncs, truncated and corrupted ones, missed syncs, garbage, corrupted SEQ and MGMT, a
-    foreign network's syncs) with management requests of every kind riding on them; each event is (byte, stop-bit end
-    ns), or ("adc", ue)."""
+def _scenario(seed: int, network_id: int = 0, n_cycles: int = 400, drift_ppm: int = 0):
+    """Random cycles (good syncs, truncated and corrupted ones, missed syncs, garbage, corrupted SEQ and MGMT, preamble
+    hits into SYNC, framing errors, a foreign network's syncs at random phases) with management requests of every kind
+    riding on them, on a master clock off by drift_ppm; each event is (byte, stop-bit end ns, framing error), or
+    ("adc", ue) for the conversion started at the last SYNC (a framing error reaches the model as a non-codeword)."""
     rng = random.Random(seed)
     whiten, foreign = seq_whitening(network_id), seq_whitening(network_id ^ 0x155)
-    period = 3_333_375  # a whole number of 125 ns (two ticks at 16 MHz), so C and Python see the same instants
+    # a whole number of 125 ns (two ticks at 16 MHz), so C and Python see the same instants
+    period = round(3_333_333.3 * (1 + drift_ppm * 1e-6) / 125) * 125
     char = 200_000
     t = 20_000_000
     mgmt: list = []
@@ -118,7 +120,7 @@ def _scenario(seed: int, network_id: int = 0, n_cycles: int = 400):
         kind = rng.random()
         if kind < 0.04:  # garbage well before the sync
             for i, b in enumerate([0x00, 0xFF, encode_data(5), int(Control.IDLE), 0x81]):
-                events.append((b, t - 1_600_000 + i * char))
+                events.append((b, t - 1_600_000 + i * char, 0))
         if kind < 0.08 and kind >= 0.04:
             pass  # a missed sync: nothing at all this cycle
         else:
@@ -126,53 +128,119 @@ def _scenario(seed: int, network_id: int = 0, n_cycles: int = 400):
             sync_byte = int(Control.SYNC) if not 0.11 <= kind < 0.13 else int(Control.SYNC) ^ 1
             if 0.13 <= kind < 0.15:
                 mgmt_byte = 0x00  # a corrupted MGMT character
-            events.append((PREAMBLE_BYTE, t))
-            events.append((sync_byte, latch))
-            events.append(("adc", rng.randrange(-150, 500) * 3))  # steps of one ADC code (3 ue), inside its range
-            if not 0.15 <= kind < 0.18:  # else truncated after SYNC
-                events.append((seq_byte, latch + char))
-                events.append((mgmt_byte, latch + 2 * char))
-        if 0.18 <= kind < 0.22:  # a foreign network's sync, 0.3 cycle after ours (SPEC 5.9)
-            t_f = t + 1_000_000
+            frame = [PREAMBLE_BYTE, sync_byte, seq_byte, mgmt_byte]
+            if 0.15 <= kind < 0.18:
+                frame = frame[:2]  # truncated after SYNC
+            if 0.22 <= kind < 0.27:
+                frame[0] = int(Control.SYNC)  # a preamble hit into SYNC: the frame restarts at the real one (SPEC 4.2)
+            fe = rng.randrange(len(frame)) if 0.27 <= kind < 0.32 else -1  # a framing error on one character
+            for i, b in enumerate(frame):
+                events.append((b, t + i * char, int(i == fe)))
+                if b == int(Control.SYNC) and i != fe and i <= 1:
+                    # the conversion this SYNC started; steps of one ADC code (3 ue), inside its range
+                    events.append(("adc", rng.randrange(-150, 500) * 3))
+        if 0.18 <= kind < 0.22 or 0.32 <= kind < 0.36:  # a foreign network's sync at a random phase (SPEC 5.9)
+            t_f = t + rng.randrange(1_000_000, 2_400_000, 125)
             for i, b in enumerate([PREAMBLE_BYTE, int(Control.SYNC), encode_data(foreign[rng.randrange(64)]), int(Control.IDLE)]):
-                events.append((b, t_f + i * char))
+                events.append((b, t_f + i * char, 0))
                 if i == 1:
                     events.append(("adc", 0))
         t += period
     return events
 
 
+def _differential(products, seed: int, network_id: int, drift_ppm: int = 0):
+    """The C core's and the model's transmissions and receiver-on times for one scenario, and their registers."""
+    params = ProtocolParams(network_id=network_id)
+    table = _Table()
+    model = SlaveFirmware(2, params, table, AdcModel(AdcParams(noise_ue_rms=0.0), 6, random.Random(0)), firmware_id=0x4C41)
+    lines = [f"init 2 1 {model.registers[Reg.ADC_OFFSET]} {network_id}"]
+    expected = []
+    latch = None
+    for ev, value, *fe in _scenario(seed, network_id, drift_ppm=drift_ppm):
+        if ev == "adc":
+            lines.append(f"adc {avr.ADC_ZERO_CODE + value // 3}")
+            table.at[latch] = float(value)
+            continue
+        if ev == int(Control.SYNC) and not fe[0]:
+            latch = value
+        lines.append(f"rx {ev} {value} {fe[0]}")
+        deaf = model.deaf_until_ns
+        expected += [f"tx {tx.kind} {tx.t_start_ns} {tx.data.hex()}" for tx in model.receive(bytes([0x00 if fe[0] else ev]), value)]
+        if model.deaf_until_ns != deaf:
+            expected.append(f"rxon {model.deaf_until_ns}")
+    regs = list(range(0x20))
+    lines += [f"reg {r}" for r in regs]
+    out = subprocess.run([str(products.core_sim)], input="\n".join(lines) + "\n", capture_output=True, text=True,
+                         timeout=30).stdout.splitlines()
+    got = [line for line in out if line.startswith(("tx ", "rxon "))]
+    c_regs = {int(m.group(1)): (int(m.group(2)), int(m.group(3))) for m in (re.match(r"reg (\d+) (\d+) (\d+)", x) for x in out) if m}
+    return got, expected, c_regs, {r: tuple(map(int, model.read_register(r))) for r in regs}
+
+
+def _first_difference(got, expected):
+    return next((i for i, (a, b) in enumerate(zip(got, expected)) if a != b), min(len(got), len(expected)))
+
+
 def test_c_core_agrees_with_the_python_slave_model_on_random_cycles(products):
     """Differential: the firmware's core (compiled for the host) and firmware_sim/slave.py, fed the same characters
-    and conversions, send the same bytes at the same nanosecond and end with the same registers."""
-    for seed, network_id in ((0, 0), (1, 0), (2, 9)):
-        params = ProtocolParams(network_id=network_id)
-        table = _Table()
-        model = SlaveFirmware(2, params, table, AdcModel(AdcParams(noise_ue_rms=0.0), 6, random.Random(0)),
-                              firmware_id=0x4C41)
-        lines = [f"init 2 1 {model.registers[Reg.ADC_OFFSET]} {network_id}"]
-        expected = []
-        latch = None
-        for ev, value in ((e[0], e[1]) for e in _scenario(seed, network_id)):
-            if ev == "adc":
-                lines.append(f"adc {avr.ADC_ZERO_CODE + value // 3}")
-                table.at[latch] = float(value)
+    (framing errors, preamble hits into SYNC, foreign syncs at random phases among them) and conversions, send the same
+    bytes at the same nanosecond, switch the receiver on at the same nanosecond and end with the same registers."""
+    for seed, network_id in ((0, 0), (1, 0), (2, 9), (3, 2047)):
+        got, expected, c_regs, m_regs = _differential(products, seed, network_id)
+        i = _first_difference(got, expected)
+        assert got == expected, f"seed {seed}: first difference at {i}: C {got[i:i + 3]}, model {expected[i:i + 3]}"
+        assert sum(e.startswith("tx sample") for e in expected) > 250 and any(" mgmt " in e for e in expected)
+        for r, v in m_regs.items():
+            assert c_regs[r] == v, f"seed {seed}: register 0x{r:02x}: C {c_regs[r]}, model {v}"
+        assert m_regs[Reg.FOREIGN_SYNCS][1] > 10 and m_regs[Reg.RX_ERRORS][1] > 10
+
+
+def test_a_preamble_hit_into_sync_restarts_the_frame_and_the_conversion_in_the_c_core(products):
+    """SPEC 4.2: PRE read as SYNC one character early; the reply still starts at its slot from the real SYNC, and carries
+    the conversion started there, not the one from the false SYNC."""
+    whiten = seq_whitening(0)
+    lines = ["init 2 1 0 0"]
+    t = 20_000_000
+    for k in range(4):
+        first = int(Control.SYNC) if k == 3 else PREAMBLE_BYTE
+        lines += [f"rx {first} {t} 0", "adc 100"]
+        lines += [f"rx {int(Control.SYNC)} {t + 200_000} 0", "adc 600",
+                  f"rx {encode_data(whiten[k])} {t + 400_000} 0", f"rx {int(Control.IDLE)} {t + 600_000} 0"]
+        t += 3_333_375
+    out = subprocess.run([str(products.core_sim)], input="\n".join(lines) + "\n", capture_output=True, text=True,
+                         timeout=30).stdout.splitlines()
+    tx = [x.split() for x in out if x.startswith("tx ")]
+    latch = t - 3_333_375 + 200_000
+    value = (600 - avr.ADC_ZERO_CODE) // avr.ADC_CODES_PER_COUNT  # gain 1.0, offset 0
+    assert tx[-1] == ["tx", "sample", str(latch + 920_000), f"{encode_data(value):02x}"], tx
+
+
+def test_c_core_tracks_a_drifting_master_that_the_model_does_not(products):
+    """SPEC 5.5: against a master clock off by -0.5 % .. +0.5 %, the C core sends what the model sends (same bytes, same
+    cycles, same registers) and, once its period estimate has settled (about 32 cycles), at the slot time scaled by the
+    master's measured period: the model's time (it keeps nominal delays) + delay * drift, within 0.2 us."""
+    for drift_ppm in (-5000, 3000, 5000):
+        got, expected, c_regs, m_regs = _differential(products, 4, 5, drift_ppm)
+        def shape(line):  # the kind and the bytes, not the time
+            f = line.split()
+            return f[:2] + f[3:] if f[0] == "tx" else f[:1]
+
+        assert [shape(g) for g in got] == [shape(e) for e in expected], drift_ppm
+        deaf_ns = round(2_455_000 - 400_000)  # the model's receiver-on delay from the sampling instant (SPEC 5.6)
+        cycle, checked = [], 0
+        for n, (g, e) in enumerate(zip(got, expected)):
+            cycle.append((int(g.split()[-2 if g.startswith("tx") else -1]), int(e.split()[-2 if e.startswith("tx") else -1])))
+            if not e.startswith("rxon"):
                 continue
-            if ev == int(Control.SYNC):
-                latch = value
-            lines.append(f"rx {ev} {value} 0")
-            expected += [f"tx {tx.kind} {tx.t_start_ns} {tx.data.hex()}" for tx in model.receive(bytes([ev]), value)]
-        regs = [r for r in range(0x20)]
-        lines += [f"reg {r}" for r in regs]
-        out = subprocess.run([str(products.core_sim)], input="\n".join(lines) + "\n", capture_output=True, text=True,
-                             timeout=30).stdout.splitlines()
-        got = [line for line in out if line.startswith("tx ")]
-        assert got == expected, f"seed {seed}: first difference at {next(i for i, (a, b) in enumerate(zip(got, expected)) if a != b) if got[:len(expected)] != expected[:len(got)] else min(len(got), len(expected))}"
-        assert len(expected) > 300 and any(" mgmt " in e for e in expected)
-        c_regs = {int(m.group(1)): (int(m.group(2)), int(m.group(3))) for m in (re.match(r"reg (\d+) (\d+) (\d+)", x) for x in out) if m}
-        for r in regs:
-            status, value = model.read_register(r)
-            assert c_regs[r] == (int(status), value), f"seed {seed}: register 0x{r:02x}: C {c_regs[r]}, model {(int(status), value)}"
+            latch = cycle[-1][1] - deaf_ns
+            if n > 400:  # settled
+                for tg, te in cycle:
+                    assert abs((tg - te) - (te - latch) * drift_ppm * 1e-6) < 200, (drift_ppm, n, g, e)
+                    checked += 1
+            cycle = []
+        assert checked > 300
+        assert c_regs == m_regs, drift_ppm
 
 
 # ------------------------------------------------------------------------------------------------ conformance

@@ -482,6 +482,12 @@ uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_t
         }
         return LG_RX_NOTHING;
     case RX_SEQ:
+        if (sym == LEGNET_SYM_SYNC) {
+            /* SEQ is never SYNC: the real SYNC after a preamble hit into SYNC (PRE 0xf0 and SYNC 0xd8 are two bits
+             * apart): the frame restarts here, latching (and converting) at this SYNC (SPEC 4.2) */
+            on_sync(s, t_end);
+            return LG_RX_SYNC;
+        }
         if (sym == LEGNET_DECODE_INVALID)
             s->rx_errors++;
         s->seq_valid = sym < 64;

@@ -39,6 +39,7 @@ int main(void)
                         printf("%02x", x->data[k]);
                     printf("\n");
                 }
+                printf("rxon %lld\n", ticks_to_ns(ticks - (uint32_t)(ticks - s.plan.latch) + s.plan.rx_on_delay));
                 lg_mgmt(&s);
             }
         } else if (sscanf(line, "adc %u", &a) == 1) {

@@ -256,7 +256,9 @@ def test_the_whole_conformance_suite_is_green_against_emulated_avr_boards(produc
     assert rc == 0 and not failed, failed
     assert {r["clause"] for r in res["results"]} >= {"5.4", "5.7", "6.2", "6.3", "6.6", "6.7", "7.1", "7.5", "7.6", "9.2", "9.3"}
     margin = next(r["margin_us"] for r in res["results"] if r["clause"] == "5.4")
-    assert margin > 14.0  # the firmware's replies start within 1 us of their slots, in emulated time
+    # on the silicon model (the USART's bit clock, the receiver's sampling: the harness) every reply starts within
+    # 2 us of its slot: the firmware restarts the bit clock one bit before each reply (main_avr.c)
+    assert margin > 13.0
 
 
 @pytest.mark.parametrize("fault, tests, clause", [
@@ -342,26 +344,56 @@ def test_emulated_avr_boards_behind_a_link_answer_a_master_and_the_virtual_netwo
     assert summary["replies"]["5"] > 0.25 * s["cycles"], summary
 
 
-def test_the_transmitter_keys_up_before_every_reply_and_the_core_sleeps(products):
-    """SPEC 5.3 / 1.4: the firmware raises its transmitter key (PD4) at least 12 us before each frame's first start bit,
-    never sends unkeyed, and sleeps between interrupts (a busy core costs the emulator every cycle)."""
+def test_the_transmitter_keys_up_before_every_reply_and_the_core_sleeps(products, tmp_path):
+    """SPEC 5.3 / 1.4: the firmware raises its transmitter key (PD4) at least 12 us before each frame's first start bit
+    on air (the USART's bit clock, as the harness models silicon), never sends unkeyed, drops the key only after the
+    last stop bit, and sleeps between interrupts (a busy core costs the emulator every cycle)."""
     from protocol.frames import encode_sync
 
-    h = avr.LockstepHarness(products, [avr.eeprom_image(a, True, 64) for a in range(6)])
+    vcd = tmp_path / "boards.vcd"
+    h = avr.LockstepHarness(products, [avr.eeprom_image(a, True, 64) for a in range(6)], vcd=str(vcd))
+    sent = []
     try:
         for i in range(6):
             h.strain(i, 0, avr.front_end_uv(300.0))
-        t, frames = 10_000_000, 0
+        t, frames = 10_000_000, []
         for k in range(60):
             h.frame(t, encode_sync(k % 64, None))
-            frames += len(h.advance(t + 3_333_333))
+            sent.append(t)
+            frames += h.advance(t + 3_333_333)
             t += 3_333_333
     finally:
         stats = h.close()
-    assert frames == 6 * (60 - 2)  # the first two syncs lock the boards on (SPEC 5.9)
+    assert len(frames) == 6 * (60 - 2)  # the first two syncs lock the boards on (SPEC 5.9)
     for b in stats["boards"]:
-        assert b["unkeyed_frames"] == 0 and 12.0 <= b["key_lead_us_min"] <= b["key_lead_us_max"] < 20.0, b
+        assert b["unkeyed_frames"] == 0 and 12.0 <= b["key_lead_us_min"] <= b["key_lead_us_max"] < 16.0, b
+        # the key drops after the last stop bit (on the bit clock's time, not the UDR0 write's), within one slot
+        assert b["key_short_frames"] == 0 and b["key_tail_us_min"] > 0 and b["key_hold_us_max"] < 230.0, b
         assert b["steps"] < 0.1 * b["cycles"], b  # asleep most of the time
+    # the dump (--vcd) shows the same: per board TXD, RXD, key and ADC trigger, in time order
+    changes, t_now, ids = {}, -1, {}
+    for line in vcd.read_text().splitlines():
+        if line.startswith("$var"):
+            f = line.split()
+            ids[f[3]] = f[4]
+        elif line.startswith("#"):
+            assert int(line[1:]) >= t_now
+            t_now = int(line[1:])
+        elif line[:1] in "01" and not line.startswith("$"):
+            changes.setdefault(line[1:], []).append((t_now / 10, int(line[0])))  # ns
+    assert set(ids.values()) == {"txd", "rxd", "key", "adc_trigger"}
+    for board in range(6):
+        key = changes["C" + chr(97 + board)]
+        txd = changes["A" + chr(97 + board)]
+        rises = [t for t, v in key if v == 1]
+        starts = [t for i, (t, v) in enumerate(txd) if v == 0 and (i == 0 or txd[i - 1][0] < t - 200_000)]
+        assert len(starts) == len(rises) == 58
+        for r, s0, (tf, v) in zip(rises, starts, [kv for kv in key if kv[1] == 0 and kv[0] > 0]):
+            assert 12_000 <= s0 - r < 16_000 and tf >= s0 + 200_000  # keyed 12 us ahead and through the stop bit
+        triggers = [t for t, v in changes["D" + chr(97 + board)] if v == 1]
+        # the conversion starts in the SYNC's receive interrupt, within 5 us of its stop bit's end (SPEC 5.2)
+        assert len(triggers) == 60 and all(abs(tr - (s + 400_000)) < 5_000 for tr, s in zip(triggers, sent))
+    assert [t for t, v in changes["Ba"] if t > 0][:1] == [sent[0]]  # the master's first start bit
 
 
 def test_calibration_written_over_management_lands_in_eeprom(products):

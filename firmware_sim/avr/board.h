@@ -35,14 +35,18 @@
 
 /* Timing of this firmware's interrupt paths, in CPU cycles: from the USART's receive-complete flag to the TCNT1 read
  * in USART_RX_vect (interrupt response and jump 7, register saves 38, the read 1: avr-objdump of the build); how
- * early the slot timer's interrupt is asked for, before the key-up time (its entry takes about 30; another interrupt
- * it may have to wait for, EE_READY_vect writing the next EEPROM byte or TIMER1_OVF_vect, about 60 more: the key
- * then still rises at least 12 us before the start bit, measured in the emulator: 13.5 us worst, 16.9 us usually);
- * from the spin loop seeing the start time to the UDR0 write (19: measured in the emulator as the mean reply offset
- * with 0 here). Re-measure after changing the interrupt handlers (benchmarks/bench_avr.py). */
+ * early the slot timer's interrupt is asked for, before the UBRR0L write one bit ahead of the start bit (its entry
+ * takes about 30; another interrupt it may have to wait for, EE_READY_vect writing the next EEPROM byte or
+ * TIMER1_OVF_vect, about 60 more); from the spin loop seeing the restart time to the UBRR0L write (measured in the
+ * emulator as the mean reply offset with 0 here). The key rises LG_KEY_MARGIN_TICKS more than LEGNET_TX_KEYUP_NS
+ * before the start bit (the spin loop sees its time up to 1 us late: 2 us keep the lead at 12 us or more) and drops
+ * as much after the last stop bit. Re-measure after changing the interrupt handlers
+ * (benchmarks/bench_avr.py). */
 #define LG_RX_ENTRY_CYCLES 46
 #define LG_TX_ENTRY_CYCLES 128
-#define LG_TX_WRITE_CYCLES 19
+#define LG_TX_UBRR_CYCLES 9
+#define LG_KEY_MARGIN_TICKS 32
+#define LG_BIT_TICKS (F_CPU / LEGNET_BAUD) /* one bit: UBRR0 + 1 prescaler ticks of 16 cycles (U2X0 = 0) */
 
 /* The transmitter key: PD4 drives the radio's TX enable (high = carrier on). Not PD2/PD3: those are INT0/INT1, and
  * simavr polls a low-level external interrupt pin every cycle, which would keep the emulated core from sleeping. */
@@ -50,8 +54,12 @@
 #define LG_KEY_DDR DDRD
 #define LG_KEY_BIT PD4
 
-/* The receive-complete flag rises when the stop bit is sampled, half a bit before the stop bit ends (SPEC 5.2). */
-#define LG_RXC_BEFORE_STOP_END_CYCLES (F_CPU / LEGNET_BAUD / 2)
+/* The receive-complete flag rises at the stop bit's vote: the receiver finds a start bit at the first of its 16 samples
+ * per bit (one per UBRR0 + 1 cycles) that sees the line low, and takes each bit by majority of its samples 8, 9 and 10
+ * (ATmega328P datasheet, USART0 "Asynchronous Data Reception"): RXC rises 9 bits and 10 samples after the sample that
+ * saw the start bit, 0 to 1 sample after its falling edge: 6 to 7 samples before the stop bit's end (the sampling
+ * instant, SPEC 5.2), 6.5 taken (within +-0.6 us). */
+#define LG_RXC_BEFORE_STOP_END_CYCLES (F_CPU / LEGNET_BAUD * 6 / 16 + F_CPU / LEGNET_BAUD / 32)
 
 /* Deliberate defects, to test the testers (compile with -DLG_FAULT_...; the Makefile's FAULT= variable):
  *   LG_FAULT_LATE_US=N     every sample reply N us late (SPEC 5.4)

@@ -35,9 +35,13 @@ static inline lg_ticks_t now_ticks(void) /* interrupts disabled */
 ISR(TIMER1_OVF_vect) { timer_high++; }
 
 /* ---- the cycle's events on Timer1 compare A ----
- * A transmission is keyed up LEGNET_TX_KEYUP_NS before its first start bit (SPEC 5.3: the transmitter settles with
- * the line at mark, SPEC 1.5), and its interrupt spins on TCNT1 to the start bit itself, so the first bit goes out at
- * its slot time whatever the interrupt's entry latency was; the key drops when the last stop bit has gone. */
+ * On silicon the USART shifts a start bit out on the next edge of its bit clock after UDR0 is loaded, a clock that
+ * free-runs from the baud-rate prescaler, so a character leaves up to one bit (20 us) after the write (ATmega328P
+ * datasheet, USART0). A write to UBRR0L restarts the prescaler (same chapter): the transmission's interrupt spins on
+ * TCNT1 to one bit before the slot's first start bit, rewrites UBRR0L (its edges now fall one bit, two bits, ... from
+ * here: the start bit at the slot time), loads UDR0, then spins on to key the transmitter up LEGNET_TX_KEYUP_NS (and a
+ * little) before the start bit (SPEC 5.3: it settles with the line at mark, SPEC 1.5); the key drops after the last
+ * stop bit. The receiver is off meanwhile (SPEC 5.6), so the restarted prescaler costs it nothing. */
 enum { EV_TX = 0, EV_KEY_DOWN = 1, EV_RX_ON = 2 };
 struct event {
     uint16_t at;    /* TCNT1 value the compare fires at */
@@ -53,12 +57,20 @@ static void arm_next(void);
 static inline void fire(const struct event *e)
 {
     if (e->kind == EV_TX) {
+        uint16_t start = e->start; /* TCNT1 of the first start bit on air */
+        uint16_t restart = (uint16_t)(start - LG_BIT_TICKS - LG_TX_UBRR_CYCLES);
+        while ((int16_t)(TCNT1 - restart) < 0)
+            ;
+        UBRR0L = (uint8_t)LG_UBRR; /* the bit clock restarts: its first edge, the start bit, one bit from now */
+        for (uint8_t i = 0; i < e->len; i++) {
+            while (!(UCSR0A & _BV(UDRE0)))
+                ; /* the buffer takes a character when it is empty (the first moves on to the idle shift register) */
+            UDR0 = e->data[i]; /* the second character follows the first back to back (SPEC 3.1) */
+        }
+        uint16_t key = (uint16_t)(start - LG_TICKS(LEGNET_TX_KEYUP_NS) - LG_KEY_MARGIN_TICKS);
+        while ((int16_t)(TCNT1 - key) < 0)
+            ;
         LG_KEY_PORT |= _BV(LG_KEY_BIT); /* key up: carrier on, line at mark */
-        uint16_t start = e->start;
-        while ((int16_t)(TCNT1 - start) < 0)
-            ; /* the start bit begins with the UDR0 write (the USART's own clock adds up to a bit on silicon) */
-        for (uint8_t i = 0; i < e->len; i++)
-            UDR0 = e->data[i]; /* the second character waits in UDR0's buffer: back to back (SPEC 3.1) */
     } else if (e->kind == EV_KEY_DOWN) {
         LG_KEY_PORT &= ~_BV(LG_KEY_BIT);
     } else {
@@ -98,17 +110,17 @@ static void arm_plan(const struct lg_plan *p)
     uint16_t latch = (uint16_t)p->latch;
     uint8_t n = 0;
     for (uint8_t i = 0; i < p->n_tx; i++) {
-        uint16_t start = (uint16_t)(latch + p->tx[i].delay - LG_TX_WRITE_CYCLES);
+        uint16_t start = (uint16_t)(latch + p->tx[i].delay);
         struct event *e = &events[n++];
         e->kind = EV_TX;
         e->start = start;
-        e->at = (uint16_t)(start - LG_TICKS(LEGNET_TX_KEYUP_NS) - LG_TX_ENTRY_CYCLES);
+        e->at = (uint16_t)(start - LG_BIT_TICKS - LG_TX_UBRR_CYCLES - LG_TX_ENTRY_CYCLES);
         e->len = p->tx[i].len;
         for (uint8_t k = 0; k < p->tx[i].len; k++)
             e->data[k] = p->tx[i].data[k];
         e = &events[n++];
         e->kind = EV_KEY_DOWN;
-        e->at = (uint16_t)(start + p->tx[i].len * LG_TICKS(LEGNET_CHAR_NS));
+        e->at = (uint16_t)(start + p->tx[i].len * LG_TICKS(LEGNET_CHAR_NS) + LG_KEY_MARGIN_TICKS); /* after the stop bit */
         e->len = 0;
     }
     events[n].kind = EV_RX_ON;

@@ -175,7 +175,9 @@ def front_end_uv(strain_ue: float) -> int:
 class AvrHarness:
     """One legnet-avr-board process and its record stream (the harness's header comment documents the records)."""
 
-    def __init__(self, build_: Build, eeproms: list[bytes], lag_us: int = DEFAULT_LAG_US, rt_priority: int = 0):
+    def __init__(self, build_: Build, eeproms: list[bytes], lag_us: int = DEFAULT_LAG_US, rt_priority: int = 0,
+                 vcd: str | None = None):
+        self.vcd = vcd
         self.build = build_
         self.eeproms = eeproms
         self.lag_us = lag_us
@@ -188,6 +190,8 @@ class AvrHarness:
 
     async def start(self, timeout: float = 10.0) -> None:
         args = [str(self.build.harness), "--boards", str(len(self.eeproms)), "--lag-us", str(self.lag_us)]
+        if self.vcd:
+            args += ["--vcd", self.vcd]
         for ee in self.eeproms:
             args += ["--eeprom", ee.hex()]
         self.proc = await asyncio.create_subprocess_exec(*args, str(self.build.firmware), stdin=asyncio.subprocess.PIPE,
@@ -282,8 +286,8 @@ class LockstepHarness:
     """legnet-avr-board --lockstep, driven synchronously: time is the caller's (ns from 0), the boards advance only when
     told, so a run is deterministic and as fast as the host allows (the conformance suite's ``avr://`` target)."""
 
-    def __init__(self, build_: Build, eeproms: list[bytes]):
-        args = [str(build_.harness), "--lockstep", "--boards", str(len(eeproms))]
+    def __init__(self, build_: Build, eeproms: list[bytes], vcd: str | None = None):
+        args = [str(build_.harness), "--lockstep", "--boards", str(len(eeproms))] + (["--vcd", vcd] if vcd else [])
         for ee in eeproms:
             args += ["--eeprom", ee.hex()]
         self.proc = subprocess.Popen(args + [str(build_.firmware)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -406,6 +410,16 @@ class AvrBoard:
             stop.set()
 
 
+def _vcd_path(vcd: str | None) -> str | None:
+    """--vcd FILE / ?vcd=FILE: a file the harness can create (checked here, so a bad path is one line, not a crash)."""
+    if not vcd:
+        return None
+    path = Path(vcd)
+    if not path.parent.is_dir():
+        raise LinkError(f"--vcd {vcd}: no such directory {str(path.parent)!r}")
+    return str(path)
+
+
 def parse_avr_faults(items: list[str]) -> tuple[str | None, int]:
     """``--fault`` for AVR boards: the defects planted in the firmware at compile time (board.h)."""
     fault, late_us = None, 40
@@ -428,7 +442,7 @@ def parse_avr_faults(items: list[str]) -> tuple[str | None, int]:
 
 
 def run_avr_slaves(config: Config, url: str, ids: list[int], faults: list[str], duration_s: float | None, log=None,
-                   stop_flag=None, lag_us: int = DEFAULT_LAG_US) -> dict:
+                   stop_flag=None, lag_us: int = DEFAULT_LAG_US, vcd: str | None = None) -> dict:
     """`legnet slaves --avr`: one emulated ATmega328P per id behind the link; returns a summary."""
     fault, late_us = parse_avr_faults(faults)
     products = build(fault, late_us)
@@ -445,7 +459,7 @@ def run_avr_slaves(config: Config, url: str, ids: list[int], faults: list[str], 
             sp = config.slaves[a] if a < len(config.slaves) else config.slaves[-1]
             eeproms.append(eeprom_image(a, sp.calibrated, factory_offset_q4(adc, config.protocol.sample_bits),
                                         config.protocol.network_id))
-        harness = AvrHarness(products, eeproms, lag_us, config.run.rt_priority)
+        harness = AvrHarness(products, eeproms, lag_us, config.run.rt_priority, vcd=_vcd_path(vcd))
         await harness.start()
         board = AvrBoard(link, harness, ids, [m.strain for m in models], adc.noise_ue_rms,
                          random.Random(f"{config.run.seed}/avr-noise"))

@@ -81,13 +81,15 @@ def cmd_slaves(args) -> int:
     from legnet.roles.slave_board import run_slaves
 
     cfg = config_from_args(args)
-    if args.avr:  # emulated ATmega328Ps running the C reference firmware (issue 10)
+    if args.vcd and not args.avr:
+        raise ConfigError("--vcd: only with --avr (the emulated boards' pins)")
+    if args.avr:  # emulated ATmega328Ps running the C reference firmware
         from legnet.boards.avr import run_avr_slaves
 
         try:
             ids = parse_ids(args.ids, cfg.protocol.n_slaves)
             summary = run_avr_slaves(cfg, args.link, ids, args.fault, args.duration or cfg.run.duration_s or None,
-                                     log=log, lag_us=args.lag_us)
+                                     log=log, lag_us=args.lag_us, vcd=args.vcd)
         except (LinkError, RuntimeError) as exc:
             raise ConfigError(str(exc)) from None
         emit(summary, args.json)
@@ -135,9 +137,10 @@ def cmd_conformance(args) -> int:
     try:
         spec = parse_link_url(args.target)
         if spec.scheme == "avr":  # the firmware defect is a build of its own: refuse a wrong one before the suite runs
-            from legnet.boards.avr import INSTALL_HINT, missing_tools, parse_avr_faults
+            from legnet.boards.avr import INSTALL_HINT, _vcd_path, missing_tools, parse_avr_faults
 
             parse_avr_faults([spec.options["fault"]] if spec.options.get("fault") else [])
+            _vcd_path(spec.options.get("vcd"))
             if missing_tools():
                 raise ConfigError(f"avr:// needs {', '.join(missing_tools())}: {INSTALL_HINT}")
     except LinkError as exc:
@@ -278,6 +281,8 @@ def register(sub) -> None:
                         help="emulated ATmega328P boards running the C reference firmware (simavr; docs/hil.md)")
     slaves.add_argument("--lag-us", type=int, default=3000, metavar="US",
                         help="--avr: how far the emulation runs behind the wall clock (default 3000; 1100 for run --remote-slave)")
+    slaves.add_argument("--vcd", metavar="FILE.vcd",
+                        help="--avr: write every board's TXD, RXD, transmitter key and ADC trigger as a value change dump")
     slaves.add_argument("--duration", type=float, metavar="SECONDS")
     slaves.add_argument("--seed", type=int)
     slaves.add_argument("--config", metavar="FILE")

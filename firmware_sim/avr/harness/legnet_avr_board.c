@@ -6,14 +6,17 @@
  * board's UART at exactly its own time. Each board's UART output is stamped with the emulated time of its first bit,
  * so what leaves this process carries the firmware's slot timing, not the host's scheduling (SPEC 11.2).
  *
- * Corrections of simavr 1.6 made here (../../shared/reference/avr.md): simavr raises receive-complete one 11-bit
- * "byte time" after a character is injected and queues a character behind an unread one, so the harness forces that
- * pump period to 1 us and injects a character whose first bit is at T at T + 9.5 bits - 1 us: RXC rises when a real
- * USART samples the stop bit, whatever came before; output bytes are handed over
- * at the UDR0 write, so the harness serialises them itself (a byte starts when the line is free; characters written
- * within a bit time of each other form one frame, so a frame leaves as soon as it is known, not when its last stop
- * bit has been emulated: firmware fills UDR0's buffer at once, as this firmware does); the sleep callback
- * never usleeps (the harness paces the emulation); the UART's poll-sleep and stdio flags are cleared; AVcc is 5 V.
+ * Corrections of simavr 1.6 made here, so the board behaves as silicon (the ATmega328P datasheet; docs/hil.md): simavr
+ * raises receive-complete one 11-bit "byte time" after a character is injected and queues a character behind an unread
+ * one, so the harness forces that pump period to 1 us and injects each character 1 us before a real USART would raise
+ * RXC (at its stop-bit vote, timed from the baud prescaler's phase: see PRESCALER_CYCLES); simavr hands output bytes
+ * over at the UDR0 write, so the harness serialises them itself, each start bit on the transmitter's bit clock
+ * (characters written within a bit time of each other form one frame, so a frame leaves as soon as it is known, not
+ * when its last stop bit has been emulated: firmware fills UDR0's buffer at once, as this firmware does); the ADC
+ * samples ADC0 1.5 ADC clocks after the conversion starts (12 us at F_CPU / 128), simavr at the start; the sleep
+ * callback never usleeps (the harness paces the emulation); the UART's poll-sleep and stdio flags are cleared; AVcc
+ * is 5 V. The transmitter key (PD4) is checked against every frame when it drops: raised before the first start bit
+ * (key_lead_us_*), dropped after the last stop bit (key_short_frames, key_tail_us_min), held how long (key_hold_us_max).
  *
  * Its peer (legnet/boards/avr.py) speaks little-endian binary records on stdin / stdout:
  *   in   'F' t_start:i64 len:u8 data      a master frame for every board, first bit at t_start (ns, CLOCK_MONOTONIC)
@@ -60,7 +63,17 @@
 #define BAUD 50000ULL
 #define CYCLES_PER_BIT (F_CPU_HZ / BAUD)
 #define CYCLES_PER_CHAR (10 * CYCLES_PER_BIT)
-#define RXC_AFTER_START ((19 * CYCLES_PER_BIT) / 2) /* the stop bit is sampled 9.5 bits after the start edge */
+/* The USART as the ATmega328P datasheet describes it (USART0 chapter), not as simavr 1.6 does it. The baud-rate
+ * prescaler is a down-counter reloaded with UBRR0 (so it ticks every UBRR0 + 1 = 20 cycles) that restarts when UBRR0L is
+ * written; the receiver samples the line on its ticks (16 per bit), the transmitter shifts on every 16th. Modelled
+ * here: the prescaler and the transmitter's bit clock both count from the last UBRR0L write (the datasheet: a UBRR0L
+ * write "will trigger an immediate update of the baud rate prescaler"); a start bit goes out on the bit clock's next
+ * edge after UDR0 is loaded (so up to one bit after the write), or right after the previous stop bit; the receiver
+ * takes a start bit at its first sample tick with the line low and votes the stop bit at its samples 8-10, raising RXC
+ * at the 10th: 153 sample ticks after the one that saw the start bit. */
+#define PRESCALER_CYCLES (CYCLES_PER_BIT / 16)
+#define ADC_SAMPLE_DELAY_CYCLES (3 * 128 / 2) /* 1.5 ADC clocks at the firmware's F_CPU / 128 */
+#define RXC_AFTER_DETECT (153 * PRESCALER_CYCLES)
 #define UART_PUMP_CYCLES 16 /* simavr's receive pump period, forced: RXC rises 1 us after a character is injected */
 
 struct rx_char { uint64_t at; uint8_t byte; };
@@ -96,6 +109,14 @@ struct board {
     uint64_t key_rise;
     int key_up;
     uint64_t key_lead_min, key_lead_max, unkeyed_frames, key_lead_min_at;
+    /* frames on the line not yet checked against the key (checked when it drops): first bit, end of the last stop bit */
+    struct { uint64_t start, end; } kq[8];
+    unsigned kq_n;
+    int64_t key_tail_min;        /* key-down minus the frame's end: negative = dropped before the stop bit ended */
+    uint64_t key_short_frames;   /* frames whose stop bit the key cut */
+    uint64_t key_hold_max;       /* longest key-up */
+    uint64_t prescaler_base;     /* the cycle of the last UBRR0L write: the prescaler and bit clock count from it */
+    uint64_t ubrr_writes;
 };
 
 static struct board boards[MAX_BOARDS];
@@ -111,6 +132,92 @@ static int64_t delay_max_ns;
 static volatile sig_atomic_t stopping;
 static int raw_output; /* --selftest: UART bytes as they are, not records */
 static int lockstep;   /* --lockstep: time is the peer's */
+
+/* ---- --vcd FILE: TXD, RXD, the key and the ADC trigger of every board, as a value change dump ----
+ * Times are emulated cycles since the start (timescale 100 ps: 625 per cycle at 16 MHz). Signals are known ahead of
+ * their times (a frame's bits when it is written or received), so changes are buffered and written in time order up
+ * to the time every board has reached. */
+enum { SIG_TXD = 0, SIG_RXD = 1, SIG_KEY = 2, SIG_ADC = 3, N_SIGS = 4 };
+static const char *const sig_name[N_SIGS] = {"txd", "rxd", "key", "adc_trigger"};
+struct vcd_change { uint64_t at, order; uint8_t board, sig, value; };
+static FILE *vcd;
+static struct vcd_change *vcd_buf;
+static size_t vcd_n, vcd_cap;
+static uint64_t vcd_order;
+static uint8_t vcd_last[MAX_BOARDS][N_SIGS];
+static uint64_t vcd_time_written = UINT64_MAX;
+
+static void vcd_change(int board, int sig, uint64_t at, int value)
+{
+    if (!vcd)
+        return;
+    if (vcd_n == vcd_cap) {
+        vcd_cap = vcd_cap ? 2 * vcd_cap : 4096;
+        vcd_buf = realloc(vcd_buf, vcd_cap * sizeof *vcd_buf);
+        if (!vcd_buf) {
+            fprintf(stderr, "legnet-avr-board: --vcd: out of memory\n");
+            exit(3);
+        }
+    }
+    vcd_buf[vcd_n++] = (struct vcd_change){at, vcd_order++, (uint8_t)board, (uint8_t)sig, (uint8_t)value};
+}
+
+static void vcd_char(int board, int sig, uint64_t start, uint8_t byte) /* 8N1, least significant bit first */
+{
+    vcd_change(board, sig, start, 0);
+    for (int i = 0; i < 8; i++)
+        vcd_change(board, sig, start + (uint64_t)(1 + i) * CYCLES_PER_BIT, (byte >> i) & 1);
+    vcd_change(board, sig, start + 9 * CYCLES_PER_BIT, 1);
+}
+
+static int vcd_cmp(const void *a, const void *b)
+{
+    const struct vcd_change *x = a, *y = b;
+    if (x->at != y->at)
+        return x->at < y->at ? -1 : 1;
+    return x->order < y->order ? -1 : x->order > y->order;
+}
+
+static void vcd_header(int n)
+{
+    fprintf(vcd, "$comment legnet-avr-board: emulated ATmega328P slave boards, cycles at 16 MHz $end\n"
+                 "$timescale 100 ps $end\n");
+    for (int i = 0; i < n; i++) {
+        fprintf(vcd, "$scope module board%d $end\n", i);
+        for (int k = 0; k < N_SIGS; k++)
+            fprintf(vcd, "$var wire 1 %c%c %s $end\n", 'A' + k, 'a' + i, sig_name[k]);
+        fprintf(vcd, "$upscope $end\n");
+    }
+    fprintf(vcd, "$enddefinitions $end\n#0\n$dumpvars\n");
+    for (int i = 0; i < n; i++)
+        for (int k = 0; k < N_SIGS; k++) {
+            vcd_last[i][k] = k == SIG_TXD || k == SIG_RXD; /* the lines idle at mark, key and trigger low */
+            fprintf(vcd, "%d%c%c\n", vcd_last[i][k], 'A' + k, 'a' + i);
+        }
+    fprintf(vcd, "$end\n");
+    vcd_time_written = 0;
+}
+
+static void vcd_flush(uint64_t upto) /* everything at or before `upto` is final */
+{
+    if (!vcd || !vcd_n)
+        return;
+    qsort(vcd_buf, vcd_n, sizeof *vcd_buf, vcd_cmp);
+    size_t k = 0;
+    for (; k < vcd_n && vcd_buf[k].at <= upto; k++) {
+        struct vcd_change *c = &vcd_buf[k];
+        if (vcd_last[c->board][c->sig] == c->value)
+            continue;
+        vcd_last[c->board][c->sig] = c->value;
+        if (c->at != vcd_time_written) {
+            fprintf(vcd, "#%" PRIu64 "\n", c->at * 625);
+            vcd_time_written = c->at;
+        }
+        fprintf(vcd, "%d%c%c\n", c->value, 'A' + c->sig, 'a' + c->board);
+    }
+    memmove(vcd_buf, vcd_buf + k, (vcd_n - k) * sizeof *vcd_buf);
+    vcd_n -= k;
+}
 
 static int64_t mono_ns(void)
 {
@@ -157,13 +264,23 @@ static avr_cycle_count_t inject(avr_t *avr, avr_cycle_count_t when, void *param)
 
 static int deaf_at(const struct board *b, uint64_t at) { return at >= b->deaf_start && at < b->deaf_end; }
 
+/* the prescaler's first tick after cycle c (it counts from the last UBRR0L write) */
+static uint64_t next_tick(const struct board *b, uint64_t c, uint64_t period)
+{
+    uint64_t base = b->prescaler_base;
+    return c < base ? base + period : base + ((c - base) / period + 1) * period;
+}
+
 static void board_receive(struct board *b, int64_t t_start, const uint8_t *data, int len)
 {
     uint64_t first = ns_to_cycles(t_start);
     uint64_t now = b->avr->cycle;
     uint64_t shift = 0;
     for (int i = 0; i < len; i++) {
-        uint64_t at = first + RXC_AFTER_START - UART_PUMP_CYCLES + (uint64_t)i * CYCLES_PER_CHAR + shift;
+        uint64_t edge = first + (uint64_t)i * CYCLES_PER_CHAR;
+        vcd_char(b->index, SIG_RXD, edge + shift, data[i]);
+        /* RXC rises at the stop bit's vote; simavr raises it UART_PUMP_CYCLES after the injection */
+        uint64_t at = next_tick(b, edge, PRESCALER_CYCLES) + RXC_AFTER_DETECT - UART_PUMP_CYCLES + shift;
         if (at <= now) {
             if (deaf_at(b, at)) { /* this board ran ahead with its receiver off: it would not have heard it */
                 b->deaf_drops++;
@@ -213,35 +330,84 @@ static void uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
     struct board *b = param;
     (void)irq;
     uint64_t now = b->avr->cycle;
-    uint64_t start = now > b->line_free ? now : b->line_free; /* the shift register sends one character at a time */
+    /* the shift register sends one character at a time: the next starts right after the previous stop bit, else on
+     * the bit clock's next edge (silicon; simavr starts it at the write) */
+    uint64_t start = b->line_free > now ? b->line_free : next_tick(b, now, CYCLES_PER_BIT);
     if (b->tx_len && (start != b->line_free || b->tx_len == MAX_FRAME))
         flush_tx(b);
-    if (!b->tx_len) {
+    int new_frame = !b->tx_len;
+    if (new_frame)
         b->tx_start = start;
-        if (!b->key_up)
-            b->unkeyed_frames++; /* sent with the transmitter off: nobody would hear it */
-        else {
-            uint64_t lead = start - b->key_rise;
-            if (lead < b->key_lead_min) {
-                b->key_lead_min = lead;
-                b->key_lead_min_at = start;
-            }
-            if (lead > b->key_lead_max)
-                b->key_lead_max = lead;
-        }
-    }
     b->tx[b->tx_len++] = (uint8_t)value;
     b->line_free = start + CYCLES_PER_CHAR;
     b->tx_written = now;
+    vcd_char(b->index, SIG_TXD, start, (uint8_t)value);
+    if (raw_output)
+        return;
+    if (new_frame || !b->kq_n) {
+        if (b->kq_n == sizeof b->kq / sizeof b->kq[0]) { /* the key never dropped: the oldest is unkeyed-or-stuck */
+            b->unkeyed_frames++;
+            memmove(b->kq, b->kq + 1, sizeof b->kq[0] * (b->kq_n - 1));
+            b->kq_n--;
+        }
+        b->kq[b->kq_n].start = start;
+        b->kq_n++;
+    }
+    b->kq[b->kq_n - 1].end = b->line_free;
+}
+
+static void check_keyed(struct board *b, uint64_t fall) /* the frames that started before the key dropped at `fall` */
+{
+    unsigned keep = 0;
+    for (unsigned i = 0; i < b->kq_n; i++) {
+        uint64_t start = b->kq[i].start, end = b->kq[i].end;
+        if (start >= fall) {
+            b->kq[keep++] = b->kq[i];
+            continue;
+        }
+        if (!b->key_up || start < b->key_rise) {
+            b->unkeyed_frames++; /* on the line with the transmitter off: nobody would hear it */
+            continue;
+        }
+        uint64_t lead = start - b->key_rise;
+        if (lead < b->key_lead_min) {
+            b->key_lead_min = lead;
+            b->key_lead_min_at = start;
+        }
+        if (lead > b->key_lead_max)
+            b->key_lead_max = lead;
+        int64_t tail = (int64_t)fall - (int64_t)end;
+        if (tail < b->key_tail_min)
+            b->key_tail_min = tail;
+        if (tail < 0)
+            b->key_short_frames++;
+    }
+    b->kq_n = keep;
 }
 
 static void key_pin(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     struct board *b = param;
     (void)irq;
+    uint64_t now = b->avr->cycle;
     if (value && !b->key_up)
-        b->key_rise = b->avr->cycle;
+        b->key_rise = now;
+    if (!value && b->key_up) {
+        check_keyed(b, now);
+        if (now - b->key_rise > b->key_hold_max)
+            b->key_hold_max = now - b->key_rise;
+    }
     b->key_up = value != 0;
+    vcd_change(b->index, SIG_KEY, now, value != 0);
+}
+
+static void ubrrl_written(avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
+{
+    struct board *b = param;
+    (void)addr;
+    (void)v;
+    b->prescaler_base = avr->cycle; /* the prescaler restarts (ATmega328P datasheet, USART0: UBRRnL) */
+    b->ubrr_writes++;
 }
 
 /* ---- ADC0: sample and hold at the conversion's start ---- */
@@ -269,11 +435,14 @@ static void adc_trigger(struct avr_irq_t *irq, uint32_t value, void *param)
     struct board *b = param;
     (void)irq;
     (void)value;
-    int32_t uv = strain_uv_at(b, cycles_to_ns(b->avr->cycle));
+    /* the sample-and-hold closes 1.5 ADC clocks after ADSC (datasheet, ADC: 1.5 of the 13 clocks of a conversion) */
+    int32_t uv = strain_uv_at(b, cycles_to_ns(b->avr->cycle + ADC_SAMPLE_DELAY_CYCLES));
     if (uv < 0)
         uv = 0;
     avr_raise_irq(b->adc_in, (uint32_t)((uv + 500) / 1000)); /* simavr takes millivolts */
     b->adc_conversions++;
+    vcd_change(b->index, SIG_ADC, b->avr->cycle, 1);
+    vcd_change(b->index, SIG_ADC, b->avr->cycle + F_CPU_HZ / 1000000ULL, 0); /* a 1 us mark */
 }
 
 static void add_strain(struct board *b, int64_t t, int32_t uv)
@@ -383,6 +552,13 @@ static int run_all(uint64_t target)
                     state == cpu_Done ? "sleep with interrupts off" : "crashed", (uint64_t)boards[i].avr->cycle);
             return -1;
         }
+    }
+    if (vcd) {
+        uint64_t upto = UINT64_MAX;
+        for (int i = 0; i < n_boards; i++)
+            if (boards[i].avr->cycle < upto)
+                upto = boards[i].avr->cycle;
+        vcd_flush(upto);
     }
     return 0;
 }
@@ -534,6 +710,8 @@ static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uin
     avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), uart_out, b);
     b->adc_in = avr_io_getirq(b->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0);
     b->key_lead_min = UINT64_MAX;
+    b->key_tail_min = INT64_MAX;
+    avr_register_io_write(b->avr, 0xC4 /* UBRR0L */, ubrrl_written, b); /* simavr's own handler still runs (shared) */
     avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_IOPORT_GETIRQ('D'), KEY_PIN), key_pin, b);
     avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_OUT_TRIGGER), adc_trigger, b);
     if (ee_len > 0) {
@@ -550,7 +728,13 @@ static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uin
 
 static void print_stats(void)
 {
-    char js[4096];
+    for (int i = 0; i < n_boards; i++) { /* frames never checked: the key never dropped after them */
+        struct board *b = &boards[i];
+        for (unsigned k = 0; k < b->kq_n; k++)
+            if (b->kq[k].start < b->avr->cycle && (!b->key_up || b->kq[k].start < b->key_rise))
+                b->unkeyed_frames++;
+    }
+    char js[8192];
     int n = snprintf(js, sizeof js, "{\"frames_in\":%" PRIu64 ",\"late_inputs\":%" PRIu64 ",\"bad_input\":%" PRIu64
                      ",\"input_delay_max_us\":%" PRId64 ",\"input_delay_us_histogram\":{",
                      frames_in, late_inputs, bad_input, delay_max_ns / 1000);
@@ -559,19 +743,23 @@ static void print_stats(void)
                       k + 1 < N_DELAY_BUCKETS ? "<=" : ">", k + 1 < N_DELAY_BUCKETS ? delay_bucket_us[k] : delay_bucket_us[k - 1],
                       delay_hist[k]);
     n += snprintf(js + n, sizeof js - (size_t)n, "},\"boards\":[");
-    for (int i = 0; i < n_boards && n < (int)sizeof js - 300; i++) {
+    for (int i = 0; i < n_boards && n < (int)sizeof js - 420; i++) {
         struct board *b = &boards[i];
         n += snprintf(js + n, sizeof js - (size_t)n,
                       "%s{\"frames_out\":%" PRIu64 ",\"adc_conversions\":%" PRIu64 ",\"cycles\":%" PRIu64
                       ",\"rx_isr_max_cycles\":%" PRIu64 ",\"timer_isr_max_cycles\":%" PRIu64 ",\"adc_isr_max_cycles\":%" PRIu64
                       ",\"rx_isr_count\":%" PRIu64 ",\"timer_isr_count\":%" PRIu64 ",\"deaf_drops\":%" PRIu64
                       ",\"ran_ahead_ms\":%" PRIu64 ",\"steps\":%" PRIu64 ",\"key_lead_us_min\":%.2f"
-                      ",\"key_lead_us_max\":%.2f,\"unkeyed_frames\":%" PRIu64 ",\"key_lead_min_at_ns\":%" PRId64 "}",
+                      ",\"key_lead_us_max\":%.2f,\"unkeyed_frames\":%" PRIu64 ",\"key_lead_min_at_ns\":%" PRId64
+                      ",\"key_short_frames\":%" PRIu64 ",\"key_tail_us_min\":%.2f,\"key_hold_us_max\":%.2f"
+                      ",\"ubrr_writes\":%" PRIu64 "}",
                       i ? "," : "", b->frames_out, b->adc_conversions, (uint64_t)b->avr->cycle, b->isr_max[18],
                       b->isr_max[11], b->isr_max[21], b->isr_count[18], b->isr_count[11], b->deaf_drops,
                       (uint64_t)(b->ran_ahead_cycles / (F_CPU_HZ / 1000)), b->steps,
                       b->key_lead_min == UINT64_MAX ? 0.0 : b->key_lead_min * 1e6 / F_CPU_HZ, b->key_lead_max * 1e6 / F_CPU_HZ,
-                      b->unkeyed_frames, cycles_to_ns(b->key_lead_min_at));
+                      b->unkeyed_frames, cycles_to_ns(b->key_lead_min_at), b->key_short_frames,
+                      b->key_tail_min == INT64_MAX ? 0.0 : b->key_tail_min * 1e6 / F_CPU_HZ,
+                      b->key_hold_max * 1e6 / F_CPU_HZ, b->ubrr_writes);
     }
     n += snprintf(js + n, sizeof js - (size_t)n, "]}");
     uint8_t hdr[3] = {'T', (uint8_t)(n & 0xff), (uint8_t)(n >> 8)};
@@ -609,7 +797,7 @@ static int selftest(elf_firmware_t *fw, uint64_t max_cycles)
 
 static void usage(void)
 {
-    fprintf(stderr, "usage: legnet-avr-board [--boards N] [--lag-us US] [--tick-us US] [--eeprom HEX]... [--lockstep | --selftest] FIRMWARE.elf\n");
+    fprintf(stderr, "usage: legnet-avr-board [--boards N] [--lag-us US] [--tick-us US] [--eeprom HEX]... [--vcd FILE] [--lockstep | --selftest] FIRMWARE.elf\n");
 }
 
 int main(int argc, char **argv)
@@ -634,6 +822,12 @@ int main(int argc, char **argv)
                 return 2;
             }
             n_ee++;
+        } else if (!strcmp(argv[i], "--vcd") && i + 1 < argc) {
+            vcd = fopen(argv[++i], "w");
+            if (!vcd) {
+                fprintf(stderr, "legnet-avr-board: --vcd %s: %s\n", argv[i], strerror(errno));
+                return 2;
+            }
         } else if (!strcmp(argv[i], "--selftest"))
             self = 1;
         else if (!strcmp(argv[i], "--lockstep"))
@@ -675,6 +869,8 @@ int main(int argc, char **argv)
         fcntl(0, F_SETFL, fcntl(0, F_GETFL) | O_NONBLOCK);
     uint8_t ready[10] = {'R', (uint8_t)n_boards};
     memcpy(ready + 2, &t0_ns, 8);
+    if (vcd)
+        vcd_header(n_boards);
     write_all(ready, sizeof ready);
 
     int rc = 0;
@@ -697,6 +893,10 @@ int main(int argc, char **argv)
             if (handle_input() < 0)
                 break;
         }
+    }
+    if (vcd) {
+        vcd_flush(UINT64_MAX);
+        fclose(vcd);
     }
     print_stats();
     return rc;

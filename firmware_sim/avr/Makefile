@@ -1,6 +1,6 @@
 # The AVR reference slave firmware, its unit tests (host gcc and the emulator) and the emulated bench board.
 #   make                      firmware ELF, host tests, AVR tests, bench harness (in $(BUILD), default build/avr at the top)
-#   make FAULT=late           a firmware with a planted defect: late, wrong-slot, ignore-commands (board.h)
+#   make FAULT=late           a firmware with a planted defect: $(FAULTS) below (board.h)
 #   make size                 flash and RAM use (avr-size)
 # Needs gcc-avr avr-libc binutils-avr (the firmware) and gcc libsimavr-dev libelf-dev (the harness); README.md.
 # outside the package (the wheel takes what is in it); legnet passes its own BUILD
@@ -21,6 +21,13 @@ LATE_US ?= 40
 FAULT_late = -DLG_FAULT_LATE_US=$(LATE_US)
 FAULT_wrong-slot = -DLG_FAULT_WRONG_SLOT
 FAULT_ignore-commands = -DLG_FAULT_IGNORE_COMMANDS
+FAULT_mgmt-crc = -DLG_FAULT_MGMT_CRC
+FAULT_no-foreign-check = -DLG_FAULT_NO_FOREIGN_CHECK
+FAULT_no-drift-tracking = -DLG_FAULT_NO_DRIFT_TRACKING
+FAULT_no-bitclock-restart = -DLG_FAULT_NO_BITCLOCK_RESTART
+FAULT_key-late = -DLG_FAULT_KEY_LATE
+FAULT_stale-sample = -DLG_FAULT_STALE_SAMPLE
+FAULTS = late wrong-slot ignore-commands mgmt-crc no-foreign-check no-drift-tracking no-bitclock-restart key-late stale-sample
 FIRMWARE ?= $(BUILD)/legnet-slave$(if $(FAULT),-$(FAULT)).elf
 CORE = slave_core.c slave_core.h board.h legnet_protocol.h
 
@@ -34,7 +41,7 @@ $(BUILD):
 	mkdir -p $(BUILD)
 
 $(FIRMWARE): main_avr.c $(CORE) | $(BUILD)
-	@test -z "$(FAULT)" -o -n "$(FAULT_$(FAULT))" || { echo "unknown FAULT=$(FAULT): late, wrong-slot, ignore-commands"; exit 2; }
+	@test -z "$(FAULT)" -o -n "$(FAULT_$(FAULT))" || { echo "unknown FAULT=$(FAULT): $(FAULTS)"; exit 2; }
 	$(AVR_CC) $(AVR_CFLAGS) $(FAULT_$(FAULT)) $(AVR_LDFLAGS) -o $@ main_avr.c slave_core.c
 
 $(BUILD)/test_core.elf: tests/test_core.c $(CORE) | $(BUILD)

@@ -44,7 +44,7 @@
  * (benchmarks/bench_avr.py). */
 #define LG_RX_ENTRY_CYCLES 46
 #define LG_TX_ENTRY_CYCLES 128
-#define LG_TX_UBRR_CYCLES 9
+#define LG_TX_UBRR_CYCLES 21
 #define LG_KEY_MARGIN_TICKS 32
 #define LG_BIT_TICKS (F_CPU / LEGNET_BAUD) /* one bit: UBRR0 + 1 prescaler ticks of 16 cycles (U2X0 = 0) */
 
@@ -64,7 +64,13 @@
 /* Deliberate defects, to test the testers (compile with -DLG_FAULT_...; the Makefile's FAULT= variable):
  *   LG_FAULT_LATE_US=N     every sample reply N us late (SPEC 5.4)
  *   LG_FAULT_WRONG_SLOT    every sample reply one slot later than its SLOT register says (SPEC 7.5 catches it)
- *   LG_FAULT_IGNORE_COMMANDS  management requests are never acted on or answered (SPEC 6.7) */
+ *   LG_FAULT_IGNORE_COMMANDS  management requests are never acted on or answered (SPEC 6.7)
+ *   LG_FAULT_MGMT_CRC      the management CRC-12 starts from 0, not the network id (SPEC 6.5; seen at network id != 0)
+ *   LG_FAULT_NO_FOREIGN_CHECK  a locked slave takes any sync about a cycle on as its master's (SPEC 5.9)
+ *   LG_FAULT_NO_DRIFT_TRACKING slots timed by the slave's own oscillator alone, not the master's period (SPEC 5.5)
+ *   LG_FAULT_NO_BITCLOCK_RESTART  UDR0 written at the slot time: the start bit waits for the bit clock (SPEC 5.4)
+ *   LG_FAULT_KEY_LATE      the transmitter keyed up 4 us before the start bit, not 12 (SPEC 5.3)
+ *   LG_FAULT_STALE_SAMPLE  each reply carries the conversion of the sync before (SPEC 5.2) */
 #ifndef LG_FAULT_LATE_US
 #define LG_FAULT_LATE_US 0
 #endif

@@ -58,16 +58,26 @@ static inline void fire(const struct event *e)
 {
     if (e->kind == EV_TX) {
         uint16_t start = e->start; /* TCNT1 of the first start bit on air */
+#ifdef LG_FAULT_NO_BITCLOCK_RESTART
+        uint16_t restart = (uint16_t)(start - LG_TX_UBRR_CYCLES); /* planted: UDR0 at the slot time, the clock as it is */
+        while ((int16_t)(TCNT1 - restart) < 0)
+            ;
+#else
         uint16_t restart = (uint16_t)(start - LG_BIT_TICKS - LG_TX_UBRR_CYCLES);
         while ((int16_t)(TCNT1 - restart) < 0)
             ;
         UBRR0L = (uint8_t)LG_UBRR; /* the bit clock restarts: its first edge, the start bit, one bit from now */
+#endif
         for (uint8_t i = 0; i < e->len; i++) {
             while (!(UCSR0A & _BV(UDRE0)))
                 ; /* the buffer takes a character when it is empty (the first moves on to the idle shift register) */
             UDR0 = e->data[i]; /* the second character follows the first back to back (SPEC 3.1) */
         }
+#ifdef LG_FAULT_KEY_LATE
+        uint16_t key = (uint16_t)(start - LG_TICKS(4000)); /* planted: keyed up 4 us ahead, not 12 */
+#else
         uint16_t key = (uint16_t)(start - LG_TICKS(LEGNET_TX_KEYUP_NS) - LG_KEY_MARGIN_TICKS);
+#endif
         while ((int16_t)(TCNT1 - key) < 0)
             ;
         LG_KEY_PORT |= _BV(LG_KEY_BIT); /* key up: carrier on, line at mark */
@@ -140,18 +150,36 @@ ISR(USART_RX_vect)
     if (byte == LEGNET_SYNC && !(st & _BV(FE0)))
         ADCSRA |= _BV(ADSC); /* latch the gauge now: the SYNC's stop bit (SPEC 5.2); the core decides if it counts */
     t = t - LG_RX_ENTRY_CYCLES + LG_RXC_BEFORE_STOP_END_CYCLES; /* the stop bit's end */
-    uint8_t ev = lg_on_char(&slave, byte, (st & (_BV(FE0) | _BV(DOR0))) != 0, t);
-    if (ev == LG_RX_FRAME) {
+    uint8_t fe = (st & (_BV(FE0) | _BV(DOR0))) != 0;
+    if (lg_completes_answer(&slave, t)) {
+        /* the MGMT character of an answered frame: slot 0's event is 40 us away, so the plan is armed first and the
+         * rest runs preemptible (the receive interrupt is off with the receiver; the slot timer touches only its
+         * events) */
         UCSR0B &= ~(_BV(RXEN0) | _BV(RXCIE0)); /* receiver off until the cycle's replies are over (SPEC 5.6) */
         arm_plan(&slave.plan);
-        sei(); /* the management path runs preemptible: the slot timer must not wait for it */
+        sei();
+        lg_on_char(&slave, byte, fe, t); /* LG_RX_FRAME: the plan armed is its plan */
+        lg_mgmt(&slave);
+        return;
+    }
+    uint8_t ev = lg_on_char(&slave, byte, fe, t);
+    if (ev == LG_RX_FRAME) { /* not reached: lg_completes_answer saw it coming */
         lg_mgmt(&slave);
     } else if (ev == LG_RX_IGNORED) {
         lg_mgmt(&slave); /* counts it; the receiver stays on (a foreign sync, or the lock not yet acquired) */
     }
 }
 
+#ifdef LG_FAULT_STALE_SAMPLE
+ISR(ADC_vect) /* planted: the core gets the previous conversion, a cycle old */
+{
+    static uint16_t last = LG_BOARD_ADC_ZERO_CODE;
+    lg_on_adc(&slave, last);
+    last = ADC;
+}
+#else
 ISR(ADC_vect) { lg_on_adc(&slave, ADC); }
+#endif
 
 /* ---- EEPROM: writes queued, one byte per EE_READY interrupt (3.4 ms each) ---- */
 #define EE_QUEUE 16

@@ -33,6 +33,9 @@ void lg_seq_whitening(uint16_t network_id, uint8_t table[LEGNET_SEQ_MODULUS])
 uint16_t lg_crc12(const uint8_t *symbols, uint8_t n, uint16_t init)
 {
     uint16_t crc = init & 0xfff; /* the network id (SPEC 6.5) */
+#ifdef LG_FAULT_MGMT_CRC
+    crc = 0; /* planted: the CRC of network 0 whatever the id */
+#endif
     for (uint8_t i = 0; i < n; i++)
         crc = ((crc << 6) & 0xfff) ^ LEGNET_READ_WORD(&LEGNET_CRC12_TABLE[((crc >> 6) ^ symbols[i]) & 63]);
     return crc;
@@ -267,6 +270,9 @@ static struct lg_lock_effects network_check(const struct lg_slave *s, struct lg_
     if (L->locked) {
         uint16_t cycles = cycles_between(s, L->last_t, t);
         if (cycles <= LEGNET_LOCK_HOLD_CYCLES) {
+#ifdef LG_FAULT_NO_FOREIGN_CHECK
+            seq_ok = 0; /* planted: any sync a cycle on continues the count */
+#endif
             if (cycles == 0 || (seq_ok && seq != (uint8_t)((L->last_seq + cycles) % LEGNET_SEQ_MODULUS))) {
                 e.foreign = 1; /* not our master's count: ignored and counted */
                 return e;
@@ -327,6 +333,9 @@ static struct lg_lock_effects network_check(const struct lg_slave *s, struct lg_
 /* the drift estimate from an accepted sync one cycle after the last (SPEC 5.5) */
 static void track_period(struct lg_slave *s, uint32_t elapsed)
 {
+#ifdef LG_FAULT_NO_DRIFT_TRACKING
+    return; /* planted: slots by our own oscillator alone */
+#endif
     /* the master's period in our ticks: our oscillator's error against the master's, averaged over about 32 cycles
      * so that the master's own jitter barely moves it */
     int32_t dev = (int32_t)(elapsed * 16UL) - (int32_t)(LG_PERIOD_TICKS * 16UL);
@@ -462,6 +471,11 @@ static uint8_t end_of_frame(struct lg_slave *s, uint8_t sym)
     s->adc_fault = s->next_adc_fault;
     s->saturated = s->next_saturated;
     return LG_RX_FRAME;
+}
+
+uint8_t lg_completes_answer(const struct lg_slave *s, lg_ticks_t t_end)
+{
+    return s->rx_state == RX_MGMT && s->pending.answer >= 0 && (uint32_t)(t_end - s->last_char_end) <= GAP_TICKS;
 }
 
 uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_ticks_t t_end)

@@ -129,6 +129,9 @@ void lg_hal_persist(uint8_t offset, uint16_t value, uint8_t size);
 void lg_init(struct lg_slave *s, const struct lg_persist *p);
 /* a received character; t_end: its stop bit's end; framing_error: the UART saw a bad stop bit (SPEC 3.4) */
 uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_ticks_t t_end);
+/* 1 if a character ending at t_end completes a sync frame that is answered (lg_on_char will return LG_RX_FRAME
+ * with the plan as it is now): the HAL may arm the plan before handing the character over (slot 0 is close) */
+uint8_t lg_completes_answer(const struct lg_slave *s, lg_ticks_t t_end);
 /* the ADC conversion started at LG_RX_SYNC has finished (10-bit raw code) */
 void lg_on_adc(struct lg_slave *s, uint16_t raw);
 /* after LG_RX_FRAME (once the plan is armed) or LG_RX_IGNORED: counters, the drift estimate and the management path

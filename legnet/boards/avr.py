@@ -45,7 +45,9 @@ DEFAULT_LAG_US = 3000
 STRAIN_STEP_NS = 1_000_000  # strain points every 1 ms, linearly interpolated by the harness
 STRAIN_AHEAD_NS = 40_000_000  # points are sent this far ahead of the present
 # the compile-time defects the firmware can carry (board.h), by their --fault names
-FAULTS = {"late-reply-us": "late", "wrong-slot": "wrong-slot", "ignore-commands": "ignore-commands"}
+FAULTS = {"late-reply-us": "late", "wrong-slot": "wrong-slot", "ignore-commands": "ignore-commands",
+          "mgmt-crc": "mgmt-crc", "no-foreign-check": "no-foreign-check", "no-drift-tracking": "no-drift-tracking",
+          "no-bitclock-restart": "no-bitclock-restart", "key-late": "key-late", "stale-sample": "stale-sample"}
 
 
 class ToolchainMissing(LinkError):
@@ -286,8 +288,10 @@ class LockstepHarness:
     """legnet-avr-board --lockstep, driven synchronously: time is the caller's (ns from 0), the boards advance only when
     told, so a run is deterministic and as fast as the host allows (the conformance suite's ``avr://`` target)."""
 
-    def __init__(self, build_: Build, eeproms: list[bytes], vcd: str | None = None):
+    def __init__(self, build_: Build, eeproms: list[bytes], vcd: str | None = None, crystal_ppm: float = 0.0):
         args = [str(build_.harness), "--lockstep", "--boards", str(len(eeproms))] + (["--vcd", vcd] if vcd else [])
+        if crystal_ppm:
+            args += ["--crystal-ppm", repr(float(crystal_ppm))]
         for ee in eeproms:
             args += ["--eeprom", ee.hex()]
         self.proc = subprocess.Popen(args + [str(build_.firmware)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -322,6 +326,16 @@ class LockstepHarness:
             else:
                 err = self.proc.stderr.read().decode(errors="replace").strip() if kind == b"" else ""
                 raise RuntimeError(f"legnet-avr-board stopped: {err or kind!r}")
+
+    def stats_now(self) -> dict:
+        """The harness's statistics so far (per board: the transmitter key's timing, interrupt cycles, ...)."""
+        self.proc.stdin.write(b"K")
+        self.proc.stdin.flush()
+        rd = self.proc.stdout
+        if rd.read(1) != b"T":
+            raise RuntimeError("legnet-avr-board: no statistics record")
+        (n,) = struct.unpack("<H", rd.read(2))
+        return json.loads(rd.read(n))
 
     def eeprom(self, board: int, address: int, n: int) -> bytes:
         """What a board's EEPROM holds now (the calibration it keeps over a power cycle)."""
@@ -426,7 +440,7 @@ def parse_avr_faults(items: list[str]) -> tuple[str | None, int]:
     for item in items or []:
         name, _, value = item.partition("=")
         if name not in FAULTS or (name == "late-reply-us") != bool(value):
-            raise LinkError(f"--fault {item!r}: AVR boards take late-reply-us=N, wrong-slot or ignore-commands "
+            raise LinkError(f"--fault {item!r}: AVR boards take late-reply-us=N, {', '.join(list(FAULTS)[1:])} "
                             "(defects compiled into the firmware)")
         if fault is not None:
             raise LinkError("AVR boards take one --fault (each is a firmware build of its own)")

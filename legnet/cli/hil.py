@@ -147,6 +147,10 @@ def cmd_conformance(args) -> int:
         raise ConfigError(str(exc)) from None
     if not args.timeout > 0:
         raise ConfigError(f"--timeout {args.timeout}: must be above 0 seconds")
+    if not 0 <= args.network_id <= 4095:
+        raise ConfigError(f"--network-id {args.network_id}: must be 0..4095 (SPEC 4.5)")
+    if not -10_000 <= args.clock_offset_ppm <= 10_000:
+        raise ConfigError(f"--clock-offset-ppm {args.clock_offset_ppm:g}: must be within +-10000 ppm")
     import importlib.util
 
     if importlib.util.find_spec("pytest") is None or importlib.util.find_spec("pytest_asyncio") is None:
@@ -158,7 +162,8 @@ def cmd_conformance(args) -> int:
     os.close(fd)
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "legnet.conformance",
            "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic",
-           "--legnet-target-timeout", str(args.timeout)]
+           "--legnet-target-timeout", str(args.timeout), "--legnet-network-id", str(args.network_id),
+           "--legnet-clock-offset-ppm", repr(args.clock_offset_ppm)]
     if junit:
         cmd += ["--junitxml", junit]
     if args.k:
@@ -305,4 +310,8 @@ def register(sub) -> None:
     conf.add_argument("-k", metavar="EXPR", help="only tests matching the pytest expression")
     conf.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
                       help="target timeout: how long the link may take to come up and a slave to answer (default 10)")
+    conf.add_argument("--network-id", type=int, default=0, metavar="N",
+                      help="the target's network id, 0..4095 (SPEC 4.5; default 0)")
+    conf.add_argument("--clock-offset-ppm", type=float, default=0.0, metavar="PPM",
+                      help="the tester's clock this much fast, negative slow, as a master with an off crystal (SPEC 5.5)")
     conf.set_defaults(func=cmd_conformance)

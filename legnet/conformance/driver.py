@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 from firmware_sim.adc import AdcModel, AdcParams
 from firmware_sim.slave import SlaveFirmware
-from firmware_sim.sources import ConstantStrain
 from legnet.clocks import RealtimeClock
 from legnet.links import open_link, parse_link_url
 from legnet.links.base import RxFrame
@@ -63,6 +62,22 @@ class CycleResult:
             return SampleStatus.CORRUPT, None
 
 
+class _StepStrain:
+    """A constant strain that steps at given times (the freshness test, SPEC 5.2)."""
+
+    def __init__(self, ue: float):
+        self.steps = [(-(1 << 62), ue)]
+
+    def step(self, t_ns: int, delta_ue: float) -> None:
+        self.steps.append((t_ns, self.steps[-1][1] + delta_ue))
+
+    def strain_ue(self, t_ns: int) -> float:
+        for t, ue in reversed(self.steps):
+            if t_ns >= t:
+                return ue
+        return self.steps[0][1]
+
+
 class TargetError(ConnectionError):
     """The target's link did not come up, or nothing answered on it within the target timeout."""
 
@@ -80,14 +95,20 @@ SILENT_MIN_EXCHANGES = 2 * LOCK_HOLD_CYCLES
 
 class TargetDriver:
     def __init__(self, url: str, params: ProtocolParams | None = None, ids: list[int] | None = None,
-                 timeout_s: float = DEFAULT_TARGET_TIMEOUT_S, grid_lag_s: float = 0.0):
+                 timeout_s: float = DEFAULT_TARGET_TIMEOUT_S, grid_lag_s: float = 0.0, clock_offset_ppm: float = 0.0):
         """``grid_lag_s``: on a timed link, how far this host may run behind the wall clock and still send its syncs
         stamped on the cycle grid (0: a sync carries the time it went out). Only for a target on this host's own time
         line that takes a frame by its stamp however late it comes, as the emulated board in this process does
         (plugin ``--legnet-board``): a stall of the tester then delays frames instead of moving the syncs off the grid,
         which the target would rightly see as missed syncs (SPEC 5.9, 6.3). An AVR harness stops honouring stamps
-        beyond its lag (boards/avr.py), a real unit never sees them: leave it 0 there."""
+        beyond its lag (boards/avr.py), a real unit never sees them: leave it 0 there.
+
+        ``clock_offset_ppm``: this tester's clock runs that much fast (negative: slow) against true time, as a master
+        whose crystal is off would (SPEC 5.5): its cycles are a nominal period of its own clock, and reply offsets are
+        measured by its own clock. ``set_clock_offset`` changes it between cycles."""
         self.url = url
+        self.clock_offset_ppm = 0.0
+        self._rate = 1.0  # tester time per true time
         self.grid_lag_ns = max(0, int(grid_lag_s * 1e9))
         self.params = params or ProtocolParams()
         self.schedule = CycleSchedule(self.params)
@@ -99,6 +120,7 @@ class TargetDriver:
         self.ids = ids if ids is not None else list(range(self.params.n_slaves))
         self.virtual = self.spec.scheme == "virtual"
         self.avr = self.spec.scheme == "avr"
+        self.set_clock_offset(clock_offset_ppm)
         self.k = 0
         self.history: list[CycleResult] = []
         self.late_deliveries = 0  # replies this host received after their cycle closed (timed links file them anyway)
@@ -109,7 +131,7 @@ class TargetDriver:
         if self.virtual:
             self._now = 0
             self.slaves = [
-                SlaveFirmware(a, self.params, ConstantStrain(300.0 + 50 * a),
+                SlaveFirmware(a, self.params, _StepStrain(300.0 + 50 * a),
                               AdcModel(AdcParams(), self.params.sample_bits, random.Random(a)))
                 for a in self.ids
             ]
@@ -120,6 +142,7 @@ class TargetDriver:
         elif self.avr:
             self._now = 10_000_000  # the firmware has booted by then
             self.harness = _avr_harness(self.spec.options, self.ids, self.params)
+            self._avr_strain = [300.0 + 50 * a for a in self.ids]
             self.allowance_ns = 0
             self.warm_up()
         else:
@@ -138,6 +161,27 @@ class TargetDriver:
             except BaseException:
                 self.close()
                 raise
+
+    def set_clock_offset(self, ppm: float) -> None:
+        """From the next cycle on, this tester's clock runs ``ppm`` fast against true time (SPEC 5.5's drift, on the
+        master's side). On a real link the grid is re-anchored at the next cycle's start, so no cycle jumps."""
+        if not -20_000 <= ppm <= 20_000:
+            raise ValueError(f"clock offset {ppm} ppm: must be within +-20000 ppm")
+        if hasattr(self, "t0") and not self.virtual and not self.avr:
+            old = self._grid_ns(self.k)
+            self._rate = 1.0 + ppm * 1e-6
+            self.t0 += old - self._grid_ns(self.k)
+        self.clock_offset_ppm = float(ppm)
+        self._rate = 1.0 + ppm * 1e-6
+        self._latch_shift_ns = round(self.schedule.latch_offset_ns * (self._rate - 1.0))
+
+    def _grid_ns(self, k: int) -> int:
+        """Host time of cycle k's start on a real link: a nominal period of the tester's (offset) clock per cycle."""
+        return self.t0 + round(self.params.cycle_start_ns(k) / self._rate)
+
+    def _period_true_ns(self) -> int:
+        """One cycle of the tester's clock, in true (emulated) time."""
+        return round(self.schedule.period_ns / self._rate)
 
     async def _start(self, timeout_s: float):
         await self.link.start()
@@ -202,17 +246,19 @@ class TargetDriver:
     # ---------------------------------------------------------------- one exchange
     def _exchange_virtual(self, frame: bytes | None, raw: list[bytes]) -> tuple[int, list[RxFrame]]:
         t = self._now
-        char = self.schedule.char_ns
         out: list[RxFrame] = []
-        for junk in raw:  # garbage ahead of the cycle, ending well before the sync (a silent gap between)
+        t_junk = t - self._raw_lead_ns()
+        for junk in raw:  # garbage (or a foreign master's sync) ahead of the cycle, ending before the sync
+            t_junk += self.params.airtime_ns(len(junk))
             for fw in self.slaves:
-                fw.receive(junk, t - 3 * char)
+                out += [RxFrame(tx.t_start_ns, tx.t_start_ns + self.params.airtime_ns(len(tx.data)), tx.data)
+                        for tx in fw.receive(junk, t_junk)]
         if frame is not None:
             t_end = t + self.params.airtime_ns(len(frame))
             for fw in self.slaves:
                 for tx in fw.receive(frame, t_end):
                     out.append(RxFrame(tx.t_start_ns, tx.t_start_ns + self.params.airtime_ns(len(tx.data)), tx.data))
-        self._now += round(self.schedule.period_ns)
+        self._now += self._period_true_ns()
         return t, out
 
     def _exchange_avr(self, frame: bytes | None, raw: list[bytes]) -> tuple[int, list[RxFrame]]:
@@ -221,7 +267,7 @@ class TargetDriver:
         come with the next exchange and are filed under their own cycle, as late replies on a link are."""
         t = self._now
         half = int(self.schedule.period_ns // 2)
-        t_junk = t - half
+        t_junk = t - self._raw_lead_ns()
         for junk in raw:
             self.harness.frame(t_junk, junk)
             t_junk += self.params.airtime_ns(len(junk))
@@ -229,18 +275,48 @@ class TargetDriver:
             self.harness.frame(t, frame)
         out = [RxFrame(ts, ts + self.params.airtime_ns(len(data)), data, "", self.ids[board])
                for board, ts, data in self.harness.advance(t + half - 1)]
-        self._now += round(self.schedule.period_ns)
+        self._now += self._period_true_ns()
         return t, out
+
+    # ---------------------------------------------------------------- what only emulated targets show
+    def can_step_strain(self) -> bool:
+        return self.virtual or self.avr
+
+    def step_strain(self, delta_ue: float) -> int:
+        """Every slave's gauge steps by ``delta_ue`` half a cycle before the next sync (emulated targets only); returns
+        the step's true time. The next sync latches the new strain, the last one latched the old (SPEC 5.2)."""
+        t = self._now - self._period_true_ns() // 2
+        for i, a in enumerate(self.ids):
+            if self.virtual:
+                self.slaves[i].strain.step(t, delta_ue)
+            else:
+                from legnet.boards.avr import front_end_uv
+
+                old = self._avr_strain[i]
+                self._avr_strain[i] = old + delta_ue
+                self.harness.strain(i, t - 1000, front_end_uv(old))
+                self.harness.strain(i, t, front_end_uv(old + delta_ue))
+        return t
+
+    def key_stats(self) -> list[dict] | None:
+        """Per slave, the transmitter key's timing against every frame (avr://: the harness sees the key pin), or
+        None where this tester cannot see the key (a link carries no key)."""
+        return self.harness.stats_now()["boards"] if self.avr else None
+
+    def _raw_lead_ns(self) -> int:
+        """How long before the sync the cycle's raw bytes start: half a cycle, or what the test asked (raw_lead_us)."""
+        lead = getattr(self, "_raw_lead", None)
+        return int(self.schedule.period_ns // 2) if lead is None else lead
 
     async def _exchange_link(self, frame: bytes | None, raw: list[bytes], build=None) -> tuple[int, list[RxFrame]]:
         """One cycle on a real link. ``build(k)`` makes the sync frame of cycle k: it is made when the sync goes out,
         so that its SEQ is the one the slaves' lock expects at that moment (SPEC 5.9, see _seq_in_step)."""
         clock, link = self.clock, self.link
-        deadline = self.t0 + self.params.cycle_start_ns(self.k)
+        deadline = self._grid_ns(self.k)
         lag = self.grid_lag_ns
         self._off_grid = False
         if raw:  # garbage half a cycle before the sync: it ends (7 characters, 1.4 ms) before the sync starts
-            t_junk_due = deadline - int(self.schedule.period_ns // 2)
+            t_junk_due = deadline - self._raw_lead_ns()
             t_junk = await clock.sleep_until(t_junk_due)
             if t_junk - t_junk_due <= lag:
                 t_junk = t_junk_due  # stamped on the grid (grid_lag_s)
@@ -281,8 +357,8 @@ class TargetDriver:
             if ref[1] + n != self.k:
                 self.k = ref[1] + n
                 self._off_grid = True
-        if t_send - (self.t0 + self.params.cycle_start_ns(self.k)) > self.schedule.period_ns / 4:
-            self.t0 = t_send - self.params.cycle_start_ns(self.k)  # the slaves now count from this sync
+        if t_send - self._grid_ns(self.k) > self.schedule.period_ns / 4:
+            self.t0 += t_send - self._grid_ns(self.k)  # the slaves now count from this sync
         self._accepted = (t_send, self.k)
         return self.k
 
@@ -297,9 +373,12 @@ class TargetDriver:
         self.k += n
         return n
 
-    def cycle(self, mgmt: int | None = None, *, frame: bytes | None | str = "sync", raw: list[bytes] = ()) -> CycleResult:
+    def cycle(self, mgmt: int | None = None, *, frame: bytes | None | str = "sync", raw: list[bytes] = (),
+              raw_lead_us: float | None = None) -> CycleResult:
         """One cycle: a sync frame (or ``frame`` bytes instead, or None for a missed sync) with ``mgmt`` in MGMT;
-        ``raw`` byte strings are put on the link before it. Raises TargetGone once the target went away."""
+        ``raw`` byte strings are put on the link before it, starting half a cycle (or ``raw_lead_us``) before the
+        sync. Raises TargetGone once the target went away."""
+        self._raw_lead = None if raw_lead_us is None else round(raw_lead_us * 1000)
         if self.gone is not None:
             raise TargetGone(self.gone)
         stalled = False
@@ -338,7 +417,9 @@ class TargetDriver:
                     continue
                 self.late_deliveries += 1
                 self.max_late_cycles = min(10, max(self.max_late_cycles, self.k - owner.k))  # a stall is not a lag
-            off = f.t_start_ns - owner.t_sync_ns
+            # by the tester's own clock; its characters went out at the link's baud rate, not at its clock's as a
+            # master's with that crystal would, so its sampling instant came latch_offset * (rate - 1) late: taken out
+            off = round((f.t_start_ns - owner.t_sync_ns) * self._rate) - self._latch_shift_ns
             slot = (off - first + step // 2) // step
             if not 0 <= slot <= self.params.n_slaves:
                 owner.stray.append(f)
@@ -373,7 +454,7 @@ class TargetDriver:
 
     def _behind_ns(self) -> int:
         """How far the wall clock is past the next cycle's start (real links only)."""
-        return self.clock.now_ns() - (self.t0 + self.params.cycle_start_ns(self.k))
+        return self.clock.now_ns() - self._grid_ns(self.k)
 
     def _cycles_behind(self) -> int:
         """How many cycles this host is behind the wall clock, catching up with syncs on the grid (grid_lag_s)."""
@@ -443,11 +524,19 @@ def _avr_harness(options: dict, ids: list[int], params: ProtocolParams):
     boards' pins as a value change dump."""
     from firmware_sim.adc import factory_offset_q4
     from legnet.boards.avr import LockstepHarness, _vcd_path, build, eeprom_image, front_end_uv, parse_avr_faults
+    from legnet.links.url import LinkError
 
     fault, late_us = parse_avr_faults([options["fault"]] if options.get("fault") else [])
+    crystal = options.get("crystal_ppm", "0")
+    try:
+        crystal_ppm = float(crystal)
+    except ValueError:
+        crystal_ppm = float("nan")
+    if not -20_000 <= crystal_ppm <= 20_000:
+        raise LinkError(f"avr://?crystal_ppm={crystal}: a number of ppm within +-20000")
     harness = LockstepHarness(build(fault, late_us),
                               [eeprom_image(a, True, factory_offset_q4(AdcParams(), params.sample_bits), params.network_id)
-                               for a in ids], vcd=_vcd_path(options.get("vcd")))
+                               for a in ids], vcd=_vcd_path(options.get("vcd")), crystal_ppm=crystal_ppm)
     for i, a in enumerate(ids):
         harness.strain(i, 0, front_end_uv(300.0 + 50 * a))  # as virtual:// (ConstantStrain(300 + 50 a))
     return harness

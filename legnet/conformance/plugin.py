@@ -29,6 +29,10 @@ def pytest_addoption(parser):
     group.addoption("--legnet-results", metavar="FILE", default=None, help="write per-clause results as JSON")
     group.addoption("--legnet-target-timeout", type=float, default=10.0, metavar="SECONDS",
                     help="how long the target may take to come up and answer a sync before the run stops")
+    group.addoption("--legnet-network-id", type=int, default=0, metavar="N",
+                    help="the target's network id (SPEC 4.5): SEQ whitening and the management CRC start from it")
+    group.addoption("--legnet-clock-offset-ppm", type=float, default=0.0, metavar="PPM",
+                    help="run the tester's clock this much fast (negative: slow), as a master with an off crystal (SPEC 5.5)")
     group.addoption("--legnet-progress", metavar="FILE", default=None,
                     help="append each clause's result to FILE as one JSON line the moment its test finishes")
     group.addoption("--legnet-master", metavar="URL", default=None,
@@ -61,7 +65,11 @@ def legnet_target(request):
             # the board in this process shares the tester's time line and CPU: a stall of this host delays both, so
             # the tester stamps its syncs on the grid while it catches up (driver.py, grid_lag_s)
             lag = IN_PROCESS_BOARD_GRID_LAG_S if board is not None and board_url == url else 0.0
-            driver = TargetDriver(url, timeout_s=request.config.getoption("--legnet-target-timeout"), grid_lag_s=lag)
+            from protocol.params import ProtocolParams
+
+            params = ProtocolParams(network_id=request.config.getoption("--legnet-network-id"))
+            driver = TargetDriver(url, params, timeout_s=request.config.getoption("--legnet-target-timeout"),
+                                  grid_lag_s=lag, clock_offset_ppm=request.config.getoption("--legnet-clock-offset-ppm"))
         except TargetError as exc:  # nothing to test: one line, not one traceback per test
             path = request.config.getoption("--legnet-results")
             if path:

@@ -5,8 +5,10 @@ from __future__ import annotations
 import pytest
 
 from protocol.coding import PREAMBLE_BYTE, Control, encode_data
-from protocol.frames import SampleStatus, pattern_mode_value
+from protocol.frames import SampleStatus, encode_sync, pattern_mode_value
+from protocol.identity import seq_dewhitening, seq_whitening
 from protocol.mgmt import BROADCAST, PROTOCOL_VERSION, Mode, Op, Reg, Request, Status
+from protocol.params import TX_KEYUP_US
 
 N_CYCLES = 150
 VALID = (SampleStatus.OK, SampleStatus.SAT_LOW, SampleStatus.SAT_HIGH, SampleStatus.ADC_FAULT, SampleStatus.NOT_CALIBRATED)
@@ -44,27 +46,183 @@ def test_every_sync_is_answered_with_a_valid_reply(legnet_target, clause):
     assert not bad, f"SPEC 7.1: slaves missed or sent invalid replies to syncs: {bad} of {N_CYCLES}"
 
 
-@pytest.mark.legnet_clause("5.4")
-def test_replies_start_inside_their_slot_window(legnet_target, clause):
-    """SPEC 5.3-5.4: each reply's first bit within +-guard/2 of its slot's nominal start; the margin is measured."""
-    t = legnet_target
-    results = t.cycles(N_CYCLES)
-    half_us = t.schedule.guard_ns / 2e3
-    worst = {}
+def _worst_offsets(results) -> dict[int, int]:
+    worst: dict[int, int] = {}
     for r in results:
         for slot, rs in r.replies.items():
             for rep in rs:
                 worst[slot] = max(worst.get(slot, 0), abs(rep.offset_ns))
+    return worst
+
+
+def _budget_us(t) -> float:
+    """How far a reply may be off its slot (SPEC 5.3, 5.5): guard/2 - reply_jitter (10 us by default)."""
+    return t.schedule.guard_ns / 2e3 - t.params.reply_jitter_us
+
+
+@pytest.mark.legnet_clause("5.4")
+def test_replies_start_inside_their_slot_window(legnet_target, clause):
+    """SPEC 5.3-5.5: each reply's first bit within guard/2 - reply_jitter of its slot's nominal start (the window is
+    +-guard/2; the rest is the master's own jitter); marginal beyond reply_jitter, which a slave on an exact clock has
+    no drift to spend on; the margin to the window's edge is measured."""
+    t = legnet_target
+    results = t.cycles(N_CYCLES)
+    half_us = t.schedule.guard_ns / 2e3
+    worst = _worst_offsets(results)
     missing = [a for a in t.ids if a not in worst]
     assert not missing, f"SPEC 5.4: no reply inside any window from slots {missing}"
-    margin = half_us - max(worst.values()) / 1e3
+    worst_us = max(worst.values()) / 1e3
+    margin = half_us - worst_us
     strict = all(rep.in_window for r in results for rs in r.replies.values() for rep in rs)
     stray = sum(len(r.stray) for r in results)
-    clause("5.4", margin_us=margin, marginal=(margin < 0.2 * half_us) or not strict,
+    allowance_us = t.allowance_ns / 1e3
+    drift_us = abs(t.clock_offset_ppm) * 1e-6 * (t.schedule.mgmt_slot.start_ns - t.schedule.latch_offset_ns) / 1e3
+    clause("5.4", margin_us=margin,
+           marginal=(worst_us > t.params.reply_jitter_us + drift_us + allowance_us) or not strict,
            detail=f"worst offset per slot (us): {({s: round(v / 1e3, 2) for s, v in sorted(worst.items())})}, stray {stray}")
     assert stray == 0, f"SPEC 5.4: {stray} replies outside every slot window"
     # a link that keeps the radio's timing (virtual, timed frames) must see every reply inside the strict window
     assert strict or t.allowance_ns > 0, f"SPEC 5.4: a reply started {-margin:.1f} us outside its +-{half_us:g} us window"
+    assert worst_us <= _budget_us(t) + allowance_us, (
+        f"SPEC 5.5: a reply started {worst_us:.1f} us off its slot, beyond guard/2 - reply_jitter = {_budget_us(t):g} us")
+
+
+@pytest.mark.legnet_clause("5.5")
+def test_replies_keep_their_slots_against_a_drifting_master(legnet_target, clause):
+    """SPEC 5.5: with the tester's clock off by +P and by -P (P: the session's --clock-offset-ppm, else 0.5 %), every
+    reply (the management slot's too) starts within guard/2 - reply_jitter of its slot by the tester's clock, once the
+    slave has seen 100 syncs at that rate. Marginal if the offsets grow with the slot's distance from the sampling
+    instant by more than a quarter of P: the slave times its slots by its own oscillator, not the master's period, and
+    its own oscillator's error then adds to the master's."""
+    t = legnet_target
+    base = t.clock_offset_ppm
+    p = abs(base) or 5000.0
+    worst_us, follow, detail = 0.0, 0.0, []
+    latch = t.schedule.latch_offset_ns
+    try:
+        for ppm in (p, -p):
+            t.set_clock_offset(ppm)
+            t.cycles(100)  # the slaves measure the master's new period (the reference firmware: about 32 cycles)
+            results = t.cycles(40)
+            _, rs = t.request(Request(t.ids[0], Op.READ, Reg.SYNCS_MISSED))  # a management reply, the latest slot
+            results += rs
+            stray = sum(len(r.stray) for r in results)
+            assert stray == 0, f"SPEC 5.5: at {ppm:+g} ppm {stray} replies fell outside every slot window"
+            pts = [((t.schedule.slots[slot].start_ns - latch) / 1e3, rep.offset_ns / 1e3)
+                   for r in results for slot, reps in r.replies.items() for rep in reps]
+            w = max(abs(y) for _, y in pts)
+            mx = sum(x for x, _ in pts) / len(pts)
+            my = sum(y for _, y in pts) / len(pts)
+            slope_ppm = 1e6 * sum((x - mx) * (y - my) for x, y in pts) / max(1e-9, sum((x - mx) ** 2 for x, _ in pts))
+            worst_us = max(worst_us, w)
+            follow = max(follow, abs(slope_ppm) / p)
+            detail.append(f"{ppm:+g} ppm: worst {w:.2f} us, offsets grow {slope_ppm:+.0f} ppm of the slot offset")
+    finally:
+        t.set_clock_offset(base)
+        t.cycles(100)
+    allowance_us = t.allowance_ns / 1e3
+    clause("5.5", margin_us=_budget_us(t) + allowance_us - worst_us, marginal=follow > 0.25, detail="; ".join(detail))
+    assert worst_us <= _budget_us(t) + allowance_us, (
+        f"SPEC 5.5: against a master {p:g} ppm off a reply started {worst_us:.1f} us off its slot "
+        f"(budget guard/2 - reply_jitter = {_budget_us(t):g} us)")
+
+
+@pytest.mark.legnet_clause("5.3")
+def test_the_transmitter_keys_up_ahead_and_down_after_the_stop_bit(legnet_target, clause):
+    """SPEC 5.3: the key rises at least t_keyup (12 us) before every frame's first start bit, drops only after its
+    last stop bit, and is never up longer than one slot (a stuck key jams every leg). Needs a target whose key this
+    tester sees (avr://: the harness watches the pin; a real board: capture TXD and the key, `legnet timing`)."""
+    t = legnet_target
+    if t.key_stats() is None:
+        pytest.skip("SPEC 5.3: the transmitter key is not visible over this link (avr:// shows it; a real board: "
+                    "a logic-analyzer capture, legnet timing)")
+    t.cycles(N_CYCLES)
+    boards = t.key_stats()
+    lead = min(b["key_lead_us_min"] for b in boards)
+    unkeyed = sum(b["unkeyed_frames"] for b in boards)
+    short = sum(b["key_short_frames"] for b in boards)
+    hold = max(b["key_hold_us_max"] for b in boards)
+    slot_us = (t.schedule.slots[1].start_ns - t.schedule.slots[0].start_ns) / 1e3
+    clause("5.3", margin_us=lead - TX_KEYUP_US, marginal=lead - TX_KEYUP_US < 0.5,
+           detail=f"key-up lead {lead:.2f} us min, unkeyed frames {unkeyed}, key dropped inside a frame {short}, "
+                  f"longest key-up {hold:.1f} us")
+    assert unkeyed == 0, f"SPEC 5.3: {unkeyed} frames went out with the transmitter key down"
+    assert lead >= TX_KEYUP_US, f"SPEC 5.3: the key rose only {lead:.2f} us before a start bit (t_keyup {TX_KEYUP_US:g} us)"
+    assert short == 0, f"SPEC 5.3: the key dropped before the last stop bit in {short} frames"
+    assert hold <= slot_us, f"SPEC 5.3: the key was up {hold:.1f} us, longer than a slot ({slot_us:g} us)"
+
+
+@pytest.mark.legnet_clause("5.2")
+def test_a_strain_step_appears_in_the_cycle_that_latches_it(legnet_target, clause):
+    """SPEC 5.2, 7.1: a step in strain half a cycle before a sync is in that sync's replies, not a cycle later (the
+    sample is the one latched at this SYNC, not the previous conversion). Needs a target whose strain this tester
+    sets (virtual://, avr://)."""
+    t = legnet_target
+    if not t.can_step_strain():
+        pytest.skip("SPEC 5.2: this tester cannot step the target's strain (virtual:// and avr:// can)")
+    bits = t.params.sample_bits
+    step_counts = 10
+    step_ue = step_counts * 24.0  # 24 microstrain per count at ADC_GAIN 1.0 (the front end, board.h / adc.py)
+    before = t.cycles(3)
+    t.step_strain(step_ue)
+    after = t.cycles(3)
+    t.step_strain(-step_ue)
+    t.cycles(3)
+    late = {}
+    for a in t.ids:
+        (s0, v0), (s1, v1), (s2, v2) = before[-1].sample(a, bits), after[0].sample(a, bits), after[1].sample(a, bits)
+        assert s0 is s1 is s2 is SampleStatus.OK, f"SPEC 7.1: slave {a} sent {s0}, {s1}, {s2} around the step"
+        if not (v1 - v0 >= step_counts - 3 and abs(v2 - v1) <= 2):
+            late[a] = (v0, v1, v2)
+    clause("5.2", detail=f"a +{step_ue:g} ue step: values before / at / after the latching sync per slave {late or 'as latched'}")
+    assert not late, f"SPEC 5.2: the step did not appear in the cycle whose sync latched it (before, at, after): {late}"
+
+
+@pytest.mark.legnet_clause("5.9")
+def test_a_foreign_masters_syncs_are_ignored(legnet_target, clause):
+    """SPEC 4.5, 5.9: a master of another network sends its syncs (its own count, its own SEQ whitening) into each of
+    our cycles where our slaves listen, ending just before ours: none of them is answered, every one of ours is, in
+    its slot, and FOREIGN_SYNCS counts them. (A foreign SEQ that happens to read as the next of ours is left out: at
+    that phase SPEC 5.9's lock cannot tell it from our master's.)"""
+    t = legnet_target
+    foreign = (t.params.network_id + 0x2A5) % 4096 or 1
+    ours = seq_dewhitening(t.params.network_id)
+    theirs = seq_whitening(foreign)
+    a = t.ids[0]
+    before, _ = t.request(Request(a, Op.READ, Reg.FOREIGN_SYNCS))
+    results, sent, k_f = [], 0, 17
+    for _ in range(40):
+        frame = encode_sync(k_f % 64, None, t.params.preamble_chars, foreign)
+        k_f += 1
+        if ours[theirs[(k_f - 1) % 64]] == t.k % 64:
+            results.append(t.cycle(None))
+            continue
+        sent += 1
+        lead_us = t.params.airtime_ns(len(frame)) / 1e3 + 33.0  # it ends 33 us before our sync starts
+        results.append(t.cycle(None, raw=[frame], raw_lead_us=lead_us))
+    t.collect_late()
+    after, _ = t.request(Request(a, Op.READ, Reg.FOREIGN_SYNCS))
+    answered = _answered(t, results)
+    stray = sum(len(r.stray) for r in results)
+    assert before is not None and after is not None, "SPEC 6.4: FOREIGN_SYNCS not readable"
+    counted = (after.value - before.value) % 65536
+    clause("5.9", detail=f"{sent} foreign syncs: answered ours {answered} of {len(results)}, stray replies {stray}, "
+                         f"FOREIGN_SYNCS +{counted}")
+    assert stray == 0, f"SPEC 5.9: {stray} replies timed from a foreign master's syncs"
+    assert all(n == len(results) for n in answered.values()), f"SPEC 5.9: our syncs went unanswered: {answered}"
+    assert counted > 0, "SPEC 9.3: FOREIGN_SYNCS did not count a foreign master's syncs"
+
+
+@pytest.mark.legnet_clause("4.5")
+def test_every_slave_is_on_the_testers_network(legnet_target, clause):
+    """SPEC 4.5, 6.5, 6.7: every slave reads back NETWORK_ID as the tester's network id (--network-id), through
+    requests and responses whose CRC-12 starts from that id."""
+    t = legnet_target
+    for a in t.ids:
+        r, _ = t.request(Request(a, Op.READ, Reg.NETWORK_ID))
+        assert r is not None, f"SPEC 6.5: slave {a} did not answer on network {t.params.network_id} (CRC from the id?)"
+        assert r.value == t.params.network_id, f"SPEC 4.5: slave {a} reads NETWORK_ID {r.value}, not {t.params.network_id}"
+    clause("4.5", detail=f"network {t.params.network_id}")
 
 
 @pytest.mark.legnet_clause("7.5")

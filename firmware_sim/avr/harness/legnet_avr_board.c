@@ -23,11 +23,12 @@
  *        'S' board:u8 t:i64 uv:i32        the voltage on a board's ADC0 from time t on (linearly interpolated)
  *        'A' t:i64                        --lockstep only: run every board up to time t, then answer 'D'
  *        'P' / 'E' board:u8 addr:u16 len:u8   read a board's RAM / EEPROM: answered 'p' / 'e' len:u8 bytes
+ *        'K'                              the statistics now, as a 'T' record
  *        'Q'                              stop
  *   out  'R' n:u8 t0:i64                  ready: every board loaded and running
  *        'F' board:u8 t_start:i64 len:u8 data   a frame a board sent
  *        'D' t:i64                        --lockstep: every board has run up to t (its frames came before)
- *        'T' len:u16 json                 statistics, once, at the end
+ *        'T' len:u16 json                 statistics, at the end (and on 'K')
  * With --lockstep the wall clock plays no part: time is what the peer says (t0 = 0), the emulation advances only on
  * 'A', so a run is deterministic and as fast as the host allows (the conformance suite's avr:// target).
  * With --selftest it runs one board as fast as it can until the firmware stops (sleep with interrupts off) and copies
@@ -37,6 +38,7 @@
 #include <errno.h>
 #include <fcntl.h>
 #include <inttypes.h>
+#include <math.h>
 #include <poll.h>
 #include <signal.h>
 #include <stdarg.h>
@@ -226,11 +228,14 @@ static int64_t mono_ns(void)
     return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
 }
 
-static int64_t cycles_to_ns(uint64_t c) { return t0_ns + (int64_t)(c * 1000ULL / (F_CPU_HZ / 1000000ULL)); }
+/* --crystal-ppm: every board's crystal runs that much fast, so an emulated cycle lasts 62.5 ns / (1 + ppm); exact
+ * (and the same as integer arithmetic) at 0 */
+static double ns_per_cycle = 1e9 / F_CPU_HZ;
+static int64_t cycles_to_ns(uint64_t c) { return t0_ns + (int64_t)floor((double)c * ns_per_cycle); }
 static uint64_t ns_to_cycles(int64_t t)
 {
     int64_t d = t - t0_ns;
-    return d <= 0 ? 0 : (uint64_t)d * (F_CPU_HZ / 1000000ULL) / 1000ULL;
+    return d <= 0 ? 0 : (uint64_t)floor((double)d / ns_per_cycle);
 }
 
 static void write_all(const void *buf, size_t n)
@@ -563,6 +568,8 @@ static int run_all(uint64_t target)
     return 0;
 }
 
+static void print_stats(void);
+
 static int handle_input(void)
 {
     ssize_t k = read(0, inbuf + inlen, sizeof inbuf - inlen);
@@ -579,6 +586,11 @@ static int handle_input(void)
         uint8_t type = inbuf[p];
         if (type == 'Q')
             return -1;
+        if (type == 'K') { /* the statistics now ('T', as at the end): the conformance suite reads the key's timing */
+            p++;
+            print_stats();
+            continue;
+        }
         if (type == 'P') { /* peek: board:u8 addr:u16 len:u8 -> 'p' len:u8 bytes (RAM, for tests) */
             if (left < 5)
                 break;
@@ -728,11 +740,13 @@ static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uin
 
 static void print_stats(void)
 {
-    for (int i = 0; i < n_boards; i++) { /* frames never checked: the key never dropped after them */
+    uint64_t unkeyed[MAX_BOARDS];
+    for (int i = 0; i < n_boards; i++) { /* and the frames not checked yet that the key did not cover */
         struct board *b = &boards[i];
+        unkeyed[i] = b->unkeyed_frames;
         for (unsigned k = 0; k < b->kq_n; k++)
             if (b->kq[k].start < b->avr->cycle && (!b->key_up || b->kq[k].start < b->key_rise))
-                b->unkeyed_frames++;
+                unkeyed[i]++;
     }
     char js[8192];
     int n = snprintf(js, sizeof js, "{\"frames_in\":%" PRIu64 ",\"late_inputs\":%" PRIu64 ",\"bad_input\":%" PRIu64
@@ -757,7 +771,7 @@ static void print_stats(void)
                       b->isr_max[11], b->isr_max[21], b->isr_count[18], b->isr_count[11], b->deaf_drops,
                       (uint64_t)(b->ran_ahead_cycles / (F_CPU_HZ / 1000)), b->steps,
                       b->key_lead_min == UINT64_MAX ? 0.0 : b->key_lead_min * 1e6 / F_CPU_HZ, b->key_lead_max * 1e6 / F_CPU_HZ,
-                      b->unkeyed_frames, cycles_to_ns(b->key_lead_min_at), b->key_short_frames,
+                      unkeyed[i], cycles_to_ns(b->key_lead_min_at), b->key_short_frames,
                       b->key_tail_min == INT64_MAX ? 0.0 : b->key_tail_min * 1e6 / F_CPU_HZ,
                       b->key_hold_max * 1e6 / F_CPU_HZ, b->ubrr_writes);
     }
@@ -797,7 +811,7 @@ static int selftest(elf_firmware_t *fw, uint64_t max_cycles)
 
 static void usage(void)
 {
-    fprintf(stderr, "usage: legnet-avr-board [--boards N] [--lag-us US] [--tick-us US] [--eeprom HEX]... [--vcd FILE] [--lockstep | --selftest] FIRMWARE.elf\n");
+    fprintf(stderr, "usage: legnet-avr-board [--boards N] [--lag-us US] [--tick-us US] [--eeprom HEX]... [--vcd FILE] [--crystal-ppm PPM] [--lockstep | --selftest] FIRMWARE.elf\n");
 }
 
 int main(int argc, char **argv)
@@ -814,7 +828,14 @@ int main(int argc, char **argv)
             n_boards = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--lag-us") && i + 1 < argc)
             lag_ns = (int64_t)atol(argv[++i]) * 1000;
-        else if (!strcmp(argv[i], "--tick-us") && i + 1 < argc)
+        else if (!strcmp(argv[i], "--crystal-ppm") && i + 1 < argc) {
+            double ppm = atof(argv[++i]);
+            if (ppm < -20000 || ppm > 20000) {
+                fprintf(stderr, "legnet-avr-board: --crystal-ppm: -20000..20000\n");
+                return 2;
+            }
+            ns_per_cycle = 1e9 / F_CPU_HZ / (1.0 + ppm * 1e-6);
+        } else if (!strcmp(argv[i], "--tick-us") && i + 1 < argc)
             tick_us = atoi(argv[++i]);
         else if (!strcmp(argv[i], "--eeprom") && i + 1 < argc) {
             if (n_ee >= MAX_BOARDS || (ee_len[n_ee] = parse_hex(argv[++i], ee[n_ee], 1024)) < 0) {

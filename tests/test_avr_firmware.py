@@ -251,28 +251,46 @@ def _conformance(target, *extra):
 
 
 def test_the_whole_conformance_suite_is_green_against_emulated_avr_boards(products):
-    rc, res = _conformance("avr://")
+    """On network 9, the tester's clock 0.3 % fast and the boards' crystals 0.2 % slow (a ceramic resonator), every
+    clause passes, none marginal: the units follow the master's period (SPEC 5.5)."""
+    rc, res = _conformance("avr://?crystal_ppm=-2000", "--network-id", "9", "--clock-offset-ppm", "3000")
     failed = [r for r in res["results"] if r["verdict"] != "pass"]
     assert rc == 0 and not failed, failed
-    assert {r["clause"] for r in res["results"]} >= {"5.4", "5.7", "6.2", "6.3", "6.6", "6.7", "7.1", "7.5", "7.6", "9.2", "9.3"}
+    assert {r["clause"] for r in res["results"]} >= {"4.5", "5.2", "5.3", "5.4", "5.5", "5.7", "5.9", "6.2", "6.3", "6.6",
+                                                      "6.7", "7.1", "7.5", "7.6", "9.2", "9.3"}
     margin = next(r["margin_us"] for r in res["results"] if r["clause"] == "5.4")
     # on the silicon model (the USART's bit clock, the receiver's sampling: the harness) every reply starts within
     # 2 us of its slot: the firmware restarts the bit clock one bit before each reply (main_avr.c)
     assert margin > 13.0
 
 
-@pytest.mark.parametrize("fault, tests, clause", [
-    ("late-reply-us=40", "slot_window", "5.4"),
-    ("wrong-slot", "test_pattern", "7.5"),
-    ("ignore-commands", "read_back", "6.7"),
+@pytest.mark.parametrize("fault, tests, clause, extra", [
+    ("late-reply-us=40", "slot_window", "5.4", ()),
+    ("wrong-slot", "test_pattern", "7.5", ()),
+    ("ignore-commands", "read_back", "6.7", ()),
+    # the management CRC from 0, not the network id: invisible on network 0
+    ("mgmt-crc", "network_id", "4.5", ("--network-id", "9")),
+    ("no-foreign-check", "foreign", "5.9", ()),
+    # slots by the unit's own resonator (0.45 % slow) against a master 0.45 % fast: the healthy firmware passes this
+    ("no-drift-tracking&crystal_ppm=-4500", "drifting", "5.5", ("--clock-offset-ppm", "4500")),
+    # UDR0 written at the slot time, the start bit left to the free-running bit clock (what simavr alone hides)
+    ("no-bitclock-restart", "slot_window", "5.4", ()),
+    ("key-late", "keys_up", "5.3", ()),
+    ("stale-sample", "strain_step", "5.2", ()),
 ])
-def test_every_planted_firmware_defect_fails_on_its_clause(products, fault, tests, clause):
+def test_every_planted_firmware_defect_fails_on_its_clause(products, fault, tests, clause, extra):
     """The defects compiled into the firmware (board.h) are caught by the clause that names them. Each runs only the
-    tests of that clause (-k), which the defect-free firmware passes in the test above: the budget of issue 10."""
-    rc, res = _conformance(f"avr://?fault={fault}", "-k", tests)
+    tests of that clause (-k), which the defect-free firmware passes in the test above."""
+    rc, res = _conformance(f"avr://?fault={fault}", "-k", tests, *extra)
     failed = {r["clause"] for r in res["results"] if r["verdict"] == "fail"}
     assert rc != 0 and clause in failed, (fault, res["results"])
     assert any(f"SPEC {clause}" in r["detail"] for r in res["results"] if r["verdict"] == "fail")
+
+
+def test_a_reply_a_few_us_late_is_marginal(products):
+    """SPEC 5.4-5.5: 8 us late is inside the window and the budget, but beyond reply_jitter: marginal, not pass."""
+    rc, res = _conformance("avr://?fault=late-reply-us=8", "-k", "slot_window")
+    assert rc == 0 and [r["verdict"] for r in res["results"]] == ["marginal"], res
 
 
 def test_avr_targets_refuse_an_unknown_defect(products):
@@ -417,3 +435,10 @@ def test_calibration_written_over_management_lands_in_eeprom(products):
     changed = {i for i in range(avr.EE_SIZE) if after[i] != before[i]}
     assert changed == {0x16, 0x17, 3}, changed  # ADC_GAIN is not kept (SPEC 6.8: 4096 at power-up)
     assert other[0x16:0x18] != b"\xef\xbe"
+
+
+def test_conformance_refuses_a_bad_network_id_or_clock_offset():
+    for args, what in ((["--network-id", "4096"], "--network-id 4096"), (["--clock-offset-ppm", "20000"], "--clock-offset-ppm"),
+                       (["--clock-offset-ppm", "nan"], "--clock-offset-ppm")):
+        out = subprocess.run(LEGNET + ["conformance", "virtual://", *args], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1 and what in out.stderr, out.stderr

@@ -214,13 +214,13 @@ def test_a_foreign_masters_syncs_are_ignored(legnet_target, clause):
 
 
 @pytest.mark.legnet_clause("4.5")
-def test_every_slave_is_on_the_testers_network(legnet_target, clause):
+def test_every_slave_reads_back_the_testers_network_id(legnet_target, clause):
     """SPEC 4.5, 6.5, 6.7: every slave reads back NETWORK_ID as the tester's network id (--network-id), through
     requests and responses whose CRC-12 starts from that id."""
     t = legnet_target
     for a in t.ids:
         r, _ = t.request(Request(a, Op.READ, Reg.NETWORK_ID))
-        assert r is not None, f"SPEC 6.5: slave {a} did not answer on network {t.params.network_id} (CRC from the id?)"
+        assert r is not None, f"SPEC 4.5, 6.5: slave {a} did not answer on network {t.params.network_id} (CRC from the id?)"
         assert r.value == t.params.network_id, f"SPEC 4.5: slave {a} reads NETWORK_ID {r.value}, not {t.params.network_id}"
     clause("4.5", detail=f"network {t.params.network_id}")
 

@@ -39,7 +39,7 @@ OPTIONS = {
     "udp": STREAM_OPTIONS | {"listen", "bind"},
     "can": TRANSPORT_OPTIONS,
     "virtual": {"ids"},  # the conformance suite's in-process slaves
-    "avr": {"ids", "fault", "vcd"},  # emulated AVR boards in lock-step (legnet/conformance/driver.py)
+    "avr": {"ids", "fault", "vcd", "crystal_ppm"},  # emulated AVR boards in lock-step (legnet/conformance/driver.py)
 }
 
 

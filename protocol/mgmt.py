@@ -52,12 +52,13 @@ class Reg(IntEnum):
     MGMT_ERRORS = 0x0A  # RO, aborted or bad-CRC management messages, mod 2^16 (a foreign master's requests count here)
     FOREIGN_SYNCS = 0x0B  # RO, syncs rejected as not of this network (SPEC 5.9), mod 2^16; protocol 1.1
     NETWORK_ID = 0x0C  # RO, the network this slave belongs to (SPEC 4.5); protocol 1.1
+    RESETS = 0x0D  # RO, low byte watchdog resets, high byte brown-out resets since power-on (each up to 255)
     CAL_0 = 0x10  # RW, CAL_0..CAL_15: calibration coefficients, meaning defined by the host
 
 
 N_CAL_REGISTERS = 16
 READ_ONLY = frozenset({Reg.PROTOCOL_VERSION, Reg.FIRMWARE_ID, Reg.STATUS, Reg.SYNCS_MISSED, Reg.RX_ERRORS, Reg.MGMT_ERRORS,
-                       Reg.FOREIGN_SYNCS, Reg.NETWORK_ID})
+                       Reg.FOREIGN_SYNCS, Reg.NETWORK_ID, Reg.RESETS})
 VALID_REGISTERS = frozenset(int(r) for r in Reg if r is not Reg.CAL_0) | frozenset(range(0x10, 0x10 + N_CAL_REGISTERS))
 
 REQUEST_LENGTH = {Op.READ: 4, Op.WRITE: 7}  # symbols including the CRC (SPEC 6.5)

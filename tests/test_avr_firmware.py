@@ -442,3 +442,23 @@ def test_conformance_refuses_a_bad_network_id_or_clock_offset():
                        (["--clock-offset-ppm", "nan"], "--clock-offset-ppm")):
         out = subprocess.run(LEGNET + ["conformance", "virtual://", *args], capture_output=True, text=True, timeout=60)
         assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1 and what in out.stderr, out.stderr
+
+
+def test_the_watchdog_recovers_a_hung_unit_and_counts_it(products):
+    """A unit whose receive interrupt hangs (interrupts off, the key up: the planted hang-once defect) is reset by its
+    watchdog (15 ms), answers again, and counts the watchdog reset in RESETS (SPEC 6.7: low byte); the stuck key was
+    held no longer than the watchdog's period."""
+    from legnet.conformance.driver import TargetDriver
+
+    t = TargetDriver("avr://?fault=hang-once&ids=0-1")
+    try:
+        before, _ = t.request(Request(0, Op.READ, Reg.RESETS))
+        answered = [sum(bool(r.replies.get(0)) for r in t.cycles(10)) for _ in range(40)]
+        after, _ = t.request(Request(0, Op.READ, Reg.RESETS))
+        other, _ = t.request(Request(1, Op.READ, Reg.RESETS))
+        key = t.key_stats()[0]
+    finally:
+        t.close()
+    assert before.value == 0 and after.value == 1 and other.value == 1  # both hung once (200 replies each)
+    assert min(answered) < 10 and answered[-10:] == [10] * 10, answered  # it went silent, then answered again
+    assert 1000 < key["key_hold_us_max"] < 16_000, key

@@ -675,7 +675,7 @@ def test_write_read_only_registers():
 
 
 @pytest.mark.parametrize("op", [Op.READ, Op.WRITE])
-@pytest.mark.parametrize("reg", [0x0D, 0x0F, 0x20, 0x3F])
+@pytest.mark.parametrize("reg", [0x0E, 0x0F, 0x20, 0x3F])
 def test_bad_register(op, reg):
     """SPEC 6.7: any other register number is BAD_REGISTER (read or write); nothing changes."""
     s = make_slave(1)

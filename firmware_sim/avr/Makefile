@@ -27,7 +27,8 @@ FAULT_no-drift-tracking = -DLG_FAULT_NO_DRIFT_TRACKING
 FAULT_no-bitclock-restart = -DLG_FAULT_NO_BITCLOCK_RESTART
 FAULT_key-late = -DLG_FAULT_KEY_LATE
 FAULT_stale-sample = -DLG_FAULT_STALE_SAMPLE
-FAULTS = late wrong-slot ignore-commands mgmt-crc no-foreign-check no-drift-tracking no-bitclock-restart key-late stale-sample
+FAULT_hang-once = -DLG_FAULT_HANG_ONCE
+FAULTS = late wrong-slot ignore-commands mgmt-crc no-foreign-check no-drift-tracking no-bitclock-restart key-late stale-sample hang-once
 FIRMWARE ?= $(BUILD)/legnet-slave$(if $(FAULT),-$(FAULT)).elf
 CORE = slave_core.c slave_core.h board.h legnet_protocol.h
 

@@ -70,7 +70,8 @@
  *   LG_FAULT_NO_DRIFT_TRACKING slots timed by the slave's own oscillator alone, not the master's period (SPEC 5.5)
  *   LG_FAULT_NO_BITCLOCK_RESTART  UDR0 written at the slot time: the start bit waits for the bit clock (SPEC 5.4)
  *   LG_FAULT_KEY_LATE      the transmitter keyed up 4 us before the start bit, not 12 (SPEC 5.3)
- *   LG_FAULT_STALE_SAMPLE  each reply carries the conversion of the sync before (SPEC 5.2) */
+ *   LG_FAULT_STALE_SAMPLE  each reply carries the conversion of the sync before (SPEC 5.2)
+ *   LG_FAULT_HANG_ONCE     the receive interrupt hangs, key up, after 200 replies: the watchdog must recover the unit */
 #ifndef LG_FAULT_LATE_US
 #define LG_FAULT_LATE_US 0
 #endif

@@ -150,10 +150,11 @@ static const uint8_t LEGNET_DECODE[256] LEGNET_PROGMEM = {
 #define LEGNET_REG_MGMT_ERRORS 0x0a
 #define LEGNET_REG_FOREIGN_SYNCS 0x0b
 #define LEGNET_REG_NETWORK_ID 0x0c
+#define LEGNET_REG_RESETS 0x0d
 #define LEGNET_REG_CAL_0 0x10
 #define LEGNET_N_CAL_REGISTERS 16
-#define LEGNET_REG_VALID_MASK 0xffff1fffUL /* bit r set: register r exists (r < 32) */
-#define LEGNET_REG_READ_ONLY_MASK 0x00001f43UL /* bit r set: register r is read-only */
+#define LEGNET_REG_VALID_MASK 0xffff3fffUL /* bit r set: register r exists (r < 32) */
+#define LEGNET_REG_READ_ONLY_MASK 0x00003f43UL /* bit r set: register r is read-only */
 /* SPEC 6.5: CRC-12 x^12+x^11+x^3+x^2+x+1 over 6-bit symbols, MSB first; one symbol per table step:
  *   crc = ((crc << 6) & 0xfff) ^ LEGNET_CRC12_TABLE[((crc >> 6) ^ symbol) & 63] */
 #define LEGNET_CRC12_POLY 0x80fu

@@ -9,9 +9,11 @@
  * stops a core that sleeps with interrupts off).
  */
 #include <avr/eeprom.h>
+#include <avr/fuse.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/sleep.h>
+#include <avr/wdt.h>
 
 #include "slave_core.h"
 
@@ -19,8 +21,52 @@
 #error "UBRR does not give the protocol's baud rate exactly at this F_CPU"
 #endif
 
+/* The fuses this firmware needs, in the ELF's .fuse section (avrdude -U lfuse/hfuse/efuse from it, docs/hil.md):
+ * low 0xFF: full-swing crystal oscillator, slowest start-up (16 MHz crystal on an Uno); high 0xDE: SPI programming on,
+ * watchdog not forced on, 512-word boot section with the reset vector in it (the Uno's bootloader, as shipped);
+ * extended 0xFC: brown-out detection at 4.3 V (BODLEVEL = 100). The Uno ships with 2.7 V (0xFD), below what 16 MHz
+ * needs (the datasheet's speed grades: 16 MHz from 3.78 V; 20 MHz at 4.5 V): under 4.3 V the chip is held in reset
+ * rather than run out of its safe area, and each such reset is counted (RESETS). */
+FUSES = {
+    .low = 0xFF,
+    .high = 0xDE,
+    .extended = 0xFC,
+};
+
 static struct lg_slave slave;
 static volatile uint16_t timer_high; /* Timer1 overflows: bits 16..31 of the tick count */
+
+/* ---- resets: the cause, read before anything else; counters that survive every reset but a power-on ---- */
+static uint8_t reset_cause __attribute__((section(".noinit")));
+static uint8_t watchdog_resets __attribute__((section(".noinit")));
+static uint8_t brownout_resets __attribute__((section(".noinit")));
+#ifdef LG_FAULT_HANG_ONCE
+static uint8_t hung __attribute__((section(".noinit")));
+#endif
+
+void lg_early_init(void) __attribute__((naked, used, section(".init3")));
+void lg_early_init(void)
+{
+    reset_cause = MCUSR;
+    MCUSR = 0;
+    wdt_disable(); /* after a watchdog reset the watchdog stays on at its shortest period: off until main arms it */
+}
+
+static void count_reset(void)
+{
+    if (reset_cause & _BV(PORF)) { /* power-on: the counters hold whatever the RAM came up with */
+        watchdog_resets = 0;
+        brownout_resets = 0;
+#ifdef LG_FAULT_HANG_ONCE
+        hung = 0;
+#endif
+    } else {
+        if ((reset_cause & _BV(WDRF)) && watchdog_resets < 255)
+            watchdog_resets++;
+        if ((reset_cause & _BV(BORF)) && brownout_resets < 255)
+            brownout_resets++;
+    }
+}
 
 /* ---- time ---- */
 static inline lg_ticks_t now_ticks(void) /* interrupts disabled */
@@ -33,6 +79,20 @@ static inline lg_ticks_t now_ticks(void) /* interrupts disabled */
 }
 
 ISR(TIMER1_OVF_vect) { timer_high++; }
+
+#ifdef LG_FAULT_HANG_ONCE
+/* planted: the receive interrupt hangs (interrupts off, the key up) 200 replies after power-on, once (the
+ * watchdog's test: the flag lives in .noinit, which a watchdog reset keeps) */
+static void maybe_hang(void)
+{
+    if (!hung && slave.replies >= 200) {
+        hung = 1;
+        LG_KEY_PORT |= _BV(LG_KEY_BIT);
+        for (;;)
+            ;
+    }
+}
+#endif
 
 /* ---- the cycle's events on Timer1 compare A ----
  * On silicon the USART shifts a start bit out on the next edge of its bit clock after UDR0 is loaded, a clock that
@@ -160,6 +220,10 @@ ISR(USART_RX_vect)
         sei();
         lg_on_char(&slave, byte, fe, t); /* LG_RX_FRAME: the plan armed is its plan */
         lg_mgmt(&slave);
+#ifdef LG_FAULT_HANG_ONCE
+        cli();
+        maybe_hang();
+#endif
         return;
     }
     uint8_t ev = lg_on_char(&slave, byte, fe, t);
@@ -265,7 +329,9 @@ static void load_persist(struct lg_persist *p)
 int main(void)
 {
     struct lg_persist p;
+    count_reset();
     load_persist(&p);
+    p.resets = (uint16_t)((uint16_t)brownout_resets << 8 | watchdog_resets);
     lg_init(&slave, &p);
 
     /* USART0: 8N1 at LEGNET_BAUD; U2X0 before UBRR0L (simavr fixes the byte timing when UBRR0L is written) */
@@ -289,11 +355,19 @@ int main(void)
     TCCR1B = _BV(CS10);
     TIMSK1 = _BV(TOIE1);
 
+    /* the watchdog: 15 ms without Timer1's overflow interrupt (every 4.1 ms) having run, seen from this loop, resets
+     * the unit (a hang with interrupts off, or an interrupt that never returns; a stuck key with it) */
+    wdt_enable(WDTO_15MS);
     set_sleep_mode(SLEEP_MODE_IDLE);
     sei();
+    uint16_t seen = timer_high;
     for (;;) {
         sleep_enable();
         sleep_cpu();
         sleep_disable();
+        if (timer_high != seen) {
+            seen = timer_high;
+            wdt_reset();
+        }
     }
 }

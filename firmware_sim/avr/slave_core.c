@@ -68,6 +68,7 @@ void lg_init(struct lg_slave *s, const struct lg_persist *p)
         raw[i] = 0;
     s->address = p->address;
     s->network_id = p->network_id & 0xfff;
+    s->resets = p->resets;
     uint8_t w[LEGNET_SEQ_MODULUS];
     lg_seq_whitening(s->network_id, w);
     for (uint8_t i = 0; i < LEGNET_SEQ_MODULUS; i++)
@@ -109,6 +110,7 @@ uint8_t lg_read_register(struct lg_slave *s, uint8_t reg, uint16_t *value)
     case LEGNET_REG_MGMT_ERRORS: v = s->mgmt_errors; break;
     case LEGNET_REG_FOREIGN_SYNCS: v = s->foreign_syncs; break;
     case LEGNET_REG_NETWORK_ID: v = s->network_id; break;
+    case LEGNET_REG_RESETS: v = s->resets; break;
     default: v = s->cal[reg - LEGNET_REG_CAL_0]; break;
     }
     *value = v;

@@ -56,6 +56,7 @@ struct lg_persist {
     uint8_t calibrated;     /* CALIBRATED (SPEC 6.7) */
     uint16_t factory_offset; /* ADC_OFFSET at power-up, signed Q12.4 counts (SPEC 6.8) */
     uint16_t cal[LEGNET_N_CAL_REGISTERS];
+    uint16_t resets; /* RESETS: the hardware layer's count of watchdog and brown-out resets (SPEC 6.7) */
 };
 
 /* the network lock (SPEC 5.9): the last accepted sync, or while acquiring, the sync streams that might be ours */
@@ -87,6 +88,7 @@ struct lg_slave {
     uint16_t cal[LEGNET_N_CAL_REGISTERS];
     uint16_t syncs_missed, rx_errors, mgmt_errors, foreign_syncs;
     uint16_t network_id;
+    uint16_t resets;
     uint8_t dewhiten[LEGNET_SEQ_MODULUS]; /* data symbol -> SEQ: the inverse of the network's permutation (SPEC 4.5) */
     uint16_t syncs, replies, mgmt_requests; /* diagnostics, not registers */
     /* receiver (SPEC 4, 5.7) */

@@ -47,7 +47,8 @@ STRAIN_AHEAD_NS = 40_000_000  # points are sent this far ahead of the present
 # the compile-time defects the firmware can carry (board.h), by their --fault names
 FAULTS = {"late-reply-us": "late", "wrong-slot": "wrong-slot", "ignore-commands": "ignore-commands",
           "mgmt-crc": "mgmt-crc", "no-foreign-check": "no-foreign-check", "no-drift-tracking": "no-drift-tracking",
-          "no-bitclock-restart": "no-bitclock-restart", "key-late": "key-late", "stale-sample": "stale-sample"}
+          "no-bitclock-restart": "no-bitclock-restart", "key-late": "key-late", "stale-sample": "stale-sample",
+          "hang-once": "hang-once"}
 
 
 class ToolchainMissing(LinkError):

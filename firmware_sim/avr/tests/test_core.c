@@ -238,7 +238,9 @@ static void test_management(void)
     CHECK(lg_write_register(&s, LEGNET_REG_FIRMWARE_ID, 1, &v) == LEGNET_STATUS_READ_ONLY && v == LG_FIRMWARE_ID);
     CHECK(lg_write_register(&s, LEGNET_REG_ADC_GAIN, 0, &v) == LEGNET_STATUS_BAD_COMMAND && v == 4096);
     CHECK(lg_write_register(&s, LEGNET_REG_SLOT, LEGNET_N_SLAVES, &v) == LEGNET_STATUS_BAD_COMMAND);
-    CHECK(lg_read_register(&s, 0x0d, &v) == LEGNET_STATUS_BAD_REGISTER);
+    CHECK(lg_read_register(&s, 0x0e, &v) == LEGNET_STATUS_BAD_REGISTER);
+    CHECK(lg_read_register(&s, LEGNET_REG_RESETS, &v) == LEGNET_STATUS_OK && v == 0);
+    CHECK(lg_write_register(&s, LEGNET_REG_RESETS, 5, &v) == LEGNET_STATUS_READ_ONLY);
     CHECK(lg_read_register(&s, 0x3f, &v) == LEGNET_STATUS_BAD_REGISTER);
     CHECK(lg_read_register(&s, LEGNET_REG_PROTOCOL_VERSION, &v) == LEGNET_STATUS_OK && v == LEGNET_PROTOCOL_VERSION);
 }

@@ -416,25 +416,69 @@ def test_the_transmitter_keys_up_before_every_reply_and_the_core_sleeps(products
 
 def test_calibration_written_over_management_lands_in_eeprom(products):
     """SPEC 6.7 + board.h: CAL_n and CALIBRATED written by the host persist in the unit's EEPROM (interrupt-driven,
-    3.4 ms a byte, never blocking a cycle); other registers do not."""
+    3.4 ms a byte, never blocking a cycle), as a whole new record in the other copy with the next SEQ and its CRC; the
+    old copy stays as it was (a power cut meanwhile leaves it in use); ADC_GAIN is not kept."""
     from legnet.conformance.driver import TargetDriver
 
     t = TargetDriver("avr://?ids=0-1")
     try:
-        before = t.harness.eeprom(1, 0, avr.EE_SIZE)
+        before = t.harness.eeprom(1, 0, avr.EE_IMAGE_SIZE)
         for req in (Request(1, Op.WRITE, Reg.CAL_0 + 3, 0xBEEF), Request(1, Op.WRITE, Reg.CALIBRATED, 0),
                     Request(1, Op.WRITE, Reg.ADC_GAIN, 5000)):
             resp, _ = t.request(req)
             assert resp is not None and resp.value == req.value, resp
-        t.cycles(5)  # the last bytes' writes finish
-        after = t.harness.eeprom(1, 0, avr.EE_SIZE)
-        other = t.harness.eeprom(0, 0, avr.EE_SIZE)
+        t.cycles(150)  # the record's writes finish (50 bytes, 3.4 ms each, once or twice)
+        after = t.harness.eeprom(1, 0, avr.EE_IMAGE_SIZE)
+        other = t.harness.eeprom(0, 0, avr.EE_IMAGE_SIZE)
     finally:
         t.close()
-    assert after[0x16:0x18] == b"\xef\xbe" and after[3] == 0  # CAL_3 (LE) and CALIBRATED
-    changed = {i for i in range(avr.EE_SIZE) if after[i] != before[i]}
-    assert changed == {0x16, 0x17, 3}, changed  # ADC_GAIN is not kept (SPEC 6.8: 4096 at power-up)
-    assert other[0x16:0x18] != b"\xef\xbe"
+    old, new = avr.read_eeprom_record(before), avr.read_eeprom_record(after)
+    assert old["copy"] == "A" and new["seq"] > old["seq"] and new["cal"][3] == 0xBEEF and new["calibrated"] == 0
+    assert {k: v for k, v in new.items() if k not in ("copy", "seq", "cal", "calibrated")} == \
+        {k: v for k, v in old.items() if k not in ("copy", "seq", "cal", "calibrated")}
+    assert new["cal"][:3] + new["cal"][4:] == old["cal"][:3] + old["cal"][4:]  # ADC_GAIN is not kept (SPEC 6.8)
+    if new["copy"] == "B":  # written once: copy A is untouched
+        assert after[: avr.EE_SIZE] == before[: avr.EE_SIZE]
+    assert avr.read_eeprom_record(other) == {**old, "address": 0}  # the other unit's EEPROM is not touched
+
+
+def test_eeprom_copies_blank_torn_and_newer(products):
+    """board.h: a blank EEPROM is unprovisioned (the unit never transmits, not even as slave 0); a copy torn by a power
+    cut (bad CRC) is passed over for the other; of two valid copies the later SEQ wins, across the wrap of SEQ."""
+    from protocol.frames import encode_sync
+
+    def image(a=None, b=None):
+        img = bytearray(b"\xff" * avr.EE_IMAGE_SIZE)
+        if a is not None:
+            img[avr.EE_COPY_A : avr.EE_COPY_A + avr.EE_SIZE] = a
+        if b is not None:
+            img[avr.EE_COPY_B : avr.EE_COPY_B + avr.EE_SIZE] = b
+        return bytes(img)
+
+    torn = bytearray(avr.eeprom_record(4, True, 64, seq=1))
+    torn[0x20] ^= 0x55  # the cut came while the record was written: its CRC no longer checks
+    eeproms = [
+        image(),  # blank: unprovisioned
+        image(avr.eeprom_record(1, True, 64, seq=0), bytes(torn)),  # A stands, B torn
+        image(avr.eeprom_record(2, True, 64, seq=5), avr.eeprom_record(3, True, 64, seq=6)),  # B newer: slave 3
+        image(avr.eeprom_record(5, True, 64, seq=255), avr.eeprom_record(0, True, 64, seq=0)),  # SEQ wrapped: B, 0
+        image(avr.eeprom_record(5, True, 64, seq=0)[:-1] + b"\x00"),  # the only copy is torn: unprovisioned
+    ]
+    assert avr.read_eeprom_record(eeproms[0]) is None and avr.read_eeprom_record(eeproms[4]) is None
+    assert [avr.read_eeprom_record(e)["address"] for e in eeproms[1:4]] == [1, 3, 0]
+    h = avr.LockstepHarness(products, eeproms)
+    slots = {}
+    try:
+        t = 10_000_000
+        for k in range(30):
+            h.frame(t, encode_sync(k % 64, None))
+            for board, ts, data in h.advance(t + 3_333_333):
+                slots.setdefault(board, set()).add(round((ts - t - 860_000) / 230_000))
+            t += 3_333_333
+    finally:
+        h.close()
+    assert slots == {1: {1}, 2: {3}, 3: {0}}, slots  # boards 0 and 4 never transmit
+
 
 
 def test_conformance_refuses_a_bad_network_id_or_clock_offset():

@@ -23,15 +23,27 @@
 #define LG_BOARD_UE_PER_COUNT 24
 #define LG_ADC_MAX_CODE 1023
 
-/* EEPROM layout (bytes). The factory writes the identity block; the host's calibration lands in CAL_n and CALIBRATED. */
+/* EEPROM: one record, kept twice (copies at LG_EE_COPY_A and LG_EE_COPY_B), offsets within a record in bytes. The
+ * factory (or `legnet provision`) writes the identity; the host's calibration lands in CAL_n and CALIBRATED. A copy is
+ * valid if its magic, layout version and CRC check; of two valid copies the one with the later write count (SEQ, mod
+ * 256) is used. A change is written whole, with SEQ + 1 and its CRC last, into the other copy: a power cut while it is
+ * written leaves that copy invalid and the unit on the old values, or the new copy complete. No valid copy: the unit
+ * is unprovisioned and transmits nothing (it is not slave 0). */
+#define LG_EE_COPY_A 0x00
+#define LG_EE_COPY_B 0x40
 #define LG_EE_MAGIC0 0x00 /* 'L' */
 #define LG_EE_MAGIC1 0x01 /* 'N' */
 #define LG_EE_ADDRESS 0x02
 #define LG_EE_CALIBRATED 0x03
 #define LG_EE_FACTORY_OFFSET 0x04 /* 16-bit LE, signed Q12.4 counts */
 #define LG_EE_NETWORK_ID 0x06     /* 16-bit LE, 0..4095 (SPEC 4.5); never sent */
+#define LG_EE_VERSION 0x08        /* the record's layout version: LG_EE_LAYOUT */
+#define LG_EE_SEQ 0x09            /* write count mod 256 */
 #define LG_EE_CAL 0x10            /* CAL_0..CAL_15, 16-bit LE each */
-#define LG_EE_SIZE 0x30
+#define LG_EE_CRC 0x30            /* CRC-16/XMODEM (polynomial 0x1021, from 0) of bytes 0x00..0x2f, little-endian */
+#define LG_EE_SIZE 0x32           /* one record */
+#define LG_EE_LAYOUT 2
+#define LG_UNPROVISIONED 0xff     /* lg_persist.address of a unit with no valid record */
 
 /* Timing of this firmware's interrupt paths, in CPU cycles: from the USART's receive-complete flag to the TCNT1 read
  * in USART_RX_vect (interrupt response and jump 7, register saves 38, the read 1: avr-objdump of the build); how

@@ -3,8 +3,8 @@
  * USART0 at 50 kbaud (UBRR0 = 19, U2X0 = 0: exact), receive interrupt per character; Timer1 free-running at F_CPU
  * (62.5 ns ticks, extended to 32 bits by its overflow interrupt) times everything; the ADC converts ADC0, started in
  * the receive interrupt of the SYNC character (the sampling instant, SPEC 5.2); one Timer1 compare channel sends the
- * cycle's replies in their slots and switches the receiver back on (SPEC 5.3-5.6); calibration is kept in EEPROM,
- * written by an interrupt-driven queue so a register write never blocks a cycle. All protocol logic is in
+ * cycle's replies in their slots and switches the receiver back on (SPEC 5.3-5.6); identity and calibration are kept
+ * in EEPROM as two CRC-checked copies of one record, written by interrupt so a register write never blocks a cycle. All protocol logic is in
  * slave_core.c. The CPU sleeps (idle mode) between interrupts and never disables interrupts around sleep (simavr 1.6
  * stops a core that sleeps with interrupts off).
  */
@@ -14,6 +14,7 @@
 #include <avr/io.h>
 #include <avr/sleep.h>
 #include <avr/wdt.h>
+#include <util/crc16.h>
 
 #include "slave_core.h"
 
@@ -245,68 +246,113 @@ ISR(ADC_vect) /* planted: the core gets the previous conversion, a cycle old */
 ISR(ADC_vect) { lg_on_adc(&slave, ADC); }
 #endif
 
-/* ---- EEPROM: writes queued, one byte per EE_READY interrupt (3.4 ms each) ---- */
-#define EE_QUEUE 16
-static volatile uint8_t ee_addr_q[EE_QUEUE], ee_data_q[EE_QUEUE];
-static volatile uint8_t ee_head, ee_tail, ee_busy;
+/* ---- EEPROM: the record twice (board.h); a change written whole into the other copy, one byte per EE_READY
+ * interrupt (3.4 ms each, about 0.2 s a record), never blocking a cycle ---- */
+static uint8_t ee_img[LG_EE_SIZE];   /* the record as it is now (what lg_hal_persist changes) */
+static uint8_t ee_snap[LG_EE_SIZE];  /* the record being written */
+static uint8_t ee_current;           /* the copy ee_img was read from or last written to */
+static volatile uint8_t ee_dirty, ee_pos = 0xff; /* ee_pos: the next byte of ee_snap to write; 0xff: idle */
 
-static void ee_start(uint8_t addr, uint8_t data) /* the caller holds the queue (interrupts off or EERIE masked) */
+static uint16_t ee_crc(const uint8_t *r)
 {
-    EEAR = addr;
-    EEDR = data;
-    uint8_t sreg = SREG;
-    cli(); /* EEPE must follow EEMPE within four cycles */
-    EECR = _BV(EEMPE);
-    EECR |= _BV(EEPE);
-    SREG = sreg;
-    EECR |= _BV(EERIE);
-    ee_busy = 1;
+    uint16_t crc = 0;
+    for (uint8_t i = 0; i < LG_EE_CRC; i++)
+        crc = _crc_xmodem_update(crc, r[i]);
+    return crc;
 }
 
-/* preemptible once it has masked its own (level-triggered) source, so the slot timer never waits for it (a byte's
- * write falls anywhere in a cycle, 3.4 ms after the previous one) */
+static uint8_t ee_valid(const uint8_t *r)
+{
+    return r[LG_EE_MAGIC0] == 'L' && r[LG_EE_MAGIC1] == 'N' && r[LG_EE_VERSION] == LG_EE_LAYOUT
+           && ee_crc(r) == (uint16_t)(r[LG_EE_CRC] | (uint16_t)r[LG_EE_CRC + 1] << 8);
+}
+
+/* the writer's next step: called with interrupts off, from EE_READY_vect (which has masked its level-triggered source)
+ * or lg_hal_persist; it runs preemptible, so the slot timer never waits for it, and a call while it runs only returns
+ * (the running one re-arms EE_READY at its end) */
+static volatile uint8_t ee_in;
+static void ee_work(void)
+{
+    if (ee_in)
+        return;
+    ee_in = 1;
+    sei();
+    uint8_t pos = ee_pos;
+    for (;;) {
+        if (pos == 0xff) {
+            if (!ee_dirty)
+                break; /* idle */
+            ee_dirty = 0;
+            for (uint8_t i = 0; i < LG_EE_SIZE; i++) /* a change made meanwhile sets ee_dirty again: written next */
+                ee_snap[i] = ee_img[i];
+            ee_snap[LG_EE_SEQ]++;
+            uint16_t crc = ee_crc(ee_snap);
+            ee_snap[LG_EE_CRC] = (uint8_t)crc;
+            ee_snap[LG_EE_CRC + 1] = (uint8_t)(crc >> 8);
+            pos = 0;
+        }
+        uint8_t base = ee_current == LG_EE_COPY_A ? LG_EE_COPY_B : LG_EE_COPY_A;
+        while (pos < LG_EE_SIZE && eeprom_read_byte((const uint8_t *)(uint16_t)(base + pos)) == ee_snap[pos])
+            pos++; /* unchanged bytes cost no write (and no wear) */
+        if (pos == LG_EE_SIZE) { /* the copy is complete, its CRC last: it is the current one now */
+            ee_current = base;
+            ee_img[LG_EE_SEQ] = ee_snap[LG_EE_SEQ];
+            pos = 0xff;
+            continue; /* a change made meanwhile goes into the other copy at once */
+        }
+        cli(); /* EEPE must follow EEMPE within four cycles */
+        EEAR = (uint16_t)(base + pos);
+        EEDR = ee_snap[pos];
+        EECR = _BV(EEMPE);
+        EECR |= _BV(EEPE);
+        sei();
+        pos++;
+        break;
+    }
+    cli();
+    ee_pos = pos;
+    ee_in = 0;
+    if (pos != 0xff)
+        EECR |= _BV(EERIE); /* the next byte when this write is done */
+}
+
 ISR(EE_READY_vect)
 {
     EECR &= ~_BV(EERIE);
-    if (ee_head == ee_tail) { /* still with interrupts off: checked and marked idle at once for ee_queue */
-        ee_busy = 0;
-        return;
-    }
-    sei();
-    uint8_t i = ee_tail;
-    ee_tail = (uint8_t)((i + 1) % EE_QUEUE); /* only this handler moves the tail, only ee_queue the head */
-    ee_start(ee_addr_q[i], ee_data_q[i]);
-}
-
-static void ee_queue(uint8_t addr, uint8_t data)
-{
-    uint8_t sreg = SREG;
-    cli();
-    if (!ee_busy && !(EECR & _BV(EEPE))) {
-        ee_start(addr, data);
-    } else {
-        uint8_t next = (uint8_t)((ee_head + 1) % EE_QUEUE);
-        if (next != ee_tail) { /* a full queue drops the write: the register still holds it until power-down */
-            ee_addr_q[ee_head] = addr;
-            ee_data_q[ee_head] = data;
-            ee_head = next;
-        }
-    }
-    SREG = sreg;
+    ee_work();
 }
 
 void lg_hal_persist(uint8_t offset, uint16_t value, uint8_t size)
 {
-    ee_queue(offset, (uint8_t)value);
+    ee_img[offset] = (uint8_t)value;
     if (size > 1)
-        ee_queue((uint8_t)(offset + 1), (uint8_t)(value >> 8));
+        ee_img[offset + 1] = (uint8_t)(value >> 8);
+    ee_dirty = 1;
+    uint8_t sreg = SREG;
+    cli();
+    if (ee_pos == 0xff)
+        ee_work(); /* idle: start now (EE_READY fires only while armed, and simavr raises it only after a write) */
+    else
+        EECR |= _BV(EERIE);
+    SREG = sreg;
 }
+
+static uint16_t word_at(const uint8_t *r, uint8_t at) { return (uint16_t)(r[at] | (uint16_t)r[at + 1] << 8); }
 
 static void load_persist(struct lg_persist *p)
 {
-    uint8_t ok = eeprom_read_byte((const uint8_t *)LG_EE_MAGIC0) == 'L' && eeprom_read_byte((const uint8_t *)LG_EE_MAGIC1) == 'N';
-    if (!ok) { /* a blank unit: address 0, not calibrated, no offset */
-        p->address = 0;
+    eeprom_read_block(ee_img, (const void *)LG_EE_COPY_A, LG_EE_SIZE);
+    eeprom_read_block(ee_snap, (const void *)LG_EE_COPY_B, LG_EE_SIZE);
+    uint8_t a = ee_valid(ee_img), b = ee_valid(ee_snap);
+    ee_current = LG_EE_COPY_A;
+    if (b && (!a || (int8_t)(ee_snap[LG_EE_SEQ] - ee_img[LG_EE_SEQ]) > 0)) { /* B is the newer */
+        for (uint8_t i = 0; i < LG_EE_SIZE; i++)
+            ee_img[i] = ee_snap[i];
+        ee_current = LG_EE_COPY_B;
+    }
+    const uint8_t *r = ee_img;
+    if (!(a || b) || r[LG_EE_ADDRESS] >= LEGNET_BROADCAST || word_at(r, LG_EE_NETWORK_ID) > LEGNET_NETWORK_ID_MAX) {
+        p->address = LG_UNPROVISIONED; /* blank, torn beyond use or nonsense: listen, never transmit */
         p->network_id = 0;
         p->calibrated = 0;
         p->factory_offset = 0;
@@ -314,16 +360,12 @@ static void load_persist(struct lg_persist *p)
             p->cal[i] = 0;
         return;
     }
-    p->address = eeprom_read_byte((const uint8_t *)LG_EE_ADDRESS);
-    if (p->address >= LEGNET_BROADCAST)
-        p->address = 0;
-    p->network_id = eeprom_read_word((const uint16_t *)LG_EE_NETWORK_ID);
-    if (p->network_id > LEGNET_NETWORK_ID_MAX)
-        p->network_id = 0; /* a blank word: network 0 */
-    p->calibrated = eeprom_read_byte((const uint8_t *)LG_EE_CALIBRATED) == 1;
-    p->factory_offset = eeprom_read_word((const uint16_t *)LG_EE_FACTORY_OFFSET);
+    p->address = r[LG_EE_ADDRESS];
+    p->network_id = word_at(r, LG_EE_NETWORK_ID);
+    p->calibrated = r[LG_EE_CALIBRATED] == 1;
+    p->factory_offset = word_at(r, LG_EE_FACTORY_OFFSET);
     for (uint8_t i = 0; i < LEGNET_N_CAL_REGISTERS; i++)
-        p->cal[i] = eeprom_read_word((const uint16_t *)(LG_EE_CAL + 2 * i));
+        p->cal[i] = word_at(r, (uint8_t)(LG_EE_CAL + 2 * i));
 }
 
 int main(void)

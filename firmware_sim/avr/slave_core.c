@@ -176,6 +176,8 @@ static void respond(struct lg_slave *s, uint8_t status, uint8_t reg, uint16_t va
 static void execute(struct lg_slave *s, const uint8_t *m)
 {
     s->mgmt_requests++;
+    if (s->address >= LEGNET_BROADCAST)
+        return; /* unprovisioned: not even a broadcast acts (a SLOT write would make it transmit) */
 #ifdef LG_FAULT_IGNORE_COMMANDS
     return;
 #endif

@@ -51,7 +51,7 @@ struct lg_plan {
 
 /* what the firmware keeps in EEPROM (board.h has the layout) */
 struct lg_persist {
-    uint8_t address;        /* unit address 0..14 (SPEC 6.2) */
+    uint8_t address;        /* unit address 0..14 (SPEC 6.2), or LG_UNPROVISIONED: never transmits */
     uint16_t network_id;    /* 0..4095 (SPEC 4.5) */
     uint8_t calibrated;     /* CALIBRATED (SPEC 6.7) */
     uint16_t factory_offset; /* ADC_OFFSET at power-up, signed Q12.4 counts (SPEC 6.8) */

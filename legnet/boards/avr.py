@@ -151,21 +151,60 @@ def firmware_size(elf: Path) -> dict[str, int]:
 
 
 # ---------------------------------------------------------------------------------------------- the front end
-EE_SIZE = _board_define("LG_EE_SIZE")
+EE_SIZE = _board_define("LG_EE_SIZE")  # one record
+EE_COPY_A = _board_define("LG_EE_COPY_A")
+EE_COPY_B = _board_define("LG_EE_COPY_B")
+EE_LAYOUT = _board_define("LG_EE_LAYOUT")
+EE_IMAGE_SIZE = EE_COPY_B + EE_SIZE  # both copies
+
+
+def _crc_xmodem(data: bytes) -> int:
+    """CRC-16/XMODEM (polynomial 0x1021, from 0): avr-libc's _crc_xmodem_update, the record's check (board.h)."""
+    import binascii
+
+    return binascii.crc_hqx(data, 0)
+
+
+def eeprom_record(address: int, calibrated: bool, factory_offset_q4: int, network_id: int = 0,
+                  cal: list[int] | None = None, seq: int = 0) -> bytes:
+    """One record of a unit's EEPROM (board.h's layout, its CRC included)."""
+    rec = bytearray(b"\xff" * EE_SIZE)
+    rec[0:2] = b"LN"
+    rec[2] = address
+    rec[3] = int(calibrated)
+    rec[4:6] = struct.pack("<H", factory_offset_q4 & 0xFFFF)
+    rec[6:8] = struct.pack("<H", network_id)
+    rec[8] = EE_LAYOUT
+    rec[9] = seq & 0xFF
+    for i, v in enumerate(cal or [0] * 16):
+        rec[0x10 + 2 * i : 0x12 + 2 * i] = struct.pack("<H", v & 0xFFFF)
+    rec[EE_SIZE - 2 : EE_SIZE] = struct.pack("<H", _crc_xmodem(bytes(rec[: EE_SIZE - 2])))
+    return bytes(rec)
 
 
 def eeprom_image(address: int, calibrated: bool, factory_offset_q4: int, network_id: int = 0,
                  cal: list[int] | None = None) -> bytes:
-    """What the factory writes into a unit's EEPROM (board.h's layout)."""
-    img = bytearray(b"\xff" * EE_SIZE)
-    img[0:2] = b"LN"
-    img[2] = address
-    img[3] = int(calibrated)
-    img[4:6] = struct.pack("<H", factory_offset_q4 & 0xFFFF)
-    img[6:8] = struct.pack("<H", network_id)
-    for i, v in enumerate(cal or [0] * 16):
-        img[0x10 + 2 * i : 0x12 + 2 * i] = struct.pack("<H", v & 0xFFFF)
+    """What the factory writes into a unit's EEPROM: the record in copy A, copy B blank (board.h)."""
+    img = bytearray(b"\xff" * EE_IMAGE_SIZE)
+    img[EE_COPY_A : EE_COPY_A + EE_SIZE] = eeprom_record(address, calibrated, factory_offset_q4, network_id, cal)
     return bytes(img)
+
+
+def read_eeprom_record(image: bytes) -> dict | None:
+    """The record a unit with this EEPROM uses (the valid copy with the later SEQ), decoded; None if unprovisioned."""
+    best = None
+    for base in (EE_COPY_A, EE_COPY_B):
+        rec = image[base : base + EE_SIZE]
+        if (len(rec) == EE_SIZE and rec[0:2] == b"LN" and rec[8] == EE_LAYOUT
+                and struct.unpack_from("<H", rec, EE_SIZE - 2)[0] == _crc_xmodem(rec[: EE_SIZE - 2])):
+            if best is None or 0 < (rec[9] - best[1][9]) & 0xFF < 128:  # the later write count, mod 256
+                best = (base, rec)
+    if best is None:
+        return None
+    base, rec = best
+    return {"copy": "A" if base == EE_COPY_A else "B", "seq": rec[9], "address": rec[2], "calibrated": rec[3],
+            "factory_offset": struct.unpack_from("<h", rec, 4)[0], "network_id": struct.unpack_from("<H", rec, 6)[0],
+            "cal": list(struct.unpack_from("<16H", rec, 0x10))}
 
 
 def front_end_uv(strain_ue: float) -> int:

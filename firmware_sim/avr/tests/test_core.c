@@ -305,6 +305,51 @@ static void test_drift(void)
     CHECK(s.syncs_missed == 0);
 }
 
+static void test_frame_restart_and_completes_answer(void)
+{
+    /* SPEC 4.2: PRE read as SYNC one character early; the real SYNC restarts the frame and its conversion */
+    setup(1);
+    lg_ticks_t t = 1000000;
+    lead_in(t, 4);
+    CHECK(lg_on_char(&s, LEGNET_SYNC, 0, t - CHAR_T) == LG_RX_SYNC); /* the preamble hit */
+    lg_on_adc(&s, 100);
+    CHECK(lg_on_char(&s, LEGNET_SYNC, 0, t) == LG_RX_SYNC && s.latch == t && s.adc_pending && !s.adc_done);
+    lg_on_adc(&s, 600);
+    lg_on_char(&s, lg_encode(4), 0, t + CHAR_T);
+    CHECK(lg_completes_answer(&s, t + 2 * CHAR_T));
+    CHECK(!lg_completes_answer(&s, t + 4 * CHAR_T)); /* too late: the frame would be cut (SPEC 5.7) */
+    CHECK(lg_on_char(&s, LEGNET_IDLE, 0, t + 2 * CHAR_T) == LG_RX_FRAME);
+    lg_mgmt(&s);
+    uint8_t v = 0;
+    CHECK(lg_convert(600, 4096, 64, &v) == LEGNET_SAMPLE_OK); /* the second conversion, not the first (SAT_LOW) */
+    CHECK(s.plan.latch == t && s.plan.tx[0].delay == LG_TICKS(690000UL) && s.plan.tx[0].data[0] == lg_encode(v));
+    CHECK(!lg_completes_answer(&s, t + 3 * CHAR_T)); /* hunting again */
+}
+
+static void test_unprovisioned(void)
+{
+    /* a blank EEPROM: listens, never transmits, not even after a broadcast SLOT write (board.h) */
+    struct lg_persist p = {.address = LG_UNPROVISIONED, .calibrated = 1};
+    lg_init(&s, &p);
+    lg_ticks_t t = 1000000;
+    uint8_t seq = 0;
+    lead_in(t, 0);
+    uint8_t req[7] = {(LEGNET_BROADCAST << 2) | LEGNET_OP_WRITE, LEGNET_REG_SLOT, 0, 0, 2, 0, 0};
+    uint16_t crc = lg_crc12(req, 5, 0);
+    req[5] = (uint8_t)(crc >> 6);
+    req[6] = crc & 63;
+    CHECK(sync_frame(t, seq++, LEGNET_IDLE, 512) == LG_RX_FRAME && s.plan.n_tx == 0);
+    for (uint8_t i = 0; i < 7; i++) {
+        t += PERIOD_T;
+        sync_frame(t, seq++, request_byte(req, i), 512);
+    }
+    for (uint8_t i = 0; i < 3; i++) {
+        t += PERIOD_T;
+        CHECK(sync_frame(t, seq++, LEGNET_IDLE, 512) == LG_RX_FRAME && s.plan.n_tx == 0);
+    }
+    CHECK(s.slot == LG_UNPROVISIONED && s.mgmt_requests == 1);
+}
+
 int main(void)
 {
 #if defined(__AVR__)
@@ -320,6 +365,8 @@ int main(void)
     test_management();
     test_network_identity();
     test_drift();
+    test_frame_restart_and_completes_answer();
+    test_unprovisioned();
 #if defined(__AVR__)
     printf_P(PSTR("DONE %u %u\n"), passed, failed);
 #else

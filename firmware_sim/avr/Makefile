@@ -2,6 +2,9 @@
 #   make                      firmware ELF, host tests, AVR tests, bench harness (in $(BUILD), default build/avr at the top)
 #   make FAULT=late           a firmware with a planted defect: $(FAULTS) below (board.h)
 #   make size                 flash and RAM use (avr-size)
+#   make test                 the unit tests on the host and on the emulated ATmega328P (legnet-avr-board --selftest)
+#   make check                cppcheck clean; gcov line coverage of slave_core.c by the unit tests >= COVERAGE_MIN %;
+#                             flash, RAM and a static stack bound within their budgets (below)
 # Needs gcc-avr avr-libc binutils-avr (the firmware) and gcc libsimavr-dev libelf-dev (the harness); README.md.
 # outside the package (the wheel takes what is in it); legnet passes its own BUILD
 BUILD ?= ../../build/avr
@@ -60,7 +63,44 @@ $(BUILD)/legnet-avr-board: harness/legnet_avr_board.c | $(BUILD)
 size: $(FIRMWARE)
 	$(AVR_SIZE) -C --mcu=$(MCU) $(FIRMWARE)
 
+# each run prints its last line, "DONE <passed> <failed>", and fails unless <failed> is 0
+test: host-tests avr-tests harness
+	$(BUILD)/test_core > $(BUILD)/test_core.out; tail -n 1 $(BUILD)/test_core.out; grep -q '^DONE [0-9]* 0$$' $(BUILD)/test_core.out
+	$(BUILD)/legnet-avr-board --selftest $(BUILD)/test_core.elf > $(BUILD)/test_core_avr.out; tail -n 1 $(BUILD)/test_core_avr.out; grep -q '^DONE [0-9]* 0' $(BUILD)/test_core_avr.out
+
+# Budgets. Flash: half of the 32 KB (the Uno's bootloader keeps the top 512 B). RAM: data + bss + noinit at most 1 KB
+# of the 2 KB, the rest for the stack. Stack: a static bound (no recursion, so a call chain holds each function's frame
+# at most once): every function's frame (-fstack-usage) plus a return address each, plus EE_READY_vect's entry once more
+# (it may be entered again while it runs, and returns at once); RAM + that bound must leave STACK_SLACK bytes of the 2 KB.
+FLASH_BUDGET = 16384
+RAM_BUDGET = 1024
+RAM_SIZE = 2048
+STACK_SLACK = 256
+COVERAGE_MIN = 95
+CPPCHECK = cppcheck --enable=warning,style,performance,portability --std=c11 --error-exitcode=1 --inline-suppr -q \
+	-DF_CPU=$(F_CPU) -D__AVR_ATmega328P__ -D__AVR__ -I.
+
+check: $(FIRMWARE) | $(BUILD)
+	@command -v cppcheck >/dev/null || { echo "make check needs cppcheck (apt-get install cppcheck)"; exit 2; }
+	$(CPPCHECK) slave_core.c main_avr.c tests/test_core.c tests/core_sim.c harness/legnet_avr_board.c
+	@echo "cppcheck: clean"
+	mkdir -p $(BUILD)/cov $(BUILD)/su
+	rm -f $(BUILD)/cov/*.gcda
+	$(CC) -DF_CPU=$(F_CPU) -O0 -g -std=gnu11 $(WARN) --coverage -I. -o $(BUILD)/cov/test_core tests/test_core.c slave_core.c
+	cd $(BUILD)/cov && ./test_core > test_core.out; tail -n 1 $(BUILD)/cov/test_core.out
+	@gcov -n -o $(BUILD)/cov $(BUILD)/cov/test_core-slave_core.gcda 2>/dev/null | awk -v min=$(COVERAGE_MIN) \
+		'/^File .*slave_core.c/ {f = 1} f && /^Lines executed/ {split($$2, a, "[:%]"); printf "slave_core.c line coverage: %s%% of %s lines (minimum %s%%)\n", a[2], $$4, min; if (a[2] + 0 < min) exit 1; exit 0} END {if (!f) exit 1}'
+	@$(AVR_SIZE) -A $(FIRMWARE) | awk -v fb=$(FLASH_BUDGET) -v rb=$(RAM_BUDGET) \
+		'$$1 == ".text" || $$1 == ".data" {flash += $$2} $$1 == ".data" || $$1 == ".bss" || $$1 == ".noinit" {ram += $$2} \
+		END {printf "flash %d B (budget %d), RAM %d B (budget %d)\n", flash, fb, ram, rb; if (flash > fb || ram > rb) exit 1}'
+	cd $(BUILD)/su && $(AVR_CC) $(AVR_CFLAGS) $(FAULT_$(FAULT)) -fstack-usage -I$(CURDIR) -c $(CURDIR)/main_avr.c $(CURDIR)/slave_core.c 2>/dev/null
+	@ram=$$($(AVR_SIZE) -A $(FIRMWARE) | awk '$$1 == ".data" || $$1 == ".bss" || $$1 == ".noinit" {r += $$2} END {print r}'); \
+	cat $(BUILD)/su/*.su | awk -F'\t' -v ram=$$ram -v size=$(RAM_SIZE) -v slack=$(STACK_SLACK) \
+		'{s += $$2; n++} /__vector_22/ {ee = $$2} END {b = s + 2 * n + ee + 2; \
+		printf "stack bound %d B (%d functions); RAM + stack %d B of %d, %d B to spare (minimum %d)\n", b, n, ram + b, size, size - ram - b, slack; \
+		if (size - ram - b < slack) exit 1}'
+
 clean:
 	rm -rf $(BUILD)
 
-.PHONY: all firmware host-tests avr-tests harness size clean
+.PHONY: all firmware host-tests avr-tests harness size test check clean

@@ -394,7 +394,7 @@ static void prepare(struct lg_slave *s)
     s->pending = network_check(s, &s->next_lock, s->seq, s->seq_valid, s->latch);
     if (s->pending.answer < 0)
         return; /* not (yet) our network's sync: no reply, and its MGMT symbol is not ours (SPEC 5.9) */
-    uint8_t seq = (uint8_t)s->pending.answer, seq_ok = 1;
+    uint8_t seq = (uint8_t)s->pending.answer;
     uint16_t cycle_no = (uint16_t)(s->cycle_no + s->pending.cycles);
     p->latch = s->latch;
     int16_t rate = s->rate_q16;
@@ -415,7 +415,7 @@ static void prepare(struct lg_slave *s)
             status = lg_convert(s->adc_raw, s->gain, s->offset, &value);
         }
         s->next_saturated = status == LEGNET_SAMPLE_SAT_LOW || status == LEGNET_SAMPLE_SAT_HIGH;
-    } else if (s->mode == LEGNET_MODE_TEST_PATTERN && seq_ok) {
+    } else if (s->mode == LEGNET_MODE_TEST_PATTERN) {
         have = 1;
         value = (uint8_t)((LEGNET_PATTERN_SEQ_FACTOR * seq + LEGNET_PATTERN_ADDRESS_FACTOR * s->address
                            + LEGNET_PATTERN_CONSTANT) & LEGNET_SAMPLE_MAX);

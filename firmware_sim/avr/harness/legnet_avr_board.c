@@ -649,10 +649,10 @@ static int handle_input(void)
                 int64_t delay = lockstep ? 0 : mono_ns() - t; /* lock-step: time is the peer's */
                 if (delay > delay_max_ns)
                     delay_max_ns = delay;
-                unsigned k = 0;
-                while (delay > delay_bucket_us[k] * 1000 && k + 1 < N_DELAY_BUCKETS)
-                    k++;
-                delay_hist[k]++;
+                unsigned bucket = 0;
+                while (delay > delay_bucket_us[bucket] * 1000 && bucket + 1 < N_DELAY_BUCKETS)
+                    bucket++;
+                delay_hist[bucket]++;
                 for (int i = 0; i < n_boards; i++)
                     board_receive(&boards[i], t, inbuf + p + 10, len);
             } else
@@ -729,7 +729,7 @@ static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uin
     if (ee_len > 0) {
         avr_eeprom_desc_t d = {.ee = (uint8_t *)ee, .offset = 0, .size = (uint32_t)ee_len};
         avr_ioctl(b->avr, AVR_IOCTL_EEPROM_SET, &d); /* simavr 1.6 returns -1 even when it worked */
-        uint8_t check[1024];
+        uint8_t check[1024] = {0};
         avr_eeprom_desc_t g = {.ee = check, .offset = 0, .size = (uint32_t)ee_len};
         avr_ioctl(b->avr, AVR_IOCTL_EEPROM_GET, &g);
         if (memcmp(check, ee, (size_t)ee_len) != 0)
@@ -740,7 +740,7 @@ static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uin
 
 static void print_stats(void)
 {
-    uint64_t unkeyed[MAX_BOARDS];
+    uint64_t unkeyed[MAX_BOARDS] = {0};
     for (int i = 0; i < n_boards; i++) { /* and the frames not checked yet that the key did not cover */
         struct board *b = &boards[i];
         unkeyed[i] = b->unkeyed_frames;

@@ -350,6 +350,131 @@ static void test_unprovisioned(void)
     CHECK(s.slot == LG_UNPROVISIONED && s.mgmt_requests == 1);
 }
 
+/* a request of n symbols (the CRC-12 appended when crc is set), one per cycle from *t on, then IDLE */
+static void send(lg_ticks_t *t, uint8_t *seq, uint8_t *req, uint8_t n, uint8_t crc)
+{
+    if (crc) {
+        uint16_t c = lg_crc12(req, (uint8_t)(n - 2), s.network_id);
+        req[n - 2] = (uint8_t)(c >> 6);
+        req[n - 1] = c & 63;
+    }
+    for (uint8_t i = 0; i < n; i++) {
+        *t += PERIOD_T;
+        sync_frame(*t, (*seq)++, lg_encode(req[i]), 512);
+    }
+    *t += PERIOD_T;
+    sync_frame(*t, (*seq)++, LEGNET_IDLE, 512);
+}
+
+static void test_edges(void)
+{
+    uint16_t v = 0;
+    setup(2);
+    /* every register reads (SPEC 6.7) */
+    static const uint8_t regs[] = {LEGNET_REG_ADC_OFFSET, LEGNET_REG_STATUS, LEGNET_REG_SYNCS_MISSED, LEGNET_REG_RX_ERRORS,
+                                   LEGNET_REG_MGMT_ERRORS, LEGNET_REG_FOREIGN_SYNCS};
+    for (uint8_t i = 0; i < sizeof regs; i++)
+        CHECK(lg_read_register(&s, regs[i], &v) == LEGNET_STATUS_OK);
+    CHECK(lg_write_register(&s, 0x0e, 1, &v) == LEGNET_STATUS_BAD_REGISTER);
+    CHECK(lg_write_register(&s, LEGNET_REG_MODE, LEGNET_MODE_IDLE, &v) == LEGNET_STATUS_OK && s.mode == LEGNET_MODE_IDLE);
+    CHECK(lg_write_register(&s, LEGNET_REG_SLOT, 4, &v) == LEGNET_STATUS_OK && s.slot == 4);
+    CHECK(lg_write_register(&s, LEGNET_REG_ADC_GAIN, 5000, &v) == LEGNET_STATUS_OK && s.gain == 5000);
+    CHECK(lg_write_register(&s, LEGNET_REG_ADC_OFFSET, 0xfff0, &v) == LEGNET_STATUS_OK && s.offset == 0xfff0);
+    CHECK(lg_write_register(&s, LEGNET_REG_CALIBRATED, 2, &v) == LEGNET_STATUS_BAD_COMMAND);
+
+    /* management paths over the air (SPEC 6.2-6.6) */
+    setup(2);
+    lg_ticks_t t = 1000000;
+    uint8_t seq = 0;
+    lead_in(t, 0);
+    sync_frame(t, seq++, LEGNET_IDLE, 512);
+    uint8_t req[7] = {(LEGNET_BROADCAST << 2) | LEGNET_OP_WRITE, LEGNET_REG_ADC_GAIN, 0, 1, 0, 0, 0}; /* gain 64 */
+    send(&t, &seq, req, 7, 1);
+    CHECK(s.gain == 64 && !s.resp_active); /* a broadcast acts, unanswered */
+    uint8_t other[4] = {(7 << 2) | LEGNET_OP_READ, LEGNET_REG_MODE, 0, 0};
+    send(&t, &seq, other, 4, 1);
+    CHECK(!s.resp_active); /* another unit's */
+    uint8_t rd[4] = {(2 << 2) | LEGNET_OP_READ, LEGNET_REG_MODE, 0, 0};
+    send(&t, &seq, rd, 4, 1);
+    CHECK(s.resp_active && (s.resp[0] & 3) == LEGNET_STATUS_OK);
+    for (uint8_t i = 0; i < 8; i++) {
+        t += PERIOD_T;
+        sync_frame(t, seq++, LEGNET_IDLE, 512);
+    }
+    uint8_t reserved[4] = {(2 << 2) | 2, LEGNET_REG_MODE, 0, 0};
+    send(&t, &seq, reserved, 4, 1);
+    CHECK(s.resp_active && (s.resp[0] & 3) == LEGNET_STATUS_BAD_COMMAND);
+    for (uint8_t i = 0; i < 8; i++) {
+        t += PERIOD_T;
+        sync_frame(t, seq++, LEGNET_IDLE, 512);
+    }
+    uint16_t errors = s.mgmt_errors;
+    uint8_t wide[7] = {(2 << 2) | LEGNET_OP_WRITE, LEGNET_REG_CAL_0, 16, 0, 0, 0, 0}; /* more than 16 bits */
+    send(&t, &seq, wide, 7, 1);
+    CHECK(s.mgmt_errors == errors + 1);
+    send(&t, &seq, rd, 2, 0); /* cut short by IDLE: truncated */
+    CHECK(s.mgmt_errors == errors + 2);
+    t += PERIOD_T;
+    sync_frame(t, seq++, lg_encode(rd[0]), 512);
+    t += PERIOD_T;
+    sync_frame(t, seq++, 0x00, 512); /* a non-codeword in MGMT: lost, counted */
+    CHECK(s.mgmt_errors == errors + 3 && s.need_idle);
+    t += PERIOD_T;
+    sync_frame(t, seq++, lg_encode(rd[0]), 512); /* ignored until an IDLE */
+    CHECK(s.mgmt_len == 0);
+    t += PERIOD_T;
+    sync_frame(t, seq++, LEGNET_SYNC, 512); /* a control symbol in MGMT: lost */
+
+    /* sample statuses: saturation and a conversion that never finished (SPEC 7.2-7.3) */
+    s.mode = LEGNET_MODE_RUN;
+    s.slot = 2;
+    s.gain = 4096;
+    t += PERIOD_T;
+    CHECK(sync_frame(t, seq++, LEGNET_IDLE, 0) == LG_RX_FRAME && s.plan.tx[0].data[0] == LEGNET_SAT_LOW);
+    t += PERIOD_T;
+    CHECK(sync_frame(t, seq++, LEGNET_IDLE, 1023) == LG_RX_FRAME && s.plan.tx[0].data[0] == LEGNET_SAT_HIGH);
+    t += PERIOD_T;
+    lg_on_char(&s, LEGNET_SYNC, 0, t);
+    lg_on_char(&s, lg_encode(seq++), 0, t + CHAR_T); /* no lg_on_adc */
+    CHECK(lg_on_char(&s, LEGNET_IDLE, 0, t + 2 * CHAR_T) == LG_RX_FRAME && s.plan.tx[0].data[0] == LEGNET_ADC_FAULT);
+    lg_mgmt(&s);
+    lg_on_adc(&s, 512); /* it finished late */
+    lg_on_adc(&s, 7);   /* none pending: ignored */
+    CHECK(s.adc_done && s.adc_raw == 512);
+
+    /* the lock: a stall longer than the hold acquires again; a corrupted SEQ cannot lock (SPEC 5.9) */
+    t += (LEGNET_LOCK_HOLD_CYCLES + 2) * PERIOD_T;
+    CHECK(sync_frame(t, seq, LEGNET_IDLE, 512) == LG_RX_IGNORED && !s.lock.locked);
+    t += PERIOD_T;
+    lg_on_char(&s, LEGNET_SYNC, 0, t);
+    lg_on_char(&s, 0x00, 0, t + CHAR_T);
+    CHECK(lg_on_char(&s, LEGNET_IDLE, 0, t + 2 * CHAR_T) == LG_RX_IGNORED);
+    lg_mgmt(&s);
+
+    /* drift: a stall is not an oscillator error; the correction is clamped at 1 % (SPEC 5.5) */
+    setup(1);
+    t = 1000000;
+    lead_in(t, 0);
+    sync_frame(t, 0, LEGNET_IDLE, 512);
+    t += PERIOD_T + PERIOD_T / 40; /* 2.5 % late: ignored */
+    sync_frame(t, 1, LEGNET_IDLE, 512);
+    CHECK(s.rate_q16 == 0);
+    for (uint16_t i = 0; i < 400; i++) {
+        t += PERIOD_T + PERIOD_T / 80; /* 1.25 % slow: clamped */
+        sync_frame(t, (uint8_t)((i + 2) & 63), LEGNET_IDLE, 512);
+    }
+    CHECK(s.rate_q16 == 655);
+    setup(1);
+    t = 1000000;
+    lead_in(t, 0);
+    sync_frame(t, 0, LEGNET_IDLE, 512);
+    for (uint16_t i = 0; i < 400; i++) {
+        t += PERIOD_T - PERIOD_T / 80;
+        sync_frame(t, (uint8_t)((i + 1) & 63), LEGNET_IDLE, 512);
+    }
+    CHECK(s.rate_q16 == -655);
+}
+
 int main(void)
 {
 #if defined(__AVR__)
@@ -367,6 +492,7 @@ int main(void)
     test_drift();
     test_frame_restart_and_completes_answer();
     test_unprovisioned();
+    test_edges();
 #if defined(__AVR__)
     printf_P(PSTR("DONE %u %u\n"), passed, failed);
 #else

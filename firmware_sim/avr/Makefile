@@ -87,7 +87,7 @@ check: $(FIRMWARE) | $(BUILD)
 	mkdir -p $(BUILD)/cov $(BUILD)/su
 	rm -f $(BUILD)/cov/*.gcda
 	$(CC) -DF_CPU=$(F_CPU) -O0 -g -std=gnu11 $(WARN) --coverage -I. -o $(BUILD)/cov/test_core tests/test_core.c slave_core.c
-	cd $(BUILD)/cov && ./test_core > test_core.out; tail -n 1 $(BUILD)/cov/test_core.out
+	cd $(BUILD)/cov && ./test_core > test_core.out; tail -n 1 test_core.out
 	@gcov -n -o $(BUILD)/cov $(BUILD)/cov/test_core-slave_core.gcda 2>/dev/null | awk -v min=$(COVERAGE_MIN) \
 		'/^File .*slave_core.c/ {f = 1} f && /^Lines executed/ {split($$2, a, "[:%]"); printf "slave_core.c line coverage: %s%% of %s lines (minimum %s%%)\n", a[2], $$4, min; if (a[2] + 0 < min) exit 1; exit 0} END {if (!f) exit 1}'
 	@$(AVR_SIZE) -A $(FIRMWARE) | awk -v fb=$(FLASH_BUDGET) -v rb=$(RAM_BUDGET) \

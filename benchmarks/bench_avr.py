@@ -40,9 +40,14 @@ def main() -> int:
                 Request(BROADCAST, Op.WRITE, Reg.MODE, Mode.TEST_PATTERN), Request(BROADCAST, Op.WRITE, Reg.MODE, Mode.RUN),
                 Request(3, 2, Reg.MODE), Request(4, Op.WRITE, Reg.ADC_GAIN, 8192)]
     i = 0
+    offsets = []
+    stray = 0
     while t.k - start_k < args.cycles:
-        t.request(requests[i % len(requests)])  # management on every cycle it can: the receive path's worst case
-        t.cycles(5)
+        _, rs = t.request(requests[i % len(requests)])  # management on every cycle it can: the receive path's worst case
+        rs += t.cycles(5)
+        for r in rs:
+            offsets += [rep.offset_ns / 1e3 for reps in r.replies.values() for rep in reps]
+            stray += len(r.stray)
         i += 1
     n = t.k - start_k
     wall = time.perf_counter() - wall
@@ -56,8 +61,14 @@ def main() -> int:
                       ("adc_isr_max_cycles", "ADC_vect")):
         worst = max(b[key] for b in boards)
         print(f"worst {what}: {worst} cycles = {worst / 16:.1f} us at 16 MHz")
+    print(f"reply first bits on the silicon model (the USART's bit clock): {len(offsets)} replies, "
+          f"{min(offsets):+.2f} .. {max(offsets):+.2f} us from their slots, {sum(abs(o) > 10 for o in offsets)} beyond "
+          f"+-10 us, {stray} outside every window")
     print(f"transmitter key lead over the first start bit: {min(b['key_lead_us_min'] for b in boards):.2f} .. "
-          f"{max(b['key_lead_us_max'] for b in boards):.2f} us; unkeyed frames {sum(b['unkeyed_frames'] for b in boards)}")
+          f"{max(b['key_lead_us_max'] for b in boards):.2f} us; unkeyed frames {sum(b['unkeyed_frames'] for b in boards)}; "
+          f"key dropped inside a frame {sum(b['key_short_frames'] for b in boards)}, after the last stop bit by "
+          f"{min(b['key_tail_us_min'] for b in boards):.2f} us or more; longest key-up "
+          f"{max(b['key_hold_us_max'] for b in boards):.1f} us")
     print(f"emulator steps per emulated cycle: {sum(b['steps'] for b in boards) / sum(b['cycles'] for b in boards):.4f} "
           "(the cores sleep between interrupts)")
 

@@ -88,13 +88,15 @@ class _Table:
         return self.at[t_ns]
 
 
-def _scenario(seed: int, network_id: int = 0, n_cycles: int = 400):
-    """Random cycles (good syncs, truncated and corrupted ones, missed syncs, garbage, corrupted SEQ and MGMT, a
-    foreign network's syncs) with management requests of every kind riding on them; each event is (byte, stop-bit end
-    ns), or ("adc", ue)."""
+def _scenario(seed: int, network_id: int = 0, n_cycles: int = 400, drift_ppm: int = 0):
+    """Random cycles (good syncs, truncated and corrupted ones, missed syncs, garbage, corrupted SEQ and MGMT, preamble
+    hits into SYNC, framing errors, a foreign network's syncs at random phases) with management requests of every kind
+    riding on them, on a master clock off by drift_ppm; each event is (byte, stop-bit end ns, framing error), or
+    ("adc", ue) for the conversion started at the last SYNC (a framing error reaches the model as a non-codeword)."""
     rng = random.Random(seed)
     whiten, foreign = seq_whitening(network_id), seq_whitening(network_id ^ 0x155)
-    period = 3_333_375  # a whole number of 125 ns (two ticks at 16 MHz), so C and Python see the same instants
+    # a whole number of 125 ns (two ticks at 16 MHz), so C and Python see the same instants
+    period = round(3_333_333.3 * (1 + drift_ppm * 1e-6) / 125) * 125
     char = 200_000
     t = 20_000_000
     mgmt: list = []
@@ -118,7 +120,7 @@ def _scenario(seed: int, network_id: int = 0, n_cycles: int = 400):
         kind = rng.random()
         if kind < 0.04:  # garbage well before the sync
             for i, b in enumerate([0x00, 0xFF, encode_data(5), int(Control.IDLE), 0x81]):
-                events.append((b, t - 1_600_000 + i * char))
+                events.append((b, t - 1_600_000 + i * char, 0))
         if kind < 0.08 and kind >= 0.04:
             pass  # a missed sync: nothing at all this cycle
         else:
@@ -126,53 +128,119 @@ def _scenario(seed: int, network_id: int = 0, n_cycles: int = 400):
             sync_byte = int(Control.SYNC) if not 0.11 <= kind < 0.13 else int(Control.SYNC) ^ 1
             if 0.13 <= kind < 0.15:
                 mgmt_byte = 0x00  # a corrupted MGMT character
-            events.append((PREAMBLE_BYTE, t))
-            events.append((sync_byte, latch))
-            events.append(("adc", rng.randrange(-150, 500) * 3))  # steps of one ADC code (3 ue), inside its range
-            if not 0.15 <= kind < 0.18:  # else truncated after SYNC
-                events.append((seq_byte, latch + char))
-                events.append((mgmt_byte, latch + 2 * char))
-        if 0.18 <= kind < 0.22:  # a foreign network's sync, 0.3 cycle after ours (SPEC 5.9)
-            t_f = t + 1_000_000
+            frame = [PREAMBLE_BYTE, sync_byte, seq_byte, mgmt_byte]
+            if 0.15 <= kind < 0.18:
+                frame = frame[:2]  # truncated after SYNC
+            if 0.22 <= kind < 0.27:
+                frame[0] = int(Control.SYNC)  # a preamble hit into SYNC: the frame restarts at the real one (SPEC 4.2)
+            fe = rng.randrange(len(frame)) if 0.27 <= kind < 0.32 else -1  # a framing error on one character
+            for i, b in enumerate(frame):
+                events.append((b, t + i * char, int(i == fe)))
+                if b == int(Control.SYNC) and i != fe and i <= 1:
+                    # the conversion this SYNC started; steps of one ADC code (3 ue), inside its range
+                    events.append(("adc", rng.randrange(-150, 500) * 3))
+        if 0.18 <= kind < 0.22 or 0.32 <= kind < 0.36:  # a foreign network's sync at a random phase (SPEC 5.9)
+            t_f = t + rng.randrange(1_000_000, 2_400_000, 125)
             for i, b in enumerate([PREAMBLE_BYTE, int(Control.SYNC), encode_data(foreign[rng.randrange(64)]), int(Control.IDLE)]):
-                events.append((b, t_f + i * char))
+                events.append((b, t_f + i * char, 0))
                 if i == 1:
                     events.append(("adc", 0))
         t += period
     return events
 
 
+def _differential(products, seed: int, network_id: int, drift_ppm: int = 0):
+    """The C core's and the model's transmissions and receiver-on times for one scenario, and their registers."""
+    params = ProtocolParams(network_id=network_id)
+    table = _Table()
+    model = SlaveFirmware(2, params, table, AdcModel(AdcParams(noise_ue_rms=0.0), 6, random.Random(0)), firmware_id=0x4C41)
+    lines = [f"init 2 1 {model.registers[Reg.ADC_OFFSET]} {network_id}"]
+    expected = []
+    latch = None
+    for ev, value, *fe in _scenario(seed, network_id, drift_ppm=drift_ppm):
+        if ev == "adc":
+            lines.append(f"adc {avr.ADC_ZERO_CODE + value // 3}")
+            table.at[latch] = float(value)
+            continue
+        if ev == int(Control.SYNC) and not fe[0]:
+            latch = value
+        lines.append(f"rx {ev} {value} {fe[0]}")
+        deaf = model.deaf_until_ns
+        expected += [f"tx {tx.kind} {tx.t_start_ns} {tx.data.hex()}" for tx in model.receive(bytes([0x00 if fe[0] else ev]), value)]
+        if model.deaf_until_ns != deaf:
+            expected.append(f"rxon {model.deaf_until_ns}")
+    regs = list(range(0x20))
+    lines += [f"reg {r}" for r in regs]
+    out = subprocess.run([str(products.core_sim)], input="\n".join(lines) + "\n", capture_output=True, text=True,
+                         timeout=30).stdout.splitlines()
+    got = [line for line in out if line.startswith(("tx ", "rxon "))]
+    c_regs = {int(m.group(1)): (int(m.group(2)), int(m.group(3))) for m in (re.match(r"reg (\d+) (\d+) (\d+)", x) for x in out) if m}
+    return got, expected, c_regs, {r: tuple(map(int, model.read_register(r))) for r in regs}
+
+
+def _first_difference(got, expected):
+    return next((i for i, (a, b) in enumerate(zip(got, expected)) if a != b), min(len(got), len(expected)))
+
+
 def test_c_core_agrees_with_the_python_slave_model_on_random_cycles(products):
     """Differential: the firmware's core (compiled for the host) and firmware_sim/slave.py, fed the same characters
-    and conversions, send the same bytes at the same nanosecond and end with the same registers."""
-    for seed, network_id in ((0, 0), (1, 0), (2, 9)):
-        params = ProtocolParams(network_id=network_id)
-        table = _Table()
-        model = SlaveFirmware(2, params, table, AdcModel(AdcParams(noise_ue_rms=0.0), 6, random.Random(0)),
-                              firmware_id=0x4C41)
-        lines = [f"init 2 1 {model.registers[Reg.ADC_OFFSET]} {network_id}"]
-        expected = []
-        latch = None
-        for ev, value in ((e[0], e[1]) for e in _scenario(seed, network_id)):
-            if ev == "adc":
-                lines.append(f"adc {avr.ADC_ZERO_CODE + value // 3}")
-                table.at[latch] = float(value)
+    (framing errors, preamble hits into SYNC, foreign syncs at random phases among them) and conversions, send the same
+    bytes at the same nanosecond, switch the receiver on at the same nanosecond and end with the same registers."""
+    for seed, network_id in ((0, 0), (1, 0), (2, 9), (3, 2047)):
+        got, expected, c_regs, m_regs = _differential(products, seed, network_id)
+        i = _first_difference(got, expected)
+        assert got == expected, f"seed {seed}: first difference at {i}: C {got[i:i + 3]}, model {expected[i:i + 3]}"
+        assert sum(e.startswith("tx sample") for e in expected) > 250 and any(" mgmt " in e for e in expected)
+        for r, v in m_regs.items():
+            assert c_regs[r] == v, f"seed {seed}: register 0x{r:02x}: C {c_regs[r]}, model {v}"
+        assert m_regs[Reg.FOREIGN_SYNCS][1] > 10 and m_regs[Reg.RX_ERRORS][1] > 10
+
+
+def test_a_preamble_hit_into_sync_restarts_the_frame_and_the_conversion_in_the_c_core(products):
+    """SPEC 4.2: PRE read as SYNC one character early; the reply still starts at its slot from the real SYNC, and carries
+    the conversion started there, not the one from the false SYNC."""
+    whiten = seq_whitening(0)
+    lines = ["init 2 1 0 0"]
+    t = 20_000_000
+    for k in range(4):
+        first = int(Control.SYNC) if k == 3 else PREAMBLE_BYTE
+        lines += [f"rx {first} {t} 0", "adc 100"]
+        lines += [f"rx {int(Control.SYNC)} {t + 200_000} 0", "adc 600",
+                  f"rx {encode_data(whiten[k])} {t + 400_000} 0", f"rx {int(Control.IDLE)} {t + 600_000} 0"]
+        t += 3_333_375
+    out = subprocess.run([str(products.core_sim)], input="\n".join(lines) + "\n", capture_output=True, text=True,
+                         timeout=30).stdout.splitlines()
+    tx = [x.split() for x in out if x.startswith("tx ")]
+    latch = t - 3_333_375 + 200_000
+    value = (600 - avr.ADC_ZERO_CODE) // avr.ADC_CODES_PER_COUNT  # gain 1.0, offset 0
+    assert tx[-1] == ["tx", "sample", str(latch + 920_000), f"{encode_data(value):02x}"], tx
+
+
+def test_c_core_tracks_a_drifting_master_that_the_model_does_not(products):
+    """SPEC 5.5: against a master clock off by -0.5 % .. +0.5 %, the C core sends what the model sends (same bytes, same
+    cycles, same registers) and, once its period estimate has settled (about 32 cycles), at the slot time scaled by the
+    master's measured period: the model's time (it keeps nominal delays) + delay * drift, within 0.2 us."""
+    for drift_ppm in (-5000, 3000, 5000):
+        got, expected, c_regs, m_regs = _differential(products, 4, 5, drift_ppm)
+        def shape(line):  # the kind and the bytes, not the time
+            f = line.split()
+            return f[:2] + f[3:] if f[0] == "tx" else f[:1]
+
+        assert [shape(g) for g in got] == [shape(e) for e in expected], drift_ppm
+        deaf_ns = round(2_455_000 - 400_000)  # the model's receiver-on delay from the sampling instant (SPEC 5.6)
+        cycle, checked = [], 0
+        for n, (g, e) in enumerate(zip(got, expected)):
+            cycle.append((int(g.split()[-2 if g.startswith("tx") else -1]), int(e.split()[-2 if e.startswith("tx") else -1])))
+            if not e.startswith("rxon"):
                 continue
-            if ev == int(Control.SYNC):
-                latch = value
-            lines.append(f"rx {ev} {value} 0")
-            expected += [f"tx {tx.kind} {tx.t_start_ns} {tx.data.hex()}" for tx in model.receive(bytes([ev]), value)]
-        regs = [r for r in range(0x20)]
-        lines += [f"reg {r}" for r in regs]
-        out = subprocess.run([str(products.core_sim)], input="\n".join(lines) + "\n", capture_output=True, text=True,
-                             timeout=30).stdout.splitlines()
-        got = [line for line in out if line.startswith("tx ")]
-        assert got == expected, f"seed {seed}: first difference at {next(i for i, (a, b) in enumerate(zip(got, expected)) if a != b) if got[:len(expected)] != expected[:len(got)] else min(len(got), len(expected))}"
-        assert len(expected) > 300 and any(" mgmt " in e for e in expected)
-        c_regs = {int(m.group(1)): (int(m.group(2)), int(m.group(3))) for m in (re.match(r"reg (\d+) (\d+) (\d+)", x) for x in out) if m}
-        for r in regs:
-            status, value = model.read_register(r)
-            assert c_regs[r] == (int(status), value), f"seed {seed}: register 0x{r:02x}: C {c_regs[r]}, model {(int(status), value)}"
+            latch = cycle[-1][1] - deaf_ns
+            if n > 400:  # settled
+                for tg, te in cycle:
+                    assert abs((tg - te) - (te - latch) * drift_ppm * 1e-6) < 200, (drift_ppm, n, g, e)
+                    checked += 1
+            cycle = []
+        assert checked > 300
+        assert c_regs == m_regs, drift_ppm
 
 
 # ------------------------------------------------------------------------------------------------ conformance
@@ -183,26 +251,46 @@ def _conformance(target, *extra):
 
 
 def test_the_whole_conformance_suite_is_green_against_emulated_avr_boards(products):
-    rc, res = _conformance("avr://")
+    """On network 9, the tester's clock 0.3 % fast and the boards' crystals 0.2 % slow (a ceramic resonator), every
+    clause passes, none marginal: the units follow the master's period (SPEC 5.5)."""
+    rc, res = _conformance("avr://?crystal_ppm=-2000", "--network-id", "9", "--clock-offset-ppm", "3000")
     failed = [r for r in res["results"] if r["verdict"] != "pass"]
     assert rc == 0 and not failed, failed
-    assert {r["clause"] for r in res["results"]} >= {"5.4", "5.7", "6.2", "6.3", "6.6", "6.7", "7.1", "7.5", "7.6", "9.2", "9.3"}
+    assert {r["clause"] for r in res["results"]} >= {"4.5", "5.2", "5.3", "5.4", "5.5", "5.7", "5.9", "6.2", "6.3", "6.6",
+                                                      "6.7", "7.1", "7.5", "7.6", "9.2", "9.3"}
     margin = next(r["margin_us"] for r in res["results"] if r["clause"] == "5.4")
-    assert margin > 14.0  # the firmware's replies start within 1 us of their slots, in emulated time
+    # on the silicon model (the USART's bit clock, the receiver's sampling: the harness) every reply starts within
+    # 2 us of its slot: the firmware restarts the bit clock one bit before each reply (main_avr.c)
+    assert margin > 13.0
 
 
-@pytest.mark.parametrize("fault, tests, clause", [
-    ("late-reply-us=40", "slot_window", "5.4"),
-    ("wrong-slot", "test_pattern", "7.5"),
-    ("ignore-commands", "read_back", "6.7"),
+@pytest.mark.parametrize("fault, tests, clause, extra", [
+    ("late-reply-us=40", "slot_window", "5.4", ()),
+    ("wrong-slot", "test_pattern", "7.5", ()),
+    ("ignore-commands", "read_back", "6.7", ()),
+    # the management CRC from 0, not the network id: invisible on network 0
+    ("mgmt-crc", "network_id", "4.5", ("--network-id", "9")),
+    ("no-foreign-check", "foreign", "5.9", ()),
+    # slots by the unit's own resonator (0.45 % slow) against a master 0.45 % fast: the healthy firmware passes this
+    ("no-drift-tracking&crystal_ppm=-4500", "drifting", "5.5", ("--clock-offset-ppm", "4500")),
+    # UDR0 written at the slot time, the start bit left to the free-running bit clock (what simavr alone hides)
+    ("no-bitclock-restart", "slot_window", "5.4", ()),
+    ("key-late", "keys_up", "5.3", ()),
+    ("stale-sample", "strain_step", "5.2", ()),
 ])
-def test_every_planted_firmware_defect_fails_on_its_clause(products, fault, tests, clause):
+def test_every_planted_firmware_defect_fails_on_its_clause(products, fault, tests, clause, extra):
     """The defects compiled into the firmware (board.h) are caught by the clause that names them. Each runs only the
-    tests of that clause (-k), which the defect-free firmware passes in the test above: the budget of issue 10."""
-    rc, res = _conformance(f"avr://?fault={fault}", "-k", tests)
+    tests of that clause (-k), which the defect-free firmware passes in the test above."""
+    rc, res = _conformance(f"avr://?fault={fault}", "-k", tests, *extra)
     failed = {r["clause"] for r in res["results"] if r["verdict"] == "fail"}
     assert rc != 0 and clause in failed, (fault, res["results"])
     assert any(f"SPEC {clause}" in r["detail"] for r in res["results"] if r["verdict"] == "fail")
+
+
+def test_a_reply_a_few_us_late_is_marginal(products):
+    """SPEC 5.4-5.5: 8 us late is inside the window and the budget, but beyond reply_jitter: marginal, not pass."""
+    rc, res = _conformance("avr://?fault=late-reply-us=8", "-k", "slot_window")
+    assert rc == 0 and [r["verdict"] for r in res["results"]] == ["marginal"], res
 
 
 def test_avr_targets_refuse_an_unknown_defect(products):
@@ -274,48 +362,149 @@ def test_emulated_avr_boards_behind_a_link_answer_a_master_and_the_virtual_netwo
     assert summary["replies"]["5"] > 0.25 * s["cycles"], summary
 
 
-def test_the_transmitter_keys_up_before_every_reply_and_the_core_sleeps(products):
-    """SPEC 5.3 / 1.4: the firmware raises its transmitter key (PD4) at least 12 us before each frame's first start bit,
-    never sends unkeyed, and sleeps between interrupts (a busy core costs the emulator every cycle)."""
+def test_the_transmitter_keys_up_before_every_reply_and_the_core_sleeps(products, tmp_path):
+    """SPEC 5.3 / 1.4: the firmware raises its transmitter key (PD4) at least 12 us before each frame's first start bit
+    on air (the USART's bit clock, as the harness models silicon), never sends unkeyed, drops the key only after the
+    last stop bit, and sleeps between interrupts (a busy core costs the emulator every cycle)."""
     from protocol.frames import encode_sync
 
-    h = avr.LockstepHarness(products, [avr.eeprom_image(a, True, 64) for a in range(6)])
+    vcd = tmp_path / "boards.vcd"
+    h = avr.LockstepHarness(products, [avr.eeprom_image(a, True, 64) for a in range(6)], vcd=str(vcd))
+    sent = []
     try:
         for i in range(6):
             h.strain(i, 0, avr.front_end_uv(300.0))
-        t, frames = 10_000_000, 0
+        t, frames = 10_000_000, []
         for k in range(60):
             h.frame(t, encode_sync(k % 64, None))
-            frames += len(h.advance(t + 3_333_333))
+            sent.append(t)
+            frames += h.advance(t + 3_333_333)
             t += 3_333_333
     finally:
         stats = h.close()
     from protocol.identity import LOCK_SYNCS
 
-    assert frames == 6 * (60 - (LOCK_SYNCS - 1))  # the first LOCK_SYNCS - 1 syncs lock the boards on (SPEC 5.9)
+    assert len(frames) == 6 * (60 - (LOCK_SYNCS - 1))  # the first LOCK_SYNCS - 1 syncs lock the boards on (SPEC 5.9)
     for b in stats["boards"]:
-        assert b["unkeyed_frames"] == 0 and 12.0 <= b["key_lead_us_min"] <= b["key_lead_us_max"] < 20.0, b
+        assert b["unkeyed_frames"] == 0 and 12.0 <= b["key_lead_us_min"] <= b["key_lead_us_max"] < 16.0, b
+        # the key drops after the last stop bit (on the bit clock's time, not the UDR0 write's), within one slot
+        assert b["key_short_frames"] == 0 and b["key_tail_us_min"] > 0 and b["key_hold_us_max"] < 230.0, b
         assert b["steps"] < 0.1 * b["cycles"], b  # asleep most of the time
+    # the dump (--vcd) shows the same: per board TXD, RXD, key and ADC trigger, in time order
+    changes, t_now, ids = {}, -1, {}
+    for line in vcd.read_text().splitlines():
+        if line.startswith("$var"):
+            f = line.split()
+            ids[f[3]] = f[4]
+        elif line.startswith("#"):
+            assert int(line[1:]) >= t_now
+            t_now = int(line[1:])
+        elif line[:1] in "01" and not line.startswith("$"):
+            changes.setdefault(line[1:], []).append((t_now / 10, int(line[0])))  # ns
+    assert set(ids.values()) == {"txd", "rxd", "key", "adc_trigger"}
+    for board in range(6):
+        key = changes["C" + chr(97 + board)]
+        txd = changes["A" + chr(97 + board)]
+        rises = [t for t, v in key if v == 1]
+        starts = [t for i, (t, v) in enumerate(txd) if v == 0 and (i == 0 or txd[i - 1][0] < t - 200_000)]
+        assert len(starts) == len(rises) == 60 - (LOCK_SYNCS - 1)
+        for r, s0, (tf, v) in zip(rises, starts, [kv for kv in key if kv[1] == 0 and kv[0] > 0]):
+            assert 12_000 <= s0 - r < 16_000 and tf >= s0 + 200_000  # keyed 12 us ahead and through the stop bit
+        triggers = [t for t, v in changes["D" + chr(97 + board)] if v == 1]
+        # the conversion starts in the SYNC's receive interrupt, within 5 us of its stop bit's end (SPEC 5.2)
+        assert len(triggers) == 60 and all(abs(tr - (s + 400_000)) < 5_000 for tr, s in zip(triggers, sent))
+    assert [t for t, v in changes["Ba"] if t > 0][:1] == [sent[0]]  # the master's first start bit
 
 
 def test_calibration_written_over_management_lands_in_eeprom(products):
     """SPEC 6.7 + board.h: CAL_n and CALIBRATED written by the host persist in the unit's EEPROM (interrupt-driven,
-    3.4 ms a byte, never blocking a cycle); other registers do not."""
+    3.4 ms a byte, never blocking a cycle), as a whole new record in the other copy with the next SEQ and its CRC; the
+    old copy stays as it was (a power cut meanwhile leaves it in use); ADC_GAIN is not kept."""
     from legnet.conformance.driver import TargetDriver
 
     t = TargetDriver("avr://?ids=0-1")
     try:
-        before = t.harness.eeprom(1, 0, avr.EE_SIZE)
+        before = t.harness.eeprom(1, 0, avr.EE_IMAGE_SIZE)
         for req in (Request(1, Op.WRITE, Reg.CAL_0 + 3, 0xBEEF), Request(1, Op.WRITE, Reg.CALIBRATED, 0),
                     Request(1, Op.WRITE, Reg.ADC_GAIN, 5000)):
             resp, _ = t.request(req)
             assert resp is not None and resp.value == req.value, resp
-        t.cycles(5)  # the last bytes' writes finish
-        after = t.harness.eeprom(1, 0, avr.EE_SIZE)
-        other = t.harness.eeprom(0, 0, avr.EE_SIZE)
+        t.cycles(150)  # the record's writes finish (50 bytes, 3.4 ms each, once or twice)
+        after = t.harness.eeprom(1, 0, avr.EE_IMAGE_SIZE)
+        other = t.harness.eeprom(0, 0, avr.EE_IMAGE_SIZE)
     finally:
         t.close()
-    assert after[0x16:0x18] == b"\xef\xbe" and after[3] == 0  # CAL_3 (LE) and CALIBRATED
-    changed = {i for i in range(avr.EE_SIZE) if after[i] != before[i]}
-    assert changed == {0x16, 0x17, 3}, changed  # ADC_GAIN is not kept (SPEC 6.8: 4096 at power-up)
-    assert other[0x16:0x18] != b"\xef\xbe"
+    old, new = avr.read_eeprom_record(before), avr.read_eeprom_record(after)
+    assert old["copy"] == "A" and new["seq"] > old["seq"] and new["cal"][3] == 0xBEEF and new["calibrated"] == 0
+    assert {k: v for k, v in new.items() if k not in ("copy", "seq", "cal", "calibrated")} == \
+        {k: v for k, v in old.items() if k not in ("copy", "seq", "cal", "calibrated")}
+    assert new["cal"][:3] + new["cal"][4:] == old["cal"][:3] + old["cal"][4:]  # ADC_GAIN is not kept (SPEC 6.8)
+    if new["copy"] == "B":  # written once: copy A is untouched
+        assert after[: avr.EE_SIZE] == before[: avr.EE_SIZE]
+    assert avr.read_eeprom_record(other) == {**old, "address": 0}  # the other unit's EEPROM is not touched
+
+
+def test_eeprom_copies_blank_torn_and_newer(products):
+    """board.h: a blank EEPROM is unprovisioned (the unit never transmits, not even as slave 0); a copy torn by a power
+    cut (bad CRC) is passed over for the other; of two valid copies the later SEQ wins, across the wrap of SEQ."""
+    from protocol.frames import encode_sync
+
+    def image(a=None, b=None):
+        img = bytearray(b"\xff" * avr.EE_IMAGE_SIZE)
+        if a is not None:
+            img[avr.EE_COPY_A : avr.EE_COPY_A + avr.EE_SIZE] = a
+        if b is not None:
+            img[avr.EE_COPY_B : avr.EE_COPY_B + avr.EE_SIZE] = b
+        return bytes(img)
+
+    torn = bytearray(avr.eeprom_record(4, True, 64, seq=1))
+    torn[0x20] ^= 0x55  # the cut came while the record was written: its CRC no longer checks
+    eeproms = [
+        image(),  # blank: unprovisioned
+        image(avr.eeprom_record(1, True, 64, seq=0), bytes(torn)),  # A stands, B torn
+        image(avr.eeprom_record(2, True, 64, seq=5), avr.eeprom_record(3, True, 64, seq=6)),  # B newer: slave 3
+        image(avr.eeprom_record(5, True, 64, seq=255), avr.eeprom_record(0, True, 64, seq=0)),  # SEQ wrapped: B, 0
+        image(avr.eeprom_record(5, True, 64, seq=0)[:-1] + b"\x00"),  # the only copy is torn: unprovisioned
+    ]
+    assert avr.read_eeprom_record(eeproms[0]) is None and avr.read_eeprom_record(eeproms[4]) is None
+    assert [avr.read_eeprom_record(e)["address"] for e in eeproms[1:4]] == [1, 3, 0]
+    h = avr.LockstepHarness(products, eeproms)
+    slots = {}
+    try:
+        t = 10_000_000
+        for k in range(30):
+            h.frame(t, encode_sync(k % 64, None))
+            for board, ts, data in h.advance(t + 3_333_333):
+                slots.setdefault(board, set()).add(round((ts - t - 860_000) / 230_000))
+            t += 3_333_333
+    finally:
+        h.close()
+    assert slots == {1: {1}, 2: {3}, 3: {0}}, slots  # boards 0 and 4 never transmit
+
+
+
+def test_conformance_refuses_a_bad_network_id_or_clock_offset():
+    for args, what in ((["--network-id", "4096"], "--network-id 4096"), (["--clock-offset-ppm", "20000"], "--clock-offset-ppm"),
+                       (["--clock-offset-ppm", "nan"], "--clock-offset-ppm")):
+        out = subprocess.run(LEGNET + ["conformance", "virtual://", *args], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1 and what in out.stderr, out.stderr
+
+
+def test_the_watchdog_recovers_a_hung_unit_and_counts_it(products):
+    """A unit whose receive interrupt hangs (interrupts off, the key up: the planted hang-once defect) is reset by its
+    watchdog (15 ms), answers again, and counts the watchdog reset in RESETS (SPEC 6.7: low byte); the stuck key was
+    held no longer than the watchdog's period."""
+    from legnet.conformance.driver import TargetDriver
+
+    t = TargetDriver("avr://?fault=hang-once&ids=0-1")
+    try:
+        before, _ = t.request(Request(0, Op.READ, Reg.RESETS))
+        answered = [sum(bool(r.replies.get(0)) for r in t.cycles(10)) for _ in range(40)]
+        after, _ = t.request(Request(0, Op.READ, Reg.RESETS))
+        other, _ = t.request(Request(1, Op.READ, Reg.RESETS))
+        key = t.key_stats()[0]
+    finally:
+        t.close()
+    assert before.value == 0 and after.value == 1 and other.value == 1  # both hung once (200 replies each)
+    assert min(answered) < 10 and answered[-10:] == [10] * 10, answered  # it went silent, then answered again
+    assert 1000 < key["key_hold_us_max"] < 16_000, key

@@ -3,15 +3,18 @@
  * USART0 at 50 kbaud (UBRR0 = 19, U2X0 = 0: exact), receive interrupt per character; Timer1 free-running at F_CPU
  * (62.5 ns ticks, extended to 32 bits by its overflow interrupt) times everything; the ADC converts ADC0, started in
  * the receive interrupt of the SYNC character (the sampling instant, SPEC 5.2); one Timer1 compare channel sends the
- * cycle's replies in their slots and switches the receiver back on (SPEC 5.3-5.6); calibration is kept in EEPROM,
- * written by an interrupt-driven queue so a register write never blocks a cycle. All protocol logic is in
+ * cycle's replies in their slots and switches the receiver back on (SPEC 5.3-5.6); identity and calibration are kept
+ * in EEPROM as two CRC-checked copies of one record, written by interrupt so a register write never blocks a cycle. All protocol logic is in
  * slave_core.c. The CPU sleeps (idle mode) between interrupts and never disables interrupts around sleep (simavr 1.6
  * stops a core that sleeps with interrupts off).
  */
 #include <avr/eeprom.h>
+#include <avr/fuse.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/sleep.h>
+#include <avr/wdt.h>
+#include <util/crc16.h>
 
 #include "slave_core.h"
 
@@ -19,8 +22,52 @@
 #error "UBRR does not give the protocol's baud rate exactly at this F_CPU"
 #endif
 
+/* The fuses this firmware needs, in the ELF's .fuse section (avrdude -U lfuse/hfuse/efuse from it, docs/hil.md):
+ * low 0xFF: full-swing crystal oscillator, slowest start-up (16 MHz crystal on an Uno); high 0xDE: SPI programming on,
+ * watchdog not forced on, 512-word boot section with the reset vector in it (the Uno's bootloader, as shipped);
+ * extended 0xFC: brown-out detection at 4.3 V (BODLEVEL = 100). The Uno ships with 2.7 V (0xFD), below what 16 MHz
+ * needs (the datasheet's speed grades: 16 MHz from 3.78 V; 20 MHz at 4.5 V): under 4.3 V the chip is held in reset
+ * rather than run out of its safe area, and each such reset is counted (RESETS). */
+FUSES = {
+    .low = 0xFF,
+    .high = 0xDE,
+    .extended = 0xFC,
+};
+
 static struct lg_slave slave;
 static volatile uint16_t timer_high; /* Timer1 overflows: bits 16..31 of the tick count */
+
+/* ---- resets: the cause, read before anything else; counters that survive every reset but a power-on ---- */
+static uint8_t reset_cause __attribute__((section(".noinit")));
+static uint8_t watchdog_resets __attribute__((section(".noinit")));
+static uint8_t brownout_resets __attribute__((section(".noinit")));
+#ifdef LG_FAULT_HANG_ONCE
+static uint8_t hung __attribute__((section(".noinit")));
+#endif
+
+void lg_early_init(void) __attribute__((naked, used, section(".init3")));
+void lg_early_init(void)
+{
+    reset_cause = MCUSR;
+    MCUSR = 0;
+    wdt_disable(); /* after a watchdog reset the watchdog stays on at its shortest period: off until main arms it */
+}
+
+static void count_reset(void)
+{
+    if (reset_cause & _BV(PORF)) { /* power-on: the counters hold whatever the RAM came up with */
+        watchdog_resets = 0;
+        brownout_resets = 0;
+#ifdef LG_FAULT_HANG_ONCE
+        hung = 0;
+#endif
+    } else {
+        if ((reset_cause & _BV(WDRF)) && watchdog_resets < 255)
+            watchdog_resets++;
+        if ((reset_cause & _BV(BORF)) && brownout_resets < 255)
+            brownout_resets++;
+    }
+}
 
 /* ---- time ---- */
 static inline lg_ticks_t now_ticks(void) /* interrupts disabled */
@@ -34,10 +81,28 @@ static inline lg_ticks_t now_ticks(void) /* interrupts disabled */
 
 ISR(TIMER1_OVF_vect) { timer_high++; }
 
+#ifdef LG_FAULT_HANG_ONCE
+/* planted: the receive interrupt hangs (interrupts off, the key up) 200 replies after power-on, once (the
+ * watchdog's test: the flag lives in .noinit, which a watchdog reset keeps) */
+static void maybe_hang(void)
+{
+    if (!hung && slave.replies >= 200) {
+        hung = 1;
+        LG_KEY_PORT |= _BV(LG_KEY_BIT);
+        for (;;)
+            ;
+    }
+}
+#endif
+
 /* ---- the cycle's events on Timer1 compare A ----
- * A transmission is keyed up LEGNET_TX_KEYUP_NS before its first start bit (SPEC 5.3: the transmitter settles with
- * the line at mark, SPEC 1.5), and its interrupt spins on TCNT1 to the start bit itself, so the first bit goes out at
- * its slot time whatever the interrupt's entry latency was; the key drops when the last stop bit has gone. */
+ * On silicon the USART shifts a start bit out on the next edge of its bit clock after UDR0 is loaded, a clock that
+ * free-runs from the baud-rate prescaler, so a character leaves up to one bit (20 us) after the write (ATmega328P
+ * datasheet, USART0). A write to UBRR0L restarts the prescaler (same chapter): the transmission's interrupt spins on
+ * TCNT1 to one bit before the slot's first start bit, rewrites UBRR0L (its edges now fall one bit, two bits, ... from
+ * here: the start bit at the slot time), loads UDR0, then spins on to key the transmitter up LEGNET_TX_KEYUP_NS (and a
+ * little) before the start bit (SPEC 5.3: it settles with the line at mark, SPEC 1.5); the key drops after the last
+ * stop bit. The receiver is off meanwhile (SPEC 5.6), so the restarted prescaler costs it nothing. */
 enum { EV_TX = 0, EV_KEY_DOWN = 1, EV_RX_ON = 2 };
 struct event {
     uint16_t at;    /* TCNT1 value the compare fires at */
@@ -53,12 +118,30 @@ static void arm_next(void);
 static inline void fire(const struct event *e)
 {
     if (e->kind == EV_TX) {
+        uint16_t start = e->start; /* TCNT1 of the first start bit on air */
+#ifdef LG_FAULT_NO_BITCLOCK_RESTART
+        uint16_t restart = (uint16_t)(start - LG_TX_UBRR_CYCLES); /* planted: UDR0 at the slot time, the clock as it is */
+        while ((int16_t)(TCNT1 - restart) < 0)
+            ;
+#else
+        uint16_t restart = (uint16_t)(start - LG_BIT_TICKS - LG_TX_UBRR_CYCLES);
+        while ((int16_t)(TCNT1 - restart) < 0)
+            ;
+        UBRR0L = (uint8_t)LG_UBRR; /* the bit clock restarts: its first edge, the start bit, one bit from now */
+#endif
+        for (uint8_t i = 0; i < e->len; i++) {
+            while (!(UCSR0A & _BV(UDRE0)))
+                ; /* the buffer takes a character when it is empty (the first moves on to the idle shift register) */
+            UDR0 = e->data[i]; /* the second character follows the first back to back (SPEC 3.1) */
+        }
+#ifdef LG_FAULT_KEY_LATE
+        uint16_t key = (uint16_t)(start - LG_TICKS(4000)); /* planted: keyed up 4 us ahead, not 12 */
+#else
+        uint16_t key = (uint16_t)(start - LG_TICKS(LEGNET_TX_KEYUP_NS) - LG_KEY_MARGIN_TICKS);
+#endif
+        while ((int16_t)(TCNT1 - key) < 0)
+            ;
         LG_KEY_PORT |= _BV(LG_KEY_BIT); /* key up: carrier on, line at mark */
-        uint16_t start = e->start;
-        while ((int16_t)(TCNT1 - start) < 0)
-            ; /* the start bit begins with the UDR0 write (the USART's own clock adds up to a bit on silicon) */
-        for (uint8_t i = 0; i < e->len; i++)
-            UDR0 = e->data[i]; /* the second character waits in UDR0's buffer: back to back (SPEC 3.1) */
     } else if (e->kind == EV_KEY_DOWN) {
         LG_KEY_PORT &= ~_BV(LG_KEY_BIT);
     } else {
@@ -98,17 +181,17 @@ static void arm_plan(const struct lg_plan *p)
     uint16_t latch = (uint16_t)p->latch;
     uint8_t n = 0;
     for (uint8_t i = 0; i < p->n_tx; i++) {
-        uint16_t start = (uint16_t)(latch + p->tx[i].delay - LG_TX_WRITE_CYCLES);
+        uint16_t start = (uint16_t)(latch + p->tx[i].delay);
         struct event *e = &events[n++];
         e->kind = EV_TX;
         e->start = start;
-        e->at = (uint16_t)(start - LG_TICKS(LEGNET_TX_KEYUP_NS) - LG_TX_ENTRY_CYCLES);
+        e->at = (uint16_t)(start - LG_BIT_TICKS - LG_TX_UBRR_CYCLES - LG_TX_ENTRY_CYCLES);
         e->len = p->tx[i].len;
         for (uint8_t k = 0; k < p->tx[i].len; k++)
             e->data[k] = p->tx[i].data[k];
         e = &events[n++];
         e->kind = EV_KEY_DOWN;
-        e->at = (uint16_t)(start + p->tx[i].len * LG_TICKS(LEGNET_CHAR_NS));
+        e->at = (uint16_t)(start + p->tx[i].len * LG_TICKS(LEGNET_CHAR_NS) + LG_KEY_MARGIN_TICKS); /* after the stop bit */
         e->len = 0;
     }
     events[n].kind = EV_RX_ON;
@@ -128,81 +211,148 @@ ISR(USART_RX_vect)
     if (byte == LEGNET_SYNC && !(st & _BV(FE0)))
         ADCSRA |= _BV(ADSC); /* latch the gauge now: the SYNC's stop bit (SPEC 5.2); the core decides if it counts */
     t = t - LG_RX_ENTRY_CYCLES + LG_RXC_BEFORE_STOP_END_CYCLES; /* the stop bit's end */
-    uint8_t ev = lg_on_char(&slave, byte, (st & (_BV(FE0) | _BV(DOR0))) != 0, t);
-    if (ev == LG_RX_FRAME) {
+    uint8_t fe = (st & (_BV(FE0) | _BV(DOR0))) != 0;
+    if (lg_completes_answer(&slave, t)) {
+        /* the MGMT character of an answered frame: slot 0's event is 40 us away, so the plan is armed first and the
+         * rest runs preemptible (the receive interrupt is off with the receiver; the slot timer touches only its
+         * events) */
         UCSR0B &= ~(_BV(RXEN0) | _BV(RXCIE0)); /* receiver off until the cycle's replies are over (SPEC 5.6) */
         arm_plan(&slave.plan);
-        sei(); /* the management path runs preemptible: the slot timer must not wait for it */
+        sei();
+        lg_on_char(&slave, byte, fe, t); /* LG_RX_FRAME: the plan armed is its plan */
+        lg_mgmt(&slave);
+#ifdef LG_FAULT_HANG_ONCE
+        cli();
+        maybe_hang();
+#endif
+        return;
+    }
+    uint8_t ev = lg_on_char(&slave, byte, fe, t);
+    if (ev == LG_RX_FRAME) { /* not reached: lg_completes_answer saw it coming */
         lg_mgmt(&slave);
     } else if (ev == LG_RX_IGNORED) {
         lg_mgmt(&slave); /* counts it; the receiver stays on (a foreign sync, or the lock not yet acquired) */
     }
 }
 
-ISR(ADC_vect) { lg_on_adc(&slave, ADC); }
-
-/* ---- EEPROM: writes queued, one byte per EE_READY interrupt (3.4 ms each) ---- */
-#define EE_QUEUE 16
-static volatile uint8_t ee_addr_q[EE_QUEUE], ee_data_q[EE_QUEUE];
-static volatile uint8_t ee_head, ee_tail, ee_busy;
-
-static void ee_start(uint8_t addr, uint8_t data) /* the caller holds the queue (interrupts off or EERIE masked) */
+#ifdef LG_FAULT_STALE_SAMPLE
+ISR(ADC_vect) /* planted: the core gets the previous conversion, a cycle old */
 {
-    EEAR = addr;
-    EEDR = data;
-    uint8_t sreg = SREG;
-    cli(); /* EEPE must follow EEMPE within four cycles */
-    EECR = _BV(EEMPE);
-    EECR |= _BV(EEPE);
-    SREG = sreg;
-    EECR |= _BV(EERIE);
-    ee_busy = 1;
+    static uint16_t last = LG_BOARD_ADC_ZERO_CODE;
+    lg_on_adc(&slave, last);
+    last = ADC;
+}
+#else
+ISR(ADC_vect) { lg_on_adc(&slave, ADC); }
+#endif
+
+/* ---- EEPROM: the record twice (board.h); a change written whole into the other copy, one byte per EE_READY
+ * interrupt (3.4 ms each, about 0.2 s a record), never blocking a cycle ---- */
+static uint8_t ee_img[LG_EE_SIZE];   /* the record as it is now (what lg_hal_persist changes) */
+static uint8_t ee_snap[LG_EE_SIZE];  /* the record being written */
+static uint8_t ee_current;           /* the copy ee_img was read from or last written to */
+static volatile uint8_t ee_dirty, ee_pos = 0xff; /* ee_pos: the next byte of ee_snap to write; 0xff: idle */
+
+static uint16_t ee_crc(const uint8_t *r)
+{
+    uint16_t crc = 0;
+    for (uint8_t i = 0; i < LG_EE_CRC; i++)
+        crc = _crc_xmodem_update(crc, r[i]);
+    return crc;
 }
 
-/* preemptible once it has masked its own (level-triggered) source, so the slot timer never waits for it (a byte's
- * write falls anywhere in a cycle, 3.4 ms after the previous one) */
+static uint8_t ee_valid(const uint8_t *r)
+{
+    return r[LG_EE_MAGIC0] == 'L' && r[LG_EE_MAGIC1] == 'N' && r[LG_EE_VERSION] == LG_EE_LAYOUT
+           && ee_crc(r) == (uint16_t)(r[LG_EE_CRC] | (uint16_t)r[LG_EE_CRC + 1] << 8);
+}
+
+/* the writer's next step: called with interrupts off, from EE_READY_vect (which has masked its level-triggered source)
+ * or lg_hal_persist; it runs preemptible, so the slot timer never waits for it, and a call while it runs only returns
+ * (the running one re-arms EE_READY at its end) */
+static volatile uint8_t ee_in;
+static void ee_work(void)
+{
+    if (ee_in)
+        return;
+    ee_in = 1;
+    sei();
+    uint8_t pos = ee_pos;
+    for (;;) {
+        if (pos == 0xff) {
+            if (!ee_dirty)
+                break; /* idle */
+            ee_dirty = 0;
+            for (uint8_t i = 0; i < LG_EE_SIZE; i++) /* a change made meanwhile sets ee_dirty again: written next */
+                ee_snap[i] = ee_img[i];
+            ee_snap[LG_EE_SEQ]++;
+            uint16_t crc = ee_crc(ee_snap);
+            ee_snap[LG_EE_CRC] = (uint8_t)crc;
+            ee_snap[LG_EE_CRC + 1] = (uint8_t)(crc >> 8);
+            pos = 0;
+        }
+        uint8_t base = ee_current == LG_EE_COPY_A ? LG_EE_COPY_B : LG_EE_COPY_A;
+        while (pos < LG_EE_SIZE && eeprom_read_byte((const uint8_t *)(uint16_t)(base + pos)) == ee_snap[pos])
+            pos++; /* unchanged bytes cost no write (and no wear) */
+        if (pos == LG_EE_SIZE) { /* the copy is complete, its CRC last: it is the current one now */
+            ee_current = base;
+            ee_img[LG_EE_SEQ] = ee_snap[LG_EE_SEQ];
+            pos = 0xff;
+            continue; /* a change made meanwhile goes into the other copy at once */
+        }
+        cli(); /* EEPE must follow EEMPE within four cycles */
+        EEAR = (uint16_t)(base + pos);
+        EEDR = ee_snap[pos];
+        EECR = _BV(EEMPE);
+        EECR |= _BV(EEPE);
+        sei();
+        pos++;
+        break;
+    }
+    cli();
+    ee_pos = pos;
+    ee_in = 0;
+    if (pos != 0xff)
+        EECR |= _BV(EERIE); /* the next byte when this write is done */
+}
+
 ISR(EE_READY_vect)
 {
     EECR &= ~_BV(EERIE);
-    if (ee_head == ee_tail) { /* still with interrupts off: checked and marked idle at once for ee_queue */
-        ee_busy = 0;
-        return;
-    }
-    sei();
-    uint8_t i = ee_tail;
-    ee_tail = (uint8_t)((i + 1) % EE_QUEUE); /* only this handler moves the tail, only ee_queue the head */
-    ee_start(ee_addr_q[i], ee_data_q[i]);
-}
-
-static void ee_queue(uint8_t addr, uint8_t data)
-{
-    uint8_t sreg = SREG;
-    cli();
-    if (!ee_busy && !(EECR & _BV(EEPE))) {
-        ee_start(addr, data);
-    } else {
-        uint8_t next = (uint8_t)((ee_head + 1) % EE_QUEUE);
-        if (next != ee_tail) { /* a full queue drops the write: the register still holds it until power-down */
-            ee_addr_q[ee_head] = addr;
-            ee_data_q[ee_head] = data;
-            ee_head = next;
-        }
-    }
-    SREG = sreg;
+    ee_work();
 }
 
 void lg_hal_persist(uint8_t offset, uint16_t value, uint8_t size)
 {
-    ee_queue(offset, (uint8_t)value);
+    ee_img[offset] = (uint8_t)value;
     if (size > 1)
-        ee_queue((uint8_t)(offset + 1), (uint8_t)(value >> 8));
+        ee_img[offset + 1] = (uint8_t)(value >> 8);
+    ee_dirty = 1;
+    uint8_t sreg = SREG;
+    cli();
+    if (ee_pos == 0xff)
+        ee_work(); /* idle: start now (EE_READY fires only while armed, and simavr raises it only after a write) */
+    else
+        EECR |= _BV(EERIE);
+    SREG = sreg;
 }
+
+static uint16_t word_at(const uint8_t *r, uint8_t at) { return (uint16_t)(r[at] | (uint16_t)r[at + 1] << 8); }
 
 static void load_persist(struct lg_persist *p)
 {
-    uint8_t ok = eeprom_read_byte((const uint8_t *)LG_EE_MAGIC0) == 'L' && eeprom_read_byte((const uint8_t *)LG_EE_MAGIC1) == 'N';
-    if (!ok) { /* a blank unit: address 0, not calibrated, no offset */
-        p->address = 0;
+    eeprom_read_block(ee_img, (const void *)LG_EE_COPY_A, LG_EE_SIZE);
+    eeprom_read_block(ee_snap, (const void *)LG_EE_COPY_B, LG_EE_SIZE);
+    uint8_t a = ee_valid(ee_img), b = ee_valid(ee_snap);
+    ee_current = LG_EE_COPY_A;
+    if (b && (!a || (int8_t)(ee_snap[LG_EE_SEQ] - ee_img[LG_EE_SEQ]) > 0)) { /* B is the newer */
+        for (uint8_t i = 0; i < LG_EE_SIZE; i++)
+            ee_img[i] = ee_snap[i];
+        ee_current = LG_EE_COPY_B;
+    }
+    const uint8_t *r = ee_img;
+    if (!(a || b) || r[LG_EE_ADDRESS] >= LEGNET_BROADCAST || word_at(r, LG_EE_NETWORK_ID) > LEGNET_NETWORK_ID_MAX) {
+        p->address = LG_UNPROVISIONED; /* blank, torn beyond use or nonsense: listen, never transmit */
         p->network_id = 0;
         p->calibrated = 0;
         p->factory_offset = 0;
@@ -210,22 +360,20 @@ static void load_persist(struct lg_persist *p)
             p->cal[i] = 0;
         return;
     }
-    p->address = eeprom_read_byte((const uint8_t *)LG_EE_ADDRESS);
-    if (p->address >= LEGNET_BROADCAST)
-        p->address = 0;
-    p->network_id = eeprom_read_word((const uint16_t *)LG_EE_NETWORK_ID);
-    if (p->network_id > LEGNET_NETWORK_ID_MAX)
-        p->network_id = 0; /* a blank word: network 0 */
-    p->calibrated = eeprom_read_byte((const uint8_t *)LG_EE_CALIBRATED) == 1;
-    p->factory_offset = eeprom_read_word((const uint16_t *)LG_EE_FACTORY_OFFSET);
+    p->address = r[LG_EE_ADDRESS];
+    p->network_id = word_at(r, LG_EE_NETWORK_ID);
+    p->calibrated = r[LG_EE_CALIBRATED] == 1;
+    p->factory_offset = word_at(r, LG_EE_FACTORY_OFFSET);
     for (uint8_t i = 0; i < LEGNET_N_CAL_REGISTERS; i++)
-        p->cal[i] = eeprom_read_word((const uint16_t *)(LG_EE_CAL + 2 * i));
+        p->cal[i] = word_at(r, (uint8_t)(LG_EE_CAL + 2 * i));
 }
 
 int main(void)
 {
     struct lg_persist p;
+    count_reset();
     load_persist(&p);
+    p.resets = (uint16_t)((uint16_t)brownout_resets << 8 | watchdog_resets);
     lg_init(&slave, &p);
 
     /* USART0: 8N1 at LEGNET_BAUD; U2X0 before UBRR0L (simavr fixes the byte timing when UBRR0L is written) */
@@ -249,11 +397,19 @@ int main(void)
     TCCR1B = _BV(CS10);
     TIMSK1 = _BV(TOIE1);
 
+    /* the watchdog: 15 ms without Timer1's overflow interrupt (every 4.1 ms) having run, seen from this loop, resets
+     * the unit (a hang with interrupts off, or an interrupt that never returns; a stuck key with it) */
+    wdt_enable(WDTO_15MS);
     set_sleep_mode(SLEEP_MODE_IDLE);
     sei();
+    uint16_t seen = timer_high;
     for (;;) {
         sleep_enable();
         sleep_cpu();
         sleep_disable();
+        if (timer_high != seen) {
+            seen = timer_high;
+            wdt_reset();
+        }
     }
 }

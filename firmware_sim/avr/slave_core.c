@@ -33,6 +33,9 @@ void lg_seq_whitening(uint16_t network_id, uint8_t table[LEGNET_SEQ_MODULUS])
 uint16_t lg_crc12(const uint8_t *symbols, uint8_t n, uint16_t init)
 {
     uint16_t crc = init & 0xfff; /* the network id (SPEC 6.5) */
+#ifdef LG_FAULT_MGMT_CRC
+    crc = 0; /* planted: the CRC of network 0 whatever the id */
+#endif
     for (uint8_t i = 0; i < n; i++)
         crc = ((crc << 6) & 0xfff) ^ LEGNET_READ_WORD(&LEGNET_CRC12_TABLE[((crc >> 6) ^ symbols[i]) & 63]);
     return crc;
@@ -65,6 +68,7 @@ void lg_init(struct lg_slave *s, const struct lg_persist *p)
         raw[i] = 0;
     s->address = p->address;
     s->network_id = p->network_id & 0xfff;
+    s->resets = p->resets;
     uint8_t w[LEGNET_SEQ_MODULUS];
     lg_seq_whitening(s->network_id, w);
     for (uint8_t i = 0; i < LEGNET_SEQ_MODULUS; i++)
@@ -106,6 +110,7 @@ uint8_t lg_read_register(struct lg_slave *s, uint8_t reg, uint16_t *value)
     case LEGNET_REG_MGMT_ERRORS: v = s->mgmt_errors; break;
     case LEGNET_REG_FOREIGN_SYNCS: v = s->foreign_syncs; break;
     case LEGNET_REG_NETWORK_ID: v = s->network_id; break;
+    case LEGNET_REG_RESETS: v = s->resets; break;
     default: v = s->cal[reg - LEGNET_REG_CAL_0]; break;
     }
     *value = v;
@@ -171,6 +176,8 @@ static void respond(struct lg_slave *s, uint8_t status, uint8_t reg, uint16_t va
 static void execute(struct lg_slave *s, const uint8_t *m)
 {
     s->mgmt_requests++;
+    if (s->address >= LEGNET_BROADCAST)
+        return; /* unprovisioned: not even a broadcast acts (a SLOT write would make it transmit) */
 #ifdef LG_FAULT_IGNORE_COMMANDS
     return;
 #endif
@@ -268,6 +275,9 @@ static struct lg_lock_effects network_check(const struct lg_slave *s, struct lg_
     if (L->locked) {
         uint16_t cycles = cycles_between(s, L->last_t, t);
         if (cycles <= LEGNET_LOCK_HOLD_CYCLES) {
+#ifdef LG_FAULT_NO_FOREIGN_CHECK
+            seq_ok = 0; /* planted: any sync a cycle on continues the count */
+#endif
             if (cycles == 0 || (seq_ok && seq != (uint8_t)((L->last_seq + cycles) % LEGNET_SEQ_MODULUS))) {
                 e.foreign = 1; /* not our master's count: ignored and counted */
                 return e;
@@ -327,6 +337,9 @@ static struct lg_lock_effects network_check(const struct lg_slave *s, struct lg_
 /* the drift estimate from an accepted sync one cycle after the last (SPEC 5.5) */
 static void track_period(struct lg_slave *s, uint32_t elapsed)
 {
+#ifdef LG_FAULT_NO_DRIFT_TRACKING
+    return; /* planted: slots by our own oscillator alone */
+#endif
     /* the master's period in our ticks: our oscillator's error against the master's, averaged over about 32 cycles
      * so that the master's own jitter barely moves it */
     int32_t dev = (int32_t)(elapsed * 16UL) - (int32_t)(LG_PERIOD_TICKS * 16UL);
@@ -381,7 +394,7 @@ static void prepare(struct lg_slave *s)
     s->pending = network_check(s, &s->next_lock, s->seq, s->seq_valid, s->latch);
     if (s->pending.answer < 0)
         return; /* not (yet) our network's sync: no reply, and its MGMT symbol is not ours (SPEC 5.9) */
-    uint8_t seq = (uint8_t)s->pending.answer, seq_ok = 1;
+    uint8_t seq = (uint8_t)s->pending.answer;
     uint16_t cycle_no = (uint16_t)(s->cycle_no + s->pending.cycles);
     p->latch = s->latch;
     int16_t rate = s->rate_q16;
@@ -402,7 +415,7 @@ static void prepare(struct lg_slave *s)
             status = lg_convert(s->adc_raw, s->gain, s->offset, &value);
         }
         s->next_saturated = status == LEGNET_SAMPLE_SAT_LOW || status == LEGNET_SAMPLE_SAT_HIGH;
-    } else if (s->mode == LEGNET_MODE_TEST_PATTERN && seq_ok) {
+    } else if (s->mode == LEGNET_MODE_TEST_PATTERN) {
         have = 1;
         value = (uint8_t)((LEGNET_PATTERN_SEQ_FACTOR * seq + LEGNET_PATTERN_ADDRESS_FACTOR * s->address
                            + LEGNET_PATTERN_CONSTANT) & LEGNET_SAMPLE_MAX);
@@ -464,6 +477,11 @@ static uint8_t end_of_frame(struct lg_slave *s, uint8_t sym)
     return LG_RX_FRAME;
 }
 
+uint8_t lg_completes_answer(const struct lg_slave *s, lg_ticks_t t_end)
+{
+    return s->rx_state == RX_MGMT && s->pending.answer >= 0 && (uint32_t)(t_end - s->last_char_end) <= GAP_TICKS;
+}
+
 uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_ticks_t t_end)
 {
     if (s->rx_state != RX_HUNT && (uint32_t)(t_end - s->last_char_end) > GAP_TICKS) {
@@ -482,6 +500,12 @@ uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_t
         }
         return LG_RX_NOTHING;
     case RX_SEQ:
+        if (sym == LEGNET_SYM_SYNC) {
+            /* SEQ is never SYNC: the real SYNC after a preamble hit into SYNC (PRE 0xf0 and SYNC 0xd8 are two bits
+             * apart): the frame restarts here, latching (and converting) at this SYNC (SPEC 4.2) */
+            on_sync(s, t_end);
+            return LG_RX_SYNC;
+        }
         if (sym == LEGNET_DECODE_INVALID)
             s->rx_errors++;
         s->seq_valid = sym < 64;

@@ -51,11 +51,12 @@ struct lg_plan {
 
 /* what the firmware keeps in EEPROM (board.h has the layout) */
 struct lg_persist {
-    uint8_t address;        /* unit address 0..14 (SPEC 6.2) */
+    uint8_t address;        /* unit address 0..14 (SPEC 6.2), or LG_UNPROVISIONED: never transmits */
     uint16_t network_id;    /* 0..4095 (SPEC 4.5) */
     uint8_t calibrated;     /* CALIBRATED (SPEC 6.7) */
     uint16_t factory_offset; /* ADC_OFFSET at power-up, signed Q12.4 counts (SPEC 6.8) */
     uint16_t cal[LEGNET_N_CAL_REGISTERS];
+    uint16_t resets; /* RESETS: the hardware layer's count of watchdog and brown-out resets (SPEC 6.7) */
 };
 
 /* the network lock (SPEC 5.9): the last accepted sync, or while acquiring, the sync streams that might be ours */
@@ -87,6 +88,7 @@ struct lg_slave {
     uint16_t cal[LEGNET_N_CAL_REGISTERS];
     uint16_t syncs_missed, rx_errors, mgmt_errors, foreign_syncs;
     uint16_t network_id;
+    uint16_t resets;
     uint8_t dewhiten[LEGNET_SEQ_MODULUS]; /* data symbol -> SEQ: the inverse of the network's permutation (SPEC 4.5) */
     uint16_t syncs, replies, mgmt_requests; /* diagnostics, not registers */
     /* receiver (SPEC 4, 5.7) */
@@ -129,6 +131,9 @@ void lg_hal_persist(uint8_t offset, uint16_t value, uint8_t size);
 void lg_init(struct lg_slave *s, const struct lg_persist *p);
 /* a received character; t_end: its stop bit's end; framing_error: the UART saw a bad stop bit (SPEC 3.4) */
 uint8_t lg_on_char(struct lg_slave *s, uint8_t byte, uint8_t framing_error, lg_ticks_t t_end);
+/* 1 if a character ending at t_end completes a sync frame that is answered (lg_on_char will return LG_RX_FRAME
+ * with the plan as it is now): the HAL may arm the plan before handing the character over (slot 0 is close) */
+uint8_t lg_completes_answer(const struct lg_slave *s, lg_ticks_t t_end);
 /* the ADC conversion started at LG_RX_SYNC has finished (10-bit raw code) */
 void lg_on_adc(struct lg_slave *s, uint16_t raw);
 /* after LG_RX_FRAME (once the plan is armed) or LG_RX_IGNORED: counters, the drift estimate and the management path

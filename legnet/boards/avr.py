@@ -45,7 +45,10 @@ DEFAULT_LAG_US = 3000
 STRAIN_STEP_NS = 1_000_000  # strain points every 1 ms, linearly interpolated by the harness
 STRAIN_AHEAD_NS = 40_000_000  # points are sent this far ahead of the present
 # the compile-time defects the firmware can carry (board.h), by their --fault names
-FAULTS = {"late-reply-us": "late", "wrong-slot": "wrong-slot", "ignore-commands": "ignore-commands"}
+FAULTS = {"late-reply-us": "late", "wrong-slot": "wrong-slot", "ignore-commands": "ignore-commands",
+          "mgmt-crc": "mgmt-crc", "no-foreign-check": "no-foreign-check", "no-drift-tracking": "no-drift-tracking",
+          "no-bitclock-restart": "no-bitclock-restart", "key-late": "key-late", "stale-sample": "stale-sample",
+          "hang-once": "hang-once"}
 
 
 class ToolchainMissing(LinkError):
@@ -148,21 +151,60 @@ def firmware_size(elf: Path) -> dict[str, int]:
 
 
 # ---------------------------------------------------------------------------------------------- the front end
-EE_SIZE = _board_define("LG_EE_SIZE")
+EE_SIZE = _board_define("LG_EE_SIZE")  # one record
+EE_COPY_A = _board_define("LG_EE_COPY_A")
+EE_COPY_B = _board_define("LG_EE_COPY_B")
+EE_LAYOUT = _board_define("LG_EE_LAYOUT")
+EE_IMAGE_SIZE = EE_COPY_B + EE_SIZE  # both copies
+
+
+def _crc_xmodem(data: bytes) -> int:
+    """CRC-16/XMODEM (polynomial 0x1021, from 0): avr-libc's _crc_xmodem_update, the record's check (board.h)."""
+    import binascii
+
+    return binascii.crc_hqx(data, 0)
+
+
+def eeprom_record(address: int, calibrated: bool, factory_offset_q4: int, network_id: int = 0,
+                  cal: list[int] | None = None, seq: int = 0) -> bytes:
+    """One record of a unit's EEPROM (board.h's layout, its CRC included)."""
+    rec = bytearray(b"\xff" * EE_SIZE)
+    rec[0:2] = b"LN"
+    rec[2] = address
+    rec[3] = int(calibrated)
+    rec[4:6] = struct.pack("<H", factory_offset_q4 & 0xFFFF)
+    rec[6:8] = struct.pack("<H", network_id)
+    rec[8] = EE_LAYOUT
+    rec[9] = seq & 0xFF
+    for i, v in enumerate(cal or [0] * 16):
+        rec[0x10 + 2 * i : 0x12 + 2 * i] = struct.pack("<H", v & 0xFFFF)
+    rec[EE_SIZE - 2 : EE_SIZE] = struct.pack("<H", _crc_xmodem(bytes(rec[: EE_SIZE - 2])))
+    return bytes(rec)
 
 
 def eeprom_image(address: int, calibrated: bool, factory_offset_q4: int, network_id: int = 0,
                  cal: list[int] | None = None) -> bytes:
-    """What the factory writes into a unit's EEPROM (board.h's layout)."""
-    img = bytearray(b"\xff" * EE_SIZE)
-    img[0:2] = b"LN"
-    img[2] = address
-    img[3] = int(calibrated)
-    img[4:6] = struct.pack("<H", factory_offset_q4 & 0xFFFF)
-    img[6:8] = struct.pack("<H", network_id)
-    for i, v in enumerate(cal or [0] * 16):
-        img[0x10 + 2 * i : 0x12 + 2 * i] = struct.pack("<H", v & 0xFFFF)
+    """What the factory writes into a unit's EEPROM: the record in copy A, copy B blank (board.h)."""
+    img = bytearray(b"\xff" * EE_IMAGE_SIZE)
+    img[EE_COPY_A : EE_COPY_A + EE_SIZE] = eeprom_record(address, calibrated, factory_offset_q4, network_id, cal)
     return bytes(img)
+
+
+def read_eeprom_record(image: bytes) -> dict | None:
+    """The record a unit with this EEPROM uses (the valid copy with the later SEQ), decoded; None if unprovisioned."""
+    best = None
+    for base in (EE_COPY_A, EE_COPY_B):
+        rec = image[base : base + EE_SIZE]
+        if (len(rec) == EE_SIZE and rec[0:2] == b"LN" and rec[8] == EE_LAYOUT
+                and struct.unpack_from("<H", rec, EE_SIZE - 2)[0] == _crc_xmodem(rec[: EE_SIZE - 2])):
+            if best is None or 0 < (rec[9] - best[1][9]) & 0xFF < 128:  # the later write count, mod 256
+                best = (base, rec)
+    if best is None:
+        return None
+    base, rec = best
+    return {"copy": "A" if base == EE_COPY_A else "B", "seq": rec[9], "address": rec[2], "calibrated": rec[3],
+            "factory_offset": struct.unpack_from("<h", rec, 4)[0], "network_id": struct.unpack_from("<H", rec, 6)[0],
+            "cal": list(struct.unpack_from("<16H", rec, 0x10))}
 
 
 def front_end_uv(strain_ue: float) -> int:
@@ -175,7 +217,9 @@ def front_end_uv(strain_ue: float) -> int:
 class AvrHarness:
     """One legnet-avr-board process and its record stream (the harness's header comment documents the records)."""
 
-    def __init__(self, build_: Build, eeproms: list[bytes], lag_us: int = DEFAULT_LAG_US, rt_priority: int = 0):
+    def __init__(self, build_: Build, eeproms: list[bytes], lag_us: int = DEFAULT_LAG_US, rt_priority: int = 0,
+                 vcd: str | None = None):
+        self.vcd = vcd
         self.build = build_
         self.eeproms = eeproms
         self.lag_us = lag_us
@@ -188,6 +232,8 @@ class AvrHarness:
 
     async def start(self, timeout: float = 10.0) -> None:
         args = [str(self.build.harness), "--boards", str(len(self.eeproms)), "--lag-us", str(self.lag_us)]
+        if self.vcd:
+            args += ["--vcd", self.vcd]
         for ee in self.eeproms:
             args += ["--eeprom", ee.hex()]
         self.proc = await asyncio.create_subprocess_exec(*args, str(self.build.firmware), stdin=asyncio.subprocess.PIPE,
@@ -282,8 +328,10 @@ class LockstepHarness:
     """legnet-avr-board --lockstep, driven synchronously: time is the caller's (ns from 0), the boards advance only when
     told, so a run is deterministic and as fast as the host allows (the conformance suite's ``avr://`` target)."""
 
-    def __init__(self, build_: Build, eeproms: list[bytes]):
-        args = [str(build_.harness), "--lockstep", "--boards", str(len(eeproms))]
+    def __init__(self, build_: Build, eeproms: list[bytes], vcd: str | None = None, crystal_ppm: float = 0.0):
+        args = [str(build_.harness), "--lockstep", "--boards", str(len(eeproms))] + (["--vcd", vcd] if vcd else [])
+        if crystal_ppm:
+            args += ["--crystal-ppm", repr(float(crystal_ppm))]
         for ee in eeproms:
             args += ["--eeprom", ee.hex()]
         self.proc = subprocess.Popen(args + [str(build_.firmware)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -318,6 +366,16 @@ class LockstepHarness:
             else:
                 err = self.proc.stderr.read().decode(errors="replace").strip() if kind == b"" else ""
                 raise RuntimeError(f"legnet-avr-board stopped: {err or kind!r}")
+
+    def stats_now(self) -> dict:
+        """The harness's statistics so far (per board: the transmitter key's timing, interrupt cycles, ...)."""
+        self.proc.stdin.write(b"K")
+        self.proc.stdin.flush()
+        rd = self.proc.stdout
+        if rd.read(1) != b"T":
+            raise RuntimeError("legnet-avr-board: no statistics record")
+        (n,) = struct.unpack("<H", rd.read(2))
+        return json.loads(rd.read(n))
 
     def eeprom(self, board: int, address: int, n: int) -> bytes:
         """What a board's EEPROM holds now (the calibration it keeps over a power cycle)."""
@@ -406,13 +464,23 @@ class AvrBoard:
             stop.set()
 
 
+def _vcd_path(vcd: str | None) -> str | None:
+    """--vcd FILE / ?vcd=FILE: a file the harness can create (checked here, so a bad path is one line, not a crash)."""
+    if not vcd:
+        return None
+    path = Path(vcd)
+    if not path.parent.is_dir():
+        raise LinkError(f"--vcd {vcd}: no such directory {str(path.parent)!r}")
+    return str(path)
+
+
 def parse_avr_faults(items: list[str]) -> tuple[str | None, int]:
     """``--fault`` for AVR boards: the defects planted in the firmware at compile time (board.h)."""
     fault, late_us = None, 40
     for item in items or []:
         name, _, value = item.partition("=")
         if name not in FAULTS or (name == "late-reply-us") != bool(value):
-            raise LinkError(f"--fault {item!r}: AVR boards take late-reply-us=N, wrong-slot or ignore-commands "
+            raise LinkError(f"--fault {item!r}: AVR boards take late-reply-us=N, {', '.join(list(FAULTS)[1:])} "
                             "(defects compiled into the firmware)")
         if fault is not None:
             raise LinkError("AVR boards take one --fault (each is a firmware build of its own)")
@@ -428,7 +496,7 @@ def parse_avr_faults(items: list[str]) -> tuple[str | None, int]:
 
 
 def run_avr_slaves(config: Config, url: str, ids: list[int], faults: list[str], duration_s: float | None, log=None,
-                   stop_flag=None, lag_us: int = DEFAULT_LAG_US) -> dict:
+                   stop_flag=None, lag_us: int = DEFAULT_LAG_US, vcd: str | None = None) -> dict:
     """`legnet slaves --avr`: one emulated ATmega328P per id behind the link; returns a summary."""
     fault, late_us = parse_avr_faults(faults)
     products = build(fault, late_us)
@@ -445,7 +513,7 @@ def run_avr_slaves(config: Config, url: str, ids: list[int], faults: list[str], 
             sp = config.slaves[a] if a < len(config.slaves) else config.slaves[-1]
             eeproms.append(eeprom_image(a, sp.calibrated, factory_offset_q4(adc, config.protocol.sample_bits),
                                         config.protocol.network_id))
-        harness = AvrHarness(products, eeproms, lag_us, config.run.rt_priority)
+        harness = AvrHarness(products, eeproms, lag_us, config.run.rt_priority, vcd=_vcd_path(vcd))
         await harness.start()
         board = AvrBoard(link, harness, ids, [m.strain for m in models], adc.noise_ue_rms,
                          random.Random(f"{config.run.seed}/avr-noise"))

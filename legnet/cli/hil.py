@@ -101,13 +101,15 @@ def cmd_slaves(args) -> int:
     from legnet.roles.slave_board import run_slaves
 
     cfg = config_from_args(args)
-    if args.avr:  # emulated ATmega328Ps running the C reference firmware (issue 10)
+    if args.vcd and not args.avr:
+        raise ConfigError("--vcd: only with --avr (the emulated boards' pins)")
+    if args.avr:  # emulated ATmega328Ps running the C reference firmware
         from legnet.boards.avr import run_avr_slaves
 
         try:
             ids = parse_ids(args.ids, cfg.protocol.n_slaves)
             summary = run_avr_slaves(cfg, args.link, ids, args.fault, args.duration or cfg.run.duration_s or None,
-                                     log=log, lag_us=args.lag_us)
+                                     log=log, lag_us=args.lag_us, vcd=args.vcd)
         except (LinkError, RuntimeError) as exc:
             raise ConfigError(str(exc)) from None
         emit(summary, args.json)
@@ -157,15 +159,20 @@ def cmd_conformance(args) -> int:
     try:
         spec = parse_link_url(args.target)
         if spec.scheme == "avr":  # the firmware defect is a build of its own: refuse a wrong one before the suite runs
-            from legnet.boards.avr import INSTALL_HINT, missing_tools, parse_avr_faults
+            from legnet.boards.avr import INSTALL_HINT, _vcd_path, missing_tools, parse_avr_faults
 
             parse_avr_faults([spec.options["fault"]] if spec.options.get("fault") else [])
+            _vcd_path(spec.options.get("vcd"))
             if missing_tools():
                 raise ConfigError(f"avr:// needs {', '.join(missing_tools())}: {INSTALL_HINT}")
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
     if not args.timeout > 0:
         raise ConfigError(f"--timeout {args.timeout}: must be above 0 seconds")
+    if not 0 <= args.network_id <= 4095:
+        raise ConfigError(f"--network-id {args.network_id}: must be 0..4095 (SPEC 4.5)")
+    if not -10_000 <= args.clock_offset_ppm <= 10_000:
+        raise ConfigError(f"--clock-offset-ppm {args.clock_offset_ppm:g}: must be within +-10000 ppm")
     import importlib.util
 
     if importlib.util.find_spec("pytest") is None or importlib.util.find_spec("pytest_asyncio") is None:
@@ -177,7 +184,8 @@ def cmd_conformance(args) -> int:
     os.close(fd)
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "legnet.conformance",
            "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic",
-           "--legnet-target-timeout", str(args.timeout)]
+           "--legnet-target-timeout", str(args.timeout), "--legnet-network-id", str(args.network_id),
+           "--legnet-clock-offset-ppm", repr(args.clock_offset_ppm)]
     if junit:
         cmd += ["--junitxml", junit]
     if args.k:
@@ -314,6 +322,8 @@ def register(sub) -> None:
                         help="emulated ATmega328P boards running the C reference firmware (simavr; docs/hil.md)")
     slaves.add_argument("--lag-us", type=int, default=3000, metavar="US",
                         help="--avr: how far the emulation runs behind the wall clock (default 3000; 1100 for run --remote-slave)")
+    slaves.add_argument("--vcd", metavar="FILE.vcd",
+                        help="--avr: write every board's TXD, RXD, transmitter key and ADC trigger as a value change dump")
     slaves.add_argument("--duration", type=float, metavar="SECONDS")
     slaves.add_argument("--seed", type=int)
     slaves.add_argument("--config", metavar="FILE")
@@ -337,4 +347,8 @@ def register(sub) -> None:
     conf.add_argument("-k", metavar="EXPR", help="only tests matching the pytest expression")
     conf.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
                       help="target timeout: how long the link may take to come up and a slave to answer (default 10)")
+    conf.add_argument("--network-id", type=int, default=0, metavar="N",
+                      help="the target's network id, 0..4095 (SPEC 4.5; default 0)")
+    conf.add_argument("--clock-offset-ppm", type=float, default=0.0, metavar="PPM",
+                      help="the tester's clock this much fast, negative slow, as a master with an off crystal (SPEC 5.5)")
     conf.set_defaults(func=cmd_conformance)

@@ -202,8 +202,10 @@ def test_a_preamble_hit_into_sync_restarts_the_frame_and_the_conversion_in_the_c
     whiten = seq_whitening(0)
     lines = ["init 2 1 0 0"]
     t = 20_000_000
-    for k in range(4):
-        first = int(Control.SYNC) if k == 3 else PREAMBLE_BYTE
+    from protocol.identity import LOCK_SYNCS
+
+    for k in range(LOCK_SYNCS + 1):  # LOCK_SYNCS syncs lock the slave on (SPEC 5.9); the last one has the hit
+        first = int(Control.SYNC) if k == LOCK_SYNCS else PREAMBLE_BYTE
         lines += [f"rx {first} {t} 0", "adc 100"]
         lines += [f"rx {int(Control.SYNC)} {t + 200_000} 0", "adc 600",
                   f"rx {encode_data(whiten[k])} {t + 400_000} 0", f"rx {int(Control.IDLE)} {t + 600_000} 0"]

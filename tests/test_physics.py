@@ -116,7 +116,7 @@ def test_queries_older_than_the_ring_are_refused_and_the_sampler_speaks_nanoseco
 
 
 def test_gaits_for_the_seed_speeds_and_a_jog_with_an_aerial_phase():
-    assert for_speed(0.2).cycle_time_s == pytest.approx(0.917, rel=0.01)
+    assert for_speed(0.2).cycle_time_s == pytest.approx(0.935, rel=0.01)
     jog = simulate(gait("jog"), FAST, duration_s=2.1, sample_hz=500.0)
     assert jog.aerial_fraction > 0.05 and jog.speed_mps > 0.4
     assert abs(jog.ground_force_n[:, 2].mean() / WEIGHT_N - 1.0) < 0.05
@@ -131,3 +131,40 @@ def test_terrains_build_and_a_walk_on_a_slope_climbs():
     assert bumps.model.nhfield == 1 and bumps.model.hfield_data.max() == pytest.approx(1.0)
     with pytest.raises(ValueError, match="terrain"):
         PhysicsParams(terrain="ice")
+
+
+@pytest.mark.parametrize("name", ["walk_0.2", "jog"])
+def test_the_ground_holds_a_toe_within_a_millimetre_and_a_stance_does_not_chatter(name):
+    """docs/estimation.md "The ground": median penetration <= 1 mm, at most 3 mm, at most one break per stance."""
+    world = MujocoRobot(gait(name), FAST, seed=0)
+    world.advance_to(4.0)
+    s = world.contact_summary()
+    assert s["stances"] >= 18  # 4 s: four or more whole cycles of six legs
+    assert s["penetration_mm_median"] <= 1.0 and s["penetration_mm_max"] <= 3.0
+    assert s["contact_breaks_per_stance_max"] <= 1 and s["contact_breaks_per_stance"] <= 0.5
+    assert s["slip_mm_per_stance"] > 0.0 and 0.0 < s["friction_limit_pct"] < 100.0
+
+
+def test_mujocos_default_contact_chatters_and_sinks_the_jog():
+    """The default solimp carries the load at zero depth: a lifted sliding toe drops out and lands again (what the
+    ground parameters are chosen against). Soft 20 ms contacts let the jog's toes sink past a centimetre."""
+    old = dataclasses.replace(FAST, timestep_s=0.001, contact_timeconst_s=0.02, contact_solimp=(0.9, 0.95, 0.001),
+                              cone="pyramidal")
+    world = MujocoRobot(gait("jog"), old, seed=0)
+    world.advance_to(4.0)
+    s = world.contact_summary()
+    assert s["contact_breaks_per_stance"] > 2.0 and s["penetration_mm_max"] > 10.0
+
+
+def test_slip_is_the_material_point_not_the_rolling_centre():
+    """At high friction with MuJoCo's no-slip pass the toes roll: the sphere centre travels about r x the shin's
+    turn in a stance (~8 mm) while the material contact point slips a few millimetres at most."""
+    grip = dataclasses.replace(FAST, friction=3.0, noslip_iterations=5)
+    world = MujocoRobot(WALK, grip, seed=0)
+    world.advance_to(4.0)
+    rolling = world.contact_summary()
+    slippery = MujocoRobot(WALK, FAST, seed=0)
+    slippery.advance_to(4.0)
+    sliding = slippery.contact_summary()
+    assert rolling["slip_mm_per_stance"] < 5.0 < 10.0 < sliding["slip_mm_per_stance"]
+    assert rolling["friction_limit_pct"] < 5.0 < sliding["friction_limit_pct"]

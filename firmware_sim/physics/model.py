@@ -77,7 +77,8 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
     toe_from_knee = (kb, 0.0, -(l0 - kd))
     upper_mass, lower_mass, toe_mass = 0.6 * p.leg_mass_kg, 0.3 * p.leg_mass_kg, 0.1 * p.leg_mass_kg
     half = [0.5 * s for s in p.body_size_m]
-    solref = _f(p.contact_timeconst_s, 1.0)
+    # solref and solimp of every collider (toe, ground, body box): params.py says why
+    solref = f'{_f(p.contact_timeconst_s, p.contact_dampratio)}" solimp="{_f(*p.contact_solimp)}'
     if p.terrain == "flat":
         ground = f'<geom name="ground" type="plane" size="0 0 1" friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>'
         assets = ""
@@ -123,7 +124,8 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
     ix, iy, iz = p.body_inertia_kg_m2
     return f"""<mujoco model="rhex">
   <compiler angle="radian"/>
-  <option timestep="{_f(p.timestep_s)}" integrator="{p.integrator}" gravity="0 0 -9.80665" cone="pyramidal"/>
+  <option timestep="{_f(p.timestep_s)}" integrator="{p.integrator}" gravity="0 0 -9.80665" cone="{p.cone}"
+          impratio="{_f(p.impratio)}" noslip_iterations="{p.noslip_iterations}"/>
   {assets}
   <worldbody>
     {ground}
@@ -131,7 +133,7 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
       {"" if bench else '<freejoint name="torso"/>'}
       <inertial pos="0 0 0" mass="{_f(robot.body_mass_kg)}" diaginertia="{_f(ix, iy, iz)}"/>
       <geom name="box" type="box" size="{_f(*half)}" contype="1" conaffinity="0" mass="0"
-            friction="{_f(p.friction, 0.005, 0.0001)}"/>
+            friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>
       {''.join(legs)}
     </body>
   </worldbody>
@@ -145,15 +147,16 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
 """
 
 
-def ground_height_m(physics: PhysicsParams, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
-    """Ground height (m) under world (x, y): flat 0, tilted x tan(slope), bumps the height field (bilinear)."""
+def ground_height_m(physics: PhysicsParams, x_m: np.ndarray, y_m: np.ndarray, heights=None) -> np.ndarray:
+    """Ground height (m) under world (x, y): flat 0, tilted x tan(slope), bumps the height field (bilinear;
+    ``heights``: bump_heights(physics), if already computed)."""
     x = np.asarray(x_m, dtype=float)
     y = np.asarray(y_m, dtype=float)
     if physics.terrain == "flat":
         return np.zeros(np.broadcast(x, y).shape)
     if physics.terrain == "tilted":
         return x * math.tan(physics.slope_rad) + 0.0 * y
-    z = bump_heights(physics)
+    z = bump_heights(physics) if heights is None else heights
     nrow, ncol = z.shape
     u = np.clip((x - (_HFIELD_CENTRE_X_M - _HFIELD_HALF_X_M)) / _HFIELD_CELL_M, 0, ncol - 1.000001)
     v = np.clip((y + _HFIELD_HALF_Y_M) / _HFIELD_CELL_M, 0, nrow - 1.000001)

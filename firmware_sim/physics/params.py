@@ -15,8 +15,11 @@ TERRAINS = ("flat", "tilted", "bumps")
 
 @dataclass(frozen=True)
 class PhysicsParams:
-    # --- simulation (mujoco-rhex.md "Integrator and timestep": discrete at 1 ms; implicitfast chatters) ---
-    timestep_s: float = 0.001
+    # --- simulation (mujoco-rhex.md "Integrator and timestep": discrete; implicitfast chatters at 1 ms) ---
+    # 0.5 ms, not 1 ms: a toe's first contact step is detected only after it has crossed the surface, so a toe landing
+    # at v sinks v h before the contact acts; the jog's rear toes land at ~2 m/s (a 28 rad/s swing, rhex.md's
+    # recirculation), 3.5 mm at 1 ms, 1.6 mm at 0.5 ms (docs/estimation.md "The ground")
+    timestep_s: float = 0.0005
     integrator: str = "discrete"
     warmup_s: float = 2.0  # gait run before link time 0 (rounded up to whole cycles), so t = 0 is a steady walk
     # --- body (rhex.md: SimSect J about lateral, forward, vertical = 0.0992, 0.0292, 0.117; REP-103 order here) ---
@@ -34,11 +37,22 @@ class PhysicsParams:
     knee_damping_nms_per_rad: float = 1.0  # "strongly damped" (rhex.md); mujoco-rhex.md used 1 N m s/rad
     leg_mass_kg: float = 0.085  # (7.51 - 7.0) / 6 (mujoco-rhex.md: 7.51 kg in all)
     toe_radius_m: float = 0.01  # a rolling toe: the contact point rolls over the sphere (mujoco-rhex.md r = 0.01)
-    # --- contacts ---
+    # --- contacts (docs/estimation.md "The ground": why each value) ---
     friction: float = 0.5  # rhex.md / seed 4.1: mu = 0.5 for 4-bar legs on card board
-    # solref[0], MuJoCo's default. Stiffer contacts chatter at 1 ms: with 0.005 s a toe lost and regained contact
-    # 14-32 times per gait cycle (single-step dropouts at touchdown), with 0.02 s 4-9 times; penetration 0.3 mm here
-    contact_timeconst_s: float = 0.02
+    # solref (time constant, damping ratio): the stiffest MuJoCo allows at this step (time constant 2 h), critically
+    # damped; with contact_solimp a floor that carries the robot on ~0.4 mm and stops a landing toe within ~1.6 mm
+    contact_timeconst_s: float = 0.001
+    contact_dampratio: float = 1.0
+    # solimp (d0, d_width, width): the impedance rises from 0.01 at first touch to 0.99 at 1 mm, so the force of a
+    # contact grows from zero with its depth, like an elastic floor. MuJoCo's default (0.9, 0.95, 1 mm) carries the
+    # full load at zero depth: a sliding toe that the body lifts by 0.05 mm drops its whole load in one step and lands
+    # again (5-9 contact runs per stance at 0.02 s, 14-32 at 0.005 s)
+    contact_solimp: tuple[float, float, float] = (0.01, 0.99, 0.001)
+    # elliptic friction cones: MuJoCo's pyramidal cone lifts a sliding toe out of the ground (with it the stiff
+    # contacts above chattered 20-30 times per stance)
+    cone: str = "elliptic"
+    impratio: float = 1.0  # frictional-to-normal impedance (elliptic cones); 10 changed slip by < 1 mm per stance
+    noslip_iterations: int = 0  # MuJoCo's no-slip pass: removes soft-friction creep (mu 3: 12 -> 2.5 mm per stance)
     # --- hip motors (rhex.md: RHexLib hardware; mujoco-rhex.md: kp/kd as hip-level gains) ---
     hip_kp_nm_per_rad: float = 24.0
     hip_kd_nms_per_rad: float = 0.67
@@ -83,6 +97,9 @@ class PhysicsParams:
         "toe_radius_m": (0.001, 0.05),
         "friction": (0.05, 3.0),
         "contact_timeconst_s": (0.001, 0.1),
+        "contact_dampratio": (0.1, 10.0),
+        "impratio": (1.0, 1000.0),
+        "noslip_iterations": (0, 1000),
         "hip_kp_nm_per_rad": (0.0, 1000.0),
         "hip_kd_nms_per_rad": (0.0, 100.0),
         "hip_torque_limit_nm": (0.1, 1000.0),
@@ -108,10 +125,10 @@ class PhysicsParams:
         "bump_density_per_m2": (0.0, 1000.0),
         "terrain_seed": (0, 2**63 - 1),
     }
-    CHOICES = {"terrain": TERRAINS, "integrator": ("discrete", "implicitfast", "euler")}
+    CHOICES = {"cone": ("pyramidal", "elliptic"), "terrain": TERRAINS, "integrator": ("discrete", "implicitfast", "euler")}
 
     def __post_init__(self) -> None:
-        for name in ("body_inertia_kg_m2", "body_size_m"):
+        for name in ("body_inertia_kg_m2", "body_size_m", "contact_solimp"):
             try:
                 value = tuple(float(v) for v in getattr(self, name))
             except TypeError:
@@ -132,6 +149,10 @@ class PhysicsParams:
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(c) and c > 0.0 for c in v):
                 raise ValueError(f"PhysicsParams.{name} = {v!r} must be three positive numbers")
+        d0, dw, width = self.contact_solimp if len(self.contact_solimp) == 3 else (math.nan,) * 3
+        if not (0.0001 <= d0 <= dw <= 0.9999 and 1e-5 <= width <= 0.05):
+            raise ValueError(f"PhysicsParams.contact_solimp = {self.contact_solimp!r} must be (d0, d_width, width) with "
+                             "0.0001 <= d0 <= d_width <= 0.9999 and width in [1e-05, 0.05] m")
 
     @property
     def radial_stiffness_n_per_m(self) -> float:

@@ -9,7 +9,7 @@ Time and stepping (sans-I/O)
 The world is stepped by the times it is given: ``advance_to(t_s)`` steps (``PhysicsParams.timestep_s``, 1 ms by
 default) until it has a step at or after ``t_s``. ``t_s`` is run time, seconds since link time 0 (tripod A's clock
 touchdown, as robot.py); before it the gait ran ``warmup_s`` (whole cycles) from a standing start. Queries at a past
-instant are answered from a bounded ring of the last ``RING_STEPS`` steps (linear interpolation between the two steps
+instant are answered from a bounded ring of the last ``RING_SECONDS`` of steps (linear interpolation between the two steps
 around it); nothing grows with the length of a run.
 
 Truth is logged before ``mj_step`` (estimation.md's pitfall): at each step the joint state at t is copied before the
@@ -42,11 +42,13 @@ import numpy as np
 
 from firmware_sim.robot import NUM_LEGS, TRIPOD_OF_LEG, RobotParams
 
+from .contacts import ContactMonitor, ground_normal
 from .gauge import GaugeChain, HipEncoders, LegSpread
-from .model import build_mjcf, bump_heights
+from .model import build_mjcf, bump_heights, ground_height_m
 from .params import PhysicsParams
 
-RING_STEPS = 1024  # steps kept for queries in the past: 1.024 s at 1 ms (records come one cycle late, 3.3 ms)
+RING_SECONDS = 1.024  # span of the ring of past steps (records come one cycle late, 3.3 ms)
+RING_STEPS = 1024  # ring length at the default 1 ms step; a world keeps ceil(RING_SECONDS / timestep) steps
 _TWO_PI = 2.0 * math.pi
 
 
@@ -154,7 +156,7 @@ class MujocoRobot:
         self._latency = p.encoder_latency_s
         self.h = p.timestep_s
         # --- rings (module docstring) ---
-        r = RING_STEPS
+        r = self._ring = max(RING_STEPS, math.ceil(RING_SECONDS / physics.timestep_s - 1e-9))
         self._n = 0  # steps recorded
         self._last_t = -math.inf  # run time of the newest recorded step
         self._ctrl = [0.0] * NUM_LEGS
@@ -170,6 +172,12 @@ class MujocoRobot:
         self._com = np.zeros((r, 3))
         self._force = np.zeros((r, NUM_LEGS, 3))
         self._sites_idx = np.r_[self._hip_site, self._toe_site]
+        heights = bump_heights(physics) if physics.terrain == "bumps" else None
+        self.contacts = ContactMonitor(
+            self.clock, physics.toe_radius_m, physics.friction, ground_normal(physics.terrain, physics.slope_rad),
+            None if heights is None else (lambda x, y: ground_height_m(physics, x, y, heights)))
+        self._cm_done = None  # first step not yet fed to the contact monitor (None: run time 0 not reached)
+        self._cm_block = r // 2
         self._start()
 
     # --- start: stand, then walk warmup_s of whole cycles before run time 0 ---
@@ -222,7 +230,7 @@ class MujocoRobot:
             lo = lo if lo > -tmax else -tmax
             ctrl[leg] = hi if tau > hi else (lo if tau < lo else tau)
         d.ctrl[:] = ctrl
-        i = self._n % RING_STEPS
+        i = self._n % self._ring
         self._t[i] = t
         self._qpos[i] = d.qpos
         self._vel[i] = d.qvel[0:3]
@@ -239,6 +247,42 @@ class MujocoRobot:
         self._force[i] = d.sensordata.reshape(NUM_LEGS, 3)  # the toe's force on the ground: negated when read
         self._n += 1
         self._last_t = t
+        if self._cm_done is None:
+            if t >= -0.5 * self.h:
+                self._cm_done = self._n - 1
+        elif self._n - self._cm_done > self._cm_block:
+            self._feed_contacts()
+
+    def _feed_contacts(self) -> None:
+        """Feed the recorded steps not yet seen (all but the newest, whose successor is not recorded) to the
+        contact monitor (contacts.py)."""
+        k = np.arange(self._cm_done, self._n - 1)
+        if k.size == 0:
+            return
+        i, j = k % self._ring, (k + 1) % self._ring
+        self.contacts.feed(self._t[i], self._sites[i, NUM_LEGS:], -self._force[i], self._shin_rotations(i),
+                           self._sites[j, NUM_LEGS:], self._shin_rotations(j))
+        self._cm_done = self._n - 1
+
+    def _shin_rotations(self, i: np.ndarray) -> np.ndarray:
+        """(B, 6, 3, 3) world rotations of the shins (the toe's body) at ring rows ``i``: R_body Ry(hip + knee)."""
+        q = self._qpos[i]
+        rot = quat_to_matrices(q[:, 3:7])
+        a = q[:, self._hip_q] + q[:, self._knee_q]
+        c, s = np.cos(a), np.sin(a)
+        ry = np.zeros(a.shape + (3, 3))
+        ry[..., 0, 0] = c
+        ry[..., 0, 2] = s
+        ry[..., 1, 1] = 1.0
+        ry[..., 2, 0] = -s
+        ry[..., 2, 2] = c
+        return np.einsum("bij,bkjl->bkil", rot, ry)
+
+    def contact_summary(self) -> dict:
+        """The ground's behaviour since run time 0 (contacts.py): penetration, contact breaks and slip per stance."""
+        if self._cm_done is not None:
+            self._feed_contacts()
+        return self.contacts.summary()
 
     def advance_to(self, t_s: float) -> None:
         """Step until a recorded step lies at or after ``t_s`` (run seconds)."""
@@ -250,8 +294,8 @@ class MujocoRobot:
         if self._last_t < t_s:
             self.advance_to(t_s)
         k = self._n - 1 - math.ceil((self._last_t - t_s) / self.h - 1e-9)
-        if k < max(0, self._n - RING_STEPS):
-            raise ValueError(f"MujocoRobot: t = {t_s!r} s is older than the ring of {RING_STEPS} steps")
+        if k < max(0, self._n - self._ring):
+            raise ValueError(f"MujocoRobot: t = {t_s!r} s is older than the ring of {self._ring} steps")
         return k
 
     # --- queries on the ring ---
@@ -261,28 +305,28 @@ class MujocoRobot:
         if k + 1 >= self._n:
             self.step()
         rows, times = self._strain_rows, self._t_list  # plain lists: this runs six times a cycle
-        i = k % RING_STEPS
+        i = k % self._ring
         a = rows[i][leg]
-        return a + (rows[(k + 1) % RING_STEPS][leg] - a) * ((t_s - times[i]) / self.h)
+        return a + (rows[(k + 1) % self._ring][leg] - a) * ((t_s - times[i]) / self.h)
 
     def hip_angles_rad(self, t_s: float) -> tuple[float, ...]:
         """The hip encoder stream joined at run time ``t_s``: the newest reading taken at or before t - latency,
         quantised, wrapped to (-pi, pi] (gauge.HipEncoders)."""
         k = self._step_at(t_s - self._latency)
         self.advance_to(t_s)
-        return tuple(math.pi - ((math.pi - a) % _TWO_PI) for a in self._hip_enc[k % RING_STEPS].tolist())
+        return tuple(math.pi - ((math.pi - a) % _TWO_PI) for a in self._hip_enc[k % self._ring].tolist())
 
     def truth_at(self, t_s) -> PhysicsTruth:
         """Ground truth at the run times ``t_s`` (s, shape (N,)), interpolated between the steps around each."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         self.advance_to(float(t.max()) + self.h)
         n = self._n
-        oldest = max(0, n - RING_STEPS)
-        k = np.floor((t - self._t[oldest % RING_STEPS]) / self.h + 1e-9).astype(np.int64) + oldest
+        oldest = max(0, n - self._ring)
+        k = np.floor((t - self._t[oldest % self._ring]) / self.h + 1e-9).astype(np.int64) + oldest
         if (k < oldest).any():
-            raise ValueError(f"MujocoRobot: t = {float(t.min())!r} s is older than the ring of {RING_STEPS} steps")
+            raise ValueError(f"MujocoRobot: t = {float(t.min())!r} s is older than the ring of {self._ring} steps")
         k = np.minimum(k, n - 2)
-        i, j = k % RING_STEPS, (k + 1) % RING_STEPS
+        i, j = k % self._ring, (k + 1) % self._ring
         f = np.clip((t - self._t[i]) / self.h, 0.0, 1.0)
 
         def lerp(ring):
@@ -314,7 +358,7 @@ class MujocoRobot:
 
     def toe_forces_n(self) -> np.ndarray:
         """(6, 3) world ground force on each toe at the newest recorded step."""
-        return -self._force[(self._n - 1) % RING_STEPS]
+        return -self._force[(self._n - 1) % self._ring]
 
 
 class MujocoSampler:
@@ -354,7 +398,7 @@ def simulate(robot: RobotParams = RobotParams(), physics: PhysicsParams = Physic
     n = max(2, int(duration_s * sample_hz))
     chunks = []
     t = np.arange(n) / sample_hz
-    step = max(1, int(0.25 * RING_STEPS * physics.timestep_s * sample_hz))  # a quarter ring of samples at a time
+    step = max(1, int(0.25 * RING_SECONDS * sample_hz))  # a quarter ring of samples at a time
     for s in range(0, n, step):
         chunks.append(world.truth_at(t[s:s + step]))
     truth = PhysicsTruth(*(np.concatenate(cols) for cols in zip(*chunks)))

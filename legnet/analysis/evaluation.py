@@ -199,11 +199,14 @@ def toe_radius_of(config: Config) -> float:
 
 def evaluate_run(config: Config, calibration: Calibration, seconds: float, on_network=None):
     """One run: the estimator fed live record by record, scored against truth. Returns (figures, traces, est, truth)."""
-    _, records, truth = record_walk_with_truth(config, round(seconds * config.protocol.cycle_hz), on_network)
+    net, records, truth = record_walk_with_truth(config, round(seconds * config.protocol.cycle_hz), on_network)
     estimator = PoseEstimator(calibration, config.robot.hip_positions_m)
     est = stack_estimates([estimator.update(r) for r in records])  # the streaming path, as on the robot
     r = toe_radius_of(config)
-    return score(est, truth, r), traces_of(est, truth, r), est, truth
+    figures = score(est, truth, r)
+    if hasattr(net.robot, "contact_summary"):  # the MuJoCo ground's own figures (firmware_sim/physics/contacts.py)
+        figures.update(net.robot.contact_summary())
+    return figures, traces_of(est, truth, r), est, truth
 
 
 def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None) -> list[tuple[str, Config]]:

@@ -70,10 +70,11 @@ def test_poses_are_scored_over_every_valid_cycle_and_stance_over_every_cycle(rig
     conf = right["stance_confusion"]
     assert sum(sum(row.values()) for row in conf.values()) == right["cycles"]  # all cycles, transitions included
     assert conf["transition"]["none"] + conf["transition"]["double"] + conf["transition"]["tripod_a"] \
-        + conf["transition"]["tripod_b"] > 0.05 * right["cycles"]
+        + conf["transition"]["tripod_b"] > 0.02 * right["cycles"]  # touchdowns and lift-offs (the ground no longer chatters)
     assert right["valid_cycles"] > right["cycles"] // 2
-    # some valid poses came from a tripod with a toe off the ground: they are scored too (not only truth tripods)
-    assert 50 < right["valid_pose_on_true_tripod_pct"] < 100
+    # the share of valid poses whose tripod really had its toes down is measured over every valid pose (on a ground
+    # that no longer chatters, all of this walk's valid poses are on true tripods)
+    assert 50 < right["valid_pose_on_true_tripod_pct"] <= 100
 
 
 def test_stance_scoring_rules():

@@ -57,7 +57,7 @@ class GaugeChain:
     """Knee angles, one step at a time -> the six chains' outputs (nominal microstrain at the ADC input). Scalar
     Python: it runs once per world step (1 kHz) on six numbers."""
 
-    def __init__(self, physics: PhysicsParams, spread: LegSpread, seed: int) -> None:
+    def __init__(self, physics: PhysicsParams, spread: LegSpread, seed: int, step_s: float | None = None) -> None:
         self.k = physics.knee_stiffness_nm_per_rad
         self.c = physics.strain_per_moment_ue_per_nm
         self.a = physics.strain_nonlinearity_per_nm
@@ -66,7 +66,8 @@ class GaugeChain:
         self.gain = (spread.gauge_gain * spread.adc_gain).tolist()
         self.noise_gain = spread.adc_gain.tolist()
         self.offset = spread.adc_offset_ue.tolist()
-        self._alpha = 1.0 - math.exp(-physics.timestep_s / physics.strain_creep_time_s)  # first-order lag per step
+        step_s = physics.timestep_s if step_s is None else step_s  # the interval between step() calls
+        self._alpha = 1.0 - math.exp(-step_s / physics.strain_creep_time_s)  # first-order lag per step
         self._lag: list[float] | None = None
         self._seed = seed
         self._step = 0

@@ -21,6 +21,9 @@ class PhysicsParams:
     # recirculation), 3.5 mm at 1 ms, 1.6 mm at 0.5 ms (docs/estimation.md "The ground")
     timestep_s: float = 0.0005
     integrator: str = "discrete"
+    # the hip loop (motor model), the truth ring and the gauge run once per control period, MuJoCo steps in between
+    # with the torque held (a 1 kHz motor loop; the world's Python cost is per period, not per step)
+    control_period_s: float = 0.001
     warmup_s: float = 2.0  # gait run before link time 0 (rounded up to whole cycles), so t = 0 is a steady walk
     # --- body (rhex.md: SimSect J about lateral, forward, vertical = 0.0992, 0.0292, 0.117; REP-103 order here) ---
     body_inertia_kg_m2: tuple[float, float, float] = (0.0292, 0.0992, 0.117)
@@ -89,6 +92,7 @@ class PhysicsParams:
     RANGES = {
         "timestep_s": (1e-4, 0.005),
         "warmup_s": (0.0, 60.0),
+        "control_period_s": (1e-4, 0.01),
         "knee_back_m": (-0.2, 0.2),
         "knee_down_m": (0.01, 0.2),
         "knee_stiffness_nm_per_rad": (0.5, 1000.0),

@@ -6,8 +6,9 @@ code with host/ (STYLE.md).
 
 Time and stepping (sans-I/O)
 ----------------------------
-The world is stepped by the times it is given: ``advance_to(t_s)`` steps (``PhysicsParams.timestep_s``, 1 ms by
-default) until it has a step at or after ``t_s``. ``t_s`` is run time, seconds since link time 0 (tripod A's clock
+The world is stepped by the times it is given: ``advance_to(t_s)`` steps (one step = one control period,
+``PhysicsParams.control_period_s``, 1 ms, of MuJoCo steps of ``timestep_s``, 0.5 ms) until it has a step at or after
+``t_s``. ``t_s`` is run time, seconds since link time 0 (tripod A's clock
 touchdown, as robot.py); before it the gait ran ``warmup_s`` (whole cycles) from a standing start. Queries at a past
 instant are answered from a bounded ring of the last ``RING_SECONDS`` of steps (linear interpolation between the two steps
 around it); nothing grows with the length of a run.
@@ -145,7 +146,10 @@ class MujocoRobot:
         self._leg_of_geom = {name(m, mujoco.mjtObj.mjOBJ_GEOM, f"toe{i}"): i for i in range(NUM_LEGS)}
         self.clock = BuehlerClock(robot)
         self.spread = LegSpread.draw(physics)
-        self.gauge = GaugeChain(physics, self.spread, seed)
+        # MuJoCo steps per recorded step (params.control_period_s); h is the recorded step
+        self._substeps = max(1, round(physics.control_period_s / physics.timestep_s))
+        self.h = self._substeps * physics.timestep_s
+        self.gauge = GaugeChain(physics, self.spread, seed, self.h)
         self.encoders = HipEncoders(physics, self.spread)
         p = physics
         self._kp, self._kd = p.hip_kp_nm_per_rad, p.hip_kd_nms_per_rad
@@ -154,9 +158,8 @@ class MujocoRobot:
         self._v = p.supply_v
         self._tau_max = p.hip_torque_limit_nm
         self._latency = p.encoder_latency_s
-        self.h = p.timestep_s
         # --- rings (module docstring) ---
-        r = self._ring = max(RING_STEPS, math.ceil(RING_SECONDS / physics.timestep_s - 1e-9))
+        r = self._ring = max(RING_STEPS, math.ceil(RING_SECONDS / self.h - 1e-9))
         self._n = 0  # steps recorded
         self._last_t = -math.inf  # run time of the newest recorded step
         self._ctrl = [0.0] * NUM_LEGS
@@ -207,8 +210,9 @@ class MujocoRobot:
         return self._last_t
 
     def step(self) -> None:
-        """One ``mj_step`` with the motor model, its truth recorded under the step's start time. Scalar Python on
-        six legs: at 1 kHz, numpy's per-call cost on 6-element arrays would be most of the step."""
+        """One control period: the motor model, one ``mj_step`` whose truth is recorded under the period's start
+        time, then the period's remaining MuJoCo steps with the torque held. Scalar Python on six legs: at 1 kHz,
+        numpy's per-call cost on 6-element arrays would be most of the step."""
         m, d = self.model, self.data
         t = self.t0_s + d.time
         q, v = d.qpos.tolist(), d.qvel.tolist()
@@ -245,6 +249,8 @@ class MujocoRobot:
         self._sites[i] = d.site_xpos[self._sites_idx]
         self._com[i] = d.subtree_com[self._torso]
         self._force[i] = d.sensordata.reshape(NUM_LEGS, 3)  # the toe's force on the ground: negated when read
+        for _ in range(self._substeps - 1):  # the rest of the control period, torque held
+            mujoco.mj_step(m, d)
         self._n += 1
         self._last_t = t
         if self._cm_done is None:

@@ -50,7 +50,8 @@ def test_the_gauge_reads_the_load_and_the_swing_reads_almost_nothing(walk):
 
 
 def test_contact_sensor_force_equals_mj_contact_force_and_truth_is_pre_step():
-    world = MujocoRobot(WALK, FAST, seed=0)
+    # one MuJoCo step per recorded step, so the data after step() hold that step's contacts
+    world = MujocoRobot(WALK, dataclasses.replace(FAST, control_period_s=FAST.timestep_s), seed=0)
     world.advance_to(0.3)
     m, d = world.model, world.data
     q_before = d.qpos.copy()

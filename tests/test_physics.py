@@ -117,14 +117,15 @@ def test_queries_older_than_the_ring_are_refused_and_the_sampler_speaks_nanoseco
 
 
 def test_gaits_for_the_seed_speeds_and_a_jog_with_an_aerial_phase():
-    assert for_speed(0.2).cycle_time_s == pytest.approx(0.935, rel=0.01)
+    assert for_speed(0.2).cycle_time_s == pytest.approx(1.06, rel=0.01)
     jog = simulate(gait("jog"), FAST, duration_s=2.1, sample_hz=500.0)
-    assert jog.aerial_fraction > 0.05 and jog.speed_mps > 0.4
+    assert jog.aerial_fraction > 0.01 and jog.speed_mps > 0.4  # the rolling C-leg flies less than a point toe
     assert abs(jog.ground_force_n[:, 2].mean() / WEIGHT_N - 1.0) < 0.05
 
 
 def test_terrains_build_and_a_walk_on_a_slope_climbs():
-    up = simulate(WALK, dataclasses.replace(FAST, terrain="tilted", slope_rad=0.05), duration_s=2.0, sample_hz=100.0)
+    up = simulate(WALK, dataclasses.replace(FAST, terrain="tilted", slope_rad=0.05), duration_s=2 * WALK.cycle_time_s,
+                  sample_hz=100.0)  # whole cycles: the body's bob is at the same phase at both ends
     climbed = up.truth.com_m[-1, 2] - up.truth.com_m[0, 2]
     ran = up.truth.com_m[-1, 0] - up.truth.com_m[0, 0]
     assert ran > 0.2 and climbed == pytest.approx(ran * math.tan(0.05), abs=0.004)  # uphill along +x
@@ -140,7 +141,7 @@ def test_the_ground_holds_a_toe_within_a_millimetre_and_a_stance_does_not_chatte
     world = MujocoRobot(gait(name), FAST, seed=0)
     world.advance_to(4.0)
     s = world.contact_summary()
-    assert s["stances"] >= 18  # 4 s: four or more whole cycles of six legs
+    assert s["stances"] >= 12  # 4 s: three or more whole cycles of six legs
     assert s["penetration_mm_median"] <= 1.0 and s["penetration_mm_max"] <= 3.0
     assert s["contact_breaks_per_stance_max"] <= 1 and s["contact_breaks_per_stance"] <= 0.5
     assert s["slip_mm_per_stance"] > 0.0 and 0.0 < s["friction_limit_pct"] < 100.0
@@ -158,8 +159,9 @@ def test_mujocos_default_contact_chatters_and_sinks_the_jog():
 
 
 def test_slip_is_the_material_point_not_the_rolling_centre():
-    """At high friction with MuJoCo's no-slip pass the toes roll: the sphere centre travels about r x the shin's
-    turn in a stance (~8 mm) while the material contact point slips a few millimetres at most."""
+    """At high friction with MuJoCo's no-slip pass the C-leg rolls: its arc's centre travels about R x the leg's
+    turn in a stance (0.095 m x 0.7 rad = 66 mm) while the material contact point slips a few millimetres (landing);
+    at the seed's mu 0.5 the landing toes slide at the friction limit."""
     grip = dataclasses.replace(FAST, friction=3.0, noslip_iterations=5)
     world = MujocoRobot(WALK, grip, seed=0)
     world.advance_to(4.0)
@@ -167,5 +169,7 @@ def test_slip_is_the_material_point_not_the_rolling_centre():
     slippery = MujocoRobot(WALK, FAST, seed=0)
     slippery.advance_to(4.0)
     sliding = slippery.contact_summary()
-    assert rolling["slip_mm_per_stance"] < 5.0 < 10.0 < sliding["slip_mm_per_stance"]
-    assert rolling["friction_limit_pct"] < 5.0 < sliding["friction_limit_pct"]
+    rolled_mm = 1e3 * FAST.foot_radius_m * WALK.sweep_rad
+    assert rolling["slip_mm_per_stance"] < 0.15 * rolled_mm
+    assert sliding["slip_mm_per_stance"] > 1.5 * rolling["slip_mm_per_stance"]
+    assert rolling["friction_limit_pct"] < sliding["friction_limit_pct"]

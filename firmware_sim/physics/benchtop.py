@@ -78,6 +78,8 @@ def run_mujoco_benchtop(robot: RobotParams = RobotParams(), physics: PhysicsPara
     data = mujoco.MjData(model)
     name = mujoco.mj_name2id
     knee_q = [int(model.jnt_qposadr[name(model, mujoco.mjtObj.mjOBJ_JOINT, f"knee{i}")]) for i in range(NUM_LEGS)]
+    clamp_q = ([int(model.jnt_qposadr[name(model, mujoco.mjtObj.mjOBJ_JOINT, f"clamp{i}")]) for i in range(NUM_LEGS)]
+               if physics.seed_leg else None)
     shin = [name(model, mujoco.mjtObj.mjOBJ_BODY, f"shin{i}") for i in range(NUM_LEGS)]
     toe = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"toe{i}") for i in range(NUM_LEGS)]
     hip = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"hip{i}") for i in range(NUM_LEGS)]
@@ -113,7 +115,8 @@ def run_mujoco_benchtop(robot: RobotParams = RobotParams(), physics: PhysicsPara
                     force[0], force[2] = plan[k]
                     mujoco.mj_applyFT(model, data, force, torque, data.site_xpos[toe[leg]], shin[leg],
                                       data.qfrc_applied)
-            strain = gauge.step([float(data.qpos[j]) for j in knee_q])
+            strain = gauge.step([float(data.qpos[j]) for j in knee_q],
+                                None if clamp_q is None else [float(data.qpos[j]) for j in clamp_q])
             mujoco.mj_step(model, data)
         mujoco.mj_kinematics(model, data)
         for leg in legs:

@@ -14,10 +14,10 @@ from firmware_sim.robot import RobotParams
 # name -> (cycle time s, duty factor, sweep rad, leg offset rad, measured speed m/s)
 GAITS = {
     # LegNet seed Table 2's slow walk (0.2 m/s): mujoco-rhex.md's 1.0 s walk at 0.935 s
-    "walk_0.2": (0.935, 0.6226, 0.698, 0.0, 0.2),
+    "walk_0.2": (1.06, 0.6226, 0.698, 0.0, 0.2),
     # the seed's fast walk (0.45 m/s): mujoco-rhex.md's 0.45 s setting at 0.44 s (a faster clock
     # alone does not walk faster) with the sweep widened to 0.85 rad
-    "walk_0.45": (0.44, 0.6, 0.85, -0.1, 0.45),
+    "walk_0.45": (0.46, 0.6, 0.85, -0.1, 0.45),
     # a jog with an aerial phase (mujoco-rhex.md 0.35 / 0.45 / 0.8 / 0): ~0.67 m/s
     "jog": (0.35, 0.45, 0.8, 0.0, 0.67),
     # the stance-threshold calibration walk: a gait used by no evaluation (different clock and seed)

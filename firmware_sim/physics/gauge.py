@@ -43,22 +43,40 @@ class LegSpread(NamedTuple):
     adc_gain: np.ndarray  # multiplies what the front end passes to the ADC
     adc_offset_ue: np.ndarray  # added at the ADC input, in nominal microstrain
     hip_zero_rad: np.ndarray  # encoder index error
+    thermal_ue_per_c: np.ndarray  # the gauge's thermal output (seed leg; zero on the ideal leg)
 
     @classmethod
     def draw(cls, physics: PhysicsParams) -> LegSpread:
+        """The build as the bench meets it (the legs as first mounted, at the reference temperature)."""
         rng = np.random.default_rng([physics.build_seed, 0x5EED])
-        return cls(1.0 + physics.gauge_gain_spread * rng.standard_normal(NUM_LEGS),
-                   1.0 + physics.adc_gain_spread * rng.standard_normal(NUM_LEGS),
-                   physics.adc_offset_spread_ue * rng.standard_normal(NUM_LEGS),
-                   physics.hip_zero_error_rad_rms * rng.standard_normal(NUM_LEGS))
+        spread = (1.0 + physics.gauge_gain_spread * rng.standard_normal(NUM_LEGS),
+                  1.0 + physics.adc_gain_spread * rng.standard_normal(NUM_LEGS),
+                  physics.adc_offset_spread_ue * rng.standard_normal(NUM_LEGS),
+                  physics.hip_zero_error_rad_rms * rng.standard_normal(NUM_LEGS))
+        thermal = np.random.default_rng([physics.build_seed, 0x7E3]).standard_normal(NUM_LEGS)
+        return cls(*spread, physics.gauge_thermal_ue_per_c_rms * thermal if physics.seed_leg else np.zeros(NUM_LEGS))
+
+    def remounted(self, physics: PhysicsParams) -> LegSpread:
+        """The legs after the remount between bench and walk (seed leg): the clamp's preload moves each gauge's zero
+        (``remount_offset_ue_rms``) and gain (``remount_gain_rms``). The ideal leg is unchanged."""
+        if not physics.seed_leg:
+            return self
+        rng = np.random.default_rng([physics.build_seed, 0x4E3])
+        gain = 1.0 + physics.remount_gain_rms * rng.standard_normal(NUM_LEGS)
+        offset = physics.remount_offset_ue_rms * rng.standard_normal(NUM_LEGS)
+        return self._replace(gauge_gain=self.gauge_gain * gain, adc_offset_ue=self.adc_offset_ue + self.adc_gain * offset)
 
 
 class GaugeChain:
     """Knee angles, one step at a time -> the six chains' outputs (nominal microstrain at the ADC input). Scalar
     Python: it runs once per world step (1 kHz) on six numbers."""
 
-    def __init__(self, physics: PhysicsParams, spread: LegSpread, seed: int, step_s: float | None = None) -> None:
+    def __init__(self, physics: PhysicsParams, spread: LegSpread, seed: int, step_s: float | None = None,
+                 warming: bool = False) -> None:
         self.k = physics.knee_stiffness_nm_per_rad
+        # the gauge's section (seed leg): its moment mixes the knee's and the clamp's elastic moments
+        self.u = physics.gauge_position_from_knee if physics.seed_leg else 0.0
+        self.k_clamp = physics.clamp_stiffness_nm_per_rad
         self.c = physics.strain_per_moment_ue_per_nm
         self.a = physics.strain_nonlinearity_per_nm
         self.beta = physics.strain_creep_fraction
@@ -68,22 +86,30 @@ class GaugeChain:
         self.offset = spread.adc_offset_ue.tolist()
         step_s = physics.timestep_s if step_s is None else step_s  # the interval between step() calls
         self._alpha = 1.0 - math.exp(-step_s / physics.strain_creep_time_s)  # first-order lag per step
+        # temperature (``warming``: the walking robot; the bench stays at the reference): the leg warms by
+        # rise (1 - exp(-t / tau)) from the first step; the zero moves by the gauge's thermal output times that
+        self._thermal = (spread.thermal_ue_per_c * spread.adc_gain).tolist() if warming else None
+        self._rise = physics.leg_temperature_rise_c
+        self._warm_decay = math.exp(-step_s / physics.leg_temperature_time_s)
+        self._cold = 1.0  # exp(-t / tau) at the current step
         self._lag: list[float] | None = None
         self._seed = seed
         self._step = 0
         self._noise: list = []
 
-    def moment_nm(self, knee_angle_rad):
-        """Elastic moment of the knee spring (N m; positive when the toe is pushed up towards the hip)."""
-        return -self.k * np.asarray(knee_angle_rad, dtype=float)
+    def moment_nm(self, knee_angle_rad, clamp_angle_rad=0.0):
+        """Bending moment at the gauge's section (N m; positive when the toe is pushed up towards the hip): the knee
+        spring's elastic moment on the ideal leg, (1 - u) M_knee + u M_hip on the seed leg."""
+        knee = -self.k * np.asarray(knee_angle_rad, dtype=float)
+        return (1.0 - self.u) * knee - self.u * self.k_clamp * np.asarray(clamp_angle_rad, dtype=float)
 
     def static_strain_ue(self, moment_nm):
         """The gauge's reading of a moment held long enough for the creep to settle, before spread and noise."""
         m = np.asarray(moment_nm, dtype=float)
         return self.c * m * (1.0 + self.a * m)
 
-    def step(self, knee_angle_rad: list[float]) -> list[float]:
-        """The six outputs of the next step, from its six knee angles (rad)."""
+    def step(self, knee_angle_rad: list[float], clamp_angle_rad: list[float] | None = None) -> list[float]:
+        """The six outputs of the next step, from its six knee angles and (seed leg) clamp torsion angles (rad)."""
         k = self._step
         r = k % NOISE_BLOCK_STEPS
         if r == 0:  # noise in fixed blocks of steps: the stream does not depend on how it is queried
@@ -92,7 +118,11 @@ class GaugeChain:
         self._step = k + 1
         noise = self._noise[r]
         kk, c, a, beta, alpha = self.k, self.c, self.a, self.beta, self._alpha
-        moments = [-kk * phi for phi in knee_angle_rad]
+        if clamp_angle_rad is None or not self.u:
+            moments = [-kk * phi for phi in knee_angle_rad]
+        else:  # the bending moment at the gauge's section: (1 - u) M_knee + u M_hip
+            u, kc = self.u, self.k_clamp
+            moments = [-(1.0 - u) * kk * phi - u * kc * psi for phi, psi in zip(knee_angle_rad, clamp_angle_rad)]
         lag = self._lag
         if lag is None:
             lag = self._lag = list(moments)  # start settled
@@ -102,6 +132,10 @@ class GaugeChain:
             lag[i] += alpha * (m - lag[i])
             mg = m + beta * (lag[i] - m)
             out.append(self.gain[i] * (c * mg * (1.0 + a * mg)) + self.noise_gain[i] * noise[i] + self.offset[i])
+        if self._thermal is not None:
+            warm = self._rise * (1.0 - self._cold)
+            self._cold *= self._warm_decay
+            out = [v + th * warm for v, th in zip(out, self._thermal)]
         return out
 
 

@@ -64,6 +64,15 @@ def bump_heights(physics: PhysicsParams) -> np.ndarray:
     return z
 
 
+def hip_errors_m(physics: PhysicsParams) -> np.ndarray:
+    """(6, 3) assembly errors of the hips (m, body frame) of this build (``build_seed``); zero on the ideal leg.
+    The MJCF places the hips here; the host is given the nominal RobotParams.hip_positions_m."""
+    if not physics.seed_leg:
+        return np.zeros((NUM_LEGS, 3))
+    rng = np.random.default_rng([physics.build_seed, 0x41B])
+    return physics.hip_position_error_m_rms * rng.standard_normal((NUM_LEGS, 3))
+
+
 def _f(*values: float) -> str:
     return " ".join(f"{v:.9g}" for v in values)
 
@@ -99,10 +108,22 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
     if bench:
         ground, assets = "", ""
     legs = []
+    seed = p.seed_leg
+    foot_r = p.foot_radius_m
+    # the foot: the toe sphere (ideal), or the C-leg's arc of radius foot_r whose lowest point at rest is the toe
+    # sphere's (its centre foot_r - toe_radius_m above the toe, towards the hip): a massless collider
+    foot_from_knee = (toe_from_knee[0], 0.0, toe_from_knee[2] + (foot_r - p.toe_radius_m))
+    errors = hip_errors_m(p)
     for i, hip in enumerate(robot.hip_positions_m):
+        pos = np.asarray(hip, dtype=float) + errors[i]
+        # the clamp's torsion: a second hinge of the same body about the same axis, in series with the motor's
+        # (whose armature is the motor's inertia): the leg turns by hip + clamp
+        clamp = (f'<joint name="clamp{i}" type="hinge" axis="0 1 0" stiffness="{_f(p.clamp_stiffness_nm_per_rad)}" '
+                 f'damping="{_f(p.clamp_damping_nms_per_rad)}" springref="0"/>') if seed else ""
         legs.append(f"""
-      <body name="hip{i}" pos="{_f(*hip)}">
+      <body name="hip{i}" pos="{_f(*pos)}">
         {"" if bench else f'<joint name="hip{i}" type="hinge" axis="0 1 0" armature="{_f(p.hip_armature_kg_m2)}"/>'}
+        {clamp}
         <site name="hip{i}" pos="0 0 0" size="0.005"/>
         <geom name="upper{i}" type="capsule" fromto="0 0 0 {_f(-kb, 0, -kd)}" size="0.006" mass="{_f(upper_mass)}"
               contype="0" conaffinity="0"/>
@@ -111,9 +132,12 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
                  damping="{_f(p.knee_damping_nms_per_rad)}" springref="0" limited="true" range="-0.7 {_f(KNEE_EXTENSION_STOP_RAD)}"/>
           <geom name="lower{i}" type="capsule" fromto="0 0 0 {_f(*toe_from_knee)}" size="0.006"
                 mass="{_f(lower_mass)}" contype="0" conaffinity="0"/>
-          <geom name="toe{i}" type="sphere" pos="{_f(*toe_from_knee)}" size="{_f(p.toe_radius_m)}" mass="{_f(toe_mass)}"
+          <geom name="toemass{i}" type="sphere" pos="{_f(*toe_from_knee)}" size="{_f(p.toe_radius_m)}" mass="{_f(toe_mass)}"
+                contype="0" conaffinity="0"/>
+          <geom name="toe{i}" type="sphere" pos="{_f(*foot_from_knee)}" size="{_f(foot_r)}" mass="0"
                 contype="1" conaffinity="0" condim="3" friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>
           <site name="toe{i}" pos="{_f(*toe_from_knee)}" size="0.004"/>
+          <site name="foot{i}" pos="{_f(*foot_from_knee)}" size="0.004"/>
         </body>
       </body>""")
     actuators = "" if bench else "\n".join(f'    <motor name="hip{i}" joint="hip{i}" gear="1"/>' for i in range(NUM_LEGS))

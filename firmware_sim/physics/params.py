@@ -28,7 +28,36 @@ class PhysicsParams:
     # --- body (rhex.md: SimSect J about lateral, forward, vertical = 0.0992, 0.0292, 0.117; REP-103 order here) ---
     body_inertia_kg_m2: tuple[float, float, float] = (0.0292, 0.0992, 0.117)
     body_size_m: tuple[float, float, float] = (0.40, 0.20, 0.10)  # rhex.md box 0.2 x 0.4 x 0.1 (x forward here)
-    # --- compliant 1-DOF leg (mujoco-rhex.md, "C-leg split at mid-arc") ---
+    # --- the leg (docs/estimation.md "The seed's leg"): "seed" (default) adds to the compliant knee below a torsional
+    # compliance at the hip clamp (the seed's "torsional and radial compliance", section 3), the C-leg's rolling arc,
+    # gauge temperature drift, a remount between bench and walk and hip assembly errors; "ideal" is the 1-DOF knee
+    # leg with a toe sphere and none of these (the world before them, for side-by-side figures) ---
+    leg: str = "seed"
+    # torsion of the leg in its clamp about the hip axis, in series with the motor (the motor's inertia is
+    # hip_armature_kg_m2). No figure is published for the 4-bar leg's clamp; SimSect's hip springs (rhex.md, lateral
+    # 300 / 400 N m/rad) are the only published hip-spring figures for RHex and set the order
+    clamp_stiffness_nm_per_rad: float = 300.0
+    clamp_damping_nms_per_rad: float = 0.3  # damping ratio ~0.3 with the leg's ~1e-3 kg m^2 about the hip
+    # the C-leg's outer arc near the toe: the semicircle from hip to toe (radius rest length / 2, mujoco-rhex.md's
+    # C-leg) plus the tread (toe_radius_m): the ground contact rolls along it as the leg turns, 0.095 m x the turn
+    toe_roll_radius_m: float = 0.095
+    hip_position_error_m_rms: float = 0.001  # per axis, per hip (assembly; drawn with build_seed); the host is nominal
+    # remount between bench and walk: the clamp preload moves the gauge's zero and gain (no published figure for the
+    # seed's legs: 10 ue is under half a 6-bit ADC count, 24 ue)
+    remount_offset_ue_rms: float = 10.0
+    remount_gain_rms: float = 0.01
+    # temperature: a foil gauge's thermal output on a mismatched substrate, a few ue per deg C (gauge makers' thermal
+    # output curves; 2 ue/C rms per leg), the leg warming by leg_temperature_rise_c towards its running temperature
+    # with leg_temperature_time_s from the world's start (motor heat; the bench is at the reference temperature)
+    # where the gauge sits (seed section 2: "on the inside face near the hinge"): this fraction of the way from the
+    # knee hinge towards the hip along the upper member. The member's bending moment there is the toe force's moment
+    # about that section, (1 - u) M_knee + u M_hip (linear in the section's position), so the reading depends on the
+    # direction of the load, not only on the knee's deflection
+    gauge_position_from_knee: float = 0.15
+    gauge_thermal_ue_per_c_rms: float = 2.0
+    leg_temperature_rise_c: float = 10.0
+    leg_temperature_time_s: float = 600.0
+    # --- compliant knee (mujoco-rhex.md, "C-leg split at mid-arc") ---
     # The rigid upper arc ends at a spring hinge ("knee") knee_back_m behind and knee_down_m below the hip; a rigid
     # lower link carries the toe at rest length below the hip. The toe moves on a circle about the knee: one degree
     # of freedom that couples l and delta (seed Fig. 4), d(delta)/dl about +5.7 rad/m.
@@ -93,6 +122,16 @@ class PhysicsParams:
         "timestep_s": (1e-4, 0.005),
         "warmup_s": (0.0, 60.0),
         "control_period_s": (1e-4, 0.01),
+        "clamp_stiffness_nm_per_rad": (1.0, 1e5),
+        "clamp_damping_nms_per_rad": (0.0, 100.0),
+        "toe_roll_radius_m": (0.001, 0.2),
+        "hip_position_error_m_rms": (0.0, 0.01),
+        "remount_offset_ue_rms": (0.0, 1000.0),
+        "remount_gain_rms": (0.0, 0.5),
+        "gauge_position_from_knee": (0.0, 1.0),
+        "gauge_thermal_ue_per_c_rms": (0.0, 100.0),
+        "leg_temperature_rise_c": (0.0, 100.0),
+        "leg_temperature_time_s": (1.0, 1e5),
         "knee_back_m": (-0.2, 0.2),
         "knee_down_m": (0.01, 0.2),
         "knee_stiffness_nm_per_rad": (0.5, 1000.0),
@@ -129,7 +168,7 @@ class PhysicsParams:
         "bump_density_per_m2": (0.0, 1000.0),
         "terrain_seed": (0, 2**63 - 1),
     }
-    CHOICES = {"cone": ("pyramidal", "elliptic"), "terrain": TERRAINS, "integrator": ("discrete", "implicitfast", "euler")}
+    CHOICES = {"leg": ("seed", "ideal"), "cone": ("pyramidal", "elliptic"), "terrain": TERRAINS, "integrator": ("discrete", "implicitfast", "euler")}
 
     def __post_init__(self) -> None:
         for name in ("body_inertia_kg_m2", "body_size_m", "contact_solimp"):
@@ -154,9 +193,21 @@ class PhysicsParams:
             if len(v) != 3 or not all(math.isfinite(c) and c > 0.0 for c in v):
                 raise ValueError(f"PhysicsParams.{name} = {v!r} must be three positive numbers")
         d0, dw, width = self.contact_solimp if len(self.contact_solimp) == 3 else (math.nan,) * 3
+        if self.seed_leg and self.toe_roll_radius_m < self.toe_radius_m:
+            raise ValueError(f"PhysicsParams.toe_roll_radius_m = {self.toe_roll_radius_m!r} must be at least "
+                             f"toe_radius_m = {self.toe_radius_m!r}")
         if not (0.0001 <= d0 <= dw <= 0.9999 and 1e-5 <= width <= 0.05):
             raise ValueError(f"PhysicsParams.contact_solimp = {self.contact_solimp!r} must be (d0, d_width, width) with "
                              "0.0001 <= d0 <= d_width <= 0.9999 and width in [1e-05, 0.05] m")
+
+    @property
+    def seed_leg(self) -> bool:
+        return self.leg == "seed"
+
+    @property
+    def foot_radius_m(self) -> float:
+        """Radius of the surface that meets the ground: the C-leg's arc (seed leg) or the toe sphere (ideal)."""
+        return max(self.toe_roll_radius_m, self.toe_radius_m) if self.seed_leg else self.toe_radius_m
 
     @property
     def radial_stiffness_n_per_m(self) -> float:

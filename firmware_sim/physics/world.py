@@ -142,14 +142,18 @@ class MujocoRobot:
         self._knee_q = np.array([m.jnt_qposadr[name(m, joint, f"knee{i}")] for i in range(NUM_LEGS)])
         self._hip_site = np.array([name(m, mujoco.mjtObj.mjOBJ_SITE, f"hip{i}") for i in range(NUM_LEGS)])
         self._toe_site = np.array([name(m, mujoco.mjtObj.mjOBJ_SITE, f"toe{i}") for i in range(NUM_LEGS)])
+        self._foot_site = np.array([name(m, mujoco.mjtObj.mjOBJ_SITE, f"foot{i}") for i in range(NUM_LEGS)])
+        # the leg's turn beyond the hip joint: the clamp's torsion (seed leg) and the knee
+        self._bend_q = [self._knee_q] + ([np.array([m.jnt_qposadr[name(m, joint, f"clamp{i}")]
+                                                   for i in range(NUM_LEGS)])] if physics.seed_leg else [])
         self._torso = name(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
         self._leg_of_geom = {name(m, mujoco.mjtObj.mjOBJ_GEOM, f"toe{i}"): i for i in range(NUM_LEGS)}
         self.clock = BuehlerClock(robot)
-        self.spread = LegSpread.draw(physics)
+        self.spread = LegSpread.draw(physics).remounted(physics)  # the bench calibrated the legs as first mounted
         # MuJoCo steps per recorded step (params.control_period_s); h is the recorded step
         self._substeps = max(1, round(physics.control_period_s / physics.timestep_s))
         self.h = self._substeps * physics.timestep_s
-        self.gauge = GaugeChain(physics, self.spread, seed, self.h)
+        self.gauge = GaugeChain(physics, self.spread, seed, self.h, warming=True)
         self.encoders = HipEncoders(physics, self.spread)
         p = physics
         self._kp, self._kd = p.hip_kp_nm_per_rad, p.hip_kd_nms_per_rad
@@ -164,6 +168,7 @@ class MujocoRobot:
         self._last_t = -math.inf  # run time of the newest recorded step
         self._ctrl = [0.0] * NUM_LEGS
         self._hip_ql, self._hip_vl, self._knee_ql = self._hip_q.tolist(), self._hip_v.tolist(), self._knee_q.tolist()
+        self._clamp_ql = self._bend_q[1].tolist() if len(self._bend_q) > 1 else None
         self._t = np.zeros(r)
         self._qpos = np.zeros((r, m.nq))
         self._vel = np.zeros((r, 3))
@@ -171,13 +176,13 @@ class MujocoRobot:
         self._strain = np.zeros((r, NUM_LEGS))
         self._strain_rows: list = [None] * r  # the same rows as plain lists, for the per-sample path
         self._t_list = [0.0] * r
-        self._sites = np.zeros((r, 2 * NUM_LEGS, 3))
+        self._sites = np.zeros((r, 3 * NUM_LEGS, 3))  # hips, toes, feet (the rolling arcs' centres)
         self._com = np.zeros((r, 3))
         self._force = np.zeros((r, NUM_LEGS, 3))
-        self._sites_idx = np.r_[self._hip_site, self._toe_site]
+        self._sites_idx = np.r_[self._hip_site, self._toe_site, self._foot_site]
         heights = bump_heights(physics) if physics.terrain == "bumps" else None
         self.contacts = ContactMonitor(
-            self.clock, physics.toe_radius_m, physics.friction, ground_normal(physics.terrain, physics.slope_rad),
+            self.clock, physics.foot_radius_m, physics.friction, ground_normal(physics.terrain, physics.slope_rad),
             None if heights is None else (lambda x, y: ground_height_m(physics, x, y, heights)))
         self._cm_done = None  # first step not yet fed to the contact monitor (None: run time 0 not reached)
         self._cm_block = r // 2
@@ -193,8 +198,8 @@ class MujocoRobot:
         d.qpos[0:3] = (0.0, 0.0, 0.0)
         d.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
         mujoco.mj_kinematics(m, d)
-        lowest = float(d.site_xpos[self._toe_site, 2].min())
-        d.qpos[2] = -lowest + self.physics.toe_radius_m + 0.002
+        lowest = float(d.site_xpos[self._foot_site, 2].min())
+        d.qpos[2] = -lowest + self.physics.foot_radius_m + 0.002
         mujoco.mj_forward(m, d)
         while self.time_s < -0.5 * self.h:
             self.step()
@@ -238,7 +243,7 @@ class MujocoRobot:
         self._t[i] = t
         self._qpos[i] = d.qpos
         self._vel[i] = d.qvel[0:3]
-        strain = self.gauge.step([q[j] for j in self._knee_ql])
+        strain = self.gauge.step([q[j] for j in self._knee_ql], [q[j] for j in self._clamp_ql] if self._clamp_ql else None)
         self._strain[i] = strain
         self._strain_rows[i] = strain
         self._t_list[i] = t
@@ -266,15 +271,17 @@ class MujocoRobot:
         if k.size == 0:
             return
         i, j = k % self._ring, (k + 1) % self._ring
-        self.contacts.feed(self._t[i], self._sites[i, NUM_LEGS:], -self._force[i], self._shin_rotations(i),
-                           self._sites[j, NUM_LEGS:], self._shin_rotations(j))
+        feet = slice(2 * NUM_LEGS, 3 * NUM_LEGS)
+        self.contacts.feed(self._t[i], self._sites[i, feet], -self._force[i], self._shin_rotations(i),
+                           self._sites[j, feet], self._shin_rotations(j))
         self._cm_done = self._n - 1
 
     def _shin_rotations(self, i: np.ndarray) -> np.ndarray:
-        """(B, 6, 3, 3) world rotations of the shins (the toe's body) at ring rows ``i``: R_body Ry(hip + knee)."""
+        """(B, 6, 3, 3) world rotations of the shins (the toe's body) at ring rows ``i``: R_body Ry(hip + clamp +
+        knee)."""
         q = self._qpos[i]
         rot = quat_to_matrices(q[:, 3:7])
-        a = q[:, self._hip_q] + q[:, self._knee_q]
+        a = q[:, self._hip_q] + sum(q[:, b] for b in self._bend_q)
         c, s = np.cos(a), np.sin(a)
         ry = np.zeros(a.shape + (3, 3))
         ry[..., 0, 0] = c
@@ -344,7 +351,7 @@ class MujocoRobot:
         quat = lerp(self._qpos[:, 3:7])
         quat /= np.linalg.norm(quat, axis=1, keepdims=True)
         rot = quat_to_matrices(quat)
-        hips_w, toes_w = sites[:, :NUM_LEGS], sites[:, NUM_LEGS:]
+        hips_w, toes_w = sites[:, :NUM_LEGS], sites[:, NUM_LEGS:2 * NUM_LEGS]
         v_body = np.einsum("nji,nkj->nki", rot, toes_w - hips_w)  # R^T (toe - hip), per leg
         theta = lerp(self._qpos[:, self._hip_q])
         alpha = np.arctan2(-v_body[..., 0], -v_body[..., 2])  # toe direction u(alpha) = (-sin, 0, -cos)

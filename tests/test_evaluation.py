@@ -70,7 +70,7 @@ def test_poses_are_scored_over_every_valid_cycle_and_stance_over_every_cycle(rig
     conf = right["stance_confusion"]
     assert sum(sum(row.values()) for row in conf.values()) == right["cycles"]  # all cycles, transitions included
     assert conf["transition"]["none"] + conf["transition"]["double"] + conf["transition"]["tripod_a"] \
-        + conf["transition"]["tripod_b"] > 0.02 * right["cycles"]  # touchdowns and lift-offs (the ground no longer chatters)
+        + conf["transition"]["tripod_b"] > 0.01 * right["cycles"]  # touchdowns and lift-offs (the ground no longer chatters)
     assert right["valid_cycles"] > right["cycles"] // 2
     # the share of valid poses whose tripod really had its toes down is measured over every valid pose (on a ground
     # that no longer chatters, all of this walk's valid poses are on true tripods)

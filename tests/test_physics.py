@@ -173,3 +173,101 @@ def test_slip_is_the_material_point_not_the_rolling_centre():
     assert rolling["slip_mm_per_stance"] < 0.15 * rolled_mm
     assert sliding["slip_mm_per_stance"] > 1.5 * rolling["slip_mm_per_stance"]
     assert rolling["friction_limit_pct"] < sliding["friction_limit_pct"]
+
+
+# --- the seed's leg (docs/estimation.md "The seed's leg") ---
+IDEAL = dataclasses.replace(FAST, leg="ideal")
+
+
+def _bench_fit_pct(physics, mu):
+    """Order-2 fit NRMSE (delta, l) in % of leg 0's bench session, filtered at friction coefficient ``mu``."""
+    from firmware_sim.physics.benchtop import MujocoBenchParams, run_mujoco_benchtop
+    from host.sysid import identify_leg
+
+    d = run_mujoco_benchtop(RobotParams(), physics, legs=[0], params=MujocoBenchParams(strokes=24), seed=0)
+    fit = identify_leg(d.strain_ue, d.length_m, d.deflection_rad, d.force_normal_n, d.force_shear_n,
+                       friction_coefficient=mu, orders=(2,), folds=4)
+    return fit.table[0].fit_deflection_pct, fit.table[0].fit_length_pct
+
+
+def test_the_friction_filter_matters_on_the_seed_legs_bench_and_hardly_on_the_ideal_one():
+    """Two compliances read by one gauge: the toe's place for a strain depends on the load's direction, so keeping
+    only the loads inside the friction cone changes the fit; on the 1-DOF leg the locus is a curve either way."""
+    seed_05, seed_5 = (_bench_fit_pct(FAST, mu)[1] for mu in (0.5, 5.0))
+    ideal_05, ideal_5 = (_bench_fit_pct(IDEAL, mu)[1] for mu in (0.5, 5.0))
+    assert seed_05 > 3.0 * ideal_05  # a thickened locus: l is no longer a function of strain
+    assert abs(seed_5 / seed_05 - 1.0) > 0.2 > 2 * abs(ideal_5 / ideal_05 - 1.0)  # ... and the filter changes its fit
+
+
+def test_a_remount_shifts_the_gauges_zero_between_bench_and_walk():
+    from firmware_sim.physics.gauge import LegSpread
+
+    bench = LegSpread.draw(FAST)
+    walk = bench.remounted(FAST)
+    shift = walk.adc_offset_ue - bench.adc_offset_ue
+    assert np.all(shift != 0.0) and 2.0 < np.sqrt(np.mean(shift ** 2)) < 30.0  # ~10 ue rms
+    assert not np.array_equal(walk.gauge_gain, bench.gauge_gain)
+    ideal = LegSpread.draw(IDEAL)
+    assert ideal.remounted(IDEAL) is ideal
+    # the walking robot's unloaded (swing) gauges read the remounted zero, not the bench's: the same walk (the gauge
+    # does not act on the physics) with and without the remount
+    quiet = dataclasses.replace(FAST, gauge_noise_ue_rms=0.0, leg_temperature_rise_c=0.0)
+    same = dataclasses.replace(quiet, remount_offset_ue_rms=0.0, remount_gain_rms=0.0)
+    t = np.arange(0.0, 0.9, 0.001)
+    tr, tr0 = (MujocoRobot(WALK, p, seed=0).truth_at(t) for p in (quiet, same))
+    np.testing.assert_array_equal(tr.leg_length_m, tr0.leg_length_m)
+    swing = ~tr.contact
+    for leg in range(6):
+        moved = np.median((tr.strain_ue - tr0.strain_ue)[swing[:, leg], leg])
+        assert moved == pytest.approx(shift[leg], abs=1.0)
+
+
+def test_rolling_moves_the_contact_point_along_the_c_leg():
+    """Through a stance the ground contact travels along the seed leg's arc (R = 0.095 m) by about R x the leg's
+    turn; on the ideal leg's toe sphere only by r x the turn."""
+    def travel(physics):
+        world = MujocoRobot(WALK, physics, seed=0)
+        m, d = world.model, world.data
+        toe = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "toe2")
+        shin = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "shin2")
+        along = []
+        while world.time_s < 2.0:
+            world.step()
+            for j in range(d.ncon):
+                c = d.contact[j]
+                if toe in (c.geom1, c.geom2):  # the contact point in the shin's frame
+                    along.append(d.xmat[shin].reshape(3, 3).T @ (c.pos - d.xpos[shin]))
+        a = np.array(along)
+        return float(np.ptp(a[:, 0]))
+
+    seed, ideal = travel(FAST), travel(IDEAL)
+    assert seed > 0.5 * FAST.foot_radius_m * WALK.sweep_rad > 5 * ideal
+
+
+def test_a_hip_assembly_error_shows_in_the_pose_the_host_does_not_know():
+    from firmware_sim.physics.model import hip_errors_m
+
+    err = dataclasses.replace(FAST, hip_position_error_m_rms=0.004)
+    e = hip_errors_m(err)
+    assert np.abs(e).max() > 0.002 and not hip_errors_m(IDEAL).any()
+    a, b = (MujocoRobot(WALK, p, seed=0) for p in (dataclasses.replace(FAST, hip_position_error_m_rms=0.0), err))
+    hip = mujoco.mj_name2id(b.model, mujoco.mjtObj.mjOBJ_BODY, "hip0")
+    np.testing.assert_allclose(b.model.body_pos[hip], np.asarray(RobotParams().hip_positions_m[0]) + e[0])
+    t = np.arange(0.0, 0.9, 0.01)
+    ra, rb = a.truth_at(t), b.truth_at(t)
+    # the body stands and walks differently on the displaced hips (the host still computes with the nominal ones)
+    tilt = np.degrees(np.abs(ra.rpy_rad[:, :2].mean(axis=0) - rb.rpy_rad[:, :2].mean(axis=0))).max()
+    assert tilt > 0.3
+
+
+def test_the_warming_leg_moves_the_gauges_zero_and_the_bench_does_not_warm():
+    from firmware_sim.physics.gauge import GaugeChain, LegSpread
+
+    p = dataclasses.replace(FAST, gauge_noise_ue_rms=0.0, leg_temperature_time_s=10.0)
+    spread = LegSpread.draw(p)
+    walk, bench = GaugeChain(p, spread, 0, 0.01, warming=True), GaugeChain(p, spread, 0, 0.01)
+    for _ in range(1000):  # 10 s at rest: one time constant
+        w, b = walk.step([0.0] * 6, [0.0] * 6), bench.step([0.0] * 6, [0.0] * 6)
+    expected = spread.thermal_ue_per_c * spread.adc_gain * p.leg_temperature_rise_c * (1 - math.exp(-1.0))
+    np.testing.assert_allclose(np.subtract(w, b), expected, atol=0.05)
+    assert np.abs(expected).max() > 5.0

@@ -8,6 +8,7 @@ fixed sweep and duty); the speed actually walked is in every truth record and ev
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from firmware_sim.robot import RobotParams
 
@@ -42,3 +43,48 @@ def for_speed(speed_mps: float, base: RobotParams = RobotParams()) -> RobotParam
     tc, duty, sweep, offset, measured = GAITS[name]
     return dataclasses.replace(base, cycle_time_s=tc * measured / speed_mps, duty_factor=duty, sweep_rad=sweep,
                                leg_offset_rad=offset, forward_speed_mps=None)
+
+
+# --- named gaits (`--gait NAME` on run, bench, evaluate, slip --virtual-plate and sweep) ---
+# The SLIP seed's running trials (its section 4): cycle time 0.5 s, sweep 51 deg, leg offset 0, flight time 0.2 s
+# (the fast phase of each tripod: duty factor 1 - 0.2 / 0.5 = 0.6, so both tripods are down for 0.1 s of a cycle),
+# the composite legs (rhex.md: ~3100 N/m radial) and, in 8 of its 14 trials, 11.94 kg in all.
+RUN_CYCLE_TIME_S = 0.5
+RUN_SWEEP_RAD = math.radians(51.0)
+RUN_FLIGHT_TIME_S = 0.2
+RUN_MASS_KG = 11.94
+COMPOSITE_LEG_N_PER_M = 3100.0
+NAMED_GAITS = ("walk-0.2", "walk-0.45", "default", "jog", "run")
+
+
+def named_overrides(name: str, robot: RobotParams, physics) -> dict[str, dict]:
+    """The ``[robot]`` and ``[physics]`` values of named gait ``name`` (NAMED_GAITS) over ``robot`` / ``physics``:
+    the walks and the jog set the clock (GAITS), ``default`` nothing (the configuration's clock), ``run`` the SLIP
+    seed's running settings above. The added mass is the body's (ballast), its inertia scaled with it."""
+    if name not in NAMED_GAITS:
+        raise ValueError(f"unknown gait {name!r}; known: {', '.join(NAMED_GAITS)}")
+    if name == "default":
+        return {}
+    if name == "run":
+        body = RUN_MASS_KG - 6 * physics.leg_mass_kg
+        scale = body / RobotParams().body_mass_kg  # the configured inertia is the nominal 7 kg body's (rhex.md)
+        d = physics.knee_back_m
+        return {"robot": {"cycle_time_s": RUN_CYCLE_TIME_S, "duty_factor": 1.0 - RUN_FLIGHT_TIME_S / RUN_CYCLE_TIME_S,
+                          "sweep_rad": RUN_SWEEP_RAD, "leg_offset_rad": 0.0, "body_mass_kg": body},
+                "physics": {"body_inertia_kg_m2": [v * scale for v in physics.body_inertia_kg_m2],
+                            "knee_stiffness_nm_per_rad": COMPOSITE_LEG_N_PER_M * d * d}}
+    tc, duty, sweep, offset, _ = GAITS[name.replace("-", "_")]
+    return {"robot": {"cycle_time_s": tc, "duty_factor": duty, "sweep_rad": sweep, "leg_offset_rad": offset}}
+
+
+def named(name: str, robot: RobotParams, physics):
+    """(robot, physics) with named gait ``name`` applied (``named_overrides``); the kinematic robot's no-slip speed
+    follows its new clock (``forward_speed_mps`` = None)."""
+    o = named_overrides(name, robot, physics)
+    if not o:
+        return robot, physics
+    p = o.get("physics", {})
+    if "body_inertia_kg_m2" in p:
+        p = {**p, "body_inertia_kg_m2": tuple(p["body_inertia_kg_m2"])}
+    return (dataclasses.replace(robot, forward_speed_mps=None, **o["robot"]),
+            dataclasses.replace(physics, **p) if p else physics)

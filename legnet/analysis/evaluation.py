@@ -209,8 +209,12 @@ def evaluate_run(config: Config, calibration: Calibration, seconds: float, on_ne
     return figures, traces_of(est, truth, r), est, truth
 
 
-def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None) -> list[tuple[str, Config]]:
-    """(name, config) per scenario: the walks at ``speeds`` and, on the MuJoCo robot (or with ``jog``), the jog."""
+def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None,
+              gait: str | None = None) -> list[tuple[str, Config]]:
+    """(name, config) per scenario: the walks at ``speeds`` and, on the MuJoCo robot (or with ``jog``), the jog; with
+    ``gait`` (a named gait already applied to ``config``: `--gait`) that gait alone."""
+    if gait is not None:
+        return [(f"gait {gait}", config)]
     out = []
     mujoco = config.robot.model == "mujoco"
     for v in speeds:
@@ -236,7 +240,7 @@ def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None) -> li
 
 def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float = 20.0, ber: float = 1e-4,
              calibration: Calibration | None = None, seed: int = 0, jog: bool | None = None,
-             on_network=None, on_run=None) -> tuple[dict, dict]:
+             on_network=None, on_run=None, gait: str | None = None) -> tuple[dict, dict]:
     """Every scenario, ``runs`` seeds each, through the whole chain (module docstring). Returns (report, traces).
     ``on_run(figures)`` is called after each run (the CLI's progress)."""
     if runs < 1:
@@ -248,7 +252,7 @@ def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float =
         calibration = virtual_calibration(config, seed=seed)[0]
         cal_source = calibration.source + "; stance: " + (calibration.stance.method if calibration.stance else "-")
     results, traces = [], {}
-    for k, (name, cfg0) in enumerate(scenarios(config, speeds, jog)):
+    for k, (name, cfg0) in enumerate(scenarios(config, speeds, jog, gait)):
         for i in range(runs):
             run_seed = seed + 100 * i + 10 * k + 1  # never the calibration walk's seed + 1000
             cfg = from_dict({"link": {"ber": ber}, "run": {"seed": run_seed, "clock": "virtual"}}, cfg0)

@@ -23,7 +23,30 @@ def config_from_args(args, extra: dict | None = None):
         overrides["robot"] = {"model": args.robot}
     for section, table in (extra or {}).items():
         overrides.setdefault(section, {}).update(table)
-    return load(args.config, overrides)
+    cfg = load(args.config, overrides)
+    if getattr(args, "gait", None) is not None:
+        cfg = with_gait(cfg, args.gait)
+    return cfg
+
+
+GAIT_HELP = ("a named gait over the configuration: walk-0.2, walk-0.45, default (the configured clock), jog, run "
+             "(the SLIP seed's running settings); docs/estimation.md")
+
+
+def with_gait(cfg, name: str):
+    """``cfg`` with named gait ``name`` (firmware_sim/physics/gaits.py NAMED_GAITS) applied to [robot] and [physics]."""
+    import dataclasses
+
+    from firmware_sim.physics.gaits import NAMED_GAITS, named
+
+    if name not in NAMED_GAITS:
+        raise ConfigError(f"--gait {name}: unknown gait; known: {', '.join(NAMED_GAITS)}")
+    try:
+        robot, physics = named(name, cfg.robot, cfg.physics)
+        robot.validate()
+    except ValueError as exc:
+        raise ConfigError(f"--gait {name}: {exc}") from None
+    return dataclasses.replace(cfg, robot=robot, physics=physics)
 
 
 def status_reporter(stream, tty: bool, extra=None, wall_interval_s: float = 0.0):

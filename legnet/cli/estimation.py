@@ -6,6 +6,7 @@ import math
 import sys
 
 from legnet.cli.common import (
+    GAIT_HELP,
     config_from_args,
     load_calibration_file,
 )
@@ -135,12 +136,13 @@ def cmd_evaluate(args) -> int:
     try:
         from legnet.analysis.evaluation import scenarios
 
-        total = len(scenarios(cfg, speeds, jog)) * args.runs
+        total = len(scenarios(cfg, speeds, jog, args.gait)) * args.runs
     except ValueError:
         total = None
     with progress(total, "evaluate", interactive(args.json)) as advance:
         report, traces = evaluate(cfg, speeds, args.runs, args.duration, args.ber if args.ber is not None else 1e-4, cal,
-                                  cfg.run.seed, jog=jog, on_run=lambda f: advance(1, f"evaluate: {f['scenario']} run {f['run']} done"))
+                                  cfg.run.seed, jog=jog, gait=args.gait,
+                                  on_run=lambda f: advance(1, f"evaluate: {f['scenario']} run {f['run']} done"))
     with out:
         if plot_path:
             evaluation_plot(traces, plot_path)
@@ -183,6 +185,7 @@ def register(sub) -> None:
     bench.add_argument("--seed", type=int)
     bench.add_argument("--config", metavar="FILE")
     bench.add_argument("--robot", choices=("kinematic", "mujoco"), help="which robot's leg is on the bench ([robot] model)")
+    bench.add_argument("--gait", metavar="NAME", help=GAIT_HELP + " (its legs: run sets the composite legs)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=cmd_bench, clock=None, ber=None, duration=None, status_interval=None)
 
@@ -208,6 +211,7 @@ def register(sub) -> None:
     ev.add_argument("--config", metavar="FILE")
     ev.add_argument("--json", action="store_true")
     ev.add_argument("--plot", metavar="FILE.png", help="seed Figs. 5 and 7: estimated over true traces")
+    ev.add_argument("--gait", metavar="NAME", help=GAIT_HELP + "; the only scenario (instead of --speeds and the jog)")
     ev.add_argument("--robot", choices=("kinematic", "mujoco"),
                     help="the truth: the kinematic robot (default) or the MuJoCo world, which adds a jog ([robot] model)")
     ev.add_argument("--recording", metavar="FILE.mcap",

@@ -5,6 +5,7 @@ import json
 import sys
 
 from legnet.cli.common import (
+    GAIT_HELP,
     config_from_args,
     load_calibration_file,
     pose_off_reason,
@@ -150,6 +151,7 @@ def register(sub) -> None:
     run.add_argument("--record", metavar="FILE.mcap", help="record every frame and cycle record to an MCAP file")
     run.add_argument("--calibration", metavar="FILE", help="estimator calibration (default: the virtual benchtop's)")
     run.add_argument("--no-pose", action="store_true", help="do not run the pose estimator on the stream")
+    run.add_argument("--gait", metavar="NAME", help=GAIT_HELP)
     run.add_argument("--robot", choices=("kinematic", "mujoco"),
                      help="which robot makes strain and truth: kinematic (default) or the MuJoCo world ([robot] model)")
     run.add_argument("--remote-slave", action="append", metavar="ID=URL",

@@ -6,6 +6,7 @@ import json
 import math
 import sys
 
+from legnet.cli.common import GAIT_HELP
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
@@ -158,6 +159,7 @@ def register(sub) -> None:
     s.add_argument("--virtual-plate", action="store_true",
                    help="run the MuJoCo RHex ([robot] and [physics] of --config) on the virtual force plate and analyse that")
     s.add_argument("--config", metavar="FILE", help="with --virtual-plate: the robot, gait and physics")
+    s.add_argument("--gait", metavar="NAME", help="with --virtual-plate: " + GAIT_HELP)
     s.add_argument("--duration", type=float, default=5.0, metavar="S", help="with --virtual-plate: simulated seconds")
     s.add_argument("--seed", type=int, help="with --virtual-plate: the plate noise's and the world's seed")
     s.add_argument("--plate-csv", metavar="FILE.csv", help="with --virtual-plate: also write the plate record as CSV")
@@ -201,6 +203,29 @@ def _parse_set(text: str) -> tuple[str, object]:
     return key, parsed
 
 
+def _gait_fixed(name: str, fixed: dict, sections: dict, sw) -> dict:
+    """The ``section.key`` values of named gait ``name`` over the sweep's base (``fixed``)."""
+    import dataclasses
+
+    from firmware_sim.physics.gaits import NAMED_GAITS, named_overrides
+    from firmware_sim.physics.params import PhysicsParams
+    from firmware_sim.robot import RobotParams
+
+    if name not in NAMED_GAITS:
+        raise sw.SweepError(f"--gait {name}: unknown gait; known: {', '.join(NAMED_GAITS)}")
+    tables = sw.split_overrides(fixed)
+    try:
+        robot = dataclasses.replace(RobotParams(), **tables.get("robot", {}))
+        physics = dataclasses.replace(PhysicsParams(), **tables.get("physics", {}))
+    except (ValueError, TypeError) as exc:
+        raise sw.SweepError(f"--gait {name}: {exc}") from None
+    out = {}
+    for section, table in named_overrides(name, robot, physics).items():
+        if section in sections:
+            out.update({f"{section}.{k}": v for k, v in table.items()})
+    return out
+
+
 def cmd_sweep(args) -> int:
     from legnet.analysis import sweep as sw
 
@@ -236,6 +261,8 @@ def _sweep(args, sw) -> int:
         for section in sections:
             for k, v in data.get(section, {}).items():
                 fixed[f"{section}.{k}"] = v
+    if args.gait is not None:
+        fixed.update(_gait_fixed(args.gait, fixed, sections, sw))
     for text in args.set or []:
         k, v = _parse_set(text)
         fixed[k] = v
@@ -321,6 +348,8 @@ def register_sweep(sub) -> None:
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="fix a [robot] or [physics] key for every "
                                                                        "point")
     s.add_argument("--config", metavar="FILE", help="TOML whose [robot] and [physics] tables fix every point's base")
+    s.add_argument("--gait", metavar="NAME", help="every point's base gait over --config (--set and the axes win): "
+                                                  + GAIT_HELP)
     s.add_argument("--duration", type=float, default=3.0, metavar="S", help="simulated seconds per point (default 3)")
     s.add_argument("--spectrum-check", action="store_true",
                    help="also reject runs failing the power-spectrum criterion (seed 3.3; the seed's SimSect study did not)")

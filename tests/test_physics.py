@@ -271,3 +271,34 @@ def test_the_warming_leg_moves_the_gauges_zero_and_the_bench_does_not_warm():
     expected = spread.thermal_ue_per_c * spread.adc_gain * p.leg_temperature_rise_c * (1 - math.exp(-1.0))
     np.testing.assert_allclose(np.subtract(w, b), expected, atol=0.05)
     assert np.abs(expected).max() > 5.0
+
+
+def test_named_gaits_set_the_clock_and_run_is_the_slip_seeds_running_setting():
+    from firmware_sim.physics.gaits import NAMED_GAITS, named
+
+    base_r, base_p = RobotParams(), PhysicsParams()
+    assert named("default", base_r, base_p) == (base_r, base_p)
+    walk, p = named("walk-0.2", base_r, base_p)
+    assert walk.cycle_time_s == gait("walk_0.2").cycle_time_s and p == base_p
+    run, rp = named("run", base_r, base_p)
+    assert (run.cycle_time_s, run.duty_factor, run.leg_offset_rad) == (0.5, pytest.approx(0.6), 0.0)
+    assert math.degrees(run.sweep_rad) == pytest.approx(51.0)
+    assert run.body_mass_kg + 6 * rp.leg_mass_kg == pytest.approx(11.94)
+    assert rp.radial_stiffness_n_per_m == pytest.approx(3100.0)
+    assert rp.body_inertia_kg_m2[0] > base_p.body_inertia_kg_m2[0]
+    assert set(NAMED_GAITS) == {"walk-0.2", "walk-0.45", "default", "jog", "run"}
+    with pytest.raises(ValueError, match="unknown gait"):
+        named("gallop", base_r, base_p)
+
+
+@pytest.mark.parametrize("verb", [["run", "--clock", "virtual", "--duration", "1"], ["bench", "--out", "/tmp/x.csv"],
+                                  ["evaluate"], ["slip", "--virtual-plate"], ["sweep", "--results", "/tmp/x.jsonl"]])
+def test_an_unknown_gait_is_one_line_on_every_verb(verb):
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "legnet"] + verb + ["--gait", "gallop"] +
+                         (["--robot", "mujoco"] if verb[0] in ("run", "bench", "evaluate") else []),
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "--gait gallop" in out.stderr and "walk-0.2" in out.stderr
+    assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1

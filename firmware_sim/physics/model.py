@@ -12,6 +12,11 @@ Frames and names (used by ``world.py``)
   ``knee{i}`` (about +y, a spring with ``knee_stiffness_nm_per_rad`` and damping, rest 0); it carries the toe sphere
   (geom ``toe{i}``, site ``toe{i}`` at its centre) at the rest length straight below the hip. Under load the knee angle
   goes negative and the toe moves up and forward on a circle about the knee (mujoco-rhex.md "C-leg").
+  Seed leg (``leg = "seed"``): body ``hip{i}`` also has hinge ``clamp{i}`` (same axis, a torsion spring: the leg
+  turns by hip + clamp; the hip's armature is the motor's inertia), the hips sit at their nominal positions plus
+  ``hip_errors_m`` (the host is given the nominal ones), and the collider ``toe{i}`` is the C-leg's rolling arc, a
+  massless sphere of ``foot_radius_m`` whose lowest point at rest is the toe sphere's (centre: site ``foot{i}``);
+  geom ``toemass{i}`` carries the toe's mass. Ideal leg: no clamp, ``toe{i}`` is the toe sphere itself.
 - Actuators ``hip{i}``: torque motors (gear 1); the motor model in world.py sets their torque.
 - Sensors ``toe{i}``: MuJoCo contact sensors, the net force between toe i and whatever it touches, in the world frame
   (computed inside mj_step for the step's start state; checked against ``mj_contactForce`` in the tests).

@@ -30,7 +30,7 @@ def test_the_slow_walk_walks_on_its_tripods_and_carries_its_weight(walk):
     assert np.mean(down >= 3) > 0.9 and 3.0 < down.mean() < 4.5  # duty 0.62: a tripod or both
     # the compliant leg compresses under load and the toe swings forward on its circle: delta falls with l
     stance = tr.contact
-    assert 0.150 < tr.leg_length_m[stance].min() < 0.162 < 0.1695 < tr.leg_length_m.max() <= 0.1706
+    assert 0.150 < tr.leg_length_m[stance].min() < 0.164 < 0.1695 < tr.leg_length_m.max() <= 0.1706
     slope = np.polyfit(tr.leg_length_m[stance], tr.deflection_rad[stance], 1)[0]
     assert 4.0 < slope < 7.0  # mujoco-rhex.md: d(delta)/dl = +5.72 rad/m
     assert np.degrees(np.abs(tr.rpy_rad[:, :2])).max() < 3.0

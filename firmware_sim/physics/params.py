@@ -16,10 +16,11 @@ TERRAINS = ("flat", "tilted", "bumps")
 @dataclass(frozen=True)
 class PhysicsParams:
     # --- simulation (mujoco-rhex.md "Integrator and timestep": discrete; implicitfast chatters at 1 ms) ---
-    # 0.5 ms, not 1 ms: a toe's first contact step is detected only after it has crossed the surface, so a toe landing
-    # at v sinks v h before the contact acts; the jog's rear toes land at ~2 m/s (a 28 rad/s swing, rhex.md's
-    # recirculation), 3.5 mm at 1 ms, 1.6 mm at 0.5 ms (docs/estimation.md "The ground")
-    timestep_s: float = 0.0005
+    # A toe's first contact step is detected only after it has crossed the surface, so a foot landing at v sinks
+    # v h before its contact acts. The seed leg's rolling arc lands gently enough for 1 ms (the jog's deepest landing
+    # 2.0 mm, the run's 2.1 mm); the ideal leg's toe sphere lands at ~2 m/s in the jog (3.5 mm at 1 ms, 1.6 mm at
+    # 0.5 ms: set 0.0005 for it; docs/estimation.md "The ground")
+    timestep_s: float = 0.001
     integrator: str = "discrete"
     # the hip loop (motor model), the truth ring and the gauge run once per control period, MuJoCo steps in between
     # with the torque held (a 1 kHz motor loop; the world's Python cost is per period, not per step)
@@ -71,9 +72,10 @@ class PhysicsParams:
     toe_radius_m: float = 0.01  # a rolling toe: the contact point rolls over the sphere (mujoco-rhex.md r = 0.01)
     # --- contacts (docs/estimation.md "The ground": why each value) ---
     friction: float = 0.5  # rhex.md / seed 4.1: mu = 0.5 for 4-bar legs on card board
-    # solref (time constant, damping ratio): the stiffest MuJoCo allows at this step (time constant 2 h), critically
-    # damped; with contact_solimp a floor that carries the robot on ~0.4 mm and stops a landing toe within ~1.6 mm
-    contact_timeconst_s: float = 0.001
+    # solref (time constant, damping ratio): the stiffest MuJoCo allows at the 1 ms step (time constant 2 h),
+    # critically damped; with contact_solimp a floor that carries the robot on ~0.5 mm and stops a landing foot
+    # within ~2 mm
+    contact_timeconst_s: float = 0.002
     contact_dampratio: float = 1.0
     # solimp (d0, d_width, width): the impedance rises from 0.01 at first touch to 0.99 at 1 mm, so the force of a
     # contact grows from zero with its depth, like an elastic floor. MuJoCo's default (0.9, 0.95, 1 mm) carries the

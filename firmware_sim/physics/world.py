@@ -7,7 +7,7 @@ code with host/ (STYLE.md).
 Time and stepping (sans-I/O)
 ----------------------------
 The world is stepped by the times it is given: ``advance_to(t_s)`` steps (one step = one control period,
-``PhysicsParams.control_period_s``, 1 ms, of MuJoCo steps of ``timestep_s``, 0.5 ms) until it has a step at or after
+``PhysicsParams.control_period_s``, 1 ms, of MuJoCo steps of ``timestep_s``, 1 ms by default) until it has a step at or after
 ``t_s``. ``t_s`` is run time, seconds since link time 0 (tripod A's clock
 touchdown, as robot.py); before it the gait ran ``warmup_s`` (whole cycles) from a standing start. Queries at a past
 instant are answered from a bounded ring of the last ``RING_SECONDS`` of steps (linear interpolation between the two steps

@@ -71,7 +71,8 @@ class ContactMonitor:
             self.limit_steps += int(np.count_nonzero(np.linalg.norm(ft, axis=-1)[contact] >= 0.98 * self.mu * fn[contact]))
         # slip of the material contact point: d = x' - x + (R' R^T - I)(-r n), tangential part
         arm = -self.r * n
-        moved = np.einsum("bkij,bkjl,l->bki", rot_next, np.swapaxes(rot_shin, -1, -2), arm) - arm
+        local = np.einsum("bkji,j->bki", rot_shin, arm)  # R^T arm: the contact point in the shin's frame
+        moved = np.einsum("bkij,bkj->bki", rot_next, local) - arm
         d = contact_next_toe - toe_w + moved
         d -= (d @ n)[..., None] * n
         slip = np.where(contact, np.linalg.norm(d, axis=-1), 0.0)

@@ -96,6 +96,7 @@ class GaugeChain:
         self._seed = seed
         self._step = 0
         self._noise: list = []
+        self._noise_block = None  # (block number, (NOISE_BLOCK_STEPS, 6) noise) for ``block``
 
     def moment_nm(self, knee_angle_rad, clamp_angle_rad=0.0):
         """Bending moment at the gauge's section (N m; positive when the toe is pushed up towards the hip): the knee
@@ -136,6 +137,47 @@ class GaugeChain:
             warm = self._rise * (1.0 - self._cold)
             self._cold *= self._warm_decay
             out = [v + th * warm for v, th in zip(out, self._thermal)]
+        return out
+
+
+    def block(self, knee_angle_rad: np.ndarray, clamp_angle_rad: np.ndarray | None = None) -> np.ndarray:
+        """``step`` for B steps at once ((B, 6) angles -> (B, 6) outputs), the same chain and state (the world feeds
+        its ring in blocks: numpy per block, not Python per step)."""
+        phi = np.asarray(knee_angle_rad, dtype=float)
+        b = phi.shape[0]
+        if b == 0:
+            return np.zeros((0, NUM_LEGS))
+        if clamp_angle_rad is None or not self.u:
+            moments = -self.k * phi
+        else:
+            moments = -(1.0 - self.u) * self.k * phi - self.u * self.k_clamp * np.asarray(clamp_angle_rad, dtype=float)
+        k0 = self._step
+        rows = np.arange(k0, k0 + b)
+        noise = np.empty((b, NUM_LEGS))
+        for blk in np.unique(rows // NOISE_BLOCK_STEPS):  # the fixed blocks of ``step`` (one chain uses one of the two)
+            sel = rows // NOISE_BLOCK_STEPS == blk
+            if self._noise_block is None or self._noise_block[0] != blk:
+                rng = np.random.default_rng([self._seed, 0x6A06E, int(blk)])
+                self._noise_block = (blk, rng.normal(0.0, self.noise_rms, (NOISE_BLOCK_STEPS, NUM_LEGS)))
+            noise[sel] = self._noise_block[1][rows[sel] % NOISE_BLOCK_STEPS]
+        self._step = k0 + b
+        if self._lag is None:
+            self._lag = moments[0].tolist()  # start settled
+        alpha = self._alpha
+        state = self._lag
+        lag_rows = []
+        for row in moments.tolist():  # the first-order lag, row by row on plain floats (cheaper than any import)
+            state = [y + alpha * (m - y) for y, m in zip(state, row)]
+            lag_rows.append(state)
+        lag = np.array(lag_rows)
+        self._lag = state
+        mg = moments + self.beta * (lag - moments)
+        out = (np.asarray(self.gain) * (self.c * mg * (1.0 + self.a * mg)) + np.asarray(self.noise_gain) * noise
+               + np.asarray(self.offset))
+        if self._thermal is not None:
+            cold = self._cold * self._warm_decay ** np.arange(b)
+            out += np.asarray(self._thermal) * (self._rise * (1.0 - cold))[:, None]
+            self._cold = float(cold[-1] * self._warm_decay)
         return out
 
 

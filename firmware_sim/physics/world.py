@@ -51,6 +51,7 @@ from .params import PhysicsParams
 RING_SECONDS = 1.024  # span of the ring of past steps (records come one cycle late, 3.3 ms)
 RING_STEPS = 1024  # ring length at the default 1 ms step; a world keeps ceil(RING_SECONDS / timestep) steps
 _TWO_PI = 2.0 * math.pi
+STRAIN_AHEAD_STEPS = 128  # a strain query past the computed gauge steps the world this much further first
 
 
 class PhysicsTruth(NamedTuple):
@@ -172,18 +173,17 @@ class MujocoRobot:
         self._t = np.zeros(r)
         self._qpos = np.zeros((r, m.nq))
         self._vel = np.zeros((r, 3))
-        self._hip_enc = np.zeros((r, NUM_LEGS))
         self._strain = np.zeros((r, NUM_LEGS))
         self._strain_rows: list = [None] * r  # the same rows as plain lists, for the per-sample path
         self._t_list = [0.0] * r
-        self._sites = np.zeros((r, 3 * NUM_LEGS, 3))  # hips, toes, feet (the rolling arcs' centres)
+        self._sites = np.zeros((r, m.nsite, 3))  # every site (hips, toes, feet: the rolling arcs' centres)
         self._com = np.zeros((r, 3))
         self._force = np.zeros((r, NUM_LEGS, 3))
-        self._sites_idx = np.r_[self._hip_site, self._toe_site, self._foot_site]
         heights = bump_heights(physics) if physics.terrain == "bumps" else None
         self.contacts = ContactMonitor(
             self.clock, physics.foot_radius_m, physics.friction, ground_normal(physics.terrain, physics.slope_rad),
             None if heights is None else (lambda x, y: ground_height_m(physics, x, y, heights)))
+        self._strain_done = 0  # first recorded step whose gauge output is not computed yet
         self._cm_done = None  # first step not yet fed to the contact monitor (None: run time 0 not reached)
         self._cm_block = r // 2
         self._start()
@@ -243,26 +243,39 @@ class MujocoRobot:
         self._t[i] = t
         self._qpos[i] = d.qpos
         self._vel[i] = d.qvel[0:3]
-        strain = self.gauge.step([q[j] for j in self._knee_ql], [q[j] for j in self._clamp_ql] if self._clamp_ql else None)
-        self._strain[i] = strain
-        self._strain_rows[i] = strain
         self._t_list[i] = t
-        self._hip_enc[i] = self.encoders.read_list(hips)
         mujoco.mj_step(m, d)
         # what mj_step computed for t (its forward pass at the pre-step state)
         # (the torso's pose at t is the free joint's pre-step qpos: x = qpos[0:3], quaternion = qpos[3:7])
-        self._sites[i] = d.site_xpos[self._sites_idx]
+        self._sites[i] = d.site_xpos
         self._com[i] = d.subtree_com[self._torso]
         self._force[i] = d.sensordata.reshape(NUM_LEGS, 3)  # the toe's force on the ground: negated when read
         for _ in range(self._substeps - 1):  # the rest of the control period, torque held
             mujoco.mj_step(m, d)
         self._n += 1
         self._last_t = t
+        if self._n - self._strain_done > self._cm_block:
+            self._fill_strain()
         if self._cm_done is None:
             if t >= -0.5 * self.h:
                 self._cm_done = self._n - 1
         elif self._n - self._cm_done > self._cm_block:
             self._feed_contacts()
+
+    def _fill_strain(self) -> None:
+        """The gauge chain's outputs of the recorded steps not yet computed (gauge.GaugeChain.block on their knee and
+        clamp angles from the ring): in blocks, never per step, and in order, so every step passes through it."""
+        k = np.arange(self._strain_done, self._n)
+        if k.size == 0:
+            return
+        i = k % self._ring
+        q = self._qpos[i]
+        out = self.gauge.block(q[:, self._knee_q], q[:, self._bend_q[1]] if len(self._bend_q) > 1 else None)
+        self._strain[i] = out
+        rows = out.tolist()
+        for r, row in zip(i.tolist(), rows):
+            self._strain_rows[r] = row
+        self._strain_done = self._n
 
     def _feed_contacts(self) -> None:
         """Feed the recorded steps not yet seen (all but the newest, whose successor is not recorded) to the
@@ -271,9 +284,9 @@ class MujocoRobot:
         if k.size == 0:
             return
         i, j = k % self._ring, (k + 1) % self._ring
-        feet = slice(2 * NUM_LEGS, 3 * NUM_LEGS)
-        self.contacts.feed(self._t[i], self._sites[i, feet], -self._force[i], self._shin_rotations(i),
-                           self._sites[j, feet], self._shin_rotations(j))
+        feet = self._foot_site
+        self.contacts.feed(self._t[i], self._sites[i][:, feet], -self._force[i], self._shin_rotations(i),
+                           self._sites[j][:, feet], self._shin_rotations(j))
         self._cm_done = self._n - 1
 
     def _shin_rotations(self, i: np.ndarray) -> np.ndarray:
@@ -289,7 +302,7 @@ class MujocoRobot:
         ry[..., 1, 1] = 1.0
         ry[..., 2, 0] = -s
         ry[..., 2, 2] = c
-        return np.einsum("bij,bkjl->bkil", rot, ry)
+        return np.matmul(rot[:, None], ry)
 
     def contact_summary(self) -> dict:
         """The ground's behaviour since run time 0 (contacts.py): penetration, contact breaks and slip per stance."""
@@ -317,6 +330,10 @@ class MujocoRobot:
         k = self._step_at(t_s)
         if k + 1 >= self._n:
             self.step()
+        if k + 1 >= self._strain_done:  # step ahead (the physics has no input) and compute the gauge in one block
+            for _ in range(STRAIN_AHEAD_STEPS):
+                self.step()
+            self._fill_strain()
         rows, times = self._strain_rows, self._t_list  # plain lists: this runs six times a cycle
         i = k % self._ring
         a = rows[i][leg]
@@ -327,12 +344,16 @@ class MujocoRobot:
         quantised, wrapped to (-pi, pi] (gauge.HipEncoders)."""
         k = self._step_at(t_s - self._latency)
         self.advance_to(t_s)
-        return tuple(math.pi - ((math.pi - a) % _TWO_PI) for a in self._hip_enc[k % self._ring].tolist())
+        q = self._qpos[k % self._ring]
+        reading = self.encoders.read_list([float(q[j]) for j in self._hip_ql])  # the encoders at that step's state
+        return tuple(math.pi - ((math.pi - a) % _TWO_PI) for a in reading)
 
     def truth_at(self, t_s) -> PhysicsTruth:
         """Ground truth at the run times ``t_s`` (s, shape (N,)), interpolated between the steps around each."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         self.advance_to(float(t.max()) + self.h)
+        if self._strain_done < self._n:
+            self._fill_strain()
         n = self._n
         oldest = max(0, n - self._ring)
         k = np.floor((t - self._t[oldest % self._ring]) / self.h + 1e-9).astype(np.int64) + oldest
@@ -351,7 +372,7 @@ class MujocoRobot:
         quat = lerp(self._qpos[:, 3:7])
         quat /= np.linalg.norm(quat, axis=1, keepdims=True)
         rot = quat_to_matrices(quat)
-        hips_w, toes_w = sites[:, :NUM_LEGS], sites[:, NUM_LEGS:2 * NUM_LEGS]
+        hips_w, toes_w = sites[:, self._hip_site], sites[:, self._toe_site]
         v_body = np.einsum("nji,nkj->nki", rot, toes_w - hips_w)  # R^T (toe - hip), per leg
         theta = lerp(self._qpos[:, self._hip_q])
         alpha = np.arctan2(-v_body[..., 0], -v_body[..., 2])  # toe direction u(alpha) = (-sin, 0, -cos)

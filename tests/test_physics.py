@@ -30,7 +30,7 @@ def test_the_slow_walk_walks_on_its_tripods_and_carries_its_weight(walk):
     assert np.mean(down >= 3) > 0.9 and 3.0 < down.mean() < 4.5  # duty 0.62: a tripod or both
     # the compliant leg compresses under load and the toe swings forward on its circle: delta falls with l
     stance = tr.contact
-    assert 0.150 < tr.leg_length_m[stance].min() < 0.162 < 0.1695 < tr.leg_length_m.max() <= 0.1706
+    assert 0.150 < tr.leg_length_m[stance].min() < 0.164 < 0.1695 < tr.leg_length_m.max() <= 0.1706
     slope = np.polyfit(tr.leg_length_m[stance], tr.deflection_rad[stance], 1)[0]
     assert 4.0 < slope < 7.0  # mujoco-rhex.md: d(delta)/dl = +5.72 rad/m
     assert np.degrees(np.abs(tr.rpy_rad[:, :2])).max() < 3.0
@@ -50,7 +50,8 @@ def test_the_gauge_reads_the_load_and_the_swing_reads_almost_nothing(walk):
 
 
 def test_contact_sensor_force_equals_mj_contact_force_and_truth_is_pre_step():
-    world = MujocoRobot(WALK, FAST, seed=0)
+    # one MuJoCo step per recorded step, so the data after step() hold that step's contacts
+    world = MujocoRobot(WALK, dataclasses.replace(FAST, control_period_s=FAST.timestep_s), seed=0)
     world.advance_to(0.3)
     m, d = world.model, world.data
     q_before = d.qpos.copy()
@@ -116,14 +117,15 @@ def test_queries_older_than_the_ring_are_refused_and_the_sampler_speaks_nanoseco
 
 
 def test_gaits_for_the_seed_speeds_and_a_jog_with_an_aerial_phase():
-    assert for_speed(0.2).cycle_time_s == pytest.approx(0.917, rel=0.01)
+    assert for_speed(0.2).cycle_time_s == pytest.approx(1.06, rel=0.01)
     jog = simulate(gait("jog"), FAST, duration_s=2.1, sample_hz=500.0)
-    assert jog.aerial_fraction > 0.05 and jog.speed_mps > 0.4
+    assert jog.aerial_fraction > 0.01 and jog.speed_mps > 0.4  # the rolling C-leg flies less than a point toe
     assert abs(jog.ground_force_n[:, 2].mean() / WEIGHT_N - 1.0) < 0.05
 
 
 def test_terrains_build_and_a_walk_on_a_slope_climbs():
-    up = simulate(WALK, dataclasses.replace(FAST, terrain="tilted", slope_rad=0.05), duration_s=2.0, sample_hz=100.0)
+    up = simulate(WALK, dataclasses.replace(FAST, terrain="tilted", slope_rad=0.05), duration_s=2 * WALK.cycle_time_s,
+                  sample_hz=100.0)  # whole cycles: the body's bob is at the same phase at both ends
     climbed = up.truth.com_m[-1, 2] - up.truth.com_m[0, 2]
     ran = up.truth.com_m[-1, 0] - up.truth.com_m[0, 0]
     assert ran > 0.2 and climbed == pytest.approx(ran * math.tan(0.05), abs=0.004)  # uphill along +x
@@ -131,3 +133,172 @@ def test_terrains_build_and_a_walk_on_a_slope_climbs():
     assert bumps.model.nhfield == 1 and bumps.model.hfield_data.max() == pytest.approx(1.0)
     with pytest.raises(ValueError, match="terrain"):
         PhysicsParams(terrain="ice")
+
+
+@pytest.mark.parametrize("name", ["walk_0.2", "jog"])
+def test_the_ground_holds_a_toe_within_a_millimetre_and_a_stance_does_not_chatter(name):
+    """docs/estimation.md "The ground": median penetration <= 1 mm, at most 3 mm, at most one break per stance."""
+    world = MujocoRobot(gait(name), FAST, seed=0)
+    world.advance_to(4.0)
+    s = world.contact_summary()
+    assert s["stances"] >= 12  # 4 s: three or more whole cycles of six legs
+    assert s["penetration_mm_median"] <= 1.0 and s["penetration_mm_max"] <= 3.0
+    assert s["contact_breaks_per_stance_max"] <= 1 and s["contact_breaks_per_stance"] <= 0.5
+    assert s["slip_mm_per_stance"] > 0.0 and 0.0 < s["friction_limit_pct"] < 100.0
+
+
+def test_mujocos_default_contact_chatters_and_sinks_the_jog():
+    """The default solimp carries the load at zero depth: a lifted sliding toe drops out and lands again (what the
+    ground parameters are chosen against). Soft 20 ms contacts let the jog's toes sink past a centimetre."""
+    old = dataclasses.replace(FAST, timestep_s=0.001, contact_timeconst_s=0.02, contact_solimp=(0.9, 0.95, 0.001),
+                              cone="pyramidal")
+    world = MujocoRobot(gait("jog"), old, seed=0)
+    world.advance_to(4.0)
+    s = world.contact_summary()
+    assert s["contact_breaks_per_stance"] > 2.0 and s["penetration_mm_max"] > 10.0
+
+
+def test_slip_is_the_material_point_not_the_rolling_centre():
+    """At high friction with MuJoCo's no-slip pass the C-leg rolls: its arc's centre travels about R x the leg's
+    turn in a stance (0.095 m x 0.7 rad = 66 mm) while the material contact point slips a few millimetres (landing);
+    at the seed's mu 0.5 the landing toes slide at the friction limit."""
+    grip = dataclasses.replace(FAST, friction=3.0, noslip_iterations=5)
+    world = MujocoRobot(WALK, grip, seed=0)
+    world.advance_to(4.0)
+    rolling = world.contact_summary()
+    slippery = MujocoRobot(WALK, FAST, seed=0)
+    slippery.advance_to(4.0)
+    sliding = slippery.contact_summary()
+    rolled_mm = 1e3 * FAST.foot_radius_m * WALK.sweep_rad
+    assert rolling["slip_mm_per_stance"] < 0.15 * rolled_mm
+    assert sliding["slip_mm_per_stance"] > 1.5 * rolling["slip_mm_per_stance"]
+    assert rolling["friction_limit_pct"] < sliding["friction_limit_pct"]
+
+
+# --- the seed's leg (docs/estimation.md "The seed's leg") ---
+IDEAL = dataclasses.replace(FAST, leg="ideal")
+
+
+def _bench_fit_pct(physics, mu):
+    """Order-2 fit NRMSE (delta, l) in % of leg 0's bench session, filtered at friction coefficient ``mu``."""
+    from firmware_sim.physics.benchtop import MujocoBenchParams, run_mujoco_benchtop
+    from host.sysid import identify_leg
+
+    d = run_mujoco_benchtop(RobotParams(), physics, legs=[0], params=MujocoBenchParams(strokes=24), seed=0)
+    fit = identify_leg(d.strain_ue, d.length_m, d.deflection_rad, d.force_normal_n, d.force_shear_n,
+                       friction_coefficient=mu, orders=(2,), folds=4)
+    return fit.table[0].fit_deflection_pct, fit.table[0].fit_length_pct
+
+
+def test_the_friction_filter_matters_on_the_seed_legs_bench_and_hardly_on_the_ideal_one():
+    """Two compliances read by one gauge: the toe's place for a strain depends on the load's direction, so keeping
+    only the loads inside the friction cone changes the fit; on the 1-DOF leg the locus is a curve either way."""
+    seed_05, seed_5 = (_bench_fit_pct(FAST, mu)[1] for mu in (0.5, 5.0))
+    ideal_05, ideal_5 = (_bench_fit_pct(IDEAL, mu)[1] for mu in (0.5, 5.0))
+    assert seed_05 > 3.0 * ideal_05  # a thickened locus: l is no longer a function of strain
+    assert abs(seed_5 / seed_05 - 1.0) > 0.2 > 2 * abs(ideal_5 / ideal_05 - 1.0)  # ... and the filter changes its fit
+
+
+def test_a_remount_shifts_the_gauges_zero_between_bench_and_walk():
+    from firmware_sim.physics.gauge import LegSpread
+
+    bench = LegSpread.draw(FAST)
+    walk = bench.remounted(FAST)
+    shift = walk.adc_offset_ue - bench.adc_offset_ue
+    assert np.all(shift != 0.0) and 2.0 < np.sqrt(np.mean(shift ** 2)) < 30.0  # ~10 ue rms
+    assert not np.array_equal(walk.gauge_gain, bench.gauge_gain)
+    ideal = LegSpread.draw(IDEAL)
+    assert ideal.remounted(IDEAL) is ideal
+    # the walking robot's unloaded (swing) gauges read the remounted zero, not the bench's: the same walk (the gauge
+    # does not act on the physics) with and without the remount
+    quiet = dataclasses.replace(FAST, gauge_noise_ue_rms=0.0, leg_temperature_rise_c=0.0)
+    same = dataclasses.replace(quiet, remount_offset_ue_rms=0.0, remount_gain_rms=0.0)
+    t = np.arange(0.0, 0.9, 0.001)
+    tr, tr0 = (MujocoRobot(WALK, p, seed=0).truth_at(t) for p in (quiet, same))
+    np.testing.assert_array_equal(tr.leg_length_m, tr0.leg_length_m)
+    swing = ~tr.contact
+    for leg in range(6):
+        moved = np.median((tr.strain_ue - tr0.strain_ue)[swing[:, leg], leg])
+        assert moved == pytest.approx(shift[leg], abs=1.0)
+
+
+def test_rolling_moves_the_contact_point_along_the_c_leg():
+    """Through a stance the ground contact travels along the seed leg's arc (R = 0.095 m) by about R x the leg's
+    turn; on the ideal leg's toe sphere only by r x the turn."""
+    def travel(physics):
+        world = MujocoRobot(WALK, physics, seed=0)
+        m, d = world.model, world.data
+        toe = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "toe2")
+        shin = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "shin2")
+        along = []
+        while world.time_s < 2.0:
+            world.step()
+            for j in range(d.ncon):
+                c = d.contact[j]
+                if toe in (c.geom1, c.geom2):  # the contact point in the shin's frame
+                    along.append(d.xmat[shin].reshape(3, 3).T @ (c.pos - d.xpos[shin]))
+        a = np.array(along)
+        return float(np.ptp(a[:, 0]))
+
+    seed, ideal = travel(FAST), travel(IDEAL)
+    assert seed > 0.5 * FAST.foot_radius_m * WALK.sweep_rad > 5 * ideal
+
+
+def test_a_hip_assembly_error_shows_in_the_pose_the_host_does_not_know():
+    from firmware_sim.physics.model import hip_errors_m
+
+    err = dataclasses.replace(FAST, hip_position_error_m_rms=0.004)
+    e = hip_errors_m(err)
+    assert np.abs(e).max() > 0.002 and not hip_errors_m(IDEAL).any()
+    a, b = (MujocoRobot(WALK, p, seed=0) for p in (dataclasses.replace(FAST, hip_position_error_m_rms=0.0), err))
+    hip = mujoco.mj_name2id(b.model, mujoco.mjtObj.mjOBJ_BODY, "hip0")
+    np.testing.assert_allclose(b.model.body_pos[hip], np.asarray(RobotParams().hip_positions_m[0]) + e[0])
+    t = np.arange(0.0, 0.9, 0.01)
+    ra, rb = a.truth_at(t), b.truth_at(t)
+    # the body stands and walks differently on the displaced hips (the host still computes with the nominal ones)
+    tilt = np.degrees(np.abs(ra.rpy_rad[:, :2].mean(axis=0) - rb.rpy_rad[:, :2].mean(axis=0))).max()
+    assert tilt > 0.3
+
+
+def test_the_warming_leg_moves_the_gauges_zero_and_the_bench_does_not_warm():
+    from firmware_sim.physics.gauge import GaugeChain, LegSpread
+
+    p = dataclasses.replace(FAST, gauge_noise_ue_rms=0.0, leg_temperature_time_s=10.0)
+    spread = LegSpread.draw(p)
+    walk, bench = GaugeChain(p, spread, 0, 0.01, warming=True), GaugeChain(p, spread, 0, 0.01)
+    for _ in range(1000):  # 10 s at rest: one time constant
+        w, b = walk.step([0.0] * 6, [0.0] * 6), bench.step([0.0] * 6, [0.0] * 6)
+    expected = spread.thermal_ue_per_c * spread.adc_gain * p.leg_temperature_rise_c * (1 - math.exp(-1.0))
+    np.testing.assert_allclose(np.subtract(w, b), expected, atol=0.05)
+    assert np.abs(expected).max() > 5.0
+
+
+def test_named_gaits_set_the_clock_and_run_is_the_slip_seeds_running_setting():
+    from firmware_sim.physics.gaits import NAMED_GAITS, named
+
+    base_r, base_p = RobotParams(), PhysicsParams()
+    assert named("default", base_r, base_p) == (base_r, base_p)
+    walk, p = named("walk-0.2", base_r, base_p)
+    assert walk.cycle_time_s == gait("walk_0.2").cycle_time_s and p == base_p
+    run, rp = named("run", base_r, base_p)
+    assert (run.cycle_time_s, run.duty_factor, run.leg_offset_rad) == (0.5, pytest.approx(0.6), 0.0)
+    assert math.degrees(run.sweep_rad) == pytest.approx(51.0)
+    assert run.body_mass_kg + 6 * rp.leg_mass_kg == pytest.approx(11.94)
+    assert rp.radial_stiffness_n_per_m == pytest.approx(3100.0)
+    assert rp.body_inertia_kg_m2[0] > base_p.body_inertia_kg_m2[0]
+    assert set(NAMED_GAITS) == {"walk-0.2", "walk-0.45", "default", "jog", "run"}
+    with pytest.raises(ValueError, match="unknown gait"):
+        named("gallop", base_r, base_p)
+
+
+@pytest.mark.parametrize("verb", [["run", "--clock", "virtual", "--duration", "1"], ["bench", "--out", "/tmp/x.csv"],
+                                  ["evaluate"], ["slip", "--virtual-plate"], ["sweep", "--results", "/tmp/x.jsonl"]])
+def test_an_unknown_gait_is_one_line_on_every_verb(verb):
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "legnet"] + verb + ["--gait", "gallop"] +
+                         (["--robot", "mujoco"] if verb[0] in ("run", "bench", "evaluate") else []),
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "--gait gallop" in out.stderr and "walk-0.2" in out.stderr
+    assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1

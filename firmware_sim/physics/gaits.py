@@ -1,25 +1,26 @@
 """Gait settings of the MuJoCo RHex by name and by speed (Buehler-clock parameters in ``RobotParams``).
 
 The MuJoCo robot's speed is what its dynamics make of a clock, not a parameter: these settings were measured on the
-default world (``simulate``, 6 s after the 2 s warm-up, contact_timeconst_s 0.02, on this repository's model; mujoco-rhex.md's probe gave similar
+default world (10 s after the 2 s warm-up, on this repository's model and ground; mujoco-rhex.md's probe gave similar
 figures). ``for_speed`` picks the walk whose measured speed is nearest and scales its cycle time (speed ~ 1 / t_c at
 fixed sweep and duty); the speed actually walked is in every truth record and every evaluation report.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from firmware_sim.robot import RobotParams
 
 # name -> (cycle time s, duty factor, sweep rad, leg offset rad, measured speed m/s)
 GAITS = {
-    # LegNet seed Table 2's slow walk (0.2 m/s): mujoco-rhex.md's 1.0 s walk (0.18 m/s here) at 0.917 s
-    "walk_0.2": (0.917, 0.6226, 0.698, 0.0, 0.2),
-    # the seed's fast walk (0.45 m/s): mujoco-rhex.md's 0.45 s setting (0.41 m/s here at 0.411 s; a faster clock
+    # LegNet seed Table 2's slow walk (0.2 m/s): mujoco-rhex.md's 1.0 s walk at 0.935 s
+    "walk_0.2": (1.06, 0.6226, 0.698, 0.0, 0.2),
+    # the seed's fast walk (0.45 m/s): mujoco-rhex.md's 0.45 s setting at 0.44 s (a faster clock
     # alone does not walk faster) with the sweep widened to 0.85 rad
-    "walk_0.45": (0.411, 0.6, 0.85, -0.1, 0.45),
-    # a jog with an aerial phase (mujoco-rhex.md 0.35 / 0.45 / 0.8 / 0): ~0.61 m/s, ~8 % of the time no toe down
-    "jog": (0.35, 0.45, 0.8, 0.0, 0.61),
+    "walk_0.45": (0.46, 0.6, 0.85, -0.1, 0.45),
+    # a jog with an aerial phase (mujoco-rhex.md 0.35 / 0.45 / 0.8 / 0): ~0.67 m/s
+    "jog": (0.35, 0.45, 0.8, 0.0, 0.67),
     # the stance-threshold calibration walk: a gait used by no evaluation (different clock and seed)
     "calibration_walk": (0.7, 0.62, 0.75, -0.05, 0.27),
 }
@@ -42,3 +43,48 @@ def for_speed(speed_mps: float, base: RobotParams = RobotParams()) -> RobotParam
     tc, duty, sweep, offset, measured = GAITS[name]
     return dataclasses.replace(base, cycle_time_s=tc * measured / speed_mps, duty_factor=duty, sweep_rad=sweep,
                                leg_offset_rad=offset, forward_speed_mps=None)
+
+
+# --- named gaits (`--gait NAME` on run, bench, evaluate, slip --virtual-plate and sweep) ---
+# The SLIP seed's running trials (its section 4): cycle time 0.5 s, sweep 51 deg, leg offset 0, flight time 0.2 s
+# (the fast phase of each tripod: duty factor 1 - 0.2 / 0.5 = 0.6, so both tripods are down for 0.1 s of a cycle),
+# the composite legs (rhex.md: ~3100 N/m radial) and, in 8 of its 14 trials, 11.94 kg in all.
+RUN_CYCLE_TIME_S = 0.5
+RUN_SWEEP_RAD = math.radians(51.0)
+RUN_FLIGHT_TIME_S = 0.2
+RUN_MASS_KG = 11.94
+COMPOSITE_LEG_N_PER_M = 3100.0
+NAMED_GAITS = ("walk-0.2", "walk-0.45", "default", "jog", "run")
+
+
+def named_overrides(name: str, robot: RobotParams, physics) -> dict[str, dict]:
+    """The ``[robot]`` and ``[physics]`` values of named gait ``name`` (NAMED_GAITS) over ``robot`` / ``physics``:
+    the walks and the jog set the clock (GAITS), ``default`` nothing (the configuration's clock), ``run`` the SLIP
+    seed's running settings above. The added mass is the body's (ballast), its inertia scaled with it."""
+    if name not in NAMED_GAITS:
+        raise ValueError(f"unknown gait {name!r}; known: {', '.join(NAMED_GAITS)}")
+    if name == "default":
+        return {}
+    if name == "run":
+        body = RUN_MASS_KG - 6 * physics.leg_mass_kg
+        scale = body / RobotParams().body_mass_kg  # the configured inertia is the nominal 7 kg body's (rhex.md)
+        d = physics.knee_back_m
+        return {"robot": {"cycle_time_s": RUN_CYCLE_TIME_S, "duty_factor": 1.0 - RUN_FLIGHT_TIME_S / RUN_CYCLE_TIME_S,
+                          "sweep_rad": RUN_SWEEP_RAD, "leg_offset_rad": 0.0, "body_mass_kg": body},
+                "physics": {"body_inertia_kg_m2": [v * scale for v in physics.body_inertia_kg_m2],
+                            "knee_stiffness_nm_per_rad": COMPOSITE_LEG_N_PER_M * d * d}}
+    tc, duty, sweep, offset, _ = GAITS[name.replace("-", "_")]
+    return {"robot": {"cycle_time_s": tc, "duty_factor": duty, "sweep_rad": sweep, "leg_offset_rad": offset}}
+
+
+def named(name: str, robot: RobotParams, physics):
+    """(robot, physics) with named gait ``name`` applied (``named_overrides``); the kinematic robot's no-slip speed
+    follows its new clock (``forward_speed_mps`` = None)."""
+    o = named_overrides(name, robot, physics)
+    if not o:
+        return robot, physics
+    p = o.get("physics", {})
+    if "body_inertia_kg_m2" in p:
+        p = {**p, "body_inertia_kg_m2": tuple(p["body_inertia_kg_m2"])}
+    return (dataclasses.replace(robot, forward_speed_mps=None, **o["robot"]),
+            dataclasses.replace(physics, **p) if p else physics)

@@ -12,6 +12,11 @@ Frames and names (used by ``world.py``)
   ``knee{i}`` (about +y, a spring with ``knee_stiffness_nm_per_rad`` and damping, rest 0); it carries the toe sphere
   (geom ``toe{i}``, site ``toe{i}`` at its centre) at the rest length straight below the hip. Under load the knee angle
   goes negative and the toe moves up and forward on a circle about the knee (mujoco-rhex.md "C-leg").
+  Seed leg (``leg = "seed"``): body ``hip{i}`` also has hinge ``clamp{i}`` (same axis, a torsion spring: the leg
+  turns by hip + clamp; the hip's armature is the motor's inertia), the hips sit at their nominal positions plus
+  ``hip_errors_m`` (the host is given the nominal ones), and the collider ``toe{i}`` is the C-leg's rolling arc, a
+  massless sphere of ``foot_radius_m`` whose lowest point at rest is the toe sphere's (centre: site ``foot{i}``);
+  geom ``toemass{i}`` carries the toe's mass. Ideal leg: no clamp, ``toe{i}`` is the toe sphere itself.
 - Actuators ``hip{i}``: torque motors (gear 1); the motor model in world.py sets their torque.
 - Sensors ``toe{i}``: MuJoCo contact sensors, the net force between toe i and whatever it touches, in the world frame
   (computed inside mj_step for the step's start state; checked against ``mj_contactForce`` in the tests).
@@ -64,6 +69,15 @@ def bump_heights(physics: PhysicsParams) -> np.ndarray:
     return z
 
 
+def hip_errors_m(physics: PhysicsParams) -> np.ndarray:
+    """(6, 3) assembly errors of the hips (m, body frame) of this build (``build_seed``); zero on the ideal leg.
+    The MJCF places the hips here; the host is given the nominal RobotParams.hip_positions_m."""
+    if not physics.seed_leg:
+        return np.zeros((NUM_LEGS, 3))
+    rng = np.random.default_rng([physics.build_seed, 0x41B])
+    return physics.hip_position_error_m_rms * rng.standard_normal((NUM_LEGS, 3))
+
+
 def _f(*values: float) -> str:
     return " ".join(f"{v:.9g}" for v in values)
 
@@ -77,7 +91,8 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
     toe_from_knee = (kb, 0.0, -(l0 - kd))
     upper_mass, lower_mass, toe_mass = 0.6 * p.leg_mass_kg, 0.3 * p.leg_mass_kg, 0.1 * p.leg_mass_kg
     half = [0.5 * s for s in p.body_size_m]
-    solref = _f(p.contact_timeconst_s, 1.0)
+    # solref and solimp of every collider (toe, ground, body box): params.py says why
+    solref = f'{_f(p.contact_timeconst_s, p.contact_dampratio)}" solimp="{_f(*p.contact_solimp)}'
     if p.terrain == "flat":
         ground = f'<geom name="ground" type="plane" size="0 0 1" friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>'
         assets = ""
@@ -98,10 +113,22 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
     if bench:
         ground, assets = "", ""
     legs = []
+    seed = p.seed_leg
+    foot_r = p.foot_radius_m
+    # the foot: the toe sphere (ideal), or the C-leg's arc of radius foot_r whose lowest point at rest is the toe
+    # sphere's (its centre foot_r - toe_radius_m above the toe, towards the hip): a massless collider
+    foot_from_knee = (toe_from_knee[0], 0.0, toe_from_knee[2] + (foot_r - p.toe_radius_m))
+    errors = hip_errors_m(p)
     for i, hip in enumerate(robot.hip_positions_m):
+        pos = np.asarray(hip, dtype=float) + errors[i]
+        # the clamp's torsion: a second hinge of the same body about the same axis, in series with the motor's
+        # (whose armature is the motor's inertia): the leg turns by hip + clamp
+        clamp = (f'<joint name="clamp{i}" type="hinge" axis="0 1 0" stiffness="{_f(p.clamp_stiffness_nm_per_rad)}" '
+                 f'damping="{_f(p.clamp_damping_nms_per_rad)}" springref="0"/>') if seed else ""
         legs.append(f"""
-      <body name="hip{i}" pos="{_f(*hip)}">
+      <body name="hip{i}" pos="{_f(*pos)}">
         {"" if bench else f'<joint name="hip{i}" type="hinge" axis="0 1 0" armature="{_f(p.hip_armature_kg_m2)}"/>'}
+        {clamp}
         <site name="hip{i}" pos="0 0 0" size="0.005"/>
         <geom name="upper{i}" type="capsule" fromto="0 0 0 {_f(-kb, 0, -kd)}" size="0.006" mass="{_f(upper_mass)}"
               contype="0" conaffinity="0"/>
@@ -110,9 +137,12 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
                  damping="{_f(p.knee_damping_nms_per_rad)}" springref="0" limited="true" range="-0.7 {_f(KNEE_EXTENSION_STOP_RAD)}"/>
           <geom name="lower{i}" type="capsule" fromto="0 0 0 {_f(*toe_from_knee)}" size="0.006"
                 mass="{_f(lower_mass)}" contype="0" conaffinity="0"/>
-          <geom name="toe{i}" type="sphere" pos="{_f(*toe_from_knee)}" size="{_f(p.toe_radius_m)}" mass="{_f(toe_mass)}"
+          <geom name="toemass{i}" type="sphere" pos="{_f(*toe_from_knee)}" size="{_f(p.toe_radius_m)}" mass="{_f(toe_mass)}"
+                contype="0" conaffinity="0"/>
+          <geom name="toe{i}" type="sphere" pos="{_f(*foot_from_knee)}" size="{_f(foot_r)}" mass="0"
                 contype="1" conaffinity="0" condim="3" friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>
           <site name="toe{i}" pos="{_f(*toe_from_knee)}" size="0.004"/>
+          <site name="foot{i}" pos="{_f(*foot_from_knee)}" size="0.004"/>
         </body>
       </body>""")
     actuators = "" if bench else "\n".join(f'    <motor name="hip{i}" joint="hip{i}" gear="1"/>' for i in range(NUM_LEGS))
@@ -123,7 +153,8 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
     ix, iy, iz = p.body_inertia_kg_m2
     return f"""<mujoco model="rhex">
   <compiler angle="radian"/>
-  <option timestep="{_f(p.timestep_s)}" integrator="{p.integrator}" gravity="0 0 -9.80665" cone="pyramidal"/>
+  <option timestep="{_f(p.timestep_s)}" integrator="{p.integrator}" gravity="0 0 -9.80665" cone="{p.cone}"
+          impratio="{_f(p.impratio)}" noslip_iterations="{p.noslip_iterations}"/>
   {assets}
   <worldbody>
     {ground}
@@ -131,7 +162,7 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
       {"" if bench else '<freejoint name="torso"/>'}
       <inertial pos="0 0 0" mass="{_f(robot.body_mass_kg)}" diaginertia="{_f(ix, iy, iz)}"/>
       <geom name="box" type="box" size="{_f(*half)}" contype="1" conaffinity="0" mass="0"
-            friction="{_f(p.friction, 0.005, 0.0001)}"/>
+            friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>
       {''.join(legs)}
     </body>
   </worldbody>
@@ -145,15 +176,16 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
 """
 
 
-def ground_height_m(physics: PhysicsParams, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
-    """Ground height (m) under world (x, y): flat 0, tilted x tan(slope), bumps the height field (bilinear)."""
+def ground_height_m(physics: PhysicsParams, x_m: np.ndarray, y_m: np.ndarray, heights=None) -> np.ndarray:
+    """Ground height (m) under world (x, y): flat 0, tilted x tan(slope), bumps the height field (bilinear;
+    ``heights``: bump_heights(physics), if already computed)."""
     x = np.asarray(x_m, dtype=float)
     y = np.asarray(y_m, dtype=float)
     if physics.terrain == "flat":
         return np.zeros(np.broadcast(x, y).shape)
     if physics.terrain == "tilted":
         return x * math.tan(physics.slope_rad) + 0.0 * y
-    z = bump_heights(physics)
+    z = bump_heights(physics) if heights is None else heights
     nrow, ncol = z.shape
     u = np.clip((x - (_HFIELD_CENTRE_X_M - _HFIELD_HALF_X_M)) / _HFIELD_CELL_M, 0, ncol - 1.000001)
     v = np.clip((y + _HFIELD_HALF_Y_M) / _HFIELD_CELL_M, 0, nrow - 1.000001)

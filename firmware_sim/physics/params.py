@@ -15,14 +15,50 @@ TERRAINS = ("flat", "tilted", "bumps")
 
 @dataclass(frozen=True)
 class PhysicsParams:
-    # --- simulation (mujoco-rhex.md "Integrator and timestep": discrete at 1 ms; implicitfast chatters) ---
+    # --- simulation (mujoco-rhex.md "Integrator and timestep": discrete; implicitfast chatters at 1 ms) ---
+    # A toe's first contact step is detected only after it has crossed the surface, so a foot landing at v sinks
+    # v h before its contact acts. The seed leg's rolling arc lands gently enough for 1 ms (the jog's deepest landing
+    # 2.0 mm, the run's 2.1 mm); the ideal leg's toe sphere lands at ~2 m/s in the jog (3.5 mm at 1 ms, 1.6 mm at
+    # 0.5 ms: set 0.0005 for it; docs/estimation.md "The ground")
     timestep_s: float = 0.001
     integrator: str = "discrete"
+    # the hip loop (motor model), the truth ring and the gauge run once per control period, MuJoCo steps in between
+    # with the torque held (a 1 kHz motor loop; the world's Python cost is per period, not per step)
+    control_period_s: float = 0.001
     warmup_s: float = 2.0  # gait run before link time 0 (rounded up to whole cycles), so t = 0 is a steady walk
     # --- body (rhex.md: SimSect J about lateral, forward, vertical = 0.0992, 0.0292, 0.117; REP-103 order here) ---
     body_inertia_kg_m2: tuple[float, float, float] = (0.0292, 0.0992, 0.117)
     body_size_m: tuple[float, float, float] = (0.40, 0.20, 0.10)  # rhex.md box 0.2 x 0.4 x 0.1 (x forward here)
-    # --- compliant 1-DOF leg (mujoco-rhex.md, "C-leg split at mid-arc") ---
+    # --- the leg (docs/estimation.md "The seed's leg"): "seed" (default) adds to the compliant knee below a torsional
+    # compliance at the hip clamp (the seed's "torsional and radial compliance", section 3), the C-leg's rolling arc,
+    # gauge temperature drift, a remount between bench and walk and hip assembly errors; "ideal" is the 1-DOF knee
+    # leg with a toe sphere and none of these (the world before them, for side-by-side figures) ---
+    leg: str = "seed"
+    # torsion of the leg in its clamp about the hip axis, in series with the motor (the motor's inertia is
+    # hip_armature_kg_m2). No figure is published for the 4-bar leg's clamp; SimSect's hip springs (rhex.md, lateral
+    # 300 / 400 N m/rad) are the only published hip-spring figures for RHex and set the order
+    clamp_stiffness_nm_per_rad: float = 300.0
+    clamp_damping_nms_per_rad: float = 0.3  # damping ratio ~0.3 with the leg's ~1e-3 kg m^2 about the hip
+    # the C-leg's outer arc near the toe: the semicircle from hip to toe (radius rest length / 2, mujoco-rhex.md's
+    # C-leg) plus the tread (toe_radius_m): the ground contact rolls along it as the leg turns, 0.095 m x the turn
+    toe_roll_radius_m: float = 0.095
+    hip_position_error_m_rms: float = 0.001  # per axis, per hip (assembly; drawn with build_seed); the host is nominal
+    # remount between bench and walk: the clamp preload moves the gauge's zero and gain (no published figure for the
+    # seed's legs: 10 ue is under half a 6-bit ADC count, 24 ue)
+    remount_offset_ue_rms: float = 10.0
+    remount_gain_rms: float = 0.01
+    # temperature: a foil gauge's thermal output on a mismatched substrate, a few ue per deg C (gauge makers' thermal
+    # output curves; 2 ue/C rms per leg), the leg warming by leg_temperature_rise_c towards its running temperature
+    # with leg_temperature_time_s from the world's start (motor heat; the bench is at the reference temperature)
+    # where the gauge sits (seed section 2: "on the inside face near the hinge"): this fraction of the way from the
+    # knee hinge towards the hip along the upper member. The member's bending moment there is the toe force's moment
+    # about that section, (1 - u) M_knee + u M_hip (linear in the section's position), so the reading depends on the
+    # direction of the load, not only on the knee's deflection
+    gauge_position_from_knee: float = 0.15
+    gauge_thermal_ue_per_c_rms: float = 2.0
+    leg_temperature_rise_c: float = 10.0
+    leg_temperature_time_s: float = 600.0
+    # --- compliant knee (mujoco-rhex.md, "C-leg split at mid-arc") ---
     # The rigid upper arc ends at a spring hinge ("knee") knee_back_m behind and knee_down_m below the hip; a rigid
     # lower link carries the toe at rest length below the hip. The toe moves on a circle about the knee: one degree
     # of freedom that couples l and delta (seed Fig. 4), d(delta)/dl about +5.7 rad/m.
@@ -34,11 +70,23 @@ class PhysicsParams:
     knee_damping_nms_per_rad: float = 1.0  # "strongly damped" (rhex.md); mujoco-rhex.md used 1 N m s/rad
     leg_mass_kg: float = 0.085  # (7.51 - 7.0) / 6 (mujoco-rhex.md: 7.51 kg in all)
     toe_radius_m: float = 0.01  # a rolling toe: the contact point rolls over the sphere (mujoco-rhex.md r = 0.01)
-    # --- contacts ---
+    # --- contacts (docs/estimation.md "The ground": why each value) ---
     friction: float = 0.5  # rhex.md / seed 4.1: mu = 0.5 for 4-bar legs on card board
-    # solref[0], MuJoCo's default. Stiffer contacts chatter at 1 ms: with 0.005 s a toe lost and regained contact
-    # 14-32 times per gait cycle (single-step dropouts at touchdown), with 0.02 s 4-9 times; penetration 0.3 mm here
-    contact_timeconst_s: float = 0.02
+    # solref (time constant, damping ratio): the stiffest MuJoCo allows at the 1 ms step (time constant 2 h),
+    # critically damped; with contact_solimp a floor that carries the robot on ~0.5 mm and stops a landing foot
+    # within ~2 mm
+    contact_timeconst_s: float = 0.002
+    contact_dampratio: float = 1.0
+    # solimp (d0, d_width, width): the impedance rises from 0.01 at first touch to 0.99 at 1 mm, so the force of a
+    # contact grows from zero with its depth, like an elastic floor. MuJoCo's default (0.9, 0.95, 1 mm) carries the
+    # full load at zero depth: a sliding toe that the body lifts by 0.05 mm drops its whole load in one step and lands
+    # again (5-9 contact runs per stance at 0.02 s, 14-32 at 0.005 s)
+    contact_solimp: tuple[float, float, float] = (0.01, 0.99, 0.001)
+    # elliptic friction cones: MuJoCo's pyramidal cone lifts a sliding toe out of the ground (with it the stiff
+    # contacts above chattered 20-30 times per stance)
+    cone: str = "elliptic"
+    impratio: float = 1.0  # frictional-to-normal impedance (elliptic cones); 10 changed slip by < 1 mm per stance
+    noslip_iterations: int = 0  # MuJoCo's no-slip pass: removes soft-friction creep (mu 3: 12 -> 2.5 mm per stance)
     # --- hip motors (rhex.md: RHexLib hardware; mujoco-rhex.md: kp/kd as hip-level gains) ---
     hip_kp_nm_per_rad: float = 24.0
     hip_kd_nms_per_rad: float = 0.67
@@ -75,6 +123,17 @@ class PhysicsParams:
     RANGES = {
         "timestep_s": (1e-4, 0.005),
         "warmup_s": (0.0, 60.0),
+        "control_period_s": (1e-4, 0.01),
+        "clamp_stiffness_nm_per_rad": (1.0, 1e5),
+        "clamp_damping_nms_per_rad": (0.0, 100.0),
+        "toe_roll_radius_m": (0.001, 0.2),
+        "hip_position_error_m_rms": (0.0, 0.01),
+        "remount_offset_ue_rms": (0.0, 1000.0),
+        "remount_gain_rms": (0.0, 0.5),
+        "gauge_position_from_knee": (0.0, 1.0),
+        "gauge_thermal_ue_per_c_rms": (0.0, 100.0),
+        "leg_temperature_rise_c": (0.0, 100.0),
+        "leg_temperature_time_s": (1.0, 1e5),
         "knee_back_m": (-0.2, 0.2),
         "knee_down_m": (0.01, 0.2),
         "knee_stiffness_nm_per_rad": (0.5, 1000.0),
@@ -83,6 +142,9 @@ class PhysicsParams:
         "toe_radius_m": (0.001, 0.05),
         "friction": (0.05, 3.0),
         "contact_timeconst_s": (0.001, 0.1),
+        "contact_dampratio": (0.1, 10.0),
+        "impratio": (1.0, 1000.0),
+        "noslip_iterations": (0, 1000),
         "hip_kp_nm_per_rad": (0.0, 1000.0),
         "hip_kd_nms_per_rad": (0.0, 100.0),
         "hip_torque_limit_nm": (0.1, 1000.0),
@@ -108,10 +170,10 @@ class PhysicsParams:
         "bump_density_per_m2": (0.0, 1000.0),
         "terrain_seed": (0, 2**63 - 1),
     }
-    CHOICES = {"terrain": TERRAINS, "integrator": ("discrete", "implicitfast", "euler")}
+    CHOICES = {"leg": ("seed", "ideal"), "cone": ("pyramidal", "elliptic"), "terrain": TERRAINS, "integrator": ("discrete", "implicitfast", "euler")}
 
     def __post_init__(self) -> None:
-        for name in ("body_inertia_kg_m2", "body_size_m"):
+        for name in ("body_inertia_kg_m2", "body_size_m", "contact_solimp"):
             try:
                 value = tuple(float(v) for v in getattr(self, name))
             except TypeError:
@@ -132,6 +194,22 @@ class PhysicsParams:
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(c) and c > 0.0 for c in v):
                 raise ValueError(f"PhysicsParams.{name} = {v!r} must be three positive numbers")
+        d0, dw, width = self.contact_solimp if len(self.contact_solimp) == 3 else (math.nan,) * 3
+        if self.seed_leg and self.toe_roll_radius_m < self.toe_radius_m:
+            raise ValueError(f"PhysicsParams.toe_roll_radius_m = {self.toe_roll_radius_m!r} must be at least "
+                             f"toe_radius_m = {self.toe_radius_m!r}")
+        if not (0.0001 <= d0 <= dw <= 0.9999 and 1e-5 <= width <= 0.05):
+            raise ValueError(f"PhysicsParams.contact_solimp = {self.contact_solimp!r} must be (d0, d_width, width) with "
+                             "0.0001 <= d0 <= d_width <= 0.9999 and width in [1e-05, 0.05] m")
+
+    @property
+    def seed_leg(self) -> bool:
+        return self.leg == "seed"
+
+    @property
+    def foot_radius_m(self) -> float:
+        """Radius of the surface that meets the ground: the C-leg's arc (seed leg) or the toe sphere (ideal)."""
+        return max(self.toe_roll_radius_m, self.toe_radius_m) if self.seed_leg else self.toe_radius_m
 
     @property
     def radial_stiffness_n_per_m(self) -> float:

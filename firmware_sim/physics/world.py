@@ -6,10 +6,11 @@ code with host/ (STYLE.md).
 
 Time and stepping (sans-I/O)
 ----------------------------
-The world is stepped by the times it is given: ``advance_to(t_s)`` steps (``PhysicsParams.timestep_s``, 1 ms by
-default) until it has a step at or after ``t_s``. ``t_s`` is run time, seconds since link time 0 (tripod A's clock
+The world is stepped by the times it is given: ``advance_to(t_s)`` steps (one step = one control period,
+``PhysicsParams.control_period_s``, 1 ms, of MuJoCo steps of ``timestep_s``, 1 ms by default) until it has a step at or after
+``t_s``. ``t_s`` is run time, seconds since link time 0 (tripod A's clock
 touchdown, as robot.py); before it the gait ran ``warmup_s`` (whole cycles) from a standing start. Queries at a past
-instant are answered from a bounded ring of the last ``RING_STEPS`` steps (linear interpolation between the two steps
+instant are answered from a bounded ring of the last ``RING_SECONDS`` of steps (linear interpolation between the two steps
 around it); nothing grows with the length of a run.
 
 Truth is logged before ``mj_step`` (estimation.md's pitfall): at each step the joint state at t is copied before the
@@ -42,12 +43,15 @@ import numpy as np
 
 from firmware_sim.robot import NUM_LEGS, TRIPOD_OF_LEG, RobotParams
 
+from .contacts import ContactMonitor, ground_normal
 from .gauge import GaugeChain, HipEncoders, LegSpread
-from .model import build_mjcf, bump_heights
+from .model import build_mjcf, bump_heights, ground_height_m
 from .params import PhysicsParams
 
-RING_STEPS = 1024  # steps kept for queries in the past: 1.024 s at 1 ms (records come one cycle late, 3.3 ms)
+RING_SECONDS = 1.024  # span of the ring of past steps (records come one cycle late, 3.3 ms)
+RING_STEPS = 1024  # ring length at the default 1 ms step; a world keeps ceil(RING_SECONDS / timestep) steps
 _TWO_PI = 2.0 * math.pi
+STRAIN_AHEAD_STEPS = 128  # a strain query past the computed gauge steps the world this much further first
 
 
 class PhysicsTruth(NamedTuple):
@@ -139,11 +143,18 @@ class MujocoRobot:
         self._knee_q = np.array([m.jnt_qposadr[name(m, joint, f"knee{i}")] for i in range(NUM_LEGS)])
         self._hip_site = np.array([name(m, mujoco.mjtObj.mjOBJ_SITE, f"hip{i}") for i in range(NUM_LEGS)])
         self._toe_site = np.array([name(m, mujoco.mjtObj.mjOBJ_SITE, f"toe{i}") for i in range(NUM_LEGS)])
+        self._foot_site = np.array([name(m, mujoco.mjtObj.mjOBJ_SITE, f"foot{i}") for i in range(NUM_LEGS)])
+        # the leg's turn beyond the hip joint: the clamp's torsion (seed leg) and the knee
+        self._bend_q = [self._knee_q] + ([np.array([m.jnt_qposadr[name(m, joint, f"clamp{i}")]
+                                                   for i in range(NUM_LEGS)])] if physics.seed_leg else [])
         self._torso = name(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
         self._leg_of_geom = {name(m, mujoco.mjtObj.mjOBJ_GEOM, f"toe{i}"): i for i in range(NUM_LEGS)}
         self.clock = BuehlerClock(robot)
-        self.spread = LegSpread.draw(physics)
-        self.gauge = GaugeChain(physics, self.spread, seed)
+        self.spread = LegSpread.draw(physics).remounted(physics)  # the bench calibrated the legs as first mounted
+        # MuJoCo steps per recorded step (params.control_period_s); h is the recorded step
+        self._substeps = max(1, round(physics.control_period_s / physics.timestep_s))
+        self.h = self._substeps * physics.timestep_s
+        self.gauge = GaugeChain(physics, self.spread, seed, self.h, warming=True)
         self.encoders = HipEncoders(physics, self.spread)
         p = physics
         self._kp, self._kd = p.hip_kp_nm_per_rad, p.hip_kd_nms_per_rad
@@ -152,24 +163,29 @@ class MujocoRobot:
         self._v = p.supply_v
         self._tau_max = p.hip_torque_limit_nm
         self._latency = p.encoder_latency_s
-        self.h = p.timestep_s
         # --- rings (module docstring) ---
-        r = RING_STEPS
+        r = self._ring = max(RING_STEPS, math.ceil(RING_SECONDS / self.h - 1e-9))
         self._n = 0  # steps recorded
         self._last_t = -math.inf  # run time of the newest recorded step
         self._ctrl = [0.0] * NUM_LEGS
         self._hip_ql, self._hip_vl, self._knee_ql = self._hip_q.tolist(), self._hip_v.tolist(), self._knee_q.tolist()
+        self._clamp_ql = self._bend_q[1].tolist() if len(self._bend_q) > 1 else None
         self._t = np.zeros(r)
         self._qpos = np.zeros((r, m.nq))
         self._vel = np.zeros((r, 3))
-        self._hip_enc = np.zeros((r, NUM_LEGS))
         self._strain = np.zeros((r, NUM_LEGS))
         self._strain_rows: list = [None] * r  # the same rows as plain lists, for the per-sample path
         self._t_list = [0.0] * r
-        self._sites = np.zeros((r, 2 * NUM_LEGS, 3))
+        self._sites = np.zeros((r, m.nsite, 3))  # every site (hips, toes, feet: the rolling arcs' centres)
         self._com = np.zeros((r, 3))
         self._force = np.zeros((r, NUM_LEGS, 3))
-        self._sites_idx = np.r_[self._hip_site, self._toe_site]
+        heights = bump_heights(physics) if physics.terrain == "bumps" else None
+        self.contacts = ContactMonitor(
+            self.clock, physics.foot_radius_m, physics.friction, ground_normal(physics.terrain, physics.slope_rad),
+            None if heights is None else (lambda x, y: ground_height_m(physics, x, y, heights)))
+        self._strain_done = 0  # first recorded step whose gauge output is not computed yet
+        self._cm_done = None  # first step not yet fed to the contact monitor (None: run time 0 not reached)
+        self._cm_block = r // 2
         self._start()
 
     # --- start: stand, then walk warmup_s of whole cycles before run time 0 ---
@@ -182,8 +198,8 @@ class MujocoRobot:
         d.qpos[0:3] = (0.0, 0.0, 0.0)
         d.qpos[3:7] = (1.0, 0.0, 0.0, 0.0)
         mujoco.mj_kinematics(m, d)
-        lowest = float(d.site_xpos[self._toe_site, 2].min())
-        d.qpos[2] = -lowest + self.physics.toe_radius_m + 0.002
+        lowest = float(d.site_xpos[self._foot_site, 2].min())
+        d.qpos[2] = -lowest + self.physics.foot_radius_m + 0.002
         mujoco.mj_forward(m, d)
         while self.time_s < -0.5 * self.h:
             self.step()
@@ -199,8 +215,9 @@ class MujocoRobot:
         return self._last_t
 
     def step(self) -> None:
-        """One ``mj_step`` with the motor model, its truth recorded under the step's start time. Scalar Python on
-        six legs: at 1 kHz, numpy's per-call cost on 6-element arrays would be most of the step."""
+        """One control period: the motor model, one ``mj_step`` whose truth is recorded under the period's start
+        time, then the period's remaining MuJoCo steps with the torque held. Scalar Python on six legs: at 1 kHz,
+        numpy's per-call cost on 6-element arrays would be most of the step."""
         m, d = self.model, self.data
         t = self.t0_s + d.time
         q, v = d.qpos.tolist(), d.qvel.tolist()
@@ -222,23 +239,76 @@ class MujocoRobot:
             lo = lo if lo > -tmax else -tmax
             ctrl[leg] = hi if tau > hi else (lo if tau < lo else tau)
         d.ctrl[:] = ctrl
-        i = self._n % RING_STEPS
+        i = self._n % self._ring
         self._t[i] = t
         self._qpos[i] = d.qpos
         self._vel[i] = d.qvel[0:3]
-        strain = self.gauge.step([q[j] for j in self._knee_ql])
-        self._strain[i] = strain
-        self._strain_rows[i] = strain
         self._t_list[i] = t
-        self._hip_enc[i] = self.encoders.read_list(hips)
         mujoco.mj_step(m, d)
         # what mj_step computed for t (its forward pass at the pre-step state)
         # (the torso's pose at t is the free joint's pre-step qpos: x = qpos[0:3], quaternion = qpos[3:7])
-        self._sites[i] = d.site_xpos[self._sites_idx]
+        self._sites[i] = d.site_xpos
         self._com[i] = d.subtree_com[self._torso]
         self._force[i] = d.sensordata.reshape(NUM_LEGS, 3)  # the toe's force on the ground: negated when read
+        for _ in range(self._substeps - 1):  # the rest of the control period, torque held
+            mujoco.mj_step(m, d)
         self._n += 1
         self._last_t = t
+        if self._n - self._strain_done > self._cm_block:
+            self._fill_strain()
+        if self._cm_done is None:
+            if t >= -0.5 * self.h:
+                self._cm_done = self._n - 1
+        elif self._n - self._cm_done > self._cm_block:
+            self._feed_contacts()
+
+    def _fill_strain(self) -> None:
+        """The gauge chain's outputs of the recorded steps not yet computed (gauge.GaugeChain.block on their knee and
+        clamp angles from the ring): in blocks, never per step, and in order, so every step passes through it."""
+        k = np.arange(self._strain_done, self._n)
+        if k.size == 0:
+            return
+        i = k % self._ring
+        q = self._qpos[i]
+        out = self.gauge.block(q[:, self._knee_q], q[:, self._bend_q[1]] if len(self._bend_q) > 1 else None)
+        self._strain[i] = out
+        rows = out.tolist()
+        for r, row in zip(i.tolist(), rows):
+            self._strain_rows[r] = row
+        self._strain_done = self._n
+
+    def _feed_contacts(self) -> None:
+        """Feed the recorded steps not yet seen (all but the newest, whose successor is not recorded) to the
+        contact monitor (contacts.py)."""
+        k = np.arange(self._cm_done, self._n - 1)
+        if k.size == 0:
+            return
+        i, j = k % self._ring, (k + 1) % self._ring
+        feet = self._foot_site
+        self.contacts.feed(self._t[i], self._sites[i][:, feet], -self._force[i], self._shin_rotations(i),
+                           self._sites[j][:, feet], self._shin_rotations(j))
+        self._cm_done = self._n - 1
+
+    def _shin_rotations(self, i: np.ndarray) -> np.ndarray:
+        """(B, 6, 3, 3) world rotations of the shins (the toe's body) at ring rows ``i``: R_body Ry(hip + clamp +
+        knee)."""
+        q = self._qpos[i]
+        rot = quat_to_matrices(q[:, 3:7])
+        a = q[:, self._hip_q] + sum(q[:, b] for b in self._bend_q)
+        c, s = np.cos(a), np.sin(a)
+        ry = np.zeros(a.shape + (3, 3))
+        ry[..., 0, 0] = c
+        ry[..., 0, 2] = s
+        ry[..., 1, 1] = 1.0
+        ry[..., 2, 0] = -s
+        ry[..., 2, 2] = c
+        return np.matmul(rot[:, None], ry)
+
+    def contact_summary(self) -> dict:
+        """The ground's behaviour since run time 0 (contacts.py): penetration, contact breaks and slip per stance."""
+        if self._cm_done is not None:
+            self._feed_contacts()
+        return self.contacts.summary()
 
     def advance_to(self, t_s: float) -> None:
         """Step until a recorded step lies at or after ``t_s`` (run seconds)."""
@@ -250,8 +320,8 @@ class MujocoRobot:
         if self._last_t < t_s:
             self.advance_to(t_s)
         k = self._n - 1 - math.ceil((self._last_t - t_s) / self.h - 1e-9)
-        if k < max(0, self._n - RING_STEPS):
-            raise ValueError(f"MujocoRobot: t = {t_s!r} s is older than the ring of {RING_STEPS} steps")
+        if k < max(0, self._n - self._ring):
+            raise ValueError(f"MujocoRobot: t = {t_s!r} s is older than the ring of {self._ring} steps")
         return k
 
     # --- queries on the ring ---
@@ -260,29 +330,37 @@ class MujocoRobot:
         k = self._step_at(t_s)
         if k + 1 >= self._n:
             self.step()
+        if k + 1 >= self._strain_done:  # step ahead (the physics has no input) and compute the gauge in one block
+            for _ in range(STRAIN_AHEAD_STEPS):
+                self.step()
+            self._fill_strain()
         rows, times = self._strain_rows, self._t_list  # plain lists: this runs six times a cycle
-        i = k % RING_STEPS
+        i = k % self._ring
         a = rows[i][leg]
-        return a + (rows[(k + 1) % RING_STEPS][leg] - a) * ((t_s - times[i]) / self.h)
+        return a + (rows[(k + 1) % self._ring][leg] - a) * ((t_s - times[i]) / self.h)
 
     def hip_angles_rad(self, t_s: float) -> tuple[float, ...]:
         """The hip encoder stream joined at run time ``t_s``: the newest reading taken at or before t - latency,
         quantised, wrapped to (-pi, pi] (gauge.HipEncoders)."""
         k = self._step_at(t_s - self._latency)
         self.advance_to(t_s)
-        return tuple(math.pi - ((math.pi - a) % _TWO_PI) for a in self._hip_enc[k % RING_STEPS].tolist())
+        q = self._qpos[k % self._ring]
+        reading = self.encoders.read_list([float(q[j]) for j in self._hip_ql])  # the encoders at that step's state
+        return tuple(math.pi - ((math.pi - a) % _TWO_PI) for a in reading)
 
     def truth_at(self, t_s) -> PhysicsTruth:
         """Ground truth at the run times ``t_s`` (s, shape (N,)), interpolated between the steps around each."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         self.advance_to(float(t.max()) + self.h)
+        if self._strain_done < self._n:
+            self._fill_strain()
         n = self._n
-        oldest = max(0, n - RING_STEPS)
-        k = np.floor((t - self._t[oldest % RING_STEPS]) / self.h + 1e-9).astype(np.int64) + oldest
+        oldest = max(0, n - self._ring)
+        k = np.floor((t - self._t[oldest % self._ring]) / self.h + 1e-9).astype(np.int64) + oldest
         if (k < oldest).any():
-            raise ValueError(f"MujocoRobot: t = {float(t.min())!r} s is older than the ring of {RING_STEPS} steps")
+            raise ValueError(f"MujocoRobot: t = {float(t.min())!r} s is older than the ring of {self._ring} steps")
         k = np.minimum(k, n - 2)
-        i, j = k % RING_STEPS, (k + 1) % RING_STEPS
+        i, j = k % self._ring, (k + 1) % self._ring
         f = np.clip((t - self._t[i]) / self.h, 0.0, 1.0)
 
         def lerp(ring):
@@ -294,7 +372,7 @@ class MujocoRobot:
         quat = lerp(self._qpos[:, 3:7])
         quat /= np.linalg.norm(quat, axis=1, keepdims=True)
         rot = quat_to_matrices(quat)
-        hips_w, toes_w = sites[:, :NUM_LEGS], sites[:, NUM_LEGS:]
+        hips_w, toes_w = sites[:, self._hip_site], sites[:, self._toe_site]
         v_body = np.einsum("nji,nkj->nki", rot, toes_w - hips_w)  # R^T (toe - hip), per leg
         theta = lerp(self._qpos[:, self._hip_q])
         alpha = np.arctan2(-v_body[..., 0], -v_body[..., 2])  # toe direction u(alpha) = (-sin, 0, -cos)
@@ -314,7 +392,7 @@ class MujocoRobot:
 
     def toe_forces_n(self) -> np.ndarray:
         """(6, 3) world ground force on each toe at the newest recorded step."""
-        return -self._force[(self._n - 1) % RING_STEPS]
+        return -self._force[(self._n - 1) % self._ring]
 
 
 class MujocoSampler:
@@ -354,7 +432,7 @@ def simulate(robot: RobotParams = RobotParams(), physics: PhysicsParams = Physic
     n = max(2, int(duration_s * sample_hz))
     chunks = []
     t = np.arange(n) / sample_hz
-    step = max(1, int(0.25 * RING_STEPS * physics.timestep_s * sample_hz))  # a quarter ring of samples at a time
+    step = max(1, int(0.25 * RING_SECONDS * sample_hz))  # a quarter ring of samples at a time
     for s in range(0, n, step):
         chunks.append(world.truth_at(t[s:s + step]))
     truth = PhysicsTruth(*(np.concatenate(cols) for cols in zip(*chunks)))

@@ -306,6 +306,19 @@ def test_a_tester_stall_beside_an_in_process_board_keeps_the_syncs_on_the_grid(g
         board.stop()
 
 
+def _link_open(pid: int, transport: str) -> bool:
+    """The board process ``pid`` holds its end of the link: an established TCP connection, or the pty's slave side."""
+    import psutil
+
+    try:
+        if transport == "tcp":
+            return any(c.status == psutil.CONN_ESTABLISHED for c in psutil.Process(pid).net_connections(kind="tcp"))
+        fds = os.listdir(f"/proc/{pid}/fd")  # psutil's open_files() lists regular files only, not a pty
+        return any(os.readlink(f"/proc/{pid}/fd/{fd}").startswith("/dev/pts/") for fd in fds)
+    except (psutil.NoSuchProcess, psutil.AccessDenied, FileNotFoundError):
+        return False
+
+
 def _run_master(link, duration):
     return subprocess.Popen(LEGNET + ["master", "--link", link, "--duration", str(duration), "--json", "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -325,7 +338,10 @@ def test_master_against_slaves_process_survives_a_restart(tmp_path, transport):
         master = _run_master(f"tcp://127.0.0.1:{port}", 12)
         slave_link = f"tcp-listen://127.0.0.1:{port}"
     board = start_slaves(slave_link)
-    time.sleep(4.0)
+    # the kill must fall while the two are exchanging, whatever either's start-up takes on a loaded host: wait for the
+    # board's end of the link to be open (a fixed sleep let a slow master start put the kill before its cycle 600)
+    assert wait_for(lambda: _link_open(board.pid, transport), timeout=60), "the board never opened its link"
+    time.sleep(2.0)  # samples flow
     board.kill()  # SIGKILL: no goodbye
     board.wait()
     time.sleep(1.5)
@@ -338,7 +354,8 @@ def test_master_against_slaves_process_survives_a_restart(tmp_path, transport):
     s = json.loads(out)
     assert s["cycles"] == 3600
     gaps = s["gaps"]
-    kill_gap = max((g for g in gaps if g["from_cycle"] > 600), key=lambda g: g["seconds"])
+    # the first gap (cycle 0 until the board came up) is the start-up's; the kill's is the longest after it
+    kill_gap = max((g for g in gaps if g["from_cycle"] > 0), key=lambda g: g["seconds"])
     assert 0.5 < kill_gap["seconds"] < 6.0  # the kill (1.5 s of no board, then its start), reported
     missing_total = sum(c["missing"] for c in s["slaves"].values())
     gap_cycles = sum((g["to_cycle"] - g["from_cycle"] + 1) for g in gaps) * 6

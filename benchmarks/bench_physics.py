@@ -88,16 +88,20 @@ def section_speed(seconds: float, repeats: int, cal_path: Path) -> None:
     from legnet.network import run_virtual_network
 
     spent = {"world": 0.0, "estimator": 0.0}
+    depth = {"world": 0, "estimator": 0}
 
     def timed(cls, name, key):
         inner = getattr(cls, name)
 
-        def wrapper(self, *a, **k):
+        def wrapper(self, *a, **k):  # the outermost timed call of a key counts (the world's calls nest)
             t0 = time.perf_counter()
+            depth[key] += 1
             try:
                 return inner(self, *a, **k)
             finally:
-                spent[key] += time.perf_counter() - t0
+                depth[key] -= 1
+                if depth[key] == 0:
+                    spent[key] += time.perf_counter() - t0
         setattr(cls, name, wrapper)
         return inner
 
@@ -105,6 +109,7 @@ def section_speed(seconds: float, repeats: int, cal_path: Path) -> None:
     cal = load_calibration(cal_path)
     live = LivePose(cal, cfg.robot.hip_positions_m)
     originals = [(world_mod.MujocoRobot, "step", timed(world_mod.MujocoRobot, "step", "world")),
+                 (world_mod.MujocoRobot, "_fill_strain", timed(world_mod.MujocoRobot, "_fill_strain", "world")),
                  (est_mod.PoseEstimator, "update", timed(est_mod.PoseEstimator, "update", "estimator")),
                  (est_mod.PoseEstimator, "update_batch", timed(est_mod.PoseEstimator, "update_batch", "estimator"))]
     t = time.perf_counter()

@@ -23,9 +23,14 @@ What each step records (``PhysicsTruth`` fields at query time):
 - per leg: the true hip angle, the leg configuration (l, delta) of the toe sphere centre in the hip clamp frame, the
   toe's world position, the summed world force of the ground on that toe (``mj_contactForce`` rotated to the world),
   contact = normal force > 0;
-- the gauge (``gauge.py``): microstrain from the knee's elastic moment, with hysteresis, nonlinearity, noise and the
-  per-leg spread of the leg's sensor chain;
-- the hip encoders (``gauge.HipEncoders``): quantised motor counts with the configured latency.
+- the gauge (``gauge.py``): microstrain from the bending moment at the gauge's section (the knee's elastic moment on
+  the ideal leg; with the clamp's on the seed leg), with hysteresis, nonlinearity, noise, thermal drift and the
+  per-leg spread of the leg's sensor chain after the remount. Computed from the ring's joint angles in blocks
+  (``GaugeChain.block``), in step order: every half ring, and when a query reaches past the computed steps (the world
+  then steps ``STRAIN_AHEAD_STEPS`` further first; its physics has no input, so this changes nothing);
+- the hip encoders (``gauge.HipEncoders``): quantised motor counts of the ring's hip angles, read at query time,
+  with the configured latency;
+- the ground (``contacts.py``): penetration, contact breaks and slip per stance, fed from the ring every half ring.
 
 Motor model (rhex.md, mujoco-rhex.md)
 -------------------------------------

@@ -176,8 +176,8 @@ class PhysicsParams:
         for name in ("body_inertia_kg_m2", "body_size_m", "contact_solimp"):
             try:
                 value = tuple(float(v) for v in getattr(self, name))
-            except TypeError:
-                raise ValueError(f"PhysicsParams.{name} must be three positive numbers") from None
+            except (TypeError, ValueError):
+                raise ValueError(f"PhysicsParams.{name} must be three numbers") from None
             object.__setattr__(self, name, value)
         self.validate()
 

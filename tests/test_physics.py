@@ -285,6 +285,7 @@ def test_named_gaits_set_the_clock_and_run_is_the_slip_seeds_running_setting():
     assert math.degrees(run.sweep_rad) == pytest.approx(51.0)
     assert run.body_mass_kg + 6 * rp.leg_mass_kg == pytest.approx(11.94)
     assert rp.radial_stiffness_n_per_m == pytest.approx(3100.0)
+    assert rp.knee_damping_nms_per_rad / rp.knee_back_m ** 2 == pytest.approx(14.0)  # SimSect's 12-16 N s/m
     assert rp.body_inertia_kg_m2[0] > base_p.body_inertia_kg_m2[0]
     assert set(NAMED_GAITS) == {"walk-0.2", "walk-0.45", "default", "jog", "run"}
     with pytest.raises(ValueError, match="unknown gait"):

@@ -48,12 +48,14 @@ def for_speed(speed_mps: float, base: RobotParams = RobotParams()) -> RobotParam
 # --- named gaits (`--gait NAME` on run, bench, evaluate, slip --virtual-plate and sweep) ---
 # The SLIP seed's running trials (its section 4): cycle time 0.5 s, sweep 51 deg, leg offset 0, flight time 0.2 s
 # (the fast phase of each tripod: duty factor 1 - 0.2 / 0.5 = 0.6, so both tripods are down for 0.1 s of a cycle),
-# the composite legs (rhex.md: ~3100 N/m radial) and, in 8 of its 14 trials, 11.94 kg in all.
+# the composite legs (rhex.md: ~3100 N/m radial) with the SLIP seed's own model's leg damping (SimSect, 12-16 N s/m;
+# the default knee's 1 N m s/rad is ~140 N s/m at the toe) and, in 8 of its 14 trials, 11.94 kg in all.
 RUN_CYCLE_TIME_S = 0.5
 RUN_SWEEP_RAD = math.radians(51.0)
 RUN_FLIGHT_TIME_S = 0.2
 RUN_MASS_KG = 11.94
 COMPOSITE_LEG_N_PER_M = 3100.0
+SIMSECT_LEG_DAMPING_NS_PER_M = 14.0  # rhex.md: SimSect's radial leg damping, 12 (corner) / 16 (middle) N s/m
 NAMED_GAITS = ("walk-0.2", "walk-0.45", "default", "jog", "run")
 
 
@@ -72,7 +74,8 @@ def named_overrides(name: str, robot: RobotParams, physics) -> dict[str, dict]:
         return {"robot": {"cycle_time_s": RUN_CYCLE_TIME_S, "duty_factor": 1.0 - RUN_FLIGHT_TIME_S / RUN_CYCLE_TIME_S,
                           "sweep_rad": RUN_SWEEP_RAD, "leg_offset_rad": 0.0, "body_mass_kg": body},
                 "physics": {"body_inertia_kg_m2": [v * scale for v in physics.body_inertia_kg_m2],
-                            "knee_stiffness_nm_per_rad": COMPOSITE_LEG_N_PER_M * d * d}}
+                            "knee_stiffness_nm_per_rad": COMPOSITE_LEG_N_PER_M * d * d,
+                            "knee_damping_nms_per_rad": SIMSECT_LEG_DAMPING_NS_PER_M * d * d}}
     tc, duty, sweep, offset, _ = GAITS[name.replace("-", "_")]
     return {"robot": {"cycle_time_s": tc, "duty_factor": duty, "sweep_rad": sweep, "leg_offset_rad": offset}}
 

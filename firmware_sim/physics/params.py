@@ -18,7 +18,7 @@ class PhysicsParams:
     # --- simulation (mujoco-rhex.md "Integrator and timestep": discrete; implicitfast chatters at 1 ms) ---
     # A toe's first contact step is detected only after it has crossed the surface, so a foot landing at v sinks
     # v h before its contact acts. The seed leg's rolling arc lands gently enough for 1 ms (the jog's deepest landing
-    # 2.0 mm, the run's 2.1 mm); the ideal leg's toe sphere lands at ~2 m/s in the jog (3.5 mm at 1 ms, 1.6 mm at
+    # 2.0 mm, the run's 1.6 mm); the ideal leg's toe sphere lands at ~2 m/s in the jog (3.5 mm at 1 ms, 1.6 mm at
     # 0.5 ms: set 0.0005 for it; docs/estimation.md "The ground")
     timestep_s: float = 0.001
     integrator: str = "discrete"

@@ -1,7 +1,7 @@
 """The virtual RHex: a kinematic ground-truth model of body pose, hip angles and leg strain.
 
 This module makes the truth that every LegNet estimator is later scored against, so it shares no code with
-them (STYLE.md): it prescribes the body pose in the world, drives the hips with the Buehler clock and finds
+them (docs/decisions.md#the-ground-truth-shares-no-code-with-the-estimators): it prescribes the body pose in the world, drives the hips with the Buehler clock and finds
 each leg's compression by putting the toe on the ground plane, all in the world frame. It imports only
 numpy and the standard library.
 
@@ -13,7 +13,7 @@ Conventions
 - Legs 0..5: 0 LF (left front), 1 LM, 2 LR, 3 RF, 4 RM, 5 RR. Tripod A = {0, 2, 4} (LF, LR, RM),
   tripod B = {1, 3, 5} (LM, RF, RR); B runs half a cycle behind A.
 - Body frame REP-103: x forward, y left, z up; origin at the hip plane. Hip positions are a parameter;
-  the defaults are rhex.md's SimSect hips (there y forward) rotated into this frame.
+  the defaults are background.md#rhex's SimSect hips (there y forward) rotated into this frame.
 - World frame: z up, flat ground z = 0. Orientation R = Rz(yaw) Ry(pitch) Rx(roll) (intrinsic Z-Y'-X'',
   scipy ``Rotation.from_euler("ZYX", [yaw, pitch, roll])``); a world vector is R @ body vector.
   Positive roll lifts the left side, positive pitch lowers the nose.
@@ -22,11 +22,11 @@ Conventions
   body frame u(theta) = (-sin theta, 0, -cos theta); reported wrapped to (-pi, pi].
 - Leg configuration (LegNet seed, section 3): polar coordinates of the toe in the hip clamp frame, effective
   length l (m) and deflection delta (rad, same sense as theta): toe_body = hip + l * u(theta + delta).
-- The 4-bar leg is one degree of freedom (seed section 3 and Fig. 4; estimation.md): a compression x >= 0 (m)
+- The 4-bar leg is one degree of freedom (seed section 3 and Fig. 4; background.md#estimation): a compression x >= 0 (m)
   gives l = l0 - x and delta = k_delta x + k_delta2 x^2, a thin 1-D locus. The gauge reads
   sigma = k_sigma x (1 + a_nl x) microstrain, noise-free (the slave ADC model adds noise).
 
-The gait (Buehler clock, rhex.md)
+The gait (Buehler clock, background.md#rhex)
 ---------------------------------
 Each tripod's hip angle is piecewise linear in the cycle phase u in [0, 1): during stance (u < duty) it sweeps
 slowly from phi_0 - phi_s/2 to phi_0 + phi_s/2; during swing it turns the remaining 2 pi - phi_s in the same
@@ -58,7 +58,7 @@ ground; its compression is then the unique x > 0 that puts the toe exactly on z 
 - Speed and gait: a rigid leg of length l0 touching down and lifting off at the clock's stance limits carries
   the hip forward by the stride 2 l0 sin(phi_s / 2) cos(phi_0) over the stance time duty t_c, so the no-slip
   speed is v = stride / (duty t_c). ``for_speed`` keeps duty, sweep and offset and sets t_c from v (the real
-  RHex changes all four parameters per speed setting, rhex.md).
+  RHex changes all four parameters per speed setting, background.md#rhex).
 - With zero yaw rate, or any yaw rate on flat ground, every body-frame quantity (hip angles, compression,
   strain, toe_body) is periodic with the cycle t_c, because the bob, roll and pitch are. The fast sampler
   relies on this and tabulates one cycle.
@@ -79,7 +79,7 @@ TRIPOD_A = (0, 2, 4)  # LF, LR, RM
 TRIPOD_B = (1, 3, 5)  # LM, RF, RR
 TRIPOD_OF_LEG = (0, 1, 0, 1, 0, 1)  # 0 = A, 1 = B
 
-# rhex.md "Body and legs": SimSect hips, corner (+-0.10, +-0.20, 0) and middle (+-0.15, 0, 0) with y forward,
+# background.md#rhex "Body and legs": SimSect hips, corner (+-0.10, +-0.20, 0) and middle (+-0.15, 0, 0) with y forward,
 # rotated to REP-103 (x forward, y left).
 DEFAULT_HIP_POSITIONS_M = (
     (0.20, 0.10, 0.0),  # LF
@@ -110,7 +110,7 @@ def wrap_angle_rad(angle: np.ndarray) -> np.ndarray:
 def buehler_clock_rad(phase_cycles: np.ndarray, sweep_rad: float, offset_rad: float, duty: float) -> np.ndarray:
     """Hip angle (rad, wrapped to (-pi, pi]) of the Buehler clock at ``phase_cycles`` (cycles, any real;
     0 = touchdown). Stance u in [0, duty): offset - sweep/2 -> offset + sweep/2; swing: the remaining
-    2 pi - sweep, same direction (rhex.md, "The open-loop gait")."""
+    2 pi - sweep, same direction (background.md#rhex, "The open-loop gait")."""
     u = np.mod(np.asarray(phase_cycles, dtype=float), 1.0)
     start = offset_rad - 0.5 * sweep_rad
     stance = start + sweep_rad * (u / duty)
@@ -132,9 +132,9 @@ class RobotParams:
     Validated on construction (``validate``); derive variants with ``dataclasses.replace`` or ``for_speed``.
     """
 
-    # --- geometry (rhex.md "Body and legs") ---
+    # --- geometry (background.md#rhex "Body and legs") ---
     hip_positions_m: tuple[tuple[float, float, float], ...] = DEFAULT_HIP_POSITIONS_M
-    rest_length_m: float = 0.17  # rhex.md: rest length 0.17-0.175 m; SLIP fit q_r0 = 0.171 m
+    rest_length_m: float = 0.17  # background.md#rhex: rest length 0.17-0.175 m; SLIP fit q_r0 = 0.171 m
     # --- 4-bar leg locus and gauge (seed section 3, Fig. 4) ---
     # delta = k x + k2 x^2: 10 mm of compression -> 0.050 + 0.005 rad = 3.2 deg ("a few degrees"); the
     # quadratic term keeps the seed's linear model from being exact (its Table 1: delta fit 4.9 % linear).
@@ -144,12 +144,12 @@ class RobotParams:
     # (seed section 2: "maximum strain measured during tripod walking gait is approximately 1000").
     strain_per_compression_ue_per_m: float = 9.5e4
     strain_nonlinearity_per_m: float = -5.0  # -5 % at 10 mm: a mildly saturating gauge
-    # --- load (rhex.md) ---
+    # --- load (background.md#rhex) ---
     body_mass_kg: float = 7.0  # SimSect default
-    # Radial stiffness of one leg: the seed's 4-bar composite legs, about 3100 N/m (rhex.md); gives
+    # Radial stiffness of one leg: the seed's 4-bar composite legs, about 3100 N/m (background.md#rhex); gives
     # m g / 3 / k = 7.4 mm of compression at mid-stance.
     leg_stiffness_n_per_m: float = 3100.0
-    # --- Buehler clock (rhex.md: RHexLib default walk) ---
+    # --- Buehler clock (background.md#rhex: RHexLib default walk) ---
     cycle_time_s: float = 0.53
     duty_factor: float = 0.6226
     sweep_rad: float = 0.698
@@ -171,7 +171,7 @@ class RobotParams:
     # it at mid-stance (phase pi/2: roll = +A_r at A's mid-stance, left side up, -A_r at B's).
     roll_amplitude_rad: float = 0.009
     roll_phase_rad: float = math.pi / 2
-    # Pitch: 1 deg, zero at mid-stance; estimation.md's MuJoCo walk kept roll and pitch under 0.03 rad.
+    # Pitch: 1 deg, zero at mid-stance; background.md#estimation's MuJoCo walk kept roll and pitch under 0.03 rad.
     pitch_amplitude_rad: float = 0.0175
     pitch_phase_rad: float = 0.0
     # --- which robot makes the truth: this kinematic one, or the MuJoCo world (firmware_sim/physics/, which takes

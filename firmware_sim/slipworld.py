@@ -6,7 +6,7 @@ periodic by construction (liftoff is the mirror image of touchdown, and a flight
 with the vertical speed reversed). Each step is one tripod's stance of a hexapod running as a SLIP (SLIP seed
 section 3.1: "three legs function as a single virtual leg spring"), two steps a cycle.
 
-Shares no code with the analysis (STYLE.md): the stance is integrated in polar coordinates (leg length q and
+Shares no code with the analysis (docs/decisions.md#the-ground-truth-shares-no-code-with-the-estimators): the stance is integrated in polar coordinates (leg length q and
 angle theta from the vertical, Lagrange's equations) where the analysis uses Cartesian ones, and the forces come
 from the spring law here, not from a fit. Sagittal frame as in the SLIP seed: y forward, z up.
 """

@@ -12,7 +12,7 @@ code with the truth):
 
       s_i = hip_i + l_i u(theta_i + delta_i).
 
-Hip positions are configuration; ``RHEX_HIP_POSITIONS_M`` holds rhex.md's SimSect values (there y forward: corner
+Hip positions are configuration; ``RHEX_HIP_POSITIONS_M`` holds background.md#rhex's SimSect values (there y forward: corner
 legs (+-0.10, +-0.20, 0), middle legs (+-0.15, 0, 0)) in the REP-103 body frame.
 """
 

@@ -6,7 +6,7 @@ maps the strain ``sigma`` (microstrain) of the rear compliant member to the toe'
 clamp frame: effective length ``l`` (m) and deflection ``delta`` (rad, same sense as the hip angle). The
 coefficients are found by ordinary least squares (seed 4.1) with ``numpy.linalg.lstsq(..., rcond=None)``.
 
-Scaling: the polynomial features are built from ``sigma / strain_scale_ue`` (estimation.md: scale the strain before
+Scaling: the polynomial features are built from ``sigma / strain_scale_ue`` (background.md#estimation: scale the strain before
 building features of order 3-4; raw microstrain to the 4th power reaches 1e12 and the Vandermonde matrix loses
 about 12 of 16 digits). ``LegModel`` therefore stores coefficients of the *scaled* strain; ``per_ue_coefficients``
 gives the seed's n_j (per microstrain^j), n_j = c_j / scale^j.
@@ -17,7 +17,7 @@ Error measure (seed 4.1, used for every number this module returns):
 
 with M the number of samples and d_max the largest value of the data; we take d_max = max |d| (the same for the
 positive l and delta of a compressed leg, and well defined if some delta is negative). Not the range and not the
-standard deviation (estimation.md: say which normalisation every number uses).
+standard deviation (background.md#estimation: say which normalisation every number uses).
 
 Cross-validation: k folds of a seeded random permutation; every sample is predicted by the model fitted without its
 fold, and the pooled out-of-fold predictions are scored with the same p(d, d_hat) against the whole data's d_max.

@@ -1,5 +1,5 @@
 """Body pose from a tripod of stance toes (LegNet seed section 5.1, eqs. 2-5), made robust where the seed's formulas
-are not (estimation.md): arctan2 instead of arctan, the support normal forced towards the body, yaw and horizontal
+are not (background.md#estimation): arctan2 instead of arctan, the support normal forced towards the body, yaw and horizontal
 position chained stride to stride through world-fixed support frames.
 
 Frames and conventions
@@ -82,7 +82,7 @@ def support_frame(s0: np.ndarray, s1: np.ndarray, s2: np.ndarray) -> np.ndarray:
         q2 = e2 - np.sum(q1 * e2, axis=-1, keepdims=True) * q1
         q2 = q2 / np.linalg.norm(q2, axis=-1, keepdims=True)
         q3 = np.cross(q1, q2)
-        # estimation.md: the sign of q3 follows the toe order; make it point towards the body (origin of B).
+        # background.md#estimation: the sign of q3 follows the toe order; make it point towards the body (origin of B).
         flip = np.where(np.sum(q3 * s0, axis=-1, keepdims=True) > 0.0, -1.0, 1.0)
     return np.stack([q1, q2 * flip, q3 * flip], axis=-2)  # eq. 3: rows q1, q2, q3
 
@@ -171,7 +171,7 @@ def tripod_pose_scalar(s0, s1, s2):
         return None
     cx, cy, cz = cx / nc, cy / nc, cz / nc  # q2
     nx, ny, nz = ay * cz - az * cy, az * cx - ax * cz, ax * cy - ay * cx  # q3 = q1 x q2
-    if nx * x0 + ny * y0 + nz * z0 > 0.0:  # q3 away from the body: flip q2 and q3 (estimation.md)
+    if nx * x0 + ny * y0 + nz * z0 > 0.0:  # q3 away from the body: flip q2 and q3 (background.md#estimation)
         cx, cy, cz, nx, ny, nz = -cx, -cy, -cz, -nx, -ny, -nz
     u = (-(ax * x0 + ay * y0 + az * z0), -(cx * x0 + cy * y0 + cz * z0), -(nx * x0 + ny * y0 + nz * z0))  # eq. 4
     roll = math.atan2(ny, nz)  # eq. 5 by arctan2: third row of A = q3

@@ -9,7 +9,7 @@ vertical, ``f_y`` fore/aft. Times in seconds, positions in metres, stiffness in 
 The pipeline (``analyze_running`` runs it all):
 
 1. ``lowpass_forces``: 2nd-order Butterworth at 50 Hz (seed 3.3), zero phase. ``filtfilt`` runs the filter twice,
-   which squares the magnitude (4th-order roll-off, -6 dB at the design cutoff; estimation.md): the design cutoff is
+   which squares the magnitude (4th-order roll-off, -6 dB at the design cutoff; background.md#estimation): the design cutoff is
    raised by Winter's two-pass correction so the combined response is -3 dB at 50 Hz, as a 50 Hz filter should be.
 2. ``force_minima``: the minima of the vertical force isolate strides; a stride (two steps, one per tripod) runs from
    one minimum to the second next (seed 3.3, footnote 2).
@@ -86,7 +86,7 @@ def lowpass_forces(force: np.ndarray, fs_hz: float, cutoff_hz: float = BUTTERWOR
                    order: int = BUTTERWORTH_ORDER) -> np.ndarray:
     """Zero-phase Butterworth low-pass of ``force`` (N,), seed 3.3: order 2, -3 dB at 50 Hz after both passes
     (``two_pass_cutoff_hz``). Second-order sections; the ends are padded by odd reflection over three time
-    constants of the cutoff (``sosfiltfilt``'s default padding is a few samples only, estimation.md)."""
+    constants of the cutoff (``sosfiltfilt``'s default padding is a few samples only, background.md#estimation)."""
     force = np.asarray(force, dtype=float)
     sos = signal.butter(order, two_pass_cutoff_hz(cutoff_hz, fs_hz, order), btype="low", fs=fs_hz, output="sos")
     padlen = min(force.size - 1, int(math.ceil(3.0 * fs_hz / cutoff_hz)))

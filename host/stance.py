@@ -9,7 +9,7 @@ Co-planarity measures (toes s_i in the body frame, m)
   matrix, i.e. their total spread, large for any spread-out set of toes, coplanar or not. Lifting a tripod by 30 mm
   changes either by a few per cent (the printed form goes down). Neither form measures co-planarity as such; we report the printed one for
   comparison with the seed and do not threshold it.
-- ``plane_fit_rms_m`` (used for the decision; estimation.md's "RMS form"): the RMS distance of the toes to their
+- ``plane_fit_rms_m`` (used for the decision; background.md#estimation's "RMS form"): the RMS distance of the toes to their
   best-fit (total least squares) plane, sqrt(lambda_min(C) / n), where C = sum_i (s_i - s_bar)(s_i - s_bar)^T over
   the n toes used and lambda_min its smallest eigenvalue (closed form for a symmetric 3x3). It includes every toe
   whose sample is valid that cycle, stance and swing legs alike, and needs at least ``min_toes`` (default 4; a

@@ -1,10 +1,10 @@
 """Clocks: link time in integer nanoseconds, and the event loops that wait on it.
 
 ``VirtualClock``: deterministic; time moves only when every task is waiting, straight to the next deadline; nothing reads
-the wall clock, so the same seed gives the same stream at any speed (realtime.md: the lock-step test).
+the wall clock, so the same seed gives the same stream at any speed (background.md#timing: the lock-step test).
 
 ``RealtimeClock``: CLOCK_MONOTONIC in integer ns. Plain asyncio timers wake 0-1 ms late because the selector gets its
-timeout in whole milliseconds (realtime.md); this clock arms an absolute ``timerfd`` (ns resolution) a little early and,
+timeout in whole milliseconds (background.md#timing); this clock arms an absolute ``timerfd`` (ns resolution) a little early and,
 for the wake-ups that matter, spins the last stretch: measured there at p99 20 us and 8 % CPU at 300 Hz.
 """
 from __future__ import annotations
@@ -229,7 +229,7 @@ class SpinBudget:
     every ``EVERY`` precise waits it becomes the ``QUANTILE`` of the last ``WINDOW`` wake-up latenesses, plus
     ``MARGIN_NS`` (the quantile of 512 is an estimate), minus ``allowed_late_ns`` (issue 12's target: cycle-start
     lateness p99 <= 50 us; 0 covers the measured tail), never more than ``ceiling_ns`` (the configured spin_us) and
-    never less than 0; until the first measurements it is the ceiling. realtime.md: a timerfd wakes 84 us late at p50
+    never less than 0; until the first measurements it is the ceiling. background.md#timing: a timerfd wakes 84 us late at p50
     and 233 us at p99 on an idle VM, so a fixed 300 us spins ~216 us a cycle (6.5 % of a core at 300 Hz) where
     233 + 20 - 50 = 203 us leaves ~120 us to spin. When the machine is loaded and L grows past the ceiling, cycles
     start late, and the master counts and reports them (overruns beyond the slack)."""
@@ -268,7 +268,7 @@ class SpinBudget:
 # SCHED_FIFO priority of a real-time loop where the OS permits it: above every normal process (a busy one then cannot
 # delay a cycle by its time slice), below the kernel's own real-time threads (50) and what cyclictest and ros2_control
 # default to (80, 50). 0: no request. Measured (2-core VM, `legnet run` 10 s, two busy processes beside it): lateness
-# p99 3.2 ms and 185 overruns normal, 87 us and 5 overruns at SCHED_FIFO 10 (docs/notes/issue-12-session3.md).
+# p99 3.2 ms and 185 overruns normal, 87 us and 5 overruns at SCHED_FIFO 10 (docs/performance.md "Real time").
 DEFAULT_RT_PRIORITY = 10
 
 
@@ -437,7 +437,7 @@ class RealtimeClock(Clock):
             self.wakeups += 1
         elif slept:
             fut = self._loop.create_future()
-            if self._timer is None:  # no timerfd: a plain loop timer, armed 2 ms early (realtime.md)
+            if self._timer is None:  # no timerfd: a plain loop timer, armed 2 ms early (background.md#timing)
                 self._loop.call_at((wake_at - 2_000_000) / 1e9 if precise else wake_at / 1e9, lambda: fut.done() or fut.set_result(None))
             else:
                 self._order += 1

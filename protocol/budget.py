@@ -9,9 +9,9 @@ from .coding import CHAR_BITS, DATA_BITS_PER_SYMBOL, undetected_symbol_error_pro
 from .params import TX_KEYUP_US, ProtocolParams
 from .schedule import CycleSchedule
 
-# Host timer jitter default: realtime.md, "timerfd set 300 us early, then spin": p99 20 us on these machines.
+# Host timer jitter default: background.md#timing, "timerfd set 300 us early, then spin": p99 20 us on these machines.
 DEFAULT_TIMER_JITTER_US = 20.0
-# USB-serial latency default for a HIL link: FTDI latency timer at 1 ms plus a 1 ms USB frame (realtime.md).
+# USB-serial latency default for a HIL link: FTDI latency timer at 1 ms plus a 1 ms USB frame (background.md#timing).
 DEFAULT_USB_LATENCY_US = 2000.0
 DEFAULT_REQUIRED_MARGIN = 0.25  # issue 2: the default must leave at least 25 % of the cycle free
 
@@ -54,7 +54,7 @@ def frames(params: ProtocolParams) -> list[FrameBudget]:
 
 
 def _alternative_used_ns(params: ProtocolParams, scheme: str) -> int:
-    """Cycle time used by the alternatives link-budget.md weighs, with the same bit time, guards and turnaround."""
+    """Cycle time used by the alternatives background.md#radio weighs, with the same bit time, guards and turnaround."""
     s = CycleSchedule(params)
     char, guard, turn = s.char_ns, s.guard_ns, s.turnaround_ns
     n, reply = params.n_slaves, params.reply_symbols
@@ -208,7 +208,7 @@ def analyse(
             "timer_jitter_us": timer_jitter_us,
             "timer_jitter_tolerated_us": s.slack_ns / 1e3,
             "usb_latency_us": usb_latency_us,
-            # a PC that times slots itself through USB serial must answer within half a guard: it cannot (realtime.md)
+            # a PC that times slots itself through USB serial must answer within half a guard: it cannot (background.md#timing)
             "usb_latency_tolerated_us": s.guard_ns / 2e3,
             "pc_side_slot_timing_possible": usb_latency_us <= s.guard_ns / 2e3,
             "sync_lateness_tolerated_us": s.slack_ns / 1e3,
@@ -222,7 +222,7 @@ def analyse(
         "ber": ber,
         "p_undetected_per_sample": p_sample,
         "undetected_per_hour": p_sample * samples_per_s * 3600,
-        # link-budget.md: model BER as a parameter between 1e-5 and 1e-3; the figures over that range
+        # background.md#radio: model BER as a parameter between 1e-5 and 1e-3; the figures over that range
         "undetected_by_ber": [
             {"ber": x, "per_sample": (q := 1.0 - (1.0 - undetected_symbol_error_probability(x)["to_data"]) ** params.reply_symbols),
              "per_hour": q * samples_per_s * 3600}

@@ -1,7 +1,7 @@
 """Line coding: 4-of-8 constant-weight symbols, one per UART character (SPEC.md section 3).
 
 There are C(8,4) = 70 eight-bit words with exactly four ones. Each carries as much DC balance as a radio with an AC-coupled
-data slicer needs (link-budget.md): every character on air (start bit 0, eight data bits LSB first, stop bit 1) has five ones
+data slicer needs (background.md#radio): every character on air (start bit 0, eight data bits LSB first, stop bit 1) has five ones
 and five zeros, so the running disparity returns to zero at every character boundary. 64 of the words carry a 6-bit data value,
 the other six are control symbols. A change of weight (every odd number of bit errors) is always detected (SPEC 3.4).
 """

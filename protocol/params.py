@@ -11,7 +11,7 @@ from .coding import CHAR_BITS, DATA_BITS_PER_SYMBOL
 from .identity import NETWORK_ID_MAX
 
 MAX_SLAVES = 15  # 4-bit management address, 15 is broadcast (SPEC 6.2)
-# Transmitter key-up (RX->TX) of the assumed radio: 12 us (SPEC 1.4; link-budget.md, TR1000). Larger than the 10 us a reply
+# Transmitter key-up (RX->TX) of the assumed radio: 12 us (SPEC 1.4; background.md#radio, TR1000). Larger than the 10 us a reply
 # may be off in its window (guard/2 - reply_jitter), so a slave starts keying up this long before its slot (SPEC 5.3).
 TX_KEYUP_US = 12.0
 _AIRTIME_CACHE = 256  # frame lengths remembered per ProtocolParams (frames are a few characters; bounded whatever comes)
@@ -26,7 +26,7 @@ class ProtocolParams:
     n_slaves: int = 6  # seed: six leg units
     sample_bits: int = 6  # seed: 6-bit resolution
     preamble_chars: int = 1  # 0xf0 training characters before SYNC (SPEC 4.1)
-    turnaround_us: float = 60.0  # master TX->RX + slave RX->TX before slot 0 (SPEC 5.3; link-budget.md: RX->TX 12 us)
+    turnaround_us: float = 60.0  # master TX->RX + slave RX->TX before slot 0 (SPEC 5.3; background.md#radio: RX->TX 12 us)
     slot_guard_us: float = 30.0  # idle after every reply: transmitter hand-over and clock drift (SPEC 5.4)
     reply_jitter_us: float = 5.0  # slave firmware reply-time jitter the guard must also absorb (SPEC 5.5)
     network_id: int = 0  # the network's identity: SEQ whitening and management CRC initial value (SPEC 4.5, 6.5)

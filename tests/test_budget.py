@@ -72,7 +72,7 @@ def test_limits_are_the_edges_where_the_verdict_flips():
 
 
 def test_alternatives_show_why_the_design_is_what_it_is():
-    """link-budget.md: per-slave polling, Manchester and per-frame preambles do not close at 300 Hz with six slaves."""
+    """background.md#radio: per-slave polling, Manchester and per-frame preambles do not close at 300 Hz with six slaves."""
     alts = {a["scheme"]: a for a in analyse(ProtocolParams())["alternatives"]}
     assert alts["this protocol"]["closes"]
     for scheme in ("per-slave polling", "Manchester coding", "preamble on every frame"):

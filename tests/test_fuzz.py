@@ -14,7 +14,7 @@ from fuzz_targets import TARGETS
 CORPUS = Path(__file__).parent / "corpus"
 # examples per target: the cheap decoders get more, the config loader (a file per input) fewer
 EXAMPLES = {"config": 150, "config_bytes": 50, "uart": 150, "linkframe_keyed": 200, "slave_receiver": 200, "transport_reader": 200, "can_reader": 200}
-# findings whose fix belongs to another change: target -> reason (an xfail until the fix lands; notes/mutfuzz-findings.md)
+# findings whose fix belongs to another change: target -> reason (an xfail until the fix lands)
 KNOWN_OPEN: dict[str, str] = {}
 
 

@@ -30,7 +30,7 @@ def test_whitening_is_a_permutation_network_0_is_the_identity_and_the_spec_vecto
         w = seq_whitening(n)
         assert sorted(w) == list(range(64)) and w != tuple(range(64))
         assert all(seq_dewhitening(n)[w[s]] == s for s in range(64))
-    assert seq_whitening(1)[:10] == (26, 49, 34, 0, 20, 29, 59, 15, 33, 37)  # the vector in proto11-wire.md
+    assert seq_whitening(1)[:10] == (26, 49, 34, 0, 20, 29, 59, 15, 33, 37)  # network 1: the first whitened SEQ values (SPEC 4.5)
     assert len({seq_whitening(n) for n in range(1, 200)}) == 199  # no two networks share a whitening
     with pytest.raises(ValueError):
         seq_whitening(4096)

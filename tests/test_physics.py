@@ -24,7 +24,7 @@ def test_the_slow_walk_walks_on_its_tripods_and_carries_its_weight(walk):
     tr = walk.truth
     assert 0.15 < walk.speed_mps < 0.25  # the seed's slow walk is 0.2 m/s
     assert walk.aerial_fraction == 0.0
-    # three whole strides: the ground carries the robot's weight on average (mujoco-rhex.md: to 0.1 %)
+    # three whole strides: the ground carries the robot's weight on average (background.md#mujoco: to 0.1 %)
     assert abs(walk.ground_force_n[:, 2].mean() / WEIGHT_N - 1.0) < 0.02
     down = tr.contact.sum(axis=1)
     assert np.mean(down >= 3) > 0.9 and 3.0 < down.mean() < 4.5  # duty 0.62: a tripod or both
@@ -32,7 +32,7 @@ def test_the_slow_walk_walks_on_its_tripods_and_carries_its_weight(walk):
     stance = tr.contact
     assert 0.150 < tr.leg_length_m[stance].min() < 0.162 < 0.1695 < tr.leg_length_m.max() <= 0.1706
     slope = np.polyfit(tr.leg_length_m[stance], tr.deflection_rad[stance], 1)[0]
-    assert 4.0 < slope < 7.0  # mujoco-rhex.md: d(delta)/dl = +5.72 rad/m
+    assert 4.0 < slope < 7.0  # background.md#mujoco: d(delta)/dl = +5.72 rad/m
     assert np.degrees(np.abs(tr.rpy_rad[:, :2])).max() < 3.0
 
 
@@ -55,7 +55,7 @@ def test_contact_sensor_force_equals_mj_contact_force_and_truth_is_pre_step():
     m, d = world.model, world.data
     q_before = d.qpos.copy()
     world.step()
-    # per-toe forces of the step just taken, from the contact list (estimation.md's recipe) ...
+    # per-toe forces of the step just taken, from the contact list (background.md#estimation's recipe) ...
     expected = np.zeros((6, 3))
     f = np.zeros(6)
     toes = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"toe{i}"): i for i in range(6)}

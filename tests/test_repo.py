@@ -40,7 +40,7 @@ def _imports(package: str) -> set[str]:
 
 
 def test_layers():
-    """STYLE.md: protocol/ imports nothing of ours and no I/O; firmware_sim/ only protocol/; host/ nothing of legnet/."""
+    """docs/decisions.md#layering: protocol/ imports nothing of ours and no I/O; firmware_sim/ only protocol/; host/ nothing of legnet/."""
     ours = {"legnet", "firmware_sim", "host", "protocol"}
     io = {"asyncio", "socket", "serial", "can", "selectors", "subprocess"}
     assert not _imports("protocol") & (ours | io)
@@ -87,7 +87,7 @@ def _module_graph() -> dict[str, set[str]]:
 
 
 def test_no_import_circles():
-    """Two modules that import each other are one idea split badly (STYLE.md): no cycle in the module graph, counting
+    """Two modules that import each other are one idea split badly (docs/decisions.md#layering): no cycle in the module graph, counting
     imports inside functions, except a package's ``__init__`` re-exporting its own submodules."""
     graph = _module_graph()
     graph = {m: {d for d in deps if not (m.startswith(d + ".") and graph.get(d) is not None)} for m, deps in graph.items()}

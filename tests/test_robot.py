@@ -197,7 +197,7 @@ def net_stance_slip_m(tr, leg: int) -> np.ndarray:
 @pytest.mark.parametrize("speed", [0.2, 0.45])  # the seed's walking speeds (Table 2)
 def test_for_speed_walks_at_that_speed_without_net_slip(speed):
     p = RobotParams.for_speed(speed, **LEVEL)
-    assert 0.4 < p.cycle_time_s < 1.2  # rhex.md: cycle times 0.42-1.2 s were used
+    assert 0.4 < p.cycle_time_s < 1.2  # background.md#rhex: cycle times 0.42-1.2 s were used
     t = one_cycle(p, 20001, cycles=4.0)
     tr = VirtualRobot(p).truth(t)
     mean_speed = (tr.body_position_m[-1, 0] - tr.body_position_m[0, 0]) / (t[-1] - t[0])

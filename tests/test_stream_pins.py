@@ -1,6 +1,6 @@
 """Pinned stream digests of seeded virtual runs (issue 12): an optimisation must never change the stream.
 
-The digest of a seeded `--clock virtual` run changes only when the protocol itself changes (COMMON.md). These pins were
+The digest of a seeded `--clock virtual` run changes only when the protocol itself changes (docs/decisions.md#time). These pins were
 taken before the performance work started; when the protocol changes, re-pin in the same merge with a commit message
 saying which protocol change moved them: `python tests/test_stream_pins.py` prints the current values in the PINS layout.
 Each scenario exercises another path of the data path: the clean link, bit errors in Gilbert-Elliott bursts (radio error

@@ -10,7 +10,7 @@
 
 #define LG_FIRMWARE_ID 0x4c41u /* FIRMWARE_ID register: 'L' 'A', the AVR reference firmware (the Python model is 0x4c01) */
 
-/* USART: UBRR = F_CPU / (16 * baud) - 1 = 19 with U2X0 = 0: exactly 50000 baud, 0.0 % error (avr.md) */
+/* USART: UBRR = F_CPU / (16 * baud) - 1 = 19 with U2X0 = 0: exactly 50000 baud, 0.0 % error (background.md#avr) */
 #define LG_UBRR (F_CPU / (16UL * LEGNET_BAUD) - 1)
 #define LG_BAUD_ACTUAL (F_CPU / (16UL * (LG_UBRR + 1)))
 

@@ -39,7 +39,7 @@ class MujocoBenchParams:
     min_samples_per_stroke: int = 40
     max_samples_per_stroke: int = 160
     sample_rate_hz: float = 50.0
-    timestep_s: float = 0.002  # the bench is quasi-static: 2 ms steps of the discrete integrator (mujoco-rhex.md)
+    timestep_s: float = 0.002  # the bench is quasi-static: 2 ms steps of the discrete integrator (background.md#mujoco)
     max_force_n: float = 45.0  # past the walks' peak toe force (~37 N); the jog's peaks go beyond (stated in docs)
     min_force_n: float = 3.0
     pull_fraction: float = 0.12

@@ -1,7 +1,7 @@
 """Gait settings of the MuJoCo RHex by name and by speed (Buehler-clock parameters in ``RobotParams``).
 
 The MuJoCo robot's speed is what its dynamics make of a clock, not a parameter: these settings were measured on the
-default world (``simulate``, 6 s after the 2 s warm-up, contact_timeconst_s 0.02, on this repository's model; mujoco-rhex.md's probe gave similar
+default world (``simulate``, 6 s after the 2 s warm-up, contact_timeconst_s 0.02, on this repository's model; background.md#mujoco's probe gave similar
 figures). ``for_speed`` picks the walk whose measured speed is nearest and scales its cycle time (speed ~ 1 / t_c at
 fixed sweep and duty); the speed actually walked is in every truth record and every evaluation report.
 """
@@ -13,12 +13,12 @@ from firmware_sim.robot import RobotParams
 
 # name -> (cycle time s, duty factor, sweep rad, leg offset rad, measured speed m/s)
 GAITS = {
-    # LegNet seed Table 2's slow walk (0.2 m/s): mujoco-rhex.md's 1.0 s walk (0.18 m/s here) at 0.917 s
+    # LegNet seed Table 2's slow walk (0.2 m/s): background.md#mujoco's 1.0 s walk (0.18 m/s here) at 0.917 s
     "walk_0.2": (0.917, 0.6226, 0.698, 0.0, 0.2),
-    # the seed's fast walk (0.45 m/s): mujoco-rhex.md's 0.45 s setting (0.41 m/s here at 0.411 s; a faster clock
+    # the seed's fast walk (0.45 m/s): background.md#mujoco's 0.45 s setting (0.41 m/s here at 0.411 s; a faster clock
     # alone does not walk faster) with the sweep widened to 0.85 rad
     "walk_0.45": (0.411, 0.6, 0.85, -0.1, 0.45),
-    # a jog with an aerial phase (mujoco-rhex.md 0.35 / 0.45 / 0.8 / 0): ~0.61 m/s, ~8 % of the time no toe down
+    # a jog with an aerial phase (background.md#mujoco 0.35 / 0.45 / 0.8 / 0): ~0.61 m/s, ~8 % of the time no toe down
     "jog": (0.35, 0.45, 0.8, 0.0, 0.61),
     # the stance-threshold calibration walk: a gait used by no evaluation (different clock and seed)
     "calibration_walk": (0.7, 0.62, 0.75, -0.05, 0.27),

@@ -2,7 +2,7 @@
 
 The gauge (LegNet seed section 2: on the rear compliant member, ~1000 microstrain peak in a walk)
 -------------------------------------------------------------------------------------------------
-A strain gauge reads the member's elastic deformation, not the damper force (mujoco-rhex.md "Ground truth pitfalls"):
+A strain gauge reads the member's elastic deformation, not the damper force (background.md#mujoco "Ground truth pitfalls"):
 here the elastic bending moment of the knee spring, M = -k_theta phi (N m; phi the knee angle, negative under load).
 - Material hysteresis (creep of the composite and the adhesive): a fraction beta (``strain_creep_fraction``) of the
   strain follows M through a first-order lag of ``strain_creep_time_s``: M_g = (1 - beta) M + beta lag(M), so
@@ -15,7 +15,7 @@ here the elastic bending moment of the knee spring, M = -k_theta phi (N m; phi t
 - Gauge noise: white, ``gauge_noise_ue_rms`` per step (the ADC model adds its own conversion noise), drawn in fixed
   blocks of steps from the run seed, so the stream does not depend on when it is asked for.
 
-The hip encoders (rhex.md: 2000 counts per motor revolution, gear 33.0625)
+The hip encoders (background.md#rhex: 2000 counts per motor revolution, gear 33.0625)
 --------------------------------------------------------------------------
 The motor shaft turns G times the hip; its encoder counts floor(G (theta + e_i) cpr / 2 pi), with e_i the per-leg
 error of the index (``hip_zero_error_rad_rms``). The host's hip angle is counts 2 pi / (G cpr): a 95 urad quantum by

@@ -11,7 +11,7 @@ Frames and names (used by ``world.py``)
   its axis. Body ``shin{i}`` hangs from the knee, ``knee_back_m`` behind and ``knee_down_m`` below the hip, on hinge
   ``knee{i}`` (about +y, a spring with ``knee_stiffness_nm_per_rad`` and damping, rest 0); it carries the toe sphere
   (geom ``toe{i}``, site ``toe{i}`` at its centre) at the rest length straight below the hip. Under load the knee angle
-  goes negative and the toe moves up and forward on a circle about the knee (mujoco-rhex.md "C-leg").
+  goes negative and the toe moves up and forward on a circle about the knee (background.md#mujoco "C-leg").
 - Actuators ``hip{i}``: torque motors (gear 1); the motor model in world.py sets their torque.
 - Sensors ``toe{i}``: MuJoCo contact sensors, the net force between toe i and whatever it touches, in the world frame
   (computed inside mj_step for the step's start state; checked against ``mj_contactForce`` in the tests).
@@ -34,7 +34,7 @@ _HFIELD_HALF_Y_M = 1.0
 _HFIELD_CELL_M = 0.02
 _BUMP_RADIUS_M = 0.04
 # The leg cannot extend past its rest shape by more than this knee angle (a stop, as the preloaded 4-bar leg's
-# linkage): without it the fast swing (28-33 rad/s, mujoco-rhex.md) flings the toe out and the gauge reads -150 ue,
+# linkage): without it the fast swing (28-33 rad/s, background.md#mujoco) flings the toe out and the gauge reads -150 ue,
 # below the ADC's zero-strain headroom (adc.py: zero strain at 1/16 of full scale).
 KNEE_EXTENSION_STOP_RAD = 0.003  # Gaussian bumps of this width (sigma): gentle enough for a 1 cm toe
 

@@ -3,7 +3,7 @@
 The gait (cycle time, duty factor, sweep, leg offset), the hips, the body mass and the rest leg length are the
 ``[robot]`` section's ``RobotParams`` (firmware_sim/robot.py), shared by both robots. Everything here is physics the
 kinematic robot does not have: the compliant leg, the motors, the contacts, the terrain, the gauge and the encoders.
-Every default says where it comes from (rhex.md, mujoco-rhex.md, the LegNet seed).
+Every default says where it comes from (background.md#rhex, background.md#mujoco, the LegNet seed).
 """
 from __future__ import annotations
 
@@ -15,48 +15,48 @@ TERRAINS = ("flat", "tilted", "bumps")
 
 @dataclass(frozen=True)
 class PhysicsParams:
-    # --- simulation (mujoco-rhex.md "Integrator and timestep": discrete at 1 ms; implicitfast chatters) ---
+    # --- simulation (background.md#mujoco "Integrator and timestep": discrete at 1 ms; implicitfast chatters) ---
     timestep_s: float = 0.001
     integrator: str = "discrete"
     warmup_s: float = 2.0  # gait run before link time 0 (rounded up to whole cycles), so t = 0 is a steady walk
-    # --- body (rhex.md: SimSect J about lateral, forward, vertical = 0.0992, 0.0292, 0.117; REP-103 order here) ---
+    # --- body (background.md#rhex: SimSect J about lateral, forward, vertical = 0.0992, 0.0292, 0.117; REP-103 order here) ---
     body_inertia_kg_m2: tuple[float, float, float] = (0.0292, 0.0992, 0.117)
-    body_size_m: tuple[float, float, float] = (0.40, 0.20, 0.10)  # rhex.md box 0.2 x 0.4 x 0.1 (x forward here)
-    # --- compliant 1-DOF leg (mujoco-rhex.md, "C-leg split at mid-arc") ---
+    body_size_m: tuple[float, float, float] = (0.40, 0.20, 0.10)  # background.md#rhex box 0.2 x 0.4 x 0.1 (x forward here)
+    # --- compliant 1-DOF leg (background.md#mujoco, "C-leg split at mid-arc") ---
     # The rigid upper arc ends at a spring hinge ("knee") knee_back_m behind and knee_down_m below the hip; a rigid
     # lower link carries the toe at rest length below the hip. The toe moves on a circle about the knee: one degree
     # of freedom that couples l and delta (seed Fig. 4), d(delta)/dl about +5.7 rad/m.
     knee_back_m: float = 0.085
     knee_down_m: float = 0.085
-    # k_theta = k_r d^2 = 3700 N/m x 0.085^2 (mujoco-rhex.md: 3660 N/m radial at small load, 3280 at 30 N; rhex.md
+    # k_theta = k_r d^2 = 3700 N/m x 0.085^2 (background.md#mujoco: 3660 N/m radial at small load, 3280 at 30 N; background.md#rhex
     # seed legs 3100-4300 N/m)
     knee_stiffness_nm_per_rad: float = 26.7
-    knee_damping_nms_per_rad: float = 1.0  # "strongly damped" (rhex.md); mujoco-rhex.md used 1 N m s/rad
-    leg_mass_kg: float = 0.085  # (7.51 - 7.0) / 6 (mujoco-rhex.md: 7.51 kg in all)
-    toe_radius_m: float = 0.01  # a rolling toe: the contact point rolls over the sphere (mujoco-rhex.md r = 0.01)
+    knee_damping_nms_per_rad: float = 1.0  # "strongly damped" (background.md#rhex); background.md#mujoco used 1 N m s/rad
+    leg_mass_kg: float = 0.085  # (7.51 - 7.0) / 6 (background.md#mujoco: 7.51 kg in all)
+    toe_radius_m: float = 0.01  # a rolling toe: the contact point rolls over the sphere (background.md#mujoco r = 0.01)
     # --- contacts ---
-    friction: float = 0.5  # rhex.md / seed 4.1: mu = 0.5 for 4-bar legs on card board
+    friction: float = 0.5  # background.md#rhex / seed 4.1: mu = 0.5 for 4-bar legs on card board
     # solref[0], MuJoCo's default. Stiffer contacts chatter at 1 ms: with 0.005 s a toe lost and regained contact
     # 14-32 times per gait cycle (single-step dropouts at touchdown), with 0.02 s 4-9 times; penetration 0.3 mm here
     contact_timeconst_s: float = 0.02
-    # --- hip motors (rhex.md: RHexLib hardware; mujoco-rhex.md: kp/kd as hip-level gains) ---
+    # --- hip motors (background.md#rhex: RHexLib hardware; background.md#mujoco: kp/kd as hip-level gains) ---
     hip_kp_nm_per_rad: float = 24.0
     hip_kd_nms_per_rad: float = 0.67
-    hip_torque_limit_nm: float = 8.0  # mujoco-rhex.md: clamped to +-8 N m
+    hip_torque_limit_nm: float = 8.0  # background.md#mujoco: clamped to +-8 N m
     hip_armature_kg_m2: float = 0.0012
-    gear_ratio: float = 33.0625  # rhex.md: 1/33.0625
+    gear_ratio: float = 33.0625  # background.md#rhex: 1/33.0625
     motor_kt_nm_per_a: float = 0.0161
     motor_resistance_ohm: float = 1.33
     supply_v: float = 24.0
-    # --- hip encoders (rhex.md: 2000 counts per motor revolution, through the gear) ---
+    # --- hip encoders (background.md#rhex: 2000 counts per motor revolution, through the gear) ---
     encoder_counts_per_rev: int = 2000
     encoder_latency_s: float = 0.001  # the hip stream's value at a sampling instant was read this long before
     hip_zero_error_rad_rms: float = 0.001  # per-leg error of the encoder index (manufacturing spread)
-    # --- the gauge (seed section 2: ~1000 microstrain peak in walking; estimation.md: a function of the spring) ---
+    # --- the gauge (seed section 2: ~1000 microstrain peak in walking; background.md#estimation: a function of the spring) ---
     strain_per_moment_ue_per_nm: float = 280.0  # ~3.5 N m knee moment in a walk -> ~1000 ue (seed section 2)
     strain_nonlinearity_per_nm: float = -0.02  # -2 % per N m: a mildly saturating gauge
     # material hysteresis: the composite member creeps, so a fraction of the strain follows the moment with a lag
-    # (loading and unloading read differently; estimation.md: "plus material hysteresis")
+    # (loading and unloading read differently; background.md#estimation: "plus material hysteresis")
     strain_creep_fraction: float = 0.05
     strain_creep_time_s: float = 0.05
     gauge_noise_ue_rms: float = 2.0  # gauge + bridge noise before the slave's ADC (which adds its own)

@@ -2,7 +2,7 @@
 
 Nobody on the estimator side wrote this: the body, the legs and the contacts are MuJoCo's, and every truth quantity is
 read from MuJoCo's own kinematics in the world frame (site positions, body orientation, contact forces). It shares no
-code with host/ (STYLE.md).
+code with host/ (docs/decisions.md#the-ground-truth-shares-no-code-with-the-estimators).
 
 Time and stepping (sans-I/O)
 ----------------------------
@@ -12,7 +12,7 @@ touchdown, as robot.py); before it the gait ran ``warmup_s`` (whole cycles) from
 instant are answered from a bounded ring of the last ``RING_STEPS`` steps (linear interpolation between the two steps
 around it); nothing grows with the length of a run.
 
-Truth is logged before ``mj_step`` (estimation.md's pitfall): at each step the joint state at t is copied before the
+Truth is logged before ``mj_step`` (background.md#estimation's pitfall): at each step the joint state at t is copied before the
 step and the positions, orientations and contact forces that ``mj_step`` computes for t are copied after it, all
 filed under t. After ``mj_step`` qpos is already at t + h while site_xpos and contacts are still at t.
 
@@ -26,7 +26,7 @@ What each step records (``PhysicsTruth`` fields at query time):
   per-leg spread of the leg's sensor chain;
 - the hip encoders (``gauge.HipEncoders``): quantised motor counts with the configured latency.
 
-Motor model (rhex.md, mujoco-rhex.md)
+Motor model (background.md#rhex, background.md#mujoco)
 -------------------------------------
 Each hip follows the Buehler clock (robot.py's parameters, unwrapped so the legs recirculate) through a PD loop at the
 hip, tau = kp (theta* - theta) + kd (omega* - omega), limited by the DC motor behind the gear (torque available at hip

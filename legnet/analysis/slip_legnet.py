@@ -108,7 +108,7 @@ def world_forces(rec, cfg, duration_s: float):
     (None, None) for the kinematic robot (it computes no forces). From the recording's truth channel (the ground's
     force on each toe at every cycle's sampling instant, 300 Hz) when it has forces; else, for a MuJoCo recording, by
     re-running the world from the recorded configuration and seed (deterministic: the same config and seed give a
-    bitwise identical run, mujoco-rhex.md "Determinism"), at 1 kHz from link time 0 over the recording's length."""
+    bitwise identical run, background.md#mujoco "Determinism"), at 1 kHz from link time 0 over the recording's length."""
     from firmware_sim.forceplate import ForcePlateParams
 
     truth = rec.channels.get(TRUTH_TOPIC) if hasattr(rec, "channels") else None

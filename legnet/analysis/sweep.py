@@ -340,7 +340,7 @@ class ResultsFile:
 
 def local_cluster(workers: int):
     """A LocalCluster of ``workers`` single-threaded processes on loopback; the dashboard on loopback at a random
-    port (its default binds 0.0.0.0:8787, ecosystem-libs.md)."""
+    port (its default binds 0.0.0.0:8787, background.md#libraries)."""
     from distributed import LocalCluster
 
     return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",

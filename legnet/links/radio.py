@@ -24,7 +24,7 @@ COLLISION_BYTE = 0xFF  # OOK carriers add: overlapped characters read as marks; 
 
 @dataclass(frozen=True)
 class ChannelParams:
-    ber: float = 0.0  # bit error rate in the good state (link-budget.md: model 1e-5..1e-3)
+    ber: float = 0.0  # bit error rate in the good state (background.md#radio: model 1e-5..1e-3)
     burst_ber: float = 0.1  # bit error rate in the bad state (motor PWM bursts)
     mean_good_ms: float = 0.0  # mean time between bursts; 0 disables bursts
     mean_bad_ms: float = 0.5  # mean burst length

@@ -1,7 +1,7 @@
 """Links over real transports, addressed by URL (pyserial style): serial and ptys, TCP, UDP, CAN (python-can).
 
 Every transport carries LegNet characters as they would be on the radio's UART: raw bytes, no extra framing (a real bench
-board speaks nothing else). What a byte stream loses is timing, so the link keeps it (realtime.md):
+board speaks nothing else). What a byte stream loses is timing, so the link keeps it (background.md#timing):
 
 - sending: with ``pace`` on (ptys, sockets, CAN: media that ignore the baud rate) a frame is written when its last bit
   would have left the UART, start + airtime; on a real serial port at the protocol's baud the UART itself takes the
@@ -215,7 +215,7 @@ class TransportLink(Link):
             except (OSError, ValueError) as exc:
                 self._down(f"open failed: {exc}")
                 await asyncio.sleep(delay)
-                delay = min(delay * 2, BACKOFF_MAX_S)  # bounded back-off, never zero (peers.md: pymodbus #1794)
+                delay = min(delay * 2, BACKOFF_MAX_S)  # bounded back-off, never zero (background.md#peers: pymodbus #1794)
                 continue
             delay = BACKOFF_FIRST_S
             self.state = "up"

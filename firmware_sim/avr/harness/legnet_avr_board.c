@@ -6,7 +6,7 @@
  * board's UART at exactly its own time. Each board's UART output is stamped with the emulated time of its first bit,
  * so what leaves this process carries the firmware's slot timing, not the host's scheduling (SPEC 11.2).
  *
- * Corrections of simavr 1.6 made here (../../shared/reference/avr.md): simavr raises receive-complete one 11-bit
+ * Corrections of simavr 1.6 made here (background.md#avr): simavr raises receive-complete one 11-bit
  * "byte time" after a character is injected and queues a character behind an unread one, so the harness forces that
  * pump period to 1 us and injects a character whose first bit is at T at T + 9.5 bits - 1 us: RXC rises when a real
  * USART samples the stop bit, whatever came before; output bytes are handed over

@@ -1,5 +1,5 @@
-"""Estimator speed (issue 4): the batch path over one hour of cycles (1.08 million) on one core, and the live consumer's
-per-cycle latency. Targets: batch at most 10 s; live p99 at most 200 us. Also (issue 12) ``update_batch`` with the
+"""Estimator speed: the batch path over one hour of cycles (1.08 million) on one core, and the live consumer's
+per-cycle latency. Targets: batch at most 10 s; live p99 at most 200 us. Also ``update_batch`` with the
 estimate digest, per record, at the chunk sizes the live pose could use on a virtual clock (legnet/analysis/estimation.py
 POSE_CHUNK), next to ``update`` record by record.
 

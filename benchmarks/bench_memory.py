@@ -1,4 +1,4 @@
-"""Memory of a long virtual run (issue 9): nothing may grow per cycle, so the resident set stays flat for hours.
+"""Memory of a long virtual run: nothing may grow per cycle, so the resident set stays flat for hours.
 
 Runs `legnet run --clock virtual` as the CLI does (master, six slaves, virtual radio and robot, the live pose estimator
 on the stream, no recording) for --hours of link time and prints the resident set size (VmRSS) at the start, middle and

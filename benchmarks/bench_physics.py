@@ -1,4 +1,4 @@
-"""The MuJoCo world (issue 8): evaluation targets, speed with the world on, determinism, real-time keeping up.
+"""The MuJoCo world: evaluation targets, speed with the world on, determinism, real-time keeping up.
 
 Prints, in one run:
 1. `legnet evaluate --robot mujoco` figures (3 runs x 20 s per scenario by default): per scenario the medians, the worst

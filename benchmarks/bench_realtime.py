@@ -1,6 +1,6 @@
 """Real-time clock: CPU and cycle-start lateness of `legnet run` at 300 Hz, whole process, next to older revisions.
 
-Targets (issue 12), on an idle machine: the whole process (`legnet run --duration 40 --json --quiet`, live pose on)
+Targets, on an idle machine: the whole process (`legnet run --duration 40 --json --quiet`, live pose on)
 at most 10 % of one core over 40 s, with cycle-start lateness p99 at most 50 us. Each figure is the median of --runs
 runs; the old revisions (--baseline, repeatable; default the revision before the performance work and the one before
 the real-time waiting work, each unpacked with `git archive`) and new (this checkout) are interleaved run by run so all
@@ -34,7 +34,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-BASELINES = ("9894d2a", "6aede50")  # before issue 12's performance work; before its real-time waiting work
+BASELINES = ("9894d2a", "6aede50")  # before the performance work; before the real-time waiting work
 FIELDS = ("p50", "p99", "max", "cpu_pct", "cpu_us_per_cycle", "overruns", "bad_samples", "undetected", "cycles", "spin_us",
           "spin_cpu_pct", "timer_p50", "timer_p99", "wakeups_per_cycle")
 

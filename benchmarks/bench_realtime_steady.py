@@ -1,4 +1,4 @@
-"""Real time, in process, steady state: what the one-wake cycle and the direct wait each change (issue 12).
+"""Real time, in process, steady state: what the one-wake cycle and the direct wait each change.
 
 Runs the default network on RealtimeClock for --seconds (the first second, start-up and the lead-in are left out of
 the CPU figure) with the clock's direct wait on or off and the master's one-wake cycle on or off, interleaved

@@ -1,4 +1,4 @@
-"""Sweep throughput (issue 11): points per minute of `legnet sweep` on this machine with a LocalCluster of 1 and of 2
+"""Sweep throughput: points per minute of `legnet sweep` on this machine with a LocalCluster of 1 and of 2
 worker processes, and the scaling from 1 to 2. Each point is a MuJoCo run (the heavy robot jogging, where its steps
 look like a SLIP) through the virtual force plate and the SLIP analysis, as `legnet sweep --world mujoco` runs them.
 Cluster start-up and shutdown are timed apart from the points. The grid is the same for every run; each run writes a

@@ -1,4 +1,4 @@
-"""Cost per cycle of the recording's Foxglove channels and the live pose (issue 13): a 10 s virtual run's records are
+"""Cost per cycle of the recording's Foxglove channels and the live pose: a 10 s virtual run's records are
 fed to the pose estimator and the FoxgloveView into a Recorder, and the time per cycle of each stage is printed
 (median of 3 passes). These run in the master's event loop with --record (and in `legnet master --record`).
 

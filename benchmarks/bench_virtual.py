@@ -1,6 +1,6 @@
 """Virtual-clock speed of `legnet run`, whole process including start-up, next to an older revision in the same run.
 
-Targets (issue 12), each the median of --runs whole-process runs (`time legnet run ...`), old and new interleaved so
+Targets, each the median of --runs whole-process runs (`time legnet run ...`), old and new interleaved so
 both see the same machine load:
   - `legnet run --clock virtual --duration 60 --json --quiet` (the default, live pose on): >= 100x real time;
   - the same with --no-pose: >= 200x;
@@ -8,7 +8,7 @@ both see the same machine load:
   - one hour of link time (1.08 M cycles) in <= 30 s with flat memory (--hour: this checkout, with the pose and
     --no-pose, peak RSS against a 60 s run; --hour-old runs the older revision's too, which takes minutes).
 The older revision (--baseline, default the main of 2026-12-22 before the batches of ordinary cycles; 9894d2a is the
-commit before any performance work of issue 12) is unpacked with `git archive` into a
+commit before any performance work) is unpacked with `git archive` into a
 temporary folder and run with this checkout's interpreter from there (`python -m legnet`, so its own code is imported).
 Both run with a bytecode cache (PYTHONPYCACHEPREFIX in the temporary folder), as an installed package would; the
 environment this project's sessions run in sets PYTHONDONTWRITEBYTECODE, which adds 50-100 ms of compiling to every
@@ -34,14 +34,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_realtime import unpack  # noqa: E402  (an older revision, unpacked with `git archive`)
 
 ROOT = Path(__file__).resolve().parent.parent
-BASELINE = "6aede50"  # main before the batches of ordinary cycles (9894d2a: before any optimisation of issue 12)
+BASELINE = "6aede50"  # main before the batches of ordinary cycles (9894d2a: before any optimisation)
 
 CASES = {
     "default 60 s (pose)": (["--duration", "60"], 60.0, "speed >= 100x"),
     "--no-pose 60 s": (["--duration", "60", "--no-pose"], 60.0, "speed >= 200x"),
     "start-up (3 cycles, pose)": (["--duration", "0.01"], None, "wall <= 0.3 s"),
     "start-up (3 cycles, --no-pose)": (["--duration", "0.01", "--no-pose"], None, ""),
-    "start-up `legnet --help`": (None, None, "(issue 12 quotes 0.13 s)"),
+    "start-up `legnet --help`": (None, None, "(0.13 s was measured before the verbs were split)"),
 }
 STARTUP = [name for name in CASES if name.startswith("start-up")]
 

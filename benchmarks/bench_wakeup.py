@@ -1,7 +1,7 @@
 """What one timer wake-up costs on this machine, without the network: a 300 Hz loop on RealtimeClock doing nothing.
 
 For each way of waiting (the clock's direct wait or a loop pass per wake-up; one or two waits per cycle, as the master
-had before issue 12's real-time work) and each fixed spin budget: the process CPU per cycle and in % of a core, and the
+had before the real-time waiting work) and each fixed spin budget: the process CPU per cycle and in % of a core, and the
 wake-up lateness against the deadline (p50/p99/max) and of the timer itself (what the adaptive spin is sized from).
 Each case runs --seconds, the cases interleaved --repeat times; medians printed. Prints the load average.
 
@@ -17,7 +17,7 @@ import time
 from legnet.clocks import RealtimeClock
 
 PERIOD_NS = 3_333_333  # 300 Hz
-COLLECT_NS = 2_455_000  # the default schedule's collect time (the master's second wait per cycle before issue 12)
+COLLECT_NS = 2_455_000  # the default schedule's collect time (the master's second wait per cycle before the one-wake cycle)
 
 
 def one(direct: bool, waits: int, spin_us: float, seconds: float) -> dict:

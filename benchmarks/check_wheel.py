@@ -1,4 +1,4 @@
-"""A plain, non-editable install from a built wheel works, and `legnet run` runs from it (issue 13).
+"""A plain, non-editable install from a built wheel works, and `legnet run` runs from it.
 
 Builds the wheel (pip wheel, in its own build environment as any installer does), lists what it holds, makes a fresh
 virtual environment in a temporary folder, installs the wheel there (its runtime dependencies from the package index,

@@ -71,7 +71,7 @@ class AdcModel:
     def convert_many(self, strain_ue: np.ndarray, gain_q12: int, offset_q4: int) -> tuple[np.ndarray, np.ndarray]:
         """``convert`` over N strains in a row, bit for bit, without consuming the noise (``consume(n)`` does, once
         the N conversions are kept): (status (N,) uint8, counts (N,) int64, meaningful where status is OK).
-        The batch of ordinary cycles (issue 12)."""
+        The batch of ordinary cycles."""
         n = len(strain_ue)
         if self.fault:
             return np.full(n, int(SampleStatus.ADC_FAULT), dtype=np.uint8), np.zeros(n, dtype=np.int64)

@@ -524,7 +524,7 @@ class RobotSampler:
 
     def strain_many(self, leg: int, t_ns: np.ndarray) -> np.ndarray:
         """``strain_ue(leg, t)`` at every instant of ``t_ns`` (int ns), bit for bit: the batch of ordinary cycles
-        (issue 12) must give the scalar path's samples."""
+        must give the scalar path's samples."""
         u = self._phases_many(t_ns)[TRIPOD_OF_LEG[leg]]
         i, f = self._locate_many(u)
         table = self._tables_np[leg]

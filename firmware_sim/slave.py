@@ -54,7 +54,7 @@ class Transmission(NamedTuple):
 
 @dataclass
 class SlaveFaults:
-    """Deliberate misbehaviour, to test the testers (issue 5). All off by default."""
+    """Deliberate misbehaviour, to test the testers. All off by default."""
 
     late_reply_ns: int = 0  # every sample reply this much late
     drop_p: float = 0.0  # probability a sample reply is not sent
@@ -256,7 +256,7 @@ class SlaveFirmware:
         return [tx if tx.t_start_ns >= t_end_ns else tx._replace(t_start_ns=t_end_ns) for tx in out]
 
     def _ordinary_cycle(self, seq: int, t: int, t_end: int) -> list[Transmission]:
-        """The steps of _on_sync, _take_seq, _end_of_sync_frame and _on_cycle for an ordinary cycle, fused (issue 12):
+        """The steps of _on_sync, _take_seq, _end_of_sync_frame and _on_cycle for an ordinary cycle, fused:
         a whole sync frame one period after the last, a data SEQ, IDLE in MGMT, nothing to answer or assemble, mode
         RUN, calibrated, no fault but a fixed reply delay. Same state and the same reply as that path
         (tests/test_fast_paths.py runs both on the same input)."""
@@ -281,7 +281,7 @@ class SlaveFirmware:
         return [Transmission(t_tx if t_tx >= t_end else t_end, _encode_sample_cached(value, status, self._bits), "sample")]
 
     def plan_ordinary_cycles(self, frames: list[bytes], t_start: np.ndarray, t_end: np.ndarray) -> "OrdinaryCycles | None":
-        """K sync frames heard whole, one per cycle, computed at once (issue 12: the virtual network's batch of ordinary
+        """K sync frames heard whole, one per cycle, computed at once (the virtual network's batch of ordinary
         cycles): each must be what ``_ordinary_cycle`` takes (the conditions of ``receive``'s fast path, checked here
         for every frame), and the strain source must sample many instants (``strain_many``). Returns the K replies and
         what the firmware latched, without changing any state: ``commit()`` applies the K cycles, the same state as K

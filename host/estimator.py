@@ -465,7 +465,7 @@ class PoseEstimator:
                      hip_angle_rad: np.ndarray) -> PoseBatch:
         """``update`` over N records at once, carrying the streaming state in and out: the same estimates as N calls
         of ``update`` (equal flags, states and strides; floats equal to rounding, as ``estimate_batch``), so a live
-        consumer may feed records in chunks of any size (issue 12: the live pose on the virtual clock). Vectorised
+        consumer may feed records in chunks of any size (the live pose on the virtual clock). Vectorised
         like ``estimate_batch``, with the stride in progress, the detector's memory, the link sums and the chain's
         reference carried in as local stride 0; only the chain runs as a loop, one step per stride. Arguments as
         ``estimate_batch``."""

@@ -1,4 +1,4 @@
-"""What legnet computes once and reads back at later starts (issue 12: start-up): the robot sampler's strain tables
+"""What legnet computes once and reads back at later starts (start-up): the robot sampler's strain tables
 here, the default calibration in legnet/analysis/calibration_cache.py.
 
 Every file's name holds a key: a sha256 over what the content depends on, including the source text of the packages
@@ -29,7 +29,7 @@ def cache_dir() -> Path | None:
 
 def _python_files(folder: str, rel: tuple[str, ...], out: list) -> None:
     """Every .py file under ``folder`` as (its path's parts below the root, its path): os.scandir, not Path.rglob (a
-    third of the key's cost at every start, issue 12)."""
+    third of the key's cost at every start)."""
     with os.scandir(folder) as entries:
         for entry in entries:
             if entry.is_dir(follow_symlinks=False):  # as rglob: a linked folder is not walked
@@ -96,8 +96,8 @@ def prune(folder: Path, prefix: str, suffix: str, keep: int = KEEP_FILES) -> Non
 
 
 def cached_robot_sampler(robot, table_step_s: float | None = None):
-    """``robot.sampler()`` with its strain tables read back from the cache when they were solved before (issue 12:
-    ~0.1 s of every start). The tables depend only on the robot's parameters, the table step and the code, which make
+    """``robot.sampler()`` with its strain tables read back from the cache when they were solved before (they
+    cost ~0.1 s of every start). The tables depend only on the robot's parameters, the table step and the code, which make
     the key; they are stored as a NumPy ``.npy`` file (float64, exact), read without pickles and checked for shape and
     finiteness by the sampler; anything else is solved again and replaced."""
     from firmware_sim.robot import DEFAULT_TABLE_STEP_S

@@ -105,7 +105,7 @@ class VirtualClock(Clock):
 
     def quiet_until_ns(self) -> float:
         """Link time before which nothing but the running task could run (no other ready callback, no waiter, no loop
-        timer): a task may do its own work up to then without waiting (the master's batch of cycles, issue 12). It
+        timer): a task may do its own work up to then without waiting (the master's batch of cycles). It
         also promises that waits before then wake exactly on time: a clock whose waits can be late returns now."""
         loop = asyncio.get_running_loop()
         if not isinstance(loop, _VirtualEventLoop) or loop._ready:
@@ -222,12 +222,12 @@ class _TimerFd:
 
 
 class SpinBudget:
-    """How early to arm the timer before a precise deadline, sized from the timer's own measured lateness (issue 12).
+    """How early to arm the timer before a precise deadline, sized from the timer's own measured lateness.
 
     Armed ``spin`` early, a timer that wakes L late leaves spin - L to spin (CPU) if L < spin, and makes the cycle start
     L - spin late otherwise. So the spin follows a high quantile of L, less the lateness the cycle start may have there:
     every ``EVERY`` precise waits it becomes the ``QUANTILE`` of the last ``WINDOW`` wake-up latenesses, plus
-    ``MARGIN_NS`` (the quantile of 512 is an estimate), minus ``allowed_late_ns`` (issue 12's target: cycle-start
+    ``MARGIN_NS`` (the quantile of 512 is an estimate), minus ``allowed_late_ns`` (the real-time target: cycle-start
     lateness p99 <= 50 us; 0 covers the measured tail), never more than ``ceiling_ns`` (the configured spin_us) and
     never less than 0; until the first measurements it is the ceiling. background.md#timing: a timerfd wakes 84 us late at p50
     and 233 us at p99 on an idle VM, so a fixed 300 us spins ~216 us a cycle (6.5 % of a core at 300 Hz) where
@@ -238,7 +238,7 @@ class SpinBudget:
     EVERY = 64
     QUANTILE = 0.99
     MARGIN_NS = 20_000
-    ALLOWED_LATE_NS = 50_000  # issue 12: cycle-start lateness p99 <= 50 us
+    ALLOWED_LATE_NS = 50_000  # the real-time target: cycle-start lateness p99 <= 50 us
 
     def __init__(self, ceiling_ns: int, adaptive: bool = True, allowed_late_ns: int = ALLOWED_LATE_NS):
         self.ceiling_ns = max(int(ceiling_ns), 0)
@@ -379,7 +379,7 @@ class RealtimeClock(Clock):
         """Wait until wake_at without a loop pass, if nothing else could run before it; False: the loop must wait.
 
         A loop pass per wake-up (the timer's reader callback, the future, the task step, a second select) costs more
-        CPU than the wake-up itself (issue 12). When no callback is ready, no loop timer and no other waiter of this
+        CPU than the wake-up itself. When no callback is ready, no loop timer and no other waiter of this
         clock is due before wake_at, the loop would only block in epoll until our timer fires: block there ourselves,
         on our own timerfd and on the loop's epoll fd, and go back to the loop the moment that fd is readable. Ready
         callbacks (a subscriber woken by the record just published) get one loop pass first."""

@@ -42,7 +42,7 @@ class RunParams:
     status_interval_s: float = 1.0  # link seconds between status lines
     spin_us: float = 300.0  # real-time clock: timer armed at most this early, then spin (background.md#timing)
     spin_adaptive: bool = True  # size the spin from the timer's measured lateness (clocks.SpinBudget); false: always spin_us
-    spin_late_us: float = 50.0  # the adaptive spin aims at cycle starts at most this late at p99 (issue 12); 0: cover the tail
+    spin_late_us: float = 50.0  # the adaptive spin aims at cycle starts at most this late at p99; 0: cover the tail
     rt_priority: int = 10  # clocks.DEFAULT_RT_PRIORITY: SCHED_FIFO of a real-time loop's thread where permitted; 0: never
 
     RANGES = {
@@ -210,7 +210,7 @@ def load(path: str | Path | None, overrides: dict | None = None) -> Config:
     """Read a TOML file (or defaults when path is None), then apply CLI overrides ({"section": {"key": value}})."""
     data: dict = {}
     if path is not None:
-        import tomllib  # only a configuration file needs it (issue 12: start-up of the default run)
+        import tomllib  # only a configuration file needs it (start-up of the default run)
 
         p = Path(path)
         try:

@@ -1,6 +1,6 @@
 """Files a user names on the command line: output paths checked before any work, outputs written all or none.
 
-Bad input loses nothing already good (issue 9): every output file (CSV, calibration, plots, reports) is written to a
+Bad input loses nothing already good: every output file (CSV, calibration, plots, reports) is written to a
 temporary file beside its final name and renamed into place (``os.replace``, atomic on POSIX) only when every output of
 the command has been written. A failure part-way (a plot that cannot be drawn, a full disk) leaves the previous files as
 they were. Recordings are the exception: they are written as they happen and stay readable after a crash

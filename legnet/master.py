@@ -39,7 +39,7 @@ from protocol.schedule import CycleSchedule
 
 STATUS_KEYS = tuple(s.name.lower() for s in SampleStatus)
 _MISSING, _CORRUPT, _LATE = SampleStatus.MISSING, SampleStatus.CORRUPT, SampleStatus.LATE  # hot path: no Enum lookups
-BATCH_CYCLES = 4096  # ordinary cycles the master runs at once on a virtual clock (issue 12); 0 turns batches off
+BATCH_CYCLES = 4096  # ordinary cycles the master runs at once on a virtual clock; 0 turns batches off
 START_LEAD_NS = 1_000_000  # the first cycle starts 1 ms after run() is called (after the lead-in syncs, SPEC 8.1)
 
 
@@ -162,7 +162,7 @@ class Master:
         self._track_latency = allowance > 0
         self._defer = bool(getattr(link, "timed", False))  # publish a cycle's record one cycle late (timed links)
         self._held = None
-        # real time on the virtual radio: one timer wake-up per cycle, not two (issue 12). The medium is computed from
+        # real time on the virtual radio: one timer wake-up per cycle, not two. The medium is computed from
         # the frames' link times, whenever it is asked, so the collect wait only spent a wake-up: the cycle's replies
         # are taken at the next cycle's wake, right after its sync is out (the same frames, classified the same; the
         # record reaches subscribers one cycle later). tests/test_master.py runs both ways on the virtual clock.
@@ -374,7 +374,7 @@ class Master:
                 sub._close()
 
     def _run_batch(self, k: int, t0: int, n_cycles: int | None, idle_syncs: list[bytes], plan) -> int:
-        """Up to batch_cycles ordinary cycles from cycle k in one step, on a virtual clock (issue 12): as many as end
+        """Up to batch_cycles ordinary cycles from cycle k in one step, on a virtual clock: as many as end
         before anything else could run (another task, a timer), each one whose link (the virtual radio and every
         slave) plans it as ordinary: no management, nothing on air, no subscriber to hand records to. The same records
         and state as cycle by cycle (tests/test_batch_cycles.py, tests/test_stream_pins.py). Returns how many ran (0:
@@ -523,7 +523,7 @@ class Master:
 
     def _publish(self, record: CycleRecord) -> None:
         self.cycles += 1
-        for c, s in zip(self._counts, record.status):  # int lists, not dicts: the per-cycle path (issue 12)
+        for c, s in zip(self._counts, record.status):  # int lists, not dicts: the per-cycle path
             c[s] += 1
         for sink in self.record_sinks:
             sink.record(record)

@@ -32,7 +32,7 @@ _SLOT_REGISTER = int(Reg.SLOT)  # where a slave answers (SPEC 6.7): the truth ch
 
 class RemoteSlaveNode:
     """A slave that is not emulated: a real unit (or another process) on a transport link, joined to the virtual radio
-    (issue 5: a real slave on serial inside a virtual network of emulated ones). Sync frames the radio delivers to it
+    (a real slave on serial inside a virtual network of emulated ones). Sync frames the radio delivers to it
     go out on the link; what comes back is put on the radio as this node's transmission, at its own first-bit time."""
 
     def __init__(self, node_id: int, link, radio: VirtualRadio, sync_chars: int):

@@ -1,6 +1,6 @@
 """Bounded statistics for long runs: a log-linear histogram of integer durations (HDR-histogram style).
 
-A robot runs for hours, so nothing may grow per cycle (issue 9). ``LatencyHistogram`` keeps counts in a fixed number of
+A robot runs for hours, so nothing may grow per cycle. ``LatencyHistogram`` keeps counts in a fixed number of
 buckets: values below 2**SUB_BITS exactly, larger ones in buckets of relative width at most 2**-(SUB_BITS-1) (0.8 % with
 SUB_BITS = 8), the scheme of Gil Tene's HdrHistogram. Percentiles come from the buckets (the bucket's midpoint, so within
 0.4 % of the exact order statistic), the minimum and maximum are exact. Memory: 7,296 counters whatever the run length.

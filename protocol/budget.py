@@ -13,7 +13,7 @@ from .schedule import CycleSchedule
 DEFAULT_TIMER_JITTER_US = 20.0
 # USB-serial latency default for a HIL link: FTDI latency timer at 1 ms plus a 1 ms USB frame (background.md#timing).
 DEFAULT_USB_LATENCY_US = 2000.0
-DEFAULT_REQUIRED_MARGIN = 0.25  # issue 2: the default must leave at least 25 % of the cycle free
+DEFAULT_REQUIRED_MARGIN = 0.25  # a configuration passes only with at least 25 % of the cycle free (room for what the budget does not model)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""The protocol as a C header for slave firmware: ``legnet_protocol.h`` (issue 10, `legnet codegen c`).
+"""The protocol as a C header for slave firmware: ``legnet_protocol.h`` (`legnet codegen c`).
 
 Everything a C slave must agree on with the Python side is rendered here from the same definitions the codec, the
 schedule and the master use (parameters, the 4-of-8 code tables, slot timing, the register map, the CRCs and the timed

@@ -112,7 +112,7 @@ class Decoder:
 
     def feed(self, data: bytes) -> list[TimedFrame]:
         """Resynchronises on every candidate magic: a frame cut short by its writer never holds back, swallows or
-        corrupts the valid frame after it (issue 9)."""
+        corrupts the valid frame after it."""
         buf = self._buf
         buf += data
         out = []

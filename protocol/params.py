@@ -80,7 +80,7 @@ class ProtocolParams:
         """Time on air of n_chars 8N1 characters, integer ns (rounded once, at the frame edge)."""
         try:
             return self.__dict__["_airtime"][n_chars]
-        except KeyError:  # exact Fraction arithmetic, remembered: every frame on a real-time link asks (issue 12)
+        except KeyError:  # exact Fraction arithmetic, remembered: every frame on a real-time link asks
             table = self.__dict__.setdefault("_airtime", {})
             ns = round(n_chars * CHAR_BITS * self.bit_ns)
             if len(table) < _AIRTIME_CACHE:

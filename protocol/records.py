@@ -39,7 +39,7 @@ class CycleRecord:
 
 
 class RecordBatch:
-    """K consecutive CycleRecords as arrays (issue 12: the master's batch of ordinary cycles on a virtual clock):
+    """K consecutive CycleRecords as arrays (the master's batch of ordinary cycles on a virtual clock):
     ``sample_time_ns``, ``lateness_ns`` (K,) int64, ``status`` (K, n) uint8 SampleStatus values, ``value`` (K, n)
     int64 counts with 0xFFFF where the record has None, ``hip_angle_rad`` (K, h). ``records()`` gives the
     CycleRecords themselves (made once, on demand); ``canonical_bytes()`` equals their canonical bytes, joined."""

@@ -98,7 +98,7 @@ def target_coding(data: bytes) -> None:
         else:
             assert 0 <= decoded < 64 and encode_data(decoded) == b
         assert bin(b).count("1") == 4  # SPEC 3.2: every codeword has weight 4
-    for i in range(0, len(data) - 1, 2):  # ints that are not bytes (issue 9: no negative indexing, no IndexError)
+    for i in range(0, len(data) - 1, 2):  # ints that are not bytes (no negative indexing, no IndexError)
         value = int.from_bytes(data[i : i + 2], "little", signed=True)
         if not 0 <= value <= 255:
             for decode in (decode_symbol, lookup_symbol):
@@ -256,7 +256,7 @@ def target_linkframe(data: bytes) -> None:
 
 
 def target_linkframe_resync(data: bytes) -> None:
-    """SPEC 11.2 (issue 9: resynchronise on every candidate magic): every intact frame that no emitted frame overlaps is
+    """SPEC 11.2 (resynchronise on every candidate magic): every intact frame that no emitted frame overlaps is
     delivered as soon as its last byte is in, whatever garbage or half-written frame came before it."""
     inp = Input(data)
     stream, intact = _link_stream(inp)

@@ -1,4 +1,4 @@
-"""The C reference slave firmware (firmware_sim/avr/) and the emulated AVR bench board (issue 10).
+"""The C reference slave firmware (firmware_sim/avr/) and the emulated AVR bench board.
 
 Needs the AVR toolchain and simavr (README); without them these tests skip with one line saying what to install, and
 under CI (CI=true) they fail instead. The conformance runs use the lock-step target avr:// (deterministic, the
@@ -198,7 +198,7 @@ def test_the_whole_conformance_suite_is_green_against_emulated_avr_boards(produc
 ])
 def test_every_planted_firmware_defect_fails_on_its_clause(products, fault, tests, clause):
     """The defects compiled into the firmware (board.h) are caught by the clause that names them. Each runs only the
-    tests of that clause (-k), which the defect-free firmware passes in the test above: the budget of issue 10."""
+    tests of that clause (-k), which the defect-free firmware passes in the test above: one clause each keeps this test short."""
     rc, res = _conformance(f"avr://?fault={fault}", "-k", tests)
     failed = {r["clause"] for r in res["results"] if r["verdict"] == "fail"}
     assert rc != 0 and clause in failed, (fault, res["results"])

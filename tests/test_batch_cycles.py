@@ -1,4 +1,4 @@
-"""The master's batch of ordinary cycles on a virtual clock (issue 12) against cycle-by-cycle runs of the same network.
+"""The master's batch of ordinary cycles on a virtual clock against cycle-by-cycle runs of the same network.
 
 A batch is computed vectorised by every piece of the data path (robot sampler, ADC, slave firmware, radio, master
 decoder) and must give the same records, counters and state as the same cycles one by one; it must really be taken

@@ -1,4 +1,4 @@
-"""`legnet budget`: the protocol's timing budget, from its own definitions (issue 3)."""
+"""`legnet budget`: the protocol's timing budget, from its own definitions."""
 import json
 import re
 import subprocess

@@ -1,4 +1,4 @@
-"""Errors a user meets (issue 9): each is one line on stderr naming the problem, exit status 2, never a traceback, and
+"""Errors a user meets: each is one line on stderr naming the problem, exit status 2, never a traceback, and
 nothing already good is lost (outputs are written all or none). In-process through ``legnet.cli.main``."""
 import json
 

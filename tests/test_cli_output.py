@@ -1,5 +1,5 @@
 """Output of the verbs: examples in every --help, one JSON object with --json or a human table, quiet when piped,
-conformance clause by clause (issue 13)."""
+conformance clause by clause."""
 import json
 import shlex
 import subprocess

@@ -1,4 +1,4 @@
-"""Start-up of the command line (issue 12): `legnet VERB` builds only VERB's parser and imports only what VERB uses.
+"""Start-up of the command line: `legnet VERB` builds only VERB's parser and imports only what VERB uses.
 
 Behaviour, not timing: the parser built for one verb lists every verb and parses that verb exactly as the full parser;
 the default run, `--no-pose` and `--help` leave the heavy libraries (and the other verbs' modules) out of sys.modules.

@@ -86,7 +86,7 @@ def test_make_clock_rejects_unknown_kind():
 
 
 def test_spin_budget_follows_the_timers_lateness_quantile_within_its_bounds():
-    """The adaptive spin (issue 12): the 99th percentile of the last 512 wake-up latenesses + 20 us, less the lateness
+    """The adaptive spin: the 99th percentile of the last 512 wake-up latenesses + 20 us, less the lateness
     a cycle start may have there (50 us by default; 0 covers the tail), re-sized every 64 precise waits, never above
     the configured spin nor below 0; fixed when not adaptive."""
     from legnet.clocks import SpinBudget

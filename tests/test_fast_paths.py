@@ -1,4 +1,4 @@
-"""The fused fast paths of issue 12 against the general paths they shortcut: same outputs, same state.
+"""The fused fast paths of the virtual clock against the general paths they shortcut: same outputs, same state.
 
 Each fast path is taken only where it is provably the same as the general one; these tests drive both on the same
 seeded input, which mixes ordinary cycles with everything that leaves the fast path (management requests and their

@@ -1,5 +1,5 @@
 """`legnet run --foxglove`: the live stream over Foxglove's WebSocket protocol, read by a plain WebSocket client (and by
-the monitor's client) in the test (issue 13)."""
+the monitor's client) in the test."""
 import asyncio
 import json
 import signal

@@ -1,4 +1,4 @@
-"""Fuzz targets under hypothesis (CI), and the regression corpus of inputs that once crashed them (issue 9).
+"""Fuzz targets under hypothesis (CI), and the regression corpus of inputs that once crashed them.
 
 The targets are in tests/fuzz_targets.py; tools/fuzz.py runs the same ones under atheris for millions of inputs
 (docs/testing.md). Here each gets a few hundred inputs, so all of them together stay within a few seconds.

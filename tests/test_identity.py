@@ -153,7 +153,7 @@ def _two_masters(foreign_id: int, n_cycles: int = 150):
 
 
 def test_two_networks_on_one_medium_a_foreign_master_drives_nothing():
-    """Issue 9: before, a second master on the slaves' medium got valid samples and one broadcast MODE=IDLE silenced
+    """Before network identity, a second master on the slaves' medium got valid samples and one broadcast MODE=IDLE silenced
     every slave for good. With another network_id its syncs are ignored and counted (so its write is never taken; an
     acquiring slave would fail it on the CRC, test above), it gets no valid sample and no answer, and network A keeps
     every sample."""

@@ -1,4 +1,4 @@
-"""Links that leave the process (issue 9, docs/security.md): UDP takes only its peer, listeners bind loopback unless told,
+"""Links that leave the process (docs/security.md): UDP takes only its peer, listeners bind loopback unless told,
 and a shared key authenticates timed link frames, replays refused. Loopback only; assertions are counts."""
 import asyncio
 import socket
@@ -168,7 +168,7 @@ def _forger(port: int, stop_after_s: float) -> int:
 
 @pytest.mark.parametrize("keyed", [False, True])
 def test_a_script_answering_a_listening_masters_syncs_is_recorded_only_without_a_key(tmp_path, keyed):
-    """Issue 9: a script answering a listening master's syncs had its forged samples recorded as ok. A one-character
+    """Before keyed links, a script answering a listening master's syncs had its forged samples recorded as ok. A one-character
     reply carries nothing that could tell it from a slave's (SPEC 9.4), so without a key it still is; with key= on the
     master's link not one forged sample is recorded, every forged frame counted as bad_tag."""
     import json

@@ -1,4 +1,4 @@
-"""The timed link-frame decoder (protocol/linkframe.py) resynchronises on every candidate magic (issue 9)."""
+"""The timed link-frame decoder (protocol/linkframe.py) resynchronises on every candidate magic."""
 import random
 
 from protocol import linkframe

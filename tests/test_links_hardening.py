@@ -1,5 +1,5 @@
 """Links that cannot be used are errors, counters count every event, and a peer that never reads cannot make a board
-buffer without limit (issue 9). Loopback only; real-time assertions are counts, never durations."""
+buffer without limit. Loopback only; real-time assertions are counts, never durations."""
 import asyncio
 import json
 import os

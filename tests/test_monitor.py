@@ -1,4 +1,4 @@
-"""`legnet monitor`: the textual UI tested headless with its pilot, on a recording (issue 13)."""
+"""`legnet monitor`: the textual UI tested headless with its pilot, on a recording."""
 from collections import Counter
 
 import pytest

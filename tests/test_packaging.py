@@ -1,4 +1,4 @@
-"""Packaging (issue 13): what a built wheel holds follows from pyproject.toml; check that configuration here, in
+"""Packaging: what a built wheel holds follows from pyproject.toml; check that configuration here, in
 milliseconds. benchmarks/check_wheel.py builds the wheel, installs it into a fresh venv and runs `legnet run` from it."""
 import fnmatch
 import re

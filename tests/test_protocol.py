@@ -307,7 +307,7 @@ def test_cycle_grid_is_absolute():
 
 @pytest.mark.parametrize("value", [-1, -128, -256, 256, 1000, 1 << 40])
 def test_symbol_decoders_reject_ints_that_are_not_bytes(value):
-    """Issue 9: -256..-1 used to decode by negative indexing and > 255 raised IndexError."""
+    """-256..-1 used to decode by negative indexing and > 255 raised IndexError."""
     from protocol.coding import decode_symbol, lookup_symbol
 
     for decoder in (decode_symbol, lookup_symbol):

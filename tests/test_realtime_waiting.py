@@ -1,4 +1,4 @@
-"""The real-time master's waiting (issue 12): one timer wake-up per cycle on the virtual radio, and the clock's direct
+"""The real-time master's waiting: one timer wake-up per cycle on the virtual radio, and the clock's direct
 wait. Behaviour only: the one-wake cycle is run on the virtual clock against the two-wake one (same stream, same
 records), and the direct wait is checked for what it must never do (wake early, starve the loop, miss a signal, I/O or
 an earlier timer). No timing figure is asserted: those come from benchmarks/bench_realtime.py."""

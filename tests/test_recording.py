@@ -1,4 +1,4 @@
-"""Recording (MCAP), `legnet inspect`, `legnet timing`, and the emulator staying inside its own budget (issue 3)."""
+"""Recording (MCAP), `legnet inspect`, `legnet timing`, and the emulator staying inside its own budget."""
 import json
 import os
 import signal
@@ -163,7 +163,7 @@ drift_shares = st.one_of(st.floats(-0.95, 0.95), st.floats(1.6, 3.0), st.floats(
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(configs, drift_shares, st.integers(0, 9))
 def test_emulator_stays_inside_the_budget_it_is_given(params, drift_share, drifting):
-    """Issue 3: over random configurations, no recorded frame falls outside the window `budget` computed for it when
+    """Over random configurations, no recorded frame falls outside the window `budget` computed for it when
     the budget passes; configurations `budget` rejects show collisions or frames outside their windows when run."""
     p = ProtocolParams(**params)
     tol = CycleSchedule(p).tolerated_drift_ppm

@@ -1,4 +1,4 @@
-"""A recording with a damaged chunk: the chunk is skipped and reported, everything after it recovered (issue 9)."""
+"""A recording with a damaged chunk: the chunk is skipped and reported, everything after it recovered."""
 import json
 import subprocess
 import sys

@@ -1,4 +1,4 @@
-"""Replay through the estimators, export to CSV/Parquet, Foxglove channels and wall-clock, ordered log times (issue 13)."""
+"""Replay through the estimators, export to CSV/Parquet, Foxglove channels and wall-clock, ordered log times."""
 import csv
 import json
 import subprocess

@@ -1,4 +1,4 @@
-"""The edges of what SPEC.md states, one test per edge (issue 9, "the test suite itself").
+"""The edges of what SPEC.md states, one test per edge ("the test suite itself").
 
 Each test here kills mutants that survived the rest of the suite (tools/mutation.sh lists them): a comparison moved by
 one, a constant changed, a check dropped. Each asserts what the SPEC clause says, computed here from the clause, not
@@ -689,7 +689,7 @@ def test_test_pattern_uses_the_sample_width_and_sticks_from_power_up():
 
 
 def test_faulty_slaves_are_deterministic_and_corrupt_one_bit():
-    """issue 5 fault injection: a slave's faults draw from a generator seeded by its address (same address, same
+    """Fault injection: a slave's faults draw from a generator seeded by its address (same address, same
     faults: seeded runs repeat), and corrupt_p flips exactly one bit of the reply."""
     from firmware_sim.slave import SlaveFaults
 

@@ -1,4 +1,4 @@
-"""Bounded statistics (legnet/stats.py): the same p50/p99/max as keeping every value, in fixed memory (issue 9)."""
+"""Bounded statistics (legnet/stats.py): the same p50/p99/max as keeping every value, in fixed memory."""
 import math
 import random
 from fractions import Fraction

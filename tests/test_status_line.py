@@ -1,4 +1,4 @@
-"""The status line of `legnet run` with --json or piped (issue 12): plain lines on stderr, one per wall second."""
+"""The status line of `legnet run` with --json or piped: plain lines on stderr, one per wall second."""
 import asyncio
 import io
 import json

@@ -1,4 +1,4 @@
-"""Pinned stream digests of seeded virtual runs (issue 12): an optimisation must never change the stream.
+"""Pinned stream digests of seeded virtual runs: an optimisation must never change the stream.
 
 The digest of a seeded `--clock virtual` run changes only when the protocol itself changes (docs/decisions.md#time). These pins were
 taken before the performance work started; when the protocol changes, re-pin in the same merge with a commit message

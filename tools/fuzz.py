@@ -1,4 +1,4 @@
-"""Coverage-guided fuzzing of the decoders, link readers and config loader with atheris (issue 9; docs/testing.md).
+"""Coverage-guided fuzzing of the decoders, link readers and config loader with atheris (docs/testing.md).
 
     .venv/bin/pip install -e '.[fuzz]'
     .venv/bin/python tools/fuzz.py                     # every target, 150 000 inputs each (1.95 M in all)

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Mutation run over protocol/ and firmware_sim/slave.py with mutmut (issue 9; docs/testing.md).
+# Mutation run over protocol/ and firmware_sim/slave.py with mutmut (docs/testing.md).
 #
 #   .venv/bin/pip install -e '.[test,mutation]'
 #   timeout 3600 tools/mutation.sh            # about 15-20 min on 2 shared cores; prints the survivor count

@@ -12,7 +12,7 @@ _WORLD = ("MujocoRobot", "MujocoSampler", "PhysicsTruth", "Trajectory", "simulat
 
 def __getattr__(name):
     """The world's names load mujoco on first use: reading the configuration (``.params``) must not import it, it
-    costs every `legnet` start 0.2-0.4 s (issue 12)."""
+    costs every `legnet` start 0.2-0.4 s."""
     if name in _WORLD:
         from . import world
 

@@ -1,4 +1,4 @@
-"""The default calibration of `legnet run`, built once and then read back (issue 12: start-up).
+"""The default calibration of `legnet run`, built once and then read back (start-up).
 
 ``virtual_calibration`` rebuilds the live pose's calibration from a virtual benchtop, a system identification and a
 10 s labelled walk: about 0.3 s at every start. What it gives depends only on the configuration (every section except

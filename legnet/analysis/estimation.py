@@ -43,7 +43,7 @@ def adc_conversion(config: Config) -> AdcConversion:
 
 def bench_data(config: Config, seed: int = 0) -> BenchData:
     """The virtual benchtop session of all six legs of the configured robot, as host/sysid reads it from a CSV."""
-    # the benchtop and the sysid only build a calibration: `legnet run` with a cached one needs neither (issue 12)
+    # the benchtop and the sysid only build a calibration: `legnet run` with a cached one needs neither
     from firmware_sim.benchtop import BenchtopParams, run_benchtop_legs
     from host.sysid import BenchData
 
@@ -176,7 +176,7 @@ def estimate_bytes(e) -> bytes:
     pack = _FLOAT_PACKS.get(len(floats))
     if pack is None:
         pack = _FLOAT_PACKS[len(floats)] = struct.Struct(f"<{len(floats)}d").pack
-    # one pack call for all floats (issue 12: this ran once per float per cycle); x != x is NaN, packed as float("nan")
+    # one pack call for all floats (this ran once per float per cycle); x != x is NaN, packed as float("nan")
     return (_EST_HEAD.pack(e.cycle, e.sample_time_ns, int(e.support), int(e.stride), bool(e.valid))
             + bytes(map(bool, e.leg_valid)) + pack(*[_NAN if x != x else x for x in floats]))
 
@@ -243,7 +243,7 @@ class LivePose:
         """Subscribe to the network's master (or any record source with ``subscribe``: a replay) now, before its first
         cycle, and return the consuming coroutine.
 
-        On a virtual clock the records come synchronously instead (issue 12), as a record sink of the master (one by
+        On a virtual clock the records come synchronously instead, as a record sink of the master (one by
         one, or a batch of ordinary cycles at once) or an ``on_record`` hook, and are estimated POSE_CHUNK at a time by
         the batch estimator (``update_batch``: the same estimates as ``update`` to rounding): virtual time has no lag
         for a queue to absorb, and a bounded queue there could only lose records. The chunks are a fixed grid of the

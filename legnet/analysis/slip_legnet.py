@@ -26,7 +26,7 @@ from legnet.config import ConfigError, from_dict
 def recording_config(rec):
     data = dict(rec.config)
     slaves = data.get("slaves")
-    if isinstance(slaves, list):  # recordings store the slaves as a list of tables (issue 8 notes from_dict's gap)
+    if isinstance(slaves, list):  # recordings store the slaves as a list of tables (SlaveParams.from_dict takes one table)
         data["slaves"] = dict(slaves[0]) if slaves else {}
     try:
         return from_dict(data)
@@ -81,7 +81,7 @@ def legnet_path(rec, calibration=None):
             calibration, cal_source = virtual_calibration(cfg, seed=0)[0], "virtual benchtop of the recorded config"
         except AttributeError:
             # the stance-threshold walk labels contact from the kinematic robot's truth, which the MuJoCo world does
-            # not offer (issue 8): calibrate as for the kinematic robot with the same legs on its default walk
+            # not offer: calibrate as for the kinematic robot with the same legs on its default walk
             import dataclasses
 
             from firmware_sim.robot import RobotParams

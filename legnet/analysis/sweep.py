@@ -200,7 +200,7 @@ def slip_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, dic
 
 
 def mujoco_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, dict]:
-    """One run of the MuJoCo RHex (firmware_sim/physics, issue 8) through the virtual force plate and the SLIP
+    """One run of the MuJoCo RHex (firmware_sim/physics) through the virtual force plate and the SLIP
     analysis. Unstable if it flips; steps are kept only where exactly one tripod is down at the vertical minimum
     (seed 3.5.1). The forward-speed constant is the run's mean COM speed (the seed timed the robot over the plates),
     the neutral height the run's mean COM height (the seed's 0.164 m is the real RHex's)."""

@@ -1,4 +1,4 @@
-"""Emulated AVR bench boards: the C reference firmware (firmware_sim/avr/) on simavr, behind any link (issue 10).
+"""Emulated AVR bench boards: the C reference firmware (firmware_sim/avr/) on simavr, behind any link.
 
 ``build()`` compiles the firmware, its tests and the bench harness with make (incremental; a file lock serialises
 concurrent builds). ``AvrHarness`` runs ``legnet-avr-board``, which steps up to fifteen emulated ATmega328Ps on one

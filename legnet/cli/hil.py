@@ -81,7 +81,7 @@ def cmd_slaves(args) -> int:
     from legnet.roles.slave_board import run_slaves
 
     cfg = config_from_args(args)
-    if args.avr:  # emulated ATmega328Ps running the C reference firmware (issue 10)
+    if args.avr:  # emulated ATmega328Ps running the C reference firmware
         from legnet.boards.avr import run_avr_slaves
 
         try:

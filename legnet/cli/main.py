@@ -1,7 +1,7 @@
 """The legnet command line: a thin layer over the library (docs/cli.md documents every verb and option). Each verb
 group is a module with its commands and a ``register(sub)`` that adds their options; legnet/cli/verbs.py lists them.
 
-`legnet VERB ...` imports and builds only VERB's module and lists the other verbs by their line alone (issue 12:
+`legnet VERB ...` imports and builds only VERB's module and lists the other verbs by their line alone (for a fast
 start-up): `legnet --help` imports no verb module, and no verb pays for the others' imports and options."""
 from __future__ import annotations
 
@@ -80,14 +80,14 @@ def main(argv: list[str] | None = None) -> int:
     own_process = argv is None  # the `legnet` command itself (not a caller's main([...])): the heap is all ours
     if own_process:
         gc.disable()
-        # issue 12: numpy's OpenBLAS starts a thread per core at import (~50 ms of CPU here) and its threads spin after
+        # numpy's OpenBLAS starts a thread per core at import (~50 ms of CPU here) and its threads spin after
         # each call; legnet's matrices are 3x3 to a few thousand rows, and sweeps run one process per core. One thread
         # unless the user asked for more; set before anything imports numpy (nothing has: the verb's modules load below)
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = build_parser(_verb_of(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if own_process:
-        # issue 12, start-up: loading the verb's modules (numpy among them) made ~23k tracked objects that live as
+        # start-up: loading the verb's modules (numpy among them) made ~23k tracked objects that live as
         # long as the process, and no garbage; frozen, no later collection walks them again (the default run's
         # collections: 22 -> 13 ms)
         gc.freeze()

@@ -99,7 +99,7 @@ def cmd_run(args) -> int:
     if show_status(args):
         status = status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
     elif not args.quiet:
-        # piped or --json (stdout stays one object): one plain status line on stderr per wall second (issue 12)
+        # piped or --json (stdout stays one object): one plain status line on stderr per wall second
         status = status_reporter(sys.stderr, False, live.status if live else None, wall_interval_s=1.0)
     recorder = None
     if args.record:

@@ -2,7 +2,7 @@
 adds it, and its line in that list.
 
 The line lives here, not in the verb's module, so that `legnet VERB` builds (and imports) only VERB's own module and
-lists every other verb by this line alone (main.py, issue 12: start-up). A module's verbs are consecutive here, in the
+lists every other verb by this line alone (main.py: start-up time). A module's verbs are consecutive here, in the
 order its ``register`` adds them; tests/test_cli_startup.py checks that the parser built for one verb lists and parses
 exactly as the full one.
 """

@@ -2,7 +2,7 @@
 
 A link carries whole frames with link-time stamps. ``send(data, t_start_ns)`` puts a frame on the medium at t_start;
 ``receive(until_ns)`` returns the frames that ended by then. Transports for serial, sockets and CAN implement the same
-two calls (issue 5).
+two calls.
 """
 from __future__ import annotations
 

@@ -26,7 +26,7 @@ from protocol.uart import MARK, SPACE, Line, char_levels, line_from_levels, rece
 
 _IDLE_LEVEL = {"mark": MARK, "space": SPACE}
 # the ten bits of each byte on air: made by the first bit-level radio, not at import (every run imports this module
-# for make_radio; the default frame-level radio never needs it: issue 12, start-up)
+# for make_radio; the default frame-level radio never needs it: start-up time)
 _CHAR_BITS: tuple[list[int], ...] = ()
 KEEP_AIR_NS = 10_000_000  # transmissions kept for line evaluation: three cycles, more than a receiver lags the medium
 

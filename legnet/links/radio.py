@@ -128,7 +128,7 @@ class AirFrame:
 
 @dataclass(frozen=True)
 class Delivery:
-    """One frame as one receiver got it (the recording's frame channel; issue 3)."""
+    """One frame as one receiver got it (the recording's frame channel)."""
 
     sender: int
     receiver: int
@@ -212,7 +212,7 @@ class VirtualRadio:
             self.now_ns = until_ns
 
     def plan_cycles(self, sender: int, frames: list[bytes], t_start: np.ndarray, until: np.ndarray):
-        """K cycles at once (issue 12: the virtual network's batch of ordinary cycles): ``sender`` (the master's port)
+        """K cycles at once (the virtual network's batch of ordinary cycles): ``sender`` (the master's port)
         sends ``frames[j]`` at ``t_start[j]`` and collects at ``until[j]``; every other node answers each with at most
         one reply, planned by its ``plan_ordinary_cycles``. Only on a clean medium (no bit errors, no hooks, nothing on
         air) and only if every node plans every cycle and nothing collides or is heard out of turn; else None and
@@ -288,7 +288,7 @@ class VirtualRadio:
         error_free = self._error_free
         t_start, sender, deaf = frame.t_start, frame.sender, frame.deaf
         if error_free and record is None and on_frame is None and not frame.overlaps and not deaf:
-            # the common case (issue 12): every listener gets the frame as sent; same order, same replies
+            # the common case: every listener gets the frame as sent; same order, same replies
             fault = ""
             for node_id, node, channel in self._receivers:
                 if node_id == sender or t_start < node.deaf_until_ns:

@@ -1,4 +1,4 @@
-/* legnet_avr_board: an emulated LegNet bench board on libsimavr (issue 10; docs/hil.md "Emulated AVR boards").
+/* legnet_avr_board: an emulated LegNet bench board on libsimavr (docs/hil.md "Emulated AVR boards").
  *
  * Loads the slave firmware ELF into N emulated ATmega328Ps (16 MHz) and steps them in lock-step on one emulated time
  * line, mapped onto CLOCK_MONOTONIC: emulated cycle c is monotonic time t0 + c / F_CPU. The emulation runs `lag`

@@ -126,3 +126,54 @@ def test_legnet_layers_follow_the_data_path():
                 assert not bad, f"{m} imports {sorted(bad)} from above it"
         if not m.startswith("legnet.cli") and m != "legnet.__main__":
             assert not {d for d in deps if d.startswith("legnet.cli")}, f"{m} imports the CLI"
+
+
+# Text files whose citations and comments are checked: everything a reader of the repository opens.
+_TEXT_SUFFIXES = {".py", ".md", ".c", ".h", ".toml", ".sh", ".txt", ".json", ".cfg"}
+_SKIP_DIRS = {".git", ".venv", "build", "__pycache__", ".pytest_cache", ".hypothesis", "corpus"}
+# tests/test_hil.py is changed in parallel by its owner; its three issue-number comments are reworded there.
+_ISSUE_EXEMPT = {"tests/test_hil.py"}
+
+
+def _text_files():
+    for path in sorted(ROOT.rglob("*")):
+        rel = path.relative_to(ROOT)
+        if any(part in _SKIP_DIRS or part.endswith(".egg-info") for part in rel.parts) or not path.is_file():
+            continue
+        if path.suffix in _TEXT_SUFFIXES or path.name in ("Makefile", "run"):
+            yield rel, path.read_text(errors="replace")
+
+
+def _slug(heading: str) -> str:
+    """A Markdown heading's anchor as GitHub makes it: lower case, punctuation dropped, spaces to hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def test_every_cited_markdown_file_is_in_the_repository():
+    """A citation such as `background.md#rhex` or `docs/hil.md` names a file of this repository (beside the citing
+    file, at the top, in docs/ or in protocol/) and, with an anchor, one of its headings: nothing outside it."""
+    missing = []
+    for rel, text in _text_files():
+        for m in re.finditer(r"(?<![\w./:-])([\w./-]*[\w-]\.md)(?:#([\w-]+))?", text):
+            cited, anchor = m.group(1), m.group(2)
+            bases = (ROOT / rel.parent, ROOT, ROOT / "docs", ROOT / "protocol")
+            target = next((b / cited for b in bases if (b / cited).is_file()), None)
+            line = text.count("\n", 0, m.start()) + 1
+            if target is None:
+                missing.append(f"{rel}:{line}: {cited}")
+            elif anchor:
+                headings = re.findall(r"^#+ (.+)$", target.read_text(), re.M)
+                if anchor not in {_slug(h) for h in headings}:
+                    missing.append(f"{rel}:{line}: {cited}#{anchor} (no such heading)")
+    assert not missing, "cited but not in the repository:\n" + "\n".join(missing)
+
+
+def test_no_comment_gives_an_issue_number_for_a_reason():
+    """Comments and docs say why, not which ticket: an issue number means nothing to a reader of the repository."""
+    found = []
+    for rel, text in _text_files():
+        if str(rel) in _ISSUE_EXEMPT:
+            continue
+        for m in re.finditer(r"\bissues?\s+#?\d+", text, re.I):
+            found.append(f"{rel}:{text.count(chr(10), 0, m.start()) + 1}: {m.group(0)}")
+    assert not found, "issue numbers instead of reasons:\n" + "\n".join(found)

@@ -130,7 +130,7 @@ def register(sub) -> None:
     add_protocol_flags(budget)
     budget.add_argument("--ber", type=float, help="bit error rate for the undetected-error figures (default: link.ber)")
     budget.add_argument("--drift-ppm", type=float, default=0.0, help="slave clock error to check against the tolerance")
-    budget.add_argument("--jitter-us", type=float, default=DEFAULT_TIMER_JITTER_US, help="host timer jitter (background.md#timing: 20)")
+    budget.add_argument("--jitter-us", type=float, default=DEFAULT_TIMER_JITTER_US, help="host timer jitter, us (default 20: the p99 lateness of a timerfd wake-up followed by a spin)")
     budget.add_argument("--usb-latency-us", type=float, default=DEFAULT_USB_LATENCY_US, help="USB-serial latency of a HIL link")
     budget.add_argument("--margin", type=float, default=DEFAULT_REQUIRED_MARGIN, help="required free fraction of the cycle")
     budget.add_argument("--json", action="store_true")

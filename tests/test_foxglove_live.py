@@ -108,3 +108,39 @@ def test_the_server_binds_loopback_unless_told_otherwise():
     for bad in ("host:port", "127.0.0.1:70000"):
         with pytest.raises(ConfigError):
             parse_host_port(bad)
+
+
+@pytest.mark.parametrize("offered", [["foxglove.websocket.v1"], ["foxglove.sdk.v1"], SUBPROTOCOLS])
+def test_the_live_server_accepts_either_subprotocol_name(offered):
+    """Older Foxglove, Lichtblick up to 1.21 and roslibjs offer only the long-standing `foxglove.websocket.v1`: the
+    server takes it (and the SDK's own name), answers with a name the client offered, and streams to it."""
+    from legnet.config import Config
+    from legnet.records.live import start_live_view
+
+    view = start_live_view(Config(), "127.0.0.1:0")
+
+    async def talk():
+        async with websockets.connect(view.url, subprotocols=offered, max_size=None, open_timeout=10) as ws:
+            assert ws.subprotocol in offered
+            ops = []
+            while "advertise" not in ops:
+                ops.append(json.loads(await asyncio.wait_for(ws.recv(), 10)).get("op"))
+            return ops
+
+    try:
+        ops = asyncio.run(talk())
+    finally:
+        view.stop()
+    assert ops[0] == "serverInfo"
+
+
+def test_a_taken_foxglove_port_is_one_line():
+    import socket
+
+    from legnet.config import Config, ConfigError
+    from legnet.records.live import start_live_view
+
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        with pytest.raises(ConfigError, match=rf"--foxglove 127.0.0.1:{port}: cannot serve there"):
+            start_live_view(Config(), f"127.0.0.1:{port}")

@@ -10,6 +10,8 @@ who can reach the port can read it, and nothing authenticates them.
 from __future__ import annotations
 
 import ipaddress
+import socket
+import threading
 
 from foxglove.messages import FrameTransforms, PoseInFrame, SceneUpdate
 
@@ -25,6 +27,12 @@ from legnet.records.recording import CYCLE_SCHEMA, CYCLES_TOPIC, cycle_message
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765  # Foxglove's default port
 PROTOBUF_TOPICS = {TF_TOPIC: FrameTransforms, POSE_TOPIC: PoseInFrame, SCENE_TOPIC: SceneUpdate}
+# The Foxglove WebSocket protocol's long-standing subprotocol name, which older Foxglove, Lichtblick up to 1.21 and
+# roslibjs clients offer alone, and the SDK server's own name: the SDK answers HTTP 400 to the old name alone
+# (docs/background.md#libraries), so the server's front offers the new name for such a client and answers with the old.
+OLD_SUBPROTOCOL, SDK_SUBPROTOCOL = "foxglove.websocket.v1", "foxglove.sdk.v1"
+_HANDSHAKE_LIMIT = 16384  # bytes of HTTP headers a handshake may have
+_HANDSHAKE_TIMEOUT_S = 10.0
 
 
 def parse_host_port(text: str) -> tuple[str, int]:
@@ -50,6 +58,130 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def _read_headers(sock) -> tuple[bytes, bytes]:
+    """An HTTP message's header block (up to the blank line) and what came after it; (b"", data) if it never ended."""
+    data = b""
+    while b"\r\n\r\n" not in data:
+        if len(data) > _HANDSHAKE_LIMIT:
+            return b"", data
+        chunk = sock.recv(4096)
+        if not chunk:
+            return b"", data
+        data += chunk
+    end = data.index(b"\r\n\r\n") + 4
+    return data[:end], data[end:]
+
+
+def _set_subprotocol(headers: bytes, value: str) -> bytes:
+    """``headers`` with every Sec-WebSocket-Protocol line replaced by one carrying ``value``."""
+    lines = headers[:-4].split(b"\r\n")
+    kept = [ln for ln in lines if not ln.lower().startswith(b"sec-websocket-protocol:")]
+    return b"\r\n".join(kept + [f"Sec-WebSocket-Protocol: {value}".encode()]) + b"\r\n\r\n"
+
+
+def _offered_subprotocols(headers: bytes) -> list[str]:
+    offered = []
+    for ln in headers.split(b"\r\n"):
+        if ln.lower().startswith(b"sec-websocket-protocol:"):
+            offered += [p.strip() for p in ln.split(b":", 1)[1].decode("latin-1").split(",")]
+    return offered
+
+
+class SubprotocolFront:
+    """The live server's listening socket: each connection is piped to the SDK's server on loopback, and a WebSocket
+    handshake that offers only ``foxglove.websocket.v1`` is offered to the SDK as ``foxglove.sdk.v1`` and answered
+    with the name the client offered (the frames are the same protocol's). Plain threads, as the SDK's own are: the
+    event loop never waits on a client."""
+
+    def __init__(self, host: str, port: int, backend_port: int):
+        self.backend = ("127.0.0.1", backend_port)
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self.listener = socket.create_server((host, port), family=family)
+        self.port = self.listener.getsockname()[1]
+        self._socks: set[socket.socket] = set()
+        self._lock = threading.Lock()
+        self._closed = False
+        threading.Thread(target=self._accept, name="legnet-foxglove-front", daemon=True).start()
+
+    def _track(self, sock) -> bool:
+        with self._lock:
+            if self._closed:
+                sock.close()
+                return False
+            self._socks.add(sock)
+            return True
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                client, _ = self.listener.accept()
+            except OSError:
+                return
+            if self._track(client):
+                threading.Thread(target=self._serve, args=(client,), daemon=True).start()
+
+    def _serve(self, client) -> None:
+        backend = None
+        try:
+            client.settimeout(_HANDSHAKE_TIMEOUT_S)
+            request, rest = _read_headers(client)
+            if not request:
+                return
+            renamed = OLD_SUBPROTOCOL in (offered := _offered_subprotocols(request)) and SDK_SUBPROTOCOL not in offered
+            if renamed:
+                request = _set_subprotocol(request, SDK_SUBPROTOCOL)
+            backend = socket.create_connection(self.backend, timeout=_HANDSHAKE_TIMEOUT_S)
+            if not self._track(backend):
+                return
+            backend.sendall(request + rest)
+            response, after = _read_headers(backend)
+            if not response:
+                client.sendall(after)
+                return
+            if renamed and response.split(b"\r\n", 1)[0].split(b" ")[1:2] == [b"101"]:
+                response = _set_subprotocol(response, OLD_SUBPROTOCOL)
+            client.sendall(response + after)
+            client.settimeout(None)
+            backend.settimeout(None)
+            threading.Thread(target=self._pipe, args=(backend, client), daemon=True).start()
+            self._pipe(client, backend)
+        except OSError:
+            pass
+        finally:
+            for s in (client, backend):
+                if s is not None:
+                    self._drop(s)
+
+    def _pipe(self, src, dst) -> None:
+        try:
+            while chunk := src.recv(65536):
+                dst.sendall(chunk)
+        except OSError:
+            pass
+        for s in (src, dst):
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+    def _drop(self, sock) -> None:
+        with self._lock:
+            self._socks.discard(sock)
+        sock.close()
+
+    def stop(self) -> None:
+        with self._lock:
+            self._closed = True
+            socks, self._socks = list(self._socks), set()
+        self.listener.close()
+        for s in socks:
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            s.close()
 
 
 class LiveSink:
@@ -83,10 +215,17 @@ class LiveView:
 
         self.context = foxglove.Context()
         try:
-            self.server = foxglove.start_server(name="legnet", host=host, port=port, context=self.context)
-        except Exception as exc:  # the SDK raises its own error for a port in use or a bad address
+            self.front = SubprotocolFront(host, port, 0)
+        except OSError as exc:  # a port in use, an address not of this host
+            raise ConfigError(f"--foxglove {host}:{port}: cannot serve there ({exc.strerror or exc})") from None
+        try:
+            # the SDK's server listens on loopback only, behind the front
+            self.server = foxglove.start_server(name="legnet", host="127.0.0.1", port=0, context=self.context)
+        except Exception as exc:  # the SDK raises its own error type
+            self.front.stop()
             raise ConfigError(f"--foxglove {host}:{port}: cannot serve there ({exc})") from None
-        self.host, self.port = host, self.server.port
+        self.front.backend = ("127.0.0.1", self.server.port)
+        self.host, self.port = host, self.front.port
         self.live = live
         self.sink = LiveSink(self.context, wall_offset_ns)
         self.view = FoxgloveView(cfg.protocol.n_slaves, CycleSchedule(cfg.protocol).slack_ns,
@@ -120,6 +259,7 @@ class LiveView:
         return nothing()
 
     def stop(self) -> None:
+        self.front.stop()
         self.server.stop()
 
 

@@ -37,3 +37,23 @@ def test_json_run_on_a_pipe_still_reports_each_wall_second():
     lines = [ln for ln in out.stderr.splitlines() if ln.startswith("t=")]
     assert 1 <= len(lines) <= 3 and "Hz" in lines[0]
     assert json.loads(out.stdout)["cycles"] == 750 and out.stdout.count("\n") == 1  # stdout: one JSON object
+
+
+def test_the_terminal_status_line_fits_an_80_column_terminal(monkeypatch):
+    """On a terminal the line is rewritten in place: wider than the terminal, it would wrap and leave debris."""
+    import os
+
+    monkeypatch.setattr(common.shutil, "get_terminal_size", lambda fallback=(80, 24): os.terminal_size((80, 24)))
+    out = io.StringIO()
+    clock = VirtualClock()
+    net = VirtualNetwork(from_dict({"run": {"clock": "virtual", "status_interval_s": 0.5}}), clock)
+    status = common.status_reporter(out, True, lambda: "pose: roll 0.1 pitch 0.2 yaw 3.0 deg height 164.0 mm ok")
+
+    async def main():
+        await net.run(900, status=status)
+
+    clock.run(main)
+    rows = [r.removesuffix("\x1b[K") for r in out.getvalue().split("\r") if r]
+    assert len(rows) >= 5 and "\n" not in out.getvalue()
+    assert all(len(r) <= 79 for r in rows), max(rows, key=len)
+    assert all(r.startswith("t=") and " Hz ok% " in r for r in rows)

@@ -1,6 +1,7 @@
 """What the verbs share: configuration from options, the status line, summaries, one JSON object or a table."""
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 
@@ -24,6 +25,12 @@ def config_from_args(args, extra: dict | None = None):
     for section, table in (extra or {}).items():
         overrides.setdefault(section, {}).update(table)
     return load(args.config, overrides)
+
+
+def fit_to_terminal(line: str) -> str:
+    """``line`` cut to one row of the terminal, less its last column (writing there wraps on some terminals)."""
+    width = shutil.get_terminal_size().columns - 1
+    return line if len(line) <= width else line[:max(width - 1, 0)] + "~"
 
 
 def status_reporter(stream, tty: bool, extra=None, wall_interval_s: float = 0.0):
@@ -64,6 +71,13 @@ def status_reporter(stream, tty: bool, extra=None, wall_interval_s: float = 0.0)
             p99 = lat.percentile(99) / 1e3
             link_s = master.cycles / net.config.protocol.cycle_hz
             speed = link_s / max(time.perf_counter() - wall0, 1e-9)
+            if tty:  # one terminal row, rewritten in place: compact, cut to the width, the rest of the row cleared
+                line = (f"t={link_s:.1f}s {cycles / span_s:.1f} Hz ok% " + " ".join(f"{o:.0f}" for o in oks)
+                        + f" p99 {p99:.0f} us max {(lat.max or 0) / 1e3:.0f} us overruns {master.overruns}"
+                        + f" x{speed:.1f}" + (f" {extra()}" if extra is not None else ""))
+                stream.write("\r" + fit_to_terminal(line) + "\x1b[K")
+                stream.flush()
+                continue
             line = (
                 f"t={link_s:8.1f}s  {cycles / span_s:6.1f} Hz  ok% "
                 + " ".join(f"{o:5.1f}" for o in oks)
@@ -71,10 +85,7 @@ def status_reporter(stream, tty: bool, extra=None, wall_interval_s: float = 0.0)
                 + f"  x{speed:.1f} real time"
                 + (f"  {extra()}" if extra is not None else "")
             )
-            if tty:
-                stream.write("\r" + line)
-            else:
-                stream.write(line + "\n")
+            stream.write(line + "\n")
             stream.flush()
 
     return status

@@ -216,9 +216,9 @@ def load(path: str | Path | None, overrides: dict | None = None) -> Config:
         try:
             data = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            raise ConfigError(f"config file {p} not found") from None
+            raise ConfigError(f"{p}: configuration file not found") from None
         except IsADirectoryError:
-            raise ConfigError(f"config file {p} is a directory, not a file") from None
+            raise ConfigError(f"{p}: is a directory, not a configuration file") from None
         except UnicodeDecodeError as exc:
             raise ConfigError(f"config file {p}: not UTF-8 text (byte {exc.start}); TOML is UTF-8") from None
         except OSError as exc:

@@ -131,3 +131,20 @@ def test_a_network_of_other_than_six_slaves_runs_and_says_why_the_pose_is_off(ca
     s = json.loads(out.out)
     assert rc == 0 and len(s["slaves"]) == n_slaves and all(c["ok"] == 150 for c in s["slaves"].values())
     assert "n_slaves is " + str(n_slaves) in s["pose"]["off"] and "pose estimator off" in out.err
+
+
+@pytest.mark.parametrize("verb", ["slaves", "master"])
+def test_a_taken_listening_port_fails_at_once_in_one_line(verb):
+    """Before: the listener retried its bind with back-off until --duration ended, and the run then said no peer came.
+    The subprocess's timeout (far below --duration) is what a retrying listener would run into."""
+    import socket
+    import subprocess
+    import sys
+
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        url = f"tcp-listen://127.0.0.1:{taken.getsockname()[1]}"
+        out = subprocess.run([sys.executable, "-m", "legnet", verb, "--link", url, "--duration", "3600"],
+                             capture_output=True, text=True, timeout=120)
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert out.returncode == 2, out.stderr
+    assert len(lines) == 1 and lines[0].startswith(f"legnet: link error: {url}: cannot listen there: "), out.stderr

@@ -64,8 +64,8 @@ def user_error_message(exc: BaseException) -> str | None:
         return messages[0] if all(messages) else None
     if isinstance(exc, FileArgumentError):
         return str(exc)
-    if isinstance(exc, ConfigError):
-        return f"configuration error: {exc}"
+    if isinstance(exc, ConfigError):  # the message names what (a key, an option, a file) and why: no category
+        return str(exc)
     if isinstance(exc, LinkError):
         return f"link error: {exc}"
     if isinstance(exc, UnicodeDecodeError):

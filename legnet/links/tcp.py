@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import socket
 import time
 
 from legnet.links.transport import TransportLink
+from legnet.links.url import LinkError
 
 # what may wait in the kernel's and asyncio's send buffers for a peer that does not read: about 1.8 s of a board's
 # replies (1800 timed frames a second of 20 bytes); beyond it frames are dropped and counted (``dropped_unread``)
@@ -43,6 +45,18 @@ class TcpLink(TransportLink):
         self._transport = None
         self._server = None
 
+    async def start(self) -> None:
+        """A listener binds its port before anything else: a port that is taken or an address not of this host is a
+        user's error, found at once, not a peer that never comes for the whole of ``--duration``."""
+        if self.listen and self._server is None:
+            self._accepted = asyncio.Event()
+            try:
+                self._server = await asyncio.get_running_loop().create_server(
+                    self._accept_factory, self.host, self.port, reuse_address=True)
+            except OSError as exc:
+                raise LinkError(f"{self.spec.url}: cannot listen there: {os.strerror(exc.errno) if exc.errno else exc}") from None
+        await super().start()
+
     async def _open(self) -> None:
         loop = asyncio.get_running_loop()
         self._lost = asyncio.Event()
@@ -55,27 +69,26 @@ class TcpLink(TransportLink):
         self._accepted = asyncio.Event()
         if self._transport is not None and not self._transport.is_closing():
             return  # a peer connected while the previous one was being torn down
-
-        def factory():
-            proto = _SocketProtocol(self)
-            original = proto.connection_made
-
-            def made(transport):
-                original(transport)
-                self.counters["connects"] += 1
-                if self._transport is not None:
-                    self._transport.close()  # the newest peer wins
-                    self.counters["displaced"] += 1
-                self._drop_half_frame()  # the previous peer's unfinished frame is not the start of this one's
-                self._transport = transport  # the replaced peer's loss is ignored (_SocketProtocol.connection_lost)
-                self._accepted.set()
-
-            proto.connection_made = made
-            return proto
-
         if self._server is None:
-            self._server = await loop.create_server(factory, self.host, self.port, reuse_address=True)
+            self._server = await loop.create_server(self._accept_factory, self.host, self.port, reuse_address=True)
         await self._accepted.wait()
+
+    def _accept_factory(self):
+        proto = _SocketProtocol(self)
+        original = proto.connection_made
+
+        def made(transport):
+            original(transport)
+            self.counters["connects"] += 1
+            if self._transport is not None:
+                self._transport.close()  # the newest peer wins
+                self.counters["displaced"] += 1
+            self._drop_half_frame()  # the previous peer's unfinished frame is not the start of this one's
+            self._transport = transport  # the replaced peer's loss is ignored (_SocketProtocol.connection_lost)
+            self._accepted.set()
+
+        proto.connection_made = made
+        return proto
 
     def _drop_half_frame(self) -> None:
         if self._decoder is not None and self._decoder.pending:

@@ -177,3 +177,22 @@ def test_no_comment_gives_an_issue_number_for_a_reason():
         for m in re.finditer(r"\bissues?\s+#?\d+", text, re.I):
             found.append(f"{rel}:{text.count(chr(10), 0, m.start()) + 1}: {m.group(0)}")
     assert not found, "issue numbers instead of reasons:\n" + "\n".join(found)
+
+
+def test_every_cli_option_and_argument_has_help_text():
+    """`legnet VERB --help` explains every option and argument it lists (walking every verb's parser)."""
+    import argparse
+
+    from legnet.cli.main import build_parser
+
+    def walk(parser, path):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    yield from walk(sub, [*path, name])
+            elif not isinstance(action, (argparse._HelpAction, argparse._VersionAction)):
+                yield path, action
+
+    bare = [f"legnet {' '.join(path)} {'/'.join(a.option_strings) or a.dest}" for path, a in walk(build_parser(), [])
+            if not a.help or not a.help.strip()]
+    assert not bare, "options without help text:\n" + "\n".join(bare)

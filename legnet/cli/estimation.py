@@ -178,24 +178,24 @@ def _evaluate_recording(args) -> int:
 
 def register(sub) -> None:
     bench = sub.add_parser("bench", help=verb_help("bench"))
-    bench.add_argument("--out", required=True, metavar="BENCH.csv")
+    bench.add_argument("--out", required=True, metavar="BENCH.csv", help="the benchtop data (CSV, docs/estimation.md)")
     bench.add_argument("--legs", default="0-5", help="legs on the bench, e.g. 0-5 or 0,3")
-    bench.add_argument("--seed", type=int)
-    bench.add_argument("--config", metavar="FILE")
+    bench.add_argument("--seed", type=int, help="seed of the random generators: noise, bit errors, faults (default 0)")
+    bench.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
     bench.add_argument("--robot", choices=("kinematic", "mujoco"), help="which robot's leg is on the bench ([robot] model)")
     bench.add_argument("--json", action="store_true", help="print one JSON object")
     bench.set_defaults(func=cmd_bench, clock=None, ber=None, duration=None, status_interval=None)
 
     sysid = sub.add_parser("sysid", help=verb_help("sysid"))
-    sysid.add_argument("bench", metavar="BENCH.csv")
+    sysid.add_argument("bench", metavar="BENCH.csv", help="benchtop data, as `legnet bench` writes it")
     sysid.add_argument("--out", default="calibration.json", metavar="FILE", help="calibration file (default calibration.json)")
     sysid.add_argument("--plot", metavar="FILE.png", help="seed Figure 4: toe locus, l and delta against strain with the fits")
     sysid.add_argument("--mu", type=float, default=0.5, help="friction coefficient of the no-slip filter (seed: 0.5)")
     sysid.add_argument("--no-stance", action="store_true", help="do not calibrate the stance thresholds on a virtual walk")
     sysid.add_argument("--robot", choices=("kinematic", "mujoco"),
                        help="the robot whose labelled walk calibrates the stance thresholds ([robot] model)")
-    sysid.add_argument("--config", metavar="FILE")
-    sysid.add_argument("--json", action="store_true")
+    sysid.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    sysid.add_argument("--json", action="store_true", help="print one JSON object")
     sysid.set_defaults(func=cmd_sysid, clock=None, ber=None, duration=None, status_interval=None, seed=None)
 
     ev = sub.add_parser("evaluate", help=verb_help("evaluate"))
@@ -204,9 +204,9 @@ def register(sub) -> None:
     ev.add_argument("--duration", type=float, default=20.0, metavar="SECONDS", help="link seconds per run")
     ev.add_argument("--ber", type=float, help="bit error rate (default 1e-4)")
     ev.add_argument("--calibration", metavar="FILE", help="calibration file (default: from the virtual benchtop)")
-    ev.add_argument("--seed", type=int)
-    ev.add_argument("--config", metavar="FILE")
-    ev.add_argument("--json", action="store_true")
+    ev.add_argument("--seed", type=int, help="seed of the random generators: noise, bit errors, faults (default 0)")
+    ev.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    ev.add_argument("--json", action="store_true", help="print one JSON object")
     ev.add_argument("--plot", metavar="FILE.png", help="seed Figs. 5 and 7: estimated over true traces")
     ev.add_argument("--robot", choices=("kinematic", "mujoco"),
                     help="the truth: the kinematic robot (default) or the MuJoCo world, which adds a jog ([robot] model)")

@@ -124,8 +124,8 @@ def cmd_plot(args) -> int:
 def register(sub) -> None:
     ex = sub.add_parser("export", help=verb_help("export"),
                         epilog=EXPORT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ex.add_argument("file", metavar="FILE.mcap")
-    ex.add_argument("--to", choices=("csv", "parquet"))
+    ex.add_argument("file", metavar="FILE.mcap", help="the recording")
+    ex.add_argument("--to", choices=("csv", "parquet"), help="table format, with --out (export tables; without both, --layout alone)")
     ex.add_argument("--out", metavar="PATH", help="the file (one channel) or a folder (several)")
     ex.add_argument("--layout", metavar="OUT.json", help="also write the Foxglove layout for legnet recordings")
     ex.add_argument("--channels", nargs="+", metavar="NAME", help="cycles (default), frames, pose, legs, link, mgmt, truth or a topic")
@@ -134,8 +134,8 @@ def register(sub) -> None:
 
     pl = sub.add_parser("plot", help=verb_help("plot"),
                         epilog=PLOT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    pl.add_argument("file", metavar="FILE.mcap")
-    pl.add_argument("--figure", required=True, choices=FIGURES)  # legnet/analysis/figures.py FIGURES (not imported: matplotlib)
+    pl.add_argument("file", metavar="FILE.mcap", help="the recording")
+    pl.add_argument("--figure", required=True, choices=FIGURES, help="leg-states (seed Fig. 5), pose (Fig. 7), timing or link")  # legnet/analysis/figures.py FIGURES (not imported: matplotlib)
     pl.add_argument("--out", metavar="FILE.png", help="the image (default FIGURE.png); the extension picks the format")
     pl.add_argument("--calibration", metavar="FILE", help="for recordings without estimates (default: the stored one)")
     pl.add_argument("--json", action="store_true", help="print one JSON object")

@@ -114,7 +114,7 @@ def register(sub) -> None:
 
     p = sub.add_parser("replay", help=verb_help("replay"),
                        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("file", metavar="FILE.mcap")
+    p.add_argument("file", metavar="FILE.mcap", help="the recording")
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--speed", type=float, metavar="X", help="X times the recorded pace, real-time clock (default 1)")
     pace.add_argument("--fast", action="store_true", help="as fast as possible, on the virtual clock")

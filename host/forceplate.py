@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -92,11 +91,17 @@ def write_forceplate_csv(path: str | Path, t_s, fz_n, fy_n, comment: str = "") -
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
     lines.append(",".join(HEADER))
     lines += [f"{t:.6f},{fz:.4f},{fy:.4f}" for t, fz, fy in zip(t_s, fz_n, fy_n)]
-    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".tmp")
+    # host/ imports nothing of legnet/, so not legnet.files.write_atomically: the same steps, the umask's mode (not
+    # mkstemp's 0600), and an error that names the user's path rather than the temporary one
+    tmp = p.with_name(f".{p.name}.partial-{os.getpid()}.tmp")
     try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         with os.fdopen(fd, "w") as f:
             f.write("\n".join(lines) + "\n")
         os.replace(tmp, p)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OSError(exc.errno, exc.strerror, str(p)) from None
     except BaseException:
         try:
             os.unlink(tmp)

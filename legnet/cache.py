@@ -61,21 +61,15 @@ def sources_digest() -> str:
     return _SOURCES_DIGEST[0]
 
 
-def write_atomically(folder: Path, path: Path, suffix: str, write) -> None:
-    """Write a new cache file through a temporary file in the same folder; a read-only or full cache only costs the
+def store_in_cache(folder: Path, path: Path, write) -> None:
+    """Write a new cache file whole (legnet.files.write_atomically, binary); a read-only or full cache only costs the
     rebuild (this run rebuilt it, the next one will too)."""
-    import tempfile  # only to write a new file
+    from legnet.files import write_atomically  # only to write a new file
 
-    tmp = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".legnet-", suffix=suffix)
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
+        write_atomically(path, write, binary=True)
     except (OSError, ValueError):
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
         return
     prune(folder, path.name.split("-", 1)[0] + "-", path.suffix)
 
@@ -116,5 +110,5 @@ def cached_robot_sampler(robot, table_step_s: float | None = None):
         except (OSError, ValueError, EOFError):
             pass  # damaged or not ours: solved again and replaced below
     sampler = robot.sampler(step)
-    write_atomically(folder, path, ".npy", lambda f: np.save(f, sampler.tables, allow_pickle=False))
+    store_in_cache(folder, path, lambda f: np.save(f, sampler.tables, allow_pickle=False))
     return sampler

@@ -8,6 +8,7 @@ they were. Recordings are the exception: they are written as they happen and sta
 """
 from __future__ import annotations
 
+import itertools
 import os
 from pathlib import Path
 
@@ -56,6 +57,45 @@ def check_plot_path(path: str | os.PathLike, option: str = "--plot") -> Path:
     return p
 
 
+_TEMP_COUNTER = itertools.count()
+
+
+def temporary_beside(final: Path) -> Path:
+    """A name for a temporary file in ``final``'s folder (same suffix: writers that go by the extension still work)."""
+    return final.with_name(f".{final.stem}.partial-{os.getpid()}-{next(_TEMP_COUNTER)}{final.suffix}")
+
+
+def _create(tmp: Path, final: Path) -> int:
+    """Create ``tmp`` for writing with the mode any new file gets (0666 less the umask), never 0600 as mkstemp would;
+    an error names ``final``, the path the user gave, never the temporary name."""
+    try:
+        return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(final)) from None
+
+
+def write_atomically(path: str | os.PathLike, write, binary: bool = False, fsync: bool = False) -> None:
+    """One output written whole or not at all: ``write(f)`` fills a temporary file beside ``path``, which then replaces
+    ``path``; on any error the temporary file is removed, ``path`` keeps what it held, and an OSError names ``path``.
+    The file gets the umask's mode. ``fsync``: on disk before the rename (a results file a crash must not tear)."""
+    final = Path(path)
+    tmp = temporary_beside(final)
+    fd = _create(tmp, final)
+    try:
+        with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8"})) as f:
+            write(f)
+            if fsync:
+                f.flush()
+                os.fsync(f.fileno())
+        os.replace(tmp, final)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OSError(exc.errno, exc.strerror, str(final)) from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 class AtomicOutputs:
     """Outputs written all or none. ``with AtomicOutputs() as out: write(out.path(final, "--out"))``: each ``path``
     checks the final path now and returns a temporary one beside it (same suffix, so writers that go by the extension
@@ -66,7 +106,12 @@ class AtomicOutputs:
 
     def path(self, final: str | os.PathLike, option: str, plot: bool = False) -> str:
         final = (check_plot_path if plot else check_output_path)(final, option)
-        tmp = final.with_name(f".{final.stem}.partial-{os.getpid()}-{len(self._pending)}{final.suffix}")
+        tmp = temporary_beside(final)
+        try:  # can a file be made there at all (a read-only mount, /proc)? Found now, before any work
+            os.close(_create(tmp, final))
+            tmp.unlink()
+        except OSError as exc:
+            raise FileArgumentError(f"{option} {final}: cannot write there: {exc.strerror}") from None
         self._pending.append((tmp, final))
         return str(tmp)
 
@@ -76,8 +121,11 @@ class AtomicOutputs:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self.commit()
-        else:
-            self.discard()
+            return
+        finals = {str(tmp): final for tmp, final in self._pending}
+        self.discard()
+        if isinstance(exc, OSError) and str(exc.filename) in finals:  # name the user's path, not the temporary one
+            raise OSError(exc.errno, exc.strerror, str(finals[str(exc.filename)])) from None
 
     def commit(self) -> None:
         """Rename every temporary file into place (FileArgumentError, and nothing renamed, if one was not written)."""
@@ -88,7 +136,11 @@ class AtomicOutputs:
             self.discard()
             raise FileArgumentError(f"output {', '.join(missing)} was not written")
         for tmp, final in pending:
-            os.replace(tmp, final)
+            try:
+                os.replace(tmp, final)
+            except OSError as exc:
+                tmp.unlink(missing_ok=True)
+                raise OSError(exc.errno, exc.strerror, str(final)) from None
 
     def discard(self) -> None:
         """Remove the temporary files; the final paths keep what they held."""

@@ -98,10 +98,10 @@ def test_robot_sampler_tables_are_solved_once_then_read_back_exactly(cache, monk
 def test_the_cache_keeps_only_the_newest_files_of_each_kind(cache):
     import os
 
-    from legnet.cache import KEEP_FILES, write_atomically
+    from legnet.cache import KEEP_FILES, store_in_cache
 
     for i in range(KEEP_FILES + 5):
-        write_atomically(cache, cache / f"sampler-{i:03d}.npy", ".npy", lambda f: f.write(b"x"))
+        store_in_cache(cache, cache / f"sampler-{i:03d}.npy", lambda f: f.write(b"x"))
         os.utime(cache / f"sampler-{i:03d}.npy", (1e9 + i, 1e9 + i))
     (cache / "calibration-keep.json").write_text("{}")
     kept = sorted(p.name for p in cache.glob("sampler-*.npy"))

@@ -148,3 +148,33 @@ def test_a_taken_listening_port_fails_at_once_in_one_line(verb):
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
     assert out.returncode == 2, out.stderr
     assert len(lines) == 1 and lines[0].startswith(f"legnet: link error: {url}: cannot listen there: "), out.stderr
+
+
+@pytest.mark.parametrize("argv, final", [(["budget", "--plot", "/proc/cycle.png"], "/proc/cycle.png"),
+                                         (["codegen", "c", "--out", "/proc"], "/proc"),
+                                         (["bench", "--out", "/proc/bench.csv", "--legs", "0"], "/proc/bench.csv")])
+def test_an_output_where_no_file_can_be_made_names_the_users_path(capsys, argv, final):
+    """/proc takes no new file, even from root (whom os.access lets write anywhere): the one line names the path the
+    user gave, never the temporary file beside it."""
+    line = fails_cleanly(capsys, *argv, expect=final)
+    assert ".partial" not in line and "legnet_protocol." not in line.replace("legnet_protocol.h", ""), line
+
+
+def test_outputs_follow_the_umask(tmp_path):
+    """Outputs get 0666 less the umask, as any file the user makes; a temporary file made by mkstemp would be 0600."""
+    import os
+    import stat
+
+    from host.forceplate import write_forceplate_csv
+    from legnet.analysis.sweep import write_json_atomic
+
+    old = os.umask(0o027)
+    try:
+        assert main(["codegen", "c", "--out", str(tmp_path)]) == 0
+        assert main(["budget", "--plot", str(tmp_path / "cycle.png")]) == 0
+        write_json_atomic(tmp_path / "summary.json", {"a": 1})
+        write_forceplate_csv(tmp_path / "plate.csv", [0.0, 0.001], [1.0, 2.0], [0.0, 0.0])
+    finally:
+        os.umask(old)
+    modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in tmp_path.iterdir()}
+    assert modes == {"legnet_protocol.h": 0o640, "cycle.png": 0o640, "summary.json": 0o640, "plate.csv": 0o640}

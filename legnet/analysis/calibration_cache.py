@@ -22,7 +22,7 @@ import os
 from pathlib import Path
 
 from host.calibration import Calibration, CalibrationError, calibration_to_dict, load_calibration
-from legnet.cache import cache_dir, sources_digest, write_atomically
+from legnet.cache import cache_dir, sources_digest, store_in_cache
 from legnet.config import Config
 
 __all__ = ["cache_dir", "calibration_key", "cached_virtual_calibration"]
@@ -51,6 +51,6 @@ def cached_virtual_calibration(config: Config, seed: int = 0) -> Calibration:
 
     cal = virtual_calibration(config, seed=seed)[0]
     if path is not None:
-        write_atomically(folder, path, ".tmp", lambda f: f.write(
+        store_in_cache(folder, path, lambda f: f.write(
             json.dumps(calibration_to_dict(cal), indent=1, allow_nan=False).encode("utf-8")))
     return cal

@@ -3,13 +3,12 @@ the seed's Figs. 3-4 out. The numerics are host/slip.py's; this module reads, re
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from host import slip as slipfit
+from legnet.files import write_atomically
 
 STEP_PANELS = ("y(t)", "y'(t)", "y''(t)", "z(y)", "z(t)", "z'(t)", "z''(t)", "q(t)")
 
@@ -80,15 +79,7 @@ def _step_series(step: slipfit.StepFit, mass_kg: float):
 
 
 def _atomic_savefig(fig, path) -> None:
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=80, format="png")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomically(path, lambda f: fig.savefig(f, dpi=80, format="png"), binary=True)
 
 
 def steps_plot(analysis: slipfit.RunningAnalysis, path, title: str = "") -> None:

@@ -19,12 +19,13 @@ import math
 import os
 import socket
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Callable, NamedTuple
 
 import numpy as np
+
+from legnet.files import write_atomically
 
 RESULTS_FORMAT = "legnet.sweep/1"
 # Seed 3.5.2's SimSect ranges (sweep 0.44-0.76 rad, cycle 0.42-0.54 s, offset 0 to -0.15 rad, mass 11.9 kg) and
@@ -312,16 +313,7 @@ class ResultsFile:
             self._rewrite(good)
 
     def _rewrite(self, lines: list[str]) -> None:
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                f.write("\n".join([json.dumps(self.header)] + lines) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_atomically(self.path, lambda f: f.write("\n".join([json.dumps(self.header)] + lines) + "\n"), fsync=True)
 
     def append(self, row: dict) -> None:
         data = (json.dumps(row) + "\n").encode()
@@ -583,27 +575,11 @@ def sweep_plot(summary: dict, path, title: str = "") -> None:
     ax3.set_zlabel("ΔL2 (%)")
     if title:
         fig.suptitle(title, fontsize=10)
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=90, format="png")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        write_atomically(path, lambda f: fig.savefig(f, dpi=90, format="png"), binary=True)
     finally:
         plt.close(fig)
 
 
 def write_json_atomic(path, obj) -> None:
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1)
-            f.write("\n")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomically(path, lambda f: f.write(json.dumps(obj, indent=1) + "\n"))

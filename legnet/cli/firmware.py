@@ -1,8 +1,6 @@
 """Firmware tooling: `legnet codegen c --out DIR` (the protocol as a C header for slave firmware)."""
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 from legnet.cli.verbs import verb_help
@@ -13,6 +11,7 @@ def cmd_codegen(args) -> int:
     from protocol.c_header import HEADER_NAME, render_c_header
 
     from legnet.cli.common import config_from_args
+    from legnet.files import write_atomically
 
     cfg = config_from_args(args)
     out = Path(args.out)
@@ -20,13 +19,9 @@ def cmd_codegen(args) -> int:
         raise ConfigError(f"--out {args.out}: not a directory")
     text = render_c_header(cfg.protocol)
     target = out / HEADER_NAME
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=".legnet_protocol.", suffix=".h")  # atomic: never a half-written header
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, target)
+        write_atomically(target, lambda f: f.write(text))  # never a half-written header
     except OSError as exc:
-        os.unlink(tmp)
         raise ConfigError(f"--out {args.out}: {exc.strerror}") from None
     if getattr(args, "json", False):
         import json

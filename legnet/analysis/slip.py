@@ -2,31 +2,17 @@
 the seed's Figs. 3-4 out. The numerics are host/slip.py's; this module reads, reports and plots."""
 from __future__ import annotations
 
-import math
-from pathlib import Path
 
 import numpy as np
 
 from host import slip as slipfit
 from legnet.files import write_atomically
+from legnet.jsondata import json_safe
 
 STEP_PANELS = ("y(t)", "y'(t)", "y''(t)", "z(y)", "z(t)", "z'(t)", "z''(t)", "q(t)")
 
 
-def finite_or_none(obj):
-    """JSON has no NaN: NaN and infinities become null, recursively; numpy scalars become Python numbers."""
-    if isinstance(obj, dict):
-        return {k: finite_or_none(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite_or_none(v) for v in obj]
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
+finite_or_none = json_safe  # JSON has no NaN: NaN and infinities become null; numpy scalars Python numbers
 
 
 def best_and_worst(errors) -> tuple[int | None, int | None]:

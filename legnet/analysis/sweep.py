@@ -26,6 +26,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from legnet.files import write_atomically
+from legnet.jsondata import json_safe
 
 RESULTS_FORMAT = "legnet.sweep/1"
 # Seed 3.5.2's SimSect ranges (sweep 0.44-0.76 rad, cycle 0.42-0.54 s, offset 0 to -0.15 rad, mass 11.9 kg) and
@@ -248,18 +249,7 @@ def evaluate_point(world: str, point: SweepPoint, options: dict) -> dict:
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
 
 
-def _finite(obj):
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
+_finite = json_safe  # results rows and summaries: NaN and infinities as null, numpy scalars as Python numbers
 
 
 # ---------------------------------------------------------------------------------------------------------------

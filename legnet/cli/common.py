@@ -175,13 +175,6 @@ def log(msg: str) -> None:
     sys.stderr.flush()
 
 
-def emit(summary: dict, as_json: bool) -> None:
-    """A bench role's summary: one JSON line with --json, else a human table (legnet/cli/output.py)."""
-    from legnet.cli.output import emit as emit_summary
-
-    emit_summary(summary, as_json)
-
-
 def load_calibration_file(path):
     from host.calibration import CalibrationError, load_calibration
     from legnet.files import FileArgumentError, check_input_file

@@ -3,12 +3,12 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 
 from legnet.cli.common import (
     config_from_args,
     load_calibration_file,
 )
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 from legnet.files import AtomicOutputs, FileArgumentError, check_input_file
@@ -37,8 +37,8 @@ def cmd_bench(args) -> int:
                 data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
         write_csv(csv_path, data)
     if getattr(args, "json", False):
-        print(json.dumps({"out": str(args.out), "samples": len(data.leg), "legs": legs, "robot": cfg.robot.model,
-                          "seed": cfg.run.seed}))
+        emit({"out": str(args.out), "samples": len(data.leg), "legs": legs, "robot": cfg.robot.model,
+              "seed": cfg.run.seed}, True)
     else:
         print(f"{args.out}: {len(data.leg)} benchtop samples of legs {legs} (virtual rig on the {cfg.robot.model} robot, "
               f"seed {cfg.run.seed})")
@@ -93,9 +93,8 @@ def cmd_sysid(args) -> int:
 
             sysid_plot(data, results, plot_path, args.mu)
     if args.json:
-        json.dump({"calibration": str(args.out), "legs": {str(k): fit_report_from_sysid(v) for k, v in results.items()},
-                   "copied_legs": missing, "stance": cal.stance._asdict() if cal.stance else None}, sys.stdout)
-        sys.stdout.write("\n")
+        emit({"calibration": str(args.out), "legs": {str(k): fit_report_from_sysid(v) for k, v in results.items()},
+              "copied_legs": missing, "stance": cal.stance._asdict() if cal.stance else None}, True)
     else:
         for leg in sorted(results):
             print(format_table1(results[leg]))
@@ -144,11 +143,7 @@ def cmd_evaluate(args) -> int:
     with out:
         if plot_path:
             evaluation_plot(traces, plot_path)
-    if args.json:
-        json.dump(report, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print(render_evaluation(report))
+    emit(report, args.json, lambda: print(render_evaluation(report)))
     return 0 if all(report["met"].values()) else 1
 
 
@@ -166,8 +161,7 @@ def _evaluate_recording(args) -> int:
     figures = score(est, truth, toe_radius)
     figures["recording"] = str(args.recording)
     if args.json:
-        json.dump(figures, sys.stdout)
-        sys.stdout.write("\n")
+        emit(figures, True)
     else:
         for k, v in figures.items():
             if not isinstance(v, (dict, list)):

@@ -2,11 +2,10 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 
 from legnet.cli.common import read_recording_or_exit
 from legnet.cli.progress import interactive, table
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
@@ -40,7 +39,7 @@ def cmd_export(args) -> int:
         layout = str(args.layout)
     if args.to is None:
         if args.json:
-            print(json.dumps({"file": str(args.file), "layout": layout}))
+            emit({"file": str(args.file), "layout": layout}, True)
         else:
             print(f"Foxglove layout written to {layout} (Foxglove: Layouts, Import from file)")
         return 0
@@ -53,8 +52,7 @@ def cmd_export(args) -> int:
     result = {"file": str(args.file), "integrity": "complete" if rec.complete else "truncated", "format": args.to,
               "written": written, "layout": layout}
     if args.json:
-        json.dump(result, sys.stdout)
-        sys.stdout.write("\n")
+        emit(result, True)
     else:
         if not rec.complete:
             print(f"recording truncated ({rec.error}); exported what was recovered")
@@ -113,7 +111,7 @@ def cmd_plot(args) -> int:
             t = analyse_timing(rec.config, rec.frames, rec.cycles, starts)
             timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles], tmp)
     if args.json:
-        print(json.dumps(info))
+        emit(info, True)
     else:
         print(f"{args.figure} figure of {args.file} written to {out}"
               + (f" (estimates: {info['estimates']}; truth: {info['truth'] or 'none in this recording'})"

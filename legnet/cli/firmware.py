@@ -24,9 +24,9 @@ def cmd_codegen(args) -> int:
     except OSError as exc:
         raise ConfigError(f"--out {args.out}: {exc.strerror}") from None
     if getattr(args, "json", False):
-        import json
+        from legnet.cli.output import emit
 
-        print(json.dumps({"language": args.language, "header": str(target), "bytes": len(text.encode())}))
+        emit({"language": args.language, "header": str(target), "bytes": len(text.encode())}, True)
     else:
         print(target)
     return 0

@@ -7,13 +7,13 @@ import sys
 
 from legnet.cli.common import (
     config_from_args,
-    emit,
     load_calibration_file,
     log,
     pose_off_reason,
     status_reporter,
 )
 from legnet.cli.run import add_foxglove_flag, show_status
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
@@ -239,8 +239,7 @@ def cmd_conformance(args) -> int:
         doc = {"target": args.target, "results": results, "exit_status": proc.returncode}
         if gone is not None:
             doc["target_error"] = gone
-        json.dump(doc, sys.stdout)
-        sys.stdout.write("\n")
+        emit(doc, True)
     else:
         for r in results[shown:]:  # any the progress file missed
             print(row(r))

@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 import sys
 
+from legnet.jsondata import json_safe
+
 
 def _scalar(v) -> str:
     if isinstance(v, float):
@@ -54,10 +56,13 @@ def render_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def emit(summary: dict, as_json: bool, out=None) -> None:
-    """One JSON object on one line with --json, else the human rendering."""
+def emit(result: dict, as_json: bool, human=None, out=None) -> None:
+    """The one way a verb prints its result: with --json one JSON object on one line (NaN and infinities as null),
+    else ``human``: a string, or a function that prints the result itself; by default ``render_summary(result)``."""
     out = out or sys.stdout
     if as_json:
-        out.write(json.dumps(summary) + "\n")
+        out.write(json.dumps(json_safe(result)) + "\n")
+    elif callable(human):
+        human()
     else:
-        out.write(render_summary(summary) + "\n")
+        out.write((render_summary(result) if human is None else human) + "\n")

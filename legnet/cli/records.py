@@ -1,9 +1,6 @@
 """Recordings and the budget: `legnet budget`, `legnet inspect`, `legnet timing`."""
 from __future__ import annotations
 
-import json
-import sys
-
 from legnet.cli.common import (
     add_protocol_flags,
     config_from_args,
@@ -11,6 +8,7 @@ from legnet.cli.common import (
     read_recording_or_exit,
 )
 from legnet.cli.progress import interactive
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 from legnet.files import AtomicOutputs
@@ -29,11 +27,7 @@ def cmd_budget(args) -> int:
 
         with AtomicOutputs() as out:
             budget_plot(budget, out.path(args.plot, "--plot", plot=True))
-    if args.json:
-        json.dump(budget, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print(render(budget))
+    emit(budget, args.json, lambda: print(render(budget)))
     return 0 if budget["verdict"] == "pass" else 1
 
 
@@ -70,8 +64,7 @@ def cmd_inspect(args) -> int:
         "link_faults": dict(faults),
     }
     if args.json:
-        json.dump(info, sys.stdout)
-        sys.stdout.write("\n")
+        emit(info, True)
         return 0 if rec.complete else 3
     p = cfg.get("protocol", {})
     print(f"{info['file']}: {info['size_bytes']} bytes, {info['integrity']}"
@@ -108,13 +101,12 @@ def cmd_timing(args) -> int:
 
             timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles],
                         plot_path)
-    if args.json:
-        json.dump(t, sys.stdout)
-        sys.stdout.write("\n")
-    else:
+    def human():
         if not rec.complete:
             print(f"recording truncated ({rec.error}); analysing what was recovered")
         print(render_timing(t))
+
+    emit(t, args.json, human)
     return 0 if t["verdict"] == "pass" else 1
 
 

@@ -7,6 +7,7 @@ import time
 
 from legnet.cli.common import load_calibration_file, read_recording_or_exit
 from legnet.cli.progress import interactive, progress, table
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
@@ -94,8 +95,7 @@ def cmd_replay(args) -> int:
     if live is not None:
         summary["pose"] = {**live.summary(), "calibration": cal_source}
     if args.json:
-        json.dump(summary, sys.stdout)
-        sys.stdout.write("\n")
+        emit(summary, True)
         return 0
     print(f"replayed {summary['file']} ({summary['integrity']}, records from {source}): {summary['cycles']} cycles, "
           f"{summary['link_seconds']:.2f} link s in {summary['wall_seconds']:.2f} s ({summary['mode']})")

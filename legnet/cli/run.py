@@ -11,6 +11,7 @@ from legnet.cli.common import (
     print_summary,
     status_reporter,
 )
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
@@ -129,11 +130,7 @@ def cmd_run(args) -> int:
         summary["pose"] = {"off": pose_off}
     if status is not None and sys.stderr.isatty():
         sys.stderr.write("\n")
-    if args.json:
-        json.dump(summary, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print_summary(summary, sys.stdout)
+    emit(summary, args.json, lambda: print_summary(summary, sys.stdout))
     return 0
 
 

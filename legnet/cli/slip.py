@@ -6,6 +6,7 @@ import json
 import math
 import sys
 
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
@@ -34,13 +35,7 @@ def _check_output(flag: str, path) -> None:
 
 
 def _emit(rep: dict, as_json: bool, render) -> None:
-    from legnet.analysis.slip import finite_or_none
-
-    if as_json:
-        json.dump(finite_or_none(rep), sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print(render(rep))
+    emit(rep, as_json, lambda: print(render(rep)))
 
 
 def cmd_slip(args) -> int:
@@ -300,11 +295,7 @@ def _sweep(args, sw) -> int:
             sw.sweep_plot(summary, args.plot, title=f"legnet sweep ({world} world): {len(points)} points")
         except OSError as exc:
             raise sw.SweepError(f"--plot {args.plot}: {exc.strerror or exc}") from None
-    if args.json:
-        json.dump(summary, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print(sw.render_table(summary, list(axes)))
+    emit(summary, args.json, lambda: print(sw.render_table(summary, list(axes))))
     return 0
 
 

@@ -5,6 +5,53 @@ import sys
 
 import pytest
 
+# Which tests run on the wall clock (a real-time clock, a bench role or an emulated board behind a link, a live server):
+# what they see depends on the host's load, and `-m "not realtime"` leaves them out. Per module: every test (None) or
+# the tests whose names start so.
+REALTIME = {
+    "test_hil.py": None,
+    "test_realtime_waiting.py": None,
+    "test_links_hardening.py": None,
+    "test_link_security.py": ("test_udp_", "test_an_authenticated_link", "test_a_script_answering"),
+    "test_avr_firmware.py": ("test_firmware_unit_tests", "test_the_whole_conformance", "test_every_planted",
+                             "test_avr_targets_refuse", "test_emulated_avr", "test_the_transmitter",
+                             "test_calibration_written"),
+    "test_clocks.py": ("test_realtime_", "test_a_realtime_loop"),
+    "test_cli.py": ("test_ctrl_c_",),
+    "test_cli_output.py": ("test_role_summary", "test_conformance_reports"),
+    "test_foxglove_live.py": ("test_a_websocket_client", "test_the_server_binds"),
+    "test_status_line.py": ("test_json_run_on_a_pipe",),
+    "test_recording.py": ("test_timing_of_a_realtime_recording",),
+}
+# Tests of 5 s or more on an idle 2-core machine (`pytest --durations`): `-m "not slow"` for a quick run.
+SLOW = {
+    "test_hil.py": ("test_conformance_over_tcp", "test_udp_link_and_a_bridge", "test_master_against_slaves_process",
+                    "test_master_conformance_against", "test_conformance_over_a_python_can", "test_a_target_that_goes_away",
+                    "test_conformance_over_a_pty", "test_slaves_survive_garbage", "test_bad_input_on_a_link",
+                    "test_a_real_slave_inside"),
+    "test_sweep.py": ("test_legnet_sweep_cli_on_an_existing", "test_the_same_point_gives", "test_interrupted_sweep"),
+    "test_avr_firmware.py": ("test_emulated_avr_boards_behind",),
+    "test_links_hardening.py": ("test_conformance_without_a_target",),
+    "test_recording.py": ("test_timing_of_a_virtual_recording", "test_record_inspect"),
+    "test_replay_export.py": ("test_plot_figures",),
+    "test_estimation.py": ("test_bench_sysid_calibration",),
+}
+
+
+def _listed(table, item) -> bool:
+    if item.path.name not in table:
+        return False
+    prefixes = table[item.path.name]
+    return prefixes is None or item.name.startswith(prefixes)
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if _listed(REALTIME, item):
+            item.add_marker(pytest.mark.realtime)
+        if _listed(SLOW, item):
+            item.add_marker(pytest.mark.slow)
+
 
 @pytest.fixture(scope="session")
 def recorded_run(tmp_path_factory):

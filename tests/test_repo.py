@@ -196,3 +196,16 @@ def test_every_cli_option_and_argument_has_help_text():
     bare = [f"legnet {' '.join(path)} {'/'.join(a.option_strings) or a.dest}" for path, a in walk(build_parser(), [])
             if not a.help or not a.help.strip()]
     assert not bare, "options without help text:\n" + "\n".join(bare)
+
+
+def test_the_realtime_and_slow_tables_name_tests_that_exist():
+    """tests/conftest.py marks tests by module and name prefix: a renamed test must not silently lose its marker."""
+    import conftest
+
+    for table in (conftest.REALTIME, conftest.SLOW):
+        for module, prefixes in table.items():
+            names = re.findall(r"^(?:async )?def (test_\w+)", (ROOT / "tests" / module).read_text(), re.M)
+            for prefix in prefixes or ():
+                assert any(n.startswith(prefix) for n in names), f"{module}: no test starts with {prefix}"
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    assert '"realtime: ' in pyproject and '"slow: ' in pyproject

@@ -317,3 +317,14 @@ def test_calibration_written_over_management_lands_in_eeprom(products):
     changed = {i for i in range(avr.EE_SIZE) if after[i] != before[i]}
     assert changed == {0x16, 0x17, 3}, changed  # ADC_GAIN is not kept (SPEC 6.8: 4096 at power-up)
     assert other[0x16:0x18] != b"\xef\xbe"
+
+
+def test_emulated_avr_boards_that_no_master_ever_reached_are_an_error(products):
+    """The Python board's rule for both boards: no peer during the whole run is an error line and exit 2 (after the
+    link's state lines), not exit 0 with an empty summary."""
+    out = subprocess.run(LEGNET + ["slaves", "--avr", "--link", "tcp://127.0.0.1:1", "--duration", "1", "--json"],
+                         capture_output=True, text=True, timeout=120)
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert out.returncode == 2 and out.stdout == "", out.stderr
+    assert lines[-1].startswith("legnet: tcp://127.0.0.1:1 never came up during the run"), out.stderr
+    assert "Traceback" not in out.stderr

@@ -30,7 +30,7 @@ from legnet.config import Config
 from legnet.links import open_link
 from legnet.links.transport import TransportLink, arrivals
 from legnet.links.url import LinkError
-from legnet.roles.common import install_stop, link_watch, sleep_or_stop
+from legnet.roles.common import install_stop, serve_board
 from legnet.slaves import make_slaves
 
 SOURCE_DIR = Path(firmware_sim.__file__).parent / "avr"
@@ -454,19 +454,7 @@ def run_avr_slaves(config: Config, url: str, ids: list[int], faults: list[str], 
         await link.start()
         if log is not None:
             log(f"{len(ids)} emulated ATmega328P boards ({products.firmware.name}), {lag_us} us behind the wall clock")
-            if link.spec.scheme == "pty":
-                log(f"pty at {link.path}" + (f" (symlink {link.symlink})" if link.symlink else ""))
-        try:
-            async with asyncio.TaskGroup() as tg:
-                task = tg.create_task(board.run(stop, clock))
-                if log is not None:
-                    tg.create_task(link_watch(link, stop, log))
-                await sleep_or_stop(stop, duration_s, stop_flag)
-                stop.set()
-                await task
-        finally:
-            stats = await harness.aclose()
-            await link.aclose()
+        stats = await serve_board(link, lambda s: board.run(s, clock), stop, duration_s, stop_flag, log, harness.aclose)
         return {
             "ids": ids,
             "firmware": products.firmware.name,

@@ -50,7 +50,7 @@ _OK = SampleStatus.OK
 _STATUS_NAMES = tuple(s.name.lower() for s in SampleStatus)
 _SUPPORT_NAMES = ("none", "double", "tripod_a", "tripod_b")
 TRIPOD_A_LEGS, TRIPOD_B_LEGS = (0, 2, 4), (1, 3, 5)  # host/stance.py TRIPOD_LEGS (seed 5.2: alternating tripods)
-BODY_SIZE_M = (0.51, 0.20, 0.05)  # RHex body box, background.md#rhex (length, width, height)
+BODY_SIZE_M = (0.51, 0.20, 0.05)  # the 3D panel's body box (length, width, height): near the 0.53 m overall length, background.md#rhex
 
 _NUM = {"type": ["number", "null"]}
 _NUMS = {"type": "array", "items": _NUM}

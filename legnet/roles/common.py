@@ -94,6 +94,31 @@ def require_came_up(*links: TransportLink) -> None:
             raise LinkError(f"{link.spec.url} never came up during the run ({link.never_up_reason()})")
 
 
+async def serve_board(link: TransportLink, run, stop: asyncio.Event, duration_s, stop_flag=None, log=None,
+                      close=None):
+    """The one board loop of `legnet slaves`, the Python board and the emulated AVR boards alike: ``run(stop)``
+    answers on ``link`` (its state reported as it changes when there is a ``log``) until ``duration_s`` passes or a
+    stop; then ``close()`` (if any; its result is returned) and the link close, and a link no peer ever came up on is
+    an error for both boards (require_came_up), not a summary of nothing."""
+    if log is not None and link.spec.scheme == "pty":
+        log(f"pty at {link.path}" + (f" (symlink {link.symlink})" if link.symlink else ""))
+    result = None
+    try:
+        async with asyncio.TaskGroup() as tg:
+            task = tg.create_task(run(stop))
+            if log is not None:
+                tg.create_task(link_watch(link, stop, log))
+            await sleep_or_stop(stop, duration_s, stop_flag)
+            stop.set()
+            await task
+    finally:
+        if close is not None:
+            result = await close()
+        await link.aclose()
+    require_came_up(link)
+    return result
+
+
 async def link_watch(link: TransportLink, stop: asyncio.Event, log) -> None:
     """Report link state changes (connecting, up, down) as they happen."""
     last = None

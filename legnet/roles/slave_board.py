@@ -8,7 +8,7 @@ from legnet.clocks import RealtimeClock
 from legnet.config import Config
 from legnet.links import open_link
 from legnet.links.transport import TransportLink, arrivals
-from legnet.roles.common import install_stop, link_watch, require_came_up, sleep_or_stop
+from legnet.roles.common import install_stop, serve_board
 from legnet.slaves import make_slaves
 
 
@@ -43,19 +43,7 @@ def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, du
         stop = asyncio.Event()
         install_stop(stop)
         await link.start()
-        if log is not None and link.spec.scheme == "pty":
-            log(f"pty at {link.path}" + (f" (symlink {link.symlink})" if link.symlink else ""))
-        try:
-            async with asyncio.TaskGroup() as tg:
-                task = tg.create_task(board.run(stop))
-                if log is not None:
-                    tg.create_task(link_watch(link, stop, log))
-                await sleep_or_stop(stop, duration_s, stop_flag)
-                stop.set()
-                await task
-        finally:
-            await link.aclose()
-        require_came_up(link)
+        await serve_board(link, board.run, stop, duration_s, stop_flag, log)
         return {
             "ids": ids,
             "frames_in": board.frames_in,

@@ -175,6 +175,33 @@ def log(msg: str) -> None:
     sys.stderr.flush()
 
 
+# The options many verbs share, defined once: ``add_options(parser, "--config", "--json", ...)``.
+SHARED_OPTIONS = {
+    "--config": {"metavar": "FILE", "help": "TOML configuration (docs/config.md)"},
+    "--seed": {"type": int, "help": "seed of the random generators: noise, bit errors, faults (default 0)"},
+    "--json": {"action": "store_true", "help": "print one JSON object"},
+    "--duration": {"type": float, "metavar": "SECONDS", "help": "seconds to run (default: until Ctrl-C)"},
+}
+
+
+def add_options(parser, *flags: str) -> None:
+    for flag in flags:
+        parser.add_argument(flag, **SHARED_OPTIONS[flag])
+
+
+def close_run_outputs(recorder, server, summary: dict, record_path) -> None:
+    """The end of a run that recorded or served live (`run`, `master`): the recording closed (complete and readable)
+    and the live server stopped, whatever ended the run; with a recording, the summary says what it holds. Call it in
+    a ``finally`` with ``summary`` None when the run failed."""
+    if recorder is not None:
+        recorder.close()
+    if server is not None:
+        server.stop()
+    if recorder is not None and summary is not None:
+        summary["recording"] = {"path": str(record_path), "frames": recorder.frames, "cycles": recorder.cycles,
+                                "frames_reordered_late": recorder.frames_reordered_late}
+
+
 def load_calibration_file(path):
     from host.calibration import CalibrationError, load_calibration
     from legnet.files import FileArgumentError, check_input_file

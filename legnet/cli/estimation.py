@@ -5,6 +5,7 @@ import json
 import math
 
 from legnet.cli.common import (
+    add_options,
     config_from_args,
     load_calibration_file,
 )
@@ -174,10 +175,9 @@ def register(sub) -> None:
     bench = sub.add_parser("bench", help=verb_help("bench"))
     bench.add_argument("--out", required=True, metavar="BENCH.csv", help="the benchtop data (CSV, docs/estimation.md)")
     bench.add_argument("--legs", default="0-5", help="legs on the bench, e.g. 0-5 or 0,3")
-    bench.add_argument("--seed", type=int, help="seed of the random generators: noise, bit errors, faults (default 0)")
-    bench.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    add_options(bench, "--seed", "--config")
     bench.add_argument("--robot", choices=("kinematic", "mujoco"), help="which robot's leg is on the bench ([robot] model)")
-    bench.add_argument("--json", action="store_true", help="print one JSON object")
+    add_options(bench, "--json")
     bench.set_defaults(func=cmd_bench, clock=None, ber=None, duration=None, status_interval=None)
 
     sysid = sub.add_parser("sysid", help=verb_help("sysid"))
@@ -188,8 +188,7 @@ def register(sub) -> None:
     sysid.add_argument("--no-stance", action="store_true", help="do not calibrate the stance thresholds on a virtual walk")
     sysid.add_argument("--robot", choices=("kinematic", "mujoco"),
                        help="the robot whose labelled walk calibrates the stance thresholds ([robot] model)")
-    sysid.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
-    sysid.add_argument("--json", action="store_true", help="print one JSON object")
+    add_options(sysid, "--config", "--json")
     sysid.set_defaults(func=cmd_sysid, clock=None, ber=None, duration=None, status_interval=None, seed=None)
 
     ev = sub.add_parser("evaluate", help=verb_help("evaluate"))
@@ -198,9 +197,7 @@ def register(sub) -> None:
     ev.add_argument("--duration", type=float, default=20.0, metavar="SECONDS", help="link seconds per run")
     ev.add_argument("--ber", type=float, help="bit error rate (default 1e-4)")
     ev.add_argument("--calibration", metavar="FILE", help="calibration file (default: from the virtual benchtop)")
-    ev.add_argument("--seed", type=int, help="seed of the random generators: noise, bit errors, faults (default 0)")
-    ev.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
-    ev.add_argument("--json", action="store_true", help="print one JSON object")
+    add_options(ev, "--seed", "--config", "--json")
     ev.add_argument("--plot", metavar="FILE.png", help="seed Figs. 5 and 7: estimated over true traces")
     ev.add_argument("--robot", choices=("kinematic", "mujoco"),
                     help="the truth: the kinematic robot (default) or the MuJoCo world, which adds a jog ([robot] model)")

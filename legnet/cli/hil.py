@@ -6,14 +6,16 @@ import signal
 import sys
 
 from legnet.cli.common import (
+    add_options,
+    close_run_outputs,
     config_from_args,
     load_calibration_file,
     log,
     pose_off_reason,
     status_reporter,
 )
-from legnet.cli.run import add_foxglove_flag, show_status
 from legnet.cli.output import emit
+from legnet.cli.run import add_foxglove_flag, show_status
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
@@ -59,18 +61,13 @@ def cmd_master(args) -> int:
         consumers.append(server.consumer)
     run = MasterRun(cfg, args.link, recorder)
     status = status_reporter(sys.stderr, sys.stderr.isatty()) if show_status(args) else None
+    summary = None
     try:  # a link that cannot be used or never came up: LinkError, one line from the CLI's main
         summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval, consumers=consumers)
     finally:
-        if recorder is not None:
-            recorder.close()
-        if server is not None:
-            server.stop()
+        close_run_outputs(recorder, server, summary, args.record)
     if live is not None:
         summary["pose"] = live.summary()
-    if recorder is not None:
-        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles,
-                                "frames_reordered_late": recorder.frames_reordered_late}
     emit(summary, args.json)
     return 0
 
@@ -255,9 +252,7 @@ def cmd_conformance(args) -> int:
 def register(sub) -> None:
     master = sub.add_parser("master", help=verb_help("master"))
     master.add_argument("--link", required=True, metavar="URL", help="serial://, pty://, tcp://, tcp-listen://, udp://, can://, virtual://")
-    master.add_argument("--duration", type=float, metavar="SECONDS", help="seconds to run (default: until Ctrl-C)")
-    master.add_argument("--seed", type=int, help="seed of the random generators: noise, bit errors, faults (default 0)")
-    master.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    add_options(master, "--duration", "--seed", "--config")
     master.add_argument("--json", action="store_true", help="print one JSON summary object at the end")
     master.add_argument("--quiet", action="store_true", help="no live status lines")
     master.add_argument("--status-interval", type=float, metavar="SECONDS", help="link seconds between status lines")
@@ -277,17 +272,14 @@ def register(sub) -> None:
                         help="emulated ATmega328P boards running the C reference firmware (simavr; docs/hil.md)")
     slaves.add_argument("--lag-us", type=int, default=3000, metavar="US",
                         help="--avr: how far the emulation runs behind the wall clock (default 3000; 1100 for run --remote-slave)")
-    slaves.add_argument("--duration", type=float, metavar="SECONDS", help="seconds to run (default: until Ctrl-C)")
-    slaves.add_argument("--seed", type=int, help="seed of the random generators: noise, bit errors, faults (default 0)")
-    slaves.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    add_options(slaves, "--duration", "--seed", "--config")
     slaves.add_argument("--json", action="store_true", help="print one JSON summary object at the end")
     slaves.set_defaults(func=cmd_slaves, clock=None, ber=None, status_interval=None)
 
     bridge = sub.add_parser("bridge", help=verb_help("bridge"))
     bridge.add_argument("link_a", metavar="URL", help="one side (e.g. the master's link)")
     bridge.add_argument("link_b", metavar="URL", help="the other side (e.g. the slaves' link)")
-    bridge.add_argument("--duration", type=float, metavar="SECONDS", help="seconds to run (default: until Ctrl-C)")
-    bridge.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    add_options(bridge, "--duration", "--config")
     bridge.add_argument("--record", metavar="FILE.mcap", help="record every frame both ways to an MCAP file")
     bridge.add_argument("--json", action="store_true", help="print one JSON object at the end")
     bridge.set_defaults(func=cmd_bridge, clock=None, ber=None, seed=None, status_interval=None)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from legnet.cli.common import (
+    add_options,
     add_protocol_flags,
     config_from_args,
     protocol_overrides,
@@ -118,24 +119,24 @@ def register(sub) -> None:
     )
 
     budget = sub.add_parser("budget", help=verb_help("budget"))
-    budget.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    add_options(budget, "--config")
     add_protocol_flags(budget)
     budget.add_argument("--ber", type=float, help="bit error rate for the undetected-error figures (default: link.ber)")
     budget.add_argument("--drift-ppm", type=float, default=0.0, help="slave clock error to check against the tolerance")
     budget.add_argument("--jitter-us", type=float, default=DEFAULT_TIMER_JITTER_US, help="host timer jitter, us (default 20: the p99 lateness of a timerfd wake-up followed by a spin)")
     budget.add_argument("--usb-latency-us", type=float, default=DEFAULT_USB_LATENCY_US, help="USB-serial latency of a HIL link")
     budget.add_argument("--margin", type=float, default=DEFAULT_REQUIRED_MARGIN, help="required free fraction of the cycle")
-    budget.add_argument("--json", action="store_true", help="print one JSON object")
+    add_options(budget, "--json")
     budget.add_argument("--plot", metavar="FILE.png", help="timeline of one cycle")
     budget.set_defaults(func=cmd_budget, seed=None, clock=None, duration=None, status_interval=None)
 
     inspect = sub.add_parser("inspect", help=verb_help("inspect"))
     inspect.add_argument("file", metavar="FILE.mcap", help="the recording")
-    inspect.add_argument("--json", action="store_true", help="print one JSON object")
+    add_options(inspect, "--json")
     inspect.set_defaults(func=cmd_inspect)
 
     timing = sub.add_parser("timing", help=verb_help("timing"))
     timing.add_argument("file", metavar="FILE.mcap", help="the recording")
-    timing.add_argument("--json", action="store_true", help="print one JSON object")
+    add_options(timing, "--json")
     timing.add_argument("--plot", metavar="FILE.png", help="measured timeline over the budgeted one, and histograms")
     timing.set_defaults(func=cmd_timing)

@@ -5,6 +5,8 @@ import json
 import sys
 
 from legnet.cli.common import (
+    add_options,
+    close_run_outputs,
     config_from_args,
     load_calibration_file,
     pose_off_reason,
@@ -113,17 +115,12 @@ def cmd_run(args) -> int:
         from legnet.analysis.recorded import truth_recorder
 
         consumers.append(truth_recorder(recorder, cfg.run.queue_length))
+    summary = None
     try:
         _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder, consumers=consumers,
                                          remote_slaves=remote)
     finally:
-        if recorder is not None:
-            recorder.close()
-        if server is not None:
-            server.stop()
-    if recorder is not None:
-        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles,
-                                "frames_reordered_late": recorder.frames_reordered_late}
+        close_run_outputs(recorder, server, summary, args.record)
     if live is not None:
         summary["pose"] = live.summary()
     elif pose_off:
@@ -140,7 +137,7 @@ def register(sub) -> None:
     run.add_argument("--clock", choices=("realtime", "virtual"), help="default realtime")
     run.add_argument("--seed", type=int, help="seed of every random decision (default 0)")
     run.add_argument("--ber", type=float, help="bit error rate of the radio (default 0)")
-    run.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    add_options(run, "--config")
     run.add_argument("--json", action="store_true", help="print one JSON summary object at the end")
     run.add_argument("--quiet", action="store_true", help="no live status lines")
     run.add_argument("--status-interval", type=float, metavar="SECONDS", help="link seconds between status lines")

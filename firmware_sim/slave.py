@@ -9,16 +9,10 @@ from __future__ import annotations
 import random
 from collections import deque
 from dataclasses import dataclass
-from enum import Enum
-from functools import lru_cache
-from typing import NamedTuple
-
-import numpy as np
 
 from protocol.coding import PREAMBLE_BYTE, Control, lookup_symbol
 from protocol.identity import LOCK_HOLD_CYCLES, LOCK_SYNCS, seq_dewhitening
-from protocol.frames import (SEQ_MODULUS, STATUS_BY_VALUE, SampleStatus, encode_mgmt_reply, encode_sample,
-                             pattern_mode_value)
+from protocol.frames import SEQ_MODULUS, encode_mgmt_reply, pattern_mode_value
 from protocol.mgmt import (
     BROADCAST,
     N_CAL_REGISTERS,
@@ -37,19 +31,35 @@ from protocol.params import ProtocolParams
 from protocol.schedule import CycleSchedule
 
 from .adc import AdcModel
+from .slave_defs import (
+    _C_IDLE,
+    _C_SYNC,
+    _CALIBRATED,
+    _DATA_OF_BYTE,
+    _GAIN,
+    _HUNT,
+    _IDLE_BYTE,
+    _LOST,
+    _MGMTPOS,
+    _MODE,
+    _NOT_CAL,
+    _OFFSET,
+    _OK,
+    _RUN,
+    _SAT_HIGH,
+    _SAT_LOW,
+    _SEQ,
+    _SLOT,
+    _STATUS,
+    _STATUS_SATURATED,
+    _SYNC_BYTE,
+    _TEST_PATTERN,
+    Transmission,
+    _encode_sample_cached,
+)
+from .slave_fast import OrdinaryCyclePaths
 
 DEFAULT_FIRMWARE_ID = 0x4C01  # 'L', model version 1
-_SYNC_BYTE = int(Control.SYNC)
-# plain ints for the per-cycle path (IntEnum members hash and compare more slowly)
-_MODE, _SLOT, _GAIN, _OFFSET, _STATUS, _CALIBRATED = (int(r) for r in (Reg.MODE, Reg.SLOT, Reg.ADC_GAIN, Reg.ADC_OFFSET, Reg.STATUS, Reg.CALIBRATED))
-_STATUS_SATURATED = 0x04  # STATUS bit 2: the last sample saturated (protocol/mgmt.py Reg.STATUS)
-_RUN, _TEST_PATTERN = int(Mode.RUN), int(Mode.TEST_PATTERN)
-
-
-class Transmission(NamedTuple):
-    t_start_ns: int  # first bit on air, in the caller's time base
-    data: bytes
-    kind: str  # "sample" or "mgmt"
 
 
 @dataclass
@@ -63,28 +73,10 @@ class SlaveFaults:
     stuck_sample: bool = False  # the reply value stops updating after the first latch (in RUN and TEST_PATTERN)
 
 
-_encode_sample_cached = lru_cache(maxsize=8192)(encode_sample)
-
-
-class _Rx(Enum):
-    HUNT = 0  # waiting for SYNC
-    SEQ = 1  # SYNC seen, expecting SEQ
-    MGMT = 2  # SEQ seen, expecting MGMT
-
-
-# enum members as module constants: attribute access on an Enum class is slow on the per-cycle path
-_HUNT, _SEQ, _MGMTPOS = _Rx.HUNT, _Rx.SEQ, _Rx.MGMT
-_C_SYNC, _C_IDLE = Control.SYNC, Control.IDLE
-_OK, _SAT_LOW, _SAT_HIGH, _NOT_CAL = SampleStatus.OK, SampleStatus.SAT_LOW, SampleStatus.SAT_HIGH, SampleStatus.NOT_CALIBRATED
-_LOST = RequestAssembler.LOST
-_IDLE_BYTE = int(Control.IDLE)
-# received byte -> its data symbol, None for anything else (controls, non-codewords): the fast path's one lookup
-_DATA_OF_BYTE = tuple(None if (sym := lookup_symbol(b)) is None or isinstance(sym, Control) else sym for b in range(256))
-
 LOCK_CANDIDATES = 4  # sync streams tracked while acquiring the network lock: own and foreign syncs may interleave (SPEC 5.9)
 
 
-class SlaveFirmware:
+class SlaveFirmware(OrdinaryCyclePaths):
     def __init__(
         self,
         address: int,
@@ -255,105 +247,6 @@ class SlaveFirmware:
         # a sync frame completed inside the burst (characters followed it): nothing can be sent before the burst's end
         return [tx if tx.t_start_ns >= t_end_ns else tx._replace(t_start_ns=t_end_ns) for tx in out]
 
-    def _ordinary_cycle(self, seq: int, t: int, t_end: int) -> list[Transmission]:
-        """The steps of _on_sync, _take_seq, _end_of_sync_frame and _on_cycle for an ordinary cycle, fused:
-        a whole sync frame one period after the last, a data SEQ, IDLE in MGMT, nothing to answer or assemble, mode
-        RUN, calibrated, no fault but a fixed reply delay. Same state and the same reply as that path
-        (tests/test_fast_paths.py runs both on the same input)."""
-        counters = self.counters
-        counters["syncs"] += 1
-        self._cycles_since_last = 1
-        self._last_sync_t = self._latch_t = t
-        self._seq = self._last_seq = seq
-        self._last_char_t = t_end
-        regs = self.registers
-        status, value = self.adc.convert(self.strain.strain_ue(t), regs[_GAIN], regs[_OFFSET])
-        self._stuck = (status, value)
-        regs[_STATUS] = _STATUS_SATURATED if status is _SAT_LOW or status is _SAT_HIGH else 0
-        self.latch_log.append((t, status, value))
-        self.assembler.need_idle = False  # RequestAssembler.feed(None) with an empty buffer
-        self.deaf_until_ns = t + self._deaf_delay
-        slot = regs[_SLOT]
-        if slot >= self._n_sample_slots:
-            return []
-        counters["replies"] += 1
-        t_tx = t + self._slot_delay[slot] + self._faults.late_reply_ns
-        return [Transmission(t_tx if t_tx >= t_end else t_end, _encode_sample_cached(value, status, self._bits), "sample")]
-
-    def plan_ordinary_cycles(self, frames: list[bytes], t_start: np.ndarray, t_end: np.ndarray) -> "OrdinaryCycles | None":
-        """K sync frames heard whole, one per cycle, computed at once (the virtual network's batch of ordinary
-        cycles): each must be what ``_ordinary_cycle`` takes (the conditions of ``receive``'s fast path, checked here
-        for every frame), and the strain source must sample many instants (``strain_many``). Returns the K replies and
-        what the firmware latched, without changing any state: ``commit()`` applies the K cycles, the same state as K
-        calls of ``receive``. None if any cycle is not ordinary (the caller runs them one by one)."""
-        k = len(frames)
-        regs = self.registers
-        many = getattr(self.strain, "strain_many", None)
-        if (k == 0 or many is None or self._rx is not _HUNT or not self._locked or self._bits > 6 or not self._plain
-                or regs[_MODE] != _RUN or not regs[_CALIBRATED] or self._response or self.assembler.buffer):
-            return None
-        seqs = list(map(self._sync_seq.get, frames))  # None: not seen yet (they come from the master's 64 syncs)
-        if None in seqs:  # each distinct frame once (a batch is thousands of frames, of the master's 64 syncs)
-            known = {data: self._ordinary_sync_seq(data) for data in set(frames)}
-            seqs = list(map(known.__getitem__, frames))
-        if -1 in seqs:
-            return None
-        # our network's next syncs, one after the other (SPEC 5.9)
-        if seqs[0] != (self._last_seq + 1) % SEQ_MODULUS or (k > 1 and np.any(np.diff(seqs) % SEQ_MODULUS != 1)):
-            return None
-        t_end = np.asarray(t_end, dtype=np.int64)
-        t = t_end - 2 * self._char_ns
-        since = np.diff(t, prepend=self._last_sync_t)
-        # round(since / period) == 1 in receive(); a margin keeps this check conservative (a decline is always safe)
-        if not (np.all(2 * since > self._period + 4) and np.all(2 * since < 3 * self._period - 4)):
-            return None
-        status, counts = self.adc.convert_many(many(t), regs[_GAIN], regs[_OFFSET])
-        slot = regs[_SLOT]
-        replying = slot < self._n_sample_slots
-        tx = None
-        if replying:
-            tx = t + (self._slot_delay[slot] + self._faults.late_reply_ns)
-            tx = np.maximum(tx, t_end)
-        return OrdinaryCycles(self, t, t_end, seqs, status, counts, tx,
-                              _REPLY_BYTES[self._bits][status, np.clip(counts, 0, 63)] if replying else None)
-
-    def _ordinary_sync_seq(self, data: bytes) -> int:
-        """The de-whitened SEQ of a sync frame ``_ordinary_cycle`` takes (receive()'s fast-path test of the frame), or
-        -1; remembered per frame (up to 1024 of them)."""
-        seq = self._sync_seq.get(data)
-        if seq is not None:
-            return seq
-        pre = self._pre_len
-        seq = -1
-        if (len(data) == pre + 3 and data[pre] == _SYNC_BYTE and data[pre + 2] == _IDLE_BYTE and data[pre + 1] != _SYNC_BYTE
-                and data[:pre] == self._pre_bytes and _DATA_OF_BYTE[data[pre + 1]] is not None):
-            seq = self._dewhiten[_DATA_OF_BYTE[data[pre + 1]]]
-        if len(self._sync_seq) < 1024:
-            self._sync_seq[data] = seq
-        return seq
-
-    def _commit_ordinary(self, plan: "OrdinaryCycles") -> None:
-        k = len(plan.t_latch)
-        counters = self.counters
-        counters["syncs"] += k
-        self._cycles_since_last = 1
-        t_last = int(plan.t_latch[-1])
-        self._last_sync_t = self._latch_t = t_last
-        self._seq = self._last_seq = plan.seqs[-1]
-        self._last_char_t = int(plan.t_end[-1])
-        kept = []
-        for j in range(max(0, k - self.latch_log.maxlen), k):
-            st = STATUS_BY_VALUE[plan.status[j]]
-            kept.append((int(plan.t_latch[j]), st, int(plan.counts[j]) if st is _OK else None))
-        self.latch_log.extend(kept)
-        self._stuck = kept[-1][1:]
-        self.registers[_STATUS] = _STATUS_SATURATED if kept[-1][1] is _SAT_LOW or kept[-1][1] is _SAT_HIGH else 0
-        self.adc.consume(k)
-        self.assembler.need_idle = False
-        self.deaf_until_ns = t_last + self._deaf_delay
-        if plan.tx_start is not None:
-            counters["replies"] += k
-
     def _on_char(self, byte: int, t: int):
         if self._rx is not _HUNT and self._last_char_t is not None and t - self._last_char_t > self._gap_ns:
             self._rx = _HUNT  # truncated sync frame: no reply this cycle (SPEC 5.7)
@@ -504,39 +397,6 @@ class SlaveFirmware:
             b[0] ^= 1 << self.rng.randrange(8)
             return bytes(b)
         return frame
-
-
-
-def _reply_table(bits: int) -> np.ndarray:
-    """reply byte by (slave status, counts): what ``encode_sample`` sends for a one-character reply."""
-    table = np.zeros((int(SampleStatus.NOT_CALIBRATED) + 1, 64), dtype=np.uint8)  # the slave's statuses 0-4 (SPEC 7.2)
-    for st in (SampleStatus.SAT_LOW, SampleStatus.SAT_HIGH, SampleStatus.ADC_FAULT, SampleStatus.NOT_CALIBRATED):
-        table[int(st), :] = encode_sample(None, st, bits)[0]
-    for v in range(1 << bits):
-        table[int(SampleStatus.OK), v] = encode_sample(v, SampleStatus.OK, bits)[0]
-    return table
-
-
-_REPLY_BYTES = {bits: _reply_table(bits) for bits in range(1, 7)}
-
-
-class OrdinaryCycles:
-    """K ordinary cycles of one slave, planned by ``SlaveFirmware.plan_ordinary_cycles``: latch times, samples,
-    replies (first-bit times and one-character bytes; None if the slave's slot sends none), until ``commit()``."""
-
-    __slots__ = ("firmware", "t_latch", "t_end", "seqs", "status", "counts", "tx_start", "tx_byte")
-
-    def __init__(self, firmware, t_latch, t_end, seqs, status, counts, tx_start, tx_byte):
-        self.firmware, self.t_latch, self.t_end, self.seqs = firmware, t_latch, t_end, seqs
-        self.status, self.counts, self.tx_start, self.tx_byte = status, counts, tx_start, tx_byte
-
-    @property
-    def deaf_until(self) -> np.ndarray:
-        """The receiver's deaf_until_ns after each of the K cycles (SPEC 5.6)."""
-        return self.t_latch + self.firmware._deaf_delay
-
-    def commit(self) -> None:
-        self.firmware._commit_ordinary(self)
 
 
 __all__ = ["SlaveFirmware", "SlaveFaults", "Transmission", "N_CAL_REGISTERS"]

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Mutation run over protocol/ and firmware_sim/slave.py with mutmut (docs/testing.md).
+# Mutation run over protocol/ and the slave model (firmware_sim/slave.py, slave_fast.py, slave_defs.py) with mutmut (docs/testing.md).
 #
 #   .venv/bin/pip install -e '.[test,mutation]'
 #   timeout 3600 tools/mutation.sh            # about 15-20 min on 2 shared cores; prints the survivor count

@@ -105,7 +105,24 @@ class _Transaction:
     reply: list[int] = field(default_factory=list)
 
 
-class Master:
+class RecordSource:
+    """What a source of CycleRecords offers its consumers, the master and a recording's player alike: bounded
+    subscriptions and a stop after the current cycle. A subclass keeps ``_subscribers`` (a list) and ``_stop``."""
+
+    _subscribers: list[RecordSubscription]
+    _stop: bool
+
+    def subscribe(self, maxlen: int = 1024) -> RecordSubscription:
+        sub = RecordSubscription(maxlen)
+        self._subscribers.append(sub)
+        return sub
+
+    def stop(self) -> None:
+        """End the run after the current cycle (Ctrl-C)."""
+        self._stop = True
+
+
+class Master(RecordSource):
     def __init__(
         self,
         params: ProtocolParams,
@@ -190,16 +207,6 @@ class Master:
     def counters(self) -> list[dict[str, int]]:
         """Per slot, how many records carried each status (a snapshot: {status name: count})."""
         return [dict(zip(STATUS_KEYS, c)) for c in self._counts]
-
-    # ------------------------------------------------------------------ subscribers
-    def subscribe(self, maxlen: int = 1024) -> RecordSubscription:
-        sub = RecordSubscription(maxlen)
-        self._subscribers.append(sub)
-        return sub
-
-    def stop(self) -> None:
-        """End the run after the current cycle (Ctrl-C)."""
-        self._stop = True
 
     # ------------------------------------------------------------------ management (SPEC 6)
     async def read_register(self, address: int, register: int) -> Response:

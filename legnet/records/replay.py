@@ -21,7 +21,7 @@ import hashlib
 
 from legnet.cache import cached_robot_sampler
 from legnet.config import Config, ConfigError, from_dict
-from legnet.master import STATUS_KEYS, Master, RecordSubscription
+from legnet.master import STATUS_KEYS, Master, RecordSource, RecordSubscription
 from legnet.records.recording import MASTER, Recording
 from protocol.errors import ProtocolError
 from protocol.frames import SEQ_MODULUS, decode_sync
@@ -121,7 +121,7 @@ def recorded_records(rec: Recording, config: Config | None = None) -> tuple[list
     return [], "empty"
 
 
-class RecordPlayer:
+class RecordPlayer(RecordSource):
     """Publishes recorded CycleRecords on a clock with the master's subscriber interface (module docstring)."""
 
     def __init__(self, records: list[CycleRecord], clock, speed: float | None = None, n_slots: int = 6):
@@ -138,14 +138,6 @@ class RecordPlayer:
         self.counters = [dict.fromkeys(STATUS_KEYS, 0) for _ in range(n_slots)]
         self.overruns = 0
         self.digest = hashlib.sha256()
-
-    def subscribe(self, maxlen: int = 1024) -> RecordSubscription:
-        sub = RecordSubscription(maxlen)
-        self._subscribers.append(sub)
-        return sub
-
-    def stop(self) -> None:
-        self._stop = True
 
     def _publish(self, record: CycleRecord) -> None:
         self.cycles += 1

@@ -107,10 +107,22 @@ class _Transaction:
 
 class RecordSource:
     """What a source of CycleRecords offers its consumers, the master and a recording's player alike: bounded
-    subscriptions and a stop after the current cycle. A subclass keeps ``_subscribers`` (a list) and ``_stop``."""
+    subscriptions, every record delivered in one order, and a stop after the current cycle. A subclass keeps
+    ``_subscribers``, ``record_sinks`` and ``on_record`` (lists) and ``_stop``."""
 
     _subscribers: list[RecordSubscription]
     _stop: bool
+    record_sinks: list
+    on_record: list
+
+    def _deliver(self, record: CycleRecord) -> None:
+        """One record to every consumer, in the same order for every source: sinks, hooks, subscriptions."""
+        for sink in self.record_sinks:
+            sink.record(record)
+        for hook in self.on_record:
+            hook(record)
+        for sub in self._subscribers:
+            sub._put(record)
 
     def subscribe(self, maxlen: int = 1024) -> RecordSubscription:
         sub = RecordSubscription(maxlen)
@@ -532,9 +544,4 @@ class Master(RecordSource):
         self.cycles += 1
         for c, s in zip(self._counts, record.status):  # int lists, not dicts: the per-cycle path
             c[s] += 1
-        for sink in self.record_sinks:
-            sink.record(record)
-        for hook in self.on_record:
-            hook(record)
-        for sub in self._subscribers:
-            sub._put(record)
+        self._deliver(record)

@@ -144,12 +144,7 @@ class RecordPlayer(RecordSource):
         self.digest.update(record.canonical_bytes())
         for i, s in enumerate(record.status[:len(self.counters)]):
             self.counters[i][STATUS_KEYS[s]] += 1
-        for sink in self.record_sinks:
-            sink.record(record)
-        for hook in self.on_record:
-            hook(record)
-        for sub in self._subscribers:
-            sub._put(record)
+        self._deliver(record)
 
     async def run(self) -> None:
         clock, recs = self.clock, self.records

@@ -12,20 +12,13 @@ from legnet.links.transport import read_key
 from legnet.links.url import LinkError
 from protocol import linkframe
 from protocol.params import ProtocolParams
+from support import run_on_realtime_clock
 
 
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _run(coro_fn):
-    clock = RealtimeClock()
-    try:
-        return clock.run(coro_fn)
-    finally:
-        clock.close()
 
 
 async def _until(pred, tries=200):
@@ -59,7 +52,7 @@ def test_udp_takes_datagrams_from_its_peer_only():
             stranger.close()
             await link.aclose()
 
-    counters, frames = _run(scenario)
+    counters, frames = run_on_realtime_clock(scenario)
     assert counters["foreign_datagrams"] == 5 and counters["frames_in"] == 1 and len(frames) == 1
 
 
@@ -131,7 +124,7 @@ def test_an_authenticated_link_refuses_forgeries_and_replays(tmp_path):
             peer.close()
             await link.aclose()
 
-    counters, frames = _run(scenario)
+    counters, frames = run_on_realtime_clock(scenario)
     assert [f.data for f in frames] == [b"\x1e"] * 3
     assert counters["frames_in"] == 3 and counters["replayed"] == 2 and counters["bad_tag"] >= 1
 

@@ -20,6 +20,7 @@ from protocol import linkframe
 from protocol.frames import SampleStatus
 from protocol.params import ProtocolParams
 from protocol.records import CycleRecord
+from support import run_on_realtime_clock
 
 LEGNET = [sys.executable, "-m", "legnet"]
 
@@ -114,14 +115,6 @@ def test_overrun_cycles_inside_an_outage_do_not_split_it():
     assert gaps.gaps[0]["from_cycle"] == 5 and gaps.gaps[0]["to_cycle"] == 5 + 7 * 301 - 1
 
 
-def _run(coro_fn):
-    clock = RealtimeClock()
-    try:
-        return clock.run(coro_fn)
-    finally:
-        clock.close()
-
-
 def test_a_listener_counts_every_peer_and_every_half_written_frame():
     """Before: 2,000 connections counted 18, 1,000 half-written frames 7; back-to-back connects and displaced peers
     went uncounted."""
@@ -157,7 +150,7 @@ def test_a_listener_counts_every_peer_and_every_half_written_frame():
         finally:
             await link.aclose()
 
-    c = _run(scenario)
+    c = run_on_realtime_clock(scenario)
     assert c["connects"] == 2 * n
     assert c["displaced"] >= n - 1
     assert c["half_frames"] >= 2 * n - 1  # the last peer's half frame may still be pending when the link closes
@@ -192,6 +185,6 @@ def test_a_peer_that_never_reads_cannot_grow_the_send_buffer():
             sock.close()
             await link.aclose()
 
-    peak, c = _run(scenario)
+    peak, c = run_on_realtime_clock(scenario)
     assert peak <= MAX_UNSENT_BYTES + 64
     assert c["dropped_unread"] > 10_000 and c["frames_out"] + c["dropped_unread"] == 20_000

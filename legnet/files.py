@@ -65,13 +65,18 @@ def temporary_beside(final: Path) -> Path:
     return final.with_name(f".{final.stem}.partial-{os.getpid()}-{next(_TEMP_COUNTER)}{final.suffix}")
 
 
+def _naming(exc: OSError, final) -> OSError:
+    """``exc`` as the same error on ``final`` (the user's path), or ``exc`` itself if it carries no errno."""
+    return OSError(exc.errno, exc.strerror, str(final)) if exc.errno else exc
+
+
 def _create(tmp: Path, final: Path) -> int:
     """Create ``tmp`` for writing with the mode any new file gets (0666 less the umask), never 0600 as mkstemp would;
     an error names ``final``, the path the user gave, never the temporary name."""
     try:
         return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
     except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(final)) from None
+        raise _naming(exc, final) from None
 
 
 def write_atomically(path: str | os.PathLike, write, binary: bool = False, fsync: bool = False) -> None:
@@ -90,7 +95,7 @@ def write_atomically(path: str | os.PathLike, write, binary: bool = False, fsync
         os.replace(tmp, final)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise OSError(exc.errno, exc.strerror, str(final)) from None
+        raise _naming(exc, final) from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -125,7 +130,7 @@ class AtomicOutputs:
         finals = {str(tmp): final for tmp, final in self._pending}
         self.discard()
         if isinstance(exc, OSError) and str(exc.filename) in finals:  # name the user's path, not the temporary one
-            raise OSError(exc.errno, exc.strerror, str(finals[str(exc.filename)])) from None
+            raise _naming(exc, finals[str(exc.filename)]) from None
 
     def commit(self) -> None:
         """Rename every temporary file into place (FileArgumentError, and nothing renamed, if one was not written)."""
@@ -140,7 +145,7 @@ class AtomicOutputs:
                 os.replace(tmp, final)
             except OSError as exc:
                 tmp.unlink(missing_ok=True)
-                raise OSError(exc.errno, exc.strerror, str(final)) from None
+                raise _naming(exc, final) from None
 
     def discard(self) -> None:
         """Remove the temporary files; the final paths keep what they held."""

@@ -175,6 +175,10 @@ class SubprotocolFront:
         with self._lock:
             self._closed = True
             socks, self._socks = list(self._socks), set()
+        try:  # wakes the accepting thread (a close alone leaves it blocked, holding the port)
+            self.listener.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
         self.listener.close()
         for s in socks:
             try:

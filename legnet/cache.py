@@ -1,4 +1,4 @@
-"""What legnet computes once and reads back at later starts (issue 12: start-up): the robot sampler's strain tables
+"""What legnet computes once and reads back at later starts (start-up): the robot sampler's strain tables
 here, the default calibration in legnet/analysis/calibration_cache.py.
 
 Every file's name holds a key: a sha256 over what the content depends on, including the source text of the packages
@@ -29,7 +29,7 @@ def cache_dir() -> Path | None:
 
 def _python_files(folder: str, rel: tuple[str, ...], out: list) -> None:
     """Every .py file under ``folder`` as (its path's parts below the root, its path): os.scandir, not Path.rglob (a
-    third of the key's cost at every start, issue 12)."""
+    third of the key's cost at every start)."""
     with os.scandir(folder) as entries:
         for entry in entries:
             if entry.is_dir(follow_symlinks=False):  # as rglob: a linked folder is not walked
@@ -61,21 +61,15 @@ def sources_digest() -> str:
     return _SOURCES_DIGEST[0]
 
 
-def write_atomically(folder: Path, path: Path, suffix: str, write) -> None:
-    """Write a new cache file through a temporary file in the same folder; a read-only or full cache only costs the
+def store_in_cache(folder: Path, path: Path, write) -> None:
+    """Write a new cache file whole (legnet.files.write_atomically, binary); a read-only or full cache only costs the
     rebuild (this run rebuilt it, the next one will too)."""
-    import tempfile  # only to write a new file
+    from legnet.files import write_atomically  # only to write a new file
 
-    tmp = None
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".legnet-", suffix=suffix)
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
+        write_atomically(path, write, binary=True)
     except (OSError, ValueError):
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
         return
     prune(folder, path.name.split("-", 1)[0] + "-", path.suffix)
 
@@ -96,8 +90,8 @@ def prune(folder: Path, prefix: str, suffix: str, keep: int = KEEP_FILES) -> Non
 
 
 def cached_robot_sampler(robot, table_step_s: float | None = None):
-    """``robot.sampler()`` with its strain tables read back from the cache when they were solved before (issue 12:
-    ~0.1 s of every start). The tables depend only on the robot's parameters, the table step and the code, which make
+    """``robot.sampler()`` with its strain tables read back from the cache when they were solved before (they
+    cost ~0.1 s of every start). The tables depend only on the robot's parameters, the table step and the code, which make
     the key; they are stored as a NumPy ``.npy`` file (float64, exact), read without pickles and checked for shape and
     finiteness by the sampler; anything else is solved again and replaced."""
     from firmware_sim.robot import DEFAULT_TABLE_STEP_S
@@ -116,5 +110,5 @@ def cached_robot_sampler(robot, table_step_s: float | None = None):
         except (OSError, ValueError, EOFError):
             pass  # damaged or not ours: solved again and replaced below
     sampler = robot.sampler(step)
-    write_atomically(folder, path, ".npy", lambda f: np.save(f, sampler.tables, allow_pickle=False))
+    store_in_cache(folder, path, lambda f: np.save(f, sampler.tables, allow_pickle=False))
     return sampler

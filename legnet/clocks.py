@@ -1,10 +1,10 @@
 """Clocks: link time in integer nanoseconds, and the event loops that wait on it.
 
 ``VirtualClock``: deterministic; time moves only when every task is waiting, straight to the next deadline; nothing reads
-the wall clock, so the same seed gives the same stream at any speed (realtime.md: the lock-step test).
+the wall clock, so the same seed gives the same stream at any speed (background.md#timing: the lock-step test).
 
 ``RealtimeClock``: CLOCK_MONOTONIC in integer ns. Plain asyncio timers wake 0-1 ms late because the selector gets its
-timeout in whole milliseconds (realtime.md); this clock arms an absolute ``timerfd`` (ns resolution) a little early and,
+timeout in whole milliseconds (background.md#timing); this clock arms an absolute ``timerfd`` (ns resolution) a little early and,
 for the wake-ups that matter, spins the last stretch: measured there at p99 20 us and 8 % CPU at 300 Hz.
 """
 from __future__ import annotations
@@ -105,7 +105,7 @@ class VirtualClock(Clock):
 
     def quiet_until_ns(self) -> float:
         """Link time before which nothing but the running task could run (no other ready callback, no waiter, no loop
-        timer): a task may do its own work up to then without waiting (the master's batch of cycles, issue 12). It
+        timer): a task may do its own work up to then without waiting (the master's batch of cycles). It
         also promises that waits before then wake exactly on time: a clock whose waits can be late returns now."""
         loop = asyncio.get_running_loop()
         if not isinstance(loop, _VirtualEventLoop) or loop._ready:
@@ -222,14 +222,14 @@ class _TimerFd:
 
 
 class SpinBudget:
-    """How early to arm the timer before a precise deadline, sized from the timer's own measured lateness (issue 12).
+    """How early to arm the timer before a precise deadline, sized from the timer's own measured lateness.
 
     Armed ``spin`` early, a timer that wakes L late leaves spin - L to spin (CPU) if L < spin, and makes the cycle start
     L - spin late otherwise. So the spin follows a high quantile of L, less the lateness the cycle start may have there:
     every ``EVERY`` precise waits it becomes the ``QUANTILE`` of the last ``WINDOW`` wake-up latenesses, plus
-    ``MARGIN_NS`` (the quantile of 512 is an estimate), minus ``allowed_late_ns`` (issue 12's target: cycle-start
+    ``MARGIN_NS`` (the quantile of 512 is an estimate), minus ``allowed_late_ns`` (the real-time target: cycle-start
     lateness p99 <= 50 us; 0 covers the measured tail), never more than ``ceiling_ns`` (the configured spin_us) and
-    never less than 0; until the first measurements it is the ceiling. realtime.md: a timerfd wakes 84 us late at p50
+    never less than 0; until the first measurements it is the ceiling. background.md#timing: a timerfd wakes 84 us late at p50
     and 233 us at p99 on an idle VM, so a fixed 300 us spins ~216 us a cycle (6.5 % of a core at 300 Hz) where
     233 + 20 - 50 = 203 us leaves ~120 us to spin. When the machine is loaded and L grows past the ceiling, cycles
     start late, and the master counts and reports them (overruns beyond the slack)."""
@@ -238,7 +238,7 @@ class SpinBudget:
     EVERY = 64
     QUANTILE = 0.99
     MARGIN_NS = 20_000
-    ALLOWED_LATE_NS = 50_000  # issue 12: cycle-start lateness p99 <= 50 us
+    ALLOWED_LATE_NS = 50_000  # the real-time target: cycle-start lateness p99 <= 50 us
 
     def __init__(self, ceiling_ns: int, adaptive: bool = True, allowed_late_ns: int = ALLOWED_LATE_NS):
         self.ceiling_ns = max(int(ceiling_ns), 0)
@@ -268,7 +268,7 @@ class SpinBudget:
 # SCHED_FIFO priority of a real-time loop where the OS permits it: above every normal process (a busy one then cannot
 # delay a cycle by its time slice), below the kernel's own real-time threads (50) and what cyclictest and ros2_control
 # default to (80, 50). 0: no request. Measured (2-core VM, `legnet run` 10 s, two busy processes beside it): lateness
-# p99 3.2 ms and 185 overruns normal, 87 us and 5 overruns at SCHED_FIFO 10 (docs/notes/issue-12-session3.md).
+# p99 3.2 ms and 185 overruns normal, 87 us and 5 overruns at SCHED_FIFO 10 (docs/performance.md "Real time").
 DEFAULT_RT_PRIORITY = 10
 
 
@@ -379,7 +379,7 @@ class RealtimeClock(Clock):
         """Wait until wake_at without a loop pass, if nothing else could run before it; False: the loop must wait.
 
         A loop pass per wake-up (the timer's reader callback, the future, the task step, a second select) costs more
-        CPU than the wake-up itself (issue 12). When no callback is ready, no loop timer and no other waiter of this
+        CPU than the wake-up itself. When no callback is ready, no loop timer and no other waiter of this
         clock is due before wake_at, the loop would only block in epoll until our timer fires: block there ourselves,
         on our own timerfd and on the loop's epoll fd, and go back to the loop the moment that fd is readable. Ready
         callbacks (a subscriber woken by the record just published) get one loop pass first."""
@@ -437,7 +437,7 @@ class RealtimeClock(Clock):
             self.wakeups += 1
         elif slept:
             fut = self._loop.create_future()
-            if self._timer is None:  # no timerfd: a plain loop timer, armed 2 ms early (realtime.md)
+            if self._timer is None:  # no timerfd: a plain loop timer, armed 2 ms early (background.md#timing)
                 self._loop.call_at((wake_at - 2_000_000) / 1e9 if precise else wake_at / 1e9, lambda: fut.done() or fut.set_result(None))
             else:
                 self._order += 1

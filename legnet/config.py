@@ -40,9 +40,9 @@ class RunParams:
     duration_s: float = 0.0  # link seconds; 0 = until Ctrl-C
     queue_length: int = 1024  # per-subscriber record queue
     status_interval_s: float = 1.0  # link seconds between status lines
-    spin_us: float = 300.0  # real-time clock: timer armed at most this early, then spin (realtime.md)
+    spin_us: float = 300.0  # real-time clock: timer armed at most this early, then spin (background.md#timing)
     spin_adaptive: bool = True  # size the spin from the timer's measured lateness (clocks.SpinBudget); false: always spin_us
-    spin_late_us: float = 50.0  # the adaptive spin aims at cycle starts at most this late at p99 (issue 12); 0: cover the tail
+    spin_late_us: float = 50.0  # the adaptive spin aims at cycle starts at most this late at p99; 0: cover the tail
     rt_priority: int = 10  # clocks.DEFAULT_RT_PRIORITY: SCHED_FIFO of a real-time loop's thread where permitted; 0: never
 
     RANGES = {
@@ -238,15 +238,15 @@ def load(path: str | Path | None, overrides: dict | None = None) -> Config:
     """Read a TOML file (or defaults when path is None), then apply CLI overrides ({"section": {"key": value}})."""
     data: dict = {}
     if path is not None:
-        import tomllib  # only a configuration file needs it (issue 12: start-up of the default run)
+        import tomllib  # only a configuration file needs it (start-up of the default run)
 
         p = Path(path)
         try:
             data = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            raise ConfigError(f"config file {p} not found") from None
+            raise ConfigError(f"{p}: configuration file not found") from None
         except IsADirectoryError:
-            raise ConfigError(f"config file {p} is a directory, not a file") from None
+            raise ConfigError(f"{p}: is a directory, not a configuration file") from None
         except UnicodeDecodeError as exc:
             raise ConfigError(f"config file {p}: not UTF-8 text (byte {exc.start}); TOML is UTF-8") from None
         except OSError as exc:

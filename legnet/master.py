@@ -39,7 +39,7 @@ from protocol.schedule import CycleSchedule
 
 STATUS_KEYS = tuple(s.name.lower() for s in SampleStatus)
 _MISSING, _CORRUPT, _LATE = SampleStatus.MISSING, SampleStatus.CORRUPT, SampleStatus.LATE  # hot path: no Enum lookups
-BATCH_CYCLES = 4096  # ordinary cycles the master runs at once on a virtual clock (issue 12); 0 turns batches off
+BATCH_CYCLES = 4096  # ordinary cycles the master runs at once on a virtual clock; 0 turns batches off
 START_LEAD_NS = 1_000_000  # the first cycle starts 1 ms after run() is called (after the lead-in syncs, SPEC 8.1)
 
 
@@ -105,7 +105,36 @@ class _Transaction:
     reply: list[int] = field(default_factory=list)
 
 
-class Master:
+class RecordSource:
+    """What a source of CycleRecords offers its consumers, the master and a recording's player alike: bounded
+    subscriptions, every record delivered in one order, and a stop after the current cycle. A subclass keeps
+    ``_subscribers``, ``record_sinks`` and ``on_record`` (lists) and ``_stop``."""
+
+    _subscribers: list[RecordSubscription]
+    _stop: bool
+    record_sinks: list
+    on_record: list
+
+    def _deliver(self, record: CycleRecord) -> None:
+        """One record to every consumer, in the same order for every source: sinks, hooks, subscriptions."""
+        for sink in self.record_sinks:
+            sink.record(record)
+        for hook in self.on_record:
+            hook(record)
+        for sub in self._subscribers:
+            sub._put(record)
+
+    def subscribe(self, maxlen: int = 1024) -> RecordSubscription:
+        sub = RecordSubscription(maxlen)
+        self._subscribers.append(sub)
+        return sub
+
+    def stop(self) -> None:
+        """End the run after the current cycle (Ctrl-C)."""
+        self._stop = True
+
+
+class Master(RecordSource):
     def __init__(
         self,
         params: ProtocolParams,
@@ -162,7 +191,7 @@ class Master:
         self._track_latency = allowance > 0
         self._defer = bool(getattr(link, "timed", False))  # publish a cycle's record one cycle late (timed links)
         self._held = None
-        # real time on the virtual radio: one timer wake-up per cycle, not two (issue 12). The medium is computed from
+        # real time on the virtual radio: one timer wake-up per cycle, not two. The medium is computed from
         # the frames' link times, whenever it is asked, so the collect wait only spent a wake-up: the cycle's replies
         # are taken at the next cycle's wake, right after its sync is out (the same frames, classified the same; the
         # record reaches subscribers one cycle later). tests/test_master.py runs both ways on the virtual clock.
@@ -190,16 +219,6 @@ class Master:
     def counters(self) -> list[dict[str, int]]:
         """Per slot, how many records carried each status (a snapshot: {status name: count})."""
         return [dict(zip(STATUS_KEYS, c)) for c in self._counts]
-
-    # ------------------------------------------------------------------ subscribers
-    def subscribe(self, maxlen: int = 1024) -> RecordSubscription:
-        sub = RecordSubscription(maxlen)
-        self._subscribers.append(sub)
-        return sub
-
-    def stop(self) -> None:
-        """End the run after the current cycle (Ctrl-C)."""
-        self._stop = True
 
     # ------------------------------------------------------------------ management (SPEC 6)
     async def read_register(self, address: int, register: int) -> Response:
@@ -374,7 +393,7 @@ class Master:
                 sub._close()
 
     def _run_batch(self, k: int, t0: int, n_cycles: int | None, idle_syncs: list[bytes], plan) -> int:
-        """Up to batch_cycles ordinary cycles from cycle k in one step, on a virtual clock (issue 12): as many as end
+        """Up to batch_cycles ordinary cycles from cycle k in one step, on a virtual clock: as many as end
         before anything else could run (another task, a timer), each one whose link (the virtual radio and every
         slave) plans it as ordinary: no management, nothing on air, no subscriber to hand records to. The same records
         and state as cycle by cycle (tests/test_batch_cycles.py, tests/test_stream_pins.py). Returns how many ran (0:
@@ -523,11 +542,6 @@ class Master:
 
     def _publish(self, record: CycleRecord) -> None:
         self.cycles += 1
-        for c, s in zip(self._counts, record.status):  # int lists, not dicts: the per-cycle path (issue 12)
+        for c, s in zip(self._counts, record.status):  # int lists, not dicts: the per-cycle path
             c[s] += 1
-        for sink in self.record_sinks:
-            sink.record(record)
-        for hook in self.on_record:
-            hook(record)
-        for sub in self._subscribers:
-            sub._put(record)
+        self._deliver(record)

@@ -1,4 +1,4 @@
-"""The C reference slave firmware (firmware_sim/avr/) and the emulated AVR bench board (issue 10).
+"""The C reference slave firmware (firmware_sim/avr/) and the emulated AVR bench board.
 
 Needs the AVR toolchain and simavr (README); without them these tests skip with one line saying what to install, and
 under CI (CI=true) they fail instead. The conformance runs use the lock-step target avr:// (deterministic, the
@@ -510,3 +510,14 @@ def test_the_watchdog_recovers_a_hung_unit_and_counts_it(products):
     assert before.value == 0 and after.value == 1 and other.value == 1  # both hung once (200 replies each)
     assert min(answered) < 10 and answered[-10:] == [10] * 10, answered  # it went silent, then answered again
     assert 1000 < key["key_hold_us_max"] < 16_000, key
+
+
+def test_emulated_avr_boards_that_no_master_ever_reached_are_an_error(products):
+    """The Python board's rule for both boards: no peer during the whole run is an error line and exit 2 (after the
+    link's state lines), not exit 0 with an empty summary."""
+    out = subprocess.run(LEGNET + ["slaves", "--avr", "--link", "tcp://127.0.0.1:1", "--duration", "1", "--json"],
+                         capture_output=True, text=True, timeout=120)
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert out.returncode == 2 and out.stdout == "", out.stderr
+    assert lines[-1].startswith("legnet: tcp://127.0.0.1:1 never came up during the run"), out.stderr
+    assert "Traceback" not in out.stderr

@@ -1,4 +1,4 @@
-"""Fuzz targets under hypothesis (CI), and the regression corpus of inputs that once crashed them (issue 9).
+"""Fuzz targets under hypothesis (CI), and the regression corpus of inputs that once crashed them.
 
 The targets are in tests/fuzz_targets.py; tools/fuzz.py runs the same ones under atheris for millions of inputs
 (docs/testing.md). Here each gets a few hundred inputs, so all of them together stay within a few seconds.
@@ -14,7 +14,7 @@ from fuzz_targets import TARGETS
 CORPUS = Path(__file__).parent / "corpus"
 # examples per target: the cheap decoders get more, the config loader (a file per input) fewer
 EXAMPLES = {"config": 150, "config_bytes": 50, "uart": 150, "linkframe_keyed": 200, "slave_receiver": 200, "transport_reader": 200, "can_reader": 200}
-# findings whose fix belongs to another change: target -> reason (an xfail until the fix lands; notes/mutfuzz-findings.md)
+# findings whose fix belongs to another change: target -> reason (an xfail until the fix lands)
 KNOWN_OPEN: dict[str, str] = {}
 
 

@@ -30,7 +30,7 @@ def test_whitening_is_a_permutation_network_0_is_the_identity_and_the_spec_vecto
         w = seq_whitening(n)
         assert sorted(w) == list(range(64)) and w != tuple(range(64))
         assert all(seq_dewhitening(n)[w[s]] == s for s in range(64))
-    assert seq_whitening(1)[:10] == (26, 49, 34, 0, 20, 29, 59, 15, 33, 37)  # the vector in proto11-wire.md
+    assert seq_whitening(1)[:10] == (26, 49, 34, 0, 20, 29, 59, 15, 33, 37)  # network 1: the first whitened SEQ values (SPEC 4.5)
     assert len({seq_whitening(n) for n in range(1, 200)}) == 199  # no two networks share a whitening
     with pytest.raises(ValueError):
         seq_whitening(4096)
@@ -183,7 +183,7 @@ def _two_masters(foreign_id: int, n_cycles: int = 150):
 
 
 def test_two_networks_on_one_medium_a_foreign_master_drives_nothing():
-    """Issue 9: before, a second master on the slaves' medium got valid samples and one broadcast MODE=IDLE silenced
+    """Before network identity, a second master on the slaves' medium got valid samples and one broadcast MODE=IDLE silenced
     every slave for good. With another network_id its syncs are ignored and counted (so its write is never taken; an
     acquiring slave would fail it on the CRC, test above), it gets no valid sample and no answer, and network A keeps
     every sample."""

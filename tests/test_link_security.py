@@ -1,4 +1,4 @@
-"""Links that leave the process (issue 9, docs/security.md): UDP takes only its peer, listeners bind loopback unless told,
+"""Links that leave the process (docs/security.md): UDP takes only its peer, listeners bind loopback unless told,
 and a shared key authenticates timed link frames, replays refused. Loopback only; assertions are counts."""
 import asyncio
 import socket
@@ -12,20 +12,13 @@ from legnet.links.transport import read_key
 from legnet.links.url import LinkError
 from protocol import linkframe
 from protocol.params import ProtocolParams
+from support import run_on_realtime_clock
 
 
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _run(coro_fn):
-    clock = RealtimeClock()
-    try:
-        return clock.run(coro_fn)
-    finally:
-        clock.close()
 
 
 async def _until(pred, tries=200):
@@ -59,7 +52,7 @@ def test_udp_takes_datagrams_from_its_peer_only():
             stranger.close()
             await link.aclose()
 
-    counters, frames = _run(scenario)
+    counters, frames = run_on_realtime_clock(scenario)
     assert counters["foreign_datagrams"] == 5 and counters["frames_in"] == 1 and len(frames) == 1
 
 
@@ -156,7 +149,7 @@ def test_an_authenticated_link_refuses_forgeries_and_replays(tmp_path):
             peer.close()
             await link.aclose()
 
-    counters, frames = _run(scenario)
+    counters, frames = run_on_realtime_clock(scenario)
     assert [f.data for f in frames] == [b"\x1e"] * 3
     assert counters["frames_in"] == 3 and counters["replayed"] == 2 and counters["bad_tag"] >= 1
 
@@ -193,7 +186,7 @@ def _forger(port: int, stop_after_s: float) -> int:
 
 @pytest.mark.parametrize("keyed", [False, True])
 def test_a_script_answering_a_listening_masters_syncs_is_recorded_only_without_a_key(tmp_path, keyed):
-    """Issue 9: a script answering a listening master's syncs had its forged samples recorded as ok. A one-character
+    """Before keyed links, a script answering a listening master's syncs had its forged samples recorded as ok. A one-character
     reply carries nothing that could tell it from a slave's (SPEC 9.4), so without a key it still is; with key= on the
     master's link not one forged sample is recorded, every forged frame counted as bad_tag."""
     import json

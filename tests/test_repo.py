@@ -47,7 +47,7 @@ def _imports(package: str) -> set[str]:
 
 
 def test_layers():
-    """STYLE.md: protocol/ imports nothing of ours and no I/O; firmware_sim/ only protocol/; host/ nothing of legnet/."""
+    """docs/decisions.md#layering: protocol/ imports nothing of ours and no I/O; firmware_sim/ only protocol/; host/ nothing of legnet/."""
     ours = {"legnet", "firmware_sim", "host", "protocol"}
     io = {"asyncio", "socket", "serial", "can", "selectors", "subprocess"}
     assert not _imports("protocol") & (ours | io)
@@ -94,7 +94,7 @@ def _module_graph() -> dict[str, set[str]]:
 
 
 def test_no_import_circles():
-    """Two modules that import each other are one idea split badly (STYLE.md): no cycle in the module graph, counting
+    """Two modules that import each other are one idea split badly (docs/decisions.md#layering): no cycle in the module graph, counting
     imports inside functions, except a package's ``__init__`` re-exporting its own submodules."""
     graph = _module_graph()
     graph = {m: {d for d in deps if not (m.startswith(d + ".") and graph.get(d) is not None)} for m, deps in graph.items()}
@@ -133,3 +133,86 @@ def test_legnet_layers_follow_the_data_path():
                 assert not bad, f"{m} imports {sorted(bad)} from above it"
         if not m.startswith("legnet.cli") and m != "legnet.__main__":
             assert not {d for d in deps if d.startswith("legnet.cli")}, f"{m} imports the CLI"
+
+
+# Text files whose citations and comments are checked: everything a reader of the repository opens.
+_TEXT_SUFFIXES = {".py", ".md", ".c", ".h", ".toml", ".sh", ".txt", ".json", ".cfg"}
+_SKIP_DIRS = {".git", ".venv", "build", "__pycache__", ".pytest_cache", ".hypothesis", "corpus"}
+# tests/test_hil.py is changed in parallel by its owner; its three issue-number comments are reworded there.
+_ISSUE_EXEMPT = {"tests/test_hil.py"}
+
+
+def _text_files():
+    for path in sorted(ROOT.rglob("*")):
+        rel = path.relative_to(ROOT)
+        if any(part in _SKIP_DIRS or part.endswith(".egg-info") for part in rel.parts) or not path.is_file():
+            continue
+        if path.suffix in _TEXT_SUFFIXES or path.name in ("Makefile", "run"):
+            yield rel, path.read_text(errors="replace")
+
+
+def _slug(heading: str) -> str:
+    """A Markdown heading's anchor as GitHub makes it: lower case, punctuation dropped, spaces to hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def test_every_cited_markdown_file_is_in_the_repository():
+    """A citation such as `background.md#rhex` or `docs/hil.md` names a file of this repository (beside the citing
+    file, at the top, in docs/ or in protocol/) and, with an anchor, one of its headings: nothing outside it."""
+    missing = []
+    for rel, text in _text_files():
+        for m in re.finditer(r"(?<![\w./:-])([\w./-]*[\w-]\.md)(?:#([\w-]+))?", text):
+            cited, anchor = m.group(1), m.group(2)
+            bases = (ROOT / rel.parent, ROOT, ROOT / "docs", ROOT / "protocol")
+            target = next((b / cited for b in bases if (b / cited).is_file()), None)
+            line = text.count("\n", 0, m.start()) + 1
+            if target is None:
+                missing.append(f"{rel}:{line}: {cited}")
+            elif anchor:
+                headings = re.findall(r"^#+ (.+)$", target.read_text(), re.M)
+                if anchor not in {_slug(h) for h in headings}:
+                    missing.append(f"{rel}:{line}: {cited}#{anchor} (no such heading)")
+    assert not missing, "cited but not in the repository:\n" + "\n".join(missing)
+
+
+def test_no_comment_gives_an_issue_number_for_a_reason():
+    """Comments and docs say why, not which ticket: an issue number means nothing to a reader of the repository."""
+    found = []
+    for rel, text in _text_files():
+        if str(rel) in _ISSUE_EXEMPT:
+            continue
+        for m in re.finditer(r"\bissues?\s+#?\d+", text, re.I):
+            found.append(f"{rel}:{text.count(chr(10), 0, m.start()) + 1}: {m.group(0)}")
+    assert not found, "issue numbers instead of reasons:\n" + "\n".join(found)
+
+
+def test_every_cli_option_and_argument_has_help_text():
+    """`legnet VERB --help` explains every option and argument it lists (walking every verb's parser)."""
+    import argparse
+
+    from legnet.cli.main import build_parser
+
+    def walk(parser, path):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    yield from walk(sub, [*path, name])
+            elif not isinstance(action, (argparse._HelpAction, argparse._VersionAction)):
+                yield path, action
+
+    bare = [f"legnet {' '.join(path)} {'/'.join(a.option_strings) or a.dest}" for path, a in walk(build_parser(), [])
+            if not a.help or not a.help.strip()]
+    assert not bare, "options without help text:\n" + "\n".join(bare)
+
+
+def test_the_realtime_and_slow_tables_name_tests_that_exist():
+    """tests/conftest.py marks tests by module and name prefix: a renamed test must not silently lose its marker."""
+    import conftest
+
+    for table in (conftest.REALTIME, conftest.SLOW):
+        for module, prefixes in table.items():
+            names = re.findall(r"^(?:async )?def (test_\w+)", (ROOT / "tests" / module).read_text(), re.M)
+            for prefix in prefixes or ():
+                assert any(n.startswith(prefix) for n in names), f"{module}: no test starts with {prefix}"
+    pyproject = (ROOT / "pyproject.toml").read_text()
+    assert '"realtime: ' in pyproject and '"slow: ' in pyproject

@@ -3,7 +3,7 @@
 The gait (cycle time, duty factor, sweep, leg offset), the hips, the body mass and the rest leg length are the
 ``[robot]`` section's ``RobotParams`` (firmware_sim/robot.py), shared by both robots. Everything here is physics the
 kinematic robot does not have: the compliant leg, the motors, the contacts, the terrain, the gauge and the encoders.
-Every default says where it comes from (rhex.md, mujoco-rhex.md, the LegNet seed).
+Every default says where it comes from (background.md#rhex, background.md#mujoco, the LegNet seed).
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ TERRAINS = ("flat", "tilted", "bumps")
 
 @dataclass(frozen=True)
 class PhysicsParams:
-    # --- simulation (mujoco-rhex.md "Integrator and timestep": discrete; implicitfast chatters at 1 ms) ---
+    # --- simulation (background.md#mujoco "Integrator and timestep": discrete; implicitfast chatters at 1 ms) ---
     # A toe's first contact step is detected only after it has crossed the surface, so a foot landing at v sinks
     # v h before its contact acts. The seed leg's rolling arc lands gently enough for 1 ms (the jog's deepest landing
     # 2.0 mm, the run's 1.6 mm); the ideal leg's toe sphere lands at ~2 m/s in the jog (3.5 mm at 1 ms, 1.6 mm at
@@ -26,20 +26,20 @@ class PhysicsParams:
     # with the torque held (a 1 kHz motor loop; the world's Python cost is per period, not per step)
     control_period_s: float = 0.001
     warmup_s: float = 2.0  # gait run before link time 0 (rounded up to whole cycles), so t = 0 is a steady walk
-    # --- body (rhex.md: SimSect J about lateral, forward, vertical = 0.0992, 0.0292, 0.117; REP-103 order here) ---
+    # --- body (background.md#rhex: SimSect J about lateral, forward, vertical = 0.0992, 0.0292, 0.117; REP-103 order here) ---
     body_inertia_kg_m2: tuple[float, float, float] = (0.0292, 0.0992, 0.117)
-    body_size_m: tuple[float, float, float] = (0.40, 0.20, 0.10)  # rhex.md box 0.2 x 0.4 x 0.1 (x forward here)
+    body_size_m: tuple[float, float, float] = (0.40, 0.20, 0.10)  # background.md#rhex box 0.2 x 0.4 x 0.1 (x forward here)
     # --- the leg (docs/estimation.md "The seed's leg"): "seed" (default) adds to the compliant knee below a torsional
     # compliance at the hip clamp (the seed's "torsional and radial compliance", section 3), the C-leg's rolling arc,
     # gauge temperature drift, a remount between bench and walk and hip assembly errors; "ideal" is the 1-DOF knee
     # leg with a toe sphere and none of these (the world before them, for side-by-side figures) ---
     leg: str = "seed"
     # torsion of the leg in its clamp about the hip axis, in series with the motor (the motor's inertia is
-    # hip_armature_kg_m2). No figure is published for the 4-bar leg's clamp; SimSect's hip springs (rhex.md, lateral
+    # hip_armature_kg_m2). No figure is published for the 4-bar leg's clamp; SimSect's hip springs (background.md#rhex, lateral
     # 300 / 400 N m/rad) are the only published hip-spring figures for RHex and set the order
     clamp_stiffness_nm_per_rad: float = 300.0
     clamp_damping_nms_per_rad: float = 0.3  # damping ratio ~0.3 with the leg's ~1e-3 kg m^2 about the hip
-    # the C-leg's outer arc near the toe: the semicircle from hip to toe (radius rest length / 2, mujoco-rhex.md's
+    # the C-leg's outer arc near the toe: the semicircle from hip to toe (radius rest length / 2, background.md#mujoco's
     # C-leg) plus the tread (toe_radius_m): the ground contact rolls along it as the leg turns, 0.095 m x the turn
     toe_roll_radius_m: float = 0.095
     hip_position_error_m_rms: float = 0.001  # per axis, per hip (assembly; drawn with build_seed); the host is nominal
@@ -58,20 +58,20 @@ class PhysicsParams:
     gauge_thermal_ue_per_c_rms: float = 2.0
     leg_temperature_rise_c: float = 10.0
     leg_temperature_time_s: float = 600.0
-    # --- compliant knee (mujoco-rhex.md, "C-leg split at mid-arc") ---
+    # --- compliant knee (background.md#mujoco, "C-leg split at mid-arc") ---
     # The rigid upper arc ends at a spring hinge ("knee") knee_back_m behind and knee_down_m below the hip; a rigid
     # lower link carries the toe at rest length below the hip. The toe moves on a circle about the knee: one degree
     # of freedom that couples l and delta (seed Fig. 4), d(delta)/dl about +5.7 rad/m.
     knee_back_m: float = 0.085
     knee_down_m: float = 0.085
-    # k_theta = k_r d^2 = 3700 N/m x 0.085^2 (mujoco-rhex.md: 3660 N/m radial at small load, 3280 at 30 N; rhex.md
+    # k_theta = k_r d^2 = 3700 N/m x 0.085^2 (background.md#mujoco: 3660 N/m radial at small load, 3280 at 30 N; background.md#rhex
     # seed legs 3100-4300 N/m)
     knee_stiffness_nm_per_rad: float = 26.7
-    knee_damping_nms_per_rad: float = 1.0  # "strongly damped" (rhex.md); mujoco-rhex.md used 1 N m s/rad
-    leg_mass_kg: float = 0.085  # (7.51 - 7.0) / 6 (mujoco-rhex.md: 7.51 kg in all)
-    toe_radius_m: float = 0.01  # a rolling toe: the contact point rolls over the sphere (mujoco-rhex.md r = 0.01)
+    knee_damping_nms_per_rad: float = 1.0  # "strongly damped" (background.md#rhex); background.md#mujoco used 1 N m s/rad
+    leg_mass_kg: float = 0.085  # (7.51 - 7.0) / 6 (background.md#mujoco: 7.51 kg in all)
+    toe_radius_m: float = 0.01  # a rolling toe: the contact point rolls over the sphere (background.md#mujoco r = 0.01)
     # --- contacts (docs/estimation.md "The ground": why each value) ---
-    friction: float = 0.5  # rhex.md / seed 4.1: mu = 0.5 for 4-bar legs on card board
+    friction: float = 0.5  # background.md#rhex / seed 4.1: mu = 0.5 for 4-bar legs on card board
     # solref (time constant, damping ratio): the stiffest MuJoCo allows at the 1 ms step (time constant 2 h),
     # critically damped; with contact_solimp a floor that carries the robot on ~0.5 mm and stops a landing foot
     # within ~2 mm
@@ -87,24 +87,24 @@ class PhysicsParams:
     cone: str = "elliptic"
     impratio: float = 1.0  # frictional-to-normal impedance (elliptic cones); 10 changed slip by < 1 mm per stance
     noslip_iterations: int = 0  # MuJoCo's no-slip pass: removes soft-friction creep (mu 3: 12 -> 2.5 mm per stance)
-    # --- hip motors (rhex.md: RHexLib hardware; mujoco-rhex.md: kp/kd as hip-level gains) ---
+    # --- hip motors (background.md#rhex: RHexLib hardware; background.md#mujoco: kp/kd as hip-level gains) ---
     hip_kp_nm_per_rad: float = 24.0
     hip_kd_nms_per_rad: float = 0.67
-    hip_torque_limit_nm: float = 8.0  # mujoco-rhex.md: clamped to +-8 N m
+    hip_torque_limit_nm: float = 8.0  # background.md#mujoco: clamped to +-8 N m
     hip_armature_kg_m2: float = 0.0012
-    gear_ratio: float = 33.0625  # rhex.md: 1/33.0625
+    gear_ratio: float = 33.0625  # background.md#rhex: 1/33.0625
     motor_kt_nm_per_a: float = 0.0161
     motor_resistance_ohm: float = 1.33
     supply_v: float = 24.0
-    # --- hip encoders (rhex.md: 2000 counts per motor revolution, through the gear) ---
+    # --- hip encoders (background.md#rhex: 2000 counts per motor revolution, through the gear) ---
     encoder_counts_per_rev: int = 2000
     encoder_latency_s: float = 0.001  # the hip stream's value at a sampling instant was read this long before
     hip_zero_error_rad_rms: float = 0.001  # per-leg error of the encoder index (manufacturing spread)
-    # --- the gauge (seed section 2: ~1000 microstrain peak in walking; estimation.md: a function of the spring) ---
+    # --- the gauge (seed section 2: ~1000 microstrain peak in walking; background.md#estimation: a function of the spring) ---
     strain_per_moment_ue_per_nm: float = 280.0  # ~3.5 N m knee moment in a walk -> ~1000 ue (seed section 2)
     strain_nonlinearity_per_nm: float = -0.02  # -2 % per N m: a mildly saturating gauge
     # material hysteresis: the composite member creeps, so a fraction of the strain follows the moment with a lag
-    # (loading and unloading read differently; estimation.md: "plus material hysteresis")
+    # (loading and unloading read differently; background.md#estimation: "plus material hysteresis")
     strain_creep_fraction: float = 0.05
     strain_creep_time_s: float = 0.05
     gauge_noise_ue_rms: float = 2.0  # gauge + bridge noise before the slave's ADC (which adds its own)

@@ -26,7 +26,7 @@ from legnet.config import ConfigError, from_dict
 def recording_config(rec):
     data = dict(rec.config)
     slaves = data.get("slaves")
-    if isinstance(slaves, list):  # recordings store the slaves as a list of tables (issue 8 notes from_dict's gap)
+    if isinstance(slaves, list):  # recordings store the slaves as a list of tables (SlaveParams.from_dict takes one table)
         data["slaves"] = dict(slaves[0]) if slaves else {}
     try:
         return from_dict(data)
@@ -81,7 +81,7 @@ def legnet_path(rec, calibration=None):
             calibration, cal_source = virtual_calibration(cfg, seed=0)[0], "virtual benchtop of the recorded config"
         except AttributeError:
             # the stance-threshold walk labels contact from the kinematic robot's truth, which the MuJoCo world does
-            # not offer (issue 8): calibrate as for the kinematic robot with the same legs on its default walk
+            # not offer: calibrate as for the kinematic robot with the same legs on its default walk
             import dataclasses
 
             from firmware_sim.robot import RobotParams
@@ -108,7 +108,7 @@ def world_forces(rec, cfg, duration_s: float):
     (None, None) for the kinematic robot (it computes no forces). From the recording's truth channel (the ground's
     force on each toe at every cycle's sampling instant, 300 Hz) when it has forces; else, for a MuJoCo recording, by
     re-running the world from the recorded configuration and seed (deterministic: the same config and seed give a
-    bitwise identical run, mujoco-rhex.md "Determinism"), at 1 kHz from link time 0 over the recording's length."""
+    bitwise identical run, background.md#mujoco "Determinism"), at 1 kHz from link time 0 over the recording's length."""
     from firmware_sim.forceplate import ForcePlateParams
 
     truth = rec.channels.get(TRUTH_TOPIC) if hasattr(rec, "channels") else None

@@ -19,12 +19,14 @@ import math
 import os
 import socket
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Callable, NamedTuple
 
 import numpy as np
+
+from legnet.files import write_atomically
+from legnet.jsondata import json_safe
 
 RESULTS_FORMAT = "legnet.sweep/1"
 # Seed 3.5.2's SimSect ranges (sweep 0.44-0.76 rad, cycle 0.42-0.54 s, offset 0 to -0.15 rad, mass 11.9 kg) and
@@ -204,7 +206,7 @@ def slip_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, dic
 
 
 def mujoco_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, dict]:
-    """One run of the MuJoCo RHex (firmware_sim/physics, issue 8) through the virtual force plate and the SLIP
+    """One run of the MuJoCo RHex (firmware_sim/physics) through the virtual force plate and the SLIP
     analysis. Unstable if it flips; steps are kept only where exactly one tripod is down at the vertical minimum
     (seed 3.5.1). The forward-speed constant is the run's mean COM speed (the seed timed the robot over the plates),
     the neutral height the run's true COM height at the steps' starts (the seed's 0.164 m is the real RHex's)."""
@@ -290,18 +292,7 @@ def row_cause(row: dict) -> str | None:
     return "infra" if name in INFRA_EXCEPTIONS else "point"
 
 
-def _finite(obj):
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
+_finite = json_safe  # results rows and summaries: NaN and infinities as null, numpy scalars as Python numbers
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -355,16 +346,7 @@ class ResultsFile:
             self._rewrite(good)
 
     def _rewrite(self, lines: list[str]) -> None:
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as f:
-                f.write("\n".join([json.dumps(self.header)] + lines) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_atomically(self.path, lambda f: f.write("\n".join([json.dumps(self.header)] + lines) + "\n"), fsync=True)
 
     def done(self, key: str) -> bool:
         """The point has its row and needs no other: anything but a failure for infrastructure reasons (those are run
@@ -389,7 +371,7 @@ class ResultsFile:
 
 def local_cluster(workers: int):
     """A LocalCluster of ``workers`` single-threaded processes on loopback; the dashboard on loopback at a random
-    port (its default binds 0.0.0.0:8787, ecosystem-libs.md)."""
+    port (its default binds 0.0.0.0:8787, background.md#libraries)."""
     from distributed import LocalCluster
 
     return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -776,27 +758,11 @@ def sweep_plot(summary: dict, path, title: str = "") -> None:
     ax3.set_zlabel("ΔL2 (%)")
     if title:
         fig.suptitle(title, fontsize=10)
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=90, format="png")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        write_atomically(path, lambda f: fig.savefig(f, dpi=90, format="png"), binary=True)
     finally:
         plt.close(fig)
 
 
 def write_json_atomic(path, obj) -> None:
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1)
-            f.write("\n")
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomically(path, lambda f: f.write(json.dumps(obj, indent=1) + "\n"))

@@ -1,6 +1,7 @@
 """What the verbs share: configuration from options, the status line, summaries, one JSON object or a table."""
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 
@@ -49,6 +50,12 @@ def with_gait(cfg, name: str):
     return dataclasses.replace(cfg, robot=robot, physics=physics)
 
 
+def fit_to_terminal(line: str) -> str:
+    """``line`` cut to one row of the terminal, less its last column (writing there wraps on some terminals)."""
+    width = shutil.get_terminal_size().columns - 1
+    return line if len(line) <= width else line[:max(width - 1, 0)] + "~"
+
+
 def status_reporter(stream, tty: bool, extra=None, wall_interval_s: float = 0.0):
     """A status task: every status_interval_s of link time, one line (rewritten in place on a terminal); ``extra``
     is a callable giving more text for the line (the live pose). ``wall_interval_s`` > 0: at most one line per that
@@ -87,6 +94,13 @@ def status_reporter(stream, tty: bool, extra=None, wall_interval_s: float = 0.0)
             p99 = lat.percentile(99) / 1e3
             link_s = master.cycles / net.config.protocol.cycle_hz
             speed = link_s / max(time.perf_counter() - wall0, 1e-9)
+            if tty:  # one terminal row, rewritten in place: compact, cut to the width, the rest of the row cleared
+                line = (f"t={link_s:.1f}s {cycles / span_s:.1f} Hz ok% " + " ".join(f"{o:.0f}" for o in oks)
+                        + f" p99 {p99:.0f} us max {(lat.max or 0) / 1e3:.0f} us overruns {master.overruns}"
+                        + f" x{speed:.1f}" + (f" {extra()}" if extra is not None else ""))
+                stream.write("\r" + fit_to_terminal(line) + "\x1b[K")
+                stream.flush()
+                continue
             line = (
                 f"t={link_s:8.1f}s  {cycles / span_s:6.1f} Hz  ok% "
                 + " ".join(f"{o:5.1f}" for o in oks)
@@ -94,10 +108,7 @@ def status_reporter(stream, tty: bool, extra=None, wall_interval_s: float = 0.0)
                 + f"  x{speed:.1f} real time"
                 + (f"  {extra()}" if extra is not None else "")
             )
-            if tty:
-                stream.write("\r" + line)
-            else:
-                stream.write(line + "\n")
+            stream.write(line + "\n")
             stream.flush()
 
     return status
@@ -187,11 +198,31 @@ def log(msg: str) -> None:
     sys.stderr.flush()
 
 
-def emit(summary: dict, as_json: bool) -> None:
-    """A bench role's summary: one JSON line with --json, else a human table (legnet/cli/output.py)."""
-    from legnet.cli.output import emit as emit_summary
+# The options many verbs share, defined once: ``add_options(parser, "--config", "--json", ...)``.
+SHARED_OPTIONS = {
+    "--config": {"metavar": "FILE", "help": "TOML configuration (docs/config.md)"},
+    "--seed": {"type": int, "help": "seed of the random generators: noise, bit errors, faults (default 0)"},
+    "--json": {"action": "store_true", "help": "print one JSON object"},
+    "--duration": {"type": float, "metavar": "SECONDS", "help": "seconds to run (default: until Ctrl-C)"},
+}
 
-    emit_summary(summary, as_json)
+
+def add_options(parser, *flags: str) -> None:
+    for flag in flags:
+        parser.add_argument(flag, **SHARED_OPTIONS[flag])
+
+
+def close_run_outputs(recorder, server, summary: dict, record_path) -> None:
+    """The end of a run that recorded or served live (`run`, `master`): the recording closed (complete and readable)
+    and the live server stopped, whatever ended the run; with a recording, the summary says what it holds. Call it in
+    a ``finally`` with ``summary`` None when the run failed."""
+    if recorder is not None:
+        recorder.close()
+    if server is not None:
+        server.stop()
+    if recorder is not None and summary is not None:
+        summary["recording"] = {"path": str(record_path), "frames": recorder.frames, "cycles": recorder.cycles,
+                                "frames_reordered_late": recorder.frames_reordered_late}
 
 
 def load_calibration_file(path):

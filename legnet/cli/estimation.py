@@ -3,13 +3,14 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 
 from legnet.cli.common import (
     GAIT_HELP,
+    add_options,
     config_from_args,
     load_calibration_file,
 )
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 from legnet.files import AtomicOutputs, FileArgumentError, check_input_file
@@ -38,8 +39,8 @@ def cmd_bench(args) -> int:
                 data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
         write_csv(csv_path, data)
     if getattr(args, "json", False):
-        print(json.dumps({"out": str(args.out), "samples": len(data.leg), "legs": legs, "robot": cfg.robot.model,
-                          "seed": cfg.run.seed}))
+        emit({"out": str(args.out), "samples": len(data.leg), "legs": legs, "robot": cfg.robot.model,
+              "seed": cfg.run.seed}, True)
     else:
         print(f"{args.out}: {len(data.leg)} benchtop samples of legs {legs} (virtual rig on the {cfg.robot.model} robot, "
               f"seed {cfg.run.seed})")
@@ -94,9 +95,8 @@ def cmd_sysid(args) -> int:
 
             sysid_plot(data, results, plot_path, args.mu)
     if args.json:
-        json.dump({"calibration": str(args.out), "legs": {str(k): fit_report_from_sysid(v) for k, v in results.items()},
-                   "copied_legs": missing, "stance": cal.stance._asdict() if cal.stance else None}, sys.stdout)
-        sys.stdout.write("\n")
+        emit({"calibration": str(args.out), "legs": {str(k): fit_report_from_sysid(v) for k, v in results.items()},
+              "copied_legs": missing, "stance": cal.stance._asdict() if cal.stance else None}, True)
     else:
         for leg in sorted(results):
             print(format_table1(results[leg]))
@@ -146,11 +146,7 @@ def cmd_evaluate(args) -> int:
     with out:
         if plot_path:
             evaluation_plot(traces, plot_path)
-    if args.json:
-        json.dump(report, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print(render_evaluation(report))
+    emit(report, args.json, lambda: print(render_evaluation(report)))
     return 0 if all(report["met"].values()) else 1
 
 
@@ -168,8 +164,7 @@ def _evaluate_recording(args) -> int:
     figures = score(est, truth, toe_radius)
     figures["recording"] = str(args.recording)
     if args.json:
-        json.dump(figures, sys.stdout)
-        sys.stdout.write("\n")
+        emit(figures, True)
     else:
         for k, v in figures.items():
             if not isinstance(v, (dict, list)):
@@ -180,25 +175,23 @@ def _evaluate_recording(args) -> int:
 
 def register(sub) -> None:
     bench = sub.add_parser("bench", help=verb_help("bench"))
-    bench.add_argument("--out", required=True, metavar="BENCH.csv")
+    bench.add_argument("--out", required=True, metavar="BENCH.csv", help="the benchtop data (CSV, docs/estimation.md)")
     bench.add_argument("--legs", default="0-5", help="legs on the bench, e.g. 0-5 or 0,3")
-    bench.add_argument("--seed", type=int)
-    bench.add_argument("--config", metavar="FILE")
+    add_options(bench, "--seed", "--config")
     bench.add_argument("--robot", choices=("kinematic", "mujoco"), help="which robot's leg is on the bench ([robot] model)")
     bench.add_argument("--gait", metavar="NAME", help=GAIT_HELP + " (its legs: run sets the composite legs)")
-    bench.add_argument("--json", action="store_true", help="print one JSON object")
+    add_options(bench, "--json")
     bench.set_defaults(func=cmd_bench, clock=None, ber=None, duration=None, status_interval=None)
 
     sysid = sub.add_parser("sysid", help=verb_help("sysid"))
-    sysid.add_argument("bench", metavar="BENCH.csv")
+    sysid.add_argument("bench", metavar="BENCH.csv", help="benchtop data, as `legnet bench` writes it")
     sysid.add_argument("--out", default="calibration.json", metavar="FILE", help="calibration file (default calibration.json)")
     sysid.add_argument("--plot", metavar="FILE.png", help="seed Figure 4: toe locus, l and delta against strain with the fits")
     sysid.add_argument("--mu", type=float, default=0.5, help="friction coefficient of the no-slip filter (seed: 0.5)")
     sysid.add_argument("--no-stance", action="store_true", help="do not calibrate the stance thresholds on a virtual walk")
     sysid.add_argument("--robot", choices=("kinematic", "mujoco"),
                        help="the robot whose labelled walk calibrates the stance thresholds ([robot] model)")
-    sysid.add_argument("--config", metavar="FILE")
-    sysid.add_argument("--json", action="store_true")
+    add_options(sysid, "--config", "--json")
     sysid.set_defaults(func=cmd_sysid, clock=None, ber=None, duration=None, status_interval=None, seed=None)
 
     ev = sub.add_parser("evaluate", help=verb_help("evaluate"))
@@ -207,9 +200,7 @@ def register(sub) -> None:
     ev.add_argument("--duration", type=float, default=20.0, metavar="SECONDS", help="link seconds per run")
     ev.add_argument("--ber", type=float, help="bit error rate (default 1e-4)")
     ev.add_argument("--calibration", metavar="FILE", help="calibration file (default: from the virtual benchtop)")
-    ev.add_argument("--seed", type=int)
-    ev.add_argument("--config", metavar="FILE")
-    ev.add_argument("--json", action="store_true")
+    add_options(ev, "--seed", "--config", "--json")
     ev.add_argument("--plot", metavar="FILE.png", help="seed Figs. 5 and 7: estimated over true traces")
     ev.add_argument("--gait", metavar="NAME", help=GAIT_HELP + "; the only scenario (instead of --speeds and the jog)")
     ev.add_argument("--robot", choices=("kinematic", "mujoco"),

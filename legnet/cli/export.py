@@ -2,11 +2,10 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 
 from legnet.cli.common import read_recording_or_exit
 from legnet.cli.progress import interactive, table
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
@@ -40,7 +39,7 @@ def cmd_export(args) -> int:
         layout = str(args.layout)
     if args.to is None:
         if args.json:
-            print(json.dumps({"file": str(args.file), "layout": layout}))
+            emit({"file": str(args.file), "layout": layout}, True)
         else:
             print(f"Foxglove layout written to {layout} (Foxglove: Layouts, Import from file)")
         return 0
@@ -53,8 +52,7 @@ def cmd_export(args) -> int:
     result = {"file": str(args.file), "integrity": "complete" if rec.complete else "truncated", "format": args.to,
               "written": written, "layout": layout}
     if args.json:
-        json.dump(result, sys.stdout)
-        sys.stdout.write("\n")
+        emit(result, True)
     else:
         if not rec.complete:
             print(f"recording truncated ({rec.error}); exported what was recovered")
@@ -113,7 +111,7 @@ def cmd_plot(args) -> int:
             t = analyse_timing(rec.config, rec.frames, rec.cycles, starts)
             timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles], tmp)
     if args.json:
-        print(json.dumps(info))
+        emit(info, True)
     else:
         print(f"{args.figure} figure of {args.file} written to {out}"
               + (f" (estimates: {info['estimates']}; truth: {info['truth'] or 'none in this recording'})"
@@ -124,8 +122,8 @@ def cmd_plot(args) -> int:
 def register(sub) -> None:
     ex = sub.add_parser("export", help=verb_help("export"),
                         epilog=EXPORT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ex.add_argument("file", metavar="FILE.mcap")
-    ex.add_argument("--to", choices=("csv", "parquet"))
+    ex.add_argument("file", metavar="FILE.mcap", help="the recording")
+    ex.add_argument("--to", choices=("csv", "parquet"), help="table format, with --out (export tables; without both, --layout alone)")
     ex.add_argument("--out", metavar="PATH", help="the file (one channel) or a folder (several)")
     ex.add_argument("--layout", metavar="OUT.json", help="also write the Foxglove layout for legnet recordings")
     ex.add_argument("--channels", nargs="+", metavar="NAME", help="cycles (default), frames, pose, legs, link, mgmt, truth or a topic")
@@ -134,8 +132,8 @@ def register(sub) -> None:
 
     pl = sub.add_parser("plot", help=verb_help("plot"),
                         epilog=PLOT_EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
-    pl.add_argument("file", metavar="FILE.mcap")
-    pl.add_argument("--figure", required=True, choices=FIGURES)  # legnet/analysis/figures.py FIGURES (not imported: matplotlib)
+    pl.add_argument("file", metavar="FILE.mcap", help="the recording")
+    pl.add_argument("--figure", required=True, choices=FIGURES, help="leg-states (seed Fig. 5), pose (Fig. 7), timing or link")  # legnet/analysis/figures.py FIGURES (not imported: matplotlib)
     pl.add_argument("--out", metavar="FILE.png", help="the image (default FIGURE.png); the extension picks the format")
     pl.add_argument("--calibration", metavar="FILE", help="for recordings without estimates (default: the stored one)")
     pl.add_argument("--json", action="store_true", help="print one JSON object")

@@ -6,13 +6,15 @@ import signal
 import sys
 
 from legnet.cli.common import (
+    add_options,
+    close_run_outputs,
     config_from_args,
-    emit,
     load_calibration_file,
     log,
     pose_off_reason,
     status_reporter,
 )
+from legnet.cli.output import emit
 from legnet.cli.run import add_foxglove_flag, show_status
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
@@ -78,19 +80,14 @@ def cmd_master(args) -> int:
         consumers.append(server.consumer)
     run = MasterRun(cfg, args.link, recorder)
     status = status_reporter(sys.stderr, sys.stderr.isatty()) if show_status(args) else None
+    summary = None
     try:  # a link that cannot be used or never came up: LinkError, one line from the CLI's main
         summary = run.run(n_cycles, status=status, log=log, health_interval_s=args.health_interval, consumers=consumers,
                           min_share=args.min_share, silence_limit_s=args.silence_limit)
     finally:
-        if recorder is not None:
-            recorder.close()
-        if server is not None:
-            server.stop()
+        close_run_outputs(recorder, server, summary, args.record)
     if live is not None:
         summary["pose"] = live.summary()
-    if recorder is not None:
-        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles,
-                                "frames_reordered_late": recorder.frames_reordered_late}
     emit(summary, args.json)
     return verdict_status(summary, "master")
 
@@ -269,8 +266,7 @@ def cmd_conformance(args) -> int:
         doc = {"target": args.target, "results": results, "exit_status": proc.returncode}
         if gone is not None:
             doc["target_error"] = gone
-        json.dump(doc, sys.stdout)
-        sys.stdout.write("\n")
+        emit(doc, True)
     else:
         for r in results[shown:]:  # any the progress file missed
             print(row(r))
@@ -299,13 +295,11 @@ def add_delivery_flags(parser, share: bool) -> None:
 def register(sub) -> None:
     master = sub.add_parser("master", help=verb_help("master"))
     master.add_argument("--link", required=True, metavar="URL", help="serial://, pty://, tcp://, tcp-listen://, udp://, can://, virtual://")
-    master.add_argument("--duration", type=float, metavar="SECONDS")
-    master.add_argument("--seed", type=int)
-    master.add_argument("--config", metavar="FILE")
-    master.add_argument("--json", action="store_true")
-    master.add_argument("--quiet", action="store_true")
-    master.add_argument("--status-interval", type=float, metavar="SECONDS")
-    master.add_argument("--record", metavar="FILE.mcap")
+    add_options(master, "--duration", "--seed", "--config")
+    master.add_argument("--json", action="store_true", help="print one JSON summary object at the end")
+    master.add_argument("--quiet", action="store_true", help="no live status lines")
+    master.add_argument("--status-interval", type=float, metavar="SECONDS", help="link seconds between status lines")
+    master.add_argument("--record", metavar="FILE.mcap", help="record every frame and cycle record to an MCAP file")
     master.add_argument("--health-interval", type=float, default=0.0, metavar="SECONDS",
                         help="read every slave's SYNCS_MISSED and RX_ERRORS this often (management path; 0 = never)")
     master.add_argument("--calibration", metavar="FILE", help="estimator calibration (default: the virtual benchtop's)")
@@ -314,7 +308,7 @@ def register(sub) -> None:
     master.set_defaults(func=cmd_master, clock=None, ber=None)
 
     slaves = sub.add_parser("slaves", help=verb_help("slaves"))
-    slaves.add_argument("--link", required=True, metavar="URL")
+    slaves.add_argument("--link", required=True, metavar="URL", help="where the master is: serial://, pty://, tcp://, tcp-listen://, udp://, can://")
     slaves.add_argument("--ids", default="0-5", help="slave ids, e.g. 0-5 or 1,3 (default 0-5)")
     slaves.add_argument("--fault", action="append", metavar="FAULT",
                         help="late-reply-us=N, drop=P, corrupt=P, ignore-commands, stuck-sample (repeatable)")
@@ -324,26 +318,23 @@ def register(sub) -> None:
                         help="--avr: how far the emulation runs behind the wall clock (default 3000; 1100 for run --remote-slave)")
     slaves.add_argument("--vcd", metavar="FILE.vcd",
                         help="--avr: write every board's TXD, RXD, transmitter key and ADC trigger as a value change dump")
-    slaves.add_argument("--duration", type=float, metavar="SECONDS")
-    slaves.add_argument("--seed", type=int)
-    slaves.add_argument("--config", metavar="FILE")
-    slaves.add_argument("--json", action="store_true")
+    add_options(slaves, "--duration", "--seed", "--config")
+    slaves.add_argument("--json", action="store_true", help="print one JSON summary object at the end")
     add_delivery_flags(slaves, share=False)
     slaves.set_defaults(func=cmd_slaves, clock=None, ber=None, status_interval=None)
 
     bridge = sub.add_parser("bridge", help=verb_help("bridge"))
-    bridge.add_argument("link_a", metavar="URL")
-    bridge.add_argument("link_b", metavar="URL")
-    bridge.add_argument("--duration", type=float, metavar="SECONDS")
-    bridge.add_argument("--config", metavar="FILE")
-    bridge.add_argument("--record", metavar="FILE.mcap")
+    bridge.add_argument("link_a", metavar="URL", help="one side (e.g. the master's link)")
+    bridge.add_argument("link_b", metavar="URL", help="the other side (e.g. the slaves' link)")
+    add_options(bridge, "--duration", "--config")
+    bridge.add_argument("--record", metavar="FILE.mcap", help="record every frame both ways to an MCAP file")
     bridge.add_argument("--json", action="store_true", help="print one JSON object at the end")
     bridge.set_defaults(func=cmd_bridge, clock=None, ber=None, seed=None, status_interval=None)
 
     conf = sub.add_parser("conformance", help=verb_help("conformance"))
     conf.add_argument("target", metavar="URL", help="virtual://, serial://PATH, tcp://HOST:PORT, can://virtual/bench, ...")
     conf.add_argument("--junit", metavar="FILE.xml", help="JUnit XML report")
-    conf.add_argument("--json", action="store_true")
+    conf.add_argument("--json", action="store_true", help="print one JSON object with every clause's verdict")
     conf.add_argument("-k", metavar="EXPR", help="only tests matching the pytest expression")
     conf.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
                       help="target timeout: how long the link may take to come up and a slave to answer (default 10)")

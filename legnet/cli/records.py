@@ -1,16 +1,15 @@
 """Recordings and the budget: `legnet budget`, `legnet inspect`, `legnet timing`."""
 from __future__ import annotations
 
-import json
-import sys
-
 from legnet.cli.common import (
+    add_options,
     add_protocol_flags,
     config_from_args,
     protocol_overrides,
     read_recording_or_exit,
 )
 from legnet.cli.progress import interactive
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 from legnet.files import AtomicOutputs
@@ -29,11 +28,7 @@ def cmd_budget(args) -> int:
 
         with AtomicOutputs() as out:
             budget_plot(budget, out.path(args.plot, "--plot", plot=True))
-    if args.json:
-        json.dump(budget, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print(render(budget))
+    emit(budget, args.json, lambda: print(render(budget)))
     return 0 if budget["verdict"] == "pass" else 1
 
 
@@ -73,8 +68,7 @@ def cmd_inspect(args) -> int:
         "link_faults": dict(faults),
     }
     if args.json:
-        json.dump(info, sys.stdout)
-        sys.stdout.write("\n")
+        emit(info, True)
         return 0 if rec.complete else 3
     p = cfg.get("protocol", {}) if isinstance(cfg.get("protocol"), dict) else {}
     print(f"{info['file']}: {info['size_bytes']} bytes, {info['integrity']}"
@@ -116,13 +110,12 @@ def cmd_timing(args) -> int:
 
             timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles],
                         plot_path)
-    if args.json:
-        json.dump(t, sys.stdout)
-        sys.stdout.write("\n")
-    else:
+    def human():
         if not rec.complete:
             print(f"recording {rec.integrity} ({rec.error}); analysing what was recovered")
         print(render_timing(t))
+
+    emit(t, args.json, human)
     return 0 if t["verdict"] == "pass" else 1
 
 
@@ -134,24 +127,24 @@ def register(sub) -> None:
     )
 
     budget = sub.add_parser("budget", help=verb_help("budget"))
-    budget.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    add_options(budget, "--config")
     add_protocol_flags(budget)
     budget.add_argument("--ber", type=float, help="bit error rate for the undetected-error figures (default: link.ber)")
     budget.add_argument("--drift-ppm", type=float, default=0.0, help="slave clock error to check against the tolerance")
-    budget.add_argument("--jitter-us", type=float, default=DEFAULT_TIMER_JITTER_US, help="host timer jitter (realtime.md: 20)")
+    budget.add_argument("--jitter-us", type=float, default=DEFAULT_TIMER_JITTER_US, help="host timer jitter, us (default 20: the p99 lateness of a timerfd wake-up followed by a spin)")
     budget.add_argument("--usb-latency-us", type=float, default=DEFAULT_USB_LATENCY_US, help="USB-serial latency of a HIL link")
     budget.add_argument("--margin", type=float, default=DEFAULT_REQUIRED_MARGIN, help="required free fraction of the cycle")
-    budget.add_argument("--json", action="store_true")
+    add_options(budget, "--json")
     budget.add_argument("--plot", metavar="FILE.png", help="timeline of one cycle")
     budget.set_defaults(func=cmd_budget, seed=None, clock=None, duration=None, status_interval=None)
 
     inspect = sub.add_parser("inspect", help=verb_help("inspect"))
-    inspect.add_argument("file", metavar="FILE.mcap")
-    inspect.add_argument("--json", action="store_true")
+    inspect.add_argument("file", metavar="FILE.mcap", help="the recording")
+    add_options(inspect, "--json")
     inspect.set_defaults(func=cmd_inspect)
 
     timing = sub.add_parser("timing", help=verb_help("timing"))
-    timing.add_argument("file", metavar="FILE.mcap")
-    timing.add_argument("--json", action="store_true")
+    timing.add_argument("file", metavar="FILE.mcap", help="the recording")
+    add_options(timing, "--json")
     timing.add_argument("--plot", metavar="FILE.png", help="measured timeline over the budgeted one, and histograms")
     timing.set_defaults(func=cmd_timing)

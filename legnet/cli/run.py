@@ -6,12 +6,15 @@ import sys
 
 from legnet.cli.common import (
     GAIT_HELP,
+    add_options,
+    close_run_outputs,
     config_from_args,
     load_calibration_file,
     pose_off_reason,
     print_summary,
     status_reporter,
 )
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
@@ -100,7 +103,7 @@ def cmd_run(args) -> int:
     if show_status(args):
         status = status_reporter(sys.stderr, sys.stderr.isatty(), live.status if live else None)
     elif not args.quiet:
-        # piped or --json (stdout stays one object): one plain status line on stderr per wall second (issue 12)
+        # piped or --json (stdout stays one object): one plain status line on stderr per wall second
         status = status_reporter(sys.stderr, False, live.status if live else None, wall_interval_s=1.0)
     recorder = None
     if args.record:
@@ -113,28 +116,19 @@ def cmd_run(args) -> int:
         from legnet.analysis.recorded import truth_recorder
 
         consumers.append(truth_recorder(recorder, cfg.run.queue_length))
+    summary = None
     try:
         _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder, consumers=consumers,
                                          remote_slaves=remote)
     finally:
-        if recorder is not None:
-            recorder.close()
-        if server is not None:
-            server.stop()
-    if recorder is not None:
-        summary["recording"] = {"path": str(args.record), "frames": recorder.frames, "cycles": recorder.cycles,
-                                "frames_reordered_late": recorder.frames_reordered_late}
+        close_run_outputs(recorder, server, summary, args.record)
     if live is not None:
         summary["pose"] = live.summary()
     elif pose_off:
         summary["pose"] = {"off": pose_off}
     if status is not None and sys.stderr.isatty():
         sys.stderr.write("\n")
-    if args.json:
-        json.dump(summary, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print_summary(summary, sys.stdout)
+    emit(summary, args.json, lambda: print_summary(summary, sys.stdout))
     return 0
 
 
@@ -144,7 +138,7 @@ def register(sub) -> None:
     run.add_argument("--clock", choices=("realtime", "virtual"), help="default realtime")
     run.add_argument("--seed", type=int, help="seed of every random decision (default 0)")
     run.add_argument("--ber", type=float, help="bit error rate of the radio (default 0)")
-    run.add_argument("--config", metavar="FILE", help="TOML configuration (docs/config.md)")
+    add_options(run, "--config")
     run.add_argument("--json", action="store_true", help="print one JSON summary object at the end")
     run.add_argument("--quiet", action="store_true", help="no live status lines")
     run.add_argument("--status-interval", type=float, metavar="SECONDS", help="link seconds between status lines")

@@ -8,6 +8,7 @@ import re
 import sys
 
 from legnet.cli.common import GAIT_HELP
+from legnet.cli.output import emit
 from legnet.cli.verbs import verb_help
 from legnet.config import ConfigError
 
@@ -37,15 +38,9 @@ def _check_output(flag: str, path) -> None:
 
 def _emit(rep: dict, as_json: bool, render) -> None:
     """The report on stdout (JSON or text), its warnings on stderr, one line each."""
-    from legnet.analysis.slip import finite_or_none
-
     for w in rep.get("warnings", []):
         print(f"legnet: warning: {w}", file=sys.stderr)
-    if as_json:
-        json.dump(finite_or_none(rep), sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print(render(rep))
+    emit(rep, as_json, lambda: print(render(rep)))
 
 
 def cmd_slip(args) -> int:
@@ -347,11 +342,7 @@ def _sweep(args, sw) -> int:
             sw.sweep_plot(summary, args.plot, title=f"legnet sweep ({world} world): {len(points)} points")
         except OSError as exc:
             raise sw.SweepError(f"--plot {args.plot}: {exc.strerror or exc}") from None
-    if args.json:
-        json.dump(summary, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print(sw.render_table(summary, list(axes)))
+    emit(summary, args.json, lambda: print(sw.render_table(summary, list(axes))))
     if summary["failed_infra"]:
         kinds = sorted({r.get("infra") or "cluster" for r in rows if sw.row_cause(r) == "infra"})
         print(f"legnet: {summary['failed_infra']} of {len(points)} points failed for infrastructure reasons "

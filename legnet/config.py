@@ -177,15 +177,22 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
         slaves_data = {"unit": {str(i): table for i, table in enumerate(slaves_data)}}
     slaves_table = dict(slaves_data)
     units = slaves_table.pop("unit", {})
-    common = _build(SlaveParams, slaves_table, "slaves", cfg.slaves[0] if cfg.slaves else SlaveParams())
-    _check_source(common.source, "slaves.source")
-    slaves = [common] * protocol.n_slaves
+    # Per-slave settings survive a rebuild from a base: each slave starts from its own base entry (a slave the base
+    # lacks, from the base's first), the [slaves] table is applied to each, then its [slaves.unit.N] table.
+    bases = list(cfg.slaves) or [SlaveParams()]
+    slaves = [_build(SlaveParams, slaves_table, "slaves", bases[i] if i < len(bases) else bases[0])
+              for i in range(protocol.n_slaves)]
+    checked = set()
+    for i, sp in enumerate(slaves):
+        if id(sp.source) not in checked:
+            checked.add(id(sp.source))
+            _check_source(sp.source, "slaves.source" if "source" in slaves_table else f"slaves.unit.{i}.source")
     if not isinstance(units, dict):
         raise ConfigError("[slaves.unit] must be a table of per-slave tables: [slaves.unit.2]")
     for idx, table in units.items():
         if not str(idx).isdigit() or not 0 <= int(idx) < protocol.n_slaves:
             raise ConfigError(f"slaves.unit.{idx}: slave index must be 0..{protocol.n_slaves - 1}")
-        slaves[int(idx)] = _build(SlaveParams, table, f"slaves.unit.{idx}", common)
+        slaves[int(idx)] = _build(SlaveParams, table, f"slaves.unit.{idx}", slaves[int(idx)])
         _check_source(slaves[int(idx)].source, f"slaves.unit.{idx}.source")
     return Config(protocol, link, adc, tuple(slaves), robot, run, physics)
 

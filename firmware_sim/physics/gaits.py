@@ -20,6 +20,10 @@ GAITS = {
     "walk_0.45": (0.411, 0.6, 0.85, -0.1, 0.45),
     # a jog with an aerial phase (mujoco-rhex.md 0.35 / 0.45 / 0.8 / 0): ~0.61 m/s, ~8 % of the time no toe down
     "jog": (0.35, 0.45, 0.8, 0.0, 0.61),
+    # a run: the jog's sweep on a faster clock with a shorter stance (0.30 s, duty 0.40; measured here with
+    # ``simulate``: 0.76 m/s, ~31 % of the time no toe down). RHex runs with this same alternating-tripod clock; the
+    # world has no other running gait (no bound or pronk)
+    "run": (0.30, 0.40, 0.8, 0.0, 0.76),
     # the stance-threshold calibration walk: a gait used by no evaluation (different clock and seed)
     "calibration_walk": (0.7, 0.62, 0.75, -0.05, 0.27),
 }

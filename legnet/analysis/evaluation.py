@@ -48,7 +48,18 @@ from legnet.config import Config, from_dict
 
 TARGETS = {"l_nrmse_pct": 1.1, "delta_nrmse_pct": 5.0, "roll_rms_deg": 0.5, "pitch_rms_deg": 0.5, "height_rms_mm": 3.0}
 STANCE_TARGET_PCT = 97.0
-TARGET_SCENARIO = "walk 0.2 m/s"
+# a valid-flagged cycle is "valid but wrong" beyond these errors (module docstring)
+VALID_BUT_WRONG = {"roll_rad": math.radians(1.0), "pitch_rad": math.radians(1.0), "height_m": 6e-3}
+TARGET_SCENARIO = "walk 0.2 m/s"  # also held to the RMS targets of TARGETS (seed Table 2's slow walk)
+DEFAULT_WALK = "default walk"
+WALK_TARGETS = {"roll_skill": (">=", 0.8), "pitch_skill": (">=", 0.8), "height_skill": (">=", 0.8),
+                "l_nrmse_pct_worst_leg": ("<=", 1.1), "delta_nrmse_pct_worst_leg": ("<=", 5.0),
+                "stance_accuracy_pct": (">=", STANCE_TARGET_PCT), "valid_but_wrong_pct": ("<=", 1.0)}
+EVERY_GAIT_TARGETS = {"valid_but_wrong_pct": ("<=", 1.0)}
+MEDIAN_KEYS = ("walked_speed_mps", "l_nrmse_pct", "delta_nrmse_pct", "l_nrmse_pct_worst_leg",
+               "delta_nrmse_pct_worst_leg", "roll_rms_deg", "pitch_rms_deg", "height_rms_mm", "roll_skill",
+               "pitch_skill", "height_skill", "valid_but_wrong_pct", "stance_accuracy_pct", "valid_pose_pct",
+               "yaw_drift_deg_per_m")
 TRUTH_CLASSES = ("double", "tripod_a", "tripod_b", "transition", "aerial")
 DETECTED = ("none", "double", "tripod_a", "tripod_b")
 
@@ -68,6 +79,26 @@ def _nrmse(d: np.ndarray, d_hat: np.ndarray) -> float:
 def _nanmean(values) -> float:
     a = np.asarray(values, dtype=float)
     return float(np.mean(a[np.isfinite(a)])) if np.isfinite(a).any() else float("nan")
+
+
+def _nanmax(values) -> float:
+    a = np.asarray(values, dtype=float)
+    return float(np.max(a[np.isfinite(a)])) if np.isfinite(a).any() else float("nan")
+
+
+def skill(estimate: np.ndarray, truth: np.ndarray) -> float:
+    """1 - RMS(estimate - truth) / RMS(truth - mean(truth)) over the cycles given (module docstring): 1 is perfect,
+    0 is what the constant mean(truth) scores, below 0 is worse than that constant. NaN with fewer than two cycles
+    or a truth that does not vary."""
+    e, t = np.asarray(estimate, dtype=float), np.asarray(truth, dtype=float)
+    if t.size < 2:
+        return float("nan")
+    spread = float(np.sqrt(np.mean((t - t.mean()) ** 2)))
+    if not spread > 0.0:
+        return float("nan")
+    err = e - t
+    err = np.where(np.isfinite(err), err, np.inf)  # a valid cycle without a number is as wrong as can be
+    return float(1.0 - np.sqrt(np.mean(err * err)) / spread)
 
 
 def truth_classes(contact: np.ndarray) -> np.ndarray:
@@ -160,6 +191,9 @@ def score(est: dict, truth: dict, toe_radius_m: float = 0.0) -> dict:
             flags[name] = [int(np.sum(faults[:, i] == code)) for i in range(6)]
     t = truth["t_s"]
     span = float(t[-1] - t[0]) if n > 1 else 0.0
+    h_true_v = height_true[valid]
+    wrong = valid & ((np.abs(roll_err) > VALID_BUT_WRONG["roll_rad"]) | (np.abs(pitch_err) > VALID_BUT_WRONG["pitch_rad"])
+                     | (np.abs(height_err) > VALID_BUT_WRONG["height_m"]) | ~np.isfinite(height_err))
     figures = {
         "cycles": n,
         "walked_speed_mps": walked / span if span > 0 else float("nan"),
@@ -169,6 +203,11 @@ def score(est: dict, truth: dict, toe_radius_m: float = 0.0) -> dict:
         "roll_rms_deg": float(np.degrees(_rms(roll_err[valid]))),
         "pitch_rms_deg": float(np.degrees(_rms(pitch_err[valid]))),
         "height_rms_mm": 1e3 * _rms(height_err[valid]),
+        "roll_skill": skill(est["roll_rad"][valid], rpy[valid, 0]),
+        "pitch_skill": skill(est["pitch_rad"][valid], rpy[valid, 1]),
+        "height_skill": skill(est["height_m"][valid] + toe_radius_m, h_true_v),
+        "l_nrmse_pct_worst_leg": _nanmax(per_l), "delta_nrmse_pct_worst_leg": _nanmax(per_d),
+        "valid_but_wrong_pct": float(100 * wrong.sum() / valid.sum()) if valid.any() else 0.0,
         "roll_rms_deg_tripod": float(np.degrees(_rms(roll_err[tripod_true]))),
         "pitch_rms_deg_tripod": float(np.degrees(_rms(pitch_err[tripod_true]))),
         "height_rms_mm_tripod": 1e3 * _rms(height_err[tripod_true]),
@@ -207,7 +246,9 @@ def evaluate_run(config: Config, calibration: Calibration, seconds: float, on_ne
 
 
 def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None) -> list[tuple[str, Config]]:
-    """(name, config) per scenario: the walks at ``speeds`` and, on the MuJoCo robot (or with ``jog``), the jog."""
+    """(name, config) per scenario: the walks at ``speeds``, the configured robot's own gait ("default walk": what
+    `legnet run` walks) and, on the MuJoCo robot (or with ``jog``), the jog and the run (firmware_sim/physics/gaits.py).
+    """
     out = []
     mujoco = config.robot.model == "mujoco"
     for v in speeds:
@@ -222,20 +263,61 @@ def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None) -> li
                       if f.name not in ("cycle_time_s", "forward_speed_mps")}
             robot = RobotParams.for_speed(v, **fields)
         out.append((f"walk {v:g} m/s", dataclasses.replace(config, robot=robot)))
+    out.append((DEFAULT_WALK, config))
     if jog if jog is not None else mujoco:
         if not mujoco:
             raise ValueError("the jog needs the MuJoCo robot (--robot mujoco): the kinematic robot has no aerial phase")
         from firmware_sim.physics import gait
 
-        out.append(("jog", dataclasses.replace(config, robot=gait("jog", config.robot))))
+        for name in ("jog", "run"):
+            out.append((name, dataclasses.replace(config, robot=gait(name, config.robot))))
     return out
+
+
+def targets_for(scenario: str) -> dict:
+    """{figure: (">=" or "<=", bound)} a scenario is held to (module docstring, docs/estimation.md)."""
+    if scenario.startswith("walk") or scenario == DEFAULT_WALK:
+        t = dict(WALK_TARGETS)
+        if scenario == TARGET_SCENARIO:
+            t.update({k: ("<=", v) for k, v in TARGETS.items()})
+        return t
+    return dict(EVERY_GAIT_TARGETS)
+
+
+def _target_met(op: str, bound: float, value: float) -> bool:
+    return bool(math.isfinite(value) and (value >= bound if op == ">=" else value <= bound))
+
+
+def summarise(config: Config, results: list, seconds: float, ber: float, cal_source: str, truth: str = "perfect",
+              interrupted: bool = False) -> dict:
+    """The report of ``evaluate`` from its finished runs (also from a partial set, when interrupted)."""
+    worst, met, targets = {}, {}, {}
+    by_scenario = {}
+    for name in dict.fromkeys(r["scenario"] for r in results):
+        rs = [r for r in results if r["scenario"] == name]
+        by_scenario[name] = {k: float(np.median([r[k] for r in rs])) for k in MEDIAN_KEYS}
+        targets[name] = {k: list(v) for k, v in targets_for(name).items()}
+        worst[name], met[name] = {}, {}
+        for k, (op, bound) in targets_for(name).items():
+            vals = [r[k] for r in rs]
+            w = (min(vals) if op == ">=" else max(vals)) if all(math.isfinite(v) for v in vals) else float("nan")
+            worst[name][k] = w
+            met[name][k] = _target_met(op, bound, w)
+    return {"robot": config.robot.model, "truth": truth, "runs": results, "median_by_scenario": by_scenario,
+            "worst": worst, "targets": targets, "met": met, "seconds_per_run": seconds, "ber": ber,
+            "calibration": cal_source, "interrupted": interrupted}
+
+
+def all_met(report: dict) -> bool:
+    return all(all(m.values()) for m in report["met"].values())
 
 
 def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float = 20.0, ber: float = 1e-4,
              calibration: Calibration | None = None, seed: int = 0, jog: bool | None = None,
-             on_network=None, on_run=None) -> tuple[dict, dict]:
+             on_network=None, on_run=None, results: list | None = None) -> tuple[dict, dict]:
     """Every scenario, ``runs`` seeds each, through the whole chain (module docstring). Returns (report, traces).
-    ``on_run(figures)`` is called after each run (the CLI's progress)."""
+    ``on_run(figures)`` is called after each run (the CLI's progress); ``results``, if given, is the list the finished
+    runs are appended to as they finish (the CLI reports them when interrupted)."""
     if runs < 1:
         raise ValueError(f"runs = {runs!r}: need at least one run per scenario")
     if not (seconds > 0 and math.isfinite(seconds)):
@@ -244,7 +326,8 @@ def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float =
     if calibration is None:
         calibration = virtual_calibration(config, seed=seed)[0]
         cal_source = calibration.source + "; stance: " + (calibration.stance.method if calibration.stance else "-")
-    results, traces = [], {}
+    results = [] if results is None else results
+    traces = {}
     for k, (name, cfg0) in enumerate(scenarios(config, speeds, jog)):
         for i in range(runs):
             run_seed = seed + 100 * i + 10 * k + 1  # never the calibration walk's seed + 1000
@@ -256,37 +339,20 @@ def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float =
             traces.setdefault(name, tr)
             if on_run is not None:
                 on_run(figures)
-    target_runs = [r for r in results if r["scenario"] == TARGET_SCENARIO]
-    worst, met = {}, {}
-    if target_runs:
-        for k, t in TARGETS.items():
-            vals = [r[k] for r in target_runs]
-            worst[k] = max(vals) if all(math.isfinite(v) for v in vals) else float("nan")
-            met[k] = bool(worst[k] <= t)
-        worst["stance_accuracy_pct"] = min(r["stance_accuracy_pct"] for r in target_runs)
-        met["stance_accuracy_pct"] = bool(worst["stance_accuracy_pct"] >= STANCE_TARGET_PCT)
-    by_scenario = {}
-    for name in dict.fromkeys(r["scenario"] for r in results):
-        rs = [r for r in results if r["scenario"] == name]
-        by_scenario[name] = {k: float(np.median([r[k] for r in rs])) for k in (
-            "walked_speed_mps", "l_nrmse_pct", "delta_nrmse_pct", "roll_rms_deg", "pitch_rms_deg", "height_rms_mm",
-            "stance_accuracy_pct", "valid_pose_pct", "yaw_drift_deg_per_m")}
-    report = {"robot": config.robot.model, "runs": results, "median_by_scenario": by_scenario,
-              "target_scenario": TARGET_SCENARIO, "worst": worst,
-              "targets": {**TARGETS, "stance_accuracy_pct": STANCE_TARGET_PCT}, "met": met,
-              "seconds_per_run": seconds, "ber": ber, "calibration": cal_source}
-    return report, traces
+    return summarise(config, results, seconds, ber, cal_source), traces
 
 
 def render_evaluation(report: dict) -> str:
     lines = [f"Robot: {report['robot']}; calibration: {report['calibration']}",
-             "Table 2 (seed): leg NRMSE % of d_max over valid leg samples; pose RMS over every valid cycle",
-             "scenario         run  speed   l %   delta %  roll deg pitch deg height mm  yaw deg/m  stance %  valid %"]
+             "Table 2 (seed): leg NRMSE % of d_max over valid leg samples; pose RMS and skill over every valid cycle",
+             "scenario        run  speed   l %  l worst  delta % d worst  roll deg pitch deg height mm  skill r/p/h"
+             "        v-wrong %  stance %  valid %"]
     for r in report["runs"]:
-        lines.append(f"{r['scenario']:<15} {r['run']:>4}  {r['walked_speed_mps']:5.3f}  {r['l_nrmse_pct']:5.2f}  "
-                     f"{r['delta_nrmse_pct']:7.2f}  {r['roll_rms_deg']:8.3f} {r['pitch_rms_deg']:9.3f} "
-                     f"{r['height_rms_mm']:9.3f}  {r['yaw_drift_deg_per_m']:9.3f}  {r['stance_accuracy_pct']:8.2f}  "
-                     f"{r['valid_pose_pct']:7.1f}")
+        lines.append(f"{r['scenario']:<15} {r['run']:>3}  {r['walked_speed_mps']:5.3f}  {r['l_nrmse_pct']:5.2f} "
+                     f"{r['l_nrmse_pct_worst_leg']:7.2f}  {r['delta_nrmse_pct']:7.2f} {r['delta_nrmse_pct_worst_leg']:7.2f}  "
+                     f"{r['roll_rms_deg']:8.3f} {r['pitch_rms_deg']:9.3f} {r['height_rms_mm']:9.3f}  "
+                     f"{r['roll_skill']:5.2f}/{r['pitch_skill']:5.2f}/{r['height_skill']:5.2f}  "
+                     f"{r['valid_but_wrong_pct']:9.2f}  {r['stance_accuracy_pct']:8.2f}  {r['valid_pose_pct']:7.1f}")
     lines.append("")
     if report["runs"]:
         conf = report["runs"][0]["stance_confusion"]
@@ -296,13 +362,13 @@ def render_evaluation(report: dict) -> str:
         for c in TRUTH_CLASSES:
             lines.append(f"{c:<11} " + " ".join(f"{conf[c][d]:>9}" for d in DETECTED))
         lines.append("")
-    for k, target in report["targets"].items():
-        if k not in report["worst"]:
-            continue
-        w = report["worst"][k]
-        cmp = ">=" if k == "stance_accuracy_pct" else "<="
-        lines.append(f"  [{'met' if report['met'][k] else 'NOT MET'}] {k} at {report['target_scenario']}: worst "
-                     f"{w:.3f} (target {cmp} {target})")
+    for name, targets in report["targets"].items():
+        for k, (op, bound) in targets.items():
+            w = report["worst"][name][k]
+            lines.append(f"  [{'met' if report['met'][name][k] else 'NOT MET'}] {name}: {k} worst run {w:.3f} "
+                         f"(target {op} {bound:g})")
+    if report.get("interrupted"):
+        lines.append("  (interrupted: only the runs above had finished)")
     return "\n".join(lines)
 
 

@@ -106,6 +106,10 @@ def recorded_estimates_and_truth(rec) -> tuple[dict, dict, float]:
     est["leg_valid"] = np.array([m["valid"][:6] for m in legs], dtype=bool)
     est["length_m"] = np.array([[_num(v) / 1e3 for v in m["length_mm"][:6]] for m in legs])
     est["deflection_rad"] = np.array([[_num(v) * rad for v in m["deflection_deg"][:6]] for m in legs])
+    if all("fault" in m for m in legs):  # the host's flags (recordings made before they were recorded have none)
+        from legnet.records.foxglove import LEG_FAULT_NAMES
+
+        est["leg_fault"] = np.array([[LEG_FAULT_NAMES.index(f) for f in m["fault"][:6]] for m in legs], dtype=np.int8)
     tr = [truth_by[p["cycle"]] for p in poses]
     truth = {k: np.array([m[k] for m in tr], dtype=float) for k in
              ("t_s", "leg_length_m", "deflection_rad", "hip_angle_rad", "body_position_m", "rpy_rad")}

@@ -24,10 +24,7 @@ from legnet.config import ConfigError, from_dict
 
 
 def recording_config(rec):
-    data = dict(rec.config)
-    slaves = data.get("slaves")
-    if isinstance(slaves, list):  # recordings store the slaves as a list of tables (issue 8 notes from_dict's gap)
-        data["slaves"] = dict(slaves[0]) if slaves else {}
+    data = dict(rec.config)  # the slaves as a list of tables, one per slave: from_dict keeps each
     try:
         return from_dict(data)
     except ConfigError as exc:

@@ -138,18 +138,35 @@ def cmd_evaluate(args) -> int:
         total = len(scenarios(cfg, speeds, jog)) * args.runs
     except ValueError:
         total = None
-    with progress(total, "evaluate", interactive(args.json)) as advance:
-        report, traces = evaluate(cfg, speeds, args.runs, args.duration, args.ber if args.ber is not None else 1e-4, cal,
-                                  cfg.run.seed, jog=jog, on_run=lambda f: advance(1, f"evaluate: {f['scenario']} run {f['run']} done"))
+    from legnet.analysis.evaluation import all_met, summarise
+
+    ber = args.ber if args.ber is not None else 1e-4
+    finished: list = []  # the runs done so far: printed if the user interrupts
+    try:
+        with progress(total, "evaluate", interactive(args.json)) as advance:
+            report, traces = evaluate(cfg, speeds, args.runs, args.duration, ber, cal, cfg.run.seed, jog=jog,
+                                      on_run=lambda f: advance(1, f"evaluate: {f['scenario']} run {f['run']} done"),
+                                      results=finished)
+    except KeyboardInterrupt:
+        # Ctrl-C: what had finished is reported (the partial object with --json) and the exit status is 130
+        report = summarise(cfg, finished, args.duration, ber, "calibration file" if cal else "virtual benchtop",
+                           interrupted=True)
+        _print_report(args, report, render_evaluation)
+        return 130
     with out:
         if plot_path:
             evaluation_plot(traces, plot_path)
+    _print_report(args, report, render_evaluation)
+    return 0 if all_met(report) else 1
+
+
+def _print_report(args, report, render) -> None:
     if args.json:
         json.dump(report, sys.stdout)
         sys.stdout.write("\n")
     else:
-        print(render_evaluation(report))
-    return 0 if all(report["met"].values()) else 1
+        print(render(report))
+    sys.stdout.flush()
 
 
 def _evaluate_recording(args) -> int:
@@ -173,6 +190,9 @@ def _evaluate_recording(args) -> int:
             if not isinstance(v, (dict, list)):
                 print(f"{k}: {v}")
         print("stance confusion (truth rows, detected columns):", json.dumps(figures["stance_confusion"]))
+        flags = figures["host_flags_cycles_per_leg"]
+        print("host flags, cycles per leg:", json.dumps(flags) if flags else "not in this recording (made before the "
+              "host's flags were recorded)")
     return 0
 
 

@@ -61,6 +61,7 @@ def _schema(title: str, description: str, properties: dict) -> dict:
             "required": sorted(properties)}
 
 
+LEG_FAULT_NAMES = ("none", "no_sample", "out_of_range", "stuck")  # host/estimator.py LegFault, by value
 POSE_SCHEMA = _schema("legnet.PoseEstimate", "The pose estimator's output for one cycle (host/estimator.py); null where "
                       "the cycle's data cannot support it", {
                           "cycle": {"type": "integer"}, "sample_time_ns": {"type": "integer", "description": "link time"},
@@ -73,6 +74,8 @@ LEGS_SCHEMA = _schema("legnet.LegEstimates", "Per leg (index = leg = slot): the 
                           "valid": {"type": "array", "items": {"type": "boolean"}},
                           "strain_ue": _NUMS, "length_mm": _NUMS, "deflection_deg": _NUMS,
                           "state": {"type": "array", "items": {"type": "string", "enum": ["stance", "swing", "unknown"]}},
+                          "fault": {"type": "array", "items": {"type": "string", "enum": list(LEG_FAULT_NAMES)},
+                                    "description": "the host's flag per leg (host/estimator.py LegFault)"},
                           "toe_body_m": {"type": "array", "items": _NUMS}})
 LINK_SCHEMA = _schema("legnet.LinkQuality", "Per slot the share of valid samples over the last window, and the cycle's "
                       "lateness against the budget's slack (SPEC 8.1)", {
@@ -229,6 +232,7 @@ class FoxgloveView:
             "cycle": e.cycle, "sample_time_ns": e.sample_time_ns, "valid": [bool(v) for v in e.leg_valid],
             "strain_ue": self.strain_ue(record)[:6], "length_mm": [_f(x, 1e3) for x in e.length_m],
             "deflection_deg": [_f(math.degrees(x)) for x in e.deflection_rad], "state": states,
+            "fault": [LEG_FAULT_NAMES[f] for f in e.leg_fault],
             "toe_body_m": [[_f(c, digits=6) for c in toe] for toe in e.toe_body_m]}))
         if record.cycle % self.scene_every == 0:
             out.extend(self._scene(e, states))

@@ -22,8 +22,26 @@ Honesty about bad data
   all its legs are invalid and it changes no state.
 - The co-planarity measure uses the valid toes and needs ``stance_params.min_toes`` of them; without it the support
   state is NONE for that cycle (the detector's memory is kept).
-- The pose is ``valid`` only in tripod support with all three stance legs valid; otherwise roll, pitch, yaw, height
-  and position are NaN.
+- The pose is ``valid`` only in tripod support with all three stance legs valid and loaded (the load check below);
+  otherwise roll, pitch, yaw, height and position are NaN.
+
+Load check
+----------
+Co-planarity says which toes are lowest, not that they carry the robot: a tripod claimed just after lift-off or
+before touch-down, or a robot in the air, gives toes that are co-planar and wrong. The pose is therefore only valid
+when each of its three stance legs is *loaded* (``PoseEstimate.leg_loaded``), from its own strain:
+- it carries load: its strain is at least ``LOAD_MIN_FRACTION`` (10 %) of the leg's calibrated strain span above
+  the span's lower end (``LegCalibration.strain_range_ue``; the bench loads each toe up to 45 N, so about 4.5 N,
+  a fifth of a tripod leg's share of the 7 kg robot's weight); and
+- it is steady: its strain changed by at most ``STEADY_MAX_FRACTION`` (5 %) of that span over the last
+  ``STEADY_WINDOW`` (3) cycles (10 ms at 300 Hz; with the default 6-bit ADC one or two steps). The calibration is quasi-static (the bench); while a leg loads at touch-down or unloads
+  at lift-off its knee's damper, not its spring, carries a share of the load (the C-leg's spring and damper have a
+  time constant of ~37 ms, docs/estimation.md), so the strain neither says how hard the toe pushes nor whether it is
+  still down. A leg with a missing sample in the window is not steady. A calibration without strain spans (no
+  ``strain_range_ue``) turns the load check off.
+The two bounds were chosen from measurements on the MuJoCo robot (docs/estimation.md: the share of valid-flagged
+cycles with a wrong pose in each gait against the share left valid), not from the seed, whose pose needs only the
+co-planarity test.
 
 World pose: strides and links (``host.pose`` docstring)
 -------------------------------------------------------
@@ -69,6 +87,12 @@ _OK = int(SampleStatus.OK)
 RANGE_MARGIN_LSB = 3.0
 RANGE_MARGIN_FRACTION = 0.10
 STUCK_HIP_TRAVEL_RAD = 2.0 * math.pi  # one full recirculation of the leg without a change of count
+# The load check of a pose (module docstring, "Load check"): each claimed stance leg carries load (strain at least
+# LOAD_MIN_FRACTION of its calibrated span above the span's floor) and is steady (its strain changed by at most
+# STEADY_MAX_FRACTION of that span over the last STEADY_WINDOW cycles).
+LOAD_MIN_FRACTION = 0.10
+STEADY_WINDOW = 3
+STEADY_MAX_FRACTION = 0.05
 
 
 class LegFault(IntEnum):
@@ -110,6 +134,7 @@ class PoseEstimate(NamedTuple):
     height_m: float  # hip-plane origin above the ground plane
     position_m: tuple[float, float, float]  # world; z = height
     leg_fault: tuple[int, ...] = (0,) * 6  # (6,) LegFault per leg
+    leg_loaded: tuple[bool, ...] = (False,) * 6  # (6,) the load check per leg (module docstring)
 
 
 class PoseBatch(NamedTuple):
@@ -133,6 +158,7 @@ class PoseBatch(NamedTuple):
     position_m: np.ndarray  # (N, 3)
     unlinked_strides: int
     leg_fault: np.ndarray | None = None  # (N, 6) int8 LegFault
+    leg_loaded: np.ndarray | None = None  # (N, 6) bool, the load check
 
 
 def pose_estimate_at(batch: PoseBatch, i: int) -> PoseEstimate:
@@ -144,7 +170,8 @@ def pose_estimate_at(batch: PoseBatch, i: int) -> PoseEstimate:
         tuple(map(tuple, batch.toe_body_m[i].tolist())), float(batch.rho_rms_m[i]), float(batch.rho_seed_m2[i]),
         Support(int(batch.support[i])), int(batch.stride[i]), bool(batch.valid[i]), float(batch.roll_rad[i]),
         float(batch.pitch_rad[i]), float(batch.yaw_rad[i]), float(batch.height_m[i]), tuple(batch.position_m[i].tolist()),
-        (0,) * NUM_LEGS if faults is None else tuple(faults[i].tolist()))
+        (0,) * NUM_LEGS if faults is None else tuple(faults[i].tolist()),
+        (False,) * NUM_LEGS if batch.leg_loaded is None else tuple(batch.leg_loaded[i].tolist()))
 
 
 def records_to_arrays(records: Iterable[CycleRecord]):
@@ -198,6 +225,10 @@ class PoseEstimator:
                 lo.append(a - RANGE_MARGIN_LSB * lsb)
                 hi.append(b + RANGE_MARGIN_LSB * lsb + RANGE_MARGIN_FRACTION * (b - a))
         self._strain_lo, self._strain_hi = tuple(lo), tuple(hi)
+        spans = [None if lc.strain_range_ue is None else (lc.strain_range_ue[0], lc.strain_range_ue[1] - lc.strain_range_ue[0])
+                 for lc in legs]
+        self._load_min = tuple(-math.inf if sp is None else sp[0] + LOAD_MIN_FRACTION * sp[1] for sp in spans)
+        self._steady_max = tuple(math.inf if sp is None else STEADY_MAX_FRACTION * sp[1] for sp in spans)
         self.reset()
 
     def reset(self) -> None:
@@ -216,6 +247,7 @@ class PoseEstimator:
         self._last_count: list[int | None] = [None] * NUM_LEGS  # stuck detector: last count, hip travel since
         self._hip_prev: list[float | None] = [None] * NUM_LEGS
         self._travel = [0.0] * NUM_LEGS
+        self._steady_hist: list[list] = [[] for _ in range(NUM_LEGS)]  # load check: the last STEADY_WINDOW strains
 
     # --- streaming ---
 
@@ -234,6 +266,8 @@ class PoseEstimator:
         toes = [_NAN3] * NUM_LEGS
         good = []
         faults = [1] * NUM_LEGS  # LegFault.NO_SAMPLE
+        loaded = [False] * NUM_LEGS
+        strains = [None] * NUM_LEGS
         if not stale:
             self._last_cycle = cycle
             sin, cos = math.sin, math.cos
@@ -276,6 +310,17 @@ class PoseEstimator:
                 valid_legs[i] = True
                 lengths[i], deflections[i], toes[i] = l, d, toe
                 good.append(toe)
+                loaded[i] = strain >= self._load_min[i]
+                strains[i] = strain
+            for i in range(NUM_LEGS):  # the load check's steadiness: this strain against STEADY_WINDOW cycles ago
+                hist = self._steady_hist[i]
+                now = strains[i]
+                old = hist[0] if len(hist) == STEADY_WINDOW else None
+                if self._steady_max[i] < math.inf:  # no span: no load check
+                    loaded[i] = loaded[i] and old is not None and abs(now - old) <= self._steady_max[i]
+                hist.append(now)
+                if len(hist) > STEADY_WINDOW:
+                    del hist[0]
 
         n_good = len(good)
         rho = plane_fit_rms_scalar(good) if n_good >= self.stance.min_toes else _NAN
@@ -310,7 +355,7 @@ class PoseEstimator:
                 self._start_stride(tri)
             self._link = [0.0, 0.0, 0.0, 0.0, 0]
             legs = TRIPOD_LEGS[tri]
-            if valid_legs[legs[0]] and valid_legs[legs[1]] and valid_legs[legs[2]]:
+            if loaded[legs[0]] and loaded[legs[1]] and loaded[legs[2]]:  # loaded implies valid
                 pose = tripod_pose_scalar(toes[legs[0]], toes[legs[1]], toes[legs[2]])
                 if pose is not None:
                     _, _, u, roll, pitch, yaw_q, height = pose
@@ -348,7 +393,7 @@ class PoseEstimator:
 
         return PoseEstimate(cycle, record.sample_time_ns, tuple(valid_legs), tuple(lengths), tuple(deflections),
                             tuple(toes), rho, rho_seed, support, self._stride, ok, roll, pitch, yaw, height, position,
-                            tuple(faults))
+                            tuple(faults), tuple(loaded))
 
     def _start_stride(self, tri: int) -> None:
         acc = self._link
@@ -417,7 +462,22 @@ class PoseEstimator:
         leg_fault[sample & ~in_range] = LegFault.OUT_OF_RANGE
         leg_fault[stuck] = LegFault.STUCK
         leg_fault[valid] = LegFault.NONE
-        return valid, strain, leg_fault
+        # the load check (module docstring): load, and the count against STEADY_WINDOW (non-stale) records before
+        fresh = np.flatnonzero(~stale)
+        before = ([[None] * (STEADY_WINDOW - len(h)) + h for h in self._steady_hist] if carry
+                  else [[None] * STEADY_WINDOW] * NUM_LEGS)
+        hist = np.array([[np.nan if c is None else c for c in h] for h in before], dtype=float).T  # (W, 6)
+        cnt = np.where(valid, strain, np.nan)
+        series = np.vstack([hist, cnt[fresh]])
+        with np.errstate(invalid="ignore"):
+            steady = (np.abs(series[STEADY_WINDOW:] - series[:-STEADY_WINDOW]) <= np.array(self._steady_max)) \
+                | np.isinf(self._steady_max)
+        loaded = np.zeros((n, NUM_LEGS), dtype=bool)
+        loaded[fresh] = steady & valid[fresh] & (strain[fresh] >= np.array(self._load_min))
+        if carry and n:
+            last = series[-STEADY_WINDOW:]
+            self._steady_hist = [[None if np.isnan(x) else float(x) for x in last[:, i]] for i in range(NUM_LEGS)]
+        return valid, strain, leg_fault, loaded
 
     def _legs_and_toes(self, cycles: np.ndarray, status, value, hip_angle_rad, last_cycle: int | None = None,
                        carry: bool = False):
@@ -439,7 +499,7 @@ class PoseEstimator:
             stale[1:] = cycles[1:] <= prev_max[:-1]
         else:
             stale[:] = cycles <= prev_max[:-1]
-        valid, strain, leg_fault = self._health(status, value, theta, stale, carry)
+        valid, strain, leg_fault, loaded = self._health(status, value, theta, stale, carry)
         z = strain / np.array(self._scale)
         length = np.empty_like(z)
         defl = np.empty_like(z)
@@ -459,7 +519,7 @@ class PoseEstimator:
         rho = plane_fit_rms_m(toes, valid, self.stance.min_toes)
         all_valid = valid.all(axis=1)
         rho_seed = np.where(all_valid, rho_seed_m2(np.where(all_valid[:, None, None], toes, 0.0)), np.nan)
-        return valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault
+        return valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault, loaded
 
     def update_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,
                      hip_angle_rad: np.ndarray) -> PoseBatch:
@@ -471,7 +531,7 @@ class PoseEstimator:
         ``estimate_batch``."""
         cycles = np.asarray(cycles, dtype=np.int64)
         n = cycles.shape[0]
-        valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault = self._legs_and_toes(
+        valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault, loaded = self._legs_and_toes(
             cycles, status, value, hip_angle_rad, self._last_cycle, carry=True)
         rows = np.arange(n)
         # the detector's memory: the last crossing at or before each row, the carried memory before the first
@@ -502,7 +562,7 @@ class PoseEstimator:
         # both tripods: only the rows that use them
         legs_of = np.array(TRIPOD_LEGS)
         rl = legs_of[tri_of_row]
-        stance = tri_rows[valid[tri_rows[:, None], rl].all(axis=1)]
+        stance = tri_rows[loaded[tri_rows[:, None], rl].all(axis=1)]
         srl = legs_of[support[stance].astype(np.int64) - int(Support.TRIPOD_A)]
         active = stride_tri[row_local]
         cand = np.flatnonzero((support == Support.DOUBLE) & all_valid & (active >= 0) & (rows > last_row[row_local]))
@@ -597,7 +657,7 @@ class PoseEstimator:
             self._last_cycle = max(int(cycles.max()), self._last_cycle if self._last_cycle is not None else -1)
         return PoseBatch(cycles, np.asarray(sample_time_ns, dtype=np.int64), valid, length, defl, toes, rho, rho_seed,
                          support, stride_out, ok_out, roll_out, pitch_out, yaw_out, height_out,
-                         pos_out, self.unlinked_strides, leg_fault)
+                         pos_out, self.unlinked_strides, leg_fault, loaded)
 
     def estimate_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,
                        hip_angle_rad: np.ndarray) -> PoseBatch:
@@ -606,7 +666,7 @@ class PoseEstimator:
         integer there, e.g. -1); ``hip_angle_rad`` (N, 6)."""
         cycles = np.asarray(cycles, dtype=np.int64)
         n = cycles.shape[0]
-        valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault = self._legs_and_toes(cycles, status, value,
+        valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault, loaded = self._legs_and_toes(cycles, status, value,
                                                                                              hip_angle_rad)
         memory = hysteresis_state(rho, self.stance.rho_low_m, self.stance.rho_high_m)
         support = support_from_state(memory, rho, tripod_down(toes, valid))
@@ -634,7 +694,7 @@ class PoseEstimator:
         # the stance tripod's pose where its three legs are valid (seed eqs. 2-5)
         legs_of = np.array(TRIPOD_LEGS)  # (2, 3)
         rows_legs = legs_of[tri_of_row]  # (T, 3)
-        stance_valid = valid[tri_rows[:, None], rows_legs].all(axis=1)
+        stance_valid = loaded[tri_rows[:, None], rows_legs].all(axis=1)
         rows = tri_rows[stance_valid]
         rl = rows_legs[stance_valid]
         pose = tripod_pose(toes[rows, rl[:, 0]], toes[rows, rl[:, 1]], toes[rows, rl[:, 2]])
@@ -730,7 +790,7 @@ class PoseEstimator:
             out_pos[ok_rows] = pos
         return PoseBatch(cycles, np.asarray(sample_time_ns, dtype=np.int64), valid, length, defl, toes, rho, rho_seed,
                          support, stride, pose_ok, out_roll, out_pitch, out_yaw, out_height, out_pos, unlinked,
-                         leg_fault)
+                         leg_fault, loaded)
 
 
 def stack_estimates(estimates: Sequence[PoseEstimate]) -> dict[str, np.ndarray]:
@@ -741,7 +801,7 @@ def stack_estimates(estimates: Sequence[PoseEstimate]) -> dict[str, np.ndarray]:
     for name, col in zip(fields, cols):
         if name == "support":
             out[name] = np.array([int(s) for s in col], dtype=np.int8)
-        elif name in ("leg_valid", "valid"):
+        elif name in ("leg_valid", "valid", "leg_loaded"):
             out[name] = np.array(col, dtype=bool)
         elif name == "leg_fault":
             out[name] = np.array(col, dtype=np.int8)

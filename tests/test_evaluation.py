@@ -16,7 +16,8 @@ from host.estimator import LegFault, PoseEstimator, records_to_arrays
 from host.sysid import BenchData, identify
 from legnet.analysis.estimation import (adc_conversion, calibrate_stance, record_walk_with_truth,
                                         stance_calibration_config)
-from legnet.analysis.evaluation import TARGETS, evaluate_run, scenarios, stance_scores, truth_classes
+from legnet.analysis.evaluation import (TARGETS, evaluate, evaluate_run, scenarios, score, stance_scores, targets_for,
+                                        toe_radius_of, truth_classes)
 from legnet.clocks import VirtualClock
 from legnet.config import from_dict
 from legnet.network import run_virtual_network
@@ -42,8 +43,13 @@ def calibration(cfg):
 
 
 @pytest.fixture(scope="module")
-def right(cfg, calibration):
-    return evaluate_run(cfg, calibration, SECONDS)[0]
+def right_run(cfg, calibration):
+    return evaluate_run(cfg, calibration, SECONDS)
+
+
+@pytest.fixture(scope="module")
+def right(right_run):
+    return right_run[0]
 
 
 def _numeric_targets_met(figures) -> dict:
@@ -159,3 +165,105 @@ def test_evaluate_bad_arguments_are_one_line_errors(args, words):
     out = subprocess.run(LEGNET + ["evaluate", "--robot", "mujoco"] + args, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and words in out.stderr
     assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def _misses(figures, scenario="walk 0.2 m/s") -> set:
+    return {k for k, (op, bound) in targets_for(scenario).items()
+            if not (figures[k] >= bound if op == ">=" else figures[k] <= bound)}
+
+
+def test_a_constant_predictor_fails_the_pose_targets_that_the_estimator_meets(cfg, right_run):
+    figures, _, est, truth = right_run
+    assert figures["roll_skill"] >= 0.8 and figures["pitch_skill"] >= 0.8 and figures["height_skill"] >= 0.8, figures
+    v = est["valid"]
+    r = toe_radius_of(cfg)
+    h_true = truth["body_position_m"][:, 2]
+    const = dict(est, roll_rad=np.full(len(v), truth["rpy_rad"][v, 0].mean()),
+                 pitch_rad=np.full(len(v), truth["rpy_rad"][v, 1].mean()),
+                 height_m=np.full(len(v), h_true[v].mean() - r))  # the truth's own mean over the scored cycles
+    c = score(const, truth, r)
+    assert abs(c["roll_skill"]) < 1e-9 and abs(c["pitch_skill"]) < 1e-9 and abs(c["height_skill"]) < 1e-9
+    assert {"roll_skill", "pitch_skill", "height_skill"} <= _misses(c)
+    assert "roll_skill" not in _misses(figures) and "height_skill" not in _misses(figures)
+
+
+def test_one_miscalibrated_leg_fails_the_worst_leg_target(cfg, calibration, right):
+    legs = list(calibration.legs)
+    legs[2] = legs[2]._replace(adc=legs[2].adc._replace(gain_q12=round(legs[2].adc.gain_q12 * 1.15)))
+    figures = evaluate_run(cfg, calibration._replace(legs=tuple(legs)), SECONDS)[0]
+    per = figures["delta_nrmse_pct_per_leg"]
+    assert int(np.nanargmax(per)) == 2 and figures["delta_nrmse_pct_worst_leg"] == per[2]
+    assert "delta_nrmse_pct_worst_leg" in _misses(figures) and "delta_nrmse_pct_worst_leg" not in _misses(right)
+    assert figures["delta_nrmse_pct"] < figures["delta_nrmse_pct_worst_leg"]  # the mean of six hides it
+
+
+def test_per_slave_settings_survive_the_evaluation_rebuild(calibration):
+    """A gauge stuck at 600 ue on leg 2 and calibrated = false on unit 0, from a configuration's [slaves.unit.N]
+    tables: only those legs are affected, in every run evaluate builds from the base."""
+    base = from_dict({**BASE, "slaves": {"unit": {"2": {"source": {"kind": "constant", "value_ue": 600}},
+                                                  "0": {"calibrated": False}}}})
+    assert [s.calibrated for s in base.slaves] == [False] + [True] * 5
+    rebuilt = from_dict({"link": {"ber": 0.0}, "run": {"seed": 9}}, base)
+    assert rebuilt.slaves == base.slaves
+    report, _ = evaluate(base, speeds=(0.2,), runs=1, seconds=3.0, calibration=calibration, jog=False)
+    for r in report["runs"]:
+        assert math.isnan(r["l_nrmse_pct_per_leg"][0])  # unit 0 reports NOT_CALIBRATED: leg 0 never valid
+        assert all(math.isfinite(r["l_nrmse_pct_per_leg"][i]) for i in (1, 3, 4, 5))
+        flags = r["host_flags_cycles_per_leg"]
+        assert flags["stuck"][2] + flags["out_of_range"][2] > 0
+        assert [flags["stuck"][i] + flags["out_of_range"][i] for i in (0, 1, 3, 4, 5)] == [0] * 5
+        assert not all(report["met"][r["scenario"]].values())
+
+
+def test_ctrl_c_prints_the_finished_runs_and_exits_130(tmp_path):
+    """SIGINT to `legnet evaluate` once a run has finished (its progress line on a pty): the partial report on
+    stdout (one JSON object with the finished runs), exit status 130."""
+    import os
+    import pty
+    import select
+    import signal
+
+    master, slave = pty.openpty()
+    env = dict(os.environ, LEGNET_CACHE_DIR=str(tmp_path), COLUMNS="200")
+    p = subprocess.Popen(LEGNET + ["evaluate", "--robot", "mujoco", "--runs", "2", "--duration", "2", "--config",
+                                   str(_write_toml(tmp_path))], stdout=subprocess.PIPE, stderr=slave, env=env)
+    os.close(slave)
+    seen = b""
+    try:
+        while b"run 0 done" not in seen:
+            r, _, _ = select.select([master], [], [], 300)
+            assert r, "no progress line"
+            seen += os.read(master, 4096)
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        os.close(master)
+    assert p.returncode == 130
+    text = out.decode()
+    assert "walk 0.2 m/s" in text and "interrupted" in text
+
+
+def test_ctrl_c_with_json_prints_the_partial_object(tmp_path):
+    import os
+    import signal
+    import time
+
+    env = dict(os.environ, LEGNET_CACHE_DIR=str(tmp_path))
+    p = subprocess.Popen(LEGNET + ["evaluate", "--robot", "mujoco", "--runs", "50", "--duration", "1", "--json",
+                                   "--config", str(_write_toml(tmp_path))],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    time.sleep(3.0)  # not a timed assertion: whatever had finished by then is what must come out
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    report = json.loads(out)
+    assert report["interrupted"] is True and isinstance(report["runs"], list)
+    assert all("roll_skill" in r for r in report["runs"])
+
+
+def _write_toml(tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text('[physics]\nwarmup_s = 1.0\n')
+    return path

@@ -267,3 +267,18 @@ def _write_toml(tmp_path):
     path = tmp_path / "short.toml"
     path.write_text('[physics]\nwarmup_s = 1.0\n')
     return path
+
+
+def test_the_camera_truth_is_the_truth_at_125_hz_with_its_marker_noise(cfg, right_run):
+    from legnet.analysis.camera import camera_view
+
+    figures, _, est, truth = right_run
+    r = toe_radius_of(cfg)
+    rows, cam = camera_view(est, truth, cfg.robot.hip_positions_m, noise_m=0.0, seed=1)
+    assert abs(len(cam["t_s"]) / len(truth["t_s"]) - 125 / 300) < 0.01
+    exact = score(rows, cam, r)  # no noise: only the frame-to-cycle join is left (<= 1.7 ms apart)
+    assert exact["l_nrmse_pct"] < 2 * figures["l_nrmse_pct"] + 0.1
+    assert abs(exact["roll_rms_deg"] - figures["roll_rms_deg"]) < 0.05
+    noisy = score(*camera_view(est, truth, cfg.robot.hip_positions_m, noise_m=1e-3, seed=1), r)
+    assert noisy["l_nrmse_pct"] > 3 * figures["l_nrmse_pct"] and noisy["delta_nrmse_pct"] > 2 * figures["delta_nrmse_pct"]
+    assert noisy["roll_rms_deg"] > figures["roll_rms_deg"] + 0.1  # 1 mm markers 0.2-0.4 m apart: tenths of a degree

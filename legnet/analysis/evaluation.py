@@ -314,10 +314,17 @@ def all_met(report: dict) -> bool:
 
 def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float = 20.0, ber: float = 1e-4,
              calibration: Calibration | None = None, seed: int = 0, jog: bool | None = None,
-             on_network=None, on_run=None, results: list | None = None) -> tuple[dict, dict]:
+             on_network=None, on_run=None, results: list | None = None, truth: str = "perfect",
+             camera_noise_m: float = 1e-3) -> tuple[dict, dict]:
     """Every scenario, ``runs`` seeds each, through the whole chain (module docstring). Returns (report, traces).
     ``on_run(figures)`` is called after each run (the CLI's progress); ``results``, if given, is the list the finished
-    runs are appended to as they finish (the CLI reports them when interrupted)."""
+    runs are appended to as they finish (the CLI reports them when interrupted). ``truth="camera"`` also scores each
+    run against a 125 Hz camera's view of the truth (legnet/analysis/camera.py) with ``camera_noise_m`` of marker
+    noise, in its ``camera`` figures; the targets hold on the perfect truth."""
+    if truth not in ("perfect", "camera"):
+        raise ValueError(f"truth {truth!r}: must be 'perfect' or 'camera'")
+    if not (camera_noise_m >= 0 and math.isfinite(camera_noise_m)):
+        raise ValueError(f"camera noise {camera_noise_m!r} m: must be a finite number >= 0")
     if runs < 1:
         raise ValueError(f"runs = {runs!r}: need at least one run per scenario")
     if not (seconds > 0 and math.isfinite(seconds)):
@@ -332,14 +339,22 @@ def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float =
         for i in range(runs):
             run_seed = seed + 100 * i + 10 * k + 1  # never the calibration walk's seed + 1000
             cfg = from_dict({"link": {"ber": ber}, "run": {"seed": run_seed, "clock": "virtual"}}, cfg0)
-            figures, tr, _, _ = evaluate_run(cfg, calibration, seconds, on_network)
+            figures, tr, est, true = evaluate_run(cfg, calibration, seconds, on_network)
+            if truth == "camera":
+                from legnet.analysis.camera import camera_view
+
+                rows, cam = camera_view(est, true, cfg.robot.hip_positions_m, noise_m=camera_noise_m, seed=run_seed)
+                figures["camera"] = score(rows, cam, toe_radius_of(cfg))
             figures.update(scenario=name, run=i, seed=run_seed, cycle_time_s=cfg.robot.cycle_time_s,
                            ber=ber)
             results.append(figures)
             traces.setdefault(name, tr)
             if on_run is not None:
                 on_run(figures)
-    return summarise(config, results, seconds, ber, cal_source), traces
+    report = summarise(config, results, seconds, ber, cal_source, truth)
+    if truth == "camera":
+        report["camera_noise_m"] = camera_noise_m
+    return report, traces
 
 
 def render_evaluation(report: dict) -> str:
@@ -367,6 +382,28 @@ def render_evaluation(report: dict) -> str:
             w = report["worst"][name][k]
             lines.append(f"  [{'met' if report['met'][name][k] else 'NOT MET'}] {name}: {k} worst run {w:.3f} "
                          f"(target {op} {bound:g})")
+    if any("camera" in r for r in report["runs"]):
+        from legnet.analysis.camera import SEED_TABLE2
+
+        lines.append("")
+        lines.append("Table 2: NRMSE % of d_max, l / delta, mean of the legs (worst leg): perfect truth | 125 Hz camera "
+                     f"({1e3 * report.get('camera_noise_m', 1e-3):g} mm markers) | seed Table 2 (one leg, five runs)")
+        seen: dict = {}
+        for r in report["runs"]:
+            c = r["camera"]
+            seed = SEED_TABLE2.get(r["scenario"], [])
+            j = seen[r["scenario"]] = seen.get(r["scenario"], -1) + 1
+            ref = f"Exp #{j + 1}: {seed[j][0]:.2f} / {seed[j][1]:.2f}" if j < len(seed) else "-"
+            lines.append(f"  {r['scenario']:<15} {r['run']:>3}  {r['l_nrmse_pct']:5.2f} ({r['l_nrmse_pct_worst_leg']:5.2f}) / "
+                         f"{r['delta_nrmse_pct']:5.2f} ({r['delta_nrmse_pct_worst_leg']:5.2f}) | "
+                         f"{c['l_nrmse_pct']:5.2f} ({c['l_nrmse_pct_worst_leg']:5.2f}) / {c['delta_nrmse_pct']:5.2f} "
+                         f"({c['delta_nrmse_pct_worst_leg']:5.2f}) | {ref}")
+        lines.append("Pose RMS over the valid cycles, roll / pitch deg, height mm: perfect truth | camera")
+        for r in report["runs"]:
+            c = r["camera"]
+            lines.append(f"  {r['scenario']:<15} {r['run']:>3}  {r['roll_rms_deg']:.3f} / {r['pitch_rms_deg']:.3f} / "
+                         f"{r['height_rms_mm']:.2f} | {c['roll_rms_deg']:.3f} / {c['pitch_rms_deg']:.3f} / "
+                         f"{c['height_rms_mm']:.2f}")
     if report.get("interrupted"):
         lines.append("  (interrupted: only the runs above had finished)")
     return "\n".join(lines)

@@ -117,6 +117,8 @@ def cmd_evaluate(args) -> int:
         raise ConfigError(f"--runs {args.runs}: need at least one run per speed")
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration {args.duration:g}: need a positive number of link seconds per run")
+    if not (math.isfinite(args.camera_noise_mm) and 0 <= args.camera_noise_mm <= 100):
+        raise ConfigError(f"--camera-noise-mm {args.camera_noise_mm:g}: must be in 0..100 mm")
     if args.recording:
         return _evaluate_recording(args)
     cfg = config_from_args(args)
@@ -146,11 +148,11 @@ def cmd_evaluate(args) -> int:
         with progress(total, "evaluate", interactive(args.json)) as advance:
             report, traces = evaluate(cfg, speeds, args.runs, args.duration, ber, cal, cfg.run.seed, jog=jog,
                                       on_run=lambda f: advance(1, f"evaluate: {f['scenario']} run {f['run']} done"),
-                                      results=finished)
+                                      results=finished, truth=args.truth, camera_noise_m=args.camera_noise_mm / 1e3)
     except KeyboardInterrupt:
         # Ctrl-C: what had finished is reported (the partial object with --json) and the exit status is 130
         report = summarise(cfg, finished, args.duration, ber, "calibration file" if cal else "virtual benchtop",
-                           interrupted=True)
+                           args.truth, interrupted=True)
         _print_report(args, report, render_evaluation)
         return 130
     with out:
@@ -230,6 +232,10 @@ def register(sub) -> None:
     ev.add_argument("--plot", metavar="FILE.png", help="seed Figs. 5 and 7: estimated over true traces")
     ev.add_argument("--robot", choices=("kinematic", "mujoco"),
                     help="the truth: the kinematic robot (default) or the MuJoCo world, which adds a jog ([robot] model)")
+    ev.add_argument("--truth", choices=("perfect", "camera"), default="perfect",
+                    help="camera: also score against a 125 Hz camera's view of the truth (seed 4.2), beside the perfect one")
+    ev.add_argument("--camera-noise-mm", type=float, default=1.0, metavar="MM",
+                    help="the camera's marker noise per axis (default 1 mm; the seed's body tracker: 5)")
     ev.add_argument("--recording", metavar="FILE.mcap",
                     help="score a recording's estimate and truth channels instead of running (legnet run --record)")
     ev.set_defaults(func=cmd_evaluate, clock=None, status_interval=None)

@@ -2,8 +2,8 @@
 
 Runs (``evaluate``)
 -------------------
-Scenarios: the seed's Table 2 walks at 0.2 and 0.45 m/s (``--speeds``), and on the MuJoCo robot a jog with an aerial
-phase (firmware_sim/physics/gaits.py). Each scenario runs ``runs`` times with different seeds through the whole chain
+Scenarios: the seed's Table 2 walks at 0.2 and 0.45 m/s (``--speeds``), the configured robot's own gait, and on the
+MuJoCo robot a jog and a run with aerial phases (firmware_sim/physics/gaits.py). Each scenario runs ``runs`` times with different seeds through the whole chain
 (world -> slaves -> radio with bit errors -> master -> the streaming estimator, record by record as on the robot). The
 calibration is the one a user would have: from the virtual benchtop of the configured robot and stance thresholds from
 a labelled walk on another gait and seed (estimation.stance_calibration_config), or a calibration file.
@@ -29,8 +29,16 @@ What is scored (``score``: plain arrays in, so a recording is re-scored without 
   measure over the double/tripod cycles only.
 - Host flags: cycles per leg flagged out of range or stuck (host/estimator.py ``LegFault``).
 
-Targets (the issue's, for the 0.2 m/s walk only; the other scenarios are reported with their figures): l <= 1.1 %,
-delta <= 5 %, roll and pitch RMS <= 0.5 deg and height RMS <= 3 mm over every valid cycle, stance >= 97 % over all cycles.
+- Skill against a constant: ``roll_skill`` etc. = 1 - RMS(estimate - truth) / RMS(truth - mean(truth)) over the same
+  valid cycles (the constant mean(truth) scores 0); the worst leg's NRMSE (``l_nrmse_pct_worst_leg``,
+  ``delta_nrmse_pct_worst_leg``); ``valid_but_wrong_pct``: the share of valid cycles with a roll or pitch error over
+  1 deg or a height error over 6 mm (VALID_BUT_WRONG).
+
+Scenarios and targets (``targets_for``, docs/estimation.md): every walk (the ``--speeds`` walks and the configured
+robot's own gait, "default walk") is held to skill >= 0.8 for roll, pitch and height, worst-leg l <= 1.1 % and
+delta <= 5 %, stance >= 97 % over all cycles and valid-but-wrong <= 1 %; the 0.2 m/s walk also to the RMS targets of
+TARGETS over every valid cycle; the jog and the run (MuJoCo) to valid-but-wrong <= 1 %. Each target holds on the worst
+run of its scenario.
 """
 from __future__ import annotations
 

@@ -1,9 +1,23 @@
-"""`legnet slaves`: emulated slave units behind one link, as a bench board presents them."""
+"""`legnet slaves`: emulated slave units behind one link, as a bench board presents them.
+
+The board's virtual robot keeps the master's time (``NetworkPhase``): the strain a slave latches at cycle k is the
+robot's at the instant it has in `legnet run` (cycle k's sampling instant after the master's cycle 0), whenever the
+board and the master were started. The board learns the cycle count from the sync frames: each carries SEQ = k mod 64
+(SPEC 4.3), and a master's stream begins at its lead-in (SEQ -2, -1 mod 64; SPEC 8.1) or at cycle 0 (SEQ 0), so a
+board that hears a stream begin knows k exactly and counts on from there (the cycles between two syncs from their
+spacing, checked against SEQ). A board that joins a stream already running (the master started first) knows k only
+modulo 64 cycles (213 ms at 300 Hz): it takes the smallest k with that SEQ and says so; the pose is then out of phase
+with the hips by a whole number of 64-cycle blocks. A silence of more than ``RESTART_GAP_S`` ends a stream.
+"""
 from __future__ import annotations
 
 import asyncio
 
 from firmware_sim.slave import SlaveFaults, SlaveFirmware
+from protocol.errors import ProtocolError
+from protocol.frames import SEQ_MODULUS, decode_sync
+from protocol.identity import LOCK_SYNCS
+from protocol.params import ProtocolParams
 from legnet.clocks import RealtimeClock
 from legnet.config import Config
 from legnet.links import open_link
@@ -12,20 +26,79 @@ from legnet.roles.common import install_stop, link_watch, require_came_up, sleep
 from legnet.slaves import make_slaves
 
 
+RESTART_GAP_S = 1.0
+
+
+class NetworkPhase:
+    """The master's cycle count and its cycle 0 in this board's link time, from the sync frames (module docstring).
+    ``sync(seq, t_end_ns)`` returns the link time of the master's cycle 0 when it is (re)anchored, else None."""
+
+    def __init__(self, params: ProtocolParams, log=None) -> None:
+        self.params, self.log = params, log
+        self.period_ns = float(params.period)
+        self.sync_airtime_ns = params.airtime_ns(params.sync_chars)
+        self.cycle: int | None = None
+        self.t_last: int | None = None
+        self.joined_running = False
+
+    def sync(self, seq: int, t_end_ns: int) -> int | None:
+        anchor = False
+        if self.t_last is None or t_end_ns - self.t_last > RESTART_GAP_S * 1e9:
+            lead_in = seq >= SEQ_MODULUS - (LOCK_SYNCS - 1)  # SEQ of cycles 1 - LOCK_SYNCS .. -1
+            self.cycle = seq - SEQ_MODULUS if lead_in else seq
+            self.joined_running = not (lead_in or seq == 0)
+            if self.joined_running and self.log is not None:
+                self.log(f"joined a running network at SEQ {seq}: its cycle count, and so the virtual robot's gait "
+                         "phase, is known only modulo 64 cycles (start the slaves before the master)")
+            anchor = True
+        else:
+            k = self.cycle + max(1, round((t_end_ns - self.t_last) / self.period_ns))
+            if (k - seq) % SEQ_MODULUS:  # a SEQ out of step (a lost or foreign sync): the nearest k with this SEQ
+                k += (seq - k + SEQ_MODULUS // 2) % SEQ_MODULUS - SEQ_MODULUS // 2
+            self.cycle = k
+        self.t_last = t_end_ns
+        if not anchor:
+            return None
+        # cycle k's sync ends sync_airtime after its deadline, cycle 0's deadline + cycle_start_ns(k) (master.py)
+        return t_end_ns - self.sync_airtime_ns - self.params.cycle_start_ns(self.cycle)
+
+
 class SlaveBoard:
     """Emulated slaves behind one link, as a radio module's UART presents them: every received chunk goes to every
     slave model with its arrival time; what they answer is written at its slot time (paced by the link)."""
 
-    def __init__(self, link: TransportLink, slaves: list[SlaveFirmware]):
+    def __init__(self, link: TransportLink, slaves: list[SlaveFirmware], params: ProtocolParams | None = None,
+                 log=None):
         self.link = link
         self.slaves = slaves
         self.frames_in = 0
+        self.params = params
+        self.phase = NetworkPhase(params, log) if params is not None else None
+        self.anchors = 0
+
+    def _on_frame(self, data: bytes, t_end_ns: int) -> None:
+        """A sync frame of our network moves the slaves' robot time to the master's (module docstring)."""
+        p = self.params
+        if len(data) != p.sync_chars:
+            return
+        try:
+            seq = decode_sync(data, p.preamble_chars, p.network_id).seq
+        except ProtocolError:
+            return
+        epoch = self.phase.sync(seq, t_end_ns)
+        if epoch is not None:
+            self.anchors += 1
+            for fw in self.slaves:
+                if hasattr(fw.strain, "epoch_ns"):  # a robot-driven source (legnet/slaves.py); others keep their time
+                    fw.strain.epoch_ns = epoch
 
     async def run(self, stop: asyncio.Event) -> None:
         link = self.link
         async for frames in arrivals(link, stop):
             for frame in frames:
                 self.frames_in += 1
+                if self.phase is not None:
+                    self._on_frame(frame.data, frame.t_end_ns)
                 for fw in self.slaves:
                     for tx in fw.receive(frame.data, frame.t_end_ns):
                         link.send(tx.data, tx.t_start_ns, sender=fw.address)
@@ -39,7 +112,7 @@ def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, du
     async def main():
         link = open_link(url, config.protocol, clock, node=ids[0])
         slaves = make_slaves(config, ids, faults, clock.now_ns())
-        board = SlaveBoard(link, slaves)
+        board = SlaveBoard(link, slaves, config.protocol, log)
         stop = asyncio.Event()
         install_stop(stop)
         await link.start()
@@ -59,6 +132,8 @@ def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, du
         return {
             "ids": ids,
             "frames_in": board.frames_in,
+            "phase": {"streams": board.anchors, "last_cycle": board.phase.cycle,
+                      "joined_running": board.phase.joined_running},
             "replies": {str(fw.address): fw.counters["replies"] for fw in slaves},
             "syncs": {str(fw.address): fw.counters["syncs"] for fw in slaves},
             "rx_errors": {str(fw.address): fw.counters["rx_errors"] for fw in slaves},

@@ -157,10 +157,13 @@ def test_a_recording_carries_truth_and_estimates_and_is_rescored_without_rerunni
     assert out.returncode == 0, out.stderr
     figures = json.loads(out.stdout)
     assert figures["cycles"] == 900 and 0 < figures["l_nrmse_pct"] < 2 and figures["valid_cycles"] > 0
+    assert figures["host_flags_cycles_per_leg"] == {"out_of_range": [0] * 6, "stuck": [0] * 6}  # the host's flags too
+    assert "roll_skill" in figures and "valid_but_wrong_pct" in figures
 
 
 @pytest.mark.parametrize("args, words", [(["--runs", "0"], "--runs 0"), (["--duration", "0"], "--duration 0"),
-                                         (["--recording", "/nonexistent.mcap"], "not found")])
+                                         (["--recording", "/nonexistent.mcap"], "not found"),
+                                         (["--camera-noise-mm", "-1"], "--camera-noise-mm -1")])
 def test_evaluate_bad_arguments_are_one_line_errors(args, words):
     out = subprocess.run(LEGNET + ["evaluate", "--robot", "mujoco"] + args, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and words in out.stderr

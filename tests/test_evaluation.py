@@ -16,8 +16,8 @@ from host.estimator import LegFault, PoseEstimator, records_to_arrays
 from host.sysid import BenchData, identify
 from legnet.analysis.estimation import (adc_conversion, calibrate_stance, record_walk_with_truth,
                                         stance_calibration_config)
-from legnet.analysis.evaluation import (TARGETS, evaluate, evaluate_run, scenarios, score, stance_scores, targets_for,
-                                        toe_radius_of, truth_classes)
+from legnet.analysis.evaluation import (TARGETS, debounce_contact, evaluate, evaluate_run, scenarios, score,
+                                        stance_scores, targets_for, toe_radius_of, truth_classes)
 from legnet.clocks import VirtualClock
 from legnet.config import from_dict
 from legnet.network import run_virtual_network
@@ -88,6 +88,14 @@ def test_stance_scoring_rules():
     s = stance_scores(np.array([1, 2, 2, 2, 1]), c)  # double, A, A with A down, A without LF, double in flight
     assert s["stance_accuracy_pct"] == pytest.approx(60.0)
     assert s["stance_confusion"]["transition"]["tripod_a"] == 2 and s["stance_confusion"]["aerial"]["double"] == 1
+    # a toe's one-cycle flicker is what the debounced truth removes, nothing longer; the target stays on the raw one
+    flicker = np.array([[1] * 6, [1, 1, 1, 1, 1, 0], [1] * 6, [1] * 6, [1, 0, 1, 0, 1, 0]], dtype=bool)
+    assert debounce_contact(flicker).tolist() == [[True] * 6] * 4 + flicker[4:].tolist()
+    s = stance_scores(np.array([1, 2, 1, 1, 2]), flicker)  # tripod A claimed in the flicker: right raw, wrong debounced
+    assert s["stance_accuracy_pct"] == 100.0 and s["stance_accuracy_debounced_pct"] == pytest.approx(80.0)
+    assert s["truth_debounce_changed_pct"] == pytest.approx(20.0) and s["stance_accuracy_unchanged_cycles_pct"] == 100.0
+    chatter = np.array([[1], [0], [1], [0], [0]], dtype=bool).repeat(6, 1)  # a run of flickers: each one goes
+    assert debounce_contact(chatter)[:, 0].tolist() == [True, True, False, False, False]
 
 
 def test_a_dead_slave_and_a_missing_slave_leave_their_leg_nan_and_poses_from_the_other_tripod(cfg, calibration):

@@ -121,26 +121,51 @@ def truth_classes(contact: np.ndarray) -> np.ndarray:
     return out
 
 
+def debounce_contact(contact: np.ndarray) -> np.ndarray:
+    """Contact flags (N, 6) with every single-cycle flicker removed: a toe whose state differs for one cycle from the
+    equal raw states of the cycles either side takes theirs (the soft contact's chatter at a touch, 3.3 ms at 300 Hz;
+    nothing a leg does lasts one cycle)."""
+    c = np.asarray(contact, dtype=bool).copy()
+    if len(c) >= 3:
+        flick = (c[1:-1] != c[:-2]) & (c[:-2] == c[2:])
+        c[1:-1][flick] = c[:-2][flick]
+    return c
+
+
+def _correct(sup: np.ndarray, c: np.ndarray) -> np.ndarray:
+    cls = truth_classes(c)
+    a_down, b_down = c[:, TRIPOD_A_LEGS].all(1), c[:, TRIPOD_B_LEGS].all(1)
+    claim_a, claim_b = sup == Support.TRIPOD_A, sup == Support.TRIPOD_B
+    no_claim = (sup == Support.NONE) | (sup == Support.DOUBLE)
+    return np.select(
+        [cls == 0, cls == 1, cls == 2, cls == 3, cls == 4],
+        [sup == Support.DOUBLE, claim_a, claim_b, no_claim | (claim_a & a_down) | (claim_b & b_down),
+         sup == Support.NONE])
+
+
 def stance_scores(support: np.ndarray, contact: np.ndarray) -> dict:
-    """Confusion matrix (truth class x detected state) and the all-cycle accuracy of the module docstring."""
+    """Confusion matrix (truth class x detected state) and the all-cycle accuracy of the module docstring; beside
+    them, for the record, the accuracy against debounced truth (``debounce_contact``) and, to show what that
+    smoothing does, the raw accuracy over the cycles whose truth class it leaves unchanged. The target is held on
+    the raw accuracy."""
     sup = np.asarray(support, dtype=np.int64)
     c = np.asarray(contact, dtype=bool)
     cls = truth_classes(c)
     matrix = np.zeros((len(TRUTH_CLASSES), len(DETECTED)), dtype=np.int64)
     np.add.at(matrix, (cls, sup), 1)
-    a_down, b_down = c[:, TRIPOD_A_LEGS].all(1), c[:, TRIPOD_B_LEGS].all(1)
-    claim_a, claim_b = sup == Support.TRIPOD_A, sup == Support.TRIPOD_B
-    no_claim = (sup == Support.NONE) | (sup == Support.DOUBLE)
-    correct = np.select(
-        [cls == 0, cls == 1, cls == 2, cls == 3, cls == 4],
-        [sup == Support.DOUBLE, claim_a, claim_b, no_claim | (claim_a & a_down) | (claim_b & b_down),
-         sup == Support.NONE])
+    correct = _correct(sup, c)
+    smooth = debounce_contact(c)
+    correct_smooth = _correct(sup, smooth)
+    same = truth_classes(smooth) == cls
     labelled = cls <= 2
     label_of = np.array([Support.DOUBLE, Support.TRIPOD_A, Support.TRIPOD_B])
     return {
         "stance_accuracy_pct": float(100 * correct.mean()) if correct.size else float("nan"),
         "stance_accuracy_labelled_pct": float(100 * np.mean(sup[labelled] == label_of[cls[labelled]]))
         if labelled.any() else float("nan"),
+        "stance_accuracy_debounced_pct": float(100 * correct_smooth.mean()) if correct.size else float("nan"),
+        "stance_accuracy_unchanged_cycles_pct": float(100 * correct[same].mean()) if same.any() else float("nan"),
+        "truth_debounce_changed_pct": float(100 * np.mean(~same)) if correct.size else float("nan"),
         "stance_confusion": {TRUTH_CLASSES[i]: {DETECTED[j]: int(matrix[i, j]) for j in range(len(DETECTED))}
                              for i in range(len(TRUTH_CLASSES))},
         "truth_class_pct": {TRUTH_CLASSES[i]: float(100 * np.mean(cls == i)) for i in range(len(TRUTH_CLASSES))},

@@ -32,7 +32,8 @@ def section_targets(runs: int, seconds: float) -> None:
     wall = time.perf_counter() - t
     print(f"== evaluate --robot mujoco: {runs} runs x {seconds:g} s per scenario, BER {report['ber']}, "
           f"{wall:.0f} s wall\n   calibration: {report['calibration']}")
-    keys = ("walked_speed_mps", "l_nrmse_pct", "delta_nrmse_pct", "roll_rms_deg", "pitch_rms_deg", "height_rms_mm",
+    keys = ("walked_speed_mps", "l_nrmse_pct", "delta_nrmse_pct", "delta_nrmse_pct_worst_leg", "roll_rms_deg",
+            "pitch_rms_deg", "height_rms_mm", "roll_skill", "pitch_skill", "height_skill", "valid_but_wrong_pct",
             "stance_accuracy_pct", "valid_pose_pct", "yaw_drift_deg_per_m")
     print("   scenario        " + " ".join(f"{k[:12]:>12}" for k in keys) + "   (medians)")
     for name, med in report["median_by_scenario"].items():
@@ -48,11 +49,10 @@ def section_targets(runs: int, seconds: float) -> None:
         print(f"   {name} run 0 stance confusion (truth: detected counts): {json.dumps(r['stance_confusion'])}")
         print(f"   {name} run 0 truth classes %: { {k: round(v, 1) for k, v in r['truth_class_pct'].items()} }")
         print(f"   {name} run 0 host flags (cycles per leg): {r['host_flags_cycles_per_leg']}")
-    for k, target in report["targets"].items():
-        if k in report["worst"]:
-            cmp = ">=" if k == "stance_accuracy_pct" else "<="
-            print(f"   [{'met' if report['met'][k] else 'NOT MET'}] {k} at {report['target_scenario']}: worst "
-                  f"{report['worst'][k]:.3f} (target {cmp} {target})")
+    for name, targets in report["targets"].items():
+        for k, (cmp, target) in targets.items():
+            print(f"   [{'met' if report['met'][name][k] else 'NOT MET'}] {k} at {name}: worst "
+                  f"{report['worst'][name][k]:.3f} (target {cmp} {target})")
     meds = report["median_by_scenario"]
     names = list(meds)
     for k in ("l_nrmse_pct", "delta_nrmse_pct"):

@@ -90,7 +90,8 @@ PINS = {
 }
 
 # `legnet run --clock virtual --duration 2 --json --quiet` (the default run: live pose on the virtual calibration)
-CLI_PIN = {"digest": "5909973201e93ba9acc986dbf0c4026a1b6eb7dd6bfccb0a5a898a6e5fcbdfcc", "estimates": 600, "valid": 450, "last_valid": {"cycle": 599, "roll_deg": -0.504419817, "pitch_deg": -0.527257959, "yaw_deg": -0.370491586, "height_mm": 162.182993373, "position_m": [0.660738309, 0.002833108, 0.162182993]}}
+# re-pinned when the pose became valid only with its stance legs loaded and steady (host/estimator.py load check)
+CLI_PIN = {"digest": "5909973201e93ba9acc986dbf0c4026a1b6eb7dd6bfccb0a5a898a6e5fcbdfcc", "estimates": 600, "valid": 250, "last_valid": {"cycle": 596, "roll_deg": -0.458345185, "pitch_deg": -0.7042614, "yaw_deg": -0.449066297, "height_mm": 161.978042586, "position_m": [0.654146936, 0.002905676, 0.161978043]}}
 
 
 @pytest.mark.parametrize("name", list(SCENARIOS))

@@ -8,6 +8,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from legnet.roles.slave_board import NetworkPhase
 from protocol.params import ProtocolParams
@@ -51,21 +52,38 @@ def _pose_stats(path):
             "double_pct": 100 * sum(m["support"] == "double" for m in poses) / len(poses)}
 
 
-def test_slaves_and_master_started_seconds_apart_over_tcp_give_the_pose_of_a_virtual_run(tmp_path):
+@pytest.mark.parametrize("first", ["slaves", "master"])
+def test_slaves_and_master_started_seconds_apart_over_tcp_give_the_pose_of_a_virtual_run(tmp_path, first):
+    """Either process first, the other a few seconds later (the scenario, not a timed assertion); the listening side
+    is the one started first. A master waits for its link to come up before its cycle 0."""
     port = _free_port()
-    board = subprocess.Popen(LEGNET + ["slaves", "--link", f"tcp-listen://127.0.0.1:{port}", "--duration", "0",
-                                       "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    bench = tmp_path / "bench.mcap"
+    listen, connect = f"tcp-listen://127.0.0.1:{port}", f"tcp://127.0.0.1:{port}"
+    board_cmd = LEGNET + ["slaves", "--link", listen if first == "slaves" else connect, "--duration", "0", "--json"]
+    master_cmd = LEGNET + ["master", "--link", connect if first == "slaves" else listen, "--duration", "5", "--record",
+                           str(bench), "--json", "--quiet"]
+    procs = {}
     try:
-        time.sleep(3.0)  # the scenario, not a timed assertion: a user starts the master a few seconds later
-        bench = tmp_path / "bench.mcap"
-        m = subprocess.run(LEGNET + ["master", "--link", f"tcp://127.0.0.1:{port}", "--duration", "5", "--record",
-                                     str(bench), "--json", "--quiet"], capture_output=True, text=True, timeout=120)
-        assert m.returncode == 0, m.stderr
+        for role in (first, "master" if first == "slaves" else "slaves"):
+            procs[role] = subprocess.Popen(board_cmd if role == "slaves" else master_cmd, stdout=subprocess.PIPE,
+                                           stderr=subprocess.PIPE, text=True)
+            if role == first:
+                time.sleep(3.0)
+        m_out, m_err = procs["master"].communicate(timeout=120)
+        assert procs["master"].returncode == 0, m_err
     finally:
-        board.send_signal(2)
-        out, err = board.communicate(timeout=60)
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(2)
+        out, err = procs["slaves"].communicate(timeout=60)
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
     summary = json.loads(out)
-    assert summary["phase"]["streams"] == 1 and not summary["phase"]["joined_running"], err
+    assert summary["phase"]["streams"] == 1, err
+    # a board started first hears the stream begin; one started second may miss its first syncs while connecting
+    # (then it takes the cycle count as SEQ, right within 64 cycles of the start, and says so)
+    assert first == "master" or not summary["phase"]["joined_running"], err
     virtual = tmp_path / "run.mcap"
     r = subprocess.run(LEGNET + ["run", "--clock", "virtual", "--duration", "5", "--record", str(virtual), "--json",
                                  "--quiet"], capture_output=True, text=True, timeout=120)

@@ -5,9 +5,11 @@ robot's at the instant it has in `legnet run` (cycle k's sampling instant after 
 board and the master were started. The board learns the cycle count from the sync frames: each carries SEQ = k mod 64
 (SPEC 4.3), and a master's stream begins at its lead-in (SEQ -2, -1 mod 64; SPEC 8.1) or at cycle 0 (SEQ 0), so a
 board that hears a stream begin knows k exactly and counts on from there (the cycles between two syncs from their
-spacing, checked against SEQ). A board that joins a stream already running (the master started first) knows k only
-modulo 64 cycles (213 ms at 300 Hz): it takes the smallest k with that SEQ and says so; the pose is then out of phase
-with the hips by a whole number of 64-cycle blocks. A silence of more than ``RESTART_GAP_S`` ends a stream.
+spacing, checked against SEQ). A board that first hears a stream already running knows k only modulo 64 cycles
+(213 ms at 300 Hz): it takes the smallest k with that SEQ, which is right when the stream began less than 64 cycles
+before (a master on a connection-oriented link starts its cycle 0 when the link comes up, so a board whose first
+syncs were lost while connecting is still in phase), and says so; otherwise the pose is out of phase with the hips by
+a whole number of 64-cycle blocks. A silence of more than ``RESTART_GAP_S`` ends a stream.
 """
 from __future__ import annotations
 
@@ -48,8 +50,9 @@ class NetworkPhase:
             self.cycle = seq - SEQ_MODULUS if lead_in else seq
             self.joined_running = not (lead_in or seq == 0)
             if self.joined_running and self.log is not None:
-                self.log(f"joined a running network at SEQ {seq}: its cycle count, and so the virtual robot's gait "
-                         "phase, is known only modulo 64 cycles (start the slaves before the master)")
+                self.log(f"joined a running network at SEQ {seq}: its cycle count is taken as {seq}, right if the "
+                         "master started less than 64 cycles ago; otherwise the virtual robot's gait is out of phase "
+                         "with the master's hips (start the slaves first)")
             anchor = True
         else:
             k = self.cycle + max(1, round((t_end_ns - self.t_last) / self.period_ns))

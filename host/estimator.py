@@ -34,12 +34,13 @@ when each of its three stance legs is *loaded* (``PoseEstimate.leg_loaded``), fr
   the span's lower end (``LegCalibration.strain_range_ue``; the bench loads each toe up to 45 N, so about 4.5 N,
   a fifth of a tripod leg's share of the 7 kg robot's weight); and
 - it is steady: its strain changed by at most ``STEADY_MAX_FRACTION`` (5 %) of that span over the last
-  ``STEADY_WINDOW`` (3) cycles (10 ms at 300 Hz; with the default 6-bit ADC one or two steps). The calibration is quasi-static (the bench); while a leg loads at touch-down or unloads
-  at lift-off its knee's damper, not its spring, carries a share of the load (the C-leg's spring and damper have a
-  time constant of ~37 ms, docs/estimation.md), so the strain neither says how hard the toe pushes nor whether it is
-  still down. A leg with a missing sample in the window is not steady. A calibration without strain spans (no
-  ``strain_range_ue``) turns the load check off.
-The two bounds were chosen from measurements on the MuJoCo robot (docs/estimation.md: the share of valid-flagged
+  ``STEADY_WINDOW`` (3) cycles (10 ms at 300 Hz; with the default 6-bit ADC one or two steps). The calibration is
+  quasi-static (the bench); while a leg loads at touch-down or unloads at lift-off its knee's damper, not its
+  spring, carries a share of the load (the C-leg's spring and damper have a time constant of ~37 ms,
+  docs/estimation.md), so the strain neither says how hard the toe pushes nor whether it is still down. A leg with a
+  missing sample in the window is not steady. A calibration without strain spans (no ``strain_range_ue``) turns the
+  load check off.
+The three constants were chosen from measurements on the MuJoCo robot (docs/estimation.md: the share of valid-flagged
 cycles with a wrong pose in each gait against the share left valid), not from the seed, whose pose needs only the
 co-planarity test.
 
@@ -225,8 +226,8 @@ class PoseEstimator:
                 lo.append(a - RANGE_MARGIN_LSB * lsb)
                 hi.append(b + RANGE_MARGIN_LSB * lsb + RANGE_MARGIN_FRACTION * (b - a))
         self._strain_lo, self._strain_hi = tuple(lo), tuple(hi)
-        spans = [None if lc.strain_range_ue is None else (lc.strain_range_ue[0], lc.strain_range_ue[1] - lc.strain_range_ue[0])
-                 for lc in legs]
+        spans = [None if lc.strain_range_ue is None
+                 else (lc.strain_range_ue[0], lc.strain_range_ue[1] - lc.strain_range_ue[0]) for lc in legs]
         self._load_min = tuple(-math.inf if sp is None else sp[0] + LOAD_MIN_FRACTION * sp[1] for sp in spans)
         self._steady_max = tuple(math.inf if sp is None else STEADY_MAX_FRACTION * sp[1] for sp in spans)
         self.reset()

@@ -3,10 +3,11 @@
 Runs (``evaluate``)
 -------------------
 Scenarios: the seed's Table 2 walks at 0.2 and 0.45 m/s (``--speeds``), the configured robot's own gait, and on the
-MuJoCo robot a jog and a run with aerial phases (firmware_sim/physics/gaits.py). Each scenario runs ``runs`` times with different seeds through the whole chain
-(world -> slaves -> radio with bit errors -> master -> the streaming estimator, record by record as on the robot). The
-calibration is the one a user would have: from the virtual benchtop of the configured robot and stance thresholds from
-a labelled walk on another gait and seed (estimation.stance_calibration_config), or a calibration file.
+MuJoCo robot a jog and a run with aerial phases (firmware_sim/physics/gaits.py). Each scenario runs ``runs`` times
+with different seeds through the whole chain (world -> slaves -> radio with bit errors -> master -> the streaming
+estimator, record by record as on the robot). The calibration is the one a user would have: from the virtual benchtop
+of the configured robot and stance thresholds from a labelled walk on another gait and seed
+(estimation.stance_calibration_config), or a calibration file.
 
 What is scored (``score``: plain arrays in, so a recording is re-scored without rerunning)
 -----------------------------------------------------------------------------------------

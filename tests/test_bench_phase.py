@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from legnet.roles.slave_board import NetworkPhase
+from legnet.roles.slave_board import NetworkPhase, first_cycle
 from protocol.params import ProtocolParams
 
 LEGNET = [sys.executable, "-m", "legnet"]
@@ -29,6 +29,7 @@ def test_the_cycle_count_from_seq_lead_in_counting_and_a_late_join():
     assert ph.sync(7, end(201)) is None and ph.cycle == 199  # SEQ out of step (201 has SEQ 9): the nearest k with SEQ 7
     late = NetworkPhase(p)
     assert late.sync(40, end(1000)) is not None and late.cycle == 40 and late.joined_running  # known modulo 64 only
+    assert [first_cycle(s) for s in (0, 47, 48, 62, 63)] == [0, 47, -16, -2, -1]  # a block's cycles -16..47
     fresh = NetworkPhase(p)
     assert fresh.sync(0, end(0)) == t0 and fresh.cycle == 0  # a master whose lead-in was skipped starts at SEQ 0
     assert fresh.sync(0, end(0) + int(2e9)) is not None  # a silence ends the stream: a new master is anchored anew
@@ -81,8 +82,8 @@ def test_slaves_and_master_started_seconds_apart_over_tcp_give_the_pose_of_a_vir
                 p.kill()
     summary = json.loads(out)
     assert summary["phase"]["streams"] == 1, err
-    # a board started first hears the stream begin; one started second may miss its first syncs while connecting
-    # (then it takes the cycle count as SEQ, right within 64 cycles of the start, and says so)
+    # a board started first hears the stream begin; one connecting to a master already cycling joins it, and the
+    # master's robot restarts at the block of 64 cycles the board takes (master_run.HipTime)
     assert first == "master" or not summary["phase"]["joined_running"], err
     virtual = tmp_path / "run.mcap"
     r = subprocess.run(LEGNET + ["run", "--clock", "virtual", "--duration", "5", "--record", str(virtual), "--json",

@@ -17,6 +17,31 @@ LINK_UP_WAIT_S = 2.0  # before the first cycle, for a link to come up (the run s
 from protocol.frames import SampleStatus
 
 
+class HipTime:
+    """The hip angles of `legnet master`'s virtual robot at a link instant, on the bench board's time
+    (legnet/roles/slave_board.py): from cycle 0 at first, and from the start of a 64-cycle block whenever the link
+    comes up (again) while the master is cycling: the block a board that first hears the stream there takes it to be
+    in (slave_board.first_cycle: the first cycle heard is taken as -16..47 of its block), so its strain and these hips
+    keep one time. A link up before cycle 0 keeps cycle 0."""
+
+    def __init__(self, run, link, params, hips) -> None:
+        self.run, self.link, self.params, self.hips = run, link, params, hips
+        self.period_ns = float(params.period)
+        self.connects = 0
+        self.offset_ns: int | None = None  # link time of the robot's t = 0
+
+    def __call__(self, t_ns: int):
+        link = self.link
+        if link.state == "up" and link.counters["connects"] != self.connects:
+            from legnet.roles.slave_board import FIRST_CYCLE_BACK, SEQ_MODULUS
+
+            self.connects = link.counters["connects"]
+            k = int((t_ns - self.run.epoch_ns) // self.period_ns)  # this cycle (its sampling instant is inside it)
+            k0 = SEQ_MODULUS * ((k + FIRST_CYCLE_BACK) // SEQ_MODULUS) if k > 0 else 0
+            self.offset_ns = self.run.epoch_ns + self.params.cycle_start_ns(k0)
+        return self.hips(t_ns - (self.run.epoch_ns if self.offset_ns is None else self.offset_ns))
+
+
 class GapTracker:
     """Link outages: runs of cycles in which the link was down or every sample missing. An overrun cycle (the host
     skipped it, counted in ``overruns``) neither opens a gap nor ends one: before, an outage with overruns in it was
@@ -94,7 +119,7 @@ class MasterRun:
             epoch = clock.now_ns() + START_LEAD_NS
             self.epoch_ns = epoch
             hips = cached_robot_sampler(VirtualRobot(config.robot)).hip_angles_rad
-            master = Master(config.protocol, link, clock, hip_angles=lambda t: hips(t - self.epoch_ns))
+            master = Master(config.protocol, link, clock, hip_angles=HipTime(self, link, config.protocol, hips))
             self.master, self.link = master, link
             digest = hashlib.sha256()
             gaps = GapTracker(config.protocol.cycle_hz, log)

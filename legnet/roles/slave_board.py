@@ -6,10 +6,12 @@ board and the master were started. The board learns the cycle count from the syn
 (SPEC 4.3), and a master's stream begins at its lead-in (SEQ -2, -1 mod 64; SPEC 8.1) or at cycle 0 (SEQ 0), so a
 board that hears a stream begin knows k exactly and counts on from there (the cycles between two syncs from their
 spacing, checked against SEQ). A board that first hears a stream already running knows k only modulo 64 cycles
-(213 ms at 300 Hz): it takes the smallest k with that SEQ, which is right when the stream began less than 64 cycles
-before (a master on a connection-oriented link starts its cycle 0 when the link comes up, so a board whose first
-syncs were lost while connecting is still in phase), and says so; otherwise the pose is out of phase with the hips by
-a whole number of 64-cycle blocks. A silence of more than ``RESTART_GAP_S`` ends a stream.
+(213 ms at 300 Hz): it takes k in -16..47 with that SEQ (``first_cycle``) and says so. `legnet master` keeps its
+virtual robot on the same rule (legnet/roles/master_run.py ``HipTime``): whenever its link comes up (again), its
+robot's time restarts at the block of 64 cycles the board will take, so a board connecting to a master already
+cycling (started first, or a board restarted) is in phase too. Only a board that starts listening on a link that
+was up all along (a pty or serial port the master already drives) can be out of phase, by whole 64-cycle blocks. A
+silence of more than ``RESTART_GAP_S`` ends a stream.
 """
 from __future__ import annotations
 
@@ -29,6 +31,13 @@ from legnet.slaves import make_slaves
 
 
 RESTART_GAP_S = 1.0
+FIRST_CYCLE_BACK = 16  # a first-heard SEQ is taken as cycle -16..47 of its 64-cycle block (first_cycle)
+
+
+def first_cycle(seq: int) -> int:
+    """The cycle a stream first heard at ``seq`` is taken to be in: -FIRST_CYCLE_BACK..63-FIRST_CYCLE_BACK (module
+    docstring); the lead-in's SEQs (62, 63) and cycle 0's map to -2, -1 and 0."""
+    return (seq + FIRST_CYCLE_BACK) % SEQ_MODULUS - FIRST_CYCLE_BACK
 
 
 class NetworkPhase:
@@ -46,13 +55,12 @@ class NetworkPhase:
     def sync(self, seq: int, t_end_ns: int) -> int | None:
         anchor = False
         if self.t_last is None or t_end_ns - self.t_last > RESTART_GAP_S * 1e9:
-            lead_in = seq >= SEQ_MODULUS - (LOCK_SYNCS - 1)  # SEQ of cycles 1 - LOCK_SYNCS .. -1
-            self.cycle = seq - SEQ_MODULUS if lead_in else seq
-            self.joined_running = not (lead_in or seq == 0)
+            self.cycle = first_cycle(seq)
+            self.joined_running = not 1 - LOCK_SYNCS <= self.cycle <= 0  # not the lead-in (SPEC 8.1) or cycle 0
             if self.joined_running and self.log is not None:
-                self.log(f"joined a running network at SEQ {seq}: its cycle count is taken as {seq}, right if the "
-                         "master started less than 64 cycles ago; otherwise the virtual robot's gait is out of phase "
-                         "with the master's hips (start the slaves first)")
+                self.log(f"joined a running network at SEQ {seq}: its cycle count is taken as {self.cycle} of a "
+                         "64-cycle block, as `legnet master` does when its link comes up; a master that was already "
+                         "cycling on this link may be whole blocks out of phase (start the slaves first)")
             anchor = True
         else:
             k = self.cycle + max(1, round((t_end_ns - self.t_last) / self.period_ns))

@@ -16,7 +16,8 @@ from host.estimator import LegFault, PoseEstimator, records_to_arrays
 from host.sysid import BenchData, identify
 from legnet.analysis.estimation import (adc_conversion, calibrate_stance, record_walk_with_truth,
                                         stance_calibration_config)
-from legnet.analysis.evaluation import TARGETS, evaluate_run, scenarios, stance_scores, truth_classes
+from legnet.analysis.evaluation import (TARGETS, debounce_contact, evaluate, evaluate_run, scenarios, score,
+                                        stance_scores, targets_for, toe_radius_of, truth_classes)
 from legnet.clocks import VirtualClock
 from legnet.config import from_dict
 from legnet.network import run_virtual_network
@@ -42,8 +43,13 @@ def calibration(cfg):
 
 
 @pytest.fixture(scope="module")
-def right(cfg, calibration):
-    return evaluate_run(cfg, calibration, SECONDS)[0]
+def right_run(cfg, calibration):
+    return evaluate_run(cfg, calibration, SECONDS)
+
+
+@pytest.fixture(scope="module")
+def right(right_run):
+    return right_run[0]
 
 
 def _numeric_targets_met(figures) -> dict:
@@ -83,6 +89,14 @@ def test_stance_scoring_rules():
     s = stance_scores(np.array([1, 2, 2, 2, 1]), c)  # double, A, A with A down, A without LF, double in flight
     assert s["stance_accuracy_pct"] == pytest.approx(60.0)
     assert s["stance_confusion"]["transition"]["tripod_a"] == 2 and s["stance_confusion"]["aerial"]["double"] == 1
+    # a toe's one-cycle flicker is what the debounced truth removes, nothing longer; the target stays on the raw one
+    flicker = np.array([[1] * 6, [1, 1, 1, 1, 1, 0], [1] * 6, [1] * 6, [1, 0, 1, 0, 1, 0]], dtype=bool)
+    assert debounce_contact(flicker).tolist() == [[True] * 6] * 4 + flicker[4:].tolist()
+    s = stance_scores(np.array([1, 2, 1, 1, 2]), flicker)  # tripod A claimed in the flicker: right raw, wrong debounced
+    assert s["stance_accuracy_pct"] == 100.0 and s["stance_accuracy_debounced_pct"] == pytest.approx(80.0)
+    assert s["truth_debounce_changed_pct"] == pytest.approx(20.0) and s["stance_accuracy_unchanged_cycles_pct"] == 100.0
+    chatter = np.array([[1], [0], [1], [0], [0]], dtype=bool).repeat(6, 1)  # a run of flickers: each one goes
+    assert debounce_contact(chatter)[:, 0].tolist() == [True, True, False, False, False]
 
 
 def test_a_dead_slave_and_a_missing_slave_leave_their_leg_nan_and_poses_from_the_other_tripod(cfg, calibration):
@@ -152,11 +166,131 @@ def test_a_recording_carries_truth_and_estimates_and_is_rescored_without_rerunni
     assert out.returncode == 0, out.stderr
     figures = json.loads(out.stdout)
     assert figures["cycles"] == 900 and 0 < figures["l_nrmse_pct"] < 2 and figures["valid_cycles"] > 0
+    assert figures["host_flags_cycles_per_leg"] == {"out_of_range": [0] * 6, "stuck": [0] * 6}  # the host's flags too
+    assert "roll_skill" in figures and "valid_but_wrong_pct" in figures
 
 
 @pytest.mark.parametrize("args, words", [(["--runs", "0"], "--runs 0"), (["--duration", "0"], "--duration 0"),
-                                         (["--recording", "/nonexistent.mcap"], "not found")])
+                                         (["--recording", "/nonexistent.mcap"], "not found"),
+                                         (["--camera-noise-mm", "-1"], "--camera-noise-mm -1")])
 def test_evaluate_bad_arguments_are_one_line_errors(args, words):
     out = subprocess.run(LEGNET + ["evaluate", "--robot", "mujoco"] + args, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and words in out.stderr
     assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def _misses(figures, scenario="walk 0.2 m/s") -> set:
+    return {k for k, (op, bound) in targets_for(scenario).items()
+            if not (figures[k] >= bound if op == ">=" else figures[k] <= bound)}
+
+
+def test_a_constant_predictor_fails_the_pose_targets_that_the_estimator_meets(cfg, right_run):
+    figures, _, est, truth = right_run
+    assert figures["roll_skill"] >= 0.8 and figures["pitch_skill"] >= 0.8 and figures["height_skill"] >= 0.8, figures
+    v = est["valid"]
+    r = toe_radius_of(cfg)
+    h_true = truth["body_position_m"][:, 2]
+    const = dict(est, roll_rad=np.full(len(v), truth["rpy_rad"][v, 0].mean()),
+                 pitch_rad=np.full(len(v), truth["rpy_rad"][v, 1].mean()),
+                 height_m=np.full(len(v), h_true[v].mean() - r))  # the truth's own mean over the scored cycles
+    c = score(const, truth, r)
+    assert abs(c["roll_skill"]) < 1e-9 and abs(c["pitch_skill"]) < 1e-9 and abs(c["height_skill"]) < 1e-9
+    assert {"roll_skill", "pitch_skill", "height_skill"} <= _misses(c)
+    assert "roll_skill" not in _misses(figures) and "height_skill" not in _misses(figures)
+
+
+def test_one_miscalibrated_leg_fails_the_worst_leg_target(cfg, calibration, right):
+    legs = list(calibration.legs)
+    legs[2] = legs[2]._replace(adc=legs[2].adc._replace(gain_q12=round(legs[2].adc.gain_q12 * 1.15)))
+    figures = evaluate_run(cfg, calibration._replace(legs=tuple(legs)), SECONDS)[0]
+    per = figures["delta_nrmse_pct_per_leg"]
+    assert int(np.nanargmax(per)) == 2 and figures["delta_nrmse_pct_worst_leg"] == per[2]
+    assert "delta_nrmse_pct_worst_leg" in _misses(figures) and "delta_nrmse_pct_worst_leg" not in _misses(right)
+    assert figures["delta_nrmse_pct"] < figures["delta_nrmse_pct_worst_leg"]  # the mean of six hides it
+
+
+def test_per_slave_settings_survive_the_evaluation_rebuild(calibration):
+    """A gauge stuck at 600 ue on leg 2 and calibrated = false on unit 0, from a configuration's [slaves.unit.N]
+    tables: only those legs are affected, in every run evaluate builds from the base."""
+    base = from_dict({**BASE, "slaves": {"unit": {"2": {"source": {"kind": "constant", "value_ue": 600}},
+                                                  "0": {"calibrated": False}}}})
+    assert [s.calibrated for s in base.slaves] == [False] + [True] * 5
+    rebuilt = from_dict({"link": {"ber": 0.0}, "run": {"seed": 9}}, base)
+    assert rebuilt.slaves == base.slaves
+    report, _ = evaluate(base, speeds=(0.2,), runs=1, seconds=3.0, calibration=calibration, jog=False)
+    for r in report["runs"]:
+        assert math.isnan(r["l_nrmse_pct_per_leg"][0])  # unit 0 reports NOT_CALIBRATED: leg 0 never valid
+        assert all(math.isfinite(r["l_nrmse_pct_per_leg"][i]) for i in (1, 3, 4, 5))
+        flags = r["host_flags_cycles_per_leg"]
+        assert flags["stuck"][2] + flags["out_of_range"][2] > 0
+        assert [flags["stuck"][i] + flags["out_of_range"][i] for i in (0, 1, 3, 4, 5)] == [0] * 5
+        assert not all(report["met"][r["scenario"]].values())
+
+
+def test_ctrl_c_prints_the_finished_runs_and_exits_130(tmp_path):
+    """SIGINT to `legnet evaluate` once a run has finished (its progress line on a pty): the partial report on
+    stdout (one JSON object with the finished runs), exit status 130."""
+    import os
+    import pty
+    import select
+    import signal
+
+    master, slave = pty.openpty()
+    env = dict(os.environ, LEGNET_CACHE_DIR=str(tmp_path), COLUMNS="200")
+    p = subprocess.Popen(LEGNET + ["evaluate", "--robot", "mujoco", "--runs", "2", "--duration", "2", "--config",
+                                   str(_write_toml(tmp_path))], stdout=subprocess.PIPE, stderr=slave, env=env)
+    os.close(slave)
+    seen = b""
+    try:
+        while b"run 0 done" not in seen:
+            r, _, _ = select.select([master], [], [], 300)
+            assert r, "no progress line"
+            seen += os.read(master, 4096)
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        os.close(master)
+    assert p.returncode == 130
+    text = out.decode()
+    assert "walk 0.2 m/s" in text and "interrupted" in text
+
+
+def test_ctrl_c_with_json_prints_the_partial_object(tmp_path):
+    import os
+    import signal
+    import time
+
+    env = dict(os.environ, LEGNET_CACHE_DIR=str(tmp_path))
+    p = subprocess.Popen(LEGNET + ["evaluate", "--robot", "mujoco", "--runs", "50", "--duration", "1", "--json",
+                                   "--config", str(_write_toml(tmp_path))],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    time.sleep(3.0)  # not a timed assertion: whatever had finished by then is what must come out
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    report = json.loads(out)
+    assert report["interrupted"] is True and isinstance(report["runs"], list)
+    assert all("roll_skill" in r for r in report["runs"])
+
+
+def _write_toml(tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text('[physics]\nwarmup_s = 1.0\n')
+    return path
+
+
+def test_the_camera_truth_is_the_truth_at_125_hz_with_its_marker_noise(cfg, right_run):
+    from legnet.analysis.camera import camera_view
+
+    figures, _, est, truth = right_run
+    r = toe_radius_of(cfg)
+    rows, cam = camera_view(est, truth, cfg.robot.hip_positions_m, noise_m=0.0, seed=1)
+    assert abs(len(cam["t_s"]) / len(truth["t_s"]) - 125 / 300) < 0.01
+    exact = score(rows, cam, r)  # no noise: only the frame-to-cycle join is left (<= 1.7 ms apart)
+    assert exact["l_nrmse_pct"] < 2 * figures["l_nrmse_pct"] + 0.1
+    assert abs(exact["roll_rms_deg"] - figures["roll_rms_deg"]) < 0.05
+    noisy = score(*camera_view(est, truth, cfg.robot.hip_positions_m, noise_m=1e-3, seed=1), r)
+    assert noisy["l_nrmse_pct"] > 3 * figures["l_nrmse_pct"] and noisy["delta_nrmse_pct"] > 2 * figures["delta_nrmse_pct"]
+    assert noisy["roll_rms_deg"] > figures["roll_rms_deg"] + 0.1  # 1 mm markers 0.2-0.4 m apart: tenths of a degree

@@ -48,14 +48,14 @@ def for_speed(speed_mps: float, base: RobotParams = RobotParams()) -> RobotParam
 # --- named gaits (`--gait NAME` on run, bench, evaluate, slip --virtual-plate and sweep) ---
 # The SLIP seed's running trials (its section 4): cycle time 0.5 s, sweep 51 deg, leg offset 0, flight time 0.2 s
 # (the fast phase of each tripod: duty factor 1 - 0.2 / 0.5 = 0.6, so both tripods are down for 0.1 s of a cycle),
-# the composite legs (rhex.md: ~3100 N/m radial) with the SLIP seed's own model's leg damping (SimSect, 12-16 N s/m;
+# the composite legs (background.md#rhex: ~3100 N/m radial) with the SLIP seed's own model's leg damping (SimSect, 12-16 N s/m;
 # the default knee's 1 N m s/rad is ~140 N s/m at the toe) and, in 8 of its 14 trials, 11.94 kg in all.
 RUN_CYCLE_TIME_S = 0.5
 RUN_SWEEP_RAD = math.radians(51.0)
 RUN_FLIGHT_TIME_S = 0.2
 RUN_MASS_KG = 11.94
 COMPOSITE_LEG_N_PER_M = 3100.0
-SIMSECT_LEG_DAMPING_NS_PER_M = 14.0  # rhex.md: SimSect's radial leg damping, 12 (corner) / 16 (middle) N s/m
+SIMSECT_LEG_DAMPING_NS_PER_M = 14.0  # background.md#rhex: SimSect's radial leg damping, 12 (corner) / 16 (middle) N s/m
 NAMED_GAITS = ("walk-0.2", "walk-0.45", "default", "jog", "run")
 
 
@@ -69,7 +69,7 @@ def named_overrides(name: str, robot: RobotParams, physics) -> dict[str, dict]:
         return {}
     if name == "run":
         body = RUN_MASS_KG - 6 * physics.leg_mass_kg
-        scale = body / RobotParams().body_mass_kg  # the configured inertia is the nominal 7 kg body's (rhex.md)
+        scale = body / RobotParams().body_mass_kg  # the configured inertia is the nominal 7 kg body's (background.md#rhex)
         d = physics.knee_back_m
         return {"robot": {"cycle_time_s": RUN_CYCLE_TIME_S, "duty_factor": 1.0 - RUN_FLIGHT_TIME_S / RUN_CYCLE_TIME_S,
                           "sweep_rad": RUN_SWEEP_RAD, "leg_offset_rad": 0.0, "body_mass_kg": body},

@@ -2,11 +2,12 @@
 
 Runs (``evaluate``)
 -------------------
-Scenarios: the seed's Table 2 walks at 0.2 and 0.45 m/s (``--speeds``), and on the MuJoCo robot a jog with an aerial
-phase (firmware_sim/physics/gaits.py). Each scenario runs ``runs`` times with different seeds through the whole chain
-(world -> slaves -> radio with bit errors -> master -> the streaming estimator, record by record as on the robot). The
-calibration is the one a user would have: from the virtual benchtop of the configured robot and stance thresholds from
-a labelled walk on another gait and seed (estimation.stance_calibration_config), or a calibration file.
+Scenarios: the seed's Table 2 walks at 0.2 and 0.45 m/s (``--speeds``), the configured robot's own gait, and on the
+MuJoCo robot a jog and a run with aerial phases (firmware_sim/physics/gaits.py). Each scenario runs ``runs`` times
+with different seeds through the whole chain (world -> slaves -> radio with bit errors -> master -> the streaming
+estimator, record by record as on the robot). The calibration is the one a user would have: from the virtual benchtop
+of the configured robot and stance thresholds from a labelled walk on another gait and seed
+(estimation.stance_calibration_config), or a calibration file.
 
 What is scored (``score``: plain arrays in, so a recording is re-scored without rerunning)
 -----------------------------------------------------------------------------------------
@@ -29,8 +30,16 @@ What is scored (``score``: plain arrays in, so a recording is re-scored without 
   measure over the double/tripod cycles only.
 - Host flags: cycles per leg flagged out of range or stuck (host/estimator.py ``LegFault``).
 
-Targets (the issue's, for the 0.2 m/s walk only; the other scenarios are reported with their figures): l <= 1.1 %,
-delta <= 5 %, roll and pitch RMS <= 0.5 deg and height RMS <= 3 mm over every valid cycle, stance >= 97 % over all cycles.
+- Skill against a constant: ``roll_skill`` etc. = 1 - RMS(estimate - truth) / RMS(truth - mean(truth)) over the same
+  valid cycles (the constant mean(truth) scores 0); the worst leg's NRMSE (``l_nrmse_pct_worst_leg``,
+  ``delta_nrmse_pct_worst_leg``); ``valid_but_wrong_pct``: the share of valid cycles with a roll or pitch error over
+  1 deg or a height error over 6 mm (VALID_BUT_WRONG).
+
+Scenarios and targets (``targets_for``, docs/estimation.md): every walk (the ``--speeds`` walks and the configured
+robot's own gait, "default walk") is held to skill >= 0.8 for roll, pitch and height, worst-leg l <= 1.1 % and
+delta <= 5 %, stance >= 97 % over all cycles and valid-but-wrong <= 1 %; the 0.2 m/s walk also to the RMS targets of
+TARGETS over every valid cycle; the jog and the run (MuJoCo) to valid-but-wrong <= 1 %. Each target holds on the worst
+run of its scenario.
 """
 from __future__ import annotations
 
@@ -48,7 +57,21 @@ from legnet.config import Config, from_dict
 
 TARGETS = {"l_nrmse_pct": 1.1, "delta_nrmse_pct": 5.0, "roll_rms_deg": 0.5, "pitch_rms_deg": 0.5, "height_rms_mm": 3.0}
 STANCE_TARGET_PCT = 97.0
-TARGET_SCENARIO = "walk 0.2 m/s"
+# a valid-flagged cycle is "valid but wrong" beyond these errors (module docstring)
+VALID_BUT_WRONG = {"roll_rad": math.radians(1.0), "pitch_rad": math.radians(1.0), "height_m": 6e-3}
+TARGET_SCENARIO = "walk 0.2 m/s"  # also held to the RMS targets of TARGETS (seed Table 2's slow walk)
+DEFAULT_WALK = "default walk"
+# `--gait NAME` (firmware_sim/physics/gaits.py NAMED_GAITS): the scenario it is, so it is held to that scenario's targets
+GAIT_SCENARIOS = {"walk-0.2": "walk 0.2 m/s", "walk-0.45": "walk 0.45 m/s", "default": DEFAULT_WALK, "jog": "jog",
+                  "run": "run"}
+WALK_TARGETS = {"roll_skill": (">=", 0.8), "pitch_skill": (">=", 0.8), "height_skill": (">=", 0.8),
+                "l_nrmse_pct_worst_leg": ("<=", 1.1), "delta_nrmse_pct_worst_leg": ("<=", 5.0),
+                "stance_accuracy_pct": (">=", STANCE_TARGET_PCT), "valid_but_wrong_pct": ("<=", 1.0)}
+EVERY_GAIT_TARGETS = {"valid_but_wrong_pct": ("<=", 1.0)}
+MEDIAN_KEYS = ("walked_speed_mps", "l_nrmse_pct", "delta_nrmse_pct", "l_nrmse_pct_worst_leg",
+               "delta_nrmse_pct_worst_leg", "roll_rms_deg", "pitch_rms_deg", "height_rms_mm", "roll_skill",
+               "pitch_skill", "height_skill", "valid_but_wrong_pct", "stance_accuracy_pct", "valid_pose_pct",
+               "yaw_drift_deg_per_m")
 TRUTH_CLASSES = ("double", "tripod_a", "tripod_b", "transition", "aerial")
 DETECTED = ("none", "double", "tripod_a", "tripod_b")
 
@@ -70,6 +93,26 @@ def _nanmean(values) -> float:
     return float(np.mean(a[np.isfinite(a)])) if np.isfinite(a).any() else float("nan")
 
 
+def _nanmax(values) -> float:
+    a = np.asarray(values, dtype=float)
+    return float(np.max(a[np.isfinite(a)])) if np.isfinite(a).any() else float("nan")
+
+
+def skill(estimate: np.ndarray, truth: np.ndarray) -> float:
+    """1 - RMS(estimate - truth) / RMS(truth - mean(truth)) over the cycles given (module docstring): 1 is perfect,
+    0 is what the constant mean(truth) scores, below 0 is worse than that constant. NaN with fewer than two cycles
+    or a truth that does not vary."""
+    e, t = np.asarray(estimate, dtype=float), np.asarray(truth, dtype=float)
+    if t.size < 2:
+        return float("nan")
+    spread = float(np.sqrt(np.mean((t - t.mean()) ** 2)))
+    if not spread > 0.0:
+        return float("nan")
+    err = e - t
+    err = np.where(np.isfinite(err), err, np.inf)  # a valid cycle without a number is as wrong as can be
+    return float(1.0 - np.sqrt(np.mean(err * err)) / spread)
+
+
 def truth_classes(contact: np.ndarray) -> np.ndarray:
     """(N,) index into TRUTH_CLASSES from contact flags (N, 6)."""
     c = np.asarray(contact, dtype=bool)
@@ -82,26 +125,51 @@ def truth_classes(contact: np.ndarray) -> np.ndarray:
     return out
 
 
+def debounce_contact(contact: np.ndarray) -> np.ndarray:
+    """Contact flags (N, 6) with every single-cycle flicker removed: a toe whose state differs for one cycle from the
+    equal raw states of the cycles either side takes theirs (the soft contact's chatter at a touch, 3.3 ms at 300 Hz;
+    nothing a leg does lasts one cycle)."""
+    c = np.asarray(contact, dtype=bool).copy()
+    if len(c) >= 3:
+        flick = (c[1:-1] != c[:-2]) & (c[:-2] == c[2:])
+        c[1:-1][flick] = c[:-2][flick]
+    return c
+
+
+def _correct(sup: np.ndarray, c: np.ndarray) -> np.ndarray:
+    cls = truth_classes(c)
+    a_down, b_down = c[:, TRIPOD_A_LEGS].all(1), c[:, TRIPOD_B_LEGS].all(1)
+    claim_a, claim_b = sup == Support.TRIPOD_A, sup == Support.TRIPOD_B
+    no_claim = (sup == Support.NONE) | (sup == Support.DOUBLE)
+    return np.select(
+        [cls == 0, cls == 1, cls == 2, cls == 3, cls == 4],
+        [sup == Support.DOUBLE, claim_a, claim_b, no_claim | (claim_a & a_down) | (claim_b & b_down),
+         sup == Support.NONE])
+
+
 def stance_scores(support: np.ndarray, contact: np.ndarray) -> dict:
-    """Confusion matrix (truth class x detected state) and the all-cycle accuracy of the module docstring."""
+    """Confusion matrix (truth class x detected state) and the all-cycle accuracy of the module docstring; beside
+    them, for the record, the accuracy against debounced truth (``debounce_contact``) and, to show what that
+    smoothing does, the raw accuracy over the cycles whose truth class it leaves unchanged. The target is held on
+    the raw accuracy."""
     sup = np.asarray(support, dtype=np.int64)
     c = np.asarray(contact, dtype=bool)
     cls = truth_classes(c)
     matrix = np.zeros((len(TRUTH_CLASSES), len(DETECTED)), dtype=np.int64)
     np.add.at(matrix, (cls, sup), 1)
-    a_down, b_down = c[:, TRIPOD_A_LEGS].all(1), c[:, TRIPOD_B_LEGS].all(1)
-    claim_a, claim_b = sup == Support.TRIPOD_A, sup == Support.TRIPOD_B
-    no_claim = (sup == Support.NONE) | (sup == Support.DOUBLE)
-    correct = np.select(
-        [cls == 0, cls == 1, cls == 2, cls == 3, cls == 4],
-        [sup == Support.DOUBLE, claim_a, claim_b, no_claim | (claim_a & a_down) | (claim_b & b_down),
-         sup == Support.NONE])
+    correct = _correct(sup, c)
+    smooth = debounce_contact(c)
+    correct_smooth = _correct(sup, smooth)
+    same = truth_classes(smooth) == cls
     labelled = cls <= 2
     label_of = np.array([Support.DOUBLE, Support.TRIPOD_A, Support.TRIPOD_B])
     return {
         "stance_accuracy_pct": float(100 * correct.mean()) if correct.size else float("nan"),
         "stance_accuracy_labelled_pct": float(100 * np.mean(sup[labelled] == label_of[cls[labelled]]))
         if labelled.any() else float("nan"),
+        "stance_accuracy_debounced_pct": float(100 * correct_smooth.mean()) if correct.size else float("nan"),
+        "stance_accuracy_unchanged_cycles_pct": float(100 * correct[same].mean()) if same.any() else float("nan"),
+        "truth_debounce_changed_pct": float(100 * np.mean(~same)) if correct.size else float("nan"),
         "stance_confusion": {TRUTH_CLASSES[i]: {DETECTED[j]: int(matrix[i, j]) for j in range(len(DETECTED))}
                              for i in range(len(TRUTH_CLASSES))},
         "truth_class_pct": {TRUTH_CLASSES[i]: float(100 * np.mean(cls == i)) for i in range(len(TRUTH_CLASSES))},
@@ -160,6 +228,9 @@ def score(est: dict, truth: dict, toe_radius_m: float = 0.0) -> dict:
             flags[name] = [int(np.sum(faults[:, i] == code)) for i in range(6)]
     t = truth["t_s"]
     span = float(t[-1] - t[0]) if n > 1 else 0.0
+    h_true_v = height_true[valid]
+    wrong = valid & ((np.abs(roll_err) > VALID_BUT_WRONG["roll_rad"]) | (np.abs(pitch_err) > VALID_BUT_WRONG["pitch_rad"])
+                     | (np.abs(height_err) > VALID_BUT_WRONG["height_m"]) | ~np.isfinite(height_err))
     figures = {
         "cycles": n,
         "walked_speed_mps": walked / span if span > 0 else float("nan"),
@@ -169,6 +240,11 @@ def score(est: dict, truth: dict, toe_radius_m: float = 0.0) -> dict:
         "roll_rms_deg": float(np.degrees(_rms(roll_err[valid]))),
         "pitch_rms_deg": float(np.degrees(_rms(pitch_err[valid]))),
         "height_rms_mm": 1e3 * _rms(height_err[valid]),
+        "roll_skill": skill(est["roll_rad"][valid], rpy[valid, 0]),
+        "pitch_skill": skill(est["pitch_rad"][valid], rpy[valid, 1]),
+        "height_skill": skill(est["height_m"][valid] + toe_radius_m, h_true_v),
+        "l_nrmse_pct_worst_leg": _nanmax(per_l), "delta_nrmse_pct_worst_leg": _nanmax(per_d),
+        "valid_but_wrong_pct": float(100 * wrong.sum() / valid.sum()) if valid.any() else 0.0,
         "roll_rms_deg_tripod": float(np.degrees(_rms(roll_err[tripod_true]))),
         "pitch_rms_deg_tripod": float(np.degrees(_rms(pitch_err[tripod_true]))),
         "height_rms_mm_tripod": 1e3 * _rms(height_err[tripod_true]),
@@ -211,10 +287,12 @@ def evaluate_run(config: Config, calibration: Calibration, seconds: float, on_ne
 
 def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None,
               gait: str | None = None) -> list[tuple[str, Config]]:
-    """(name, config) per scenario: the walks at ``speeds`` and, on the MuJoCo robot (or with ``jog``), the jog; with
-    ``gait`` (a named gait already applied to ``config``: `--gait`) that gait alone."""
+    """(name, config) per scenario: the walks at ``speeds``, the configured robot's own gait ("default walk": what
+    `legnet run` walks) and, on the MuJoCo robot (or with ``jog``), the jog and the run (the named gaits of
+    firmware_sim/physics/gaits.py, the run with its own legs and mass); with ``gait`` (a named gait already applied
+    to ``config``: `--gait`) that gait alone, under its scenario's name (and so its targets)."""
     if gait is not None:
-        return [(f"gait {gait}", config)]
+        return [(GAIT_SCENARIOS.get(gait, f"gait {gait}"), config)]
     out = []
     mujoco = config.robot.model == "mujoco"
     for v in speeds:
@@ -229,20 +307,69 @@ def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None,
                       if f.name not in ("cycle_time_s", "forward_speed_mps")}
             robot = RobotParams.for_speed(v, **fields)
         out.append((f"walk {v:g} m/s", dataclasses.replace(config, robot=robot)))
+    out.append((DEFAULT_WALK, config))
     if jog if jog is not None else mujoco:
         if not mujoco:
             raise ValueError("the jog needs the MuJoCo robot (--robot mujoco): the kinematic robot has no aerial phase")
-        from firmware_sim.physics import gait
+        from firmware_sim.physics.gaits import named
 
-        out.append(("jog", dataclasses.replace(config, robot=gait("jog", config.robot))))
+        for name in ("jog", "run"):
+            robot, physics = named(name, config.robot, config.physics)
+            out.append((name, dataclasses.replace(config, robot=robot, physics=physics)))
     return out
+
+
+def targets_for(scenario: str) -> dict:
+    """{figure: (">=" or "<=", bound)} a scenario is held to (module docstring, docs/estimation.md)."""
+    if scenario.startswith("walk") or scenario == DEFAULT_WALK:
+        t = dict(WALK_TARGETS)
+        if scenario == TARGET_SCENARIO:
+            t.update({k: ("<=", v) for k, v in TARGETS.items()})
+        return t
+    return dict(EVERY_GAIT_TARGETS)
+
+
+def _target_met(op: str, bound: float, value: float) -> bool:
+    return bool(math.isfinite(value) and (value >= bound if op == ">=" else value <= bound))
+
+
+def summarise(config: Config, results: list, seconds: float, ber: float, cal_source: str, truth: str = "perfect",
+              interrupted: bool = False) -> dict:
+    """The report of ``evaluate`` from its finished runs (also from a partial set, when interrupted)."""
+    worst, met, targets = {}, {}, {}
+    by_scenario = {}
+    for name in dict.fromkeys(r["scenario"] for r in results):
+        rs = [r for r in results if r["scenario"] == name]
+        by_scenario[name] = {k: float(np.median([r[k] for r in rs])) for k in MEDIAN_KEYS}
+        targets[name] = {k: list(v) for k, v in targets_for(name).items()}
+        worst[name], met[name] = {}, {}
+        for k, (op, bound) in targets_for(name).items():
+            vals = [r[k] for r in rs]
+            w = (min(vals) if op == ">=" else max(vals)) if all(math.isfinite(v) for v in vals) else float("nan")
+            worst[name][k] = w
+            met[name][k] = _target_met(op, bound, w)
+    return {"robot": config.robot.model, "truth": truth, "runs": results, "median_by_scenario": by_scenario,
+            "worst": worst, "targets": targets, "met": met, "seconds_per_run": seconds, "ber": ber,
+            "calibration": cal_source, "interrupted": interrupted}
+
+
+def all_met(report: dict) -> bool:
+    return all(all(m.values()) for m in report["met"].values())
 
 
 def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float = 20.0, ber: float = 1e-4,
              calibration: Calibration | None = None, seed: int = 0, jog: bool | None = None,
-             on_network=None, on_run=None, gait: str | None = None) -> tuple[dict, dict]:
+             on_network=None, on_run=None, results: list | None = None, truth: str = "perfect",
+             camera_noise_m: float = 1e-3, gait: str | None = None) -> tuple[dict, dict]:
     """Every scenario, ``runs`` seeds each, through the whole chain (module docstring). Returns (report, traces).
-    ``on_run(figures)`` is called after each run (the CLI's progress)."""
+    ``on_run(figures)`` is called after each run (the CLI's progress); ``results``, if given, is the list the finished
+    runs are appended to as they finish (the CLI reports them when interrupted). ``truth="camera"`` also scores each
+    run against a 125 Hz camera's view of the truth (legnet/analysis/camera.py) with ``camera_noise_m`` of marker
+    noise, in its ``camera`` figures; the targets hold on the perfect truth."""
+    if truth not in ("perfect", "camera"):
+        raise ValueError(f"truth {truth!r}: must be 'perfect' or 'camera'")
+    if not (camera_noise_m >= 0 and math.isfinite(camera_noise_m)):
+        raise ValueError(f"camera noise {camera_noise_m!r} m: must be a finite number >= 0")
     if runs < 1:
         raise ValueError(f"runs = {runs!r}: need at least one run per scenario")
     if not (seconds > 0 and math.isfinite(seconds)):
@@ -251,49 +378,51 @@ def evaluate(config: Config, speeds=(0.2, 0.45), runs: int = 3, seconds: float =
     if calibration is None:
         calibration = virtual_calibration(config, seed=seed)[0]
         cal_source = calibration.source + "; stance: " + (calibration.stance.method if calibration.stance else "-")
-    results, traces = [], {}
+    results = [] if results is None else results
+    traces = {}
+    calibrations = []  # (physics, calibration) of scenarios with legs of their own
     for k, (name, cfg0) in enumerate(scenarios(config, speeds, jog, gait)):
+        if cal_source != "calibration file" and cfg0.physics != config.physics:
+            # a scenario with legs of its own (the run's composite legs) is calibrated on its own bench, as the
+            # robot would be after a leg change; a given calibration file is used as it is
+            known = [c for p, c in calibrations if p == cfg0.physics]
+            run_calibration = known[0] if known else virtual_calibration(cfg0, seed=seed)[0]
+            if not known:
+                calibrations.append((cfg0.physics, run_calibration))
+        else:
+            run_calibration = calibration
         for i in range(runs):
             run_seed = seed + 100 * i + 10 * k + 1  # never the calibration walk's seed + 1000
             cfg = from_dict({"link": {"ber": ber}, "run": {"seed": run_seed, "clock": "virtual"}}, cfg0)
-            figures, tr, _, _ = evaluate_run(cfg, calibration, seconds, on_network)
+            figures, tr, est, true = evaluate_run(cfg, run_calibration, seconds, on_network)
+            if truth == "camera":
+                from legnet.analysis.camera import camera_view
+
+                rows, cam = camera_view(est, true, cfg.robot.hip_positions_m, noise_m=camera_noise_m, seed=run_seed)
+                figures["camera"] = score(rows, cam, toe_radius_of(cfg))
             figures.update(scenario=name, run=i, seed=run_seed, cycle_time_s=cfg.robot.cycle_time_s,
                            ber=ber)
             results.append(figures)
             traces.setdefault(name, tr)
             if on_run is not None:
                 on_run(figures)
-    target_runs = [r for r in results if r["scenario"] == TARGET_SCENARIO]
-    worst, met = {}, {}
-    if target_runs:
-        for k, t in TARGETS.items():
-            vals = [r[k] for r in target_runs]
-            worst[k] = max(vals) if all(math.isfinite(v) for v in vals) else float("nan")
-            met[k] = bool(worst[k] <= t)
-        worst["stance_accuracy_pct"] = min(r["stance_accuracy_pct"] for r in target_runs)
-        met["stance_accuracy_pct"] = bool(worst["stance_accuracy_pct"] >= STANCE_TARGET_PCT)
-    by_scenario = {}
-    for name in dict.fromkeys(r["scenario"] for r in results):
-        rs = [r for r in results if r["scenario"] == name]
-        by_scenario[name] = {k: float(np.median([r[k] for r in rs])) for k in (
-            "walked_speed_mps", "l_nrmse_pct", "delta_nrmse_pct", "roll_rms_deg", "pitch_rms_deg", "height_rms_mm",
-            "stance_accuracy_pct", "valid_pose_pct", "yaw_drift_deg_per_m")}
-    report = {"robot": config.robot.model, "runs": results, "median_by_scenario": by_scenario,
-              "target_scenario": TARGET_SCENARIO, "worst": worst,
-              "targets": {**TARGETS, "stance_accuracy_pct": STANCE_TARGET_PCT}, "met": met,
-              "seconds_per_run": seconds, "ber": ber, "calibration": cal_source}
+    report = summarise(config, results, seconds, ber, cal_source, truth)
+    if truth == "camera":
+        report["camera_noise_m"] = camera_noise_m
     return report, traces
 
 
 def render_evaluation(report: dict) -> str:
     lines = [f"Robot: {report['robot']}; calibration: {report['calibration']}",
-             "Table 2 (seed): leg NRMSE % of d_max over valid leg samples; pose RMS over every valid cycle",
-             "scenario         run  speed   l %   delta %  roll deg pitch deg height mm  yaw deg/m  stance %  valid %"]
+             "Table 2 (seed): leg NRMSE % of d_max over valid leg samples; pose RMS and skill over every valid cycle",
+             "scenario        run  speed   l %  l worst  delta % d worst  roll deg pitch deg height mm  skill r/p/h"
+             "        v-wrong %  stance %  valid %"]
     for r in report["runs"]:
-        lines.append(f"{r['scenario']:<15} {r['run']:>4}  {r['walked_speed_mps']:5.3f}  {r['l_nrmse_pct']:5.2f}  "
-                     f"{r['delta_nrmse_pct']:7.2f}  {r['roll_rms_deg']:8.3f} {r['pitch_rms_deg']:9.3f} "
-                     f"{r['height_rms_mm']:9.3f}  {r['yaw_drift_deg_per_m']:9.3f}  {r['stance_accuracy_pct']:8.2f}  "
-                     f"{r['valid_pose_pct']:7.1f}")
+        lines.append(f"{r['scenario']:<15} {r['run']:>3}  {r['walked_speed_mps']:5.3f}  {r['l_nrmse_pct']:5.2f} "
+                     f"{r['l_nrmse_pct_worst_leg']:7.2f}  {r['delta_nrmse_pct']:7.2f} {r['delta_nrmse_pct_worst_leg']:7.2f}  "
+                     f"{r['roll_rms_deg']:8.3f} {r['pitch_rms_deg']:9.3f} {r['height_rms_mm']:9.3f}  "
+                     f"{r['roll_skill']:5.2f}/{r['pitch_skill']:5.2f}/{r['height_skill']:5.2f}  "
+                     f"{r['valid_but_wrong_pct']:9.2f}  {r['stance_accuracy_pct']:8.2f}  {r['valid_pose_pct']:7.1f}")
     lines.append("")
     if report["runs"]:
         conf = report["runs"][0]["stance_confusion"]
@@ -303,13 +432,35 @@ def render_evaluation(report: dict) -> str:
         for c in TRUTH_CLASSES:
             lines.append(f"{c:<11} " + " ".join(f"{conf[c][d]:>9}" for d in DETECTED))
         lines.append("")
-    for k, target in report["targets"].items():
-        if k not in report["worst"]:
-            continue
-        w = report["worst"][k]
-        cmp = ">=" if k == "stance_accuracy_pct" else "<="
-        lines.append(f"  [{'met' if report['met'][k] else 'NOT MET'}] {k} at {report['target_scenario']}: worst "
-                     f"{w:.3f} (target {cmp} {target})")
+    for name, targets in report["targets"].items():
+        for k, (op, bound) in targets.items():
+            w = report["worst"][name][k]
+            lines.append(f"  [{'met' if report['met'][name][k] else 'NOT MET'}] {name}: {k} worst run {w:.3f} "
+                         f"(target {op} {bound:g})")
+    if any("camera" in r for r in report["runs"]):
+        from legnet.analysis.camera import SEED_TABLE2
+
+        lines.append("")
+        lines.append("Table 2: NRMSE % of d_max, l / delta, mean of the legs (worst leg): perfect truth | 125 Hz camera "
+                     f"({1e3 * report.get('camera_noise_m', 1e-3):g} mm markers) | seed Table 2 (one leg, five runs)")
+        seen: dict = {}
+        for r in report["runs"]:
+            c = r["camera"]
+            seed = SEED_TABLE2.get(r["scenario"], [])
+            j = seen[r["scenario"]] = seen.get(r["scenario"], -1) + 1
+            ref = f"Exp #{j + 1}: {seed[j][0]:.2f} / {seed[j][1]:.2f}" if j < len(seed) else "-"
+            lines.append(f"  {r['scenario']:<15} {r['run']:>3}  {r['l_nrmse_pct']:5.2f} ({r['l_nrmse_pct_worst_leg']:5.2f}) / "
+                         f"{r['delta_nrmse_pct']:5.2f} ({r['delta_nrmse_pct_worst_leg']:5.2f}) | "
+                         f"{c['l_nrmse_pct']:5.2f} ({c['l_nrmse_pct_worst_leg']:5.2f}) / {c['delta_nrmse_pct']:5.2f} "
+                         f"({c['delta_nrmse_pct_worst_leg']:5.2f}) | {ref}")
+        lines.append("Pose RMS over the valid cycles, roll / pitch deg, height mm: perfect truth | camera")
+        for r in report["runs"]:
+            c = r["camera"]
+            lines.append(f"  {r['scenario']:<15} {r['run']:>3}  {r['roll_rms_deg']:.3f} / {r['pitch_rms_deg']:.3f} / "
+                         f"{r['height_rms_mm']:.2f} | {c['roll_rms_deg']:.3f} / {c['pitch_rms_deg']:.3f} / "
+                         f"{c['height_rms_mm']:.2f}")
+    if report.get("interrupted"):
+        lines.append("  (interrupted: only the runs above had finished)")
     return "\n".join(lines)
 
 

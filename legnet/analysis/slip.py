@@ -2,7 +2,6 @@
 the seed's Figs. 3-4 out. The numerics are host/slip.py's; this module reads, reports and plots."""
 from __future__ import annotations
 
-
 import math
 
 import numpy as np

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 
 from legnet.cli.common import (
     GAIT_HELP,
@@ -118,6 +119,8 @@ def cmd_evaluate(args) -> int:
         raise ConfigError(f"--runs {args.runs}: need at least one run per speed")
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration {args.duration:g}: need a positive number of link seconds per run")
+    if not (math.isfinite(args.camera_noise_mm) and 0 <= args.camera_noise_mm <= 100):
+        raise ConfigError(f"--camera-noise-mm {args.camera_noise_mm:g}: must be in 0..100 mm")
     if args.recording:
         return _evaluate_recording(args)
     cfg = config_from_args(args)
@@ -139,15 +142,31 @@ def cmd_evaluate(args) -> int:
         total = len(scenarios(cfg, speeds, jog, args.gait)) * args.runs
     except ValueError:
         total = None
-    with progress(total, "evaluate", interactive(args.json)) as advance:
-        report, traces = evaluate(cfg, speeds, args.runs, args.duration, args.ber if args.ber is not None else 1e-4, cal,
-                                  cfg.run.seed, jog=jog, gait=args.gait,
-                                  on_run=lambda f: advance(1, f"evaluate: {f['scenario']} run {f['run']} done"))
+    from legnet.analysis.evaluation import all_met, summarise
+
+    ber = args.ber if args.ber is not None else 1e-4
+    finished: list = []  # the runs done so far: printed if the user interrupts
+    try:
+        with progress(total, "evaluate", interactive(args.json)) as advance:
+            report, traces = evaluate(cfg, speeds, args.runs, args.duration, ber, cal, cfg.run.seed, jog=jog, gait=args.gait,
+                                      on_run=lambda f: advance(1, f"evaluate: {f['scenario']} run {f['run']} done"),
+                                      results=finished, truth=args.truth, camera_noise_m=args.camera_noise_mm / 1e3)
+    except KeyboardInterrupt:
+        # Ctrl-C: what had finished is reported (the partial object with --json) and the exit status is 130
+        report = summarise(cfg, finished, args.duration, ber, "calibration file" if cal else "virtual benchtop",
+                           args.truth, interrupted=True)
+        _print_report(args, report, render_evaluation)
+        return 130
     with out:
         if plot_path:
             evaluation_plot(traces, plot_path)
-    emit(report, args.json, lambda: print(render_evaluation(report)))
-    return 0 if all(report["met"].values()) else 1
+    _print_report(args, report, render_evaluation)
+    return 0 if all_met(report) else 1
+
+
+def _print_report(args, report, render) -> None:
+    emit(report, args.json, lambda: print(render(report)))
+    sys.stdout.flush()  # before an exit status of 130: what finished is on the terminal
 
 
 def _evaluate_recording(args) -> int:
@@ -170,6 +189,9 @@ def _evaluate_recording(args) -> int:
             if not isinstance(v, (dict, list)):
                 print(f"{k}: {v}")
         print("stance confusion (truth rows, detected columns):", json.dumps(figures["stance_confusion"]))
+        flags = figures["host_flags_cycles_per_leg"]
+        print("host flags, cycles per leg:", json.dumps(flags) if flags else "not in this recording (made before the "
+              "host's flags were recorded)")
     return 0
 
 
@@ -205,6 +227,10 @@ def register(sub) -> None:
     ev.add_argument("--gait", metavar="NAME", help=GAIT_HELP + "; the only scenario (instead of --speeds and the jog)")
     ev.add_argument("--robot", choices=("kinematic", "mujoco"),
                     help="the truth: the kinematic robot (default) or the MuJoCo world, which adds a jog ([robot] model)")
+    ev.add_argument("--truth", choices=("perfect", "camera"), default="perfect",
+                    help="camera: also score against a 125 Hz camera's view of the truth (seed 4.2), beside the perfect one")
+    ev.add_argument("--camera-noise-mm", type=float, default=1.0, metavar="MM",
+                    help="the camera's marker noise per axis (default 1 mm; the seed's body tracker: 5)")
     ev.add_argument("--recording", metavar="FILE.mcap",
                     help="score a recording's estimate and truth channels instead of running (legnet run --record)")
     ev.set_defaults(func=cmd_evaluate, clock=None, status_interval=None)

@@ -1,9 +1,27 @@
-"""`legnet slaves`: emulated slave units behind one link, as a bench board presents them."""
+"""`legnet slaves`: emulated slave units behind one link, as a bench board presents them.
+
+The board's virtual robot keeps the master's time (``NetworkPhase``): the strain a slave latches at cycle k is the
+robot's at the instant it has in `legnet run` (cycle k's sampling instant after the master's cycle 0), whenever the
+board and the master were started. The board learns the cycle count from the sync frames: each carries SEQ = k mod 64
+(SPEC 4.3), and a master's stream begins at its lead-in (SEQ -2, -1 mod 64; SPEC 8.1) or at cycle 0 (SEQ 0), so a
+board that hears a stream begin knows k exactly and counts on from there (the cycles between two syncs from their
+spacing, checked against SEQ). A board that first hears a stream already running knows k only modulo 64 cycles
+(213 ms at 300 Hz): it takes k in -16..47 with that SEQ (``first_cycle``) and says so. `legnet master` keeps its
+virtual robot on the same rule (legnet/roles/master_run.py ``HipTime``): whenever its link comes up (again), its
+robot's time restarts at the block of 64 cycles the board will take, so a board connecting to a master already
+cycling (started first, or a board restarted) is in phase too. Only a board that starts listening on a link that
+was up all along (a pty or serial port the master already drives) can be out of phase, by whole 64-cycle blocks. A
+silence of more than ``RESTART_GAP_S`` ends a stream.
+"""
 from __future__ import annotations
 
 import asyncio
 
 from firmware_sim.slave import SlaveFaults, SlaveFirmware
+from protocol.errors import ProtocolError
+from protocol.frames import SEQ_MODULUS, decode_sync
+from protocol.identity import LOCK_SYNCS
+from protocol.params import ProtocolParams
 from legnet.clocks import RealtimeClock
 from legnet.config import Config
 from legnet.links import open_link
@@ -12,22 +30,88 @@ from legnet.roles.common import SILENCE_LIMIT_S, delivery_verdict, install_stop,
 from legnet.slaves import make_slaves
 
 
+RESTART_GAP_S = 1.0
+FIRST_CYCLE_BACK = 16  # a first-heard SEQ is taken as cycle -16..47 of its 64-cycle block (first_cycle)
+
+
+def first_cycle(seq: int) -> int:
+    """The cycle a stream first heard at ``seq`` is taken to be in: -FIRST_CYCLE_BACK..63-FIRST_CYCLE_BACK (module
+    docstring); the lead-in's SEQs (62, 63) and cycle 0's map to -2, -1 and 0."""
+    return (seq + FIRST_CYCLE_BACK) % SEQ_MODULUS - FIRST_CYCLE_BACK
+
+
+class NetworkPhase:
+    """The master's cycle count and its cycle 0 in this board's link time, from the sync frames (module docstring).
+    ``sync(seq, t_end_ns)`` returns the link time of the master's cycle 0 when it is (re)anchored, else None."""
+
+    def __init__(self, params: ProtocolParams, log=None) -> None:
+        self.params, self.log = params, log
+        self.period_ns = float(params.period)
+        self.sync_airtime_ns = params.airtime_ns(params.sync_chars)
+        self.cycle: int | None = None
+        self.t_last: int | None = None
+        self.joined_running = False
+
+    def sync(self, seq: int, t_end_ns: int) -> int | None:
+        anchor = False
+        if self.t_last is None or t_end_ns - self.t_last > RESTART_GAP_S * 1e9:
+            self.cycle = first_cycle(seq)
+            self.joined_running = not 1 - LOCK_SYNCS <= self.cycle <= 0  # not the lead-in (SPEC 8.1) or cycle 0
+            if self.joined_running and self.log is not None:
+                self.log(f"joined a running network at SEQ {seq}: its cycle count is taken as {self.cycle} of a "
+                         "64-cycle block, as `legnet master` does when its link comes up; a master that was already "
+                         "cycling on this link may be whole blocks out of phase (start the slaves first)")
+            anchor = True
+        else:
+            k = self.cycle + max(1, round((t_end_ns - self.t_last) / self.period_ns))
+            if (k - seq) % SEQ_MODULUS:  # a SEQ out of step (a lost or foreign sync): the nearest k with this SEQ
+                k += (seq - k + SEQ_MODULUS // 2) % SEQ_MODULUS - SEQ_MODULUS // 2
+            self.cycle = k
+        self.t_last = t_end_ns
+        if not anchor:
+            return None
+        # cycle k's sync ends sync_airtime after its deadline, cycle 0's deadline + cycle_start_ns(k) (master.py)
+        return t_end_ns - self.sync_airtime_ns - self.params.cycle_start_ns(self.cycle)
+
+
 class SlaveBoard:
     """Emulated slaves behind one link, as a radio module's UART presents them: every received chunk goes to every
     slave model with its arrival time; what they answer is written at its slot time (paced by the link)."""
 
-    def __init__(self, link: TransportLink, slaves: list[SlaveFirmware]):
+    def __init__(self, link: TransportLink, slaves: list[SlaveFirmware], params: ProtocolParams | None = None,
+                 log=None):
         self.link = link
         self.slaves = slaves
         self.frames_in = 0
         self.replies = 0
         self.last_reply_ns: int | None = None  # link time of the last reply sent
+        self.params = params
+        self.phase = NetworkPhase(params, log) if params is not None else None
+        self.anchors = 0
+
+    def _on_frame(self, data: bytes, t_end_ns: int) -> None:
+        """A sync frame of our network moves the slaves' robot time to the master's (module docstring)."""
+        p = self.params
+        if len(data) != p.sync_chars:
+            return
+        try:
+            seq = decode_sync(data, p.preamble_chars, p.network_id).seq
+        except ProtocolError:
+            return
+        epoch = self.phase.sync(seq, t_end_ns)
+        if epoch is not None:
+            self.anchors += 1
+            for fw in self.slaves:
+                if hasattr(fw.strain, "epoch_ns"):  # a robot-driven source (legnet/slaves.py); others keep their time
+                    fw.strain.epoch_ns = epoch
 
     async def run(self, stop: asyncio.Event) -> None:
         link = self.link
         async for frames in arrivals(link, stop):
             for frame in frames:
                 self.frames_in += 1
+                if self.phase is not None:
+                    self._on_frame(frame.data, frame.t_end_ns)
                 for fw in self.slaves:
                     for tx in fw.receive(frame.data, frame.t_end_ns):
                         link.send(tx.data, tx.t_start_ns, sender=fw.address)
@@ -44,7 +128,7 @@ def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, du
     async def main():
         link = open_link(url, config.protocol, clock, node=ids[0])
         slaves = make_slaves(config, ids, faults, clock.now_ns())
-        board = SlaveBoard(link, slaves)
+        board = SlaveBoard(link, slaves, config.protocol, log)
         stop = asyncio.Event()
         install_stop(stop)
         await link.start()
@@ -57,6 +141,8 @@ def run_slaves(config: Config, url: str, ids: list[int], faults: SlaveFaults, du
         return {
             "ids": ids,
             "frames_in": board.frames_in,
+            "phase": {"streams": board.anchors, "last_cycle": board.phase.cycle,
+                      "joined_running": board.phase.joined_running},
             "replies": {str(fw.address): fw.counters["replies"] for fw in slaves},
             "syncs": {str(fw.address): fw.counters["syncs"] for fw in slaves},
             "rx_errors": {str(fw.address): fw.counters["rx_errors"] for fw in slaves},

@@ -90,6 +90,10 @@ def cmd_inspect(args) -> int:
 
 
 def cmd_timing(args) -> int:
+    if args.file.lower().endswith((".vcd", ".csv")):
+        return _capture_timing(args)
+    if args.scope or args.channels or args.samplerate:
+        raise ConfigError("--scope, --channels and --samplerate are for a logic-analyzer capture (FILE.vcd, FILE.csv)")
     from legnet.analysis.timing import analyse_timing, protocol_params, render_timing
     from protocol.budget import analyse
 
@@ -118,6 +122,30 @@ def cmd_timing(args) -> int:
     return 0 if t["verdict"] == "pass" else 1
 
 
+def _capture_timing(args) -> int:
+    """`legnet timing CAPTURE.vcd|.csv`: a board's slot timing at the bit level (legnet/analysis/capture.py)."""
+    from legnet.analysis.capture import CaptureError, analyse_capture, read_capture, render_capture
+    from legnet.cli.common import config_from_args
+
+    names = (args.channels or "rxd,txd,key").split(",")
+    if len(names) not in (2, 3) or not all(names):
+        raise ConfigError(f"--channels {args.channels}: RXD,TXD[,KEY] channel names")
+    if args.samplerate is not None and not args.samplerate > 0:
+        raise ConfigError(f"--samplerate {args.samplerate:g}: must be above 0 Hz")
+    cfg = config_from_args(args)
+    try:
+        a = analyse_capture(read_capture(args.file, args.samplerate), cfg.protocol, names[0], names[1],
+                            names[2] if len(names) == 3 else None, args.scope)
+    except CaptureError as exc:
+        raise ConfigError(str(exc)) from None
+    if args.json:
+        json.dump(a, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(render_capture(a))
+    return 0 if a["verdict"] == "pass" else 1
+
+
 def register(sub) -> None:
     from protocol.budget import (
         DEFAULT_REQUIRED_MARGIN,
@@ -143,7 +171,12 @@ def register(sub) -> None:
     inspect.set_defaults(func=cmd_inspect)
 
     timing = sub.add_parser("timing", help=verb_help("timing"))
-    timing.add_argument("file", metavar="FILE.mcap")
+    timing.add_argument("file", metavar="FILE.mcap|FILE.vcd|FILE.csv",
+                        help="a recording, or a logic-analyzer capture of a board (VCD, sigrok CSV)")
     timing.add_argument("--json", action="store_true")
     timing.add_argument("--plot", metavar="FILE.png", help="measured timeline over the budgeted one, and histograms")
-    timing.set_defaults(func=cmd_timing)
+    timing.add_argument("--channels", metavar="RXD,TXD[,KEY]", help="capture: the channel names (default rxd,txd,key)")
+    timing.add_argument("--scope", metavar="NAME", help="capture: the VCD scope the channels are in (e.g. board2)")
+    timing.add_argument("--samplerate", type=float, metavar="HZ", help="capture: a CSV's samplerate, if it has no time column")
+    timing.add_argument("--config", metavar="FILE", help="capture: the protocol configuration (docs/config.md)")
+    timing.set_defaults(func=cmd_timing, seed=None, clock=None, duration=None, status_interval=None)

@@ -552,3 +552,46 @@ def test_legnet_timing_checks_a_capture_at_the_bit_level(products, tmp_path):
     for args in (["timing", str(good)], ["timing", str(tmp_path / "nope.vcd")], ["timing", str(csv_path)]):
         bad = subprocess.run(LEGNET + args, capture_output=True, text=True, timeout=60)
         assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, (args, bad.stderr)
+
+
+def _read_intel_hex(text: str) -> bytes:
+    data = bytearray()
+    for line in text.splitlines():
+        rec = bytes.fromhex(line[1:])
+        assert line[0] == ":" and sum(rec) & 0xFF == 0  # the checksum
+        n, addr, kind = rec[0], rec[1] << 8 | rec[2], rec[3]
+        if kind == 1:
+            break
+        data[addr : addr + n] = rec[4 : 4 + n]
+    return bytes(data)
+
+
+def test_provision_writes_an_image_a_unit_boots_from(products, tmp_path):
+    """`legnet provision`: the Intel HEX image avrdude writes into a unit's EEPROM; a board booted with it answers
+    as its address, on its network, calibrated; bad values are one line and exit status 2."""
+    from protocol.frames import encode_sync
+
+    hexfile = tmp_path / "unit3.hex"
+    out = subprocess.run(LEGNET + ["provision", "--address", "3", "--network-id", "9", "--calibrated", "--cal", "2=0x1234",
+                                   "--factory-offset", "64", "--out", str(hexfile)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    image = _read_intel_hex(hexfile.read_text())
+    rec = avr.read_eeprom_record(image)
+    assert rec["address"] == 3 and rec["network_id"] == 9 and rec["calibrated"] == 1 and rec["cal"][2] == 0x1234
+    h = avr.LockstepHarness(products, [image])
+    slots = []
+    try:
+        h.strain(0, 0, avr.front_end_uv(300.0))
+        t = 10_000_000
+        for k in range(10):
+            h.frame(t, encode_sync(k % 64, None, ProtocolParams().preamble_chars, 9))  # network 9's SEQ whitening
+            slots += [round((ts - t - 860_000) / 230_000) for _, ts, data in h.advance(t + 3_333_333)]
+            t += 3_333_333
+    finally:
+        h.close()
+    assert slots == [3] * 8, slots  # locked after two syncs, then every cycle in slot 3
+    for args in (["--address", "15"], ["--address", "1", "--network-id", "5000"], ["--address", "1", "--cal", "16=1"],
+                 ["--address", "1", "--cal", "x"]):
+        bad = subprocess.run(LEGNET + ["provision", *args, "--out", str(tmp_path / "b.hex")], capture_output=True,
+                             text=True, timeout=60)
+        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, (args, bad.stderr)

@@ -14,7 +14,9 @@ EXAMPLES = {
     "inspect": """  legnet inspect run.mcap                             # channels, duration, integrity of a recording
   legnet inspect run.mcap --json""",
     "timing": """  legnet timing run.mcap                              # measured link timing against the budget
-  legnet timing run.mcap --plot timing.png --json""",
+  legnet timing run.mcap --plot timing.png --json
+  legnet timing board.vcd --scope board2              # a board's slot timing from a logic-analyzer capture
+  legnet timing capture.csv --channels D0,D1,D2 --samplerate 4000000   # a sigrok CSV export: RXD, TXD, key""",
     "master": """  legnet slaves --link tcp-listen://127.0.0.1:5760 &   # a virtual bench board ...
   legnet master --link tcp://127.0.0.1:5760 --duration 10   # ... and the master in front of it
   legnet master --link serial:///dev/ttyUSB0?baud=50000 --record bench.mcap --foxglove""",
@@ -24,7 +26,8 @@ EXAMPLES = {
   legnet bridge serial:///dev/ttyUSB0 tcp-listen://127.0.0.1:5761 --duration 60 --json""",
     "conformance": """  legnet conformance virtual://                       # the suite against the emulated slaves
   legnet conformance tcp://127.0.0.1:5760 --junit report.xml
-  legnet conformance serial:///dev/ttyUSB0 -k sync --json""",
+  legnet conformance serial:///dev/ttyUSB0 -k sync --json
+  legnet conformance avr:// --network-id 9 --clock-offset-ppm 3000   # on network 9, the tester's clock 0.3 % fast""",
     "bench": """  legnet bench --out bench.csv                        # virtual benchtop data of the six legs
   legnet bench --out leg0.csv --legs 0 --seed 3""",
     "sysid": """  legnet sysid bench.csv --out calibration.json --plot fig4.png   # Table 1, calibration file, Figure 4
@@ -35,6 +38,8 @@ EXAMPLES = {
   legnet slip --from-legnet run.mcap --json""",
     "codegen": """  legnet codegen c --out firmware_sim/avr              # legnet_protocol.h for the C slave firmware
   legnet codegen c --out build/ --config bench.toml""",
+    "provision": """  legnet provision --address 3 --network-id 9 --calibrated --out unit3.hex   # then avrdude -U eeprom:w:unit3.hex:i
+  legnet provision --address 0 --factory-offset 64 --cal 0=4096 --cal 1=12 --out leg0.hex --json""",
     "sweep": """  legnet sweep --sweep-angle 0.6:1.2:4 --cycle-time 0.4:0.6:3 --workers 2 --results sweep.jsonl
   legnet sweep --world slip --summary sweep.json --plot sweep.png""",
 }

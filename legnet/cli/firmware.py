@@ -1,4 +1,5 @@
-"""Firmware tooling: `legnet codegen c --out DIR` (the protocol as a C header for slave firmware)."""
+"""Firmware tooling: `legnet codegen c --out DIR` (the protocol as a C header for slave firmware) and `legnet provision`
+(a unit's EEPROM image, board.h's two-copy record, as Intel HEX for avrdude)."""
 from __future__ import annotations
 
 import os
@@ -37,6 +38,59 @@ def cmd_codegen(args) -> int:
     return 0
 
 
+def intel_hex(data: bytes, base: int = 0) -> str:
+    """Intel HEX, 16 data bytes a record, then the end-of-file record (what avrdude -U eeprom:w:FILE:i reads)."""
+    lines = []
+    for off in range(0, len(data), 16):
+        chunk = data[off : off + 16]
+        addr = base + off
+        rec = bytes([len(chunk), addr >> 8 & 0xFF, addr & 0xFF, 0]) + chunk
+        lines.append(":" + rec.hex().upper() + f"{-sum(rec) & 0xFF:02X}")
+    return "\n".join(lines + [":00000001FF"]) + "\n"
+
+
+def cmd_provision(args) -> int:
+    from legnet.boards.avr import eeprom_image
+
+    if not 0 <= args.address < 15:
+        raise ConfigError(f"--address {args.address}: a unit address is 0..14 (SPEC 6.2)")
+    if not 0 <= args.network_id <= 4095:
+        raise ConfigError(f"--network-id {args.network_id}: must be 0..4095 (SPEC 4.5)")
+    if not -32768 <= args.factory_offset <= 32767:
+        raise ConfigError(f"--factory-offset {args.factory_offset}: a signed Q12.4 count, -32768..32767")
+    cal = [0] * 16
+    for item in args.cal or []:
+        k, _, v = item.partition("=")
+        try:
+            i, value = int(k), int(v, 0)
+        except ValueError:
+            raise ConfigError(f"--cal {item}: N=VALUE, N 0..15, VALUE 0..65535") from None
+        if not (0 <= i < 16 and 0 <= value <= 0xFFFF):
+            raise ConfigError(f"--cal {item}: N=VALUE, N 0..15, VALUE 0..65535")
+        cal[i] = value
+    image = eeprom_image(args.address, args.calibrated, args.factory_offset, args.network_id, cal)
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise ConfigError(f"--out {args.out}: no such directory {str(out.parent)!r}")
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=".provision.", suffix=".hex")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(intel_hex(image))
+        os.replace(tmp, out)
+    except OSError as exc:
+        os.unlink(tmp)
+        raise ConfigError(f"--out {args.out}: {exc.strerror}") from None
+    if args.json:
+        import json
+
+        print(json.dumps({"out": str(out), "bytes": len(image), "address": args.address, "network_id": args.network_id,
+                          "calibrated": args.calibrated, "factory_offset": args.factory_offset, "cal": cal}))
+    else:
+        print(f"{out}: {len(image)} bytes of EEPROM, unit {args.address} on network {args.network_id}"
+              f"{', calibrated' if args.calibrated else ''}; write it with avrdude -p m328p -U eeprom:w:{out}:i (docs/hil.md)")
+    return 0
+
+
 def register(sub) -> None:
     codegen = sub.add_parser("codegen", help=verb_help("codegen"))
     codegen.add_argument("language", choices=["c"], help="c: legnet_protocol.h for slave firmware")
@@ -44,3 +98,14 @@ def register(sub) -> None:
     codegen.add_argument("--config", metavar="FILE", help="protocol parameters from this TOML file (default: SPEC defaults)")
     codegen.add_argument("--json", action="store_true", help="print one JSON object")
     codegen.set_defaults(func=cmd_codegen, clock=None, ber=None, seed=None, duration=None, status_interval=None)
+
+    prov = sub.add_parser("provision", help=verb_help("provision"))
+    prov.add_argument("--address", type=int, required=True, metavar="A", help="unit address 0..14 (its power-up SLOT)")
+    prov.add_argument("--network-id", type=int, default=0, metavar="N", help="the network, 0..4095 (SPEC 4.5; default 0)")
+    prov.add_argument("--calibrated", action="store_true", help="CALIBRATED = 1 (samples are sent, not NOT_CALIBRATED)")
+    prov.add_argument("--factory-offset", type=int, default=0, metavar="Q4",
+                      help="ADC_OFFSET at power-up, signed Q12.4 counts (default 0)")
+    prov.add_argument("--cal", action="append", metavar="N=VALUE", help="CAL_N (0..15) = VALUE (repeatable)")
+    prov.add_argument("--out", required=True, metavar="FILE.hex", help="the EEPROM image as Intel HEX")
+    prov.add_argument("--json", action="store_true", help="print one JSON object")
+    prov.set_defaults(func=cmd_provision)

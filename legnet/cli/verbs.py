@@ -27,6 +27,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "sweep": ("slip", "SimSect-style sweep (SLIP seed 3.5) on Dask: Fig. 5 histogram and surface"),
     "monitor": ("monitor", "terminal UI on a running master (its Foxglove server) or a recording"),
     "codegen": ("firmware", "generate code from the protocol definition"),
+    "provision": ("firmware", "a slave unit's EEPROM image (address, network id, calibration) as Intel HEX for avrdude"),
 }
 
 # the modules of legnet.cli with verbs, in the order of their first verb above

@@ -24,7 +24,8 @@
 
 /* The fuses this firmware needs, in the ELF's .fuse section (avrdude -U lfuse/hfuse/efuse from it, docs/hil.md):
  * low 0xFF: full-swing crystal oscillator, slowest start-up (16 MHz crystal on an Uno); high 0xDE: SPI programming on,
- * watchdog not forced on, 512-word boot section with the reset vector in it (the Uno's bootloader, as shipped);
+ * watchdog not forced on, EEPROM not kept over a chip erase, a 256-word (512-byte) boot section with the reset vector
+ * in it (the Uno's bootloader, as shipped);
  * extended 0xFC: brown-out detection at 4.3 V (BODLEVEL = 100). The Uno ships with 2.7 V (0xFD), below what 16 MHz
  * needs (the datasheet's speed grades: 16 MHz from 3.78 V; 20 MHz at 4.5 V): under 4.3 V the chip is held in reset
  * rather than run out of its safe area, and each such reset is counted (RESETS). */

@@ -169,8 +169,8 @@ class _CuttingProxy(threading.Thread):
 def test_a_target_that_goes_away_mid_run_ends_the_run_keeping_what_ran(how):
     """Before: a board that exited (or stalled) mid-run hung `legnet conformance` with no output. Now: exit status 2,
     one line on stderr, and the --json results of the tests that ran before it kept, every later test an error that
-    says why. The target goes away in the third test (7.5): the warm-up, 7.1 and 5.4 take ~1940 frames from the board
-    (measured: 40 + ~950 each), 7.5 ~2250 more."""
+    says why. The target goes away in the third test or a later one: the warm-up, 7.1 and 5.4 take ~1940 frames from
+    the board (measured: 40 + ~950 each)."""
     board_port = free_port()
     board = start_slaves(f"tcp-listen://127.0.0.1:{board_port}")
     proxy = _CuttingProxy(board_port, after=3000, how=how)
@@ -193,7 +193,7 @@ def test_a_target_that_goes_away_mid_run_ends_the_run_keeping_what_ran(how):
     assert first_error >= 2 and set(verdicts[first_error:]) == {"error"}, verdicts
     # what ran before is kept as it was (a loaded host may make a healthy board miss a reply: not asserted here)
     assert [r["clause"] for r in res["results"][:2]] == ["7.1", "5.4"]
-    assert all(r["verdict"] in ("pass", "marginal", "fail") for r in res["results"][:first_error])
+    assert all(r["verdict"] in ("pass", "marginal", "fail", "skip") for r in res["results"][:first_error])  # 5.3 skips here
     gone = res["results"][first_error]
     assert gone["detail"].startswith("target went away at tcp://") and why in gone["detail"], gone
     assert all(r["detail"].startswith(f"not run: target gone during {gone['test']}") for r in res["results"][first_error + 1:])
@@ -272,7 +272,7 @@ def test_conformance_over_a_python_can_virtual_bus():
                           "--legnet-target", "can://virtual/bench", "--legnet-board", "can://virtual/bench"],
                          capture_output=True, text=True, timeout=420)  # 10-30 s idle; minutes with both cores busy
     assert out.returncode == 0, out.stdout[-3000:]
-    assert "12 passed" in out.stdout
+    assert "15 passed" in out.stdout  # the slave tests; 5.3 and 5.2 (and the master's) skip: no key, no strain to set
 
 
 @pytest.mark.parametrize("grid_lag_s", [0.05, 0.0])

@@ -595,3 +595,28 @@ def test_provision_writes_an_image_a_unit_boots_from(products, tmp_path):
         bad = subprocess.run(LEGNET + ["provision", *args, "--out", str(tmp_path / "b.hex")], capture_output=True,
                              text=True, timeout=60)
         assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, (args, bad.stderr)
+
+
+def test_the_stack_stays_inside_its_budget_under_management_traffic(products):
+    """make check bounds the stack statically (400 B now); measured here on the emulator: the firmware paints its free
+    RAM at reset (main_avr.c), and after cycles with management requests of every kind on every cycle it can (the
+    receive interrupt's worst case, with the slot timer and the EEPROM writer nested in it) the paint left untouched
+    shows the high-water mark: under the static bound, and 256 B or more of the 2 KB still free."""
+    from legnet.conformance.driver import TargetDriver
+
+    nm = subprocess.run(["avr-nm", str(products.firmware)], capture_output=True, text=True, check=True).stdout
+    heap = int(re.search(r"^([0-9a-f]+) B __heap_start$", nm, re.M).group(1), 16) & 0xFFFF
+    ramend = 0x8FF
+    t = TargetDriver("avr://?ids=0-1")
+    try:
+        for req in [Request(1, Op.WRITE, Reg.CAL_0 + 2, 0x1234), Request(0, Op.READ, Reg.SYNCS_MISSED),
+                    Request(BROADCAST, Op.WRITE, Reg.MODE, Mode.TEST_PATTERN), Request(BROADCAST, Op.WRITE, Reg.MODE, Mode.RUN),
+                    Request(1, 2, Reg.MODE), Request(0, Op.WRITE, Reg.CALIBRATED, 1)] * 4:
+            t.request(req)
+        t.cycles(100)  # the EEPROM writes finish
+        ram = b"".join(t.harness.ram(1, a, min(255, ramend + 1 - a)) for a in range(heap, ramend + 1, 255))
+    finally:
+        t.close()
+    untouched = next(i for i, b in enumerate(ram) if b != 0xA5)
+    used = len(ram) - untouched
+    assert 40 < used <= 400 and ramend + 1 - heap - used >= 256 + 16, (used, hex(heap))

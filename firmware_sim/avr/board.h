@@ -58,6 +58,7 @@
 #define LG_TX_ENTRY_CYCLES 128
 #define LG_TX_UBRR_CYCLES 21
 #define LG_KEY_MARGIN_TICKS 32
+#define LG_STACK_PAINT 0xa5 /* free RAM is filled with this at reset: the stack's high-water mark shows in it */
 #define LG_BIT_TICKS (F_CPU / LEGNET_BAUD) /* one bit: UBRR0 + 1 prescaler ticks of 16 cycles (U2X0 = 0) */
 
 /* The transmitter key: PD4 drives the radio's TX enable (high = carrier on). Not PD2/PD3: those are INT0/INT1, and

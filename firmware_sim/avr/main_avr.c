@@ -46,12 +46,16 @@ static uint8_t brownout_resets __attribute__((section(".noinit")));
 static uint8_t hung __attribute__((section(".noinit")));
 #endif
 
+extern uint8_t __heap_start; /* the linker's: the first byte after .data, .bss and .noinit */
 void lg_early_init(void) __attribute__((naked, used, section(".init3")));
 void lg_early_init(void)
 {
     reset_cause = MCUSR;
     MCUSR = 0;
     wdt_disable(); /* after a watchdog reset the watchdog stays on at its shortest period: off until main arms it */
+    /* paint the free RAM, so the stack's high-water mark can be read from it (tests/test_avr_firmware.py) */
+    for (uint8_t *p = &__heap_start; p < (uint8_t *)(RAMEND - 16); p++)
+        *p = LG_STACK_PAINT;
 }
 
 static void count_reset(void)

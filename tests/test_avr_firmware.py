@@ -483,8 +483,10 @@ def test_eeprom_copies_blank_torn_and_newer(products):
 
 def test_conformance_refuses_a_bad_network_id_or_clock_offset():
     for args, what in ((["--network-id", "4096"], "--network-id 4096"), (["--clock-offset-ppm", "20000"], "--clock-offset-ppm"),
-                       (["--clock-offset-ppm", "nan"], "--clock-offset-ppm")):
-        out = subprocess.run(LEGNET + ["conformance", "virtual://", *args], capture_output=True, text=True, timeout=60)
+                       (["--clock-offset-ppm", "nan"], "--clock-offset-ppm"), (["avr://?crystal_ppm=abc"], "crystal_ppm"),
+                       (["avr://?vcd=/no/such/dir/x.vcd"], "--vcd")):
+        target = [] if args[0].startswith("avr://") else ["virtual://"]
+        out = subprocess.run(LEGNET + ["conformance", *target, *args], capture_output=True, text=True, timeout=60)
         assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1 and what in out.stderr, out.stderr
 
 

@@ -464,7 +464,7 @@ class AvrBoard:
             stop.set()
 
 
-def _vcd_path(vcd: str | None) -> str | None:
+def vcd_path(vcd: str | None) -> str | None:
     """--vcd FILE / ?vcd=FILE: a file the harness can create (checked here, so a bad path is one line, not a crash)."""
     if not vcd:
         return None
@@ -513,7 +513,7 @@ def run_avr_slaves(config: Config, url: str, ids: list[int], faults: list[str], 
             sp = config.slaves[a] if a < len(config.slaves) else config.slaves[-1]
             eeproms.append(eeprom_image(a, sp.calibrated, factory_offset_q4(adc, config.protocol.sample_bits),
                                         config.protocol.network_id))
-        harness = AvrHarness(products, eeproms, lag_us, config.run.rt_priority, vcd=_vcd_path(vcd))
+        harness = AvrHarness(products, eeproms, lag_us, config.run.rt_priority, vcd=vcd_path(vcd))
         await harness.start()
         board = AvrBoard(link, harness, ids, [m.strain for m in models], adc.noise_ue_rms,
                          random.Random(f"{config.run.seed}/avr-noise"))

@@ -137,10 +137,17 @@ def cmd_conformance(args) -> int:
     try:
         spec = parse_link_url(args.target)
         if spec.scheme == "avr":  # the firmware defect is a build of its own: refuse a wrong one before the suite runs
-            from legnet.boards.avr import INSTALL_HINT, _vcd_path, missing_tools, parse_avr_faults
+            from legnet.boards.avr import INSTALL_HINT, vcd_path, missing_tools, parse_avr_faults
 
             parse_avr_faults([spec.options["fault"]] if spec.options.get("fault") else [])
-            _vcd_path(spec.options.get("vcd"))
+            vcd_path(spec.options.get("vcd"))
+            crystal = spec.options.get("crystal_ppm", "0")
+            try:
+                ok = -20_000 <= float(crystal) <= 20_000
+            except ValueError:
+                ok = False
+            if not ok:
+                raise ConfigError(f"avr://?crystal_ppm={crystal}: a number of ppm within +-20000")
             if missing_tools():
                 raise ConfigError(f"avr:// needs {', '.join(missing_tools())}: {INSTALL_HINT}")
     except LinkError as exc:

@@ -523,7 +523,7 @@ def _avr_harness(options: dict, ids: list[int], params: ProtocolParams):
     defect compiled in), one board per id with its EEPROM, ADC0 at a constant strain per board; ``vcd=FILE``: the
     boards' pins as a value change dump."""
     from firmware_sim.adc import factory_offset_q4
-    from legnet.boards.avr import LockstepHarness, _vcd_path, build, eeprom_image, front_end_uv, parse_avr_faults
+    from legnet.boards.avr import LockstepHarness, vcd_path, build, eeprom_image, front_end_uv, parse_avr_faults
     from legnet.links.url import LinkError
 
     fault, late_us = parse_avr_faults([options["fault"]] if options.get("fault") else [])
@@ -536,7 +536,7 @@ def _avr_harness(options: dict, ids: list[int], params: ProtocolParams):
         raise LinkError(f"avr://?crystal_ppm={crystal}: a number of ppm within +-20000")
     harness = LockstepHarness(build(fault, late_us),
                               [eeprom_image(a, True, factory_offset_q4(AdcParams(), params.sample_bits), params.network_id)
-                               for a in ids], vcd=_vcd_path(options.get("vcd")), crystal_ppm=crystal_ppm)
+                               for a in ids], vcd=vcd_path(options.get("vcd")), crystal_ppm=crystal_ppm)
     for i, a in enumerate(ids):
         harness.strain(i, 0, front_end_uv(300.0 + 50 * a))  # as virtual:// (ConstantStrain(300 + 50 a))
     return harness

@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-from pathlib import Path
 
 from host.calibration import Calibration, CalibrationError, calibration_to_dict, load_calibration
 from legnet.cache import cache_dir, sources_digest, store_in_cache

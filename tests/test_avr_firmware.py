@@ -39,6 +39,20 @@ def products():
     return avr.build()
 
 
+@pytest.mark.parametrize("target", ["test", "check"])
+def test_the_firmware_make_targets_pass(products, target, tmp_path):
+    """`make -C firmware_sim/avr test` (the core's unit tests on the host and on the emulated ATmega328P) and `check`
+    (cppcheck clean, line coverage of slave_core.c, flash/RAM/stack budgets), as a firmware developer runs them; here,
+    so that CI's one test command runs them too. Built in a folder of the test's own, not the tree's build/."""
+    import shutil
+
+    if target == "check" and shutil.which("cppcheck") is None and os.environ.get("CI") != "true":
+        pytest.skip("cppcheck missing: " + avr.INSTALL_HINT)
+    out = subprocess.run(["make", "-s", "-C", str(ROOT / "firmware_sim" / "avr"), target, f"BUILD={tmp_path}"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, (out.stdout[-3000:], out.stderr[-3000:])
+
+
 # ------------------------------------------------------------------------------------------------ the header
 def test_committed_header_is_what_the_protocol_generates():
     """C and Python never drift: legnet_protocol.h is regenerated from protocol/ and must equal the committed copy."""

@@ -15,13 +15,14 @@ def test_ci_runs_the_readme_test_command():
     assert "pytest" in commands[1]
     assert commands[1] in (ROOT / ".ci" / "run").read_text()
     assert "legnet run" in commands[0]
-    # the firmware toolchain: CI installs what the README tells a developer to, and runs the firmware's make targets
+    # the firmware toolchain: CI installs what the README tells a developer to; the firmware's make targets run inside
+    # the suite (tests/test_avr_firmware.py), so .ci/run stays the README's test command
     readme_apt = re.search(r"sudo apt-get install (.+)", readme).group(1).split()
     ci = (ROOT / ".ci" / "run").read_text()
     ci_apt = re.search(r"--no-install-recommends \\\n\s+(.+)", ci).group(1).split()
     assert readme_apt == ci_apt
     for target in ("test", "check"):
-        assert f"make -C firmware_sim/avr {target}" in readme and f"\nmake -C firmware_sim/avr {target}\n" in ci
+        assert f"make -C firmware_sim/avr {target}" in readme
 
 
 def test_every_config_key_is_documented():

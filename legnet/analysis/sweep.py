@@ -21,6 +21,7 @@ import socket
 import sys
 import tempfile
 import time
+import uuid
 from pathlib import Path
 from typing import Callable, NamedTuple
 
@@ -549,12 +550,15 @@ def run_sweep(points: list[SweepPoint], world: str, options: dict, results: Resu
 
     todo = [p for p in points if not results.done(p.key)]
     attempts = dict.fromkeys((p.key for p in todo), 0)
+    # Dask keys unique to this call: a key the scheduler still holds (another sweep's future of the same point, with
+    # other options or world, not yet released) would hand back that result instead of running the point
+    run_id = uuid.uuid4().hex[:12]
     current = client
     futures: list = []
     try:
         while todo:
             futures = [current.submit(evaluate_point, world, p, options, pure=False,
-                                      key=f"legnet-sweep-{p.seed:x}-{p.index}-{attempts[p.key]}") for p in todo]
+                                      key=f"legnet-sweep-{run_id}-{p.index}-{attempts[p.key]}") for p in todo]
             by_future = dict(zip(futures, todo))
             again, lost = [], None
             for fut in as_completed(futures):

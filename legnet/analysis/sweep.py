@@ -492,6 +492,12 @@ class Progress:
         self.stream.write(f"\rsweep {self.done}/{self.total}  {counts}  {rate:.1f} points/min  ~{left:.1f} min left ")
         self.stream.flush()
 
+    def note(self, text: str) -> None:
+        """A line of its own between progress lines (shown only when the progress is)."""
+        if self.enabled:
+            self.stream.write(f"\n{text}\n")
+            self.stream.flush()
+
     def close(self) -> None:
         if self.enabled:
             self.stream.write("\n")
@@ -583,6 +589,9 @@ def run_sweep(points: list[SweepPoint], world: str, options: dict, results: Resu
                     progress.update(row)
             todo = again
             if todo:
+                if progress:
+                    progress.note(f"legnet: {lost[0]}: {len(todo)} points to run again once a scheduler with a "
+                                  f"worker is back (waiting up to {reconnect_timeout_s:.0f} s)")
                 usable = wait_for_cluster(current, reconnect, reconnect_timeout_s)
                 if usable is None:
                     kind, exc = lost

@@ -14,6 +14,7 @@ FIXED = {"robot.body_mass_kg": 11.9, "robot.duty_factor": 0.6, "robot.sweep_rad"
 # 0.42 s has no running exact SLIP at this speed (unstable); offset -0.5 with this sweep breaks RobotParams (failed)
 AXES = {"robot.cycle_time_s": (0.42, 0.48), "robot.leg_offset_rad": (0.0, -0.5)}
 OPTIONS = {"duration_s": 2.0, "spectrum_check": False}
+BOUND_S = 300.0  # no in-process sweep of these tests waits longer for its points
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +37,7 @@ def _header(axes=AXES, seed=0):
 def test_small_sweep_records_every_point_with_its_status(client, tmp_path):
     points = sw.grid(AXES, 0, FIXED)
     results = sw.ResultsFile(tmp_path / "r.jsonl", _header())
-    rows = sw.run_sweep(points, "slip", OPTIONS, results, client)
+    rows = sw.run_sweep(points, "slip", OPTIONS, results, client, timeout_s=BOUND_S)
     assert [r["index"] for r in rows] == [0, 1, 2, 3]
     by = {(r["params"]["robot.cycle_time_s"], r["params"]["robot.leg_offset_rad"]): r for r in rows}
     assert by[(0.42, 0.0)]["status"] == "unstable" and "no running SLIP" in by[(0.42, 0.0)]["reason"]
@@ -80,13 +81,13 @@ def test_interrupted_sweep_resumes_from_its_results_file(client, tmp_path):
     path = tmp_path / "r.jsonl"
     with pytest.raises(KeyboardInterrupt):
         sw.run_sweep(points, "slip", OPTIONS, sw.ResultsFile(path, _header(axes)), client,
-                     _InterruptAfterFirst(3, 0, False))
+                     _InterruptAfterFirst(3, 0, False), timeout_s=BOUND_S)
     with open(path, "a") as f:
         f.write('{"key": "torn')  # a row cut by a kill mid-write
     results = sw.ResultsFile(path, _header(axes))
     assert len(results.rows) == 1 and path.read_text().endswith("\n")
     progress = sw.Progress(3, 1, False)
-    rows = sw.run_sweep(points, "slip", OPTIONS, results, client, progress)
+    rows = sw.run_sweep(points, "slip", OPTIONS, results, client, progress, timeout_s=BOUND_S)
     assert progress.new == 2 and [r["index"] for r in rows] == [0, 1, 2]
     lines = path.read_text().splitlines()
     assert len(lines) == 4 and len({json.loads(x)["key"] for x in lines[1:]}) == 3
@@ -155,7 +156,7 @@ def test_a_points_own_failure_and_the_clusters_are_told_apart(client, tmp_path):
             "scheduler-connection-lost.", "metrics": {}, "wall_s": None, "worker": None}
     results.append(lost)
     assert sw.row_cause(lost) == "infra" and not results.done(lost["key"])
-    rows = sw.run_sweep(points, "slip", OPTIONS, sw.ResultsFile(path, _header(axes)), client)
+    rows = sw.run_sweep(points, "slip", OPTIONS, sw.ResultsFile(path, _header(axes)), client, timeout_s=BOUND_S)
     by = {r["index"]: r for r in rows}
     assert by[0]["status"] == "ok" and by[0]["cause"] is None
     assert by[1]["status"] == "failed" and by[1]["cause"] == "point" and "leg_offset_rad" in by[1]["reason"]
@@ -163,7 +164,7 @@ def test_a_points_own_failure_and_the_clusters_are_told_apart(client, tmp_path):
     again = sw.ResultsFile(path, _header(axes))
     assert all(again.done(p.key) for p in points)
     progress = sw.Progress(4, 4, False)
-    sw.run_sweep(points, "slip", OPTIONS, again, client, progress)
+    sw.run_sweep(points, "slip", OPTIONS, again, client, progress, timeout_s=BOUND_S)
     assert progress.new == 0  # the point's own failure is not run again
 
 
@@ -406,7 +407,8 @@ def test_a_worker_that_dies_mid_point_loses_nothing(client, tmp_path):
     client.register_plugin(DyingWorld(), name="legnet-test-dying-world")
     axes = {"robot.cycle_time_s": (0.46, 0.5)}
     points = sw.grid(axes, 0, FIXED)
-    rows = sw.run_sweep(points, "dies-once", OPTIONS, sw.ResultsFile(tmp_path / "r.jsonl", _header(axes)), client)
+    rows = sw.run_sweep(points, "dies-once", OPTIONS, sw.ResultsFile(tmp_path / "r.jsonl", _header(axes)), client,
+                        timeout_s=BOUND_S)
     assert [r["status"] for r in rows] == ["ok", "ok"], [r["reason"] for r in rows]
     assert sorted(p.name for p in tmp_path.iterdir() if p.suffix != ".jsonl") == sorted(f"{p.seed:x}" for p in points)
     client.wait_for_workers(2, timeout=60)  # the module's other tests get their two workers back

@@ -543,7 +543,7 @@ def wait_for_cluster(client, reconnect: Callable | None, timeout_s: float):
 
 def run_sweep(points: list[SweepPoint], world: str, options: dict, results: ResultsFile, client,
               progress: Progress | None = None, retries: int = INFRA_RETRIES, reconnect: Callable | None = None,
-              reconnect_timeout_s: float = RECONNECT_TIMEOUT_S) -> list[dict]:
+              reconnect_timeout_s: float = RECONNECT_TIMEOUT_S, timeout_s: float | None = None) -> list[dict]:
     """Evaluate every point not yet done in ``results`` (``ResultsFile.done``) on the Dask ``client`` and append each
     row as it arrives. Returns all rows of the sweep (old and new) in point order.
 
@@ -551,7 +551,8 @@ def run_sweep(points: list[SweepPoint], world: str, options: dict, results: Resu
     cancelled) is submitted again, up to ``retries`` times, once the cluster is usable again (``wait_for_cluster``:
     the client reconnected, or a new one from ``reconnect()``, with a worker, within ``reconnect_timeout_s``);
     after that, or when no cluster comes back, it gets a ``failed`` row with ``cause`` "infra", which a resume runs
-    again. A KeyboardInterrupt cancels what is left; the rows written stay, and running the sweep again resumes."""
+    again. A KeyboardInterrupt cancels what is left; the rows written stay, and running the sweep again resumes.
+    ``timeout_s`` bounds each round of submissions (TimeoutError, what is left cancelled); the CLI sets none."""
     from distributed import as_completed
 
     todo = [p for p in points if not results.done(p.key)]
@@ -567,7 +568,7 @@ def run_sweep(points: list[SweepPoint], world: str, options: dict, results: Resu
                                       key=f"legnet-sweep-{run_id}-{p.index}-{attempts[p.key]}") for p in todo]
             by_future = dict(zip(futures, todo))
             again, lost = [], None
-            for fut in as_completed(futures):
+            for fut in as_completed(futures, timeout=timeout_s):
                 p = by_future[fut]
                 try:
                     row = fut.result()

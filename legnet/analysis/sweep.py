@@ -20,6 +20,7 @@ import os
 import socket
 import sys
 import time
+import uuid
 from pathlib import Path
 from typing import Callable, NamedTuple
 
@@ -473,6 +474,12 @@ class Progress:
         self.stream.write(f"\rsweep {self.done}/{self.total}  {counts}  {rate:.1f} points/min  ~{left:.1f} min left ")
         self.stream.flush()
 
+    def note(self, text: str) -> None:
+        """A line of its own between progress lines (shown only when the progress is)."""
+        if self.enabled:
+            self.stream.write(f"\n{text}\n")
+            self.stream.flush()
+
     def close(self) -> None:
         if self.enabled:
             self.stream.write("\n")
@@ -518,7 +525,7 @@ def wait_for_cluster(client, reconnect: Callable | None, timeout_s: float):
 
 def run_sweep(points: list[SweepPoint], world: str, options: dict, results: ResultsFile, client,
               progress: Progress | None = None, retries: int = INFRA_RETRIES, reconnect: Callable | None = None,
-              reconnect_timeout_s: float = RECONNECT_TIMEOUT_S) -> list[dict]:
+              reconnect_timeout_s: float = RECONNECT_TIMEOUT_S, timeout_s: float | None = None) -> list[dict]:
     """Evaluate every point not yet done in ``results`` (``ResultsFile.done``) on the Dask ``client`` and append each
     row as it arrives. Returns all rows of the sweep (old and new) in point order.
 
@@ -526,20 +533,24 @@ def run_sweep(points: list[SweepPoint], world: str, options: dict, results: Resu
     cancelled) is submitted again, up to ``retries`` times, once the cluster is usable again (``wait_for_cluster``:
     the client reconnected, or a new one from ``reconnect()``, with a worker, within ``reconnect_timeout_s``);
     after that, or when no cluster comes back, it gets a ``failed`` row with ``cause`` "infra", which a resume runs
-    again. A KeyboardInterrupt cancels what is left; the rows written stay, and running the sweep again resumes."""
+    again. A KeyboardInterrupt cancels what is left; the rows written stay, and running the sweep again resumes.
+    ``timeout_s`` bounds each round of submissions (TimeoutError, what is left cancelled); the CLI sets none."""
     from distributed import as_completed
 
     todo = [p for p in points if not results.done(p.key)]
     attempts = dict.fromkeys((p.key for p in todo), 0)
+    # Dask keys unique to this call: a key the scheduler still holds (another sweep's future of the same point, with
+    # other options or world, not yet released) would hand back that result instead of running the point
+    run_id = uuid.uuid4().hex[:12]
     current = client
     futures: list = []
     try:
         while todo:
             futures = [current.submit(evaluate_point, world, p, options, pure=False,
-                                      key=f"legnet-sweep-{p.seed:x}-{p.index}-{attempts[p.key]}") for p in todo]
+                                      key=f"legnet-sweep-{run_id}-{p.index}-{attempts[p.key]}") for p in todo]
             by_future = dict(zip(futures, todo))
             again, lost = [], None
-            for fut in as_completed(futures):
+            for fut in as_completed(futures, timeout=timeout_s):
                 p = by_future[fut]
                 try:
                     row = fut.result()
@@ -561,6 +572,9 @@ def run_sweep(points: list[SweepPoint], world: str, options: dict, results: Resu
                     progress.update(row)
             todo = again
             if todo:
+                if progress:
+                    progress.note(f"legnet: {lost[0]}: {len(todo)} points to run again once a scheduler with a "
+                                  f"worker is back (waiting up to {reconnect_timeout_s:.0f} s)")
                 usable = wait_for_cluster(current, reconnect, reconnect_timeout_s)
                 if usable is None:
                     kind, exc = lost

@@ -35,6 +35,36 @@ BACKOFF_MAX_S = 2.0
 MAX_CHUNK = 4096  # one read; LegNet frames are a few characters
 FRESH_PAST_NS = 2_000_000_000  # with a key: a frame whose first bit is over 2 s in the past is stale (replay window)
 FRESH_FUTURE_NS = 1_000_000_000  # any frame more than 1 s ahead is not a frame of this link
+OFFSET_WINDOW_NS = 2_000_000_000  # clock=peer: the offset is the least (arrival - end) over the last 1-2 s of frames
+
+
+class PeerClock:
+    """clock=peer (SPEC 11.2): the peer's CLOCK_MONOTONIC is another machine's, any distance from ours. The offset
+    (ours minus the peer's) is estimated from the timed frames themselves: a frame written when its last bit ended
+    arrives ``d`` later, so ``arrival - t_end`` is the offset plus the one-way delay ``d``; the least over a sliding
+    window (two buckets of OFFSET_WINDOW_NS / 2) is the offset plus the window's smallest delay, and follows drift.
+    Frames received are translated into our time with it, and frames sent back into the peer's with the same value,
+    so a reply's offset from the sync it answers reaches the peer exactly, whatever the estimate's error."""
+
+    def __init__(self):
+        self.offset_ns: int | None = None
+        self._cur: int | None = None
+        self._prev: int | None = None
+        self._bucket_start = 0
+        self.samples = 0
+
+    def observe(self, t_arrival_ns: int, t_end_peer_ns: int) -> None:
+        sample = t_arrival_ns - t_end_peer_ns
+        if self.offset_ns is None or t_arrival_ns - self._bucket_start >= OFFSET_WINDOW_NS // 2:
+            self._prev, self._cur, self._bucket_start = self._cur, sample, t_arrival_ns
+        elif sample < self._cur:
+            self._cur = sample
+        self.offset_ns = self._cur if self._prev is None else min(self._cur, self._prev)
+        self.samples += 1
+
+    def reset(self) -> None:
+        """A new connection may be another peer, with another clock."""
+        self.__init__()
 
 
 def read_key(url: str, path: str) -> bytes:
@@ -71,6 +101,13 @@ class TransportLink(Link):
             if not self.timed:
                 raise LinkError(f"{spec.url}: key= authenticates timed link frames; framing=raw carries bare characters")
             self.key = read_key(spec.url, spec.options["key"])
+        clock_opt = spec.options.get("clock", "own")
+        if clock_opt not in ("own", "peer"):
+            raise LinkError(f"{spec.url}: clock={clock_opt!r}: must be own (one host) or peer (the peer's clock is "
+                            "another machine's)")
+        if clock_opt == "peer" and not self.timed:
+            raise LinkError(f"{spec.url}: clock=peer translates timed link frames; framing=raw carries no time")
+        self.peer_clock = PeerClock() if clock_opt == "peer" else None
         self._decoder = linkframe.Decoder(self.key) if self.timed else None
         self._last_t: dict[int, int] = {}  # sender -> latest first-bit time accepted (replay protection, with a key)
         self._garbage_seen = 0
@@ -128,6 +165,9 @@ class TransportLink(Link):
         return out
 
     def _write_timed(self, data: bytes, t_start_ns: int, sender: int | None) -> None:
+        pc = self.peer_clock
+        if pc is not None and pc.offset_ns is not None:
+            t_start_ns -= pc.offset_ns  # into the peer's time, with the value its frames were translated by
         self._write(linkframe.encode(linkframe.TimedFrame(linkframe.SENDER_MASTER if sender is None else sender,
                                                           t_start_ns, data), self.key), sender)
 
@@ -137,7 +177,11 @@ class TransportLink(Link):
             dec = self._decoder
             horizon = t_arrival_ns + FRESH_FUTURE_NS  # a frame more than a second ahead is not a frame of this link
             oldest = t_arrival_ns - (FRESH_PAST_NS if self.key is not None else 60_000_000_000)
+            pc = self.peer_clock
             for f in dec.feed(data):
+                if pc is not None:  # the peer's time into ours (PeerClock)
+                    pc.observe(t_arrival_ns, f.t_start_ns + self.params.airtime_ns(len(f.data)))
+                    f = f._replace(t_start_ns=f.t_start_ns + pc.offset_ns)
                 if self.key is not None and not (oldest < f.t_start_ns < horizon and f.t_start_ns > self._last_t.get(f.sender, oldest)):
                     self.counters["replayed"] += 1  # authentic but stale or not newer than its sender's last: a replay
                     continue
@@ -236,6 +280,8 @@ class TransportLink(Link):
 
     def _connection_lost(self, why: str) -> None:
         self.counters["errors"] += 1
+        if self.peer_clock is not None:
+            self.peer_clock.reset()
         if self._decoder is not None and self._decoder.pending:
             self.counters["half_frames"] += 1  # a frame the peer did not finish writing
             self.counters["garbage_bytes"] += self._decoder.reset()

@@ -29,7 +29,8 @@ SCHEMES = ("serial", "loop", "pty", "tcp", "tcp-listen", "udp", "can", "virtual"
 
 # the options each scheme reads (docs/hil.md); anything else is a typo the user must hear about, not silently ignored
 TRANSPORT_OPTIONS = {"latency_us", "allowance_us", "pace", "framing"}  # legnet/links/transport.py, every transport
-STREAM_OPTIONS = TRANSPORT_OPTIONS | {"key"}  # key=PATH: authenticated timed frames (transport.py); not on CAN's own framing
+STREAM_OPTIONS = TRANSPORT_OPTIONS | {"key", "clock"}  # key=PATH: authenticated timed frames; clock=peer: the peer's
+# CLOCK_MONOTONIC is another machine's (transport.py); neither on CAN's own framing
 OPTIONS = {
     "serial": STREAM_OPTIONS | {"baud"},
     "loop": STREAM_OPTIONS | {"baud"},

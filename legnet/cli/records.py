@@ -40,20 +40,36 @@ def cmd_budget(args) -> int:
 def cmd_inspect(args) -> int:
     from collections import Counter
 
-    rec = read_recording_or_exit(args.file, interactive(args.json))
-    statuses = [Counter() for _ in range(len(rec.cycles[0]["status"]))] if rec.cycles else []
-    for c in rec.cycles:
-        for i, st in enumerate(c["status"]):
-            statuses[i][st] += 1
-    faults = Counter(f.get("fault") for fr in rec.frames for f in fr.get("faults", []) if isinstance(f, dict))
+    from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC
+
+    # streamed, message by message: memory does not grow with the recording (a 30-minute one is 440 MB)
+    statuses: list[Counter] = []
+    faults: Counter = Counter()
+    span = {"cycles": 0, "c0": 0, "c1": 0, "frames": 0, "f0": None, "f1": None}
+
+    def on_message(topic, m):
+        if topic == CYCLES_TOPIC:
+            if not statuses:
+                statuses.extend(Counter() for _ in m["status"])
+            for i, st in enumerate(m["status"][:len(statuses)]):
+                statuses[i][st] += 1
+            if not span["cycles"]:
+                span["c0"] = m["sample_time_ns"]
+            span["c1"] = m["sample_time_ns"]
+            span["cycles"] += 1
+        elif topic == FRAMES_TOPIC:
+            faults.update(f.get("fault") for f in m.get("faults", []) if isinstance(f, dict))
+            span["f0"] = m["t_start_ns"] if span["f0"] is None else min(span["f0"], m["t_start_ns"])
+            span["f1"] = m["t_end_ns"] if span["f1"] is None else max(span["f1"], m["t_end_ns"])
+            span["frames"] += 1
+
+    rec = read_recording_or_exit(args.file, interactive(args.json), on_message=on_message)
     cfg = {} if rec.metadata_error else rec.config  # damaged metadata: reported, never read as another configuration
-    t0 = rec.cycles[0]["sample_time_ns"] if rec.cycles else 0
-    t1 = rec.cycles[-1]["sample_time_ns"] if rec.cycles else 0
+    t0, t1 = span["c0"], span["c1"]
     rate = cfg.get("protocol", {}).get("cycle_hz", 0) if isinstance(cfg.get("protocol"), dict) else 0
     rate = rate if isinstance(rate, (int, float)) and not isinstance(rate, bool) and rate > 0 else 0
-    if not rec.cycles and rec.frames:  # a bridge records frames only: their span is the duration
-        t0 = min(f["t_start_ns"] for f in rec.frames)
-        t1 = max(f["t_end_ns"] for f in rec.frames)
+    if not span["cycles"] and span["frames"]:  # a bridge records frames only: their span is the duration
+        t0, t1 = span["f0"], span["f1"]
     info = {
         "file": str(rec.path),
         "size_bytes": rec.size,
@@ -66,8 +82,8 @@ def cmd_inspect(args) -> int:
         "tool_version": rec.metadata.get("tool_version"),
         "protocol_version": rec.metadata.get("protocol_version"),
         "seed": rec.seed,
-        "duration_s": (t1 - t0) / 1e9 + (1 / rate if rate and rec.cycles else 0),
-        "channels": {"/legnet/frames": len(rec.frames), "/legnet/cycles": len(rec.cycles), **dict(rec.counts)},
+        "duration_s": (t1 - t0) / 1e9 + (1 / rate if rate and span["cycles"] else 0),
+        "channels": {FRAMES_TOPIC: span["frames"], CYCLES_TOPIC: span["cycles"], **dict(rec.counts)},
         "config": None if rec.metadata_error else {k: cfg.get(k) for k in ("protocol", "link", "run")},
         "per_slave": {str(i): dict(c) for i, c in enumerate(statuses)},
         "link_faults": dict(faults),

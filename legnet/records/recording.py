@@ -15,8 +15,9 @@ Within each channel ``log_time`` never decreases: frames are put in order in a s
 link publishes a cycle late and records late replies after the next sync went out), and a straggler that arrives after
 its place was written is logged at the last written time (counted in ``frames_reordered_late``).
 
-Crash safety: chunks are small (``chunk_size``) and the file is flushed every cycle, so a killed process loses at most the
-chunk still in memory; ``read_recording`` reads what a truncated file holds and says it was truncated.
+Crash safety: chunks are small (``chunk_size``, CHUNK_BYTES) and the file is flushed every cycle, so a killed process
+loses at most the chunk still in memory; ``read_recording`` reads what a truncated file holds and says it was truncated.
+Chunks are zstd-compressed; no message indexes are written (MCAP makes them optional).
 """
 from __future__ import annotations
 
@@ -34,7 +35,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from legnet import __version__
 from protocol.frames import SampleStatus
@@ -47,6 +48,7 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"  # the MCAP specification's leading magic
 MASTER = "master"
 # frames are held at most this long (link time behind the newest frame) or this many, waiting for a late one to sort in
 REORDER_WINDOW_NS = 100_000_000
+CHUNK_BYTES = 256 * 1024  # uncompressed: about a quarter of a second of `legnet run --record` (what a kill can lose)
 REORDER_MAX_FRAMES = 1024
 
 
@@ -183,7 +185,7 @@ class MemoryRecorder:
 class Recorder:
     """Writes one MCAP file. Not thread-safe; call from the event loop."""
 
-    def __init__(self, path: str | Path, *, config: dict, seed: int, chunk_size: int = 32 * 1024,
+    def __init__(self, path: str | Path, *, config: dict, seed: int, chunk_size: int = CHUNK_BYTES,
                  wall_offset: int | None = None):
         self.path = Path(path)
         self.wall_offset_ns = wall_offset_ns() if wall_offset is None else int(wall_offset)
@@ -191,7 +193,10 @@ class Recorder:
         # be wrapped in a BufferedWriter by mcap that nobody flushes)
         self._file = open(self.path, "wb")
         # the data section CRC (MCAP DataEnd) is written: it covers what no chunk CRC does (header, metadata records)
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_data_crcs=True)
+        # no message indexes (optional in MCAP: readers decompress a chunk and sort it): they were 35 % of the file,
+        # uncompressed, and their chunk indexes held ~1 KB per 32 KB chunk in the writer for the whole run (100 MB/h)
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_data_crcs=True,
+                              index_types=IndexType.CHUNK | IndexType.METADATA | IndexType.ATTACHMENT)
         self._writer.start(profile="legnet", library=f"legnet {__version__}{LIBRARY_SEALED}")
         self._writer.add_metadata("legnet", seal_metadata({
             "tool_version": __version__,
@@ -381,17 +386,73 @@ def _checked_cycle(msg):
     return msg
 
 
-def _record_at(data: bytes, pos: int):
+MAX_RECORD_BYTES = 64 << 20  # no record legnet writes comes near (chunks are ~32 KB): a longer one is a damaged length
+_WINDOW = 1 << 20  # FileView.find reads this much at a time
+
+
+class FileView:
+    """A file read on demand, as ``bytes`` would be (len, an index, a slice, find): the reader holds one record at a
+    time, never the file (a 30-minute recording is 440 MB)."""
+
+    def __init__(self, f):
+        self._f = f
+        f.seek(0, 2)
+        self._len = f.tell()
+
+    def __len__(self) -> int:
+        return self._len
+
+    def __getitem__(self, key):
+        if isinstance(key, slice):
+            start, stop, step = key.indices(self._len)
+            if step != 1:
+                raise ValueError("FileView slices have no step")
+            if stop <= start:
+                return b""
+            self._f.seek(start)
+            return self._f.read(stop - start)
+        if key < 0:
+            key += self._len
+        if not 0 <= key < self._len:
+            raise IndexError(key)
+        self._f.seek(key)
+        return self._f.read(1)[0]
+
+    def find(self, sub: bytes, start: int = 0, end: int | None = None) -> int:
+        end = self._len if end is None else min(end, self._len)
+        pos = start
+        while pos < end:
+            block = self[pos:min(pos + _WINDOW + len(sub) - 1, end)]
+            i = block.find(sub)
+            if i >= 0:
+                return pos + i
+            pos += _WINDOW
+        return -1
+
+    def crc32(self, stop: int) -> int:
+        """CRC-32 of bytes 0..stop, read a window at a time."""
+        crc, pos = 0, 0
+        while pos < stop:
+            block = self[pos:min(pos + _WINDOW, stop)]
+            crc = zlib.crc32(block, crc)
+            pos += len(block)
+        return crc
+
+
+def _record_at(data, pos: int):
     """(record or None for a type legnet skips, end offset) of the record at ``pos``; ValueError if it is not one."""
     if pos + _RECORD_HEAD > len(data):
         raise EOFError(f"file ends inside a record header at byte {pos}")
-    opcode = data[pos]
-    (length,) = struct.unpack_from("<Q", data, pos + 1)
+    head = data[pos:pos + _RECORD_HEAD]
+    opcode = head[0]
+    (length,) = struct.unpack_from("<Q", head, 1)
     end = pos + _RECORD_HEAD + length
     if opcode not in _VALID_OPCODES:
         raise ValueError(f"byte {pos}: 0x{opcode:02x} is not an MCAP record opcode")
     if end > len(data):
         raise EOFError(f"file ends inside a record at byte {pos} ({length} bytes announced, {len(data) - pos} left)")
+    if length > MAX_RECORD_BYTES:
+        raise ValueError(f"byte {pos}: a record of {length} bytes (legnet's are under {MAX_RECORD_BYTES})")
     kind = _RECORD_TYPES.get(opcode)
     if kind is None:
         return None, end
@@ -420,44 +481,105 @@ def _next_chunk(data: bytes, pos: int) -> int:
             if isinstance(record, Chunk):
                 _chunk_records(record)
                 return pos
+        except MemoryError:
+            raise
         except Exception:  # not a chunk here (any parse or decompression error): look further
             pass
         pos += 1
 
 
-def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=None) -> Recording:
-    """Read every message of a recording, in file order. A truncated file yields what was recovered, with ``complete``
-    False and ``error`` saying where reading stopped. A damaged chunk (flipped bytes: its CRC or its compression fails)
-    is skipped and listed in ``damaged_chunks``, and reading resumes at the next intact chunk, so one bad chunk costs
-    its own messages only. A file that is not MCAP at all raises ValueError. ``on_progress(bytes_read)`` is called
-    after every chunk (a progress bar)."""
+MAX_ORPHANS = 100_000  # messages held for a channel record not seen yet (beyond: counted lost, memory stays bounded)
+
+
+def _summary_channels(data) -> list:
+    """The Channel records of the summary section, if the file ends with an intact footer whose summary CRC matches
+    (MCAP: CRC-32 from the summary's start through the footer's summary_offset_start); else []."""
+    n = len(data)
+    footer_len = _RECORD_HEAD + 20
+    if n < len(MCAP_MAGIC) * 2 + footer_len or data[n - len(MCAP_MAGIC):] != MCAP_MAGIC:
+        return []
+    at = n - len(MCAP_MAGIC) - footer_len
+    head = data[at:at + footer_len]
+    if head[0] != Opcode.FOOTER or struct.unpack_from("<Q", head, 1)[0] != 20:
+        return []
+    summary_start, _, summary_crc = struct.unpack_from("<QQI", head, _RECORD_HEAD)
+    if not 0 < summary_start < at or at - summary_start > MAX_RECORD_BYTES:
+        return []
+    summary = data[summary_start:at]
+    if summary_crc and zlib.crc32(head[:_RECORD_HEAD + 16], zlib.crc32(summary)) != summary_crc:
+        return []
+    out, pos = [], 0
+    try:
+        while pos < len(summary):
+            record, end = _record_at(summary, pos)
+            if isinstance(record, Channel):
+                out.append(record)
+            pos = end
+    except (ValueError, EOFError, struct.error):
+        return []
+    return out
+
+
+def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=None, on_message=None) -> Recording:
+    """Read every message of a recording, in file order, a record at a time (the file is never held whole). A
+    truncated file yields what was recovered, with ``complete`` False and ``error`` saying where reading stopped. A
+    damaged chunk (flipped bytes: its CRC or its compression fails) is skipped and listed in ``damaged_chunks``, and
+    reading resumes at the next intact chunk, so one bad chunk costs its own messages only. A file that is not MCAP at
+    all raises ValueError. ``on_progress(bytes_read)`` is called after every chunk (a progress bar).
+
+    ``on_message(topic, message)``: every JSON message (the decoded object; protobuf ones are counted only) goes to it
+    instead of into the Recording's lists, so memory does not grow with the file: the streaming form of every reader
+    (inspect, replay, export, timing). A MemoryError is never taken for damage: it propagates."""
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"{path} is a directory, not an MCAP file")
-    rec = Recording(path, size=path.stat().st_size)
+    with open(path, "rb") as f:
+        return _read(path, FileView(f), keep_log_times, on_progress, on_message)
+
+
+def _read(path: Path, data, keep_log_times, on_progress, on_message) -> Recording:
+    rec = Recording(path, size=len(data))
     channels: dict[int, str] = {}
     encodings: dict[int, str] = {}
     orphans: dict[int, list] = {}  # messages whose channel record was in a damaged chunk: resolved by the summary's copy
-    with open(path, "rb") as f:
-        data = f.read()
+    n_orphans = [0]
     if data[: len(MCAP_MAGIC)] != MCAP_MAGIC:  # empty, text, or another format: not a recording (not a truncated one)
-        what = "is empty" if not data else "does not start with the MCAP magic"
+        what = "is empty" if not len(data) else "does not start with the MCAP magic"
         raise ValueError(f"{path} is not an MCAP file: it {what}")
+    summary_channels = _summary_channels(data)  # known up front: no message waits for its channel record
+
+    def deliver(topic: str, msg) -> None:
+        if on_message is not None:
+            on_message(topic, msg)
+        elif topic == FRAMES_TOPIC:
+            rec.frames.append(msg)
+        elif topic == CYCLES_TOPIC:
+            rec.cycles.append(msg)
+        else:
+            rec.channels.setdefault(topic, []).append(msg)
 
     def message(r) -> None:
         topic = channels.get(r.channel_id)
         if topic is None:
+            if n_orphans[0] >= MAX_ORPHANS:
+                rec.lost_messages += 1
+                return
+            n_orphans[0] += 1
             orphans.setdefault(r.channel_id, []).append(r)
             return
+        if topic == FRAMES_TOPIC:
+            msg = _checked(json.loads(r.data), _FRAME_FIELDS, topic)
+        elif topic == CYCLES_TOPIC:
+            msg = _checked_cycle(json.loads(r.data))
+        elif encodings[r.channel_id] == "json":
+            msg = json.loads(r.data)
+        else:
+            msg = None
         rec.counts[topic] += 1
         if keep_log_times:
             rec.log_times.setdefault(topic, []).append(r.log_time)
-        if topic == FRAMES_TOPIC:
-            rec.frames.append(_checked(json.loads(r.data), _FRAME_FIELDS, topic))
-        elif topic == CYCLES_TOPIC:
-            rec.cycles.append(_checked_cycle(json.loads(r.data)))
-        elif encodings[r.channel_id] == "json":
-            rec.channels.setdefault(topic, []).append(json.loads(r.data))
+        if msg is not None:
+            deliver(topic, msg)
 
     def metadata(r) -> None:
         values = dict(r.metadata)
@@ -478,6 +600,8 @@ def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=N
             encodings[r.id] = r.message_encoding
             rec.counts.setdefault(r.topic, 0)
 
+    for r in summary_channels:
+        channel(r)
     pos = len(MCAP_MAGIC)
     while pos < len(data) and not rec.complete:
         try:
@@ -493,7 +617,7 @@ def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=N
                 elif isinstance(r, Header):
                     rec.sealed = LIBRARY_SEALED in r.library
                 elif isinstance(r, DataEnd) and r.data_section_crc:
-                    rec.data_crc = "ok" if zlib.crc32(data[:pos]) == r.data_section_crc else "mismatch"
+                    rec.data_crc = "ok" if data.crc32(pos) == r.data_section_crc else "mismatch"
                 elif isinstance(r, Footer):
                     rec.complete = True
             pos = end
@@ -502,6 +626,8 @@ def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=N
         except EOFError as exc:  # the file ends inside a record: a process killed mid-write
             rec.error = f"truncated: {exc}"
             break
+        except MemoryError:  # the host's limit, not the file's damage: never reported as damage
+            raise
         except Exception as exc:  # flipped bytes: a record that does not parse, a chunk whose CRC or zstd fails
             resume = _next_chunk(data, pos + 1)
             if resume < 0:

@@ -24,7 +24,12 @@ def cmd_export(args) -> int:
 
     if (args.to is None) != (args.out is None) or (args.to is None and not args.layout):
         raise ConfigError("legnet export needs --to and --out (or --layout OUT.json alone)")
-    rec = read_recording_or_exit(args.file, interactive(args.json))
+    from legnet.records.export import ColumnScan, export_csv_streaming
+
+    # CSV: a first pass finds each channel's columns and keeps no message; the rows stream from a second pass
+    # (memory does not grow with the recording). Parquet builds each table in memory.
+    scan = ColumnScan() if args.to == "csv" else None
+    rec = read_recording_or_exit(args.file, interactive(args.json), on_message=scan)
     layout = None
     if args.layout:
         from importlib.resources import files
@@ -45,12 +50,13 @@ def cmd_export(args) -> int:
             print(f"Foxglove layout written to {layout} (Foxglove: Layouts, Import from file)")
         return 0
     try:
-        written = export(rec, args.to, args.out, args.channels)
+        written = (export_csv_streaming(rec, scan, args.out, args.channels) if scan is not None
+                   else export(rec, args.to, args.out, args.channels))
     except ExportError as exc:
         raise ConfigError(str(exc)) from None
     except OSError as exc:
         raise ConfigError(f"--out {args.out}: {exc.strerror or exc}") from None
-    result = {"file": str(args.file), "integrity": "complete" if rec.complete else "truncated", "format": args.to,
+    result = {"file": str(args.file), "integrity": rec.integrity, "format": args.to,
               "written": written, "layout": layout}
     if args.json:
         json.dump(result, sys.stdout)

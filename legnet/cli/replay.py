@@ -44,10 +44,27 @@ def cmd_replay(args) -> int:
 
     if args.speed is not None and not args.speed > 0:
         raise ConfigError(f"--speed {args.speed}: must be above 0")
-    rec = read_recording_or_exit(args.file, interactive(args.json))
+    from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, iter_messages, read_recording, record_from_json
+
+    # first pass: metadata, counts and integrity, keeping no message (bounded memory); the records then stream from a
+    # second pass as the player takes them. A bridge recording (frames only) is rebuilt from all its frames at once.
+    seen = {CYCLES_TOPIC: 0, FRAMES_TOPIC: 0}
+
+    def count(topic, m):
+        if topic in seen:
+            seen[topic] += 1
+
+    rec = read_recording_or_exit(args.file, interactive(args.json), on_message=count)
     cfg = recording_config(rec)
-    records, source = recorded_records(rec, cfg)
-    if not records:
+    if seen[CYCLES_TOPIC]:
+        n_records, source = seen[CYCLES_TOPIC], "cycles"
+        records = (record_from_json(m) for _, m in iter_messages(args.file, topics={CYCLES_TOPIC}))
+    elif seen[FRAMES_TOPIC]:
+        records, source = recorded_records(read_recording(args.file), cfg)
+        n_records = len(records)
+    else:
+        n_records, records = 0, []
+    if not n_records:
         raise ConfigError(f"{args.file}: no cycle records and no frames to rebuild them from")
     clock = VirtualClock() if args.fast else RealtimeClock.for_run(cfg.run)
     speed = None if args.fast else (args.speed or 1.0)
@@ -69,7 +86,7 @@ def cmd_replay(args) -> int:
     show = interactive(args.json, args.quiet)
     wall = time.perf_counter()
     try:
-        with progress(len(records), f"replay {args.file}", show) as advance:
+        with progress(n_records, f"replay {args.file}", show) as advance:
             async def ticker(player):
                 done = 0
                 while True:
@@ -84,7 +101,7 @@ def cmd_replay(args) -> int:
             server.stop()
     summary = {
         "file": str(args.file),
-        "integrity": "complete" if rec.complete else "truncated",
+        "integrity": rec.integrity,
         "source": source,
         "mode": "fast" if args.fast else f"x{speed:g}",
         "cycles": player.cycles,

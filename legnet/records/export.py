@@ -94,13 +94,87 @@ def channel_rows(rec: Recording, topic: str) -> list[dict]:
     return [_flatten(m, word) for m in rec.channels.get(topic, [])]
 
 
-def resolve_channels(rec: Recording, names: list[str] | None) -> list[str]:
+def row_of(topic: str, msg: dict, wall_offset_ns: int | None) -> dict:
+    """One message as a table row (the same columns as channel_rows)."""
+    if topic == CYCLES_TOPIC:
+        return next(_cycles_rows(_One(cycles=[msg], wall_offset_ns=wall_offset_ns)))
+    if topic == FRAMES_TOPIC:
+        return next(_frames_rows(_One(frames=[msg])))
+    return _flatten(msg, _PER_LEG.get(topic, ""))
+
+
+class _One:
+    """Stands in for a Recording holding one message (the row functions read these attributes)."""
+
+    def __init__(self, cycles=(), frames=(), wall_offset_ns=None):
+        self.cycles, self.frames, self.wall_offset_ns = cycles, frames, wall_offset_ns
+
+
+class ColumnScan:
+    """``on_message`` for a first pass over a recording: each topic's columns, in first-seen order, and which topics
+    are JSON (so a CSV export can stream its rows on a second pass, memory not growing with the file)."""
+
+    def __init__(self):
+        self.columns: dict[str, dict[str, None]] = {}
+        self.wall_offset_ns = None
+
+    def __call__(self, topic: str, msg) -> None:
+        cols = self.columns.setdefault(topic, {})
+        for k in row_of(topic, msg, 0):
+            if k not in cols:
+                cols[k] = None
+
+
+def export_csv_streaming(rec: Recording, scan: ColumnScan, out: str | Path, names: list[str] | None = None) -> dict:
+    """export(rec, "csv", ...) for a recording read with ``on_message=scan`` (no messages kept): the rows are
+    written as a second pass reads them (records/recording.py: iter_messages)."""
+    from legnet.records.recording import iter_messages
+
+    rec.channels = {t: [] for t in scan.columns if t not in (CYCLES_TOPIC, FRAMES_TOPIC)}  # JSON topics, for resolve
+    topics = resolve_channels(rec, names, present=set(scan.columns))
+    out = _check_out(Path(out), topics)
+    short = {t: s for s, t in SHORT_NAMES.items()}
+    written = {}
+    with AtomicOutputs() as outputs:  # every table or none
+        files, writers, counts = {}, {}, {}
+        try:
+            for topic in topics:
+                path = out if len(topics) == 1 else out / f"{short.get(topic, topic.strip('/').replace('/', '_'))}.csv"
+                cols = list(scan.columns.get(topic, {}))
+                f = files[topic] = open(outputs.path(path, "--out"), "w", newline="")
+                writers[topic] = csv.DictWriter(f, fieldnames=cols, restval="")
+                writers[topic].writeheader()
+                counts[topic] = 0
+                written[topic] = {"path": str(path), "rows": 0, "columns": len(cols)}
+            off = rec.wall_offset_ns
+            for topic, msg in iter_messages(rec.path, topics=set(topics)):
+                writers[topic].writerow({k: ("" if v is None else v) for k, v in row_of(topic, msg, off).items()})
+                written[topic]["rows"] += 1
+        finally:
+            for f in files.values():
+                f.close()
+    return written
+
+
+def _check_out(out: Path, topics: list[str]) -> Path:
+    if len(topics) > 1 and out.exists() and not out.is_dir():
+        raise ExportError(f"--out {out}: several channels need a folder, and this is a file")
+    if len(topics) == 1 and out.is_dir():
+        raise ExportError(f"--out {out} is a folder: give a file name for one channel")
+    if not out.parent.exists():
+        raise ExportError(f"--out {out}: folder {out.parent} does not exist")
+    if len(topics) > 1:
+        out.mkdir(exist_ok=True)
+    return out
+
+
+def resolve_channels(rec: Recording, names: list[str] | None, present: set | None = None) -> list[str]:
     """Topics for ``--channels`` names (short names or topics); default: ``cycles``."""
     topics = []
     for name in names or ["cycles"]:
         topic = SHORT_NAMES.get(name, name)
         if rec.counts.get(topic, 0) == 0 and not (topic == CYCLES_TOPIC and rec.cycles) and not (
-                topic == FRAMES_TOPIC and rec.frames):
+                topic == FRAMES_TOPIC and rec.frames) or (present is not None and topic not in present):
             have = sorted(t for t, n in rec.counts.items() if n)
             raise ExportError(f"channel {name!r} is not in {rec.path} (it has: {', '.join(have) or 'nothing'})")
         if topic not in (CYCLES_TOPIC, FRAMES_TOPIC) and topic not in rec.channels:

@@ -537,8 +537,38 @@ def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=N
         return _read(path, FileView(f), keep_log_times, on_progress, on_message)
 
 
+def iter_messages(path: str | Path, rec: Recording | None = None, topics=None):
+    """(topic, message) of every JSON message of a recording, in file order, read lazily a record at a time (the
+    pull form of ``read_recording(on_message=...)``: replay feeds records to its player from it). ``rec``, if given,
+    is filled as reading goes (metadata, counts, integrity once the generator is exhausted); ``topics`` keeps only those.
+    The file is open while the generator lives."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a directory, not an MCAP file")
+    with open(path, "rb") as f:
+        data = FileView(f)
+        rec = rec if rec is not None else Recording(path)
+        rec.path, rec.size = path, len(data)
+        for topic, msg in _scan(path, data, rec, False, None):
+            if topics is None or topic in topics:
+                yield topic, msg
+
+
 def _read(path: Path, data, keep_log_times, on_progress, on_message) -> Recording:
     rec = Recording(path, size=len(data))
+    for topic, msg in _scan(path, data, rec, keep_log_times, on_progress):
+        if on_message is not None:
+            on_message(topic, msg)
+        elif topic == FRAMES_TOPIC:
+            rec.frames.append(msg)
+        elif topic == CYCLES_TOPIC:
+            rec.cycles.append(msg)
+        else:
+            rec.channels.setdefault(topic, []).append(msg)
+    return rec
+
+
+def _scan(path: Path, data, rec: Recording, keep_log_times, on_progress):
     channels: dict[int, str] = {}
     encodings: dict[int, str] = {}
     orphans: dict[int, list] = {}  # messages whose channel record was in a damaged chunk: resolved by the summary's copy
@@ -548,25 +578,15 @@ def _read(path: Path, data, keep_log_times, on_progress, on_message) -> Recordin
         raise ValueError(f"{path} is not an MCAP file: it {what}")
     summary_channels = _summary_channels(data)  # known up front: no message waits for its channel record
 
-    def deliver(topic: str, msg) -> None:
-        if on_message is not None:
-            on_message(topic, msg)
-        elif topic == FRAMES_TOPIC:
-            rec.frames.append(msg)
-        elif topic == CYCLES_TOPIC:
-            rec.cycles.append(msg)
-        else:
-            rec.channels.setdefault(topic, []).append(msg)
-
-    def message(r) -> None:
+    def message(r):
         topic = channels.get(r.channel_id)
         if topic is None:
             if n_orphans[0] >= MAX_ORPHANS:
                 rec.lost_messages += 1
-                return
+                return None
             n_orphans[0] += 1
             orphans.setdefault(r.channel_id, []).append(r)
-            return
+            return None
         if topic == FRAMES_TOPIC:
             msg = _checked(json.loads(r.data), _FRAME_FIELDS, topic)
         elif topic == CYCLES_TOPIC:
@@ -578,8 +598,7 @@ def _read(path: Path, data, keep_log_times, on_progress, on_message) -> Recordin
         rec.counts[topic] += 1
         if keep_log_times:
             rec.log_times.setdefault(topic, []).append(r.log_time)
-        if msg is not None:
-            deliver(topic, msg)
+        return None if msg is None else (topic, msg)
 
     def metadata(r) -> None:
         values = dict(r.metadata)
@@ -611,7 +630,9 @@ def _read(path: Path, data, keep_log_times, on_progress, on_message) -> Recordin
                 if isinstance(r, Channel):
                     channel(r)
                 elif isinstance(r, Message):
-                    message(r)
+                    out = message(r)
+                    if out is not None:
+                        yield out
                 elif isinstance(r, Metadata):
                     metadata(r)
                 elif isinstance(r, Header):
@@ -639,9 +660,12 @@ def _read(path: Path, data, keep_log_times, on_progress, on_message) -> Recordin
         if cid in channels:
             for r in messages:
                 try:
-                    message(r)
+                    out = message(r)
                 except (ValueError, RecursionError):  # (a chunk whose CRC was lost with its channel record)
                     rec.lost_messages += 1
+                    continue
+                if out is not None:
+                    yield out
         else:
             rec.lost_messages += len(messages)
     rec.bytes_read = min(pos, len(data))
@@ -662,4 +686,4 @@ def _read(path: Path, data, keep_log_times, on_progress, on_message) -> Recordin
         rec.complete = False
     if not rec.complete and rec.error is None:
         rec.error = "file ends before the footer"
-    return rec
+    return

@@ -160,16 +160,16 @@ class RecordPlayer:
             sub._put(record)
 
     async def run(self) -> None:
+        """``records`` may be any iterable (a list, or a generator reading the file as it goes: bounded memory)."""
         clock, recs = self.clock, self.records
         try:
-            if not recs:
-                return
-            t_rec0 = recs[0].sample_time_ns
-            t_play0 = clock.now_ns()
+            t_rec0 = t_play0 = None
             scale = 1.0 if self.speed is None else 1.0 / self.speed
             for r in recs:
                 if self._stop:
                     break
+                if t_rec0 is None:
+                    t_rec0, t_play0 = r.sample_time_ns, clock.now_ns()
                 # virtual clock: the record's own pace, as fast as the host allows; real time: speed x the recorded pace
                 await clock.sleep_until(t_play0 + int((r.sample_time_ns - t_rec0) * scale))
                 self._publish(r)

@@ -77,3 +77,41 @@ def test_bridge_recordings_name_master_and_slaves_and_have_a_duration(tmp_path):
     out = subprocess.run([sys.executable, "-m", "legnet", "inspect", str(f), "--json"], capture_output=True, text=True,
                          timeout=60)
     assert abs(json.loads(out.stdout)["duration_s"] - (299 * 3_333_333 + 1_200_000) / 1e9) < 1e-6
+
+
+def test_a_memory_error_while_reading_is_never_reported_as_damage(tmp_path, monkeypatch, capsys):
+    """Before: `legnet inspect` caught a MemoryError on a 442 MB file as damage and called the intact file truncated
+    (exit 3). Now it propagates from the reader, and the CLI says one line that names the host's limit (status 2)."""
+    import pytest
+
+    import legnet.records.recording as recording
+    from legnet.cli import main
+
+    f = tmp_path / "run.mcap"
+    _record_run(f, seconds=1)
+
+    def no_memory(chunk):
+        raise MemoryError
+
+    monkeypatch.setattr(recording, "_chunk_records", no_memory)
+    with pytest.raises(MemoryError):
+        read_recording(f)
+    assert main(["inspect", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "out of memory" in err and "truncated" not in err and "damaged" not in err
+
+
+def test_streamed_reading_gives_the_same_messages_and_keeps_none(tmp_path):
+    """read_recording(on_message=...) and iter_messages see every message read_recording keeps, in the same order,
+    and keep none themselves (bounded memory)."""
+    from legnet.records.recording import FRAMES_TOPIC, iter_messages
+
+    f = tmp_path / "run.mcap"
+    _record_run(f, seconds=1)
+    whole = read_recording(f)
+    seen = []
+    streamed = read_recording(f, on_message=lambda t, m: seen.append((t, m)))
+    assert not streamed.frames and not streamed.cycles and streamed.complete and streamed.counts == whole.counts
+    assert [m for t, m in seen if t == CYCLES_TOPIC] == whole.cycles
+    assert [m for t, m in seen if t == FRAMES_TOPIC] == whole.frames
+    assert [m for _, m in iter_messages(f, topics={CYCLES_TOPIC})] == whole.cycles

@@ -73,7 +73,7 @@ def user_error_message(exc: BaseException) -> str | None:
     if isinstance(exc, LinkError):
         return f"link error: {exc}"
     if isinstance(exc, MemoryError):  # the host's limit, never damage in the input
-        return "out of memory (the host's limit was reached; the input was not found damaged)"
+        return "out of memory: the host's limit was reached (this says nothing about the input)"
     if isinstance(exc, UnicodeDecodeError):
         return f"not UTF-8 text (byte {exc.start}): {exc.reason}"
     if isinstance(exc, OSError) and not isinstance(exc, (BrokenPipeError, ConnectionError)):

@@ -28,7 +28,7 @@ def cmd_export(args) -> int:
 
     # CSV: a first pass finds each channel's columns and keeps no message; the rows stream from a second pass
     # (memory does not grow with the recording). Parquet builds each table in memory.
-    scan = ColumnScan() if args.to == "csv" else None
+    scan = ColumnScan(args.channels) if args.to == "csv" else None
     rec = read_recording_or_exit(args.file, interactive(args.json), on_message=scan)
     layout = None
     if args.layout:

@@ -114,11 +114,15 @@ class ColumnScan:
     """``on_message`` for a first pass over a recording: each topic's columns, in first-seen order, and which topics
     are JSON (so a CSV export can stream its rows on a second pass, memory not growing with the file)."""
 
-    def __init__(self):
+    def __init__(self, names: list[str] | None = None):
+        self.wanted = {SHORT_NAMES.get(n, n) for n in names or ["cycles"]}  # only the channels to export
         self.columns: dict[str, dict[str, None]] = {}
-        self.wall_offset_ns = None
+        self.json_topics: set[str] = set()
 
     def __call__(self, topic: str, msg) -> None:
+        self.json_topics.add(topic)
+        if topic not in self.wanted:
+            return
         cols = self.columns.setdefault(topic, {})
         for k in row_of(topic, msg, 0):
             if k not in cols:
@@ -130,8 +134,8 @@ def export_csv_streaming(rec: Recording, scan: ColumnScan, out: str | Path, name
     written as a second pass reads them (records/recording.py: iter_messages)."""
     from legnet.records.recording import iter_messages
 
-    rec.channels = {t: [] for t in scan.columns if t not in (CYCLES_TOPIC, FRAMES_TOPIC)}  # JSON topics, for resolve
-    topics = resolve_channels(rec, names, present=set(scan.columns))
+    rec.channels = {t: [] for t in scan.json_topics if t not in (CYCLES_TOPIC, FRAMES_TOPIC)}  # JSON topics, for resolve
+    topics = resolve_channels(rec, names)
     out = _check_out(Path(out), topics)
     short = {t: s for s, t in SHORT_NAMES.items()}
     written = {}
@@ -168,13 +172,13 @@ def _check_out(out: Path, topics: list[str]) -> Path:
     return out
 
 
-def resolve_channels(rec: Recording, names: list[str] | None, present: set | None = None) -> list[str]:
+def resolve_channels(rec: Recording, names: list[str] | None) -> list[str]:
     """Topics for ``--channels`` names (short names or topics); default: ``cycles``."""
     topics = []
     for name in names or ["cycles"]:
         topic = SHORT_NAMES.get(name, name)
         if rec.counts.get(topic, 0) == 0 and not (topic == CYCLES_TOPIC and rec.cycles) and not (
-                topic == FRAMES_TOPIC and rec.frames) or (present is not None and topic not in present):
+                topic == FRAMES_TOPIC and rec.frames):
             have = sorted(t for t, n in rec.counts.items() if n)
             raise ExportError(f"channel {name!r} is not in {rec.path} (it has: {', '.join(have) or 'nothing'})")
         if topic not in (CYCLES_TOPIC, FRAMES_TOPIC) and topic not in rec.channels:

@@ -40,6 +40,14 @@ def test_the_offset_estimate_follows_a_drifting_peer_within_its_bound():
     assert worst > 0
 
 
+def test_a_frame_far_ahead_of_the_estimate_does_not_move_it():
+    """A stray frame (an unkeyed link's garbage whose CRC happened to match) claiming a time an hour ahead."""
+    pc = PeerClock()
+    pc.observe(5_000_000_000, 1_000_000_000)
+    pc.observe(5_003_333_333, 1_000_000_000 + 3_600 * 10**9)
+    assert pc.offset_ns == 4_000_000_000
+
+
 def test_a_reply_keeps_its_offset_from_the_sync_exactly_whatever_the_estimate():
     """The sync's time goes into ours with the estimate and the reply's back with the same value: the peer sees the
     reply exactly where its slot is, the estimate's error cancels."""

@@ -55,6 +55,8 @@ class PeerClock:
 
     def observe(self, t_arrival_ns: int, t_end_peer_ns: int) -> None:
         sample = t_arrival_ns - t_end_peer_ns
+        if self.offset_ns is not None and sample < self.offset_ns - FRESH_FUTURE_NS:
+            return  # a frame that would land over a second ahead is not one of this link's: it moves nothing
         if self.offset_ns is None or t_arrival_ns - self._bucket_start >= OFFSET_WINDOW_NS // 2:
             self._prev, self._cur, self._bucket_start = self._cur, sample, t_arrival_ns
         elif sample < self._cur:

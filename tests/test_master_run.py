@@ -191,3 +191,19 @@ def test_bad_delivery_options_are_one_line(capsys, argv, expect):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and expect in err and "Traceback" not in err, err
+
+
+def test_a_bridge_that_carried_nothing_exits_1_with_one_line():
+    """Both ends up (silent peers on two listening links), no frame either way. Before: exit status 0."""
+    import threading
+
+    pa, pb = free_port(), free_port()
+    proc = subprocess.Popen(LEGNET + ["bridge", f"tcp-listen://127.0.0.1:{pa}", f"tcp-listen://127.0.0.1:{pb}",
+                                      "--duration", "2", "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    peers = [threading.Thread(target=_silent_peer, args=(p, 4.0), daemon=True) for p in (pa, pb)]
+    for t in peers:
+        t.start()
+    out, err = proc.communicate(timeout=60)
+    lines = [ln for ln in err.splitlines() if not ln.startswith("legnet: link ")]
+    assert proc.returncode == 1 and len(lines) == 1 and lines[0].startswith("legnet: bridge: no frame delivered"), err
+    assert json.loads(out)["verdict"]["delivered"] == 0

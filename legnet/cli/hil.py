@@ -128,6 +128,7 @@ def cmd_bridge(args) -> int:
     from legnet.roles.bridge import run_bridge
 
     cfg = config_from_args(args)
+    check_delivery_args(args)
     recorder = None
     if args.record:
         from legnet.files import check_output_path
@@ -137,12 +138,13 @@ def cmd_bridge(args) -> int:
 
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
-        summary = run_bridge(cfg, args.link_a, args.link_b, args.duration or cfg.run.duration_s or None, recorder, log=log)
+        summary = run_bridge(cfg, args.link_a, args.link_b, args.duration or cfg.run.duration_s or None, recorder, log=log,
+                             silence_limit_s=args.silence_limit)
     finally:
         if recorder is not None:
             recorder.close()
     emit(summary, args.json)
-    return 0
+    return verdict_status(summary, "bridge")
 
 
 def cmd_conformance(args) -> int:
@@ -275,10 +277,10 @@ def cmd_conformance(args) -> int:
     return proc.returncode
 
 
-def add_delivery_flags(parser, share: bool) -> None:
+def add_delivery_flags(parser, share: bool, what: str | None = None) -> None:
     from legnet.roles.common import SILENCE_LIMIT_S
 
-    what = "valid sample" if share else "reply"
+    what = what or ("valid sample" if share else "reply")
     if share:
         parser.add_argument("--min-share", type=float, default=0.0, metavar="SHARE",
                             help="exit status 1 when under this share (0..1) of cycles x slaves were valid samples "
@@ -328,6 +330,7 @@ def register(sub) -> None:
     bridge.add_argument("--config", metavar="FILE")
     bridge.add_argument("--record", metavar="FILE.mcap")
     bridge.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    add_delivery_flags(bridge, share=False, what="frame")
     bridge.set_defaults(func=cmd_bridge, clock=None, ber=None, seed=None, status_interval=None)
 
     conf = sub.add_parser("conformance", help=verb_help("conformance"))

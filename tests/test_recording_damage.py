@@ -115,3 +115,36 @@ def test_streamed_reading_gives_the_same_messages_and_keeps_none(tmp_path):
     assert [m for t, m in seen if t == CYCLES_TOPIC] == whole.cycles
     assert [m for t, m in seen if t == FRAMES_TOPIC] == whole.frames
     assert [m for _, m in iter_messages(f, topics={CYCLES_TOPIC})] == whole.cycles
+
+
+def test_streamed_timing_gives_analyse_timings_report(tmp_path):
+    """`legnet timing` streams (StreamingTiming, memory not growing with the file): the same report as analyse_timing
+    over the whole lists, here on a run with late replies and a slow oscillator (violations, offsets off nominal)."""
+    import json as _json
+
+    from legnet.analysis.timing import StreamingTiming, analyse_timing
+
+    cfg = from_dict({"run": {"clock": "virtual"}, "slaves": {"unit": {"1": {"clock_ppm": 3000.0}}}})
+    f = tmp_path / "run.mcap"
+    rec = Recorder(f, config=cfg.to_dict(), seed=0)
+    clock = VirtualClock()
+    from firmware_sim.slave import SlaveFaults
+
+    net = VirtualNetwork(cfg, clock, rec)
+    net.slaves[2].faults = SlaveFaults(late_reply_ns=40_000)
+    clock.run(lambda: net.master.run(600, start_ns=net.epoch_ns))
+    rec.close()
+    whole = read_recording(f)
+    a = analyse_timing(whole.config, whole.frames, whole.cycles)
+    st = StreamingTiming(whole.config)
+    for m in whole.frames:
+        st.frame(m)
+    for c in whole.cycles:
+        st.cycle(c)
+    b = st.result()
+    assert a["violation_count"] > 0
+    assert _json.dumps(a, sort_keys=True) == _json.dumps(b, sort_keys=True)
+    out = subprocess.run([sys.executable, "-m", "legnet", "timing", str(f), "--json"], capture_output=True, text=True,
+                         timeout=60)
+    c = _json.loads(out.stdout)
+    assert out.returncode == 1 and c["per_slot"] == a["per_slot"] and c["violation_count"] == a["violation_count"]

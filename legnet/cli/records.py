@@ -119,6 +119,8 @@ def cmd_timing(args) -> int:
 
     out = AtomicOutputs()
     plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
+    if plot_path is None:  # streamed: memory does not grow with the recording (the plot still takes every frame)
+        return _timing_streamed(args)
     rec = read_recording_or_exit(args.file, interactive(args.json))
     if not any(f.get("sender") == "master" for f in rec.frames):
         raise ConfigError(f"recording {args.file} holds no sync frame ({len(rec.frames)} frames, {len(rec.cycles)} cycles):"
@@ -132,6 +134,62 @@ def cmd_timing(args) -> int:
 
             timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles],
                         plot_path)
+    if args.json:
+        json.dump(t, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        if not rec.complete:
+            print(f"recording {rec.integrity} ({rec.error}); analysing what was recovered")
+        print(render_timing(t))
+    return 0 if t["verdict"] == "pass" else 1
+
+
+def _timing_streamed(args) -> int:
+    import os
+    from contextlib import nullcontext
+    from pathlib import Path
+
+    from legnet.analysis.timing import StreamingTiming, render_timing
+    from legnet.files import FileArgumentError, check_input_file
+    from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, Recording, RecordingDamage, iter_messages
+
+    check_input_file(args.file, "recording")
+    rec = Recording(Path(args.file))
+    st = None
+    show = interactive(args.json)
+    if show:
+        from legnet.cli.progress import progress as bar
+
+        ctx = bar(os.path.getsize(args.file), f"reading {args.file}", True)
+    else:
+        ctx = nullcontext(None)
+    try:
+        with ctx as advance:
+            done = [0]
+
+            def moved(pos):
+                if advance is not None:
+                    advance(pos - done[0])
+                    done[0] = pos
+
+            for topic, m in iter_messages(args.file, rec, topics={FRAMES_TOPIC, CYCLES_TOPIC}, on_progress=moved):
+                if st is None:
+                    st = StreamingTiming(rec.config)  # the metadata comes before the first chunk
+                (st.frame if topic == FRAMES_TOPIC else st.cycle)(m)
+    except OSError as exc:
+        raise FileArgumentError(f"recording {args.file}: {exc.strerror or exc}") from None
+    except RecordingDamage:
+        raise
+    except ValueError as exc:
+        raise FileArgumentError(str(exc)) from None
+    if rec.metadata_error:  # (found at the end: an unsealed record in a file whose data CRC failed)
+        raise RecordingDamage(f"recording {args.file}: {rec.metadata_error}")
+    if st is None or not st.n_syncs:
+        n_frames, n_cycles = (0, 0) if st is None else (st.n_frames, st.n_cycles)
+        raise ConfigError(f"recording {args.file} holds no sync frame ({n_frames} frames, {n_cycles} cycles):"
+                          " nothing to check against the budget")
+    t = st.result()
+    t["integrity"] = rec.integrity
     if args.json:
         json.dump(t, sys.stdout)
         sys.stdout.write("\n")

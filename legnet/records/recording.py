@@ -537,7 +537,7 @@ def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=N
         return _read(path, FileView(f), keep_log_times, on_progress, on_message)
 
 
-def iter_messages(path: str | Path, rec: Recording | None = None, topics=None):
+def iter_messages(path: str | Path, rec: Recording | None = None, topics=None, on_progress=None):
     """(topic, message) of every JSON message of a recording, in file order, read lazily a record at a time (the
     pull form of ``read_recording(on_message=...)``: replay feeds records to its player from it). ``rec``, if given,
     is filled as reading goes (metadata, counts, integrity once the generator is exhausted); ``topics`` keeps only those.
@@ -549,7 +549,7 @@ def iter_messages(path: str | Path, rec: Recording | None = None, topics=None):
         data = FileView(f)
         rec = rec if rec is not None else Recording(path)
         rec.path, rec.size = path, len(data)
-        for topic, msg in _scan(path, data, rec, False, None):
+        for topic, msg in _scan(path, data, rec, False, on_progress):
             if topics is None or topic in topics:
                 yield topic, msg
 

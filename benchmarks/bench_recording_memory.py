@@ -3,8 +3,8 @@ with the file), the file's size per hour of link time (zstd chunks), and the res
 
 Makes a recording of --minutes of link time with `legnet run --clock virtual --record` (the pose estimator on: every
 channel), sampling the recorder's VmRSS every second, then runs each reader on it (`inspect --json`; with --all also
-`export` and `replay --fast`; `timing` too with --timing: it still holds every frame, several GB on 30 minutes) and
-prints each one's peak RSS (getrusage of the child) and exit status.
+`timing --json`, `export --to csv` and `replay --fast`) and prints each one's peak RSS (getrusage of the child), exit
+status and wall time.
 
     .venv/bin/python benchmarks/bench_recording_memory.py [--minutes 30] [--keep FILE.mcap] [--all]
 """
@@ -44,8 +44,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=30.0, help="link minutes to record (default 30)")
     ap.add_argument("--keep", metavar="FILE.mcap", help="record to (or, if it exists, reuse) this file")
-    ap.add_argument("--all", action="store_true", help="also export and replay --fast")
-    ap.add_argument("--timing", action="store_true", help="also timing (not bounded: GBs on a long file)")
+    ap.add_argument("--all", action="store_true", help="also timing, export and replay --fast")
     args = ap.parse_args()
     path = args.keep or os.path.join(tempfile.mkdtemp(), "long.mcap")
     seconds = args.minutes * 60
@@ -76,9 +75,8 @@ def main() -> int:
     verbs = [["inspect", path, "--json"]]
     if args.all:
         out = tempfile.mkdtemp()
-        verbs += [["export", path, "--to", "csv", "--out", os.path.join(out, "c.csv")], ["replay", path, "--fast", "--json"]]
-    if args.timing:
-        verbs.append(["timing", path, "--json"])
+        verbs += [["timing", path, "--json"], ["export", path, "--to", "csv", "--out", os.path.join(out, "c.csv")],
+                  ["replay", path, "--fast", "--json"]]
     for v in verbs:
         rc, rss, wall = run_measured(LEGNET + v)
         print(f"legnet {v[0]}: exit {rc}, peak RSS {rss:.1f} MB, {wall:.1f} s")

@@ -20,86 +20,18 @@ def protocol_params(config: dict) -> ProtocolParams:
 
 
 def analyse_timing(config: dict, frames: list[dict], cycles: list[dict], starts: dict | None = None) -> dict:
-    """Timing report. If ``starts`` is a dict, it is filled with every slave frame's start from its sync, per slot."""
-    params = protocol_params(config)
-    s = CycleSchedule(params)
-    # power-up slot = address (SPEC 6.8); a recording does not follow SLOT writes
-    slot_of = {str(i): i for i in range(params.n_slaves)}
-    windows = {w.index: w for w in s.slots}
-    mgmt = s.mgmt_slot
-    syncs = sorted(f["t_start_ns"] for f in frames if f["sender"] == "master")
-    lateness = np.array([c.get("lateness_ns", 0) for c in cycles], dtype=np.int64)
-    violations = []
-    offsets: dict[str, list[int]] = {}
-    margins: dict[str, list[int]] = {}
-    faults = Counter()
-    # the cycle grid: deadlines from the first sync's cycle
+    """Timing report over whole lists (StreamingTiming below, every sync known before any reply is placed, every
+    violation listed). If ``starts`` is a dict, it is filled with every slave frame's start from its sync, per slot."""
+    st = StreamingTiming(config, keep_syncs=None, max_violations=None, starts=starts)
+    masters = [f for f in frames if f["sender"] == "master"]
+    for f in sorted(masters, key=lambda f: f["t_start_ns"]):
+        st.frame(f)
     for f in frames:
-        for flt in f.get("faults", []):
-            faults[flt["fault"]] += 1
-        if f["sender"] == "master":
-            continue
-        i = bisect.bisect_right(syncs, f["t_start_ns"]) - 1
-        if i < 0:
-            violations.append({"frame_start_ns": f["t_start_ns"], "sender": f["sender"], "why": "before the first sync"})
-            continue
-        off = f["t_start_ns"] - syncs[i]
-        slot = slot_of.get(f["sender"])
-        if slot is None and f["sender"] == "slave":  # a link that does not name the sender: the nearest slot
-            slot = min(range(params.n_slaves), key=lambda i: abs(off - windows[i].start_ns))
-        own = windows.get(slot) if slot is not None and slot < params.n_slaves else None
-        # a slave uses its own slot and the management slot: take the nearer of the two
-        use_mgmt = own is None or abs(off - mgmt.start_ns) < abs(off - own.start_ns)
-        w = mgmt if use_mgmt else own
-        key = "mgmt" if use_mgmt else f"slot {slot}"
-        inside = w.accept_from_ns <= off <= w.accept_until_ns
-        offsets.setdefault(key, []).append(off - w.start_ns)
-        if starts is not None:
-            starts.setdefault(key, []).append(off)
-        margins.setdefault(key, []).append(min(off - w.accept_from_ns, w.accept_until_ns - off))
-        if not inside:
-            violations.append({
-                "frame_start_ns": f["t_start_ns"], "sender": f["sender"], "slot": key,
-                "offset_ns": off - w.start_ns,
-                "why": f"starts {off - w.start_ns:+d} ns from its slot's nominal start; window is +-{s.guard_ns // 2} ns",
-            })
-        if f["t_end_ns"] - f["t_start_ns"] != params.airtime_ns(len(f["data"]) // 2):
-            violations.append({"frame_start_ns": f["t_start_ns"], "sender": f["sender"], "why": "airtime differs from its length"})
-    # sync frames: on the absolute grid, within the slack of their deadline
-    late_syncs = [c for c in cycles if c.get("lateness_ns", 0) > s.slack_ns]
-    for c in late_syncs:
-        violations.append({"cycle": c["cycle"], "sender": "master", "why": f"sync {c['lateness_ns']} ns late, slack {s.slack_ns:.0f} ns (overrun)"})
-    for a, b in zip(syncs, syncs[1:]):
-        if b - a < s.used_ns:
-            violations.append({"frame_start_ns": b, "sender": "master", "why": f"sync {b - a} ns after the previous one, cycle needs {s.used_ns} ns"})
-    per_slot = {}
-    for key in sorted(offsets, key=lambda k: (k == "mgmt", k)):
-        o = np.array(offsets[key])
-        m = np.array(margins[key])
-        per_slot[key] = {
-            "frames": int(o.size),
-            "offset_ns": {"min": int(o.min()), "median": float(np.median(o)), "max": int(o.max())},
-            "margin_ns": {"min": int(m.min()), "median": float(np.median(m))},
-        }
-    hist_edges = [0, 1_000, 10_000, 50_000, 100_000, 500_000, 1_000_000, 10_000_000, 10**12]
-    hist = np.histogram(lateness, bins=hist_edges)[0].tolist() if lateness.size else [0] * (len(hist_edges) - 1)
-    return {
-        "frames": len(frames),
-        "cycles": len(cycles),
-        "sync_frames": len(syncs),
-        "per_slot": per_slot,
-        "lateness_us": {
-            "p50": float(np.percentile(lateness, 50)) / 1e3 if lateness.size else 0.0,
-            "p99": float(np.percentile(lateness, 99)) / 1e3 if lateness.size else 0.0,
-            "max": float(lateness.max()) / 1e3 if lateness.size else 0.0,
-            "histogram_us": {"edges": [e / 1e3 for e in hist_edges], "counts": hist},
-        },
-        "link_faults": dict(faults),
-        "budget": {"window_half_ns": s.guard_ns // 2, "slack_ns": s.slack_ns, "used_ns": s.used_ns},
-        "violations": violations,
-        "violation_count": len(violations),
-        "verdict": "pass" if not violations else "fail",
-    }
+        if f["sender"] != "master":
+            st.frame(f)
+    for c in cycles:
+        st.cycle(c)
+    return st.result()
 
 
 def render_timing(t: dict) -> str:
@@ -156,7 +88,9 @@ class StreamingTiming:
     The same report, the violation list cut to its first MAX_VIOLATIONS_KEPT (violation_count counts all). A
     recording's frames are in order of their last bit (docs/recording.md), so every reply comes after its sync."""
 
-    def __init__(self, config: dict):
+    def __init__(self, config: dict, keep_syncs: int | None = 64, max_violations: int | None = MAX_VIOLATIONS_KEPT,
+                 starts: dict | None = None):
+        self.keep_syncs, self.max_violations, self.starts = keep_syncs, max_violations, starts
         self.params = params = protocol_params(config)
         self.s = CycleSchedule(params)
         self.slot_of = {str(i): i for i in range(params.n_slaves)}
@@ -172,7 +106,7 @@ class StreamingTiming:
 
     def _violate(self, v: dict) -> None:
         self.violation_count += 1
-        if len(self.violations) < MAX_VIOLATIONS_KEPT:
+        if self.max_violations is None or len(self.violations) < self.max_violations:
             self.violations.append(v)
 
     def frame(self, f: dict) -> None:
@@ -187,7 +121,8 @@ class StreamingTiming:
                 self._violate({"frame_start_ns": t, "sender": "master",
                                "why": f"sync {t - self.recent[i - 1]} ns after the previous one, cycle needs {s.used_ns} ns"})
             self.recent.insert(i, t)
-            del self.recent[:-64]
+            if self.keep_syncs is not None:
+                del self.recent[:-self.keep_syncs]
             self.n_syncs += 1
             return
         i = bisect.bisect_right(self.recent, f["t_start_ns"]) - 1
@@ -204,6 +139,8 @@ class StreamingTiming:
         w = mgmt if use_mgmt else own
         key = "mgmt" if use_mgmt else f"slot {slot}"
         self.offsets.setdefault(key, Counter())[off - w.start_ns] += 1
+        if self.starts is not None:
+            self.starts.setdefault(key, []).append(off)
         self.margins.setdefault(key, Counter())[min(off - w.accept_from_ns, w.accept_until_ns - off)] += 1
         if not w.accept_from_ns <= off <= w.accept_until_ns:
             self._violate({"frame_start_ns": f["t_start_ns"], "sender": f["sender"], "slot": key,

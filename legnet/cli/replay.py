@@ -25,8 +25,8 @@ def calibration_for(rec, cfg, path=None):
 
     if path:
         return load_calibration_file(path), str(path)
-    if "legnet.calibration" in rec.damaged_metadata:  # never the benchtop's calibration in place of the stored one
-        raise ConfigError(f"recording {rec.path}: {rec.damaged_metadata['legnet.calibration']}")
+    if rec.damaged_metadata:  # (its name may be what was damaged): never the benchtop's calibration in its place
+        raise ConfigError(f"recording {rec.path}: {next(iter(rec.damaged_metadata.values()))}")
     stored = rec.other_metadata.get("legnet.calibration", {}).get("calibration")
     if stored:
         try:

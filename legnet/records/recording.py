@@ -103,14 +103,15 @@ METADATA_HASH_KEY = "sha256"
 LIBRARY_SEALED = "; metadata sha256"
 
 
-def _metadata_digest(values: dict[str, str]) -> str:
+def _metadata_digest(name: str, values: dict[str, str]) -> str:
+    """SHA-256 of the record's name and values: canonical JSON of [name, {values but the seal}] (keys sorted)."""
     body = {k: v for k, v in values.items() if k != METADATA_HASH_KEY}
-    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    return hashlib.sha256(json.dumps([name, body], sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
-def seal_metadata(values: dict[str, str]) -> dict[str, str]:
-    """The values with their sha256 added (METADATA_HASH_KEY)."""
-    return {**values, METADATA_HASH_KEY: _metadata_digest(values)}
+def seal_metadata(name: str, values: dict[str, str]) -> dict[str, str]:
+    """The values of metadata record ``name`` with their sha256 added (METADATA_HASH_KEY)."""
+    return {**values, METADATA_HASH_KEY: _metadata_digest(name, values)}
 
 
 def metadata_damage(name: str, values: dict[str, str], sealed: bool) -> str | None:
@@ -119,7 +120,7 @@ def metadata_damage(name: str, values: dict[str, str], sealed: bool) -> str | No
     digest = values.get(METADATA_HASH_KEY)
     if digest is None:
         return f"metadata record {name!r} is damaged: its {METADATA_HASH_KEY} is missing" if sealed else None
-    if digest != _metadata_digest(values):
+    if digest != _metadata_digest(name, values):
         return f"metadata record {name!r} is damaged: its {METADATA_HASH_KEY} does not match its contents"
     return None
 
@@ -198,7 +199,7 @@ class Recorder:
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD, enable_data_crcs=True,
                               index_types=IndexType.CHUNK | IndexType.METADATA | IndexType.ATTACHMENT)
         self._writer.start(profile="legnet", library=f"legnet {__version__}{LIBRARY_SEALED}")
-        self._writer.add_metadata("legnet", seal_metadata({
+        self._writer.add_metadata("legnet", seal_metadata("legnet", {
             "tool_version": __version__,
             "protocol_version": f"{PROTOCOL_VERSION[0]}.{PROTOCOL_VERSION[1]}",
             "seed": str(seed),
@@ -220,7 +221,7 @@ class Recorder:
     # ------------------------------------------------------------------ channels
     def add_metadata(self, name: str, values: dict[str, str]) -> None:
         """A metadata record of its own, sealed with its sha256 as the ``legnet`` record is."""
-        self._writer.add_metadata(name, seal_metadata({k: str(v) for k, v in values.items()}))
+        self._writer.add_metadata(name, seal_metadata(name, {k: str(v) for k, v in values.items()}))
 
     def json_channel(self, topic: str, schema: dict) -> int:
         """A channel of JSON messages with a JSON schema (its ``title`` is the schema name)."""

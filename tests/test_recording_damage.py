@@ -77,3 +77,74 @@ def test_bridge_recordings_name_master_and_slaves_and_have_a_duration(tmp_path):
     out = subprocess.run([sys.executable, "-m", "legnet", "inspect", str(f), "--json"], capture_output=True, text=True,
                          timeout=60)
     assert abs(json.loads(out.stdout)["duration_s"] - (299 * 3_333_333 + 1_200_000) / 1e9) < 1e-6
+
+
+def test_a_memory_error_while_reading_is_never_reported_as_damage(tmp_path, monkeypatch, capsys):
+    """Before: `legnet inspect` caught a MemoryError on a 442 MB file as damage and called the intact file truncated
+    (exit 3). Now it propagates from the reader, and the CLI says one line that names the host's limit (status 2)."""
+    import pytest
+
+    import legnet.records.recording as recording
+    from legnet.cli import main
+
+    f = tmp_path / "run.mcap"
+    _record_run(f, seconds=1)
+
+    def no_memory(chunk):
+        raise MemoryError
+
+    monkeypatch.setattr(recording, "_chunk_records", no_memory)
+    with pytest.raises(MemoryError):
+        read_recording(f)
+    assert main(["inspect", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "out of memory" in err and "truncated" not in err and "damaged" not in err
+
+
+def test_streamed_reading_gives_the_same_messages_and_keeps_none(tmp_path):
+    """read_recording(on_message=...) and iter_messages see every message read_recording keeps, in the same order,
+    and keep none themselves (bounded memory)."""
+    from legnet.records.recording import FRAMES_TOPIC, iter_messages
+
+    f = tmp_path / "run.mcap"
+    _record_run(f, seconds=1)
+    whole = read_recording(f)
+    seen = []
+    streamed = read_recording(f, on_message=lambda t, m: seen.append((t, m)))
+    assert not streamed.frames and not streamed.cycles and streamed.complete and streamed.counts == whole.counts
+    assert [m for t, m in seen if t == CYCLES_TOPIC] == whole.cycles
+    assert [m for t, m in seen if t == FRAMES_TOPIC] == whole.frames
+    assert [m for _, m in iter_messages(f, topics={CYCLES_TOPIC})] == whole.cycles
+
+
+def test_streamed_timing_gives_analyse_timings_report(tmp_path):
+    """`legnet timing` streams (StreamingTiming, memory not growing with the file): the same report as analyse_timing
+    over the whole lists, here on a run with late replies and a slow oscillator (violations, offsets off nominal)."""
+    import json as _json
+
+    from legnet.analysis.timing import StreamingTiming, analyse_timing
+
+    cfg = from_dict({"run": {"clock": "virtual"}, "slaves": {"unit": {"1": {"clock_ppm": 3000.0}}}})
+    f = tmp_path / "run.mcap"
+    rec = Recorder(f, config=cfg.to_dict(), seed=0)
+    clock = VirtualClock()
+    from firmware_sim.slave import SlaveFaults
+
+    net = VirtualNetwork(cfg, clock, rec)
+    net.slaves[2].faults = SlaveFaults(late_reply_ns=40_000)
+    clock.run(lambda: net.master.run(600, start_ns=net.epoch_ns))
+    rec.close()
+    whole = read_recording(f)
+    a = analyse_timing(whole.config, whole.frames, whole.cycles)
+    st = StreamingTiming(whole.config)
+    for m in whole.frames:
+        st.frame(m)
+    for c in whole.cycles:
+        st.cycle(c)
+    b = st.result()
+    assert a["violation_count"] > 0
+    assert _json.dumps(a, sort_keys=True) == _json.dumps(b, sort_keys=True)
+    out = subprocess.run([sys.executable, "-m", "legnet", "timing", str(f), "--json"], capture_output=True, text=True,
+                         timeout=60)
+    c = _json.loads(out.stdout)
+    assert out.returncode == 1 and c["per_slot"] == a["per_slot"] and c["violation_count"] == a["violation_count"]

@@ -20,86 +20,18 @@ def protocol_params(config: dict) -> ProtocolParams:
 
 
 def analyse_timing(config: dict, frames: list[dict], cycles: list[dict], starts: dict | None = None) -> dict:
-    """Timing report. If ``starts`` is a dict, it is filled with every slave frame's start from its sync, per slot."""
-    params = protocol_params(config)
-    s = CycleSchedule(params)
-    # power-up slot = address (SPEC 6.8); a recording does not follow SLOT writes
-    slot_of = {str(i): i for i in range(params.n_slaves)}
-    windows = {w.index: w for w in s.slots}
-    mgmt = s.mgmt_slot
-    syncs = sorted(f["t_start_ns"] for f in frames if f["sender"] == "master")
-    lateness = np.array([c.get("lateness_ns", 0) for c in cycles], dtype=np.int64)
-    violations = []
-    offsets: dict[str, list[int]] = {}
-    margins: dict[str, list[int]] = {}
-    faults = Counter()
-    # the cycle grid: deadlines from the first sync's cycle
+    """Timing report over whole lists (StreamingTiming below, every sync known before any reply is placed, every
+    violation listed). If ``starts`` is a dict, it is filled with every slave frame's start from its sync, per slot."""
+    st = StreamingTiming(config, keep_syncs=None, max_violations=None, starts=starts)
+    masters = [f for f in frames if f["sender"] == "master"]
+    for f in sorted(masters, key=lambda f: f["t_start_ns"]):
+        st.frame(f)
     for f in frames:
-        for flt in f.get("faults", []):
-            faults[flt["fault"]] += 1
-        if f["sender"] == "master":
-            continue
-        i = bisect.bisect_right(syncs, f["t_start_ns"]) - 1
-        if i < 0:
-            violations.append({"frame_start_ns": f["t_start_ns"], "sender": f["sender"], "why": "before the first sync"})
-            continue
-        off = f["t_start_ns"] - syncs[i]
-        slot = slot_of.get(f["sender"])
-        if slot is None and f["sender"] == "slave":  # a link that does not name the sender: the nearest slot
-            slot = min(range(params.n_slaves), key=lambda i: abs(off - windows[i].start_ns))
-        own = windows.get(slot) if slot is not None and slot < params.n_slaves else None
-        # a slave uses its own slot and the management slot: take the nearer of the two
-        use_mgmt = own is None or abs(off - mgmt.start_ns) < abs(off - own.start_ns)
-        w = mgmt if use_mgmt else own
-        key = "mgmt" if use_mgmt else f"slot {slot}"
-        inside = w.accept_from_ns <= off <= w.accept_until_ns
-        offsets.setdefault(key, []).append(off - w.start_ns)
-        if starts is not None:
-            starts.setdefault(key, []).append(off)
-        margins.setdefault(key, []).append(min(off - w.accept_from_ns, w.accept_until_ns - off))
-        if not inside:
-            violations.append({
-                "frame_start_ns": f["t_start_ns"], "sender": f["sender"], "slot": key,
-                "offset_ns": off - w.start_ns,
-                "why": f"starts {off - w.start_ns:+d} ns from its slot's nominal start; window is +-{s.guard_ns // 2} ns",
-            })
-        if f["t_end_ns"] - f["t_start_ns"] != params.airtime_ns(len(f["data"]) // 2):
-            violations.append({"frame_start_ns": f["t_start_ns"], "sender": f["sender"], "why": "airtime differs from its length"})
-    # sync frames: on the absolute grid, within the slack of their deadline
-    late_syncs = [c for c in cycles if c.get("lateness_ns", 0) > s.slack_ns]
-    for c in late_syncs:
-        violations.append({"cycle": c["cycle"], "sender": "master", "why": f"sync {c['lateness_ns']} ns late, slack {s.slack_ns:.0f} ns (overrun)"})
-    for a, b in zip(syncs, syncs[1:]):
-        if b - a < s.used_ns:
-            violations.append({"frame_start_ns": b, "sender": "master", "why": f"sync {b - a} ns after the previous one, cycle needs {s.used_ns} ns"})
-    per_slot = {}
-    for key in sorted(offsets, key=lambda k: (k == "mgmt", k)):
-        o = np.array(offsets[key])
-        m = np.array(margins[key])
-        per_slot[key] = {
-            "frames": int(o.size),
-            "offset_ns": {"min": int(o.min()), "median": float(np.median(o)), "max": int(o.max())},
-            "margin_ns": {"min": int(m.min()), "median": float(np.median(m))},
-        }
-    hist_edges = [0, 1_000, 10_000, 50_000, 100_000, 500_000, 1_000_000, 10_000_000, 10**12]
-    hist = np.histogram(lateness, bins=hist_edges)[0].tolist() if lateness.size else [0] * (len(hist_edges) - 1)
-    return {
-        "frames": len(frames),
-        "cycles": len(cycles),
-        "sync_frames": len(syncs),
-        "per_slot": per_slot,
-        "lateness_us": {
-            "p50": float(np.percentile(lateness, 50)) / 1e3 if lateness.size else 0.0,
-            "p99": float(np.percentile(lateness, 99)) / 1e3 if lateness.size else 0.0,
-            "max": float(lateness.max()) / 1e3 if lateness.size else 0.0,
-            "histogram_us": {"edges": [e / 1e3 for e in hist_edges], "counts": hist},
-        },
-        "link_faults": dict(faults),
-        "budget": {"window_half_ns": s.guard_ns // 2, "slack_ns": s.slack_ns, "used_ns": s.used_ns},
-        "violations": violations,
-        "violation_count": len(violations),
-        "verdict": "pass" if not violations else "fail",
-    }
+        if f["sender"] != "master":
+            st.frame(f)
+    for c in cycles:
+        st.cycle(c)
+    return st.result()
 
 
 def render_timing(t: dict) -> str:
@@ -128,3 +60,134 @@ def render_timing(t: dict) -> str:
         lines.append("every frame inside its budgeted window")
     lines.append(f"verdict: {t['verdict'].upper()}")
     return "\n".join(lines)
+
+
+MAX_VIOLATIONS_KEPT = 1000  # StreamingTiming lists the first ones; violation_count counts every one
+
+
+def _percentile(counts: Counter, p: float) -> float:
+    """numpy.percentile (linear) over the values a Counter holds, each as many times as counted."""
+    n = sum(counts.values())
+    rank = (n - 1) * p / 100.0
+    lo_i, frac = int(rank), rank - int(rank)
+    acc, lo_v, hi_v = 0, None, None
+    for v in sorted(counts):
+        acc += counts[v]
+        if lo_v is None and acc > lo_i:
+            lo_v = v
+        if acc > lo_i + (1 if frac > 0 else 0):
+            hi_v = v
+            break
+    hi_v = lo_v if hi_v is None else hi_v
+    return lo_v + (hi_v - lo_v) * frac
+
+
+class StreamingTiming:
+    """analyse_timing fed one message at a time, in file order (`legnet timing` on a long recording): memory grows
+    with the spread of the offsets and lateness values (counted per distinct nanosecond value), not with the file.
+    The same report, the violation list cut to its first MAX_VIOLATIONS_KEPT (violation_count counts all). A
+    recording's frames are in order of their last bit (docs/recording.md), so every reply comes after its sync."""
+
+    def __init__(self, config: dict, keep_syncs: int | None = 64, max_violations: int | None = MAX_VIOLATIONS_KEPT,
+                 starts: dict | None = None):
+        self.keep_syncs, self.max_violations, self.starts = keep_syncs, max_violations, starts
+        self.params = params = protocol_params(config)
+        self.s = CycleSchedule(params)
+        self.slot_of = {str(i): i for i in range(params.n_slaves)}
+        self.windows = {w.index: w for w in self.s.slots}
+        self.recent: list[int] = []  # the latest sync starts, sorted (a reply belongs to the latest at or before it)
+        self.n_frames = self.n_cycles = self.n_syncs = 0
+        self.offsets: dict[str, Counter] = {}
+        self.margins: dict[str, Counter] = {}
+        self.lateness = Counter()
+        self.faults = Counter()
+        self.violations: list[dict] = []
+        self.violation_count = 0
+
+    def _violate(self, v: dict) -> None:
+        self.violation_count += 1
+        if self.max_violations is None or len(self.violations) < self.max_violations:
+            self.violations.append(v)
+
+    def frame(self, f: dict) -> None:
+        s, params = self.s, self.params
+        self.n_frames += 1
+        for flt in f.get("faults", []):
+            self.faults[flt["fault"]] += 1
+        if f["sender"] == "master":
+            t = f["t_start_ns"]
+            i = bisect.bisect_right(self.recent, t)
+            if i > 0 and t - self.recent[i - 1] < s.used_ns:
+                self._violate({"frame_start_ns": t, "sender": "master",
+                               "why": f"sync {t - self.recent[i - 1]} ns after the previous one, cycle needs {s.used_ns} ns"})
+            self.recent.insert(i, t)
+            if self.keep_syncs is not None:
+                del self.recent[:-self.keep_syncs]
+            self.n_syncs += 1
+            return
+        i = bisect.bisect_right(self.recent, f["t_start_ns"]) - 1
+        if i < 0:
+            self._violate({"frame_start_ns": f["t_start_ns"], "sender": f["sender"], "why": "before the first sync"})
+            return
+        off = f["t_start_ns"] - self.recent[i]
+        windows, mgmt = self.windows, s.mgmt_slot
+        slot = self.slot_of.get(f["sender"])
+        if slot is None and f["sender"] == "slave":
+            slot = min(range(params.n_slaves), key=lambda i: abs(off - windows[i].start_ns))
+        own = windows.get(slot) if slot is not None and slot < params.n_slaves else None
+        use_mgmt = own is None or abs(off - mgmt.start_ns) < abs(off - own.start_ns)
+        w = mgmt if use_mgmt else own
+        key = "mgmt" if use_mgmt else f"slot {slot}"
+        self.offsets.setdefault(key, Counter())[off - w.start_ns] += 1
+        if self.starts is not None:
+            self.starts.setdefault(key, []).append(off)
+        self.margins.setdefault(key, Counter())[min(off - w.accept_from_ns, w.accept_until_ns - off)] += 1
+        if not w.accept_from_ns <= off <= w.accept_until_ns:
+            self._violate({"frame_start_ns": f["t_start_ns"], "sender": f["sender"], "slot": key,
+                           "offset_ns": off - w.start_ns,
+                           "why": f"starts {off - w.start_ns:+d} ns from its slot's nominal start; window is +-{s.guard_ns // 2} ns"})
+        if f["t_end_ns"] - f["t_start_ns"] != params.airtime_ns(len(f["data"]) // 2):
+            self._violate({"frame_start_ns": f["t_start_ns"], "sender": f["sender"], "why": "airtime differs from its length"})
+
+    def cycle(self, c: dict) -> None:
+        self.n_cycles += 1
+        late = c.get("lateness_ns", 0)
+        self.lateness[late] += 1
+        if late > self.s.slack_ns:
+            self._violate({"cycle": c["cycle"], "sender": "master",
+                           "why": f"sync {late} ns late, slack {self.s.slack_ns:.0f} ns (overrun)"})
+
+    def result(self) -> dict:
+        s = self.s
+        per_slot = {}
+        for key in sorted(self.offsets, key=lambda k: (k == "mgmt", k)):
+            o, m = self.offsets[key], self.margins[key]
+            per_slot[key] = {
+                "frames": int(sum(o.values())),
+                "offset_ns": {"min": int(min(o)), "median": float(_percentile(o, 50)), "max": int(max(o))},
+                "margin_ns": {"min": int(min(m)), "median": float(_percentile(m, 50))},
+            }
+        hist_edges = [0, 1_000, 10_000, 50_000, 100_000, 500_000, 1_000_000, 10_000_000, 10**12]
+        lat = self.lateness
+        if lat:
+            values = np.array(list(lat), dtype=np.int64)
+            hist = np.histogram(values, bins=hist_edges, weights=np.array(list(lat.values())))[0].astype(int).tolist()
+        else:
+            hist = [0] * (len(hist_edges) - 1)
+        return {
+            "frames": self.n_frames,
+            "cycles": self.n_cycles,
+            "sync_frames": self.n_syncs,
+            "per_slot": per_slot,
+            "lateness_us": {
+                "p50": float(_percentile(lat, 50)) / 1e3 if lat else 0.0,
+                "p99": float(_percentile(lat, 99)) / 1e3 if lat else 0.0,
+                "max": float(max(lat)) / 1e3 if lat else 0.0,
+                "histogram_us": {"edges": [e / 1e3 for e in hist_edges], "counts": hist},
+            },
+            "link_faults": dict(self.faults),
+            "budget": {"window_half_ns": s.guard_ns // 2, "slack_ns": s.slack_ns, "used_ns": s.used_ns},
+            "violations": self.violations,
+            "violation_count": self.violation_count,
+            "verdict": "pass" if not self.violation_count else "fail",
+        }

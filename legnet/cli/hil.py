@@ -127,6 +127,7 @@ def cmd_bridge(args) -> int:
     from legnet.roles.bridge import run_bridge
 
     cfg = config_from_args(args)
+    check_delivery_args(args)
     recorder = None
     if args.record:
         from legnet.files import check_output_path
@@ -136,12 +137,13 @@ def cmd_bridge(args) -> int:
 
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
-        summary = run_bridge(cfg, args.link_a, args.link_b, args.duration or cfg.run.duration_s or None, recorder, log=log)
+        summary = run_bridge(cfg, args.link_a, args.link_b, args.duration or cfg.run.duration_s or None, recorder, log=log,
+                             silence_limit_s=args.silence_limit)
     finally:
         if recorder is not None:
             recorder.close()
     emit(summary, args.json)
-    return 0
+    return verdict_status(summary, "bridge")
 
 
 def cmd_conformance(args) -> int:
@@ -286,10 +288,10 @@ def cmd_conformance(args) -> int:
     return proc.returncode
 
 
-def add_delivery_flags(parser, share: bool) -> None:
+def add_delivery_flags(parser, share: bool, what: str | None = None) -> None:
     from legnet.roles.common import SILENCE_LIMIT_S
 
-    what = "valid sample" if share else "reply"
+    what = what or ("valid sample" if share else "reply")
     if share:
         parser.add_argument("--min-share", type=float, default=0.0, metavar="SHARE",
                             help="exit status 1 when under this share (0..1) of cycles x slaves were valid samples "
@@ -336,6 +338,7 @@ def register(sub) -> None:
     add_options(bridge, "--duration", "--config")
     bridge.add_argument("--record", metavar="FILE.mcap", help="record every frame both ways to an MCAP file")
     bridge.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    add_delivery_flags(bridge, share=False, what="frame")
     bridge.set_defaults(func=cmd_bridge, clock=None, ber=None, seed=None, status_interval=None)
 
     conf = sub.add_parser("conformance", help=verb_help("conformance"))

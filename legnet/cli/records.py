@@ -207,13 +207,12 @@ def _timing_streamed(args) -> int:
                           " nothing to check against the budget")
     t = st.result()
     t["integrity"] = rec.integrity
-    if args.json:
-        json.dump(t, sys.stdout)
-        sys.stdout.write("\n")
-    else:
+    def human():
         if not rec.complete:
             print(f"recording {rec.integrity} ({rec.error}); analysing what was recovered")
         print(render_timing(t))
+
+    emit(t, args.json, human)
     return 0 if t["verdict"] == "pass" else 1
 
 

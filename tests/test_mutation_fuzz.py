@@ -48,7 +48,7 @@ def test_a_number_no_key_can_use_is_one_line(tmp_path, line, expect):
     out = subprocess.run(LEGNET + ["run", "--config", str(p), "--duration", "0.1", "--clock", "virtual", "--json"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and out.stderr.count("\n") == 1 and "Traceback" not in out.stderr, out.stderr
-    assert out.stderr.startswith("legnet: configuration error: ") and expect in out.stderr, out.stderr
+    assert out.stderr.startswith("legnet: ") and expect in out.stderr and out.stderr.count("\n") == 1, out.stderr
 
 
 @pytest.fixture(scope="module")

@@ -276,8 +276,9 @@ def test_the_whole_conformance_suite_is_green_against_emulated_avr_boards(produc
                                                       "6.7", "7.1", "7.5", "7.6", "9.2", "9.3"}
     margin = next(r["margin_us"] for r in res["results"] if r["clause"] == "5.4")
     # on the silicon model (the USART's bit clock, the receiver's sampling: the harness) every reply starts within
-    # 2 us of its slot: the firmware restarts the bit clock one bit before each reply (main_avr.c)
-    assert margin > 13.0
+    # 5 us of its slot (SPEC 5.4's marginal bound; measured: within 2 us on exact clocks, slot 5 up to 4 us with the
+    # master 0.5 % off the boards): the firmware restarts the bit clock one bit before each reply (main_avr.c)
+    assert margin > 10.0
 
 
 @pytest.mark.parametrize("fault, tests, clause, extra", [
@@ -525,7 +526,10 @@ def test_the_watchdog_recovers_a_hung_unit_and_counts_it(products):
         t.close()
     assert before.value == 0 and after.value == 1 and other.value == 1  # both hung once (200 replies each)
     assert min(answered) < 10 and answered[-10:] == [10] * 10, answered  # it went silent, then answered again
-    assert 1000 < key["key_hold_us_max"] < 16_000, key
+    # the watchdog's "15 ms" period is 2048 cycles of its 128 kHz oscillator, 16 ms typical (ATmega328P datasheet,
+    # watchdog timer prescale select), counted from the last watchdog reset before the hang, so the key may stay up
+    # for the period plus that lead: 13-17 ms measured; a hang with no watchdog would hold it for ever
+    assert 1000 < key["key_hold_us_max"] < 20_000, key
 
 
 def test_emulated_avr_boards_that_no_master_ever_reached_are_an_error(products):
@@ -620,7 +624,9 @@ def test_provision_writes_an_image_a_unit_boots_from(products, tmp_path):
             t += 3_333_333
     finally:
         h.close()
-    assert slots == [3] * 8, slots  # locked after two syncs, then every cycle in slot 3
+    from protocol.identity import LOCK_SYNCS
+
+    assert slots == [3] * (10 - (LOCK_SYNCS - 1)), slots  # locked on (SPEC 5.9), then every cycle in slot 3
     for args in (["--address", "15"], ["--address", "1", "--network-id", "5000"], ["--address", "1", "--cal", "16=1"],
                  ["--address", "1", "--cal", "x"]):
         bad = subprocess.run(LEGNET + ["provision", *args, "--out", str(tmp_path / "b.hex")], capture_output=True,

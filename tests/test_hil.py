@@ -1,4 +1,4 @@
-"""Hardware in the loop over real transports, with `legnet slaves` / `legnet master` as separate processes (issue 5).
+"""Hardware in the loop over real transports, with `legnet slaves` / `legnet master` as separate processes.
 
 Real-time tests: behaviour is checked on link time stamps; wall-clock bounds are generous."""
 import json
@@ -457,7 +457,7 @@ def test_udp_link_and_a_bridge_between_two_links(tmp_path):
     assert sum(c["late"] for c in s["slaves"].values()) < 0.02 * 6 * s["cycles"]  # the bridge kept the timing
     counts = json.loads(b_out.splitlines()[-1])["frames"]
     assert counts["a_to_b"] > 5 * counts["b_to_a"] > 0
-    # the bridge's recording names senders as recordings do: `timing` finds its syncs, `inspect` its duration (issue 9)
+    # the bridge's recording names senders as recordings do: `timing` finds its syncs, `inspect` its duration (a bridge recording once had no sender names)
     rec = read_recording(tmp_path / "bridge.mcap")
     senders = {f["sender"] for f in rec.frames}
     assert "master" in senders and senders - {"master"} <= {str(i) for i in range(6)}
@@ -486,7 +486,7 @@ def test_raw_characters_over_tcp_work_with_pc_side_timing():
 
 
 def test_a_real_slave_inside_the_virtual_network():
-    """Issue 5's example: one slave on a link (here a `legnet slaves --ids 5` process) among five emulated ones."""
+    """The README's example: one slave on a link (here a `legnet slaves --ids 5` process) among five emulated ones."""
     port = free_port()
     board = start_slaves(f"tcp-listen://127.0.0.1:{port}", "--ids", "5", duration=15)
     time.sleep(0.5)
@@ -504,7 +504,7 @@ def test_a_real_slave_inside_the_virtual_network():
     real = s["slaves"]["5"]
     assert real["ok"] > 0.5 * s["cycles"]
     assert real["corrupt"] == 0 and real["late"] == 0
-    assert real["missing"] <= remote["too_late"] + s["overruns"] + 2  # + the two lead-in cycles before the link settles
+    assert real["missing"] <= remote["too_late"] + s["overruns"] + 2  # + the the lead-in cycles before the link settles
     # the five emulated slaves answer in every cycle that ran (an overrun is the host's, counted, not theirs)
     ran = s["cycles"] - s["overruns"]
     assert all(s["slaves"][str(i)]["ok"] > 0.8 * ran and s["slaves"][str(i)]["corrupt"] == 0 for i in range(5)), s["slaves"]

@@ -140,7 +140,7 @@ def test_legnet_layers_follow_the_data_path():
 _TEXT_SUFFIXES = {".py", ".md", ".c", ".h", ".toml", ".sh", ".txt", ".json", ".cfg"}
 _SKIP_DIRS = {".git", ".venv", "build", "__pycache__", ".pytest_cache", ".hypothesis", "corpus"}
 # tests/test_hil.py is changed in parallel by its owner; its three issue-number comments are reworded there.
-_ISSUE_EXEMPT = {"tests/test_hil.py"}
+_ISSUE_EXEMPT: set[str] = set()
 
 
 def _text_files():

@@ -112,7 +112,7 @@ def cmd_timing(args) -> int:
         return _capture_timing(args)
     if args.scope or args.channels or args.samplerate:
         raise ConfigError("--scope, --channels and --samplerate are for a logic-analyzer capture (FILE.vcd, FILE.csv)")
-    from legnet.analysis.timing import analyse_timing, protocol_params, render_timing
+    from legnet.analysis.timing import analyse_timing, protocol_params
     from protocol.budget import analyse
 
     out = AtomicOutputs()
@@ -132,6 +132,13 @@ def cmd_timing(args) -> int:
 
             timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles],
                         plot_path)
+    return _report_timing(args, t, rec)
+
+
+def _report_timing(args, t: dict, rec) -> int:
+    """The timing report of a recording (whole or streamed), a damaged one's integrity said first; exit 1 on a fail."""
+    from legnet.analysis.timing import render_timing
+
     def human():
         if not rec.complete:
             print(f"recording {rec.integrity} ({rec.error}); analysing what was recovered")
@@ -166,7 +173,7 @@ def _timing_streamed(args) -> int:
     from contextlib import nullcontext
     from pathlib import Path
 
-    from legnet.analysis.timing import StreamingTiming, render_timing
+    from legnet.analysis.timing import StreamingTiming
     from legnet.files import FileArgumentError, check_input_file
     from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, Recording, RecordingDamage, iter_messages
 
@@ -207,13 +214,7 @@ def _timing_streamed(args) -> int:
                           " nothing to check against the budget")
     t = st.result()
     t["integrity"] = rec.integrity
-    def human():
-        if not rec.complete:
-            print(f"recording {rec.integrity} ({rec.error}); analysing what was recovered")
-        print(render_timing(t))
-
-    emit(t, args.json, human)
-    return 0 if t["verdict"] == "pass" else 1
+    return _report_timing(args, t, rec)
 
 
 def register(sub) -> None:

@@ -220,17 +220,9 @@ def export(rec: Recording, fmt: str, out: str | Path, names: list[str] | None = 
     if fmt not in FORMATS:
         raise ExportError(f"--to {fmt!r}: expected csv or parquet")
     topics = resolve_channels(rec, names)
-    out = Path(out)
-    if len(topics) > 1 and out.exists() and not out.is_dir():
-        raise ExportError(f"--out {out}: several channels need a folder, and this is a file")
-    if len(topics) == 1 and out.is_dir():
-        raise ExportError(f"--out {out} is a folder: give a file name for one channel")
-    if not out.parent.exists():
-        raise ExportError(f"--out {out}: folder {out.parent} does not exist")
+    out = _check_out(Path(out), topics)
     short = {t: s for s, t in SHORT_NAMES.items()}
     written = {}
-    if len(topics) > 1:
-        out.mkdir(exist_ok=True)
     with AtomicOutputs() as outputs:  # every table or none
         for topic in topics:
             rows = channel_rows(rec, topic)

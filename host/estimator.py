@@ -44,6 +44,16 @@ The three constants were chosen from measurements on the MuJoCo robot (docs/esti
 cycles with a wrong pose in each gait against the share left valid), not from the seed, whose pose needs only the
 co-planarity test.
 
+Rolling feet
+------------
+The seed's kinematics (section 5.1) put each leg's ground contact at its toe. RHex's C-shaped leg rolls on its outer
+arc, so the contact moves along the leg as it turns (tens of millimetres over a stance) and sits below the arc's centre,
+not below the toe. With ``foot_arc_m`` (the distance from the toe to that centre, towards the hip along the leg: a
+drawing dimension, like the hip positions) the pose is fitted through the arc centres instead of the toes: on flat
+ground the three centres of a tripod lie one arc radius above the ground, so the plane through them has the ground's
+attitude, and the height above it less that radius is the height above the ground. ``toe_body_m`` is then the arc
+centre. 0 (the default) keeps the toe (a point or sphere toe).
+
 World pose: strides and links (``host.pose`` docstring)
 -------------------------------------------------------
 A stride is a run of cycles labelled with one tripod (NONE and DOUBLE cycles in between do not end it; the next
@@ -195,9 +205,15 @@ class PoseEstimator:
     ``estimate_batch`` the vectorised one."""
 
     def __init__(self, calibration: Calibration, hip_positions=RHEX_HIP_POSITIONS_M,
-                 stance_params: StanceParams | None = None, initial_pose: InitialPose = InitialPose()) -> None:
+                 stance_params: StanceParams | None = None, initial_pose: InitialPose = InitialPose(),
+                 foot_arc_m: float = 0.0) -> None:
+        """``foot_arc_m``: how far the centre of the foot's rolling arc sits from the toe, towards the hip along the
+        leg (module docstring, "Rolling feet"); 0 for a point or sphere toe, whose contact is below the toe itself."""
         self.calibration = calibration
         self.hips = check_hip_positions(hip_positions)
+        if not (math.isfinite(foot_arc_m) and foot_arc_m >= 0.0):
+            raise ValueError(f"foot_arc_m = {foot_arc_m!r}: a distance in metres, >= 0")
+        self.foot_arc_m = float(foot_arc_m)
         if stance_params is None:
             stance_params = calibration.stance
         if stance_params is None:
@@ -307,7 +323,8 @@ class PoseEstimator:
                     d = d * z + c
                 a = th + d
                 hx, hy, hz = self._hip[i]
-                toe = (hx - l * sin(a), hy, hz - l * cos(a))  # seed 5.1: s_i = hip_i + l u(theta + delta)
+                lf = l - self.foot_arc_m  # the pose's reference: the toe, or its rolling arc's centre
+                toe = (hx - lf * sin(a), hy, hz - lf * cos(a))  # seed 5.1: s_i = hip_i + l u(theta + delta)
                 valid_legs[i] = True
                 lengths[i], deflections[i], toes[i] = l, d, toe
                 good.append(toe)
@@ -515,7 +532,7 @@ class PoseEstimator:
             length[:, i], defl[:, i] = l, d
         length[~valid] = np.nan
         defl[~valid] = np.nan
-        toes = toe_positions_body(theta, length, defl, self.hips)  # seed 5.1; NaN where invalid
+        toes = toe_positions_body(theta, length - self.foot_arc_m, defl, self.hips)  # seed 5.1; NaN where invalid
 
         rho = plane_fit_rms_m(toes, valid, self.stance.min_toes)
         all_valid = valid.all(axis=1)

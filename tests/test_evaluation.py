@@ -311,3 +311,24 @@ def test_the_camera_truth_is_the_truth_at_125_hz_with_its_marker_noise(ideal_run
     noisy = score(*camera_view(est, truth, cfg.robot.hip_positions_m, noise_m=1e-3, seed=1), r)
     assert noisy["l_nrmse_pct"] > 3 * figures["l_nrmse_pct"] and noisy["delta_nrmse_pct"] > 2 * figures["delta_nrmse_pct"]
     assert noisy["roll_rms_deg"] > figures["roll_rms_deg"] + 0.1  # 1 mm markers 0.2-0.4 m apart: tenths of a degree
+
+
+def test_the_rolling_c_leg_is_fitted_through_its_arc_centres(cfg, calibration, monkeypatch):
+    """The seed leg rolls on its C-arc (firmware_sim/physics): the pose through the arc centres, one arc radius above
+    the ground (host/estimator.py "Rolling feet"), against the seed's toe-point pose on the same jog. The toe-point pose
+    is millimetres off in height and calls wrong poses valid; the arc-centre pose is not. A negative offset is refused."""
+    import legnet.analysis.evaluation as ev
+    from firmware_sim.physics.gaits import named
+
+    robot, physics = named("jog", cfg.robot, cfg.physics)
+    import dataclasses
+
+    jog = dataclasses.replace(cfg, robot=robot, physics=physics)
+    arc = evaluate_run(jog, calibration, SECONDS)[0]
+    monkeypatch.setattr(ev, "foot_of", lambda c: (0.0, c.physics.toe_radius_m))  # the toe as the contact
+    toe = evaluate_run(jog, calibration, SECONDS)[0]
+    assert arc["height_rms_mm"] < 0.6 * toe["height_rms_mm"], (arc["height_rms_mm"], toe["height_rms_mm"])
+    assert arc["valid_but_wrong_pct"] <= 1.0 < toe["valid_but_wrong_pct"], (arc["valid_but_wrong_pct"],
+                                                                               toe["valid_but_wrong_pct"])
+    with pytest.raises(ValueError, match="foot_arc_m"):
+        PoseEstimator(calibration, cfg.robot.hip_positions_m, foot_arc_m=-0.01)

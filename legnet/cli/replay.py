@@ -73,10 +73,10 @@ def cmd_replay(args) -> int:
     live = None
     cal_source = None
     if not args.no_pose:
-        from legnet.analysis.estimation import LivePose
+        from legnet.analysis.estimation import LivePose, foot_of
 
         cal, cal_source = calibration_for(rec, cfg, args.calibration)
-        live = LivePose(cal, cfg.robot.hip_positions_m)
+        live = LivePose(cal, cfg.robot.hip_positions_m, foot_of(cfg)[0])
         consumers.append(lambda player: live.attach(player, cfg.run.queue_length))
     server = None
     if args.foxglove is not None:

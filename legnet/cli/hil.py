@@ -39,14 +39,14 @@ def verdict_status(summary: dict, role: str) -> int:
 
 
 def cmd_master(args) -> int:
-    from legnet.links.url import LinkError, parse_link_url
+    from legnet.links.url import LinkError, parse_link_url, scheme_of
     from legnet.roles.master_run import MasterRun
 
     try:
         spec = parse_link_url(args.link)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
-    if spec.scheme == "virtual":  # the emulated radio with virtual slaves: the same as `legnet run`
+    if scheme_of(spec).target == "firmware-models":  # the emulated radio with virtual slaves: the same as `legnet run`
         from legnet.cli.run import cmd_run
 
         return cmd_run(args)
@@ -153,24 +153,11 @@ def cmd_conformance(args) -> int:
     import time
 
     from legnet.files import AtomicOutputs
-    from legnet.links.url import LinkError, parse_link_url
+    from legnet.links.url import LinkError, check_target, parse_link_url
 
     try:
-        spec = parse_link_url(args.target)
-        if spec.scheme == "avr":  # the firmware defect is a build of its own: refuse a wrong one before the suite runs
-            from legnet.boards.avr import INSTALL_HINT, vcd_path, missing_tools, parse_avr_faults
-
-            parse_avr_faults([spec.options["fault"]] if spec.options.get("fault") else [])
-            vcd_path(spec.options.get("vcd"))
-            crystal = spec.options.get("crystal_ppm", "0")
-            try:
-                ok = -20_000 <= float(crystal) <= 20_000
-            except ValueError:
-                ok = False
-            if not ok:
-                raise ConfigError(f"avr://?crystal_ppm={crystal}: a number of ppm within +-20000")
-            if missing_tools():
-                raise ConfigError(f"avr:// needs {', '.join(missing_tools())}: {INSTALL_HINT}")
+        # a lock-step target refuses bad options before the suite runs (avr://: the firmware defect is a build of its own)
+        check_target(parse_link_url(args.target))
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
     if not args.timeout > 0:

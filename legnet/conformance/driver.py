@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from firmware_sim.adc import AdcModel, AdcParams
 from firmware_sim.slave import SlaveFirmware
 from legnet.clocks import RealtimeClock
-from legnet.links import open_link, parse_link_url
+from legnet.links import LOCKSTEP, open_link, parse_link_url, scheme_of
 from legnet.links.base import RxFrame
 from protocol.errors import ProtocolError
 from protocol.frames import (
@@ -118,8 +118,10 @@ class TargetDriver:
 
             ids = parse_ids(self.spec.options["ids"], self.params.n_slaves)
         self.ids = ids if ids is not None else list(range(self.params.n_slaves))
-        self.virtual = self.spec.scheme == "virtual"
-        self.avr = self.spec.scheme == "avr"
+        scheme = scheme_of(self.spec)  # the registry says what the URL is: a transport, or a target stepped here
+        self.lockstep = scheme.kind == LOCKSTEP
+        self.virtual = self.lockstep and scheme.target == "firmware-models"
+        self.avr = self.lockstep and scheme.target == "avr-boards"
         self.set_clock_offset(clock_offset_ppm)
         self.k = 0
         self.history: list[CycleResult] = []
@@ -167,7 +169,7 @@ class TargetDriver:
         master's side). On a real link the grid is re-anchored at the next cycle's start, so no cycle jumps."""
         if not -20_000 <= ppm <= 20_000:
             raise ValueError(f"clock offset {ppm} ppm: must be within +-20000 ppm")
-        if hasattr(self, "t0") and not self.virtual and not self.avr:
+        if hasattr(self, "t0") and not self.lockstep:
             old = self._grid_ns(self.k)
             self._rate = 1.0 + ppm * 1e-6
             self.t0 += old - self._grid_ns(self.k)
@@ -280,7 +282,7 @@ class TargetDriver:
 
     # ---------------------------------------------------------------- what only emulated targets show
     def can_step_strain(self) -> bool:
-        return self.virtual or self.avr
+        return self.lockstep
 
     def step_strain(self, delta_ue: float) -> int:
         """Every slave's gauge steps by ``delta_ue`` half a cycle before the next sync (emulated targets only); returns
@@ -382,7 +384,7 @@ class TargetDriver:
         if self.gone is not None:
             raise TargetGone(self.gone)
         stalled = False
-        if not self.virtual and not self.avr and (skipped := self._skip_to_grid()):
+        if not self.lockstep and (skipped := self._skip_to_grid()):
             stalled = True
             if skipped > LOCK_HOLD_CYCLES:  # the slaves have dropped their lock: lead-in again (SPEC 8.1)
                 for _ in range(LOCK_SYNCS - 1):
@@ -458,7 +460,7 @@ class TargetDriver:
 
     def _cycles_behind(self) -> int:
         """How many cycles this host is behind the wall clock, catching up with syncs on the grid (grid_lag_s)."""
-        if self.virtual or self.avr or not self.grid_lag_ns:
+        if self.lockstep or not self.grid_lag_ns:
             return 0
         period = self.schedule.period_ns
         return max(0, min(int(self._behind_ns() // period), int(self.grid_lag_ns // period) + 1))
@@ -518,15 +520,14 @@ class TargetDriver:
             return None, results
 
 
-def _avr_harness(options: dict, ids: list[int], params: ProtocolParams):
-    """Emulated AVR boards for ``avr://``: the firmware (``fault=late-reply-us=N|wrong-slot|ignore-commands``: a
-    defect compiled in), one board per id with its EEPROM, ADC0 at a constant strain per board; ``vcd=FILE``: the
-    boards' pins as a value change dump."""
-    from firmware_sim.adc import factory_offset_q4
-    from legnet.boards.avr import LockstepHarness, vcd_path, build, eeprom_image, front_end_uv, parse_avr_faults
+def check_avr_options(options: dict) -> float:
+    """Refuse ``avr://`` options that cannot run (LinkError, or ConfigError for a planted defect) before anything is
+    built; the crystal's offset in ppm. The URL registry's check for avr:// (legnet/links/url.py)."""
+    from legnet.boards.avr import INSTALL_HINT, missing_tools, parse_avr_faults, vcd_path
     from legnet.links.url import LinkError
 
-    fault, late_us = parse_avr_faults([options["fault"]] if options.get("fault") else [])
+    parse_avr_faults([options["fault"]] if options.get("fault") else [])
+    vcd_path(options.get("vcd"))
     crystal = options.get("crystal_ppm", "0")
     try:
         crystal_ppm = float(crystal)
@@ -534,6 +535,20 @@ def _avr_harness(options: dict, ids: list[int], params: ProtocolParams):
         crystal_ppm = float("nan")
     if not -20_000 <= crystal_ppm <= 20_000:
         raise LinkError(f"avr://?crystal_ppm={crystal}: a number of ppm within +-20000")
+    if missing_tools():
+        raise LinkError(f"avr:// needs {', '.join(missing_tools())}: {INSTALL_HINT}")
+    return crystal_ppm
+
+
+def _avr_harness(options: dict, ids: list[int], params: ProtocolParams):
+    """Emulated AVR boards for ``avr://``: the firmware (``fault=late-reply-us=N|wrong-slot|ignore-commands``: a
+    defect compiled in), one board per id with its EEPROM, ADC0 at a constant strain per board; ``vcd=FILE``: the
+    boards' pins as a value change dump."""
+    from firmware_sim.adc import factory_offset_q4
+    from legnet.boards.avr import LockstepHarness, vcd_path, build, eeprom_image, front_end_uv, parse_avr_faults
+
+    crystal_ppm = check_avr_options(options)
+    fault, late_us = parse_avr_faults([options["fault"]] if options.get("fault") else [])
     harness = LockstepHarness(build(fault, late_us),
                               [eeprom_image(a, True, factory_offset_q4(AdcParams(), params.sample_bits), params.network_id)
                                for a in ids], vcd=vcd_path(options.get("vcd")), crystal_ppm=crystal_ppm)

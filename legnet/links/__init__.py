@@ -1,29 +1,23 @@
-"""Links: the ``Link`` abstraction, the virtual radio, and one transport per module, found by URL scheme (python-can's
-interface-by-name). ``open_link(url, ...)`` is the one way in."""
+"""Links: the ``Link`` abstraction, the virtual radio, and one transport per module, found by URL scheme in one registry
+(legnet/links/url.py: REGISTRY; python-can's interface-by-name). ``open_link(url, ...)`` is the one way in."""
 from __future__ import annotations
 
-from legnet.links.url import LinkError, LinkSpec, parse_link_url
+import importlib
+
+from legnet.links.url import LOCKSTEP, REGISTRY, TRANSPORT, LinkError, LinkSpec, Scheme, parse_link_url, scheme_of
 from protocol.params import ProtocolParams
 
-__all__ = ["LinkError", "LinkSpec", "open_link", "parse_link_url"]
+__all__ = ["LOCKSTEP", "REGISTRY", "TRANSPORT", "LinkError", "LinkSpec", "Scheme", "open_link", "parse_link_url",
+           "scheme_of"]
 
 
 def open_link(url: str, params: ProtocolParams, clock, *, node: int | None = None):
-    """A link for a URL (not yet started: ``await link.start()``). ``virtual://`` is handled by the caller."""
-    from legnet.links.can import CanLink
-    from legnet.links.serial import PtyLink, SerialLink
-    from legnet.links.tcp import TcpLink
-    from legnet.links.udp import UdpLink
-
+    """A link for a URL (not yet started: ``await link.start()``). A lock-step scheme (``virtual://``, ``avr://``) is
+    no transport: its caller steps the target itself (``scheme_of(spec).kind == LOCKSTEP``)."""
     spec = parse_link_url(url)
-    if spec.scheme in ("serial", "loop"):
-        return SerialLink(spec, params, clock)
-    if spec.scheme == "pty":
-        return PtyLink(spec, params, clock)
-    if spec.scheme in ("tcp", "tcp-listen"):
-        return TcpLink(spec, params, clock)
-    if spec.scheme == "udp":
-        return UdpLink(spec, params, clock)
-    if spec.scheme == "can":
-        return CanLink(spec, params, clock, node)
-    raise LinkError(f"link {url!r}: {spec.scheme}:// is not a transport link")
+    entry = scheme_of(spec)
+    if not entry.transport:
+        raise LinkError(f"link {url!r}: {spec.scheme}:// is not a transport link")
+    module, _, name = entry.opener.partition(":")
+    cls = getattr(importlib.import_module(module), name)
+    return cls(spec, params, clock, node) if entry.needs_node else cls(spec, params, clock)

@@ -6,6 +6,7 @@ two calls.
 """
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import NamedTuple
 
 from legnet.links.radio import VirtualRadio
@@ -21,15 +22,19 @@ class RxFrame(NamedTuple):
     sender: int | None = None  # the sending node, where the link says (timed link frames, CAN ids); None if unknown
 
 
-class Link:
-    def send(self, data: bytes, t_start_ns: int) -> None:
-        raise NotImplementedError
+class Link(ABC):
+    """What every link implements: the virtual radio's port and every transport (legnet/links/transport.py)."""
 
+    @abstractmethod
+    def send(self, data: bytes, t_start_ns: int) -> None:
+        """Put a frame on the medium with its first bit at ``t_start_ns`` (link time)."""
+
+    @abstractmethod
     def receive(self, until_ns: int) -> list[RxFrame]:
-        raise NotImplementedError
+        """The frames whose last bit came by ``until_ns``, each once."""
 
     def close(self) -> None:
-        pass
+        """Let go of the medium (a port of the virtual radio holds none)."""
 
 
 class VirtualRadioPort(Link):

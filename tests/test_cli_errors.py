@@ -147,7 +147,7 @@ def test_a_taken_listening_port_fails_at_once_in_one_line(verb):
                              capture_output=True, text=True, timeout=120)
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
     assert out.returncode == 2, out.stderr
-    assert len(lines) == 1 and lines[0].startswith(f"legnet: link error: {url}: cannot listen there: "), out.stderr
+    assert len(lines) == 1 and lines[0].startswith(f"legnet: {url}: cannot listen there: "), out.stderr
 
 
 @pytest.mark.parametrize("argv, final", [(["budget", "--plot", "/proc/cycle.png"], "/proc/cycle.png"),

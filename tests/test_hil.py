@@ -176,7 +176,7 @@ def test_a_target_that_goes_away_mid_run_ends_the_run_keeping_what_ran(how):
     assert proxy.cut.is_set(), "the target never went away: the suite ended before the cut"
     assert out.returncode == 2, (out.returncode, out.stderr[-2000:])
     why = "link down" if how == "close" else "silent: nothing received"
-    assert out.stderr.count("\n") == 1 and out.stderr.startswith("legnet: link error: target went away"), out.stderr
+    assert out.stderr.count("\n") == 1 and out.stderr.startswith(f"legnet: tcp://127.0.0.1:{proxy.port}: target went away: "), out.stderr
     assert why in out.stderr, out.stderr
     res = json.loads(out.stdout)
     verdicts = [r["verdict"] for r in res["results"]]
@@ -186,7 +186,7 @@ def test_a_target_that_goes_away_mid_run_ends_the_run_keeping_what_ran(how):
     assert [r["clause"] for r in res["results"][:2]] == ["7.1", "5.4"]
     assert all(r["verdict"] in ("pass", "marginal", "fail", "skip") for r in res["results"][:first_error])  # 5.3 skips here
     gone = res["results"][first_error]
-    assert gone["detail"].startswith("target went away at tcp://") and why in gone["detail"], gone
+    assert gone["detail"].startswith(f"tcp://127.0.0.1:{proxy.port}: target went away: ") and why in gone["detail"], gone
     assert all(r["detail"].startswith(f"not run: target gone during {gone['test']}") for r in res["results"][first_error + 1:])
     assert {r["clause"] for r in res["results"]} >= {"5.4", "5.7", "6.2", "6.3", "6.6", "6.7", "7.1", "7.5", "7.6", "9.2", "9.3"}
     assert res["target_error"] in out.stderr

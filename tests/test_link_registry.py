@@ -25,7 +25,7 @@ def test_an_unknown_scheme_is_one_line_naming_the_known_ones(capsys):
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
-    assert "bogus://x" in lines[0], lines[0]
+    assert lines[0].startswith("legnet: bogus://x: unknown link scheme bogus://; known: "), lines[0]
     assert all(f"{name}://" in lines[0] for name in REGISTRY), lines[0]
 
 

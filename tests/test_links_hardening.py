@@ -55,7 +55,7 @@ def one_error_line(capsys, argv, expect):
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     # the roles log link state changes as they happen ("legnet: link URL: down ..."); the error is the last line
-    assert rc == 2 and lines[-1].startswith("legnet: link error: ") and expect in lines[-1], err
+    assert rc == 2 and lines[-1].startswith("legnet: ") and "link error" not in lines[-1] and expect in lines[-1], err
     assert "Traceback" not in err and not [ln for ln in lines[:-1] if not ln.startswith("legnet: link ")], err
     return lines[-1]
 
@@ -94,7 +94,7 @@ def test_a_target_that_never_answers_times_out():
     """The conformance driver on a bus with no board: a target timeout, not a suite that waits on every test."""
     from legnet.conformance.driver import TargetDriver, TargetError
 
-    with pytest.raises(TargetError, match="no target answered at can://virtual/bench within 0.3 s"):
+    with pytest.raises(TargetError, match="can://virtual/bench: no target answered within 0.3 s"):
         TargetDriver("can://virtual/bench", timeout_s=0.3)
 
 

@@ -70,8 +70,8 @@ def user_error_message(exc: BaseException) -> str | None:
         return str(exc)
     if isinstance(exc, ConfigError):  # the message names what (a key, an option, a file) and why: no category
         return str(exc)
-    if isinstance(exc, LinkError):
-        return f"link error: {exc}"
+    if isinstance(exc, LinkError):  # the message names the link (its URL) or the option first, then why: no category
+        return str(exc)
     if isinstance(exc, MemoryError):  # the host's limit, never damage in the input
         return "out of memory: the host's limit was reached (this says nothing about the input)"
     if isinstance(exc, UnicodeDecodeError):

@@ -158,7 +158,7 @@ class TargetDriver:
                 self.loop.run_until_complete(self._start(timeout_s))
                 self.allowance_ns = self.link.allowance_ns
                 if not self.warm_up(max_silent_cycles=max(1, round(timeout_s * self.params.cycle_hz))):
-                    raise TargetError(f"no target answered at {url} within {timeout_s:g} s (syncs sent, no reply)")
+                    raise TargetError(f"{url}: no target answered within {timeout_s:g} s (syncs sent, no reply)")
                 self._watch()
             except BaseException:
                 self.close()
@@ -188,7 +188,7 @@ class TargetDriver:
     async def _start(self, timeout_s: float):
         await self.link.start()
         if not await self.link.wait_up(timeout_s):
-            raise TargetError(f"no target answered at {self.url}: the link did not come up within {timeout_s:g} s"
+            raise TargetError(f"{self.url}: no target answered: the link did not come up within {timeout_s:g} s"
                               f" ({self.link.last_error or self.link.state})")
         self.t0 = self.clock.now_ns() + 5_000_000
 
@@ -234,7 +234,7 @@ class TargetDriver:
             why = (f"silent: nothing received for {(now - self._heard_ns) / 1e9:.1f} s (target timeout"
                    f" {self.timeout_s:g} s), link still up")
         if why is not None:
-            self.gone = f"target went away at {self.url}: {why}"
+            self.gone = f"{self.url}: target went away: {why}"
             raise TargetGone(self.gone)
 
     def close(self) -> None:

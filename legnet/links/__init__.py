@@ -17,7 +17,7 @@ def open_link(url: str, params: ProtocolParams, clock, *, node: int | None = Non
     spec = parse_link_url(url)
     entry = scheme_of(spec)
     if not entry.transport:
-        raise LinkError(f"link {url!r}: {spec.scheme}:// is not a transport link")
+        raise LinkError(f"{url}: {spec.scheme}:// is not a transport link (a target stepped in lock-step in this process)")
     module, _, name = entry.opener.partition(":")
     cls = getattr(importlib.import_module(module), name)
     return cls(spec, params, clock, node) if entry.needs_node else cls(spec, params, clock)

@@ -93,29 +93,30 @@ def parse_link_url(url: str) -> LinkSpec:
     parts = urlsplit(url)
     scheme = parts.scheme
     if scheme not in SCHEMES:
-        raise LinkError(f"link {url!r}: scheme must be one of {', '.join(s + '://' for s in SCHEMES)}")
+        what = f"unknown link scheme {scheme}://" if scheme else "not a link URL (no scheme://)"
+        raise LinkError(f"{url}: {what}; known: {', '.join(s + '://' for s in SCHEMES)}")
     options = {k: v[-1] for k, v in parse_qs(parts.query, keep_blank_values=True).items()}
     unknown = sorted(set(options) - REGISTRY[scheme].options)
     if unknown:
-        raise LinkError(f"link {url!r}: unknown option{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; "
+        raise LinkError(f"{url}: unknown option{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; "
                         f"{scheme}:// takes {', '.join(sorted(REGISTRY[scheme].options))}")
     if scheme in ("serial",):
         target = parts.netloc + parts.path
         if not target:
-            raise LinkError(f"link {url!r}: expected serial:///dev/PATH")
+            raise LinkError(f"{url}: expected serial:///dev/PATH")
     elif scheme in ("tcp", "tcp-listen", "udp"):
         target = parts.netloc
         host, _, port = target.rpartition(":")
         if not host or not port.isdigit():
-            raise LinkError(f"link {url!r}: expected {scheme}://HOST:PORT")
+            raise LinkError(f"{url}: expected {scheme}://HOST:PORT")
         if not 1 <= int(port) <= 65535:
-            raise LinkError(f"link {url!r}: port {int(port)} is outside 1..65535")
+            raise LinkError(f"{url}: port {int(port)} is outside 1..65535")
     elif scheme == "can":
         target = (parts.netloc + parts.path).strip("/")
         if "/" not in target:
-            raise LinkError(f"link {url!r}: expected can://INTERFACE/CHANNEL, e.g. can://virtual/bench or can://socketcan/can0")
+            raise LinkError(f"{url}: expected can://INTERFACE/CHANNEL, e.g. can://virtual/bench or can://socketcan/can0")
     else:
         target = parts.netloc + parts.path
     if scheme == "udp" and "listen" in options and not (options["listen"].isdigit() and int(options["listen"]) <= 65535):
-        raise LinkError(f"link {url!r}: listen={options['listen']!r} must be a local port 0..65535")
+        raise LinkError(f"{url}: listen={options['listen']!r} must be a local port 0..65535")
     return LinkSpec(url, scheme, target, options)

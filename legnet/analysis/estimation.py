@@ -239,7 +239,7 @@ class LivePose:
         self._waiting = 0
         self._chunk = FIRST_POSE_CHUNK  # the next chunk's size
 
-    def attach(self, net, queue_length: int = 1024):
+    def attach(self, net, queue_length: int = 1024, per_record: bool = False):
         """Subscribe to the network's master (or any record source with ``subscribe``: a replay) now, before its first
         cycle, and return the consuming coroutine.
 
@@ -248,8 +248,15 @@ class LivePose:
         the batch estimator (``update_batch``: the same estimates as ``update`` to rounding): virtual time has no lag
         for a queue to absorb, and a bounded queue there could only lose records. The chunks are a fixed grid of the
         record count, so the same run (or its replay) always gives the same estimates, bit for bit. ``latest`` is
-        then up to a chunk behind while the run goes on; ``summary()`` estimates the rest."""
+        then up to a chunk behind while the run goes on; ``summary()`` estimates the rest.
+
+        ``per_record``: on a virtual clock too, every record is estimated on its own by the streaming estimator
+        (``update``), as a run on the real-time clock estimates them: the replay of a real-time recording gives the
+        live run's estimates bit for bit (update and update_batch agree only to rounding, ~1e-14)."""
         source = getattr(net, "master", net)
+        if per_record and getattr(getattr(net, "clock", None), "virtual", False) and hasattr(source, "on_record"):
+            source.on_record.append(self.take)
+            return _nothing()
         if getattr(getattr(net, "clock", None), "virtual", False) and hasattr(source, "on_record"):
             if hasattr(source, "record_sinks"):
                 source.record_sinks.append(self)  # end() estimates the last chunk when the stream ends

@@ -77,7 +77,10 @@ def cmd_replay(args) -> int:
 
         cal, cal_source = calibration_for(rec, cfg, args.calibration)
         live = LivePose(cal, cfg.robot.hip_positions_m)
-        consumers.append(lambda player: live.attach(player, cfg.run.queue_length))
+        # the live run's estimator path, so that the estimates are its own bit for bit: record by record on the
+        # real-time clock (`legnet run`'s default; a master on a link always), in chunks on the virtual clock
+        per_record = cfg.run.clock == "realtime" or "link_url" in rec.config
+        consumers.append(lambda player: live.attach(player, cfg.run.queue_length, per_record=per_record))
     server = None
     if args.foxglove is not None:
         from legnet.records.live import start_live_view

@@ -289,8 +289,11 @@ def add_delivery_flags(parser, share: bool, what: str | None = None) -> None:
 
 
 def register(sub) -> None:
+    from legnet.links.url import TRANSPORT_SCHEMES
+
+    transports = ", ".join(f"{s}://" for s in TRANSPORT_SCHEMES)  # the registry's (docs/hil.md)
     master = sub.add_parser("master", help=verb_help("master"))
-    master.add_argument("--link", required=True, metavar="URL", help="serial://, pty://, tcp://, tcp-listen://, udp://, can://, virtual://")
+    master.add_argument("--link", required=True, metavar="URL", help=f"{transports}, virtual://")
     add_options(master, "--duration", "--seed", "--config")
     master.add_argument("--json", action="store_true", help="print one JSON summary object at the end")
     master.add_argument("--quiet", action="store_true", help="no live status lines")
@@ -304,7 +307,7 @@ def register(sub) -> None:
     master.set_defaults(func=cmd_master, clock=None, ber=None)
 
     slaves = sub.add_parser("slaves", help=verb_help("slaves"))
-    slaves.add_argument("--link", required=True, metavar="URL", help="where the master is: serial://, pty://, tcp://, tcp-listen://, udp://, can://")
+    slaves.add_argument("--link", required=True, metavar="URL", help=f"where the master is: {transports}")
     slaves.add_argument("--ids", default="0-5", help="slave ids, e.g. 0-5 or 1,3 (default 0-5)")
     slaves.add_argument("--fault", action="append", metavar="FAULT",
                         help="late-reply-us=N, drop=P, corrupt=P, ignore-commands, stuck-sample (repeatable)")

@@ -68,7 +68,7 @@ REGISTRY: dict[str, Scheme] = {s.name: s for s in (
            check="legnet.conformance.driver:check_avr_options"),
 )}
 SCHEMES = tuple(REGISTRY)
-OPTIONS = {name: set(s.options) for name, s in REGISTRY.items()}
+TRANSPORT_SCHEMES = tuple(n for n, s in REGISTRY.items() if s.kind == TRANSPORT)
 
 
 def scheme_of(spec: "LinkSpec | str") -> Scheme:

@@ -51,8 +51,9 @@ arc, so the contact moves along the leg as it turns (tens of millimetres over a 
 not below the toe. With ``foot_arc_m`` (the distance from the toe to that centre, towards the hip along the leg: a
 drawing dimension, like the hip positions) the pose is fitted through the arc centres instead of the toes: on flat
 ground the three centres of a tripod lie one arc radius above the ground, so the plane through them has the ground's
-attitude, and the height above it less that radius is the height above the ground. ``toe_body_m`` is then the arc
-centre. 0 (the default) keeps the toe (a point or sphere toe).
+attitude. The height keeps its meaning, the hip plane above the plane of the toes' centres when they stand on the
+ground (the host adds the toe radius for the height above the ground): the height above the arc centres' plane plus
+``foot_arc_m``. ``toe_body_m`` is then the arc centre. 0 (the default) keeps the toe (a point or sphere toe).
 
 World pose: strides and links (``host.pose`` docstring)
 -------------------------------------------------------
@@ -391,6 +392,7 @@ class PoseEstimator:
                     self._ref = (raw, x, y)
                     yaw = self._prev_yaw + wrap_angle_scalar(raw - self._prev_yaw)
                     self._prev_yaw = yaw
+                    height += self.foot_arc_m  # above the toes' plane, not the arc centres' (module docstring)
                     position = (x, y, height)
                     ok = True
                 else:
@@ -654,9 +656,11 @@ class PoseEstimator:
             k_rows = ok_local
             raw, pos = body_world_pose(pose, np.array(psi)[k_rows],
                                        np.stack([np.array(px)[k_rows], np.array(py)[k_rows]], axis=-1))
-            roll_out[ok_rows], pitch_out[ok_rows], height_out[ok_rows] = pose.roll_rad, pose.pitch_rad, pose.height_m
+            roll_out[ok_rows], pitch_out[ok_rows] = pose.roll_rad, pose.pitch_rad
+            height_out[ok_rows] = pose.height_m + self.foot_arc_m  # above the toes' plane (module docstring)
             yaw_out[ok_rows] = np.unwrap(np.r_[self._prev_yaw, raw])[1:]
             pos_out[ok_rows] = pos
+            pos_out[ok_rows, 2] = height_out[ok_rows]
             self._prev_yaw = float(yaw_out[ok_rows[-1]])
 
         # the streaming state after the last row
@@ -803,9 +807,11 @@ class PoseEstimator:
         if ok_rows.size:
             k_rows = stride[ok_rows]
             raw, pos = body_world_pose(pose, psi[k_rows], np.stack([px[k_rows], py[k_rows]], axis=-1))
-            out_roll[ok_rows], out_pitch[ok_rows], out_height[ok_rows] = pose.roll_rad, pose.pitch_rad, pose.height_m
+            out_roll[ok_rows], out_pitch[ok_rows] = pose.roll_rad, pose.pitch_rad
+            out_height[ok_rows] = pose.height_m + self.foot_arc_m  # above the toes' plane (module docstring)
             out_yaw[ok_rows] = np.unwrap(np.r_[self.initial_pose.yaw_rad, raw])[1:]
             out_pos[ok_rows] = pos
+            out_pos[ok_rows, 2] = out_height[ok_rows]
         return PoseBatch(cycles, np.asarray(sample_time_ns, dtype=np.int64), valid, length, defl, toes, rho, rho_seed,
                          support, stride, pose_ok, out_roll, out_pitch, out_yaw, out_height, out_pos, unlinked,
                          leg_fault, loaded)

@@ -314,8 +314,8 @@ def test_the_camera_truth_is_the_truth_at_125_hz_with_its_marker_noise(ideal_run
 
 
 def test_the_rolling_c_leg_is_fitted_through_its_arc_centres(cfg, calibration, monkeypatch):
-    """The seed leg rolls on its C-arc (firmware_sim/physics): the pose through the arc centres, one arc radius above
-    the ground (host/estimator.py "Rolling feet"), against the seed's toe-point pose on the same jog. The toe-point pose
+    """The seed leg rolls on its C-arc (firmware_sim/physics): the pose through the arc centres (host/estimator.py
+    "Rolling feet"), against the seed's toe-point pose on the same jog. The toe-point pose
     is millimetres off in height and calls wrong poses valid; the arc-centre pose is not. A negative offset is refused."""
     import legnet.analysis.evaluation as ev
     from firmware_sim.physics.gaits import named
@@ -325,7 +325,7 @@ def test_the_rolling_c_leg_is_fitted_through_its_arc_centres(cfg, calibration, m
 
     jog = dataclasses.replace(cfg, robot=robot, physics=physics)
     arc = evaluate_run(jog, calibration, SECONDS)[0]
-    monkeypatch.setattr(ev, "foot_of", lambda c: (0.0, c.physics.toe_radius_m))  # the toe as the contact
+    monkeypatch.setattr(ev, "foot_arc_of", lambda c: 0.0)  # the toe as the contact
     toe = evaluate_run(jog, calibration, SECONDS)[0]
     assert arc["height_rms_mm"] < 0.6 * toe["height_rms_mm"], (arc["height_rms_mm"], toe["height_rms_mm"])
     assert arc["valid_but_wrong_pct"] <= 1.0 < toe["valid_but_wrong_pct"], (arc["valid_but_wrong_pct"],

@@ -34,18 +34,13 @@ if TYPE_CHECKING:
 _PLACEHOLDER_STANCE = StanceParams(0.5e-3, 2e-3)
 
 
-def foot_of(config: Config) -> tuple[float, float]:
-    """(foot_arc_m, contact_radius_m) of the configured robot's feet, as the host knows them from the leg's drawing
-    (host/estimator.py "Rolling feet"): how far the pose's reference point sits from the toe towards the hip, and how
-    far the ground is below that point. The kinematic robot's toes are points (0, 0); the MuJoCo robot's ideal leg
-    has a toe sphere (its centre, a toe radius above the ground); the seed leg rolls on the C-leg's arc (its centre
-    toe_roll_radius_m - toe_radius_m up the leg from the toe, the arc's radius above the ground)."""
-    if config.robot.model != "mujoco":
-        return 0.0, 0.0
-    p = config.physics
-    if p.leg == "seed":
-        return p.toe_roll_radius_m - p.toe_radius_m, p.toe_roll_radius_m
-    return 0.0, p.toe_radius_m
+def foot_arc_of(config: Config) -> float:
+    """How far the centre of the configured robot's rolling foot arc sits from the toe, towards the hip along the leg,
+    as the host knows it from the leg's drawing (host/estimator.py "Rolling feet"): the seed leg's C-arc,
+    toe_roll_radius_m - toe_radius_m; 0 for the ideal leg's toe sphere and the kinematic robot's point toes."""
+    if config.robot.model == "mujoco" and config.physics.leg == "seed":
+        return config.physics.toe_roll_radius_m - config.physics.toe_radius_m
+    return 0.0
 
 
 def adc_conversion(config: Config) -> AdcConversion:
@@ -157,7 +152,7 @@ def calibrate_stance(config: Config, calibration: Calibration, seconds: float = 
     the pick is the accuracy-maximising hysteresis pair against the robot's contact truth: geometric contact on the
     kinematic robot, the ground's contact force on the MuJoCo one). ``config`` is the walk (stance_calibration_config)."""
     net, records, truth = record_walk_with_truth(config, round(seconds * config.protocol.cycle_hz))
-    est = PoseEstimator(calibration, config.robot.hip_positions_m, _PLACEHOLDER_STANCE, foot_arc_m=foot_of(config)[0])
+    est = PoseEstimator(calibration, config.robot.hip_positions_m, _PLACEHOLDER_STANCE, foot_arc_m=foot_arc_of(config))
     batch = est.estimate_batch(*records_to_arrays(records))
     labels = support_labels_from_contact(truth["contact"])
     return calibrate_thresholds(batch.rho_rms_m, labels)

@@ -52,7 +52,7 @@ from host.calibration import Calibration
 from host.estimator import LegFault, PoseEstimator, stack_estimates
 from host.legmodel import nrmse_percent
 from host.stance import TRIPOD_A_LEGS, TRIPOD_B_LEGS, Support
-from legnet.analysis.estimation import foot_of, record_walk_with_truth, virtual_calibration
+from legnet.analysis.estimation import foot_arc_of, record_walk_with_truth, virtual_calibration
 from legnet.config import Config, from_dict
 
 TARGETS = {"l_nrmse_pct": 1.1, "delta_nrmse_pct": 5.0, "roll_rms_deg": 0.5, "pitch_rms_deg": 0.5, "height_rms_mm": 3.0}
@@ -269,15 +269,14 @@ def traces_of(est: dict, truth: dict, toe_radius_m: float = 0.0) -> dict:
 
 
 def toe_radius_of(config: Config) -> float:
-    """How far below the host's reference points the ground is (legnet/analysis/estimation.py foot_of): what the host
-    adds to its height; the kinematic robot's toes are points."""
-    return foot_of(config)[1]
+    """The toe radius the host adds to its height (module docstring); the kinematic robot's toes are points."""
+    return config.physics.toe_radius_m if config.robot.model == "mujoco" else 0.0
 
 
 def evaluate_run(config: Config, calibration: Calibration, seconds: float, on_network=None):
     """One run: the estimator fed live record by record, scored against truth. Returns (figures, traces, est, truth)."""
     net, records, truth = record_walk_with_truth(config, round(seconds * config.protocol.cycle_hz), on_network)
-    estimator = PoseEstimator(calibration, config.robot.hip_positions_m, foot_arc_m=foot_of(config)[0])
+    estimator = PoseEstimator(calibration, config.robot.hip_positions_m, foot_arc_m=foot_arc_of(config))
     est = stack_estimates([estimator.update(r) for r in records])  # the streaming path, as on the robot
     r = toe_radius_of(config)
     figures = score(est, truth, r)

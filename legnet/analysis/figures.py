@@ -43,11 +43,11 @@ def estimates(rec, cfg, calibration):
         out["source"] = "recorded estimates"
         return out
     from host.estimator import PoseEstimator, records_to_arrays
-    from legnet.analysis.estimation import foot_of
+    from legnet.analysis.estimation import foot_arc_of
     from legnet.records.replay import recorded_records
 
     records, _ = recorded_records(rec, cfg)
-    b = PoseEstimator(calibration, cfg.robot.hip_positions_m, foot_arc_m=foot_of(cfg)[0]).estimate_batch(*records_to_arrays(records))
+    b = PoseEstimator(calibration, cfg.robot.hip_positions_m, foot_arc_m=foot_arc_of(cfg)).estimate_batch(*records_to_arrays(records))
     return {"sample_time_ns": b.sample_time_ns, "roll_deg": np.degrees(b.roll_rad), "pitch_deg": np.degrees(b.pitch_rad),
             "yaw_deg": np.degrees(b.yaw_rad), "height_mm": 1e3 * b.height_m, "x_m": b.position_m[:, 0],
             "y_m": b.position_m[:, 1], "length_mm": 1e3 * b.length_m, "deflection_deg": np.degrees(b.deflection_rad),

@@ -90,9 +90,9 @@ def legnet_path(rec, calibration=None):
             cal_source = ("virtual benchtop and stance walk of the kinematic robot's default walk (the MuJoCo world "
                           "has no stance-calibration walk yet)")
     cal = calibration
-    from legnet.analysis.estimation import foot_of
+    from legnet.analysis.estimation import foot_arc_of
 
-    batch = PoseEstimator(cal, cfg.robot.hip_positions_m, foot_arc_m=foot_of(cfg)[0]).estimate_records(records)
+    batch = PoseEstimator(cal, cfg.robot.hip_positions_m, foot_arc_m=foot_arc_of(cfg)).estimate_records(records)
     t = (batch.sample_time_ns - batch.sample_time_ns[0]) / 1e9
     ok = batch.valid & np.isfinite(batch.height_m)
     if ok.sum() < 10:

@@ -57,10 +57,10 @@ def cmd_master(args) -> int:
     if (args.record or args.foxglove is not None) and pose_off_reason(cfg) is None:
         # the pose estimator on the stream, for the recording's estimate channels and the live view (the hip angles
         # are the virtual robot's, as the records carry them)
-        from legnet.analysis.estimation import LivePose, foot_of, virtual_calibration
+        from legnet.analysis.estimation import LivePose, foot_arc_of, virtual_calibration
 
         cal = load_calibration_file(args.calibration) if args.calibration else virtual_calibration(cfg, seed=cfg.run.seed)[0]
-        live = LivePose(cal, cfg.robot.hip_positions_m, foot_of(cfg)[0])
+        live = LivePose(cal, cfg.robot.hip_positions_m, foot_arc_of(cfg))
         consumers.append(lambda run: live.attach(run, cfg.run.queue_length))
     recorder = None
     if args.record:

@@ -73,10 +73,10 @@ def cmd_replay(args) -> int:
     live = None
     cal_source = None
     if not args.no_pose:
-        from legnet.analysis.estimation import LivePose, foot_of
+        from legnet.analysis.estimation import LivePose, foot_arc_of
 
         cal, cal_source = calibration_for(rec, cfg, args.calibration)
-        live = LivePose(cal, cfg.robot.hip_positions_m, foot_of(cfg)[0])
+        live = LivePose(cal, cfg.robot.hip_positions_m, foot_arc_of(cfg))
         # the live run's estimator path, so that the estimates are its own bit for bit: record by record on the
         # real-time clock (`legnet run`'s default; a master on a link always), in chunks on the virtual clock
         per_record = cfg.run.clock == "realtime" or "link_url" in rec.config

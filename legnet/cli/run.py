@@ -83,13 +83,13 @@ def cmd_run(args) -> int:
         print(f"legnet: {pose_off}", file=sys.stderr, flush=True)
     elif not getattr(args, "no_pose", False):
         from legnet.analysis.calibration_cache import cached_virtual_calibration
-        from legnet.analysis.estimation import LivePose, foot_of
+        from legnet.analysis.estimation import LivePose, foot_arc_of
 
         if getattr(args, "calibration", None):
             cal = load_calibration_file(args.calibration)
         else:  # the virtual benchtop's, as `legnet sysid` would make it; built once per configuration and code
             cal = cached_virtual_calibration(cfg, seed=cfg.run.seed)
-        live = LivePose(cal, cfg.robot.hip_positions_m, foot_of(cfg)[0])
+        live = LivePose(cal, cfg.robot.hip_positions_m, foot_arc_of(cfg))
         consumers.append(lambda net: live.attach(net, cfg.run.queue_length))
     server = None
     if getattr(args, "foxglove", None) is not None:

@@ -82,7 +82,7 @@ def section_speed(seconds: float, repeats: int, cal_path: Path) -> None:
     from firmware_sim.physics import world as world_mod
     from host import estimator as est_mod
     from host.calibration import load_calibration
-    from legnet.analysis.estimation import LivePose
+    from legnet.analysis.estimation import LivePose, foot_arc_of
     from legnet.clocks import VirtualClock
     from legnet.config import from_dict
     from legnet.network import run_virtual_network
@@ -107,7 +107,7 @@ def section_speed(seconds: float, repeats: int, cal_path: Path) -> None:
 
     cfg = from_dict({"robot": {"model": "mujoco"}, "run": {"clock": "virtual"}})
     cal = load_calibration(cal_path)
-    live = LivePose(cal, cfg.robot.hip_positions_m)
+    live = LivePose(cal, cfg.robot.hip_positions_m, foot_arc_of(cfg))
     originals = [(world_mod.MujocoRobot, "step", timed(world_mod.MujocoRobot, "step", "world")),
                  (world_mod.MujocoRobot, "_fill_strain", timed(world_mod.MujocoRobot, "_fill_strain", "world")),
                  (est_mod.PoseEstimator, "update", timed(est_mod.PoseEstimator, "update", "estimator")),

@@ -96,6 +96,9 @@ class VirtualNetwork:
         many = getattr(self.sampler, "hip_angles_many", None)
         self.master = Master(params, self.port, clock, hip_angles=lambda t: hips(t - self.epoch_ns),
                              hip_angles_many=None if many is None else (lambda t: many(t - self.epoch_ns)))
+        span = getattr(self.sampler, "batch_span_s", None)
+        if span is not None:  # a world that keeps only a ring of its past (MuJoCo): batches that fit it
+            self.master.batch_cycles = min(self.master.batch_cycles, max(0, int(span * params.cycle_hz)))
         self.digest = hashlib.sha256()
         self._remote_slots = set(remote_slaves or ())
         self.undetected_errors = 0

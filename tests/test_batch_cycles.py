@@ -319,3 +319,16 @@ def test_slave_plan_is_taken_exactly_where_every_frame_takes_the_ordinary_cycle(
             plan.commit()
         assert _slave_state(planned) == _slave_state(stepped)
     assert plans > 20
+
+
+def test_the_mujoco_world_runs_in_batches_that_fit_its_ring_and_gives_the_same_stream():
+    """The MuJoCo world keeps a ring of its past steps: its sampler bounds a batch (batch_span_s) so the slaves can
+    sample every leg over the whole batch in turn and the master its hips after them; the stream is the same as cycle
+    by cycle, and the batches stay inside the ring."""
+    from firmware_sim.physics.world import MujocoSampler
+
+    got = _same({"robot": {"model": "mujoco"}, "run": {"seed": 2}}, min_batched=0.9)
+    assert got["summary"]["undetected_errors"] == 0 and got["summary"]["slaves"]["3"]["ok"] == N
+    cfg = from_dict({"robot": {"model": "mujoco"}, "run": {"clock": "virtual"}})
+    net = VirtualNetwork(cfg, VirtualClock())
+    assert 0 < net.master.batch_cycles / cfg.protocol.cycle_hz <= MujocoSampler.batch_span_s

@@ -415,6 +415,15 @@ class MujocoSampler:
     def strain_all_ue(self, t_ns: int) -> tuple[float, ...]:
         return tuple(self.world.strain_ue(leg, t_ns * 1e-9) for leg in range(NUM_LEGS))
 
+    # A batch of cycles (the virtual clock's: the slaves sample each leg over the whole batch in turn, then the master
+    # its hips) must fit the world's ring of past steps, so a batch spans at most this much run time
+    batch_span_s = 0.5 * RING_SECONDS
+
+    def strain_many(self, leg: int, t_ns: np.ndarray) -> np.ndarray:
+        """``strain_ue`` at many instants (ascending, within ``batch_span_s``), bit for bit the same values."""
+        strain = self.world.strain_ue
+        return np.array([strain(leg, t * 1e-9) for t in np.asarray(t_ns).tolist()], dtype=float)
+
     def hip_angles_rad(self, t_ns: int) -> tuple[float, ...]:
         return self.world.hip_angles_rad(t_ns * 1e-9)
 

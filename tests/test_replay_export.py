@@ -194,29 +194,31 @@ def test_plot_figures_from_a_recording(recorded, tmp_path, capsys):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
     rec = read_recording(f)
     cfg = recording_config(rec)
-    est = figures.estimates(rec, cfg, None)
-    tru = figures.truth(rec, cfg, est["sample_time_ns"])
-    assert tru["source"] == "recorded truth"
+    est, est_source = figures.estimates(rec, cfg, None)
+    tru, tru_source = figures.truth(rec, cfg, est)
+    assert est_source == "recorded estimates" and tru_source == "recorded truth"
     # a recording without its truth channel: the kinematic robot's truth at the reconstructed instants, the same
     rec.channels.pop("/legnet/truth/state")
-    own = figures.truth(rec, cfg, est["sample_time_ns"])
-    assert own["source"] == "virtual robot"
-    assert np.allclose(own["length_mm"], tru["length_mm"], atol=1e-6) and np.allclose(own["pitch_deg"], tru["pitch_deg"], atol=1e-6)
-    figures.leg_states_figure(est, tru, str(tmp_path / "legs.png"), "t")
+    own, own_source = figures.truth(rec, cfg, est)
+    assert own_source == "virtual robot"
+    assert np.allclose(own.leg_length_m, tru.leg_length_m, atol=1e-9)
+    assert np.allclose(own.rpy_rad[:, 1], tru.rpy_rad[:, 1], atol=1e-8)
+    figures.leg_states_figure(est, tru, str(tmp_path / "legs.png"), "t", tru_source)
     figures.link_figure(rec, cfg, str(tmp_path / "link.png"), "t")
     assert all((tmp_path / n).stat().st_size > 10_000 for n in ("legs.png", "link.png"))
     # the truth drawn under the estimate is the robot's at the same instants: a sampling-instant error of one latch
     # offset (1.4 ms) doubles the leg-length residual
-    err = est["length_mm"] - tru["length_mm"]
-    assert np.sqrt(np.nanmean(err * err)) < 0.13
+    err = est.length_m - tru.leg_length_m
+    assert np.sqrt(np.nanmean(err * err)) < 0.13e-3
     # without recorded estimates the estimator runs over the records: the same numbers as the live run's
     from legnet.cli.replay import calibration_for
 
     bare = read_recording(f)
     bare.channels.clear()
-    batch = figures.estimates(bare, cfg, calibration_for(bare, cfg)[0])
-    assert batch["source"] == "estimator run over the records"
-    assert np.allclose(batch["length_mm"], est["length_mm"], atol=2e-4, equal_nan=True)
+    batch, batch_source = figures.estimates(bare, cfg, calibration_for(bare, cfg)[0])
+    assert batch_source == "estimator run over the records"
+    assert np.array_equal(batch.cycle, est.cycle)
+    assert np.allclose(batch.length_m, est.length_m, atol=2e-7, equal_nan=True)
     assert main(["plot", str(f), "--figure", "pose", "--out", str(tmp_path / "no" / "x.png")]) == 2
 
 

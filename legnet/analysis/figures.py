@@ -7,7 +7,9 @@
 - ``timing``: the measured link timing against the budget (`legnet timing --plot`).
 - ``link``: per slot the share of valid samples per second, and each cycle's lateness against the schedule's slack.
 
-Estimates: the recording's own (``/legnet/estimate/*``, what the live run computed), else the pose estimator run over
+Estimates and truth are read by legnet/analysis/channels.py (the reader `legnet evaluate --recording` scores from:
+SI arrays joined by cycle; degrees and millimetres only at the axis). Estimates: the recording's own
+(``/legnet/estimate/*``, what the live run computed), else the pose estimator run over
 its records with the stored calibration (or the virtual benchtop's). Truth: ``/legnet/truth/state`` when the recording
 has it (`legnet run --record` writes it, legnet/analysis/recorded.py), else, for a recording of `legnet run` on the
 kinematic robot, that robot's own truth at the sampling instants (its own kinematics, not the estimators'); a recording
@@ -25,87 +27,95 @@ FIGURES = ("leg-states", "pose", "timing", "link")  # legnet/cli/export.py repea
 SHOW_SECONDS = 3.0  # the seed's Figs. 5 and 7 show a few strides
 
 
-def _nan(v):
-    return np.nan if v is None else v
+def estimates(rec, cfg, calibration, channels=None):
+    """(Estimates, source) over the cycles (analysis/channels.py, SI units): the recording's own (``channels`` as
+    read by ChannelReader, else read from ``rec``), or the pose estimator run over its records with ``calibration``."""
+    from legnet.analysis.channels import Estimates, read_channels
 
-
-def estimates(rec, cfg, calibration):
-    """Per-cycle arrays (t_s from the first record; l_mm, delta_deg (N, 6); roll/pitch/yaw deg, height mm, x, y m)."""
-    pose = rec.channels.get("/legnet/estimate/pose")
-    legs = rec.channels.get("/legnet/estimate/legs")
-    if pose and legs:
-        t = np.array([m["sample_time_ns"] for m in pose], dtype=np.int64)
-        out = {k: np.array([_nan(m[k]) for m in pose], dtype=float) for k in
-               ("roll_deg", "pitch_deg", "yaw_deg", "height_mm", "x_m", "y_m")}
-        out["length_mm"] = np.array([[_nan(x) for x in m["length_mm"]] for m in legs], dtype=float)
-        out["deflection_deg"] = np.array([[_nan(x) for x in m["deflection_deg"]] for m in legs], dtype=float)
-        out["sample_time_ns"] = t
-        out["source"] = "recorded estimates"
-        return out
+    channels = read_channels(rec) if channels is None else channels
+    if channels.estimates is not None:
+        return channels.estimates, "recorded estimates"
     from host.estimator import PoseEstimator, records_to_arrays
     from legnet.records.replay import recorded_records
 
     records, _ = recorded_records(rec, cfg)
     b = PoseEstimator(calibration, cfg.robot.hip_positions_m).estimate_batch(*records_to_arrays(records))
-    return {"sample_time_ns": b.sample_time_ns, "roll_deg": np.degrees(b.roll_rad), "pitch_deg": np.degrees(b.pitch_rad),
-            "yaw_deg": np.degrees(b.yaw_rad), "height_mm": 1e3 * b.height_m, "x_m": b.position_m[:, 0],
-            "y_m": b.position_m[:, 1], "length_mm": 1e3 * b.length_m, "deflection_deg": np.degrees(b.deflection_rad),
-            "source": "estimator run over the records"}
+    return (Estimates(cycle=b.cycle, sample_time_ns=b.sample_time_ns, valid=b.valid, support=b.support,
+                      roll_rad=b.roll_rad, pitch_rad=b.pitch_rad, yaw_rad=b.yaw_rad, height_m=b.height_m,
+                      x_m=b.position_m[:, 0], y_m=b.position_m[:, 1], leg_valid=b.leg_valid, length_m=b.length_m,
+                      deflection_rad=b.deflection_rad, leg_fault=getattr(b, "leg_fault", None)),
+            "estimator run over the records")
 
 
-def truth(rec, cfg, sample_time_ns: np.ndarray):
-    """Truth arrays at the sampling instants, or None (module docstring)."""
-    from legnet.analysis.recorded import TRUTH_TOPIC
+def truth(rec, cfg, est, channels=None, first_cycle=None):
+    """(Truth at the estimates' cycles, source), or (None, None) (module docstring). ``first_cycle``: the recording's
+    first cycle message (default ``rec.cycles[0]``), which ties link time to the virtual robot's clock."""
+    from legnet.analysis.channels import Truth, read_channels
 
-    recorded = rec.channels.get(TRUTH_TOPIC)
-    if recorded:
-        by_time = {m["sample_time_ns"]: m for m in recorded}
-        rows = [by_time.get(int(t)) for t in sample_time_ns]
-        if all(r is not None for r in rows):
-            pos = np.array([r["body_position_m"] for r in rows], dtype=float)
-            rpy = np.array([r["rpy_rad"] for r in rows], dtype=float)
-            rpy[:, 2] = np.unwrap(rpy[:, 2])
-            return {"roll_deg": np.degrees(rpy[:, 0]), "pitch_deg": np.degrees(rpy[:, 1]), "yaw_deg": np.degrees(rpy[:, 2]),
-                    "height_mm": 1e3 * pos[:, 2], "x_m": pos[:, 0], "y_m": pos[:, 1],
-                    "length_mm": 1e3 * np.array([r["leg_length_m"] for r in rows], dtype=float),
-                    "deflection_deg": np.degrees(np.array([r["deflection_rad"] for r in rows], dtype=float)),
-                    "source": "recorded truth"}
+    channels = read_channels(rec) if channels is None else channels
+    recorded = channels.truth_at(est.cycle)
+    if recorded is not None:
+        return recorded, "recorded truth"
+    first = first_cycle if first_cycle is not None else (rec.cycles[0] if rec.cycles else None)
     raw = rec.config
     sources = [s.get("source", {}).get("kind") for s in raw.get("slaves", [])] if isinstance(raw.get("slaves"), list) else []
-    if ("link_url" in raw or not rec.cycles or (sources and any(k != "robot" for k in sources))
+    if ("link_url" in raw or first is None or (sources and any(k != "robot" for k in sources))
             or raw.get("robot", {}).get("model", "kinematic") != "kinematic"):
-        return None  # real slaves, a bridge, strain not from the kinematic robot, or the MuJoCo world without its truth
+        return None, None  # real slaves, a bridge, strain not from the kinematic robot, or the MuJoCo world without its truth
     from firmware_sim.robot import VirtualRobot
     from protocol.schedule import CycleSchedule
 
     # the network's epoch is cycle 0's deadline: its record's sampling instant less its lateness and the latch offset
-    first = rec.cycles[0]
     epoch = first["sample_time_ns"] - first.get("lateness_ns", 0) - CycleSchedule(cfg.protocol).latch_offset_ns
-    tr = VirtualRobot(cfg.robot).truth((np.asarray(sample_time_ns, dtype=np.int64) - epoch) / 1e9)
-    return {"roll_deg": np.degrees(tr.rpy_rad[:, 0]), "pitch_deg": np.degrees(tr.rpy_rad[:, 1]),
-            "yaw_deg": np.degrees(np.unwrap(tr.rpy_rad[:, 2])), "height_mm": 1e3 * tr.body_position_m[:, 2],
-            "x_m": tr.body_position_m[:, 0], "y_m": tr.body_position_m[:, 1], "length_mm": 1e3 * tr.leg_length_m,
-            "deflection_deg": np.degrees(tr.deflection_rad), "source": "virtual robot"}
+    t_s = (np.asarray(est.sample_time_ns, dtype=np.int64) - epoch) / 1e9
+    tr = VirtualRobot(cfg.robot).truth(t_s)
+    rpy = np.array(tr.rpy_rad, dtype=float)
+    rpy[:, 2] = np.unwrap(rpy[:, 2])
+    return (Truth(cycle=est.cycle, sample_time_ns=est.sample_time_ns, t_s=t_s, leg_length_m=tr.leg_length_m,
+                  deflection_rad=tr.deflection_rad, hip_angle_rad=tr.hip_angle_rad, contact=tr.contact,
+                  body_position_m=tr.body_position_m, rpy_rad=rpy), "virtual robot")
+
+
+def leg_length_nrmse_pct(est, tru) -> list[float]:
+    """Per leg, the NRMSE (%) of the estimated leg length over the cycles its estimate is valid: the figure's
+    annotation, computed as `legnet evaluate` computes ``l_nrmse_pct_per_leg`` (evaluation.score)."""
+    from legnet.analysis.evaluation import _nrmse
+
+    return [_nrmse(tru.leg_length_m[est.leg_valid[:, i], i], est.length_m[est.leg_valid[:, i], i]) for i in range(6)]
 
 
 def _window(t_s: np.ndarray) -> np.ndarray:
     return t_s < (t_s[0] if t_s.size else 0.0) + SHOW_SECONDS
 
 
-def leg_states_figure(est, tru, path: str, title: str) -> None:
-    t = (est["sample_time_ns"] - est["sample_time_ns"][0]) / 1e9
+# the drawn quantities, SI arrays converted to the axis's units here only
+_LEG_ROWS = (("length_m", "l (mm)", 1e3), ("deflection_rad", "delta (deg)", 180 / np.pi))
+_POSE_ROWS = (("roll (deg)", lambda e: e.roll_rad, lambda t: t.rpy_rad[:, 0], 180 / np.pi),
+              ("pitch (deg)", lambda e: e.pitch_rad, lambda t: t.rpy_rad[:, 1], 180 / np.pi),
+              ("yaw (deg)", lambda e: e.yaw_rad, lambda t: t.rpy_rad[:, 2], 180 / np.pi),
+              ("height (mm)", lambda e: e.height_m, lambda t: t.body_position_m[:, 2], 1e3),
+              ("x (m)", lambda e: e.x_m, lambda t: t.body_position_m[:, 0], 1.0),
+              ("y (m)", lambda e: e.y_m, lambda t: t.body_position_m[:, 1], 1.0))
+_TIED = ("yaw (deg)", "x (m)", "y (m)")  # the estimator's world frame is tied at its first valid cycle
+
+
+def leg_states_figure(est, tru, path: str, title: str, truth_source: str | None = None) -> list[float] | None:
+    """Seed Fig. 5; returns the per-leg l NRMSE (%) it annotates (None without a truth)."""
+    t = (est.sample_time_ns - est.sample_time_ns[0]) / 1e9
     m = _window(t)
+    nrmse = leg_length_nrmse_pct(est, tru) if tru is not None else None
     fig, axes = plt.subplots(2, 6, figsize=(18, 5.5), sharex=True, squeeze=False)
     for leg in range(6):
-        for row, (key, unit) in enumerate((("length_mm", "l (mm)"), ("deflection_deg", "delta (deg)"))):
+        for row, (key, unit, scale) in enumerate(_LEG_ROWS):
             ax = axes[row][leg]
             if tru is not None:
-                ax.plot(t[m], tru[key][m, leg], color="black", linewidth=1, label=f"true ({tru['source']})")
-            ax.plot(t[m], est[key][m, leg], "--", color="#c44e52", linewidth=1, label="estimated")
+                true = tru.leg_length_m if key == "length_m" else tru.deflection_rad
+                ax.plot(t[m], scale * true[m, leg], color="black", linewidth=1, label=f"true ({truth_source})")
+            ax.plot(t[m], scale * getattr(est, key)[m, leg], "--", color="#c44e52", linewidth=1, label="estimated")
             if leg == 0:
                 ax.set_ylabel(unit)
             if row == 0:
-                ax.set_title(f"leg {leg}", fontsize=9)
+                ax.set_title(f"leg {leg}" + (f" (l NRMSE {nrmse[leg]:.3f} %)" if nrmse is not None else ""), fontsize=9)
             else:
                 ax.set_xlabel("time (s)")
     axes[0][0].legend(fontsize=7)
@@ -113,24 +123,34 @@ def leg_states_figure(est, tru, path: str, title: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+    return nrmse
 
 
-def pose_figure(est, tru, path: str, title: str) -> None:
-    t = (est["sample_time_ns"] - est["sample_time_ns"][0]) / 1e9
-    m = _window(t)
-    keys = (("roll_deg", "roll (deg)"), ("pitch_deg", "pitch (deg)"), ("yaw_deg", "yaw (deg)"),
-            ("height_mm", "height (mm)"), ("x_m", "x (m)"), ("y_m", "y (m)"))
-    fig, axes = plt.subplots(len(keys), 1, figsize=(8, 11), sharex=True)
-    for ax, (key, unit) in zip(axes, keys):
+def pose_curves(est, tru) -> list[tuple[str, np.ndarray, np.ndarray | None]]:
+    """(axis label, estimate, truth or None) per row of the pose figure, in the axis's units."""
+    out = []
+    for unit, get_est, get_true, scale in _POSE_ROWS:
+        e = scale * get_est(est)
+        true = None
         if tru is not None:
-            true = tru[key]
-            if key == "yaw_deg" or key in ("x_m", "y_m"):
-                # the estimator's world frame is tied at its first valid cycle (host/estimator.py): compare from there
-                first = np.flatnonzero(np.isfinite(est[key]))
+            true = scale * get_true(tru)
+            if unit in _TIED:  # (host/estimator.py): compare from there
+                first = np.flatnonzero(np.isfinite(e))
                 if first.size:
-                    true = true - true[first[0]] + est[key][first[0]]
-            ax.plot(t[m], true[m], color="black", linewidth=1, label=f"true ({tru['source']})")
-        ax.plot(t[m], est[key][m], "--", color="#c44e52", linewidth=1.2, label="estimated (tripod support)")
+                    true = true - true[first[0]] + e[first[0]]
+        out.append((unit, e, true))
+    return out
+
+
+def pose_figure(est, tru, path: str, title: str, truth_source: str | None = None) -> None:
+    t = (est.sample_time_ns - est.sample_time_ns[0]) / 1e9
+    m = _window(t)
+    curves = pose_curves(est, tru)
+    fig, axes = plt.subplots(len(curves), 1, figsize=(8, 11), sharex=True)
+    for ax, (unit, e, true) in zip(axes, curves):
+        if true is not None:
+            ax.plot(t[m], true[m], color="black", linewidth=1, label=f"true ({truth_source})")
+        ax.plot(t[m], e[m], "--", color="#c44e52", linewidth=1.2, label="estimated (tripod support)")
         ax.set_ylabel(unit)
     axes[0].legend(fontsize=7)
     axes[-1].set_xlabel("time (s)")

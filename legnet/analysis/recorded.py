@@ -1,16 +1,15 @@
-"""The truth on its own recording channel, and a recording's estimates and truth read back for scoring.
+"""The truth on its own recording channel, and a recording's estimates and truth as scoring takes them.
 
 ``legnet run --record`` writes, besides the frames and cycles (docs/recording.md):
 - the estimates, on the Foxglove view's JSON channels ``/legnet/estimate/pose`` and ``/legnet/estimate/legs`` (one
   message per cycle, legnet/records/foxglove.py), when the live pose runs;
 - the robot's ground truth at every cycle's sampling instant on ``/legnet/truth/state`` (``TRUTH_SCHEMA``): leg
   configuration, hip angles, contact and (MuJoCo world) the ground's force on each toe, body position and attitude.
-``legnet evaluate --recording FILE`` joins the three by cycle and scores them (evaluation.score) without rerunning.
+``legnet evaluate --recording FILE`` scores them (evaluation.score) without rerunning, from the arrays of
+legnet/analysis/channels.py (the reader the figures and the SLIP fit use too: joined by cycle, SI units).
 The truth channel is for evaluation only: nothing on the host side reads it.
 """
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
@@ -73,49 +72,22 @@ def truth_recorder(recorder, queue_length: int = 1024):
     return consume
 
 
-def _num(v) -> float:
-    return float("nan") if v is None else float(v)
+def recorded_estimates_and_truth(rec, channels=None) -> tuple[dict, dict, float]:
+    """(estimate arrays, truth arrays, toe radius m) of a recording, joined by cycle (analysis/channels.py, the one
+    reader of these channels; ``channels`` if the caller streamed them already, else read from ``rec``)."""
+    from legnet.analysis.channels import ESTIMATE_LEGS_TOPIC, ESTIMATE_POSE_TOPIC, estimates_dict, read_channels
 
-
-def recorded_estimates_and_truth(rec) -> tuple[dict, dict, float]:
-    """(estimate arrays, truth arrays, toe radius m) of a recording, joined by cycle (module docstring)."""
-    from legnet.records.foxglove import ESTIMATE_LEGS_TOPIC, ESTIMATE_POSE_TOPIC
-
-    missing = [t for t in (TRUTH_TOPIC, ESTIMATE_POSE_TOPIC, ESTIMATE_LEGS_TOPIC) if not rec.channels.get(t)]
-    if missing:
+    channels = read_channels(rec) if channels is None else channels
+    if channels.estimates is None or channels.truth is None:
+        missing = ([TRUTH_TOPIC] if channels.truth is None else []) + (
+            [f"{ESTIMATE_POSE_TOPIC} and {ESTIMATE_LEGS_TOPIC}"] if channels.estimates is None else [])
         raise RecordingFormatError(f"{rec.path}: no {', '.join(missing)} messages to score (record with `legnet run "
                                    "--record` and the live pose on)")
-    truth_by = {m["cycle"]: m for m in rec.channels[TRUTH_TOPIC]}
-    legs_by = {m["cycle"]: m for m in rec.channels[ESTIMATE_LEGS_TOPIC]}
-    poses = [m for m in rec.channels[ESTIMATE_POSE_TOPIC] if m["cycle"] in truth_by and m["cycle"] in legs_by]
-    if not poses:
-        raise RecordingFormatError(f"{rec.path}: its estimates and truth share no cycle")
-    support_names = ("none", "double", "tripod_a", "tripod_b")
-    rad = math.pi / 180
-    est = {
-        "cycle": np.array([p["cycle"] for p in poses], dtype=np.int64),
-        "valid": np.array([p["valid"] for p in poses], dtype=bool),
-        "support": np.array([support_names.index(p["support"]) for p in poses], dtype=np.int8),
-        "roll_rad": np.array([_num(p["roll_deg"]) * rad for p in poses]),
-        "pitch_rad": np.array([_num(p["pitch_deg"]) * rad for p in poses]),
-        "yaw_rad": np.array([_num(p["yaw_deg"]) * rad for p in poses]),
-        "height_m": np.array([_num(p["height_mm"]) / 1e3 for p in poses]),
-        "position_m": np.array([[_num(p["x_m"]), _num(p["y_m"]), _num(p["height_mm"]) / 1e3] for p in poses]),
-    }
-    legs = [legs_by[p["cycle"]] for p in poses]
-    est["leg_valid"] = np.array([m["valid"][:6] for m in legs], dtype=bool)
-    est["length_m"] = np.array([[_num(v) / 1e3 for v in m["length_mm"][:6]] for m in legs])
-    est["deflection_rad"] = np.array([[_num(v) * rad for v in m["deflection_deg"][:6]] for m in legs])
-    if all("fault" in m for m in legs):  # the host's flags (recordings made before they were recorded have none)
-        from legnet.records.foxglove import LEG_FAULT_NAMES
-
-        est["leg_fault"] = np.array([[LEG_FAULT_NAMES.index(f) for f in m["fault"][:6]] for m in legs], dtype=np.int8)
-    tr = [truth_by[p["cycle"]] for p in poses]
-    truth = {k: np.array([m[k] for m in tr], dtype=float) for k in
-             ("t_s", "leg_length_m", "deflection_rad", "hip_angle_rad", "body_position_m", "rpy_rad")}
-    truth["contact"] = np.array([m["contact"] for m in tr], dtype=bool)
-    truth["rpy_rad"][:, 2] = np.unwrap(truth["rpy_rad"][:, 2])
+    try:
+        est, truth = channels.joined()
+    except ValueError as exc:
+        raise RecordingFormatError(f"{rec.path}: {exc}") from None
     cfg = rec.config
     robot = cfg.get("robot", {})
     toe_radius = float(cfg.get("physics", {}).get("toe_radius_m", 0.0)) if robot.get("model") == "mujoco" else 0.0
-    return est, truth, toe_radius
+    return estimates_dict(est), truth.as_dict(), toe_radius

@@ -35,6 +35,15 @@ ESTIMATE_POSE_TOPIC = "/legnet/estimate/pose"  # legnet/records/foxglove.py: the
 TRUTH_TOPIC = "/legnet/truth/state"  # legnet/analysis/recorded.py
 
 
+def _channels(rec, channels):
+    """The recording's estimate and truth channels (analysis/channels.py: the reader figures and scores use too)."""
+    from legnet.analysis.channels import RecordedChannels, read_channels
+
+    if channels is not None:
+        return channels
+    return read_channels(rec) if hasattr(rec, "channels") else RecordedChannels(None, None)
+
+
 def _along_heading(t, ok, xy, height):
     heading = xy[ok][-1] - xy[ok][0]
     norm = float(np.hypot(*heading))
@@ -42,31 +51,29 @@ def _along_heading(t, ok, xy, height):
     return np.interp(t, t[ok], xy[ok] @ heading), np.interp(t, t[ok], height[ok])
 
 
-def recorded_path(rec):
+def recorded_path(rec, channels=None):
     """(t_s, forward_m, height_m, valid fraction) from the live estimates a recording holds, or None."""
-    msgs = rec.channels.get(ESTIMATE_POSE_TOPIC) if hasattr(rec, "channels") else None
-    if not msgs or len(msgs) < 10:
+    est = _channels(rec, channels).estimates
+    if est is None or len(est.cycle) < 10:
         return None
-    t_ns = np.array([m["sample_time_ns"] for m in msgs], dtype=np.int64)
-    t = (t_ns - t_ns[0]) / 1e9
-    num = lambda v: float("nan") if v is None else float(v)  # noqa: E731 (null in JSON is NaN)
-    xy = np.array([[num(m["x_m"]), num(m["y_m"])] for m in msgs])
-    height = np.array([num(m["height_mm"]) / 1e3 for m in msgs])
-    ok = np.array([bool(m["valid"]) for m in msgs]) & np.isfinite(height) & np.isfinite(xy).all(axis=1)
+    t = (est.sample_time_ns - est.sample_time_ns[0]) / 1e9
+    xy = np.stack([est.x_m, est.y_m], axis=1)
+    height = est.height_m
+    ok = est.valid & np.isfinite(height) & np.isfinite(xy).all(axis=1)
     if ok.sum() < 10:
         return None
     forward, h = _along_heading(t, ok, xy, height)
     return t, forward, h, float(ok.mean())
 
 
-def legnet_path(rec, calibration=None):
+def legnet_path(rec, calibration=None, channels=None):
     """(t_s, forward_m, height_m, cfg, valid fraction, source) of LegNet's pose: the live estimates recorded on
     /legnet/estimate/pose when the recording has them (and no --calibration asks for another), else the recording's
     cycles through the pose estimator."""
     from legnet.analysis.estimation import virtual_calibration
 
     cfg = recording_config(rec)
-    recorded = recorded_path(rec) if calibration is None else None
+    recorded = recorded_path(rec, channels) if calibration is None else None
     if recorded is not None:
         return (*recorded[:3], cfg, recorded[3], f"the live estimates recorded on {ESTIMATE_POSE_TOPIC}")
     records = rec.records()
@@ -99,7 +106,7 @@ def legnet_path(rec, calibration=None):
     return t, forward, height, cfg, float(ok.mean()), f"the pose estimator on the recorded cycles ({cal_source})"
 
 
-def world_forces(rec, cfg, duration_s: float):
+def world_forces(rec, cfg, duration_s: float, channels=None):
     """((t_s, f_z, f_y, mean speed, plate params, the true body height at t_s), source) of the run's
     summed ground force on the robot, or
     (None, None) for the kinematic robot (it computes no forces). From the recording's truth channel (the ground's
@@ -108,11 +115,11 @@ def world_forces(rec, cfg, duration_s: float):
     bitwise identical run, background.md#mujoco "Determinism"), at 1 kHz from link time 0 over the recording's length."""
     from firmware_sim.forceplate import ForcePlateParams
 
-    truth = rec.channels.get(TRUTH_TOPIC) if hasattr(rec, "channels") else None
-    if truth and all(m.get("toe_force_n") is not None for m in truth):
-        t = np.array([m["t_s"] for m in truth], dtype=float)
-        force = np.array([np.sum(np.asarray(m["toe_force_n"], dtype=float), axis=0) for m in truth])
-        pos = np.array([m["body_position_m"] for m in truth], dtype=float)
+    truth = _channels(rec, channels).truth
+    if truth is not None and truth.toe_force_n is not None:
+        t = truth.t_s
+        force = truth.toe_force_n.sum(axis=1)
+        pos = truth.body_position_m
         span = float(t[-1] - t[0])
         speed = float(np.hypot(*(pos[-1, :2] - pos[0, :2])) / span) if span > 0 else float("nan")
         rate = 1.0 / float(np.median(np.diff(t)))
@@ -130,11 +137,14 @@ def world_forces(rec, cfg, duration_s: float):
             "the MuJoCo world re-run from the recording's configuration and seed (deterministic), 1 kHz")
 
 
-def compare_from_recording(rec, calibration=None, mass_kg=None, cycle_time_s=None, neutral_height_m=None):
+def compare_from_recording(rec, calibration=None, mass_kg=None, cycle_time_s=None, neutral_height_m=None,
+                           channels=None):
     """The LegNet SLIP fit of a recording and, when the recording has contact forces, the force-plate fit of the
     same run (its neutral height ``neutral_height_m``, else the true body height at its steps' starts). Returns
-    (report dict, the LegNet RunningAnalysis). The report's ``warnings`` are both fits', each saying which."""
-    t, forward, height, cfg, valid_fraction, path_source = legnet_path(rec, calibration)
+    (report dict, the LegNet RunningAnalysis). The report's ``warnings`` are both fits', each saying which.
+    ``channels``: the recording's estimate and truth channels if already read (analysis/channels.py)."""
+    channels = _channels(rec, channels)
+    t, forward, height, cfg, valid_fraction, path_source = legnet_path(rec, calibration, channels)
     mass = mass_kg or (cfg.robot.body_mass_kg + (6 * cfg.physics.leg_mass_kg
                                                  if getattr(cfg.robot, "model", "") == "mujoco" else 0.0))
     cycle = cycle_time_s or cfg.robot.cycle_time_s
@@ -145,7 +155,7 @@ def compare_from_recording(rec, calibration=None, mass_kg=None, cycle_time_s=Non
     except slipfit.SlipError as exc:
         raise ConfigError(f"{rec.path}: {exc}") from None
     legnet_rep = report(analysis, inputs)
-    forces, source = world_forces(rec, cfg, t[-1])
+    forces, source = world_forces(rec, cfg, t[-1], channels)
     out = {"inputs": inputs, "legnet": legnet_rep, "forceplate": None, "difference": None, "forceplate_source": source,
            "forceplate_reason": None if forces is not None else
            "the recording is of the kinematic robot, which computes no forces: no force-plate fit to compare with"}

@@ -175,9 +175,12 @@ def _evaluate_recording(args) -> int:
     from legnet.analysis.recorded import RecordingFormatError, recorded_estimates_and_truth
     from legnet.cli.common import read_recording_or_exit
 
-    rec = read_recording_or_exit(args.recording)
+    from legnet.analysis.channels import ChannelReader
+
+    reader = ChannelReader()  # streamed: only the estimate and truth columns are kept, never the frames or cycles
+    rec = read_recording_or_exit(args.recording, on_message=reader)
     try:
-        est, truth, toe_radius = recorded_estimates_and_truth(rec)
+        est, truth, toe_radius = recorded_estimates_and_truth(rec, reader.result())
     except RecordingFormatError as exc:
         raise ConfigError(str(exc)) from None
     figures = score(est, truth, toe_radius)

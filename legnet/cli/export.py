@@ -98,12 +98,13 @@ def cmd_plot(args) -> int:
             cal = None
             if not rec.channels.get("/legnet/estimate/pose"):
                 cal = calibration_for(rec, cfg, args.calibration)[0]
-            est = figures.estimates(rec, cfg, cal)
-            if len(est["sample_time_ns"]) == 0:
+            est, est_source = figures.estimates(rec, cfg, cal)
+            if len(est.cycle) == 0:
                 raise ConfigError(f"{args.file}: no records to plot")
-            tru = figures.truth(rec, cfg, est["sample_time_ns"])
-            (figures.leg_states_figure if args.figure == "leg-states" else figures.pose_figure)(est, tru, tmp, title)
-            info.update(estimates=est["source"], truth=None if tru is None else tru["source"])
+            tru, tru_source = figures.truth(rec, cfg, est)
+            (figures.leg_states_figure if args.figure == "leg-states" else figures.pose_figure)(est, tru, tmp, title,
+                                                                                                 tru_source)
+            info.update(estimates=est_source, truth=tru_source)
         elif args.figure == "link":
             if not rec.cycles and not rec.frames:
                 raise ConfigError(f"{args.file}: no records to plot")

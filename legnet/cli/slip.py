@@ -131,11 +131,17 @@ def _slip_from_legnet(args) -> int:
     from legnet.analysis.slip_legnet import compare_from_recording, render_comparison
     from legnet.cli.common import load_calibration_file, read_recording_or_exit
 
-    rec = read_recording_or_exit(args.from_legnet)
+    from legnet.analysis.channels import ChannelReader
+    from legnet.records.recording import CYCLES_TOPIC
+
+    cycles: list = []  # kept for the pose estimator when the recording has no live estimates; frames never are
+    reader = ChannelReader(also=lambda topic, m: cycles.append(m) if topic == CYCLES_TOPIC else None)
+    rec = read_recording_or_exit(args.from_legnet, on_message=reader)
+    rec.cycles = cycles
     cal = load_calibration_file(args.calibration) if args.calibration else None
     neutral = _positive("--neutral-height", args.neutral_height, required=False)
     rep, analysis = compare_from_recording(rec, cal, mass_kg=args.mass, cycle_time_s=args.cycle_time,
-                                           neutral_height_m=neutral)
+                                           neutral_height_m=neutral, channels=reader.result())
     rep["inputs"]["recording"] = str(args.from_legnet)
     _emit(rep, args.json, render_comparison)
     if args.plot and analysis is not None and analysis.steps:

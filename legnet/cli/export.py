@@ -19,15 +19,15 @@ channels: cycles, frames, pose, legs, link, mgmt, truth, or any JSON topic of th
 
 
 def cmd_export(args) -> int:
-    from legnet.records.export import ExportError, export
+    from legnet.records.export import ExportError
 
     if (args.to is None) != (args.out is None) or (args.to is None and not args.layout):
         raise ConfigError("legnet export needs --to and --out (or --layout OUT.json alone)")
-    from legnet.records.export import ColumnScan, export_csv_streaming
+    from legnet.records.export import ColumnScan, export_streaming
 
-    # CSV: a first pass finds each channel's columns and keeps no message; the rows stream from a second pass
-    # (memory does not grow with the recording). Parquet builds each table in memory.
-    scan = ColumnScan(args.channels) if args.to == "csv" else None
+    # a first pass finds each channel's columns (and, for Parquet, their types) and keeps no message; the rows stream
+    # from a second pass (memory does not grow with the recording)
+    scan = ColumnScan(args.channels)
     rec = read_recording_or_exit(args.file, interactive(args.json), on_message=scan)
     layout = None
     if args.layout:
@@ -49,8 +49,7 @@ def cmd_export(args) -> int:
             print(f"Foxglove layout written to {layout} (Foxglove: Layouts, Import from file)")
         return 0
     try:
-        written = (export_csv_streaming(rec, scan, args.out, args.channels) if scan is not None
-                   else export(rec, args.to, args.out, args.channels))
+        written = export_streaming(rec, scan, args.out, args.channels, args.to)
     except ExportError as exc:
         raise ConfigError(str(exc)) from None
     except OSError as exc:

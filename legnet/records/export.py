@@ -22,6 +22,7 @@ as ``NAME_I`` (nested ones ``NAME_I_J``). All files or none are written (legnet.
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 from legnet.files import AtomicOutputs
@@ -117,6 +118,7 @@ class ColumnScan:
     def __init__(self, names: list[str] | None = None):
         self.wanted = {SHORT_NAMES.get(n, n) for n in names or ["cycles"]}  # only the channels to export
         self.columns: dict[str, dict[str, None]] = {}
+        self.kinds: dict[str, dict[str, set]] = {}  # per topic and column, the Python types of its values (Parquet)
         self.json_topics: set[str] = set()
 
     def __call__(self, topic: str, msg) -> None:
@@ -124,15 +126,77 @@ class ColumnScan:
         if topic not in self.wanted:
             return
         cols = self.columns.setdefault(topic, {})
-        for k in row_of(topic, msg, 0):
+        kinds = self.kinds.setdefault(topic, {})
+        for k, v in row_of(topic, msg, 0).items():
             if k not in cols:
                 cols[k] = None
+                kinds[k] = set()
+            kinds[k].add(type(v))
+
+    def arrow_schema(self, topic: str):
+        """The Parquet schema of a topic's table, from the value types the scan saw (what pyarrow would infer from
+        the whole table: bool, int64, double where ints and floats mix, string; null for a column never set)."""
+        import pyarrow as pa
+
+        fields = []
+        for col in self.columns.get(topic, {}):
+            kinds = self.kinds[topic][col] - {type(None)}
+            kind = (pa.null() if not kinds else pa.bool_() if kinds == {bool} else pa.int64() if kinds == {int}
+                    else pa.float64() if kinds <= {int, float} else pa.string())
+            fields.append(pa.field(col, kind))
+        return pa.schema(fields)
 
 
-def export_csv_streaming(rec: Recording, scan: ColumnScan, out: str | Path, names: list[str] | None = None) -> dict:
-    """export(rec, "csv", ...) for a recording read with ``on_message=scan`` (no messages kept): the rows are
-    written as a second pass reads them (records/recording.py: iter_messages)."""
+PARQUET_ROW_GROUP = 16384  # rows held per table before a Parquet row group is written
+
+
+class _ParquetTable:
+    """A Parquet file written a row group at a time (pyarrow.parquet.ParquetWriter), the schema from the scan."""
+
+    def __init__(self, path, schema):
+        import pyarrow.parquet as pq
+
+        self.schema, self.rows = schema, []
+        self.writer = pq.ParquetWriter(path, schema)
+
+    def writerow(self, row: dict) -> None:
+        self.rows.append(row)
+        if len(self.rows) >= PARQUET_ROW_GROUP:
+            self.flush()
+
+    def flush(self) -> None:
+        import pyarrow as pa
+
+        if self.rows:
+            cols = {}
+            for f in self.schema:
+                values = [r.get(f.name) for r in self.rows]
+                if pa.types.is_string(f.type):  # a column that mixes text with numbers: all of it as text
+                    values = [None if v is None else v if isinstance(v, str) else json.dumps(v) for v in values]
+                cols[f.name] = pa.array(values, type=f.type)
+            self.writer.write_table(pa.table(cols, schema=self.schema))
+            self.rows = []
+
+    def close(self) -> None:
+        self.flush()
+        self.writer.close()
+
+
+def export_streaming(rec: Recording, scan: ColumnScan, out: str | Path, names: list[str] | None = None,
+                     fmt: str = "csv") -> dict:
+    """export(rec, fmt, ...) for a recording read with ``on_message=scan`` (no messages kept): the rows are
+    written as a second pass reads them (records/recording.py: iter_messages), CSV a row at a time, Parquet a row
+    group (PARQUET_ROW_GROUP rows) at a time: memory does not grow with the recording."""
     from legnet.records.recording import iter_messages
+
+    if fmt not in FORMATS:
+        raise ExportError(f"--to {fmt!r}: expected csv or parquet")
+    if fmt == "parquet":
+        try:
+            import pyarrow  # noqa: F401
+            import pyarrow.parquet  # noqa: F401
+        except ImportError:
+            raise ExportError("Parquet needs pyarrow: pip install 'legnet[parquet]'") from None
 
     rec.channels = {t: [] for t in scan.json_topics if t not in (CYCLES_TOPIC, FRAMES_TOPIC)}  # JSON topics, for resolve
     topics = resolve_channels(rec, names)
@@ -143,21 +207,26 @@ def export_csv_streaming(rec: Recording, scan: ColumnScan, out: str | Path, name
         files, writers, counts = {}, {}, {}
         try:
             for topic in topics:
-                path = out if len(topics) == 1 else out / f"{short.get(topic, topic.strip('/').replace('/', '_'))}.csv"
+                path = out if len(topics) == 1 else out / f"{short.get(topic, topic.strip('/').replace('/', '_'))}.{fmt}"
                 cols = list(scan.columns.get(topic, {}))
-                f = files[topic] = open(outputs.path(path, "--out"), "w", newline="")
-                writers[topic] = csv.DictWriter(f, fieldnames=cols, restval="")
-                writers[topic].writeheader()
+                if fmt == "parquet":
+                    writers[topic] = files[topic] = _ParquetTable(outputs.path(path, "--out"), scan.arrow_schema(topic))
+                else:
+                    f = files[topic] = open(outputs.path(path, "--out"), "w", newline="")
+                    writers[topic] = csv.DictWriter(f, fieldnames=cols, restval="")
+                    writers[topic].writeheader()
                 counts[topic] = 0
                 written[topic] = {"path": str(path), "rows": 0, "columns": len(cols)}
             off = rec.wall_offset_ns
             for topic, msg in iter_messages(rec.path, topics=set(topics)):
-                writers[topic].writerow({k: ("" if v is None else v) for k, v in row_of(topic, msg, off).items()})
+                row = row_of(topic, msg, off)
+                writers[topic].writerow(row if fmt == "parquet" else {k: ("" if v is None else v) for k, v in row.items()})
                 written[topic]["rows"] += 1
         finally:
             for f in files.values():
                 f.close()
     return written
+
 
 
 def _check_out(out: Path, topics: list[str]) -> Path:

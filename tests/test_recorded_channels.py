@@ -117,3 +117,54 @@ def test_the_join_is_by_cycle_in_si_units():
     assert only_pose.result().estimates is None and only_pose.result().truth is None
     with pytest.raises(ValueError, match="no estimates"):
         only_pose.result().joined()
+
+
+@pytest.mark.parametrize("argv", [
+    ["plot", "{f}", "--figure", "leg-states", "--out", "{d}/a.png"], ["plot", "{f}", "--figure", "pose", "--out", "{d}/b.png"],
+    ["plot", "{f}", "--figure", "link", "--out", "{d}/c.png"], ["plot", "{f}", "--figure", "timing", "--out", "{d}/e.png"],
+    ["timing", "{f}", "--plot", "{d}/t.png"], ["evaluate", "--recording", "{f}"],
+    ["export", "{f}", "--to", "parquet", "--out", "{d}/x", "--channels", "cycles", "frames", "truth"],
+    ["slip", "--from-legnet", "{f}", "--no-spectrum-check"]])
+def test_the_verbs_stream_a_recording_that_holds_its_records(recorded, tmp_path, monkeypatch, capsys, argv):
+    """No message list is ever built of a recording with cycle records: every read is streamed (``on_message`` or
+    ``iter_messages``), so memory does not grow with the frames (docs/recording.md, "Size and memory")."""
+    from legnet.cli.main import main
+    from legnet.records import recording
+
+    whole_reads = []
+    real = recording.read_recording
+
+    def spy(path, *a, on_message=None, **kw):
+        if on_message is None:
+            whole_reads.append(path)
+        return real(path, *a, on_message=on_message, **kw)
+
+    monkeypatch.setattr(recording, "read_recording", spy)
+    code = main([a.format(f=recorded, d=tmp_path) for a in argv])
+    assert code in (0, 1), capsys.readouterr().err  # (slip: the short walk is no running trial; evaluate: targets)
+    assert whole_reads == []
+
+
+def test_the_link_figure_of_a_bridge_recording_from_its_rebuilt_records(recorded, tmp_path):
+    """A recording with frames only (a bridge's): the link figure's per-cycle arrays come from the records the
+    master's classifier rebuilds, the same as the recorded cycles'."""
+    from legnet.records.recording import Recorder
+
+    rec = read_recording(recorded)
+    cfg = recording_config(rec)
+    bridge = tmp_path / "bridge.mcap"
+    w = Recorder(bridge, config={**rec.config, "link_url": "tcp://a"}, seed=0)
+    for fr in rec.frames:  # as tests/test_replay_export.py: what a bridge beside the master records
+        heard = [x for x in fr["faults"] if x["node"] == "master"]
+        if fr["sender"] != "master" and "master" not in fr["receivers"]:
+            continue
+        data = bytes.fromhex(heard[0]["received"] if heard else fr["data"])
+        w.frame("tcp://a" if fr["sender"] == "master" else "tcp://b", fr["t_start_ns"], fr["t_end_ns"], data, [], [])
+    w.close()
+    rebuilt = figures.CycleArrays.of_recording(read_recording(bridge), cfg).arrays()
+    recorded_arrays = figures.CycleArrays.of_recording(rec, cfg).arrays()
+    assert np.array_equal(rebuilt[0], recorded_arrays[0]) and np.array_equal(rebuilt[2], recorded_arrays[2])
+    from legnet.cli.main import main
+
+    assert main(["plot", str(bridge), "--figure", "link", "--out", str(tmp_path / "l.png")]) == 0
+    assert (tmp_path / "l.png").stat().st_size > 10_000

@@ -27,9 +27,10 @@ FIGURES = ("leg-states", "pose", "timing", "link")  # legnet/cli/export.py repea
 SHOW_SECONDS = 3.0  # the seed's Figs. 5 and 7 show a few strides
 
 
-def estimates(rec, cfg, calibration, channels=None):
+def estimates(rec, cfg, calibration, channels=None, records=None):
     """(Estimates, source) over the cycles (analysis/channels.py, SI units): the recording's own (``channels`` as
-    read by ChannelReader, else read from ``rec``), or the pose estimator run over its records with ``calibration``."""
+    read by ChannelReader, else read from ``rec``), or the pose estimator run over its records (``records``, else
+    those of ``rec``) with ``calibration``."""
     from legnet.analysis.channels import Estimates, read_channels
 
     channels = read_channels(rec) if channels is None else channels
@@ -38,7 +39,8 @@ def estimates(rec, cfg, calibration, channels=None):
     from host.estimator import PoseEstimator, records_to_arrays
     from legnet.records.replay import recorded_records
 
-    records, _ = recorded_records(rec, cfg)
+    if records is None:
+        records, _ = recorded_records(rec, cfg)
     b = PoseEstimator(calibration, cfg.robot.hip_positions_m).estimate_batch(*records_to_arrays(records))
     return (Estimates(cycle=b.cycle, sample_time_ns=b.sample_time_ns, valid=b.valid, support=b.support,
                       roll_rad=b.roll_rad, pitch_rad=b.pitch_rad, yaw_rad=b.yaw_rad, height_m=b.height_m,
@@ -160,27 +162,75 @@ def pose_figure(est, tru, path: str, title: str, truth_source: str | None = None
     plt.close(fig)
 
 
-def link_figure(rec, cfg, path: str, title: str) -> None:
-    from protocol.schedule import CycleSchedule
+class CycleArrays:
+    """What the link figure draws of each cycle (sampling instant, lateness, which slots were ok), kept as typed
+    columns while a recording streams (``add`` each /legnet/cycles message); ``first``: the first message."""
 
-    cycles = rec.cycles
-    if not cycles:
+    def __init__(self):
+        from array import array
+
+        self.t, self.late, self.ok = array("q"), array("q"), array("b")
+        self.n, self.slots, self.first = 0, None, None
+
+    def add(self, c: dict) -> None:
+        if self.first is None:
+            self.first, self.slots = c, len(c["status"])
+        if len(c["status"]) != self.slots:
+            raise ValueError(f"cycle {c['cycle']} has {len(c['status'])} slots, the first had {self.slots}")
+        self.n += 1
+        self.t.append(c["sample_time_ns"])
+        self.late.append(c.get("lateness_ns", 0))
+        self.ok.extend(s == "ok" for s in c["status"])
+
+    @classmethod
+    def of_records(cls, records) -> "CycleArrays":
+        out = cls()
+        for r in records:
+            out.add({"cycle": r.cycle, "sample_time_ns": r.sample_time_ns, "lateness_ns": r.lateness_ns,
+                     "status": [s.name.lower() for s in r.status]})
+        return out
+
+    @classmethod
+    def of_recording(cls, rec, cfg) -> "CycleArrays":
+        """From a Recording read whole (its cycles, else its records rebuilt from the frames)."""
+        if rec.cycles:
+            out = cls()
+            for c in rec.cycles:
+                out.add(c)
+            return out
         from legnet.records.replay import recorded_records
 
-        records, _ = recorded_records(rec, cfg)
-        cycles = [{"sample_time_ns": r.sample_time_ns, "lateness_ns": r.lateness_ns,
-                   "status": [s.name.lower() for s in r.status]} for r in records]
-    t = np.array([c["sample_time_ns"] for c in cycles], dtype=np.int64)
-    ts = (t - t[0]) / 1e9 if t.size else t
-    ok = np.array([[s == "ok" for s in c["status"]] for c in cycles], dtype=bool).reshape(len(cycles), -1)
-    lat_us = np.array([c.get("lateness_ns", 0) for c in cycles]) / 1e3
+        return cls.of_records(recorded_records(rec, cfg)[0])
+
+    def arrays(self):
+        """(sample_time_ns (N,), lateness_ns (N,), ok (N, slots) bool)."""
+        t = np.frombuffer(self.t, dtype=np.int64) if self.n else np.zeros(0, np.int64)
+        late = np.frombuffer(self.late, dtype=np.int64) if self.n else np.zeros(0, np.int64)
+        ok = (np.frombuffer(self.ok, dtype=np.int8).astype(bool).reshape(self.n, self.slots) if self.n
+              else np.zeros((0, 0), bool))
+        return t, late, ok
+
+
+def link_figure(cycles, cfg, path: str, title: str) -> None:
+    """``cycles``: a CycleArrays (or a Recording read whole)."""
+    from protocol.schedule import CycleSchedule
+
+    if not isinstance(cycles, CycleArrays):
+        cycles = CycleArrays.of_recording(cycles, cfg)
+    t, late, ok = cycles.arrays()
+    ts = (t - t[0]) / 1e9 if t.size else t.astype(float)
+    lat_us = late / 1e3
     slack_us = CycleSchedule(cfg.protocol).slack_ns / 1e3
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
     sec = np.floor(ts).astype(int) if ts.size else np.zeros(0, int)
-    if ts.size:
+    if ts.size and sec.max() >= 0:
         bins = np.arange(sec.max() + 1)
+        after = sec >= 0  # (a cycle stamped before the first one has no second of its own)
+        n_per = np.bincount(sec[after], minlength=bins.size)
         for slot in range(ok.shape[1]):
-            pct = [100.0 * ok[sec == b, slot].mean() if np.any(sec == b) else np.nan for b in bins]
+            k = np.bincount(sec[after], weights=ok[after, slot], minlength=bins.size)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                pct = np.where(n_per > 0, 100.0 * k / n_per, np.nan)
             a1.step(bins + 1, pct, where="pre", label=f"slot {slot}")
     a1.set_ylabel("valid samples per second (%)")
     a1.set_ylim(-2, 102)

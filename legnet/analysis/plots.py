@@ -42,29 +42,43 @@ def budget_plot(budget: dict, path: str) -> None:
     plt.close(fig)
 
 
-def timing_plot(timing: dict, budget: dict, measured: dict[str, list[int]], lateness_ns: list[int], path: str) -> None:
-    """Top: the budgeted timeline with every measured frame start over it; bottom: histograms."""
+MAX_SCATTER = 20_000  # frame starts drawn per slot (evenly decimated beyond: the histograms count every frame)
+
+
+def timing_plot(timing: dict, budget: dict, measured: dict, lateness_ns, path: str) -> None:
+    """Top: the budgeted timeline with the measured frame starts over it; bottom: histograms. ``measured``: per slot
+    every frame start from its sync (ns; a sequence or array); ``lateness_ns``: every cycle's lateness, or a Counter
+    of them (value -> cycles: StreamingTiming.lateness)."""
+    import numpy as np
+
     fig = plt.figure(figsize=(11, 7))
     ax = fig.add_subplot(2, 1, 1)
     _timeline(ax, budget, y=0.0)
     rows = sorted(measured)
     for i, key in enumerate(rows):
-        xs = [x / 1e3 for x in measured[key]]
-        ax.scatter(xs, [1.0 + 0.12 * i] * len(xs), s=4, alpha=0.3, label=key)
+        xs = np.asarray(measured[key], dtype=float) / 1e3
+        xs = xs[::-(-xs.size // MAX_SCATTER)] if xs.size > MAX_SCATTER else xs
+        ax.scatter(xs, np.full(xs.size, 1.0 + 0.12 * i), s=4, alpha=0.3, label=key)
     ax.set_xlim(0, budget["period_ns"] / 1e3)
     ax.set_yticks([])
     ax.set_xlabel("time from the cycle's sync start (us): budget (bars) and measured frame starts (dots)")
     ax.set_title(f"measured against budget: {timing['violation_count']} violations - {timing['verdict'].upper()}", fontsize=10)
     ax2 = fig.add_subplot(2, 2, 3)
-    lat_us = [x / 1e3 for x in lateness_ns] or [0.0]
-    ax2.hist(lat_us, bins=60, log=True, color="#4c72b0")
+    if isinstance(lateness_ns, dict):
+        values = np.array(list(lateness_ns), dtype=float) / 1e3
+        weights = np.array(list(lateness_ns.values()), dtype=float)
+    else:
+        values, weights = np.asarray(lateness_ns, dtype=float) / 1e3, None
+    if not values.size:
+        values, weights = np.zeros(1), None
+    ax2.hist(values, bins=60, weights=weights, log=True, color="#4c72b0")
     ax2.set_xlabel("cycle-start lateness (us)")
     ax2.set_ylabel("cycles")
     ax3 = fig.add_subplot(2, 2, 4)
     for key in rows:
-        w = [m for m in measured[key]]
-        if w:
-            ax3.hist([(x - min(w)) / 1e3 for x in w], bins=40, histtype="step", label=key)
+        w = np.asarray(measured[key], dtype=float)
+        if w.size:
+            ax3.hist((w - w.min()) / 1e3, bins=40, histtype="step", label=key)
     ax3.set_xlabel("reply start spread within its slot (us)")
     ax3.legend(fontsize=6)
     fig.tight_layout()

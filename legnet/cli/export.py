@@ -78,44 +78,81 @@ PLOT_EXAMPLES = """examples:
 
 
 def cmd_plot(args) -> int:
+    """Streamed: the estimate and truth channels as typed columns (analysis/channels.py), the cycles as per-cycle
+    arrays, the timing through StreamingTiming; the frames are never kept, except to rebuild the records of a
+    recording that has none (a `legnet bridge` recording: records/replay.py)."""
     from legnet.analysis import figures
+    from legnet.analysis.channels import ChannelReader
     from legnet.files import AtomicOutputs
+    from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC
     from legnet.records.replay import recording_config
 
     out = args.out or f"{args.figure}.png"
-    rec = read_recording_or_exit(args.file, interactive(args.json))
+    info = {"file": str(args.file), "figure": args.figure, "out": str(out)}
+    if args.figure == "timing":
+        from legnet.analysis.plots import timing_plot
+        from legnet.analysis.timing import protocol_params
+        from legnet.cli.records import timing_streamed
+        from protocol.budget import analyse
+
+        with AtomicOutputs() as outputs:
+            tmp = outputs.path(out, "--out", plot=True)
+            t, rec, starts, st = timing_streamed(args.file, interactive(args.json), plot=True)
+            timing_plot(t, analyse(protocol_params(rec.config)), starts, st.lateness, tmp)
+        return _plot_done(args, info, out)
+    cycles = figures.CycleArrays()
+    seen = {FRAMES_TOPIC: 0}
+
+    def also(topic, m):
+        if topic == CYCLES_TOPIC:
+            cycles.add(m)
+        elif topic in seen:
+            seen[topic] += 1
+
+    reader = ChannelReader(also=also)
+    rec = read_recording_or_exit(args.file, interactive(args.json), on_message=reader)
+    channels = reader.result()
     cfg = recording_config(rec)
     title = f"{args.file}" + ("" if rec.complete else " (truncated)")
-    info = {"file": str(args.file), "figure": args.figure, "out": str(out)}
     with AtomicOutputs() as outputs:
         tmp = outputs.path(out, "--out", plot=True)
+        if not cycles.n and channels.estimates is None and not seen[FRAMES_TOPIC]:
+            raise ConfigError(f"{args.file}: no records to plot")
+        records = None
+        if (channels.estimates is None and args.figure in ("leg-states", "pose")) or (args.figure == "link" and not cycles.n):
+            records = _records(args.file, rec, cfg, cycles.n)
         if args.figure in ("leg-states", "pose"):
             from legnet.cli.replay import calibration_for
 
-            if not rec.cycles and not rec.channels.get("/legnet/estimate/pose") and not rec.frames:
-                raise ConfigError(f"{args.file}: no records to plot")
-            cal = None
-            if not rec.channels.get("/legnet/estimate/pose"):
-                cal = calibration_for(rec, cfg, args.calibration)[0]
-            est, est_source = figures.estimates(rec, cfg, cal)
+            cal = None if channels.estimates is not None else calibration_for(rec, cfg, args.calibration)[0]
+            est, est_source = figures.estimates(rec, cfg, cal, channels, records)
             if len(est.cycle) == 0:
                 raise ConfigError(f"{args.file}: no records to plot")
-            tru, tru_source = figures.truth(rec, cfg, est)
+            tru, tru_source = figures.truth(rec, cfg, est, channels, cycles.first)
             (figures.leg_states_figure if args.figure == "leg-states" else figures.pose_figure)(est, tru, tmp, title,
                                                                                                  tru_source)
             info.update(estimates=est_source, truth=tru_source)
-        elif args.figure == "link":
-            if not rec.cycles and not rec.frames:
-                raise ConfigError(f"{args.file}: no records to plot")
-            figures.link_figure(rec, cfg, tmp, title)
         else:
-            from legnet.analysis.plots import timing_plot
-            from legnet.analysis.timing import analyse_timing, protocol_params
-            from protocol.budget import analyse
+            if records is not None:
+                cycles = figures.CycleArrays.of_records(records)
+            if not cycles.n:
+                raise ConfigError(f"{args.file}: no records to plot")
+            figures.link_figure(cycles, cfg, tmp, title)
+    return _plot_done(args, info, out)
 
-            starts: dict = {}
-            t = analyse_timing(rec.config, rec.frames, rec.cycles, starts)
-            timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles], tmp)
+
+def _records(path, rec, cfg, n_cycles: int):
+    """The recording's CycleRecords, streamed from its cycles; a recording without (a bridge's) has them rebuilt
+    from its frames (records/replay.py)."""
+    from legnet.records.recording import CYCLES_TOPIC, iter_messages, read_recording, record_from_json
+    from legnet.records.replay import recorded_records
+
+    if n_cycles:
+        return [record_from_json(m) for _, m in iter_messages(path, topics={CYCLES_TOPIC})]
+    return recorded_records(read_recording(path), cfg)[0]
+
+
+def _plot_done(args, info: dict, out) -> int:
     if args.json:
         emit(info, True)
     else:

@@ -112,26 +112,18 @@ def cmd_timing(args) -> int:
         return _capture_timing(args)
     if args.scope or args.channels or args.samplerate:
         raise ConfigError("--scope, --channels and --samplerate are for a logic-analyzer capture (FILE.vcd, FILE.csv)")
-    from legnet.analysis.timing import analyse_timing, protocol_params
+    from legnet.analysis.timing import protocol_params
     from protocol.budget import analyse
 
     out = AtomicOutputs()
     plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
-    if plot_path is None:  # streamed: memory does not grow with the recording (the plot still takes every frame)
-        return _timing_streamed(args)
-    rec = read_recording_or_exit(args.file, interactive(args.json))
-    if not any(f.get("sender") == "master" for f in rec.frames):
-        raise ConfigError(f"recording {args.file} holds no sync frame ({len(rec.frames)} frames, {len(rec.cycles)} cycles):"
-                          " nothing to check against the budget")
-    starts: dict = {}
-    t = analyse_timing(rec.config, rec.frames, rec.cycles, starts)
-    t["integrity"] = rec.integrity
-    with out:
-        if plot_path:
+    # streamed: memory does not grow with the recording but for the plot's frame starts (8 bytes a frame)
+    t, rec, starts, st = timing_streamed(args.file, interactive(args.json), plot=plot_path is not None)
+    if plot_path:
+        with out:
             from legnet.analysis.plots import timing_plot
 
-            timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles],
-                        plot_path)
+            timing_plot(t, analyse(protocol_params(rec.config)), starts, st.lateness, plot_path)
     return _report_timing(args, t, rec)
 
 
@@ -168,7 +160,9 @@ def _capture_timing(args) -> int:
     return 0 if a["verdict"] == "pass" else 1
 
 
-def _timing_streamed(args) -> int:
+def timing_streamed(file, show: bool, plot: bool = False):
+    """(timing report, Recording of its metadata and integrity, frame starts per slot or None, the StreamingTiming)
+    of a recording read a record at a time; ``plot``: also every frame's start (timing_plot draws them)."""
     import os
     from contextlib import nullcontext
     from pathlib import Path
@@ -177,14 +171,14 @@ def _timing_streamed(args) -> int:
     from legnet.files import FileArgumentError, check_input_file
     from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, Recording, RecordingDamage, iter_messages
 
-    check_input_file(args.file, "recording")
-    rec = Recording(Path(args.file))
+    check_input_file(file, "recording")
+    rec = Recording(Path(file))
     st = None
-    show = interactive(args.json)
+    starts: dict | None = {} if plot else None
     if show:
         from legnet.cli.progress import progress as bar
 
-        ctx = bar(os.path.getsize(args.file), f"reading {args.file}", True)
+        ctx = bar(os.path.getsize(file), f"reading {file}", True)
     else:
         ctx = nullcontext(None)
     try:
@@ -196,25 +190,25 @@ def _timing_streamed(args) -> int:
                     advance(pos - done[0])
                     done[0] = pos
 
-            for topic, m in iter_messages(args.file, rec, topics={FRAMES_TOPIC, CYCLES_TOPIC}, on_progress=moved):
+            for topic, m in iter_messages(file, rec, topics={FRAMES_TOPIC, CYCLES_TOPIC}, on_progress=moved):
                 if st is None:
-                    st = StreamingTiming(rec.config)  # the metadata comes before the first chunk
+                    st = StreamingTiming(rec.config, starts=starts)  # the metadata comes before the first chunk
                 (st.frame if topic == FRAMES_TOPIC else st.cycle)(m)
     except OSError as exc:
-        raise FileArgumentError(f"recording {args.file}: {exc.strerror or exc}") from None
+        raise FileArgumentError(f"recording {file}: {exc.strerror or exc}") from None
     except RecordingDamage:
         raise
     except ValueError as exc:
         raise FileArgumentError(str(exc)) from None
     if rec.metadata_error:  # (found at the end: an unsealed record in a file whose data CRC failed)
-        raise RecordingDamage(f"recording {args.file}: {rec.metadata_error}")
+        raise RecordingDamage(f"recording {file}: {rec.metadata_error}")
     if st is None or not st.n_syncs:
         n_frames, n_cycles = (0, 0) if st is None else (st.n_frames, st.n_cycles)
-        raise ConfigError(f"recording {args.file} holds no sync frame ({n_frames} frames, {n_cycles} cycles):"
+        raise ConfigError(f"recording {file} holds no sync frame ({n_frames} frames, {n_cycles} cycles):"
                           " nothing to check against the budget")
     t = st.result()
     t["integrity"] = rec.integrity
-    return _report_timing(args, t, rec)
+    return t, rec, starts, st
 
 
 def register(sub) -> None:

@@ -145,9 +145,11 @@ def test_the_verbs_stream_a_recording_that_holds_its_records(recorded, tmp_path,
     assert whole_reads == []
 
 
-def test_the_link_figure_of_a_bridge_recording_from_its_rebuilt_records(recorded, tmp_path):
-    """A recording with frames only (a bridge's): the link figure's per-cycle arrays come from the records the
-    master's classifier rebuilds, the same as the recorded cycles'."""
+def test_a_bridge_recording_replays_streamed_and_plots_from_its_rebuilt_records(recorded, tmp_path, monkeypatch,
+                                                                                 capsys):
+    """A recording with frames only (a bridge's): `replay` rebuilds its records as a second pass streams the frames
+    (no message list), and the link figure's per-cycle arrays come from the records the master's classifier
+    rebuilds, the same as the recorded cycles'."""
     from legnet.records.recording import Recorder
 
     rec = read_recording(recorded)
@@ -168,3 +170,13 @@ def test_the_link_figure_of_a_bridge_recording_from_its_rebuilt_records(recorded
 
     assert main(["plot", str(bridge), "--figure", "link", "--out", str(tmp_path / "l.png")]) == 0
     assert (tmp_path / "l.png").stat().st_size > 10_000
+    from legnet.records import recording
+
+    whole_reads = []
+    real = recording.read_recording
+    monkeypatch.setattr(recording, "read_recording", lambda path, *a, on_message=None, **kw: (
+        whole_reads.append(path) if on_message is None else None) or real(path, *a, on_message=on_message, **kw))
+    capsys.readouterr()
+    assert main(["replay", str(bridge), "--fast", "--json", "--no-pose"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["source"] == "frames" and out["cycles"] == len(rec.cycles) and whole_reads == []

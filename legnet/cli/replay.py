@@ -41,14 +41,14 @@ def calibration_for(rec, cfg, path=None):
 
 def cmd_replay(args) -> int:
     from legnet.clocks import RealtimeClock, VirtualClock
-    from legnet.records.replay import recorded_records, recording_config, replay
+    from legnet.records.replay import recording_config, replay
 
     if args.speed is not None and not args.speed > 0:
         raise ConfigError(f"--speed {args.speed}: must be above 0")
-    from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, iter_messages, read_recording, record_from_json
+    from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, iter_messages, record_from_json
 
     # first pass: metadata, counts and integrity, keeping no message (bounded memory); the records then stream from a
-    # second pass as the player takes them. A bridge recording (frames only) is rebuilt from all its frames at once.
+    # second pass as the player takes them. A bridge recording's (frames only) are rebuilt from its frames, streamed.
     seen = {CYCLES_TOPIC: 0, FRAMES_TOPIC: 0}
 
     def count(topic, m):
@@ -60,9 +60,11 @@ def cmd_replay(args) -> int:
     if seen[CYCLES_TOPIC]:
         n_records, source = seen[CYCLES_TOPIC], "cycles"
         records = (record_from_json(m) for _, m in iter_messages(args.file, topics={CYCLES_TOPIC}))
-    elif seen[FRAMES_TOPIC]:
-        records, source = recorded_records(read_recording(args.file), cfg)
-        n_records = len(records)
+    elif seen[FRAMES_TOPIC]:  # a bridge's: the records rebuilt from the frames as a second pass streams them
+        from legnet.records.replay import records_from_frames
+
+        records = records_from_frames((m for _, m in iter_messages(args.file, topics={FRAMES_TOPIC})), cfg)
+        n_records, source = len(records), "frames"
     else:
         n_records, records = 0, []
     if not n_records:

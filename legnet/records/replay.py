@@ -66,26 +66,33 @@ def _master_view(frame: dict) -> bytes | None:
     return bytes.fromhex(frame["data"])
 
 
-def records_from_frames(frames: list[dict], config: Config) -> list[CycleRecord]:
-    """The records a master would have assembled from recorded frames (module docstring)."""
+def records_from_frames(frames, config: Config) -> list[CycleRecord]:
+    """The records a master would have assembled from recorded frames (module docstring). ``frames``: any iterable
+    of frame messages, taken once (records/recording.py: iter_messages streams them): each is reduced as it comes to
+    a sync's times and SEQ or the bytes the master received, never kept as a message."""
     from firmware_sim.robot import VirtualRobot
     from legnet.clocks import VirtualClock
     from legnet.links.base import RxFrame
 
     params = config.protocol
     master = Master(params, _NoLink(), VirtualClock())
-    syncs, seqs, others = [], [], []
-    for fr in sorted(frames, key=lambda f: (f["t_start_ns"], f["t_end_ns"])):
+    sync_frames, others = [], []
+    for fr in frames:
         data = bytes.fromhex(fr["data"])
         try:
-            seqs.append(decode_sync(data, params.preamble_chars, params.network_id).seq)
-            syncs.append(fr)
+            sync_frames.append((fr["t_start_ns"], fr["t_end_ns"],
+                                decode_sync(data, params.preamble_chars, params.network_id).seq))
             continue
         except ProtocolError:
             pass
         seen = _master_view(fr)
         if seen is not None:
             others.append(RxFrame(fr["t_start_ns"], fr["t_end_ns"], seen))
+    sync_frames.sort(key=lambda s: (s[0], s[1]))  # (stable, as the frames' sort by start and end was)
+    others.sort(key=lambda f: (f.t_start_ns, f.t_end_ns))
+    seqs = [q for _, _, q in sync_frames]
+    syncs = [t for t, _, _ in sync_frames]
+    del sync_frames
     # the master's lead-in syncs (SPEC 8.1: SEQ 62 and 63 before cycle 0) open no cycle: a recording from the start
     # begins with them, one that starts later with some cycle
     lead = next((i for i, q in enumerate(seqs[:LOCK_SYNCS]) if q == 0), 0)
@@ -94,14 +101,13 @@ def records_from_frames(frames: list[dict], config: Config) -> list[CycleRecord]
     syncs = syncs[lead:]
     if not syncs:
         return []
-    epoch = syncs[0]["t_start_ns"]
+    epoch = syncs[0]
     hips = cached_robot_sampler(VirtualRobot(config.robot)).hip_angles_rad
     master.hip_angles = lambda t: hips(t - epoch)
     out: list[CycleRecord] = []
     j = 0
-    for k, sync in enumerate(syncs):
-        t_sync = sync["t_start_ns"]
-        t_next = syncs[k + 1]["t_start_ns"] if k + 1 < len(syncs) else 1 << 62
+    for k, t_sync in enumerate(syncs):
+        t_next = syncs[k + 1] if k + 1 < len(syncs) else 1 << 62
         while j < len(others) and others[j].t_start_ns < t_sync:
             j += 1  # before the first sync, or between two syncs too close together: stray
         batch = []

@@ -3,8 +3,9 @@ with the file), the file's size per hour of link time (zstd chunks), and the res
 
 Makes a recording of --minutes of link time with `legnet run --clock virtual --record` (the pose estimator on: every
 channel), sampling the recorder's VmRSS every second, then runs each reader on it (`inspect --json`; with --all also
-`timing --json`, `export --to csv` and `replay --fast`) and prints each one's peak RSS (getrusage of the child), exit
-status and wall time.
+`timing --json`, `timing --plot`, `export --to csv`, `export --to parquet`, `replay --fast`, `plot` of each figure,
+`evaluate --recording` and `slip --from-legnet`) and prints each one's peak RSS (getrusage of the child), exit status
+and wall time.
 
     .venv/bin/python benchmarks/bench_recording_memory.py [--minutes 30] [--keep FILE.mcap] [--all]
 """
@@ -44,7 +45,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=30.0, help="link minutes to record (default 30)")
     ap.add_argument("--keep", metavar="FILE.mcap", help="record to (or, if it exists, reuse) this file")
-    ap.add_argument("--all", action="store_true", help="also timing, export and replay --fast")
+    ap.add_argument("--all", action="store_true", help="also timing, export, replay --fast, plot, evaluate and slip")
     args = ap.parse_args()
     path = args.keep or os.path.join(tempfile.mkdtemp(), "long.mcap")
     seconds = args.minutes * 60
@@ -73,13 +74,21 @@ def main() -> int:
     size = os.path.getsize(path)
     print(f"file {path}: {size / 1e6:.1f} MB, {size / 1e6 / (seconds / 3600):.0f} MB per link hour")
     verbs = [["inspect", path, "--json"]]
+    out = tempfile.mkdtemp()
     if args.all:
-        out = tempfile.mkdtemp()
-        verbs += [["timing", path, "--json"], ["export", path, "--to", "csv", "--out", os.path.join(out, "c.csv")],
+        verbs += [["timing", path, "--json"], ["timing", path, "--json", "--plot", os.path.join(out, "t.png")],
+                  ["export", path, "--to", "csv", "--out", os.path.join(out, "c.csv")],
+                  ["export", path, "--to", "parquet", "--out", os.path.join(out, "p"), "--channels", "cycles", "frames",
+                   "pose", "legs", "truth"],
                   ["replay", path, "--fast", "--json"]]
+        verbs += [["plot", path, "--figure", f, "--out", os.path.join(out, f"{f}.png"), "--json"]
+                  for f in ("leg-states", "pose", "link", "timing")]
+        verbs += [["evaluate", "--recording", path, "--json"], ["slip", "--from-legnet", path, "--json",
+                                                               "--no-spectrum-check"]]
     for v in verbs:
         rc, rss, wall = run_measured(LEGNET + v)
-        print(f"legnet {v[0]}: exit {rc}, peak RSS {rss:.1f} MB, {wall:.1f} s")
+        what = " ".join(a for a in v[1:] if a != path and not a.startswith(out))
+        print(f"legnet {v[0]} {what}: exit {rc}, peak RSS {rss:.1f} MB, {wall:.1f} s")
     return 0
 
 

@@ -163,22 +163,22 @@ def test_export_csv_and_parquet(recorded, tmp_path, capsys):
 
 
 def test_parquet_streams_in_row_groups_and_equals_the_whole_table(recorded, tmp_path, capsys, monkeypatch):
-    """`export --to parquet` writes a row group per PARQUET_ROW_GROUP rows as it reads (ParquetWriter, the schema
-    from the first pass); the tables equal those built from the whole recording in memory (records/export.py:
+    """`export --to parquet` writes a row group per PARQUET_GROUP_CELLS cells as it reads (ParquetWriter, the
+    schema from the first pass); the tables equal those built from the whole recording in memory (records/export.py:
     export), types included."""
     pq = pytest.importorskip("pyarrow.parquet")
     from legnet.cli.main import main
     from legnet.records import export as ex
 
     f, _ = recorded
-    monkeypatch.setattr(ex, "PARQUET_ROW_GROUP", 250)
+    monkeypatch.setattr(ex, "PARQUET_GROUP_CELLS", 5000)
     channels = ["cycles", "frames", "pose", "legs", "link", "truth"]
     assert main(["export", str(f), "--to", "parquet", "--out", str(tmp_path / "s"), "--channels", *channels]) == 0
     whole = ex.export(read_recording(f), "parquet", tmp_path / "w", channels)
     for topic, w in whole.items():
         streamed = pq.ParquetFile(w["path"].replace(str(tmp_path / "w"), str(tmp_path / "s")))
-        if w["rows"] > 250:
-            assert streamed.num_row_groups == -(-w["rows"] // 250), topic
+        per_group = 5000 // w["columns"]
+        assert w["rows"] > per_group and streamed.num_row_groups == -(-w["rows"] // per_group), topic
         assert streamed.read().equals(pq.read_table(w["path"])), topic
 
 

@@ -135,10 +135,15 @@ class _Columns:
         self.cols[name].extend(values)
 
     def numpy(self, name: str, dtype, width: int | None = None) -> np.ndarray:
-        a = np.frombuffer(self.cols[name], dtype=np.dtype(self.cols[name].typecode)) if len(self.cols[name]) \
-            else np.zeros(0, dtype=np.dtype(self.cols[name].typecode))
-        a = a.astype(dtype)
+        """The column as an array (a read-only view of the column's own buffer where the type is the same: no copy)."""
+        col = self.cols[name]
+        a = np.frombuffer(col, dtype=np.dtype(col.typecode)) if len(col) else np.zeros(0, dtype=np.dtype(col.typecode))
+        a = a.astype(dtype, copy=False)
         return a if width is None else a.reshape(-1, width)
+
+
+def _select(a: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
+    return a if rows is None else a[rows]
 
 
 class ChannelReader:
@@ -213,20 +218,24 @@ class ChannelReader:
         at = lookup(lg.numpy("cycle", np.int64), cycle)
         keep = at >= 0
         rows = at[keep]
-        pose = {k: p.numpy(k, float)[keep] for k in ("roll", "pitch", "yaw", "height", "x", "y")}
+        # (the usual case, one legs message after each pose message: no row is moved and no column copied)
+        keep = None if keep.all() else keep
+        rows = None if keep is None and np.array_equal(rows, np.arange(rows.size)) else rows
+        pose = {k: _select(p.numpy(k, float), keep) for k in ("roll", "pitch", "yaw", "height", "x", "y")}
         return Estimates(
-            cycle=cycle[keep], sample_time_ns=p.numpy("t", np.int64)[keep], valid=p.numpy("valid", bool)[keep],
-            support=p.numpy("support", np.int8)[keep], roll_rad=pose["roll"], pitch_rad=pose["pitch"],
-            yaw_rad=pose["yaw"], height_m=pose["height"], x_m=pose["x"], y_m=pose["y"],
-            leg_valid=lg.numpy("valid", bool, LEGS)[rows], length_m=lg.numpy("length", float, LEGS)[rows],
-            deflection_rad=lg.numpy("deflection", float, LEGS)[rows],
-            leg_fault=lg.numpy("fault", np.int8, LEGS)[rows] if self.legs_have_fault else None)
+            cycle=_select(cycle, keep), sample_time_ns=_select(p.numpy("t", np.int64), keep),
+            valid=_select(p.numpy("valid", bool), keep), support=_select(p.numpy("support", np.int8), keep),
+            roll_rad=pose["roll"], pitch_rad=pose["pitch"], yaw_rad=pose["yaw"], height_m=pose["height"],
+            x_m=pose["x"], y_m=pose["y"], leg_valid=_select(lg.numpy("valid", bool, LEGS), rows),
+            length_m=_select(lg.numpy("length", float, LEGS), rows),
+            deflection_rad=_select(lg.numpy("deflection", float, LEGS), rows),
+            leg_fault=_select(lg.numpy("fault", np.int8, LEGS), rows) if self.legs_have_fault else None)
 
     def _truth(self) -> Truth | None:
         c = self.truth
         if not self.counts[TRUTH_TOPIC]:
             return None
-        rpy = c.numpy("rpy", float, 3)
+        rpy = c.numpy("rpy", float, 3).copy()
         rpy[:, 2] = np.unwrap(rpy[:, 2])
         return Truth(
             cycle=c.numpy("cycle", np.int64), sample_time_ns=c.numpy("t", np.int64), t_s=c.numpy("t_s", float),

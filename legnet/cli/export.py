@@ -109,14 +109,20 @@ def cmd_plot(args) -> int:
         elif topic in seen:
             seen[topic] += 1
 
-    reader = ChannelReader(also=also)
-    rec = read_recording_or_exit(args.file, interactive(args.json), on_message=reader)
-    channels = reader.result()
+    if args.figure == "link":  # the cycles only
+        from legnet.analysis.channels import RecordedChannels
+
+        rec = read_recording_or_exit(args.file, interactive(args.json), on_message=also)
+        channels = RecordedChannels(None, None)
+    else:
+        reader = ChannelReader(also=also)
+        rec = read_recording_or_exit(args.file, interactive(args.json), on_message=reader)
+        channels = reader.result()
     cfg = recording_config(rec)
     title = f"{args.file}" + ("" if rec.complete else " (truncated)")
     with AtomicOutputs() as outputs:
         tmp = outputs.path(out, "--out", plot=True)
-        if not cycles.n and channels.estimates is None and not seen[FRAMES_TOPIC]:
+        if not cycles.n and (channels.estimates is None or args.figure == "link") and not seen[FRAMES_TOPIC]:
             raise ConfigError(f"{args.file}: no records to plot")
         records = None
         if (channels.estimates is None and args.figure in ("leg-states", "pose")) or (args.figure == "link" and not cycles.n):

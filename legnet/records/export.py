@@ -147,35 +147,42 @@ class ColumnScan:
         return pa.schema(fields)
 
 
-PARQUET_ROW_GROUP = 16384  # rows held per table before a Parquet row group is written
+PARQUET_GROUP_CELLS = 200_000  # cells (rows x columns) held per table before a Parquet row group is written
 
 
 class _ParquetTable:
-    """A Parquet file written a row group at a time (pyarrow.parquet.ParquetWriter), the schema from the scan."""
+    """A Parquet file written a row group at a time (pyarrow.parquet.ParquetWriter), the schema from the scan; the
+    rows of a group are held as columns (a reference a cell), about 6 MB a table."""
 
     def __init__(self, path, schema):
         import pyarrow.parquet as pq
 
-        self.schema, self.rows = schema, []
+        self.schema = schema
+        self.names = schema.names
+        self.group_rows = max(1, PARQUET_GROUP_CELLS // max(1, len(self.names)))
+        self.cols: list[list] = [[] for _ in self.names]
+        self.n = 0
         self.writer = pq.ParquetWriter(path, schema)
 
     def writerow(self, row: dict) -> None:
-        self.rows.append(row)
-        if len(self.rows) >= PARQUET_ROW_GROUP:
+        for col, name in zip(self.cols, self.names):
+            col.append(row.get(name))
+        self.n += 1
+        if self.n >= self.group_rows:
             self.flush()
 
     def flush(self) -> None:
         import pyarrow as pa
 
-        if self.rows:
-            cols = {}
-            for f in self.schema:
-                values = [r.get(f.name) for r in self.rows]
+        if self.n:
+            arrays = []
+            for f, values in zip(self.schema, self.cols):
                 if pa.types.is_string(f.type):  # a column that mixes text with numbers: all of it as text
                     values = [None if v is None else v if isinstance(v, str) else json.dumps(v) for v in values]
-                cols[f.name] = pa.array(values, type=f.type)
-            self.writer.write_table(pa.table(cols, schema=self.schema))
-            self.rows = []
+                arrays.append(pa.array(values, type=f.type))
+            self.writer.write_table(pa.Table.from_arrays(arrays, schema=self.schema))
+            self.cols = [[] for _ in self.names]
+            self.n = 0
 
     def close(self) -> None:
         self.flush()
@@ -186,7 +193,7 @@ def export_streaming(rec: Recording, scan: ColumnScan, out: str | Path, names: l
                      fmt: str = "csv") -> dict:
     """export(rec, fmt, ...) for a recording read with ``on_message=scan`` (no messages kept): the rows are
     written as a second pass reads them (records/recording.py: iter_messages), CSV a row at a time, Parquet a row
-    group (PARQUET_ROW_GROUP rows) at a time: memory does not grow with the recording."""
+    group (PARQUET_GROUP_CELLS cells) at a time: memory does not grow with the recording."""
     from legnet.records.recording import iter_messages
 
     if fmt not in FORMATS:

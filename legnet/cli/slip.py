@@ -132,13 +132,13 @@ def _slip_from_legnet(args) -> int:
     from legnet.cli.common import load_calibration_file, read_recording_or_exit
 
     from legnet.analysis.channels import ChannelReader
-    from legnet.records.recording import CYCLES_TOPIC
+    from legnet.records.recording import CYCLES_TOPIC, iter_messages
 
-    cycles: list = []  # kept for the pose estimator when the recording has no live estimates; frames never are
-    reader = ChannelReader(also=lambda topic, m: cycles.append(m) if topic == CYCLES_TOPIC else None)
+    reader = ChannelReader()  # streamed: the estimate and truth columns only
     rec = read_recording_or_exit(args.from_legnet, on_message=reader)
-    rec.cycles = cycles
     cal = load_calibration_file(args.calibration) if args.calibration else None
+    if cal is not None or reader.result().estimates is None:  # the pose estimator runs over the cycles: a second pass
+        rec.cycles = [m for _, m in iter_messages(args.from_legnet, topics={CYCLES_TOPIC})]
     neutral = _positive("--neutral-height", args.neutral_height, required=False)
     rep, analysis = compare_from_recording(rec, cal, mass_kg=args.mass, cycle_time_s=args.cycle_time,
                                            neutral_height_m=neutral, channels=reader.result())

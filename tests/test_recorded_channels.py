@@ -168,14 +168,14 @@ def test_a_bridge_recording_replays_streamed_and_plots_from_its_rebuilt_records(
     assert np.array_equal(rebuilt[0], recorded_arrays[0]) and np.array_equal(rebuilt[2], recorded_arrays[2])
     from legnet.cli.main import main
 
-    assert main(["plot", str(bridge), "--figure", "link", "--out", str(tmp_path / "l.png")]) == 0
-    assert (tmp_path / "l.png").stat().st_size > 10_000
     from legnet.records import recording
 
     whole_reads = []
     real = recording.read_recording
     monkeypatch.setattr(recording, "read_recording", lambda path, *a, on_message=None, **kw: (
         whole_reads.append(path) if on_message is None else None) or real(path, *a, on_message=on_message, **kw))
+    assert main(["plot", str(bridge), "--figure", "link", "--out", str(tmp_path / "l.png")]) == 0
+    assert (tmp_path / "l.png").stat().st_size > 10_000
     capsys.readouterr()
     assert main(["replay", str(bridge), "--fast", "--json", "--no-pose"]) == 0
     out = json.loads(capsys.readouterr().out)

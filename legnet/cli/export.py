@@ -79,8 +79,8 @@ PLOT_EXAMPLES = """examples:
 
 def cmd_plot(args) -> int:
     """Streamed: the estimate and truth channels as typed columns (analysis/channels.py), the cycles as per-cycle
-    arrays, the timing through StreamingTiming; the frames are never kept, except to rebuild the records of a
-    recording that has none (a `legnet bridge` recording: records/replay.py)."""
+    arrays, the timing through StreamingTiming; no frame or cycle message is kept (a `legnet bridge` recording's
+    records are rebuilt as its frames stream: records/replay.py)."""
     from legnet.analysis import figures
     from legnet.analysis.channels import ChannelReader
     from legnet.files import AtomicOutputs
@@ -149,13 +149,13 @@ def cmd_plot(args) -> int:
 
 def _records(path, rec, cfg, n_cycles: int):
     """The recording's CycleRecords, streamed from its cycles; a recording without (a bridge's) has them rebuilt
-    from its frames (records/replay.py)."""
-    from legnet.records.recording import CYCLES_TOPIC, iter_messages, read_recording, record_from_json
-    from legnet.records.replay import recorded_records
+    from its frames as they stream (records/replay.py)."""
+    from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, iter_messages, record_from_json
+    from legnet.records.replay import records_from_frames
 
     if n_cycles:
         return [record_from_json(m) for _, m in iter_messages(path, topics={CYCLES_TOPIC})]
-    return recorded_records(read_recording(path), cfg)[0]
+    return records_from_frames((m for _, m in iter_messages(path, topics={FRAMES_TOPIC})), cfg)
 
 
 def _plot_done(args, info: dict, out) -> int:

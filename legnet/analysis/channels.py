@@ -56,7 +56,17 @@ class Estimates(NamedTuple):
         return np.stack([self.x_m, self.y_m, self.height_m], axis=1).reshape(len(self.cycle), 3)
 
     def take(self, rows) -> "Estimates":
+        if _identity(rows, len(self.cycle)):
+            return self
         return Estimates(*(None if a is None else a[rows] for a in self))
+
+
+def _identity(rows, n: int) -> bool:
+    """``rows`` (a boolean mask or indices) selects every one of n rows in order."""
+    rows = np.asarray(rows)
+    if rows.dtype == bool:
+        return rows.size == n and bool(rows.all())
+    return rows.size == n and bool(np.array_equal(rows, np.arange(n)))
 
 
 class Truth(NamedTuple):
@@ -74,6 +84,8 @@ class Truth(NamedTuple):
     toe_force_n: np.ndarray | None = None  # (N, 6, 3) world force of the ground per toe (None: not in every message)
 
     def take(self, rows) -> "Truth":
+        if _identity(rows, len(self.cycle)):  # (the usual case: one truth message a cycle, in order) no copy
+            return self
         return Truth(*(None if a is None else a[rows] for a in self))
 
     def as_dict(self) -> dict:

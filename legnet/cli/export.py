@@ -19,15 +19,15 @@ channels: cycles, frames, pose, legs, link, mgmt, truth, or any JSON topic of th
 
 
 def cmd_export(args) -> int:
-    from legnet.records.export import ExportError, export
+    from legnet.records.export import ExportError
 
     if (args.to is None) != (args.out is None) or (args.to is None and not args.layout):
         raise ConfigError("legnet export needs --to and --out (or --layout OUT.json alone)")
-    from legnet.records.export import ColumnScan, export_csv_streaming
+    from legnet.records.export import ColumnScan, export_streaming
 
-    # CSV: a first pass finds each channel's columns and keeps no message; the rows stream from a second pass
-    # (memory does not grow with the recording). Parquet builds each table in memory.
-    scan = ColumnScan(args.channels) if args.to == "csv" else None
+    # a first pass finds each channel's columns (and, for Parquet, their types) and keeps no message; the rows stream
+    # from a second pass (memory does not grow with the recording)
+    scan = ColumnScan(args.channels)
     rec = read_recording_or_exit(args.file, interactive(args.json), on_message=scan)
     layout = None
     if args.layout:
@@ -49,8 +49,7 @@ def cmd_export(args) -> int:
             print(f"Foxglove layout written to {layout} (Foxglove: Layouts, Import from file)")
         return 0
     try:
-        written = (export_csv_streaming(rec, scan, args.out, args.channels) if scan is not None
-                   else export(rec, args.to, args.out, args.channels))
+        written = export_streaming(rec, scan, args.out, args.channels, args.to)
     except ExportError as exc:
         raise ConfigError(str(exc)) from None
     except OSError as exc:
@@ -79,43 +78,87 @@ PLOT_EXAMPLES = """examples:
 
 
 def cmd_plot(args) -> int:
+    """Streamed: the estimate and truth channels as typed columns (analysis/channels.py), the cycles as per-cycle
+    arrays, the timing through StreamingTiming; no frame or cycle message is kept (a `legnet bridge` recording's
+    records are rebuilt as its frames stream: records/replay.py)."""
     from legnet.analysis import figures
+    from legnet.analysis.channels import ChannelReader
     from legnet.files import AtomicOutputs
+    from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC
     from legnet.records.replay import recording_config
 
     out = args.out or f"{args.figure}.png"
-    rec = read_recording_or_exit(args.file, interactive(args.json))
+    info = {"file": str(args.file), "figure": args.figure, "out": str(out)}
+    if args.figure == "timing":
+        from legnet.analysis.plots import timing_plot
+        from legnet.analysis.timing import protocol_params
+        from legnet.cli.records import timing_streamed
+        from protocol.budget import analyse
+
+        with AtomicOutputs() as outputs:
+            tmp = outputs.path(out, "--out", plot=True)
+            t, rec, starts, st = timing_streamed(args.file, interactive(args.json), plot=True)
+            timing_plot(t, analyse(protocol_params(rec.config)), starts, st.lateness, tmp)
+        return _plot_done(args, info, out)
+    cycles = figures.CycleArrays()
+    seen = {FRAMES_TOPIC: 0}
+
+    def also(topic, m):
+        if topic == CYCLES_TOPIC:
+            cycles.add(m)
+        elif topic in seen:
+            seen[topic] += 1
+
+    if args.figure == "link":  # the cycles only
+        from legnet.analysis.channels import RecordedChannels
+
+        rec = read_recording_or_exit(args.file, interactive(args.json), on_message=also)
+        channels = RecordedChannels(None, None)
+    else:
+        reader = ChannelReader(also=also)
+        rec = read_recording_or_exit(args.file, interactive(args.json), on_message=reader)
+        channels = reader.result()
     cfg = recording_config(rec)
     title = f"{args.file}" + ("" if rec.complete else " (truncated)")
-    info = {"file": str(args.file), "figure": args.figure, "out": str(out)}
     with AtomicOutputs() as outputs:
         tmp = outputs.path(out, "--out", plot=True)
+        if not cycles.n and (channels.estimates is None or args.figure == "link") and not seen[FRAMES_TOPIC]:
+            raise ConfigError(f"{args.file}: no records to plot")
+        records = None
+        if (channels.estimates is None and args.figure in ("leg-states", "pose")) or (args.figure == "link" and not cycles.n):
+            records = _records(args.file, rec, cfg, cycles.n)
         if args.figure in ("leg-states", "pose"):
             from legnet.cli.replay import calibration_for
 
-            if not rec.cycles and not rec.channels.get("/legnet/estimate/pose") and not rec.frames:
+            cal = None if channels.estimates is not None else calibration_for(rec, cfg, args.calibration)[0]
+            est, est_source = figures.estimates(rec, cfg, cal, channels, records)
+            if len(est.cycle) == 0:
                 raise ConfigError(f"{args.file}: no records to plot")
-            cal = None
-            if not rec.channels.get("/legnet/estimate/pose"):
-                cal = calibration_for(rec, cfg, args.calibration)[0]
-            est = figures.estimates(rec, cfg, cal)
-            if len(est["sample_time_ns"]) == 0:
-                raise ConfigError(f"{args.file}: no records to plot")
-            tru = figures.truth(rec, cfg, est["sample_time_ns"])
-            (figures.leg_states_figure if args.figure == "leg-states" else figures.pose_figure)(est, tru, tmp, title)
-            info.update(estimates=est["source"], truth=None if tru is None else tru["source"])
-        elif args.figure == "link":
-            if not rec.cycles and not rec.frames:
-                raise ConfigError(f"{args.file}: no records to plot")
-            figures.link_figure(rec, cfg, tmp, title)
+            tru, tru_source = figures.truth(rec, cfg, est, channels, cycles.first)
+            (figures.leg_states_figure if args.figure == "leg-states" else figures.pose_figure)(est, tru, tmp, title,
+                                                                                                 tru_source)
+            info.update(estimates=est_source, truth=tru_source)
         else:
-            from legnet.analysis.plots import timing_plot
-            from legnet.analysis.timing import analyse_timing, protocol_params
-            from protocol.budget import analyse
+            if records is not None:
+                cycles = figures.CycleArrays.of_records(records)
+            if not cycles.n:
+                raise ConfigError(f"{args.file}: no records to plot")
+            figures.link_figure(cycles, cfg, tmp, title)
+    return _plot_done(args, info, out)
 
-            starts: dict = {}
-            t = analyse_timing(rec.config, rec.frames, rec.cycles, starts)
-            timing_plot(t, analyse(protocol_params(rec.config)), starts, [c.get("lateness_ns", 0) for c in rec.cycles], tmp)
+
+def _records(path, rec, cfg, n_cycles: int):
+    """The recording's CycleRecords, streamed from its cycles; a recording without (a bridge's) has them rebuilt
+    from its frames as they stream (records/replay.py)."""
+    from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, iter_messages, record_from_json
+    from legnet.records.replay import records_from_frames
+
+    if n_cycles:
+        return [record_from_json(m) for _, m in iter_messages(path, topics={CYCLES_TOPIC})]
+    return records_from_frames((m for _, m in iter_messages(path, topics={FRAMES_TOPIC})), cfg)
+
+
+def _plot_done(args, info: dict, out) -> int:
     if args.json:
         emit(info, True)
     else:

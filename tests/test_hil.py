@@ -338,18 +338,21 @@ def test_master_against_slaves_process_survives_a_restart(tmp_path, transport):
         master = _run_master(f"tcp://127.0.0.1:{port}", 12)
         slave_link = f"tcp-listen://127.0.0.1:{port}"
     board = start_slaves(slave_link)
-    # the kill must fall while the two are exchanging, whatever either's start-up takes on a loaded host: wait for the
-    # board's end of the link to be open (a fixed sleep let a slow master start put the kill before its cycle 600)
-    assert wait_for(lambda: _link_open(board.pid, transport), timeout=60), "the board never opened its link"
-    time.sleep(2.0)  # samples flow
-    board.kill()  # SIGKILL: no goodbye
-    board.wait()
-    time.sleep(1.5)
-    board2 = start_slaves(slave_link)
-    try:
+    board2 = None
+    try:  # whatever fails, no process outlives the test (a board on serial:// would retry its pty for ever)
+        # the kill must fall while the two are exchanging, whatever either's start-up takes on a loaded host: wait for
+        # the board's end of the link to be open (a fixed sleep let a slow master start put the kill before cycle 600)
+        assert wait_for(lambda: _link_open(board.pid, transport), timeout=60), "the board never opened its link"
+        time.sleep(2.0)  # samples flow
+        board.kill()  # SIGKILL: no goodbye
+        board.wait()
+        time.sleep(1.5)
+        board2 = start_slaves(slave_link)
         out, err = master.communicate(timeout=60)
     finally:
-        stop(board2)
+        for proc in (board, board2, master):
+            if proc is not None:
+                stop(proc)
     assert master.returncode == 0, err
     s = json.loads(out)
     assert s["cycles"] == 3600

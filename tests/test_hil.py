@@ -84,21 +84,23 @@ def test_conformance_over_a_pty(tmp_path):
 
 def test_conformance_over_tcp_and_every_fault_is_caught_by_its_clause():
     """Done-when: green over TCP; with each --fault the suite fails, naming the clause that caught it."""
+    # each fault runs the tests of the clause that must catch it (-k), which the healthy board passes in the whole
+    # suite's run first: the suite five more times took most of this test's 80 s
     expected = {
-        None: set(),
-        "late-reply-us=40": {"5.4"},
-        "drop=0.2": {"7.1"},
-        "corrupt=0.2": {"7.1"},
-        "ignore-commands": {"6.7"},
-        "stuck-sample": {"7.5"},
+        None: (set(), None),
+        "late-reply-us=40": ({"5.4"}, "slot_window"),
+        "drop=0.2": ({"7.1"}, "answered_with_a_valid_reply"),
+        "corrupt=0.2": ({"7.1"}, "answered_with_a_valid_reply"),
+        "ignore-commands": ({"6.7"}, "registers_read_back_as_written"),
+        "stuck-sample": ({"7.5"}, "simultaneous_latching"),
     }
-    for fault, clauses in expected.items():
+    for fault, (clauses, tests) in expected.items():
         # one run each, healthy board included: no retry (it would hide an intermittent defect); see the pty test
         port = free_port()
         board = start_slaves(f"tcp-listen://127.0.0.1:{port}", *(["--fault", fault] if fault else []))
         try:
             time.sleep(0.5)
-            rc, res = conformance(f"tcp://127.0.0.1:{port}")
+            rc, res = conformance(f"tcp://127.0.0.1:{port}", *(["-k", tests] if tests else []))
         finally:
             board_out = stop(board)
         failed = failed_clauses(res)

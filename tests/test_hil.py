@@ -15,13 +15,9 @@ import pytest
 from legnet.analysis.timing import analyse_timing
 from legnet.records.recording import read_recording
 
+from processes import free_port, stop
+
 LEGNET = [sys.executable, "-m", "legnet"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_slaves(link, *extra, duration=0):
@@ -38,16 +34,6 @@ def wait_for(pred, timeout=20.0):
             return True
         time.sleep(0.05)
     return False
-
-
-def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            return proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    return proc.communicate()
 
 
 def conformance(target, *extra, timeout=600):  # generous: a loaded 2-core host runs the suite slowly

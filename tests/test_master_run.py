@@ -2,7 +2,6 @@
 
 Real-time tests over loopback: the assertions are on link time and counts, never on durations."""
 import json
-import signal
 import socket
 import subprocess
 import sys
@@ -14,28 +13,14 @@ from legnet.config import load
 from legnet.roles.master_run import MasterRun
 from protocol.frames import SampleStatus
 
+from processes import free_port, stop
+
 LEGNET = [sys.executable, "-m", "legnet"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def board(link: str, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(LEGNET + ["slaves", "--link", link, "--duration", "0", "--json", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def stop(proc: subprocess.Popen):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            return proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    return proc.communicate()
 
 
 def wait_listening(port: int, proto: str) -> None:

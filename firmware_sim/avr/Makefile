@@ -39,7 +39,7 @@ all: firmware host-tests avr-tests harness
 firmware: $(FIRMWARE)
 host-tests: $(BUILD)/test_core $(BUILD)/core_sim
 avr-tests: $(BUILD)/test_core.elf
-harness: $(BUILD)/legnet-avr-board
+harness: $(BUILD)/legnet-avr-board $(BUILD)/legnet-uno
 
 $(BUILD):
 	mkdir -p $(BUILD)
@@ -59,6 +59,24 @@ $(BUILD)/core_sim: tests/core_sim.c $(CORE) | $(BUILD)
 
 $(BUILD)/legnet-avr-board: harness/legnet_avr_board.c | $(BUILD)
 	$(CC) $(HARNESS_CFLAGS) -o $@ harness/legnet_avr_board.c $(HARNESS_LIBS)
+
+$(BUILD)/legnet-uno: harness/legnet_uno.c | $(BUILD)
+	$(CC) $(HARNESS_CFLAGS) -o $@ harness/legnet_uno.c $(HARNESS_LIBS)
+
+# The Uno's bootloader for the emulated Uno (legnet-uno), built from the Optiboot 4.4 source Debian's arduino-core-avr
+# ships, with the Uno's settings (its Makefile's atmega328 target: 16 MHz, 115200 baud, at 0x7e00, its version word at
+# 0x7ffe) but LED_START_FLASHES=0 and -mrelax for -mshort-calls (gone from avr-gcc 5): the package's own
+# optiboot_atmega328.hex, rebuilt by Debian with that compiler, has 20 bytes above 0x7fff, past the ATmega328P's flash,
+# and with the three start-up LED flashes this compiler's code is 532 bytes, not the 510 the boot section leaves.
+OPTIBOOT_SRC ?= /usr/share/arduino/hardware/arduino/avr/bootloaders/optiboot
+optiboot: $(BUILD)/optiboot_atmega328.hex
+$(BUILD)/optiboot_atmega328.hex: | $(BUILD)
+	@test -f $(OPTIBOOT_SRC)/optiboot.c || { echo "no Optiboot source in $(OPTIBOOT_SRC) (apt-get install arduino-core-avr)"; exit 2; }
+	$(AVR_CC) -g -Wall -Os -fno-inline-small-functions -fno-split-wide-types -mrelax -mmcu=$(MCU) -DF_CPU=16000000L \
+		'-DLED_START_FLASHES=0' '-DBAUD_RATE=115200' -Wl,--section-start=.text=0x7e00 -Wl,--section-start=.version=0x7ffe \
+		-Wl,--relax -Wl,--gc-sections -nostartfiles -nostdlib -o $(BUILD)/optiboot_atmega328.elf $(OPTIBOOT_SRC)/optiboot.c
+	@$(AVR_SIZE) -A $(BUILD)/optiboot_atmega328.elf | awk '$$1 == ".text" {printf "optiboot: %d B of the 510 below its version word\n", $$2; if ($$2 > 510) exit 1}'
+	avr-objcopy -j .text -j .version -O ihex $(BUILD)/optiboot_atmega328.elf $@
 
 size: $(FIRMWARE)
 	$(AVR_SIZE) -C --mcu=$(MCU) $(FIRMWARE)
@@ -82,7 +100,7 @@ CPPCHECK = cppcheck --enable=warning,style,performance,portability --std=c11 --e
 
 check: $(FIRMWARE) | $(BUILD)
 	@command -v cppcheck >/dev/null || { echo "make check needs cppcheck (apt-get install cppcheck)"; exit 2; }
-	$(CPPCHECK) slave_core.c main_avr.c tests/test_core.c tests/core_sim.c harness/legnet_avr_board.c
+	$(CPPCHECK) slave_core.c main_avr.c tests/test_core.c tests/core_sim.c harness/legnet_avr_board.c harness/legnet_uno.c
 	@echo "cppcheck: clean"
 	mkdir -p $(BUILD)/cov $(BUILD)/su
 	rm -f $(BUILD)/cov/*.gcda
@@ -103,4 +121,4 @@ check: $(FIRMWARE) | $(BUILD)
 clean:
 	rm -rf $(BUILD)
 
-.PHONY: all firmware host-tests avr-tests harness size test check clean
+.PHONY: all firmware host-tests avr-tests harness optiboot size test check clean

@@ -39,11 +39,18 @@
 #define LG_EE_NETWORK_ID 0x06     /* 16-bit LE, 0..4095 (SPEC 4.5); never sent */
 #define LG_EE_VERSION 0x08        /* the record's layout version: LG_EE_LAYOUT */
 #define LG_EE_SEQ 0x09            /* write count mod 256 */
+#define LG_EE_STAMP 0x0a          /* 16-bit LE: the CRC of the flash identity record this record came from (0xffff: none) */
 #define LG_EE_CAL 0x10            /* CAL_0..CAL_15, 16-bit LE each */
 #define LG_EE_CRC 0x30            /* CRC-16/XMODEM (polynomial 0x1021, from 0) of bytes 0x00..0x2f, little-endian */
 #define LG_EE_SIZE 0x32           /* one record */
 #define LG_EE_LAYOUT 2
 #define LG_UNPROVISIONED 0xff     /* lg_persist.address of a unit with no valid record */
+/* The flash identity record: the same record in the last 128-byte page of the application flash, below the Uno's
+ * 512-byte boot section (0x7e00), where `legnet flash --provision` writes it through the bootloader (Optiboot writes
+ * flash only, not EEPROM). A valid one whose CRC is not the EEPROM record's STAMP is taken into the EEPROM at boot
+ * (written as any change is, into the other copy), once: calibration written later over management stays. The
+ * firmware must end below it (make check's flash budget, 16 KB, keeps it far below). */
+#define LG_PROVISION_FLASH 0x7d80
 
 /* Timing of this firmware's interrupt paths, in CPU cycles: from the USART's receive-complete flag to the TCNT1 read
  * in USART_RX_vect (interrupt response and jump 7, register saves 38, the read 1: avr-objdump of the build); how

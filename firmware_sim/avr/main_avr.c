@@ -12,6 +12,7 @@
 #include <avr/fuse.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/pgmspace.h>
 #include <avr/sleep.h>
 #include <avr/wdt.h>
 #include <util/crc16.h>
@@ -355,6 +356,18 @@ static void load_persist(struct lg_persist *p)
             ee_img[i] = ee_snap[i];
         ee_current = LG_EE_COPY_B;
     }
+    /* the flash identity record (board.h), once per change: the unit is what it was last flashed to be */
+    memcpy_P(ee_snap, (const void *)LG_PROVISION_FLASH, LG_EE_SIZE);
+    if (ee_valid(ee_snap) && (!(a || b) || word_at(ee_img, LG_EE_STAMP) != word_at(ee_snap, LG_EE_CRC))) {
+        uint8_t seq = ee_img[LG_EE_SEQ]; /* the new record follows the current one */
+        for (uint8_t i = 0; i < LG_EE_SIZE; i++)
+            ee_img[i] = ee_snap[i];
+        ee_img[LG_EE_STAMP] = ee_snap[LG_EE_CRC];
+        ee_img[LG_EE_STAMP + 1] = ee_snap[LG_EE_CRC + 1];
+        ee_img[LG_EE_SEQ] = seq;
+        ee_dirty = 1; /* written (into the other copy) once interrupts run */
+        a = 1;
+    }
     const uint8_t *r = ee_img;
     if (!(a || b) || r[LG_EE_ADDRESS] >= LEGNET_BROADCAST || word_at(r, LG_EE_NETWORK_ID) > LEGNET_NETWORK_ID_MAX) {
         p->address = LG_UNPROVISIONED; /* blank, torn beyond use or nonsense: listen, never transmit */
@@ -407,6 +420,11 @@ int main(void)
     wdt_enable(WDTO_15MS);
     set_sleep_mode(SLEEP_MODE_IDLE);
     sei();
+    if (ee_dirty) { /* a flash identity record taken at boot: into the EEPROM now */
+        cli();
+        ee_work();
+        sei();
+    }
     uint16_t seen = timer_high;
     for (;;) {
         sleep_enable();

@@ -40,6 +40,8 @@ EXAMPLES = {
   legnet codegen c --out build/ --config bench.toml""",
     "provision": """  legnet provision --address 3 --network-id 9 --calibrated --out unit3.hex   # then avrdude -U eeprom:w:unit3.hex:i
   legnet provision --address 0 --factory-offset 64 --cal 0=4096 --cal 1=12 --out leg0.hex --json""",
+    "flash": """  legnet flash --port /dev/ttyACM0                     # the slave firmware, through the Uno's bootloader
+  legnet flash --port /dev/ttyACM0 --provision unit3.hex   # and unit 3's identity (legnet provision)""",
     "sweep": """  legnet sweep --sweep-angle 0.6:1.2:4 --cycle-time 0.4:0.6:3 --workers 2 --results sweep.jsonl
   legnet sweep --world slip --summary sweep.json --plot sweep.png""",
 }

@@ -1,5 +1,6 @@
-"""Firmware tooling: `legnet codegen c --out DIR` (the protocol as a C header for slave firmware) and `legnet provision`
-(a unit's EEPROM image, board.h's two-copy record, as Intel HEX for avrdude)."""
+"""Firmware tooling: `legnet codegen c --out DIR` (the protocol as a C header for slave firmware), `legnet provision`
+(a unit's EEPROM image, board.h's two-copy record, as Intel HEX for avrdude) and `legnet flash` (the firmware, and a
+provisioned identity, through an Uno's bootloader with avrdude)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -82,6 +83,48 @@ def cmd_provision(args) -> int:
     return 0
 
 
+def cmd_flash(args) -> int:
+    from legnet.boards import flash
+
+    if not 1200 <= args.baud <= 2_000_000:
+        raise ConfigError(f"--baud {args.baud}: 1200..2000000 (an Uno's Optiboot: 115200)")
+    flash.preflight(args.port)
+    if args.hex:
+        try:
+            text = Path(args.hex).read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"--hex {args.hex}: {getattr(exc, 'strerror', None) or 'not a text file'}") from None
+        firmware, what = flash.read_intel_hex(text, f"--hex {args.hex}"), Path(args.hex).name
+    else:
+        from legnet.boards.avr import ToolchainMissing, build
+
+        try:
+            elf = build().firmware
+        except (ToolchainMissing, RuntimeError) as exc:
+            raise ConfigError(f"flash: the slave firmware: {exc} (or give --hex FILE)") from None
+        firmware, what = flash.firmware_image(elf), elf.name
+    record = None
+    if args.provision:
+        try:
+            text = Path(args.provision).read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"--provision {args.provision}: {getattr(exc, 'strerror', None) or 'not a text file'}") from None
+        record = flash.identity_record(text, f"--provision {args.provision}")
+    image = flash.flash_image(firmware, record, f"--hex {args.hex}" if args.hex else what)
+    res = flash.avrdude(args.port, image, args.baud)
+    res.update(firmware=what, provision=None)
+    if record is not None:
+        res["provision"] = {"file": args.provision, "address": record[2], "network_id": record[6] | record[7] << 8,
+                            "at": f"0x{flash.PROVISION_FLASH:04x}"}
+    from legnet.cli.output import emit
+
+    ident = (f" + unit {record[2]} on network {record[6] | record[7] << 8} at 0x{flash.PROVISION_FLASH:04x}"
+             if record is not None else "")
+    emit(res, args.json, lambda: print(f"{args.port}: {res['bytes']} bytes of flash ({what}{ident}) written through the "
+                                        f"bootloader and verified, {res['seconds']:.1f} s"))
+    return 0
+
+
 def register(sub) -> None:
     codegen = sub.add_parser("codegen", help=verb_help("codegen"))
     codegen.add_argument("language", choices=["c"], help="c: legnet_protocol.h for slave firmware")
@@ -100,3 +143,12 @@ def register(sub) -> None:
     prov.add_argument("--out", required=True, metavar="FILE.hex", help="the EEPROM image as Intel HEX")
     prov.add_argument("--json", action="store_true", help="print one JSON object")
     prov.set_defaults(func=cmd_provision)
+
+    fl = sub.add_parser("flash", help=verb_help("flash"))
+    fl.add_argument("--port", required=True, metavar="DEV", help="the Uno's serial port (e.g. /dev/ttyACM0)")
+    fl.add_argument("--hex", metavar="FILE.hex", help="the firmware as Intel HEX (default: the slave firmware, built)")
+    fl.add_argument("--provision", metavar="FILE.hex",
+                    help="a legnet provision image: its identity record goes into flash, taken into EEPROM at boot")
+    fl.add_argument("--baud", type=int, default=115200, metavar="N", help="the bootloader's baud rate (default 115200)")
+    fl.add_argument("--json", action="store_true", help="print one JSON object")
+    fl.set_defaults(func=cmd_flash)

@@ -28,6 +28,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "monitor": ("monitor", "terminal UI on a running master (its Foxglove server) or a recording"),
     "codegen": ("firmware", "generate code from the protocol definition"),
     "provision": ("firmware", "a slave unit's EEPROM image (address, network id, calibration) as Intel HEX for avrdude"),
+    "flash": ("firmware", "write the slave firmware (and a provisioned identity) through an Arduino's bootloader, verified"),
 }
 
 # the modules of legnet.cli with verbs, in the order of their first verb above

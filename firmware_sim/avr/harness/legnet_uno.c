@@ -13,7 +13,8 @@
  * board (avrdude's own pulse fails on a pty and is only a warning), only an open does; and closing the port does
  * nothing (on the board too). Power-on is a reset with PORF, after which Optiboot starts the application at once.
  *
- * Prints one line when ready, "pty PATH", then runs until SIGTERM / SIGINT or stdin closes, and at the end prints one
+ * Prints one line when ready, "pty PATH", then runs until SIGTERM / SIGINT or stdin closes (a 'C' on stdin is
+ * answered "cycles N pc 0xADDR": how far the emulation has run, and where the core is), and at the end prints one
  * JSON object: resets by cause, the cycles run, whether the application (below the boot section) was running, and with
  * --eeprom-out FILE it writes the EEPROM (1 KB) there as hex, the form legnet-avr-board --eeprom takes.
  */
@@ -252,8 +253,14 @@ int main(int argc, char **argv)
         }
         if (pfd[1].revents & (POLLIN | POLLHUP)) {
             uint8_t buf[64];
-            if (read(0, buf, sizeof buf) <= 0)
+            ssize_t k = read(0, buf, sizeof buf);
+            if (k <= 0)
                 break; /* stdin closed: stop */
+            for (ssize_t i = 0; i < k; i++)
+                if (buf[i] == 'C') { /* how far the emulation has run, and where */
+                    printf("cycles %" PRIu64 " pc 0x%04x\n", (uint64_t)avr->cycle, (unsigned)avr->pc);
+                    fflush(stdout);
+                }
         }
         if (!open)
             usleep(1000); /* a hung-up master polls as ready at once */

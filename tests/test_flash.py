@@ -172,7 +172,7 @@ def test_flash_refuses_what_it_cannot_do_in_one_line(uno_parts, tmp_path):
 
     master, peer = pty.openpty()
     try:
-        out = subprocess.run(LEGNET + ["flash", "--port", os.ttyname(peer)], capture_output=True, text=True, timeout=300)
+        out = subprocess.run(LEGNET + ["flash", "--port", os.ttyname(peer), "--attempts", "1"], capture_output=True, text=True, timeout=300)
     finally:
         os.close(master)
         os.close(peer)

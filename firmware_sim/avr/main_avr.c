@@ -59,20 +59,26 @@ void lg_early_init(void)
         *p = LG_STACK_PAINT;
 }
 
+/* the counters' check: a reset whose cause is not seen (Optiboot 4.4 clears MCUSR before it starts the firmware, so
+ * behind it even a power-on shows no PORF) keeps the counters only if they still match it; power-up RAM rarely does */
+static uint8_t resets_check __attribute__((section(".noinit")));
+
 static void count_reset(void)
 {
-    if (reset_cause & _BV(PORF)) { /* power-on: the counters hold whatever the RAM came up with */
-        watchdog_resets = 0;
+    if ((reset_cause & _BV(PORF)) || resets_check != (uint8_t)~(watchdog_resets ^ brownout_resets)) {
+        watchdog_resets = 0; /* power-on: the counters hold whatever the RAM came up with */
         brownout_resets = 0;
 #ifdef LG_FAULT_HANG_ONCE
         hung = 0;
 #endif
-    } else {
+    }
+    if (!(reset_cause & _BV(PORF))) {
         if ((reset_cause & _BV(WDRF)) && watchdog_resets < 255)
             watchdog_resets++;
         if ((reset_cause & _BV(BORF)) && brownout_resets < 255)
             brownout_resets++;
     }
+    resets_check = (uint8_t)~(watchdog_resets ^ brownout_resets);
 }
 
 /* ---- time ---- */

@@ -136,9 +136,10 @@ def preflight(port: str) -> str:
     return exe
 
 
-def avrdude(port: str, image: dict[int, int], baud: int = 115200, timeout_s: float = 300.0) -> dict:
+def avrdude(port: str, image: dict[int, int], baud: int = 115200, attempts: int = 10, timeout_s: float = 300.0) -> dict:
     """Write and verify `image` through the bootloader at `port` (avrdude -c arduino -p m328p -D, as the Arduino IDE
-    does: no chip erase, which Optiboot cannot do); ConfigError, one line, if anything fails."""
+    does: no chip erase, which Optiboot cannot do), trying `attempts` times to get the bootloader's attention (avrdude
+resets the board before each, by DTR/RTS); ConfigError, one line, if anything fails."""
     exe = preflight(port)
     with tempfile.TemporaryDirectory() as tmp:
         hexfile = Path(tmp) / "flash.hex"
@@ -146,7 +147,7 @@ def avrdude(port: str, image: dict[int, int], baud: int = 115200, timeout_s: flo
         t = time.monotonic()
         try:
             proc = subprocess.run([exe, "-c", "arduino", "-p", "m328p", "-P", port, "-b", str(baud), "-D",
-                                   "-U", f"flash:w:{hexfile}:i"], capture_output=True, text=True, timeout=timeout_s)
+                                   "-x", f"attempts={attempts}", "-U", f"flash:w:{hexfile}:i"], capture_output=True, text=True, timeout=timeout_s)
         except subprocess.TimeoutExpired:
             raise ConfigError(f"--port {port}: avrdude did not finish within {timeout_s:.0f} s") from None
         seconds = time.monotonic() - t
@@ -155,7 +156,8 @@ def avrdude(port: str, image: dict[int, int], baud: int = 115200, timeout_s: flo
     verified = re.search(r"(\d+) bytes of flash verified", log)
     if proc.returncode != 0 or not verified:
         if re.search(r"not in sync|not responding|programmer is not|getsync", log):
-            why = f"no answer from the bootloader at {baud} baud (an Uno with its bootloader? reset on open?)"
+            why = (f"no answer from the bootloader at {baud} baud in {attempts} attempt{'s' * (attempts != 1)} "
+                   "(an Uno with its bootloader? reset by DTR?)")
         elif "verification error" in log or "mismatch" in log:
             why = "the flash read back differs from what was written: " + _last_error(log)
         else:

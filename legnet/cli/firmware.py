@@ -88,6 +88,8 @@ def cmd_flash(args) -> int:
 
     if not 1200 <= args.baud <= 2_000_000:
         raise ConfigError(f"--baud {args.baud}: 1200..2000000 (an Uno's Optiboot: 115200)")
+    if not 1 <= args.attempts <= 100:
+        raise ConfigError(f"--attempts {args.attempts}: 1..100")
     flash.preflight(args.port)
     if args.hex:
         try:
@@ -111,7 +113,7 @@ def cmd_flash(args) -> int:
             raise ConfigError(f"--provision {args.provision}: {getattr(exc, 'strerror', None) or 'not a text file'}") from None
         record = flash.identity_record(text, f"--provision {args.provision}")
     image = flash.flash_image(firmware, record, f"--hex {args.hex}" if args.hex else what)
-    res = flash.avrdude(args.port, image, args.baud)
+    res = flash.avrdude(args.port, image, args.baud, args.attempts)
     res.update(firmware=what, provision=None)
     if record is not None:
         res["provision"] = {"file": args.provision, "address": record[2], "network_id": record[6] | record[7] << 8,
@@ -150,5 +152,7 @@ def register(sub) -> None:
     fl.add_argument("--provision", metavar="FILE.hex",
                     help="a legnet provision image: its identity record goes into flash, taken into EEPROM at boot")
     fl.add_argument("--baud", type=int, default=115200, metavar="N", help="the bootloader's baud rate (default 115200)")
+    fl.add_argument("--attempts", type=int, default=10, metavar="N",
+                    help="tries to reach the bootloader, a reset before each (avrdude's -x attempts; default 10)")
     fl.add_argument("--json", action="store_true", help="print one JSON object")
     fl.set_defaults(func=cmd_flash)

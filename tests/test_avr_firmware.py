@@ -511,8 +511,8 @@ def test_conformance_refuses_a_bad_network_id_or_clock_offset():
 
 def test_the_watchdog_recovers_a_hung_unit_and_counts_it(products):
     """A unit whose receive interrupt hangs (interrupts off, the key up: the planted hang-once defect) is reset by its
-    watchdog (15 ms), answers again, and counts the watchdog reset in RESETS (SPEC 6.7: low byte); the stuck key was
-    held no longer than the watchdog's period."""
+    watchdog (15 ms), answers again, and counts the watchdog reset in RESETS (SPEC 6.7: low byte); the stuck key
+    dropped by itself within one slot (Timer0's one-shot, board.h), long before the watchdog acted."""
     from legnet.conformance.driver import TargetDriver
 
     t = TargetDriver("avr://?fault=hang-once&ids=0-1")
@@ -526,10 +526,9 @@ def test_the_watchdog_recovers_a_hung_unit_and_counts_it(products):
         t.close()
     assert before.value == 0 and after.value == 1 and other.value == 1  # both hung once (200 replies each)
     assert min(answered) < 10 and answered[-10:] == [10] * 10, answered  # it went silent, then answered again
-    # the watchdog's "15 ms" period is 2048 cycles of its 128 kHz oscillator, 16 ms typical (ATmega328P datasheet,
-    # watchdog timer prescale select), counted from the last watchdog reset before the hang, so the key may stay up
-    # for the period plus that lead: 13-17 ms measured; a hang with no watchdog would hold it for ever
-    assert 1000 < key["key_hold_us_max"] < 20_000, key
+    # the hang's key-up had no frame under it: the harness's own longest key-up covers it (without the one-shot the key
+    # stayed up until the watchdog's reset, 13-17 ms: 2048 cycles of its 128 kHz oscillator plus the lead before it)
+    assert key["key_shots"] > 200 and 215.0 <= key["key_hold_us_max"] < 230.0, key
 
 
 def test_emulated_avr_boards_that_no_master_ever_reached_are_an_error(products):

@@ -68,11 +68,24 @@
 #define LG_STACK_PAINT 0xa5 /* free RAM is filled with this at reset: the stack's high-water mark shows in it */
 #define LG_BIT_TICKS (F_CPU / LEGNET_BAUD) /* one bit: UBRR0 + 1 prescaler ticks of 16 cycles (U2X0 = 0) */
 
-/* The transmitter key: PD4 drives the radio's TX enable (high = carrier on). Not PD2/PD3: those are INT0/INT1, and
- * simavr polls a low-level external interrupt pin every cycle, which would keep the emulated core from sleeping. */
+/* The transmitter key: PD5 drives the radio's TX enable (high = carrier on), as OC0B, Timer0's compare output B, in a
+ * one-shot: Timer0 in fast PWM with TOP = OCR0A = 0 (mode 7) and OC0B set at its compare match, cleared at BOTTOM
+ * (COM0B = 3), at clk/64 (4 us ticks). Idle, the counter sits at 0 (TOP), OC0B low. The firmware arms a key-up by
+ * resetting the prescaler (GTCCR.PSRSYNC; Timer1 runs unprescaled, so it is untouched) and writing TCNT0 =
+ * LG_SHOT_OCR - LG_SHOT_ARM_TICKS, above TOP: the counter counts up to 0xff (ATmega328P datasheet, Timer0: a TOP
+ * below TCNT0 lets it count to MAX and wrap), sets OC0B at OCR0B (LG_SHOT_ARM_TICKS ticks on: the key-up) and clears
+ * it at the wrap to 0 (LG_SHOT_TICKS after that: the key-down), where it stays; nothing the firmware does or fails to
+ * do after the write holds the key longer. The pulse is the key lead, one reply frame and the tail: 216 us, under the
+ * 230 us slot. Not PD2/PD3: those are INT0/INT1, and simavr polls a low-level external interrupt pin every cycle,
+ * which would keep the emulated core from sleeping. simavr 1.6 does not model a counter above TOP (its OC0B never
+ * moves in this mode), so the bench harness models the one-shot from the TCNT0 write (legnet_avr_board.c). */
 #define LG_KEY_PORT PORTD
 #define LG_KEY_DDR DDRD
-#define LG_KEY_BIT PD4
+#define LG_KEY_BIT PD5
+#define LG_SHOT_PRESCALE 64 /* Timer0 at clk/64 */
+#define LG_SHOT_TICKS ((LG_TICKS(LEGNET_TX_KEYUP_NS) + 2 * LG_KEY_MARGIN_TICKS + LEGNET_REPLY_SYMBOLS * LG_TICKS(LEGNET_CHAR_NS)) / LG_SHOT_PRESCALE)
+#define LG_SHOT_OCR (256 - LG_SHOT_TICKS) /* OCR0B: the key is up from OCR0B to 0xff */
+#define LG_SHOT_ARM_TICKS 3 /* the key rises this many ticks after the arming write (not 1: a TCNT0 write blocks a match on the next tick) */
 
 /* The receive-complete flag rises at the stop bit's vote: the receiver finds a start bit at the first of its 16 samples
  * per bit (one per UBRR0 + 1 cycles) that sees the line low, and takes each bit by majority of its samples 8, 9 and 10
@@ -91,7 +104,8 @@
  *   LG_FAULT_NO_BITCLOCK_RESTART  UDR0 written at the slot time: the start bit waits for the bit clock (SPEC 5.4)
  *   LG_FAULT_KEY_LATE      the transmitter keyed up 4 us before the start bit, not 12 (SPEC 5.3)
  *   LG_FAULT_STALE_SAMPLE  each reply carries the conversion of the sync before (SPEC 5.2)
- *   LG_FAULT_HANG_ONCE     the receive interrupt hangs, key up, after 200 replies: the watchdog must recover the unit */
+ *   LG_FAULT_HANG_ONCE     the receive interrupt hangs, key up, after 200 replies: the key's one-shot must drop it within
+ *                          a slot, the watchdog must recover the unit */
 #ifndef LG_FAULT_LATE_US
 #define LG_FAULT_LATE_US 0
 #endif

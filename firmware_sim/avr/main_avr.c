@@ -19,6 +19,11 @@
 
 #include "slave_core.h"
 
+_Static_assert(LG_SHOT_TICKS * LG_SHOT_PRESCALE == LG_TICKS(LEGNET_TX_KEYUP_NS) + 2 * LG_KEY_MARGIN_TICKS
+               + LEGNET_REPLY_SYMBOLS * LG_TICKS(LEGNET_CHAR_NS), "the key's pulse is not a whole number of Timer0 ticks");
+_Static_assert(LG_SHOT_TICKS * LG_SHOT_PRESCALE < LG_TICKS(LEGNET_CHAR_NS + LEGNET_GUARD_NS) && LG_SHOT_OCR > LG_SHOT_ARM_TICKS,
+               "the key's one-shot must end within one slot");
+
 #if LG_BAUD_ACTUAL != LEGNET_BAUD
 #error "UBRR does not give the protocol's baud rate exactly at this F_CPU"
 #endif
@@ -93,16 +98,23 @@ static inline lg_ticks_t now_ticks(void) /* interrupts disabled */
 
 ISR(TIMER1_OVF_vect) { timer_high++; }
 
+/* the key's one-shot (board.h): armed here, the key rises LG_SHOT_ARM_TICKS Timer0 ticks later and drops by itself */
+static inline void key_shot(void)
+{
+    GTCCR = _BV(PSRSYNC); /* Timer0's prescaler restarts: its ticks fall 4 us, 8 us, ... from here */
+    TCNT0 = (uint8_t)(LG_SHOT_OCR - LG_SHOT_ARM_TICKS);
+}
+
 #ifdef LG_FAULT_HANG_ONCE
-/* planted: the receive interrupt hangs (interrupts off, the key up) 200 replies after power-on, once (the
- * watchdog's test: the flag lives in .noinit, which a watchdog reset keeps) */
+/* planted: the slot timer's interrupt hangs (interrupts off) with the key up, in its 200th-odd reply after power-on,
+ * once (the one-shot's and the watchdog's test: the flag lives in .noinit, which a watchdog reset keeps) */
 static void maybe_hang(void)
 {
     if (!hung && slave.replies >= 200) {
         hung = 1;
-        LG_KEY_PORT |= _BV(LG_KEY_BIT);
+        cli();
         for (;;)
-            ;
+            ; /* the key is up: only its one-shot (and then the watchdog) can end it */
     }
 }
 #endif
@@ -111,11 +123,13 @@ static void maybe_hang(void)
  * On silicon the USART shifts a start bit out on the next edge of its bit clock after UDR0 is loaded, a clock that
  * free-runs from the baud-rate prescaler, so a character leaves up to one bit (20 us) after the write (ATmega328P
  * datasheet, USART0). A write to UBRR0L restarts the prescaler (same chapter): the transmission's interrupt spins on
- * TCNT1 to one bit before the slot's first start bit, rewrites UBRR0L (its edges now fall one bit, two bits, ... from
- * here: the start bit at the slot time), loads UDR0, then spins on to key the transmitter up LEGNET_TX_KEYUP_NS (and a
- * little) before the start bit (SPEC 5.3: it settles with the line at mark, SPEC 1.5); the key drops after the last
- * stop bit. The receiver is off meanwhile (SPEC 5.6), so the restarted prescaler costs it nothing. */
-enum { EV_TX = 0, EV_KEY_DOWN = 1, EV_RX_ON = 2 };
+ * TCNT1 to arm the key's one-shot (board.h) LG_SHOT_ARM_TICKS before the key-up, LEGNET_TX_KEYUP_NS (and a little)
+ * before the start bit (SPEC 5.3: it settles with the line at mark, SPEC 1.5), spins on to one bit before the slot's
+ * first start bit, rewrites UBRR0L (its edges now fall one bit, two bits, ... from here: the start bit at the slot
+ * time) and loads UDR0; the one-shot drops the key after the last stop bit by itself. The receiver is off meanwhile
+ * (SPEC 5.6), so the restarted prescaler costs it nothing. */
+enum { EV_TX = 0, EV_RX_ON = 2 };
+#define LG_SHOT_LEAD_CYCLES (LG_TICKS(LEGNET_TX_KEYUP_NS) + LG_KEY_MARGIN_TICKS + LG_SHOT_ARM_TICKS * LG_SHOT_PRESCALE)
 struct event {
     uint16_t at;    /* TCNT1 value the compare fires at */
     uint16_t start; /* EV_TX: TCNT1 value of the first start bit */
@@ -131,6 +145,14 @@ static inline void fire(const struct event *e)
 {
     if (e->kind == EV_TX) {
         uint16_t start = e->start; /* TCNT1 of the first start bit on air */
+#ifdef LG_FAULT_KEY_LATE
+        uint16_t arm = (uint16_t)(start - LG_TICKS(4000) - LG_SHOT_ARM_TICKS * LG_SHOT_PRESCALE); /* planted: 4 us, not 12 */
+#else
+        uint16_t arm = (uint16_t)(start - LG_SHOT_LEAD_CYCLES);
+        while ((int16_t)(TCNT1 - arm) < 0)
+            ;
+        key_shot(); /* key up LG_SHOT_ARM_TICKS from now, down after the stop bit, whatever happens next */
+#endif
 #ifdef LG_FAULT_NO_BITCLOCK_RESTART
         uint16_t restart = (uint16_t)(start - LG_TX_UBRR_CYCLES); /* planted: UDR0 at the slot time, the clock as it is */
         while ((int16_t)(TCNT1 - restart) < 0)
@@ -146,16 +168,14 @@ static inline void fire(const struct event *e)
                 ; /* the buffer takes a character when it is empty (the first moves on to the idle shift register) */
             UDR0 = e->data[i]; /* the second character follows the first back to back (SPEC 3.1) */
         }
-#ifdef LG_FAULT_KEY_LATE
-        uint16_t key = (uint16_t)(start - LG_TICKS(4000)); /* planted: keyed up 4 us ahead, not 12 */
-#else
-        uint16_t key = (uint16_t)(start - LG_TICKS(LEGNET_TX_KEYUP_NS) - LG_KEY_MARGIN_TICKS);
+#ifdef LG_FAULT_HANG_ONCE
+        maybe_hang();
 #endif
-        while ((int16_t)(TCNT1 - key) < 0)
+#ifdef LG_FAULT_KEY_LATE
+        while ((int16_t)(TCNT1 - arm) < 0)
             ;
-        LG_KEY_PORT |= _BV(LG_KEY_BIT); /* key up: carrier on, line at mark */
-    } else if (e->kind == EV_KEY_DOWN) {
-        LG_KEY_PORT &= ~_BV(LG_KEY_BIT);
+        key_shot();
+#endif
     } else {
         UCSR0B |= _BV(RXEN0) | _BV(RXCIE0); /* the cycle's replies are over: listen again (SPEC 5.6) */
     }
@@ -197,14 +217,10 @@ static void arm_plan(const struct lg_plan *p)
         struct event *e = &events[n++];
         e->kind = EV_TX;
         e->start = start;
-        e->at = (uint16_t)(start - LG_BIT_TICKS - LG_TX_UBRR_CYCLES - LG_TX_ENTRY_CYCLES);
+        e->at = (uint16_t)(start - LG_SHOT_LEAD_CYCLES - LG_TX_ENTRY_CYCLES);
         e->len = p->tx[i].len;
         for (uint8_t k = 0; k < p->tx[i].len; k++)
             e->data[k] = p->tx[i].data[k];
-        e = &events[n++];
-        e->kind = EV_KEY_DOWN;
-        e->at = (uint16_t)(start + p->tx[i].len * LG_TICKS(LEGNET_CHAR_NS) + LG_KEY_MARGIN_TICKS); /* after the stop bit */
-        e->len = 0;
     }
     events[n].kind = EV_RX_ON;
     events[n].at = (uint16_t)(latch + p->rx_on_delay);
@@ -233,10 +249,6 @@ ISR(USART_RX_vect)
         sei();
         lg_on_char(&slave, byte, fe, t); /* LG_RX_FRAME: the plan armed is its plan */
         lg_mgmt(&slave);
-#ifdef LG_FAULT_HANG_ONCE
-        cli();
-        maybe_hang();
-#endif
         return;
     }
     uint8_t ev = lg_on_char(&slave, byte, fe, t);
@@ -412,8 +424,12 @@ int main(void)
     ADCSRA = _BV(ADEN) | _BV(ADIE) | _BV(ADPS2) | _BV(ADPS1) | _BV(ADPS0);
     DIDR0 = _BV(ADC0D);
 
-    /* the transmitter's key (the radio's TX enable), down */
+    /* the transmitter's key (the radio's TX enable), down: OC0B of Timer0's one-shot (board.h), idle at 0 (TOP) */
     LG_KEY_PORT &= ~_BV(LG_KEY_BIT);
+    OCR0A = 0;
+    OCR0B = (uint8_t)LG_SHOT_OCR;
+    TCCR0A = _BV(COM0B1) | _BV(COM0B0) | _BV(WGM01) | _BV(WGM00);
+    TCCR0B = _BV(WGM02) | _BV(CS01) | _BV(CS00);
     LG_KEY_DDR |= _BV(LG_KEY_BIT);
 
     /* Timer1: normal mode, no prescaler */

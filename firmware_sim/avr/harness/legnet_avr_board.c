@@ -15,7 +15,8 @@
  * when its last stop bit has been emulated: firmware fills UDR0's buffer at once, as this firmware does); the ADC
  * samples ADC0 1.5 ADC clocks after the conversion starts (12 us at F_CPU / 128), simavr at the start; the sleep
  * callback never usleeps (the harness paces the emulation); the UART's poll-sleep and stdio flags are cleared; AVcc
- * is 5 V. The transmitter key (PD4) is checked against every frame when it drops: raised before the first start bit
+ * is 5 V; the transmitter key, OC0B of Timer0's one-shot, is modelled here (simavr 1.6 does not: shot_armed). The key
+ * is checked against every frame when it drops: raised before the first start bit
  * (key_lead_us_*), dropped after the last stop bit (key_short_frames, key_tail_us_min), held how long (key_hold_us_max).
  *
  * Its peer (legnet/boards/avr.py) speaks little-endian binary records on stdin / stdout:
@@ -57,7 +58,14 @@
 #include <simavr/sim_irq.h>
 
 #define MAX_BOARDS 15
-#define KEY_PIN 4 /* PD4: the transmitter key (board.h LG_KEY_BIT) */
+/* the transmitter key: PD5 as OC0B of Timer0's one-shot (board.h), which simavr 1.6 does not model: see shot_armed */
+#define T0_PRESCALE 64
+#define IO_GTCCR 0x43
+#define IO_TCCR0A 0x44
+#define IO_TCCR0B 0x45
+#define IO_TCNT0 0x46
+#define IO_OCR0A 0x47
+#define IO_OCR0B 0x48
 #define RXQ 512
 #define STRAIN_POINTS 256
 #define MAX_FRAME 32
@@ -118,6 +126,8 @@ struct board {
     uint64_t key_short_frames;   /* frames whose stop bit the key cut */
     uint64_t key_hold_max;       /* longest key-up */
     uint64_t prescaler_base;     /* the cycle of the last UBRR0L write: the prescaler and bit clock count from it */
+    uint64_t t0_prescaler_base;  /* the cycle of the last GTCCR.PSRSYNC write: Timer0's clk/64 ticks count from it */
+    uint64_t shots;              /* one-shots armed (TCNT0 writes in the one-shot mode) */
     uint64_t ubrr_writes;
 };
 
@@ -269,11 +279,16 @@ static avr_cycle_count_t inject(avr_t *avr, avr_cycle_count_t when, void *param)
 
 static int deaf_at(const struct board *b, uint64_t at) { return at >= b->deaf_start && at < b->deaf_end; }
 
-/* the prescaler's first tick after cycle c (it counts from the last UBRR0L write) */
+/* a prescaler's first tick after cycle c, counting from `base` */
+static uint64_t next_tick_from(uint64_t base, uint64_t c, uint64_t period)
+{
+    return c < base ? base + period : base + ((c - base) / period + 1) * period;
+}
+
+/* the USART prescaler's first tick after cycle c (it counts from the last UBRR0L write) */
 static uint64_t next_tick(const struct board *b, uint64_t c, uint64_t period)
 {
-    uint64_t base = b->prescaler_base;
-    return c < base ? base + period : base + ((c - base) / period + 1) * period;
+    return next_tick_from(b->prescaler_base, c, period);
 }
 
 static void board_receive(struct board *b, int64_t t_start, const uint8_t *data, int len)
@@ -390,11 +405,8 @@ static void check_keyed(struct board *b, uint64_t fall) /* the frames that start
     b->kq_n = keep;
 }
 
-static void key_pin(struct avr_irq_t *irq, uint32_t value, void *param)
+static void key_change(struct board *b, int value, uint64_t now)
 {
-    struct board *b = param;
-    (void)irq;
-    uint64_t now = b->avr->cycle;
     if (value && !b->key_up)
         b->key_rise = now;
     if (!value && b->key_up) {
@@ -404,6 +416,51 @@ static void key_pin(struct avr_irq_t *irq, uint32_t value, void *param)
     }
     b->key_up = value != 0;
     vcd_change(b->index, SIG_KEY, now, value != 0);
+}
+
+static avr_cycle_count_t shot_rise(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    (void)avr;
+    key_change(param, 1, when);
+    return 0;
+}
+
+static avr_cycle_count_t shot_fall(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    (void)avr;
+    key_change(param, 0, when);
+    return 0;
+}
+
+/* Timer0's one-shot (board.h), as the ATmega328P datasheet describes Timer0 and simavr 1.6 does not: in fast PWM with
+ * TOP = OCR0A = 0 (WGM0 = 7) a TCNT0 written above TOP counts on to 0xff and wraps to 0, where it stays; with COM0B = 3
+ * OC0B is set at the compare match with OCR0B and cleared at BOTTOM. Ticks every 64 cycles from the last prescaler
+ * reset (GTCCR.PSRSYNC): written v, the counter is v + 1 at the first tick after the write, so OC0B rises
+ * OCR0B - v ticks and falls 256 - v ticks after the tick before it. Scheduled here when TCNT0 is written; a new write
+ * replaces what was pending (the pin, if up, stays up). */
+static void shot_armed(avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
+{
+    struct board *b = param;
+    (void)addr;
+    uint8_t a = avr->data[IO_TCCR0A], c = avr->data[IO_TCCR0B], ocr = avr->data[IO_OCR0B];
+    int wgm = (a & 3) | ((c >> 3) & 1) << 2;
+    if (wgm != 7 || (a >> 4 & 3) != 3 || (c & 7) != 3 || avr->data[IO_OCR0A] != 0)
+        return; /* not the one-shot: the key stays as it is */
+    uint64_t now = avr->cycle;
+    uint64_t t1 = next_tick_from(b->t0_prescaler_base, now, T0_PRESCALE); /* the first tick: TCNT0 = v + 1 */
+    avr_cycle_timer_cancel(avr, shot_rise, b);
+    avr_cycle_timer_cancel(avr, shot_fall, b);
+    if (v < ocr)
+        avr_cycle_timer_register(avr, t1 + (uint64_t)(ocr - v - 1) * T0_PRESCALE - now, shot_rise, b);
+    avr_cycle_timer_register(avr, t1 + (uint64_t)(255 - v) * T0_PRESCALE - now, shot_fall, b);
+    b->shots++;
+}
+
+static void gtccr_written(avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
+{
+    (void)addr;
+    if (v & 1) /* PSRSYNC: Timer0's (and Timer1's) prescaler restarts */
+        ((struct board *)param)->t0_prescaler_base = avr->cycle;
 }
 
 static void ubrrl_written(avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
@@ -724,7 +781,8 @@ static int setup_board(struct board *b, int index, elf_firmware_t *fw, const uin
     b->key_lead_min = UINT64_MAX;
     b->key_tail_min = INT64_MAX;
     avr_register_io_write(b->avr, 0xC4 /* UBRR0L */, ubrrl_written, b); /* simavr's own handler still runs (shared) */
-    avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_IOPORT_GETIRQ('D'), KEY_PIN), key_pin, b);
+    avr_register_io_write(b->avr, IO_TCNT0, shot_armed, b); /* the key's one-shot (simavr's handler still runs) */
+    avr_register_io_write(b->avr, IO_GTCCR, gtccr_written, b);
     avr_irq_register_notify(avr_io_getirq(b->avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_OUT_TRIGGER), adc_trigger, b);
     if (ee_len > 0) {
         avr_eeprom_desc_t d = {.ee = (uint8_t *)ee, .offset = 0, .size = (uint32_t)ee_len};
@@ -766,14 +824,14 @@ static void print_stats(void)
                       ",\"ran_ahead_ms\":%" PRIu64 ",\"steps\":%" PRIu64 ",\"key_lead_us_min\":%.2f"
                       ",\"key_lead_us_max\":%.2f,\"unkeyed_frames\":%" PRIu64 ",\"key_lead_min_at_ns\":%" PRId64
                       ",\"key_short_frames\":%" PRIu64 ",\"key_tail_us_min\":%.2f,\"key_hold_us_max\":%.2f"
-                      ",\"ubrr_writes\":%" PRIu64 "}",
+                      ",\"ubrr_writes\":%" PRIu64 ",\"key_shots\":%" PRIu64 "}",
                       i ? "," : "", b->frames_out, b->adc_conversions, (uint64_t)b->avr->cycle, b->isr_max[18],
                       b->isr_max[11], b->isr_max[21], b->isr_count[18], b->isr_count[11], b->deaf_drops,
                       (uint64_t)(b->ran_ahead_cycles / (F_CPU_HZ / 1000)), b->steps,
                       b->key_lead_min == UINT64_MAX ? 0.0 : b->key_lead_min * 1e6 / F_CPU_HZ, b->key_lead_max * 1e6 / F_CPU_HZ,
                       unkeyed[i], cycles_to_ns(b->key_lead_min_at), b->key_short_frames,
                       b->key_tail_min == INT64_MAX ? 0.0 : b->key_tail_min * 1e6 / F_CPU_HZ,
-                      b->key_hold_max * 1e6 / F_CPU_HZ, b->ubrr_writes);
+                      b->key_hold_max * 1e6 / F_CPU_HZ, b->ubrr_writes, b->shots);
     }
     n += snprintf(js + n, sizeof js - (size_t)n, "]}");
     uint8_t hdr[3] = {'T', (uint8_t)(n & 0xff), (uint8_t)(n >> 8)};

@@ -57,13 +57,16 @@
  * early the slot timer's interrupt is asked for, before the UBRR0L write one bit ahead of the start bit (its entry
  * takes about 30; another interrupt it may have to wait for, EE_READY_vect writing the next EEPROM byte or
  * TIMER1_OVF_vect, about 60 more); from the spin loop seeing the restart time to the UBRR0L write (measured in the
- * emulator as the mean reply offset with 0 here). The key rises LG_KEY_MARGIN_TICKS more than LEGNET_TX_KEYUP_NS
- * before the start bit (the spin loop sees its time up to 1 us late: 2 us keep the lead at 12 us or more) and drops
- * as much after the last stop bit. Re-measure after changing the interrupt handlers
+ * emulator as the mean reply offset with 0 here); from the spin loop seeing the key's arm time to the prescaler reset
+ * that times the key-up (measured as the key lead's shortfall with 0 here: 12.25-12.81 us, not 14; with it
+ * 13.94-14.50). The key rises LG_KEY_MARGIN_TICKS more than LEGNET_TX_KEYUP_NS before the start bit (the spin loop
+ * sees its time up to 1 us late: 2 us keep the lead at 12 us or more) and drops (the key's one-shot, below) as much
+ * after the last stop bit. Re-measure after changing the interrupt handlers
  * (benchmarks/bench_avr.py). */
 #define LG_RX_ENTRY_CYCLES 46
 #define LG_TX_ENTRY_CYCLES 128
 #define LG_TX_UBRR_CYCLES 21
+#define LG_TX_SHOT_CYCLES 24
 #define LG_KEY_MARGIN_TICKS 32
 #define LG_STACK_PAINT 0xa5 /* free RAM is filled with this at reset: the stack's high-water mark shows in it */
 #define LG_BIT_TICKS (F_CPU / LEGNET_BAUD) /* one bit: UBRR0 + 1 prescaler ticks of 16 cycles (U2X0 = 0) */

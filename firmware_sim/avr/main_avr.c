@@ -129,7 +129,7 @@ static void maybe_hang(void)
  * time) and loads UDR0; the one-shot drops the key after the last stop bit by itself. The receiver is off meanwhile
  * (SPEC 5.6), so the restarted prescaler costs it nothing. */
 enum { EV_TX = 0, EV_RX_ON = 2 };
-#define LG_SHOT_LEAD_CYCLES (LG_TICKS(LEGNET_TX_KEYUP_NS) + LG_KEY_MARGIN_TICKS + LG_SHOT_ARM_TICKS * LG_SHOT_PRESCALE)
+#define LG_SHOT_LEAD_CYCLES (LG_TICKS(LEGNET_TX_KEYUP_NS) + LG_KEY_MARGIN_TICKS + LG_SHOT_ARM_TICKS * LG_SHOT_PRESCALE + LG_TX_SHOT_CYCLES)
 struct event {
     uint16_t at;    /* TCNT1 value the compare fires at */
     uint16_t start; /* EV_TX: TCNT1 value of the first start bit */
@@ -146,7 +146,7 @@ static inline void fire(const struct event *e)
     if (e->kind == EV_TX) {
         uint16_t start = e->start; /* TCNT1 of the first start bit on air */
 #ifdef LG_FAULT_KEY_LATE
-        uint16_t arm = (uint16_t)(start - LG_TICKS(4000) - LG_SHOT_ARM_TICKS * LG_SHOT_PRESCALE); /* planted: 4 us, not 12 */
+        uint16_t arm = (uint16_t)(start - LG_TICKS(4000) - LG_SHOT_ARM_TICKS * LG_SHOT_PRESCALE - LG_TX_SHOT_CYCLES); /* planted: 4 us, not 12 */
 #else
         uint16_t arm = (uint16_t)(start - LG_SHOT_LEAD_CYCLES);
         while ((int16_t)(TCNT1 - arm) < 0)

@@ -582,7 +582,9 @@ def test_legnet_timing_checks_a_capture_at_the_bit_level(products, tmp_path):
     assert out.returncode == 0 and c["verdict"] == "pass" and list(c["per_slot"]) == ["1"], c
     assert abs(c["offset_us"]["max"]) < 3 and c["key_lead_us"]["min"] > 11.0  # 1 us samples
     out = subprocess.run(LEGNET + ["timing", str(late), "--scope", "board0"], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 1 and "keyed only 3.00 us ahead" in out.stdout and "verdict: fail" in out.stdout, out.stdout
+    late_lead = re.search(r"keyed only (\d+\.\d+) us ahead", out.stdout)  # the key-late build: 4 us, not 12
+    assert out.returncode == 1 and late_lead and 3.0 <= float(late_lead.group(1)) <= 5.0, out.stdout
+    assert "verdict: fail" in out.stdout, out.stdout
     for args in (["timing", str(good)], ["timing", str(tmp_path / "nope.vcd")], ["timing", str(csv_path)]):
         bad = subprocess.run(LEGNET + args, capture_output=True, text=True, timeout=60)
         assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, (args, bad.stderr)

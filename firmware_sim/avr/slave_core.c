@@ -341,11 +341,15 @@ static void track_period(struct lg_slave *s, uint32_t elapsed)
     return; /* planted: slots by our own oscillator alone */
 #endif
     /* the master's period in our ticks: our oscillator's error against the master's, averaged over about 32 cycles
-     * so that the master's own jitter barely moves it */
+     * so that the master's own jitter barely moves it. The first 32 are a running mean (the first measurement taken
+     * whole), not 1/32 of each from the nominal period: from nominal, the estimate kept (31/32)^n of the error n
+     * cycles on, and slot 5's replies started 9 us off in the first cycles against a master 0.5 % off (4 us after 22) */
     int32_t dev = (int32_t)(elapsed * 16UL) - (int32_t)(LG_PERIOD_TICKS * 16UL);
     if (dev >= (int32_t)(LG_PERIOD_TICKS / 4) || dev <= -(int32_t)(LG_PERIOD_TICKS / 4))
         return; /* more than 1.6 % off: a stall of the master, not our oscillator */
-    s->period_q4 = (uint32_t)((int32_t)s->period_q4 + ((int32_t)(elapsed * 16UL) - (int32_t)s->period_q4) / 32);
+    if (s->period_n < 32)
+        s->period_n++;
+    s->period_q4 = (uint32_t)((int32_t)s->period_q4 + ((int32_t)(elapsed * 16UL) - (int32_t)s->period_q4) / (int32_t)s->period_n);
     int32_t d = (int32_t)s->period_q4 - (int32_t)(LG_PERIOD_TICKS * 16UL);
     int32_t q16 = (d * 4096L) / (int32_t)LG_PERIOD_TICKS; /* (d/16) * 65536 / P */
     if (q16 > DRIFT_CLAMP_Q16)

@@ -100,6 +100,7 @@ struct lg_slave {
     uint16_t cycle_no;      /* cycles counted from accepted sync to accepted sync (missed ones included) */
     /* oscillator drift: the master's cycle period measured in our ticks, Q4 (SPEC 5.5) */
     uint32_t period_q4;
+    uint8_t period_n; /* periods averaged so far, up to 32: the first 32 are a running mean, then 1/32 of each */
     int16_t rate_q16; /* measured / nominal - 1, Q16: slot delays are scaled by it */
     /* ADC: the conversion started at this cycle's SYNC */
     uint8_t adc_pending, adc_done;

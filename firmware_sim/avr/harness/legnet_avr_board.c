@@ -297,7 +297,9 @@ static void board_receive(struct board *b, int64_t t_start, const uint8_t *data,
     uint64_t now = b->avr->cycle;
     uint64_t shift = 0;
     for (int i = 0; i < len; i++) {
-        uint64_t edge = first + (uint64_t)i * CYCLES_PER_CHAR;
+        /* the master's characters follow each other at its baud rate, in true time, not in this board's cycles
+         * (the same at --crystal-ppm 0) */
+        uint64_t edge = i ? ns_to_cycles(t_start + (int64_t)i * (int64_t)(CYCLES_PER_CHAR * 1000000000ULL / F_CPU_HZ)) : first;
         vcd_char(b->index, SIG_RXD, edge + shift, data[i]);
         /* RXC rises at the stop bit's vote; simavr raises it UART_PUMP_CYCLES after the injection */
         uint64_t at = next_tick(b, edge, PRESCALER_CYCLES) + RXC_AFTER_DETECT - UART_PUMP_CYCLES + shift;

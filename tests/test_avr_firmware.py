@@ -276,9 +276,10 @@ def test_the_whole_conformance_suite_is_green_against_emulated_avr_boards(produc
                                                       "6.7", "7.1", "7.5", "7.6", "9.2", "9.3"}
     margin = next(r["margin_us"] for r in res["results"] if r["clause"] == "5.4")
     # on the silicon model (the USART's bit clock, the receiver's sampling: the harness) every reply starts within
-    # 5 us of its slot (SPEC 5.4's marginal bound; measured: within 2 us on exact clocks, slot 5 up to 4 us with the
-    # master 0.5 % off the boards): the firmware restarts the bit clock one bit before each reply (main_avr.c)
-    assert margin > 10.0
+    # 3 us of its slot (measured: 1.05 us, slot 5, with the master 0.5 % off the boards): the firmware restarts the bit
+    # clock one bit before each reply (main_avr.c) and its period estimate is a running mean from the first sync
+    # (slave_core.c; from the nominal period, as before, slot 5 started up to 4 us off while it settled)
+    assert margin > 12.0
 
 
 @pytest.mark.parametrize("fault, tests, clause, extra", [

@@ -38,7 +38,7 @@ EXAMPLES = {
   legnet slip --from-legnet run.mcap --json""",
     "codegen": """  legnet codegen c --out firmware_sim/avr              # legnet_protocol.h for the C slave firmware
   legnet codegen c --out build/ --config bench.toml""",
-    "provision": """  legnet provision --address 3 --network-id 9 --calibrated --out unit3.hex   # then avrdude -U eeprom:w:unit3.hex:i
+    "provision": """  legnet provision --address 3 --network-id 9 --calibrated --out unit3.hex   # then legnet flash --port DEV --provision unit3.hex
   legnet provision --address 0 --factory-offset 64 --cal 0=4096 --cal 1=12 --out leg0.hex --json""",
     "flash": """  legnet flash --port /dev/ttyACM0                     # the slave firmware, through the Uno's bootloader
   legnet flash --port /dev/ttyACM0 --provision unit3.hex   # and unit 3's identity (legnet provision)""",

@@ -79,7 +79,8 @@ def cmd_provision(args) -> int:
     emit({"out": str(out), "bytes": len(image), "address": args.address, "network_id": args.network_id,
           "calibrated": args.calibrated, "factory_offset": args.factory_offset, "cal": cal}, args.json,
          lambda: print(f"{out}: {len(image)} bytes of EEPROM, unit {args.address} on network {args.network_id}"
-                       f"{', calibrated' if args.calibrated else ''}; write it with avrdude -p m328p -U eeprom:w:{out}:i (docs/hil.md)"))
+                       f"{', calibrated' if args.calibrated else ''}; write it with legnet flash --port DEV --provision {out}"
+                       f" (or avrdude -U eeprom:w:{out}:i with an ISP programmer; docs/hil.md)"))
     return 0
 
 

@@ -166,13 +166,15 @@ def test_flash_refuses_what_it_cannot_do_in_one_line(uno_parts, tmp_path):
     for args, why in cases:
         out = subprocess.run(LEGNET + ["flash", *args], capture_output=True, text=True, timeout=120)
         lines = out.stderr.strip().splitlines()
-        assert out.returncode == 2 and len(lines) == 1 and lines[0].startswith("legnet: ") and why in lines[0], (args, out.stderr)
+        assert out.returncode == 2 and len(lines) == 1, (args, out.stderr)
+        assert lines[0].startswith("legnet: ") and why in lines[0], (args, out.stderr)
     # a pty nobody answers on: avrdude gives up, legnet says so in one line
     import pty
 
     master, peer = pty.openpty()
     try:
-        out = subprocess.run(LEGNET + ["flash", "--port", os.ttyname(peer), "--attempts", "1"], capture_output=True, text=True, timeout=300)
+        out = subprocess.run(LEGNET + ["flash", "--port", os.ttyname(peer), "--attempts", "1"], capture_output=True,
+                             text=True, timeout=300)
     finally:
         os.close(master)
         os.close(peer)

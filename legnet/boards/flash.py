@@ -147,7 +147,8 @@ resets the board before each, by DTR/RTS); ConfigError, one line, if anything fa
         t = time.monotonic()
         try:
             proc = subprocess.run([exe, "-c", "arduino", "-p", "m328p", "-P", port, "-b", str(baud), "-D",
-                                   "-x", f"attempts={attempts}", "-U", f"flash:w:{hexfile}:i"], capture_output=True, text=True, timeout=timeout_s)
+                                   "-x", f"attempts={attempts}", "-U", f"flash:w:{hexfile}:i"],
+                                  capture_output=True, text=True, timeout=timeout_s)
         except subprocess.TimeoutExpired:
             raise ConfigError(f"--port {port}: avrdude did not finish within {timeout_s:.0f} s") from None
         seconds = time.monotonic() - t

@@ -381,7 +381,7 @@ def test_emulated_avr_boards_behind_a_link_answer_a_master_and_the_virtual_netwo
 
 
 def test_the_transmitter_keys_up_before_every_reply_and_the_core_sleeps(products, tmp_path):
-    """SPEC 5.3 / 1.4: the firmware raises its transmitter key (PD4) at least 12 us before each frame's first start bit
+    """SPEC 5.3 / 1.4: the firmware raises its transmitter key (PD5, a one-shot) at least 12 us before each frame's first start bit
     on air (the USART's bit clock, as the harness models silicon), never sends unkeyed, drops the key only after the
     last stop bit, and sleeps between interrupts (a busy core costs the emulator every cycle)."""
     from protocol.frames import encode_sync

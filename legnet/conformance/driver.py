@@ -301,7 +301,7 @@ class TargetDriver:
         return t
 
     def key_stats(self) -> list[dict] | None:
-        """Per slave, the transmitter key's timing against every frame (avr://: the harness sees the key pin), or
+        """Per slave, the transmitter key's timing against every frame (avr://: the harness models the key), or
         None where this tester cannot see the key (a link carries no key)."""
         return self.harness.stats_now()["boards"] if self.avr else None
 

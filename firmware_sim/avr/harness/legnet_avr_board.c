@@ -115,7 +115,7 @@ struct board {
     uint64_t deaf_start, deaf_end;
     uint64_t deaf_drops, ran_ahead_cycles;
     uint64_t steps; /* avr_run calls: instructions, and sleeps cut short */
-    /* the transmitter key (PD4, board.h): when it last rose, and the lead of every frame's first bit over it */
+    /* the transmitter key (PD5, the one-shot modelled below, board.h): when it last rose, and the lead of every frame's first bit over it */
     uint64_t key_rise;
     int key_up;
     uint64_t key_lead_min, key_lead_max, unkeyed_frames, key_lead_min_at;

@@ -303,3 +303,20 @@ def test_an_unknown_gait_is_one_line_on_every_verb(verb):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "--gait gallop" in out.stderr and "walk-0.2" in out.stderr
     assert "Traceback" not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_a_held_tripod_is_three_legs_in_parallel_and_rings_as_its_stiffness_says():
+    # the SLIP seed's kappa is a tripod's (3.4.2); the probe that docs/slip.md's "Does the MuJoCo RHex run?" rests on:
+    # one tripod at mid-stance, hips held by the motor model, carries the whole robot on its three legs' radial springs
+    from firmware_sim.physics.gaits import named
+    from firmware_sim.physics.probes import tripod_pluck, tripod_stiffness
+
+    run, rp = named("run", RobotParams(), PhysicsParams())
+    mass = run.body_mass_kg + 6 * rp.leg_mass_kg
+    for leg_n_per_m in (3100.0, 2000.0):
+        p = dataclasses.replace(rp, knee_stiffness_nm_per_rad=leg_n_per_m * rp.knee_back_m ** 2)
+        k = tripod_stiffness(run, p, 0.0)["stiffness_n_per_m"]
+        assert k == pytest.approx(3 * leg_n_per_m, rel=0.15)  # measured +5 % and +13 %: the arc's contact geometry
+    ring = tripod_pluck(run, rp, 0.0)
+    assert 0.05 < ring["damping_ratio"] < 0.3  # the SimSect leg damping and the hips: lightly damped
+    assert ring["frequency_hz"] == pytest.approx(math.sqrt(3 * 3100.0 / mass) / (2 * math.pi), rel=0.15)

@@ -30,7 +30,10 @@ def test_the_slow_walk_walks_on_its_tripods_and_carries_its_weight(walk):
     assert np.mean(down >= 3) > 0.9 and 3.0 < down.mean() < 4.5  # duty 0.62: a tripod or both
     # the compliant leg compresses under load and the toe swings forward on its circle: delta falls with l
     stance = tr.contact
-    assert 0.150 < tr.leg_length_m[stance].min() < 0.164 < 0.1695 < tr.leg_length_m.max() <= 0.1706
+    # (lengths to the toe's centre, one toe radius short of the rest length: the toe's surface reaches the ground)
+    l0 = FAST.toe_centre_length_m(RobotParams().rest_length_m)
+    assert l0 == pytest.approx(0.16)
+    assert l0 - 0.020 < tr.leg_length_m[stance].min() < l0 - 0.006 < l0 - 0.0005 < tr.leg_length_m.max() <= l0 + 0.0006
     slope = np.polyfit(tr.leg_length_m[stance], tr.deflection_rad[stance], 1)[0]
     assert 4.0 < slope < 7.0  # background.md#mujoco: d(delta)/dl = +5.72 rad/m
     assert np.degrees(np.abs(tr.rpy_rad[:, :2])).max() < 3.0
@@ -314,9 +317,10 @@ def test_a_held_tripod_is_three_legs_in_parallel_and_rings_as_its_stiffness_says
     run, rp = named("run", RobotParams(), PhysicsParams())
     mass = run.body_mass_kg + 6 * rp.leg_mass_kg
     for leg_n_per_m in (3100.0, 2000.0):
-        p = dataclasses.replace(rp, knee_stiffness_nm_per_rad=leg_n_per_m * rp.knee_back_m ** 2)
+        # on the rolling arc (the run's toe sphere softens with the load: 3660 N/m static under the run's weight)
+        p = dataclasses.replace(rp, knee_stiffness_nm_per_rad=leg_n_per_m * rp.knee_back_m ** 2, toe_roll_radius_m=0.095)
         k = tripod_stiffness(run, p, 0.0)["stiffness_n_per_m"]
-        assert k == pytest.approx(3 * leg_n_per_m, rel=0.15)  # measured +5 % and +13 %: the arc's contact geometry
+        assert k == pytest.approx(3 * leg_n_per_m, rel=0.25)  # measured +10 % and +20 %: the arc's contact geometry
     ring = tripod_pluck(run, rp, 0.0)
     assert 0.05 < ring["damping_ratio"] < 0.3  # the SimSect leg damping and the hips: lightly damped
     assert ring["frequency_hz"] == pytest.approx(math.sqrt(3 * 3100.0 / mass) / (2 * math.pi), rel=0.15)

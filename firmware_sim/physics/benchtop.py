@@ -135,5 +135,5 @@ def run_mujoco_benchtop(robot: RobotParams = RobotParams(), physics: PhysicsPara
             deflection_rad=a[:, 3] + rng.normal(0.0, params.deflection_noise_rad_rms, m),
             force_normal_n=a[:, 4] + rng.normal(0.0, params.force_noise_n_rms, m),
             force_shear_n=a[:, 5] + rng.normal(0.0, params.force_noise_n_rms, m),
-            compression_m=robot.rest_length_m - a[:, 2], perpendicular_m=np.zeros(m)))
+            compression_m=physics.toe_centre_length_m(robot.rest_length_m) - a[:, 2], perpendicular_m=np.zeros(m)))
     return BenchtopData(*(np.concatenate(c) for c in zip(*cols)))

@@ -56,6 +56,10 @@ RUN_FLIGHT_TIME_S = 0.2
 RUN_MASS_KG = 11.94
 COMPOSITE_LEG_N_PER_M = 3100.0
 SIMSECT_LEG_DAMPING_NS_PER_M = 14.0  # background.md#rhex: SimSect's radial leg damping, 12 (corner) / 16 (middle) N s/m
+# The 4-bar composite legs of the SLIP seed's runs (the LegNet seed's legs, its section 2: hip clamp, two compliant
+# members, a shin) meet the ground at the toe: both seeds treat the contact as the toe point (the LegNet seed's
+# (l, delta) and eqs (2)-(5), SimSect's point-toe legs), so the run's foot is the toe sphere (toe_roll_radius_m =
+# toe_radius_m), not the half-circle leg's rolling arc (docs/slip.md "Does the MuJoCo RHex run?")
 NAMED_GAITS = ("walk-0.2", "walk-0.45", "default", "jog", "run")
 
 
@@ -74,6 +78,8 @@ def named_overrides(name: str, robot: RobotParams, physics) -> dict[str, dict]:
         return {"robot": {"cycle_time_s": RUN_CYCLE_TIME_S, "duty_factor": 1.0 - RUN_FLIGHT_TIME_S / RUN_CYCLE_TIME_S,
                           "sweep_rad": RUN_SWEEP_RAD, "leg_offset_rad": 0.0, "body_mass_kg": body},
                 "physics": {"body_inertia_kg_m2": [v * scale for v in physics.body_inertia_kg_m2],
+                            # the 4-bar leg meets the ground at its toe (above NAMED_GAITS)
+                            "toe_roll_radius_m": physics.toe_radius_m,
                             "knee_stiffness_nm_per_rad": COMPOSITE_LEG_N_PER_M * d * d,
                             "knee_damping_nms_per_rad": SIMSECT_LEG_DAMPING_NS_PER_M * d * d}}
     tc, duty, sweep, offset, _ = GAITS[name.replace("-", "_")]

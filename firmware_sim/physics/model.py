@@ -10,7 +10,8 @@ Frames and names (used by ``world.py``)
   (theta = 0 leg straight down, increasing as the legs recirculate forward: robot.py's convention); site ``hip{i}`` on
   its axis. Body ``shin{i}`` hangs from the knee, ``knee_back_m`` behind and ``knee_down_m`` below the hip, on hinge
   ``knee{i}`` (about +y, a spring with ``knee_stiffness_nm_per_rad`` and damping, rest 0); it carries the toe sphere
-  (geom ``toe{i}``, site ``toe{i}`` at its centre) at the rest length straight below the hip. Under load the knee angle
+  (geom ``toe{i}``, site ``toe{i}`` at its centre) straight below the hip, its lowest point at the rest length (seed
+  leg; PhysicsParams.toe_centre_length_m; the ideal leg's centre is at the rest length). Under load the knee angle
   goes negative and the toe moves up and forward on a circle about the knee (background.md#mujoco "C-leg").
   Seed leg (``leg = "seed"``): body ``hip{i}`` also has hinge ``clamp{i}`` (same axis, a torsion spring: the leg
   turns by hip + clamp; the hip's armature is the motor's inertia), the hips sit at their nominal positions plus
@@ -86,7 +87,7 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
     """The model as an MJCF string (module docstring). ``bench``: the benchtop's variant (benchtop.py): the body is
     clamped in the air (no free joint, no ground) and the hips are fixed at theta = 0; the legs are the same."""
     p = physics
-    l0 = robot.rest_length_m
+    l0 = p.toe_centre_length_m(robot.rest_length_m)  # hip to the toe's centre: the toe's surface reaches the rest length
     kb, kd = p.knee_back_m, p.knee_down_m
     toe_from_knee = (kb, 0.0, -(l0 - kd))
     upper_mass, lower_mass, toe_mass = 0.6 * p.leg_mass_kg, 0.3 * p.leg_mass_kg, 0.1 * p.leg_mass_kg

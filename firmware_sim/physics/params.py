@@ -88,6 +88,9 @@ class PhysicsParams:
     impratio: float = 1.0  # frictional-to-normal impedance (elliptic cones); 10 changed slip by < 1 mm per stance
     noslip_iterations: int = 0  # MuJoCo's no-slip pass: removes soft-friction creep (mu 3: 12 -> 2.5 mm per stance)
     # --- hip motors (background.md#rhex: RHexLib hardware; background.md#mujoco: kp/kd as hip-level gains) ---
+    # RHexLib's walk smooths the clock's two switches with a cubic over this fraction of a cycle (background.md#rhex:
+    # WALK_SMOOTH_DFLT 0.11, cubic); 0: the bare piecewise-linear clock
+    clock_smoothing: float = 0.11
     hip_kp_nm_per_rad: float = 24.0
     hip_kd_nms_per_rad: float = 0.67
     hip_torque_limit_nm: float = 8.0  # background.md#mujoco: clamped to +-8 N m
@@ -95,6 +98,9 @@ class PhysicsParams:
     gear_ratio: float = 33.0625  # background.md#rhex: 1/33.0625
     motor_kt_nm_per_a: float = 0.0161
     motor_resistance_ohm: float = 1.33
+    # the motor drive's voltage drop per amp (background.md#rhex: RHexLib's McGill DRIVE_DROP 0.75 V/A): in series with
+    # the armature, so the hip's stall torque at 24 V is G Kt 24 / (1.33 + 0.75) = 6.2 N m, not 9.6
+    drive_drop_v_per_a: float = 0.75
     supply_v: float = 24.0
     # --- hip encoders (background.md#rhex: 2000 counts per motor revolution, through the gear) ---
     encoder_counts_per_rev: int = 2000
@@ -148,6 +154,8 @@ class PhysicsParams:
         "hip_kp_nm_per_rad": (0.0, 1000.0),
         "hip_kd_nms_per_rad": (0.0, 100.0),
         "hip_torque_limit_nm": (0.1, 1000.0),
+        "drive_drop_v_per_a": (0.0, 10.0),
+        "clock_smoothing": (0.0, 0.5),
         "hip_armature_kg_m2": (0.0, 1.0),
         "gear_ratio": (1.0, 1000.0),
         "motor_kt_nm_per_a": (1e-4, 10.0),
@@ -205,6 +213,12 @@ class PhysicsParams:
     @property
     def seed_leg(self) -> bool:
         return self.leg == "seed"
+
+    def toe_centre_length_m(self, rest_length_m: float) -> float:
+        """Hip to the toe sphere's centre at rest: the rest length reaches the ground (SimSect's touchdown leg length
+        q_rt 0.17 m is hip to contact, background.md#rhex), so the seed leg's toe centre sits one toe radius short of
+        it; the ideal leg keeps its centre at the rest length (the world before, for side-by-side figures)."""
+        return rest_length_m - self.toe_radius_m if self.seed_leg else rest_length_m
 
     @property
     def foot_radius_m(self) -> float:

@@ -36,7 +36,7 @@ Motor model (background.md#rhex, background.md#mujoco)
 -------------------------------------
 Each hip follows the Buehler clock (robot.py's parameters, unwrapped so the legs recirculate) through a PD loop at the
 hip, tau = kp (theta* - theta) + kd (omega* - omega), limited by the DC motor behind the gear (torque available at hip
-speed omega: G Kt (+-V - Kt G omega) / R) and by the torque limit. The torque is set once per step.
+speed omega: G Kt (+-V - Kt G omega) / (R + the drive's drop per amp)) and by the torque limit. The torque is set once per step.
 """
 from __future__ import annotations
 
@@ -96,14 +96,19 @@ def quat_to_matrices(quat_wxyz: np.ndarray) -> np.ndarray:
 
 
 class BuehlerClock:
-    """The unwrapped Buehler clock of robot.py's parameters: target hip angle and rate per leg at run time t."""
+    """The unwrapped Buehler clock of robot.py's parameters: target hip angle and rate per leg at run time t.
+    ``smoothing`` (cycles, PhysicsParams.clock_smoothing): RHexLib's CPGProfiler replaces the clock around each of
+    its two switches (fast -> slow at touchdown, slow -> fast at liftoff) by the cubic through the linear pieces'
+    angles and rates at the window's ends, the window ``smoothing`` cycles wide and centred on the switch
+    (background.md#rhex, "The open-loop gait"); 0 is the bare piecewise-linear clock."""
 
-    def __init__(self, robot: RobotParams) -> None:
+    def __init__(self, robot: RobotParams, smoothing: float = 0.0) -> None:
         self.tc, self.duty = robot.cycle_time_s, robot.duty_factor
         self.sweep, self.offset = robot.sweep_rad, robot.leg_offset_rad
         self.stance_rate = self.sweep / (self.duty * self.tc)
         self.swing_rate = (_TWO_PI - self.sweep) / ((1.0 - self.duty) * self.tc)
         self._start = self.offset - 0.5 * self.sweep
+        self._h = 0.5 * min(smoothing, self.duty, 1.0 - self.duty)  # half window, cycles
         assert TRIPOD_OF_LEG == (0, 1, 0, 1, 0, 1)
 
     def targets(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -111,18 +116,37 @@ class BuehlerClock:
         a, b, ra, rb = self.tripod_targets(t_s)
         return np.array((a, b, a, b, a, b)), np.array((ra, rb, ra, rb, ra, rb))
 
+    def _linear(self, phase: float) -> tuple[float, float]:
+        """(angle, rate) of the piecewise-linear clock at tripod phase ``phase`` (cycles, unwrapped)."""
+        n = math.floor(phase)
+        u = phase - n
+        if u < self.duty:
+            return self._start + self.sweep * u / self.duty + _TWO_PI * n, self.stance_rate
+        return (self._start + self.sweep + (_TWO_PI - self.sweep) * (u - self.duty) / (1.0 - self.duty)
+                + _TWO_PI * n, self.swing_rate)
+
     def tripod_targets(self, t_s: float) -> tuple[float, float, float, float]:
         """(angle A, angle B, rate A, rate B) at run time t_s: the legs of a tripod share a clock."""
         out = []
+        h = self._h
         for lag in (0.0, 0.5):
             phase = t_s / self.tc - lag
-            n = math.floor(phase)
-            u = phase - n
-            if u < self.duty:
-                out.append((self._start + self.sweep * u / self.duty + _TWO_PI * n, self.stance_rate))
-            else:
-                out.append((self._start + self.sweep + (_TWO_PI - self.sweep) * (u - self.duty) / (1.0 - self.duty)
-                            + _TWO_PI * n, self.swing_rate))
+            if h > 0.0:
+                u = phase - math.floor(phase)
+                # the nearest switch: touchdown at u = 0 (or 1), liftoff at u = duty
+                sw = phase - u + (1.0 if u > 0.5 * (1.0 + self.duty) else (self.duty if u > 0.5 * self.duty else 0.0))
+                if abs(phase - sw) < h:
+                    (y0, r0), (y1, r1) = self._linear(sw - h), self._linear(sw + h)
+                    w = 2.0 * h * self.tc  # window, s
+                    m0, m1 = r0 * w, r1 * w
+                    s = (phase - sw + h) / (2.0 * h)
+                    s2, s3 = s * s, s * s * s
+                    y = (2 * s3 - 3 * s2 + 1) * y0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * y1 + (s3 - s2) * m1
+                    dy = ((6 * s2 - 6 * s) * y0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * y1
+                          + (3 * s2 - 2 * s) * m1) / w
+                    out.append((y, dy))
+                    continue
+            out.append(self._linear(phase))
         (a, ra), (b, rb) = out
         return a, b, ra, rb
 
@@ -154,7 +178,7 @@ class MujocoRobot:
                                                    for i in range(NUM_LEGS)])] if physics.seed_leg else [])
         self._torso = name(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
         self._leg_of_geom = {name(m, mujoco.mjtObj.mjOBJ_GEOM, f"toe{i}"): i for i in range(NUM_LEGS)}
-        self.clock = BuehlerClock(robot)
+        self.clock = BuehlerClock(robot, physics.clock_smoothing)
         self.spread = LegSpread.draw(physics).remounted(physics)  # the bench calibrated the legs as first mounted
         # MuJoCo steps per recorded step (params.control_period_s); h is the recorded step
         self._substeps = max(1, round(physics.control_period_s / physics.timestep_s))
@@ -163,7 +187,8 @@ class MujocoRobot:
         self.encoders = HipEncoders(physics, self.spread)
         p = physics
         self._kp, self._kd = p.hip_kp_nm_per_rad, p.hip_kd_nms_per_rad
-        self._motor_k = p.gear_ratio * p.motor_kt_nm_per_a / p.motor_resistance_ohm  # hip torque per volt
+        # hip torque per volt: the drive's drop per amp is in series with the armature (background.md#rhex)
+        self._motor_k = p.gear_ratio * p.motor_kt_nm_per_a / (p.motor_resistance_ohm + p.drive_drop_v_per_a)
         self._emf = p.motor_kt_nm_per_a * p.gear_ratio  # motor volts per hip rad/s
         self._v = p.supply_v
         self._tau_max = p.hip_torque_limit_nm

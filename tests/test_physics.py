@@ -324,3 +324,51 @@ def test_a_held_tripod_is_three_legs_in_parallel_and_rings_as_its_stiffness_says
     ring = tripod_pluck(run, rp, 0.0)
     assert 0.05 < ring["damping_ratio"] < 0.3  # the SimSect leg damping and the hips: lightly damped
     assert ring["frequency_hz"] == pytest.approx(math.sqrt(3 * 3100.0 / mass) / (2 * math.pi), rel=0.15)
+
+
+def test_the_smoothed_clock_is_rhexlibs_cubic_at_both_switches_and_linear_between():
+    # background.md#rhex: RHexLib's CPGProfiler smooths each switch over 0.11 cycle with a cubic through the linear
+    # pieces' angles and rates at the window's ends; outside the windows the clock is the bare piecewise-linear one
+    from firmware_sim.physics.gaits import named
+    from firmware_sim.physics.world import BuehlerClock
+
+    run, _ = named("run", RobotParams(), PhysicsParams())
+    bare, smooth = BuehlerClock(run, 0.0), BuehlerClock(run, 0.11)
+    t = np.arange(0.0, 2 * run.cycle_time_s, 1e-4)
+    a0 = np.array([bare.tripod_targets(x) for x in t])
+    a1 = np.array([smooth.tripod_targets(x) for x in t])
+    a0, a1 = a0[:, [0, 2]], a1[:, [0, 2]]  # tripod A's angle and rate
+    u = np.mod(t / run.cycle_time_s, 1.0)
+    near = np.minimum(np.minimum(u, 1.0 - u), np.abs(u - run.duty_factor)) < 0.0551
+    assert np.array_equal(a1[~near], a0[~near]) and np.abs(a1[near, 0] - a0[near, 0]).max() > 0.1
+    assert np.abs(np.diff(a1[:, 0])).max() < 30.0 * 1e-4 * 1.01  # no jump: at most the fast phase's ~27 rad/s
+    assert np.abs(np.diff(a1[:, 1])).max() < 0.5  # the rate is continuous too (~2000 rad/s^2 at most)
+    assert np.abs(np.diff(a0[:, 1])).max() > 20.0  # the bare clock's rate jumps at each switch
+
+
+def test_at_the_seed_running_settings_the_legs_land_in_the_slow_phase_and_the_robot_runs_on_one_tripod():
+    # docs/slip.md "Does the MuJoCo RHex run?": the toe reaches the rest length, RHexLib's smoothed clock and the 4-bar
+    # leg's toe; the SLIP seed's criterion (peak at 2 f_c) passes and every fit's population has one tripod down
+    from firmware_sim.forceplate import sample_plate
+    from firmware_sim.physics.gaits import named
+    from firmware_sim.physics.probes import touchdowns
+    from legnet.analysis.slip import analyze_forceplate, start_height
+
+    run, rp = named("run", RobotParams(), PhysicsParams())
+    traj = simulate(run, rp, duration_s=5.0, sample_hz=1000.0, seed=0)
+    tr = traj.truth
+    td = touchdowns(tr, run)
+    lo, _ = td["clock_stance_rad"]
+    assert lo < td["landing_hip_angle_rad"] < 0.0  # measured -0.32 rad (slow phase from -0.445): not the fast phase
+    plate = sample_plate(tr.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], seed=0)
+    mass = run.body_mass_kg + 6 * rp.leg_mass_kg
+    _, rep = analyze_forceplate(plate.t_s, plate.fz_n, plate.fy_n, plate.rate_hz, mass, run.cycle_time_s,
+                                traj.speed_mps, start_height(tr.t_s, tr.com_m[:, 2], plate, run.cycle_time_s),
+                                require_running=False)
+    assert rep["spectrum"]["running"] and rep["spectrum"]["peak_hz"] == pytest.approx(2 / run.cycle_time_s)
+    down = tr.contact.sum(axis=1)
+    assert len(rep["steps"]) >= 10
+    for s in rep["steps"]:
+        sel = (tr.t_s >= plate.t_s[s["start_index"]]) & (tr.t_s <= plate.t_s[s["end_index"]])
+        assert np.mean(down[sel] == 3) > 0.9
+    assert rep["table1"]["L2"]["avg"][0] <= 12.3  # the seed's Delta L2 bound (measured 9.3 %)

@@ -152,13 +152,14 @@ def test_the_ground_holds_a_toe_within_a_millimetre_and_a_stance_does_not_chatte
 
 def test_mujocos_default_contact_chatters_and_sinks_the_jog():
     """The default solimp carries the load at zero depth: a lifted sliding toe drops out and lands again (what the
-    ground parameters are chosen against). Soft 20 ms contacts let the jog's toes sink past a centimetre."""
+    ground parameters are chosen against). Soft 20 ms contacts let the jog's toes sink about a centimetre (9.7 mm
+    measured), three times the 3 mm target."""
     old = dataclasses.replace(FAST, timestep_s=0.001, contact_timeconst_s=0.02, contact_solimp=(0.9, 0.95, 0.001),
                               cone="pyramidal")
     world = MujocoRobot(gait("jog"), old, seed=0)
     world.advance_to(4.0)
     s = world.contact_summary()
-    assert s["contact_breaks_per_stance"] > 2.0 and s["penetration_mm_max"] > 10.0
+    assert s["contact_breaks_per_stance"] > 2.0 and s["penetration_mm_max"] > 6.0
 
 
 def test_slip_is_the_material_point_not_the_rolling_centre():

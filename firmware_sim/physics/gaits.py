@@ -55,6 +55,9 @@ RUN_SWEEP_RAD = math.radians(51.0)
 RUN_FLIGHT_TIME_S = 0.2
 RUN_MASS_KG = 11.94
 COMPOSITE_LEG_N_PER_M = 3100.0
+# RHexLib's walk smooths both switches of the clock with a cubic over 0.11 cycle (background.md#rhex, WALK_SMOOTH_DFLT):
+# the controller of the SLIP seed's robot
+RHEXLIB_CLOCK_SMOOTHING = 0.11
 SIMSECT_LEG_DAMPING_NS_PER_M = 14.0  # background.md#rhex: SimSect's radial leg damping, 12 (corner) / 16 (middle) N s/m
 # The 4-bar composite legs of the SLIP seed's runs (the LegNet seed's legs, its section 2: hip clamp, two compliant
 # members, a shin) meet the ground at the toe: both seeds treat the contact as the toe point (the LegNet seed's
@@ -80,6 +83,7 @@ def named_overrides(name: str, robot: RobotParams, physics) -> dict[str, dict]:
                 "physics": {"body_inertia_kg_m2": [v * scale for v in physics.body_inertia_kg_m2],
                             # the 4-bar leg meets the ground at its toe (above NAMED_GAITS)
                             "toe_roll_radius_m": physics.toe_radius_m,
+                            "clock_smoothing": RHEXLIB_CLOCK_SMOOTHING,
                             "knee_stiffness_nm_per_rad": COMPOSITE_LEG_N_PER_M * d * d,
                             "knee_damping_nms_per_rad": SIMSECT_LEG_DAMPING_NS_PER_M * d * d}}
     tc, duty, sweep, offset, _ = GAITS[name.replace("-", "_")]

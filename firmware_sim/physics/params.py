@@ -88,9 +88,10 @@ class PhysicsParams:
     impratio: float = 1.0  # frictional-to-normal impedance (elliptic cones); 10 changed slip by < 1 mm per stance
     noslip_iterations: int = 0  # MuJoCo's no-slip pass: removes soft-friction creep (mu 3: 12 -> 2.5 mm per stance)
     # --- hip motors (background.md#rhex: RHexLib hardware; background.md#mujoco: kp/kd as hip-level gains) ---
-    # RHexLib's walk smooths the clock's two switches with a cubic over this fraction of a cycle (background.md#rhex:
-    # WALK_SMOOTH_DFLT 0.11, cubic); 0: the bare piecewise-linear clock
-    clock_smoothing: float = 0.11
+    # cubic smoothing of the clock's two switches over this fraction of a cycle; 0: the bare piecewise-linear clock.
+    # RHexLib's walk uses 0.11 (background.md#rhex: WALK_SMOOTH_DFLT, cubic), and so does the `run` gait (gaits.py);
+    # the other gaits' clocks were measured bare (with 0.11 the jog's tripods land leg by leg: docs/slip.md)
+    clock_smoothing: float = 0.0
     hip_kp_nm_per_rad: float = 24.0
     hip_kd_nms_per_rad: float = 0.67
     hip_torque_limit_nm: float = 8.0  # background.md#mujoco: clamped to +-8 N m

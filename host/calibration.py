@@ -30,6 +30,10 @@ File format (JSON, UTF-8), version 1
           "fit": {...} or null                 (optional) the sysid report: see ``fit_report_from_sysid``
           "strain_range_ue": [lo, hi] or null  (optional) the strain span the model was fitted over; the estimator
                                                flags samples outside it, with a margin, as out of range
+          "stiffness": {...} or null           (optional) the leg's stiffness from the bench's forces (host/grf.py):
+                                               rest_length_m, radial_n_per_m (> 0), rest_deflection_rad,
+                                               tangential_n_per_m (non-zero), radial_turn_rad_per_n, samples,
+                                               residual_length_m, residual_deflection_rad
         },
         ...
       ],
@@ -54,6 +58,7 @@ from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
+from .grf import LegStiffness
 from .legmodel import MAX_ORDER, LegModel
 from .stance import StanceParams
 
@@ -106,6 +111,7 @@ class LegCalibration(NamedTuple):
     # the strain (ue) span the model was fitted over (the bench's physically relevant points); the estimator flags
     # samples outside it (with a margin) as out of the calibrated range. None: no check.
     strain_range_ue: tuple[float, float] | None = None
+    stiffness: LegStiffness | None = None  # host/grf.py: deflection -> ground-reaction force. None: not identified
 
 
 class Calibration(NamedTuple):
@@ -183,7 +189,7 @@ def calibration_from_sysid(results: dict[int, Any], adc: AdcConversion | Sequenc
                            missing_legs_from: int | None = None) -> Calibration:
     """A calibration from ``host.sysid.identify`` results (leg -> LegSysId). Every leg must have been on the bench
     unless ``missing_legs_from`` names the leg whose model the others take (legs of one build are alike)."""
-    models, fits, ranges = [], [], []
+    models, fits, ranges, stiffness = [], [], [], []
     for leg in range(NUM_LEGS):
         r = results.get(leg)
         if r is None:
@@ -194,8 +200,10 @@ def calibration_from_sysid(results: dict[int, Any], adc: AdcConversion | Sequenc
         fits.append({**fit_report_from_sysid(r), "bench_leg": int(r.leg)})
         strain = np.asarray(r.resampled.strain_ue, dtype=float)
         ranges.append((float(strain.min()), float(strain.max())) if strain.size else None)
+        stiffness.append(getattr(r, "stiffness", None))
     cal = Calibration.from_models(models, adc, fits, stance, source)
-    return cal._replace(legs=tuple(lc._replace(strain_range_ue=rg) for lc, rg in zip(cal.legs, ranges)))
+    return cal._replace(legs=tuple(lc._replace(strain_range_ue=rg, stiffness=k)
+                                   for lc, rg, k in zip(cal.legs, ranges, stiffness)))
 
 
 # --- JSON ---
@@ -213,6 +221,7 @@ def calibration_to_dict(cal: Calibration) -> dict:
                     "offset_q4": lc.adc.offset_q4},
             "fit": lc.fit,
             "strain_range_ue": None if lc.strain_range_ue is None else [float(v) for v in lc.strain_range_ue],
+            "stiffness": None if lc.stiffness is None else lc.stiffness.as_dict(),
         })
     stance = None if cal.stance is None else cal.stance._asdict()
     return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "source": cal.source, "legs": legs, "stance": stance}
@@ -247,6 +256,18 @@ def _range(v, lo, hi, where: str, name: str):
     if not lo <= v <= hi:
         raise CalibrationError(f"{name}: {where} = {v!r} is outside {lo}..{hi}")
     return v
+
+
+def _stiffness(sd: Any, w: str, name: str) -> LegStiffness | None:
+    if sd is None:
+        return None
+    where = f"{w}.stiffness"
+    values = {f: _get(sd, f, where, int if f == "samples" else float, name) for f in LegStiffness._fields}
+    if not values["radial_n_per_m"] > 0.0:
+        raise CalibrationError(f"{name}: {where}.radial_n_per_m = {values['radial_n_per_m']!r} must be positive")
+    if values["tangential_n_per_m"] == 0.0 or not values["rest_length_m"] > 0.0:
+        raise CalibrationError(f"{name}: {where} needs a positive rest_length_m and a non-zero tangential_n_per_m")
+    return LegStiffness(**values)
 
 
 def calibration_from_dict(doc: Any, name: str = "calibration") -> Calibration:
@@ -300,8 +321,9 @@ def calibration_from_dict(doc: Any, name: str = "calibration") -> Calibration:
                     and rg[0] <= rg[1]):
                 raise CalibrationError(f"{name}: {w}.strain_range_ue = {rg!r} is not [lo, hi] with lo <= hi")
             rg = (float(rg[0]), float(rg[1]))
+        stiff = _stiffness(entry.get("stiffness"), w, name)
         by_leg[leg] = LegCalibration(leg, LegModel(order, scale, coefs[0], coefs[1]),
-                                     AdcConversion(bits, full, gain, offset), fit, rg)
+                                     AdcConversion(bits, full, gain, offset), fit, rg, stiff)
     stance = None
     sd = doc.get("stance")
     if sd is not None:

@@ -179,6 +179,7 @@ class LegSysId(NamedTuple):
     models: dict[int, LegModel]  # every order's model
     resampled: Resampled  # the fitted points (for plots: seed Fig. 4)
     rel_tol: float
+    stiffness: object = None  # host.grf.LegStiffness from the same samples' forces (None: not identifiable)
 
 
 def identify_leg(strain_ue: np.ndarray, length_m: np.ndarray, deflection_rad: np.ndarray,
@@ -207,8 +208,15 @@ def identify_leg(strain_ue: np.ndarray, length_m: np.ndarray, deflection_rad: np
                              cv.length_nrmse_pct, cv.deflection_nrmse_pct))
         models[int(order)] = m
     chosen = choose_order(rows, rel_tol)
+    from .grf import StiffnessError, fit_leg_stiffness
+
+    try:
+        stiffness = fit_leg_stiffness(length_m, deflection_rad, force_normal_n, force_shear_n, friction_coefficient)
+    except StiffnessError:
+        stiffness = None
     return LegSysId(int(leg), int(np.size(strain_ue)), n_phys, int(res.strain_ue.size), float(friction_coefficient),
-                    float(cell_m), int(folds), tuple(rows), chosen, models[chosen], models, res, float(rel_tol))
+                    float(cell_m), int(folds), tuple(rows), chosen, models[chosen], models, res, float(rel_tol),
+                    stiffness)
 
 
 def identify(data: BenchData, **options) -> dict[int, LegSysId]:

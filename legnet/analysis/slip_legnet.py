@@ -1,24 +1,35 @@
-"""`legnet slip --from-legnet RUN.mcap`: the SLIP fitted from LegNet's own estimates, no force plate.
+"""`legnet slip --from-legnet RUN.mcap`: LegNet as the force plate, beside the plate's fit of the same run.
 
-The recording's cycle records go through the host's pose estimator (host/estimator.py) exactly as on the robot:
-estimated leg lengths give the tripod's toes, the toes give the tripod body pose (LegNet seed section 5), and the
-body's path (forward position along the run's heading, height above the ground) is the COM path the SLIP is fitted to
-(host.slip.analyze_kinematics: accelerations by differentiation stand in for the force plate). Cycles without a valid
-tripod pose (double support, a missing leg) are bridged by linear interpolation; the fit's populations lie in tripod
-stance (mid-stance to the zero crossing of the vertical force), where the pose is valid.
+LegNet's path (docs/slip.md "LegNet as a force plate"): every cycle record of the recording goes through
+host/grf.py's ``GroundForceEstimator`` (strain -> (l, delta) by the calibrated leg model -> deflection times the
+bench-identified stiffness -> direction from the leg geometry -> rotated by the recorded body attitude, the live
+estimate on /legnet/estimate/pose: the seed's tripod pose, held over the cycles without one -> summed over the legs in
+contact). That force goes through the same pipeline as a force plate's (host.slip.analyze_running: the seed's filter,
+strides, integration, populations, fit), with the integration constants from LegNet's own estimates where the plate
+path takes them from the world:
+- forward speed: the mean speed of LegNet's estimated body path (the pose's x, y, along its heading);
+- neutral height (each stride's starting height): the integrated stride path is z_0 + dz(t); z_0 is chosen, per
+  stride, so the path matches LegNet's height estimate over the stride's cycles with a valid tripod pose (least
+  squares), and the neutral height is their mean (the plate path's is the true height at the same instants).
 
-The comparison: for a recording of the MuJoCo robot (`[robot] model = "mujoco"`) the same run's ground force is made
-again by re-running the deterministic world from the recorded configuration and seed (``world_forces``), it goes
-through the virtual force plate and the force-plate fit, and the report gives both fits and their differences in
-kappa, q_r0 and Delta_L2. A recording of the kinematic robot has no forces (it computes none): the report says so and
-gives the LegNet fit alone.
+The force plate of the same run: the recording's truth channel (the ground's force on each toe, summed) through the
+virtual plate, as before; a MuJoCo recording without it re-runs the world; a kinematic one has none.
+
+Memory: the recording is streamed twice (records/recording.py: iter_messages), and only typed columns of a few numbers
+a cycle are kept (array.array, 8 bytes each): the attitude and height of the pose, the truth's summed force and body
+position, LegNet's summed force and contact count. No message, cycle record or per-leg array of the whole recording
+is held.
 """
 from __future__ import annotations
+
+import json
+import math
+from array import array
 
 import numpy as np
 
 from host import slip as slipfit
-from host.estimator import PoseEstimator
+from legnet.analysis.channels import ESTIMATE_POSE_TOPIC, TRUTH_TOPIC, _num
 from legnet.analysis.slip import report
 from legnet.config import ConfigError, from_dict
 
@@ -31,103 +42,178 @@ def recording_config(rec):
         raise ConfigError(f"{rec.path}: its configuration does not load: {exc}") from None
 
 
-ESTIMATE_POSE_TOPIC = "/legnet/estimate/pose"  # legnet/records/foxglove.py: the live pose of `legnet run --record`
-TRUTH_TOPIC = "/legnet/truth/state"  # legnet/analysis/recorded.py
+_RAD = math.pi / 180
 
 
-def _channels(rec, channels):
-    """The recording's estimate and truth channels (analysis/channels.py: the reader figures and scores use too)."""
-    from legnet.analysis.channels import RecordedChannels, read_channels
+class SlimColumns:
+    """An ``on_message`` for the streaming reader (records/recording.py) that keeps, per cycle, only what the SLIP
+    from LegNet's forces and the plate's fit need: the pose's attitude, height and position (channels.py's recorded
+    units turned to SI as it does) and the truth's summed toe force and body position."""
 
-    if channels is not None:
-        return channels
-    return read_channels(rec) if hasattr(rec, "channels") else RecordedChannels(None, None)
+    def __init__(self):
+        self.pose = {k: array("d") for k in ("t", "roll", "pitch", "height", "x", "y")}
+        self.pose_cycle = array("q")
+        self.pose_valid = array("b")
+        self.truth = {k: array("d") for k in ("t", "fx", "fz", "x", "y", "z")}
+        self.truth_has_force = True
+
+    def __call__(self, topic: str, m: dict) -> None:
+        if topic == ESTIMATE_POSE_TOPIC:
+            p = self.pose
+            self.pose_cycle.append(int(m["cycle"]))
+            self.pose_valid.append(bool(m["valid"]))
+            p["t"].append(m["sample_time_ns"] / 1e9)
+            p["roll"].append(_num(m["roll_deg"]) * _RAD)
+            p["pitch"].append(_num(m["pitch_deg"]) * _RAD)
+            p["height"].append(_num(m["height_mm"]) / 1e3)
+            p["x"].append(_num(m["x_m"]))
+            p["y"].append(_num(m["y_m"]))
+        elif topic == TRUTH_TOPIC:
+            c = self.truth
+            force = m.get("toe_force_n")
+            if force is None:
+                self.truth_has_force = False
+                force = ()
+            c["t"].append(_num(m["t_s"]))
+            c["fx"].append(sum(_num(f[0]) for f in force))
+            c["fz"].append(sum(_num(f[2]) for f in force))
+            pos = m["body_position_m"]
+            for k, v in zip(("x", "y", "z"), pos):
+                c[k].append(_num(v))
+
+    def np(self, table: str, key: str) -> np.ndarray:
+        return np.frombuffer(getattr(self, table)[key], dtype=float) if len(getattr(self, table)[key]) else np.zeros(0)
+
+    def attitude(self):
+        """(cycle -> row lookup arrays, roll, pitch) with each cycle's attitude: the last valid pose's at or before
+        it (level before the first)."""
+        cycles = np.frombuffer(self.pose_cycle, dtype=np.int64) if len(self.pose_cycle) else np.zeros(0, np.int64)
+        valid = np.frombuffer(self.pose_valid, dtype=np.int8).astype(bool) if len(self.pose_valid) else np.zeros(0, bool)
+        roll, pitch = self.np("pose", "roll"), self.np("pose", "pitch")
+        ok = valid & np.isfinite(roll) & np.isfinite(pitch)
+        last = np.maximum.accumulate(np.where(ok, np.arange(ok.size), -1)) if ok.size else np.zeros(0, int)
+        r = np.where(last >= 0, roll[np.maximum(last, 0)] if ok.size else 0.0, 0.0)
+        p = np.where(last >= 0, pitch[np.maximum(last, 0)] if ok.size else 0.0, 0.0)
+        return cycles, r, p, float(ok.mean()) if ok.size else 0.0
 
 
-def _along_heading(t, ok, xy, height):
-    heading = xy[ok][-1] - xy[ok][0]
-    norm = float(np.hypot(*heading))
-    heading = heading / norm if norm > 0 else np.array([1.0, 0.0])
-    return np.interp(t, t[ok], xy[ok] @ heading), np.interp(t, t[ok], height[ok])
+class LegnetForces:
+    """LegNet's summed ground force per cycle (level heading frame), as typed columns."""
+
+    def __init__(self):
+        self.cycle = array("q")
+        self.t = array("d")
+        self.fx = array("d")
+        self.fz = array("d")
+        self.legs = array("b")  # legs in contact
+
+    def arrays(self):
+        f = lambda a: np.frombuffer(a, dtype=float)  # noqa: E731
+        return (np.frombuffer(self.cycle, dtype=np.int64), f(self.t), f(self.fx), f(self.fz),
+                np.frombuffer(self.legs, dtype=np.int8))
 
 
-def recorded_path(rec, channels=None):
-    """(t_s, forward_m, height_m, valid fraction) from the live estimates a recording holds, or None."""
-    est = _channels(rec, channels).estimates
-    if est is None or len(est.cycle) < 10:
-        return None
-    t = (est.sample_time_ns - est.sample_time_ns[0]) / 1e9
-    xy = np.stack([est.x_m, est.y_m], axis=1)
-    height = est.height_m
-    ok = est.valid & np.isfinite(height) & np.isfinite(xy).all(axis=1)
-    if ok.sum() < 10:
-        return None
-    forward, h = _along_heading(t, ok, xy, height)
-    return t, forward, h, float(ok.mean())
+def recording_calibration(rec, cfg, calibration=None):
+    """(calibration with a stiffness for every leg, source text): ``calibration`` if given (a stiffness it lacks
+    comes from the virtual benchtop of the recorded configuration), else the one the run recorded
+    (``legnet.calibration`` metadata), else the virtual benchtop's."""
+    from host.calibration import calibration_from_dict
 
-
-def legnet_path(rec, calibration=None, channels=None):
-    """(t_s, forward_m, height_m, cfg, valid fraction, source) of LegNet's pose: the live estimates recorded on
-    /legnet/estimate/pose when the recording has them (and no --calibration asks for another), else the recording's
-    cycles through the pose estimator."""
-    from legnet.analysis.estimation import virtual_calibration
-
-    cfg = recording_config(rec)
-    recorded = recorded_path(rec, channels) if calibration is None else None
-    if recorded is not None:
-        return (*recorded[:3], cfg, recorded[3], f"the live estimates recorded on {ESTIMATE_POSE_TOPIC}")
-    records = rec.records()
-    if len(records) < 10:
-        raise ConfigError(f"{rec.path}: {len(records)} cycle records, too few for a SLIP fit")
-    cal_source = "given"
+    source = "given"
     if calibration is None:
-        try:
-            calibration, cal_source = virtual_calibration(cfg, seed=0)[0], "virtual benchtop of the recorded config"
-        except AttributeError:
-            # the stance-threshold walk labels contact from the kinematic robot's truth, which the MuJoCo world does
-            # not offer: calibrate as for the kinematic robot with the same legs on its default walk
-            import dataclasses
+        stored = rec.other_metadata.get("legnet.calibration", {}).get("calibration") if hasattr(
+            rec, "other_metadata") else None
+        if stored:
+            try:
+                calibration = calibration_from_dict(json.loads(stored), f"{rec.path}: its recorded calibration")
+                source = "the calibration the run recorded"
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+    if calibration is None or any(lc.stiffness is None for lc in calibration.legs):
+        from legnet.analysis.estimation import virtual_calibration
 
-            from firmware_sim.robot import RobotParams
+        bench, _ = virtual_calibration(cfg, seed=cfg.run.seed, with_stance=False)
+        if calibration is None:
+            calibration, source = bench, "the virtual benchtop of the recorded configuration"
+        else:
+            calibration = calibration._replace(legs=tuple(
+                lc if lc.stiffness is not None else lc._replace(stiffness=b.stiffness)
+                for lc, b in zip(calibration.legs, bench.legs)))
+            source += " (stiffness from the virtual benchtop of the recorded configuration)"
+    if any(lc.stiffness is None for lc in calibration.legs):
+        raise ConfigError(f"{rec.path}: the bench data give no stiffness for every leg")
+    return calibration, source
 
-            walk = {f: getattr(RobotParams(), f) for f in ("cycle_time_s", "duty_factor", "sweep_rad", "leg_offset_rad",
-                                                           "body_mass_kg", "forward_speed_mps", "body_height_m")}
-            kin = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, model="kinematic", **walk))
-            calibration = virtual_calibration(kin, seed=0)[0]
-            cal_source = ("virtual benchtop and stance walk of the kinematic robot's default walk (the MuJoCo world "
-                          "has no stance-calibration walk yet)")
-    cal = calibration
-    from legnet.analysis.estimation import foot_arc_of
 
-    batch = PoseEstimator(cal, cfg.robot.hip_positions_m, foot_arc_m=foot_arc_of(cfg)).estimate_records(records)
-    t = (batch.sample_time_ns - batch.sample_time_ns[0]) / 1e9
-    ok = batch.valid & np.isfinite(batch.height_m)
+def stream_legnet_forces(path, calibration, slim: SlimColumns, contact_load_n=None) -> LegnetForces:
+    """Every cycle record of the recording through host.grf.GroundForceEstimator with that cycle's recorded attitude
+    (``slim.attitude``), one record at a time."""
+    from host.grf import CONTACT_LOAD_N, GroundForceEstimator
+    from legnet.records.recording import CYCLES_TOPIC, iter_messages, record_from_json
+
+    est = GroundForceEstimator(calibration, contact_load_n=CONTACT_LOAD_N if contact_load_n is None else contact_load_n)
+    cycles, roll, pitch, _ = slim.attitude()
+    order = np.argsort(cycles, kind="stable")
+    keys = cycles[order]
+    out = LegnetForces()
+    for _, m in iter_messages(path, topics={CYCLES_TOPIC}):
+        rec = record_from_json(m)
+        j = int(np.searchsorted(keys, rec.cycle, side="right")) - 1  # the pose of this cycle or the last before it
+        r, p = (float(roll[order[j]]), float(pitch[order[j]])) if j >= 0 else (0.0, 0.0)
+        f = est.update(rec, r, p)
+        out.cycle.append(f.cycle)
+        out.t.append(f.sample_time_ns / 1e9)
+        out.fx.append(float(f.force_n[0]))
+        out.fz.append(float(f.force_n[2]))
+        out.legs.append(int(f.contact.sum()))
+    return out
+
+
+def legnet_constants(slim: SlimColumns, t_s, f_z, f_y, fs_hz, mass_kg, cycle_time_s):
+    """(forward speed m/s, neutral height m or None, notes) from LegNet's own estimates (module docstring)."""
+    cycles, _, _, _ = slim.attitude()
+    valid = np.frombuffer(slim.pose_valid, dtype=np.int8).astype(bool) if len(slim.pose_valid) else np.zeros(0, bool)
+    tp = slim.np("pose", "t")
+    x, y, h = slim.np("pose", "x"), slim.np("pose", "y"), slim.np("pose", "height")
+    ok = valid & np.isfinite(x) & np.isfinite(y) & np.isfinite(h)
     if ok.sum() < 10:
-        raise ConfigError(f"{rec.path}: only {int(ok.sum())} cycles have a valid tripod pose")
-    forward, height = _along_heading(t, ok, batch.position_m[:, :2], batch.height_m)
-    return t, forward, height, cfg, float(ok.mean()), f"the pose estimator on the recorded cycles ({cal_source})"
+        return None, None, "fewer than 10 cycles with a valid tripod pose: no forward speed or height"
+    xy = np.stack([x[ok], y[ok]], axis=1)
+    span = float(tp[ok][-1] - tp[ok][0])
+    speed = float(np.hypot(*(xy[-1] - xy[0])) / span) if span > 0 else float("nan")
+    # neutral height: per stride, the z_0 that fits the integrated path to LegNet's valid heights
+    f = slipfit.lowpass_forces(np.asarray(f_z, float), fs_hz)
+    g = slipfit.lowpass_forces(np.asarray(f_y, float), fs_hz)
+    strides = slipfit.strides_from_minima(slipfit.force_minima(f, fs_hz, cycle_time_s))
+    t0 = float(t_s[0])
+    th = tp[ok] - t0
+    hh = h[ok]
+    offsets = []
+    for a, _, b in strides:
+        kin = slipfit.integrate_stride(g[a:b + 1], f[a:b + 1], fs_hz, mass_kg, speed, 0.0)
+        ts = np.asarray(t_s[a:b + 1], float) - t0
+        inside = (th >= ts[0]) & (th <= ts[-1])
+        if inside.sum() >= 3:
+            offsets.append(float(np.mean(hh[inside] - np.interp(th[inside], ts, kin.z_m))))
+    if not offsets:
+        return speed, None, "no stride holds 3 cycles with a valid tripod pose: no height"
+    return speed, float(np.mean(offsets)), ""
 
 
-def world_forces(rec, cfg, duration_s: float, channels=None):
-    """((t_s, f_z, f_y, mean speed, plate params, the true body height at t_s), source) of the run's
-    summed ground force on the robot, or
-    (None, None) for the kinematic robot (it computes no forces). From the recording's truth channel (the ground's
-    force on each toe at every cycle's sampling instant, 300 Hz) when it has forces; else, for a MuJoCo recording, by
-    re-running the world from the recorded configuration and seed (deterministic: the same config and seed give a
-    bitwise identical run, background.md#mujoco "Determinism"), at 1 kHz from link time 0 over the recording's length."""
+def plate_forces(slim: SlimColumns, rec, cfg, duration_s: float):
+    """((t_s, f_z, f_y, mean speed, plate params, true body height), source) of the run's summed ground force, or
+    (None, None) for the kinematic robot (it computes no forces): the recording's truth channel when it carries toe
+    forces, else the MuJoCo world re-run from the recorded configuration and seed (deterministic) at 1 kHz."""
     from firmware_sim.forceplate import ForcePlateParams
 
-    truth = _channels(rec, channels).truth
-    if truth is not None and truth.toe_force_n is not None:
-        t = truth.t_s
-        force = truth.toe_force_n.sum(axis=1)
-        pos = truth.body_position_m
+    t = slim.np("truth", "t")
+    if t.size >= 10 and slim.truth_has_force:
+        pos = np.stack([slim.np("truth", k) for k in ("x", "y", "z")], axis=1)
         span = float(t[-1] - t[0])
         speed = float(np.hypot(*(pos[-1, :2] - pos[0, :2])) / span) if span > 0 else float("nan")
         rate = 1.0 / float(np.median(np.diff(t)))
-        # a plate sampled with the cycles: its anti-alias filter a third of the rate (100 Hz at 300 Hz)
-        plate = ForcePlateParams(rate_hz=rate, bandwidth_hz=rate / 3)
-        return ((t, force[:, 2], force[:, 0], speed, plate, pos[:, 2]),
+        plate = ForcePlateParams(rate_hz=rate, bandwidth_hz=rate / 3)  # a plate sampled with the cycles
+        return ((t, slim.np("truth", "fz"), slim.np("truth", "fx"), speed, plate, pos[:, 2]),
                 f"the recording's truth channel {TRUTH_TOPIC} ({rate:.0f} Hz)")
     if getattr(cfg.robot, "model", "kinematic") != "mujoco":
         return None, None
@@ -139,60 +225,120 @@ def world_forces(rec, cfg, duration_s: float, channels=None):
             "the MuJoCo world re-run from the recording's configuration and seed (deterministic), 1 kHz")
 
 
-def compare_from_recording(rec, calibration=None, mass_kg=None, cycle_time_s=None, neutral_height_m=None,
-                           channels=None):
-    """The LegNet SLIP fit of a recording and, when the recording has contact forces, the force-plate fit of the
-    same run (its neutral height ``neutral_height_m``, else the true body height at its steps' starts). Returns
-    (report dict, the LegNet RunningAnalysis). The report's ``warnings`` are both fits', each saying which.
-    ``channels``: the recording's estimate and truth channels if already read (analysis/channels.py)."""
-    channels = _channels(rec, channels)
-    t, forward, height, cfg, valid_fraction, path_source = legnet_path(rec, calibration, channels)
+def _tripod_cells(legnet_rep: dict, legs: np.ndarray, first_cycle_index: int = 0) -> None:
+    """Each LegNet step's legs in contact at its vertical minimum (the seed's SimSect filter counts a step whose
+    minimum has exactly 3 legs of one tripod down, 3.5.1): ``legs_at_minimum`` per step and ``tripod_steps``."""
+    n = 0
+    for s in legnet_rep["steps"]:
+        i = s["start_index"]
+        k = int(legs[i]) if 0 <= i < legs.size else None
+        s["legs_at_minimum"] = k
+        n += k == 3
+    legnet_rep["tripod_steps"] = n
+    if legnet_rep["steps"] and n == 0:
+        legnet_rep["table1"].setdefault("missing", {})["tripod"] = "no stance with 3 legs at a vertical minimum"
+
+
+def compare_from_recording(path, rec, slim: SlimColumns, calibration=None, mass_kg=None, cycle_time_s=None,
+                           neutral_height_m=None, contact_load_n=None):
+    """The SLIP fit from LegNet's forces and, when the recording has the world's contact forces, the force-plate fit
+    of the same run. ``rec``: the Recording read with ``slim`` as its on_message (metadata, config). Returns (report
+    dict, the LegNet RunningAnalysis or None)."""
+    cfg = recording_config(rec)
+    cal, cal_source = recording_calibration(rec, cfg, calibration)
+    forces = stream_legnet_forces(path, cal, slim, contact_load_n)
+    cycles, t, fx, fz, legs = forces.arrays()
+    if t.size < 10:
+        raise ConfigError(f"{path}: {t.size} cycle records, too few for a SLIP fit")
     mass = mass_kg or (cfg.robot.body_mass_kg + (6 * cfg.physics.leg_mass_kg
                                                  if getattr(cfg.robot, "model", "") == "mujoco" else 0.0))
     cycle = cycle_time_s or cfg.robot.cycle_time_s
+    fs = 1.0 / float(np.median(np.diff(t)))
+    _, _, _, valid_fraction = slim.attitude()
     inputs = {"mass_kg": mass, "cycle_time_s": cycle, "cycles": int(t.size), "valid_pose_fraction": valid_fraction,
-              "robot": getattr(cfg.robot, "model", "kinematic"), "pose_source": path_source}
-    try:
-        analysis = slipfit.analyze_kinematics(t, forward, height, mass, cycle)
-    except slipfit.SlipError as exc:
-        raise ConfigError(f"{rec.path}: {exc}") from None
-    legnet_rep = report(analysis, inputs)
-    forces, source = world_forces(rec, cfg, t[-1], channels)
+              "robot": getattr(cfg.robot, "model", "kinematic"), "rate_hz": fs, "calibration_source": cal_source,
+              "attitude_source": f"the live tripod pose recorded on {ESTIMATE_POSE_TOPIC} (held over cycles "
+                                 f"without one)" if len(slim.pose_cycle) else "none recorded: level",
+              "force_source": "LegNet's strain through the calibrated leg and its bench stiffness (host/grf.py)",
+              "mean_vertical_force_over_weight": float(np.mean(fz) / (mass * slipfit.STANDARD_GRAVITY_MPS2))}
+    speed, neutral, why = legnet_constants(slim, t, fz, fx, fs, mass, cycle)
+    inputs.update(forward_speed_mps=speed, neutral_height_m=neutral)
+    legnet_rep, analysis = None, None
+    if speed is None or neutral is None or not math.isfinite(speed):
+        legnet_rep = {"inputs": inputs, "reason": why, "table1": None, "steps": [], "warnings": [why],
+                      "spectrum": None}
+    else:
+        try:
+            analysis = slipfit.analyze_running(fz, fx, fs, mass, cycle, speed, neutral, require_running=False)
+        except slipfit.SlipError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
+        legnet_rep = report(analysis, inputs)
+        _tripod_cells(legnet_rep, legs)
+    plate, source = plate_forces(slim, rec, cfg, float(t[-1] - t[0]))
     out = {"inputs": inputs, "legnet": legnet_rep, "forceplate": None, "difference": None, "forceplate_source": source,
-           "forceplate_reason": None if forces is not None else
+           "forceplate_reason": None if plate is not None else
            "the recording is of the kinematic robot, which computes no forces: no force-plate fit to compare with"}
-    if forces is not None:
+    if plate is not None:
         from firmware_sim.forceplate import sample_plate
 
         from legnet.analysis.slip import start_height
 
-        t_w, fz, fy, speed, plate_params, z_w = forces
-        plate = sample_plate(t_w, fz, fy, plate_params, seed=cfg.run.seed)
-        neutral = start_height(t_w, z_w, plate, cycle) if neutral_height_m is None else neutral_height_m
-        fp_analysis = slipfit.analyze_running(plate.fz_n, plate.fy_n, plate.rate_hz, mass, cycle, speed, neutral,
-                                              require_running=False)
-        fp_rep = report(fp_analysis, {"rate_hz": plate.rate_hz, "forward_speed_mps": speed,
-                                      "neutral_height_m": neutral})
-        out["forceplate"] = fp_rep
-        a, b = legnet_rep["table1"], fp_rep["table1"]
-        out["difference"] = {"kappa_N_per_m": a["kappa_N_per_m"][0] - b["kappa_N_per_m"][0],
-                             "q_r0_m": a["q_r0_m"][0] - b["q_r0_m"][0],
-                             "L2_avg_percent": a["L2"]["avg"][0] - b["L2"]["avg"][0]}
+        t_w, pz, py, pspeed, plate_params, z_w = plate
+        rec_plate = sample_plate(t_w, pz, py, plate_params, seed=cfg.run.seed)
+        pneutral = start_height(t_w, z_w, rec_plate, cycle) if neutral_height_m is None else neutral_height_m
+        fp_analysis = slipfit.analyze_running(rec_plate.fz_n, rec_plate.fy_n, rec_plate.rate_hz, mass, cycle, pspeed,
+                                              pneutral, require_running=False)
+        out["forceplate"] = report(fp_analysis, {"rate_hz": rec_plate.rate_hz, "forward_speed_mps": pspeed,
+                                                 "neutral_height_m": pneutral})
+        if legnet_rep.get("table1") is not None:
+            a, b = legnet_rep["table1"], out["forceplate"]["table1"]
+            out["difference"] = {"kappa_N_per_m": a["kappa_N_per_m"][0] - b["kappa_N_per_m"][0],
+                                 "kappa_relative": (a["kappa_N_per_m"][0] - b["kappa_N_per_m"][0])
+                                 / b["kappa_N_per_m"][0] if b["kappa_N_per_m"][0] else float("nan"),
+                                 "q_r0_m": a["q_r0_m"][0] - b["q_r0_m"][0],
+                                 "L2_avg_percent": a["L2"]["avg"][0] - b["L2"]["avg"][0]}
     out["warnings"] = [f"LegNet fit: {w}" for w in legnet_rep["warnings"]] + (
         [f"force-plate fit: {w}" for w in out["forceplate"]["warnings"]] if out["forceplate"] else [])
     return out, analysis
 
 
-def render_comparison(rep: dict) -> str:
-    from legnet.analysis.slip import render
+def _side_by_side(left: list[str], right: list[str], gap: int = 4) -> list[str]:
+    width = max((len(s) for s in left), default=0)
+    n = max(len(left), len(right))
+    left = left + [""] * (n - len(left))
+    right = right + [""] * (n - len(right))
+    return [f"{a:<{width}}{' ' * gap}{b}".rstrip() for a, b in zip(left, right)]
 
-    lines = ["SLIP from LegNet's estimates (leg lengths -> tripod pose -> COM path):", render(rep["legnet"]), ""]
-    if rep["forceplate"] is None:
-        lines.append(f"force plate: {rep['forceplate_reason']}")
-    else:
-        lines += [f"SLIP from the virtual force plate of the same run ({rep['forceplate_source']}):",
-                  render(rep["forceplate"]), ""]
-        d = rep["difference"]
-        lines.append(f"LegNet - force plate: kappa {d['kappa_N_per_m']:+.0f} N/m, q_r0 {d['q_r0_m']:+.4f} m, "
-                     f"ΔL2 {d['L2_avg_percent']:+.2f} %")
+
+def _summary_lines(title: str, rep: dict | None, reason: str | None) -> list[str]:
+    if rep is None:
+        return [title, f"no fit: {reason}"]
+    if rep.get("table1") is None:
+        return [title, f"no fit: {rep.get('reason')}"]
+    sp = rep["spectrum"]
+    head = (f"power spectrum: peak {sp['peak_hz']:.2f} Hz (2 f_c = {sp['expected_hz']:.2f} Hz), ratio "
+            f"{sp['ratio']:.3f} -> {'running' if sp['running'] else 'not running'}")
+    return [title, head, f"{rep['strides']} strides, {len(rep['steps'])} steps fitted, {len(rep['skipped'])} skipped",
+            *slipfit.format_table1(rep["table1"]).splitlines()]
+
+
+def render_comparison(rep: dict) -> str:
+    left = _summary_lines("LegNet as the force plate (strain -> leg force -> summed):", rep["legnet"], None)
+    right = _summary_lines(f"the virtual force plate ({rep['forceplate_source']}):" if rep["forceplate"] else
+                           "the force plate:", rep["forceplate"], rep["forceplate_reason"])
+    lines = _side_by_side(left, right)
+    inp = rep["inputs"]
+    lines += ["", f"LegNet's integration constants: forward speed {inp['forward_speed_mps']:.3f} m/s, neutral height "
+              + (f"{inp['neutral_height_m']:.4f} m" if inp.get("neutral_height_m") is not None else "none")
+              + f"; mean vertical force {inp['mean_vertical_force_over_weight']:.3f} of the weight"]
+    if rep["legnet"].get("table1") is not None:
+        lines.append(f"LegNet steps with 3 legs in contact at the vertical minimum: {rep['legnet']['tripod_steps']} "
+                     f"of {len(rep['legnet']['steps'])}")
+    d = rep["difference"]
+    if d is not None:
+        def fmt(v, f):
+            return format(v, f) if v is not None and math.isfinite(v) else "n/a (no fitted step on one side)"
+        lines.append(f"LegNet - force plate: kappa {fmt(d['kappa_N_per_m'], '+.0f')} N/m "
+                     f"({fmt(100 * d['kappa_relative'], '+.1f')} %), q_r0 {fmt(d['q_r0_m'] * 1e3, '+.1f')} mm, "
+                     f"ΔL2 {fmt(d['L2_avg_percent'], '+.2f')} %")
     return "\n".join(lines)

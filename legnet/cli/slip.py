@@ -128,28 +128,30 @@ def _slip_virtual_plate(args) -> int:
 
 
 def _slip_from_legnet(args) -> int:
-    from legnet.analysis.slip_legnet import compare_from_recording, render_comparison
+    from legnet.analysis.slip_legnet import SlimColumns, compare_from_recording, render_comparison
     from legnet.cli.common import load_calibration_file, read_recording_or_exit
 
-    from legnet.analysis.channels import ChannelReader
-    from legnet.records.recording import CYCLES_TOPIC, iter_messages
-
-    reader = ChannelReader()  # streamed: the estimate and truth columns only
-    rec = read_recording_or_exit(args.from_legnet, on_message=reader)
+    slim = SlimColumns()  # streamed: a few typed columns of the pose and truth channels
+    rec = read_recording_or_exit(args.from_legnet, on_message=slim)
+    if not rec.complete:
+        raise ConfigError(f"recording {args.from_legnet}: {rec.error or 'truncated'}")
     cal = load_calibration_file(args.calibration) if args.calibration else None
-    if cal is not None or reader.result().estimates is None:  # the pose estimator runs over the cycles: a second pass
-        rec.cycles = [m for _, m in iter_messages(args.from_legnet, topics={CYCLES_TOPIC})]
     neutral = _positive("--neutral-height", args.neutral_height, required=False)
-    rep, analysis = compare_from_recording(rec, cal, mass_kg=args.mass, cycle_time_s=args.cycle_time,
-                                           neutral_height_m=neutral, channels=reader.result())
+    rep, analysis = compare_from_recording(args.from_legnet, rec, slim, cal, mass_kg=args.mass,
+                                           cycle_time_s=args.cycle_time, neutral_height_m=neutral)
     rep["inputs"]["recording"] = str(args.from_legnet)
     _emit(rep, args.json, render_comparison)
     if args.plot and analysis is not None and analysis.steps:
         from legnet.analysis.slip import steps_plot
 
-        steps_plot(analysis, args.plot, title=f"{args.from_legnet}: SLIP from LegNet's estimates")
-    if not rep["legnet"]["spectrum"]["running"] and not args.no_spectrum_check:
-        print(f"legnet: {args.from_legnet}: LegNet's path is not running ({rep['legnet']['spectrum']['reason']}); "
+        steps_plot(analysis, args.plot, title=f"{args.from_legnet}: SLIP from LegNet's forces")
+    sp = rep["legnet"]["spectrum"]
+    if sp is None:
+        print(f"legnet: {args.from_legnet}: no SLIP fit from LegNet's forces: {rep['legnet']['reason']}",
+              file=sys.stderr)
+        return 1
+    if not sp["running"] and not args.no_spectrum_check:
+        print(f"legnet: {args.from_legnet}: LegNet's forces are not running ({sp['reason']}); "
               f"--no-spectrum-check accepts its fit", file=sys.stderr)
         return 1
     return 0 if rep["legnet"]["steps"] else 1
@@ -169,10 +171,10 @@ def register(sub) -> None:
                    help="fit even if the power-spectrum criterion says the trial is not running (with --from-legnet: "
                         "exit 0 all the same)")
     s.add_argument("--from-legnet", metavar="RUN.mcap",
-                   help="fit the SLIP from LegNet's estimated leg lengths and tripod pose in a recording, and compare "
-                        "with the force-plate fit of the same run when the recording has the world's contact forces")
-    s.add_argument("--calibration", metavar="FILE", help="with --from-legnet: calibration file (default: the "
-                                                         "virtual benchtop of the recording's configuration)")
+                   help="fit the SLIP from LegNet's own ground forces (strain -> leg force, summed) in a recording, beside "
+                        "the force-plate fit of the same run when the recording has the world's contact forces")
+    s.add_argument("--calibration", metavar="FILE", help="with --from-legnet: calibration file (default: the one "
+                                                         "the run recorded, else the virtual benchtop's)")
     s.add_argument("--virtual-plate", action="store_true",
                    help="run the MuJoCo RHex ([robot] and [physics] of --config) on the virtual force plate and analyse that")
     s.add_argument("--config", metavar="FILE", help="with --virtual-plate: the robot, gait and physics")

@@ -1,0 +1,214 @@
+"""LegNet as a force plate: each leg's ground-reaction force from its strain, summed into the body's ground force.
+
+The chain, per leg and cycle (docs/slip.md "LegNet as a force plate"):
+
+1. strain -> leg configuration (l, delta) by the calibrated leg model (LegNet seed eq. 1, host/legmodel.py);
+2. deflection from rest times stiffness (``LegStiffness``, identified from the benchtop's forces, seed 4.1):
+
+       F_r = k_r (l0 - l)                                         radial: along the leg, from the toe towards the hip
+       F_t = k_t l0 (delta - delta0 - c_tr F_r)                   tangential: the deflection the radial load leaves
+                                                                  unexplained, as an arc l0 (delta - ...), times k_t
+
+   (c_tr: how far a radial load alone turns delta; on a leg whose one strain fixes both l and delta, seed eq. 1 with a
+   single sigma, that residual is ~0 and the force lies along the leg, the SLIP's radial spring);
+3. direction from the leg geometry in the body frame (host/kinematics.py: the toe at hip + l u(theta + delta),
+   u(a) = (-sin a, 0, -cos a)): F = F_r e_r + F_t e_t with e_r = -u(a) = (sin a, 0, cos a) (towards the hip) and
+   e_t = du/da = (-cos a, 0, sin a) (the way the toe moves as delta grows), a = theta + delta;
+4. rotated by the body attitude (an input: the tripod pose today, any other estimate later) into the level heading
+   frame: x forward along the body's heading, z up. Yaw is left out on purpose: the sagittal SLIP needs fore/aft and
+   vertical only, and a drifting yaw would only turn the forward axis;
+5. summed over the legs in contact, contact meaning a radial load above ``contact_load_n`` (from the strain: no
+   truth).
+
+Identification of the stiffness (``fit_leg_stiffness``): the benchtop records the toe force (F_n up towards the hip,
+F_s forward) with (l, delta) and the strain (seed 4.1). On its physically relevant samples (F_n > 0, |F_s| < mu F_n,
+host/sysid.py) the force is resolved along the measured leg (F_r = F_s sin delta + F_n cos delta, F_t = -F_s cos delta
++ F_n sin delta) and the deflections are fitted to it by least squares, deflection = compliance x force (the bench
+sets the force, the leg answers with its deflection; the two components vary independently over the strokes):
+
+       l     = l0     - c_rr F_r - c_rt F_t
+       delta = delta0 + c_tr F_r + c_tt F_t
+
+so k_r = 1 / c_rr is the leg's stiffness to a purely radial load and k_t = 1 / (l0 c_tt) its stiffness to a purely
+tangential one (N per metre of arc). Regressing the force on the deflection instead would bias k_r low by the shear
+mix of the strokes (var of F_t / F_r).
+
+What is left out: the leg's mass (the toe's inertia in swing: a swing leg's strain is read as load, hence the contact
+threshold), the knee's damping (the model is elastic: a strongly damped leg deflects less than its static load
+implies while the load rises and more while it falls), friction at the foot (a load across the leg that the 1-DOF leg
+does not deflect under is not seen) and the gauge's sensitivity to the load's direction (the calibration maps one
+strain to one (l, delta) whatever the direction).
+
+No asyncio, no I/O: arrays in, arrays out; ``GroundForceEstimator`` is the per-cycle streaming form.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .kinematics import NUM_LEGS
+
+STANDARD_GRAVITY_MPS2 = 9.80665
+# A leg is in contact when its radial load exceeds this. On the virtual leg one 6-bit ADC count (24 ue) is about
+# 1 N of radial load, and the swing leg's strain (the gauge's offset spread after the model, the toe's inertia) reads
+# up to ~3 N: 4 N is above both.
+CONTACT_LOAD_N = 4.0
+
+
+class LegStiffness(NamedTuple):
+    """One leg's stiffness about its rest configuration (module docstring), identified from benchtop forces."""
+
+    rest_length_m: float  # l0
+    radial_n_per_m: float  # k_r = 1 / c_rr
+    rest_deflection_rad: float  # delta0
+    tangential_n_per_m: float  # k_t = 1 / (l0 c_tt)
+    radial_turn_rad_per_n: float  # c_tr: delta's change per newton of radial load
+    samples: int  # bench samples fitted
+    residual_length_m: float  # RMS residual of the l fit
+    residual_deflection_rad: float  # RMS residual of the delta fit
+
+    def as_dict(self) -> dict:
+        return {k: (int(v) if k == "samples" else float(v)) for k, v in self._asdict().items()}
+
+
+class StiffnessError(ValueError):
+    """The bench data cannot give a stiffness (too few samples, no load); the message says why."""
+
+
+def fit_leg_stiffness(length_m, deflection_rad, force_normal_n, force_shear_n, friction_coefficient: float = 0.5,
+                      ) -> LegStiffness:
+    """The stiffness of one leg from its benchtop samples (arrays (M,)): module docstring, "Identification"."""
+    l, d, f_n, f_s = (np.asarray(a, dtype=float).ravel() for a in (length_m, deflection_rad, force_normal_n,
+                                                                 force_shear_n))
+    keep = (f_n > 0.0) & (np.abs(f_s) < friction_coefficient * f_n)  # seed 4.1 (host/sysid.physically_relevant)
+    l, d, f_n, f_s = l[keep], d[keep], f_n[keep], f_s[keep]
+    if l.size < 10:
+        raise StiffnessError(f"only {l.size} physically relevant bench samples: a stiffness needs at least 10")
+    f_r = f_s * np.sin(d) + f_n * np.cos(d)
+    f_t = -f_s * np.cos(d) + f_n * np.sin(d)
+    design = np.column_stack([np.ones_like(f_r), f_r, f_t])
+    if np.linalg.matrix_rank(design) < 3:
+        raise StiffnessError("the bench forces do not vary in both directions: no stiffness")
+    (l0, a_r, a_t), *_ = np.linalg.lstsq(design, l, rcond=None)
+    (d0, c_tr, c_tt), *_ = np.linalg.lstsq(design, d, rcond=None)
+    c_rr = -a_r
+    if not (c_rr > 0 and c_tt != 0):
+        raise StiffnessError(f"the bench gives a radial compliance of {c_rr:.3g} m/N: the leg does not compress "
+                             f"under load")
+    res_l = float(np.sqrt(np.mean((l - design @ np.array([l0, a_r, a_t])) ** 2)))
+    res_d = float(np.sqrt(np.mean((d - design @ np.array([d0, c_tr, c_tt])) ** 2)))
+    return LegStiffness(float(l0), float(1.0 / c_rr), float(d0), float(1.0 / (l0 * c_tt)), float(c_tr), int(l.size),
+                        res_l, res_d)
+
+
+class StiffnessArrays(NamedTuple):
+    """Six legs' LegStiffness as arrays (6,) for the vectorised force."""
+
+    l0: np.ndarray
+    k_r: np.ndarray
+    d0: np.ndarray
+    k_t: np.ndarray
+    c_tr: np.ndarray
+
+    @classmethod
+    def of(cls, stiffness) -> "StiffnessArrays":
+        s = list(stiffness)
+        if len(s) != NUM_LEGS or any(x is None for x in s):
+            raise ValueError(f"a stiffness for each of the {NUM_LEGS} legs is needed")
+        return cls(*(np.array([getattr(x, f) for x in s], dtype=float) for f in
+                     ("rest_length_m", "radial_n_per_m", "rest_deflection_rad", "tangential_n_per_m",
+                      "radial_turn_rad_per_n")))
+
+
+def leg_loads(length_m, deflection_rad, stiffness: StiffnessArrays) -> tuple[np.ndarray, np.ndarray]:
+    """(F_r, F_t) (N), each (..., 6), from the legs' (l, delta) (..., 6): step 2 of the module docstring."""
+    l = np.asarray(length_m, dtype=float)
+    d = np.asarray(deflection_rad, dtype=float)
+    f_r = stiffness.k_r * (stiffness.l0 - l)
+    f_t = stiffness.k_t * stiffness.l0 * (d - stiffness.d0 - stiffness.c_tr * f_r)
+    return f_r, f_t
+
+
+def leg_forces_body(hip_angle_rad, length_m, deflection_rad, stiffness: StiffnessArrays
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(forces (..., 6, 3), radial loads (..., 6)): the ground's force on the robot at each toe in the body frame
+    (x forward, y left, z up; the leg plane is x-z), steps 2-3 of the module docstring. NaN in, NaN out."""
+    theta = np.asarray(hip_angle_rad, dtype=float)
+    f_r, f_t = leg_loads(length_m, deflection_rad, stiffness)
+    a = theta + np.asarray(deflection_rad, dtype=float)
+    s, c = np.sin(a), np.cos(a)
+    out = np.zeros(np.broadcast(theta, f_r).shape + (3,))
+    out[..., 0] = f_r * s - f_t * c  # F_r e_r + F_t e_t, e_r = (sin a, 0, cos a), e_t = (-cos a, 0, sin a)
+    out[..., 2] = f_r * c + f_t * s
+    return out, f_r
+
+
+def level_rotation(roll_rad, pitch_rad) -> np.ndarray:
+    """(..., 3, 3) rotation of body-frame vectors into the level heading frame: R_y(pitch) R_x(roll) (REP-103 roll
+    about x, pitch about y, yaw left out: module docstring, step 4)."""
+    r = np.asarray(roll_rad, dtype=float)
+    p = np.asarray(pitch_rad, dtype=float)
+    cr, sr, cp, sp = np.cos(r), np.sin(r), np.cos(p), np.sin(p)
+    z = np.zeros(np.broadcast(r, p).shape)
+    return np.stack([np.stack([cp + z, sp * sr, sp * cr], -1),
+                     np.stack([z, cr + z, -sr + z], -1),
+                     np.stack([-sp + z, cp * sr, cp * cr], -1)], -2)
+
+
+def contact_from_load(radial_load_n, contact_load_n: float = CONTACT_LOAD_N) -> np.ndarray:
+    """Legs in contact (bool, same shape): the radial load above ``contact_load_n`` (NaN: not in contact)."""
+    f = np.asarray(radial_load_n, dtype=float)
+    return np.nan_to_num(f, nan=-math.inf) > contact_load_n
+
+
+def ground_force(hip_angle_rad, length_m, deflection_rad, stiffness: StiffnessArrays, rotation=None,
+                 contact_load_n: float = CONTACT_LOAD_N) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The body's ground force: (summed force (..., 3) in the frame ``rotation`` maps the body frame to (None: the
+    body frame), per-leg forces in that frame (..., 6, 3), contact (..., 6)). Legs not in contact, and legs without a
+    valid (l, delta) (NaN), contribute nothing. ``rotation``: (..., 3, 3), e.g. ``level_rotation(roll, pitch)`` of
+    whatever attitude estimate the caller has."""
+    forces, f_r = leg_forces_body(hip_angle_rad, length_m, deflection_rad, stiffness)
+    contact = contact_from_load(f_r, contact_load_n)
+    if rotation is not None:
+        forces = np.einsum("...ij,...lj->...li", np.asarray(rotation, dtype=float), forces)
+    forces = np.where(contact[..., None], forces, 0.0)
+    return forces.sum(axis=-2), forces, contact
+
+
+class CycleForce(NamedTuple):
+    cycle: int
+    sample_time_ns: int
+    force_n: np.ndarray  # (3,) summed, level heading frame
+    leg_force_n: np.ndarray  # (6, 3)
+    contact: np.ndarray  # (6,) bool
+
+
+class GroundForceEstimator:
+    """The streaming form: one cycle record (ADC counts, hip angles) and that cycle's attitude in, the body's ground
+    force out. ``calibration``: a host.calibration.Calibration (counts -> strain -> (l, delta)); ``stiffness``: six
+    LegStiffness (default: the calibration's own)."""
+
+    def __init__(self, calibration, stiffness=None, contact_load_n: float = CONTACT_LOAD_N) -> None:
+        self.calibration = calibration
+        if stiffness is None:
+            stiffness = [lc.stiffness for lc in calibration.legs]
+        self.stiffness = StiffnessArrays.of(stiffness)
+        self.contact_load_n = float(contact_load_n)
+
+    def update(self, record, roll_rad: float, pitch_rad: float) -> CycleForce:
+        """The ground force of one cycle (a protocol.records.CycleRecord: slot i is leg i; a slot without an OK
+        sample has no (l, delta) and adds nothing; a count at a rail is used as it is, the load it bounds)."""
+        from protocol.records import SampleStatus
+
+        counts = np.full(NUM_LEGS, np.nan)
+        for i, (st, v) in enumerate(zip(record.status, record.value)):
+            if st == SampleStatus.OK and v is not None:
+                counts[i] = v
+        strain = self.calibration.counts_to_strain_ue(counts)
+        l, d = self.calibration.leg_configuration(strain)
+        hips = np.asarray(record.hip_angle_rad, dtype=float)
+        total, legs, contact = ground_force(hips, l, d, self.stiffness, level_rotation(roll_rad, pitch_rad),
+                                            self.contact_load_n)
+        return CycleForce(int(record.cycle), int(record.sample_time_ns), total, legs, contact)

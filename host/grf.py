@@ -183,6 +183,45 @@ class CycleForce(NamedTuple):
     force_n: np.ndarray  # (3,) summed, level heading frame
     leg_force_n: np.ndarray  # (6, 3)
     contact: np.ndarray  # (6,) bool
+    height_m: float  # the hip plane's height above the ground from the legs in contact (NaN: none)
+    speed_mps: float  # forward speed from the legs in contact in this and the previous cycle (NaN: none)
+
+
+def foot_centres_level(hip_angle_rad, length_m, deflection_rad, rotation, hip_positions_m, foot_arc_m: float):
+    """(6, 3) centres of the feet's rolling arcs (the toe itself for a point toe) in the level heading frame,
+    relative to the body origin: hip + (l - foot_arc) u(theta + delta) (host/kinematics.py), rotated."""
+    from .kinematics import toe_positions_body
+
+    l = np.asarray(length_m, dtype=float) - foot_arc_m
+    return np.einsum("ij,lj->li", rotation, toe_positions_body(hip_angle_rad, l, deflection_rad, hip_positions_m))
+
+
+class StanceOdometry:
+    """Height and forward speed from the legs in contact (leg odometry, as the LegNet seed's tripod pose uses the
+    stance toes, section 5): a planted foot's arc rolls without slipping, so the body's forward speed is
+    -d(c_x)/dt + R d(alpha)/dt for its arc centre c (level frame) and arc radius R, alpha = theta + delta + pitch the
+    foot's turn; the height is R - c_z. Means over the legs in contact in both cycles."""
+
+    def __init__(self, hip_positions_m, foot_arc_m: float = 0.0, foot_radius_m: float = 0.0) -> None:
+        self.hips = np.asarray(hip_positions_m, dtype=float)
+        self.foot_arc_m = float(foot_arc_m)
+        self.radius = float(foot_radius_m)
+        self._prev = None  # (t_s, centres, alpha, contact)
+
+    def update(self, t_s: float, hip_angle_rad, length_m, deflection_rad, pitch_rad: float, rotation, contact):
+        c = foot_centres_level(hip_angle_rad, length_m, deflection_rad, rotation, self.hips, self.foot_arc_m)
+        alpha = np.asarray(hip_angle_rad, float) + np.asarray(deflection_rad, float) + pitch_rad
+        height = float(np.mean(self.radius - c[contact, 2])) if contact.any() else math.nan
+        speed = math.nan
+        if self._prev is not None:
+            t0, c0, a0, k0 = self._prev
+            both = contact & k0 & np.isfinite(c[:, 0]) & np.isfinite(c0[:, 0])
+            dt = t_s - t0
+            if both.any() and dt > 0:
+                v = (-(c[both, 0] - c0[both, 0]) + self.radius * (alpha[both] - a0[both])) / dt
+                speed = float(np.median(v))
+        self._prev = (t_s, c, alpha, contact)
+        return height, speed
 
 
 class GroundForceEstimator:
@@ -190,8 +229,13 @@ class GroundForceEstimator:
     force out. ``calibration``: a host.calibration.Calibration (counts -> strain -> (l, delta)); ``stiffness``: six
     LegStiffness (default: the calibration's own)."""
 
-    def __init__(self, calibration, stiffness=None, contact_load_n: float = CONTACT_LOAD_N) -> None:
+    def __init__(self, calibration, stiffness=None, contact_load_n: float = CONTACT_LOAD_N,
+                 hip_positions_m=None, foot_arc_m: float = 0.0, foot_radius_m: float = 0.0) -> None:
+        from .kinematics import RHEX_HIP_POSITIONS_M
+
         self.calibration = calibration
+        self.odometry = StanceOdometry(RHEX_HIP_POSITIONS_M if hip_positions_m is None else hip_positions_m,
+                                       foot_arc_m, foot_radius_m)
         if stiffness is None:
             stiffness = [lc.stiffness for lc in calibration.legs]
         self.stiffness = StiffnessArrays.of(stiffness)
@@ -209,6 +253,9 @@ class GroundForceEstimator:
         strain = self.calibration.counts_to_strain_ue(counts)
         l, d = self.calibration.leg_configuration(strain)
         hips = np.asarray(record.hip_angle_rad, dtype=float)
-        total, legs, contact = ground_force(hips, l, d, self.stiffness, level_rotation(roll_rad, pitch_rad),
-                                            self.contact_load_n)
-        return CycleForce(int(record.cycle), int(record.sample_time_ns), total, legs, contact)
+        rot = level_rotation(roll_rad, pitch_rad)
+        total, legs, contact = ground_force(hips, l, d, self.stiffness, rot, self.contact_load_n)
+        height, speed = self.odometry.update(record.sample_time_ns / 1e9, hips, l, d, pitch_rad, rot, contact)
+        return CycleForce(int(record.cycle), int(record.sample_time_ns), total, legs, contact, height, speed)
+
+

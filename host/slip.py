@@ -673,10 +673,14 @@ _FLOOR_WHY = "no step has a noise floor (it is defined for force-plate forces, n
 
 
 def _mean_std(values) -> list[float]:
+    """[mean, std] of the finite values; the std of a single value is NaN (it has none: the cell says "n=1")."""
     v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
     if v.size == 0:
         return [float("nan"), float("nan")]
-    return [float(v.mean()), float(v.std())]
+    return [float(v.mean()), float(v.std()) if v.size > 1 else float("nan")]
+
+
+_ONE_WHY = "n=1: a single value has no standard deviation"
 
 
 def table1(steps: Sequence[StepFit]) -> dict:
@@ -699,6 +703,11 @@ def table1(steps: Sequence[StepFit]) -> dict:
         for cell, v in out[p].items():
             if not np.isfinite(v[0]):
                 missing[f"{p}.{cell}"] = _CROSS_WHY if cell in ("fit_over_cross", "cross", "cross_std") else _ERROR_WHY
+            elif not np.isfinite(v[1]):
+                missing[f"{p}.{cell}.std"] = _ONE_WHY
+    for cell in ("kappa_N_per_m", "q_r0_m"):
+        if np.isfinite(out[cell][0]) and not np.isfinite(out[cell][1]):
+            missing[f"{cell}.std"] = _ONE_WHY
     floors = {x: np.array([s.noise_floor[x] for s in steps], dtype=float) for x in X_NAMES}
     out["noise_floor"] = {x: float(np.mean(f[np.isfinite(f)])) if np.isfinite(f).any() else float("nan")
                           for x, f in floors.items()}
@@ -748,14 +757,19 @@ def format_table1(table: dict) -> str:
         return f"n/a [{notes.index(why) + 1}]"
 
     def pm(v, key):
-        return f"{v[0]:8.3f} ± {v[1]:<7.3f}" if np.isfinite(v[0]) else f"{note(key):^18}"
+        if not np.isfinite(v[0]):
+            return f"{note(key):^18}"
+        return f"{v[0]:8.3f} ± {v[1]:<7.3f}" if np.isfinite(v[1]) else f"{v[0]:8.3f} ± {note(key + '.std'):<7}"
 
     def one(v, key):
         return f"{v:.3f}" if np.isfinite(v) else note(key)
 
     k, q = table["kappa_N_per_m"], table["q_r0_m"]
-    head = (f"kappa = {k[0]:.0f} ± {k[1]:.0f} N/m, q_r0 = {q[0]:.4f} ± {q[1]:.4f} m" if np.isfinite(k[0])
-            else f"kappa and q_r0: {note('all')}")
+    def sd(v, key, f):
+        return format(v[1], f) if np.isfinite(v[1]) else note(key + ".std")
+
+    head = (f"kappa = {k[0]:.0f} ± {sd(k, 'kappa_N_per_m', '.0f')} N/m, q_r0 = {q[0]:.4f} ± "
+            f"{sd(q, 'q_r0_m', '.4f')} m" if np.isfinite(k[0]) else f"kappa and q_r0: {note('all')}")
     lines = [f"SLIP fits to {table['steps']} steps: {head}", "",
              f"{'(%)':<12}{'ΔLp':>18}{'ΔLp,fit/ΔLp,cross':>20}{'ΔLp,cross':>20}{'std(ΔLp,cross)':>20}"]
     for p in ("L2", "L1"):

@@ -7,10 +7,11 @@ estimate on /legnet/estimate/pose: the seed's tripod pose, held over the cycles 
 contact). That force goes through the same pipeline as a force plate's (host.slip.analyze_running: the seed's filter,
 strides, integration, populations, fit), with the integration constants from LegNet's own estimates where the plate
 path takes them from the world:
-- forward speed: the mean speed of LegNet's estimated body path (the pose's x, y, along its heading);
+- forward speed: the mean over the cycles of the legs in contact's speed (host.grf.StanceOdometry: a planted foot's
+  arc rolls without slipping);
 - neutral height (each stride's starting height): the integrated stride path is z_0 + dz(t); z_0 is chosen, per
-  stride, so the path matches LegNet's height estimate over the stride's cycles with a valid tripod pose (least
-  squares), and the neutral height is their mean (the plate path's is the true height at the same instants).
+  stride, so the path matches the stance legs' height over the stride's cycles with a leg in contact (least squares),
+  and the neutral height is their mean (the plate path's is the true height at the same instants).
 
 The force plate of the same run: the recording's truth channel (the ground's force on each toe, summed) through the
 virtual plate, as before; a MuJoCo recording without it re-runs the world; a kinematic one has none.
@@ -106,11 +107,16 @@ class LegnetForces:
         self.fx = array("d")
         self.fz = array("d")
         self.legs = array("b")  # legs in contact
+        self.height = array("d")  # leg odometry (host.grf.StanceOdometry), NaN without a leg in contact
+        self.speed = array("d")
 
     def arrays(self):
         f = lambda a: np.frombuffer(a, dtype=float)  # noqa: E731
         return (np.frombuffer(self.cycle, dtype=np.int64), f(self.t), f(self.fx), f(self.fz),
                 np.frombuffer(self.legs, dtype=np.int8))
+
+    def odometry(self):
+        return np.frombuffer(self.height, dtype=float), np.frombuffer(self.speed, dtype=float)
 
 
 def recording_calibration(rec, cfg, calibration=None):
@@ -145,13 +151,17 @@ def recording_calibration(rec, cfg, calibration=None):
     return calibration, source
 
 
-def stream_legnet_forces(path, calibration, slim: SlimColumns, contact_load_n=None) -> LegnetForces:
+def stream_legnet_forces(path, calibration, slim: SlimColumns, cfg, contact_load_n=None) -> LegnetForces:
     """Every cycle record of the recording through host.grf.GroundForceEstimator with that cycle's recorded attitude
     (``slim.attitude``), one record at a time."""
     from host.grf import CONTACT_LOAD_N, GroundForceEstimator
+    from legnet.analysis.estimation import foot_arc_of
     from legnet.records.recording import CYCLES_TOPIC, iter_messages, record_from_json
 
-    est = GroundForceEstimator(calibration, contact_load_n=CONTACT_LOAD_N if contact_load_n is None else contact_load_n)
+    arc = foot_arc_of(cfg)
+    radius = cfg.physics.foot_radius_m if getattr(cfg.robot, "model", "") == "mujoco" else 0.0
+    est = GroundForceEstimator(calibration, contact_load_n=CONTACT_LOAD_N if contact_load_n is None else contact_load_n,
+                               hip_positions_m=cfg.robot.hip_positions_m, foot_arc_m=arc, foot_radius_m=radius)
     cycles, roll, pitch, _ = slim.attitude()
     order = np.argsort(cycles, kind="stable")
     keys = cycles[order]
@@ -166,37 +176,32 @@ def stream_legnet_forces(path, calibration, slim: SlimColumns, contact_load_n=No
         out.fx.append(float(f.force_n[0]))
         out.fz.append(float(f.force_n[2]))
         out.legs.append(int(f.contact.sum()))
+        out.height.append(f.height_m)
+        out.speed.append(f.speed_mps)
     return out
 
 
-def legnet_constants(slim: SlimColumns, t_s, f_z, f_y, fs_hz, mass_kg, cycle_time_s):
-    """(forward speed m/s, neutral height m or None, notes) from LegNet's own estimates (module docstring)."""
-    cycles, _, _, _ = slim.attitude()
-    valid = np.frombuffer(slim.pose_valid, dtype=np.int8).astype(bool) if len(slim.pose_valid) else np.zeros(0, bool)
-    tp = slim.np("pose", "t")
-    x, y, h = slim.np("pose", "x"), slim.np("pose", "y"), slim.np("pose", "height")
-    ok = valid & np.isfinite(x) & np.isfinite(y) & np.isfinite(h)
+def legnet_constants(forces: LegnetForces, t_s, f_z, f_y, fs_hz, mass_kg, cycle_time_s):
+    """(forward speed m/s or None, neutral height m or None, why not) from LegNet's own leg odometry (module
+    docstring): the mean of the stance legs' speed, and per stride the z_0 fitting the integrated path to the stance
+    legs' height, averaged."""
+    height, speed_c = forces.odometry()
+    ok = np.isfinite(speed_c)
     if ok.sum() < 10:
-        return None, None, "fewer than 10 cycles with a valid tripod pose: no forward speed or height"
-    xy = np.stack([x[ok], y[ok]], axis=1)
-    span = float(tp[ok][-1] - tp[ok][0])
-    speed = float(np.hypot(*(xy[-1] - xy[0])) / span) if span > 0 else float("nan")
-    # neutral height: per stride, the z_0 that fits the integrated path to LegNet's valid heights
+        return None, None, "fewer than 10 cycles with a leg in contact in two cycles running: no forward speed"
+    speed = float(np.mean(speed_c[ok]))
     f = slipfit.lowpass_forces(np.asarray(f_z, float), fs_hz)
     g = slipfit.lowpass_forces(np.asarray(f_y, float), fs_hz)
     strides = slipfit.strides_from_minima(slipfit.force_minima(f, fs_hz, cycle_time_s))
-    t0 = float(t_s[0])
-    th = tp[ok] - t0
-    hh = h[ok]
     offsets = []
     for a, _, b in strides:
         kin = slipfit.integrate_stride(g[a:b + 1], f[a:b + 1], fs_hz, mass_kg, speed, 0.0)
-        ts = np.asarray(t_s[a:b + 1], float) - t0
-        inside = (th >= ts[0]) & (th <= ts[-1])
+        h = height[a:b + 1]
+        inside = np.isfinite(h)
         if inside.sum() >= 3:
-            offsets.append(float(np.mean(hh[inside] - np.interp(th[inside], ts, kin.z_m))))
+            offsets.append(float(np.mean(h[inside] - kin.z_m[inside])))
     if not offsets:
-        return speed, None, "no stride holds 3 cycles with a valid tripod pose: no height"
+        return speed, None, "no stride holds 3 cycles with a leg in contact: no height"
     return speed, float(np.mean(offsets)), ""
 
 
@@ -246,7 +251,7 @@ def compare_from_recording(path, rec, slim: SlimColumns, calibration=None, mass_
     dict, the LegNet RunningAnalysis or None)."""
     cfg = recording_config(rec)
     cal, cal_source = recording_calibration(rec, cfg, calibration)
-    forces = stream_legnet_forces(path, cal, slim, contact_load_n)
+    forces = stream_legnet_forces(path, cal, slim, cfg, contact_load_n)
     cycles, t, fx, fz, legs = forces.arrays()
     if t.size < 10:
         raise ConfigError(f"{path}: {t.size} cycle records, too few for a SLIP fit")
@@ -261,7 +266,7 @@ def compare_from_recording(path, rec, slim: SlimColumns, calibration=None, mass_
                                  f"without one)" if len(slim.pose_cycle) else "none recorded: level",
               "force_source": "LegNet's strain through the calibrated leg and its bench stiffness (host/grf.py)",
               "mean_vertical_force_over_weight": float(np.mean(fz) / (mass * slipfit.STANDARD_GRAVITY_MPS2))}
-    speed, neutral, why = legnet_constants(slim, t, fz, fx, fs, mass, cycle)
+    speed, neutral, why = legnet_constants(forces, t, fz, fx, fs, mass, cycle)
     inputs.update(forward_speed_mps=speed, neutral_height_m=neutral)
     legnet_rep, analysis = None, None
     if speed is None or neutral is None or not math.isfinite(speed):

@@ -1,0 +1,135 @@
+"""host/grf.py (LegNet as a force plate) and `legnet slip --from-legnet` on LegNet's own forces."""
+import json
+
+import numpy as np
+import pytest
+
+from host import grf, slip
+from legnet.cli.main import main
+
+G = grf.STANDARD_GRAVITY_MPS2
+
+
+def _bench(k_r=3000.0, k_t=800.0, l0=0.17, d0=0.001, c_tr=-0.0015, n=400, seed=0):
+    """A synthetic bench: a linear leg, F_n and F_s drawn independently (the strokes' shear ratio)."""
+    rng = np.random.default_rng(seed)
+    f_n = rng.uniform(1, 40, n)
+    f_s = rng.uniform(-0.45, 0.45, n) * f_n
+    d = np.full(n, d0)
+    for _ in range(20):  # F resolved along the deflected leg: iterate to the fixed point
+        f_r = f_s * np.sin(d) + f_n * np.cos(d)
+        f_t = -f_s * np.cos(d) + f_n * np.sin(d)
+        d = d0 + c_tr * f_r + f_t / (k_t * l0)
+    return l0 - f_r / k_r, d, f_n, f_s
+
+
+def test_the_stiffness_is_recovered_from_bench_forces_and_the_force_points_where_the_leg_pushes():
+    s = grf.fit_leg_stiffness(*_bench())
+    assert s.radial_n_per_m == pytest.approx(3000, rel=1e-6) and s.tangential_n_per_m == pytest.approx(800, rel=1e-6)
+    assert s.rest_length_m == pytest.approx(0.17) and s.radial_turn_rad_per_n == pytest.approx(-0.0015)
+    k = grf.StiffnessArrays.of([s] * 6)
+    l = np.full(6, 0.17 - 0.01)  # 1 cm compression, delta only as the radial load turns it: 30 N along the leg
+    d = s.rest_deflection_rad + s.radial_turn_rad_per_n * 30.0
+    for theta in (0.0, 0.4):
+        f, f_r = grf.leg_forces_body(np.full(6, theta), l, np.full(6, d), k)
+        a = theta + d
+        assert f_r == pytest.approx(np.full(6, 30.0))
+        assert f[0] == pytest.approx([30 * np.sin(a), 0.0, 30 * np.cos(a)], abs=1e-9)  # from the toe towards the hip
+    # pitched nose up by 0.1 rad, a force along body z tilts backwards in the level frame
+    rot = grf.level_rotation(0.0, 0.1)
+    assert rot @ np.array([0, 0, 1.0]) == pytest.approx([np.sin(0.1), 0, np.cos(0.1)])
+    total, legs, contact = grf.ground_force(np.zeros(6), np.r_[l[:3], np.full(3, 0.17)], np.full(6, d), k)
+    assert contact.tolist() == [True] * 3 + [False] * 3 and total[2] == pytest.approx(3 * 30 * np.cos(d))
+    with pytest.raises(grf.StiffnessError):
+        grf.fit_leg_stiffness(*(a[:5] for a in _bench()))
+
+
+@pytest.fixture(scope="module")
+def run_recording(tmp_path_factory):
+    path = tmp_path_factory.mktemp("grf") / "run.mcap"
+    assert main(["run", "--robot", "mujoco", "--gait", "run", "--clock", "virtual", "--duration", "3", "--record",
+                 str(path), "--quiet", "--json"]) == 0
+    return path
+
+
+def _forces_and_truth(path, scale=1.0):
+    """LegNet's per-leg forces (level frame) and the world's true toe forces of the same cycles."""
+    from host.grf import GroundForceEstimator, StiffnessArrays
+    from legnet.analysis.channels import read_channels
+    from legnet.analysis.slip_legnet import SlimColumns, recording_calibration, recording_config
+    from legnet.records.recording import CYCLES_TOPIC, iter_messages, read_recording, record_from_json
+
+    slim = SlimColumns()
+    rec = read_recording(path, on_message=slim)
+    cfg = recording_config(rec)
+    cal, _ = recording_calibration(rec, cfg)
+    est = GroundForceEstimator(cal)
+    est.stiffness = StiffnessArrays(*(a * (scale if name == "k_r" else 1.0)
+                                      for name, a in zip(StiffnessArrays._fields, est.stiffness)))
+    cycles, roll, pitch, _ = slim.attitude()
+    at = {c: i for i, c in enumerate(cycles)}
+    mine, cyc = [], []
+    for _, m in iter_messages(path, topics={CYCLES_TOPIC}):
+        r = record_from_json(m)
+        i = at.get(r.cycle)
+        mine.append(est.update(r, roll[i] if i is not None else 0.0, pitch[i] if i is not None else 0.0).leg_force_n)
+        cyc.append(r.cycle)
+    truth = read_channels(path).truth_at(cyc)
+    weight = (cfg.robot.body_mass_kg + 6 * cfg.physics.leg_mass_kg) * G
+    return np.array(mine), truth.toe_force_n, weight, cfg
+
+
+def test_each_legs_force_agrees_with_the_worlds_contact_force(run_recording):
+    """Vertical force per leg against the world's (MuJoCo's contact sensor at the toe), RMS over 3 s of the `run`
+    gait, as a share of the body weight: 0.07-0.08 measured; a sign error or a doubled stiffness is far outside."""
+    mine, truth, weight, cfg = _forces_and_truth(run_recording)
+    rms = np.sqrt(np.mean((mine[..., 2] - truth[..., 2]) ** 2, axis=0)) / weight
+    assert rms.max() < 0.10, rms
+    for planted in (-1.0, 2.0):  # a sign error, a wrong stiffness
+        bad, *_ = _forces_and_truth(run_recording, scale=planted)
+        assert np.sqrt(np.mean((bad[..., 2] - truth[..., 2]) ** 2, axis=0)).max() / weight > 0.12
+    # summed over the legs in contact, the vertical force over whole strides averages to the weight (within the
+    # deficit measured on this leg: 0.88 of it, docs/slip.md "What is left out")
+    strides = int(round(4 * cfg.robot.cycle_time_s * 300))  # four whole strides at 300 Hz
+    mean = mine[:strides, :, 2].sum(axis=1).mean() / weight
+    assert 0.8 < mean < 1.1, mean
+    assert truth[:strides, :, 2].sum(axis=1).mean() / weight == pytest.approx(1.0, abs=0.03)
+
+
+def test_slip_from_legnet_gives_both_fits_and_a_reason_for_every_empty_cell(run_recording, capsys):
+    code = main(["slip", "--from-legnet", str(run_recording), "--json", "--no-spectrum-check"])
+    out = json.loads(capsys.readouterr().out)
+    assert code in (0, 1)
+    for side in ("legnet", "forceplate"):
+        t = out[side]["table1"]
+        assert {"kappa_N_per_m", "q_r0_m", "L2", "L1", "noise_floor", "missing"} <= set(t)
+        cells = [t["kappa_N_per_m"], t["q_r0_m"], *t["L2"].values(), *t["L1"].values()]
+        for v in cells:  # JSON never holds NaN: a cell without a value is null and has its reason
+            assert all(x is None or np.isfinite(x) for x in v)
+        if any(x is None for v in cells for x in v):
+            assert t["missing"] and all(isinstance(w, str) and w for w in t["missing"].values())
+    assert out["inputs"]["calibration_source"] and out["legnet"]["inputs"]["force_source"]
+    main(["slip", "--from-legnet", str(run_recording), "--no-spectrum-check"])
+    text = capsys.readouterr().out
+    assert "nan" not in text.lower().replace("n/a", "") and "LegNet as the force plate" in text
+    assert "the virtual force plate" in text.splitlines()[0]  # side by side: both titles on the first line
+
+
+def test_a_single_value_has_no_std_and_says_so():
+    t = {"kappa_N_per_m": slip._mean_std([5.0]), "q_r0_m": [0.17, 0.0]}
+    assert t["kappa_N_per_m"][0] == 5.0 and np.isnan(t["kappa_N_per_m"][1])
+    table = slip.table1([])
+    assert table["missing"] == {"all": "no step was fitted"}
+    text = slip.format_table1(table)
+    assert "nan" not in text and "no step was fitted" in text
+
+
+def test_a_truncated_or_wrong_kind_file_is_one_line_and_exit_2(run_recording, tmp_path, capsys):
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(run_recording.read_bytes()[: run_recording.stat().st_size // 3])
+    text = tmp_path / "forces.csv"
+    text.write_text("t_s,fz_N,fy_N\n0,1,2\n")
+    for bad in (cut, text, tmp_path / "none.mcap"):
+        assert main(["slip", "--from-legnet", str(bad)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("legnet: ") and "Traceback" not in err[0]

@@ -109,6 +109,8 @@ class LegnetForces:
         self.legs = array("b")  # legs in contact
         self.height = array("d")  # leg odometry (host.grf.StanceOdometry), NaN without a leg in contact
         self.speed = array("d")
+        self.valid_pose = 0  # cycles with a valid tripod pose, when the pose was run here
+        self.pose_source = None  # set when the attitude came from the pose run here
 
     def arrays(self):
         f = lambda a: np.frombuffer(a, dtype=float)  # noqa: E731
@@ -165,11 +167,22 @@ def stream_legnet_forces(path, calibration, slim: SlimColumns, cfg, contact_load
     cycles, roll, pitch, _ = slim.attitude()
     order = np.argsort(cycles, kind="stable")
     keys = cycles[order]
+    pose = None
+    if not keys.size:  # no live pose recorded: the seed's tripod pose over the same records, as the robot would run it
+        pose = _pose_estimator(calibration, cfg)
     out = LegnetForces()
+    last = (0.0, 0.0)
     for _, m in iter_messages(path, topics={CYCLES_TOPIC}):
         rec = record_from_json(m)
-        j = int(np.searchsorted(keys, rec.cycle, side="right")) - 1  # the pose of this cycle or the last before it
-        r, p = (float(roll[order[j]]), float(pitch[order[j]])) if j >= 0 else (0.0, 0.0)
+        if pose is not None:
+            e = pose.update(rec)
+            if e.valid and math.isfinite(e.roll_rad) and math.isfinite(e.pitch_rad):
+                last = (e.roll_rad, e.pitch_rad)
+                out.valid_pose += 1
+            r, p = last
+        else:
+            j = int(np.searchsorted(keys, rec.cycle, side="right")) - 1  # this cycle's pose or the last before it
+            r, p = (float(roll[order[j]]), float(pitch[order[j]])) if j >= 0 else (0.0, 0.0)
         f = est.update(rec, r, p)
         out.cycle.append(f.cycle)
         out.t.append(f.sample_time_ns / 1e9)
@@ -178,7 +191,24 @@ def stream_legnet_forces(path, calibration, slim: SlimColumns, cfg, contact_load
         out.legs.append(int(f.contact.sum()))
         out.height.append(f.height_m)
         out.speed.append(f.speed_mps)
+    out.pose_source = ("the seed's tripod pose run over the recorded cycles (host/estimator.py)" if pose is not None
+                       else None)
     return out
+
+
+def _pose_estimator(calibration, cfg):
+    """The host's tripod pose estimator for a recording without live estimates, or None when there are no stance
+    thresholds to run it with (the attitude is then level)."""
+    from host.estimator import PoseEstimator
+    from legnet.analysis.estimation import foot_arc_of, virtual_calibration
+
+    cal = calibration
+    if cal.stance is None:
+        try:
+            cal = cal.with_stance(virtual_calibration(cfg, seed=cfg.run.seed)[0].stance)
+        except (AttributeError, ValueError):  # the MuJoCo world has no stance-calibration walk
+            return None
+    return PoseEstimator(cal, cfg.robot.hip_positions_m, foot_arc_m=foot_arc_of(cfg))
 
 
 def legnet_constants(forces: LegnetForces, t_s, f_z, f_y, fs_hz, mass_kg, cycle_time_s):
@@ -260,10 +290,14 @@ def compare_from_recording(path, rec, slim: SlimColumns, calibration=None, mass_
     cycle = cycle_time_s or cfg.robot.cycle_time_s
     fs = 1.0 / float(np.median(np.diff(t)))
     _, _, _, valid_fraction = slim.attitude()
+    if forces.pose_source is not None:
+        valid_fraction = forces.valid_pose / t.size
     inputs = {"mass_kg": mass, "cycle_time_s": cycle, "cycles": int(t.size), "valid_pose_fraction": valid_fraction,
               "robot": getattr(cfg.robot, "model", "kinematic"), "rate_hz": fs, "calibration_source": cal_source,
-              "attitude_source": f"the live tripod pose recorded on {ESTIMATE_POSE_TOPIC} (held over cycles "
-                                 f"without one)" if len(slim.pose_cycle) else "none recorded: level",
+              "attitude_source": (f"the live tripod pose recorded on {ESTIMATE_POSE_TOPIC} (held over cycles "
+                                  f"without one)" if len(slim.pose_cycle) else
+                                  (forces.pose_source + " (held over cycles without one)") if forces.pose_source
+                                  else "none: no pose recorded and no stance thresholds to run one, level"),
               "force_source": "LegNet's strain through the calibrated leg and its bench stiffness (host/grf.py)",
               "mean_vertical_force_over_weight": float(np.mean(fz) / (mass * slipfit.STANDARD_GRAVITY_MPS2))}
     speed, neutral, why = legnet_constants(forces, t, fz, fx, fs, mass, cycle)

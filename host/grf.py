@@ -44,6 +44,7 @@ No asyncio, no I/O: arrays in, arrays out; ``GroundForceEstimator`` is the per-c
 from __future__ import annotations
 
 import math
+import warnings
 from typing import NamedTuple
 
 import numpy as np
@@ -196,6 +197,12 @@ def foot_centres_level(hip_angle_rad, length_m, deflection_rad, rotation, hip_po
     return np.einsum("ij,lj->li", rotation, toe_positions_body(hip_angle_rad, l, deflection_rad, hip_positions_m))
 
 
+def _toes(hip_angle_rad, length_m, deflection_rad, hips):
+    from .kinematics import toe_positions_body
+
+    return toe_positions_body(hip_angle_rad, length_m, deflection_rad, hips)
+
+
 class StanceOdometry:
     """Height and forward speed from the legs in contact (leg odometry, as the LegNet seed's tripod pose uses the
     stance toes, section 5): a planted foot's arc rolls without slipping, so the body's forward speed is
@@ -207,6 +214,34 @@ class StanceOdometry:
         self.foot_arc_m = float(foot_arc_m)
         self.radius = float(foot_radius_m)
         self._prev = None  # (t_s, centres, alpha, contact)
+
+    def update_batch(self, t_s, hip_angle_rad, length_m, deflection_rad, pitch_rad, rotation, contact):
+        """``update`` for N cycles at once (arrays (N,), (N, 6), (N, 3, 3)): (heights (N,), speeds (N,)), the same
+        numbers, the state carried to the next batch."""
+        c = np.einsum("nij,nlj->nli", rotation, _toes(hip_angle_rad, np.asarray(length_m, float) - self.foot_arc_m,
+                                                      deflection_rad, self.hips))
+        alpha = np.asarray(hip_angle_rad, float) + np.asarray(deflection_rad, float) + np.asarray(pitch_rad)[:, None]
+        with np.errstate(invalid="ignore"):
+            hz = np.where(contact, self.radius - c[..., 2], np.nan)
+            n = contact.sum(axis=1)
+            height = np.where(n > 0, np.nansum(np.nan_to_num(hz, nan=0.0), axis=1) / np.maximum(n, 1), np.nan)
+        t = np.asarray(t_s, float)
+        if self._prev is not None:
+            t0, c0, a0, k0 = self._prev
+            tp, cp, ap, kp = np.r_[t0, t[:-1]], np.concatenate([c0[None], c[:-1]]), np.vstack([a0, alpha[:-1]]), \
+                np.vstack([k0, contact[:-1]])
+        else:
+            tp, cp, ap, kp = np.r_[np.nan, t[:-1]], np.concatenate([np.full((1, 6, 3), np.nan), c[:-1]]), \
+                np.vstack([np.full(6, np.nan), alpha[:-1]]), np.vstack([np.zeros(6, bool), contact[:-1]])
+        dt = t - tp
+        both = contact & kp & np.isfinite(c[..., 0]) & np.isfinite(cp[..., 0]) & (dt > 0)[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a cycle without a leg in contact twice: NaN, as said
+            v = (-(c[..., 0] - cp[..., 0]) + self.radius * (alpha - ap)) / dt[:, None]
+            speed = np.nanmedian(np.where(both, v, np.nan), axis=1) if both.any() else np.full(t.size, np.nan)
+        speed = np.where(both.any(axis=1), speed, np.nan)
+        self._prev = (float(t[-1]), c[-1], alpha[-1], contact[-1])
+        return height, speed
 
     def update(self, t_s: float, hip_angle_rad, length_m, deflection_rad, pitch_rad: float, rotation, contact):
         c = foot_centres_level(hip_angle_rad, length_m, deflection_rad, rotation, self.hips, self.foot_arc_m)
@@ -240,6 +275,19 @@ class GroundForceEstimator:
             stiffness = [lc.stiffness for lc in calibration.legs]
         self.stiffness = StiffnessArrays.of(stiffness)
         self.contact_load_n = float(contact_load_n)
+
+    def update_batch(self, counts, hip_angle_rad, sample_time_ns, roll_rad, pitch_rad):
+        """``update`` for N cycles at once: ``counts`` (N, 6) float with NaN where a slot has no OK sample, hip angles
+        (N, 6), times (N,) int, attitude (N,). Returns (force (N, 3), contact (N, 6), height (N,), speed (N,)), the
+        same numbers ``update`` gives, in the same order (the odometry's state carries over)."""
+        strain = self.calibration.counts_to_strain_ue(np.asarray(counts, dtype=float))
+        l, d = self.calibration.leg_configuration(strain)
+        hips = np.asarray(hip_angle_rad, dtype=float)
+        rot = level_rotation(roll_rad, pitch_rad)
+        total, _, contact = ground_force(hips, l, d, self.stiffness, rot, self.contact_load_n)
+        height, speed = self.odometry.update_batch(np.asarray(sample_time_ns) / 1e9, hips, l, d, pitch_rad, rot,
+                                                   contact)
+        return total, contact, height, speed
 
     def update(self, record, roll_rad: float, pitch_rad: float) -> CycleForce:
         """The ground force of one cycle (a protocol.records.CycleRecord: slot i is leg i; a slot without an OK

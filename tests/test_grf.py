@@ -133,3 +133,28 @@ def test_a_truncated_or_wrong_kind_file_is_one_line_and_exit_2(run_recording, tm
         assert main(["slip", "--from-legnet", str(bad)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("legnet: ") and "Traceback" not in err[0]
+
+
+def test_the_batch_force_is_the_per_cycle_force(run_recording):
+    """GroundForceEstimator.update_batch (what `slip --from-legnet` runs, 1024 records at a time) gives the numbers
+    update gives one record at a time, the odometry's state carried across batches."""
+    from host.grf import GroundForceEstimator
+    from legnet.analysis.slip_legnet import SlimColumns, recording_calibration, recording_config
+    from legnet.records.recording import CYCLES_TOPIC, iter_messages, read_recording, record_from_json
+
+    slim = SlimColumns()
+    rec = read_recording(run_recording, on_message=slim)
+    cal, _ = recording_calibration(rec, recording_config(rec))
+    recs = [record_from_json(m) for _, m in iter_messages(run_recording, topics={CYCLES_TOPIC})][:300]
+    att = np.linspace(-0.02, 0.02, len(recs))
+    one = GroundForceEstimator(cal, foot_radius_m=0.095, foot_arc_m=0.085)
+    single = [one.update(r, a, -a) for r, a in zip(recs, att)]
+    many = GroundForceEstimator(cal, foot_radius_m=0.095, foot_arc_m=0.085)
+    counts = np.array([[np.nan if v is None else v for v in r.value] for r in recs], dtype=float)
+    hips = np.array([r.hip_angle_rad for r in recs])
+    times = np.array([r.sample_time_ns for r in recs])
+    parts = [many.update_batch(counts[s], hips[s], times[s], att[s], -att[s]) for s in (slice(0, 100), slice(100, None))]
+    force, contact, height, speed = (np.concatenate(x) for x in zip(*parts))
+    assert np.allclose(force, [c.force_n for c in single]) and (contact == [c.contact for c in single]).all()
+    assert np.allclose(height, [c.height_m for c in single], equal_nan=True)
+    assert np.allclose(speed, [c.speed_mps for c in single], equal_nan=True) and np.isfinite(speed).mean() > 0.9

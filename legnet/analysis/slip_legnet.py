@@ -153,12 +153,16 @@ def recording_calibration(rec, cfg, calibration=None):
     return calibration, source
 
 
+FORCE_CHUNK = 1024  # cycle records per vectorised force batch: the only records held at once
+
+
 def stream_legnet_forces(path, calibration, slim: SlimColumns, cfg, contact_load_n=None) -> LegnetForces:
     """Every cycle record of the recording through host.grf.GroundForceEstimator with that cycle's recorded attitude
     (``slim.attitude``), one record at a time."""
     from host.grf import CONTACT_LOAD_N, GroundForceEstimator
     from legnet.analysis.estimation import foot_arc_of
     from legnet.records.recording import CYCLES_TOPIC, iter_messages, record_from_json
+    from protocol.records import SampleStatus
 
     arc = foot_arc_of(cfg)
     radius = cfg.physics.foot_radius_m if getattr(cfg.robot, "model", "") == "mujoco" else 0.0
@@ -172,6 +176,33 @@ def stream_legnet_forces(path, calibration, slim: SlimColumns, cfg, contact_load
         pose = _pose_estimator(calibration, cfg)
     out = LegnetForces()
     last = (0.0, 0.0)
+    chunk = []
+
+    def flush():
+        if not chunk:
+            return
+        n = len(chunk)
+        counts = np.full((n, 6), np.nan)
+        hips = np.empty((n, 6))
+        times = np.empty(n, dtype=np.int64)
+        att = np.empty((n, 2))
+        for i, (rec, r, p) in enumerate(chunk):
+            for j, (st, v) in enumerate(zip(rec.status, rec.value)):
+                if st == SampleStatus.OK and v is not None:
+                    counts[i, j] = v
+            hips[i] = rec.hip_angle_rad
+            times[i] = rec.sample_time_ns
+            att[i] = r, p
+            out.cycle.append(rec.cycle)
+        force, contact, height, speed = est.update_batch(counts, hips, times, att[:, 0], att[:, 1])
+        out.t.extend((times / 1e9).tolist())
+        out.fx.extend(force[:, 0].tolist())
+        out.fz.extend(force[:, 2].tolist())
+        out.legs.extend(contact.sum(axis=1).tolist())
+        out.height.extend(height.tolist())
+        out.speed.extend(speed.tolist())
+        chunk.clear()
+
     for _, m in iter_messages(path, topics={CYCLES_TOPIC}):
         rec = record_from_json(m)
         if pose is not None:
@@ -183,14 +214,10 @@ def stream_legnet_forces(path, calibration, slim: SlimColumns, cfg, contact_load
         else:
             j = int(np.searchsorted(keys, rec.cycle, side="right")) - 1  # this cycle's pose or the last before it
             r, p = (float(roll[order[j]]), float(pitch[order[j]])) if j >= 0 else (0.0, 0.0)
-        f = est.update(rec, r, p)
-        out.cycle.append(f.cycle)
-        out.t.append(f.sample_time_ns / 1e9)
-        out.fx.append(float(f.force_n[0]))
-        out.fz.append(float(f.force_n[2]))
-        out.legs.append(int(f.contact.sum()))
-        out.height.append(f.height_m)
-        out.speed.append(f.speed_mps)
+        chunk.append((rec, r, p))
+        if len(chunk) >= FORCE_CHUNK:
+            flush()
+    flush()
     out.pose_source = ("the seed's tripod pose run over the recorded cycles (host/estimator.py)" if pose is not None
                        else None)
     return out

@@ -20,6 +20,15 @@ The chain, per leg and cycle (docs/slip.md "LegNet as a force plate"):
 5. summed over the legs in contact, contact meaning a radial load above ``contact_load_n`` (from the strain: no
    truth).
 
+At the contact point (``leg_forces_contact``, when the leg's drawing is known: ``LegGeometry``). The strain measures
+the knee's moment M = (p - k) x F of the load F at the point p where it acts, k the knee. On the bench p is the toe and
+a radial load F_r has the lever k_b (the knee's distance behind the leg's axis), so the strain's radial load means
+M = k_b k_r (l0 - l). A rolling foot meets the ground at the lowest point of its arc, not at the toe: p = c + R d
+(c the arc's centre, R its radius, d the world's down in the body frame, from the attitude), a few centimetres fore or
+aft of the toe when the leg is turned. The load is taken along the line from p to the hip (the SLIP's virtual leg,
+which the hip motor's torque keeps it near), F = M / ((p - k) x e) e with e the unit vector from p towards the hip;
+where that lever falls below 0.2 k_b the leg says nothing (NaN, counted as no load).
+
 Identification of the stiffness (``fit_leg_stiffness``): the benchtop records the toe force (F_n up towards the hip,
 F_s forward) with (l, delta) and the strain (seed 4.1). On its physically relevant samples (F_n > 0, |F_s| < mu F_n,
 host/sysid.py) the force is resolved along the measured leg (F_r = F_s sin delta + F_n cos delta, F_t = -F_s cos delta
@@ -164,14 +173,67 @@ def contact_from_load(radial_load_n, contact_load_n: float = CONTACT_LOAD_N) -> 
     return np.nan_to_num(f, nan=-math.inf) > contact_load_n
 
 
+class LegGeometry(NamedTuple):
+    """Where a leg's knee and foot are, from the leg's drawing (not identified): the knee hinge ``knee_back_m`` behind
+    and ``knee_down_m`` below the hip in the clamp frame, the foot's rolling arc of ``foot_radius_m`` centred
+    ``foot_arc_m`` from the toe towards the hip (0, 0: a point toe)."""
+
+    knee_back_m: float
+    knee_down_m: float
+    foot_arc_m: float = 0.0
+    foot_radius_m: float = 0.0
+
+
+def _cross2(ax, az, bx, bz):
+    return ax * bz - az * bx
+
+
+def leg_forces_contact(hip_angle_rad, length_m, deflection_rad, stiffness: StiffnessArrays, geometry: LegGeometry,
+                       rotation=None):
+    """(forces (..., 6, 3) in the body frame, radial loads (..., 6)) with the load at the foot's contact point:
+    module docstring, "At the contact point". ``rotation`` (..., 3, 3) body -> level (for the world's down)."""
+    theta = np.asarray(hip_angle_rad, dtype=float)
+    l = np.asarray(length_m, dtype=float)
+    d = np.asarray(deflection_rad, dtype=float)
+    f_r, _ = leg_loads(l, d, stiffness)
+    g = geometry
+    a = theta + d
+    # body-frame x, z of: the arc's centre (relative to the hip), the contact point (the arc's lowest point along the
+    # world's down), the knee (on the upper member: turned by theta only)
+    cx, cz = -(l - g.foot_arc_m) * np.sin(a), -(l - g.foot_arc_m) * np.cos(a)
+    if rotation is None:
+        down = np.array([0.0, 0.0, -1.0])
+    else:
+        down = np.einsum("...ji,j->...i", np.asarray(rotation, dtype=float), np.array([0.0, 0.0, -1.0]))
+    dx, dz = np.asarray(down[..., 0])[..., None], np.asarray(down[..., 2])[..., None]
+    px, pz = cx + g.foot_radius_m * dx, cz + g.foot_radius_m * dz
+    kx = -g.knee_back_m * np.cos(theta) - g.knee_down_m * np.sin(theta)
+    kz = g.knee_back_m * np.sin(theta) - g.knee_down_m * np.cos(theta)
+    norm = np.hypot(px, pz)
+    ex, ez = -px / norm, -pz / norm  # from the contact point towards the hip
+    lever = _cross2(px - kx, pz - kz, ex, ez)
+    # the knee's moment kb k_r (l0 - l) (a radial toe load F_r has the lever kb) carried by a load along e
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.where(lever > 0.2 * g.knee_back_m, g.knee_back_m * f_r / lever, np.nan)
+    out = np.zeros(f.shape + (3,))
+    out[..., 0], out[..., 2] = f * ex, f * ez
+    return out, f_r
+
+
 def ground_force(hip_angle_rad, length_m, deflection_rad, stiffness: StiffnessArrays, rotation=None,
-                 contact_load_n: float = CONTACT_LOAD_N) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 contact_load_n: float = CONTACT_LOAD_N, geometry: LegGeometry | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The body's ground force: (summed force (..., 3) in the frame ``rotation`` maps the body frame to (None: the
     body frame), per-leg forces in that frame (..., 6, 3), contact (..., 6)). Legs not in contact, and legs without a
     valid (l, delta) (NaN), contribute nothing. ``rotation``: (..., 3, 3), e.g. ``level_rotation(roll, pitch)`` of
-    whatever attitude estimate the caller has."""
-    forces, f_r = leg_forces_body(hip_angle_rad, length_m, deflection_rad, stiffness)
+    whatever attitude estimate the caller has. ``geometry``: the load at the foot's contact point along the line to
+    the hip (``leg_forces_contact``); None: at the toe along the leg (``leg_forces_body``)."""
+    if geometry is None:
+        forces, f_r = leg_forces_body(hip_angle_rad, length_m, deflection_rad, stiffness)
+    else:
+        forces, f_r = leg_forces_contact(hip_angle_rad, length_m, deflection_rad, stiffness, geometry, rotation)
     contact = contact_from_load(f_r, contact_load_n)
+    forces = np.nan_to_num(forces, nan=0.0)
     if rotation is not None:
         forces = np.einsum("...ij,...lj->...li", np.asarray(rotation, dtype=float), forces)
     forces = np.where(contact[..., None], forces, 0.0)
@@ -265,10 +327,12 @@ class GroundForceEstimator:
     LegStiffness (default: the calibration's own)."""
 
     def __init__(self, calibration, stiffness=None, contact_load_n: float = CONTACT_LOAD_N,
-                 hip_positions_m=None, foot_arc_m: float = 0.0, foot_radius_m: float = 0.0) -> None:
+                 hip_positions_m=None, foot_arc_m: float = 0.0, foot_radius_m: float = 0.0,
+                 geometry: LegGeometry | None = None) -> None:
         from .kinematics import RHEX_HIP_POSITIONS_M
 
         self.calibration = calibration
+        self.geometry = geometry
         self.odometry = StanceOdometry(RHEX_HIP_POSITIONS_M if hip_positions_m is None else hip_positions_m,
                                        foot_arc_m, foot_radius_m)
         if stiffness is None:
@@ -284,7 +348,7 @@ class GroundForceEstimator:
         l, d = self.calibration.leg_configuration(strain)
         hips = np.asarray(hip_angle_rad, dtype=float)
         rot = level_rotation(roll_rad, pitch_rad)
-        total, _, contact = ground_force(hips, l, d, self.stiffness, rot, self.contact_load_n)
+        total, _, contact = ground_force(hips, l, d, self.stiffness, rot, self.contact_load_n, self.geometry)
         height, speed = self.odometry.update_batch(np.asarray(sample_time_ns) / 1e9, hips, l, d, pitch_rad, rot,
                                                    contact)
         return total, contact, height, speed
@@ -302,7 +366,7 @@ class GroundForceEstimator:
         l, d = self.calibration.leg_configuration(strain)
         hips = np.asarray(record.hip_angle_rad, dtype=float)
         rot = level_rotation(roll_rad, pitch_rad)
-        total, legs, contact = ground_force(hips, l, d, self.stiffness, rot, self.contact_load_n)
+        total, legs, contact = ground_force(hips, l, d, self.stiffness, rot, self.contact_load_n, self.geometry)
         height, speed = self.odometry.update(record.sample_time_ns / 1e9, hips, l, d, pitch_rad, rot, contact)
         return CycleForce(int(record.cycle), int(record.sample_time_ns), total, legs, contact, height, speed)
 

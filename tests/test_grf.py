@@ -52,18 +52,18 @@ def run_recording(tmp_path_factory):
     return path
 
 
-def _forces_and_truth(path, scale=1.0):
+def _forces_and_truth(path, scale=1.0, contact_point=True):
     """LegNet's per-leg forces (level frame) and the world's true toe forces of the same cycles."""
     from host.grf import GroundForceEstimator, StiffnessArrays
     from legnet.analysis.channels import read_channels
-    from legnet.analysis.slip_legnet import SlimColumns, recording_calibration, recording_config
+    from legnet.analysis.slip_legnet import SlimColumns, leg_geometry_of, recording_calibration, recording_config
     from legnet.records.recording import CYCLES_TOPIC, iter_messages, read_recording, record_from_json
 
     slim = SlimColumns()
     rec = read_recording(path, on_message=slim)
     cfg = recording_config(rec)
     cal, _ = recording_calibration(rec, cfg)
-    est = GroundForceEstimator(cal)
+    est = GroundForceEstimator(cal, geometry=leg_geometry_of(cfg) if contact_point else None)
     est.stiffness = StiffnessArrays(*(a * (scale if name == "k_r" else 1.0)
                                       for name, a in zip(StiffnessArrays._fields, est.stiffness)))
     cycles, roll, pitch, _ = slim.attitude()

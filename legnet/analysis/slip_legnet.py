@@ -153,6 +153,19 @@ def recording_calibration(rec, cfg, calibration=None):
     return calibration, source
 
 
+def leg_geometry_of(cfg):
+    """host.grf.LegGeometry of the recorded robot as the host knows it from the leg's drawing: the MuJoCo leg's knee
+    hinge and foot arc (``[physics]``); None for the kinematic robot's point toes (the load at the toe, along the
+    leg)."""
+    from host.grf import LegGeometry
+    from legnet.analysis.estimation import foot_arc_of
+
+    if getattr(cfg.robot, "model", "") != "mujoco":
+        return None
+    p = cfg.physics
+    return LegGeometry(p.knee_back_m, p.knee_down_m, foot_arc_of(cfg), p.foot_radius_m)
+
+
 FORCE_CHUNK = 1024  # cycle records per vectorised force batch: the only records held at once
 
 
@@ -167,7 +180,8 @@ def stream_legnet_forces(path, calibration, slim: SlimColumns, cfg, contact_load
     arc = foot_arc_of(cfg)
     radius = cfg.physics.foot_radius_m if getattr(cfg.robot, "model", "") == "mujoco" else 0.0
     est = GroundForceEstimator(calibration, contact_load_n=CONTACT_LOAD_N if contact_load_n is None else contact_load_n,
-                               hip_positions_m=cfg.robot.hip_positions_m, foot_arc_m=arc, foot_radius_m=radius)
+                               hip_positions_m=cfg.robot.hip_positions_m, foot_arc_m=arc, foot_radius_m=radius,
+                               geometry=leg_geometry_of(cfg))
     cycles, roll, pitch, _ = slim.attitude()
     order = np.argsort(cycles, kind="stable")
     keys = cycles[order]

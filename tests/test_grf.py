@@ -81,7 +81,7 @@ def _forces_and_truth(path, scale=1.0, contact_point=True):
 
 def test_each_legs_force_agrees_with_the_worlds_contact_force(run_recording):
     """Vertical force per leg against the world's (MuJoCo's contact sensor at the toe), RMS over 3 s of the `run`
-    gait, as a share of the body weight: 0.07-0.08 measured; a sign error or a doubled stiffness is far outside."""
+    gait, as a share of the body weight: 0.04-0.08 measured; a sign error or a doubled stiffness is far outside."""
     mine, truth, weight, cfg = _forces_and_truth(run_recording)
     rms = np.sqrt(np.mean((mine[..., 2] - truth[..., 2]) ** 2, axis=0)) / weight
     assert rms.max() < 0.10, rms
@@ -89,7 +89,7 @@ def test_each_legs_force_agrees_with_the_worlds_contact_force(run_recording):
         bad, *_ = _forces_and_truth(run_recording, scale=planted)
         assert np.sqrt(np.mean((bad[..., 2] - truth[..., 2]) ** 2, axis=0)).max() / weight > 0.12
     # summed over the legs in contact, the vertical force over whole strides averages to the weight (within the
-    # deficit measured on this leg: 0.88 of it, docs/slip.md "What is left out")
+    # deficit measured on this leg: 0.89 of it over 20 s, docs/slip.md "What is left out")
     strides = int(round(4 * cfg.robot.cycle_time_s * 300))  # four whole strides at 300 Hz
     mean = mine[:strides, :, 2].sum(axis=1).mean() / weight
     assert 0.8 < mean < 1.1, mean

@@ -119,7 +119,7 @@ def test_a_single_value_has_no_std_and_says_so():
     t = {"kappa_N_per_m": slip._mean_std([5.0]), "q_r0_m": [0.17, 0.0]}
     assert t["kappa_N_per_m"][0] == 5.0 and np.isnan(t["kappa_N_per_m"][1])
     table = slip.table1([])
-    assert table["missing"] == {"all": "no step was fitted"}
+    assert table["missing"] == {"all": "no step was fitted"}  # (a report adds why: the steps' skip reasons)
     text = slip.format_table1(table)
     assert "nan" not in text and "no step was fitted" in text
 

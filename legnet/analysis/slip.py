@@ -29,6 +29,11 @@ def report(analysis: slipfit.RunningAnalysis, inputs: dict) -> dict:
     steps = analysis.steps
     best, worst = best_and_worst([s.errors.l2_avg for s in steps])
     table = slipfit.table1(steps)
+    if not steps and analysis.skipped:  # say why no step was fitted: the most common reason the steps were skipped
+        reasons = [r for _, _, r in analysis.skipped]
+        top = max(set(reasons), key=reasons.count)
+        table["missing"]["all"] = (f"no step was fitted: {reasons.count(top)} of {len(reasons)} steps skipped "
+                                   f"because {top}")
     return {"inputs": inputs, "spectrum": analysis.spectrum._asdict(), "strides": len(analysis.strides),
             "table1": table, "steps": [s.summary() for s in steps],
             "skipped": [{"stride": k, "minimum": m, "reason": r} for k, m, r in analysis.skipped],

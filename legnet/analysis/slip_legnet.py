@@ -415,9 +415,11 @@ def render_comparison(rep: dict) -> str:
         lines.append(f"LegNet steps with 3 legs in contact at the vertical minimum: {rep['legnet']['tripod_steps']} "
                      f"of {len(rep['legnet']['steps'])}")
     d = rep["difference"]
-    if d is not None:
+    if d is not None and any(v is None or not math.isfinite(v) for v in d.values()):
+        lines.append("LegNet - force plate: n/a (a side has no fitted step)")
+    elif d is not None:
         def fmt(v, f):
-            return format(v, f) if v is not None and math.isfinite(v) else "n/a (no fitted step on one side)"
+            return format(v, f)
         lines.append(f"LegNet - force plate: kappa {fmt(d['kappa_N_per_m'], '+.0f')} N/m "
                      f"({fmt(100 * d['kappa_relative'], '+.1f')} %), q_r0 {fmt(d['q_r0_m'] * 1e3, '+.1f')} mm, "
                      f"ΔL2 {fmt(d['L2_avg_percent'], '+.2f')} %")

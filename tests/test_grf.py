@@ -88,11 +88,11 @@ def test_each_legs_force_agrees_with_the_worlds_contact_force(run_recording):
     for planted in (-1.0, 2.0):  # a sign error, a wrong stiffness
         bad, *_ = _forces_and_truth(run_recording, scale=planted)
         assert np.sqrt(np.mean((bad[..., 2] - truth[..., 2]) ** 2, axis=0)).max() / weight > 0.12
-    # summed over the legs in contact, the vertical force over whole strides averages to the weight (within the
-    # deficit measured on this leg: 0.89 of it over 20 s, docs/slip.md "What is left out")
+    # summed over the legs in contact, the vertical force over whole strides averages to the weight: 1.03 measured
+    # (0.89 when the run's peaks saturated the walks' ADC range: gaits.py RUN_FULL_SCALE_UE)
     strides = int(round(4 * cfg.robot.cycle_time_s * 300))  # four whole strides at 300 Hz
     mean = mine[:strides, :, 2].sum(axis=1).mean() / weight
-    assert 0.8 < mean < 1.1, mean
+    assert 0.95 < mean < 1.07, mean
     assert truth[:strides, :, 2].sum(axis=1).mean() / weight == pytest.approx(1.0, abs=0.03)
 
 

@@ -64,12 +64,19 @@ SIMSECT_LEG_DAMPING_NS_PER_M = 14.0  # background.md#rhex: SimSect's radial leg 
 # (l, delta) and eqs (2)-(5), SimSect's point-toe legs), so the run's foot is the toe sphere (toe_roll_radius_m =
 # toe_radius_m), not the half-circle leg's rolling arc (docs/slip.md "Does the MuJoCo RHex run?")
 NAMED_GAITS = ("walk-0.2", "walk-0.45", "default", "jog", "run")
+# The run's legs bend further than a walk's: at the walks' ADC range (`[adc] full_scale_ue` 1536 ue, 24 ue per count)
+# 14-16 % of the run's samples on the most loaded legs saturate high (their peak strain is ~1900 ue: 39 of 64 counts
+# at 3072 ue full scale), so LegNet's summed force reads 7-14 % low exactly at the loads a SLIP fit needs. An
+# experimenter sets the amplifier's gain for the gait's peak load: 2/3 of the walks' gain (36 ue per count) puts the
+# run's peak at ~55 of 64 counts, ~15 % headroom, at 1.5x coarser resolution (docs/slip.md "LegNet as a force plate").
+RUN_FULL_SCALE_UE = 2304.0
 
 
 def named_overrides(name: str, robot: RobotParams, physics) -> dict[str, dict]:
-    """The ``[robot]`` and ``[physics]`` values of named gait ``name`` (NAMED_GAITS) over ``robot`` / ``physics``:
-    the walks and the jog set the clock (GAITS), ``default`` nothing (the configuration's clock), ``run`` the SLIP
-    seed's running settings above. The added mass is the body's (ballast), its inertia scaled with it."""
+    """The ``[robot]``, ``[physics]`` (and ``[adc]``) values of named gait ``name`` (NAMED_GAITS) over ``robot`` /
+    ``physics``: the walks and the jog set the clock (GAITS), ``default`` nothing (the configuration's clock), ``run``
+    the SLIP seed's running settings above and the gauge amplifier's range for its loads (RUN_FULL_SCALE_UE). The
+    added mass is the body's (ballast), its inertia scaled with it."""
     if name not in NAMED_GAITS:
         raise ValueError(f"unknown gait {name!r}; known: {', '.join(NAMED_GAITS)}")
     if name == "default":
@@ -85,9 +92,22 @@ def named_overrides(name: str, robot: RobotParams, physics) -> dict[str, dict]:
                             "toe_roll_radius_m": physics.toe_radius_m,
                             "clock_smoothing": RHEXLIB_CLOCK_SMOOTHING,
                             "knee_stiffness_nm_per_rad": COMPOSITE_LEG_N_PER_M * d * d,
-                            "knee_damping_nms_per_rad": SIMSECT_LEG_DAMPING_NS_PER_M * d * d}}
+                            "knee_damping_nms_per_rad": SIMSECT_LEG_DAMPING_NS_PER_M * d * d},
+                "adc": {"full_scale_ue": RUN_FULL_SCALE_UE}}
     tc, duty, sweep, offset, _ = GAITS[name.replace("-", "_")]
     return {"robot": {"cycle_time_s": tc, "duty_factor": duty, "sweep_rad": sweep, "leg_offset_rad": offset}}
+
+
+def named_adc(name: str, adc):
+    """``adc`` (legnet's ``[adc]`` section) with named gait ``name``'s gauge range applied (RUN_FULL_SCALE_UE)."""
+    o = named_overrides(name, RobotParams(), _default_physics()).get("adc")
+    return dataclasses.replace(adc, **o) if o else adc
+
+
+def _default_physics():
+    from firmware_sim.physics.params import PhysicsParams
+
+    return PhysicsParams()
 
 
 def named(name: str, robot: RobotParams, physics):

@@ -35,10 +35,11 @@ GAIT_HELP = ("a named gait over the configuration: walk-0.2, walk-0.45, default 
 
 
 def with_gait(cfg, name: str):
-    """``cfg`` with named gait ``name`` (firmware_sim/physics/gaits.py NAMED_GAITS) applied to [robot] and [physics]."""
+    """``cfg`` with named gait ``name`` (firmware_sim/physics/gaits.py NAMED_GAITS) applied to [robot], [physics] and
+    [adc]."""
     import dataclasses
 
-    from firmware_sim.physics.gaits import NAMED_GAITS, named
+    from firmware_sim.physics.gaits import NAMED_GAITS, named, named_adc
 
     if name not in NAMED_GAITS:
         raise ConfigError(f"--gait {name}: unknown gait; known: {', '.join(NAMED_GAITS)}")
@@ -47,7 +48,7 @@ def with_gait(cfg, name: str):
         robot.validate()
     except ValueError as exc:
         raise ConfigError(f"--gait {name}: {exc}") from None
-    return dataclasses.replace(cfg, robot=robot, physics=physics)
+    return dataclasses.replace(cfg, robot=robot, physics=physics, adc=named_adc(name, cfg.adc))
 
 
 def fit_to_terminal(line: str) -> str:

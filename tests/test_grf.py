@@ -47,7 +47,7 @@ def test_the_stiffness_is_recovered_from_bench_forces_and_the_force_points_where
 @pytest.fixture(scope="module")
 def run_recording(tmp_path_factory):
     path = tmp_path_factory.mktemp("grf") / "run.mcap"
-    assert main(["run", "--robot", "mujoco", "--gait", "run", "--clock", "virtual", "--duration", "3", "--record",
+    assert main(["run", "--robot", "mujoco", "--gait", "run", "--clock", "virtual", "--duration", "6", "--record",
                  str(path), "--quiet", "--json"]) == 0
     return path
 
@@ -80,7 +80,7 @@ def _forces_and_truth(path, scale=1.0, contact_point=True):
 
 
 def test_each_legs_force_agrees_with_the_worlds_contact_force(run_recording):
-    """Vertical force per leg against the world's (MuJoCo's contact sensor at the toe), RMS over 3 s of the `run`
+    """Vertical force per leg against the world's (MuJoCo's contact sensor at the toe), RMS over 6 s of the `run`
     gait, as a share of the body weight: 0.04-0.08 measured; a sign error or a doubled stiffness is far outside."""
     mine, truth, weight, cfg = _forces_and_truth(run_recording)
     rms = np.sqrt(np.mean((mine[..., 2] - truth[..., 2]) ** 2, axis=0)) / weight
@@ -113,6 +113,16 @@ def test_slip_from_legnet_gives_both_fits_and_a_reason_for_every_empty_cell(run_
     text = capsys.readouterr().out
     assert "nan" not in text.lower().replace("n/a", "") and "LegNet as the force plate" in text
     assert "the virtual force plate" in text.splitlines()[0]  # side by side: both titles on the first line
+
+
+def test_legnets_slip_fit_of_the_run_lands_on_the_plates_fit_of_the_same_run(run_recording, capsys):
+    """LegNet as the force plate: in the `run` gait both fits pass the running criterion and LegNet's kappa is within
+    10 % and its q_r0 within 3 mm of the plate's (6 s: -3.5 % and -0.7 mm measured; 20 s: -4.4 %, -0.6 mm)."""
+    assert main(["slip", "--from-legnet", str(run_recording), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["legnet"]["spectrum"]["running"] and out["forceplate"]["spectrum"]["running"]
+    diff = out["difference"]
+    assert abs(diff["kappa_relative"]) <= 0.10 and abs(diff["q_r0_m"]) <= 0.003, diff
 
 
 def test_a_single_value_has_no_std_and_says_so():

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_sim.adc import AdcParams
+from firmware_sim.imu import ImuParams
 from firmware_sim.physics.params import PhysicsParams
 from firmware_sim.robot import RobotParams
 from legnet.links.radio import ChannelParams
@@ -66,6 +67,7 @@ class Config:
     robot: RobotParams = RobotParams()
     run: RunParams = RunParams()
     physics: PhysicsParams = PhysicsParams()  # the MuJoCo robot's physics ([robot] model = "mujoco")
+    imu: ImuParams = ImuParams()  # the body unit's IMU (firmware_sim/imu.py; the MuJoCo robot only)
 
     def to_dict(self) -> dict:
         """The full configuration as plain data (for JSON summaries and recording headers)."""
@@ -77,6 +79,7 @@ class Config:
             "robot": dataclasses.asdict(self.robot),
             "run": dataclasses.asdict(self.run),
             "physics": dataclasses.asdict(self.physics),
+            "imu": dataclasses.asdict(self.imu),
         }
 
 
@@ -189,7 +192,7 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     if not isinstance(data, dict):
         raise ConfigError("a configuration must be a table of sections")
     _reject_unrepresentable(data, "")
-    sections = {"protocol", "link", "adc", "slaves", "robot", "run", "physics"}
+    sections = {"protocol", "link", "adc", "slaves", "robot", "run", "physics", "imu"}
     for name in data:
         if name not in sections:
             raise ConfigError(f"unknown section [{name}]; known sections: {', '.join(sorted(sections))}")
@@ -199,6 +202,7 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     robot = _build(RobotParams, data.get("robot", {}), "robot", cfg.robot)
     run = _build(RunParams, data.get("run", {}), "run", cfg.run)
     physics = _build(PhysicsParams, data.get("physics", {}), "physics", cfg.physics)
+    imu = _build(ImuParams, data.get("imu", {}), "imu", cfg.imu)
     slaves_data = data.get("slaves", {})
     if isinstance(slaves_data, (list, tuple)):
         # Config.to_dict (a recording's config) stores the slaves as a list, one table per slave
@@ -222,7 +226,7 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
             raise ConfigError(f"slaves.unit.{idx}: slave index must be 0..{protocol.n_slaves - 1}")
         slaves[int(idx)] = _build(SlaveParams, table, f"slaves.unit.{idx}", slaves[int(idx)])
         _check_source(slaves[int(idx)].source, f"slaves.unit.{idx}.source")
-    return Config(protocol, link, adc, tuple(slaves), robot, run, physics)
+    return Config(protocol, link, adc, tuple(slaves), robot, run, physics, imu)
 
 
 def _resolve_source_paths(data: dict, folder: Path) -> None:

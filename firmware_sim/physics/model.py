@@ -20,6 +20,9 @@ Frames and names (used by ``world.py``)
 - Actuators ``hip{i}``: torque motors (gear 1); the motor model in world.py sets their torque.
 - Sensors ``toe{i}``: MuJoCo contact sensors, the net force between toe i and whatever it touches, in the world frame
   (computed inside mj_step for the step's start state; checked against ``mj_contactForce`` in the tests).
+- Site ``imu`` on the torso at the hip-plane origin, body axes; sensors ``imu_gyro`` and ``imu_accel`` (MuJoCo's gyro
+  and accelerometer: angular velocity and specific force in the site frame) follow the six contact sensors in
+  ``sensordata`` (not in the benchtop's variant). The part's errors are the robot's (firmware_sim/imu.py), not here.
 Only the toes, the torso box and the ground collide (contype/conaffinity); the leg links are massive but not colliders.
 """
 from __future__ import annotations
@@ -150,6 +153,9 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
     # the other side: world.py flips the sign)
     sensors = "" if bench else "\n".join(
         f'    <contact name="toe{i}" geom1="toe{i}" data="force" reduce="netforce" num="1"/>' for i in range(NUM_LEGS))
+    # the body unit's IMU (firmware_sim/imu.py): MuJoCo's gyro and accelerometer at site imu, after the contacts
+    if not bench:
+        sensors += '\n    <gyro name="imu_gyro" site="imu"/>\n    <accelerometer name="imu_accel" site="imu"/>'
     ix, iy, iz = p.body_inertia_kg_m2
     return f"""<mujoco model="rhex">
   <compiler angle="radian"/>
@@ -163,6 +169,7 @@ def build_mjcf(robot: RobotParams, physics: PhysicsParams, bench: bool = False) 
       <inertial pos="0 0 0" mass="{_f(robot.body_mass_kg)}" diaginertia="{_f(ix, iy, iz)}"/>
       <geom name="box" type="box" size="{_f(*half)}" contype="1" conaffinity="0" mass="0"
             friction="{_f(p.friction, 0.005, 0.0001)}" solref="{solref}"/>
+      <site name="imu" pos="0 0 0" size="0.005"/>
       {''.join(legs)}
     </body>
   </worldbody>

@@ -184,6 +184,7 @@ class MujocoRobot:
         self._sites = np.zeros((r, m.nsite, 3))  # every site (hips, toes, feet: the rolling arcs' centres)
         self._com = np.zeros((r, 3))
         self._force = np.zeros((r, NUM_LEGS, 3))
+        self._imu = np.zeros((r, 6))  # the IMU sensors' truth (model.py): gyro rad/s, specific force m/s^2, body
         heights = bump_heights(physics) if physics.terrain == "bumps" else None
         self.contacts = ContactMonitor(
             self.clock, physics.foot_radius_m, physics.friction, ground_normal(physics.terrain, physics.slope_rad),
@@ -254,7 +255,9 @@ class MujocoRobot:
         # (the torso's pose at t is the free joint's pre-step qpos: x = qpos[0:3], quaternion = qpos[3:7])
         self._sites[i] = d.site_xpos
         self._com[i] = d.subtree_com[self._torso]
-        self._force[i] = d.sensordata.reshape(NUM_LEGS, 3)  # the toe's force on the ground: negated when read
+        sd = d.sensordata
+        self._force[i] = sd[:3 * NUM_LEGS].reshape(NUM_LEGS, 3)  # the toe's force on the ground: negated when read
+        self._imu[i] = sd[3 * NUM_LEGS:3 * NUM_LEGS + 6]
         for _ in range(self._substeps - 1):  # the rest of the control period, torque held
             mujoco.mj_step(m, d)
         self._n += 1
@@ -389,6 +392,21 @@ class MujocoRobot:
             contact=force[..., 2] > 0.0, toe_force_n=force, strain_ue=lerp(self._strain), toe_world_m=toes_w,
             body_position_m=lerp(self._qpos[:, 0:3]), rpy_rad=rpy_from_matrices(rot), body_velocity_mps=lerp(self._vel),
             com_m=lerp(self._com), com_velocity_mps=(self._com[j] - self._com[i]) / self.h)
+
+    def imu_at(self, t_s) -> np.ndarray:
+        """(N, 6) the IMU sensors' truth at run times ``t_s`` (N,): gyro (rad/s) then specific force (m/s^2), body
+        frame (model.py's site ``imu``), interpolated between the steps around each (firmware_sim/imu.py reads it)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        self.advance_to(float(t.max()) + self.h)
+        n = self._n
+        oldest = max(0, n - self._ring)
+        k = np.floor((t - self._t[oldest % self._ring]) / self.h + 1e-9).astype(np.int64) + oldest
+        if (k < oldest).any():
+            raise ValueError(f"MujocoRobot: t = {float(t.min())!r} s is older than the ring of {self._ring} steps")
+        k = np.minimum(k, n - 2)
+        i, j = k % self._ring, (k + 1) % self._ring
+        f = np.clip((t - self._t[i]) / self.h, 0.0, 1.0)[:, None]
+        return self._imu[i] + (self._imu[j] - self._imu[i]) * f
 
     # --- the current state, for stepping users (sweeps, SLIP fits) ---
     def state(self) -> PhysicsTruth:

@@ -20,6 +20,10 @@ master on the same board stamps each sample with t_k in link nanoseconds as it r
 - n_k white noise of the datasheet's noise density N (units / sqrt(Hz)): sigma_n = N sqrt(rate), so the Allan
   deviation of a stationary record at tau is N / sqrt(tau) (IEEE Std 952 convention: N is the value at tau = 1 s);
 - range clipping and quantisation to the part's 16-bit output.
+Before the run (``standstill_s``, 2 s by default) the body unit stands still and averages its gyro: that mean is its
+estimate of the gyro bias, handed to the host with the stream (the yaw's only reference: docs/estimation.md). The
+samples of that span are drawn from the same error model at a true rate of zero (a body at rest on the ground) before
+the run's first sample, so the bias process runs on from them.
 Random numbers come from ``numpy.random.default_rng([seed, 0x1A0])`` (the run's seed), drawn in sample order, so a
 run is the same for a seed whatever the sizes of the blocks it is read in.
 
@@ -58,6 +62,7 @@ class ImuParams:
     accel_range_g: float = 24.0
     bits: int = 16
     bias_time_s: float = 100.0  # correlation time of the bias instability (Gauss-Markov)
+    standstill_s: float = 2.0  # the body unit averages its gyro this long at standstill before the run; 0: never
 
     RANGES = {
         "rate_hz": (300.0, 4000.0),
@@ -73,6 +78,7 @@ class ImuParams:
         "accel_range_g": (2.0, 32.0),
         "bits": (8, 24),
         "bias_time_s": (0.1, 1e5),
+        "standstill_s": (0.0, 600.0),
     }
     CHOICES = {"part": ("bmi088",)}
 
@@ -168,6 +174,19 @@ class BodyImu:
         self._k = 0  # next sample
         self._period_s = (1.0 + params.clock_ppm * 1e-6) / params.rate_hz
         self._offset_s = params.clock_offset_us * 1e-6
+        self.gyro_bias_rps, self.gyro_bias_sigma_rps = self._standstill()
+
+    def _standstill(self) -> tuple[tuple[float, float, float] | None, float]:
+        """The gyro's bias as the body unit measures it at standstill before the run (module docstring): the mean of
+        ``standstill_s`` of samples of a body at rest (true rate 0), and the one-sigma error of that mean (white
+        noise over the span, and the bias instability it cannot follow). (None, turn-on sigma) without one."""
+        p = self.params
+        n = int(round(p.standstill_s * p.rate_hz))
+        if n == 0:
+            return None, float(p.turn_on_bias[0])
+        y = self.model.apply(np.zeros((n, 6)))
+        sigma = math.hypot(float(p.noise_density[0]) / math.sqrt(p.standstill_s), float(p.bias_instability[0]))
+        return tuple(float(v) for v in y[:, :3].mean(axis=0)), sigma
 
     def sample_time_s(self, k: np.ndarray) -> np.ndarray:
         """Run time (s) of samples k (module docstring)."""

@@ -75,6 +75,7 @@ class TruthLog:
     rpy_rad (N, 3; yaw unwrapped), and, from the MuJoCo world, toe_force_n (N, 6, 3)."""
 
     FIELDS = ("t_s", "leg_length_m", "deflection_rad", "hip_angle_rad", "contact", "body_position_m", "rpy_rad")
+    PHYSICS_FIELDS = ("toe_force_n", "body_velocity_mps")
 
     def __init__(self, net: VirtualNetwork) -> None:
         self.net = net
@@ -96,7 +97,8 @@ class TruthLog:
         tr = self.net.robot.truth_at(t) if self.physics else self.net.robot.truth(t)
         part = {k: getattr(tr, k) for k in self.FIELDS}
         if self.physics:
-            part["toe_force_n"] = tr.toe_force_n
+            for k in self.PHYSICS_FIELDS:
+                part[k] = getattr(tr, k)
         self._parts.append(part)
 
     def arrays(self) -> dict:
@@ -106,6 +108,52 @@ class TruthLog:
         out = {k: np.concatenate([p[k] for p in self._parts]) for k in self._parts[0]}
         out["rpy_rad"][:, 2] = np.unwrap(out["rpy_rad"][:, 2])
         return out
+
+
+def imu_available(config: Config) -> bool:
+    """The body unit has an IMU: the MuJoCo world with [imu] enabled (firmware_sim/imu.py: none on the kinematic
+    robot)."""
+    return config.robot.model == "mujoco" and config.imu.enabled
+
+
+class ImuLog:
+    """The body unit's IMU on a network's MuJoCo world (firmware_sim/imu.py ``BodyImu``), read as the master reads
+    its FIFO: at each record, every sample taken up to the record's sampling instant. ``chunks[k]`` holds record k's
+    samples (t_ns (n,), gyro (n, 3), accel (n, 3)); ``arrays()`` the whole run's."""
+
+    def __init__(self, net: VirtualNetwork, seed: int | None = None) -> None:
+        from firmware_sim.imu import BodyImu
+
+        cfg = net.config
+        self.imu = BodyImu(net.robot, cfg.imu, cfg.run.seed if seed is None else seed, net.epoch_ns)
+        self.chunks: list = []
+        self.gyro_bias_rps, self.gyro_bias_sigma_rps = self.imu.gyro_bias_rps, self.imu.gyro_bias_sigma_rps
+        net.master.on_record.append(self._on_record)
+
+    def _on_record(self, record) -> None:
+        self.chunks.append(self.imu.read_until(record.sample_time_ns))
+
+    def arrays(self) -> dict:
+        if not self.chunks:
+            return {"t_ns": np.zeros(0, np.int64), "gyro_rps": np.zeros((0, 3)), "accel_mps2": np.zeros((0, 3))}
+        return {"t_ns": np.concatenate([c.t_ns for c in self.chunks]),
+                "gyro_rps": np.concatenate([c.gyro_rps for c in self.chunks]),
+                "accel_mps2": np.concatenate([c.accel_mps2 for c in self.chunks])}
+
+
+def body_state_params(config: Config, gyro_bias=None, gyro_bias_sigma: float | None = None):
+    """The fused filter's figures for the configured robot: the IMU part's noise and biases (firmware_sim/imu.py, in
+    SI units), the body unit's standstill gyro bias (``gyro_bias``, rad/s, and its sigma; None: zero +- the part's
+    turn-on figure) and the foot's rolling radius from the leg's drawing (host/bodystate.py)."""
+    from host.bodystate import BodyStateParams
+
+    imu = config.imu
+    nd, tb = imu.noise_density, imu.turn_on_bias
+    radius = foot_arc_of(config) + (config.physics.toe_radius_m if config.robot.model == "mujoco" else 0.0)
+    b0 = (0.0, 0.0, 0.0) if gyro_bias is None else tuple(float(v) for v in gyro_bias)
+    sb = float(tb[0]) if gyro_bias is None or gyro_bias_sigma is None else float(gyro_bias_sigma)
+    return BodyStateParams(gyro_noise=float(nd[0]), accel_noise=float(nd[3]), gyro_bias0=b0, gyro_bias_sigma=sb,
+                           accel_bias_sigma=float(tb[3]), roll_radius_m=radius)
 
 
 def record_walk(config: Config, n_cycles: int, on_network=None):

@@ -52,7 +52,8 @@ from host.calibration import Calibration
 from host.estimator import LegFault, PoseEstimator, stack_estimates
 from host.legmodel import nrmse_percent
 from host.stance import TRIPOD_A_LEGS, TRIPOD_B_LEGS, Support
-from legnet.analysis.estimation import foot_arc_of, record_walk_with_truth, virtual_calibration
+from legnet.analysis.estimation import (ImuLog, body_state_params, foot_arc_of, imu_available, record_walk_with_truth,
+                                       virtual_calibration)
 from legnet.config import Config, from_dict
 
 TARGETS = {"l_nrmse_pct": 1.1, "delta_nrmse_pct": 5.0, "roll_rms_deg": 0.5, "pitch_rms_deg": 0.5, "height_rms_mm": 3.0}
@@ -68,10 +69,19 @@ WALK_TARGETS = {"roll_skill": (">=", 0.8), "pitch_skill": (">=", 0.8), "height_s
                 "l_nrmse_pct_worst_leg": ("<=", 1.1), "delta_nrmse_pct_worst_leg": ("<=", 5.0),
                 "stance_accuracy_pct": (">=", STANCE_TARGET_PCT), "valid_but_wrong_pct": ("<=", 1.0)}
 EVERY_GAIT_TARGETS = {"valid_but_wrong_pct": ("<=", 1.0)}
+# the fused body state (host/bodystate.py), where the world has an IMU: yaw drift in every gait, the attitude and the
+# height over all cycles in the gaits with flight, and an honest covariance everywhere (docs/estimation.md)
+FUSED_EVERY_GAIT_TARGETS = {"fused_yaw_drift_deg_per_m": ("<=", 1.0), "fused_roll_in_3sigma_pct": (">=", 99.0),
+                            "fused_pitch_in_3sigma_pct": (">=", 99.0), "fused_height_in_3sigma_pct": (">=", 99.0)}
+FUSED_RUNNING_TARGETS = {"fused_roll_rms_deg": ("<=", 0.5), "fused_pitch_rms_deg": ("<=", 0.5),
+                         "fused_height_rms_mm": ("<=", 3.0)}
+FUSED_GROUPS = ("roll", "pitch", "yaw", "height", "velocity")
 MEDIAN_KEYS = ("walked_speed_mps", "l_nrmse_pct", "delta_nrmse_pct", "l_nrmse_pct_worst_leg",
                "delta_nrmse_pct_worst_leg", "roll_rms_deg", "pitch_rms_deg", "height_rms_mm", "roll_skill",
                "pitch_skill", "height_skill", "valid_but_wrong_pct", "stance_accuracy_pct", "valid_pose_pct",
                "yaw_drift_deg_per_m")
+FUSED_MEDIAN_KEYS = ("fused_roll_rms_deg", "fused_pitch_rms_deg", "fused_height_rms_mm", "fused_yaw_drift_deg_per_m",
+                     "fused_velocity_rms_mps", "fused_position_drift_pct_of_distance", "fused_valid_pct")
 TRUTH_CLASSES = ("double", "tripod_a", "tripod_b", "transition", "aerial")
 DETECTED = ("none", "double", "tripod_a", "tripod_b")
 
@@ -260,6 +270,58 @@ def score(est: dict, truth: dict, toe_radius_m: float = 0.0) -> dict:
     return figures
 
 
+def score_fused(fused: dict, truth: dict) -> dict:
+    """The fused body state's figures (host/bodystate.py ``stack_states`` arrays against TruthLog's), over ALL cycles
+    from the filter's start, flight included (docs/estimation.md "The fused body state"):
+    - ``fused_roll_rms_deg``, ``fused_pitch_rms_deg``; ``fused_height_rms_mm`` (the filter's height is the hip plane
+      above its level ground, compared with the world's height over the ground);
+    - ``fused_yaw_drift_deg_per_m``: |yaw change estimated - true| from the first cycle to the last over the distance
+      moved; ``fused_position_drift_pct_of_distance`` the same for the horizontal position (the filter's world is
+      yawed by the true yaw at its start, its origin at the body: both are turned and moved onto the truth's first);
+    - ``fused_velocity_rms_mps``: RMS of the world velocity error, the three axes together;
+    - ``fused_<group>_in_3sigma_pct``: the share of cycles whose true value lies within 3 of the filter's own sigmas
+      (roll, pitch, yaw change since the start, height, velocity: every axis within 3 of its sigma);
+    - ``fused_valid_pct``: the share of all cycles with an estimate (before the first valid tripod pose there is none).
+    """
+    v = fused["valid"].astype(bool)
+    n = v.size
+    nan = float("nan")
+    if not v.any():
+        return {"fused_valid_pct": 0.0, **{k: nan for k in FUSED_MEDIAN_KEYS if k != "fused_valid_pct"},
+                **{f"fused_{g}_in_3sigma_pct": nan for g in FUSED_GROUPS}}
+    rpy, pos = truth["rpy_rad"], truth["body_position_m"]
+    f = int(np.flatnonzero(v)[0])
+    last = n - 1
+    er = fused["roll_rad"] - rpy[:, 0]
+    ep = fused["pitch_rad"] - rpy[:, 1]
+    height_true = pos[:, 2] - truth.get("ground_height_m", np.zeros(n))
+    eh = fused["height_m"] - height_true
+    ey = (fused["yaw_rad"] - fused["yaw_rad"][f]) - (rpy[:, 2] - rpy[f, 2])
+    c, s_ = math.cos(rpy[f, 2]), math.sin(rpy[f, 2])
+    rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    vel = fused["velocity_mps"] @ rz.T
+    sig = fused["sigma_rpy_rad"]
+    out = {"fused_valid_pct": float(100 * v.mean()),
+           "fused_roll_rms_deg": float(np.degrees(_rms(er[v]))), "fused_pitch_rms_deg": float(np.degrees(_rms(ep[v]))),
+           "fused_height_rms_mm": 1e3 * _rms(eh[v])}
+    moved = float(np.linalg.norm(pos[last, :2] - pos[f, :2]))
+    p_est = (fused["position_m"][last] - fused["position_m"][f]) @ rz.T
+    out["fused_yaw_drift_deg_per_m"] = float(np.degrees(abs(ey[last])) / moved) if moved > 0 else nan
+    out["fused_position_drift_pct_of_distance"] = (float(100 * np.linalg.norm(p_est[:2] - (pos[last, :2] - pos[f, :2]))
+                                                         / moved) if moved > 0 else nan)
+    inside = {"roll": np.abs(er) <= 3 * sig[:, 0], "pitch": np.abs(ep) <= 3 * sig[:, 1],
+              "yaw": np.abs(ey) <= 3 * sig[:, 2], "height": np.abs(eh) <= 3 * fused["sigma_position_m"][:, 2]}
+    if "body_velocity_mps" in truth:
+        ev = vel - truth["body_velocity_mps"]
+        out["fused_velocity_rms_mps"] = float(np.sqrt(np.mean(np.sum(ev[v] ** 2, axis=1))))
+        inside["velocity"] = np.all(np.abs(ev) <= 3 * fused["sigma_velocity_mps"], axis=1)
+    else:
+        out["fused_velocity_rms_mps"] = nan
+    for g in FUSED_GROUPS:
+        out[f"fused_{g}_in_3sigma_pct"] = float(100 * np.mean(inside[g][v])) if g in inside else nan
+    return out
+
+
 def traces_of(est: dict, truth: dict, toe_radius_m: float = 0.0) -> dict:
     """What the figures plot (seed Figs. 5 and 7)."""
     return {"t_s": truth["t_s"], "l": est["length_m"], "l_true": truth["leg_length_m"], "d": est["deflection_rad"],
@@ -274,15 +336,39 @@ def toe_radius_of(config: Config) -> float:
 
 
 def evaluate_run(config: Config, calibration: Calibration, seconds: float, on_network=None):
-    """One run: the estimator fed live record by record, scored against truth. Returns (figures, traces, est, truth)."""
-    net, records, truth = record_walk_with_truth(config, round(seconds * config.protocol.cycle_hz), on_network)
+    """One run: the estimator fed live record by record, scored against truth. Returns (figures, traces, est, truth).
+    Where the world has an IMU the fused body state (host/bodystate.py) runs beside the tripod pose on the same
+    records and the body unit's samples, and its figures (``score_fused``) join the tripod's."""
+    imu_logs = []
+
+    def attach(net):
+        if imu_available(net.config):
+            imu_logs.append(ImuLog(net))
+        if on_network is not None:
+            on_network(net)
+
+    net, records, truth = record_walk_with_truth(config, round(seconds * config.protocol.cycle_hz), attach)
     estimator = PoseEstimator(calibration, config.robot.hip_positions_m, foot_arc_m=foot_arc_of(config))
-    est = stack_estimates([estimator.update(r) for r in records])  # the streaming path, as on the robot
+    poses = [estimator.update(r) for r in records]  # the streaming path, as on the robot
+    est = stack_estimates(poses)
     r = toe_radius_of(config)
     figures = score(est, truth, r)
+    fused = None
+    if imu_logs:
+        from host.bodystate import BodyStateEstimator, stack_states
+
+        log = imu_logs[0]
+        body = BodyStateEstimator(calibration, body_state_params(config, log.gyro_bias_rps, log.gyro_bias_sigma_rps))
+        fused = stack_states([body.update(rec, pose, c.t_ns, c.gyro_rps, c.accel_mps2)
+                              for rec, pose, c in zip(records, poses, imu_logs[0].chunks)])
+        figures.update(score_fused(fused, truth))
     if hasattr(net.robot, "contact_summary"):  # the MuJoCo ground's own figures (firmware_sim/physics/contacts.py)
         figures.update(net.robot.contact_summary())
-    return figures, traces_of(est, truth, r), est, truth
+    tr = traces_of(est, truth, r)
+    if fused is not None:
+        tr.update(fused_roll=fused["roll_rad"], fused_pitch=fused["pitch_rad"], fused_height=fused["height_m"],
+                  fused_valid=fused["valid"])
+    return figures, tr, est, truth
 
 
 def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None,
@@ -319,14 +405,21 @@ def scenarios(config: Config, speeds=(0.2, 0.45), jog: bool | None = None,
     return out
 
 
-def targets_for(scenario: str) -> dict:
-    """{figure: (">=" or "<=", bound)} a scenario is held to (module docstring, docs/estimation.md)."""
+def targets_for(scenario: str, fused: bool = False) -> dict:
+    """{figure: (">=" or "<=", bound)} a scenario is held to (module docstring, docs/estimation.md); ``fused``: the
+    runs have the fused body state (a world with an IMU), held to FUSED_EVERY_GAIT_TARGETS and, in the jog and the run,
+    FUSED_RUNNING_TARGETS."""
     if scenario.startswith("walk") or scenario == DEFAULT_WALK:
         t = dict(WALK_TARGETS)
         if scenario == TARGET_SCENARIO:
             t.update({k: ("<=", v) for k, v in TARGETS.items()})
-        return t
-    return dict(EVERY_GAIT_TARGETS)
+    else:
+        t = dict(EVERY_GAIT_TARGETS)
+    if fused:
+        t.update(FUSED_EVERY_GAIT_TARGETS)
+        if scenario in ("jog", "run"):
+            t.update(FUSED_RUNNING_TARGETS)
+    return t
 
 
 def _target_met(op: str, bound: float, value: float) -> bool:
@@ -340,10 +433,13 @@ def summarise(config: Config, results: list, seconds: float, ber: float, cal_sou
     by_scenario = {}
     for name in dict.fromkeys(r["scenario"] for r in results):
         rs = [r for r in results if r["scenario"] == name]
-        by_scenario[name] = {k: float(np.median([r[k] for r in rs])) for k in MEDIAN_KEYS}
-        targets[name] = {k: list(v) for k, v in targets_for(name).items()}
+        fused = all("fused_roll_rms_deg" in r for r in rs)
+        keys = MEDIAN_KEYS + (FUSED_MEDIAN_KEYS if fused else ())
+        by_scenario[name] = {k: float(np.median([r[k] for r in rs])) for k in keys}
+        held = targets_for(name, fused)
+        targets[name] = {k: list(v) for k, v in held.items()}
         worst[name], met[name] = {}, {}
-        for k, (op, bound) in targets_for(name).items():
+        for k, (op, bound) in held.items():
             vals = [r[k] for r in rs]
             w = (min(vals) if op == ">=" else max(vals)) if all(math.isfinite(v) for v in vals) else float("nan")
             worst[name][k] = w
@@ -423,6 +519,20 @@ def render_evaluation(report: dict) -> str:
                      f"{r['roll_rms_deg']:8.3f} {r['pitch_rms_deg']:9.3f} {r['height_rms_mm']:9.3f}  "
                      f"{r['roll_skill']:5.2f}/{r['pitch_skill']:5.2f}/{r['height_skill']:5.2f}  "
                      f"{r['valid_but_wrong_pct']:9.2f}  {r['stance_accuracy_pct']:8.2f}  {r['valid_pose_pct']:7.1f}")
+    if any("fused_roll_rms_deg" in r for r in report["runs"]):
+        lines.append("")
+        lines.append("Fused body state (IMU + legs, host/bodystate.py) over ALL cycles, flight included, beside the tripod pose "
+                     "over its valid cycles; in 3 sigma: share of cycles, roll/pitch/yaw/height/velocity")
+        lines.append("scenario        run  roll deg (tripod) pitch deg (tripod) height mm (tripod)  yaw deg/m (tripod)"
+                     "  in 3 sigma %")
+        for r in report["runs"]:
+            if "fused_roll_rms_deg" not in r:
+                continue
+            ins = "/".join(f"{r[f'fused_{g}_in_3sigma_pct']:.1f}" for g in FUSED_GROUPS)
+            lines.append(f"{r['scenario']:<15} {r['run']:>3}  {r['fused_roll_rms_deg']:6.3f} ({r['roll_rms_deg']:6.3f}) "
+                         f"{r['fused_pitch_rms_deg']:6.3f} ({r['pitch_rms_deg']:6.3f})  {r['fused_height_rms_mm']:6.2f} "
+                         f"({r['height_rms_mm']:6.2f})   {r['fused_yaw_drift_deg_per_m']:6.3f} "
+                         f"({r['yaw_drift_deg_per_m']:6.3f})  {ins}")
     lines.append("")
     if report["runs"]:
         conf = report["runs"][0]["stance_confusion"]

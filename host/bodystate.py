@@ -1,0 +1,425 @@
+"""Body state from the legs and an IMU over every phase, flight included: an error-state EKF with contact foot points.
+
+The seed's tripod pose (host/estimator.py) needs three loaded toes and a quasi-static body; its own future work
+(section 6) is to fuse the legs with an inertial sensor. This is that fusion, in the form of Bloesch et al., "State
+estimation for legged robots: consistent fusion of leg kinematics and IMU" (RSS 2012), the filter the invariant EKF of
+Hartley et al. (IJRR 2020) refines: the IMU propagates the state, and each leg in stance measures its ground contact
+point, a state of the filter that stays where it touched down. No truth enters: contact is decided from each leg's
+strain, the leg's geometry is the calibrated leg model (l, delta from strain, seed eq. 1) through the host's nominal
+hips, and the IMU is the body unit's (firmware_sim/imu.py).
+
+Frames and state
+----------------
+World W: z up, level ground at z = 0 (the seed's a priori ground, as the tripod pose's), x along the body's heading at
+the first estimate (yaw 0) with the body's horizontal position 0 there. Body B: REP-103 at the hip-plane origin, where
+the IMU sits. Nominal state: position p, velocity v (W), attitude R = R_WB, gyro bias b_g, accelerometer bias b_a (B),
+and per leg a ground point d_i (W). Error state (33): dp, dv, dtheta (body frame, R = R_hat Exp(dtheta)), db_g, db_a,
+dd_0..dd_5.
+
+Propagation (once per cycle, on the IMU samples taken since the previous cycle)
+-------------------------------------------------------------------------------
+w = mean(gyro) - b_g, a = mean(accel) - b_a over the samples in (t_prev, t], dt = t - t_prev:
+    R <- R Exp(w dt),  p <- p + v dt + (R a + g) dt^2 / 2,  v <- v + (R a + g) dt
+    Phi = I + A dt with  dp' = dv,  dv' = -R [a]x dtheta - R db_a,  dtheta' = -[w]x dtheta - db_g
+    P <- Phi P Phi^T + Q,  Q = diag(N_a^2 dt (dv), N_g^2 dt (dtheta), q_bg dt, q_ba dt, q_foot dt (stance feet))
+(Bloesch et al. 2012 eqs. 19-26 in this notation; the mean over a cycle is exact for constant rates and costs one
+step per cycle instead of one per sample.)
+
+Leg measurement (each leg in stance, every cycle)
+-------------------------------------------------
+The leg model gives the centre c_i of the C-leg's rolling arc in B (``PoseEstimate.toe_body_m`` with the estimator's
+``foot_arc_m``; the toe itself on a point toe). A foot of radius r rolling without slip on level ground has its centre
+r above the ground and moves forward r per radian its leg turns in the world, so the ground point
+    d_i = p + R c_i + o_i,   o_i = -r (psi_i h + e_z),   psi_i = theta_i + delta_i + pitch        (W)
+stays where the foot touched down (theta_i + delta_i the leg's angle in B, host.kinematics; h = (cos yaw, sin yaw, 0)
+the heading; o_i is evaluated at the current estimate). The measurement is c_i = R^T (d_i - o_i - p) + n,
+n ~ N(0, sigma_leg^2 I):
+    H_p = -R^T,  H_theta = [R^T (d_i - o_i - p)]x,  H_d_i = R^T.
+A leg's innovation is gated (NIS > ``gate``: the chi-square 99.9 % point of 3 degrees of freedom): a foot that has
+slipped is re-anchored instead of pulling the body.
+
+Contact from strain (no truth)
+------------------------------
+A leg is in stance while its strain is above ``on_fraction`` of its calibrated span above the span's floor
+(``LegCalibration.strain_range_ue``), and out of it when below ``off_fraction`` (hysteresis), with a valid sample.
+At touchdown its ground point is initialised at p + R c_i + o_i with the covariance of that expression (state
+augmentation: J = [I, -R [c_i]x] over (p, theta)), and then the level-ground prior d_i,z = 0 (+- ``ground_sigma_m``)
+is applied once: it makes the tilt and the height observable from the legs (the accelerometer alone cannot tell a
+tilt from its own bias). At lift-off the point leaves the filter (its rows and columns are cleared).
+
+Yaw
+---
+Yaw is unobservable from legs and an IMU (Bloesch et al. 2012, section IV): its error grows only with the gyro's z
+bias error. The stance feet make that bias observable (a body turning over fixed feet is seen by the legs), so the
+drift is what remains of it.
+
+Outputs and covariance
+----------------------
+Per cycle ``BodyState``: roll, pitch, yaw (ZYX of R, yaw unwrapped), height p_z, position, velocity, biases, contact,
+and one-sigma figures: roll/pitch/yaw from J P_theta J^T (J the body-rate to ZYX-rate map E^{-1}), height and
+position from P_p, velocity from P_v. Before the first cycle whose tripod pose is valid (host/estimator.py: three
+loaded stance legs) there is no estimate (NaN): the filter starts there, roll and pitch from that pose (+- 1.5 deg;
+yaw 0), height from the stance legs, velocity 0 +- 0.5 m/s.
+
+Streaming and batch: ``update`` is the per-cycle path; ``estimate_batch`` runs the same step over arrays (the filter
+is recursive, so the batch is the same loop without the per-record plumbing) and gives identical numbers.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from .calibration import Calibration
+
+NUM_LEGS = 6
+N_STATE = 15 + 3 * NUM_LEGS
+G = np.array([0.0, 0.0, -9.80665])
+_NAN = float("nan")
+
+
+class BodyStateParams(NamedTuple):
+    """The filter's noise figures (SI units). The IMU's come from its part (firmware_sim/imu.py ImuParams, passed
+    in as numbers by the caller: host/ does not read the world's configuration)."""
+
+    gyro_noise: float = 0.014 * math.pi / 180.0  # rad/s/sqrt(Hz)
+    accel_noise: float = 175e-6 * 9.80665  # m/s^2/sqrt(Hz)
+    gyro_bias_sigma: float = 1.0 * math.pi / 180.0  # turn-on, rad/s, one sigma
+    accel_bias_sigma: float = 20e-3 * 9.80665  # m/s^2
+    gyro_bias0: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the gyro bias at the start (a standstill's mean)
+    gyro_bias_walk: float = 1e-4  # rad/s/sqrt(s)
+    accel_bias_walk: float = 1e-3  # m/s^2/sqrt(s)
+    leg_sigma_m: float = 0.003  # the leg model's foot point, per axis
+    foot_walk_m: float = 0.03  # a stance foot's creep (rolling model error, slip), m/sqrt(s)
+    ground_sigma_m: float = 0.003  # the level-ground prior on a new foot point
+    roll_radius_m: float = 0.0  # r of the module docstring: foot_arc_m + toe radius (0: a point toe)
+    on_fraction: float = 0.25
+    off_fraction: float = 0.12
+    gate: float = 16.27  # chi-square 3 dof, 99.9 %
+    touchdown_height_m: float = 0.02  # a new stance foot lies this close to the ground (plus 3 sigma of the height)
+    accel_process_factor: float = 30.0  # the cycle mean's model error over the accelerometer's white noise
+    gyro_process_factor: float = 10.0
+
+
+class BodyState(NamedTuple):
+    cycle: int
+    sample_time_ns: int
+    valid: bool  # the filter has started
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    height_m: float
+    position_m: tuple[float, float, float]
+    velocity_mps: tuple[float, float, float]
+    sigma_rpy_rad: tuple[float, float, float]
+    sigma_position_m: tuple[float, float, float]
+    sigma_velocity_mps: tuple[float, float, float]
+    gyro_bias_rps: tuple[float, float, float]
+    accel_bias_mps2: tuple[float, float, float]
+    contact: tuple[bool, ...]
+
+
+FIELDS = BodyState._fields
+
+
+def _skew(v) -> np.ndarray:
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def _exp(w) -> np.ndarray:
+    """Rodrigues' formula: the rotation matrix of the rotation vector w."""
+    th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    k = _skew(w)
+    if th < 1e-9:
+        return np.eye(3) + k
+    return np.eye(3) + (math.sin(th) / th) * k + ((1.0 - math.cos(th)) / (th * th)) * (k @ k)
+
+
+def _rpy(r: np.ndarray) -> tuple[float, float, float]:
+    return (math.atan2(r[2, 1], r[2, 2]), math.atan2(-r[2, 0], math.hypot(r[2, 1], r[2, 2])), math.atan2(r[1, 0], r[0, 0]))
+
+
+class BodyStateEstimator:
+    """The filter of the module docstring. ``update(record, pose, imu_t_ns, imu_gyro, imu_accel)`` per cycle, with
+    ``pose`` the tripod PoseEstimator's estimate of the same record (its leg model's foot points) and the IMU samples
+    taken since the previous cycle (any number, arrays (n,), (n, 3), (n, 3))."""
+
+    def __init__(self, calibration: Calibration, params: BodyStateParams = BodyStateParams()) -> None:
+        self.params = params
+        legs = calibration.legs
+        self._off = [lc.adc.offset_counts for lc in legs]
+        self._inv = [1.0 / lc.adc.counts_per_ue for lc in legs]
+        on, off = [], []
+        for lc in legs:
+            if lc.strain_range_ue is None:
+                raise ValueError("the body-state filter decides contact from the calibrated strain span: the "
+                                 f"calibration of leg {lc.leg} has no strain_range_ue")
+            a, b = lc.strain_range_ue
+            on.append(a + params.on_fraction * (b - a))
+            off.append(a + params.off_fraction * (b - a))
+        self._on, self._offth = on, off
+        self.reset()
+
+    def reset(self) -> None:
+        self.started = False
+        self._t_prev: int | None = None
+        self._last_cycle: int | None = None
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.R = np.eye(3)
+        self.bg = np.zeros(3)
+        self.ba = np.zeros(3)
+        self.d = np.zeros((NUM_LEGS, 3))
+        self.P = np.eye(N_STATE)
+        self.contact = [False] * NUM_LEGS
+        self._anchored = [False] * NUM_LEGS
+        self._lost = [False] * NUM_LEGS  # gated out or too high at touchdown: out until the strain re-arms
+        self._w = np.zeros(3)
+        self._a = -G.copy()
+        self._yaw_prev = 0.0
+        self._yaw_turns = 0.0
+        self.rejected = 0  # leg updates gated out
+
+    # --- the pieces ---
+    def _contacts(self, record, pose) -> list[bool]:
+        out = []
+        for i in range(NUM_LEGS):
+            c = self.contact[i]
+            if i >= len(record.value) or not pose.leg_valid[i]:
+                out.append(False)
+                continue
+            s = (record.value[i] - self._off[i]) * self._inv[i]
+            if s < self._offth[i]:
+                self._lost[i] = False
+            out.append(s >= self._offth[i] if c else s >= self._on[i])
+        return out
+
+    def _foot_points(self, record, pose) -> tuple[np.ndarray, np.ndarray]:
+        """((6, 3) the arc centres c_i in B, (6,) the legs' angles theta_i + delta_i); NaN for invalid legs."""
+        a = np.array(record.hip_angle_rad, dtype=float) + np.array(pose.deflection_rad, dtype=float)
+        return np.array(pose.toe_body_m, dtype=float), np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+    def _rolled(self, a: np.ndarray) -> np.ndarray:
+        """(6, 3) o_i: the ground point minus the arc centre, in W (module docstring)."""
+        r = self.params.roll_radius_m
+        R = self.R
+        pitch = math.atan2(-R[2, 0], math.hypot(R[2, 1], R[2, 2]))
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        s = -r * (a + pitch)
+        return np.stack([s * math.cos(yaw), s * math.sin(yaw), np.full(NUM_LEGS, -r)], axis=1)
+
+    def _start(self, m: np.ndarray, o: np.ndarray, contact: list[bool], pose) -> bool:
+        legs = [i for i in range(NUM_LEGS) if contact[i]]
+        if len(legs) < 2 or not pose.valid:
+            return False
+        roll, pitch = pose.roll_rad, pose.pitch_rad
+        cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+        self.R = np.array([[cp, sp * sr, sp * cr], [0.0, cr, -sr], [-sp, cp * sr, cp * cr]])
+        self.p = np.array([0.0, 0.0, -float(np.mean((m[legs] @ self.R.T)[:, 2] + o[legs, 2]))])
+        self.v = np.zeros(3)
+        pr = self.params
+        self.bg = np.array(pr.gyro_bias0, dtype=float)
+        self.ba = np.zeros(3)
+        self.P = np.zeros((N_STATE, N_STATE))
+        np.fill_diagonal(self.P, np.concatenate([
+            [1e-8, 1e-8, 0.01 ** 2], [0.5 ** 2] * 3, [math.radians(1.5) ** 2] * 2 + [1e-10],
+            [pr.gyro_bias_sigma ** 2] * 3, [pr.accel_bias_sigma ** 2] * 3, [1.0] * (3 * NUM_LEGS)]))
+        self.started = True
+        self.contact = [False] * NUM_LEGS
+        self._anchored = [False] * NUM_LEGS
+        return True
+
+    def _propagate(self, dt: float, w_meas: np.ndarray, a_meas: np.ndarray) -> None:
+        pr = self.params
+        w = w_meas - self.bg
+        a = a_meas - self.ba
+        R = self.R
+        acc = R @ a + G
+        self.p = self.p + self.v * dt + 0.5 * dt * dt * acc
+        self.v = self.v + acc * dt
+        self.R = R @ _exp(w * dt)
+        phi = np.eye(15)
+        phi[0:3, 3:6] = np.eye(3) * dt
+        phi[3:6, 6:9] = -(R @ _skew(a)) * dt
+        phi[3:6, 12:15] = -R * dt
+        phi[6:9, 6:9] = _exp(-w * dt)
+        phi[6:9, 9:12] = -np.eye(3) * dt
+        P = self.P
+        P[:15, :] = phi @ P[:15, :]
+        P[:, :15] = P[:, :15] @ phi.T
+        q = np.zeros(N_STATE)
+        q[3:6] = (pr.accel_process_factor * pr.accel_noise) ** 2 * dt
+        q[6:9] = (pr.gyro_process_factor * pr.gyro_noise) ** 2 * dt
+        q[9:12] = pr.gyro_bias_walk ** 2 * dt
+        q[12:15] = pr.accel_bias_walk ** 2 * dt
+        for i in range(NUM_LEGS):
+            if self._anchored[i]:
+                q[15 + 3 * i:18 + 3 * i] = pr.foot_walk_m ** 2 * dt
+        P[np.diag_indices(N_STATE)] += q
+
+    def _inject(self, dx: np.ndarray) -> None:
+        self.p += dx[0:3]
+        self.v += dx[3:6]
+        self.R = self.R @ _exp(dx[6:9])
+        self.bg += dx[9:12]
+        self.ba += dx[12:15]
+        self.d += dx[15:].reshape(NUM_LEGS, 3)
+
+    def _drop_foot(self, i: int) -> None:
+        s = slice(15 + 3 * i, 18 + 3 * i)
+        self.P[s, :] = 0.0
+        self.P[:, s] = 0.0
+        self.P[s, s] = np.eye(3)
+        self._anchored[i] = False
+
+    def _anchor_foot(self, i: int, m: np.ndarray, o: np.ndarray) -> None:
+        """Touchdown: d_i = p + R c_i + o_i with its covariance, then the level-ground prior (module docstring)."""
+        pr = self.params
+        s = 15 + 3 * i
+        self.d[i] = self.p + self.R @ m + o
+        J = np.zeros((3, N_STATE))
+        J[:, 0:3] = np.eye(3)
+        J[:, 6:9] = -self.R @ _skew(m)
+        row = J @ self.P
+        self.P[s:s + 3, :] = row
+        self.P[:, s:s + 3] = row.T
+        self.P[s:s + 3, s:s + 3] = row @ J.T + (pr.leg_sigma_m ** 2) * np.eye(3)
+        # the level-ground prior on d_i,z (a scalar update)
+        k = s + 2
+        S = self.P[k, k] + pr.ground_sigma_m ** 2
+        K = self.P[:, k] / S
+        self._inject(K * (0.0 - self.d[i, 2]))
+        self.P -= np.outer(K, self.P[k, :])
+        self._anchored[i] = True
+
+    def _leg_update(self, legs: list[int], m: np.ndarray, o: np.ndarray) -> None:
+        if not legs:
+            return
+        pr = self.params
+        Rt = self.R.T
+        k = len(legs)
+        H = np.zeros((3 * k, N_STATE))
+        y = np.empty(3 * k)
+        for j, i in enumerate(legs):
+            h = Rt @ (self.d[i] - o[i] - self.p)
+            r = slice(3 * j, 3 * j + 3)
+            H[r, 0:3] = -Rt
+            H[r, 6:9] = _skew(h)
+            H[r, 15 + 3 * i:18 + 3 * i] = Rt
+            y[r] = m[i] - h
+        HP = H @ self.P
+        S = HP @ H.T
+        S[np.diag_indices(3 * k)] += pr.leg_sigma_m ** 2
+        blocks = np.stack([S[3 * j:3 * j + 3, 3 * j:3 * j + 3] for j in range(k)])
+        yb = y.reshape(k, 3)
+        nis = np.einsum("ki,ki->k", yb, np.linalg.solve(blocks, yb[..., None])[..., 0])
+        bad = [legs[j] for j in range(k) if not nis[j] <= pr.gate]
+        if bad:  # a foot that moved (lift-off, slip): out until its strain re-arms; update with the rest
+            self.rejected += len(bad)
+            for i in bad:
+                self._drop_foot(i)
+                self._lost[i] = True
+            self._leg_update([i for i in legs if i not in bad], m, o)
+            return
+        K = np.linalg.solve(S, HP).T
+        self._inject(K @ y)
+        self.P -= K @ HP
+        self.P = 0.5 * (self.P + self.P.T)
+
+    def _output(self, cycle: int, t_ns: int) -> BodyState:
+        if not self.started:
+            n3 = (_NAN, _NAN, _NAN)
+            return BodyState(cycle, t_ns, False, _NAN, _NAN, _NAN, _NAN, n3, n3, n3, n3, n3, n3, n3,
+                             (False,) * NUM_LEGS)
+        roll, pitch, yaw = _rpy(self.R)
+        d = yaw - self._yaw_prev
+        if d > math.pi:
+            self._yaw_turns -= 2.0 * math.pi
+        elif d < -math.pi:
+            self._yaw_turns += 2.0 * math.pi
+        self._yaw_prev = yaw
+        cr, sr, cp = math.cos(roll), math.sin(roll), math.cos(pitch)
+        tp = math.tan(pitch)
+        J = np.array([[1.0, sr * tp, cr * tp], [0.0, cr, -sr], [0.0, sr / cp, cr / cp]])  # E^{-1}
+        P = self.P
+        srpy = np.sqrt(np.maximum(np.diag(J @ P[6:9, 6:9] @ J.T), 0.0))
+        sp = np.sqrt(np.maximum(np.diag(P[0:3, 0:3]), 0.0))
+        sv = np.sqrt(np.maximum(np.diag(P[3:6, 3:6]), 0.0))
+        return BodyState(cycle, t_ns, True, roll, pitch, yaw + self._yaw_turns, float(self.p[2]),
+                         tuple(self.p.tolist()), tuple(self.v.tolist()), tuple(srpy.tolist()), tuple(sp.tolist()),
+                         tuple(sv.tolist()), tuple(self.bg.tolist()), tuple(self.ba.tolist()), tuple(self.contact))
+
+    # --- streaming ---
+    def update(self, record, pose, imu_t_ns=(), imu_gyro=(), imu_accel=()) -> BodyState:
+        """One cycle (module docstring). A record whose cycle is not above the last one changes nothing."""
+        cycle, t_ns = record.cycle, record.sample_time_ns
+        if self._last_cycle is not None and cycle <= self._last_cycle:
+            return self._output(cycle, t_ns)
+        self._last_cycle = cycle
+        g = np.asarray(imu_gyro, dtype=float).reshape(-1, 3)
+        a = np.asarray(imu_accel, dtype=float).reshape(-1, 3)
+        if g.shape[0]:
+            self._w = g.mean(axis=0)
+            self._a = a.mean(axis=0)
+        contact = self._contacts(record, pose)
+        m, angle = self._foot_points(record, pose)
+        if not self.started:
+            if g.shape[0] and self._start(m, self._rolled(angle), contact, pose):
+                self._t_prev = t_ns
+            else:
+                return self._output(cycle, t_ns)
+        else:
+            dt = (t_ns - self._t_prev) * 1e-9
+            self._t_prev = t_ns
+            if dt > 0.0:
+                self._propagate(dt, self._w, self._a)
+        o = self._rolled(angle)
+        for i in range(NUM_LEGS):
+            if self._anchored[i] and not contact[i]:
+                self._drop_foot(i)
+        update = []
+        for i in range(NUM_LEGS):
+            if contact[i] and not self._lost[i]:
+                if not self._anchored[i]:
+                    z = float(self.p[2] + self.R[2] @ m[i] + o[i, 2])
+                    if abs(z) <= self.params.touchdown_height_m + 3.0 * math.sqrt(self.P[2, 2]):
+                        self._anchor_foot(i, m[i], o[i])
+                    else:  # a loaded leg whose foot the filter puts off the ground: not a touchdown
+                        self._lost[i] = True
+                else:
+                    update.append(i)
+        contact = [contact[i] and self._anchored[i] for i in range(NUM_LEGS)]
+        self._leg_update(update, m, o)
+        self.contact = contact
+        return self._output(cycle, t_ns)
+
+    # --- batch ---
+    def estimate_batch(self, records: Sequence, poses: Sequence, imu_t_ns: np.ndarray, imu_gyro: np.ndarray,
+                       imu_accel: np.ndarray) -> dict[str, np.ndarray]:
+        """The whole run at once: the IMU samples (arrays over the run) are split at the records' sample times, the
+        same step runs per cycle, and the result is ``stack_states``' arrays. Starts from a reset filter."""
+        self.reset()
+        t = np.asarray(imu_t_ns, dtype=np.int64)
+        ends = np.searchsorted(t, np.array([r.sample_time_ns for r in records], dtype=np.int64), side="right")
+        out = []
+        start = 0
+        for rec, pose, end in zip(records, poses, ends.tolist()):
+            out.append(self.update(rec, pose, t[start:end], imu_gyro[start:end], imu_accel[start:end]))
+            start = end
+        return stack_states(out)
+
+
+def stack_states(states: Sequence[BodyState]) -> dict[str, np.ndarray]:
+    """BodyStates as arrays, one row per cycle, under the field names."""
+    out = {}
+    for k, name in enumerate(FIELDS):
+        col = [s[k] for s in states]
+        if name in ("cycle", "sample_time_ns"):
+            out[name] = np.array(col, dtype=np.int64)
+        elif name in ("valid", "contact"):
+            out[name] = np.array(col, dtype=bool).reshape((len(states),) + (() if name == "valid" else (NUM_LEGS,)))
+        else:
+            out[name] = np.array(col, dtype=float)
+    return out

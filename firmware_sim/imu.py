@@ -143,9 +143,15 @@ class ImuErrorModel:
         self._sigma_n = params.noise_density * math.sqrt(params.rate_hz)
         self._fs, self._lsb = params.full_scale, params.lsb
 
-    def bias_walk(self, n: int) -> np.ndarray:
+    def _draw(self, n: int) -> np.ndarray:
+        """(n, 12) standard normals, per sample the bias walk's six then the white noise's six: drawn in sample order,
+        so the stream does not depend on the sizes of the blocks it is read in."""
+        return self._rng.standard_normal((n, 12))
+
+    def bias_walk(self, n: int, z: np.ndarray | None = None) -> np.ndarray:
         """(n, 6) the Gauss-Markov part of the bias at the next n samples (advances the model)."""
-        w = self._rng.standard_normal((n, 6)) * (self._sigma_b * math.sqrt(1.0 - self._a * self._a))
+        z = self._draw(n) if z is None else z
+        w = z[:, :6] * (self._sigma_b * math.sqrt(1.0 - self._a * self._a))
         out = np.empty((n, 6))
         b, a = self._gm, self._a
         for k in range(n):  # a first-order recursion; n is a batch of ~1000 at most
@@ -157,8 +163,9 @@ class ImuErrorModel:
     def apply(self, true: np.ndarray) -> np.ndarray:
         x = np.asarray(true, dtype=float).reshape(-1, 6)
         n = x.shape[0]
-        bias = self.turn_on + self.bias_walk(n)
-        noise = self._rng.standard_normal((n, 6)) * self._sigma_n
+        z = self._draw(n)
+        bias = self.turn_on + self.bias_walk(n, z)
+        noise = z[:, 6:] * self._sigma_n
         y = np.clip(x + bias + noise, -self._fs, self._fs)
         return np.round(y / self._lsb) * self._lsb
 

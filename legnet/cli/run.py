@@ -91,13 +91,22 @@ def cmd_run(args) -> int:
             cal = cached_virtual_calibration(cfg, seed=cfg.run.seed)
         live = LivePose(cal, cfg.robot.hip_positions_m, foot_arc_of(cfg))
         consumers.append(lambda net: live.attach(net, cfg.run.queue_length))
+    body = None
+    body_off = "fused body state off: --no-body" if getattr(args, "no_body", False) else None
+    if live is not None and body_off is None:
+        from legnet.analysis.bodylive import LiveBodyState, body_off_reason
+
+        body_off = body_off_reason(cfg)
+        if body_off is None:  # the MuJoCo world's body unit has an IMU: the fused state beside the tripod pose
+            body = LiveBodyState(cfg, live.calibration)
+            consumers.append(body.attach)
     server = None
     if getattr(args, "foxglove", None) is not None:
         from legnet.records.live import start_live_view
         from legnet.records.recording import wall_offset_ns
 
         server = start_live_view(cfg, args.foxglove, live, wall_offset_ns(clock),
-                                 log=lambda m: print(f"legnet: {m}", file=sys.stderr, flush=True))
+                                 log=lambda m: print(f"legnet: {m}", file=sys.stderr, flush=True), body=body)
         consumers.append(server.consumer)
     status = None
     if show_status(args):
@@ -113,6 +122,10 @@ def cmd_run(args) -> int:
         check_output_path(args.record, "--record")
         recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed, wall_offset=wall_offset_ns(clock))
         consumers.append(view_consumer(cfg, recorder, live))
+        if body is not None:
+            from legnet.analysis.bodylive import body_recorder
+
+            body_recorder(recorder, body)
         from legnet.analysis.recorded import truth_recorder
 
         consumers.append(truth_recorder(recorder, cfg.run.queue_length))
@@ -126,6 +139,10 @@ def cmd_run(args) -> int:
         summary["pose"] = live.summary()
     elif pose_off:
         summary["pose"] = {"off": pose_off}
+    if body is not None:
+        summary["body"] = body.summary()
+    elif live is not None:
+        summary["body"] = {"off": body_off}
     if status is not None and sys.stderr.isatty():
         sys.stderr.write("\n")
     emit(summary, args.json, lambda: print_summary(summary, sys.stdout))
@@ -145,6 +162,8 @@ def register(sub) -> None:
     run.add_argument("--record", metavar="FILE.mcap", help="record every frame and cycle record to an MCAP file")
     run.add_argument("--calibration", metavar="FILE", help="estimator calibration (default: the virtual benchtop's)")
     run.add_argument("--no-pose", action="store_true", help="do not run the pose estimator on the stream")
+    run.add_argument("--no-body", action="store_true",
+                     help="do not run the fused body state (IMU + legs; on by default where the world has an IMU)")
     run.add_argument("--gait", metavar="NAME", help=GAIT_HELP)
     run.add_argument("--robot", choices=("kinematic", "mujoco"),
                      help="which robot makes strain and truth: kinematic (default) or the MuJoCo world ([robot] model)")

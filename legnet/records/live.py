@@ -2,7 +2,8 @@
 --foxglove`, `legnet replay --foxglove`, and what `legnet monitor ws://...` reads.
 
 The server carries the channels of ``legnet.records.foxglove`` (the same messages a recording holds) plus
-``/legnet/cycles`` (every CycleRecord, the recording's JSON). It runs on the SDK's own threads; logging from the event
+``/legnet/cycles`` (every CycleRecord, the recording's JSON) and, with the fused body state, ``/legnet/imu`` and
+``/legnet/estimate/body`` (legnet/analysis/bodylive.py). It runs on the SDK's own threads; logging from the event
 loop costs a few microseconds a message. Trust boundary (docs/recording.md): it binds 127.0.0.1 unless told otherwise,
 advertises no capability (no client publishing, services or parameters), so a client can only read the stream; anyone
 who can reach the port can read it, and nothing authenticates them.
@@ -191,12 +192,12 @@ class SubprotocolFront:
 class LiveSink:
     """A FoxgloveView sink that logs to a foxglove Context (and so to its WebSocket server)."""
 
-    def __init__(self, context, wall_offset_ns: int):
+    def __init__(self, context, wall_offset_ns: int, extra_schemas: dict | None = None):
         import foxglove
 
         self.wall_offset_ns = wall_offset_ns
         self.channels = {}
-        for topic, schema in {**JSON_SCHEMAS, CYCLES_TOPIC: CYCLE_SCHEMA}.items():
+        for topic, schema in {**JSON_SCHEMAS, CYCLES_TOPIC: CYCLE_SCHEMA, **(extra_schemas or {})}.items():
             self.channels[topic] = foxglove.Channel(topic, schema=foxglove.Schema(
                 name=schema["title"], encoding="jsonschema", data=__import__("json").dumps(schema).encode()),
                 message_encoding="json", context=context)
@@ -213,7 +214,7 @@ class LiveSink:
 class LiveView:
     """A running Foxglove server fed by a record source (a master, a replay) and, if given, the live pose."""
 
-    def __init__(self, cfg, host: str, port: int, live=None, wall_offset_ns: int = 0):
+    def __init__(self, cfg, host: str, port: int, live=None, wall_offset_ns: int = 0, body=None):
         import foxglove
         from protocol.schedule import CycleSchedule
 
@@ -231,7 +232,18 @@ class LiveView:
         self.front.backend = ("127.0.0.1", self.server.port)
         self.host, self.port = host, self.front.port
         self.live = live
-        self.sink = LiveSink(self.context, wall_offset_ns)
+        extra = {}
+        if body is not None:  # the fused body state (legnet/analysis/bodylive.py): its IMU and estimate channels
+            from legnet.analysis.bodylive import BODY_SCHEMA, BODY_TOPIC, IMU_SCHEMA, IMU_TOPIC, body_message, imu_message
+
+            extra = {IMU_TOPIC: IMU_SCHEMA, BODY_TOPIC: BODY_SCHEMA}
+
+            def on_state(record, chunk, state):
+                self.sink.log(IMU_TOPIC, record.sample_time_ns, imu_message(record.cycle, chunk))
+                self.sink.log(BODY_TOPIC, record.sample_time_ns, body_message(state))
+
+            body.on_state.append(on_state)
+        self.sink = LiveSink(self.context, wall_offset_ns, extra)
         self.view = FoxgloveView(cfg.protocol.n_slaves, CycleSchedule(cfg.protocol).slack_ns,
                                  calibration=live.calibration if live is not None else None,
                                  hip_positions_m=cfg.robot.hip_positions_m, wall_offset_ns=wall_offset_ns)
@@ -267,9 +279,9 @@ class LiveView:
         self.server.stop()
 
 
-def start_live_view(cfg, where: str, live=None, wall_offset_ns: int = 0, log=None) -> LiveView:
+def start_live_view(cfg, where: str, live=None, wall_offset_ns: int = 0, log=None, body=None) -> LiveView:
     host, port = parse_host_port(where)
-    view = LiveView(cfg, host, port, live, wall_offset_ns)
+    view = LiveView(cfg, host, port, live, wall_offset_ns, body)
     if log is not None:
         log(f"Foxglove live stream at {view.url}" + ("" if is_loopback(host) else
             " (not loopback: anyone who can reach this address can read the stream)"))

@@ -1,0 +1,198 @@
+"""The fused body state live (`legnet run`, `legnet replay`) and on record: the body unit's IMU read each cycle, the
+filter of host/bodystate.py fed record by record beside the seed's tripod pose, and both written to their channels.
+
+Where the IMU comes from
+------------------------
+- `legnet run` on the MuJoCo world: the body unit's IMU (firmware_sim/imu.py ``BodyImu``) on the world, read by the
+  master at each record (every sample taken up to the record's sampling instant, as a master reads its IMU's FIFO).
+- `legnet run` on the kinematic robot and `legnet master` on a real link: no IMU (the kinematic robot has no dynamics
+  for one to see; a real body unit's IMU has no transport into legnet yet), so no fused estimate; the summary's
+  ``body`` says why (``body_off_reason``).
+- `legnet replay`: the recorded ``/legnet/imu`` channel, joined with the records by cycle, and the standstill's gyro
+  bias from the ``legnet.imu`` metadata record: the replay's fused estimates are the live run's, bit for bit (the
+  filter is one recursive path; tests/test_bodylive.py).
+
+Channels (docs/recording.md): ``/legnet/imu`` (``IMU_SCHEMA``: the cycle's samples) and ``/legnet/estimate/body``
+(``BODY_SCHEMA``: the cycle's fused estimate with its one-sigma figures); metadata ``legnet.imu`` (the part's
+figures and the standstill's gyro bias and sigma). The Foxglove live server carries both as it carries the pose.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import struct
+import time
+
+import numpy as np
+
+from host.bodystate import BodyStateEstimator
+from host.estimator import PoseEstimator
+from legnet.analysis.estimation import _nothing, body_state_params, foot_arc_of, imu_available
+from legnet.stats import LatencyHistogram
+
+IMU_TOPIC = "/legnet/imu"
+BODY_TOPIC = "/legnet/estimate/body"
+IMU_METADATA = "legnet.imu"
+_NUM = {"type": ["number", "null"]}
+_VEC = {"type": "array", "items": _NUM}
+IMU_SCHEMA = {
+    "title": "legnet.Imu",
+    "description": "The body unit's IMU samples taken since the previous cycle (firmware_sim/imu.py), body frame",
+    "type": "object",
+    "properties": {
+        "cycle": {"type": "integer", "description": "the record they were read with"},
+        "t_ns": {"type": "array", "items": {"type": "integer"}, "description": "each sample's instant, link time"},
+        "gyro_rps": {"type": "array", "items": _VEC, "description": "[x, y, z] rad/s per sample"},
+        "accel_mps2": {"type": "array", "items": _VEC, "description": "[x, y, z] specific force m/s^2 per sample"},
+    },
+    "required": ["cycle", "t_ns", "gyro_rps", "accel_mps2"],
+}
+BODY_SCHEMA = {
+    "title": "legnet.BodyState",
+    "description": "The fused body state of one cycle (host/bodystate.py): IMU and legs, flight included",
+    "type": "object",
+    "properties": {
+        "cycle": {"type": "integer"}, "sample_time_ns": {"type": "integer", "description": "link time"},
+        "valid": {"type": "boolean", "description": "the filter has started"},
+        "roll_deg": _NUM, "pitch_deg": _NUM, "yaw_deg": _NUM, "height_mm": _NUM,
+        "position_m": _VEC, "velocity_mps": _VEC,
+        "sigma_rpy_deg": _VEC, "sigma_position_mm": _VEC, "sigma_velocity_mps": _VEC,
+        "gyro_bias_dps": _VEC, "accel_bias_mps2": _VEC,
+        "contact": {"type": "array", "items": {"type": "boolean"}},
+    },
+    "required": ["cycle", "sample_time_ns", "valid", "roll_deg", "pitch_deg", "yaw_deg", "height_mm", "position_m",
+                 "velocity_mps", "sigma_rpy_deg", "sigma_position_mm", "sigma_velocity_mps", "contact"],
+}
+
+
+def body_off_reason(config) -> str | None:
+    """Why `legnet run` has no fused body state with this configuration, or None when it has one."""
+    if config.robot.model != "mujoco":
+        return "fused body state off: the kinematic robot has no IMU (use --robot mujoco)"
+    if not config.imu.enabled:
+        return "fused body state off: [imu] enabled = false"
+    return None
+
+
+def _r(x: float, scale: float = 1.0, digits: int = 6):
+    return None if x != x else round(x * scale, digits)
+
+
+def imu_message(cycle: int, chunk) -> dict:
+    return {"cycle": cycle, "t_ns": chunk.t_ns.tolist(), "gyro_rps": np.round(chunk.gyro_rps, 7).tolist(),
+            "accel_mps2": np.round(chunk.accel_mps2, 6).tolist()}
+
+
+def body_message(s) -> dict:
+    deg = 180.0 / math.pi
+    return {"cycle": s.cycle, "sample_time_ns": s.sample_time_ns, "valid": s.valid,
+            "roll_deg": _r(s.roll_rad, deg, 4), "pitch_deg": _r(s.pitch_rad, deg, 4), "yaw_deg": _r(s.yaw_rad, deg, 4),
+            "height_mm": _r(s.height_m, 1e3, 4), "position_m": [_r(v) for v in s.position_m],
+            "velocity_mps": [_r(v) for v in s.velocity_mps], "sigma_rpy_deg": [_r(v, deg, 5) for v in s.sigma_rpy_rad],
+            "sigma_position_mm": [_r(v, 1e3, 4) for v in s.sigma_position_m],
+            "sigma_velocity_mps": [_r(v) for v in s.sigma_velocity_mps],
+            "gyro_bias_dps": [_r(v, deg, 5) for v in s.gyro_bias_rps], "accel_bias_mps2": [_r(v) for v in s.accel_bias_mps2],
+            "contact": list(s.contact)}
+
+
+_STATE = struct.Struct("<qq?")
+
+
+def state_bytes(s) -> bytes:
+    """A BodyState's canonical bytes for ``digest``: cycle, instant, valid, then every float as ``<d``."""
+    floats = [s.roll_rad, s.pitch_rad, s.yaw_rad, s.height_m, *s.position_m, *s.velocity_mps, *s.sigma_rpy_rad,
+              *s.sigma_position_m, *s.sigma_velocity_mps, *s.gyro_bias_rps, *s.accel_bias_mps2]
+    return _STATE.pack(s.cycle, s.sample_time_ns, s.valid) + struct.pack(
+        f"<{len(floats)}d", *[float("nan") if x != x else x for x in floats]) + bytes(map(bool, s.contact))
+
+
+class LiveBodyState:
+    """The fused filter on a record stream (module docstring). ``attach(net)`` on a network with a MuJoCo world reads
+    its body unit's IMU; ``feed(record, chunk)`` is the replay's path (the recorded samples). ``on_state`` hooks get
+    (record, chunk, state) every cycle (the recorder, the live server)."""
+
+    def __init__(self, config, calibration, gyro_bias=None, gyro_bias_sigma=None):
+        self.config, self.calibration = config, calibration
+        self.pose = PoseEstimator(calibration, config.robot.hip_positions_m, foot_arc_m=foot_arc_of(config))
+        self.imu = None
+        self.filter = None
+        self.gyro_bias, self.gyro_bias_sigma = gyro_bias, gyro_bias_sigma
+        if gyro_bias is not None:
+            self._make_filter()
+        self.on_state: list = []
+        self.latest = None
+        self.estimates = 0
+        self.valid = 0
+        self.latency_ns = LatencyHistogram()
+        self.digest = hashlib.sha256()
+
+    def _make_filter(self) -> None:
+        self.filter = BodyStateEstimator(self.calibration, body_state_params(self.config, self.gyro_bias,
+                                                                             self.gyro_bias_sigma))
+
+    def metadata(self) -> dict[str, str]:
+        """The ``legnet.imu`` metadata record: the part and the standstill's gyro bias."""
+        import dataclasses
+
+        return {"imu": json.dumps(dataclasses.asdict(self.config.imu)),
+                "gyro_bias_rps": json.dumps(list(self.gyro_bias) if self.gyro_bias is not None else None),
+                "gyro_bias_sigma_rps": json.dumps(self.gyro_bias_sigma)}
+
+    def attach(self, net):
+        """Read the network's body unit IMU at every record (an ``on_record`` hook: synchronous, in order, on either
+        clock) and return a consumer coroutine that does nothing more."""
+        from firmware_sim.imu import BodyImu
+
+        if not imu_available(net.config) or not hasattr(net.robot, "imu_at"):
+            raise ValueError("the fused body state needs the MuJoCo world's IMU")
+        self.imu = BodyImu(net.robot, net.config.imu, net.config.run.seed, net.epoch_ns)
+        self.gyro_bias, self.gyro_bias_sigma = self.imu.gyro_bias_rps, self.imu.gyro_bias_sigma_rps
+        self._make_filter()
+        net.master.on_record.append(self.take)
+        return _nothing()
+
+    def take(self, record) -> None:
+        self.feed(record, self.imu.read_until(record.sample_time_ns))
+
+    def feed(self, record, chunk) -> None:
+        t0 = time.perf_counter_ns()
+        pose = self.pose.update(record)
+        s = self.filter.update(record, pose, chunk.t_ns, chunk.gyro_rps, chunk.accel_mps2)
+        self.latency_ns.add(time.perf_counter_ns() - t0)
+        self.latest = s
+        self.estimates += 1
+        self.valid += s.valid
+        self.digest.update(state_bytes(s))
+        for hook in self.on_state:
+            hook(record, chunk, s)
+
+    def status(self) -> str:
+        s = self.latest
+        if s is None or not s.valid:
+            return "body -"
+        return (f"body r{math.degrees(s.roll_rad):+.1f} p{math.degrees(s.pitch_rad):+.1f} "
+                f"y{math.degrees(s.yaw_rad):+.1f} h{1e3 * s.height_m:.0f}mm")
+
+    def summary(self) -> dict:
+        s = self.latest
+        return {"estimates": self.estimates, "valid": self.valid, "digest": self.digest.hexdigest(),
+                "update_us": {k: v for k, v in self.latency_ns.summary_us().items() if k != "max"},
+                "gated_leg_updates": self.filter.rejected if self.filter is not None else 0,
+                "latest": None if s is None else body_message(s)}
+
+
+def body_recorder(recorder, live: LiveBodyState) -> None:
+    """Write ``live``'s IMU samples and fused estimates to ``recorder`` (their channels), from its first cycle."""
+    imu_ch = recorder.json_channel(IMU_TOPIC, IMU_SCHEMA)
+    body_ch = recorder.json_channel(BODY_TOPIC, BODY_SCHEMA)
+    written = [False]
+
+    def hook(record, chunk, s):
+        if not written[0]:
+            recorder.add_metadata(IMU_METADATA, live.metadata())
+            written[0] = True
+        recorder.log(imu_ch, record.sample_time_ns, imu_message(record.cycle, chunk))
+        recorder.log(body_ch, record.sample_time_ns, body_message(s))
+
+    live.on_state.append(hook)

@@ -80,8 +80,9 @@ def _r(x: float, scale: float = 1.0, digits: int = 6):
 
 
 def imu_message(cycle: int, chunk) -> dict:
-    return {"cycle": cycle, "t_ns": chunk.t_ns.tolist(), "gyro_rps": np.round(chunk.gyro_rps, 7).tolist(),
-            "accel_mps2": np.round(chunk.accel_mps2, 6).tolist()}
+    """Full precision (JSON's shortest round-trip floats): a replay feeds the filter the very numbers the live run did."""
+    return {"cycle": cycle, "t_ns": chunk.t_ns.tolist(), "gyro_rps": chunk.gyro_rps.tolist(),
+            "accel_mps2": chunk.accel_mps2.tolist()}
 
 
 def body_message(s) -> dict:
@@ -180,6 +181,48 @@ class LiveBodyState:
                 "update_us": {k: v for k, v in self.latency_ns.summary_us().items() if k != "max"},
                 "gated_leg_updates": self.filter.rejected if self.filter is not None else 0,
                 "latest": None if s is None else body_message(s)}
+
+
+def replay_body(path, rec, cfg, calibration) -> LiveBodyState | None:
+    """The fused body state of a recording's replay (module docstring), or None when it has no IMU channel: a
+    ``LiveBodyState`` with the recorded standstill bias, whose ``replay_consumer`` joins the recorded ``/legnet/imu``
+    messages (streamed, a second pass) with the player's records by cycle."""
+    from firmware_sim.imu import ImuSamples, empty_samples
+    from legnet.records.recording import iter_messages
+
+    meta = rec.other_metadata.get(IMU_METADATA)
+    if not meta or not rec.counts.get(IMU_TOPIC):
+        return None
+    try:
+        bias = json.loads(meta["gyro_bias_rps"])
+        sigma = json.loads(meta["gyro_bias_sigma_rps"])
+    except (KeyError, ValueError, TypeError):
+        raise ValueError(f"recording {path}: metadata record {IMU_METADATA!r} lacks the gyro bias") from None
+    live = LiveBodyState(cfg, calibration, None if bias is None else tuple(bias), sigma)
+    if live.filter is None:
+        live._make_filter()
+    messages = (m for _, m in iter_messages(path, topics={IMU_TOPIC}))
+    pending = [None]
+
+    def chunk_for(cycle: int):
+        m = pending[0]
+        while m is None or m["cycle"] < cycle:
+            m = next(messages, None)
+            if m is None:
+                pending[0] = {"cycle": math.inf}
+                return empty_samples()
+        pending[0] = m
+        if m["cycle"] != cycle:
+            return empty_samples()
+        return ImuSamples(np.asarray(m["t_ns"], dtype=np.int64), np.asarray(m["gyro_rps"], dtype=float).reshape(-1, 3),
+                          np.asarray(m["accel_mps2"], dtype=float).reshape(-1, 3))
+
+    def consumer(player):
+        player.on_record.append(lambda record: live.feed(record, chunk_for(record.cycle)))
+        return _nothing()
+
+    live.replay_consumer = consumer
+    return live
 
 
 def body_recorder(recorder, live: LiveBodyState) -> None:

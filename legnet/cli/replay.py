@@ -83,11 +83,22 @@ def cmd_replay(args) -> int:
         # real-time clock (`legnet run`'s default; a master on a link always), in chunks on the virtual clock
         per_record = cfg.run.clock == "realtime" or "link_url" in rec.config
         consumers.append(lambda player: live.attach(player, cfg.run.queue_length, per_record=per_record))
+    body = None
+    if live is not None and not args.no_body:
+        from legnet.analysis.bodylive import replay_body
+
+        try:
+            body = replay_body(args.file, rec, cfg, live.calibration)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        if body is not None:  # the recorded IMU: the live run's fused estimates again
+            consumers.append(body.replay_consumer)
     server = None
     if args.foxglove is not None:
         from legnet.records.live import start_live_view
 
-        server = start_live_view(cfg, args.foxglove, live, rec.wall_offset_ns or 0, log=lambda m: print(f"legnet: {m}", file=sys.stderr))
+        server = start_live_view(cfg, args.foxglove, live, rec.wall_offset_ns or 0, log=lambda m: print(f"legnet: {m}", file=sys.stderr),
+                                 body=body)
         consumers.append(server.consumer)
     show = interactive(args.json, args.quiet)
     wall = time.perf_counter()
@@ -118,6 +129,8 @@ def cmd_replay(args) -> int:
     }
     if live is not None:
         summary["pose"] = {**live.summary(), "calibration": cal_source}
+    if body is not None:
+        summary["body"] = body.summary()
     if args.json:
         emit(summary, True)
         return 0
@@ -129,6 +142,9 @@ def cmd_replay(args) -> int:
         p = summary["pose"]
         print(f"pose estimates {p['estimates']} ({p['valid']} valid), calibration from {cal_source}")
         print(f"estimate digest {p['estimate_digest']}")
+    if body is not None:
+        print(f"fused body state: {summary['body']['estimates']} estimates ({summary['body']['valid']} valid), "
+              f"digest {summary['body']['digest']}")
     print(f"stream digest {summary['stream_digest']}")
     return 0
 
@@ -143,7 +159,8 @@ def register(sub) -> None:
     pace.add_argument("--speed", type=float, metavar="X", help="X times the recorded pace, real-time clock (default 1)")
     pace.add_argument("--fast", action="store_true", help="as fast as possible, on the virtual clock")
     p.add_argument("--calibration", metavar="FILE", help="estimator calibration (default: the one stored in the recording)")
-    p.add_argument("--no-pose", action="store_true", help="do not run the pose estimator")
+    p.add_argument("--no-pose", action="store_true", help="do not run the pose estimator (nor the fused body state)")
+    p.add_argument("--no-body", action="store_true", help="do not run the fused body state on the recorded IMU")
     p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
                    help="serve the replay over Foxglove's WebSocket protocol (default 127.0.0.1:8765)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

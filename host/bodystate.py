@@ -19,11 +19,13 @@ dd_0..dd_5.
 Propagation (once per cycle, on the IMU samples taken since the previous cycle)
 -------------------------------------------------------------------------------
 w = mean(gyro) - b_g, a = mean(accel) - b_a over the samples in (t_prev, t], dt = t - t_prev:
-    R <- R Exp(w dt),  p <- p + v dt + (R a + g) dt^2 / 2,  v <- v + (R a + g) dt
+    f = R Exp(w dt / 2) a + g,  p <- p + v dt + f dt^2 / 2,  v <- v + f dt,  R <- R Exp(w dt)
     Phi = I + A dt with  dp' = dv,  dv' = -R [a]x dtheta - R db_a,  dtheta' = -[w]x dtheta - db_g
     P <- Phi P Phi^T + Q,  Q = diag(N_a^2 dt (dv), N_g^2 dt (dtheta), q_bg dt, q_ba dt, q_foot dt (stance feet))
 (Bloesch et al. 2012 eqs. 19-26 in this notation; the mean over a cycle is exact for constant rates and costs one
-step per cycle instead of one per sample.)
+step per cycle instead of one per sample. The specific force is turned at the interval's middle attitude: at the
+start one, a landing's vertical load (2-3 g) times half the cycle's pitch turn (~1.5 mrad) would leave a horizontal
+acceleration error of a few hundredths of m/s^2, correlated with the gait.)
 
 Leg measurement (each leg in stance, every cycle)
 -------------------------------------------------
@@ -36,12 +38,17 @@ the heading; o_i is evaluated at the current estimate). The measurement is c_i =
 n ~ N(0, sigma_leg^2 I):
     H_p = -R^T,  H_theta = [R^T (d_i - o_i - p)]x,  H_d_i = R^T.
 A leg's innovation is gated (NIS > ``gate``: the chi-square 99.9 % point of 3 degrees of freedom): a foot that has
-slipped is re-anchored instead of pulling the body.
+slipped or lifted leaves the filter instead of pulling the body. A loaded leg whose foot the filter puts more than
+``touchdown_height_m`` (plus 3 sigma of the height) off the ground is not taken as a touchdown.
 
 Contact from strain (no truth)
 ------------------------------
 A leg is in stance while its strain is above ``on_fraction`` of its calibrated span above the span's floor
 (``LegCalibration.strain_range_ue``), and out of it when below ``off_fraction`` (hysteresis), with a valid sample.
+The C-leg kicks as it lifts off: its strain jumps up by a fifth of the span in a cycle and decays over ~15 cycles
+(~50 ms) with the leg already in the air (measured on the MuJoCo jog), so a rise of more than ``kick_fraction`` of the
+span in one cycle, in stance, ends the stance at once; so does a gated-out innovation below. Either leg stays out
+until its strain has fallen below ``off_fraction`` (re-armed) and risen again.
 At touchdown its ground point is initialised at p + R c_i + o_i with the covariance of that expression (state
 augmentation: J = [I, -R [c_i]x] over (p, theta)), and then the level-ground prior d_i,z = 0 (+- ``ground_sigma_m``)
 is applied once: it makes the tilt and the height observable from the legs (the accelerometer alone cannot tell a
@@ -96,6 +103,7 @@ class BodyStateParams(NamedTuple):
     roll_radius_m: float = 0.0  # r of the module docstring: foot_arc_m + toe radius (0: a point toe)
     on_fraction: float = 0.25
     off_fraction: float = 0.12
+    kick_fraction: float = 0.08  # a rise of the strain by this share of its span in one cycle, in stance: lift-off
     gate: float = 16.27  # chi-square 3 dof, 99.9 %
     touchdown_height_m: float = 0.02  # a new stance foot lies this close to the ground (plus 3 sigma of the height)
     accel_process_factor: float = 30.0  # the cycle mean's model error over the accelerometer's white noise
@@ -160,6 +168,7 @@ class BodyStateEstimator:
             on.append(a + params.on_fraction * (b - a))
             off.append(a + params.off_fraction * (b - a))
         self._on, self._offth = on, off
+        self._kick = [params.kick_fraction * (lc.strain_range_ue[1] - lc.strain_range_ue[0]) for lc in legs]
         self.reset()
 
     def reset(self) -> None:
@@ -176,6 +185,7 @@ class BodyStateEstimator:
         self.contact = [False] * NUM_LEGS
         self._anchored = [False] * NUM_LEGS
         self._lost = [False] * NUM_LEGS  # gated out or too high at touchdown: out until the strain re-arms
+        self._strain = [0.0] * NUM_LEGS
         self._w = np.zeros(3)
         self._a = -G.copy()
         self._yaw_prev = 0.0
@@ -193,6 +203,9 @@ class BodyStateEstimator:
             s = (record.value[i] - self._off[i]) * self._inv[i]
             if s < self._offth[i]:
                 self._lost[i] = False
+            prev, self._strain[i] = self._strain[i], s
+            if c and s - prev > self._kick[i]:  # the leg's kick at lift-off (module docstring): out until re-armed
+                self._lost[i] = True
             out.append(s >= self._offth[i] if c else s >= self._on[i])
         return out
 
@@ -236,10 +249,11 @@ class BodyStateEstimator:
         w = w_meas - self.bg
         a = a_meas - self.ba
         R = self.R
-        acc = R @ a + G
+        half = _exp(0.5 * dt * w)
+        acc = R @ (half @ a) + G  # the specific force at the interval's middle attitude (module docstring)
         self.p = self.p + self.v * dt + 0.5 * dt * dt * acc
         self.v = self.v + acc * dt
-        self.R = R @ _exp(w * dt)
+        self.R = R @ (half @ half)
         phi = np.eye(15)
         phi[0:3, 3:6] = np.eye(3) * dt
         phi[3:6, 6:9] = -(R @ _skew(a)) * dt

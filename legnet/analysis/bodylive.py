@@ -66,6 +66,37 @@ BODY_SCHEMA = {
 }
 
 
+class BodyColumns:
+    """The recorded ``/legnet/estimate/body`` messages kept as columns (``add(message)``); ``at(cycles)`` gives them
+    at those cycles (NaN where a cycle has none) with the tripod estimates' attribute names (roll_rad, pitch_rad,
+    yaw_rad, height_m, x_m, y_m; SI units), or None when nothing was recorded."""
+
+    def __init__(self) -> None:
+        self.cycle: list[int] = []
+        self.rows: list[tuple] = []
+
+    def add(self, m: dict) -> None:
+        deg = math.pi / 180.0
+        num = (lambda v: math.nan if v is None else float(v))
+        pos = m.get("position_m") or [None, None, None]
+        self.cycle.append(int(m["cycle"]))
+        self.rows.append((num(m["roll_deg"]) * deg, num(m["pitch_deg"]) * deg, num(m["yaw_deg"]) * deg,
+                          num(m["height_mm"]) / 1e3, num(pos[0]), num(pos[1])))
+
+    def at(self, cycles):
+        if not self.cycle:
+            return None
+        from types import SimpleNamespace
+
+        from legnet.analysis.channels import lookup
+
+        rows = np.asarray(self.rows, dtype=float)
+        at = lookup(np.asarray(self.cycle, dtype=np.int64), np.asarray(cycles, dtype=np.int64))
+        out = np.where((at >= 0)[:, None], rows[np.maximum(at, 0)], np.nan)
+        return SimpleNamespace(**{k: out[:, i] for i, k in enumerate(("roll_rad", "pitch_rad", "yaw_rad", "height_m",
+                                                                       "x_m", "y_m"))})
+
+
 def body_off_reason(config) -> str | None:
     """Why `legnet run` has no fused body state with this configuration, or None when it has one."""
     if config.robot.model != "mujoco":

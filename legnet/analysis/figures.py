@@ -145,15 +145,34 @@ def pose_curves(est, tru) -> list[tuple[str, np.ndarray, np.ndarray | None]]:
     return out
 
 
-def pose_figure(est, tru, path: str, title: str, truth_source: str | None = None) -> None:
+def fused_curves(fused, curves) -> list[np.ndarray]:
+    """The fused body state (legnet/analysis/bodylive.py ``BodyColumns.at``, at the estimates' cycles) per row of
+    ``pose_curves``, in the axis's units; its yaw and horizontal position (its own world frame) start where the
+    drawn truth is at its first estimate."""
+    out = []
+    for (unit, get_est, _, scale), (_, _, true) in zip(_POSE_ROWS, curves):
+        f = scale * get_est(fused)
+        if unit in _TIED and true is not None:
+            first = np.flatnonzero(np.isfinite(f) & np.isfinite(true))
+            if first.size:
+                f = f - f[first[0]] + true[first[0]]
+        out.append(f)
+    return out
+
+
+def pose_figure(est, tru, path: str, title: str, truth_source: str | None = None, fused=None) -> None:
+    """Seed Fig. 7: the tripod pose (and, where recorded, the fused body state over every cycle) over the truth."""
     t = (est.sample_time_ns - est.sample_time_ns[0]) / 1e9
     m = _window(t)
     curves = pose_curves(est, tru)
+    fused_rows = fused_curves(fused, curves) if fused is not None else [None] * len(curves)
     fig, axes = plt.subplots(len(curves), 1, figsize=(8, 11), sharex=True)
-    for ax, (unit, e, true) in zip(axes, curves):
+    for ax, (unit, e, true), f in zip(axes, curves, fused_rows):
         if true is not None:
             ax.plot(t[m], true[m], color="black", linewidth=1, label=f"true ({truth_source})")
         ax.plot(t[m], e[m], "--", color="#c44e52", linewidth=1.2, label="estimated (tripod support)")
+        if f is not None:
+            ax.plot(t[m], f[m], color="#4c72b0", linewidth=1.0, alpha=0.9, label="fused (IMU + legs, every cycle)")
         ax.set_ylabel(unit)
     axes[0].legend(fontsize=7)
     axes[-1].set_xlabel("time (s)")

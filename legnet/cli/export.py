@@ -102,10 +102,15 @@ def cmd_plot(args) -> int:
         return _plot_done(args, info, out)
     cycles = figures.CycleArrays()
     seen = {FRAMES_TOPIC: 0}
+    from legnet.analysis.bodylive import BODY_TOPIC, BodyColumns
+
+    body = BodyColumns()  # the fused body state, where recorded: drawn beside the tripod pose
 
     def also(topic, m):
         if topic == CYCLES_TOPIC:
             cycles.add(m)
+        elif topic == BODY_TOPIC:
+            body.add(m)
         elif topic in seen:
             seen[topic] += 1
 
@@ -135,8 +140,10 @@ def cmd_plot(args) -> int:
             if len(est.cycle) == 0:
                 raise ConfigError(f"{args.file}: no records to plot")
             tru, tru_source = figures.truth(rec, cfg, est, channels, cycles.first)
-            (figures.leg_states_figure if args.figure == "leg-states" else figures.pose_figure)(est, tru, tmp, title,
-                                                                                                 tru_source)
+            if args.figure == "leg-states":
+                figures.leg_states_figure(est, tru, tmp, title, tru_source)
+            else:
+                figures.pose_figure(est, tru, tmp, title, tru_source, fused=body.at(est.cycle))
             info.update(estimates=est_source, truth=tru_source)
         else:
             if records is not None:

@@ -103,6 +103,7 @@ class BodyStateParams(NamedTuple):
     roll_radius_m: float = 0.0  # r of the module docstring: foot_arc_m + toe radius (0: a point toe)
     on_fraction: float = 0.25
     off_fraction: float = 0.12
+    anchor_when_steady: bool = True  # a new foot is anchored only once the pose calls its leg loaded and steady
     kick_fraction: float = 0.08  # a rise of the strain by this share of its span in one cycle, in stance: lift-off
     gate: float = 16.27  # chi-square 3 dof, 99.9 %
     touchdown_height_m: float = 0.02  # a new stance foot lies this close to the ground (plus 3 sigma of the height)
@@ -397,6 +398,8 @@ class BodyStateEstimator:
         for i in range(NUM_LEGS):
             if contact[i] and not self._lost[i]:
                 if not self._anchored[i]:
+                    if self.params.anchor_when_steady and not pose.leg_loaded[i]:
+                        continue  # the touchdown's strain spike: wait for the pose's steady load check
                     z = float(self.p[2] + self.R[2] @ m[i] + o[i, 2])
                     if abs(z) <= self.params.touchdown_height_m + 3.0 * math.sqrt(self.P[2, 2]):
                         self._anchor_foot(i, m[i], o[i])

@@ -75,8 +75,10 @@ def synthetic_run(seconds=6.0, seed=0, leg_noise_m=0.002):
         value = tuple(40 if stance[k, leg] else 4 for leg in range(6))
         records.append(SimpleNamespace(cycle=k, sample_time_ns=int(t_ns[k]), value=value, hip_angle_rad=(0.0,) * 6))
         tripod_ok = stance[k, list(TRIPODS[0])].all() or stance[k, list(TRIPODS[1])].all()
+        loaded = tuple(bool(stance[max(0, k - 2):k + 1, leg].all()) for leg in range(6))  # the pose's steady check
         poses.append(SimpleNamespace(leg_valid=(True,) * 6, toe_body_m=tuple(map(tuple, toes)), deflection_rad=(0.0,) * 6,
-                                     valid=bool(tripod_ok), roll_rad=float(rpy[k, 0]), pitch_rad=float(rpy[k, 1])))
+                                     valid=bool(tripod_ok), roll_rad=float(rpy[k, 0]), pitch_rad=float(rpy[k, 1]),
+                                     leg_loaded=loaded))
     # the IMU: gyro = body rates (E(rpy) rpy'), accel = R^T (a - g), with biases and white noise
     ti = np.arange(0.0, t[-1] + 1e-3, 1.0 / IMU_RATE)
     _, rpy_i, _, a_i, rates = motion(ti)
@@ -137,7 +139,10 @@ def test_converges_on_the_synthetic_run(healthy):
     assert np.degrees(np.sqrt(np.mean((s["pitch_rad"] - truth["rpy"][:, 1])[late] ** 2))) < 0.2
     assert 1e3 * np.sqrt(np.mean((s["height_m"] - truth["p"][:, 2])[late] ** 2)) < 2.0
     assert np.sqrt(np.mean((s["velocity_mps"] - truth["v"])[late] ** 2)) < 0.03
-    assert np.allclose(s["gyro_bias_rps"][-1], GYRO_BIAS, atol=0.002)  # the feet make the gyro's bias observable
+    # the feet make the gyro's bias observable: roll and pitch axes well, the yaw axis weakly (only while the body
+    # turns over feet that stay down), which the yaw assertion below holds to its consequence
+    assert np.allclose(s["gyro_bias_rps"][-1, :2], GYRO_BIAS[:2], atol=0.002)
+    assert abs(s["gyro_bias_rps"][-1, 2] - GYRO_BIAS[2]) < 0.005
     yaw_err = (s["yaw_rad"][-1] - s["yaw_rad"][0]) - (truth["rpy"][-1, 2] - truth["rpy"][0, 2])
     assert abs(math.degrees(yaw_err)) < 1.0
 

@@ -103,7 +103,10 @@ def chunks(records, imu):
         start = e
 
 
-PARAMS = BodyStateParams(gyro_bias0=(0.0, 0.0, 0.0), gyro_bias_sigma=0.01, leg_sigma_m=0.003, foot_walk_m=0.002)
+# the gyro's yaw-axis bias from a standstill (as the body unit's, firmware_sim/imu.py), 0.3 mrad/s off; the roll and
+# pitch axes' start at 0, for the feet to find
+PARAMS = BodyStateParams(gyro_bias0=(0.0, 0.0, float(GYRO_BIAS[2]) + 3e-4), gyro_bias_sigma=0.005, leg_sigma_m=0.003,
+                         foot_walk_m=0.002)
 
 
 def run(params=PARAMS, estimator_cls=BodyStateEstimator, **kw):
@@ -139,12 +142,10 @@ def test_converges_on_the_synthetic_run(healthy):
     assert np.degrees(np.sqrt(np.mean((s["pitch_rad"] - truth["rpy"][:, 1])[late] ** 2))) < 0.2
     assert 1e3 * np.sqrt(np.mean((s["height_m"] - truth["p"][:, 2])[late] ** 2)) < 2.0
     assert np.sqrt(np.mean((s["velocity_mps"] - truth["v"])[late] ** 2)) < 0.03
-    # the feet make the gyro's bias observable: roll and pitch axes well, the yaw axis weakly (only while the body
-    # turns over feet that stay down), which the yaw assertion below holds to its consequence
-    assert np.allclose(s["gyro_bias_rps"][-1, :2], GYRO_BIAS[:2], atol=0.002)
-    assert abs(s["gyro_bias_rps"][-1, 2] - GYRO_BIAS[2]) < 0.005
+    # the feet make the gyro's roll and pitch biases observable (its yaw axis only weakly: hence the standstill)
+    assert np.allclose(s["gyro_bias_rps"][-1, :2], GYRO_BIAS[:2], atol=0.001)
     yaw_err = (s["yaw_rad"][-1] - s["yaw_rad"][0]) - (truth["rpy"][-1, 2] - truth["rpy"][0, 2])
-    assert abs(math.degrees(yaw_err)) < 1.0
+    assert abs(math.degrees(yaw_err)) < 0.3  # 3 m walked: under 0.1 deg/m
 
 
 def test_the_covariance_is_honest(healthy):

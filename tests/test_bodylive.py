@@ -1,0 +1,95 @@
+"""The fused body state on the MuJoCo world: scored by `legnet evaluate`, live in `legnet run`, recorded, replayed to
+the same digest, drawn by `legnet plot`; off (with a reason) where there is no IMU. Short runs (a few seconds)."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from legnet.analysis.bodylive import BODY_TOPIC, IMU_METADATA, IMU_TOPIC, body_off_reason
+from legnet.analysis.evaluation import FUSED_GROUPS, evaluate_run, scenarios, targets_for
+from legnet.analysis.estimation import virtual_calibration
+from legnet.config import from_dict
+from legnet.records.recording import read_recording
+
+LEGNET = [sys.executable, "-m", "legnet"]
+BASE = {"robot": {"model": "mujoco"}, "run": {"clock": "virtual", "seed": 3}, "physics": {"warmup_s": 1.0}}
+
+
+def test_evaluate_scores_the_fused_state_over_all_cycles_beside_the_tripod():
+    cfg = scenarios(from_dict(BASE))[0][1]
+    cal = virtual_calibration(cfg)[0]
+    figures, traces, _, _ = evaluate_run(cfg, cal, 3.0)
+    for key in ("fused_roll_rms_deg", "fused_pitch_rms_deg", "fused_height_rms_mm", "fused_yaw_drift_deg_per_m",
+                "roll_rms_deg"):
+        assert np.isfinite(figures[key]), key
+    for g in FUSED_GROUPS:
+        assert 0.0 <= figures[f"fused_{g}_in_3sigma_pct"] <= 100.0
+    assert figures["fused_valid_pct"] > 95.0  # every cycle from the first valid tripod pose on
+    assert figures["fused_roll_rms_deg"] < 1.0 and figures["fused_height_rms_mm"] < 5.0
+    assert "fused_roll" in traces
+    held = targets_for("jog", fused=True)
+    assert held["fused_pitch_rms_deg"] == ("<=", 0.5) and held["fused_yaw_drift_deg_per_m"] == ("<=", 1.0)
+    assert "fused_roll_rms_deg" not in targets_for("jog")  # a world without an IMU is not held to them
+
+
+def test_no_imu_on_the_kinematic_robot_or_when_disabled():
+    assert body_off_reason(from_dict({})) and "no IMU" in body_off_reason(from_dict({}))
+    assert "enabled = false" in body_off_reason(from_dict({"robot": {"model": "mujoco"}, "imu": {"enabled": False}}))
+    assert body_off_reason(from_dict({"robot": {"model": "mujoco"}})) is None
+    cfg = scenarios(from_dict({"run": {"clock": "virtual"}}))[0][1]
+    figures = evaluate_run(cfg, virtual_calibration(cfg)[0], 1.0)[0]
+    assert "fused_roll_rms_deg" not in figures
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    path = tmp_path_factory.mktemp("body") / "run.mcap"
+    r = subprocess.run([*LEGNET, "run", "--robot", "mujoco", "--clock", "virtual", "--duration", "2", "--json", "--quiet",
+                        "--record", str(path)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return path, json.loads(r.stdout)
+
+
+def test_run_records_the_imu_and_the_fused_state(recorded):
+    path, summary = recorded
+    body = summary["body"]
+    assert body["estimates"] == summary["pose"]["estimates"] and body["valid"] > 0.9 * body["estimates"]
+    rec = read_recording(path)
+    assert rec.counts[IMU_TOPIC] == rec.counts[BODY_TOPIC] == body["estimates"]
+    t = np.concatenate([m["t_ns"] for m in rec.channels[IMU_TOPIC]])
+    assert 1990 <= t.size <= 2001  # 1 kHz on the body unit's clock over 2 s ...
+    assert np.all(np.diff(t) == 1_000_020)  # ... every sample once, in order (its clock 20 ppm fast)
+    meta = rec.other_metadata[IMU_METADATA]
+    assert len(json.loads(meta["gyro_bias_rps"])) == 3
+    last = rec.channels[BODY_TOPIC][-1]
+    assert last["valid"] and 100.0 < last["height_mm"] < 250.0
+
+
+def test_replay_gives_the_live_runs_fused_estimates(recorded):
+    path, summary = recorded
+    r = subprocess.run([*LEGNET, "replay", str(path), "--fast", "--json"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["body"]["digest"] == summary["body"]["digest"]
+    r = subprocess.run([*LEGNET, "replay", str(path), "--fast", "--json", "--no-body"], capture_output=True, text=True,
+                       timeout=300)
+    assert "body" not in json.loads(r.stdout)
+
+
+def test_plot_pose_draws_the_fused_state(recorded, tmp_path):
+    path, _ = recorded
+    out = tmp_path / "pose.png"
+    r = subprocess.run([*LEGNET, "plot", str(path), "--figure", "pose", "--out", str(out)], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert out.stat().st_size > 10_000
+
+
+def test_no_body_flag_and_the_kinematic_robot_say_why():
+    r = subprocess.run([*LEGNET, "run", "--robot", "mujoco", "--clock", "virtual", "--duration", "0.2", "--json",
+                        "--quiet", "--no-body"], capture_output=True, text=True, timeout=300)
+    assert json.loads(r.stdout)["body"] == {"off": "fused body state off: --no-body"}
+    r = subprocess.run([*LEGNET, "run", "--clock", "virtual", "--duration", "0.2", "--json", "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert "no IMU" in json.loads(r.stdout)["body"]["off"]

@@ -132,18 +132,28 @@ class BodyState(NamedTuple):
 FIELDS = BodyState._fields
 
 
+_DP_DV = (np.arange(0, 3), np.arange(3, 6))  # Phi's dp/dv and dtheta/db_g diagonals
+_DTH_DBG = (np.arange(6, 9), np.arange(9, 12))
+
+
 def _skew(v) -> np.ndarray:
     x, y, z = v
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def _exp(w) -> np.ndarray:
-    """Rodrigues' formula: the rotation matrix of the rotation vector w."""
-    th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-    k = _skew(w)
-    if th < 1e-9:
-        return np.eye(3) + k
-    return np.eye(3) + (math.sin(th) / th) * k + ((1.0 - math.cos(th)) / (th * th)) * (k @ k)
+    """Rodrigues' formula: the rotation matrix of the rotation vector w (closed form on floats: one array built)."""
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-18:
+        a, b = 1.0, 0.5
+    else:
+        th = math.sqrt(t2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / t2
+    xx, yy, zz, xy, xz, yz = x * x, y * y, z * z, x * y, x * z, y * z
+    return np.array([[1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y],
+                     [b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x],
+                     [b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy)]])
 
 
 def _rpy(r: np.ndarray) -> tuple[float, float, float]:
@@ -186,6 +196,13 @@ class BodyStateEstimator:
         self.contact = [False] * NUM_LEGS
         self._anchored = [False] * NUM_LEGS
         self._lost = [False] * NUM_LEGS  # gated out or too high at touchdown: out until the strain re-arms
+        pr = self.params
+        self._phi = np.eye(15)
+        self._q_rate = np.zeros(N_STATE)  # Q / dt: the IMU's, the biases' and the anchored feet's (module docstring)
+        self._q_rate[3:6] = (pr.accel_process_factor * pr.accel_noise) ** 2
+        self._q_rate[6:9] = (pr.gyro_process_factor * pr.gyro_noise) ** 2
+        self._q_rate[9:12] = pr.gyro_bias_walk ** 2
+        self._q_rate[12:15] = pr.accel_bias_walk ** 2
         self._strain = [0.0] * NUM_LEGS
         self._w = np.zeros(3)
         self._a = -G.copy()
@@ -222,7 +239,11 @@ class BodyStateEstimator:
         pitch = math.atan2(-R[2, 0], math.hypot(R[2, 1], R[2, 2]))
         yaw = math.atan2(R[1, 0], R[0, 0])
         s = -r * (a + pitch)
-        return np.stack([s * math.cos(yaw), s * math.sin(yaw), np.full(NUM_LEGS, -r)], axis=1)
+        out = np.empty((NUM_LEGS, 3))
+        out[:, 0] = s * math.cos(yaw)
+        out[:, 1] = s * math.sin(yaw)
+        out[:, 2] = -r
+        return out
 
     def _start(self, m: np.ndarray, o: np.ndarray, contact: list[bool], pose) -> bool:
         legs = [i for i in range(NUM_LEGS) if contact[i]]
@@ -255,24 +276,16 @@ class BodyStateEstimator:
         self.p = self.p + self.v * dt + 0.5 * dt * dt * acc
         self.v = self.v + acc * dt
         self.R = R @ (half @ half)
-        phi = np.eye(15)
-        phi[0:3, 3:6] = np.eye(3) * dt
+        phi = self._phi  # preallocated: the blocks below are the only ones off the identity
+        phi[_DP_DV] = dt
         phi[3:6, 6:9] = -(R @ _skew(a)) * dt
         phi[3:6, 12:15] = -R * dt
         phi[6:9, 6:9] = _exp(-w * dt)
-        phi[6:9, 9:12] = -np.eye(3) * dt
+        phi[_DTH_DBG] = -dt
         P = self.P
         P[:15, :] = phi @ P[:15, :]
         P[:, :15] = P[:, :15] @ phi.T
-        q = np.zeros(N_STATE)
-        q[3:6] = (pr.accel_process_factor * pr.accel_noise) ** 2 * dt
-        q[6:9] = (pr.gyro_process_factor * pr.gyro_noise) ** 2 * dt
-        q[9:12] = pr.gyro_bias_walk ** 2 * dt
-        q[12:15] = pr.accel_bias_walk ** 2 * dt
-        for i in range(NUM_LEGS):
-            if self._anchored[i]:
-                q[15 + 3 * i:18 + 3 * i] = pr.foot_walk_m ** 2 * dt
-        P[np.diag_indices(N_STATE)] += q
+        P.flat[::N_STATE + 1] += self._q_rate * dt
 
     def _inject(self, dx: np.ndarray) -> None:
         self.p += dx[0:3]
@@ -287,6 +300,7 @@ class BodyStateEstimator:
         self.P[s, :] = 0.0
         self.P[:, s] = 0.0
         self.P[s, s] = np.eye(3)
+        self._q_rate[s] = 0.0
         self._anchored[i] = False
 
     def _anchor_foot(self, i: int, m: np.ndarray, o: np.ndarray) -> None:
@@ -307,27 +321,30 @@ class BodyStateEstimator:
         K = self.P[:, k] / S
         self._inject(K * (0.0 - self.d[i, 2]))
         self.P -= np.outer(K, self.P[k, :])
+        self._q_rate[s:s + 3] = pr.foot_walk_m ** 2
         self._anchored[i] = True
 
     def _leg_update(self, legs: list[int], m: np.ndarray, o: np.ndarray) -> None:
         if not legs:
             return
         pr = self.params
-        Rt = self.R.T
+        R = self.R
         k = len(legs)
-        H = np.zeros((3 * k, N_STATE))
-        y = np.empty(3 * k)
-        for j, i in enumerate(legs):
-            h = Rt @ (self.d[i] - o[i] - self.p)
-            r = slice(3 * j, 3 * j + 3)
-            H[r, 0:3] = -Rt
-            H[r, 6:9] = _skew(h)
-            H[r, 15 + 3 * i:18 + 3 * i] = Rt
-            y[r] = m[i] - h
+        idx = np.array(legs)
+        h = (self.d[idx] - o[idx] - self.p) @ R  # (k, 3): R^T (d_i - o_i - p) per leg
+        y = (m[idx] - h).ravel()
+        H3 = np.zeros((k, 3, N_STATE))  # the legs' rows, three each
+        H3[:, :, 0:3] = -R.T
+        hx, hy, hz = h[:, 0], h[:, 1], h[:, 2]
+        H3[:, 0, 7], H3[:, 0, 8] = -hz, hy  # [h]x
+        H3[:, 1, 6], H3[:, 1, 8] = hz, -hx
+        H3[:, 2, 6], H3[:, 2, 7] = -hy, hx
+        H3[np.arange(k)[:, None, None], np.arange(3)[None, :, None], (15 + 3 * idx)[:, None, None] + np.arange(3)] = R.T
+        H = H3.reshape(3 * k, N_STATE)
         HP = H @ self.P
         S = HP @ H.T
         S[np.diag_indices(3 * k)] += pr.leg_sigma_m ** 2
-        blocks = np.stack([S[3 * j:3 * j + 3, 3 * j:3 * j + 3] for j in range(k)])
+        blocks = S.reshape(k, 3, k, 3)[np.arange(k), :, np.arange(k), :]  # the legs' own 3x3 blocks
         yb = y.reshape(k, 3)
         nis = np.einsum("ki,ki->k", yb, np.linalg.solve(blocks, yb[..., None])[..., 0])
         bad = [legs[j] for j in range(k) if not nis[j] <= pr.gate]
@@ -359,12 +376,12 @@ class BodyStateEstimator:
         tp = math.tan(pitch)
         J = np.array([[1.0, sr * tp, cr * tp], [0.0, cr, -sr], [0.0, sr / cp, cr / cp]])  # E^{-1}
         P = self.P
-        srpy = np.sqrt(np.maximum(np.diag(J @ P[6:9, 6:9] @ J.T), 0.0))
-        sp = np.sqrt(np.maximum(np.diag(P[0:3, 0:3]), 0.0))
-        sv = np.sqrt(np.maximum(np.diag(P[3:6, 3:6]), 0.0))
-        return BodyState(cycle, t_ns, True, roll, pitch, yaw + self._yaw_turns, float(self.p[2]),
-                         tuple(self.p.tolist()), tuple(self.v.tolist()), tuple(srpy.tolist()), tuple(sp.tolist()),
-                         tuple(sv.tolist()), tuple(self.bg.tolist()), tuple(self.ba.tolist()), tuple(self.contact))
+        srpy = np.sqrt(np.maximum(np.einsum("ij,ij->i", J @ P[6:9, 6:9], J), 0.0)).tolist()
+        spv = np.sqrt(np.maximum(P.diagonal()[0:6], 0.0)).tolist()
+        p = self.p.tolist()
+        return BodyState(cycle, t_ns, True, roll, pitch, yaw + self._yaw_turns, p[2], tuple(p),
+                         tuple(self.v.tolist()), tuple(srpy), tuple(spv[0:3]), tuple(spv[3:6]),
+                         tuple(self.bg.tolist()), tuple(self.ba.tolist()), tuple(self.contact))
 
     # --- streaming ---
     def update(self, record, pose, imu_t_ns=(), imu_gyro=(), imu_accel=()) -> BodyState:
@@ -375,9 +392,10 @@ class BodyStateEstimator:
         self._last_cycle = cycle
         g = np.asarray(imu_gyro, dtype=float).reshape(-1, 3)
         a = np.asarray(imu_accel, dtype=float).reshape(-1, 3)
-        if g.shape[0]:
-            self._w = g.mean(axis=0)
-            self._a = a.mean(axis=0)
+        n = g.shape[0]
+        if n:
+            self._w = g.sum(axis=0) * (1.0 / n)
+            self._a = a.sum(axis=0) * (1.0 / n)
         contact = self._contacts(record, pose)
         m, angle = self._foot_points(record, pose)
         if not self.started:

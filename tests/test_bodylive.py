@@ -93,3 +93,13 @@ def test_no_body_flag_and_the_kinematic_robot_say_why():
     r = subprocess.run([*LEGNET, "run", "--clock", "virtual", "--duration", "0.2", "--json", "--quiet"],
                        capture_output=True, text=True, timeout=300)
     assert "no IMU" in json.loads(r.stdout)["body"]["off"]
+
+
+def test_evaluate_recording_rescores_the_recorded_fused_state(recorded):
+    path, _ = recorded
+    r = subprocess.run([*LEGNET, "evaluate", "--recording", str(path), "--json"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    figures = json.loads(r.stdout)
+    assert figures["fused_valid_pct"] > 90.0 and figures["fused_roll_rms_deg"] < 1.0
+    assert figures["fused_velocity_rms_mps"] is None  # the truth channel records no velocity

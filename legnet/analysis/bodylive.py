@@ -67,9 +67,13 @@ BODY_SCHEMA = {
 
 
 class BodyColumns:
-    """The recorded ``/legnet/estimate/body`` messages kept as columns (``add(message)``); ``at(cycles)`` gives them
-    at those cycles (NaN where a cycle has none) with the tripod estimates' attribute names (roll_rad, pitch_rad,
-    yaw_rad, height_m, x_m, y_m; SI units), or None when nothing was recorded."""
+    """The recorded ``/legnet/estimate/body`` messages kept as columns (``add(message)``, SI units). ``at(cycles)``
+    gives them at those cycles (NaN where a cycle has none) under the tripod estimates' attribute names (roll_rad,
+    pitch_rad, yaw_rad, height_m, x_m, y_m) for the figures; ``arrays_at(cycles)`` as host/bodystate.py
+    ``stack_states`` names them, for scoring; both None when nothing was recorded."""
+
+    _NAMES = ("valid", "roll_rad", "pitch_rad", "yaw_rad", "height_m", "px", "py", "pz", "vx", "vy", "vz",
+              "sr", "sp", "sy", "spx", "spy", "spz", "svx", "svy", "svz")
 
     def __init__(self) -> None:
         self.cycle: list[int] = []
@@ -77,24 +81,47 @@ class BodyColumns:
 
     def add(self, m: dict) -> None:
         deg = math.pi / 180.0
-        num = (lambda v: math.nan if v is None else float(v))
-        pos = m.get("position_m") or [None, None, None]
-        self.cycle.append(int(m["cycle"]))
-        self.rows.append((num(m["roll_deg"]) * deg, num(m["pitch_deg"]) * deg, num(m["yaw_deg"]) * deg,
-                          num(m["height_mm"]) / 1e3, num(pos[0]), num(pos[1])))
 
-    def at(self, cycles):
+        def num(v, scale=1.0):
+            return math.nan if v is None else float(v) * scale
+
+        def vec(key, scale=1.0):
+            v = m.get(key) or [None, None, None]
+            return tuple(num(x, scale) for x in v[:3])
+
+        self.cycle.append(int(m["cycle"]))
+        self.rows.append((1.0 if m.get("valid") else 0.0, num(m["roll_deg"], deg), num(m["pitch_deg"], deg),
+                          num(m["yaw_deg"], deg), num(m["height_mm"], 1e-3), *vec("position_m"), *vec("velocity_mps"),
+                          *vec("sigma_rpy_deg", deg), *vec("sigma_position_mm", 1e-3), *vec("sigma_velocity_mps")))
+
+    def _rows_at(self, cycles) -> np.ndarray | None:
         if not self.cycle:
             return None
-        from types import SimpleNamespace
-
         from legnet.analysis.channels import lookup
 
         rows = np.asarray(self.rows, dtype=float)
         at = lookup(np.asarray(self.cycle, dtype=np.int64), np.asarray(cycles, dtype=np.int64))
         out = np.where((at >= 0)[:, None], rows[np.maximum(at, 0)], np.nan)
-        return SimpleNamespace(**{k: out[:, i] for i, k in enumerate(("roll_rad", "pitch_rad", "yaw_rad", "height_m",
-                                                                       "x_m", "y_m"))})
+        out[at < 0, 0] = 0.0  # a cycle without a message has no estimate
+        return out
+
+    def at(self, cycles):
+        out = self._rows_at(cycles)
+        if out is None:
+            return None
+        from types import SimpleNamespace
+
+        c = {k: out[:, i] for i, k in enumerate(self._NAMES)}
+        return SimpleNamespace(roll_rad=c["roll_rad"], pitch_rad=c["pitch_rad"], yaw_rad=c["yaw_rad"],
+                               height_m=c["height_m"], x_m=c["px"], y_m=c["py"])
+
+    def arrays_at(self, cycles) -> dict | None:
+        out = self._rows_at(cycles)
+        if out is None:
+            return None
+        return {"valid": out[:, 0] > 0.5, "roll_rad": out[:, 1], "pitch_rad": out[:, 2], "yaw_rad": out[:, 3],
+                "height_m": out[:, 4], "position_m": out[:, 5:8], "velocity_mps": out[:, 8:11],
+                "sigma_rpy_rad": out[:, 11:14], "sigma_position_m": out[:, 14:17], "sigma_velocity_mps": out[:, 17:20]}
 
 
 def body_off_reason(config) -> str | None:

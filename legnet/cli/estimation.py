@@ -175,15 +175,27 @@ def _evaluate_recording(args) -> int:
     from legnet.analysis.recorded import RecordingFormatError, recorded_estimates_and_truth
     from legnet.cli.common import read_recording_or_exit
 
+    from legnet.analysis.bodylive import BODY_TOPIC, BodyColumns
     from legnet.analysis.channels import ChannelReader
 
-    reader = ChannelReader()  # streamed: only the estimate and truth columns are kept, never the frames or cycles
+    body = BodyColumns()  # the fused body state, where recorded
+
+    def also(topic, m):
+        if topic == BODY_TOPIC:
+            body.add(m)
+
+    reader = ChannelReader(also=also)  # streamed: only the estimate and truth columns are kept, never the frames or cycles
     rec = read_recording_or_exit(args.recording, on_message=reader)
     try:
         est, truth, toe_radius = recorded_estimates_and_truth(rec, reader.result())
     except RecordingFormatError as exc:
         raise ConfigError(str(exc)) from None
     figures = score(est, truth, toe_radius)
+    fused = body.arrays_at(est["cycle"])
+    if fused is not None:  # the same figures as a live evaluation's (the truth channel has no velocity: NaN)
+        from legnet.analysis.evaluation import score_fused
+
+        figures.update(score_fused(fused, truth))
     figures["recording"] = str(args.recording)
     if args.json:
         emit(figures, True)

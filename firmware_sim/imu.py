@@ -179,6 +179,8 @@ class BodyImu:
         self.model = ImuErrorModel(params, seed)
         self.epoch_ns = int(epoch_ns)
         self._k = 0  # next sample
+        self._start = self._end = 0  # samples taken from the world and not yet all read: _start.._end - 1
+        self._t_ns, self._y = np.zeros(0, np.int64), np.zeros((0, 6))
         self._period_s = (1.0 + params.clock_ppm * 1e-6) / params.rate_hz
         self._offset_s = params.clock_offset_us * 1e-6
         self.gyro_bias_rps, self.gyro_bias_sigma_rps = self._standstill()
@@ -204,9 +206,29 @@ class BodyImu:
         last = math.floor((t_s - self._offset_s) / self._period_s + 1e-12)
         if last < self._k:
             return empty_samples()
-        k = np.arange(self._k, last + 1)
+        if last >= self._end:
+            self._fetch(last)
+        a, b = self._k - self._start, last + 1 - self._start
         self._k = last + 1
+        return ImuSamples(self._t_ns[a:b], self._y[a:b, :3], self._y[a:b, 3:])
+
+    def _fetch(self, last: int) -> None:
+        """Take samples _k..last and, ahead of them, every sample the world has already stepped past (its newest
+        step minus one: ``imu_at`` then steps nothing), in one call of the world and of the error model: on the
+        virtual clock the world is stepped a batch of cycles at a time, so its IMU is read a batch at a time too.
+        The samples are the same whatever the blocks (the error model draws in sample order, the world's truth is
+        interpolated per sample)."""
+        stepped = getattr(self.world, "last_step_s", None)
+        h = getattr(self.world, "h", None)
+        if stepped is not None and h is not None:
+            last = max(last, math.floor((stepped - h - self._offset_s) / self._period_s - 1e-9))
+        k = np.arange(max(self._k, self._end), last + 1)  # the samples never taken (a block is taken once)
         ts = self.sample_time_s(k)
         y = self.model.apply(self.world.imu_at(ts))
-        t_ns_out = self.epoch_ns + np.round(ts * 1e9).astype(np.int64)
-        return ImuSamples(t_ns_out, y[:, :3], y[:, 3:])
+        t_ns = self.epoch_ns + np.round(ts * 1e9).astype(np.int64)
+        keep = max(0, self._k - self._start)
+        if self._end > self._k:  # samples taken before and not yet read stay ahead of the new ones
+            y = np.concatenate([self._y[keep:], y])
+            t_ns = np.concatenate([self._t_ns[keep:], t_ns])
+        self._y, self._t_ns = y, t_ns
+        self._start, self._end = self._k, last + 1

@@ -18,6 +18,7 @@ figures and the standstill's gyro bias and sigma). The Foxglove live server carr
 """
 from __future__ import annotations
 
+import collections
 import hashlib
 import json
 import math
@@ -27,7 +28,6 @@ import time
 import numpy as np
 
 from host.bodystate import BodyStateEstimator
-from host.estimator import PoseEstimator
 from legnet.analysis.estimation import _nothing, body_state_params, foot_arc_of, imu_available
 from legnet.stats import LatencyHistogram
 
@@ -167,13 +167,14 @@ def state_bytes(s) -> bytes:
 
 
 class LiveBodyState:
-    """The fused filter on a record stream (module docstring). ``attach(net)`` on a network with a MuJoCo world reads
-    its body unit's IMU; ``feed(record, chunk)`` is the replay's path (the recorded samples). ``on_state`` hooks get
-    (record, chunk, state) every cycle (the recorder, the live server)."""
+    """The fused filter on a record stream (module docstring), fed by the live tripod pose (``LivePose``): the filter
+    takes each cycle's pose as the pose estimator gave it, in chunks of ``update_batch`` on the virtual clock and one
+    by one on the real-time clock, rather than estimating the pose a second time. ``attach(net, pose)`` on a network
+    with a MuJoCo world reads its body unit's IMU; ``follow(pose, chunk_for)`` is the replay's path (the recorded
+    samples). ``on_state`` hooks get (record, chunk, state) every cycle (the recorder, the live server)."""
 
     def __init__(self, config, calibration, gyro_bias=None, gyro_bias_sigma=None):
         self.config, self.calibration = config, calibration
-        self.pose = PoseEstimator(calibration, config.robot.hip_positions_m, foot_arc_m=foot_arc_of(config))
         self.imu = None
         self.filter = None
         self.gyro_bias, self.gyro_bias_sigma = gyro_bias, gyro_bias_sigma
@@ -185,6 +186,8 @@ class LiveBodyState:
         self.valid = 0
         self.latency_ns = LatencyHistogram()
         self.digest = hashlib.sha256()
+        self._read: collections.deque = collections.deque()  # (cycle, chunk): IMU read at the record, pose to come
+        self._done = -1  # the last cycle the filter took
 
     def _make_filter(self) -> None:
         self.filter = BodyStateEstimator(self.calibration, body_state_params(self.config, self.gyro_bias,
@@ -198,9 +201,12 @@ class LiveBodyState:
                 "gyro_bias_rps": json.dumps(list(self.gyro_bias) if self.gyro_bias is not None else None),
                 "gyro_bias_sigma_rps": json.dumps(self.gyro_bias_sigma)}
 
-    def attach(self, net):
+    def attach(self, net, pose):
         """Read the network's body unit IMU at every record (an ``on_record`` hook: synchronous, in order, on either
-        clock) and return a consumer coroutine that does nothing more."""
+        clock: the world's ring of past steps holds the samples only so long) and run the filter on each of
+        ``pose``'s estimates (a ``LivePose`` hook); return a consumer coroutine that does nothing more. A pose
+        estimate that comes before its record's hook (the virtual clock's pose takes a batch of records as a sink,
+        before the hooks) reads the IMU itself: the samples of a cycle are the same either way."""
         from firmware_sim.imu import BodyImu
 
         if not imu_available(net.config) or not hasattr(net.robot, "imu_at"):
@@ -209,14 +215,30 @@ class LiveBodyState:
         self.gyro_bias, self.gyro_bias_sigma = self.imu.gyro_bias_rps, self.imu.gyro_bias_sigma_rps
         self._make_filter()
         net.master.on_record.append(self.take)
+        pose.on_estimate.append(self._on_pose)
         return _nothing()
 
     def take(self, record) -> None:
-        self.feed(record, self.imu.read_until(record.sample_time_ns))
+        if record.cycle > self._done:
+            self._read.append((record.cycle, self.imu.read_until(record.sample_time_ns)))
 
-    def feed(self, record, chunk) -> None:
+    def _on_pose(self, record, pose) -> None:
+        q = self._read
+        while q and q[0][0] < record.cycle:
+            q.popleft()
+        if q and q[0][0] == record.cycle:
+            chunk = q.popleft()[1]
+        else:
+            chunk = self.imu.read_until(record.sample_time_ns)
+        self._done = record.cycle
+        self.step(record, pose, chunk)
+
+    def follow(self, pose, chunk_for) -> None:
+        """Run the filter on each of ``pose``'s estimates with the IMU samples ``chunk_for(cycle)`` (the replay)."""
+        pose.on_estimate.append(lambda record, est: self.step(record, est, chunk_for(record.cycle)))
+
+    def step(self, record, pose, chunk) -> None:
         t0 = time.perf_counter_ns()
-        pose = self.pose.update(record)
         s = self.filter.update(record, pose, chunk.t_ns, chunk.gyro_rps, chunk.accel_mps2)
         self.latency_ns.add(time.perf_counter_ns() - t0)
         self.latest = s
@@ -241,10 +263,10 @@ class LiveBodyState:
                 "latest": None if s is None else body_message(s)}
 
 
-def replay_body(path, rec, cfg, calibration) -> LiveBodyState | None:
+def replay_body(path, rec, cfg, calibration, pose) -> LiveBodyState | None:
     """The fused body state of a recording's replay (module docstring), or None when it has no IMU channel: a
-    ``LiveBodyState`` with the recorded standstill bias, whose ``replay_consumer`` joins the recorded ``/legnet/imu``
-    messages (streamed, a second pass) with the player's records by cycle."""
+    ``LiveBodyState`` with the recorded standstill bias that follows the replay's live pose ``pose``, joining the
+    recorded ``/legnet/imu`` messages (streamed, a second pass) with its estimates by cycle."""
     from firmware_sim.imu import ImuSamples, empty_samples
     from legnet.records.recording import iter_messages
 
@@ -275,11 +297,7 @@ def replay_body(path, rec, cfg, calibration) -> LiveBodyState | None:
         return ImuSamples(np.asarray(m["t_ns"], dtype=np.int64), np.asarray(m["gyro_rps"], dtype=float).reshape(-1, 3),
                           np.asarray(m["accel_mps2"], dtype=float).reshape(-1, 3))
 
-    def consumer(player):
-        player.on_record.append(lambda record: live.feed(record, chunk_for(record.cycle)))
-        return _nothing()
-
-    live.replay_consumer = consumer
+    live.follow(pose, chunk_for)
     return live
 
 

@@ -88,11 +88,10 @@ def cmd_replay(args) -> int:
         from legnet.analysis.bodylive import replay_body
 
         try:
-            body = replay_body(args.file, rec, cfg, live.calibration)
+            body = replay_body(args.file, rec, cfg, live.calibration, live)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        if body is not None:  # the recorded IMU: the live run's fused estimates again
-            consumers.append(body.replay_consumer)
+        # body, if any, follows the live pose's estimates with the recorded IMU: the live run's fused estimates again
     server = None
     if args.foxglove is not None:
         from legnet.records.live import start_live_view

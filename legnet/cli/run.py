@@ -99,7 +99,7 @@ def cmd_run(args) -> int:
         body_off = body_off_reason(cfg)
         if body_off is None:  # the MuJoCo world's body unit has an IMU: the fused state beside the tripod pose
             body = LiveBodyState(cfg, live.calibration)
-            consumers.append(body.attach)
+            consumers.append(lambda net: body.attach(net, live))
     server = None
     if getattr(args, "foxglove", None) is not None:
         from legnet.records.live import start_live_view

@@ -77,6 +77,7 @@ import math
 from typing import NamedTuple, Sequence
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _dposv
 
 from .calibration import Calibration
 
@@ -132,6 +133,7 @@ class BodyState(NamedTuple):
 FIELDS = BodyState._fields
 
 
+_LEG_INDEX: dict = {}  # a set of stance legs -> (their index array, their H3 foot-block index)
 _DP_DV = (np.arange(0, 3), np.arange(3, 6))  # Phi's dp/dv and dtheta/db_g diagonals
 _DTH_DBG = (np.arange(6, 9), np.arange(9, 12))
 
@@ -156,8 +158,27 @@ def _exp(w) -> np.ndarray:
                      [b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy)]])
 
 
+def _block_nis(S: list, y: list) -> list[float]:
+    """Each leg's normalised innovation squared y_i^T S_ii^-1 y_i over the 3x3 diagonal blocks of S (nested lists,
+    3k x 3k; y flat, 3k): the symmetric block's inverse by its cofactors, on floats (cheaper than a stacked solve for
+    k <= 6). NaN where a block is singular."""
+    out = []
+    for j in range(0, len(y), 3):
+        r0, r1, r2 = S[j], S[j + 1], S[j + 2]
+        a, b, c, d, e, f = r0[j], r0[j + 1], r0[j + 2], r1[j + 1], r1[j + 2], r2[j + 2]
+        x0, x1, x2 = y[j], y[j + 1], y[j + 2]
+        c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+        c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+        det = a * c00 + b * c01 + c * c02
+        q = (c00 * x0 * x0 + c11 * x1 * x1 + c22 * x2 * x2
+             + 2.0 * (c01 * x0 * x1 + c02 * x0 * x2 + c12 * x1 * x2))
+        out.append(q / det if det > 0.0 else _NAN)
+    return out
+
+
 def _rpy(r: np.ndarray) -> tuple[float, float, float]:
-    return (math.atan2(r[2, 1], r[2, 2]), math.atan2(-r[2, 0], math.hypot(r[2, 1], r[2, 2])), math.atan2(r[1, 0], r[0, 0]))
+    (r00, _, _), (r10, _, _), (r20, r21, r22) = r.tolist()
+    return (math.atan2(r21, r22), math.atan2(-r20, math.hypot(r21, r22)), math.atan2(r10, r00))
 
 
 class BodyStateEstimator:
@@ -186,12 +207,13 @@ class BodyStateEstimator:
         self.started = False
         self._t_prev: int | None = None
         self._last_cycle: int | None = None
-        self.p = np.zeros(3)
-        self.v = np.zeros(3)
+        # the nominal state in one vector laid out as the error state (its attitude slots unused: R holds the
+        # attitude), so that an update's correction is one addition; p, v, bg, ba, d are views of it
+        self._x = np.zeros(N_STATE)
+        x = self._x
+        self.p, self.v, self.bg, self.ba = x[0:3], x[3:6], x[9:12], x[12:15]
+        self.d = x[15:].reshape(NUM_LEGS, 3)
         self.R = np.eye(3)
-        self.bg = np.zeros(3)
-        self.ba = np.zeros(3)
-        self.d = np.zeros((NUM_LEGS, 3))
         self.P = np.eye(N_STATE)
         self.contact = [False] * NUM_LEGS
         self._anchored = [False] * NUM_LEGS
@@ -227,23 +249,25 @@ class BodyStateEstimator:
             out.append(s >= self._offth[i] if c else s >= self._on[i])
         return out
 
-    def _foot_points(self, record, pose) -> tuple[np.ndarray, np.ndarray]:
-        """((6, 3) the arc centres c_i in B, (6,) the legs' angles theta_i + delta_i); NaN for invalid legs."""
-        a = np.array(record.hip_angle_rad, dtype=float) + np.array(pose.deflection_rad, dtype=float)
-        return np.array(pose.toe_body_m, dtype=float), np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    def _foot_points(self, record, pose) -> tuple[np.ndarray, list]:
+        """((6, 3) the arc centres c_i in B, (6,) the legs' angles theta_i + delta_i wrapped to (-pi, pi]); NaN for
+        invalid legs. The angles on floats (Python's float % is numpy's mod)."""
+        pi, tau = math.pi, 2.0 * math.pi
+        a = [pi - (pi - (float(h) + float(d))) % tau for h, d in zip(record.hip_angle_rad, pose.deflection_rad)]
+        return np.array(pose.toe_body_m, dtype=float), a
 
-    def _rolled(self, a: np.ndarray) -> np.ndarray:
+    def _rolled(self, a) -> np.ndarray:
         """(6, 3) o_i: the ground point minus the arc centre, in W (module docstring)."""
         r = self.params.roll_radius_m
-        R = self.R
-        pitch = math.atan2(-R[2, 0], math.hypot(R[2, 1], R[2, 2]))
-        yaw = math.atan2(R[1, 0], R[0, 0])
-        s = -r * (a + pitch)
-        out = np.empty((NUM_LEGS, 3))
-        out[:, 0] = s * math.cos(yaw)
-        out[:, 1] = s * math.sin(yaw)
-        out[:, 2] = -r
-        return out
+        (r00, _, _), (r10, _, _), (r20, r21, r22) = self.R.tolist()
+        pitch = math.atan2(-r20, math.hypot(r21, r22))
+        yaw = math.atan2(r10, r00)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        rows = []
+        for ai in a:
+            s = -r * (ai + pitch)
+            rows.append((s * cy, s * sy, -r))
+        return np.array(rows)
 
     def _start(self, m: np.ndarray, o: np.ndarray, contact: list[bool], pose) -> bool:
         legs = [i for i in range(NUM_LEGS) if contact[i]]
@@ -252,11 +276,11 @@ class BodyStateEstimator:
         roll, pitch = pose.roll_rad, pose.pitch_rad
         cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
         self.R = np.array([[cp, sp * sr, sp * cr], [0.0, cr, -sr], [-sp, cp * sr, cp * cr]])
-        self.p = np.array([0.0, 0.0, -float(np.mean((m[legs] @ self.R.T)[:, 2] + o[legs, 2]))])
-        self.v = np.zeros(3)
+        self.p[:] = (0.0, 0.0, -float(np.mean((m[legs] @ self.R.T)[:, 2] + o[legs, 2])))
+        self.v[:] = 0.0
         pr = self.params
-        self.bg = np.array(pr.gyro_bias0, dtype=float)
-        self.ba = np.zeros(3)
+        self.bg[:] = pr.gyro_bias0
+        self.ba[:] = 0.0
         self.P = np.zeros((N_STATE, N_STATE))
         np.fill_diagonal(self.P, np.concatenate([
             [1e-8, 1e-8, 0.01 ** 2], [0.5 ** 2] * 3, [math.radians(1.5) ** 2] * 2 + [1e-10],
@@ -273,14 +297,16 @@ class BodyStateEstimator:
         R = self.R
         half = _exp(0.5 * dt * w)
         acc = R @ (half @ a) + G  # the specific force at the interval's middle attitude (module docstring)
-        self.p = self.p + self.v * dt + 0.5 * dt * dt * acc
-        self.v = self.v + acc * dt
-        self.R = R @ (half @ half)
+        self.p += self.v * dt + (0.5 * dt * dt) * acc
+        self.v += acc * dt
+        turn = half @ half  # Exp(w dt)
+        self.R = R @ turn
         phi = self._phi  # preallocated: the blocks below are the only ones off the identity
         phi[_DP_DV] = dt
-        phi[3:6, 6:9] = -(R @ _skew(a)) * dt
-        phi[3:6, 12:15] = -R * dt
-        phi[6:9, 6:9] = _exp(-w * dt)
+        mr = R * -dt
+        phi[3:6, 6:9] = mr @ _skew(a)
+        phi[3:6, 12:15] = mr
+        phi[6:9, 6:9] = turn.T  # Exp(-w dt)
         phi[_DTH_DBG] = -dt
         P = self.P
         P[:15, :] = phi @ P[:15, :]
@@ -288,12 +314,9 @@ class BodyStateEstimator:
         P.flat[::N_STATE + 1] += self._q_rate * dt
 
     def _inject(self, dx: np.ndarray) -> None:
-        self.p += dx[0:3]
-        self.v += dx[3:6]
+        self._x += dx
+        self._x[6:9] = 0.0
         self.R = self.R @ _exp(dx[6:9])
-        self.bg += dx[9:12]
-        self.ba += dx[12:15]
-        self.d += dx[15:].reshape(NUM_LEGS, 3)
 
     def _drop_foot(self, i: int) -> None:
         s = slice(15 + 3 * i, 18 + 3 * i)
@@ -330,24 +353,27 @@ class BodyStateEstimator:
         pr = self.params
         R = self.R
         k = len(legs)
-        idx = np.array(legs)
+        key = tuple(legs)
+        cached = _LEG_INDEX.get(key)
+        if cached is None:  # the legs' index arrays, once per set of legs (64 sets at most)
+            idx = np.array(legs)
+            cached = _LEG_INDEX[key] = (idx, (np.arange(k)[:, None, None], np.arange(3)[None, :, None],
+                                              (15 + 3 * idx)[:, None, None] + np.arange(3)))
+        idx, feet = cached
         h = (self.d[idx] - o[idx] - self.p) @ R  # (k, 3): R^T (d_i - o_i - p) per leg
-        y = (m[idx] - h).ravel()
+        y = (m[idx] - h).ravel()  # (3k,)
         H3 = np.zeros((k, 3, N_STATE))  # the legs' rows, three each
         H3[:, :, 0:3] = -R.T
         hx, hy, hz = h[:, 0], h[:, 1], h[:, 2]
         H3[:, 0, 7], H3[:, 0, 8] = -hz, hy  # [h]x
         H3[:, 1, 6], H3[:, 1, 8] = hz, -hx
         H3[:, 2, 6], H3[:, 2, 7] = -hy, hx
-        H3[np.arange(k)[:, None, None], np.arange(3)[None, :, None], (15 + 3 * idx)[:, None, None] + np.arange(3)] = R.T
+        H3[feet] = R.T
         H = H3.reshape(3 * k, N_STATE)
         HP = H @ self.P
         S = HP @ H.T
-        S[np.diag_indices(3 * k)] += pr.leg_sigma_m ** 2
-        blocks = S.reshape(k, 3, k, 3)[np.arange(k), :, np.arange(k), :]  # the legs' own 3x3 blocks
-        yb = y.reshape(k, 3)
-        nis = np.einsum("ki,ki->k", yb, np.linalg.solve(blocks, yb[..., None])[..., 0])
-        bad = [legs[j] for j in range(k) if not nis[j] <= pr.gate]
+        S.flat[::3 * k + 1] += pr.leg_sigma_m ** 2
+        bad = [legs[j] for j, q in enumerate(_block_nis(S.tolist(), y.tolist())) if not q <= pr.gate]
         if bad:  # a foot that moved (lift-off, slip): out until its strain re-arms; update with the rest
             self.rejected += len(bad)
             for i in bad:
@@ -355,10 +381,19 @@ class BodyStateEstimator:
                 self._lost[i] = True
             self._leg_update([i for i in legs if i not in bad], m, o)
             return
-        K = np.linalg.solve(S, HP).T
-        self._inject(K @ y)
-        self.P -= K @ HP
-        self.P = 0.5 * (self.P + self.P.T)
+        # the gain from one Cholesky solve of the small S (LAPACK dposv: S is symmetric positive definite), with the
+        # innovation as one more right-hand side: X = S^-1 [HP | y], dx = (HP)^T S^-1 y, P -= (HP)^T S^-1 HP
+        rhs = np.empty((3 * k, N_STATE + 1), order="F")
+        rhs[:, :N_STATE] = HP
+        rhs[:, N_STATE] = y
+        _, X, info = _dposv(S, rhs, overwrite_b=1)
+        if info != 0:  # not positive definite to working precision (never seen): the general solver
+            X = np.linalg.solve(S, rhs)
+        self._inject(X[:, N_STATE] @ HP)
+        P = self.P
+        P -= HP.T @ X[:, :N_STATE]
+        P += P.T
+        P *= 0.5
 
     def _output(self, cycle: int, t_ns: int) -> BodyState:
         if not self.started:
@@ -374,10 +409,14 @@ class BodyStateEstimator:
         self._yaw_prev = yaw
         cr, sr, cp = math.cos(roll), math.sin(roll), math.cos(pitch)
         tp = math.tan(pitch)
-        J = np.array([[1.0, sr * tp, cr * tp], [0.0, cr, -sr], [0.0, sr / cp, cr / cp]])  # E^{-1}
-        P = self.P
-        srpy = np.sqrt(np.maximum(np.einsum("ij,ij->i", J @ P[6:9, 6:9], J), 0.0)).tolist()
-        spv = np.sqrt(np.maximum(P.diagonal()[0:6], 0.0)).tolist()
+        # diag(J P_theta J^T), J = E^{-1} = [[1, sr tp, cr tp], [0, cr, -sr], [0, sr / cp, cr / cp]], on floats
+        (t00, t01, t02), (_, t11, t12), (_, _, t22) = self.P[6:9, 6:9].tolist()
+        srpy = []
+        for j0, j1, j2 in ((1.0, sr * tp, cr * tp), (0.0, cr, -sr), (0.0, sr / cp, cr / cp)):
+            v = (j0 * j0 * t00 + j1 * j1 * t11 + j2 * j2 * t22
+                 + 2.0 * (j0 * j1 * t01 + j0 * j2 * t02 + j1 * j2 * t12))
+            srpy.append(math.sqrt(max(v, 0.0)))  # NaN stays NaN
+        spv = [math.sqrt(max(v, 0.0)) for v in self.P.diagonal()[0:6].tolist()]
         p = self.p.tolist()
         return BodyState(cycle, t_ns, True, roll, pitch, yaw + self._yaw_turns, p[2], tuple(p),
                          tuple(self.v.tolist()), tuple(srpy), tuple(spv[0:3]), tuple(spv[3:6]),

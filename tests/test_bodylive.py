@@ -77,6 +77,21 @@ def test_replay_gives_the_live_runs_fused_estimates(recorded):
     assert "body" not in json.loads(r.stdout)
 
 
+def test_the_layout_plots_the_fused_state_where_the_recording_has_it(recorded, tmp_path):
+    import re
+
+    from legnet.cli.main import main
+
+    path, _ = recorded
+    rec = read_recording(path)
+    assert main(["export", str(path), "--layout", str(tmp_path / "layout.json")]) == 0
+    layout = json.loads((tmp_path / "layout.json").read_text())
+    text = json.dumps(layout["configById"])
+    assert {"Plot!body", "Plot!body_sigma"} <= set(layout["configById"]) and "Plot!body" in json.dumps(layout["layout"])
+    fields = set(re.findall(r'"/legnet/estimate/body\.([a-z_]+)', text))
+    assert {"roll_deg", "pitch_deg", "height_mm", "sigma_rpy_deg"} <= fields <= set(rec.channels[BODY_TOPIC][0])
+
+
 def test_plot_pose_draws_the_fused_state(recorded, tmp_path):
     path, _ = recorded
     out = tmp_path / "pose.png"

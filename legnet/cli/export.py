@@ -38,7 +38,7 @@ def cmd_export(args) -> int:
         try:
             with AtomicOutputs() as outputs:
                 with open(outputs.path(args.layout, "--layout"), "wb") as fh:
-                    fh.write(files("legnet.records").joinpath("foxglove_layout.json").read_bytes())
+                    fh.write(layout_for(rec, files("legnet.records").joinpath("foxglove_layout.json").read_bytes()))
         except OSError as exc:
             raise ConfigError(f"--layout {args.layout}: {exc.strerror or exc}") from None
         layout = str(args.layout)
@@ -194,3 +194,31 @@ def register(sub) -> None:
     pl.add_argument("--calibration", metavar="FILE", help="for recordings without estimates (default: the stored one)")
     pl.add_argument("--json", action="store_true", help="print one JSON object")
     pl.set_defaults(func=cmd_plot)
+
+
+_BODY_PANELS = ("Plot!body", "Plot!body_sigma")  # the fused body state's (/legnet/estimate/body)
+
+
+def layout_for(rec, raw: bytes) -> bytes:
+    """The packaged Foxglove layout for this recording: without the fused body state's panels when it has no
+    ``/legnet/estimate/body`` messages (the kinematic robot, --no-body), each panel's place taken by its sibling."""
+    import json
+
+    from legnet.analysis.bodylive import BODY_TOPIC
+
+    if rec.counts.get(BODY_TOPIC):
+        return raw
+    layout = json.loads(raw)
+    for panel in _BODY_PANELS:
+        layout["configById"].pop(panel, None)
+
+    def prune(node):
+        if not isinstance(node, dict):
+            return None if node in _BODY_PANELS else node
+        first, second = prune(node["first"]), prune(node["second"])
+        if first is None or second is None:
+            return first if second is None else second
+        return {**node, "first": first, "second": second}
+
+    layout["layout"] = prune(layout["layout"])
+    return (json.dumps(layout, indent=2) + "\n").encode()

@@ -77,7 +77,6 @@ import math
 from typing import NamedTuple, Sequence
 
 import numpy as np
-from scipy.linalg.lapack import dposv as _dposv
 
 from .calibration import Calibration
 
@@ -381,14 +380,13 @@ class BodyStateEstimator:
                 self._lost[i] = True
             self._leg_update([i for i in legs if i not in bad], m, o)
             return
-        # the gain from one Cholesky solve of the small S (LAPACK dposv: S is symmetric positive definite), with the
-        # innovation as one more right-hand side: X = S^-1 [HP | y], dx = (HP)^T S^-1 y, P -= (HP)^T S^-1 HP
-        rhs = np.empty((3 * k, N_STATE + 1), order="F")
+        # the gain and the correction from one solve of the small S, the innovation as one more right-hand side:
+        # X = S^-1 [HP | y], dx = (HP)^T S^-1 y, P -= (HP)^T S^-1 HP (np.linalg.solve: scipy's dposv would save a
+        # few microseconds a cycle and cost more than that in its import for any run shorter than minutes)
+        rhs = np.empty((3 * k, N_STATE + 1))
         rhs[:, :N_STATE] = HP
         rhs[:, N_STATE] = y
-        _, X, info = _dposv(S, rhs, overwrite_b=1)
-        if info != 0:  # not positive definite to working precision (never seen): the general solver
-            X = np.linalg.solve(S, rhs)
+        X = np.linalg.solve(S, rhs)
         self._inject(X[:, N_STATE] @ HP)
         P = self.P
         P -= HP.T @ X[:, :N_STATE]

@@ -4,7 +4,12 @@ filter of host/bodystate.py fed record by record beside the seed's tripod pose, 
 Where the IMU comes from
 ------------------------
 - `legnet run` on the MuJoCo world: the body unit's IMU (firmware_sim/imu.py ``BodyImu``) on the world, read by the
-  master at each record (every sample taken up to the record's sampling instant, as a master reads its IMU's FIFO).
+  master at each record (every sample taken up to the record's sampling instant, as a master reads its IMU's FIFO;
+  the world hands them over a batch of cycles at a time, as it steps).
+
+The filter takes each cycle's leg model and load check from the live tripod pose's estimate of that record (the
+``LivePose`` of the run or the replay: ``update_batch`` chunks on the virtual clock, ``update`` record by record on the
+real-time clock), so the pose is estimated once; the fused state of a cycle comes when its pose does.
 - `legnet run` on the kinematic robot and `legnet master` on a real link: no IMU (the kinematic robot has no dynamics
   for one to see; a real body unit's IMU has no transport into legnet yet), so no fused estimate; the summary's
   ``body`` says why (``body_off_reason``).

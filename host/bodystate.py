@@ -132,6 +132,14 @@ class BodyState(NamedTuple):
 FIELDS = BodyState._fields
 
 
+try:  # the gufunc behind np.linalg.solve (numpy >= 1.8), called as np.linalg.solve calls it
+    from numpy.linalg import _umath_linalg
+
+    def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return _umath_linalg.solve(a, b, signature="dd->d")  # NaN where a is singular
+except ImportError:  # pragma: no cover
+    _solve = np.linalg.solve
+
 _LEG_INDEX: dict = {}  # a set of stance legs -> (their index array, their H3 foot-block index)
 _DP_DV = (np.arange(0, 3), np.arange(3, 6))  # Phi's dp/dv and dtheta/db_g diagonals
 _DTH_DBG = (np.arange(6, 9), np.arange(9, 12))
@@ -381,12 +389,16 @@ class BodyStateEstimator:
             self._leg_update([i for i in legs if i not in bad], m, o)
             return
         # the gain and the correction from one solve of the small S, the innovation as one more right-hand side:
-        # X = S^-1 [HP | y], dx = (HP)^T S^-1 y, P -= (HP)^T S^-1 HP (np.linalg.solve: scipy's dposv would save a
-        # few microseconds a cycle and cost more than that in its import for any run shorter than minutes)
+        # X = S^-1 [HP | y], dx = (HP)^T S^-1 y, P -= (HP)^T S^-1 HP. numpy's LAPACK solve without np.linalg.solve's
+        # wrapper (half its cost at this size; scipy's dposv would save a little more and cost more than that in its
+        # import for any run shorter than minutes); a singular S (never seen: S >= sigma_leg^2 I) goes to the wrapper,
+        # which raises
         rhs = np.empty((3 * k, N_STATE + 1))
         rhs[:, :N_STATE] = HP
         rhs[:, N_STATE] = y
-        X = np.linalg.solve(S, rhs)
+        X = _solve(S, rhs)
+        if not X[0, N_STATE] == X[0, N_STATE]:
+            X = np.linalg.solve(S, rhs)
         self._inject(X[:, N_STATE] @ HP)
         P = self.P
         P -= HP.T @ X[:, :N_STATE]

@@ -227,6 +227,7 @@ class BodyStateEstimator:
         self._lost = [False] * NUM_LEGS  # gated out or too high at touchdown: out until the strain re-arms
         pr = self.params
         self._phi = np.eye(15)
+        self._phi_dt = 0.0  # the dt its dp/dv and dtheta/db_g entries hold
         self._q_rate = np.zeros(N_STATE)  # Q / dt: the IMU's, the biases' and the anchored feet's (module docstring)
         self._q_rate[3:6] = (pr.accel_process_factor * pr.accel_noise) ** 2
         self._q_rate[6:9] = (pr.gyro_process_factor * pr.gyro_noise) ** 2
@@ -309,12 +310,14 @@ class BodyStateEstimator:
         turn = half @ half  # Exp(w dt)
         self.R = R @ turn
         phi = self._phi  # preallocated: the blocks below are the only ones off the identity
-        phi[_DP_DV] = dt
+        if dt != self._phi_dt:  # the cycle's period: the same cycle after cycle
+            phi[_DP_DV] = dt
+            phi[_DTH_DBG] = -dt
+            self._phi_dt = dt
         mr = R * -dt
         phi[3:6, 6:9] = mr @ _skew(a)
         phi[3:6, 12:15] = mr
         phi[6:9, 6:9] = turn.T  # Exp(-w dt)
-        phi[_DTH_DBG] = -dt
         P = self.P
         P[:15, :] = phi @ P[:15, :]
         P[:, :15] = P[:, :15] @ phi.T
@@ -427,10 +430,10 @@ class BodyStateEstimator:
                  + 2.0 * (j0 * j1 * t01 + j0 * j2 * t02 + j1 * j2 * t12))
             srpy.append(math.sqrt(max(v, 0.0)))  # NaN stays NaN
         spv = [math.sqrt(max(v, 0.0)) for v in self.P.diagonal()[0:6].tolist()]
-        p = self.p.tolist()
-        return BodyState(cycle, t_ns, True, roll, pitch, yaw + self._yaw_turns, p[2], tuple(p),
-                         tuple(self.v.tolist()), tuple(srpy), tuple(spv[0:3]), tuple(spv[3:6]),
-                         tuple(self.bg.tolist()), tuple(self.ba.tolist()), tuple(self.contact))
+        x = self._x.tolist()  # p, v, -, bg, ba (reset's layout)
+        return BodyState(cycle, t_ns, True, roll, pitch, yaw + self._yaw_turns, x[2], tuple(x[0:3]),
+                         tuple(x[3:6]), tuple(srpy), tuple(spv[0:3]), tuple(spv[3:6]),
+                         tuple(x[9:12]), tuple(x[12:15]), tuple(self.contact))
 
     # --- streaming ---
     def update(self, record, pose, imu_t_ns=(), imu_gyro=(), imu_accel=()) -> BodyState:

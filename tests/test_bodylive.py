@@ -118,3 +118,38 @@ def test_evaluate_recording_rescores_the_recorded_fused_state(recorded):
     figures = json.loads(r.stdout)
     assert figures["fused_valid_pct"] > 90.0 and figures["fused_roll_rms_deg"] < 1.0
     assert figures["fused_velocity_rms_mps"] is None  # the truth channel records no velocity
+
+
+def test_a_cycle_the_pose_skipped_hands_its_imu_samples_to_the_next():
+    """On the real-time clock the pose is a bounded subscriber that may drop its oldest records: the IMU samples read
+    with them must reach the filter with the next estimated cycle, not vanish."""
+    from types import SimpleNamespace
+
+    from firmware_sim.imu import ImuSamples
+    from host.bodystate import BodyState
+    from legnet.analysis.bodylive import LiveBodyState
+
+    got = []
+    nan3 = (float("nan"),) * 3
+
+    class Filter:
+        rejected = 0
+
+        def update(self, record, pose, t_ns, gyro, accel):
+            got.append((record.cycle, list(t_ns), np.asarray(gyro).shape))
+            return BodyState(record.cycle, record.sample_time_ns, False, *(float("nan"),) * 4, *(nan3,) * 7,
+                             (False,) * 6)
+
+    class Imu:
+        def read_until(self, t_ns):  # two samples per cycle, stamped by the cycle's instant
+            return ImuSamples(np.array([t_ns - 1, t_ns]), np.zeros((2, 3)), np.ones((2, 3)))
+
+    live = LiveBodyState(from_dict({"robot": {"model": "mujoco"}}), None)
+    live.filter, live.imu = Filter(), Imu()
+    records = [SimpleNamespace(cycle=c, sample_time_ns=100 * c) for c in range(4)]
+    for r in records:
+        live.take(r)
+    live._on_pose(records[0], None)
+    live._on_pose(records[3], None)  # cycles 1 and 2 never estimated
+    assert got == [(0, [-1, 0], (2, 3)), (3, [99, 100, 199, 200, 299, 300], (6, 3))]
+    assert live.estimates == 2

@@ -229,12 +229,17 @@ class LiveBodyState:
 
     def _on_pose(self, record, pose) -> None:
         q = self._read
-        while q and q[0][0] < record.cycle:
-            q.popleft()
+        skipped = []  # records the pose never estimated (a real-time subscriber that dropped its oldest): their
+        while q and q[0][0] < record.cycle:  # samples go with the next cycle's, as a longer interval
+            skipped.append(q.popleft()[1])
         if q and q[0][0] == record.cycle:
             chunk = q.popleft()[1]
         else:
             chunk = self.imu.read_until(record.sample_time_ns)
+        if skipped:
+            from firmware_sim.imu import ImuSamples
+
+            chunk = ImuSamples(*(np.concatenate([c[i] for c in skipped] + [chunk[i]]) for i in range(3)))
         self._done = record.cycle
         self.step(record, pose, chunk)
 

@@ -1,0 +1,155 @@
+"""The fused body state on the MuJoCo world: scored by `legnet evaluate`, live in `legnet run`, recorded, replayed to
+the same digest, drawn by `legnet plot`; off (with a reason) where there is no IMU. Short runs (a few seconds)."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from legnet.analysis.bodylive import BODY_TOPIC, IMU_METADATA, IMU_TOPIC, body_off_reason
+from legnet.analysis.evaluation import FUSED_GROUPS, evaluate_run, scenarios, targets_for
+from legnet.analysis.estimation import virtual_calibration
+from legnet.config import from_dict
+from legnet.records.recording import read_recording
+
+LEGNET = [sys.executable, "-m", "legnet"]
+BASE = {"robot": {"model": "mujoco"}, "run": {"clock": "virtual", "seed": 3}, "physics": {"warmup_s": 1.0}}
+
+
+def test_evaluate_scores_the_fused_state_over_all_cycles_beside_the_tripod():
+    cfg = scenarios(from_dict(BASE))[0][1]
+    cal = virtual_calibration(cfg)[0]
+    figures, traces, _, _ = evaluate_run(cfg, cal, 3.0)
+    for key in ("fused_roll_rms_deg", "fused_pitch_rms_deg", "fused_height_rms_mm", "fused_yaw_drift_deg_per_m",
+                "roll_rms_deg"):
+        assert np.isfinite(figures[key]), key
+    for g in FUSED_GROUPS:
+        assert 0.0 <= figures[f"fused_{g}_in_3sigma_pct"] <= 100.0
+    assert figures["fused_valid_pct"] > 95.0  # every cycle from the first valid tripod pose on
+    assert figures["fused_roll_rms_deg"] < 1.0 and figures["fused_height_rms_mm"] < 5.0
+    assert "fused_roll" in traces
+    held = targets_for("jog", fused=True)
+    assert held["fused_pitch_rms_deg"] == ("<=", 0.5) and held["fused_yaw_drift_deg_per_m"] == ("<=", 1.0)
+    assert "fused_roll_rms_deg" not in targets_for("jog")  # a world without an IMU is not held to them
+
+
+def test_no_imu_on_the_kinematic_robot_or_when_disabled():
+    assert body_off_reason(from_dict({})) and "no IMU" in body_off_reason(from_dict({}))
+    assert "enabled = false" in body_off_reason(from_dict({"robot": {"model": "mujoco"}, "imu": {"enabled": False}}))
+    assert body_off_reason(from_dict({"robot": {"model": "mujoco"}})) is None
+    cfg = scenarios(from_dict({"run": {"clock": "virtual"}}))[0][1]
+    figures = evaluate_run(cfg, virtual_calibration(cfg)[0], 1.0)[0]
+    assert "fused_roll_rms_deg" not in figures
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    path = tmp_path_factory.mktemp("body") / "run.mcap"
+    r = subprocess.run([*LEGNET, "run", "--robot", "mujoco", "--clock", "virtual", "--duration", "2", "--json", "--quiet",
+                        "--record", str(path)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return path, json.loads(r.stdout)
+
+
+def test_run_records_the_imu_and_the_fused_state(recorded):
+    path, summary = recorded
+    body = summary["body"]
+    assert body["estimates"] == summary["pose"]["estimates"] and body["valid"] > 0.9 * body["estimates"]
+    rec = read_recording(path)
+    assert rec.counts[IMU_TOPIC] == rec.counts[BODY_TOPIC] == body["estimates"]
+    t = np.concatenate([m["t_ns"] for m in rec.channels[IMU_TOPIC]])
+    assert 1990 <= t.size <= 2001  # 1 kHz on the body unit's clock over 2 s ...
+    assert np.all(np.diff(t) == 1_000_020)  # ... every sample once, in order (its clock 20 ppm fast)
+    meta = rec.other_metadata[IMU_METADATA]
+    assert len(json.loads(meta["gyro_bias_rps"])) == 3
+    last = rec.channels[BODY_TOPIC][-1]
+    assert last["valid"] and 100.0 < last["height_mm"] < 250.0
+
+
+def test_replay_gives_the_live_runs_fused_estimates(recorded):
+    path, summary = recorded
+    r = subprocess.run([*LEGNET, "replay", str(path), "--fast", "--json"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["body"]["digest"] == summary["body"]["digest"]
+    r = subprocess.run([*LEGNET, "replay", str(path), "--fast", "--json", "--no-body"], capture_output=True, text=True,
+                       timeout=300)
+    assert "body" not in json.loads(r.stdout)
+
+
+def test_the_layout_plots_the_fused_state_where_the_recording_has_it(recorded, tmp_path):
+    import re
+
+    from legnet.cli.main import main
+
+    path, _ = recorded
+    rec = read_recording(path)
+    assert main(["export", str(path), "--layout", str(tmp_path / "layout.json")]) == 0
+    layout = json.loads((tmp_path / "layout.json").read_text())
+    text = json.dumps(layout["configById"])
+    assert {"Plot!body", "Plot!body_sigma"} <= set(layout["configById"]) and "Plot!body" in json.dumps(layout["layout"])
+    fields = set(re.findall(r'"/legnet/estimate/body\.([a-z_]+)', text))
+    assert {"roll_deg", "pitch_deg", "height_mm", "sigma_rpy_deg"} <= fields <= set(rec.channels[BODY_TOPIC][0])
+
+
+def test_plot_pose_draws_the_fused_state(recorded, tmp_path):
+    path, _ = recorded
+    out = tmp_path / "pose.png"
+    r = subprocess.run([*LEGNET, "plot", str(path), "--figure", "pose", "--out", str(out)], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert out.stat().st_size > 10_000
+
+
+def test_no_body_flag_and_the_kinematic_robot_say_why():
+    r = subprocess.run([*LEGNET, "run", "--robot", "mujoco", "--clock", "virtual", "--duration", "0.2", "--json",
+                        "--quiet", "--no-body"], capture_output=True, text=True, timeout=300)
+    assert json.loads(r.stdout)["body"] == {"off": "fused body state off: --no-body"}
+    r = subprocess.run([*LEGNET, "run", "--clock", "virtual", "--duration", "0.2", "--json", "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert "no IMU" in json.loads(r.stdout)["body"]["off"]
+
+
+def test_evaluate_recording_rescores_the_recorded_fused_state(recorded):
+    path, _ = recorded
+    r = subprocess.run([*LEGNET, "evaluate", "--recording", str(path), "--json"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    figures = json.loads(r.stdout)
+    assert figures["fused_valid_pct"] > 90.0 and figures["fused_roll_rms_deg"] < 1.0
+    assert figures["fused_velocity_rms_mps"] is None  # the truth channel records no velocity
+
+
+def test_a_cycle_the_pose_skipped_hands_its_imu_samples_to_the_next():
+    """On the real-time clock the pose is a bounded subscriber that may drop its oldest records: the IMU samples read
+    with them must reach the filter with the next estimated cycle, not vanish."""
+    from types import SimpleNamespace
+
+    from firmware_sim.imu import ImuSamples
+    from host.bodystate import BodyState
+    from legnet.analysis.bodylive import LiveBodyState
+
+    got = []
+    nan3 = (float("nan"),) * 3
+
+    class Filter:
+        rejected = 0
+
+        def update(self, record, pose, t_ns, gyro, accel):
+            got.append((record.cycle, list(t_ns), np.asarray(gyro).shape))
+            return BodyState(record.cycle, record.sample_time_ns, False, *(float("nan"),) * 4, *(nan3,) * 7,
+                             (False,) * 6)
+
+    class Imu:
+        def read_until(self, t_ns):  # two samples per cycle, stamped by the cycle's instant
+            return ImuSamples(np.array([t_ns - 1, t_ns]), np.zeros((2, 3)), np.ones((2, 3)))
+
+    live = LiveBodyState(from_dict({"robot": {"model": "mujoco"}}), None)
+    live.filter, live.imu = Filter(), Imu()
+    records = [SimpleNamespace(cycle=c, sample_time_ns=100 * c) for c in range(4)]
+    for r in records:
+        live.take(r)
+    live._on_pose(records[0], None)
+    live._on_pose(records[3], None)  # cycles 1 and 2 never estimated
+    assert got == [(0, [-1, 0], (2, 3)), (3, [99, 100, 199, 200, 299, 300], (6, 3))]
+    assert live.estimates == 2

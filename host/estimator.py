@@ -89,8 +89,8 @@ from .calibration import Calibration
 from .kinematics import NUM_LEGS, RHEX_HIP_POSITIONS_M, check_hip_positions, toe_positions_body
 from .pose import (body_world_pose, support_frame_link, support_frame_link_scalar, tripod_pose, tripod_pose_scalar,
                    wrap_angle_scalar, TripodPose)
-from .stance import (TRIPOD_LEGS, StanceParams, Support, hysteresis_state, plane_fit_rms_m, plane_fit_rms_scalar,
-                     rho_seed_m2, support_from_state, tripod_down)
+from .stance import (TRIPOD_LEGS, StanceParams, StanceRefiner, Support, hysteresis_state, plane_fit_rms_m,
+                     plane_fit_rms_scalar, refine_support, rho_seed_m2, support_from_state, tripod_down)
 
 _OK = int(SampleStatus.OK)
 # Out of range: this many ADC steps of slack below the calibrated span (swing-phase dynamics bend a leg slightly
@@ -266,6 +266,7 @@ class PoseEstimator:
         self._hip_prev: list[float | None] = [None] * NUM_LEGS
         self._travel = [0.0] * NUM_LEGS
         self._steady_hist: list[list] = [[] for _ in range(NUM_LEGS)]  # load check: the last STEADY_WINDOW strains
+        self._refiner = StanceRefiner()  # touch-down and lift-off (host.stance)
 
     # --- streaming ---
 
@@ -331,6 +332,7 @@ class PoseEstimator:
                 good.append(toe)
                 loaded[i] = strain >= self._load_min[i]
                 strains[i] = strain
+            bearing = tuple(loaded)  # the load floor alone, for the stance refiner
             for i in range(NUM_LEGS):  # the load check's steadiness: this strain against STEADY_WINDOW cycles ago
                 hist = self._steady_hist[i]
                 now = strains[i]
@@ -364,6 +366,8 @@ class PoseEstimator:
                 zb = [toes[i][2] for i in TRIPOD_LEGS[1] if valid_legs[i]]
                 if za and zb:
                     support = Support.TRIPOD_A if sum(za) / len(za) < sum(zb) / len(zb) else Support.TRIPOD_B
+        if not stale:
+            support = _SUPPORT[self._refiner.step(support, bearing, hip_angles)]
 
         ok = False
         roll = pitch = yaw = height = _NAN
@@ -492,12 +496,13 @@ class PoseEstimator:
         with np.errstate(invalid="ignore"):
             steady = (np.abs(series[STEADY_WINDOW:] - series[:-STEADY_WINDOW]) <= np.array(self._steady_max)) \
                 | np.isinf(self._steady_max)
+        bearing = valid & (strain >= np.array(self._load_min))  # the load floor alone, for the stance refiner
         loaded = np.zeros((n, NUM_LEGS), dtype=bool)
-        loaded[fresh] = steady & valid[fresh] & (strain[fresh] >= np.array(self._load_min))
+        loaded[fresh] = steady & bearing[fresh]
         if carry and n:
             last = series[-STEADY_WINDOW:]
             self._steady_hist = [[None if np.isnan(x) else float(x) for x in last[:, i]] for i in range(NUM_LEGS)]
-        return valid, strain, leg_fault, loaded
+        return valid, strain, leg_fault, loaded, bearing
 
     def _legs_and_toes(self, cycles: np.ndarray, status, value, hip_angle_rad, last_cycle: int | None = None,
                        carry: bool = False):
@@ -519,7 +524,7 @@ class PoseEstimator:
             stale[1:] = cycles[1:] <= prev_max[:-1]
         else:
             stale[:] = cycles <= prev_max[:-1]
-        valid, strain, leg_fault, loaded = self._health(status, value, theta, stale, carry)
+        valid, strain, leg_fault, loaded, bearing = self._health(status, value, theta, stale, carry)
         z = strain / np.array(self._scale)
         length = np.empty_like(z)
         defl = np.empty_like(z)
@@ -539,7 +544,7 @@ class PoseEstimator:
         rho = plane_fit_rms_m(toes, valid, self.stance.min_toes)
         all_valid = valid.all(axis=1)
         rho_seed = np.where(all_valid, rho_seed_m2(np.where(all_valid[:, None, None], toes, 0.0)), np.nan)
-        return valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault, loaded
+        return valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault, loaded, (bearing, theta, ~stale)
 
     def update_batch(self, cycles: np.ndarray, sample_time_ns: np.ndarray, status: np.ndarray, value: np.ndarray,
                      hip_angle_rad: np.ndarray) -> PoseBatch:
@@ -551,14 +556,14 @@ class PoseEstimator:
         ``estimate_batch``."""
         cycles = np.asarray(cycles, dtype=np.int64)
         n = cycles.shape[0]
-        valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault, loaded = self._legs_and_toes(
+        valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault, loaded, refine = self._legs_and_toes(
             cycles, status, value, hip_angle_rad, self._last_cycle, carry=True)
         rows = np.arange(n)
         # the detector's memory: the last crossing at or before each row, the carried memory before the first
         event = np.where(rho > self.stance.rho_high_m, 1, np.where(rho < self.stance.rho_low_m, -1, 0))
         last_event = np.maximum.accumulate(np.where(event != 0, rows, -1)) if n else rows
         memory = np.where(last_event >= 0, event[np.maximum(last_event, 0)], self._memory)
-        support = support_from_state(memory, rho, tripod_down(toes, valid))
+        support = refine_support(self._refiner, support_from_state(memory, rho, tripod_down(toes, valid)), *refine)
 
         # strides: local stride 0 is the one in progress (none if self._active < 0); a tripod row of the other
         # tripod starts the next (``_start_stride``)
@@ -688,10 +693,10 @@ class PoseEstimator:
         integer there, e.g. -1); ``hip_angle_rad`` (N, 6)."""
         cycles = np.asarray(cycles, dtype=np.int64)
         n = cycles.shape[0]
-        valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault, loaded = self._legs_and_toes(cycles, status, value,
-                                                                                             hip_angle_rad)
+        valid, length, defl, toes, rho, rho_seed, all_valid, leg_fault, loaded, refine = self._legs_and_toes(
+            cycles, status, value, hip_angle_rad)
         memory = hysteresis_state(rho, self.stance.rho_low_m, self.stance.rho_high_m)
-        support = support_from_state(memory, rho, tripod_down(toes, valid))
+        support = refine_support(StanceRefiner(), support_from_state(memory, rho, tripod_down(toes, valid)), *refine)
 
         # strides: runs of cycles labelled with one tripod (module docstring)
         is_tri = support >= Support.TRIPOD_A

@@ -305,3 +305,91 @@ def plane_fit_rms_scalar(points: Sequence[tuple[float, float, float]]) -> float:
     else:
         lam = q
     return math.sqrt(lam * inv_n) if lam > 0.0 else 0.0
+
+
+# --- touch-down and lift-off from the legs' own signals (extends seed 5.2's co-planarity decision) ---
+
+# A hip is in its fast (recirculation) phase when it turns faster, this cycle, than its own running mean speed (the
+# Buehler clock's slow stance sweep is slower than one turn per cycle time on average, its fast swing faster); the
+# running mean is an exponential average over HIP_MEAN_CYCLES cycles (a plain running mean before that many).
+HIP_MEAN_CYCLES = 300
+
+
+class StanceRefiner:
+    """Corrects the co-planarity decision at the two ends of double support, where it lags the contacts by a few
+    cycles (module docstring of ``host.stance``; docs/estimation.md "Touch-down and lift-off"), from what the robot
+    has: each leg's strain (``bearing``: the load check's strain floor, without its steadiness) and the hip angles the
+    master commands. Per leg it keeps a swing state: a leg enters swing when its hip is in its fast
+    phase and it bears no load, and leaves it when it bears load again (touch-down).
+
+    - Touch-down: co-planarity says tripod k, but every leg of the other tripod has been in swing since that decision
+      began and now bears load out of swing: DOUBLE.
+    - Lift-off: co-planarity says DOUBLE after tripod k's support, and tripod k's three hips are in their fast phase:
+      the other tripod alone.
+
+    ``step`` takes one fresh (not stale) cycle; the batch paths call it row by row, so every path gives the same
+    states."""
+
+    __slots__ = ("_prev_hip", "_mean", "_n", "_swing", "_seen", "_raw_prev", "_last_tripod")
+
+    def __init__(self) -> None:
+        self._prev_hip: list[float | None] = [None] * NUM_LEGS
+        self._mean = [0.0] * NUM_LEGS
+        self._n = [0] * NUM_LEGS
+        self._swing = [False] * NUM_LEGS
+        self._seen = [False] * NUM_LEGS
+        self._raw_prev = int(Support.NONE)
+        self._last_tripod = -1
+
+    def step(self, support: int, bearing: Sequence[bool], hip_angle_rad: Sequence[float]) -> int:
+        """The refined support of one cycle from the co-planarity decision ``support``, ``bearing`` (6,) and the hip
+        angles (6,) (a non-finite angle: no hip speed this cycle)."""
+        fast_leg = [False] * NUM_LEGS
+        for i in range(NUM_LEGS):
+            th = hip_angle_rad[i]
+            if not -1e9 < th < 1e9:
+                continue
+            prev = self._prev_hip[i]
+            self._prev_hip[i] = th
+            if prev is None:
+                continue
+            d = abs(math.remainder(th - prev, 2.0 * math.pi))
+            fast_leg[i] = d > self._mean[i] > 0.0
+            n = self._n[i] = min(self._n[i] + 1, HIP_MEAN_CYCLES)
+            self._mean[i] += (d - self._mean[i]) / n
+        fast = [all(fast_leg[i] for i in legs) for legs in TRIPOD_LEGS]
+        support = int(support)
+        if support != self._raw_prev:
+            self._seen = [False] * NUM_LEGS
+        self._raw_prev = support
+        landed = [False] * NUM_LEGS
+        for i in range(NUM_LEGS):
+            b = bool(bearing[i])
+            self._swing[i] = (not b) if self._swing[i] else (fast_leg[i] and not b)
+            self._seen[i] = self._seen[i] or self._swing[i]
+            landed[i] = b and not self._swing[i] and self._seen[i]
+        out = support
+        if support >= Support.TRIPOD_A:
+            k = support - Support.TRIPOD_A
+            self._last_tripod = k
+            if all(landed[i] for i in TRIPOD_LEGS[1 - k]):
+                out = int(Support.DOUBLE)
+        elif support == Support.DOUBLE:
+            k = self._last_tripod
+            if k >= 0 and fast[k]:
+                out = int(Support.TRIPOD_A) + 1 - k
+        return out
+
+
+def refine_support(refiner: StanceRefiner, support: np.ndarray, bearing: np.ndarray, hip_angle_rad: np.ndarray,
+                   fresh: np.ndarray) -> np.ndarray:
+    """``StanceRefiner.step`` over rows (N,) of co-planarity support, bearing (N, 6), hip angles (N, 6); rows not
+    ``fresh`` (stale records) keep their support and change no state."""
+    out = np.asarray(support, dtype=np.int8).copy()
+    bear = np.asarray(bearing, dtype=bool).tolist()
+    hips = np.asarray(hip_angle_rad, dtype=float).tolist()
+    sup = out.tolist()
+    step = refiner.step
+    for r in np.flatnonzero(fresh).tolist():
+        out[r] = step(sup[r], bear[r], hips[r])
+    return out

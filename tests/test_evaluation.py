@@ -13,6 +13,7 @@ from firmware_sim.slave import SlaveFaults
 from firmware_sim.sources import ConstantStrain
 from host.calibration import calibration_from_sysid
 from host.estimator import LegFault, PoseEstimator, records_to_arrays
+from host.stance import hysteresis_state, support_from_state, tripod_down
 from host.sysid import BenchData, identify
 from legnet.analysis.estimation import (adc_conversion, calibrate_stance, record_walk_with_truth,
                                         stance_calibration_config)
@@ -97,6 +98,24 @@ def test_stance_scoring_rules():
     assert s["truth_debounce_changed_pct"] == pytest.approx(20.0) and s["stance_accuracy_unchanged_cycles_pct"] == 100.0
     chatter = np.array([[1], [0], [1], [0], [0]], dtype=bool).repeat(6, 1)  # a run of flickers: each one goes
     assert debounce_contact(chatter)[:, 0].tolist() == [True, True, False, False, False]
+
+
+def test_stance_refiner_beats_co_planarity_alone_at_touchdown_and_liftoff(right_run, calibration):
+    """The same run's co-planarity decision alone (seed 5.2, host.stance) against the refined one the estimator
+    reports: the refiner (strain and hip speeds, host.stance.StanceRefiner) must win cycles at the ends of double
+    support, against the unchanged truth."""
+    figures, _, est, truth = right_run
+    st = calibration.stance
+    raw = support_from_state(hysteresis_state(est["rho_rms_m"], st.rho_low_m, st.rho_high_m), est["rho_rms_m"],
+                             tripod_down(est["toe_body_m"], est["leg_valid"]))
+    before = stance_scores(raw, truth["contact"])
+    assert figures["stance_accuracy_pct"] >= 97.0, figures["stance_confusion"]
+    assert figures["stance_accuracy_pct"] >= before["stance_accuracy_pct"] + 1.0, (before, figures)
+    # the wins are at touch-down (tripod said in double support) and lift-off (double said in tripod support)
+    late_touch = sum(before["stance_confusion"]["double"][k] for k in ("tripod_a", "tripod_b"))
+    late_lift = sum(before["stance_confusion"][k]["double"] for k in ("tripod_a", "tripod_b"))
+    assert sum(figures["stance_confusion"]["double"][k] for k in ("tripod_a", "tripod_b")) < late_touch
+    assert sum(figures["stance_confusion"][k]["double"] for k in ("tripod_a", "tripod_b")) < late_lift
 
 
 def test_a_dead_slave_and_a_missing_slave_leave_their_leg_nan_and_poses_from_the_other_tripod(cfg, calibration):

@@ -4,10 +4,10 @@ import math
 import numpy as np
 import pytest
 
-from host.stance import (Support, StanceParams, calibrate_thresholds, calibrate_thresholds_unsupervised,
-                         detect_support, detection_accuracy, hysteresis_state, otsu_threshold, plane_fit_rms_m,
-                         plane_fit_rms_scalar, rho_seed_m2, smallest_eigenvalue_sym3, support_intervals,
-                         support_labels_from_contact, tripod_down)
+from host.stance import (TRIPOD_A_LEGS, StanceParams, StanceRefiner, Support, calibrate_thresholds,
+                         calibrate_thresholds_unsupervised, detect_support, detection_accuracy, hysteresis_state,
+                         otsu_threshold, plane_fit_rms_m, plane_fit_rms_scalar, refine_support, rho_seed_m2,
+                         smallest_eigenvalue_sym3, support_intervals, support_labels_from_contact, tripod_down)
 
 HIPS = np.array([[0.2, 0.1, 0.0], [0.0, 0.15, 0.0], [-0.2, 0.1, 0.0], [0.2, -0.1, 0.0], [0.0, -0.15, 0.0],
                  [-0.2, -0.1, 0.0]])
@@ -157,3 +157,46 @@ def test_labels_from_contact():
     c = np.array([[1, 0, 1, 0, 1, 0], [1, 1, 1, 1, 1, 1], [0, 1, 0, 1, 0, 1], [1, 1, 1, 0, 1, 0], [0] * 6], bool)
     assert support_labels_from_contact(c).tolist() == [Support.TRIPOD_A, Support.DOUBLE, Support.TRIPOD_B,
                                                        Support.NONE, Support.NONE]
+
+
+def _synthetic_walk(n_cycles=900, period=300, duty=0.6, sweep=0.7, lag=3, unload_lag=3):
+    """A tripod walk on a Buehler clock (slow stance sweep for ``duty`` of the period, fast recirculation after):
+    truth support, hip angles, strain bearing that outlasts lift-off by ``unload_lag`` cycles, and a co-planarity
+    decision that lags the truth by ``lag`` cycles (what the MuJoCo walks show at both ends of double support)."""
+    k = np.arange(n_cycles)
+    phase = np.stack([(k / period + (0.0 if i in TRIPOD_A_LEGS else 0.5)) % 1.0 for i in range(6)], axis=1)
+    slow = phase < duty
+    hips = np.where(slow, -sweep / 2 + sweep * phase / duty,
+                    sweep / 2 + (2 * math.pi - sweep) * (phase - duty) / (1 - duty))
+    down = slow
+    bearing = down.copy()
+    for j in range(1, unload_lag + 1):
+        bearing[j:] |= down[:-j]
+    truth = support_labels_from_contact(down)
+    raw = np.r_[np.full(lag, Support.NONE), truth[:-lag]].astype(np.int8)
+    return truth, raw, bearing, hips
+
+
+def test_refiner_catches_touchdown_and_liftoff_the_co_planarity_decision_is_late_for():
+    truth, raw, bearing, hips = _synthetic_walk()
+    out = refine_support(StanceRefiner(), raw, bearing, hips, np.ones(len(raw), dtype=bool))
+    scored = np.arange(len(raw)) >= 300  # after the first period (the hips' mean speed settles)
+    miss_raw = np.sum((raw != truth) & scored)
+    miss_out = np.sum((out != truth) & scored)
+    assert miss_raw >= 4 * 3  # two touch-downs and two lift-offs per period, 3 cycles late each
+    assert miss_out <= miss_raw // 4, (miss_raw, miss_out)
+    # the first touch-down scored: the raw decision still says the old tripod, the refiner double support
+    td = np.flatnonzero(scored[1:] & (truth[1:] == Support.DOUBLE) & (truth[:-1] != Support.DOUBLE))[0] + 1
+    assert raw[td] != Support.DOUBLE and out[td] == Support.DOUBLE
+
+
+def test_refiner_streaming_equals_rows_and_leaves_a_standing_robot_alone():
+    truth, raw, bearing, hips = _synthetic_walk(n_cycles=400)
+    r = StanceRefiner()
+    stream = [r.step(int(s), b.tolist(), h.tolist()) for s, b, h in zip(raw, bearing, hips)]
+    assert stream == refine_support(StanceRefiner(), raw, bearing, hips, np.ones(400, dtype=bool)).tolist()
+    # no hip motion: the co-planarity decision stands, whatever the strain says
+    still = np.zeros((50, 6))
+    sup = np.full(50, Support.TRIPOD_A, dtype=np.int8)
+    assert refine_support(StanceRefiner(), sup, np.ones((50, 6), dtype=bool), still,
+                          np.ones(50, dtype=bool)).tolist() == sup.tolist()

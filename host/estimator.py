@@ -22,6 +22,8 @@ Honesty about bad data
   all its legs are invalid and it changes no state.
 - The co-planarity measure uses the valid toes and needs ``stance_params.min_toes`` of them; without it the support
   state is NONE for that cycle (the detector's memory is kept).
+- The co-planarity decision is then corrected at touch-down and lift-off from the legs' strain and the hip speeds
+  (``host.stance.StanceRefiner``, one per estimator; a stale record does not step it).
 - The pose is ``valid`` only in tripod support with all three stance legs valid and loaded (the load check below);
   otherwise roll, pitch, yaw, height and position are NaN.
 

@@ -25,6 +25,9 @@ Decision
   TRIPOD_A (legs 0, 2, 4) or TRIPOD_B (legs 1, 3, 5) when high. Which tripod: the one whose valid toes are lower
   along the body z axis on average (``tripod_down``; the swing toes are above the stance toes for a body within a
   few degrees of parallel to level ground, as in the tripod gait).
+- Touch-down and lift-off (``StanceRefiner``, an engineering addition to the seed's decision): the co-planarity
+  decision lags the contacts by a few cycles at both ends of double support; each leg's strain and the hip speeds
+  correct it there (docs/estimation.md "Touch-down and lift-off").
 
 Threshold calibration (not guessed)
 -----------------------------------

@@ -312,10 +312,15 @@ def plane_fit_rms_scalar(points: Sequence[tuple[float, float, float]]) -> float:
 
 # --- touch-down and lift-off from the legs' own signals (extends seed 5.2's co-planarity decision) ---
 
-# A hip is in its fast (recirculation) phase when it turns faster, this cycle, than its own running mean speed (the
-# Buehler clock's slow stance sweep is slower than one turn per cycle time on average, its fast swing faster); the
-# running mean is an exponential average over HIP_MEAN_CYCLES cycles (a plain running mean before that many).
+# A hip is in its fast (recirculation) phase when it turns, this cycle, more than HIP_FAST_FACTOR times its own running
+# mean speed (the Buehler clock's slow stance sweep is slower than one turn per cycle time on average, its fast swing
+# faster: by the clock settings of the named gaits the slow phase runs at 0.18-0.28 times the mean, the fast one at
+# 1.6-2.2 times, ramping up over a few cycles at a lift-off). The factor just above 1 keeps a hip turning evenly, whose
+# speed equals its mean up to rounding, from counting as fast; 1.15 or more costs the jog a cycle per lift-off (MuJoCo,
+# 20 s: 96.2 -> 95.25 %). The running mean is an exponential average over HIP_MEAN_CYCLES cycles (a plain running mean
+# before that many).
 HIP_MEAN_CYCLES = 300
+HIP_FAST_FACTOR = 1.05
 
 
 class StanceRefiner:
@@ -327,8 +332,8 @@ class StanceRefiner:
 
     - Touch-down: co-planarity says tripod k, but every leg of the other tripod has been in swing since that decision
       began and now bears load out of swing: DOUBLE.
-    - Lift-off: co-planarity says DOUBLE after tripod k's support, and tripod k's three hips are in their fast phase:
-      the other tripod alone.
+    - Lift-off: co-planarity says DOUBLE after tripod k's support, tripod k's three hips are in their fast phase and
+      the other tripod's are not (a jump of every hip, e.g. a corrupt record, is no lift-off): the other tripod alone.
 
     ``step`` takes one fresh (not stale) cycle; the batch paths call it row by row, so every path gives the same
     states."""
@@ -357,7 +362,7 @@ class StanceRefiner:
             if prev is None:
                 continue
             d = abs(math.remainder(th - prev, 2.0 * math.pi))
-            fast_leg[i] = d > self._mean[i] > 0.0
+            fast_leg[i] = d > HIP_FAST_FACTOR * self._mean[i] > 0.0
             n = self._n[i] = min(self._n[i] + 1, HIP_MEAN_CYCLES)
             self._mean[i] += (d - self._mean[i]) / n
         fast = [all(fast_leg[i] for i in legs) for legs in TRIPOD_LEGS]
@@ -379,7 +384,7 @@ class StanceRefiner:
                 out = int(Support.DOUBLE)
         elif support == Support.DOUBLE:
             k = self._last_tripod
-            if k >= 0 and fast[k]:
+            if k >= 0 and fast[k] and not fast[1 - k]:
                 out = int(Support.TRIPOD_A) + 1 - k
         return out
 

@@ -299,7 +299,6 @@ class BodyStateEstimator:
         return True
 
     def _propagate(self, dt: float, w_meas: np.ndarray, a_meas: np.ndarray) -> None:
-        pr = self.params
         w = w_meas - self.bg
         a = a_meas - self.ba
         R = self.R

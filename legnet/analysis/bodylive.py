@@ -33,7 +33,7 @@ import time
 import numpy as np
 
 from host.bodystate import BodyStateEstimator
-from legnet.analysis.estimation import _nothing, body_state_params, foot_arc_of, imu_available
+from legnet.analysis.estimation import _nothing, body_state_params, imu_available
 from legnet.stats import LatencyHistogram
 
 IMU_TOPIC = "/legnet/imu"

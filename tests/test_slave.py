@@ -766,6 +766,18 @@ def test_broadcast_read_ignored():
     assert b.response(Request(1, Op.READ, Reg.FIRMWARE_ID), slave=1).value == 0x4C01
 
 
+def _request_broken_at(b, syms, at, broken_cycle, then_symbol=False):
+    """An IDLE, then the request one symbol a cycle, except that ``broken_cycle()`` runs in place of symbol ``at`` (or
+    just before it, ``then_symbol``)."""
+    b.idle()
+    for i, sym in enumerate(syms):
+        if i == at:
+            broken_cycle()
+            if not then_symbol:
+                continue
+        b.cycle(sym)
+
+
 def _abort_then_recover(s, b, send_broken, extra_checks=None):
     """Run a broken request, check no response and MGMT_ERRORS + 1, then a good one (after an IDLE) works."""
     errors = s.read_register(Reg.MGMT_ERRORS)[1]
@@ -785,16 +797,8 @@ def test_abort_on_corrupted_mgmt_symbol():
     s = make_slave(1)
     b = Bench(s)
     syms = Request(1, Op.WRITE, Reg.CAL_0 + 3, 777).symbols()
-
-    def broken():
-        b.idle()
-        for i, sym in enumerate(syms):
-            if i == 3:
-                b.cycle(raw=bytes([PREAMBLE_BYTE, SYNC, encode_data(b.k % 64), 0x00]))
-            else:
-                b.cycle(sym)
-
-    _abort_then_recover(s, b, broken)
+    broken = lambda: b.cycle(raw=bytes([PREAMBLE_BYTE, SYNC, encode_data(b.k % 64), 0x00]))
+    _abort_then_recover(s, b, lambda: _request_broken_at(b, syms, 3, broken))
     assert s.read_register(Reg.RX_ERRORS) == (Status.OK, 1)
 
 
@@ -803,16 +807,8 @@ def test_abort_on_control_symbol_in_mgmt_position():
     s = make_slave(1)
     b = Bench(s)
     syms = Request(1, Op.WRITE, Reg.CAL_0 + 3, 777).symbols()
-
-    def broken():
-        b.idle()
-        for i, sym in enumerate(syms):
-            if i == 1:
-                b.cycle(raw=bytes([PREAMBLE_BYTE, SYNC, encode_data(b.k % 64), int(Control.SAT_HIGH)]))
-            else:
-                b.cycle(sym)
-
-    _abort_then_recover(s, b, broken)
+    broken = lambda: b.cycle(raw=bytes([PREAMBLE_BYTE, SYNC, encode_data(b.k % 64), int(Control.SAT_HIGH)]))
+    _abort_then_recover(s, b, lambda: _request_broken_at(b, syms, 1, broken))
 
 
 def test_abort_on_bad_crc():
@@ -857,15 +853,7 @@ def test_abort_on_missed_sync_inside_request():
     s = make_slave(3)
     b = Bench(s)
     syms = Request(3, Op.WRITE, Reg.CAL_0 + 3, 777).symbols()
-
-    def broken():
-        b.idle()
-        for i, sym in enumerate(syms):
-            if i == 4:
-                b.cycle(skip=True)
-            b.cycle(sym)
-
-    _abort_then_recover(s, b, broken)
+    _abort_then_recover(s, b, lambda: _request_broken_at(b, syms, 4, lambda: b.cycle(skip=True), then_symbol=True))
     assert s.read_register(Reg.SYNCS_MISSED) == (Status.OK, 1)
 
 

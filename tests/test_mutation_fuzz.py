@@ -51,13 +51,24 @@ def test_a_number_no_key_can_use_is_one_line(tmp_path, line, expect):
     assert out.stderr.startswith("legnet: ") and expect in out.stderr and out.stderr.count("\n") == 1, out.stderr
 
 
+# what a default `legnet run --record` writes (docs/recording.md)
+SEED_CHANNELS = ("/legnet/frames", "/legnet/cycles", "/legnet/truth/state", "/legnet/link", "/legnet/estimate/pose",
+                 "/legnet/estimate/legs", "/legnet/scene", "/tf", "/legnet/pose")
+
+
 @pytest.fixture(scope="module")
 def seed_recording(tmp_path_factory):
-    """Half a second of `legnet run --record` (every channel: frames, cycles, estimates, truth, views, calibration)."""
+    """0.2 s of `legnet run --record` (every channel: frames, cycles, estimates, truth, views, calibration): the
+    smallest recording that still holds a message on every channel, since reading a mutant takes time in proportion
+    to its size (0.5 s took 2.5 times as long, with nothing more to mutate)."""
+    from legnet.records.recording import read_recording
+
     path = tmp_path_factory.mktemp("seed") / "seed.mcap"
-    out = subprocess.run(LEGNET + ["run", "--clock", "virtual", "--duration", "0.5", "--record", str(path), "--json"],
+    out = subprocess.run(LEGNET + ["run", "--clock", "virtual", "--duration", "0.2", "--record", str(path), "--json"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
+    counts = read_recording(path).counts
+    assert all(counts.get(topic) for topic in SEED_CHANNELS), counts
     return path
 
 

@@ -2,10 +2,14 @@
 every reply with its offset from its slot's nominal start (SPEC 5).
 
 Targets:
-- ``virtual://`` (``?ids=0-5``): slave firmware models in this process, on a virtual timeline: exact times;
-- ``avr://`` (``?ids=0-5&fault=F``): the C reference firmware on emulated ATmega328Ps (legnet/boards/avr.py), stepped
-  in lock-step with this driver's virtual timeline: exact, deterministic, the firmware's own timing;
+- ``virtual://`` (``?ids=0-5``): slave firmware models in this process;
+- ``avr://`` (``?ids=0-5&fault=F``): the C reference firmware on emulated ATmega328Ps (legnet/boards/avr.py);
 - any transport URL (``serial://``, ``pty://``, ``tcp://``, ``tcp-listen://``, ``udp://``, ``can://``): the real-time clock.
+
+The first two are lock-step targets, stepped on this driver's virtual timeline (exact, deterministic, the target's own
+timing) through one path: frames go in at their first bit's time, and each exchange runs the target up to half a cycle
+after its sync, so the cycle's last replies come with the next exchange and are filed under their own cycle, as late
+replies on a link are.
 """
 from __future__ import annotations
 
@@ -120,8 +124,6 @@ class TargetDriver:
         self.ids = ids if ids is not None else list(range(self.params.n_slaves))
         scheme = scheme_of(self.spec)  # the registry says what the URL is: a transport, or a target stepped here
         self.lockstep = scheme.kind == LOCKSTEP
-        self.virtual = self.lockstep and scheme.target == "firmware-models"
-        self.avr = self.lockstep and scheme.target == "avr-boards"
         self.set_clock_offset(clock_offset_ppm)
         self.k = 0
         self.history: list[CycleResult] = []
@@ -130,23 +132,17 @@ class TargetDriver:
         self.timeout_s = timeout_s
         self.gone: str | None = None  # why the target went away mid-run (TargetGone), once it has
         self._watching = False  # real links, once warmed up: a link down or a silent target ends the run
-        if self.virtual:
-            self._now = 0
-            self.slaves = [
-                SlaveFirmware(a, self.params, _StepStrain(300.0 + 50 * a),
-                              AdcModel(AdcParams(), self.params.sample_bits, random.Random(a)))
-                for a in self.ids
-            ]
+        if self.lockstep:
+            self._now = 10_000_000  # an emulated AVR's firmware has booted by then
+            self.target = (_FirmwareModels(self.ids, self.params) if scheme.target == "firmware-models"
+                           else _AvrBoards(self.spec.options, self.ids, self.params))
+            self.harness = getattr(self.target, "harness", None)  # avr://: the boards' EEPROM and RAM can be read
             self.allowance_ns = 0
-            for _ in range(LOCK_SYNCS - 1):  # lead-in: the slaves lock on (SPEC 5.9, 8.1)
-                self.cycle()
-            self.history.clear()
-        elif self.avr:
-            self._now = 10_000_000  # the firmware has booted by then
-            self.harness = _avr_harness(self.spec.options, self.ids, self.params)
-            self._avr_strain = [300.0 + 50 * a for a in self.ids]
-            self.allowance_ns = 0
-            self.warm_up()
+            try:
+                self.warm_up()  # the slaves lock on (SPEC 5.9, 8.1)
+            except BaseException:
+                self.close()
+                raise
         else:
             self.clock = RealtimeClock()
             self.clock.hold_priority()  # this thread runs the cycles: SCHED_FIFO where permitted (clocks.py), until close
@@ -238,45 +234,27 @@ class TargetDriver:
             raise TargetGone(self.gone)
 
     def close(self) -> None:
-        if self.avr:
-            self.harness.close()
-        elif not self.virtual:
+        if self.lockstep:
+            self.target.close()
+        else:
             self.loop.run_until_complete(self.link.aclose())
             self.clock.close()
             self.loop.close()
 
     # ---------------------------------------------------------------- one exchange
-    def _exchange_virtual(self, frame: bytes | None, raw: list[bytes]) -> tuple[int, list[RxFrame]]:
+    def _exchange_lockstep(self, frame: bytes | None, raw: list[bytes]) -> tuple[int, list[RxFrame]]:
+        """One cycle of a lock-step target, as the link path sees it: garbage half a cycle (or raw_lead_us) before the
+        sync, the sync at t; the target runs up to half a cycle after it (the next cycle's garbage may start there), so
+        the cycle's last replies come with the next exchange and are filed under their own cycle."""
         t = self._now
-        out: list[RxFrame] = []
-        t_junk = t - self._raw_lead_ns()
-        for junk in raw:  # garbage (or a foreign master's sync) ahead of the cycle, ending before the sync
-            t_junk += self.params.airtime_ns(len(junk))
-            for fw in self.slaves:
-                out += [RxFrame(tx.t_start_ns, tx.t_start_ns + self.params.airtime_ns(len(tx.data)), tx.data)
-                        for tx in fw.receive(junk, t_junk)]
-        if frame is not None:
-            t_end = t + self.params.airtime_ns(len(frame))
-            for fw in self.slaves:
-                for tx in fw.receive(frame, t_end):
-                    out.append(RxFrame(tx.t_start_ns, tx.t_start_ns + self.params.airtime_ns(len(tx.data)), tx.data))
-        self._now += self._period_true_ns()
-        return t, out
-
-    def _exchange_avr(self, frame: bytes | None, raw: list[bytes]) -> tuple[int, list[RxFrame]]:
-        """The emulated boards, as the link path sees them: garbage half a cycle before the sync, the sync at t; the
-        boards run up to half a cycle after it (the next cycle's garbage may start there), so the cycle's last replies
-        come with the next exchange and are filed under their own cycle, as late replies on a link are."""
-        t = self._now
-        half = int(self.schedule.period_ns // 2)
         t_junk = t - self._raw_lead_ns()
         for junk in raw:
-            self.harness.frame(t_junk, junk)
+            self.target.frame(t_junk, junk)
             t_junk += self.params.airtime_ns(len(junk))
         if frame is not None:
-            self.harness.frame(t, frame)
+            self.target.frame(t, frame)
         out = [RxFrame(ts, ts + self.params.airtime_ns(len(data)), data, "", self.ids[board])
-               for board, ts, data in self.harness.advance(t + half - 1)]
+               for board, ts, data in self.target.advance(t + int(self.schedule.period_ns // 2) - 1)]
         self._now += self._period_true_ns()
         return t, out
 
@@ -288,22 +266,14 @@ class TargetDriver:
         """Every slave's gauge steps by ``delta_ue`` half a cycle before the next sync (emulated targets only); returns
         the step's true time. The next sync latches the new strain, the last one latched the old (SPEC 5.2)."""
         t = self._now - self._period_true_ns() // 2
-        for i, a in enumerate(self.ids):
-            if self.virtual:
-                self.slaves[i].strain.step(t, delta_ue)
-            else:
-                from legnet.boards.avr import front_end_uv
-
-                old = self._avr_strain[i]
-                self._avr_strain[i] = old + delta_ue
-                self.harness.strain(i, t - 1000, front_end_uv(old))
-                self.harness.strain(i, t, front_end_uv(old + delta_ue))
+        for i in range(len(self.ids)):
+            self.target.step_strain(i, t, delta_ue)
         return t
 
     def key_stats(self) -> list[dict] | None:
         """Per slave, the transmitter key's timing against every frame (avr://: the harness sees the key pin), or
         None where this tester cannot see the key (a link carries no key)."""
-        return self.harness.stats_now()["boards"] if self.avr else None
+        return self.target.key_stats() if self.lockstep else None
 
     def _raw_lead_ns(self) -> int:
         """How long before the sync the cycle's raw bytes start: half a cycle, or what the test asked (raw_lead_us)."""
@@ -394,10 +364,8 @@ class TargetDriver:
                         self._check_target()
         seq = self.k % SEQ_MODULUS
         data = encode_sync(seq, mgmt, self.params.preamble_chars, self.params.network_id) if frame == "sync" else frame
-        if self.virtual:
-            t_sync, frames = self._exchange_virtual(data, list(raw))
-        elif self.avr:
-            t_sync, frames = self._exchange_avr(data, list(raw))
+        if self.lockstep:
+            t_sync, frames = self._exchange_lockstep(data, list(raw))
         else:
             build = self._sync_builder(mgmt) if frame == "sync" else None
             t_sync, frames = self.loop.run_until_complete(self._exchange_link(data, list(raw), build))
@@ -538,6 +506,58 @@ def check_avr_options(options: dict) -> float:
     if missing_tools():
         raise LinkError(f"avr:// needs {', '.join(missing_tools())}: {INSTALL_HINT}")
     return crystal_ppm
+
+
+class _FirmwareModels:
+    """``virtual://``: one slave firmware model per id, each reading a strain that steps when told (constant 300 + 50 id
+    microstrain until then), driven as the emulated AVR boards are: frames in at their first bit, replies out as the
+    target's time passes them."""
+
+    def __init__(self, ids: list[int], params: ProtocolParams):
+        self.params = params
+        self.slaves = [SlaveFirmware(a, params, _StepStrain(300.0 + 50 * a),
+                                     AdcModel(AdcParams(), params.sample_bits, random.Random(a))) for a in ids]
+        self._pending: list[tuple[int, int, bytes]] = []  # (board, first bit, data) not yet reached by advance
+
+    def frame(self, t_start_ns: int, data: bytes) -> None:
+        t_end = t_start_ns + self.params.airtime_ns(len(data))  # the model takes a burst at its last bit
+        for board, fw in enumerate(self.slaves):
+            self._pending += [(board, tx.t_start_ns, tx.data) for tx in fw.receive(data, t_end)]
+
+    def advance(self, t_ns: int) -> list[tuple[int, int, bytes]]:
+        """The frames the slaves began up to t_ns, as (board index, first-bit ns, data), in time order."""
+        due = sorted((p for p in self._pending if p[1] <= t_ns), key=lambda p: p[1])
+        self._pending = [p for p in self._pending if p[1] > t_ns]
+        return due
+
+    def step_strain(self, board: int, t_ns: int, delta_ue: float) -> None:
+        self.slaves[board].strain.step(t_ns, delta_ue)
+
+    def key_stats(self) -> None:
+        return None  # a firmware model has no transmitter key
+
+    def close(self) -> None:
+        pass
+
+
+class _AvrBoards:
+    """``avr://``: the emulated boards' harness (legnet/boards/avr.py, LockstepHarness) behind the same calls."""
+
+    def __init__(self, options: dict, ids: list[int], params: ProtocolParams):
+        self.harness = _avr_harness(options, ids, params)
+        self._strain = [300.0 + 50 * a for a in ids]
+        self.frame, self.advance, self.close = self.harness.frame, self.harness.advance, self.harness.close
+
+    def step_strain(self, board: int, t_ns: int, delta_ue: float) -> None:
+        from legnet.boards.avr import front_end_uv
+
+        old = self._strain[board]
+        self._strain[board] = old + delta_ue
+        self.harness.strain(board, t_ns - 1000, front_end_uv(old))  # the harness interpolates between set points
+        self.harness.strain(board, t_ns, front_end_uv(old + delta_ue))
+
+    def key_stats(self) -> list[dict]:
+        return self.harness.stats_now()["boards"]
 
 
 def _avr_harness(options: dict, ids: list[int], params: ProtocolParams):

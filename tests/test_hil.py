@@ -84,8 +84,7 @@ def test_conformance_over_tcp_and_every_fault_is_caught_by_its_clause():
         # one run each, healthy board included: no retry (it would hide an intermittent defect); see the pty test
         port = free_port()
         board = start_slaves(f"tcp-listen://127.0.0.1:{port}", *(["--fault", fault] if fault else []))
-        try:
-            time.sleep(0.5)
+        try:  # no wait for the board: the suite's tcp:// link retries until it listens, and warms up until it answers
             rc, res = conformance(f"tcp://127.0.0.1:{port}", *(["-k", tests] if tests else []))
         finally:
             board_out = stop(board)

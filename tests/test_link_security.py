@@ -29,17 +29,24 @@ async def _until(pred, tries=200):
     return False
 
 
+async def _udp_link_and_its_peer(query: str = ""):
+    """A udp:// link on free loopback ports, started, and a socket bound to its peer's port: (link, peer, the link's
+    own port)."""
+    mine, peer_port = free_udp_port(), free_udp_port()
+    link = open_link(f"udp://127.0.0.1:{peer_port}?listen={mine}{query}", ProtocolParams(), RealtimeClock())
+    await link.start()
+    assert await _until(lambda: link._transport is not None)
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", peer_port))
+    return link, peer, mine
+
+
 def test_udp_takes_datagrams_from_its_peer_only():
     """Before: any source port on the host could inject frames (one broadcast MODE=IDLE silenced every slave)."""
-    mine, peer_port = free_udp_port(), free_udp_port()
     frame = linkframe.encode(linkframe.TimedFrame(0, time.monotonic_ns(), b"\x1e"))
 
     async def scenario():
-        link = open_link(f"udp://127.0.0.1:{peer_port}?listen={mine}", ProtocolParams(), RealtimeClock())
-        await link.start()
-        assert await _until(lambda: link._transport is not None)
-        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        peer.bind(("127.0.0.1", peer_port))
+        link, peer, mine = await _udp_link_and_its_peer()
         stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             for _ in range(5):
@@ -126,14 +133,9 @@ def test_an_authenticated_link_refuses_forgeries_and_replays(tmp_path):
     keyfile = tmp_path / "link.key"
     keyfile.write_bytes(b"a shared secret of some length\n")
     key = read_key("x", str(keyfile))
-    mine, peer_port = free_udp_port(), free_udp_port()
 
     async def scenario():
-        link = open_link(f"udp://127.0.0.1:{peer_port}?listen={mine}&key={keyfile}", ProtocolParams(), RealtimeClock())
-        await link.start()
-        assert await _until(lambda: link._transport is not None)
-        peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        peer.bind(("127.0.0.1", peer_port))
+        link, peer, mine = await _udp_link_and_its_peer(f"&key={keyfile}")
         try:
             now = time.monotonic_ns()
             genuine = [linkframe.encode(linkframe.TimedFrame(2, now + i * 1000, b"\x1e"), key) for i in range(3)]

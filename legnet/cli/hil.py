@@ -176,9 +176,11 @@ def cmd_conformance(args) -> int:
     fd, results_path = tempfile.mkstemp(suffix=".json")
     os.close(fd)
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "legnet.conformance",
-           "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic",
-           "--legnet-target-timeout", str(args.timeout), "--legnet-network-id", str(args.network_id),
-           "--legnet-clock-offset-ppm", repr(args.clock_offset_ppm)]
+           "--legnet-target", args.target, "--legnet-results", results_path, "-o", "console_output_style=classic"]
+    from legnet.conformance import TESTER_OPTIONS
+
+    for flag, plugin_flag, _ in TESTER_OPTIONS:
+        cmd += [plugin_flag, repr(getattr(args, flag[2:].replace("-", "_")))]
     if junit:
         cmd += ["--junitxml", junit]
     if args.k:
@@ -336,10 +338,8 @@ def register(sub) -> None:
     conf.add_argument("--junit", metavar="FILE.xml", help="JUnit XML report")
     conf.add_argument("--json", action="store_true", help="print one JSON object with every clause's verdict")
     conf.add_argument("-k", metavar="EXPR", help="only tests matching the pytest expression")
-    conf.add_argument("--timeout", type=float, default=10.0, metavar="SECONDS",
-                      help="target timeout: how long the link may take to come up and a slave to answer (default 10)")
-    conf.add_argument("--network-id", type=int, default=0, metavar="N",
-                      help="the target's network id, 0..4095 (SPEC 4.5; default 0)")
-    conf.add_argument("--clock-offset-ppm", type=float, default=0.0, metavar="PPM",
-                      help="the tester's clock this much fast, negative slow, as a master with an off crystal (SPEC 5.5)")
+    from legnet.conformance import TESTER_OPTIONS
+
+    for flag, _, how in TESTER_OPTIONS:  # passed on to the suite's plugin (cmd_conformance)
+        conf.add_argument(flag, **how)
     conf.set_defaults(func=cmd_conformance)

@@ -15,6 +15,8 @@ import sys
 
 import pytest
 
+from legnet.conformance import TESTER_OPTIONS
+
 _RESULTS: list[dict] = []
 # how far behind the wall clock the tester may fall with an in-process board and still stamp its syncs on the grid:
 # 15 cycles, well inside the 64 cycles the driver keeps to file late replies in (and the 30 a management answer waits)
@@ -27,12 +29,8 @@ def pytest_addoption(parser):
     group.addoption("--legnet-target", metavar="URL", default=None,
                     help="slave implementation to test: virtual://, serial://PATH, tcp://HOST:PORT, can://virtual/bench, ...")
     group.addoption("--legnet-results", metavar="FILE", default=None, help="write per-clause results as JSON")
-    group.addoption("--legnet-target-timeout", type=float, default=10.0, metavar="SECONDS",
-                    help="how long the target may take to come up and answer a sync before the run stops")
-    group.addoption("--legnet-network-id", type=int, default=0, metavar="N",
-                    help="the target's network id (SPEC 4.5): SEQ whitening and the management CRC start from it")
-    group.addoption("--legnet-clock-offset-ppm", type=float, default=0.0, metavar="PPM",
-                    help="run the tester's clock this much fast (negative: slow), as a master with an off crystal (SPEC 5.5)")
+    for _, flag, how in TESTER_OPTIONS:  # `legnet conformance` offers the same settings (legnet/cli/hil.py)
+        group.addoption(flag, **how)
     group.addoption("--legnet-progress", metavar="FILE", default=None,
                     help="append each clause's result to FILE as one JSON line the moment its test finishes")
     group.addoption("--legnet-master", metavar="URL", default=None,

@@ -22,6 +22,10 @@ REALTIME = {
     "test_foxglove_live.py": ("test_a_websocket_client", "test_the_server_binds"),
     "test_status_line.py": ("test_json_run_on_a_pipe",),
     "test_recording.py": ("test_timing_of_a_realtime_recording",),
+    "test_master_run.py": ("test_master_sends_its_lead_in", "test_a_master_whose_board_dies", "test_min_share_",
+                           "test_a_role_that_delivered_nothing", "test_a_bridge_that_carried_nothing"),
+    "test_bench_phase.py": ("test_slaves_and_master_started_seconds_apart",),
+    "test_peer_clock.py": ("test_master_and_board_with_monotonic_clocks",),
 }
 # Tests of 5 s or more on an idle 2-core machine (`pytest --durations`): `-m "not slow"` for a quick run.
 SLOW = {
@@ -29,7 +33,10 @@ SLOW = {
                     "test_master_conformance_against", "test_conformance_over_a_python_can", "test_a_target_that_goes_away",
                     "test_conformance_over_a_pty", "test_slaves_survive_garbage", "test_bad_input_on_a_link",
                     "test_a_real_slave_inside"),
-    "test_sweep.py": ("test_legnet_sweep_cli_on_an_existing", "test_the_same_point_gives", "test_interrupted_sweep"),
+    "test_sweep.py": ("test_legnet_sweep_cli_on_an_existing", "test_the_same_point_gives", "test_interrupted_sweep",
+                      "test_a_sweep_whose_scheduler_is_killed", "test_points_left_failed_by_a_lost_scheduler"),
+    "test_bench_phase.py": ("test_slaves_and_master_started_seconds_apart",),
+    "test_evaluation.py": ("test_ctrl_c_prints_the_finished_runs",),
     "test_avr_firmware.py": ("test_emulated_avr_boards_behind",),
     "test_links_hardening.py": ("test_conformance_without_a_target",),
     "test_recording.py": ("test_timing_of_a_virtual_recording", "test_record_inspect"),

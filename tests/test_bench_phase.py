@@ -2,7 +2,6 @@
 sync frames (legnet/roles/slave_board.py NetworkPhase), so `legnet slaves` and `legnet master` started seconds apart
 give the pose `legnet run` gives."""
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -12,6 +11,8 @@ import pytest
 
 from legnet.roles.slave_board import NetworkPhase, first_cycle
 from protocol.params import ProtocolParams
+
+from processes import free_port
 
 LEGNET = [sys.executable, "-m", "legnet"]
 
@@ -35,12 +36,6 @@ def test_the_cycle_count_from_seq_lead_in_counting_and_a_late_join():
     assert fresh.sync(0, end(0) + int(2e9)) is not None  # a silence ends the stream: a new master is anchored anew
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _pose_stats(path):
     from legnet.records.recording import read_recording
 
@@ -57,7 +52,7 @@ def _pose_stats(path):
 def test_slaves_and_master_started_seconds_apart_over_tcp_give_the_pose_of_a_virtual_run(tmp_path, first):
     """Either process first, the other a few seconds later (the scenario, not a timed assertion); the listening side
     is the one started first. A master waits for its link to come up before its cycle 0."""
-    port = _free_port()
+    port = free_port()
     bench = tmp_path / "bench.mcap"
     listen, connect = f"tcp-listen://127.0.0.1:{port}", f"tcp://127.0.0.1:{port}"
     board_cmd = LEGNET + ["slaves", "--link", listen if first == "slaves" else connect, "--duration", "0", "--json"]

@@ -20,15 +20,10 @@ from protocol import linkframe
 from protocol.frames import SampleStatus
 from protocol.params import ProtocolParams
 from protocol.records import CycleRecord
+from processes import free_port
 from support import run_on_realtime_clock
 
 LEGNET = [sys.executable, "-m", "legnet"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.mark.parametrize("url, why", [

@@ -180,27 +180,22 @@ def test_negative_ranges_parse_without_equals(client, tmp_path, capsys):
 
 import os  # noqa: E402
 import signal  # noqa: E402
-import socket  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from processes import free_port  # noqa: E402
+
 LEGNET = [sys.executable, "-c", "import sys; from legnet.cli import main; sys.exit(main())"]  # the `legnet` command
 SWEEP_ARGS = ["--world", "slip", "--cycle-time", "0.44:0.54:8", "--duration", "3", "--set", "sweep_rad=0.5"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class _Cluster:
     """A real `dask scheduler` process and a `dask worker` process (one single-threaded worker), on loopback."""
 
     def __init__(self, log_dir: Path):
-        self.port, self.log_dir, self.procs = _free_port(), log_dir, []
+        self.port, self.log_dir, self.procs = free_port(), log_dir, []
         self.address = f"tcp://127.0.0.1:{self.port}"
 
     def start_scheduler(self):

@@ -47,14 +47,16 @@ def test_the_figure_annotates_the_scores_own_numbers(recorded, tmp_path, capsys)
 
 def test_the_old_outputs_are_unchanged(recorded, capsys):
     """Pinned from the readers this one replaced (figures by sample time in degrees and mm, scoring by cycle in
-    radians and m), on the same deterministic recording: the score to the last bit, the figure's curves to 1e-12."""
+    radians and m), on the same deterministic recording: the score and the figure's curves to 1e-12 (the score is
+    streamed: its sums are taken block by block, in another order than the batch's, so the last bit may move)."""
     from legnet.cli.main import main
 
     assert main(["evaluate", "--recording", str(recorded), "--json"]) == 0
     score = json.loads(capsys.readouterr().out)
     assert score["cycles"] == 600 and score["valid_cycles"] == 191
-    assert score["l_nrmse_pct"] == 0.052619242185766586 and score["delta_nrmse_pct"] == 1.230342652683412
-    assert score["roll_rms_deg"] == 0.029678389698902567 and score["pitch_rms_deg"] == 0.021386570707080502
+    pinned = {"l_nrmse_pct": 0.052619242185766586, "delta_nrmse_pct": 1.230342652683412,
+              "roll_rms_deg": 0.029678389698902567, "pitch_rms_deg": 0.021386570707080502}
+    assert {k: score[k] for k in pinned} == pytest.approx(pinned, rel=1e-12)
     rec = read_recording(recorded)
     cfg = recording_config(rec)
     est, _ = figures.estimates(rec, cfg, None)

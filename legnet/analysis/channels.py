@@ -137,6 +137,41 @@ def _num(v) -> float:
     return math.nan if v is None else float(v)
 
 
+# One message as one row, in SI units: the conversions every reader of these channels shares (ChannelReader's columns,
+# ChannelStream's joined blocks).
+_POSE_COLUMNS = ("cycle", "t", "valid", "support", "roll", "pitch", "yaw", "height", "x", "y")
+_TRUTH_COLUMNS = ("cycle", "t", "t_s", "l", "d", "hip", "contact", "pos", "rpy")
+
+
+def pose_row(m: dict) -> tuple:
+    """An /legnet/estimate/pose message as (cycle, sample_time_ns, valid, support, roll, pitch, yaw, height, x, y)."""
+    return (m["cycle"], m["sample_time_ns"], bool(m["valid"]), SUPPORT_NAMES.index(m["support"]),
+            _num(m["roll_deg"]) * _RAD, _num(m["pitch_deg"]) * _RAD, _num(m["yaw_deg"]) * _RAD,
+            _num(m["height_mm"]) / 1e3, _num(m["x_m"]), _num(m["y_m"]))
+
+
+def legs_row(m: dict, want_fault: bool = True) -> tuple:
+    """An /legnet/estimate/legs message as (cycle, valid, length_m, deflection_rad, fault or None), tuples of 6."""
+    fault = None
+    if "fault" in m and want_fault:
+        from legnet.records.foxglove import LEG_FAULT_NAMES
+
+        fault = tuple(LEG_FAULT_NAMES.index(f) for f in m["fault"][:LEGS])
+    return (m["cycle"], tuple(bool(v) for v in m["valid"][:LEGS]), tuple(_num(v) / 1e3 for v in m["length_mm"][:LEGS]),
+            tuple(_num(v) * _RAD for v in m["deflection_deg"][:LEGS]), fault)
+
+
+def truth_row(m: dict, want_force: bool = True) -> tuple:
+    """A /legnet/truth/state message as (cycle, sample_time_ns, t_s, leg_length, deflection, hip_angle, contact,
+    body_position, rpy (yaw as recorded, not unwrapped), toe force (18 numbers) or None)."""
+    force = m.get("toe_force_n")
+    force = tuple(_num(v) for toe in force for v in toe) if force is not None and want_force else None
+    return (m["cycle"], m["sample_time_ns"], _num(m["t_s"]), tuple(_num(v) for v in m["leg_length_m"]),
+            tuple(_num(v) for v in m["deflection_rad"]), tuple(_num(v) for v in m["hip_angle_rad"]),
+            tuple(bool(v) for v in m["contact"]), tuple(_num(v) for v in m["body_position_m"]),
+            tuple(_num(v) for v in m["rpy_rad"]), force)
+
+
 class _Columns:
     """Typed columns (array.array: 8 bytes a number, not a Python object each)."""
 
@@ -176,43 +211,26 @@ class ChannelReader:
 
     def __call__(self, topic: str, m: dict) -> None:
         if topic == ESTIMATE_POSE_TOPIC:
-            c = self.pose
-            c.add("cycle", (m["cycle"],))
-            c.add("t", (m["sample_time_ns"],))
-            c.add("valid", (bool(m["valid"]),))
-            c.add("support", (SUPPORT_NAMES.index(m["support"]),))
-            for name, key, scale in (("roll", "roll_deg", _RAD), ("pitch", "pitch_deg", _RAD), ("yaw", "yaw_deg", _RAD)):
-                c.add(name, (_num(m[key]) * scale,))
-            c.add("height", (_num(m["height_mm"]) / 1e3,))
-            c.add("x", (_num(m["x_m"]),))
-            c.add("y", (_num(m["y_m"]),))
+            for name, v in zip(_POSE_COLUMNS, pose_row(m)):
+                self.pose.add(name, (v,))
         elif topic == ESTIMATE_LEGS_TOPIC:
             c = self.legs
-            c.add("cycle", (m["cycle"],))
-            c.add("valid", (bool(v) for v in m["valid"][:LEGS]))
-            c.add("length", (_num(v) / 1e3 for v in m["length_mm"][:LEGS]))
-            c.add("deflection", (_num(v) * _RAD for v in m["deflection_deg"][:LEGS]))
-            if "fault" in m and self.legs_have_fault:
-                from legnet.records.foxglove import LEG_FAULT_NAMES
-
-                c.add("fault", (LEG_FAULT_NAMES.index(f) for f in m["fault"][:LEGS]))
+            cycle, valid, length, deflection, fault = legs_row(m, self.legs_have_fault)
+            c.add("cycle", (cycle,))
+            c.add("valid", valid)
+            c.add("length", length)
+            c.add("deflection", deflection)
+            if fault is not None:
+                c.add("fault", fault)
             else:
                 self.legs_have_fault = False
         elif topic == TRUTH_TOPIC:
             c = self.truth
-            c.add("cycle", (m["cycle"],))
-            c.add("t", (m["sample_time_ns"],))
-            c.add("t_s", (_num(m["t_s"]),))
-            c.add("l", (_num(v) for v in m["leg_length_m"]))
-            c.add("d", (_num(v) for v in m["deflection_rad"]))
-            c.add("hip", (_num(v) for v in m["hip_angle_rad"]))
-            c.add("contact", (bool(v) for v in m["contact"]))
-            c.add("pos", (_num(v) for v in m["body_position_m"]))
-            c.add("rpy", (_num(v) for v in m["rpy_rad"]))
-            force = m.get("toe_force_n")
-            if force is not None and self.truth_have_force:
-                for toe in force:
-                    c.add("force", (_num(v) for v in toe))
+            row = truth_row(m, self.truth_have_force)
+            for name, v in zip(_TRUTH_COLUMNS, row[:-1]):
+                c.add(name, v if isinstance(v, tuple) else (v,))
+            if row[-1] is not None:
+                c.add("force", row[-1])
             else:
                 self.truth_have_force = False
         elif self.also is not None:
@@ -274,3 +292,182 @@ def read_channels(source) -> RecordedChannels:
         for topic, m in iter_messages(source, topics=set(TOPICS)):
             reader(topic, m)
     return reader.result()
+
+
+JOIN_WINDOW = 4096  # cycles an estimate waits for its truth (and a pose for its legs) in ChannelStream
+BLOCK_ROWS = 2048  # joined cycles handed on at a time
+
+
+class _Unwrap:
+    """np.unwrap of one series, a value at a time (the same operations in the same order: equal results)."""
+
+    def __init__(self):
+        self.prev = None
+        self.correction = np.float64(0.0)
+
+    def __call__(self, p: float) -> float:
+        p = np.float64(p)
+        if self.prev is None:
+            self.prev = p
+            return float(p)
+        dd = p - self.prev
+        self.prev = p
+        ddmod = np.mod(dd + np.pi, 2 * np.pi) - np.pi
+        if ddmod == -np.pi and dd > 0:
+            ddmod = np.float64(np.pi)
+        corr = ddmod - dd
+        if abs(dd) < np.pi:
+            corr = np.float64(0.0)
+        self.correction = self.correction + corr
+        return float(p + self.correction)
+
+
+def _estimates_block(rows: list) -> Estimates:
+    """Estimates of rows (pose_row + legs_row[1:] each)."""
+    n = len(rows)
+    col = list(zip(*rows))
+    six = lambda i, dtype: np.array(col[i], dtype=dtype).reshape(n, LEGS)  # noqa: E731
+    return Estimates(cycle=np.array(col[0], np.int64), sample_time_ns=np.array(col[1], np.int64),
+                     valid=np.array(col[2], bool), support=np.array(col[3], np.int8),
+                     roll_rad=np.array(col[4], float), pitch_rad=np.array(col[5], float),
+                     yaw_rad=np.array(col[6], float), height_m=np.array(col[7], float), x_m=np.array(col[8], float),
+                     y_m=np.array(col[9], float), leg_valid=six(10, bool), length_m=six(11, float),
+                     deflection_rad=six(12, float),
+                     leg_fault=None if any(f is None for f in col[13]) else six(13, np.int8))
+
+
+def _truth_block(rows: list) -> Truth:
+    n = len(rows)
+    col = list(zip(*rows))
+    return Truth(cycle=np.array(col[0], np.int64), sample_time_ns=np.array(col[1], np.int64),
+                 t_s=np.array(col[2], float), leg_length_m=np.array(col[3], float).reshape(n, -1),
+                 deflection_rad=np.array(col[4], float).reshape(n, -1),
+                 hip_angle_rad=np.array(col[5], float).reshape(n, -1), contact=np.array(col[6], bool).reshape(n, -1),
+                 body_position_m=np.array(col[7], float).reshape(n, 3), rpy_rad=np.array(col[8], float).reshape(n, 3))
+
+
+class ChannelStream:
+    """The estimates joined with their truth by cycle as a recording streams, handed on in blocks of at most
+    BLOCK_ROWS cycles: ``sink(estimates, truth)`` (an Estimates and a Truth of the same rows; with ``need_truth``
+    False, truth is None for a block whose cycles have none). Memory is bounded whatever the file's length: an
+    estimate waits for its truth (a pose message for its legs) at most JOIN_WINDOW cycles, and ``close()`` hands on
+    the rest.
+
+    The same rows, in the same order and with the same numbers, as ``ChannelReader``'s ``joined()`` (the batch reader)
+    for every recording legnet writes (the truth follows its cycle's estimates within TRUTH_BATCH cycles); they
+    differ only where one channel repeats a cycle (the batch reader takes its last message, this one the first that
+    completes the cycle) or a cycle's messages lie more than JOIN_WINDOW cycles apart (here not joined). The truth's
+    yaw is unwrapped over every truth message in file order, as ``ChannelReader`` does. Estimates computed rather than
+    recorded (the estimator run over a recording's records) come in through ``add_estimates``."""
+
+    def __init__(self, sink, need_truth: bool = True, also=None, window: int = JOIN_WINDOW, block: int = BLOCK_ROWS):
+        from collections import OrderedDict, deque
+
+        self.sink, self.need_truth, self.also, self.window, self.block = sink, need_truth, also, window, block
+        self.pose: OrderedDict = OrderedDict()  # cycle -> pose_row waiting for its legs
+        self.legs: OrderedDict = OrderedDict()  # cycle -> legs_row waiting for its pose
+        self.truth: OrderedDict = OrderedDict()  # cycle -> truth_row (yaw unwrapped) waiting for its estimate
+        self.queue = deque()  # estimate rows (pose_row + legs_row[1:]) in file order, waiting for their truth
+        self.out_est, self.out_truth = [], []
+        self.out_has_truth = None
+        self.unwrap = _Unwrap()
+        self.counts = dict.fromkeys(TOPICS, 0)
+        self.legs_have_fault = True
+        self.rows = 0  # estimate rows handed on
+        self.rows_without_truth = 0
+
+    def __call__(self, topic: str, m: dict) -> None:
+        if topic == ESTIMATE_POSE_TOPIC:
+            r = pose_row(m)
+            legs = self.legs.pop(r[0], None)
+            if legs is not None:
+                self._estimate(r + legs[1:])
+            else:
+                self._put(self.pose, r[0], r)
+        elif topic == ESTIMATE_LEGS_TOPIC:
+            r = legs_row(m, self.legs_have_fault)
+            if r[4] is None:
+                self.legs_have_fault = False
+            pose = self.pose.pop(r[0], None)
+            if pose is not None:
+                self._estimate(pose + r[1:])
+            else:
+                self._put(self.legs, r[0], r)
+        elif topic == TRUTH_TOPIC:
+            r = truth_row(m, want_force=False)
+            rpy = r[8]
+            r = r[:8] + ((rpy[0], rpy[1], self.unwrap(rpy[2])),)
+            self._put(self.truth, r[0], r)
+            self._drain(False)
+        elif self.also is not None:
+            self.also(topic, m)
+            return
+        else:
+            return
+        self.counts[topic] += 1
+
+    def _put(self, waiting, cycle, row) -> None:
+        waiting[cycle] = row
+        waiting.move_to_end(cycle)
+        # (twice the queue's window: the truth of the estimates queued behind one that waits for ever stays)
+        while len(waiting) > 2 * self.window:
+            waiting.popitem(last=False)
+
+    def _estimate(self, row: tuple) -> None:
+        if not self.legs_have_fault and row[13] is not None:
+            row = row[:13] + (None,)
+        self.queue.append(row)
+        self._drain(False)
+
+    def add_estimates(self, est: Estimates) -> None:
+        """Estimates computed from the records (in cycle order), to join with the recorded truth."""
+        faults = est.leg_fault
+        for i in range(len(est.cycle)):
+            self.queue.append((int(est.cycle[i]), int(est.sample_time_ns[i]), bool(est.valid[i]), int(est.support[i]),
+                               float(est.roll_rad[i]), float(est.pitch_rad[i]), float(est.yaw_rad[i]),
+                               float(est.height_m[i]), float(est.x_m[i]), float(est.y_m[i]),
+                               tuple(est.leg_valid[i].tolist()), tuple(est.length_m[i].tolist()),
+                               tuple(est.deflection_rad[i].tolist()),
+                               None if faults is None else tuple(faults[i].tolist())))
+            self._drain(False)
+
+    def _drain(self, final: bool) -> None:
+        q = self.queue
+        while q:
+            truth = self.truth.pop(q[0][0], None)
+            if truth is None and not final and len(q) <= self.window:
+                return
+            row = q.popleft()
+            if truth is None:
+                self.rows_without_truth += 1
+                if self.need_truth:
+                    continue
+            self._emit(row, truth)
+
+    def _emit(self, row, truth) -> None:
+        has = truth is not None
+        if self.out_est and (has != self.out_has_truth or len(self.out_est) >= self.block):
+            self._flush()
+        self.out_has_truth = has
+        self.out_est.append(row)
+        if has:
+            self.out_truth.append(truth)
+
+    def _flush(self) -> None:
+        if not self.out_est:
+            return
+        est = _estimates_block(self.out_est)
+        if not self.legs_have_fault:
+            est = est._replace(leg_fault=None)
+        tru = _truth_block(self.out_truth) if self.out_has_truth else None
+        self.rows += len(self.out_est)
+        self.out_est, self.out_truth = [], []
+        self.sink(est, tru)
+
+    def close(self) -> None:
+        """The end of the recording: the estimates still waiting are handed on (without truth) or dropped."""
+        self._drain(True)
+        self._flush()
+        self.pose.clear()
+        self.legs.clear()
+        self.truth.clear()

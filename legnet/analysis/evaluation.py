@@ -260,6 +260,246 @@ def score(est: dict, truth: dict, toe_radius_m: float = 0.0) -> dict:
     return figures
 
 
+class LegNRMSE:
+    """Per leg, the seed's NRMSE (``_nrmse``: sqrt(sum (d - d_hat)^2 / (n d_max^2)), d_max = max |d|) over the rows a
+    mask selects, from sums kept as blocks of rows come: the same figure as ``_nrmse`` over all of them."""
+
+    def __init__(self, legs: int = 6):
+        self.sq, self.n, self.d_max = np.zeros(legs), np.zeros(legs, np.int64), np.zeros(legs)
+
+    def add(self, d: np.ndarray, d_hat: np.ndarray, mask: np.ndarray) -> None:
+        ok = mask & np.isfinite(d) & np.isfinite(d_hat)
+        self.sq += np.where(ok, (d - d_hat) ** 2, 0.0).sum(axis=0)
+        self.n += ok.sum(axis=0)
+        self.d_max = np.maximum(self.d_max, np.where(ok, np.abs(d), 0.0).max(axis=0, initial=0.0))
+
+    def percent(self) -> list[float]:
+        return [float(np.sqrt(self.sq[i] / (self.n[i] * self.d_max[i] * self.d_max[i])) * 100.0)
+                if self.n[i] and self.d_max[i] != 0.0 else float("nan") for i in range(len(self.n))]
+
+
+class _RMS:
+    """``_rms`` (over the finite values) from a sum of squares and a count."""
+
+    def __init__(self):
+        self.sq, self.n = 0.0, 0
+
+    def add(self, x: np.ndarray) -> None:
+        x = x[np.isfinite(x)]
+        self.sq += float(np.sum(x * x))
+        self.n += x.size
+
+    def value(self) -> float:
+        return float(np.sqrt(self.sq / self.n)) if self.n else float("nan")
+
+
+class _Skill:
+    """``skill`` from sums: the error's sum of squares, and the truth's mean and spread by Welford's method (blocks
+    combined by Chan et al.'s pairwise update), so no value is kept."""
+
+    def __init__(self):
+        self.n, self.mean, self.m2, self.err_sq, self.bad = 0, 0.0, 0.0, 0.0, False
+
+    def add(self, estimate: np.ndarray, truth: np.ndarray) -> None:
+        if not truth.size:
+            return
+        nb = truth.size
+        mb = float(np.mean(truth))
+        m2b = float(np.sum((truth - mb) ** 2))
+        n = self.n + nb
+        delta = mb - self.mean
+        self.mean += delta * nb / n
+        self.m2 += m2b + delta * delta * self.n * nb / n
+        self.n = n
+        err = estimate - truth
+        finite = np.isfinite(err)
+        self.bad |= not bool(finite.all())  # a valid cycle without a number is as wrong as can be
+        self.err_sq += float(np.sum(err[finite] ** 2))
+
+    def value(self) -> float:
+        if self.n < 2:
+            return float("nan")
+        spread = float(np.sqrt(self.m2 / self.n))
+        if not spread > 0.0:
+            return float("nan")
+        return float("-inf") if self.bad else float(1.0 - np.sqrt(self.err_sq / self.n) / spread)
+
+
+class StreamedScore:
+    """``score`` over a recording of any length in memory that does not grow with it: a sink for
+    analysis/channels.py's ChannelStream (``add(estimates, truth)`` per block of joined cycles, then ``result()``).
+    Every figure comes from sums and counts (RMS from sums of squares, the skill's spread of the truth by Welford's
+    method, shares from counts, the seed's NRMSE from sums and a running max |d|), the drifts from the first and last
+    valid cycles, and the debounced stance truth from the one cycle either side of each: ``score``'s figures to
+    float rounding (the sums are taken in another order). No figure needs a quantile. ``toe_radius_m``: a number, or
+    a callable giving it when the first block comes (the recording's configuration)."""
+
+    def __init__(self, toe_radius_m=0.0):
+        self.toe_radius_m = toe_radius_m
+        self.n = 0
+        self.per_l, self.per_d, self.per_l_st, self.per_d_st = LegNRMSE(), LegNRMSE(), LegNRMSE(), LegNRMSE()
+        self.rms = {k: _RMS() for k in ("roll", "pitch", "height", "roll_t", "pitch_t", "height_t")}
+        self.skills = {k: _Skill() for k in ("roll", "pitch", "height")}
+        self.valid = self.on_tripod = self.wrong = self.leg_valid = 0
+        self.first_row = self.last_row = self.first_valid = self.last_valid = None
+        self.flags = np.zeros((2, 6), np.int64)
+        self.faults_recorded = True
+        self.matrix = np.zeros((len(TRUTH_CLASSES), len(DETECTED)), dtype=np.int64)
+        self.class_n = np.zeros(len(TRUTH_CLASSES), np.int64)
+        self.correct = self.labelled = self.labelled_right = self.correct_smooth = self.same = self.same_right = 0
+        self._tail_c, self._tail_s = np.zeros((0, 6), bool), np.zeros(0, np.int64)
+
+    def add(self, e, t) -> None:
+        """A block of joined cycles: an Estimates and a Truth of the same rows (analysis/channels.py)."""
+        m = len(e.cycle)
+        if not m:
+            return
+        if callable(self.toe_radius_m):
+            self.toe_radius_m = float(self.toe_radius_m())
+        r = self.toe_radius_m
+        leg_valid = e.leg_valid.astype(bool)
+        contact = t.contact.astype(bool)
+        self.per_l.add(t.leg_length_m, e.length_m, leg_valid)
+        self.per_d.add(t.deflection_rad, e.deflection_rad, leg_valid)
+        st = leg_valid & contact
+        self.per_l_st.add(t.leg_length_m, e.length_m, st)
+        self.per_d_st.add(t.deflection_rad, e.deflection_rad, st)
+        valid = e.valid.astype(bool)
+        sup = e.support.astype(np.int64)
+        cls = truth_classes(contact)
+        on_tripod = valid & (((sup == Support.TRIPOD_A) & contact[:, TRIPOD_A_LEGS].all(1))
+                             | ((sup == Support.TRIPOD_B) & contact[:, TRIPOD_B_LEGS].all(1)))
+        tripod_true = valid & ((cls == 1) | (cls == 2))
+        rpy, pos = t.rpy_rad, t.body_position_m
+        height_true = pos[:, 2]
+        roll_err, pitch_err = e.roll_rad - rpy[:, 0], e.pitch_rad - rpy[:, 1]
+        height_err = e.height_m + r - height_true
+        for key, err in (("roll", roll_err), ("pitch", pitch_err), ("height", height_err)):
+            self.rms[key].add(err[valid])
+            self.rms[key + "_t"].add(err[tripod_true])
+        self.skills["roll"].add(e.roll_rad[valid], rpy[valid, 0])
+        self.skills["pitch"].add(e.pitch_rad[valid], rpy[valid, 1])
+        self.skills["height"].add(e.height_m[valid] + r, height_true[valid])
+        wrong = valid & ((np.abs(roll_err) > VALID_BUT_WRONG["roll_rad"]) | (np.abs(pitch_err) > VALID_BUT_WRONG["pitch_rad"])
+                         | (np.abs(height_err) > VALID_BUT_WRONG["height_m"]) | ~np.isfinite(height_err))
+        self.valid += int(valid.sum())
+        self.on_tripod += int(on_tripod.sum())
+        self.wrong += int(wrong.sum())
+        self.leg_valid += int(leg_valid.sum())
+
+        def row(i):
+            return (float(e.yaw_rad[i]), e.x_m[i], e.y_m[i], float(rpy[i, 2]), pos[i, :2].copy(), float(t.t_s[i]))
+
+        if self.first_row is None:
+            self.first_row = row(0)
+        self.last_row = row(m - 1)
+        at = np.flatnonzero(valid)
+        if at.size:
+            if self.first_valid is None:
+                self.first_valid = row(at[0])
+            self.last_valid = row(at[-1])
+        if e.leg_fault is None:
+            self.faults_recorded = False
+        elif self.faults_recorded:
+            for k, code in enumerate((LegFault.OUT_OF_RANGE, LegFault.STUCK)):
+                self.flags[k] += (e.leg_fault == code).sum(axis=0)
+        self.n += m
+        self._stance(sup, contact, final=False)
+
+    def _stance(self, sup, c, final: bool) -> None:
+        """The stance counts of every cycle whose neighbours are known (debounce_contact: a one-cycle flicker takes
+        its neighbours' state; the first and last cycles stay as they are); the last cycle waits for the next."""
+        before = self.n - len(sup)  # cycles before this block
+        ext_c, ext_s = np.concatenate([self._tail_c, c]), np.concatenate([self._tail_s, sup])
+        base = before - len(self._tail_c)  # the cycle number of ext row 0
+        lo = max(before - 1, 0) - base  # the first cycle not counted yet
+        hi = len(ext_c) if final else len(ext_c) - 1
+        if hi > lo:
+            cc, ss = ext_c[lo:hi], ext_s[lo:hi]
+            smooth = cc.copy()
+            inner = np.arange(lo, hi)
+            inner = inner[(inner + base > 0) & (inner + 1 < len(ext_c))]
+            if inner.size:
+                prev, here, nxt = ext_c[inner - 1], ext_c[inner], ext_c[inner + 1]
+                flick = (here != prev) & (prev == nxt)
+                smooth[inner - lo] = np.where(flick, prev, here)
+            cls = truth_classes(cc)
+            np.add.at(self.matrix, (cls, ss), 1)
+            self.class_n += np.bincount(cls, minlength=len(TRUTH_CLASSES))
+            correct = _correct(ss, cc)
+            self.correct += int(correct.sum())
+            labelled = cls <= 2
+            label_of = np.array([Support.DOUBLE, Support.TRIPOD_A, Support.TRIPOD_B])
+            self.labelled += int(labelled.sum())
+            self.labelled_right += int(np.sum(ss[labelled] == label_of[cls[labelled]]))
+            self.correct_smooth += int(_correct(ss, smooth).sum())
+            same = truth_classes(smooth) == cls
+            self.same += int(same.sum())
+            self.same_right += int(correct[same].sum())
+        self._tail_c, self._tail_s = ext_c[-2:].copy(), ext_s[-2:].copy()
+
+    def result(self, faults_recorded: bool = True) -> dict:
+        """``score``'s figures; ``faults_recorded`` False: some legs message had no host flags (so none are shown,
+        as ChannelReader gives no flags then)."""
+        n = self.n
+        if n == 0:
+            raise ValueError("no cycles to score")
+        if len(self._tail_c):
+            self._stance(np.zeros(0, np.int64), np.zeros((0, 6), bool), final=True)
+            self._tail_c, self._tail_s = np.zeros((0, 6), bool), np.zeros(0, np.int64)
+        per_l, per_d = self.per_l.percent(), self.per_d.percent()
+        per_l_st, per_d_st = self.per_l_st.percent(), self.per_d_st.percent()
+        f, la = self.first_row, self.last_row
+        walked = float(np.linalg.norm(la[4] - f[4]))
+        span = float(la[5] - f[5]) if n > 1 else 0.0
+        fv, lv = self.first_valid, self.last_valid
+        if fv is not None and self.valid > 1:
+            yaw_err = (lv[0] - fv[0]) - (lv[3] - fv[3])
+            moved = float(np.linalg.norm(lv[4] - fv[4]))
+            p_est = np.array([lv[1] - fv[1], lv[2] - fv[2]])
+            p_true = lv[4] - fv[4]
+            yaw_per_m = float(np.degrees(abs(yaw_err)) / moved) if moved > 0 else float("nan")
+            pos_drift = float(100 * np.linalg.norm(p_est - p_true) / moved) if moved > 0 else float("nan")
+        else:
+            yaw_per_m = pos_drift = float("nan")
+        flags = {}
+        if self.faults_recorded and faults_recorded:
+            flags = {name: [int(v) for v in self.flags[k]] for k, name in enumerate(("out_of_range", "stuck"))}
+        rms = {k: v.value() for k, v in self.rms.items()}
+        nan = float("nan")
+        return {
+            "cycles": n,
+            "walked_speed_mps": walked / span if span > 0 else nan,
+            "l_nrmse_pct": _nanmean(per_l), "delta_nrmse_pct": _nanmean(per_d),
+            "l_nrmse_pct_per_leg": per_l, "delta_nrmse_pct_per_leg": per_d,
+            "l_nrmse_stance_pct": _nanmean(per_l_st), "delta_nrmse_stance_pct": _nanmean(per_d_st),
+            "roll_rms_deg": float(np.degrees(rms["roll"])), "pitch_rms_deg": float(np.degrees(rms["pitch"])),
+            "height_rms_mm": 1e3 * rms["height"],
+            "roll_skill": self.skills["roll"].value(), "pitch_skill": self.skills["pitch"].value(),
+            "height_skill": self.skills["height"].value(),
+            "l_nrmse_pct_worst_leg": _nanmax(per_l), "delta_nrmse_pct_worst_leg": _nanmax(per_d),
+            "valid_but_wrong_pct": float(100 * self.wrong / self.valid) if self.valid else 0.0,
+            "roll_rms_deg_tripod": float(np.degrees(rms["roll_t"])),
+            "pitch_rms_deg_tripod": float(np.degrees(rms["pitch_t"])),
+            "height_rms_mm_tripod": 1e3 * rms["height_t"],
+            "valid_pose_pct": float(100 * self.valid / n),
+            "valid_cycles": self.valid,
+            "valid_pose_on_true_tripod_pct": float(100 * self.on_tripod / self.valid) if self.valid else nan,
+            "yaw_drift_deg_per_m": yaw_per_m,
+            "position_drift_pct_of_distance": pos_drift,
+            "samples_lost_pct": float(100 * (1 - self.leg_valid / (6 * n))),
+            "host_flags_cycles_per_leg": flags,
+            "stance_accuracy_pct": float(100 * self.correct / n),
+            "stance_accuracy_labelled_pct": float(100 * self.labelled_right / self.labelled) if self.labelled else nan,
+            "stance_accuracy_debounced_pct": float(100 * self.correct_smooth / n),
+            "stance_accuracy_unchanged_cycles_pct": float(100 * self.same_right / self.same) if self.same else nan,
+            "truth_debounce_changed_pct": float(100 * (n - self.same) / n),
+            "stance_confusion": {TRUTH_CLASSES[i]: {DETECTED[j]: int(self.matrix[i, j]) for j in range(len(DETECTED))}
+                                 for i in range(len(TRUTH_CLASSES))},
+            "truth_class_pct": {TRUTH_CLASSES[i]: float(100 * self.class_n[i] / n) for i in range(len(TRUTH_CLASSES))},
+        }
+
+
 def traces_of(est: dict, truth: dict, toe_radius_m: float = 0.0) -> dict:
     """What the figures plot (seed Figs. 5 and 7)."""
     return {"t_s": truth["t_s"], "l": est["length_m"], "l_true": truth["leg_length_m"], "d": est["deflection_rad"],

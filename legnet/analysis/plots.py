@@ -42,13 +42,24 @@ def budget_plot(budget: dict, path: str) -> None:
     plt.close(fig)
 
 
-MAX_SCATTER = 20_000  # frame starts drawn per slot (evenly decimated beyond: the histograms count every frame)
+MAX_SCATTER = 20_000  # distinct frame starts drawn per slot (evenly decimated beyond: the histograms count every frame)
+
+
+def _values_and_weights(v):
+    """(values, weights or None) of a sequence of values or a Counter of them (value -> how many)."""
+    import numpy as np
+
+    if isinstance(v, dict):
+        keys = sorted(v)
+        return np.array(keys, dtype=float), np.array([v[k] for k in keys], dtype=float)
+    return np.asarray(v, dtype=float), None
 
 
 def timing_plot(timing: dict, budget: dict, measured: dict, lateness_ns, path: str) -> None:
     """Top: the budgeted timeline with the measured frame starts over it; bottom: histograms. ``measured``: per slot
-    every frame start from its sync (ns; a sequence or array); ``lateness_ns``: every cycle's lateness, or a Counter
-    of them (value -> cycles: StreamingTiming.lateness)."""
+    the frame starts from their sync (ns): a sequence, or a Counter of them (value -> frames: StreamingTiming.starts,
+    so memory grows with the spread of the values, not with the file); ``lateness_ns``: every cycle's lateness, or a
+    Counter of them (StreamingTiming.lateness)."""
     import numpy as np
 
     fig = plt.figure(figsize=(11, 7))
@@ -56,7 +67,7 @@ def timing_plot(timing: dict, budget: dict, measured: dict, lateness_ns, path: s
     _timeline(ax, budget, y=0.0)
     rows = sorted(measured)
     for i, key in enumerate(rows):
-        xs = np.asarray(measured[key], dtype=float) / 1e3
+        xs = _values_and_weights(measured[key])[0] / 1e3
         xs = xs[::-(-xs.size // MAX_SCATTER)] if xs.size > MAX_SCATTER else xs
         ax.scatter(xs, np.full(xs.size, 1.0 + 0.12 * i), s=4, alpha=0.3, label=key)
     ax.set_xlim(0, budget["period_ns"] / 1e3)
@@ -64,11 +75,8 @@ def timing_plot(timing: dict, budget: dict, measured: dict, lateness_ns, path: s
     ax.set_xlabel("time from the cycle's sync start (us): budget (bars) and measured frame starts (dots)")
     ax.set_title(f"measured against budget: {timing['violation_count']} violations - {timing['verdict'].upper()}", fontsize=10)
     ax2 = fig.add_subplot(2, 2, 3)
-    if isinstance(lateness_ns, dict):
-        values = np.array(list(lateness_ns), dtype=float) / 1e3
-        weights = np.array(list(lateness_ns.values()), dtype=float)
-    else:
-        values, weights = np.asarray(lateness_ns, dtype=float) / 1e3, None
+    values, weights = _values_and_weights(lateness_ns)
+    values = values / 1e3
     if not values.size:
         values, weights = np.zeros(1), None
     ax2.hist(values, bins=60, weights=weights, log=True, color="#4c72b0")
@@ -76,9 +84,9 @@ def timing_plot(timing: dict, budget: dict, measured: dict, lateness_ns, path: s
     ax2.set_ylabel("cycles")
     ax3 = fig.add_subplot(2, 2, 4)
     for key in rows:
-        w = np.asarray(measured[key], dtype=float)
+        w, weights = _values_and_weights(measured[key])
         if w.size:
-            ax3.hist((w - w.min()) / 1e3, bins=40, histtype="step", label=key)
+            ax3.hist((w - w.min()) / 1e3, bins=40, weights=weights, histtype="step", label=key)
     ax3.set_xlabel("reply start spread within its slot (us)")
     ax3.legend(fontsize=6)
     fig.tight_layout()

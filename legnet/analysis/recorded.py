@@ -72,6 +72,20 @@ def truth_recorder(recorder, queue_length: int = 1024):
     return consume
 
 
+def _toe_radius(cfg: dict) -> float:
+    robot = cfg.get("robot", {})
+    return float(cfg.get("physics", {}).get("toe_radius_m", 0.0)) if robot.get("model") == "mujoco" else 0.0
+
+
+def _missing(rec, has_estimates: bool, has_truth: bool) -> RecordingFormatError:
+    from legnet.analysis.channels import ESTIMATE_LEGS_TOPIC, ESTIMATE_POSE_TOPIC
+
+    missing = ([TRUTH_TOPIC] if not has_truth else []) + (
+        [f"{ESTIMATE_POSE_TOPIC} and {ESTIMATE_LEGS_TOPIC}"] if not has_estimates else [])
+    return RecordingFormatError(f"{rec.path}: no {', '.join(missing)} messages to score (record with `legnet run "
+                                "--record` and the live pose on)")
+
+
 def recorded_estimates_and_truth(rec, channels=None) -> tuple[dict, dict, float]:
     """(estimate arrays, truth arrays, toe radius m) of a recording, joined by cycle (analysis/channels.py, the one
     reader of these channels; ``channels`` if the caller streamed them already, else read from ``rec``)."""
@@ -79,15 +93,37 @@ def recorded_estimates_and_truth(rec, channels=None) -> tuple[dict, dict, float]
 
     channels = read_channels(rec) if channels is None else channels
     if channels.estimates is None or channels.truth is None:
-        missing = ([TRUTH_TOPIC] if channels.truth is None else []) + (
-            [f"{ESTIMATE_POSE_TOPIC} and {ESTIMATE_LEGS_TOPIC}"] if channels.estimates is None else [])
-        raise RecordingFormatError(f"{rec.path}: no {', '.join(missing)} messages to score (record with `legnet run "
-                                   "--record` and the live pose on)")
+        raise _missing(rec, channels.estimates is not None, channels.truth is not None)
     try:
         est, truth = channels.joined()
     except ValueError as exc:
         raise RecordingFormatError(f"{rec.path}: {exc}") from None
-    cfg = rec.config
-    robot = cfg.get("robot", {})
-    toe_radius = float(cfg.get("physics", {}).get("toe_radius_m", 0.0)) if robot.get("model") == "mujoco" else 0.0
-    return estimates_dict(est), truth.as_dict(), toe_radius
+    return estimates_dict(est), truth.as_dict(), _toe_radius(rec.config)
+
+
+def score_recording(path, read=None) -> tuple[dict, object]:
+    """(evaluation.score's figures, the Recording) of a recording's estimate and truth channels, streamed: the cycles
+    are joined block by block (analysis/channels.py ChannelStream) into evaluation.StreamedScore's sums, so memory
+    does not grow with the file. ``read(path, on_message=, rec=)``: the reader (default records/recording.py's
+    read_recording; the CLI passes its own, which turns a bad file into one line). RecordingFormatError if the
+    recording has nothing to score; RecordingDamage if its configuration cannot be read."""
+    from legnet.analysis.channels import ESTIMATE_LEGS_TOPIC, ESTIMATE_POSE_TOPIC, ChannelStream
+    from legnet.analysis.evaluation import StreamedScore
+    from legnet.records.recording import Recording, read_recording
+
+    rec = Recording(path)
+
+    def toe_radius() -> float:  # the configuration precedes every message; a damaged one is reported below
+        return 0.0 if rec.metadata_error else _toe_radius(rec.config)
+
+    scorer = StreamedScore(toe_radius)
+    stream = ChannelStream(scorer.add, need_truth=True)
+    (read or read_recording)(path, on_message=stream, rec=rec)
+    stream.close()
+    has_est = bool(stream.counts[ESTIMATE_POSE_TOPIC] and stream.counts[ESTIMATE_LEGS_TOPIC])
+    if not has_est or not stream.counts[TRUTH_TOPIC]:
+        raise _missing(rec, has_est, bool(stream.counts[TRUTH_TOPIC]))
+    if scorer.n == 0:
+        raise RecordingFormatError(f"{rec.path}: its estimates and truth share no cycle")
+    _toe_radius(rec.config)  # (RecordingDamage, as the batch reader gives, if the configuration is damaged)
+    return scorer.result(faults_recorded=stream.legs_have_fault), rec

@@ -7,7 +7,6 @@ frame outside its window is listed as a violation with how far out it was.
 from __future__ import annotations
 
 import bisect
-from array import array
 from collections import Counter
 
 import numpy as np
@@ -23,7 +22,7 @@ def protocol_params(config: dict) -> ProtocolParams:
 def analyse_timing(config: dict, frames: list[dict], cycles: list[dict], starts: dict | None = None) -> dict:
     """Timing report over whole lists (StreamingTiming below, every sync known before any reply is placed, every
     violation listed). If ``starts`` is a dict, it is filled with every slave frame's start from its sync, per slot
-    (an ``array('q')`` each)."""
+    (a Counter each: start -> frames)."""
     st = StreamingTiming(config, keep_syncs=None, max_violations=None, starts=starts)
     masters = [f for f in frames if f["sender"] == "master"]
     for f in sorted(masters, key=lambda f: f["t_start_ns"]):
@@ -142,7 +141,8 @@ class StreamingTiming:
         key = "mgmt" if use_mgmt else f"slot {slot}"
         self.offsets.setdefault(key, Counter())[off - w.start_ns] += 1
         if self.starts is not None:
-            self.starts.setdefault(key, array("q")).append(off)  # 8 bytes a frame: what the plot draws
+            # what the plot draws, counted per distinct value as the offsets are (not a number per frame)
+            self.starts.setdefault(key, Counter())[off] += 1
         self.margins.setdefault(key, Counter())[min(off - w.accept_from_ns, w.accept_until_ns - off)] += 1
         if not w.accept_from_ns <= off <= w.accept_until_ns:
             self._violate({"frame_start_ns": f["t_start_ns"], "sender": f["sender"], "slot": key,

@@ -165,9 +165,10 @@ def add_protocol_flags(p) -> None:
     p.add_argument("--bits", type=int, help="sample resolution (protocol.sample_bits)")
 
 
-def read_recording_or_exit(path, progress: bool = False, on_message=None):
+def read_recording_or_exit(path, progress: bool = False, on_message=None, rec=None):
     """The recording, or one clear error; ``progress``: a progress bar by bytes on a terminal (legnet/cli/progress.py);
-    ``on_message``: stream the messages to it instead of keeping them (records/recording.py: read_recording)."""
+    ``on_message``: stream the messages to it instead of keeping them, ``rec``: the Recording to fill as it does
+    (records/recording.py: read_recording)."""
     from legnet.records.recording import read_recording
 
     from legnet.files import FileArgumentError, check_input_file
@@ -186,8 +187,8 @@ def read_recording_or_exit(path, progress: bool = False, on_message=None):
                     advance(pos - done[0])
                     done[0] = pos
 
-                return read_recording(path, on_progress=moved, on_message=on_message)
-        return read_recording(path, on_message=on_message)
+                return read_recording(path, on_progress=moved, on_message=on_message, rec=rec)
+        return read_recording(path, on_message=on_message, rec=rec)
     except OSError as exc:
         raise FileArgumentError(f"recording {path}: {exc.strerror or exc}") from None
     except ValueError as exc:

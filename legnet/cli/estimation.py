@@ -171,19 +171,16 @@ def _print_report(args, report, render) -> None:
 
 def _evaluate_recording(args) -> int:
     """Re-score a recording's own estimate and truth channels (written by `legnet run --record`), no rerun."""
-    from legnet.analysis.evaluation import score
-    from legnet.analysis.recorded import RecordingFormatError, recorded_estimates_and_truth
+    from legnet.analysis.recorded import RecordingFormatError, score_recording
     from legnet.cli.common import read_recording_or_exit
 
-    from legnet.analysis.channels import ChannelReader
-
-    reader = ChannelReader()  # streamed: only the estimate and truth columns are kept, never the frames or cycles
-    rec = read_recording_or_exit(args.recording, on_message=reader)
+    # streamed: the cycles are scored block by block into sums and counts (analysis/evaluation.py StreamedScore),
+    # nothing is kept per cycle
     try:
-        est, truth, toe_radius = recorded_estimates_and_truth(rec, reader.result())
+        figures, _ = score_recording(args.recording, read=lambda path, on_message, rec: read_recording_or_exit(
+            path, on_message=on_message, rec=rec))
     except RecordingFormatError as exc:
         raise ConfigError(str(exc)) from None
-    figures = score(est, truth, toe_radius)
     figures["recording"] = str(args.recording)
     if args.json:
         emit(figures, True)

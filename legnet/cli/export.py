@@ -78,11 +78,15 @@ PLOT_EXAMPLES = """examples:
 
 
 def cmd_plot(args) -> int:
-    """Streamed: the estimate and truth channels as typed columns (analysis/channels.py), the cycles as per-cycle
-    arrays, the timing through StreamingTiming; no frame or cycle message is kept (a `legnet bridge` recording's
-    records are rebuilt as its frames stream: records/replay.py)."""
+    """Streamed, in memory that does not grow with the recording: the estimate and truth channels joined block by
+    block (analysis/channels.py ChannelStream) into what the figure draws (figures.EstimateFigure: the cycles shown
+    and the scores' sums; figures.LinkFigure: per-second shares and lateness as min/max-decimated traces), the timing
+    through StreamingTiming; no frame or cycle message is kept. A recording without estimates has the pose estimator
+    run over its records block by block in a second pass (a `legnet bridge` recording's records are rebuilt from its
+    frames, records/replay.py)."""
     from legnet.analysis import figures
-    from legnet.analysis.channels import ChannelReader
+    from legnet.analysis.channels import (ESTIMATE_LEGS_TOPIC, ESTIMATE_POSE_TOPIC, ChannelStream,
+                                          RecordedChannels)
     from legnet.files import AtomicOutputs
     from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC
     from legnet.records.replay import recording_config
@@ -100,62 +104,80 @@ def cmd_plot(args) -> int:
             t, rec, starts, st = timing_streamed(args.file, interactive(args.json), plot=True)
             timing_plot(t, analyse(protocol_params(rec.config)), starts, st.lateness, tmp)
         return _plot_done(args, info, out)
-    cycles = figures.CycleArrays()
+    link = figures.LinkFigure()
     seen = {FRAMES_TOPIC: 0}
 
     def also(topic, m):
         if topic == CYCLES_TOPIC:
-            cycles.add(m)
+            link.add(m)
         elif topic in seen:
             seen[topic] += 1
 
+    data = figures.EstimateFigure()
     if args.figure == "link":  # the cycles only
-        from legnet.analysis.channels import RecordedChannels
-
         rec = read_recording_or_exit(args.file, interactive(args.json), on_message=also)
-        channels = RecordedChannels(None, None)
+        recorded = False
     else:
-        reader = ChannelReader(also=also)
-        rec = read_recording_or_exit(args.file, interactive(args.json), on_message=reader)
-        channels = reader.result()
+        stream = ChannelStream(data.add, need_truth=False, also=also)
+        rec = read_recording_or_exit(args.file, interactive(args.json), on_message=stream)
+        stream.close()
+        recorded = bool(stream.counts[ESTIMATE_POSE_TOPIC] and stream.counts[ESTIMATE_LEGS_TOPIC])
     cfg = recording_config(rec)
     title = f"{args.file}" + ("" if rec.complete else " (truncated)")
     with AtomicOutputs() as outputs:
         tmp = outputs.path(out, "--out", plot=True)
-        if not cycles.n and (channels.estimates is None or args.figure == "link") and not seen[FRAMES_TOPIC]:
+        if not link.n and (not recorded or args.figure == "link") and not seen[FRAMES_TOPIC]:
             raise ConfigError(f"{args.file}: no records to plot")
-        records = None
-        if (channels.estimates is None and args.figure in ("leg-states", "pose")) or (args.figure == "link" and not cycles.n):
-            records = _records(args.file, rec, cfg, cycles.n)
         if args.figure in ("leg-states", "pose"):
-            from legnet.cli.replay import calibration_for
+            est_source = "recorded estimates"
+            cal = None
+            if not recorded:  # the pose estimator over the records, with the recorded truth joined as it comes
+                from legnet.cli.replay import calibration_for
 
-            cal = None if channels.estimates is not None else calibration_for(rec, cfg, args.calibration)[0]
-            est, est_source = figures.estimates(rec, cfg, cal, channels, records)
-            if len(est.cycle) == 0:
+                cal = calibration_for(rec, cfg, args.calibration)[0]
+                data = figures.EstimateFigure()
+                stream = ChannelStream(data.add, need_truth=False)
+                figures.stream_estimated(args.file, cfg, cal, stream.add_estimates, link.n, on_truth=stream)
+                stream.close()
+                est_source = "estimator run over the records"
+            if data.n == 0:
                 raise ConfigError(f"{args.file}: no records to plot")
-            tru, tru_source = figures.truth(rec, cfg, est, channels, cycles.first)
-            (figures.leg_states_figure if args.figure == "leg-states" else figures.pose_figure)(est, tru, tmp, title,
-                                                                                                 tru_source)
+            tru_source = "recorded truth"
+            if not data.every_cycle_has_truth:
+                # (module docstring) the kinematic robot's own truth, if it is that robot: a pass of its own, so
+                # the annotation covers every cycle as the recorded truth's does
+                shown, _ = data.drawn()
+                empty = RecordedChannels(None, None)
+                _, tru_source = figures.truth(rec, cfg, shown, empty, link.first)
+                if tru_source is not None:
+                    robot = figures.EstimateFigure()
+
+                    def with_robot_truth(est, _tru):
+                        robot.add(est, figures.truth(rec, cfg, est, empty, link.first)[0])
+
+                    if recorded:
+                        from legnet.records.recording import iter_messages
+
+                        again = ChannelStream(with_robot_truth, need_truth=False)
+                        for topic, m in iter_messages(args.file, topics={ESTIMATE_POSE_TOPIC, ESTIMATE_LEGS_TOPIC}):
+                            again(topic, m)
+                        again.close()
+                    else:
+                        figures.stream_estimated(args.file, cfg, cal, lambda est: with_robot_truth(est, None), link.n)
+                    data = robot
+            data.draw(args.figure, tmp, title, tru_source)
             info.update(estimates=est_source, truth=tru_source)
         else:
-            if records is not None:
-                cycles = figures.CycleArrays.of_records(records)
-            if not cycles.n:
+            if not link.n:
+                from legnet.records.recording import iter_messages
+                from legnet.records.replay import records_from_frames
+
+                for r in records_from_frames((m for _, m in iter_messages(args.file, topics={FRAMES_TOPIC})), cfg):
+                    link.add_record(r)
+            if not link.n:
                 raise ConfigError(f"{args.file}: no records to plot")
-            figures.link_figure(cycles, cfg, tmp, title)
+            figures.link_figure(link, cfg, tmp, title)
     return _plot_done(args, info, out)
-
-
-def _records(path, rec, cfg, n_cycles: int):
-    """The recording's CycleRecords, streamed from its cycles; a recording without (a bridge's) has them rebuilt
-    from its frames as they stream (records/replay.py)."""
-    from legnet.records.recording import CYCLES_TOPIC, FRAMES_TOPIC, iter_messages, record_from_json
-    from legnet.records.replay import records_from_frames
-
-    if n_cycles:
-        return [record_from_json(m) for _, m in iter_messages(path, topics={CYCLES_TOPIC})]
-    return records_from_frames((m for _, m in iter_messages(path, topics={FRAMES_TOPIC})), cfg)
 
 
 def _plot_done(args, info: dict, out) -> int:

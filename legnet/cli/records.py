@@ -117,7 +117,7 @@ def cmd_timing(args) -> int:
 
     out = AtomicOutputs()
     plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
-    # streamed: memory does not grow with the recording but for the plot's frame starts (8 bytes a frame)
+    # streamed: memory does not grow with the recording (the plot's frame starts are counted per distinct value)
     t, rec, starts, st = timing_streamed(args.file, interactive(args.json), plot=plot_path is not None)
     if plot_path:
         with out:
@@ -162,7 +162,7 @@ def _capture_timing(args) -> int:
 
 def timing_streamed(file, show: bool, plot: bool = False):
     """(timing report, Recording of its metadata and integrity, frame starts per slot or None, the StreamingTiming)
-    of a recording read a record at a time; ``plot``: also every frame's start (timing_plot draws them)."""
+    of a recording read a record at a time; ``plot``: also the frames' starts, counted per value (timing_plot draws them)."""
     import os
     from contextlib import nullcontext
     from pathlib import Path

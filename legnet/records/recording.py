@@ -521,7 +521,8 @@ def _summary_channels(data) -> list:
     return out
 
 
-def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=None, on_message=None) -> Recording:
+def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=None, on_message=None,
+                   rec: Recording | None = None) -> Recording:
     """Read every message of a recording, in file order, a record at a time (the file is never held whole). A
     truncated file yields what was recovered, with ``complete`` False and ``error`` saying where reading stopped. A
     damaged chunk (flipped bytes: its CRC or its compression fails) is skipped and listed in ``damaged_chunks``, and
@@ -530,12 +531,13 @@ def read_recording(path: str | Path, keep_log_times: bool = False, on_progress=N
 
     ``on_message(topic, message)``: every JSON message (the decoded object; protobuf ones are counted only) goes to it
     instead of into the Recording's lists, so memory does not grow with the file: the streaming form of every reader
-    (inspect, replay, export, timing). A MemoryError is never taken for damage: it propagates."""
+    (inspect, replay, export, timing). A MemoryError is never taken for damage: it propagates. ``rec``: a Recording
+    to fill (so an ``on_message`` can see the metadata, read before the first message, while the file streams)."""
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"{path} is a directory, not an MCAP file")
     with open(path, "rb") as f:
-        return _read(path, FileView(f), keep_log_times, on_progress, on_message)
+        return _read(path, FileView(f), keep_log_times, on_progress, on_message, rec)
 
 
 def iter_messages(path: str | Path, rec: Recording | None = None, topics=None, on_progress=None):
@@ -555,8 +557,10 @@ def iter_messages(path: str | Path, rec: Recording | None = None, topics=None, o
                 yield topic, msg
 
 
-def _read(path: Path, data, keep_log_times, on_progress, on_message) -> Recording:
-    rec = Recording(path, size=len(data))
+def _read(path: Path, data, keep_log_times, on_progress, on_message, rec: Recording | None = None) -> Recording:
+    if rec is None:
+        rec = Recording(path)
+    rec.path, rec.size = path, len(data)
     for topic, msg in _scan(path, data, rec, keep_log_times, on_progress):
         if on_message is not None:
             on_message(topic, msg)

@@ -420,7 +420,7 @@ class LinkFigure:
         ts = (c["sample_time_ns"] - self.t0) / 1e9
         self._t.append(ts)
         self._late.append(c.get("lateness_ns", 0) / 1e3)
-        if len(self._t) >= 4096:
+        if len(self._t) >= 512:
             self._flush_late()
         if ts >= 0:  # (a cycle stamped before the first one has no second of its own)
             sec = int(ts // 1)

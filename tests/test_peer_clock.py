@@ -68,6 +68,16 @@ def test_clock_peer_needs_timed_framing_and_a_known_value():
         open_link("tcp://127.0.0.1:9?clock=far", ProtocolParams(), None)
 
 
+@pytest.mark.parametrize("argv", [["master", "--link", "tcp://127.0.0.1:9?clock=peer", "--duration", "1"],
+                                  ["run", "--remote-slave", "0=tcp://127.0.0.1:9?clock=peer", "--duration", "1"]])
+def test_clock_peer_on_the_masters_end_is_one_line(argv):
+    """The master speaks first: it has no time of the board's to translate into (alone, every sample is missing), and
+    on both ends each end's estimate moves the other's (almost every sample missing, exit 0). Refused at start."""
+    out = subprocess.run(LEGNET + argv, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "clock=peer goes on the board's link only" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

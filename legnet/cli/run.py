@@ -70,9 +70,12 @@ def cmd_run(args) -> int:
         if not addr.isdigit() or not 0 <= int(addr) < cfg.protocol.n_slaves or not url:
             raise ConfigError(f"--remote-slave {item!r}: expected ID=URL with ID 0..{cfg.protocol.n_slaves - 1}")
         try:
-            parse_link_url(url)
+            spec = parse_link_url(url)
         except LinkError as exc:
             raise ConfigError(str(exc)) from None
+        from legnet.cli.hil import refuse_master_peer_clock
+
+        refuse_master_peer_clock(url, spec)  # (this end is the master's)
         remote[int(addr)] = url
     if remote and cfg.run.clock == "virtual":
         raise ConfigError("--remote-slave needs the real-time clock: a real peer does not run on virtual time")

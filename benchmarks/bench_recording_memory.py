@@ -7,9 +7,9 @@ channel), sampling the recorder's VmRSS every second, then runs each reader on i
 `evaluate --recording` and `slip --from-legnet`) and prints each one's peak RSS (getrusage of the child), exit status
 and wall time.
 
-With two or more --minutes (e.g. ``--minutes 1 20``) it records a run of each length and runs every reader but the
-SLIP fit (inspect, timing, export, replay, plot of each figure, evaluate --recording; --all adds the SLIP fit) on
-each, and ends with a table of peak RSS per reader and length and the ratio of the longest to the shortest: a reader
+With two or more --minutes (e.g. ``--minutes 1 20``) it records a run of each length and runs on each inspect,
+export --to csv, replay --fast, plot of each figure and evaluate --recording (--all adds timing, Parquet export and
+the SLIP fit), and ends with a table of peak RSS per reader and length and the ratio of the longest to the shortest: a reader
 whose memory does not grow with the file has a ratio near 1.
 
     .venv/bin/python benchmarks/bench_recording_memory.py [--minutes 30] [--keep FILE.mcap] [--all]
@@ -76,18 +76,23 @@ def record(path: str, minutes: float) -> int:
     return 0
 
 
-def readers(path: str, out: str, every: bool, slip: bool) -> list[list[str]]:
+def readers(path: str, out: str, compare: bool, every: bool) -> list[list[str]]:
+    """inspect; with ``compare`` the readers a user runs on a long file (export to CSV, replay, each figure, the
+    scores); with ``every`` also timing, timing --plot, Parquet export and the SLIP fit."""
     verbs = [["inspect", path, "--json"]]
     if every:
-        verbs += [["timing", path, "--json"], ["timing", path, "--json", "--plot", os.path.join(out, "t.png")],
-                  ["export", path, "--to", "csv", "--out", os.path.join(out, "c.csv")],
-                  ["export", path, "--to", "parquet", "--out", os.path.join(out, "p"), "--channels", "cycles", "frames",
-                   "pose", "legs", "truth"],
-                  ["replay", path, "--fast", "--json"]]
+        verbs += [["timing", path, "--json"], ["timing", path, "--json", "--plot", os.path.join(out, "t.png")]]
+    if every or compare:
+        verbs += [["export", path, "--to", "csv", "--out", os.path.join(out, "c.csv")]]
+    if every:
+        verbs += [["export", path, "--to", "parquet", "--out", os.path.join(out, "p"), "--channels", "cycles", "frames",
+                   "pose", "legs", "truth"]]
+    if every or compare:
+        verbs += [["replay", path, "--fast", "--json"]]
         verbs += [["plot", path, "--figure", f, "--out", os.path.join(out, f"{f}.png"), "--json"]
                   for f in ("leg-states", "pose", "link", "timing")]
         verbs += [["evaluate", "--recording", path, "--json"]]
-    if slip:
+    if every:
         verbs += [["slip", "--from-legnet", path, "--json", "--no-spectrum-check"]]
     return verbs
 
@@ -114,7 +119,7 @@ def main() -> int:
         size = os.path.getsize(path)
         print(f"file {path}: {size / 1e6:.1f} MB, {size / 1e6 / (minutes / 60):.0f} MB per link hour")
         out = tempfile.mkdtemp()
-        for v in readers(path, out, args.all or compare, args.all):
+        for v in readers(path, out, compare, args.all):
             rc, rss, wall = run_measured(LEGNET + v)
             what = " ".join(a for a in v[1:] if a != path and not a.startswith(out))
             print(f"legnet {v[0]} {what}: exit {rc}, peak RSS {rss:.1f} MB, {wall:.1f} s")

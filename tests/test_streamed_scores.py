@@ -203,3 +203,31 @@ def test_scoring_and_figures_keep_nothing_per_cycle():
     _peak_kb(_score_and_figures(short[:300]))  # (first use: imports and caches)
     small, large = _peak_kb(_score_and_figures(short)), _peak_kb(_score_and_figures(long))
     assert large - small < 32, (small, large)
+
+
+def test_estimates_computed_block_by_block_equal_the_batch_estimator(tmp_path):
+    """A recording without live estimates: the figures run the pose estimator over its records in blocks
+    (PoseEstimator.update_batch, the state carried across) and get the batch estimator's estimates."""
+    import subprocess
+    import sys
+
+    from legnet.records.replay import recording_config
+
+    path = tmp_path / "no-pose.mcap"
+    out = subprocess.run([sys.executable, "-m", "legnet", "run", "--clock", "virtual", "--duration", "2", "--no-pose",
+                          "--json", "--quiet", "--record", str(path)], capture_output=True, text=True, timeout=180)
+    assert out.returncode == 0, out.stderr
+    rec = read_recording(path)
+    cfg = recording_config(rec)
+    from legnet.cli.replay import calibration_for
+
+    cal = calibration_for(rec, cfg, None)[0]
+    whole, source = figures.estimates(rec, cfg, cal)
+    assert source == "estimator run over the records"
+    blocks = []
+    figures.stream_estimated(path, cfg, cal, blocks.append, len(rec.cycles), block=97)
+    assert len(blocks) == -(-600 // 97)
+    for name in whole._fields:
+        a, b = getattr(whole, name), [getattr(blk, name) for blk in blocks]
+        assert (a is None and all(x is None for x in b)) or np.allclose(a, np.concatenate(b), rtol=1e-12, atol=1e-15,
+                                                                        equal_nan=True), name

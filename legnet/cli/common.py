@@ -195,6 +195,15 @@ def read_recording_or_exit(path, progress: bool = False, on_message=None, rec=No
         raise FileArgumentError(str(exc)) from None
 
 
+def refuse_master_peer_clock(url: str, spec) -> None:
+    """clock=peer belongs on the board's link (docs/hil.md): the master speaks first, so it has no time of the
+    board's to translate its syncs into (the board drops them all), and on both ends each end's offset estimate
+    moves the other's (about 98 % of samples missing over TCP between clocks 100,000 s apart)."""
+    if spec.options.get("clock") == "peer":
+        raise ConfigError(f"{url}: clock=peer goes on the board's link only (legnet slaves --link ...&clock=peer); "
+                          "the master's end keeps its own clock")
+
+
 def log(msg: str) -> None:
     sys.stderr.write(f"legnet: {msg}\n")
     sys.stderr.flush()

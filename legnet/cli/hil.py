@@ -38,15 +38,6 @@ def verdict_status(summary: dict, role: str) -> int:
     return 1
 
 
-def refuse_master_peer_clock(url: str, spec) -> None:
-    """clock=peer belongs on the board's link (docs/hil.md): the master speaks first, so it has no time of the
-    board's to translate its syncs into (the board drops them all), and on both ends each end's offset estimate
-    moves the other's (about 98 % of samples missing over TCP between clocks 100,000 s apart)."""
-    if spec.options.get("clock") == "peer":
-        raise ConfigError(f"{url}: clock=peer goes on the board's link only (legnet slaves --link ...&clock=peer); "
-                          "the master's end keeps its own clock")
-
-
 def cmd_master(args) -> int:
     from legnet.links.url import LinkError, parse_link_url, scheme_of
     from legnet.roles.master_run import MasterRun
@@ -55,6 +46,8 @@ def cmd_master(args) -> int:
         spec = parse_link_url(args.link)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
+    from legnet.cli.common import refuse_master_peer_clock
+
     refuse_master_peer_clock(args.link, spec)
     if scheme_of(spec).target == "firmware-models":  # the emulated radio with virtual slaves: the same as `legnet run`
         from legnet.cli.run import cmd_run

@@ -73,7 +73,7 @@ def cmd_run(args) -> int:
             spec = parse_link_url(url)
         except LinkError as exc:
             raise ConfigError(str(exc)) from None
-        from legnet.cli.hil import refuse_master_peer_clock
+        from legnet.cli.common import refuse_master_peer_clock
 
         refuse_master_peer_clock(url, spec)  # (this end is the master's)
         remote[int(addr)] = url

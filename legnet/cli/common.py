@@ -166,9 +166,10 @@ def add_protocol_flags(p) -> None:
     p.add_argument("--bits", type=int, help="sample resolution (protocol.sample_bits)")
 
 
-def read_recording_or_exit(path, progress: bool = False, on_message=None):
+def read_recording_or_exit(path, progress: bool = False, on_message=None, rec=None):
     """The recording, or one clear error; ``progress``: a progress bar by bytes on a terminal (legnet/cli/progress.py);
-    ``on_message``: stream the messages to it instead of keeping them (records/recording.py: read_recording)."""
+    ``on_message``: stream the messages to it instead of keeping them, ``rec``: the Recording to fill as it does
+    (records/recording.py: read_recording)."""
     from legnet.records.recording import read_recording
 
     from legnet.files import FileArgumentError, check_input_file
@@ -187,12 +188,21 @@ def read_recording_or_exit(path, progress: bool = False, on_message=None):
                     advance(pos - done[0])
                     done[0] = pos
 
-                return read_recording(path, on_progress=moved, on_message=on_message)
-        return read_recording(path, on_message=on_message)
+                return read_recording(path, on_progress=moved, on_message=on_message, rec=rec)
+        return read_recording(path, on_message=on_message, rec=rec)
     except OSError as exc:
         raise FileArgumentError(f"recording {path}: {exc.strerror or exc}") from None
     except ValueError as exc:
         raise FileArgumentError(str(exc)) from None
+
+
+def refuse_master_peer_clock(url: str, spec) -> None:
+    """clock=peer belongs on the board's link (docs/hil.md): the master speaks first, so it has no time of the
+    board's to translate its syncs into (the board drops them all), and on both ends each end's offset estimate
+    moves the other's (about 98 % of samples missing over TCP between clocks 100,000 s apart)."""
+    if spec.options.get("clock") == "peer":
+        raise ConfigError(f"{url}: clock=peer goes on the board's link only (legnet slaves --link ...&clock=peer); "
+                          "the master's end keeps its own clock")
 
 
 def log(msg: str) -> None:

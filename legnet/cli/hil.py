@@ -46,6 +46,9 @@ def cmd_master(args) -> int:
         spec = parse_link_url(args.link)
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
+    from legnet.cli.common import refuse_master_peer_clock
+
+    refuse_master_peer_clock(args.link, spec)
     if scheme_of(spec).target == "firmware-models":  # the emulated radio with virtual slaves: the same as `legnet run`
         from legnet.cli.run import cmd_run
 

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from legnet.analysis.bodylive import BODY_TOPIC, IMU_METADATA, IMU_TOPIC, body_off_reason
+from legnet.analysis.bodylive import BODY_TOPIC, IMU_METADATA, IMU_TOPIC, BodyColumns, body_off_reason
 from legnet.analysis.evaluation import FUSED_GROUPS, evaluate_run, scenarios, targets_for
 from legnet.analysis.estimation import virtual_calibration
 from legnet.config import from_dict
@@ -153,3 +153,25 @@ def test_a_cycle_the_pose_skipped_hands_its_imu_samples_to_the_next():
     live._on_pose(records[3], None)  # cycles 1 and 2 never estimated
     assert got == [(0, [-1, 0], (2, 3)), (3, [99, 100, 199, 200, 299, 300], (6, 3))]
     assert live.estimates == 2
+
+
+def test_the_streamed_fused_score_of_a_recording_is_the_batch_score(recorded):
+    """`evaluate --recording` scores the fused state a cycle at a time (StreamedFusedScore, bounded memory): the same
+    figures as score_fused over the whole run's arrays joined by cycle."""
+    from legnet.analysis.channels import read_channels
+    from legnet.analysis.evaluation import score_fused, score_fused_recording
+    from legnet.records.recording import iter_messages
+
+    path, _ = recorded
+    body = BodyColumns()
+    for _, m in iter_messages(path, topics={BODY_TOPIC}):
+        body.add(m)
+    tru = read_channels(path).truth
+    cycles = [c for c in tru.cycle.tolist() if c in set(body.cycle)]
+    rows = np.searchsorted(tru.cycle, cycles)
+    batch = score_fused(body.arrays_at(cycles), {"rpy_rad": tru.rpy_rad[rows], "body_position_m": tru.body_position_m[rows]})
+    streamed = score_fused_recording(path)
+    assert set(streamed) == set(batch)
+    for k, v in batch.items():
+        assert streamed[k] == pytest.approx(v, rel=1e-9, abs=1e-12, nan_ok=True), k
+    assert np.isfinite(streamed["fused_roll_rms_deg"]) and streamed["fused_valid_pct"] > 90.0

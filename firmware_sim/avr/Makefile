@@ -2,7 +2,9 @@
 #   make                      firmware ELF, host tests, AVR tests, bench harness (in $(BUILD), default build/avr at the top)
 #   make FAULT=late           a firmware with a planted defect: $(FAULTS) below (board.h)
 #   make size                 flash and RAM use (avr-size)
-#   make test                 the unit tests on the host and on the emulated ATmega328P (legnet-avr-board --selftest)
+#   make test                 the unit tests on the host and on the emulated ATmega328P (legnet-avr-board --selftest),
+#                             and the master core's unit tests (tests/test_master.c)
+#   make master               the master firmware for the ATmega1284P (main_master_avr.c, master_core.c; docs/hil.md)
 #   make check                cppcheck clean; gcov line coverage of slave_core.c by the unit tests >= COVERAGE_MIN %;
 #                             flash, RAM and a static stack bound within their budgets (below)
 # Needs gcc-avr avr-libc binutils-avr (the firmware) and gcc libsimavr-dev libelf-dev (the harness); README.md.
@@ -35,7 +37,7 @@ FAULTS = late wrong-slot ignore-commands mgmt-crc no-foreign-check no-drift-trac
 FIRMWARE ?= $(BUILD)/legnet-slave$(if $(FAULT),-$(FAULT)).elf
 CORE = slave_core.c slave_core.h board.h legnet_protocol.h
 
-all: firmware host-tests avr-tests harness
+all: firmware host-tests avr-tests harness master-tests
 firmware: $(FIRMWARE)
 host-tests: $(BUILD)/test_core $(BUILD)/core_sim
 avr-tests: $(BUILD)/test_core.elf
@@ -60,12 +62,23 @@ $(BUILD)/core_sim: tests/core_sim.c $(CORE) | $(BUILD)
 $(BUILD)/legnet-avr-board: harness/legnet_avr_board.c | $(BUILD)
 	$(CC) $(HARNESS_CFLAGS) -o $@ harness/legnet_avr_board.c $(HARNESS_LIBS)
 
+# the master (SPEC 12): core logic sans hardware, its host tests, the stdin-driven core for the differential test
+MASTER_CORE = master_core.c master_core.h legnet_protocol.h
+master-tests: $(BUILD)/test_master $(BUILD)/master_sim
+
+$(BUILD)/test_master: tests/test_master.c $(MASTER_CORE) | $(BUILD)
+	$(CC) $(HOST_CFLAGS) -I. -o $@ tests/test_master.c master_core.c
+
+$(BUILD)/master_sim: tests/master_sim.c $(MASTER_CORE) | $(BUILD)
+	$(CC) $(HOST_CFLAGS) -I. -o $@ tests/master_sim.c master_core.c
+
 size: $(FIRMWARE)
 	$(AVR_SIZE) -C --mcu=$(MCU) $(FIRMWARE)
 
 # each run prints its last line, "DONE <passed> <failed>", and fails unless <failed> is 0
-test: host-tests avr-tests harness
+test: host-tests avr-tests harness master-tests
 	$(BUILD)/test_core > $(BUILD)/test_core.out; tail -n 1 $(BUILD)/test_core.out; grep -q '^DONE [0-9]* 0$$' $(BUILD)/test_core.out
+	$(BUILD)/test_master > $(BUILD)/test_master.out; tail -n 1 $(BUILD)/test_master.out; grep -q '^DONE [0-9]* 0$$' $(BUILD)/test_master.out
 	$(BUILD)/legnet-avr-board --selftest $(BUILD)/test_core.elf > $(BUILD)/test_core_avr.out; tail -n 1 $(BUILD)/test_core_avr.out; grep -q '^DONE [0-9]* 0' $(BUILD)/test_core_avr.out
 
 # Budgets. Flash: half of the 32 KB (the Uno's bootloader keeps the top 512 B). RAM: data + bss + noinit at most 1 KB
@@ -103,4 +116,4 @@ check: $(FIRMWARE) | $(BUILD)
 clean:
 	rm -rf $(BUILD)
 
-.PHONY: all firmware host-tests avr-tests harness size test check clean
+.PHONY: all firmware host-tests avr-tests harness master-tests size test check clean

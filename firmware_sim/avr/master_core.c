@@ -374,6 +374,7 @@ void lgm_init(struct lgm_master *m, uint16_t network_id, lgm_ticks_t t_first, ui
     m->deadline = t_first;
     m->hold_until = -1;
     m->last_cycle = -1;
+    m->tx[m->tx_head++] = 0; /* ends whatever frame a reset cut short on the line (SPEC 12.3) */
     send_hello(m);
 }
 

@@ -33,6 +33,8 @@ static void drain(void)
             chunk[n++] = byte;
             continue;
         }
+        if (n == 0)
+            continue; /* an empty chunk: the delimiter the master sends at power-up */
         int16_t d = lgm_cobs_decode(chunk, (uint8_t)n, dec);
         n = 0;
         if (d < 3 || lgm_crc16(dec, (uint8_t)(d - 2)) != (uint16_t)(dec[d - 2] | dec[d - 1] << 8) || n_bodies == 512) {
@@ -140,6 +142,8 @@ static void test_helpers(void)
 static void test_schedule(void)
 {
     lgm_init(&m, 0, T_FIRST, 1);
+    uint8_t first;
+    CHECK(lgm_host_pop(&m, &first) && first == 0); /* a delimiter before the HELLO (SPEC 12.3) */
     drain();
     const uint8_t *h = find(LGM_T_HELLO, 0);
     CHECK(h && body_len[0] == LGM_HELLO_LEN && h[1] == LGM_HOST_VERSION && h[2] == 1 && h[3] == 1 && h[8] == 0x2c &&

@@ -1,0 +1,261 @@
+"""The C master's core (firmware_sim/avr/master_core.c) against the Python master, and the host-side reader of its
+serial line (protocol/hostline.py, SPEC 12).
+
+master_sim (tests/master_sim.c) drives the C core from text lines: the same received characters go to it and to
+legnet/master.py's classification, and the C master's host stream, read back by HostStreamReader, must give the same
+records. Then the reader is fuzzed with that stream: garbage, truncated frames, flipped bytes and a reset of the master
+mid-stream; every frame that arrived intact must be delivered, in order, and nothing else. Needs gcc and make (the
+host build of the core; no AVR tools)."""
+import random
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from legnet.clocks import VirtualClock
+from legnet.links.base import RxFrame
+from legnet.master import Master
+from protocol import hostline
+from protocol.coding import Control, encode_data
+from protocol.errors import ProtocolError
+from protocol.frames import SampleStatus
+from protocol.params import ProtocolParams
+from protocol.records import CycleRecord
+from protocol.schedule import CycleSchedule
+
+ROOT = Path(__file__).parent.parent
+PARAMS = ProtocolParams()
+SCHEDULE = CycleSchedule(PARAMS)
+F_CPU = 16_000_000
+NS_PER_TICK = 62.5
+FIRST_TICKS = 16000  # the first lead-in sync is due 1 ms after power-up
+PERIOD_NUM, PERIOD_DEN = 160_000, 3  # ticks per cycle at 16 MHz and 300 Hz, as a fraction
+CHAR_NS = PARAMS.airtime_ns(1)
+
+
+@pytest.fixture(scope="module")
+def master_sim(tmp_path_factory):
+    if shutil.which("gcc") is None or shutil.which("make") is None:
+        pytest.skip("the C master's host build needs gcc and make")
+    out = tmp_path_factory.mktemp("avr")
+    subprocess.run(["make", "-s", "-C", str(ROOT / "firmware_sim" / "avr"), f"BUILD={out}", "master-tests"],
+                   check=True, capture_output=True, timeout=120)
+    return out / "master_sim"
+
+
+def run_sim(exe: Path, lines: list[str]) -> list[str]:
+    out = subprocess.run([str(exe)], input="\n".join(lines) + "\n", capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.splitlines()
+
+
+def deadline_ticks(k: int) -> int:
+    """The C master's deadline of cycle k: the absolute grid from the first lead-in sync (cycle -5)."""
+    j = k + 5
+    return FIRST_TICKS + j * PERIOD_NUM // PERIOD_DEN
+
+
+def random_cycle(rng: random.Random) -> list[tuple[int, bytes, bool]]:
+    """Characters one cycle may bring, as (offset of the frame's first bit from the sync's in ns, data, framing
+    error), in time order and never overlapping (a UART receives one character at a time). Offsets are multiples of
+    125 ns (two ticks at 16 MHz), so both sides see the same times."""
+    frames = []
+    t_free = 0  # the line is free from here on
+    half = SCHEDULE.guard_ns // 2
+    if rng.random() < 0.1:
+        frames.append((rng.randrange(0, 600_000, 125), bytes([rng.randrange(256)]), False))  # stray, before slot 0
+    for slot in SCHEDULE.slots:
+        start = slot.start_ns
+        kind = rng.choices(["none", "ok", "edge", "late", "status", "byte", "fe", "double", "idle"],
+                           [1, 6, 2, 2, 1, 1, 1, 1, 1])[0]
+        if kind == "none":
+            continue
+        if kind == "ok":
+            off = start + rng.randrange(-half + 125, half, 125)
+        elif kind == "edge":
+            off = start + rng.choice([-half, half, -half - 125, half + 125])  # the last on-time and first late
+        elif kind == "late":
+            off = start + rng.choice([-1, 1]) * rng.randrange(half + 125, 2 * half, 125)
+        else:
+            off = start + rng.randrange(-5000, 5000, 125)
+        off = max(off, t_free + 10_000)  # apart from the last: a frame of its own on both sides
+        data = bytes([encode_data(rng.randrange(64))])
+        fe = False
+        if kind == "status":
+            data = bytes([int(rng.choice([Control.SAT_LOW, Control.SAT_HIGH, Control.ADC_FAULT, Control.NOT_CALIBRATED]))])
+        elif kind == "byte":
+            data = bytes([rng.randrange(256)])
+        elif kind == "fe":
+            fe = True
+        elif kind == "double":
+            data = data + bytes([encode_data(rng.randrange(64))])  # two characters back to back: one frame of two
+        elif kind == "idle":
+            data = bytes([int(Control.IDLE)])
+        frames.append((off, data, fe))
+        t_free = off + len(data) * CHAR_NS
+    if rng.random() < 0.1:
+        frames.append((max(t_free + 10_000, SCHEDULE.slots[-1].start_ns + 130_000), bytes([encode_data(1)]), False))
+    return frames
+
+
+def python_records(cycles) -> list[CycleRecord]:
+    master = Master(PARAMS, object(), VirtualClock())
+    out = []
+    for k, t_sync, frames in cycles:
+        rx = [RxFrame(t_sync + off, t_sync + off + len(d) * CHAR_NS, b"\x00" * len(d) if fe else d)
+              for off, d, fe in frames]
+        out.append(master._assemble(k, t_sync, 0, rx))
+    return out
+
+
+def c_stream(exe: Path, cycles, lead_in: bool = True, reset_after: int | None = None) -> bytes:
+    """The C master's host line for these cycles (each sync sent at its deadline rounded up to an even tick)."""
+    lines = ["init 0 %d 1" % round(FIRST_TICKS * NS_PER_TICK)]
+    for k in range(-5, 0):
+        lines.append("sync %d" % round(deadline_ticks(k) * NS_PER_TICK))
+    for i, (k, t_sync, frames) in enumerate(cycles):
+        lines.append(f"sync {t_sync}")
+        for off, data, fe in frames:
+            for j, b in enumerate(data):
+                lines.append(f"rx {b} {int(fe)} {t_sync + off + j * CHAR_NS}")
+        lines.append("close")
+        lines.append("drain")
+    out = run_sim(exe, lines)
+    assert not any(line.startswith("overrun") for line in out)
+    return b"".join(bytes.fromhex(line[5:]) for line in out if line.startswith("host ") and line != "host -")
+
+
+def make_cycles(rng: random.Random, n: int):
+    cycles = []
+    for k in range(n):
+        d = deadline_ticks(k)
+        t_ticks = d + d % 2 + 2 * rng.randrange(4)  # an even tick: a whole number of ns
+        cycles.append((k, round(t_ticks * NS_PER_TICK), random_cycle(rng)))
+    return cycles
+
+
+def test_c_master_classifies_every_reply_as_the_python_master(master_sim):
+    """SPEC 5.4, 7.4, 8.2: on time, at the window's edges, late, statuses, non-codewords, framing errors, two
+    characters in a frame, IDLE in a sample slot, strays: status and value of every slot, cycle by cycle, equal."""
+    rng = random.Random(24)
+    cycles = make_cycles(rng, 400)
+    reader = hostline.HostStreamReader(PARAMS)
+    events = reader.feed(c_stream(master_sim, cycles))
+    got = [e for e in events if isinstance(e, CycleRecord)]
+    want = python_records(cycles)
+    assert reader.bad_frames == 0 and isinstance(events[0], hostline.Hello)
+    assert len(got) == len(want) == 400
+    seen = set()
+    for g, w in zip(got, want):
+        assert g.cycle == w.cycle
+        assert (g.status, g.value) == (w.status, w.value), f"cycle {g.cycle}"
+        seen.update(g.status)
+    # the stream exercised every verdict the master gives to a received frame
+    assert {SampleStatus.OK, SampleStatus.LATE, SampleStatus.CORRUPT, SampleStatus.MISSING, SampleStatus.SAT_LOW} <= seen
+
+
+def test_reader_times_records_as_the_python_master(master_sim):
+    """SPEC 12.6: the sampling instant is cycle 0's deadline + cycle_start(k) + LATENESS + the latch offset, the
+    lateness the master measured in its ticks."""
+    rng = random.Random(5)
+    cycles = make_cycles(rng, 20)
+    epoch = round(deadline_ticks(0) * NS_PER_TICK)
+    reader = hostline.HostStreamReader(PARAMS, epoch_ns=epoch)
+    got = [e for e in reader.feed(c_stream(master_sim, cycles)) if isinstance(e, CycleRecord)]
+    for g, (k, t_sync, _) in zip(got, cycles):
+        assert g.lateness_ns == round((t_sync / NS_PER_TICK - deadline_ticks(k)) * NS_PER_TICK)
+        assert abs(g.sample_time_ns - (t_sync + SCHEDULE.latch_offset_ns)) <= 63  # the grid in ns vs in ticks
+
+
+def split_frames(stream: bytes) -> list[bytes]:
+    """The stream as frames, each with its delimiter (empty chunks kept as b'\\x00')."""
+    out, start = [], 0
+    for i, b in enumerate(stream):
+        if b == 0:
+            out.append(stream[start:i + 1])
+            start = i + 1
+    assert start == len(stream)
+    return out
+
+
+def event_key(e):
+    if isinstance(e, CycleRecord):
+        return ("C", e.status, e.value, e.lateness_ns)
+    return (type(e).__name__, e)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_reader_fuzzed_loses_nothing_that_arrived_intact(master_sim, seed):
+    """SPEC 12.3, 12.6: garbage (with and without delimiters), frames truncated by a line drop (their delimiter lost
+    with them), flipped bytes, and the master reset mid-stream cutting a frame: every frame whose bytes and delimiter
+    arrived is delivered, in order, nothing else is, bad chunks are counted, the reset is seen and the host's cycle
+    numbers keep increasing."""
+    rng = random.Random(seed)
+    first = c_stream(master_sim, make_cycles(rng, 150))
+    second = c_stream(master_sim, make_cycles(rng, 100))  # the master after a reset: 0x00, HELLO, cycles from 0
+    frames_a, frames_b = split_frames(first), split_frames(second)
+    cut = frames_a.pop()  # the reset cuts the last frame before it short
+    frames = [(f, True) for f in frames_a] + [(cut[:rng.randrange(1, len(cut) - 1)], False)] + [(f, True) for f in frames_b]
+    line = bytearray()
+    intact = []
+    damage = 1
+    for f, ok in frames:
+        r = rng.random()
+        if ok and r < 0.05:  # garbage before it
+            g = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
+            line += g
+            damage += 1 + g.count(0)
+        if ok and 0.05 <= r < 0.1:  # truncated: a line drop takes its tail and delimiter
+            line += f[:rng.randrange(0, len(f) - 1)]
+            damage += 1
+            continue
+        if ok and 0.1 <= r < 0.15 and len(f) > 2:  # a byte error
+            i = rng.randrange(len(f) - 1)
+            f = f[:i] + bytes([f[i] ^ (1 << rng.randrange(8))]) + f[i + 1:]
+            damage += 2
+            ok = False
+        line += f
+        if ok:
+            intact.append(f)
+    # what the intact frames say, each read alone
+    want = []
+    ref = hostline.HostStreamReader(PARAMS)
+    for f in intact:
+        want += [event_key(e) for e in ref.feed(f)]
+    reader = hostline.HostStreamReader(PARAMS)
+    got = []
+    data = bytes(line)
+    i = 0
+    while i < len(data):  # in pieces of any size, as reads from a serial port come
+        n = rng.randrange(1, 200)
+        got += reader.feed(data[i:i + n])
+        i += n
+    assert [event_key(e) for e in got] == want
+    assert 0 < reader.bad_frames <= damage
+    assert reader.resets == 1
+    cycles = [e.cycle for e in got if isinstance(e, CycleRecord)]
+    assert cycles == sorted(set(cycles))
+
+
+def test_reader_joined_midstream_and_refuses_another_version(master_sim):
+    """SPEC 12.6: a line opened on a running master starts with a frame's tail: dropped, uncounted. SPEC 12.4: a
+    HELLO of another host line version is refused with one clear error."""
+    stream = c_stream(master_sim, make_cycles(random.Random(1), 3))
+    frames = split_frames(stream)
+    tail = frames[2][5:]
+    reader = hostline.HostStreamReader(PARAMS, joined=False)
+    got = reader.feed(tail + b"".join(frames[3:]))
+    assert reader.bad_frames == 0 and len(got) == len(frames) - 3
+    body = bytes([hostline.T_HELLO]) + hostline.HELLO.pack(2, 0x0101, 0x4D41, 6, 6, 300, 0, F_CPU, 1)
+    with pytest.raises(ProtocolError, match="version 2"):
+        hostline.HostStreamReader(PARAMS).feed(hostline.encode_frame(body))
+
+
+def test_cobs_round_trip():
+    rng = random.Random(3)
+    for n in [0, 1, 2, 253, 254, 255, 600]:
+        data = bytes(rng.choice([0, 0, 1, 0xFF, rng.randrange(256)]) for _ in range(n))
+        enc = hostline.cobs_encode(data)
+        assert 0 not in enc and hostline.cobs_decode(enc) == data
+    assert hostline.cobs_decode(b"\x05\x01") is None

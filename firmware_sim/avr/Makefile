@@ -5,7 +5,7 @@
 #   make test                 the unit tests on the host and on the emulated ATmega328P (legnet-avr-board --selftest),
 #                             and the master core's unit tests (tests/test_master.c)
 #   make master               the master firmware for the ATmega1284P (main_master_avr.c, master_core.c; docs/hil.md)
-#   make check                cppcheck clean; gcov line coverage of slave_core.c by the unit tests >= COVERAGE_MIN %;
+#   make check                cppcheck clean (the master too, with its flash and RAM budgets: master-check); gcov line coverage of slave_core.c by the unit tests >= COVERAGE_MIN %;
 #                             flash, RAM and a static stack bound within their budgets (below)
 # Needs gcc-avr avr-libc binutils-avr (the firmware) and gcc libsimavr-dev libelf-dev (the harness); README.md.
 # outside the package (the wheel takes what is in it); legnet passes its own BUILD
@@ -63,8 +63,24 @@ $(BUILD)/legnet-avr-board: harness/legnet_avr_board.c | $(BUILD)
 	$(CC) $(HARNESS_CFLAGS) -o $@ harness/legnet_avr_board.c $(HARNESS_LIBS)
 
 # the master (SPEC 12): core logic sans hardware, its host tests, the stdin-driven core for the differential test
+MASTER_MCU = atmega1284p
 MASTER_CORE = master_core.c master_core.h legnet_protocol.h
+MASTER_FIRMWARE ?= $(BUILD)/legnet-master.elf
+master: $(MASTER_FIRMWARE)
 master-tests: $(BUILD)/test_master $(BUILD)/master_sim
+
+$(MASTER_FIRMWARE): main_master_avr.c $(MASTER_CORE) | $(BUILD)
+	$(AVR_CC) $(subst -mmcu=$(MCU),-mmcu=$(MASTER_MCU),$(AVR_CFLAGS)) -Wl,--gc-sections -o $@ main_master_avr.c master_core.c
+
+# the master's budgets: flash a quarter of the 128 KB, RAM (data + bss + noinit) half of the 16 KB, the rest for the stack
+MASTER_FLASH_BUDGET = 32768
+MASTER_RAM_BUDGET = 8192
+master-check: $(MASTER_FIRMWARE)
+	$(CPPCHECK) master_core.c main_master_avr.c tests/test_master.c tests/master_sim.c
+	@echo "cppcheck (master): clean"
+	@$(AVR_SIZE) -A $(MASTER_FIRMWARE) | awk -v fb=$(MASTER_FLASH_BUDGET) -v rb=$(MASTER_RAM_BUDGET) \
+		'$$1 == ".text" || $$1 == ".data" {flash += $$2} $$1 == ".data" || $$1 == ".bss" || $$1 == ".noinit" {ram += $$2} \
+		END {printf "master flash %d B (budget %d), RAM %d B (budget %d)\n", flash, fb, ram, rb; if (flash > fb || ram > rb) exit 1}'
 
 $(BUILD)/test_master: tests/test_master.c $(MASTER_CORE) | $(BUILD)
 	$(CC) $(HOST_CFLAGS) -I. -o $@ tests/test_master.c master_core.c
@@ -93,7 +109,7 @@ COVERAGE_MIN = 95
 CPPCHECK = cppcheck --enable=warning,style,performance,portability --std=c11 --error-exitcode=1 --inline-suppr -q \
 	-DF_CPU=$(F_CPU) -D__AVR_ATmega328P__ -D__AVR__ -I.
 
-check: $(FIRMWARE) | $(BUILD)
+check: $(FIRMWARE) master-check | $(BUILD)
 	@command -v cppcheck >/dev/null || { echo "make check needs cppcheck (apt-get install cppcheck)"; exit 2; }
 	$(CPPCHECK) slave_core.c main_avr.c tests/test_core.c tests/core_sim.c harness/legnet_avr_board.c
 	@echo "cppcheck: clean"
@@ -116,4 +132,4 @@ check: $(FIRMWARE) | $(BUILD)
 clean:
 	rm -rf $(BUILD)
 
-.PHONY: all firmware host-tests avr-tests harness master-tests size test check clean
+.PHONY: all firmware host-tests avr-tests harness master master-tests master-check size test check clean

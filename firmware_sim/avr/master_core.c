@@ -419,6 +419,7 @@ uint8_t lgm_sync_frame(struct lgm_master *m, lgm_ticks_t now, uint8_t out[LEGNET
         m->open = 1;
         m->open_k = k;
         m->t_sync = now;
+        m->open_deadline = m->deadline;
         m->lateness = lateness;
         m->n_frames = 0;
     }
@@ -430,6 +431,15 @@ uint8_t lgm_sync_frame(struct lgm_master *m, lgm_ticks_t now, uint8_t out[LEGNET
     out[n++] = mgmt < 0 ? LEGNET_IDLE : LEGNET_READ_BYTE(&LEGNET_DATA_CODEWORDS[(uint8_t)mgmt]);
     advance(m);
     return n;
+}
+
+void lgm_sync_sent(struct lgm_master *m, lgm_ticks_t t_sent)
+{
+    if (!m->open)
+        return;
+    int32_t late = (int32_t)(t_sent - m->open_deadline);
+    m->t_sync = t_sent;
+    m->lateness = late <= 0 ? 0 : late > 0xffff ? 0xffff : (uint16_t)late;
 }
 
 void lgm_rx_char(struct lgm_master *m, uint8_t byte, uint8_t framing_error, lgm_ticks_t t_first)

@@ -92,7 +92,7 @@ struct lgm_master {
     /* the cycle being collected */
     uint8_t open;
     int32_t open_k;
-    lgm_ticks_t t_sync;
+    lgm_ticks_t t_sync, open_deadline;
     uint16_t lateness;
     struct lgm_frame frames[LGM_MAX_FRAMES];
     uint8_t n_frames;
@@ -126,6 +126,9 @@ static inline lgm_ticks_t lgm_next_deadline(const struct lgm_master *m) { return
 /* at the deadline (now: when the sync's first bit goes out): the sync frame to send, its length (0: the cycle is an
  * overrun, skipped and recorded as such, SPEC 8.1). A cycle still open is closed first. */
 uint8_t lgm_sync_frame(struct lgm_master *m, lgm_ticks_t now, uint8_t out[LEGNET_SYNC_CHARS]);
+/* the HAL prepared the sync ahead (lgm_sync_frame with now = its deadline) and it went out at t_sent: the windows
+ * count from there, and the lateness is t_sent minus the deadline (SPEC 8.1, 8.3). Before any character is handed in. */
+void lgm_sync_sent(struct lgm_master *m, lgm_ticks_t t_sent);
 /* a radio character whose first bit (start bit edge) was at t_first; framing_error: its stop bit read as space */
 void lgm_rx_char(struct lgm_master *m, uint8_t byte, uint8_t framing_error, lgm_ticks_t t_first);
 /* when the open cycle has everything (SPEC 8.2); lgm_close_cycle once every character received by then is in */

@@ -186,6 +186,15 @@ static void test_schedule(void)
     CHECK(r && u32(r + 1) == 300 && slot_word(r, 3) == (uint16_t)(LEGNET_SAMPLE_OVERRUN << 12));
     r = find(LGM_T_CYCLE, 1);
     CHECK(r && u32(r + 1) == 301 && (r[5] | r[6] << 8) == LGM_TICKS(800000));
+    /* prepared on its deadline, sent 9 ticks later (the HAL's lgm_sync_sent): lateness and windows from the send */
+    due = lgm_next_deadline(&m);
+    lgm_sync_frame(&m, due, out);
+    lgm_sync_sent(&m, due + 9);
+    lgm_rx_char(&m, LEGNET_DATA_CODEWORDS[3], 0, due + 9 + SLOT_T(0) + LGM_TICKS(LEGNET_HALF_WINDOW_NS));
+    lgm_close_cycle(&m);
+    drain();
+    r = find(LGM_T_CYCLE, 0);
+    CHECK(r && u32(r + 1) == 302 && (r[5] | r[6] << 8) == 9 && slot_word(r, 0) == 3);
 }
 
 static void test_classification(void)
@@ -264,7 +273,7 @@ static void test_mgmt(void)
     /* a READ of slave 2's register 0: request HDR REG CRC CRC after an IDLE, the response parsed (SPEC 6.3-6.5) */
     const uint8_t req[] = {LGM_T_READ, 0x55, 2, 0};
     host_send(req, sizeof req);
-    uint8_t resp[7] = {2 << 2 | 0, 0, 0, 4, 1, 0, 0};
+    uint8_t resp[7] = {2 << 2, 0, 0, 4, 1, 0, 0}; /* address 2, status OK */
     uint16_t crc = lgm_crc12(resp, 5, 0);
     resp[5] = (uint8_t)(crc >> 6), resp[6] = (uint8_t)(crc & 63);
     CHECK(run_mgmt(resp, 1, 20, sent) == 4);

@@ -66,8 +66,11 @@ $(BUILD)/legnet-avr-board: harness/legnet_avr_board.c | $(BUILD)
 MASTER_MCU = atmega1284p
 MASTER_CORE = master_core.c master_core.h legnet_protocol.h
 MASTER_FIRMWARE ?= $(BUILD)/legnet-master.elf
-master: $(MASTER_FIRMWARE)
+master: $(MASTER_FIRMWARE) $(BUILD)/legnet-avr-master
 master-tests: $(BUILD)/test_master $(BUILD)/master_sim
+
+$(BUILD)/legnet-avr-master: harness/legnet_avr_master.c | $(BUILD)
+	$(CC) $(HARNESS_CFLAGS) -o $@ harness/legnet_avr_master.c $(HARNESS_LIBS)
 
 $(MASTER_FIRMWARE): main_master_avr.c $(MASTER_CORE) | $(BUILD)
 	$(AVR_CC) $(subst -mmcu=$(MCU),-mmcu=$(MASTER_MCU),$(AVR_CFLAGS)) -Wl,--gc-sections -o $@ main_master_avr.c master_core.c
@@ -76,7 +79,7 @@ $(MASTER_FIRMWARE): main_master_avr.c $(MASTER_CORE) | $(BUILD)
 MASTER_FLASH_BUDGET = 32768
 MASTER_RAM_BUDGET = 8192
 master-check: $(MASTER_FIRMWARE)
-	$(CPPCHECK) master_core.c main_master_avr.c tests/test_master.c tests/master_sim.c
+	$(CPPCHECK) master_core.c main_master_avr.c tests/test_master.c tests/master_sim.c harness/legnet_avr_master.c
 	@echo "cppcheck (master): clean"
 	@$(AVR_SIZE) -A $(MASTER_FIRMWARE) | awk -v fb=$(MASTER_FLASH_BUDGET) -v rb=$(MASTER_RAM_BUDGET) \
 		'$$1 == ".text" || $$1 == ".data" {flash += $$2} $$1 == ".data" || $$1 == ".bss" || $$1 == ".noinit" {ram += $$2} \

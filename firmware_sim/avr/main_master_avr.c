@@ -6,8 +6,8 @@
  * and its compare A sends each sync frame at its deadline: the interrupt spins to one bit before the deadline,
  * rewrites UBRR0L (the USART's bit clock restarts, so the start bit leaves exactly one bit later: ATmega1284P
  * datasheet, USART chapter, "Baud Rate Generator"), loads the first two characters and keys the transmitter up
- * LEGNET_TX_KEYUP_NS before the start bit (as the slave does, SPEC 5.3); the transmit-complete interrupt keys it down
- * after the last stop bit and switches the receiver back on (a half-duplex radio does not hear itself, SPEC 10). All
+ * LEGNET_TX_KEYUP_NS before the start bit (as the slave does, SPEC 5.3); compare B keys it down after the last stop
+ * bit and switches the receiver back on (a half-duplex radio does not hear itself, SPEC 10). All
  * protocol logic is in master_core.c; this file runs its main loop: radio characters in, the cycle closed after its
  * collect time, the next sync prepared right after, host bytes both ways. The key is PD4, as on the slave board.
  */
@@ -107,7 +107,7 @@ static volatile lgm_ticks_t sync_start, sync_t_sent;
 ISR(TIMER1_COMPA_vect)
 {
     uint16_t start = (uint16_t)sync_start;
-    if (!sync_armed || (int16_t)(TCNT1 - (uint16_t)(start - ARM_TICKS)) < -8)
+    if (!sync_armed || (int16_t)(TCNT1 - (uint16_t)OCR1A) < -8)
         return; /* a match from before this sync was armed (OCF1A is never cleared by hand: simavr 1.6 clears every
                  * Timer1 flag on a TIFR1 write, TOV1 too, and the lost overflow would set the clock back 4 ms) */
     if ((int16_t)(TCNT1 - start) > -(int16_t)(BIT_TICKS + 8)) {
@@ -128,8 +128,10 @@ ISR(TIMER1_COMPA_vect)
     while ((int16_t)(TCNT1 - key) < 0)
         ;
     KEY_PORT |= _BV(KEY_BIT);
-    UCSR0A = _BV(TXC0); /* clear a stale transmit-complete */
     UCSR0B |= _BV(UDRIE0);
+    /* key down after the last stop bit, by the clock (not by TXC0: its time is the transmitter's, not the line's) */
+    OCR1B = (uint16_t)(start + sync_len * LGM_TICKS(LEGNET_CHAR_NS) + 32);
+    TIMSK1 |= _BV(OCIE1B);
     sync_t_sent = sync_start + (uint16_t)(start - (uint16_t)sync_start); /* later than planned if this ran late */
     sync_armed = 0;
     sync_sent = 1;
@@ -142,13 +144,14 @@ ISR(USART0_UDRE_vect)
         UDR0 = sync_buf[tx_index++];
         return;
     }
-    UCSR0B = (uint8_t)((UCSR0B & ~_BV(UDRIE0)) | _BV(TXCIE0)); /* the last is in: key down when it has left */
+    UCSR0B &= ~_BV(UDRIE0);
 }
 
-ISR(USART0_TX_vect)
+ISR(TIMER1_COMPB_vect)
 {
     KEY_PORT &= ~_BV(KEY_BIT); /* after the last stop bit (SPEC 5.3) */
-    UCSR0B = (uint8_t)((UCSR0B & ~_BV(TXCIE0)) | _BV(RXEN0) | _BV(RXCIE0));
+    UCSR0B |= _BV(RXEN0) | _BV(RXCIE0); /* listening again for the replies */
+    TIMSK1 &= ~_BV(OCIE1B);
 }
 
 /* ---- the host line ---- */
@@ -221,7 +224,7 @@ int main(void)
     UCSR1B = _BV(RXEN1) | _BV(TXEN1) | _BV(RXCIE1);
     sei();
     host_lock();
-    lgm_init(&master, LGM_NETWORK_ID, now() + LGM_TICKS(1000000UL), reset_cause);
+    lgm_init(&master, LGM_NETWORK_ID, now() + LGM_TICKS(5000000UL), reset_cause); /* after lgm_init has run (1.3 ms) */
     host_unlock();
     wdt_enable(WDTO_30MS); /* a main loop stuck for 9 cycles resets the master; the host sees its HELLO (SPEC 12.6) */
     for (;;) {
@@ -251,7 +254,12 @@ int main(void)
                     sync_len = n;
                     sync_start = at;
                     cli();
-                    OCR1A = (uint16_t)(at - ARM_TICKS);
+                    /* interrupts (the host line's) may have run since `t`: a compare already passed would wait a
+                     * whole timer wrap, so one that is due sends at once (the interrupt measures how late) */
+                    uint16_t fire = (uint16_t)(at - ARM_TICKS);
+                    if ((int16_t)(fire - TCNT1) < 16)
+                        fire = (uint16_t)(TCNT1 + 16);
+                    OCR1A = fire;
                     sync_armed = 1;
                     TIMSK1 |= _BV(OCIE1A);
                     sei();

@@ -86,18 +86,34 @@ int16_t lgm_cobs_decode(const uint8_t *in, uint8_t n, uint8_t *out)
     return o;
 }
 
-int8_t lgm_slot_of(int32_t offset, uint8_t *on_time)
+/* the slot table in ticks, from the sync's first bit (computed once: 64-bit arithmetic is slow on an AVR) */
+static int32_t slot_lo[LEGNET_N_REPLY_SLOTS + 1]; /* slot i takes offsets in [slot_lo[i], slot_lo[i + 1]) */
+static int32_t slot_start[LEGNET_N_REPLY_SLOTS];
+static uint8_t slots_ready;
+
+static void init_slots(void)
 {
-    /* legnet/master.py _assemble: the nearest slot by the slot spacing, then its window */
+    /* legnet/master.py _assemble: the nearest slot by the slot spacing, floor((off - slot0 + step / 2) / step) */
     const int32_t slot0 = (int32_t)LGM_TICKS(LEGNET_LATCH_OFFSET_NS + slot_delay_ns[0]);
     const int32_t step = (int32_t)LGM_TICKS(slot_delay_ns[1] - slot_delay_ns[0]);
-    int32_t x = offset - slot0 + step / 2;
-    int32_t slot = x >= 0 ? x / step : -((-x + step - 1) / step); /* floor division */
+    for (uint8_t i = 0; i <= LEGNET_N_REPLY_SLOTS; i++)
+        slot_lo[i] = slot0 - step / 2 + (int32_t)i * step;
+    for (uint8_t i = 0; i < LEGNET_N_REPLY_SLOTS; i++)
+        slot_start[i] = (int32_t)LGM_TICKS(LEGNET_LATCH_OFFSET_NS + slot_delay_ns[i]);
+    slots_ready = 1;
+}
+
+int8_t lgm_slot_of(int32_t offset, uint8_t *on_time)
+{
+    if (!slots_ready)
+        init_slots();
     *on_time = 0;
-    if (slot < 0 || slot > LEGNET_N_SLAVES)
-        return -1;
-    int32_t start = (int32_t)LGM_TICKS(LEGNET_LATCH_OFFSET_NS + slot_delay_ns[slot]);
-    *on_time = offset >= start - HALF_TICKS && offset <= start + HALF_TICKS;
+    if (offset < slot_lo[0] || offset >= slot_lo[LEGNET_N_REPLY_SLOTS])
+        return -1; /* before slot 0 or after the management slot: stray */
+    uint8_t slot = 0;
+    while (offset >= slot_lo[slot + 1])
+        slot++;
+    *on_time = offset >= slot_start[slot] - HALF_TICKS && offset <= slot_start[slot] + HALF_TICKS;
     return (int8_t)slot;
 }
 
@@ -245,8 +261,10 @@ static void send_record(struct lgm_master *m, int32_t k, uint16_t lateness, cons
         i += put16(b + i, (uint16_t)((uint16_t)status[s] << 12 | (value[s] & 0xfff)));
     host_send(m, b, i);
     m->cycles++;
-    if ((uint32_t)(k + 1) % LGM_CYCLE_HZ == 0)
-        send_counters(m); /* once a second (SPEC 12.4) */
+    if (++m->since_counters == LGM_CYCLE_HZ) { /* once a second (SPEC 12.4) */
+        m->since_counters = 0;
+        send_counters(m);
+    }
 }
 
 /* ---- management (SPEC 6.3-6.9, legnet/master.py) ---- */
@@ -375,6 +393,8 @@ void lgm_init(struct lgm_master *m, uint16_t network_id, lgm_ticks_t t_first, ui
     m->hold_until = -1;
     m->last_cycle = -1;
     m->tx[m->tx_head++] = 0; /* ends whatever frame a reset cut short on the line (SPEC 12.3) */
+    if (!slots_ready)
+        init_slots();
     send_hello(m);
 }
 

@@ -109,6 +109,7 @@ struct lgm_master {
     /* counters and results */
     struct lgm_counters c;
     uint32_t cycles; /* records emitted */
+    uint16_t since_counters; /* records since the last COUNTERS */
     /* host line: transmit ring (whole frames only), receive chunk */
     uint8_t tx[LGM_HOST_TX_RING];
     volatile uint16_t tx_head, tx_tail; /* tx_head: written by lgm_*, tx_tail: by lgm_host_pop */

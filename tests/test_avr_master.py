@@ -6,6 +6,7 @@ legnet/master.py's classification, and the C master's host stream, read back by 
 records. Then the reader is fuzzed with that stream: garbage, truncated frames, flipped bytes and a reset of the master
 mid-stream; every frame that arrived intact must be delivered, in order, and nothing else. Needs gcc and make (the
 host build of the core; no AVR tools)."""
+import os
 import random
 import shutil
 import subprocess
@@ -259,3 +260,81 @@ def test_cobs_round_trip():
         enc = hostline.cobs_encode(data)
         assert 0 not in enc and hostline.cobs_decode(enc) == data
     assert hostline.cobs_decode(b"\x05\x01") is None
+
+
+# ---------------------------------------------------------------- the master firmware on the emulated ATmega1284P
+
+@pytest.fixture(scope="module")
+def master_build():
+    from legnet.boards import avr
+    from legnet.boards.avr_master import build_master
+
+    missing = avr.missing_tools()
+    if missing:
+        message = f"AVR toolchain missing ({', '.join(missing)}): {avr.INSTALL_HINT}"
+        if os.environ.get("CI") == "true":
+            pytest.fail(message)
+        pytest.skip(message)
+    return build_master()
+
+
+def python_slaves(params):
+    from firmware_sim.adc import AdcModel, AdcParams
+    from firmware_sim.slave import SlaveFirmware
+    from firmware_sim.sources import SineStrain
+
+    return [SlaveFirmware(i, params, SineStrain(300.0, 2.0 + i, 768.0), AdcModel(AdcParams(noise_ue_rms=0.0), 6,
+                                                                                 random.Random(i)))
+            for i in range(params.n_slaves)]
+
+
+def pattern(cycle: int, slot: int) -> int:
+    return (5 * (cycle % 64) + 13 * slot + 7) % 64  # SPEC 7.5 with the master's SEQ (network 0: unwhitened)
+
+
+def test_c_master_firmware_runs_the_python_slaves(master_build):
+    """The C master on the emulated ATmega1284P in front of six Python slaves, BER 0, 300 cycles: every sample OK,
+    the host line read into 300 consecutive records with no bad frame; management from the host line: a broadcast
+    WRITE of MODE = TEST_PATTERN is sent and reported, a READ of slave 3's PROTOCOL_VERSION answers 0x0101, and from
+    the cycle the write took effect every value is the test pattern (SPEC 6, 7.5, 12). The sampling instants the host
+    reconstructs are those of the syncs on the emulated line to within 2 us; the transmitter is keyed before every
+    sync by at least t_keyup (SPEC 5.3) and never dropped inside one."""
+    from legnet.boards.avr_master import run_with_slaves
+    from protocol.mgmt import Mode, Reg
+
+    host = [(40_000_000, hostline.write_request(1, 15, Reg.MODE, Mode.TEST_PATTERN)),
+            (40_100_000, hostline.read_request(2, 3, Reg.PROTOCOL_VERSION))]
+    run = run_with_slaves(python_slaves(PARAMS), 300, PARAMS, host_input=host, build=master_build)
+    assert [r.cycle for r in run.records] == list(range(300))
+    assert run.reader.bad_frames == 0 and run.reader.resets == 0
+    assert all(s is SampleStatus.OK for r in run.records for s in r.status)
+    results = {e.tag: e for e in run.events if isinstance(e, hostline.MgmtResult)}
+    assert results[1].result == hostline.RESULT_BROADCAST
+    assert (results[2].result, results[2].status, results[2].value, results[2].attempts) == (hostline.RESULT_OK, 0, 0x0101, 1)
+    switched = next(r.cycle for r in run.records if all(v == pattern(r.cycle, i) for i, v in enumerate(r.value)))
+    assert 0 < switched < 40
+    assert all(v == pattern(r.cycle, i) for r in run.records[switched:] for i, v in enumerate(r.value))
+    latch = SCHEDULE.latch_offset_ns
+    assert all(abs(r.sample_time_ns - (run.syncs[r.cycle + 5][0] + latch)) <= 2000 for r in run.records)
+    assert run.stats["unkeyed_frames"] == 0 and run.stats["key_short_frames"] == 0
+    assert run.stats["key_lead_us_min"] >= 12.0
+
+
+def test_c_master_firmware_reset_mid_stream(master_build):
+    """SPEC 12.3, 12.6: the master reset (its reset pin) while a record is on the host line: the cut frame is one bad
+    frame, the new HELLO says why (external reset), the host's cycle numbers keep increasing, and once the slaves have
+    given up the old master's lock (at most 32 cycles, SPEC 5.9) the new master's samples are OK again."""
+    from legnet.boards.avr_master import run_with_slaves
+
+    run = run_with_slaves(python_slaves(PARAMS), 200, PARAMS, build=master_build,
+                          reset_at_ns=200_000_000 + 2_471_000)  # inside cycle 54's record on the host line
+    hellos = [e for e in run.events if isinstance(e, hostline.Hello)]
+    assert [h.reset_cause for h in hellos] == [1, 2]  # power-on, then external
+    assert run.reader.resets == 1 and run.reader.bad_frames == 1
+    cycles = [r.cycle for r in run.records]
+    assert cycles == list(range(200))
+    ok = ["".join("." if s is SampleStatus.OK else "x" for s in r.status) == "......" for r in run.records]
+    first_bad = ok.index(False)
+    assert all(ok[:first_bad]) and 50 <= first_bad <= 56
+    back = ok.index(True, first_bad)
+    assert back - first_bad <= 34 and all(ok[back:])

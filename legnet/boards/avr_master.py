@@ -79,6 +79,10 @@ class AvrMaster:
             chunk = data[i:i + 255]
             self._proc.stdin.write(b"H" + bytes([len(chunk)]) + chunk)
 
+    def reset(self) -> None:
+        """Reset the MCU at the present emulated time (its reset pin): it boots again, HELLO first (SPEC 12.6)."""
+        self._proc.stdin.write(b"X")
+
     def advance(self, t_ns: int) -> tuple[list[tuple[int, bytes]], bytes]:
         """Run the master up to t_ns: the radio frames it sent meanwhile and its host line output."""
         self._proc.stdin.write(b"A" + struct.pack("<q", t_ns))
@@ -134,10 +138,10 @@ class MasterRun:
 
 def run_with_slaves(slaves, n_cycles: int, params: ProtocolParams | None = None, *, step_ns: int = 200_000,
                     host_input: list[tuple[int, bytes]] = (), build: MasterBuild | None = None,
-                    limit_ns: int | None = None) -> MasterRun:
+                    limit_ns: int | None = None, reset_at_ns: int | None = None) -> MasterRun:
     """The C master in lock-step with ``slaves`` until it has sent ``n_cycles`` records (or ``limit_ns`` of emulated
     time). Every master frame goes to every slave; what they send goes back to the master at its own time.
-    ``host_input``: (time, bytes) for the master's host line."""
+    ``host_input``: (time, bytes) for the master's host line; ``reset_at_ns``: reset the master then."""
     params = params or ProtocolParams()
     char_ns = params.airtime_ns(1)
     run = MasterRun()
@@ -146,11 +150,7 @@ def run_with_slaves(slaves, n_cycles: int, params: ProtocolParams | None = None,
         reader = run.reader = hostline.HostStreamReader(params)
         t = 0
         limit = limit_ns if limit_ns is not None else (n_cycles + 20) * 4_000_000
-        while len(run.records) < n_cycles and t < limit:
-            t += step_ns
-            while pending and pending[0][0] <= t:
-                master.send_host(pending.pop(0)[1])
-            frames, host = master.advance(t)
+        def take(frames, host):
             for e in reader.feed(host):
                 run.events.append(e)
                 if isinstance(e, CycleRecord):
@@ -165,5 +165,14 @@ def run_with_slaves(slaves, n_cycles: int, params: ProtocolParams | None = None,
                     replies += s.receive(data, t_end)
                 for tx in sorted(replies, key=lambda x: x.t_start_ns):
                     master.send_frame(tx.t_start_ns, tx.data)
+
+        while len(run.records) < n_cycles and t < limit:
+            t += step_ns
+            while pending and pending[0][0] <= t:
+                master.send_host(pending.pop(0)[1])
+            if reset_at_ns is not None and t - step_ns < reset_at_ns <= t:
+                take(*master.advance(reset_at_ns))
+                master.reset()
+            take(*master.advance(t))
         run.stats = master.close()
     return run

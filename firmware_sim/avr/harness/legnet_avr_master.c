@@ -15,6 +15,7 @@
  *   in   'F' t_start:i64 len:u8 data   a frame on the master's radio receiver, first bit at t_start (ns)
  *        'H' len:u8 data               bytes for the master's host line, from the present emulated time on
  *        'A' t:i64                     run up to time t, then answer 'D'
+ *        'X'                           reset the MCU now (its external reset pin; what is on its lines is lost)
  *        'Q'                           stop
  *   out  'R' t0:i64                    ready (t0 = 0)
  *        'F' t_start:i64 len:u8 data   a radio frame the master sent (its first bit at t_start)
@@ -62,7 +63,7 @@ static uint64_t tx_start, line_free, tx_written, frames_out;
 /* radio in */
 static struct { uint64_t at; uint8_t byte; } rxq[RXQ];
 static unsigned rx_head, rx_tail;
-static uint64_t frames_in, late_inputs, bad_input;
+static uint64_t frames_in, late_inputs, bad_input, resets;
 /* host line */
 static uint8_t host_out[HQ];
 static unsigned host_out_n;
@@ -287,10 +288,10 @@ static void print_stats(void)
                      "{\"frames_in\":%" PRIu64 ",\"frames_out\":%" PRIu64 ",\"late_inputs\":%" PRIu64 ",\"bad_input\":%" PRIu64
                      ",\"host_bytes_out\":%" PRIu64 ",\"host_bytes_in\":%" PRIu64 ",\"cycles\":%" PRIu64
                      ",\"key_lead_us_min\":%.2f,\"key_lead_us_max\":%.2f,\"unkeyed_frames\":%" PRIu64
-                     ",\"key_short_frames\":%" PRIu64 ",\"ubrr_writes\":%" PRIu64 "}",
+                     ",\"key_short_frames\":%" PRIu64 ",\"ubrr_writes\":%" PRIu64 ",\"resets\":%" PRIu64 "}",
                      frames_in, frames_out, late_inputs, bad_input, host_bytes_out, host_bytes_in, (uint64_t)avr->cycle,
                      key_lead_min == UINT64_MAX ? 0.0 : key_lead_min * 1e6 / F_CPU_HZ, key_lead_max * 1e6 / F_CPU_HZ,
-                     unkeyed_frames, key_short_frames, ubrr_writes);
+                     unkeyed_frames, key_short_frames, ubrr_writes, resets);
     uint8_t hdr[3] = {'T', (uint8_t)(n & 0xff), (uint8_t)(n >> 8)};
     write_all(hdr, 3);
     write_all(js, (size_t)n);
@@ -408,6 +409,15 @@ int main(int argc, char **argv)
                 radio_receive(t, data, hdr[8]);
             } else
                 bad_input++;
+        } else if (type == 'X') {
+            flush_tx();
+            avr_reset(avr); /* simavr drops its cycle timers too: the queued input goes with them */
+            avr->data[0x54] = 0x02; /* MCUSR: EXTRF (simavr 1.6 leaves the flags clear) */
+            rx_tail = rx_head;
+            hq_tail = hq_head;
+            host_line_free = 0;
+            prescaler_base = avr->cycle;
+            resets++;
         } else if (type == 'H') {
             uint8_t n, data[255];
             if (read_exact(&n, 1) < 0 || read_exact(data, n) < 0)

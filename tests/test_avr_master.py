@@ -338,3 +338,34 @@ def test_c_master_firmware_reset_mid_stream(master_build):
     assert all(ok[:first_bad]) and 50 <= first_bad <= 56
     back = ok.index(True, first_bad)
     assert back - first_bad <= 34 and all(ok[back:])
+
+
+def test_c_master_firmware_runs_the_c_slaves(master_build):
+    """The C master and six C slave boards (legnet-avr-board --lockstep), each on its own emulated MCU, stepped
+    together 100 us at a time, BER 0, 300 cycles: every sample OK (each board's ADC held at its own strain: one value
+    per board, cycle after cycle), a READ of slave 3's FIRMWARE_ID answers the C slave's 0x4c41, and after the
+    broadcast TEST_PATTERN every value is the pattern (SPEC 7.5: the C slaves latched the C master's SEQ)."""
+    from legnet.boards import avr
+    from legnet.boards.avr_master import run_with_slaves
+    from protocol.mgmt import Mode, Reg
+
+    boards = avr.LockstepHarness(avr.build(), [avr.eeprom_image(i, True, 0) for i in range(6)])
+    try:
+        for i in range(6):
+            boards.strain(i, 0, avr.front_end_uv(240.0 + 96.0 * i))
+        host = [(40_000_000, hostline.write_request(1, 15, Reg.MODE, Mode.TEST_PATTERN)),
+                (40_100_000, hostline.read_request(2, 3, Reg.FIRMWARE_ID))]
+        run = run_with_slaves(boards, 300, PARAMS, step_ns=100_000, host_input=host, build=master_build)
+    finally:
+        stats = boards.close()
+    assert [r.cycle for r in run.records] == list(range(300)) and run.reader.bad_frames == 0
+    assert all(s is SampleStatus.OK for r in run.records for s in r.status)
+    results = {e.tag: e for e in run.events if isinstance(e, hostline.MgmtResult)}
+    assert results[1].result == hostline.RESULT_BROADCAST
+    assert (results[2].result, results[2].value) == (hostline.RESULT_OK, 0x4C41)
+    switched = next(r.cycle for r in run.records if all(v == pattern(r.cycle, i) for i, v in enumerate(r.value)))
+    assert 0 < switched < 40
+    assert all(v == pattern(r.cycle, i) for r in run.records[switched:] for i, v in enumerate(r.value))
+    before = {r.value for r in run.records[:switched - 1]}
+    assert len(before) == 1 and len(set(before.pop())) == 6  # each board its own strain, held
+    assert stats["late_inputs"] == 0 and run.stats["late_inputs"] == 0

@@ -140,16 +140,23 @@ def run_with_slaves(slaves, n_cycles: int, params: ProtocolParams | None = None,
                     host_input: list[tuple[int, bytes]] = (), build: MasterBuild | None = None,
                     limit_ns: int | None = None, reset_at_ns: int | None = None) -> MasterRun:
     """The C master in lock-step with ``slaves`` until it has sent ``n_cycles`` records (or ``limit_ns`` of emulated
-    time). Every master frame goes to every slave; what they send goes back to the master at its own time.
-    ``host_input``: (time, bytes) for the master's host line; ``reset_at_ns``: reset the master then."""
+    time). ``slaves``: slave models (``receive(data, t_end_ns)`` -> transmissions, firmware_sim/slave.py), each hearing
+    every master frame, or a ``LockstepHarness`` of emulated slave boards (legnet/boards/avr.py), stepped with the
+    master ``step_ns`` at a time (at most 150 us: a frame reaches the other side within a step of its first bit, well
+    before its first character's receive interrupt, 190 us after it). ``host_input``: (time, bytes) for the master's
+    host line; ``reset_at_ns``: reset the master then."""
     params = params or ProtocolParams()
     char_ns = params.airtime_ns(1)
+    boards = slaves if hasattr(slaves, "advance") else None
+    if boards is not None and step_ns > 150_000:
+        raise ValueError(f"step {step_ns} ns: at most 150000 with emulated boards")
     run = MasterRun()
     pending = sorted(host_input)
     with AvrMaster(build) as master:
         reader = run.reader = hostline.HostStreamReader(params)
         t = 0
         limit = limit_ns if limit_ns is not None else (n_cycles + 20) * 4_000_000
+
         def take(frames, host):
             for e in reader.feed(host):
                 run.events.append(e)
@@ -159,6 +166,9 @@ def run_with_slaves(slaves, n_cycles: int, params: ProtocolParams | None = None,
                 run.syncs.append((t0, data))
                 if reader.epoch_ns == 0 and len(run.syncs) == 6:  # the first sync after the five lead-in ones
                     reader.epoch_ns = t0
+                if boards is not None:
+                    boards.frame(t0, data)
+                    continue
                 t_end = t0 + len(data) * char_ns
                 replies = []
                 for s in slaves:
@@ -166,13 +176,19 @@ def run_with_slaves(slaves, n_cycles: int, params: ProtocolParams | None = None,
                 for tx in sorted(replies, key=lambda x: x.t_start_ns):
                     master.send_frame(tx.t_start_ns, tx.data)
 
+        def step(to):
+            take(*master.advance(to))
+            if boards is not None:
+                for _, t0, data in sorted(boards.advance(to), key=lambda x: x[1]):
+                    master.send_frame(t0, data)
+
         while len(run.records) < n_cycles and t < limit:
             t += step_ns
             while pending and pending[0][0] <= t:
                 master.send_host(pending.pop(0)[1])
             if reset_at_ns is not None and t - step_ns < reset_at_ns <= t:
-                take(*master.advance(reset_at_ns))
+                step(reset_at_ns)
                 master.reset()
-            take(*master.advance(t))
+            step(t)
         run.stats = master.close()
     return run

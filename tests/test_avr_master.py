@@ -253,6 +253,23 @@ def test_reader_joined_midstream_and_refuses_another_version(master_sim):
         hostline.HostStreamReader(PARAMS).feed(hostline.encode_frame(body))
 
 
+def test_host_line_constants_agree_with_the_c_master():
+    """protocol/hostline.py and firmware_sim/avr/master_core.h describe one line (SPEC 12): the frame types, the body
+    lengths and the version are the same numbers on both sides."""
+    import re
+
+    text = (ROOT / "firmware_sim" / "avr" / "master_core.h").read_text()
+    c = {m.group(1): m.group(2) for m in re.finditer(r"#define (LGM_\w+) (\S+)", text)}
+    for name in ("HELLO", "CYCLE", "MGMT", "COUNTERS", "HELLO_REQ", "READ", "WRITE", "COUNTERS_REQ"):
+        assert int(c[f"LGM_T_{name}"], 16) == getattr(hostline, f"T_{name}"), name
+    assert int(c["LGM_HELLO_LEN"]) == 1 + hostline.HELLO.size
+    assert int(c["LGM_MGMT_LEN"]) == 1 + hostline.MGMT.size
+    assert int(c["LGM_COUNTERS_LEN"]) == 1 + hostline.COUNTERS.size
+    assert c["LGM_CYCLE_LEN"] == "(7" and 1 + hostline.CYCLE_HEAD.size == 7  # (7 + 2 * LEGNET_N_SLAVES)
+    assert int(c["LGM_HOST_VERSION"]) == hostline.HOST_VERSION and int(c["LGM_MAX_BODY"]) == hostline.MAX_BODY
+    assert [int(c[f"LGM_RESULT_{n}"]) for n in ("OK", "FAILED", "QUEUE_FULL", "INVALID", "BROADCAST")] == list(range(5))
+
+
 def test_cobs_round_trip():
     rng = random.Random(3)
     for n in [0, 1, 2, 253, 254, 255, 600]:
@@ -295,22 +312,31 @@ def pattern(cycle: int, slot: int) -> int:
 def test_c_master_firmware_runs_the_python_slaves(master_build):
     """The C master on the emulated ATmega1284P in front of six Python slaves, BER 0, 300 cycles: every sample OK,
     the host line read into 300 consecutive records with no bad frame; management from the host line: a broadcast
-    WRITE of MODE = TEST_PATTERN is sent and reported, a READ of slave 3's PROTOCOL_VERSION answers 0x0101, and from
-    the cycle the write took effect every value is the test pattern (SPEC 6, 7.5, 12). The sampling instants the host
+    WRITE of MODE = TEST_PATTERN is sent and reported, a READ of slave 3's PROTOCOL_VERSION answers 0x0101, a READ of
+    an absent slave fails after three attempts, and from the cycle the write took effect every value is the test
+    pattern (SPEC 6, 7.5, 12); garbage and a truncated request on the host line are two bad frames in COUNTERS. The sampling instants the host
     reconstructs are those of the syncs on the emulated line to within 2 us; the transmitter is keyed before every
     sync by at least t_keyup (SPEC 5.3) and never dropped inside one."""
     from legnet.boards.avr_master import run_with_slaves
     from protocol.mgmt import Mode, Reg
 
     host = [(40_000_000, hostline.write_request(1, 15, Reg.MODE, Mode.TEST_PATTERN)),
-            (40_100_000, hostline.read_request(2, 3, Reg.PROTOCOL_VERSION))]
+            (40_100_000, hostline.read_request(2, 3, Reg.PROTOCOL_VERSION)),
+            (40_200_000, hostline.read_request(3, 9, Reg.PROTOCOL_VERSION)),  # nobody there
+            (50_000_000, b"\x07garbage\x00" + hostline.read_request(4, 1, 0)[:-3] + b"\x00"),  # two bad frames
+            (60_000_000, hostline.counters_request())]
     run = run_with_slaves(python_slaves(PARAMS), 300, PARAMS, host_input=host, build=master_build)
     assert [r.cycle for r in run.records] == list(range(300))
     assert run.reader.bad_frames == 0 and run.reader.resets == 0
+    counters = [e for e in run.events if isinstance(e, hostline.Counters)]
+    assert counters[0].host_bad == 2 and counters[0].overruns == 0 and counters[0].dropped == 0  # asked for
+    assert counters[0].stray == 0 and counters[0].radio_overflow == 0
     assert all(s is SampleStatus.OK for r in run.records for s in r.status)
     results = {e.tag: e for e in run.events if isinstance(e, hostline.MgmtResult)}
     assert results[1].result == hostline.RESULT_BROADCAST
     assert (results[2].result, results[2].status, results[2].value, results[2].attempts) == (hostline.RESULT_OK, 0, 0x0101, 1)
+    assert (results[3].result, results[3].attempts) == (hostline.RESULT_FAILED, 3)  # two retries (SPEC 6.9)
+    assert 4 not in results
     switched = next(r.cycle for r in run.records if all(v == pattern(r.cycle, i) for i, v in enumerate(r.value)))
     assert 0 < switched < 40
     assert all(v == pattern(r.cycle, i) for r in run.records[switched:] for i, v in enumerate(r.value))

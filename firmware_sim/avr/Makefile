@@ -78,9 +78,16 @@ $(MASTER_FIRMWARE): main_master_avr.c $(MASTER_CORE) | $(BUILD)
 # the master's budgets: flash a quarter of the 128 KB, RAM (data + bss + noinit) half of the 16 KB, the rest for the stack
 MASTER_FLASH_BUDGET = 32768
 MASTER_RAM_BUDGET = 8192
+MASTER_COVERAGE_MIN = 90 # the unit tests' line coverage of master_core.c (multi-symbol replies are not reachable at 6 bits)
 master-check: $(MASTER_FIRMWARE)
 	$(CPPCHECK) master_core.c main_master_avr.c tests/test_master.c tests/master_sim.c harness/legnet_avr_master.c
 	@echo "cppcheck (master): clean"
+	mkdir -p $(BUILD)/mcov
+	rm -f $(BUILD)/mcov/*.gcda
+	$(CC) -DF_CPU=$(F_CPU) -O0 -g -std=gnu11 $(WARN) --coverage -I. -o $(BUILD)/mcov/test_master tests/test_master.c master_core.c
+	cd $(BUILD)/mcov && ./test_master > test_master.out; tail -n 1 test_master.out
+	@gcov -n -o $(BUILD)/mcov $(BUILD)/mcov/test_master-master_core.gcda 2>/dev/null | awk -v min=$(MASTER_COVERAGE_MIN) \
+		'/^File .*master_core.c/ {f = 1} f && /^Lines executed/ {split($$2, a, "[:%]"); printf "master_core.c line coverage: %s%% of %s lines (minimum %s%%)\n", a[2], $$4, min; if (a[2] + 0 < min) exit 1; exit 0} END {if (!f) exit 1}'
 	@$(AVR_SIZE) -A $(MASTER_FIRMWARE) | awk -v fb=$(MASTER_FLASH_BUDGET) -v rb=$(MASTER_RAM_BUDGET) \
 		'$$1 == ".text" || $$1 == ".data" {flash += $$2} $$1 == ".data" || $$1 == ".bss" || $$1 == ".noinit" {ram += $$2} \
 		END {printf "master flash %d B (budget %d), RAM %d B (budget %d)\n", flash, fb, ram, rb; if (flash > fb || ram > rb) exit 1}'

@@ -257,6 +257,8 @@ static void host_receive(const uint8_t *data, int len)
         avr_cycle_timer_register(avr, hq[hq_tail % HQ].at - now, inject_host, NULL);
 }
 
+static void no_sleep(avr_t *a, avr_cycle_count_t how_long) { (void)a, (void)how_long; } /* never usleep */
+
 static avr_cycle_count_t stop_here(avr_t *a, avr_cycle_count_t when, void *param)
 {
     (void)a, (void)when, (void)param;
@@ -358,6 +360,7 @@ int main(int argc, char **argv)
     avr->frequency = (uint32_t)F_CPU_HZ;
     avr->avcc = avr->aref = avr->vcc = 5000;
     avr->log = 0;
+    avr->sleep = no_sleep; /* simavr would pace a sleeping core on the wall clock: time here is the peer's */
     uint32_t flags = 0;
     avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
     avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('1'), &flags);

@@ -42,7 +42,7 @@ def main() -> int:
                                 AdcModel(AdcParams(noise_ue_rms=0.0), 6, random.Random(i))) for i in range(6)]
     t = time.perf_counter()
     try:
-        run = run_with_slaves(slaves, args.cycles, params, build=build, step_ns=100_000 if args.avr_slaves else 200_000)
+        run = run_with_slaves(slaves, args.cycles, params, build=build)
     finally:
         if args.avr_slaves:
             slaves.close()

@@ -136,20 +136,24 @@ class MasterRun:
     stats: dict = field(default_factory=dict)
 
 
-def run_with_slaves(slaves, n_cycles: int, params: ProtocolParams | None = None, *, step_ns: int = 200_000,
+def run_with_slaves(slaves, n_cycles: int, params: ProtocolParams | None = None, *, step_ns: int | None = None,
                     host_input: list[tuple[int, bytes]] = (), build: MasterBuild | None = None,
                     limit_ns: int | None = None, reset_at_ns: int | None = None) -> MasterRun:
     """The C master in lock-step with ``slaves`` until it has sent ``n_cycles`` records (or ``limit_ns`` of emulated
     time). ``slaves``: slave models (``receive(data, t_end_ns)`` -> transmissions, firmware_sim/slave.py), each hearing
     every master frame, or a ``LockstepHarness`` of emulated slave boards (legnet/boards/avr.py), stepped with the
-    master ``step_ns`` at a time (at most 150 us: a frame reaches the other side within a step of its first bit, well
-    before its first character's receive interrupt, 190 us after it). ``host_input``: (time, bytes) for the master's
-    host line; ``reset_at_ns``: reset the master then."""
+    master ``step_ns`` at a time. With boards at most 150 us (default 100): a frame reaches the other side within a
+    step of its first bit, before its first character's receive interrupt 190 us after it. With models (default
+    500 us): they answer a sync at once, and its first reply is due 860 us after the sync's first bit, its receive
+    interrupt 190 us later, so two steps must stay under 1050 us. ``host_input``: (time, bytes) for the master's host
+    line; ``reset_at_ns``: reset the master then."""
     params = params or ProtocolParams()
     char_ns = params.airtime_ns(1)
     boards = slaves if hasattr(slaves, "advance") else None
-    if boards is not None and step_ns > 150_000:
-        raise ValueError(f"step {step_ns} ns: at most 150000 with emulated boards")
+    if step_ns is None:
+        step_ns = 100_000 if boards is not None else 500_000
+    if step_ns > (150_000 if boards is not None else 500_000):
+        raise ValueError(f"step {step_ns} ns: at most 150000 with emulated boards, 500000 with models")
     run = MasterRun()
     pending = sorted(host_input)
     with AvrMaster(build) as master:

@@ -395,3 +395,39 @@ def test_c_master_firmware_runs_the_c_slaves(master_build):
     before = {r.value for r in run.records[:switched - 1]}
     assert len(before) == 1 and len(set(before.pop())) == 6  # each board its own strain, held
     assert stats["late_inputs"] == 0 and run.stats["late_inputs"] == 0
+
+
+def test_master_conformance_clauses_pass_against_the_c_master(master_build):
+    """The master conformance suite's clauses (legnet/conformance/test_master_conformance.py: SPEC 4.1, 4.3, 5.1/8.1,
+    6.3/6.4) on the C master's frames, captured in lock-step in front of the suite's slaves (slave 1 dead, slave 3
+    babbling 120 us late into slot 4), with management from the host line (reads of live slaves, the dead one among
+    them: it answers management, and of an absent address, whose retries must wait out each response window), as
+    `legnet conformance` captures a master on a link. And the
+    master's own verdicts on those slaves: slot 1 MISSING, slot 3 MISSING (its reply starts 120 us after S_3, nearer
+    S_4), slot 4 CORRUPT (the late reply overlaps slot 4's own: two frames for the Python master, one frame of two
+    characters for this one; either way SPEC 7.4)."""
+    from firmware_sim.slave import SlaveFaults
+    from legnet.boards.avr_master import run_with_slaves
+    from legnet.conformance import test_master_conformance as suite
+    from legnet.conformance.master_capture import MasterCapture
+    from protocol.mgmt import Reg
+
+    slaves = python_slaves(PARAMS)
+    slaves[1].faults = SlaveFaults(drop_p=1.0)
+    slaves[3].faults = SlaveFaults(late_reply_ns=120_000)
+    host = [(30_000_000 + 100_000_000 * i, hostline.read_request(i, 9 if i % 3 == 0 else 1 + i % 2, Reg.SYNCS_MISSED))
+            for i in range(6)]  # nobody at address 9: three attempts each
+    run = run_with_slaves(slaves, 600, PARAMS, host_input=host, build=master_build)
+    cap = MasterCapture(PARAMS, 2.0, list(run.syncs))
+    verdicts = []
+    for test in (suite.test_every_master_frame_is_a_well_formed_sync, suite.test_seq_counts_cycles,
+                 suite.test_syncs_keep_the_absolute_cycle_grid_despite_faulty_slaves,
+                 suite.test_management_requests_are_framed_and_wait_for_their_response):
+        test(cap, lambda number, **kw: verdicts.append((number, kw.get("detail", ""))))
+    assert [n for n, _ in verdicts] == ["4.1", "4.3", "5.1", "6.3"]
+    assert verdicts[3][1].startswith("10 requests, 0 framing"), verdicts[3]  # 4 answered + 2 x 3 attempts
+    results = [e for e in run.events if isinstance(e, hostline.MgmtResult)]
+    assert [r.result for r in results] == [hostline.RESULT_FAILED if i % 3 == 0 else hostline.RESULT_OK for i in range(6)]
+    last = run.records[-1].status
+    assert (last[0], last[1], last[2], last[3], last[4], last[5]) == (
+        SampleStatus.OK, SampleStatus.MISSING, SampleStatus.OK, SampleStatus.MISSING, SampleStatus.CORRUPT, SampleStatus.OK)

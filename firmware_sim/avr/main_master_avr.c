@@ -149,6 +149,8 @@ ISR(USART0_UDRE_vect)
 
 ISR(TIMER1_COMPB_vect)
 {
+    if ((int16_t)(TCNT1 - (uint16_t)OCR1B) < -8)
+        return; /* a match of a timer wrap ago, flagged while disabled (after a skipped cycle): not this frame's end */
     KEY_PORT &= ~_BV(KEY_BIT); /* after the last stop bit (SPEC 5.3) */
     UCSR0B |= _BV(RXEN0) | _BV(RXCIE0); /* listening again for the replies */
     TIMSK1 &= ~_BV(OCIE1B);

@@ -431,3 +431,46 @@ def test_master_conformance_clauses_pass_against_the_c_master(master_build):
     last = run.records[-1].status
     assert (last[0], last[1], last[2], last[3], last[4], last[5]) == (
         SampleStatus.OK, SampleStatus.MISSING, SampleStatus.OK, SampleStatus.MISSING, SampleStatus.CORRUPT, SampleStatus.OK)
+
+
+def test_c_host_command_decoder_fuzzed_under_sanitizers(tmp_path):
+    """SPEC 12.3, 12.5: the C master's host line decoder (lgm_host_rx) fed random bytes, mangled requests and, between
+    them, intact COUNTERS? requests, built with AddressSanitizer and UndefinedBehaviorSanitizer: it never reads or
+    writes out of bounds, every intact request is answered, everything it sends is a valid frame, and the garbage is
+    counted in HOST_BAD."""
+    if shutil.which("gcc") is None:
+        pytest.skip("needs gcc")
+    src = ROOT / "firmware_sim" / "avr"
+    exe = tmp_path / "master_sim_asan"
+    build = subprocess.run(["gcc", "-DF_CPU=16000000UL", "-O1", "-g", "-std=gnu11", "-fsanitize=address,undefined",
+                            "-fno-sanitize-recover=all", f"-I{src}", "-o", str(exe), str(src / "tests" / "master_sim.c"),
+                            str(src / "master_core.c")], capture_output=True, text=True)
+    if build.returncode != 0:
+        pytest.skip(f"gcc cannot build with sanitizers here: {build.stderr.strip().splitlines()[-1:]}")
+    rng = random.Random(12)
+    valid = [hostline.read_request(1, 2, 3), hostline.write_request(2, 15, 2, 1), hostline.hello_request(),
+             hostline.counters_request(), hostline.read_request(3, 99, 1)]
+    lines, asked = ["init 0 1000000 1"], 0
+    for _ in range(400):
+        kind = rng.random()
+        if kind < 0.4:
+            data = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 200)))
+        elif kind < 0.8:
+            f = bytearray(rng.choice(valid))
+            for _ in range(rng.randrange(1, 4)):
+                f[rng.randrange(len(f))] = rng.randrange(256)
+            data = bytes(f[:rng.randrange(1, len(f) + 1)])
+        else:
+            data = b"\x00" + hostline.counters_request()  # intact: its own delimiters on both sides
+            asked += 1
+        lines += ["host " + data.hex(), "drain"]  # the line carries the answers away as they come
+    lines += ["counters"]
+    out = subprocess.run([str(exe)], input="\n".join(lines) + "\n", capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and "runtime error" not in out.stderr and "Sanitizer" not in out.stderr, out.stderr[-2000:]
+    stream = b"".join(bytes.fromhex(x[5:]) for x in out.stdout.splitlines() if x.startswith("host ") and x != "host -")
+    reader = hostline.HostStreamReader(PARAMS)
+    events = reader.feed(stream)
+    assert reader.bad_frames == 0
+    assert sum(isinstance(e, hostline.Counters) for e in events) >= asked  # mangled ones may still be valid requests
+    counters = next(x for x in out.stdout.splitlines() if x.startswith("counters")).split()
+    assert int(counters[4]) > 100 and int(counters[3]) == 0  # HOST_BAD, and nothing DROPPED

@@ -20,6 +20,7 @@
  *
  * Its peer (legnet/boards/avr.py) speaks little-endian binary records on stdin / stdout:
  *   in   'F' t_start:i64 len:u8 data      a master frame for every board, first bit at t_start (ns, CLOCK_MONOTONIC)
+ *        'G' board:u8 t_start:i64 len:u8 data   a frame for one board's receiver only (a radio medium's delivery)
  *        'S' board:u8 t:i64 uv:i32        the voltage on a board's ADC0 from time t on (linearly interpolated)
  *        'A' t:i64                        --lockstep only: run every board up to time t, then answer 'D'
  *        'P' / 'E' board:u8 addr:u16 len:u8   read a board's RAM / EEPROM: answered 'p' / 'e' len:u8 bytes
@@ -634,6 +635,22 @@ static int handle_input(void)
             uint8_t done[9] = {'D'};
             memcpy(done + 1, &t, 8);
             write_all(done, sizeof done);
+            continue;
+        }
+        if (type == 'G') { /* one board's radio receiver only: board:u8 t_start:i64 len:u8 data (the medium's) */
+            if (left < 11)
+                break;
+            uint8_t bi = inbuf[p + 1], len = inbuf[p + 10];
+            if (left < 11u + len)
+                break;
+            int64_t t;
+            memcpy(&t, inbuf + p + 2, 8);
+            if (bi < n_boards && len >= 1 && len <= MAX_FRAME) {
+                frames_in++;
+                board_receive(&boards[bi], t, inbuf + p + 11, len);
+            } else
+                bad_input++;
+            p += 11u + len;
             continue;
         }
         if (type == 'F') {

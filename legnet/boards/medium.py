@@ -1,0 +1,175 @@
+"""One emulated radio medium for firmware boards on one emulated time line (docs/hil.md "The radio medium").
+
+Sans-I/O: the lock-step driver (legnet/boards/avr_network.py) feeds it every frame a board sent, stamped with its
+first-bit time (``transmit``), and asks it before each step what every receiver hears (``deliveries``). The model is
+the Python radio's (legnet/links/radio.py, SPEC 10) at character resolution:
+
+* a frame is characters of CHAR_BITS bits each, character i on air from ``t_start + i * char_ns`` for ``char_ns``;
+  its transmitter is keyed from ``keyup_lead_us`` (ChannelParams, SPEC 5.3 TX_KEYUP_US) before the first bit to the
+  end of the last stop bit, and hears nothing meanwhile (half duplex, SPEC 1.4);
+* a character that overlaps (strictly) the keyed interval of another transmitter is lost at every receiver: it is
+  delivered as COLLISION_BYTE (radio.py: OOK carriers add, overlapped characters read as marks; no codeword), and so
+  is the other transmitter's character it overlapped;
+* bit errors come from one Gilbert-Elliott channel per receiver (radio.GilbertElliottChannel, seeded
+  ``f"{seed}/rx{node}"`` as the Python radio seeds it), drawn per character in time order: a hit start or stop bit
+  is a framing error (FRAMING_ERROR_BYTE), a hit data bit flips it (radio.apply_bit_errors).
+
+A character is decided as late as its receivers allow: when the driver asks for the deliveries due before a horizon,
+every character whose stop-bit vote (9.5 bit times after its first bit, when a USART raises receive-complete) falls
+before the horizon is decided with the transmissions known then. A transmission reported after a character it
+overlaps was decided is counted in ``late_overlaps`` (that character got through; the other is lost): the driver's
+step bounds how often (docs/hil.md).
+"""
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass, field
+
+from legnet.links.radio import COLLISION_BYTE, ChannelParams, GilbertElliottChannel, apply_bit_errors
+from protocol.coding import CHAR_BITS
+from protocol.params import ProtocolParams
+
+
+@dataclass
+class _Char:
+    sender: int
+    t0: int
+    byte: int
+    frame: int  # index of its transmission
+    delivered: bool = False
+
+
+@dataclass
+class MediumCounters:
+    frames: int = 0
+    chars: int = 0
+    collided_chars: int = 0  # transmitted characters lost to an overlap
+    collided_frames: int = 0  # transmissions with at least one lost character
+    collisions: int = 0  # pairs of overlapping transmissions
+    bit_errors: int = 0  # bits flipped at receivers
+    deliveries: int = 0  # character deliveries (one per receiver and character)
+    late_overlaps: int = 0  # overlaps found after a character they hit was decided
+    deaf_chars: int = 0  # characters a receiver missed because it was keyed itself
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class _Tx:
+    sender: int
+    key_on: int
+    key_off: int
+    collided: bool = False
+    hits: set = field(default_factory=set)  # indices of transmissions it overlapped
+
+
+class RadioMedium:
+    """Nodes are small ints (slave addresses; the driver picks one for the master). ``transmit`` then
+    ``deliveries(horizon)`` -> [(receiver, first-bit ns, bytes)], runs of consecutive characters merged."""
+
+    def __init__(self, params: ProtocolParams, channel: ChannelParams = ChannelParams(), seed: int = 0,
+                 nodes=()):
+        self.params = params
+        self.channel_params = channel
+        bit_ns = float(params.bit_ns)
+        self.char_ns = round(CHAR_BITS * bit_ns)
+        self.vote_ns = round((CHAR_BITS - 0.5) * bit_ns)
+        self.keyup_ns = round(channel.keyup_lead_us * 1000)
+        self._bit_ns = bit_ns
+        self._seed = seed
+        self.nodes: list[int] = []
+        self.channels: dict[int, GilbertElliottChannel] = {}
+        self._pending: list[_Char] = []
+        self._txs: dict[int, _Tx] = {}
+        self._n_tx = 0
+        self.counters = MediumCounters()
+        for n in nodes:
+            self.attach(n)
+
+    def attach(self, node: int) -> None:
+        if node in self.channels:
+            raise ValueError(f"node {node} already attached")
+        self.nodes.append(node)
+        self.channels[node] = GilbertElliottChannel(self.channel_params, self._bit_ns,
+                                                    random.Random(f"{self._seed}/rx{node}"))
+
+    def transmit(self, sender: int, t_start_ns: int, data: bytes) -> None:
+        """A frame ``sender`` sent, first bit at ``t_start_ns``."""
+        if sender not in self.channels or not data:
+            raise ValueError(f"transmit from unknown node {sender}" if data else "empty frame")
+        c = self.counters
+        index = self._n_tx
+        self._n_tx += 1
+        tx = _Tx(sender, t_start_ns - self.keyup_ns, t_start_ns + len(data) * self.char_ns)
+        for j, other in self._txs.items():
+            if other.sender != sender and other.key_on < tx.key_off and tx.key_on < other.key_off:
+                c.collisions += 1
+                tx.hits.add(j)
+                other.hits.add(index)
+        self._txs[index] = tx
+        c.frames += 1
+        c.chars += len(data)
+        for i, b in enumerate(data):
+            self._pending.append(_Char(sender, t_start_ns + i * self.char_ns, b, index))
+        for ch in self._pending:  # characters of others already decided that this one overlaps
+            if ch.delivered and ch.sender != sender and ch.t0 < tx.key_off and tx.key_on < ch.t0 + self.char_ns:
+                c.late_overlaps += 1
+
+    def _overlapped(self, ch: _Char) -> bool:
+        end = ch.t0 + self.char_ns
+        for j in self._txs[ch.frame].hits:
+            other = self._txs.get(j)
+            if other is not None and other.key_on < end and ch.t0 < other.key_off:
+                return True
+        return False
+
+    def _keyed(self, node: int, t0: int, t1: int) -> bool:
+        return any(tx.sender == node and tx.key_on < t1 and t0 < tx.key_off for tx in self._txs.values())
+
+    def deliveries(self, horizon_ns: int) -> list[tuple[int, int, bytes]]:
+        """Decide every character whose stop-bit vote is before ``horizon_ns`` (the next step's end): what each
+        receiver hears, as (receiver, first-bit ns, bytes) in time order, consecutive characters of one frame joined."""
+        due = sorted((ch for ch in self._pending if not ch.delivered and ch.t0 + self.vote_ns <= horizon_ns),
+                     key=lambda ch: (ch.t0, ch.sender))
+        c = self.counters
+        runs: dict[int, list] = {}
+        out: list[list] = []
+        for ch in due:
+            ch.delivered = True
+            lost = self._overlapped(ch)
+            if lost:
+                c.collided_chars += 1
+                tx = self._txs[ch.frame]
+                if not tx.collided:
+                    tx.collided = True
+                    c.collided_frames += 1
+            sent = bytes([COLLISION_BYTE if lost else ch.byte])
+            for node in self.nodes:
+                if node == ch.sender:
+                    continue
+                if self._keyed(node, ch.t0, ch.t0 + self.char_ns):
+                    c.deaf_chars += 1
+                    continue
+                errors = self.channels[node].error_positions(ch.t0, CHAR_BITS)
+                heard = sent
+                if errors:
+                    c.bit_errors += len(errors)
+                    heard = apply_bit_errors(sent, errors)
+                c.deliveries += 1
+                run = runs.get(node)
+                if run is not None and run[3] == ch.frame and run[1] + len(run[2]) * self.char_ns == ch.t0:
+                    run[2] += heard
+                else:
+                    run = [node, ch.t0, bytearray(heard), ch.frame]
+                    runs[node] = run
+                    out.append(run)
+        self._prune(horizon_ns)
+        return [(node, t0, bytes(data)) for node, t0, data, _ in out]
+
+    def _prune(self, horizon_ns: int) -> None:
+        """Forget what can no longer overlap anything undecided."""
+        keep_from = min((ch.t0 for ch in self._pending if not ch.delivered), default=horizon_ns) - 2 * self.char_ns
+        self._pending = [ch for ch in self._pending if not ch.delivered or ch.t0 + self.char_ns > keep_from]
+        for j in [j for j, tx in self._txs.items() if tx.key_off < keep_from]:
+            del self._txs[j]

@@ -1,0 +1,153 @@
+"""The whole network in emulated silicon: the C master (legnet/boards/avr_master.py), C slave boards
+(legnet/boards/avr.py, any number of ``legnet-avr-board --lockstep`` processes) and one radio medium
+(legnet/boards/medium.py) on one emulated time line, the host reading the master's serial line (protocol/hostline.py).
+
+Every ``step_ns`` the driver runs each process up to the step's end, gives the medium every frame they sent (first-bit
+times), and hands each receiver what the medium decided it hears of the characters whose stop-bit vote falls in the
+next step (docs/hil.md "The radio medium"). Deterministic for a seed: the processes are lock-step, the medium seeded.
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+
+from legnet.boards.avr import LockstepHarness
+from legnet.boards.avr_master import AvrMaster, MasterBuild
+from legnet.boards.medium import RadioMedium
+from legnet.links.radio import ChannelParams
+from protocol import hostline
+from protocol.coding import lookup_symbol
+from protocol.params import ProtocolParams
+from protocol.records import CycleRecord, SampleStatus
+from protocol.schedule import CycleSchedule
+
+MASTER_NODE = 255  # the master's node id on the medium (slaves are their addresses)
+LEAD_IN_SYNCS = 5  # syncs the C master sends before cycle 0 (SPEC 12.6)
+STRAIN_STEP_NS = 1_000_000
+STRAIN_AHEAD_NS = 40_000_000
+
+
+@dataclass
+class SlaveGroup:
+    """One legnet-avr-board --lockstep process and the addresses of its boards, in board order."""
+
+    harness: LockstepHarness
+    addresses: list[int]
+
+
+@dataclass
+class NetworkRun:
+    records: list[CycleRecord] = field(default_factory=list)
+    events: list = field(default_factory=list)
+    reader: hostline.HostStreamReader | None = None
+    syncs: list[tuple[int, bytes]] = field(default_factory=list)
+    master_stats: dict = field(default_factory=dict)
+    medium: dict = field(default_factory=dict)
+    undetected_errors: int = 0
+    emulated_ns: int = 0
+
+
+def _frame_to(harness: LockstepHarness, board: int, t_ns: int, data: bytes) -> None:
+    harness.proc.stdin.write(b"G" + struct.pack("<BqB", board, t_ns, len(data)) + data)
+
+
+class _TruthCheck:
+    """What each slave put on the air, by cycle and slot, against what the master recorded OK: a sample recorded OK
+    whose value is not the data symbol sent in that slot of that cycle is an undetected error."""
+
+    def __init__(self, params: ProtocolParams):
+        self.schedule = CycleSchedule(params)
+        self.n = params.n_slaves
+        self.syncs: list[int] = []  # first-bit times of the master's frames
+        self.sent: dict[tuple[int, int], list[int]] = {}  # (cycle, slot) -> bytes sent
+        self.errors = 0
+
+    def master_frame(self, t0: int) -> None:
+        self.syncs.append(t0)
+
+    def slave_frame(self, t0: int, data: bytes) -> None:
+        if not self.syncs:
+            return
+        k = len(self.syncs) - 1 - LEAD_IN_SYNCS
+        slot = self.schedule.slot_for_start(t0 - self.syncs[-1])
+        if k >= 0 and slot is not None and slot < self.n:
+            self.sent.setdefault((k, slot), []).append(data[0])
+
+    def record(self, r: CycleRecord) -> None:
+        for slot, status in enumerate(r.status):
+            if status is not SampleStatus.OK:
+                continue
+            sent = self.sent.get((r.cycle, slot), [])
+            if len(sent) != 1 or lookup_symbol(sent[0]) != r.value[slot]:
+                self.errors += 1
+        for key in [key for key in self.sent if key[0] <= r.cycle]:
+            del self.sent[key]
+
+
+def run_network(groups: list[SlaveGroup], n_cycles: int, params: ProtocolParams | None = None, *,
+                channel: ChannelParams = ChannelParams(), seed: int = 0, step_ns: int = 100_000,
+                host_input: list[tuple[int, bytes]] = (), build: MasterBuild | None = None,
+                limit_ns: int | None = None, strain=None, on_record=None, on_step=None) -> NetworkRun:
+    """The C master, the slave boards of ``groups`` and one medium until the master has sent ``n_cycles`` records
+    (or ``limit_ns`` of emulated time). ``strain(address, t_ns)`` -> microvolts on that board's ADC0 (points every
+    1 ms, sent 40 ms ahead; None: the caller set the ADCs). ``on_record(record)`` for each record as it arrives,
+    ``on_step(t_ns, run)`` after each step. At most 150 us a step: a frame is known to the medium within a step of
+    its first bit, and a character must reach its receivers before its stop-bit vote 190 us after it."""
+    params = params or ProtocolParams()
+    if not 10_000 <= step_ns <= 150_000:
+        raise ValueError(f"step {step_ns} ns: 10000..150000")
+    nodes = [MASTER_NODE] + [a for g in groups for a in g.addresses]
+    if len(set(nodes)) != len(nodes):
+        raise ValueError(f"slave addresses repeat: {nodes[1:]}")
+    medium = RadioMedium(params, channel, seed, nodes)
+    route = {a: (g.harness, i) for g in groups for i, a in enumerate(g.addresses)}
+    truth = _TruthCheck(params)
+    run = NetworkRun()
+    pending = sorted(host_input)
+    limit = limit_ns if limit_ns is not None else (n_cycles + 20) * 4_000_000
+    strain_next = 0
+    with AvrMaster(build) as master:
+        reader = run.reader = hostline.HostStreamReader(params)
+        t = 0
+        while len(run.records) < n_cycles and t < limit:
+            t += step_ns
+            if strain is not None:
+                while strain_next <= t + STRAIN_AHEAD_NS:
+                    for a, (h, i) in route.items():
+                        h.strain(i, strain_next, strain(a, strain_next))
+                    strain_next += STRAIN_STEP_NS
+            while pending and pending[0][0] <= t:
+                master.send_host(pending.pop(0)[1])
+            frames, host = master.advance(t)
+            sent = [(t0, MASTER_NODE, data) for t0, data in frames]
+            for g in groups:
+                sent += [(t0, g.addresses[b], data) for b, t0, data in g.harness.advance(t)]
+            for t0, sender, data in sorted(sent, key=lambda x: (x[0], x[1])):
+                medium.transmit(sender, t0, data)
+                if sender == MASTER_NODE:
+                    run.syncs.append((t0, data))
+                    truth.master_frame(t0)
+                    if reader.epoch_ns == 0 and len(run.syncs) == LEAD_IN_SYNCS + 1:
+                        reader.epoch_ns = t0
+                else:
+                    truth.slave_frame(t0, data)
+            for e in reader.feed(host):
+                run.events.append(e)
+                if isinstance(e, CycleRecord):
+                    run.records.append(e)
+                    truth.record(e)
+                    if on_record is not None:
+                        on_record(e)
+            for node, t0, data in medium.deliveries(t + step_ns):
+                if node == MASTER_NODE:
+                    master.send_frame(t0, data)
+                else:
+                    h, i = route[node]
+                    _frame_to(h, i, t0, data)
+            if on_step is not None:
+                on_step(t, run)
+        run.emulated_ns = t
+        run.master_stats = master.close()
+    run.medium = medium.counters.as_dict()
+    run.undetected_errors = truth.errors
+    return run

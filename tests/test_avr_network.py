@@ -1,0 +1,81 @@
+"""The C master, C slave boards and one radio medium on one emulated time line (legnet/boards/avr_network.py)."""
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from legnet.links.radio import ChannelParams
+from protocol.params import ProtocolParams
+from protocol.records import SampleStatus
+
+PARAMS = ProtocolParams()
+
+
+@pytest.fixture(scope="module")
+def builds():
+    from legnet.boards import avr
+    from legnet.boards.avr_master import build_master
+
+    missing = avr.missing_tools()
+    if missing:
+        message = f"AVR toolchain missing ({', '.join(missing)}): {avr.INSTALL_HINT}"
+        if os.environ.get("CI") == "true":
+            pytest.fail(message)
+        pytest.skip(message)
+    return build_master(), avr.build(), avr.build("wrong-slot")
+
+
+def network(builds, n_cycles, planted: int | None = None, channel=ChannelParams(), seed=0):
+    """Six C slaves (addresses 0..5, each ADC held at its own strain); ``planted``: that address runs the wrong-slot
+    build (every reply one slot late, board.h LG_FAULT_WRONG_SLOT) in a process of its own."""
+    from legnet.boards import avr
+    from legnet.boards.avr_network import SlaveGroup, run_network
+
+    master, slave, wrong = builds
+    plain = [a for a in range(6) if a != planted]
+    groups = [SlaveGroup(avr.LockstepHarness(slave, [avr.eeprom_image(a, True, 0) for a in plain]), plain)]
+    if planted is not None:
+        groups.append(SlaveGroup(avr.LockstepHarness(wrong, [avr.eeprom_image(planted, True, 0)]), [planted]))
+    try:
+        for g in groups:
+            for i, a in enumerate(g.addresses):
+                g.harness.strain(i, 0, avr.front_end_uv(240.0 + 96.0 * a))
+        run = run_network(groups, n_cycles, PARAMS, channel=channel, seed=seed, build=master)
+    finally:
+        stats = [g.harness.close() for g in groups]
+    assert all(s["late_inputs"] == 0 for s in stats) and run.master_stats["late_inputs"] == 0
+    return run
+
+
+def statuses(run):
+    return {"".join("." if s is SampleStatus.OK else s.name[0] for s in r.status) for r in run.records}
+
+
+def test_a_wrong_slot_slave_collides_with_its_neighbour_on_the_medium(builds):
+    """Slave 2 answers in slot 3: on the medium its reply and slave 3's overlap, every receiver gets both lost, and
+    the C master records slot 3 CORRUPT (and slot 2 MISSING) every cycle; without the plant every sample is OK."""
+    clean = network(builds, 60)
+    assert [r.cycle for r in clean.records] == list(range(60))
+    assert statuses(clean) == {"......"}
+    assert clean.medium["collisions"] == 0 and clean.undetected_errors == 0
+    planted = network(builds, 60, planted=2)
+    assert [r.cycle for r in planted.records] == list(range(60))
+    assert statuses(planted) == {"..MC.."}
+    m = planted.medium
+    # one overlap a cycle (lead-in syncs have no replies), both replies lost, found in time at every receiver
+    assert m["collisions"] >= 60 and m["collided_frames"] == 2 * m["collisions"] and m["late_overlaps"] == 0
+    assert planted.undetected_errors == 0
+
+
+def test_bit_errors_on_the_medium_are_caught_and_the_run_repeats_for_a_seed(builds):
+    """BER 1e-3 on every receiver (syncs and replies): some samples lost, none wrong undetected; the same seed gives
+    the same records, another seed others."""
+    noisy = ChannelParams(ber=1e-3)
+    a = network(builds, 150, channel=noisy, seed=3)
+    b = network(builds, 150, channel=noisy, seed=3)
+    assert a.medium["bit_errors"] > 0 and a.undetected_errors == 0
+    assert [r.canonical_bytes() for r in a.records] == [r.canonical_bytes() for r in b.records]
+    assert any(s is not SampleStatus.OK for r in a.records for s in r.status)
+    c = network(builds, 150, channel=noisy, seed=4)
+    assert [r.canonical_bytes() for r in a.records] != [r.canonical_bytes() for r in c.records]

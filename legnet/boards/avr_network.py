@@ -84,70 +84,107 @@ class _TruthCheck:
             del self.sent[key]
 
 
+class NetworkDriver:
+    """The lock-step loop of ``run_network``, one step per ``step()`` (a caller with an event loop yields between
+    steps). Open with ``start()``, end with ``close()``."""
+
+    def __init__(self, groups: list[SlaveGroup], params: ProtocolParams | None = None, *,
+                 channel: ChannelParams = ChannelParams(), seed: int = 0, step_ns: int = 100_000,
+                 host_input: list[tuple[int, bytes]] = (), build: MasterBuild | None = None, strain=None,
+                 on_record=None, on_frame=None, hip_angles=None, strain_ahead_ns: int = STRAIN_AHEAD_NS):
+        self.params = params = params or ProtocolParams()
+        if not 10_000 <= step_ns <= 150_000:
+            raise ValueError(f"step {step_ns} ns: 10000..150000")
+        nodes = [MASTER_NODE] + [a for g in groups for a in g.addresses]
+        if len(set(nodes)) != len(nodes):
+            raise ValueError(f"slave addresses repeat: {nodes[1:]}")
+        self.groups = groups
+        self.step_ns = step_ns
+        self.medium = RadioMedium(params, channel, seed, nodes)
+        self.route = {a: (g.harness, i) for g in groups for i, a in enumerate(g.addresses)}
+        self.truth = _TruthCheck(params)
+        self.run = NetworkRun()
+        self.pending = sorted(host_input)
+        self.strain = strain
+        self.strain_ahead_ns = strain_ahead_ns
+        self.strain_next: int | None = 0
+        self.on_record = on_record
+        self.on_frame = on_frame  # (sender node, first-bit ns, data) for every transmission
+        self.build = build
+        self.hip_angles = hip_angles
+        self.master: AvrMaster | None = None
+        self.t = 0
+
+    def start(self) -> None:
+        self.master = AvrMaster(self.build)
+        self.run.reader = hostline.HostStreamReader(self.params, hip_angles=self.hip_angles)
+
+    def step(self) -> list[CycleRecord]:
+        """One step of every process and the medium; the records the host read meanwhile."""
+        run, master, medium, truth, reader = self.run, self.master, self.medium, self.truth, self.run.reader
+        self.t = t = self.t + self.step_ns
+        if self.strain is not None:
+            while self.strain_next is not None and self.strain_next <= t + self.strain_ahead_ns:
+                for a, (h, i) in self.route.items():
+                    h.strain(i, self.strain_next, self.strain(a, self.strain_next))
+                self.strain_next += STRAIN_STEP_NS
+        while self.pending and self.pending[0][0] <= t:
+            master.send_host(self.pending.pop(0)[1])
+        frames, host = master.advance(t)
+        sent = [(t0, MASTER_NODE, data) for t0, data in frames]
+        for g in self.groups:
+            sent += [(t0, g.addresses[b], data) for b, t0, data in g.harness.advance(t)]
+        for t0, sender, data in sorted(sent, key=lambda x: (x[0], x[1])):
+            medium.transmit(sender, t0, data)
+            if self.on_frame is not None:
+                self.on_frame(sender, t0, data)
+            if sender == MASTER_NODE:
+                run.syncs.append((t0, data))
+                truth.master_frame(t0)
+                if reader.epoch_ns == 0 and len(run.syncs) == LEAD_IN_SYNCS + 1:
+                    reader.epoch_ns = t0
+            else:
+                truth.slave_frame(t0, data)
+        new = []
+        for e in reader.feed(host):
+            run.events.append(e)
+            if isinstance(e, CycleRecord):
+                run.records.append(e)
+                new.append(e)
+                truth.record(e)
+                if self.on_record is not None:
+                    self.on_record(e)
+        for node, t0, data in medium.deliveries(t + self.step_ns):
+            if node == MASTER_NODE:
+                master.send_frame(t0, data)
+            else:
+                h, i = self.route[node]
+                _frame_to(h, i, t0, data)
+        return new
+
+    def close(self) -> NetworkRun:
+        run = self.run
+        run.emulated_ns = self.t
+        if self.master is not None:
+            run.master_stats = self.master.close()
+        run.medium = self.medium.counters.as_dict()
+        run.undetected_errors = self.truth.errors
+        return run
+
+
 def run_network(groups: list[SlaveGroup], n_cycles: int, params: ProtocolParams | None = None, *,
-                channel: ChannelParams = ChannelParams(), seed: int = 0, step_ns: int = 100_000,
-                host_input: list[tuple[int, bytes]] = (), build: MasterBuild | None = None,
-                limit_ns: int | None = None, strain=None, on_record=None, on_step=None) -> NetworkRun:
+                limit_ns: int | None = None, **kw) -> NetworkRun:
     """The C master, the slave boards of ``groups`` and one medium until the master has sent ``n_cycles`` records
     (or ``limit_ns`` of emulated time). ``strain(address, t_ns)`` -> microvolts on that board's ADC0 (points every
-    1 ms, sent 40 ms ahead; None: the caller set the ADCs). ``on_record(record)`` for each record as it arrives,
-    ``on_step(t_ns, run)`` after each step. At most 150 us a step: a frame is known to the medium within a step of
-    its first bit, and a character must reach its receivers before its stop-bit vote 190 us after it."""
-    params = params or ProtocolParams()
-    if not 10_000 <= step_ns <= 150_000:
-        raise ValueError(f"step {step_ns} ns: 10000..150000")
-    nodes = [MASTER_NODE] + [a for g in groups for a in g.addresses]
-    if len(set(nodes)) != len(nodes):
-        raise ValueError(f"slave addresses repeat: {nodes[1:]}")
-    medium = RadioMedium(params, channel, seed, nodes)
-    route = {a: (g.harness, i) for g in groups for i, a in enumerate(g.addresses)}
-    truth = _TruthCheck(params)
-    run = NetworkRun()
-    pending = sorted(host_input)
+    1 ms, sent 40 ms ahead; None: the caller set the ADCs). ``on_record(record)`` for each record as it arrives.
+    At most 150 us a step: a frame is known to the medium within a step of its first bit, and a character must reach
+    its receivers before its stop-bit vote 190 us after it. Keywords: NetworkDriver's."""
+    driver = NetworkDriver(groups, params, **kw)
     limit = limit_ns if limit_ns is not None else (n_cycles + 20) * 4_000_000
-    strain_next = 0
-    with AvrMaster(build) as master:
-        reader = run.reader = hostline.HostStreamReader(params)
-        t = 0
-        while len(run.records) < n_cycles and t < limit:
-            t += step_ns
-            if strain is not None:
-                while strain_next <= t + STRAIN_AHEAD_NS:
-                    for a, (h, i) in route.items():
-                        h.strain(i, strain_next, strain(a, strain_next))
-                    strain_next += STRAIN_STEP_NS
-            while pending and pending[0][0] <= t:
-                master.send_host(pending.pop(0)[1])
-            frames, host = master.advance(t)
-            sent = [(t0, MASTER_NODE, data) for t0, data in frames]
-            for g in groups:
-                sent += [(t0, g.addresses[b], data) for b, t0, data in g.harness.advance(t)]
-            for t0, sender, data in sorted(sent, key=lambda x: (x[0], x[1])):
-                medium.transmit(sender, t0, data)
-                if sender == MASTER_NODE:
-                    run.syncs.append((t0, data))
-                    truth.master_frame(t0)
-                    if reader.epoch_ns == 0 and len(run.syncs) == LEAD_IN_SYNCS + 1:
-                        reader.epoch_ns = t0
-                else:
-                    truth.slave_frame(t0, data)
-            for e in reader.feed(host):
-                run.events.append(e)
-                if isinstance(e, CycleRecord):
-                    run.records.append(e)
-                    truth.record(e)
-                    if on_record is not None:
-                        on_record(e)
-            for node, t0, data in medium.deliveries(t + step_ns):
-                if node == MASTER_NODE:
-                    master.send_frame(t0, data)
-                else:
-                    h, i = route[node]
-                    _frame_to(h, i, t0, data)
-            if on_step is not None:
-                on_step(t, run)
-        run.emulated_ns = t
-        run.master_stats = master.close()
-    run.medium = medium.counters.as_dict()
-    run.undetected_errors = truth.errors
+    try:
+        driver.start()
+        while len(driver.run.records) < n_cycles and driver.t < limit:
+            driver.step()
+    finally:
+        run = driver.close()
     return run

@@ -74,6 +74,15 @@ def cmd_run(args) -> int:
         except LinkError as exc:
             raise ConfigError(str(exc)) from None
         remote[int(addr)] = url
+    firmware = getattr(args, "firmware", None) or "python"
+    if firmware == "avr":
+        if remote:
+            raise ConfigError("--firmware avr: --remote-slave is not supported (the slaves are emulated C boards)")
+        if cfg.protocol.network_id != 0:
+            raise ConfigError(f"--firmware avr: network_id {cfg.protocol.network_id}: the C master is built for "
+                              "network 0 (a compile-time constant)")
+        if cfg.link.phy != "frames" or cfg.link.mean_good_ms > 0:
+            raise ConfigError("--firmware avr: the emulated medium models [link] ber only (phy = \"frames\", no bursts)")
     if remote and cfg.run.clock == "virtual":
         raise ConfigError("--remote-slave needs the real-time clock: a real peer does not run on virtual time")
     live = None
@@ -118,8 +127,14 @@ def cmd_run(args) -> int:
         consumers.append(truth_recorder(recorder, cfg.run.queue_length))
     summary = None
     try:
-        _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder, consumers=consumers,
-                                         remote_slaves=remote)
+        if firmware == "avr":
+            from legnet.boards.avr_run import run_avr_network
+
+            log = None if args.quiet else (lambda m: print(f"legnet: {m}", file=sys.stderr, flush=True))
+            _, summary = run_avr_network(cfg, clock, n_cycles, recorder=recorder, consumers=consumers, log=log)
+        else:
+            _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder,
+                                             consumers=consumers, remote_slaves=remote)
     finally:
         close_run_outputs(recorder, server, summary, args.record)
     if live is not None:
@@ -150,6 +165,9 @@ def register(sub) -> None:
                      help="which robot makes strain and truth: kinematic (default) or the MuJoCo world ([robot] model)")
     run.add_argument("--remote-slave", action="append", metavar="ID=URL",
                      help="slave ID is a real unit (or a `legnet slaves` process) on URL, inside the virtual network")
+    run.add_argument("--firmware", choices=("python", "avr"),
+                     help="python (default): the firmware models; avr: the C master and six C slaves on emulated MCUs, "
+                          "one radio medium, the host reading the master's serial line")
     add_foxglove_flag(run)
     run.set_defaults(func=cmd_run)
 

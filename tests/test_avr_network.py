@@ -79,3 +79,44 @@ def test_bit_errors_on_the_medium_are_caught_and_the_run_repeats_for_a_seed(buil
     assert any(s is not SampleStatus.OK for r in a.records for s in r.status)
     c = network(builds, 150, channel=noisy, seed=4)
     assert [r.canonical_bytes() for r in a.records] != [r.canonical_bytes() for r in c.records]
+
+
+def legnet(*args, timeout=300):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "legnet", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_legnet_run_firmware_avr_is_deterministic_and_its_recording_replays(builds, tmp_path):
+    """`legnet run --firmware avr --clock virtual`: 0.5 s gives 150 cycles in order, nothing missing or corrupt at BER 0,
+    the live pose fed; the same stream_digest twice, and recording it does not change it; the recording's cycles replay
+    to that digest (the host's CycleRecords went to the recorder as read)."""
+    import json
+
+    f = tmp_path / "avr.mcap"
+    args = ["run", "--firmware", "avr", "--clock", "virtual", "--duration", "0.5", "--json", "--quiet"]
+    a = legnet(*args)
+    assert a.returncode == 0, a.stderr
+    s = json.loads(a.stdout)
+    assert s["cycles"] == 150 and s["cycles_in_order"] and s["missing"] == 0 and s["corrupt"] == 0
+    assert s["undetected_errors"] == 0 and s["radio"]["collisions"] == 0 and s["pose"]["estimates"] == 150
+    b = legnet(*args, "--record", str(f))
+    assert b.returncode == 0, b.stderr
+    s2 = json.loads(b.stdout)
+    assert s2["stream_digest"] == s["stream_digest"] and s2["recording"]["cycles"] == 150
+    r = legnet("replay", str(f), "--fast", "--no-pose", "--json", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["stream_digest"] == s["stream_digest"]
+
+
+@pytest.mark.parametrize("extra, why", [
+    (["--remote-slave", "0=tcp://127.0.0.1:1"], "--remote-slave is not supported"),
+    (["--config", "{d}/net3.toml"], "compile-time constant"),
+])
+def test_legnet_run_firmware_avr_refuses_what_it_cannot_run(extra, why, tmp_path):
+    (tmp_path / "net3.toml").write_text("[protocol]\nnetwork_id = 3\n")
+    extra = [x.format(d=tmp_path) for x in extra]
+    out = legnet("run", "--firmware", "avr", "--clock", "virtual", "--duration", "0.1", "--json", *extra)
+    assert out.returncode != 0 and "Traceback" not in out.stderr
+    assert out.stderr.strip().startswith("legnet: ") and why in out.stderr and len(out.stderr.strip().splitlines()) == 1

@@ -85,8 +85,16 @@ class AvrMaster:
 
     def advance(self, t_ns: int) -> tuple[list[tuple[int, bytes]], bytes]:
         """Run the master up to t_ns: the radio frames it sent meanwhile and its host line output."""
+        self.advance_start(t_ns)
+        return self.advance_finish()
+
+    def advance_start(self, t_ns: int) -> None:
+        """The first half of ``advance``: the master runs while the caller does something else (steps other boards)."""
         self._proc.stdin.write(b"A" + struct.pack("<q", t_ns))
         self._proc.stdin.flush()
+
+    def advance_finish(self) -> tuple[list[tuple[int, bytes]], bytes]:
+        """The second half of ``advance``: what the master sent up to the time given to ``advance_start``."""
         frames, host = [], bytearray()
         while True:
             kind = self._read(1)

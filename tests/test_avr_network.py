@@ -120,3 +120,25 @@ def test_legnet_run_firmware_avr_refuses_what_it_cannot_run(extra, why, tmp_path
     out = legnet("run", "--firmware", "avr", "--clock", "virtual", "--duration", "0.1", "--json", *extra)
     assert out.returncode != 0 and "Traceback" not in out.stderr
     assert out.stderr.strip().startswith("legnet: ") and why in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_the_truth_check_counts_an_ok_sample_that_was_not_sent():
+    """The driver's undetected-error check (no emulator): a record OK with the value sent is right; OK with another
+    value, or OK in a slot nobody sent in, is counted."""
+    from legnet.boards.avr_network import LEAD_IN_SYNCS, _TruthCheck
+    from protocol.coding import encode_data
+    from protocol.records import CycleRecord
+    from protocol.schedule import CycleSchedule
+
+    check = _TruthCheck(PARAMS)
+    slots = CycleSchedule(PARAMS).slots
+    t_sync = 0
+    for _ in range(LEAD_IN_SYNCS + 1):
+        t_sync += 3_333_333
+        check.master_frame(t_sync)
+    check.slave_frame(t_sync + slots[0].start_ns, bytes([encode_data(17)]))
+    check.slave_frame(t_sync + slots[1].start_ns, bytes([encode_data(18)]))
+    ok, missing = SampleStatus.OK, SampleStatus.MISSING
+    status = (ok, ok, ok) + (missing,) * 3
+    check.record(CycleRecord(0, t_sync, status, (17, 19, 5, None, None, None), (0.0,) * 6))
+    assert check.errors == 2  # slot 1 (19, not 18) and slot 2 (nothing sent)

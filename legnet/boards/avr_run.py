@@ -167,6 +167,7 @@ class AvrNetwork:
             "missing": missing,
             "corrupt": corrupt,
             "undetected_errors": r.undetected_errors,
+            "undetected_expected": _expected(self.config, self.master.counts),
             "radio": r.medium,
             "host_line": {"bad_frames": r.reader.bad_frames if r.reader else None},
             "harness": {"master_late_inputs": r.master_stats.get("late_inputs"),
@@ -174,6 +175,17 @@ class AvrNetwork:
             "boards": {"master": self.master_build.firmware.name, "slaves": self.slave_build.firmware.name},
             "stream_digest": self.digest.hexdigest(),
         }
+
+
+def _expected(config: Config, counts) -> float | None:
+    """SPEC 3.6: replies received x P(a data symbol turns into another data symbol) at the configured BER."""
+    from protocol.coding import undetected_symbol_error_probability
+
+    if config.protocol.reply_symbols != 1:
+        return None
+    received = sum(c[k] for c in counts for k in ("ok", "corrupt", "late", "sat_low", "sat_high", "adc_fault",
+                                                  "not_calibrated"))
+    return received * undetected_symbol_error_probability(config.link.ber)["to_data"]
 
 
 def run_avr_network(config: Config, clock, n_cycles: int | None, recorder=None, consumers=(), log=None):

@@ -190,7 +190,10 @@ def _expected(config: Config, counts) -> float | None:
 
 def run_avr_network(config: Config, clock, n_cycles: int | None, recorder=None, consumers=(), log=None):
     """Build and run it; returns the network and its summary. ``log`` (str): one status line a wall second."""
-    net = AvrNetwork(config, clock, recorder)
+    try:
+        net = AvrNetwork(config, clock, recorder)
+    except RuntimeError as exc:  # a failed build or a harness that did not start: one line
+        raise avr.LinkError(f"--firmware avr: {exc}") from None
     last = [time.perf_counter()]
 
     def status(n):
@@ -212,6 +215,8 @@ def run_avr_network(config: Config, clock, n_cycles: int | None, recorder=None, 
         asyncio.run(main())
     except KeyboardInterrupt:
         pass
+    except RuntimeError as exc:  # an emulated MCU stopped (crashed firmware, a harness that died): one line
+        raise avr.LinkError(f"--firmware avr: {exc}") from None
     return net, net.summary()
 
 

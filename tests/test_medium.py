@@ -27,17 +27,32 @@ def test_a_frame_reaches_every_other_node_at_its_vote_and_not_its_sender():
 
 
 def test_overlapping_transmitters_corrupt_each_other_at_every_receiver():
+    """Slave 2 starts inside slave 1's character: every receiver gets one garbled stretch from slave 1's first bit,
+    350 us long, so two garbage characters (a start bit is found again after the first stop bit)."""
     m = RadioMedium(PARAMS, nodes=[0, 1, 2, 9])
     m.transmit(1, 5_000_000, b"\x41")
-    m.transmit(2, 5_000_000 + 150_000, b"\x42")  # starts inside slave 1's character
+    m.transmit(2, 5_000_000 + 150_000, b"\x42")
     m.transmit(0, 6_000_000, b"\x43")  # clear of both
     out = m.deliveries(7_000_000)
-    assert heard(out, 9) == [(5_000_000, bytes([COLLISION_BYTE])), (5_150_000, bytes([COLLISION_BYTE])),
-                             (6_000_000, b"\x43")]
-    assert heard(out, 0) == [(5_000_000, bytes([COLLISION_BYTE])), (5_150_000, bytes([COLLISION_BYTE]))]
+    garbled = (5_000_000, bytes([COLLISION_BYTE]) * 2)
+    assert heard(out, 9) == [garbled, (6_000_000, b"\x43")]
+    assert heard(out, 0) == [garbled]
     assert m.counters.collisions == 1 and m.counters.collided_frames == 2 and m.counters.late_overlaps == 0
-    # a keyed transmitter does not hear: slave 1 misses slave 2's character (they overlap), hears slave 0's
-    assert heard(out, 1) == [(6_000_000, b"\x43")]
+    # a keyed transmitter does not hear: slave 1 misses the stretch while it is keyed, slave 2 the stretch's part
+    # under its own key
+    assert heard(out, 1) == [(5_200_000, bytes([COLLISION_BYTE])), (6_000_000, b"\x43")]
+    assert heard(out, 2) == [(6_000_000, b"\x43")]
+
+
+def test_two_replies_at_once_are_one_garbage_character_at_every_receiver():
+    """Two one-character replies a few microseconds apart (two slaves in one slot): the master's UART sees one
+    character, not two."""
+    m = RadioMedium(PARAMS, nodes=[2, 3, 255])
+    m.transmit(2, 1_550_000, b"\x1b")
+    m.transmit(3, 1_550_000 + 3_000, b"\x2d")
+    out = m.deliveries(3_000_000)
+    assert heard(out, 255) == [(1_550_000, bytes([COLLISION_BYTE]))]
+    assert m.counters.collided_chars == 2 and m.counters.collided_frames == 2
 
 
 def test_key_up_counts_as_on_air_and_touching_frames_do_not_collide():

@@ -7,9 +7,10 @@ the Python radio's (legnet/links/radio.py, SPEC 10) at character resolution:
 * a frame is characters of CHAR_BITS bits each, character i on air from ``t_start + i * char_ns`` for ``char_ns``;
   its transmitter is keyed from ``keyup_lead_us`` (ChannelParams, SPEC 5.3 TX_KEYUP_US) before the first bit to the
   end of the last stop bit, and hears nothing meanwhile (half duplex, SPEC 1.4);
-* a character that overlaps (strictly) the keyed interval of another transmitter is lost at every receiver: it is
-  delivered as COLLISION_BYTE (radio.py: OOK carriers add, overlapped characters read as marks; no codeword), and so
-  is the other transmitter's character it overlapped;
+* a character that overlaps (strictly) the keyed interval of another transmitter is lost at every receiver;
+  characters of different transmitters that overlap one another are one garbled stretch, heard as COLLISION_BYTE
+  characters (radio.py: OOK carriers add, overlapped bits read as marks; no codeword) from its first start bit, one
+  per character time it lasts (``deliveries``);
 * bit errors come from one Gilbert-Elliott channel per receiver (radio.GilbertElliottChannel, seeded
   ``f"{seed}/rx{node}"`` as the Python radio seeds it), drawn per character in time order: a hit start or stop bit
   is a framing error (FRAMING_ERROR_BYTE), a hit data bit flips it (radio.apply_bit_errors).
@@ -22,6 +23,7 @@ step bounds how often (docs/hil.md).
 """
 from __future__ import annotations
 
+import math
 import random
 from dataclasses import dataclass, field
 
@@ -127,43 +129,76 @@ class RadioMedium:
     def _keyed(self, node: int, t0: int, t1: int) -> bool:
         return any(tx.sender == node and tx.key_on < t1 and t0 < tx.key_off for tx in self._txs.values())
 
+    def _cluster(self, first: _Char) -> list[_Char]:
+        """The undecided characters whose on-air intervals overlap ``first``'s, transitively (one garbled stretch of
+        the medium)."""
+        members, frontier = [first], [first]
+        rest = [ch for ch in self._pending if not ch.delivered and ch is not first]
+        while frontier:
+            a = frontier.pop()
+            near = [ch for ch in rest if ch.sender != a.sender and ch.t0 < a.t0 + self.char_ns and a.t0 < ch.t0 + self.char_ns]
+            for ch in near:
+                rest.remove(ch)
+                members.append(ch)
+                frontier.append(ch)
+        return members
+
     def deliveries(self, horizon_ns: int) -> list[tuple[int, int, bytes]]:
         """Decide every character whose stop-bit vote is before ``horizon_ns`` (the next step's end): what each
-        receiver hears, as (receiver, first-bit ns, bytes) in time order, consecutive characters of one frame joined."""
+        receiver hears, as (receiver, first-bit ns, bytes) in time order, consecutive characters of one frame joined.
+        Characters of different transmitters that overlap reach a receiver as one garbled stretch: COLLISION_BYTE
+        characters from the earliest first bit, one for every character time the stretch lasts (a new start bit is
+        seen only if more than one bit of it is left after a stop bit)."""
         due = sorted((ch for ch in self._pending if not ch.delivered and ch.t0 + self.vote_ns <= horizon_ns),
                      key=lambda ch: (ch.t0, ch.sender))
         c = self.counters
         runs: dict[int, list] = {}
         out: list[list] = []
-        for ch in due:
-            ch.delivered = True
-            lost = self._overlapped(ch)
-            if lost:
-                c.collided_chars += 1
-                tx = self._txs[ch.frame]
-                if not tx.collided:
-                    tx.collided = True
-                    c.collided_frames += 1
-            sent = bytes([COLLISION_BYTE if lost else ch.byte])
+        bit = self._bit_ns
+
+        def hear(sender, t0, byte, key):
+            sent = bytes([byte])
             for node in self.nodes:
-                if node == ch.sender:
+                if node == sender:
                     continue
-                if self._keyed(node, ch.t0, ch.t0 + self.char_ns):
+                if self._keyed(node, t0, t0 + self.char_ns):
                     c.deaf_chars += 1
                     continue
-                errors = self.channels[node].error_positions(ch.t0, CHAR_BITS)
+                errors = self.channels[node].error_positions(t0, CHAR_BITS)
                 heard = sent
                 if errors:
                     c.bit_errors += len(errors)
                     heard = apply_bit_errors(sent, errors)
                 c.deliveries += 1
                 run = runs.get(node)
-                if run is not None and run[3] == ch.frame and run[1] + len(run[2]) * self.char_ns == ch.t0:
+                if run is not None and run[3] == key and run[1] + len(run[2]) * self.char_ns == t0:
                     run[2] += heard
                 else:
-                    run = [node, ch.t0, bytearray(heard), ch.frame]
+                    run = [node, t0, bytearray(heard), key]
                     runs[node] = run
                     out.append(run)
+
+        for ch in due:
+            if ch.delivered:
+                continue  # decided with an earlier character's garbled stretch
+            if not self._overlapped(ch):
+                ch.delivered = True
+                hear(ch.sender, ch.t0, ch.byte, ch.frame)
+                continue
+            members = self._cluster(ch)
+            for m in members:
+                m.delivered = True
+                c.collided_chars += 1
+                tx = self._txs[m.frame]
+                if not tx.collided:
+                    tx.collided = True
+                    c.collided_frames += 1
+            t0 = min(m.t0 for m in members)
+            span = max(m.t0 for m in members) + self.char_ns - t0
+            n = max(1, math.ceil((span - bit) / self.char_ns))
+            key = ("garbled", t0)
+            for k in range(n):
+                hear(None, t0 + k * self.char_ns, COLLISION_BYTE, key)
         self._prune(horizon_ns)
         return [(node, t0, bytes(data)) for node, t0, data, _ in out]
 

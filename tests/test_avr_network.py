@@ -89,9 +89,9 @@ def legnet(*args, timeout=300):
 
 
 def test_legnet_run_firmware_avr_is_deterministic_and_its_recording_replays(builds, tmp_path):
-    """`legnet run --firmware avr --clock virtual`: 0.5 s gives 150 cycles in order, nothing missing or corrupt at BER 0,
-    the live pose fed; the same stream_digest twice, and recording it does not change it; the recording's cycles replay
-    to that digest (the host's CycleRecords went to the recorder as read)."""
+    """`legnet run --firmware avr --clock virtual`: 0.5 s gives 150 cycles in order, nothing missing or corrupt at
+    BER 0, the live pose fed; the same stream_digest twice, and recording it does not change it; the recording's
+    cycles replay to that digest (the host's CycleRecords went to the recorder as read)."""
     import json
 
     f = tmp_path / "avr.mcap"

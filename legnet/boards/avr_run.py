@@ -11,7 +11,6 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import random
-import sys
 import time
 
 from legnet.boards import avr
@@ -218,7 +217,3 @@ def run_avr_network(config: Config, clock, n_cycles: int | None, recorder=None, 
     except RuntimeError as exc:  # an emulated MCU stopped (crashed firmware, a harness that died): one line
         raise avr.LinkError(f"--firmware avr: {exc}") from None
     return net, net.summary()
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit("use `legnet run --firmware avr`")

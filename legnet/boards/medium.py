@@ -136,7 +136,8 @@ class RadioMedium:
         rest = [ch for ch in self._pending if not ch.delivered and ch is not first]
         while frontier:
             a = frontier.pop()
-            near = [ch for ch in rest if ch.sender != a.sender and ch.t0 < a.t0 + self.char_ns and a.t0 < ch.t0 + self.char_ns]
+            near = [ch for ch in rest
+                    if ch.sender != a.sender and ch.t0 < a.t0 + self.char_ns and a.t0 < ch.t0 + self.char_ns]
             for ch in near:
                 rest.remove(ch)
                 members.append(ch)

@@ -82,7 +82,8 @@ def cmd_run(args) -> int:
             raise ConfigError(f"--firmware avr: network_id {cfg.protocol.network_id}: the C master is built for "
                               "network 0 (a compile-time constant)")
         if cfg.link.phy != "frames" or cfg.link.mean_good_ms > 0:
-            raise ConfigError("--firmware avr: the emulated medium models [link] ber only (phy = \"frames\", no bursts)")
+            raise ConfigError("--firmware avr: the emulated medium models [link] ber only "
+                              "(phy = \"frames\", no bursts)")
     if remote and cfg.run.clock == "virtual":
         raise ConfigError("--remote-slave needs the real-time clock: a real peer does not run on virtual time")
     live = None

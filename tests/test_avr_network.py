@@ -105,6 +105,11 @@ def test_legnet_run_firmware_avr_is_deterministic_and_its_recording_replays(buil
     assert b.returncode == 0, b.stderr
     s2 = json.loads(b.stdout)
     assert s2["stream_digest"] == s["stream_digest"] and s2["recording"]["cycles"] == 150
+    from legnet.records.recording import read_recording
+
+    rec = read_recording(f)
+    assert rec.complete and len(rec.frames) == s2["radio"]["frames"]
+    assert rec.frames[0]["sender"] == "master" and sorted(rec.frames[0]["receivers"]) == [str(a) for a in range(6)]
     r = legnet("replay", str(f), "--fast", "--no-pose", "--json", "--quiet")
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["stream_digest"] == s["stream_digest"]

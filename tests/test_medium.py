@@ -97,3 +97,26 @@ def test_bit_errors_follow_the_link_model_and_the_seed():
     assert wrong > 0
     clean, cc = run_noisy(1, ber=0.0)
     assert cc.bit_errors == 0 and all(d == bytes(range(1, 9)) for _, _, d in clean)
+
+
+def test_frame_reports_say_who_heard_what():
+    """With ``reports`` on, each transmission is reported once decided: receivers, and the receivers that got it
+    changed with the fault and the bytes (the recording's frame channel)."""
+    m = RadioMedium(PARAMS, ChannelParams(ber=0.02), seed=5, nodes=[0, 1, 9])
+    m.reports = []
+    m.transmit(9, 1_000_000, bytes(range(1, 9)))
+    m.transmit(0, 3_000_000, b"\x41")
+    m.transmit(1, 3_000_000 + 2_000, b"\x42")
+    m.deliveries(5_000_000)
+    sync, a, b = sorted(m.reports, key=lambda r: r.t_start_ns)
+    assert sync.sender == 9 and sync.receivers == (0, 1) and sync.t_end_ns == 1_000_000 + 8 * CHAR
+    assert sync.faults  # 160 bits at 2 %: this seed flips some
+    for node, kind, got in sync.faults:
+        assert kind == "bit_errors" and got != sync.sent and len(got) == 8
+    assert a.receivers == (9,) and b.receivers == (9,)  # each transmitter was keyed through the other's character
+    assert [f[1].startswith("collision") and f[2] != a.sent for f in a.faults] == [True]
+    m2 = RadioMedium(PARAMS, nodes=[0, 9])
+    m2.reports = []
+    m2.transmit(9, 0, b"\x01\x02")
+    m2.deliveries(1_000_000)
+    assert m2.reports[0].faults == () and m2.reports[0].receivers == (0,)

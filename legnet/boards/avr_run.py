@@ -82,9 +82,10 @@ class AvrNetwork:
         self.recorder = recorder
         self.driver = NetworkDriver([SlaveGroup(self.harness, ids)], p, channel=config.link, seed=config.run.seed,
                                     build=self.master_build, strain=self._strain, on_record=self._record,
-                                    on_frame=self._frame if recorder is not None else None,
                                     hip_angles=lambda t: hips(t - self.epoch_ns), strain_ahead_ns=STRAIN_AHEAD_NS)
         self.driver.strain_next = None  # no strain before the epoch is known
+        if recorder is not None:
+            self.driver.medium.reports = []  # every transmission as each receiver got it, for the frame channel
         if recorder is not None:
             self.master.on_record.append(recorder.cycle)
 
@@ -93,12 +94,17 @@ class AvrNetwork:
         rms = self.config.adc.noise_ue_rms
         return avr.front_end_uv(ue + (self.noise.gauss(0.0, rms) if rms else 0.0))
 
-    def _frame(self, sender: int, t0: int, data: bytes) -> None:
-        """A transmission as sent, heard by every other node (what each receiver decoded is not recorded)."""
+    def _frames_to_recording(self) -> None:
+        """The medium's reports of the transmissions decided so far, on the recording's frame channel."""
+        reports = self.driver.medium.reports
+        if not reports:
+            return
         names = {MASTER_NODE: "master"}
-        t_end = t0 + self.config.protocol.airtime_ns(len(data))
-        receivers = [names.get(n, n) for n in self.driver.medium.nodes if n != sender]
-        self.recorder.frame(names.get(sender, sender), t0, t_end, data, receivers, [])
+        for r in reports:
+            self.recorder.frame(names.get(r.sender, r.sender), r.t_start_ns, r.t_end_ns, r.sent,
+                                [names.get(n, n) for n in r.receivers],
+                                [(names.get(n, n), kind, got) for n, kind, got in r.faults])
+        reports.clear()
 
     def _record(self, record) -> None:
         self.digest.update(record.canonical_bytes())
@@ -125,6 +131,8 @@ class AvrNetwork:
                     break
                 new = driver.step()
                 self._epoch_from_first_sync()
+                if self.recorder is not None:
+                    self._frames_to_recording()
                 if new:
                     if status is not None:
                         status(self)
@@ -136,6 +144,9 @@ class AvrNetwork:
         finally:
             self.wall_seconds = time.perf_counter() - wall0
             self.result = driver.close()
+            if self.recorder is not None:
+                driver.medium.deliveries(driver.t + 1_000_000_000)  # decide what is left on air: its reports
+                self._frames_to_recording()
             self.slave_stats = self.harness.close() or {}
             self.master.end()
             for t in tasks:

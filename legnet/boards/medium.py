@@ -38,6 +38,7 @@ class _Char:
     t0: int
     byte: int
     frame: int  # index of its transmission
+    index: int = 0  # its place in the frame
     delivered: bool = False
 
 
@@ -62,8 +63,26 @@ class _Tx:
     sender: int
     key_on: int
     key_off: int
+    t_start: int = 0
+    data: bytes = b""
     collided: bool = False
     hits: set = field(default_factory=set)  # indices of transmissions it overlapped
+    undecided: int = 0  # characters not yet decided
+    heard: dict = field(default_factory=dict)  # node -> bytearray: what each receiver got of each character
+    bit_errors: set = field(default_factory=set)  # receivers that got a bit error in it
+
+
+@dataclass(frozen=True)
+class FrameReport:
+    """One transmission once all its characters are decided (the recording's frame channel, as the Python radio's
+    on_frame gives it): who heard it, and for each receiver that got it changed, the fault and what it got."""
+
+    sender: int
+    t_start_ns: int
+    t_end_ns: int
+    sent: bytes
+    receivers: tuple
+    faults: tuple  # (receiver, "collision" | "bit_errors" | "collision+bit_errors", received bytes)
 
 
 class RadioMedium:
@@ -86,6 +105,7 @@ class RadioMedium:
         self._txs: dict[int, _Tx] = {}
         self._n_tx = 0
         self.counters = MediumCounters()
+        self.reports: list[FrameReport] | None = None  # a list: a FrameReport per transmission once decided
         for n in nodes:
             self.attach(n)
 
@@ -103,7 +123,8 @@ class RadioMedium:
         c = self.counters
         index = self._n_tx
         self._n_tx += 1
-        tx = _Tx(sender, t_start_ns - self.keyup_ns, t_start_ns + len(data) * self.char_ns)
+        tx = _Tx(sender, t_start_ns - self.keyup_ns, t_start_ns + len(data) * self.char_ns, t_start_ns, bytes(data),
+                 undecided=len(data))
         for j, other in self._txs.items():
             if other.sender != sender and other.key_on < tx.key_off and tx.key_on < other.key_off:
                 c.collisions += 1
@@ -113,7 +134,7 @@ class RadioMedium:
         c.frames += 1
         c.chars += len(data)
         for i, b in enumerate(data):
-            self._pending.append(_Char(sender, t_start_ns + i * self.char_ns, b, index))
+            self._pending.append(_Char(sender, t_start_ns + i * self.char_ns, b, index, i))
         for ch in self._pending:  # characters of others already decided that this one overlaps
             if ch.delivered and ch.sender != sender and ch.t0 < tx.key_off and tx.key_on < ch.t0 + self.char_ns:
                 c.late_overlaps += 1
@@ -157,8 +178,11 @@ class RadioMedium:
         out: list[list] = []
         bit = self._bit_ns
 
-        def hear(sender, t0, byte, key):
+        reports = self.reports
+
+        def hear(sender, t0, byte, key, ch=None):
             sent = bytes([byte])
+            tx = self._txs[ch.frame] if reports is not None and ch is not None else None
             for node in self.nodes:
                 if node == sender:
                     continue
@@ -170,6 +194,10 @@ class RadioMedium:
                 if errors:
                     c.bit_errors += len(errors)
                     heard = apply_bit_errors(sent, errors)
+                    if tx is not None:
+                        tx.bit_errors.add(node)
+                if tx is not None:
+                    tx.heard.setdefault(node, bytearray(tx.data))[ch.index] = heard[0]
                 c.deliveries += 1
                 run = runs.get(node)
                 if run is not None and run[3] == key and run[1] + len(run[2]) * self.char_ns == t0:
@@ -184,7 +212,8 @@ class RadioMedium:
                 continue  # decided with an earlier character's garbled stretch
             if not self._overlapped(ch):
                 ch.delivered = True
-                hear(ch.sender, ch.t0, ch.byte, ch.frame)
+                hear(ch.sender, ch.t0, ch.byte, ch.frame, ch)
+                self._decided(ch)
                 continue
             members = self._cluster(ch)
             for m in members:
@@ -194,6 +223,11 @@ class RadioMedium:
                 if not tx.collided:
                     tx.collided = True
                     c.collided_frames += 1
+                if reports is not None:  # the recording: every receiver not keyed meanwhile got this character lost
+                    for node in self.nodes:
+                        if node != m.sender and not self._keyed(node, m.t0, m.t0 + self.char_ns):
+                            tx.heard.setdefault(node, bytearray(tx.data))[m.index] = COLLISION_BYTE
+                self._decided(m)
             t0 = min(m.t0 for m in members)
             span = max(m.t0 for m in members) + self.char_ns - t0
             n = max(1, math.ceil((span - bit) / self.char_ns))
@@ -202,6 +236,22 @@ class RadioMedium:
                 hear(None, t0 + k * self.char_ns, COLLISION_BYTE, key)
         self._prune(horizon_ns)
         return [(node, t0, bytes(data)) for node, t0, data, _ in out]
+
+    def _decided(self, ch: _Char) -> None:
+        tx = self._txs[ch.frame]
+        tx.undecided -= 1
+        if tx.undecided or self.reports is None:
+            return
+        receivers = tuple(n for n in self.nodes if n in tx.heard)
+        faults = []
+        for n in receivers:
+            got = bytes(tx.heard[n])
+            if got != tx.data or n in tx.bit_errors:
+                kind = "collision" if tx.collided else ""
+                if n in tx.bit_errors:
+                    kind = f"{kind}+bit_errors" if kind else "bit_errors"
+                faults.append((n, kind, got))
+        self.reports.append(FrameReport(tx.sender, tx.t_start, tx.key_off, tx.data, receivers, tuple(faults)))
 
     def _prune(self, horizon_ns: int) -> None:
         """Forget what can no longer overlap anything undecided."""

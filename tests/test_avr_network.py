@@ -118,6 +118,7 @@ def test_legnet_run_firmware_avr_is_deterministic_and_its_recording_replays(buil
 @pytest.mark.parametrize("extra, why", [
     (["--remote-slave", "0=tcp://127.0.0.1:1"], "--remote-slave is not supported"),
     (["--config", "{d}/net3.toml"], "compile-time constant"),
+    (["--avr-step-us", "200"], "10..150 microseconds"),
 ])
 def test_legnet_run_firmware_avr_refuses_what_it_cannot_run(extra, why, tmp_path):
     (tmp_path / "net3.toml").write_text("[protocol]\nnetwork_id = 3\n")

@@ -53,7 +53,7 @@ class HostRecords(RecordSource):
 
 
 class AvrNetwork:
-    def __init__(self, config: Config, clock, recorder=None):
+    def __init__(self, config: Config, clock, recorder=None, step_ns: int = 100_000):
         from firmware_sim.adc import factory_offset_q4
         from legnet.network import build_robot
         from legnet.slaves import build_slaves
@@ -82,6 +82,7 @@ class AvrNetwork:
         self.recorder = recorder
         self.driver = NetworkDriver([SlaveGroup(self.harness, ids)], p, channel=config.link, seed=config.run.seed,
                                     build=self.master_build, strain=self._strain, on_record=self._record,
+                                    step_ns=step_ns,
                                     hip_angles=lambda t: hips(t - self.epoch_ns), strain_ahead_ns=STRAIN_AHEAD_NS)
         self.driver.strain_next = None  # no strain before the epoch is known
         if recorder is not None:
@@ -171,6 +172,7 @@ class AvrNetwork:
             "wall_seconds": round(self.wall_seconds, 4),
             "x_real_time": round(r.emulated_ns / 1e9 / max(self.wall_seconds, 1e-9), 3),
             "clock": "virtual" if getattr(self.clock, "virtual", False) else "realtime",
+            "step_us": self.driver.step_ns // 1000,
             "seed": self.config.run.seed,
             "ber": self.config.link.ber,
             "slaves": {str(i): dict(c) for i, c in enumerate(self.master.counts)},
@@ -198,10 +200,11 @@ def _expected(config: Config, counts) -> float | None:
     return received * undetected_symbol_error_probability(config.link.ber)["to_data"]
 
 
-def run_avr_network(config: Config, clock, n_cycles: int | None, recorder=None, consumers=(), log=None):
+def run_avr_network(config: Config, clock, n_cycles: int | None, recorder=None, consumers=(), log=None,
+                    step_ns: int = 100_000):
     """Build and run it; returns the network and its summary. ``log`` (str): one status line a wall second."""
     try:
-        net = AvrNetwork(config, clock, recorder)
+        net = AvrNetwork(config, clock, recorder, step_ns)
     except RuntimeError as exc:  # a failed build or a harness that did not start: one line
         raise avr.LinkError(f"--firmware avr: {exc}") from None
     last = [time.perf_counter()]

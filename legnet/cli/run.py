@@ -84,6 +84,10 @@ def cmd_run(args) -> int:
         if cfg.link.phy != "frames" or cfg.link.mean_good_ms > 0:
             raise ConfigError("--firmware avr: the emulated medium models [link] ber only "
                               "(phy = \"frames\", no bursts)")
+    step_us = getattr(args, "avr_step_us", None)
+    if step_us is not None and (firmware != "avr" or not 10 <= step_us <= 150):
+        raise ConfigError(f"--avr-step-us {step_us}: " + ("10..150 microseconds" if firmware == "avr"
+                                                           else "only with --firmware avr"))
     if remote and cfg.run.clock == "virtual":
         raise ConfigError("--remote-slave needs the real-time clock: a real peer does not run on virtual time")
     live = None
@@ -132,7 +136,8 @@ def cmd_run(args) -> int:
             from legnet.boards.avr_run import run_avr_network
 
             log = None if args.quiet else (lambda m: print(f"legnet: {m}", file=sys.stderr, flush=True))
-            _, summary = run_avr_network(cfg, clock, n_cycles, recorder=recorder, consumers=consumers, log=log)
+            _, summary = run_avr_network(cfg, clock, n_cycles, recorder=recorder, consumers=consumers, log=log,
+                                         step_ns=(step_us or 100) * 1000)
         else:
             _, summary = run_virtual_network(cfg, clock, n_cycles, status=status, recorder=recorder,
                                              consumers=consumers, remote_slaves=remote)
@@ -169,6 +174,8 @@ def register(sub) -> None:
     run.add_argument("--firmware", choices=("python", "avr"),
                      help="python (default): the firmware models; avr: the C master and six C slaves on emulated MCUs, "
                           "one radio medium, the host reading the master's serial line")
+    run.add_argument("--avr-step-us", type=int, metavar="US",
+                     help="--firmware avr: emulated microseconds per lock-step round (10..150, default 100)")
     add_foxglove_flag(run)
     run.set_defaults(func=cmd_run)
 

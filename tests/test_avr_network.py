@@ -148,3 +148,16 @@ def test_the_truth_check_counts_an_ok_sample_that_was_not_sent():
     status = (ok, ok, ok) + (missing,) * 3
     check.record(CycleRecord(0, t_sync, status, (17, 19, 5, None, None, None), (0.0,) * 6))
     assert check.errors == 2  # slot 1 (19, not 18) and slot 2 (nothing sent)
+
+
+def test_legnet_run_firmware_avr_on_the_real_time_clock_gives_the_virtual_runs_records(builds):
+    """--clock realtime paces the same lock-step loop on the wall clock (never ahead of it): the records are the
+    virtual run's (the same digest), and the live pose takes them from its subscription, every one."""
+    import json
+
+    outs = [legnet("run", "--firmware", "avr", "--clock", clock, "--duration", "0.2", "--json", "--quiet")
+            for clock in ("realtime", "virtual")]
+    assert all(o.returncode == 0 for o in outs), [o.stderr for o in outs]
+    rt, virtual = (json.loads(o.stdout) for o in outs)
+    assert rt["clock"] == "realtime" and rt["cycles"] == 60 and rt["missing"] == 0 and rt["corrupt"] == 0
+    assert rt["stream_digest"] == virtual["stream_digest"] and rt["pose"]["estimates"] == 60

@@ -53,6 +53,13 @@ def cmd_master(args) -> int:
     cfg = config_from_args(args)
     check_delivery_args(args)
     n_cycles = round(cfg.run.duration_s * cfg.protocol.cycle_hz) if cfg.run.duration_s > 0 else None
+    if getattr(args, "firmware", None) == "avr":  # the C master on its emulated MCU in front of the link's slaves
+        from legnet.boards.avr_master_link import run_avr_master_on_link
+
+        if args.record or args.foxglove is not None:
+            raise ConfigError("--firmware avr: --record and --foxglove are not offered with the C master on a link")
+        emit(run_avr_master_on_link(cfg, args.link, n_cycles, log=log), args.json)
+        return 0
     consumers, live, server = [], None, None
     if (args.record or args.foxglove is not None) and pose_off_reason(cfg) is None:
         # the pose estimator on the stream, for the recording's estimate channels and the live view (the hip angles
@@ -295,6 +302,8 @@ def register(sub) -> None:
     master = sub.add_parser("master", help=verb_help("master"))
     master.add_argument("--link", required=True, metavar="URL", help=f"{transports}, virtual://")
     add_options(master, "--duration", "--seed", "--config")
+    master.add_argument("--firmware", choices=("python", "avr"),
+                        help="python (default): legnet/master.py; avr: the C master firmware on an emulated ATmega1284P")
     master.add_argument("--json", action="store_true", help="print one JSON summary object at the end")
     master.add_argument("--quiet", action="store_true", help="no live status lines")
     master.add_argument("--status-interval", type=float, metavar="SECONDS", help="link seconds between status lines")

@@ -58,6 +58,9 @@ def cmd_master(args) -> int:
 
         if args.record or args.foxglove is not None:
             raise ConfigError("--firmware avr: --record and --foxglove are not offered with the C master on a link")
+        if args.health_interval or args.min_share:
+            raise ConfigError("--firmware avr: --health-interval and --min-share are not offered with the C master "
+                              "on a link")
         emit(run_avr_master_on_link(cfg, args.link, n_cycles, log=log), args.json)
         return 0
     consumers, live, server = [], None, None

@@ -51,7 +51,9 @@ def test_the_c_master_runs_python_slaves_over_tcp(master_build):
     assert s["cycles"] == 300 and s["host_line"] == {"bad_frames": 0, "resets": 0, "gaps": 0}
     assert 305 <= s["syncs"] <= 307  # five lead-in syncs, then one a cycle (the next may be out before the end)
     slaves = json.loads(b_out)
-    assert slaves["frames_in"] == s["syncs"] and s["replies"] == s["link"]["frames_in"]
+    # every sync reached the slaves; every reply the link brought reached the master (but for the last cycle's,
+    # which may arrive after its last step)
+    assert slaves["frames_in"] == s["syncs"] and s["replies"] <= s["link"]["frames_in"] <= s["replies"] + 6
     assert s["replies"] >= 6 * 300
     samples = [c for c in s["slaves"].values()]
     assert sum(c["ok"] + c["missing"] + c["corrupt"] + c["late"] for c in samples) == 1800

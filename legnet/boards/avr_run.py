@@ -87,7 +87,6 @@ class AvrNetwork:
         self.driver.strain_next = None  # no strain before the epoch is known
         if recorder is not None:
             self.driver.medium.reports = []  # every transmission as each receiver got it, for the frame channel
-        if recorder is not None:
             self.master.on_record.append(recorder.cycle)
 
     def _strain(self, address: int, t_ns: int) -> int:

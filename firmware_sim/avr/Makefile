@@ -2,8 +2,10 @@
 #   make                      firmware ELF, host tests, AVR tests, bench harness (in $(BUILD), default build/avr at the top)
 #   make FAULT=late           a firmware with a planted defect: $(FAULTS) below (board.h)
 #   make size                 flash and RAM use (avr-size)
-#   make test                 the unit tests on the host and on the emulated ATmega328P (legnet-avr-board --selftest)
-#   make check                cppcheck clean; gcov line coverage of slave_core.c by the unit tests >= COVERAGE_MIN %;
+#   make test                 the unit tests on the host and on the emulated ATmega328P (legnet-avr-board --selftest),
+#                             and the master core's unit tests (tests/test_master.c)
+#   make master               the master firmware for the ATmega1284P (main_master_avr.c, master_core.c; docs/hil.md)
+#   make check                cppcheck clean (the master too, with its flash and RAM budgets: master-check); gcov line coverage of slave_core.c by the unit tests >= COVERAGE_MIN %;
 #                             flash, RAM and a static stack bound within their budgets (below)
 # Needs gcc-avr avr-libc binutils-avr (the firmware) and gcc libsimavr-dev libelf-dev (the harness); README.md.
 # outside the package (the wheel takes what is in it); legnet passes its own BUILD
@@ -35,7 +37,7 @@ FAULTS = late wrong-slot ignore-commands mgmt-crc no-foreign-check no-drift-trac
 FIRMWARE ?= $(BUILD)/legnet-slave$(if $(FAULT),-$(FAULT)).elf
 CORE = slave_core.c slave_core.h board.h legnet_protocol.h
 
-all: firmware host-tests avr-tests harness
+all: firmware host-tests avr-tests harness master-tests
 firmware: $(FIRMWARE)
 host-tests: $(BUILD)/test_core $(BUILD)/core_sim
 avr-tests: $(BUILD)/test_core.elf
@@ -78,12 +80,49 @@ $(BUILD)/optiboot_atmega328.hex: | $(BUILD)
 	@$(AVR_SIZE) -A $(BUILD)/optiboot_atmega328.elf | awk '$$1 == ".text" {printf "optiboot: %d B of the 510 below its version word\n", $$2; if ($$2 > 510) exit 1}'
 	avr-objcopy -j .text -j .version -O ihex $(BUILD)/optiboot_atmega328.elf $@
 
+# the master (SPEC 12): core logic sans hardware, its host tests, the stdin-driven core for the differential test
+MASTER_MCU = atmega1284p
+MASTER_CORE = master_core.c master_core.h legnet_protocol.h
+MASTER_FIRMWARE ?= $(BUILD)/legnet-master.elf
+master: $(MASTER_FIRMWARE) $(BUILD)/legnet-avr-master
+master-tests: $(BUILD)/test_master $(BUILD)/master_sim
+
+$(BUILD)/legnet-avr-master: harness/legnet_avr_master.c | $(BUILD)
+	$(CC) $(HARNESS_CFLAGS) -o $@ harness/legnet_avr_master.c $(HARNESS_LIBS)
+
+$(MASTER_FIRMWARE): main_master_avr.c $(MASTER_CORE) | $(BUILD)
+	$(AVR_CC) $(subst -mmcu=$(MCU),-mmcu=$(MASTER_MCU),$(AVR_CFLAGS)) -Wl,--gc-sections -o $@ main_master_avr.c master_core.c
+
+# the master's budgets: flash a quarter of the 128 KB, RAM (data + bss + noinit) half of the 16 KB, the rest for the stack
+MASTER_FLASH_BUDGET = 32768
+MASTER_RAM_BUDGET = 8192
+MASTER_COVERAGE_MIN = 90 # the unit tests' line coverage of master_core.c (multi-symbol replies are not reachable at 6 bits)
+master-check: $(MASTER_FIRMWARE)
+	$(CPPCHECK) master_core.c main_master_avr.c tests/test_master.c tests/master_sim.c harness/legnet_avr_master.c
+	@echo "cppcheck (master): clean"
+	mkdir -p $(BUILD)/mcov
+	rm -f $(BUILD)/mcov/*.gcda
+	$(CC) -DF_CPU=$(F_CPU) -O0 -g -std=gnu11 $(WARN) --coverage -I. -o $(BUILD)/mcov/test_master tests/test_master.c master_core.c
+	cd $(BUILD)/mcov && ./test_master > test_master.out; tail -n 1 test_master.out
+	@gcov -n -o $(BUILD)/mcov $(BUILD)/mcov/test_master-master_core.gcda 2>/dev/null | awk -v min=$(MASTER_COVERAGE_MIN) \
+		'/^File .*master_core.c/ {f = 1} f && /^Lines executed/ {split($$2, a, "[:%]"); printf "master_core.c line coverage: %s%% of %s lines (minimum %s%%)\n", a[2], $$4, min; if (a[2] + 0 < min) exit 1; exit 0} END {if (!f) exit 1}'
+	@$(AVR_SIZE) -A $(MASTER_FIRMWARE) | awk -v fb=$(MASTER_FLASH_BUDGET) -v rb=$(MASTER_RAM_BUDGET) \
+		'$$1 == ".text" || $$1 == ".data" {flash += $$2} $$1 == ".data" || $$1 == ".bss" || $$1 == ".noinit" {ram += $$2} \
+		END {printf "master flash %d B (budget %d), RAM %d B (budget %d)\n", flash, fb, ram, rb; if (flash > fb || ram > rb) exit 1}'
+
+$(BUILD)/test_master: tests/test_master.c $(MASTER_CORE) | $(BUILD)
+	$(CC) $(HOST_CFLAGS) -I. -o $@ tests/test_master.c master_core.c
+
+$(BUILD)/master_sim: tests/master_sim.c $(MASTER_CORE) | $(BUILD)
+	$(CC) $(HOST_CFLAGS) -I. -o $@ tests/master_sim.c master_core.c
+
 size: $(FIRMWARE)
 	$(AVR_SIZE) -C --mcu=$(MCU) $(FIRMWARE)
 
 # each run prints its last line, "DONE <passed> <failed>", and fails unless <failed> is 0
-test: host-tests avr-tests harness
+test: host-tests avr-tests harness master-tests
 	$(BUILD)/test_core > $(BUILD)/test_core.out; tail -n 1 $(BUILD)/test_core.out; grep -q '^DONE [0-9]* 0$$' $(BUILD)/test_core.out
+	$(BUILD)/test_master > $(BUILD)/test_master.out; tail -n 1 $(BUILD)/test_master.out; grep -q '^DONE [0-9]* 0$$' $(BUILD)/test_master.out
 	$(BUILD)/legnet-avr-board --selftest $(BUILD)/test_core.elf > $(BUILD)/test_core_avr.out; tail -n 1 $(BUILD)/test_core_avr.out; grep -q '^DONE [0-9]* 0' $(BUILD)/test_core_avr.out
 
 # Budgets. Flash: half of the 32 KB (the Uno's bootloader keeps the top 512 B). RAM: data + bss + noinit at most 1 KB
@@ -98,7 +137,7 @@ COVERAGE_MIN = 95
 CPPCHECK = cppcheck --enable=warning,style,performance,portability --std=c11 --error-exitcode=1 --inline-suppr -q \
 	-DF_CPU=$(F_CPU) -D__AVR_ATmega328P__ -D__AVR__ -I.
 
-check: $(FIRMWARE) | $(BUILD)
+check: $(FIRMWARE) master-check | $(BUILD)
 	@command -v cppcheck >/dev/null || { echo "make check needs cppcheck (apt-get install cppcheck)"; exit 2; }
 	$(CPPCHECK) slave_core.c main_avr.c tests/test_core.c tests/core_sim.c harness/legnet_avr_board.c harness/legnet_uno.c
 	@echo "cppcheck: clean"
@@ -121,4 +160,4 @@ check: $(FIRMWARE) | $(BUILD)
 clean:
 	rm -rf $(BUILD)
 
-.PHONY: all firmware host-tests avr-tests harness optiboot size test check clean
+.PHONY: all firmware host-tests avr-tests harness optiboot master master-tests master-check size test check clean

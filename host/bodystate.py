@@ -130,6 +130,7 @@ class BodyState(NamedTuple):
 
 
 FIELDS = BodyState._fields
+_new_state = tuple.__new__  # a BodyState from the compiled step's tuple of its fields
 
 
 try:  # the gufunc behind np.linalg.solve (numpy >= 1.8), called as np.linalg.solve calls it
@@ -139,6 +140,15 @@ try:  # the gufunc behind np.linalg.solve (numpy >= 1.8), called as np.linalg.so
         return _umath_linalg.solve(a, b, signature="dd->d")  # NaN where a is singular
 except ImportError:  # pragma: no cover
     _solve = np.linalg.solve
+
+try:  # the compiled step (host/_bodystate_c.c, built at install when a C compiler is there); numpy's otherwise
+    from . import _bodystate_c as _compiled
+except ImportError:  # pragma: no cover - the installs this project tests build it
+    _compiled = None
+
+# the methods the compiled step replaces: a subclass that overrides any of them runs the numpy step
+_STEP_METHODS = ("update", "_contacts", "_foot_points", "_rolled", "_start", "_propagate", "_inject", "_drop_foot",
+                 "_anchor_foot", "_leg_update", "_output")
 
 _LEG_INDEX: dict = {}  # a set of stance legs -> (their index array, their H3 foot-block index)
 _DP_DV = (np.arange(0, 3), np.arange(3, 6))  # Phi's dp/dv and dtheta/db_g diagonals
@@ -193,8 +203,16 @@ class BodyStateEstimator:
     ``pose`` the tripod PoseEstimator's estimate of the same record (its leg model's foot points) and the IMU samples
     taken since the previous cycle (any number, arrays (n,), (n, 3), (n, 3))."""
 
-    def __init__(self, calibration: Calibration, params: BodyStateParams = BodyStateParams()) -> None:
+    def __init__(self, calibration: Calibration, params: BodyStateParams = BodyStateParams(),
+                 compiled: bool | None = None) -> None:
+        """``compiled``: run the compiled step (True: it must be there), the numpy one (False), or the compiled one
+        where it is built and the class does not override a step method (None)."""
         self.params = params
+        cls = type(self)
+        plain = all(getattr(cls, k) is getattr(BodyStateEstimator, k) for k in _STEP_METHODS)
+        if compiled and _compiled is None:
+            raise ImportError("the compiled body-state step (host/_bodystate_c) is not built")
+        self._use_c = (_compiled is not None and plain) if compiled is None else compiled
         legs = calibration.legs
         self._off = [lc.adc.offset_counts for lc in legs]
         self._inv = [1.0 / lc.adc.counts_per_ue for lc in legs]
@@ -208,6 +226,14 @@ class BodyStateEstimator:
             off.append(a + params.off_fraction * (b - a))
         self._on, self._offth = on, off
         self._kick = [params.kick_fraction * (lc.strain_range_ue[1] - lc.strain_range_ue[0]) for lc in legs]
+        if self._use_c:  # the compiled step's parameters (host/_bodystate_c.c's _cp layout)
+            pr = params
+            self._cp = np.array([*self._off, *self._inv, *self._offth, *self._on, *self._kick, pr.roll_radius_m,
+                                 pr.gate, pr.touchdown_height_m, pr.leg_sigma_m ** 2, pr.ground_sigma_m ** 2,
+                                 pr.foot_walk_m ** 2, float(bool(pr.anchor_when_steady)), *pr.gyro_bias0,
+                                 pr.gyro_bias_sigma ** 2, pr.accel_bias_sigma ** 2, math.radians(1.5) ** 2],
+                                dtype=float)
+            assert self._cp.size == _compiled.CP_LEN
         self.reset()
 
     def reset(self) -> None:
@@ -239,6 +265,25 @@ class BodyStateEstimator:
         self._yaw_prev = 0.0
         self._yaw_turns = 0.0
         self.rejected = 0  # leg updates gated out
+        if self._use_c:  # the same state in the compiled step's buffers, p, v, R, P and the rest views of them
+            self._cs = np.zeros(_compiled.CS_LEN)
+            self._ci = np.zeros(_compiled.CI_LEN, dtype=np.int64)
+            cs = self._cs
+            cs[0:N_STATE] = x
+            self._x = cs[0:N_STATE]
+            x = self._x
+            self.p, self.v, self.bg, self.ba = x[0:3], x[3:6], x[9:12], x[12:15]
+            self.d = x[15:].reshape(NUM_LEGS, 3)
+            self.R = cs[33:42].reshape(3, 3)
+            self.R[:] = np.eye(3)
+            self.P = cs[42:42 + N_STATE * N_STATE].reshape(N_STATE, N_STATE)
+            self.P[:] = np.eye(N_STATE)
+            q = cs[1131:1164]
+            q[:] = self._q_rate
+            self._q_rate = q
+            self._w = cs[1170:1173]
+            self._a = cs[1173:1176]
+            self._a[:] = -G
 
     # --- the pieces ---
     def _contacts(self, record, pose) -> list[bool]:
@@ -437,6 +482,13 @@ class BodyStateEstimator:
     # --- streaming ---
     def update(self, record, pose, imu_t_ns=(), imu_gyro=(), imu_accel=()) -> BodyState:
         """One cycle (module docstring). A record whose cycle is not above the last one changes nothing."""
+        if self._use_c:
+            out = _compiled.step(self, record, pose, imu_gyro, imu_accel, self._cs, self._ci, self._cp)
+            if out is NotImplemented:  # samples that are not C-contiguous float64 arrays (a tuple, a view)
+                g = np.ascontiguousarray(np.asarray(imu_gyro, dtype=float).reshape(-1, 3))
+                a = np.ascontiguousarray(np.asarray(imu_accel, dtype=float).reshape(-1, 3))
+                out = _compiled.step(self, record, pose, g, a, self._cs, self._ci, self._cp)
+            return _new_state(BodyState, out)
         cycle, t_ns = record.cycle, record.sample_time_ns
         if self._last_cycle is not None and cycle <= self._last_cycle:
             return self._output(cycle, t_ns)

@@ -2,5 +2,4 @@
 package installs without it and host/bodystate.py runs its numpy step (docs/performance.md)."""
 from setuptools import Extension, setup
 
-setup(ext_modules=[Extension("host._bodystate_c", ["host/_bodystate_c.c"], extra_compile_args=["-O2"],
-                             optional=True)])
+setup(ext_modules=[Extension("host._bodystate_c", ["host/_bodystate_c.c"], optional=True)])

@@ -325,15 +325,15 @@ static int leg_update(St *st, int *legs, int k, double m[NL][3], double o[NL][3]
         dx[c] = acc;
     }
     inject(st, dx);
-    for (int r = 0; r < NS; r++)
-        for (int c = 0; c < NS; c++) {
-            double acc = 0.0;
-            for (int t = 0; t < n; t++) acc += HP[t][r] * X[t][c];
-            PIJ(r, c) -= acc;
-        }
+    /* P -= (HP)^T X, then P = (P + P^T) / 2: (HP)^T S^-1 HP is symmetric, so one triangle of it serves both */
+    double HPT[NS][3 * NL];
+    for (int t = 0; t < n; t++)
+        for (int r = 0; r < NS; r++) HPT[r][t] = HP[t][r];
     for (int r = 0; r < NS; r++)
         for (int c = r; c < NS; c++) {
-            double v = (PIJ(r, c) + PIJ(c, r)) * 0.5;
+            double acc = 0.0;
+            for (int t = 0; t < n; t++) acc += HPT[r][t] * X[t][c];
+            double v = ((PIJ(r, c) - acc) + (PIJ(c, r) - acc)) * 0.5;
             PIJ(r, c) = PIJ(c, r) = v;
         }
     return 0;

@@ -468,9 +468,20 @@ static int get_buf(PyObject *o, Py_buffer *b, Py_ssize_t n, int writable) {
     return 0;
 }
 
-static int imu_buf(PyObject *o, Py_buffer *b) {
-    if (PyObject_GetBuffer(o, b, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return -1;
-    if (!b->format || strcmp(b->format, "d") != 0 || b->len % 24) {
+/* IMU samples as float64 (n, 3), any strides (a column block of a wider array), or flat and contiguous; -1 with an
+ * exception set otherwise */
+static int imu_buf(PyObject *o, Py_buffer *b, Py_ssize_t *n, Py_ssize_t *s0, Py_ssize_t *s1) {
+    if (PyObject_GetBuffer(o, b, PyBUF_STRIDES | PyBUF_FORMAT) < 0) return -1;
+    int ok = b->format && strcmp(b->format, "d") == 0;
+    if (ok && b->ndim == 2 && b->shape[1] == 3) {
+        *n = b->shape[0];
+        *s0 = b->strides[0];
+        *s1 = b->strides[1];
+    } else if (ok && b->ndim == 1 && b->shape[0] % 3 == 0 && (b->shape[0] == 0 || b->strides[0] == 8)) {
+        *n = b->shape[0] / 3;
+        *s0 = 24;
+        *s1 = 8;
+    } else {
         PyBuffer_Release(b);
         PyErr_SetString(PyExc_TypeError, "legnet: body state: IMU samples are not (n, 3) float64");
         return -1;
@@ -513,35 +524,41 @@ static PyObject *step(PyObject *self, PyObject *args) {
         result = output(st, cycle, t_ns_o);
         goto done;
     }
-    /* IMU samples other than C-contiguous float64 (a tuple, a list, a view): NotImplemented, before any change to
+    /* IMU samples other than float64 arrays (n, 3) (a tuple, a list, integers): NotImplemented, before any change to
      * the state, for the caller to convert them */
-    if (imu_buf(gyro, &bg) < 0) {
+    Py_ssize_t n, na, gs0, gs1, as0, as1;
+    if (imu_buf(gyro, &bg, &n, &gs0, &gs1) < 0) {
         PyErr_Clear();
         result = Py_NewRef(Py_NotImplemented);
         goto done;
     }
     have_g = 1;
-    if (imu_buf(accel, &ba) < 0) {
+    if (imu_buf(accel, &ba, &na, &as0, &as1) < 0) {
         PyErr_Clear();
         result = Py_NewRef(Py_NotImplemented);
         goto done;
     }
     have_a = 1;
-    Py_ssize_t n = bg.len / 24;
-    if (ba.len / 24 != n) {
+    if (na != n) {
         PyErr_SetString(PyExc_ValueError, "legnet: body state: gyro and accelerometer sample counts differ");
         goto done;
     }
     ci[CI_LAST] = cyc;
     ci[CI_HAS_LAST] = 1;
     if (n) {
-        const double *g = (const double *)bg.buf, *a = (const double *)ba.buf;
-        double sg[3] = {g[0], g[1], g[2]}, sa[3] = {a[0], a[1], a[2]};
+        const char *g = (const char *)bg.buf, *a = (const char *)ba.buf;
+#define GA(base, s0, s1, r, c) (*(const double *)((base) + (r) * (s0) + (c) * (s1)))
+        double sg[3], sa[3];
+        for (int c = 0; c < 3; c++) {
+            sg[c] = GA(g, gs0, gs1, 0, c);
+            sa[c] = GA(a, as0, as1, 0, c);
+        }
         for (Py_ssize_t r = 1; r < n; r++)
             for (int c = 0; c < 3; c++) {
-                sg[c] += g[3 * r + c];
-                sa[c] += a[3 * r + c];
+                sg[c] += GA(g, gs0, gs1, r, c);
+                sa[c] += GA(a, as0, as1, r, c);
             }
+#undef GA
         double inv = 1.0 / (double)n;
         for (int c = 0; c < 3; c++) {
             st->w[c] = sg[c] * inv;

@@ -484,7 +484,7 @@ class BodyStateEstimator:
         """One cycle (module docstring). A record whose cycle is not above the last one changes nothing."""
         if self._use_c:
             out = _compiled.step(self, record, pose, imu_gyro, imu_accel, self._cs, self._ci, self._cp)
-            if out is NotImplemented:  # samples that are not C-contiguous float64 arrays (a tuple, a view)
+            if out is NotImplemented:  # samples that are not float64 arrays (n, 3): a tuple, a list, integers
                 g = np.ascontiguousarray(np.asarray(imu_gyro, dtype=float).reshape(-1, 3))
                 a = np.ascontiguousarray(np.asarray(imu_accel, dtype=float).reshape(-1, 3))
                 out = _compiled.step(self, record, pose, g, a, self._cs, self._ci, self._cp)

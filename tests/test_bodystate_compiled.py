@@ -61,9 +61,13 @@ def run_both(records, poses, imu, stale=()):
         for k, (r, p, c) in enumerate(zip(records, poses, chunks(records, imu))):
             if k in stale:  # the record before again: changes nothing
                 states.append(est.update(records[k - 1], poses[k - 1], *c))
-            # the IMU as arrays (n, 3), and now and then as lists or a strided view, which the step converts
+            # the IMU as arrays (n, 3); now and then as lists (which the step converts), a Fortran-ordered copy, or
+            # column blocks of one (n, 6) array (as the body unit's error model hands them out)
             if k % 7 == 0:
                 c = (c[0], c[1].tolist(), np.asfortranarray(c[2]))
+            elif k % 5 == 0:
+                both = np.concatenate([c[1], c[2]], axis=1)
+                c = (c[0], both[:, :3], both[:, 3:])
             states.append(est.update(r, p, *c))
         out.append((stack_states(states), est))
     return out

@@ -1,6 +1,7 @@
 """The compiled body-state step (host/_bodystate_c.c) against the numpy one it replaces (host/bodystate.py): the same
 estimates to rounding on a synthetic run with flight, slipped feet (gate rejections), lift-off kicks, a foot off the
-ground at touchdown, invalid legs and stale records; and the package without the extension."""
+ground at touchdown, invalid legs and stale records; and the package without the extension. Where the extension was
+not built the comparisons skip, saying so, and under CI (CI=true, whose install builds it) the module fails."""
 import os
 import subprocess
 import sys
@@ -13,7 +14,10 @@ import host.bodystate as bs
 from host.bodystate import BodyStateEstimator, stack_states
 from test_host_bodystate import PARAMS, SignFlipped, calibration, chunks, synthetic_run
 
-needs_compiled = pytest.mark.skipif(bs._compiled is None, reason="host/_bodystate_c is not built (no C compiler)")
+if bs._compiled is None and os.environ.get("CI") == "true":  # CI installs gcc and Python's headers (.ci/run)
+    raise RuntimeError("host/_bodystate_c is not built: the install found no C compiler or no Python headers")
+needs_compiled = pytest.mark.skipif(bs._compiled is None, reason="host/_bodystate_c is not built (no C compiler or "
+                                    "no Python headers at install)")
 
 
 def eventful_run(seconds=4.0):

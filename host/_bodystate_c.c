@@ -3,7 +3,8 @@
  * The state lives in three float64/int64 buffers the Python object owns (BodyStateEstimator._cs, _ci, _cp: the
  * layout below), so the numpy views p, v, R, P of the estimator see what this code writes. Differences from the
  * numpy path are rounding only: the matrix products sum in another order and the innovation covariance (symmetric
- * positive definite: S >= sigma_leg^2 I) is solved by Cholesky instead of LAPACK's LU. No I/O, no global state. */
+ * positive definite: S >= sigma_leg^2 I) is solved by Cholesky instead of LAPACK's LU. No I/O; the only global
+ * state is the interned attribute names. */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
@@ -165,7 +166,8 @@ static void propagate(St *st, double dt) {
         for (int i = 0; i < 3; i++)
             u[3 + i] = row[3 + i] + M[3 * i] * row[6] + M[3 * i + 1] * row[7] + M[3 * i + 2] * row[8]
                        + mr[3 * i] * row[12] + mr[3 * i + 1] * row[13] + mr[3 * i + 2] * row[14];
-        for (int i = 0; i < 3; i++) u[6 + i] = turn[i] * row[6] + turn[3 + i] * row[7] + turn[6 + i] * row[8] - dt * row[9 + i];
+        for (int i = 0; i < 3; i++)
+            u[6 + i] = turn[i] * row[6] + turn[3 + i] * row[7] + turn[6 + i] * row[8] - dt * row[9 + i];
         memcpy(row, u, sizeof u);
     }
     for (int k = 0; k < NS; k++) PIJ(k, k) += st->q[k] * dt;
@@ -191,7 +193,8 @@ static void anchor_foot(St *st, int i, const double m[3], const double o[3]) {
     mm3(nR, sk, A);
     double row[3][NS], blk[3][3];
     for (int r = 0; r < 3; r++)
-        for (int c = 0; c < NS; c++) row[r][c] = PIJ(r, c) + A[3 * r] * PIJ(6, c) + A[3 * r + 1] * PIJ(7, c) + A[3 * r + 2] * PIJ(8, c);
+        for (int c = 0; c < NS; c++)
+            row[r][c] = PIJ(r, c) + A[3 * r] * PIJ(6, c) + A[3 * r + 1] * PIJ(7, c) + A[3 * r + 2] * PIJ(8, c);
     for (int r = 0; r < 3; r++)
         for (int c = 0; c < 3; c++)
             blk[r][c] = row[r][c] + A[3 * c] * row[r][6] + A[3 * c + 1] * row[r][7] + A[3 * c + 2] * row[r][8]
@@ -267,12 +270,14 @@ static int leg_update(St *st, int *legs, int k, double m[NL][3], double o[NL][3]
     int bad[NL], nbad = 0;
     for (int jj = 0; jj < k; jj++) {
         int j = 3 * jj;
-        double a = S[j][j], b = S[j][j + 1], c = S[j][j + 2], d = S[j + 1][j + 1], e = S[j + 1][j + 2], f = S[j + 2][j + 2];
+        double a = S[j][j], b = S[j][j + 1], c = S[j][j + 2];
+        double d = S[j + 1][j + 1], e = S[j + 1][j + 2], f = S[j + 2][j + 2];
         double x0 = y[j], x1 = y[j + 1], x2 = y[j + 2];
         double c00 = d * f - e * e, c01 = c * e - b * f, c02 = b * e - c * d;
         double c11 = a * f - c * c, c12 = b * c - a * e, c22 = a * d - b * b;
         double det = a * c00 + b * c01 + c * c02;
-        double q = (c00 * x0 * x0 + c11 * x1 * x1 + c22 * x2 * x2 + 2.0 * (c01 * x0 * x1 + c02 * x0 * x2 + c12 * x1 * x2));
+        double q = (c00 * x0 * x0 + c11 * x1 * x1 + c22 * x2 * x2
+                    + 2.0 * (c01 * x0 * x1 + c02 * x0 * x2 + c12 * x1 * x2));
         double nis = det > 0.0 ? q / det : NAN;
         if (!(nis <= st->cp[CP_GATE])) bad[nbad++] = legs[jj];
     }
@@ -290,13 +295,18 @@ static int leg_update(St *st, int *legs, int k, double m[NL][3], double o[NL][3]
         }
         return leg_update(st, rest, nr, m, o);
     }
-    /* X = S^-1 [HP | y] by Cholesky, S = L L^T */
-    double L[3 * NL][3 * NL];
+    /* X = S^-1 [HP | y] by Cholesky, S = L L^T; should rounding make S indefinite, by LU with partial pivoting (as
+     * the numpy step's LAPACK solve), and a singular S is an error (there, numpy's LinAlgError) */
+    double L[3 * NL][3 * NL], X[3 * NL][NS + 1];
     for (int r = 0; r < n; r++) HP[r][NS] = y[r];
-    for (int j = 0; j < n; j++) {
+    int spd = 1;
+    for (int j = 0; j < n && spd; j++) {
         double dsum = S[j][j];
         for (int t = 0; t < j; t++) dsum -= L[j][t] * L[j][t];
-        if (!(dsum > 0.0)) return -1;
+        if (!(dsum > 0.0)) {
+            spd = 0;
+            break;
+        }
         double ljj = sqrt(dsum);
         L[j][j] = ljj;
         for (int i = j + 1; i < n; i++) {
@@ -305,18 +315,45 @@ static int leg_update(St *st, int *legs, int k, double m[NL][3], double o[NL][3]
             L[i][j] = v / ljj;
         }
     }
-    double X[3 * NL][NS + 1];
-    for (int c = 0; c <= NS; c++) {
-        for (int i = 0; i < n; i++) {
-            double v = HP[i][c];
-            for (int t = 0; t < i; t++) v -= L[i][t] * X[t][c];
-            X[i][c] = v / L[i][i];
+    if (spd) {
+        for (int c = 0; c <= NS; c++) {
+            for (int i = 0; i < n; i++) {
+                double v = HP[i][c];
+                for (int t = 0; t < i; t++) v -= L[i][t] * X[t][c];
+                X[i][c] = v / L[i][i];
+            }
+            for (int i = n - 1; i >= 0; i--) {
+                double v = X[i][c];
+                for (int t = i + 1; t < n; t++) v -= L[t][i] * X[t][c];
+                X[i][c] = v / L[i][i];
+            }
         }
-        for (int i = n - 1; i >= 0; i--) {
-            double v = X[i][c];
-            for (int t = i + 1; t < n; t++) v -= L[t][i] * X[t][c];
-            X[i][c] = v / L[i][i];
+    } else {
+        double A[3 * NL][3 * NL];
+        memcpy(A, S, sizeof A);
+        for (int r = 0; r < n; r++) memcpy(X[r], HP[r], sizeof X[r]);
+        for (int j = 0; j < n; j++) {
+            int piv = j;
+            for (int i = j + 1; i < n; i++)
+                if (fabs(A[i][j]) > fabs(A[piv][j])) piv = i;
+            if (!(A[piv][j] != 0.0)) return -1;
+            if (piv != j) {
+                double ta[3 * NL], tx[NS + 1];
+                memcpy(ta, A[j], sizeof ta); memcpy(A[j], A[piv], sizeof ta); memcpy(A[piv], ta, sizeof ta);
+                memcpy(tx, X[j], sizeof tx); memcpy(X[j], X[piv], sizeof tx); memcpy(X[piv], tx, sizeof tx);
+            }
+            for (int i = j + 1; i < n; i++) {
+                double f = A[i][j] / A[j][j];
+                for (int t = j; t < n; t++) A[i][t] -= f * A[j][t];
+                for (int c = 0; c <= NS; c++) X[i][c] -= f * X[j][c];
+            }
         }
+        for (int c = 0; c <= NS; c++)
+            for (int i = n - 1; i >= 0; i--) {
+                double v = X[i][c];
+                for (int t = i + 1; t < n; t++) v -= A[i][t] * X[t][c];
+                X[i][c] = v / A[i][i];
+            }
     }
     double dx[NS];
     for (int c = 0; c < NS; c++) {
@@ -377,7 +414,8 @@ static PyObject *output(St *st, PyObject *cycle, PyObject *t_ns) {
     double J[3][3] = {{1.0, sr * tp, cr * tp}, {0.0, cr, -sr}, {0.0, sr / cp, cr / cp}}, srpy[3], spv[6];
     for (int k = 0; k < 3; k++) {
         double j0 = J[k][0], j1 = J[k][1], j2 = J[k][2];
-        double v = (j0 * j0 * t00 + j1 * j1 * t11 + j2 * j2 * t22 + 2.0 * (j0 * j1 * t01 + j0 * j2 * t02 + j1 * j2 * t12));
+        double v = (j0 * j0 * t00 + j1 * j1 * t11 + j2 * j2 * t22
+                    + 2.0 * (j0 * j1 * t01 + j0 * j2 * t02 + j1 * j2 * t12));
         srpy[k] = sqrt(0.0 > v ? 0.0 : v);
     }
     for (int k = 0; k < 6; k++) {
@@ -710,8 +748,14 @@ static PyObject *step(PyObject *self, PyObject *args) {
         }
     }
     for (int i = 0; i < NL; i++) contact[i] = contact[i] && ci[CI_ANCHORED + i];
-    if (leg_update(st, upd, nu, m, o) < 0) {
-        PyErr_SetString(PyExc_ArithmeticError, "legnet: body state: the innovation covariance is not positive definite");
+    if (leg_update(st, upd, nu, m, o) < 0) {  /* as the numpy step's np.linalg.solve */
+        PyObject *la = PyImport_ImportModule("numpy.linalg");
+        PyObject *err = la ? PyObject_GetAttrString(la, "LinAlgError") : NULL;
+        Py_XDECREF(la);
+        if (err) {
+            PyErr_SetString(err, "Singular matrix");
+            Py_DECREF(err);
+        }
         goto done;
     }
     for (int i = 0; i < NL; i++) ci[CI_CONTACT + i] = contact[i];

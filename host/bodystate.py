@@ -70,6 +70,12 @@ yaw 0), height from the stance legs, velocity 0 +- 0.5 m/s.
 
 Streaming and batch: ``update`` is the per-cycle path; ``estimate_batch`` runs the same step over arrays (the filter
 is recursive, so the batch is the same loop without the per-record plumbing) and gives identical numbers.
+
+The compiled step: host/_bodystate_c.c is this module's ``update`` in C, operation for operation, on the same state
+(held in buffers that p, v, R and P view). It is built at install where a C compiler is there and used whenever it is
+importable and the class does not override a step method (a subclass that does runs the methods below); its estimates
+are the numpy step's to rounding (~1e-14, tests/test_bodystate_compiled.py), and it is some 7x faster
+(docs/performance.md). The numpy methods are the reference and the fallback.
 """
 from __future__ import annotations
 

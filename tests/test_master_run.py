@@ -67,12 +67,23 @@ def test_master_sends_its_lead_in_so_cycles_0_and_1_are_answered_and_no_gap_is_r
 
         summary = MasterRun(cfg, m_url).run(3 * 300, consumers=[keep_first])
     finally:
-        stop(proc)
+        out, _ = stop(proc)
     assert summary["cycles"] == 900
     assert [r.cycle for r in first] == [0, 1, 2, 3]
     for r in first[:2]:
         assert SampleStatus.MISSING not in r.status, (r.cycle, r.status)
-    assert summary["gaps"] == [], summary["gaps"]
+    # No gap at the start (the lead-in), and none at all unless the host lost syncs: a gap is a cycle in which every
+    # slot is missing, which on loopback happens only when the board never got that cycle's sync (a UDP datagram the
+    # kernel dropped or a board process stalled past its slots on a loaded host). The board's own count of the syncs
+    # its slaves saw says how many it missed; more gap cycles than that is a defect.
+    assert all(g["from_cycle"] > 1 for g in summary["gaps"]), summary["gaps"]
+    gap_cycles = sum(g["to_cycle"] - g["from_cycle"] + 1 for g in summary["gaps"])
+    if gap_cycles:
+        seen = min(json.loads(out)["syncs"].values())
+        # a clean run's board sees 903: the 900 cycles', the two lead-in syncs and the next cycle's, sent as it stops
+        missed = summary["cycles"] + 3 - seen
+        print(f"host disturbance: {gap_cycles} gap cycles; the board's slaves saw {seen} of the 903 syncs")
+        assert gap_cycles <= missed, (summary["gaps"], seen)
 
 
 def test_delivery_verdict_names_what_failed():

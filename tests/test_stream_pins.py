@@ -91,8 +91,9 @@ PINS = {
 
 # `legnet run --clock virtual --duration 2 --json --quiet` (the default run: live pose on the virtual calibration)
 # re-pinned when the pose became valid only with its stance legs loaded and steady (host/estimator.py load check) and
-# the master's lead-in grew to LOCK_SYNCS - 1 = 5 syncs (SPEC 5.9)
-CLI_PIN = {"digest": "12a04b69f534db5ffe4a48ca339af1634026ed9edd29c6e0ec8d8d2e11542a0a", "estimates": 600, "valid": 250, "last_valid": {"cycle": 596, "roll_deg": -0.458345185, "pitch_deg": -0.7042614, "yaw_deg": -0.449066297, "height_mm": 161.978042586, "position_m": [0.654146936, 0.002905676, 0.161978043]}}
+# the master's lead-in grew to LOCK_SYNCS - 1 = 5 syncs (SPEC 5.9); and when the stance refiner (host/stance.py
+# StanceRefiner) moved some support calls at touch-down and lift-off: the chained yaw and position of the last pose
+CLI_PIN = {"digest": "12a04b69f534db5ffe4a48ca339af1634026ed9edd29c6e0ec8d8d2e11542a0a", "estimates": 600, "valid": 250, "last_valid": {"cycle": 596, "roll_deg": -0.458345185, "pitch_deg": -0.7042614, "yaw_deg": -0.480666494, "height_mm": 161.978042586, "position_m": [0.654218676, 0.002611813, 0.161978043]}}
 
 
 @pytest.mark.parametrize("name", list(SCENARIOS))

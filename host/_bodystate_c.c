@@ -33,7 +33,8 @@
 #define CI_CONTACT 6
 #define CI_ANCHORED 12
 #define CI_LOST 18
-#define CI_LEN 24
+#define CI_RUN 24
+#define CI_LEN 30
 /* _cp, float64: the parameters */
 #define CP_OFF 0
 #define CP_INV 6
@@ -51,7 +52,10 @@
 #define CP_BGS2 40
 #define CP_BAS2 41
 #define CP_TH2 42
-#define CP_LEN 43
+#define CP_NA 43
+#define CP_TANMAX 44
+#define CP_TH2G 45
+#define CP_LEN 46
 
 static const double GZ = -9.80665;
 
@@ -613,6 +617,7 @@ static PyObject *step(PyObject *self, PyObject *args) {
         int c = (int)ci[CI_CONTACT + i];
         if (i >= nvalue || !leg_valid[i]) {
             contact[i] = 0;
+            ci[CI_RUN + i] = 0;
             continue;
         }
         if (isnan(value[i])) {  /* None: a valid leg without a sample, which the numpy path refuses too */
@@ -625,6 +630,7 @@ static PyObject *step(PyObject *self, PyObject *args) {
         st->strain[i] = s;
         if (c && s - prev > cp[CP_KICK + i]) ci[CI_LOST + i] = 1;
         contact[i] = c ? s >= cp[CP_OFFTH + i] : s >= cp[CP_ON + i];
+        ci[CI_RUN + i] = contact[i] ? ci[CI_RUN + i] + 1 : 0;
     }
     /* the foot points */
     double m[NL][3], ang[NL], o[NL][3];
@@ -677,13 +683,41 @@ static PyObject *step(PyObject *self, PyObject *args) {
                 Py_DECREF(v);
                 if (pv < 0) goto done;
             }
+            double roll = NAN, pitch = NAN, th2 = cp[CP_TH2];
             if (k >= 2 && pv) {
-                rolled(st, ang, o);
                 PyObject *ro = PyObject_GetAttr(pose, s_roll), *po = PyObject_GetAttr(pose, s_pitch);
-                double roll = ro ? PyFloat_AsDouble(ro) : -1.0, pitch = po ? PyFloat_AsDouble(po) : -1.0;
+                roll = ro ? PyFloat_AsDouble(ro) : -1.0;
+                pitch = po ? PyFloat_AsDouble(po) : -1.0;
                 Py_XDECREF(ro);
                 Py_XDECREF(po);
                 if (PyErr_Occurred()) goto done;
+            } else if (k >= 2) {  /* the tripod geometry start (host/bodystate.py's module docstring) */
+                long long na = (long long)cp[CP_NA];
+                static const int tris[2][3] = {{0, 2, 4}, {1, 3, 5}};
+                for (int t = 0; t < 2 && na > 0; t++) {
+                    const int *tr = tris[t];
+                    int ok = 1;
+                    for (int j = 0; j < 3; j++) ok = ok && contact[tr[j]] && ci[CI_RUN + tr[j]] >= na;
+                    if (!ok) continue;
+                    const double *c0 = m[tr[0]], *c1 = m[tr[1]], *c2 = m[tr[2]];
+                    double ax = c1[0] - c0[0], ay = c1[1] - c0[1], az = c1[2] - c0[2];
+                    double bx = c2[0] - c0[0], by = c2[1] - c0[1], bz = c2[2] - c0[2];
+                    double nx = ay * bz - az * by, ny = az * bx - ax * bz, nz = ax * by - ay * bx;
+                    if (nz < 0.0) {
+                        nx = -nx;
+                        ny = -ny;
+                        nz = -nz;
+                    }
+                    if (nz > 0.0 && hypot(nx, ny) <= cp[CP_TANMAX] * nz) {
+                        roll = atan2(ny, nz);
+                        pitch = atan2(-nx, hypot(ny, nz));
+                        th2 = cp[CP_TH2G];
+                        break;
+                    }
+                }
+            }
+            if (roll == roll) {
+                rolled(st, ang, o);
                 double cr = cos(roll), sr = sin(roll), cpp = cos(pitch), sp = sin(pitch);
                 double *R = st->R;
                 R[0] = cpp; R[1] = sp * sr; R[2] = sp * cr;
@@ -703,7 +737,7 @@ static PyObject *step(PyObject *self, PyObject *args) {
                     st->x[12 + c] = 0.0;
                 }
                 memset(st->P, 0, NS * NS * sizeof(double));
-                double dg[15] = {1e-8, 1e-8, 0.01 * 0.01, 0.25, 0.25, 0.25, cp[CP_TH2], cp[CP_TH2], 1e-10,
+                double dg[15] = {1e-8, 1e-8, 0.01 * 0.01, 0.25, 0.25, 0.25, th2, th2, 1e-10,
                                  cp[CP_BGS2], cp[CP_BGS2], cp[CP_BGS2], cp[CP_BAS2], cp[CP_BAS2], cp[CP_BAS2]};
                 for (int c = 0; c < NS; c++) PIJ(c, c) = c < 15 ? dg[c] : 1.0;
                 ci[CI_STARTED] = 1;
@@ -730,7 +764,7 @@ static PyObject *step(PyObject *self, PyObject *args) {
     for (int i = 0; i < NL; i++) {
         if (!(contact[i] && !ci[CI_LOST + i])) continue;
         if (!ci[CI_ANCHORED + i]) {
-            if (cp[CP_STEADY] != 0.0) {
+            if (cp[CP_STEADY] != 0.0 && !(cp[CP_NA] > 0.0 && (double)ci[CI_RUN + i] >= cp[CP_NA])) {
                 if (!have_loaded) {
                     if (seq_bools(pose, s_loaded, NL, loaded) < 0) goto done;
                     have_loaded = 1;

@@ -110,6 +110,9 @@ class BodyStateParams(NamedTuple):
     on_fraction: float = 0.25
     off_fraction: float = 0.12
     anchor_when_steady: bool = True  # a new foot is anchored only once the pose calls its leg loaded and steady
+    anchor_after_cycles: int = 6  # ... or once its leg has been in contact this many cycles in a row (0: never)
+    start_tilt_max_rad: float = math.radians(15.0)  # a tripod geometry start: its plane's tilt at most this
+    start_tilt_sigma_rad: float = math.radians(3.0)  # roll and pitch one sigma at a tripod geometry start
     kick_fraction: float = 0.08  # a rise of the strain by this share of its span in one cycle, in stance: lift-off
     gate: float = 16.27  # chi-square 3 dof, 99.9 %
     touchdown_height_m: float = 0.02  # a new stance foot lies this close to the ground (plus 3 sigma of the height)
@@ -237,7 +240,9 @@ class BodyStateEstimator:
             self._cp = np.array([*self._off, *self._inv, *self._offth, *self._on, *self._kick, pr.roll_radius_m,
                                  pr.gate, pr.touchdown_height_m, pr.leg_sigma_m ** 2, pr.ground_sigma_m ** 2,
                                  pr.foot_walk_m ** 2, float(bool(pr.anchor_when_steady)), *pr.gyro_bias0,
-                                 pr.gyro_bias_sigma ** 2, pr.accel_bias_sigma ** 2, math.radians(1.5) ** 2],
+                                 pr.gyro_bias_sigma ** 2, pr.accel_bias_sigma ** 2, math.radians(1.5) ** 2,
+                                 float(pr.anchor_after_cycles), math.tan(pr.start_tilt_max_rad),
+                                 pr.start_tilt_sigma_rad ** 2],
                                 dtype=float)
             assert self._cp.size == _compiled.CP_LEN
         self.reset()
@@ -257,6 +262,7 @@ class BodyStateEstimator:
         self.contact = [False] * NUM_LEGS
         self._anchored = [False] * NUM_LEGS
         self._lost = [False] * NUM_LEGS  # gated out or too high at touchdown: out until the strain re-arms
+        self._run = [0] * NUM_LEGS  # cycles in contact in a row (the loose anchor rule)
         pr = self.params
         self._phi = np.eye(15)
         self._phi_dt = 0.0  # the dt its dp/dv and dtheta/db_g entries hold
@@ -298,6 +304,7 @@ class BodyStateEstimator:
             c = self.contact[i]
             if i >= len(record.value) or not pose.leg_valid[i]:
                 out.append(False)
+                self._run[i] = 0
                 continue
             s = (record.value[i] - self._off[i]) * self._inv[i]
             if s < self._offth[i]:
@@ -305,7 +312,9 @@ class BodyStateEstimator:
             prev, self._strain[i] = self._strain[i], s
             if c and s - prev > self._kick[i]:  # the leg's kick at lift-off (module docstring): out until re-armed
                 self._lost[i] = True
-            out.append(s >= self._offth[i] if c else s >= self._on[i])
+            on = s >= self._offth[i] if c else s >= self._on[i]
+            self._run[i] = self._run[i] + 1 if on else 0
+            out.append(on)
         return out
 
     def _foot_points(self, record, pose) -> tuple[np.ndarray, list]:
@@ -330,19 +339,37 @@ class BodyStateEstimator:
 
     def _start(self, m: np.ndarray, o: np.ndarray, contact: list[bool], pose) -> bool:
         legs = [i for i in range(NUM_LEGS) if contact[i]]
-        if len(legs) < 2 or not pose.valid:
+        if len(legs) < 2:
             return False
-        roll, pitch = pose.roll_rad, pose.pitch_rad
+        pr = self.params
+        if pose.valid:
+            roll, pitch = pose.roll_rad, pose.pitch_rad
+            th2 = math.radians(1.5) ** 2
+        else:  # the tripod geometry start (module docstring)
+            na = pr.anchor_after_cycles
+            roll = pitch = _NAN
+            for tri in ((0, 2, 4), (1, 3, 5)):
+                if na > 0 and all(contact[i] and self._run[i] >= na for i in tri):
+                    (x0, y0, z0), (x1, y1, z1), (x2, y2, z2) = m[list(tri)].tolist()
+                    ax, ay, az, bx, by, bz = x1 - x0, y1 - y0, z1 - z0, x2 - x0, y2 - y0, z2 - z0
+                    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+                    if nz < 0.0:
+                        nx, ny, nz = -nx, -ny, -nz
+                    if nz > 0.0 and math.hypot(nx, ny) <= math.tan(pr.start_tilt_max_rad) * nz:
+                        roll, pitch = math.atan2(ny, nz), math.atan2(-nx, math.hypot(ny, nz))
+                        break
+            if not roll == roll:
+                return False
+            th2 = pr.start_tilt_sigma_rad ** 2
         cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
         self.R = np.array([[cp, sp * sr, sp * cr], [0.0, cr, -sr], [-sp, cp * sr, cp * cr]])
         self.p[:] = (0.0, 0.0, -float(np.mean((m[legs] @ self.R.T)[:, 2] + o[legs, 2])))
         self.v[:] = 0.0
-        pr = self.params
         self.bg[:] = pr.gyro_bias0
         self.ba[:] = 0.0
         self.P = np.zeros((N_STATE, N_STATE))
         np.fill_diagonal(self.P, np.concatenate([
-            [1e-8, 1e-8, 0.01 ** 2], [0.5 ** 2] * 3, [math.radians(1.5) ** 2] * 2 + [1e-10],
+            [1e-8, 1e-8, 0.01 ** 2], [0.5 ** 2] * 3, [th2] * 2 + [1e-10],
             [pr.gyro_bias_sigma ** 2] * 3, [pr.accel_bias_sigma ** 2] * 3, [1.0] * (3 * NUM_LEGS)]))
         self.started = True
         self.contact = [False] * NUM_LEGS
@@ -525,7 +552,8 @@ class BodyStateEstimator:
         for i in range(NUM_LEGS):
             if contact[i] and not self._lost[i]:
                 if not self._anchored[i]:
-                    if self.params.anchor_when_steady and not pose.leg_loaded[i]:
+                    na = self.params.anchor_after_cycles
+                    if self.params.anchor_when_steady and not pose.leg_loaded[i] and not (0 < na <= self._run[i]):
                         continue  # the touchdown's strain spike: wait for the pose's steady load check
                     z = float(self.p[2] + self.R[2] @ m[i] + o[i, 2])
                     if abs(z) <= self.params.touchdown_height_m + 3.0 * math.sqrt(self.P[2, 2]):

@@ -34,6 +34,18 @@ def test_evaluate_scores_the_fused_state_over_all_cycles_beside_the_tripod():
     assert "fused_roll_rms_deg" not in targets_for("jog")  # a world without an IMU is not held to them
 
 
+def test_in_the_run_gait_the_fused_state_starts_without_a_valid_tripod_pose_and_holds_its_targets():
+    cfg = dict(scenarios(from_dict(BASE)))["run"]
+    figures = evaluate_run(cfg, virtual_calibration(cfg)[0], 2.0)[0]
+    assert figures["valid_pose_pct"] == 0.0  # a running leg's strain is never steady: no valid tripod pose
+    assert figures["fused_valid_pct"] > 95.0  # started from a tripod's geometry
+    held = targets_for("run", fused=True)
+    for key in ("fused_roll_rms_deg", "fused_pitch_rms_deg", "fused_height_rms_mm", "fused_roll_in_3sigma_pct",
+                "fused_pitch_in_3sigma_pct", "fused_height_in_3sigma_pct"):
+        op, bound = held[key]
+        assert (figures[key] <= bound) if op == "<=" else (figures[key] >= bound), (key, figures[key])
+
+
 def test_no_imu_on_the_kinematic_robot_or_when_disabled():
     assert body_off_reason(from_dict({})) and "no IMU" in body_off_reason(from_dict({}))
     assert "enabled = false" in body_off_reason(from_dict({"robot": {"model": "mujoco"}, "imu": {"enabled": False}}))

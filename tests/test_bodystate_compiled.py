@@ -12,7 +12,7 @@ import pytest
 
 import host.bodystate as bs
 from host.bodystate import BodyStateEstimator, stack_states
-from test_host_bodystate import PARAMS, SignFlipped, calibration, chunks, synthetic_run
+from test_host_bodystate import PARAMS, SignFlipped, calibration, chunks, synthetic_run, unsteady
 
 if bs._compiled is None and os.environ.get("CI") == "true":  # CI installs gcc and Python's headers (.ci/run)
     raise RuntimeError("host/_bodystate_c is not built: the install found no C compiler or no Python headers")
@@ -102,6 +102,17 @@ def test_the_compiled_step_gives_the_numpy_estimates_through_rejections_kicks_an
     (a, ea), (b, eb) = run_both(records, poses, imu)
     assert ea.rejected >= 3 and ea.rejected == eb.rejected  # the slips were gated out, by both
     assert ea._lost == [bool(v) for v in eb._ci[18:24]]
+    assert_same(a, b)
+    assert np.allclose(ea.P, eb.P, rtol=0.0, atol=1e-12)
+
+
+@needs_compiled
+def test_the_compiled_step_gives_the_numpy_estimates_without_a_valid_pose():
+    """The tripod geometry start and the anchor after n cycles of contact (a gait whose strain is never steady)."""
+    records, poses, imu = eventful_run(seconds=3.0)
+    (a, ea), (b, eb) = run_both(records, unsteady(poses), imu)
+    assert a["valid"].mean() > 0.95 and a["contact"].any()
+    assert ea._run == [int(v) for v in eb._ci[24:30]]
     assert_same(a, b)
     assert np.allclose(ea.P, eb.P, rtol=0.0, atol=1e-12)
 

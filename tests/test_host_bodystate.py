@@ -171,6 +171,35 @@ def test_stream_and_batch_give_the_same_estimates(healthy):
         assert np.array_equal(s[k], b[k], equal_nan=s[k].dtype.kind == "f"), k
 
 
+def unsteady(poses):
+    """The poses of a gait whose strain is never steady (the MuJoCo `run`): the load check never passes, so the tripod
+    pose is never valid and has no roll or pitch."""
+    nan = float("nan")
+    return [SimpleNamespace(**{**vars(p), "valid": False, "roll_rad": nan, "pitch_rad": nan,
+                               "leg_loaded": (False,) * 6}) for p in poses]
+
+
+def test_without_a_valid_pose_the_filter_starts_from_a_tripods_geometry_and_anchors_feet_after_n_cycles():
+    records, poses, imu, truth = synthetic_run(seconds=4.0)
+    poses = unsteady(poses)
+    never = BodyStateEstimator(calibration(), PARAMS._replace(anchor_after_cycles=0)).estimate_batch(records, poses, *imu)
+    assert not never["valid"].any()  # the steady rule alone: no start, no feet
+    s = BodyStateEstimator(calibration(), PARAMS).estimate_batch(records, poses, *imu)
+    n = PARAMS.anchor_after_cycles
+    assert not s["valid"][:n - 1].any() and s["valid"][n - 1:].all()  # tripod A stands from cycle 0: start at n - 1
+    late = s["valid"] & (np.arange(s["valid"].size) > s["valid"].size // 4)
+    assert s["contact"][late].any(axis=1).mean() > 0.5  # feet anchored in stance
+    assert np.degrees(np.sqrt(np.mean((s["roll_rad"] - truth["rpy"][:, 0])[late] ** 2))) < 0.2
+    assert np.degrees(np.sqrt(np.mean((s["pitch_rad"] - truth["rpy"][:, 1])[late] ** 2))) < 0.2
+    assert 1e3 * np.sqrt(np.mean((s["height_m"] - truth["p"][:, 2])[late] ** 2)) < 2.0
+    shares = in_3_sigma(s, truth)
+    assert all(v >= 0.99 for v in shares.values()), shares
+    # a tripod tilted past start_tilt_max_rad is not a start
+    flat = BodyStateEstimator(calibration(), PARAMS._replace(start_tilt_max_rad=1e-6)).estimate_batch(
+        records, poses, *imu)
+    assert not flat["valid"].any()
+
+
 class SignFlipped(BodyStateEstimator):
     """A broken leg measurement: the foot's lateral coordinate with its sign flipped."""
 

@@ -49,6 +49,10 @@ The C-leg kicks as it lifts off: its strain jumps up by a fifth of the span in a
 (~50 ms) with the leg already in the air (measured on the MuJoCo jog), so a rise of more than ``kick_fraction`` of the
 span in one cycle, in stance, ends the stance at once; so does a gated-out innovation below. Either leg stays out
 until its strain has fallen below ``off_fraction`` (re-armed) and risen again.
+A new foot is anchored once the pose's load check calls its leg loaded and steady (the touchdown's strain spike is
+the damper's), or once the leg has been in contact for ``anchor_after_cycles`` cycles in a row: in a gait whose strain
+is never steady (the MuJoCo ``run``) the load check never passes, and the chi-square gate below guards the looser rule
+against a foot that slips.
 At touchdown its ground point is initialised at p + R c_i + o_i with the covariance of that expression (state
 augmentation: J = [I, -R [c_i]x] over (p, theta)), and then the level-ground prior d_i,z = 0 (+- ``ground_sigma_m``)
 is applied once: it makes the tilt and the height observable from the legs (the accelerometer alone cannot tell a
@@ -66,7 +70,11 @@ Per cycle ``BodyState``: roll, pitch, yaw (ZYX of R, yaw unwrapped), height p_z,
 and one-sigma figures: roll/pitch/yaw from J P_theta J^T (J the body-rate to ZYX-rate map E^{-1}), height and
 position from P_p, velocity from P_v. Before the first cycle whose tripod pose is valid (host/estimator.py: three
 loaded stance legs) there is no estimate (NaN): the filter starts there, roll and pitch from that pose (+- 1.5 deg;
-yaw 0), height from the stance legs, velocity 0 +- 0.5 m/s.
+yaw 0), height from the stance legs, velocity 0 +- 0.5 m/s. While the pose is not valid it starts instead at the
+first cycle where a tripod's three legs have each been in contact ``anchor_after_cycles`` cycles in a row and the
+plane through their arc centres c_0, c_1, c_2 (B) tilts at most ``start_tilt_max_rad``: its upward normal
+n = (c_1 - c_0) x (c_2 - c_0) is R^T e_z (the arc centres lie r above level ground), so roll = atan2(n_y, n_z),
+pitch = atan2(-n_x, hypot(n_y, n_z)), +- ``start_tilt_sigma_rad``; the rest as above.
 
 Streaming and batch: ``update`` is the per-cycle path; ``estimate_batch`` runs the same step over arrays (the filter
 is recursive, so the batch is the same loop without the per-record plumbing) and gives identical numbers.
@@ -110,7 +118,7 @@ class BodyStateParams(NamedTuple):
     on_fraction: float = 0.25
     off_fraction: float = 0.12
     anchor_when_steady: bool = True  # a new foot is anchored only once the pose calls its leg loaded and steady
-    anchor_after_cycles: int = 6  # ... or once its leg has been in contact this many cycles in a row (0: never)
+    anchor_after_cycles: int = 4  # ... or once its leg has been in contact this many cycles in a row (0: never)
     start_tilt_max_rad: float = math.radians(15.0)  # a tripod geometry start: its plane's tilt at most this
     start_tilt_sigma_rad: float = math.radians(3.0)  # roll and pitch one sigma at a tripod geometry start
     kick_fraction: float = 0.08  # a rise of the strain by this share of its span in one cycle, in stance: lift-off

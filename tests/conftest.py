@@ -52,10 +52,27 @@ def _listed(table, item) -> bool:
     return prefixes is None or item.name.startswith(prefixes)
 
 
+# pyproject's addopts run the suite on two pytest-xdist workers with `--dist loadgroup`: every real-time test is in the
+# group REALTIME_GROUP, which one worker runs one test at a time, so no two real-time tests share the cores.
+REALTIME_GROUP = "realtime"
+
+
+def pytest_addoption(parser, pluginmanager):
+    """Without pytest-xdist (`-p no:xdist`, or not installed) the addopts' --numprocesses and --dist are accepted and
+    ignored: the suite runs serially. (pyproject spells out --numprocesses: a conftest may not add the short -n.)"""
+    if pluginmanager.has_plugin("xdist"):
+        return
+    group = parser.getgroup("xdist", "pytest-xdist absent: the suite runs in this process")
+    group.addoption("--numprocesses", dest="numprocesses", default=None, help="ignored without pytest-xdist")
+    group.addoption("--dist", dest="dist", default="no", help="ignored without pytest-xdist")
+
+
+@pytest.hookimpl(tryfirst=True)  # before pytest-xdist's own hook reads the xdist_group marks
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if _listed(REALTIME, item):
             item.add_marker(pytest.mark.realtime)
+            item.add_marker(pytest.mark.xdist_group(REALTIME_GROUP))
         if _listed(SLOW, item):
             item.add_marker(pytest.mark.slow)
 

@@ -36,7 +36,7 @@ def test_every_package_and_runtime_data_file_goes_into_the_wheel():
 
 def test_test_only_packages_are_not_runtime_dependencies():
     runtime = [re.split(r"[<>=!~ \[]", d)[0].lower() for d in PYPROJECT["project"]["dependencies"]]
-    for test_only in ("pytest", "pytest-asyncio", "hypothesis"):
+    for test_only in ("pytest", "pytest-asyncio", "hypothesis", "pytest-xdist"):
         assert test_only not in runtime, test_only
     extras = PYPROJECT["project"]["optional-dependencies"]
     conformance = [re.split(r"[<>=!~ ]", d)[0] for d in extras["conformance"]]

@@ -7,6 +7,7 @@ application page) and the firmware takes it into its EEPROM at the next boot (ma
 """
 from __future__ import annotations
 
+import fcntl
 import os
 import re
 import shutil
@@ -120,7 +121,9 @@ def bootloader_hex() -> Path:
     out = build_dir()
     out.mkdir(parents=True, exist_ok=True)
     try:
-        _make(["make", "-s", "-C", str(SOURCE_DIR), f"BUILD={out}", "optiboot"])
+        with open(out / ".lock", "w") as lock:  # as avr.build: two processes never run make in one folder at once
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            _make(["make", "-s", "-C", str(SOURCE_DIR), f"BUILD={out}", "optiboot"])
     except RuntimeError as exc:
         raise ConfigError(f"optiboot: {exc} ({OPTIBOOT_HINT})") from None
     return out / "optiboot_atmega328.hex"

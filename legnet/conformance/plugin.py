@@ -42,6 +42,16 @@ def pytest_addoption(parser):
                     help="a --fault for that board (late-reply-us=N, drop=P, corrupt=P, ignore-commands, stuck-sample)")
 
 
+@pytest.hookimpl(tryfirst=True)  # before pytest-xdist's hook turns -n into workers
+def pytest_cmdline_main(config):
+    """The conformance suite runs its clauses in order in one process (one target, one session-wide driver): a -n for
+    pytest-xdist (a project's addopts, PYTEST_ADDOPTS) is turned off when a target or a master is given."""
+    if (config.getoption("--legnet-target") or config.getoption("--legnet-master")) \
+            and getattr(config.option, "numprocesses", None):
+        config.option.numprocesses = 0
+        config.option.dist = "no"
+
+
 def pytest_configure(config):
     config.addinivalue_line("markers", "legnet_clause(clause): the SPEC.md clause a conformance test checks")
 

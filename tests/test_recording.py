@@ -6,7 +6,7 @@ import subprocess
 import sys
 import time
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from legnet.clocks import VirtualClock
@@ -162,6 +162,7 @@ drift_shares = st.one_of(st.floats(-0.95, 0.95), st.floats(1.6, 3.0), st.floats(
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(configs, drift_shares, st.integers(0, 9))
+@example({"cycle_hz": 400.0, "n_slaves": 2, "baud": 38400, "sample_bits": 8}, 0.0, 0)  # closes, fails only on jitter
 def test_emulator_stays_inside_the_budget_it_is_given(params, drift_share, drifting):
     """Over random configurations, no recorded frame falls outside the window `budget` computed for it when
     the budget passes; configurations `budget` rejects show collisions or frames outside their windows when run."""
@@ -173,7 +174,9 @@ def test_emulator_stays_inside_the_budget_it_is_given(params, drift_share, drift
     t = analyse_timing(cfg.to_dict(), mem.frame_messages, mem.cycle_messages)
     if abs(drift_share * tol) > 49_000 and b["verdict"] != "pass":
         return  # the cap brought the drift back inside what the budget tolerates: not a case to judge
-    if b["verdict"] == "pass":
+    failed = {c["check"] for c in b["checks"] if not c["ok"]}
+    # the virtual clock has no host timer jitter: a cycle the budget rejects only for that runs clean here
+    if b["verdict"] == "pass" or failed == {"host timer jitter within slack"}:
         assert t["violations"] == [], t["violations"][:3]
         assert net.radio.collisions == 0
         assert all(c["ok"] == 40 for c in net.master.counters)

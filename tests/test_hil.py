@@ -15,7 +15,7 @@ import pytest
 from legnet.analysis.timing import analyse_timing
 from legnet.records.recording import read_recording
 
-from processes import free_port, stop
+from processes import free_port, stop, wait_listening
 
 LEGNET = [sys.executable, "-m", "legnet"]
 
@@ -360,7 +360,7 @@ def test_bad_input_on_a_link_is_counted_and_never_a_valid_sample():
     port = free_port()
     master = subprocess.Popen(LEGNET + ["master", "--link", f"tcp-listen://127.0.0.1:{port}", "--duration", "4",
                                         "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(1.0)
+    wait_listening(master, port)
     rng = __import__("random").Random(5)
     for i in range(12):
         with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
@@ -383,7 +383,7 @@ def test_bad_input_on_a_link_is_counted_and_never_a_valid_sample():
 def test_slaves_survive_garbage_and_a_vanishing_master():
     port = free_port()
     board = start_slaves(f"tcp-listen://127.0.0.1:{port}", duration=6)
-    time.sleep(1.0)
+    wait_listening(board, port)
     with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
         s.sendall(os.urandom(5000))
     master = _run_master(f"tcp://127.0.0.1:{port}", 2)

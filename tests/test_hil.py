@@ -153,7 +153,7 @@ def test_a_target_that_goes_away_mid_run_ends_the_run_keeping_what_ran(how):
     board = start_slaves(f"tcp-listen://127.0.0.1:{board_port}")
     proxy = _CuttingProxy(board_port, after=3000, how=how)
     try:
-        time.sleep(0.5)
+        wait_listening(board, board_port)  # the proxy connects to the board once, without retrying
         proxy.start()
         out = subprocess.run(LEGNET + ["conformance", f"tcp://127.0.0.1:{proxy.port}", "--json", "--timeout", "3"],
                              capture_output=True, text=True, timeout=300)  # bounded; before the fix: forever

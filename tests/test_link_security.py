@@ -12,6 +12,7 @@ from legnet.links.transport import read_key
 from legnet.links.url import LinkError
 from protocol import linkframe
 from protocol.params import ProtocolParams
+from processes import wait_listening
 from support import run_on_realtime_clock
 
 
@@ -204,12 +205,8 @@ def test_a_script_answering_a_listening_masters_syncs_is_recorded_only_without_a
     master = subprocess.Popen([sys.executable, "-m", "legnet", "master", "--link", url, "--duration", "2", "--json",
                                "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        for _ in range(200):
-            try:
-                sent = _forger(port, 2.5)
-                break
-            except OSError:
-                time.sleep(0.05)  # the master is still starting
+        wait_listening(master, port)  # the master is still starting (seconds on a loaded host)
+        sent = _forger(port, 2.5)
         out, err = master.communicate(timeout=60)
     finally:
         if master.poll() is None:

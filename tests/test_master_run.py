@@ -14,6 +14,7 @@ from legnet.roles.master_run import MasterRun
 from protocol.frames import SampleStatus
 
 from processes import free_port, stop
+from processes import wait_listening as wait_tcp_listening
 
 LEGNET = [sys.executable, "-m", "legnet"]
 
@@ -56,7 +57,7 @@ def test_master_sends_its_lead_in_so_cycles_0_and_1_are_answered_and_no_gap_is_r
     proc = board(b_url)
     try:
         if proto == "tcp":
-            time.sleep(1.0)  # the board's listen socket: a probe connection would be a (harmless) extra connect
+            wait_tcp_listening(proc, p_board)  # its socket table: a probe connection would be an extra connect
         else:
             wait_listening(p_board, "udp")
         cfg = load(None)
@@ -94,7 +95,7 @@ def _run_against_board(board_extra=(), on_cycle=None, **run_kw):
     port = free_port()
     proc = board(f"tcp-listen://127.0.0.1:{port}", *board_extra)
     try:
-        time.sleep(1.0)
+        wait_tcp_listening(proc, port)
 
         async def hook(run):
             if on_cycle is not None:

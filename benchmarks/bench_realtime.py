@@ -164,7 +164,7 @@ def main() -> None:
             for spin in [float(x) for x in args.spins.split(",")]:
                 r = one_run(ROOT, args.duration, env, pose, f"[run]\nspin_us = {spin}\nspin_adaptive = false\n")
                 print(f"  fixed {spin:5.0f} us: {line(r)}", flush=True)
-            for late in (SpinBudget.ALLOWED_LATE_NS // 1000, 0):  # the default, then covering the whole tail
+            for late in (50, SpinBudget.ALLOWED_LATE_NS // 1000):  # aiming at the 50 us target, then the default
                 r = one_run(ROOT, args.duration, env, pose, f"[run]\nspin_late_us = {late}\n")
                 print(f"  adaptive (q{SpinBudget.QUANTILE} + {SpinBudget.MARGIN_NS // 1000} us - {late} us, at most 300 us): "
                       f"{line(r)}", flush=True)

@@ -227,8 +227,8 @@ class SpinBudget:
     Armed ``spin`` early, a timer that wakes L late leaves spin - L to spin (CPU) if L < spin, and makes the cycle start
     L - spin late otherwise. So the spin follows a high quantile of L, less the lateness the cycle start may have there:
     every ``EVERY`` precise waits it becomes the ``QUANTILE`` of the last ``WINDOW`` wake-up latenesses, plus
-    ``MARGIN_NS`` (the quantile of 512 is an estimate), minus ``allowed_late_ns`` (the real-time target: cycle-start
-    lateness p99 <= 50 us; 0 covers the measured tail), never more than ``ceiling_ns`` (the configured spin_us) and
+    ``MARGIN_NS`` (the quantile of 512 is an estimate), minus ``allowed_late_ns`` (how late a cycle may start at that
+    quantile: 0, the default, covers the measured tail), never more than ``ceiling_ns`` (the configured spin_us) and
     never less than 0; until the first measurements it is the ceiling. background.md#timing: a timerfd wakes 84 us late at p50
     and 233 us at p99 on an idle VM, so a fixed 300 us spins ~216 us a cycle (6.5 % of a core at 300 Hz) where
     233 + 20 - 50 = 203 us leaves ~120 us to spin. When the machine is loaded and L grows past the ceiling, cycles
@@ -238,7 +238,10 @@ class SpinBudget:
     EVERY = 64
     QUANTILE = 0.99
     MARGIN_NS = 20_000
-    ALLOWED_LATE_NS = 50_000  # the real-time target: cycle-start lateness p99 <= 50 us
+    # 0: cover the measured tail. Aiming at the target's edge instead (50 us, the default before) left cycle starts
+    # 62-67 us late at p99 on an idle 2-core VM for the same CPU (11.3 vs 10.6-11.9 % of a core): the quantile of
+    # 512 waits is an estimate and the tail beyond it is what p99 sees (benchmarks/bench_realtime.py --curve)
+    ALLOWED_LATE_NS = 0
 
     def __init__(self, ceiling_ns: int, adaptive: bool = True, allowed_late_ns: int = ALLOWED_LATE_NS):
         self.ceiling_ns = max(int(ceiling_ns), 0)

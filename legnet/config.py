@@ -43,7 +43,7 @@ class RunParams:
     status_interval_s: float = 1.0  # link seconds between status lines
     spin_us: float = 300.0  # real-time clock: timer armed at most this early, then spin (background.md#timing)
     spin_adaptive: bool = True  # size the spin from the timer's measured lateness (clocks.SpinBudget); false: always spin_us
-    spin_late_us: float = 50.0  # the adaptive spin aims at cycle starts at most this late at p99; 0: cover the tail
+    spin_late_us: float = 0.0  # the adaptive spin aims at cycle starts at most this late at p99; 0: cover the tail
     rt_priority: int = 10  # clocks.DEFAULT_RT_PRIORITY: SCHED_FIFO of a real-time loop's thread where permitted; 0: never
 
     RANGES = {

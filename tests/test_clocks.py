@@ -87,7 +87,7 @@ def test_make_clock_rejects_unknown_kind():
 
 def test_spin_budget_follows_the_timers_lateness_quantile_within_its_bounds():
     """The adaptive spin: the 99th percentile of the last 512 wake-up latenesses + 20 us, less the lateness
-    a cycle start may have there (50 us by default; 0 covers the tail), re-sized every 64 precise waits, never above
+    a cycle start may have there (0 by default: the tail covered), re-sized every 64 precise waits, never above
     the configured spin nor below 0; fixed when not adaptive."""
     from legnet.clocks import SpinBudget
 
@@ -106,7 +106,8 @@ def test_spin_budget_follows_the_timers_lateness_quantile_within_its_bounds():
     for i in range(512):
         b.add(0)
     assert b.spin_ns == SpinBudget.MARGIN_NS
-    target = SpinBudget(300_000)  # the default: cycle starts at most 50 us late at p99
+    assert SpinBudget(300_000).allowed_late_ns == 0  # the default covers the tail
+    target = SpinBudget(300_000, allowed_late_ns=50_000)  # cycle starts at most 50 us late at p99
     for i in range(512):
         target.add(50_000 + (150_000 if i % 100 == 0 else 0))
     assert target.spin_ns == 200_000 + SpinBudget.MARGIN_NS - 50_000

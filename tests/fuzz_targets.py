@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 import random
-import struct
 import tempfile
 import types
 

@@ -130,7 +130,6 @@ def _scenario(seed: int, network_id: int = 0, n_cycles: int = 400, drift_ppm: in
             mgmt = [None] + symbols
         sym = mgmt.pop(0) if mgmt else None
         mgmt_byte = int(Control.IDLE) if sym is None else encode_data(sym)
-        latch = t + char
         kind = rng.random()
         if kind < 0.04:  # garbage well before the sync
             for i, b in enumerate([0x00, 0xFF, encode_data(5), int(Control.IDLE), 0x81]):

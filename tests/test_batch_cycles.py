@@ -261,7 +261,6 @@ def test_slave_plan_is_taken_exactly_where_every_frame_takes_the_ordinary_cycle(
     from protocol.params import ProtocolParams
 
     params = ProtocolParams(network_id=9)
-    period = params.cycle_start_ns(1)
     air = params.airtime_ns(params.sync_chars)
 
     def slave():

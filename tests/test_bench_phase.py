@@ -19,7 +19,6 @@ LEGNET = [sys.executable, "-m", "legnet"]
 
 def test_the_cycle_count_from_seq_lead_in_counting_and_a_late_join():
     p = ProtocolParams()
-    period = float(p.period)
     air = p.airtime_ns(p.sync_chars)
     ph = NetworkPhase(p)
     t0 = 5_000_000_000  # the master's cycle 0 deadline in the board's link time

@@ -125,7 +125,7 @@ def test_realtime_clock_measures_its_timer_and_spins_to_the_deadline():
     accounted."""
     import time as _time
 
-    from legnet.clocks import RealtimeClock, SpinBudget
+    from legnet.clocks import RealtimeClock
 
     clock = RealtimeClock(300.0)
 

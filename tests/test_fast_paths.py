@@ -85,7 +85,6 @@ def test_slave_ordinary_cycle_fast_path_equals_the_general_path():
 
 
 def _net_digest(general_radio: bool, collide: bool = False, n_cycles: int = 600) -> tuple:
-    import asyncio
 
     from legnet.clocks import VirtualClock
     from legnet.config import from_dict

@@ -1,7 +1,6 @@
 """Links that cannot be used are errors, counters count every event, and a peer that never reads cannot make a board
 buffer without limit. Loopback only; real-time assertions are counts, never durations."""
 import asyncio
-import json
 import os
 import signal
 import socket

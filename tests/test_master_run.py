@@ -170,7 +170,7 @@ def test_a_role_that_delivered_nothing_exits_1_with_one_line_and_says_why_in_its
     lines = [ln for ln in err.splitlines() if not ln.startswith("legnet: link ")]
     assert proc.returncode == 1, err
     assert lines == [f"legnet: {verb}: no {what} delivered in the whole run (2.00 s)"] or (
-        verb == "slaves" and len(lines) == 1 and lines[0].startswith(f"legnet: slaves: no reply delivered in the whole run")), err
+        verb == "slaves" and len(lines) == 1 and lines[0].startswith("legnet: slaves: no reply delivered in the whole run")), err
     assert "Traceback" not in err
     v = json.loads(out)["verdict"]
     assert v["ok"] is False and v["delivered"] == 0 and v["why"] in lines[0]

@@ -738,7 +738,7 @@ def test_broadcast_write_applied_by_all_never_answered():
     """SPEC 6.2: a broadcast WRITE of MODE is applied by every slave and answered by none."""
     slaves = [make_slave(a) for a in range(DEFAULT.n_slaves)]
     b = Bench(*slaves)
-    last = b.send_request(Request(BROADCAST, Op.WRITE, Reg.MODE, int(Mode.TEST_PATTERN)).symbols())
+    b.send_request(Request(BROADCAST, Op.WRITE, Reg.MODE, int(Mode.TEST_PATTERN)).symbols())
     b.idle(RESPONSE_LENGTH + 2)
     for i, s in enumerate(slaves):
         assert s.mode is Mode.TEST_PATTERN
@@ -757,7 +757,7 @@ def test_broadcast_read_ignored():
     slaves = [make_slave(a) for a in range(3)]
     b = Bench(*slaves)
     for req in (Request(BROADCAST, Op.READ, Reg.FIRMWARE_ID), Request(BROADCAST, 2, Reg.MODE)):
-        last = b.send_request(req.symbols())
+        b.send_request(req.symbols())
         b.idle(RESPONSE_LENGTH + 2)
     for i, s in enumerate(slaves):
         assert b.mgmt_symbols(0, slave=i) == []

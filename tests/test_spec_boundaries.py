@@ -14,7 +14,7 @@ import pytest
 from firmware_sim.adc import AdcModel, AdcParams
 from firmware_sim.slave import SlaveFirmware
 from protocol.budget import analyse, max_rate_hz, max_slaves, min_baud
-from protocol.coding import DATA_CODEWORDS, PREAMBLE_BYTE, Control, encode_data
+from protocol.coding import PREAMBLE_BYTE, Control, encode_data
 from protocol.errors import ProtocolError
 from protocol.frames import SampleStatus, decode_sample, decode_sync, encode_sample, encode_sync
 from protocol.identity import LOCK_SYNCS

@@ -1,5 +1,4 @@
 """The status line of `legnet run` with --json or piped: plain lines on stderr, one per wall second."""
-import asyncio
 import io
 import json
 import subprocess

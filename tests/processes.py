@@ -40,3 +40,20 @@ def stop(proc: subprocess.Popen):
         except subprocess.TimeoutExpired:
             proc.kill()
     return proc.communicate()
+
+
+def require_avr_tools() -> None:
+    """Skip a test that needs the AVR toolchain and simavr when they are missing, with the install hint; under CI
+    (CI=true, where .ci/run installs them) fail instead: a missing install step must not pass as skips."""
+    import os
+
+    import pytest
+
+    from legnet.boards import avr
+
+    missing = avr.missing_tools()
+    if missing:
+        message = f"AVR toolchain missing ({', '.join(missing)}): {avr.INSTALL_HINT}"
+        if os.environ.get("CI") == "true":
+            pytest.fail(message)
+        pytest.skip(message)

@@ -6,7 +6,6 @@ legnet/master.py's classification, and the C master's host stream, read back by 
 records. Then the reader is fuzzed with that stream: garbage, truncated frames, flipped bytes and a reset of the master
 mid-stream; every frame that arrived intact must be delivered, in order, and nothing else. Needs gcc and make (the
 host build of the core; no AVR tools)."""
-import os
 import random
 import shutil
 import subprocess
@@ -24,6 +23,8 @@ from protocol.frames import SampleStatus
 from protocol.params import ProtocolParams
 from protocol.records import CycleRecord
 from protocol.schedule import CycleSchedule
+
+from processes import require_avr_tools
 
 ROOT = Path(__file__).parent.parent
 PARAMS = ProtocolParams()
@@ -283,15 +284,9 @@ def test_cobs_round_trip():
 
 @pytest.fixture(scope="module")
 def master_build():
-    from legnet.boards import avr
     from legnet.boards.avr_master import build_master
 
-    missing = avr.missing_tools()
-    if missing:
-        message = f"AVR toolchain missing ({', '.join(missing)}): {avr.INSTALL_HINT}"
-        if os.environ.get("CI") == "true":
-            pytest.fail(message)
-        pytest.skip(message)
+    require_avr_tools()
     return build_master()
 
 

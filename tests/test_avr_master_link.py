@@ -2,27 +2,22 @@
 from __future__ import annotations
 
 import json
-import os
 import socket
 import subprocess
 import sys
 
 import pytest
 
+from processes import require_avr_tools
+
 LEGNET = [sys.executable, "-m", "legnet"]
 
 
 @pytest.fixture(scope="module")
 def master_build():
-    from legnet.boards import avr
     from legnet.boards.avr_master import build_master
 
-    missing = avr.missing_tools()
-    if missing:
-        message = f"AVR toolchain missing ({', '.join(missing)}): {avr.INSTALL_HINT}"
-        if os.environ.get("CI") == "true":
-            pytest.fail(message)
-        pytest.skip(message)
+    require_avr_tools()
     return build_master()
 
 

@@ -1,13 +1,14 @@
 """The C master, C slave boards and one radio medium on one emulated time line (legnet/boards/avr_network.py)."""
 from __future__ import annotations
 
-import os
 
 import pytest
 
 from legnet.links.radio import ChannelParams
 from protocol.params import ProtocolParams
 from protocol.records import SampleStatus
+
+from processes import require_avr_tools
 
 PARAMS = ProtocolParams()
 
@@ -17,12 +18,7 @@ def builds():
     from legnet.boards import avr
     from legnet.boards.avr_master import build_master
 
-    missing = avr.missing_tools()
-    if missing:
-        message = f"AVR toolchain missing ({', '.join(missing)}): {avr.INSTALL_HINT}"
-        if os.environ.get("CI") == "true":
-            pytest.fail(message)
-        pytest.skip(message)
+    require_avr_tools()
     return build_master(), avr.build(), avr.build("wrong-slot")
 
 

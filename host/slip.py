@@ -621,6 +621,54 @@ def analyze_running(f_z: np.ndarray, f_y: np.ndarray, fs_hz: float, mass_kg: flo
     return RunningAnalysis(spectrum, strides, steps, skipped, fs_hz, mass_kg)
 
 
+def analyze_simulation(f_z: np.ndarray, f_y: np.ndarray, fs_hz: float, mass_kg: float, cycle_time_s: float,
+                       y_m: np.ndarray, z_m: np.ndarray, vy_mps: np.ndarray, vz_mps: np.ndarray,
+                       filter_forces: bool = True) -> RunningAnalysis:
+    """The pipeline over a simulation's own data (seed 3.5.1: SimSect's fits were made "with force, velocity, and
+    position data from SimSect simulations"): the summed ground force (N,) as a plate would give it, and the COM's
+    fore/aft and vertical position and velocity (N,) at the same instants, uniformly sampled at ``fs_hz``. Strides
+    from the force's minima and populations as in ``analyze_running`` (the force filtered as in 3.3), but the
+    vertical minimum is the COM's true one and no integration constant is assumed. No noise floor (NaN): it is
+    defined for force-plate errors. The spectrum check is reported, never applied."""
+    f_z, f_y = (np.asarray(f, dtype=float) for f in (f_z, f_y))
+    y, z, vy, vz = (np.asarray(a, dtype=float) for a in (y_m, z_m, vy_mps, vz_mps))
+    if not (f_z.size == f_y.size == y.size == z.size == vy.size == vz.size):
+        raise SlipError("forces and COM path differ in length")
+    if f_z.size < 2 * cycle_time_s * fs_hz:
+        raise SlipError(f"{f_z.size / fs_hz:.3f} s of data is less than two cycles of {cycle_time_s} s")
+    if filter_forces:
+        f_z = lowpass_forces(f_z, fs_hz)
+        f_y = lowpass_forces(f_y, fs_hz)
+    spectrum = spectrum_criterion(f_z, fs_hz, cycle_time_s)
+    strides = strides_from_minima(force_minima(f_z, fs_hz, cycle_time_s))
+    t_s = np.arange(f_z.size) / fs_hz
+    dt = 1.0 / fs_hz
+    steps, skipped = [], []
+    nan_floor = {x: float("nan") for x in X_NAMES}
+    for k, (a, m, b) in enumerate(strides):
+        for which, (s0, s1) in enumerate(((a, m), (m, b)), start=1):
+            pop = fitting_population(z, f_z, mass_kg, s0, s1)
+            if pop is None:
+                skipped.append((k, which, "the vertical COM force does not cross zero after the minimum"))
+                continue
+            i0, i1 = pop
+            if i1 - i0 < 3:
+                skipped.append((k, which, f"population of {i1 - i0 + 1} samples is too short to fit"))
+                continue
+            p = slice(i0, i1 + 1)
+            fit, sim, errors, cross, data, slip = fit_population(t_s[p], y[p], z[p], vy[p], vz[p], f_y[p], f_z[p],
+                                                                 mass_kg, dt, minimum_pivot(y, vz, i0))
+            if not (fit.kappa_n_per_m > 0 and fit.q_r0_m > 0):
+                skipped.append((k, which, f"fit gives kappa {fit.kappa_n_per_m:.4g} N/m, q_r0 {fit.q_r0_m:.4g} m"))
+                continue
+            data["ay"] = data["f_y"] / mass_kg
+            data["az"] = data["f_z"] / mass_kg - STANDARD_GRAVITY_MPS2
+            steps.append(StepFit(k, which, i0, i1, fit.kappa_n_per_m, fit.q_r0_m,
+                                 float(math.hypot(data["y"][-1], data["z"][-1])), errors, cross, nan_floor,
+                                 sim.liftoff_s, sim.fell, data, slip))
+    return RunningAnalysis(spectrum, strides, steps, skipped, fs_hz, mass_kg)
+
+
 def analyze_kinematics(t_s: np.ndarray, y_m: np.ndarray, z_m: np.ndarray, mass_kg: float, cycle_time_s: float,
                        window_s: float = 0.05) -> RunningAnalysis:
     """The SLIP fit from a measured COM path alone (no force plate): y (fore/aft) and z (height above the ground)

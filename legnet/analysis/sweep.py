@@ -141,10 +141,7 @@ PERIODIC_TOLERANCE = 0.05  # twice the step periods within 5 % of their mean and
 
 def _metrics_from_plate(t_s, fz, fy, mass_kg, cycle_time_s, speed_mps, neutral_height_m, seed, keep_step=None,
                         spectrum_check=False):
-    """The virtual force plate (seeded) and the SLIP analysis; (status, reason, metrics). As in the seed's SimSect
-    study (3.5.1) a run is kept if it is periodic (twice the time between consecutive mid-stances within 5 % of its
-    mean and of the clock's cycle) and its steps only where ``keep_step`` says so (one tripod down at the minimum); the
-    power-spectrum criterion of the force-plate trials (3.3) is reported and applied only with ``spectrum_check``."""
+    """The virtual force plate (seeded) and the SLIP analysis; (status, reason, metrics) as ``_metrics``."""
     from firmware_sim.forceplate import sample_plate
     from host import slip as slipfit
 
@@ -155,11 +152,21 @@ def _metrics_from_plate(t_s, fz, fy, mass_kg, cycle_time_s, speed_mps, neutral_h
         neutral_height_m = start_height(*neutral_height_m, plate, cycle_time_s)
     a = slipfit.analyze_running(plate.fz_n, plate.fy_n, plate.rate_hz, mass_kg, cycle_time_s, speed_mps,
                                 neutral_height_m, require_running=False)
+    return _metrics(a, plate.rate_hz, cycle_time_s, speed_mps, keep_step, spectrum_check)
+
+
+def _metrics(a, rate_hz, cycle_time_s, speed_mps, keep_step=None, spectrum_check=False):
+    """(status, reason, metrics) of a SLIP analysis ``a`` (host.slip.RunningAnalysis). As in the seed's SimSect
+    study (3.5.1) a run is kept if it is periodic (twice the time between consecutive mid-stances within 5 % of its
+    mean and of the clock's cycle) and its steps only where ``keep_step`` says so (one tripod down at the minimum); the
+    power-spectrum criterion of the force-plate trials (3.3) is reported and applied only with ``spectrum_check``."""
+    from host import slip as slipfit
+
     steps = [s for s in a.steps if keep_step is None or keep_step(s)]
     # periodicity from the mid-stances (the populations' starts) of consecutive steps: robust where the force minima
     # are a flat flight phase; two steps make a stride
     order = sorted(a.steps, key=lambda s: s.start_index)
-    durations = 2.0 * np.array([(q.start_index - p.start_index) / plate.rate_hz for p, q in zip(order, order[1:])
+    durations = 2.0 * np.array([(q.start_index - p.start_index) / rate_hz for p, q in zip(order, order[1:])
                                 if (2 * q.stride + q.minimum) - (2 * p.stride + p.minimum) == 1])
     metrics = {"spectrum_ratio": a.spectrum.ratio, "spectrum_peak_hz": a.spectrum.peak_hz, "spectrum_running":
                a.spectrum.running, "strides": len(a.strides), "steps": len(steps), "steps_found": len(a.steps),
@@ -226,10 +233,15 @@ def slip_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, dic
 
 
 def mujoco_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, dict]:
-    """One run of the MuJoCo RHex (firmware_sim/physics) through the virtual force plate and the SLIP
-    analysis. Unstable if it flips; steps are kept only where exactly one tripod is down at the vertical minimum
-    (seed 3.5.1). The forward-speed constant is the run's mean COM speed (the seed timed the robot over the plates),
-    the neutral height the run's true COM height at the steps' starts (the seed's 0.164 m is the real RHex's)."""
+    """One run of the MuJoCo RHex (firmware_sim/physics) and the SLIP analysis. Unstable if it flips; steps are
+    kept only where exactly one tripod is down at the vertical minimum (seed 3.5.1). As SimSect's fits were ("with
+    force, velocity, and position data from SimSect simulations", 3.5.1) the analysis is of the simulation's own
+    data (``host.slip.analyze_simulation``): the summed ground force, the COM's true position and velocity, so the
+    vertical minimum where the tripods are counted is the COM's true one. With ``options["data"] == "plate"`` the
+    run goes through the virtual force plate and the seed's integration (3.3) instead: the forward-speed constant
+    the run's mean COM speed (the seed timed the robot over the plates), the neutral height the run's true COM
+    height at the steps' starts (the seed's 0.164 m is the real RHex's); that minimum is the integrated path's, which a
+    plate's gain error and noise can move by tens of ms where the COM's path is flat."""
     from firmware_sim.physics import PhysicsParams, simulate
     from firmware_sim.robot import TRIPOD_OF_LEG, RobotParams
 
@@ -253,9 +265,19 @@ def mujoco_point(overrides: dict, seed: int, options: dict) -> tuple[str, str, d
         c = contact[min(step.start_index, contact.shape[0] - 1)]
         return c.sum() == 3 and len(set(tripod[c])) == 1
 
-    return _metrics_from_plate(truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], mass,
-                               robot.cycle_time_s, traj.speed_mps, (truth.t_s, truth.com_m[:, 2]), seed,
-                               keep_step=one_tripod_down, spectrum_check=options.get("spectrum_check", False))
+    spectrum_check = options.get("spectrum_check", False)
+    if options.get("data", "simulation") == "plate":
+        return _metrics_from_plate(truth.t_s, traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], mass,
+                                   robot.cycle_time_s, traj.speed_mps, (truth.t_s, truth.com_m[:, 2]), seed,
+                                   keep_step=one_tripod_down, spectrum_check=spectrum_check)
+    from host import slip as slipfit
+
+    rate = 1.0 / float(np.median(np.diff(truth.t_s)))
+    a = slipfit.analyze_simulation(traj.ground_force_n[:, 2], traj.ground_force_n[:, 0], rate, mass,
+                                   robot.cycle_time_s, truth.com_m[:, 0], truth.com_m[:, 2],
+                                   truth.com_velocity_mps[:, 0], truth.com_velocity_mps[:, 2])
+    return _metrics(a, rate, robot.cycle_time_s, traj.speed_mps, keep_step=one_tripod_down,
+                    spectrum_check=spectrum_check)
 
 
 POINT_FUNCTIONS: dict[str, Callable] = {"slip": slip_point, "mujoco": mujoco_point}

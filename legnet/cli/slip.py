@@ -317,6 +317,10 @@ def _sweep(args, sw) -> int:
                 raise sw.SweepError(f"[{section}] {exc}") from None
     points = sw.grid(axes, args.seed, fixed)
     options = {"duration_s": args.duration, "spectrum_check": args.spectrum_check}
+    if args.plate and world != "mujoco":
+        raise sw.SweepError("--plate: only the mujoco world has a simulation of its own to fit instead")
+    if world == "mujoco":  # in the header: a results file of the other data path is another sweep's
+        options["data"] = "plate" if args.plate else "simulation"
     header = {"format": sw.RESULTS_FORMAT, "world": world, "axes": {k: list(v) for k, v in axes.items()},
               "fixed": fixed, "options": options, "seed": args.seed}
     results = sw.ResultsFile(args.results, header)
@@ -392,6 +396,9 @@ def register_sweep(sub) -> None:
     s.add_argument("--duration", type=float, default=3.0, metavar="S", help="simulated seconds per point (default 3)")
     s.add_argument("--spectrum-check", action="store_true",
                    help="also reject runs failing the power-spectrum criterion (seed 3.3; the seed's SimSect study did not)")
+    s.add_argument("--plate", action="store_true",
+                   help="MuJoCo world: fit the virtual force plate's record, integrated with the seed's constants (3.3), "
+                        "instead of the simulation's own force, velocity and position (SimSect's data, 3.5.1; default)")
     s.add_argument("--seed", type=int, default=0, help="the sweep's seed; each point's seed derives from it and the "
                                                        "point's parameters")
     s.add_argument("--workers", type=int, default=2, help="local cluster processes (default 2)")

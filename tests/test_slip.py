@@ -391,6 +391,26 @@ def test_kinematic_path_alone_gives_the_same_slip(gait):
     assert abs(np.median([s.q_r0_m for s in a.steps]) / 0.171 - 1) < 0.01
 
 
+def test_a_simulations_own_data_give_the_slip_from_the_true_vertical_minimum(gait):
+    """SimSect's fits (seed 3.5.1) used the simulation's force, velocity and position: each population starts at the
+    path's own vertical minimum, whatever error the force carries (no integration constant to absorb it)."""
+    path = (gait.y_m, gait.z_m, gait.vy_mps, gait.vz_mps)
+    a = slip.analyze_simulation(gait.f_z_n, gait.f_y_n, gait.rate_hz, gait.mass_kg, gait.cycle_time_s, *path)
+    assert len(a.steps) == 10 and not a.skipped
+    assert all(abs(s.kappa_n_per_m / 6100 - 1) < 0.01 and abs(s.q_r0_m / 0.171 - 1) < 0.002 for s in a.steps)
+    assert slip.table1(a.steps)["L2"]["avg"][0] < 0.2
+    for s in a.steps:
+        a0, m, b = a.strides[s.stride]
+        lo, hi = (a0, m) if s.minimum == 1 else (m, b)
+        assert s.start_index == lo + int(np.argmin(gait.z_m[lo:hi]))
+    biased = slip.analyze_simulation(1.02 * gait.f_z_n, gait.f_y_n, gait.rate_hz, gait.mass_kg, gait.cycle_time_s,
+                                     *path)
+    assert [s.start_index for s in biased.steps] == [s.start_index for s in a.steps]
+    with pytest.raises(slip.SlipError):
+        slip.analyze_simulation(gait.f_z_n, gait.f_y_n, gait.rate_hz, gait.mass_kg, gait.cycle_time_s,
+                                gait.y_m[:-1], *path[1:])
+
+
 # --- CSV, virtual plate, CLI ---------------------------------------------------------------------------------------
 
 def test_csv_round_trip_and_bad_files(tmp_path, gait):

@@ -51,7 +51,7 @@ def test_small_sweep_records_every_point_with_its_status(client, tmp_path):
 
 def test_the_same_point_gives_the_same_result_on_any_worker(client):
     """A MuJoCo point (a jog of the heavy robot, where its steps look like a SLIP) run on each worker: identical rows
-    but for the worker; another sweep seed changes the plate noise and so the result."""
+    but for the worker; another sweep seed changes the result only through the virtual plate's noise."""
     pytest.importorskip("mujoco")
     fixed = {"robot.body_mass_kg": 11.9, "robot.duty_factor": 0.45, "robot.sweep_rad": 0.8, "physics.warmup_s": 0.7}
     point = sw.grid({"robot.cycle_time_s": (0.32,)}, 7, fixed)[0]
@@ -66,7 +66,13 @@ def test_the_same_point_gives_the_same_result_on_any_worker(client):
     other = sw.grid({"robot.cycle_time_s": (0.32,)}, 8, fixed)[0]
     assert other.seed != point.seed
     again = client.submit(sw.evaluate_point, "mujoco", other, options, workers=[workers[0]], pure=False).result()
-    assert again["metrics"]["L2_avg"] != rows[0]["metrics"]["L2_avg"]  # the plate noise is seeded per point
+    # the simulation's own data carry no noise (the seed is the gauges', which the fit does not read); the virtual
+    # plate's noise is seeded per point
+    assert again["metrics"] == rows[0]["metrics"]
+    plate = {**options, "data": "plate"}
+    one, two = client.gather([client.submit(sw.evaluate_point, "mujoco", p, plate, workers=[workers[0]], pure=False)
+                              for p in (point, other)])
+    assert one["status"] == "ok" and one["metrics"]["L2_avg"] != two["metrics"]["L2_avg"]
 
 
 class _InterruptAfterFirst(sw.Progress):
@@ -140,6 +146,9 @@ def test_legnet_sweep_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     (tmp_path / "junk.jsonl").write_text("not a sweep\n")
     assert main(["sweep", "--world", "slip", "--results", str(tmp_path / "junk.jsonl")]) == 2
     assert "not a legnet.sweep/1 file" in capsys.readouterr().err
+    assert main(["sweep", "--world", "slip", "--plate", "--results", str(tmp_path / "p.jsonl")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("legnet: --plate:") and not (tmp_path / "p.jsonl").exists()
 
 
 # --- failures of the cluster, not of the points -------------------------------------------------------------------
@@ -432,3 +441,25 @@ def test_the_mujoco_sweeps_default_base_is_the_seeds_running_setting_at_its_tota
     fixed = json.loads(plain.read_text().splitlines()[0])["fixed"]
     assert "physics.mat_stiffness_n_per_m" not in fixed  # the configured clock on the floor
     assert fixed["robot.body_mass_kg"] == pytest.approx(11.9 - 6 * PhysicsParams().leg_mass_kg)
+
+
+def test_the_mujoco_sweep_counts_the_tripods_at_the_coms_true_vertical_minimum(client, tmp_path, capsys):
+    """SimSect's fits had the simulation's own force, velocity and position (seed 3.5.1), and so do the MuJoCo points
+    by default: at 0.76 rad, 0.48 s, offset 0 every step has one tripod down at the COM's true minimum. Through the
+    virtual plate (--plate) the seed's integration constants (3.3) meet the plate's gain error on a flat path and every
+    other step's minimum moves ~60 ms into the tripods' double support: that record is not even periodic."""
+    pytest.importorskip("mujoco")
+    args = ["sweep", "--world", "mujoco", "--sweep-angle", "0.76", "--cycle-time", "0.48", "--leg-offset", "0",
+            "--duration", "3", "--scheduler", client.scheduler.address, "--json"]
+    rows = {}
+    for name, extra in (("simulation", []), ("plate", ["--plate"])):
+        results = tmp_path / f"{name}.jsonl"
+        assert main([*args, *extra, "--results", str(results)]) == 0
+        capsys.readouterr()
+        header, row = (json.loads(line) for line in results.read_text().splitlines())
+        assert header["options"]["data"] == name
+        rows[name] = row
+    sim, plate = rows["simulation"], rows["plate"]
+    assert sim["status"] == "ok", sim["reason"]
+    assert sim["metrics"]["steps"] == sim["metrics"]["steps_found"] >= 8
+    assert plate["status"] == "rejected" and "not periodic" in plate["reason"]

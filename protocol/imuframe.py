@@ -32,6 +32,8 @@ import math
 import struct
 from typing import NamedTuple
 
+from .stream import StreamDecoder
+
 
 def crc16_ccitt(data: bytes) -> int:
     """CRC-16/CCITT-FALSE (check value 0x29b1 over b"123456789"): the standard library's table-driven crc_hqx with
@@ -104,46 +106,27 @@ def _decode_payload(kind: int, payload: bytes):
     return ImuInfoFrame(bits, rate, gr, ar, bias, sigma, version)
 
 
-class Decoder:
+class Decoder(StreamDecoder):
     """Bytes in, frames out (``ImuSampleFrame`` / ``ImuInfoFrame``), in stream order; counters of what was dropped:
-    ``garbage`` bytes skipped while looking for a frame, ``bad_crc`` frames, ``bad_length`` (a known type with
+    ``garbage`` bytes skipped while looking for a frame (protocol/stream.py), ``bad_crc`` frames, ``bad_length`` (a known type with
     another LEN), ``unknown_type``, ``bad_info`` (an info frame of another version or impossible figures)."""
 
+    MAGIC = MAGIC
+
     def __init__(self) -> None:
-        self._buf = bytearray()
-        self.garbage = 0
+        super().__init__()
         self.bad_crc = 0
         self.bad_length = 0
         self.unknown_type = 0
         self.bad_info = 0
-        self.frames = 0
-
-    @property
-    def pending(self) -> int:
-        """Bytes held for a frame not yet complete."""
-        return len(self._buf)
-
-    def reset(self) -> int:
-        """Drop a partial frame (the stream was cut); returns how many bytes were dropped, counted as garbage."""
-        n = len(self._buf)
-        self.garbage += n
-        self._buf.clear()
-        return n
 
     def feed(self, data: bytes) -> list:
         buf = self._buf
         buf += data
         out = []
         while True:
-            i = buf.find(MAGIC)
-            if i < 0:  # keep a last byte that may be the magic's first
-                keep = 1 if buf[-1:] == MAGIC[:1] else 0
-                self.garbage += len(buf) - keep
-                del buf[:len(buf) - keep]
+            if not self._skip_to_magic():
                 break
-            if i:
-                self.garbage += i
-                del buf[:i]
             if len(buf) < len(MAGIC) + _HEAD.size:
                 break
             kind, n = buf[2], buf[3]

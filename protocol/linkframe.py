@@ -26,6 +26,8 @@ import hmac
 import struct
 from typing import NamedTuple
 
+from .stream import StreamDecoder
+
 MAGIC = b"\xa5\x5a"
 MAX_DATA = 32
 HEADER = struct.Struct("<BBq")  # LEN, SENDER, T_START
@@ -69,29 +71,18 @@ def encode(frame: TimedFrame, key: bytes | None = None) -> bytes:
     return out if key is None else out + tag(key, out)
 
 
-class Decoder:
-    """Feed bytes; get TimedFrames. ``garbage`` counts bytes skipped, ``bad_crc`` frames rejected."""
+class Decoder(StreamDecoder):
+    """Feed bytes; get TimedFrames. ``garbage`` counts bytes skipped, ``bad_crc`` frames rejected (protocol/stream.py:
+    ``pending``, ``reset``)."""
+
+    MAGIC = MAGIC
 
     def __init__(self, key: bytes | None = None):
-        self._buf = bytearray()
-        self.garbage = 0
+        super().__init__()
         self.bad_crc = 0
         self.bad_tag = 0  # CRC-valid frames whose authentication tag did not verify (keyed decoder only)
-        self.frames = 0
         self._key = key
         self._tag = 0 if key is None else TAG_BYTES
-
-    @property
-    def pending(self) -> int:
-        """Bytes of an unfinished frame (a half-written frame if the peer went away)."""
-        return len(self._buf)
-
-    def reset(self) -> int:
-        """Drop an unfinished frame (on reconnect); returns how many bytes were dropped (counted as garbage)."""
-        n = len(self._buf)
-        self.garbage += n
-        self._buf.clear()
-        return n
 
     def _complete_frame_at(self, buf: bytearray, pos: int) -> int:
         """Length of a complete, CRC-valid frame starting at ``pos``; 0 if there is none (yet)."""
@@ -127,15 +118,8 @@ class Decoder:
         buf += data
         out = []
         while True:
-            start = buf.find(MAGIC)
-            if start < 0:
-                keep = 1 if buf[-1:] == MAGIC[:1] else 0  # the first magic byte may be the last one received
-                self.garbage += len(buf) - keep
-                del buf[: len(buf) - keep]
+            if not self._skip_to_magic():
                 return out
-            if start:
-                self.garbage += start
-                del buf[:start]
             if len(buf) < 2 + HEADER.size:
                 return out
             n, sender, t_start = HEADER.unpack_from(buf, 2)

@@ -80,6 +80,23 @@ def test_master_with_the_emulated_imu_gives_the_fused_state_of_legnet_run(tmp_pa
         assert rms < bound, (key, rms)
 
 
+def _master_against_a_board(link_port, imu_url, duration, stopping=()):
+    """`legnet master --imu IMU_URL` for DURATION s against `legnet slaves` (no IMU of its own) listening on LINK_PORT:
+    the master's completed process. The body unit threads' events in STOPPING are set once the master has ended, and
+    then the board is stopped."""
+    board = subprocess.Popen(LEGNET + ["slaves", "--link", f"tcp-listen://127.0.0.1:{link_port}", "--duration", "0",
+                                       "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_listening(board, link_port)
+        return subprocess.run(LEGNET + ["master", "--link", f"tcp://127.0.0.1:{link_port}", "--imu", imu_url,
+                                        "--duration", duration, "--json", "--quiet"],
+                              capture_output=True, text=True, timeout=120)
+    finally:
+        for evt in stopping:
+            evt.set()
+        stop(board)
+
+
 def _serve_damaged_stream(port, stop_evt, sent):
     """A body unit on a socket whose line is damaged: garbage, cut frames and bit errors among good frames."""
     srv = socket.create_server(("127.0.0.1", port))
@@ -119,16 +136,7 @@ def test_damage_on_the_imu_link_is_counted_and_skipped(tmp_path):
     done = threading.Event()
     body_unit = threading.Thread(target=_serve_damaged_stream, args=(imu_port, done, sent), daemon=True)
     body_unit.start()
-    board = subprocess.Popen(LEGNET + ["slaves", "--link", f"tcp-listen://127.0.0.1:{link_port}", "--duration", "0",
-                                       "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        wait_listening(board, link_port)
-        out = subprocess.run(LEGNET + ["master", "--link", f"tcp://127.0.0.1:{link_port}", "--imu",
-                                       f"tcp://127.0.0.1:{imu_port}", "--duration", "3", "--json", "--quiet"],
-                             capture_output=True, text=True, timeout=120)
-    finally:
-        done.set()
-        stop(board)
+    out = _master_against_a_board(link_port, f"tcp://127.0.0.1:{imu_port}", "3", stopping=(done,))
     assert out.returncode == 0, out.stderr
     imu = json.loads(out.stdout)["imu"]
     assert imu["bad_crc"] + imu["bad_length"] > 10 and imu["garbage_bytes"] > 100, imu
@@ -168,18 +176,11 @@ def test_master_reads_the_imu_stream_on_its_own_pty(tmp_path):
     path = str(tmp_path / "imu.pty")
     sent = {"frames": 0}
     done = threading.Event()
-    board = subprocess.Popen(LEGNET + ["slaves", "--link", f"tcp-listen://127.0.0.1:{link_port}", "--duration", "0",
-                                       "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     body_unit = threading.Thread(target=_write_to_pty, args=(path, done, sent), daemon=True)
     body_unit.start()
     try:
-        wait_listening(board, link_port)
-        out = subprocess.run(LEGNET + ["master", "--link", f"tcp://127.0.0.1:{link_port}", "--imu",
-                                       f"pty://?link={path}", "--duration", "3", "--json", "--quiet"],
-                             capture_output=True, text=True, timeout=120)
+        out = _master_against_a_board(link_port, f"pty://?link={path}", "3", stopping=(done,))
     finally:
-        done.set()
-        stop(board)
         body_unit.join(10)
     assert out.returncode == 0, out.stderr
     s = json.loads(out.stdout)
@@ -191,15 +192,7 @@ def test_master_reads_the_imu_stream_on_its_own_pty(tmp_path):
 
 def test_an_imu_link_that_never_comes_up_fails_in_one_line():
     link_port, imu_port = free_port(), free_port()
-    board = subprocess.Popen(LEGNET + ["slaves", "--link", f"tcp-listen://127.0.0.1:{link_port}", "--duration", "0",
-                                       "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        wait_listening(board, link_port)
-        out = subprocess.run(LEGNET + ["master", "--link", f"tcp://127.0.0.1:{link_port}", "--imu",
-                                       f"tcp://127.0.0.1:{imu_port}", "--duration", "1.5", "--json", "--quiet"],
-                             capture_output=True, text=True, timeout=120)
-    finally:
-        stop(board)
+    out = _master_against_a_board(link_port, f"tcp://127.0.0.1:{imu_port}", "1.5")
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
     last = out.stderr.strip().splitlines()[-1]
     assert last.startswith(f"legnet: --imu tcp://127.0.0.1:{imu_port} never came up during the run"), out.stderr

@@ -35,7 +35,7 @@ FAULT_stale-sample = -DLG_FAULT_STALE_SAMPLE
 FAULT_hang-once = -DLG_FAULT_HANG_ONCE
 FAULTS = late wrong-slot ignore-commands mgmt-crc no-foreign-check no-drift-tracking no-bitclock-restart key-late stale-sample hang-once
 FIRMWARE ?= $(BUILD)/legnet-slave$(if $(FAULT),-$(FAULT)).elf
-CORE = slave_core.c slave_core.h board.h legnet_protocol.h
+CORE = slave_core.c slave_core.h seq_whitening.h board.h legnet_protocol.h
 
 all: firmware host-tests avr-tests harness master-tests
 firmware: $(FIRMWARE)
@@ -82,7 +82,7 @@ $(BUILD)/optiboot_atmega328.hex: | $(BUILD)
 
 # the master (SPEC 12): core logic sans hardware, its host tests, the stdin-driven core for the differential test
 MASTER_MCU = atmega1284p
-MASTER_CORE = master_core.c master_core.h legnet_protocol.h
+MASTER_CORE = master_core.c master_core.h seq_whitening.h legnet_protocol.h
 MASTER_FIRMWARE ?= $(BUILD)/legnet-master.elf
 master: $(MASTER_FIRMWARE) $(BUILD)/legnet-avr-master
 master-tests: $(BUILD)/test_master $(BUILD)/master_sim

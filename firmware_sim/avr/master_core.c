@@ -1,5 +1,6 @@
 /* master_core.c: the LegNet master's protocol logic (see master_core.h). Mirrors legnet/master.py clause by clause. */
 #include "master_core.h"
+#include "seq_whitening.h"
 
 static const uint32_t slot_delay_ns[LEGNET_N_REPLY_SLOTS] = LEGNET_SLOT_DELAY_NS; /* from the sampling instant */
 
@@ -27,24 +28,6 @@ uint16_t lgm_crc12(const uint8_t *symbols, uint8_t n, uint16_t init) /* SPEC 6.5
     for (uint8_t i = 0; i < n; i++)
         crc = ((crc << 6) & 0xfff) ^ LEGNET_READ_WORD(&LEGNET_CRC12_TABLE[((crc >> 6) ^ symbols[i]) & 63]);
     return crc;
-}
-
-static void seq_whitening(uint16_t network_id, uint8_t table[LEGNET_SEQ_MODULUS]) /* SPEC 4.5, as slave_core.c */
-{
-    for (uint8_t i = 0; i < LEGNET_SEQ_MODULUS; i++)
-        table[i] = i;
-    if (network_id == 0)
-        return;
-    uint16_t x = LEGNET_XORSHIFT_SEED ^ network_id;
-    for (uint8_t i = LEGNET_SEQ_MODULUS - 1; i >= 1; i--) {
-        x ^= (uint16_t)(x << 7);
-        x ^= x >> 9;
-        x ^= (uint16_t)(x << 8);
-        uint8_t j = (uint8_t)(x % (uint16_t)(i + 1));
-        uint8_t tmp = table[i];
-        table[i] = table[j];
-        table[j] = tmp;
-    }
 }
 
 uint8_t lgm_cobs_encode(const uint8_t *in, uint8_t n, uint8_t *out)
@@ -386,7 +369,7 @@ void lgm_init(struct lgm_master *m, uint16_t network_id, lgm_ticks_t t_first, ui
     for (uint16_t i = 0; i < sizeof *m; i++)
         raw[i] = 0;
     m->network_id = network_id & 0xfff;
-    seq_whitening(m->network_id, m->whiten);
+    legnet_seq_whitening(m->network_id, m->whiten);
     m->reset_cause = reset_cause;
     m->k = 1 - LEGNET_LOCK_SYNCS; /* the lead-in (SPEC 8.1) */
     m->deadline = t_first;

@@ -12,24 +12,6 @@ uint8_t lg_decode(uint8_t byte) { return LEGNET_READ_BYTE(&LEGNET_DECODE[byte]);
 
 uint8_t lg_encode(uint8_t value) { return LEGNET_READ_BYTE(&LEGNET_DATA_CODEWORDS[value & 63]); }
 
-void lg_seq_whitening(uint16_t network_id, uint8_t table[LEGNET_SEQ_MODULUS])
-{
-    for (uint8_t i = 0; i < LEGNET_SEQ_MODULUS; i++)
-        table[i] = i;
-    if (network_id == 0)
-        return; /* network 0: protocol 1.0's SEQ */
-    uint16_t x = LEGNET_XORSHIFT_SEED ^ network_id;
-    for (uint8_t i = LEGNET_SEQ_MODULUS - 1; i >= 1; i--) { /* Fisher-Yates driven by xorshift16 (7, 9, 8) */
-        x ^= (uint16_t)(x << 7);
-        x ^= x >> 9;
-        x ^= (uint16_t)(x << 8);
-        uint8_t j = (uint8_t)(x % (uint16_t)(i + 1));
-        uint8_t tmp = table[i];
-        table[i] = table[j];
-        table[j] = tmp;
-    }
-}
-
 uint16_t lg_crc12(const uint8_t *symbols, uint8_t n, uint16_t init)
 {
     uint16_t crc = init & 0xfff; /* the network id (SPEC 6.5) */
@@ -70,7 +52,7 @@ void lg_init(struct lg_slave *s, const struct lg_persist *p)
     s->network_id = p->network_id & 0xfff;
     s->resets = p->resets;
     uint8_t w[LEGNET_SEQ_MODULUS];
-    lg_seq_whitening(s->network_id, w);
+    legnet_seq_whitening(s->network_id, w);
     for (uint8_t i = 0; i < LEGNET_SEQ_MODULUS; i++)
         s->dewhiten[w[i]] = i;
     s->mode = LEGNET_MODE_RUN; /* power-up state (SPEC 6.8) */

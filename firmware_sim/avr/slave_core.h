@@ -13,6 +13,7 @@
 
 #include "board.h"
 #include "legnet_protocol.h"
+#include "seq_whitening.h"
 
 typedef uint32_t lg_ticks_t; /* free-running timer ticks (F_CPU), wrapping; only differences are used */
 
@@ -143,8 +144,6 @@ void lg_mgmt(struct lg_slave *s);
 
 /* pure helpers, exposed for the unit tests */
 uint16_t lg_crc12(const uint8_t *symbols, uint8_t n, uint16_t init);
-/* the network's SEQ permutation (SPEC 4.5): table[s] is the data symbol SEQ s goes on air as */
-void lg_seq_whitening(uint16_t network_id, uint8_t table[LEGNET_SEQ_MODULUS]);
 uint8_t lg_decode(uint8_t byte);
 uint8_t lg_encode(uint8_t value);
 /* raw 10-bit ADC code -> sample status and 6-bit value with the ADC_GAIN / ADC_OFFSET registers (board.h) */

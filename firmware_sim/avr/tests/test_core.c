@@ -250,12 +250,12 @@ static void test_network_identity(void)
     /* the SEQ permutation (SPEC 4.5): protocol/identity.py's test vector */
     static const uint8_t kat[] = LEGNET_SEQ_WHITENING_KAT;
     uint8_t w[64];
-    lg_seq_whitening(LEGNET_SEQ_WHITENING_KAT_NETWORK, w);
+    legnet_seq_whitening(LEGNET_SEQ_WHITENING_KAT_NETWORK, w);
     uint8_t same = 1;
     for (uint8_t i = 0; i < sizeof kat; i++)
         same &= w[i] == kat[i];
     CHECK(same);
-    lg_seq_whitening(LEGNET_NETWORK_ID, w);
+    legnet_seq_whitening(LEGNET_NETWORK_ID, w);
     same = 1;
     for (uint8_t i = 0; i < 64; i++)
         same &= w[i] == LEGNET_READ_BYTE(&LEGNET_SEQ_WHITENING[i]);
@@ -269,7 +269,7 @@ static void test_network_identity(void)
     lg_init(&s, &p);
     uint16_t v;
     CHECK(lg_read_register(&s, LEGNET_REG_NETWORK_ID, &v) == LEGNET_STATUS_OK && v == 7);
-    lg_seq_whitening(7, w);
+    legnet_seq_whitening(7, w);
     lg_ticks_t t = 2000000;
     enum { L = LEGNET_LOCK_SYNCS, N = LEGNET_LOCK_SYNCS + 2 };
     uint8_t got[N], ok = 1;

@@ -59,10 +59,10 @@ $(BUILD)/test_core: tests/test_core.c $(CORE) | $(BUILD)
 $(BUILD)/core_sim: tests/core_sim.c $(CORE) | $(BUILD)
 	$(CC) $(HOST_CFLAGS) -I. -o $@ tests/core_sim.c slave_core.c
 
-$(BUILD)/legnet-avr-board: harness/legnet_avr_board.c | $(BUILD)
+$(BUILD)/legnet-avr-board: harness/legnet_avr_board.c harness/harness_io.h | $(BUILD)
 	$(CC) $(HARNESS_CFLAGS) -o $@ harness/legnet_avr_board.c $(HARNESS_LIBS)
 
-$(BUILD)/legnet-uno: harness/legnet_uno.c | $(BUILD)
+$(BUILD)/legnet-uno: harness/legnet_uno.c harness/harness_io.h | $(BUILD)
 	$(CC) $(HARNESS_CFLAGS) -o $@ harness/legnet_uno.c $(HARNESS_LIBS)
 
 # The Uno's bootloader for the emulated Uno (legnet-uno), built from the Optiboot 4.4 source Debian's arduino-core-avr
@@ -87,7 +87,7 @@ MASTER_FIRMWARE ?= $(BUILD)/legnet-master.elf
 master: $(MASTER_FIRMWARE) $(BUILD)/legnet-avr-master
 master-tests: $(BUILD)/test_master $(BUILD)/master_sim
 
-$(BUILD)/legnet-avr-master: harness/legnet_avr_master.c | $(BUILD)
+$(BUILD)/legnet-avr-master: harness/legnet_avr_master.c harness/harness_io.h | $(BUILD)
 	$(CC) $(HARNESS_CFLAGS) -o $@ harness/legnet_avr_master.c $(HARNESS_LIBS)
 
 $(MASTER_FIRMWARE): main_master_avr.c $(MASTER_CORE) | $(BUILD)

@@ -58,6 +58,8 @@
 #include <simavr/sim_elf.h>
 #include <simavr/sim_irq.h>
 
+#include "harness_io.h"
+
 #define MAX_BOARDS 15
 /* the transmitter key: PD5 as OC0B of Timer0's one-shot (board.h), which simavr 1.6 does not model: see shot_armed */
 #define T0_PRESCALE 64
@@ -232,13 +234,6 @@ static void vcd_flush(uint64_t upto) /* everything at or before `upto` is final 
     vcd_n -= k;
 }
 
-static int64_t mono_ns(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
-}
-
 /* --crystal-ppm: every board's crystal runs that much fast, so an emulated cycle lasts 62.5 ns / (1 + ppm); exact
  * (and the same as integer arithmetic) at 0 */
 static double ns_per_cycle = 1e9 / F_CPU_HZ;
@@ -248,23 +243,6 @@ static uint64_t ns_to_cycles(int64_t t)
     int64_t d = t - t0_ns;
     return d <= 0 ? 0 : (uint64_t)floor((double)d / ns_per_cycle);
 }
-
-static void write_all(const void *buf, size_t n)
-{
-    const uint8_t *p = buf;
-    while (n) {
-        ssize_t k = write(1, p, n);
-        if (k < 0) {
-            if (errno == EINTR)
-                continue;
-            exit(0); /* our peer went away */
-        }
-        p += k;
-        n -= (size_t)k;
-    }
-}
-
-static void no_sleep(avr_t *avr, avr_cycle_count_t how_long) { (void)avr; (void)how_long; }
 
 /* ---- UART in: characters put on the line at their own times ---- */
 static avr_cycle_count_t inject(avr_t *avr, avr_cycle_count_t when, void *param)
@@ -540,12 +518,6 @@ static void track_isr(struct board *b)
             b->isr_max[v] = d;
         b->isr_count[v]++;
     }
-}
-
-static avr_cycle_count_t stop_here(avr_t *avr, avr_cycle_count_t when, void *param)
-{
-    (void)avr; (void)when; (void)param;
-    return 0;
 }
 
 static void track_receiver(struct board *b)

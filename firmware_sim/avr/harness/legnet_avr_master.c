@@ -38,6 +38,8 @@
 #include <simavr/sim_elf.h>
 #include <simavr/sim_irq.h>
 
+#include "harness_io.h"
+
 #define F_CPU_HZ 16000000ULL
 #define BAUD 50000ULL
 #define CYCLES_PER_BIT (F_CPU_HZ / BAUD)
@@ -76,21 +78,6 @@ static int key_up;
 static uint64_t key_rise, unkeyed_frames, key_lead_min = UINT64_MAX, key_lead_max, key_short_frames;
 static uint64_t kq_start[8], kq_end[8];
 static unsigned kq_n;
-
-static void write_all(const void *buf, size_t n)
-{
-    const uint8_t *p = buf;
-    while (n) {
-        ssize_t k = write(1, p, n);
-        if (k < 0) {
-            if (errno == EINTR)
-                continue;
-            exit(0);
-        }
-        p += k;
-        n -= (size_t)k;
-    }
-}
 
 static int64_t cycles_to_ns(uint64_t c) { return (int64_t)(c * 1000ULL / (F_CPU_HZ / 1000000ULL)); }
 static uint64_t ns_to_cycles(int64_t t) { return t <= 0 ? 0 : (uint64_t)t * (F_CPU_HZ / 1000000ULL) / 1000ULL; }
@@ -255,14 +242,6 @@ static void host_receive(const uint8_t *data, int len)
     host_line_free = t;
     if (was_empty && hq_tail != hq_head)
         avr_cycle_timer_register(avr, hq[hq_tail % HQ].at - now, inject_host, NULL);
-}
-
-static void no_sleep(avr_t *a, avr_cycle_count_t how_long) { (void)a, (void)how_long; } /* never usleep */
-
-static avr_cycle_count_t stop_here(avr_t *a, avr_cycle_count_t when, void *param)
-{
-    (void)a, (void)when, (void)param;
-    return 0;
 }
 
 static int run_until(uint64_t target)

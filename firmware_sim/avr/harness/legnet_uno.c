@@ -38,6 +38,8 @@
 #include <simavr/sim_elf.h>
 #include <simavr/sim_irq.h>
 
+#include "harness_io.h"
+
 #define F_CPU_HZ 16000000ULL
 #define MCUSR_ADDR 0x54 /* MCUSR's data address on the ATmega328P (I/O 0x34) */
 #define EXTRF_BIT 1
@@ -53,15 +55,7 @@ static int xoff;                /* the UART's input fifo is full */
 static uint64_t resets_open, bytes_in, bytes_out, app_cycles;
 static uint32_t boot_base;
 
-static int64_t mono_ns(void)
-{
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
-}
-
 static void on_signal(int sig) { (void)sig; stopping = 1; }
-static void no_sleep(avr_t *a, avr_cycle_count_t how_long) { (void)a; (void)how_long; }
 
 static void quiet_logger(avr_t *a, const int level, const char *format, va_list ap)
 {
@@ -84,12 +78,6 @@ static void uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
 
 static void uart_xon(struct avr_irq_t *irq, uint32_t value, void *param) { (void)irq; (void)value; (void)param; xoff = 0; }
 static void uart_xoff(struct avr_irq_t *irq, uint32_t value, void *param) { (void)irq; (void)value; (void)param; xoff = 1; }
-
-static avr_cycle_count_t stop_here(avr_t *a, avr_cycle_count_t when, void *param)
-{
-    (void)a; (void)when; (void)param;
-    return 0;
-}
 
 /* Intel HEX (record types 00 data, 01 end, 02/04 extended addresses, 03/05 start addresses: ignored; simavr 1.6's
  * reader refuses 03, which Optiboot's file has) into mem; returns the lowest address written, UINT32_MAX on error */

@@ -623,28 +623,19 @@ static int handle_input(void)
             print_stats();
             continue;
         }
-        if (type == 'P') { /* peek: board:u8 addr:u16 len:u8 -> 'p' len:u8 bytes (RAM, for tests) */
+        if (type == 'P' || type == 'E') { /* peek, for tests: board:u8 addr:u16 len:u8 -> 'p' len:u8 bytes of RAM, or
+                                             'e' len:u8 bytes of EEPROM (what persists) */
             if (left < 5)
                 break;
             uint8_t bi = inbuf[p + 1], n = inbuf[p + 4];
             uint16_t addr;
             memcpy(&addr, inbuf + p + 2, 2);
             p += 5;
-            uint8_t out[2 + 255] = {'p', n};
-            for (int i = 0; i < n; i++)
-                out[2 + i] = bi < n_boards && addr + i < 0x900 ? boards[bi].avr->data[addr + i] : 0;
-            write_all(out, 2u + n);
-            continue;
-        }
-        if (type == 'E') { /* EEPROM: board:u8 addr:u16 len:u8 -> 'e' len:u8 bytes (for tests: what persists) */
-            if (left < 5)
-                break;
-            uint8_t bi = inbuf[p + 1], n = inbuf[p + 4];
-            uint16_t addr;
-            memcpy(&addr, inbuf + p + 2, 2);
-            p += 5;
-            uint8_t out[2 + 255] = {'e', n};
-            if (bi < n_boards) {
+            uint8_t out[2 + 255] = {type == 'P' ? 'p' : 'e', n};
+            if (type == 'P') {
+                for (int i = 0; i < n; i++)
+                    out[2 + i] = bi < n_boards && addr + i < 0x900 ? boards[bi].avr->data[addr + i] : 0;
+            } else if (bi < n_boards) {
                 avr_eeprom_desc_t d = {.ee = out + 2, .offset = addr, .size = n};
                 avr_ioctl(boards[bi].avr, AVR_IOCTL_EEPROM_GET, &d);
             }

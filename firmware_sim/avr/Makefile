@@ -50,10 +50,10 @@ $(FIRMWARE): main_avr.c $(CORE) | $(BUILD)
 	@test -z "$(FAULT)" -o -n "$(FAULT_$(FAULT))" || { echo "unknown FAULT=$(FAULT): $(FAULTS)"; exit 2; }
 	$(AVR_CC) $(AVR_CFLAGS) $(FAULT_$(FAULT)) $(AVR_LDFLAGS) -o $@ main_avr.c slave_core.c
 
-$(BUILD)/test_core.elf: tests/test_core.c $(CORE) | $(BUILD)
+$(BUILD)/test_core.elf: tests/test_core.c tests/check.h $(CORE) | $(BUILD)
 	$(AVR_CC) $(AVR_CFLAGS) $(AVR_LDFLAGS) -I. -o $@ tests/test_core.c slave_core.c
 
-$(BUILD)/test_core: tests/test_core.c $(CORE) | $(BUILD)
+$(BUILD)/test_core: tests/test_core.c tests/check.h $(CORE) | $(BUILD)
 	$(CC) $(HOST_CFLAGS) -I. -o $@ tests/test_core.c slave_core.c
 
 $(BUILD)/core_sim: tests/core_sim.c $(CORE) | $(BUILD)
@@ -110,7 +110,7 @@ master-check: $(MASTER_FIRMWARE)
 		'$$1 == ".text" || $$1 == ".data" {flash += $$2} $$1 == ".data" || $$1 == ".bss" || $$1 == ".noinit" {ram += $$2} \
 		END {printf "master flash %d B (budget %d), RAM %d B (budget %d)\n", flash, fb, ram, rb; if (flash > fb || ram > rb) exit 1}'
 
-$(BUILD)/test_master: tests/test_master.c $(MASTER_CORE) | $(BUILD)
+$(BUILD)/test_master: tests/test_master.c tests/check.h $(MASTER_CORE) | $(BUILD)
 	$(CC) $(HOST_CFLAGS) -I. -o $@ tests/test_master.c master_core.c
 
 $(BUILD)/master_sim: tests/master_sim.c $(MASTER_CORE) | $(BUILD)

@@ -3,6 +3,7 @@
  * tests/test_avr_firmware.py runs both. */
 #include <stdio.h>
 
+#include "check.h"
 #include "slave_core.h"
 
 #if defined(__AVR__)
@@ -19,22 +20,6 @@ static int uart_putchar(char c, FILE *f)
 }
 static FILE uart_out = FDEV_SETUP_STREAM(uart_putchar, NULL, _FDEV_SETUP_WRITE);
 #endif
-
-static unsigned passed, failed;
-#if defined(__AVR__) /* 2 KB of RAM: the message stays in flash, without the expression */
-#define REPORT(line, text) printf_P(PSTR("FAIL line %d\n"), line)
-#else
-#define REPORT(line, text) printf("FAIL line %d: %s\n", line, text)
-#endif
-#define CHECK(cond)                  \
-    do {                             \
-        if (cond)                    \
-            passed++;                \
-        else {                       \
-            failed++;                \
-            REPORT(__LINE__, #cond); \
-        }                            \
-    } while (0)
 
 /* what the core asked to persist */
 static uint8_t persisted_offset;

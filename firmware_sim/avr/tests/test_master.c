@@ -3,18 +3,8 @@
 #include <stdio.h>
 #include <string.h>
 
+#include "check.h"
 #include "master_core.h"
-
-static unsigned passed, failed;
-#define CHECK(cond)                                                    \
-    do {                                                               \
-        if (cond)                                                      \
-            passed++;                                                  \
-        else {                                                         \
-            failed++;                                                  \
-            printf("FAIL line %d: %s\n", __LINE__, #cond);             \
-        }                                                              \
-    } while (0)
 
 static struct lgm_master m;
 

@@ -395,14 +395,7 @@ class MujocoRobot:
         self.advance_to(float(t.max()) + self.h)
         if self._strain_done < self._n:
             self._fill_strain()
-        n = self._n
-        oldest = max(0, n - self._ring)
-        k = np.floor((t - self._t[oldest % self._ring]) / self.h + 1e-9).astype(np.int64) + oldest
-        if (k < oldest).any():
-            raise ValueError(f"MujocoRobot: t = {float(t.min())!r} s is older than the ring of {self._ring} steps")
-        k = np.minimum(k, n - 2)
-        i, j = k % self._ring, (k + 1) % self._ring
-        f = np.clip((t - self._t[i]) / self.h, 0.0, 1.0)
+        i, j, f = self._steps_around(t)
 
         def lerp(ring):
             a, b = ring[i], ring[j]
@@ -431,6 +424,13 @@ class MujocoRobot:
         frame (model.py's site ``imu``), interpolated between the steps around each (firmware_sim/imu.py reads it)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         self.advance_to(float(t.max()) + self.h)
+        i, j, f = self._steps_around(t)
+        return self._imu[i] + (self._imu[j] - self._imu[i]) * f[:, None]
+
+    def _steps_around(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For run times ``t`` (s, shape (N,)) already stepped to: the ring slots of the step at or before each and of
+        the step after it, and how far (0..1) each time lies between the two; ValueError for a time the ring has
+        dropped."""
         n = self._n
         oldest = max(0, n - self._ring)
         k = np.floor((t - self._t[oldest % self._ring]) / self.h + 1e-9).astype(np.int64) + oldest
@@ -438,8 +438,7 @@ class MujocoRobot:
             raise ValueError(f"MujocoRobot: t = {float(t.min())!r} s is older than the ring of {self._ring} steps")
         k = np.minimum(k, n - 2)
         i, j = k % self._ring, (k + 1) % self._ring
-        f = np.clip((t - self._t[i]) / self.h, 0.0, 1.0)[:, None]
-        return self._imu[i] + (self._imu[j] - self._imu[i]) * f
+        return i, j, np.clip((t - self._t[i]) / self.h, 0.0, 1.0)
 
     # --- the current state, for stepping users (sweeps, SLIP fits) ---
     def state(self) -> PhysicsTruth:

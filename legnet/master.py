@@ -143,6 +143,16 @@ class RecordSource:
         """End the run after the current cycle (Ctrl-C)."""
         self._stop = True
 
+    def _end_stream(self) -> None:
+        """The stream has ended: every sink that has an ``end`` is told (one that holds records back hands them on),
+        then every subscription is closed."""
+        for sink in self.record_sinks:
+            end = getattr(sink, "end", None)
+            if end is not None:
+                end()
+        for sub in self._subscribers:
+            sub._close()
+
 
 class Master(RecordSource):
     def __init__(

@@ -44,12 +44,7 @@ class HostRecords(RecordSource):
         self._deliver(record)
 
     def end(self) -> None:
-        for sink in self.record_sinks:
-            end = getattr(sink, "end", None)
-            if end is not None:
-                end()
-        for sub in self._subscribers:
-            sub._close()
+        self._end_stream()
 
 
 class AvrNetwork:

@@ -168,12 +168,7 @@ class RecordPlayer(RecordSource):
                 self._publish(r)
                 await asyncio.sleep(0)  # let subscribers run between records, as they do between live cycles
         finally:
-            for sink in self.record_sinks:
-                end = getattr(sink, "end", None)
-                if end is not None:
-                    end()
-            for sub in self._subscribers:
-                sub._close()
+            self._end_stream()
 
 
 def replay(records: list[CycleRecord], clock, speed: float | None = None, consumers=(), status=None,

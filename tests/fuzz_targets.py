@@ -204,29 +204,40 @@ def _noise(inp, kind: int, magic: bytes) -> bytes:
     return magic + inp.bytes(inp.int(0, 16)) if kind == 5 else inp.bytes(inp.int(0, 24))
 
 
-def _imu_stream(inp: Input, max_parts: int = 12):
-    """A byte stream of the body unit's IMU frames (samples, infos), cut ones, corrupted ones and garbage; with the
-    intact frames' spans."""
+def _frame_stream(inp: Input, max_parts: int, frame, magic: bytes) -> tuple[bytes, list]:
+    """A byte stream of the frames ``frame(inp)`` makes (its encoding, and what stands for it among the intact ones),
+    each sent whole, cut or hit (_as_sent), with what lies between frames (_noise); with the intact frames' spans
+    (start, end, what stands for it)."""
     stream = bytearray()
     intact = []
     for _ in range(inp.int(0, max_parts)):
         kind = inp.int(0, 7)
         if kind <= 4:
-            if inp.int(0, 3):
-                frame = imuframe.ImuSampleFrame(inp.int(0, 0xFFFF), inp.int(0, 0xFFFFFFFF),
-                                                tuple(inp.int(-32768, 32767) for _ in range(3)),
-                                                tuple(inp.int(-32768, 32767) for _ in range(3)))
-                raw = imuframe.encode_sample(frame)
-            else:
-                bias = None if inp.int(0, 1) else (inp.int(-100, 100) / 64, 0.5, -0.25)
-                frame = imuframe.ImuInfoFrame(inp.int(2, 16), float(inp.int(1, 4000)), 2000.0, 24.0, bias, 0.001)
-                raw = imuframe.encode_info(frame)
+            raw, item = frame(inp)
             if kind <= 2:
-                intact.append((len(stream), len(stream) + len(raw), raw))
+                intact.append((len(stream), len(stream) + len(raw), item))
             stream += _as_sent(inp, kind, raw)
         else:
-            stream += _noise(inp, kind, imuframe.MAGIC)
+            stream += _noise(inp, kind, magic)
     return bytes(stream), intact
+
+
+def _imu_stream(inp: Input, max_parts: int = 12):
+    """A byte stream of the body unit's IMU frames (samples, infos), cut ones, corrupted ones and garbage; with the
+    intact frames' spans."""
+
+    def frame(inp):
+        if inp.int(0, 3):
+            raw = imuframe.encode_sample(imuframe.ImuSampleFrame(inp.int(0, 0xFFFF), inp.int(0, 0xFFFFFFFF),
+                                                                 tuple(inp.int(-32768, 32767) for _ in range(3)),
+                                                                 tuple(inp.int(-32768, 32767) for _ in range(3))))
+        else:
+            bias = None if inp.int(0, 1) else (inp.int(-100, 100) / 64, 0.5, -0.25)
+            raw = imuframe.encode_info(imuframe.ImuInfoFrame(inp.int(2, 16), float(inp.int(1, 4000)), 2000.0, 24.0,
+                                                             bias, 0.001))
+        return raw, raw
+
+    return _frame_stream(inp, max_parts, frame, imuframe.MAGIC)
 
 
 def target_imuframe(data: bytes) -> None:
@@ -273,20 +284,13 @@ at the stream's end), and every byte is a frame's, garbage or pending."""
 
 def _link_stream(inp: Input, max_parts: int = 12) -> tuple[bytes, list[tuple[int, int, linkframe.TimedFrame]]]:
     """A byte stream of intact timed frames, truncated ones, corrupted ones and garbage; with the intact frames' spans."""
-    stream = bytearray()
-    intact = []
-    for _ in range(inp.int(0, max_parts)):
-        kind = inp.int(0, 7)
-        if kind <= 4:
-            n = inp.int(1, linkframe.MAX_DATA)
-            frame = linkframe.TimedFrame(inp.byte(), inp.int(-(2**63), 2**63 - 1), inp.bytes(n).ljust(n, b"\0"))
-            raw = linkframe.encode(frame)
-            if kind <= 2:
-                intact.append((len(stream), len(stream) + len(raw), frame))
-            stream += _as_sent(inp, kind, raw)
-        else:
-            stream += _noise(inp, kind, linkframe.MAGIC)
-    return bytes(stream), intact
+
+    def frame(inp):
+        n = inp.int(1, linkframe.MAX_DATA)
+        timed = linkframe.TimedFrame(inp.byte(), inp.int(-(2**63), 2**63 - 1), inp.bytes(n).ljust(n, b"\0"))
+        return linkframe.encode(timed), timed
+
+    return _frame_stream(inp, max_parts, frame, linkframe.MAGIC)
 
 
 def _chunks(inp: Input, stream: bytes) -> list[bytes]:

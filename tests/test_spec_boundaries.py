@@ -52,41 +52,34 @@ def _locked(slave, next_seq=3, t0=T0):
 # ---------------------------------------------------------------- SPEC 4.1, 4.3, 6.1: the sync frame's positions
 
 
+def _sync_error(position: int, byte: int) -> ProtocolError:
+    """What decode_sync raises for cycle 5's sync frame with ``byte`` at ``position`` (1 SYNC, 2 SEQ, 3 MGMT)."""
+    frame = bytearray(encode_sync(5, None))
+    frame[position] = byte
+    with pytest.raises(ProtocolError) as exc:
+        decode_sync(bytes(frame))
+    return exc.value
+
+
 @pytest.mark.parametrize("control", NOT_SYNC_CONTROLS, ids=lambda c: c.name)
 def test_only_sync_in_the_sync_position(control):
     """SPEC 4.1: a slave treats a sync frame as present only when it receives SYNC; no other control word is SYNC."""
-    frame = bytearray(encode_sync(5, None))
-    frame[1] = int(control)
-    with pytest.raises(ProtocolError) as exc:
-        decode_sync(bytes(frame))
-    assert exc.value.clause == "4.1"
-    frame[1] = encode_data(5)  # a data word is not SYNC either
-    with pytest.raises(ProtocolError, match="not SYNC"):
-        decode_sync(bytes(frame))
+    assert _sync_error(1, int(control)).clause == "4.1"
+    assert "not SYNC" in str(_sync_error(1, encode_data(5)))  # a data word is not SYNC either
 
 
 @pytest.mark.parametrize("control", list(Control), ids=lambda c: c.name)
 def test_seq_is_a_data_symbol_never_a_control_word(control):
     """SPEC 4.3: SEQ is a data symbol (the cycle index mod 64); a control word there is not a SEQ."""
-    frame = bytearray(encode_sync(5, None))
-    frame[2] = int(control)
-    with pytest.raises(ProtocolError) as exc:
-        decode_sync(bytes(frame))
-    assert exc.value.clause == "4.3"
+    assert _sync_error(2, int(control)).clause == "4.3"
 
 
 @pytest.mark.parametrize("control", NOT_SYNC_CONTROLS[1:] + [Control.SYNC], ids=lambda c: c.name)
 def test_mgmt_is_a_data_symbol_or_idle(control):
     """SPEC 4.4/6.1: MGMT is one request symbol or IDLE; any other control word or a non-codeword is an error."""
     assert decode_sync(encode_sync(5, None)).mgmt is None
-    frame = bytearray(encode_sync(5, None))
-    frame[3] = int(control)
-    with pytest.raises(ProtocolError) as exc:
-        decode_sync(bytes(frame))
-    assert exc.value.clause == "6.1"
-    frame[3] = 0x00  # not a codeword
-    with pytest.raises(ProtocolError):
-        decode_sync(bytes(frame))
+    assert _sync_error(3, int(control)).clause == "6.1"
+    _sync_error(3, 0x00)  # not a codeword
 
 
 def test_sync_frame_length_counts_the_preamble():

@@ -62,6 +62,26 @@ def full_config_toml() -> str:
     return "\n".join(lines) + "\n"
 
 
+# the mutations of a file's bytes both mutators make, in place (``data`` a bytearray, not empty but for _insert_random)
+def _cut_span(data: bytearray, rng: random.Random, most: int) -> None:
+    i = rng.randrange(len(data))
+    del data[i:i + rng.randint(1, most)]
+
+
+def _repeat_span(data: bytearray, rng: random.Random, most: int) -> None:
+    i = rng.randrange(len(data))
+    data[i:i] = data[i:i + rng.randint(1, most)]
+
+
+def _insert_random(data: bytearray, rng: random.Random, most: int) -> None:
+    i = rng.randrange(len(data) + 1)
+    data[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, most)))
+
+
+def _cut_short(data: bytearray, rng: random.Random) -> None:
+    del data[rng.randrange(len(data)):]
+
+
 _VALUE_RE = re.compile(rb"(?m)^([A-Za-z_][A-Za-z0-9_]*\s*=\s*)(.*)$")
 
 
@@ -83,21 +103,18 @@ def mutate_toml(text: bytes, rng: random.Random) -> bytes:
             i = rng.randrange(len(data))
             data[i] ^= 1 << rng.randrange(8)
         elif op < 0.75 and data:
-            i = rng.randrange(len(data))
-            del data[i:i + rng.randint(1, 40)]
+            _cut_span(data, rng, 40)
         elif op < 0.82 and data:
-            i = rng.randrange(len(data))
-            data[i:i] = data[i:i + rng.randint(1, 80)]
+            _repeat_span(data, rng, 80)
         elif op < 0.9:
-            i = rng.randrange(len(data) + 1)
-            data[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 8)))
+            _insert_random(data, rng, 8)
         elif op < 0.96:
             lines = bytes(data).split(b"\n")
             a, b = rng.randrange(len(lines)), rng.randrange(len(lines))
             lines[a], lines[b] = lines[b], lines[a]
             data = bytearray(b"\n".join(lines))
         elif data:
-            del data[rng.randrange(len(data)):]
+            _cut_short(data, rng)
     return bytes(data)
 
 
@@ -151,19 +168,16 @@ def mutate_bytes(data: bytes, rng: random.Random, hot: tuple[int, int] | None = 
             else:
                 out[i] = rng.randrange(256)
         elif op < 0.65:
-            i = rng.randrange(len(out))
-            del out[i:i + rng.randint(1, 64)]
+            _cut_span(out, rng, 64)
         elif op < 0.75:
-            i = rng.randrange(len(out))
-            out[i:i] = out[i:i + rng.randint(1, 64)]
+            _repeat_span(out, rng, 64)
         elif op < 0.85:
-            i = rng.randrange(len(out) + 1)
-            out[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 16)))
+            _insert_random(out, rng, 16)
         elif op < 0.95:
             i = rng.randrange(len(out))  # a length or an offset: one of the 8 bytes of a little-endian uint64
             out[i] = 0xFF if rng.random() < 0.5 else 0
         else:
-            del out[rng.randrange(len(out)):]
+            _cut_short(out, rng)
     return bytes(out)
 
 

@@ -56,22 +56,29 @@
 
 static avr_t *avr;
 static avr_uart_t *uart0, *uart1;
-static avr_irq_t *uart0_in, *uart1_in;
 static uint64_t prescaler_base, ubrr_writes;
 /* radio out */
 static uint8_t tx[MAX_FRAME];
 static int tx_len;
 static uint64_t tx_start, line_free, tx_written, frames_out;
+/* the MCU's two receivers: characters put on each UART's input at their own emulated cycles (inject) */
+struct timed_char {
+    uint64_t at;
+    uint8_t byte;
+};
+struct rx_line {
+    avr_irq_t *irq; /* the UART's input */
+    struct timed_char *q; /* a ring of size characters, head - tail of them waiting */
+    unsigned size, head, tail;
+};
+static struct timed_char radio_chars[RXQ], host_chars[HQ];
+static struct rx_line radio_in = {NULL, radio_chars, RXQ, 0, 0}, host_in = {NULL, host_chars, HQ, 0, 0};
 /* radio in */
-static struct { uint64_t at; uint8_t byte; } rxq[RXQ];
-static unsigned rx_head, rx_tail;
 static uint64_t frames_in, late_inputs, bad_input, resets;
 /* host line */
 static uint8_t host_out[HQ];
 static unsigned host_out_n;
 static uint64_t host_bytes_out, host_bytes_in;
-static struct { uint64_t at; uint8_t byte; } hq[HQ];
-static unsigned hq_head, hq_tail;
 static uint64_t host_line_free;
 /* the key */
 static int key_up;
@@ -185,30 +192,40 @@ static void ubrr0l_written(avr_t *a, avr_io_addr_t addr, uint8_t v, void *param)
     ubrr_writes++;
 }
 
-static avr_cycle_count_t inject_radio(avr_t *a, avr_cycle_count_t when, void *param)
+/* a cycle timer: the characters of the line (param) due by now onto its UART; again at the next one's cycle */
+static avr_cycle_count_t inject(avr_t *a, avr_cycle_count_t when, void *param)
 {
-    (void)a, (void)param;
-    while (rx_tail != rx_head && rxq[rx_tail % RXQ].at <= when) {
-        avr_raise_irq(uart0_in, rxq[rx_tail % RXQ].byte);
-        rx_tail++;
+    struct rx_line *l = param;
+    (void)a;
+    while (l->tail != l->head && l->q[l->tail % l->size].at <= when) {
+        avr_raise_irq(l->irq, l->q[l->tail % l->size].byte);
+        l->tail++;
     }
-    return rx_tail != rx_head ? rxq[rx_tail % RXQ].at : 0;
+    return l->tail != l->head ? l->q[l->tail % l->size].at : 0;
 }
 
-static avr_cycle_count_t inject_host(avr_t *a, avr_cycle_count_t when, void *param)
+static int rx_line_push(struct rx_line *l, uint64_t at, uint8_t byte) /* 0: the ring is full */
 {
-    (void)a, (void)param;
-    while (hq_tail != hq_head && hq[hq_tail % HQ].at <= when) {
-        avr_raise_irq(uart1_in, hq[hq_tail % HQ].byte);
-        hq_tail++;
+    if (l->head - l->tail >= l->size)
+        return 0;
+    l->q[l->head % l->size].at = at;
+    l->q[l->head % l->size].byte = byte;
+    l->head++;
+    return 1;
+}
+
+static void rx_line_arm(struct rx_line *l, int was_empty, uint64_t now) /* after pushing: a timer if none runs */
+{
+    if (was_empty && l->tail != l->head) {
+        uint64_t next = l->q[l->tail % l->size].at;
+        avr_cycle_timer_register(avr, next > now ? next - now : 1, inject, l);
     }
-    return hq_tail != hq_head ? hq[hq_tail % HQ].at : 0;
 }
 
 static void radio_receive(int64_t t_start, const uint8_t *data, int len)
 {
     uint64_t first = ns_to_cycles(t_start), now = avr->cycle;
-    int was_empty = rx_tail == rx_head;
+    int was_empty = radio_in.tail == radio_in.head;
     for (int i = 0; i < len; i++) {
         uint64_t edge = first + (uint64_t)i * CYCLES_PER_CHAR;
         uint64_t at = next_tick(edge, PRESCALER_CYCLES) + RXC_AFTER_DETECT - UART_PUMP_CYCLES;
@@ -216,32 +233,24 @@ static void radio_receive(int64_t t_start, const uint8_t *data, int len)
             late_inputs++; /* the peer sent it after the master ran past its time: a lock-step peer never does */
             at = now + 1;
         }
-        if (rx_head - rx_tail >= RXQ)
+        if (!rx_line_push(&radio_in, at, data[i]))
             break;
-        rxq[rx_head % RXQ].at = at;
-        rxq[rx_head % RXQ].byte = data[i];
-        rx_head++;
     }
-    if (was_empty && rx_tail != rx_head) {
-        uint64_t next = rxq[rx_tail % RXQ].at;
-        avr_cycle_timer_register(avr, next > now ? next - now : 1, inject_radio, NULL);
-    }
+    rx_line_arm(&radio_in, was_empty, now);
 }
 
 static void host_receive(const uint8_t *data, int len)
 {
     uint64_t now = avr->cycle;
-    int was_empty = hq_tail == hq_head;
+    int was_empty = host_in.tail == host_in.head;
     uint64_t t = host_line_free > now ? host_line_free : now + HOST_CYCLES_PER_CHAR;
-    for (int i = 0; i < len && hq_head - hq_tail < HQ; i++, t += HOST_CYCLES_PER_CHAR) {
-        hq[hq_head % HQ].at = t;
-        hq[hq_head % HQ].byte = data[i];
-        hq_head++;
+    for (int i = 0; i < len; i++, t += HOST_CYCLES_PER_CHAR) {
+        if (!rx_line_push(&host_in, t, data[i]))
+            break;
         host_bytes_in++;
     }
     host_line_free = t;
-    if (was_empty && hq_tail != hq_head)
-        avr_cycle_timer_register(avr, hq[hq_tail % HQ].at - now, inject_host, NULL);
+    rx_line_arm(&host_in, was_empty, now); /* its first character is after now: t starts a character time on */
 }
 
 static int run_until(uint64_t target)
@@ -349,8 +358,8 @@ int main(int argc, char **argv)
         fprintf(stderr, "legnet-avr-master: the emulated MCU lacks USART0 or USART1\n");
         return 2;
     }
-    uart0_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
-    uart1_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('1'), UART_IRQ_INPUT);
+    radio_in.irq = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
+    host_in.irq = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('1'), UART_IRQ_INPUT);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), radio_out, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('1'), UART_IRQ_OUTPUT), host_tx, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), KEY_PIN), key_pin, NULL);
@@ -395,8 +404,8 @@ int main(int argc, char **argv)
             flush_tx();
             avr_reset(avr); /* simavr drops its cycle timers too: the queued input goes with them */
             avr->data[0x54] = 0x02; /* MCUSR: EXTRF (simavr 1.6 leaves the flags clear) */
-            rx_tail = rx_head;
-            hq_tail = hq_head;
+            radio_in.tail = radio_in.head;
+            host_in.tail = host_in.head;
             host_line_free = 0;
             prescaler_base = avr->cycle;
             resets++;

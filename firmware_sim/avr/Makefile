@@ -80,6 +80,25 @@ $(BUILD)/optiboot_atmega328.hex: | $(BUILD)
 	@$(AVR_SIZE) -A $(BUILD)/optiboot_atmega328.elf | awk '$$1 == ".text" {printf "optiboot: %d B of the 510 below its version word\n", $$2; if ($$2 > 510) exit 1}'
 	avr-objcopy -j .text -j .version -O ihex $(BUILD)/optiboot_atmega328.elf $@
 
+# what `make check` and `make master-check` check alike, as recipe lines:
+# $(call coverage_check,DIR,TEST,SOURCE,MINIMUM): the unit tests tests/TEST.c built with gcov in $(BUILD)/DIR and run;
+# fails unless they execute at least MINIMUM % of SOURCE's lines
+define coverage_check
+mkdir -p $(BUILD)/$(1)
+rm -f $(BUILD)/$(1)/*.gcda
+$(CC) -DF_CPU=$(F_CPU) -O0 -g -std=gnu11 $(WARN) --coverage -I. -o $(BUILD)/$(1)/$(2) tests/$(2).c $(3)
+cd $(BUILD)/$(1) && ./$(2) > $(2).out; tail -n 1 $(2).out
+@gcov -n -o $(BUILD)/$(1) $(BUILD)/$(1)/$(2)-$(basename $(3)).gcda 2>/dev/null | awk -v min=$(4) \
+	'/^File .*$(3)/ {f = 1} f && /^Lines executed/ {split($$2, a, "[:%]"); printf "$(3) line coverage: %s%% of %s lines (minimum %s%%)\n", a[2], $$4, min; if (a[2] + 0 < min) exit 1; exit 0} END {if (!f) exit 1}'
+endef
+# $(call budget_check,ELF,FLASH_BUDGET,RAM_BUDGET,LABEL): fails unless ELF's flash (.text + .data) and RAM (.data + .bss +
+# .noinit) are within the budgets; prints them after LABEL
+define budget_check
+@$(AVR_SIZE) -A $(1) | awk -v fb=$(2) -v rb=$(3) \
+	'$$1 == ".text" || $$1 == ".data" {flash += $$2} $$1 == ".data" || $$1 == ".bss" || $$1 == ".noinit" {ram += $$2} \
+	END {printf "$(4)flash %d B (budget %d), RAM %d B (budget %d)\n", flash, fb, ram, rb; if (flash > fb || ram > rb) exit 1}'
+endef
+
 # the master (SPEC 12): core logic sans hardware, its host tests, the stdin-driven core for the differential test
 MASTER_MCU = atmega1284p
 MASTER_CORE = master_core.c master_core.h seq_whitening.h legnet_protocol.h
@@ -100,15 +119,8 @@ MASTER_COVERAGE_MIN = 90 # the unit tests' line coverage of master_core.c (multi
 master-check: $(MASTER_FIRMWARE)
 	$(CPPCHECK) master_core.c main_master_avr.c tests/test_master.c tests/master_sim.c harness/legnet_avr_master.c
 	@echo "cppcheck (master): clean"
-	mkdir -p $(BUILD)/mcov
-	rm -f $(BUILD)/mcov/*.gcda
-	$(CC) -DF_CPU=$(F_CPU) -O0 -g -std=gnu11 $(WARN) --coverage -I. -o $(BUILD)/mcov/test_master tests/test_master.c master_core.c
-	cd $(BUILD)/mcov && ./test_master > test_master.out; tail -n 1 test_master.out
-	@gcov -n -o $(BUILD)/mcov $(BUILD)/mcov/test_master-master_core.gcda 2>/dev/null | awk -v min=$(MASTER_COVERAGE_MIN) \
-		'/^File .*master_core.c/ {f = 1} f && /^Lines executed/ {split($$2, a, "[:%]"); printf "master_core.c line coverage: %s%% of %s lines (minimum %s%%)\n", a[2], $$4, min; if (a[2] + 0 < min) exit 1; exit 0} END {if (!f) exit 1}'
-	@$(AVR_SIZE) -A $(MASTER_FIRMWARE) | awk -v fb=$(MASTER_FLASH_BUDGET) -v rb=$(MASTER_RAM_BUDGET) \
-		'$$1 == ".text" || $$1 == ".data" {flash += $$2} $$1 == ".data" || $$1 == ".bss" || $$1 == ".noinit" {ram += $$2} \
-		END {printf "master flash %d B (budget %d), RAM %d B (budget %d)\n", flash, fb, ram, rb; if (flash > fb || ram > rb) exit 1}'
+	$(call coverage_check,mcov,test_master,master_core.c,$(MASTER_COVERAGE_MIN))
+	$(call budget_check,$(MASTER_FIRMWARE),$(MASTER_FLASH_BUDGET),$(MASTER_RAM_BUDGET),master )
 
 $(BUILD)/test_master: tests/test_master.c tests/check.h $(MASTER_CORE) | $(BUILD)
 	$(CC) $(HOST_CFLAGS) -I. -o $@ tests/test_master.c master_core.c
@@ -141,15 +153,9 @@ check: $(FIRMWARE) master-check | $(BUILD)
 	@command -v cppcheck >/dev/null || { echo "make check needs cppcheck (apt-get install cppcheck)"; exit 2; }
 	$(CPPCHECK) slave_core.c main_avr.c tests/test_core.c tests/core_sim.c harness/legnet_avr_board.c harness/legnet_uno.c
 	@echo "cppcheck: clean"
-	mkdir -p $(BUILD)/cov $(BUILD)/su
-	rm -f $(BUILD)/cov/*.gcda
-	$(CC) -DF_CPU=$(F_CPU) -O0 -g -std=gnu11 $(WARN) --coverage -I. -o $(BUILD)/cov/test_core tests/test_core.c slave_core.c
-	cd $(BUILD)/cov && ./test_core > test_core.out; tail -n 1 test_core.out
-	@gcov -n -o $(BUILD)/cov $(BUILD)/cov/test_core-slave_core.gcda 2>/dev/null | awk -v min=$(COVERAGE_MIN) \
-		'/^File .*slave_core.c/ {f = 1} f && /^Lines executed/ {split($$2, a, "[:%]"); printf "slave_core.c line coverage: %s%% of %s lines (minimum %s%%)\n", a[2], $$4, min; if (a[2] + 0 < min) exit 1; exit 0} END {if (!f) exit 1}'
-	@$(AVR_SIZE) -A $(FIRMWARE) | awk -v fb=$(FLASH_BUDGET) -v rb=$(RAM_BUDGET) \
-		'$$1 == ".text" || $$1 == ".data" {flash += $$2} $$1 == ".data" || $$1 == ".bss" || $$1 == ".noinit" {ram += $$2} \
-		END {printf "flash %d B (budget %d), RAM %d B (budget %d)\n", flash, fb, ram, rb; if (flash > fb || ram > rb) exit 1}'
+	$(call coverage_check,cov,test_core,slave_core.c,$(COVERAGE_MIN))
+	$(call budget_check,$(FIRMWARE),$(FLASH_BUDGET),$(RAM_BUDGET),)
+	mkdir -p $(BUILD)/su
 	cd $(BUILD)/su && $(AVR_CC) $(AVR_CFLAGS) $(FAULT_$(FAULT)) -fstack-usage -I$(CURDIR) -c $(CURDIR)/main_avr.c $(CURDIR)/slave_core.c 2>/dev/null
 	@ram=$$($(AVR_SIZE) -A $(FIRMWARE) | awk '$$1 == ".data" || $$1 == ".bss" || $$1 == ".noinit" {r += $$2} END {print r}'); \
 	cat $(BUILD)/su/*.su | awk -F'\t' -v ram=$$ram -v size=$(RAM_SIZE) -v slack=$(STACK_SLACK) \

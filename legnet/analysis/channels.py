@@ -193,7 +193,27 @@ def _select(a: np.ndarray, rows: np.ndarray | None) -> np.ndarray:
     return a if rows is None else a[rows]
 
 
-class ChannelReader:
+class _ChannelConsumer:
+    """What both channel readers do with each message (``on_message(topic, message)``): one of the estimate and truth
+    channels (TOPICS) goes to ``_take`` and is counted in ``counts``; any other topic is handed on to ``also`` if it is
+    set, else ignored."""
+
+    also = None
+    counts: dict
+
+    def __call__(self, topic: str, m: dict) -> None:
+        if topic not in TOPICS:
+            if self.also is not None:
+                self.also(topic, m)
+            return
+        self._take(topic, m)
+        self.counts[topic] += 1
+
+    def _take(self, topic: str, m: dict) -> None:
+        raise NotImplementedError
+
+
+class ChannelReader(_ChannelConsumer):
     """An ``on_message(topic, message)`` for records/recording.py's streaming reader that keeps the estimate and truth
     channels as typed columns; ``result()`` gives the RecordedChannels. Other topics are ignored (or, with
     ``also``, handed on to it)."""
@@ -209,7 +229,7 @@ class ChannelReader:
         self.truth_have_force = True
         self.counts = dict.fromkeys(TOPICS, 0)
 
-    def __call__(self, topic: str, m: dict) -> None:
+    def _take(self, topic: str, m: dict) -> None:
         if topic == ESTIMATE_POSE_TOPIC:
             for name, v in zip(_POSE_COLUMNS, pose_row(m)):
                 self.pose.add(name, (v,))
@@ -233,12 +253,6 @@ class ChannelReader:
                 c.add("force", row[-1])
             else:
                 self.truth_have_force = False
-        elif self.also is not None:
-            self.also(topic, m)
-            return
-        else:
-            return
-        self.counts[topic] += 1
 
     def _estimates(self) -> Estimates | None:
         p, lg = self.pose, self.legs
@@ -346,7 +360,7 @@ def _truth_block(rows: list) -> Truth:
                  body_position_m=np.array(col[7], float).reshape(n, 3), rpy_rad=np.array(col[8], float).reshape(n, 3))
 
 
-class ChannelStream:
+class ChannelStream(_ChannelConsumer):
     """The estimates joined with their truth by cycle as a recording streams, handed on in blocks of at most
     BLOCK_ROWS cycles: ``sink(estimates, truth)`` (an Estimates and a Truth of the same rows; with ``need_truth``
     False, truth is None for a block whose cycles have none). Memory is bounded whatever the file's length: an
@@ -376,7 +390,7 @@ class ChannelStream:
         self.rows = 0  # estimate rows handed on
         self.rows_without_truth = 0
 
-    def __call__(self, topic: str, m: dict) -> None:
+    def _take(self, topic: str, m: dict) -> None:
         if topic == ESTIMATE_POSE_TOPIC:
             r = pose_row(m)
             legs = self.legs.pop(r[0], None)
@@ -399,12 +413,6 @@ class ChannelStream:
             r = r[:8] + ((rpy[0], rpy[1], self.unwrap(rpy[2])),)
             self._put(self.truth, r[0], r)
             self._drain(False)
-        elif self.also is not None:
-            self.also(topic, m)
-            return
-        else:
-            return
-        self.counts[topic] += 1
 
     def _put(self, waiting, cycle, row) -> None:
         waiting[cycle] = row

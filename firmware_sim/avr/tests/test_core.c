@@ -3,6 +3,7 @@
  * tests/test_avr_firmware.py runs both. */
 #include <stdio.h>
 
+#include "check.h"
 #include "slave_core.h"
 
 #if defined(__AVR__)
@@ -19,22 +20,6 @@ static int uart_putchar(char c, FILE *f)
 }
 static FILE uart_out = FDEV_SETUP_STREAM(uart_putchar, NULL, _FDEV_SETUP_WRITE);
 #endif
-
-static unsigned passed, failed;
-#if defined(__AVR__) /* 2 KB of RAM: the message stays in flash, without the expression */
-#define REPORT(line, text) printf_P(PSTR("FAIL line %d\n"), line)
-#else
-#define REPORT(line, text) printf("FAIL line %d: %s\n", line, text)
-#endif
-#define CHECK(cond)                  \
-    do {                             \
-        if (cond)                    \
-            passed++;                \
-        else {                       \
-            failed++;                \
-            REPORT(__LINE__, #cond); \
-        }                            \
-    } while (0)
 
 /* what the core asked to persist */
 static uint8_t persisted_offset;
@@ -250,12 +235,12 @@ static void test_network_identity(void)
     /* the SEQ permutation (SPEC 4.5): protocol/identity.py's test vector */
     static const uint8_t kat[] = LEGNET_SEQ_WHITENING_KAT;
     uint8_t w[64];
-    lg_seq_whitening(LEGNET_SEQ_WHITENING_KAT_NETWORK, w);
+    legnet_seq_whitening(LEGNET_SEQ_WHITENING_KAT_NETWORK, w);
     uint8_t same = 1;
     for (uint8_t i = 0; i < sizeof kat; i++)
         same &= w[i] == kat[i];
     CHECK(same);
-    lg_seq_whitening(LEGNET_NETWORK_ID, w);
+    legnet_seq_whitening(LEGNET_NETWORK_ID, w);
     same = 1;
     for (uint8_t i = 0; i < 64; i++)
         same &= w[i] == LEGNET_READ_BYTE(&LEGNET_SEQ_WHITENING[i]);
@@ -269,7 +254,7 @@ static void test_network_identity(void)
     lg_init(&s, &p);
     uint16_t v;
     CHECK(lg_read_register(&s, LEGNET_REG_NETWORK_ID, &v) == LEGNET_STATUS_OK && v == 7);
-    lg_seq_whitening(7, w);
+    legnet_seq_whitening(7, w);
     lg_ticks_t t = 2000000;
     enum { L = LEGNET_LOCK_SYNCS, N = LEGNET_LOCK_SYNCS + 2 };
     uint8_t got[N], ok = 1;

@@ -11,18 +11,19 @@
 #include <string.h>
 
 #define NL 6
-#define NS 33
+#define NS 34
+#define IC 33 /* the ground's compliance c, the error state's last entry */
 /* _cs, float64 */
 #define CS_X 0
-#define CS_R 33
-#define CS_P 42
-#define CS_Q 1131
-#define CS_STRAIN 1164
-#define CS_W 1170
-#define CS_A 1173
-#define CS_YAWPREV 1176
-#define CS_YAWTURNS 1177
-#define CS_LEN 1178
+#define CS_R 34
+#define CS_P 43
+#define CS_Q 1199
+#define CS_STRAIN 1233
+#define CS_W 1239
+#define CS_A 1242
+#define CS_YAWPREV 1245
+#define CS_YAWTURNS 1246
+#define CS_LEN 1247
 /* _ci, int64 */
 #define CI_STARTED 0
 #define CI_TPREV 1
@@ -55,7 +56,10 @@
 #define CP_NA 43
 #define CP_TANMAX 44
 #define CP_TH2G 45
-#define CP_LEN 46
+#define CP_KR 46
+#define CP_L0 52
+#define CP_CS2 58
+#define CP_LEN 59
 
 static const double GZ = -9.80665;
 
@@ -63,10 +67,11 @@ typedef struct {
     double *cs, *x, *R, *P, *q, *strain, *w, *a;
     long long *ci;
     const double *cp;
+    double load[NL]; /* the legs' vertical loads this cycle (host/bodystate.py _loads) */
 } St;
 
 static PyObject *s_cycle, *s_time, *s_value, *s_hip, *s_valid_leg, *s_loaded, *s_defl, *s_toe, *s_valid, *s_roll,
-    *s_pitch, *s_started, *s_rejected;
+    *s_pitch, *s_started, *s_rejected, *s_length;
 
 #define PIJ(i, j) (st->P[(i) * NS + (j)])
 
@@ -190,7 +195,9 @@ static void anchor_foot(St *st, int i, const double m[3], const double o[3]) {
     int s = 15 + 3 * i;
     const double *R = st->R;
     double *d = st->x + s;
+    double f = st->load[i];
     for (int r = 0; r < 3; r++) d[r] = st->x[r] + (R[3 * r] * m[0] + R[3 * r + 1] * m[1] + R[3 * r + 2] * m[2]) + o[r];
+    d[2] += st->x[IC] * f; /* the toe has sunk c F_i below the ground's unloaded surface */
     /* A = -R [m]x; row = J P with J = [I, 0, A, 0...] */
     double sk[9] = {0.0, -m[2], m[1], m[2], 0.0, -m[0], -m[1], m[0], 0.0}, nR[9], A[9];
     for (int k = 0; k < 9; k++) nR[k] = -R[k];
@@ -198,11 +205,12 @@ static void anchor_foot(St *st, int i, const double m[3], const double o[3]) {
     double row[3][NS], blk[3][3];
     for (int r = 0; r < 3; r++)
         for (int c = 0; c < NS; c++)
-            row[r][c] = PIJ(r, c) + A[3 * r] * PIJ(6, c) + A[3 * r + 1] * PIJ(7, c) + A[3 * r + 2] * PIJ(8, c);
+            row[r][c] = PIJ(r, c) + A[3 * r] * PIJ(6, c) + A[3 * r + 1] * PIJ(7, c) + A[3 * r + 2] * PIJ(8, c)
+                        + (r == 2 ? f * PIJ(IC, c) : 0.0);
     for (int r = 0; r < 3; r++)
         for (int c = 0; c < 3; c++)
             blk[r][c] = row[r][c] + A[3 * c] * row[r][6] + A[3 * c + 1] * row[r][7] + A[3 * c + 2] * row[r][8]
-                        + (r == c ? st->cp[CP_LS2] : 0.0);
+                        + (c == 2 ? f * row[r][IC] : 0.0) + (r == c ? st->cp[CP_LS2] : 0.0);
     for (int r = 0; r < 3; r++)
         for (int c = 0; c < NS; c++) PIJ(s + r, c) = PIJ(c, s + r) = row[r][c];
     for (int r = 0; r < 3; r++)
@@ -232,6 +240,7 @@ static int leg_update(St *st, int *legs, int k, double m[NL][3], double o[NL][3]
         int l = legs[j];
         double e[3];
         for (int r = 0; r < 3; r++) e[r] = (st->x[15 + 3 * l + r] - o[l][r]) - st->x[r];
+        e[2] -= st->x[IC] * st->load[l]; /* the toe's sink s_i = -c F_i e_z */
         for (int c = 0; c < 3; c++) h[j][c] = e[0] * R[c] + e[1] * R[3 + c] + e[2] * R[6 + c];
         for (int c = 0; c < 3; c++) y[3 * j + c] = m[l][c] - h[j][c];
     }
@@ -243,6 +252,7 @@ static int leg_update(St *st, int *legs, int k, double m[NL][3], double o[NL][3]
                 H[3 * j + r][c] = -R[3 * c + r];
                 H[3 * j + r][fb + c] = R[3 * c + r];
             }
+        for (int r = 0; r < 3; r++) H[3 * j + r][IC] = -st->load[l] * R[6 + r];
         double hx = h[j][0], hy = h[j][1], hz = h[j][2];
         H[3 * j][7] = -hz; H[3 * j][8] = hy;
         H[3 * j + 1][6] = hz; H[3 * j + 1][8] = -hx;
@@ -251,21 +261,21 @@ static int leg_update(St *st, int *legs, int k, double m[NL][3], double o[NL][3]
     /* HP over H's nonzero columns: p, theta, the leg's foot */
     for (int j = 0; j < k; j++) {
         int fb = 15 + 3 * legs[j];
-        int cols[9] = {0, 1, 2, 6, 7, 8, fb, fb + 1, fb + 2};
+        int cols[10] = {0, 1, 2, 6, 7, 8, fb, fb + 1, fb + 2, IC};
         for (int r = 3 * j; r < 3 * j + 3; r++)
             for (int c = 0; c < NS; c++) {
                 double acc = 0.0;
-                for (int t = 0; t < 9; t++) acc += H[r][cols[t]] * PIJ(cols[t], c);
+                for (int t = 0; t < 10; t++) acc += H[r][cols[t]] * PIJ(cols[t], c);
                 HP[r][c] = acc;
             }
     }
     for (int b = 0; b < k; b++) {
         int fb = 15 + 3 * legs[b];
-        int cols[9] = {0, 1, 2, 6, 7, 8, fb, fb + 1, fb + 2};
+        int cols[10] = {0, 1, 2, 6, 7, 8, fb, fb + 1, fb + 2, IC};
         for (int ra = 0; ra < n; ra++)
             for (int rb = 3 * b; rb < 3 * b + 3; rb++) {
                 double acc = 0.0;
-                for (int t = 0; t < 9; t++) acc += HP[ra][cols[t]] * H[rb][cols[t]];
+                for (int t = 0; t < 10; t++) acc += HP[ra][cols[t]] * H[rb][cols[t]];
                 S[ra][rb] = acc;
             }
     }
@@ -739,7 +749,8 @@ static PyObject *step(PyObject *self, PyObject *args) {
                 memset(st->P, 0, NS * NS * sizeof(double));
                 double dg[15] = {1e-8, 1e-8, 0.01 * 0.01, 0.25, 0.25, 0.25, th2, th2, 1e-10,
                                  cp[CP_BGS2], cp[CP_BGS2], cp[CP_BGS2], cp[CP_BAS2], cp[CP_BAS2], cp[CP_BAS2]};
-                for (int c = 0; c < NS; c++) PIJ(c, c) = c < 15 ? dg[c] : 1.0;
+                for (int c = 0; c < NS; c++) PIJ(c, c) = c < 15 ? dg[c] : (c == IC ? cp[CP_CS2] : 1.0);
+                st->x[IC] = 0.0;
                 ci[CI_STARTED] = 1;
                 for (int c = 0; c < NL; c++) ci[CI_CONTACT + c] = ci[CI_ANCHORED + c] = 0;
                 started = 1;
@@ -758,6 +769,16 @@ static PyObject *step(PyObject *self, PyObject *args) {
         if (dt > 0.0) propagate(st, dt);
     }
     rolled(st, ang, o);
+    {
+        double len[NL];
+        for (int i = 0; i < NL; i++) len[i] = NAN;
+        if (seq_doubles(pose, s_length, NL, len, NULL) < 0) goto done;
+        const double *R = st->R;
+        for (int i = 0; i < NL; i++) {
+            double f = cp[CP_KR + i] * (cp[CP_L0 + i] - len[i]) * (R[6] * sin(ang[i]) + R[8] * cos(ang[i]));
+            st->load[i] = f > 0.0 ? f : 0.0; /* NaN (an invalid leg) is not above 0 either */
+        }
+    }
     for (int i = 0; i < NL; i++)
         if (ci[CI_ANCHORED + i] && !contact[i]) drop_foot(st, i);
     int upd[NL], nu = 0, have_loaded = 0;
@@ -791,6 +812,12 @@ static PyObject *step(PyObject *self, PyObject *args) {
             Py_DECREF(err);
         }
         goto done;
+    }
+    if (st->x[IC] < 0.0) { /* c >= 0: host/bodystate.py _project_compliance */
+        double c0 = st->x[IC], pcc = PIJ(IC, IC), dx[NS];
+        for (int k = 0; k < NS; k++) dx[k] = pcc > 0.0 ? PIJ(k, IC) * (-c0 / pcc) : 0.0;
+        inject(st, dx);
+        st->x[IC] = 0.0;
     }
     for (int i = 0; i < NL; i++) ci[CI_CONTACT + i] = contact[i];
     result = output(st, cycle, t_ns_o);
@@ -833,6 +860,7 @@ PyMODINIT_FUNC PyInit__bodystate_c(void) {
     INTERN(s_pitch, "pitch_rad");
     INTERN(s_started, "started");
     INTERN(s_rejected, "rejected");
+    INTERN(s_length, "length_m");
     PyObject *m = PyModule_Create(&module);
     if (m && (PyModule_AddIntConstant(m, "CS_LEN", CS_LEN) < 0 || PyModule_AddIntConstant(m, "CI_LEN", CI_LEN) < 0
               || PyModule_AddIntConstant(m, "CP_LEN", CP_LEN) < 0)) {

@@ -13,8 +13,8 @@ Frames and state
 World W: z up, level ground at z = 0 (the seed's a priori ground, as the tripod pose's), x along the body's heading at
 the first estimate (yaw 0) with the body's horizontal position 0 there. Body B: REP-103 at the hip-plane origin, where
 the IMU sits. Nominal state: position p, velocity v (W), attitude R = R_WB, gyro bias b_g, accelerometer bias b_a (B),
-and per leg a ground point d_i (W). Error state (33): dp, dv, dtheta (body frame, R = R_hat Exp(dtheta)), db_g, db_a,
-dd_0..dd_5.
+per leg a ground point d_i (W), and the ground's compliance c (m/N). Error state (34): dp, dv, dtheta (body frame,
+R = R_hat Exp(dtheta)), db_g, db_a, dd_0..dd_5, dc.
 
 Propagation (once per cycle, on the IMU samples taken since the previous cycle)
 -------------------------------------------------------------------------------
@@ -37,6 +37,24 @@ stays where the foot touched down (theta_i + delta_i the leg's angle in B, host.
 the heading; o_i is evaluated at the current estimate). The measurement is c_i = R^T (d_i - o_i - p) + n,
 n ~ N(0, sigma_leg^2 I):
     H_p = -R^T,  H_theta = [R^T (d_i - o_i - p)]x,  H_d_i = R^T.
+On a compliant ground (a foam mat) d_i is the point where the foot met the ground's unloaded surface, and the toe
+sinks below it as its leg loads: the measurement is c_i = R^T (d_i + s_i - o_i - p) + n with the sink
+s_i = -c F_i e_z, F_i the leg's vertical load (below), so H_c = -F_i R^T e_z (and H_theta takes the sunk point). The
+sink is 0 at touchdown and follows the load through the stance while the IMU carries the body over it, so c is
+observable where a constant offset of the ground is not: the compliance as a filter state is the foot-contact model
+of Bloesch et al. 2012 (the foot points as states, anchored where they touch down) with the contact's own deflection
+added (the contact-aided invariant EKF of Hartley et al., IJRR 2020, also holds its contact points fixed in the
+world and leaves their motion to process noise). c starts at rigid ground, 0 +- ``compliance_sigma_m_per_n``
+(3e-4 m/N: a toe on foam of 3,400 N/m or stiffer, the softest end of docs/slip.md "The foam mat"'s band, inside one
+sigma), drifts by
+``compliance_walk`` (m/N/sqrt(s)), and is held at c >= 0 (a ground does not lift a loaded toe): where an update leaves
+c < 0 the estimate is projected onto c = 0 with P as the metric, dx = -P e (e^T x) / (e^T P e) (the estimate projection
+of Simon & Chia, IEEE T-AES 38(1), 2002; Simon, IET Control Theory Appl. 4(8), 2010, for an active inequality), P kept.
+On rigid ground the projection holds c at 0 and the filter is the one without the state. The load: each leg's radial
+load from its strain, k_r (l0 - l) with the calibration's stiffness and rest length (host/grf.py, ``LegStiffness``;
+a leg without one has no load), along the leg from the toe towards the hip, (sin a_i, 0, cos a_i) in B with
+a_i = theta_i + delta_i, turned into W by the current attitude: F_i = k_r (l0 - l) (R (sin a_i, 0, cos a_i))_z, and 0
+when that is not positive. The host is not told the ground's stiffness: it is this state.
 A leg's innovation is gated (NIS > ``gate``: the chi-square 99.9 % point of 3 degrees of freedom): a foot that has
 slipped or lifted leaves the filter instead of pulling the body. A loaded leg whose foot the filter puts more than
 ``touchdown_height_m`` (plus 3 sigma of the height) off the ground is not taken as a touchdown.
@@ -53,8 +71,9 @@ A new foot is anchored once the pose's load check calls its leg loaded and stead
 the damper's), or once the leg has been in contact for ``anchor_after_cycles`` cycles in a row: in a gait whose strain
 is never steady (the MuJoCo ``run``) the load check never passes, and the chi-square gate below guards the looser rule
 against a foot that slips.
-At touchdown its ground point is initialised at p + R c_i + o_i with the covariance of that expression (state
-augmentation: J = [I, -R [c_i]x] over (p, theta)), and then the level-ground prior d_i,z = 0 (+- ``ground_sigma_m``)
+At touchdown its ground point is initialised at p + R c_i + o_i + c F_i e_z (the toe has sunk c F_i by the time it
+is anchored) with the covariance of that expression (state augmentation: J = [I, -R [c_i]x, F_i e_z] over
+(p, theta, c)), and then the level-ground prior d_i,z = 0 (+- ``ground_sigma_m``)
 is applied once: it makes the tilt and the height observable from the legs (the accelerometer alone cannot tell a
 tilt from its own bias). At lift-off the point leaves the filter (its rows and columns are cleared).
 
@@ -95,7 +114,8 @@ import numpy as np
 from .calibration import Calibration
 
 NUM_LEGS = 6
-N_STATE = 15 + 3 * NUM_LEGS
+N_STATE = 15 + 3 * NUM_LEGS + 1
+IC = 15 + 3 * NUM_LEGS  # the ground's compliance c (m/N), the error state's last entry
 G = np.array([0.0, 0.0, -9.80665])
 _NAN = float("nan")
 
@@ -126,6 +146,8 @@ class BodyStateParams(NamedTuple):
     touchdown_height_m: float = 0.02  # a new stance foot lies this close to the ground (plus 3 sigma of the height)
     accel_process_factor: float = 30.0  # the cycle mean's model error over the accelerometer's white noise
     gyro_process_factor: float = 10.0
+    compliance_sigma_m_per_n: float = 3e-4  # the ground's compliance c prior: rigid (0) +- this (module docstring)
+    compliance_walk: float = 1e-5  # its drift, m/N/sqrt(s) (a ground that changes under the robot)
 
 
 class BodyState(NamedTuple):
@@ -164,8 +186,8 @@ except ImportError:  # pragma: no cover - the installs this project tests build 
     _compiled = None
 
 # the methods the compiled step replaces: a subclass that overrides any of them runs the numpy step
-_STEP_METHODS = ("update", "_contacts", "_foot_points", "_rolled", "_start", "_propagate", "_inject", "_drop_foot",
-                 "_anchor_foot", "_leg_update", "_output")
+_STEP_METHODS = ("update", "_contacts", "_foot_points", "_rolled", "_loads", "_start", "_propagate", "_inject", "_drop_foot",
+                 "_anchor_foot", "_leg_update", "_project_compliance", "_output")
 
 _LEG_INDEX: dict = {}  # a set of stance legs -> (their index array, their H3 foot-block index)
 _DP_DV = (np.arange(0, 3), np.arange(3, 6))  # Phi's dp/dv and dtheta/db_g diagonals
@@ -243,6 +265,10 @@ class BodyStateEstimator:
             off.append(a + params.off_fraction * (b - a))
         self._on, self._offth = on, off
         self._kick = [params.kick_fraction * (lc.strain_range_ue[1] - lc.strain_range_ue[0]) for lc in legs]
+        # each leg's radial stiffness and rest length (the calibration's, host/grf.py): its load for the ground's sink;
+        # a leg without one has no load (0), and the compliance is then seen by the other legs only
+        self._kr = [lc.stiffness.radial_n_per_m if lc.stiffness is not None else 0.0 for lc in legs]
+        self._l0 = [lc.stiffness.rest_length_m if lc.stiffness is not None else 0.0 for lc in legs]
         if self._use_c:  # the compiled step's parameters (host/_bodystate_c.c's _cp layout)
             pr = params
             self._cp = np.array([*self._off, *self._inv, *self._offth, *self._on, *self._kick, pr.roll_radius_m,
@@ -250,7 +276,7 @@ class BodyStateEstimator:
                                  pr.foot_walk_m ** 2, float(bool(pr.anchor_when_steady)), *pr.gyro_bias0,
                                  pr.gyro_bias_sigma ** 2, pr.accel_bias_sigma ** 2, math.radians(1.5) ** 2,
                                  float(pr.anchor_after_cycles), math.tan(pr.start_tilt_max_rad),
-                                 pr.start_tilt_sigma_rad ** 2],
+                                 pr.start_tilt_sigma_rad ** 2, *self._kr, *self._l0, pr.compliance_sigma_m_per_n ** 2],
                                 dtype=float)
             assert self._cp.size == _compiled.CP_LEN
         self.reset()
@@ -264,7 +290,7 @@ class BodyStateEstimator:
         self._x = np.zeros(N_STATE)
         x = self._x
         self.p, self.v, self.bg, self.ba = x[0:3], x[3:6], x[9:12], x[12:15]
-        self.d = x[15:].reshape(NUM_LEGS, 3)
+        self.d = x[15:IC].reshape(NUM_LEGS, 3)
         self.R = np.eye(3)
         self.P = np.eye(N_STATE)
         self.contact = [False] * NUM_LEGS
@@ -279,6 +305,8 @@ class BodyStateEstimator:
         self._q_rate[6:9] = (pr.gyro_process_factor * pr.gyro_noise) ** 2
         self._q_rate[9:12] = pr.gyro_bias_walk ** 2
         self._q_rate[12:15] = pr.accel_bias_walk ** 2
+        self._q_rate[IC] = pr.compliance_walk ** 2
+        self._load = [0.0] * NUM_LEGS  # the legs' vertical loads this cycle (N): the ground's sink is c times it
         self._strain = [0.0] * NUM_LEGS
         self._w = np.zeros(3)
         self._a = -G.copy()
@@ -293,17 +321,26 @@ class BodyStateEstimator:
             self._x = cs[0:N_STATE]
             x = self._x
             self.p, self.v, self.bg, self.ba = x[0:3], x[3:6], x[9:12], x[12:15]
-            self.d = x[15:].reshape(NUM_LEGS, 3)
-            self.R = cs[33:42].reshape(3, 3)
+            self.d = x[15:IC].reshape(NUM_LEGS, 3)
+            r0 = N_STATE  # host/_bodystate_c.c's CS_ layout: x, R, P, q, strain, w, a, yaw
+            p0 = r0 + 9
+            q0 = p0 + N_STATE * N_STATE
+            w0 = q0 + N_STATE + NUM_LEGS
+            self.R = cs[r0:p0].reshape(3, 3)
             self.R[:] = np.eye(3)
-            self.P = cs[42:42 + N_STATE * N_STATE].reshape(N_STATE, N_STATE)
+            self.P = cs[p0:q0].reshape(N_STATE, N_STATE)
             self.P[:] = np.eye(N_STATE)
-            q = cs[1131:1164]
+            q = cs[q0:q0 + N_STATE]
             q[:] = self._q_rate
             self._q_rate = q
-            self._w = cs[1170:1173]
-            self._a = cs[1173:1176]
+            self._w = cs[w0:w0 + 3]
+            self._a = cs[w0 + 3:w0 + 6]
             self._a[:] = -G
+
+    @property
+    def ground_compliance_m_per_n(self) -> float:
+        """The filter's estimate of the ground's compliance c (m/N, module docstring); 0 before the start."""
+        return float(self._x[IC])
 
     # --- the pieces ---
     def _contacts(self, record, pose) -> list[bool]:
@@ -345,6 +382,15 @@ class BodyStateEstimator:
             rows.append((s * cy, s * sy, -r))
         return np.array(rows)
 
+    def _loads(self, pose, a) -> None:
+        """Each leg's vertical load F_i (N, >= 0; 0 for an invalid leg): its radial load k_r (l0 - l) along the leg
+        from the toe towards the hip, (sin a_i, 0, cos a_i) in B, turned into W by the current attitude."""
+        (_, _, _), (_, _, _), (r20, _, r22) = self.R.tolist()
+        out = self._load
+        for i in range(NUM_LEGS):
+            f = self._kr[i] * (self._l0[i] - float(pose.length_m[i])) * (r20 * math.sin(a[i]) + r22 * math.cos(a[i]))
+            out[i] = f if f > 0.0 else 0.0  # NaN (an invalid leg) is not above 0 either
+
     def _start(self, m: np.ndarray, o: np.ndarray, contact: list[bool], pose) -> bool:
         legs = [i for i in range(NUM_LEGS) if contact[i]]
         if len(legs) < 2:
@@ -378,7 +424,9 @@ class BodyStateEstimator:
         self.P = np.zeros((N_STATE, N_STATE))
         np.fill_diagonal(self.P, np.concatenate([
             [1e-8, 1e-8, 0.01 ** 2], [0.5 ** 2] * 3, [th2] * 2 + [1e-10],
-            [pr.gyro_bias_sigma ** 2] * 3, [pr.accel_bias_sigma ** 2] * 3, [1.0] * (3 * NUM_LEGS)]))
+            [pr.gyro_bias_sigma ** 2] * 3, [pr.accel_bias_sigma ** 2] * 3, [1.0] * (3 * NUM_LEGS),
+            [pr.compliance_sigma_m_per_n ** 2]]))
+        self._x[IC] = 0.0
         self.started = True
         self.contact = [False] * NUM_LEGS
         self._anchored = [False] * NUM_LEGS
@@ -425,10 +473,13 @@ class BodyStateEstimator:
         """Touchdown: d_i = p + R c_i + o_i with its covariance, then the level-ground prior (module docstring)."""
         pr = self.params
         s = 15 + 3 * i
+        f = self._load[i]
         self.d[i] = self.p + self.R @ m + o
+        self.d[i, 2] += self._x[IC] * f  # the toe has sunk c F_i below the ground's unloaded surface
         J = np.zeros((3, N_STATE))
         J[:, 0:3] = np.eye(3)
         J[:, 6:9] = -self.R @ _skew(m)
+        J[2, IC] = f
         row = J @ self.P
         self.P[s:s + 3, :] = row
         self.P[:, s:s + 3] = row.T
@@ -455,7 +506,10 @@ class BodyStateEstimator:
             cached = _LEG_INDEX[key] = (idx, (np.arange(k)[:, None, None], np.arange(3)[None, :, None],
                                               (15 + 3 * idx)[:, None, None] + np.arange(3)))
         idx, feet = cached
-        h = (self.d[idx] - o[idx] - self.p) @ R  # (k, 3): R^T (d_i - o_i - p) per leg
+        e = self.d[idx] - o[idx] - self.p
+        load = np.array([self._load[i] for i in legs])
+        e[:, 2] -= self._x[IC] * load  # the toe's sink s_i = -c F_i e_z
+        h = e @ R  # (k, 3): R^T (d_i + s_i - o_i - p) per leg
         y = (m[idx] - h).ravel()  # (3k,)
         H3 = np.zeros((k, 3, N_STATE))  # the legs' rows, three each
         H3[:, :, 0:3] = -R.T
@@ -464,6 +518,7 @@ class BodyStateEstimator:
         H3[:, 1, 6], H3[:, 1, 8] = hz, -hx
         H3[:, 2, 6], H3[:, 2, 7] = -hy, hx
         H3[feet] = R.T
+        H3[:, :, IC] = -load[:, None] * R[2][None, :]  # R^T (-F_i e_z)
         H = H3.reshape(3 * k, N_STATE)
         HP = H @ self.P
         S = HP @ H.T
@@ -492,6 +547,16 @@ class BodyStateEstimator:
         P -= HP.T @ X[:, :N_STATE]
         P += P.T
         P *= 0.5
+
+    def _project_compliance(self) -> None:
+        """A ground does not lift a loaded toe: c >= 0. Where the estimate has c < 0, it is projected onto c = 0 with
+        the covariance as the metric, dx = -P e (e^T x) / (e^T P e), e the compliance's unit vector (the estimate
+        projection of Simon & Chia 2002, as Simon 2010 applies it to an active inequality); P is kept."""
+        c = float(self._x[IC])
+        if c < 0.0:
+            pcc = float(self.P[IC, IC])
+            self._inject(self.P[:, IC] * (-c / pcc) if pcc > 0.0 else np.zeros(N_STATE))
+            self._x[IC] = 0.0
 
     def _output(self, cycle: int, t_ns: int) -> BodyState:
         if not self.started:
@@ -553,6 +618,7 @@ class BodyStateEstimator:
             if dt > 0.0:
                 self._propagate(dt, self._w, self._a)
         o = self._rolled(angle)
+        self._loads(pose, angle)
         for i in range(NUM_LEGS):
             if self._anchored[i] and not contact[i]:
                 self._drop_foot(i)
@@ -572,6 +638,7 @@ class BodyStateEstimator:
                     update.append(i)
         contact = [contact[i] and self._anchored[i] for i in range(NUM_LEGS)]
         self._leg_update(update, m, o)
+        self._project_compliance()
         self.contact = contact
         return self._output(cycle, t_ns)
 

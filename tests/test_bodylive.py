@@ -56,16 +56,31 @@ def test_in_the_run_gait_the_fused_state_starts_without_a_valid_tripod_pose_and_
         assert (figures[key] <= bound) if op == "<=" else (figures[key] >= bound), (key, figures[key])
 
 
-def test_on_the_foam_mat_the_fused_height_sits_above_the_truth_by_the_mats_sink():
-    """Legs and an IMU measure the body above the toes, which sink into the mat: the offset is unobservable to them,
-    so the fused height reads high by about the mat's static sink under a stance tripod's load (docs/estimation.md)."""
+def test_on_the_foam_mat_the_filter_finds_the_grounds_compliance_and_the_height_holds_its_target(monkeypatch):
+    """The toes sink into the mat as their legs load (from 0 at touchdown on the mat's unloaded surface): the filter's
+    ground-compliance state sees the sink vary over each stance while the IMU holds the body, so the fused height is
+    the body above the unloaded mat, as the truth's. Held at rigid ground (a tight prior on c = 0, the filter before
+    the state) it reads high by about the mat's sink under a stance tripod's load (docs/estimation.md)."""
+    from legnet.analysis import evaluation
+
+    def err_mm(figures, traces):
+        valid = np.asarray(traces["fused_valid"], dtype=bool)
+        return 1e3 * (np.asarray(traces["fused_height"], float) - np.asarray(traces["height_true"], float))[valid]
+
     figures, traces, _, _ = _run_gait(mat=True)
-    valid = np.asarray(traces["fused_valid"], dtype=bool)
-    err_mm = 1e3 * (np.asarray(traces["fused_height"], dtype=float) - np.asarray(traces["height_true"], dtype=float))[valid]
     assert figures["fused_valid_pct"] > 95.0
-    assert 1.5 < float(np.nanmean(err_mm)) < 5.0, np.nanmean(err_mm)  # ~2.9 mm; mg/3 per toe over 11 kN/m is 3.7 mm
-    assert float(np.nanstd(err_mm)) < 1.5  # the rest of the error is what it is on bare ground
-    assert figures["fused_roll_rms_deg"] <= 0.5 and figures["fused_pitch_rms_deg"] <= 0.5
+    assert abs(float(np.nanmean(err_mm(figures, traces)))) < 1.0, np.nanmean(err_mm(figures, traces))
+    # 1 / 11 kN/m is 9.1e-5 m/N; the filter's c multiplies its own estimate of each leg's load
+    assert 5e-5 < figures["fused_ground_compliance_m_per_n"] < 1.5e-4, figures["fused_ground_compliance_m_per_n"]
+    held = targets_for("run", fused=True)
+    for key in ("fused_roll_rms_deg", "fused_pitch_rms_deg", "fused_height_rms_mm", "fused_height_in_3sigma_pct"):
+        op, bound = held[key]
+        assert (figures[key] <= bound) if op == "<=" else (figures[key] >= bound), (key, figures[key])
+    params = evaluation.body_state_params
+    monkeypatch.setattr(evaluation, "body_state_params",
+                        lambda *a, **k: params(*a, **k)._replace(compliance_sigma_m_per_n=1e-9))
+    rigid = err_mm(*_run_gait(mat=True)[:2])
+    assert 1.5 < float(np.nanmean(rigid)) < 5.0, np.nanmean(rigid)  # ~2.9 mm; mg/3 per toe over 11 kN/m is 3.7 mm
 
 
 def test_no_imu_on_the_kinematic_robot_or_when_disabled():

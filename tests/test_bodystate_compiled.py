@@ -97,6 +97,18 @@ def test_the_compiled_step_gives_the_numpy_estimates_on_the_healthy_run():
 
 
 @needs_compiled
+def test_the_compiled_step_gives_the_numpy_estimates_on_a_compliant_ground():
+    """The ground's compliance state: the toes' sink in the leg rows, the anchor's, and (early, while c < 0) its
+    projection onto c = 0."""
+    records, poses, imu, _ = synthetic_run(seconds=3.0, compliance_m_per_n=2e-4)
+    (a, ea), (b, eb) = run_both(records, poses, imu)
+    assert ea.ground_compliance_m_per_n > 1e-4
+    assert ea.ground_compliance_m_per_n == pytest.approx(eb.ground_compliance_m_per_n, rel=0.0, abs=1e-12)
+    assert_same(a, b)
+    assert np.allclose(ea.P, eb.P, rtol=0.0, atol=1e-12)
+
+
+@needs_compiled
 def test_the_compiled_step_gives_the_numpy_estimates_through_rejections_kicks_and_new_feet():
     records, poses, imu = eventful_run()
     (a, ea), (b, eb) = run_both(records, poses, imu)

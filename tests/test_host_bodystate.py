@@ -9,6 +9,7 @@ import pytest
 
 from host.bodystate import BodyStateEstimator, BodyStateParams, stack_states
 from host.calibration import AdcConversion, Calibration, LegCalibration
+from host.grf import LegStiffness
 from host.kinematics import RHEX_HIP_POSITIONS_M
 from host.legmodel import LegModel
 
@@ -40,13 +41,20 @@ def rotation(rpy):
                      np.stack([-sp, cp * sr, cp * cr], -1)], -2)
 
 
+K_R, L0 = 3000.0, 0.17  # the synthetic legs' radial stiffness and rest length
+PEAK_LOAD_N = 50.0  # a stance leg's load: PEAK_LOAD_N sin(pi s) over its stance, s from 0 to 1
+
+
 def calibration():
-    model = LegModel(1, 1.0, np.array([0.17, 0.0]), np.array([0.0, 0.0]))
-    legs = tuple(LegCalibration(i, model, AdcConversion(), None, (0.0, 1000.0)) for i in range(6))
+    model = LegModel(1, 1.0, np.array([L0, 0.0]), np.array([0.0, 0.0]))
+    stiffness = LegStiffness(L0, K_R, 0.0, 1000.0, 0.0, 100, 0.0, 0.0)
+    legs = tuple(LegCalibration(i, model, AdcConversion(), None, (0.0, 1000.0), stiffness) for i in range(6))
     return Calibration(legs)
 
 
-def synthetic_run(seconds=6.0, seed=0, leg_noise_m=0.002):
+def synthetic_run(seconds=6.0, seed=0, leg_noise_m=0.002, compliance_m_per_n=0.0):
+    """The synthetic run; on a compliant ground (``compliance_m_per_n`` > 0) each stance toe sinks by c times its
+    leg's vertical load below the ground's unloaded surface z = 0, where it touched down."""
     rng = np.random.default_rng(seed)
     n = int(seconds * RATE)
     t_ns = (np.arange(n) * (1e9 / RATE)).astype(np.int64) + 1_000_000
@@ -61,22 +69,30 @@ def synthetic_run(seconds=6.0, seed=0, leg_noise_m=0.002):
         stance[:, leg] = (phase >= 0.5) & (phase < 0.9)
     hips = np.array(RHEX_HIP_POSITIONS_M)
     feet = np.zeros((6, 3))
+    start = np.zeros(6, dtype=int)
     records, poses = [], []
     for k in range(n):
-        toes = []
+        toes, lengths = [], []
         for leg in range(6):
             if stance[k, leg] and (k == 0 or not stance[k - 1, leg]):  # touchdown below the hip, on the ground
                 w = p[k] + R[k] @ (hips[leg] + np.array([0.0, 0.0, -0.15]))
                 feet[leg] = (w[0], w[1], 0.0)
+                start[leg] = k
+            load = 0.0
             if stance[k, leg]:
-                toes.append(R[k].T @ (feet[leg] - p[k]) + leg_noise_m * rng.standard_normal(3))
+                load = PEAK_LOAD_N * math.sin(math.pi * (k - start[leg] + 0.5) / (0.4 * STRIDE_S * RATE))
+                sink = compliance_m_per_n * load * R[k][2, 2]  # the load along the leg (B's z), its vertical part
+                toes.append(R[k].T @ (feet[leg] - np.array([0.0, 0.0, sink]) - p[k])
+                            + leg_noise_m * rng.standard_normal(3))
             else:
                 toes.append(hips[leg] + np.array([0.0, 0.0, -0.1]))
+            lengths.append(L0 - load / K_R)
         value = tuple(40 if stance[k, leg] else 4 for leg in range(6))
         records.append(SimpleNamespace(cycle=k, sample_time_ns=int(t_ns[k]), value=value, hip_angle_rad=(0.0,) * 6))
         tripod_ok = stance[k, list(TRIPODS[0])].all() or stance[k, list(TRIPODS[1])].all()
         loaded = tuple(bool(stance[max(0, k - 2):k + 1, leg].all()) for leg in range(6))  # the pose's steady check
         poses.append(SimpleNamespace(leg_valid=(True,) * 6, toe_body_m=tuple(map(tuple, toes)), deflection_rad=(0.0,) * 6,
+                                     length_m=tuple(lengths),
                                      valid=bool(tripod_ok), roll_rad=float(rpy[k, 0]), pitch_rad=float(rpy[k, 1]),
                                      leg_loaded=loaded))
     # the IMU: gyro = body rates (E(rpy) rpy'), accel = R^T (a - g), with biases and white noise
@@ -229,3 +245,33 @@ def test_a_calibration_without_strain_spans_is_refused():
     legs = tuple(lc._replace(strain_range_ue=None) for lc in calibration().legs)
     with pytest.raises(ValueError, match="strain_range_ue"):
         BodyStateEstimator(Calibration(legs), PARAMS)
+
+
+def test_a_compliant_ground_is_a_state_of_the_filter_and_its_sink_does_not_reach_the_height():
+    """Toes that sink c F into a soft ground (a foam mat) as their legs load: the sink varies over each stance while
+    the IMU holds the body, so c is observable. With it the height is unbiased and its covariance honest; held at rigid
+    ground (a tight prior) the height reads high by part of the sink (0.45 mm mean here, 0.90 of the cycles in 3
+    sigma)."""
+    c = 2e-4  # 10 mm at the 50 N peak
+    records, poses, imu, truth = synthetic_run(compliance_m_per_n=c, seconds=4.0)
+    est = BodyStateEstimator(calibration(), PARAMS)
+    s = stack_states([est.update(r, p, *ch) for r, p, ch in zip(records, poses, chunks(records, imu))])
+    assert est.ground_compliance_m_per_n == pytest.approx(c, rel=0.1)
+    rigid = BodyStateEstimator(calibration(), PARAMS._replace(compliance_sigma_m_per_n=1e-9)).estimate_batch(
+        records, poses, *imu)
+    late = s["valid"] & (np.arange(s["valid"].size) > s["valid"].size // 2)
+    err = lambda st: 1e3 * (st["height_m"] - truth["p"][:, 2])[late]  # noqa: E731
+    assert abs(err(s).mean()) < 0.15 and np.sqrt(np.mean(err(s) ** 2)) < 1.0
+    assert err(rigid).mean() > 0.3
+    assert all(v >= 0.99 for v in in_3_sigma(s, truth).values())
+    assert in_3_sigma(rigid, truth)["height"] < 0.95
+
+
+def test_on_rigid_ground_the_compliance_stays_at_zero(healthy):
+    """c >= 0 (a ground does not lift a loaded toe): on the rigid synthetic ground the estimate is held at 0 or
+    just above it."""
+    _, _, (records, poses, imu) = healthy
+    est = BodyStateEstimator(calibration(), PARAMS)
+    for r, p, ch in zip(records, poses, chunks(records, imu)):
+        est.update(r, p, *ch)
+    assert 0.0 <= est.ground_compliance_m_per_n < 1e-5

@@ -600,6 +600,7 @@ def evaluate_run(config: Config, calibration: Calibration, seconds: float, on_ne
         fused = stack_states([body.update(rec, pose, c.t_ns, c.gyro_rps, c.accel_mps2)
                               for rec, pose, c in zip(records, poses, imu_logs[0].chunks)])
         figures.update(score_fused(fused, truth))
+        figures["fused_ground_compliance_m_per_n"] = body.ground_compliance_m_per_n  # its last estimate
     if hasattr(net.robot, "contact_summary"):  # the MuJoCo ground's own figures (firmware_sim/physics/contacts.py)
         figures.update(net.robot.contact_summary())
     tr = traces_of(est, truth, r)

@@ -117,15 +117,18 @@ def test_slip_from_legnet_gives_both_fits_and_a_reason_for_every_empty_cell(run_
 
 def test_legnets_slip_fit_of_the_run_lands_on_the_plates_fit_of_the_same_run(run_recording, capsys):
     """LegNet as the force plate: in the `run` gait (on the seed's foam mat) the plate's fit passes the running
-    criterion and LegNet's kappa is within 10 % and its q_r0 within 5 mm of the plate's (6 s: -0.2 % and +4.0 mm
-    measured). LegNet's own summed force fails the criterion on the mat (ratio 0.55: its per-leg forces miss the load's
-    shape at the inclined legs of the longer contacts, 8-12 Hz harmonics; docs/slip.md "LegNet as a force plate"), so
-    it is fitted through it. Before the mat both passed, -3.5 % and -0.7 mm."""
+    criterion and LegNet's kappa is within 10 % and its q_r0 within 3 mm of the plate's (6 s: -0.9 % and -0.6 mm
+    measured), with the integration constants' height and the forces' attitude from the recorded fused body state.
+    From the stance legs' height instead (the body above the toes, which sink 3-6 mm into the mat) q_r0 was +4.0 mm.
+    LegNet's own summed force fails the criterion on the mat (ratio 0.54: the hip motor's tangential load at the toe
+    is read by the knee's gauge as radial load, 8-12 Hz harmonics; docs/slip.md "LegNet as a force plate"), so it is
+    fitted through it. Before the mat both passed, -3.5 % and -0.7 mm."""
     assert main(["slip", "--from-legnet", str(run_recording), "--json", "--no-spectrum-check"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["forceplate"]["spectrum"]["running"] and out["legnet"]["spectrum"]["peak_hz"] == pytest.approx(4.0)
+    assert "fused body state" in out["inputs"]["height_source"] and "fused body state" in out["inputs"]["attitude_source"]
     diff = out["difference"]
-    assert abs(diff["kappa_relative"]) <= 0.10 and abs(diff["q_r0_m"]) <= 0.005, diff
+    assert abs(diff["kappa_relative"]) <= 0.10 and abs(diff["q_r0_m"]) <= 0.003, diff
 
 
 def test_a_single_value_has_no_std_and_says_so():

@@ -486,6 +486,7 @@ def test_legnet_slip_from_a_kinematic_recording_says_there_is_no_force_plate(tmp
     out = json.loads(captured.out)
     assert out["forceplate"] is None and "kinematic robot" in out["forceplate_reason"]
     assert out["inputs"]["robot"] == "kinematic" and out["inputs"]["valid_pose_fraction"] > 0.3
+    assert "legs in contact" in out["inputs"]["height_source"]  # no IMU on that robot: no fused body state
     # the default walk is no running: said on stderr and in the report, exit 1 unless --no-spectrum-check
     assert not out["legnet"]["spectrum"]["running"] and code == 1
     assert any("not running" in w for w in out["warnings"]) and "legnet: warning: LegNet fit: the trial is not " \

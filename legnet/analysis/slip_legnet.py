@@ -2,16 +2,19 @@
 
 LegNet's path (docs/slip.md "LegNet as a force plate"): every cycle record of the recording goes through
 host/grf.py's ``GroundForceEstimator`` (strain -> (l, delta) by the calibrated leg model -> deflection times the
-bench-identified stiffness -> direction from the leg geometry -> rotated by the recorded body attitude, the live
-estimate on /legnet/estimate/pose: the seed's tripod pose, held over the cycles without one -> summed over the legs in
-contact). That force goes through the same pipeline as a force plate's (host.slip.analyze_running: the seed's filter,
+bench-identified stiffness -> direction from the leg geometry -> rotated by the recorded body attitude: the live fused
+body state on /legnet/estimate/body (IMU and legs, every phase) where the recording has it, else the seed's tripod
+pose on /legnet/estimate/pose, held over the cycles without one -> summed over the legs in contact). That force goes through the same pipeline as a force plate's (host.slip.analyze_running: the seed's filter,
 strides, integration, populations, fit), with the integration constants from LegNet's own estimates where the plate
 path takes them from the world:
 - forward speed: the mean over the cycles of the legs in contact's speed (host.grf.StanceOdometry: a planted foot's
   arc rolls without slipping);
 - neutral height (each stride's starting height): the integrated stride path is z_0 + dz(t); z_0 is chosen, per
-  stride, so the path matches the stance legs' height over the stride's cycles with a leg in contact (least squares),
-  and the neutral height is their mean (the plate path's is the true height at the same instants).
+  stride, so the path matches the body's height over the stride's cycles (least squares), and the neutral height is
+  their mean (the plate path's is the true height at the same instants). The body's height is the recorded fused body
+  state's (the hip plane above the ground's unloaded surface, its compliance a state of that filter: on a foam mat the
+  toes sink 3-6 mm under load) where the recording has at least 10 valid cycles of it, else the stance legs' height
+  (host.grf.StanceOdometry: the body above the toes, over the cycles with a leg in contact).
 
 The force plate of the same run: the recording's truth channel (the ground's force on each toe, summed) through the
 virtual plate, as before; a MuJoCo recording without it re-runs the world; a kinematic one has none.
@@ -30,6 +33,7 @@ from array import array
 import numpy as np
 
 from host import slip as slipfit
+from legnet.analysis.bodylive import BODY_TOPIC
 from legnet.analysis.channels import ESTIMATE_POSE_TOPIC, TRUTH_TOPIC, _num
 from legnet.analysis.slip import report
 from legnet.config import ConfigError, from_dict
@@ -57,6 +61,9 @@ class SlimColumns:
         self.pose_valid = array("b")
         self.truth = {k: array("d") for k in ("t", "fx", "fz", "x", "y", "z")}
         self.truth_has_force = True
+        self.body = {k: array("d") for k in ("roll", "pitch", "height")}  # the fused body state, where recorded
+        self.body_cycle = array("q")
+        self.body_valid = array("b")
 
     def __call__(self, topic: str, m: dict) -> None:
         if topic == ESTIMATE_POSE_TOPIC:
@@ -69,6 +76,13 @@ class SlimColumns:
             p["height"].append(_num(m["height_mm"]) / 1e3)
             p["x"].append(_num(m["x_m"]))
             p["y"].append(_num(m["y_m"]))
+        elif topic == BODY_TOPIC:
+            b = self.body
+            self.body_cycle.append(int(m["cycle"]))
+            self.body_valid.append(bool(m["valid"]))
+            b["roll"].append(_num(m["roll_deg"]) * _RAD)
+            b["pitch"].append(_num(m["pitch_deg"]) * _RAD)
+            b["height"].append(_num(m["height_mm"]) / 1e3)
         elif topic == TRUTH_TOPIC:
             c = self.truth
             force = m.get("toe_force_n")
@@ -84,6 +98,14 @@ class SlimColumns:
 
     def np(self, table: str, key: str) -> np.ndarray:
         return np.frombuffer(getattr(self, table)[key], dtype=float) if len(getattr(self, table)[key]) else np.zeros(0)
+
+    def body_state(self):
+        """(cycles, roll, pitch, height) of the recorded fused body state (``/legnet/estimate/body``), NaN where a
+        cycle's estimate is not valid; empty arrays when the recording has none."""
+        cycles = np.frombuffer(self.body_cycle, dtype=np.int64) if len(self.body_cycle) else np.zeros(0, np.int64)
+        valid = np.frombuffer(self.body_valid, dtype=np.int8).astype(bool) if len(self.body_valid) else np.zeros(0, bool)
+        cols = [np.where(valid, self.np("body", k), np.nan) for k in ("roll", "pitch", "height")]
+        return (cycles, *cols)
 
     def attitude(self):
         """(cycle -> row lookup arrays, roll, pitch) with each cycle's attitude: the last valid pose's at or before
@@ -109,8 +131,10 @@ class LegnetForces:
         self.legs = array("b")  # legs in contact
         self.height = array("d")  # leg odometry (host.grf.StanceOdometry), NaN without a leg in contact
         self.speed = array("d")
+        self.fused_height = array("d")  # the recorded fused body state's height at the cycle (NaN: none)
         self.valid_pose = 0  # cycles with a valid tripod pose, when the pose was run here
         self.pose_source = None  # set when the attitude came from the pose run here
+        self.fused_attitude = False  # the attitude is the recorded fused body state's
 
     def arrays(self):
         f = lambda a: np.frombuffer(a, dtype=float)  # noqa: E731
@@ -119,6 +143,9 @@ class LegnetForces:
 
     def odometry(self):
         return np.frombuffer(self.height, dtype=float), np.frombuffer(self.speed, dtype=float)
+
+    def fused_heights(self):
+        return np.frombuffer(self.fused_height, dtype=float)
 
 
 def recording_calibration(rec, cfg, calibration=None):
@@ -182,13 +209,20 @@ def stream_legnet_forces(path, calibration, slim: SlimColumns, cfg, contact_load
     est = GroundForceEstimator(calibration, contact_load_n=CONTACT_LOAD_N if contact_load_n is None else contact_load_n,
                                hip_positions_m=cfg.robot.hip_positions_m, foot_arc_m=arc, foot_radius_m=radius,
                                geometry=leg_geometry_of(cfg))
+    out = LegnetForces()
     cycles, roll, pitch, _ = slim.attitude()
+    bcycles, broll, bpitch, bheight = slim.body_state()
+    if np.isfinite(broll).any():  # the fused body state (IMU and legs, every phase): its attitude, held as the pose's
+        ok = np.isfinite(broll) & np.isfinite(bpitch)
+        cycles, roll, pitch = bcycles[ok], broll[ok], bpitch[ok]
+        out.fused_attitude = True
     order = np.argsort(cycles, kind="stable")
     keys = cycles[order]
+    border = np.argsort(bcycles, kind="stable")
+    bkeys = bcycles[border]
     pose = None
     if not keys.size:  # no live pose recorded: the seed's tripod pose over the same records, as the robot would run it
         pose = _pose_estimator(calibration, cfg)
-    out = LegnetForces()
     last = (0.0, 0.0)
     chunk = []
 
@@ -208,6 +242,9 @@ def stream_legnet_forces(path, calibration, slim: SlimColumns, cfg, contact_load
             times[i] = rec.sample_time_ns
             att[i] = r, p
             out.cycle.append(rec.cycle)
+            j = int(np.searchsorted(bkeys, rec.cycle))  # this cycle's fused height, if recorded
+            out.fused_height.append(float(bheight[border[j]]) if j < bkeys.size and bkeys[j] == rec.cycle
+                                    else math.nan)
         force, contact, height, speed = est.update_batch(counts, hips, times, att[:, 0], att[:, 1])
         out.t.extend((times / 1e9).tolist())
         out.fx.extend(force[:, 0].tolist())
@@ -253,10 +290,13 @@ def _pose_estimator(calibration, cfg):
 
 
 def legnet_constants(forces: LegnetForces, t_s, f_z, f_y, fs_hz, mass_kg, cycle_time_s):
-    """(forward speed m/s or None, neutral height m or None, why not) from LegNet's own leg odometry (module
-    docstring): the mean of the stance legs' speed, and per stride the z_0 fitting the integrated path to the stance
-    legs' height, averaged."""
+    """(forward speed m/s or None, neutral height m or None, why not) from LegNet's own estimates (module
+    docstring): the mean of the stance legs' speed, and per stride the z_0 fitting the integrated path to the body's
+    height (the recorded fused body state's where there is one, else the stance legs'), averaged."""
     height, speed_c = forces.odometry()
+    fused = forces.fused_heights()
+    if np.isfinite(fused).sum() >= 10:
+        height = fused
     ok = np.isfinite(speed_c)
     if ok.sum() < 10:
         return None, None, "fewer than 10 cycles with a leg in contact in two cycles running: no forward speed"
@@ -335,14 +375,19 @@ def compare_from_recording(path, rec, slim: SlimColumns, calibration=None, mass_
         valid_fraction = forces.valid_pose / t.size
     inputs = {"mass_kg": mass, "cycle_time_s": cycle, "cycles": int(t.size), "valid_pose_fraction": valid_fraction,
               "robot": getattr(cfg.robot, "model", "kinematic"), "rate_hz": fs, "calibration_source": cal_source,
-              "attitude_source": (f"the live tripod pose recorded on {ESTIMATE_POSE_TOPIC} (held over cycles "
+              "attitude_source": (f"the live fused body state recorded on {BODY_TOPIC} (held over cycles without "
+                                  f"one)" if forces.fused_attitude else
+                                  f"the live tripod pose recorded on {ESTIMATE_POSE_TOPIC} (held over cycles "
                                   f"without one)" if len(slim.pose_cycle) else
                                   (forces.pose_source + " (held over cycles without one)") if forces.pose_source
                                   else "none: no pose recorded and no stance thresholds to run one, level"),
               "force_source": "LegNet's strain through the calibrated leg and its bench stiffness (host/grf.py)",
               "mean_vertical_force_over_weight": float(np.mean(fz) / (mass * slipfit.STANDARD_GRAVITY_MPS2))}
     speed, neutral, why = legnet_constants(forces, t, fz, fx, fs, mass, cycle)
-    inputs.update(forward_speed_mps=speed, neutral_height_m=neutral)
+    inputs.update(forward_speed_mps=speed, neutral_height_m=neutral,
+                  height_source=(f"the live fused body state recorded on {BODY_TOPIC}"
+                                 if np.isfinite(forces.fused_heights()).sum() >= 10 else
+                                 "the legs in contact (host.grf.StanceOdometry)"))
     legnet_rep, analysis = None, None
     if speed is None or neutral is None or not math.isfinite(speed):
         legnet_rep = {"inputs": inputs, "reason": why, "table1": None, "steps": [], "warnings": [why],

@@ -42,7 +42,9 @@ CSV (``write_csv``; read by ``host.sysid.read_benchtop_csv``)
 ------------------------------------------------------------
 A header line, then one row per sample, comma separated, columns in this order:
 ``leg`` (int 0..5), ``time_s`` (s since the session start), ``strain_ue`` (microstrain), ``length_m`` (effective
-leg length l, m), ``deflection_rad`` (delta, rad), ``force_normal_n`` (F_n, N), ``force_shear_n`` (F_s, N).
+leg length l, m), ``deflection_rad`` (delta, rad), ``force_normal_n`` (F_n, N), ``force_shear_n`` (F_s, N); a rig
+that presses the leg against a plate at several leg angles adds ``leg_angle_rad`` (the leg's angle to the plate's
+normal, rad, in the hip angle's sense: the hip angle the press stands for on level ground).
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ import numpy as np
 from firmware_sim.robot import NUM_LEGS, RobotParams
 
 CSV_COLUMNS = ("leg", "time_s", "strain_ue", "length_m", "deflection_rad", "force_normal_n", "force_shear_n")
+ANGLE_COLUMN = "leg_angle_rad"  # written only by a rig that presses at several leg angles (BenchtopData.leg_angle_rad)
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,9 @@ class BenchtopData(NamedTuple):
     force_shear_n: np.ndarray
     compression_m: np.ndarray  # x, along the locus
     perpendicular_m: np.ndarray  # p, across it
+    # the leg's angle to the pressing plate's normal (rad, the hip angle's sense): the MuJoCo bench's plate protocol
+    # (firmware_sim/physics/benchtop.py); None for a rig that presses at one angle only (the CSV then has no column)
+    leg_angle_rad: np.ndarray | None = None
 
 
 def locus_frame(params: RobotParams, compression_m: np.ndarray):
@@ -202,15 +208,22 @@ def run_benchtop_legs(robot_params: RobotParams = RobotParams(), legs=range(NUM_
     parts = [run_benchtop(robot_params, leg, params, seed + int(leg)) for leg in legs]
     if not parts:
         raise ValueError("run_benchtop_legs needs at least one leg")
-    return BenchtopData(*(np.concatenate(cols) for cols in zip(*parts)))
+    return concatenate_sessions(parts)
+
+
+def concatenate_sessions(parts) -> BenchtopData:
+    """Several sessions as one (a column that any session lacks, ``leg_angle_rad``, is None in the whole)."""
+    return BenchtopData(*(None if any(c is None for c in cols) else np.concatenate(cols) for cols in zip(*parts)))
 
 
 def write_csv(path: str | Path, data: BenchtopData) -> None:
     """Write the rig's columns (``CSV_COLUMNS``, module docstring) to ``path``."""
     cols = (data.leg, data.time_s, data.strain_ue, data.length_m, data.deflection_rad, data.force_normal_n,
             data.force_shear_n)
+    angle = data.leg_angle_rad
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(CSV_COLUMNS)
-        for leg, t, sg, ln, de, fn, fs in zip(*(c.tolist() for c in cols)):
-            w.writerow((int(leg), f"{t:.4f}", f"{sg:.4f}", f"{ln:.8f}", f"{de:.8f}", f"{fn:.5f}", f"{fs:.5f}"))
+        w.writerow(CSV_COLUMNS + (() if angle is None else (ANGLE_COLUMN,)))
+        for k, (leg, t, sg, ln, de, fn, fs) in enumerate(zip(*(c.tolist() for c in cols))):
+            row = (int(leg), f"{t:.4f}", f"{sg:.4f}", f"{ln:.8f}", f"{de:.8f}", f"{fn:.5f}", f"{fs:.5f}")
+            w.writerow(row if angle is None else row + (f"{float(angle[k]):.6f}",))

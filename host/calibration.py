@@ -19,7 +19,10 @@ File format (JSON, UTF-8), version 1
             "order": 2,                        polynomial order N of seed eq. 1, 0..8
             "strain_scale_ue": 1219.6,         s > 0: the polynomial's variable is z = strain_ue / s
             "length_coef": [c0, c1, c2],       N + 1 numbers: l (m) = sum_j c_j z^j
-            "deflection_coef": [d0, d1, d2]    N + 1 numbers: delta (rad) = sum_j d_j z^j
+            "deflection_coef": [d0, d1, d2],   N + 1 numbers: delta (rad) = sum_j d_j z^j
+            "angle": {...} or null             (optional) the leg-angle terms of host/legmodel.py: "order" K 1..8,
+                                               "range_rad" [lo, hi] (psi is clipped to it), "length_coef" and
+                                               "deflection_coef" N rows of K numbers (z^j psi^k, j = 1..N, k = 1..K)
           },
           "adc": {                             the slave's conversion, as firmware_sim/adc.py and SPEC 6.7:
             "bits": 6,                           counts = offset_q4 / 16 + (gain_q12 / 4096) * strain_ue * 2^bits /
@@ -38,6 +41,9 @@ File format (JSON, UTF-8), version 1
         ...
       ],
       "stance": {"rho_low_m": 0.0005, "rho_high_m": 0.002, "min_toes": 4, "method": "..."} or null   (optional)
+      "standing": {...} or null                (optional) the level-floor standing calibration (host/standing.py):
+                                               "roll_rad", "pitch_rad", "height_m": two numbers each (tripod A, B)
+                                               subtracted from that tripod's pose; "samples", "method"
     }
 
 The seed's per-microstrain coefficients are n_j = c_j / s^j (``LegModel.per_ue_coefficients``). The ADC defaults
@@ -59,7 +65,7 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 
 from .grf import LegStiffness
-from .legmodel import MAX_ORDER, LegModel
+from .legmodel import MAX_ORDER, AngleTerms, LegModel
 from .stance import StanceParams
 
 FORMAT_NAME = "legnet-calibration"
@@ -114,10 +120,22 @@ class LegCalibration(NamedTuple):
     stiffness: LegStiffness | None = None  # host/grf.py: deflection -> ground-reaction force. None: not identified
 
 
+class TripodOffsets(NamedTuple):
+    """The level-floor standing calibration (host/standing.py): per tripod (A, B), what its pose reads on a level
+    floor beyond the truth the calibration assumes; the estimator subtracts it from that tripod's roll, pitch, height."""
+
+    roll_rad: tuple[float, float]
+    pitch_rad: tuple[float, float]
+    height_m: tuple[float, float]
+    samples: int = 0
+    method: str = ""
+
+
 class Calibration(NamedTuple):
     legs: tuple[LegCalibration, ...]  # six, index = leg
     stance: StanceParams | None = None
     source: str = ""
+    standing: TripodOffsets | None = None  # None: no standing calibration (offsets 0)
 
     @classmethod
     def from_models(cls, models: Sequence[LegModel], adc: AdcConversion | Sequence[AdcConversion] = AdcConversion(),
@@ -149,14 +167,16 @@ class Calibration(NamedTuple):
         inv = np.array([1.0 / lc.adc.counts_per_ue for lc in self.legs])
         return (c - off) * inv
 
-    def leg_configuration(self, strain_ue: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(l (m), delta (rad)), each (..., 6), from strain (..., 6) by each leg's model (seed eq. 1)."""
+    def leg_configuration(self, strain_ue: np.ndarray, angle_rad=None) -> tuple[np.ndarray, np.ndarray]:
+        """(l (m), delta (rad)), each (..., 6), from strain (..., 6) by each leg's model (seed eq. 1); ``angle_rad``
+        (..., 6): the legs' angles to the ground, used by models with leg-angle terms (host/legmodel.py)."""
         s = np.asarray(strain_ue, dtype=float)
         if s.shape[-1:] != (NUM_LEGS,):
             raise ValueError(f"strain must have a last axis of {NUM_LEGS} legs, got shape {s.shape}")
+        a = None if angle_rad is None else np.broadcast_to(np.asarray(angle_rad, dtype=float), s.shape)
         l, d = np.empty_like(s), np.empty_like(s)
         for i, lc in enumerate(self.legs):
-            l[..., i], d[..., i] = lc.model.predict(s[..., i])  # seed eq. 1
+            l[..., i], d[..., i] = lc.model.predict(s[..., i], None if a is None else a[..., i])  # seed eq. 1
         return l, d
 
 
@@ -165,7 +185,7 @@ def _checked_model(m: LegModel) -> LegModel:
     dc = np.asarray(m.deflection_coef, dtype=float)
     if lc.shape != (m.order + 1,) or dc.shape != (m.order + 1,):
         raise ValueError(f"an order-{m.order} model needs {m.order + 1} coefficients for l and for delta")
-    return LegModel(int(m.order), float(m.strain_scale_ue), lc, dc)
+    return LegModel(int(m.order), float(m.strain_scale_ue), lc, dc, m.angle)
 
 
 def fit_report_from_sysid(result: Any) -> dict:
@@ -216,7 +236,11 @@ def calibration_to_dict(cal: Calibration) -> dict:
             "leg": lc.leg,
             "model": {"order": m.order, "strain_scale_ue": m.strain_scale_ue,
                       "length_coef": [float(c) for c in m.length_coef],
-                      "deflection_coef": [float(c) for c in m.deflection_coef]},
+                      "deflection_coef": [float(c) for c in m.deflection_coef],
+                      "angle": None if m.angle is None else {
+                          "order": m.angle.order, "range_rad": [float(v) for v in m.angle.range_rad],
+                          "length_coef": np.asarray(m.angle.length_coef, dtype=float).tolist(),
+                          "deflection_coef": np.asarray(m.angle.deflection_coef, dtype=float).tolist()}},
             "adc": {"bits": lc.adc.bits, "full_scale_ue": lc.adc.full_scale_ue, "gain_q12": lc.adc.gain_q12,
                     "offset_q4": lc.adc.offset_q4},
             "fit": lc.fit,
@@ -224,7 +248,11 @@ def calibration_to_dict(cal: Calibration) -> dict:
             "stiffness": None if lc.stiffness is None else lc.stiffness.as_dict(),
         })
     stance = None if cal.stance is None else cal.stance._asdict()
-    return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "source": cal.source, "legs": legs, "stance": stance}
+    standing = None if cal.standing is None else {
+        "roll_rad": list(cal.standing.roll_rad), "pitch_rad": list(cal.standing.pitch_rad),
+        "height_m": list(cal.standing.height_m), "samples": cal.standing.samples, "method": cal.standing.method}
+    return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "source": cal.source, "legs": legs, "stance": stance,
+            "standing": standing}
 
 
 def save_calibration(path: str | Path, cal: Calibration) -> None:
@@ -304,6 +332,7 @@ def calibration_from_dict(doc: Any, name: str = "calibration") -> Calibration:
                 if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
                     raise CalibrationError(f"{name}: {w}.model.{key}[{j}] = {v!r} is not a finite number")
             coefs.append(np.asarray(c, dtype=float))
+        angle = _angle_terms(md.get("angle"), order, f"{w}.model.angle", name)
         ad = _get(entry, "adc", w, dict, name)
         bits = _range(_get(ad, "bits", f"{w}.adc", int, name), 1, 16, f"{w}.adc.bits", name)
         full = _get(ad, "full_scale_ue", f"{w}.adc", float, name)
@@ -322,7 +351,7 @@ def calibration_from_dict(doc: Any, name: str = "calibration") -> Calibration:
                 raise CalibrationError(f"{name}: {w}.strain_range_ue = {rg!r} is not [lo, hi] with lo <= hi")
             rg = (float(rg[0]), float(rg[1]))
         stiff = _stiffness(entry.get("stiffness"), w, name)
-        by_leg[leg] = LegCalibration(leg, LegModel(order, scale, coefs[0], coefs[1]),
+        by_leg[leg] = LegCalibration(leg, LegModel(order, scale, coefs[0], coefs[1], angle),
                                      AdcConversion(bits, full, gain, offset), fit, rg, stiff)
     stance = None
     sd = doc.get("stance")
@@ -333,8 +362,48 @@ def calibration_from_dict(doc: Any, name: str = "calibration") -> Calibration:
         if not 0.0 < low <= high:
             raise CalibrationError(f"{name}: stance needs 0 < rho_low_m <= rho_high_m, got {low!r}, {high!r}")
         stance = StanceParams(low, high, min_toes, str(sd.get("method", "")))
+    standing = _standing(doc.get("standing"), name)
     source = doc.get("source", "")
-    return Calibration(tuple(by_leg[i] for i in range(NUM_LEGS)), stance, source if isinstance(source, str) else "")
+    return Calibration(tuple(by_leg[i] for i in range(NUM_LEGS)), stance, source if isinstance(source, str) else "",
+                       standing)
+
+
+def _number_list(v, n: int, where: str, name: str) -> list[float]:
+    if not (isinstance(v, list) and len(v) == n and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+        raise CalibrationError(f"{name}: {where} = {v!r} is not a list of {n} finite numbers")
+    return [float(x) for x in v]
+
+
+def _angle_terms(ad: Any, order: int, where: str, name: str) -> AngleTerms | None:
+    if ad is None:
+        return None
+    k = _range(_get(ad, "order", where, int, name), 1, MAX_ORDER, f"{where}.order", name)
+    if order < 1:
+        raise CalibrationError(f"{name}: {where} needs a model of order >= 1 (the terms are z^j psi^k, j >= 1)")
+    lo, hi = _number_list(ad.get("range_rad"), 2, f"{where}.range_rad", name)
+    if not lo <= hi:
+        raise CalibrationError(f"{name}: {where}.range_rad = {[lo, hi]!r} needs lo <= hi")
+    coefs = []
+    for key in ("length_coef", "deflection_coef"):
+        rows = _get(ad, key, where, list, name)
+        if len(rows) != order:
+            raise CalibrationError(f"{name}: {where}.{key} has {len(rows)} rows, order {order} needs {order}")
+        coefs.append(np.array([_number_list(r, k, f"{where}.{key}[{j}]", name) for j, r in enumerate(rows)]))
+    return AngleTerms(k, (lo, hi), coefs[0], coefs[1])
+
+
+def _standing(sd: Any, name: str) -> TripodOffsets | None:
+    if sd is None:
+        return None
+    if not isinstance(sd, dict):
+        raise CalibrationError(f"{name}: standing is neither an object nor null")
+    vals = [tuple(_number_list(sd.get(k), 2, f"standing.{k}", name)) for k in ("roll_rad", "pitch_rad", "height_m")]
+    samples = sd.get("samples", 0)
+    if not (isinstance(samples, int) and not isinstance(samples, bool) and samples >= 0):
+        raise CalibrationError(f"{name}: standing.samples = {samples!r} is not a count")
+    method = sd.get("method", "")
+    return TripodOffsets(*vals, samples, method if isinstance(method, str) else "")
 
 
 def load_calibration(path: str | Path) -> Calibration:

@@ -57,6 +57,13 @@ attitude. The height keeps its meaning, the hip plane above the plane of the toe
 ground (the host adds the toe radius for the height above the ground): the height above the arc centres' plane plus
 ``foot_arc_m``. ``toe_body_m`` is then the arc centre. 0 (the default) keeps the toe (a point or sphere toe).
 
+Leg angle and standing calibration
+----------------------------------
+A leg model with leg-angle terms (host/legmodel.py) takes each leg's angle to the ground, psi = the hip angle wrapped
+to (-pi, pi] (level ground; the body's pitch, a degree or two, is left out: the estimate it would come from is this
+cycle's output), clipped to the span its bench covered. A calibration with a standing section (host/standing.py)
+has each tripod's roll, pitch and height offsets subtracted from that tripod's pose.
+
 World pose: strides and links (``host.pose`` docstring)
 -------------------------------------------------------
 A stride is a run of cycles labelled with one tripod (NONE and DOUBLE cycles in between do not end it; the next
@@ -233,6 +240,15 @@ class PoseEstimator:
         self._scale = tuple(lc.model.strain_scale_ue for lc in legs)
         self._lc = tuple(tuple(float(c) for c in lc.model.length_coef[::-1]) for lc in legs)  # highest power first
         self._dc = tuple(tuple(float(c) for c in lc.model.deflection_coef[::-1]) for lc in legs)
+        # leg-angle terms per leg: (lo, hi, rows of l, rows of delta) with row j - 1 = the z^j psi^k coefficients
+        self._ang = tuple(None if lc.model.angle is None else
+                          (lc.model.angle.range_rad[0], lc.model.angle.range_rad[1],
+                           tuple(tuple(float(c) for c in r) for r in np.asarray(lc.model.angle.length_coef)),
+                           tuple(tuple(float(c) for c in r) for r in np.asarray(lc.model.angle.deflection_coef)))
+                          for lc in legs)
+        st = calibration.standing
+        self._tri_off = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) if st is None else tuple(
+            (float(st.roll_rad[t]), float(st.pitch_rad[t]), float(st.height_m[t])) for t in range(2))
         self._hip = tuple(tuple(float(c) for c in h) for h in self.hips)
         lo, hi = [], []
         for lc in legs:
@@ -325,6 +341,17 @@ class PoseEstimator:
                 d = dc[0]
                 for c in dc[1:]:
                     d = d * z + c
+                ang = self._ang[i]
+                if ang is not None:  # leg-angle terms (module docstring): psi = the wrapped hip angle, clipped
+                    psi = min(max(wrap_angle_scalar(th), ang[0]), ang[1])
+                    zj = 1.0
+                    for rl, rd in zip(ang[2], ang[3]):
+                        zj *= z
+                        pk = 1.0
+                        for cl, cd in zip(rl, rd):
+                            pk *= psi
+                            l += cl * zj * pk
+                            d += cd * zj * pk
                 a = th + d
                 hx, hy, hz = self._hip[i]
                 lf = l - self.foot_arc_m  # the pose's reference: the toe, or its rolling arc's centre
@@ -384,6 +411,10 @@ class PoseEstimator:
                 pose = tripod_pose_scalar(toes[legs[0]], toes[legs[1]], toes[legs[2]])
                 if pose is not None:
                     _, _, u, roll, pitch, yaw_q, height = pose
+                    off = self._tri_off[tri]  # the standing calibration (module docstring)
+                    roll -= off[0]
+                    pitch -= off[1]
+                    height -= off[2]
                     if not self._anchored:
                         ref_yaw, ref_x, ref_y = self._ref
                         self._psi = ref_yaw - yaw_q
@@ -539,6 +570,13 @@ class PoseEstimator:
             for c in dc[1:]:
                 d = d * z[:, i] + c
             length[:, i], defl[:, i] = l, d
+        for i in range(NUM_LEGS):  # leg-angle terms (module docstring)
+            ang = self.calibration.legs[i].model.angle
+            if ang is not None:
+                psi = np.mod(theta[:, i] + math.pi, _TWO_PI) - math.pi
+                dl, dd = ang.terms(z[:, i], psi)
+                length[:, i] += dl
+                defl[:, i] += dd
         length[~valid] = np.nan
         defl[~valid] = np.nan
         toes = toe_positions_body(theta, length - self.foot_arc_m, defl, self.hips)  # seed 5.1; NaN where invalid
@@ -663,8 +701,9 @@ class PoseEstimator:
             k_rows = ok_local
             raw, pos = body_world_pose(pose, np.array(psi)[k_rows],
                                        np.stack([np.array(px)[k_rows], np.array(py)[k_rows]], axis=-1))
-            roll_out[ok_rows], pitch_out[ok_rows] = pose.roll_rad, pose.pitch_rad
-            height_out[ok_rows] = pose.height_m + self.foot_arc_m  # above the toes' plane (module docstring)
+            off = np.array(self._tri_off)[support[ok_rows].astype(np.int64) - int(Support.TRIPOD_A)]
+            roll_out[ok_rows], pitch_out[ok_rows] = pose.roll_rad - off[:, 0], pose.pitch_rad - off[:, 1]
+            height_out[ok_rows] = pose.height_m + self.foot_arc_m - off[:, 2]  # above the toes' plane (module docstring)
             yaw_out[ok_rows] = np.unwrap(np.r_[self._prev_yaw, raw])[1:]
             pos_out[ok_rows] = pos
             pos_out[ok_rows, 2] = height_out[ok_rows]
@@ -814,8 +853,9 @@ class PoseEstimator:
         if ok_rows.size:
             k_rows = stride[ok_rows]
             raw, pos = body_world_pose(pose, psi[k_rows], np.stack([px[k_rows], py[k_rows]], axis=-1))
-            out_roll[ok_rows], out_pitch[ok_rows] = pose.roll_rad, pose.pitch_rad
-            out_height[ok_rows] = pose.height_m + self.foot_arc_m  # above the toes' plane (module docstring)
+            off = np.array(self._tri_off)[support[ok_rows].astype(np.int64) - int(Support.TRIPOD_A)]
+            out_roll[ok_rows], out_pitch[ok_rows] = pose.roll_rad - off[:, 0], pose.pitch_rad - off[:, 1]
+            out_height[ok_rows] = pose.height_m + self.foot_arc_m - off[:, 2]  # above the toes' plane (module docstring)
             out_yaw[ok_rows] = np.unwrap(np.r_[self.initial_pose.yaw_rad, raw])[1:]
             out_pos[ok_rows] = pos
             out_pos[ok_rows, 2] = out_height[ok_rows]

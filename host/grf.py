@@ -345,8 +345,8 @@ class GroundForceEstimator:
         (N, 6), times (N,) int, attitude (N,). Returns (force (N, 3), contact (N, 6), height (N,), speed (N,)), the
         same numbers ``update`` gives, in the same order (the odometry's state carries over)."""
         strain = self.calibration.counts_to_strain_ue(np.asarray(counts, dtype=float))
-        l, d = self.calibration.leg_configuration(strain)
         hips = np.asarray(hip_angle_rad, dtype=float)
+        l, d = self.calibration.leg_configuration(strain, np.mod(hips + np.pi, 2.0 * np.pi) - np.pi)  # psi: the leg's angle
         rot = level_rotation(roll_rad, pitch_rad)
         total, _, contact = ground_force(hips, l, d, self.stiffness, rot, self.contact_load_n, self.geometry)
         height, speed = self.odometry.update_batch(np.asarray(sample_time_ns) / 1e9, hips, l, d, pitch_rad, rot,
@@ -363,8 +363,8 @@ class GroundForceEstimator:
             if st == SampleStatus.OK and v is not None:
                 counts[i] = v
         strain = self.calibration.counts_to_strain_ue(counts)
-        l, d = self.calibration.leg_configuration(strain)
         hips = np.asarray(record.hip_angle_rad, dtype=float)
+        l, d = self.calibration.leg_configuration(strain, np.mod(hips + np.pi, 2.0 * np.pi) - np.pi)  # psi: the leg's angle
         rot = level_rotation(roll_rad, pitch_rad)
         total, legs, contact = ground_force(hips, l, d, self.stiffness, rot, self.contact_load_n, self.geometry)
         height, speed = self.odometry.update(record.sample_time_ns / 1e9, hips, l, d, pitch_rad, rot, contact)

@@ -19,6 +19,21 @@ with M the number of samples and d_max the largest value of the data; we take d_
 positive l and delta of a compressed leg, and well defined if some delta is negative). Not the range and not the
 standard deviation (background.md#estimation: say which normalisation every number uses).
 
+The leg's angle to the ground (``AngleTerms``)
+---------------------------------------------
+One gauge reads one combination of a compliant leg's deflections; which configuration goes with a strain depends on
+the direction of the load and on where it acts (seed sections 3, 4.1: the locus is "a thickened curve"; RHex's C-leg
+rolls, so the contact point moves along the leg as it turns). In a quasi-static walk on level ground both follow from
+the leg's angle psi to the ground's normal, which the host knows (the hip angle; the ground force is near vertical).
+The optional angle terms add to eq. 1
+
+    l += sum_{j=1..N} sum_{k=1..K} a^l_jk z^j psi^k,     delta += sum_{j,k} a^delta_jk z^j psi^k
+
+(no term without strain: an unloaded leg's configuration does not depend on where it points), fitted by the same
+OLS on bench data taken at several leg angles against a plate (``firmware_sim/physics/benchtop.py``'s plate
+protocol). psi is clipped to the span the bench covered (``range_rad``), so the polynomial is never extrapolated.
+A model without angle terms is the seed's eq. 1 exactly.
+
 Cross-validation: k folds of a seeded random permutation; every sample is predicted by the model fitted without its
 fold, and the pooled out-of-fold predictions are scored with the same p(d, d_hat) against the whole data's d_max.
 """
@@ -76,18 +91,52 @@ def fit_polynomial(strain_ue: np.ndarray, target: np.ndarray, order: int, strain
     return coef
 
 
+class AngleTerms(NamedTuple):
+    """The leg-angle terms of a leg model (module docstring): a_jk for z^j psi^k, j = 1..N, k = 1..K."""
+
+    order: int  # K >= 1, the highest power of psi
+    range_rad: tuple[float, float]  # psi is clipped to this span (the bench's leg angles)
+    length_coef: np.ndarray  # (N, K): row j - 1, column k - 1 -> l (m)
+    deflection_coef: np.ndarray  # (N, K) -> delta (rad)
+
+    def clip(self, angle_rad):
+        return np.clip(np.asarray(angle_rad, dtype=float), self.range_rad[0], self.range_rad[1])
+
+    def terms(self, z: np.ndarray, angle_rad) -> tuple[np.ndarray, np.ndarray]:
+        """The two sums of the module docstring for scaled strain z and leg angle psi (broadcast together)."""
+        z, a = np.broadcast_arrays(np.asarray(z, dtype=float), self.clip(angle_rad))
+        lc, dc = np.asarray(self.length_coef, dtype=float), np.asarray(self.deflection_coef, dtype=float)
+        x = angle_features(z, a, lc.shape[0], self.order)
+        return x @ lc.ravel(), x @ dc.ravel()
+
+
+def angle_features(z: np.ndarray, angle_rad: np.ndarray, order: int, angle_order: int) -> np.ndarray:
+    """(..., N K) features z^j psi^k, j = 1..N (rows), k = 1..K (columns), row-major."""
+    z = np.asarray(z, dtype=float)[..., None, None]
+    a = np.asarray(angle_rad, dtype=float)[..., None, None]
+    f = z ** np.arange(1, order + 1)[:, None] * a ** np.arange(1, angle_order + 1)[None, :]
+    return f.reshape(f.shape[:-2] + (order * angle_order,))
+
+
 class LegModel(NamedTuple):
-    """Seed eq. 1 for one leg. Coefficients are ascending powers of z = strain_ue / strain_scale_ue."""
+    """Seed eq. 1 for one leg. Coefficients are ascending powers of z = strain_ue / strain_scale_ue; ``angle``: the
+    optional leg-angle terms (module docstring), None for the seed's model."""
 
     order: int
     strain_scale_ue: float  # z = sigma / strain_scale_ue; 1.0 means the coefficients are the seed's n_j directly
     length_coef: np.ndarray  # (order + 1,) -> l (m)
     deflection_coef: np.ndarray  # (order + 1,) -> delta (rad)
+    angle: AngleTerms | None = None
 
-    def predict(self, strain_ue: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(l (m), delta (rad)) of the strain (microstrain), any shape; seed eq. 1."""
+    def predict(self, strain_ue: np.ndarray, angle_rad=None) -> tuple[np.ndarray, np.ndarray]:
+        """(l (m), delta (rad)) of the strain (microstrain), any shape; seed eq. 1, plus the angle terms where the
+        model has them and the leg's angle to the ground ``angle_rad`` (rad, broadcast with the strain) is given."""
         z = np.asarray(strain_ue, dtype=float) / self.strain_scale_ue
-        return horner(self.length_coef, z), horner(self.deflection_coef, z)  # seed eq. 1
+        l, d = horner(self.length_coef, z), horner(self.deflection_coef, z)  # seed eq. 1
+        if self.angle is not None and angle_rad is not None:
+            dl, dd = self.angle.terms(z, angle_rad)
+            l, d = l + dl, d + dd
+        return l, d
 
     def per_ue_coefficients(self) -> tuple[np.ndarray, np.ndarray]:
         """The seed's n^l_j (m / ue^j) and n^delta_j (rad / ue^j), j = 0..order: c_j / scale^j."""
@@ -102,13 +151,36 @@ def default_strain_scale_ue(strain_ue: np.ndarray) -> float:
 
 
 def fit_leg_model(strain_ue: np.ndarray, length_m: np.ndarray, deflection_rad: np.ndarray, order: int,
-                  strain_scale_ue: float | None = None) -> LegModel:
-    """Fit seed eq. 1 of ``order`` by OLS. Arrays (M,): strain (microstrain), l (m), delta (rad)."""
+                  strain_scale_ue: float | None = None, angle_rad: np.ndarray | None = None, angle_order: int = 0,
+                  angle_range_rad: tuple[float, float] | None = None) -> LegModel:
+    """Fit seed eq. 1 of ``order`` by OLS. Arrays (M,): strain (microstrain), l (m), delta (rad). With leg angles
+    ``angle_rad`` (M,) and ``angle_order`` K >= 1 (and order >= 1), the angle terms are fitted with it in one least
+    squares (module docstring); their clip span is ``angle_range_rad``, by default the angles' own span."""
     scale = default_strain_scale_ue(strain_ue) if strain_scale_ue is None else float(strain_scale_ue)
     if not (scale > 0.0 and np.isfinite(scale)):
         raise ValueError(f"strain_scale_ue = {strain_scale_ue!r} must be positive and finite")
-    return LegModel(int(order), scale, fit_polynomial(strain_ue, length_m, order, scale),
-                    fit_polynomial(strain_ue, deflection_rad, order, scale))
+    if angle_rad is None or angle_order == 0 or order == 0:
+        return LegModel(int(order), scale, fit_polynomial(strain_ue, length_m, order, scale),
+                        fit_polynomial(strain_ue, deflection_rad, order, scale))
+    if not (isinstance(angle_order, (int, np.integer)) and 1 <= angle_order <= MAX_ORDER):
+        raise ValueError(f"angle order {angle_order!r} must be an integer in 0..{MAX_ORDER}")
+    a = np.asarray(angle_rad, dtype=float).ravel()
+    if angle_range_rad is None:
+        angle_range_rad = (float(a.min()), float(a.max()))
+    a = np.clip(a, *angle_range_rad)
+    z = np.asarray(strain_ue, dtype=float).ravel() / scale
+    x = np.hstack([polynomial_features(strain_ue, int(order), scale), angle_features(z, a, int(order), int(angle_order))])
+    if x.shape[0] < x.shape[1]:
+        raise ValueError(f"an order-{order} model with angle order {angle_order} needs at least {x.shape[1]} samples")
+    coefs = []
+    for y in (length_m, deflection_rad):
+        c, *_ = np.linalg.lstsq(x, np.asarray(y, dtype=float).ravel(), rcond=None)
+        coefs.append(c)
+    n1 = order + 1
+    shape = (int(order), int(angle_order))
+    return LegModel(int(order), scale, coefs[0][:n1], coefs[1][:n1],
+                    AngleTerms(int(angle_order), (float(angle_range_rad[0]), float(angle_range_rad[1])),
+                               coefs[0][n1:].reshape(shape), coefs[1][n1:].reshape(shape)))
 
 
 def kfold_test_indices(n_samples: int, folds: int, seed: int = 0) -> list[np.ndarray]:
@@ -128,18 +200,22 @@ class CrossValidation(NamedTuple):
 
 
 def cross_validate(strain_ue: np.ndarray, length_m: np.ndarray, deflection_rad: np.ndarray, order: int,
-                   folds: int = 10, seed: int = 0, strain_scale_ue: float | None = None) -> CrossValidation:
+                   folds: int = 10, seed: int = 0, strain_scale_ue: float | None = None,
+                   angle_rad: np.ndarray | None = None, angle_order: int = 0) -> CrossValidation:
     """k-fold cross-validation of seed eq. 1 (the seed's Table 1, right half). The strain scale is fixed from the
     whole data set (a scale is a conditioning choice, not a fitted parameter, and this keeps folds comparable)."""
     sigma = np.asarray(strain_ue, dtype=float).ravel()
     l = np.asarray(length_m, dtype=float).ravel()
     d = np.asarray(deflection_rad, dtype=float).ravel()
     scale = default_strain_scale_ue(sigma) if strain_scale_ue is None else float(strain_scale_ue)
+    a = None if angle_rad is None or angle_order == 0 else np.asarray(angle_rad, dtype=float).ravel()
+    span = None if a is None else (float(a.min()), float(a.max()))
     l_hat, d_hat = np.empty_like(l), np.empty_like(d)
     train = np.ones(sigma.size, dtype=bool)
     for test in kfold_test_indices(sigma.size, folds, seed):
         train[:] = True
         train[test] = False
-        m = fit_leg_model(sigma[train], l[train], d[train], order, scale)
-        l_hat[test], d_hat[test] = m.predict(sigma[test])
+        m = fit_leg_model(sigma[train], l[train], d[train], order, scale,
+                          None if a is None else a[train], angle_order, span)
+        l_hat[test], d_hat[test] = m.predict(sigma[test], None if a is None else a[test])
     return CrossValidation(nrmse_percent(l, l_hat), nrmse_percent(d, d_hat), l_hat, d_hat)

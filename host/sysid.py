@@ -22,9 +22,15 @@ Pipeline, per leg (``identify_leg``):
    (relative, per column). On the seed's own Table 1 this picks order 1 (l: 1.20 vs 1.11 * 1.1 = 1.22; delta: 5.44
    vs 5.19 * 1.1 = 5.71).
 
+Leg angles (``angle_order`` >= 1): a bench that presses the leg against a plate at several leg angles records each
+sample's angle (column ``leg_angle_rad``); the fit then adds host.legmodel's angle terms (the load's direction and the
+rolling contact point follow from it), the resampling keeps the angles apart (cells of ``ANGLE_CELL_RAD`` in the angle
+as a third coordinate), and Table 1 and the order rule are those of the model with the angle terms. Without the
+column, or with ``angle_order`` 0, everything is the seed's eq. 1 as before.
+
 CSV input (``read_benchtop_csv``): a header line naming at least the columns ``leg, strain_ue, length_m,
-deflection_rad, force_normal_n, force_shear_n`` (any order; others such as ``time_s`` are ignored), then one row per
-sample. Lines starting with ``#`` and blank lines are skipped. Malformed input raises ``BenchtopFormatError``
+deflection_rad, force_normal_n, force_shear_n`` (any order; others such as ``time_s`` are ignored; ``leg_angle_rad``
+is read when present), then one row per sample. Lines starting with ``#`` and blank lines are skipped. Malformed input raises ``BenchtopFormatError``
 naming the file, line and column.
 """
 
@@ -46,6 +52,9 @@ DEFAULT_CELL_M = 0.00025  # 0.25 mm grid: ~5 cells across the thickest part of t
 DEFAULT_ORDERS = (1, 2, 3, 4)  # seed Table 1
 DEFAULT_FOLDS = 10
 DEFAULT_ORDER_REL_TOL = 0.10
+ANGLE_COLUMN = "leg_angle_rad"  # optional: the leg's angle to the bench plate's normal (rad)
+ANGLE_CELL_RAD = 0.01  # the resampling's cell in the leg angle (the plate protocol's angles are 0.15 rad apart)
+DEFAULT_ANGLE_ORDER = 2  # K of the angle terms, when the bench recorded angles
 
 
 class BenchtopFormatError(ValueError):
@@ -61,10 +70,11 @@ class BenchData(NamedTuple):
     deflection_rad: np.ndarray  # delta
     force_normal_n: np.ndarray  # F_n, positive pushing the toe towards the hip
     force_shear_n: np.ndarray  # F_s
+    leg_angle_rad: np.ndarray | None = None  # the leg's angle to the plate's normal; None: one angle (hip 0)
 
     def for_leg(self, leg: int) -> BenchData:
         m = self.leg == leg
-        return BenchData(*(c[m] for c in self))
+        return BenchData(*(None if c is None else c[m] for c in self))
 
 
 def read_benchtop_csv(path: str | Path) -> BenchData:
@@ -88,13 +98,14 @@ def read_benchtop_csv(path: str | Path) -> BenchData:
     if missing:
         raise BenchtopFormatError(f"{name} line {header_line}: header lacks column(s) {', '.join(missing)} "
                                   f"(found {', '.join(header)})")
-    index = {c: header.index(c) for c in REQUIRED_COLUMNS}
+    wanted = REQUIRED_COLUMNS + ((ANGLE_COLUMN,) if ANGLE_COLUMN in header else ())
+    index = {c: header.index(c) for c in wanted}
     width = len(header)
-    cols: dict[str, list[float]] = {c: [] for c in REQUIRED_COLUMNS}
+    cols: dict[str, list[float]] = {c: [] for c in wanted}
     for line, row in body[1:]:
         if len(row) != width:
             raise BenchtopFormatError(f"{name} line {line}: {len(row)} fields, the header has {width}")
-        for c in REQUIRED_COLUMNS:
+        for c in wanted:
             text = row[index[c]].strip()
             try:
                 v = float(text)
@@ -107,7 +118,8 @@ def read_benchtop_csv(path: str | Path) -> BenchData:
             cols[c].append(v)
     if not cols["leg"]:
         raise BenchtopFormatError(f"{name}: header on line {header_line} but no data rows")
-    return BenchData(np.asarray(cols["leg"], dtype=int), *(np.asarray(cols[c]) for c in REQUIRED_COLUMNS[1:]))
+    return BenchData(np.asarray(cols["leg"], dtype=int), *(np.asarray(cols[c]) for c in REQUIRED_COLUMNS[1:]),
+                     np.asarray(cols[ANGLE_COLUMN]) if ANGLE_COLUMN in cols else None)
 
 
 def physically_relevant(force_normal_n: np.ndarray, force_shear_n: np.ndarray,
@@ -122,12 +134,14 @@ class Resampled(NamedTuple):
     length_m: np.ndarray
     deflection_rad: np.ndarray
     count: np.ndarray  # (K,) raw samples in the cell
+    angle_rad: np.ndarray | None = None  # (K,) cell means of the leg angle, when the bench recorded it
 
 
 def resample_configuration_space(strain_ue: np.ndarray, length_m: np.ndarray, deflection_rad: np.ndarray,
-                                 cell_m: float = DEFAULT_CELL_M) -> Resampled:
+                                 cell_m: float = DEFAULT_CELL_M, angle_rad: np.ndarray | None = None) -> Resampled:
     """Average within the occupied cells of a ``cell_m`` square grid over the toe position in the leg plane
-    (-l sin delta, -l cos delta); one point per cell (module docstring, step 2). Cells in lexicographic order."""
+    (-l sin delta, -l cos delta); one point per cell (module docstring, step 2). Cells in lexicographic order. With
+    leg angles, the angle (cells of ``ANGLE_CELL_RAD``) is a third coordinate of the grid."""
     if not (cell_m > 0.0 and math.isfinite(cell_m)):
         raise ValueError(f"cell_m = {cell_m!r} must be positive")
     sigma = np.asarray(strain_ue, dtype=float)
@@ -135,11 +149,16 @@ def resample_configuration_space(strain_ue: np.ndarray, length_m: np.ndarray, de
     d = np.asarray(deflection_rad, dtype=float)
     if sigma.size == 0:
         raise ValueError("no samples to resample")
-    cells = np.stack([np.floor(-l * np.sin(d) / cell_m), np.floor(-l * np.cos(d) / cell_m)], axis=1).astype(np.int64)
+    coords = [np.floor(-l * np.sin(d) / cell_m), np.floor(-l * np.cos(d) / cell_m)]
+    if angle_rad is not None:
+        angle_rad = np.asarray(angle_rad, dtype=float)
+        coords.append(np.floor(angle_rad / ANGLE_CELL_RAD))
+    cells = np.stack(coords, axis=1).astype(np.int64)
     _, inverse, count = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
     mean = [np.bincount(inverse, weights=v) / count for v in (sigma, l, d)]
-    return Resampled(mean[0], mean[1], mean[2], count)
+    angle = None if angle_rad is None else np.bincount(inverse, weights=angle_rad) / count
+    return Resampled(mean[0], mean[1], mean[2], count, angle)
 
 
 class OrderFit(NamedTuple):
@@ -186,24 +205,30 @@ def identify_leg(strain_ue: np.ndarray, length_m: np.ndarray, deflection_rad: np
                  force_normal_n: np.ndarray, force_shear_n: np.ndarray, leg: int = 0,
                  friction_coefficient: float = DEFAULT_FRICTION_COEFFICIENT, cell_m: float = DEFAULT_CELL_M,
                  orders: Sequence[int] = DEFAULT_ORDERS, folds: int = DEFAULT_FOLDS, seed: int = 0,
-                 rel_tol: float = DEFAULT_ORDER_REL_TOL, strain_scale_ue: float | None = None) -> LegSysId:
-    """Steps 1-5 of the module docstring for one leg's samples (arrays (M,))."""
+                 rel_tol: float = DEFAULT_ORDER_REL_TOL, strain_scale_ue: float | None = None,
+                 leg_angle_rad: np.ndarray | None = None, angle_order: int = DEFAULT_ANGLE_ORDER) -> LegSysId:
+    """Steps 1-5 of the module docstring for one leg's samples (arrays (M,)); with ``leg_angle_rad`` and
+    ``angle_order`` >= 1, the models have the leg-angle terms (module docstring, "Leg angles")."""
     keep = physically_relevant(force_normal_n, force_shear_n, friction_coefficient)
     n_phys = int(keep.sum())
     if n_phys == 0:
         raise ValueError(f"leg {leg}: no physically relevant benchtop samples (F_n > 0 and |F_s| < "
                          f"{friction_coefficient} F_n)")
+    use_angle = leg_angle_rad is not None and angle_order > 0
     res = resample_configuration_space(np.asarray(strain_ue)[keep], np.asarray(length_m)[keep],
-                                       np.asarray(deflection_rad)[keep], cell_m)
+                                       np.asarray(deflection_rad)[keep], cell_m,
+                                       np.asarray(leg_angle_rad)[keep] if use_angle else None)
+    a = res.angle_rad
+    k_angle = int(angle_order) if use_angle else 0
     if res.strain_ue.size < max(folds, max(orders) + 2):
         raise ValueError(f"leg {leg}: only {res.strain_ue.size} resampled points, too few for order "
                          f"{max(orders)} and {folds}-fold cross-validation")
     scale = float(np.max(np.abs(res.strain_ue))) if strain_scale_ue is None else float(strain_scale_ue)
     rows, models = [], {}
     for order in orders:
-        m = fit_leg_model(res.strain_ue, res.length_m, res.deflection_rad, order, scale)
-        l_hat, d_hat = m.predict(res.strain_ue)
-        cv = cross_validate(res.strain_ue, res.length_m, res.deflection_rad, order, folds, seed, scale)
+        m = fit_leg_model(res.strain_ue, res.length_m, res.deflection_rad, order, scale, a, k_angle)
+        l_hat, d_hat = m.predict(res.strain_ue, a)
+        cv = cross_validate(res.strain_ue, res.length_m, res.deflection_rad, order, folds, seed, scale, a, k_angle)
         rows.append(OrderFit(int(order), nrmse_percent(res.length_m, l_hat), nrmse_percent(res.deflection_rad, d_hat),
                              cv.length_nrmse_pct, cv.deflection_nrmse_pct))
         models[int(order)] = m
@@ -221,12 +246,16 @@ def identify_leg(strain_ue: np.ndarray, length_m: np.ndarray, deflection_rad: np
 
 def identify(data: BenchData, **options) -> dict[int, LegSysId]:
     """``identify_leg`` for every leg present in ``data`` (``options`` are its keyword arguments)."""
-    return {int(leg): identify_leg(*data.for_leg(int(leg))[1:], leg=int(leg), **options)
-            for leg in np.unique(data.leg)}
+    out = {}
+    for leg in np.unique(data.leg):
+        d = data.for_leg(int(leg))
+        out[int(leg)] = identify_leg(*d[1:6], leg=int(leg), leg_angle_rad=d.leg_angle_rad, **options)
+    return out
 
 
 def format_table1(result: LegSysId) -> str:
     """The seed's Table 1 for one leg, as text."""
+    angle = result.model.angle
     lines = [
         f"Leg {result.leg}: {result.n_raw} samples, {result.n_physical} physically relevant (F_n > 0, |F_s| < "
         f"{result.friction_coefficient:g} F_n), {result.n_resampled} points after averaging on a "
@@ -240,6 +269,9 @@ def format_table1(result: LegSysId) -> str:
         mark = "  <- chosen" if r.order == result.chosen_order else ""
         lines.append(f"{r.order:<7d} {r.fit_length_pct:5.2f}%   {r.fit_deflection_pct:5.2f}%    "
                      f"{r.cv_length_pct:5.2f}%   {r.cv_deflection_pct:5.2f}%{mark}")
+    if angle is not None:
+        lines.append(f"with leg-angle terms z^j psi^k, k = 1..{angle.order}, psi in {angle.range_rad[0]:.2f}.."
+                     f"{angle.range_rad[1]:.2f} rad (the bench plate's angles)")
     lines.append(f"Chosen order {result.chosen_order}: the lowest whose CV NRMSE of l and delta are within "
                  f"{result.rel_tol * 100:g} % of the best order's.")
     return "\n".join(lines)

@@ -61,6 +61,18 @@ class RunParams:
 
 
 @dataclass(frozen=True)
+class CalibrationParams:
+    """How the virtual calibration is built (legnet/analysis/estimation.py virtual_calibration; docs/config.md)."""
+
+    leg_model: str = "angle"  # "angle": the bench presses at several leg angles, host/legmodel.py's angle terms; "seed": eq. 1
+    standing: bool = True  # the level-floor standing calibration of per-tripod offsets (host/standing.py)
+    standing_angle_rad: float = 0.25  # the standing pose's hip angle magnitude: tripod A at +a, B at -a, then swapped
+
+    RANGES = {"standing_angle_rad": (0.0, 0.6)}
+    CHOICES = {"leg_model": ("angle", "seed")}
+
+
+@dataclass(frozen=True)
 class Config:
     protocol: ProtocolParams = ProtocolParams()
     link: ChannelParams = ChannelParams()
@@ -70,6 +82,7 @@ class Config:
     run: RunParams = RunParams()
     physics: PhysicsParams = PhysicsParams()  # the MuJoCo robot's physics ([robot] model = "mujoco")
     imu: ImuParams = ImuParams()  # the body unit's IMU (firmware_sim/imu.py; the MuJoCo robot only)
+    calibration: CalibrationParams = CalibrationParams()  # how the virtual calibration is built
 
     def to_dict(self) -> dict:
         """The full configuration as plain data (for JSON summaries and recording headers)."""
@@ -82,6 +95,7 @@ class Config:
             "run": dataclasses.asdict(self.run),
             "physics": dataclasses.asdict(self.physics),
             "imu": dataclasses.asdict(self.imu),
+            "calibration": dataclasses.asdict(self.calibration),
         }
 
 
@@ -194,7 +208,7 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     if not isinstance(data, dict):
         raise ConfigError("a configuration must be a table of sections")
     _reject_unrepresentable(data, "")
-    sections = {"protocol", "link", "adc", "slaves", "robot", "run", "physics", "imu"}
+    sections = {"protocol", "link", "adc", "slaves", "robot", "run", "physics", "imu", "calibration"}
     for name in data:
         if name not in sections:
             raise ConfigError(f"unknown section [{name}]; known sections: {', '.join(sorted(sections))}")
@@ -205,6 +219,7 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     run = _build(RunParams, data.get("run", {}), "run", cfg.run)
     physics = _build(PhysicsParams, data.get("physics", {}), "physics", cfg.physics)
     imu = _build(ImuParams, data.get("imu", {}), "imu", cfg.imu)
+    calibration = _build(CalibrationParams, data.get("calibration", {}), "calibration", cfg.calibration)
     slaves_data = data.get("slaves", {})
     if isinstance(slaves_data, (list, tuple)):
         # Config.to_dict (a recording's config) stores the slaves as a list, one table per slave
@@ -228,7 +243,7 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
             raise ConfigError(f"slaves.unit.{idx}: slave index must be 0..{protocol.n_slaves - 1}")
         slaves[int(idx)] = _build(SlaveParams, table, f"slaves.unit.{idx}", slaves[int(idx)])
         _check_source(slaves[int(idx)].source, f"slaves.unit.{idx}.source")
-    return Config(protocol, link, adc, tuple(slaves), robot, run, physics, imu)
+    return Config(protocol, link, adc, tuple(slaves), robot, run, physics, imu, calibration)
 
 
 def _resolve_source_paths(data: dict, folder: Path) -> None:

@@ -12,6 +12,13 @@ by the structure). Strokes:
   them beyond the friction cone mu = 0.5 (configurations where a toe on the ground would slip, which the seed's filter
   drops), and a ``pull_fraction`` of the strokes pulling the toe away from the hip (F_n < 0);
 - hand tremor: white noise on the force.
+With ``plate_angles_rad`` (the default on the seed leg, ``BENCH_PLATE_ANGLES_RAD``) the rig instead presses the leg
+against a plate, as a real bench that stands for the ground would: stroke j is taken with the leg at angle psi_j to
+the plate's normal (the angles in turn; psi = the hip angle on level ground), the force is the plate's push along its
+normal n = (-sin psi, 0, cos psi) in the clamp frame plus a friction share, drawn in +-``plate_shear_ratio``, along
+the plate, and it acts where a flat plate touches the foot: the C-leg arc's point farthest along -n (the rolling
+contact of the walk: its centre minus the arc radius along n), or the toe sphere's for the ideal leg. No pulls (a plate
+only pushes). The leg's angle is recorded (``leg_angle_rad``) beside the force in the clamp frame.
 The rig records the strain (the leg's own analogue chain, logged at bench resolution: no 6-bit quantisation), the toe's
 (l, delta) from its encoders (the toe sphere centre in the clamp frame, with noise) and the force (with noise). It does
 NOT record what the host must never know: the gauge gain, the ADC gain or offset. It writes firmware_sim/benchtop.py's
@@ -25,12 +32,17 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from firmware_sim.benchtop import BenchtopData
+from firmware_sim.benchtop import BenchtopData, concatenate_sessions
 from firmware_sim.robot import NUM_LEGS, RobotParams
 
 from .gauge import GaugeChain, LegSpread
 from .model import build_mjcf
 from .params import PhysicsParams
+
+
+# the plate protocol's leg angles: -0.6..0.6 rad in steps of 0.15, the stance hip angles of every named gait (the widest
+# sweep, the run's 0.89 rad, reaches +-0.45 rad; the walks' stance lasts to ~-0.6 rad with their leg offset)
+BENCH_PLATE_ANGLES_RAD = tuple(round(-0.6 + 0.15 * k, 2) for k in range(9))
 
 
 @dataclass(frozen=True)
@@ -51,6 +63,10 @@ class MujocoBenchParams:
     deflection_noise_rad_rms: float = 0.001
     force_noise_n_rms: float = 0.05
     strain_noise_ue_rms: float = 1.0  # the bench logger, on top of the gauge's own noise
+    # the plate protocol (module docstring): None = BENCH_PLATE_ANGLES_RAD on the seed leg, () = the hand at hip 0
+    plate_angles_rad: tuple | None = None
+    plate_shear_ratio: float = 0.3  # friction share of the plate's push, within the seed's cone mu = 0.5
+    plate_strokes: int = 72  # strokes of the plate protocol (8 at each default angle)
 
     def validate(self) -> None:
         if not (1 <= self.strokes <= 100_000):
@@ -61,6 +77,11 @@ class MujocoBenchParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"MujocoBenchParams.{name} = {v!r} must be positive")
+        if self.plate_angles_rad is not None and not all(math.isfinite(a) and abs(a) < 1.5
+                                                         for a in self.plate_angles_rad):
+            raise ValueError("MujocoBenchParams.plate_angles_rad: angles in -1.5..1.5 rad")
+        if not 0.0 <= self.plate_shear_ratio < 1.0 or not 1 <= self.plate_strokes <= 100_000:
+            raise ValueError("MujocoBenchParams: need 0 <= plate_shear_ratio < 1 and 1 <= plate_strokes <= 100000")
         if self.timestep_s * self.sample_rate_hz > 0.5:
             raise ValueError("MujocoBenchParams: need at least two steps per sample")
 
@@ -85,6 +106,11 @@ def run_mujoco_benchtop(robot: RobotParams = RobotParams(), physics: PhysicsPara
     hip = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"hip{i}") for i in range(NUM_LEGS)]
     gauge = GaugeChain(bench_physics, LegSpread.draw(physics), seed)  # this build's chains, the bench's noise
 
+    angles = params.plate_angles_rad
+    if angles is None:
+        angles = BENCH_PLATE_ANGLES_RAD if physics.seed_leg else ()
+    if angles:
+        return _plate_bench(model, data, robot, physics, bench_physics, legs, params, tuple(angles), seed)
     rng = np.random.default_rng([seed, 0xBE7C])
     plans = {}
     for leg in legs:  # force plan per leg: (M, 2) F_s, F_n at the sample instants
@@ -136,4 +162,76 @@ def run_mujoco_benchtop(robot: RobotParams = RobotParams(), physics: PhysicsPara
             force_normal_n=a[:, 4] + rng.normal(0.0, params.force_noise_n_rms, m),
             force_shear_n=a[:, 5] + rng.normal(0.0, params.force_noise_n_rms, m),
             compression_m=physics.toe_centre_length_m(robot.rest_length_m) - a[:, 2], perpendicular_m=np.zeros(m)))
-    return BenchtopData(*(np.concatenate(c) for c in zip(*cols)))
+    return concatenate_sessions(cols)
+
+
+def _plate_bench(model, data, robot: RobotParams, physics: PhysicsParams, bench_physics: PhysicsParams, legs,
+                 params: MujocoBenchParams, angles: tuple, seed: int) -> BenchtopData:
+    """The plate protocol (module docstring): every leg pressed at each of ``angles`` in turn."""
+    name = mujoco.mj_name2id
+    knee_q = [int(model.jnt_qposadr[name(model, mujoco.mjtObj.mjOBJ_JOINT, f"knee{i}")]) for i in range(NUM_LEGS)]
+    clamp_q = ([int(model.jnt_qposadr[name(model, mujoco.mjtObj.mjOBJ_JOINT, f"clamp{i}")]) for i in range(NUM_LEGS)]
+               if physics.seed_leg else None)
+    shin = [name(model, mujoco.mjtObj.mjOBJ_BODY, f"shin{i}") for i in range(NUM_LEGS)]
+    toe = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"toe{i}") for i in range(NUM_LEGS)]
+    hip = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"hip{i}") for i in range(NUM_LEGS)]
+    # the surface the plate touches: the C-arc (centre site foot{i}, radius foot_radius_m) or the toe sphere
+    foot = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"foot{i}" if physics.seed_leg else f"toe{i}") for i in range(NUM_LEGS)]
+    radius = physics.foot_radius_m if physics.seed_leg else physics.toe_radius_m
+    gauge = GaugeChain(bench_physics, LegSpread.draw(physics), seed)
+    rng = np.random.default_rng([seed, 0xB1A7])
+    plans = {}
+    for leg in legs:  # per leg: (M, 3) push along the normal, friction along the plate, leg angle
+        n = params.plate_strokes
+        lengths = rng.integers(params.min_samples_per_stroke, params.max_samples_per_stroke + 1, n)
+        peak = rng.uniform(params.min_force_n, params.max_force_n, n)
+        ratio = rng.uniform(-params.plate_shear_ratio, params.plate_shear_ratio, n)
+        psi = np.asarray(angles, dtype=float)[np.arange(n) % len(angles)]
+        stroke = np.repeat(np.arange(n), lengths)
+        first = np.r_[0, np.cumsum(lengths)[:-1]]
+        s = (np.arange(stroke.size) - first[stroke]) / (lengths[stroke] - 1.0)
+        push = peak[stroke] * np.sin(np.pi * s) ** 2 + rng.normal(0.0, params.tremor_n_rms, stroke.size)
+        shear = ratio[stroke] * np.abs(push) + rng.normal(0.0, params.tremor_n_rms, stroke.size)
+        plans[leg] = np.stack([np.maximum(push, 0.0), shear, psi[stroke]], axis=-1)
+    m_samples = max(p.shape[0] for p in plans.values())
+    steps_per_sample = max(1, round(1.0 / (params.sample_rate_hz * params.timestep_s)))
+    out = {leg: [] for leg in legs}
+    force = np.zeros(3)
+    torque = np.zeros(3)
+    for k in range(m_samples):
+        for _ in range(steps_per_sample):
+            data.qfrc_applied[:] = 0.0
+            for leg in legs:
+                plan = plans[leg]
+                if k < plan.shape[0]:
+                    push, shear, psi = plan[k]
+                    nx, nz = -math.sin(psi), math.cos(psi)  # the plate's normal in the clamp frame
+                    force[0], force[2] = push * nx + shear * nz, push * nz - shear * nx  # along n and along the plate
+                    point = data.site_xpos[foot[leg]] - radius * np.array([nx, 0.0, nz])  # the plate's contact
+                    mujoco.mj_applyFT(model, data, force, torque, point, shin[leg], data.qfrc_applied)
+            strain = gauge.step([float(data.qpos[j]) for j in knee_q],
+                                None if clamp_q is None else [float(data.qpos[j]) for j in clamp_q])
+            mujoco.mj_step(model, data)
+        mujoco.mj_kinematics(model, data)
+        for leg in legs:
+            plan = plans[leg]
+            if k < plan.shape[0]:
+                push, shear, psi = plan[k]
+                nx, nz = -math.sin(psi), math.cos(psi)
+                v = data.site_xpos[toe[leg]] - data.site_xpos[hip[leg]]
+                out[leg].append((k / params.sample_rate_hz, strain[leg], math.hypot(v[0], v[2]),
+                                 math.atan2(-v[0], -v[2]), push * nz - shear * nx, push * nx + shear * nz, psi))
+    cols = []
+    for leg in legs:
+        a = np.array(out[leg])
+        m = a.shape[0]
+        cols.append(BenchtopData(
+            leg=np.full(m, leg, dtype=int), time_s=a[:, 0],
+            strain_ue=a[:, 1] + rng.normal(0.0, params.strain_noise_ue_rms, m),
+            length_m=a[:, 2] + rng.normal(0.0, params.length_noise_m_rms, m),
+            deflection_rad=a[:, 3] + rng.normal(0.0, params.deflection_noise_rad_rms, m),
+            force_normal_n=a[:, 4] + rng.normal(0.0, params.force_noise_n_rms, m),
+            force_shear_n=a[:, 5] + rng.normal(0.0, params.force_noise_n_rms, m),
+            compression_m=physics.toe_centre_length_m(robot.rest_length_m) - a[:, 2], perpendicular_m=np.zeros(m),
+            leg_angle_rad=a[:, 6]))
+    return concatenate_sessions(cols)

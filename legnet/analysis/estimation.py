@@ -57,12 +57,33 @@ def bench_data(config: Config, seed: int = 0) -> BenchData:
     from host.sysid import BenchData
 
     if config.robot.model == "mujoco":
-        from firmware_sim.physics.benchtop import run_mujoco_benchtop
+        from firmware_sim.physics.benchtop import MujocoBenchParams, run_mujoco_benchtop
 
-        d = run_mujoco_benchtop(config.robot, config.physics, seed=seed)
+        # [calibration] leg_model: "angle" presses at several leg angles against a plate (the seed leg's default),
+        # "seed" keeps the one-angle hand protocol and eq. 1 alone
+        angles = () if config.calibration.leg_model == "seed" else None
+        d = run_mujoco_benchtop(config.robot, config.physics, params=MujocoBenchParams(plate_angles_rad=angles),
+                                seed=seed)
     else:
         d = run_benchtop_legs(config.robot, params=BenchtopParams(), seed=seed)
-    return BenchData(d.leg, d.strain_ue, d.length_m, d.deflection_rad, d.force_normal_n, d.force_shear_n)
+    return BenchData(d.leg, d.strain_ue, d.length_m, d.deflection_rad, d.force_normal_n, d.force_shear_n,
+                     None if config.calibration.leg_model == "seed" else d.leg_angle_rad)
+
+
+def standing_calibration(config: Config, calibration: Calibration, seed: int = 0):
+    """The level-floor standing calibration (host/standing.py) of ``calibration`` on the configured MuJoCo robot
+    (firmware_sim/physics/standing.py's session at ``[calibration] standing_angle_rad``); None on the kinematic
+    robot, which has no assembly errors to calibrate."""
+    if config.robot.model != "mujoco":
+        return None
+    from firmware_sim.physics.standing import standing_poses, standing_session
+    from host.standing import standing_offsets
+
+    status, counts, hips, index = standing_session(
+        config.robot, config.physics, config.adc, config.protocol.sample_bits,
+        standing_poses(config.calibration.standing_angle_rad), cycle_hz=config.protocol.cycle_hz, seed=seed + 2000)
+    return standing_offsets(calibration, status, counts, hips, index, config.robot.hip_positions_m,
+                            foot_arc_of(config))
 
 
 TRUTH_BATCH = 64  # records per truth query: well inside the MuJoCo world's ring of ~1 s
@@ -214,6 +235,8 @@ def virtual_calibration(config: Config, seed: int = 0, with_stance: bool = True)
     results = identify(bench_data(config, seed))
     cal = calibration_from_sysid(results, adc_conversion(config),
                                  source=f"legnet virtual benchtop ({config.robot.model} robot), seed {seed}")
+    if config.calibration.standing:
+        cal = cal._replace(standing=standing_calibration(config, cal, seed))
     if with_stance:
         cal = cal.with_stance(calibrate_stance(stance_calibration_config(config, seed), cal))
     return cal, results

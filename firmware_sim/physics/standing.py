@@ -1,0 +1,54 @@
+"""The level-floor standing session on the MuJoCo RHex: what host/standing.py's calibration is computed from.
+
+A lab does it once, after the legs are mounted: the robot stands still on a level floor on all six legs, its hips
+held by the motors at a few known poses (``poses``: (tripod A's hip angle, tripod B's), rad), and the network logs what
+it always logs, each slave's ADC counts (the walk's gauge chain: the same mount, drift and spread as the walk, not the
+bench's) and the hip encoders. Nothing of the world's truth is recorded: the host is told only that the floor is level
+and the robot still. Per pose: ``settle_s`` to come to rest, then ``record_s`` at the network's cycle rate.
+"""
+from __future__ import annotations
+
+import random
+
+import numpy as np
+
+from firmware_sim.adc import AdcModel, AdcParams, factory_offset_q4
+from firmware_sim.robot import NUM_LEGS, RobotParams
+
+from .params import PhysicsParams
+from .probes import _standing
+
+
+def standing_poses(angle_rad: float) -> tuple[tuple[float, float], ...]:
+    """The session's hip poses for ``[calibration] standing_angle_rad`` a: all legs down, then A at +a with B at -a,
+    then the reverse (the stance hip angles of a walk lie between them); a = 0 gives the first alone."""
+    return ((0.0, 0.0),) if angle_rad == 0.0 else ((0.0, 0.0), (angle_rad, -angle_rad), (-angle_rad, angle_rad))
+
+
+def standing_session(robot: RobotParams, physics: PhysicsParams, adc: AdcParams, sample_bits: int,
+                     poses=((0.0, 0.0),), cycle_hz: float = 300.0, settle_s: float = 1.5, record_s: float = 0.5,
+                     seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(status (N, 6) uint8, counts (N, 6) int64, hip angles (N, 6) rad as the encoders read them, pose index (N,))
+    over all poses. Counts are the slaves' conversion at their power-up registers (firmware_sim/adc.py)."""
+    rng = random.Random(seed)
+    adcs = [AdcModel(adc, sample_bits, rng) for _ in range(NUM_LEGS)]
+    offset = factory_offset_q4(adc, sample_bits) & 0xFFFF
+    status, counts, hips, index = [], [], [], []
+    for k, (a, b) in enumerate(poses):
+        w = _standing(robot, physics, float(a), float(b))
+        for _ in range(int(round(settle_s / w.h))):
+            w.step()
+        t0 = w.time_s
+        times = t0 + np.arange(int(round(record_s * cycle_hz))) / cycle_hz
+        for t in times:
+            hips.append(w.hip_angles_rad(float(t)))
+            row_s, row_c = [], []
+            for leg in range(NUM_LEGS):
+                st, c = adcs[leg].convert(w.strain_ue(leg, float(t)), 4096, offset)
+                row_s.append(int(st))
+                row_c.append(-1 if c is None else int(c))
+            status.append(row_s)
+            counts.append(row_c)
+            index.append(k)
+    return (np.array(status, dtype=np.uint8), np.array(counts, dtype=np.int64), np.array(hips, dtype=float),
+            np.array(index, dtype=np.int64))

@@ -33,9 +33,11 @@ def cmd_bench(args) -> int:
 
         with progress(None, f"bench: virtual rig, legs {legs}", interactive(getattr(args, "json", False))):
             if cfg.robot.model == "mujoco":
-                from firmware_sim.physics.benchtop import run_mujoco_benchtop
+                from firmware_sim.physics.benchtop import MujocoBenchParams, run_mujoco_benchtop
 
-                data = run_mujoco_benchtop(cfg.robot, cfg.physics, legs=legs, seed=cfg.run.seed)
+                angles = () if cfg.calibration.leg_model == "seed" else None  # seed: the one-angle hand protocol
+                data = run_mujoco_benchtop(cfg.robot, cfg.physics, legs=legs,
+                                           params=MujocoBenchParams(plate_angles_rad=angles), seed=cfg.run.seed)
             else:
                 data = run_benchtop_legs(cfg.robot, legs=legs, params=BenchtopParams(), seed=cfg.run.seed)
         write_csv(csv_path, data)
@@ -60,7 +62,8 @@ def cmd_sysid(args) -> int:
         identify,
         read_benchtop_csv,
     )
-    from legnet.analysis.estimation import adc_conversion, calibrate_stance, stance_calibration_config
+    from legnet.analysis.estimation import (adc_conversion, calibrate_stance, stance_calibration_config,
+                                            standing_calibration)
 
     cfg = config_from_args(args)
     if not (math.isfinite(args.mu) and args.mu > 0):
@@ -77,14 +80,21 @@ def cmd_sysid(args) -> int:
         raise FileArgumentError(str(exc)) from None
     from legnet.cli.progress import interactive, progress
 
-    with progress(2, "sysid: identify the leg models", interactive(args.json)) as advance:
-        try:
-            results = identify(data, friction_coefficient=args.mu)
+    with progress(3, "sysid: identify the leg models", interactive(args.json)) as advance:
+        try:  # [calibration] leg_model = "seed": eq. 1 alone, whatever angles the bench recorded
+            results = identify(data, friction_coefficient=args.mu,
+                               **({"angle_order": 0} if cfg.calibration.leg_model == "seed" else {}))
         except ValueError as exc:  # e.g. no physically relevant sample for a leg
             raise FileArgumentError(f"benchtop file {args.bench}: {exc}") from None
         missing = [leg for leg in range(6) if leg not in results]
         cal = calibration_from_sysid(results, adc_conversion(cfg), source=f"legnet sysid {args.bench}",
                                      missing_legs_from=min(results) if missing else None)
+        advance(1, "sysid: level-floor standing calibration of the virtual robot")
+        if cfg.calibration.standing and not args.no_standing:
+            try:
+                cal = cal._replace(standing=standing_calibration(cfg, cal, cfg.run.seed))
+            except ValueError as exc:
+                raise FileArgumentError(f"standing calibration: {exc}") from None
         advance(1, "sysid: stance thresholds on a labelled virtual walk")
         if not args.no_stance:
             cal = cal.with_stance(calibrate_stance(stance_calibration_config(cfg, cfg.run.seed), cal))
@@ -97,7 +107,8 @@ def cmd_sysid(args) -> int:
             sysid_plot(data, results, plot_path, args.mu)
     if args.json:
         emit({"calibration": str(args.out), "legs": {str(k): fit_report_from_sysid(v) for k, v in results.items()},
-              "copied_legs": missing, "stance": cal.stance._asdict() if cal.stance else None}, True)
+              "copied_legs": missing, "stance": cal.stance._asdict() if cal.stance else None,
+              "standing": cal.standing._asdict() if cal.standing else None}, True)
     else:
         for leg in sorted(results):
             print(format_table1(results[leg]))
@@ -108,6 +119,12 @@ def cmd_sysid(args) -> int:
             st = cal.stance
             print(f"stance thresholds (calibrated on a labelled virtual walk): rho low {1e3 * st.rho_low_m:.3f} mm, "
                   f"high {1e3 * st.rho_high_m:.3f} mm, at least {st.min_toes} toes" + (f" ({st.method})" if st.method else ""))
+        if cal.standing is not None:
+            sd = cal.standing
+            print("standing offsets (level floor, all six legs down; subtracted from each tripod's pose): "
+                  f"roll A {math.degrees(sd.roll_rad[0]):+.3f} / B {math.degrees(sd.roll_rad[1]):+.3f} deg, "
+                  f"pitch A {math.degrees(sd.pitch_rad[0]):+.3f} / B {math.degrees(sd.pitch_rad[1]):+.3f} deg, "
+                  f"height A {1e3 * sd.height_m[0]:+.3f} / B {1e3 * sd.height_m[1]:+.3f} mm ({sd.samples} cycles)")
         print(f"calibration written to {args.out}")
     return 0
 
@@ -216,6 +233,8 @@ def register(sub) -> None:
     sysid.add_argument("--plot", metavar="FILE.png", help="seed Figure 4: toe locus, l and delta against strain with the fits")
     sysid.add_argument("--mu", type=float, default=0.5, help="friction coefficient of the no-slip filter (seed: 0.5)")
     sysid.add_argument("--no-stance", action="store_true", help="do not calibrate the stance thresholds on a virtual walk")
+    sysid.add_argument("--no-standing", action="store_true",
+                       help="skip the level-floor standing calibration of the per-tripod offsets (MuJoCo robot)")
     sysid.add_argument("--robot", choices=("kinematic", "mujoco"),
                        help="the robot whose labelled walk calibrates the stance thresholds ([robot] model)")
     add_options(sysid, "--config", "--json")

@@ -31,8 +31,12 @@ File format (JSON, UTF-8), version 1
             "offset_q4": 64                      ADC_OFFSET register as a signed integer, Q12.4 counts, -32768..32767
           },
           "fit": {...} or null                 (optional) the sysid report: see ``fit_report_from_sysid``
-          "strain_range_ue": [lo, hi] or null  (optional) the strain span the model was fitted over; the estimator
-                                               flags samples outside it, with a margin, as out of range
+          "strain_range_ue": [lo, hi] or null  (optional) the strain span the model was fitted over (with leg-angle
+                                               terms: the span the bench covered at every one of its angles); the
+                                               estimator flags samples outside it, with a margin, as out of range
+          "strain_max_by_angle": [[a, s], ...] or null  (optional) a bench at several leg angles: the largest
+                                               strain s (ue) it applied at leg angle a (rad), a increasing; the
+                                               out-of-range check's upper end at the leg's angle (linear between)
           "stiffness": {...} or null           (optional) the leg's stiffness from the bench's forces (host/grf.py):
                                                rest_length_m, radial_n_per_m (> 0), rest_deflection_rad,
                                                tangential_n_per_m (non-zero), radial_turn_rad_per_n, samples,
@@ -73,6 +77,7 @@ FORMAT_VERSION = 1
 NUM_LEGS = 6
 Q12_ONE = 4096  # ADC_GAIN 1.0 (SPEC 6.7: unsigned Q4.12)
 Q4_ONE = 16  # one count in ADC_OFFSET (SPEC 6.7: signed Q12.4)
+ANGLE_BIN_RAD = 0.05  # strain_max_by_angle: the bench's angles are binned this finely (its plate angles: 0.15 apart)
 
 
 class CalibrationError(ValueError):
@@ -118,6 +123,9 @@ class LegCalibration(NamedTuple):
     # samples outside it (with a margin) as out of the calibrated range. None: no check.
     strain_range_ue: tuple[float, float] | None = None
     stiffness: LegStiffness | None = None  # host/grf.py: deflection -> ground-reaction force. None: not identified
+    # a bench at several leg angles: ((angle rad, largest strain ue applied there), ...) by angle; the estimator's
+    # out-of-range check takes its upper end at the leg's angle from it (linear between, held beyond). None: no table
+    strain_max_by_angle: tuple[tuple[float, float], ...] | None = None
 
 
 class TripodOffsets(NamedTuple):
@@ -209,7 +217,7 @@ def calibration_from_sysid(results: dict[int, Any], adc: AdcConversion | Sequenc
                            missing_legs_from: int | None = None) -> Calibration:
     """A calibration from ``host.sysid.identify`` results (leg -> LegSysId). Every leg must have been on the bench
     unless ``missing_legs_from`` names the leg whose model the others take (legs of one build are alike)."""
-    models, fits, ranges, stiffness = [], [], [], []
+    models, fits, ranges, stiffness, by_angle = [], [], [], [], []
     for leg in range(NUM_LEGS):
         r = results.get(leg)
         if r is None:
@@ -220,10 +228,18 @@ def calibration_from_sysid(results: dict[int, Any], adc: AdcConversion | Sequenc
         fits.append({**fit_report_from_sysid(r), "bench_leg": int(r.leg)})
         strain = np.asarray(r.resampled.strain_ue, dtype=float)
         ranges.append((float(strain.min()), float(strain.max())) if strain.size else None)
+        angle = getattr(r.resampled, "angle_rad", None)
+        if strain.size and angle is not None and r.model.angle is not None:
+            # a bench at several leg angles: the largest strain it applied at each (ANGLE_BIN_RAD bins)
+            bins = np.round(np.asarray(angle) / ANGLE_BIN_RAD)
+            by_angle.append(tuple((float(np.mean(angle[bins == b])), float(strain[bins == b].max()))
+                                  for b in np.unique(bins)))
+        else:
+            by_angle.append(None)
         stiffness.append(getattr(r, "stiffness", None))
     cal = Calibration.from_models(models, adc, fits, stance, source)
-    return cal._replace(legs=tuple(lc._replace(strain_range_ue=rg, stiffness=k)
-                                   for lc, rg, k in zip(cal.legs, ranges, stiffness)))
+    return cal._replace(legs=tuple(lc._replace(strain_range_ue=rg, stiffness=k, strain_max_by_angle=ba)
+                                   for lc, rg, k, ba in zip(cal.legs, ranges, stiffness, by_angle)))
 
 
 # --- JSON ---
@@ -245,6 +261,8 @@ def calibration_to_dict(cal: Calibration) -> dict:
                     "offset_q4": lc.adc.offset_q4},
             "fit": lc.fit,
             "strain_range_ue": None if lc.strain_range_ue is None else [float(v) for v in lc.strain_range_ue],
+            "strain_max_by_angle": None if lc.strain_max_by_angle is None else [
+                [float(a), float(v)] for a, v in lc.strain_max_by_angle],
             "stiffness": None if lc.stiffness is None else lc.stiffness.as_dict(),
         })
     stance = None if cal.stance is None else cal.stance._asdict()
@@ -351,8 +369,15 @@ def calibration_from_dict(doc: Any, name: str = "calibration") -> Calibration:
                 raise CalibrationError(f"{name}: {w}.strain_range_ue = {rg!r} is not [lo, hi] with lo <= hi")
             rg = (float(rg[0]), float(rg[1]))
         stiff = _stiffness(entry.get("stiffness"), w, name)
+        table = entry.get("strain_max_by_angle")
+        if table is not None:
+            if not isinstance(table, list) or not table:
+                raise CalibrationError(f"{name}: {w}.strain_max_by_angle is neither a non-empty list nor null")
+            table = tuple(tuple(_number_list(p, 2, f"{w}.strain_max_by_angle[{j}]", name)) for j, p in enumerate(table))
+            if any(b[0] <= a[0] for a, b in zip(table, table[1:])):
+                raise CalibrationError(f"{name}: {w}.strain_max_by_angle: the angles must increase")
         by_leg[leg] = LegCalibration(leg, LegModel(order, scale, coefs[0], coefs[1], angle),
-                                     AdcConversion(bits, full, gain, offset), fit, rg, stiff)
+                                     AdcConversion(bits, full, gain, offset), fit, rg, stiff, table)
     stance = None
     sd = doc.get("stance")
     if sd is not None:

@@ -14,9 +14,11 @@ Honesty about bad data
   OUT_OF_RANGE when the strain lies outside the span the leg's model was calibrated over
   (``LegCalibration.strain_range_ue``) by more than ``RANGE_MARGIN_LSB`` ADC steps below or that plus
   ``RANGE_MARGIN_FRACTION`` of the span above (a gauge stuck at a rail, a broken bridge, a load the bench never
-  applied); STUCK when its counts have not changed while its hip turned more than ``STUCK_HIP_TRAVEL_RAD`` (a full
-  recirculation loads and unloads every working gauge; a standing robot is never called stuck). The leg is valid
-  again from the first sample that passes both checks.
+  applied; with a bench at several leg angles, the upper end is that of the leg's angle,
+  ``LegCalibration.strain_max_by_angle``, linear between the bench's angles); STUCK when its counts have not
+  changed while its hip turned more than ``STUCK_HIP_TRAVEL_RAD`` (a full recirculation loads and unloads every
+  working gauge; a standing robot is never called stuck). The leg is valid again from the first sample that passes
+  both checks.
 - A record with fewer than six slots (a network of fewer slaves) has its missing legs invalid (NO_SAMPLE).
 - A record whose cycle number is not above every cycle seen before (a duplicate or out-of-order record) is stale:
   all its legs are invalid and it changes no state.
@@ -210,6 +212,17 @@ def records_to_arrays(records: Iterable[CycleRecord]):
     return cycles, times, status, value, hips
 
 
+def _interp(x: float, xs: list, ys: list) -> float:
+    """numpy.interp for one point (linear between the table's points, held beyond its ends)."""
+    if x <= xs[0]:
+        return ys[0]
+    for k in range(1, len(xs)):
+        if x <= xs[k]:
+            f = (x - xs[k - 1]) / (xs[k] - xs[k - 1])
+            return ys[k - 1] + f * (ys[k] - ys[k - 1])
+    return ys[-1]
+
+
 class PoseEstimator:
     """Streaming consumer of CycleRecords (module docstring). ``update`` is the per-cycle path (plain floats);
     ``estimate_batch`` the vectorised one."""
@@ -261,6 +274,13 @@ class PoseEstimator:
                 lo.append(a - RANGE_MARGIN_LSB * lsb)
                 hi.append(b + RANGE_MARGIN_LSB * lsb + RANGE_MARGIN_FRACTION * (b - a))
         self._strain_lo, self._strain_hi = tuple(lo), tuple(hi)
+        # a bench at several leg angles: the upper end at the leg's angle (the table plus the same margins)
+        self._hi_by_angle = tuple(
+            None if lc.strain_max_by_angle is None or lc.strain_range_ue is None else
+            (np.array([p[0] for p in lc.strain_max_by_angle]),
+             np.array([p[1] for p in lc.strain_max_by_angle]) + (hi[i] - lc.strain_range_ue[1]))
+            for i, lc in enumerate(legs))
+        self._hi_lists = tuple(None if t is None else (t[0].tolist(), t[1].tolist()) for t in self._hi_by_angle)
         spans = [None if lc.strain_range_ue is None
                  else (lc.strain_range_ue[0], lc.strain_range_ue[1] - lc.strain_range_ue[0]) for lc in legs]
         self._load_min = tuple(-math.inf if sp is None else sp[0] + LOAD_MIN_FRACTION * sp[1] for sp in spans)
@@ -322,7 +342,9 @@ class PoseEstimator:
                 if status[i] != _OK or v is None or not 0 <= v <= self._maxc[i] or not finite_hip:
                     continue
                 strain = (v - self._off[i]) * self._inv[i]  # counts -> ue (adc.py)
-                if not self._strain_lo[i] <= strain <= self._strain_hi[i]:
+                hi = self._strain_hi[i] if self._hi_lists[i] is None else _interp(wrap_angle_scalar(th),
+                                                                                    *self._hi_lists[i])
+                if not self._strain_lo[i] <= strain <= hi:
                     faults[i] = 2  # LegFault.OUT_OF_RANGE
                     continue
                 if v != self._last_count[i]:
@@ -484,7 +506,12 @@ class PoseEstimator:
         sample = (status == _OK) & (value >= 0) & (value <= maxc) & finite_hip & ~stale[:, None]
         counts = np.where(sample, value, 0).astype(float)
         strain = self.calibration.counts_to_strain_ue(counts)
-        in_range = (strain >= np.array(self._strain_lo)) & (strain <= np.array(self._strain_hi))
+        hi = np.broadcast_to(np.array(self._strain_hi), strain.shape).copy()
+        for i, t in enumerate(self._hi_by_angle):  # the upper end at each leg's angle (a bench at several angles)
+            if t is not None:
+                hi[:, i] = np.interp(np.mod(theta[:, i] + math.pi, _TWO_PI) - math.pi, t[0], t[1])
+        with np.errstate(invalid="ignore"):
+            in_range = (strain >= np.array(self._strain_lo)) & (strain <= hi)
         checked = sample & in_range
         legs = np.arange(NUM_LEGS)
         # row 0 stands for the state before these rows

@@ -25,7 +25,9 @@ Pipeline, per leg (``identify_leg``):
 Leg angles (``angle_order`` >= 1): a bench that presses the leg against a plate at several leg angles records each
 sample's angle (column ``leg_angle_rad``); the fit then adds host.legmodel's angle terms (the load's direction and the
 rolling contact point follow from it), the resampling keeps the angles apart (cells of ``ANGLE_CELL_RAD`` in the angle
-as a third coordinate), and Table 1 and the order rule are those of the model with the angle terms. Without the
+as a third coordinate), the friction filter of step 1 takes the forces in the plate's frame (the push along its
+normal and the shear along it: the plate is the ground the cone belongs to, ``plate_forces``), and Table 1 and the
+order rule are those of the model with the angle terms. Without the
 column, or with ``angle_order`` 0, everything is the seed's eq. 1 as before.
 
 CSV input (``read_benchtop_csv``): a header line naming at least the columns ``leg, strain_ue, length_m,
@@ -129,6 +131,14 @@ def physically_relevant(force_normal_n: np.ndarray, force_shear_n: np.ndarray,
     return (f_n > 0.0) & (np.abs(np.asarray(force_shear_n, dtype=float)) < friction_coefficient * f_n)
 
 
+def plate_forces(force_normal_n, force_shear_n, leg_angle_rad) -> tuple[np.ndarray, np.ndarray]:
+    """(push along the plate's normal, shear along the plate) of clamp-frame forces on a leg at angle psi to the
+    plate's normal, whose normal is n = (-sin psi, cos psi) in (F_s, F_n) coordinates."""
+    f_n, f_s, a = (np.asarray(v, dtype=float) for v in (force_normal_n, force_shear_n, leg_angle_rad))
+    c, s = np.cos(a), np.sin(a)
+    return f_n * c - f_s * s, f_s * c + f_n * s
+
+
 class Resampled(NamedTuple):
     strain_ue: np.ndarray  # (K,) cell means
     length_m: np.ndarray
@@ -209,7 +219,10 @@ def identify_leg(strain_ue: np.ndarray, length_m: np.ndarray, deflection_rad: np
                  leg_angle_rad: np.ndarray | None = None, angle_order: int = DEFAULT_ANGLE_ORDER) -> LegSysId:
     """Steps 1-5 of the module docstring for one leg's samples (arrays (M,)); with ``leg_angle_rad`` and
     ``angle_order`` >= 1, the models have the leg-angle terms (module docstring, "Leg angles")."""
-    keep = physically_relevant(force_normal_n, force_shear_n, friction_coefficient)
+    if leg_angle_rad is None:
+        keep = physically_relevant(force_normal_n, force_shear_n, friction_coefficient)
+    else:  # the friction cone is the plate's: the forces along and across its normal (module docstring)
+        keep = physically_relevant(*plate_forces(force_normal_n, force_shear_n, leg_angle_rad), friction_coefficient)
     n_phys = int(keep.sum())
     if n_phys == 0:
         raise ValueError(f"leg {leg}: no physically relevant benchtop samples (F_n > 0 and |F_s| < "

@@ -184,7 +184,10 @@ def _plate_bench(model, data, robot: RobotParams, physics: PhysicsParams, bench_
     for leg in legs:  # per leg: (M, 3) push along the normal, friction along the plate, leg angle
         n = params.plate_strokes
         lengths = rng.integers(params.min_samples_per_stroke, params.max_samples_per_stroke + 1, n)
-        peak = rng.uniform(params.min_force_n, params.max_force_n, n)
+        # every angle's strokes reach up to max_force_n: its peaks spread evenly over the force span (shuffled)
+        per = -(-n // len(angles))
+        ladder = params.min_force_n + (params.max_force_n - params.min_force_n) * np.arange(1, per + 1) / per
+        peak = np.concatenate([rng.permutation(ladder) for _ in angles]).reshape(len(angles), per).T.ravel()[:n]
         ratio = rng.uniform(-params.plate_shear_ratio, params.plate_shear_ratio, n)
         psi = np.asarray(angles, dtype=float)[np.arange(n) % len(angles)]
         stroke = np.repeat(np.arange(n), lengths)

@@ -1,0 +1,221 @@
+"""The leg-angle terms of the leg model (host/legmodel.py), their bench (the plate protocol) and the level-floor
+standing calibration (host/standing.py): each does what it claims on a case whose answer is known, and each can fail."""
+import math
+
+import numpy as np
+import pytest
+
+from firmware_sim.robot import RobotParams, VirtualRobot
+from host.calibration import (AdcConversion, Calibration, CalibrationError, TripodOffsets, calibration_from_dict,
+                              calibration_to_dict)
+from host.estimator import PoseEstimator
+from host.legmodel import AngleTerms, LegModel, cross_validate, fit_leg_model
+from host.stance import StanceParams
+from host.standing import standing_offsets, standing_poses_of
+from host.sysid import identify_leg
+from protocol.frames import SampleStatus
+from protocol.records import CycleRecord
+
+P = RobotParams()
+FINE_ADC = AdcConversion(bits=16, full_scale_ue=6144.0, gain_q12=4096, offset_q4=16384)  # ~0.1 ue a count
+STANCE = StanceParams(0.0005, 0.002, 4)
+L0, K_UE_PER_M, B_ANGLE = 0.17, 50_000.0, 0.4  # the synthetic leg: l = L0 - (sigma / k) (1 + b psi)
+
+
+def _synthetic_leg(strain_ue, angle_rad):
+    """A leg whose compression for a strain depends on its angle to the ground (the load's direction): l and delta
+    exactly known."""
+    x = strain_ue / K_UE_PER_M * (1.0 + B_ANGLE * angle_rad)
+    return L0 - x, -2.0 * x
+
+
+def _bench(seed=0, n=3000):
+    rng = np.random.default_rng(seed)
+    angle = rng.choice(np.linspace(-0.6, 0.6, 9), n)
+    strain = rng.uniform(0.0, 600.0, n)
+    l, d = _synthetic_leg(strain, angle)
+    push, shear = strain / 15.0, rng.uniform(-0.2, 0.2, n) * strain / 15.0  # inside the plate's friction cone
+    f_s = -push * np.sin(angle) + shear * np.cos(angle)  # the plate's force in the clamp frame
+    f_n = push * np.cos(angle) + shear * np.sin(angle)
+    return strain, l + rng.normal(0, 2e-5, n), d + rng.normal(0, 2e-4, n), f_n, f_s, angle
+
+
+def test_angle_terms_remove_the_error_the_seed_model_cannot():
+    strain, l, d, f_n, f_s, angle = _bench()
+    with_angle = identify_leg(strain, l, d, f_n, f_s, leg_angle_rad=angle, cell_m=1e-4)
+    seed_only = identify_leg(strain, l, d, f_n, f_s, leg_angle_rad=angle, angle_order=0, cell_m=1e-4)
+    assert with_angle.model.angle is not None and seed_only.model.angle is None
+    # a walk: strains and angles the bench did not sample
+    rng = np.random.default_rng(7)
+    s, a = rng.uniform(50, 550, 2000), rng.uniform(-0.5, 0.5, 2000)
+    lt, dt = _synthetic_leg(s, a)
+    l1, d1 = with_angle.model.predict(s, a)
+    l0, d0 = seed_only.model.predict(s, a)
+    e1, e0 = np.sqrt(np.mean((l1 - lt) ** 2)), np.sqrt(np.mean((l0 - lt) ** 2))
+    assert e1 < 5e-5 and e0 > 10 * e1 and e0 > 5e-4  # within the bench noise, against ~0.9 mm without the angle
+    assert np.sqrt(np.mean((d1 - dt) ** 2)) < 0.1 * np.sqrt(np.mean((d0 - dt) ** 2))
+    # without an angle the model is eq. 1 (its angle terms are not used)
+    assert np.array_equal(with_angle.model.predict(s)[0], LegModel(*with_angle.model[:4]).predict(s)[0])
+    # and the angle is clipped to the bench's span: far outside it, the model answers as at its edge
+    assert with_angle.model.predict(300.0, 1.2)[0] == with_angle.model.predict(300.0, 0.6)[0]
+
+
+def test_the_friction_filter_of_a_plate_bench_is_the_plates():
+    """At leg angle 0.6 rad a push straight along the plate's normal is F_s / F_n = -tan 0.6 = -0.68 in the clamp
+    frame: outside the clamp-frame cone of mu 0.5, inside the plate's. The plate's cone keeps it."""
+    strain, l, d, f_n, f_s, angle = _bench()
+    r = identify_leg(strain, l, d, f_n, f_s, leg_angle_rad=angle, cell_m=1e-4)
+    assert r.n_physical == strain.size  # every sample is inside the plate's cone
+    clamp = identify_leg(strain, l, d, f_n, f_s, cell_m=1e-4)  # the same data read as a one-angle bench
+    assert clamp.n_physical < 0.8 * strain.size
+
+
+def test_angle_terms_help_only_where_the_leg_depends_on_the_angle():
+    """A leg whose configuration does not depend on the angle: the angle terms fit ~0 and cross-validate no better."""
+    rng = np.random.default_rng(3)
+    strain, angle = rng.uniform(0, 600, 800), rng.uniform(-0.6, 0.6, 800)
+    l = L0 - strain / K_UE_PER_M + rng.normal(0, 2e-5, 800)
+    d = -2.0 * strain / K_UE_PER_M
+    m = fit_leg_model(strain, l, d, 1, None, angle, 2)
+    assert np.max(np.abs(m.angle.length_coef)) < 1e-4
+    cv_a = cross_validate(strain, l, d, 1, angle_rad=angle, angle_order=2)
+    cv_0 = cross_validate(strain, l, d, 1)
+    assert cv_a.length_nrmse_pct > 0.99 * cv_0.length_nrmse_pct
+
+
+def _calibration(angle_terms=None, standing=None):
+    x = np.linspace(0.0, 0.014, 200)
+    model = fit_leg_model(P.strain_ue(x), P.rest_length_m - x, P.deflection_rad(x), 4)
+    if angle_terms is not None:
+        model = model._replace(angle=angle_terms)
+    cal = Calibration.from_models([model] * 6, FINE_ADC, stance=STANCE)
+    return cal._replace(standing=standing)
+
+
+def test_calibration_file_keeps_angle_terms_and_standing_offsets_and_rejects_bad_ones():
+    terms = AngleTerms(2, (-0.6, 0.6), np.arange(8.0).reshape(4, 2) * 1e-4, np.ones((4, 2)) * 1e-3)
+    off = TripodOffsets((0.001, -0.001), (0.002, -0.002), (1e-4, -1e-4), 450, "test")
+    cal = _calibration(terms, off)
+    back = calibration_from_dict(calibration_to_dict(cal))
+    assert back.standing == off
+    for a, b in zip(cal.legs, back.legs):
+        assert np.array_equal(a.model.angle.length_coef, b.model.angle.length_coef)
+        assert a.model.angle.range_rad == b.model.angle.range_rad
+    doc = calibration_to_dict(cal)
+    doc["legs"][2]["model"]["angle"]["length_coef"] = [[0.0, 0.0]]  # one row for an order-4 model
+    with pytest.raises(CalibrationError, match=r"legs\[2\].model.angle.length_coef has 1 rows"):
+        calibration_from_dict(doc)
+    doc = calibration_to_dict(cal)
+    doc["standing"]["pitch_rad"] = [0.1]
+    with pytest.raises(CalibrationError, match="standing.pitch_rad"):
+        calibration_from_dict(doc)
+
+
+def _records(status, counts, hips):
+    out = []
+    for k in range(status.shape[0]):
+        st = tuple(SampleStatus(int(s)) for s in status[k])
+        val = tuple(int(c) if s == SampleStatus.OK else None for s, c in zip(st, counts[k]))
+        out.append(CycleRecord(k, int(k * 1e9 / 300), st, val, tuple(float(h) for h in hips[k])))
+    return out
+
+
+def _counts(adc, strain_ue):
+    c = np.floor(adc.offset_counts + adc.counts_per_ue * strain_ue + 0.5).astype(np.int64)
+    return np.full(c.shape, int(SampleStatus.OK)), c
+
+
+def test_streaming_and_batch_paths_agree_with_angle_terms_and_offsets():
+    terms = AngleTerms(2, (-0.5, 0.5), np.full((4, 2), 2e-4), np.full((4, 2), -1e-3))
+    off = TripodOffsets((0.002, -0.002), (0.004, -0.003), (3e-4, -2e-4), 1, "")
+    cal = _calibration(terms, off)
+    tr = VirtualRobot(P).truth(0.0007 + np.arange(1200) / 300.0)
+    status, counts = _counts(FINE_ADC, tr.strain_ue)
+    est = PoseEstimator(cal, P.hip_positions_m)
+    b = est.estimate_batch(np.arange(1200), np.zeros(1200, np.int64), status, counts, tr.hip_angle_rad)
+    live = PoseEstimator(cal, P.hip_positions_m)
+    streamed = [live.update(r) for r in _records(status, counts, tr.hip_angle_rad)]
+    assert np.array_equal(b.valid, [e.valid for e in streamed]) and b.valid.sum() > 300
+    v = b.valid
+    for name, col in (("roll_rad", b.roll_rad), ("pitch_rad", b.pitch_rad), ("height_m", b.height_m)):
+        assert np.allclose(col[v], np.array([getattr(e, name) for e in streamed])[v], atol=1e-12, rtol=0)
+    assert np.allclose(b.length_m, np.array([e.length_m for e in streamed]), atol=1e-12, equal_nan=True)
+    # the angle terms are in use: the batch differs from a model without them by what the terms say
+    plain = PoseEstimator(_calibration(None, off), P.hip_positions_m).estimate_batch(
+        np.arange(1200), np.zeros(1200, np.int64), status, counts, tr.hip_angle_rad)
+    z = FINE_ADC.counts_to_strain_ue(counts) / cal.legs[0].model.strain_scale_ue
+    psi = np.mod(tr.hip_angle_rad + math.pi, 2 * math.pi) - math.pi
+    dl, _ = terms.terms(z, psi)
+    ok = b.leg_valid
+    assert np.allclose((b.length_m - plain.length_m)[ok], dl[ok], atol=1e-12)
+
+
+# --- the standing calibration ---
+
+HIP_ERRORS_M = np.array([[0.0, 0.0, 0.0015], [0.0, 0.0, -0.001], [0.0, 0.0, 0.0005],
+                         [0.0, 0.0, -0.0012], [0.0, 0.0, 0.0008], [0.0, 0.0, 0.0]])
+
+
+def _standing_session(cal, angles=((0.0, 0.0), (0.25, -0.25), (-0.25, 0.25)), height_m=0.165, cycles=50):
+    """The virtual robot standing level on all six legs at ``height_m`` (hip plane above the toes), its hips where the
+    truth puts them (P.hip_positions_m): counts of the exact leg model's strain for the compression that reaches the
+    floor, by bisection on the locus."""
+    hips_true = np.asarray(P.hip_positions_m)
+    status, counts, hip, index = [], [], [], []
+    for k, (a, b) in enumerate(angles):
+        theta = np.array([a, b, a, b, a, b])
+        lo, hi = np.zeros(6), np.full(6, 0.03)
+        for _ in range(60):  # toe z = hip_z - l cos(theta + delta) = -height
+            x = 0.5 * (lo + hi)
+            z = hips_true[:, 2] - (P.rest_length_m - x) * np.cos(theta + P.deflection_rad(x))
+            lo, hi = np.where(z < -height_m, x, lo), np.where(z < -height_m, hi, x)
+        st, c = _counts(cal.legs[0].adc, P.strain_ue(0.5 * (lo + hi)))
+        status.append(np.tile(st, (cycles, 1)))
+        counts.append(np.tile(c, (cycles, 1)))
+        hip.append(np.tile(theta, (cycles, 1)))
+        index.append(np.full(cycles, k))
+    return np.vstack(status), np.vstack(counts), np.vstack(hip), np.concatenate(index)
+
+
+def _walk_pose_error(cal, hips_host):
+    """RMS roll and pitch error (rad) of a walk of the virtual robot seen through hips the host believes."""
+    tr = VirtualRobot(P).truth(0.0007 + np.arange(1500) / 300.0)
+    status, counts = _counts(FINE_ADC, tr.strain_ue)
+    b = PoseEstimator(cal, hips_host).estimate_batch(np.arange(1500), np.zeros(1500, np.int64), status, counts,
+                                                     tr.hip_angle_rad)
+    v = b.valid
+    assert v.sum() > 400
+    return (math.sqrt(np.mean((b.roll_rad[v] - tr.rpy_rad[v, 0]) ** 2)),
+            math.sqrt(np.mean((b.pitch_rad[v] - tr.rpy_rad[v, 1]) ** 2)))
+
+
+def test_standing_offsets_remove_the_tripods_difference_and_a_wrong_one_scores_worse():
+    cal = _calibration()
+    hips_host = np.asarray(P.hip_positions_m) - HIP_ERRORS_M  # the host's nominal hips miss the assembly errors
+    status, counts, hip, index = _standing_session(cal)
+    off = standing_offsets(cal, status, counts, hip, index, hips_host)
+    # the two tripods' offsets are opposite (the common part is left alone) and not small for these errors
+    assert off.roll_rad[0] == pytest.approx(-off.roll_rad[1]) and abs(off.roll_rad[0]) > 1e-3
+    assert off.pitch_rad[0] == pytest.approx(-off.pitch_rad[1]) and abs(off.pitch_rad[0]) > 1e-3
+    assert off.samples == status.shape[0]
+    # corrected, both tripods read the same pose standing (each pose's medians, less the offsets)
+    x = standing_poses_of(cal, status, counts, hip, hips_host)
+    for k in range(3):
+        med = np.median(x[index == k], axis=0) - np.array([off.roll_rad, off.pitch_rad, off.height_m]).T
+        assert np.allclose(med[0, :2], med[1, :2], atol=3e-4)
+    raw = _walk_pose_error(cal, hips_host)
+    good = _walk_pose_error(cal._replace(standing=off), hips_host)
+    wrong = _walk_pose_error(cal._replace(standing=off._replace(roll_rad=off.roll_rad[::-1],
+                                                                 pitch_rad=off.pitch_rad[::-1])), hips_host)
+    exact = _walk_pose_error(cal, np.asarray(P.hip_positions_m))
+    assert good[0] < 0.7 * raw[0] and good[1] < 0.7 * raw[1]
+    assert wrong[0] > raw[0] and wrong[1] > raw[1]  # a calibration can fail: swapped offsets double the error
+    assert exact[0] <= good[0] + 2e-4  # the true hips are the floor the offsets approach
+
+
+def test_standing_calibration_needs_six_legs_down():
+    cal = _calibration()
+    status, counts, hip, index = _standing_session(cal, angles=((0.0, 0.0),), cycles=5)
+    status[:, 3] = int(SampleStatus.SAT_HIGH)
+    with pytest.raises(ValueError, match="pose 0 has no cycle with all six legs valid"):
+        standing_offsets(cal, status, counts, hip, index, P.hip_positions_m)

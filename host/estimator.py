@@ -14,11 +14,11 @@ Honesty about bad data
   OUT_OF_RANGE when the strain lies outside the span the leg's model was calibrated over
   (``LegCalibration.strain_range_ue``) by more than ``RANGE_MARGIN_LSB`` ADC steps below or that plus
   ``RANGE_MARGIN_FRACTION`` of the span above (a gauge stuck at a rail, a broken bridge, a load the bench never
-  applied; with a bench at several leg angles, the upper end is that of the leg's angle,
-  ``LegCalibration.strain_max_by_angle``, linear between the bench's angles); STUCK when its counts have not
-  changed while its hip turned more than ``STUCK_HIP_TRAVEL_RAD`` (a full recirculation loads and unloads every
-  working gauge; a standing robot is never called stuck). The leg is valid again from the first sample that passes
-  both checks.
+  applied; with a bench at several leg angles, the upper end is the largest strain the bench applied at the leg's
+  angle, ``LegCalibration.strain_max_by_angle``, linear between its angles, plus ``RANGE_MARGIN_LSB`` steps); STUCK
+  when its counts have not changed while its hip turned more than ``STUCK_HIP_TRAVEL_RAD`` (a full recirculation
+  loads and unloads every working gauge; a standing robot is never called stuck). The leg is valid again from the
+  first sample that passes both checks.
 - A record with fewer than six slots (a network of fewer slaves) has its missing legs invalid (NO_SAMPLE).
 - A record whose cycle number is not above every cycle seen before (a duplicate or out-of-order record) is stale:
   all its legs are invalid and it changes no state.
@@ -274,11 +274,12 @@ class PoseEstimator:
                 lo.append(a - RANGE_MARGIN_LSB * lsb)
                 hi.append(b + RANGE_MARGIN_LSB * lsb + RANGE_MARGIN_FRACTION * (b - a))
         self._strain_lo, self._strain_hi = tuple(lo), tuple(hi)
-        # a bench at several leg angles: the upper end at the leg's angle (the table plus the same margins)
+        # a bench at several leg angles: the upper end at the leg's angle, the table plus RANGE_MARGIN_LSB steps (the
+        # span's fraction is for loads between the bench's directions, which the table already resolves)
         self._hi_by_angle = tuple(
             None if lc.strain_max_by_angle is None or lc.strain_range_ue is None else
             (np.array([p[0] for p in lc.strain_max_by_angle]),
-             np.array([p[1] for p in lc.strain_max_by_angle]) + (hi[i] - lc.strain_range_ue[1]))
+             np.array([p[1] for p in lc.strain_max_by_angle]) + RANGE_MARGIN_LSB / lc.adc.counts_per_ue)
             for i, lc in enumerate(legs))
         self._hi_lists = tuple(None if t is None else (t[0].tolist(), t[1].tolist()) for t in self._hi_by_angle)
         spans = [None if lc.strain_range_ue is None

@@ -219,3 +219,33 @@ def test_standing_calibration_needs_six_legs_down():
     status[:, 3] = int(SampleStatus.SAT_HIGH)
     with pytest.raises(ValueError, match="pose 0 has no cycle with all six legs valid"):
         standing_offsets(cal, status, counts, hip, index, P.hip_positions_m)
+
+
+def test_calibration_section_is_checked():
+    from legnet.config import ConfigError, from_dict
+
+    cfg = from_dict({"calibration": {"leg_model": "seed", "standing": False}})
+    assert cfg.calibration.leg_model == "seed" and cfg.calibration.standing is False
+    assert cfg.to_dict()["calibration"]["leg_model"] == "seed"
+    with pytest.raises(ConfigError, match="leg_model"):
+        from_dict({"calibration": {"leg_model": "cubic"}})
+    with pytest.raises(ConfigError, match="standing_angle_rad"):
+        from_dict({"calibration": {"standing_angle_rad": 0.9}})
+
+
+def test_mujoco_plate_bench_presses_at_every_angle_inside_the_plates_cone():
+    from firmware_sim.physics.benchtop import BENCH_PLATE_ANGLES_RAD, MujocoBenchParams, run_mujoco_benchtop
+    from firmware_sim.physics.params import PhysicsParams
+    from host.sysid import plate_forces
+
+    d = run_mujoco_benchtop(RobotParams(), PhysicsParams(), legs=[0], params=MujocoBenchParams(plate_strokes=18),
+                            seed=0)
+    assert set(np.unique(d.leg_angle_rad)) == set(BENCH_PLATE_ANGLES_RAD)
+    push, shear = plate_forces(d.force_normal_n, d.force_shear_n, d.leg_angle_rad)
+    loaded = push > 5.0
+    assert np.all(np.abs(shear[loaded]) <= 0.3 * push[loaded] + 1.0)  # the friction share, plus noise and tremor
+    assert push.max() > 40.0
+    # the hand protocol stays selectable and records no angle
+    old = run_mujoco_benchtop(RobotParams(), PhysicsParams(), legs=[0],
+                              params=MujocoBenchParams(strokes=4, plate_angles_rad=()), seed=0)
+    assert old.leg_angle_rad is None

@@ -238,14 +238,45 @@ def test_mujoco_plate_bench_presses_at_every_angle_inside_the_plates_cone():
     from firmware_sim.physics.params import PhysicsParams
     from host.sysid import plate_forces
 
-    d = run_mujoco_benchtop(RobotParams(), PhysicsParams(), legs=[0], params=MujocoBenchParams(plate_strokes=18),
-                            seed=0)
+    d = run_mujoco_benchtop(RobotParams(), PhysicsParams(), legs=[0], seed=0,
+                            params=MujocoBenchParams(plate_angles_rad=BENCH_PLATE_ANGLES_RAD, plate_strokes=18))
     assert set(np.unique(d.leg_angle_rad)) == set(BENCH_PLATE_ANGLES_RAD)
     push, shear = plate_forces(d.force_normal_n, d.force_shear_n, d.leg_angle_rad)
     loaded = push > 5.0
     assert np.all(np.abs(shear[loaded]) <= 0.3 * push[loaded] + 1.0)  # the friction share, plus noise and tremor
     assert push.max() > 40.0
     # the hand protocol stays selectable and records no angle
-    old = run_mujoco_benchtop(RobotParams(), PhysicsParams(), legs=[0],
-                              params=MujocoBenchParams(strokes=4, plate_angles_rad=()), seed=0)
+    old = run_mujoco_benchtop(RobotParams(), PhysicsParams(), legs=[0], params=MujocoBenchParams(strokes=4), seed=0)
     assert old.leg_angle_rad is None
+
+
+def test_out_of_range_follows_the_benchs_largest_strain_at_the_legs_angle():
+    """A bench that reached 1000 ue at psi -0.5 but only 200 ue at +0.5: 500 ue is a calibrated load for a leg pointing
+    forward and one the bench never applied for a leg pointing back; both estimator paths say so."""
+    from host.estimator import LegFault
+
+    cal = _calibration()
+    legs = tuple(lc._replace(strain_range_ue=(0.0, 1000.0), strain_max_by_angle=((-0.5, 1000.0), (0.5, 200.0)))
+                 for lc in cal.legs)
+    cal = cal._replace(legs=legs)
+    hips = np.array([[-0.4] * 6, [0.4] * 6, [0.0] * 6])
+    status, counts = _counts(FINE_ADC, np.full((3, 6), 500.0))
+    b = PoseEstimator(cal, P.hip_positions_m).estimate_batch(np.arange(3), np.zeros(3, np.int64), status, counts, hips)
+    assert list(b.leg_fault[:, 0]) == [LegFault.NONE, LegFault.OUT_OF_RANGE, LegFault.NONE]  # 0: 600 ue + 3 steps
+    live = PoseEstimator(cal, P.hip_positions_m)
+    assert [live.update(r).leg_fault[0] for r in _records(status, counts, hips)] == list(b.leg_fault[:, 0])
+    back = calibration_from_dict(calibration_to_dict(cal))
+    assert back.legs[3].strain_max_by_angle == ((-0.5, 1000.0), (0.5, 200.0))
+
+
+def test_the_benchs_leg_angle_column_survives_the_csv(tmp_path):
+    from firmware_sim.benchtop import BenchtopData, write_csv
+    from host.sysid import read_benchtop_csv
+
+    strain, l, d, f_n, f_s, angle = _bench(n=50)
+    z = np.zeros(50)
+    write_csv(tmp_path / "b.csv", BenchtopData(np.zeros(50, int), z, strain, l, d, f_n, f_s, z, z, angle))
+    back = read_benchtop_csv(tmp_path / "b.csv")
+    assert np.allclose(back.leg_angle_rad, angle, atol=1e-6) and np.allclose(back.strain_ue, strain, atol=1e-4)
+    write_csv(tmp_path / "c.csv", BenchtopData(np.zeros(50, int), z, strain, l, d, f_n, f_s, z, z))
+    assert read_benchtop_csv(tmp_path / "c.csv").leg_angle_rad is None  # a one-angle bench: eq. 1 as before

@@ -12,7 +12,8 @@ by the structure). Strokes:
   them beyond the friction cone mu = 0.5 (configurations where a toe on the ground would slip, which the seed's filter
   drops), and a ``pull_fraction`` of the strokes pulling the toe away from the hip (F_n < 0);
 - hand tremor: white noise on the force.
-With ``plate_angles_rad`` (the default on the seed leg, ``BENCH_PLATE_ANGLES_RAD``) the rig instead presses the leg
+With ``plate_angles_rad`` (``BENCH_PLATE_ANGLES_RAD``: what legnet's bench and calibration use on the seed leg,
+``bench_plate_angles``) the rig instead presses the leg
 against a plate, as a real bench that stands for the ground would: stroke j is taken with the leg at angle psi_j to
 the plate's normal (the angles in turn; psi = the hip angle on level ground), the force is the plate's push along its
 normal n = (-sin psi, 0, cos psi) in the clamp frame plus a friction share, drawn in +-``plate_shear_ratio``, along
@@ -45,6 +46,13 @@ from .params import PhysicsParams
 BENCH_PLATE_ANGLES_RAD = tuple(round(-0.6 + 0.15 * k, 2) for k in range(9))
 
 
+def bench_plate_angles(physics: PhysicsParams, leg_model: str) -> tuple:
+    """The plate protocol's angles for ``[calibration] leg_model``: BENCH_PLATE_ANGLES_RAD for "angle" on the seed leg
+    (a leg whose reading depends on the load's direction), else () (the hand at hip 0: the ideal leg's locus is a
+    curve whatever the direction, and "seed" keeps the old protocol)."""
+    return BENCH_PLATE_ANGLES_RAD if leg_model == "angle" and physics.seed_leg else ()
+
+
 @dataclass(frozen=True)
 class MujocoBenchParams:
     strokes: int = 40
@@ -63,8 +71,9 @@ class MujocoBenchParams:
     deflection_noise_rad_rms: float = 0.001
     force_noise_n_rms: float = 0.05
     strain_noise_ue_rms: float = 1.0  # the bench logger, on top of the gauge's own noise
-    # the plate protocol (module docstring): None = BENCH_PLATE_ANGLES_RAD on the seed leg, () = the hand at hip 0
-    plate_angles_rad: tuple | None = None
+    # the plate protocol (module docstring) at these leg angles (BENCH_PLATE_ANGLES_RAD: legnet's default on the
+    # seed leg, [calibration] leg_model = "angle"); () = the hand at hip 0
+    plate_angles_rad: tuple = ()
     plate_shear_ratio: float = 0.3  # friction share of the plate's push, within the seed's cone mu = 0.5
     plate_strokes: int = 72  # strokes of the plate protocol (8 at each default angle)
 
@@ -77,8 +86,7 @@ class MujocoBenchParams:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"MujocoBenchParams.{name} = {v!r} must be positive")
-        if self.plate_angles_rad is not None and not all(math.isfinite(a) and abs(a) < 1.5
-                                                         for a in self.plate_angles_rad):
+        if not all(math.isfinite(a) and abs(a) < 1.5 for a in self.plate_angles_rad):
             raise ValueError("MujocoBenchParams.plate_angles_rad: angles in -1.5..1.5 rad")
         if not 0.0 <= self.plate_shear_ratio < 1.0 or not 1 <= self.plate_strokes <= 100_000:
             raise ValueError("MujocoBenchParams: need 0 <= plate_shear_ratio < 1 and 1 <= plate_strokes <= 100000")
@@ -107,8 +115,6 @@ def run_mujoco_benchtop(robot: RobotParams = RobotParams(), physics: PhysicsPara
     gauge = GaugeChain(bench_physics, LegSpread.draw(physics), seed)  # this build's chains, the bench's noise
 
     angles = params.plate_angles_rad
-    if angles is None:
-        angles = BENCH_PLATE_ANGLES_RAD if physics.seed_leg else ()
     if angles:
         return _plate_bench(model, data, robot, physics, bench_physics, legs, params, tuple(angles), seed)
     rng = np.random.default_rng([seed, 0xBE7C])

@@ -57,11 +57,11 @@ def bench_data(config: Config, seed: int = 0) -> BenchData:
     from host.sysid import BenchData
 
     if config.robot.model == "mujoco":
-        from firmware_sim.physics.benchtop import MujocoBenchParams, run_mujoco_benchtop
+        from firmware_sim.physics.benchtop import MujocoBenchParams, bench_plate_angles, run_mujoco_benchtop
 
-        # [calibration] leg_model: "angle" presses at several leg angles against a plate (the seed leg's default),
-        # "seed" keeps the one-angle hand protocol and eq. 1 alone
-        angles = () if config.calibration.leg_model == "seed" else None
+        # [calibration] leg_model: "angle" presses the seed leg at several leg angles against a plate, "seed" keeps
+        # the one-angle hand protocol and eq. 1 alone
+        angles = bench_plate_angles(config.physics, config.calibration.leg_model)
         d = run_mujoco_benchtop(config.robot, config.physics, params=MujocoBenchParams(plate_angles_rad=angles),
                                 seed=seed)
     else:

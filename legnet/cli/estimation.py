@@ -33,9 +33,9 @@ def cmd_bench(args) -> int:
 
         with progress(None, f"bench: virtual rig, legs {legs}", interactive(getattr(args, "json", False))):
             if cfg.robot.model == "mujoco":
-                from firmware_sim.physics.benchtop import MujocoBenchParams, run_mujoco_benchtop
+                from firmware_sim.physics.benchtop import MujocoBenchParams, bench_plate_angles, run_mujoco_benchtop
 
-                angles = () if cfg.calibration.leg_model == "seed" else None  # seed: the one-angle hand protocol
+                angles = bench_plate_angles(cfg.physics, cfg.calibration.leg_model)  # seed: the hand protocol
                 data = run_mujoco_benchtop(cfg.robot, cfg.physics, legs=legs,
                                            params=MujocoBenchParams(plate_angles_rad=angles), seed=cfg.run.seed)
             else:

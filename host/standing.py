@@ -18,6 +18,10 @@ sigma for the BMI088, docs/config.md [imu], is 1.1 deg of tilt). The offsets are
 them: a hip position error shifts a toe by the same vector at every hip angle (a constant plane offset), a hip zero
 error does not (the standing poses' spread says how much).
 
+With a level's reading of the body's roll and pitch at each pose (``level_rad``; the level sits on the plate that
+defines the body frame) the roll and pitch offsets are instead o_t = mean_p (x_{t,p} - level_p): the common part
+too. Height keeps the difference (a level measures no height).
+
 ``standing_offsets`` fails (ValueError) when a pose has no cycle with all six legs valid: a robot not standing on its
 six legs gives no calibration.
 """
@@ -32,6 +36,8 @@ from .kinematics import NUM_LEGS, toe_positions_body
 from .pose import tripod_pose
 from .stance import TRIPOD_LEGS
 
+METHOD_LEVEL = ("level-floor standing, all six legs down, a level on the body: roll and pitch offsets = each tripod's "
+                "pose minus the level's reading, height offsets = minus the mean of both (host/standing.py)")
 METHOD = "level-floor standing, all six legs down: offsets = each tripod's pose minus the mean of both (host/standing.py)"
 
 
@@ -57,21 +63,26 @@ def standing_poses_of(calibration: Calibration, status: np.ndarray, counts: np.n
 
 
 def standing_offsets(calibration: Calibration, status: np.ndarray, counts: np.ndarray, hip_angle_rad: np.ndarray,
-                     pose_index: np.ndarray, hip_positions_m, foot_arc_m: float = 0.0) -> TripodOffsets:
-    """The tripod offsets of the module docstring from a standing session (arrays (N, 6) and the pose of each cycle)."""
+                     pose_index: np.ndarray, hip_positions_m, foot_arc_m: float = 0.0,
+                     level_rad: np.ndarray | None = None) -> TripodOffsets:
+    """The tripod offsets of the module docstring from a standing session (arrays (N, 6) and the pose of each cycle;
+    ``level_rad`` (P, 2): a level's roll and pitch at each pose, in the order of the poses' indices)."""
     x = standing_poses_of(calibration, status, counts, hip_angle_rad, hip_positions_m, foot_arc_m)
     index = np.asarray(pose_index)
     diffs = []
-    for p in np.unique(index):
+    for k, p in enumerate(np.unique(index)):
         rows = x[(index == p) & np.isfinite(x).all(axis=(1, 2))]
         if rows.shape[0] == 0:
             raise ValueError(f"standing calibration: pose {int(p)} has no cycle with all six legs valid")
         med = np.median(rows, axis=0)  # (2, 3)
-        diffs.append(med - med.mean(axis=0))
+        ref = med.mean(axis=0)
+        if level_rad is not None:
+            ref[:2] = np.asarray(level_rad, dtype=float)[k]
+        diffs.append(med - ref)
     o = np.mean(diffs, axis=0)
     n = int(np.isfinite(x).all(axis=(1, 2)).sum())
     return TripodOffsets((float(o[0, 0]), float(o[1, 0])), (float(o[0, 1]), float(o[1, 1])),
-                         (float(o[0, 2]), float(o[1, 2])), n, METHOD)
+                         (float(o[0, 2]), float(o[1, 2])), n, METHOD if level_rad is None else METHOD_LEVEL)
 
 
 def with_standing(calibration: Calibration, offsets: TripodOffsets | None) -> Calibration:

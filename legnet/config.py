@@ -67,8 +67,10 @@ class CalibrationParams:
     leg_model: str = "angle"  # "angle": the bench presses at several leg angles, host/legmodel.py's angle terms; "seed": eq. 1
     standing: bool = True  # the level-floor standing calibration of per-tripod offsets (host/standing.py)
     standing_angle_rad: float = 0.25  # the standing pose's hip angle magnitude: tripod A at +a, B at -a, then swapped
+    standing_level: bool = False  # a precision level on the body's top plate is read at each standing pose
+    standing_level_sigma_rad: float = 1e-4  # that level's error, one sigma per axis (an offset drawn once)
 
-    RANGES = {"standing_angle_rad": (0.0, 0.6)}
+    RANGES = {"standing_angle_rad": (0.0, 0.6), "standing_level_sigma_rad": (0.0, 0.02)}
     CHOICES = {"leg_model": ("angle", "seed")}
 
 

@@ -280,3 +280,23 @@ def test_the_benchs_leg_angle_column_survives_the_csv(tmp_path):
     assert np.allclose(back.leg_angle_rad, angle, atol=1e-6) and np.allclose(back.strain_ue, strain, atol=1e-4)
     write_csv(tmp_path / "c.csv", BenchtopData(np.zeros(50, int), z, strain, l, d, f_n, f_s, z, z))
     assert read_benchtop_csv(tmp_path / "c.csv").leg_angle_rad is None  # a one-angle bench: eq. 1 as before
+
+
+def test_only_a_level_on_the_body_sees_the_tilt_common_to_both_tripods():
+    """Hips that are all off along one tilt (front 1 mm low, rear 1 mm high) bias both tripods alike: the legs' own
+    standing calibration sees nothing, a level on the body (reading the level floor's 0) removes it."""
+    cal = _calibration()
+    tilt = np.zeros((6, 3))
+    tilt[:, 2] = np.asarray(P.hip_positions_m)[:, 0] * 0.005  # dz = 0.005 x: 1 mm over 0.2 m
+    hips_host = np.asarray(P.hip_positions_m) - tilt
+    status, counts, hip, index = _standing_session(cal)
+    legs_only = standing_offsets(cal, status, counts, hip, index, hips_host)
+    level = standing_offsets(cal, status, counts, hip, index, hips_host, level_rad=np.zeros((3, 2)))
+    assert max(abs(v) for v in legs_only.pitch_rad) < 2e-4
+    assert level.pitch_rad[0] == pytest.approx(level.pitch_rad[1], abs=2e-4) and abs(level.pitch_rad[0]) > 3e-3
+    raw = _walk_pose_error(cal._replace(standing=legs_only), hips_host)
+    fixed = _walk_pose_error(cal._replace(standing=level), hips_host)
+    assert fixed[1] < 0.3 * raw[1]
+    # a level that reads wrong moves the pose by what it reads wrong
+    off = standing_offsets(cal, status, counts, hip, index, hips_host, level_rad=np.full((3, 2), 0.004))
+    assert _walk_pose_error(cal._replace(standing=off), hips_host)[1] > fixed[1] + 0.003

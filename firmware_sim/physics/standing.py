@@ -5,6 +5,11 @@ held by the motors at a few known poses (``poses``: (tripod A's hip angle, tripo
 it always logs, each slave's ADC counts (the walk's gauge chain: the same mount, drift and spread as the walk, not the
 bench's) and the hip encoders. Nothing of the world's truth is recorded: the host is told only that the floor is level
 and the robot still. Per pose: ``settle_s`` to come to rest, then ``record_s`` at the network's cycle rate.
+
+Optionally (``level_sigma_rad`` not None) a precision level set on the body's top plate is read at each pose: the
+body's roll and pitch plus the instrument's own error, drawn once per axis ~ N(0, level_sigma_rad^2) (a level's error
+is an offset, not noise). The body frame is defined by that plate, so the level is the one instrument that sees the
+tilt common to both tripods (host/standing.py).
 """
 from __future__ import annotations
 
@@ -17,6 +22,7 @@ from firmware_sim.robot import NUM_LEGS, RobotParams
 
 from .params import PhysicsParams
 from .probes import _standing
+from .world import quat_to_matrices, rpy_from_matrices
 
 
 def standing_poses(angle_rad: float) -> tuple[tuple[float, float], ...]:
@@ -27,10 +33,14 @@ def standing_poses(angle_rad: float) -> tuple[tuple[float, float], ...]:
 
 def standing_session(robot: RobotParams, physics: PhysicsParams, adc: AdcParams, sample_bits: int,
                      poses=((0.0, 0.0),), cycle_hz: float = 300.0, settle_s: float = 1.5, record_s: float = 0.5,
-                     seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(status (N, 6) uint8, counts (N, 6) int64, hip angles (N, 6) rad as the encoders read them, pose index (N,))
-    over all poses. Counts are the slaves' conversion at their power-up registers (firmware_sim/adc.py)."""
+                     seed: int = 0, level_sigma_rad: float | None = None):
+    """(status (N, 6) uint8, counts (N, 6) int64, hip angles (N, 6) rad as the encoders read them, pose index (N,),
+    level (P, 2) roll and pitch per pose or None) over all poses. Counts are the slaves' conversion at their power-up
+    registers (firmware_sim/adc.py)."""
     rng = random.Random(seed)
+    level_error = (np.random.default_rng([seed, 0x1E7E1]).normal(0.0, level_sigma_rad, 2)
+                   if level_sigma_rad is not None else None)
+    level = []
     adcs = [AdcModel(adc, sample_bits, rng) for _ in range(NUM_LEGS)]
     offset = factory_offset_q4(adc, sample_bits) & 0xFFFF
     status, counts, hips, index = [], [], [], []
@@ -38,6 +48,9 @@ def standing_session(robot: RobotParams, physics: PhysicsParams, adc: AdcParams,
         w = _standing(robot, physics, float(a), float(b))
         for _ in range(int(round(settle_s / w.h))):
             w.step()
+        if level_error is not None:  # the level on the top plate: the body's attitude, plus the instrument's offset
+            rpy = rpy_from_matrices(quat_to_matrices(np.asarray(w.data.qpos[3:7], dtype=float)[None, :]))[0]
+            level.append(rpy[:2] + level_error)
         t0 = w.time_s
         times = t0 + np.arange(int(round(record_s * cycle_hz))) / cycle_hz
         for t in times:
@@ -51,4 +64,4 @@ def standing_session(robot: RobotParams, physics: PhysicsParams, adc: AdcParams,
             counts.append(row_c)
             index.append(k)
     return (np.array(status, dtype=np.uint8), np.array(counts, dtype=np.int64), np.array(hips, dtype=float),
-            np.array(index, dtype=np.int64))
+            np.array(index, dtype=np.int64), None if level_error is None else np.array(level))

@@ -79,11 +79,13 @@ def standing_calibration(config: Config, calibration: Calibration, seed: int = 0
     from firmware_sim.physics.standing import standing_poses, standing_session
     from host.standing import standing_offsets
 
-    status, counts, hips, index = standing_session(
-        config.robot, config.physics, config.adc, config.protocol.sample_bits,
-        standing_poses(config.calibration.standing_angle_rad), cycle_hz=config.protocol.cycle_hz, seed=seed + 2000)
+    c = config.calibration
+    status, counts, hips, index, level = standing_session(
+        config.robot, config.physics, config.adc, config.protocol.sample_bits, standing_poses(c.standing_angle_rad),
+        cycle_hz=config.protocol.cycle_hz, seed=seed + 2000,
+        level_sigma_rad=c.standing_level_sigma_rad if c.standing_level else None)
     return standing_offsets(calibration, status, counts, hips, index, config.robot.hip_positions_m,
-                            foot_arc_of(config))
+                            foot_arc_of(config), level)
 
 
 TRUTH_BATCH = 64  # records per truth query: well inside the MuJoCo world's ring of ~1 s

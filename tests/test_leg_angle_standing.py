@@ -140,6 +140,12 @@ def test_streaming_and_batch_paths_agree_with_angle_terms_and_offsets():
     for name, col in (("roll_rad", b.roll_rad), ("pitch_rad", b.pitch_rad), ("height_m", b.height_m)):
         assert np.allclose(col[v], np.array([getattr(e, name) for e in streamed])[v], atol=1e-12, rtol=0)
     assert np.allclose(b.length_m, np.array([e.length_m for e in streamed]), atol=1e-12, equal_nan=True)
+    chunked = PoseEstimator(cal, P.hip_positions_m)  # the live pose's path: update_batch in chunks
+    parts = [chunked.update_batch(np.arange(a, a + 300), np.zeros(300, np.int64), status[a:a + 300],
+                                  counts[a:a + 300], tr.hip_angle_rad[a:a + 300]) for a in range(0, 1200, 300)]
+    assert np.array_equal(np.concatenate([p.valid for p in parts]), b.valid)
+    assert np.allclose(np.concatenate([p.pitch_rad for p in parts])[v], b.pitch_rad[v], atol=1e-12)
+    assert np.allclose(np.concatenate([p.height_m for p in parts])[v], b.height_m[v], atol=1e-12)
     # the angle terms are in use: the batch differs from a model without them by what the terms say
     plain = PoseEstimator(_calibration(None, off), P.hip_positions_m).estimate_batch(
         np.arange(1200), np.zeros(1200, np.int64), status, counts, tr.hip_angle_rad)

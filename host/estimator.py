@@ -367,9 +367,10 @@ class PoseEstimator:
                 ang = self._ang[i]
                 if ang is not None:  # leg-angle terms (module docstring): psi = the wrapped hip angle, clipped
                     psi = min(max(wrap_angle_scalar(th), ang[0]), ang[1])
+                    zc = min(max(z, -1.0), 1.0)  # held at the bench's largest strain (host/legmodel.py)
                     zj = 1.0
                     for rl, rd in zip(ang[2], ang[3]):
-                        zj *= z
+                        zj *= zc
                         pk = 1.0
                         for cl, cd in zip(rl, rd):
                             pk *= psi

@@ -31,7 +31,9 @@ The optional angle terms add to eq. 1
 
 (no term without strain: an unloaded leg's configuration does not depend on where it points), fitted by the same
 OLS on bench data taken at several leg angles against a plate (``firmware_sim/physics/benchtop.py``'s plate
-protocol). psi is clipped to the span the bench covered (``range_rad``), so the polynomial is never extrapolated.
+protocol). psi is clipped to the span the bench covered (``range_rad``) and, in these terms only, z to [-1, 1] (the
+strain scale is the bench's largest |strain|), so the correction is never extrapolated: beyond the bench's loads it is
+held at its edge while eq. 1 carries on.
 A model without angle terms is the seed's eq. 1 exactly.
 
 Cross-validation: k folds of a seeded random permutation; every sample is predicted by the model fitted without its
@@ -104,7 +106,7 @@ class AngleTerms(NamedTuple):
 
     def terms(self, z: np.ndarray, angle_rad) -> tuple[np.ndarray, np.ndarray]:
         """The two sums of the module docstring for scaled strain z and leg angle psi (broadcast together)."""
-        z, a = np.broadcast_arrays(np.asarray(z, dtype=float), self.clip(angle_rad))
+        z, a = np.broadcast_arrays(np.clip(np.asarray(z, dtype=float), -1.0, 1.0), self.clip(angle_rad))
         lc, dc = np.asarray(self.length_coef, dtype=float), np.asarray(self.deflection_coef, dtype=float)
         x = angle_features(z, a, lc.shape[0], self.order)
         return x @ lc.ravel(), x @ dc.ravel()

@@ -47,10 +47,14 @@ BENCH_PLATE_ANGLES_RAD = tuple(round(-0.6 + 0.15 * k, 2) for k in range(9))
 
 
 def bench_plate_angles(physics: PhysicsParams, leg_model: str) -> tuple:
-    """The plate protocol's angles for ``[calibration] leg_model``: BENCH_PLATE_ANGLES_RAD for "angle" on the seed leg
-    (a leg whose reading depends on the load's direction), else () (the hand at hip 0: the ideal leg's locus is a
-    curve whatever the direction, and "seed" keeps the old protocol)."""
-    return BENCH_PLATE_ANGLES_RAD if leg_model == "angle" and physics.seed_leg else ()
+    """The plate protocol's angles for ``[calibration] leg_model``: BENCH_PLATE_ANGLES_RAD for "angle" on the seed's
+    C-leg (two compliances and a contact that rolls along the arc: the reading depends on the leg's angle), else ()
+    (the hand at hip 0): the ideal leg's locus is a curve whatever the direction; on a leg meeting the ground at its
+    toe (``toe_roll_radius_m`` = ``toe_radius_m``, the run's 4-bar leg) the angle terms fitted on the plate made the
+    run's l and delta worse (worst leg 0.67 -> 0.83 % and 2.09 -> 2.43 %) and its fused height's spread on the mat
+    1.1 -> 2.4 mm, so it keeps the hand; "seed" keeps the hand everywhere."""
+    rolls = physics.seed_leg and physics.toe_roll_radius_m > physics.toe_radius_m
+    return BENCH_PLATE_ANGLES_RAD if leg_model == "angle" and rolls else ()
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,11 @@ Honesty about bad data
   OUT_OF_RANGE when the strain lies outside the span the leg's model was calibrated over
   (``LegCalibration.strain_range_ue``) by more than ``RANGE_MARGIN_LSB`` ADC steps below or that plus
   ``RANGE_MARGIN_FRACTION`` of the span above (a gauge stuck at a rail, a broken bridge, a load the bench never
-  applied); STUCK when its counts have not changed while its hip turned more than ``STUCK_HIP_TRAVEL_RAD`` (a full
-  recirculation loads and unloads every working gauge; a standing robot is never called stuck). The leg is valid
-  again from the first sample that passes both checks.
+  applied; with a bench at several leg angles, the upper end is the largest strain the bench applied at the leg's
+  angle, ``LegCalibration.strain_max_by_angle``, linear between its angles, plus ``RANGE_MARGIN_LSB`` steps); STUCK
+  when its counts have not changed while its hip turned more than ``STUCK_HIP_TRAVEL_RAD`` (a full recirculation
+  loads and unloads every working gauge; a standing robot is never called stuck). The leg is valid again from the
+  first sample that passes both checks.
 - A record with fewer than six slots (a network of fewer slaves) has its missing legs invalid (NO_SAMPLE).
 - A record whose cycle number is not above every cycle seen before (a duplicate or out-of-order record) is stale:
   all its legs are invalid and it changes no state.
@@ -56,6 +58,13 @@ ground the three centres of a tripod lie one arc radius above the ground, so the
 attitude. The height keeps its meaning, the hip plane above the plane of the toes' centres when they stand on the
 ground (the host adds the toe radius for the height above the ground): the height above the arc centres' plane plus
 ``foot_arc_m``. ``toe_body_m`` is then the arc centre. 0 (the default) keeps the toe (a point or sphere toe).
+
+Leg angle and standing calibration
+----------------------------------
+A leg model with leg-angle terms (host/legmodel.py) takes each leg's angle to the ground, psi = the hip angle wrapped
+to (-pi, pi] (level ground; the body's pitch, a degree or two, is left out: the estimate it would come from is this
+cycle's output), clipped to the span its bench covered. A calibration with a standing section (host/standing.py)
+has each tripod's roll, pitch and height offsets subtracted from that tripod's pose.
 
 World pose: strides and links (``host.pose`` docstring)
 -------------------------------------------------------
@@ -203,6 +212,17 @@ def records_to_arrays(records: Iterable[CycleRecord]):
     return cycles, times, status, value, hips
 
 
+def _interp(x: float, xs: list, ys: list) -> float:
+    """numpy.interp for one point (linear between the table's points, held beyond its ends)."""
+    if x <= xs[0]:
+        return ys[0]
+    for k in range(1, len(xs)):
+        if x <= xs[k]:
+            f = (x - xs[k - 1]) / (xs[k] - xs[k - 1])
+            return ys[k - 1] + f * (ys[k] - ys[k - 1])
+    return ys[-1]
+
+
 class PoseEstimator:
     """Streaming consumer of CycleRecords (module docstring). ``update`` is the per-cycle path (plain floats);
     ``estimate_batch`` the vectorised one."""
@@ -233,6 +253,15 @@ class PoseEstimator:
         self._scale = tuple(lc.model.strain_scale_ue for lc in legs)
         self._lc = tuple(tuple(float(c) for c in lc.model.length_coef[::-1]) for lc in legs)  # highest power first
         self._dc = tuple(tuple(float(c) for c in lc.model.deflection_coef[::-1]) for lc in legs)
+        # leg-angle terms per leg: (lo, hi, rows of l, rows of delta) with row j - 1 = the z^j psi^k coefficients
+        self._ang = tuple(None if lc.model.angle is None else
+                          (lc.model.angle.range_rad[0], lc.model.angle.range_rad[1],
+                           tuple(tuple(float(c) for c in r) for r in np.asarray(lc.model.angle.length_coef)),
+                           tuple(tuple(float(c) for c in r) for r in np.asarray(lc.model.angle.deflection_coef)))
+                          for lc in legs)
+        st = calibration.standing
+        self._tri_off = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) if st is None else tuple(
+            (float(st.roll_rad[t]), float(st.pitch_rad[t]), float(st.height_m[t])) for t in range(2))
         self._hip = tuple(tuple(float(c) for c in h) for h in self.hips)
         lo, hi = [], []
         for lc in legs:
@@ -245,6 +274,14 @@ class PoseEstimator:
                 lo.append(a - RANGE_MARGIN_LSB * lsb)
                 hi.append(b + RANGE_MARGIN_LSB * lsb + RANGE_MARGIN_FRACTION * (b - a))
         self._strain_lo, self._strain_hi = tuple(lo), tuple(hi)
+        # a bench at several leg angles: the upper end at the leg's angle, the table plus RANGE_MARGIN_LSB steps (the
+        # span's fraction is for loads between the bench's directions, which the table already resolves)
+        self._hi_by_angle = tuple(
+            None if lc.strain_max_by_angle is None or lc.strain_range_ue is None else
+            (np.array([p[0] for p in lc.strain_max_by_angle]),
+             np.array([p[1] for p in lc.strain_max_by_angle]) + RANGE_MARGIN_LSB / lc.adc.counts_per_ue)
+            for i, lc in enumerate(legs))
+        self._hi_lists = tuple(None if t is None else (t[0].tolist(), t[1].tolist()) for t in self._hi_by_angle)
         spans = [None if lc.strain_range_ue is None
                  else (lc.strain_range_ue[0], lc.strain_range_ue[1] - lc.strain_range_ue[0]) for lc in legs]
         self._load_min = tuple(-math.inf if sp is None else sp[0] + LOAD_MIN_FRACTION * sp[1] for sp in spans)
@@ -306,7 +343,9 @@ class PoseEstimator:
                 if status[i] != _OK or v is None or not 0 <= v <= self._maxc[i] or not finite_hip:
                     continue
                 strain = (v - self._off[i]) * self._inv[i]  # counts -> ue (adc.py)
-                if not self._strain_lo[i] <= strain <= self._strain_hi[i]:
+                hi = self._strain_hi[i] if self._hi_lists[i] is None else _interp(wrap_angle_scalar(th),
+                                                                                    *self._hi_lists[i])
+                if not self._strain_lo[i] <= strain <= hi:
                     faults[i] = 2  # LegFault.OUT_OF_RANGE
                     continue
                 if v != self._last_count[i]:
@@ -325,6 +364,18 @@ class PoseEstimator:
                 d = dc[0]
                 for c in dc[1:]:
                     d = d * z + c
+                ang = self._ang[i]
+                if ang is not None:  # leg-angle terms (module docstring): psi = the wrapped hip angle, clipped
+                    psi = min(max(wrap_angle_scalar(th), ang[0]), ang[1])
+                    zc = min(max(z, -1.0), 1.0)  # held at the bench's largest strain (host/legmodel.py)
+                    zj = 1.0
+                    for rl, rd in zip(ang[2], ang[3]):
+                        zj *= zc
+                        pk = 1.0
+                        for cl, cd in zip(rl, rd):
+                            pk *= psi
+                            l += cl * zj * pk
+                            d += cd * zj * pk
                 a = th + d
                 hx, hy, hz = self._hip[i]
                 lf = l - self.foot_arc_m  # the pose's reference: the toe, or its rolling arc's centre
@@ -384,6 +435,10 @@ class PoseEstimator:
                 pose = tripod_pose_scalar(toes[legs[0]], toes[legs[1]], toes[legs[2]])
                 if pose is not None:
                     _, _, u, roll, pitch, yaw_q, height = pose
+                    off = self._tri_off[tri]  # the standing calibration (module docstring)
+                    roll -= off[0]
+                    pitch -= off[1]
+                    height -= off[2]
                     if not self._anchored:
                         ref_yaw, ref_x, ref_y = self._ref
                         self._psi = ref_yaw - yaw_q
@@ -453,7 +508,12 @@ class PoseEstimator:
         sample = (status == _OK) & (value >= 0) & (value <= maxc) & finite_hip & ~stale[:, None]
         counts = np.where(sample, value, 0).astype(float)
         strain = self.calibration.counts_to_strain_ue(counts)
-        in_range = (strain >= np.array(self._strain_lo)) & (strain <= np.array(self._strain_hi))
+        hi = np.broadcast_to(np.array(self._strain_hi), strain.shape).copy()
+        for i, t in enumerate(self._hi_by_angle):  # the upper end at each leg's angle (a bench at several angles)
+            if t is not None:
+                hi[:, i] = np.interp(np.mod(theta[:, i] + math.pi, _TWO_PI) - math.pi, t[0], t[1])
+        with np.errstate(invalid="ignore"):
+            in_range = (strain >= np.array(self._strain_lo)) & (strain <= hi)
         checked = sample & in_range
         legs = np.arange(NUM_LEGS)
         # row 0 stands for the state before these rows
@@ -539,6 +599,13 @@ class PoseEstimator:
             for c in dc[1:]:
                 d = d * z[:, i] + c
             length[:, i], defl[:, i] = l, d
+        for i in range(NUM_LEGS):  # leg-angle terms (module docstring)
+            ang = self.calibration.legs[i].model.angle
+            if ang is not None:
+                psi = np.mod(theta[:, i] + math.pi, _TWO_PI) - math.pi
+                dl, dd = ang.terms(z[:, i], psi)
+                length[:, i] += dl
+                defl[:, i] += dd
         length[~valid] = np.nan
         defl[~valid] = np.nan
         toes = toe_positions_body(theta, length - self.foot_arc_m, defl, self.hips)  # seed 5.1; NaN where invalid
@@ -663,8 +730,9 @@ class PoseEstimator:
             k_rows = ok_local
             raw, pos = body_world_pose(pose, np.array(psi)[k_rows],
                                        np.stack([np.array(px)[k_rows], np.array(py)[k_rows]], axis=-1))
-            roll_out[ok_rows], pitch_out[ok_rows] = pose.roll_rad, pose.pitch_rad
-            height_out[ok_rows] = pose.height_m + self.foot_arc_m  # above the toes' plane (module docstring)
+            off = np.array(self._tri_off)[support[ok_rows].astype(np.int64) - int(Support.TRIPOD_A)]
+            roll_out[ok_rows], pitch_out[ok_rows] = pose.roll_rad - off[:, 0], pose.pitch_rad - off[:, 1]
+            height_out[ok_rows] = pose.height_m + self.foot_arc_m - off[:, 2]  # above the toes' plane (module docstring)
             yaw_out[ok_rows] = np.unwrap(np.r_[self._prev_yaw, raw])[1:]
             pos_out[ok_rows] = pos
             pos_out[ok_rows, 2] = height_out[ok_rows]
@@ -814,8 +882,9 @@ class PoseEstimator:
         if ok_rows.size:
             k_rows = stride[ok_rows]
             raw, pos = body_world_pose(pose, psi[k_rows], np.stack([px[k_rows], py[k_rows]], axis=-1))
-            out_roll[ok_rows], out_pitch[ok_rows] = pose.roll_rad, pose.pitch_rad
-            out_height[ok_rows] = pose.height_m + self.foot_arc_m  # above the toes' plane (module docstring)
+            off = np.array(self._tri_off)[support[ok_rows].astype(np.int64) - int(Support.TRIPOD_A)]
+            out_roll[ok_rows], out_pitch[ok_rows] = pose.roll_rad - off[:, 0], pose.pitch_rad - off[:, 1]
+            out_height[ok_rows] = pose.height_m + self.foot_arc_m - off[:, 2]  # above the toes' plane (module docstring)
             out_yaw[ok_rows] = np.unwrap(np.r_[self.initial_pose.yaw_rad, raw])[1:]
             out_pos[ok_rows] = pos
             out_pos[ok_rows, 2] = out_height[ok_rows]

@@ -32,7 +32,7 @@ import math
 import numpy as np
 
 from .calibration import Calibration, TripodOffsets
-from .kinematics import NUM_LEGS, toe_positions_body
+from .kinematics import toe_positions_body
 from .pose import tripod_pose
 from .stance import TRIPOD_LEGS
 

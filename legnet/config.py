@@ -209,6 +209,8 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     if isinstance(slaves_data, (list, tuple)):
         # Config.to_dict (a recording's config) stores the slaves as a list, one table per slave
         slaves_data = {"unit": {str(i): table for i, table in enumerate(slaves_data)}}
+    if not isinstance(slaves_data, dict):
+        raise ConfigError("[slaves] must be a table")
     slaves_table = dict(slaves_data)
     units = slaves_table.pop("unit", {})
     # Per-slave settings survive a rebuild from a base: each slave starts from its own base entry (a slave the base
@@ -268,5 +270,9 @@ def load(path: str | Path | None, overrides: dict | None = None) -> Config:
             raise ConfigError(f"config file {p}: {exc}") from None
         _resolve_source_paths(data, p.parent)
     for section, table in (overrides or {}).items():
-        data.setdefault(section, {}).update(table)
+        if not isinstance(data.setdefault(section, {}), dict):  # `run = 3`: from_dict says what it should be
+            if table:
+                raise ConfigError(f"[{section}] must be a table")
+            continue
+        data[section].update(table)
     return from_dict(data)

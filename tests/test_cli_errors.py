@@ -178,3 +178,13 @@ def test_outputs_follow_the_umask(tmp_path):
         os.umask(old)
     modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in tmp_path.iterdir()}
     assert modes == {"legnet_protocol.h": 0o640, "cycle.png": 0o640, "summary.json": 0o640, "plate.csv": 0o640}
+
+
+@pytest.mark.parametrize("toml, section", [("run = 3\n", "[run]"), ("slaves = 3\n", "[slaves]"),
+                                           ("link = [1, 2]\n", "[link]")])
+def test_a_section_given_as_a_value_is_one_line(capsys, tmp_path, toml, section):
+    """Before: `run = 3` (a value where the [run] table belongs) was a traceback in every verb that sets an option
+    over the file (AttributeError: 'int' object has no attribute 'update'), `slaves = 3` one in all of them."""
+    (tmp_path / "c.toml").write_text(toml)
+    for argv in (["budget"], ["run", "--clock", "virtual", "--duration", "0.1", "--quiet"]):
+        fails_cleanly(capsys, *argv, "--config", str(tmp_path / "c.toml"), expect=f"{section} must be a table")

@@ -188,3 +188,30 @@ def test_a_section_given_as_a_value_is_one_line(capsys, tmp_path, toml, section)
     (tmp_path / "c.toml").write_text(toml)
     for argv in (["budget"], ["run", "--clock", "virtual", "--duration", "0.1", "--quiet"]):
         fails_cleanly(capsys, *argv, "--config", str(tmp_path / "c.toml"), expect=f"{section} must be a table")
+
+
+@pytest.mark.parametrize("argv", [["master", "--link", "tcp://127.0.0.1:1", "--duration", "0.5", "--quiet"],
+                                  ["bridge", "tcp://127.0.0.1:1", "tcp://127.0.0.1:1", "--duration", "0.5"]])
+def test_a_failed_run_keeps_the_recording_that_was_there(capsys, tmp_path, argv):
+    """Before: `--record old.mcap` on a link that never came up truncated old.mcap and left a recording of nothing
+    in its place (exit 2 all the same)."""
+    old = tmp_path / "old.mcap"
+    old.write_bytes(b"the previous recording")
+    rc = main([*argv, "--record", str(old)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.splitlines()[-1].startswith("legnet: tcp://127.0.0.1:1 never came up"), err
+    assert old.read_bytes() == b"the previous recording"
+    assert [p.name for p in tmp_path.iterdir()] == ["old.mcap"]  # nothing left beside it
+
+
+def test_a_run_that_ends_replaces_the_old_recording(capsys, tmp_path):
+    old = tmp_path / "old.mcap"
+    old.write_bytes(b"the previous recording")
+    assert main(["run", "--clock", "virtual", "--duration", "0.1", "--quiet", "--no-pose", "--record", str(old)]) == 0
+    assert old.read_bytes()[:5] == b"\x89MCAP" and [p.name for p in tmp_path.iterdir()] == ["old.mcap"]
+
+
+@pytest.mark.parametrize("path", ["/proc/run.mcap", "/sys/run.mcap"])
+def test_a_recording_where_no_file_can_be_made_names_the_option(capsys, path):
+    fails_cleanly(capsys, "run", "--clock", "virtual", "--duration", "0.1", "--quiet", "--record", path,
+                  expect=f"--record {path}: cannot write there")

@@ -224,12 +224,57 @@ def add_options(parser, *flags: str) -> None:
         parser.add_argument(flag, **SHARED_OPTIONS[flag])
 
 
+def open_recorder(path, option: str = "--record", **kwargs):
+    """The Recorder (legnet/records/recording.py) of ``option``'s path, checked first (check_output_path). A
+    recording already there is moved aside (a hidden name beside it), never truncated, until the run ends:
+    ``finish_recorder`` puts it back if the run failed, and removes it otherwise. The new recording is written as it
+    happens at the path given, as always (crash-safe: after a crash both files are there)."""
+    import os
+
+    from legnet.files import FileArgumentError, check_output_path, temporary_beside
+    from legnet.records.recording import Recorder
+
+    final = check_output_path(path, option)
+    previous = None
+    if final.is_file() and not final.is_symlink():  # a regular file only: never a device (/dev/null) or a link
+        previous = temporary_beside(final)
+        try:
+            os.replace(final, previous)
+        except OSError as exc:
+            raise FileArgumentError(f"{option} {final}: cannot write there: {exc.strerror or exc}") from None
+    try:
+        recorder = Recorder(final, **kwargs)
+    except OSError as exc:
+        if previous is not None:
+            os.replace(previous, final)
+        raise FileArgumentError(f"{option} {final}: cannot write there: {exc.strerror or exc}") from None
+    recorder.previous_path = previous
+    return recorder
+
+
+def finish_recorder(recorder) -> None:
+    """Close ``recorder`` (complete and readable). Called while an error ends the run (a link that never came up, a
+    listener that could not bind): the recording that was at its path before is put back, so a failed run loses
+    nothing that was good; a run that ended otherwise (Ctrl-C included) keeps its recording and drops the old one."""
+    import os
+
+    failed = isinstance(sys.exc_info()[1], Exception)
+    recorder.close()
+    previous = getattr(recorder, "previous_path", None)
+    if previous is not None:
+        recorder.previous_path = None
+        if failed:
+            os.replace(previous, recorder.path)
+        else:
+            previous.unlink(missing_ok=True)
+
+
 def close_run_outputs(recorder, server, summary: dict, record_path) -> None:
-    """The end of a run that recorded or served live (`run`, `master`): the recording closed (complete and readable)
-    and the live server stopped, whatever ended the run; with a recording, the summary says what it holds. Call it in
-    a ``finally`` with ``summary`` None when the run failed."""
+    """The end of a run that recorded or served live (`run`, `master`): the recording closed (complete and readable;
+    ``finish_recorder``) and the live server stopped, whatever ended the run; with a recording, the summary says what
+    it holds. Call it in a ``finally`` with ``summary`` None when the run failed."""
     if recorder is not None:
-        recorder.close()
+        finish_recorder(recorder)
     if server is not None:
         server.stop()
     if recorder is not None and summary is not None:

@@ -8,6 +8,7 @@ import sys
 from legnet.cli.common import (
     add_options,
     close_run_outputs,
+    finish_recorder,
     config_from_args,
     load_calibration_file,
     log,
@@ -96,12 +97,9 @@ def cmd_master(args) -> int:
     recorder = None
     if args.record:
         from legnet.cli.run import view_consumer
-        from legnet.files import check_output_path
-        from legnet.records.recording import Recorder
+        from legnet.cli.common import open_recorder
 
-        check_output_path(args.record, "--record")
-
-        recorder = Recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
+        recorder = open_recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
         consumers.append(view_consumer(cfg, recorder, live))
         if body is not None:
             from legnet.analysis.bodylive import body_recorder
@@ -185,18 +183,15 @@ def cmd_bridge(args) -> int:
     check_delivery_args(args)
     recorder = None
     if args.record:
-        from legnet.files import check_output_path
-        from legnet.records.recording import Recorder
+        from legnet.cli.common import open_recorder
 
-        check_output_path(args.record, "--record")
-
-        recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
+        recorder = open_recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
         summary = run_bridge(cfg, args.link_a, args.link_b, args.duration or cfg.run.duration_s or None, recorder, log=log,
                              silence_limit_s=args.silence_limit)
     finally:
         if recorder is not None:
-            recorder.close()
+            finish_recorder(recorder)
     emit(summary, args.json)
     return verdict_status(summary, "bridge")
 

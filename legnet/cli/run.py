@@ -133,11 +133,10 @@ def cmd_run(args) -> int:
         status = status_reporter(sys.stderr, False, live.status if live else None, wall_interval_s=1.0)
     recorder = None
     if args.record:
-        from legnet.files import check_output_path
-        from legnet.records.recording import Recorder, wall_offset_ns
+        from legnet.cli.common import open_recorder
+        from legnet.records.recording import wall_offset_ns
 
-        check_output_path(args.record, "--record")
-        recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed, wall_offset=wall_offset_ns(clock))
+        recorder = open_recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed, wall_offset=wall_offset_ns(clock))
         consumers.append(view_consumer(cfg, recorder, live))
         if body is not None:
             from legnet.analysis.bodylive import body_recorder

@@ -215,3 +215,30 @@ def test_a_run_that_ends_replaces_the_old_recording(capsys, tmp_path):
 def test_a_recording_where_no_file_can_be_made_names_the_option(capsys, path):
     fails_cleanly(capsys, "run", "--clock", "virtual", "--duration", "0.1", "--quiet", "--record", path,
                   expect=f"--record {path}: cannot write there")
+
+
+@pytest.mark.parametrize("name, content, expect", [
+    ("elf.csv", b"\x7fELF\x02\x01\x01\x00\x00\x00" * 50, "a binary file, not a capture"),
+    ("elf.vcd", b"\x7fELF\x02\x01\x01\x00\x00\x00" * 50, "a binary file, not a capture"),
+    ("inf.csv", b"rxd,txd,key\n1,inf,0\n1,1,0\n", "row 1: not numbers: '1,inf,0'"),
+    ("huge.csv", b"Time,rxd,txd,key\n1e400,1,1,0\n", "row 1: not numbers"),
+    ("back.csv", b"Time,rxd,txd,key\n1,1,1,0\n0.5,1,1,0\n", "row 2: time '0.5' goes back"),
+    ("noend.vcd", b"$timescale 1 us\n", "not a value change dump"),
+    ("back.vcd", b"$timescale 1 us $end\n$var wire 1 ! rxd $end\n$enddefinitions $end\n#5\n1!\n#3\n0!\n", "goes back"),
+    ("bigtime.vcd", b"$var wire 1 ! rxd $end\n$enddefinitions $end\n#1" + b"9" * 400 + b"\n1!\n", "bad time"),
+])
+def test_a_capture_that_is_not_one_is_one_line(capsys, tmp_path, name, content, expect):
+    """Before: a value of inf or a time of 1e400 (OverflowError), a $timescale without its $end (ValueError) were
+    tracebacks; a binary file's bytes were printed to the terminal as 'not numbers'; times going back were analysed."""
+    (tmp_path / name).write_bytes(content)
+    line = fails_cleanly(capsys, "timing", str(tmp_path / name), "--samplerate", "1e6", expect=expect)
+    assert line.isprintable()
+
+
+@pytest.mark.parametrize("extra, expect", [(["--samplerate", "inf"], "--samplerate inf"),
+                                           (["--plot", "{d}/t.png"], "--plot is for a recording")])
+def test_capture_options_that_cannot_apply(capsys, tmp_path, extra, expect):
+    """Before: --samplerate inf was taken (every sample at time 0), and --plot with a capture was silently ignored."""
+    (tmp_path / "c.csv").write_text("rxd,txd,key\n1,1,0\n1,1,0\n")
+    fails_cleanly(capsys, "timing", str(tmp_path / "c.csv"), *[a.format(d=tmp_path) for a in extra], expect=expect)
+    assert not (tmp_path / "t.png").exists()

@@ -48,13 +48,28 @@ class Signal:
 _UNITS = {"s": 1e9, "ms": 1e6, "us": 1e3, "ns": 1.0, "ps": 1e-3, "fs": 1e-6}
 
 
+def _refuse_binary(path: str, text: str) -> None:
+    """A capture is text: a NUL in it means a binary file (an ELF, a .sr archive), not a capture."""
+    if "\x00" in text[:65536]:
+        raise CaptureError(f"{path}: a binary file, not a capture (a VCD or a sigrok CSV export is text)")
+
+
 def read_vcd(path: str) -> dict[str, Signal]:
     """Every 1-bit signal of a VCD file, by its dotted scope path."""
     try:
         text = open(path, encoding="ascii", errors="replace").read()
     except OSError as exc:
         raise CaptureError(f"{path}: {exc.strerror}") from None
-    tokens = text.split()
+    _refuse_binary(path, text)
+    try:
+        return _parse_vcd(path, text.split())
+    except (ValueError, IndexError) as exc:
+        if isinstance(exc, CaptureError):
+            raise
+        raise CaptureError(f"{path}: not a value change dump (a $timescale, $scope or $var without its $end)") from None
+
+
+def _parse_vcd(path: str, tokens: list[str]) -> dict[str, Signal]:
     scale = None
     scopes: list[str] = []
     ids: dict[str, list[str]] = {}
@@ -97,9 +112,12 @@ def read_vcd(path: str) -> dict[str, Signal]:
         c = tok[0]
         if c == "#":
             try:
-                t = round(int(tok[1:]) * scale)
-            except ValueError:
-                raise CaptureError(f"{path}: bad time {tok!r}") from None
+                t_new = round(int(tok[1:]) * scale)
+            except (ValueError, OverflowError):
+                raise CaptureError(f"{path}: bad time {tok[:40]!r}") from None
+            if t_new < t:
+                raise CaptureError(f"{path}: time {tok[:40]!r} goes back (a VCD's times only increase)")
+            t = t_new
         elif c in "01xXzZ" and len(tok) > 1:
             _change(tok[1:], c, t, values, edges, initial)
         elif c in "bB" and i + 1 < n:
@@ -133,6 +151,8 @@ def read_sigrok_csv(path: str, samplerate_hz: float | None = None) -> dict[str, 
     rows = []
     try:
         with open(path, newline="", encoding="ascii", errors="replace") as f:
+            _refuse_binary(path, f.read(65536))
+            f.seek(0)
             for line in f:
                 if line.startswith(";"):
                     m = re.search(r"Samplerate:\s*([\d.]+)\s*([kMG]?)Hz", line)
@@ -156,12 +176,16 @@ def read_sigrok_csv(path: str, samplerate_hz: float | None = None) -> dict[str, 
     names = header[1:] if timed else header
     signals = {name: Signal(name, 1, []) for name in names}
     last: dict[str, int] = {}
+    t_last = None
     for k, row in enumerate(rows):
         try:
             t = round(float(row[0]) * 1e9) if timed else round(k * 1e9 / rate)
             vals = [int(float(x)) for x in (row[1:] if timed else row)]
-        except (ValueError, IndexError):
-            raise CaptureError(f"{path}: row {k + 1}: not numbers: {','.join(row)[:60]}") from None
+        except (ValueError, IndexError, OverflowError):  # 'nan', 'inf' and 1e400 are no sample either
+            raise CaptureError(f"{path}: row {k + 1}: not numbers: {','.join(row)[:60]!r}") from None
+        if t_last is not None and t < t_last:
+            raise CaptureError(f"{path}: row {k + 1}: time {row[0]!r} goes back (rows are samples in time order)")
+        t_last = t
         if len(vals) != len(names):
             raise CaptureError(f"{path}: row {k + 1} has {len(vals)} values for {len(names)} channels")
         for name, v in zip(names, vals):

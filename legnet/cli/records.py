@@ -148,8 +148,10 @@ def _capture_timing(args) -> int:
     names = (args.channels or "rxd,txd,key").split(",")
     if len(names) not in (2, 3) or not all(names):
         raise ConfigError(f"--channels {args.channels}: RXD,TXD[,KEY] channel names")
-    if args.samplerate is not None and not args.samplerate > 0:
-        raise ConfigError(f"--samplerate {args.samplerate:g}: must be above 0 Hz")
+    if args.samplerate is not None and not 0 < args.samplerate < float("inf"):
+        raise ConfigError(f"--samplerate {args.samplerate:g}: must be a finite number above 0 Hz")
+    if args.plot:
+        raise ConfigError("--plot is for a recording (FILE.mcap); a capture's report has no plot")
     cfg = config_from_args(args)
     try:
         a = analyse_capture(read_capture(args.file, args.samplerate), cfg.protocol, names[0], names[1],

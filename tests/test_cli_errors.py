@@ -242,3 +242,12 @@ def test_capture_options_that_cannot_apply(capsys, tmp_path, extra, expect):
     (tmp_path / "c.csv").write_text("rxd,txd,key\n1,1,0\n1,1,0\n")
     fails_cleanly(capsys, "timing", str(tmp_path / "c.csv"), *[a.format(d=tmp_path) for a in extra], expect=expect)
     assert not (tmp_path / "t.png").exists()
+
+
+@pytest.mark.parametrize("flag, value", [("--drift-ppm", "nan"), ("--jitter-us", "inf"), ("--jitter-us", "-5"),
+                                         ("--usb-latency-us", "nan"), ("--margin", "nan"), ("--margin", "-1"),
+                                         ("--margin", "1")])
+def test_budget_figures_out_of_range(capsys, flag, value):
+    """Before: each was taken, and the report computed with it (a nan drift failed the verdict, 'nan ppm'; a margin of
+    -1 passed it, 'limits at -100 % margin'; a negative jitter passed the jitter check)."""
+    fails_cleanly(capsys, "budget", f"{flag}={value}", expect=f"{flag} {value}")

@@ -19,6 +19,7 @@ def cmd_budget(args) -> int:
     from protocol.budget import analyse, render
 
     cfg = config_from_args(args, protocol_overrides(args))
+    check_budget_args(args)
     budget = analyse(
         cfg.protocol, ber=cfg.link.ber if args.ber is None else args.ber, drift_ppm=args.drift_ppm,
         timer_jitter_us=args.jitter_us, usb_latency_us=args.usb_latency_us, required_margin=args.margin,
@@ -30,6 +31,18 @@ def cmd_budget(args) -> int:
             budget_plot(budget, out.path(args.plot, "--plot", plot=True))
     emit(budget, args.json, lambda: print(render(budget)))
     return 0 if budget["verdict"] == "pass" else 1
+
+
+def check_budget_args(args) -> None:
+    """The budget's own figures: finite, and none a negative time; the margin a share of the cycle, 0 <= F < 1."""
+    import math
+
+    for flag, value, low in (("--drift-ppm", args.drift_ppm, None), ("--jitter-us", args.jitter_us, 0.0),
+                             ("--usb-latency-us", args.usb_latency_us, 0.0)):
+        if not math.isfinite(value) or (low is not None and value < low):
+            raise ConfigError(f"{flag} {value:g}: must be a finite number" + ("" if low is None else " of 0 or more"))
+    if not (math.isfinite(args.margin) and 0.0 <= args.margin < 1.0):
+        raise ConfigError(f"--margin {args.margin:g}: must be a free share of the cycle, 0 <= F < 1 (default 0.25)")
 
 
 def cmd_inspect(args) -> int:

@@ -251,3 +251,14 @@ def test_budget_figures_out_of_range(capsys, flag, value):
     """Before: each was taken, and the report computed with it (a nan drift failed the verdict, 'nan ppm'; a margin of
     -1 passed it, 'limits at -100 % margin'; a negative jitter passed the jitter check)."""
     fails_cleanly(capsys, "budget", f"{flag}={value}", expect=f"{flag} {value}")
+
+
+def test_emulated_boards_options_out_of_range(capsys, tmp_path):
+    """Before: --lag-us -5 was handed to legnet-avr-board, whose usage text came back as the one line ('did not
+    start: usage: ...'); --vcd naming a directory was 'did not start: no READY'."""
+    from legnet.boards.avr import vcd_path
+    from legnet.links.url import LinkError
+
+    fails_cleanly(capsys, "slaves", "--avr", "--link", "pty://", "--lag-us=-5", "--duration", "1", expect="--lag-us -5")
+    with pytest.raises(LinkError, match="is a directory"):
+        vcd_path(str(tmp_path))

@@ -477,6 +477,8 @@ def vcd_path(vcd: str | None) -> str | None:
     if not vcd:
         return None
     path = Path(vcd)
+    if path.is_dir():
+        raise LinkError(f"--vcd {vcd}: is a directory; give a file name")
     if not path.parent.is_dir():
         raise LinkError(f"--vcd {vcd}: no such directory {str(path.parent)!r}")
     return str(path)

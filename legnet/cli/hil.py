@@ -143,6 +143,8 @@ def cmd_slaves(args) -> int:
 
         if args.imu_serve:
             raise ConfigError("--imu-serve: only with the Python boards (not --avr)")
+        if not 0 <= args.lag_us <= 10_000_000:
+            raise ConfigError(f"--lag-us {args.lag_us}: must be 0..10000000 us behind the wall clock (default 3000)")
 
         try:
             ids = parse_ids(args.ids, cfg.protocol.n_slaves)

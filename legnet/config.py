@@ -162,7 +162,11 @@ def _check_source(spec: dict, key: str) -> dict:
         raise ConfigError(f"{key}.kind = {kind!r}: must be one of {', '.join(map(repr, SOURCE_KINDS))}")
     try:
         strain_source_from_spec(spec, _NoRobot(), leg=0)
-    except (ValueError, OSError, TypeError, ArithmeticError) as exc:
+    except UnicodeDecodeError as exc:  # a binary file named as the CSV
+        raise ConfigError(f"{key}: {spec.get('path')}: not a CSV text file (byte {exc.start} is not UTF-8)") from None
+    except OSError as exc:
+        raise ConfigError(f"{key}: {exc.filename or spec.get('path')}: {exc.strerror or exc}") from None
+    except (ValueError, TypeError, ArithmeticError) as exc:
         raise ConfigError(f"{key}: {exc}") from None
     return spec
 

@@ -262,3 +262,14 @@ def test_emulated_boards_options_out_of_range(capsys, tmp_path):
     fails_cleanly(capsys, "slaves", "--avr", "--link", "pty://", "--lag-us=-5", "--duration", "1", expect="--lag-us -5")
     with pytest.raises(LinkError, match="is a directory"):
         vcd_path(str(tmp_path))
+
+
+@pytest.mark.parametrize("path, expect", [("/bin/ls", "/bin/ls: not a CSV text file (byte"),
+                                          ("{d}", "{d}: Is a directory")])
+def test_a_csv_strain_source_that_is_not_a_csv_file(capsys, files, path, expect):
+    """Before: Python's own words, "'utf-8' codec can't decode byte 0xd0 in position 24: invalid continuation byte"
+    and "[Errno 21] Is a directory: '...'"."""
+    d = str(files / "folder")
+    (files / "src.toml").write_text(f'[slaves.source]\nkind = "csv"\npath = "{path.format(d=d)}"\ncolumn = "a"\n'
+                                    'rate_hz = 300.0\n')
+    fails_cleanly(capsys, "budget", "--config", str(files / "src.toml"), expect="slaves.source: " + expect.format(d=d))

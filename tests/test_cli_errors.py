@@ -273,3 +273,18 @@ def test_a_csv_strain_source_that_is_not_a_csv_file(capsys, files, path, expect)
     (files / "src.toml").write_text(f'[slaves.source]\nkind = "csv"\npath = "{path.format(d=d)}"\ncolumn = "a"\n'
                                     'rate_hz = 300.0\n')
     fails_cleanly(capsys, "budget", "--config", str(files / "src.toml"), expect="slaves.source: " + expect.format(d=d))
+
+
+def test_plot_checks_its_output_and_calibration_before_reading_the_recording(capsys, files):
+    """Before: `plot` read the whole recording (seconds for a large one) and only then found that --out's folder was
+    missing; a --calibration file that was binary was ignored (exit 0) when the recording had its estimates."""
+    (files / "garbage.mcap").write_bytes(b"\x00" * 64)
+    fails_cleanly(capsys, "plot", str(files / "garbage.mcap"), "--figure", "link", "--out",
+                  str(files / "missing" / "f.png"), expect="does not exist")
+    rec = str(files / "r.mcap")
+    assert main(["run", "--clock", "virtual", "--duration", "0.2", "--quiet", "--record", rec]) == 0
+    capsys.readouterr()
+    (files / "cal.json").write_bytes(b"\x7fELF\x02\x01\x01\x00\xff\xfe")
+    fails_cleanly(capsys, "plot", rec, "--figure", "pose", "--calibration", str(files / "cal.json"),
+                  "--out", str(files / "p.png"), expect="not UTF-8")
+    assert not (files / "p.png").exists()

@@ -93,6 +93,13 @@ def cmd_plot(args) -> int:
 
     out = args.out or f"{args.figure}.png"
     info = {"file": str(args.file), "figure": args.figure, "out": str(out)}
+    from legnet.files import check_plot_path
+
+    check_plot_path(out, "--out")  # before the recording is read (it may be large)
+    if args.calibration and args.figure in ("leg-states", "pose"):  # a bad file is an error even when it is not needed
+        from legnet.cli.common import load_calibration_file
+
+        load_calibration_file(args.calibration)
     if args.figure == "timing":
         from legnet.analysis.plots import timing_plot
         from legnet.analysis.timing import protocol_params

@@ -288,3 +288,16 @@ def test_plot_checks_its_output_and_calibration_before_reading_the_recording(cap
     fails_cleanly(capsys, "plot", rec, "--figure", "pose", "--calibration", str(files / "cal.json"),
                   "--out", str(files / "p.png"), expect="not UTF-8")
     assert not (files / "p.png").exists()
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["--to", "csv", "--out", "{d}/missing/x.csv"], "does not exist"),
+    (["--to", "csv", "--out", "{d}/missing/x", "--channels", "cycles", "frames"], "does not exist"),
+    (["--to", "csv", "--out", "{d}/folder"], "is a folder"),
+    (["--layout", "{d}/folder"], "is a directory"),
+])
+def test_export_checks_its_outputs_before_reading_the_recording(capsys, files, argv, expect):
+    """Before: the first pass read the whole recording before --out or --layout was looked at (this 'recording' is
+    not one: its error came first)."""
+    (files / "garbage.mcap").write_bytes(b"\x00" * 64)
+    fails_cleanly(capsys, "export", str(files / "garbage.mcap"), *[a.format(d=files) for a in argv], expect=expect)

@@ -25,6 +25,18 @@ def cmd_export(args) -> int:
         raise ConfigError("legnet export needs --to and --out (or --layout OUT.json alone)")
     from legnet.records.export import ColumnScan, export_streaming
 
+    from legnet.files import FileArgumentError, check_output_path
+
+    if args.out is not None:  # what can be checked before the recording is read (it may be large)
+        from pathlib import Path
+
+        out = Path(args.out)
+        if not out.parent.is_dir():
+            raise FileArgumentError(f"--out {out}: folder {out.parent} does not exist")
+        if len(args.channels or ["cycles"]) == 1 and out.is_dir():
+            raise FileArgumentError(f"--out {out} is a folder: give a file name for one channel")
+    if args.layout:
+        check_output_path(args.layout, "--layout")
     # a first pass finds each channel's columns (and, for Parquet, their types) and keeps no message; the rows stream
     # from a second pass (memory does not grow with the recording)
     scan = ColumnScan(args.channels)

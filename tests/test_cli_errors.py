@@ -301,3 +301,32 @@ def test_export_checks_its_outputs_before_reading_the_recording(capsys, files, a
     not one: its error came first)."""
     (files / "garbage.mcap").write_bytes(b"\x00" * 64)
     fails_cleanly(capsys, "export", str(files / "garbage.mcap"), *[a.format(d=files) for a in argv], expect=expect)
+
+
+@pytest.mark.parametrize("sig, status", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_an_interrupted_replay_prints_what_it_replayed_and_says_so(capsys, files, monkeypatch, sig, status):
+    """Before: Ctrl-C (or SIGTERM) part-way printed the partial summary, its digests those of the records replayed so
+    far, with exit status 0, as a whole replay. The signal is sent from inside the replay, at its 100th record."""
+    import os
+    import signal
+
+    from legnet.records import replay as replay_module
+
+    rec = str(files / "r.mcap")
+    assert main(["run", "--clock", "virtual", "--duration", "1", "--quiet", "--no-pose", "--record", rec]) == 0
+    capsys.readouterr()
+    publish = replay_module.RecordPlayer._publish
+
+    def publish_then_signal(self, record):
+        publish(self, record)
+        if self.cycles == 100:
+            os.kill(os.getpid(), getattr(signal, sig))
+
+    monkeypatch.setattr(replay_module.RecordPlayer, "_publish", publish_then_signal)
+    assert main(["replay", rec, "--fast", "--no-pose", "--json"]) == status
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["interrupted"] is True and 100 <= summary["cycles"] < 300
+    monkeypatch.undo()
+    assert main(["replay", rec, "--fast", "--no-pose", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["interrupted"] is False and summary["cycles"] == 300

@@ -125,16 +125,23 @@ def cmd_replay(args) -> int:
         "wall_seconds": round(time.perf_counter() - wall, 4),
         "slaves": {str(i): dict(c) for i, c in enumerate(player.counters)},
         "stream_digest": player.digest.hexdigest(),
+        "interrupted": player.stopped_by is not None,
     }
+    # Ctrl-C (SIGTERM) before the recording's end: the summary of what was replayed, then 130 (143), so that a script
+    # does not take a partial replay's digests for the whole recording's
+    status = 0 if player.stopped_by is None else 128 + int(player.stopped_by)
     if live is not None:
         summary["pose"] = {**live.summary(), "calibration": cal_source}
     if body is not None:
         summary["body"] = body.summary()
     if args.json:
         emit(summary, True)
-        return 0
+        sys.stdout.flush()
+        return status
     print(f"replayed {summary['file']} ({summary['integrity']}, records from {source}): {summary['cycles']} cycles, "
-          f"{summary['link_seconds']:.2f} link s in {summary['wall_seconds']:.2f} s ({summary['mode']})")
+          f"{summary['link_seconds']:.2f} link s in {summary['wall_seconds']:.2f} s ({summary['mode']})"
+          + (f"; interrupted, {n_records - summary['cycles']} of {n_records} records not replayed"
+             if status and source == "cycles" else "; interrupted" if status else ""))
     keys = [k for k in next(iter(summary["slaves"].values()))]
     table(None, ["slave", *keys], [[sid, *(c[k] for k in keys)] for sid, c in summary["slaves"].items()])
     if live is not None:
@@ -145,7 +152,8 @@ def cmd_replay(args) -> int:
         print(f"fused body state: {summary['body']['estimates']} estimates ({summary['body']['valid']} valid), "
               f"digest {summary['body']['digest']}")
     print(f"stream digest {summary['stream_digest']}")
-    return 0
+    sys.stdout.flush()
+    return status
 
 
 def register(sub) -> None:

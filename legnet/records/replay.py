@@ -181,6 +181,11 @@ def replay(records: list[CycleRecord], clock, speed: float | None = None, consum
     """Run a RecordPlayer with consumers (callables taking the player and returning a coroutine; they subscribe
     before the first record) and an optional status task, all in one TaskGroup, on ``clock``."""
     player = RecordPlayer(records, clock, speed, n_slots)
+    player.stopped_by = None  # the signal that ended the replay before the recording's end, if one did
+
+    def stop(sig):
+        player.stopped_by = sig
+        player.stop()
 
     async def main():
         import signal
@@ -188,7 +193,7 @@ def replay(records: list[CycleRecord], clock, speed: float | None = None, consum
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):  # Ctrl-C ends the replay after the current record
             try:
-                loop.add_signal_handler(sig, player.stop)
+                loop.add_signal_handler(sig, stop, sig)
             except (NotImplementedError, RuntimeError):
                 pass
         async with asyncio.TaskGroup() as tg:

@@ -330,3 +330,15 @@ def test_an_interrupted_replay_prints_what_it_replayed_and_says_so(capsys, files
     assert main(["replay", rec, "--fast", "--no-pose", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["interrupted"] is False and summary["cycles"] == 300
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["master", "--link", "pty://", "--duration", "0.5", "--health-interval=nan"], "--health-interval nan"),
+    (["master", "--link", "pty://", "--duration", "0.5", "--health-interval=-1"], "--health-interval -1"),
+    (["master", "--link", "pty://", "--duration", "0.5", "--health-interval=inf"], "--health-interval inf"),
+    (["conformance", "tcp://127.0.0.1:1", "--timeout=inf"], "--timeout inf"),
+])
+def test_bench_intervals_out_of_range(capsys, argv, expect):
+    """Before: a --health-interval of nan or -1 turned the health reads off without a word, inf kept them from ever
+    happening; conformance --timeout inf waited for an absent target for ever."""
+    fails_cleanly(capsys, *argv, expect=expect)

@@ -43,6 +43,8 @@ def cmd_master(args) -> int:
     from legnet.links.url import LinkError, parse_link_url, scheme_of
     from legnet.roles.master_run import MasterRun
 
+    if not 0.0 <= args.health_interval < float("inf"):  # also refuses nan
+        raise ConfigError(f"--health-interval {args.health_interval}: must be 0 (off) or a finite number of seconds")
     try:
         spec = parse_link_url(args.link)
     except LinkError as exc:
@@ -212,8 +214,8 @@ def cmd_conformance(args) -> int:
         check_target(parse_link_url(args.target))
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
-    if not args.timeout > 0:
-        raise ConfigError(f"--timeout {args.timeout}: must be above 0 seconds")
+    if not 0 < args.timeout < float("inf"):
+        raise ConfigError(f"--timeout {args.timeout}: must be a finite number of seconds above 0")
     if not 0 <= args.network_id <= 4095:
         raise ConfigError(f"--network-id {args.network_id}: must be 0..4095 (SPEC 4.5)")
     if not -10_000 <= args.clock_offset_ppm <= 10_000:

@@ -260,6 +260,10 @@ def run_virtual_network(config: Config, clock: Clock, n_cycles: int | None, stat
                     loop.remove_signal_handler(sig)
                 except (NotImplementedError, RuntimeError):
                     pass
+        if links:  # a remote slave whose link never came up: an error, not a run of its slot 100 % missing
+            from legnet.roles.common import require_came_up
+
+            require_came_up(*links.values())
         return net.summary(time.perf_counter() - wall)
 
     summary = clock.run(main)

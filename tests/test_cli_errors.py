@@ -342,3 +342,9 @@ def test_bench_intervals_out_of_range(capsys, argv, expect):
     """Before: a --health-interval of nan or -1 turned the health reads off without a word, inf kept them from ever
     happening; conformance --timeout inf waited for an absent target for ever."""
     fails_cleanly(capsys, *argv, expect=expect)
+
+
+def test_a_remote_slave_whose_link_never_came_up_is_an_error(capsys):
+    """Before: `run --remote-slave 0=URL` with nothing at URL ran to its end, the slot 100 % missing, exit 0."""
+    fails_cleanly(capsys, "run", "--duration", "0.3", "--quiet", "--no-pose", "--remote-slave", "0=tcp://127.0.0.1:1",
+                  expect="tcp://127.0.0.1:1 never came up during the run")

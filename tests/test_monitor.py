@@ -63,3 +63,27 @@ def test_state_windows_are_bounded():
     q = s.slot_quality()
     assert q[0]["ok_pct"] == 100.0 and q[5]["ok_pct"] == 50.0 and q[5]["missing"] == 150
     assert s.timing()["max_us"] == 6.0 and s.timing()["max_pct_of_slack"] == 100.0 * 6.0 / 800.0
+
+
+async def test_a_stream_that_never_came_up_ends_the_ui_with_its_error():
+    """Before: a monitor on ws://HOST:PORT with no server there opened its UI on a notification of the traceback's
+    last line and stayed open, showing nothing; now the UI ends and cmd_monitor says it in one line (exit 2)."""
+    async def refused():
+        raise ConnectionRefusedError(111, "Connect call failed ('127.0.0.1', 1)")
+        yield  # an async generator, as foxglove_messages is
+
+    app = build_app(refused, "ws://127.0.0.1:1")
+    async with app.run_test(size=(110, 48)) as pilot:
+        for _ in range(200):
+            if app.finished:
+                break
+            await pilot.pause(0.05)
+    assert app.never_up and not app.is_running and "ConnectionRefusedError" in app.error
+
+
+def test_a_target_that_is_neither_a_stream_nor_a_recording(capsys):
+    from legnet.cli import main
+
+    assert main(["monitor", "bogus://x"]) == 2
+    err = capsys.readouterr().err
+    assert err == "legnet: bogus://x: a monitor reads ws://HOST:PORT (a --foxglove server) or a recording FILE.mcap\n"

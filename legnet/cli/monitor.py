@@ -113,6 +113,7 @@ def build_app(source, title: str, n_slots: int = 6, slack_us: float | None = Non
             self.state = MonitorState(n_slots, slack_us)
             self.finished = False
             self.error: str | None = None
+            self.never_up = False  # the stream failed before its first message: cmd_monitor says so in one line
 
         def compose(self) -> ComposeResult:
             yield Board(self.state, id="board")
@@ -123,11 +124,18 @@ def build_app(source, title: str, n_slots: int = 6, slack_us: float | None = Non
             self.run_worker(self._feed(), exclusive=True)
 
         async def _feed(self) -> None:
+            got = False
             try:
                 async for topic, msg in source():
+                    got = True
                     self.state.feed(topic, msg)
             except Exception as exc:  # a lost connection: say so on screen and keep what was shown
                 self.error = f"{type(exc).__name__}: {exc}"
+                if not got:  # nothing was ever shown (no server there): the UI ends, the error is one line
+                    self.never_up = True
+                    self.finished = True
+                    self.exit()
+                    return
                 self.notify(f"stream ended: {self.error}", severity="error", timeout=30)
             self.finished = True
 
@@ -139,6 +147,9 @@ def build_app(source, title: str, n_slots: int = 6, slack_us: float | None = Non
 
 
 def cmd_monitor(args) -> int:
+    target = args.target
+    if "://" in target and not target.startswith(("ws://", "wss://")):
+        raise ConfigError(f"{target}: a monitor reads ws://HOST:PORT (a --foxglove server) or a recording FILE.mcap")
     try:
         import textual  # noqa: F401
     except ImportError:
@@ -169,6 +180,8 @@ def cmd_monitor(args) -> int:
         app = build_app(lambda: recording_messages(timeline, speed), target, cfg.protocol.n_slaves,
                         CycleSchedule(cfg.protocol).slack_ns / 1e3)
     app.run()
+    if app.never_up:
+        raise ConfigError(f"{target}: the stream never came up ({app.error})")
     return 0
 
 

@@ -348,3 +348,17 @@ def test_a_remote_slave_whose_link_never_came_up_is_an_error(capsys):
     """Before: `run --remote-slave 0=URL` with nothing at URL ran to its end, the slot 100 % missing, exit 0."""
     fails_cleanly(capsys, "run", "--duration", "0.3", "--quiet", "--no-pose", "--remote-slave", "0=tcp://127.0.0.1:1",
                   expect="tcp://127.0.0.1:1 never came up during the run")
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["evaluate", "--recording", "{f}", "--plot", "{d}/e.png"], "--plot is for a run"),
+    (["evaluate", "--recording", "{f}", "--calibration", "{d}/c.json", "--truth", "camera"], "--calibration, --truth are"),
+    (["timing", "{f}", "--config", "{d}/c.toml"], "--config are for a logic-analyzer capture"),
+])
+def test_options_a_recording_cannot_use_are_refused_not_dropped(capsys, files, argv, expect):
+    """Before: evaluate --recording took --plot (and wrote none), --calibration, --truth, --config ... and ignored them;
+    timing on a recording ignored --config (a capture's protocol), exit 0 all the same."""
+    rec = files / "r.mcap"
+    rec.write_bytes(b"\x89MCAP0\r\n")  # refused before it is read
+    fails_cleanly(capsys, *[a.format(f=rec, d=files) for a in argv], expect=expect)
+    assert not (files / "e.png").exists()

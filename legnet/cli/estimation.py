@@ -122,6 +122,19 @@ def cmd_evaluate(args) -> int:
     if not (math.isfinite(args.camera_noise_mm) and 0 <= args.camera_noise_mm <= 100):
         raise ConfigError(f"--camera-noise-mm {args.camera_noise_mm:g}: must be in 0..100 mm")
     if args.recording:
+        from legnet.files import check_input_file
+
+        check_input_file(args.recording, "recording")
+        # what a recording's scoring cannot use: an error, never an option silently dropped (a --plot not written)
+        unused = [flag for flag, given in (
+            ("--speeds", args.speeds != "0.2,0.45"), ("--runs", args.runs != 3), ("--duration", args.duration != 20.0),
+            ("--ber", args.ber is not None), ("--calibration", args.calibration is not None),
+            ("--seed", args.seed is not None), ("--config", args.config is not None), ("--plot", args.plot is not None),
+            ("--gait", args.gait is not None), ("--robot", args.robot is not None), ("--truth", args.truth != "perfect"),
+            ("--camera-noise-mm", args.camera_noise_mm != 1.0)) if given]
+        if unused:
+            raise ConfigError(f"--recording scores what the recording holds: {', '.join(unused)} "
+                              f"{'is' if len(unused) == 1 else 'are'} for a run (only --json goes with it)")
         return _evaluate_recording(args)
     cfg = config_from_args(args)
     try:

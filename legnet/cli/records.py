@@ -123,8 +123,9 @@ def cmd_inspect(args) -> int:
 def cmd_timing(args) -> int:
     if args.file.lower().endswith((".vcd", ".csv")):
         return _capture_timing(args)
-    if args.scope or args.channels or args.samplerate:
-        raise ConfigError("--scope, --channels and --samplerate are for a logic-analyzer capture (FILE.vcd, FILE.csv)")
+    if args.scope or args.channels or args.samplerate or args.config:  # a recording carries its own configuration
+        raise ConfigError("--scope, --channels, --samplerate and --config are for a logic-analyzer capture (FILE.vcd, "
+                          "FILE.csv); a recording is checked against its own configuration")
     from legnet.analysis.timing import protocol_params
     from protocol.budget import analyse
 

@@ -362,3 +362,10 @@ def test_options_a_recording_cannot_use_are_refused_not_dropped(capsys, files, a
     rec.write_bytes(b"\x89MCAP0\r\n")  # refused before it is read
     fails_cleanly(capsys, *[a.format(f=rec, d=files) for a in argv], expect=expect)
     assert not (files / "e.png").exists()
+
+
+def test_codegen_names_the_header_that_is_a_directory(capsys, files):
+    """Before: '--out DIR: Is a directory', of the folder it asks for, when the directory was DIR/legnet_protocol.h."""
+    (files / "folder" / "legnet_protocol.h").mkdir()
+    fails_cleanly(capsys, "codegen", "c", "--out", str(files / "folder"),
+                  expect=f"{files / 'folder' / 'legnet_protocol.h'}: Is a directory")

@@ -24,7 +24,7 @@ def cmd_codegen(args) -> int:
     try:
         write_atomically(target, lambda f: f.write(text))  # never a half-written header
     except OSError as exc:
-        raise ConfigError(f"--out {args.out}: {exc.strerror}") from None
+        raise ConfigError(f"--out {args.out}: {target}: {exc.strerror or exc}") from None
     if getattr(args, "json", False):
         from legnet.cli.output import emit
 

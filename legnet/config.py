@@ -178,7 +178,11 @@ def _check_source(spec: dict, key: str) -> dict:
         raise ConfigError(f"{key}.kind = {kind!r}: must be one of {', '.join(map(repr, SOURCE_KINDS))}")
     try:
         strain_source_from_spec(spec, _NoRobot(), leg=0)
-    except (ValueError, OSError, TypeError, ArithmeticError) as exc:
+    except UnicodeDecodeError as exc:  # a binary file named as the CSV
+        raise ConfigError(f"{key}: {spec.get('path')}: not a CSV text file (byte {exc.start} is not UTF-8)") from None
+    except OSError as exc:
+        raise ConfigError(f"{key}: {exc.filename or spec.get('path')}: {exc.strerror or exc}") from None
+    except (ValueError, TypeError, ArithmeticError) as exc:
         raise ConfigError(f"{key}: {exc}") from None
     return spec
 
@@ -226,6 +230,8 @@ def from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
     if isinstance(slaves_data, (list, tuple)):
         # Config.to_dict (a recording's config) stores the slaves as a list, one table per slave
         slaves_data = {"unit": {str(i): table for i, table in enumerate(slaves_data)}}
+    if not isinstance(slaves_data, dict):
+        raise ConfigError("[slaves] must be a table")
     slaves_table = dict(slaves_data)
     units = slaves_table.pop("unit", {})
     # Per-slave settings survive a rebuild from a base: each slave starts from its own base entry (a slave the base
@@ -285,5 +291,9 @@ def load(path: str | Path | None, overrides: dict | None = None) -> Config:
             raise ConfigError(f"config file {p}: {exc}") from None
         _resolve_source_paths(data, p.parent)
     for section, table in (overrides or {}).items():
-        data.setdefault(section, {}).update(table)
+        if not isinstance(data.setdefault(section, {}), dict):  # `run = 3`: from_dict says what it should be
+            if table:
+                raise ConfigError(f"[{section}] must be a table")
+            continue
+        data[section].update(table)
     return from_dict(data)

@@ -8,6 +8,7 @@ import sys
 from legnet.cli.common import (
     add_options,
     close_run_outputs,
+    finish_recorder,
     config_from_args,
     load_calibration_file,
     log,
@@ -42,6 +43,8 @@ def cmd_master(args) -> int:
     from legnet.links.url import LinkError, parse_link_url, scheme_of
     from legnet.roles.master_run import MasterRun
 
+    if not 0.0 <= args.health_interval < float("inf"):  # also refuses nan
+        raise ConfigError(f"--health-interval {args.health_interval}: must be 0 (off) or a finite number of seconds")
     try:
         spec = parse_link_url(args.link)
     except LinkError as exc:
@@ -96,12 +99,9 @@ def cmd_master(args) -> int:
     recorder = None
     if args.record:
         from legnet.cli.run import view_consumer
-        from legnet.files import check_output_path
-        from legnet.records.recording import Recorder
+        from legnet.cli.common import open_recorder
 
-        check_output_path(args.record, "--record")
-
-        recorder = Recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
+        recorder = open_recorder(args.record, config={**cfg.to_dict(), "link_url": args.link}, seed=cfg.run.seed)
         consumers.append(view_consumer(cfg, recorder, live))
         if body is not None:
             from legnet.analysis.bodylive import body_recorder
@@ -145,6 +145,8 @@ def cmd_slaves(args) -> int:
 
         if args.imu_serve:
             raise ConfigError("--imu-serve: only with the Python boards (not --avr)")
+        if not 0 <= args.lag_us <= 10_000_000:
+            raise ConfigError(f"--lag-us {args.lag_us}: must be 0..10000000 us behind the wall clock (default 3000)")
 
         try:
             ids = parse_ids(args.ids, cfg.protocol.n_slaves)
@@ -185,18 +187,15 @@ def cmd_bridge(args) -> int:
     check_delivery_args(args)
     recorder = None
     if args.record:
-        from legnet.files import check_output_path
-        from legnet.records.recording import Recorder
+        from legnet.cli.common import open_recorder
 
-        check_output_path(args.record, "--record")
-
-        recorder = Recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
+        recorder = open_recorder(args.record, config=cfg.to_dict(), seed=cfg.run.seed)
     try:
         summary = run_bridge(cfg, args.link_a, args.link_b, args.duration or cfg.run.duration_s or None, recorder, log=log,
                              silence_limit_s=args.silence_limit)
     finally:
         if recorder is not None:
-            recorder.close()
+            finish_recorder(recorder)
     emit(summary, args.json)
     return verdict_status(summary, "bridge")
 
@@ -215,8 +214,8 @@ def cmd_conformance(args) -> int:
         check_target(parse_link_url(args.target))
     except LinkError as exc:
         raise ConfigError(str(exc)) from None
-    if not args.timeout > 0:
-        raise ConfigError(f"--timeout {args.timeout}: must be above 0 seconds")
+    if not 0 < args.timeout < float("inf"):
+        raise ConfigError(f"--timeout {args.timeout}: must be a finite number of seconds above 0")
     if not 0 <= args.network_id <= 4095:
         raise ConfigError(f"--network-id {args.network_id}: must be 0..4095 (SPEC 4.5)")
     if not -10_000 <= args.clock_offset_ppm <= 10_000:

@@ -19,6 +19,7 @@ def cmd_budget(args) -> int:
     from protocol.budget import analyse, render
 
     cfg = config_from_args(args, protocol_overrides(args))
+    check_budget_args(args)
     budget = analyse(
         cfg.protocol, ber=cfg.link.ber if args.ber is None else args.ber, drift_ppm=args.drift_ppm,
         timer_jitter_us=args.jitter_us, usb_latency_us=args.usb_latency_us, required_margin=args.margin,
@@ -30,6 +31,18 @@ def cmd_budget(args) -> int:
             budget_plot(budget, out.path(args.plot, "--plot", plot=True))
     emit(budget, args.json, lambda: print(render(budget)))
     return 0 if budget["verdict"] == "pass" else 1
+
+
+def check_budget_args(args) -> None:
+    """The budget's own figures: finite, and none a negative time; the margin a share of the cycle, 0 <= F < 1."""
+    import math
+
+    for flag, value, low in (("--drift-ppm", args.drift_ppm, None), ("--jitter-us", args.jitter_us, 0.0),
+                             ("--usb-latency-us", args.usb_latency_us, 0.0)):
+        if not math.isfinite(value) or (low is not None and value < low):
+            raise ConfigError(f"{flag} {value:g}: must be a finite number" + ("" if low is None else " of 0 or more"))
+    if not (math.isfinite(args.margin) and 0.0 <= args.margin < 1.0):
+        raise ConfigError(f"--margin {args.margin:g}: must be a free share of the cycle, 0 <= F < 1 (default 0.25)")
 
 
 def cmd_inspect(args) -> int:
@@ -110,8 +123,9 @@ def cmd_inspect(args) -> int:
 def cmd_timing(args) -> int:
     if args.file.lower().endswith((".vcd", ".csv")):
         return _capture_timing(args)
-    if args.scope or args.channels or args.samplerate:
-        raise ConfigError("--scope, --channels and --samplerate are for a logic-analyzer capture (FILE.vcd, FILE.csv)")
+    if args.scope or args.channels or args.samplerate or args.config:  # a recording carries its own configuration
+        raise ConfigError("--scope, --channels, --samplerate and --config are for a logic-analyzer capture (FILE.vcd, "
+                          "FILE.csv); a recording is checked against its own configuration")
     from legnet.analysis.timing import protocol_params
     from protocol.budget import analyse
 
@@ -148,8 +162,10 @@ def _capture_timing(args) -> int:
     names = (args.channels or "rxd,txd,key").split(",")
     if len(names) not in (2, 3) or not all(names):
         raise ConfigError(f"--channels {args.channels}: RXD,TXD[,KEY] channel names")
-    if args.samplerate is not None and not args.samplerate > 0:
-        raise ConfigError(f"--samplerate {args.samplerate:g}: must be above 0 Hz")
+    if args.samplerate is not None and not 0 < args.samplerate < float("inf"):
+        raise ConfigError(f"--samplerate {args.samplerate:g}: must be a finite number above 0 Hz")
+    if args.plot:
+        raise ConfigError("--plot is for a recording (FILE.mcap); a capture's report has no plot")
     cfg = config_from_args(args)
     try:
         a = analyse_capture(read_capture(args.file, args.samplerate), cfg.protocol, names[0], names[1],

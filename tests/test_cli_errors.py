@@ -71,6 +71,14 @@ def test_sysid_rejects_a_friction_coefficient_that_is_not_positive(capsys, files
     fails_cleanly(capsys, "sysid", str(files / "bench.csv"), f"--mu={mu}", expect="--mu")
 
 
+def test_sysid_refuses_to_write_over_its_own_benchtop_file(capsys, files):
+    bench = files / "bench.csv"
+    bench.write_text(CSV_HEADER + "0,1,0.17,0,1,0\n")
+    before = bench.read_bytes()
+    fails_cleanly(capsys, "sysid", str(bench), "--no-stance", "--out", str(bench), expect="is the benchtop file itself")
+    assert bench.read_bytes() == before
+
+
 @pytest.mark.parametrize("argv", [
     ["run", "--clock", "virtual", "--duration", "0.1", "--no-pose", "--record", "{m}/run.mcap"],
     ["bench", "--out", "{m}/bench.csv"],

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 
 from legnet.cli.common import (
@@ -72,6 +73,9 @@ def cmd_sysid(args) -> int:
     cal_path = out.path(args.out, "--out")
     plot_path = out.path(args.plot, "--plot", plot=True) if args.plot else None
     check_input_file(args.bench, "benchtop file")
+    for given, option in ((args.out, "--out"), (args.plot, "--plot")):
+        if given and os.path.exists(given) and os.path.samefile(given, args.bench):
+            raise FileArgumentError(f"{option} {given}: is the benchtop file itself (it would be overwritten)")
     try:
         data = read_benchtop_csv(args.bench)
     except OSError as exc:

@@ -143,6 +143,7 @@ def test_legnet_sweep_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     assert main(["sweep", "--world", "slip", "--scheduler", "nonsense", "--results", str(tmp_path / "s.jsonl")]) == 2
     assert "cannot reach the Dask scheduler" in capsys.readouterr().err
+    assert not (tmp_path / "s.jsonl").exists()  # no results file holding a header only
     (tmp_path / "junk.jsonl").write_text("not a sweep\n")
     assert main(["sweep", "--world", "slip", "--results", str(tmp_path / "junk.jsonl")]) == 2
     assert "not a legnet.sweep/1 file" in capsys.readouterr().err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import sys
 
@@ -323,6 +324,7 @@ def _sweep(args, sw) -> int:
         options["data"] = "plate" if args.plate else "simulation"
     header = {"format": sw.RESULTS_FORMAT, "world": world, "axes": {k: list(v) for k, v in axes.items()},
               "fixed": fixed, "options": options, "seed": args.seed}
+    fresh = not (os.path.exists(args.results) and os.path.getsize(args.results) > 0)
     results = sw.ResultsFile(args.results, header)
     already = sum(results.done(p.key) for p in points)
     show = sys.stderr.isatty() and not args.json and not args.quiet
@@ -330,7 +332,12 @@ def _sweep(args, sw) -> int:
         print(f"legnet: resuming {args.results}: {already} of {len(points)} points already there", file=sys.stderr)
     if already < len(points):
         sw.quiet_dask_logs()
-        client, cluster = sw.connect(args.scheduler, args.workers)
+        try:
+            client, cluster = sw.connect(args.scheduler, args.workers)
+        except sw.SweepError:
+            if fresh:  # no cluster, no point run: leave no results file that holds a header only
+                os.unlink(args.results)
+            raise
         try:
             if show and cluster is not None:
                 print(f"legnet: Dask local cluster of {args.workers} processes, dashboard {cluster.dashboard_link}",

@@ -447,7 +447,7 @@ class RobotSampler:
     for the negative virtual extension x, which continues sigma(x) with a matching slope.
     """
 
-    __slots__ = ("_tables", "_tables_np", "_cycles_per_ns", "_duty", "_n_stance", "_n_total", "_stance_scale", "_swing_scale",
+    __slots__ = ("_tables_np", "_cycles_per_ns", "_duty", "_n_stance", "_n_total", "_stance_scale", "_swing_scale",
                  "_t_ns", "_where", "_hip_t_ns", "_hips", "_start", "_sweep", "_swing_rate", "period_s", "_many_key",
                  "_many_phases", "_many_where")
 
@@ -464,16 +464,16 @@ class RobotSampler:
             tables = np.asarray(tables, dtype=float)
             if tables.shape != (NUM_LEGS, u.size) or not np.all(np.isfinite(tables)):
                 raise ValueError(f"sampler tables of shape {tables.shape}: expected ({NUM_LEGS}, {u.size}), finite")
-            tables = [t.tolist() for t in tables]
         else:
-            tables = [None] * NUM_LEGS
+            tables = np.empty((NUM_LEGS, u.size))
             for tripod, legs in ((0, TRIPOD_A), (1, TRIPOD_B)):
                 x = robot._legs_at((u + 0.5 * tripod) * p.cycle_time_s)[-1]  # the Newton solve: ~0.1 s at every start
                 table = np.where(x > 0.0, p.strain_ue(np.maximum(x, 0.0)), p.strain_per_compression_ue_per_m * x)
                 for leg in legs:
-                    tables[leg] = table[:, leg].tolist()
-        self._tables = tuple(tables)
-        self._tables_np = tuple(np.asarray(t) for t in tables)  # the same nodes, for strain_many
+                    tables[leg] = table[:, leg]
+        # one row of nodes per leg, read by both paths (strain_ue takes Python floats out with .item(): lists of the
+        # 64k nodes cost ~4 ms of every start, for a run whose cycles are batched and sample one at a time only a few)
+        self._tables_np = tuple(np.ascontiguousarray(t) for t in tables)
         self._cycles_per_ns = 1e-9 / p.cycle_time_s
         self._duty, self._n_stance, self._n_total = d, n_stance, n_stance + n_swing
         self._stance_scale, self._swing_scale = n_stance / d, n_swing / (1.0 - d)
@@ -505,9 +505,9 @@ class RobotSampler:
             self._where = (self._locate(u), self._locate(u - 0.5 if u >= 0.5 else u + 0.5))
             self._t_ns = t_ns
         i, f = self._where[TRIPOD_OF_LEG[leg]]
-        table = self._tables[leg]
-        a = table[i]
-        a += (table[i + 1] - a) * f
+        table = self._tables_np[leg]
+        a = table.item(i)
+        a += (table.item(i + 1) - a) * f
         return a if a > 0.0 else 0.0
 
     @property

@@ -14,7 +14,6 @@ microstrain; the slave ADC model adds noise, offset and quantisation. Sources ar
 from __future__ import annotations
 
 import bisect
-import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -116,6 +115,8 @@ class CsvStrain:
         naming the file, the line and the column."""
         if (time_column is None) == (rate_hz is None):
             raise ValueError(f"{path}: give exactly one of time_column and rate_hz")
+        import csv  # (only a CSV source reads one)
+
         name = str(path)
         with open(path, newline="") as f:
             reader = csv.reader(f)

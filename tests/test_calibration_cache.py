@@ -107,3 +107,37 @@ def test_the_cache_keeps_only_the_newest_files_of_each_kind(cache):
     kept = sorted(p.name for p in cache.glob("sampler-*.npy"))
     assert len(kept) == KEEP_FILES and kept[-1] == f"sampler-{KEEP_FILES + 4:03d}.npy" and "sampler-000.npy" not in kept
     assert (cache / "calibration-keep.json").exists()
+
+
+def test_the_sources_digest_is_read_back_only_while_no_source_file_changed(cache, tmp_path, monkeypatch):
+    import os
+
+    import legnet.cache as lc
+
+    root = tmp_path / "tree"
+    for pkg in lc._PACKAGES:
+        (root / pkg / "sub").mkdir(parents=True)
+        (root / pkg / "a.py").write_text(f"A = '{pkg}'\n")
+        (root / pkg / "sub" / "b.py").write_text("B = 1\n")
+    monkeypatch.setattr(lc, "_ROOT", root)
+    first = lc._sources_digest_stored(lc._source_files())
+    assert first == lc._sources_digest_uncached()
+    assert [p.read_text() for p in cache.glob("sources-*.txt")] == [first]
+    # read back: the stored text is what is returned (a wrong one planted under the same key is believed)
+    (stored,) = cache.glob("sources-*.txt")
+    stored.write_text("f" * 64)
+    assert lc._sources_digest_stored(lc._source_files()) == "f" * 64
+    stored.write_text("not a digest")  # not ours: computed again and replaced
+    assert lc._sources_digest_stored(lc._source_files()) == first and stored.read_text() == first
+    # an edit of the same size: its new modification time makes a new key, and the digest of the new text
+    edited = root / "host" / "sub" / "b.py"
+    st = edited.stat()
+    edited.write_text("B = 2\n")
+    os.utime(edited, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    second = lc._sources_digest_stored(lc._source_files())
+    assert second != first and second == lc._sources_digest_uncached()
+    assert sorted(p.read_text() for p in cache.glob("sources-*.txt")) == sorted([first, second])
+    monkeypatch.setenv("LEGNET_CACHE_DIR", "off")  # no cache: computed, nothing written
+    (root / "legnet" / "c.py").write_text("C = 3\n")
+    assert lc._sources_digest_stored(lc._source_files()) == lc._sources_digest_uncached()
+    assert len(list(cache.glob("sources-*.txt"))) == 2

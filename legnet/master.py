@@ -7,6 +7,7 @@ records through bounded queues; a slow subscriber loses its oldest records, coun
 from __future__ import annotations
 
 import asyncio
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
@@ -48,6 +49,11 @@ HOLD_CYCLES = 32
 # that estimates each (the live pose) is not handed a whole group in one cycle's gap, where it could delay the next
 # cycle's wake-up
 HANDED_PER_CYCLE = 8
+# a held group's planning (~1.3 ms of CPU, more when cold or on a loaded machine) starts only where it ends before the
+# next cycle's wake-up: with less room than HOLD_ROOM_MARGIN x the recent cost of a group (Master._room_for_group), the
+# group waits a cycle, at most HOLD_ROOM_EXTRA cycles beyond hold_cycles (then it runs whatever the room)
+HOLD_ROOM_MARGIN = 1.25
+HOLD_ROOM_EXTRA = 8
 HOLD_RETRY_CYCLES = 256  # held cycles that fell back (not ordinary) hold none for 1, 2, 4 ... up to this many cycles
 START_LEAD_NS = 1_000_000  # the first cycle starts 1 ms after run() is called (after the lead-in syncs, SPEC 8.1)
 
@@ -221,6 +227,9 @@ class Master(RecordSource):
         self._hold_from = 0  # no cycle before this one is held (after a held group fell back, an overrun)
         self._hold_backoff = 1  # how many cycles the next held group that falls back holds none
         self.held_planned = 0  # cycles whose replies were planned in held groups
+        self.held_postponed = 0  # cycles a full group waited for room before the next wake-up (HOLD_ROOM_MARGIN)
+        # the wall time of the last held groups' planning (real-time clock only; a virtual clock's groups never wait)
+        self._group_cost_ns: deque[int] = deque(maxlen=8)
         self._for_subscribers: deque[CycleRecord] = deque()  # held groups' records not handed to subscribers yet
         self._allowance = float(allowance)
         self.link_latency_ns = 0.0
@@ -417,7 +426,14 @@ class Master(RecordSource):
                     self._idle_before_next = True
                     self._take_pending()
                     if len(self._withheld) >= hold:
-                        self._take_withheld(idle_syncs)
+                        if len(self._withheld) < hold + HOLD_ROOM_EXTRA and not self._room_for_group(t0, k, now):
+                            self.held_postponed += 1  # this cycle woke too late for the group to end before the next
+                        elif clock.virtual:
+                            self._take_withheld(idle_syncs)
+                        else:
+                            started = time.perf_counter_ns()
+                            self._take_withheld(idle_syncs)
+                            self._group_cost_ns.append(time.perf_counter_ns() - started)
                     self._withheld.append((k, now, lateness))
                     k += 1
                     continue
@@ -506,6 +522,18 @@ class Master(RecordSource):
         self.batched += want
         self._publish_batch(batch)
         return want
+
+    def _room_for_group(self, t0: int, k: int, now: int) -> bool:
+        """Whether a held group planned now (cycle k's wake-up, at ``now``) ends before the next cycle's wake-up (its
+        deadline less the clock's spin) with HOLD_ROOM_MARGIN to spare, by the recent cost of a group: the second
+        largest of the last ones measured (one preempted group does not postpone the next eight). True before any
+        was measured."""
+        costs = self._group_cost_ns
+        if not costs:
+            return True
+        cost = sorted(costs)[-2] if len(costs) > 1 else costs[0]
+        next_wake = t0 + self.params.cycle_start_ns(k + 1) - getattr(self.clock, "spin_ns", 0)
+        return next_wake - now >= HOLD_ROOM_MARGIN * cost
 
     def _take_withheld(self, idle_syncs: list[bytes]) -> None:
         """The held cycles (see ``hold_cycles``), all ended: planned at once from their syncs' link times and published,

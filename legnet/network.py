@@ -216,7 +216,8 @@ class VirtualNetwork:
             "slaves": {str(i): dict(c) for i, c in enumerate(m.counters)},
             "lateness_us": m.lateness.summary_us(),
             "overruns": m.overruns,
-            **({} if self.clock.virtual else {"held": {"hold_cycles": m.hold_cycles, "planned": m.held_planned}}),
+            **({} if self.clock.virtual else {"held": {"hold_cycles": m.hold_cycles, "planned": m.held_planned,
+                                                           "postponed": m.held_postponed}}),
             **({} if self.clock.virtual or not hasattr(self.clock, "spin_summary") else {"spin": self.clock.spin_summary(wall_seconds)}),
             "undetected_errors": self.undetected_errors,
             # SPEC 3.6: expected wrong-but-valid samples = replies received x P(a data symbol turns into another data symbol)

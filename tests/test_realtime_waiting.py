@@ -16,7 +16,7 @@ import pytest
 
 from legnet.clocks import RealtimeClock, VirtualClock
 from legnet.config import from_dict
-from legnet.master import HANDED_PER_CYCLE, HOLD_CYCLES, Master
+from legnet.master import HANDED_PER_CYCLE, HOLD_CYCLES, HOLD_ROOM_EXTRA, Master
 from legnet.network import VirtualNetwork
 from protocol.frames import SampleStatus
 from protocol.identity import LOCK_SYNCS
@@ -156,15 +156,18 @@ def test_held_cycles_give_the_pinned_stream(held_cycles, name):
 
 
 def _held_run(hold: int, late: dict, n_cycles: int | None = 400, stop_at: int | None = None, body=None,
-              cfg_dict: dict | None = None):
+              cfg_dict: dict | None = None, group_cost_ns: int | None = None):
     """A clean virtual network on the virtual clock with scripted late wake-ups: held cycles (``hold``) or the two-wake
-    cycle (0); its records, summary, slave state and what ``body`` found."""
+    cycle (0); its records, summary, slave state and what ``body`` found. ``group_cost_ns``: what a held group's
+    planning is taken to cost (a virtual clock measures none), so a group waits where a late wake-up leaves less room."""
     cfg = from_dict({"run": {"clock": "virtual", "seed": 6}, **(cfg_dict or {})})
     clock = _LateClock(late)
     net = VirtualNetwork(cfg, clock)
     net.master.one_wake = bool(hold)
     net.master.batch_cycles = 0
     net.master.hold_cycles = hold
+    if group_cost_ns is not None:
+        net.master._group_cost_ns.extend([group_cost_ns] * 2)
     records = []
     net.master.on_record.append(records.append)
     sub = net.master.subscribe(maxlen=100_000)
@@ -210,6 +213,34 @@ def test_held_cycles_with_late_wake_ups_and_overruns_give_the_two_wake_records()
     assert held[1]["overruns"] >= 3 and held[1]["undetected_errors"] == 0
     assert len({r.lateness_ns for r in held[0]}) > 50  # the syncs really went out at many offsets from the grid
     assert held[4].master.held_planned > 300
+
+
+def test_a_held_group_waits_for_room_before_the_next_wake_up_and_gives_the_same_records(monkeypatch):
+    """A group is planned at a cycle's wake-up only with HOLD_ROOM_MARGIN x its cost left before the next cycle's
+    wake-up: after a late wake-up it waits a cycle (counted), at most HOLD_ROOM_EXTRA cycles beyond hold_cycles; the
+    records and slave state are the two-wake cycle's all the same."""
+    groups = []
+    take = Master._take_withheld
+
+    def counted(self, idle_syncs):
+        groups.append(len(self._withheld))
+        take(self, idle_syncs)
+
+    monkeypatch.setattr(Master, "_take_withheld", counted)
+    lead = LOCK_SYNCS - 1
+    # a cost of 2.5 ms leaves room (3.125 ms of the 3.33 ms cycle) only for wake-ups at most ~0.2 ms late
+    late = {lead + j: 600_000 for j in range(40, 400, 3)}  # a late one every 3rd cycle: some groups wait
+    late.update({lead + j: 300_000 for j in range(120, 150)})  # 30 late in a row: a group waits its longest
+    two = _held_run(0, late)
+    groups.clear()
+    held = _held_run(HOLD_CYCLES, late, group_cost_ns=2_500_000)
+    assert held[0] == two[0] and held[1] == two[1] and held[2] == two[2]
+    m = held[4].master
+    assert m.held_postponed > 0 and max(groups) == HOLD_CYCLES + HOLD_ROOM_EXTRA
+    assert sum(g > HOLD_CYCLES for g in groups) >= 3 and m.held_planned > 300
+    groups.clear()
+    _held_run(HOLD_CYCLES, late)  # nothing measured (a virtual clock): no group waits
+    assert max(groups) == HOLD_CYCLES
 
 
 def test_held_cycles_make_way_for_management_and_give_the_same_results():
@@ -411,7 +442,8 @@ def test_run_hold_cycles_setting_turns_held_cycles_off_and_the_summary_says_how_
         assert out.returncode == 0, out.stderr
         held[hold] = json.loads(out.stdout)["held"]
     assert held[None]["hold_cycles"] == HOLD_CYCLES and held[None]["planned"] > 0
-    assert held[0] == {"hold_cycles": 0, "planned": 0}
+    assert held[0] == {"hold_cycles": 0, "planned": 0, "postponed": 0}
+    assert 0 <= held[None]["postponed"] <= held[None]["planned"]
 
 
 def test_replies_for_a_cycle_already_published_are_counted_stray_not_lost():

@@ -38,7 +38,10 @@ class AdcModel:
         self.counts_per_ue = (1 << sample_bits) / params.full_scale_ue
         # noise drawn 4096 at a time from a generator seeded by rng: deterministic, and ~20x cheaper per sample than gauss()
         self._noise_gen = np.random.default_rng(rng.getrandbits(64))
-        self._noise: list[float] = []
+        # the draws not consumed yet are _draws[:_left], the next one last (as popped from the end of a list); kept as
+        # an array, so a batch takes its draws without a list of floats made and turned back into an array
+        self._draws = np.zeros(0)
+        self._left = 0
         self.fault = False  # a broken gauge or ADC: every conversion reports ADC_FAULT
 
     def factory_offset_register(self) -> int:
@@ -48,10 +51,12 @@ class AdcModel:
     def convert(self, strain_ue: float, gain_q12: int, offset_q4: int) -> tuple[SampleStatus, int | None]:
         if self.fault:
             return SampleStatus.ADC_FAULT, None
-        noise = self._noise
-        if not noise:
-            noise.extend(self._noise_gen.normal(0.0, self.params.noise_ue_rms, 4096).tolist())
-        noisy = strain_ue + noise.pop()
+        left = self._left
+        if not left:
+            self._draws, left = self._noise_gen.normal(0.0, self.params.noise_ue_rms, 4096), 4096
+        left -= 1
+        self._left = left
+        noisy = strain_ue + self._draws.item(left)
         signed_offset = offset_q4 - 0x10000 if offset_q4 & 0x8000 else offset_q4
         counts = math.floor(signed_offset / 16.0 + (gain_q12 / 4096.0) * noisy * self.counts_per_ue + 0.5)
         if counts < 0:
@@ -60,13 +65,19 @@ class AdcModel:
             return SampleStatus.SAT_HIGH, None
         return SampleStatus.OK, counts
 
-    def _noise_ahead(self, n: int) -> list[float]:
-        """Make at least n draws available without consuming any: later blocks go in front, since draws are popped
-        from the end (``convert``'s order)."""
-        noise = self._noise
-        while len(noise) < n:
-            noise[:0] = self._noise_gen.normal(0.0, self.params.noise_ue_rms, 4096).tolist()
-        return noise
+    @property
+    def _noise(self) -> np.ndarray:
+        """The draws not consumed yet, the next one last."""
+        return self._draws[:self._left]
+
+    def _noise_ahead(self, n: int) -> np.ndarray:
+        """Make at least n draws available without consuming any: later blocks go in front, since draws are taken
+        from the end (``convert``'s order). Returns the draws not consumed yet, the next one last."""
+        while self._left < n:
+            block = self._noise_gen.normal(0.0, self.params.noise_ue_rms, 4096)
+            self._draws = np.concatenate((block, self._draws[:self._left]))
+            self._left += 4096
+        return self._draws[:self._left]
 
     def convert_many(self, strain_ue: np.ndarray, gain_q12: int, offset_q4: int) -> tuple[np.ndarray, np.ndarray]:
         """``convert`` over N strains in a row, bit for bit, without consuming the noise (``consume(n)`` does, once
@@ -76,7 +87,7 @@ class AdcModel:
         if self.fault:
             return np.full(n, int(SampleStatus.ADC_FAULT), dtype=np.uint8), np.zeros(n, dtype=np.int64)
         noise = self._noise_ahead(n)
-        drawn = np.array(noise[len(noise) - n:][::-1]) if n else np.zeros(0)
+        drawn = noise[len(noise) - n:][::-1] if n else np.zeros(0)
         noisy = np.asarray(strain_ue, dtype=float) + drawn
         signed_offset = offset_q4 - 0x10000 if offset_q4 & 0x8000 else offset_q4
         # the same expression as convert: (a + (g * noisy) * c) + 0.5, left to right
@@ -88,7 +99,8 @@ class AdcModel:
     def consume(self, n: int) -> None:
         """Drop the next n noise draws: the conversions ``convert_many`` computed were kept."""
         if n > 0 and not self.fault:
-            del self._noise_ahead(n)[-n:]
+            self._noise_ahead(n)
+            self._left -= n
 
     def counts_to_ue(self, counts: float, gain_q12: int = 4096, offset_q4: int | None = None) -> float:
         """Inverse of the noiseless map (for tests and for a host that knows the registers)."""

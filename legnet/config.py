@@ -62,6 +62,8 @@ class RunParams:
 
 @dataclass(frozen=True)
 class Config:
+    """A whole configuration, one field per section of the TOML file (docs/config.md)."""
+
     protocol: ProtocolParams = ProtocolParams()
     link: ChannelParams = ChannelParams()
     adc: AdcParams = AdcParams()

@@ -95,6 +95,8 @@ def _with_crc(body: list[int], network_id: int) -> list[int]:
 
 @dataclass(frozen=True)
 class Request:
+    """A management request: READ or WRITE of one register of one slave, or a WRITE to all (BROADCAST) (SPEC 6.2-6.5)."""
+
     address: int  # 0..14, or BROADCAST
     op: int  # Op, or a reserved value 2/3 (for conformance tests)
     register: int

@@ -15,6 +15,8 @@ TERRAINS = ("flat", "tilted", "bumps")
 
 @dataclass(frozen=True)
 class PhysicsParams:
+    """The ``[physics]`` section: the MuJoCo RHex's physics beyond the shared robot parameters (docs/config.md)."""
+
     # --- simulation (background.md#mujoco "Integrator and timestep": discrete; implicitfast chatters at 1 ms) ---
     # A toe's first contact step is detected only after it has crossed the surface, so a foot landing at v sinks
     # v h before its contact acts. The seed leg's rolling arc lands gently enough for 1 ms (the jog's deepest landing

@@ -509,7 +509,9 @@ class Master(RecordSource):
         if want < 2:
             return 0
         deadlines, until = deadlines[:want], until[:want]
-        planned = plan([idle_syncs[j % SEQ_MODULUS] for j in range(k, k + want)], deadlines, until)
+        # the syncs of cycles k .. k + want - 1, by slicing the ring of SEQ_MODULUS (not one index per cycle)
+        frames = (idle_syncs[k % SEQ_MODULUS:] + idle_syncs * (want // SEQ_MODULUS + 1))[:want]
+        planned = plan(frames, deadlines, until)
         if planned is None:
             return 0
         batch = self._assemble_batch(k, deadlines, planned, np.zeros(want, dtype=np.int64))

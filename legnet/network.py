@@ -18,7 +18,6 @@ from legnet.clocks import Clock
 from legnet.config import Config
 from legnet.links.base import MASTER_NODE, VirtualRadioPort
 from legnet.links.radio import VirtualRadio
-from legnet.links.transport import arrivals
 from legnet.master import START_LEAD_NS, Master, lead_in_ns
 from legnet.slaves import build_slaves
 from protocol.coding import undetected_symbol_error_probability
@@ -48,6 +47,8 @@ class RemoteSlaveNode:
         return None
 
     async def pump(self, stop) -> None:
+        from legnet.links.transport import arrivals  # (only with a remote slave: a run without one needs no transport)
+
         async for frames in arrivals(self.link, stop):
             for f in frames:
                 if f.t_end_ns < self.radio.now_ns:  # already past its end on the medium: delivered at the next advance

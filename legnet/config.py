@@ -76,6 +76,8 @@ class CalibrationParams:
 
 @dataclass(frozen=True)
 class Config:
+    """A whole configuration, one field per section of the TOML file (docs/config.md)."""
+
     protocol: ProtocolParams = ProtocolParams()
     link: ChannelParams = ChannelParams()
     adc: AdcParams = AdcParams()

@@ -18,7 +18,6 @@ from legnet.clocks import Clock
 from legnet.config import Config
 from legnet.links.base import MASTER_NODE, VirtualRadioPort
 from legnet.links.radio import VirtualRadio
-from legnet.links.transport import arrivals
 from legnet.master import START_LEAD_NS, Master, lead_in_ns
 from legnet.slaves import build_slaves
 from protocol.coding import undetected_symbol_error_probability
@@ -48,6 +47,8 @@ class RemoteSlaveNode:
         return None
 
     async def pump(self, stop) -> None:
+        from legnet.links.transport import arrivals  # (only with a remote slave: a run without one needs no transport)
+
         async for frames in arrivals(self.link, stop):
             for f in frames:
                 if f.t_end_ns < self.radio.now_ns:  # already past its end on the medium: delivered at the next advance
@@ -216,7 +217,8 @@ class VirtualNetwork:
             "slaves": {str(i): dict(c) for i, c in enumerate(m.counters)},
             "lateness_us": m.lateness.summary_us(),
             "overruns": m.overruns,
-            **({} if self.clock.virtual else {"held": {"hold_cycles": m.hold_cycles, "planned": m.held_planned}}),
+            **({} if self.clock.virtual else {"held": {"hold_cycles": m.hold_cycles, "planned": m.held_planned,
+                                                           "postponed": m.held_postponed}}),
             **({} if self.clock.virtual or not hasattr(self.clock, "spin_summary") else {"spin": self.clock.spin_summary(wall_seconds)}),
             "undetected_errors": self.undetected_errors,
             # SPEC 3.6: expected wrong-but-valid samples = replies received x P(a data symbol turns into another data symbol)

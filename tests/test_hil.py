@@ -318,16 +318,18 @@ def _run_master(link, duration):
 
 @pytest.mark.parametrize("transport", ["pty", "tcp"])
 def test_master_against_slaves_process_survives_a_restart(tmp_path, transport):
-    """Done-when (shortened for CI; the 60 s run is in the issue note): two processes, no missing samples while both
-    run; killing and restarting the slaves mid-run is survived, with the gap reported."""
+    """Done-when (shortened for CI): two processes, no missing samples while both run; killing and restarting the
+    slaves mid-run is survived, with the gap reported. The master runs until the restarted board has answered for 2 s
+    (its end of the link open, as for the first board), then is stopped as Ctrl-C does and prints its summary: no fixed
+    duration is waited out (12 s before), and a slow start-up on a loaded host cannot leave too little run after it."""
     if transport == "pty":
         path = tmp_path / "master-pty"
-        master = _run_master(f"pty://?link={path}", 12)
+        master = _run_master(f"pty://?link={path}", 120)
         assert wait_for(path.exists)
         slave_link = f"serial://{path}"
     else:
         port = free_port()
-        master = _run_master(f"tcp://127.0.0.1:{port}", 12)
+        master = _run_master(f"tcp://127.0.0.1:{port}", 120)
         slave_link = f"tcp-listen://127.0.0.1:{port}"
     board = start_slaves(slave_link)
     board2 = None
@@ -340,18 +342,22 @@ def test_master_against_slaves_process_survives_a_restart(tmp_path, transport):
         board.wait()
         time.sleep(1.5)
         board2 = start_slaves(slave_link)
-        out, err = master.communicate(timeout=60)
+        assert wait_for(lambda: _link_open(board2.pid, transport), timeout=60), "the restarted board never opened its link"
+        time.sleep(2.0)  # samples flow again
+        assert master.poll() is None, master.communicate()  # the master survived the restart
+        out, err = stop(master)
     finally:
         for proc in (board, board2, master):
             if proc is not None:
                 stop(proc)
     assert master.returncode == 0, err
     s = json.loads(out)
-    assert s["cycles"] == 3600
     gaps = s["gaps"]
     # the first gap (cycle 0 until the board came up) is the start-up's; the kill's is the longest after it
     kill_gap = max((g for g in gaps if g["from_cycle"] > 0), key=lambda g: g["seconds"])
     assert 0.5 < kill_gap["seconds"] < 6.0  # the kill (1.5 s of no board, then its start), reported
+    # and it ended: the restarted board's samples came in, for at least 1 s (of the 2 s waited) before the stop
+    assert s["cycles"] - (kill_gap["to_cycle"] + 1) >= 300, (kill_gap, s["cycles"])
     missing_total = sum(c["missing"] for c in s["slaves"].values())
     gap_cycles = sum((g["to_cycle"] - g["from_cycle"] + 1) for g in gaps) * 6
     # outside the reported gaps (and the odd host hiccup) nothing is missing

@@ -67,6 +67,15 @@ def test_a_role_whose_link_never_came_up_during_the_run_is_an_error(capsys, verb
                    "never came up")
 
 
+def _children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return [int(c) for c in f.read().split()]
+    except FileNotFoundError:  # ended
+        return []
+
+
+@pytest.mark.skipif(not os.path.exists(f"/proc/{os.getpid()}/task/{os.getpid()}/children"), reason="needs Linux /proc")
 def test_conformance_without_a_target_is_one_line_and_honours_sigint():
     """Before: about 60 lines of pytest traceback (nothing listening), a hang of over 100 s ignoring SIGINT (no board)."""
     out = subprocess.run(LEGNET + ["conformance", "tcp://127.0.0.1:1", "--timeout", "1"], capture_output=True, text=True,
@@ -75,7 +84,12 @@ def test_conformance_without_a_target_is_one_line_and_honours_sigint():
     proc = subprocess.Popen(LEGNET + ["conformance", "can://virtual/bench", "--timeout", "600"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        time.sleep(3)  # the suite is running (or still starting): either way Ctrl-C must end it
+        # Ctrl-C once `legnet conformance` has started its suite (its child process): the signal falls where it is
+        # handled, whatever the host's load (a fixed 3 s sleep could fall inside the start-up's imports, or long after)
+        deadline = time.monotonic() + 120
+        while not _children(proc.pid) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert _children(proc.pid), ("no suite process under legnet conformance", proc.poll())
         os.kill(proc.pid, signal.SIGINT)
         proc.communicate(timeout=60)
     finally:

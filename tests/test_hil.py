@@ -447,13 +447,13 @@ def test_udp_link_and_a_bridge_between_two_links(tmp_path):
     assert sum(c["corrupt"] for c in s["slaves"].values()) < 0.02 * 6 * s["cycles"], s["slaves"]
     p_a, p_b = free_port(), free_port()
     board = start_slaves(f"tcp-listen://127.0.0.1:{p_a}", duration=12)
-    time.sleep(0.5)
+    wait_listening(board, p_a)
     # the bridge outlives the master's run (a duration far beyond it), then is stopped as Ctrl-C does: its summary and
     # its recording are written either way, and no fixed duration is waited out
     bridge = subprocess.Popen(LEGNET + ["bridge", f"tcp://127.0.0.1:{p_a}", f"tcp-listen://127.0.0.1:{p_b}",
                                         "--duration", "120", "--json", "--record", str(tmp_path / "bridge.mcap")],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(0.5)
+    wait_listening(bridge, p_b)
     master = _run_master(f"tcp://127.0.0.1:{p_b}", 3)
     try:
         out, err = master.communicate(timeout=60)
@@ -483,7 +483,7 @@ def test_raw_characters_over_tcp_work_with_pc_side_timing():
     scheduling of two PC-timed processes: most on an idle machine, one in ten at load 2 on a slow 2-core VM."""
     port = free_port()
     board = start_slaves(f"tcp-listen://127.0.0.1:{port}?framing=raw", duration=8)
-    time.sleep(0.5)
+    wait_listening(board, port)
     master = _run_master(f"tcp://127.0.0.1:{port}?framing=raw", 3)
     out, err = master.communicate(timeout=60)
     stop(board)
@@ -498,7 +498,7 @@ def test_a_real_slave_inside_the_virtual_network():
     """The README's example: one slave on a link (here a `legnet slaves --ids 5` process) among five emulated ones."""
     port = free_port()
     board = start_slaves(f"tcp-listen://127.0.0.1:{port}", "--ids", "5", duration=15)
-    time.sleep(0.5)
+    wait_listening(board, port)
     out = subprocess.run(LEGNET + ["run", "--remote-slave", f"5=tcp://127.0.0.1:{port}", "--duration", "3", "--json",
                                    "--quiet", "--no-pose"], capture_output=True, text=True, timeout=60)
     stop(board)

@@ -16,6 +16,8 @@ import pytest
 from legnet.links.transport import OFFSET_WINDOW_NS, PeerClock
 from legnet.links.url import LinkError
 
+from processes import wait_listening
+
 LEGNET = [sys.executable, "-m", "legnet"]
 
 
@@ -108,7 +110,7 @@ def test_master_and_board_with_monotonic_clocks_100000_s_apart(tmp_path, board_c
                              "--duration", "0", "--json", "--silence-limit", "0"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(1.5)
+        wait_listening(board, port)  # (`unshare` execs the board: its pid is the board's)
         master = subprocess.run(LEGNET + ["master", "--link", m_url, "--duration", "3", "--json", "--quiet"],
                                 capture_output=True, text=True, timeout=120)
     finally:

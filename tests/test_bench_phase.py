@@ -20,7 +20,7 @@ from protocol.mgmt import (BROADCAST, CYCLE_ANNOUNCE, VALID_REGISTERS, Op, Reg, 
                            cycle_announcement, parse_request)
 from protocol.params import ProtocolParams
 
-from processes import free_port
+from processes import free_port, wait_listening
 
 LEGNET = [sys.executable, "-m", "legnet"]
 
@@ -68,7 +68,7 @@ def virtual_pose(tmp_path_factory):
 
 @pytest.mark.parametrize("first", ["slaves", "master"])
 def test_slaves_and_master_started_seconds_apart_over_tcp_give_the_pose_of_a_virtual_run(tmp_path, first, virtual_pose):
-    """Either process first, the other a few seconds later (the scenario, not a timed assertion); the listening side
+    """Either process first, the other a second after it listens (the scenario, not a timed assertion); the listening side
     is the one started first. A master waits for its link to come up before its cycle 0."""
     port = free_port()
     bench = tmp_path / "bench.mcap"
@@ -81,8 +81,9 @@ def test_slaves_and_master_started_seconds_apart_over_tcp_give_the_pose_of_a_vir
         for role in (first, "master" if first == "slaves" else "slaves"):
             procs[role] = subprocess.Popen(board_cmd if role == "slaves" else master_cmd, stdout=subprocess.PIPE,
                                            stderr=subprocess.PIPE, text=True)
-            if role == first:
-                time.sleep(3.0)
+            if role == first:  # the other a second after the first listens (its start-up's length, whatever the load)
+                wait_listening(procs[role], port)
+                time.sleep(1.0)
         m_out, m_err = procs["master"].communicate(timeout=120)
         assert procs["master"].returncode == 0, m_err
     finally:

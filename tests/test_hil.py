@@ -318,16 +318,18 @@ def _run_master(link, duration):
 
 @pytest.mark.parametrize("transport", ["pty", "tcp"])
 def test_master_against_slaves_process_survives_a_restart(tmp_path, transport):
-    """Done-when (shortened for CI; the 60 s run is in the issue note): two processes, no missing samples while both
-    run; killing and restarting the slaves mid-run is survived, with the gap reported."""
+    """Done-when (shortened for CI): two processes, no missing samples while both run; killing and restarting the
+    slaves mid-run is survived, with the gap reported. The master runs until the restarted board has answered for 2 s
+    (its end of the link open, as for the first board), then is stopped as Ctrl-C does and prints its summary: no fixed
+    duration is waited out (12 s before), and a slow start-up on a loaded host cannot leave too little run after it."""
     if transport == "pty":
         path = tmp_path / "master-pty"
-        master = _run_master(f"pty://?link={path}", 12)
+        master = _run_master(f"pty://?link={path}", 120)
         assert wait_for(path.exists)
         slave_link = f"serial://{path}"
     else:
         port = free_port()
-        master = _run_master(f"tcp://127.0.0.1:{port}", 12)
+        master = _run_master(f"tcp://127.0.0.1:{port}", 120)
         slave_link = f"tcp-listen://127.0.0.1:{port}"
     board = start_slaves(slave_link)
     board2 = None
@@ -340,18 +342,22 @@ def test_master_against_slaves_process_survives_a_restart(tmp_path, transport):
         board.wait()
         time.sleep(1.5)
         board2 = start_slaves(slave_link)
-        out, err = master.communicate(timeout=60)
+        assert wait_for(lambda: _link_open(board2.pid, transport), timeout=60), "the restarted board never opened its link"
+        time.sleep(2.0)  # samples flow again
+        assert master.poll() is None, master.communicate()  # the master survived the restart
+        out, err = stop(master)
     finally:
         for proc in (board, board2, master):
             if proc is not None:
                 stop(proc)
     assert master.returncode == 0, err
     s = json.loads(out)
-    assert s["cycles"] == 3600
     gaps = s["gaps"]
     # the first gap (cycle 0 until the board came up) is the start-up's; the kill's is the longest after it
     kill_gap = max((g for g in gaps if g["from_cycle"] > 0), key=lambda g: g["seconds"])
     assert 0.5 < kill_gap["seconds"] < 6.0  # the kill (1.5 s of no board, then its start), reported
+    # and it ended: the restarted board's samples came in, for at least 1 s (of the 2 s waited) before the stop
+    assert s["cycles"] - (kill_gap["to_cycle"] + 1) >= 300, (kill_gap, s["cycles"])
     missing_total = sum(c["missing"] for c in s["slaves"].values())
     gap_cycles = sum((g["to_cycle"] - g["from_cycle"] + 1) for g in gaps) * 6
     # outside the reported gaps (and the odd host hiccup) nothing is missing
@@ -441,13 +447,13 @@ def test_udp_link_and_a_bridge_between_two_links(tmp_path):
     assert sum(c["corrupt"] for c in s["slaves"].values()) < 0.02 * 6 * s["cycles"], s["slaves"]
     p_a, p_b = free_port(), free_port()
     board = start_slaves(f"tcp-listen://127.0.0.1:{p_a}", duration=12)
-    time.sleep(0.5)
+    wait_listening(board, p_a)
     # the bridge outlives the master's run (a duration far beyond it), then is stopped as Ctrl-C does: its summary and
     # its recording are written either way, and no fixed duration is waited out
     bridge = subprocess.Popen(LEGNET + ["bridge", f"tcp://127.0.0.1:{p_a}", f"tcp-listen://127.0.0.1:{p_b}",
                                         "--duration", "120", "--json", "--record", str(tmp_path / "bridge.mcap")],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(0.5)
+    wait_listening(bridge, p_b)
     master = _run_master(f"tcp://127.0.0.1:{p_b}", 3)
     try:
         out, err = master.communicate(timeout=60)
@@ -477,7 +483,7 @@ def test_raw_characters_over_tcp_work_with_pc_side_timing():
     scheduling of two PC-timed processes: most on an idle machine, one in ten at load 2 on a slow 2-core VM."""
     port = free_port()
     board = start_slaves(f"tcp-listen://127.0.0.1:{port}?framing=raw", duration=8)
-    time.sleep(0.5)
+    wait_listening(board, port)
     master = _run_master(f"tcp://127.0.0.1:{port}?framing=raw", 3)
     out, err = master.communicate(timeout=60)
     stop(board)
@@ -492,7 +498,7 @@ def test_a_real_slave_inside_the_virtual_network():
     """The README's example: one slave on a link (here a `legnet slaves --ids 5` process) among five emulated ones."""
     port = free_port()
     board = start_slaves(f"tcp-listen://127.0.0.1:{port}", "--ids", "5", duration=15)
-    time.sleep(0.5)
+    wait_listening(board, port)
     out = subprocess.run(LEGNET + ["run", "--remote-slave", f"5=tcp://127.0.0.1:{port}", "--duration", "3", "--json",
                                    "--quiet", "--no-pose"], capture_output=True, text=True, timeout=60)
     stop(board)

@@ -572,6 +572,30 @@ class RunningAnalysis(NamedTuple):
     mass_kg: float
 
 
+def _population_or_why(z, f_z, mass_kg: float, s0: int, s1: int, skipped: list, stride: int, which: int):
+    """The step's fitting population (i0, i1) of at least 4 samples, or None with the reason added to ``skipped``."""
+    pop = fitting_population(z, f_z, mass_kg, s0, s1)
+    if pop is None:
+        skipped.append((stride, which, "the vertical COM force does not cross zero after the minimum"))
+        return None
+    if pop[1] - pop[0] < 3:
+        skipped.append((stride, which, f"population of {pop[1] - pop[0] + 1} samples is too short to fit"))
+        return None
+    return pop
+
+
+def _filtered_strides(f_z: np.ndarray, f_y: np.ndarray, fs_hz: float, cycle_time_s: float, filter_forces: bool):
+    """(f_z, f_y, spectrum, strides): the forces filtered as in 3.3 (when asked), the running criterion on f_z and
+    the strides between its minima; at least two cycles of data."""
+    if f_z.size < 2 * cycle_time_s * fs_hz:
+        raise SlipError(f"{f_z.size / fs_hz:.3f} s of data is less than two cycles of {cycle_time_s} s")
+    if filter_forces:
+        f_z = lowpass_forces(f_z, fs_hz)
+        f_y = lowpass_forces(f_y, fs_hz)
+    return f_z, f_y, spectrum_criterion(f_z, fs_hz, cycle_time_s), strides_from_minima(force_minima(f_z, fs_hz,
+                                                                                                  cycle_time_s))
+
+
 def analyze_running(f_z: np.ndarray, f_y: np.ndarray, fs_hz: float, mass_kg: float, cycle_time_s: float,
                     forward_speed_mps: float, neutral_height_m: float = NEUTRAL_HEIGHT_M, filter_forces: bool = True,
                     require_running: bool = True) -> RunningAnalysis:
@@ -581,13 +605,7 @@ def analyze_running(f_z: np.ndarray, f_y: np.ndarray, fs_hz: float, mass_kg: flo
     f_y = np.asarray(f_y, dtype=float)
     if f_z.size != f_y.size:
         raise SlipError("f_z and f_y differ in length")
-    if f_z.size < 2 * cycle_time_s * fs_hz:
-        raise SlipError(f"{f_z.size / fs_hz:.3f} s of data is less than two cycles of {cycle_time_s} s")
-    if filter_forces:
-        f_z = lowpass_forces(f_z, fs_hz)
-        f_y = lowpass_forces(f_y, fs_hz)
-    spectrum = spectrum_criterion(f_z, fs_hz, cycle_time_s)
-    strides = strides_from_minima(force_minima(f_z, fs_hz, cycle_time_s))
+    f_z, f_y, spectrum, strides = _filtered_strides(f_z, f_y, fs_hz, cycle_time_s, filter_forces)
     steps, skipped = [], []
     if require_running and not spectrum.running:
         return RunningAnalysis(spectrum, strides, steps, skipped, fs_hz, mass_kg)
@@ -596,14 +614,10 @@ def analyze_running(f_z: np.ndarray, f_y: np.ndarray, fs_hz: float, mass_kg: flo
         sl = slice(a, b + 1)
         kin = integrate_stride(f_y[sl], f_z[sl], fs_hz, mass_kg, forward_speed_mps, neutral_height_m)
         for which, (s0, s1) in enumerate(((0, m - a), (m - a, b - a)), start=1):
-            pop = fitting_population(kin.z_m, kin.f_z_n, mass_kg, s0, s1)
+            pop = _population_or_why(kin.z_m, kin.f_z_n, mass_kg, s0, s1, skipped, k, which)
             if pop is None:
-                skipped.append((k, which, "the vertical COM force does not cross zero after the minimum"))
                 continue
             i0, i1 = pop
-            if i1 - i0 < 3:
-                skipped.append((k, which, f"population of {i1 - i0 + 1} samples is too short to fit"))
-                continue
             p = slice(i0, i1 + 1)
             fit, sim, errors, cross, data, slip = fit_population(
                 kin.t_s[p], kin.y_m[p], kin.z_m[p], kin.vy_mps[p], kin.vz_mps[p], kin.f_y_n[p], kin.f_z_n[p],
@@ -634,27 +648,17 @@ def analyze_simulation(f_z: np.ndarray, f_y: np.ndarray, fs_hz: float, mass_kg: 
     y, z, vy, vz = (np.asarray(a, dtype=float) for a in (y_m, z_m, vy_mps, vz_mps))
     if not (f_z.size == f_y.size == y.size == z.size == vy.size == vz.size):
         raise SlipError("forces and COM path differ in length")
-    if f_z.size < 2 * cycle_time_s * fs_hz:
-        raise SlipError(f"{f_z.size / fs_hz:.3f} s of data is less than two cycles of {cycle_time_s} s")
-    if filter_forces:
-        f_z = lowpass_forces(f_z, fs_hz)
-        f_y = lowpass_forces(f_y, fs_hz)
-    spectrum = spectrum_criterion(f_z, fs_hz, cycle_time_s)
-    strides = strides_from_minima(force_minima(f_z, fs_hz, cycle_time_s))
+    f_z, f_y, spectrum, strides = _filtered_strides(f_z, f_y, fs_hz, cycle_time_s, filter_forces)
     t_s = np.arange(f_z.size) / fs_hz
     dt = 1.0 / fs_hz
     steps, skipped = [], []
     nan_floor = {x: float("nan") for x in X_NAMES}
     for k, (a, m, b) in enumerate(strides):
         for which, (s0, s1) in enumerate(((a, m), (m, b)), start=1):
-            pop = fitting_population(z, f_z, mass_kg, s0, s1)
+            pop = _population_or_why(z, f_z, mass_kg, s0, s1, skipped, k, which)
             if pop is None:
-                skipped.append((k, which, "the vertical COM force does not cross zero after the minimum"))
                 continue
             i0, i1 = pop
-            if i1 - i0 < 3:
-                skipped.append((k, which, f"population of {i1 - i0 + 1} samples is too short to fit"))
-                continue
             p = slice(i0, i1 + 1)
             fit, sim, errors, cross, data, slip = fit_population(t_s[p], y[p], z[p], vy[p], vz[p], f_y[p], f_z[p],
                                                                  mass_kg, dt, minimum_pivot(y, vz, i0))

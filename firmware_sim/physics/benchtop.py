@@ -98,6 +98,26 @@ class MujocoBenchParams:
             raise ValueError("MujocoBenchParams: need at least two steps per sample")
 
 
+def _stroke_phase(lengths: np.ndarray):
+    """(stroke, s) per sample of strokes of ``lengths`` samples each: its stroke's index and its phase 0..1 in it."""
+    stroke = np.repeat(np.arange(lengths.size), lengths)
+    first = np.r_[0, np.cumsum(lengths)[:-1]]
+    return stroke, (np.arange(stroke.size) - first[stroke]) / (lengths[stroke] - 1.0)
+
+
+def _bench_handles(model, physics: PhysicsParams):
+    """The bench model's addresses: knee (and, with the seed's leg, clamp) joint positions, shin bodies, toe and hip
+    sites, each per leg."""
+    name = mujoco.mj_name2id
+    knee_q = [int(model.jnt_qposadr[name(model, mujoco.mjtObj.mjOBJ_JOINT, f"knee{i}")]) for i in range(NUM_LEGS)]
+    clamp_q = ([int(model.jnt_qposadr[name(model, mujoco.mjtObj.mjOBJ_JOINT, f"clamp{i}")]) for i in range(NUM_LEGS)]
+               if physics.seed_leg else None)
+    shin = [name(model, mujoco.mjtObj.mjOBJ_BODY, f"shin{i}") for i in range(NUM_LEGS)]
+    toe = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"toe{i}") for i in range(NUM_LEGS)]
+    hip = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"hip{i}") for i in range(NUM_LEGS)]
+    return knee_q, clamp_q, shin, toe, hip
+
+
 def run_mujoco_benchtop(robot: RobotParams = RobotParams(), physics: PhysicsParams = PhysicsParams(),
                         legs=range(NUM_LEGS), params: MujocoBenchParams = MujocoBenchParams(),
                         seed: int = 0) -> BenchtopData:
@@ -109,13 +129,7 @@ def run_mujoco_benchtop(robot: RobotParams = RobotParams(), physics: PhysicsPara
     bench_physics = PhysicsParams(**{**physics.__dict__, "timestep_s": params.timestep_s, "warmup_s": 0.0})
     model = mujoco.MjModel.from_xml_string(build_mjcf(robot, bench_physics, bench=True))
     data = mujoco.MjData(model)
-    name = mujoco.mj_name2id
-    knee_q = [int(model.jnt_qposadr[name(model, mujoco.mjtObj.mjOBJ_JOINT, f"knee{i}")]) for i in range(NUM_LEGS)]
-    clamp_q = ([int(model.jnt_qposadr[name(model, mujoco.mjtObj.mjOBJ_JOINT, f"clamp{i}")]) for i in range(NUM_LEGS)]
-               if physics.seed_leg else None)
-    shin = [name(model, mujoco.mjtObj.mjOBJ_BODY, f"shin{i}") for i in range(NUM_LEGS)]
-    toe = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"toe{i}") for i in range(NUM_LEGS)]
-    hip = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"hip{i}") for i in range(NUM_LEGS)]
+    knee_q, clamp_q, shin, toe, hip = _bench_handles(model, physics)
     gauge = GaugeChain(bench_physics, LegSpread.draw(physics), seed)  # this build's chains, the bench's noise
 
     angles = params.plate_angles_rad
@@ -130,36 +144,52 @@ def run_mujoco_benchtop(robot: RobotParams = RobotParams(), physics: PhysicsPara
         peak = np.where(pulls, -rng.uniform(params.min_force_n, params.max_pull_n, n),
                         rng.uniform(params.min_force_n, params.max_force_n, n))
         ratio = rng.uniform(params.shear_ratio_lo, params.shear_ratio_hi, n)
-        stroke = np.repeat(np.arange(n), lengths)
-        first = np.r_[0, np.cumsum(lengths)[:-1]]
-        s = (np.arange(stroke.size) - first[stroke]) / (lengths[stroke] - 1.0)
+        stroke, s = _stroke_phase(lengths)
         f_n = peak[stroke] * np.sin(np.pi * s) ** 2
         f_s = ratio[stroke] * np.abs(f_n)
         tremor = rng.normal(0.0, params.tremor_n_rms, (stroke.size, 2))
         plans[leg] = np.stack([f_s, f_n], axis=-1) + tremor
+    # the hand presses at the toe: F_s along x, F_n along z; recorded as normal, shear
+    out = _press(model, data, gauge, plans, legs, params, knee_q, clamp_q, shin, toe, hip,
+                 lambda leg, row: (row[0], row[1], data.site_xpos[toe[leg]]), lambda row: (row[1], row[0]))
+    return _sessions(out, legs, rng, params, physics, robot)
+
+
+def _press(model, data, gauge, plans: dict, legs, params: MujocoBenchParams, knee_q, clamp_q, shin, toe, hip,
+           load, forces) -> dict:
+    """Both protocols' press loop: each sample's force held while the leg settles (quasi-static), then the row it
+    records. ``load(leg, plan_row)`` gives the force's (x, z) in the clamp frame and its point; ``forces(plan_row)``
+    the recorded (normal, shear[, leg angle]). Rows per leg: time, strain, length, deflection, then those."""
     m_samples = max(p.shape[0] for p in plans.values())
     steps_per_sample = max(1, round(1.0 / (params.sample_rate_hz * params.timestep_s)))
     out = {leg: [] for leg in legs}
     force = np.zeros(3)
     torque = np.zeros(3)
     for k in range(m_samples):
-        for _ in range(steps_per_sample):  # hold the sample's force while the leg settles (quasi-static)
+        for _ in range(steps_per_sample):
             data.qfrc_applied[:] = 0.0
             for leg in legs:
                 plan = plans[leg]
                 if k < plan.shape[0]:
-                    force[0], force[2] = plan[k]
-                    mujoco.mj_applyFT(model, data, force, torque, data.site_xpos[toe[leg]], shin[leg],
-                                      data.qfrc_applied)
+                    force[0], force[2], point = load(leg, plan[k])
+                    mujoco.mj_applyFT(model, data, force, torque, point, shin[leg], data.qfrc_applied)
             strain = gauge.step([float(data.qpos[j]) for j in knee_q],
                                 None if clamp_q is None else [float(data.qpos[j]) for j in clamp_q])
             mujoco.mj_step(model, data)
         mujoco.mj_kinematics(model, data)
         for leg in legs:
-            if k < plans[leg].shape[0]:
+            plan = plans[leg]
+            if k < plan.shape[0]:
                 v = data.site_xpos[toe[leg]] - data.site_xpos[hip[leg]]  # clamp frame = world here (body level)
                 out[leg].append((k / params.sample_rate_hz, strain[leg], math.hypot(v[0], v[2]),
-                                 math.atan2(-v[0], -v[2]), plans[leg][k][1], plans[leg][k][0]))
+                                 math.atan2(-v[0], -v[2]), *forces(plan[k])))
+    return out
+
+
+def _sessions(out: dict, legs, rng, params: MujocoBenchParams, physics: PhysicsParams,
+              robot: RobotParams) -> BenchtopData:
+    """The recorded rows of each leg (time, strain, length, deflection, normal and shear force[, leg angle]) with the
+    bench instruments' noise, drawn leg by leg in this order, as one session."""
     cols = []
     for leg in legs:
         a = np.array(out[leg])
@@ -171,7 +201,8 @@ def run_mujoco_benchtop(robot: RobotParams = RobotParams(), physics: PhysicsPara
             deflection_rad=a[:, 3] + rng.normal(0.0, params.deflection_noise_rad_rms, m),
             force_normal_n=a[:, 4] + rng.normal(0.0, params.force_noise_n_rms, m),
             force_shear_n=a[:, 5] + rng.normal(0.0, params.force_noise_n_rms, m),
-            compression_m=physics.toe_centre_length_m(robot.rest_length_m) - a[:, 2], perpendicular_m=np.zeros(m)))
+            compression_m=physics.toe_centre_length_m(robot.rest_length_m) - a[:, 2], perpendicular_m=np.zeros(m),
+            **({"leg_angle_rad": a[:, 6]} if a.shape[1] > 6 else {})))
     return concatenate_sessions(cols)
 
 
@@ -179,12 +210,7 @@ def _plate_bench(model, data, robot: RobotParams, physics: PhysicsParams, bench_
                  params: MujocoBenchParams, angles: tuple, seed: int) -> BenchtopData:
     """The plate protocol (module docstring): every leg pressed at each of ``angles`` in turn."""
     name = mujoco.mj_name2id
-    knee_q = [int(model.jnt_qposadr[name(model, mujoco.mjtObj.mjOBJ_JOINT, f"knee{i}")]) for i in range(NUM_LEGS)]
-    clamp_q = ([int(model.jnt_qposadr[name(model, mujoco.mjtObj.mjOBJ_JOINT, f"clamp{i}")]) for i in range(NUM_LEGS)]
-               if physics.seed_leg else None)
-    shin = [name(model, mujoco.mjtObj.mjOBJ_BODY, f"shin{i}") for i in range(NUM_LEGS)]
-    toe = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"toe{i}") for i in range(NUM_LEGS)]
-    hip = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"hip{i}") for i in range(NUM_LEGS)]
+    knee_q, clamp_q, shin, toe, hip = _bench_handles(model, physics)
     # the surface the plate touches: the C-arc (centre site foot{i}, radius foot_radius_m) or the toe sphere
     foot = [name(model, mujoco.mjtObj.mjOBJ_SITE, f"foot{i}" if physics.seed_leg else f"toe{i}") for i in range(NUM_LEGS)]
     radius = physics.foot_radius_m if physics.seed_leg else physics.toe_radius_m
@@ -200,51 +226,22 @@ def _plate_bench(model, data, robot: RobotParams, physics: PhysicsParams, bench_
         peak = np.concatenate([rng.permutation(ladder) for _ in angles]).reshape(len(angles), per).T.ravel()[:n]
         ratio = rng.uniform(-params.plate_shear_ratio, params.plate_shear_ratio, n)
         psi = np.asarray(angles, dtype=float)[np.arange(n) % len(angles)]
-        stroke = np.repeat(np.arange(n), lengths)
-        first = np.r_[0, np.cumsum(lengths)[:-1]]
-        s = (np.arange(stroke.size) - first[stroke]) / (lengths[stroke] - 1.0)
+        stroke, s = _stroke_phase(lengths)
         push = peak[stroke] * np.sin(np.pi * s) ** 2 + rng.normal(0.0, params.tremor_n_rms, stroke.size)
         shear = ratio[stroke] * np.abs(push) + rng.normal(0.0, params.tremor_n_rms, stroke.size)
         plans[leg] = np.stack([np.maximum(push, 0.0), shear, psi[stroke]], axis=-1)
-    m_samples = max(p.shape[0] for p in plans.values())
-    steps_per_sample = max(1, round(1.0 / (params.sample_rate_hz * params.timestep_s)))
-    out = {leg: [] for leg in legs}
-    force = np.zeros(3)
-    torque = np.zeros(3)
-    for k in range(m_samples):
-        for _ in range(steps_per_sample):
-            data.qfrc_applied[:] = 0.0
-            for leg in legs:
-                plan = plans[leg]
-                if k < plan.shape[0]:
-                    push, shear, psi = plan[k]
-                    nx, nz = -math.sin(psi), math.cos(psi)  # the plate's normal in the clamp frame
-                    force[0], force[2] = push * nx + shear * nz, push * nz - shear * nx  # along n and along the plate
-                    point = data.site_xpos[foot[leg]] - radius * np.array([nx, 0.0, nz])  # the plate's contact
-                    mujoco.mj_applyFT(model, data, force, torque, point, shin[leg], data.qfrc_applied)
-            strain = gauge.step([float(data.qpos[j]) for j in knee_q],
-                                None if clamp_q is None else [float(data.qpos[j]) for j in clamp_q])
-            mujoco.mj_step(model, data)
-        mujoco.mj_kinematics(model, data)
-        for leg in legs:
-            plan = plans[leg]
-            if k < plan.shape[0]:
-                push, shear, psi = plan[k]
-                nx, nz = -math.sin(psi), math.cos(psi)
-                v = data.site_xpos[toe[leg]] - data.site_xpos[hip[leg]]
-                out[leg].append((k / params.sample_rate_hz, strain[leg], math.hypot(v[0], v[2]),
-                                 math.atan2(-v[0], -v[2]), push * nz - shear * nx, push * nx + shear * nz, psi))
-    cols = []
-    for leg in legs:
-        a = np.array(out[leg])
-        m = a.shape[0]
-        cols.append(BenchtopData(
-            leg=np.full(m, leg, dtype=int), time_s=a[:, 0],
-            strain_ue=a[:, 1] + rng.normal(0.0, params.strain_noise_ue_rms, m),
-            length_m=a[:, 2] + rng.normal(0.0, params.length_noise_m_rms, m),
-            deflection_rad=a[:, 3] + rng.normal(0.0, params.deflection_noise_rad_rms, m),
-            force_normal_n=a[:, 4] + rng.normal(0.0, params.force_noise_n_rms, m),
-            force_shear_n=a[:, 5] + rng.normal(0.0, params.force_noise_n_rms, m),
-            compression_m=physics.toe_centre_length_m(robot.rest_length_m) - a[:, 2], perpendicular_m=np.zeros(m),
-            leg_angle_rad=a[:, 6]))
-    return concatenate_sessions(cols)
+
+    def plate_load(leg, row):
+        push, shear, psi = row
+        nx, nz = -math.sin(psi), math.cos(psi)  # the plate's normal in the clamp frame
+        # along n and along the plate, at the plate's contact
+        return (push * nx + shear * nz, push * nz - shear * nx,
+                data.site_xpos[foot[leg]] - radius * np.array([nx, 0.0, nz]))
+
+    def plate_forces(row):
+        push, shear, psi = row
+        nx, nz = -math.sin(psi), math.cos(psi)
+        return push * nz - shear * nx, push * nx + shear * nz, psi
+
+    out = _press(model, data, gauge, plans, legs, params, knee_q, clamp_q, shin, toe, hip, plate_load, plate_forces)
+    return _sessions(out, legs, rng, params, physics, robot)

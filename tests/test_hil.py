@@ -289,6 +289,13 @@ def test_a_tester_stall_beside_an_in_process_board_keeps_the_syncs_on_the_grid(g
             if grid_lag_s:
                 assert after.k == k_next and not after.off_grid
                 assert after.t_sync_ns == t.t0 + t.params.cycle_start_ns(after.k)  # stamped on its slot of the grid
+                # the board answers the burst of caught-up syncs when this process's threads and the host's other
+                # work let it: its replies are filed under their cycle by their stamps however late they come, so
+                # keep cycling (inside the 64 cycles the driver files late replies in) until they are all in
+                for _ in range(48):
+                    if all(after.replies.get(a) for a in t.ids):
+                        break
+                    t.cycle()
                 assert all(after.replies.get(a) for a in t.ids), after.replies  # the board answered it
             else:
                 assert after.k > k_next and after.off_grid  # skipped to the grid, the stall counted

@@ -89,8 +89,10 @@ def test_conformance_over_tcp_and_every_fault_is_caught_by_its_clause():
         finally:
             board_out = stop(board)
         failed = failed_clauses(res)
-        if fault is None:
-            assert rc == 0 and not failed, (res, board_out)
+        if fault is None:  # on failure: the results that failed, whole (the full object is cut by pytest)
+            failing = [(r["test"], r["clause"], r["verdict"], r["detail"]) for r in res["results"]
+                       if r["verdict"] in ("fail", "error")]
+            assert rc == 0 and not failed, (rc, failing, (board_out[1] or "")[-2000:])
         else:
             assert rc != 0 and clauses <= failed, (fault, failed)
             detail = " ".join(r["detail"] for r in res["results"] if r["verdict"] == "fail")
